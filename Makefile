@@ -1,0 +1,38 @@
+# Two set-up commands (see README): `make demo` and `make test`.
+PYTHON ?= python3
+VENV ?= .venv
+BIN := $(VENV)/bin
+STAMP := $(VENV)/.installed
+
+.PHONY: demo test lint format openapi reproduce clean
+
+$(STAMP): pyproject.toml
+	$(PYTHON) -m venv $(VENV)
+	$(BIN)/pip install --quiet --upgrade pip
+	$(BIN)/pip install --quiet -e '.[dev]'
+	touch $(STAMP)
+
+## The main job: for now the papers' tables, reproduced quickly.
+demo: $(STAMP)
+	$(BIN)/rfidloc reproduce all --quick
+
+## The whole test suite (lint included).
+test: $(STAMP)
+	$(BIN)/ruff check .
+	$(BIN)/ruff format --check .
+	$(BIN)/pytest -q
+
+lint: $(STAMP)
+	$(BIN)/ruff check .
+	$(BIN)/ruff format --check .
+
+format: $(STAMP)
+	$(BIN)/ruff format .
+	$(BIN)/ruff check --fix .
+
+## Full reproduction: writes docs/results.md and docs/plots/.
+reproduce: $(STAMP)
+	$(BIN)/rfidloc reproduce all --json docs/results.json --plots docs/plots --markdown docs/results.md
+
+clean:
+	rm -rf $(VENV) .pytest_cache .ruff_cache

@@ -1,0 +1,102 @@
+"""The ``rfidloc`` command line.
+
+Each verb's work lives in its own module and is imported only when the verb runs, so
+``rfidloc --help`` stays fast and the core stays free of CLI concerns.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+
+def _progress(msg: str) -> None:
+    print(msg, file=sys.stderr, flush=True)
+
+
+def cmd_reproduce(args: argparse.Namespace) -> int:
+    from rfidloc.reproduce import runner
+
+    papers = list(runner.PAPERS) if args.paper == "all" else [args.paper]
+    plots = Path(args.plots) if args.plots else None
+    if plots:
+        plots.mkdir(parents=True, exist_ok=True)
+    results = runner.run_papers(
+        papers, quick=args.quick, seed=args.seed, plots_dir=plots, progress=_progress
+    )
+    runner.print_results(results)
+    if args.json:
+        path = Path(args.json)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        doc = runner.to_json(results, seed=args.seed, quick=args.quick)
+        path.write_text(json.dumps(doc, indent=2, default=str) + "\n")
+        _progress(f"wrote {path}")
+    if args.markdown:
+        path = Path(args.markdown)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        cmd = "rfidloc " + " ".join(sys.argv[1:]) if sys.argv[1:] else "rfidloc reproduce"
+        path.write_text(runner.markdown_report(results, args.seed, args.quick, cmd, md_path=path))
+        _progress(f"wrote {path}")
+    return 0
+
+
+def cmd_plan(args: argparse.Namespace) -> int:
+    from rfidloc.core import planning
+
+    report = planning.plan(
+        sigma_db=args.sigma,
+        q=args.q,
+        delta_p_db=args.delta_p,
+        d_max_m=args.d_max,
+        d_min_m=args.d_min,
+        phi_max_deg=args.phi_max,
+        n_tags=args.tags,
+        sampling_rate_hz=args.sampling_rate,
+        window_s=args.window,
+    )
+    if args.json:
+        print(json.dumps(report.as_dict(), indent=2))
+    else:
+        print(report.text())
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="rfidloc", description=__doc__.splitlines()[0])
+    sub = p.add_subparsers(dest="verb", required=True, metavar="VERB")
+
+    r = sub.add_parser("reproduce", help="run the papers' experiments and print their tables")
+    r.add_argument("paper", choices=["deyle", "saab", "mi", "all"])
+    r.add_argument("--quick", action="store_true", help="small run (under 3 minutes for all)")
+    r.add_argument("--seed", type=int, default=1, help="random seed (default 1)")
+    r.add_argument("--json", metavar="PATH", help="write rows as JSON")
+    r.add_argument("--plots", metavar="DIR", help="write PNG plots into DIR")
+    r.add_argument("--markdown", metavar="PATH", help="write the Markdown report")
+    r.set_defaults(func=cmd_reproduce)
+
+    pl = sub.add_parser(
+        "plan", help="Saab & Msheik design formulas: Q, C, tag separation, error bounds"
+    )
+    pl.add_argument("--sigma", type=float, required=True, help="shadowing std, dB")
+    pl.add_argument("--q", type=float, required=True, help="path-loss exponent")
+    pl.add_argument("--delta-p", type=float, required=True, help="reader RSSI resolution, dB")
+    pl.add_argument("--d-max", type=float, required=True, help="antenna range, m")
+    pl.add_argument("--d-min", type=float, default=0.0, help="far-field start, m (default 0)")
+    pl.add_argument("--phi-max", type=float, default=70.0, help="main-lobe half width, deg")
+    pl.add_argument("-M", "--tags", type=int, default=3, help="tags per object (default 3)")
+    pl.add_argument("--sampling-rate", type=float, default=1.0, help="RSSI samples/s per tag")
+    pl.add_argument("--window", type=float, default=0.0, help="moving-average window, s")
+    pl.add_argument("--json", action="store_true", help="print JSON")
+    pl.set_defaults(func=cmd_plan)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    return int(args.func(args) or 0)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,207 @@
+"""Particle-filter building blocks shared by the UHF tag filter and the HF MCL.
+
+Parameter names follow Nav2 AMCL (``min_particles``, ``max_particles``, ``pf_err``, ``pf_z``,
+``recovery_alpha_slow``/``recovery_alpha_fast``, ``update_min_d``/``update_min_a``,
+``resample_interval``) with the same meaning. With ``min_particles == max_particles`` and both
+recovery alphas at 0 the filter is a plain fixed-size particle filter, which is what the
+papers describe; the adaptive parts are opt-in.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+from scipy import ndimage, stats
+
+from rfidloc.core.angles import angle_diff, circular_mean
+
+FloatArray = NDArray[np.float64]
+
+
+class ParticleFilterConfig(BaseModel):
+    """AMCL-style particle-filter parameters."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    min_particles: int = Field(500, ge=1, le=1_000_000)
+    max_particles: int = Field(500, ge=1, le=1_000_000)
+    pf_err: float = Field(0.01, gt=0.0, lt=1.0, description="KLD bound on the error")
+    pf_z: float = Field(0.99, gt=0.5, lt=1.0, description="KLD upper standard-normal quantile")
+    kld_bin_xy: float = Field(0.5, gt=0.0, description="KLD histogram cell size, metres")
+    kld_bin_theta: float = Field(math.radians(10.0), gt=0.0, description="KLD cell, radians")
+    recovery_alpha_slow: float = Field(0.0, ge=0.0, le=1.0)
+    recovery_alpha_fast: float = Field(0.0, ge=0.0, le=1.0)
+    update_min_d: float = Field(0.0, ge=0.0, description="translation before an update, m")
+    update_min_a: float = Field(0.0, ge=0.0, description="rotation before an update, rad")
+    resample_interval: int = Field(1, ge=1)
+
+    @model_validator(mode="after")
+    def _check_range(self) -> ParticleFilterConfig:
+        if self.min_particles > self.max_particles:
+            raise ValueError(
+                f"min_particles ({self.min_particles}) exceeds max_particles ({self.max_particles})"
+            )
+        if self.recovery_alpha_fast and self.recovery_alpha_slow >= self.recovery_alpha_fast:
+            raise ValueError("recovery_alpha_slow must be smaller than recovery_alpha_fast")
+        return self
+
+    @property
+    def adaptive(self) -> bool:
+        """True when the KLD-adaptive particle count is enabled."""
+        return self.min_particles < self.max_particles
+
+    @property
+    def recovery(self) -> bool:
+        """True when random-particle injection (augmented MCL) is enabled."""
+        return self.recovery_alpha_slow > 0.0 and self.recovery_alpha_fast > 0.0
+
+
+def normalise_log_weights(log_w: FloatArray) -> FloatArray:
+    """Normalised weights from log-weights, computed stably (max subtracted)."""
+    m = np.max(log_w)
+    if not np.isfinite(m):
+        return np.full(log_w.shape, 1.0 / log_w.size)
+    w = np.exp(log_w - m)
+    return w / np.sum(w)
+
+
+def effective_sample_size(w: FloatArray) -> float:
+    """Kish effective sample size 1 / sum(w^2) of normalised weights."""
+    return float(1.0 / np.sum(np.square(w)))
+
+
+def low_variance_resample(rng: np.random.Generator, w: FloatArray, n: int) -> NDArray[np.intp]:
+    """Low-variance (systematic) resampling, Thrun et al., Probabilistic Robotics, Table 4.4."""
+    c = np.cumsum(w)
+    c[-1] = 1.0
+    u = (rng.random() + np.arange(n)) / n
+    return np.searchsorted(c, u, side="left")
+
+
+def kld_bound(k: NDArray | int, pf_err: float, pf_z: float) -> NDArray[np.float64]:
+    """KLD-sampling bound on the particle count for k occupied bins (Fox 2003, eq. 7).
+
+    pf_z is the upper quantile probability (AMCL's ``pf_z``, default 0.99). One bin needs one
+    particle.
+    """
+    k = np.asarray(k, dtype=float)
+    km1 = np.maximum(k - 1.0, 1.0)
+    z = stats.norm.ppf(pf_z)
+    a = 2.0 / (9.0 * km1)
+    bound = km1 / (2.0 * pf_err) * (1.0 - a + np.sqrt(a) * z) ** 3
+    return np.where(k > 1, np.ceil(bound), 1.0)
+
+
+def kld_sample_count(k: int, pf_err: float, pf_z: float) -> int:
+    """Integer KLD bound for k occupied bins (see :func:`kld_bound`)."""
+    return int(kld_bound(k, pf_err, pf_z))
+
+
+def bin_keys(xy: FloatArray, theta: FloatArray | None, cfg: ParticleFilterConfig) -> NDArray:
+    """Integer histogram cell of each particle (x, y[, theta]) as one int64 key."""
+    ix = np.floor(xy[:, 0] / cfg.kld_bin_xy).astype(np.int64)
+    iy = np.floor(xy[:, 1] / cfg.kld_bin_xy).astype(np.int64)
+    key = ix * 1_000_003 + iy
+    if theta is not None:
+        it = np.floor((np.asarray(theta) + np.pi) / cfg.kld_bin_theta).astype(np.int64)
+        key = key * 1_009 + it
+    return key
+
+
+def kld_resample(
+    rng: np.random.Generator,
+    w: FloatArray,
+    xy: FloatArray,
+    theta: FloatArray | None,
+    cfg: ParticleFilterConfig,
+) -> NDArray[np.intp]:
+    """Resample to a KLD-adaptive count between min and max particles.
+
+    Equivalent to AMCL's sequential draw: candidates are drawn from the weights up to
+    ``max_particles`` in random order, and the sample stops at the first n that reaches the
+    KLD bound for the bins occupied by its first n members.
+    """
+    idx = low_variance_resample(rng, w, cfg.max_particles)
+    idx = rng.permutation(idx)
+    keys = bin_keys(xy[idx], None if theta is None else theta[idx], cfg)
+    _, first = np.unique(keys, return_index=True)
+    new_bin = np.zeros(idx.size, dtype=bool)
+    new_bin[first] = True
+    bound = kld_bound(np.cumsum(new_bin), cfg.pf_err, cfg.pf_z)
+    n_arr = np.arange(1, idx.size + 1)
+    ok = (n_arr >= bound) & (n_arr >= cfg.min_particles)
+    n = int(n_arr[np.argmax(ok)]) if ok.any() else idx.size
+    return idx[:n]
+
+
+@dataclass
+class RecoveryMonitor:
+    """Augmented-MCL injection rate from short- and long-term mean likelihood.
+
+    Thrun et al., Probabilistic Robotics, Table 8.3; AMCL's ``recovery_alpha_slow/fast``.
+    """
+
+    alpha_slow: float
+    alpha_fast: float
+    w_slow: float = 0.0
+    w_fast: float = 0.0
+
+    def update(self, mean_likelihood: float) -> float:
+        """Fold in the mean particle likelihood; return the share of particles to inject."""
+        if self.alpha_slow <= 0.0 or self.alpha_fast <= 0.0:
+            return 0.0
+        if self.w_slow == 0.0:
+            self.w_slow = self.w_fast = mean_likelihood
+        else:
+            self.w_slow += self.alpha_slow * (mean_likelihood - self.w_slow)
+            self.w_fast += self.alpha_fast * (mean_likelihood - self.w_fast)
+        if self.w_slow <= 0.0:
+            return 0.0
+        return max(0.0, 1.0 - self.w_fast / self.w_slow)
+
+
+def weighted_pose_stats(
+    xy: FloatArray, theta: FloatArray | None, w: FloatArray
+) -> tuple[FloatArray, FloatArray]:
+    """Weighted mean (x, y, theta) and 3x3 covariance of a particle set.
+
+    Heading uses the circular mean; its variance and cross terms use wrapped deviations.
+    Without heading the theta entries are 0 (mean) and the theta row/column of the
+    covariance is 0.
+    """
+    w = w / np.sum(w)
+    mean_xy = w @ xy
+    dev = np.zeros((xy.shape[0], 3))
+    dev[:, :2] = xy - mean_xy
+    mean_t = 0.0
+    if theta is not None:
+        mean_t = circular_mean(theta, w)
+        dev[:, 2] = angle_diff(theta, mean_t)
+    cov = (dev * w[:, None]).T @ dev
+    return np.array([mean_xy[0], mean_xy[1], mean_t]), cov
+
+
+def best_cluster_mask(xy: FloatArray, w: FloatArray, cell: float) -> NDArray[np.bool_]:
+    """Particles in the heaviest spatial cluster (AMCL's pose hypothesis).
+
+    Particles are binned on an x-y grid of ``cell`` metres; 8-connected occupied cells form
+    clusters; the cluster with the largest total weight wins.
+    """
+    ij = np.floor(xy / cell).astype(np.int64)
+    lo = ij.min(axis=0)
+    ij -= lo
+    shape = ij.max(axis=0) + 1
+    if shape[0] * shape[1] > 4_000_000:  # absurdly spread: fall back to the whole set
+        return np.ones(xy.shape[0], dtype=bool)
+    occ = np.zeros(shape, dtype=bool)
+    occ[ij[:, 0], ij[:, 1]] = True
+    labels, n = ndimage.label(occ, structure=np.ones((3, 3), dtype=bool))
+    lab = labels[ij[:, 0], ij[:, 1]]
+    if n <= 1:
+        return np.ones(xy.shape[0], dtype=bool)
+    mass = np.bincount(lab, weights=w, minlength=n + 1)
+    return lab == int(np.argmax(mass))

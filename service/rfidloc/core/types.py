@@ -1,0 +1,99 @@
+"""Shared estimator vocabulary: status, estimate with covariance, snapshots.
+
+Poses follow ROS conventions: x, y in metres, theta in radians (wrapped to [-pi, pi)),
+covariance 3x3 over (x, y, theta), row-major when flattened.
+"""
+
+from __future__ import annotations
+
+import base64
+from dataclasses import dataclass, field
+from enum import StrEnum
+from typing import Any, Protocol, Self
+
+import numpy as np
+from numpy.typing import NDArray
+
+
+class Status(StrEnum):
+    """Life cycle of an estimator."""
+
+    INITIALISING = "initialising"
+    CONVERGED = "converged"
+    LOST = "lost"
+
+
+@dataclass(frozen=True)
+class Estimate:
+    """A pose estimate with uncertainty.
+
+    ``theta`` is None where the estimator does not observe heading (a tag position).
+    ``range_m``/``bearing_rad`` are set for tags estimated relative to a robot.
+    """
+
+    x: float
+    y: float
+    theta: float | None
+    cov: NDArray[np.float64]
+    status: Status
+    range_m: float | None = None
+    bearing_rad: float | None = None
+    t: float | None = None
+    quality: dict[str, float] = field(default_factory=dict)
+
+    def cov_row_major(self) -> list[float]:
+        """The covariance flattened row-major, as in geometry_msgs/PoseWithCovariance."""
+        return [float(v) for v in np.asarray(self.cov, dtype=float).reshape(9)]
+
+
+class Estimator(Protocol):
+    """What the service needs from every estimator."""
+
+    def estimate(self) -> Estimate: ...
+
+    @property
+    def status(self) -> Status: ...
+
+    def snapshot(self) -> dict[str, Any]: ...
+
+    @classmethod
+    def restore(cls, snap: dict[str, Any]) -> Self: ...
+
+
+def encode_array(a: NDArray[Any]) -> dict[str, Any]:
+    """Bit-exact, JSON-safe encoding of a NumPy array."""
+    a = np.ascontiguousarray(a)
+    return {
+        "dtype": a.dtype.str,
+        "shape": list(a.shape),
+        "data": base64.b64encode(a.tobytes()).decode("ascii"),
+    }
+
+
+def decode_array(d: dict[str, Any]) -> NDArray[Any]:
+    """Inverse of :func:`encode_array`."""
+    raw = base64.b64decode(d["data"])
+    return np.frombuffer(raw, dtype=np.dtype(d["dtype"])).reshape(d["shape"]).copy()
+
+
+def rng_state(rng: np.random.Generator) -> dict[str, Any]:
+    """JSON-safe state of a PCG64 generator."""
+    st = rng.bit_generator.state
+    return {
+        "bit_generator": st["bit_generator"],
+        "state": {k: str(v) for k, v in st["state"].items()},
+        "has_uint32": st["has_uint32"],
+        "uinteger": st["uinteger"],
+    }
+
+
+def rng_from_state(d: dict[str, Any]) -> np.random.Generator:
+    """Inverse of :func:`rng_state`."""
+    bg = getattr(np.random, d["bit_generator"])()
+    bg.state = {
+        "bit_generator": d["bit_generator"],
+        "state": {k: int(v) for k, v in d["state"].items()},
+        "has_uint32": d["has_uint32"],
+        "uinteger": d["uinteger"],
+    }
+    return np.random.Generator(bg)
