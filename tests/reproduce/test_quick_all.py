@@ -1,0 +1,55 @@
+"""`rfidloc reproduce all --quick`: the document's shape, across all three papers."""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+TABLES = {
+    "deyle": {"Table I"},
+    "saab": {"Fig. 3", "Table 1", "Table 2", "Table 3", "Table 4", "Table 5"},
+    "mi": {"Table 2", "Table 3", "Table 4", "Table 5", "Table 6"},
+}
+
+
+def test_every_paper_reports_rows(quick_reproduction: dict[str, Any]) -> None:
+    doc = quick_reproduction
+    assert isinstance(doc["seed"], int) and doc["settings"]["quick"] is True
+    papers = {r["paper"] for r in doc["rows"]}
+    assert papers == {"deyle", "saab", "mi"}
+    for r in doc["rows"]:
+        assert r["table"] in TABLES[r["paper"]], r
+        assert r["metric"].split("_")[0] in {"mean", "max", "std", "var"}, r
+        assert isinstance(r["row"], dict) and r["unit"]
+        assert isinstance(r["ours"], int | float) and math.isfinite(r["ours"]), r
+        assert r["paper_value"] is None or math.isfinite(r["paper_value"])
+        assert isinstance(r["variant"], str) and r["variant"]
+
+
+def test_each_paper_has_faithful_rows_with_published_values(
+    quick_reproduction: dict[str, Any],
+) -> None:
+    for paper in ("deyle", "saab", "mi"):
+        faithful = [
+            r
+            for r in quick_reproduction["rows"]
+            if r["paper"] == paper and r["variant"] == "faithful"
+        ]
+        assert sum(r["paper_value"] is not None for r in faithful) >= 6, paper
+
+
+def test_each_paper_measures_an_improvement(quick_reproduction: dict[str, Any]) -> None:
+    for paper in ("deyle", "saab", "mi"):
+        variants = {r["variant"] for r in quick_reproduction["rows"] if r["paper"] == paper}
+        assert len(variants - {"faithful"}) >= 1, paper
+
+
+def test_tables_printed_report_written_plots_saved(quick_reproduction: dict[str, Any]) -> None:
+    out = quick_reproduction["_stdout"]
+    assert "ours/paper" in out and "Table I" in out and "Table 4" in out
+    md = quick_reproduction["_markdown"]
+    assert md.startswith("# Results") and md.count("## ") >= 3
+    pngs = list(quick_reproduction["_plots"].glob("*.png"))
+    assert len(pngs) >= 3
+    assert all(p.stat().st_size > 1000 for p in pngs)
+    assert "[deyle] done" in quick_reproduction["_stderr"]
