@@ -1,0 +1,394 @@
+"""Wire contract v1: the messages on the bus, their key expressions and their decoders.
+
+One definition shared by the service, the emulators and the clients. The reference text is
+``docs/wire-contract.md``. Payloads are UTF-8 JSON (encoding ``application/json``).
+
+Compatibility rule: v1 consumers ignore unknown fields, so new optional fields may be added
+within v1; renaming or removing a field is v2 (a different ``v`` and key prefix).
+
+Every decoder raises :class:`WireError` carrying a :class:`DropReason`, so a consumer can
+count each dropped payload by why it was dropped.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import re
+from dataclasses import dataclass
+from enum import StrEnum
+from typing import Annotated, Any, Literal, TypeVar
+
+from pydantic import BaseModel, ConfigDict, Field, StringConstraints, ValidationError
+
+WIRE_VERSION = 1
+PREFIX = "rfid/v1"
+ENCODING = "application/json"
+DEFAULT_MAX_PAYLOAD_BYTES = 256 * 1024
+
+#: An id that is a single key-expression chunk: no ``/``, wildcards or Zenoh verbatim chars.
+ID_PATTERN = r"^[A-Za-z0-9_.:-]{1,128}$"
+#: An EPC: 4 to 64 hexadecimal digits (upper or lower case; normalised to upper case).
+EPC_PATTERN = r"^[0-9A-Fa-f]{4,64}$"
+
+Identifier = Annotated[str, StringConstraints(pattern=ID_PATTERN)]
+Epc = Annotated[str, StringConstraints(pattern=EPC_PATTERN, to_upper=True)]
+
+_ID_RE = re.compile(ID_PATTERN)
+
+
+class DropReason(StrEnum):
+    """Why an incoming payload was dropped (the label of the drop counter)."""
+
+    NOT_UTF8 = "not_utf8"
+    MALFORMED_JSON = "malformed_json"
+    OVERSIZED = "oversized"
+    WRONG_VERSION = "wrong_version"
+    NON_FINITE = "non_finite"
+    INVALID_FIELD = "invalid_field"
+    KEY_MISMATCH = "key_mismatch"
+    UNKNOWN_SITE = "unknown_site"
+    UNKNOWN_READER = "unknown_reader"
+    UNKNOWN_ROBOT = "unknown_robot"
+    UNKNOWN_ANTENNA = "unknown_antenna"
+    BAD_KEY = "bad_key"
+    OUT_OF_ORDER = "out_of_order"
+    DUPLICATE = "duplicate"
+    STALE = "stale"
+    FUTURE = "future"
+    QUEUE_FULL = "queue_full"
+    ESTIMATOR_ERROR = "estimator_error"
+
+
+class WireError(ValueError):
+    """A payload that breaks the contract; ``reason`` says how, ``detail`` says where."""
+
+    def __init__(self, reason: DropReason, detail: str = "") -> None:
+        super().__init__(f"{reason.value}: {detail}" if detail else reason.value)
+        self.reason = reason
+        self.detail = detail
+
+
+class _Message(BaseModel):
+    """Base of every v1 message: unknown fields are ignored (forward compatible)."""
+
+    model_config = ConfigDict(extra="ignore", frozen=True)
+
+
+class TagRead(_Message):
+    """One tag seen in one inventory round (LLRP TagReportData)."""
+
+    epc: Epc = Field(description="EPC as hex digits (LLRP EPC-96 / EPCData)")
+    rssi_dbm: float | None = Field(default=None, description="LLRP PeakRSSI, dBm")
+    phase_rad: float | None = Field(default=None, description="LLRP RFPhaseAngle, radians")
+    channel_mhz: float | None = Field(default=None, description="carrier frequency, MHz")
+    count: int = Field(default=1, ge=1, description="LLRP TagSeenCount within the round")
+
+
+class ReadRound(_Message):
+    """One inventory round of one antenna; ``reads`` may be empty (nothing seen is news)."""
+
+    v: Literal[1] = 1
+    reader_id: Identifier
+    seq: int = Field(ge=0, description="per reader, strictly increasing")
+    t: float = Field(description="unix seconds when the round ended")
+    antenna: int = Field(ge=1, description="LLRP AntennaID (port number, from 1)")
+    tx_power_dbm: float | None = Field(
+        default=None, description="transmit power of the round (UHF power sweeps need it)"
+    )
+    reads: list[TagRead] = Field(default_factory=list)
+
+
+class Odometry(_Message):
+    """Motion since the previous message, in the robot frame at the previous pose."""
+
+    v: Literal[1] = 1
+    robot_id: Identifier
+    seq: int = Field(ge=0)
+    t: float
+    dx: float
+    dy: float
+    dtheta: float
+
+
+EntityKind = Literal["robot", "object", "tag"]
+
+
+class Truth(_Message):
+    """Ground truth published by emulators for evaluation only (world frame)."""
+
+    v: Literal[1] = 1
+    entity_id: str = Field(min_length=1, max_length=300)
+    kind: EntityKind
+    t: float
+    x: float
+    y: float
+    theta: float | None = None
+
+
+PoseStatus = Literal["initialising", "converged", "lost"]
+
+
+class PoseMessage(_Message):
+    """A pose published by the service on ``poses/{entity}`` or ``poses/{robot}/tags/{epc}``."""
+
+    v: Literal[1] = 1
+    site: Identifier
+    entity_id: str = Field(description="robot or object id, or '{robot_id}/tags/{epc}'")
+    kind: EntityKind
+    frame: str = Field(description="'world' or 'robot/{robot_id}'")
+    t: float | None = Field(description="time of the newest observation used")
+    t_update: float = Field(description="wall clock when computed (unix seconds)")
+    x: float
+    y: float
+    theta: float | None
+    cov: list[list[float]] = Field(description="3x3 covariance over x, y, theta")
+    range_m: float | None = None
+    bearing_rad: float | None = None
+    estimator: str
+    variant: str
+    status: PoseStatus
+    quality: dict[str, float] = Field(default_factory=dict)
+    source_seq: int | None = Field(default=None, description="seq of the newest input used")
+
+
+# ---------------------------------------------------------------- key expressions
+
+
+def check_chunk(value: str, what: str) -> str:
+    """Return ``value`` if it is a valid single key chunk, else raise ``WireError(bad_key)``."""
+    if not _ID_RE.match(value):
+        raise WireError(DropReason.BAD_KEY, f"{what} {value!r} is not a single key chunk")
+    return value
+
+
+def reads_key(site: str, reader_id: str) -> str:
+    """``rfid/v1/{site}/reads/{reader_id}``."""
+    return f"{PREFIX}/{check_chunk(site, 'site')}/reads/{check_chunk(reader_id, 'reader_id')}"
+
+
+def odom_key(site: str, robot_id: str) -> str:
+    """``rfid/v1/{site}/odom/{robot_id}``."""
+    return f"{PREFIX}/{check_chunk(site, 'site')}/odom/{check_chunk(robot_id, 'robot_id')}"
+
+
+def truth_key(site: str, entity_id: str) -> str:
+    """``rfid/v1/{site}/truth/{entity_id}`` (entity_id may be ``{robot}/tags/{epc}``)."""
+    return f"{PREFIX}/{check_chunk(site, 'site')}/truth/{entity_id}"
+
+
+def pose_key(site: str, entity_id: str) -> str:
+    """``rfid/v1/{site}/poses/{entity_id}`` for robots and objects."""
+    return f"{PREFIX}/{check_chunk(site, 'site')}/poses/{check_chunk(entity_id, 'entity_id')}"
+
+
+def tag_entity_id(robot_id: str, epc: str) -> str:
+    """Entity id of a tag estimated relative to a robot: ``{robot_id}/tags/{EPC}``."""
+    return f"{robot_id}/tags/{epc.upper()}"
+
+
+def tag_pose_key(site: str, robot_id: str, epc: str) -> str:
+    """``rfid/v1/{site}/poses/{robot_id}/tags/{epc}``."""
+    check_chunk(robot_id, "robot_id")
+    return f"{PREFIX}/{check_chunk(site, 'site')}/poses/{tag_entity_id(robot_id, epc)}"
+
+
+def alive_service_key(site: str, instance: str) -> str:
+    """Liveliness token of a service instance."""
+    return f"{PREFIX}/{check_chunk(site, 'site')}/alive/service/{check_chunk(instance, 'instance')}"
+
+
+def alive_reader_key(site: str, reader_id: str) -> str:
+    """Liveliness token an emulator or bridge declares per reader."""
+    return f"{PREFIX}/{check_chunk(site, 'site')}/alive/reader/{check_chunk(reader_id, 'reader')}"
+
+
+def subscription_keys() -> dict[str, str]:
+    """The wildcard keys the service subscribes to, by channel."""
+    return {"reads": f"{PREFIX}/*/reads/*", "odom": f"{PREFIX}/*/odom/*"}
+
+
+Channel = Literal["reads", "odom", "truth", "poses", "alive"]
+
+
+@dataclass(frozen=True)
+class ParsedKey:
+    """A v1 key expression split into its parts."""
+
+    site: str
+    channel: Channel
+    entity: str
+    rest: str = ""
+
+
+def parse_key(key: str) -> ParsedKey:
+    """Split ``rfid/v1/{site}/{channel}/{id}[/...]``; raise ``WireError(bad_key)`` otherwise."""
+    parts = key.split("/")
+    if len(parts) < 4 or parts[0] != "rfid" or parts[1] != "v1":
+        raise WireError(DropReason.BAD_KEY, f"not a v1 key: {key!r}")
+    site, channel, rest = parts[2], parts[3], parts[4:]
+    check_chunk(site, "site")
+    if channel not in ("reads", "odom", "truth", "poses", "alive") or not rest:
+        raise WireError(DropReason.BAD_KEY, f"unknown channel in {key!r}")
+    if channel in ("reads", "odom") and len(rest) != 1:
+        raise WireError(DropReason.BAD_KEY, f"{channel} key takes one id: {key!r}")
+    check_chunk(rest[0], "id")
+    return ParsedKey(site, channel, rest[0], "/".join(rest[1:]))  # type: ignore[arg-type]
+
+
+# ---------------------------------------------------------------- decoding
+
+
+def _reject_constant(name: str) -> float:
+    raise WireError(DropReason.NON_FINITE, f"JSON constant {name} is not allowed")
+
+
+def _finite_float(text: str) -> float:
+    value = float(text)
+    if not math.isfinite(value):
+        raise WireError(DropReason.NON_FINITE, f"number {text} overflows to infinity")
+    return value
+
+
+def parse_json(payload: bytes | str, *, max_bytes: int = DEFAULT_MAX_PAYLOAD_BYTES) -> Any:
+    """Strict JSON: size limit, UTF-8, no NaN/Infinity, no numbers that overflow."""
+    raw = payload.encode("utf-8") if isinstance(payload, str) else bytes(payload)
+    if max_bytes > 0 and len(raw) > max_bytes:
+        raise WireError(DropReason.OVERSIZED, f"{len(raw)} bytes > limit {max_bytes}")
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise WireError(DropReason.NOT_UTF8, str(exc)) from None
+    try:
+        return json.loads(text, parse_constant=_reject_constant, parse_float=_finite_float)
+    except WireError:
+        raise
+    except (json.JSONDecodeError, RecursionError) as exc:
+        raise WireError(DropReason.MALFORMED_JSON, str(exc)) from None
+
+
+def _check_version(obj: Any) -> None:
+    if isinstance(obj, dict) and "v" in obj and obj["v"] != WIRE_VERSION:
+        raise WireError(DropReason.WRONG_VERSION, f"v={obj['v']!r}, this is v{WIRE_VERSION}")
+
+
+M = TypeVar("M", bound=_Message)
+
+
+def _validate(model: type[M], obj: Any) -> M:
+    _check_version(obj)
+    try:
+        return model.model_validate(obj)
+    except ValidationError as exc:
+        first = exc.errors()[0]
+        where = ".".join(str(p) for p in first["loc"]) or model.__name__
+        raise WireError(DropReason.INVALID_FIELD, f"{where}: {first['msg']}") from None
+
+
+def decode_reads(
+    payload: bytes | str,
+    *,
+    reader_id: str | None = None,
+    max_bytes: int = DEFAULT_MAX_PAYLOAD_BYTES,
+) -> list[ReadRound]:
+    """One round (object) or a batch (array) of rounds; ``reader_id`` is the key's id."""
+    obj = parse_json(payload, max_bytes=max_bytes)
+    items = obj if isinstance(obj, list) else [obj]
+    if not items:
+        raise WireError(DropReason.INVALID_FIELD, "empty batch")
+    rounds = [_validate(ReadRound, item) for item in items]
+    if reader_id is not None:
+        for r in rounds:
+            if r.reader_id != reader_id:
+                raise WireError(
+                    DropReason.KEY_MISMATCH, f"reader_id {r.reader_id!r} on key of {reader_id!r}"
+                )
+    return rounds
+
+
+def decode_odometry(
+    payload: bytes | str, *, robot_id: str | None = None, max_bytes: int = DEFAULT_MAX_PAYLOAD_BYTES
+) -> list[Odometry]:
+    """One odometry message or a batch (array) of them."""
+    obj = parse_json(payload, max_bytes=max_bytes)
+    items = obj if isinstance(obj, list) else [obj]
+    if not items:
+        raise WireError(DropReason.INVALID_FIELD, "empty batch")
+    msgs = [_validate(Odometry, item) for item in items]
+    if robot_id is not None:
+        for m in msgs:
+            if m.robot_id != robot_id:
+                raise WireError(
+                    DropReason.KEY_MISMATCH, f"robot_id {m.robot_id!r} on key of {robot_id!r}"
+                )
+    return msgs
+
+
+def decode_truth(payload: bytes | str, *, max_bytes: int = DEFAULT_MAX_PAYLOAD_BYTES) -> Truth:
+    """One truth message."""
+    return _validate(Truth, parse_json(payload, max_bytes=max_bytes))
+
+
+def decode_pose(payload: bytes | str, *, max_bytes: int = DEFAULT_MAX_PAYLOAD_BYTES) -> PoseMessage:
+    """One pose message (what clients of the service receive)."""
+    return _validate(PoseMessage, parse_json(payload, max_bytes=max_bytes))
+
+
+def encode(message: _Message | list[_Message]) -> bytes:
+    """UTF-8 JSON of one message or a batch, without NaN (the encoders' side of the contract)."""
+    if isinstance(message, list):
+        body: Any = [m.model_dump(mode="json") for m in message]
+    else:
+        body = message.model_dump(mode="json")
+    return json.dumps(body, allow_nan=False, separators=(",", ":")).encode("utf-8")
+
+
+# ---------------------------------------------------------------- ordering and freshness
+
+
+@dataclass
+class _SourceState:
+    seq: int
+    t: float
+
+
+class OrderGuard:
+    """Per-source ordering and freshness: ``duplicate``, ``out_of_order``, ``stale``, ``future``.
+
+    A source (reader or robot) must send strictly increasing ``seq``. A ``seq`` at or below the
+    last accepted one is a duplicate (equal) or out of order (lower), unless its ``t`` is more
+    than ``restart_gap_s`` newer than the last accepted round: then the source restarted and
+    its sequence starts over. ``t`` older than ``now - max_age_s`` is stale, newer than
+    ``now + max_future_s`` is from the future (0 disables either check). ``now`` is passed in,
+    so the guard has no clock of its own.
+    """
+
+    def __init__(
+        self, *, max_age_s: float = 60.0, max_future_s: float = 5.0, restart_gap_s: float = 5.0
+    ) -> None:
+        self.max_age_s = max_age_s
+        self.max_future_s = max_future_s
+        self.restart_gap_s = restart_gap_s
+        self._last: dict[str, _SourceState] = {}
+        self.restarts = 0
+
+    def check(self, source: str, seq: int, t: float, now: float) -> None:
+        """Accept (and remember) or raise ``WireError`` with the reason."""
+        if self.max_age_s > 0 and t < now - self.max_age_s:
+            raise WireError(DropReason.STALE, f"{source}: t={t:.3f} older than {self.max_age_s}s")
+        if self.max_future_s > 0 and t > now + self.max_future_s:
+            raise WireError(DropReason.FUTURE, f"{source}: t={t:.3f} ahead of now={now:.3f}")
+        last = self._last.get(source)
+        if last is not None and seq <= last.seq:
+            if t > last.t + self.restart_gap_s:
+                self.restarts += 1
+            elif seq == last.seq:
+                raise WireError(DropReason.DUPLICATE, f"{source}: seq {seq} again")
+            else:
+                raise WireError(DropReason.OUT_OF_ORDER, f"{source}: seq {seq} after {last.seq}")
+        self._last[source] = _SourceState(seq, t)
+
+    def forget(self, prefix: str = "") -> None:
+        """Forget the sources whose name starts with ``prefix`` (all by default)."""
+        for key in [k for k in self._last if k.startswith(prefix)]:
+            del self._last[key]
