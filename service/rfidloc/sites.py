@@ -1,0 +1,430 @@
+"""The site document: readers, robots, objects, floor tag maps and estimator variants.
+
+One validated pydantic document, loaded from YAML at start-up (``rfidloc serve --site``) or
+sent over REST (``PUT /api/v1/sites/{site}``). Cross-field errors name the offending field.
+Routing (which reader feeds which estimator) is derived from it by :meth:`Site.routes`.
+
+Estimator parameters (``estimator.params``) are the fields of the estimator's own pydantic
+config class; :mod:`rfidloc.service.adapters` builds and validates that config from the site,
+so a parameter has exactly one definition (the estimator's).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Annotated, Any, Literal, Self
+
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+from rfidloc.wire import Epc, Identifier
+
+EstimatorKind = Literal["hf_mcl", "uhf_tag_pf", "map_match"]
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+
+class Pose2D(_Strict):
+    """A planar pose (metres, radians); ``z`` is the height above the floor."""
+
+    x: float = 0.0
+    y: float = 0.0
+    z: float = 0.0
+    theta: float = Field(default=0.0, description="heading / antenna boresight azimuth, rad")
+
+
+class PatternSpec(_Strict):
+    """Antenna gain pattern: isotropic, parametric patch, a named preset, or a table."""
+
+    kind: Literal["isotropic", "patch", "preset", "table"] = "isotropic"
+    preset: str | None = Field(default=None, description="e.g. 'MP8906PTNF' (kind=preset)")
+    boresight_gain_dbi: float = 0.0
+    beamwidth_h_deg: float | None = Field(default=None, gt=0, le=360)
+    beamwidth_v_deg: float | None = Field(default=None, gt=0, le=360)
+    front_back_db: float | None = Field(default=None, ge=0)
+    table_deg: list[float] = Field(default_factory=list, description="kind=table: angles, deg")
+    table_db: list[float] = Field(default_factory=list, description="kind=table: gains, dB")
+
+    @model_validator(mode="after")
+    def _consistent(self) -> Self:
+        if self.kind == "preset" and not self.preset:
+            raise ValueError("preset: required when kind is 'preset'")
+        if self.kind == "table" and (
+            len(self.table_deg) < 2 or len(self.table_deg) != len(self.table_db)
+        ):
+            raise ValueError("table_deg/table_db: need two or more angles with one gain each")
+        return self
+
+
+class AntennaSpec(_Strict):
+    """One antenna port of a reader, posed in its mount frame (world or robot)."""
+
+    port: int = Field(ge=1, description="LLRP AntennaID")
+    pose: Pose2D = Field(default_factory=Pose2D)
+    pattern: PatternSpec = Field(default_factory=PatternSpec)
+    detection_radius_m: float | None = Field(
+        default=None, gt=0, description="HF: radius of the detection sphere (Mi eq. 5)"
+    )
+
+
+class ReaderSpec(_Strict):
+    """A reader: fixed in the world (``robot`` unset) or mounted on a robot."""
+
+    id: Identifier
+    band: Literal["uhf", "hf"] = "uhf"
+    robot: Identifier | None = Field(default=None, description="robot it is mounted on")
+    frequency_mhz: float = Field(default=915.0, gt=0)
+    cable_loss_db: float = Field(default=0.0, ge=0, description="loss between reader and antenna")
+    power_levels_dbm: list[float] = Field(
+        default_factory=list, description="UHF transmit power sweep, dBm"
+    )
+    antennas: list[AntennaSpec] = Field(min_length=1)
+
+    @model_validator(mode="after")
+    def _unique_ports(self) -> Self:
+        ports = [a.port for a in self.antennas]
+        dup = sorted({p for p in ports if ports.count(p) > 1})
+        if dup:
+            raise ValueError(f"antennas: port {dup[0]} listed twice")
+        if len(set(self.power_levels_dbm)) != len(self.power_levels_dbm):
+            raise ValueError("power_levels_dbm: a power level is listed twice")
+        return self
+
+    def antenna(self, port: int) -> AntennaSpec | None:
+        """The antenna on ``port``, or None."""
+        return next((a for a in self.antennas if a.port == port), None)
+
+
+class EstimatorSpec(_Strict):
+    """Which estimator runs, which variant, and overrides of its config fields."""
+
+    kind: EstimatorKind
+    variant: str = Field(default="faithful", description="'faithful' or a site variant's name")
+    params: dict[str, Any] = Field(default_factory=dict)
+
+
+class VariantSpec(_Strict):
+    """A named set of estimator parameters that entities can refer to."""
+
+    name: Identifier
+    kind: EstimatorKind
+    params: dict[str, Any] = Field(default_factory=dict)
+
+
+class RobotSpec(_Strict):
+    """A robot: its estimators (HF floor-map MCL and/or UHF tag tracking) and motion noise."""
+
+    id: Identifier
+    floor_map: Identifier | None = Field(default=None, description="floor map its MCL uses")
+    motion_noise: dict[str, float] = Field(
+        default_factory=dict, description="motion-noise fields of the estimator's config"
+    )
+    estimators: list[EstimatorSpec] = Field(min_length=1)
+    tracked_tags: list[Epc] = Field(
+        default_factory=list, description="UHF: EPCs to track (empty: every EPC seen)"
+    )
+    max_tracked_tags: int = Field(default=256, ge=1)
+    sweep_period_s: float = Field(
+        default=0.0, ge=0, description="UHF: close a sweep after this long (0: by content)"
+    )
+    hf_period_s: float = Field(
+        default=0.05, gt=0, description="HF MCL sampling period (Mi's delta t)"
+    )
+
+    @model_validator(mode="after")
+    def _one_of_each(self) -> Self:
+        kinds = [e.kind for e in self.estimators]
+        if "map_match" in kinds:
+            raise ValueError("estimators: map_match localises objects, not robots")
+        if len(set(kinds)) != len(kinds):
+            raise ValueError("estimators: one estimator of each kind per robot")
+        if "hf_mcl" in kinds and self.floor_map is None:
+            raise ValueError("floor_map: required by the hf_mcl estimator")
+        return self
+
+    def estimator(self, kind: EstimatorKind) -> EstimatorSpec | None:
+        """The robot's estimator of ``kind``, or None."""
+        return next((e for e in self.estimators if e.kind == kind), None)
+
+
+class ObjectTag(_Strict):
+    """A tag on an object, at (x, y) in the object frame (Saab: tag 1 is the pivot)."""
+
+    epc: Epc
+    x: float
+    y: float
+
+
+class AntennaRef(_Strict):
+    """A reader's antenna port."""
+
+    reader: Identifier
+    antenna: int = Field(ge=1)
+
+
+class PathLossSpec(_Strict):
+    """Log-distance model parameters (Saab eqs. 1-4) and reader resolution."""
+
+    p_d0_dbm: float = Field(default=-40.0, description="received power at d0")
+    d0_m: float = Field(default=1.0, gt=0)
+    q: float = Field(default=2.0, gt=0, description="path-loss exponent")
+    sigma_db: float = Field(default=1.0, ge=0, description="log-normal shadowing std")
+    delta_p_db: float = Field(default=1.0, ge=0, description="reader RSSI resolution")
+
+
+class ObjectSpec(_Strict):
+    """An object localised by the map matcher from one fixed antenna's RSSI."""
+
+    id: Identifier
+    tags: list[ObjectTag] = Field(min_length=3)
+    observed_by: AntennaRef
+    path_loss: PathLossSpec = Field(default_factory=PathLossSpec)
+    estimator: EstimatorSpec = Field(
+        default_factory=lambda: EstimatorSpec(kind="map_match"), validate_default=True
+    )
+
+    @model_validator(mode="after")
+    def _check(self) -> Self:
+        if self.estimator.kind != "map_match":
+            raise ValueError("estimator.kind: objects use map_match")
+        epcs = [t.epc for t in self.tags]
+        dup = sorted({e for e in epcs if epcs.count(e) > 1})
+        if dup:
+            raise ValueError(f"tags: EPC {dup[0]} listed twice")
+        return self
+
+
+class FloorTag(_Strict):
+    """A floor tag at a known world position."""
+
+    epc: Epc
+    x: float
+    y: float
+    z: float = 0.0
+
+
+class Lattice(_Strict):
+    """A square lattice of floor tags; EPCs are ``epc_prefix`` + row-major index in hex."""
+
+    origin_x: float = 0.0
+    origin_y: float = 0.0
+    nx: int = Field(ge=1)
+    ny: int = Field(ge=1)
+    spacing_m: float | None = Field(default=None, gt=0)
+    density_per_m2: float | None = Field(default=None, gt=0, description="pitch 1/sqrt(density)")
+    z: float = 0.0
+    epc_prefix: Annotated[str, Field(pattern=r"^[0-9A-Fa-f]{0,56}$")] = "F100"
+
+    @model_validator(mode="after")
+    def _pitch(self) -> Self:
+        if (self.spacing_m is None) == (self.density_per_m2 is None):
+            raise ValueError("spacing_m: give exactly one of spacing_m or density_per_m2")
+        return self
+
+    @property
+    def pitch_m(self) -> float:
+        """Lattice pitch in metres."""
+        if self.spacing_m is not None:
+            return self.spacing_m
+        assert self.density_per_m2 is not None
+        return 1.0 / math.sqrt(self.density_per_m2)
+
+    def tags(self) -> list[FloorTag]:
+        """The generated tags, row-major (x fastest)."""
+        digits = max(4, len(f"{self.nx * self.ny - 1:X}"))
+        out = []
+        for j in range(self.ny):
+            for i in range(self.nx):
+                k = j * self.nx + i
+                out.append(
+                    FloorTag(
+                        epc=f"{self.epc_prefix}{k:0{digits}X}",
+                        x=self.origin_x + i * self.pitch_m,
+                        y=self.origin_y + j * self.pitch_m,
+                        z=self.z,
+                    )
+                )
+        return out
+
+
+class FloorMap(_Strict):
+    """Floor tags for HF MCL: an explicit list, a lattice, or both."""
+
+    id: Identifier
+    tags: list[FloorTag] = Field(default_factory=list)
+    lattice: Lattice | None = None
+
+    @model_validator(mode="after")
+    def _nonempty(self) -> Self:
+        if not self.tags and self.lattice is None:
+            raise ValueError("tags: a floor map needs tags or a lattice")
+        epcs = [t.epc for t in self.all_tags()]
+        if len(set(epcs)) != len(epcs):
+            raise ValueError("tags: an EPC appears twice in the floor map")
+        return self
+
+    def all_tags(self) -> list[FloorTag]:
+        """Explicit tags followed by the lattice's."""
+        return list(self.tags) + (self.lattice.tags() if self.lattice else [])
+
+
+@dataclass(frozen=True)
+class Route:
+    """Where a reader's antenna feeds: an estimator of one entity."""
+
+    kind: EstimatorKind
+    entity_id: str
+
+
+class Site(_Strict):
+    """A whole site. ``name`` is the ``{site}`` key chunk."""
+
+    v: Literal[1] = 1
+    name: Identifier
+    description: str = ""
+    readers: list[ReaderSpec] = Field(default_factory=list)
+    robots: list[RobotSpec] = Field(default_factory=list)
+    objects: list[ObjectSpec] = Field(default_factory=list)
+    floor_maps: list[FloorMap] = Field(default_factory=list)
+    variants: list[VariantSpec] = Field(default_factory=list)
+
+    @model_validator(mode="after")
+    def _cross_check(self) -> Self:
+        _unique("readers", [r.id for r in self.readers])
+        _unique("robots", [r.id for r in self.robots])
+        _unique("objects", [o.id for o in self.objects])
+        _unique("floor_maps", [m.id for m in self.floor_maps])
+        _unique("variants", [v.name for v in self.variants])
+        robots = {r.id: r for r in self.robots}
+        readers = {r.id: r for r in self.readers}
+        maps = {m.id for m in self.floor_maps}
+        variants = {v.name: v for v in self.variants}
+        for i, reader in enumerate(self.readers):
+            if reader.robot is not None and reader.robot not in robots:
+                raise ValueError(f"readers[{i}].robot: unknown robot {reader.robot!r}")
+        for i, robot in enumerate(self.robots):
+            own = [r for r in self.readers if r.robot == robot.id]
+            if not own:
+                raise ValueError(f"robots[{i}]: robot {robot.id!r} has no readers")
+            if robot.floor_map is not None and robot.floor_map not in maps:
+                raise ValueError(f"robots[{i}].floor_map: unknown floor map {robot.floor_map!r}")
+            for kind, band in (("hf_mcl", "hf"), ("uhf_tag_pf", "uhf")):
+                if robot.estimator(kind) and not any(r.band == band for r in own):  # type: ignore[arg-type]
+                    raise ValueError(f"robots[{i}].estimators: {kind} needs a {band} reader")
+            for j, est in enumerate(robot.estimators):
+                _check_variant(f"robots[{i}].estimators[{j}].variant", est, variants)
+        claimed: dict[str, str] = {}
+        for i, obj in enumerate(self.objects):
+            reader = readers.get(obj.observed_by.reader)
+            where = f"objects[{i}].observed_by"
+            if reader is None:
+                raise ValueError(f"{where}.reader: unknown reader {obj.observed_by.reader!r}")
+            if reader.robot is not None:
+                raise ValueError(f"{where}.reader: {reader.id!r} is robot-mounted, not fixed")
+            if reader.antenna(obj.observed_by.antenna) is None:
+                raise ValueError(
+                    f"{where}.antenna: reader {reader.id!r} has no antenna "
+                    f"{obj.observed_by.antenna}"
+                )
+            for tag in obj.tags:
+                if tag.epc in claimed:
+                    raise ValueError(
+                        f"objects[{i}].tags: EPC {tag.epc} is already on object "
+                        f"{claimed[tag.epc]!r}"
+                    )
+                claimed[tag.epc] = obj.id
+            _check_variant(f"objects[{i}].estimator.variant", obj.estimator, variants)
+        return self
+
+    # ------------------------------------------------------------ lookups
+
+    def reader(self, reader_id: str) -> ReaderSpec | None:
+        """The reader with ``reader_id``, or None."""
+        return next((r for r in self.readers if r.id == reader_id), None)
+
+    def robot(self, robot_id: str) -> RobotSpec | None:
+        """The robot with ``robot_id``, or None."""
+        return next((r for r in self.robots if r.id == robot_id), None)
+
+    def object(self, object_id: str) -> ObjectSpec | None:
+        """The object with ``object_id``, or None."""
+        return next((o for o in self.objects if o.id == object_id), None)
+
+    def floor_map(self, map_id: str) -> FloorMap | None:
+        """The floor map with ``map_id``, or None."""
+        return next((m for m in self.floor_maps if m.id == map_id), None)
+
+    def variant(self, name: str) -> VariantSpec | None:
+        """The site variant called ``name``, or None."""
+        return next((v for v in self.variants if v.name == name), None)
+
+    def hf_readers(self, robot_id: str) -> list[ReaderSpec]:
+        """A robot's HF readers in site order (the MCL's reader index follows it)."""
+        return [r for r in self.readers if r.robot == robot_id and r.band == "hf"]
+
+    def effective_params(self, spec: EstimatorSpec) -> dict[str, Any]:
+        """The site variant's params overlaid by the entity's own params."""
+        variant = self.variant(spec.variant)
+        base = dict(variant.params) if variant is not None else {}
+        return base | spec.params
+
+    def routes(self, reader_id: str, antenna: int) -> list[Route]:
+        """Estimators fed by one antenna of one reader (the issue's routing rules).
+
+        An HF reader on a robot feeds that robot's MCL; a UHF reader on a robot feeds the
+        robot's tag tracker (one filter per tracked tag); a fixed antenna feeds the map matcher
+        of every object it observes.
+        """
+        reader = self.reader(reader_id)
+        if reader is None or reader.antenna(antenna) is None:
+            return []
+        if reader.robot is not None:
+            robot = self.robot(reader.robot)
+            assert robot is not None
+            kind: EstimatorKind = "hf_mcl" if reader.band == "hf" else "uhf_tag_pf"
+            return [Route(kind, robot.id)] if robot.estimator(kind) else []
+        return [
+            Route("map_match", o.id)
+            for o in self.objects
+            if o.observed_by.reader == reader_id and o.observed_by.antenna == antenna
+        ]
+
+    def estimator_entities(self) -> Iterator[tuple[EstimatorKind, str]]:
+        """Every (estimator kind, entity id) the site runs."""
+        for robot in self.robots:
+            for est in robot.estimators:
+                yield est.kind, robot.id
+        for obj in self.objects:
+            yield "map_match", obj.id
+
+
+def _unique(field: str, ids: list[str]) -> None:
+    seen: set[str] = set()
+    for i, ident in enumerate(ids):
+        if ident in seen:
+            raise ValueError(f"{field}[{i}].id: {ident!r} is used twice")
+        seen.add(ident)
+
+
+def _check_variant(where: str, spec: EstimatorSpec, variants: dict[str, VariantSpec]) -> None:
+    variant = variants.get(spec.variant)
+    if variant is not None and variant.kind != spec.kind:
+        raise ValueError(
+            f"{where}: variant {spec.variant!r} is for {variant.kind}, not {spec.kind}"
+        )
+
+
+def load_site(path: str | Path) -> Site:
+    """Read and validate a site YAML (or JSON) file."""
+    doc = yaml.safe_load(Path(path).read_text(encoding="utf-8"))
+    return Site.model_validate(doc)
+
+
+def dump_site(site: Site) -> str:
+    """The site as YAML."""
+    return yaml.safe_dump(site.model_dump(mode="json"), sort_keys=False)
