@@ -1,0 +1,182 @@
+"""SQLite storage (stdlib ``sqlite3``, WAL): sites, pose history, estimator snapshots.
+
+One connection shared by the service's threads behind a lock; every method is a short
+transaction. Retention of pose history is enforced by :meth:`Store.prune_history`.
+"""
+
+from __future__ import annotations
+
+import json
+import sqlite3
+import threading
+import time
+from collections.abc import Iterable
+from pathlib import Path
+from typing import Any
+
+_SCHEMA = """
+CREATE TABLE IF NOT EXISTS sites (
+    name TEXT PRIMARY KEY,
+    doc TEXT NOT NULL,
+    updated REAL NOT NULL
+);
+CREATE TABLE IF NOT EXISTS poses (
+    site TEXT NOT NULL,
+    entity_id TEXT NOT NULL,
+    t_update REAL NOT NULL,
+    t REAL,
+    doc TEXT NOT NULL
+);
+CREATE INDEX IF NOT EXISTS poses_by_entity ON poses (site, entity_id, t_update);
+CREATE INDEX IF NOT EXISTS poses_by_time ON poses (t_update);
+CREATE TABLE IF NOT EXISTS snapshots (
+    site TEXT NOT NULL,
+    entity_key TEXT NOT NULL,
+    config_hash TEXT NOT NULL,
+    doc TEXT NOT NULL,
+    updated REAL NOT NULL,
+    PRIMARY KEY (site, entity_key)
+);
+"""
+
+
+class Store:
+    """The service's database at ``path`` (``:memory:`` for a throwaway one)."""
+
+    def __init__(self, path: str | Path) -> None:
+        if str(path) != ":memory:":
+            Path(path).parent.mkdir(parents=True, exist_ok=True)
+        self.path = str(path)
+        self._lock = threading.Lock()
+        self._db = sqlite3.connect(self.path, check_same_thread=False, isolation_level=None)
+        self._db.execute("PRAGMA journal_mode=WAL")
+        self._db.execute("PRAGMA synchronous=NORMAL")
+        self._db.execute("PRAGMA busy_timeout=5000")
+        self._db.executescript(_SCHEMA)
+
+    def close(self) -> None:
+        """Checkpoint and close."""
+        with self._lock:
+            self._db.close()
+
+    def journal_mode(self) -> str:
+        """The journal mode in force ('wal')."""
+        with self._lock:
+            return str(self._db.execute("PRAGMA journal_mode").fetchone()[0])
+
+    # ------------------------------------------------------------ sites
+
+    def put_site(self, name: str, doc: dict[str, Any]) -> None:
+        """Insert or replace a site document."""
+        with self._lock:
+            self._db.execute(
+                "INSERT INTO sites (name, doc, updated) VALUES (?, ?, ?) "
+                "ON CONFLICT(name) DO UPDATE SET doc=excluded.doc, updated=excluded.updated",
+                (name, json.dumps(doc), time.time()),
+            )
+
+    def delete_site(self, name: str) -> bool:
+        """Delete a site with its history and snapshots; True if it existed."""
+        with self._lock, self._db:
+            self._db.execute("BEGIN")
+            cur = self._db.execute("DELETE FROM sites WHERE name = ?", (name,))
+            self._db.execute("DELETE FROM poses WHERE site = ?", (name,))
+            self._db.execute("DELETE FROM snapshots WHERE site = ?", (name,))
+            return cur.rowcount > 0
+
+    def sites(self) -> dict[str, dict[str, Any]]:
+        """Every stored site document by name."""
+        with self._lock:
+            rows = self._db.execute("SELECT name, doc FROM sites ORDER BY name").fetchall()
+        return {name: json.loads(doc) for name, doc in rows}
+
+    # ------------------------------------------------------------ pose history
+
+    def append_poses(self, poses: Iterable[dict[str, Any]]) -> int:
+        """Append pose messages (wire PoseMessage dicts) to the history."""
+        rows = [
+            (p["site"], p["entity_id"], p["t_update"], p.get("t"), json.dumps(p)) for p in poses
+        ]
+        if rows:
+            with self._lock, self._db:
+                self._db.execute("BEGIN")
+                self._db.executemany(
+                    "INSERT INTO poses (site, entity_id, t_update, t, doc) VALUES (?, ?, ?, ?, ?)",
+                    rows,
+                )
+        return len(rows)
+
+    def history(
+        self,
+        site: str,
+        entity_id: str,
+        *,
+        t_from: float | None = None,
+        t_to: float | None = None,
+        limit: int = 1000,
+    ) -> list[dict[str, Any]]:
+        """Poses of one entity with ``t_from <= t_update <= t_to``, oldest first."""
+        sql = "SELECT doc FROM poses WHERE site = ? AND entity_id = ?"
+        args: list[Any] = [site, entity_id]
+        if t_from is not None:
+            sql += " AND t_update >= ?"
+            args.append(t_from)
+        if t_to is not None:
+            sql += " AND t_update <= ?"
+            args.append(t_to)
+        sql += " ORDER BY t_update DESC, rowid DESC LIMIT ?"
+        args.append(limit)
+        with self._lock:
+            rows = self._db.execute(sql, args).fetchall()
+        return [json.loads(doc) for (doc,) in reversed(rows)]
+
+    def latest_poses(self, site: str) -> list[dict[str, Any]]:
+        """The newest stored pose of every entity of a site."""
+        with self._lock:
+            rows = self._db.execute(
+                "SELECT doc FROM poses p WHERE site = ? AND rowid = (SELECT MAX(rowid) FROM poses "
+                "q WHERE q.site = p.site AND q.entity_id = p.entity_id)",
+                (site,),
+            ).fetchall()
+        return [json.loads(doc) for (doc,) in rows]
+
+    def prune_history(self, older_than: float) -> int:
+        """Delete poses with ``t_update < older_than``; returns how many went."""
+        with self._lock:
+            cur = self._db.execute("DELETE FROM poses WHERE t_update < ?", (older_than,))
+            return cur.rowcount
+
+    # ------------------------------------------------------------ snapshots
+
+    def put_snapshots(self, site: str, snaps: Iterable[tuple[str, str, dict[str, Any]]]) -> int:
+        """Store (entity_key, config_hash, snapshot) triples of one site."""
+        now = time.time()
+        rows = [(site, key, h, json.dumps(doc), now) for key, h, doc in snaps]
+        if rows:
+            with self._lock, self._db:
+                self._db.execute("BEGIN")
+                self._db.executemany(
+                    "INSERT INTO snapshots (site, entity_key, config_hash, doc, updated) "
+                    "VALUES (?, ?, ?, ?, ?) ON CONFLICT(site, entity_key) DO UPDATE SET "
+                    "config_hash=excluded.config_hash, doc=excluded.doc, updated=excluded.updated",
+                    rows,
+                )
+        return len(rows)
+
+    def snapshots(self, site: str) -> dict[str, tuple[str, dict[str, Any]]]:
+        """entity_key -> (config_hash, snapshot) of one site."""
+        with self._lock:
+            rows = self._db.execute(
+                "SELECT entity_key, config_hash, doc FROM snapshots WHERE site = ?", (site,)
+            ).fetchall()
+        return {key: (h, json.loads(doc)) for key, h, doc in rows}
+
+    def delete_snapshots(self, site: str, entity_key: str | None = None) -> None:
+        """Forget the snapshots of a site (or of one entity)."""
+        with self._lock:
+            if entity_key is None:
+                self._db.execute("DELETE FROM snapshots WHERE site = ?", (site,))
+            else:
+                self._db.execute(
+                    "DELETE FROM snapshots WHERE site = ? AND entity_key = ?", (site, entity_key)
+                )
