@@ -1,0 +1,1 @@
+"""Estimators: one state object per paper, built from a validated config and a seed."""

@@ -1,0 +1,434 @@
+"""UHF tag range/bearing particle filter (Deyle, Kemp & Reynolds).
+
+The state is the tag's position (x, y) in the robot frame. Each particle is a hypothesis of
+that position; the robot's odometry moves all of them (eq. 1's motion model), and every
+sweep of read attempts over antennas x power levels weighs them with eq. 2: a factor
+``p_hit`` (1.0) when the particle's predicted power-up (eqs. 3-5, :mod:`rfidloc.core.rf`)
+agrees with the read/no-read outcome and ``p_miss`` (0.6) when it does not. Weights are
+kept as logarithms; resampling is low-variance (Thrun et al. Table 4.4), as in the paper.
+
+Faithful defaults: 1000 particles, uniform over a 20 m x 20 m square centred on the robot,
+weighted-mean point estimate. Named options: ``point_estimate="best_cluster"`` (AMCL's
+mean of the heaviest cluster) and the "kld" variant, a KLD-adaptive particle count
+(:func:`kld_variant_config`).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any, Literal, Self
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+from rfidloc.core import rf
+from rfidloc.core.antenna import AntennaPattern, maxrad_mp8906ptnf
+from rfidloc.core.particles import (
+    ParticleFilterConfig,
+    RecoveryMonitor,
+    best_cluster_mask,
+    effective_sample_size,
+    kld_resample,
+    low_variance_resample,
+    normalise_log_weights,
+    weighted_pose_stats,
+)
+from rfidloc.core.types import (
+    Estimate,
+    Status,
+    decode_array,
+    encode_array,
+    rng_from_state,
+    rng_state,
+)
+
+FloatArray = NDArray[np.float64]
+
+#: Antenna height above the floor used by the default mounting (not given in the paper; the
+#: array of Fig. 1 sits on the robot's mast at about waist height).
+DEFAULT_ANTENNA_HEIGHT_M = 1.0
+
+
+class AntennaMount(BaseModel):
+    """One reader antenna on the robot: boresight azimuth (robot frame), position, pattern."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    azimuth_rad: float = Field(ge=-2.0 * math.pi, le=2.0 * math.pi)
+    height_m: float = Field(DEFAULT_ANTENNA_HEIGHT_M, gt=0.0)
+    x_m: float = 0.0
+    y_m: float = 0.0
+    pattern: AntennaPattern = Field(default_factory=maxrad_mp8906ptnf)
+
+
+def paper_antennas(
+    height_m: float = DEFAULT_ANTENNA_HEIGHT_M, pattern: AntennaPattern | None = None
+) -> tuple[AntennaMount, ...]:
+    """The paper's array: 6 MP8906PTNF patches at 60 degree spacing, boresight 0 = forward."""
+    pat = pattern if pattern is not None else maxrad_mp8906ptnf()
+    return tuple(
+        AntennaMount(azimuth_rad=float(a), height_m=height_m, pattern=pat)
+        for a in rf.antenna_azimuths_rad(rf.N_ANTENNAS)
+    )
+
+
+def _faithful_particles() -> ParticleFilterConfig:
+    return ParticleFilterConfig(min_particles=1000, max_particles=1000)
+
+
+class UhfTagFilterConfig(BaseModel):
+    """Settings of :class:`UhfTagFilter`; defaults follow the paper.
+
+    Motion noise: each particle draws its own copy of the odometry step with Gaussian noise
+    of std ``motion_trans_std_abs_m + motion_trans_std_frac * |d|`` on each of dx and dy and
+    ``motion_rot_std_abs_rad + motion_rot_std_frac * |dtheta|`` on dtheta (the paper only
+    says "Gaussian error profiles"; these values are ours).
+
+    ``propagation`` defaults to "multipath" (direct + ground + ceiling bounce): the paper's
+    main result (abstract, Table I right column) uses it, and its Fig. 8 shows it is needed
+    beyond 4 m; "los" is the paper's left column.
+    """
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    particles: ParticleFilterConfig = Field(default_factory=_faithful_particles)
+    init_size_m: float = Field(20.0, gt=0.0, description="side of the initial square, m")
+    motion_trans_std_frac: float = Field(0.1, ge=0.0)
+    motion_trans_std_abs_m: float = Field(0.02, ge=0.0)
+    motion_rot_std_frac: float = Field(0.1, ge=0.0)
+    motion_rot_std_abs_rad: float = Field(0.02, ge=0.0)
+    p_hit: float = Field(1.0, gt=0.0, le=1.0, description="eq. 2 factor when model agrees")
+    p_miss: float = Field(0.6, gt=0.0, le=1.0, description="eq. 2 factor when it disagrees")
+    propagation: rf.PropagationModel = "multipath"
+    antennas: tuple[AntennaMount, ...] = Field(default_factory=paper_antennas, min_length=1)
+    tag_height_m: float = Field(1.0, ge=0.0)
+    ceiling_height_m: float = Field(2.85, gt=0.0)
+    tag_threshold_dbm: float = rf.TAG_THRESHOLD_DBM
+    tag_gain_dbi: float = rf.TAG_GAIN_DBI
+    cable_loss_db: float = Field(rf.CABLE_LOSS_DB, le=0.0)
+    frequency_hz: float = Field(rf.FREQUENCY_HZ, gt=0.0)
+    reflection_loss_db: float = Field(0.0, ge=0.0, description="loss per bounce, dB")
+    point_estimate: Literal["mean", "best_cluster"] = "mean"
+    cluster_cell_m: float = Field(0.5, gt=0.0, description="best_cluster grid cell, m")
+    converged_std_m: float = Field(
+        1.0, gt=0.0, description="converged when sqrt(largest eigenvalue of cov_xy) is below"
+    )
+    lost_disagreement_fraction: float = Field(
+        0.25,
+        gt=0.0,
+        le=1.0,
+        description="a sweep is bad when even the best particle "
+        "disagrees with more than this share of its attempts",
+    )
+    lost_after_sweeps: int = Field(3, ge=1, description="consecutive bad sweeps before lost")
+
+    @model_validator(mode="after")
+    def _check_geometry(self) -> UhfTagFilterConfig:
+        if self.tag_height_m >= self.ceiling_height_m:
+            raise ValueError(
+                f"tag_height_m ({self.tag_height_m}) must be below ceiling_height_m "
+                f"({self.ceiling_height_m})"
+            )
+        for i, a in enumerate(self.antennas):
+            if a.height_m >= self.ceiling_height_m:
+                raise ValueError(
+                    f"antennas[{i}].height_m ({a.height_m}) must be below ceiling_height_m "
+                    f"({self.ceiling_height_m})"
+                )
+        return self
+
+
+def kld_variant_config(base: UhfTagFilterConfig | None = None) -> UhfTagFilterConfig:
+    """The named improvement "kld": KLD-adaptive particle count (Fox 2003) via AMCL settings.
+
+    Chosen once: at most 1000 particles (the faithful count) and at least 20; 1 m histogram
+    cells (the size of a converged posterior, cf. ``converged_std_m``) and pf_err = 0.2,
+    pf_z = 0.99, which puts a converged cloud spanning a handful of cells at a few dozen
+    particles, the order of the paper's "fewer than 40 suffice".
+    """
+    base = base if base is not None else UhfTagFilterConfig()
+    pf = base.particles.model_copy(
+        update={
+            "min_particles": 20,
+            "max_particles": 1000,
+            "pf_err": 0.2,
+            "pf_z": 0.99,
+            "kld_bin_xy": 1.0,
+        }
+    )
+    return base.model_copy(update={"particles": ParticleFilterConfig(**pf.model_dump())})
+
+
+class UhfTagFilter:
+    """Particle filter over one tag's (x, y) in the robot frame (Deyle et al., eqs. 1-5)."""
+
+    def __init__(self, config: UhfTagFilterConfig, seed: int) -> None:
+        self.config = config
+        self.seed = int(seed)
+        self._rng = np.random.default_rng(self.seed)
+        n = config.particles.max_particles
+        self._xy = self._uniform_particles(n)
+        self._log_w = np.zeros(n)
+        self._n_observations = 0
+        self._since_update_d = 0.0
+        self._since_update_a = 0.0
+        self._bad_sweeps = 0
+        self._best_disagreement = math.nan
+        self._t: float | None = None
+        self._monitor = RecoveryMonitor(
+            config.particles.recovery_alpha_slow, config.particles.recovery_alpha_fast
+        )
+
+    # -- model -------------------------------------------------------------------------
+    def _uniform_particles(self, n: int) -> FloatArray:
+        half = 0.5 * self.config.init_size_m
+        return self._rng.uniform(-half, half, size=(n, 2))
+
+    def required_tx_dbm(self, xy: ArrayLike, antennas: ArrayLike | None = None) -> FloatArray:
+        """Smallest reader power (dBm) that powers the tag up at each position, per antenna.
+
+        Eq. 4 solved for P_rdr: ``P_th - CL - G_tag - channel_gain``. Shape (N, A) for the
+        requested antenna indices (all by default).
+        """
+        cfg = self.config
+        pts = np.asarray(xy, dtype=float).reshape(-1, 2)
+        idx = range(len(cfg.antennas)) if antennas is None else np.asarray(antennas).ravel()
+        out = np.empty((pts.shape[0], len(idx)))
+        base = cfg.tag_threshold_dbm - cfg.cable_loss_db - cfg.tag_gain_dbi
+        for col, a in enumerate(idx):
+            mount = cfg.antennas[int(a)]
+            paths = rf.image_paths(
+                pts[:, 0] - mount.x_m,
+                pts[:, 1] - mount.y_m,
+                antenna_height_m=mount.height_m,
+                tag_height_m=cfg.tag_height_m,
+                ceiling_height_m=cfg.ceiling_height_m,
+                boresight_azimuth_rad=mount.azimuth_rad,
+                model=cfg.propagation,
+            )
+            gain = rf.channel_gain_db(
+                paths,
+                mount.pattern,
+                frequency_hz=cfg.frequency_hz,
+                reflection_loss_db=cfg.reflection_loss_db,
+            )
+            out[:, col] = base - gain
+        return out
+
+    def sweep_disagreements(
+        self, xy: ArrayLike, antenna: ArrayLike, tx_power_dbm: ArrayLike, read: ArrayLike
+    ) -> NDArray[np.int64]:
+        """Per position, how many attempts the model's power-up prediction gets wrong."""
+        ant, tx, rd = self._check_sweep(antenna, tx_power_dbm, read)
+        used, col = np.unique(ant, return_inverse=True)
+        required = self.required_tx_dbm(xy, used)
+        powered = required[:, col] <= tx[None, :]
+        return np.count_nonzero(powered != rd[None, :], axis=1)
+
+    def sweep_log_likelihood(
+        self, xy: ArrayLike, antenna: ArrayLike, tx_power_dbm: ArrayLike, read: ArrayLike
+    ) -> FloatArray:
+        """log p(z_t | x) of eq. 2: the sum over attempts of log p_hit or log p_miss."""
+        wrong = self.sweep_disagreements(xy, antenna, tx_power_dbm, read)
+        n = np.asarray(antenna).size
+        return (n - wrong) * math.log(self.config.p_hit) + wrong * math.log(self.config.p_miss)
+
+    def _check_sweep(
+        self, antenna: ArrayLike, tx_power_dbm: ArrayLike, read: ArrayLike
+    ) -> tuple[NDArray[np.intp], FloatArray, NDArray[np.bool_]]:
+        ant = np.asarray(antenna).ravel()
+        tx = np.asarray(tx_power_dbm, dtype=float).ravel()
+        rd = np.asarray(read).ravel()
+        if not (ant.shape == tx.shape == rd.shape):
+            raise ValueError(
+                f"antenna, tx_power_dbm and read differ in length: {ant.size}, {tx.size}, {rd.size}"
+            )
+        if ant.size and (
+            not np.issubdtype(ant.dtype, np.integer)
+            or ant.min() < 0
+            or ant.max() >= len(self.config.antennas)
+        ):
+            raise ValueError(
+                f"antenna indices must be integers in [0, {len(self.config.antennas)})"
+            )
+        if not np.all(np.isfinite(tx)):
+            raise ValueError("tx_power_dbm must be finite")
+        return ant.astype(np.intp), tx, rd.astype(bool)
+
+    # -- updates -----------------------------------------------------------------------
+    def update_motion(self, dx: float, dy: float, dtheta: float) -> None:
+        """The robot moved by (dx, dy, dtheta) in its previous frame: move every tag
+        hypothesis by the inverse motion, each with its own noisy copy of the step."""
+        cfg = self.config
+        n = self._xy.shape[0]
+        d = math.hypot(dx, dy)
+        s_t = cfg.motion_trans_std_abs_m + cfg.motion_trans_std_frac * d
+        s_r = cfg.motion_rot_std_abs_rad + cfg.motion_rot_std_frac * abs(dtheta)
+        noise = self._rng.standard_normal((n, 3))
+        ndx = dx + s_t * noise[:, 0]
+        ndy = dy + s_t * noise[:, 1]
+        nth = dtheta + s_r * noise[:, 2]
+        px = self._xy[:, 0] - ndx
+        py = self._xy[:, 1] - ndy
+        c, s = np.cos(nth), np.sin(nth)
+        self._xy = np.column_stack([c * px + s * py, -s * px + c * py])
+        self._since_update_d += d
+        self._since_update_a += abs(dtheta)
+
+    def update_observation(
+        self,
+        antenna: ArrayLike,
+        tx_power_dbm: ArrayLike,
+        read: ArrayLike,
+        t: float | None = None,
+    ) -> None:
+        """Fold in one sweep of read attempts (eq. 2), then resample every
+        ``resample_interval`` sweeps (low-variance, or KLD-adaptive when configured).
+
+        Skipped (only the stamp is kept) until the robot has moved ``update_min_d`` or
+        turned ``update_min_a`` since the last applied sweep, as in AMCL.
+        """
+        ant, tx, rd = self._check_sweep(antenna, tx_power_dbm, read)
+        self._t = t
+        pf = self.config.particles
+        moved = self._since_update_d >= pf.update_min_d or self._since_update_a >= pf.update_min_a
+        if ant.size == 0 or (self._n_observations > 0 and not moved):
+            return
+        self._since_update_d = 0.0
+        self._since_update_a = 0.0
+        wrong = self.sweep_disagreements(self._xy, ant, tx, rd)
+        log_lik = (ant.size - wrong) * math.log(self.config.p_hit) + wrong * math.log(
+            self.config.p_miss
+        )
+        self._best_disagreement = float(wrong.min()) / ant.size
+        if self._best_disagreement > self.config.lost_disagreement_fraction:
+            self._bad_sweeps += 1
+        else:
+            self._bad_sweeps = 0
+        prior_w = normalise_log_weights(self._log_w)
+        inject = self._monitor.update(float(prior_w @ np.exp(log_lik)))
+        self._log_w = self._log_w + log_lik
+        self._n_observations += 1
+        if self._n_observations % pf.resample_interval == 0:
+            self._resample(inject)
+
+    def _resample(self, inject_fraction: float) -> None:
+        w = normalise_log_weights(self._log_w)
+        pf = self.config.particles
+        if pf.adaptive:
+            idx = kld_resample(self._rng, w, self._xy, None, pf)
+        else:
+            idx = low_variance_resample(self._rng, w, self._xy.shape[0])
+        xy = self._xy[idx]
+        n_new = round(inject_fraction * xy.shape[0])
+        if n_new > 0:
+            xy[self._rng.choice(xy.shape[0], n_new, replace=False)] = self._uniform_particles(n_new)
+        self._xy = xy
+        self._log_w = np.zeros(xy.shape[0])
+
+    # -- outputs -----------------------------------------------------------------------
+    @property
+    def n_particles(self) -> int:
+        """Current particle count (varies only in the KLD variant)."""
+        return int(self._xy.shape[0])
+
+    def _spread_std_m(self, cov: FloatArray) -> float:
+        return float(math.sqrt(max(float(np.linalg.eigvalsh(cov[:2, :2])[-1]), 0.0)))
+
+    @property
+    def status(self) -> Status:
+        """Lost after ``lost_after_sweeps`` bad sweeps in a row; converged while the cloud's
+        largest positional std (sqrt of the top eigenvalue of cov_xy) is below
+        ``converged_std_m``; initialising otherwise."""
+        if self._bad_sweeps >= self.config.lost_after_sweeps:
+            return Status.LOST
+        w = normalise_log_weights(self._log_w)
+        _, cov = weighted_pose_stats(self._xy, None, w)
+        return (
+            Status.CONVERGED
+            if self._spread_std_m(cov) < self.config.converged_std_m
+            else (Status.INITIALISING)
+        )
+
+    def estimate(self) -> Estimate:
+        """Tag position in the robot frame with range and bearing; theta is None.
+
+        Faithful: the weighted mean of all particles; ``best_cluster``: the weighted mean of
+        AMCL's heaviest cluster (its covariance is reported then).
+        """
+        w = normalise_log_weights(self._log_w)
+        mean, cov = weighted_pose_stats(self._xy, None, w)
+        spread = self._spread_std_m(cov)
+        if self.config.point_estimate == "best_cluster":
+            mask = best_cluster_mask(self._xy, w, self.config.cluster_cell_m)
+            mean, cov = weighted_pose_stats(self._xy[mask], None, w[mask])
+        x, y = float(mean[0]), float(mean[1])
+        return Estimate(
+            x=x,
+            y=y,
+            theta=None,
+            cov=cov,
+            status=self.status,
+            range_m=math.hypot(x, y),
+            bearing_rad=math.atan2(y, x),
+            t=self._t,
+            quality={
+                "n_particles": float(self.n_particles),
+                "ess": effective_sample_size(w),
+                "spread_std_m": spread,
+                "best_disagreement": self._best_disagreement,
+            },
+        )
+
+    def particles(self, max_n: int | None = None) -> tuple[FloatArray, None, FloatArray]:
+        """Particle positions (N, 2), no heading, normalised weights (N,).
+
+        With ``max_n`` smaller than N, an evenly strided subset (renormalised) is returned.
+        """
+        w = normalise_log_weights(self._log_w)
+        xy = self._xy
+        if max_n is not None and max_n < xy.shape[0]:
+            idx = np.linspace(0, xy.shape[0] - 1, max(int(max_n), 1)).astype(np.intp)
+            xy, w = xy[idx], w[idx] / np.sum(w[idx])
+        return xy.copy(), None, w.copy()
+
+    # -- persistence -------------------------------------------------------------------
+    def snapshot(self) -> dict[str, Any]:
+        """JSON-safe state; :meth:`restore` continues bit-exactly."""
+        return {
+            "kind": "uhf_tag_pf",
+            "config": self.config.model_dump(mode="json"),
+            "seed": self.seed,
+            "xy": encode_array(self._xy),
+            "log_w": encode_array(self._log_w),
+            "rng": rng_state(self._rng),
+            "n_observations": self._n_observations,
+            "since_update_d": self._since_update_d,
+            "since_update_a": self._since_update_a,
+            "bad_sweeps": self._bad_sweeps,
+            "best_disagreement": (
+                None if math.isnan(self._best_disagreement) else self._best_disagreement
+            ),
+            "t": self._t,
+            "w_slow": self._monitor.w_slow,
+            "w_fast": self._monitor.w_fast,
+        }
+
+    @classmethod
+    def restore(cls, snap: dict[str, Any]) -> Self:
+        """Rebuild a filter from :meth:`snapshot`."""
+        obj = cls(UhfTagFilterConfig.model_validate(snap["config"]), snap["seed"])
+        obj._xy = decode_array(snap["xy"])
+        obj._log_w = decode_array(snap["log_w"])
+        obj._rng = rng_from_state(snap["rng"])
+        obj._n_observations = int(snap["n_observations"])
+        obj._since_update_d = float(snap["since_update_d"])
+        obj._since_update_a = float(snap["since_update_a"])
+        obj._bad_sweeps = int(snap["bad_sweeps"])
+        bd = snap["best_disagreement"]
+        obj._best_disagreement = math.nan if bd is None else float(bd)
+        obj._t = snap["t"]
+        obj._monitor.w_slow = float(snap["w_slow"])
+        obj._monitor.w_fast = float(snap["w_fast"])
+        return obj
