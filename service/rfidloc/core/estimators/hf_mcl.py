@@ -1,0 +1,460 @@
+"""Multi-reader HF-RFID Monte Carlo localisation (Mi & Takahashi, Sensors 2016).
+
+Faithful default (Algorithm 1): 500 particles; eq. 1 motion with additive Gaussian noise;
+belief update skipped when no reader detected a tag in the sampling period; likelihood the
+product over detections of p(tag_j, r_i) at each particle's reader position (eq. 2), either
+Gaussian or the combination model (eq. 6); pose estimate the weighted mean with the weights
+before resampling (eq. 3); low-variance resampling; reinitialisation of particles whose
+weight is below alpha by eq. 4.
+
+alpha is compared with the raw likelihood w^m = p(z_t | x_t^m) of Algorithm 1 step 4 (the
+paper's "weight" is that likelihood; both likelihood models peak at 1, so alpha is on the same
+scale for both). Steps 11-13 run over the resampled set, so each resampled particle carries its
+parent's likelihood and is reinitialised when that is below alpha.
+
+Named improvements (all off by default): negative information (``negative_information``),
+augmented-MCL recovery (``filter.recovery_alpha_slow/fast``), KLD-adaptive particle count
+(``filter.min_particles < filter.max_particles``) and the AMCL best-cluster estimate
+(``estimate_type="best_cluster"``).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from typing import Any, Literal, Self
+
+import numpy as np
+from numpy.typing import NDArray
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+
+from rfidloc.core.angles import wrap_angle
+from rfidloc.core.hf import TagDiscIndex, cross_layout_8, horizontal_detection_radius
+from rfidloc.core.particles import (
+    ParticleFilterConfig,
+    RecoveryMonitor,
+    best_cluster_mask,
+    kld_resample,
+    low_variance_resample,
+    normalise_log_weights,
+    weighted_pose_stats,
+)
+from rfidloc.core.types import (
+    Estimate,
+    Status,
+    decode_array,
+    encode_array,
+    rng_from_state,
+    rng_state,
+)
+
+FloatArray = NDArray[np.float64]
+
+_EIGHT = cross_layout_8()
+
+
+class HfMclConfig(BaseModel):
+    """Settings of :class:`HfMcl`; defaults are the paper's 8-reader system (Section 5.4)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    filter: ParticleFilterConfig = Field(default_factory=ParticleFilterConfig)
+    motion_sigma: tuple[float, float, float] = Field(
+        (0.02, 0.02, 0.05),
+        description="eq. 1 noise std (sigma_x m/s, sigma_y m/s, sigma_omega rad/s)",
+    )
+    update_period_s: float = Field(0.05, gt=0.0, description="sampling time Delta t of eq. 1")
+    reader_positions_m: tuple[tuple[float, float], ...] = Field(
+        tuple((float(x), float(y)) for x, y in _EIGHT.positions_xy),
+        description="reader antennas (x, y) in the robot frame, metres",
+    )
+    reader_height_m: float = Field(_EIGHT.antenna_height_m, description="wz_r = h_a")
+    detection_centre_depth_m: float = Field(_EIGHT.centre_depth_m, ge=0.0, description="h_c")
+    detection_radius_m: float = Field(_EIGHT.radius_m, gt=0.0, description="R of eq. 5")
+    tag_height_m: float = Field(0.0, description="wz_tag, the same for every tag")
+    likelihood: Literal["gaussian", "combination"] = "combination"
+    likelihood_sigma_m: float | None = Field(
+        None, gt=0.0, description="sigma of the likelihood; None = horizontal detection radius"
+    )
+    likelihood_beta: float = Field(1.0, gt=0.0, description="beta of eq. 6")
+    reinit: bool = True
+    reinit_alpha: float = Field(0.01, gt=0.0, lt=1.0, description="alpha of Algorithm 1")
+    initial_pose: tuple[float, float, float] | None = Field(
+        None, description="known start (x, y, theta); None = uniform over the tag map"
+    )
+    initial_std: tuple[float, float, float] = Field(
+        (0.01, 0.01, 0.05), description="spread around a known start (m, m, rad)"
+    )
+    estimate_type: Literal["weighted_mean", "best_cluster"] = "weighted_mean"
+    cluster_cell_m: float = Field(0.02, gt=0.0, description="cell of the best-cluster grid")
+    negative_information: bool = False
+    miss_probability: float = Field(
+        0.05, gt=0.0, le=1.0, description="P(no read | tag inside the sphere), negative info"
+    )
+    recovery_injection: Literal["tags", "uniform"] = "tags"
+    converged_xy_std_m: float = Field(0.03, gt=0.0)
+    converged_theta_std_rad: float = Field(0.1, gt=0.0)
+    converged_min_tags: int = Field(
+        3, ge=1, description="distinct tags read since the last reset before converging"
+    )
+    lost_reinit_fraction: float = Field(0.5, gt=0.0, le=1.0)
+
+    @field_validator("motion_sigma", "initial_std")
+    @classmethod
+    def _non_negative(cls, v: tuple[float, float, float]) -> tuple[float, float, float]:
+        if any(s < 0.0 or not math.isfinite(s) for s in v):
+            raise ValueError("standard deviations must be finite and non-negative")
+        return v
+
+    @field_validator("reader_positions_m")
+    @classmethod
+    def _some_readers(cls, v: tuple[tuple[float, float], ...]) -> tuple[tuple[float, float], ...]:
+        if not v:
+            raise ValueError("at least one reader is needed")
+        return v
+
+    @model_validator(mode="after")
+    def _sphere_meets_floor(self) -> HfMclConfig:
+        if self.horizontal_radius_m <= 0.0:
+            raise ValueError(
+                "detection_radius_m is too small: the detection sphere (eq. 5) does not reach "
+                "the tag plane"
+            )
+        return self
+
+    @property
+    def horizontal_radius_m(self) -> float:
+        """Radius of the detection disc in the tag plane (eq. 5)."""
+        return horizontal_detection_radius(
+            self.reader_height_m,
+            self.detection_centre_depth_m,
+            self.detection_radius_m,
+            self.tag_height_m,
+        )
+
+    @property
+    def sigma_m(self) -> float:
+        """Likelihood sigma: configured, else the horizontal detection radius."""
+        return self.likelihood_sigma_m or self.horizontal_radius_m
+
+
+def log_likelihood(
+    d2: FloatArray, model: Literal["gaussian", "combination"], sigma: float, beta: float
+) -> FloatArray:
+    """log p(tag_j, r_i) from the squared horizontal reader-tag distance d2.
+
+    Gaussian: the peak-1 kernel exp(-d^2 / 2 sigma^2). Combination (eq. 6): 1 inside sigma,
+    beta exp(-d^2 / 2 sigma^2) outside.
+    """
+    g = -0.5 * d2 / (sigma * sigma)
+    if model == "gaussian":
+        return g
+    return np.where(d2 < sigma * sigma, 0.0, math.log(beta) + g)
+
+
+class HfMcl:
+    """Monte Carlo localisation of a robot carrying HF readers over a floor-tag map."""
+
+    def __init__(self, config: HfMclConfig, tag_map_xy: NDArray[Any], seed: int) -> None:
+        tags = np.asarray(tag_map_xy, dtype=float)
+        if tags.ndim != 2 or tags.shape[1] != 2 or tags.shape[0] == 0:
+            raise ValueError(f"tag_map_xy must have shape (K, 2) with K > 0, got {tags.shape}")
+        self.config = config
+        self._tags = tags
+        self._setup()
+        self._rng = np.random.default_rng(seed)
+        n = config.filter.max_particles
+        if config.initial_pose is None:
+            lo, hi = tags.min(axis=0), tags.max(axis=0)
+            self._xy = self._rng.uniform(lo, hi, size=(n, 2))
+            self._theta = self._rng.uniform(-np.pi, np.pi, size=n)
+        else:
+            x0, y0, t0 = config.initial_pose
+            sx, sy, st = config.initial_std
+            self._xy = np.column_stack([self._rng.normal(x0, sx, n), self._rng.normal(y0, sy, n)])
+            self._theta = np.asarray(wrap_angle(self._rng.normal(t0, st, n)))
+        self._w = np.full(n, 1.0 / n)
+        self._status = Status.INITIALISING
+        self._t: float | None = None
+        self._cached: tuple[FloatArray, FloatArray] | None = None
+        self._recovery = RecoveryMonitor(
+            config.filter.recovery_alpha_slow, config.filter.recovery_alpha_fast
+        )
+        self._updates = 0
+        self._moved_d = 0.0
+        self._moved_a = 0.0
+        self._quality: dict[str, float] = {}
+        self._tags_since_reset: set[int] = set()
+
+    def _setup(self) -> None:
+        cfg = self.config
+        self._readers = np.asarray(cfg.reader_positions_m, dtype=float)
+        self._sigma = cfg.sigma_m
+        self._r_h = cfg.horizontal_radius_m
+        self._disc_index = TagDiscIndex(self._tags, self._r_h) if cfg.negative_information else None
+        self._log_alpha = math.log(cfg.reinit_alpha)
+        self._lo = self._tags.min(axis=0)
+        self._hi = self._tags.max(axis=0)
+
+    # ------------------------------------------------------------------ motion (eq. 1)
+    def update_motion(self, dx: float, dy: float, dtheta: float, dt: float | None = None) -> None:
+        """Eq. 1: move every particle by the odometry (robot frame at the previous pose).
+
+        The displacement is rotated by each particle's heading; the noise is
+        N(0, sigma) * dt with dt the sampling period (``update_period_s`` unless given).
+        """
+        step = self.config.update_period_s if dt is None else dt
+        sx, sy, sw = self.config.motion_sigma
+        n = self._theta.size
+        c, s = np.cos(self._theta), np.sin(self._theta)
+        noise = self._rng.normal(0.0, 1.0, size=(n, 3)) * (np.array([sx, sy, sw]) * step)
+        self._xy[:, 0] += c * dx - s * dy + noise[:, 0]
+        self._xy[:, 1] += s * dx + c * dy + noise[:, 1]
+        self._theta = np.asarray(wrap_angle(self._theta + dtheta + noise[:, 2]))
+        self._moved_d += math.hypot(dx, dy)
+        self._moved_a += abs(dtheta)
+        self._cached = None
+
+    # ------------------------------------------------------------- observation (eq. 6)
+    def _reader_world(self, readers: NDArray[np.intp]) -> tuple[FloatArray, FloatArray]:
+        """World x and y (N, D) of the given readers at every particle (eq. 2)."""
+        c = np.cos(self._theta)[:, None]
+        s = np.sin(self._theta)[:, None]
+        rx = self._readers[readers, 0][None, :]
+        ry = self._readers[readers, 1][None, :]
+        return c * rx - s * ry + self._xy[:, 0:1], s * rx + c * ry + self._xy[:, 1:2]
+
+    def _detection_log_lik(self, readers: NDArray[np.intp], tags: NDArray[np.intp]) -> FloatArray:
+        """log prod_detections p(tag_j, r_i) per particle."""
+        wx, wy = self._reader_world(readers)
+        d2 = (wx - self._tags[tags, 0][None, :]) ** 2 + (wy - self._tags[tags, 1][None, :]) ** 2
+        ll = log_likelihood(d2, self.config.likelihood, self._sigma, self.config.likelihood_beta)
+        return ll.sum(axis=1)
+
+    def _negative_log_lik(self, silent: NDArray[np.intp]) -> FloatArray:
+        """log P(no read) per particle: miss_probability for every silent reader whose
+        detection disc would contain a map tag at that particle."""
+        if silent.size == 0:
+            return np.zeros(self._theta.size)
+        wx, wy = self._reader_world(silent)
+        assert self._disc_index is not None
+        pts = np.column_stack([wx.ravel(), wy.ravel()])
+        seen = self._disc_index.any_within(pts).reshape(wx.shape)
+        return seen.sum(axis=1) * math.log(self.config.miss_probability)
+
+    def _place_over_tags(
+        self, which: NDArray[np.intp], readers: NDArray[np.intp], tags: NDArray[np.intp]
+    ) -> None:
+        """Eq. 4: put the particles ``which`` so a detecting reader is just above its tag,
+        heading uniform in [-pi, pi); each particle picks one of the detections at random."""
+        k = which.size
+        if k == 0:
+            return
+        pick = self._rng.integers(0, readers.size, size=k)
+        theta = self._rng.uniform(-np.pi, np.pi, size=k)
+        c, s = np.cos(theta), np.sin(theta)
+        rx, ry = self._readers[readers[pick], 0], self._readers[readers[pick], 1]
+        tag = self._tags[tags[pick]]
+        self._xy[which, 0] = tag[:, 0] - (c * rx - s * ry)
+        self._xy[which, 1] = tag[:, 1] - (s * rx + c * ry)
+        self._theta[which] = theta
+
+    def _place_uniform(self, which: NDArray[np.intp]) -> None:
+        self._xy[which] = self._rng.uniform(self._lo, self._hi, size=(which.size, 2))
+        self._theta[which] = self._rng.uniform(-np.pi, np.pi, size=which.size)
+
+    def update_observation(
+        self, detections: Sequence[tuple[int, int]], t: float | None = None
+    ) -> None:
+        """One sampling period's reads: (reader index, tag index) pairs (Algorithm 1, 4-13).
+
+        Readers not listed detected nothing. Without any detection the belief update is
+        skipped (Section 3) unless negative information is enabled.
+        """
+        if t is not None:
+            self._t = t
+        cfg = self.config
+        det = np.asarray(list(detections), dtype=np.intp).reshape(-1, 2)
+        if det.size and (
+            det[:, 0].min() < 0
+            or det[:, 0].max() >= self._readers.shape[0]
+            or det[:, 1].min() < 0
+            or det[:, 1].max() >= self._tags.shape[0]
+        ):
+            raise ValueError("detection reader or tag index out of range")
+        if det.shape[0] == 0 and not cfg.negative_information:
+            return
+        if (
+            self._moved_d < cfg.filter.update_min_d
+            and self._moved_a < cfg.filter.update_min_a
+            and self._updates > 0
+        ):
+            return
+        self._moved_d = self._moved_a = 0.0
+        readers, tags = det[:, 0], det[:, 1]
+        n = self._theta.size
+
+        log_pos = self._detection_log_lik(readers, tags) if det.shape[0] else np.zeros(n)
+        log_lik = log_pos
+        if cfg.negative_information:
+            silent = np.setdiff1d(np.arange(self._readers.shape[0]), readers)
+            log_lik = log_pos + self._negative_log_lik(silent)
+        log_w = np.log(self._w) + log_lik
+        self._w = normalise_log_weights(log_w)
+        # Eq. 3 with the weights before resampling.
+        self._cached = self._pose_stats(self._w)
+        inject = self._recovery.update(float(np.mean(np.exp(log_lik))))
+        self._updates += 1
+
+        reinit_frac = 0.0
+        if self._updates % cfg.filter.resample_interval == 0:
+            if cfg.filter.adaptive:
+                idx = kld_resample(self._rng, self._w, self._xy, self._theta, cfg.filter)
+            else:
+                idx = low_variance_resample(self._rng, self._w, n)
+            self._xy = self._xy[idx]
+            self._theta = self._theta[idx]
+            parent_log_pos = log_pos[idx]
+            m = idx.size
+            self._w = np.full(m, 1.0 / m)
+            if cfg.reinit and det.shape[0]:
+                low = np.flatnonzero(parent_log_pos < self._log_alpha)
+                self._place_over_tags(low, readers, tags)
+                reinit_frac = low.size / m
+            n_inject = int(round(inject * m))
+            if n_inject:
+                which = self._rng.choice(m, size=n_inject, replace=False)
+                if cfg.recovery_injection == "tags" and det.shape[0]:
+                    self._place_over_tags(which, readers, tags)
+                else:
+                    self._place_uniform(which)
+        collapsed = bool(det.shape[0]) and float(np.max(log_pos)) < self._log_alpha
+        frac = cfg.lost_reinit_fraction
+        if collapsed or reinit_frac >= frac or inject >= frac:
+            self._tags_since_reset.clear()
+        for j in tags.tolist():
+            if len(self._tags_since_reset) >= cfg.converged_min_tags:
+                break
+            self._tags_since_reset.add(int(j))
+        self._quality = {
+            "n_detections": float(det.shape[0]),
+            "reinit_fraction": reinit_frac,
+            "inject_fraction": inject,
+            "max_log_likelihood": float(np.max(log_lik)),
+            "n_particles": float(self._theta.size),
+        }
+        self._update_status(reinit_frac, inject, collapsed)
+
+    # ------------------------------------------------------------------ estimate (eq. 3)
+    def _pose_stats(self, w: FloatArray) -> tuple[FloatArray, FloatArray]:
+        if self.config.estimate_type == "best_cluster":
+            mask = best_cluster_mask(self._xy, w, self.config.cluster_cell_m)
+            return weighted_pose_stats(self._xy[mask], self._theta[mask], w[mask])
+        return weighted_pose_stats(self._xy, self._theta, w)
+
+    def _stats(self) -> tuple[FloatArray, FloatArray]:
+        if self._cached is None:
+            self._cached = self._pose_stats(self._w)
+        return self._cached
+
+    def _update_status(self, reinit_frac: float, inject: float, collapsed: bool) -> None:
+        """Converged when the xy std (largest eigenvalue) and heading std are below the
+        configured thresholds and at least ``converged_min_tags`` distinct tags were read
+        since the last reset (start, or an update that reinitialised/injected most particles;
+        a cloud collapsed onto one tag's ring is not a fix). Lost (once converged) when most
+        particles were reinitialised or injected, or every particle's likelihood fell below
+        alpha."""
+        _, cov = self._stats()
+        xy_std = math.sqrt(max(float(np.linalg.eigvalsh(cov[:2, :2])[-1]), 0.0))
+        th_std = math.sqrt(max(float(cov[2, 2]), 0.0))
+        tight = (
+            xy_std < self.config.converged_xy_std_m
+            and th_std < self.config.converged_theta_std_rad
+            and len(self._tags_since_reset) >= self.config.converged_min_tags
+        )
+        frac = self.config.lost_reinit_fraction
+        bad = collapsed or reinit_frac >= frac or inject >= frac
+        if self._status is Status.CONVERGED and bad:
+            self._status = Status.LOST
+        elif tight and not bad:
+            self._status = Status.CONVERGED
+
+    def estimate(self) -> Estimate:
+        """Weighted mean pose (eq. 3) or the best cluster's mean, with its covariance."""
+        mean, cov = self._stats()
+        return Estimate(
+            x=float(mean[0]),
+            y=float(mean[1]),
+            theta=float(mean[2]),
+            cov=cov.copy(),
+            status=self._status,
+            t=self._t,
+            quality=dict(self._quality),
+        )
+
+    @property
+    def status(self) -> Status:
+        """initialising / converged / lost (see :meth:`_update_status`)."""
+        return self._status
+
+    def particles(
+        self, max_n: int | None = None
+    ) -> tuple[FloatArray, FloatArray | None, FloatArray]:
+        """(xy (N, 2), theta (N,), w (N,)); evenly strided subset when ``max_n`` is given."""
+        xy, th, w = self._xy, self._theta, self._w
+        if max_n is not None and max_n < th.size:
+            idx = np.linspace(0, th.size - 1, max_n).round().astype(np.intp)
+            xy, th, w = xy[idx], th[idx], w[idx] / np.sum(w[idx])
+        return xy.copy(), th.copy(), w.copy()
+
+    # ------------------------------------------------------------- snapshot / restore
+    def snapshot(self) -> dict[str, Any]:
+        """JSON-serialisable state; :meth:`restore` continues bit-exactly."""
+        return {
+            "kind": "hf_mcl",
+            "config": self.config.model_dump(mode="json"),
+            "tags": encode_array(self._tags),
+            "xy": encode_array(self._xy),
+            "theta": encode_array(self._theta),
+            "w": encode_array(self._w),
+            "rng": rng_state(self._rng),
+            "status": str(self._status),
+            "t": self._t,
+            "cached": None
+            if self._cached is None
+            else [encode_array(self._cached[0]), encode_array(self._cached[1])],
+            "recovery": [self._recovery.w_slow, self._recovery.w_fast],
+            "updates": self._updates,
+            "moved": [self._moved_d, self._moved_a],
+            "quality": dict(self._quality),
+            "tags_since_reset": sorted(self._tags_since_reset),
+        }
+
+    @classmethod
+    def restore(cls, snap: dict[str, Any]) -> Self:
+        """Rebuild an estimator from :meth:`snapshot`."""
+        self = cls.__new__(cls)
+        self.config = HfMclConfig.model_validate(snap["config"])
+        self._tags = decode_array(snap["tags"])
+        self._setup()
+        self._xy = decode_array(snap["xy"])
+        self._theta = decode_array(snap["theta"])
+        self._w = decode_array(snap["w"])
+        self._rng = rng_from_state(snap["rng"])
+        self._status = Status(snap["status"])
+        self._t = snap["t"]
+        cached = snap["cached"]
+        self._cached = (
+            None if cached is None else (decode_array(cached[0]), decode_array(cached[1]))
+        )
+        self._recovery = RecoveryMonitor(
+            self.config.filter.recovery_alpha_slow,
+            self.config.filter.recovery_alpha_fast,
+            float(snap["recovery"][0]),
+            float(snap["recovery"][1]),
+        )
+        self._updates = int(snap["updates"])
+        self._moved_d, self._moved_a = (float(v) for v in snap["moved"])
+        self._quality = {k: float(v) for k, v in snap["quality"].items()}
+        self._tags_since_reset = {int(j) for j in snap["tags_since_reset"]}
+        return self

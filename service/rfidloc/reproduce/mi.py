@@ -1,0 +1,521 @@
+"""Mi & Takahashi (Sensors 2016), Tables 2-6, in simulation.
+
+A simulated omnidirectional robot drives a fixed route over a square floor-tag lattice;
+readers detect tags by the detection sphere (eq. 5); :class:`~rfidloc.core.estimators.hf_mcl.HfMcl`
+localises it. Tables 2-4 are the paper's simulations; Tables 5-6 (real environment) are
+simulated with tag installation error, stops at eight statistic points and the real robot's
+reader height. Settings the paper leaves open are fixed once in :data:`SETTINGS` with the
+reason; none was tuned towards the published numbers.
+
+Rerun: ``rfidloc reproduce mi [--quick] --json out.json --plots plots/``.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from rfidloc.core.angles import angle_diff, wrap_angle
+from rfidloc.core.estimators.hf_mcl import HfMcl, HfMclConfig
+from rfidloc.core.hf import (
+    PAPER_DENSITIES,
+    ReaderLayout,
+    TagField,
+    cross_layout_8,
+    cross_layout_96,
+    tag_lattice,
+)
+from rfidloc.core.particles import ParticleFilterConfig
+from rfidloc.core.types import Status
+from rfidloc.reproduce.common import PaperResult, Progress, Row
+
+FloatArray = NDArray[np.float64]
+
+DT_S = 0.05  # readers sample every 50 ms (Section 6)
+SPEED_M_S = 0.10  # 100 mm/s (Section 6)
+TURN_RAD_S = 0.5
+FIELD_M = 3.0  # tag field 3 m x 3 m
+LOOP = ((0.83, 0.79), (2.21, 0.79), (2.21, 2.17), (0.83, 2.17))
+MOTION_SIGMA = (0.02, 0.02, 0.05)
+INSTALL_JITTER_M = 0.005
+STOP_S_FULL = 20.0
+STOP_S_QUICK = 3.0
+REAL_READER_HEIGHT_8_M = 0.015
+
+SETTINGS: dict[str, Any] = {
+    "field": f"{FIELD_M} m x {FIELD_M} m square lattice from (0, 0); pitch 1/sqrt(density)",
+    "route": (
+        "closed square loop through (0.83, 0.79), (2.21, 0.79), (2.21, 2.17), (0.83, 2.17) m, "
+        "heading along the direction of travel, turning in place at corners; the corner "
+        "coordinates are deliberately off the lattice so the route is generic"
+    ),
+    "speed_m_s": SPEED_M_S,
+    "turn_rate_rad_s": TURN_RAD_S,
+    "detection_period_s": DT_S,
+    "motion_sigma": {
+        "value": MOTION_SIGMA,
+        "why": "eq. 1 sigma (m/s, m/s, rad/s): 1 mm and 2.5 mrad per 50 ms step, i.e. about "
+        "15 mm and 0.035 rad of odometry drift per metre driven, typical of wheel odometry; "
+        "the simulated odometry error uses the same sigma (matched motion model)",
+    },
+    "likelihood_sigma": "horizontal radius of the detection sphere at the tag plane "
+    "(eq. 5): 9 mm (96 readers), 30 mm (8 readers, sim), 28.6 mm (8 readers at 15 mm); the "
+    "same sigma for both models so only the shape differs",
+    "likelihood_beta": "1.0: eq. 6 is then max(step, Gaussian), the plainest combination",
+    "reinit_alpha": "0.01 on the raw likelihood (a single detection about 3 sigma away)",
+    "initial_pose": "unknown: particles uniform over the tag map (Section 3's motivating case)",
+    "statistics_start": "errors are collected from the first step the estimator itself "
+    "reports converged (xy std < 30 mm, heading std < 0.1 rad), i.e. after the initial "
+    "localisation from the unknown start; the paper's max errors (about 10 mm) imply a "
+    "converged filter. Runs that never converge are judged over the whole route",
+    "variance": "population variance of the signed error (matches Table 3: mean |e| 21.6, "
+    "var 737.8 = (1.25 * 21.6)^2, the Gaussian relation)",
+    "real_environment": {
+        "tag_installation_error_std_m": INSTALL_JITTER_M,
+        "why": "tags placed by hand in carpet; the filter keeps the nominal lattice as its map",
+        "reader_height_8_m": REAL_READER_HEIGHT_8_M,
+        "reader_height_96_m": 0.020,
+        "statistic_points": "8 points every half edge of the loop (after the first 0.69 m)",
+        "stop_s": {"full": STOP_S_FULL, "quick": STOP_S_QUICK},
+        "errors": "only while stopped at the statistic points, as in the paper",
+    },
+    "variants": {
+        "negative": "negative information, miss probability 0.05 (Fig. 10: ~100 % inside)",
+        "recovery": "AMCL recovery_alpha_slow/fast 0.001/0.1, injection at detected tags (eq. 4)",
+        "kld": "KLD-adaptive 100..1000 particles, bins 10 mm / 0.05 rad",
+        "cluster": "AMCL best-cluster estimate (20 mm cells) instead of eq. 3's mean",
+        "negative+recovery+cluster": "all three",
+    },
+}
+
+VARIANTS: dict[str, dict[str, Any]] = {
+    "negative": {"negative_information": True},
+    "recovery": {
+        "filter": ParticleFilterConfig(recovery_alpha_slow=0.001, recovery_alpha_fast=0.1)
+    },
+    "kld": {
+        "filter": ParticleFilterConfig(
+            min_particles=100, max_particles=1000, kld_bin_xy=0.01, kld_bin_theta=0.05
+        )
+    },
+    "cluster": {"estimate_type": "best_cluster"},
+    "negative+recovery+cluster": {
+        "negative_information": True,
+        "estimate_type": "best_cluster",
+        "filter": ParticleFilterConfig(recovery_alpha_slow=0.001, recovery_alpha_fast=0.1),
+    },
+}
+
+# Published values: (density, likelihood) -> (mean x, y, th, max x, y, th, var x, y, th).
+PaperRow = tuple[float, float, float, float, float, float, float, float, float]
+TABLE_2: dict[tuple[int, str], PaperRow] = {
+    (400, "gaussian"): (1.6, 1.5, 0.003, 9.4, 8.3, 0.015, 2.6, 2.5, 0.000),
+    (400, "combination"): (1.3, 1.2, 0.005, 7.0, 6.9, 0.019, 1.2, 1.2, 0.000),
+    (100, "gaussian"): (2.2, 1.9, 0.003, 9.5, 9.1, 0.018, 2.9, 2.6, 0.000),
+    (100, "combination"): (1.7, 1.5, 0.004, 7.7, 7.7, 0.022, 1.6, 1.4, 0.000),
+    (25, "gaussian"): (4.4, 4.4, 0.010, 16.5, 33.8, 0.120, 8.6, 20.0, 0.000),
+    (25, "combination"): (4.0, 4.2, 0.011, 12.4, 28.6, 0.099, 8.4, 18.7, 0.000),
+    (16, "gaussian"): (3.8, 3.7, 0.007, 13.3, 20.7, 0.055, 6.6, 6.6, 0.000),
+    (16, "combination"): (3.8, 3.0, 0.006, 13.3, 14.2, 0.085, 6.1, 4.8, 0.000),
+}
+TABLE_3: dict[tuple[int, str], PaperRow] = {
+    (100, "gaussian"): (21.6, 21.3, 0.490, 169.6, 153.3, 1.494, 737.8, 750.6, 0.211),
+    (100, "combination"): (21.8, 21.5, 0.504, 163.3, 152.3, 1.515, 717.6, 719.6, 0.201),
+}
+TABLE_4: dict[tuple[int, str], PaperRow] = {
+    (400, "gaussian"): (3.1, 2.2, 0.007, 13.1, 8.9, 0.027, 5.2, 2.5, 0.000),
+    (400, "combination"): (2.5, 2.2, 0.010, 12.2, 10.7, 0.038, 3.4, 2.8, 0.000),
+    (100, "gaussian"): (5.2, 3.1, 0.012, 22.3, 13.9, 0.127, 16.7, 5.0, 0.000),
+    (100, "combination"): (4.4, 3.1, 0.014, 18.3, 16.1, 0.086, 14.3, 6.8, 0.000),
+    (25, "gaussian"): (7.4, 5.9, 0.022, 23.5, 28.3, 0.075, 23.1, 21.7, 0.000),
+    (25, "combination"): (6.7, 5.3, 0.020, 39.7, 32.7, 0.089, 33.1, 22.8, 0.000),
+    (16, "gaussian"): (6.7, 5.0, 0.015, 24.8, 21.9, 0.055, 26.0, 14.3, 0.000),
+    (16, "combination"): (6.2, 4.9, 0.019, 31.3, 50.1, 0.120, 22.9, 23.8, 0.000),
+}
+TABLE_5: dict[tuple[int, str], PaperRow] = {
+    (100, "gaussian"): (14.2, 22.3, 0.030, 37.5, 44.4, 0.068, 98.7, 128.8, 0.000),
+    (100, "combination"): (8.2, 23.8, 0.032, 30.4, 43.0, 0.084, 59.0, 93.1, 0.000),
+    (16, "gaussian"): (26.2, 18.0, 0.107, 1867.3, 562.4, 0.402, 4331.3, 601.2, 0.009),
+    (16, "combination"): (17.7, 13.5, 0.061, 2699.0, 820.2, 0.248, 7075.5, 731.1, 0.002),
+}
+TABLE_6: dict[tuple[int, str], PaperRow] = {
+    (100, "gaussian"): (5.7, 24.3, 0.020, 18.1, 40.0, 0.053, 13.2, 39.2, 0.000),
+    (100, "combination"): (4.7, 22.8, 0.019, 16.8, 38.3, 0.075, 11.3, 52.1, 0.000),
+    (16, "gaussian"): (33.3, 12.9, 0.056, 88.3, 40.0, 0.105, 502.8, 84.0, 0.001),
+    (16, "combination"): (13.0, 8.7, 0.046, 94.0, 42.5, 0.097, 249.2, 57.9, 0.001),
+}
+METRICS: tuple[tuple[str, str], ...] = (
+    ("mean_abs_x", "mm"),
+    ("mean_abs_y", "mm"),
+    ("mean_abs_theta", "rad"),
+    ("max_abs_x", "mm"),
+    ("max_abs_y", "mm"),
+    ("max_abs_theta", "rad"),
+    ("var_x", "mm^2"),
+    ("var_y", "mm^2"),
+    ("var_theta", "rad^2"),
+)
+
+
+@dataclass(frozen=True)
+class Route:
+    """True poses (T, 3) every DT_S and which steps count towards the statistics."""
+
+    poses: FloatArray
+    evaluate: NDArray[np.bool_]
+
+    @property
+    def t(self) -> FloatArray:
+        return np.arange(self.poses.shape[0]) * DT_S
+
+
+def _segment(start: FloatArray, end: FloatArray) -> list[FloatArray]:
+    """Poses driving straight from start to end at SPEED_M_S (heading held)."""
+    dist = float(np.hypot(*(end[:2] - start[:2])))
+    n = max(int(math.ceil(dist / (SPEED_M_S * DT_S))), 1)
+    return [start + (end - start) * (k / n) for k in range(1, n + 1)]
+
+
+def _turn(pose: FloatArray, heading: float) -> list[FloatArray]:
+    """Poses turning in place to ``heading`` at TURN_RAD_S."""
+    delta = float(angle_diff(heading, pose[2]))
+    n = int(math.ceil(abs(delta) / (TURN_RAD_S * DT_S)))
+    return [np.array([pose[0], pose[1], pose[2] + delta * k / n]) for k in range(1, n + 1)]
+
+
+def make_route(edges: int, stops_s: float | None) -> Route:
+    """Drive ``edges`` edges of the square loop; with ``stops_s`` stop that long at every
+    half edge (the statistic points of Section 6) and evaluate only there."""
+    corners = [np.array(c, dtype=float) for c in LOOP]
+    poses: list[FloatArray] = []
+    evaluate: list[bool] = []
+    pose = np.array([*corners[0], 0.0])
+    poses.append(pose)
+    evaluate.append(False)
+
+    def extend(ps: list[FloatArray], ev: bool) -> None:
+        poses.extend(ps)
+        evaluate.extend([ev] * len(ps))
+
+    for e in range(edges):
+        a, b = corners[e % 4], corners[(e + 1) % 4]
+        heading = math.atan2(b[1] - a[1], b[0] - a[0])
+        extend(_turn(poses[-1], heading), False)
+        ends = [0.5 * (a + b), b] if stops_s is not None else [b]
+        for end in ends:
+            target = np.array([*end, heading])
+            extend(_segment(poses[-1], target), stops_s is None)
+            if stops_s is not None:
+                extend([poses[-1].copy()] * int(round(stops_s / DT_S)), True)
+    arr = np.array(poses)
+    arr[:, 2] = wrap_angle(arr[:, 2])
+    ev = np.array(evaluate)
+    return Route(poses=arr, evaluate=ev)
+
+
+@dataclass(frozen=True)
+class Case:
+    """One simulated configuration (a table row, possibly with a variant)."""
+
+    table: str
+    readers: int
+    density: int
+    likelihood: str
+    reinit: bool = True
+    real: bool = False
+    variant: str = "faithful"
+
+    def layout(self) -> ReaderLayout:
+        if self.readers == 96:
+            return cross_layout_96()
+        return cross_layout_8(REAL_READER_HEIGHT_8_M if self.real else 0.024)
+
+    def config(self) -> HfMclConfig:
+        lay = self.layout()
+        base: dict[str, Any] = {
+            "motion_sigma": MOTION_SIGMA,
+            "update_period_s": DT_S,
+            "reader_positions_m": tuple(map(tuple, lay.positions_xy.tolist())),
+            "reader_height_m": lay.antenna_height_m,
+            "detection_centre_depth_m": lay.centre_depth_m,
+            "detection_radius_m": lay.radius_m,
+            "likelihood": self.likelihood,
+            "reinit": self.reinit,
+        }
+        base.update(VARIANTS.get(self.variant, {}))
+        return HfMclConfig(**base)
+
+    def labels(self) -> dict[str, Any]:
+        return {
+            "density": self.density,
+            "likelihood": self.likelihood,
+            "readers": self.readers,
+            "reinit": self.reinit,
+        }
+
+
+@dataclass
+class Trace:
+    """Truth and estimate of one run."""
+
+    truth: FloatArray
+    estimate: FloatArray
+    evaluate: NDArray[np.bool_]
+    t: FloatArray
+    extra: dict[str, float] = field(default_factory=dict)
+
+
+def simulate(case: Case, route: Route, seed: int) -> Trace:
+    """One run: odometry with eq. 1 noise, eq. 5 detections, HfMcl estimates."""
+    rng = np.random.default_rng([seed, 7])
+    layout = case.layout()
+    nominal = tag_lattice(case.density, FIELD_M, FIELD_M)
+    actual = (
+        nominal + rng.normal(0.0, INSTALL_JITTER_M, size=nominal.shape) if case.real else nominal
+    )
+    tags = TagField(actual)
+    cfg = case.config()
+    mcl = HfMcl(cfg, nominal, seed=seed)
+    sig = np.asarray(MOTION_SIGMA) * DT_S
+    poses = route.poses
+    est = np.zeros_like(poses)
+    est[0] = np.nan
+    first_converged: int | None = None
+    for k in range(1, poses.shape[0]):
+        prev, cur = poses[k - 1], poses[k]
+        c, s = math.cos(prev[2]), math.sin(prev[2])
+        gx, gy = cur[0] - prev[0], cur[1] - prev[1]
+        odo = np.array([c * gx + s * gy, -s * gx + c * gy, angle_diff(cur[2], prev[2])])
+        odo = odo + rng.normal(0.0, 1.0, 3) * sig
+        mcl.update_motion(float(odo[0]), float(odo[1]), float(odo[2]))
+        mcl.update_observation(tags.detect(cur, layout), t=k * DT_S)
+        e = mcl.estimate()
+        est[k] = (e.x, e.y, e.theta)
+        if first_converged is None and e.status is Status.CONVERGED:
+            first_converged = k
+    start = poses.shape[0] if first_converged is None else first_converged
+    evaluate = route.evaluate & (np.arange(poses.shape[0]) >= start)
+    if not evaluate.any():  # never converged: judge the whole route
+        evaluate = route.evaluate.copy()
+    return Trace(
+        truth=poses,
+        estimate=est,
+        evaluate=evaluate,
+        t=route.t,
+        extra={"time_to_converge_s": start * DT_S},
+    )
+
+
+def error_stats(traces: list[Trace]) -> dict[str, float]:
+    """Mean |e|, max |e|, variance of e (x, y in mm; theta in rad) over evaluated steps."""
+    ex, ey, et = [], [], []
+    for tr in traces:
+        m = tr.evaluate
+        ex.append((tr.estimate[m, 0] - tr.truth[m, 0]) * 1000.0)
+        ey.append((tr.estimate[m, 1] - tr.truth[m, 1]) * 1000.0)
+        et.append(np.asarray(angle_diff(tr.estimate[m, 2], tr.truth[m, 2])))
+    x, y, th = np.concatenate(ex), np.concatenate(ey), np.concatenate(et)
+    pos = np.hypot(x, y)
+    return {
+        "mean_abs_x": float(np.mean(np.abs(x))),
+        "mean_abs_y": float(np.mean(np.abs(y))),
+        "mean_abs_theta": float(np.mean(np.abs(th))),
+        "max_abs_x": float(np.max(np.abs(x))),
+        "max_abs_y": float(np.max(np.abs(y))),
+        "max_abs_theta": float(np.max(np.abs(th))),
+        "var_x": float(np.var(x)),
+        "var_y": float(np.var(y)),
+        "var_theta": float(np.var(th)),
+        "mean_pos_error": float(np.mean(pos)),
+        "std_pos_error": float(np.std(pos)),
+        "mean_time_to_converge": float(np.mean([tr.extra["time_to_converge_s"] for tr in traces])),
+    }
+
+
+def _rows(case: Case, paper: PaperRow, stats: dict[str, float]) -> list[Row]:
+    rows = [
+        Row("mi", case.table, case.labels(), m, u, pv, stats[m], case.variant)
+        for (m, u), pv in zip(METRICS, paper, strict=True)
+    ]
+    rows += [
+        Row("mi", case.table, case.labels(), m, u, None, stats[m], case.variant)
+        for m, u in (
+            ("mean_pos_error", "mm"),
+            ("std_pos_error", "mm"),
+            ("mean_time_to_converge", "s"),
+        )
+    ]
+    return rows
+
+
+def _plots(plots_dir: Path, fig14: dict[str, Trace], over_time: dict[str, Trace]) -> list[Path]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    out: list[Path] = []
+    fig, axes = plt.subplots(1, 2, figsize=(11, 5.2), sharex=True, sharey=True)
+    for ax, (name, tr) in zip(axes, fig14.items(), strict=True):
+        ax.plot(tr.truth[:, 0], tr.truth[:, 1], "k-", lw=1.0, label="truth")
+        ax.plot(tr.estimate[1:, 0], tr.estimate[1:, 1], "r-", lw=0.7, label="estimate")
+        m = tr.evaluate
+        ax.plot(tr.truth[m, 0], tr.truth[m, 1], "bo", ms=4, label="statistic points")
+        ax.set_title(f"8 readers, 100 tags/m², {name} model")
+        ax.set_xlabel("x (m)")
+        ax.set_aspect("equal")
+        ax.set_xlim(0.6, 2.45)
+        ax.set_ylim(0.55, 2.4)
+    axes[0].set_ylabel("y (m)")
+    axes[0].legend(loc="center")
+    fig.suptitle("Fig. 14 (simulated): trajectory, truth vs estimate")
+    fig.tight_layout()
+    p = plots_dir / "mi_fig14_trajectories.png"
+    fig.savefig(p, dpi=110)
+    plt.close(fig)
+    out.append(p)
+
+    fig, ax = plt.subplots(figsize=(10, 4.5))
+    for name, tr in over_time.items():
+        err = np.hypot(*(tr.estimate[1:, :2] - tr.truth[1:, :2]).T) * 1000.0
+        ax.plot(tr.t[1:], err, lw=0.8, label=name)
+    ax.set_yscale("log")
+    ax.set_xlabel("time (s)")
+    ax.set_ylabel("position error (mm)")
+    ax.set_title("8 readers, 16 tags/m², combination model, unknown start")
+    ax.legend()
+    fig.tight_layout()
+    p = plots_dir / "mi_error_over_time.png"
+    fig.savefig(p, dpi=110)
+    plt.close(fig)
+    out.append(p)
+    return out
+
+
+def _cases(quick: bool) -> list[tuple[Case, PaperRow]]:
+    cases: list[tuple[Case, PaperRow]] = []
+    lik = ("gaussian", "combination")
+    dens: tuple[int, ...] = PAPER_DENSITIES
+    for d in dens:
+        for li in lik:
+            cases.append((Case("Table 2", 96, d, li), TABLE_2[(d, li)]))
+    for li in lik:
+        cases.append((Case("Table 3", 96, 100, li, reinit=False), TABLE_3[(100, li)]))
+    for d in dens:
+        for li in lik:
+            cases.append((Case("Table 4", 8, d, li), TABLE_4[(d, li)]))
+            if not quick or d == 16:
+                for v in VARIANTS:
+                    cases.append((Case("Table 4", 8, d, li, variant=v), TABLE_4[(d, li)]))
+    for d in (100, 16):
+        for li in lik:
+            cases.append((Case("Table 5", 96, d, li, real=True), TABLE_5[(d, li)]))
+            cases.append((Case("Table 6", 8, d, li, real=True), TABLE_6[(d, li)]))
+    return cases
+
+
+def run(*, quick: bool, seed: int, plots_dir: Path | None, progress: Progress) -> PaperResult:
+    """Tables 2-6 of Mi & Takahashi in simulation (see :data:`SETTINGS`)."""
+    n_seeds = 1 if quick else 4
+    sim_route = make_route(edges=2 if quick else 4, stops_s=None)
+    real_route = make_route(edges=2 if quick else 4, stops_s=STOP_S_QUICK if quick else STOP_S_FULL)
+    cases = _cases(quick)
+    rows: list[Row] = []
+    fig14: dict[str, Trace] = {}
+    over_time: dict[str, Trace] = {}
+    stats_by: dict[tuple[str, int, str, str], dict[str, float]] = {}
+    t0 = time.monotonic()
+    for i, (case, paper) in enumerate(cases):
+        route = real_route if case.real else sim_route
+        traces = [simulate(case, route, seed * 1000 + s) for s in range(n_seeds)]
+        stats = error_stats(traces)
+        stats_by[(case.table, case.density, case.likelihood, case.variant)] = stats
+        rows += _rows(case, paper, stats)
+        if case.table == "Table 6" and case.density == 100:
+            fig14[case.likelihood] = traces[0]
+        if case.table == "Table 4" and case.density == 16 and case.likelihood == "combination":
+            over_time[case.variant] = traces[0]
+        if i % 5 == 4 or i == len(cases) - 1:
+            progress(
+                f"[mi] {i + 1}/{len(cases)} cases ({time.monotonic() - t0:.0f} s): "
+                f"{case.table} {case.readers} readers {case.density}/m² {case.likelihood} "
+                f"{case.variant}: mean pos error {stats['mean_pos_error']:.1f} mm"
+            )
+    plots = _plots(plots_dir, fig14, over_time) if plots_dir is not None else []
+    settings = dict(SETTINGS)
+    settings.update(
+        {
+            "quick": quick,
+            "seeds_per_case": n_seeds,
+            "sim_route_steps": int(sim_route.poses.shape[0]),
+            "real_route_steps": int(real_route.poses.shape[0]),
+            "evaluated_steps_per_run": {
+                "sim": int(sim_route.evaluate.sum()),
+                "real": int(real_route.evaluate.sum()),
+            },
+        }
+    )
+    return PaperResult(
+        paper="mi",
+        title="Mi & Takahashi — HF multi-reader MCL",
+        rows=rows,
+        settings=settings,
+        notes_md=_notes(stats_by, quick, n_seeds),
+        plots=plots,
+    )
+
+
+def _notes(stats: dict[tuple[str, int, str, str], dict[str, float]], quick: bool, n: int) -> str:
+    """Markdown notes; the figures quoted are read from this run's statistics."""
+    lines = [
+        f"Simulated with {n} run(s) per row ({'quick' if quick else 'full'} mode). "
+        "Every table is simulated, including the real-environment Tables 5-6 (tag "
+        f"installation error {INSTALL_JITTER_M * 1000:.0f} mm std, stops at eight statistic "
+        "points, 8-reader antennas at 15 mm). Unspecified settings are fixed once and "
+        "explained in the settings block; none was tuned to the published numbers.",
+        "",
+        "Error floor: a detection only says the tag is inside a disc of radius "
+        "sqrt(R^2 - (z_r - h_c)^2) (9 mm for 96 readers, 30 mm for 8), so between "
+        "detections the estimate drifts with odometry; at 16-25 tags/m² the 8-reader "
+        "robot sees a tag in roughly a third of the 50 ms periods.",
+    ]
+    faithful = stats.get(("Table 4", 16, "combination", "faithful"))
+    if faithful:
+        best = min(
+            (
+                (v, s)
+                for (tb, d, li, v), s in stats.items()
+                if tb == "Table 4" and d == 16 and li == "combination" and v != "faithful"
+            ),
+            key=lambda vs: vs[1]["mean_pos_error"],
+            default=None,
+        )
+        if best:
+            gain = 1.0 - best[1]["mean_pos_error"] / faithful["mean_pos_error"]
+            lines += [
+                "",
+                "Improvements, Table 4, 8 readers, 16 tags/m², combination model: faithful "
+                f"mean position error {faithful['mean_pos_error']:.1f} mm, heading "
+                f"{faithful['mean_abs_theta']:.4f} rad; best variant `{best[0]}` "
+                f"{best[1]['mean_pos_error']:.1f} mm ({100 * gain:.0f} % lower), heading "
+                f"{best[1]['mean_abs_theta']:.4f} rad.",
+            ]
+    t3 = stats.get(("Table 3", 100, "gaussian", "faithful"))
+    t2 = stats.get(("Table 2", 100, "gaussian", "faithful"))
+    if t3 and t2:
+        lines += [
+            "",
+            "Table 3 (no reinitialisation): with an unknown start and 500 particles spread "
+            "over 9 m², eq. 4's reinitialisation is what lets the filter find the robot; "
+            f"without it the mean |x| error is {t3['mean_abs_x']:.1f} mm against "
+            f"{t2['mean_abs_x']:.1f} mm with it. The paper's Table 3 errors (about 21 mm) "
+            "imply a much smaller initial uncertainty than a uniform start over the map; "
+            "the paper does not state it.",
+        ]
+    return "\n".join(lines)
