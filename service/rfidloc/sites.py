@@ -20,6 +20,7 @@ from typing import Annotated, Any, Literal, Self
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
+from rfidloc.core.antenna import AntennaPattern
 from rfidloc.wire import Epc, Identifier
 
 EstimatorKind = Literal["hf_mcl", "uhf_tag_pf", "map_match"]
@@ -38,35 +39,14 @@ class Pose2D(_Strict):
     theta: float = Field(default=0.0, description="heading / antenna boresight azimuth, rad")
 
 
-class PatternSpec(_Strict):
-    """Antenna gain pattern: isotropic, parametric patch, a named preset, or a table."""
-
-    kind: Literal["isotropic", "patch", "preset", "table"] = "isotropic"
-    preset: str | None = Field(default=None, description="e.g. 'MP8906PTNF' (kind=preset)")
-    boresight_gain_dbi: float = 0.0
-    beamwidth_h_deg: float | None = Field(default=None, gt=0, le=360)
-    beamwidth_v_deg: float | None = Field(default=None, gt=0, le=360)
-    front_back_db: float | None = Field(default=None, ge=0)
-    table_deg: list[float] = Field(default_factory=list, description="kind=table: angles, deg")
-    table_db: list[float] = Field(default_factory=list, description="kind=table: gains, dB")
-
-    @model_validator(mode="after")
-    def _consistent(self) -> Self:
-        if self.kind == "preset" and not self.preset:
-            raise ValueError("preset: required when kind is 'preset'")
-        if self.kind == "table" and (
-            len(self.table_deg) < 2 or len(self.table_deg) != len(self.table_db)
-        ):
-            raise ValueError("table_deg/table_db: need two or more angles with one gain each")
-        return self
-
-
 class AntennaSpec(_Strict):
     """One antenna port of a reader, posed in its mount frame (world or robot)."""
 
     port: int = Field(ge=1, description="LLRP AntennaID")
     pose: Pose2D = Field(default_factory=Pose2D)
-    pattern: PatternSpec = Field(default_factory=PatternSpec)
+    pattern: AntennaPattern | None = Field(
+        default=None, description="gain pattern (core.antenna); None: the estimator's default"
+    )
     detection_radius_m: float | None = Field(
         default=None, gt=0, description="HF: radius of the detection sphere (Mi eq. 5)"
     )
@@ -78,8 +58,12 @@ class ReaderSpec(_Strict):
     id: Identifier
     band: Literal["uhf", "hf"] = "uhf"
     robot: Identifier | None = Field(default=None, description="robot it is mounted on")
-    frequency_mhz: float = Field(default=915.0, gt=0)
-    cable_loss_db: float = Field(default=0.0, ge=0, description="loss between reader and antenna")
+    frequency_mhz: float | None = Field(
+        default=None, gt=0, description="carrier; None: the estimator's default"
+    )
+    cable_loss_db: float | None = Field(
+        default=None, le=0, description="cable gain, dB (negative = loss, Deyle's CL)"
+    )
     power_levels_dbm: list[float] = Field(
         default_factory=list, description="UHF transmit power sweep, dBm"
     )

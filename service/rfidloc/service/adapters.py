@@ -1,0 +1,677 @@
+"""The one layer that maps routed wire messages onto the estimators' calls.
+
+- ``hf_mcl`` (Mi & Takahashi): a robot's HF rounds are grouped into sampling periods of
+  ``robot.hf_period_s`` by their ``t``; a period closes when a round at or after its end
+  arrives, when odometry arrives, or when no round came for two periods (engine tick). One
+  period is one ``update_observation(detections)`` with (reader index, tag index) pairs: the
+  reader index is the position of the (reader, antenna) pair among the robot's HF antennas
+  in site order, the tag index the EPC's position in the robot's floor map. EPCs not in the
+  map are ignored (counted in the pose quality as ``unknown_epcs``).
+- ``uhf_tag_pf`` (Deyle et al.): rounds of a robot's UHF readers are grouped into sweeps. A
+  JSON-array batch is one sweep. Single rounds accumulate until odometry arrives, an
+  (antenna, power) pair repeats, every (antenna x power level) pair the site lists has been
+  tried, or ``robot.sweep_period_s`` passed; then every tracked tag's filter gets the whole
+  sweep, read or not (a round that saw nothing informs every tracked tag). One filter per
+  (robot, EPC); a tag is tracked from its first read (or listed in ``robot.tracked_tags``).
+- ``map_match`` (Saab & Msheik): every round of the observing antenna is one observation,
+  one RSSI per object tag in site order (the strongest PeakRSSI of the round; None if unread).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import time
+import zlib
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import Any, ClassVar
+
+import numpy as np
+from pydantic import BaseModel, ValidationError
+
+from rfidloc import wire
+from rfidloc.core.types import Estimate, Status
+from rfidloc.sites import EstimatorKind, EstimatorSpec, Site
+
+
+class ActionNotSupported(Exception):
+    """The estimator has no such action (the API answers 409)."""
+
+
+@dataclass(frozen=True)
+class Output:
+    """One estimate ready to publish."""
+
+    entity_id: str
+    kind: str
+    frame: str
+    estimate: Estimate
+    estimator: str
+    variant: str
+    source_seq: int | None
+
+    def pose_message(self, site: str, now: float) -> wire.PoseMessage:
+        """The wire message; non-finite covariance entries become 1e9, others are dropped."""
+        e = self.estimate
+        cov = np.asarray(e.cov, dtype=float).reshape(3, 3)
+        cov = np.where(np.isfinite(cov), cov, 1e9)
+        return wire.PoseMessage(
+            site=site,
+            entity_id=self.entity_id,
+            kind=self.kind,  # type: ignore[arg-type]
+            frame=self.frame,
+            t=_finite_or_none(e.t),
+            t_update=now,
+            x=float(e.x),
+            y=float(e.y),
+            theta=_finite_or_none(e.theta),
+            cov=cov.tolist(),
+            range_m=_finite_or_none(e.range_m),
+            bearing_rad=_finite_or_none(e.bearing_rad),
+            estimator=self.estimator,
+            variant=self.variant,
+            status=str(e.status),  # type: ignore[arg-type]
+            quality={k: float(v) for k, v in e.quality.items() if math.isfinite(float(v))},
+            source_seq=self.source_seq,
+        )
+
+
+def _finite_or_none(v: float | None) -> float | None:
+    return None if v is None or not math.isfinite(float(v)) else float(v)
+
+
+@dataclass(frozen=True)
+class EntityInfo:
+    """What ``GET /entities`` lists."""
+
+    entity_id: str
+    kind: str
+    estimator: str
+    variant: str
+    status: str
+    updates: int
+    last_update: float | None
+
+
+# ---------------------------------------------------------------- config resolution
+
+
+@dataclass(frozen=True)
+class ResolvedSpec:
+    """An estimator of one entity with its validated config."""
+
+    kind: EstimatorKind
+    entity_id: str
+    variant: str
+    config: BaseModel
+    site: Site
+
+
+def _validated(model: type[BaseModel], fields: dict[str, Any], where: str) -> BaseModel:
+    try:
+        return model.model_validate(fields)
+    except ValidationError as exc:
+        msgs = "; ".join(
+            f"{where}.{'.'.join(str(p) for p in err['loc'])}: {err['msg']}" for err in exc.errors()
+        )
+        raise ValueError(msgs) from None
+
+
+def _variant_transform(kind: EstimatorKind, name: str) -> Callable[[BaseModel], BaseModel] | None:
+    """Built-in named variants the estimator modules define (None: not built in)."""
+    if name == "faithful":
+        return lambda c: c
+    if kind == "uhf_tag_pf" and name == "kld":
+        from rfidloc.core.estimators.uhf_tag_pf import kld_variant_config
+
+        return kld_variant_config  # type: ignore[return-value]
+    return None
+
+
+def _config(
+    site: Site,
+    kind: EstimatorKind,
+    spec: EstimatorSpec,
+    where: str,
+    derived: dict[str, Any],
+    extra: dict[str, Any] | None = None,
+) -> BaseModel:
+    model = _config_class(kind)
+    params = site.effective_params(spec)
+    fields = derived | (extra or {}) | params
+    config = _validated(model, fields, where)
+    if site.variant(spec.variant) is None:
+        transform = _variant_transform(kind, spec.variant)
+        if transform is None:
+            raise ValueError(
+                f"{where}.variant: unknown variant {spec.variant!r} (not a site variant and "
+                f"not built into {kind})"
+            )
+        config = transform(config)
+    return config
+
+
+def _config_class(kind: EstimatorKind) -> type[BaseModel]:
+    if kind == "uhf_tag_pf":
+        from rfidloc.core.estimators.uhf_tag_pf import UhfTagFilterConfig
+
+        return UhfTagFilterConfig
+    if kind == "hf_mcl":
+        from rfidloc.core.estimators.hf_mcl import HfMclConfig
+
+        return HfMclConfig
+    try:
+        from rfidloc.core.estimators.map_match import (  # type: ignore[import-not-found]
+            MapMatchConfig,
+        )
+    except ImportError:
+        raise ValueError("objects: the map_match estimator is not available yet") from None
+    return MapMatchConfig  # type: ignore[no-any-return]
+
+
+def resolve_site(site: Site) -> list[ResolvedSpec]:
+    """Validate every estimator config the site implies; errors name the site field."""
+    out: list[ResolvedSpec] = []
+    for i, robot in enumerate(site.robots):
+        for j, est in enumerate(robot.estimators):
+            where = f"robots[{i}].estimators[{j}].params"
+            if est.kind == "hf_mcl":
+                derived = _hf_derived(site, robot.id)
+            else:
+                derived = _uhf_derived(site, robot.id)
+            config = _config(site, est.kind, est, where, derived, dict(robot.motion_noise))
+            out.append(ResolvedSpec(est.kind, robot.id, est.variant, config, site))
+    for i, obj in enumerate(site.objects):
+        where = f"objects[{i}].estimator.params"
+        config = _config(site, "map_match", obj.estimator, where, _map_match_derived(site, obj.id))
+        out.append(ResolvedSpec("map_match", obj.id, obj.estimator.variant, config, site))
+    return out
+
+
+def _robot_antennas(site: Site, robot_id: str, band: str) -> list[tuple[str, Any]]:
+    """(reader id, antenna) pairs of a robot's readers of one band, in site order."""
+    return [
+        (r.id, a)
+        for r in site.readers
+        if r.robot == robot_id and r.band == band
+        for a in r.antennas
+    ]
+
+
+def _hf_derived(site: Site, robot_id: str) -> dict[str, Any]:
+    robot = site.robot(robot_id)
+    assert robot is not None and robot.floor_map is not None
+    antennas = _robot_antennas(site, robot_id, "hf")
+    derived: dict[str, Any] = {
+        "reader_positions_m": [(a.pose.x, a.pose.y) for _, a in antennas],
+        "update_period_s": robot.hf_period_s,
+    }
+    radii = {a.detection_radius_m for _, a in antennas if a.detection_radius_m is not None}
+    if len(radii) == 1:
+        derived["detection_radius_m"] = radii.pop()
+    heights = {a.pose.z for _, a in antennas if a.pose.z > 0}
+    if len(heights) == 1:
+        derived["reader_height_m"] = heights.pop()
+    fmap = site.floor_map(robot.floor_map)
+    assert fmap is not None
+    zs = {t.z for t in fmap.all_tags()}
+    if len(zs) == 1:
+        derived["tag_height_m"] = zs.pop()
+    return derived
+
+
+def _uhf_derived(site: Site, robot_id: str) -> dict[str, Any]:
+    derived: dict[str, Any] = {}
+    mounts = []
+    for _, a in _robot_antennas(site, robot_id, "uhf"):
+        m: dict[str, Any] = {"azimuth_rad": a.pose.theta, "x_m": a.pose.x, "y_m": a.pose.y}
+        if a.pose.z > 0:
+            m["height_m"] = a.pose.z
+        if a.pattern is not None:
+            m["pattern"] = a.pattern.model_dump()
+        mounts.append(m)
+    derived["antennas"] = mounts
+    readers = [r for r in site.readers if r.robot == robot_id and r.band == "uhf"]
+    losses = {r.cable_loss_db for r in readers if r.cable_loss_db is not None}
+    if len(losses) == 1:
+        derived["cable_loss_db"] = losses.pop()
+    freqs = {r.frequency_mhz for r in readers if r.frequency_mhz is not None}
+    if len(freqs) == 1:
+        derived["frequency_hz"] = freqs.pop() * 1e6
+    return derived
+
+
+def _map_match_derived(site: Site, object_id: str) -> dict[str, Any]:
+    """Fields of MapMatchConfig the site determines (filled in when map_match lands)."""
+    return {}
+
+
+def _seed(base: int, *parts: str) -> int:
+    return (base * 1_000_003 + zlib.crc32("/".join(parts).encode())) % (2**63)
+
+
+def _fingerprint(config: BaseModel, extra: Any = None) -> str:
+    doc = json.dumps([config.model_dump(mode="json"), extra], sort_keys=True, default=str)
+    return hashlib.sha256(doc.encode()).hexdigest()[:16]
+
+
+# ---------------------------------------------------------------- adapters
+
+
+class Adapter:
+    """Base: one estimator slot of one entity (a robot, an object, a robot's tags)."""
+
+    kind: ClassVar[EstimatorKind]
+    entity_kind: ClassVar[str]
+
+    def __init__(self, spec: ResolvedSpec, seed: int) -> None:
+        self.spec = spec
+        self.entity_id = spec.entity_id
+        self.variant = spec.variant
+        self.config = spec.config
+        self.seed = seed
+        self.resets = 0
+        self.updates = 0
+        self.last_update: float | None = None
+        self.last_seq: int | None = None
+        self._update_counts: list[str] = []
+        self._last_arrival = 0.0
+
+    @property
+    def key(self) -> str:
+        """Snapshot key: ``{kind}:{entity_id}``."""
+        return f"{self.kind}:{self.entity_id}"
+
+    @property
+    def fingerprint(self) -> str:
+        """Hash of the config; a snapshot is only restored into the same config."""
+        return _fingerprint(self.config, self._fingerprint_extra())
+
+    def _fingerprint_extra(self) -> Any:
+        return None
+
+    def owns(self, entity_id: str) -> bool:
+        """Whether this slot publishes ``entity_id``."""
+        return entity_id == self.entity_id
+
+    def _counted(self, update: str) -> None:
+        self._update_counts.append(update)
+        self.updates += 1
+        self.last_update = time.time()
+
+    def take_update_counts(self) -> list[str]:
+        """Update kinds done since the last call (for the metrics)."""
+        out, self._update_counts = self._update_counts, []
+        return out
+
+    # hooks ---------------------------------------------------------------
+    def on_rounds(self, rounds: list[wire.ReadRound], *, batch: bool) -> list[Output]:
+        raise NotImplementedError
+
+    def on_odometry(self, msg: wire.Odometry) -> list[Output]:
+        raise ActionNotSupported(f"{self.kind} takes no odometry")
+
+    def wants_tick(self, now_mono: float) -> bool:
+        """True when a partly filled period or sweep has been idle long enough to close."""
+        return False
+
+    def tick(self) -> list[Output]:
+        """Close an idle period or sweep."""
+        return []
+
+    def outputs(self) -> list[Output]:
+        raise NotImplementedError
+
+    def entities(self) -> list[EntityInfo]:
+        raise NotImplementedError
+
+    def particles(self, entity_id: str, max_n: int | None) -> tuple[Any, Any, Any]:
+        raise ActionNotSupported(f"{self.kind} has no particles")
+
+    def snapshot(self) -> dict[str, Any]:
+        raise NotImplementedError
+
+    def restore(self, snap: dict[str, Any]) -> None:
+        raise NotImplementedError
+
+    def reset(self) -> None:
+        raise NotImplementedError
+
+    def relocalise(self) -> None:
+        self.reset()
+
+    def initial_pose(self, x: float, y: float, theta: float, std: Sequence[float] | None) -> None:
+        raise ActionNotSupported(f"{self.kind} takes no initial pose")
+
+    def _output(self, entity_id: str, kind: str, frame: str, est: Estimate) -> Output:
+        return Output(entity_id, kind, frame, est, self.kind, self.variant, self.last_seq)
+
+    def _info(self, entity_id: str, kind: str, status: Status) -> EntityInfo:
+        return EntityInfo(
+            entity_id, kind, self.kind, self.variant, str(status), self.updates, self.last_update
+        )
+
+
+class HfMclAdapter(Adapter):
+    """A robot's HF floor-map MCL; rounds grouped into sampling periods (module docstring)."""
+
+    kind = "hf_mcl"
+    entity_kind = "robot"
+
+    def __init__(self, spec: ResolvedSpec, seed: int) -> None:
+        super().__init__(spec, seed)
+        site, robot = spec.site, spec.site.robot(spec.entity_id)
+        assert robot is not None and robot.floor_map is not None
+        fmap = site.floor_map(robot.floor_map)
+        assert fmap is not None
+        tags = fmap.all_tags()
+        self._tag_index = {t.epc: i for i, t in enumerate(tags)}
+        self._tag_xy = np.array([(t.x, t.y) for t in tags], dtype=float)
+        self._reader_index = {
+            (rid, a.port): i for i, (rid, a) in enumerate(_robot_antennas(site, robot.id, "hf"))
+        }
+        self._period_s = robot.hf_period_s
+        n_readers = len(self.config.reader_positions_m)  # type: ignore[attr-defined]
+        if n_readers != len(self._reader_index):
+            raise ValueError(
+                f"robots.{robot.id}: {n_readers} reader positions but "
+                f"{len(self._reader_index)} HF antennas"
+            )
+        self._period_start: float | None = None
+        self._period_t: float | None = None
+        self._detections: set[tuple[int, int]] = set()
+        self._unknown_epcs = 0
+        self.filter = self._new_filter(self.config)
+
+    def _fingerprint_extra(self) -> Any:
+        return [self._tag_xy.tolist(), sorted(self._reader_index.values())]
+
+    def _new_filter(self, config: BaseModel) -> Any:
+        from rfidloc.core.estimators.hf_mcl import HfMcl
+
+        return HfMcl(config, self._tag_xy, _seed(self.seed, self.key, str(self.resets)))  # type: ignore[arg-type]
+
+    def _close_period(self) -> list[Output]:
+        if self._period_start is None:
+            return []
+        dets = sorted(self._detections)
+        t = self._period_t
+        self._period_start, self._period_t, self._detections = None, None, set()
+        self.filter.update_observation(dets, t=t)
+        self._counted("observation")
+        return self.outputs()
+
+    def on_rounds(self, rounds: list[wire.ReadRound], *, batch: bool) -> list[Output]:
+        out: list[Output] = []
+        for rnd in rounds:
+            reader = self._reader_index.get((rnd.reader_id, rnd.antenna))
+            if reader is None:
+                continue
+            if self._period_start is not None and rnd.t >= self._period_start + self._period_s:
+                out = self._close_period()
+            if self._period_start is None:
+                self._period_start = rnd.t
+            self._period_t = max(rnd.t, self._period_t or rnd.t)
+            for read in rnd.reads:
+                tag = self._tag_index.get(read.epc)
+                if tag is None:
+                    self._unknown_epcs += 1
+                else:
+                    self._detections.add((reader, tag))
+            self.last_seq = rnd.seq
+        self._last_arrival = time.monotonic()
+        return out
+
+    def on_odometry(self, msg: wire.Odometry) -> list[Output]:
+        out = self._close_period()
+        self.filter.update_motion(msg.dx, msg.dy, msg.dtheta)
+        self._counted("motion")
+        self._last_arrival = time.monotonic()
+        return out
+
+    def wants_tick(self, now_mono: float) -> bool:
+        return self._period_start is not None and now_mono - self._last_arrival > 2 * self._period_s
+
+    def tick(self) -> list[Output]:
+        return self._close_period()
+
+    def _estimate(self) -> Estimate:
+        est = self.filter.estimate()
+        quality = dict(est.quality) | {"unknown_epcs": float(self._unknown_epcs)}
+        return Estimate(est.x, est.y, est.theta, est.cov, est.status, t=est.t, quality=quality)
+
+    def outputs(self) -> list[Output]:
+        return [self._output(self.entity_id, "robot", "world", self._estimate())]
+
+    def entities(self) -> list[EntityInfo]:
+        return [self._info(self.entity_id, "robot", self.filter.status)]
+
+    def particles(self, entity_id: str, max_n: int | None) -> tuple[Any, Any, Any]:
+        return self.filter.particles(max_n)  # type: ignore[no-any-return]
+
+    def snapshot(self) -> dict[str, Any]:
+        return {
+            "filter": self.filter.snapshot(),
+            "resets": self.resets,
+            "updates": self.updates,
+            "last_seq": self.last_seq,
+            "unknown_epcs": self._unknown_epcs,
+        }
+
+    def restore(self, snap: dict[str, Any]) -> None:
+        from rfidloc.core.estimators.hf_mcl import HfMcl
+
+        self.filter = HfMcl.restore(snap["filter"])
+        self.resets, self.updates = int(snap["resets"]), int(snap["updates"])
+        self.last_seq, self._unknown_epcs = snap["last_seq"], int(snap["unknown_epcs"])
+
+    def reset(self) -> None:
+        self.resets += 1
+        self._period_start, self._period_t, self._detections = None, None, set()
+        self.filter = self._new_filter(self.config)
+
+    def relocalise(self) -> None:
+        """Global relocalisation: particles uniform over the map, heading uniform."""
+        self.resets += 1
+        self.filter = self._new_filter(self.config.model_copy(update={"initial_pose": None}))
+
+    def initial_pose(self, x: float, y: float, theta: float, std: Sequence[float] | None) -> None:
+        update: dict[str, Any] = {"initial_pose": (x, y, theta)}
+        if std is not None:
+            update["initial_std"] = tuple(std)
+        self.resets += 1
+        cfg = _validated(type(self.config), self.config.model_dump() | update, "initial_pose")
+        self.filter = self._new_filter(cfg)
+
+
+class UhfTagsAdapter(Adapter):
+    """A robot's UHF tag tracker: one Deyle filter per tracked EPC; rounds grouped in sweeps."""
+
+    kind = "uhf_tag_pf"
+    entity_kind = "robot"
+
+    def __init__(self, spec: ResolvedSpec, seed: int) -> None:
+        super().__init__(spec, seed)
+        site, robot = spec.site, spec.site.robot(spec.entity_id)
+        assert robot is not None
+        self._robot = robot
+        pairs = _robot_antennas(site, robot.id, "uhf")
+        self._antenna_index = {(rid, a.port): i for i, (rid, a) in enumerate(pairs)}
+        self._levels: dict[str, list[float]] = {
+            r.id: list(r.power_levels_dbm)
+            for r in site.readers
+            if r.robot == robot.id and r.band == "uhf"
+        }
+        self._sweep_size = (
+            sum(len(self._levels[rid]) for rid, _ in pairs if self._levels[rid]) or None
+        )
+        self.filters: dict[str, Any] = {}
+        self._tag_seq: dict[str, int | None] = {}
+        self._attempts: list[tuple[int, float, frozenset[str]]] = []
+        self._sweep_t: float | None = None
+        self._sweep_started = 0.0
+        for epc in robot.tracked_tags:
+            self._track(epc)
+
+    def owns(self, entity_id: str) -> bool:
+        prefix = f"{self.entity_id}/tags/"
+        return entity_id.startswith(prefix) and entity_id[len(prefix) :] in self.filters
+
+    def _track(self, epc: str) -> Any | None:
+        f = self.filters.get(epc)
+        if f is None and len(self.filters) < self._robot.max_tracked_tags:
+            from rfidloc.core.estimators.uhf_tag_pf import UhfTagFilter
+
+            f = UhfTagFilter(self.config, _seed(self.seed, self.key, epc, str(self.resets)))  # type: ignore[arg-type]
+            self.filters[epc] = f
+            self._tag_seq[epc] = None
+        return f
+
+    def _close_sweep(self) -> list[Output]:
+        if not self._attempts:
+            return []
+        attempts, self._attempts = self._attempts, []
+        ant = np.array([a for a, _, _ in attempts], dtype=np.intp)
+        tx = np.array([p for _, p, _ in attempts], dtype=float)
+        seen = frozenset().union(*(s for _, _, s in attempts))
+        if not self._robot.tracked_tags:
+            for epc in sorted(seen):
+                self._track(epc)
+        touched = []
+        for epc, f in self.filters.items():
+            read = np.array([epc in s for _, _, s in attempts], dtype=bool)
+            f.update_observation(ant, tx, read, t=self._sweep_t)
+            if epc in seen:
+                self._tag_seq[epc] = self.last_seq
+            touched.append(epc)
+        if touched:
+            self._counted("observation")
+        return [self._tag_output(epc) for epc in touched]
+
+    def on_rounds(self, rounds: list[wire.ReadRound], *, batch: bool) -> list[Output]:
+        out: list[Output] = []
+        for rnd in rounds:
+            ant = self._antenna_index.get((rnd.reader_id, rnd.antenna))
+            if ant is None:
+                continue
+            power = rnd.tx_power_dbm
+            levels = self._levels.get(rnd.reader_id, [])
+            if power is None:
+                if len(levels) != 1:
+                    raise wire.WireError(
+                        wire.DropReason.INVALID_FIELD,
+                        f"tx_power_dbm: required for UHF reader {rnd.reader_id}",
+                    )
+                power = levels[0]
+            repeated = any(a == ant and p == power for a, p, _ in self._attempts)
+            overdue = (
+                self._robot.sweep_period_s > 0
+                and self._attempts
+                and self._sweep_t is not None
+                and rnd.t - self._sweep_started >= self._robot.sweep_period_s
+            )
+            if not batch and (repeated or overdue):
+                out += self._close_sweep()
+            if not self._attempts:
+                self._sweep_started = rnd.t
+            self._attempts.append((ant, float(power), frozenset(r.epc for r in rnd.reads)))
+            self._sweep_t = rnd.t
+            self.last_seq = rnd.seq
+            if not batch and self._sweep_size and len(self._attempts) >= self._sweep_size:
+                out += self._close_sweep()
+        if batch:
+            out += self._close_sweep()
+        self._last_arrival = time.monotonic()
+        return _latest_per_entity(out)
+
+    def on_odometry(self, msg: wire.Odometry) -> list[Output]:
+        out = self._close_sweep()
+        for f in self.filters.values():
+            f.update_motion(msg.dx, msg.dy, msg.dtheta)
+        self._counted("motion")
+        self._last_arrival = time.monotonic()
+        return out
+
+    def wants_tick(self, now_mono: float) -> bool:
+        period = self._robot.sweep_period_s
+        return bool(self._attempts) and period > 0 and now_mono - self._last_arrival > period
+
+    def tick(self) -> list[Output]:
+        return self._close_sweep()
+
+    def _tag_output(self, epc: str) -> Output:
+        return Output(
+            wire.tag_entity_id(self.entity_id, epc),
+            "tag",
+            f"robot/{self.entity_id}",
+            self.filters[epc].estimate(),
+            self.kind,
+            self.variant,
+            self._tag_seq.get(epc),
+        )
+
+    def outputs(self) -> list[Output]:
+        return [self._tag_output(epc) for epc in self.filters]
+
+    def entities(self) -> list[EntityInfo]:
+        return [
+            self._info(wire.tag_entity_id(self.entity_id, epc), "tag", f.status)
+            for epc, f in self.filters.items()
+        ]
+
+    def particles(self, entity_id: str, max_n: int | None) -> tuple[Any, Any, Any]:
+        epc = entity_id.rsplit("/", 1)[-1]
+        if epc not in self.filters:
+            raise KeyError(entity_id)
+        return self.filters[epc].particles(max_n)  # type: ignore[no-any-return]
+
+    def snapshot(self) -> dict[str, Any]:
+        return {
+            "filters": {epc: f.snapshot() for epc, f in self.filters.items()},
+            "tag_seq": self._tag_seq,
+            "resets": self.resets,
+            "updates": self.updates,
+            "last_seq": self.last_seq,
+        }
+
+    def restore(self, snap: dict[str, Any]) -> None:
+        from rfidloc.core.estimators.uhf_tag_pf import UhfTagFilter
+
+        self.filters = {epc: UhfTagFilter.restore(s) for epc, s in snap["filters"].items()}
+        self._tag_seq = dict(snap["tag_seq"])
+        self.resets, self.updates = int(snap["resets"]), int(snap["updates"])
+        self.last_seq = snap["last_seq"]
+
+    def reset(self) -> None:
+        """Forget every tag hypothesis: filters start over from the uniform prior."""
+        self.resets += 1
+        self._attempts = []
+        epcs = list(self.filters) if self._robot.tracked_tags else []
+        self.filters, self._tag_seq = {}, {}
+        for epc in epcs or self._robot.tracked_tags:
+            self._track(epc)
+
+
+def _latest_per_entity(outputs: list[Output]) -> list[Output]:
+    latest: dict[str, Output] = {}
+    for out in outputs:
+        latest[out.entity_id] = out
+    return list(latest.values())
+
+
+_ADAPTERS: dict[str, type[Adapter]] = {"hf_mcl": HfMclAdapter, "uhf_tag_pf": UhfTagsAdapter}
+
+
+def build_adapter(spec: ResolvedSpec, *, seed: int) -> Adapter:
+    """The adapter for one resolved estimator."""
+    cls = _ADAPTERS.get(spec.kind)
+    if cls is None:
+        raise ValueError(f"estimator {spec.kind!r} is not available in this build")
+    return cls(spec, seed)
+
+
+def validate_site(site: Site) -> list[ResolvedSpec]:
+    """Full validation of a site: the document and every estimator config it implies."""
+    return resolve_site(site)

@@ -1,0 +1,107 @@
+"""Shared dependencies: the service state, authentication, site and entity lookups."""
+
+from __future__ import annotations
+
+import hmac
+from dataclasses import dataclass
+from typing import Annotated
+
+from fastapi import Depends, HTTPException, Request, WebSocket, status
+from pydantic import SecretStr
+
+from rfidloc.service.bus import Bus
+from rfidloc.service.engine import Engine, SiteRuntime
+from rfidloc.service.metrics import Metrics
+from rfidloc.service.settings import ServiceSettings
+from rfidloc.service.storage import Store
+
+
+@dataclass
+class ServiceState:
+    """What the lifespan opens and the routes use."""
+
+    settings: ServiceSettings
+    metrics: Metrics
+    store: Store | None = None
+    engine: Engine | None = None
+    bus: Bus | None = None
+
+
+def get_state(request: Request) -> ServiceState:
+    return request.app.state.service  # type: ignore[no-any-return]
+
+
+State = Annotated[ServiceState, Depends(get_state)]
+
+
+def get_engine(state: State) -> Engine:
+    if state.engine is None:
+        raise HTTPException(status.HTTP_503_SERVICE_UNAVAILABLE, "engine not running")
+    return state.engine
+
+
+EngineDep = Annotated[Engine, Depends(get_engine)]
+
+
+def token_matches(given: str | None, expected: SecretStr | None) -> bool:
+    """Constant-time comparison; the token is never logged."""
+    if expected is None or given is None:
+        return False
+    return hmac.compare_digest(given.encode(), expected.get_secret_value().encode())
+
+
+def bearer(header: str | None) -> str | None:
+    """The token of an ``Authorization: Bearer <token>`` header."""
+    if not header:
+        return None
+    scheme, _, token = header.partition(" ")
+    return token.strip() if scheme.lower() == "bearer" and token.strip() else None
+
+
+def _unauthorised(what: str) -> HTTPException:
+    return HTTPException(
+        status.HTTP_401_UNAUTHORIZED,
+        f"{what} needs Authorization: Bearer <token>",
+        headers={"WWW-Authenticate": "Bearer"},
+    )
+
+
+def require_write(request: Request, state: State) -> None:
+    """Writes need the API token when ``RFIDLOC_API_TOKEN`` is set."""
+    expected = state.settings.api_token
+    if expected is None:
+        return
+    if not token_matches(bearer(request.headers.get("authorization")), expected):
+        raise _unauthorised("this write")
+
+
+def read_allowed(token: str | None, settings: ServiceSettings) -> bool:
+    """Reads need the read token (or the API token) when ``RFIDLOC_READ_TOKEN`` is set."""
+    if settings.read_token is None:
+        return True
+    return token_matches(token, settings.read_token) or token_matches(token, settings.api_token)
+
+
+def require_read(request: Request, state: State) -> None:
+    token = bearer(request.headers.get("authorization")) or request.query_params.get("token")
+    if not read_allowed(token, state.settings):
+        raise _unauthorised("this read")
+
+
+def ws_read_allowed(websocket: WebSocket, settings: ServiceSettings) -> bool:
+    token = bearer(websocket.headers.get("authorization")) or websocket.query_params.get("token")
+    return read_allowed(token, settings)
+
+
+Writer = Depends(require_write)
+Reader = Depends(require_read)
+
+
+def get_site(site: str, engine: EngineDep) -> SiteRuntime:
+    runtime = engine.site(site)
+    if runtime is None:
+        raise HTTPException(status.HTTP_404_NOT_FOUND, f"unknown site {site!r}")
+    return runtime
+
+
+SiteDep = Annotated[SiteRuntime, Depends(get_site)]

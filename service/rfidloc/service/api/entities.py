@@ -1,0 +1,294 @@
+"""Entities of a site: latest poses, history, particles, actions, and robots' tag estimates."""
+
+from __future__ import annotations
+
+import csv
+import io
+import time
+from datetime import UTC, datetime
+from typing import Annotated, Any, Literal
+
+from fastapi import APIRouter, HTTPException, Query, Response, status
+from fastapi.concurrency import run_in_threadpool
+
+from rfidloc import wire
+from rfidloc.service.adapters import ActionNotSupported, Adapter
+from rfidloc.service.api.deps import EngineDep, Reader, SiteDep, State, Writer
+from rfidloc.service.api.models import Entity, EntityList, InitialPose, Particles, Problem
+from rfidloc.service.engine import SiteRuntime, Slot
+
+router = APIRouter(prefix="/sites/{site}", tags=["entities"])
+
+ERRORS: dict[int | str, dict[str, Any]] = {
+    404: {"model": Problem},
+    401: {"model": Problem},
+    409: {"model": Problem},
+}
+Estimator = Annotated[
+    Literal["hf_mcl", "uhf_tag_pf", "map_match"] | None,
+    Query(description="which estimator of the entity (a robot may run two)"),
+]
+
+
+def _slots(runtime: SiteRuntime, entity_id: str, estimator: str | None) -> list[Slot]:
+    """Slots of ``entity_id`` (a robot, object or ``robot/tags/EPC``), MCL before tags."""
+    found = [
+        s
+        for (kind, ent), s in runtime.slots.items()
+        if (ent == entity_id or s.adapter.owns(entity_id)) and estimator in (None, kind)
+    ]
+    found.sort(key=lambda s: (s.adapter.kind == "uhf_tag_pf", s.adapter.kind))
+    if not found:
+        raise HTTPException(
+            status.HTTP_404_NOT_FOUND,
+            f"unknown entity {entity_id!r} in site {runtime.site.name!r}",
+        )
+    return found
+
+
+def _pose_of(runtime: SiteRuntime, entity_id: str) -> wire.PoseMessage:
+    doc = runtime.latest.get(entity_id)
+    if doc is not None:
+        return wire.PoseMessage.model_validate(doc)
+    for slot in _slots(runtime, entity_id, None):
+        for out in slot.adapter.outputs():
+            if out.entity_id == entity_id:
+                return out.pose_message(runtime.site.name, time.time())
+    raise HTTPException(
+        status.HTTP_404_NOT_FOUND,
+        f"no pose yet for {entity_id!r} in site {runtime.site.name!r}",
+    )
+
+
+def parse_time(value: str | None, name: str) -> float | None:
+    """Unix seconds or ISO 8601 (naive means UTC)."""
+    if value is None or value == "":
+        return None
+    try:
+        return float(value)
+    except ValueError:
+        pass
+    try:
+        dt = datetime.fromisoformat(value.replace("Z", "+00:00"))
+    except ValueError:
+        raise HTTPException(
+            status.HTTP_422_UNPROCESSABLE_CONTENT,
+            f"{name}: {value!r} is neither unix seconds nor ISO 8601",
+        ) from None
+    if dt.tzinfo is None:
+        dt = dt.replace(tzinfo=UTC)
+    return dt.timestamp()
+
+
+@router.get("/entities", response_model=EntityList, responses=ERRORS, dependencies=[Reader])
+def list_entities(runtime: SiteDep, engine: EngineDep) -> EntityList:
+    """Every estimated entity: kind, estimator, status, last update."""
+    out: list[Entity] = []
+    for slot in runtime.slots.values():
+        infos = engine.read_slot(
+            runtime.site.name, slot.adapter.kind, slot.adapter.entity_id, lambda a: a.entities()
+        )
+        out += [Entity(**info.__dict__) for info in infos]
+    return EntityList(site=runtime.site.name, entities=out)
+
+
+@router.get("/poses", response_model=list[wire.PoseMessage], dependencies=[Reader])
+def latest_poses(
+    runtime: SiteDep,
+    kinds: Annotated[str | None, Query(description="comma-separated robot,object,tag")] = None,
+) -> list[wire.PoseMessage]:
+    """The latest pose of every entity that has one."""
+    wanted = set(kinds.split(",")) if kinds else None
+    return [
+        wire.PoseMessage.model_validate(p)
+        for p in list(runtime.latest.values())
+        if wanted is None or p["kind"] in wanted
+    ]
+
+
+@router.get(
+    "/entities/{entity_id}/pose",
+    response_model=wire.PoseMessage,
+    responses=ERRORS,
+    dependencies=[Reader],
+)
+def entity_pose(runtime: SiteDep, entity_id: str) -> wire.PoseMessage:
+    """The latest pose of one robot or object."""
+    return _pose_of(runtime, entity_id)
+
+
+_CSV_FIELDS = ["t_update", "t", "x", "y", "theta", "status", "range_m", "bearing_rad", "source_seq"]
+
+
+@router.get(
+    "/entities/{entity_id}/history",
+    response_model=list[wire.PoseMessage],
+    responses=ERRORS | {200: {"content": {"text/csv": {}}}},
+    dependencies=[Reader],
+)
+def history(
+    runtime: SiteDep,
+    state: State,
+    entity_id: str,
+    from_: Annotated[str | None, Query(alias="from", description="unix s or ISO 8601")] = None,
+    to: Annotated[str | None, Query(description="unix s or ISO 8601")] = None,
+    limit: Annotated[int, Query(ge=1, le=100_000)] = 1000,
+    format: Annotated[Literal["json", "csv"], Query()] = "json",
+) -> Any:
+    """Stored poses of one entity, oldest first (``t_update`` in [from, to])."""
+    _slots(runtime, entity_id, None)
+    assert state.engine is not None
+    state.engine._flush_history()
+    rows = state.engine.store.history(
+        runtime.site.name,
+        entity_id,
+        t_from=parse_time(from_, "from"),
+        t_to=parse_time(to, "to"),
+        limit=limit,
+    )
+    if format == "csv":
+        buf = io.StringIO()
+        writer = csv.DictWriter(buf, fieldnames=_CSV_FIELDS, extrasaction="ignore")
+        writer.writeheader()
+        writer.writerows(rows)
+        return Response(buf.getvalue(), media_type="text/csv")
+    return rows
+
+
+@router.get(
+    "/entities/{entity_id}/particles",
+    response_model=Particles,
+    responses=ERRORS,
+    dependencies=[Reader],
+)
+def particles(
+    runtime: SiteDep,
+    engine: EngineDep,
+    entity_id: str,
+    max: Annotated[int, Query(ge=1, le=100_000, description="downsample to at most this")] = 500,
+    estimator: Estimator = None,
+) -> Particles:
+    """The particle set of a particle-filter estimator, evenly downsampled."""
+    slot = _slots(runtime, entity_id, estimator)[0]
+    try:
+        xy, theta, w = engine.read_slot(
+            runtime.site.name,
+            slot.adapter.kind,
+            slot.adapter.entity_id,
+            lambda a: a.particles(entity_id, max),
+        )
+    except ActionNotSupported as exc:
+        raise HTTPException(status.HTTP_409_CONFLICT, str(exc)) from None
+    return Particles(
+        entity_id=entity_id,
+        n=len(w),
+        xy=[[float(a), float(b)] for a, b in xy],
+        theta=None if theta is None else [float(v) for v in theta],
+        w=[float(v) for v in w],
+    )
+
+
+async def _act(
+    runtime: SiteRuntime, engine: Any, slot: Slot, action: Any
+) -> list[wire.PoseMessage]:
+    def run(adapter: Adapter) -> list[wire.PoseMessage]:
+        action(adapter)
+        return [o.pose_message(runtime.site.name, time.time()) for o in adapter.outputs()]
+
+    try:
+        return await run_in_threadpool(
+            engine.run_action, runtime.site.name, slot.adapter.kind, slot.adapter.entity_id, run
+        )
+    except ActionNotSupported as exc:
+        raise HTTPException(status.HTTP_409_CONFLICT, str(exc)) from None
+    except ValueError as exc:
+        raise HTTPException(status.HTTP_422_UNPROCESSABLE_CONTENT, str(exc)) from None
+
+
+@router.post(
+    "/entities/{entity_id}/initial_pose",
+    response_model=list[wire.PoseMessage],
+    responses=ERRORS,
+    dependencies=[Writer],
+)
+async def initial_pose(
+    runtime: SiteDep,
+    engine: EngineDep,
+    entity_id: str,
+    body: InitialPose,
+    estimator: Estimator = None,
+) -> list[wire.PoseMessage]:
+    """Restart the estimator around a known pose (robots' MCL)."""
+    slot = _slots(runtime, entity_id, estimator)[0]
+    return await _act(
+        runtime, engine, slot, lambda a: a.initial_pose(body.x, body.y, body.theta, body.std)
+    )
+
+
+@router.post(
+    "/entities/{entity_id}/relocalise",
+    response_model=list[wire.PoseMessage],
+    responses=ERRORS,
+    dependencies=[Writer],
+)
+async def relocalise(
+    runtime: SiteDep, engine: EngineDep, entity_id: str, estimator: Estimator = None
+) -> list[wire.PoseMessage]:
+    """Global relocalisation: forget the pose, spread the hypotheses over the whole map."""
+    slot = _slots(runtime, entity_id, estimator)[0]
+    return await _act(runtime, engine, slot, lambda a: a.relocalise())
+
+
+@router.post(
+    "/entities/{entity_id}/reset",
+    response_model=list[wire.PoseMessage],
+    responses=ERRORS,
+    dependencies=[Writer],
+)
+async def reset(
+    runtime: SiteDep, engine: EngineDep, entity_id: str, estimator: Estimator = None
+) -> list[wire.PoseMessage]:
+    """Restart the estimator from its configured prior."""
+    slot = _slots(runtime, entity_id, estimator)[0]
+    return await _act(runtime, engine, slot, lambda a: a.reset())
+
+
+@router.get(
+    "/robots/{robot_id}/tags",
+    response_model=list[wire.PoseMessage],
+    responses=ERRORS,
+    dependencies=[Reader],
+)
+def robot_tags(runtime: SiteDep, robot_id: str) -> list[wire.PoseMessage]:
+    """Latest estimates of the tags a robot tracks, in the robot frame."""
+    if runtime.site.robot(robot_id) is None:
+        raise HTTPException(
+            status.HTTP_404_NOT_FOUND, f"unknown robot {robot_id!r} in site {runtime.site.name!r}"
+        )
+    prefix = f"{robot_id}/tags/"
+    return [
+        wire.PoseMessage.model_validate(p)
+        for eid, p in list(runtime.latest.items())
+        if eid.startswith(prefix)
+    ]
+
+
+@router.get(
+    "/robots/{robot_id}/tags/{epc}",
+    response_model=wire.PoseMessage,
+    responses=ERRORS,
+    dependencies=[Reader],
+)
+def robot_tag(runtime: SiteDep, robot_id: str, epc: str) -> wire.PoseMessage:
+    """Latest estimate of one tag relative to a robot."""
+    if runtime.site.robot(robot_id) is None:
+        raise HTTPException(
+            status.HTTP_404_NOT_FOUND, f"unknown robot {robot_id!r} in site {runtime.site.name!r}"
+        )
+    entity = wire.tag_entity_id(robot_id, epc)
+    doc = runtime.latest.get(entity)
+    if doc is None:
+        raise HTTPException(
+            status.HTTP_404_NOT_FOUND, f"robot {robot_id!r} tracks no tag {epc.upper()!r}"
+        )
+    return wire.PoseMessage.model_validate(doc)

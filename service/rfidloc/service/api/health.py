@@ -1,0 +1,41 @@
+"""Liveness, readiness and Prometheus metrics."""
+
+from __future__ import annotations
+
+from fastapi import APIRouter, Response, status
+
+from rfidloc import __version__
+from rfidloc.service.api.deps import State
+from rfidloc.service.api.models import Health, Ready
+from rfidloc.service.metrics import CONTENT_TYPE
+
+router = APIRouter(tags=["health"])
+metrics_router = APIRouter(tags=["metrics"])
+
+
+@router.get("/health", response_model=Health)
+def health() -> Health:
+    """The process answers."""
+    return Health(version=__version__)
+
+
+@router.get("/ready", response_model=Ready, responses={503: {"model": Ready}})
+def ready(state: State, response: Response) -> Ready:
+    """Engine running and (when enabled) the Zenoh session open."""
+    engine_ok = state.engine is not None and state.engine.running
+    zenoh_ok = None if not state.settings.zenoh_enabled else bool(state.bus and state.bus.is_open)
+    ok = engine_ok and zenoh_ok is not False
+    if not ok:
+        response.status_code = status.HTTP_503_SERVICE_UNAVAILABLE
+    sites = state.engine.site_names() if state.engine else []
+    return Ready(ready=ok, engine=engine_ok, zenoh=zenoh_ok, sites=sites)
+
+
+@metrics_router.get(
+    "/metrics",
+    response_class=Response,
+    responses={200: {"content": {CONTENT_TYPE: {}}, "description": "Prometheus text format"}},
+)
+def metrics(state: State) -> Response:
+    """Prometheus text exposition of this instance's registry."""
+    return Response(state.metrics.render(), media_type=CONTENT_TYPE)

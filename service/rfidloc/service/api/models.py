@@ -1,0 +1,91 @@
+"""Request and response bodies of the REST API (the pose itself is ``wire.PoseMessage``)."""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field
+
+from rfidloc.wire import DropReason
+
+
+class _Body(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+
+class Health(_Body):
+    status: Literal["ok"] = "ok"
+    version: str
+
+
+class Ready(_Body):
+    ready: bool
+    engine: bool
+    zenoh: bool | None = Field(description="None when Zenoh is disabled")
+    sites: list[str]
+
+
+class SiteSummary(_Body):
+    name: str
+    description: str
+    readers: int
+    robots: int
+    objects: int
+    entities: int
+
+
+class SiteList(_Body):
+    sites: list[SiteSummary]
+
+
+class SitePut(_Body):
+    name: str
+    created: bool
+    entities: int
+
+
+class Entity(_Body):
+    entity_id: str
+    kind: str
+    estimator: str
+    variant: str
+    status: str
+    updates: int
+    last_update: float | None
+
+
+class EntityList(_Body):
+    site: str
+    entities: list[Entity]
+
+
+class Particles(_Body):
+    entity_id: str
+    n: int
+    xy: list[list[float]]
+    theta: list[float] | None
+    w: list[float]
+
+
+class InitialPose(_Body):
+    x: float
+    y: float
+    theta: float = 0.0
+    std: tuple[float, float, float] | None = Field(
+        None, description="spread (m, m, rad); None: the estimator's default"
+    )
+
+
+class RoundDrop(_Body):
+    index: int
+    reason: DropReason
+    detail: str
+
+
+class ReadsAccepted(_Body):
+    accepted: int
+    dropped: list[RoundDrop]
+
+
+class Problem(_Body):
+    detail: str | list[dict[str, object]] | dict[str, object]

@@ -1,0 +1,79 @@
+"""Sites: list, read, create or replace, delete."""
+
+from __future__ import annotations
+
+from typing import Annotated, Any
+
+from fastapi import APIRouter, Body, HTTPException, Path, status
+from fastapi.concurrency import run_in_threadpool
+
+from rfidloc.service.api.deps import EngineDep, Reader, SiteDep, Writer
+from rfidloc.service.api.models import Problem, SiteList, SitePut, SiteSummary
+from rfidloc.sites import Site
+from rfidloc.wire import ID_PATTERN
+
+router = APIRouter(prefix="/sites", tags=["sites"])
+
+SiteName = Annotated[str, Path(pattern=ID_PATTERN, description="site name (a key chunk)")]
+NOT_FOUND: dict[int | str, dict[str, Any]] = {404: {"model": Problem}}
+
+
+def _summary(site: Site, n_entities: int) -> SiteSummary:
+    return SiteSummary(
+        name=site.name,
+        description=site.description,
+        readers=len(site.readers),
+        robots=len(site.robots),
+        objects=len(site.objects),
+        entities=n_entities,
+    )
+
+
+@router.get("", response_model=SiteList, dependencies=[Reader])
+def list_sites(engine: EngineDep) -> SiteList:
+    """Every loaded site."""
+    out = []
+    for name in engine.site_names():
+        runtime = engine.site(name)
+        if runtime is not None:
+            out.append(_summary(runtime.site, len(runtime.slots)))
+    return SiteList(sites=out)
+
+
+@router.get("/{site}", response_model=Site, responses=NOT_FOUND, dependencies=[Reader])
+def get_site(runtime: SiteDep) -> Site:
+    """The site document."""
+    return runtime.site
+
+
+@router.put(
+    "/{site}",
+    response_model=SitePut,
+    responses={422: {"model": Problem}, 401: {"model": Problem}, 413: {"model": Problem}},
+    dependencies=[Writer],
+)
+async def put_site(site: SiteName, doc: Annotated[Site, Body()], engine: EngineDep) -> SitePut:
+    """Create or replace a site; estimators whose config is unchanged keep their state."""
+    if doc.name != site:
+        raise HTTPException(
+            status.HTTP_422_UNPROCESSABLE_CONTENT,
+            f"name: the document names site {doc.name!r} but the path says {site!r}",
+        )
+    try:
+        created = await run_in_threadpool(engine.put_site, doc)
+    except ValueError as exc:
+        raise HTTPException(status.HTTP_422_UNPROCESSABLE_CONTENT, str(exc)) from None
+    runtime = engine.site(site)
+    return SitePut(name=site, created=created, entities=len(runtime.slots) if runtime else 0)
+
+
+@router.delete(
+    "/{site}",
+    status_code=204,
+    responses=NOT_FOUND | {401: {"model": Problem}},
+    dependencies=[Writer],
+)
+async def delete_site(site: SiteName, engine: EngineDep) -> None:
+    """Delete a site with its history and snapshots."""
+    if not await run_in_threadpool(engine.delete_site, site):
+        raise HTTPException(status.HTTP_404_NOT_FOUND, f"unknown site {site!r}")

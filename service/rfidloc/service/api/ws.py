@@ -1,0 +1,157 @@
+"""WebSocket ``/api/v1/ws``: a snapshot, then pose batches, keepalives, ``subscribe`` to refilter.
+
+Server messages: ``{"type": "snapshot", "poses": [...]}`` first (and after every subscribe),
+``{"type": "poses", "poses": [...]}`` batches, ``{"type": "keepalive", "t": ...}`` when idle,
+``{"type": "error", "detail": ...}`` on a bad client message. Client message:
+``{"type": "subscribe", "site": "...", "entities": [...], "kinds": [...]}`` (omitted keys
+keep their value; empty lists mean everything).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import json
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+from fastapi import APIRouter, WebSocket, WebSocketDisconnect, status
+
+from rfidloc.service.api.deps import ServiceState, ws_read_allowed
+from rfidloc.service.engine import poses_filtered
+
+router = APIRouter(tags=["ws"])
+
+CLIENT_QUEUE_MAX = 1000
+
+
+@dataclass
+class WsFilter:
+    """Which poses a client wants."""
+
+    site: str | None = None
+    entities: set[str] = field(default_factory=set)
+    kinds: set[str] = field(default_factory=set)
+
+    def apply(self, site: str, poses: list[dict[str, Any]]) -> list[dict[str, Any]]:
+        if self.site and site != self.site:
+            return []
+        return poses_filtered(poses, self.entities or None, self.kinds or None)
+
+
+def _csv(value: str | None) -> set[str]:
+    return {v for v in (value or "").split(",") if v}
+
+
+class Hub:
+    """Fans engine pose batches (worker threads) out to WebSocket clients (event loop)."""
+
+    def __init__(self, state: ServiceState, loop: asyncio.AbstractEventLoop) -> None:
+        self.state = state
+        self.loop = loop
+        self.clients: dict[
+            int, tuple[WsFilter, asyncio.Queue[tuple[str, list[dict[str, Any]]]]]
+        ] = {}
+
+    def publish(self, site: str, poses: list[dict[str, Any]]) -> None:
+        """Engine listener: called on a worker thread; never blocks."""
+        if self.clients:
+            self.loop.call_soon_threadsafe(self._offer, site, poses)
+
+    def _offer(self, site: str, poses: list[dict[str, Any]]) -> None:
+        for filt, q in list(self.clients.values()):
+            wanted = filt.apply(site, poses)
+            if not wanted:
+                continue
+            try:
+                q.put_nowait((site, wanted))
+            except asyncio.QueueFull:
+                self.state.metrics.ws_dropped.inc(len(wanted))
+
+
+def _snapshot(state: ServiceState, filt: WsFilter) -> list[dict[str, Any]]:
+    engine = state.engine
+    if engine is None:
+        return []
+    out: list[dict[str, Any]] = []
+    for name in engine.site_names():
+        runtime = engine.site(name)
+        if runtime is not None:
+            out += filt.apply(name, list(runtime.latest.values()))
+    return out
+
+
+@router.websocket("/ws")
+async def pose_stream(websocket: WebSocket) -> None:
+    """Pose stream; query ``site``, ``entities``, ``kinds`` (comma-separated), ``token``."""
+    state: ServiceState = websocket.app.state.service
+    hub: Hub | None = getattr(websocket.app.state, "hub", None)
+    if not ws_read_allowed(websocket, state.settings):
+        await websocket.close(code=status.WS_1008_POLICY_VIOLATION, reason="unauthorised")
+        return
+    if hub is None:
+        await websocket.close(code=status.WS_1011_INTERNAL_ERROR, reason="not ready")
+        return
+    params = websocket.query_params
+    filt = WsFilter(
+        params.get("site") or None, _csv(params.get("entities")), _csv(params.get("kinds"))
+    )
+    queue: asyncio.Queue[tuple[str, list[dict[str, Any]]]] = asyncio.Queue(CLIENT_QUEUE_MAX)
+    await websocket.accept()
+    cid = id(queue)
+    hub.clients[cid] = (filt, queue)
+    state.metrics.ws_clients.inc()
+    settings = state.settings
+    try:
+        await websocket.send_json({"type": "snapshot", "poses": _snapshot(state, filt)})
+        receiver = asyncio.create_task(_receive(websocket, state, filt, queue))
+        try:
+            while not receiver.done():
+                try:
+                    _, poses = await asyncio.wait_for(queue.get(), settings.ws_keepalive_s)
+                except TimeoutError:
+                    await websocket.send_json({"type": "keepalive", "t": time.time()})
+                    continue
+                if settings.ws_batch_s > 0:
+                    await asyncio.sleep(settings.ws_batch_s)
+                while not queue.empty():
+                    poses = poses + queue.get_nowait()[1]
+                if poses:
+                    await websocket.send_json({"type": "poses", "poses": poses})
+        finally:
+            receiver.cancel()
+            with contextlib.suppress(asyncio.CancelledError, Exception):
+                await receiver
+    except (WebSocketDisconnect, RuntimeError):
+        pass
+    finally:
+        hub.clients.pop(cid, None)
+        state.metrics.ws_clients.dec()
+
+
+async def _receive(
+    websocket: WebSocket,
+    state: ServiceState,
+    filt: WsFilter,
+    queue: asyncio.Queue[tuple[str, list[dict[str, Any]]]],
+) -> None:
+    """Handle client messages until the socket closes."""
+    while True:
+        text = await websocket.receive_text()
+        try:
+            msg = json.loads(text)
+            if not isinstance(msg, dict) or msg.get("type") != "subscribe":
+                raise ValueError("expected {'type': 'subscribe', ...}")
+            if "site" in msg:
+                filt.site = msg["site"] or None
+            if "entities" in msg:
+                filt.entities = set(msg["entities"] or [])
+            if "kinds" in msg:
+                filt.kinds = set(msg["kinds"] or [])
+        except (ValueError, TypeError) as exc:
+            await websocket.send_json({"type": "error", "detail": str(exc)})
+            continue
+        while not queue.empty():
+            queue.get_nowait()
+        await websocket.send_json({"type": "snapshot", "poses": _snapshot(state, filt)})

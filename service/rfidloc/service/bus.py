@@ -1,0 +1,178 @@
+"""The Zenoh side of the service: one session, subscribers, the poses queryable, liveliness.
+
+Facts this follows (docs in /work/shared/notes/zenoh.md): configuration through
+``insert_json5`` only, multicast scouting off and explicit endpoints; callbacks run on Zenoh's
+threads, so they only hand the sample on (to the engine's bounded ingress queue) and never
+call Zenoh; queries are handed to our own thread which replies; everything declared is
+undeclared before ``session.close()`` or the process hangs at exit.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import queue
+import threading
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import zenoh
+
+from rfidloc import wire
+
+log = logging.getLogger(__name__)
+
+SampleSink = Callable[[str, str, bytes], None]
+"""``sink(channel, key, payload)``; must not block (it runs on a Zenoh thread)."""
+
+PoseSource = Callable[[str], list[tuple[str, bytes]]]
+"""``source(selector_key)`` -> [(key, payload)] of the latest poses the selector matches."""
+
+
+def zenoh_config(
+    *,
+    mode: str = "peer",
+    listen: list[str] | None = None,
+    connect: list[str] | None = None,
+    config_file: str | Path | None = None,
+) -> zenoh.Config:
+    """A Zenoh config that stays where it is told: file if given, else explicit endpoints.
+
+    Multicast scouting is always off unless the file turns it on explicitly.
+    """
+    if config_file is not None:
+        conf = zenoh.Config.from_file(str(config_file))
+        return conf
+    conf = zenoh.Config()
+    conf.insert_json5("mode", json.dumps(mode))
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    conf.insert_json5("listen/endpoints", json.dumps(listen or []))
+    conf.insert_json5("connect/endpoints", json.dumps(connect or []))
+    if connect:
+        conf.insert_json5("connect/timeout_ms", "-1")
+        conf.insert_json5("connect/exit_on_failure", "false")
+        conf.insert_json5("connect/retry", '{"period_init_ms": 200, "period_max_ms": 1000}')
+    return conf
+
+
+class Bus:
+    """One Zenoh session with the service's declarations."""
+
+    def __init__(self, config: zenoh.Config, sink: SampleSink, poses: PoseSource) -> None:
+        self._config = config
+        self._sink = sink
+        self._poses = poses
+        self._session: zenoh.Session | None = None
+        self._subscribers: list[Any] = []
+        self._queryable: Any = None
+        self._tokens: dict[str, Any] = {}
+        self._queries: queue.Queue[Any] = queue.Queue(maxsize=1024)
+        self._query_thread: threading.Thread | None = None
+        self._lock = threading.Lock()
+        self.queries_answered = 0
+
+    @property
+    def is_open(self) -> bool:
+        """True between :meth:`open` and :meth:`close`."""
+        return self._session is not None
+
+    def open(self) -> None:
+        """Open the session and declare subscribers and the queryable."""
+        self._session = zenoh.open(self._config)
+        try:
+            for channel, key in wire.subscription_keys().items():
+                self._subscribers.append(
+                    self._session.declare_subscriber(key, self._make_callback(channel))
+                )
+            self._query_thread = threading.Thread(
+                target=self._answer_queries, name="rfidloc-queryable", daemon=True
+            )
+            self._query_thread.start()
+            self._queryable = self._session.declare_queryable(
+                f"{wire.PREFIX}/*/poses/**", self._on_query
+            )
+        except BaseException:
+            self.close()
+            raise
+
+    def _make_callback(self, channel: str) -> Callable[[zenoh.Sample], None]:
+        sink = self._sink
+
+        def on_sample(sample: zenoh.Sample) -> None:
+            if sample.kind == zenoh.SampleKind.PUT:
+                sink(channel, str(sample.key_expr), sample.payload.to_bytes())
+
+        return on_sample
+
+    def _on_query(self, query: zenoh.Query) -> None:
+        try:
+            self._queries.put_nowait(query)
+        except queue.Full:
+            log.warning("queryable backlog full; query dropped")
+
+    def _answer_queries(self) -> None:
+        while True:
+            query = self._queries.get()
+            if query is None:
+                return
+            try:
+                for key, payload in self._poses(str(query.key_expr)):
+                    query.reply(key, payload, encoding=zenoh.Encoding.APPLICATION_JSON)
+                self.queries_answered += 1
+            except Exception:
+                log.exception("answering a poses query failed")
+            finally:
+                query.drop()
+
+    def publish(self, key: str, payload: bytes) -> bool:
+        """Put a JSON payload; False when the session is closed."""
+        session = self._session
+        if session is None:
+            return False
+        try:
+            session.put(key, payload, encoding=zenoh.Encoding.APPLICATION_JSON)
+            return True
+        except zenoh.ZError:
+            return False
+
+    def declare_token(self, key: str) -> None:
+        """Declare a liveliness token (idempotent)."""
+        with self._lock:
+            if self._session is not None and key not in self._tokens:
+                self._tokens[key] = self._session.liveliness().declare_token(key)
+
+    def undeclare_token(self, key: str) -> None:
+        """Undeclare a liveliness token if held."""
+        with self._lock:
+            token = self._tokens.pop(key, None)
+        if token is not None:
+            token.undeclare()
+
+    def close(self) -> None:
+        """Undeclare everything, then close the session. Safe to call twice."""
+        for sub in self._subscribers:
+            _quietly(sub.undeclare)
+        self._subscribers.clear()
+        if self._queryable is not None:
+            _quietly(self._queryable.undeclare)
+            self._queryable = None
+        if self._query_thread is not None:
+            self._queries.put(None)
+            self._query_thread.join(timeout=2.0)
+            self._query_thread = None
+        with self._lock:
+            tokens = list(self._tokens.values())
+            self._tokens.clear()
+        for token in tokens:
+            _quietly(token.undeclare)
+        if self._session is not None:
+            session, self._session = self._session, None
+            _quietly(session.close)
+
+
+def _quietly(fn: Callable[[], Any]) -> None:
+    try:
+        fn()
+    except Exception:
+        log.debug("ignored error during Zenoh shutdown", exc_info=True)

@@ -1,0 +1,536 @@
+"""The engine: decode, check, route, update estimators in order per entity, publish poses.
+
+Threads (none of them the asyncio loop):
+
+- Zenoh callbacks call :meth:`Engine.submit` which only puts the raw payload on a bounded
+  ingress queue (full: dropped and counted as ``queue_full``).
+- One dispatcher thread decodes and checks payloads (drop reasons of :mod:`rfidloc.wire`),
+  and routes each round or odometry message to the estimator slots the site derives.
+- Each slot (one estimator adapter) has its own bounded FIFO; ``workers`` threads take
+  ready slots from a shared queue, so one slot is processed by one thread at a time (order
+  per entity) while different entities run in parallel.
+- A housekeeping thread flushes pose history to SQLite, closes idle sampling periods,
+  writes estimator snapshots every ``snapshot_interval_s`` and prunes history.
+"""
+
+from __future__ import annotations
+
+import logging
+import queue
+import threading
+import time
+from collections import deque
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass, field
+from typing import Any
+
+import zenoh
+
+from rfidloc import wire
+from rfidloc.service.adapters import Adapter, Output, build_adapter, resolve_site
+from rfidloc.service.metrics import Metrics, RateLimitedLog
+from rfidloc.service.storage import Store
+from rfidloc.sites import Site
+
+log = logging.getLogger(__name__)
+
+PoseListener = Callable[[str, list[dict[str, Any]]], None]
+"""``listener(site, poses)``, called on a worker thread; must not block."""
+
+
+@dataclass
+class EngineSettings:
+    """The engine's knobs (the app fills them from :class:`ServiceSettings`)."""
+
+    ingress_max: int = 10_000
+    slot_queue_max: int = 1_000
+    workers: int = 2
+    max_payload_bytes: int = wire.DEFAULT_MAX_PAYLOAD_BYTES
+    max_age_s: float = 60.0
+    max_future_s: float = 5.0
+    snapshot_interval_s: float = 30.0
+    history_retention_s: float = 7 * 24 * 3600.0
+    history_flush_s: float = 0.5
+    seed: int = 0
+
+
+@dataclass
+class Slot:
+    """One estimator adapter with its ordered, bounded work queue."""
+
+    site: str
+    adapter: Adapter
+    pending: deque[Callable[[Adapter], list[Output]]] = field(default_factory=deque)
+    scheduled: bool = False
+    lock: threading.Lock = field(default_factory=threading.Lock)
+    run_lock: threading.Lock = field(default_factory=threading.Lock)
+    active: bool = True
+
+
+@dataclass
+class SiteRuntime:
+    """A loaded site: its document, its slots and its latest poses."""
+
+    site: Site
+    slots: dict[tuple[str, str], Slot]
+    latest: dict[str, dict[str, Any]] = field(default_factory=dict)
+
+
+class Engine:
+    """Owns the sites' estimators; thread-safe; see the module docstring for the threads."""
+
+    def __init__(
+        self,
+        settings: EngineSettings,
+        store: Store,
+        metrics: Metrics,
+        publish: Callable[[str, bytes], bool] | None = None,
+        instance: str = "service",
+    ) -> None:
+        self.settings = settings
+        self.store = store
+        self.metrics = metrics
+        self.instance = instance
+        self._publish = publish
+        self._sites: dict[str, SiteRuntime] = {}
+        self._sites_lock = threading.RLock()
+        self._ingress: queue.Queue[tuple[str, str, bytes] | None] = queue.Queue(
+            settings.ingress_max
+        )
+        self._ready: queue.Queue[Slot | None] = queue.Queue()
+        self._guard = wire.OrderGuard(
+            max_age_s=settings.max_age_s, max_future_s=settings.max_future_s
+        )
+        self._guard_lock = threading.Lock()
+        self._history: list[dict[str, Any]] = []
+        self._history_lock = threading.Lock()
+        self._listeners: list[PoseListener] = []
+        self._threads: list[threading.Thread] = []
+        self._stop = threading.Event()
+        self._rate_log = RateLimitedLog(log)
+        self._pending_total = 0
+        self._count_lock = threading.Lock()
+        self.on_site_change: Callable[[str, bool], None] | None = None
+        metrics.track_queue("ingress", lambda: float(self._ingress.qsize()))
+        metrics.track_queue("entities", lambda: float(self._pending_total))
+        metrics.track_queue("history", lambda: float(len(self._history)))
+
+    # ------------------------------------------------------------ life cycle
+
+    def set_publisher(self, publish: Callable[[str, bytes], bool]) -> None:
+        """Where pose messages go (the bus)."""
+        self._publish = publish
+
+    def start(self, extra_sites: Iterable[Site] = ()) -> None:
+        """Resume the stored sites, load ``extra_sites`` (start-up files), start the threads.
+
+        A start-up file replaces the stored site of the same name; estimators whose config
+        did not change still resume from their snapshots.
+        """
+        for name, doc in self.store.sites().items():
+            try:
+                self.put_site(Site.model_validate(doc), persist=False)
+            except Exception:
+                log.exception("stored site %s no longer validates; skipped", name)
+        for site in extra_sites:
+            self.put_site(site)
+        self._threads = [threading.Thread(target=self._dispatch, name="rfidloc-dispatch")]
+        self._threads += [
+            threading.Thread(target=self._work, name=f"rfidloc-worker-{i}")
+            for i in range(max(1, self.settings.workers))
+        ]
+        self._threads.append(threading.Thread(target=self._housekeep, name="rfidloc-housekeep"))
+        for th in self._threads:
+            th.daemon = True
+            th.start()
+
+    @property
+    def running(self) -> bool:
+        """True while the threads run."""
+        return bool(self._threads) and not self._stop.is_set()
+
+    def stop(self) -> None:
+        """Drain, stop the threads, flush history and write final snapshots."""
+        if self._stop.is_set():
+            return
+        self.drain(timeout=5.0)
+        self._stop.set()
+        self._ingress.put(None)
+        for _ in range(max(1, self.settings.workers)):
+            self._ready.put(None)
+        for th in self._threads:
+            th.join(timeout=5.0)
+        self._flush_history()
+        self.snapshot_all()
+
+    def drain(self, timeout: float = 5.0) -> bool:
+        """Wait until every queued item has been processed (True) or ``timeout`` passed."""
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if self._ingress.unfinished_tasks == 0 and self._pending_total == 0:
+                return True
+            time.sleep(0.005)
+        return False
+
+    def add_listener(self, listener: PoseListener) -> None:
+        """Call ``listener(site, poses)`` with every batch of new poses."""
+        self._listeners.append(listener)
+
+    # ------------------------------------------------------------ sites
+
+    def put_site(self, site: Site, *, persist: bool = True) -> bool:
+        """Load or replace a site; estimators resume from snapshots whose config matches.
+
+        Returns True if the site is new. Raises ValueError (naming the field) when an
+        estimator's config does not validate.
+        """
+        resolved = resolve_site(site)
+        snaps = self.store.snapshots(site.name)
+        slots: dict[tuple[str, str], Slot] = {}
+        for spec in resolved:
+            adapter = build_adapter(spec, seed=self.settings.seed)
+            stored = snaps.get(adapter.key)
+            if stored is not None and stored[0] == adapter.fingerprint:
+                try:
+                    adapter.restore(stored[1])
+                    self.metrics.restored.inc()
+                except Exception:
+                    log.exception(
+                        "snapshot of %s/%s unusable; starting fresh", site.name, adapter.key
+                    )
+            slots[(adapter.kind, adapter.entity_id)] = Slot(site.name, adapter)
+        runtime = SiteRuntime(site, slots)
+        for pose in self.store.latest_poses(site.name):
+            if any(a.adapter.owns(pose["entity_id"]) for a in slots.values()):
+                runtime.latest[pose["entity_id"]] = pose
+        if persist:
+            self.store.put_site(site.name, site.model_dump(mode="json"))
+        with self._sites_lock:
+            old = self._sites.get(site.name)
+            if old is not None:
+                for slot in old.slots.values():
+                    slot.active = False
+            self._sites[site.name] = runtime
+        with self._guard_lock:
+            self._guard.forget()
+        if self.on_site_change is not None:
+            self.on_site_change(site.name, True)
+        return old is None
+
+    def delete_site(self, name: str) -> bool:
+        """Forget a site, its history and snapshots; False if unknown."""
+        with self._sites_lock:
+            runtime = self._sites.pop(name, None)
+        if runtime is None:
+            return False
+        for slot in runtime.slots.values():
+            slot.active = False
+        self.store.delete_site(name)
+        if self.on_site_change is not None:
+            self.on_site_change(name, False)
+        return True
+
+    def site(self, name: str) -> SiteRuntime | None:
+        """The runtime of a loaded site."""
+        with self._sites_lock:
+            return self._sites.get(name)
+
+    def site_names(self) -> list[str]:
+        """Loaded sites, sorted."""
+        with self._sites_lock:
+            return sorted(self._sites)
+
+    # ------------------------------------------------------------ ingress
+
+    def submit(self, channel: str, key: str, payload: bytes) -> None:
+        """Hand a raw payload on (called on Zenoh threads; never blocks)."""
+        self.metrics.payloads_in.labels(channel=channel, transport="zenoh").inc()
+        try:
+            self._ingress.put_nowait((channel, key, payload))
+        except queue.Full:
+            self._drop(channel, wire.DropReason.QUEUE_FULL, "ingress queue full")
+
+    def _drop(self, channel: str, reason: wire.DropReason, detail: str) -> None:
+        self.metrics.dropped.labels(channel=channel, reason=reason.value).inc()
+        self._rate_log.warning(
+            f"{channel}:{reason}", "dropped %s (%s): %s", channel, reason, detail
+        )
+
+    def _dispatch(self) -> None:
+        while True:
+            item = self._ingress.get()
+            try:
+                if item is None:
+                    return
+                channel, key, payload = item
+                try:
+                    self.ingest(channel, key, payload)
+                except wire.WireError as exc:
+                    self._drop(channel, exc.reason, exc.detail)
+                except Exception as exc:  # never let one payload stop ingestion
+                    log.exception("unexpected error on %s", key)
+                    self._drop(channel, wire.DropReason.INVALID_FIELD, repr(exc))
+            finally:
+                self._ingress.task_done()
+
+    def ingest(self, channel: str, key: str, payload: bytes) -> list[tuple[int, wire.WireError]]:
+        """Decode, check and route one payload; whole-payload problems raise ``WireError``.
+
+        Returns the per-message drops (already counted), e.g. one out-of-order round in a
+        batch whose other rounds were accepted.
+        """
+        parsed = wire.parse_key(key)
+        runtime = self.site(parsed.site)
+        if channel == "reads":
+            rounds = wire.decode_reads(
+                payload, reader_id=parsed.entity, max_bytes=self.settings.max_payload_bytes
+            )
+            if runtime is None:
+                raise wire.WireError(wire.DropReason.UNKNOWN_SITE, parsed.site)
+            return self.accept_rounds(runtime, rounds, batch=len(rounds) > 1)
+        if channel == "odom":
+            msgs = wire.decode_odometry(
+                payload, robot_id=parsed.entity, max_bytes=self.settings.max_payload_bytes
+            )
+            if runtime is None:
+                raise wire.WireError(wire.DropReason.UNKNOWN_SITE, parsed.site)
+            return self.accept_odometry(runtime, msgs)
+        raise wire.WireError(wire.DropReason.BAD_KEY, f"channel {channel!r} is not ingested")
+
+    def accept_rounds(
+        self, runtime: SiteRuntime, rounds: list[wire.ReadRound], *, batch: bool
+    ) -> list[tuple[int, wire.WireError]]:
+        """Check order and freshness per round, then route the accepted rounds."""
+        site = runtime.site
+        drops: list[tuple[int, wire.WireError]] = []
+        by_slot: dict[tuple[str, str], list[wire.ReadRound]] = {}
+        now = time.time()
+        for i, rnd in enumerate(rounds):
+            try:
+                reader = site.reader(rnd.reader_id)
+                if reader is None:
+                    raise wire.WireError(wire.DropReason.UNKNOWN_READER, rnd.reader_id)
+                if reader.antenna(rnd.antenna) is None:
+                    raise wire.WireError(
+                        wire.DropReason.UNKNOWN_ANTENNA, f"{rnd.reader_id} port {rnd.antenna}"
+                    )
+                with self._guard_lock:
+                    self._guard.check(f"{site.name}/reader/{rnd.reader_id}", rnd.seq, rnd.t, now)
+            except wire.WireError as exc:
+                self._drop("reads", exc.reason, exc.detail)
+                drops.append((i, exc))
+                continue
+            self.metrics.rounds_in.labels(site=site.name).inc()
+            self.metrics.reads_in.labels(site=site.name).inc(len(rnd.reads))
+            for route in site.routes(rnd.reader_id, rnd.antenna):
+                by_slot.setdefault((route.kind, route.entity_id), []).append(rnd)
+        for key, rs in by_slot.items():
+            slot = runtime.slots.get(key)
+            if slot is not None:
+                self._enqueue(slot, lambda a, rs=rs: a.on_rounds(rs, batch=batch), "reads")
+        return drops
+
+    def accept_odometry(
+        self, runtime: SiteRuntime, msgs: list[wire.Odometry]
+    ) -> list[tuple[int, wire.WireError]]:
+        """Check order and freshness, then hand odometry to every estimator of the robot."""
+        site = runtime.site
+        drops: list[tuple[int, wire.WireError]] = []
+        now = time.time()
+        for i, msg in enumerate(msgs):
+            try:
+                if site.robot(msg.robot_id) is None:
+                    raise wire.WireError(wire.DropReason.UNKNOWN_ROBOT, msg.robot_id)
+                with self._guard_lock:
+                    self._guard.check(f"{site.name}/odom/{msg.robot_id}", msg.seq, msg.t, now)
+            except wire.WireError as exc:
+                self._drop("odom", exc.reason, exc.detail)
+                drops.append((i, exc))
+                continue
+            for (_, entity), slot in runtime.slots.items():
+                if entity == msg.robot_id:
+                    self._enqueue(slot, lambda a, m=msg: a.on_odometry(m), "odom")
+        return drops
+
+    # ------------------------------------------------------------ per-slot work
+
+    def _enqueue(self, slot: Slot, job: Callable[[Adapter], list[Output]], channel: str) -> None:
+        with slot.lock:
+            if len(slot.pending) >= self.settings.slot_queue_max:
+                self._drop(channel, wire.DropReason.QUEUE_FULL, f"{slot.adapter.key} queue full")
+                return
+            slot.pending.append(job)
+            with self._count_lock:
+                self._pending_total += 1
+            if slot.scheduled:
+                return
+            slot.scheduled = True
+        self._ready.put(slot)
+
+    def _work(self) -> None:
+        while True:
+            slot = self._ready.get()
+            if slot is None:
+                return
+            while True:
+                with slot.lock:
+                    if not slot.pending:
+                        slot.scheduled = False
+                        break
+                    job = slot.pending.popleft()
+                try:
+                    self._run(slot, job)
+                finally:
+                    with self._count_lock:
+                        self._pending_total -= 1
+
+    def _run(self, slot: Slot, job: Callable[[Adapter], list[Output]]) -> list[Output]:
+        adapter = slot.adapter
+        start = time.perf_counter()
+        try:
+            with slot.run_lock:
+                outputs = job(adapter)
+        except wire.WireError as exc:
+            self._drop("reads", exc.reason, exc.detail)
+            return []
+        except Exception as exc:
+            log.exception("estimator %s failed", adapter.key)
+            self._drop("reads", wire.DropReason.ESTIMATOR_ERROR, repr(exc))
+            return []
+        elapsed = time.perf_counter() - start
+        if outputs:
+            self.metrics.update_seconds.labels(estimator=adapter.kind).observe(elapsed)
+        for update in adapter.take_update_counts():
+            self.metrics.updates.labels(estimator=adapter.kind, update=update).inc()
+        if slot.active and outputs:
+            self._emit(slot.site, adapter, outputs)
+        return outputs
+
+    def run_action(
+        self, site: str, kind: str, entity: str, action: Callable[[Adapter], Any]
+    ) -> Any:
+        """Run ``action(adapter)`` exclusively with the slot's updates, then publish its poses."""
+        runtime = self.site(site)
+        slot = runtime.slots.get((kind, entity)) if runtime else None
+        if slot is None:
+            raise KeyError(entity)
+        with slot.run_lock:
+            result = action(slot.adapter)
+            outputs = slot.adapter.outputs()
+        if outputs:
+            self._emit(site, slot.adapter, outputs)
+        return result
+
+    def read_slot(self, site: str, kind: str, entity: str, read: Callable[[Adapter], Any]) -> Any:
+        """Run a read-only ``read(adapter)`` while no update runs on it."""
+        runtime = self.site(site)
+        slot = runtime.slots.get((kind, entity)) if runtime else None
+        if slot is None:
+            raise KeyError(entity)
+        with slot.run_lock:
+            return read(slot.adapter)
+
+    # ------------------------------------------------------------ output
+
+    def _emit(self, site: str, adapter: Adapter, outputs: list[Output]) -> None:
+        runtime = self.site(site)
+        if runtime is None:
+            return
+        now = time.time()
+        poses = [out.pose_message(site, now) for out in outputs]
+        docs = [p.model_dump(mode="json") for p in poses]
+        for pose, doc in zip(poses, docs, strict=True):
+            runtime.latest[pose.entity_id] = doc
+            if self._publish is not None:
+                self._publish(_pose_key(site, pose), wire.encode(pose))
+        self.metrics.poses_out.labels(site=site).inc(len(docs))
+        with self._history_lock:
+            self._history.extend(docs)
+        for listener in list(self._listeners):
+            try:
+                listener(site, docs)
+            except Exception:
+                log.exception("pose listener failed")
+
+    def latest_matching(self, selector: str) -> list[tuple[str, bytes]]:
+        """(key, payload) of the latest poses whose key intersects ``selector``."""
+        try:
+            sel = zenoh.KeyExpr(selector)
+        except Exception:
+            return []
+        out = []
+        for name in self.site_names():
+            runtime = self.site(name)
+            if runtime is None:
+                continue
+            for doc in list(runtime.latest.values()):
+                pose = wire.PoseMessage.model_validate(doc)
+                key = _pose_key(name, pose)
+                if sel.intersects(zenoh.KeyExpr(key)):
+                    out.append((key, wire.encode(pose)))
+        self.metrics.queries.inc()
+        return out
+
+    # ------------------------------------------------------------ housekeeping
+
+    def _flush_history(self) -> None:
+        with self._history_lock:
+            docs, self._history = self._history, []
+        if docs:
+            try:
+                self.store.append_poses(docs)
+            except Exception:
+                log.exception("writing %d poses to history failed", len(docs))
+
+    def snapshot_all(self) -> int:
+        """Write every estimator's snapshot; returns how many were written."""
+        n = 0
+        for name in self.site_names():
+            runtime = self.site(name)
+            if runtime is None:
+                continue
+            snaps = []
+            for slot in runtime.slots.values():
+                with slot.run_lock:
+                    snaps.append(
+                        (slot.adapter.key, slot.adapter.fingerprint, slot.adapter.snapshot())
+                    )
+            n += self.store.put_snapshots(name, snaps)
+        self.metrics.snapshots.inc(n)
+        return n
+
+    def _housekeep(self) -> None:
+        s = self.settings
+        last_snapshot = last_prune = time.monotonic()
+        while not self._stop.wait(s.history_flush_s):
+            self._flush_history()
+            for name in self.site_names():
+                runtime = self.site(name)
+                for slot in runtime.slots.values() if runtime else ():
+                    if slot.adapter.wants_tick(time.monotonic()):
+                        self._enqueue(slot, lambda a: a.tick(), "reads")
+            now = time.monotonic()
+            if s.snapshot_interval_s > 0 and now - last_snapshot >= s.snapshot_interval_s:
+                last_snapshot = now
+                try:
+                    self.snapshot_all()
+                except Exception:
+                    log.exception("periodic snapshot failed")
+            if now - last_prune >= 60.0:
+                last_prune = now
+                self.store.prune_history(time.time() - s.history_retention_s)
+
+
+def _pose_key(site: str, pose: wire.PoseMessage) -> str:
+    return f"{wire.PREFIX}/{site}/poses/{pose.entity_id}"
+
+
+def poses_filtered(
+    poses: Iterable[dict[str, Any]], entities: set[str] | None, kinds: set[str] | None
+) -> list[dict[str, Any]]:
+    """Poses whose entity and kind pass the (optional) filters."""
+    return [
+        p
+        for p in poses
+        if (not entities or p["entity_id"] in entities) and (not kinds or p["kind"] in kinds)
+    ]

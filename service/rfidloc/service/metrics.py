@@ -1,0 +1,101 @@
+"""Prometheus metrics of one service instance, on its own registry (no global state)."""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Callable
+
+from prometheus_client import CollectorRegistry, Counter, Gauge, Histogram, generate_latest
+from prometheus_client.exposition import CONTENT_TYPE_LATEST
+
+CONTENT_TYPE = CONTENT_TYPE_LATEST
+
+
+class Metrics:
+    """Every metric the service exports; one instance per app."""
+
+    def __init__(self) -> None:
+        self.registry = CollectorRegistry(auto_describe=True)
+        r = self.registry
+        self.payloads_in = Counter(
+            "rfidloc_payloads_received",
+            "Payloads received, by channel and transport",
+            ["channel", "transport"],
+            registry=r,
+        )
+        self.rounds_in = Counter(
+            "rfidloc_rounds_received", "Read rounds accepted, by site", ["site"], registry=r
+        )
+        self.reads_in = Counter(
+            "rfidloc_reads_received",
+            "Tag reads inside accepted rounds, by site",
+            ["site"],
+            registry=r,
+        )
+        self.dropped = Counter(
+            "rfidloc_dropped",
+            "Payloads or rounds dropped, by channel and reason",
+            ["channel", "reason"],
+            registry=r,
+        )
+        self.updates = Counter(
+            "rfidloc_estimator_updates",
+            "Estimator updates, by estimator and kind of update",
+            ["estimator", "update"],
+            registry=r,
+        )
+        self.update_seconds = Histogram(
+            "rfidloc_estimator_update_seconds",
+            "Wall time of one estimator update",
+            ["estimator"],
+            buckets=(1e-4, 3e-4, 1e-3, 3e-3, 0.01, 0.03, 0.1, 0.3, 1.0, 3.0),
+            registry=r,
+        )
+        self.poses_out = Counter(
+            "rfidloc_poses_published", "Pose messages computed, by site", ["site"], registry=r
+        )
+        self.queries = Counter(
+            "rfidloc_pose_queries", "Zenoh queries on poses/** answered", registry=r
+        )
+        self.queue_depth = Gauge(
+            "rfidloc_queue_depth", "Items waiting, by queue", ["queue"], registry=r
+        )
+        self.ws_clients = Gauge("rfidloc_ws_clients", "Open WebSocket clients", registry=r)
+        self.ws_dropped = Counter(
+            "rfidloc_ws_poses_dropped", "Poses not sent to a slow WebSocket client", registry=r
+        )
+        self.snapshots = Counter(
+            "rfidloc_snapshots_written", "Estimator snapshots written to SQLite", registry=r
+        )
+        self.restored = Counter(
+            "rfidloc_snapshots_restored", "Estimators resumed from a snapshot", registry=r
+        )
+
+    def track_queue(self, name: str, depth: Callable[[], float]) -> None:
+        """Export ``depth()`` as the depth of queue ``name`` at scrape time."""
+        self.queue_depth.labels(queue=name).set_function(depth)
+
+    def render(self) -> bytes:
+        """The Prometheus text exposition."""
+        return generate_latest(self.registry)
+
+
+class RateLimitedLog:
+    """Log at most ``burst`` messages per ``period_s`` per key; count the rest silently."""
+
+    def __init__(self, logger: logging.Logger, *, burst: int = 5, period_s: float = 10.0) -> None:
+        self._log = logger
+        self._burst = burst
+        self._period = period_s
+        self._windows: dict[str, tuple[float, int]] = {}
+
+    def warning(self, key: str, msg: str, *args: object) -> None:
+        """Log a warning unless ``key`` already logged ``burst`` times this period."""
+        now = time.monotonic()
+        start, n = self._windows.get(key, (now, 0))
+        if now - start > self._period:
+            start, n = now, 0
+        if n < self._burst:
+            self._log.warning(msg, *args)
+        self._windows[key] = (start, n + 1)

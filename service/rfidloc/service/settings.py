@@ -1,0 +1,50 @@
+"""Service settings (pydantic-settings, environment prefix ``RFIDLOC_``).
+
+Defaults are the embedded case: Zenoh peer listening on tcp/127.0.0.1:7447 with multicast
+scouting off, HTTP on 127.0.0.1:8000, SQLite under ./var/. List-valued settings are JSON in
+the environment, e.g. ``RFIDLOC_ZENOH_LISTEN='["tcp/127.0.0.1:7448"]'``.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from pydantic import Field, SecretStr
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+from rfidloc import wire
+
+
+class ServiceSettings(BaseSettings):
+    """Everything ``rfidloc serve`` can be told."""
+
+    model_config = SettingsConfigDict(env_prefix="RFIDLOC_", extra="forbid")
+
+    host: str = "127.0.0.1"
+    port: int = Field(8000, ge=0, le=65535)
+    db_path: Path = Path("var/rfidloc.sqlite3")
+    instance: str = Field("rfidloc", pattern=wire.ID_PATTERN, description="liveliness id")
+    site_files: list[Path] = Field(default_factory=list, description="site YAMLs to load")
+
+    zenoh_enabled: bool = True
+    zenoh_mode: str = "peer"
+    zenoh_listen: list[str] = Field(default_factory=lambda: ["tcp/127.0.0.1:7447"])
+    zenoh_connect: list[str] = Field(default_factory=list)
+    zenoh_config: Path | None = Field(None, description="Zenoh JSON5 config file (wins)")
+
+    api_token: SecretStr | None = Field(None, description="bearer token for every write")
+    read_token: SecretStr | None = Field(None, description="bearer token for reads and the WS")
+    cors_origins: list[str] = Field(default_factory=list)
+
+    max_payload_bytes: int = Field(wire.DEFAULT_MAX_PAYLOAD_BYTES, ge=1)
+    max_body_bytes: int = Field(1024 * 1024, ge=1, description="HTTP request body limit")
+    max_age_s: float = Field(60.0, ge=0, description="older rounds are stale (0: off)")
+    max_future_s: float = Field(5.0, ge=0, description="rounds further ahead are future")
+    history_retention_s: float = Field(7 * 24 * 3600.0, gt=0)
+    snapshot_interval_s: float = Field(30.0, ge=0, description="0: only at shutdown")
+    workers: int = Field(2, ge=1, le=64)
+    ingress_max: int = Field(10_000, ge=1)
+    slot_queue_max: int = Field(1_000, ge=1)
+    ws_keepalive_s: float = Field(15.0, gt=0)
+    ws_batch_s: float = Field(0.05, ge=0, description="WebSocket batching window")
+    seed: int = 0
