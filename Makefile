@@ -34,5 +34,9 @@ format: $(STAMP)
 reproduce: $(STAMP)
 	$(BIN)/rfidloc reproduce all --json docs/results.json --plots docs/plots --markdown docs/results.md
 
+## Regenerate openapi.yaml from the app (a test fails when they differ).
+openapi: $(STAMP)
+	$(BIN)/rfidloc openapi --output openapi.yaml
+
 clean:
 	rm -rf $(VENV) .pytest_cache .ruff_cache

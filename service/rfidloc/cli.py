@@ -63,6 +63,62 @@ def cmd_plan(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_serve(args: argparse.Namespace) -> int:
+    import logging
+
+    import uvicorn
+
+    from rfidloc.service.api import create_app
+    from rfidloc.service.settings import ServiceSettings
+
+    overrides: dict[str, object] = {}
+    if args.site:
+        overrides["site_files"] = [Path(p) for p in args.site]
+    if args.host:
+        overrides["host"] = args.host
+    if args.port is not None:
+        overrides["port"] = args.port
+    if args.zenoh_config:
+        overrides["zenoh_config"] = Path(args.zenoh_config)
+    if args.db:
+        overrides["db_path"] = Path(args.db)
+    settings = ServiceSettings(**overrides)  # type: ignore[arg-type]
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s %(message)s")
+    config = uvicorn.Config(
+        create_app(settings), host=settings.host, port=settings.port, log_level="warning"
+    )
+    server = uvicorn.Server(config)
+    zenoh_where = (
+        f"zenoh config {settings.zenoh_config}"
+        if settings.zenoh_config
+        else f"zenoh {settings.zenoh_mode} listen={settings.zenoh_listen} "
+        f"connect={settings.zenoh_connect}"
+        if settings.zenoh_enabled
+        else "zenoh disabled"
+    )
+    print(
+        f"rfidloc serve: http://{settings.host}:{settings.port}/api/v1 ; {zenoh_where} ; "
+        f"db {settings.db_path}",
+        flush=True,
+    )
+    server.run()
+    return 0
+
+
+def cmd_openapi(args: argparse.Namespace) -> int:
+    import yaml
+
+    from rfidloc.service.api import openapi_document
+
+    text = yaml.safe_dump(openapi_document(), sort_keys=False, allow_unicode=True)
+    if args.output == "-":
+        sys.stdout.write(text)
+    else:
+        Path(args.output).write_text(text, encoding="utf-8")
+        _progress(f"wrote {args.output}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="rfidloc", description=__doc__.splitlines()[0])
     sub = p.add_subparsers(dest="verb", required=True, metavar="VERB")
@@ -90,6 +146,18 @@ def build_parser() -> argparse.ArgumentParser:
     pl.add_argument("--window", type=float, default=0.0, help="moving-average window, s")
     pl.add_argument("--json", action="store_true", help="print JSON")
     pl.set_defaults(func=cmd_plan)
+
+    sv = sub.add_parser("serve", help="run the localisation service (REST, WebSocket, Zenoh)")
+    sv.add_argument("--site", action="append", metavar="FILE", help="site YAML (repeatable)")
+    sv.add_argument("--host", help="HTTP host (default 127.0.0.1, or RFIDLOC_HOST)")
+    sv.add_argument("--port", type=int, help="HTTP port (default 8000, or RFIDLOC_PORT)")
+    sv.add_argument("--zenoh-config", metavar="FILE", help="Zenoh JSON5 config file")
+    sv.add_argument("--db", metavar="PATH", help="SQLite file (default var/rfidloc.sqlite3)")
+    sv.set_defaults(func=cmd_serve)
+
+    oa = sub.add_parser("openapi", help="write the service's OpenAPI document (YAML)")
+    oa.add_argument("-o", "--output", default="openapi.yaml", help="path, or - for stdout")
+    oa.set_defaults(func=cmd_openapi)
     return p
 
 

@@ -1,0 +1,1943 @@
+openapi: 3.1.0
+info:
+  title: rfidloc
+  summary: Networked RFID localisation service (wire contract v1)
+  version: 0.1.0
+paths:
+  /api/v1/health:
+    get:
+      tags:
+      - health
+      summary: Health
+      description: The process answers.
+      operationId: health_api_v1_health_get
+      responses:
+        '200':
+          description: Successful Response
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Health'
+  /api/v1/ready:
+    get:
+      tags:
+      - health
+      summary: Ready
+      description: Engine running and (when enabled) the Zenoh session open.
+      operationId: ready_api_v1_ready_get
+      responses:
+        '200':
+          description: Successful Response
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Ready'
+        '503':
+          description: Service Unavailable
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Ready'
+  /api/v1/sites:
+    get:
+      tags:
+      - sites
+      summary: List Sites
+      description: Every loaded site.
+      operationId: list_sites_api_v1_sites_get
+      responses:
+        '200':
+          description: Successful Response
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/SiteList'
+  /api/v1/sites/{site}:
+    get:
+      tags:
+      - sites
+      summary: Get Site
+      description: The site document.
+      operationId: get_site_api_v1_sites__site__get
+      parameters:
+      - name: site
+        in: path
+        required: true
+        schema:
+          type: string
+          title: Site
+      responses:
+        '200':
+          description: Successful Response
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Site'
+        '404':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+          description: Not Found
+        '422':
+          description: Validation Error
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/HTTPValidationError'
+    put:
+      tags:
+      - sites
+      summary: Put Site
+      description: Create or replace a site; estimators whose config is unchanged
+        keep their state.
+      operationId: put_site_api_v1_sites__site__put
+      parameters:
+      - name: site
+        in: path
+        required: true
+        schema:
+          type: string
+          pattern: ^[A-Za-z0-9_.:-]{1,128}$
+          description: site name (a key chunk)
+          title: Site
+        description: site name (a key chunk)
+      requestBody:
+        required: true
+        content:
+          application/json:
+            schema:
+              $ref: '#/components/schemas/Site'
+      responses:
+        '200':
+          description: Successful Response
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/SitePut'
+        '422':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+          description: Unprocessable Entity
+        '401':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+          description: Unauthorized
+        '413':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+          description: Request Entity Too Large
+    delete:
+      tags:
+      - sites
+      summary: Delete Site
+      description: Delete a site with its history and snapshots.
+      operationId: delete_site_api_v1_sites__site__delete
+      parameters:
+      - name: site
+        in: path
+        required: true
+        schema:
+          type: string
+          pattern: ^[A-Za-z0-9_.:-]{1,128}$
+          description: site name (a key chunk)
+          title: Site
+        description: site name (a key chunk)
+      responses:
+        '204':
+          description: Successful Response
+        '404':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+          description: Not Found
+        '401':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+          description: Unauthorized
+        '422':
+          description: Validation Error
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/HTTPValidationError'
+  /api/v1/sites/{site}/entities:
+    get:
+      tags:
+      - entities
+      summary: List Entities
+      description: 'Every estimated entity: kind, estimator, status, last update.'
+      operationId: list_entities_api_v1_sites__site__entities_get
+      parameters:
+      - name: site
+        in: path
+        required: true
+        schema:
+          type: string
+          title: Site
+      responses:
+        '200':
+          description: Successful Response
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/EntityList'
+        '404':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+          description: Not Found
+        '401':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+          description: Unauthorized
+        '409':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+          description: Conflict
+        '422':
+          description: Validation Error
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/HTTPValidationError'
+  /api/v1/sites/{site}/poses:
+    get:
+      tags:
+      - entities
+      summary: Latest Poses
+      description: The latest pose of every entity that has one.
+      operationId: latest_poses_api_v1_sites__site__poses_get
+      parameters:
+      - name: site
+        in: path
+        required: true
+        schema:
+          type: string
+          title: Site
+      - name: kinds
+        in: query
+        required: false
+        schema:
+          anyOf:
+          - type: string
+          - type: 'null'
+          description: comma-separated robot,object,tag
+          title: Kinds
+        description: comma-separated robot,object,tag
+      responses:
+        '200':
+          description: Successful Response
+          content:
+            application/json:
+              schema:
+                type: array
+                items:
+                  $ref: '#/components/schemas/PoseMessage'
+                title: Response Latest Poses Api V1 Sites  Site  Poses Get
+        '422':
+          description: Validation Error
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/HTTPValidationError'
+  /api/v1/sites/{site}/entities/{entity_id}/pose:
+    get:
+      tags:
+      - entities
+      summary: Entity Pose
+      description: The latest pose of one robot or object.
+      operationId: entity_pose_api_v1_sites__site__entities__entity_id__pose_get
+      parameters:
+      - name: entity_id
+        in: path
+        required: true
+        schema:
+          type: string
+          title: Entity Id
+      - name: site
+        in: path
+        required: true
+        schema:
+          type: string
+          title: Site
+      responses:
+        '200':
+          description: Successful Response
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/PoseMessage'
+        '404':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+          description: Not Found
+        '401':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+          description: Unauthorized
+        '409':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+          description: Conflict
+        '422':
+          description: Validation Error
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/HTTPValidationError'
+  /api/v1/sites/{site}/entities/{entity_id}/history:
+    get:
+      tags:
+      - entities
+      summary: History
+      description: Stored poses of one entity, oldest first (``t_update`` in [from,
+        to]).
+      operationId: history_api_v1_sites__site__entities__entity_id__history_get
+      parameters:
+      - name: entity_id
+        in: path
+        required: true
+        schema:
+          type: string
+          title: Entity Id
+      - name: site
+        in: path
+        required: true
+        schema:
+          type: string
+          title: Site
+      - name: from
+        in: query
+        required: false
+        schema:
+          anyOf:
+          - type: string
+          - type: 'null'
+          description: unix s or ISO 8601
+          title: From
+        description: unix s or ISO 8601
+      - name: to
+        in: query
+        required: false
+        schema:
+          anyOf:
+          - type: string
+          - type: 'null'
+          description: unix s or ISO 8601
+          title: To
+        description: unix s or ISO 8601
+      - name: limit
+        in: query
+        required: false
+        schema:
+          type: integer
+          maximum: 100000
+          minimum: 1
+          default: 1000
+          title: Limit
+      - name: format
+        in: query
+        required: false
+        schema:
+          enum:
+          - json
+          - csv
+          type: string
+          default: json
+          title: Format
+      responses:
+        '200':
+          description: Successful Response
+          content:
+            application/json:
+              schema:
+                type: array
+                items:
+                  $ref: '#/components/schemas/PoseMessage'
+                title: Response History Api V1 Sites  Site  Entities  Entity Id  History
+                  Get
+            text/csv: {}
+        '404':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+          description: Not Found
+        '401':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+          description: Unauthorized
+        '409':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+          description: Conflict
+        '422':
+          description: Validation Error
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/HTTPValidationError'
+  /api/v1/sites/{site}/entities/{entity_id}/particles:
+    get:
+      tags:
+      - entities
+      summary: Particles
+      description: The particle set of a particle-filter estimator, evenly downsampled.
+      operationId: particles_api_v1_sites__site__entities__entity_id__particles_get
+      parameters:
+      - name: entity_id
+        in: path
+        required: true
+        schema:
+          type: string
+          title: Entity Id
+      - name: site
+        in: path
+        required: true
+        schema:
+          type: string
+          title: Site
+      - name: max
+        in: query
+        required: false
+        schema:
+          type: integer
+          maximum: 100000
+          minimum: 1
+          description: downsample to at most this
+          default: 500
+          title: Max
+        description: downsample to at most this
+      - name: estimator
+        in: query
+        required: false
+        schema:
+          anyOf:
+          - enum:
+            - hf_mcl
+            - uhf_tag_pf
+            - map_match
+            type: string
+          - type: 'null'
+          description: which estimator of the entity (a robot may run two)
+          title: Estimator
+        description: which estimator of the entity (a robot may run two)
+      responses:
+        '200':
+          description: Successful Response
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Particles'
+        '404':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+          description: Not Found
+        '401':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+          description: Unauthorized
+        '409':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+          description: Conflict
+        '422':
+          description: Validation Error
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/HTTPValidationError'
+  /api/v1/sites/{site}/entities/{entity_id}/initial_pose:
+    post:
+      tags:
+      - entities
+      summary: Initial Pose
+      description: Restart the estimator around a known pose (robots' MCL).
+      operationId: initial_pose_api_v1_sites__site__entities__entity_id__initial_pose_post
+      parameters:
+      - name: entity_id
+        in: path
+        required: true
+        schema:
+          type: string
+          title: Entity Id
+      - name: site
+        in: path
+        required: true
+        schema:
+          type: string
+          title: Site
+      - name: estimator
+        in: query
+        required: false
+        schema:
+          anyOf:
+          - enum:
+            - hf_mcl
+            - uhf_tag_pf
+            - map_match
+            type: string
+          - type: 'null'
+          description: which estimator of the entity (a robot may run two)
+          title: Estimator
+        description: which estimator of the entity (a robot may run two)
+      requestBody:
+        required: true
+        content:
+          application/json:
+            schema:
+              $ref: '#/components/schemas/InitialPose'
+      responses:
+        '200':
+          description: Successful Response
+          content:
+            application/json:
+              schema:
+                type: array
+                items:
+                  $ref: '#/components/schemas/PoseMessage'
+                title: Response Initial Pose Api V1 Sites  Site  Entities  Entity
+                  Id  Initial Pose Post
+        '404':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+          description: Not Found
+        '401':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+          description: Unauthorized
+        '409':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+          description: Conflict
+        '422':
+          description: Validation Error
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/HTTPValidationError'
+  /api/v1/sites/{site}/entities/{entity_id}/relocalise:
+    post:
+      tags:
+      - entities
+      summary: Relocalise
+      description: 'Global relocalisation: forget the pose, spread the hypotheses
+        over the whole map.'
+      operationId: relocalise_api_v1_sites__site__entities__entity_id__relocalise_post
+      parameters:
+      - name: entity_id
+        in: path
+        required: true
+        schema:
+          type: string
+          title: Entity Id
+      - name: site
+        in: path
+        required: true
+        schema:
+          type: string
+          title: Site
+      - name: estimator
+        in: query
+        required: false
+        schema:
+          anyOf:
+          - enum:
+            - hf_mcl
+            - uhf_tag_pf
+            - map_match
+            type: string
+          - type: 'null'
+          description: which estimator of the entity (a robot may run two)
+          title: Estimator
+        description: which estimator of the entity (a robot may run two)
+      responses:
+        '200':
+          description: Successful Response
+          content:
+            application/json:
+              schema:
+                type: array
+                items:
+                  $ref: '#/components/schemas/PoseMessage'
+                title: Response Relocalise Api V1 Sites  Site  Entities  Entity Id  Relocalise
+                  Post
+        '404':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+          description: Not Found
+        '401':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+          description: Unauthorized
+        '409':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+          description: Conflict
+        '422':
+          description: Validation Error
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/HTTPValidationError'
+  /api/v1/sites/{site}/entities/{entity_id}/reset:
+    post:
+      tags:
+      - entities
+      summary: Reset
+      description: Restart the estimator from its configured prior.
+      operationId: reset_api_v1_sites__site__entities__entity_id__reset_post
+      parameters:
+      - name: entity_id
+        in: path
+        required: true
+        schema:
+          type: string
+          title: Entity Id
+      - name: site
+        in: path
+        required: true
+        schema:
+          type: string
+          title: Site
+      - name: estimator
+        in: query
+        required: false
+        schema:
+          anyOf:
+          - enum:
+            - hf_mcl
+            - uhf_tag_pf
+            - map_match
+            type: string
+          - type: 'null'
+          description: which estimator of the entity (a robot may run two)
+          title: Estimator
+        description: which estimator of the entity (a robot may run two)
+      responses:
+        '200':
+          description: Successful Response
+          content:
+            application/json:
+              schema:
+                type: array
+                items:
+                  $ref: '#/components/schemas/PoseMessage'
+                title: Response Reset Api V1 Sites  Site  Entities  Entity Id  Reset
+                  Post
+        '404':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+          description: Not Found
+        '401':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+          description: Unauthorized
+        '409':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+          description: Conflict
+        '422':
+          description: Validation Error
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/HTTPValidationError'
+  /api/v1/sites/{site}/robots/{robot_id}/tags:
+    get:
+      tags:
+      - entities
+      summary: Robot Tags
+      description: Latest estimates of the tags a robot tracks, in the robot frame.
+      operationId: robot_tags_api_v1_sites__site__robots__robot_id__tags_get
+      parameters:
+      - name: robot_id
+        in: path
+        required: true
+        schema:
+          type: string
+          title: Robot Id
+      - name: site
+        in: path
+        required: true
+        schema:
+          type: string
+          title: Site
+      responses:
+        '200':
+          description: Successful Response
+          content:
+            application/json:
+              schema:
+                type: array
+                items:
+                  $ref: '#/components/schemas/PoseMessage'
+                title: Response Robot Tags Api V1 Sites  Site  Robots  Robot Id  Tags
+                  Get
+        '404':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+          description: Not Found
+        '401':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+          description: Unauthorized
+        '409':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+          description: Conflict
+        '422':
+          description: Validation Error
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/HTTPValidationError'
+  /api/v1/sites/{site}/robots/{robot_id}/tags/{epc}:
+    get:
+      tags:
+      - entities
+      summary: Robot Tag
+      description: Latest estimate of one tag relative to a robot.
+      operationId: robot_tag_api_v1_sites__site__robots__robot_id__tags__epc__get
+      parameters:
+      - name: robot_id
+        in: path
+        required: true
+        schema:
+          type: string
+          title: Robot Id
+      - name: epc
+        in: path
+        required: true
+        schema:
+          type: string
+          title: Epc
+      - name: site
+        in: path
+        required: true
+        schema:
+          type: string
+          title: Site
+      responses:
+        '200':
+          description: Successful Response
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/PoseMessage'
+        '404':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+          description: Not Found
+        '401':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+          description: Unauthorized
+        '409':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+          description: Conflict
+        '422':
+          description: Validation Error
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/HTTPValidationError'
+  /api/v1/sites/{site}/reads:
+    post:
+      tags:
+      - reads
+      summary: Post Reads
+      description: 'One read round or a batch (array): a batch is one UHF sweep (docs/wire-contract.md).'
+      operationId: post_reads_api_v1_sites__site__reads_post
+      parameters:
+      - name: site
+        in: path
+        required: true
+        schema:
+          type: string
+          title: Site
+      responses:
+        '202':
+          description: Successful Response
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ReadsAccepted'
+        '401':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+          description: Unauthorized
+        '404':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+          description: Not Found
+        '413':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+          description: Request Entity Too Large
+        '422':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+          description: Unprocessable Entity
+      requestBody:
+        required: true
+        content:
+          application/json:
+            schema:
+              oneOf:
+              - $ref: '#/components/schemas/ReadRound'
+              - type: array
+                items:
+                  $ref: '#/components/schemas/ReadRound'
+                minItems: 1
+  /metrics:
+    get:
+      tags:
+      - metrics
+      summary: Metrics
+      description: Prometheus text exposition of this instance's registry.
+      operationId: metrics_metrics_get
+      responses:
+        '200':
+          description: Prometheus text format
+          content:
+            text/plain; version=1.0.0; charset=utf-8: {}
+components:
+  schemas:
+    AntennaRef:
+      properties:
+        reader:
+          type: string
+          pattern: ^[A-Za-z0-9_.:-]{1,128}$
+          title: Reader
+        antenna:
+          type: integer
+          minimum: 1.0
+          title: Antenna
+      additionalProperties: false
+      type: object
+      required:
+      - reader
+      - antenna
+      title: AntennaRef
+      description: A reader's antenna port.
+    AntennaSpec:
+      properties:
+        port:
+          type: integer
+          minimum: 1.0
+          title: Port
+          description: LLRP AntennaID
+        pose:
+          $ref: '#/components/schemas/Pose2D'
+        pattern:
+          anyOf:
+          - oneOf:
+            - $ref: '#/components/schemas/PatchPattern'
+            - $ref: '#/components/schemas/TabulatedPattern'
+            discriminator:
+              propertyName: kind
+              mapping:
+                patch: '#/components/schemas/PatchPattern'
+                tabulated: '#/components/schemas/TabulatedPattern'
+          - type: 'null'
+          title: Pattern
+          description: 'gain pattern (core.antenna); None: the estimator''s default'
+        detection_radius_m:
+          anyOf:
+          - type: number
+            exclusiveMinimum: 0.0
+          - type: 'null'
+          title: Detection Radius M
+          description: 'HF: radius of the detection sphere (Mi eq. 5)'
+      additionalProperties: false
+      type: object
+      required:
+      - port
+      title: AntennaSpec
+      description: One antenna port of a reader, posed in its mount frame (world or
+        robot).
+    DropReason:
+      type: string
+      enum:
+      - not_utf8
+      - malformed_json
+      - oversized
+      - wrong_version
+      - non_finite
+      - invalid_field
+      - key_mismatch
+      - unknown_site
+      - unknown_reader
+      - unknown_robot
+      - unknown_antenna
+      - bad_key
+      - out_of_order
+      - duplicate
+      - stale
+      - future
+      - queue_full
+      - estimator_error
+      title: DropReason
+      description: Why an incoming payload was dropped (the label of the drop counter).
+    Entity:
+      properties:
+        entity_id:
+          type: string
+          title: Entity Id
+        kind:
+          type: string
+          title: Kind
+        estimator:
+          type: string
+          title: Estimator
+        variant:
+          type: string
+          title: Variant
+        status:
+          type: string
+          title: Status
+        updates:
+          type: integer
+          title: Updates
+        last_update:
+          anyOf:
+          - type: number
+          - type: 'null'
+          title: Last Update
+      additionalProperties: false
+      type: object
+      required:
+      - entity_id
+      - kind
+      - estimator
+      - variant
+      - status
+      - updates
+      - last_update
+      title: Entity
+    EntityList:
+      properties:
+        site:
+          type: string
+          title: Site
+        entities:
+          items:
+            $ref: '#/components/schemas/Entity'
+          type: array
+          title: Entities
+      additionalProperties: false
+      type: object
+      required:
+      - site
+      - entities
+      title: EntityList
+    EstimatorSpec:
+      properties:
+        kind:
+          type: string
+          enum:
+          - hf_mcl
+          - uhf_tag_pf
+          - map_match
+          title: Kind
+        variant:
+          type: string
+          title: Variant
+          description: '''faithful'' or a site variant''s name'
+          default: faithful
+        params:
+          additionalProperties: true
+          type: object
+          title: Params
+      additionalProperties: false
+      type: object
+      required:
+      - kind
+      title: EstimatorSpec
+      description: Which estimator runs, which variant, and overrides of its config
+        fields.
+    FloorMap:
+      properties:
+        id:
+          type: string
+          pattern: ^[A-Za-z0-9_.:-]{1,128}$
+          title: Id
+        tags:
+          items:
+            $ref: '#/components/schemas/FloorTag'
+          type: array
+          title: Tags
+        lattice:
+          anyOf:
+          - $ref: '#/components/schemas/Lattice'
+          - type: 'null'
+      additionalProperties: false
+      type: object
+      required:
+      - id
+      title: FloorMap
+      description: 'Floor tags for HF MCL: an explicit list, a lattice, or both.'
+    FloorTag:
+      properties:
+        epc:
+          type: string
+          pattern: ^[0-9A-Fa-f]{4,64}$
+          title: Epc
+        x:
+          type: number
+          title: X
+        y:
+          type: number
+          title: Y
+        z:
+          type: number
+          title: Z
+          default: 0.0
+      additionalProperties: false
+      type: object
+      required:
+      - epc
+      - x
+      - y
+      title: FloorTag
+      description: A floor tag at a known world position.
+    HTTPValidationError:
+      properties:
+        detail:
+          items:
+            $ref: '#/components/schemas/ValidationError'
+          type: array
+          title: Detail
+      type: object
+      title: HTTPValidationError
+    Health:
+      properties:
+        status:
+          type: string
+          const: ok
+          title: Status
+          default: ok
+        version:
+          type: string
+          title: Version
+      additionalProperties: false
+      type: object
+      required:
+      - version
+      title: Health
+    InitialPose:
+      properties:
+        x:
+          type: number
+          title: X
+        y:
+          type: number
+          title: Y
+        theta:
+          type: number
+          title: Theta
+          default: 0.0
+        std:
+          anyOf:
+          - prefixItems:
+            - type: number
+            - type: number
+            - type: number
+            type: array
+            maxItems: 3
+            minItems: 3
+          - type: 'null'
+          title: Std
+          description: 'spread (m, m, rad); None: the estimator''s default'
+      additionalProperties: false
+      type: object
+      required:
+      - x
+      - y
+      title: InitialPose
+    Lattice:
+      properties:
+        origin_x:
+          type: number
+          title: Origin X
+          default: 0.0
+        origin_y:
+          type: number
+          title: Origin Y
+          default: 0.0
+        nx:
+          type: integer
+          minimum: 1.0
+          title: Nx
+        ny:
+          type: integer
+          minimum: 1.0
+          title: Ny
+        spacing_m:
+          anyOf:
+          - type: number
+            exclusiveMinimum: 0.0
+          - type: 'null'
+          title: Spacing M
+        density_per_m2:
+          anyOf:
+          - type: number
+            exclusiveMinimum: 0.0
+          - type: 'null'
+          title: Density Per M2
+          description: pitch 1/sqrt(density)
+        z:
+          type: number
+          title: Z
+          default: 0.0
+        epc_prefix:
+          type: string
+          pattern: ^[0-9A-Fa-f]{0,56}$
+          title: Epc Prefix
+          default: F100
+      additionalProperties: false
+      type: object
+      required:
+      - nx
+      - ny
+      title: Lattice
+      description: A square lattice of floor tags; EPCs are ``epc_prefix`` + row-major
+        index in hex.
+    ObjectSpec:
+      properties:
+        id:
+          type: string
+          pattern: ^[A-Za-z0-9_.:-]{1,128}$
+          title: Id
+        tags:
+          items:
+            $ref: '#/components/schemas/ObjectTag'
+          type: array
+          minItems: 3
+          title: Tags
+        observed_by:
+          $ref: '#/components/schemas/AntennaRef'
+        path_loss:
+          $ref: '#/components/schemas/PathLossSpec'
+        estimator:
+          $ref: '#/components/schemas/EstimatorSpec'
+      additionalProperties: false
+      type: object
+      required:
+      - id
+      - tags
+      - observed_by
+      title: ObjectSpec
+      description: An object localised by the map matcher from one fixed antenna's
+        RSSI.
+    ObjectTag:
+      properties:
+        epc:
+          type: string
+          pattern: ^[0-9A-Fa-f]{4,64}$
+          title: Epc
+        x:
+          type: number
+          title: X
+        y:
+          type: number
+          title: Y
+      additionalProperties: false
+      type: object
+      required:
+      - epc
+      - x
+      - y
+      title: ObjectTag
+      description: 'A tag on an object, at (x, y) in the object frame (Saab: tag 1
+        is the pivot).'
+    Particles:
+      properties:
+        entity_id:
+          type: string
+          title: Entity Id
+        n:
+          type: integer
+          title: N
+        xy:
+          items:
+            items:
+              type: number
+            type: array
+          type: array
+          title: Xy
+        theta:
+          anyOf:
+          - items:
+              type: number
+            type: array
+          - type: 'null'
+          title: Theta
+        w:
+          items:
+            type: number
+          type: array
+          title: W
+      additionalProperties: false
+      type: object
+      required:
+      - entity_id
+      - n
+      - xy
+      - theta
+      - w
+      title: Particles
+    PatchPattern:
+      properties:
+        kind:
+          type: string
+          const: patch
+          title: Kind
+          default: patch
+        boresight_gain_dbi:
+          type: number
+          maximum: 40.0
+          minimum: -20.0
+          title: Boresight Gain Dbi
+          default: 8.5
+        hpbw_h_deg:
+          type: number
+          maximum: 360.0
+          exclusiveMinimum: 0.0
+          title: Hpbw H Deg
+          default: 70.0
+        hpbw_v_deg:
+          type: number
+          maximum: 180.0
+          exclusiveMinimum: 0.0
+          title: Hpbw V Deg
+          default: 50.0
+        front_back_db:
+          type: number
+          maximum: 80.0
+          minimum: 0.0
+          title: Front Back Db
+          default: 20.0
+      additionalProperties: false
+      type: object
+      title: PatchPattern
+      description: 'Parametric patch pattern: Gaussian-in-dB main lobe floored at
+        boresight - FB.
+
+
+        ``G(az, el) = G0 - min(12 (az/HPBW_h)^2 + 12 (el/HPBW_v)^2, FB)`` in dB.'
+    PathLossSpec:
+      properties:
+        p_d0_dbm:
+          type: number
+          title: P D0 Dbm
+          description: received power at d0
+          default: -40.0
+        d0_m:
+          type: number
+          exclusiveMinimum: 0.0
+          title: D0 M
+          default: 1.0
+        q:
+          type: number
+          exclusiveMinimum: 0.0
+          title: Q
+          description: path-loss exponent
+          default: 2.0
+        sigma_db:
+          type: number
+          minimum: 0.0
+          title: Sigma Db
+          description: log-normal shadowing std
+          default: 1.0
+        delta_p_db:
+          type: number
+          minimum: 0.0
+          title: Delta P Db
+          description: reader RSSI resolution
+          default: 1.0
+      additionalProperties: false
+      type: object
+      title: PathLossSpec
+      description: Log-distance model parameters (Saab eqs. 1-4) and reader resolution.
+    Pose2D:
+      properties:
+        x:
+          type: number
+          title: X
+          default: 0.0
+        y:
+          type: number
+          title: Y
+          default: 0.0
+        z:
+          type: number
+          title: Z
+          default: 0.0
+        theta:
+          type: number
+          title: Theta
+          description: heading / antenna boresight azimuth, rad
+          default: 0.0
+      additionalProperties: false
+      type: object
+      title: Pose2D
+      description: A planar pose (metres, radians); ``z`` is the height above the
+        floor.
+    PoseMessage:
+      properties:
+        v:
+          type: integer
+          const: 1
+          title: V
+          default: 1
+        site:
+          type: string
+          pattern: ^[A-Za-z0-9_.:-]{1,128}$
+          title: Site
+        entity_id:
+          type: string
+          title: Entity Id
+          description: robot or object id, or '{robot_id}/tags/{epc}'
+        kind:
+          type: string
+          enum:
+          - robot
+          - object
+          - tag
+          title: Kind
+        frame:
+          type: string
+          title: Frame
+          description: '''world'' or ''robot/{robot_id}'''
+        t:
+          anyOf:
+          - type: number
+          - type: 'null'
+          title: T
+          description: time of the newest observation used
+        t_update:
+          type: number
+          title: T Update
+          description: wall clock when computed (unix seconds)
+        x:
+          type: number
+          title: X
+        y:
+          type: number
+          title: Y
+        theta:
+          anyOf:
+          - type: number
+          - type: 'null'
+          title: Theta
+        cov:
+          items:
+            items:
+              type: number
+            type: array
+          type: array
+          title: Cov
+          description: 3x3 covariance over x, y, theta
+        range_m:
+          anyOf:
+          - type: number
+          - type: 'null'
+          title: Range M
+        bearing_rad:
+          anyOf:
+          - type: number
+          - type: 'null'
+          title: Bearing Rad
+        estimator:
+          type: string
+          title: Estimator
+        variant:
+          type: string
+          title: Variant
+        status:
+          type: string
+          enum:
+          - initialising
+          - converged
+          - lost
+          title: Status
+        quality:
+          additionalProperties:
+            type: number
+          type: object
+          title: Quality
+        source_seq:
+          anyOf:
+          - type: integer
+          - type: 'null'
+          title: Source Seq
+          description: seq of the newest input used
+      type: object
+      required:
+      - site
+      - entity_id
+      - kind
+      - frame
+      - t
+      - t_update
+      - x
+      - y
+      - theta
+      - cov
+      - estimator
+      - variant
+      - status
+      title: PoseMessage
+      description: A pose published by the service on ``poses/{entity}`` or ``poses/{robot}/tags/{epc}``.
+    Problem:
+      properties:
+        detail:
+          anyOf:
+          - type: string
+          - items:
+              additionalProperties: true
+              type: object
+            type: array
+          - additionalProperties: true
+            type: object
+          title: Detail
+      additionalProperties: false
+      type: object
+      required:
+      - detail
+      title: Problem
+    ReaderSpec:
+      properties:
+        id:
+          type: string
+          pattern: ^[A-Za-z0-9_.:-]{1,128}$
+          title: Id
+        band:
+          type: string
+          enum:
+          - uhf
+          - hf
+          title: Band
+          default: uhf
+        robot:
+          anyOf:
+          - type: string
+            pattern: ^[A-Za-z0-9_.:-]{1,128}$
+          - type: 'null'
+          title: Robot
+          description: robot it is mounted on
+        frequency_mhz:
+          anyOf:
+          - type: number
+            exclusiveMinimum: 0.0
+          - type: 'null'
+          title: Frequency Mhz
+          description: 'carrier; None: the estimator''s default'
+        cable_loss_db:
+          anyOf:
+          - type: number
+            maximum: 0.0
+          - type: 'null'
+          title: Cable Loss Db
+          description: cable gain, dB (negative = loss, Deyle's CL)
+        power_levels_dbm:
+          items:
+            type: number
+          type: array
+          title: Power Levels Dbm
+          description: UHF transmit power sweep, dBm
+        antennas:
+          items:
+            $ref: '#/components/schemas/AntennaSpec'
+          type: array
+          minItems: 1
+          title: Antennas
+      additionalProperties: false
+      type: object
+      required:
+      - id
+      - antennas
+      title: ReaderSpec
+      description: 'A reader: fixed in the world (``robot`` unset) or mounted on a
+        robot.'
+    ReadsAccepted:
+      properties:
+        accepted:
+          type: integer
+          title: Accepted
+        dropped:
+          items:
+            $ref: '#/components/schemas/RoundDrop'
+          type: array
+          title: Dropped
+      additionalProperties: false
+      type: object
+      required:
+      - accepted
+      - dropped
+      title: ReadsAccepted
+    Ready:
+      properties:
+        ready:
+          type: boolean
+          title: Ready
+        engine:
+          type: boolean
+          title: Engine
+        zenoh:
+          anyOf:
+          - type: boolean
+          - type: 'null'
+          title: Zenoh
+          description: None when Zenoh is disabled
+        sites:
+          items:
+            type: string
+          type: array
+          title: Sites
+      additionalProperties: false
+      type: object
+      required:
+      - ready
+      - engine
+      - zenoh
+      - sites
+      title: Ready
+    RobotSpec:
+      properties:
+        id:
+          type: string
+          pattern: ^[A-Za-z0-9_.:-]{1,128}$
+          title: Id
+        floor_map:
+          anyOf:
+          - type: string
+            pattern: ^[A-Za-z0-9_.:-]{1,128}$
+          - type: 'null'
+          title: Floor Map
+          description: floor map its MCL uses
+        motion_noise:
+          additionalProperties:
+            type: number
+          type: object
+          title: Motion Noise
+          description: motion-noise fields of the estimator's config
+        estimators:
+          items:
+            $ref: '#/components/schemas/EstimatorSpec'
+          type: array
+          minItems: 1
+          title: Estimators
+        tracked_tags:
+          items:
+            type: string
+            pattern: ^[0-9A-Fa-f]{4,64}$
+          type: array
+          title: Tracked Tags
+          description: 'UHF: EPCs to track (empty: every EPC seen)'
+        max_tracked_tags:
+          type: integer
+          minimum: 1.0
+          title: Max Tracked Tags
+          default: 256
+        sweep_period_s:
+          type: number
+          minimum: 0.0
+          title: Sweep Period S
+          description: 'UHF: close a sweep after this long (0: by content)'
+          default: 0.0
+        hf_period_s:
+          type: number
+          exclusiveMinimum: 0.0
+          title: Hf Period S
+          description: HF MCL sampling period (Mi's delta t)
+          default: 0.05
+      additionalProperties: false
+      type: object
+      required:
+      - id
+      - estimators
+      title: RobotSpec
+      description: 'A robot: its estimators (HF floor-map MCL and/or UHF tag tracking)
+        and motion noise.'
+    RoundDrop:
+      properties:
+        index:
+          type: integer
+          title: Index
+        reason:
+          $ref: '#/components/schemas/DropReason'
+        detail:
+          type: string
+          title: Detail
+      additionalProperties: false
+      type: object
+      required:
+      - index
+      - reason
+      - detail
+      title: RoundDrop
+    Site:
+      properties:
+        v:
+          type: integer
+          const: 1
+          title: V
+          default: 1
+        name:
+          type: string
+          pattern: ^[A-Za-z0-9_.:-]{1,128}$
+          title: Name
+        description:
+          type: string
+          title: Description
+          default: ''
+        readers:
+          items:
+            $ref: '#/components/schemas/ReaderSpec'
+          type: array
+          title: Readers
+        robots:
+          items:
+            $ref: '#/components/schemas/RobotSpec'
+          type: array
+          title: Robots
+        objects:
+          items:
+            $ref: '#/components/schemas/ObjectSpec'
+          type: array
+          title: Objects
+        floor_maps:
+          items:
+            $ref: '#/components/schemas/FloorMap'
+          type: array
+          title: Floor Maps
+        variants:
+          items:
+            $ref: '#/components/schemas/VariantSpec'
+          type: array
+          title: Variants
+      additionalProperties: false
+      type: object
+      required:
+      - name
+      title: Site
+      description: A whole site. ``name`` is the ``{site}`` key chunk.
+    SiteList:
+      properties:
+        sites:
+          items:
+            $ref: '#/components/schemas/SiteSummary'
+          type: array
+          title: Sites
+      additionalProperties: false
+      type: object
+      required:
+      - sites
+      title: SiteList
+    SitePut:
+      properties:
+        name:
+          type: string
+          title: Name
+        created:
+          type: boolean
+          title: Created
+        entities:
+          type: integer
+          title: Entities
+      additionalProperties: false
+      type: object
+      required:
+      - name
+      - created
+      - entities
+      title: SitePut
+    SiteSummary:
+      properties:
+        name:
+          type: string
+          title: Name
+        description:
+          type: string
+          title: Description
+        readers:
+          type: integer
+          title: Readers
+        robots:
+          type: integer
+          title: Robots
+        objects:
+          type: integer
+          title: Objects
+        entities:
+          type: integer
+          title: Entities
+      additionalProperties: false
+      type: object
+      required:
+      - name
+      - description
+      - readers
+      - robots
+      - objects
+      - entities
+      title: SiteSummary
+    TabulatedPattern:
+      properties:
+        kind:
+          type: string
+          const: tabulated
+          title: Kind
+          default: tabulated
+        azimuth_deg:
+          items:
+            type: number
+          type: array
+          minItems: 2
+          title: Azimuth Deg
+        azimuth_gain_db:
+          items:
+            type: number
+          type: array
+          minItems: 2
+          title: Azimuth Gain Db
+        elevation_deg:
+          anyOf:
+          - items:
+              type: number
+            type: array
+          - type: 'null'
+          title: Elevation Deg
+        elevation_gain_db:
+          anyOf:
+          - items:
+              type: number
+            type: array
+          - type: 'null'
+          title: Elevation Gain Db
+      additionalProperties: false
+      type: object
+      required:
+      - azimuth_deg
+      - azimuth_gain_db
+      title: TabulatedPattern
+      description: 'Manufacturer pattern table, interpolated linearly.
+
+
+        ``azimuth_deg``/``azimuth_gain_db`` is the horizontal-plane cut (absolute
+        gain, dBi),
+
+        periodic over 360 degrees. With a vertical cut (``elevation_deg``/``elevation_gain_db``)
+
+        the pattern is separable: ``G(az, el) = H(az) + V(el) - V(0)``, clamped at
+        the ends of
+
+        the elevation table; without one the gain does not depend on elevation.'
+    ValidationError:
+      properties:
+        loc:
+          items:
+            anyOf:
+            - type: string
+            - type: integer
+          type: array
+          title: Location
+        msg:
+          type: string
+          title: Message
+        type:
+          type: string
+          title: Error Type
+        input:
+          title: Input
+        ctx:
+          type: object
+          title: Context
+      type: object
+      required:
+      - loc
+      - msg
+      - type
+      title: ValidationError
+    VariantSpec:
+      properties:
+        name:
+          type: string
+          pattern: ^[A-Za-z0-9_.:-]{1,128}$
+          title: Name
+        kind:
+          type: string
+          enum:
+          - hf_mcl
+          - uhf_tag_pf
+          - map_match
+          title: Kind
+        params:
+          additionalProperties: true
+          type: object
+          title: Params
+      additionalProperties: false
+      type: object
+      required:
+      - name
+      - kind
+      title: VariantSpec
+      description: A named set of estimator parameters that entities can refer to.
+    TagRead:
+      description: One tag seen in one inventory round (LLRP TagReportData).
+      properties:
+        epc:
+          description: EPC as hex digits (LLRP EPC-96 / EPCData)
+          pattern: ^[0-9A-Fa-f]{4,64}$
+          title: Epc
+          type: string
+        rssi_dbm:
+          anyOf:
+          - type: number
+          - type: 'null'
+          default: null
+          description: LLRP PeakRSSI, dBm
+          title: Rssi Dbm
+        phase_rad:
+          anyOf:
+          - type: number
+          - type: 'null'
+          default: null
+          description: LLRP RFPhaseAngle, radians
+          title: Phase Rad
+        channel_mhz:
+          anyOf:
+          - type: number
+          - type: 'null'
+          default: null
+          description: carrier frequency, MHz
+          title: Channel Mhz
+        count:
+          default: 1
+          description: LLRP TagSeenCount within the round
+          minimum: 1
+          title: Count
+          type: integer
+      required:
+      - epc
+      title: TagRead
+      type: object
+    ReadRound:
+      description: One inventory round of one antenna; ``reads`` may be empty (nothing
+        seen is news).
+      properties:
+        v:
+          const: 1
+          default: 1
+          title: V
+          type: integer
+        reader_id:
+          pattern: ^[A-Za-z0-9_.:-]{1,128}$
+          title: Reader Id
+          type: string
+        seq:
+          description: per reader, strictly increasing
+          minimum: 0
+          title: Seq
+          type: integer
+        t:
+          description: unix seconds when the round ended
+          title: T
+          type: number
+        antenna:
+          description: LLRP AntennaID (port number, from 1)
+          minimum: 1
+          title: Antenna
+          type: integer
+        tx_power_dbm:
+          anyOf:
+          - type: number
+          - type: 'null'
+          default: null
+          description: transmit power of the round (UHF power sweeps need it)
+          title: Tx Power Dbm
+        reads:
+          items:
+            $ref: '#/components/schemas/TagRead'
+          title: Reads
+          type: array
+      required:
+      - reader_id
+      - seq
+      - t
+      - antenna
+      title: ReadRound
+      type: object

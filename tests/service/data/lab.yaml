@@ -1,0 +1,35 @@
+# A small site for the service tests: one robot with a UHF reader (tag filters) and two HF
+# readers over a floor lattice (MCL), plus a fixed reader (map matcher once it exists).
+v: 1
+name: lab
+description: service test site
+readers:
+  - id: uhf0
+    band: uhf
+    robot: r1
+    power_levels_dbm: [15.0, 30.0]
+    antennas:
+      - {port: 1, pose: {theta: 0.0, z: 1.0}}
+      - {port: 2, pose: {theta: 3.14159, z: 1.0}}
+  - id: hf0
+    band: hf
+    robot: r1
+    antennas:
+      - {port: 1, pose: {x: 0.1, y: 0.1}}
+      - {port: 2, pose: {x: -0.1, y: -0.1}}
+robots:
+  - id: r1
+    floor_map: floor
+    estimators:
+      - kind: hf_mcl
+        params:
+          filter: {min_particles: 200, max_particles: 200}
+          reader_height_m: 0.024
+          detection_centre_depth_m: 0.024
+          detection_radius_m: 0.03
+      - kind: uhf_tag_pf
+        params:
+          particles: {min_particles: 200, max_particles: 200}
+floor_maps:
+  - id: floor
+    lattice: {nx: 11, ny: 11, spacing_m: 0.1}
