@@ -21,6 +21,7 @@ import yaml
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from rfidloc.core.antenna import AntennaPattern
+from rfidloc.core.pathloss import PathLossModel
 from rfidloc.wire import Epc, Identifier
 
 EstimatorKind = Literal["hf_mcl", "uhf_tag_pf", "map_match"]
@@ -151,23 +152,15 @@ class AntennaRef(_Strict):
     antenna: int = Field(ge=1)
 
 
-class PathLossSpec(_Strict):
-    """Log-distance model parameters (Saab eqs. 1-4) and reader resolution."""
-
-    p_d0_dbm: float = Field(default=-40.0, description="received power at d0")
-    d0_m: float = Field(default=1.0, gt=0)
-    q: float = Field(default=2.0, gt=0, description="path-loss exponent")
-    sigma_db: float = Field(default=1.0, ge=0, description="log-normal shadowing std")
-    delta_p_db: float = Field(default=1.0, ge=0, description="reader RSSI resolution")
-
-
 class ObjectSpec(_Strict):
     """An object localised by the map matcher from one fixed antenna's RSSI."""
 
     id: Identifier
     tags: list[ObjectTag] = Field(min_length=3)
     observed_by: AntennaRef
-    path_loss: PathLossSpec = Field(default_factory=PathLossSpec)
+    path_loss: PathLossModel | None = Field(
+        default=None, description="log-distance model (core.pathloss); None: estimator default"
+    )
     estimator: EstimatorSpec = Field(
         default_factory=lambda: EstimatorSpec(kind="map_match"), validate_default=True
     )

@@ -120,14 +120,34 @@ def _validated(model: type[BaseModel], fields: dict[str, Any], where: str) -> Ba
 
 
 def _variant_transform(kind: EstimatorKind, name: str) -> Callable[[BaseModel], BaseModel] | None:
-    """Built-in named variants the estimator modules define (None: not built in)."""
+    """Built-in named variants, as their estimator's author defined them (None: unknown).
+
+    uhf_tag_pf: "kld" (``kld_variant_config``); hf_mcl: the overlays of
+    ``rfidloc.reproduce.mi.VARIANTS`` ("negative", "recovery", "kld", "cluster", ...);
+    map_match: its config's own ``variant`` field ("refine", "temporal", "refine+temporal").
+    """
     if name == "faithful":
         return lambda c: c
     if kind == "uhf_tag_pf" and name == "kld":
         from rfidloc.core.estimators.uhf_tag_pf import kld_variant_config
 
         return kld_variant_config  # type: ignore[return-value]
+    if kind == "hf_mcl":
+        from rfidloc.reproduce.mi import VARIANTS
+
+        overlay = VARIANTS.get(name)
+        if overlay is None:
+            return None
+        return lambda c: type(c).model_validate(
+            c.model_dump() | {k: _dumped(v) for k, v in overlay.items()}
+        )
+    if kind == "map_match" and name in ("refine", "temporal", "refine+temporal"):
+        return lambda c: c.model_copy(update={"variant": name})
     return None
+
+
+def _dumped(value: Any) -> Any:
+    return value.model_dump() if isinstance(value, BaseModel) else value
 
 
 def _config(
@@ -244,8 +264,22 @@ def _uhf_derived(site: Site, robot_id: str) -> dict[str, Any]:
 
 
 def _map_match_derived(site: Site, object_id: str) -> dict[str, Any]:
-    """Fields of MapMatchConfig the site determines (filled in when map_match lands)."""
-    return {}
+    """Fields of MapMatchConfig the site determines: tags, EPCs, antenna pose, path loss."""
+    obj = site.object(object_id)
+    assert obj is not None
+    reader = site.reader(obj.observed_by.reader)
+    assert reader is not None
+    antenna = reader.antenna(obj.observed_by.antenna)
+    assert antenna is not None
+    derived: dict[str, Any] = {
+        "tags_xy": [(t.x, t.y) for t in obj.tags],
+        "tag_epcs": [t.epc for t in obj.tags],
+        "antenna_xy": (antenna.pose.x, antenna.pose.y),
+        "antenna_boresight_rad": antenna.pose.theta,
+    }
+    if obj.path_loss is not None:
+        derived["path_loss"] = obj.path_loss.model_dump()
+    return derived
 
 
 def _seed(base: int, *parts: str) -> int:
@@ -654,6 +688,69 @@ class UhfTagsAdapter(Adapter):
             self._track(epc)
 
 
+class MapMatchAdapter(Adapter):
+    """An object's power-map matcher: one observation per round of its observing antenna."""
+
+    kind = "map_match"
+    entity_kind = "object"
+
+    def __init__(self, spec: ResolvedSpec, seed: int, resources: Resources | None = None) -> None:
+        super().__init__(spec, seed)
+        obj = spec.site.object(spec.entity_id)
+        assert obj is not None
+        self._epcs = [t.epc for t in obj.tags]
+        self._cache = resources.power_maps if resources is not None else None
+        self.matcher = self._new_matcher()
+
+    def _new_matcher(self) -> Any:
+        from rfidloc.core.estimators.map_match import MapMatcher
+
+        return MapMatcher(
+            self.config,  # type: ignore[arg-type]
+            _seed(self.seed, self.key, str(self.resets)),
+            self._cache,
+        )
+
+    def on_rounds(self, rounds: list[wire.ReadRound], *, batch: bool) -> list[Output]:
+        for rnd in rounds:
+            best: dict[str, float] = {}
+            for read in rnd.reads:
+                if read.rssi_dbm is not None and read.epc in self._epcs:
+                    best[read.epc] = max(read.rssi_dbm, best.get(read.epc, -math.inf))
+            self.matcher.update_observation([best.get(e) for e in self._epcs], t=rnd.t)
+            self.last_seq = rnd.seq
+            self._counted("observation")
+        return self.outputs() if rounds else []
+
+    def outputs(self) -> list[Output]:
+        if self.matcher.current_pose() is None:
+            return []
+        return [self._output(self.entity_id, "object", "world", self.matcher.estimate())]
+
+    def entities(self) -> list[EntityInfo]:
+        return [self._info(self.entity_id, "object", self.matcher.status)]
+
+    def snapshot(self) -> dict[str, Any]:
+        return {
+            "matcher": self.matcher.snapshot(),
+            "resets": self.resets,
+            "updates": self.updates,
+            "last_seq": self.last_seq,
+        }
+
+    def restore(self, snap: dict[str, Any]) -> None:
+        from rfidloc.core.estimators.map_match import MapMatcher
+
+        self.matcher = MapMatcher.restore(snap["matcher"], self._cache)
+        self.resets, self.updates = int(snap["resets"]), int(snap["updates"])
+        self.last_seq = snap["last_seq"]
+
+    def reset(self) -> None:
+        """Forget the pose (and the RSSI averaging window)."""
+        self.resets += 1
+        self.matcher = self._new_matcher()
+
+
 def _latest_per_entity(outputs: list[Output]) -> list[Output]:
     latest: dict[str, Output] = {}
     for out in outputs:
@@ -661,15 +758,29 @@ def _latest_per_entity(outputs: list[Output]) -> list[Output]:
     return list(latest.values())
 
 
-_ADAPTERS: dict[str, type[Adapter]] = {"hf_mcl": HfMclAdapter, "uhf_tag_pf": UhfTagsAdapter}
+@dataclass
+class Resources:
+    """Shared, read-only helpers owned by the engine (the map matchers' table cache)."""
+
+    power_maps: Any = None
+
+    @classmethod
+    def create(cls, max_power_maps: int = 8) -> Resources:
+        """A fresh set of resources."""
+        try:
+            from rfidloc.core.estimators.map_match import PowerMapCache
+        except ImportError:
+            return cls()
+        return cls(power_maps=PowerMapCache(max_entries=max_power_maps))
 
 
-def build_adapter(spec: ResolvedSpec, *, seed: int) -> Adapter:
+def build_adapter(spec: ResolvedSpec, *, seed: int, resources: Resources | None = None) -> Adapter:
     """The adapter for one resolved estimator."""
-    cls = _ADAPTERS.get(spec.kind)
-    if cls is None:
-        raise ValueError(f"estimator {spec.kind!r} is not available in this build")
-    return cls(spec, seed)
+    if spec.kind == "hf_mcl":
+        return HfMclAdapter(spec, seed)
+    if spec.kind == "uhf_tag_pf":
+        return UhfTagsAdapter(spec, seed)
+    return MapMatchAdapter(spec, seed, resources)
 
 
 def validate_site(site: Site) -> list[ResolvedSpec]:

@@ -27,7 +27,7 @@ from typing import Any
 import zenoh
 
 from rfidloc import wire
-from rfidloc.service.adapters import Adapter, Output, build_adapter, resolve_site
+from rfidloc.service.adapters import Adapter, Output, Resources, build_adapter, resolve_site
 from rfidloc.service.metrics import Metrics, RateLimitedLog
 from rfidloc.service.storage import Store
 from rfidloc.sites import Site
@@ -109,6 +109,7 @@ class Engine:
         self._stop = threading.Event()
         self._rate_log = RateLimitedLog(log)
         self._pending_total = 0
+        self._resources = Resources.create()
         self._count_lock = threading.Lock()
         self.on_site_change: Callable[[str, bool], None] | None = None
         metrics.track_queue("ingress", lambda: float(self._ingress.qsize()))
@@ -188,7 +189,7 @@ class Engine:
         snaps = self.store.snapshots(site.name)
         slots: dict[tuple[str, str], Slot] = {}
         for spec in resolved:
-            adapter = build_adapter(spec, seed=self.settings.seed)
+            adapter = build_adapter(spec, seed=self.settings.seed, resources=self._resources)
             stored = snaps.get(adapter.key)
             if stored is not None and stored[0] == adapter.fingerprint:
                 try:

@@ -17,6 +17,10 @@ readers:
     antennas:
       - {port: 1, pose: {x: 0.1, y: 0.1}}
       - {port: 2, pose: {x: -0.1, y: -0.1}}
+  - id: fix0
+    band: uhf
+    antennas:
+      - {port: 1, pose: {x: 0.0, y: 0.0, theta: 0.0, z: 1.0}}
 robots:
   - id: r1
     floor_map: floor
@@ -33,3 +37,14 @@ robots:
 floor_maps:
   - id: floor
     lattice: {nx: 11, ny: 11, spacing_m: 0.1}
+objects:
+  - id: box
+    tags:
+      - {epc: "B0B0001", x: 0.0, y: 0.0}
+      - {epc: "B0B0002", x: 0.8, y: 0.0}
+      - {epc: "B0B0003", x: 0.0, y: 0.8}
+    observed_by: {reader: fix0, antenna: 1}
+    path_loss: {p_r_d0_dbm: -40.0, d0_m: 1.0, q: 2.0}
+    estimator:
+      kind: map_match
+      params: {q_levels: 24}
