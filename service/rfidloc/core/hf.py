@@ -162,8 +162,16 @@ def cross_layout_8(antenna_height_m: float = 0.024) -> ReaderLayout:
     """
     d = 0.100
     positions = np.array(
-        [[d, 0.0], [2 * d, 0.0], [-d, 0.0], [-2 * d, 0.0]]
-        + [[0.0, d], [0.0, 2 * d], [0.0, -d], [0.0, -2 * d]]
+        [
+            [d, 0.0],
+            [2 * d, 0.0],
+            [-d, 0.0],
+            [-2 * d, 0.0],
+            [0.0, d],
+            [0.0, 2 * d],
+            [0.0, -d],
+            [0.0, -2 * d],
+        ]
     )
     return ReaderLayout(
         name="8 readers",
@@ -197,8 +205,8 @@ def tag_lattice(
     isotropic Gaussian installation error (Section 6) drawn from ``rng``.
     """
     pitch = lattice_pitch(density_per_m2)
-    nx = int(math.floor(width_m / pitch + 1e-9)) + 1
-    ny = int(math.floor(height_m / pitch + 1e-9)) + 1
+    nx = math.floor(width_m / pitch + 1e-9) + 1
+    ny = math.floor(height_m / pitch + 1e-9) + 1
     gx, gy = np.meshgrid(np.arange(nx) * pitch, np.arange(ny) * pitch, indexing="ij")
     xy = np.column_stack([gx.ravel(), gy.ravel()]) + np.asarray(origin_xy, dtype=float)
     if jitter_std_m > 0.0:
@@ -266,8 +274,8 @@ def _as_lattice(xy: FloatArray) -> tuple[FloatArray, float, tuple[int, int]] | N
     pitch = float(xs[1] - xs[0])
     if pitch <= 0.0:
         return None
-    nx = int(round(span[0] / pitch)) + 1
-    ny = int(round(span[1] / pitch)) + 1
+    nx = round(float(span[0]) / pitch) + 1
+    ny = round(float(span[1]) / pitch) + 1
     if nx * ny != xy.shape[0]:
         return None
     ij = (xy - origin) / pitch

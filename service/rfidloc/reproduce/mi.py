@@ -178,14 +178,14 @@ class Route:
 def _segment(start: FloatArray, end: FloatArray) -> list[FloatArray]:
     """Poses driving straight from start to end at SPEED_M_S (heading held)."""
     dist = float(np.hypot(*(end[:2] - start[:2])))
-    n = max(int(math.ceil(dist / (SPEED_M_S * DT_S))), 1)
+    n = max(math.ceil(dist / (SPEED_M_S * DT_S)), 1)
     return [start + (end - start) * (k / n) for k in range(1, n + 1)]
 
 
 def _turn(pose: FloatArray, heading: float) -> list[FloatArray]:
     """Poses turning in place to ``heading`` at TURN_RAD_S."""
     delta = float(angle_diff(heading, pose[2]))
-    n = int(math.ceil(abs(delta) / (TURN_RAD_S * DT_S)))
+    n = math.ceil(abs(delta) / (TURN_RAD_S * DT_S))
     return [np.array([pose[0], pose[1], pose[2] + delta * k / n]) for k in range(1, n + 1)]
 
 
@@ -212,7 +212,7 @@ def make_route(edges: int, stops_s: float | None) -> Route:
             target = np.array([*end, heading])
             extend(_segment(poses[-1], target), stops_s is None)
             if stops_s is not None:
-                extend([poses[-1].copy()] * int(round(stops_s / DT_S)), True)
+                extend([poses[-1].copy()] * round(stops_s / DT_S), True)
     arr = np.array(poses)
     arr[:, 2] = wrap_angle(arr[:, 2])
     ev = np.array(evaluate)

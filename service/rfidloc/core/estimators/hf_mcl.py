@@ -321,7 +321,7 @@ class HfMcl:
                 low = np.flatnonzero(parent_log_pos < self._log_alpha)
                 self._place_over_tags(low, readers, tags)
                 reinit_frac = low.size / m
-            n_inject = int(round(inject * m))
+            n_inject = round(inject * m)
             if n_inject:
                 which = self._rng.choice(m, size=n_inject, replace=False)
                 if cfg.recovery_injection == "tags" and det.shape[0]:
