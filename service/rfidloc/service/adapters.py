@@ -161,7 +161,7 @@ def _config(
     model = _config_class(kind)
     params = site.effective_params(spec)
     fields = derived | (extra or {}) | params
-    config = _validated(model, fields, where)
+    config = _validated(model, fields, f"{where}.params")
     if site.variant(spec.variant) is None:
         transform = _variant_transform(kind, spec.variant)
         if transform is None:
@@ -196,7 +196,7 @@ def resolve_site(site: Site) -> list[ResolvedSpec]:
     out: list[ResolvedSpec] = []
     for i, robot in enumerate(site.robots):
         for j, est in enumerate(robot.estimators):
-            where = f"robots[{i}].estimators[{j}].params"
+            where = f"robots[{i}].estimators[{j}]"
             if est.kind == "hf_mcl":
                 derived = _hf_derived(site, robot.id)
             else:
@@ -204,7 +204,7 @@ def resolve_site(site: Site) -> list[ResolvedSpec]:
             config = _config(site, est.kind, est, where, derived, dict(robot.motion_noise))
             out.append(ResolvedSpec(est.kind, robot.id, est.variant, config, site))
     for i, obj in enumerate(site.objects):
-        where = f"objects[{i}].estimator.params"
+        where = f"objects[{i}].estimator"
         config = _config(site, "map_match", obj.estimator, where, _map_match_derived(site, obj.id))
         out.append(ResolvedSpec("map_match", obj.id, obj.estimator.variant, config, site))
     return out

@@ -1,0 +1,113 @@
+"""The adapter layer with the real estimators: grouping rules and bit-exact resume."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from rfidloc import wire
+from rfidloc.service.adapters import (
+    HfMclAdapter,
+    MapMatchAdapter,
+    Resources,
+    UhfTagsAdapter,
+    build_adapter,
+    resolve_site,
+)
+from rfidloc.sites import load_site
+
+LAB = Path(__file__).parent / "data" / "lab.yaml"
+
+
+def _adapters() -> dict[str, object]:
+    res = Resources.create()
+    return {s.kind: build_adapter(s, seed=3, resources=res) for s in resolve_site(load_site(LAB))}
+
+
+def _uhf_round(seq: int, antenna: int, power: float, seen: bool) -> wire.ReadRound:
+    reads = [wire.TagRead(epc="E2001234", rssi_dbm=-60.0)] if seen else []
+    return wire.ReadRound(
+        reader_id="uhf0", seq=seq, t=seq * 0.01, antenna=antenna, tx_power_dbm=power, reads=reads
+    )
+
+
+def test_uhf_single_rounds_close_a_sweep_when_every_pair_was_tried() -> None:
+    uhf = _adapters()["uhf_tag_pf"]
+    assert isinstance(uhf, UhfTagsAdapter)
+    pairs = [(1, 15.0), (1, 30.0), (2, 15.0)]
+    for seq, (ant, pw) in enumerate(pairs):
+        assert uhf.on_rounds([_uhf_round(seq, ant, pw, ant == 1)], batch=False) == []
+    out = uhf.on_rounds([_uhf_round(3, 2, 30.0, False)], batch=False)
+    assert [o.entity_id for o in out] == ["r1/tags/E2001234"]
+    assert out[0].kind == "tag" and out[0].frame == "robot/r1"
+
+
+def test_uhf_repeated_pair_closes_the_sweep_and_empty_rounds_inform_tracked_tags() -> None:
+    uhf = _adapters()["uhf_tag_pf"]
+    assert isinstance(uhf, UhfTagsAdapter)
+    uhf.on_rounds([_uhf_round(0, 1, 30.0, True)], batch=True)  # a batch is one sweep
+    before = uhf.filters["E2001234"].particles()[0]
+    out = uhf.on_rounds([_uhf_round(1, 2, 30.0, False)], batch=False)
+    assert out == []
+    out = uhf.on_rounds([_uhf_round(2, 2, 30.0, False)], batch=False)  # (2, 30) again
+    assert [o.entity_id for o in out] == ["r1/tags/E2001234"]
+    after = uhf.filters["E2001234"].particles()[0]
+    assert not np.array_equal(before, after)  # the no-read sweep reweighed and resampled
+
+
+def test_hf_rounds_group_into_sampling_periods() -> None:
+    hf = _adapters()["hf_mcl"]
+    assert isinstance(hf, HfMclAdapter)
+    hf.on_odometry(wire.Odometry(robot_id="r1", seq=0, t=0.0, dx=0.01, dy=0.0, dtheta=0.0))
+    r = [
+        wire.ReadRound(
+            reader_id="hf0", seq=i, t=t, antenna=1 + i % 2, reads=[wire.TagRead(epc="F1000012")]
+        )
+        for i, t in enumerate([0.0, 0.02, 0.04, 0.051])
+    ]
+    assert hf.on_rounds(r[:3], batch=True) == []  # same 50 ms period
+    out = hf.on_rounds(r[3:], batch=False)  # next period starts: the first one closes
+    assert len(out) == 1 and out[0].entity_id == "r1" and out[0].frame == "world"
+    assert hf.take_update_counts() == ["motion", "observation"]
+
+
+def _drive(adapters: dict[str, object], start: int) -> list[object]:
+    hf, uhf, mm = adapters["hf_mcl"], adapters["uhf_tag_pf"], adapters["map_match"]
+    assert isinstance(hf, HfMclAdapter) and isinstance(uhf, UhfTagsAdapter)
+    assert isinstance(mm, MapMatchAdapter)
+    outs: list[object] = []
+    for k in range(start, start + 4):
+        odom = wire.Odometry(robot_id="r1", seq=k, t=k, dx=0.05, dy=0.0, dtheta=0.01)
+        outs += hf.on_odometry(odom) + uhf.on_odometry(odom)
+        hf_round = wire.ReadRound(
+            reader_id="hf0", seq=k, t=k, antenna=1, reads=[wire.TagRead(epc="F1000011")]
+        )
+        outs += hf.on_rounds([hf_round], batch=False) + hf.tick()
+        sweep = [
+            _uhf_round(10 * k + i, 1 + i // 2, (15.0, 30.0)[i % 2], i % 3 == 0) for i in range(4)
+        ]
+        outs += uhf.on_rounds(sweep, batch=True)
+        rssi = [-46.3 + 0.1 * k, -49.3, -47.6]
+        reads = [
+            wire.TagRead(epc=e, rssi_dbm=v)
+            for e, v in zip(["B0B0001", "B0B0002", "B0B0003"], rssi, strict=True)
+        ]
+        outs += mm.on_rounds(
+            [wire.ReadRound(reader_id="fix0", seq=k, t=k, antenna=1, reads=reads)], batch=False
+        )
+    return [
+        (o.entity_id, o.estimate.x, o.estimate.y, o.estimate.theta, o.estimate.cov.tolist())
+        for o in outs
+    ]  # type: ignore[attr-defined]
+
+
+def test_snapshot_restore_continues_bit_exactly() -> None:
+    original = _adapters()
+    _drive(original, 0)
+    snaps = {k: a.snapshot() for k, a in original.items()}  # type: ignore[attr-defined]
+    restored = _adapters()
+    for k, a in restored.items():
+        assert a.fingerprint == original[k].fingerprint  # type: ignore[attr-defined]
+        a.restore(snaps[k])  # type: ignore[attr-defined]
+    assert _drive(restored, 4) == _drive(original, 4)

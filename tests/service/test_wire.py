@@ -1,0 +1,168 @@
+"""Wire contract v1: decoders, drop reasons, key expressions, the order guard."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from rfidloc import wire
+from rfidloc.wire import DropReason, WireError
+
+
+def _round(**over: object) -> dict[str, object]:
+    doc: dict[str, object] = {
+        "v": 1,
+        "reader_id": "uhf0",
+        "seq": 7,
+        "t": 1_700_000_000.25,
+        "antenna": 2,
+        "tx_power_dbm": 30.0,
+        "reads": [{"epc": "e200abcd", "rssi_dbm": -55.5, "count": 3}],
+    }
+    doc.update(over)
+    return doc
+
+
+def _reason(payload: bytes, **kw: object) -> DropReason:
+    with pytest.raises(WireError) as info:
+        wire.decode_reads(payload, **kw)  # type: ignore[arg-type]
+    return info.value.reason
+
+
+def test_decodes_a_round_with_llrp_fields_and_normalises_the_epc() -> None:
+    (rnd,) = wire.decode_reads(json.dumps(_round()).encode())
+    assert rnd.reader_id == "uhf0" and rnd.antenna == 2 and rnd.tx_power_dbm == 30.0
+    assert rnd.reads[0].epc == "E200ABCD"
+    assert rnd.reads[0].count == 3 and rnd.reads[0].phase_rad is None
+
+
+def test_a_batch_is_a_list_of_rounds_and_an_empty_round_is_valid() -> None:
+    rounds = wire.decode_reads(json.dumps([_round(seq=1), _round(seq=2, reads=[])]).encode())
+    assert [r.seq for r in rounds] == [1, 2]
+    assert rounds[1].reads == []
+
+
+def test_unknown_fields_are_ignored_for_forward_compatibility() -> None:
+    (rnd,) = wire.decode_reads(json.dumps(_round(vendor_extension={"x": 1})).encode())
+    assert rnd.seq == 7
+
+
+@pytest.mark.parametrize(
+    ("payload", "reason"),
+    [
+        (b"\xff\xfe{}", DropReason.NOT_UTF8),
+        (b'{"v": 1, "reader_id": ', DropReason.MALFORMED_JSON),
+        (json.dumps(_round(v=2)).encode(), DropReason.WRONG_VERSION),
+        (json.dumps(_round()).replace("-55.5", "NaN").encode(), DropReason.NON_FINITE),
+        (json.dumps(_round()).replace("-55.5", "-Infinity").encode(), DropReason.NON_FINITE),
+        (json.dumps(_round()).replace("-55.5", "1e999").encode(), DropReason.NON_FINITE),
+        (json.dumps(_round(antenna=0)).encode(), DropReason.INVALID_FIELD),
+        (json.dumps(_round(reads=[{"epc": "xyz"}])).encode(), DropReason.INVALID_FIELD),
+        (
+            json.dumps(_round(reads=[{"epc": "abcd", "count": 0}])).encode(),
+            DropReason.INVALID_FIELD,
+        ),
+        (json.dumps(_round(reader_id="a/b")).encode(), DropReason.INVALID_FIELD),
+        (b"[]", DropReason.INVALID_FIELD),
+        (b"42", DropReason.INVALID_FIELD),
+    ],
+)
+def test_every_bad_payload_class_has_its_drop_reason(payload: bytes, reason: DropReason) -> None:
+    assert _reason(payload) == reason
+
+
+def test_oversized_payloads_are_refused_before_parsing() -> None:
+    payload = json.dumps(_round(reads=[{"epc": "abcd"}] * 200)).encode()
+    assert _reason(payload, max_bytes=1000) == DropReason.OVERSIZED
+    assert wire.decode_reads(payload, max_bytes=len(payload))
+
+
+def test_reader_id_must_match_the_key() -> None:
+    assert _reason(json.dumps(_round()).encode(), reader_id="other") == DropReason.KEY_MISMATCH
+
+
+def test_invalid_field_detail_names_the_field() -> None:
+    with pytest.raises(WireError) as info:
+        wire.decode_reads(json.dumps(_round(seq=-1)).encode())
+    assert "seq" in info.value.detail
+
+
+def test_odometry_truth_and_pose_decoders() -> None:
+    odom = wire.decode_odometry(
+        b'{"v":1,"robot_id":"r1","seq":3,"t":1.0,"dx":0.1,"dy":0.0,"dtheta":0.05}'
+    )
+    assert odom[0].dtheta == 0.05
+    truth = wire.decode_truth(b'{"v":1,"entity_id":"r1","kind":"robot","t":1,"x":1,"y":2}')
+    assert truth.theta is None
+    with pytest.raises(WireError) as info:
+        wire.decode_truth(b'{"v":1,"entity_id":"r1","kind":"robot","t":1,"x":1,"y":NaN}')
+    assert info.value.reason == DropReason.NON_FINITE
+
+
+def test_keys_build_and_parse() -> None:
+    assert wire.reads_key("lab", "uhf0") == "rfid/v1/lab/reads/uhf0"
+    assert wire.tag_pose_key("lab", "r1", "e2ab") == "rfid/v1/lab/poses/r1/tags/E2AB"
+    parsed = wire.parse_key("rfid/v1/lab/odom/r1")
+    assert (parsed.site, parsed.channel, parsed.entity) == ("lab", "odom", "r1")
+    parsed = wire.parse_key(wire.tag_pose_key("lab", "r1", "abcd"))
+    assert parsed.channel == "poses" and parsed.rest == "tags/ABCD"
+    for bad in ["rfid/v2/lab/reads/x", "rfid/v1/lab/nope/x", "rfid/v1/lab/reads/x/y", "a/b"]:
+        with pytest.raises(WireError):
+            wire.parse_key(bad)
+    with pytest.raises(WireError):
+        wire.reads_key("lab", "a*b")
+
+
+finite = st.floats(allow_nan=False, allow_infinity=False, width=64)
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    seq=st.integers(0, 2**53),
+    t=finite,
+    antenna=st.integers(1, 64),
+    power=st.none() | finite,
+    reads=st.lists(
+        st.builds(
+            wire.TagRead,
+            epc=st.from_regex(r"[0-9A-F]{4,64}", fullmatch=True),
+            rssi_dbm=st.none() | finite,
+            phase_rad=st.none() | finite,
+            channel_mhz=st.none() | finite,
+            count=st.integers(1, 1000),
+        ),
+        max_size=5,
+    ),
+)
+def test_encode_decode_round_trip(
+    seq: int, t: float, antenna: int, power: float | None, reads: list[wire.TagRead]
+) -> None:
+    rnd = wire.ReadRound(
+        reader_id="r-1", seq=seq, t=t, antenna=antenna, tx_power_dbm=power, reads=reads
+    )
+    assert wire.decode_reads(wire.encode(rnd)) == [rnd]
+    assert wire.decode_reads(wire.encode([rnd, rnd])) == [rnd, rnd]
+
+
+def test_order_guard_reasons_and_restart() -> None:
+    guard = wire.OrderGuard(max_age_s=10, max_future_s=1, restart_gap_s=5)
+    now = 1000.0
+    guard.check("r", 5, now, now)
+    for seq, t, reason in [
+        (5, now, DropReason.DUPLICATE),
+        (4, now, DropReason.OUT_OF_ORDER),
+        (9, now - 11, DropReason.STALE),
+        (9, now + 2, DropReason.FUTURE),
+    ]:
+        with pytest.raises(WireError) as info:
+            guard.check("r", seq, t, now)
+        assert info.value.reason == reason
+    guard.check("r", 6, now, now)
+    guard.check("other", 0, now, now)  # sources are independent
+    guard.check("r", 0, now + 6, now + 6)  # a restarted reader starts its seq over
+    assert guard.restarts == 1
+    assert not math.isnan(now)
