@@ -158,7 +158,7 @@ def test_negative_information_downweights_particles_that_should_have_read() -> N
     # multiples of the 100 mm pitch). Particle B: shifted half a pitch diagonally, no tag
     # within 30 mm of any reader.
     a = TAGS_100[120] - LAYOUT.positions_xy[0]
-    b = a + [0.05, 0.05]
+    b = a + np.array([0.05, 0.05])
     mcl = _with_particles(base, np.array([a, b]), np.zeros(2))
     mcl.update_observation([])  # nothing read: evidence against A
     e = mcl.estimate()

@@ -422,7 +422,7 @@ def _cases(quick: bool) -> list[tuple[Case, PaperRow]]:
 
 def run(*, quick: bool, seed: int, plots_dir: Path | None, progress: Progress) -> PaperResult:
     """Tables 2-6 of Mi & Takahashi in simulation (see :data:`SETTINGS`)."""
-    n_seeds = 1 if quick else 4
+    n_seeds = 2 if quick else 4
     sim_route = make_route(edges=2 if quick else 4, stops_s=None)
     real_route = make_route(edges=2 if quick else 4, stops_s=STOP_S_QUICK if quick else STOP_S_FULL)
     cases = _cases(quick)
