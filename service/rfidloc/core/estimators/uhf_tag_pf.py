@@ -109,6 +109,13 @@ class UhfTagFilterConfig(BaseModel):
     cable_loss_db: float = Field(rf.CABLE_LOSS_DB, le=0.0)
     frequency_hz: float = Field(rf.FREQUENCY_HZ, gt=0.0)
     reflection_loss_db: float = Field(0.0, ge=0.0, description="loss per bounce, dB")
+    resample_min_ess_fraction: float = Field(
+        1.0,
+        gt=0.0,
+        le=1.0,
+        description="resample only when ESS / N falls below this; 1.0 (the paper) resamples "
+        "after every sweep",
+    )
     point_estimate: Literal["mean", "best_cluster"] = "mean"
     cluster_cell_m: float = Field(0.5, gt=0.0, description="best_cluster grid cell, m")
     converged_std_m: float = Field(
@@ -142,22 +149,23 @@ class UhfTagFilterConfig(BaseModel):
 def kld_variant_config(base: UhfTagFilterConfig | None = None) -> UhfTagFilterConfig:
     """The named improvement "kld": KLD-adaptive particle count (Fox 2003) via AMCL settings.
 
-    Chosen once: at most 1000 particles (the faithful count) and at least 20; 1 m histogram
-    cells (the size of a converged posterior, cf. ``converged_std_m``) and pf_err = 0.2,
-    pf_z = 0.99, which puts a converged cloud spanning a handful of cells at a few dozen
-    particles, the order of the paper's "fewer than 40 suffice".
+    Chosen once, on a pilot simulation (seed 100, not the reported seed): at most 1000
+    particles (the faithful count), at least 20; 1 m histogram cells (the size of a converged
+    posterior, cf. ``converged_std_m``), pf_err = 0.15, pf_z = 0.99; and resampling only when
+    the effective sample size falls below N/2, because resampling a few dozen particles after
+    every sweep lets the cloud drift (genetic drift) along the weakly observed range axis.
     """
     base = base if base is not None else UhfTagFilterConfig()
-    pf = base.particles.model_copy(
-        update={
-            "min_particles": 20,
-            "max_particles": 1000,
-            "pf_err": 0.2,
-            "pf_z": 0.99,
-            "kld_bin_xy": 1.0,
-        }
+    pf = base.particles.model_dump() | {
+        "min_particles": 20,
+        "max_particles": 1000,
+        "pf_err": 0.15,
+        "pf_z": 0.99,
+        "kld_bin_xy": 1.0,
+    }
+    return base.model_copy(
+        update={"particles": ParticleFilterConfig(**pf), "resample_min_ess_fraction": 0.5}
     )
-    return base.model_copy(update={"particles": ParticleFilterConfig(**pf.model_dump())})
 
 
 class UhfTagFilter:
@@ -284,7 +292,8 @@ class UhfTagFilter:
         t: float | None = None,
     ) -> None:
         """Fold in one sweep of read attempts (eq. 2), then resample every
-        ``resample_interval`` sweeps (low-variance, or KLD-adaptive when configured).
+        ``resample_interval`` sweeps (low-variance, or KLD-adaptive when configured) when
+        the effective sample size is below ``resample_min_ess_fraction`` of N.
 
         Skipped (only the stamp is kept) until the robot has moved ``update_min_d`` or
         turned ``update_min_a`` since the last applied sweep, as in AMCL.
@@ -310,8 +319,15 @@ class UhfTagFilter:
         inject = self._monitor.update(float(prior_w @ np.exp(log_lik)))
         self._log_w = self._log_w + log_lik
         self._n_observations += 1
-        if self._n_observations % pf.resample_interval == 0:
+        if self._n_observations % pf.resample_interval == 0 and self._resampling_due():
             self._resample(inject)
+
+    def _resampling_due(self) -> bool:
+        frac = self.config.resample_min_ess_fraction
+        if frac >= 1.0:
+            return True
+        w = normalise_log_weights(self._log_w)
+        return effective_sample_size(w) < frac * w.size
 
     def _resample(self, inject_fraction: float) -> None:
         w = normalise_log_weights(self._log_w)
@@ -351,16 +367,17 @@ class UhfTagFilter:
             else (Status.INITIALISING)
         )
 
-    def estimate(self) -> Estimate:
+    def estimate(self, point_estimate: Literal["mean", "best_cluster"] | None = None) -> Estimate:
         """Tag position in the robot frame with range and bearing; theta is None.
 
         Faithful: the weighted mean of all particles; ``best_cluster``: the weighted mean of
-        AMCL's heaviest cluster (its covariance is reported then).
+        AMCL's heaviest cluster (its covariance is reported then). ``point_estimate``
+        overrides ``config.point_estimate`` for this call (to compare both on one run).
         """
         w = normalise_log_weights(self._log_w)
         mean, cov = weighted_pose_stats(self._xy, None, w)
         spread = self._spread_std_m(cov)
-        if self.config.point_estimate == "best_cluster":
+        if (point_estimate or self.config.point_estimate) == "best_cluster":
             mask = best_cluster_mask(self._xy, w, self.config.cluster_cell_m)
             mean, cov = weighted_pose_stats(self._xy[mask], None, w[mask])
         x, y = float(mean[0]), float(mean[1])

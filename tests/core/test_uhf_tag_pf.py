@@ -1,0 +1,209 @@
+"""The Deyle UHF tag particle filter: likelihood, weights, persistence, convergence."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from pydantic import ValidationError
+
+from rfidloc.core import rf
+from rfidloc.core.antenna import PatchPattern
+from rfidloc.core.estimators.uhf_tag_pf import (
+    AntennaMount,
+    UhfTagFilter,
+    UhfTagFilterConfig,
+    kld_variant_config,
+)
+from rfidloc.core.particles import ParticleFilterConfig
+from rfidloc.core.types import Status
+
+LEVELS = np.asarray(rf.POWER_LEVELS_DBM)
+ANT = np.repeat(np.arange(6), LEVELS.size)
+TX = np.tile(LEVELS, 6)
+
+
+def small_config(**kw: object) -> UhfTagFilterConfig:
+    return UhfTagFilterConfig(
+        particles=ParticleFilterConfig(min_particles=300, max_particles=300), **kw
+    )
+
+
+def sweep_at(f: UhfTagFilter, tag_xy: np.ndarray) -> np.ndarray:
+    """Reads the filter's own model predicts for a tag at tag_xy."""
+    return f.required_tx_dbm(tag_xy[None])[0][ANT] <= TX
+
+
+def test_hand_worked_likelihood_single_antenna() -> None:
+    # one isotropic 0 dBi antenna, LOS: required power at d is
+    # P_th - CL - G_tag - PL_dB(d) = -13 + 2.5 - 1 + 31.67 + 20 log10(d) = 20.17 + 20 log10 d
+    iso = PatchPattern(boresight_gain_dbi=0.0, hpbw_h_deg=360, hpbw_v_deg=180, front_back_db=0)
+    cfg = UhfTagFilterConfig(
+        particles=ParticleFilterConfig(min_particles=3, max_particles=3),
+        propagation="los",
+        antennas=(AntennaMount(azimuth_rad=0.0, height_m=1.0, pattern=iso),),
+        tag_height_m=1.0,
+    )
+    f = UhfTagFilter(cfg, seed=0)
+    xy = np.array([[1.0, 0.0], [0.0, 2.0], [-4.0, 0.0]])  # need 20.2, 26.2, 32.2 dBm
+    req = f.required_tx_dbm(xy)[:, 0]
+    assert np.allclose(req, 20.17 + 20 * np.log10([1, 2, 4]), atol=0.01)
+    # attempts at 17.5, 23.75 and 30 dBm; only the 23.75 and 30 ones read
+    ant, tx, read = [0, 0, 0], [17.5, 23.75, 30.0], [False, True, True]
+    wrong = f.sweep_disagreements(xy, ant, tx, read)
+    # particle 1: powered at 23.75 and 30 -> agrees everywhere; particle 2: powered at 30 only
+    # -> wrong at 23.75; particle 3: never powered -> wrong at 23.75 and 30
+    assert list(wrong) == [0, 1, 2]
+    ll = f.sweep_log_likelihood(xy, ant, tx, read)
+    assert np.allclose(np.exp(ll), [1.0, 0.6, 0.36])
+
+
+def test_weights_normalised_after_observation_without_resampling() -> None:
+    cfg = UhfTagFilterConfig(
+        particles=ParticleFilterConfig(min_particles=200, max_particles=200, resample_interval=3)
+    )
+    f = UhfTagFilter(cfg, seed=3)
+    f.update_observation(ANT, TX, sweep_at(f, np.array([2.0, 1.0])))
+    xy, theta, w = f.particles()
+    assert theta is None and xy.shape == (200, 2)
+    assert math.isclose(float(w.sum()), 1.0, rel_tol=1e-12)
+    assert np.unique(w).size > 1  # not resampled yet: weights carry the likelihood
+    # the weights are eq. 2's products, normalised
+    ll = f.sweep_log_likelihood(xy, ANT, TX, sweep_at(f, np.array([2.0, 1.0])))
+    assert np.allclose(w, np.exp(ll) / np.exp(ll).sum())
+    sub = f.particles(max_n=50)
+    assert sub[0].shape == (50, 2) and math.isclose(float(sub[2].sum()), 1.0)
+
+
+def drive(f: UhfTagFilter, tag_world: np.ndarray, steps: int, rng: np.random.Generator) -> None:
+    """Robot drives along +x from the origin; the filter sees noisy odometry and reads
+    from its own model with 1.5 dB shadowing."""
+    pose_x = 0.0
+    for k in range(steps):
+        if k:
+            pose_x += 0.2
+            f.update_motion(0.2 + rng.normal(0, 0.01), rng.normal(0, 0.01), rng.normal(0, 0.01))
+        rel = tag_world - np.array([pose_x, 0.0])
+        req = f.required_tx_dbm(rel[None])[0][ANT]
+        f.update_observation(ANT, TX, req + rng.normal(0, 1.5, req.size) <= TX, t=float(k))
+
+
+@pytest.mark.parametrize("seed", [1, 2, 3, 4])
+def test_converges_on_a_tag_the_robot_drives_past(seed: int) -> None:
+    f = UhfTagFilter(UhfTagFilterConfig(), seed=seed)
+    tag = np.array([4.0, 2.5])
+    drive(f, tag, 36, np.random.default_rng(100 + seed))
+    e = f.estimate()
+    rel = tag - np.array([0.2 * 35, 0.0])
+    assert abs(e.range_m - math.hypot(*rel)) < 1.5
+    assert (
+        abs(math.degrees(math.remainder(e.bearing_rad - math.atan2(rel[1], rel[0]), 2 * math.pi)))
+        < 30
+    )
+    assert e.status == Status.CONVERGED
+    assert e.theta is None and e.cov.shape == (3, 3) and e.t == 35.0
+    assert np.all(e.cov[2] == 0) and np.all(e.cov[:, 2] == 0)
+    assert math.isclose(e.range_m, math.hypot(e.x, e.y))
+    cl = f.estimate(point_estimate="best_cluster")
+    assert abs(cl.range_m - math.hypot(*rel)) < 1.5
+
+
+def test_initialising_before_evidence() -> None:
+    f = UhfTagFilter(UhfTagFilterConfig(), seed=0)
+    assert f.status == Status.INITIALISING
+    assert f.estimate().quality["spread_std_m"] > 5.0
+
+
+def test_kld_variant_shrinks_the_particle_set() -> None:
+    f = UhfTagFilter(kld_variant_config(), seed=5)
+    assert f.config.particles.adaptive
+    drive(f, np.array([3.0, -2.0]), 30, np.random.default_rng(9))
+    assert f.config.particles.min_particles <= f.n_particles < 300
+
+
+def test_lost_when_no_particle_explains_the_reads() -> None:
+    f = UhfTagFilter(small_config(), seed=0)
+    tag = np.array([2.0, 0.0])
+    for _ in range(5):
+        f.update_observation(ANT, TX, sweep_at(f, tag))
+    assert f.status != Status.LOST
+    # contradictory evidence: every antenna reads at every power level, also the back ones
+    for _ in range(3):
+        f.update_observation(ANT, TX, np.ones(ANT.size, dtype=bool))
+    assert f.status == Status.LOST
+
+
+def run_steps(f: UhfTagFilter, seed: int, steps: int) -> None:
+    rng = np.random.default_rng(seed)
+    for _ in range(steps):
+        f.update_motion(*rng.normal([0.2, 0.0, 0.0], [0.02, 0.02, 0.05]))
+        f.update_observation(ANT, TX, rng.random(ANT.size) < 0.3, t=float(rng.random()))
+
+
+@settings(max_examples=8, deadline=None)
+@given(st.integers(0, 2**31 - 1), st.integers(0, 6), st.booleans())
+def test_snapshot_restore_continues_bit_exactly(seed: int, before: int, kld: bool) -> None:
+    cfg = kld_variant_config(small_config()) if kld else small_config(propagation="los")
+    a = UhfTagFilter(cfg, seed=seed)
+    run_steps(a, seed, before)
+    snap = json.loads(json.dumps(a.snapshot()))  # must survive strict JSON
+    b = UhfTagFilter.restore(snap)
+    run_steps(a, seed + 1, 4)
+    run_steps(b, seed + 1, 4)
+    xa, _, wa = a.particles()
+    xb, _, wb = b.particles()
+    assert np.array_equal(xa, xb) and np.array_equal(wa, wb)
+    assert a.estimate().x == b.estimate().x and a.status == b.status
+
+
+def test_deterministic_by_seed() -> None:
+    runs = []
+    for seed in (7, 7, 8):
+        f = UhfTagFilter(small_config(), seed=seed)
+        run_steps(f, 0, 5)
+        runs.append(f.particles()[0])
+    assert np.array_equal(runs[0], runs[1])
+    assert not np.array_equal(runs[0], runs[2])
+
+
+def test_motion_moves_particles_by_the_inverse_motion() -> None:
+    cfg = small_config(
+        motion_trans_std_frac=0.0,
+        motion_trans_std_abs_m=0.0,
+        motion_rot_std_frac=0.0,
+        motion_rot_std_abs_rad=0.0,
+    )
+    f = UhfTagFilter(cfg, seed=0)
+    before = f.particles()[0]
+    f.update_motion(1.0, 0.0, math.pi / 2)
+    after = f.particles()[0]
+    # tag at (x, y) seen from a robot that moved 1 m forward and turned left by 90 deg
+    assert np.allclose(after[:, 0], before[:, 1])
+    assert np.allclose(after[:, 1], -(before[:, 0] - 1.0))
+
+
+def test_config_errors_name_the_field() -> None:
+    with pytest.raises(ValidationError, match="p_miss"):
+        UhfTagFilterConfig(p_miss=0.0)
+    with pytest.raises(ValidationError, match="propagation"):
+        UhfTagFilterConfig(propagation="coherent")  # type: ignore[arg-type]
+    with pytest.raises(ValidationError, match="tag_height_m"):
+        UhfTagFilterConfig(tag_height_m=3.0)
+    with pytest.raises(ValidationError, match="antennas"):
+        UhfTagFilterConfig(antennas=())
+    with pytest.raises(ValidationError, match="max_particles"):
+        UhfTagFilterConfig(particles={"min_particles": 10, "max_particles": 5})
+    with pytest.raises(ValidationError, match="init_sise_m"):
+        UhfTagFilterConfig(init_sise_m=3.0)  # type: ignore[call-arg]
+
+
+def test_bad_sweep_input_rejected() -> None:
+    f = UhfTagFilter(small_config(), seed=0)
+    with pytest.raises(ValueError, match="differ in length"):
+        f.update_observation([0, 1], [30.0], [True, False])
+    with pytest.raises(ValueError, match="antenna indices"):
+        f.update_observation([6], [30.0], [True])
