@@ -1189,7 +1189,10 @@ components:
         observed_by:
           $ref: '#/components/schemas/AntennaRef'
         path_loss:
-          $ref: '#/components/schemas/PathLossSpec'
+          anyOf:
+          - $ref: '#/components/schemas/PathLossModel'
+          - type: 'null'
+          description: 'log-distance model (core.pathloss); None: estimator default'
         estimator:
           $ref: '#/components/schemas/EstimatorSpec'
       additionalProperties: false
@@ -1297,12 +1300,11 @@ components:
 
 
         ``G(az, el) = G0 - min(12 (az/HPBW_h)^2 + 12 (el/HPBW_v)^2, FB)`` in dB.'
-    PathLossSpec:
+    PathLossModel:
       properties:
-        p_d0_dbm:
+        p_r_d0_dbm:
           type: number
-          title: P D0 Dbm
-          description: received power at d0
+          title: P R D0 Dbm
           default: -40.0
         d0_m:
           type: number
@@ -1313,24 +1315,46 @@ components:
           type: number
           exclusiveMinimum: 0.0
           title: Q
-          description: path-loss exponent
           default: 2.0
-        sigma_db:
-          type: number
-          minimum: 0.0
-          title: Sigma Db
-          description: log-normal shadowing std
-          default: 1.0
-        delta_p_db:
-          type: number
-          minimum: 0.0
-          title: Delta P Db
-          description: reader RSSI resolution
-          default: 1.0
+        angle_loss:
+          oneOf:
+          - $ref: '#/components/schemas/QuadraticLoss'
+          - $ref: '#/components/schemas/PiecewiseLoss'
+          - $ref: '#/components/schemas/TabulatedLoss'
+          title: Angle Loss
+          discriminator:
+            propertyName: kind
+            mapping:
+              piecewise: '#/components/schemas/PiecewiseLoss'
+              quadratic: '#/components/schemas/QuadraticLoss'
+              tabulated: '#/components/schemas/TabulatedLoss'
       additionalProperties: false
       type: object
-      title: PathLossSpec
-      description: Log-distance model parameters (Saab eqs. 1-4) and reader resolution.
+      title: PathLossModel
+      description: 'Parameters of eq. 4: ``P_r(d0)`` [dBm], ``d0`` [m], exponent ``q``,
+        ``L_D`` model.'
+    PiecewiseLoss:
+      properties:
+        kind:
+          type: string
+          const: piecewise
+          title: Kind
+          default: piecewise
+        flat_half_width_deg:
+          type: number
+          minimum: 0.0
+          title: Flat Half Width Deg
+          default: 30.0
+        coeff_db_per_deg2:
+          type: number
+          minimum: 0.0
+          title: Coeff Db Per Deg2
+          default: 0.0022
+      additionalProperties: false
+      type: object
+      title: PiecewiseLoss
+      description: 'Section VI: ``L_D = 0`` for ``|phi| <= flat``, ``c * phi_deg^2``
+        dB beyond.'
     Pose2D:
       properties:
         x:
@@ -1478,6 +1502,22 @@ components:
       required:
       - detail
       title: Problem
+    QuadraticLoss:
+      properties:
+        kind:
+          type: string
+          const: quadratic
+          title: Kind
+          default: quadratic
+        coeff_db_per_deg2:
+          type: number
+          minimum: 0.0
+          title: Coeff Db Per Deg2
+          default: 0.002
+      additionalProperties: false
+      type: object
+      title: QuadraticLoss
+      description: '``L_D(phi) = c * phi_deg^2`` dB (Example 1: ``c = 2e-3``).'
     ReaderSpec:
       properties:
         id:
@@ -1755,6 +1795,43 @@ components:
       - objects
       - entities
       title: SiteSummary
+    TabulatedLoss:
+      properties:
+        kind:
+          type: string
+          const: tabulated
+          title: Kind
+          default: tabulated
+        angles_deg:
+          items:
+            type: number
+          type: array
+          minItems: 2
+          title: Angles Deg
+        loss_db_values:
+          items:
+            type: number
+          type: array
+          minItems: 2
+          title: Loss Db Values
+        symmetric:
+          type: boolean
+          title: Symmetric
+          default: true
+      additionalProperties: false
+      type: object
+      required:
+      - angles_deg
+      - loss_db_values
+      title: TabulatedLoss
+      description: 'A measured pattern: loss in dB at given angles (degrees), linearly
+        interpolated.
+
+
+        With ``symmetric`` the table is indexed by ``|phi|`` (angles must then be
+        >= 0); beyond
+
+        the table the end values hold.'
     TabulatedPattern:
       properties:
         kind:

@@ -107,7 +107,7 @@ def latest_poses(
 
 
 @router.get(
-    "/entities/{entity_id}/pose",
+    "/entities/{entity_id:path}/pose",
     response_model=wire.PoseMessage,
     responses=ERRORS,
     dependencies=[Reader],
@@ -121,7 +121,7 @@ _CSV_FIELDS = ["t_update", "t", "x", "y", "theta", "status", "range_m", "bearing
 
 
 @router.get(
-    "/entities/{entity_id}/history",
+    "/entities/{entity_id:path}/history",
     response_model=list[wire.PoseMessage],
     responses=ERRORS | {200: {"content": {"text/csv": {}}}},
     dependencies=[Reader],
@@ -156,7 +156,7 @@ def history(
 
 
 @router.get(
-    "/entities/{entity_id}/particles",
+    "/entities/{entity_id:path}/particles",
     response_model=Particles,
     responses=ERRORS,
     dependencies=[Reader],
@@ -179,6 +179,12 @@ def particles(
         )
     except ActionNotSupported as exc:
         raise HTTPException(status.HTTP_409_CONFLICT, str(exc)) from None
+    except KeyError:
+        raise HTTPException(
+            status.HTTP_404_NOT_FOUND,
+            f"no particles for {entity_id!r} from {slot.adapter.kind} (address a tag as "
+            f"'{{robot}}/tags/{{epc}}')",
+        ) from None
     return Particles(
         entity_id=entity_id,
         n=len(w),
@@ -206,7 +212,7 @@ async def _act(
 
 
 @router.post(
-    "/entities/{entity_id}/initial_pose",
+    "/entities/{entity_id:path}/initial_pose",
     response_model=list[wire.PoseMessage],
     responses=ERRORS,
     dependencies=[Writer],
@@ -226,7 +232,7 @@ async def initial_pose(
 
 
 @router.post(
-    "/entities/{entity_id}/relocalise",
+    "/entities/{entity_id:path}/relocalise",
     response_model=list[wire.PoseMessage],
     responses=ERRORS,
     dependencies=[Writer],
@@ -240,7 +246,7 @@ async def relocalise(
 
 
 @router.post(
-    "/entities/{entity_id}/reset",
+    "/entities/{entity_id:path}/reset",
     response_model=list[wire.PoseMessage],
     responses=ERRORS,
     dependencies=[Writer],
