@@ -4,8 +4,10 @@ from __future__ import annotations
 
 import json
 import math
+from pathlib import Path
 
 import pytest
+import yaml
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -166,3 +168,22 @@ def test_order_guard_reasons_and_restart() -> None:
     guard.check("r", 0, now + 6, now + 6)  # a restarted reader starts its seq over
     assert guard.restarts == 1
     assert not math.isnan(now)
+
+
+def test_asyncapi_document_matches_the_models() -> None:
+    root = Path(__file__).resolve().parents[2]
+    doc = yaml.safe_load((root / "docs" / "asyncapi.yaml").read_text())
+    assert doc["asyncapi"].startswith("3.")
+    schemas = doc["components"]["schemas"]
+    for name, model in [
+        ("ReadRound", wire.ReadRound),
+        ("TagRead", wire.TagRead),
+        ("Odometry", wire.Odometry),
+        ("Truth", wire.Truth),
+        ("Pose", wire.PoseMessage),
+    ]:
+        js = model.model_json_schema()
+        assert set(schemas[name]["properties"]) == set(model.model_fields), name
+        assert set(schemas[name].get("required", [])) == set(js.get("required", [])), name
+    for channel in doc["channels"].values():
+        assert channel["address"].startswith(wire.PREFIX + "/{site}/")

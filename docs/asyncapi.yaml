@@ -1,0 +1,168 @@
+asyncapi: 3.0.0
+info:
+  title: rfidloc wire contract
+  version: 1.0.0
+  description: |
+    Zenoh key expressions and JSON payloads of rfidloc (v1). Reference text:
+    docs/wire-contract.md; implementation: service/rfidloc/wire.py.
+    Payloads are UTF-8 JSON (encoding application/json); v1 consumers ignore unknown fields.
+defaultContentType: application/json
+servers:
+  embedded:
+    host: 127.0.0.1:7447
+    protocol: zenoh
+    description: The service's own Zenoh peer (multicast scouting off).
+channels:
+  reads:
+    address: rfid/v1/{site}/reads/{reader_id}
+    parameters:
+      site: {description: site name (one key chunk)}
+      reader_id: {description: reader id (one key chunk)}
+    messages:
+      readRound: {$ref: '#/components/messages/readRound'}
+      readBatch: {$ref: '#/components/messages/readBatch'}
+  odom:
+    address: rfid/v1/{site}/odom/{robot_id}
+    parameters:
+      site: {description: site name}
+      robot_id: {description: robot id}
+    messages:
+      odometry: {$ref: '#/components/messages/odometry'}
+  truth:
+    address: rfid/v1/{site}/truth/{entity_id}
+    parameters:
+      site: {description: site name}
+      entity_id: {description: robot, object, or robot/tags/EPC}
+    messages:
+      truth: {$ref: '#/components/messages/truth'}
+  poses:
+    address: rfid/v1/{site}/poses/{entity_id}
+    description: Robots and objects (world frame); also answered by the queryable on poses/**.
+    parameters:
+      site: {description: site name}
+      entity_id: {description: robot or object id}
+    messages:
+      pose: {$ref: '#/components/messages/pose'}
+  tagPoses:
+    address: rfid/v1/{site}/poses/{robot_id}/tags/{epc}
+    parameters:
+      site: {description: site name}
+      robot_id: {description: robot id}
+      epc: {description: EPC, upper-case hex}
+    messages:
+      pose: {$ref: '#/components/messages/pose'}
+  serviceAlive:
+    address: rfid/v1/{site}/alive/service/{instance}
+    description: Liveliness token of a service instance serving the site.
+    parameters:
+      site: {description: site name}
+      instance: {description: service instance id}
+  readerAlive:
+    address: rfid/v1/{site}/alive/reader/{reader_id}
+    description: Liveliness token declared by emulators and reader bridges.
+    parameters:
+      site: {description: site name}
+      reader_id: {description: reader id}
+operations:
+  receiveReads:
+    action: receive
+    channel: {$ref: '#/channels/reads'}
+  receiveOdometry:
+    action: receive
+    channel: {$ref: '#/channels/odom'}
+  sendPoses:
+    action: send
+    channel: {$ref: '#/channels/poses'}
+  sendTagPoses:
+    action: send
+    channel: {$ref: '#/channels/tagPoses'}
+components:
+  messages:
+    readRound:
+      payload: {$ref: '#/components/schemas/ReadRound'}
+    readBatch:
+      summary: A batch of rounds of one reader; for a robot's UHF reader, exactly one sweep.
+      payload:
+        type: array
+        minItems: 1
+        items: {$ref: '#/components/schemas/ReadRound'}
+    odometry:
+      payload: {$ref: '#/components/schemas/Odometry'}
+    truth:
+      payload: {$ref: '#/components/schemas/Truth'}
+    pose:
+      payload: {$ref: '#/components/schemas/Pose'}
+  schemas:
+    Id:
+      type: string
+      pattern: '^[A-Za-z0-9_.:-]{1,128}$'
+    TagRead:
+      type: object
+      required: [epc]
+      properties:
+        epc: {type: string, pattern: '^[0-9A-Fa-f]{4,64}$', description: LLRP EPC}
+        rssi_dbm: {type: [number, 'null'], description: LLRP PeakRSSI}
+        phase_rad: {type: [number, 'null'], description: LLRP RFPhaseAngle in radians}
+        channel_mhz: {type: [number, 'null'], description: carrier frequency}
+        count: {type: integer, minimum: 1, default: 1, description: LLRP TagSeenCount}
+    ReadRound:
+      type: object
+      required: [reader_id, seq, t, antenna]
+      properties:
+        v: {const: 1}
+        reader_id: {$ref: '#/components/schemas/Id'}
+        seq: {type: integer, minimum: 0, description: per reader, strictly increasing}
+        t: {type: number, description: unix seconds}
+        antenna: {type: integer, minimum: 1, description: LLRP AntennaID}
+        tx_power_dbm: {type: [number, 'null']}
+        reads:
+          type: array
+          items: {$ref: '#/components/schemas/TagRead'}
+    Odometry:
+      type: object
+      required: [robot_id, seq, t, dx, dy, dtheta]
+      properties:
+        v: {const: 1}
+        robot_id: {$ref: '#/components/schemas/Id'}
+        seq: {type: integer, minimum: 0}
+        t: {type: number}
+        dx: {type: number, description: metres, robot frame at the previous pose}
+        dy: {type: number}
+        dtheta: {type: number, description: radians}
+    Truth:
+      type: object
+      required: [entity_id, kind, t, x, y]
+      properties:
+        v: {const: 1}
+        entity_id: {type: string}
+        kind: {enum: [robot, object, tag]}
+        t: {type: number}
+        x: {type: number}
+        y: {type: number}
+        theta: {type: [number, 'null']}
+    Pose:
+      type: object
+      required: [site, entity_id, kind, frame, t, t_update, x, y, theta, cov, estimator, variant, status]
+      properties:
+        v: {const: 1}
+        site: {$ref: '#/components/schemas/Id'}
+        entity_id: {type: string}
+        kind: {enum: [robot, object, tag]}
+        frame: {type: string, description: "'world' or 'robot/{robot_id}'"}
+        t: {type: [number, 'null'], description: newest observation used}
+        t_update: {type: number, description: wall clock when computed}
+        x: {type: number}
+        y: {type: number}
+        theta: {type: [number, 'null']}
+        cov:
+          type: array
+          minItems: 3
+          maxItems: 3
+          items: {type: array, minItems: 3, maxItems: 3, items: {type: number}}
+        range_m: {type: [number, 'null']}
+        bearing_rad: {type: [number, 'null']}
+        estimator: {enum: [hf_mcl, uhf_tag_pf, map_match]}
+        variant: {type: string}
+        status: {enum: [initialising, converged, lost]}
+        quality: {type: object, additionalProperties: {type: number}}
+        source_seq: {type: [integer, 'null']}
