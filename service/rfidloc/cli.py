@@ -119,6 +119,62 @@ def cmd_openapi(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_client(args: argparse.Namespace) -> int:
+    """The client verbs (poses, sites, history, bridge) live in ``rfidloc_client.cli_verbs``."""
+    from rfidloc_client import cli_verbs
+
+    return int(getattr(cli_verbs, args.client_verb)(args) or 0)
+
+
+def add_client_verbs(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    """``poses``, ``sites``, ``history`` and ``bridge llrp``; ``--url``/``--token`` on each."""
+    conn = argparse.ArgumentParser(add_help=False)
+    conn.add_argument("--url", help="service URL (default $RFIDLOC_URL or http://127.0.0.1:8000)")
+    conn.add_argument("--token", help="bearer token (default $RFIDLOC_API_TOKEN)")
+
+    po = sub.add_parser("poses", parents=[conn], help="latest poses as a table (--watch: live)")
+    po.add_argument("--site", help="only this site (default: every site)")
+    po.add_argument("--kinds", help="comma-separated robot,object,tag")
+    po.add_argument("--watch", action="store_true", help="live table from the WebSocket")
+    po.add_argument("--refresh", type=float, default=0.5, help="--watch redraw period, s")
+    po.add_argument("--idle-exit", type=float, default=None, help="--watch: stop after S idle")
+    po.set_defaults(func=cmd_client, client_verb="cmd_poses")
+
+    si = sub.add_parser("sites", help="list, get or apply site documents")
+    si_sub = si.add_subparsers(dest="sites_verb", required=True, metavar="ACTION")
+    si_sub.add_parser("list", parents=[conn], help="every loaded site")
+    sg = si_sub.add_parser("get", parents=[conn], help="print a site document")
+    sg.add_argument("name")
+    sg.add_argument("--format", choices=["yaml", "json"], default="yaml")
+    sa = si_sub.add_parser("apply", parents=[conn], help="create or replace a site from a file")
+    sa.add_argument("file", help="site YAML or JSON (validated before it is sent)")
+    si.set_defaults(func=cmd_client, client_verb="cmd_sites")
+
+    hi = sub.add_parser("history", parents=[conn], help="stored poses of one entity")
+    hi.add_argument("entity")
+    hi.add_argument("--site", required=True)
+    hi.add_argument("--from", dest="t_from", help="unix seconds or ISO 8601")
+    hi.add_argument("--to", dest="t_to", help="unix seconds or ISO 8601")
+    hi.add_argument("--limit", type=int, default=1000)
+    hi.add_argument("--format", choices=["csv", "json"], default="csv")
+    hi.set_defaults(func=cmd_client, client_verb="cmd_history")
+
+    br = sub.add_parser("bridge", help="forward a real reader's reports to the wire contract")
+    br_sub = br.add_subparsers(dest="bridge_kind", required=True, metavar="KIND")
+    ll = br_sub.add_parser("llrp", parents=[conn], help="LLRP reader via sllurp")
+    ll.add_argument("host")
+    ll.add_argument("--port", type=int, default=5084)
+    ll.add_argument("--site", required=True)
+    ll.add_argument("--reader-id", required=True, help="reader id in the site document")
+    ll.add_argument("--antennas", default="1", help="comma-separated AntennaIDs")
+    ll.add_argument("--tx-power-dbm", type=float, help="default: the ROSpec's power table")
+    ll.add_argument("--region", choices=["fcc", "etsi"], default="fcc", help="channel plan")
+    ll.add_argument("--channels-mhz", help="comma-separated channel table (wins over --region)")
+    ll.add_argument("--zenoh-connect", action="append", help="publish on Zenoh (else REST)")
+    ll.add_argument("--duration", type=float, help="stop after S seconds")
+    br.set_defaults(func=cmd_client, client_verb="cmd_bridge")
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="rfidloc", description=__doc__.splitlines()[0])
     sub = p.add_subparsers(dest="verb", required=True, metavar="VERB")
@@ -158,6 +214,8 @@ def build_parser() -> argparse.ArgumentParser:
     oa = sub.add_parser("openapi", help="write the service's OpenAPI document (YAML)")
     oa.add_argument("-o", "--output", default="openapi.yaml", help="path, or - for stdout")
     oa.set_defaults(func=cmd_openapi)
+
+    add_client_verbs(sub)
     return p
 
 

@@ -1,0 +1,156 @@
+"""Poses straight from the Zenoh bus: subscribe to ``rfid/v1/{site}/poses/**``, query the latest.
+
+Follows the project's Zenoh rules (/work/shared/notes/zenoh.md): multicast scouting off,
+explicit endpoints (never a bare ``zenoh.Config()``), callbacks only hand the sample to a
+queue, and everything declared is undeclared before the session closes (in ``finally``).
+
+>>> with ZenohPoses(connect=["tcp/127.0.0.1:7447"]) as bus:     # doctest: +SKIP
+...     latest = bus.latest("warehouse")                        # the service's queryable
+...     for pose in bus.subscribe("warehouse", timeout_s=5):   # live
+...         print(pose.entity_id, pose.x, pose.y)
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import queue
+from collections.abc import Iterator
+from types import TracebackType
+from typing import Any, Literal, Self
+
+import zenoh
+
+from rfidloc import wire
+
+log = logging.getLogger(__name__)
+
+Mode = Literal["client", "peer"]
+
+
+def client_config(
+    connect: list[str], *, mode: Mode = "client", listen: list[str] | None = None
+) -> zenoh.Config:
+    """A Zenoh config that only talks to ``connect`` (waits for it; scouting off)."""
+    if not connect:
+        raise ValueError("connect: give at least one endpoint, e.g. tcp/127.0.0.1:7447")
+    conf = zenoh.Config()
+    conf.insert_json5("mode", json.dumps(mode))
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    conf.insert_json5("listen/endpoints", json.dumps(listen or []))
+    conf.insert_json5("connect/endpoints", json.dumps(connect))
+    conf.insert_json5("connect/timeout_ms", "-1")
+    conf.insert_json5("connect/exit_on_failure", "false")
+    conf.insert_json5("connect/retry", '{"period_init_ms": 200, "period_max_ms": 1000}')
+    return conf
+
+
+def poses_selector(site: str = "*", entity: str = "**") -> str:
+    """``rfid/v1/{site}/poses/{entity}``; ``entity`` may be ``r1/tags/*`` or ``**``."""
+    return f"{wire.PREFIX}/{site}/poses/{entity}"
+
+
+class ZenohPoses:
+    """One Zenoh session for reading poses; use as a context manager (closes cleanly)."""
+
+    def __init__(
+        self,
+        connect: list[str] | None = None,
+        *,
+        mode: Mode = "client",
+        config: zenoh.Config | None = None,
+        queue_max: int = 10_000,
+    ) -> None:
+        self._config = config if config is not None else client_config(connect or [], mode=mode)
+        self._queue_max = queue_max
+        self._session: zenoh.Session | None = None
+        self._subscribers: list[Any] = []
+        self.dropped = 0
+        self.invalid = 0
+
+    def open(self) -> Self:
+        """Open the session (idempotent)."""
+        if self._session is None:
+            self._session = zenoh.open(self._config)
+        return self
+
+    def __enter__(self) -> Self:
+        return self.open()
+
+    def __exit__(
+        self, et: type[BaseException] | None, e: BaseException | None, tb: TracebackType | None
+    ) -> None:
+        self.close()
+
+    def close(self) -> None:
+        """Undeclare every subscriber, then close the session. Safe to call twice."""
+        subs, self._subscribers = self._subscribers, []
+        for sub in subs:
+            try:
+                sub.undeclare()
+            except Exception:
+                log.debug("undeclare failed", exc_info=True)
+        session, self._session = self._session, None
+        if session is not None:
+            session.close()
+
+    def _require(self) -> zenoh.Session:
+        if self._session is None:
+            self.open()
+        assert self._session is not None
+        return self._session
+
+    def _decode(self, payload: bytes) -> wire.PoseMessage | None:
+        try:
+            return wire.decode_pose(payload)
+        except wire.WireError:
+            self.invalid += 1
+            return None
+
+    def latest(
+        self, site: str = "*", entity: str = "**", *, timeout_s: float = 2.0
+    ) -> list[wire.PoseMessage]:
+        """Query the service's poses queryable: the latest pose of every matching entity."""
+        replies = self._require().get(poses_selector(site, entity), timeout=timeout_s)
+        out = []
+        for reply in replies:
+            ok = reply.ok
+            if ok is None:
+                continue
+            pose = self._decode(ok.payload.to_bytes())
+            if pose is not None:
+                out.append(pose)
+        return out
+
+    def subscribe(
+        self, site: str = "*", entity: str = "**", *, timeout_s: float | None = None
+    ) -> Iterator[wire.PoseMessage]:
+        """Live poses; the iterator ends after ``timeout_s`` without one (None: never)."""
+        samples: queue.Queue[bytes] = queue.Queue(self._queue_max)
+
+        def on_sample(sample: zenoh.Sample) -> None:  # a Zenoh thread: hand on, never block
+            if sample.kind != zenoh.SampleKind.PUT:
+                return
+            try:
+                samples.put_nowait(sample.payload.to_bytes())
+            except queue.Full:
+                self.dropped += 1
+
+        sub = self._require().declare_subscriber(poses_selector(site, entity), on_sample)
+        self._subscribers.append(sub)
+        try:
+            while True:
+                try:
+                    payload = samples.get(timeout=timeout_s)
+                except queue.Empty:
+                    return
+                pose = self._decode(payload)
+                if pose is not None:
+                    yield pose
+        finally:
+            if sub in self._subscribers:
+                self._subscribers.remove(sub)
+                sub.undeclare()
+
+
+__all__ = ["ZenohPoses", "client_config", "poses_selector"]
