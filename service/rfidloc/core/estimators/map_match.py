@@ -1,0 +1,801 @@
+"""Single-antenna power-map matching of an object's pose (Saab & Msheik, Section IV-B).
+
+An object carries M >= 3 tags at known positions in its own frame; one stationary antenna
+reads one RSSI per tag. A lookup table ("power map", Section II-E) holds the modelled RSSI of
+all M tags (eq. 4) for every cell ``(d, phi, theta)``: the polar coordinates ``(d, phi)`` of
+tag 1 (the pivot) from the antenna and the object's rotation ``theta``. A reading is matched
+to the cell minimising ``E(k) = sqrt(sum_j (p_jk - p_hat_j)^2)`` (eq. 14); the match is valid
+iff ``E <= C`` (eq. 19), and invalid matches leave the pose unchanged (Remark 3).
+
+**Object frame.** ``tags_xy`` are the tag positions in the object frame; the estimate is the
+object frame's origin in world coordinates and its heading. Putting tag 1 at the origin makes
+the pose the paper's pivot ``(d_1, phi_1, theta)``.
+
+**Grid.** ``d`` takes ``Q_d + 1`` values from ``d_min`` to ``d_max`` inclusive, ``phi`` takes
+``Q_phi + 1`` values over ``[phi_min, phi_max]`` (the paper's ``Delta phi = phi_max / Q`` with
+``phi_min = 0``; for a lobe ``±phi_max`` the step is ``(phi_max - phi_min) / Q_phi``), and
+``theta`` takes ``Q_theta`` values ``2 pi i / Q_theta`` -- the loops of the paper's
+pseudo-code, flattened in that order into cell index ``k``. The table is stored as M contiguous
+float64 rows ("M tables, one per tag").
+
+**Search.** ``"scan"`` evaluates eq. 14 over the whole table (the paper's comparator).
+``"kdtree"`` is an exact nearest-neighbour search in the M-dimensional power space
+(``scipy.spatial.cKDTree``): its candidates within a relative 1e-9 band of the nearest
+distance are re-scored with the scan's own arithmetic, and ties go to the lowest cell index,
+exactly as ``numpy.argmin`` in the scan, so both return the same cell bit for bit.
+
+**Cache.** Tables are memoised in a :class:`PowerMapCache` the caller owns (bounded LRU keyed
+on the hashable :class:`MapGeometry`; no module-level state). A matcher without a cache gets a
+private one.
+
+**Variants** (``variant``): ``"faithful"`` is the paper; ``"refine"`` polishes the best cell by a
+bounded Levenberg-Marquardt least-squares fit of eq. 14 over continuous ``(d, phi, theta)``;
+``"temporal"`` averages successive valid poses of a static or slowly moving object (cumulative
+mean turning into an exponential average with weight ``temporal_alpha_min``; circular in
+heading); ``"refine+temporal"`` does both. Remark 1's RSS moving average
+(``averaging_window``) and Remark 4's search confinement (``confine_search``) are the paper's
+own options, off by default.
+
+**Covariance.** From the set of cells whose ``E <= C`` for the current reading (the poses the
+validity test cannot tell apart), plus the grid's quantisation variance; the temporal variant
+scales it by the averaging's variance factor. Computed lazily in :meth:`MapMatcher.estimate`.
+
+**Status.** ``initialising`` until the first valid match; ``converged`` while valid matches keep
+coming; ``lost`` after ``lost_after_invalid`` consecutive rounds without a valid match (invalid
+or incomplete); a valid match converges it again.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import OrderedDict
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any, Literal, Self
+
+import numpy as np
+from numpy.typing import NDArray
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+from scipy.spatial import cKDTree
+
+from rfidloc.core.angles import angle_diff, wrap_angle
+from rfidloc.core.particles import weighted_pose_stats
+from rfidloc.core.pathloss import PathLossModel, PiecewiseLoss, polar_from_antenna
+from rfidloc.core.planning import match_threshold
+from rfidloc.core.types import (
+    Estimate,
+    Status,
+    decode_array,
+    encode_array,
+    rng_from_state,
+    rng_state,
+)
+
+FloatArray = NDArray[np.float64]
+IntArray = NDArray[np.int64]
+
+Variant = Literal[
+    "faithful", "refine", "temporal", "refine+temporal", "posterior", "posterior+temporal"
+]
+SearchMethod = Literal["scan", "kdtree"]
+
+_KD_BAND_REL = 1e-9
+_KD_BAND_ABS = 1e-9
+_KD_K = 8
+
+
+class MapMatchConfig(BaseModel):
+    """Validated configuration of a :class:`MapMatcher` (Saab & Msheik Section IV)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    tags_xy: tuple[tuple[float, float], ...] = Field(
+        min_length=3, description="tag positions in the object frame, m; tag 1 is the pivot"
+    )
+    tag_epcs: tuple[str, ...] | None = Field(None, description="optional EPC per tag")
+    antenna_xy: tuple[float, float] = (0.0, 0.0)
+    antenna_boresight_rad: float = Field(0.0, description="main-beam direction, world frame")
+    path_loss: PathLossModel = Field(
+        default_factory=lambda: PathLossModel(q=2.0, angle_loss=PiecewiseLoss())
+    )
+    d_min_m: float = Field(0.5, gt=0.0, description="far-field start")
+    d_max_m: float = Field(3.5, gt=0.0, description="reader/antenna range")
+    phi_min_deg: float = Field(-50.0, ge=-180.0, le=180.0)
+    phi_max_deg: float = Field(50.0, ge=-180.0, le=180.0)
+    q_levels: int = Field(100, ge=2, le=2000, description="Q, spatial quantising levels")
+    q_d: int | None = Field(None, ge=1, le=5000, description="override Q for distance")
+    q_phi: int | None = Field(None, ge=1, le=5000, description="override Q for phi")
+    q_theta: int | None = Field(None, ge=4, le=5000, description="override Q for rotation")
+    sigma_db: float = Field(1.0, ge=0.0, description="shadowing std used for C (eq. 19)")
+    delta_p_db: float = Field(1.0, ge=0.0, description="reader resolution used for C")
+    match_threshold_db: float | None = Field(None, gt=0.0, description="explicit C, dB")
+    averaging_window: int = Field(1, ge=1, le=100_000, description="Remark 1 RSS average, samples")
+    confine_search: bool = Field(False, description="Remark 4 search confinement")
+    search: SearchMethod = "kdtree"
+    variant: Variant = "faithful"
+    temporal_alpha_min: float = Field(0.1, gt=0.0, le=1.0)
+    refine_max_iter: int = Field(12, ge=1, le=200)
+    posterior_q_levels: int = Field(
+        50, ge=2, le=2000, description="Q of the coarser map the posterior variant averages over"
+    )
+    lost_after_invalid: int = Field(10, ge=1)
+    cov_max_cells: int = Field(4000, ge=1)
+    max_cells: int = Field(20_000_000, ge=1, description="refuse larger tables")
+
+    @model_validator(mode="after")
+    def _check(self) -> MapMatchConfig:
+        if self.d_min_m >= self.d_max_m:
+            raise ValueError(f"d_min_m ({self.d_min_m}) must be below d_max_m ({self.d_max_m})")
+        if self.phi_min_deg >= self.phi_max_deg:
+            raise ValueError("phi_min_deg must be below phi_max_deg")
+        if len(set(self.tags_xy)) != len(self.tags_xy):
+            raise ValueError("tags_xy: tag positions must be distinct")
+        if self.tag_epcs is not None:
+            if len(self.tag_epcs) != len(self.tags_xy):
+                raise ValueError("tag_epcs must have one EPC per entry of tags_xy")
+            if len(set(self.tag_epcs)) != len(self.tag_epcs):
+                raise ValueError("tag_epcs must be unique")
+        nd, nphi, nth = self.grid_shape
+        if nd * nphi * nth > self.max_cells:
+            raise ValueError(f"q_levels/q_d/q_phi/q_theta give {nd * nphi * nth} cells > max_cells")
+        return self
+
+    @property
+    def n_tags(self) -> int:
+        """M, the number of tags on the object."""
+        return len(self.tags_xy)
+
+    @property
+    def grid_shape(self) -> tuple[int, int, int]:
+        """Number of (d, phi, theta) grid values."""
+        q = self.q_levels
+        return ((self.q_d or q) + 1, (self.q_phi or q) + 1, self.q_theta or q)
+
+    @property
+    def threshold_db(self) -> float:
+        """C: explicit, or eq. 19 from sigma, delta P and M."""
+        if self.match_threshold_db is not None:
+            return self.match_threshold_db
+        return match_threshold(self.sigma_db, self.delta_p_db, self.n_tags)
+
+    def geometry(self, q_levels: int | None = None) -> MapGeometry:
+        """The hashable table key (antenna-frame table; the antenna pose is applied later).
+
+        ``q_levels`` overrides every Q (the posterior variant's coarser map).
+        """
+        t1 = self.tags_xy[0]
+        rel = tuple((x - t1[0], y - t1[1]) for x, y in self.tags_xy)
+        nd, nphi, nth = self.grid_shape if q_levels is None else (q_levels + 1,) * 2 + (q_levels,)
+        return MapGeometry(
+            tags_rel=rel,
+            path_loss=self.path_loss,
+            d_min_m=self.d_min_m,
+            d_max_m=self.d_max_m,
+            phi_min_rad=math.radians(self.phi_min_deg),
+            phi_max_rad=math.radians(self.phi_max_deg),
+            n_d=nd,
+            n_phi=nphi,
+            n_theta=nth,
+        )
+
+
+@dataclass(frozen=True)
+class MapGeometry:
+    """Everything a power map depends on; hashable, so it keys the cache."""
+
+    tags_rel: tuple[tuple[float, float], ...]
+    path_loss: PathLossModel
+    d_min_m: float
+    d_max_m: float
+    phi_min_rad: float
+    phi_max_rad: float
+    n_d: int
+    n_phi: int
+    n_theta: int
+
+    def axes(self) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """Grid values of d, phi and theta (pseudo-code of Section II-E)."""
+        d = np.linspace(self.d_min_m, self.d_max_m, self.n_d)
+        phi = np.linspace(self.phi_min_rad, self.phi_max_rad, self.n_phi)
+        theta = 2.0 * np.pi * np.arange(self.n_theta) / self.n_theta
+        return d, phi, theta
+
+    def steps(self) -> tuple[float, float, float]:
+        """Grid steps (Delta d, Delta phi, Delta theta)."""
+        return (
+            (self.d_max_m - self.d_min_m) / max(self.n_d - 1, 1),
+            (self.phi_max_rad - self.phi_min_rad) / max(self.n_phi - 1, 1),
+            2.0 * np.pi / self.n_theta,
+        )
+
+
+def tag_powers(geom: MapGeometry, d: FloatArray, phi: FloatArray, theta: FloatArray) -> FloatArray:
+    """Modelled RSSI (eq. 4) of every tag for pivot polar ``(d, phi)`` and rotation ``theta``.
+
+    Inputs broadcast together; the result has shape ``(M, *broadcast_shape)``. Antenna at the
+    origin with its main beam along +x (the table's frame).
+    """
+    d, phi, theta = np.broadcast_arrays(
+        np.asarray(d, float), np.asarray(phi, float), np.asarray(theta, float)
+    )
+    px, py = d * np.cos(phi), d * np.sin(phi)
+    c, s = np.cos(theta), np.sin(theta)
+    out = np.empty((len(geom.tags_rel), *d.shape))
+    for j, (rx, ry) in enumerate(geom.tags_rel):
+        if rx == 0.0 and ry == 0.0:
+            out[j] = geom.path_loss.mean_rss_dbm(d, phi)
+            continue
+        x = px + c * rx - s * ry
+        y = py + s * rx + c * ry
+        out[j] = geom.path_loss.mean_rss_dbm(np.hypot(x, y), np.arctan2(y, x))
+    return out
+
+
+def squared_match_error(powers: FloatArray, reading: FloatArray) -> FloatArray:
+    """``E(k)^2`` of eq. 14 for table columns ``powers`` (M, ...) against one reading (M,).
+
+    The one arithmetic both searches use, so their scores agree bit for bit.
+    """
+    e2 = np.square(powers[0] - reading[0])
+    for j in range(1, powers.shape[0]):
+        e2 += np.square(powers[j] - reading[j])
+    return e2
+
+
+class PowerMap:
+    """The lookup table of one geometry: M contiguous rows of modelled RSSI over all cells."""
+
+    def __init__(self, geom: MapGeometry) -> None:
+        self.geometry = geom
+        d, phi, theta = geom.axes()
+        dd, pp = np.meshgrid(d, phi, indexing="ij")
+        pw = tag_powers(geom, dd.reshape(-1, 1), pp.reshape(-1, 1), theta.reshape(1, -1))
+        self.powers: FloatArray = np.ascontiguousarray(pw.reshape(pw.shape[0], -1))
+        self._tree: cKDTree | None = None
+        self._frames: FloatArray | None = None
+
+    @property
+    def cell_frames(self) -> FloatArray:
+        """Per cell (4, K): pivot x, y in the antenna frame, cos and sin of the rotation."""
+        if self._frames is None:
+            d, phi, theta = self.cell_params(np.arange(self.n_cells))
+            self._frames = np.ascontiguousarray(
+                np.stack([d * np.cos(phi), d * np.sin(phi), np.cos(theta), np.sin(theta)])
+            )
+        return self._frames
+
+    @property
+    def n_cells(self) -> int:
+        """Number of cells k."""
+        return self.powers.shape[1]
+
+    @property
+    def tree(self) -> cKDTree:
+        """The k-d tree over the M-dimensional power vectors, built on first use."""
+        if self._tree is None:
+            self._tree = cKDTree(self.powers.T, balanced_tree=False, compact_nodes=False)
+        return self._tree
+
+    def cell_params(self, k: IntArray | int) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """(d, phi, theta) of cells k."""
+        g = self.geometry
+        i_d, i_p, i_t = np.unravel_index(np.asarray(k), (g.n_d, g.n_phi, g.n_theta))
+        d, phi, theta = g.axes()
+        return d[i_d], phi[i_p], theta[i_t]
+
+    def match_scan(self, reading: FloatArray, cells: IntArray | None = None) -> tuple[int, float]:
+        """Best cell by the full comparator (eq. 14), or over ``cells`` only; returns (k, E)."""
+        if cells is None:
+            e2 = squared_match_error(self.powers, reading)
+            k = int(np.argmin(e2))
+            return k, math.sqrt(e2[k])
+        e2 = squared_match_error(self.powers[:, cells], reading)
+        i = int(np.argmin(e2))
+        return int(cells[i]), math.sqrt(e2[i])
+
+    def match_kdtree(self, reading: FloatArray) -> tuple[int, float]:
+        """Same cell as :meth:`match_scan`, via an exact nearest-neighbour query."""
+        k, e = self.match_batch(reading[None, :])
+        return int(k[0]), float(e[0])
+
+    def match_batch(
+        self, readings: FloatArray, method: SearchMethod = "kdtree"
+    ) -> tuple[IntArray, FloatArray]:
+        """Best cell and E for each row of ``readings`` (N, M)."""
+        readings = np.atleast_2d(np.asarray(readings, dtype=float))
+        n = readings.shape[0]
+        if method == "scan":
+            ks = np.empty(n, np.int64)
+            es = np.empty(n)
+            for i, r in enumerate(readings):
+                ks[i], es[i] = self.match_scan(r)
+            return ks, es
+        kk = min(_KD_K, self.n_cells)
+        dist, idx = self.tree.query(readings, k=kk)
+        dist = dist.reshape(n, kk)
+        idx = idx.reshape(n, kk).astype(np.int64)
+        band = dist[:, :1] * (1.0 + _KD_BAND_REL) + _KD_BAND_ABS
+        in_band = dist <= band
+        # exact re-scoring with the scan's arithmetic, column by column
+        cand = self.powers[:, idx]  # (M, n, kk)
+        e2 = np.square(cand[0] - readings[:, 0:1])
+        for j in range(1, cand.shape[0]):
+            e2 += np.square(cand[j] - readings[:, j : j + 1])
+        e2 = np.where(in_band, e2, np.inf)
+        best = e2.min(axis=1, keepdims=True)
+        ks = np.where(e2 == best, idx, np.iinfo(np.int64).max).min(axis=1)
+        es = np.sqrt(best[:, 0])
+        overflow = np.nonzero(in_band[:, -1] & (kk < self.n_cells))[0]
+        for i in overflow:  # more near-ties than kk: take every cell in the band
+            cells = np.asarray(self.tree.query_ball_point(readings[i], band[i, 0]), np.int64)
+            ce2 = squared_match_error(self.powers[:, cells], readings[i])
+            m = ce2.min()
+            ks[i] = cells[ce2 == m].min()
+            es[i] = math.sqrt(m)
+        return ks, es
+
+    def cells_within(self, reading: FloatArray, threshold: float) -> IntArray:
+        """Sorted cells with ``E <= threshold`` (exactly, by the scan's arithmetic)."""
+        r = threshold * (1.0 + _KD_BAND_REL) + _KD_BAND_ABS
+        found = self.tree.query_ball_point(reading, r, return_sorted=False)
+        cells = np.sort(np.fromiter(found, np.int64, len(found)))
+        if cells.size == 0:
+            return cells
+        e2 = squared_match_error(self.powers[:, cells], reading)
+        return cells[e2 <= threshold * threshold]
+
+
+class PowerMapCache:
+    """A bounded LRU of power maps keyed on :class:`MapGeometry`, owned by the caller."""
+
+    def __init__(self, max_entries: int = 4) -> None:
+        if max_entries < 1:
+            raise ValueError("max_entries must be >= 1")
+        self.max_entries = max_entries
+        self._maps: OrderedDict[MapGeometry, PowerMap] = OrderedDict()
+        self.builds = 0
+
+    def get(self, geom: MapGeometry) -> PowerMap:
+        """The map for ``geom``, built on a miss (evicting the least recently used)."""
+        pm = self._maps.get(geom)
+        if pm is not None:
+            self._maps.move_to_end(geom)
+            return pm
+        pm = PowerMap(geom)
+        self.builds += 1
+        self._maps[geom] = pm
+        while len(self._maps) > self.max_entries:
+            self._maps.popitem(last=False)
+        return pm
+
+    def __len__(self) -> int:
+        return len(self._maps)
+
+
+def refine_cell(
+    geom: MapGeometry,
+    reading: FloatArray,
+    start: tuple[float, float, float],
+    max_iter: int = 12,
+) -> tuple[tuple[float, float, float], float]:
+    """Continuous least squares of eq. 14 over (d, phi, theta) from a cell (variant "refine").
+
+    Levenberg-Marquardt in grid-step units with central-difference Jacobians, ``d`` and ``phi``
+    clipped to the map's bounds; never returns a worse fit than ``start``. Returns the
+    parameters and their E.
+    """
+    scale = np.array(geom.steps())
+    lo = np.array([geom.d_min_m, geom.phi_min_rad, -np.inf])
+    hi = np.array([geom.d_max_m, geom.phi_max_rad, np.inf])
+    x = np.array(start, dtype=float)
+    h = 0.25 * scale
+    offsets = np.vstack([np.zeros(3), np.diag(h), -np.diag(h)])  # (7, 3)
+
+    def evaluate(p: FloatArray) -> tuple[FloatArray, FloatArray]:
+        pts = np.clip(p + offsets, lo, hi)  # (7, 3): p, p + h_i, p - h_i
+        res = tag_powers(geom, pts[:, 0], pts[:, 1], pts[:, 2]) - reading[:, None]
+        span = np.diag(pts[1:4] - pts[4:7]) / scale  # actual central-difference widths
+        return res, (res[:, 1:4] - res[:, 4:7]) / span
+
+    lam = 1e-2
+    res, jac = evaluate(x)
+    cost = float(res[:, 0] @ res[:, 0])
+    for _ in range(max_iter):
+        jtj = jac.T @ jac
+        g = jac.T @ res[:, 0]
+        step = -np.linalg.solve(jtj + lam * (np.diag(np.diag(jtj)) + np.eye(3) * 1e-3), g)
+        x_new = np.clip(x + step * scale, lo, hi)
+        res_new, jac_new = evaluate(x_new)
+        cost_new = float(res_new[:, 0] @ res_new[:, 0])
+        if cost_new < cost:
+            moved = np.max(np.abs((x_new - x) / scale))
+            x, res, jac, cost = x_new, res_new, jac_new, cost_new
+            lam = max(lam / 3.0, 1e-6)
+            if moved < 1e-3:
+                break
+        else:
+            lam *= 4.0
+            if lam > 1e6:
+                break
+    return (float(x[0]), float(x[1]), float(x[2])), math.sqrt(cost)
+
+
+class MapMatcher:
+    """Saab & Msheik's power-map matcher as a state object (see the module docstring).
+
+    ``update_observation`` takes one RSSI per tag (config order; ``None``/missing/NaN = not
+    read this round); the object is static between calls (no motion input).
+    """
+
+    def __init__(
+        self, config: MapMatchConfig, seed: int = 0, cache: PowerMapCache | None = None
+    ) -> None:
+        self.config = config
+        self.seed = seed
+        self._rng = np.random.default_rng(seed)  # no draws: matching is deterministic
+        self._cache = cache if cache is not None else PowerMapCache(max_entries=1)
+        self._map = self._cache.get(config.geometry())
+        self._post_map = (
+            self._cache.get(config.geometry(config.posterior_q_levels))
+            if "posterior" in config.variant
+            else None
+        )
+        m = config.n_tags
+        self._window = np.full((config.averaging_window, m), np.nan)
+        self._ptr = 0
+        self._epc_index = {e: i for i, e in enumerate(config.tag_epcs or ())}
+        self._c = config.threshold_db
+        # match state
+        self._n_rounds = 0
+        self._n_valid = 0
+        self._n_invalid = 0
+        self._n_incomplete = 0
+        self._consecutive_invalid = 0
+        self._last_cell = -1
+        self._last_error = math.inf
+        self._last_valid = False
+        self._last_reading = np.full(m, np.nan)
+        self._valid_reading = np.full(m, np.nan)
+        self._pose = np.full(3, np.nan)  # latest (refined) valid pose, world frame
+        self._best_pose = np.full(3, np.nan)  # latest best match, valid or not
+        self._filtered = np.full(3, np.nan)
+        self._n_filtered = 0
+        self._start_cell = -1
+        self._t: float | None = None
+        self._confined: IntArray | None = None
+        self._cov_memo: tuple[int, FloatArray, int] | None = None
+
+    @property
+    def power_map(self) -> PowerMap:
+        """The (shared, read-only) lookup table this matcher searches."""
+        return self._map
+
+    # ------------------------------------------------------------------ geometry helpers
+    def pose_of(self, d: float, phi: float, theta: float) -> FloatArray:
+        """World pose (x, y, heading) of the object origin for pivot polar (d, phi), rotation."""
+        cfg = self.config
+        b = cfg.antenna_boresight_rad
+        t1x, t1y = cfg.tags_xy[0]
+        heading = theta + b
+        px = cfg.antenna_xy[0] + d * math.cos(phi + b)
+        py = cfg.antenna_xy[1] + d * math.sin(phi + b)
+        c, s = math.cos(heading), math.sin(heading)
+        return np.array(
+            [px - (c * t1x - s * t1y), py - (s * t1x + c * t1y), float(wrap_angle(heading))]
+        )
+
+    def _origins_antenna_frame(self, cells: IntArray, pm: PowerMap | None = None) -> FloatArray:
+        """Object origin x, y and cos/sin of heading (4, N), antenna frame, for cells."""
+        px, py, c, s = (pm or self._map).cell_frames[:, cells]
+        t1x, t1y = self.config.tags_xy[0]
+        return np.stack([px - (c * t1x - s * t1y), py - (s * t1x + c * t1y), c, s])
+
+    def _to_world(self, ox: FloatArray, oy: FloatArray, heading: FloatArray) -> FloatArray:
+        cfg = self.config
+        b = cfg.antenna_boresight_rad
+        cb, sb = math.cos(b), math.sin(b)
+        x = cfg.antenna_xy[0] + cb * ox - sb * oy
+        y = cfg.antenna_xy[1] + sb * ox + cb * oy
+        return np.column_stack([x, y, wrap_angle(heading + b)])
+
+    def poses_of_cells(self, cells: IntArray) -> FloatArray:
+        """World poses (N, 3) of table cells."""
+        ox, oy, c, s = self._origins_antenna_frame(np.asarray(cells))
+        return self._to_world(ox, oy, np.arctan2(s, c))
+
+    def tag_positions(self, pose: Sequence[float]) -> FloatArray:
+        """World positions (M, 2) of the tags for an object pose (x, y, heading)."""
+        x, y, th = pose
+        c, s = math.cos(th), math.sin(th)
+        t = np.asarray(self.config.tags_xy, dtype=float)
+        return np.column_stack([x + c * t[:, 0] - s * t[:, 1], y + s * t[:, 0] + c * t[:, 1]])
+
+    def polar_of_tags(self, pose: Sequence[float]) -> tuple[FloatArray, FloatArray]:
+        """Distance and off-boresight angle of each tag from the antenna for a pose."""
+        cfg = self.config
+        return polar_from_antenna(
+            self.tag_positions(pose), cfg.antenna_xy, cfg.antenna_boresight_rad
+        )
+
+    # ------------------------------------------------------------------ observation
+    def _reading_vector(self, rssi_dbm: Mapping[Any, float | None] | Sequence[float | None]):
+        m = self.config.n_tags
+        vec = np.full(m, np.nan)
+        if isinstance(rssi_dbm, Mapping):
+            for key, val in rssi_dbm.items():
+                i = self._epc_index[key] if isinstance(key, str) else int(key)
+                if not 0 <= i < m:
+                    raise ValueError(f"tag index {i} out of range 0..{m - 1}")
+                vec[i] = np.nan if val is None else float(val)
+        else:
+            if len(rssi_dbm) != m:
+                raise ValueError(f"expected {m} RSSI values, got {len(rssi_dbm)}")
+            vec[:] = [np.nan if v is None else float(v) for v in rssi_dbm]
+        return vec
+
+    def _search(self, reading: FloatArray) -> tuple[int, float]:
+        cfg = self.config
+        if cfg.confine_search and self._start_cell >= 0:
+            if self._confined is None:
+                p1 = self._map.powers[0]
+                self._confined = np.nonzero(np.abs(p1 - p1[self._start_cell]) <= self._c)[0]
+            k, e = self._map.match_scan(reading, self._confined)
+            if e <= self._c:
+                return k, e
+        if cfg.search == "scan":
+            return self._map.match_scan(reading)
+        return self._map.match_kdtree(reading)
+
+    def update_observation(
+        self,
+        rssi_dbm: Mapping[int, float | None] | Mapping[str, float | None] | Sequence[float | None],
+        t: float | None = None,
+    ) -> None:
+        """One round of RSSI readings (dBm), one per tag; matches and maybe updates the pose."""
+        cfg = self.config
+        vec = self._reading_vector(rssi_dbm)
+        self._window[self._ptr] = vec
+        self._ptr = (self._ptr + 1) % cfg.averaging_window
+        self._n_rounds += 1
+        self._t = t
+        if cfg.averaging_window > 1:
+            counts = np.sum(~np.isnan(self._window), axis=0)
+            if np.any(counts == 0):
+                reading = np.full_like(vec, np.nan)
+            else:
+                reading = np.nansum(self._window, axis=0) / counts
+        else:
+            reading = vec
+        self._last_reading = reading
+        if np.any(np.isnan(reading)):
+            self._n_incomplete += 1
+            self._register_invalid()
+            return
+        k, e = self._search(reading)
+        self._last_cell, self._last_error = k, e
+        d, phi, theta = (float(v) for v in self._map.cell_params(k))
+        self._best_pose = self.pose_of(d, phi, theta)
+        if e > self._c:
+            self._last_valid = False
+            self._n_invalid += 1
+            self._register_invalid()
+            return
+        self._last_valid = True
+        self._n_valid += 1
+        self._consecutive_invalid = 0
+        self._valid_reading = reading.copy()
+        if self._start_cell < 0:
+            self._start_cell = k
+        if "refine" in cfg.variant:
+            (d, phi, theta), _ = refine_cell(
+                self._map.geometry, reading, (d, phi, theta), cfg.refine_max_iter
+            )
+        self._pose = self.pose_of(d, phi, theta)
+        if "posterior" in cfg.variant:
+            self._pose = self._posterior_mean(reading)
+        if "temporal" in cfg.variant:
+            self._n_filtered += 1
+            alpha = max(1.0 / self._n_filtered, cfg.temporal_alpha_min)
+            if self._n_filtered == 1:
+                self._filtered = self._pose.copy()
+            else:
+                f = self._filtered
+                f[:2] += alpha * (self._pose[:2] - f[:2])
+                f[2] = float(wrap_angle(f[2] + alpha * float(angle_diff(self._pose[2], f[2]))))
+
+    def _register_invalid(self) -> None:
+        self._last_valid = False
+        self._consecutive_invalid += 1
+        if self._consecutive_invalid >= self.config.lost_after_invalid:
+            self._n_filtered = 0  # the object may have moved: restart the temporal average
+
+    # ------------------------------------------------------------------ outputs
+    @property
+    def status(self) -> Status:
+        """initialising before the first valid match; lost after too many invalid rounds."""
+        if self._n_valid == 0:
+            return Status.INITIALISING
+        if self._consecutive_invalid >= self.config.lost_after_invalid:
+            return Status.LOST
+        return Status.CONVERGED
+
+    def current_pose(self) -> FloatArray | None:
+        """The pose estimate (x, y, heading) without covariance; None before any match."""
+        if self._n_valid == 0:
+            return None if np.isnan(self._best_pose[0]) else self._best_pose.copy()
+        if "temporal" in self.config.variant and self._n_filtered > 0:
+            return self._filtered.copy()
+        return self._pose.copy()
+
+    def likelihood_sigma_db(self) -> float:
+        """Per-tag reading std assumed by the posterior: shadowing (averaged) plus PQE."""
+        cfg = self.config
+        return math.sqrt(cfg.sigma_db**2 / cfg.averaging_window + cfg.delta_p_db**2 / 12.0)
+
+    def _posterior_mean(self, reading: FloatArray) -> FloatArray:
+        """Variant "posterior": likelihood-weighted mean pose over the cells with E <= C.
+
+        Averaged over a coarser map (``posterior_q_levels``, for speed) with weights
+        ``exp(-E^2 / 2 s^2)``, ``s`` from :meth:`likelihood_sigma_db`: the mean minimises the
+        expected squared error where the validity set is broad (ambiguous bearings) instead
+        of picking its best cell. Falls back to the best cell if no coarse cell is valid.
+        """
+        pm = self._post_map
+        assert pm is not None
+        cells = pm.cells_within(reading, self._c)
+        if cells.size == 0:
+            return self._pose
+        e2 = squared_match_error(pm.powers[:, cells], reading)
+        s = max(self.likelihood_sigma_db(), 1e-6)
+        w = np.exp(-(e2 - e2.min()) / (2.0 * s * s))
+        ox, oy, c, sn = self._origins_antenna_frame(cells, pm)
+        wsum = float(np.sum(w))
+        # elementwise sums, not BLAS dot products (threaded BLAS stalls on a busy machine)
+        heading = math.atan2(float(np.sum(w * sn)), float(np.sum(w * c)))
+        pose = self._to_world(
+            np.array([np.sum(w * ox) / wsum]),
+            np.array([np.sum(w * oy) / wsum]),
+            np.array([heading]),
+        )
+        return pose[0]
+
+    def _valid_set_cov(self) -> tuple[FloatArray, int]:
+        """Covariance of the poses of all cells with E <= C for the last valid reading."""
+        if self._cov_memo is not None and self._cov_memo[0] == self._n_valid:
+            return self._cov_memo[1], self._cov_memo[2]
+        cells = self._map.cells_within(self._valid_reading, self._c)
+        n = int(cells.size)
+        g = self._map.geometry
+        dd, dphi, dth = g.steps()
+        grid_var = np.diag([(dd**2 + (g.d_max_m * dphi) ** 2) / 12.0] * 2 + [dth**2 / 12.0])
+        if n > self.config.cov_max_cells:
+            cells = cells[:: math.ceil(n / self.config.cov_max_cells)]
+        if cells.size >= 2:
+            poses = self.poses_of_cells(cells)
+            _, cov = weighted_pose_stats(poses[:, :2], poses[:, 2], np.ones(cells.size))
+            cov = cov + grid_var
+        else:
+            cov = grid_var
+        self._cov_memo = (self._n_valid, cov, n)
+        return cov, n
+
+    def estimate(self) -> Estimate:
+        """Current pose, covariance and match quality."""
+        cfg = self.config
+        pose = self.current_pose()
+        n_cells = 0
+        if pose is None:
+            pose = np.array([cfg.antenna_xy[0], cfg.antenna_xy[1], 0.0])
+            cov = np.diag([cfg.d_max_m**2, cfg.d_max_m**2, np.pi**2 / 3.0])
+        elif self._n_valid == 0:
+            cov = np.diag([cfg.d_max_m**2, cfg.d_max_m**2, np.pi**2 / 3.0])
+        else:
+            cov, n_cells = self._valid_set_cov()
+            if "temporal" in cfg.variant and self._n_filtered > 0:
+                n = self._n_filtered
+                a = cfg.temporal_alpha_min
+                cov = cov * (1.0 / n if 1.0 / n >= a else a / (2.0 - a))
+        quality = {
+            "match_error_db": float(self._last_error),
+            "threshold_db": float(self._c),
+            "last_valid": float(self._last_valid),
+            "n_rounds": float(self._n_rounds),
+            "n_valid": float(self._n_valid),
+            "n_invalid": float(self._n_invalid),
+            "n_incomplete": float(self._n_incomplete),
+            "consecutive_invalid": float(self._consecutive_invalid),
+            "n_cells_within_c": float(n_cells),
+        }
+        return Estimate(
+            x=float(pose[0]),
+            y=float(pose[1]),
+            theta=float(pose[2]),
+            cov=np.array(cov, dtype=float),
+            status=self.status,
+            t=self._t,
+            quality=quality,
+        )
+
+    # ------------------------------------------------------------------ persistence
+    def snapshot(self) -> dict[str, Any]:
+        """JSON-serialisable state; :meth:`restore` continues bit-exactly."""
+        return {
+            "kind": "map_match",
+            "config": self.config.model_dump(mode="json"),
+            "seed": self.seed,
+            "rng": rng_state(self._rng),
+            "window": encode_array(self._window),
+            "ptr": self._ptr,
+            "counters": [
+                self._n_rounds,
+                self._n_valid,
+                self._n_invalid,
+                self._n_incomplete,
+                self._consecutive_invalid,
+                self._n_filtered,
+                self._start_cell,
+                self._last_cell,
+            ],
+            "last_error": encode_array(np.array([self._last_error])),
+            "last_valid": self._last_valid,
+            "last_reading": encode_array(self._last_reading),
+            "valid_reading": encode_array(self._valid_reading),
+            "pose": encode_array(self._pose),
+            "best_pose": encode_array(self._best_pose),
+            "filtered": encode_array(self._filtered),
+            "t": self._t,
+        }
+
+    @classmethod
+    def restore(cls, snap: dict[str, Any], cache: PowerMapCache | None = None) -> Self:
+        """Rebuild a matcher from :meth:`snapshot` (table from ``cache``, else rebuilt)."""
+        obj = cls(MapMatchConfig.model_validate(snap["config"]), snap["seed"], cache)
+        obj._rng = rng_from_state(snap["rng"])
+        obj._window = decode_array(snap["window"])
+        obj._ptr = int(snap["ptr"])
+        (
+            obj._n_rounds,
+            obj._n_valid,
+            obj._n_invalid,
+            obj._n_incomplete,
+            obj._consecutive_invalid,
+            obj._n_filtered,
+            obj._start_cell,
+            obj._last_cell,
+        ) = (int(v) for v in snap["counters"])
+        obj._last_error = float(decode_array(snap["last_error"])[0])
+        obj._last_valid = bool(snap["last_valid"])
+        obj._last_reading = decode_array(snap["last_reading"])
+        obj._valid_reading = decode_array(snap["valid_reading"])
+        obj._pose = decode_array(snap["pose"])
+        obj._best_pose = decode_array(snap["best_pose"])
+        obj._filtered = decode_array(snap["filtered"])
+        obj._t = snap["t"]
+        return obj
+
+
+def match_until_valid(
+    power_map: PowerMap,
+    draw: Callable[[NDArray[np.bool_]], FloatArray],
+    n: int,
+    threshold: float,
+    max_rounds: int = 20,
+) -> tuple[IntArray, FloatArray, IntArray]:
+    """Remark 3 in batch: redraw readings for invalid matches until valid (or max_rounds).
+
+    ``draw(mask)`` returns fresh readings (mask.sum(), M) for the objects in ``mask``. Returns
+    the final cell, E and the number of rounds used per object (the last match is kept when
+    no round is valid).
+    """
+    ks = np.zeros(n, np.int64)
+    es = np.full(n, np.inf)
+    rounds = np.zeros(n, np.int64)
+    todo = np.ones(n, bool)
+    for _ in range(max_rounds):
+        if not todo.any():
+            break
+        k, e = power_map.match_batch(draw(todo))
+        ks[todo], es[todo] = k, e
+        rounds[todo] += 1
+        todo[todo] = e > threshold
+    return ks, es, rounds

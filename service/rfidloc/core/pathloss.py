@@ -1,0 +1,156 @@
+"""Log-distance path loss with an angle-dependent antenna loss (Saab & Msheik, eqs. 1-4).
+
+The received signal strength of a tag at distance ``d`` from the reader antenna and angle
+``phi`` off the antenna's main beam is, eq. 3,
+
+    P_r(d, phi) = P_r(d0) - 10 q log10(d / d0) - L_D(phi) + X_sigma,
+
+with ``X_sigma ~ N(0, sigma^2)`` the log-normal shadowing (random shadowing error, RSE) and
+``L_D(phi) >= 0`` the antenna's angle-dependent loss in dB (``L_D(0) = 0``). Eq. 4 is the
+noise-free mean that fills the power map.
+
+**Sign convention.** The paper's eqs. 3-4 print ``+ L_D(phi)`` while Example 1 and
+Section VI give ``L_D`` as a positive *loss* (``2e-3 phi_deg^2`` dB). Received power must
+fall off boresight, so this module treats ``L_D`` as a non-negative loss and *subtracts* it.
+That is the only reading under which the paper's examples describe a directive antenna; with
+``+`` the modelled power would grow away from the beam.
+
+The reader reports RSSI quantised to its resolution ``Delta P`` (power quantisation error,
+PQE, Section III-B): the reported value is the nearest multiple of ``Delta P``, so the
+error is uniform on ``±Delta P / 2``.
+"""
+
+from __future__ import annotations
+
+from typing import Annotated, Literal
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+FloatArray = NDArray[np.float64]
+
+_MIN_DISTANCE_M = 1e-6
+"""Distances are clipped here before the logarithm (a tag on the antenna is unphysical)."""
+
+
+class QuadraticLoss(BaseModel):
+    """``L_D(phi) = c * phi_deg^2`` dB (Example 1: ``c = 2e-3``)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    kind: Literal["quadratic"] = "quadratic"
+    coeff_db_per_deg2: float = Field(2e-3, ge=0.0)
+
+    def loss_db(self, phi_rad: ArrayLike) -> FloatArray:
+        """Angle-dependent loss in dB (non-negative)."""
+        phi_deg = np.degrees(np.asarray(phi_rad, dtype=float))
+        return self.coeff_db_per_deg2 * phi_deg**2
+
+
+class PiecewiseLoss(BaseModel):
+    """Section VI: ``L_D = 0`` for ``|phi| <= flat``, ``c * phi_deg^2`` dB beyond."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    kind: Literal["piecewise"] = "piecewise"
+    flat_half_width_deg: float = Field(30.0, ge=0.0)
+    coeff_db_per_deg2: float = Field(2.2e-3, ge=0.0)
+
+    def loss_db(self, phi_rad: ArrayLike) -> FloatArray:
+        """Angle-dependent loss in dB (non-negative)."""
+        phi_deg = np.degrees(np.asarray(phi_rad, dtype=float))
+        quad = self.coeff_db_per_deg2 * phi_deg**2
+        return np.where(np.abs(phi_deg) <= self.flat_half_width_deg, 0.0, quad)
+
+
+class TabulatedLoss(BaseModel):
+    """A measured pattern: loss in dB at given angles (degrees), linearly interpolated.
+
+    With ``symmetric`` the table is indexed by ``|phi|`` (angles must then be >= 0); beyond
+    the table the end values hold.
+    """
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    kind: Literal["tabulated"] = "tabulated"
+    angles_deg: tuple[float, ...] = Field(min_length=2)
+    loss_db_values: tuple[float, ...] = Field(min_length=2)
+    symmetric: bool = True
+
+    @model_validator(mode="after")
+    def _check(self) -> TabulatedLoss:
+        if len(self.angles_deg) != len(self.loss_db_values):
+            raise ValueError("angles_deg and loss_db_values must have the same length")
+        if np.any(np.diff(self.angles_deg) <= 0):
+            raise ValueError("angles_deg must be strictly increasing")
+        if self.symmetric and self.angles_deg[0] < 0:
+            raise ValueError("angles_deg must be >= 0 when symmetric")
+        return self
+
+    def loss_db(self, phi_rad: ArrayLike) -> FloatArray:
+        """Angle-dependent loss in dB, interpolated from the table."""
+        phi_deg = np.degrees(np.asarray(phi_rad, dtype=float))
+        if self.symmetric:
+            phi_deg = np.abs(phi_deg)
+        return np.interp(phi_deg, self.angles_deg, self.loss_db_values)
+
+
+AngleLoss = Annotated[QuadraticLoss | PiecewiseLoss | TabulatedLoss, Field(discriminator="kind")]
+
+
+class PathLossModel(BaseModel):
+    """Parameters of eq. 4: ``P_r(d0)`` [dBm], ``d0`` [m], exponent ``q``, ``L_D`` model."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    p_r_d0_dbm: float = -40.0
+    d0_m: float = Field(1.0, gt=0.0)
+    q: float = Field(2.0, gt=0.0)
+    angle_loss: AngleLoss = Field(default_factory=QuadraticLoss)
+
+    def mean_rss_dbm(self, d_m: ArrayLike, phi_rad: ArrayLike) -> FloatArray:
+        """Eq. 4 (the mean of eq. 3), with ``L_D`` subtracted as a loss (module docstring)."""
+        d = np.maximum(np.asarray(d_m, dtype=float), _MIN_DISTANCE_M)
+        return (
+            self.p_r_d0_dbm
+            - 10.0 * self.q * np.log10(d / self.d0_m)
+            - self.angle_loss.loss_db(phi_rad)
+        )
+
+
+def quantise_power(p_dbm: ArrayLike, delta_p_db: float) -> FloatArray:
+    """Reader output: nearest multiple of ``delta_p_db`` (0 means no quantisation)."""
+    p = np.asarray(p_dbm, dtype=float)
+    if delta_p_db < 0:
+        raise ValueError("delta_p_db must be >= 0")
+    if delta_p_db == 0:
+        return p.copy()
+    return np.round(p / delta_p_db) * delta_p_db
+
+
+def simulate_rss(
+    model: PathLossModel,
+    d_m: ArrayLike,
+    phi_rad: ArrayLike,
+    *,
+    sigma_db: float,
+    delta_p_db: float,
+    rng: np.random.Generator,
+) -> FloatArray:
+    """One noisy, quantised RSSI sample per tag: eq. 3 followed by the reader's PQE."""
+    mean = model.mean_rss_dbm(d_m, phi_rad)
+    noisy = mean + sigma_db * rng.standard_normal(mean.shape)
+    return quantise_power(noisy, delta_p_db)
+
+
+def polar_from_antenna(
+    xy: ArrayLike, antenna_xy: tuple[float, float], boresight_rad: float
+) -> tuple[FloatArray, FloatArray]:
+    """Distance and off-boresight angle (wrapped to [-pi, pi)) of points from an antenna."""
+    p = np.asarray(xy, dtype=float)
+    dx = p[..., 0] - antenna_xy[0]
+    dy = p[..., 1] - antenna_xy[1]
+    d = np.hypot(dx, dy)
+    phi = (np.arctan2(dy, dx) - boresight_rad + np.pi) % (2.0 * np.pi) - np.pi
+    return d, phi
