@@ -183,9 +183,10 @@ VARIANT_CONFIGS = {
         estimate_type="best_cluster",
         filter=ParticleFilterConfig(
             min_particles=100,
-            max_particles=800,
-            kld_bin_xy=0.01,
-            kld_bin_theta=0.05,
+            max_particles=1500,
+            pf_err=0.05,
+            kld_bin_xy=0.02,
+            kld_bin_theta=0.1,
             recovery_alpha_slow=0.001,
             recovery_alpha_fast=0.1,
         ),
@@ -266,4 +267,4 @@ def test_kld_shrinks_the_particle_set_once_converged() -> None:
     mcl, poses, field = _sequence(cfg, seed=3, steps=160)
     _drive(mcl, poses, field, np.random.default_rng(3))
     n = mcl.particles()[0].shape[0]
-    assert 100 <= n < 800
+    assert 100 <= n < 500

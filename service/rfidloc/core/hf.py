@@ -250,16 +250,19 @@ class TagDiscIndex:
             return np.asarray(np.isfinite(dist) & (dist < self.radius_m))
         origin, pitch, counts = self._lattice
         q = (p - origin) / pitch
-        low = np.floor(q)
-        r2 = self.radius_m * self.radius_m
+        r2 = (self.radius_m / pitch) ** 2
+        # With r < pitch / 2 only the nearest node can be inside; otherwise the four corners.
+        corners = ((0.0, 0.0),) if 2.0 * self.radius_m < pitch else _CORNERS
+        base = np.rint(q) if len(corners) == 1 else np.floor(q)
         hit = np.zeros(p.shape[0], dtype=bool)
-        for di in (0.0, 1.0):
-            for dj in (0.0, 1.0):
-                ni, nj = low[:, 0] + di, low[:, 1] + dj
-                inside = (ni >= 0.0) & (ni < counts[0]) & (nj >= 0.0) & (nj < counts[1])
-                d2 = ((q[:, 0] - ni) ** 2 + (q[:, 1] - nj) ** 2) * (pitch * pitch)
-                hit |= inside & (d2 < r2)
+        for di, dj in corners:
+            ni, nj = base[:, 0] + di, base[:, 1] + dj
+            inside = (ni >= 0.0) & (ni < counts[0]) & (nj >= 0.0) & (nj < counts[1])
+            hit |= inside & ((q[:, 0] - ni) ** 2 + (q[:, 1] - nj) ** 2 < r2)
         return hit
+
+
+_CORNERS = ((0.0, 0.0), (0.0, 1.0), (1.0, 0.0), (1.0, 1.0))
 
 
 def _as_lattice(xy: FloatArray) -> tuple[FloatArray, float, tuple[int, int]] | None:

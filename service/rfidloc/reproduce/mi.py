@@ -88,9 +88,11 @@ SETTINGS: dict[str, Any] = {
     "variants": {
         "negative": "negative information, miss probability 0.05 (Fig. 10: ~100 % inside)",
         "recovery": "AMCL recovery_alpha_slow/fast 0.001/0.1, injection at detected tags (eq. 4)",
-        "kld": "KLD-adaptive 100..1000 particles, bins 10 mm / 0.05 rad",
+        "kld": "KLD-adaptive 100..1500 particles, pf_err 0.05, bins 20 mm / 0.1 rad (with "
+        "AMCL's pf_err 0.01 even five occupied bins demand 666 particles, so a converged "
+        "cloud a few mm wide would never shrink below 500)",
         "cluster": "AMCL best-cluster estimate (20 mm cells) instead of eq. 3's mean",
-        "negative+recovery+cluster": "all three",
+        "negative+recovery": "both",
     },
 }
 
@@ -101,13 +103,12 @@ VARIANTS: dict[str, dict[str, Any]] = {
     },
     "kld": {
         "filter": ParticleFilterConfig(
-            min_particles=100, max_particles=1000, kld_bin_xy=0.01, kld_bin_theta=0.05
+            min_particles=100, max_particles=1500, pf_err=0.05, kld_bin_xy=0.02, kld_bin_theta=0.1
         )
     },
     "cluster": {"estimate_type": "best_cluster"},
-    "negative+recovery+cluster": {
+    "negative+recovery": {
         "negative_information": True,
-        "estimate_type": "best_cluster",
         "filter": ParticleFilterConfig(recovery_alpha_slow=0.001, recovery_alpha_fast=0.1),
     },
 }
@@ -364,7 +365,9 @@ def _plots(plots_dir: Path, fig14: dict[str, Trace], over_time: dict[str, Trace]
     fig, axes = plt.subplots(1, 2, figsize=(11, 5.2), sharex=True, sharey=True)
     for ax, (name, tr) in zip(axes, fig14.items(), strict=True):
         ax.plot(tr.truth[:, 0], tr.truth[:, 1], "k-", lw=1.0, label="truth")
-        ax.plot(tr.estimate[1:, 0], tr.estimate[1:, 1], "r-", lw=0.7, label="estimate")
+        k = max(round(tr.extra["time_to_converge_s"] / DT_S), 1)
+        ax.plot(tr.estimate[1 : k + 1, 0], tr.estimate[1 : k + 1, 1], "r:", lw=0.6)
+        ax.plot(tr.estimate[k:, 0], tr.estimate[k:, 1], "r-", lw=0.7, label="estimate")
         m = tr.evaluate
         ax.plot(tr.truth[m, 0], tr.truth[m, 1], "bo", ms=4, label="statistic points")
         ax.set_title(f"8 readers, 100 tags/m², {name} model")
@@ -388,7 +391,7 @@ def _plots(plots_dir: Path, fig14: dict[str, Trace], over_time: dict[str, Trace]
     ax.set_yscale("log")
     ax.set_xlabel("time (s)")
     ax.set_ylabel("position error (mm)")
-    ax.set_title("8 readers, 16 tags/m², combination model, unknown start")
+    ax.set_title("Table 4 setting: 8 readers, 16 tags/m², combination model, unknown start")
     ax.legend()
     fig.tight_layout()
     p = plots_dir / "mi_error_over_time.png"
@@ -472,50 +475,88 @@ def run(*, quick: bool, seed: int, plots_dir: Path | None, progress: Progress) -
 
 
 def _notes(stats: dict[tuple[str, int, str, str], dict[str, float]], quick: bool, n: int) -> str:
-    """Markdown notes; the figures quoted are read from this run's statistics."""
+    """Markdown notes; every figure quoted is read from this run's statistics."""
+
+    def get(table: str, density: int, likelihood: str, variant: str = "faithful") -> dict:
+        return stats.get((table, density, likelihood, variant), {})
+
     lines = [
-        f"Simulated with {n} run(s) per row ({'quick' if quick else 'full'} mode). "
-        "Every table is simulated, including the real-environment Tables 5-6 (tag "
-        f"installation error {INSTALL_JITTER_M * 1000:.0f} mm std, stops at eight statistic "
-        "points, 8-reader antennas at 15 mm). Unspecified settings are fixed once and "
-        "explained in the settings block; none was tuned to the published numbers.",
+        f"Simulated with {n} run(s) per row ({'quick' if quick else 'full'} mode; Table 4's "
+        "improved variants on "
+        + ("the 16 tags/m² rows only" if quick else "every row")
+        + "). Every table is simulated, including the real-environment Tables 5-6 (tag "
+        f"installation error {INSTALL_JITTER_M * 1000:.0f} mm std with the nominal lattice as "
+        "the map, stops at eight statistic points, the 8-reader antennas at 15 mm). "
+        "Unspecified settings are fixed once and explained in the settings block; none was "
+        "tuned to the published numbers. Errors are counted from the first step each "
+        "estimator reports itself converged (the start is unknown), so a variant that "
+        "converges earlier is judged over a longer stretch of the same route.",
         "",
-        "Error floor: a detection only says the tag is inside a disc of radius "
-        "sqrt(R^2 - (z_r - h_c)^2) (9 mm for 96 readers, 30 mm for 8), so between "
-        "detections the estimate drifts with odometry; at 16-25 tags/m² the 8-reader "
-        "robot sees a tag in roughly a third of the 50 ms periods.",
+        "**Error floor.** A read only says the tag is inside a disc of radius "
+        "sqrt(R² - (z_r - h_c)²): 9 mm for the 96 small readers, 30 mm for the 8 large "
+        "ones. Between reads the estimate drifts with odometry (1 mm and 2.5 mrad of noise "
+        "per 50 ms step here). With 96 readers our mean errors are of the paper's size "
+        "(a few mm); with 8 readers they are larger than the paper's, consistent with "
+        "the 30 mm discs and our odometry noise (the paper does not give its sigma).",
     ]
-    faithful = stats.get(("Table 4", 16, "combination", "faithful"))
-    if faithful:
-        best = min(
-            (
-                (v, s)
-                for (tb, d, li, v), s in stats.items()
-                if tb == "Table 4" and d == 16 and li == "combination" and v != "faithful"
-            ),
-            key=lambda vs: vs[1]["mean_pos_error"],
-            default=None,
-        )
-        if best:
-            gain = 1.0 - best[1]["mean_pos_error"] / faithful["mean_pos_error"]
-            lines += [
-                "",
-                "Improvements, Table 4, 8 readers, 16 tags/m², combination model: faithful "
-                f"mean position error {faithful['mean_pos_error']:.1f} mm, heading "
-                f"{faithful['mean_abs_theta']:.4f} rad; best variant `{best[0]}` "
-                f"{best[1]['mean_pos_error']:.1f} mm ({100 * gain:.0f} % lower), heading "
-                f"{best[1]['mean_abs_theta']:.4f} rad.",
-            ]
-    t3 = stats.get(("Table 3", 100, "gaussian", "faithful"))
-    t2 = stats.get(("Table 2", 100, "gaussian", "faithful"))
+    g4, c4 = get("Table 4", 400, "gaussian"), get("Table 4", 400, "combination")
+    if g4 and c4:
+        lines += [
+            "",
+            "**Gaussian bias with aligned readers.** The 8 readers sit at multiples of "
+            "100 mm, i.e. of the 400 and 100 tags/m² pitches, so all readers see the same "
+            "offset to their nearest tag and the Gaussian model pulls every reader onto its "
+            "tag at once: at 400 tags/m² the Gaussian mean position error is "
+            f"{g4['mean_pos_error']:.1f} mm against {c4['mean_pos_error']:.1f} mm for the "
+            "combination model, whose flat top (eq. 6) does not prefer the disc centre — "
+            "the effect the paper designed the combination model for (Section 5.2).",
+        ]
+    t3, t2 = get("Table 3", 100, "gaussian"), get("Table 2", 100, "gaussian")
     if t3 and t2:
         lines += [
             "",
-            "Table 3 (no reinitialisation): with an unknown start and 500 particles spread "
-            "over 9 m², eq. 4's reinitialisation is what lets the filter find the robot; "
-            f"without it the mean |x| error is {t3['mean_abs_x']:.1f} mm against "
-            f"{t2['mean_abs_x']:.1f} mm with it. The paper's Table 3 errors (about 21 mm) "
-            "imply a much smaller initial uncertainty than a uniform start over the map; "
-            "the paper does not state it.",
+            "**Table 3 (no reinitialisation).** From the unknown start the filter without "
+            f"eq. 4 takes {t3['mean_time_to_converge']:.1f} s on average to converge against "
+            f"{t2['mean_time_to_converge']:.1f} s with it; once converged it tracks as well "
+            f"(mean |x| {t3['mean_abs_x']:.1f} mm vs {t2['mean_abs_x']:.1f} mm), because 96 "
+            "readers read two to three tags per period at 100 tags/m² and the Gaussian tails "
+            "pull the collapsed cloud onto the truth. The paper's Table 3 (21.6 mm, 0.49 rad) "
+            "includes tracking failures we do not see; it does not say how it started or "
+            "measured, so we cannot tell why.",
         ]
+    for likelihood in ("combination", "gaussian"):
+        f = get("Table 4", 16, likelihood)
+        if not f:
+            continue
+        parts = []
+        for v in VARIANTS:
+            s_v = get("Table 4", 16, likelihood, v)
+            if s_v:
+                gain = 100.0 * (1.0 - s_v["mean_pos_error"] / f["mean_pos_error"])
+                parts.append(
+                    f"`{v}` {s_v['mean_pos_error']:.1f} mm ({gain:+.0f} %), "
+                    f"{s_v['mean_abs_theta']:.4f} rad"
+                )
+        lines += [
+            "",
+            f"**Improvements, Table 4, 8 readers, 16 tags/m², {likelihood} model.** Mean "
+            f"position error and mean |theta|: faithful {f['mean_pos_error']:.1f} mm, "
+            f"{f['mean_abs_theta']:.4f} rad; " + "; ".join(parts) + " (lower % = better).",
+        ]
+    lines += [
+        "",
+        "Negative information helps most where reads are rare: in the silent periods the "
+        "faithful filter only diffuses, while a particle whose silent reader would have "
+        "been over a map tag is down-weighted. Recovery injects particles on the rings of "
+        "eq. 4 whenever the short-term likelihood dips (e.g. a tag entering a disc edge); "
+        "with eq. 3's plain weighted mean those particles pull the estimate, which is "
+        "why it can do worse than the faithful filter here. The best-cluster estimate only "
+        "differs when the cloud splits.",
+        "",
+        "**Tables 5-6 (real environment).** Our simulated errors are below the paper's "
+        "measured ones: the simulation's only real-world effect is the tag installation "
+        "error; the real robot also has detection rates below 100 % near the disc edge "
+        "(Fig. 10), wheel slip, and ground truth marked by hand. Fig. 15 (speeds 50-350 "
+        "mm/s) is not reproduced: it has no numbers to compare.",
+    ]
     return "\n".join(lines)

@@ -174,6 +174,7 @@ class HfMcl:
             self._xy = np.column_stack([self._rng.normal(x0, sx, n), self._rng.normal(y0, sy, n)])
             self._theta = np.asarray(wrap_angle(self._rng.normal(t0, st, n)))
         self._w = np.full(n, 1.0 / n)
+        self._uniform = True  # weights known uniform: skip log(w) in the next update
         self._status = Status.INITIALISING
         self._t: float | None = None
         self._cached: tuple[FloatArray, FloatArray] | None = None
@@ -205,12 +206,15 @@ class HfMcl:
         """
         step = self.config.update_period_s if dt is None else dt
         sx, sy, sw = self.config.motion_sigma
-        n = self._theta.size
-        c, s = np.cos(self._theta), np.sin(self._theta)
-        noise = self._rng.normal(0.0, 1.0, size=(n, 3)) * (np.array([sx, sy, sw]) * step)
-        self._xy[:, 0] += c * dx - s * dy + noise[:, 0]
-        self._xy[:, 1] += s * dx + c * dy + noise[:, 1]
-        self._theta = np.asarray(wrap_angle(self._theta + dtheta + noise[:, 2]))
+        th = self._theta
+        c, s = np.cos(th), np.sin(th)
+        noise = self._rng.standard_normal((3, th.size))
+        self._xy[:, 0] += c * dx - s * dy + (sx * step) * noise[0]
+        self._xy[:, 1] += s * dx + c * dy + (sy * step) * noise[1]
+        th += dtheta + np.pi
+        th += (sw * step) * noise[2]
+        np.remainder(th, 2.0 * np.pi, out=th)
+        th -= np.pi
         self._moved_d += math.hypot(dx, dy)
         self._moved_a += abs(dtheta)
         self._cached = None
@@ -299,11 +303,17 @@ class HfMcl:
         if cfg.negative_information:
             silent = np.setdiff1d(np.arange(self._readers.shape[0]), readers)
             log_lik = log_pos + self._negative_log_lik(silent)
-        log_w = np.log(self._w) + log_lik
+        log_w = log_lik if self._uniform else np.log(self._w) + log_lik
         self._w = normalise_log_weights(log_w)
+        self._uniform = False
         # Eq. 3 with the weights before resampling.
         self._cached = self._pose_stats(self._w)
-        inject = self._recovery.update(float(np.mean(np.exp(log_lik))))
+        # The recovery monitor tracks how well the reads are explained (eq. 6 part only).
+        inject = (
+            self._recovery.update(float(np.mean(np.exp(log_pos))))
+            if cfg.filter.recovery and det.shape[0]
+            else 0.0
+        )
         self._updates += 1
 
         reinit_frac = 0.0
@@ -317,6 +327,7 @@ class HfMcl:
             parent_log_pos = log_pos[idx]
             m = idx.size
             self._w = np.full(m, 1.0 / m)
+            self._uniform = True
             if cfg.reinit and det.shape[0]:
                 low = np.flatnonzero(parent_log_pos < self._log_alpha)
                 self._place_over_tags(low, readers, tags)
@@ -365,7 +376,9 @@ class HfMcl:
         particles were reinitialised or injected, or every particle's likelihood fell below
         alpha."""
         _, cov = self._stats()
-        xy_std = math.sqrt(max(float(np.linalg.eigvalsh(cov[:2, :2])[-1]), 0.0))
+        a, b, d = float(cov[0, 0]), float(cov[0, 1]), float(cov[1, 1])
+        top = 0.5 * (a + d) + math.sqrt(0.25 * (a - d) ** 2 + b * b)  # largest eigenvalue
+        xy_std = math.sqrt(max(top, 0.0))
         th_std = math.sqrt(max(float(cov[2, 2]), 0.0))
         tight = (
             xy_std < self.config.converged_xy_std_m
@@ -376,8 +389,14 @@ class HfMcl:
         bad = collapsed or reinit_frac >= frac or inject >= frac
         if self._status is Status.CONVERGED and bad:
             self._status = Status.LOST
-        elif tight and not bad:
+        elif tight and not bad and self._status is not Status.CONVERGED:
             self._status = Status.CONVERGED
+            # Restart the recovery averages at convergence: seeded with the tiny likelihoods
+            # of the unknown start, w_slow would take ~1/alpha_slow updates to catch up and
+            # suppress recovery until then.
+            self._recovery = RecoveryMonitor(
+                self.config.filter.recovery_alpha_slow, self.config.filter.recovery_alpha_fast
+            )
 
     def estimate(self) -> Estimate:
         """Weighted mean pose (eq. 3) or the best cluster's mean, with its covariance."""
@@ -417,6 +436,7 @@ class HfMcl:
             "xy": encode_array(self._xy),
             "theta": encode_array(self._theta),
             "w": encode_array(self._w),
+            "uniform": self._uniform,
             "rng": rng_state(self._rng),
             "status": str(self._status),
             "t": self._t,
@@ -440,6 +460,7 @@ class HfMcl:
         self._xy = decode_array(snap["xy"])
         self._theta = decode_array(snap["theta"])
         self._w = decode_array(snap["w"])
+        self._uniform = bool(snap["uniform"])
         self._rng = rng_from_state(snap["rng"])
         self._status = Status(snap["status"])
         self._t = snap["t"]
