@@ -207,3 +207,28 @@ def test_bad_sweep_input_rejected() -> None:
         f.update_observation([0, 1], [30.0], [True, False])
     with pytest.raises(ValueError, match="antenna indices"):
         f.update_observation([6], [30.0], [True])
+
+
+def test_grouped_antenna_paths_match_one_antenna_at_a_time() -> None:
+    mounts = (
+        AntennaMount(azimuth_rad=0.0, height_m=1.0),
+        AntennaMount(azimuth_rad=math.pi / 3, height_m=1.0),
+        AntennaMount(azimuth_rad=math.pi, height_m=0.5, x_m=-0.2),
+        AntennaMount(azimuth_rad=-math.pi / 2, height_m=1.0, pattern=PatchPattern(hpbw_h_deg=90)),
+    )
+    cfg = small_config(antennas=mounts, tag_height_m=0.7, reflection_loss_db=1.5)
+    f = UhfTagFilter(cfg, seed=0)
+    xy = np.random.default_rng(2).uniform(-6, 6, size=(40, 2))
+    got = f.required_tx_dbm(xy)
+    for i, m in enumerate(mounts):
+        paths = rf.image_paths(
+            xy[:, 0] - m.x_m,
+            xy[:, 1] - m.y_m,
+            antenna_height_m=m.height_m,
+            tag_height_m=0.7,
+            ceiling_height_m=cfg.ceiling_height_m,
+            boresight_azimuth_rad=m.azimuth_rad,
+        )
+        g = rf.channel_gain_db(paths, m.pattern, reflection_loss_db=1.5)
+        assert np.allclose(got[:, i], -13.0 + 2.5 - 1.0 - g)
+    assert np.array_equal(f.required_tx_dbm(xy, [3, 0]), got[:, [3, 0]])

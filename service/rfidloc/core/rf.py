@@ -95,22 +95,26 @@ def image_paths(
     antenna_height_m: float,
     tag_height_m: float | ArrayLike,
     ceiling_height_m: float,
-    boresight_azimuth_rad: float = 0.0,
+    boresight_azimuth_rad: float | ArrayLike = 0.0,
     model: PropagationModel = "multipath",
 ) -> Paths:
     """Direct, ground-bounce and ceiling-bounce paths by the image method (Fig. 3).
 
     ``(dx, dy)`` is the tag's horizontal offset from the antenna in the frame in which the
-    boresight points at ``boresight_azimuth_rad``. The floor is z = 0 and the ceiling
-    z = ``ceiling_height_m``; the ground image sits at ``-tag_height`` and the ceiling image
-    at ``2 ceiling - tag_height``. Azimuth is relative to boresight, elevation is the
-    departure angle above the horizontal. ``model="los"`` keeps the direct path only.
+    boresight points at ``boresight_azimuth_rad``; all inputs broadcast together (e.g.
+    positions (1, N) against boresights (A, 1) for A co-located antennas). The floor is
+    z = 0 and the ceiling z = ``ceiling_height_m``; the ground image sits at
+    ``-tag_height`` and the ceiling image at ``2 ceiling - tag_height``. Azimuth is
+    relative to boresight, elevation is the departure angle above the horizontal.
+    ``model="los"`` keeps the direct path only.
     """
     dx = np.asarray(dx, dtype=float)
     dy = np.asarray(dy, dtype=float)
     h_tag = np.asarray(tag_height_m, dtype=float)
-    horiz = np.hypot(dx, dy)
-    azimuth = (np.arctan2(dy, dx) - boresight_azimuth_rad + np.pi) % (2.0 * np.pi) - np.pi
+    bore = np.asarray(boresight_azimuth_rad, dtype=float)
+    shape = np.broadcast_shapes(dx.shape, dy.shape, h_tag.shape, bore.shape)
+    horiz = np.broadcast_to(np.hypot(dx, dy), shape)
+    azimuth = (np.arctan2(dy, dx) - bore + np.pi) % (2.0 * np.pi) - np.pi
     image_z = [h_tag]
     bounces = [0]
     if model == "multipath":

@@ -187,11 +187,26 @@ class UhfTagFilter:
         self._monitor = RecoveryMonitor(
             config.particles.recovery_alpha_slow, config.particles.recovery_alpha_fast
         )
+        self._groups = self._antenna_groups()
 
     # -- model -------------------------------------------------------------------------
     def _uniform_particles(self, n: int) -> FloatArray:
         half = 0.5 * self.config.init_size_m
         return self._rng.uniform(-half, half, size=(n, 2))
+
+    def _antenna_groups(self) -> list[tuple[list[int], AntennaMount]]:
+        """Antennas sharing position, height and pattern: their paths are computed at once."""
+        groups: list[tuple[list[int], AntennaMount]] = []
+        for i, m in enumerate(self.config.antennas):
+            for members, rep in groups:
+                if (rep.x_m, rep.y_m, rep.height_m) == (m.x_m, m.y_m, m.height_m) and (
+                    rep.pattern == m.pattern
+                ):
+                    members.append(i)
+                    break
+            else:
+                groups.append(([i], m))
+        return groups
 
     def required_tx_dbm(self, xy: ArrayLike, antennas: ArrayLike | None = None) -> FloatArray:
         """Smallest reader power (dBm) that powers the tag up at each position, per antenna.
@@ -201,18 +216,20 @@ class UhfTagFilter:
         """
         cfg = self.config
         pts = np.asarray(xy, dtype=float).reshape(-1, 2)
-        idx = range(len(cfg.antennas)) if antennas is None else np.asarray(antennas).ravel()
-        out = np.empty((pts.shape[0], len(idx)))
+        out = np.empty((pts.shape[0], len(cfg.antennas)))
         base = cfg.tag_threshold_dbm - cfg.cable_loss_db - cfg.tag_gain_dbi
-        for col, a in enumerate(idx):
-            mount = cfg.antennas[int(a)]
+        wanted = None if antennas is None else {int(a) for a in np.asarray(antennas).ravel()}
+        for members, mount in self._groups:
+            if wanted is not None and wanted.isdisjoint(members):
+                continue
+            bores = np.array([cfg.antennas[i].azimuth_rad for i in members])[:, None]
             paths = rf.image_paths(
-                pts[:, 0] - mount.x_m,
-                pts[:, 1] - mount.y_m,
+                (pts[:, 0] - mount.x_m)[None, :],
+                (pts[:, 1] - mount.y_m)[None, :],
                 antenna_height_m=mount.height_m,
                 tag_height_m=cfg.tag_height_m,
                 ceiling_height_m=cfg.ceiling_height_m,
-                boresight_azimuth_rad=mount.azimuth_rad,
+                boresight_azimuth_rad=bores,
                 model=cfg.propagation,
             )
             gain = rf.channel_gain_db(
@@ -221,8 +238,10 @@ class UhfTagFilter:
                 frequency_hz=cfg.frequency_hz,
                 reflection_loss_db=cfg.reflection_loss_db,
             )
-            out[:, col] = base - gain
-        return out
+            out[:, members] = (base - gain).T
+        if antennas is None:
+            return out
+        return out[:, np.asarray(antennas, dtype=np.intp).ravel()]
 
     def sweep_disagreements(
         self, xy: ArrayLike, antenna: ArrayLike, tx_power_dbm: ArrayLike, read: ArrayLike
