@@ -1,0 +1,112 @@
+"""Log-distance path loss, angle-dependent loss models and reader quantisation (Saab eqs. 1-4)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from pydantic import ValidationError
+
+from rfidloc.core.pathloss import (
+    PathLossModel,
+    PiecewiseLoss,
+    QuadraticLoss,
+    TabulatedLoss,
+    polar_from_antenna,
+    quantise_power,
+    simulate_rss,
+)
+
+
+def test_mean_rss_at_reference_and_per_decade() -> None:
+    m = PathLossModel(p_r_d0_dbm=-40.0, d0_m=1.0, q=3.0, angle_loss=QuadraticLoss())
+    assert m.mean_rss_dbm(1.0, 0.0) == pytest.approx(-40.0)
+    # eq. 4: 10 q dB per decade of distance
+    assert m.mean_rss_dbm(10.0, 0.0) == pytest.approx(-70.0)
+    assert m.mean_rss_dbm(2.0, 0.0) - m.mean_rss_dbm(4.0, 0.0) == pytest.approx(30 * math.log10(2))
+
+
+def test_angle_loss_is_subtracted() -> None:
+    """Received power falls off boresight (the documented sign decision)."""
+    m = PathLossModel(q=2.0, angle_loss=QuadraticLoss(coeff_db_per_deg2=2e-3))
+    on = m.mean_rss_dbm(3.0, 0.0)
+    off = m.mean_rss_dbm(3.0, math.radians(40.0))
+    assert off == pytest.approx(on - 2e-3 * 40.0**2)
+    assert off < on
+
+
+def test_piecewise_loss_section_vi() -> None:
+    loss = PiecewiseLoss()
+    phis = np.radians([0.0, 20.0, 30.0, -30.0, 31.0, -45.0])
+    expected = [0.0, 0.0, 0.0, 0.0, 2.2e-3 * 31**2, 2.2e-3 * 45**2]
+    np.testing.assert_allclose(loss.loss_db(phis), expected)
+
+
+def test_tabulated_loss_interpolates_and_is_symmetric() -> None:
+    loss = TabulatedLoss(angles_deg=(0.0, 30.0, 60.0), loss_db_values=(0.0, 1.0, 4.0))
+    np.testing.assert_allclose(
+        loss.loss_db(np.radians([15.0, -15.0, 45.0, 90.0])), [0.5, 0.5, 2.5, 4.0]
+    )
+    asym = TabulatedLoss(
+        angles_deg=(-60.0, 0.0, 60.0), loss_db_values=(6.0, 0.0, 2.0), symmetric=False
+    )
+    np.testing.assert_allclose(asym.loss_db(np.radians([-30.0, 30.0])), [3.0, 1.0])
+
+
+def test_tabulated_loss_validation_names_fields() -> None:
+    with pytest.raises(ValidationError, match="angles_deg"):
+        TabulatedLoss(angles_deg=(0.0, 30.0, 20.0), loss_db_values=(0.0, 1.0, 2.0))
+    with pytest.raises(ValidationError, match="loss_db_values"):
+        TabulatedLoss(angles_deg=(0.0, 30.0), loss_db_values=(0.0, 1.0, 2.0))
+
+
+def test_model_discriminates_loss_kind_from_json() -> None:
+    m = PathLossModel.model_validate(
+        {"q": 2.0, "angle_loss": {"kind": "piecewise", "flat_half_width_deg": 25.0}}
+    )
+    assert isinstance(m.angle_loss, PiecewiseLoss)
+    assert m.angle_loss.flat_half_width_deg == 25.0
+    with pytest.raises(ValidationError, match="q"):
+        PathLossModel(q=-1.0)
+
+
+def test_quantise_nearest_multiple() -> None:
+    np.testing.assert_allclose(quantise_power([-40.4, -40.6, -40.5001], 1.0), [-40.0, -41.0, -41.0])
+    np.testing.assert_allclose(quantise_power([-40.04, -40.06], 0.1), [-40.0, -40.1])
+    x = np.array([-55.123, -61.9])
+    np.testing.assert_array_equal(quantise_power(x, 0.0), x)
+    with pytest.raises(ValueError):
+        quantise_power(x, -1.0)
+
+
+@given(
+    p=st.floats(min_value=-120.0, max_value=0.0, allow_nan=False),
+    dp=st.floats(min_value=0.01, max_value=3.0),
+)
+@settings(max_examples=200, deadline=None)
+def test_quantisation_error_within_half_step(p: float, dp: float) -> None:
+    q = float(quantise_power(p, dp))
+    assert abs(q - p) <= dp / 2 + 1e-9
+    assert abs(q / dp - round(q / dp)) < 1e-6
+
+
+def test_simulate_rss_seeded_noise_and_quantisation() -> None:
+    m = PathLossModel(p_r_d0_dbm=-40.0, q=2.0, angle_loss=PiecewiseLoss())
+    d = np.full(20_000, 2.0)
+    phi = np.zeros_like(d)
+    a = simulate_rss(m, d, phi, sigma_db=1.0, delta_p_db=0.0, rng=np.random.default_rng(3))
+    b = simulate_rss(m, d, phi, sigma_db=1.0, delta_p_db=0.0, rng=np.random.default_rng(3))
+    np.testing.assert_array_equal(a, b)
+    assert np.mean(a) == pytest.approx(float(m.mean_rss_dbm(2.0, 0.0)), abs=0.05)
+    assert np.std(a) == pytest.approx(1.0, rel=0.03)
+    q = simulate_rss(m, d, phi, sigma_db=1.0, delta_p_db=1.0, rng=np.random.default_rng(4))
+    np.testing.assert_array_equal(q, np.round(q))
+
+
+def test_polar_from_antenna_uses_boresight() -> None:
+    d, phi = polar_from_antenna(np.array([[0.0, 2.0], [1.0, 1.0]]), (0.0, 0.0), math.pi / 2)
+    np.testing.assert_allclose(d, [2.0, math.sqrt(2.0)])
+    np.testing.assert_allclose(phi, [0.0, -math.pi / 4], atol=1e-12)
