@@ -371,6 +371,24 @@ def test_sites_over_rest(server: Server, bus: zenoh.Session, http: httpx.Client)
     wait_for(lambda: not alive())
 
 
+def test_replacing_a_site_keeps_unchanged_estimators_live(http: httpx.Client) -> None:
+    def updates() -> dict[str, int]:
+        ents = http.get("/api/v1/sites/lab/entities").json()["entities"]
+        return {e["entity_id"]: e["updates"] for e in ents if e["kind"] != "tag"}
+
+    before = updates()
+    assert before["r1"] > 0 and before["box"] > 0
+    doc: dict[str, Any] = yaml.safe_load(LAB.read_text())
+    r = http.put("/api/v1/sites/lab", json=doc, headers=WRITE)
+    assert r.status_code == 200 and r.json()["created"] is False
+    assert updates() == before
+    doc["objects"][0]["estimator"]["params"]["lost_after_invalid"] = 20
+    assert http.put("/api/v1/sites/lab", json=doc, headers=WRITE).status_code == 200
+    after = updates()
+    assert after["box"] == 0 and after["r1"] == before["r1"]
+    assert http.get("/api/v1/sites/lab/entities/box/pose").status_code == 404  # no pose yet
+
+
 def test_restart_resumes_site_and_estimators(server: Server, http: httpx.Client) -> None:
     before = {e["entity_id"]: e for e in http.get("/api/v1/sites/lab/entities").json()["entities"]}
     pose_before = http.get("/api/v1/sites/lab/entities/r1/pose").json()

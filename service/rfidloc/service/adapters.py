@@ -417,6 +417,7 @@ class HfMclAdapter(Adapter):
         self._period_t: float | None = None
         self._detections: set[tuple[int, int]] = set()
         self._unknown_epcs = 0
+        self._odom_t: float | None = None
         self.filter = self._new_filter(self.config)
 
     def _fingerprint_extra(self) -> Any:
@@ -459,8 +460,14 @@ class HfMclAdapter(Adapter):
         return out
 
     def on_odometry(self, msg: wire.Odometry) -> list[Output]:
+        """Close the open period, then move (eq. 1's noise scales with the odometry interval,
+        the time since the previous message when it is in (0, 5] s, else the period)."""
         out = self._close_period()
-        self.filter.update_motion(msg.dx, msg.dy, msg.dtheta)
+        dt = None if self._odom_t is None else msg.t - self._odom_t
+        self._odom_t = msg.t
+        self.filter.update_motion(
+            msg.dx, msg.dy, msg.dtheta, dt=dt if dt is not None and 0 < dt <= 5.0 else None
+        )
         self._counted("motion")
         self._last_arrival = time.monotonic()
         return out
@@ -492,6 +499,7 @@ class HfMclAdapter(Adapter):
             "updates": self.updates,
             "last_seq": self.last_seq,
             "unknown_epcs": self._unknown_epcs,
+            "odom_t": self._odom_t,
         }
 
     def restore(self, snap: dict[str, Any]) -> None:
@@ -500,6 +508,7 @@ class HfMclAdapter(Adapter):
         self.filter = HfMcl.restore(snap["filter"])
         self.resets, self.updates = int(snap["resets"]), int(snap["updates"])
         self.last_seq, self._unknown_epcs = snap["last_seq"], int(snap["unknown_epcs"])
+        self._odom_t = snap.get("odom_t")
 
     def reset(self) -> None:
         self.resets += 1

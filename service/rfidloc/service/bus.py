@@ -149,11 +149,15 @@ class Bus:
         if token is not None:
             token.undeclare()
 
-    def close(self) -> None:
-        """Undeclare everything, then close the session. Safe to call twice."""
+    def stop_ingress(self) -> None:
+        """Undeclare the subscribers (no new samples); publishing still works."""
         for sub in self._subscribers:
             _quietly(sub.undeclare)
         self._subscribers.clear()
+
+    def close(self) -> None:
+        """Undeclare everything, then close the session. Safe to call twice."""
+        self.stop_ingress()
         if self._queryable is not None:
             _quietly(self._queryable.undeclare)
             self._queryable = None

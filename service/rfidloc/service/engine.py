@@ -187,13 +187,20 @@ class Engine:
         """
         resolved = resolve_site(site)
         snaps = self.store.snapshots(site.name)
+        current = self.site(site.name)
+        if current is not None:  # live state beats the last stored snapshot
+            for slot in current.slots.values():
+                with slot.run_lock:
+                    snaps[slot.adapter.key] = (slot.adapter.fingerprint, slot.adapter.snapshot())
         slots: dict[tuple[str, str], Slot] = {}
+        resumed: list[Adapter] = []
         for spec in resolved:
             adapter = build_adapter(spec, seed=self.settings.seed, resources=self._resources)
             stored = snaps.get(adapter.key)
             if stored is not None and stored[0] == adapter.fingerprint:
                 try:
                     adapter.restore(stored[1])
+                    resumed.append(adapter)
                     self.metrics.restored.inc()
                 except Exception:
                     log.exception(
@@ -201,8 +208,12 @@ class Engine:
                     )
             slots[(adapter.kind, adapter.entity_id)] = Slot(site.name, adapter)
         runtime = SiteRuntime(site, slots)
-        for pose in self.store.latest_poses(site.name):
-            if any(a.adapter.owns(pose["entity_id"]) for a in slots.values()):
+        self._flush_history()
+        previous = self.store.latest_poses(site.name)
+        if current is not None:
+            previous += list(current.latest.values())  # newer than anything stored
+        for pose in previous:  # the latest poses of the estimators that resumed
+            if any(a.owns(pose["entity_id"]) for a in resumed):
                 runtime.latest[pose["entity_id"]] = pose
         if persist:
             self.store.put_site(site.name, site.model_dump(mode="json"))

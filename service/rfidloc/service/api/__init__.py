@@ -79,8 +79,10 @@ def _start(state: ServiceState, loop: asyncio.AbstractEventLoop, app: FastAPI) -
 
 
 def _stop(state: ServiceState) -> None:
-    """Stop engine (final snapshots), undeclare and close Zenoh, close SQLite."""
+    """Stop ingress, drain and stop the engine (final snapshots), close Zenoh, then SQLite."""
     try:
+        if state.bus is not None:
+            state.bus.stop_ingress()
         if state.engine is not None:
             state.engine.stop()
     finally:
