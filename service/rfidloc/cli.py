@@ -89,8 +89,8 @@ def cmd_serve(args: argparse.Namespace) -> int:
     )
     server = uvicorn.Server(config)
     zenoh_where = (
-        f"zenoh config {settings.zenoh_config}"
-        if settings.zenoh_config
+        f"zenoh config {settings.zenoh_config or 'from RFIDLOC_ZENOH_JSON5'}"
+        if settings.zenoh_config or settings.zenoh_json5
         else f"zenoh {settings.zenoh_mode} listen={settings.zenoh_listen} "
         f"connect={settings.zenoh_connect}"
         if settings.zenoh_enabled

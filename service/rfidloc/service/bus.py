@@ -36,14 +36,14 @@ def zenoh_config(
     listen: list[str] | None = None,
     connect: list[str] | None = None,
     config_file: str | Path | None = None,
+    json5: str | None = None,
 ) -> zenoh.Config:
-    """A Zenoh config that stays where it is told: file if given, else explicit endpoints.
-
-    Multicast scouting is always off unless the file turns it on explicitly.
-    """
+    """A Zenoh config that stays where it is told: a file or inline JSON5 if given, else
+    explicit endpoints with multicast scouting off (a file or JSON5 is taken as written)."""
     if config_file is not None:
-        conf = zenoh.Config.from_file(str(config_file))
-        return conf
+        return zenoh.Config.from_file(str(config_file))
+    if json5 is not None:
+        return zenoh.Config.from_json5(json5)
     conf = zenoh.Config()
     conf.insert_json5("mode", json.dumps(mode))
     conf.insert_json5("scouting/multicast/enabled", "false")

@@ -30,7 +30,7 @@ from rfidloc import wire
 from rfidloc.service.adapters import Adapter, Output, Resources, build_adapter, resolve_site
 from rfidloc.service.metrics import Metrics, RateLimitedLog
 from rfidloc.service.storage import Store
-from rfidloc.sites import Site
+from rfidloc.sites import Route, Site
 
 log = logging.getLogger(__name__)
 
@@ -69,11 +69,21 @@ class Slot:
 
 @dataclass
 class SiteRuntime:
-    """A loaded site: its document, its slots and its latest poses."""
+    """A loaded site: its document, its slots, its routing table and its latest poses."""
 
     site: Site
     slots: dict[tuple[str, str], Slot]
     latest: dict[str, dict[str, Any]] = field(default_factory=dict)
+    routing: dict[tuple[str, int], list[Route]] = field(default_factory=dict)
+    robots: set[str] = field(default_factory=set)
+
+    def __post_init__(self) -> None:
+        self.routing = {
+            (r.id, a.port): self.site.routes(r.id, a.port)
+            for r in self.site.readers
+            for a in r.antennas
+        }
+        self.robots = {r.id for r in self.site.robots}
 
 
 class Engine:
@@ -319,10 +329,10 @@ class Engine:
         now = time.time()
         for i, rnd in enumerate(rounds):
             try:
-                reader = site.reader(rnd.reader_id)
-                if reader is None:
-                    raise wire.WireError(wire.DropReason.UNKNOWN_READER, rnd.reader_id)
-                if reader.antenna(rnd.antenna) is None:
+                routes = runtime.routing.get((rnd.reader_id, rnd.antenna))
+                if routes is None:
+                    if site.reader(rnd.reader_id) is None:
+                        raise wire.WireError(wire.DropReason.UNKNOWN_READER, rnd.reader_id)
                     raise wire.WireError(
                         wire.DropReason.UNKNOWN_ANTENNA, f"{rnd.reader_id} port {rnd.antenna}"
                     )
@@ -334,7 +344,7 @@ class Engine:
                 continue
             self.metrics.rounds_in.labels(site=site.name).inc()
             self.metrics.reads_in.labels(site=site.name).inc(len(rnd.reads))
-            for route in site.routes(rnd.reader_id, rnd.antenna):
+            for route in routes:
                 by_slot.setdefault((route.kind, route.entity_id), []).append(rnd)
         for key, rs in by_slot.items():
             slot = runtime.slots.get(key)
@@ -351,7 +361,7 @@ class Engine:
         now = time.time()
         for i, msg in enumerate(msgs):
             try:
-                if site.robot(msg.robot_id) is None:
+                if msg.robot_id not in runtime.robots:
                     raise wire.WireError(wire.DropReason.UNKNOWN_ROBOT, msg.robot_id)
                 with self._guard_lock:
                     self._guard.check(f"{site.name}/odom/{msg.robot_id}", msg.seq, msg.t, now)

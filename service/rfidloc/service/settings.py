@@ -31,6 +31,7 @@ class ServiceSettings(BaseSettings):
     zenoh_listen: list[str] = Field(default_factory=lambda: ["tcp/127.0.0.1:7447"])
     zenoh_connect: list[str] = Field(default_factory=list)
     zenoh_config: Path | None = Field(None, description="Zenoh JSON5 config file (wins)")
+    zenoh_json5: str | None = Field(None, description="inline Zenoh JSON5 config (wins too)")
 
     api_token: SecretStr | None = Field(None, description="bearer token for every write")
     read_token: SecretStr | None = Field(None, description="bearer token for reads and the WS")

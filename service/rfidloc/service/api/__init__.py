@@ -60,6 +60,7 @@ def _start(state: ServiceState, loop: asyncio.AbstractEventLoop, app: FastAPI) -
             listen=s.zenoh_listen,
             connect=s.zenoh_connect,
             config_file=s.zenoh_config,
+            json5=s.zenoh_json5,
         )
         bus = Bus(conf, engine.submit, engine.latest_matching)
         state.bus = bus

@@ -1,0 +1,111 @@
+"""The engine without the network: bounded queues, drop counting, order per entity, snapshots."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+
+from rfidloc import wire
+from rfidloc.service.engine import Engine, EngineSettings
+from rfidloc.service.metrics import Metrics
+from rfidloc.service.storage import Store
+from rfidloc.sites import load_site
+
+LAB = Path(__file__).parent / "data" / "lab.yaml"
+
+
+def _engine(tmp_path: Path, **settings: object) -> tuple[Engine, Store, Metrics, list[str]]:
+    store = Store(tmp_path / "db.sqlite3")
+    metrics = Metrics()
+    published: list[str] = []
+
+    def publish(key: str, payload: bytes) -> bool:
+        wire.decode_pose(payload)  # what goes out is a valid v1 pose
+        published.append(key)
+        return True
+
+    engine = Engine(EngineSettings(**settings), store, metrics, publish)  # type: ignore[arg-type]
+    return engine, store, metrics, published
+
+
+@pytest.fixture
+def tmp_engine(tmp_path: Path) -> Iterator[tuple[Engine, Store, Metrics, list[str]]]:
+    parts = _engine(tmp_path, workers=2, history_flush_s=0.05)
+    engine, store = parts[0], parts[1]
+    try:
+        engine.start([load_site(LAB)])
+        yield parts
+    finally:
+        engine.stop()
+        store.close()
+
+
+def _dropped(metrics: Metrics, reason: str) -> float:
+    value = metrics.registry.get_sample_value(
+        "rfidloc_dropped_total", {"channel": "reads", "reason": reason}
+    )
+    return value or 0.0
+
+
+def _hf(seq: int, t: float) -> bytes:
+    reads = [wire.TagRead(epc="F1000012")]
+    return wire.encode(wire.ReadRound(reader_id="hf0", seq=seq, t=t, antenna=1, reads=reads))
+
+
+def test_full_ingress_queue_drops_and_counts(tmp_path: Path) -> None:
+    engine, store, metrics, _ = _engine(tmp_path, ingress_max=2)
+    try:  # not started: nothing drains the queue
+        for seq in range(5):
+            engine.submit("reads", wire.reads_key("lab", "hf0"), _hf(seq, time.time()))
+        assert _dropped(metrics, "queue_full") == 3
+    finally:
+        store.close()
+
+
+def test_full_entity_queue_drops_and_counts(tmp_path: Path) -> None:
+    engine, store, metrics, _ = _engine(tmp_path, slot_queue_max=1)
+    try:
+        engine.put_site(load_site(LAB))
+        runtime = engine.site("lab")
+        assert runtime is not None
+        now = time.time()
+        for seq in range(3):  # no worker runs: the slot's queue holds one item
+            rnd = wire.decode_reads(_hf(seq, now + seq * 0.1))
+            assert engine.accept_rounds(runtime, rnd, batch=False) == []
+        assert _dropped(metrics, "queue_full") == 2
+    finally:
+        store.close()
+
+
+def test_updates_run_in_order_per_entity_and_poses_go_out(
+    tmp_engine: tuple[Engine, Store, Metrics, list[str]],
+) -> None:
+    engine, store, _, published = tmp_engine
+    t0 = time.time()
+    for k in range(20):  # every round opens a new 50 ms period, closing the previous one
+        engine.submit("reads", wire.reads_key("lab", "hf0"), _hf(k, t0 + 0.06 * k))
+    assert engine.drain(10)
+    engine._flush_history()
+    seqs = [p["source_seq"] for p in store.history("lab", "r1")]
+    assert seqs == sorted(seqs) and len(seqs) == 19
+    assert set(published) == {"rfid/v1/lab/poses/r1"}
+    assert engine.snapshot_all() == 3
+    assert set(store.snapshots("lab")) == {"hf_mcl:r1", "uhf_tag_pf:r1", "map_match:box"}
+
+
+def test_queryable_source_matches_key_expressions(
+    tmp_engine: tuple[Engine, Store, Metrics, list[str]],
+) -> None:
+    engine = tmp_engine[0]
+    t0 = time.time()
+    engine.submit("reads", wire.reads_key("lab", "hf0"), _hf(1, t0))
+    engine.submit("reads", wire.reads_key("lab", "hf0"), _hf(2, t0 + 0.1))
+    assert engine.drain(10)
+    assert [k for k, _ in engine.latest_matching("rfid/v1/lab/poses/**")] == [
+        "rfid/v1/lab/poses/r1"
+    ]
+    assert engine.latest_matching("rfid/v1/lab/poses/box") == []
+    assert engine.latest_matching("rfid/v1/*/poses/r1")[0][0] == "rfid/v1/lab/poses/r1"
