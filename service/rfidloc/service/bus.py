@@ -59,8 +59,15 @@ def zenoh_config(
 class Bus:
     """One Zenoh session with the service's declarations."""
 
-    def __init__(self, config: zenoh.Config, sink: SampleSink, poses: PoseSource) -> None:
+    def __init__(
+        self,
+        config: zenoh.Config,
+        sink: SampleSink,
+        poses: PoseSource,
+        on_drop: Callable[[str, str], None] | None = None,
+    ) -> None:
         self._config = config
+        self._on_drop = on_drop
         self._sink = sink
         self._poses = poses
         self._session: zenoh.Session | None = None
@@ -110,6 +117,8 @@ class Bus:
             self._queries.put_nowait(query)
         except queue.Full:
             log.warning("queryable backlog full; query dropped")
+            if self._on_drop is not None:
+                self._on_drop("query", "queue_full")
 
     def _answer_queries(self) -> None:
         while True:
@@ -134,6 +143,8 @@ class Bus:
             session.put(key, payload, encoding=zenoh.Encoding.APPLICATION_JSON)
             return True
         except zenoh.ZError:
+            if self._on_drop is not None:
+                self._on_drop("poses", "publish_failed")
             return False
 
     def declare_token(self, key: str) -> None:

@@ -62,7 +62,11 @@ def _start(state: ServiceState, loop: asyncio.AbstractEventLoop, app: FastAPI) -
             config_file=s.zenoh_config,
             json5=s.zenoh_json5,
         )
-        bus = Bus(conf, engine.submit, engine.latest_matching)
+
+        def count_drop(channel: str, reason: str) -> None:
+            state.metrics.dropped.labels(channel=channel, reason=reason).inc()
+
+        bus = Bus(conf, engine.submit, engine.latest_matching, on_drop=count_drop)
         state.bus = bus
 
         def on_site(name: str, present: bool) -> None:
