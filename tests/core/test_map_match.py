@@ -1,0 +1,325 @@
+"""Saab & Msheik's power-map matcher: eq. 14, exact fast search, validity, state, accuracy."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from pydantic import ValidationError
+
+from rfidloc.core.estimators.map_match import (
+    MapMatchConfig,
+    MapMatcher,
+    PowerMap,
+    PowerMapCache,
+    refine_cell,
+    squared_match_error,
+    tag_powers,
+)
+from rfidloc.core.pathloss import PathLossModel, QuadraticLoss, simulate_rss
+from rfidloc.core.types import Status
+
+TRIANGLE = ((0.0, 0.0), (0.8, 0.0), (0.0, 0.8))
+SQUARE = ((0.0, 0.0), (0.8, 0.0), (0.8, 0.8), (0.0, 0.8))
+MODEL = PathLossModel(p_r_d0_dbm=-40.0, q=2.0, angle_loss=QuadraticLoss(coeff_db_per_deg2=5e-3))
+
+
+def small_config(**kw: object) -> MapMatchConfig:
+    base: dict[str, object] = {
+        "tags_xy": TRIANGLE,
+        "path_loss": MODEL,
+        "q_levels": 30,
+        "sigma_db": 1.0,
+        "delta_p_db": 1.0,
+    }
+    base.update(kw)
+    return MapMatchConfig.model_validate(base)
+
+
+@pytest.fixture(scope="module")
+def cache() -> PowerMapCache:
+    return PowerMapCache(max_entries=8)
+
+
+def reading_for(m: MapMatcher, pose: np.ndarray, rng: np.random.Generator, sigma: float = 1.0):
+    d, phi = m.polar_of_tags(pose)
+    return simulate_rss(m.config.path_loss, d, phi, sigma_db=sigma, delta_p_db=1.0, rng=rng)
+
+
+def test_match_error_by_hand_on_tiny_table() -> None:
+    """A 2 x 2 x 4 table: E(k) of eq. 14 computed by hand, argmin is the scan's answer."""
+    cfg = small_config(q_d=1, q_phi=1, q_theta=4, d_min_m=1.0, d_max_m=2.0)
+    pm = PowerMap(cfg.geometry())
+    assert pm.n_cells == 16
+    # cell k = ((i_d * 2) + i_phi) * 4 + i_theta; take i_d = 1 (d = 2), i_phi = 0, i_theta = 1
+    k = (1 * 2 + 0) * 4 + 1
+    d, phi, theta = (float(v) for v in pm.cell_params(k))
+    assert (d, phi, theta) == pytest.approx((2.0, math.radians(-50.0), math.pi / 2))
+    pivot = np.array([d * math.cos(phi), d * math.sin(phi)])
+    hand = []
+    for rx, ry in TRIANGLE:  # rotation by 90°: (rx, ry) -> (-ry, rx)
+        x, y = pivot + np.array([-ry, rx])
+        dist, ang = math.hypot(x, y), math.atan2(y, x)
+        hand.append(-40.0 - 20.0 * math.log10(dist) - 5e-3 * math.degrees(ang) ** 2)
+    np.testing.assert_allclose(pm.powers[:, k], hand, atol=1e-9)
+    reading = np.array(hand) + np.array([0.3, -0.4, 0.0])
+    e_all = np.sqrt([sum((pm.powers[j, c] - reading[j]) ** 2 for j in range(3)) for c in range(16)])
+    assert e_all[k] == pytest.approx(0.5)
+    best, e = pm.match_scan(reading)
+    assert best == int(np.argmin(e_all))
+    assert e == pytest.approx(e_all.min())
+
+
+def test_kdtree_equals_scan_on_10000_noisy_queries(cache: PowerMapCache) -> None:
+    """Same cell and bit-identical E on 10,000 random noisy (and quantised) readings."""
+    cfg = small_config(tags_xy=SQUARE)
+    pm = cache.get(cfg.geometry())
+    rng = np.random.default_rng(11)
+    cells = rng.integers(0, pm.n_cells, 10_000)
+    noise = rng.normal(0.0, 1.5, (10_000, 4))
+    readings = pm.powers[:, cells].T + noise
+    readings[::2] = np.round(readings[::2])  # reader quantisation, dP = 1
+    readings[:50] = pm.powers[:, cells[:50]].T  # exact table entries (E = 0)
+    k_kd, e_kd = pm.match_batch(readings, "kdtree")
+    k_sc, e_sc = pm.match_batch(readings, "scan")
+    np.testing.assert_array_equal(k_kd, k_sc)
+    np.testing.assert_array_equal(e_kd, e_sc)
+    single = [pm.match_kdtree(r) for r in readings[:200]]
+    assert [s[0] for s in single] == list(k_sc[:200])
+
+
+def test_kdtree_tie_handling_picks_lowest_cell() -> None:
+    """Duplicated table columns: both searches return the lowest index of the tie."""
+    cfg = small_config(q_levels=12)
+    pm = PowerMap(cfg.geometry())
+    rng = np.random.default_rng(5)
+    for lo, hi in ((3, 700), (10, 11), (40, 1500)):
+        pm.powers[:, hi] = pm.powers[:, lo]
+    pm.powers[:, 900:920] = pm.powers[:, 800:801]  # 21 identical cells: more than k = 8
+    pm._tree = None
+    queries = [pm.powers[:, c] for c in (700, 3, 11, 1500, 915, 800)]
+    queries += [pm.powers[:, 800] + rng.normal(0, 0.2, 3) for _ in range(200)]
+    queries += [pm.powers[:, 700] + rng.normal(0, 0.2, 3) for _ in range(200)]
+    r = np.array(queries)
+    k_kd, e_kd = pm.match_batch(r, "kdtree")
+    k_sc, e_sc = pm.match_batch(r, "scan")
+    np.testing.assert_array_equal(k_kd, k_sc)
+    np.testing.assert_array_equal(e_kd, e_sc)
+    assert list(k_kd[:6]) == [3, 3, 10, 40, 800, 800]
+
+
+def test_squared_error_is_eq14_squared() -> None:
+    p = np.array([[1.0, 2.0], [3.0, 5.0], [0.0, -1.0]])
+    np.testing.assert_allclose(squared_match_error(p, np.array([1.0, 1.0, 1.0])), [5.0, 21.0])
+
+
+def test_cache_builds_once_and_is_bounded() -> None:
+    c = PowerMapCache(max_entries=2)
+    a = small_config(q_levels=8)
+    MapMatcher(a, 0, c)
+    MapMatcher(a.model_copy(update={"variant": "refine"}), 1, c)
+    assert c.builds == 1
+    for q in (9, 10, 11):
+        MapMatcher(small_config(q_levels=q), 0, c)
+    assert len(c) == 2 and c.builds == 4
+    MapMatcher(a, 0, c)
+    assert c.builds == 5  # evicted, rebuilt
+
+
+def test_noise_free_reading_recovers_pose(cache: PowerMapCache) -> None:
+    cfg = small_config(antenna_xy=(1.0, -2.0), antenna_boresight_rad=0.7)
+    m = MapMatcher(cfg, 0, cache)
+    pm = m.power_map
+    k = 12_345
+    true = m.poses_of_cells(np.array([k]))[0]
+    d, phi = m.polar_of_tags(true)
+    m.update_observation(list(cfg.path_loss.mean_rss_dbm(d, phi)), t=3.5)
+    est = m.estimate()
+    assert (est.x, est.y, est.theta) == pytest.approx(tuple(true), abs=1e-9)
+    assert est.status is Status.CONVERGED and est.t == 3.5
+    assert est.quality["match_error_db"] == pytest.approx(0.0, abs=1e-9)
+    assert pm.match_scan(cfg.path_loss.mean_rss_dbm(d, phi))[0] == k
+    cov = est.cov
+    np.testing.assert_allclose(cov, cov.T)
+    assert np.all(np.linalg.eigvalsh(cov) > 0)
+
+
+def test_validity_threshold_status_and_lost(cache: PowerMapCache) -> None:
+    cfg = small_config(lost_after_invalid=3)
+    m = MapMatcher(cfg, 0, cache)
+    assert m.status is Status.INITIALISING
+    m.update_observation([-200.0, -200.0, -200.0])  # nothing in the map is that weak
+    est = m.estimate()
+    assert est.status is Status.INITIALISING
+    assert est.quality["last_valid"] == 0.0 and est.quality["n_invalid"] == 1.0
+    assert est.quality["match_error_db"] > cfg.threshold_db
+    pose = m.poses_of_cells(np.array([5000]))[0]
+    d, phi = m.polar_of_tags(pose)
+    good = list(cfg.path_loss.mean_rss_dbm(d, phi))
+    m.update_observation(good)
+    assert m.status is Status.CONVERGED
+    before = m.current_pose()
+    for i in range(3):
+        m.update_observation([-200.0, -200.0, -200.0])
+        np.testing.assert_array_equal(m.current_pose(), before)  # invalid: pose unchanged
+        assert m.status is (Status.LOST if i == 2 else Status.CONVERGED)
+    m.update_observation({0: good[0], 1: good[1]})  # tag 2 not read: incomplete round
+    assert m.estimate().quality["n_incomplete"] == 1.0
+    m.update_observation(good)
+    assert m.status is Status.CONVERGED
+
+
+def test_explicit_threshold_is_used(cache: PowerMapCache) -> None:
+    cfg = small_config(match_threshold_db=0.5)
+    m = MapMatcher(cfg, 0, cache)
+    pose = m.poses_of_cells(np.array([777]))[0]
+    d, phi = m.polar_of_tags(pose)
+    clean = cfg.path_loss.mean_rss_dbm(d, phi)
+    m.update_observation(list(clean + np.array([2.0, 0.0, 0.0])))
+    _k, e = m.power_map.match_scan(clean + np.array([2.0, 0.0, 0.0]))
+    assert (m.status is Status.CONVERGED) == (e <= 0.5)
+    m.update_observation(list(clean))
+    assert m.status is Status.CONVERGED
+
+
+def test_epc_keys_and_averaging_window(cache: PowerMapCache) -> None:
+    cfg = small_config(tag_epcs=("A", "B", "C"), averaging_window=2)
+    m = MapMatcher(cfg, 0, cache)
+    pose = m.poses_of_cells(np.array([4321]))[0]
+    d, phi = m.polar_of_tags(pose)
+    clean = cfg.path_loss.mean_rss_dbm(d, phi)
+    m.update_observation({"A": clean[0] + 1, "B": clean[1] - 1, "C": clean[2] + 0.5})
+    m.update_observation({"A": clean[0] - 1, "B": clean[1] + 1, "C": clean[2] - 0.5})
+    np.testing.assert_allclose(m._last_reading, clean)  # the window's mean
+    assert m.estimate().quality["match_error_db"] == pytest.approx(0.0, abs=1e-6)
+    with pytest.raises(KeyError):
+        m.update_observation({"Z": -50.0})
+    with pytest.raises(ValueError):
+        m.update_observation([-50.0, -50.0])
+
+
+def test_refine_never_worse_and_closer_off_grid(cache: PowerMapCache) -> None:
+    cfg = small_config()
+    pm = cache.get(cfg.geometry())
+    rng = np.random.default_rng(3)
+    improved = 0
+    for _ in range(30):
+        d, phi, th = rng.uniform(1.0, 3.0), rng.uniform(-0.6, 0.6), rng.uniform(-3, 3)
+        reading = tag_powers(pm.geometry, np.array(d), np.array(phi), np.array(th))
+        k, e_cell = pm.match_scan(reading)
+        start = tuple(float(v) for v in pm.cell_params(k))
+        (d2, _p2, _t2), e_ref = refine_cell(pm.geometry, reading, start)
+        assert e_ref <= e_cell + 1e-12
+        assert pm.geometry.d_min_m <= d2 <= pm.geometry.d_max_m
+        improved += e_ref < 0.5 * e_cell
+    assert improved >= 20
+
+
+def test_config_errors_name_the_field() -> None:
+    with pytest.raises(ValidationError, match="tags_xy"):
+        MapMatchConfig(tags_xy=((0.0, 0.0), (1.0, 0.0)))
+    with pytest.raises(ValidationError, match="d_min_m"):
+        small_config(d_min_m=4.0, d_max_m=3.0)
+    with pytest.raises(ValidationError, match="tag_epcs"):
+        small_config(tag_epcs=("A", "B"))
+    with pytest.raises(ValidationError, match="bogus"):
+        small_config(bogus=1)
+    with pytest.raises(ValidationError, match="variant"):
+        small_config(variant="magic")
+    with pytest.raises(ValidationError, match="q_levels"):
+        small_config(q_levels=1)
+    with pytest.raises(ValidationError, match="tags_xy"):
+        small_config(tags_xy=((0.0, 0.0), (0.0, 0.0), (1.0, 0.0)))
+
+
+def _run(m: MapMatcher, readings: np.ndarray, start: int = 0) -> list[tuple]:
+    out = []
+    for i, r in enumerate(readings):
+        vals = [None if np.isnan(v) else float(v) for v in r]
+        m.update_observation(vals, t=float(start + i))
+        e = m.estimate()
+        out.append((e.x, e.y, e.theta, e.cov.tobytes(), e.status, e.t, tuple(e.quality.items())))
+    return out
+
+
+@pytest.mark.parametrize(
+    "variant", ["faithful", "refine+temporal", "posterior+temporal", "temporal"]
+)
+@given(split=st.integers(min_value=0, max_value=12))
+@settings(max_examples=6, deadline=None)
+def test_snapshot_restore_continues_bit_exactly(variant: str, split: int) -> None:
+    c = PowerMapCache(max_entries=4)
+    cfg = small_config(variant=variant, averaging_window=3, confine_search=variant == "temporal")
+    m = MapMatcher(cfg, 7, c)
+    rng = np.random.default_rng(21)
+    pose = m.poses_of_cells(np.array([9000]))[0]
+    readings = np.array([reading_for(m, pose, rng) for _ in range(12)])
+    readings[4, 1] = np.nan  # a missed read
+    readings[7] = -200.0  # an invalid round
+    ref = _run(MapMatcher(cfg, 7, c), readings)
+    _run(m, readings[:split])
+    snap = json.loads(json.dumps(m.snapshot()))
+    restored = MapMatcher.restore(snap, c)
+    assert _run(restored, readings[split:], split) == ref[split:]
+
+
+def test_determinism_same_seed_same_outputs(cache: PowerMapCache) -> None:
+    cfg = small_config(variant="refine")
+    rng = np.random.default_rng(8)
+    a, b = MapMatcher(cfg, 3, cache), MapMatcher(cfg, 3, cache)
+    pose = a.poses_of_cells(np.array([20_000]))[0]
+    readings = np.array([reading_for(a, pose, rng) for _ in range(8)])
+    assert _run(a, readings) == _run(b, readings)
+
+
+def test_scan_and_kdtree_matchers_agree(cache: PowerMapCache) -> None:
+    rng = np.random.default_rng(9)
+    a = MapMatcher(small_config(search="scan"), 0, cache)
+    b = MapMatcher(small_config(search="kdtree"), 0, cache)
+    pose = a.poses_of_cells(np.array([15_000]))[0]
+    readings = np.array([reading_for(a, pose, rng, sigma=1.5) for _ in range(40)])
+    assert _run(a, readings) == _run(b, readings)
+
+
+def test_statistical_convergence_random_objects(cache: PowerMapCache) -> None:
+    """Objects at random in the lobe, sigma = 0.3 dB: faithful single-shot error is small.
+
+    Random placements spread ~0.6 m about their mean; the matcher must do much better.
+    """
+    model = MODEL
+    cfg = MapMatchConfig(tags_xy=SQUARE, path_loss=model, q_levels=40, sigma_db=0.3, delta_p_db=0.0)
+    m = MapMatcher(cfg, 0, cache)
+    rng = np.random.default_rng(5)
+    errs = []
+    for _ in range(200):
+        pose = m.pose_of(rng.uniform(1.0, 2.5), rng.uniform(-0.5, 0.5), rng.uniform(-3, 3))
+        d, phi = m.polar_of_tags(pose)
+        r = simulate_rss(model, d, phi, sigma_db=0.3, delta_p_db=0.0, rng=rng)
+        k, _ = m.power_map.match_kdtree(r)
+        est = m.poses_of_cells(np.array([k]))[0]
+        errs.append(math.hypot(est[0] - pose[0], est[1] - pose[1]))
+    assert np.mean(errs) < 0.3
+
+
+def test_posterior_and_temporal_reduce_error_on_static_object(cache: PowerMapCache) -> None:
+    """Same readings of a static object: the improved variants beat the faithful one."""
+    rng = np.random.default_rng(12)
+    variants = ("faithful", "temporal", "posterior+temporal")
+    errs: dict[str, list[float]] = {v: [] for v in variants}
+    base = small_config()
+    probe = MapMatcher(base, 0, cache)
+    for _ in range(25):
+        pose = probe.pose_of(rng.uniform(1.2, 2.8), rng.uniform(-0.5, 0.5), rng.uniform(-3, 3))
+        readings = [reading_for(probe, pose, rng) for _ in range(10)]
+        for v in variants:
+            m = MapMatcher(base.model_copy(update={"variant": v}), 0, cache)
+            for r in readings:
+                m.update_observation(list(r))
+            est = m.current_pose()
+            errs[v].append(math.hypot(est[0] - pose[0], est[1] - pose[1]))
+    assert np.mean(errs["temporal"]) < np.mean(errs["faithful"])
+    assert np.mean(errs["posterior+temporal"]) < np.mean(errs["faithful"])
