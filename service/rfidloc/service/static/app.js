@@ -1,0 +1,676 @@
+// rfidloc live map: the site to scale, live poses over the WebSocket, no dependencies.
+//
+// Data: GET /api/v1/sites (names), GET /api/v1/sites/{site} (geometry),
+// GET /api/v1/sites/{site}/entities (every estimated entity, polled), WebSocket /api/v1/ws
+// (snapshot then pose batches), GET .../entities/{id}/particles (clouds of the selection).
+// Messages only update state and mark it dirty; one requestAnimationFrame loop draws the map
+// and patches the entity rows that changed, so 100 entities at 10 Hz stay smooth.
+"use strict";
+
+(() => {
+  const API = new URL("api/v1/", document.baseURI);
+  const params = new URLSearchParams(location.search);
+  const token = params.get("token") || localStorage.getItem("rfidloc.token") || "";
+  if (params.get("token")) localStorage.setItem("rfidloc.token", token);
+
+  const TRAIL_MAX = 300;          // poses kept per entity for its trail
+  const STALE_S = 10;             // rows fade after this long without an update
+  const PARTICLE_PERIOD_MS = 1000;
+  const ENTITY_POLL_MS = 3000;
+  const BEAM_HALF_DEG = 35;       // drawn beam half-width where the site gives no pattern
+  const BEAM_FIXED_M = 3.5;       // drawn reach of a fixed antenna (map matcher's d_max default)
+  const BEAM_ROBOT_M = 0.8;
+  const COLORS = { converged: "#1a9e55", initialising: "#d9901a", lost: "#d2373c" };
+
+  const $ = (id) => document.getElementById(id);
+  const canvas = $("map");
+  const ctx = canvas.getContext("2d");
+
+  const state = {
+    site: null,            // the site document
+    siteName: params.get("site") || "",
+    entities: new Map(),   // id -> entity record (see entity())
+    selected: params.get("select") || null,
+    particles: new Map(),  // id -> {xy, w, frame}
+    view: { scale: 50, ox: 0, oy: 0, fitted: false },
+    dirty: true,
+    rowsDirty: new Set(),
+    staticLayer: null,
+    ws: null,
+    wsAttempt: 0,
+    connected: false,
+    messages: 0,
+  };
+  window.rfidlocDashboard = state; // for debugging from the console
+
+  // ------------------------------------------------------------------ helpers
+
+  function headers() {
+    return token ? { Authorization: `Bearer ${token}` } : {};
+  }
+
+  async function getJSON(path) {
+    const r = await fetch(new URL(path, API), { headers: headers(), cache: "no-store" });
+    if (!r.ok) throw new Error(`${path}: HTTP ${r.status}`);
+    return r.json();
+  }
+
+  function entityPath(id) {
+    return id.split("/").map(encodeURIComponent).join("/");
+  }
+
+  function entity(id) {
+    let e = state.entities.get(id);
+    if (!e) {
+      e = { id, kind: "", status: "initialising", estimator: "", variant: "", pose: null,
+            trail: [], lastUpdate: null, row: null };
+      state.entities.set(id, e);
+      state.rowsDirty.add(id);
+    }
+    return e;
+  }
+
+  function fmt(v, digits = 3) {
+    return v === null || v === undefined || Number.isNaN(v) ? "–" : Number(v).toFixed(digits);
+  }
+
+  // 2-sigma ellipse of a 2x2 covariance block: semi-axes and orientation.
+  function ellipse(cxx, cxy, cyy, k = 2) {
+    const tr = (cxx + cyy) / 2;
+    const d = Math.sqrt(Math.max(tr * tr - (cxx * cyy - cxy * cxy), 0));
+    const l1 = Math.max(tr + d, 0), l2 = Math.max(tr - d, 0);
+    const angle = 0.5 * Math.atan2(2 * cxy, cxx - cyy);
+    return { a: k * Math.sqrt(l1), b: k * Math.sqrt(l2), angle };
+  }
+
+  function compose(base, x, y) {     // a point in the frame of pose `base` -> world
+    const c = Math.cos(base.theta || 0), s = Math.sin(base.theta || 0);
+    return { x: base.x + c * x - s * y, y: base.y + s * x + c * y };
+  }
+
+  function robotOfFrame(frame) {
+    return frame && frame.startsWith("robot/") ? frame.slice(6) : null;
+  }
+
+  // World pose of an entity (tags are estimated in their robot's frame).
+  function worldPose(e) {
+    const p = e.pose;
+    if (!p) return null;
+    const rid = robotOfFrame(p.frame);
+    if (!rid) return { x: p.x, y: p.y, theta: p.theta, cov: p.cov, base: null };
+    const robot = state.entities.get(rid);
+    if (!robot || !robot.pose || robot.pose.frame !== "world") return null;
+    const w = compose(robot.pose, p.x, p.y);
+    const th = robot.pose.theta || 0, c = Math.cos(th), s = Math.sin(th);
+    const [a, b, d] = [p.cov[0][0], p.cov[0][1], p.cov[1][1]];
+    // R C R^T
+    const cxx = c * c * a - 2 * c * s * b + s * s * d;
+    const cyy = s * s * a + 2 * c * s * b + c * c * d;
+    const cxy = c * s * (a - d) + (c * c - s * s) * b;
+    return { x: w.x, y: w.y, theta: null, cov: [[cxx, cxy], [cxy, cyy]], base: robot.pose };
+  }
+
+  // ------------------------------------------------------------------ site geometry
+
+  function latticeTags(l) {
+    const pitch = l.spacing_m || 1 / Math.sqrt(l.density_per_m2);
+    const out = [];
+    for (let j = 0; j < l.ny; j++)
+      for (let i = 0; i < l.nx; i++)
+        out.push({ x: l.origin_x + i * pitch, y: l.origin_y + j * pitch });
+    return out;
+  }
+
+  function floorTags(site) {
+    const out = [];
+    for (const m of site.floor_maps || []) {
+      for (const t of m.tags || []) out.push({ x: t.x, y: t.y });
+      if (m.lattice) out.push(...latticeTags(m.lattice));
+    }
+    return out;
+  }
+
+  function fixedAntennas(site) {
+    const out = [];
+    for (const r of site.readers || [])
+      if (!r.robot) for (const a of r.antennas) out.push({ reader: r.id, port: a.port, pose: a.pose });
+    return out;
+  }
+
+  function siteBounds() {
+    const pts = [];
+    if (state.site) {
+      for (const t of floorTags(state.site)) pts.push(t);
+      for (const a of fixedAntennas(state.site)) {
+        pts.push(a.pose);
+        pts.push(compose(a.pose, BEAM_FIXED_M, 0));
+      }
+    }
+    for (const e of state.entities.values()) {
+      const w = worldPose(e);
+      if (w) pts.push(w);
+    }
+    if (!pts.length) return { x0: -2, y0: -2, x1: 2, y1: 2 };
+    let x0 = Infinity, y0 = Infinity, x1 = -Infinity, y1 = -Infinity;
+    for (const p of pts) {
+      x0 = Math.min(x0, p.x); x1 = Math.max(x1, p.x);
+      y0 = Math.min(y0, p.y); y1 = Math.max(y1, p.y);
+    }
+    const m = 0.5;
+    return { x0: x0 - m, y0: y0 - m, x1: x1 + m, y1: y1 + m };
+  }
+
+  function fit() {
+    const b = siteBounds();
+    const w = canvas.clientWidth, h = canvas.clientHeight;
+    const scale = Math.min(w / (b.x1 - b.x0), h / (b.y1 - b.y0));
+    state.view.scale = Math.max(scale, 1);
+    state.view.ox = w / 2 - ((b.x0 + b.x1) / 2) * state.view.scale;
+    state.view.oy = h / 2 + ((b.y0 + b.y1) / 2) * state.view.scale;
+    state.view.fitted = true;
+    invalidateStatic();
+  }
+
+  // world (m, y up) -> canvas CSS pixels (y down)
+  const sx = (x) => state.view.ox + x * state.view.scale;
+  const sy = (y) => state.view.oy - y * state.view.scale;
+
+  function invalidateStatic() {
+    state.staticLayer = null;
+    state.dirty = true;
+  }
+
+  function drawStatic() {
+    const dpr = window.devicePixelRatio || 1;
+    const layer = document.createElement("canvas");
+    layer.width = canvas.width; layer.height = canvas.height;
+    const g = layer.getContext("2d");
+    g.setTransform(dpr, 0, 0, dpr, 0, 0);
+    const site = state.site;
+    if (site) {
+      drawGrid(g);
+      g.fillStyle = "#9aa3b5";
+      const r = Math.max(1.2, Math.min(3, state.view.scale * 0.02));
+      for (const t of floorTags(site)) {
+        g.fillRect(sx(t.x) - r, sy(t.y) - r, 2 * r, 2 * r);
+      }
+      for (const a of fixedAntennas(site)) drawBeam(g, a.pose, BEAM_FIXED_M, "rgba(36,99,235,0.08)",
+                                                     "rgba(36,99,235,0.45)", `${a.reader}:${a.port}`);
+    }
+    state.staticLayer = layer;
+  }
+
+  function drawGrid(g) {
+    const w = canvas.clientWidth, h = canvas.clientHeight, s = state.view.scale;
+    const step = [0.1, 0.2, 0.5, 1, 2, 5, 10, 20, 50].find((m) => m * s >= 60) || 100;
+    g.strokeStyle = "#eceef2"; g.lineWidth = 1;
+    g.beginPath();
+    const x0 = Math.floor(-state.view.ox / s / step) * step;
+    for (let x = x0; sx(x) < w; x += step) { g.moveTo(sx(x), 0); g.lineTo(sx(x), h); }
+    const y0 = Math.floor((state.view.oy - h) / s / step) * step;
+    for (let y = y0; sy(y) > 0; y += step) { g.moveTo(0, sy(y)); g.lineTo(w, sy(y)); }
+    g.stroke();
+    $("scale").textContent = `grid ${step} m · ${s.toFixed(0)} px/m`;
+  }
+
+  function drawBeam(g, pose, reach, fill, stroke, label) {
+    const half = (BEAM_HALF_DEG * Math.PI) / 180;
+    const th = pose.theta || 0;
+    g.beginPath();
+    g.moveTo(sx(pose.x), sy(pose.y));
+    // canvas angles run clockwise because y is flipped
+    g.arc(sx(pose.x), sy(pose.y), reach * state.view.scale, -th - half, -th + half);
+    g.closePath();
+    g.fillStyle = fill; g.fill();
+    g.strokeStyle = stroke; g.lineWidth = 1; g.stroke();
+    g.fillStyle = "#2463eb";
+    g.fillRect(sx(pose.x) - 4, sy(pose.y) - 4, 8, 8);
+    if (label) {
+      g.font = "11px system-ui"; g.fillStyle = "#44506a";
+      g.fillText(label, sx(pose.x) + 6, sy(pose.y) + 14);
+    }
+  }
+
+  // ------------------------------------------------------------------ dynamic drawing
+
+  function drawEllipse(x, y, cov, color) {
+    const el = ellipse(cov[0][0], cov[0][1], cov[1][1]);
+    const s = state.view.scale;
+    if (!(el.a > 0)) return;
+    ctx.beginPath();
+    ctx.ellipse(sx(x), sy(y), Math.max(el.a * s, 1), Math.max(el.b * s, 1), -el.angle, 0, 2 * Math.PI);
+    ctx.fillStyle = color + "22"; ctx.fill();
+    ctx.strokeStyle = color + "aa"; ctx.lineWidth = 1; ctx.stroke();
+  }
+
+  function drawTrail(e) {
+    if (e.trail.length < 2) return;
+    ctx.beginPath();
+    let started = false;
+    for (const p of e.trail) {
+      const w = p.frame === "world" ? p : null;
+      if (!w) continue;
+      if (!started) { ctx.moveTo(sx(w.x), sy(w.y)); started = true; } else ctx.lineTo(sx(w.x), sy(w.y));
+    }
+    ctx.strokeStyle = e.id === state.selected ? "#2463ebcc" : "#2463eb44";
+    ctx.lineWidth = e.id === state.selected ? 2 : 1;
+    ctx.stroke();
+  }
+
+  function drawRobot(e, w, color) {
+    const s = state.view.scale, th = w.theta || 0;
+    const size = Math.max(8, 0.25 * s);
+    drawEllipse(w.x, w.y, w.cov, color);
+    if (w.theta !== null && w.cov[2] && w.cov[2][2] > 0) {
+      const sd = 2 * Math.sqrt(w.cov[2][2]);
+      ctx.beginPath();
+      ctx.moveTo(sx(w.x), sy(w.y));
+      ctx.arc(sx(w.x), sy(w.y), size * 1.8, -th - Math.min(sd, Math.PI), -th + Math.min(sd, Math.PI));
+      ctx.closePath();
+      ctx.fillStyle = color + "18"; ctx.fill();
+    }
+    const robot = state.site && state.site.readers.filter((r) => r.robot === e.id);
+    for (const r of robot || []) {
+      if (r.band !== "uhf") continue;
+      for (const a of r.antennas) {
+        const p = compose(w, a.pose.x, a.pose.y);
+        drawBeam(ctx, { x: p.x, y: p.y, theta: th + (a.pose.theta || 0) }, BEAM_ROBOT_M,
+                 "rgba(120,80,200,0.06)", "rgba(120,80,200,0.35)", "");
+      }
+    }
+    ctx.save();
+    ctx.translate(sx(w.x), sy(w.y));
+    ctx.rotate(-th);
+    ctx.beginPath();
+    ctx.moveTo(size, 0); ctx.lineTo(-size * 0.7, size * 0.6); ctx.lineTo(-size * 0.4, 0);
+    ctx.lineTo(-size * 0.7, -size * 0.6); ctx.closePath();
+    ctx.fillStyle = color; ctx.fill();
+    ctx.strokeStyle = e.id === state.selected ? "#2463eb" : "#fff"; ctx.lineWidth = 2; ctx.stroke();
+    ctx.restore();
+    label(e.id, w);
+  }
+
+  function drawObject(e, w, color) {
+    const spec = state.site && (state.site.objects || []).find((o) => o.id === e.id);
+    drawEllipse(w.x, w.y, w.cov, color);
+    const pose = { x: w.x, y: w.y, theta: w.theta || 0 };
+    if (spec) {
+      const pts = spec.tags.map((t) => compose(pose, t.x, t.y));
+      ctx.beginPath();
+      pts.forEach((p, i) => (i ? ctx.lineTo(sx(p.x), sy(p.y)) : ctx.moveTo(sx(p.x), sy(p.y))));
+      ctx.closePath();
+      ctx.fillStyle = color + "30"; ctx.fill();
+      ctx.strokeStyle = e.id === state.selected ? "#2463eb" : color; ctx.lineWidth = 2; ctx.stroke();
+      for (const p of pts) { ctx.fillStyle = "#333"; ctx.fillRect(sx(p.x) - 3, sy(p.y) - 3, 6, 6); }
+    }
+    // orientation: an arrow along the object's x axis from the pivot tag
+    const tip = compose(pose, 0.35, 0);
+    ctx.beginPath(); ctx.moveTo(sx(pose.x), sy(pose.y)); ctx.lineTo(sx(tip.x), sy(tip.y));
+    ctx.strokeStyle = color; ctx.lineWidth = 3; ctx.stroke();
+    ctx.beginPath(); ctx.arc(sx(pose.x), sy(pose.y), 5, 0, 2 * Math.PI); ctx.fillStyle = color; ctx.fill();
+    label(e.id, w);
+  }
+
+  function drawTag(e, w, color) {
+    if (w.base) {
+      ctx.beginPath(); ctx.moveTo(sx(w.base.x), sy(w.base.y)); ctx.lineTo(sx(w.x), sy(w.y));
+      ctx.strokeStyle = "#7850c833"; ctx.lineWidth = 1; ctx.stroke();
+    }
+    drawEllipse(w.x, w.y, w.cov, color);
+    ctx.beginPath(); ctx.arc(sx(w.x), sy(w.y), 4, 0, 2 * Math.PI);
+    ctx.fillStyle = color; ctx.fill();
+    if (e.id === state.selected) { ctx.strokeStyle = "#2463eb"; ctx.lineWidth = 2; ctx.stroke(); }
+    if (state.view.scale > 60 || e.id === state.selected) label(e.id.split("/").pop(), w);
+  }
+
+  function label(text, w) {
+    ctx.font = "12px system-ui"; ctx.fillStyle = "#1d2433";
+    ctx.fillText(text, sx(w.x) + 8, sy(w.y) - 8);
+  }
+
+  function drawParticles() {
+    if (!$("show-particles").checked) return;
+    for (const [id, cloud] of state.particles) {
+      let base = null;
+      const rid = robotOfFrame(cloud.frame);
+      if (rid) {
+        const robot = state.entities.get(rid);
+        if (!robot || !robot.pose) continue;
+        base = robot.pose;
+      }
+      const wmax = Math.max(...cloud.w, 1e-12);
+      for (let i = 0; i < cloud.xy.length; i++) {
+        const [x, y] = cloud.xy[i];
+        const p = base ? compose(base, x, y) : { x, y };
+        ctx.fillStyle = `rgba(120,80,200,${0.15 + 0.6 * (cloud.w[i] / wmax)})`;
+        ctx.fillRect(sx(p.x) - 1, sy(p.y) - 1, 2, 2);
+      }
+      void id;
+    }
+  }
+
+  function draw() {
+    const dpr = window.devicePixelRatio || 1;
+    ctx.setTransform(1, 0, 0, 1, 0, 0);
+    ctx.clearRect(0, 0, canvas.width, canvas.height);
+    if (!state.staticLayer) drawStatic();
+    ctx.drawImage(state.staticLayer, 0, 0);
+    ctx.setTransform(dpr, 0, 0, dpr, 0, 0);
+    drawParticles();
+    const showTrails = $("show-trails").checked;
+    const order = { tag: 0, object: 1, robot: 2 };
+    const list = [...state.entities.values()].filter((e) => e.pose)
+      .sort((a, b) => (order[a.kind] ?? 0) - (order[b.kind] ?? 0));
+    if (showTrails) for (const e of list) drawTrail(e);
+    for (const e of list) {
+      const w = worldPose(e);
+      if (!w) continue;
+      const color = COLORS[e.status] || "#666666";
+      if (e.kind === "robot") drawRobot(e, w, color);
+      else if (e.kind === "object") drawObject(e, w, color);
+      else drawTag(e, w, color);
+    }
+  }
+
+  // ------------------------------------------------------------------ entity list and details
+
+  function rowFor(e) {
+    if (e.row) return e.row;
+    const tr = document.createElement("tr");
+    tr.dataset.entity = e.id;
+    tr.innerHTML = '<td></td><td></td><td class="status"></td><td class="num"></td>';
+    tr.addEventListener("click", () => select(e.id));
+    e.row = tr;
+    insertSorted(tr, e.id);
+    return tr;
+  }
+
+  function insertSorted(tr, id) {
+    const body = $("entity-rows");
+    for (const other of body.children) {
+      if (other.dataset.entity > id) { body.insertBefore(tr, other); return; }
+    }
+    body.appendChild(tr);
+  }
+
+  function updateRow(e, now) {
+    const tr = rowFor(e);
+    const [c0, c1, c2, c3] = tr.children;
+    if (c0.textContent !== e.id) { c0.textContent = e.id; c0.title = e.id; }
+    c1.textContent = e.kind;
+    c2.textContent = e.status;
+    c2.className = `status ${e.status}`;
+    const age = e.lastUpdate ? Math.max(0, now - e.lastUpdate) : null;
+    c3.textContent = age === null ? "–" : age.toFixed(1);
+    tr.dataset.status = e.status;
+    tr.dataset.kind = e.kind;
+    if (e.pose) { tr.dataset.x = e.pose.x.toFixed(4); tr.dataset.y = e.pose.y.toFixed(4); }
+    tr.classList.toggle("stale", age !== null && age > STALE_S);
+    tr.classList.toggle("selected", e.id === state.selected);
+  }
+
+  function updateDetails(now) {
+    const e = state.selected && state.entities.get(state.selected);
+    const box = $("details");
+    if (!e) { box.hidden = true; return; }
+    box.hidden = false;
+    $("details-title").textContent = e.id;
+    const p = e.pose;
+    const items = [["kind", e.kind], ["status", e.status], ["estimator", `${e.estimator} / ${e.variant}`]];
+    if (p) {
+      const sd = (i) => (p.cov[i] && p.cov[i][i] > 0 ? Math.sqrt(p.cov[i][i]) : null);
+      items.push(["frame", p.frame], ["x, y (m)", `${fmt(p.x)}, ${fmt(p.y)}`],
+        ["θ (deg)", p.theta === null ? "–" : fmt((p.theta * 180) / Math.PI, 1)],
+        ["σx, σy (m)", `${fmt(sd(0))}, ${fmt(sd(1))}`],
+        ["σθ (deg)", sd(2) === null ? "–" : fmt((sd(2) * 180) / Math.PI, 1)]);
+      if (p.range_m !== null && p.range_m !== undefined) items.push(["range (m)", fmt(p.range_m)]);
+      if (p.bearing_rad !== null && p.bearing_rad !== undefined)
+        items.push(["bearing (deg)", fmt((p.bearing_rad * 180) / Math.PI, 1)]);
+      items.push(["age (s)", fmt(now - p.t_update, 1)], ["source seq", p.source_seq ?? "–"],
+                 ["trail", `${e.trail.length} poses`]);
+      for (const [k, v] of Object.entries(p.quality || {})) items.push([k, fmt(v, 3)]);
+    }
+    const dl = $("details-body");
+    dl.replaceChildren(...items.flatMap(([k, v]) => {
+      const dt = document.createElement("dt"); dt.textContent = k;
+      const dd = document.createElement("dd"); dd.textContent = String(v); dd.dataset.key = k;
+      return [dt, dd];
+    }));
+  }
+
+  function select(id) {
+    const prev = state.selected;
+    state.selected = id === prev ? null : id;
+    if (prev && state.entities.get(prev)) state.rowsDirty.add(prev);
+    if (state.selected) state.rowsDirty.add(state.selected);
+    state.particles.clear();
+    fetchParticles();
+    state.dirty = true;
+  }
+
+  // ------------------------------------------------------------------ data in
+
+  function applyPose(p) {
+    const e = entity(p.entity_id);
+    e.kind = p.kind; e.status = p.status; e.estimator = p.estimator; e.variant = p.variant;
+    e.pose = p;
+    e.lastUpdate = p.t_update;
+    const last = e.trail[e.trail.length - 1];
+    if (!last || last.t_update !== p.t_update) {
+      e.trail.push({ x: p.x, y: p.y, frame: p.frame, t_update: p.t_update });
+      if (e.trail.length > TRAIL_MAX) e.trail.splice(0, e.trail.length - TRAIL_MAX);
+    }
+    state.rowsDirty.add(e.id);
+    state.dirty = true;
+  }
+
+  function onMessage(ev) {
+    let msg;
+    try { msg = JSON.parse(ev.data); } catch { return; }
+    state.messages++;
+    if (msg.type === "snapshot" || msg.type === "poses") {
+      for (const p of msg.poses || []) applyPose(p);
+      if (!state.view.fitted && state.site) fit();
+    }
+  }
+
+  function showBanner(text) {
+    const b = $("banner");
+    if (text) { b.textContent = text; b.hidden = false; } else { b.hidden = true; }
+  }
+
+  function setConnection(kind, text) {
+    document.body.dataset.connection = kind;
+    $("conn-state").textContent = text;
+  }
+
+  function connect() {
+    if (!state.siteName) return;
+    const url = new URL("ws", API);
+    url.protocol = location.protocol === "https:" ? "wss:" : "ws:";
+    url.searchParams.set("site", state.siteName);
+    if (token) url.searchParams.set("token", token);
+    setConnection("connecting", "connecting…");
+    const ws = new WebSocket(url);
+    state.ws = ws;
+    ws.onopen = () => {
+      state.wsAttempt = 0;
+      state.connected = true;
+      setConnection("open", "live");
+      showBanner("");
+      refreshEntities();
+    };
+    ws.onmessage = onMessage;
+    ws.onclose = (ev) => {
+      if (state.ws !== ws) return;
+      state.connected = false;
+      const delay = Math.min(500 * 2 ** state.wsAttempt, 10000);
+      state.wsAttempt++;
+      const why = ev.code === 1008 ? "not authorised (add ?token=… to the URL)" : "service unreachable";
+      setConnection("closed", "offline");
+      showBanner(`${why} — reconnecting in ${(delay / 1000).toFixed(1)} s (attempt ${state.wsAttempt})`);
+      setTimeout(() => { if (state.ws === ws) connect(); }, delay);
+    };
+  }
+
+  async function refreshEntities() {
+    if (!state.siteName) return;
+    try {
+      const doc = await getJSON(`sites/${encodeURIComponent(state.siteName)}/entities`);
+      for (const info of doc.entities) {
+        const e = entity(info.entity_id);
+        e.kind = e.kind || info.kind;
+        if (!e.pose) e.status = info.status;
+        e.estimator = e.estimator || info.estimator;
+        e.variant = e.variant || info.variant;
+        if (!e.pose && info.last_update) e.lastUpdate = info.last_update;
+        state.rowsDirty.add(e.id);
+      }
+    } catch (err) {
+      if (state.connected) console.warn(err);
+    }
+  }
+
+  // Particle clouds of the selection: a robot's MCL, or the tags of a selected UHF robot
+  // (or one selected tag); in the frame the estimator works in.
+  async function fetchParticles() {
+    const id = state.selected;
+    if (!id || !state.connected || !$("show-particles").checked) return;
+    const e = state.entities.get(id);
+    if (!e) return;
+    const targets = [];
+    if (e.kind === "tag") targets.push([id, null]);
+    if (e.kind === "robot") {
+      if (e.estimator === "hf_mcl") targets.push([id, "hf_mcl"]);
+      for (const other of state.entities.values())
+        if (other.kind === "tag" && other.id.startsWith(`${id}/tags/`)) targets.push([other.id, null]);
+    }
+    const site = encodeURIComponent(state.siteName);
+    await Promise.all(targets.slice(0, 40).map(async ([tid, est]) => {
+      const q = new URLSearchParams({ max: "300" });
+      if (est) q.set("estimator", est);
+      try {
+        const doc = await getJSON(`sites/${site}/entities/${entityPath(tid)}/particles?${q}`);
+        const other = state.entities.get(tid);
+        const frame = other && other.pose ? other.pose.frame : "world";
+        if (state.selected === id) state.particles.set(tid, { xy: doc.xy, w: doc.w, frame });
+      } catch { /* no particles for this estimator */ }
+    }));
+    state.dirty = true;
+  }
+
+  async function loadSite(name) {
+    state.siteName = name;
+    state.entities.clear();
+    state.particles.clear();
+    $("entity-rows").replaceChildren();
+    state.view.fitted = false;
+    try {
+      state.site = await getJSON(`sites/${encodeURIComponent(name)}`);
+    } catch (err) {
+      state.site = null;
+      showBanner(`cannot load site ${name}: ${err.message}`);
+    }
+    fit();
+    await refreshEntities();
+    if (state.ws) { const old = state.ws; state.ws = null; old.close(); }
+    connect();
+  }
+
+  async function start() {
+    const siteSelect = $("site-select");
+    let names = [];
+    for (;;) {
+      try {
+        names = (await getJSON("sites")).sites.map((s) => s.name);
+        break;
+      } catch (err) {
+        setConnection("closed", "offline");
+        showBanner(`service unreachable (${err.message}) — retrying…`);
+        await new Promise((r) => setTimeout(r, 2000));
+      }
+    }
+    showBanner(names.length ? "" : "the service has no sites yet — apply one with `rfidloc sites apply FILE`");
+    siteSelect.replaceChildren(...names.map((n) => new Option(n, n)));
+    if (!names.includes(state.siteName)) state.siteName = names[0] || "";
+    siteSelect.value = state.siteName;
+    siteSelect.onchange = () => loadSite(siteSelect.value);
+    if (state.siteName) await loadSite(state.siteName);
+  }
+
+  // ------------------------------------------------------------------ frame loop and input
+
+  let lastSecond = 0;
+  function frame(ts) {
+    const now = Date.now() / 1000;
+    if (ts - lastSecond > 1000) {      // ages tick once a second
+      lastSecond = ts;
+      for (const id of state.entities.keys()) state.rowsDirty.add(id);
+      $("counts").textContent = `${state.entities.size} entities`;
+      state.dirty = true;
+    }
+    if (state.rowsDirty.size) {
+      for (const id of state.rowsDirty) { const e = state.entities.get(id); if (e) updateRow(e, now); }
+      state.rowsDirty.clear();
+      updateDetails(now);
+    }
+    if (state.dirty) { state.dirty = false; draw(); }
+    requestAnimationFrame(frame);
+  }
+
+  function resize() {
+    const dpr = window.devicePixelRatio || 1;
+    canvas.width = Math.round(canvas.clientWidth * dpr);
+    canvas.height = Math.round(canvas.clientHeight * dpr);
+    if (state.view.fitted) fit(); else invalidateStatic();
+  }
+
+  let drag = null;
+  canvas.addEventListener("mousedown", (ev) => { drag = { x: ev.clientX, y: ev.clientY, moved: false }; });
+  window.addEventListener("mouseup", (ev) => {
+    if (drag && !drag.moved) pick(ev);
+    drag = null;
+  });
+  window.addEventListener("mousemove", (ev) => {
+    if (!drag) return;
+    const dx = ev.clientX - drag.x, dy = ev.clientY - drag.y;
+    if (Math.abs(dx) + Math.abs(dy) > 2) drag.moved = true;
+    state.view.ox += dx; state.view.oy += dy;
+    drag.x = ev.clientX; drag.y = ev.clientY;
+    invalidateStatic();
+  });
+  canvas.addEventListener("wheel", (ev) => {
+    ev.preventDefault();
+    const r = canvas.getBoundingClientRect();
+    const mx = ev.clientX - r.left, my = ev.clientY - r.top;
+    const k = Math.exp(-ev.deltaY * 0.0015);
+    state.view.ox = mx - (mx - state.view.ox) * k;
+    state.view.oy = my - (my - state.view.oy) * k;
+    state.view.scale *= k;
+    invalidateStatic();
+  }, { passive: false });
+
+  function pick(ev) {
+    const r = canvas.getBoundingClientRect();
+    const mx = ev.clientX - r.left, my = ev.clientY - r.top;
+    let best = null, bestD = 15;
+    for (const e of state.entities.values()) {
+      const w = worldPose(e);
+      if (!w) continue;
+      const d = Math.hypot(sx(w.x) - mx, sy(w.y) - my);
+      if (d < bestD) { best = e.id; bestD = d; }
+    }
+    if (best) select(best);
+  }
+
+  $("fit").addEventListener("click", fit);
+  $("show-particles").addEventListener("change", () => { state.particles.clear(); fetchParticles(); state.dirty = true; });
+  $("show-trails").addEventListener("change", () => { state.dirty = true; });
+  window.addEventListener("resize", resize);
+  setInterval(fetchParticles, PARTICLE_PERIOD_MS);
+  setInterval(refreshEntities, ENTITY_POLL_MS);
+
+  resize();
+  requestAnimationFrame(frame);
+  start();
+})();
