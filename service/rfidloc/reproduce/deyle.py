@@ -353,6 +353,7 @@ def summarise(logs: list[TrialLog], sc: Scenario, variant_key: str) -> dict[str,
             "bearing": _stats(b_err[m]),
             "n": int(m.sum()),
             "median_range": float(np.median(d_err[m])) if m.any() else math.nan,
+            "bias_range": float(np.mean(d_est[m] - d_true[m])) if m.any() else math.nan,
             "median_bearing": float(np.median(b_err[m])) if m.any() else math.nan,
             "share_bearing_over_45": float(np.mean(b_err[m] > 45.0)) if m.any() else math.nan,
             "mean_range_without_gross": _trimmed(d_err[m], b_err[m]),
@@ -604,6 +605,7 @@ def _notes(
                 f"{r['range'][0]:.2f} ({r['range'][0] / p['range'][0]:.2f}x)",
                 f"{r['median_range']:.2f}",
                 f"{r['mean_range_without_gross']:.2f}",
+                f"{r['bias_range']:+.2f}",
                 f"{r['bearing'][0]:.1f} ({r['bearing'][0] / p['bearing'][0]:.2f}x)",
                 f"{r['median_bearing']:.1f}",
                 f"{r['mean_bearing_without_gross']:.1f}",
@@ -611,10 +613,10 @@ def _notes(
             ]
             lines.append("| " + " | ".join(cells) + " |")
     head = (
-        "| model | range | n | mean d_err m | median | w/o gross "
+        "| model | range | n | mean d_err m | median | w/o gross | bias m "
         "| mean theta_err deg | median | w/o gross | gross |"
     )
-    table = "\n".join([head, "|---" * 10 + "|", *lines])
+    table = "\n".join([head, "|---" * 11 + "|", *lines])
 
     def ratio(variant: str, model: str, key: str) -> str:
         v = f[f"{variant}/{model}"]["all"][key][0] / f[f"faithful/{model}"]["all"][key][0]
@@ -655,8 +657,8 @@ model: 8.5 dBi boresight (datasheet 8.5 dBic; no polarisation term, as in the pa
 deg half-power beamwidths (paper), 20 dB front-back ratio (typical, not given), main lobe
 Gaussian in dB. The 30 dBm direct read range on boresight is then 8.25 m.""",
         """**How close are we?** Faithful variant, per row: samples, mean range error (ratio to
-the paper's mean), median, mean without gross failures (bearing error > 45 deg); the same for
-bearing (deg); and the share of gross failures:""",
+the paper's mean), median, mean without gross failures (bearing error > 45 deg), mean signed
+range error (estimate - truth); the same for bearing (deg); and the share of gross failures:""",
         table,
         """The medians and the means without gross failures sit near the paper's means; the
 means are pulled up, and the standard deviations far above the paper's, by a minority of runs
@@ -666,10 +668,14 @@ power levels at 4-7 m: with 3.125 dB between levels there is little range inform
 (4 m to 8 m is only 6 dB of path loss), so the estimate drifts outwards or to the wrong side.
 The paper reports ground truth for a handful of tags in one room and shows no such failures
 (its std of theta_err is about 4 deg); our pool deliberately contains weak tags near the edge
-of the read range, which is why the std rows (and, when gross failures are frequent, the mean
-rows) miss the paper by more than 1.5x. The two propagation models end up close, as in the
-paper: the multipath model adds about 3 dB at range, the true world about 2 dB, and the
-+-1.5 dB tag spread dominates either mismatch.""",
+of the read range, which is why the std rows, the bearing means and the multipath range means
+miss the paper by more than 1.5x. Unlike the paper, where both columns agree, the LOS model
+does better here: the multipath model's plain power sum over-predicts the true world's bounce
+power (2 dB loss per bounce), so it over-estimates range (positive bias) and, where range
+information is thin, errs outwards into the large unobserved region; the LOS model
+under-predicts, errs inwards, and its errors stay bounded. Which model wins thus hinges on the
+true reflection loss, which the paper does not give; we fixed it once at 2 dB and did not tune
+it.""",
         f"""**Improved variants** (same runs, same reads). "kld": KLD-adaptive particle count
 with 1 m bins, pf_err 0.15, pf_z 0.99, 20-1000 particles and resampling only when ESS < N/2
 (chosen once on a pilot with seed 100; with per-sweep resampling, pf_err 0.1-0.2 lost up to
