@@ -244,8 +244,9 @@ def _example1(
             np.percentile(ori_a, 70),
         ),
     ]
-    for table, avg, metric, unit, paper, ours in facts:
-        rows.append(Row(PAPER, table, {**lab0, "averaging": avg}, metric, unit, paper, float(ours)))
+    for figure, avg, metric, unit, paper, ours in facts:  # CDF facts stated in Section V-A
+        lab = {**lab0, "averaging": avg, "figure": figure}
+        rows.append(Row(PAPER, "Fig. 3", lab, metric, unit, paper, float(ours)))
     settings = {
         "separations_m": seps,
         "objects_per_point": n_obj,
@@ -501,8 +502,8 @@ def _section6(
                     rows.append(
                         Row(
                             PAPER,
-                            "Fig. 7",
-                            lab,
+                            "Table 5",
+                            {**lab, "figure": "Fig. 7"},
                             "max_pos_error_at_90pct",
                             "cm",
                             p_pos,
@@ -513,8 +514,8 @@ def _section6(
                     rows.append(
                         Row(
                             PAPER,
-                            "Fig. 8",
-                            lab,
+                            "Table 5",
+                            {**lab, "figure": "Fig. 8"},
                             "max_orient_error_at_90pct",
                             "deg",
                             p_ori,
