@@ -37,9 +37,10 @@ def test_uhf_single_rounds_close_a_sweep_when_every_pair_was_tried() -> None:
     assert isinstance(uhf, UhfTagsAdapter)
     pairs = [(1, 15.0), (1, 30.0), (2, 15.0)]
     for seq, (ant, pw) in enumerate(pairs):
-        assert uhf.on_rounds([_uhf_round(seq, ant, pw, ant == 1)], batch=False) == []
-    out = uhf.on_rounds([_uhf_round(3, 2, 30.0, False)], batch=False)
-    assert [o.entity_id for o in out] == ["r1/tags/E2001234"]
+        assert uhf.on_rounds([_uhf_round(seq, ant, pw, ant == 1)], batch=False) == set()
+    dirty = uhf.on_rounds([_uhf_round(3, 2, 30.0, False)], batch=False)
+    assert dirty == {"r1/tags/E2001234"}
+    out = uhf.outputs(dirty)
     assert out[0].kind == "tag" and out[0].frame == "robot/r1"
 
 
@@ -48,10 +49,9 @@ def test_uhf_repeated_pair_closes_the_sweep_and_empty_rounds_inform_tracked_tags
     assert isinstance(uhf, UhfTagsAdapter)
     uhf.on_rounds([_uhf_round(0, 1, 30.0, True)], batch=True)  # a batch is one sweep
     before = uhf.filters["E2001234"].particles()[0]
-    out = uhf.on_rounds([_uhf_round(1, 2, 30.0, False)], batch=False)
-    assert out == []
-    out = uhf.on_rounds([_uhf_round(2, 2, 30.0, False)], batch=False)  # (2, 30) again
-    assert [o.entity_id for o in out] == ["r1/tags/E2001234"]
+    assert uhf.on_rounds([_uhf_round(1, 2, 30.0, False)], batch=False) == set()
+    dirty = uhf.on_rounds([_uhf_round(2, 2, 30.0, False)], batch=False)  # (2, 30) again
+    assert dirty == {"r1/tags/E2001234"}
     after = uhf.filters["E2001234"].particles()[0]
     assert not np.array_equal(before, after)  # the no-read sweep reweighed and resampled
 
@@ -66,8 +66,9 @@ def test_hf_rounds_group_into_sampling_periods() -> None:
         )
         for i, t in enumerate([0.0, 0.02, 0.04, 0.051])
     ]
-    assert hf.on_rounds(r[:3], batch=True) == []  # same 50 ms period
-    out = hf.on_rounds(r[3:], batch=False)  # next period starts: the first one closes
+    assert hf.on_rounds(r[:3], batch=True) == set()  # same 50 ms period
+    dirty = hf.on_rounds(r[3:], batch=False)  # next period starts: the first one closes
+    out = hf.outputs(dirty)
     assert len(out) == 1 and out[0].entity_id == "r1" and out[0].frame == "world"
     assert hf.take_update_counts() == ["motion", "observation"]
 
@@ -77,29 +78,35 @@ def _drive(adapters: dict[str, object], start: int) -> list[object]:
     assert isinstance(hf, HfMclAdapter) and isinstance(uhf, UhfTagsAdapter)
     assert isinstance(mm, MapMatchAdapter)
     outs: list[object] = []
+
+    def record(adapter: object, dirty: set[str]) -> None:
+        assert dirty  # every step below changes an estimate
+        outs.extend(adapter.outputs(dirty))  # type: ignore[attr-defined]
+
     for k in range(start, start + 4):
         odom = wire.Odometry(robot_id="r1", seq=k, t=k, dx=0.05, dy=0.0, dtheta=0.01)
-        outs += hf.on_odometry(odom) + uhf.on_odometry(odom)
+        hf.on_odometry(odom)
+        uhf.on_odometry(odom)
         hf_round = wire.ReadRound(
             reader_id="hf0", seq=k, t=k, antenna=1, reads=[wire.TagRead(epc="F1000011")]
         )
-        outs += hf.on_rounds([hf_round], batch=False) + hf.tick()
+        hf.on_rounds([hf_round], batch=False)
+        record(hf, hf.tick())
         sweep = [
             _uhf_round(10 * k + i, 1 + i // 2, (15.0, 30.0)[i % 2], i % 3 == 0) for i in range(4)
         ]
-        outs += uhf.on_rounds(sweep, batch=True)
+        record(uhf, uhf.on_rounds(sweep, batch=True))
         rssi = [-46.3 + 0.1 * k, -49.3, -47.6]
         reads = [
             wire.TagRead(epc=e, rssi_dbm=v)
             for e, v in zip(["B0B0001", "B0B0002", "B0B0003"], rssi, strict=True)
         ]
-        outs += mm.on_rounds(
-            [wire.ReadRound(reader_id="fix0", seq=k, t=k, antenna=1, reads=reads)], batch=False
-        )
+        rnd = wire.ReadRound(reader_id="fix0", seq=k, t=k, antenna=1, reads=reads)
+        record(mm, mm.on_rounds([rnd], batch=False))
     return [
-        (o.entity_id, o.estimate.x, o.estimate.y, o.estimate.theta, o.estimate.cov.tolist())
+        (o.entity_id, o.estimate.x, o.estimate.y, o.estimate.theta, o.estimate.cov.tolist())  # type: ignore[attr-defined]
         for o in outs
-    ]  # type: ignore[attr-defined]
+    ]
 
 
 def test_snapshot_restore_continues_bit_exactly() -> None:

@@ -90,7 +90,12 @@ def test_updates_run_in_order_per_entity_and_poses_go_out(
     assert engine.drain(10)
     engine._flush_history()
     seqs = [p["source_seq"] for p in store.history("lab", "r1")]
-    assert seqs == sorted(seqs) and len(seqs) == 19
+    # in order, possibly coalesced (one estimate per batch of queued updates), none lost
+    assert seqs == sorted(set(seqs)) and 1 <= len(seqs) <= 19 and seqs[-1] == 18
+    updates = tmp_engine[2].registry.get_sample_value(
+        "rfidloc_estimator_updates_total", {"estimator": "hf_mcl", "update": "observation"}
+    )
+    assert updates == 19
     assert set(published) == {"rfid/v1/lab/poses/r1"}
     assert engine.snapshot_all() == 3
     assert set(store.snapshots("lab")) == {"hf_mcl:r1", "uhf_tag_pf:r1", "map_match:box"}

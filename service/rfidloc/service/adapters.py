@@ -340,22 +340,24 @@ class Adapter:
         out, self._update_counts = self._update_counts, []
         return out
 
-    # hooks ---------------------------------------------------------------
-    def on_rounds(self, rounds: list[wire.ReadRound], *, batch: bool) -> list[Output]:
+    # hooks: updates return the entity ids whose estimate changed (the engine asks for
+    # their outputs once per batch of queued updates, so bursts cost one estimate) ------
+    def on_rounds(self, rounds: list[wire.ReadRound], *, batch: bool) -> set[str]:
         raise NotImplementedError
 
-    def on_odometry(self, msg: wire.Odometry) -> list[Output]:
+    def on_odometry(self, msg: wire.Odometry) -> set[str]:
         raise ActionNotSupported(f"{self.kind} takes no odometry")
 
     def wants_tick(self, now_mono: float) -> bool:
         """True when a partly filled period or sweep has been idle long enough to close."""
         return False
 
-    def tick(self) -> list[Output]:
+    def tick(self) -> set[str]:
         """Close an idle period or sweep."""
-        return []
+        return set()
 
-    def outputs(self) -> list[Output]:
+    def outputs(self, entities: set[str] | None = None) -> list[Output]:
+        """Current estimates of ``entities`` (all when None)."""
         raise NotImplementedError
 
     def entities(self) -> list[EntityInfo]:
@@ -418,6 +420,7 @@ class HfMclAdapter(Adapter):
         self._detections: set[tuple[int, int]] = set()
         self._unknown_epcs = 0
         self._odom_t: float | None = None
+        self._period_seq: int | None = None
         self.filter = self._new_filter(self.config)
 
     def _fingerprint_extra(self) -> Any:
@@ -428,24 +431,25 @@ class HfMclAdapter(Adapter):
 
         return HfMcl(config, self._tag_xy, _seed(self.seed, self.key, str(self.resets)))  # type: ignore[arg-type]
 
-    def _close_period(self) -> list[Output]:
+    def _close_period(self) -> set[str]:
         if self._period_start is None:
-            return []
+            return set()
         dets = sorted(self._detections)
         t = self._period_t
         self._period_start, self._period_t, self._detections = None, None, set()
         self.filter.update_observation(dets, t=t)
+        self.last_seq = self._period_seq
         self._counted("observation")
-        return self.outputs()
+        return {self.entity_id}
 
-    def on_rounds(self, rounds: list[wire.ReadRound], *, batch: bool) -> list[Output]:
-        out: list[Output] = []
+    def on_rounds(self, rounds: list[wire.ReadRound], *, batch: bool) -> set[str]:
+        out: set[str] = set()
         for rnd in rounds:
             reader = self._reader_index.get((rnd.reader_id, rnd.antenna))
             if reader is None:
                 continue
             if self._period_start is not None and rnd.t >= self._period_start + self._period_s:
-                out = self._close_period()
+                out |= self._close_period()
             if self._period_start is None:
                 self._period_start = rnd.t
             self._period_t = max(rnd.t, self._period_t or rnd.t)
@@ -455,11 +459,11 @@ class HfMclAdapter(Adapter):
                     self._unknown_epcs += 1
                 else:
                     self._detections.add((reader, tag))
-            self.last_seq = rnd.seq
+            self._period_seq = rnd.seq
         self._last_arrival = time.monotonic()
         return out
 
-    def on_odometry(self, msg: wire.Odometry) -> list[Output]:
+    def on_odometry(self, msg: wire.Odometry) -> set[str]:
         """Close the open period, then move (eq. 1's noise scales with the odometry interval,
         the time since the previous message when it is in (0, 5] s, else the period)."""
         out = self._close_period()
@@ -475,7 +479,7 @@ class HfMclAdapter(Adapter):
     def wants_tick(self, now_mono: float) -> bool:
         return self._period_start is not None and now_mono - self._last_arrival > 2 * self._period_s
 
-    def tick(self) -> list[Output]:
+    def tick(self) -> set[str]:
         return self._close_period()
 
     def _estimate(self) -> Estimate:
@@ -483,7 +487,9 @@ class HfMclAdapter(Adapter):
         quality = dict(est.quality) | {"unknown_epcs": float(self._unknown_epcs)}
         return Estimate(est.x, est.y, est.theta, est.cov, est.status, t=est.t, quality=quality)
 
-    def outputs(self) -> list[Output]:
+    def outputs(self, entities: set[str] | None = None) -> list[Output]:
+        if entities is not None and self.entity_id not in entities:
+            return []
         return [self._output(self.entity_id, "robot", "world", self._estimate())]
 
     def entities(self) -> list[EntityInfo]:
@@ -572,9 +578,9 @@ class UhfTagsAdapter(Adapter):
             self._tag_seq[epc] = None
         return f
 
-    def _close_sweep(self) -> list[Output]:
+    def _close_sweep(self) -> set[str]:
         if not self._attempts:
-            return []
+            return set()
         attempts, self._attempts = self._attempts, []
         ant = np.array([a for a, _, _ in attempts], dtype=np.intp)
         tx = np.array([p for _, p, _ in attempts], dtype=float)
@@ -591,10 +597,10 @@ class UhfTagsAdapter(Adapter):
             touched.append(epc)
         if touched:
             self._counted("observation")
-        return [self._tag_output(epc) for epc in touched]
+        return {wire.tag_entity_id(self.entity_id, epc) for epc in touched}
 
-    def on_rounds(self, rounds: list[wire.ReadRound], *, batch: bool) -> list[Output]:
-        out: list[Output] = []
+    def on_rounds(self, rounds: list[wire.ReadRound], *, batch: bool) -> set[str]:
+        out: set[str] = set()
         for rnd in rounds:
             ant = self._antenna_index.get((rnd.reader_id, rnd.antenna))
             if ant is None:
@@ -616,20 +622,20 @@ class UhfTagsAdapter(Adapter):
                 and rnd.t - self._sweep_started >= self._robot.sweep_period_s
             )
             if not batch and (repeated or overdue):
-                out += self._close_sweep()
+                out |= self._close_sweep()
             if not self._attempts:
                 self._sweep_started = rnd.t
             self._attempts.append((ant, float(power), frozenset(r.epc for r in rnd.reads)))
             self._sweep_t = rnd.t
             self.last_seq = rnd.seq
             if not batch and self._sweep_size and len(self._attempts) >= self._sweep_size:
-                out += self._close_sweep()
+                out |= self._close_sweep()
         if batch:
-            out += self._close_sweep()
+            out |= self._close_sweep()
         self._last_arrival = time.monotonic()
-        return _latest_per_entity(out)
+        return out
 
-    def on_odometry(self, msg: wire.Odometry) -> list[Output]:
+    def on_odometry(self, msg: wire.Odometry) -> set[str]:
         out = self._close_sweep()
         for f in self.filters.values():
             f.update_motion(msg.dx, msg.dy, msg.dtheta)
@@ -641,7 +647,7 @@ class UhfTagsAdapter(Adapter):
         period = self._robot.sweep_period_s
         return bool(self._attempts) and period > 0 and now_mono - self._last_arrival > period
 
-    def tick(self) -> list[Output]:
+    def tick(self) -> set[str]:
         return self._close_sweep()
 
     def _tag_output(self, epc: str) -> Output:
@@ -655,8 +661,12 @@ class UhfTagsAdapter(Adapter):
             self._tag_seq.get(epc),
         )
 
-    def outputs(self) -> list[Output]:
-        return [self._tag_output(epc) for epc in self.filters]
+    def outputs(self, entities: set[str] | None = None) -> list[Output]:
+        return [
+            self._tag_output(epc)
+            for epc in self.filters
+            if entities is None or wire.tag_entity_id(self.entity_id, epc) in entities
+        ]
 
     def entities(self) -> list[EntityInfo]:
         return [
@@ -720,7 +730,7 @@ class MapMatchAdapter(Adapter):
             self._cache,
         )
 
-    def on_rounds(self, rounds: list[wire.ReadRound], *, batch: bool) -> list[Output]:
+    def on_rounds(self, rounds: list[wire.ReadRound], *, batch: bool) -> set[str]:
         for rnd in rounds:
             best: dict[str, float] = {}
             for read in rnd.reads:
@@ -729,9 +739,11 @@ class MapMatchAdapter(Adapter):
             self.matcher.update_observation([best.get(e) for e in self._epcs], t=rnd.t)
             self.last_seq = rnd.seq
             self._counted("observation")
-        return self.outputs() if rounds else []
+        return {self.entity_id} if rounds else set()
 
-    def outputs(self) -> list[Output]:
+    def outputs(self, entities: set[str] | None = None) -> list[Output]:
+        if entities is not None and self.entity_id not in entities:
+            return []
         if self.matcher.current_pose() is None:
             return []
         return [self._output(self.entity_id, "object", "world", self.matcher.estimate())]
@@ -758,13 +770,6 @@ class MapMatchAdapter(Adapter):
         """Forget the pose (and the RSSI averaging window)."""
         self.resets += 1
         self.matcher = self._new_matcher()
-
-
-def _latest_per_entity(outputs: list[Output]) -> list[Output]:
-    latest: dict[str, Output] = {}
-    for out in outputs:
-        latest[out.entity_id] = out
-    return list(latest.values())
 
 
 @dataclass

@@ -34,6 +34,9 @@ from rfidloc.sites import Route, Site
 
 log = logging.getLogger(__name__)
 
+Job = Callable[[Adapter], set[str]]
+"""One queued update of an adapter; returns the entity ids whose estimate changed."""
+
 PoseListener = Callable[[str, list[dict[str, Any]]], None]
 """``listener(site, poses)``, called on a worker thread; must not block."""
 
@@ -51,6 +54,7 @@ class EngineSettings:
     snapshot_interval_s: float = 30.0
     history_retention_s: float = 7 * 24 * 3600.0
     history_flush_s: float = 0.5
+    max_batch: int = 64
     seed: int = 0
 
 
@@ -60,7 +64,7 @@ class Slot:
 
     site: str
     adapter: Adapter
-    pending: deque[Callable[[Adapter], list[Output]]] = field(default_factory=deque)
+    pending: deque[Job] = field(default_factory=deque)
     scheduled: bool = False
     lock: threading.Lock = field(default_factory=threading.Lock)
     run_lock: threading.Lock = field(default_factory=threading.Lock)
@@ -376,7 +380,7 @@ class Engine:
 
     # ------------------------------------------------------------ per-slot work
 
-    def _enqueue(self, slot: Slot, job: Callable[[Adapter], list[Output]], channel: str) -> None:
+    def _enqueue(self, slot: Slot, job: Job, channel: str) -> None:
         with slot.lock:
             if len(slot.pending) >= self.settings.slot_queue_max:
                 self._drop(channel, wire.DropReason.QUEUE_FULL, f"{slot.adapter.key} queue full")
@@ -399,34 +403,48 @@ class Engine:
                     if not slot.pending:
                         slot.scheduled = False
                         break
-                    job = slot.pending.popleft()
+                    n = min(len(slot.pending), self.settings.max_batch)
+                    jobs = [slot.pending.popleft() for _ in range(n)]
                 try:
-                    self._run(slot, job)
+                    self._run_batch(slot, jobs)
                 finally:
                     with self._count_lock:
-                        self._pending_total -= 1
+                        self._pending_total -= len(jobs)
 
-    def _run(self, slot: Slot, job: Callable[[Adapter], list[Output]]) -> list[Output]:
+    def _run_batch(self, slot: Slot, jobs: list[Job]) -> None:
+        """Run queued updates in order, then compute the changed estimates once."""
         adapter = slot.adapter
-        start = time.perf_counter()
-        try:
-            with slot.run_lock:
-                outputs = job(adapter)
-        except wire.WireError as exc:
-            self._drop("reads", exc.reason, exc.detail)
-            return []
-        except Exception as exc:
-            log.exception("estimator %s failed", adapter.key)
-            self._drop("reads", wire.DropReason.ESTIMATOR_ERROR, repr(exc))
-            return []
-        elapsed = time.perf_counter() - start
-        if outputs:
-            self.metrics.update_seconds.labels(estimator=adapter.kind).observe(elapsed)
+        dirty: set[str] = set()
+        outputs: list[Output] = []
+        with slot.run_lock:
+            for job in jobs:
+                start = time.perf_counter()
+                try:
+                    dirty |= job(adapter)
+                except wire.WireError as exc:
+                    self._drop("reads", exc.reason, exc.detail)
+                    continue
+                except Exception as exc:
+                    log.exception("estimator %s failed", adapter.key)
+                    self._drop("reads", wire.DropReason.ESTIMATOR_ERROR, repr(exc))
+                    continue
+                self.metrics.update_seconds.labels(estimator=adapter.kind).observe(
+                    time.perf_counter() - start
+                )
+            if dirty:
+                start = time.perf_counter()
+                try:
+                    outputs = adapter.outputs(dirty)
+                except Exception as exc:
+                    log.exception("estimate of %s failed", adapter.key)
+                    self._drop("reads", wire.DropReason.ESTIMATOR_ERROR, repr(exc))
+                self.metrics.estimate_seconds.labels(estimator=adapter.kind).observe(
+                    time.perf_counter() - start
+                )
         for update in adapter.take_update_counts():
             self.metrics.updates.labels(estimator=adapter.kind, update=update).inc()
         if slot.active and outputs:
             self._emit(slot.site, adapter, outputs)
-        return outputs
 
     def run_action(
         self, site: str, kind: str, entity: str, action: Callable[[Adapter], Any]

@@ -52,6 +52,13 @@ class Metrics:
             buckets=(1e-4, 3e-4, 1e-3, 3e-3, 0.01, 0.03, 0.1, 0.3, 1.0, 3.0),
             registry=r,
         )
+        self.estimate_seconds = Histogram(
+            "rfidloc_estimate_seconds",
+            "Wall time of computing the changed estimates after a batch of updates",
+            ["estimator"],
+            buckets=(1e-4, 3e-4, 1e-3, 3e-3, 0.01, 0.03, 0.1, 0.3, 1.0),
+            registry=r,
+        )
         self.poses_out = Counter(
             "rfidloc_poses_published", "Pose messages computed, by site", ["site"], registry=r
         )

@@ -40,6 +40,7 @@ def _start(state: ServiceState, loop: asyncio.AbstractEventLoop, app: FastAPI) -
         EngineSettings(
             ingress_max=s.ingress_max,
             slot_queue_max=s.slot_queue_max,
+            max_batch=s.max_batch,
             workers=s.workers,
             max_payload_bytes=s.max_payload_bytes,
             max_age_s=s.max_age_s,
