@@ -31,11 +31,15 @@ def free_port() -> int:
         return int(s.getsockname()[1])
 
 
-def router_config(listen: Sequence[str]) -> object:
-    """Router-mode Zenoh config: listens on ``listen`` only, multicast scouting off."""
+def router_config(listen: Sequence[str], config_file: str | Path | None = None) -> object:
+    """Router-mode Zenoh config listening on ``listen`` only, multicast scouting off.
+
+    ``config_file`` (e.g. ``docker/zenoh-router.json5``) is the starting point when given;
+    mode, scouting and endpoints are then forced as above.
+    """
     import zenoh
 
-    conf = zenoh.Config()
+    conf = zenoh.Config.from_file(str(config_file)) if config_file else zenoh.Config()
     conf.insert_json5("mode", '"router"')
     conf.insert_json5("scouting/multicast/enabled", "false")
     conf.insert_json5("listen/endpoints", json.dumps(list(listen)))
@@ -43,14 +47,14 @@ def router_config(listen: Sequence[str]) -> object:
     return conf
 
 
-def run_router(listen: Sequence[str]) -> None:
+def run_router(listen: Sequence[str], config_file: str | Path | None = None) -> None:
     """Serve as a Zenoh router until SIGTERM or SIGINT."""
     import zenoh
 
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     signal.signal(signal.SIGINT, lambda *_: stop.set())
-    session = zenoh.open(router_config(listen))  # type: ignore[arg-type]
+    session = zenoh.open(router_config(listen, config_file))  # type: ignore[arg-type]
     try:
         print(f"zenoh router listening on {list(listen)}", flush=True)
         stop.wait()
@@ -111,9 +115,12 @@ class ChildProcess:
         self.stop()
 
 
-def router_process(listen: str, log: Path) -> ChildProcess:
+def router_process(listen: str, log: Path, config_file: Path | None = None) -> ChildProcess:
     """The Python Zenoh router as a child process."""
-    return ChildProcess([sys.executable, "-m", "rfidloc_client.local", "router", listen], log)
+    argv = [sys.executable, "-m", "rfidloc_client.local", "router", listen]
+    if config_file is not None:
+        argv += ["--config", str(config_file)]
+    return ChildProcess(argv, log)
 
 
 def serve_process(env: Mapping[str, str], log: Path, cwd: Path | None = None) -> ChildProcess:
@@ -141,12 +148,16 @@ def wait_ready(url: str, timeout_s: float = 30.0, proc: ChildProcess | None = No
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = sys.argv[1:] if argv is None else argv
-    if len(args) >= 2 and args[0] == "router":
-        run_router(args[1:])
-        return 0
-    print("usage: python -m rfidloc_client.local router ENDPOINT [ENDPOINT...]", file=sys.stderr)
-    return 2
+    import argparse
+
+    p = argparse.ArgumentParser(prog="python -m rfidloc_client.local")
+    sub = p.add_subparsers(dest="verb", required=True)
+    r = sub.add_parser("router", help="a Zenoh router (stand-in for zenohd)")
+    r.add_argument("listen", nargs="+", help="endpoints, e.g. tcp/127.0.0.1:7447")
+    r.add_argument("--config", help="JSON5 router config to start from")
+    args = p.parse_args(argv)
+    run_router(args.listen, args.config)
+    return 0
 
 
 if __name__ == "__main__":

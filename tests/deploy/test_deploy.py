@@ -1,0 +1,206 @@
+"""docker/: the compose file validated by docker-compose (no engine), the Dockerfile's
+promises checked, and the compose topology run as local processes with the compose file's
+own settings: a Python Zenoh router for zenohd, the service and the emulators in client mode.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import subprocess
+import sys
+import time
+from importlib import metadata
+from pathlib import Path
+from typing import Any
+
+import compose
+import httpx
+import pytest
+import yaml
+
+from rfidloc.service.settings import ServiceSettings
+from rfidloc_client.local import (
+    ChildProcess,
+    free_port,
+    router_process,
+    serve_process,
+    wait_ready,
+)
+from rfidloc_client.zenoh_poses import ZenohPoses
+
+ROOT = Path(__file__).parents[2]
+DOCKER = ROOT / "docker"
+COMPOSE_FILE = DOCKER / "docker-compose.yml"
+DOCKERFILE = DOCKER / "Dockerfile"
+ROUTER_CONFIG = DOCKER / "zenoh-router.json5"
+COMPOSE_BIN = Path(compose.__file__).parent / "docker-compose"
+
+
+def compose_config(path: Path) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [str(COMPOSE_BIN), "-f", str(path), "config", "--format", "json"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+
+
+@pytest.fixture(scope="module")
+def resolved() -> dict[str, Any]:
+    """The compose file as docker-compose resolves it."""
+    out = compose_config(COMPOSE_FILE)
+    assert out.returncode == 0, out.stderr
+    return json.loads(out.stdout)  # type: ignore[no-any-return]
+
+
+def test_compose_file_is_valid_and_a_broken_one_is_not(tmp_path: Path) -> None:
+    assert compose_config(COMPOSE_FILE).returncode == 0
+    broken = tmp_path / "docker-compose.yml"
+    broken.write_text(COMPOSE_FILE.read_text().replace("ports:", "portz:", 1))
+    out = compose_config(broken)
+    assert out.returncode != 0 and "portz" in out.stderr
+
+
+def test_router_image_matches_the_zenoh_package(resolved: dict[str, Any]) -> None:
+    image = resolved["services"]["zenoh"]["image"]
+    assert image == f"eclipse/zenoh:{metadata.version('eclipse-zenoh')}"
+    ports = {p["target"] for p in resolved["services"]["zenoh"]["ports"]}
+    assert 7447 in ports
+    router = ROUTER_CONFIG.read_text()
+    assert re.search(r'mode:\s*"router"', router)
+    assert re.search(r"multicast:\s*{\s*enabled:\s*false", router)
+
+
+def test_every_other_process_is_a_client_with_explicit_endpoints(
+    resolved: dict[str, Any], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    services = resolved["services"]
+    env = services["service"]["environment"]
+    for key in [k for k in os.environ if k.startswith("RFIDLOC_")]:
+        monkeypatch.delenv(key)
+    for key, value in env.items():
+        if value is not None:
+            monkeypatch.setenv(key, value)
+    settings = ServiceSettings()  # the compose environment is valid for the Settings model
+    assert settings.zenoh_mode == "client" and settings.zenoh_listen == []
+    assert settings.zenoh_connect == ["tcp/zenoh:7447"]
+    assert {p["target"] for p in services["service"]["ports"]} == {settings.port}
+    cmd = services["emulators"]["command"]
+    assert cmd[:3] == ["rfidloc", "emulate", "warehouse-demo"]
+    assert cmd[cmd.index("--connect") + 1] == "tcp/zenoh:7447"
+    # the SQLite file lives on the named volume
+    (volume,) = services["service"]["volumes"]
+    assert volume["type"] == "volume" and settings.db_path.parent == Path(volume["target"])
+
+
+def test_dockerfile_is_slim_non_root_with_healthcheck_and_volume() -> None:
+    text = DOCKERFILE.read_text()
+    assert re.search(r"^FROM python:3\.\d+-slim", text, re.M)
+    users = re.findall(r"^USER (\S+)", text, re.M)
+    assert users and users[-1] not in ("root", "0")
+    assert re.search(r"^HEALTHCHECK .*\n?.*/api/v1/health", text, re.M)
+    assert re.search(r'^VOLUME \["/data"\]', text, re.M)
+    assert "RFIDLOC_DB_PATH=/data/" in text
+
+
+def _healthcheck_argv() -> list[str]:
+    """The exec-form CMD of the Dockerfile's HEALTHCHECK (continuation lines joined)."""
+    text = DOCKERFILE.read_text().replace("\\\n", " ")
+    line = next(ln for ln in text.splitlines() if ln.startswith("HEALTHCHECK"))
+    argv = json.loads(line[line.index("CMD") + 3 :].strip())
+    assert argv[0] == "python"
+    return [sys.executable, *argv[1:]]
+
+
+def _local_env(compose_env: dict[str, str | None], rewrite: dict[str, str]) -> dict[str, str]:
+    """The compose environment with container host names and paths swapped for local ones."""
+    out = {}
+    for key, value in compose_env.items():
+        if value is None:
+            continue
+        for old, new in rewrite.items():
+            value = value.replace(old, new)
+        out[key] = value
+    return out
+
+
+def test_compose_topology_as_local_processes(resolved: dict[str, Any], tmp_path: Path) -> None:
+    services = resolved["services"]
+    zenoh_port, http_port = free_port(), free_port()
+    local_zenoh = f"tcp/127.0.0.1:{zenoh_port}"
+    site_file = tmp_path / "sites" / "warehouse.yaml"
+    subprocess.run(
+        [sys.executable, str(DOCKER / "export_site.py"), "warehouse-demo", str(site_file)],
+        check=True,
+        timeout=60,
+    )
+    rewrite = {
+        "tcp/zenoh:7447": local_zenoh,
+        "/app/sites/": f"{site_file.parent}/",
+        "/data/": f"{tmp_path}/data/",
+        "0.0.0.0": "127.0.0.1",
+    }
+    env = _local_env(services["service"]["environment"], rewrite)
+    env["RFIDLOC_PORT"] = str(http_port)
+    (tmp_path / "data").mkdir()
+    emulator_argv = [
+        a.replace("tcp/zenoh:7447", local_zenoh) for a in services["emulators"]["command"]
+    ]
+    assert emulator_argv[0] == "rfidloc"
+    emulator_argv = [sys.executable, "-m", "rfidloc.cli", *emulator_argv[1:]]
+
+    router = router_process(local_zenoh, tmp_path / "router.log", ROUTER_CONFIG)
+    service = serve_process(env, tmp_path / "service.log", cwd=tmp_path)
+    emulators = ChildProcess(emulator_argv, tmp_path / "emulators.log")
+    url = f"http://127.0.0.1:{http_port}"
+    try:
+        router.start()
+        service.start()  # client mode: waits for the router
+        wait_ready(url, 60.0, service)
+        emulators.start()
+        kinds: set[str] = set()
+        deadline = time.monotonic() + 60.0
+        while time.monotonic() < deadline and kinds != {"robot", "object", "tag"}:
+            time.sleep(1.0)
+            poses = httpx.get(f"{url}/api/v1/sites/warehouse/poses", timeout=5).json()
+            kinds = {p["kind"] for p in poses}
+            assert emulators.running, emulators.output()[-3000:]
+        assert kinds == {"robot", "object", "tag"}, (
+            f"poses of kinds {kinds}\n{service.output()[-2000:]}\n{emulators.output()[-2000:]}"
+        )
+        # poses also come out on the bus, through the router, to a client-mode subscriber
+        with ZenohPoses(connect=[local_zenoh]) as bus:
+            latest = bus.latest("warehouse")
+            assert {p.kind for p in latest} == {"robot", "object", "tag"}
+            live = []
+            for pose in bus.subscribe("warehouse", timeout_s=10.0):
+                live.append(pose)
+                if len(live) >= 10:
+                    break
+            assert len(live) == 10
+        # the image's HEALTHCHECK command passes against the running service
+        check = subprocess.run(
+            _healthcheck_argv(), env={"RFIDLOC_PORT": str(http_port)}, timeout=10
+        )
+        assert check.returncode == 0
+    finally:
+        emulators.stop()
+        service.stop()
+        router.stop()
+    # uvicorn shuts down gracefully and then re-raises SIGTERM (exit -15)
+    assert service.proc is not None and service.proc.returncode in (0, -15)
+    assert "Traceback" not in service.output() + emulators.output(), service.output()[-3000:]
+
+
+def test_compose_settings_are_in_the_deployment_docs() -> None:
+    """docs/deployment.md's reference table is generated from the Settings model."""
+    from rfidloc_client.deploy_docs import settings_table
+
+    doc = (ROOT / "docs" / "deployment.md").read_text()
+    assert settings_table() in doc
+    for name in ServiceSettings.model_fields:
+        assert f"`RFIDLOC_{name.upper()}`" in doc
+    for key in yaml.safe_load(COMPOSE_FILE.read_text())["services"]["service"]["environment"]:
+        assert f"`{key.split('=')[0]}`" in doc
