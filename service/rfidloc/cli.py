@@ -175,6 +175,111 @@ def add_client_verbs(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -
     br.set_defaults(func=cmd_client, client_verb="cmd_bridge")
 
 
+def cmd_scenarios(args: argparse.Namespace) -> int:
+    from rfidloc.scenarios.schema import bundled_names, load_scenario
+
+    rows = []
+    for name in bundled_names():
+        sc = load_scenario(name)
+        rows.append((name, ",".join(sc.kinds()), f"{sc.duration_s:g} s", sc.description))
+    if args.json:
+        keys = ("name", "kinds", "duration", "description")
+        print(json.dumps([dict(zip(keys, r, strict=True)) for r in rows], indent=2))
+        return 0
+    widths = [max(len(r[i]) for r in rows) for i in range(3)]
+    for r in rows:
+        print(f"{r[0]:<{widths[0]}}  {r[1]:<{widths[1]}}  {r[2]:>{widths[2]}}  {r[3]}")
+    return 0
+
+
+def cmd_emulate(args: argparse.Namespace) -> int:
+    from rfidloc.emulate.supervisor import emulate
+    from rfidloc.scenarios.schema import ScenarioError
+
+    try:
+        return emulate(
+            args.scenario,
+            speed=args.speed,
+            duration_s=args.duration,
+            seed=args.seed,
+            connect=args.connect,
+            epoch=args.epoch,
+        )
+    except ScenarioError as exc:
+        print(f"rfidloc emulate: {exc}", file=sys.stderr)
+        return 2
+
+
+def cmd_demo(args: argparse.Namespace) -> int:
+    from rfidloc.demo import run_demo
+
+    return run_demo(
+        args.scenario,
+        http_port=args.port,
+        zenoh_port=args.zenoh_port,
+        seed=args.seed,
+        speed=args.speed,
+        duration_s=args.duration,
+    )
+
+
+def cmd_eval(args: argparse.Namespace) -> int:
+    from rfidloc.evaluate import run_eval
+    from rfidloc.scenarios.schema import ScenarioError
+
+    try:
+        return run_eval(
+            args.scenario,
+            duration_s=args.duration,
+            speed=args.speed,
+            seed=args.seed,
+            json_path=Path(args.json) if args.json else None,
+            plots_dir=Path(args.plots) if args.plots else None,
+            offline=not args.no_offline,
+            progress=_progress,
+        )
+    except ScenarioError as exc:
+        print(f"rfidloc eval: {exc}", file=sys.stderr)
+        return 2
+
+
+def add_emulation_verbs(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    """Verbs of issue 4: scenarios, emulate, demo, eval."""
+    sc = sub.add_parser("scenarios", help="list the bundled scenarios")
+    sc.add_argument("--json", action="store_true", help="print JSON")
+    sc.set_defaults(func=cmd_scenarios)
+
+    em = sub.add_parser("emulate", help="run a scenario's reader emulators over Zenoh")
+    em.add_argument("scenario", help="bundled scenario name or YAML path")
+    em.add_argument("--speed", type=float, default=1.0, help="time factor (default 1: real time)")
+    em.add_argument("--duration", type=float, help="simulated seconds (default: the scenario's)")
+    em.add_argument("--seed", type=int, default=1, help="random seed (default 1)")
+    em.add_argument(
+        "--connect", action="append", metavar="ENDPOINT", help="Zenoh endpoint (tcp/127.0.0.1:7447)"
+    )
+    em.add_argument("--epoch", type=float, help=argparse.SUPPRESS)
+    em.set_defaults(func=cmd_emulate)
+
+    de = sub.add_parser("demo", help="the service plus the warehouse-demo emulators until Ctrl-C")
+    de.add_argument("--scenario", default="warehouse-demo", help=argparse.SUPPRESS)
+    de.add_argument("--port", type=int, default=8000, help="HTTP port (default 8000)")
+    de.add_argument("--zenoh-port", type=int, default=7447, help="Zenoh port (default 7447)")
+    de.add_argument("--seed", type=int, default=1, help=argparse.SUPPRESS)
+    de.add_argument("--speed", type=float, default=1.0, help=argparse.SUPPRESS)
+    de.add_argument("--duration", type=float, help=argparse.SUPPRESS)
+    de.set_defaults(func=cmd_demo)
+
+    ev = sub.add_parser("eval", help="end-to-end evaluation: emulators + service over Zenoh")
+    ev.add_argument("scenario", help="bundled scenario name or YAML path")
+    ev.add_argument("--duration", type=float, help="simulated seconds (default: the scenario's)")
+    ev.add_argument("--speed", type=float, default=1.0, help="time factor (default 1)")
+    ev.add_argument("--seed", type=int, default=1, help="random seed (default 1)")
+    ev.add_argument("--json", metavar="PATH", help="write rows as JSON")
+    ev.add_argument("--plots", metavar="DIR", help="write PNG plots into DIR")
+    ev.add_argument("--no-offline", action="store_true", help="skip the offline comparison run")
+    ev.set_defaults(func=cmd_eval)
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="rfidloc", description=__doc__.splitlines()[0])
     sub = p.add_subparsers(dest="verb", required=True, metavar="VERB")
@@ -216,6 +321,7 @@ def build_parser() -> argparse.ArgumentParser:
     oa.set_defaults(func=cmd_openapi)
 
     add_client_verbs(sub)
+    add_emulation_verbs(sub)
     return p
 
 

@@ -4,7 +4,7 @@
 # true world departs from the filter's model exactly as in the reproduction (threshold
 # spread, shadowing, pattern ripple, gain and pointing errors, 2 dB reflection loss).
 name: deyle-room
-description: "Deyle et al.: 6 antennas x 9 power levels, 8 tags in a 10 m x 12 m room"
+description: "Deyle et al.: 6 antennas x 9 power levels, 6 tags in a 10 m x 12 m room"
 duration_s: 120
 site:
   v: 1

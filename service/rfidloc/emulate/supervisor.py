@@ -1,0 +1,115 @@
+"""``rfidloc emulate``: validate a scenario, start one process per unit, stop them cleanly."""
+
+from __future__ import annotations
+
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from types import FrameType
+
+from rfidloc.emulate.session import DEFAULT_ENDPOINT
+from rfidloc.scenarios.schema import load_scenario
+from rfidloc.sim.world import units
+
+#: Seconds between starting the processes and simulated t = 0 (all units start together).
+START_DELAY_S = 1.5
+#: Grace period after SIGTERM before a child is killed.
+STOP_GRACE_S = 5.0
+
+
+@dataclass
+class Children:
+    """Processes this supervisor started (and only those)."""
+
+    procs: list[tuple[str, subprocess.Popen[bytes]]] = field(default_factory=list)
+
+    def stop(self, grace_s: float = STOP_GRACE_S) -> None:
+        """SIGTERM every live child, wait, then SIGKILL the ones still running."""
+        for _, proc in self.procs:
+            if proc.poll() is None:
+                proc.send_signal(signal.SIGTERM)
+        deadline = time.monotonic() + grace_s
+        for _, proc in self.procs:
+            try:
+                proc.wait(timeout=max(0.0, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
+
+
+def unit_command(
+    scenario_ref: str,
+    unit: str,
+    *,
+    epoch: float,
+    seed: int,
+    speed: float,
+    duration_s: float | None,
+    connect: list[str],
+) -> list[str]:
+    """The command line of one emulator process."""
+    cmd = [sys.executable, "-m", "rfidloc.emulate.unit", "--scenario", scenario_ref]
+    cmd += ["--unit", unit, "--epoch", repr(epoch), "--seed", str(seed), "--speed", repr(speed)]
+    if duration_s is not None:
+        cmd += ["--duration", repr(duration_s)]
+    for ep in connect:
+        cmd += ["--connect", ep]
+    return cmd
+
+
+def emulate(
+    scenario_ref: str,
+    *,
+    speed: float = 1.0,
+    duration_s: float | None = None,
+    seed: int = 1,
+    connect: list[str] | None = None,
+    epoch: float | None = None,
+) -> int:
+    """Run every unit of the scenario until they finish or SIGINT/SIGTERM; returns an exit code."""
+    scenario = load_scenario(scenario_ref)  # validated before anything starts
+    if speed <= 0:
+        raise ValueError("--speed must be positive")
+    endpoints = connect or [DEFAULT_ENDPOINT]
+    start = time.time() + START_DELAY_S if epoch is None else epoch
+    children = Children()
+    stopping = {"flag": False}
+
+    def on_signal(signum: int, frame: FrameType | None) -> None:
+        stopping["flag"] = True
+
+    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        for unit in units(scenario):
+            cmd = unit_command(
+                scenario_ref,
+                unit.name,
+                epoch=start,
+                seed=seed,
+                speed=speed,
+                duration_s=duration_s,
+                connect=endpoints,
+            )
+            children.procs.append((unit.name, subprocess.Popen(cmd)))
+        print(
+            f"rfidloc emulate {scenario.name}: {len(children.procs)} processes "
+            f"({', '.join(n for n, _ in children.procs)}) -> {', '.join(endpoints)}; "
+            f"speed {speed}, seed {seed}",
+            flush=True,
+        )
+        code = 0
+        while not stopping["flag"]:
+            states = [p.poll() for _, p in children.procs]
+            if any(s not in (None, 0) for s in states):
+                code = 1
+                break
+            if all(s is not None for s in states):
+                break
+            time.sleep(0.1)
+        return code
+    finally:
+        children.stop()
+        for s, h in old.items():
+            signal.signal(s, h)

@@ -1,0 +1,573 @@
+"""End-to-end evaluation: emulators and the service as real processes over Zenoh, measured.
+
+``rfidloc eval SCENARIO`` starts ``rfidloc serve`` (the scenario's site, a fresh SQLite file,
+a free HTTP port and Zenoh port) and ``rfidloc emulate SCENARIO`` connected to it, subscribes
+to ``rfid/v1/{site}/poses/**`` and ``.../truth/**`` as a Zenoh client, and aligns every pose
+with the truth at the pose's observation time ``t`` (robots: the truth sample at ``t``;
+objects: the placement in force at ``t``; tags: the tag's world position in the robot frame of
+the robot's true pose at ``t``).
+
+The offline run is the same estimators, in process, on the same messages: the very streams
+the emulators publish (:mod:`rfidloc.sim.world`, same seed and epoch) merged in due order and
+fed to the service's adapters (:mod:`rfidloc.service.adapters`, same seed), without a
+network. The end-to-end figures should match it; a difference is what the network path
+costs (lost or reordered messages, sweeps and periods closed by the idle timer).
+
+Metrics (the reproductions' names): ``mean_abs_x``, ``mean_abs_y``, ``mean_pos_error``,
+``std_pos_error``, ``mean_orient_error`` (robots, objects), ``mean_range_error``,
+``mean_bearing_error`` (tags, Deyle Table I), over the poses the estimator reported as
+converged; ``converged_share`` (share of poses whose status was converged, after the first
+pose); ``read_to_pose_latency_p50/_p95/_p99``: pose publication wall time (``t_update``)
+minus the wall time at which the newest read it used was due for publication (``t``,
+mapped back from simulated time when ``--speed`` is not 1), in milliseconds.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import heapq
+import json
+import math
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from bisect import bisect_right
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from rfidloc import wire
+from rfidloc.core.angles import angle_diff
+from rfidloc.scenarios.schema import Scenario, load_scenario
+from rfidloc.sim.motion import to_robot_frame
+from rfidloc.sim.world import Publication, stream, units
+
+Progress = Callable[[str], None]
+
+
+@dataclass
+class PoseRecord:
+    """One received pose (what the evaluation needs of a :class:`wire.PoseMessage`)."""
+
+    entity: str
+    kind: str
+    t: float
+    t_update: float | None
+    x: float
+    y: float
+    theta: float | None
+    range_m: float | None
+    bearing_rad: float | None
+    status: str
+
+
+@dataclass
+class Recorder:
+    """Truth and poses of one run, aligned on demand."""
+
+    truth: dict[str, list[tuple[float, float, float, float | None]]] = field(default_factory=dict)
+    poses: list[PoseRecord] = field(default_factory=list)
+    lock: threading.Lock = field(default_factory=threading.Lock)
+
+    def add_truth(self, msg: wire.Truth) -> None:
+        """Remember one truth sample."""
+        with self.lock:
+            self.truth.setdefault(msg.entity_id, []).append((msg.t, msg.x, msg.y, msg.theta))
+
+    def add_pose(self, rec: PoseRecord) -> None:
+        """Remember one pose."""
+        with self.lock:
+            self.poses.append(rec)
+
+    def truth_at(self, entity: str, t: float) -> tuple[float, float, float | None] | None:
+        """The latest truth sample of ``entity`` at or before ``t`` (None before the first)."""
+        samples = self.truth.get(entity)
+        if not samples:
+            return None
+        ts = [s[0] for s in samples]
+        i = bisect_right(ts, t + 1e-6) - 1
+        if i < 0:
+            return None
+        return samples[i][1], samples[i][2], samples[i][3]
+
+    def finalise(self) -> None:
+        """Sort truth by time (arrival order may interleave)."""
+        with self.lock:
+            for samples in self.truth.values():
+                samples.sort(key=lambda s: s[0])
+
+
+def pose_record(msg: wire.PoseMessage) -> PoseRecord:
+    """The fields of a pose message the evaluation keeps."""
+    return PoseRecord(
+        msg.entity_id,
+        msg.kind,
+        float(msg.t) if msg.t is not None else math.nan,
+        msg.t_update,
+        msg.x,
+        msg.y,
+        msg.theta,
+        msg.range_m,
+        msg.bearing_rad,
+        msg.status,
+    )
+
+
+# ---------------------------------------------------------------- offline library run
+
+
+def merged_streams(
+    scenario: Scenario, *, seed: int, epoch: float, duration_s: float
+) -> Iterable[Publication]:
+    """Every unit's stream merged in due order (ties keep unit order: heapq.merge is stable)."""
+    streams = [
+        stream(scenario, u, seed=seed, epoch=epoch, duration_s=duration_s) for u in units(scenario)
+    ]
+    return heapq.merge(*streams, key=lambda p: p.sim_t)
+
+
+def offline_run(
+    scenario: Scenario, *, seed: int, epoch: float, duration_s: float, service_seed: int
+) -> Recorder:
+    """The same estimators (the service's adapters, seeded alike) on the same messages."""
+    from rfidloc.service.adapters import Resources, build_adapter, resolve_site
+
+    site = scenario.site
+    resources = Resources.create()
+    adapters = {
+        (spec.kind, spec.entity_id): build_adapter(spec, seed=service_seed, resources=resources)
+        for spec in resolve_site(site)
+    }
+    rec = Recorder()
+
+    def emit(adapter: Any, dirty: set[str]) -> None:
+        if dirty:
+            for out in adapter.outputs(dirty):
+                rec.add_pose(pose_record(out.pose_message(site.name, math.nan)))
+
+    for pub in merged_streams(scenario, seed=seed, epoch=epoch, duration_s=duration_s):
+        parsed = wire.parse_key(pub.key)
+        if pub.channel == "truth":
+            rec.add_truth(wire.decode_truth(pub.payload))
+        elif pub.channel == "odom":
+            for msg in wire.decode_odometry(pub.payload):
+                for (_, entity), a in adapters.items():
+                    if entity == msg.robot_id:
+                        emit(a, a.on_odometry(msg))
+        else:
+            rounds = wire.decode_reads(pub.payload, reader_id=parsed.entity)
+            by_slot: dict[tuple[str, str], list[wire.ReadRound]] = {}
+            for rnd in rounds:
+                for route in site.routes(rnd.reader_id, rnd.antenna):
+                    by_slot.setdefault((route.kind, route.entity_id), []).append(rnd)
+            for key, rs in by_slot.items():
+                if key in adapters:
+                    emit(adapters[key], adapters[key].on_rounds(rs, batch=len(rounds) > 1))
+    for a in adapters.values():
+        emit(a, a.tick())
+    rec.finalise()
+    return rec
+
+
+# ---------------------------------------------------------------- metrics
+
+
+@dataclass
+class EntityErrors:
+    """Aligned errors of one entity."""
+
+    entity: str
+    kind: str
+    t: list[float] = field(default_factory=list)
+    dx: list[float] = field(default_factory=list)
+    dy: list[float] = field(default_factory=list)
+    dtheta: list[float] = field(default_factory=list)
+    drange: list[float] = field(default_factory=list)
+    dbearing: list[float] = field(default_factory=list)
+    est_xy: list[tuple[float, float]] = field(default_factory=list)
+    true_xy: list[tuple[float, float]] = field(default_factory=list)
+    n_poses: int = 0
+    n_converged: int = 0
+    latency_s: list[float] = field(default_factory=list)
+
+
+def align(rec: Recorder, *, epoch: float, speed: float) -> dict[str, EntityErrors]:
+    """Per entity: errors of the converged poses against the truth at each pose's ``t``."""
+    out: dict[str, EntityErrors] = {}
+    for p in rec.poses:
+        if not math.isfinite(p.t):
+            continue
+        e = out.setdefault(p.entity, EntityErrors(p.entity, p.kind))
+        e.n_poses += 1
+        if p.t_update is not None and math.isfinite(p.t_update):
+            due_wall = epoch + (p.t - epoch) / speed
+            e.latency_s.append(p.t_update - due_wall)
+        if p.status != "converged":
+            continue
+        e.n_converged += 1
+        if p.kind == "tag":
+            robot = p.entity.split("/tags/")[0]
+            tag = rec.truth_at(p.entity, p.t)
+            pose = rec.truth_at(robot, p.t)
+            if tag is None or pose is None or pose[2] is None:
+                continue
+            rel = to_robot_frame(np.array(pose), np.array(tag[:2]))
+            r_true = float(math.hypot(rel[0], rel[1]))
+            b_true = float(math.atan2(rel[1], rel[0]))
+            r_est = p.range_m if p.range_m is not None else math.hypot(p.x, p.y)
+            b_est = p.bearing_rad if p.bearing_rad is not None else math.atan2(p.y, p.x)
+            e.t.append(p.t)
+            e.dx.append(p.x - float(rel[0]))
+            e.dy.append(p.y - float(rel[1]))
+            e.drange.append(r_est - r_true)
+            e.dbearing.append(float(angle_diff(b_est, b_true)))
+            e.est_xy.append((p.x, p.y))
+            e.true_xy.append((float(rel[0]), float(rel[1])))
+        else:
+            truth = rec.truth_at(p.entity, p.t)
+            if truth is None:
+                continue
+            e.t.append(p.t)
+            e.dx.append(p.x - truth[0])
+            e.dy.append(p.y - truth[1])
+            if p.theta is not None and truth[2] is not None:
+                e.dtheta.append(float(angle_diff(p.theta, truth[2])))
+            e.est_xy.append((p.x, p.y))
+            e.true_xy.append((truth[0], truth[1]))
+    return out
+
+
+def _mean_abs(v: list[float]) -> float:
+    return float(np.mean(np.abs(v))) if v else math.nan
+
+
+def entity_metrics(e: EntityErrors) -> list[tuple[str, str, float]]:
+    """(metric, unit, value) of one entity."""
+    rows: list[tuple[str, str, float]] = []
+    pos = np.hypot(np.asarray(e.dx), np.asarray(e.dy))
+    rows.append(("converged_share", "1", e.n_converged / e.n_poses if e.n_poses else math.nan))
+    rows.append(("n_poses", "poses", float(e.n_poses)))
+    if e.kind == "tag":
+        rows.append(("mean_range_error", "m", _mean_abs(e.drange)))
+        rows.append(("mean_bearing_error", "deg", math.degrees(_mean_abs(e.dbearing))))
+        rows.append(("mean_pos_error", "m", float(pos.mean()) if pos.size else math.nan))
+    else:
+        scale, unit = (1000.0, "mm") if e.kind == "robot" else (100.0, "cm")
+        rows.append(("mean_abs_x", unit, scale * _mean_abs(e.dx)))
+        rows.append(("mean_abs_y", unit, scale * _mean_abs(e.dy)))
+        rows.append(("mean_pos_error", unit, scale * float(pos.mean()) if pos.size else math.nan))
+        rows.append(("std_pos_error", unit, scale * float(pos.std()) if pos.size else math.nan))
+        rows.append(("mean_orient_error", "deg", math.degrees(_mean_abs(e.dtheta))))
+    if e.latency_s:
+        lat = 1000.0 * np.asarray(e.latency_s)
+        for q in (50, 95, 99):
+            rows.append((f"read_to_pose_latency_p{q}", "ms", float(np.percentile(lat, q))))
+    return rows
+
+
+def kind_metrics(errs: list[EntityErrors], kind: str) -> list[tuple[str, str, float]]:
+    """The same metrics pooled over every entity of one kind."""
+    pooled = EntityErrors(f"all {kind}s", kind)
+    for e in errs:
+        for name in ("t", "dx", "dy", "dtheta", "drange", "dbearing", "latency_s"):
+            getattr(pooled, name).extend(getattr(e, name))
+        pooled.n_poses += e.n_poses
+        pooled.n_converged += e.n_converged
+    return [r for r in entity_metrics(pooled) if r[0] != "n_poses"]
+
+
+def metric_rows(scenario: str, aligned: dict[str, EntityErrors]) -> list[dict[str, Any]]:
+    """JSON rows ``{scenario, entity, kind, metric, unit, value}``: per entity, then per kind."""
+    rows = []
+    for name in sorted(aligned):
+        e = aligned[name]
+        for metric, unit, value in entity_metrics(e):
+            rows.append(_row(scenario, e.entity, e.kind, metric, unit, value))
+    for kind in ("robot", "object", "tag"):
+        errs = [e for e in aligned.values() if e.kind == kind]
+        if errs:
+            for metric, unit, value in kind_metrics(errs, kind):
+                rows.append(_row(scenario, f"all {kind}s", kind, metric, unit, value))
+    return rows
+
+
+def _row(scenario: str, entity: str, kind: str, metric: str, unit: str, value: float) -> dict:
+    return {
+        "scenario": scenario,
+        "entity": entity,
+        "kind": kind,
+        "metric": metric,
+        "unit": unit,
+        "value": None if not math.isfinite(value) else round(float(value), 6),
+    }
+
+
+# ---------------------------------------------------------------- the live run
+
+
+def collect_live(
+    scenario_ref: str,
+    scenario: Scenario,
+    *,
+    duration_s: float,
+    speed: float,
+    seed: int,
+    service_seed: int,
+    workdir: Path,
+    progress: Progress,
+) -> tuple[Recorder, float, dict[str, Any]]:
+    """Run service + emulators as processes, record poses and truth over Zenoh.
+
+    Returns the recorder, the epoch used, and run facts (drops, message counts).
+    """
+    import httpx
+    import zenoh
+
+    from rfidloc.demo import emulate_command, start_service, stop_process, wait_ready
+    from rfidloc.emulate.session import client_config
+
+    rec = Recorder()
+    raw: list[tuple[str, bytes, float]] = []
+    service = start_service(
+        scenario, workdir, seed=service_seed, accept_any_time=speed != 1.0, quiet=True
+    )
+    emu: subprocess.Popen[bytes] | None = None
+    session = None
+    subs: list[Any] = []
+    facts: dict[str, Any] = {}
+    try:
+        wait_ready(service)
+        session = zenoh.open(client_config([service.zenoh_endpoint]))
+        site = scenario.site.name
+
+        def on_sample(sample: zenoh.Sample) -> None:  # Zenoh thread: hand on only
+            if sample.kind == zenoh.SampleKind.PUT:
+                raw.append((str(sample.key_expr), sample.payload.to_bytes(), time.time()))
+
+        for key in (f"{wire.PREFIX}/{site}/poses/**", f"{wire.PREFIX}/{site}/truth/**"):
+            subs.append(session.declare_subscriber(key, on_sample))
+        time.sleep(0.5)
+        epoch = time.time() + 2.0
+        cmd = emulate_command(
+            scenario_ref,
+            service.zenoh_endpoint,
+            speed=speed,
+            duration_s=duration_s,
+            seed=seed,
+            epoch=epoch,
+        )
+        progress(f"[eval] {scenario.name}: {duration_s:g} s simulated at speed {speed:g}")
+        emu = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, start_new_session=True)
+        limit = 2.0 + duration_s / speed + 60.0
+        try:
+            emu.wait(timeout=limit)
+        except subprocess.TimeoutExpired:
+            progress("[eval] emulators overran; stopping them")
+        facts["emulate_exit"] = emu.poll()
+        # let the service drain what is queued (it keeps up or the latencies will show it)
+        last = len(raw)
+        for _ in range(50):
+            time.sleep(0.2)
+            if len(raw) == last:
+                break
+            last = len(raw)
+        try:
+            m = httpx.get(f"{service.base_url}/metrics", timeout=5.0).text
+            facts["drops"] = {
+                line.split("{")[0] + "{" + line.split("{")[1].split("}")[0] + "}": float(
+                    line.rsplit(" ", 1)[1]
+                )
+                for line in m.splitlines()
+                if "drop" in line and not line.startswith("#") and "{" in line
+            }
+        except Exception as exc:  # metrics are a diagnostic, not the result
+            facts["drops"] = f"unavailable: {exc}"
+    finally:
+        if emu is not None:
+            stop_process(emu)
+        for s in subs:
+            with contextlib.suppress(Exception):
+                s.undeclare()
+        if session is not None:
+            with contextlib.suppress(Exception):
+                session.close()
+        stop_process(service.proc)
+    n_pose = n_truth = 0
+    for key, payload, _arrival in raw:
+        if "/truth/" in key:
+            rec.add_truth(wire.decode_truth(payload))
+            n_truth += 1
+        else:
+            rec.add_pose(pose_record(wire.decode_pose(payload)))
+            n_pose += 1
+    rec.finalise()
+    facts.update({"poses_received": n_pose, "truth_received": n_truth})
+    return rec, epoch, facts
+
+
+def compare(e2e: list[dict[str, Any]], offline: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Accuracy metrics side by side with the relative difference (e2e / offline - 1)."""
+    accuracy = ("mean_abs_x", "mean_abs_y", "mean_pos_error", "mean_orient_error")
+    accuracy += ("mean_range_error", "mean_bearing_error", "converged_share")
+    off = {(r["entity"], r["metric"]): r["value"] for r in offline}
+    out = []
+    for r in e2e:
+        if r["metric"] not in accuracy:
+            continue
+        o = off.get((r["entity"], r["metric"]))
+        rel = None
+        if o not in (None, 0) and r["value"] is not None:
+            rel = round(r["value"] / o - 1.0, 4)
+        out.append(
+            {
+                "scenario": r["scenario"],
+                "entity": r["entity"],
+                "kind": r["kind"],
+                "metric": r["metric"],
+                "unit": r["unit"],
+                "e2e": r["value"],
+                "offline": o,
+                "rel_diff": rel,
+            }
+        )
+    return out
+
+
+def run_eval(
+    scenario_ref: str,
+    *,
+    duration_s: float | None = None,
+    speed: float = 1.0,
+    seed: int = 1,
+    json_path: Path | None = None,
+    plots_dir: Path | None = None,
+    offline: bool = True,
+    progress: Progress = lambda _m: None,
+) -> int:
+    """``rfidloc eval``: the live run, the offline run, rows, comparison, plots."""
+    scenario = load_scenario(scenario_ref)
+    duration = scenario.duration_s if duration_s is None else duration_s
+    service_seed = seed
+    t0 = time.monotonic()
+    with tempfile.TemporaryDirectory(prefix="rfidloc-eval-") as tmp:
+        rec, epoch, facts = collect_live(
+            scenario_ref,
+            scenario,
+            duration_s=duration,
+            speed=speed,
+            seed=seed,
+            service_seed=service_seed,
+            workdir=Path(tmp),
+            progress=progress,
+        )
+    wall_live = time.monotonic() - t0
+    rows = metric_rows(scenario.name, align(rec, epoch=epoch, speed=speed))
+    doc: dict[str, Any] = {
+        "scenario": scenario.name,
+        "seed": seed,
+        "speed": speed,
+        "duration_s": duration,
+        "command": "rfidloc " + " ".join(sys.argv[1:]),
+        "facts": facts | {"wall_s_live": round(wall_live, 1)},
+        "rows": rows,
+    }
+    off_rec = None
+    if offline:
+        t1 = time.monotonic()
+        off_rec = offline_run(
+            scenario, seed=seed, epoch=epoch, duration_s=duration, service_seed=service_seed
+        )
+        doc["facts"]["wall_s_offline"] = round(time.monotonic() - t1, 1)
+        off_rows = metric_rows(scenario.name, align(off_rec, epoch=epoch, speed=speed))
+        doc["offline_rows"] = off_rows
+        doc["comparison"] = compare(rows, off_rows)
+    print(format_rows(doc))
+    if plots_dir is not None:
+        plots_dir.mkdir(parents=True, exist_ok=True)
+        doc["plots"] = [str(p) for p in plot_run(scenario.name, rec, off_rec, epoch, plots_dir)]
+    if json_path is not None:
+        json_path.parent.mkdir(parents=True, exist_ok=True)
+        json_path.write_text(json.dumps(doc, indent=2) + "\n", encoding="utf-8")
+        progress(f"wrote {json_path}")
+    return 0
+
+
+def format_rows(doc: dict[str, Any]) -> str:
+    """A plain-text table of the rows (with the offline value when there is one)."""
+    off = {(r["entity"], r["metric"]): r["value"] for r in doc.get("offline_rows", [])}
+    lines = [f"end-to-end evaluation: {doc['scenario']} (seed {doc['seed']}, speed {doc['speed']})"]
+    lines.append(f"{'entity':<28} {'metric':<28} {'e2e':>12} {'offline':>12}  unit")
+    for r in doc["rows"]:
+        o = off.get((r["entity"], r["metric"]))
+        v = "-" if r["value"] is None else f"{r['value']:.4g}"
+        ov = "-" if o is None else f"{o:.4g}"
+        lines.append(f"{r['entity']:<28} {r['metric']:<28} {v:>12} {ov:>12}  {r['unit']}")
+    return "\n".join(lines)
+
+
+def plot_run(
+    name: str, rec: Recorder, off: Recorder | None, epoch: float, plots_dir: Path
+) -> list[Path]:
+    """Trajectories against truth, error over time, error CDFs."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    aligned = align(rec, epoch=epoch, speed=1.0)
+    off_aligned = align(off, epoch=epoch, speed=1.0) if off is not None else {}
+    paths: list[Path] = []
+    world = [e for e in aligned.values() if e.kind != "tag"]
+    tags = [e for e in aligned.values() if e.kind == "tag"]
+    fig, axes = plt.subplots(1, 2, figsize=(12, 5.5))
+    for e in world:
+        est, tru = np.asarray(e.est_xy).reshape(-1, 2), np.asarray(e.true_xy).reshape(-1, 2)
+        (line,) = axes[0].plot(tru[:, 0], tru[:, 1], "-", lw=2, alpha=0.4)
+        axes[0].plot(est[:, 0], est[:, 1], ".", ms=1.5, color=line.get_color(), label=e.entity)
+    axes[0].set_title("robots and objects: estimate (dots) vs truth (line), world frame")
+    axes[0].set_aspect("equal")
+    axes[0].legend(fontsize=7, markerscale=6)
+    for e in tags:
+        est, tru = np.asarray(e.est_xy).reshape(-1, 2), np.asarray(e.true_xy).reshape(-1, 2)
+        (line,) = axes[1].plot(tru[:, 0], tru[:, 1], "-", lw=2, alpha=0.4)
+        axes[1].plot(est[:, 0], est[:, 1], ".", ms=1.5, color=line.get_color(), label=e.entity)
+    axes[1].set_title("UHF tags: estimate vs truth in the robot frame")
+    axes[1].set_aspect("equal")
+    if tags:
+        axes[1].legend(fontsize=7, markerscale=6)
+    fig.tight_layout()
+    p = plots_dir / f"e2e_{name}_trajectories.png"
+    fig.savefig(p, dpi=110)
+    plt.close(fig)
+    paths.append(p)
+
+    fig, axes = plt.subplots(1, 2, figsize=(12, 4.5))
+    for e in aligned.values():
+        err = np.hypot(np.asarray(e.dx), np.asarray(e.dy))
+        t = np.asarray(e.t) - epoch
+        axes[0].plot(t, err, lw=0.8, label=e.entity)
+        axes[1].plot(np.sort(err), np.linspace(0, 1, err.size), lw=1.2, label=f"{e.entity} e2e")
+        o = off_aligned.get(e.entity)
+        if o is not None:
+            oerr = np.sort(np.hypot(np.asarray(o.dx), np.asarray(o.dy)))
+            axes[1].plot(oerr, np.linspace(0, 1, oerr.size), "--", lw=0.8, color="grey")
+    axes[0].set_xlabel("simulated time (s)")
+    axes[0].set_ylabel("position error (m)")
+    axes[0].set_yscale("log")
+    axes[0].set_title("error over time (converged poses)")
+    axes[1].set_xlabel("position error (m)")
+    axes[1].set_ylabel("CDF")
+    axes[1].set_xscale("log")
+    axes[1].set_title("error CDF: end-to-end (colour) vs offline (grey dashed)")
+    axes[0].legend(fontsize=6)
+    fig.tight_layout()
+    p = plots_dir / f"e2e_{name}_errors.png"
+    fig.savefig(p, dpi=110)
+    plt.close(fig)
+    paths.append(p)
+    return paths
