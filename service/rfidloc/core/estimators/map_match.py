@@ -295,8 +295,15 @@ class PowerMap:
 
     def match_kdtree(self, reading: FloatArray) -> tuple[int, float]:
         """Same cell as :meth:`match_scan`, via an exact nearest-neighbour query."""
-        k, e = self.match_batch(reading[None, :])
-        return int(k[0]), float(e[0])
+        reading = np.asarray(reading, dtype=float)
+        if self.n_cells > 1:
+            dist, idx = self.tree.query(reading, k=2)
+            if dist[1] > dist[0] * (1.0 + _KD_BAND_REL) + _KD_BAND_ABS:  # no near-tie
+                k = int(idx[0])
+                e2 = squared_match_error(self.powers[:, k : k + 1], reading)
+                return k, math.sqrt(e2[0])
+        ks, es = self.match_batch(reading[None, :])
+        return int(ks[0]), float(es[0])
 
     def match_batch(
         self, readings: FloatArray, method: SearchMethod = "kdtree"
