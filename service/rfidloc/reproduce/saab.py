@@ -41,6 +41,7 @@ from rfidloc.core.planning import (
     mqe_grid_radius,
     quantising_levels,
     rho_moment,
+    rse_std,
     separation_remark1,
 )
 from rfidloc.core.types import Status
@@ -674,9 +675,44 @@ all numbers come from this run. Decisions taken once, before looking at results:
   model, which dominates the position errors.
 * **Variants.** `refine`: Levenberg-Marquardt fit of eq. 14 over continuous (d, phi, theta)
   from the best cell. `temporal`: running mean of the successive valid poses (x, y and
-  circular heading; cumulative mean, weight floor 0.1). `refine+temporal`: both. In Fig. 3,
-  `refine` and `faithful-subset` are a single-sample comparison on the first objects.
+  circular heading; cumulative mean, weight floor 0.1) -- distinct from Remark 1, which
+  averages the RSS. `refine+temporal`: both. `posterior`: the likelihood-weighted mean pose
+  of all cells with E <= C (weights exp(-E^2/2s^2), s^2 = sigma^2 + dP^2/12, on a Q = 50
+  copy of the map for speed) instead of the single best cell; `posterior+temporal`: both.
+  In Fig. 3, `refine` and `faithful-subset` compare single samples on the first objects.
 """
+
+
+def _outcome_notes(rows: list[Row]) -> str:
+    """Measured statements for the notes, computed from this run's rows."""
+
+    def val(table: str, row: dict[str, Any], metric: str, variant: str) -> float:
+        (r,) = [
+            x
+            for x in rows
+            if x.table == table and x.row == row and x.metric == metric and x.variant == variant
+        ]
+        return r.ours
+
+    lab = {"separation_cm": 80, "M": 3}
+    f_pos = val("Table 5", lab, "mean_pos_error", "faithful")
+    f_ori = val("Table 5", lab, "mean_orient_error", "faithful")
+    parts = []
+    for v in VARIANTS[1:]:
+        pos = val("Table 5", lab, "mean_pos_error", v)
+        ori = val("Table 5", lab, "mean_orient_error", v)
+        parts.append(f"`{v}` {pos:.1f} cm ({100 * (1 - pos / f_pos):.0f} % lower), {ori:.1f}°")
+    rse = rse_std(10.0, 2.0, 2.5)
+    return (
+        "\n**Measured in this run.** Table 5, M = 3, 80 cm: faithful mean position error "
+        f"{f_pos:.1f} cm and orientation error {f_ori:.1f}°; " + "; ".join(parts) + ".\n\n"
+        "**Why Tables 1-3 are far off.** Under the paper's own noise model a single tag's "
+        f"range error at d_max has std {100 * rse:.0f} cm for sigma = 2 dB, q = 2.5 (eq. 6), "
+        "yet Table 2 reports 6-12 cm mean pose errors that do not grow with sigma; our "
+        "simulation, which draws independent shadowing per tag as eqs. 15-16 assume, gives "
+        "errors of the size eqs. 5-6 predict. We did not change the noise model to approach "
+        "the published values.\n"
+    )
 
 
 def run(*, quick: bool, seed: int, plots_dir: Path | None, progress: Progress) -> PaperResult:
@@ -699,6 +735,6 @@ def run(*, quick: bool, seed: int, plots_dir: Path | None, progress: Progress) -
         title="Saab & Msheik — single-antenna object pose",
         rows=rows1 + rows2 + rows5,
         settings=settings,
-        notes_md=NOTES,
+        notes_md=NOTES + _outcome_notes(rows5),
         plots=plots,
     )
