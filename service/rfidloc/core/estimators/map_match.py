@@ -32,9 +32,14 @@ private one.
 bounded Levenberg-Marquardt least-squares fit of eq. 14 over continuous ``(d, phi, theta)``;
 ``"temporal"`` averages successive valid poses of a static or slowly moving object (cumulative
 mean turning into an exponential average with weight ``temporal_alpha_min``; circular in
-heading); ``"refine+temporal"`` does both. Remark 1's RSS moving average
+heading; restarted when the matcher becomes lost); ``"refine+temporal"`` does both;
+``"posterior"`` reports the likelihood-weighted mean pose of all cells with ``E <= C`` (on a
+coarser ``posterior_q_levels`` copy of the map) instead of the single best cell, and
+``"posterior+temporal"`` averages those over time. Remark 1's RSS moving average
 (``averaging_window``) and Remark 4's search confinement (``confine_search``) are the paper's
-own options, off by default.
+own options, off by default (Remark 4 is a speed-up the paper offers, not part of its
+experiments). Confinement searches, by scan, the cells whose tag-1 power is within C of the
+first valid match's, and falls back to the full search when that subset has no valid match.
 
 **Covariance.** From the set of cells whose ``E <= C`` for the current reading (the poses the
 validity test cannot tell apart), plus the grid's quantisation variance; the temporal variant
