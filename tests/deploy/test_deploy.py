@@ -204,3 +204,14 @@ def test_compose_settings_are_in_the_deployment_docs() -> None:
         assert f"`RFIDLOC_{name.upper()}`" in doc
     for key in yaml.safe_load(COMPOSE_FILE.read_text())["services"]["service"]["environment"]:
         assert f"`{key.split('=')[0]}`" in doc
+
+
+def test_secure_router_config_is_accepted_by_zenoh() -> None:
+    """The hardened router example parses with Zenoh's own (strict) config parser."""
+    import zenoh
+
+    conf = zenoh.Config.from_file(str(DOCKER / "zenoh-router-secure.json5"))
+    assert json.loads(conf.get_json("access_control/default_permission")) == "deny"
+    assert json.loads(conf.get_json("transport/link/tls/enable_mtls")) is True
+    assert json.loads(conf.get_json("listen/endpoints")) == ["tls/[::]:7447"]
+    assert json.loads(conf.get_json("scouting/multicast/enabled")) is False
