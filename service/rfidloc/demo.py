@@ -160,7 +160,7 @@ def run_demo(
                 accept_any_time=speed != 1.0,
             )
             procs.append(service.proc)
-            wait_ready(service)
+            # the emulators start at once: they wait for the service's endpoint themselves
             emu = subprocess.Popen(
                 emulate_command(
                     scenario_ref,
@@ -172,6 +172,7 @@ def run_demo(
                 start_new_session=True,
             )
             procs.append(emu)
+            wait_ready(service, timeout_s=120.0)
             base = service.base_url
             print(
                 "\nrfidloc demo is running (Ctrl-C stops everything):\n"
