@@ -306,6 +306,12 @@ def decode_reads(
     return rounds
 
 
+def is_batch(payload: bytes | str) -> bool:
+    """Whether a (decodable) reads payload is a JSON array, i.e. a batch (one UHF sweep)."""
+    head = payload.lstrip()[:1]
+    return head in (b"[", "[")
+
+
 def decode_odometry(
     payload: bytes | str, *, robot_id: str | None = None, max_bytes: int = DEFAULT_MAX_PAYLOAD_BYTES
 ) -> list[Odometry]:

@@ -114,3 +114,20 @@ def test_queryable_source_matches_key_expressions(
     ]
     assert engine.latest_matching("rfid/v1/lab/poses/box") == []
     assert engine.latest_matching("rfid/v1/*/poses/r1")[0][0] == "rfid/v1/lab/poses/r1"
+
+
+def test_uhf_round_without_power_is_dropped_naming_the_field(tmp_path: Path) -> None:
+    engine, store, metrics, _ = _engine(tmp_path)
+    try:
+        engine.put_site(load_site(LAB))
+        runtime = engine.site("lab")
+        assert runtime is not None
+        rnd = wire.ReadRound(reader_id="uhf0", seq=1, t=time.time(), antenna=1)
+        ((index, err),) = engine.accept_rounds(runtime, [rnd], batch=False)
+        assert index == 0 and err.reason == wire.DropReason.INVALID_FIELD
+        assert "tx_power_dbm" in err.detail
+        assert _dropped(metrics, "invalid_field") == 1
+        fixed = wire.ReadRound(reader_id="fix0", seq=1, t=time.time(), antenna=1)
+        assert engine.accept_rounds(runtime, [fixed], batch=False) == []  # RSSI only: fine
+    finally:
+        store.close()

@@ -187,3 +187,10 @@ def test_asyncapi_document_matches_the_models() -> None:
         assert set(schemas[name].get("required", [])) == set(js.get("required", [])), name
     for channel in doc["channels"].values():
         assert channel["address"].startswith(wire.PREFIX + "/{site}/")
+
+
+def test_is_batch_tells_arrays_from_single_rounds() -> None:
+    one = wire.encode(wire.ReadRound(reader_id="r", seq=1, t=1.0, antenna=1))
+    assert not wire.is_batch(one)
+    assert wire.is_batch(b"  [" + one + b"]")
+    assert wire.decode_reads(b"[" + one + b"]") == wire.decode_reads(one)

@@ -80,6 +80,7 @@ class SiteRuntime:
     latest: dict[str, dict[str, Any]] = field(default_factory=dict)
     routing: dict[tuple[str, int], list[Route]] = field(default_factory=dict)
     robots: set[str] = field(default_factory=set)
+    needs_power: set[tuple[str, int]] = field(default_factory=set)
 
     def __post_init__(self) -> None:
         self.routing = {
@@ -88,6 +89,12 @@ class SiteRuntime:
             for a in r.antennas
         }
         self.robots = {r.id for r in self.site.robots}
+        self.needs_power = {
+            key
+            for key, routes in self.routing.items()
+            if any(r.kind == "uhf_tag_pf" for r in routes)
+            and len(self.site.reader(key[0]).power_levels_dbm) != 1  # type: ignore[union-attr]
+        }
 
 
 class Engine:
@@ -313,7 +320,7 @@ class Engine:
             )
             if runtime is None:
                 raise wire.WireError(wire.DropReason.UNKNOWN_SITE, parsed.site)
-            return self.accept_rounds(runtime, rounds, batch=len(rounds) > 1)
+            return self.accept_rounds(runtime, rounds, batch=wire.is_batch(payload))
         if channel == "odom":
             msgs = wire.decode_odometry(
                 payload, robot_id=parsed.entity, max_bytes=self.settings.max_payload_bytes
@@ -339,6 +346,11 @@ class Engine:
                         raise wire.WireError(wire.DropReason.UNKNOWN_READER, rnd.reader_id)
                     raise wire.WireError(
                         wire.DropReason.UNKNOWN_ANTENNA, f"{rnd.reader_id} port {rnd.antenna}"
+                    )
+                if rnd.tx_power_dbm is None and (rnd.reader_id, rnd.antenna) in runtime.needs_power:
+                    raise wire.WireError(
+                        wire.DropReason.INVALID_FIELD,
+                        f"tx_power_dbm: required for the UHF sweeps of reader {rnd.reader_id}",
                     )
                 with self._guard_lock:
                     self._guard.check(f"{site.name}/reader/{rnd.reader_id}", rnd.seq, rnd.t, now)

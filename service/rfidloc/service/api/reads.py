@@ -53,7 +53,9 @@ async def post_reads(request: Request, runtime: SiteDep, engine: EngineDep, stat
             else status.HTTP_422_UNPROCESSABLE_CONTENT
         )
         raise HTTPException(code, {"reason": exc.reason.value, "detail": exc.detail}) from None
-    drops = await run_in_threadpool(engine.accept_rounds, runtime, rounds, batch=len(rounds) > 1)
+    drops = await run_in_threadpool(
+        engine.accept_rounds, runtime, rounds, batch=wire.is_batch(body)
+    )
     dropped = [RoundDrop(index=i, reason=d.reason, detail=d.detail) for i, d in drops]
     if drops and len(drops) == len(rounds):
         raise HTTPException(
