@@ -114,6 +114,7 @@ def test_variants_present_and_best_beats_faithful(quick_reproduction: dict[str, 
     best = min(mean_pos(v) for v in saab.VARIANTS if v != "faithful")
     assert best < mean_pos("faithful")
     assert _find(rows, "Fig. 3", variant="refine")
+    assert _find(rows, "Fig. 3", variant="posterior")
 
 
 def test_plots_notes_and_settings(quick_reproduction: dict[str, Any]) -> None:

@@ -184,24 +184,27 @@ def _example1(
                 )
                 if m_tags == 3 and abs(sep - 0.8) < 1e-9:
                     cdf[label] = (pos, np.degrees(ori))
-            # the "refine" variant on single samples, same objects and fresh draws
-            rcfg = cfg.model_copy(update={"variant": "refine"})
-            rm = MapMatcher(rcfg, seed, cache)
-            fm = MapMatcher(cfg, seed, cache)
+            # single-sample variants on the first objects: same readings for each
+            sub_cfgs = {
+                "faithful-subset": cfg,
+                "refine": cfg.model_copy(update={"variant": "refine"}),
+                "posterior": cfg.model_copy(update={"variant": "posterior"}),
+            }
             sub = true[:n_refine]
             mean = channel.mean_rss(world_tags(cfg.tags_xy, sub))
-            est_r, est_f = np.empty_like(sub), np.empty_like(sub)
+            sub_est = {v: np.empty_like(sub) for v in sub_cfgs}
             for i in range(len(sub)):
-                for _ in range(20):
+                ms = {v: MapMatcher(c, seed, cache) for v, c in sub_cfgs.items()}
+                for _ in range(20):  # Remark 3: retry until a valid match
                     reading = channel.sample(mean[i], rng)
-                    rm.update_observation(reading)
-                    fm.update_observation(reading)
-                    if rm.status is Status.CONVERGED:
+                    for mt in ms.values():
+                        mt.update_observation(reading)
+                    if ms["faithful-subset"].status is Status.CONVERGED:
                         break
-                est_r[i], est_f[i] = rm.current_pose(), fm.current_pose()
-                rm, fm = MapMatcher(rcfg, seed, cache), MapMatcher(cfg, seed, cache)
+                for v, mt in ms.items():
+                    sub_est[v][i] = mt.current_pose()
             lab = {"M": m_tags, "separation_cm": round(sep * 100), "averaging": "none"}
-            for variant, est in (("faithful-subset", est_f), ("refine", est_r)):
+            for variant, est in sub_est.items():
                 pos, ori = pose_errors(est, sub)
                 rows.append(
                     Row(
@@ -679,7 +682,8 @@ all numbers come from this run. Decisions taken once, before looking at results:
   averages the RSS. `refine+temporal`: both. `posterior`: the likelihood-weighted mean pose
   of all cells with E <= C (weights exp(-E^2/2s^2), s^2 = sigma^2 + dP^2/12, on a Q = 50
   copy of the map for speed) instead of the single best cell; `posterior+temporal`: both.
-  In Fig. 3, `refine` and `faithful-subset` compare single samples on the first objects.
+  In Fig. 3, `faithful-subset`, `refine` and `posterior` compare single samples on the
+  first objects (200 per point in the full run).
 """
 
 
