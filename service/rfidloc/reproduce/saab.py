@@ -622,7 +622,9 @@ def _plot(plots_dir: Path, ex1: dict[str, Any], sec6: dict[str, Any]) -> list[Pa
         "Fig. 5 (sim.): M=3, 80 cm",
         "saab_fig5_orientation_cdf.png",
     )
-    shown = {k: v for k, v in sec6["cdfs"].items() if k.endswith(("faithful", "refine+temporal"))}
+    shown = {
+        k: v for k, v in sec6["cdfs"].items() if k.endswith(("faithful", "posterior+temporal"))
+    }
     cdf_plot(
         {k: v[0] for k, v in shown.items()},
         "position error (cm)",
