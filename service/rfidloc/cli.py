@@ -83,6 +83,15 @@ def cmd_serve(args: argparse.Namespace) -> int:
     if args.db:
         overrides["db_path"] = Path(args.db)
     settings = ServiceSettings(**overrides)  # type: ignore[arg-type]
+    from rfidloc.service.adapters import resolve_site
+    from rfidloc.sites import load_site
+
+    for path in settings.site_files:
+        try:
+            resolve_site(load_site(path))
+        except (OSError, ValueError) as exc:
+            print(f"rfidloc serve: site file {path}: {exc}", file=sys.stderr)
+            return 2
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s %(message)s")
     config = uvicorn.Config(
         create_app(settings), host=settings.host, port=settings.port, log_level="warning"
@@ -116,6 +125,23 @@ def cmd_openapi(args: argparse.Namespace) -> int:
     else:
         Path(args.output).write_text(text, encoding="utf-8")
         _progress(f"wrote {args.output}")
+    return 0
+
+
+def cmd_bench(args: argparse.Namespace) -> int:
+    from rfidloc.bench import runner
+
+    suites = list(runner.SUITES) if args.suite == "all" else [args.suite]
+    plots = Path(args.plots) if args.plots else None
+    doc = runner.run_suites(
+        suites, quick=args.quick, seed=args.seed, plots_dir=plots, progress=_progress
+    )
+    print(doc.pop("_table"))
+    if args.json:
+        path = Path(args.json)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps(doc, indent=2, default=str) + "\n")
+        _progress(f"wrote {path}")
     return 0
 
 
@@ -319,6 +345,14 @@ def build_parser() -> argparse.ArgumentParser:
     oa = sub.add_parser("openapi", help="write the service's OpenAPI document (YAML)")
     oa.add_argument("-o", "--output", default="openapi.yaml", help="path, or - for stdout")
     oa.set_defaults(func=cmd_openapi)
+
+    be = sub.add_parser("bench", help="benchmarks: estimators vs baselines, service under load")
+    be.add_argument("suite", choices=["estimators", "service", "all"])
+    be.add_argument("--quick", action="store_true", help="short run (CI keeps it working)")
+    be.add_argument("--json", metavar="PATH", help="write the rows and machine as JSON")
+    be.add_argument("--plots", metavar="DIR", help="write the scaling plots (PNG) into DIR")
+    be.add_argument("--seed", type=int, default=1, help="random seed (default 1)")
+    be.set_defaults(func=cmd_bench)
 
     add_client_verbs(sub)
     add_emulation_verbs(sub)

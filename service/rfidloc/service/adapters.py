@@ -701,9 +701,8 @@ class UhfTagsAdapter(Adapter):
         """Forget every tag hypothesis: filters start over from the uniform prior."""
         self.resets += 1
         self._attempts = []
-        epcs = list(self.filters) if self._robot.tracked_tags else []
         self.filters, self._tag_seq = {}, {}
-        for epc in epcs or self._robot.tracked_tags:
+        for epc in self._robot.tracked_tags:
             self._track(epc)
 
 

@@ -175,7 +175,8 @@ class Engine:
         """Drain, stop the threads, flush history and write final snapshots."""
         if self._stop.is_set():
             return
-        self.drain(timeout=5.0)
+        if self._threads:
+            self.drain(timeout=5.0)
         self._stop.set()
         self._ingress.put(None)
         for _ in range(max(1, self.settings.workers)):

@@ -29,12 +29,16 @@ API_PREFIX = "/api/v1"
 
 def _start(state: ServiceState, loop: asyncio.AbstractEventLoop, app: FastAPI) -> None:
     """Open store, engine and bus (blocking; runs in a thread)."""
+    from rfidloc.service.adapters import resolve_site
     from rfidloc.service.bus import Bus, zenoh_config
     from rfidloc.service.engine import Engine, EngineSettings
     from rfidloc.service.storage import Store
     from rfidloc.sites import load_site
 
     s = state.settings
+    extra = [load_site(path) for path in s.site_files]  # bad files fail before anything opens
+    for site in extra:
+        resolve_site(site)
     state.store = Store(s.db_path)
     engine = Engine(
         EngineSettings(
@@ -82,7 +86,6 @@ def _start(state: ServiceState, loop: asyncio.AbstractEventLoop, app: FastAPI) -
         engine.set_publisher(bus.publish)
         engine.on_site_change = on_site
         bus.open()
-    extra = [load_site(path) for path in s.site_files]
     engine.start(extra)
 
 

@@ -40,6 +40,9 @@
     wsAttempt: 0,
     connected: false,
     messages: 0,
+    inset: null,           // robot whose frame the inset shows
+    particleFetches: 0,
+    draws: 0,
   };
   window.rfidlocDashboard = state; // for debugging from the console
 
@@ -335,7 +338,7 @@
       const rid = robotOfFrame(cloud.frame);
       if (rid) {
         const robot = state.entities.get(rid);
-        if (!robot || !robot.pose) continue;
+        if (!robot || !robot.pose || robot.pose.frame !== "world") continue; // drawn in the inset
         base = robot.pose;
       }
       const wmax = Math.max(...cloud.w, 1e-12);
@@ -350,6 +353,7 @@
   }
 
   function draw() {
+    state.draws++;
     const dpr = window.devicePixelRatio || 1;
     ctx.setTransform(1, 0, 0, 1, 0, 0);
     ctx.clearRect(0, 0, canvas.width, canvas.height);
@@ -370,6 +374,94 @@
       else if (e.kind === "object") drawObject(e, w, color);
       else drawTag(e, w, color);
     }
+    state.inset = insetRobot();
+    if (state.inset) drawInset(state.inset);
+  }
+
+  // ------------------------------------------------------------------ robot-frame inset
+
+  function tagsOf(rid) {
+    const prefix = `${rid}/tags/`;
+    return [...state.entities.values()].filter((e) => e.kind === "tag" && e.id.startsWith(prefix));
+  }
+
+  // The robot whose tags the inset shows: the selection's, else the first robot with tag
+  // estimates but no world pose (a UHF-only robot cannot be placed on the map).
+  function insetRobot() {
+    const sel = state.selected && state.entities.get(state.selected);
+    if (sel && sel.kind === "tag" && sel.pose) return robotOfFrame(sel.pose.frame);
+    if (sel && sel.kind === "robot" && tagsOf(sel.id).length) return sel.id;
+    const rids = new Set();
+    for (const e of state.entities.values()) {
+      if (e.kind !== "tag" || !e.pose) continue;
+      const rid = robotOfFrame(e.pose.frame);
+      const robot = rid && state.entities.get(rid);
+      if (rid && !(robot && robot.pose && robot.pose.frame === "world")) rids.add(rid);
+    }
+    return [...rids].sort()[0] || null;
+  }
+
+  function drawInset(rid) {
+    const W = canvas.clientWidth, H = canvas.clientHeight;
+    const size = Math.max(160, Math.min(300, W * 0.32, H * 0.45));
+    const x0 = W - size - 10, y0 = H - size - 10, cx = x0 + size / 2, cy = y0 + size / 2 + 8;
+    const tags = tagsOf(rid).filter((e) => e.pose);
+    let reach = 1.5;
+    for (const t of tags) reach = Math.max(reach, Math.hypot(t.pose.x, t.pose.y));
+    const s = (size / 2 - 22) / (reach * 1.1);
+    // robot frame: x forward (up on screen), y left
+    const px = (x, y) => cx - y * s, py = (x, y) => cy - x * s;
+    ctx.save();
+    ctx.beginPath(); ctx.rect(x0, y0, size, size); ctx.clip();
+    ctx.fillStyle = "rgba(255,255,255,0.94)"; ctx.fillRect(x0, y0, size, size);
+    ctx.strokeStyle = "#c9cfdb"; ctx.lineWidth = 1; ctx.strokeRect(x0 + 0.5, y0 + 0.5, size - 1, size - 1);
+    const step = [0.5, 1, 2, 5, 10, 20].find((m) => reach / m <= 4) || 50;
+    ctx.strokeStyle = "#e3e6ec"; ctx.fillStyle = "#8a93a6"; ctx.font = "10px system-ui";
+    for (let r = step; r <= reach * 1.1; r += step) {
+      ctx.beginPath(); ctx.arc(cx, cy, r * s, 0, 2 * Math.PI); ctx.stroke();
+      ctx.fillText(`${r} m`, cx + 3, cy - r * s - 2);
+    }
+    const readers = (state.site && state.site.readers || []).filter((r) => r.robot === rid && r.band === "uhf");
+    const half = (BEAM_HALF_DEG * Math.PI) / 180;
+    for (const r of readers) for (const a of r.antennas) {
+      const th = a.pose.theta || 0;       // screen angle of robot-frame direction th: -(pi/2 + th)
+      const sa = -(Math.PI / 2 + th);
+      ctx.beginPath(); ctx.moveTo(cx, cy);
+      ctx.arc(cx, cy, Math.min(reach * 0.35, 1.2) * s, sa - half, sa + half); ctx.closePath();
+      ctx.fillStyle = "rgba(120,80,200,0.08)"; ctx.fill();
+    }
+    if ($("show-particles").checked) {
+      for (const t of tags) {
+        const cloud = state.particles.get(t.id);
+        if (!cloud) continue;
+        const wmax = Math.max(...cloud.w, 1e-12);
+        for (let i = 0; i < cloud.xy.length; i++) {
+          const [x, y] = cloud.xy[i];
+          ctx.fillStyle = `rgba(120,80,200,${0.15 + 0.6 * (cloud.w[i] / wmax)})`;
+          ctx.fillRect(px(x, y) - 1, py(x, y) - 1, 2, 2);
+        }
+      }
+    }
+    for (const t of tags) {
+      const p = t.pose, color = COLORS[t.status] || "#666666";
+      const el = ellipse(p.cov[1][1], p.cov[0][1], p.cov[0][0]);
+      if (el.a > 0) {
+        ctx.beginPath();
+        ctx.ellipse(px(p.x, p.y), py(p.x, p.y), Math.max(el.a * s, 1), Math.max(el.b * s, 1), el.angle, 0, 2 * Math.PI);
+        ctx.fillStyle = color + "22"; ctx.fill(); ctx.strokeStyle = color + "aa"; ctx.stroke();
+      }
+      ctx.beginPath(); ctx.arc(px(p.x, p.y), py(p.x, p.y), 4, 0, 2 * Math.PI);
+      ctx.fillStyle = color; ctx.fill();
+      if (t.id === state.selected) { ctx.strokeStyle = "#2463eb"; ctx.lineWidth = 2; ctx.stroke(); ctx.lineWidth = 1; }
+      ctx.fillStyle = "#1d2433"; ctx.font = "11px system-ui";
+      ctx.fillText(t.id.split("/").pop(), px(p.x, p.y) + 6, py(p.x, p.y) - 6);
+    }
+    ctx.beginPath();                       // the robot, heading up
+    ctx.moveTo(cx, cy - 10); ctx.lineTo(cx + 7, cy + 7); ctx.lineTo(cx, cy + 3); ctx.lineTo(cx - 7, cy + 7);
+    ctx.closePath(); ctx.fillStyle = "#44506a"; ctx.fill();
+    ctx.fillStyle = "#1d2433"; ctx.font = "12px system-ui";
+    ctx.fillText(`${rid} · robot frame (forward ↑) · ${tags.length} tags`, x0 + 8, y0 + 15);
+    ctx.restore();
   }
 
   // ------------------------------------------------------------------ entity list and details
@@ -535,16 +627,15 @@
   // (or one selected tag); in the frame the estimator works in.
   async function fetchParticles() {
     const id = state.selected;
-    if (!id || !state.connected || !$("show-particles").checked) return;
-    const e = state.entities.get(id);
-    if (!e) return;
+    if (!state.connected || !$("show-particles").checked) return;
+    const e = id ? state.entities.get(id) : null;
     const targets = [];
-    if (e.kind === "tag") targets.push([id, null]);
-    if (e.kind === "robot") {
-      if (e.estimator === "hf_mcl") targets.push([id, "hf_mcl"]);
-      for (const other of state.entities.values())
-        if (other.kind === "tag" && other.id.startsWith(`${id}/tags/`)) targets.push([other.id, null]);
-    }
+    if (e && e.kind === "tag") targets.push([id, null]);
+    if (e && e.kind === "robot" && e.estimator === "hf_mcl") targets.push([id, "hf_mcl"]);
+    const rid = state.inset || insetRobot();
+    if (rid) for (const t of tagsOf(rid)) if (t.id !== id) targets.push([t.id, null]);
+    const wanted = new Set(targets.map(([tid]) => tid));
+    for (const key of [...state.particles.keys()]) if (!wanted.has(key)) state.particles.delete(key);
     const site = encodeURIComponent(state.siteName);
     await Promise.all(targets.slice(0, 40).map(async ([tid, est]) => {
       const q = new URLSearchParams({ max: "300" });
@@ -554,6 +645,7 @@
         const other = state.entities.get(tid);
         const frame = other && other.pose ? other.pose.frame : "world";
         if (state.selected === id) state.particles.set(tid, { xy: doc.xy, w: doc.w, frame });
+        state.particleFetches++;
       } catch { /* no particles for this estimator */ }
     }));
     state.dirty = true;

@@ -1,0 +1,58 @@
+"""`rfidloc serve` as a user runs it: empty start, sites over REST, bad site files refused."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import httpx
+import pytest
+import yaml
+from service_support import LAB, READ, WRITE, Server, free_port
+
+
+def test_serve_without_site_starts_empty_and_takes_sites_over_rest(tmp_path: Path) -> None:
+    srv = Server(db=tmp_path / "db.sqlite3", log=tmp_path / "log", sites=[])
+    try:
+        srv.start()
+        with httpx.Client(base_url=srv.url, headers=READ, timeout=10) as http:
+            assert http.get("/api/v1/sites").json() == {"sites": []}
+            assert http.get("/api/v1/ready").json()["sites"] == []
+            doc = yaml.safe_load(LAB.read_text())
+            r = http.put("/api/v1/sites/lab", json=doc, headers=WRITE)
+            assert r.status_code == 200 and r.json()["created"] is True
+            assert [s["name"] for s in http.get("/api/v1/sites").json()["sites"]] == ["lab"]
+        log = srv.log.read_text()
+        assert f"http://127.0.0.1:{srv.http_port}/api/v1" in log
+        assert f"tcp/127.0.0.1:{srv.zenoh_port}" in log
+    finally:
+        srv.stop()
+
+
+def test_serve_refuses_an_invalid_site_file_naming_the_field(tmp_path: Path) -> None:
+    doc = yaml.safe_load(LAB.read_text())
+    doc["objects"][0]["observed_by"]["reader"] = "ghost"
+    bad = tmp_path / "bad.yaml"
+    bad.write_text(yaml.safe_dump(doc))
+    cmd = [sys.executable, "-m", "rfidloc.cli", "serve", "--site", str(bad)]
+    cmd += ["--port", str(free_port()), "--db", str(tmp_path / "db.sqlite3")]
+    env_port = f'["tcp/127.0.0.1:{free_port()}"]'
+    proc = subprocess.run(
+        cmd,
+        capture_output=True,
+        text=True,
+        timeout=60,
+        env={**os.environ, "RFIDLOC_ZENOH_LISTEN": env_port},
+    )
+    assert proc.returncode == 2
+    assert "objects[0].observed_by.reader" in proc.stdout + proc.stderr
+
+
+@pytest.mark.parametrize("verb", ["serve", "openapi"])
+def test_verbs_are_listed_in_help(verb: str) -> None:
+    out = subprocess.run(
+        [sys.executable, "-m", "rfidloc.cli", "--help"], capture_output=True, text=True, check=True
+    )
+    assert verb in out.stdout
