@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import os
 import subprocess
 import sys
 from pathlib import Path
@@ -11,6 +10,8 @@ import httpx
 import pytest
 import yaml
 from service_support import LAB, READ, WRITE, Server, free_port
+
+from rfidloc.cli import main
 
 
 def test_serve_without_site_starts_empty_and_takes_sites_over_rest(tmp_path: Path) -> None:
@@ -31,23 +32,17 @@ def test_serve_without_site_starts_empty_and_takes_sites_over_rest(tmp_path: Pat
         srv.stop()
 
 
-def test_serve_refuses_an_invalid_site_file_naming_the_field(tmp_path: Path) -> None:
+def test_serve_refuses_an_invalid_site_file_naming_the_field(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     doc = yaml.safe_load(LAB.read_text())
     doc["objects"][0]["observed_by"]["reader"] = "ghost"
     bad = tmp_path / "bad.yaml"
     bad.write_text(yaml.safe_dump(doc))
-    cmd = [sys.executable, "-m", "rfidloc.cli", "serve", "--site", str(bad)]
-    cmd += ["--port", str(free_port()), "--db", str(tmp_path / "db.sqlite3")]
-    env_port = f'["tcp/127.0.0.1:{free_port()}"]'
-    proc = subprocess.run(
-        cmd,
-        capture_output=True,
-        text=True,
-        timeout=60,
-        env={**os.environ, "RFIDLOC_ZENOH_LISTEN": env_port},
-    )
-    assert proc.returncode == 2
-    assert "objects[0].observed_by.reader" in proc.stdout + proc.stderr
+    args = ["serve", "--site", str(bad), "--port", str(free_port())]
+    assert main([*args, "--db", str(tmp_path / "db.sqlite3")]) == 2
+    assert "objects[0].observed_by.reader" in capsys.readouterr().err
+    assert not (tmp_path / "db.sqlite3").exists()  # nothing was opened
 
 
 @pytest.mark.parametrize("verb", ["serve", "openapi"])
