@@ -17,11 +17,20 @@ def angle_diff(a: ArrayLike, b: ArrayLike) -> NDArray[np.float64] | float:
     return wrap_angle(np.asarray(a, dtype=float) - np.asarray(b, dtype=float))
 
 
-def circular_mean(angles: ArrayLike, weights: ArrayLike | None = None) -> float:
-    """Weighted circular mean atan2(sum w sin, sum w cos)."""
+def circular_mean(
+    angles: ArrayLike,
+    weights: ArrayLike | None = None,
+    *,
+    cos_sin: tuple[ArrayLike, ArrayLike] | None = None,
+) -> float:
+    """Weighted circular mean atan2(sum w sin, sum w cos).
+
+    ``cos_sin`` optionally gives cos and sin of the angles, already computed by the caller.
+    """
     a = np.asarray(angles, dtype=float)
     w = np.ones_like(a) if weights is None else np.asarray(weights, dtype=float)
-    return float(np.arctan2(np.sum(w * np.sin(a)), np.sum(w * np.cos(a))))
+    c, s = (np.cos(a), np.sin(a)) if cos_sin is None else cos_sin
+    return float(np.arctan2(np.sum(w * s), np.sum(w * c)))
 
 
 def circular_variance(angles: ArrayLike, weights: ArrayLike | None = None) -> float:

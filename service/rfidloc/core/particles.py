@@ -165,13 +165,18 @@ class RecoveryMonitor:
 
 
 def weighted_pose_stats(
-    xy: FloatArray, theta: FloatArray | None, w: FloatArray
+    xy: FloatArray,
+    theta: FloatArray | None,
+    w: FloatArray,
+    *,
+    theta_cos_sin: tuple[FloatArray, FloatArray] | None = None,
 ) -> tuple[FloatArray, FloatArray]:
     """Weighted mean (x, y, theta) and 3x3 covariance of a particle set.
 
     Heading uses the circular mean; its variance and cross terms use wrapped deviations.
     Without heading the theta entries are 0 (mean) and the theta row/column of the
-    covariance is 0.
+    covariance is 0. ``theta_cos_sin`` optionally passes cos and sin of theta already
+    computed by the caller (the same numbers, computed once).
     """
     w = w / np.sum(w)
     mean_xy = w @ xy
@@ -179,7 +184,7 @@ def weighted_pose_stats(
     dev[:, :2] = xy - mean_xy
     mean_t = 0.0
     if theta is not None:
-        mean_t = circular_mean(theta, w)
+        mean_t = circular_mean(theta, w, cos_sin=theta_cos_sin)
         dev[:, 2] = angle_diff(theta, mean_t)
     cov = (dev * w[:, None]).T @ dev
     return np.array([mean_xy[0], mean_xy[1], mean_t]), cov

@@ -174,6 +174,7 @@ class HfMcl:
             self._xy = np.column_stack([self._rng.normal(x0, sx, n), self._rng.normal(y0, sy, n)])
             self._theta = np.asarray(wrap_angle(self._rng.normal(t0, st, n)))
         self._w = np.full(n, 1.0 / n)
+        self._trig: tuple[FloatArray, FloatArray] | None = None  # cos, sin of self._theta
         self._uniform = True  # weights known uniform: skip log(w) in the next update
         self._status = Status.INITIALISING
         self._t: float | None = None
@@ -207,7 +208,7 @@ class HfMcl:
         step = self.config.update_period_s if dt is None else dt
         sx, sy, sw = self.config.motion_sigma
         th = self._theta
-        c, s = np.cos(th), np.sin(th)
+        c, s = self._cos_sin()
         noise = self._rng.standard_normal((3, th.size))
         self._xy[:, 0] += c * dx - s * dy + (sx * step) * noise[0]
         self._xy[:, 1] += s * dx + c * dy + (sy * step) * noise[1]
@@ -215,25 +216,37 @@ class HfMcl:
         th += (sw * step) * noise[2]
         np.remainder(th, 2.0 * np.pi, out=th)
         th -= np.pi
+        self._trig = None
         self._moved_d += math.hypot(dx, dy)
         self._moved_a += abs(dtheta)
         self._cached = None
 
     # ------------------------------------------------------------- observation (eq. 6)
+    def _cos_sin(self) -> tuple[FloatArray, FloatArray]:
+        """cos and sin of every particle's heading, computed once per heading change."""
+        if self._trig is None:
+            self._trig = (np.cos(self._theta), np.sin(self._theta))
+        return self._trig
+
     def _reader_world(self, readers: NDArray[np.intp]) -> tuple[FloatArray, FloatArray]:
-        """World x and y (N, D) of the given readers at every particle (eq. 2)."""
-        c = np.cos(self._theta)[:, None]
-        s = np.sin(self._theta)[:, None]
-        rx = self._readers[readers, 0][None, :]
-        ry = self._readers[readers, 1][None, :]
-        return c * rx - s * ry + self._xy[:, 0:1], s * rx + c * ry + self._xy[:, 1:2]
+        """World x and y (D, N) of the given readers at every particle (eq. 2).
+
+        Laid out reader-major so every elementwise pass runs over the N particles
+        contiguously (a (N, D) layout loops D-long rows, several times slower).
+        """
+        c, s = self._cos_sin()
+        rx = self._readers[readers, 0][:, None]
+        ry = self._readers[readers, 1][:, None]
+        return c * rx - s * ry + self._xy[:, 0], s * rx + c * ry + self._xy[:, 1]
 
     def _detection_log_lik(self, readers: NDArray[np.intp], tags: NDArray[np.intp]) -> FloatArray:
         """log prod_detections p(tag_j, r_i) per particle."""
         wx, wy = self._reader_world(readers)
-        d2 = (wx - self._tags[tags, 0][None, :]) ** 2 + (wy - self._tags[tags, 1][None, :]) ** 2
+        d2 = (wx - self._tags[tags, 0][:, None]) ** 2 + (wy - self._tags[tags, 1][:, None]) ** 2
         ll = log_likelihood(d2, self.config.likelihood, self._sigma, self.config.likelihood_beta)
-        return ll.sum(axis=1)
+        # Summed per particle over a contiguous (N, D) copy: the same summation order as
+        # before the reader-major layout, so results stay bit-identical.
+        return np.ascontiguousarray(ll.T).sum(axis=1)
 
     def _negative_log_lik(self, silent: NDArray[np.intp]) -> FloatArray:
         """log P(no read) per particle: miss_probability for every silent reader whose
@@ -244,7 +257,7 @@ class HfMcl:
         assert self._disc_index is not None
         pts = np.column_stack([wx.ravel(), wy.ravel()])
         seen = self._disc_index.any_within(pts).reshape(wx.shape)
-        return seen.sum(axis=1) * math.log(self.config.miss_probability)
+        return seen.sum(axis=0) * math.log(self.config.miss_probability)
 
     def _place_over_tags(
         self, which: NDArray[np.intp], readers: NDArray[np.intp], tags: NDArray[np.intp]
@@ -262,10 +275,14 @@ class HfMcl:
         self._xy[which, 0] = tag[:, 0] - (c * rx - s * ry)
         self._xy[which, 1] = tag[:, 1] - (s * rx + c * ry)
         self._theta[which] = theta
+        if self._trig is not None:
+            self._trig[0][which] = c
+            self._trig[1][which] = s
 
     def _place_uniform(self, which: NDArray[np.intp]) -> None:
         self._xy[which] = self._rng.uniform(self._lo, self._hi, size=(which.size, 2))
         self._theta[which] = self._rng.uniform(-np.pi, np.pi, size=which.size)
+        self._trig = None
 
     def update_observation(
         self, detections: Sequence[tuple[int, int]], t: float | None = None
@@ -324,6 +341,8 @@ class HfMcl:
                 idx = low_variance_resample(self._rng, self._w, n)
             self._xy = self._xy[idx]
             self._theta = self._theta[idx]
+            if self._trig is not None:
+                self._trig = (self._trig[0][idx], self._trig[1][idx])
             parent_log_pos = log_pos[idx]
             m = idx.size
             self._w = np.full(m, 1.0 / m)
@@ -360,8 +379,11 @@ class HfMcl:
     def _pose_stats(self, w: FloatArray) -> tuple[FloatArray, FloatArray]:
         if self.config.estimate_type == "best_cluster":
             mask = best_cluster_mask(self._xy, w, self.config.cluster_cell_m)
-            return weighted_pose_stats(self._xy[mask], self._theta[mask], w[mask])
-        return weighted_pose_stats(self._xy, self._theta, w)
+            c, s = self._cos_sin()
+            return weighted_pose_stats(
+                self._xy[mask], self._theta[mask], w[mask], theta_cos_sin=(c[mask], s[mask])
+            )
+        return weighted_pose_stats(self._xy, self._theta, w, theta_cos_sin=self._cos_sin())
 
     def _stats(self) -> tuple[FloatArray, FloatArray]:
         if self._cached is None:
@@ -459,6 +481,7 @@ class HfMcl:
         self._setup()
         self._xy = decode_array(snap["xy"])
         self._theta = decode_array(snap["theta"])
+        self._trig = None
         self._w = decode_array(snap["w"])
         self._uniform = bool(snap["uniform"])
         self._rng = rng_from_state(snap["rng"])

@@ -1,0 +1,671 @@
+"""Estimator benchmarks, each against a baseline run side by side in the same process.
+
+* ``map_match``: Saab & Msheik's matcher (Q=100, M=3, d 1-10 m, phi 0-70 deg): the k-d tree
+  search (:meth:`PowerMap.match_batch`) against the paper's full-table scan (eq. 14 over every
+  cell), with the identical cell required on every random noisy query.
+* ``uhf_update``: Deyle et al.'s tag filter (N=1000, 6 antennas x 9 power levels, ground and
+  ceiling bounce): :meth:`UhfTagFilter.update_observation` against :func:`naive_sweep_weights`,
+  a straightforward NumPy evaluation of eqs. 2-5 with one array pass per attempt (antenna and
+  power level) over the three paths; the weights must agree to 1e-9 relative.
+* ``mcl_step``: Mi & Takahashi's MCL (500 particles, 8 readers, combination likelihood,
+  Algorithm 1) against the same model written on the ``pfilter`` library, on the same
+  simulated odometry and detections, at equal accuracy.
+* Scaling of the cost per update with the particle count and with the number of entities,
+  plotted, plus memory per particle and per cached matching table.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+import tracemalloc
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from rfidloc.bench.common import BenchRow, Progress, interleaved_seconds, row
+from rfidloc.core import rf
+from rfidloc.core.angles import angle_diff
+from rfidloc.core.estimators.hf_mcl import HfMcl, HfMclConfig, log_likelihood
+from rfidloc.core.estimators.map_match import MapMatchConfig, MapMatcher, PowerMap, PowerMapCache
+from rfidloc.core.estimators.uhf_tag_pf import UhfTagFilter, UhfTagFilterConfig
+from rfidloc.core.hf import TagField, cross_layout_8, tag_lattice
+from rfidloc.core.particles import ParticleFilterConfig
+from rfidloc.reproduce import mi
+
+FloatArray = NDArray[np.float64]
+
+# --------------------------------------------------------------------------- map matching
+
+#: The issue's geometry. Tags 0.2 m apart on an L (a plausible object of Saab & Msheik's
+#: Fig. 2; the paper does not fix the spacing); shadowing 1 dB on the queries.
+MAP_TAGS_XY: tuple[tuple[float, float], ...] = ((0.0, 0.0), (0.2, 0.0), (0.0, 0.2))
+MAP_NOISE_DB = 1.0
+
+
+def map_match_config(q_levels: int = 100) -> MapMatchConfig:
+    """Q=100, M=3, d from 1 to 10 m, phi from 0 to 70 degrees."""
+    return MapMatchConfig(
+        tags_xy=MAP_TAGS_XY,
+        d_min_m=1.0,
+        d_max_m=10.0,
+        phi_min_deg=0.0,
+        phi_max_deg=70.0,
+        q_levels=q_levels,
+    )
+
+
+def noisy_queries(pm: PowerMap, n: int, rng: np.random.Generator) -> FloatArray:
+    """Readings (n, M): the modelled RSSI of random cells plus Gaussian shadowing."""
+    cells = rng.integers(0, pm.n_cells, n)
+    return pm.powers[:, cells].T + rng.normal(0.0, MAP_NOISE_DB, (n, pm.powers.shape[0]))
+
+
+def bench_map_match(quick: bool, seed: int, progress: Progress) -> list[BenchRow]:
+    """k-d tree vs full scan: matches/s, identical cells, per-query and batched."""
+    rng = np.random.default_rng([seed, 1])
+    t0 = time.perf_counter()
+    pm = PowerMap(map_match_config().geometry())
+    build_s = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    _ = pm.tree
+    tree_s = time.perf_counter() - t0
+    n_check = 200 if quick else 10_000
+    queries = noisy_queries(pm, n_check, rng)
+    progress(f"map_match: {pm.n_cells} cells; scanning {n_check} queries for the identity check")
+    t0 = time.perf_counter()
+    k_scan, e_scan = pm.match_batch(queries, "scan")
+    scan_s = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    k_kd, e_kd = pm.match_batch(queries, "kdtree")
+    kd_s = time.perf_counter() - t0
+    mismatches = int(np.count_nonzero(k_scan != k_kd))
+    e_diff = float(np.max(np.abs(e_scan - e_kd)))
+    # Side by side: alternate a scan block and a k-d block of the same queries.
+    n_scan = 20 if quick else 50
+    block = queries[:n_scan]
+    many = queries
+    t_kd, t_scan = interleaved_seconds(
+        lambda: pm.match_batch(many, "kdtree"),
+        lambda: pm.match_batch(block, "scan"),
+        repeats=3 if quick else 5,
+    )
+    rate_kd = many.shape[0] / t_kd
+    rate_scan = block.shape[0] / t_scan
+    single = queries[:200]
+    t_single, t_scan2 = interleaved_seconds(
+        lambda: [pm.match_kdtree(r) for r in single],
+        lambda: pm.match_batch(block, "scan"),
+        repeats=3 if quick else 5,
+    )
+    common = {
+        "cells": pm.n_cells,
+        "queries_checked": n_check,
+        "mismatches": mismatches,
+        "max_abs_error_difference_db": e_diff,
+        "check_scan_matches_per_s": n_check / scan_s,
+        "check_kdtree_matches_per_s": n_check / kd_s,
+        "table_build_s": build_s,
+        "tree_build_s": tree_s,
+    }
+    return [
+        row("map_match", "matches_per_s", "matches/s", rate_kd, rate_scan, **common),
+        row(
+            "map_match",
+            "matches_per_s_single_query",
+            "matches/s",
+            len(single) / t_single,
+            block.shape[0] / t_scan2,
+            note="one query per call (the service's per-object path)",
+        ),
+        row("map_match", "mismatched_cells", "count", float(mismatches), None, **common),
+    ]
+
+
+# --------------------------------------------------------------------------- UHF filter
+
+
+def uhf_config(n_particles: int = 1000, *, resample: bool = True) -> UhfTagFilterConfig:
+    """The faithful filter (6 antennas, multipath) with N particles; optionally no resampling
+    (to compare weights after an update)."""
+    pf = ParticleFilterConfig(
+        min_particles=n_particles,
+        max_particles=n_particles,
+        resample_interval=1 if resample else 1_000_000_000,
+    )
+    return UhfTagFilterConfig(particles=pf)
+
+
+def sweep_for(
+    flt: UhfTagFilter, tag_xy: tuple[float, float], rng: np.random.Generator, flip: float = 0.1
+) -> tuple[NDArray[np.intp], FloatArray, NDArray[np.bool_]]:
+    """A full sweep (6 antennas x 9 power levels) of a tag at ``tag_xy``: the model's
+    read/no-read outcome with a ``flip`` share of outcomes inverted (measurement noise)."""
+    n_ant = len(flt.config.antennas)
+    ant = np.repeat(np.arange(n_ant), len(rf.POWER_LEVELS_DBM))
+    tx = np.tile(np.asarray(rf.POWER_LEVELS_DBM), n_ant)
+    need = flt.required_tx_dbm(np.asarray([tag_xy]))[0]
+    read = need[ant] <= tx
+    read ^= rng.random(read.size) < flip
+    return ant.astype(np.intp), tx, read
+
+
+def naive_sweep_weights(
+    cfg: UhfTagFilterConfig,
+    xy: FloatArray,
+    prior_w: FloatArray,
+    antenna: NDArray[np.intp],
+    tx_power_dbm: FloatArray,
+    read: NDArray[np.bool_],
+) -> FloatArray:
+    """The baseline: eqs. 2-5 evaluated straightforwardly, one array pass per attempt.
+
+    For each attempt (antenna, power level): the three image-method paths (direct, ground
+    and ceiling bounce), the antenna gain along each, Friis path loss (eq. 5), the incident
+    power summed as linear power over the paths (eq. 3), the power-up test ``P_inc >= P_th``
+    (eq. 4) and the factor p_hit or p_miss (eq. 2). Returns the normalised posterior weights.
+    """
+    w = prior_w.copy()
+    p_th_w = rf.dbm_to_watts(cfg.tag_threshold_dbm)
+    cl = rf.db_to_linear(cfg.cable_loss_db)
+    g_tag = rf.db_to_linear(cfg.tag_gain_dbi)
+    gamma = rf.db_to_linear(-cfg.reflection_loss_db)
+    images = [(cfg.tag_height_m, 0), (-cfg.tag_height_m, 1)]
+    images.append((2.0 * cfg.ceiling_height_m - cfg.tag_height_m, 1))
+    if cfg.propagation == "los":
+        images = images[:1]
+    for a, p_dbm, rd in zip(antenna.tolist(), tx_power_dbm.tolist(), read.tolist(), strict=True):
+        mount = cfg.antennas[a]
+        dx = xy[:, 0] - mount.x_m
+        dy = xy[:, 1] - mount.y_m
+        horiz = np.hypot(dx, dy)
+        az = (np.arctan2(dy, dx) - mount.azimuth_rad + np.pi) % (2.0 * np.pi) - np.pi
+        p_inc = np.zeros(xy.shape[0])
+        for z, bounces in images:
+            dz = z - mount.height_m
+            length = np.hypot(horiz, dz)
+            el = np.arctan2(dz, horiz)
+            g_rdr = rf.db_to_linear(mount.pattern.gain_db(az, el))
+            pl = rf.friis_path_loss(length, cfg.frequency_hz)
+            p_inc += rf.dbm_to_watts(p_dbm) * cl * g_rdr * pl * g_tag * gamma**bounces
+        powered = p_inc >= p_th_w
+        w *= np.where(powered == rd, cfg.p_hit, cfg.p_miss)
+    return w / w.sum()
+
+
+def bench_uhf_update(quick: bool, seed: int, progress: Progress) -> list[BenchRow]:
+    """update_observation vs the naive evaluation; identical weights to 1e-9 relative."""
+    rng = np.random.default_rng([seed, 2])
+    tag = (3.0, 1.5)
+    # Equality: fresh filters without resampling, several sweeps each.
+    max_rel = 0.0
+    n_checks = 3 if quick else 10
+    for i in range(n_checks):
+        flt = UhfTagFilter(uhf_config(resample=False), seed=seed + i)
+        xy, _, w = flt.particles()
+        for _ in range(3):
+            ant, tx, rd = sweep_for(flt, tag, rng)
+            ref = naive_sweep_weights(flt.config, xy, w, ant, tx, rd)
+            flt.update_observation(ant, tx, rd)
+            _, _, w = flt.particles()
+            max_rel = max(max_rel, float(np.max(np.abs(w - ref) / ref)))
+    progress(f"uhf_update: weights agree to {max_rel:.2e} relative over {n_checks * 3} sweeps")
+    if not max_rel <= 1e-9:
+        raise AssertionError(f"UHF weights differ from the naive evaluation: {max_rel:.3e}")
+    flt = UhfTagFilter(uhf_config(), seed=seed)
+    sweeps = [sweep_for(flt, tag, rng) for _ in range(8)]
+    xy0, _, w0 = flt.particles()
+    it = iter(range(10**9))
+
+    def ours() -> None:
+        s = sweeps[next(it) % len(sweeps)]
+        flt.update_observation(*s)
+
+    def base() -> None:
+        naive_sweep_weights(flt.config, xy0, w0, *sweeps[0])
+
+    reps = 10 if quick else 40
+    t_ours, t_base = interleaved_seconds(ours, base, reps)
+    return [
+        row(
+            "uhf_update",
+            "updates_per_s",
+            "updates/s",
+            1.0 / t_ours,
+            1.0 / t_base,
+            particles=1000,
+            attempts_per_sweep=int(sweeps[0][0].size),
+            max_rel_weight_difference=max_rel,
+            note="ours includes low-variance resampling and the recovery monitor; the "
+            "baseline only computes the weights",
+        ),
+        row(
+            "uhf_update", "time_per_update", "us", t_ours * 1e6, t_base * 1e6, lower_is_better=True
+        ),
+        row("uhf_update", "max_rel_weight_difference", "ratio", max_rel, None),
+    ]
+
+
+# --------------------------------------------------------------------------- HF MCL
+
+
+@dataclass(frozen=True)
+class McLRun:
+    """A recorded drive: odometry (T, 3), detections per step and the true poses (T+1, 3)."""
+
+    odometry: FloatArray
+    detections: list[list[tuple[int, int]]]
+    truth: FloatArray
+    tag_map: FloatArray
+
+
+MCL_DENSITY = 100  # tags/m^2 (Table 3/4 middle density: a 0.1 m lattice)
+
+
+def mcl_config(n_particles: int = 500) -> HfMclConfig:
+    """Algorithm 1 with 8 readers and the combination likelihood, known start (tracking)."""
+    case = mi.Case("bench", 8, MCL_DENSITY, "combination")
+    start = mi.LOOP[0]
+    return case.config().model_copy(
+        update={
+            "filter": ParticleFilterConfig(min_particles=n_particles, max_particles=n_particles),
+            "initial_pose": (start[0], start[1], 0.0),
+        }
+    )
+
+
+def record_mcl_run(seed: int, edges: int) -> McLRun:
+    """Drive ``edges`` edges of the Mi reproduction's loop with noisy odometry (eq. 1) and
+    eq. 5 detections, as :func:`rfidloc.reproduce.mi.simulate` does."""
+    rng = np.random.default_rng([seed, 3])
+    route = mi.make_route(edges, None)
+    layout = cross_layout_8()
+    tags = tag_lattice(MCL_DENSITY, mi.FIELD_M, mi.FIELD_M)
+    field = TagField(tags)
+    sig = np.asarray(mi.MOTION_SIGMA) * mi.DT_S
+    poses = route.poses
+    odo = np.zeros((poses.shape[0] - 1, 3))
+    dets: list[list[tuple[int, int]]] = []
+    for k in range(1, poses.shape[0]):
+        prev, cur = poses[k - 1], poses[k]
+        c, s = math.cos(prev[2]), math.sin(prev[2])
+        gx, gy = cur[0] - prev[0], cur[1] - prev[1]
+        o = np.array([c * gx + s * gy, -s * gx + c * gy, float(angle_diff(cur[2], prev[2]))])
+        odo[k - 1] = o + rng.normal(0.0, 1.0, 3) * sig
+        dets.append(field.detect(cur, layout))
+    return McLRun(odo, dets, poses, tags)
+
+
+def run_ours(run: McLRun, cfg: HfMclConfig, seed: int) -> FloatArray:
+    """HfMcl over the recording; returns the estimated (x, y) per step."""
+    mcl = HfMcl(cfg, run.tag_map, seed=seed)
+    est = np.empty((run.odometry.shape[0], 2))
+    for k, (o, d) in enumerate(zip(run.odometry, run.detections, strict=True)):
+        mcl.update_motion(float(o[0]), float(o[1]), float(o[2]))
+        mcl.update_observation(d)
+        e = mcl.estimate()
+        est[k] = (e.x, e.y)
+    return est
+
+
+class PfilterMcl:
+    """The same model (Algorithm 1, eqs. 1, 2, 4, 6) written on ``pfilter.ParticleFilter``.
+
+    The library does the dynamics, noise, weighting, normalisation and systematic (low
+    variance) resampling; reinitialisation of particles whose likelihood is below alpha
+    (eq. 4) is done on its particle array after each update, as Algorithm 1 steps 11-13.
+    ``pfilter`` draws from NumPy's global generator, seeded here.
+    """
+
+    def __init__(self, cfg: HfMclConfig, tag_map: FloatArray, seed: int) -> None:
+        import pfilter
+
+        self.cfg = cfg
+        self.tags = tag_map
+        self.readers = np.asarray(cfg.reader_positions_m)
+        self.sigma = cfg.sigma_m
+        x0, y0, t0 = cfg.initial_pose or (0.0, 0.0, 0.0)
+        sx, sy, st = cfg.initial_std
+        np.random.seed(seed)
+        n = cfg.filter.max_particles
+        self.step_sigma = np.asarray(cfg.motion_sigma) * cfg.update_period_s
+
+        def prior(n: int) -> FloatArray:
+            return np.column_stack(
+                [
+                    np.random.normal(x0, sx, n),
+                    np.random.normal(y0, sy, n),
+                    np.random.normal(t0, st, n),
+                ]
+            )
+
+        def dynamics(x: FloatArray, odo: FloatArray, **_: Any) -> FloatArray:
+            c, s = np.cos(x[:, 2]), np.sin(x[:, 2])
+            out = x.copy()
+            out[:, 0] += c * odo[0] - s * odo[1]
+            out[:, 1] += s * odo[0] + c * odo[1]
+            out[:, 2] = (x[:, 2] + odo[2] + np.pi) % (2.0 * np.pi) - np.pi
+            return out
+
+        def noise(x: FloatArray, **_: Any) -> FloatArray:
+            return pfilter.gaussian_noise(x, self.step_sigma)
+
+        def weight(x: FloatArray, observed: Any, det: NDArray[np.intp], **_: Any) -> FloatArray:
+            ll = self.log_lik(x, det)
+            return np.exp(ll - ll.max())
+
+        self._dynamics, self._noise = dynamics, noise
+        self.pf = pfilter.ParticleFilter(
+            prior_fn=prior,
+            n_particles=n,
+            observe_fn=lambda x, **_: x,
+            dynamics_fn=dynamics,
+            noise_fn=noise,
+            internal_weight_fn=weight,
+            weight_fn=lambda h, y, **_: np.ones(h.shape[0]),
+            resample_fn=pfilter.systematic_resample,
+        )
+
+    def log_lik(self, x: FloatArray, det: NDArray[np.intp]) -> FloatArray:
+        """log prod p(tag_j, r_i) at each particle's reader positions (eqs. 2, 6)."""
+        c = np.cos(x[:, 2])[:, None]
+        s = np.sin(x[:, 2])[:, None]
+        rx, ry = self.readers[det[:, 0], 0][None, :], self.readers[det[:, 0], 1][None, :]
+        wx = c * rx - s * ry + x[:, 0:1]
+        wy = s * rx + c * ry + x[:, 1:2]
+        d2 = (wx - self.tags[det[:, 1], 0]) ** 2 + (wy - self.tags[det[:, 1], 1]) ** 2
+        ll = log_likelihood(d2, self.cfg.likelihood, self.sigma, self.cfg.likelihood_beta)
+        return ll.sum(axis=1)
+
+    def step(self, odo: FloatArray, detections: list[tuple[int, int]]) -> tuple[float, float]:
+        """One sampling period; returns the weighted-mean (x, y) (eq. 3)."""
+        pf = self.pf
+        if not detections:  # Algorithm 1: no detection, no belief update
+            pf.particles = self._noise(self._dynamics(pf.particles, odo))
+            # the same outputs as a library update: mean and covariance of the state
+            pf.mean_state = np.sum(pf.particles.T * pf.weights, axis=-1).T
+            pf.cov_state = np.cov(pf.particles, rowvar=False, aweights=pf.weights)
+            return float(pf.mean_state[0]), float(pf.mean_state[1])
+        det = np.asarray(detections, dtype=np.intp)
+        with np.errstate(divide="ignore", invalid="ignore"):  # pfilter's entropy of zeros
+            pf.update(None, odo=odo, det=det)
+        mean = pf.mean_state
+        if self.cfg.reinit:  # eq. 4 for resampled particles whose likelihood is below alpha
+            ll = self.log_lik(pf.particles, det)
+            low = np.flatnonzero(ll < math.log(self.cfg.reinit_alpha))
+            if low.size:
+                pick = np.random.randint(0, det.shape[0], low.size)
+                th = np.random.uniform(-np.pi, np.pi, low.size)
+                r = self.readers[det[pick, 0]]
+                t = self.tags[det[pick, 1]]
+                pf.particles[low, 0] = t[:, 0] - (np.cos(th) * r[:, 0] - np.sin(th) * r[:, 1])
+                pf.particles[low, 1] = t[:, 1] - (np.sin(th) * r[:, 0] + np.cos(th) * r[:, 1])
+                pf.particles[low, 2] = th
+        return float(mean[0]), float(mean[1])
+
+
+def run_pfilter(run: McLRun, cfg: HfMclConfig, seed: int) -> FloatArray:
+    """The pfilter model over the recording; returns the estimated (x, y) per step."""
+    m = PfilterMcl(cfg, run.tag_map, seed)
+    est = np.empty((run.odometry.shape[0], 2))
+    for k, (o, d) in enumerate(zip(run.odometry, run.detections, strict=True)):
+        est[k] = m.step(o, d)
+    return est
+
+
+def mean_error_mm(run: McLRun, est: FloatArray) -> float:
+    """Mean horizontal position error over the drive, mm."""
+    return float(np.mean(np.hypot(*(est - run.truth[1:, :2]).T)) * 1000.0)
+
+
+def bench_mcl_step(quick: bool, seed: int, progress: Progress) -> list[BenchRow]:
+    """HfMcl vs pfilter: steps/s on the same recordings, and mean error of each."""
+    cfg = mcl_config()
+    n_runs = 2 if quick else 6
+    edges = 1 if quick else 4
+    runs = [record_mcl_run(seed + i, edges) for i in range(n_runs)]
+    err_ours, err_lib, t_ours, t_lib = [], [], 0.0, 0.0
+    steps = 0
+    for i, rec in enumerate(runs):
+        t0 = time.perf_counter()
+        e1 = run_ours(rec, cfg, seed + i)
+        t1 = time.perf_counter()
+        e2 = run_pfilter(rec, cfg, seed + i)
+        t2 = time.perf_counter()
+        t_ours += t1 - t0
+        t_lib += t2 - t1
+        steps += rec.odometry.shape[0]
+        err_ours.append(mean_error_mm(rec, e1))
+        err_lib.append(mean_error_mm(rec, e2))
+    eo, el = float(np.mean(err_ours)), float(np.mean(err_lib))
+    progress(f"mcl_step: mean error ours {eo:.2f} mm, pfilter {el:.2f} mm over {n_runs} runs")
+    return [
+        row(
+            "mcl_step",
+            "steps_per_s",
+            "steps/s",
+            steps / t_ours,
+            steps / t_lib,
+            particles=cfg.filter.max_particles,
+            readers=len(cfg.reader_positions_m),
+            runs=n_runs,
+            steps=steps,
+            library="pfilter 0.2.5",
+            note="a step is update_motion + update_observation + estimate",
+        ),
+        row(
+            "mcl_step",
+            "mean_pos_error",
+            "mm",
+            eo,
+            el,
+            lower_is_better=True,
+            relative_difference=abs(eo - el) / el,
+            per_run_ours=err_ours,
+            per_run_pfilter=err_lib,
+        ),
+    ]
+
+
+# --------------------------------------------------------------------------- scaling
+
+
+def _time_per_call(fn: Callable[[], Any], min_s: float) -> float:
+    fn()  # warm-up
+    n, t0 = 0, time.perf_counter()
+    while True:
+        fn()
+        n += 1
+        el = time.perf_counter() - t0
+        if el >= min_s and n >= 2:
+            return el / n
+
+
+def bench_scaling(
+    quick: bool, seed: int, progress: Progress, plots_dir: Path | None
+) -> tuple[list[BenchRow], dict[str, Any], list[Path]]:
+    """Cost per update against particles and entities; memory per particle and per table."""
+    rng = np.random.default_rng([seed, 4])
+    min_s = 0.05 if quick else 0.3
+    counts = [100, 300, 1000, 3000, 10_000]
+    uhf_us, hf_us = [], []
+    hf_cfg = mcl_config()
+    rec = record_mcl_run(seed, 1)
+    busy = next(k for k, d in enumerate(rec.detections) if len(d) >= 2)
+    for n in counts:
+        flt = UhfTagFilter(uhf_config(n), seed=seed)
+        sweep = sweep_for(flt, (3.0, 1.5), rng)
+        uhf_us.append(_time_per_call(lambda f=flt, s=sweep: f.update_observation(*s), min_s) * 1e6)
+        cfg = hf_cfg.model_copy(
+            update={"filter": ParticleFilterConfig(min_particles=n, max_particles=n)}
+        )
+        mcl = HfMcl(cfg, rec.tag_map, seed=seed)
+        o, d = rec.odometry[busy], rec.detections[busy]
+
+        def hf_step(m: HfMcl = mcl, o: FloatArray = o, d: list[tuple[int, int]] = d) -> None:
+            m.update_motion(float(o[0]), float(o[1]), float(o[2]))
+            m.update_observation(d)
+
+        hf_us.append(_time_per_call(hf_step, min_s) * 1e6)
+    progress("scaling: particles done")
+    ent_counts = [1, 10, 100, 1000] if quick else [1, 10, 100, 1000, 10_000]
+    cache = PowerMapCache(max_entries=2)
+    mm_cfg = map_match_config()
+    pm = cache.get(mm_cfg.geometry())
+    _ = pm.tree
+    mm_each_us, mm_batch_us, mcl_each_us = [], [], []
+    for n in ent_counts:
+        matchers = [MapMatcher(mm_cfg, cache=cache) for _ in range(n)]
+        reads = noisy_queries(pm, n, rng)
+        t0 = time.perf_counter()
+        for m, r in zip(matchers, reads, strict=True):
+            m.update_observation(r.tolist())
+            m.estimate()
+        mm_each_us.append((time.perf_counter() - t0) / n * 1e6)
+        t0 = time.perf_counter()
+        pm.match_batch(reads)
+        mm_batch_us.append((time.perf_counter() - t0) / n * 1e6)
+        n_mcl = min(n, 100 if quick else 10_000)
+        robots = [HfMcl(hf_cfg, rec.tag_map, seed=seed + i) for i in range(n_mcl)]
+        o, d = rec.odometry[busy], rec.detections[busy]
+        t0 = time.perf_counter()
+        for r in robots:
+            r.update_motion(float(o[0]), float(o[1]), float(o[2]))
+            r.update_observation(d)
+            r.estimate()
+        mcl_each_us.append((time.perf_counter() - t0) / n_mcl * 1e6)
+        del robots, matchers
+    progress("scaling: entities done")
+    mem = memory_figures(seed)
+    data = {
+        "particles": counts,
+        "uhf_update_us": uhf_us,
+        "hf_mcl_step_us": hf_us,
+        "entities": ent_counts,
+        "map_match_update_us_per_entity": mm_each_us,
+        "map_match_batch_us_per_entity": mm_batch_us,
+        "hf_mcl_step_us_per_entity": mcl_each_us,
+        "memory": mem,
+    }
+    rows = [
+        row("scaling", f"uhf_update_us_at_{n}", "us", v, None, lower_is_better=True)
+        for n, v in zip(counts, uhf_us, strict=True)
+    ]
+    rows += [
+        row("scaling", f"hf_mcl_step_us_at_{n}", "us", v, None, lower_is_better=True)
+        for n, v in zip(counts, hf_us, strict=True)
+    ]
+    rows += [
+        row("scaling", f"map_match_us_per_entity_at_{n}", "us", v, None, lower_is_better=True)
+        for n, v in zip(ent_counts, mm_each_us, strict=True)
+    ]
+    rows += [
+        row("scaling", f"hf_mcl_us_per_entity_at_{n}", "us", v, None, lower_is_better=True)
+        for n, v in zip(ent_counts, mcl_each_us, strict=True)
+    ]
+    rows += [
+        row("memory", "uhf_bytes_per_particle", "B", mem["uhf_bytes_per_particle"], None),
+        row("memory", "hf_mcl_bytes_per_particle", "B", mem["hf_mcl_bytes_per_particle"], None),
+        row("memory", "power_map_table", "MiB", mem["power_map_table_bytes"] / 2**20, None),
+        row(
+            "memory", "power_map_table_with_tree", "MiB", mem["power_map_total_bytes"] / 2**20, None
+        ),
+    ]
+    plots = _plot_scaling(plots_dir, data) if plots_dir is not None else []
+    return rows, data, plots
+
+
+def _traced_bytes(build: Callable[[], Any]) -> tuple[int, Any]:
+    tracemalloc.start()
+    try:
+        before = tracemalloc.get_traced_memory()[0]
+        obj = build()
+        after = tracemalloc.get_traced_memory()[0]
+    finally:
+        tracemalloc.stop()
+    return after - before, obj
+
+
+def memory_figures(seed: int) -> dict[str, float]:
+    """Bytes per particle (slope between 1,000 and 10,000 particles, state arrays kept by a
+    filter) and bytes per cached matching table (values, then with its k-d tree)."""
+    out: dict[str, float] = {}
+    tags = tag_lattice(MCL_DENSITY, mi.FIELD_M, mi.FIELD_M)
+    for name, make in (
+        ("uhf", lambda n: UhfTagFilter(uhf_config(n), seed=seed)),
+        ("hf_mcl", lambda n: HfMcl(mcl_config(n), tags, seed=seed)),
+    ):
+        b_small, keep_small = _traced_bytes(lambda m=make: m(1000))
+        b_big, keep_big = _traced_bytes(lambda m=make: m(10_000))
+        out[f"{name}_bytes_per_particle"] = (b_big - b_small) / 9000.0
+        del keep_small, keep_big
+    geom = map_match_config().geometry()
+    b_table, pm = _traced_bytes(lambda: PowerMap(geom))
+    b_tree, _ = _traced_bytes(lambda: pm.tree)
+    out["power_map_table_bytes"] = float(pm.powers.nbytes)
+    out["power_map_build_traced_bytes"] = float(b_table)
+    out["power_map_total_bytes"] = float(pm.powers.nbytes + b_tree)
+    out["power_map_cells"] = float(pm.n_cells)
+    return out
+
+
+def _plot_scaling(plots_dir: Path, data: dict[str, Any]) -> list[Path]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    plots_dir.mkdir(parents=True, exist_ok=True)
+    out = []
+    fig, ax = plt.subplots(figsize=(6, 4))
+    ax.loglog(data["particles"], data["uhf_update_us"], "o-", label="UHF tag filter update")
+    ax.loglog(data["particles"], data["hf_mcl_step_us"], "s-", label="HF MCL step")
+    ax.set_xlabel("particles")
+    ax.set_ylabel("time per update (us)")
+    ax.set_title("Cost per update against particle count")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend()
+    p = plots_dir / "bench_scaling_particles.png"
+    fig.tight_layout()
+    fig.savefig(p, dpi=110)
+    plt.close(fig)
+    out.append(p)
+    fig, ax = plt.subplots(figsize=(6, 4))
+    ents = data["entities"]
+    ax.loglog(ents, data["map_match_update_us_per_entity"], "o-", label="map matcher, one by one")
+    ax.loglog(ents, data["map_match_batch_us_per_entity"], "^-", label="map match, one batch")
+    n_mcl = len(data["hf_mcl_step_us_per_entity"])
+    ax.loglog(ents[:n_mcl], data["hf_mcl_step_us_per_entity"], "s-", label="HF MCL (500 p)")
+    ax.set_xlabel("entities updated together")
+    ax.set_ylabel("time per entity update (us)")
+    ax.set_title("Cost per update against entity count")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend()
+    p = plots_dir / "bench_scaling_entities.png"
+    fig.tight_layout()
+    fig.savefig(p, dpi=110)
+    plt.close(fig)
+    out.append(p)
+    return out
+
+
+def run(
+    *, quick: bool, seed: int, progress: Progress, plots_dir: Path | None
+) -> tuple[list[BenchRow], dict[str, Any], list[Path]]:
+    """Every estimator benchmark; returns rows, details for the document and plots."""
+    rows: list[BenchRow] = []
+    t0 = time.perf_counter()
+    rows += bench_map_match(quick, seed, progress)
+    progress(f"map_match done ({time.perf_counter() - t0:.1f} s)")
+    rows += bench_uhf_update(quick, seed, progress)
+    progress(f"uhf_update done ({time.perf_counter() - t0:.1f} s)")
+    rows += bench_mcl_step(quick, seed, progress)
+    progress(f"mcl_step done ({time.perf_counter() - t0:.1f} s)")
+    srows, data, plots = bench_scaling(quick, seed, progress, plots_dir)
+    rows += srows
+    progress(f"scaling done ({time.perf_counter() - t0:.1f} s)")
+    return rows, {"scaling": data, "wall_s": time.perf_counter() - t0}, plots

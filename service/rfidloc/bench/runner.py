@@ -1,0 +1,49 @@
+"""Runs the selected benchmarks, prints the table and builds the JSON document."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Any
+
+from rfidloc.bench.common import BenchRow, Progress, format_table, machine
+
+SUITES = ("estimators", "service")
+
+
+def run_suites(
+    suites: list[str],
+    *,
+    quick: bool,
+    seed: int,
+    plots_dir: Path | None,
+    progress: Progress,
+) -> dict[str, Any]:
+    """Run each suite in turn and return ``{"rows", "machine", "details", ...}``."""
+    doc: dict[str, Any] = {"machine": machine(), "quick": quick, "seed": seed}
+    rows: list[BenchRow] = []
+    details: dict[str, Any] = {}
+    plots: list[Path] = []
+    t0 = time.perf_counter()
+    for suite in suites:
+        if suite == "estimators":
+            from rfidloc.bench import estimators
+
+            r, d, p = estimators.run(quick=quick, seed=seed, progress=progress, plots_dir=plots_dir)
+        elif suite == "service":
+            from rfidloc.bench import service_load
+
+            r, d, p = service_load.run(
+                quick=quick, seed=seed, progress=progress, plots_dir=plots_dir
+            )
+        else:
+            raise ValueError(f"unknown benchmark suite {suite!r}")
+        rows += r
+        details[suite] = d
+        plots += p
+    doc["rows"] = [r.as_json() for r in rows]
+    doc["details"] = details
+    doc["plots"] = [str(p) for p in plots]
+    doc["wall_s"] = time.perf_counter() - t0
+    doc["_table"] = format_table(rows)
+    return doc
