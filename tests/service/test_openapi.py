@@ -2,12 +2,11 @@
 
 from __future__ import annotations
 
-import subprocess
-import sys
 from pathlib import Path
 
 import yaml
 
+from rfidloc.cli import main
 from rfidloc.service.api import openapi_document
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -43,7 +42,5 @@ def test_document_covers_the_issue_routes_and_the_read_round_schema() -> None:
 
 def test_cli_writes_the_same_document(tmp_path: Path) -> None:
     out = tmp_path / "openapi.yaml"
-    subprocess.run(
-        [sys.executable, "-m", "rfidloc.cli", "openapi", "--output", str(out)], check=True
-    )
+    assert main(["openapi", "--output", str(out)]) == 0
     assert yaml.safe_load(out.read_text()) == openapi_document()
