@@ -82,8 +82,11 @@ def test_improved_variants_are_measured_on_table_4(quick_reproduction: dict[str,
         faithful = g[("Table 4", label, "faithful")]
         for variant in mi.VARIANTS:
             assert set(METRICS) <= set(g[("Table 4", label, variant)]), variant
-        # Negative information changes the belief in silent periods, so its numbers differ.
-        assert g[("Table 4", label, "negative")] != faithful
+        # Negative information uses the silent periods the faithful filter skips: where
+        # reads are this rare it must pay off in position and heading.
+        negative = g[("Table 4", label, "negative")]
+        assert negative["mean_pos_error"] < faithful["mean_pos_error"], likelihood
+        assert negative["mean_abs_theta"] < faithful["mean_abs_theta"], likelihood
     paper_values = {
         r["paper_value"]
         for r in _rows(quick_reproduction)

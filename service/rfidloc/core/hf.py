@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from itertools import chain
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -83,19 +84,28 @@ def reader_positions_world(pose: ArrayLike, reader_xy: ArrayLike) -> FloatArray:
     return out[0] if single else out
 
 
-def detection_matrix(
+def in_detection_sphere(
     reader_xyz: ArrayLike, tag_xyz: ArrayLike, centre_depth_m: float, radius_m: float
 ) -> NDArray[np.bool_]:
-    """Eq. 5 for every reader x tag pair: (R, K) True where the tag is detected.
+    """Eq. 5, elementwise over broadcast (..., 3) reader and tag positions.
 
     (x_r - x_tag)^2 + (y_r - y_tag)^2 + (z_r - h_c - z_tag)^2 < R^2.
     """
     r = np.asarray(reader_xyz, dtype=float)
     t = np.asarray(tag_xyz, dtype=float)
-    dx = r[:, None, 0] - t[None, :, 0]
-    dy = r[:, None, 1] - t[None, :, 1]
-    dz = r[:, None, 2] - centre_depth_m - t[None, :, 2]
+    dx = r[..., 0] - t[..., 0]
+    dy = r[..., 1] - t[..., 1]
+    dz = r[..., 2] - centre_depth_m - t[..., 2]
     return dx * dx + dy * dy + dz * dz < radius_m * radius_m
+
+
+def detection_matrix(
+    reader_xyz: ArrayLike, tag_xyz: ArrayLike, centre_depth_m: float, radius_m: float
+) -> NDArray[np.bool_]:
+    """Eq. 5 for every reader x tag pair: (R, K) True where the tag is detected."""
+    r = np.asarray(reader_xyz, dtype=float)
+    t = np.asarray(tag_xyz, dtype=float)
+    return in_detection_sphere(r[:, None, :], t[None, :, :], centre_depth_m, radius_m)
 
 
 class TagField:
@@ -113,20 +123,19 @@ class TagField:
         self._tree = cKDTree(xy)
 
     def detect(self, pose: ArrayLike, layout: ReaderLayout) -> list[tuple[int, int]]:
-        """(reader index, tag index) pairs detected with the robot at ``pose`` (eq. 2, eq. 5)."""
+        """(reader, tag) pairs detected with the robot at ``pose`` (eq. 2, eq. 5), sorted."""
         reader_xy = reader_positions_world(pose, layout.positions_xy)
         candidates = self._tree.query_ball_point(reader_xy, layout.radius_m)
-        out: list[tuple[int, int]] = []
-        for i, cand in enumerate(candidates):
-            if not cand:
-                continue
-            idx = np.asarray(sorted(cand), dtype=np.intp)
-            rxyz = np.array([[reader_xy[i, 0], reader_xy[i, 1], layout.antenna_height_m]])
-            hit = detection_matrix(rxyz, self.tag_xyz[idx], layout.centre_depth_m, layout.radius_m)[
-                0
-            ]
-            out.extend((i, int(j)) for j in idx[hit])
-        return out
+        counts = np.fromiter((len(c) for c in candidates), dtype=np.intp, count=len(candidates))
+        if not counts.any():
+            return []
+        reader = np.repeat(np.arange(counts.size), counts)
+        tag = np.fromiter(chain.from_iterable(candidates), dtype=np.intp, count=int(counts.sum()))
+        rxyz = np.column_stack([reader_xy[reader], np.full(reader.size, layout.antenna_height_m)])
+        hit = in_detection_sphere(rxyz, self.tag_xyz[tag], layout.centre_depth_m, layout.radius_m)
+        reader, tag = reader[hit], tag[hit]
+        order = np.lexsort((tag, reader))
+        return list(zip(reader[order].tolist(), tag[order].tolist(), strict=True))
 
 
 def cross_layout_96() -> ReaderLayout:

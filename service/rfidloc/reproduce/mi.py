@@ -533,15 +533,20 @@ def _notes(stats: dict[tuple[str, int, str, str], dict[str, float]], quick: bool
             s_v = get("Table 4", 16, likelihood, v)
             if s_v:
                 gain = 100.0 * (1.0 - s_v["mean_pos_error"] / f["mean_pos_error"])
+                change = (
+                    "the same"
+                    if abs(gain) < 0.5
+                    else f"{abs(gain):.0f} % {'lower' if gain > 0 else 'higher'}"
+                )
                 parts.append(
-                    f"`{v}` {s_v['mean_pos_error']:.1f} mm ({gain:+.0f} %), "
+                    f"`{v}` {s_v['mean_pos_error']:.1f} mm ({change}), "
                     f"{s_v['mean_abs_theta']:.4f} rad"
                 )
         lines += [
             "",
             f"**Improvements, Table 4, 8 readers, 16 tags/m², {likelihood} model.** Mean "
             f"position error and mean |theta|: faithful {f['mean_pos_error']:.1f} mm, "
-            f"{f['mean_abs_theta']:.4f} rad; " + "; ".join(parts) + " (lower % = better).",
+            f"{f['mean_abs_theta']:.4f} rad; " + "; ".join(parts) + ".",
         ]
     lines += [
         "",
