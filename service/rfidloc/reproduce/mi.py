@@ -558,10 +558,15 @@ def _notes(stats: dict[tuple[str, int, str, str], dict[str, float]], quick: bool
         "why it can do worse than the faithful filter here. The best-cluster estimate only "
         "differs when the cloud splits.",
         "",
-        "**Tables 5-6 (real environment).** Our simulated errors are below the paper's "
-        "measured ones: the simulation's only real-world effect is the tag installation "
-        "error; the real robot also has detection rates below 100 % near the disc edge "
-        "(Fig. 10), wheel slip, and ground truth marked by hand. Fig. 15 (speeds 50-350 "
-        "mm/s) is not reproduced: it has no numbers to compare.",
+        "**Tables 5-6 (real environment).** The simulation's only real-world effect is the "
+        "tag installation error; the real robot also has detection rates below 100 % near "
+        "the disc edge (Fig. 10), wheel slip, and ground truth marked by hand, so the "
+        "96-reader errors come out below the paper's. For the 8 readers at 15 mm (disc "
+        "radius 28.6 mm) two edges of our loop (x = 0.83 m, y = 2.17 m) run 30 mm from the "
+        "nearest tag row at 100 tags/m², right at the disc edge: reads there come only from "
+        "tags whose installation error moved them inside, and the estimate is pulled about "
+        "20 mm towards the row (visible in the Fig. 14 plot) — the kind of gap the paper "
+        "circles in its Fig. 14. Fig. 15 (speeds 50-350 mm/s) is not reproduced: it has no "
+        "numbers to compare.",
     ]
     return "\n".join(lines)
