@@ -11,7 +11,10 @@ The offline run is the same estimators, in process, on the same messages: the ve
 the emulators publish (:mod:`rfidloc.sim.world`, same seed and epoch) merged in due order and
 fed to the service's adapters (:mod:`rfidloc.service.adapters`, same seed), without a
 network. The end-to-end figures should match it; a difference is what the network path
-costs (lost or reordered messages, sweeps and periods closed by the idle timer).
+costs (lost or reordered messages, sweeps and periods closed by the idle timer). Under load
+the service folds queued updates into one published estimate, so the comparison
+(``comparison``) takes the offline poses at the same (entity, t) as the published ones;
+``comparison_all_offline_poses`` compares with every offline pose.
 
 Metrics (the reproductions' names): ``mean_abs_x``, ``mean_abs_y``, ``mean_pos_error``,
 ``std_pos_error``, ``mean_orient_error`` (robots, objects), ``mean_range_error``,
@@ -48,6 +51,11 @@ from rfidloc.sim.motion import to_robot_frame
 from rfidloc.sim.world import Publication, stream, units
 
 Progress = Callable[[str], None]
+
+#: Simulated t = 0 lies this far after the emulators are started, so that every emulator
+#: process is up and connected before its first message is due (a late start would show
+#: up as read-to-pose latency).
+EPOCH_DELAY_S = 6.0
 
 
 @dataclass
@@ -352,7 +360,7 @@ def collect_live(
         for key in (f"{wire.PREFIX}/{site}/poses/**", f"{wire.PREFIX}/{site}/truth/**"):
             subs.append(session.declare_subscriber(key, on_sample))
         time.sleep(0.5)
-        epoch = time.time() + 2.0
+        epoch = time.time() + EPOCH_DELAY_S
         cmd = emulate_command(
             scenario_ref,
             service.zenoh_endpoint,
@@ -363,7 +371,7 @@ def collect_live(
         )
         progress(f"[eval] {scenario.name}: {duration_s:g} s simulated at speed {speed:g}")
         emu = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, start_new_session=True)
-        limit = 2.0 + duration_s / speed + 60.0
+        limit = EPOCH_DELAY_S + duration_s / speed + 60.0
         try:
             emu.wait(timeout=limit)
         except subprocess.TimeoutExpired:
@@ -378,15 +386,15 @@ def collect_live(
             last = len(raw)
         try:
             m = httpx.get(f"{service.base_url}/metrics", timeout=5.0).text
-            facts["drops"] = {
-                line.split("{")[0] + "{" + line.split("{")[1].split("}")[0] + "}": float(
-                    line.rsplit(" ", 1)[1]
-                )
+            wanted = ("rfidloc_dropped", "rfidloc_payloads_received", "rfidloc_rounds_received")
+            wanted += ("rfidloc_estimator_updates_total",)
+            facts["service_metrics"] = {
+                line.rsplit(" ", 1)[0]: float(line.rsplit(" ", 1)[1])
                 for line in m.splitlines()
-                if "drop" in line and not line.startswith("#") and "{" in line
+                if line.startswith(wanted) and not line.split("{")[0].endswith("_created")
             }
         except Exception as exc:  # metrics are a diagnostic, not the result
-            facts["drops"] = f"unavailable: {exc}"
+            facts["service_metrics"] = f"unavailable: {exc}"
     finally:
         if emu is not None:
             stop_process(emu)
@@ -408,6 +416,18 @@ def collect_live(
     rec.finalise()
     facts.update({"poses_received": n_pose, "truth_received": n_truth})
     return rec, epoch, facts
+
+
+def same_times(offline: Recorder, live: Recorder) -> Recorder:
+    """The offline poses at the (entity, t) of the poses the live run published.
+
+    Under load the engine folds queued updates into one estimate, so the live run publishes
+    a subset of the offline run's poses; comparing like with like takes the same subset.
+    """
+    wanted = {(p.entity, round(p.t, 6)) for p in live.poses}
+    out = Recorder(truth=offline.truth)
+    out.poses = [p for p in offline.poses if (p.entity, round(p.t, 6)) in wanted]
+    return out
 
 
 def compare(e2e: list[dict[str, Any]], offline: list[dict[str, Any]]) -> list[dict[str, Any]]:
@@ -485,7 +505,12 @@ def run_eval(
         doc["facts"]["wall_s_offline"] = round(time.monotonic() - t1, 1)
         off_rows = metric_rows(scenario.name, align(off_rec, epoch=epoch, speed=speed))
         doc["offline_rows"] = off_rows
-        doc["comparison"] = compare(rows, off_rows)
+        matched = same_times(off_rec, rec)
+        doc["offline_same_t_rows"] = metric_rows(
+            scenario.name, align(matched, epoch=epoch, speed=speed)
+        )
+        doc["comparison"] = compare(rows, doc["offline_same_t_rows"])
+        doc["comparison_all_offline_poses"] = compare(rows, off_rows)
     print(format_rows(doc))
     if plots_dir is not None:
         plots_dir.mkdir(parents=True, exist_ok=True)
@@ -499,9 +524,10 @@ def run_eval(
 
 def format_rows(doc: dict[str, Any]) -> str:
     """A plain-text table of the rows (with the offline value when there is one)."""
-    off = {(r["entity"], r["metric"]): r["value"] for r in doc.get("offline_rows", [])}
+    off = {(r["entity"], r["metric"]): r["value"] for r in doc.get("offline_same_t_rows", [])}
     lines = [f"end-to-end evaluation: {doc['scenario']} (seed {doc['seed']}, speed {doc['speed']})"]
     lines.append(f"{'entity':<28} {'metric':<28} {'e2e':>12} {'offline':>12}  unit")
+    lines.append("(offline: the library run's poses at the same observation times)")
     for r in doc["rows"]:
         o = off.get((r["entity"], r["metric"]))
         v = "-" if r["value"] is None else f"{r['value']:.4g}"

@@ -14,7 +14,7 @@ from rfidloc.scenarios.schema import load_scenario
 from rfidloc.sim.world import units
 
 #: Seconds between starting the processes and simulated t = 0 (all units start together).
-START_DELAY_S = 1.5
+START_DELAY_S = 3.0
 #: Grace period after SIGTERM before a child is killed.
 STOP_GRACE_S = 5.0
 

@@ -1,0 +1,47 @@
+"""A short end-to-end evaluation through the real CLI: service + emulators over Zenoh."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+pytestmark = pytest.mark.slow
+
+
+def test_short_end_to_end_evaluation(tmp_path: Path) -> None:
+    out_json = tmp_path / "e2e.json"
+    cmd = [sys.executable, "-m", "rfidloc.cli", "eval", "mi-8reader", "--duration", "15"]
+    cmd += ["--json", str(out_json), "--plots", str(tmp_path / "plots")]
+    res = subprocess.run(cmd, capture_output=True, text=True, timeout=180)
+    assert res.returncode == 0, res.stderr[-2000:]
+    doc = json.loads(out_json.read_text())
+    rows = {(r["entity"], r["metric"]): r for r in doc["rows"]}
+    for r in doc["rows"]:
+        assert set(r) == {"scenario", "entity", "kind", "metric", "unit", "value"}
+        assert r["scenario"] == "mi-8reader" and r["kind"] in ("robot", "object", "tag")
+    for metric in (
+        "mean_abs_x",
+        "mean_abs_y",
+        "mean_pos_error",
+        "mean_orient_error",
+        "converged_share",
+        "read_to_pose_latency_p50",
+        "read_to_pose_latency_p95",
+        "read_to_pose_latency_p99",
+    ):
+        assert ("mi", metric) in rows and ("all robots", metric) in rows
+    assert rows[("mi", "converged_share")]["value"] > 0.8
+    assert rows[("mi", "mean_pos_error")]["value"] < 50.0  # mm: localised, not lost
+    lat = [rows[("mi", f"read_to_pose_latency_p{q}")]["value"] for q in (50, 95, 99)]
+    assert 0.0 < lat[0] <= lat[1] <= lat[2]
+    # the network path does not degrade estimation: within 20 % of the offline library run
+    cmp = {(c["entity"], c["metric"]): c for c in doc["comparison"]}
+    pos = cmp[("mi", "mean_pos_error")]
+    assert pos["offline"] is not None and abs(pos["rel_diff"]) <= 0.2, pos
+    assert doc["facts"]["poses_received"] > 100
+    plots = sorted(p.name for p in (tmp_path / "plots").iterdir())
+    assert plots == ["e2e_mi-8reader_errors.png", "e2e_mi-8reader_trajectories.png"]
