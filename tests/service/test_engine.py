@@ -88,7 +88,7 @@ def test_updates_run_in_order_per_entity_and_poses_go_out(
     for k in range(20):  # every round opens a new 50 ms period, closing the previous one
         engine.submit("reads", wire.reads_key("lab", "hf0"), _hf(k, t0 + 0.06 * k))
     assert engine.drain(10)
-    engine._flush_history()
+    engine.flush_history()
     seqs = [p["source_seq"] for p in store.history("lab", "r1")]
     # in order, possibly coalesced (one estimate per batch of queued updates), none lost
     assert seqs == sorted(set(seqs)) and 1 <= len(seqs) <= 19 and seqs[-1] == 18

@@ -183,7 +183,7 @@ class Engine:
             self._ready.put(None)
         for th in self._threads:
             th.join(timeout=5.0)
-        self._flush_history()
+        self.flush_history()
         self.snapshot_all()
 
     def drain(self, timeout: float = 5.0) -> bool:
@@ -230,7 +230,7 @@ class Engine:
                     )
             slots[(adapter.kind, adapter.entity_id)] = Slot(site.name, adapter)
         runtime = SiteRuntime(site, slots)
-        self._flush_history()
+        self.flush_history()
         previous = self.store.latest_poses(site.name)
         if current is not None:
             previous += list(current.latest.values())  # newer than anything stored
@@ -245,8 +245,6 @@ class Engine:
                 for slot in old.slots.values():
                     slot.active = False
             self._sites[site.name] = runtime
-        with self._guard_lock:
-            self._guard.forget()
         if self.on_site_change is not None:
             self.on_site_change(site.name, True)
         return old is None
@@ -259,6 +257,8 @@ class Engine:
             return False
         for slot in runtime.slots.values():
             slot.active = False
+        with self._guard_lock:
+            self._guard.forget(f"{name}/")
         self.store.delete_site(name)
         if self.on_site_change is not None:
             self.on_site_change(name, False)
@@ -526,7 +526,8 @@ class Engine:
 
     # ------------------------------------------------------------ housekeeping
 
-    def _flush_history(self) -> None:
+    def flush_history(self) -> None:
+        """Write the buffered poses to SQLite now."""
         with self._history_lock:
             docs, self._history = self._history, []
         if docs:
@@ -556,7 +557,7 @@ class Engine:
         s = self.settings
         last_snapshot = last_prune = time.monotonic()
         while not self._stop.wait(s.history_flush_s):
-            self._flush_history()
+            self.flush_history()
             for name in self.site_names():
                 runtime = self.site(name)
                 for slot in runtime.slots.values() if runtime else ():

@@ -46,14 +46,20 @@ def _slots(runtime: SiteRuntime, entity_id: str, estimator: str | None) -> list[
     return found
 
 
-def _pose_of(runtime: SiteRuntime, entity_id: str) -> wire.PoseMessage:
+def _pose_of(runtime: SiteRuntime, engine: Any, entity_id: str) -> wire.PoseMessage:
+    """The latest published pose, else the estimator's current estimate (not yet published)."""
     doc = runtime.latest.get(entity_id)
     if doc is not None:
         return wire.PoseMessage.model_validate(doc)
     for slot in _slots(runtime, entity_id, None):
-        for out in slot.adapter.outputs():
-            if out.entity_id == entity_id:
-                return out.pose_message(runtime.site.name, time.time())
+        outputs = engine.read_slot(
+            runtime.site.name,
+            slot.adapter.kind,
+            slot.adapter.entity_id,
+            lambda a: a.outputs({entity_id}),
+        )
+        for out in outputs:
+            return out.pose_message(runtime.site.name, time.time())  # type: ignore[no-any-return]
     raise HTTPException(
         status.HTTP_404_NOT_FOUND,
         f"no pose yet for {entity_id!r} in site {runtime.site.name!r}",
@@ -112,9 +118,9 @@ def latest_poses(
     responses=ERRORS,
     dependencies=[Reader],
 )
-def entity_pose(runtime: SiteDep, entity_id: str) -> wire.PoseMessage:
-    """The latest pose of one robot or object."""
-    return _pose_of(runtime, entity_id)
+def entity_pose(runtime: SiteDep, engine: EngineDep, entity_id: str) -> wire.PoseMessage:
+    """The latest pose of one robot, object or tag (``{robot}/tags/{EPC}``)."""
+    return _pose_of(runtime, engine, entity_id)
 
 
 _CSV_FIELDS = ["t_update", "t", "x", "y", "theta", "status", "range_m", "bearing_rad", "source_seq"]
@@ -138,7 +144,7 @@ def history(
     """Stored poses of one entity, oldest first (``t_update`` in [from, to])."""
     _slots(runtime, entity_id, None)
     assert state.engine is not None
-    state.engine._flush_history()
+    state.engine.flush_history()
     rows = state.engine.store.history(
         runtime.site.name,
         entity_id,
