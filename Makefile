@@ -12,9 +12,9 @@ $(STAMP): pyproject.toml
 	$(BIN)/pip install --quiet -e '.[dev]'
 	touch $(STAMP)
 
-## The main job: for now the papers' tables, reproduced quickly.
+## The live demo: the service plus the warehouse-demo reader emulators until Ctrl-C.
 demo: $(STAMP)
-	$(BIN)/rfidloc reproduce all --quick
+	$(BIN)/rfidloc demo
 
 ## The whole test suite (lint included).
 test: $(STAMP)
