@@ -260,7 +260,7 @@ paths:
       tags:
       - entities
       summary: Entity Pose
-      description: The latest pose of one robot or object.
+      description: The latest pose of one robot, object or tag (``{robot}/tags/{EPC}``).
       operationId: entity_pose_api_v1_sites__site__entities__entity_id__pose_get
       parameters:
       - name: entity_id
