@@ -184,3 +184,84 @@ def poses_now(url: str, site: str) -> dict[str, dict]:  # type: ignore[type-arg]
     r = httpx.get(f"{url}/api/v1/sites/{site}/poses", timeout=5.0)
     r.raise_for_status()
     return {p["entity_id"]: p for p in r.json()}
+
+
+def many_objects_site(path: Path, n: int) -> Path:
+    """The yard site with ``n`` copies of its first object (distinct ids and EPCs)."""
+    import yaml
+
+    doc = yaml.safe_load(YARD.read_text())
+    template = doc["objects"][0]
+    doc["objects"] = [
+        template
+        | {
+            "id": f"box-{i:03d}",
+            "tags": [t | {"epc": f"E{i:03d}{k:04d}"} for k, t in enumerate(template["tags"])],
+        }
+        for i in range(n)
+    ]
+    path.write_text(yaml.safe_dump(doc))
+    return path
+
+
+CHROMIUM_ARGS = [
+    "--headless",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-quic",
+    "--no-first-run",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+]
+
+
+def chromium_path() -> str:
+    import shutil
+
+    return shutil.which("chromium") or "/usr/bin/chromium"
+
+
+def browser_missing() -> list[str]:
+    """What the browser tests need and this machine lacks."""
+    missing = []
+    if not Path(chromium_path()).exists():
+        missing.append("chromium (apt-get install chromium)")
+    try:
+        import playwright.sync_api  # noqa: F401
+    except ImportError:
+        missing.append("playwright (pip install playwright)")
+    return missing
+
+
+@contextmanager
+def chromium_page(profile: Path) -> Iterator[object]:
+    """A page of Debian's headless Chromium driven by Playwright (fresh profile)."""
+    from playwright.sync_api import sync_playwright
+
+    with sync_playwright() as pw:
+        context = pw.chromium.launch_persistent_context(
+            str(profile),
+            executable_path=chromium_path(),
+            headless=True,
+            args=CHROMIUM_ARGS,
+            viewport={"width": 1280, "height": 900},
+        )
+        try:
+            yield context.pages[0] if context.pages else context.new_page()
+        finally:
+            context.close()
+
+
+#: JS run in the page: animation frames, canvas draws and stream messages over 2 s.
+FRAME_STATS_JS = """async () => {
+  const s = window.rfidlocDashboard, d0 = s.draws, m0 = s.messages, t0 = performance.now();
+  let frames = 0;
+  await new Promise((done) => {
+    const tick = () => { frames++; if (performance.now() - t0 < 2000) requestAnimationFrame(tick);
+                         else done(); };
+    requestAnimationFrame(tick);
+  });
+  return {draws: s.draws - d0, messages: s.messages - m0, frames,
+          seconds: (performance.now() - t0) / 1000};
+}"""

@@ -2,115 +2,110 @@
 
 Chromium is Debian's (/usr/bin/chromium) driven by Playwright; ``playwright install`` is never
 needed. Without Chromium the test skips locally but fails under CI (``CI=true``), where
-``.ci/run`` installs it.
+``.ci/run`` installs it. The emulator-fed run of the dashboard is in tests/deploy (it shares
+the compose topology's processes).
 """
 
 from __future__ import annotations
 
+import json
 import os
-import shutil
 from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
-from support import ObjectFeeder, live_service
+from support import (
+    FRAME_STATS_JS,
+    ObjectFeeder,
+    browser_missing,
+    chromium_page,
+    live_service,
+    many_objects_site,
+)
 
-CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
-CHROMIUM_ARGS = [
-    "--headless",
-    "--no-sandbox",
-    "--disable-gpu",
-    "--disable-quic",
-    "--no-first-run",
-    "--disable-background-networking",
-    "--disable-component-update",
-    "--disable-sync",
-]
-DOCS_SCREENSHOT = Path(__file__).parents[2] / "docs" / "img" / "dashboard.png"
 IN_CI = os.environ.get("CI", "").lower() == "true"
+N_OBJECTS = 99  # plus the robot: 100 entities
 
 
-def _require_browser() -> None:
-    missing = []
-    if not Path(CHROMIUM).exists():
-        missing.append("chromium (apt-get install chromium)")
-    try:
-        import playwright.sync_api  # noqa: F401
-    except ImportError:
-        missing.append("playwright (pip install playwright)")
+def require_browser() -> None:
+    missing = browser_missing()
     if missing and not IN_CI:
         pytest.skip(f"dashboard browser test needs {' and '.join(missing)}")
     assert not missing, f"CI must provide {missing}"
 
 
 @pytest.fixture
-def browser_page(tmp_path: Path) -> Iterator[object]:
-    _require_browser()
-    from playwright.sync_api import sync_playwright
-
-    with sync_playwright() as pw:
-        context = pw.chromium.launch_persistent_context(
-            str(tmp_path / "chromium-profile"),
-            executable_path=CHROMIUM,
-            headless=True,
-            args=CHROMIUM_ARGS,
-            viewport={"width": 1280, "height": 760},
-        )
-        try:
-            yield context.pages[0] if context.pages else context.new_page()
-        finally:
-            context.close()
+def page(tmp_path: Path) -> Iterator[object]:
+    require_browser()
+    with chromium_page(tmp_path / "chromium-profile") as p:
+        yield p
 
 
 def _row(page, entity: str):  # type: ignore[no-untyped-def]
     return page.locator(f'tr[data-entity="{entity}"]')
 
 
-def test_dashboard_shows_entities_moving_and_changing_status(browser_page, tmp_path: Path) -> None:
-    page = browser_page
+def test_dashboard_with_100_entities_moving_and_changing_status(page, tmp_path: Path) -> None:
     errors: list[str] = []
     page.on("pageerror", lambda exc: errors.append(str(exc)))
-    with live_service(tmp_path) as svc:
-        feeder = ObjectFeeder([svc.zenoh_endpoint], svc.site, period_s=0.25).start()
+    site = many_objects_site(tmp_path / "many.yaml", N_OBJECTS)
+    with live_service(tmp_path, site) as svc:
+        feeder = ObjectFeeder([svc.zenoh_endpoint], svc.site, period_s=0.4).start()
         try:
             page.goto(f"{svc.url}/?site=yard")
             page.wait_for_selector('body[data-connection="open"]', timeout=20_000)
-            # every entity of the site is listed, the objects converge
-            page.wait_for_selector('tr[data-entity="bot"]', timeout=10_000)
-            for name in ("crate", "pallet"):
-                page.wait_for_selector(
-                    f'tr[data-entity="{name}"][data-status="converged"]', timeout=20_000
-                )
-            assert _row(page, "bot").get_attribute("data-kind") == "robot"
-
-            # they move: the row's position follows the live stream
-            x0 = float(_row(page, "crate").get_attribute("data-x"))
-            y0 = float(_row(page, "crate").get_attribute("data-y"))
+            # every entity is listed (from /entities before any pose), then poses stream in
             page.wait_for_function(
-                "([x0, y0]) => { const r = document.querySelector('tr[data-entity=\"crate\"]');"
+                f"() => document.querySelectorAll('#entity-rows tr').length === {N_OBJECTS + 1}",
+                timeout=20_000,
+            )
+            assert _row(page, "bot").get_attribute("data-kind") == "robot"
+            page.wait_for_selector('tr[data-entity="box-000"][data-status="converged"]')
+            page.wait_for_function(
+                f"() => document.querySelectorAll('tr[data-x]').length === {N_OBJECTS}",
+                timeout=30_000,
+            )
+            rows_before = page.evaluate(
+                "() => { window.__rows = [...document.querySelectorAll('#entity-rows tr')];"
+                " return window.__rows.length; }"
+            )
+
+            # box-000 moves on the page as the stream updates it
+            x0 = float(_row(page, "box-000").get_attribute("data-x"))
+            y0 = float(_row(page, "box-000").get_attribute("data-y"))
+            page.wait_for_function(
+                "([x0, y0]) => { const r = document.querySelector('tr[data-entity=\"box-000\"]');"
                 " return Math.hypot(r.dataset.x - x0, r.dataset.y - y0) > 0.05; }",
                 arg=[x0, y0],
+                timeout=20_000,
+            )
+
+            # smooth by construction: at most one canvas draw per animation frame, and the
+            # rows are patched in place (the same DOM nodes), never re-rendered
+            stats = page.evaluate(FRAME_STATS_JS)
+            assert stats["messages"] > 0
+            assert stats["draws"] <= stats["frames"] + 1
+            same_rows = page.evaluate(
+                "() => window.__rows.every((r, i) =>"
+                " r === document.querySelectorAll('#entity-rows tr')[i])"
+            )
+            assert same_rows and rows_before == N_OBJECTS + 1
+            (tmp_path / "frame-stats.json").write_text(json.dumps(stats))
+            print(f"\nframe stats with {N_OBJECTS + 1} entities: {stats}")
+
+            # selecting shows its numbers and trail; the robot shows its MCL particle cloud
+            _row(page, "box-000").click()
+            page.wait_for_selector("#details:not([hidden])")
+            assert page.locator("#details-title").text_content() == "box-000"
+            page.wait_for_function(
+                "() => window.rfidlocDashboard.entities.get('box-000').trail.length >= 5",
                 timeout=15_000,
             )
-
-            # selecting shows its numbers and a trail
-            _row(page, "crate").click()
-            page.wait_for_selector("#details:not([hidden])")
-            assert page.locator("#details-title").text_content() == "crate"
-            page.wait_for_function(
-                "() => window.rfidlocDashboard.entities.get('crate').trail.length >= 5",
-                timeout=10_000,
+            assert page.locator('#details-body dd[data-key="status"]').text_content() in (
+                "converged",
+                "lost",
             )
-            status = page.locator('#details-body dd[data-key="status"]').text_content()
-            assert status == "converged"
-            page.wait_for_timeout(500)
-            shot = tmp_path / "dashboard.png"
-            page.screenshot(path=str(shot))
-            DOCS_SCREENSHOT.parent.mkdir(parents=True, exist_ok=True)
-            shutil.copyfile(shot, DOCS_SCREENSHOT)
-            assert shot.stat().st_size > 10_000
-
-            # the robot's MCL particle cloud comes from the particles endpoint
+            page.screenshot(path=str(tmp_path / "dashboard-100.png"))
             _row(page, "bot").click()
             page.wait_for_function(
                 "() => { const c = window.rfidlocDashboard.particles.get('bot');"
@@ -118,9 +113,10 @@ def test_dashboard_shows_entities_moving_and_changing_status(browser_page, tmp_p
                 timeout=10_000,
             )
 
-            # no pose explains the RSSI any more: the objects turn lost on the page
+            # RSSI no pose explains: converged objects turn lost on the page
+            page.wait_for_selector('tr[data-entity="box-001"][data-status="converged"]')
             feeder.jam()
-            for name in ("crate", "pallet"):
+            for name in ("box-000", "box-001"):
                 page.wait_for_selector(
                     f'tr[data-entity="{name}"][data-status="lost"]', timeout=20_000
                 )

@@ -8,9 +8,12 @@ from __future__ import annotations
 import json
 import os
 import re
+import shutil
 import subprocess
 import sys
 import time
+from collections.abc import Iterator
+from dataclasses import dataclass
 from importlib import metadata
 from pathlib import Path
 from typing import Any
@@ -19,6 +22,7 @@ import compose
 import httpx
 import pytest
 import yaml
+from support import FRAME_STATS_JS, browser_missing, chromium_page
 
 from rfidloc.service.settings import ServiceSettings
 from rfidloc_client.local import (
@@ -36,6 +40,7 @@ COMPOSE_FILE = DOCKER / "docker-compose.yml"
 DOCKERFILE = DOCKER / "Dockerfile"
 ROUTER_CONFIG = DOCKER / "zenoh-router.json5"
 COMPOSE_BIN = Path(compose.__file__).parent / "docker-compose"
+DOCS_SCREENSHOT = ROOT / "docs" / "img" / "dashboard.png"
 
 
 def compose_config(path: Path) -> subprocess.CompletedProcess[str]:
@@ -126,11 +131,31 @@ def _local_env(compose_env: dict[str, str | None], rewrite: dict[str, str]) -> d
     return out
 
 
-def test_compose_topology_as_local_processes(resolved: dict[str, Any], tmp_path: Path) -> None:
+@dataclass
+class Topology:
+    """The compose services as local processes (started by the ``topology`` fixture)."""
+
+    url: str
+    zenoh: str
+    router: ChildProcess
+    service: ChildProcess
+    emulators: ChildProcess
+
+    def stop(self) -> None:
+        for proc in (self.emulators, self.service, self.router):
+            proc.stop()
+
+
+@pytest.fixture(scope="module")
+def topology(
+    resolved: dict[str, Any], tmp_path_factory: pytest.TempPathFactory
+) -> Iterator[Topology]:
+    """Router stand-in, service and emulators with the compose file's own settings."""
     services = resolved["services"]
+    tmp = tmp_path_factory.mktemp("topology")
     zenoh_port, http_port = free_port(), free_port()
     local_zenoh = f"tcp/127.0.0.1:{zenoh_port}"
-    site_file = tmp_path / "sites" / "warehouse.yaml"
+    site_file = tmp / "sites" / "warehouse.yaml"
     subprocess.run(
         [sys.executable, str(DOCKER / "export_site.py"), "warehouse-demo", str(site_file)],
         check=True,
@@ -139,59 +164,111 @@ def test_compose_topology_as_local_processes(resolved: dict[str, Any], tmp_path:
     rewrite = {
         "tcp/zenoh:7447": local_zenoh,
         "/app/sites/": f"{site_file.parent}/",
-        "/data/": f"{tmp_path}/data/",
+        "/data/": f"{tmp}/data/",
         "0.0.0.0": "127.0.0.1",
     }
     env = _local_env(services["service"]["environment"], rewrite)
     env["RFIDLOC_PORT"] = str(http_port)
-    (tmp_path / "data").mkdir()
-    emulator_argv = [
-        a.replace("tcp/zenoh:7447", local_zenoh) for a in services["emulators"]["command"]
-    ]
-    assert emulator_argv[0] == "rfidloc"
-    emulator_argv = [sys.executable, "-m", "rfidloc.cli", *emulator_argv[1:]]
-
-    router = router_process(local_zenoh, tmp_path / "router.log", ROUTER_CONFIG)
-    service = serve_process(env, tmp_path / "service.log", cwd=tmp_path)
-    emulators = ChildProcess(emulator_argv, tmp_path / "emulators.log")
-    url = f"http://127.0.0.1:{http_port}"
+    (tmp / "data").mkdir()
+    command = [a.replace("tcp/zenoh:7447", local_zenoh) for a in services["emulators"]["command"]]
+    assert command[0] == "rfidloc"
+    topo = Topology(
+        url=f"http://127.0.0.1:{http_port}",
+        zenoh=local_zenoh,
+        router=router_process(local_zenoh, tmp / "router.log", ROUTER_CONFIG),
+        service=serve_process(env, tmp / "service.log", cwd=tmp),
+        emulators=ChildProcess(
+            [sys.executable, "-m", "rfidloc.cli", *command[1:]], tmp / "emulators.log"
+        ),
+    )
     try:
-        router.start()
-        service.start()  # client mode: waits for the router
-        wait_ready(url, 60.0, service)
-        emulators.start()
-        kinds: set[str] = set()
-        deadline = time.monotonic() + 60.0
-        while time.monotonic() < deadline and kinds != {"robot", "object", "tag"}:
-            time.sleep(1.0)
-            poses = httpx.get(f"{url}/api/v1/sites/warehouse/poses", timeout=5).json()
-            kinds = {p["kind"] for p in poses}
-            assert emulators.running, emulators.output()[-3000:]
-        assert kinds == {"robot", "object", "tag"}, (
-            f"poses of kinds {kinds}\n{service.output()[-2000:]}\n{emulators.output()[-2000:]}"
-        )
-        # poses also come out on the bus, through the router, to a client-mode subscriber
-        with ZenohPoses(connect=[local_zenoh]) as bus:
-            latest = bus.latest("warehouse")
-            assert {p.kind for p in latest} == {"robot", "object", "tag"}
-            live = []
-            for pose in bus.subscribe("warehouse", timeout_s=10.0):
-                live.append(pose)
-                if len(live) >= 10:
-                    break
-            assert len(live) == 10
-        # the image's HEALTHCHECK command passes against the running service
-        check = subprocess.run(
-            _healthcheck_argv(), env={"RFIDLOC_PORT": str(http_port)}, timeout=10
-        )
-        assert check.returncode == 0
+        topo.router.start()
+        topo.service.start()  # client mode: waits for the router
+        wait_ready(topo.url, 60.0, topo.service)
+        topo.emulators.start()
+        yield topo
     finally:
-        emulators.stop()
-        service.stop()
-        router.stop()
+        topo.stop()
+
+
+def test_compose_topology_as_local_processes(topology: Topology) -> None:
+    """Poses of every kind come out over REST, and over Zenoh through the router."""
+    url = topology.url
+    kinds: set[str] = set()
+    deadline = time.monotonic() + 60.0
+    while time.monotonic() < deadline and kinds != {"robot", "object", "tag"}:
+        time.sleep(1.0)
+        poses = httpx.get(f"{url}/api/v1/sites/warehouse/poses", timeout=5).json()
+        kinds = {p["kind"] for p in poses}
+        assert topology.emulators.running, topology.emulators.output()[-3000:]
+    assert kinds == {"robot", "object", "tag"}, (
+        f"poses of kinds {kinds}\n{topology.service.output()[-2000:]}"
+        f"\n{topology.emulators.output()[-2000:]}"
+    )
+    with ZenohPoses(connect=[topology.zenoh]) as bus:
+        latest = bus.latest("warehouse")
+        assert {p.kind for p in latest} == {"robot", "object", "tag"}
+        live = []
+        for pose in bus.subscribe("warehouse", timeout_s=10.0):
+            live.append(pose)
+            if len(live) >= 10:
+                break
+        assert len(live) == 10
+    # the image's HEALTHCHECK command passes against the running service
+    port = url.rsplit(":", 1)[1]
+    check = subprocess.run(_healthcheck_argv(), env={"RFIDLOC_PORT": port}, timeout=10)
+    assert check.returncode == 0
+
+
+def test_dashboard_on_the_emulated_warehouse(topology: Topology, tmp_path: Path) -> None:
+    """The map fed by the real emulators: HF robots move, the UHF robot's tags in its inset."""
+    missing = browser_missing()
+    if missing and os.environ.get("CI", "").lower() != "true":
+        pytest.skip(f"dashboard browser test needs {' and '.join(missing)}")
+    assert not missing, f"CI must provide {missing}"
+    errors: list[str] = []
+    with chromium_page(tmp_path / "profile") as page:
+        page.on("pageerror", lambda exc: errors.append(str(exc)))
+        page.goto(f"{topology.url}/?site=warehouse&select=agv-a")
+        page.wait_for_selector('body[data-connection="open"]', timeout=20_000)
+        page.wait_for_selector('tr[data-entity="agv-a"][data-status="converged"]', timeout=60_000)
+        row = page.locator('tr[data-entity="agv-a"]')
+        x0, y0 = float(row.get_attribute("data-x")), float(row.get_attribute("data-y"))
+        page.wait_for_function(
+            "([x0, y0]) => { const r = document.querySelector('tr[data-entity=\"agv-a\"]');"
+            " return Math.hypot(r.dataset.x - x0, r.dataset.y - y0) > 0.1; }",
+            arg=[x0, y0],
+            timeout=30_000,
+        )
+        # the scout (UHF only) has tags but no world pose: its frame is drawn in the inset
+        page.wait_for_selector('tr[data-kind="tag"]', timeout=40_000)
+        page.wait_for_function("() => window.rfidlocDashboard.inset === 'scout'", timeout=10_000)
+        page.wait_for_function(
+            "() => [...window.rfidlocDashboard.particles.keys()]"
+            ".some((k) => k.startsWith('scout/tags/'))",
+            timeout=15_000,
+        )
+        page.wait_for_selector('tr[data-kind="object"][data-status="converged"]')
+        page.wait_for_function(
+            "() => window.rfidlocDashboard.entities.get('agv-a').trail.length >= 10",
+            timeout=20_000,
+        )
+        stats = page.evaluate(FRAME_STATS_JS)
+        assert stats["messages"] > 0 and stats["draws"] <= stats["frames"] + 1
+        page.wait_for_timeout(1000)
+        shot = tmp_path / "warehouse.png"
+        page.screenshot(path=str(shot))
+        DOCS_SCREENSHOT.parent.mkdir(parents=True, exist_ok=True)
+        shutil.copyfile(shot, DOCS_SCREENSHOT)
+    assert errors == []
+
+
+def test_topology_shuts_down_cleanly(topology: Topology) -> None:
+    topology.stop()
     # uvicorn shuts down gracefully and then re-raises SIGTERM (exit -15)
-    assert service.proc is not None and service.proc.returncode in (0, -15)
-    assert "Traceback" not in service.output() + emulators.output(), service.output()[-3000:]
+    assert topology.service.proc is not None and topology.service.proc.returncode in (0, -15)
+    logs = topology.service.output() + topology.emulators.output()
+    assert "Traceback" not in logs, logs[-3000:]
 
 
 def test_compose_settings_are_in_the_deployment_docs() -> None:

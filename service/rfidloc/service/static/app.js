@@ -25,6 +25,8 @@
   const $ = (id) => document.getElementById(id);
   const canvas = $("map");
   const ctx = canvas.getContext("2d");
+  const insetCanvas = $("inset");
+  const insetCtx = insetCanvas.getContext("2d");
 
   const state = {
     site: null,            // the site document
@@ -146,7 +148,9 @@
       for (const t of floorTags(state.site)) pts.push(t);
       for (const a of fixedAntennas(state.site)) {
         pts.push(a.pose);
-        pts.push(compose(a.pose, BEAM_FIXED_M, 0));
+        const half = (BEAM_HALF_DEG * Math.PI) / 180;
+        for (const k of [-1, -0.5, 0, 0.5, 1])
+          pts.push(compose(a.pose, BEAM_FIXED_M * Math.cos(k * half), BEAM_FIXED_M * Math.sin(k * half)));
       }
     }
     for (const e of state.entities.values()) {
@@ -236,14 +240,16 @@
 
   // ------------------------------------------------------------------ dynamic drawing
 
-  function drawEllipse(x, y, cov, color) {
+  // Outlines for every entity; only the selection is filled, so 100 overlapping ellipses
+  // stay readable.
+  function drawEllipse(x, y, cov, color, filled) {
     const el = ellipse(cov[0][0], cov[0][1], cov[1][1]);
     const s = state.view.scale;
     if (!(el.a > 0)) return;
     ctx.beginPath();
     ctx.ellipse(sx(x), sy(y), Math.max(el.a * s, 1), Math.max(el.b * s, 1), -el.angle, 0, 2 * Math.PI);
-    ctx.fillStyle = color + "22"; ctx.fill();
-    ctx.strokeStyle = color + "aa"; ctx.lineWidth = 1; ctx.stroke();
+    if (filled) { ctx.fillStyle = color + "22"; ctx.fill(); }
+    ctx.strokeStyle = color + (filled ? "cc" : "66"); ctx.lineWidth = 1; ctx.stroke();
   }
 
   function drawTrail(e) {
@@ -263,7 +269,7 @@
   function drawRobot(e, w, color) {
     const s = state.view.scale, th = w.theta || 0;
     const size = Math.max(8, 0.25 * s);
-    drawEllipse(w.x, w.y, w.cov, color);
+    drawEllipse(w.x, w.y, w.cov, color, e.id === state.selected);
     if (w.theta !== null && w.cov[2] && w.cov[2][2] > 0) {
       const sd = 2 * Math.sqrt(w.cov[2][2]);
       ctx.beginPath();
@@ -295,14 +301,14 @@
 
   function drawObject(e, w, color) {
     const spec = state.site && (state.site.objects || []).find((o) => o.id === e.id);
-    drawEllipse(w.x, w.y, w.cov, color);
+    drawEllipse(w.x, w.y, w.cov, color, e.id === state.selected);
     const pose = { x: w.x, y: w.y, theta: w.theta || 0 };
     if (spec) {
       const pts = spec.tags.map((t) => compose(pose, t.x, t.y));
       ctx.beginPath();
       pts.forEach((p, i) => (i ? ctx.lineTo(sx(p.x), sy(p.y)) : ctx.moveTo(sx(p.x), sy(p.y))));
       ctx.closePath();
-      ctx.fillStyle = color + "30"; ctx.fill();
+      ctx.fillStyle = color + (e.id === state.selected ? "40" : "18"); ctx.fill();
       ctx.strokeStyle = e.id === state.selected ? "#2463eb" : color; ctx.lineWidth = 2; ctx.stroke();
       for (const p of pts) { ctx.fillStyle = "#333"; ctx.fillRect(sx(p.x) - 3, sy(p.y) - 3, 6, 6); }
     }
@@ -319,7 +325,7 @@
       ctx.beginPath(); ctx.moveTo(sx(w.base.x), sy(w.base.y)); ctx.lineTo(sx(w.x), sy(w.y));
       ctx.strokeStyle = "#7850c833"; ctx.lineWidth = 1; ctx.stroke();
     }
-    drawEllipse(w.x, w.y, w.cov, color);
+    drawEllipse(w.x, w.y, w.cov, color, e.id === state.selected);
     ctx.beginPath(); ctx.arc(sx(w.x), sy(w.y), 4, 0, 2 * Math.PI);
     ctx.fillStyle = color; ctx.fill();
     if (e.id === state.selected) { ctx.strokeStyle = "#2463eb"; ctx.lineWidth = 2; ctx.stroke(); }
@@ -370,12 +376,14 @@
       const w = worldPose(e);
       if (!w) continue;
       const color = COLORS[e.status] || "#666666";
+      ctx.globalAlpha = e.status === "converged" || e.id === state.selected ? 1 : 0.55;
       if (e.kind === "robot") drawRobot(e, w, color);
       else if (e.kind === "object") drawObject(e, w, color);
       else drawTag(e, w, color);
+      ctx.globalAlpha = 1;
     }
     state.inset = insetRobot();
-    if (state.inset) drawInset(state.inset);
+    drawInset(state.inset);
   }
 
   // ------------------------------------------------------------------ robot-frame inset
@@ -402,9 +410,18 @@
   }
 
   function drawInset(rid) {
-    const W = canvas.clientWidth, H = canvas.clientHeight;
-    const size = Math.max(160, Math.min(300, W * 0.32, H * 0.45));
-    const x0 = W - size - 10, y0 = H - size - 10, cx = x0 + size / 2, cy = y0 + size / 2 + 8;
+    const box = $("inset-wrap");
+    if (!rid) { box.hidden = true; return; }
+    box.hidden = false;
+    const dpr = window.devicePixelRatio || 1;
+    const size = insetCanvas.clientWidth;
+    if (insetCanvas.width !== Math.round(size * dpr)) {
+      insetCanvas.width = insetCanvas.height = Math.round(size * dpr);
+    }
+    const ctx = insetCtx;
+    ctx.setTransform(dpr, 0, 0, dpr, 0, 0);
+    ctx.clearRect(0, 0, size, size);
+    const x0 = 0, y0 = 0, cx = size / 2, cy = size / 2 + 8;
     const tags = tagsOf(rid).filter((e) => e.pose);
     let reach = 1.5;
     for (const t of tags) reach = Math.max(reach, Math.hypot(t.pose.x, t.pose.y));
@@ -413,8 +430,6 @@
     const px = (x, y) => cx - y * s, py = (x, y) => cy - x * s;
     ctx.save();
     ctx.beginPath(); ctx.rect(x0, y0, size, size); ctx.clip();
-    ctx.fillStyle = "rgba(255,255,255,0.94)"; ctx.fillRect(x0, y0, size, size);
-    ctx.strokeStyle = "#c9cfdb"; ctx.lineWidth = 1; ctx.strokeRect(x0 + 0.5, y0 + 0.5, size - 1, size - 1);
     const step = [0.5, 1, 2, 5, 10, 20].find((m) => reach / m <= 4) || 50;
     ctx.strokeStyle = "#e3e6ec"; ctx.fillStyle = "#8a93a6"; ctx.font = "10px system-ui";
     for (let r = step; r <= reach * 1.1; r += step) {
@@ -460,7 +475,7 @@
     ctx.moveTo(cx, cy - 10); ctx.lineTo(cx + 7, cy + 7); ctx.lineTo(cx, cy + 3); ctx.lineTo(cx - 7, cy + 7);
     ctx.closePath(); ctx.fillStyle = "#44506a"; ctx.fill();
     ctx.fillStyle = "#1d2433"; ctx.font = "12px system-ui";
-    ctx.fillText(`${rid} · robot frame (forward ↑) · ${tags.length} tags`, x0 + 8, y0 + 15);
+    $("inset-title").textContent = `${rid} · robot frame (forward ↑) · ${tags.length} tags`;
     ctx.restore();
   }
 
