@@ -131,3 +131,36 @@ def test_uhf_round_without_power_is_dropped_naming_the_field(tmp_path: Path) -> 
         assert engine.accept_rounds(runtime, [fixed], batch=False) == []  # RSSI only: fine
     finally:
         store.close()
+
+
+def test_periodic_snapshots_let_a_crashed_engine_resume(tmp_path: Path) -> None:
+    engine, store, _, _ = _engine(tmp_path, snapshot_interval_s=0.2, history_flush_s=0.05)
+    try:
+        engine.start([load_site(LAB)])
+        t0 = time.time()
+        for k in range(5):
+            engine.submit("reads", wire.reads_key("lab", "hf0"), _hf(k, t0 + 0.06 * k))
+        assert engine.drain(10)
+
+        def snapshotted() -> bool:
+            snap = store.snapshots("lab").get("hf_mcl:r1")
+            # four periods closed by the next round, the fifth by the idle tick
+            return snap is not None and snap[1]["updates"] == 5
+
+        deadline = time.monotonic() + 10
+        while not snapshotted() and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert snapshotted()
+        # a second engine on the same database, as after a crash (no final snapshot)
+        other_store = Store(tmp_path / "db.sqlite3")
+        metrics = Metrics()
+        other = Engine(EngineSettings(), other_store, metrics)
+        other.put_site(load_site(LAB), persist=False)
+        assert metrics.registry.get_sample_value("rfidloc_snapshots_restored_total") == 3
+        runtime = other.site("lab")
+        assert runtime is not None
+        assert runtime.slots[("hf_mcl", "r1")].adapter.updates == 5
+        other_store.close()
+    finally:
+        engine.stop()
+        store.close()
