@@ -201,3 +201,28 @@ def test_tokens_and_stream_reconnect(tmp_path: Path) -> None:
         finally:
             batches.close()
             feeder.stop()
+
+
+def test_examples_run_against_the_service(fed_service) -> None:
+    """The examples in clients/examples/ work as documented."""
+    examples = Path(__file__).parents[2] / "clients" / "examples"
+    port = fed_service.zenoh_endpoint
+
+    def run(name: str, *args: str) -> str:
+        out = subprocess.run(
+            [sys.executable, str(examples / name), *args],
+            capture_output=True,
+            text=True,
+            timeout=60,
+            env={**os.environ, "RFIDLOC_URL": fed_service.url},
+        )
+        assert out.returncode == 0, out.stderr
+        return out.stdout
+
+    assert "site yard: 2 poses" in run("rest_poses.py")
+    live = run("stream_async.py", "--site", "yard", "--seconds", "3")
+    assert "[connected]" in live and "snapshot crate" in live.replace("  ", " ")
+    bus = run("zenoh_subscriber.py", "--connect", port, "--site", "yard", "--count", "3")
+    assert bus.count("latest yard/") == 2 and bus.count("live   yard/") == 3
+    posted = run("post_reads.py", "--site", "yard", "--reader", "gate", "--epc", "C0C0001:-45")
+    assert posted.startswith("accepted 1")
