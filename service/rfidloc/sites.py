@@ -11,7 +11,6 @@ so a parameter has exactly one definition (the estimator's).
 
 from __future__ import annotations
 
-import math
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -21,6 +20,7 @@ import yaml
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from rfidloc.core.antenna import AntennaPattern
+from rfidloc.core.hf import lattice_pitch
 from rfidloc.core.pathloss import PathLossModel
 from rfidloc.wire import Epc, Identifier
 
@@ -209,7 +209,7 @@ class Lattice(_Strict):
         if self.spacing_m is not None:
             return self.spacing_m
         assert self.density_per_m2 is not None
-        return 1.0 / math.sqrt(self.density_per_m2)
+        return lattice_pitch(self.density_per_m2)
 
     def tags(self) -> list[FloorTag]:
         """The generated tags, row-major (x fastest)."""
