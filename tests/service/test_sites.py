@@ -136,3 +136,15 @@ def test_site_derives_estimator_geometry() -> None:
     mm = specs["map_match"].config
     assert mm.tag_epcs == ("B0B0001", "B0B0002", "B0B0003")  # type: ignore[attr-defined]
     assert mm.tags_xy[1] == (0.8, 0.0)  # type: ignore[attr-defined]
+
+
+def test_built_in_variants_keep_the_sites_own_settings(lab_doc: dict[str, Any]) -> None:
+    lab_doc["robots"][0]["estimators"][0]["variant"] = "recovery"
+    lab_doc["robots"][0]["estimators"][1]["variant"] = "kld"
+    lab_doc["objects"][0]["estimator"]["variant"] = "refine+temporal"
+    specs = {s.kind: s for s in resolve_site(Site.model_validate(lab_doc))}
+    hf = specs["hf_mcl"].config.filter  # type: ignore[attr-defined]
+    assert hf.recovery_alpha_fast > 0 and hf.max_particles == 200  # site's count kept
+    assert specs["uhf_tag_pf"].config.particles.adaptive  # type: ignore[attr-defined]
+    assert specs["map_match"].config.variant == "refine+temporal"  # type: ignore[attr-defined]
+    assert {s.variant for s in specs.values()} == {"recovery", "kld", "refine+temporal"}

@@ -139,7 +139,7 @@ def _variant_transform(kind: EstimatorKind, name: str) -> Callable[[BaseModel], 
         if overlay is None:
             return None
         return lambda c: type(c).model_validate(
-            c.model_dump() | {k: _dumped(v) for k, v in overlay.items()}
+            _deep_merge(c.model_dump(), {k: _dumped(v) for k, v in overlay.items()})
         )
     if kind == "map_match" and name in ("refine", "temporal", "refine+temporal"):
         return lambda c: c.model_copy(update={"variant": name})
@@ -147,7 +147,18 @@ def _variant_transform(kind: EstimatorKind, name: str) -> Callable[[BaseModel], 
 
 
 def _dumped(value: Any) -> Any:
-    return value.model_dump() if isinstance(value, BaseModel) else value
+    """A nested config in an overlay contributes only the fields it sets explicitly."""
+    return value.model_dump(exclude_unset=True) if isinstance(value, BaseModel) else value
+
+
+def _deep_merge(base: dict[str, Any], overlay: dict[str, Any]) -> dict[str, Any]:
+    out = dict(base)
+    for key, value in overlay.items():
+        if isinstance(value, dict) and isinstance(out.get(key), dict):
+            out[key] = _deep_merge(out[key], value)
+        else:
+            out[key] = value
+    return out
 
 
 def _config(
