@@ -173,6 +173,11 @@ class Bus:
             _quietly(self._queryable.undeclare)
             self._queryable = None
         if self._query_thread is not None:
+            while True:  # unanswered queries are dropped (their replies end with the session)
+                try:
+                    self._queries.get_nowait()
+                except queue.Empty:
+                    break
             self._queries.put(None)
             self._query_thread.join(timeout=2.0)
             self._query_thread = None
