@@ -23,7 +23,11 @@ paths:
       tags:
       - health
       summary: Ready
-      description: Engine running and (when enabled) the Zenoh session open.
+      description: 'Engine running and (when enabled) the Zenoh session open; ``storage``
+        is false while
+
+        SQLite writes fail (ingestion goes on in memory, so readiness does not depend
+        on it).'
       operationId: ready_api_v1_ready_get
       responses:
         '200':
@@ -1602,6 +1606,17 @@ components:
           - type: 'null'
           title: Zenoh
           description: None when Zenoh is disabled
+        storage:
+          type: boolean
+          title: Storage
+          description: False while SQLite writes fail (poses are kept in memory meanwhile)
+          default: true
+        storage_error:
+          anyOf:
+          - type: string
+          - type: 'null'
+          title: Storage Error
+          description: the last SQLite failure, if failing
         sites:
           items:
             type: string

@@ -394,6 +394,15 @@ class OrderGuard:
                 raise WireError(DropReason.OUT_OF_ORDER, f"{source}: seq {seq} after {last.seq}")
         self._last[source] = _SourceState(seq, t)
 
+    def last_seq(self, source: str) -> int | None:
+        """The last accepted seq of ``source`` (None when unknown)."""
+        last = self._last.get(source)
+        return None if last is None else last.seq
+
+    def forget_source(self, source: str) -> None:
+        """Forget exactly one source (its next seq is accepted whatever it is)."""
+        self._last.pop(source, None)
+
     def forget(self, prefix: str = "") -> None:
         """Forget the sources whose name starts with ``prefix`` (all by default)."""
         for key in [k for k in self._last if k.startswith(prefix)]:

@@ -92,6 +92,12 @@ class Bus:
                 self._subscribers.append(
                     self._session.declare_subscriber(key, self._make_callback(channel))
                 )
+            # a reader's token appearing means its emulator/bridge (re)started: seq starts over
+            self._subscribers.append(
+                self._session.liveliness().declare_subscriber(
+                    f"{wire.PREFIX}/*/alive/reader/*", self._make_callback("alive")
+                )
+            )
             self._query_thread = threading.Thread(
                 target=self._answer_queries, name="rfidloc-queryable", daemon=True
             )

@@ -54,6 +54,7 @@ class EngineSettings:
     snapshot_interval_s: float = 30.0
     history_retention_s: float = 7 * 24 * 3600.0
     history_flush_s: float = 0.5
+    history_buffer_max: int = 200_000
     max_batch: int = 64
     seed: int = 0
 
@@ -133,6 +134,7 @@ class Engine:
         self._resources = Resources.create()
         self._count_lock = threading.Lock()
         self.on_site_change: Callable[[str, bool], None] | None = None
+        self.storage_error: str | None = None
         metrics.track_queue("ingress", lambda: float(self._ingress.qsize()))
         metrics.track_queue("entities", lambda: float(self._pending_total))
         metrics.track_queue("history", lambda: float(len(self._history)))
@@ -329,7 +331,27 @@ class Engine:
             if runtime is None:
                 raise wire.WireError(wire.DropReason.UNKNOWN_SITE, parsed.site)
             return self.accept_odometry(runtime, msgs)
+        if channel == "alive":
+            self.reader_alive(parsed)
+            return []
         raise wire.WireError(wire.DropReason.BAD_KEY, f"channel {channel!r} is not ingested")
+
+    def reader_alive(self, parsed: wire.ParsedKey) -> None:
+        """A reader's liveliness token appeared: the emulator or bridge (re)started, so its
+        seq (and that of the robot carrying it) may start over; forget their last seq."""
+        if parsed.entity != "reader" or not parsed.rest:
+            return
+        runtime = self.site(parsed.site)
+        reader = runtime.site.reader(parsed.rest) if runtime is not None else None
+        sources = [f"{parsed.site}/reader/{parsed.rest}"]
+        if reader is not None and reader.robot is not None:
+            sources.append(f"{parsed.site}/odom/{reader.robot}")
+        with self._guard_lock:
+            known = [src for src in sources if self._guard.last_seq(src) is not None]
+            for src in sources:
+                self._guard.forget_source(src)
+        if known:
+            self.metrics.source_restarts.labels(site=parsed.site, detected_by="liveliness").inc()
 
     def accept_rounds(
         self, runtime: SiteRuntime, rounds: list[wire.ReadRound], *, batch: bool
@@ -353,8 +375,9 @@ class Engine:
                         wire.DropReason.INVALID_FIELD,
                         f"tx_power_dbm: required for the UHF sweeps of reader {rnd.reader_id}",
                     )
-                with self._guard_lock:
-                    self._guard.check(f"{site.name}/reader/{rnd.reader_id}", rnd.seq, rnd.t, now)
+                self._check_order(
+                    site.name, f"{site.name}/reader/{rnd.reader_id}", rnd.seq, rnd.t, now
+                )
             except wire.WireError as exc:
                 self._drop("reads", exc.reason, exc.detail)
                 drops.append((i, exc))
@@ -380,16 +403,26 @@ class Engine:
             try:
                 if msg.robot_id not in runtime.robots:
                     raise wire.WireError(wire.DropReason.UNKNOWN_ROBOT, msg.robot_id)
-                with self._guard_lock:
-                    self._guard.check(f"{site.name}/odom/{msg.robot_id}", msg.seq, msg.t, now)
+                self._check_order(
+                    site.name, f"{site.name}/odom/{msg.robot_id}", msg.seq, msg.t, now
+                )
             except wire.WireError as exc:
                 self._drop("odom", exc.reason, exc.detail)
                 drops.append((i, exc))
                 continue
+            self.metrics.odometry_in.labels(site=site.name).inc()
             for (_, entity), slot in runtime.slots.items():
                 if entity == msg.robot_id:
                     self._enqueue(slot, lambda a, m=msg: a.on_odometry(m), "odom")
         return drops
+
+    def _check_order(self, site: str, source: str, seq: int, t: float, now: float) -> None:
+        with self._guard_lock:
+            before = self._guard.restarts
+            self._guard.check(source, seq, t, now)
+            restarted = self._guard.restarts > before
+        if restarted:
+            self.metrics.source_restarts.labels(site=site, detected_by="time_gap").inc()
 
     # ------------------------------------------------------------ per-slot work
 
@@ -533,8 +566,28 @@ class Engine:
         if docs:
             try:
                 self.store.append_poses(docs)
-            except Exception:
-                log.exception("writing %d poses to history failed", len(docs))
+            except Exception as exc:
+                self._storage_failed("history", exc)
+                with self._history_lock:  # keep them (bounded) and retry at the next flush
+                    self._history = docs + self._history
+                    excess = len(self._history) - self.settings.history_buffer_max
+                    if excess > 0:
+                        del self._history[:excess]
+                        self.metrics.history_dropped.inc(excess)
+                return
+            self._storage_recovered()
+
+    def _storage_failed(self, op: str, exc: Exception) -> None:
+        self.metrics.storage_errors.labels(op=op).inc()
+        self.metrics.storage_ok.set(0)
+        self.storage_error = f"{op}: {exc}"
+        self._rate_log.warning(f"storage:{op}", "SQLite %s failed: %s", op, exc)
+
+    def _storage_recovered(self) -> None:
+        if self.storage_error is not None:
+            log.warning("SQLite writes succeed again")
+        self.storage_error = None
+        self.metrics.storage_ok.set(1)
 
     def snapshot_all(self) -> int:
         """Write every estimator's snapshot; returns how many were written."""
@@ -568,11 +621,14 @@ class Engine:
                 last_snapshot = now
                 try:
                     self.snapshot_all()
-                except Exception:
-                    log.exception("periodic snapshot failed")
+                except Exception as exc:
+                    self._storage_failed("snapshots", exc)
             if now - last_prune >= 60.0:
                 last_prune = now
-                self.store.prune_history(time.time() - s.history_retention_s)
+                try:
+                    self.store.prune_history(time.time() - s.history_retention_s)
+                except Exception as exc:
+                    self._storage_failed("prune", exc)
 
 
 def _pose_key(site: str, pose: wire.PoseMessage) -> str:

@@ -78,6 +78,30 @@ class Metrics:
         self.restored = Counter(
             "rfidloc_snapshots_restored", "Estimators resumed from a snapshot", registry=r
         )
+        self.odometry_in = Counter(
+            "rfidloc_odometry_received", "Odometry messages accepted, by site", ["site"], registry=r
+        )
+        self.source_restarts = Counter(
+            "rfidloc_source_restarts",
+            "Readers or robots whose seq started over, by how the restart was detected",
+            ["site", "detected_by"],
+            registry=r,
+        )
+        self.storage_ok = Gauge(
+            "rfidloc_storage_ok", "1 while the last SQLite write succeeded, else 0", registry=r
+        )
+        self.storage_ok.set(1)
+        self.storage_errors = Counter(
+            "rfidloc_storage_errors",
+            "Failed SQLite writes (database full, locked, ...), by operation",
+            ["op"],
+            registry=r,
+        )
+        self.history_dropped = Counter(
+            "rfidloc_history_poses_dropped",
+            "Poses never written to history (the in-memory buffer overflowed while SQLite failed)",
+            registry=r,
+        )
 
     def track_queue(self, name: str, depth: Callable[[], float]) -> None:
         """Export ``depth()`` as the depth of queue ``name`` at scrape time."""

@@ -21,14 +21,23 @@ def health() -> Health:
 
 @router.get("/ready", response_model=Ready, responses={503: {"model": Ready}})
 def ready(state: State, response: Response) -> Ready:
-    """Engine running and (when enabled) the Zenoh session open."""
+    """Engine running and (when enabled) the Zenoh session open; ``storage`` is false while
+    SQLite writes fail (ingestion goes on in memory, so readiness does not depend on it)."""
     engine_ok = state.engine is not None and state.engine.running
     zenoh_ok = None if not state.settings.zenoh_enabled else bool(state.bus and state.bus.is_open)
     ok = engine_ok and zenoh_ok is not False
     if not ok:
         response.status_code = status.HTTP_503_SERVICE_UNAVAILABLE
     sites = state.engine.site_names() if state.engine else []
-    return Ready(ready=ok, engine=engine_ok, zenoh=zenoh_ok, sites=sites)
+    error = state.engine.storage_error if state.engine else None
+    return Ready(
+        ready=ok,
+        engine=engine_ok,
+        zenoh=zenoh_ok,
+        storage=error is None,
+        storage_error=error,
+        sites=sites,
+    )
 
 
 @metrics_router.get(

@@ -22,6 +22,10 @@ class Ready(_Body):
     ready: bool
     engine: bool
     zenoh: bool | None = Field(description="None when Zenoh is disabled")
+    storage: bool = Field(
+        True, description="False while SQLite writes fail (poses are kept in memory meanwhile)"
+    )
+    storage_error: str | None = Field(None, description="the last SQLite failure, if failing")
     sites: list[str]
 
 

@@ -1,0 +1,1 @@
+"""Reliability and security harness (issue 7): real processes, hostile payloads, long runs."""
