@@ -11,6 +11,7 @@ so a parameter has exactly one definition (the estimator's).
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -212,21 +213,30 @@ class Lattice(_Strict):
         return lattice_pitch(self.density_per_m2)
 
     def tags(self) -> list[FloorTag]:
-        """The generated tags, row-major (x fastest)."""
-        digits = max(4, len(f"{self.nx * self.ny - 1:X}"))
-        out = []
-        for j in range(self.ny):
-            for i in range(self.nx):
-                k = j * self.nx + i
-                out.append(
-                    FloorTag(
-                        epc=f"{self.epc_prefix}{k:0{digits}X}",
-                        x=self.origin_x + i * self.pitch_m,
-                        y=self.origin_y + j * self.pitch_m,
-                        z=self.z,
-                    )
-                )
-        return out
+        """The generated tags, row-major (x fastest).
+
+        Memoised per lattice value (a site's estimators ask for the same lattice many
+        times; regenerating a few thousand validated tags each time dominated site loading).
+        """
+        key = (self.origin_x, self.origin_y, self.nx, self.ny, self.pitch_m, self.z)
+        return list(_lattice_tags(*key, self.epc_prefix))
+
+
+@functools.lru_cache(maxsize=16)
+def _lattice_tags(
+    origin_x: float, origin_y: float, nx: int, ny: int, pitch: float, z: float, prefix: str
+) -> tuple[FloorTag, ...]:
+    digits = max(4, len(f"{nx * ny - 1:X}"))
+    return tuple(
+        FloorTag(
+            epc=f"{prefix}{j * nx + i:0{digits}X}",
+            x=origin_x + i * pitch,
+            y=origin_y + j * pitch,
+            z=z,
+        )
+        for j in range(ny)
+        for i in range(nx)
+    )
 
 
 class FloorMap(_Strict):
