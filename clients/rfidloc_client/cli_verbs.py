@@ -54,9 +54,9 @@ def cmd_poses(args: argparse.Namespace, out: TextIO = sys.stdout) -> int:
         print(pose_table(poses, time.time()), file=out)
         return 0
     latest: dict[tuple[str, str], wire.PoseMessage] = {}
-    stream = SyncPoseStream(args.url, args.token, site=args.site, kinds=kinds)
     last_draw = 0.0
     try:
+        stream = SyncPoseStream(args.url, args.token, site=args.site, kinds=kinds)
         for batch in stream.batches(idle_timeout_s=args.idle_exit):
             if batch.type == "snapshot":
                 latest.clear()

@@ -7,6 +7,7 @@ import os
 import signal
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -29,6 +30,7 @@ from rfidloc_client import (
 from rfidloc_client.zenoh_poses import ZenohPoses
 
 RFIDLOC = [sys.executable, "-m", "rfidloc.cli"]
+CLEAR = "\x1b[H\x1b[2J"
 
 
 def test_rest_returns_the_services_own_models(fed_service) -> None:
@@ -159,16 +161,20 @@ def test_cli_watch_draws_a_live_table(fed_service) -> None:
         text=True,
         env={**os.environ, "RFIDLOC_URL": fed_service.url},
     )
+    chunks: list[str] = []
+    reader = threading.Thread(target=lambda: chunks.extend(iter(proc.stdout.readline, "")))
+    reader.start()
     try:
-        time.sleep(4.0)
+        wait_for(lambda: "".join(chunks).count(CLEAR) >= 3, 60.0, what="three redraws")
         proc.send_signal(signal.SIGINT)
-        out, err = proc.communicate(timeout=10)
+        _, err = proc.communicate(timeout=20)
     finally:
         if proc.poll() is None:
             proc.kill()
+        reader.join(5)
     assert proc.returncode == 0, err
-    frames = out.split("\x1b[H\x1b[2J")
-    assert len(frames) >= 3  # redrawn while poses came in
+    frames = "".join(chunks).split(CLEAR)
+    assert len(frames) >= 4  # redrawn while poses came in, then the final table
     assert "crate" in frames[-1] and "pallet" in frames[-1]
 
 
