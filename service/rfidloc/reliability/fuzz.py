@@ -68,91 +68,100 @@ json_values = st.recursive(
     max_leaves=12,
 )
 
-hostile_epcs = st.one_of(
-    st.sampled_from(LAB_EPCS),
-    st.text(max_size=80),
-    st.sampled_from(
-        [
-            "",
-            "../../etc/passwd",
-            "rfid/v1/*/reads/**",
-            "B0B0001\x00",
-            "<script>alert(1)</script>",
-            "'; DROP TABLE poses; --",
-            "𝔈𝔓ℭ",
-            "F" * 65,
-            "0x1234",
-            "12 34",
-        ]
-    ),
-    st.from_regex(r"\A[0-9A-Fa-f]{4,64}\Z"),
+HOSTILE_EPCS = (
+    "",
+    "../../etc/passwd",
+    "rfid/v1/*/reads/**",
+    "B0B0001\x00",
+    "<script>alert(1)</script>",
+    "'; DROP TABLE poses; --",
+    "𝔈𝔓ℭ",
+    "F" * 65,
+    "0x1234",
+    "12 34",
+    "b0b0001",
+    "ABC",
 )
+hostile_epcs = st.one_of(st.sampled_from(HOSTILE_EPCS), st.text(max_size=20))
 
-_finite = st.floats(min_value=-1e6, max_value=1e6, allow_nan=False)
+_WRONG_VERSIONS = (0, 2, "1", None, 1.5, [1], -1)
+_BAD_SEQS = (-1, 2**63, 2**64 + 1, "3", 1.5, None, True)
+_BAD_ANTENNAS = (0, -1, 9, "1", 1.5)
+#: far stamps: absolute values, or offsets from now (past and future)
+_FAR_ABSOLUTE = (0.0, -1.0, 1e12)
+_FAR_OFFSETS = (-1e6, -86_400.0, -120.0, 30.0, 86_400.0, 1e6)
+_BIG_NUMBERS = (1e308, -1e308, 5e-324, 2**80)
 _weird_numbers = st.sampled_from(["NaN", "Infinity", "-Infinity", "1e999", "-1e999", "1e308"])
 
 
 @st.composite
-def times(draw: st.DrawFn) -> float:
-    """Round stamps: now-ish, a little late or early, far past, far future."""
-    absolute = draw(st.sampled_from([None, None, None, 0.0, -1.0, 1e12]))
-    if absolute is not None:
-        return absolute
-    offset = draw(
-        st.one_of(
-            st.floats(min_value=-2, max_value=1),
-            st.floats(min_value=-120, max_value=30),
-            st.sampled_from([-1e6, 1e6]),
-        )
-    )
-    return time.time() + offset  # the draws do not depend on the clock, only the value
-
-
-@st.composite
 def round_dicts(draw: st.DrawFn, reader: str) -> dict[str, Any]:
-    """A read round, valid more often than not, with random damage."""
+    """A read round, valid about half the time, else with one kind of damage."""
+    n_reads = draw(st.integers(0, 3))
     doc: dict[str, Any] = {
-        "v": draw(st.one_of(st.just(1), st.just(1), st.sampled_from([0, 2, "1", None, 1.5]))),
-        "reader_id": draw(st.one_of(st.just(reader), st.just(reader), st.sampled_from(READERS))),
-        "seq": draw(st.one_of(st.integers(0, 40), st.integers(-5, 2**63), st.just("3"))),
-        "t": draw(times()),
-        "antenna": draw(st.one_of(st.integers(1, 2), st.integers(-1, 9))),
+        "v": 1,
+        "reader_id": reader,
+        "seq": draw(st.integers(0, 60)),
+        "t": time.time() + draw(st.floats(-2.0, 1.0)),  # the draw does not depend on the clock
+        "antenna": draw(st.integers(1, 2)),
+        "tx_power_dbm": draw(st.sampled_from([15.0, 30.0])),
         "reads": [
-            {
-                "epc": draw(hostile_epcs),
-                "rssi_dbm": draw(st.one_of(st.none(), _finite, st.floats(-80, -30))),
-                **draw(
-                    st.fixed_dictionaries(
-                        {}, optional={"count": st.integers(-2, 5), "phase_rad": _finite}
-                    )
-                ),
-            }
-            for _ in range(draw(st.integers(0, 4)))
+            {"epc": draw(st.sampled_from(LAB_EPCS)), "rssi_dbm": draw(st.floats(-80, -30))}
+            for _ in range(n_reads)
         ],
     }
-    if draw(st.booleans()):
-        doc["tx_power_dbm"] = draw(st.one_of(st.sampled_from([15.0, 30.0]), _finite))
-    if draw(st.integers(0, 5)) == 0:  # a field of the wrong type
-        field = draw(st.sampled_from(sorted(doc)))
-        doc[field] = draw(json_values)
-    if draw(st.integers(0, 6)) == 0:  # an unknown extra field (must be ignored)
-        doc[draw(st.text(min_size=1, max_size=8))] = draw(json_values)
+    damage = draw(st.integers(0, 15))
+    if damage == 0:
+        doc["v"] = draw(st.sampled_from(_WRONG_VERSIONS))
+    elif damage == 1:
+        doc[draw(st.sampled_from(sorted(doc)))] = draw(json_values)
+    elif damage == 2:
+        doc["reads"].append({"epc": draw(hostile_epcs), "rssi_dbm": -50.0})
+    elif damage == 3:
+        if draw(st.booleans()):
+            doc["t"] = draw(st.sampled_from(_FAR_ABSOLUTE))
+        else:
+            doc["t"] = time.time() + draw(st.sampled_from(_FAR_OFFSETS))
+    elif damage == 4:
+        doc["seq"] = draw(st.sampled_from(_BAD_SEQS))
+    elif damage == 5:
+        doc["antenna"] = draw(st.sampled_from(_BAD_ANTENNAS))
+    elif damage == 6:
+        doc[draw(st.text(min_size=1, max_size=6))] = draw(json_values)  # must be ignored
+    elif damage == 7:
+        doc["tx_power_dbm"] = draw(st.sampled_from(_BIG_NUMBERS))
+    elif damage == 8:
+        del doc[draw(st.sampled_from(sorted(doc)))]
+    elif damage == 9 and doc["reads"]:
+        doc["reads"][0]["count"] = draw(st.sampled_from([0, -1, 2**40, "2"]))
+    elif damage == 10:
+        doc["reader_id"] = draw(st.sampled_from((*READERS, "", "a/b", "*", "x" * 200)))
     return doc
 
 
 @st.composite
 def odom_dicts(draw: st.DrawFn, robot: str) -> dict[str, Any]:
+    """An odometry message, valid about half the time, else with one kind of damage."""
     doc: dict[str, Any] = {
-        "v": draw(st.one_of(st.just(1), st.sampled_from([3, "v1"]))),
-        "robot_id": draw(st.one_of(st.just(robot), st.sampled_from(ROBOTS))),
-        "seq": draw(st.one_of(st.integers(0, 40), st.integers(-3, 2**64))),
-        "t": draw(times()),
+        "v": 1,
+        "robot_id": robot,
+        "seq": draw(st.integers(0, 60)),
+        "t": time.time() + draw(st.floats(-2.0, 1.0)),
         "dx": draw(st.floats(-0.05, 0.05)),
         "dy": draw(st.floats(-0.05, 0.05)),
         "dtheta": draw(st.floats(-0.1, 0.1)),
     }
-    if draw(st.integers(0, 4)) == 0:
+    damage = draw(st.integers(0, 7))
+    if damage == 0:
+        doc["v"] = draw(st.sampled_from(_WRONG_VERSIONS))
+    elif damage == 1:
         doc[draw(st.sampled_from(sorted(doc)))] = draw(json_values)
+    elif damage == 2:
+        doc["seq"] = draw(st.sampled_from(_BAD_SEQS))
+    elif damage == 3:
+        doc["dx"] = draw(st.sampled_from(_BIG_NUMBERS))
+    elif damage == 4:
+        doc["robot_id"] = draw(st.sampled_from(ROBOTS))
     return doc
 
 
