@@ -112,6 +112,13 @@ def _drive(adapters: dict[str, object], start: int) -> list[object]:
 def test_snapshot_restore_continues_bit_exactly() -> None:
     original = _adapters()
     _drive(original, 0)
+    # leave an HF period and a UHF sweep open: they are part of the state too
+    hf, uhf = original["hf_mcl"], original["uhf_tag_pf"]
+    open_round = wire.ReadRound(
+        reader_id="hf0", seq=99, t=3.5, antenna=2, reads=[wire.TagRead(epc="F1000013")]
+    )
+    assert hf.on_rounds([open_round], batch=False) == set()  # type: ignore[attr-defined]
+    assert uhf.on_rounds([_uhf_round(98, 1, 15.0, True)], batch=False) == set()  # type: ignore[attr-defined]
     snaps = {k: a.snapshot() for k, a in original.items()}  # type: ignore[attr-defined]
     restored = _adapters()
     for k, a in restored.items():

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import threading
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -164,3 +165,33 @@ def test_periodic_snapshots_let_a_crashed_engine_resume(tmp_path: Path) -> None:
     finally:
         engine.stop()
         store.close()
+
+
+def test_replacing_a_site_under_load_loses_no_update(
+    tmp_engine: tuple[Engine, Store, Metrics, list[str]],
+) -> None:
+    engine, _, metrics, _ = tmp_engine
+    t0 = time.time() - 15.0  # 200 rounds 60 ms apart end near now (neither stale nor future)
+    feeder_done = threading.Event()
+
+    def feed() -> None:
+        for k in range(200):
+            engine.submit("reads", wire.reads_key("lab", "hf0"), _hf(k, t0 + 0.06 * k))
+            time.sleep(0.001)
+        feeder_done.set()
+
+    thread = threading.Thread(target=feed)
+    thread.start()
+    try:
+        for _ in range(3):  # replace the (unchanged) site while rounds stream in
+            time.sleep(0.03)
+            engine.put_site(load_site(LAB))
+    finally:
+        thread.join()
+    assert feeder_done.is_set() and engine.drain(20)
+    runtime = engine.site("lab")
+    assert runtime is not None
+    hf = runtime.slots[("hf_mcl", "r1")].adapter
+    assert hf.updates == 199  # every period closed by the next round, across replacements
+    assert _dropped(metrics, "queue_full") == 0
+    assert hf.last_seq == 198

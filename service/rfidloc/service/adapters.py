@@ -517,6 +517,12 @@ class HfMclAdapter(Adapter):
             "last_seq": self.last_seq,
             "unknown_epcs": self._unknown_epcs,
             "odom_t": self._odom_t,
+            "period": [
+                self._period_start,
+                self._period_t,
+                self._period_seq,
+                sorted([r, t] for r, t in self._detections),
+            ],
         }
 
     def restore(self, snap: dict[str, Any]) -> None:
@@ -526,6 +532,9 @@ class HfMclAdapter(Adapter):
         self.resets, self.updates = int(snap["resets"]), int(snap["updates"])
         self.last_seq, self._unknown_epcs = snap["last_seq"], int(snap["unknown_epcs"])
         self._odom_t = snap.get("odom_t")
+        start, t, seq, dets = snap.get("period", [None, None, None, []])
+        self._period_start, self._period_t, self._period_seq = start, t, seq
+        self._detections = {(int(r), int(k)) for r, k in dets}
 
     def reset(self) -> None:
         self.resets += 1
@@ -698,6 +707,11 @@ class UhfTagsAdapter(Adapter):
             "resets": self.resets,
             "updates": self.updates,
             "last_seq": self.last_seq,
+            "sweep": {
+                "attempts": [[a, p, sorted(seen)] for a, p, seen in self._attempts],
+                "t": self._sweep_t,
+                "started": self._sweep_started,
+            },
         }
 
     def restore(self, snap: dict[str, Any]) -> None:
@@ -707,6 +721,9 @@ class UhfTagsAdapter(Adapter):
         self._tag_seq = dict(snap["tag_seq"])
         self.resets, self.updates = int(snap["resets"]), int(snap["updates"])
         self.last_seq = snap["last_seq"]
+        sweep = snap.get("sweep", {"attempts": [], "t": None, "started": 0.0})
+        self._attempts = [(int(a), float(p), frozenset(seen)) for a, p, seen in sweep["attempts"]]
+        self._sweep_t, self._sweep_started = sweep["t"], float(sweep["started"])
 
     def reset(self) -> None:
         """Forget every tag hypothesis: filters start over from the uniform prior."""

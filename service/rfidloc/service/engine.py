@@ -206,20 +206,36 @@ class Engine:
     def put_site(self, site: Site, *, persist: bool = True) -> bool:
         """Load or replace a site; estimators resume from snapshots whose config matches.
 
+        Replacing a live site loses no update: the new slots are held (they queue but do
+        not run) while the old slots finish their queues, then every estimator whose config
+        did not change takes over the old one's live state and the held queues start.
         Returns True if the site is new. Raises ValueError (naming the field) when an
         estimator's config does not validate.
         """
         resolved = resolve_site(site)
+        adapters = [
+            build_adapter(spec, seed=self.settings.seed, resources=self._resources)
+            for spec in resolved
+        ]
+        slots = {
+            (a.kind, a.entity_id): Slot(site.name, a, scheduled=True)  # held until resumed
+            for a in adapters
+        }
+        runtime = SiteRuntime(site, slots)
+        if persist:
+            self.store.put_site(site.name, site.model_dump(mode="json"))
+        with self._sites_lock:
+            old = self._sites.get(site.name)
+            self._sites[site.name] = runtime  # new rounds now queue on the held slots
         snaps = self.store.snapshots(site.name)
-        current = self.site(site.name)
-        if current is not None:  # live state beats the last stored snapshot
-            for slot in current.slots.values():
-                with slot.run_lock:
+        if old is not None:
+            for slot in old.slots.values():
+                slot.active = False
+                self._wait_idle(slot)
+                with slot.run_lock:  # live state beats the last stored snapshot
                     snaps[slot.adapter.key] = (slot.adapter.fingerprint, slot.adapter.snapshot())
-        slots: dict[tuple[str, str], Slot] = {}
         resumed: list[Adapter] = []
-        for spec in resolved:
-            adapter = build_adapter(spec, seed=self.settings.seed, resources=self._resources)
+        for adapter in adapters:
             stored = snaps.get(adapter.key)
             if stored is not None and stored[0] == adapter.fingerprint:
                 try:
@@ -230,26 +246,30 @@ class Engine:
                     log.exception(
                         "snapshot of %s/%s unusable; starting fresh", site.name, adapter.key
                     )
-            slots[(adapter.kind, adapter.entity_id)] = Slot(site.name, adapter)
-        runtime = SiteRuntime(site, slots)
         self.flush_history()
         previous = self.store.latest_poses(site.name)
-        if current is not None:
-            previous += list(current.latest.values())  # newer than anything stored
+        if old is not None:
+            previous += list(old.latest.values())  # newer than anything stored
         for pose in previous:  # the latest poses of the estimators that resumed
             if any(a.owns(pose["entity_id"]) for a in resumed):
                 runtime.latest[pose["entity_id"]] = pose
-        if persist:
-            self.store.put_site(site.name, site.model_dump(mode="json"))
-        with self._sites_lock:
-            old = self._sites.get(site.name)
-            if old is not None:
-                for slot in old.slots.values():
-                    slot.active = False
-            self._sites[site.name] = runtime
+        for slot in slots.values():
+            with slot.lock:
+                slot.scheduled = bool(slot.pending)
+            if slot.scheduled:
+                self._ready.put(slot)
         if self.on_site_change is not None:
             self.on_site_change(site.name, True)
         return old is None
+
+    def _wait_idle(self, slot: Slot, timeout: float = 10.0) -> None:
+        """Wait until a slot's queue is empty and no worker runs it (if workers run)."""
+        deadline = time.monotonic() + timeout
+        while self.running and time.monotonic() < deadline:
+            with slot.lock:
+                if not slot.pending and not slot.scheduled:
+                    return
+            time.sleep(0.002)
 
     def delete_site(self, name: str) -> bool:
         """Forget a site, its history and snapshots; False if unknown."""
