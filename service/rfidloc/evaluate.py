@@ -47,7 +47,7 @@ import numpy as np
 from rfidloc import wire
 from rfidloc.core.angles import angle_diff
 from rfidloc.scenarios.schema import Scenario, load_scenario
-from rfidloc.sim.motion import to_robot_frame
+from rfidloc.sim.motion import to_robot_frame, to_world_frame
 from rfidloc.sim.world import Publication, stream, units
 
 Progress = Callable[[str], None]
@@ -234,8 +234,9 @@ def align(rec: Recorder, *, epoch: float, speed: float) -> dict[str, EntityError
             e.dy.append(p.y - float(rel[1]))
             e.drange.append(r_est - r_true)
             e.dbearing.append(float(angle_diff(b_est, b_true)))
-            e.est_xy.append((p.x, p.y))
-            e.true_xy.append((float(rel[0]), float(rel[1])))
+            world = to_world_frame(np.array(pose), np.array([p.x, p.y]))
+            e.est_xy.append((float(world[0]), float(world[1])))
+            e.true_xy.append((tag[0], tag[1]))
         else:
             truth = rec.truth_at(p.entity, p.t)
             if truth is None:
@@ -548,24 +549,23 @@ def plot_run(
     aligned = align(rec, epoch=epoch, speed=1.0)
     off_aligned = align(off, epoch=epoch, speed=1.0) if off is not None else {}
     paths: list[Path] = []
-    world = [e for e in aligned.values() if e.kind != "tag"]
-    tags = [e for e in aligned.values() if e.kind == "tag"]
-    fig, axes = plt.subplots(1, 2, figsize=(12, 5.5))
-    for e in world:
+    fig, ax = plt.subplots(figsize=(8, 7))
+    robots = sorted({e.entity.split("/tags/")[0] for e in aligned.values() if e.kind == "tag"})
+    for r in robots:  # the route of a tag-tracking robot, for orientation
+        tr = np.asarray([s_[1:3] for s_ in rec.truth.get(r, [])]).reshape(-1, 2)
+        ax.plot(tr[:, 0], tr[:, 1], "k-", lw=0.6, alpha=0.5, label=f"{r} route")
+    for e in aligned.values():
         est, tru = np.asarray(e.est_xy).reshape(-1, 2), np.asarray(e.true_xy).reshape(-1, 2)
-        (line,) = axes[0].plot(tru[:, 0], tru[:, 1], "-", lw=2, alpha=0.4)
-        axes[0].plot(est[:, 0], est[:, 1], ".", ms=1.5, color=line.get_color(), label=e.entity)
-    axes[0].set_title("robots and objects: estimate (dots) vs truth (line), world frame")
-    axes[0].set_aspect("equal")
-    axes[0].legend(fontsize=7, markerscale=6)
-    for e in tags:
-        est, tru = np.asarray(e.est_xy).reshape(-1, 2), np.asarray(e.true_xy).reshape(-1, 2)
-        (line,) = axes[1].plot(tru[:, 0], tru[:, 1], "-", lw=2, alpha=0.4)
-        axes[1].plot(est[:, 0], est[:, 1], ".", ms=1.5, color=line.get_color(), label=e.entity)
-    axes[1].set_title("UHF tags: estimate vs truth in the robot frame")
-    axes[1].set_aspect("equal")
-    if tags:
-        axes[1].legend(fontsize=7, markerscale=6)
+        if not est.size:
+            continue
+        (line,) = ax.plot(est[:, 0], est[:, 1], ".", ms=1.5, alpha=0.6, label=e.entity)
+        if e.kind == "robot":
+            ax.plot(tru[:, 0], tru[:, 1], "-", lw=2.5, alpha=0.35, color=line.get_color())
+        else:
+            ax.plot(tru[:, 0], tru[:, 1], "*", ms=12, mec="k", color=line.get_color())
+    ax.set_title(f"{name}: estimates (dots) vs truth (robots: line, objects/tags: star), world")
+    ax.set_aspect("equal")
+    ax.legend(fontsize=7, markerscale=4, loc="best")
     fig.tight_layout()
     p = plots_dir / f"e2e_{name}_trajectories.png"
     fig.savefig(p, dpi=110)
@@ -597,3 +597,52 @@ def plot_run(
     plt.close(fig)
     paths.append(p)
     return paths
+
+
+def results_markdown(docs: list[dict[str, Any]], json_dir: str) -> str:
+    """docs/results-e2e.md from ``rfidloc eval --json`` documents (one per scenario)."""
+    lines = [
+        "# End-to-end results: emulators -> Zenoh -> service -> poses",
+        "",
+        "Every figure below comes from the `rfidloc eval` runs listed with it (real processes:",
+        "`rfidloc serve` and one emulator process per robot/fixed reader, Zenoh on loopback).",
+        "`offline` is the in-process library run of the same estimators (the service's",
+        "adapters) on the same simulated messages (same scenario, seed and epoch), taken at the",
+        "same observation times as the published poses; `rel` = e2e / offline - 1.",
+        f"JSON documents: `{json_dir}`. Metrics are over the poses reported converged.",
+        "",
+    ]
+    for doc in docs:
+        f = doc["facts"]
+        lines += [
+            f"## {doc['scenario']}",
+            "",
+            f"Rerun: `rfidloc eval {doc['scenario']} --duration {doc['duration_s']:g} "
+            f"--seed {doc['seed']} --json {json_dir}/{doc['scenario']}.json --plots DIR` "
+            f"({doc['duration_s']:g} s simulated at speed {doc['speed']:g}; live wall time "
+            f"{f.get('wall_s_live', '?')} s, offline {f.get('wall_s_offline', '?')} s; "
+            f"poses received {f.get('poses_received')}).",
+            "",
+            "| entity | metric | unit | e2e | offline | rel |",
+            "|---|---|---|---:|---:|---:|",
+        ]
+        for c in doc.get("comparison", []):
+            if c["metric"] == "converged_share" and not c["entity"].startswith("all "):
+                continue
+            e2e = "-" if c["e2e"] is None else f"{c['e2e']:.4g}"
+            off = "-" if c["offline"] is None else f"{c['offline']:.4g}"
+            rel = "-" if c["rel_diff"] is None else f"{100 * c['rel_diff']:+.1f} %"
+            lines.append(f"| {c['entity']} | {c['metric']} | {c['unit']} | {e2e} | {off} | {rel} |")
+        lat = [
+            r
+            for r in doc["rows"]
+            if r["entity"].startswith("all ") and r["metric"].startswith("read_to_pose")
+        ]
+        if lat:
+            lines += ["", "| kind | read-to-pose latency p50 / p95 / p99 (ms) |", "|---|---|"]
+            for kind in ("robot", "object", "tag"):
+                vals = [r["value"] for r in lat if r["kind"] == kind]
+                if len(vals) == 3:
+                    lines.append(f"| {kind} | " + " / ".join(f"{v:.0f}" for v in vals) + " |")
+        lines.append("")
+    return "\n".join(lines)

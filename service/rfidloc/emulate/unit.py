@@ -63,6 +63,7 @@ def run_unit(
     tokens: list[Any] = []
     publishers: dict[str, Any] = {}
     sent = 0
+    lag = Lag()
     try:
         for reader in unit.readers:
             tokens.append(session.liveliness().declare_token(wire.alive_reader_key(site, reader)))
@@ -86,13 +87,33 @@ def run_unit(
                 publishers[pub.key] = publisher
             publisher.put(pub.payload)
             sent += 1
+            lag.add(time.time() - due)
     finally:
+        print(f"{unit.name}: {sent} messages, {lag.text()}", flush=True)
         for p in publishers.values():
             _quietly(p.undeclare)
         for tok in tokens:
             _quietly(tok.undeclare)
         _quietly(session.close)
     return sent
+
+
+class Lag:
+    """How late messages went out against their due time (pacing diagnostics)."""
+
+    def __init__(self) -> None:
+        self.n = 0
+        self.total = 0.0
+        self.worst = 0.0
+
+    def add(self, late_s: float) -> None:
+        self.n += 1
+        self.total += max(late_s, 0.0)
+        self.worst = max(self.worst, late_s)
+
+    def text(self) -> str:
+        mean = 1000.0 * self.total / self.n if self.n else 0.0
+        return f"lateness mean {mean:.1f} ms, max {1000.0 * self.worst:.0f} ms"
 
 
 def _quietly(fn: Any) -> None:
