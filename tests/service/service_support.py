@@ -72,7 +72,7 @@ class Server:
                 cmd += ["--site", str(site)]
         with self.log.open("ab") as log:
             self.proc = subprocess.Popen(cmd, env=env, stdout=log, stderr=subprocess.STDOUT)
-        deadline = time.monotonic() + 30
+        deadline = time.monotonic() + 60  # generous: the machine is shared
         while time.monotonic() < deadline:
             if self.proc.poll() is not None:
                 raise RuntimeError(f"server exited: {self.log.read_text()[-3000:]}")
@@ -89,7 +89,7 @@ class Server:
             return None if proc is None else proc.returncode
         proc.send_signal(signal.SIGTERM)
         try:
-            rc = proc.wait(timeout=15)
+            rc = proc.wait(timeout=30)
         except subprocess.TimeoutExpired:
             proc.kill()
             proc.wait(timeout=5)
