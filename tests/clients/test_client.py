@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import asyncio
 import os
+import runpy
 import signal
 import subprocess
 import sys
@@ -16,6 +17,7 @@ import yaml
 from support import YARD, ObjectFeeder, live_service, wait_for
 
 from rfidloc import wire
+from rfidloc.cli import main as cli_main
 from rfidloc.service.api.models import EntityList, Health, Particles, Ready, SiteList
 from rfidloc.sites import Site, load_site
 from rfidloc_client import (
@@ -121,34 +123,31 @@ def test_zenoh_helper_queries_latest_and_subscribes(fed_service) -> None:
         assert len(live) == 4 and {p.site for p in live} == {"yard"}
 
 
-def _cli(url: str, *args: str, env: dict[str, str] | None = None) -> str:
-    out = subprocess.run(
-        [*RFIDLOC, *args, "--url", url],
-        capture_output=True,
-        text=True,
-        timeout=30,
-        env={**os.environ, **(env or {})},
-    )
-    assert out.returncode == 0, out.stderr
-    return out.stdout
+def _cli(capsys: pytest.CaptureFixture[str], url: str, *args: str) -> str:
+    """Run the real ``rfidloc`` entry point in-process; its stdout."""
+    capsys.readouterr()
+    assert cli_main([*args, "--url", url]) == 0
+    return capsys.readouterr().out
 
 
-def test_cli_poses_sites_history(fed_service, tmp_path: Path) -> None:
-    table = _cli(fed_service.url, "poses", "--site", "yard")
+def test_cli_poses_sites_history(fed_service, tmp_path: Path, capsys) -> None:
+    table = _cli(capsys, fed_service.url, "poses", "--site", "yard")
     lines = table.splitlines()
     assert lines[0].split()[:4] == ["site", "entity", "kind", "status"]
     assert {line.split()[1] for line in lines[2:]} == {"crate", "pallet"}
 
-    doc = yaml.safe_load(_cli(fed_service.url, "sites", "get", "yard"))
+    doc = yaml.safe_load(_cli(capsys, fed_service.url, "sites", "get", "yard"))
     assert Site.model_validate(doc) == load_site(YARD)
 
     changed = doc | {"description": "applied by the CLI test"}
     path = tmp_path / "yard.yaml"
     path.write_text(yaml.safe_dump(changed))
-    assert "site yard updated" in _cli(fed_service.url, "sites", "apply", str(path))
-    assert "applied by the CLI test" in _cli(fed_service.url, "sites", "list")
+    assert "site yard updated" in _cli(capsys, fed_service.url, "sites", "apply", str(path))
+    assert "applied by the CLI test" in _cli(capsys, fed_service.url, "sites", "list")
 
-    csv_text = _cli(fed_service.url, "history", "pallet", "--site", "yard", "--format", "csv")
+    csv_text = _cli(
+        capsys, fed_service.url, "history", "pallet", "--site", "yard", "--format", "csv"
+    )
     rows = csv_text.strip().splitlines()
     assert rows[0].startswith("t_update,t,x,y") and len(rows) > 2
 
@@ -209,26 +208,26 @@ def test_tokens_and_stream_reconnect(tmp_path: Path) -> None:
             feeder.stop()
 
 
-def test_examples_run_against_the_service(fed_service) -> None:
-    """The examples in clients/examples/ work as documented."""
+def test_examples_run_against_the_service(
+    fed_service, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """The examples in clients/examples/ work as documented (run as __main__, in-process)."""
     examples = Path(__file__).parents[2] / "clients" / "examples"
-    port = fed_service.zenoh_endpoint
+    monkeypatch.setenv("RFIDLOC_URL", fed_service.url)
 
     def run(name: str, *args: str) -> str:
-        out = subprocess.run(
-            [sys.executable, str(examples / name), *args],
-            capture_output=True,
-            text=True,
-            timeout=60,
-            env={**os.environ, "RFIDLOC_URL": fed_service.url},
-        )
-        assert out.returncode == 0, out.stderr
-        return out.stdout
+        monkeypatch.setattr(sys, "argv", [name, *args])
+        capsys.readouterr()
+        with pytest.raises(SystemExit) as done:
+            runpy.run_path(str(examples / name), run_name="__main__")
+        assert done.value.code == 0
+        return capsys.readouterr().out
 
     assert "site yard: 2 poses" in run("rest_poses.py")
     live = run("stream_async.py", "--site", "yard", "--seconds", "3")
-    assert "[connected]" in live and "snapshot crate" in live.replace("  ", " ")
-    bus = run("zenoh_subscriber.py", "--connect", port, "--site", "yard", "--count", "3")
+    assert "[connected]" in live and "snapshot crate" in live
+    endpoint = fed_service.zenoh_endpoint
+    bus = run("zenoh_subscriber.py", "--connect", endpoint, "--site", "yard", "--count", "3")
     assert bus.count("latest yard/") == 2 and bus.count("live   yard/") == 3
     posted = run("post_reads.py", "--site", "yard", "--reader", "gate", "--epc", "C0C0001:-45")
     assert posted.startswith("accepted 1")
