@@ -17,7 +17,7 @@
   const STALE_S = 10;             // rows fade after this long without an update
   const PARTICLE_PERIOD_MS = 1000;
   const ENTITY_POLL_MS = 3000;
-  const BEAM_HALF_DEG = 35;       // drawn beam half-width where the site gives no pattern
+  const BEAM_HALF_DEG = 35;       // drawn beam half-width where the site gives no patch pattern
   const BEAM_FIXED_M = 3.5;       // drawn reach of a fixed antenna (map matcher's d_max default)
   const BEAM_ROBOT_M = 0.8;
   const COLORS = { converged: "#1a9e55", initialising: "#d9901a", lost: "#d2373c" };
@@ -138,8 +138,15 @@
   function fixedAntennas(site) {
     const out = [];
     for (const r of site.readers || [])
-      if (!r.robot) for (const a of r.antennas) out.push({ reader: r.id, port: a.port, pose: a.pose });
+      if (!r.robot) for (const a of r.antennas) out.push({ reader: r.id, port: a.port, pose: a.pose, half: beamHalf(a) });
     return out;
+  }
+
+  // Half the horizontal half-power beamwidth of a patch pattern (core.antenna.PatchPattern).
+  function beamHalf(antenna) {
+    const p = antenna.pattern;
+    const deg = p && p.kind === "patch" && p.hpbw_h_deg ? p.hpbw_h_deg / 2 : BEAM_HALF_DEG;
+    return (Math.min(deg, 180) * Math.PI) / 180;
   }
 
   function siteBounds() {
@@ -148,7 +155,7 @@
       for (const t of floorTags(state.site)) pts.push(t);
       for (const a of fixedAntennas(state.site)) {
         pts.push(a.pose);
-        const half = (BEAM_HALF_DEG * Math.PI) / 180;
+        const half = a.half;
         for (const k of [-1, -0.5, 0, 0.5, 1])
           pts.push(compose(a.pose, BEAM_FIXED_M * Math.cos(k * half), BEAM_FIXED_M * Math.sin(k * half)));
       }
@@ -202,7 +209,7 @@
         g.fillRect(sx(t.x) - r, sy(t.y) - r, 2 * r, 2 * r);
       }
       for (const a of fixedAntennas(site)) drawBeam(g, a.pose, BEAM_FIXED_M, "rgba(36,99,235,0.08)",
-                                                     "rgba(36,99,235,0.45)", `${a.reader}:${a.port}`);
+                                                     "rgba(36,99,235,0.45)", `${a.reader}:${a.port}`, a.half);
     }
     state.staticLayer = layer;
   }
@@ -220,8 +227,7 @@
     $("scale").textContent = `grid ${step} m · ${s.toFixed(0)} px/m`;
   }
 
-  function drawBeam(g, pose, reach, fill, stroke, label) {
-    const half = (BEAM_HALF_DEG * Math.PI) / 180;
+  function drawBeam(g, pose, reach, fill, stroke, label, half) {
     const th = pose.theta || 0;
     g.beginPath();
     g.moveTo(sx(pose.x), sy(pose.y));
@@ -284,7 +290,7 @@
       for (const a of r.antennas) {
         const p = compose(w, a.pose.x, a.pose.y);
         drawBeam(ctx, { x: p.x, y: p.y, theta: th + (a.pose.theta || 0) }, BEAM_ROBOT_M,
-                 "rgba(120,80,200,0.06)", "rgba(120,80,200,0.35)", "");
+                 "rgba(120,80,200,0.06)", "rgba(120,80,200,0.35)", "", beamHalf(a));
       }
     }
     ctx.save();
@@ -437,8 +443,8 @@
       ctx.fillText(`${r} m`, cx + 3, cy - r * s - 2);
     }
     const readers = (state.site && state.site.readers || []).filter((r) => r.robot === rid && r.band === "uhf");
-    const half = (BEAM_HALF_DEG * Math.PI) / 180;
     for (const r of readers) for (const a of r.antennas) {
+      const half = beamHalf(a);
       const th = a.pose.theta || 0;       // screen angle of robot-frame direction th: -(pi/2 + th)
       const sa = -(Math.PI / 2 + th);
       ctx.beginPath(); ctx.moveTo(cx, cy);
