@@ -474,15 +474,21 @@ def bench_mcl_step(quick: bool, seed: int, progress: Progress) -> list[BenchRow]
 # --------------------------------------------------------------------------- scaling
 
 
-def _time_per_call(fn: Callable[[], Any], min_s: float) -> float:
-    fn()  # warm-up
-    n, t0 = 0, time.perf_counter()
-    while True:
-        fn()
-        n += 1
-        el = time.perf_counter() - t0
-        if el >= min_s and n >= 2:
-            return el / n
+def _time_per_call(fn: Callable[[], Any], min_s: float, blocks: int = 3) -> float:
+    """Seconds per call: the best of ``blocks`` timed blocks (the least disturbed by other
+    load on a shared machine), after a warm-up call."""
+    fn()
+    best = math.inf
+    for _ in range(blocks):
+        n, t0 = 0, time.perf_counter()
+        while True:
+            fn()
+            n += 1
+            el = time.perf_counter() - t0
+            if el >= min_s / blocks and n >= 2:
+                break
+        best = min(best, el / n)
+    return best
 
 
 def bench_scaling(
@@ -517,21 +523,31 @@ def bench_scaling(
     mm_cfg = map_match_config()
     pm = cache.get(mm_cfg.geometry())
     _ = pm.tree
-    mm_each_us, mm_batch_us, mcl_each_us = [], [], []
+    mm_each_us, mm_est_us, mm_batch_us, mcl_each_us = [], [], [], []
+    warm = MapMatcher(mm_cfg, cache=cache)  # first use builds the shared cell frames
+    warm.update_observation(noisy_queries(pm, 1, rng)[0].tolist())
+    warm.estimate()
     for n in ent_counts:
         matchers = [MapMatcher(mm_cfg, cache=cache) for _ in range(n)]
         reads = noisy_queries(pm, n, rng)
         t0 = time.perf_counter()
         for m, r in zip(matchers, reads, strict=True):
             m.update_observation(r.tolist())
-            m.estimate()
         mm_each_us.append((time.perf_counter() - t0) / n * 1e6)
+        n_est = min(n, 100 if quick else 1000)
+        t0 = time.perf_counter()
+        for m in matchers[:n_est]:
+            m.estimate()
+        mm_est_us.append((time.perf_counter() - t0) / n_est * 1e6)
         t0 = time.perf_counter()
         pm.match_batch(reads)
         mm_batch_us.append((time.perf_counter() - t0) / n * 1e6)
         n_mcl = min(n, 100 if quick else 10_000)
         robots = [HfMcl(hf_cfg, rec.tag_map, seed=seed + i) for i in range(n_mcl)]
         o, d = rec.odometry[busy], rec.detections[busy]
+        for r in robots[:1]:  # warm-up
+            r.update_motion(float(o[0]), float(o[1]), float(o[2]))
+            r.update_observation(d)
         t0 = time.perf_counter()
         for r in robots:
             r.update_motion(float(o[0]), float(o[1]), float(o[2]))
@@ -547,6 +563,7 @@ def bench_scaling(
         "hf_mcl_step_us": hf_us,
         "entities": ent_counts,
         "map_match_update_us_per_entity": mm_each_us,
+        "map_match_estimate_us_per_entity": mm_est_us,
         "map_match_batch_us_per_entity": mm_batch_us,
         "hf_mcl_step_us_per_entity": mcl_each_us,
         "memory": mem,
@@ -560,8 +577,25 @@ def bench_scaling(
         for n, v in zip(counts, hf_us, strict=True)
     ]
     rows += [
-        row("scaling", f"map_match_us_per_entity_at_{n}", "us", v, None, lower_is_better=True)
+        row(
+            "scaling", f"map_match_update_us_per_entity_at_{n}", "us", v, None, lower_is_better=True
+        )
         for n, v in zip(ent_counts, mm_each_us, strict=True)
+    ]
+    rows += [
+        row(
+            "scaling",
+            f"map_match_estimate_us_per_entity_at_{n}",
+            "us",
+            v,
+            None,
+            lower_is_better=True,
+        )
+        for n, v in zip(ent_counts, mm_est_us, strict=True)
+    ]
+    rows += [
+        row("scaling", f"map_match_batch_us_per_entity_at_{n}", "us", v, None, lower_is_better=True)
+        for n, v in zip(ent_counts, mm_batch_us, strict=True)
     ]
     rows += [
         row("scaling", f"hf_mcl_us_per_entity_at_{n}", "us", v, None, lower_is_better=True)
@@ -636,8 +670,9 @@ def _plot_scaling(plots_dir: Path, data: dict[str, Any]) -> list[Path]:
     out.append(p)
     fig, ax = plt.subplots(figsize=(6, 4))
     ents = data["entities"]
-    ax.loglog(ents, data["map_match_update_us_per_entity"], "o-", label="map matcher, one by one")
-    ax.loglog(ents, data["map_match_batch_us_per_entity"], "^-", label="map match, one batch")
+    ax.loglog(ents, data["map_match_update_us_per_entity"], "o-", label="map match update")
+    ax.loglog(ents, data["map_match_estimate_us_per_entity"], "v-", label="map match estimate")
+    ax.loglog(ents, data["map_match_batch_us_per_entity"], "^-", label="map match, batched search")
     n_mcl = len(data["hf_mcl_step_us_per_entity"])
     ax.loglog(ents[:n_mcl], data["hf_mcl_step_us_per_entity"], "s-", label="HF MCL (500 p)")
     ax.set_xlabel("entities updated together")
