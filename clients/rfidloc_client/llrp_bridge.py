@@ -295,7 +295,7 @@ def run_bridge(config: BridgeConfig) -> int:
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     signal.signal(signal.SIGINT, lambda *_: stop.set())
     deadline = None if config.duration_s is None else time.monotonic() + config.duration_s
-    send, close = _sender(config)
+    send, close = make_sender(config)
     try:
         reader.connect()
         while not stop.is_set() and (deadline is None or time.monotonic() < deadline):
@@ -313,7 +313,7 @@ def run_bridge(config: BridgeConfig) -> int:
     return 0
 
 
-def _sender(
+def make_sender(
     config: BridgeConfig,
 ) -> tuple[Callable[[list[wire.ReadRound]], None], Callable[[], None]]:
     """Zenoh put when ``zenoh_connect`` is set, else ``POST /api/v1/sites/{site}/reads``."""
@@ -351,6 +351,7 @@ __all__ = [
     "REGION_CHANNELS_MHZ",
     "BridgeConfig",
     "RoundMapper",
+    "make_sender",
     "reports_to_rounds",
     "run_bridge",
 ]

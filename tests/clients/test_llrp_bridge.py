@@ -3,16 +3,19 @@
 from __future__ import annotations
 
 import math
+import time
 
 import pytest
 from hypothesis import given
 from hypothesis import strategies as st
+from support import live_service, object_rssi, poses_now, wait_for
 
 from rfidloc import wire
 from rfidloc_client.llrp_bridge import (
     REGION_CHANNELS_MHZ,
     BridgeConfig,
     RoundMapper,
+    make_sender,
     reports_to_rounds,
     sllurp_config,
 )
@@ -155,3 +158,45 @@ def test_sllurp_config_enables_every_mapped_field() -> None:
     assert sel["EnableFirstSeenTimestamp"] and sel["EnableLastSeenTimestamp"]
     assert conf.impinj_tag_content_selector["EnableRFPhaseAngle"] is True
     assert conf.antennas == [1, 2]
+
+
+def _report_for(site, object_id: str, antenna: int, t_us: int) -> list[dict]:  # type: ignore[no-untyped-def]
+    """A tag report as sllurp would deliver it for the object's tags at a known pose."""
+    rssi = object_rssi(site, object_id, (1.9, 0.1, 0.0))
+    return [
+        {
+            "EPC": epc.lower().encode(),
+            "AntennaID": antenna,
+            "PeakRSSI": round(v),
+            "ImpinjPeakRSSI": round(v * 100),
+            "LastSeenTimestampUTC": t_us,
+            "TagSeenCount": 2,
+        }
+        for epc, v in rssi.items()
+    ]
+
+
+@pytest.mark.parametrize("transport", ["zenoh", "rest"])
+def test_bridge_output_localises_an_object_in_the_real_service(tmp_path, transport: str) -> None:
+    """Mapped reports sent the bridge's way (Zenoh put or POST /reads) reach the estimator."""
+    with live_service(tmp_path) as svc:
+        config = BridgeConfig(
+            host="unused",
+            site="yard",
+            reader_id="gate",
+            zenoh_connect=[svc.zenoh_endpoint] if transport == "zenoh" else [],
+            url=svc.url,
+        )
+        mapper = RoundMapper("gate", antennas=[1], tx_power_dbm=30.0, first_seq=1)
+        send, close = make_sender(config)
+        try:
+            for _ in range(3):
+                send(mapper(_report_for(svc.site, "crate", 1, int(time.time() * 1e6))))
+                time.sleep(0.2)
+            crate = wait_for(
+                lambda: poses_now(svc.url, "yard").get("crate"), 15.0, what="a crate pose"
+            )
+        finally:
+            close()
+        assert crate["status"] == "converged" and crate["source_seq"] >= 1
+        assert abs(crate["x"] - 1.9) < 1.0 and abs(crate["y"] - 0.1) < 1.0
