@@ -1,0 +1,169 @@
+"""The benchmarks keep working: ``rfidloc bench all --quick --json`` through the real CLI.
+
+Nothing here asserts a time or a target: ratios are measured on a noisy machine. What is
+asserted is the document's shape, the correctness conditions the benchmarks are built on
+(identical cells, equal weights, equal accuracy) and that every measured ratio is a finite
+positive number.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from rfidloc.bench.common import row
+from rfidloc.bench.estimators import naive_sweep_weights, sweep_for, uhf_config
+from rfidloc.bench.service_load import make_plan, site_document, summarise_collapsed
+from rfidloc.core.estimators.uhf_tag_pf import UhfTagFilter
+from rfidloc.sites import Site
+
+ROW_KEYS = {"name", "metric", "unit", "value", "baseline", "ratio"}
+
+
+@pytest.fixture(scope="module")
+def bench_doc(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
+    out = tmp_path_factory.mktemp("bench") / "bench.json"
+    plots = out.parent / "plots"
+    proc = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "rfidloc.cli",
+            "bench",
+            "all",
+            "--quick",
+            "--json",
+            str(out),
+            "--plots",
+            str(plots),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=900,
+        check=False,
+    )
+    assert proc.returncode == 0, proc.stderr[-4000:]
+    doc = json.loads(out.read_text())
+    doc["_stdout"] = proc.stdout
+    return doc
+
+
+def _rows(doc: dict[str, Any], name: str) -> dict[str, dict[str, Any]]:
+    return {r["metric"]: r for r in doc["rows"] if r["name"] == name}
+
+
+@pytest.mark.slow
+def test_document_shape(bench_doc: dict[str, Any]) -> None:
+    assert {"rows", "machine"} <= set(bench_doc)
+    assert bench_doc["machine"]["cores"] >= 1
+    for r in bench_doc["rows"]:
+        assert set(r) >= ROW_KEYS, r
+    names = {r["name"] for r in bench_doc["rows"]}
+    assert {"map_match", "uhf_update", "mcl_step"} <= names
+    assert {
+        "ingest_reads_per_s",
+        "read_to_pose_latency_p99",
+        "rest_pose_latency_p99",
+        "ws_delay_p99",
+        "rss_peak",
+    } <= names
+    assert any(r["unit"] == "us" for r in _rows(bench_doc, "uhf_update").values())
+    assert _rows(bench_doc, "ingest_reads_per_s")["reads_per_s"]["unit"] == "reads/s"
+    assert _rows(bench_doc, "read_to_pose_latency_p99")["p99"]["unit"] == "ms"
+    # the printed table names every row
+    for name in names:
+        assert name in bench_doc["_stdout"]
+
+
+@pytest.mark.slow
+def test_estimator_correctness_and_ratios(bench_doc: dict[str, Any]) -> None:
+    mm = _rows(bench_doc, "map_match")
+    assert mm["mismatched_cells"]["value"] == 0
+    assert mm["matches_per_s"]["detail"]["mismatches"] == 0
+    assert mm["matches_per_s"]["detail"]["queries_checked"] >= 100
+    uhf = _rows(bench_doc, "uhf_update")
+    assert uhf["max_rel_weight_difference"]["value"] <= 1e-9
+    mcl = _rows(bench_doc, "mcl_step")
+    assert mcl["mean_pos_error"]["detail"]["relative_difference"] <= 0.10
+    for name in ("map_match", "uhf_update", "mcl_step"):
+        for r in _rows(bench_doc, name).values():
+            if r["baseline"] is not None:
+                assert r["ratio"] is not None and math.isfinite(r["ratio"]) and r["ratio"] > 0
+    mem = _rows(bench_doc, "memory")
+    assert mem["uhf_bytes_per_particle"]["value"] >= 16  # at least x and y as float64
+    assert mem["power_map_table"]["value"] > 0
+    assert any(Path(p).name == "bench_scaling_particles.png" for p in bench_doc["plots"])
+
+
+@pytest.mark.slow
+def test_service_rows_are_measured(bench_doc: dict[str, Any]) -> None:
+    ingest = _rows(bench_doc, "ingest_reads_per_s")["reads_per_s"]
+    assert ingest["detail"]["offered_reads_per_s"] > 0
+    drops = _rows(bench_doc, "drop_fraction")["dropped_or_lost_share"]["detail"]
+    # nothing counted that was not published, and every round accepted was published
+    assert 0 < drops["payloads_received"] <= drops["payloads_published"]
+    assert drops["rounds_accepted"] <= drops["rounds_published"]
+    rss = _rows(bench_doc, "rss_peak")["max"]
+    assert rss["value"] > 0 and math.isfinite(rss["value"])
+    rest = _rows(bench_doc, "rest_pose_latency_p99")["p99"]
+    assert rest["detail"]["requests"] > 0
+    assert _rows(bench_doc, "ws_delay_p99")["p99"]["detail"]["clients"] == 50
+    for r in bench_doc["rows"]:
+        if r["ratio"] is not None:
+            assert math.isfinite(r["ratio"]) and r["ratio"] > 0
+
+
+@pytest.mark.parametrize("propagation", ["multipath", "los"])
+def test_naive_baseline_gives_the_filters_weights(propagation: str) -> None:
+    cfg = uhf_config(300, resample=False).model_copy(update={"propagation": propagation})
+    flt = UhfTagFilter(cfg, seed=5)
+    rng = np.random.default_rng(5)
+    xy, _, w = flt.particles()
+    for _ in range(4):
+        sweep = sweep_for(flt, (2.0, -1.0), rng, flip=0.2)
+        ref = naive_sweep_weights(cfg, xy, w, *sweep)
+        flt.update_observation(*sweep)
+        _, _, w = flt.particles()
+        np.testing.assert_allclose(w, ref, rtol=1e-9, atol=0)
+
+
+def test_baseline_disagrees_when_the_model_differs() -> None:
+    """The equality check can fail: another ceiling height changes the naive weights."""
+    cfg = uhf_config(300, resample=False)
+    flt = UhfTagFilter(cfg, seed=6)
+    rng = np.random.default_rng(6)
+    xy, _, w = flt.particles()
+    sweep = sweep_for(flt, (3.0, 0.5), rng)
+    other = cfg.model_copy(update={"ceiling_height_m": 2.0})
+    ref = naive_sweep_weights(other, xy, w, *sweep)
+    flt.update_observation(*sweep)
+    _, _, w = flt.particles()
+    assert np.max(np.abs(w - ref) / ref) > 1e-3
+
+
+def test_bench_site_validates_and_counts() -> None:
+    doc = site_document(make_plan(1))
+    site = Site.model_validate(doc)
+    kinds = list(site.estimator_entities())
+    assert sum(k == "hf_mcl" for k, _ in kinds) == 50
+    assert sum(k == "map_match" for k, _ in kinds) == 900
+    assert sum(k == "uhf_tag_pf" for k, _ in kinds) == 10
+    assert all(len(site.hf_readers(f"hf{i:02d}")) == 8 for i in range(50))
+
+
+def test_ratio_orientation_and_profile_summary() -> None:
+    assert row("a", "rate", "1/s", 10.0, 2.0).ratio == pytest.approx(5.0)
+    assert row("a", "time", "us", 2.0, 10.0, lower_is_better=True).ratio == pytest.approx(5.0)
+    assert row("a", "x", "us", 0.0, 10.0).ratio is None
+    text = summarise_collapsed("main;a;b 3\nmain;a;c 1\nworker;b 4\n")
+    assert "samples: 8" in text
+    assert " 87.5%  b" in text  # b is the leaf of 3 + 4 of the 8 samples
+    assert " 12.5%  c" in text
+    assert " 50.0%  worker" in text
