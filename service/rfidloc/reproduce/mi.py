@@ -22,7 +22,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from rfidloc.core.angles import angle_diff, wrap_angle
-from rfidloc.core.estimators.hf_mcl import HfMcl, HfMclConfig
+from rfidloc.core.estimators.hf_mcl import VARIANTS, HfMcl, HfMclConfig, apply_variant
 from rfidloc.core.hf import (
     PAPER_DENSITIES,
     ReaderLayout,
@@ -31,7 +31,6 @@ from rfidloc.core.hf import (
     cross_layout_96,
     tag_lattice,
 )
-from rfidloc.core.particles import ParticleFilterConfig
 from rfidloc.core.types import Status
 from rfidloc.reproduce.common import PaperResult, Progress, Row
 
@@ -93,23 +92,6 @@ SETTINGS: dict[str, Any] = {
         "cloud a few mm wide would never shrink below 500)",
         "cluster": "AMCL best-cluster estimate (20 mm cells) instead of eq. 3's mean",
         "negative+recovery": "both",
-    },
-}
-
-VARIANTS: dict[str, dict[str, Any]] = {
-    "negative": {"negative_information": True},
-    "recovery": {
-        "filter": ParticleFilterConfig(recovery_alpha_slow=0.001, recovery_alpha_fast=0.1)
-    },
-    "kld": {
-        "filter": ParticleFilterConfig(
-            min_particles=100, max_particles=1500, pf_err=0.05, kld_bin_xy=0.02, kld_bin_theta=0.1
-        )
-    },
-    "cluster": {"estimate_type": "best_cluster"},
-    "negative+recovery": {
-        "negative_information": True,
-        "filter": ParticleFilterConfig(recovery_alpha_slow=0.001, recovery_alpha_fast=0.1),
     },
 }
 
@@ -249,8 +231,7 @@ class Case:
             "likelihood": self.likelihood,
             "reinit": self.reinit,
         }
-        base.update(VARIANTS.get(self.variant, {}))
-        return HfMclConfig(**base)
+        return apply_variant(HfMclConfig(**base), self.variant)
 
     def labels(self) -> dict[str, Any]:
         return {

@@ -123,7 +123,7 @@ def _variant_transform(kind: EstimatorKind, name: str) -> Callable[[BaseModel], 
     """Built-in named variants, as their estimator's author defined them (None: unknown).
 
     uhf_tag_pf: "kld" (``kld_variant_config``); hf_mcl: the overlays of
-    ``rfidloc.reproduce.mi.VARIANTS`` ("negative", "recovery", "kld", "cluster", ...);
+    ``rfidloc.core.estimators.hf_mcl.VARIANTS`` ("negative", "recovery", "kld", "cluster", ...);
     map_match: its config's own ``variant`` field ("refine", "temporal", "refine+temporal").
     """
     if name == "faithful":
@@ -133,32 +133,14 @@ def _variant_transform(kind: EstimatorKind, name: str) -> Callable[[BaseModel], 
 
         return kld_variant_config  # type: ignore[return-value]
     if kind == "hf_mcl":
-        from rfidloc.reproduce.mi import VARIANTS
+        from rfidloc.core.estimators.hf_mcl import VARIANTS, apply_variant
 
-        overlay = VARIANTS.get(name)
-        if overlay is None:
+        if name not in VARIANTS:
             return None
-        return lambda c: type(c).model_validate(
-            _deep_merge(c.model_dump(), {k: _dumped(v) for k, v in overlay.items()})
-        )
+        return lambda c: apply_variant(c, name)  # type: ignore[arg-type]
     if kind == "map_match" and name in ("refine", "temporal", "refine+temporal"):
         return lambda c: c.model_copy(update={"variant": name})
     return None
-
-
-def _dumped(value: Any) -> Any:
-    """A nested config in an overlay contributes only the fields it sets explicitly."""
-    return value.model_dump(exclude_unset=True) if isinstance(value, BaseModel) else value
-
-
-def _deep_merge(base: dict[str, Any], overlay: dict[str, Any]) -> dict[str, Any]:
-    out = dict(base)
-    for key, value in overlay.items():
-        if isinstance(value, dict) and isinstance(out.get(key), dict):
-            out[key] = _deep_merge(out[key], value)
-        else:
-            out[key] = value
-    return out
 
 
 def _config(

@@ -152,6 +152,41 @@ def log_likelihood(
     return np.where(d2 < sigma * sigma, 0.0, math.log(beta) + g)
 
 
+#: The named improvements over the faithful filter, as overlays of config fields. A nested
+#: config in an overlay contributes only the fields it sets (see :func:`apply_variant`).
+VARIANTS: dict[str, dict[str, Any]] = {
+    "negative": {"negative_information": True},
+    "recovery": {
+        "filter": ParticleFilterConfig(recovery_alpha_slow=0.001, recovery_alpha_fast=0.1)
+    },
+    "kld": {
+        "filter": ParticleFilterConfig(
+            min_particles=100, max_particles=1500, pf_err=0.05, kld_bin_xy=0.02, kld_bin_theta=0.1
+        )
+    },
+    "cluster": {"estimate_type": "best_cluster"},
+    "negative+recovery": {
+        "negative_information": True,
+        "filter": ParticleFilterConfig(recovery_alpha_slow=0.001, recovery_alpha_fast=0.1),
+    },
+}
+
+
+def apply_variant(config: HfMclConfig, name: str) -> HfMclConfig:
+    """``config`` with the named variant's overlay applied ("faithful" leaves it as it is)."""
+    if name == "faithful":
+        return config
+    if name not in VARIANTS:
+        raise ValueError(f"unknown hf_mcl variant {name!r}; known: faithful, {', '.join(VARIANTS)}")
+    fields = config.model_dump()
+    for key, value in VARIANTS[name].items():
+        if isinstance(value, BaseModel):
+            fields[key] = {**fields[key], **value.model_dump(exclude_unset=True)}
+        else:
+            fields[key] = value
+    return HfMclConfig.model_validate(fields)
+
+
 class HfMcl:
     """Monte Carlo localisation of a robot carrying HF readers over a floor-tag map."""
 
