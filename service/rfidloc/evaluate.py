@@ -618,7 +618,7 @@ def results_markdown(docs: list[dict[str, Any]], json_dir: str) -> str:
             f"## {doc['scenario']}",
             "",
             f"Rerun: `rfidloc eval {doc['scenario']} --duration {doc['duration_s']:g} "
-            f"--seed {doc['seed']} --json {json_dir}/{doc['scenario']}.json --plots DIR` "
+            f"--seed {doc['seed']} --json {json_dir}/{doc['scenario']}.json --plots {json_dir}` "
             f"({doc['duration_s']:g} s simulated at speed {doc['speed']:g}; live wall time "
             f"{f.get('wall_s_live', '?')} s, offline {f.get('wall_s_offline', '?')} s; "
             f"poses received {f.get('poses_received')}).",
