@@ -258,8 +258,10 @@ def test_dashboard_on_the_emulated_warehouse(topology: Topology, tmp_path: Path)
         page.wait_for_timeout(1000)
         shot = tmp_path / "warehouse.png"
         page.screenshot(path=str(shot))
-        DOCS_SCREENSHOT.parent.mkdir(parents=True, exist_ok=True)
-        shutil.copyfile(shot, DOCS_SCREENSHOT)
+        assert shot.stat().st_size > 10_000
+        if os.environ.get("RFIDLOC_UPDATE_DOCS_IMG"):  # refresh the docs' copy on request only
+            DOCS_SCREENSHOT.parent.mkdir(parents=True, exist_ok=True)
+            shutil.copyfile(shot, DOCS_SCREENSHOT)
     assert errors == []
 
 
