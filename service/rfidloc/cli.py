@@ -68,7 +68,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
 
     import uvicorn
 
-    from rfidloc.service.api import create_app
+    from rfidloc.service.app import create_app
     from rfidloc.service.settings import ServiceSettings
 
     overrides: dict[str, object] = {}
@@ -117,7 +117,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
 def cmd_openapi(args: argparse.Namespace) -> int:
     import yaml
 
-    from rfidloc.service.api import openapi_document
+    from rfidloc.service.app import openapi_document
 
     text = yaml.safe_dump(openapi_document(), sort_keys=False, allow_unicode=True)
     if args.output == "-":

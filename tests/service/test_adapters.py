@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import get_args
 
 import numpy as np
 
@@ -125,3 +126,16 @@ def test_snapshot_restore_continues_bit_exactly() -> None:
         assert a.fingerprint == original[k].fingerprint  # type: ignore[attr-defined]
         a.restore(snaps[k])  # type: ignore[attr-defined]
     assert _drive(restored, 4) == _drive(original, 4)
+
+
+def test_every_built_in_variant_of_each_estimator_resolves() -> None:
+    from rfidloc.core.estimators.hf_mcl import VARIANTS as HF_VARIANTS
+    from rfidloc.core.estimators.map_match import Variant
+    from rfidloc.service.adapters import _variant_transform
+
+    cases = [("hf_mcl", v) for v in HF_VARIANTS]
+    cases += [("map_match", v) for v in get_args(Variant)] + [("uhf_tag_pf", "kld")]
+    for kind, name in cases:
+        assert _variant_transform(kind, name) is not None, (kind, name)
+    assert _variant_transform("map_match", "no-such-variant") is None
+    assert _variant_transform("hf_mcl", "no-such-variant") is None

@@ -7,7 +7,7 @@ from pathlib import Path
 import yaml
 
 from rfidloc.cli import main
-from rfidloc.service.api import openapi_document
+from rfidloc.service.app import openapi_document
 
 ROOT = Path(__file__).resolve().parents[2]
 

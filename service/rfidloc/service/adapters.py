@@ -26,7 +26,7 @@ import time
 import zlib
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Any, ClassVar
+from typing import Any, ClassVar, get_args
 
 import numpy as np
 from pydantic import BaseModel, ValidationError
@@ -124,7 +124,7 @@ def _variant_transform(kind: EstimatorKind, name: str) -> Callable[[BaseModel], 
 
     uhf_tag_pf: "kld" (``kld_variant_config``); hf_mcl: the overlays of
     ``rfidloc.core.estimators.hf_mcl.VARIANTS`` ("negative", "recovery", "kld", "cluster", ...);
-    map_match: its config's own ``variant`` field ("refine", "temporal", "refine+temporal").
+    map_match: its config's own ``variant`` field (``map_match.Variant``).
     """
     if name == "faithful":
         return lambda c: c
@@ -138,8 +138,12 @@ def _variant_transform(kind: EstimatorKind, name: str) -> Callable[[BaseModel], 
         if name not in VARIANTS:
             return None
         return lambda c: apply_variant(c, name)  # type: ignore[arg-type]
-    if kind == "map_match" and name in ("refine", "temporal", "refine+temporal"):
-        return lambda c: c.model_copy(update={"variant": name})
+    if kind == "map_match":
+        from rfidloc.core.estimators.map_match import Variant
+
+        if name not in get_args(Variant):
+            return None
+        return lambda c: type(c).model_validate({**c.model_dump(), "variant": name})
     return None
 
 

@@ -1,0 +1,187 @@
+"""The FastAPI app: ``create_app(settings)``; the lifespan owns Zenoh, SQLite and the engine."""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+from collections.abc import AsyncIterator, Awaitable, Callable
+from contextlib import asynccontextmanager
+from pathlib import Path
+from typing import Any
+
+from fastapi import FastAPI, Request, Response, status
+from fastapi.middleware.cors import CORSMiddleware
+from fastapi.openapi.utils import get_openapi
+from fastapi.responses import FileResponse, JSONResponse
+from fastapi.staticfiles import StaticFiles
+from pydantic import TypeAdapter
+
+from rfidloc import __version__, wire
+from rfidloc.service.api import entities, health, reads, sites, ws
+from rfidloc.service.api.deps import ServiceState
+from rfidloc.service.metrics import Metrics
+from rfidloc.service.settings import ServiceSettings
+
+log = logging.getLogger(__name__)
+
+API_PREFIX = "/api/v1"
+
+
+def _start(state: ServiceState, loop: asyncio.AbstractEventLoop, app: FastAPI) -> None:
+    """Open store, engine and bus (blocking; runs in a thread)."""
+    from rfidloc.service.adapters import resolve_site
+    from rfidloc.service.bus import Bus, zenoh_config
+    from rfidloc.service.engine import Engine, EngineSettings
+    from rfidloc.service.storage import Store
+    from rfidloc.sites import load_site
+
+    s = state.settings
+    extra = [load_site(path) for path in s.site_files]  # bad files fail before anything opens
+    for site in extra:
+        resolve_site(site)
+    state.store = Store(s.db_path)
+    engine = Engine(
+        EngineSettings(
+            ingress_max=s.ingress_max,
+            slot_queue_max=s.slot_queue_max,
+            max_batch=s.max_batch,
+            workers=s.workers,
+            max_payload_bytes=s.max_payload_bytes,
+            max_age_s=s.max_age_s,
+            max_future_s=s.max_future_s,
+            snapshot_interval_s=s.snapshot_interval_s,
+            history_retention_s=s.history_retention_s,
+            seed=s.seed,
+        ),
+        state.store,
+        state.metrics,
+        instance=s.instance,
+    )
+    state.engine = engine
+    hub = ws.Hub(state, loop)
+    app.state.hub = hub
+    engine.add_listener(hub.publish)
+    if s.zenoh_enabled:
+        conf = zenoh_config(
+            mode=s.zenoh_mode,
+            listen=s.zenoh_listen,
+            connect=s.zenoh_connect,
+            config_file=s.zenoh_config,
+            json5=s.zenoh_json5,
+        )
+
+        def count_drop(channel: str, reason: str) -> None:
+            state.metrics.dropped.labels(channel=channel, reason=reason).inc()
+
+        bus = Bus(conf, engine.submit, engine.latest_matching, on_drop=count_drop)
+        state.bus = bus
+
+        def on_site(name: str, present: bool) -> None:
+            key = wire.alive_service_key(name, s.instance)
+            if present:
+                bus.declare_token(key)
+            else:
+                bus.undeclare_token(key)
+
+        engine.set_publisher(bus.publish)
+        engine.on_site_change = on_site
+        bus.open()
+    engine.start(extra)
+
+
+def _stop(state: ServiceState) -> None:
+    """Stop ingress, drain and stop the engine (final snapshots), close Zenoh, then SQLite."""
+    try:
+        if state.bus is not None:
+            state.bus.stop_ingress()
+        if state.engine is not None:
+            state.engine.stop()
+    finally:
+        try:
+            if state.bus is not None:
+                state.bus.close()
+        finally:
+            if state.store is not None:
+                state.store.close()
+
+
+def create_app(settings: ServiceSettings | None = None) -> FastAPI:
+    """The service app; nothing opens until the lifespan starts."""
+    settings = settings or ServiceSettings()
+    state = ServiceState(settings=settings, metrics=Metrics())
+
+    @asynccontextmanager
+    async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        loop = asyncio.get_running_loop()
+        try:
+            await asyncio.to_thread(_start, state, loop, app)
+            yield
+        finally:
+            await asyncio.to_thread(_stop, state)
+
+    app = FastAPI(
+        title="rfidloc",
+        version=__version__,
+        summary="Networked RFID localisation service (wire contract v1)",
+        lifespan=lifespan,
+    )
+    app.state.service = state
+    if settings.cors_origins:
+        app.add_middleware(
+            CORSMiddleware,
+            allow_origins=settings.cors_origins,
+            allow_methods=["*"],
+            allow_headers=["*"],
+        )
+
+    @app.middleware("http")
+    async def limit_body(
+        request: Request, call_next: Callable[[Request], Awaitable[Response]]
+    ) -> Response:
+        length = request.headers.get("content-length")
+        if length is not None and length.isdigit() and int(length) > settings.max_body_bytes:
+            return JSONResponse(
+                {"detail": f"body of {length} bytes exceeds {settings.max_body_bytes}"},
+                status_code=status.HTTP_413_CONTENT_TOO_LARGE,
+            )
+        return await call_next(request)
+
+    app.include_router(health.router, prefix=API_PREFIX)
+    app.include_router(sites.router, prefix=API_PREFIX)
+    app.include_router(entities.router, prefix=API_PREFIX)
+    app.include_router(reads.router, prefix=API_PREFIX)
+    app.include_router(ws.router, prefix=API_PREFIX)
+    app.include_router(health.metrics_router)
+
+    # The live dashboard (issue 5): static files, index.html at "/" (not in the OpenAPI doc).
+    static_dir = Path(__file__).resolve().parent / "static"
+    app.mount("/static", StaticFiles(directory=static_dir), name="static")
+
+    @app.get("/", include_in_schema=False)
+    def dashboard() -> FileResponse:
+        return FileResponse(static_dir / "index.html")
+
+    def openapi() -> dict[str, Any]:
+        if app.openapi_schema is None:
+            doc = get_openapi(
+                title=app.title,
+                version=app.version,
+                summary=app.summary,
+                routes=app.routes,
+            )
+            schema = TypeAdapter(wire.ReadRound).json_schema(
+                ref_template="#/components/schemas/{model}"
+            )
+            comps = doc.setdefault("components", {}).setdefault("schemas", {})
+            comps.update(schema.pop("$defs", {}))
+            comps["ReadRound"] = schema
+            app.openapi_schema = doc
+        return app.openapi_schema
+
+    app.openapi = openapi  # type: ignore[method-assign]
+    return app
+
+
+def openapi_document(settings: ServiceSettings | None = None) -> dict[str, Any]:
+    """The app's OpenAPI document (what ``rfidloc openapi`` writes)."""
+    return create_app(settings).openapi()
