@@ -297,7 +297,8 @@ def run_generator(args: argparse.Namespace) -> dict[str, Any]:
         return s
 
     tick_fn, period = _tick_function(role, part, parts, plan, rng, pub, counts, next_seq, wire)
-    while time.time() < args.start_at:
+    start_at = rendezvous(Path(args.out))
+    while time.time() < start_at:
         time.sleep(0.001)
     t0 = time.monotonic()
     k = 0
@@ -500,6 +501,22 @@ def _uhf_ticks(plan, rng, pub, counts, next_seq, wire):  # type: ignore[no-untyp
     return tick
 
 
+def rendezvous(out: Path, timeout: float = 600.0) -> float:
+    """Tell the orchestrator this process is set up (``OUT.ready``), then wait for the
+    common start time it writes into ``OUT.go``. Slow start-ups (imports, precomputation on a
+    busy machine) then cannot shift one process's load window against the others'."""
+    Path(str(out) + ".ready").touch()
+    go = Path(str(out) + ".go")
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if go.exists():
+            text = go.read_text().strip()
+            if text:
+                return float(text)
+        time.sleep(0.02)
+    raise TimeoutError("no start signal from the orchestrator")
+
+
 # --------------------------------------------------------------------------- probes
 
 _T_UPDATE = re.compile(rb'"t_update":\s*([0-9.eE+-]+)')
@@ -539,7 +556,8 @@ def run_probe(args: argparse.Namespace) -> dict[str, Any]:
     rest: list[float] = []
     errors = 0
     rng = np.random.default_rng(62)
-    while time.time() < args.start_at:
+    start_at = rendezvous(Path(args.out))
+    while time.time() < start_at:
         time.sleep(0.001)
     t0 = time.monotonic()
     period = 1.0 / REST_RATE_HZ
@@ -612,10 +630,10 @@ def run_ws(args: argparse.Namespace) -> dict[str, Any]:
                 counts[i] += len(ts)
                 delays[i].extend(now - float(t) for t in ts)
 
+    start_at = rendezvous(Path(args.out))
+
     async def main() -> None:
-        while time.time() < args.start_at - 2.0:
-            await asyncio.sleep(0.01)
-        stop_at = args.start_at + args.duration
+        stop_at = start_at + args.duration
         await asyncio.gather(*(client(i, stop_at) for i in range(N_WS_CLIENTS)))
 
     asyncio.run(main())
@@ -788,9 +806,8 @@ def run(
                 time.sleep(0.2)
             startup_s = time.monotonic() - t_start
             progress(f"service: ready in {startup_s:.1f} s (pid {serve.pid}); starting the load")
-            start_at = time.time() + 6.0
             common = ["--connect", endpoint, "--duration", str(duration)]
-            common += ["--start-at", str(start_at), "--seed", str(seed), "--url", url]
+            common += ["--seed", str(seed), "--url", url]
             outs: dict[str, Path] = {}
             for role, part, parts in GENERATORS:
                 out = tmp / f"gen-{role}-{part}.json"
@@ -816,11 +833,30 @@ def run(
                 out = tmp / f"{what}.json"
                 outs[what] = out
                 procs.append(_spawn([what, *common, "--out", str(out)], tmp / f"{what}.log"))
+            wait_t0 = time.monotonic()
+            while not all(Path(str(v) + ".ready").exists() for v in outs.values()):
+                if any(p.poll() is not None for p in procs):
+                    logs = {f.name: f.read_text()[-1500:] for f in tmp.glob("*.log")}
+                    raise RuntimeError(f"a load process exited during set-up: {logs}")
+                if time.monotonic() - wait_t0 > 300:
+                    raise RuntimeError("load processes not set up after 300 s")
+                time.sleep(0.1)
+            setup_s = time.monotonic() - wait_t0
+            start_at = time.time() + 3.0
+            for v in outs.values():
+                tmp_go = Path(str(v) + ".go.tmp")
+                tmp_go.write_text(repr(start_at))
+                tmp_go.rename(Path(str(v) + ".go"))
+            progress(f"load processes set up in {setup_s:.1f} s; load for {duration:.0f} s")
             while time.time() < start_at:
                 time.sleep(0.05)
             m0 = _metrics(url)
             samples = []
             t_run = time.monotonic()
+            # sampled while the load runs (py-spy, when installed)
+            profile = (
+                _profile_thread(serve.pid, tmp, min(profile_s, duration)) if profile_s else None
+            )
             while time.monotonic() - t_run < duration:
                 time.sleep(1.0)
                 m = _metrics(url)
@@ -835,7 +871,6 @@ def run(
                     }
                 )
             m1 = _metrics(url)
-            profile = _profile_thread(serve.pid, tmp, profile_s) if profile_s else None
             # After the load: everything published must reach the service and be processed
             # (or counted as dropped); the generators hold their sessions open until then.
             drain_t0 = time.monotonic()
@@ -1052,7 +1087,6 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--connect", required=True)
     ap.add_argument("--url", required=True)
     ap.add_argument("--duration", type=float, required=True)
-    ap.add_argument("--start-at", type=float, required=True)
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--out", required=True)
     args = ap.parse_args(argv)
