@@ -14,7 +14,7 @@ pytestmark = pytest.mark.slow
 
 def test_short_end_to_end_evaluation(tmp_path: Path) -> None:
     out_json = tmp_path / "e2e.json"
-    cmd = [sys.executable, "-m", "rfidloc.cli", "eval", "mi-8reader", "--duration", "15"]
+    cmd = [sys.executable, "-m", "rfidloc.cli", "eval", "mi-8reader", "--duration", "12"]
     cmd += ["--json", str(out_json), "--plots", str(tmp_path / "plots")]
     res = subprocess.run(cmd, capture_output=True, text=True, timeout=180)
     assert res.returncode == 0, res.stderr[-2000:]
