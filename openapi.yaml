@@ -18,6 +18,36 @@ paths:
             application/json:
               schema:
                 $ref: '#/components/schemas/Health'
+        '400':
+          description: Bad request (the body could not be parsed)
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '401':
+          description: Missing or wrong bearer token
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '404':
+          description: Unknown site, entity or path
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '413':
+          description: Request body too large
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '422':
+          description: Invalid parameters or body
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
   /api/v1/ready:
     get:
       tags:
@@ -36,6 +66,36 @@ paths:
             application/json:
               schema:
                 $ref: '#/components/schemas/Ready'
+        '400':
+          description: Bad request (the body could not be parsed)
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '401':
+          description: Missing or wrong bearer token
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '404':
+          description: Unknown site, entity or path
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '413':
+          description: Request body too large
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '422':
+          description: Invalid parameters or body
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
         '503':
           description: Service Unavailable
           content:
@@ -56,6 +116,36 @@ paths:
             application/json:
               schema:
                 $ref: '#/components/schemas/SiteList'
+        '400':
+          description: Bad request (the body could not be parsed)
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '401':
+          description: Missing or wrong bearer token
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '404':
+          description: Unknown site, entity or path
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '413':
+          description: Request body too large
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '422':
+          description: Invalid parameters or body
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
   /api/v1/sites/{site}:
     get:
       tags:
@@ -77,18 +167,36 @@ paths:
             application/json:
               schema:
                 $ref: '#/components/schemas/Site'
+        '400':
+          description: Bad request (the body could not be parsed)
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '401':
+          description: Missing or wrong bearer token
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
         '404':
           content:
             application/json:
               schema:
                 $ref: '#/components/schemas/Problem'
           description: Not Found
-        '422':
-          description: Validation Error
+        '413':
+          description: Request body too large
           content:
             application/json:
               schema:
-                $ref: '#/components/schemas/HTTPValidationError'
+                $ref: '#/components/schemas/Problem'
+        '422':
+          description: Invalid parameters or body
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
     put:
       tags:
       - sites
@@ -119,24 +227,36 @@ paths:
             application/json:
               schema:
                 $ref: '#/components/schemas/SitePut'
-        '422':
+        '400':
+          description: Bad request (the body could not be parsed)
           content:
             application/json:
               schema:
                 $ref: '#/components/schemas/Problem'
-          description: Unprocessable Entity
         '401':
           content:
             application/json:
               schema:
                 $ref: '#/components/schemas/Problem'
           description: Unauthorized
+        '404':
+          description: Unknown site, entity or path
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
         '413':
           content:
             application/json:
               schema:
                 $ref: '#/components/schemas/Problem'
           description: Request Entity Too Large
+        '422':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+          description: Unprocessable Entity
     delete:
       tags:
       - sites
@@ -156,24 +276,36 @@ paths:
       responses:
         '204':
           description: Successful Response
-        '404':
+        '400':
+          description: Bad request (the body could not be parsed)
           content:
             application/json:
               schema:
                 $ref: '#/components/schemas/Problem'
-          description: Not Found
         '401':
           content:
             application/json:
               schema:
                 $ref: '#/components/schemas/Problem'
           description: Unauthorized
-        '422':
-          description: Validation Error
+        '404':
           content:
             application/json:
               schema:
-                $ref: '#/components/schemas/HTTPValidationError'
+                $ref: '#/components/schemas/Problem'
+          description: Not Found
+        '413':
+          description: Request body too large
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '422':
+          description: Invalid parameters or body
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
   /api/v1/sites/{site}/entities:
     get:
       tags:
@@ -195,30 +327,42 @@ paths:
             application/json:
               schema:
                 $ref: '#/components/schemas/EntityList'
-        '404':
+        '400':
+          description: Bad request (the body could not be parsed)
           content:
             application/json:
               schema:
                 $ref: '#/components/schemas/Problem'
-          description: Not Found
         '401':
           content:
             application/json:
               schema:
                 $ref: '#/components/schemas/Problem'
           description: Unauthorized
+        '404':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+          description: Not Found
+        '413':
+          description: Request body too large
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '422':
+          description: Invalid parameters or body
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
         '409':
           content:
             application/json:
               schema:
                 $ref: '#/components/schemas/Problem'
           description: Conflict
-        '422':
-          description: Validation Error
-          content:
-            application/json:
-              schema:
-                $ref: '#/components/schemas/HTTPValidationError'
   /api/v1/sites/{site}/poses:
     get:
       tags:
@@ -253,12 +397,36 @@ paths:
                 items:
                   $ref: '#/components/schemas/PoseMessage'
                 title: Response Latest Poses Api V1 Sites  Site  Poses Get
-        '422':
-          description: Validation Error
+        '400':
+          description: Bad request (the body could not be parsed)
           content:
             application/json:
               schema:
-                $ref: '#/components/schemas/HTTPValidationError'
+                $ref: '#/components/schemas/Problem'
+        '401':
+          description: Missing or wrong bearer token
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '404':
+          description: Unknown site, entity or path
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '413':
+          description: Request body too large
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '422':
+          description: Invalid parameters or body
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
   /api/v1/sites/{site}/entities/{entity_id}/pose:
     get:
       tags:
@@ -286,30 +454,42 @@ paths:
             application/json:
               schema:
                 $ref: '#/components/schemas/PoseMessage'
-        '404':
+        '400':
+          description: Bad request (the body could not be parsed)
           content:
             application/json:
               schema:
                 $ref: '#/components/schemas/Problem'
-          description: Not Found
         '401':
           content:
             application/json:
               schema:
                 $ref: '#/components/schemas/Problem'
           description: Unauthorized
+        '404':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+          description: Not Found
+        '413':
+          description: Request body too large
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '422':
+          description: Invalid parameters or body
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
         '409':
           content:
             application/json:
               schema:
                 $ref: '#/components/schemas/Problem'
           description: Conflict
-        '422':
-          description: Validation Error
-          content:
-            application/json:
-              schema:
-                $ref: '#/components/schemas/HTTPValidationError'
   /api/v1/sites/{site}/entities/{entity_id}/history:
     get:
       tags:
@@ -382,30 +562,42 @@ paths:
                 title: Response History Api V1 Sites  Site  Entities  Entity Id  History
                   Get
             text/csv: {}
-        '404':
+        '400':
+          description: Bad request (the body could not be parsed)
           content:
             application/json:
               schema:
                 $ref: '#/components/schemas/Problem'
-          description: Not Found
         '401':
           content:
             application/json:
               schema:
                 $ref: '#/components/schemas/Problem'
           description: Unauthorized
+        '404':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+          description: Not Found
+        '413':
+          description: Request body too large
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '422':
+          description: Invalid parameters or body
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
         '409':
           content:
             application/json:
               schema:
                 $ref: '#/components/schemas/Problem'
           description: Conflict
-        '422':
-          description: Validation Error
-          content:
-            application/json:
-              schema:
-                $ref: '#/components/schemas/HTTPValidationError'
   /api/v1/sites/{site}/entities/{entity_id}/particles:
     get:
       tags:
@@ -458,30 +650,42 @@ paths:
             application/json:
               schema:
                 $ref: '#/components/schemas/Particles'
-        '404':
+        '400':
+          description: Bad request (the body could not be parsed)
           content:
             application/json:
               schema:
                 $ref: '#/components/schemas/Problem'
-          description: Not Found
         '401':
           content:
             application/json:
               schema:
                 $ref: '#/components/schemas/Problem'
           description: Unauthorized
+        '404':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+          description: Not Found
+        '413':
+          description: Request body too large
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '422':
+          description: Invalid parameters or body
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
         '409':
           content:
             application/json:
               schema:
                 $ref: '#/components/schemas/Problem'
           description: Conflict
-        '422':
-          description: Validation Error
-          content:
-            application/json:
-              schema:
-                $ref: '#/components/schemas/HTTPValidationError'
   /api/v1/sites/{site}/entities/{entity_id}/initial_pose:
     post:
       tags:
@@ -533,30 +737,42 @@ paths:
                   $ref: '#/components/schemas/PoseMessage'
                 title: Response Initial Pose Api V1 Sites  Site  Entities  Entity
                   Id  Initial Pose Post
-        '404':
+        '400':
+          description: Bad request (the body could not be parsed)
           content:
             application/json:
               schema:
                 $ref: '#/components/schemas/Problem'
-          description: Not Found
         '401':
           content:
             application/json:
               schema:
                 $ref: '#/components/schemas/Problem'
           description: Unauthorized
+        '404':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+          description: Not Found
+        '413':
+          description: Request body too large
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '422':
+          description: Invalid parameters or body
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
         '409':
           content:
             application/json:
               schema:
                 $ref: '#/components/schemas/Problem'
           description: Conflict
-        '422':
-          description: Validation Error
-          content:
-            application/json:
-              schema:
-                $ref: '#/components/schemas/HTTPValidationError'
   /api/v1/sites/{site}/entities/{entity_id}/relocalise:
     post:
       tags:
@@ -603,30 +819,42 @@ paths:
                   $ref: '#/components/schemas/PoseMessage'
                 title: Response Relocalise Api V1 Sites  Site  Entities  Entity Id  Relocalise
                   Post
-        '404':
+        '400':
+          description: Bad request (the body could not be parsed)
           content:
             application/json:
               schema:
                 $ref: '#/components/schemas/Problem'
-          description: Not Found
         '401':
           content:
             application/json:
               schema:
                 $ref: '#/components/schemas/Problem'
           description: Unauthorized
+        '404':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+          description: Not Found
+        '413':
+          description: Request body too large
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '422':
+          description: Invalid parameters or body
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
         '409':
           content:
             application/json:
               schema:
                 $ref: '#/components/schemas/Problem'
           description: Conflict
-        '422':
-          description: Validation Error
-          content:
-            application/json:
-              schema:
-                $ref: '#/components/schemas/HTTPValidationError'
   /api/v1/sites/{site}/entities/{entity_id}/reset:
     post:
       tags:
@@ -672,30 +900,42 @@ paths:
                   $ref: '#/components/schemas/PoseMessage'
                 title: Response Reset Api V1 Sites  Site  Entities  Entity Id  Reset
                   Post
-        '404':
+        '400':
+          description: Bad request (the body could not be parsed)
           content:
             application/json:
               schema:
                 $ref: '#/components/schemas/Problem'
-          description: Not Found
         '401':
           content:
             application/json:
               schema:
                 $ref: '#/components/schemas/Problem'
           description: Unauthorized
+        '404':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+          description: Not Found
+        '413':
+          description: Request body too large
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '422':
+          description: Invalid parameters or body
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
         '409':
           content:
             application/json:
               schema:
                 $ref: '#/components/schemas/Problem'
           description: Conflict
-        '422':
-          description: Validation Error
-          content:
-            application/json:
-              schema:
-                $ref: '#/components/schemas/HTTPValidationError'
   /api/v1/sites/{site}/robots/{robot_id}/tags:
     get:
       tags:
@@ -727,30 +967,42 @@ paths:
                   $ref: '#/components/schemas/PoseMessage'
                 title: Response Robot Tags Api V1 Sites  Site  Robots  Robot Id  Tags
                   Get
-        '404':
+        '400':
+          description: Bad request (the body could not be parsed)
           content:
             application/json:
               schema:
                 $ref: '#/components/schemas/Problem'
-          description: Not Found
         '401':
           content:
             application/json:
               schema:
                 $ref: '#/components/schemas/Problem'
           description: Unauthorized
+        '404':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+          description: Not Found
+        '413':
+          description: Request body too large
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '422':
+          description: Invalid parameters or body
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
         '409':
           content:
             application/json:
               schema:
                 $ref: '#/components/schemas/Problem'
           description: Conflict
-        '422':
-          description: Validation Error
-          content:
-            application/json:
-              schema:
-                $ref: '#/components/schemas/HTTPValidationError'
   /api/v1/sites/{site}/robots/{robot_id}/tags/{epc}:
     get:
       tags:
@@ -784,30 +1036,42 @@ paths:
             application/json:
               schema:
                 $ref: '#/components/schemas/PoseMessage'
-        '404':
+        '400':
+          description: Bad request (the body could not be parsed)
           content:
             application/json:
               schema:
                 $ref: '#/components/schemas/Problem'
-          description: Not Found
         '401':
           content:
             application/json:
               schema:
                 $ref: '#/components/schemas/Problem'
           description: Unauthorized
+        '404':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+          description: Not Found
+        '413':
+          description: Request body too large
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '422':
+          description: Invalid parameters or body
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
         '409':
           content:
             application/json:
               schema:
                 $ref: '#/components/schemas/Problem'
           description: Conflict
-        '422':
-          description: Validation Error
-          content:
-            application/json:
-              schema:
-                $ref: '#/components/schemas/HTTPValidationError'
   /api/v1/sites/{site}/reads:
     post:
       tags:
@@ -829,6 +1093,12 @@ paths:
             application/json:
               schema:
                 $ref: '#/components/schemas/ReadsAccepted'
+        '400':
+          description: Bad request (the body could not be parsed)
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
         '401':
           content:
             application/json:
@@ -876,6 +1146,36 @@ paths:
           description: Prometheus text format
           content:
             text/plain; version=1.0.0; charset=utf-8: {}
+        '400':
+          description: Bad request (the body could not be parsed)
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '401':
+          description: Missing or wrong bearer token
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '404':
+          description: Unknown site, entity or path
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '413':
+          description: Request body too large
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '422':
+          description: Invalid parameters or body
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
 components:
   schemas:
     AntennaRef:
@@ -1076,15 +1376,6 @@ components:
       - y
       title: FloorTag
       description: A floor tag at a known world position.
-    HTTPValidationError:
-      properties:
-        detail:
-          items:
-            $ref: '#/components/schemas/ValidationError'
-          type: array
-          title: Detail
-      type: object
-      title: HTTPValidationError
     Health:
       properties:
         status:
@@ -1898,32 +2189,6 @@ components:
         the ends of
 
         the elevation table; without one the gain does not depend on elevation.'
-    ValidationError:
-      properties:
-        loc:
-          items:
-            anyOf:
-            - type: string
-            - type: integer
-          type: array
-          title: Location
-        msg:
-          type: string
-          title: Message
-        type:
-          type: string
-          title: Error Type
-        input:
-          title: Input
-        ctx:
-          type: object
-          title: Context
-      type: object
-      required:
-      - loc
-      - msg
-      - type
-      title: ValidationError
     VariantSpec:
       properties:
         name:
@@ -1958,21 +2223,27 @@ components:
           type: string
         rssi_dbm:
           anyOf:
-          - type: number
+          - maximum: 100.0
+            minimum: -200.0
+            type: number
           - type: 'null'
           default: null
           description: LLRP PeakRSSI, dBm
           title: Rssi Dbm
         phase_rad:
           anyOf:
-          - type: number
+          - maximum: 100.0
+            minimum: -100.0
+            type: number
           - type: 'null'
           default: null
           description: LLRP RFPhaseAngle, radians
           title: Phase Rad
         channel_mhz:
           anyOf:
-          - type: number
+          - exclusiveMinimum: 0.0
+            maximum: 100000.0
+            type: number
           - type: 'null'
           default: null
           description: carrier frequency, MHz
@@ -2016,7 +2287,9 @@ components:
           type: integer
         tx_power_dbm:
           anyOf:
-          - type: number
+          - maximum: 100.0
+            minimum: -100.0
+            type: number
           - type: 'null'
           default: null
           description: transmit power of the round (UHF power sweeps need it)

@@ -79,9 +79,15 @@ class TagRead(_Message):
     """One tag seen in one inventory round (LLRP TagReportData)."""
 
     epc: Epc = Field(description="EPC as hex digits (LLRP EPC-96 / EPCData)")
-    rssi_dbm: float | None = Field(default=None, description="LLRP PeakRSSI, dBm")
-    phase_rad: float | None = Field(default=None, description="LLRP RFPhaseAngle, radians")
-    channel_mhz: float | None = Field(default=None, description="carrier frequency, MHz")
+    rssi_dbm: float | None = Field(
+        default=None, ge=-200.0, le=100.0, description="LLRP PeakRSSI, dBm"
+    )
+    phase_rad: float | None = Field(
+        default=None, ge=-100.0, le=100.0, description="LLRP RFPhaseAngle, radians"
+    )
+    channel_mhz: float | None = Field(
+        default=None, gt=0.0, le=100_000.0, description="carrier frequency, MHz"
+    )
     count: int = Field(default=1, ge=1, description="LLRP TagSeenCount within the round")
 
 
@@ -94,7 +100,10 @@ class ReadRound(_Message):
     t: float = Field(description="unix seconds when the round ended")
     antenna: int = Field(ge=1, description="LLRP AntennaID (port number, from 1)")
     tx_power_dbm: float | None = Field(
-        default=None, description="transmit power of the round (UHF power sweeps need it)"
+        default=None,
+        ge=-100.0,
+        le=100.0,
+        description="transmit power of the round (UHF power sweeps need it)",
     )
     reads: list[TagRead] = Field(default_factory=list)
 
@@ -106,9 +115,9 @@ class Odometry(_Message):
     robot_id: Identifier
     seq: int = Field(ge=0)
     t: float
-    dx: float
-    dy: float
-    dtheta: float
+    dx: float = Field(ge=-1000.0, le=1000.0, description="metres")
+    dy: float = Field(ge=-1000.0, le=1000.0, description="metres")
+    dtheta: float = Field(ge=-1000.0, le=1000.0, description="radians")
 
 
 EntityKind = Literal["robot", "object", "tag"]

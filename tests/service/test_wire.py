@@ -127,14 +127,14 @@ finite = st.floats(allow_nan=False, allow_infinity=False, width=64)
     seq=st.integers(0, 2**53),
     t=finite,
     antenna=st.integers(1, 64),
-    power=st.none() | finite,
+    power=st.none() | st.floats(-100, 100),
     reads=st.lists(
         st.builds(
             wire.TagRead,
             epc=st.from_regex(r"[0-9A-F]{4,64}", fullmatch=True),
-            rssi_dbm=st.none() | finite,
-            phase_rad=st.none() | finite,
-            channel_mhz=st.none() | finite,
+            rssi_dbm=st.none() | st.floats(-200, 100),
+            phase_rad=st.none() | st.floats(-100, 100),
+            channel_mhz=st.none() | st.floats(1, 1e5),
             count=st.integers(1, 1000),
         ),
         max_size=5,

@@ -19,12 +19,26 @@ from pydantic import TypeAdapter
 from rfidloc import __version__, wire
 from rfidloc.service.api import entities, health, reads, sites, ws
 from rfidloc.service.api.deps import ServiceState
+from rfidloc.service.api.models import Problem
 from rfidloc.service.metrics import Metrics
 from rfidloc.service.settings import ServiceSettings
 
 log = logging.getLogger(__name__)
 
 API_PREFIX = "/api/v1"
+
+#: Error answers any operation may give (unparsable body, token, unknown path id, body size,
+#: invalid parameters); all carry a ``Problem`` body, never a stack trace.
+COMMON_ERRORS: dict[int | str, dict[str, Any]] = {
+    code: {"model": Problem, "description": what}
+    for code, what in [
+        (400, "Bad request (the body could not be parsed)"),
+        (401, "Missing or wrong bearer token"),
+        (404, "Unknown site, entity or path"),
+        (413, "Request body too large"),
+        (422, "Invalid parameters or body"),
+    ]
+}
 
 
 def _start(state: ServiceState, loop: asyncio.AbstractEventLoop, app: FastAPI) -> None:
@@ -124,6 +138,7 @@ def create_app(settings: ServiceSettings | None = None) -> FastAPI:
         version=__version__,
         summary="Networked RFID localisation service (wire contract v1)",
         lifespan=lifespan,
+        responses=COMMON_ERRORS,
     )
     app.state.service = state
     if settings.cors_origins:

@@ -473,6 +473,9 @@ class Engine:
                     jobs = [slot.pending.popleft() for _ in range(n)]
                 try:
                     self._run_batch(slot, jobs)
+                except Exception as exc:  # a worker never dies, whatever one batch does
+                    log.exception("batch of %s failed", slot.adapter.key)
+                    self._drop("reads", wire.DropReason.ESTIMATOR_ERROR, repr(exc))
                 finally:
                     with self._count_lock:
                         self._pending_total -= len(jobs)
@@ -543,12 +546,22 @@ class Engine:
         if runtime is None:
             return
         now = time.time()
-        poses = [out.pose_message(site, now) for out in outputs]
+        poses, payloads = [], []
+        for out in outputs:
+            pose = out.pose_message(site, now)
+            try:
+                payloads.append(wire.encode(pose))  # refuses NaN and infinities
+            except ValueError:
+                self._drop(
+                    "reads", wire.DropReason.ESTIMATOR_ERROR, f"{pose.entity_id}: non-finite"
+                )
+                continue
+            poses.append(pose)
         docs = [p.model_dump(mode="json") for p in poses]
-        for pose, doc in zip(poses, docs, strict=True):
+        for pose, doc, payload in zip(poses, docs, payloads, strict=True):
             runtime.latest[pose.entity_id] = doc
             if self._publish is not None:
-                self._publish(_pose_key(site, pose), wire.encode(pose))
+                self._publish(_pose_key(site, pose), payload)
         self.metrics.poses_out.labels(site=site).inc(len(docs))
         with self._history_lock:
             self._history.extend(docs)

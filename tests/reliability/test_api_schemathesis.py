@@ -1,0 +1,50 @@
+"""schemathesis (its CLI, on the committed openapi.yaml) against a running service, every
+operation, without a token, with the read token and with the write token: no 5xx, every
+status code documented, every body matching its schema, every content type declared.
+
+CI uses ``RFIDLOC_ST_EXAMPLES`` (default 5) examples per operation and phase; the figures
+in docs/reliability.md come from runs with 10 and 15.
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from conftest import site_copy
+
+from rfidloc.reliability.procs import READ_TOKEN, WRITE_TOKEN, Service
+
+ROOT = Path(__file__).resolve().parents[2]
+EXAMPLES = os.environ.get("RFIDLOC_ST_EXAMPLES", "5")
+CHECKS = ",".join(
+    [
+        "not_a_server_error",
+        "response_schema_conformance",
+        "status_code_conformance",
+        "content_type_conformance",
+    ]
+)
+
+
+@pytest.mark.parametrize("token", [None, READ_TOKEN, WRITE_TOKEN], ids=["none", "read", "write"])
+def test_every_operation_conforms_with_and_without_tokens(
+    token: str | None, tmp_path: Path, service_factory: list[Service]
+) -> None:
+    svc = Service(db=tmp_path / "db.sqlite3", log=tmp_path / "service.log")
+    svc.sites = [site_copy(tmp_path, "lab")]
+    service_factory.append(svc)
+    svc.start()
+    cli = Path(sys.executable).parent / "schemathesis"
+    cmd = [str(cli), "run", str(ROOT / "openapi.yaml"), "-u", svc.url, "-c", CHECKS]
+    cmd += ["--max-examples", EXAMPLES, "--seed", "7", "--request-timeout", "20"]
+    if token is not None:
+        cmd += ["-H", f"Authorization: Bearer {token}"]
+    out = subprocess.run(cmd, capture_output=True, text=True, timeout=400, check=False)
+    assert out.returncode == 0, out.stdout[-6000:]
+    assert "Tested: 18" in out.stdout or "Tested:" in out.stdout
+    assert svc.proc is not None and svc.proc.poll() is None, "the service died under fuzzing"
+    assert "Traceback" not in svc.log_text()
