@@ -257,7 +257,21 @@ class Publisher:
             time.sleep(0.01)
         self._pubs: dict[str, Any] = {}
 
-    def put(self, key: str, payload: bytes) -> None:
+    def declare(self, keys: list[str], timeout: float = 60.0) -> int:
+        """Declare publishers for ``keys`` and wait until each matches the service's
+        subscriber (puts on a publisher not yet matched may go nowhere); returns how many
+        matched."""
+        for key in keys:
+            self._publisher(key)
+        deadline = time.monotonic() + timeout
+        pending = list(keys)
+        while pending and time.monotonic() < deadline:
+            pending = [k for k in pending if not self._pubs[k].matching_status.matching]
+            if pending:
+                time.sleep(0.05)
+        return len(keys) - len(pending)
+
+    def _publisher(self, key: str) -> Any:
         pub = self._pubs.get(key)
         if pub is None:
             z = self._zenoh
@@ -267,7 +281,11 @@ class Publisher:
                 congestion_control=z.CongestionControl.BLOCK,
             )
             self._pubs[key] = pub
-        pub.put(payload)
+        return pub
+
+    def put(self, key: str, payload: bytes) -> None:
+        """Publish on ``key`` (declared on first use)."""
+        self._publisher(key).put(payload)
 
     def close(self) -> None:
         for p in self._pubs.values():
@@ -296,7 +314,11 @@ def run_generator(args: argparse.Namespace) -> dict[str, Any]:
         seq[key] = s + 1
         return s
 
-    tick_fn, period = _tick_function(role, part, parts, plan, rng, pub, counts, next_seq, wire)
+    tick_fn, period, keys = _tick_function(
+        role, part, parts, plan, rng, pub, counts, next_seq, wire
+    )
+    counts["publishers_matched"] = pub.declare(keys)
+    counts["publishers"] = len(keys)
     start_at = rendezvous(Path(args.out))
     while time.time() < start_at:
         time.sleep(0.001)
@@ -338,13 +360,16 @@ def _tick_function(
     counts: dict[str, Any],
     next_seq: Any,
     wire: Any,
-) -> tuple[Any, float]:
+) -> tuple[Any, float, list[str]]:
     if role == "hf":
-        return _hf_ticks(part, parts, plan, rng, pub, counts, next_seq, wire), HF_PERIOD_S
+        tick, keys = _hf_ticks(part, parts, plan, rng, pub, counts, next_seq, wire)
+        return tick, HF_PERIOD_S, keys
     if role == "objects":
-        return _object_ticks(part, parts, plan, rng, pub, counts, next_seq, wire), OBJECT_PERIOD_S
+        tick, keys = _object_ticks(part, parts, plan, rng, pub, counts, next_seq, wire)
+        return tick, OBJECT_PERIOD_S, keys
     if role == "uhf":
-        return _uhf_ticks(plan, rng, pub, counts, next_seq, wire), UHF_PERIOD_S
+        tick, keys = _uhf_ticks(plan, rng, pub, counts, next_seq, wire)
+        return tick, UHF_PERIOD_S, keys
     raise ValueError(role)
 
 
@@ -405,7 +430,7 @@ def _hf_ticks(part, parts, plan, rng, pub, counts, next_seq, wire):  # type: ign
             pub.put(okeys[r], _dumps(doc))
             counts["odometry"] += 1
 
-    return tick
+    return tick, [k for r in robots for k in keys[r]] + list(okeys.values())
 
 
 def _object_ticks(part, parts, plan, rng, pub, counts, next_seq, wire):  # type: ignore[no-untyped-def]
@@ -457,7 +482,7 @@ def _object_ticks(part, parts, plan, rng, pub, counts, next_seq, wire):  # type:
             pub.put(keys[rd], _dumps(batch))
             counts["payloads"] += 1
 
-    return tick
+    return tick, list(keys.values())
 
 
 def _uhf_ticks(plan, rng, pub, counts, next_seq, wire):  # type: ignore[no-untyped-def]
@@ -498,7 +523,7 @@ def _uhf_ticks(plan, rng, pub, counts, next_seq, wire):  # type: ignore[no-untyp
             x, y = tags[r, :, 0].copy(), tags[r, :, 1].copy()
             tags[r, :, 0], tags[r, :, 1] = c * x + s * y, -s * x + c * y
 
-    return tick
+    return tick, list(keys.values()) + list(okeys.values())
 
 
 def rendezvous(out: Path, timeout: float = 600.0) -> float:
