@@ -26,7 +26,7 @@ from service_support import (
     metric,
     wait_for,
 )
-from websockets.exceptions import InvalidStatus
+from websockets.exceptions import ConnectionClosed
 from websockets.sync.client import connect
 
 from rfidloc import wire
@@ -333,9 +333,12 @@ def test_auth_is_enforced(server: Server) -> None:
         assert anon.delete("/api/v1/sites/lab").status_code == 401
         r = anon.post("/api/v1/sites/lab/entities/r1/reset", headers={"Authorization": "Basic x"})
         assert r.status_code == 401 and r.headers["www-authenticate"] == "Bearer"
-    with pytest.raises(InvalidStatus) as refused:
-        connect(f"ws://127.0.0.1:{server.http_port}/api/v1/ws", open_timeout=5)
-    assert refused.value.response.status_code == 403
+    with (
+        connect(f"ws://127.0.0.1:{server.http_port}/api/v1/ws", open_timeout=5) as refused,
+        pytest.raises(ConnectionClosed) as closed,
+    ):
+        refused.recv(timeout=5)
+    assert closed.value.rcvd is not None and closed.value.rcvd.code == 1008
     assert WRITE["Authorization"].split()[1] not in server.log.read_text()
 
 

@@ -49,4 +49,7 @@ class ServiceSettings(BaseSettings):
     max_batch: int = Field(64, ge=1, description="queued updates coalesced into one estimate")
     ws_keepalive_s: float = Field(15.0, gt=0)
     ws_batch_s: float = Field(0.05, ge=0, description="WebSocket batching window")
+    ws_queue_max: int = Field(
+        1000, ge=1, description="pose batches buffered per WebSocket client (then counted missed)"
+    )
     seed: int = 0

@@ -2,7 +2,9 @@
 
 Server messages: ``{"type": "snapshot", "poses": [...]}`` first (and after every subscribe),
 ``{"type": "poses", "poses": [...]}`` batches, ``{"type": "keepalive", "t": ...}`` when idle,
-``{"type": "error", "detail": ...}`` on a bad client message. Client message:
+``{"type": "error", "detail": ...}`` on a bad client message, and
+``{"type": "missed", "poses": n}`` before the next batch when a slow client's bounded buffer
+(``ws_queue_max`` batches) overflowed and ``n`` poses were not sent to it. Client message:
 ``{"type": "subscribe", "site": "...", "entities": [...], "kinds": [...]}`` (omitted keys
 keep their value; empty lists mean everything).
 """
@@ -24,6 +26,7 @@ from rfidloc.service.engine import poses_filtered
 router = APIRouter(tags=["ws"])
 
 CLIENT_QUEUE_MAX = 1000
+"""Default buffer of one client, in pose batches (setting ``ws_queue_max``)."""
 
 
 @dataclass
@@ -53,6 +56,8 @@ class Hub:
         self.clients: dict[
             int, tuple[WsFilter, asyncio.Queue[tuple[str, list[dict[str, Any]]]]]
         ] = {}
+        self.missed: dict[int, int] = {}
+        """Poses not sent to each client since its last ``missed`` message."""
 
     def publish(self, site: str, poses: list[dict[str, Any]]) -> None:
         """Engine listener: called on a worker thread; never blocks."""
@@ -60,7 +65,7 @@ class Hub:
             self.loop.call_soon_threadsafe(self._offer, site, poses)
 
     def _offer(self, site: str, poses: list[dict[str, Any]]) -> None:
-        for filt, q in list(self.clients.values()):
+        for cid, (filt, q) in list(self.clients.items()):
             wanted = filt.apply(site, poses)
             if not wanted:
                 continue
@@ -68,6 +73,7 @@ class Hub:
                 q.put_nowait((site, wanted))
             except asyncio.QueueFull:
                 self.state.metrics.ws_dropped.inc(len(wanted))
+                self.missed[cid] = self.missed.get(cid, 0) + len(wanted)
 
 
 def _snapshot(state: ServiceState, filt: WsFilter) -> list[dict[str, Any]]:
@@ -88,6 +94,7 @@ async def pose_stream(websocket: WebSocket) -> None:
     state: ServiceState = websocket.app.state.service
     hub: Hub | None = getattr(websocket.app.state, "hub", None)
     if not ws_read_allowed(websocket, state.settings):
+        await websocket.accept()  # closing before accept would be an HTTP 403, not a 1008
         await websocket.close(code=status.WS_1008_POLICY_VIOLATION, reason="unauthorised")
         return
     if hub is None:
@@ -97,7 +104,9 @@ async def pose_stream(websocket: WebSocket) -> None:
     filt = WsFilter(
         params.get("site") or None, _csv(params.get("entities")), _csv(params.get("kinds"))
     )
-    queue: asyncio.Queue[tuple[str, list[dict[str, Any]]]] = asyncio.Queue(CLIENT_QUEUE_MAX)
+    queue: asyncio.Queue[tuple[str, list[dict[str, Any]]]] = asyncio.Queue(
+        state.settings.ws_queue_max
+    )
     await websocket.accept()
     cid = id(queue)
     hub.clients[cid] = (filt, queue)
@@ -117,6 +126,9 @@ async def pose_stream(websocket: WebSocket) -> None:
                     await asyncio.sleep(settings.ws_batch_s)
                 while not queue.empty():
                     poses = poses + queue.get_nowait()[1]
+                missed = hub.missed.pop(cid, 0)
+                if missed:
+                    await websocket.send_json({"type": "missed", "poses": missed})
                 if poses:
                     await websocket.send_json({"type": "poses", "poses": poses})
         finally:
@@ -127,6 +139,7 @@ async def pose_stream(websocket: WebSocket) -> None:
         pass
     finally:
         hub.clients.pop(cid, None)
+        hub.missed.pop(cid, None)
         state.metrics.ws_clients.dec()
 
 
