@@ -81,6 +81,7 @@ class Recorder:
     truth: dict[str, list[tuple[float, float, float, float | None]]] = field(default_factory=dict)
     poses: list[PoseRecord] = field(default_factory=list)
     lock: threading.Lock = field(default_factory=threading.Lock)
+    _times: dict[str, list[float]] = field(default_factory=dict, repr=False)
 
     def add_truth(self, msg: wire.Truth) -> None:
         """Remember one truth sample."""
@@ -97,7 +98,9 @@ class Recorder:
         samples = self.truth.get(entity)
         if not samples:
             return None
-        ts = [s[0] for s in samples]
+        ts = self._times.get(entity)
+        if ts is None or len(ts) != len(samples):
+            ts = self._times[entity] = [s[0] for s in samples]
         i = bisect_right(ts, t + 1e-6) - 1
         if i < 0:
             return None
@@ -108,6 +111,7 @@ class Recorder:
         with self.lock:
             for samples in self.truth.values():
                 samples.sort(key=lambda s: s[0])
+            self._times.clear()
 
 
 def pose_record(msg: wire.PoseMessage) -> PoseRecord:
