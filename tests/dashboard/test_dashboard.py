@@ -94,7 +94,9 @@ def test_dashboard_with_100_entities_moving_and_changing_status(page, tmp_path: 
             print(f"\nframe stats with {N_OBJECTS + 1} entities: {stats}")
 
             # selecting shows its numbers and trail; the robot shows its MCL particle cloud
-            _row(page, "box-000").click()
+            # dispatch the DOM click: Playwright's click() also waits for navigations, which a
+            # busy page (100 entities streaming) can hold past its timeout; nothing navigates here
+            _row(page, "box-000").dispatch_event("click")
             page.wait_for_selector("#details:not([hidden])")
             assert page.locator("#details-title").text_content() == "box-000"
             page.wait_for_function(
@@ -106,7 +108,7 @@ def test_dashboard_with_100_entities_moving_and_changing_status(page, tmp_path: 
                 "lost",
             )
             page.screenshot(path=str(tmp_path / "dashboard-100.png"))
-            _row(page, "bot").click()
+            _row(page, "bot").dispatch_event("click")
             page.wait_for_function(
                 "() => { const c = window.rfidlocDashboard.particles.get('bot');"
                 " return c && c.xy.length > 50; }",
