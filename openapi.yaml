@@ -48,6 +48,12 @@ paths:
             application/json:
               schema:
                 $ref: '#/components/schemas/Problem'
+        '503':
+          description: Not ready, or SQLite unavailable (full or locked); retry later
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
   /api/v1/ready:
     get:
       tags:
@@ -146,6 +152,12 @@ paths:
             application/json:
               schema:
                 $ref: '#/components/schemas/Problem'
+        '503':
+          description: Not ready, or SQLite unavailable (full or locked); retry later
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
   /api/v1/sites/{site}:
     get:
       tags:
@@ -193,6 +205,12 @@ paths:
                 $ref: '#/components/schemas/Problem'
         '422':
           description: Invalid parameters or body
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '503':
+          description: Not ready, or SQLite unavailable (full or locked); retry later
           content:
             application/json:
               schema:
@@ -257,6 +275,12 @@ paths:
               schema:
                 $ref: '#/components/schemas/Problem'
           description: Unprocessable Entity
+        '503':
+          description: Not ready, or SQLite unavailable (full or locked); retry later
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
     delete:
       tags:
       - sites
@@ -302,6 +326,12 @@ paths:
                 $ref: '#/components/schemas/Problem'
         '422':
           description: Invalid parameters or body
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '503':
+          description: Not ready, or SQLite unavailable (full or locked); retry later
           content:
             application/json:
               schema:
@@ -353,6 +383,12 @@ paths:
                 $ref: '#/components/schemas/Problem'
         '422':
           description: Invalid parameters or body
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '503':
+          description: Not ready, or SQLite unavailable (full or locked); retry later
           content:
             application/json:
               schema:
@@ -427,6 +463,12 @@ paths:
             application/json:
               schema:
                 $ref: '#/components/schemas/Problem'
+        '503':
+          description: Not ready, or SQLite unavailable (full or locked); retry later
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
   /api/v1/sites/{site}/entities/{entity_id}/pose:
     get:
       tags:
@@ -480,6 +522,12 @@ paths:
                 $ref: '#/components/schemas/Problem'
         '422':
           description: Invalid parameters or body
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '503':
+          description: Not ready, or SQLite unavailable (full or locked); retry later
           content:
             application/json:
               schema:
@@ -592,6 +640,12 @@ paths:
             application/json:
               schema:
                 $ref: '#/components/schemas/Problem'
+        '503':
+          description: Not ready, or SQLite unavailable (full or locked); retry later
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
         '409':
           content:
             application/json:
@@ -676,6 +730,12 @@ paths:
                 $ref: '#/components/schemas/Problem'
         '422':
           description: Invalid parameters or body
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '503':
+          description: Not ready, or SQLite unavailable (full or locked); retry later
           content:
             application/json:
               schema:
@@ -767,6 +827,12 @@ paths:
             application/json:
               schema:
                 $ref: '#/components/schemas/Problem'
+        '503':
+          description: Not ready, or SQLite unavailable (full or locked); retry later
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
         '409':
           content:
             application/json:
@@ -845,6 +911,12 @@ paths:
                 $ref: '#/components/schemas/Problem'
         '422':
           description: Invalid parameters or body
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '503':
+          description: Not ready, or SQLite unavailable (full or locked); retry later
           content:
             application/json:
               schema:
@@ -930,6 +1002,12 @@ paths:
             application/json:
               schema:
                 $ref: '#/components/schemas/Problem'
+        '503':
+          description: Not ready, or SQLite unavailable (full or locked); retry later
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
         '409':
           content:
             application/json:
@@ -993,6 +1071,12 @@ paths:
                 $ref: '#/components/schemas/Problem'
         '422':
           description: Invalid parameters or body
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '503':
+          description: Not ready, or SQLite unavailable (full or locked); retry later
           content:
             application/json:
               schema:
@@ -1066,6 +1150,12 @@ paths:
             application/json:
               schema:
                 $ref: '#/components/schemas/Problem'
+        '503':
+          description: Not ready, or SQLite unavailable (full or locked); retry later
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
         '409':
           content:
             application/json:
@@ -1123,6 +1213,12 @@ paths:
               schema:
                 $ref: '#/components/schemas/Problem'
           description: Unprocessable Entity
+        '503':
+          description: Not ready, or SQLite unavailable (full or locked); retry later
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
       requestBody:
         required: true
         content:
@@ -1172,6 +1268,12 @@ paths:
                 $ref: '#/components/schemas/Problem'
         '422':
           description: Invalid parameters or body
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '503':
+          description: Not ready, or SQLite unavailable (full or locked); retry later
           content:
             application/json:
               schema:

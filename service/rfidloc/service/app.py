@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import asyncio
 import logging
+import sqlite3
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 from pathlib import Path
@@ -39,6 +40,7 @@ COMMON_ERRORS: dict[int | str, dict[str, Any]] = {
         (404, "Unknown site, entity or path"),
         (413, "Request body too large"),
         (422, "Invalid parameters or body"),
+        (503, "Not ready, or SQLite unavailable (full or locked); retry later"),
     ]
 }
 
@@ -202,6 +204,16 @@ def create_app(settings: ServiceSettings | None = None) -> FastAPI:
         )
 
     app.add_middleware(BodyLimit, max_bytes=settings.max_body_bytes)
+
+    @app.exception_handler(sqlite3.Error)
+    async def storage_failed(request: Request, exc: sqlite3.Error) -> JSONResponse:
+        """SQLite full, locked or broken: 503 (retry later), never a 500 with a trace."""
+        log.warning("request %s %s: SQLite failed: %s", request.method, request.url.path, exc)
+        return JSONResponse(
+            {"detail": f"storage unavailable: {exc}"},
+            status_code=status.HTTP_503_SERVICE_UNAVAILABLE,
+            headers={"Retry-After": "5"},
+        )
 
     @app.exception_handler(RequestValidationError)
     async def invalid_request(request: Request, exc: RequestValidationError) -> JSONResponse:
