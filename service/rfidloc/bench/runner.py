@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import time
 from pathlib import Path
 from typing import Any
@@ -45,5 +46,6 @@ def run_suites(
     doc["details"] = details
     doc["plots"] = [str(p) for p in plots]
     doc["wall_s"] = time.perf_counter() - t0
+    doc["machine"]["loadavg_at_end"] = [round(x, 2) for x in os.getloadavg()]
     doc["_table"] = format_table(rows)
     return doc
