@@ -733,6 +733,9 @@ class MapMatchAdapter(Adapter):
         self._epcs = [t.epc for t in obj.tags]
         self._cache = resources.power_maps if resources is not None else None
         self.matcher = self._new_matcher()
+        # Build the shared table's lazy search structures at site load, not during the
+        # first rounds (once per cached table; ~2 s of CPU on a 1M-cell map).
+        _ = self.matcher.power_map.tree, self.matcher.power_map.cell_frames
 
     def _new_matcher(self) -> Any:
         from rfidloc.core.estimators.map_match import MapMatcher
