@@ -1025,7 +1025,7 @@ def _report(
             "drop_fraction",
             "dropped_or_lost_share",
             "ratio",
-            max(drop_fraction, 1e-9),
+            drop_fraction,  # 0 leaves the ratio undefined (None): nothing dropped
             t["drop_fraction"],
             lower_is_better=True,
             dropped_by_reason=drops,
