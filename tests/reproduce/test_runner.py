@@ -61,3 +61,10 @@ def test_json_and_markdown_documents(tmp_path: Path) -> None:
     }
     md = markdown_report([res], 7, True, "rfidloc reproduce mi", md_path=tmp_path / "r.md")
     assert "### Table 4" in md and "Why." in md and "](plots/fig.png)" in md
+
+
+def test_markdown_embeds_the_end_to_end_report_beside_it(tmp_path: Path) -> None:
+    (tmp_path / "results-e2e.md").write_text("# End-to-end results\n\n## mi-8reader\n\n| a |\n")
+    res = PaperResult("mi", "Mi", _rows(), {}, "", [])
+    md = markdown_report([res], 1, False, "rfidloc reproduce mi", md_path=tmp_path / "r.md")
+    assert "\n## End-to-end results\n" in md and "\n### mi-8reader\n" in md

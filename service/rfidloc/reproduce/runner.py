@@ -139,4 +139,8 @@ def markdown_report(
         for p in res.plots:
             rel = os.path.relpath(p, md_path.parent)
             parts += ["", f"![{p.stem}]({rel})"]
+    e2e = md_path.parent / "results-e2e.md"
+    if e2e.exists():  # rfidloc eval's report, kept beside this one, embedded one level down
+        parts += ["", "---", "", f"<!-- embedded from {e2e.name}: rerun the commands it names -->"]
+        parts += [("#" + ln) if ln.startswith("#") else ln for ln in e2e.read_text().splitlines()]
     return "\n".join(parts) + "\n"
