@@ -22,7 +22,7 @@ from numpy.typing import NDArray
 
 from rfidloc.core import rf
 from rfidloc.core.angles import angle_diff
-from rfidloc.core.antenna import TabulatedPattern, maxrad_mp8906ptnf
+from rfidloc.core.antenna import maxrad_mp8906ptnf
 from rfidloc.core.estimators.uhf_tag_pf import (
     DEFAULT_ANTENNA_HEIGHT_M,
     UhfTagFilter,
@@ -30,6 +30,9 @@ from rfidloc.core.estimators.uhf_tag_pf import (
     kld_variant_config,
 )
 from rfidloc.reproduce.common import PaperResult, Progress, Row, no_progress
+from rfidloc.sim import uhf as sim_uhf
+from rfidloc.sim.motion import noisy_odometry, relative_motion, to_robot_frame, to_world_frame
+from rfidloc.sim.uhf import TrueAntenna
 
 FloatArray = NDArray[np.float64]
 TITLE = "Deyle, Kemp & Reynolds — UHF tag range and bearing (Table I)"
@@ -141,66 +144,19 @@ def route_poses(
     return np.column_stack([xy, heading])
 
 
-def relative_motion(prev: FloatArray, cur: FloatArray) -> tuple[float, float, float]:
-    """Motion from pose ``prev`` to ``cur`` expressed in the frame of ``prev``."""
-    c, s = math.cos(prev[2]), math.sin(prev[2])
-    gx, gy = cur[0] - prev[0], cur[1] - prev[1]
-    return c * gx + s * gy, -s * gx + c * gy, float(angle_diff(cur[2], prev[2]))
-
-
-def to_robot_frame(pose: FloatArray, xy: FloatArray) -> FloatArray:
-    """World points (…, 2) into the robot frame of ``pose``."""
-    c, s = math.cos(pose[2]), math.sin(pose[2])
-    d = np.asarray(xy, dtype=float) - pose[:2]
-    return np.stack([c * d[..., 0] + s * d[..., 1], -s * d[..., 0] + c * d[..., 1]], axis=-1)
-
-
-def to_world_frame(pose: FloatArray, xy: FloatArray) -> FloatArray:
-    """Robot-frame points (…, 2) into the world."""
-    c, s = math.cos(pose[2]), math.sin(pose[2])
-    p = np.asarray(xy, dtype=float)
-    return np.stack(
-        [pose[0] + c * p[..., 0] - s * p[..., 1], pose[1] + s * p[..., 0] + c * p[..., 1]],
-        axis=-1,
-    )
-
-
-def _smooth_ripple(rng: np.random.Generator, angles_rad: FloatArray, std_db: float) -> FloatArray:
-    """A random smooth ripple (4 harmonics) with the given RMS, in dB."""
-    k = np.arange(1, 5)
-    amp = rng.standard_normal(4) / k
-    phase = rng.uniform(0.0, 2.0 * np.pi, 4)
-    r = np.sum(amp[:, None] * np.cos(k[:, None] * angles_rad[None, :] + phase[:, None]), axis=0)
-    rms = float(np.sqrt(np.mean(r**2)))
-    return r * (std_db / rms) if rms > 0 else r
-
-
-@dataclass(frozen=True)
-class TrueAntenna:
-    """One antenna of the simulated robot: perturbed pattern and pointing."""
-
-    azimuth_rad: float
-    pattern: TabulatedPattern
-
-
 def true_antennas(rng: np.random.Generator, sc: Scenario) -> list[TrueAntenna]:
-    """The simulated hardware: the nominal pattern sampled with ripple, a gain offset and a
-    pointing error per antenna."""
-    nominal = maxrad_mp8906ptnf()
-    out = []
-    for az in rf.antenna_azimuths_rad(rf.N_ANTENNAS):
-        az_grid = np.radians(np.arange(-180.0, 180.0, 5.0))
-        el_grid = np.radians(np.arange(-90.0, 92.5, 5.0))
-        offset = rng.normal(0.0, sc.antenna_gain_offset_db)
-        pat = TabulatedPattern.from_pattern(
-            nominal,
-            step_deg=5.0,
-            azimuth_ripple_db=_smooth_ripple(rng, az_grid, sc.pattern_ripple_db) + offset,
-            elevation_ripple_db=_smooth_ripple(rng, 2.0 * el_grid, sc.pattern_ripple_db),
-        )
-        point = math.radians(rng.normal(0.0, sc.pointing_error_deg))
-        out.append(TrueAntenna(azimuth_rad=float(az) + point, pattern=pat))
-    return out
+    """The simulated hardware (:func:`rfidloc.sim.uhf.true_antennas`): the nominal pattern
+    sampled with ripple, a gain offset and a pointing error per antenna."""
+    n = rf.N_ANTENNAS
+    return sim_uhf.true_antennas(
+        rng,
+        rf.antenna_azimuths_rad(n),
+        heights_m=[sc.antenna_height_m] * n,
+        ripple_db=sc.pattern_ripple_db,
+        gain_offset_db=sc.antenna_gain_offset_db,
+        pointing_error_deg=sc.pointing_error_deg,
+        nominal=maxrad_mp8906ptnf(),
+    )
 
 
 def simulate_sweep(
@@ -211,27 +167,20 @@ def simulate_sweep(
     tag_height_m: float,
     threshold_offset_db: float,
 ) -> tuple[NDArray[np.intp], FloatArray, NDArray[np.bool_]]:
-    """One sweep of the true world: every antenna x power level, with shadowing per attempt."""
-    levels = np.asarray(rf.POWER_LEVELS_DBM)
-    antenna = np.repeat(np.arange(len(hardware)), levels.size)
-    tx = np.tile(levels, len(hardware))
-    gain = np.empty(len(hardware))
-    for i, ant in enumerate(hardware):
-        paths = rf.image_paths(
-            tag_robot_xy[0],
-            tag_robot_xy[1],
-            antenna_height_m=sc.antenna_height_m,
-            tag_height_m=tag_height_m,
-            ceiling_height_m=sc.ceiling_m,
-            boresight_azimuth_rad=ant.azimuth_rad,
-            model="multipath",
-        )
-        gain[i] = float(
-            rf.channel_gain_db(paths, ant.pattern, reflection_loss_db=sc.true_reflection_loss_db)
-        )
-    p_inc = rf.incident_power_dbm(tx, gain[antenna]) + rng.normal(0.0, sc.shadowing_db, tx.size)
-    read = rf.tag_powers_up(p_inc, rf.TAG_THRESHOLD_DBM + threshold_offset_db)
-    return antenna, tx, read
+    """One sweep of the true world (:func:`rfidloc.sim.uhf.sweep_reads`, one tag): every
+    antenna x power level, with shadowing per attempt."""
+    antenna, tx, read = sim_uhf.sweep_reads(
+        rng,
+        hardware,
+        np.asarray(tag_robot_xy, dtype=float)[None, :],
+        tag_height_m,
+        rf.TAG_THRESHOLD_DBM + threshold_offset_db,
+        power_levels_dbm=rf.POWER_LEVELS_DBM,
+        ceiling_m=sc.ceiling_m,
+        shadowing_db=sc.shadowing_db,
+        reflection_loss_db=sc.true_reflection_loss_db,
+    )
+    return antenna, tx, read[:, 0]
 
 
 def variant_configs(tag_height_m: float, sc: Scenario) -> dict[str, UhfTagFilterConfig]:
@@ -275,13 +224,13 @@ def run_trial(
     tag_xy = np.asarray(tag[:2])
     for k in range(n):
         if k > 0:
-            dx, dy, dth = relative_motion(poses[k - 1], poses[k])
-            d = math.hypot(dx, dy)
-            s_t = sc.odom_trans_std_frac * d
-            odo = (
-                dx + rng.normal(0.0, s_t),
-                dy + rng.normal(0.0, s_t),
-                dth + rng.normal(0.0, sc.odom_rot_std_rad + sc.odom_rot_std_frac * abs(dth)),
+            odo = noisy_odometry(  # one step: the per-step rotation std enters as "per_s"
+                rng,
+                relative_motion(poses[k - 1], poses[k]),
+                1.0,
+                trans_std_frac=sc.odom_trans_std_frac,
+                rot_std_per_s=sc.odom_rot_std_rad,
+                rot_std_frac=sc.odom_rot_std_frac,
             )
             for f in filters.values():
                 f.update_motion(*odo)

@@ -33,6 +33,8 @@ from rfidloc.core.hf import (
 )
 from rfidloc.core.types import Status
 from rfidloc.reproduce.common import PaperResult, Progress, Row
+from rfidloc.sim.floor import installed_tags
+from rfidloc.sim.motion import noisy_odometry, relative_motion
 
 FloatArray = NDArray[np.float64]
 
@@ -258,24 +260,25 @@ def simulate(case: Case, route: Route, seed: int) -> Trace:
     rng = np.random.default_rng([seed, 7])
     layout = case.layout()
     nominal = tag_lattice(case.density, FIELD_M, FIELD_M)
-    actual = (
-        nominal + rng.normal(0.0, INSTALL_JITTER_M, size=nominal.shape) if case.real else nominal
-    )
+    actual = installed_tags(nominal, INSTALL_JITTER_M if case.real else 0.0, rng)
     tags = TagField(actual)
     cfg = case.config()
     mcl = HfMcl(cfg, nominal, seed=seed)
-    sig = np.asarray(MOTION_SIGMA) * DT_S
+    assert MOTION_SIGMA[0] == MOTION_SIGMA[1]
     poses = route.poses
     est = np.zeros_like(poses)
     est[0] = np.nan
     first_converged: int | None = None
     for k in range(1, poses.shape[0]):
         prev, cur = poses[k - 1], poses[k]
-        c, s = math.cos(prev[2]), math.sin(prev[2])
-        gx, gy = cur[0] - prev[0], cur[1] - prev[1]
-        odo = np.array([c * gx + s * gy, -s * gx + c * gy, angle_diff(cur[2], prev[2])])
-        odo = odo + rng.normal(0.0, 1.0, 3) * sig
-        mcl.update_motion(float(odo[0]), float(odo[1]), float(odo[2]))
+        odo = noisy_odometry(  # eq. 1's sigma * dt on each axis
+            rng,
+            relative_motion(prev, cur),
+            DT_S,
+            trans_std_per_s=MOTION_SIGMA[0],
+            rot_std_per_s=MOTION_SIGMA[2],
+        )
+        mcl.update_motion(*odo)
         mcl.update_observation(tags.detect(cur, layout), t=k * DT_S)
         e = mcl.estimate()
         est[k] = (e.x, e.y, e.theta)

@@ -13,7 +13,6 @@ Rerun: ``rfidloc reproduce saab [--quick] --json out.json --plots plots/``.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -31,8 +30,6 @@ from rfidloc.core.pathloss import (
     PathLossModel,
     PiecewiseLoss,
     QuadraticLoss,
-    polar_from_antenna,
-    quantise_power,
 )
 from rfidloc.core.planning import (
     gamma_moment,
@@ -46,6 +43,7 @@ from rfidloc.core.planning import (
 )
 from rfidloc.core.types import Status
 from rfidloc.reproduce.common import PaperResult, Progress, Row
+from rfidloc.sim.rssi import Channel, world_tags
 
 FloatArray = NDArray[np.float64]
 PAPER = "saab"
@@ -62,36 +60,6 @@ def shape_tags(n_tags: int, separation_m: float) -> tuple[tuple[float, float], .
     if n_tags == 4:
         return ((0.0, 0.0), (s, 0.0), (s, s), (0.0, s))
     raise ValueError("shapes are defined for M = 3 and 4")
-
-
-def world_tags(tags: tuple[tuple[float, float], ...], poses: FloatArray) -> FloatArray:
-    """Tag world positions (N, M, 2) for object poses (N, 3)."""
-    t = np.asarray(tags, dtype=float)
-    c, s = np.cos(poses[:, 2:3]), np.sin(poses[:, 2:3])
-    x = poses[:, 0:1] + c * t[:, 0] - s * t[:, 1]
-    y = poses[:, 1:2] + s * t[:, 0] + c * t[:, 1]
-    return np.stack([x, y], axis=-1)
-
-
-@dataclass(frozen=True)
-class Channel:
-    """The simulated world: true path loss, shadowing and reader resolution."""
-
-    model: PathLossModel
-    sigma_db: float
-    delta_p_db: float
-    antenna_xy: tuple[float, float] = (0.0, 0.0)
-    boresight_rad: float = 0.0
-
-    def mean_rss(self, tags_world: FloatArray) -> FloatArray:
-        """Noise-free RSSI (N, M) of tag positions (N, M, 2)."""
-        d, phi = polar_from_antenna(tags_world, self.antenna_xy, self.boresight_rad)
-        return self.model.mean_rss_dbm(d, phi)
-
-    def sample(self, mean: FloatArray, rng: np.random.Generator, n_avg: int = 1) -> FloatArray:
-        """Reader output: eq. 3's shadowing, quantised per sample, averaged over ``n_avg``."""
-        draws = mean[None] + self.sigma_db * rng.standard_normal((n_avg, *mean.shape))
-        return quantise_power(draws, self.delta_p_db).mean(axis=0)
 
 
 def pose_errors(est: FloatArray, true: FloatArray) -> tuple[FloatArray, FloatArray]:
