@@ -212,9 +212,22 @@ def alive_reader_key(site: str, reader_id: str) -> str:
     return f"{PREFIX}/{check_chunk(site, 'site')}/alive/reader/{check_chunk(reader_id, 'reader')}"
 
 
-def subscription_keys() -> dict[str, str]:
-    """The wildcard keys the service subscribes to, by channel."""
-    return {"reads": f"{PREFIX}/*/reads/*", "odom": f"{PREFIX}/*/odom/*"}
+#: The channels the service ingests, and the one wildcard key it subscribes to for all of them.
+INGEST_CHANNELS: frozenset[str] = frozenset({"reads", "odom"})
+INGEST_KEY = f"{PREFIX}/*/*/*"
+
+
+def ingest_channel(key: str) -> str | None:
+    """The ingested channel a key ``rfid/v1/{site}/{channel}/{id}`` belongs to, else None.
+
+    Reads and odometry share one subscriber so that a source's messages keep the order it
+    published them in: Zenoh delivers two subscribers' samples on different threads, and a
+    sweep could otherwise be applied before the odometry that preceded it.
+    """
+    parts = key.split("/")
+    if len(parts) == 5 and parts[3] in INGEST_CHANNELS:
+        return parts[3]
+    return None
 
 
 Channel = Literal["reads", "odom", "truth", "poses", "alive"]

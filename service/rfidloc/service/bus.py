@@ -88,10 +88,10 @@ class Bus:
         """Open the session and declare subscribers and the queryable."""
         self._session = zenoh.open(self._config)
         try:
-            for channel, key in wire.subscription_keys().items():
-                self._subscribers.append(
-                    self._session.declare_subscriber(key, self._make_callback(channel))
-                )
+            # one subscriber for reads and odometry keeps each source's order across them
+            self._subscribers.append(
+                self._session.declare_subscriber(wire.INGEST_KEY, self._on_ingest_sample)
+            )
             # a reader's token appearing means its emulator/bridge (re)started: seq starts over
             self._subscribers.append(
                 self._session.liveliness().declare_subscriber(
@@ -108,6 +108,14 @@ class Bus:
         except BaseException:
             self.close()
             raise
+
+    def _on_ingest_sample(self, sample: zenoh.Sample) -> None:
+        if sample.kind != zenoh.SampleKind.PUT:
+            return
+        key = str(sample.key_expr)
+        channel = wire.ingest_channel(key)
+        if channel is not None:  # truth and the service's own poses also match the wildcard
+            self._sink(channel, key, sample.payload.to_bytes())
 
     def _make_callback(self, channel: str) -> Callable[[zenoh.Sample], None]:
         sink = self._sink
