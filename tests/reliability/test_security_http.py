@@ -159,3 +159,50 @@ def test_tokens_never_appear_in_the_log(svc: Service) -> None:
     assert text, "the service wrote no log at all"
     assert READ_TOKEN not in text and WRITE_TOKEN not in text
     assert LAB.exists()
+
+
+def _lab_doc() -> dict[str, object]:
+    import yaml
+
+    return yaml.safe_load(LAB.read_text())  # type: ignore[no-any-return]
+
+
+def _object_on_unknown_reader(d: dict) -> None:  # type: ignore[type-arg]
+    d["objects"][0]["observed_by"]["reader"] = "ghost"
+
+
+def _two_objects_one_epc(d: dict) -> None:  # type: ignore[type-arg]
+    twin = json.loads(json.dumps(d["objects"][0]))
+    twin["id"] = "twin"
+    d["objects"].append(twin)
+
+
+def _robot_without_readers(d: dict) -> None:  # type: ignore[type-arg]
+    d["readers"] = [r for r in d["readers"] if r.get("robot") is None]
+
+
+def _lattice_zero_spacing(d: dict) -> None:  # type: ignore[type-arg]
+    d["floor_maps"][0]["lattice"]["spacing_m"] = 0.0
+
+
+@pytest.mark.parametrize(
+    ("damage", "field"),
+    [
+        (_object_on_unknown_reader, "objects[0].observed_by.reader"),
+        (_two_objects_one_epc, "objects[1].tags"),
+        (_robot_without_readers, "robots[0]"),
+        (_lattice_zero_spacing, "spacing_m"),
+    ],
+)
+def test_inconsistent_site_documents_get_422_naming_the_field(
+    svc: Service, damage: object, field: str
+) -> None:
+    doc = _lab_doc()
+    damage(doc)  # type: ignore[operator]
+    r = httpx.put(f"{svc.url}/api/v1/sites/lab", json=doc, headers=WRITE)
+    assert r.status_code == 422
+    assert field in json.dumps(r.json()["detail"]), r.text
+    assert (
+        httpx.get(f"{svc.url}/api/v1/sites/lab", headers=READ).json()["description"]
+        == (_lab_doc()["description"])
+    )
