@@ -307,6 +307,25 @@ def _validate(model: type[M], obj: Any) -> M:
         raise WireError(DropReason.INVALID_FIELD, f"{where}: {first['msg']}") from None
 
 
+def _decode_batch(
+    model: type[M], payload: bytes | str, id_field: str, key_id: str | None, max_bytes: int
+) -> list[M]:
+    """One message (object) or a batch (array) of ``model``, each carrying the key's id."""
+    obj = parse_json(payload, max_bytes=max_bytes)
+    items = obj if isinstance(obj, list) else [obj]
+    if not items:
+        raise WireError(DropReason.INVALID_FIELD, "empty batch")
+    msgs = [_validate(model, item) for item in items]
+    if key_id is not None:
+        for m in msgs:
+            if getattr(m, id_field) != key_id:
+                raise WireError(
+                    DropReason.KEY_MISMATCH,
+                    f"{id_field} {getattr(m, id_field)!r} on key of {key_id!r}",
+                )
+    return msgs
+
+
 def decode_reads(
     payload: bytes | str,
     *,
@@ -314,18 +333,7 @@ def decode_reads(
     max_bytes: int = DEFAULT_MAX_PAYLOAD_BYTES,
 ) -> list[ReadRound]:
     """One round (object) or a batch (array) of rounds; ``reader_id`` is the key's id."""
-    obj = parse_json(payload, max_bytes=max_bytes)
-    items = obj if isinstance(obj, list) else [obj]
-    if not items:
-        raise WireError(DropReason.INVALID_FIELD, "empty batch")
-    rounds = [_validate(ReadRound, item) for item in items]
-    if reader_id is not None:
-        for r in rounds:
-            if r.reader_id != reader_id:
-                raise WireError(
-                    DropReason.KEY_MISMATCH, f"reader_id {r.reader_id!r} on key of {reader_id!r}"
-                )
-    return rounds
+    return _decode_batch(ReadRound, payload, "reader_id", reader_id, max_bytes)
 
 
 def is_batch(payload: bytes | str) -> bool:
@@ -338,18 +346,7 @@ def decode_odometry(
     payload: bytes | str, *, robot_id: str | None = None, max_bytes: int = DEFAULT_MAX_PAYLOAD_BYTES
 ) -> list[Odometry]:
     """One odometry message or a batch (array) of them."""
-    obj = parse_json(payload, max_bytes=max_bytes)
-    items = obj if isinstance(obj, list) else [obj]
-    if not items:
-        raise WireError(DropReason.INVALID_FIELD, "empty batch")
-    msgs = [_validate(Odometry, item) for item in items]
-    if robot_id is not None:
-        for m in msgs:
-            if m.robot_id != robot_id:
-                raise WireError(
-                    DropReason.KEY_MISMATCH, f"robot_id {m.robot_id!r} on key of {robot_id!r}"
-                )
-    return msgs
+    return _decode_batch(Odometry, payload, "robot_id", robot_id, max_bytes)
 
 
 def decode_truth(payload: bytes | str, *, max_bytes: int = DEFAULT_MAX_PAYLOAD_BYTES) -> Truth:
