@@ -102,6 +102,25 @@ def single_shot(
     return pos, ori, float(rounds.mean())
 
 
+def _fig3_mean_rows(
+    lab: dict[str, Any], pos: FloatArray, ori: FloatArray, variant: str = "faithful"
+) -> list[Row]:
+    """Fig. 3's two plotted means (no printed paper value): position in cm, orientation in deg."""
+    return [
+        Row(PAPER, "Fig. 3", lab, "mean_pos_error", "cm", None, 100 * pos.mean(), variant),
+        Row(
+            PAPER,
+            "Fig. 3",
+            lab,
+            "mean_orient_error",
+            "deg",
+            None,
+            float(np.degrees(ori.mean())),
+            variant,
+        ),
+    ]
+
+
 def _example1(
     quick: bool, seed: int, progress: Progress, cache: PowerMapCache
 ) -> tuple[list[Row], dict[str, Any], dict[str, Any]]:
@@ -136,20 +155,7 @@ def _example1(
                 curves[key]["pos"].append(float(pos.mean()))
                 curves[key]["ori"].append(float(np.degrees(ori.mean())))
                 lab = {"M": m_tags, "separation_cm": round(sep * 100), "averaging": label}
-                rows.append(
-                    Row(PAPER, "Fig. 3", lab, "mean_pos_error", "cm", None, 100 * pos.mean())
-                )
-                rows.append(
-                    Row(
-                        PAPER,
-                        "Fig. 3",
-                        lab,
-                        "mean_orient_error",
-                        "deg",
-                        None,
-                        float(np.degrees(ori.mean())),
-                    )
-                )
+                rows += _fig3_mean_rows(lab, pos, ori)
                 if m_tags == 3 and abs(sep - 0.8) < 1e-9:
                     cdf[label] = (pos, np.degrees(ori))
             # single-sample variants on the first objects: same readings for each
@@ -174,30 +180,7 @@ def _example1(
             lab = {"M": m_tags, "separation_cm": round(sep * 100), "averaging": "none"}
             for variant, est in sub_est.items():
                 pos, ori = pose_errors(est, sub)
-                rows.append(
-                    Row(
-                        PAPER,
-                        "Fig. 3",
-                        lab,
-                        "mean_pos_error",
-                        "cm",
-                        None,
-                        100 * pos.mean(),
-                        variant,
-                    )
-                )
-                rows.append(
-                    Row(
-                        PAPER,
-                        "Fig. 3",
-                        lab,
-                        "mean_orient_error",
-                        "deg",
-                        None,
-                        float(np.degrees(ori.mean())),
-                        variant,
-                    )
-                )
+                rows += _fig3_mean_rows(lab, pos, ori, variant)
             progress(f"[saab] Example 1: M={m_tags} separation {sep * 100:.0f} cm done")
     lab0 = {"M": 3, "separation_cm": 80}
     pos_n, ori_n = cdf["none"]
