@@ -230,8 +230,9 @@ def cmd_emulate(args: argparse.Namespace) -> int:
             seed=args.seed,
             connect=args.connect,
             epoch=args.epoch,
+            zenoh_config=args.zenoh_config,
         )
-    except ScenarioError as exc:
+    except (ScenarioError, ValueError) as exc:
         print(f"rfidloc emulate: {exc}", file=sys.stderr)
         return 2
 
@@ -282,6 +283,9 @@ def add_emulation_verbs(sub: argparse._SubParsersAction[argparse.ArgumentParser]
     em.add_argument("--seed", type=int, default=1, help="random seed (default 1)")
     em.add_argument(
         "--connect", action="append", metavar="ENDPOINT", help="Zenoh endpoint (tcp/127.0.0.1:7447)"
+    )
+    em.add_argument(
+        "--zenoh-config", metavar="FILE", help="Zenoh JSON5 config file (TLS, user/password; wins)"
     )
     em.add_argument("--epoch", type=float, help=argparse.SUPPRESS)
     em.set_defaults(func=cmd_emulate)

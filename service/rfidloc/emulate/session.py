@@ -8,14 +8,26 @@ started before the service waits for it and reconnects when the service restarts
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import zenoh
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 
 
-def client_config(connect: list[str], *, mode: str = "client") -> zenoh.Config:
-    """A session that connects to ``connect`` (waiting and retrying forever) and listens nowhere."""
+def client_config(
+    connect: list[str], *, mode: str = "client", config_file: str | Path | None = None
+) -> zenoh.Config:
+    """A session that connects to ``connect`` (waiting and retrying forever) and listens nowhere.
+
+    ``config_file`` (Zenoh JSON5, e.g. with TLS and user/password, docs/deployment.md) is
+    taken as written instead; ``ValueError`` names the file when it cannot be read or parsed.
+    """
+    if config_file is not None:
+        try:
+            return zenoh.Config.from_file(str(config_file))
+        except zenoh.ZError as exc:
+            raise ValueError(f"zenoh config {config_file}: {exc}") from exc
     conf = zenoh.Config()
     conf.insert_json5("mode", json.dumps(mode))
     conf.insert_json5("scouting/multicast/enabled", "false")

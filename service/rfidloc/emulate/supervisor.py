@@ -9,7 +9,7 @@ import time
 from dataclasses import dataclass, field
 from types import FrameType
 
-from rfidloc.emulate.session import DEFAULT_ENDPOINT
+from rfidloc.emulate.session import DEFAULT_ENDPOINT, client_config
 from rfidloc.scenarios.schema import load_scenario
 from rfidloc.sim.world import units
 
@@ -48,6 +48,7 @@ def unit_command(
     speed: float,
     duration_s: float | None,
     connect: list[str],
+    zenoh_config: str | None = None,
 ) -> list[str]:
     """The command line of one emulator process."""
     cmd = [sys.executable, "-m", "rfidloc.emulate.unit", "--scenario", scenario_ref]
@@ -56,6 +57,8 @@ def unit_command(
         cmd += ["--duration", repr(duration_s)]
     for ep in connect:
         cmd += ["--connect", ep]
+    if zenoh_config is not None:
+        cmd += ["--zenoh-config", zenoh_config]
     return cmd
 
 
@@ -67,12 +70,18 @@ def emulate(
     seed: int = 1,
     connect: list[str] | None = None,
     epoch: float | None = None,
+    zenoh_config: str | None = None,
 ) -> int:
-    """Run every unit of the scenario until they finish or SIGINT/SIGTERM; returns an exit code."""
+    """Run every unit of the scenario until they finish or SIGINT/SIGTERM; returns an exit code.
+
+    ``zenoh_config``: a Zenoh JSON5 file every unit opens its session with (TLS, user and
+    password), instead of ``connect``."""
     scenario = load_scenario(scenario_ref)  # validated before anything starts
     if speed <= 0:
         raise ValueError("--speed must be positive")
     endpoints = connect or [DEFAULT_ENDPOINT]
+    if zenoh_config is not None:
+        client_config(endpoints, config_file=zenoh_config)  # a bad file fails here, once
     start = time.time() + START_DELAY_S if epoch is None else epoch
     children = Children()
     stopping = {"flag": False}
@@ -91,11 +100,13 @@ def emulate(
                 speed=speed,
                 duration_s=duration_s,
                 connect=endpoints,
+                zenoh_config=zenoh_config,
             )
             children.procs.append((unit.name, subprocess.Popen(cmd)))
+        target = zenoh_config or ", ".join(endpoints)
         print(
             f"rfidloc emulate {scenario.name}: {len(children.procs)} processes "
-            f"({', '.join(n for n, _ in children.procs)}) -> {', '.join(endpoints)}; "
+            f"({', '.join(n for n, _ in children.procs)}) -> {target}; "
             f"speed {speed}, seed {seed}",
             flush=True,
         )

@@ -50,6 +50,7 @@ def run_unit(
     duration_s: float | None,
     connect: list[str],
     mode: str = "client",
+    zenoh_config: str | None = None,
     stop: Stop | None = None,
 ) -> int:
     """Publish the unit's stream until it ends or ``stop`` is requested; returns messages sent."""
@@ -59,7 +60,7 @@ def run_unit(
         raise SystemExit(f"unit {unit_name!r} is not in scenario {scenario.name!r}")
     stop = stop or Stop()
     site = scenario.site.name
-    session = zenoh.open(client_config(connect, mode=mode))
+    session = zenoh.open(client_config(connect, mode=mode, config_file=zenoh_config))
     tokens: list[Any] = []
     publishers: dict[str, Any] = {}
     sent = 0
@@ -131,6 +132,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--duration", type=float, default=None)
     p.add_argument("--connect", action="append", default=None)
     p.add_argument("--mode", default="client", choices=["client", "peer"])
+    p.add_argument("--zenoh-config", help="Zenoh JSON5 config file (wins over --connect/--mode)")
     args = p.parse_args(argv)
     stop = Stop()
     signal.signal(signal.SIGINT, stop)
@@ -144,6 +146,7 @@ def main(argv: list[str] | None = None) -> int:
         duration_s=args.duration,
         connect=args.connect or [DEFAULT_ENDPOINT],
         mode=args.mode,
+        zenoh_config=args.zenoh_config,
         stop=stop,
     )
     print(
