@@ -87,6 +87,7 @@ SearchMethod = Literal["scan", "kdtree"]
 _KD_BAND_REL = 1e-9
 _KD_BAND_ABS = 1e-9
 _KD_K = 8
+_COV_MIN_CELLS = 32
 
 
 class MapMatchConfig(BaseModel):
@@ -125,6 +126,16 @@ class MapMatchConfig(BaseModel):
     )
     lost_after_invalid: int = Field(10, ge=1)
     cov_max_cells: int = Field(4000, ge=1)
+    cov_q_levels: int | None = Field(
+        25,
+        ge=2,
+        le=2000,
+        description="Q of the coarser table the validity-set covariance is evaluated on "
+        "(None: the search table itself)",
+    )
+    cov_refresh_valid: int = Field(
+        10, ge=1, description="recompute the covariance after this many valid rounds (1: each)"
+    )
     max_cells: int = Field(20_000_000, ge=1, description="refuse larger tables")
 
     @model_validator(mode="after")
@@ -452,6 +463,13 @@ class MapMatcher:
             if "posterior" in config.variant
             else None
         )
+        cov_geom = config.geometry(config.cov_q_levels) if config.cov_q_levels else None
+        self._cov_map = (  # the coarser table, if it is coarser than the search table
+            self._cache.get(cov_geom)
+            if cov_geom is not None
+            and cov_geom.n_d * cov_geom.n_phi * cov_geom.n_theta < self._map.n_cells
+            else self._map
+        )
         m = config.n_tags
         self._window = np.full((config.averaging_window, m), np.nan)
         self._ptr = 0
@@ -510,9 +528,9 @@ class MapMatcher:
         y = cfg.antenna_xy[1] + sb * ox + cb * oy
         return np.column_stack([x, y, wrap_angle(heading + b)])
 
-    def poses_of_cells(self, cells: IntArray) -> FloatArray:
-        """World poses (N, 3) of table cells."""
-        ox, oy, c, s = self._origins_antenna_frame(np.asarray(cells))
+    def poses_of_cells(self, cells: IntArray, pm: PowerMap | None = None) -> FloatArray:
+        """World poses (N, 3) of table cells (of ``pm``, default the search table)."""
+        ox, oy, c, s = self._origins_antenna_frame(np.asarray(cells), pm)
         return self._to_world(ox, oy, np.arctan2(s, c))
 
     def tag_positions(self, pose: Sequence[float]) -> FloatArray:
@@ -592,6 +610,8 @@ class MapMatcher:
             self._n_invalid += 1
             self._register_invalid()
             return
+        if self._consecutive_invalid >= cfg.lost_after_invalid:
+            self._cov_memo = None  # found again (maybe moved): a fresh covariance now
         self._last_valid = True
         self._n_valid += 1
         self._consecutive_invalid = 0
@@ -672,18 +692,30 @@ class MapMatcher:
         return pose[0]
 
     def _valid_set_cov(self) -> tuple[FloatArray, int]:
-        """Covariance of the poses of all cells with E <= C for the last valid reading."""
-        if self._cov_memo is not None and self._cov_memo[0] == self._n_valid:
-            return self._cov_memo[1], self._cov_memo[2]
-        cells = self._map.cells_within(self._valid_reading, self._c)
-        n = int(cells.size)
+        """Covariance of the poses of the cells with E <= C for the last valid reading.
+
+        Evaluated on the coarser table of ``cov_q_levels`` (the set's spread, not its
+        resolution, is what it measures; the search table is used when fewer than
+        ``_COV_MIN_CELLS`` coarse cells qualify), plus the search table's quantisation
+        variance, and recomputed every ``cov_refresh_valid`` valid rounds. Also returns the
+        number of search-table cells within C (estimated from the coarse count).
+        """
+        memo = self._cov_memo
+        if memo is not None and self._n_valid - memo[0] < self.config.cov_refresh_valid:
+            return memo[1], memo[2]
+        pm = self._cov_map
+        cells = pm.cells_within(self._valid_reading, self._c)
+        if pm is not self._map and cells.size < _COV_MIN_CELLS:
+            pm = self._map
+            cells = pm.cells_within(self._valid_reading, self._c)
+        n = round(cells.size * self._map.n_cells / pm.n_cells)
         g = self._map.geometry
         dd, dphi, dth = g.steps()
         grid_var = np.diag([(dd**2 + (g.d_max_m * dphi) ** 2) / 12.0] * 2 + [dth**2 / 12.0])
-        if n > self.config.cov_max_cells:
-            cells = cells[:: math.ceil(n / self.config.cov_max_cells)]
+        if cells.size > self.config.cov_max_cells:
+            cells = cells[:: math.ceil(cells.size / self.config.cov_max_cells)]
         if cells.size >= 2:
-            poses = self.poses_of_cells(cells)
+            poses = self.poses_of_cells(cells, pm)
             _, cov = weighted_pose_stats(poses[:, :2], poses[:, 2], np.ones(cells.size))
             cov = cov + grid_var
         else:
@@ -756,6 +788,9 @@ class MapMatcher:
             "best_pose": encode_array(self._best_pose),
             "filtered": encode_array(self._filtered),
             "t": self._t,
+            "cov_memo": None
+            if self._cov_memo is None
+            else [self._cov_memo[0], encode_array(self._cov_memo[1]), self._cov_memo[2]],
         }
 
     @classmethod
@@ -783,6 +818,9 @@ class MapMatcher:
         obj._best_pose = decode_array(snap["best_pose"])
         obj._filtered = decode_array(snap["filtered"])
         obj._t = snap["t"]
+        memo = snap.get("cov_memo")
+        if memo is not None:
+            obj._cov_memo = (int(memo[0]), decode_array(memo[1]), int(memo[2]))
         return obj
 
 
