@@ -16,6 +16,12 @@ Named improvements (all off by default): negative information (``negative_inform
 augmented-MCL recovery (``filter.recovery_alpha_slow/fast``), KLD-adaptive particle count
 (``filter.min_particles < filter.max_particles``) and the AMCL best-cluster estimate
 (``estimate_type="best_cluster"``).
+
+``kernel="numba"`` runs the motion (eq. 1), likelihood (eqs. 2, 5/6), weight normalisation,
+eq. 3 weighted mean and covariance and the low-variance resampling as compiled loops
+(:mod:`rfidloc.core.kernels`), with the same random draws in the same order; the variants'
+own parts (negative information, recovery injection, KLD resampling, best cluster) and eq. 4
+reinitialisation stay NumPy code shared with the default ``kernel="numpy"``.
 """
 
 from __future__ import annotations
@@ -28,6 +34,7 @@ import numpy as np
 from numpy.typing import NDArray
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
+from rfidloc.core import kernels
 from rfidloc.core.angles import wrap_angle
 from rfidloc.core.hf import TagDiscIndex, cross_layout_8, horizontal_detection_radius
 from rfidloc.core.particles import (
@@ -98,6 +105,11 @@ class HfMclConfig(BaseModel):
         3, ge=1, description="distinct tags read since the last reset before converging"
     )
     lost_reinit_fraction: float = Field(0.5, gt=0.0, le=1.0)
+    kernel: Literal["numpy", "numba"] = Field(
+        "numpy",
+        description="numpy: the reference step; numba: the same step compiled (equal "
+        "accuracy, not bit-identical to numpy)",
+    )
 
     @field_validator("motion_sigma", "initial_std")
     @classmethod
@@ -120,6 +132,8 @@ class HfMclConfig(BaseModel):
                 "detection_radius_m is too small: the detection sphere (eq. 5) does not reach "
                 "the tag plane"
             )
+        if self.kernel == "numba" and not kernels.numba_available():
+            raise ValueError(kernels.NEEDS_NUMBA)
         return self
 
     @property
@@ -232,6 +246,9 @@ class HfMcl:
         self._log_alpha = math.log(cfg.reinit_alpha)
         self._lo = self._tags.min(axis=0)
         self._hi = self._tags.max(axis=0)
+        self._kern = kernels.compiled() if cfg.kernel == "numba" else None
+        self._sigma_dt = np.asarray(cfg.motion_sigma, dtype=float) * cfg.update_period_s
+        self._no_extra = np.zeros(0)
 
     # ------------------------------------------------------------------ motion (eq. 1)
     def update_motion(self, dx: float, dy: float, dtheta: float, dt: float | None = None) -> None:
@@ -245,22 +262,32 @@ class HfMcl:
         th = self._theta
         c, s = self._cos_sin()
         noise = self._rng.standard_normal((3, th.size))
-        self._xy[:, 0] += c * dx - s * dy + (sx * step) * noise[0]
-        self._xy[:, 1] += s * dx + c * dy + (sy * step) * noise[1]
-        th += dtheta + np.pi
-        th += (sw * step) * noise[2]
-        np.remainder(th, 2.0 * np.pi, out=th)
-        th -= np.pi
-        self._trig = None
+        if self._kern is not None:
+            sigma_dt = self._sigma_dt if dt is None else np.asarray(self.config.motion_sigma) * dt
+            self._kern.mcl_motion(self._xy, th, c, s, dx, dy, dtheta, noise, sigma_dt)
+        else:
+            self._xy[:, 0] += c * dx - s * dy + (sx * step) * noise[0]
+            self._xy[:, 1] += s * dx + c * dy + (sy * step) * noise[1]
+            th += dtheta + np.pi
+            th += (sw * step) * noise[2]
+            np.remainder(th, 2.0 * np.pi, out=th)
+            th -= np.pi
+            self._trig = None
         self._moved_d += math.hypot(dx, dy)
         self._moved_a += abs(dtheta)
         self._cached = None
 
     # ------------------------------------------------------------- observation (eq. 6)
     def _cos_sin(self) -> tuple[FloatArray, FloatArray]:
-        """cos and sin of every particle's heading, computed once per heading change."""
+        """cos and sin of every particle's heading, computed once per heading change.
+
+        The numba kernel keeps them up to date itself (libm values; recomputed here the same
+        way after a restore or a NumPy placement, so snapshots continue bit-exactly)."""
         if self._trig is None:
-            self._trig = (np.cos(self._theta), np.sin(self._theta))
+            if self._kern is not None:
+                self._trig = self._kern.cos_sin(self._theta)
+            else:
+                self._trig = (np.cos(self._theta), np.sin(self._theta))
         return self._trig
 
     def _reader_world(self, readers: NDArray[np.intp]) -> tuple[FloatArray, FloatArray]:
@@ -310,7 +337,9 @@ class HfMcl:
         self._xy[which, 0] = tag[:, 0] - (c * rx - s * ry)
         self._xy[which, 1] = tag[:, 1] - (s * rx + c * ry)
         self._theta[which] = theta
-        if self._trig is not None:
+        if self._kern is not None:
+            self._trig = None  # recomputed by the kernel's own cos/sin
+        elif self._trig is not None:
             self._trig[0][which] = c
             self._trig[1][which] = s
 
@@ -350,16 +379,31 @@ class HfMcl:
         readers, tags = det[:, 0], det[:, 1]
         n = self._theta.size
 
-        log_pos = self._detection_log_lik(readers, tags) if det.shape[0] else np.zeros(n)
-        log_lik = log_pos
+        log_neg = None
         if cfg.negative_information:
             silent = np.setdiff1d(np.arange(self._readers.shape[0]), readers)
-            log_lik = log_pos + self._negative_log_lik(silent)
-        log_w = log_lik if self._uniform else np.log(self._w) + log_lik
-        self._w = normalise_log_weights(log_w)
+            log_neg = self._negative_log_lik(silent)
+        if self._kern is not None:
+            c, s = self._cos_sin()
+            log_pos, self._w, mean, cov, max_pos, max_lik = self._kern.mcl_observe(
+                self._xy, self._theta, c, s, self._w, self._uniform, self._readers,
+                self._tags, readers, tags, cfg.likelihood == "combination", self._sigma,
+                math.log(cfg.likelihood_beta), self._no_extra if log_neg is None else log_neg,
+                cfg.estimate_type == "weighted_mean",
+            )  # fmt: skip
+            # Eq. 3 with the weights before resampling.
+            self._cached = (mean, cov) if cfg.estimate_type == "weighted_mean" else None
+        else:
+            log_pos = self._detection_log_lik(readers, tags) if det.shape[0] else np.zeros(n)
+            log_lik = log_pos if log_neg is None else log_pos + log_neg
+            log_w = log_lik if self._uniform else np.log(self._w) + log_lik
+            self._w = normalise_log_weights(log_w)
+            self._cached = None
+            max_lik = float(np.max(log_lik))
+            max_pos = max_lik if log_neg is None else float(np.max(log_pos))
         self._uniform = False
-        # Eq. 3 with the weights before resampling.
-        self._cached = self._pose_stats(self._w)
+        if self._cached is None:  # eq. 3 with the weights before resampling
+            self._cached = self._pose_stats(self._w)
         # The recovery monitor tracks how well the reads are explained (eq. 6 part only).
         inject = (
             self._recovery.update(float(np.mean(np.exp(log_pos))))
@@ -370,16 +414,22 @@ class HfMcl:
 
         reinit_frac = 0.0
         if self._updates % cfg.filter.resample_interval == 0:
-            if cfg.filter.adaptive:
-                idx = kld_resample(self._rng, self._w, self._xy, self._theta, cfg.filter)
+            if self._kern is not None and not cfg.filter.adaptive:
+                self._xy, self._theta, c, s, parent_log_pos = self._kern.low_variance_gather(
+                    self._w, self._rng.random(), self._xy, self._theta, *self._cos_sin(), log_pos
+                )
+                self._trig = (c, s)
             else:
-                idx = low_variance_resample(self._rng, self._w, n)
-            self._xy = self._xy[idx]
-            self._theta = self._theta[idx]
-            if self._trig is not None:
-                self._trig = (self._trig[0][idx], self._trig[1][idx])
-            parent_log_pos = log_pos[idx]
-            m = idx.size
+                if cfg.filter.adaptive:
+                    idx = kld_resample(self._rng, self._w, self._xy, self._theta, cfg.filter)
+                else:
+                    idx = low_variance_resample(self._rng, self._w, n)
+                self._xy = self._xy[idx]
+                self._theta = self._theta[idx]
+                if self._trig is not None:
+                    self._trig = (self._trig[0][idx], self._trig[1][idx])
+                parent_log_pos = log_pos[idx]
+            m = self._theta.size
             self._w = np.full(m, 1.0 / m)
             self._uniform = True
             if cfg.reinit and det.shape[0]:
@@ -393,7 +443,7 @@ class HfMcl:
                     self._place_over_tags(which, readers, tags)
                 else:
                     self._place_uniform(which)
-        collapsed = bool(det.shape[0]) and float(np.max(log_pos)) < self._log_alpha
+        collapsed = bool(det.shape[0]) and max_pos < self._log_alpha
         frac = cfg.lost_reinit_fraction
         if collapsed or reinit_frac >= frac or inject >= frac:
             self._tags_since_reset.clear()
@@ -405,7 +455,7 @@ class HfMcl:
             "n_detections": float(det.shape[0]),
             "reinit_fraction": reinit_frac,
             "inject_fraction": inject,
-            "max_log_likelihood": float(np.max(log_lik)),
+            "max_log_likelihood": max_lik,
             "n_particles": float(self._theta.size),
         }
         self._update_status(reinit_frac, inject, collapsed)

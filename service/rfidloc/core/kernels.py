@@ -1,0 +1,240 @@
+"""Compiled (Numba) estimator kernels: the HF MCL step of Mi & Takahashi (Sensors 2016).
+
+The same arithmetic as the NumPy code in :mod:`rfidloc.core.estimators.hf_mcl`, fused into
+loops over the particles so a step costs a few calls instead of about sixty array operations.
+Every random number is drawn by the caller from the filter's own ``numpy.random.Generator``
+(in the NumPy kernel's order) and passed in, so the kernels are pure functions of their
+arguments: deterministic by seed, and a snapshot/restore continues bit-exactly. Results
+differ from the NumPy kernel in the last bits (summation order, libm ``cos``/``sin``).
+
+The functions below are plain Python; :func:`compiled` imports ``numba`` and compiles them
+(``njit(cache=True)``) on first use, so the core imports without numba.
+"""
+
+from __future__ import annotations
+
+import functools
+import importlib.util
+import math
+from types import SimpleNamespace
+
+import numpy as np
+from numpy.typing import NDArray
+
+FloatArray = NDArray[np.float64]
+IntArray = NDArray[np.intp]
+
+_TWO_PI = 2.0 * math.pi
+NEEDS_NUMBA = 'kernel="numba" needs the numba package (pip install numba), which is not installed'
+
+
+def numba_available() -> bool:
+    """True when ``numba`` can be imported (checked without importing it)."""
+    return importlib.util.find_spec("numba") is not None
+
+
+@functools.cache
+def compiled() -> SimpleNamespace:
+    """The kernels below compiled by Numba (``cache=True``: compiled once per machine)."""
+    try:
+        from numba import njit
+    except ImportError as exc:
+        raise ImportError(f"{NEEDS_NUMBA}: {exc}") from exc
+    fns = (cos_sin, mcl_motion, mcl_observe, low_variance_gather)
+    return SimpleNamespace(**{f.__name__: njit(cache=True)(f) for f in fns})
+
+
+def cos_sin(theta: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """cos and sin of every heading (libm, the same values the motion kernel stores)."""
+    n = theta.size
+    c = np.empty(n)
+    s = np.empty(n)
+    for i in range(n):
+        c[i] = math.cos(theta[i])
+        s[i] = math.sin(theta[i])
+    return c, s
+
+
+def mcl_motion(
+    xy: FloatArray,
+    theta: FloatArray,
+    cos_t: FloatArray,
+    sin_t: FloatArray,
+    dx: float,
+    dy: float,
+    dtheta: float,
+    noise: FloatArray,
+    sigma_dt: FloatArray,
+) -> None:
+    """Eq. 1 in place: rotate the odometry (dx, dy) by each heading, add dtheta, add the
+    Gaussian noise ``sigma_dt * noise`` (noise (3, N) standard normals), wrap the heading to
+    [-pi, pi) and store its new cos/sin in ``cos_t``/``sin_t`` (which hold the old ones)."""
+    sx, sy, sw = sigma_dt[0], sigma_dt[1], sigma_dt[2]
+    shift = dtheta + math.pi
+    for i in range(theta.size):
+        c = cos_t[i]
+        s = sin_t[i]
+        xy[i, 0] += c * dx - s * dy + sx * noise[0, i]
+        xy[i, 1] += s * dx + c * dy + sy * noise[1, i]
+        th = theta[i] + shift
+        th += sw * noise[2, i]
+        th = th % _TWO_PI - math.pi
+        theta[i] = th
+        cos_t[i] = math.cos(th)
+        sin_t[i] = math.sin(th)
+
+
+def mcl_observe(
+    xy: FloatArray,
+    theta: FloatArray,
+    cos_t: FloatArray,
+    sin_t: FloatArray,
+    w: FloatArray,
+    uniform: bool,
+    readers: FloatArray,
+    tags: FloatArray,
+    det_reader: IntArray,
+    det_tag: IntArray,
+    combination: bool,
+    sigma: float,
+    log_beta: float,
+    extra_log_lik: FloatArray,
+    want_stats: bool,
+) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, float, float]:
+    """Algorithm 1 steps 4-7 for every particle.
+
+    log p(z | x) = sum over detections of log p(tag_j, r_i) at the reader's world position
+    (eq. 2), Gaussian ``-d^2 / 2 sigma^2`` or the combination model (eq. 6: 0 inside sigma,
+    log beta - d^2 / 2 sigma^2 outside), plus ``extra_log_lik`` (negative information, empty
+    when unused); weights normalised from the log-weights with the maximum subtracted; then
+    the eq. 3 weighted mean (circular for the heading) and the 3x3 covariance with wrapped
+    heading deviations (``want_stats``).
+
+    Returns (log_pos, w, mean (3,), cov (3, 3), max log_pos, max log-likelihood).
+    """
+    n = theta.size
+    n_det = det_reader.size
+    inv = 0.5 / (sigma * sigma)
+    s2 = sigma * sigma
+    log_pos = np.empty(n)
+    log_w = np.empty(n)
+    max_pos = -np.inf
+    max_lik = -np.inf
+    max_w = -np.inf
+    has_extra = extra_log_lik.size > 0
+    for i in range(n):
+        c = cos_t[i]
+        s = sin_t[i]
+        x = xy[i, 0]
+        y = xy[i, 1]
+        ll = 0.0
+        for k in range(n_det):
+            r = det_reader[k]
+            t = det_tag[k]
+            rx = readers[r, 0]
+            ry = readers[r, 1]
+            ex = c * rx - s * ry + x - tags[t, 0]
+            ey = s * rx + c * ry + y - tags[t, 1]
+            d2 = ex * ex + ey * ey
+            if combination:
+                if d2 >= s2:
+                    ll += log_beta - d2 * inv
+            else:
+                ll += -d2 * inv
+        log_pos[i] = ll
+        max_pos = max(max_pos, ll)
+        lik = ll + extra_log_lik[i] if has_extra else ll
+        max_lik = max(max_lik, lik)
+        lw = lik if uniform else math.log(w[i]) + lik
+        log_w[i] = lw
+        max_w = max(max_w, lw)
+    w_new = np.empty(n)
+    if not np.isfinite(max_w):
+        w_new[:] = 1.0 / n
+    else:
+        total = 0.0
+        for i in range(n):
+            e = math.exp(log_w[i] - max_w)
+            w_new[i] = e
+            total += e
+        for i in range(n):
+            w_new[i] /= total
+    mean = np.zeros(3)
+    cov = np.zeros((3, 3))
+    if want_stats:
+        sw = 0.0
+        mx = 0.0
+        my = 0.0
+        sc = 0.0
+        ss = 0.0
+        for i in range(n):
+            wi = w_new[i]
+            sw += wi
+            mx += wi * xy[i, 0]
+            my += wi * xy[i, 1]
+            sc += wi * cos_t[i]
+            ss += wi * sin_t[i]
+        mx /= sw
+        my /= sw
+        mt = math.atan2(ss, sc)
+        mean[0] = mx
+        mean[1] = my
+        mean[2] = mt
+        cxx = cxy = cxt = cyy = cyt = ctt = 0.0
+        for i in range(n):
+            wi = w_new[i] / sw
+            ex = xy[i, 0] - mx
+            ey = xy[i, 1] - my
+            et = (theta[i] - mt + math.pi) % _TWO_PI - math.pi
+            cxx += wi * ex * ex
+            cxy += wi * ex * ey
+            cxt += wi * ex * et
+            cyy += wi * ey * ey
+            cyt += wi * ey * et
+            ctt += wi * et * et
+        cov[0, 0] = cxx
+        cov[0, 1] = cov[1, 0] = cxy
+        cov[0, 2] = cov[2, 0] = cxt
+        cov[1, 1] = cyy
+        cov[1, 2] = cov[2, 1] = cyt
+        cov[2, 2] = ctt
+    return log_pos, w_new, mean, cov, max_pos, max_lik
+
+
+def low_variance_gather(
+    w: FloatArray,
+    u0: float,
+    xy: FloatArray,
+    theta: FloatArray,
+    cos_t: FloatArray,
+    sin_t: FloatArray,
+    log_pos: FloatArray,
+) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray]:
+    """Low-variance (systematic) resampling (Thrun et al., Probabilistic Robotics, Table 4.4)
+    of N particles with the offset ``u0`` in [0, 1), the same selection as
+    :func:`rfidloc.core.particles.low_variance_resample`; returns the resampled xy, theta,
+    cos, sin and each new particle's parent log-likelihood (for eq. 4)."""
+    n = w.size
+    cum = np.empty(n)
+    acc = 0.0
+    for i in range(n):
+        acc += w[i]
+        cum[i] = acc
+    cum[n - 1] = 1.0
+    xy2 = np.empty((n, 2))
+    th2 = np.empty(n)
+    c2 = np.empty(n)
+    s2 = np.empty(n)
+    lp2 = np.empty(n)
+    k = 0
+    for j in range(n):
+        u = (u0 + j) / n
+        while cum[k] < u:
+            k += 1
+        xy2[j, 0] = xy[k, 0]
+        xy2[j, 1] = xy[k, 1]
+        th2[j] = theta[k]
+        c2[j] = cos_t[k]
+        s2[j] = sin_t[k]
+        lp2[j] = log_pos[k]
+    return xy2, th2, c2, s2, lp2
