@@ -19,7 +19,14 @@ from dataclasses import dataclass
 from enum import StrEnum
 from typing import Annotated, Any, Literal, TypeVar
 
-from pydantic import BaseModel, ConfigDict, Field, StringConstraints, ValidationError
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    StringConstraints,
+    TypeAdapter,
+    ValidationError,
+)
 
 WIRE_VERSION = 1
 PREFIX = "rfid/v1"
@@ -307,15 +314,46 @@ def _validate(model: type[M], obj: Any) -> M:
         raise WireError(DropReason.INVALID_FIELD, f"{where}: {first['msg']}") from None
 
 
+_LIST_ADAPTERS: dict[type[BaseModel], TypeAdapter[Any]] = {}
+
+
+def _parse_fast(model: type[M], raw: bytes) -> list[M] | None:
+    """Parse and validate in one pass in pydantic-core (no Python objects in between).
+
+    None when the fast path refuses anything, so that the strict path
+    (:func:`parse_json` then :func:`_validate`) names the precise drop reason; what the fast
+    path accepts, the strict path accepts too (the unconstrained float ``t`` is the only
+    field where it would let an infinity through, so it is checked here).
+    """
+    try:
+        if raw.lstrip()[:1] == b"[":
+            adapter = _LIST_ADAPTERS.get(model)
+            if adapter is None:
+                adapter = _LIST_ADAPTERS.setdefault(model, TypeAdapter(list[model]))  # type: ignore[valid-type]
+            msgs: list[M] = adapter.validate_json(raw)
+        else:
+            msgs = [model.model_validate_json(raw)]
+    except (ValidationError, ValueError, RecursionError):
+        return None
+    if not all(math.isfinite(m.t) for m in msgs):  # type: ignore[attr-defined]
+        return None
+    return msgs
+
+
 def _decode_batch(
     model: type[M], payload: bytes | str, id_field: str, key_id: str | None, max_bytes: int
 ) -> list[M]:
     """One message (object) or a batch (array) of ``model``, each carrying the key's id."""
-    obj = parse_json(payload, max_bytes=max_bytes)
-    items = obj if isinstance(obj, list) else [obj]
-    if not items:
+    raw = payload.encode("utf-8") if isinstance(payload, str) else bytes(payload)
+    if max_bytes > 0 and len(raw) > max_bytes:
+        raise WireError(DropReason.OVERSIZED, f"{len(raw)} bytes > limit {max_bytes}")
+    msgs = _parse_fast(model, raw)
+    if msgs is None:
+        obj = parse_json(raw, max_bytes=max_bytes)
+        items = obj if isinstance(obj, list) else [obj]
+        msgs = [_validate(model, item) for item in items]
+    if not msgs:
         raise WireError(DropReason.INVALID_FIELD, "empty batch")
-    msgs = [_validate(model, item) for item in items]
     if key_id is not None:
         for m in msgs:
             if getattr(m, id_field) != key_id:
