@@ -385,9 +385,10 @@ class HfMcl:
             log_neg = self._negative_log_lik(silent)
         if self._kern is not None:
             c, s = self._cos_sin()
+            det_r, det_t = np.ascontiguousarray(det.T)  # one compiled layout for the kernel
             log_pos, self._w, mean, cov, max_pos, max_lik = self._kern.mcl_observe(
                 self._xy, self._theta, c, s, self._w, self._uniform, self._readers,
-                self._tags, readers, tags, cfg.likelihood == "combination", self._sigma,
+                self._tags, det_r, det_t, cfg.likelihood == "combination", self._sigma,
                 math.log(cfg.likelihood_beta), self._no_extra if log_neg is None else log_neg,
                 cfg.estimate_type == "weighted_mean",
             )  # fmt: skip
