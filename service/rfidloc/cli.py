@@ -219,6 +219,7 @@ def cmd_scenarios(args: argparse.Namespace) -> int:
 
 
 def cmd_emulate(args: argparse.Namespace) -> int:
+    from rfidloc.emulate.options import kidnap_from_args
     from rfidloc.emulate.supervisor import emulate
     from rfidloc.scenarios.schema import ScenarioError
 
@@ -231,6 +232,7 @@ def cmd_emulate(args: argparse.Namespace) -> int:
             connect=args.connect,
             epoch=args.epoch,
             zenoh_config=args.zenoh_config,
+            kidnap=kidnap_from_args(args),
         )
     except (ScenarioError, ValueError) as exc:
         print(f"rfidloc emulate: {exc}", file=sys.stderr)
@@ -288,6 +290,9 @@ def add_emulation_verbs(sub: argparse._SubParsersAction[argparse.ArgumentParser]
         "--zenoh-config", metavar="FILE", help="Zenoh JSON5 config file (TLS, user/password; wins)"
     )
     em.add_argument("--epoch", type=float, help=argparse.SUPPRESS)
+    from rfidloc.emulate.options import add_kidnap_args
+
+    add_kidnap_args(em)
     em.set_defaults(func=cmd_emulate)
 
     de = sub.add_parser("demo", help="the service plus the warehouse-demo emulators until Ctrl-C")

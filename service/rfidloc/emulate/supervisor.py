@@ -9,8 +9,8 @@ import time
 from dataclasses import dataclass, field
 from types import FrameType
 
+from rfidloc.emulate.options import KidnapOption, load_with_kidnap
 from rfidloc.emulate.session import DEFAULT_ENDPOINT, client_config
-from rfidloc.scenarios.schema import load_scenario
 from rfidloc.sim.world import units
 
 #: Seconds between starting the processes and simulated t = 0 (all units start together).
@@ -49,6 +49,7 @@ def unit_command(
     duration_s: float | None,
     connect: list[str],
     zenoh_config: str | None = None,
+    kidnap: KidnapOption | None = None,
 ) -> list[str]:
     """The command line of one emulator process."""
     cmd = [sys.executable, "-m", "rfidloc.emulate.unit", "--scenario", scenario_ref]
@@ -59,6 +60,8 @@ def unit_command(
         cmd += ["--connect", ep]
     if zenoh_config is not None:
         cmd += ["--zenoh-config", zenoh_config]
+    if kidnap is not None:
+        cmd += kidnap.argv()
     return cmd
 
 
@@ -71,12 +74,14 @@ def emulate(
     connect: list[str] | None = None,
     epoch: float | None = None,
     zenoh_config: str | None = None,
+    kidnap: KidnapOption | None = None,
 ) -> int:
     """Run every unit of the scenario until they finish or SIGINT/SIGTERM; returns an exit code.
 
     ``zenoh_config``: a Zenoh JSON5 file every unit opens its session with (TLS, user and
-    password), instead of ``connect``."""
-    scenario = load_scenario(scenario_ref)  # validated before anything starts
+    password), instead of ``connect``. ``kidnap`` (``--kidnap-at/--kidnap-to``) is validated
+    here and passed on to every unit."""
+    scenario = load_with_kidnap(scenario_ref, kidnap)  # validated before anything starts
     if speed <= 0:
         raise ValueError("--speed must be positive")
     endpoints = connect or [DEFAULT_ENDPOINT]
@@ -101,13 +106,15 @@ def emulate(
                 duration_s=duration_s,
                 connect=endpoints,
                 zenoh_config=zenoh_config,
+                kidnap=kidnap,
             )
             children.procs.append((unit.name, subprocess.Popen(cmd)))
         target = zenoh_config or ", ".join(endpoints)
         print(
             f"rfidloc emulate {scenario.name}: {len(children.procs)} processes "
             f"({', '.join(n for n, _ in children.procs)}) -> {target}; "
-            f"speed {speed}, seed {seed}",
+            f"speed {speed}, seed {seed}"
+            + (f"; kidnap at {kidnap.at_s:g} s to {kidnap.to}" if kidnap else ""),
             flush=True,
         )
         code = 0

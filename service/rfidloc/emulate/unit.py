@@ -22,8 +22,13 @@ from typing import Any
 import zenoh
 
 from rfidloc import wire
+from rfidloc.emulate.options import (
+    KidnapOption,
+    add_kidnap_args,
+    kidnap_from_args,
+    load_with_kidnap,
+)
 from rfidloc.emulate.session import DEFAULT_ENDPOINT, client_config
-from rfidloc.scenarios.schema import load_scenario
 from rfidloc.sim.world import stream, units
 
 #: Longest single sleep, so a stop request is seen quickly.
@@ -52,9 +57,10 @@ def run_unit(
     mode: str = "client",
     zenoh_config: str | None = None,
     stop: Stop | None = None,
+    kidnap: KidnapOption | None = None,
 ) -> int:
     """Publish the unit's stream until it ends or ``stop`` is requested; returns messages sent."""
-    scenario = load_scenario(scenario_ref)
+    scenario = load_with_kidnap(scenario_ref, kidnap)
     unit = next((u for u in units(scenario) if u.name == unit_name), None)
     if unit is None:
         raise SystemExit(f"unit {unit_name!r} is not in scenario {scenario.name!r}")
@@ -133,6 +139,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--connect", action="append", default=None)
     p.add_argument("--mode", default="client", choices=["client", "peer"])
     p.add_argument("--zenoh-config", help="Zenoh JSON5 config file (wins over --connect/--mode)")
+    add_kidnap_args(p)
     args = p.parse_args(argv)
     stop = Stop()
     signal.signal(signal.SIGINT, stop)
@@ -148,6 +155,7 @@ def main(argv: list[str] | None = None) -> int:
         mode=args.mode,
         zenoh_config=args.zenoh_config,
         stop=stop,
+        kidnap=kidnap_from_args(args),
     )
     print(
         f"{args.unit}: {'stopped' if stop.requested else 'finished'}, {sent} messages", flush=True

@@ -13,6 +13,8 @@ lists them.
 from rfidloc.scenarios.schema import (
     FixedReaderNoise,
     HfNoise,
+    Kidnap,
+    KidnapPose,
     ObjectPlacement,
     ObjectTruth,
     OdometryNoise,
@@ -25,11 +27,14 @@ from rfidloc.scenarios.schema import (
     World,
     bundled_names,
     load_scenario,
+    with_kidnap,
 )
 
 __all__ = [
     "FixedReaderNoise",
     "HfNoise",
+    "Kidnap",
+    "KidnapPose",
     "ObjectPlacement",
     "ObjectTruth",
     "OdometryNoise",
@@ -42,4 +47,5 @@ __all__ = [
     "World",
     "bundled_names",
     "load_scenario",
+    "with_kidnap",
 ]

@@ -5,14 +5,18 @@ from __future__ import annotations
 import math
 from importlib import resources
 from pathlib import Path
-from typing import Any, Self
+from typing import TYPE_CHECKING, Any, Self
 
+import numpy as np
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from rfidloc.core.pathloss import PathLossModel
 from rfidloc.sites import Site
 from rfidloc.wire import Epc, Identifier
+
+if TYPE_CHECKING:
+    from rfidloc.sim.motion import KidnappedRoute
 
 
 class ScenarioError(ValueError):
@@ -135,10 +139,31 @@ class FixedReaderNoise(_Strict):
     sensitivity_dbm: float = Field(-90.0, description="weaker tags are not reported")
 
 
+class KidnapPose(_Strict):
+    """Where a kidnapped robot is put down (world frame, metres and radians)."""
+
+    x: float = Field(allow_inf_nan=False)
+    y: float = Field(allow_inf_nan=False)
+    theta: float = Field(0.0, allow_inf_nan=False)
+
+
+class Kidnap(_Strict):
+    """At ``at_s`` the robot's true pose jumps to ``to`` while its odometry does not show it.
+
+    After the jump the robot keeps driving its route, rigidly moved so that the route's pose
+    at ``at_s`` lands on ``to`` (:class:`rfidloc.sim.motion.KidnappedRoute`).
+    """
+
+    robot: Identifier
+    at_s: float = Field(ge=0, allow_inf_nan=False, description="simulated seconds")
+    to: KidnapPose
+
+
 class World(_Strict):
     """The truth the emulators play."""
 
     robots: list[RobotTruth] = Field(default_factory=list)
+    kidnaps: list[Kidnap] = Field(default_factory=list, description="teleports of robots")
     objects: list[ObjectTruth] = Field(default_factory=list)
     uhf_tags: list[UhfTag] = Field(default_factory=list)
     hf: HfNoise = Field(default_factory=HfNoise)
@@ -186,6 +211,7 @@ class Scenario(_Strict):
                 raise ValueError(
                     f"world.objects: site object {obj.id!r} (site.objects[{i}]) has no placement"
                 )
+        self._check_kidnaps()
         epcs = [t.epc for t in world.uhf_tags]
         for i, e in enumerate(epcs):
             if epcs.index(e) != i:
@@ -198,6 +224,58 @@ class Scenario(_Strict):
                 raise ValueError(f"site.readers: UHF reader {rd.id!r} needs power_levels_dbm")
         return self
 
+    def _check_kidnaps(self) -> None:
+        """Each kidnap names a robot of the world, happens in the run, in time order per
+        robot, and puts the robot (and the rest of its route) on its floor map."""
+        previous: dict[str, float] = {}
+        for i, k in enumerate(self.world.kidnaps):
+            field = f"world.kidnaps[{i}]"
+            truth = next((r for r in self.world.robots if r.id == k.robot), None)
+            if truth is None:
+                raise ValueError(f"{field}.robot: {k.robot!r} is not a robot of the world")
+            if k.at_s >= self.duration_s:
+                raise ValueError(
+                    f"{field}.at_s: {k.at_s} is not before the end of the run "
+                    f"(duration_s {self.duration_s})"
+                )
+            if k.at_s <= previous.get(k.robot, -1.0):
+                raise ValueError(f"{field}.at_s: kidnaps of {k.robot!r} must be in increasing time")
+            previous[k.robot] = k.at_s
+        for truth in self.world.robots:
+            spec = self.site.robot(truth.id)
+            fmap = self.site.floor_map(spec.floor_map) if spec and spec.floor_map else None
+            if fmap is None:
+                continue
+            xy = np.array([(t.x, t.y) for t in fmap.all_tags()], dtype=float)
+            lo, hi = xy.min(axis=0), xy.max(axis=0)
+            route = self.truth_route(truth.id)
+            for i, k in enumerate(self.world.kidnaps):
+                if k.robot != truth.id:
+                    continue
+                field = f"world.kidnaps[{i}].to"
+                if not (lo[0] <= k.to.x <= hi[0] and lo[1] <= k.to.y <= hi[1]):
+                    raise ValueError(
+                        f"{field}: ({k.to.x}, {k.to.y}) is off floor map {fmap.id!r} "
+                        f"(x {lo[0]:g}..{hi[0]:g}, y {lo[1]:g}..{hi[1]:g})"
+                    )
+                end = next(
+                    (
+                        n.at_s
+                        for n in self.world.kidnaps[i + 1 :]
+                        if n.robot == truth.id and n.at_s > k.at_s
+                    ),
+                    self.duration_s,
+                )
+                for t in route.corner_times(k.at_s, end):
+                    x, y, _ = route.pose_at(t)
+                    if not (
+                        lo[0] - 1e-9 <= x <= hi[0] + 1e-9 and lo[1] - 1e-9 <= y <= hi[1] + 1e-9
+                    ):
+                        raise ValueError(
+                            f"{field}: after the kidnap the route leaves floor map {fmap.id!r} "
+                            f"at t = {t:.2f} s ({x:.2f}, {y:.2f})"
+                        )
+
     # ------------------------------------------------------------ views
 
     def kinds(self) -> list[str]:
@@ -209,9 +287,50 @@ class Scenario(_Strict):
         """The world entry of a site robot."""
         return next(r for r in self.world.robots if r.id == robot_id)
 
+    def truth_route(self, robot_id: str) -> KidnappedRoute:
+        """A robot's true motion: its route with its kidnaps (odometry never sees these)."""
+        from rfidloc.sim.motion import KidnappedRoute, RouteDriver
+
+        route = self.robot_truth(robot_id).route
+        driver = RouteDriver(
+            route.waypoints,
+            route.speed_m_s,
+            route.turn_rate_rad_s,
+            loop=route.loop,
+            start_delay_s=route.start_delay_s,
+        )
+        kidnaps = [
+            (k.at_s, (k.to.x, k.to.y, k.to.theta))
+            for k in self.world.kidnaps
+            if k.robot == robot_id
+        ]
+        return KidnappedRoute(driver, kidnaps)
+
     def object_truth(self, object_id: str) -> ObjectTruth:
         """The world entry of a site object."""
         return next(o for o in self.world.objects if o.id == object_id)
+
+
+def with_kidnap(
+    scenario: Scenario, *, at_s: float, to: tuple[float, float, float], robot: str | None = None
+) -> Scenario:
+    """``scenario`` with one more kidnap (``rfidloc emulate --kidnap-at/--kidnap-to``),
+    validated like a kidnap written in the file; ``robot`` may be left out when the world has
+    exactly one robot."""
+    if robot is None:
+        ids = [r.id for r in scenario.world.robots]
+        if len(ids) != 1:
+            raise ScenarioError(
+                f"--kidnap-robot: the scenario has {len(ids)} robots ({', '.join(ids)}); "
+                "say which one"
+            )
+        robot = ids[0]
+    doc = scenario.model_dump(mode="json")
+    x, y, theta = to
+    doc["world"]["kidnaps"].append(
+        {"robot": robot, "at_s": at_s, "to": {"x": x, "y": y, "theta": theta}}
+    )
+    return parse_scenario(doc, source=f"{scenario.name} + kidnap")
 
 
 def _format_error(exc: ValidationError) -> str:

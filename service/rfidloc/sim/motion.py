@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import bisect
 import itertools
 import math
 from dataclasses import dataclass
@@ -120,6 +121,20 @@ class RouteDriver:
         self.start_delay_s = start_delay_s
         self._t1 = np.array([leg.t1 for leg in legs])
 
+    def corner_times(self, t0: float, t1: float) -> list[float]:
+        """``t0``, ``t1`` and every leg boundary between them: the robot's position is
+        linear between consecutive times, so these bound where it goes in [t0, t1]."""
+        d = self.start_delay_s
+        bounds = [0.0, *self._t1.tolist()]
+        if self.loop and t1 - t0 > self.lap_s:
+            t1 = t0 + self.lap_s  # one lap covers every position
+        out = {t0, t1}
+        first = math.floor((t0 - d) / self.lap_s) if self.loop else 0
+        last = math.floor((t1 - d) / self.lap_s) if self.loop else 0
+        for n in range(max(first, 0), max(last, 0) + 1):
+            out.update(t for b in bounds if t0 < (t := d + n * self.lap_s + b) < t1)
+        return sorted(out)
+
     def pose_at(self, t: float) -> FloatArray:
         """(x, y, theta) at time ``t`` seconds after the start."""
         s = t - self.start_delay_s
@@ -136,3 +151,47 @@ class RouteDriver:
         out = a + (b - a) * f
         out[2] = float(wrap_angle(out[2]))
         return out
+
+
+class KidnappedRoute:
+    """A route whose truth pose is teleported at given times (the kidnapped robot).
+
+    ``kidnaps`` are (at_s, (x, y, theta)) in time order. From ``at_s`` on, the truth is the
+    route rigidly moved so that its pose at ``at_s`` lands on the kidnap pose; the wheels do
+    not feel the jump, so :meth:`odometry_pose_at` (from which odometry is differenced) is the
+    route itself and the odometry stream is exactly that of the route without kidnaps.
+    """
+
+    def __init__(
+        self, driver: RouteDriver, kidnaps: list[tuple[float, tuple[float, float, float]]]
+    ) -> None:
+        self.driver = driver
+        self._at = [float(at) for at, _ in kidnaps]
+        self._moves: list[tuple[float, float, float, float]] = []  # cos, sin, tx, ty
+        self._dtheta: list[float] = []
+        for at, (x, y, theta) in kidnaps:
+            bx, by, bth = driver.pose_at(at)
+            dth = float(angle_diff(theta, bth))
+            c, s = math.cos(dth), math.sin(dth)
+            self._moves.append((c, s, x - (c * bx - s * by), y - (s * bx + c * by)))
+            self._dtheta.append(dth)
+
+    def odometry_pose_at(self, t: float) -> FloatArray:
+        """The pose the odometry integrates (the route, never kidnapped)."""
+        return self.driver.pose_at(t)
+
+    def pose_at(self, t: float) -> FloatArray:
+        """The true pose at ``t``: the route moved by the latest kidnap at or before ``t``."""
+        pose = self.driver.pose_at(t)
+        k = bisect.bisect_right(self._at, t + 1e-9) - 1
+        if k < 0:
+            return pose
+        c, s, tx, ty = self._moves[k]
+        x, y = pose[0], pose[1]
+        return np.array(
+            [c * x - s * y + tx, s * x + c * y + ty, wrap_angle(pose[2] + self._dtheta[k])]
+        )
+
+    def corner_times(self, t0: float, t1: float) -> list[float]:
+        """As :meth:`RouteDriver.corner_times` (a rigid move keeps motion piecewise linear)."""
+        return self.driver.corner_times(t0, t1)

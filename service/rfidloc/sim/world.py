@@ -27,7 +27,7 @@ from rfidloc.core.hf import ReaderLayout, TagField
 from rfidloc.core.pathloss import PathLossModel
 from rfidloc.scenarios.schema import RobotTruth, Scenario
 from rfidloc.sim.floor import detect, installed_tags
-from rfidloc.sim.motion import RouteDriver, noisy_odometry, relative_motion, to_robot_frame
+from rfidloc.sim.motion import noisy_odometry, relative_motion, to_robot_frame
 from rfidloc.sim.rssi import Channel, world_tags
 from rfidloc.sim.uhf import TrueAntenna, sweep_reads, true_antennas
 from rfidloc.sites import ReaderSpec
@@ -199,13 +199,7 @@ def _robot_stream(
     robot = site.robot(unit.entity)
     assert robot is not None
     truth: RobotTruth = sc.robot_truth(robot.id)
-    driver = RouteDriver(
-        truth.route.waypoints,
-        truth.route.speed_m_s,
-        truth.route.turn_rate_rad_s,
-        loop=truth.route.loop,
-        start_delay_s=truth.route.start_delay_s,
-    )
+    route = sc.truth_route(robot.id)  # truth jumps at kidnaps; odometry does not
     rng = world.rng("unit", unit.name)
     readers = [site.reader(r) for r in unit.readers]
     hf_readers = [r for r in readers if r is not None and r.band == "hf"]
@@ -222,16 +216,17 @@ def _robot_stream(
     sweep_every = max(1, round(truth.uhf_sweep_period_s / step))
     repeat_every = max(1, round(TRUTH_REPEAT_S / step))
     n_steps = int(duration / step + 1e-9)
-    prev = driver.pose_at(0.0)
+    prev = route.odometry_pose_at(0.0)
     odom_seq = 0
     for k in range(n_steps + 1):
         sim_t = k * step
         t = epoch + sim_t
-        pose = driver.pose_at(sim_t)
+        pose = route.pose_at(sim_t)
+        wheels = route.odometry_pose_at(sim_t)
         if k > 0:
             dx, dy, dth = noisy_odometry(
                 rng,
-                relative_motion(prev, pose),
+                relative_motion(prev, wheels),
                 step,
                 trans_std_per_s=truth.odometry.trans_std_per_s,
                 trans_std_frac=truth.odometry.trans_std_frac,
@@ -241,7 +236,7 @@ def _robot_stream(
             odo = wire.Odometry(robot_id=robot.id, seq=odom_seq, t=t, dx=dx, dy=dy, dtheta=dth)
             odom_seq += 1
             yield Publication(sim_t, wire.odom_key(site.name, robot.id), wire.encode(odo), "odom")
-        prev = pose
+        prev = wheels
         key, payload = _truth(site.name, robot.id, "robot", t, *map(float, pose))
         yield Publication(sim_t, key, payload, "truth")
         if floor is not None:
