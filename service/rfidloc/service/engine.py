@@ -82,6 +82,7 @@ class SiteRuntime:
     routing: dict[tuple[str, int], list[Route]] = field(default_factory=dict)
     robots: set[str] = field(default_factory=set)
     needs_power: set[tuple[str, int]] = field(default_factory=set)
+    robot_slots: dict[str, list[Slot]] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         self.routing = {
@@ -90,6 +91,9 @@ class SiteRuntime:
             for a in r.antennas
         }
         self.robots = {r.id for r in self.site.robots}
+        for (_, entity), slot in self.slots.items():
+            if entity in self.robots:
+                self.robot_slots.setdefault(entity, []).append(slot)
         self.needs_power = {
             key
             for key, routes in self.routing.items()
@@ -133,6 +137,7 @@ class Engine:
         self._pending_total = 0
         self._resources = Resources.create()
         self._count_lock = threading.Lock()
+        self._children: dict[tuple[int, tuple[str, ...]], Any] = {}
         self.on_site_change: Callable[[str, bool], None] | None = None
         self.storage_error: str | None = None
         metrics.track_queue("ingress", lambda: float(self._ingress.qsize()))
@@ -300,14 +305,22 @@ class Engine:
 
     def submit(self, channel: str, key: str, payload: bytes) -> None:
         """Hand a raw payload on (called on Zenoh threads; never blocks)."""
-        self.metrics.payloads_in.labels(channel=channel, transport="zenoh").inc()
+        self._child(self.metrics.payloads_in, channel, "zenoh").inc()
         try:
             self._ingress.put_nowait((channel, key, payload))
         except queue.Full:
             self._drop(channel, wire.DropReason.QUEUE_FULL, "ingress queue full")
 
+    def _child(self, metric: Any, *labels: str) -> Any:
+        """``metric.labels(*labels)``, looked up once (it takes a lock and hashes each call)."""
+        key = (id(metric), labels)
+        child = self._children.get(key)
+        if child is None:
+            child = self._children.setdefault(key, metric.labels(*labels))
+        return child
+
     def _drop(self, channel: str, reason: wire.DropReason, detail: str) -> None:
-        self.metrics.dropped.labels(channel=channel, reason=reason.value).inc()
+        self._child(self.metrics.dropped, channel, reason.value).inc()
         self._rate_log.warning(
             f"{channel}:{reason}", "dropped %s (%s): %s", channel, reason, detail
         )
@@ -380,6 +393,7 @@ class Engine:
         site = runtime.site
         drops: list[tuple[int, wire.WireError]] = []
         by_slot: dict[tuple[str, str], list[wire.ReadRound]] = {}
+        n_rounds = n_reads = 0
         now = time.time()
         for i, rnd in enumerate(rounds):
             try:
@@ -402,10 +416,13 @@ class Engine:
                 self._drop("reads", exc.reason, exc.detail)
                 drops.append((i, exc))
                 continue
-            self.metrics.rounds_in.labels(site=site.name).inc()
-            self.metrics.reads_in.labels(site=site.name).inc(len(rnd.reads))
+            n_rounds += 1
+            n_reads += len(rnd.reads)
             for route in routes:
                 by_slot.setdefault((route.kind, route.entity_id), []).append(rnd)
+        if n_rounds:  # one counter update per payload, not per round
+            self._child(self.metrics.rounds_in, site.name).inc(n_rounds)
+            self._child(self.metrics.reads_in, site.name).inc(n_reads)
         for key, rs in by_slot.items():
             slot = runtime.slots.get(key)
             if slot is not None:
@@ -430,10 +447,9 @@ class Engine:
                 self._drop("odom", exc.reason, exc.detail)
                 drops.append((i, exc))
                 continue
-            self.metrics.odometry_in.labels(site=site.name).inc()
-            for (_, entity), slot in runtime.slots.items():
-                if entity == msg.robot_id:
-                    self._enqueue(slot, lambda a, m=msg: a.on_odometry(m), "odom")
+            self._child(self.metrics.odometry_in, site.name).inc()
+            for slot in runtime.robot_slots.get(msg.robot_id, ()):
+                self._enqueue(slot, lambda a, m=msg: a.on_odometry(m), "odom")
         return drops
 
     def _check_order(self, site: str, source: str, seq: int, t: float, now: float) -> None:
@@ -497,7 +513,7 @@ class Engine:
                     log.exception("estimator %s failed", adapter.key)
                     self._drop("reads", wire.DropReason.ESTIMATOR_ERROR, repr(exc))
                     continue
-                self.metrics.update_seconds.labels(estimator=adapter.kind).observe(
+                self._child(self.metrics.update_seconds, adapter.kind).observe(
                     time.perf_counter() - start
                 )
             if dirty:
@@ -507,11 +523,11 @@ class Engine:
                 except Exception as exc:
                     log.exception("estimate of %s failed", adapter.key)
                     self._drop("reads", wire.DropReason.ESTIMATOR_ERROR, repr(exc))
-                self.metrics.estimate_seconds.labels(estimator=adapter.kind).observe(
+                self._child(self.metrics.estimate_seconds, adapter.kind).observe(
                     time.perf_counter() - start
                 )
         for update in adapter.take_update_counts():
-            self.metrics.updates.labels(estimator=adapter.kind, update=update).inc()
+            self._child(self.metrics.updates, adapter.kind, update).inc()
         if slot.active and outputs:
             self._emit(slot.site, adapter, outputs)
 
@@ -562,7 +578,7 @@ class Engine:
             runtime.latest[pose.entity_id] = doc
             if self._publish is not None:
                 self._publish(_pose_key(site, pose), payload)
-        self.metrics.poses_out.labels(site=site).inc(len(docs))
+        self._child(self.metrics.poses_out, site).inc(len(docs))
         with self._history_lock:
             self._history.extend(docs)
         for listener in list(self._listeners):
