@@ -1,70 +1,23 @@
 """docker/zenoh-router-secure.json5 for real: mTLS and access control on a loopback router.
 
-Certificates come from openssl in tmp_path (a CA, the router, and one client per role);
-the router and its clients are real Zenoh sessions over ``tls/localhost``.
+Certificates come from openssl in tmp_path (``zenoh_secure.make_certs``); the router and its
+clients are real Zenoh sessions over ``tls/localhost``.
 """
 
 from __future__ import annotations
 
-import json
 import shutil
-import subprocess
 import time
 from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
 import zenoh
+from zenoh_secure import client_config, make_certs
 
 from rfidloc_client.local import free_port
 
 SECURE = Path(__file__).parents[2] / "docker" / "zenoh-router-secure.json5"
-ROLES = {
-    "router": "router",
-    "service": "rfidloc-service",
-    "consumer": "consumer",
-    "reader": "reader",
-}
-
-
-def _openssl(*args: str) -> None:
-    subprocess.run(["openssl", *args], check=True, capture_output=True, timeout=60)
-
-
-def make_certs(d: Path) -> None:
-    """A CA and one certificate per role (EC P-256), valid for localhost."""
-    key = ["-newkey", "ec", "-pkeyopt", "ec_paramgen_curve:prime256v1", "-nodes"]
-    ca, ca_key = str(d / "ca.pem"), str(d / "ca-key.pem")
-    _openssl("req", "-x509", *key, "-keyout", ca_key, "-out", ca, "-days", "2", "-subj", "/CN=ca")
-    for name, cn in ROLES.items():
-        ext = d / f"{name}.ext"
-        ext.write_text(
-            "subjectAltName=DNS:localhost,IP:127.0.0.1\nbasicConstraints=CA:FALSE\n"
-            "keyUsage=digitalSignature,keyEncipherment\nextendedKeyUsage=serverAuth,clientAuth\n"
-        )
-        csr, pem = str(d / f"{name}.csr"), str(d / f"{name}.pem")
-        _openssl(
-            "req", *key, "-keyout", str(d / f"{name}-key.pem"), "-out", csr, "-subj", f"/CN={cn}"
-        )
-        _openssl("x509", "-req", "-in", csr, "-CA", ca, "-CAkey", ca_key, "-CAcreateserial",
-                 "-out", pem, "-days", "2", "-extfile", str(ext))  # fmt: skip
-
-
-def client_config(endpoint: str, certs: Path, role: str | None) -> zenoh.Config:
-    conf = zenoh.Config()
-    conf.insert_json5("mode", '"client"')
-    conf.insert_json5("scouting/multicast/enabled", "false")
-    conf.insert_json5("listen/endpoints", "[]")
-    conf.insert_json5("connect/endpoints", json.dumps([endpoint]))
-    tls: dict[str, object] = {"root_ca_certificate": str(certs / "ca.pem")}
-    if role is not None:
-        tls |= {
-            "connect_private_key": str(certs / f"{role}-key.pem"),
-            "connect_certificate": str(certs / f"{role}.pem"),
-            "enable_mtls": True,
-        }
-    conf.insert_json5("transport/link/tls", json.dumps(tls))
-    return conf
 
 
 @pytest.fixture
@@ -131,3 +84,33 @@ def test_a_client_without_a_certificate_is_refused(secure_router: tuple[str, Pat
     endpoint, certs = secure_router
     with pytest.raises(zenoh.ZError):
         zenoh.open(client_config(endpoint, certs, None)).close()
+
+
+def test_a_readers_declared_publisher_reaches_the_service(secure_router: tuple[str, Path]) -> None:
+    """The emulators publish through declared publishers, which drop what they believe nobody
+    subscribes to: the router must let readers see the service's input subscriptions (rule
+    ``see-input-subscribers``; without it none of these 20 rounds arrived)."""
+    endpoint, certs = secure_router
+    service = zenoh.open(client_config(endpoint, certs, "service"))
+    reader = zenoh.open(client_config(endpoint, certs, "reader"))
+    got: list[bytes] = []
+    sub = service.declare_subscriber(
+        "rfid/v1/*/reads/*", lambda s: got.append(s.payload.to_bytes())
+    )
+    pub = reader.declare_publisher(
+        "rfid/v1/lab/reads/fix0", congestion_control=zenoh.CongestionControl.BLOCK
+    )
+    try:
+        time.sleep(1.0)  # declarations propagate through the router
+        for i in range(20):
+            pub.put(str(i).encode())
+            time.sleep(0.02)
+        deadline = time.monotonic() + 5.0
+        while time.monotonic() < deadline and len(got) < 20:
+            time.sleep(0.05)
+        assert got == [str(i).encode() for i in range(20)]
+    finally:
+        pub.undeclare()
+        sub.undeclare()
+        reader.close()
+        service.close()
