@@ -134,7 +134,12 @@ def cmd_bench(args: argparse.Namespace) -> int:
     suites = list(runner.SUITES) if args.suite == "all" else [args.suite]
     plots = Path(args.plots) if args.plots else None
     doc = runner.run_suites(
-        suites, quick=args.quick, seed=args.seed, plots_dir=plots, progress=_progress
+        suites,
+        quick=args.quick,
+        seed=args.seed,
+        plots_dir=plots,
+        progress=_progress,
+        scale=args.scale,
     )
     print(doc.pop("_table"))
     if args.json:
@@ -361,6 +366,12 @@ def build_parser() -> argparse.ArgumentParser:
     be.add_argument("--json", metavar="PATH", help="write the rows and machine as JSON")
     be.add_argument("--plots", metavar="DIR", help="write the scaling plots (PNG) into DIR")
     be.add_argument("--seed", type=int, default=1, help="random seed (default 1)")
+    be.add_argument(
+        "--scale",
+        type=float,
+        default=1.0,
+        help="service bench: fraction of the issue's robots and objects (default 1)",
+    )
     be.set_defaults(func=cmd_bench)
 
     add_client_verbs(sub)

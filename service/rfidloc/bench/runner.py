@@ -19,6 +19,7 @@ def run_suites(
     seed: int,
     plots_dir: Path | None,
     progress: Progress,
+    scale: float = 1.0,
 ) -> dict[str, Any]:
     """Run each suite in turn and return ``{"rows", "machine", "details", ...}``."""
     doc: dict[str, Any] = {"machine": machine(), "quick": quick, "seed": seed}
@@ -35,7 +36,7 @@ def run_suites(
             from rfidloc.bench import service_load
 
             r, d, p = service_load.run(
-                quick=quick, seed=seed, progress=progress, plots_dir=plots_dir
+                quick=quick, seed=seed, progress=progress, plots_dir=plots_dir, scale=scale
             )
         else:
             raise ValueError(f"unknown benchmark suite {suite!r}")

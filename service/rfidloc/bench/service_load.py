@@ -81,6 +81,21 @@ TARGETS = {
 }
 
 
+FULL_LOAD = {"N_HF_ROBOTS": 50, "N_OBJECTS": 900, "N_FIXED_READERS": 30, "N_UHF_ROBOTS": 10}
+
+
+def set_scale(scale: float) -> None:
+    """Scale the number of robots, objects and fixed readers (rates stay the same).
+
+    ``rfidloc bench service --scale F`` runs F times the issue's load, to find the load the
+    service sustains; every process of the run applies the same scale at start-up.
+    """
+    if not 0.0 < scale <= 1.0:
+        raise ValueError(f"--scale must be in (0, 1], got {scale}")
+    for name, full in FULL_LOAD.items():
+        globals()[name] = max(1, math.ceil(full * scale))
+
+
 def free_port() -> int:
     """An unused TCP port on loopback."""
     with socket.socket() as s:
@@ -792,10 +807,12 @@ def _stop(proc: subprocess.Popen[bytes], timeout: float = 15.0) -> None:
 
 
 def run(
-    *, quick: bool, seed: int, progress: Progress, plots_dir: Path | None
+    *, quick: bool, seed: int, progress: Progress, plots_dir: Path | None, scale: float = 1.0
 ) -> tuple[list[BenchRow], dict[str, Any], list[Path]]:
     """Start the service, the generators and the probes; measure; return rows and details."""
     import httpx
+
+    set_scale(scale)
 
     duration = QUICK_S if quick else FULL_S
     profile_s = 0.0 if quick else PROFILE_S
@@ -832,7 +849,7 @@ def run(
             startup_s = time.monotonic() - t_start
             progress(f"service: ready in {startup_s:.1f} s (pid {serve.pid}); starting the load")
             common = ["--connect", endpoint, "--duration", str(duration)]
-            common += ["--seed", str(seed), "--url", url]
+            common += ["--seed", str(seed), "--url", url, "--scale", str(scale)]
             outs: dict[str, Path] = {}
             for role, part, parts in GENERATORS:
                 out = tmp / f"gen-{role}-{part}.json"
@@ -951,6 +968,7 @@ def run(
                 for f in tmp.glob("*.log"):
                     shutil.copy(f, Path(keep) / f.name)
         rows, details, plots = _report(results, samples, m0, m1, m2, duration, startup_s, drain_s)
+        details["scale"] = scale
         prof = tmp / "profile.txt"
         if prof.exists():
             details["profile_top"] = prof.read_text()[:20000]
@@ -1114,7 +1132,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--duration", type=float, required=True)
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--out", required=True)
+    ap.add_argument("--scale", type=float, default=1.0)
     args = ap.parse_args(argv)
+    set_scale(args.scale)
     if args.what == "gen":
         run_generator(args)
         return 0
