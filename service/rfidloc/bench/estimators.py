@@ -9,7 +9,9 @@
   power level) over the three paths; the weights must agree to 1e-9 relative.
 * ``mcl_step``: Mi & Takahashi's MCL (500 particles, 8 readers, combination likelihood,
   Algorithm 1) against the same model written on the ``pfilter`` library, on the same
-  simulated odometry and detections, at equal accuracy.
+  simulated odometry and detections, at equal accuracy; the main rows are the fastest of
+  the ``kernel="numpy"`` and ``kernel="numba"`` steps, ``..._numpy_kernel`` (or
+  ``..._numba_kernel``) rows the other one.
 * Scaling of the cost per update with the particle count and with the number of entities,
   plotted, plus memory per particle and per cached matching table.
 """
@@ -422,53 +424,95 @@ def mean_error_mm(run: McLRun, est: FloatArray) -> float:
     return float(np.mean(np.hypot(*(est - run.truth[1:, :2]).T)) * 1000.0)
 
 
+MCL_KERNELS = ("numpy", "numba")
+
+
 def bench_mcl_step(quick: bool, seed: int, progress: Progress) -> list[BenchRow]:
-    """HfMcl vs pfilter: steps/s on the same recordings, and mean error of each."""
-    cfg = mcl_config()
+    """HfMcl (each kernel) vs pfilter: steps/s on the same recordings, and mean error of each.
+
+    Per recording the three run back to back, in an order rotated from one recording and
+    repeat to the next; each one's time on a recording is the best of the repeats (the least
+    disturbed by other load on a shared machine), summed over the recordings. The numba
+    kernel is compiled (or loaded from its cache) before timing. The ``steps_per_s`` and
+    ``mean_pos_error`` rows are the fastest kernel's; the ``..._numpy_kernel`` rows keep the
+    NumPy reference step against the same baseline.
+    """
+    base_cfg = mcl_config()
+    cfgs = {k: base_cfg.model_copy(update={"kernel": k}) for k in MCL_KERNELS}
     n_runs = 2 if quick else 6
     edges = 1 if quick else 4
     runs = [record_mcl_run(seed + i, edges) for i in range(n_runs)]
-    err_ours, err_lib, t_ours, t_lib = [], [], 0.0, 0.0
-    steps = 0
-    for i, rec in enumerate(runs):
-        t0 = time.perf_counter()
-        e1 = run_ours(rec, cfg, seed + i)
-        t1 = time.perf_counter()
-        e2 = run_pfilter(rec, cfg, seed + i)
-        t2 = time.perf_counter()
-        t_ours += t1 - t0
-        t_lib += t2 - t1
-        steps += rec.odometry.shape[0]
-        err_ours.append(mean_error_mm(rec, e1))
-        err_lib.append(mean_error_mm(rec, e2))
-    eo, el = float(np.mean(err_ours)), float(np.mean(err_lib))
-    progress(f"mcl_step: mean error ours {eo:.2f} mm, pfilter {el:.2f} mm over {n_runs} runs")
-    return [
-        row(
-            "mcl_step",
-            "steps_per_s",
-            "steps/s",
-            steps / t_ours,
-            steps / t_lib,
-            particles=cfg.filter.max_particles,
-            readers=len(cfg.reader_positions_m),
-            runs=n_runs,
-            steps=steps,
-            library="pfilter 0.2.5",
-            note="a step is update_motion + update_observation + estimate",
-        ),
-        row(
-            "mcl_step",
-            "mean_pos_error",
-            "mm",
-            eo,
-            el,
-            lower_is_better=True,
-            relative_difference=abs(eo - el) / el,
-            per_run_ours=err_ours,
-            per_run_pfilter=err_lib,
-        ),
-    ]
+    warm = record_mcl_run(seed, 1)
+    run_ours(McLRun(warm.odometry[:20], warm.detections[:20], warm.truth[:21], warm.tag_map),
+             cfgs["numba"], seed)  # fmt: skip
+    runners: dict[str, Callable[[McLRun, int], FloatArray]] = {
+        k: (lambda rec, sd, c=c: run_ours(rec, c, sd)) for k, c in cfgs.items()
+    }
+    runners["pfilter"] = lambda rec, sd: run_pfilter(rec, base_cfg, sd)
+    names = list(runners)
+    best_s = {(k, i): math.inf for k in names for i in range(n_runs)}
+    errs: dict[str, list[float]] = {k: [math.nan] * n_runs for k in names}
+    repeats = 3
+    for r in range(repeats):
+        for i, rec in enumerate(runs):
+            j = (i + r) % len(names)
+            for name in names[j:] + names[:j]:
+                t0 = time.perf_counter()
+                est = runners[name](rec, seed + i)
+                best_s[name, i] = min(best_s[name, i], time.perf_counter() - t0)
+                errs[name][i] = mean_error_mm(rec, est)
+    secs = {k: sum(best_s[k, i] for i in range(n_runs)) for k in names}
+    steps = sum(rec.odometry.shape[0] for rec in runs)
+    err = {k: float(np.mean(v)) for k, v in errs.items()}
+    rate = {k: steps / secs[k] for k in names}
+    best = max(MCL_KERNELS, key=lambda k: rate[k])
+    progress(
+        "mcl_step: mean error "
+        + ", ".join(f"{k} {err[k]:.2f} mm" for k in names)
+        + f" over {n_runs} runs; fastest kernel {best}"
+    )
+    rows = []
+    for kernel in (best, *(k for k in MCL_KERNELS if k != best)):
+        suffix = "" if kernel == best else f"_{kernel}_kernel"
+        rows += [
+            row(
+                "mcl_step",
+                f"steps_per_s{suffix}",
+                "steps/s",
+                rate[kernel],
+                rate["pfilter"],
+                kernel=kernel,
+                particles=base_cfg.filter.max_particles,
+                readers=len(base_cfg.reader_positions_m),
+                runs=n_runs,
+                repeats=repeats,
+                steps=steps,
+                library="pfilter 0.2.5",
+                note="a step is update_motion + update_observation + estimate",
+            ),
+            row(
+                "mcl_step",
+                f"time_per_step{suffix}",
+                "us",
+                1e6 / rate[kernel],
+                1e6 / rate["pfilter"],
+                lower_is_better=True,
+                kernel=kernel,
+            ),
+            row(
+                "mcl_step",
+                f"mean_pos_error{suffix}",
+                "mm",
+                err[kernel],
+                err["pfilter"],
+                lower_is_better=True,
+                kernel=kernel,
+                relative_difference=abs(err[kernel] - err["pfilter"]) / err["pfilter"],
+                per_run_ours=errs[kernel],
+                per_run_pfilter=errs["pfilter"],
+            ),
+        ]
+    return rows
 
 
 # --------------------------------------------------------------------------- scaling
@@ -498,7 +542,8 @@ def bench_scaling(
     rng = np.random.default_rng([seed, 4])
     min_s = 0.05 if quick else 0.3
     counts = [100, 300, 1000, 3000, 10_000]
-    uhf_us, hf_us = [], []
+    uhf_us: list[float] = []
+    hf_us: dict[str, list[float]] = {k: [] for k in MCL_KERNELS}
     hf_cfg = mcl_config()
     rec = record_mcl_run(seed, 1)
     busy = next(k for k, d in enumerate(rec.detections) if len(d) >= 2)
@@ -506,17 +551,17 @@ def bench_scaling(
         flt = UhfTagFilter(uhf_config(n), seed=seed)
         sweep = sweep_for(flt, (3.0, 1.5), rng)
         uhf_us.append(_time_per_call(lambda f=flt, s=sweep: f.update_observation(*s), min_s) * 1e6)
-        cfg = hf_cfg.model_copy(
-            update={"filter": ParticleFilterConfig(min_particles=n, max_particles=n)}
-        )
-        mcl = HfMcl(cfg, rec.tag_map, seed=seed)
-        o, d = rec.odometry[busy], rec.detections[busy]
+        for kernel in MCL_KERNELS:
+            pf = ParticleFilterConfig(min_particles=n, max_particles=n)
+            cfg = hf_cfg.model_copy(update={"filter": pf, "kernel": kernel})
+            mcl = HfMcl(cfg, rec.tag_map, seed=seed)
+            o, d = rec.odometry[busy], rec.detections[busy]
 
-        def hf_step(m: HfMcl = mcl, o: FloatArray = o, d: list[tuple[int, int]] = d) -> None:
-            m.update_motion(float(o[0]), float(o[1]), float(o[2]))
-            m.update_observation(d)
+            def hf_step(m: HfMcl = mcl, o: FloatArray = o, d: list[tuple[int, int]] = d) -> None:
+                m.update_motion(float(o[0]), float(o[1]), float(o[2]))
+                m.update_observation(d)
 
-        hf_us.append(_time_per_call(hf_step, min_s) * 1e6)
+            hf_us[kernel].append(_time_per_call(hf_step, min_s) * 1e6)
     progress("scaling: particles done")
     ent_counts = [1, 10, 100, 1000] if quick else [1, 10, 100, 1000, 10_000]
     cache = PowerMapCache(max_entries=2)
@@ -560,7 +605,8 @@ def bench_scaling(
     data = {
         "particles": counts,
         "uhf_update_us": uhf_us,
-        "hf_mcl_step_us": hf_us,
+        "hf_mcl_step_us": hf_us["numpy"],
+        "hf_mcl_numba_step_us": hf_us["numba"],
         "entities": ent_counts,
         "map_match_update_us_per_entity": mm_each_us,
         "map_match_estimate_us_per_entity": mm_est_us,
@@ -574,7 +620,11 @@ def bench_scaling(
     ]
     rows += [
         row("scaling", f"hf_mcl_step_us_at_{n}", "us", v, None, lower_is_better=True)
-        for n, v in zip(counts, hf_us, strict=True)
+        for n, v in zip(counts, hf_us["numpy"], strict=True)
+    ]
+    rows += [
+        row("scaling", f"hf_mcl_numba_step_us_at_{n}", "us", v, None, lower_is_better=True)
+        for n, v in zip(counts, hf_us["numba"], strict=True)
     ]
     rows += [
         row(
@@ -657,7 +707,8 @@ def _plot_scaling(plots_dir: Path, data: dict[str, Any]) -> list[Path]:
     out = []
     fig, ax = plt.subplots(figsize=(6, 4))
     ax.loglog(data["particles"], data["uhf_update_us"], "o-", label="UHF tag filter update")
-    ax.loglog(data["particles"], data["hf_mcl_step_us"], "s-", label="HF MCL step")
+    ax.loglog(data["particles"], data["hf_mcl_step_us"], "s-", label="HF MCL step (NumPy)")
+    ax.loglog(data["particles"], data["hf_mcl_numba_step_us"], "d-", label="HF MCL step (Numba)")
     ax.set_xlabel("particles")
     ax.set_ylabel("time per update (us)")
     ax.set_title("Cost per update against particle count")

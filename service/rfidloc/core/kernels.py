@@ -40,7 +40,7 @@ def compiled() -> SimpleNamespace:
         from numba import njit
     except ImportError as exc:
         raise ImportError(f"{NEEDS_NUMBA}: {exc}") from exc
-    fns = (cos_sin, mcl_motion, mcl_observe, low_variance_gather)
+    fns = (cos_sin, mcl_motion, mcl_observe, pose_stats, low_variance_gather)
     return SimpleNamespace(**{f.__name__: njit(cache=True)(f) for f in fns})
 
 
@@ -99,18 +99,15 @@ def mcl_observe(
     sigma: float,
     log_beta: float,
     extra_log_lik: FloatArray,
-    want_stats: bool,
-) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, float, float]:
+) -> tuple[FloatArray, FloatArray, float, float]:
     """Algorithm 1 steps 4-7 for every particle.
 
     log p(z | x) = sum over detections of log p(tag_j, r_i) at the reader's world position
     (eq. 2), Gaussian ``-d^2 / 2 sigma^2`` or the combination model (eq. 6: 0 inside sigma,
     log beta - d^2 / 2 sigma^2 outside), plus ``extra_log_lik`` (negative information, empty
-    when unused); weights normalised from the log-weights with the maximum subtracted; then
-    the eq. 3 weighted mean (circular for the heading) and the 3x3 covariance with wrapped
-    heading deviations (``want_stats``).
+    when unused); weights normalised from the log-weights with the maximum subtracted.
 
-    Returns (log_pos, w, mean (3,), cov (3, 3), max log_pos, max log-likelihood).
+    Returns (log_pos, w, max log_pos, max log-likelihood).
     """
     n = theta.size
     n_det = det_reader.size
@@ -159,46 +156,54 @@ def mcl_observe(
             total += e
         for i in range(n):
             w_new[i] /= total
+    return log_pos, w_new, max_pos, max_lik
+
+
+def pose_stats(
+    xy: FloatArray, theta: FloatArray, cos_t: FloatArray, sin_t: FloatArray, w: FloatArray
+) -> tuple[FloatArray, FloatArray]:
+    """Eq. 3: weighted mean (x, y, circular mean heading) and the 3x3 covariance with wrapped
+    heading deviations, as :func:`rfidloc.core.particles.weighted_pose_stats`."""
+    n = theta.size
     mean = np.zeros(3)
     cov = np.zeros((3, 3))
-    if want_stats:
-        sw = 0.0
-        mx = 0.0
-        my = 0.0
-        sc = 0.0
-        ss = 0.0
-        for i in range(n):
-            wi = w_new[i]
-            sw += wi
-            mx += wi * xy[i, 0]
-            my += wi * xy[i, 1]
-            sc += wi * cos_t[i]
-            ss += wi * sin_t[i]
-        mx /= sw
-        my /= sw
-        mt = math.atan2(ss, sc)
-        mean[0] = mx
-        mean[1] = my
-        mean[2] = mt
-        cxx = cxy = cxt = cyy = cyt = ctt = 0.0
-        for i in range(n):
-            wi = w_new[i] / sw
-            ex = xy[i, 0] - mx
-            ey = xy[i, 1] - my
-            et = (theta[i] - mt + math.pi) % _TWO_PI - math.pi
-            cxx += wi * ex * ex
-            cxy += wi * ex * ey
-            cxt += wi * ex * et
-            cyy += wi * ey * ey
-            cyt += wi * ey * et
-            ctt += wi * et * et
-        cov[0, 0] = cxx
-        cov[0, 1] = cov[1, 0] = cxy
-        cov[0, 2] = cov[2, 0] = cxt
-        cov[1, 1] = cyy
-        cov[1, 2] = cov[2, 1] = cyt
-        cov[2, 2] = ctt
-    return log_pos, w_new, mean, cov, max_pos, max_lik
+    sw = 0.0
+    mx = 0.0
+    my = 0.0
+    sc = 0.0
+    ss = 0.0
+    for i in range(n):
+        wi = w[i]
+        sw += wi
+        mx += wi * xy[i, 0]
+        my += wi * xy[i, 1]
+        sc += wi * cos_t[i]
+        ss += wi * sin_t[i]
+    mx /= sw
+    my /= sw
+    mt = math.atan2(ss, sc)
+    mean[0] = mx
+    mean[1] = my
+    mean[2] = mt
+    cxx = cxy = cxt = cyy = cyt = ctt = 0.0
+    for i in range(n):
+        wi = w[i] / sw
+        ex = xy[i, 0] - mx
+        ey = xy[i, 1] - my
+        et = (theta[i] - mt + math.pi) % _TWO_PI - math.pi
+        cxx += wi * ex * ex
+        cxy += wi * ex * ey
+        cxt += wi * ex * et
+        cyy += wi * ey * ey
+        cyt += wi * ey * et
+        ctt += wi * et * et
+    cov[0, 0] = cxx
+    cov[0, 1] = cov[1, 0] = cxy
+    cov[0, 2] = cov[2, 0] = cxt
+    cov[1, 1] = cyy
+    cov[1, 2] = cov[2, 1] = cyt
+    cov[2, 2] = ctt
+    return mean, cov
 
 
 def low_variance_gather(

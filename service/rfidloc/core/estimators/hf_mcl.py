@@ -386,25 +386,21 @@ class HfMcl:
         if self._kern is not None:
             c, s = self._cos_sin()
             det_r, det_t = np.ascontiguousarray(det.T)  # one compiled layout for the kernel
-            log_pos, self._w, mean, cov, max_pos, max_lik = self._kern.mcl_observe(
+            log_pos, self._w, max_pos, max_lik = self._kern.mcl_observe(
                 self._xy, self._theta, c, s, self._w, self._uniform, self._readers,
                 self._tags, det_r, det_t, cfg.likelihood == "combination", self._sigma,
                 math.log(cfg.likelihood_beta), self._no_extra if log_neg is None else log_neg,
-                cfg.estimate_type == "weighted_mean",
             )  # fmt: skip
-            # Eq. 3 with the weights before resampling.
-            self._cached = (mean, cov) if cfg.estimate_type == "weighted_mean" else None
         else:
             log_pos = self._detection_log_lik(readers, tags) if det.shape[0] else np.zeros(n)
             log_lik = log_pos if log_neg is None else log_pos + log_neg
             log_w = log_lik if self._uniform else np.log(self._w) + log_lik
             self._w = normalise_log_weights(log_w)
-            self._cached = None
             max_lik = float(np.max(log_lik))
             max_pos = max_lik if log_neg is None else float(np.max(log_pos))
         self._uniform = False
-        if self._cached is None:  # eq. 3 with the weights before resampling
-            self._cached = self._pose_stats(self._w)
+        # Eq. 3 with the weights before resampling.
+        self._cached = self._pose_stats(self._w)
         # The recovery monitor tracks how well the reads are explained (eq. 6 part only).
         inject = (
             self._recovery.update(float(np.mean(np.exp(log_pos))))
@@ -469,6 +465,8 @@ class HfMcl:
             return weighted_pose_stats(
                 self._xy[mask], self._theta[mask], w[mask], theta_cos_sin=(c[mask], s[mask])
             )
+        if self._kern is not None:
+            return self._kern.pose_stats(self._xy, self._theta, *self._cos_sin(), w)
         return weighted_pose_stats(self._xy, self._theta, w, theta_cos_sin=self._cos_sin())
 
     def _stats(self) -> tuple[FloatArray, FloatArray]:
