@@ -195,9 +195,11 @@ def run_offline(scenario: Scenario, seed: int) -> KidnapResult:
     return analyse(rec, scenario, epoch=0.0, mode="offline", seed=seed)
 
 
-def run_live(scenario: Scenario, seed: int, *, speed: float = 2.0, workdir: Path) -> KidnapResult:
-    """One kidnap run with real processes: ``rfidloc serve`` and ``rfidloc emulate`` over
-    Zenoh on loopback; poses and truth recorded from Zenoh."""
+def live_record(
+    scenario: Scenario, seed: int, *, speed: float = 2.0, workdir: Path
+) -> tuple[Recorder, float]:
+    """Run ``rfidloc serve`` and ``rfidloc emulate`` (the scenario written to ``workdir``) as
+    processes over Zenoh on loopback; the poses and truth they published, and the epoch."""
     path = scenario_file(scenario, workdir)
     rec, epoch, _facts = collect_live(
         str(path),
@@ -209,6 +211,12 @@ def run_live(scenario: Scenario, seed: int, *, speed: float = 2.0, workdir: Path
         workdir=workdir,
         progress=lambda _m: None,
     )
+    return rec, epoch
+
+
+def run_live(scenario: Scenario, seed: int, *, speed: float = 2.0, workdir: Path) -> KidnapResult:
+    """One kidnap run with real processes (:func:`live_record`)."""
+    rec, epoch = live_record(scenario, seed, speed=speed, workdir=workdir)
     return analyse(rec, scenario, epoch=epoch, mode="live", seed=seed)
 
 
