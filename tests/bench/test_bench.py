@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 
 from rfidloc.bench.common import row
-from rfidloc.bench.estimators import naive_sweep_weights, sweep_for, uhf_config
+from rfidloc.bench.estimators import bench_mcl_step, naive_sweep_weights, sweep_for, uhf_config
 from rfidloc.bench.service_load import make_plan, site_document, summarise_collapsed
 from rfidloc.core.estimators.uhf_tag_pf import UhfTagFilter
 from rfidloc.sites import Site
@@ -92,6 +92,9 @@ def test_estimator_correctness_and_ratios(bench_doc: dict[str, Any]) -> None:
     assert uhf["max_rel_weight_difference"]["value"] <= 1e-9
     mcl = _rows(bench_doc, "mcl_step")
     assert mcl["mean_pos_error"]["detail"]["relative_difference"] <= 0.10
+    _assert_mcl_kernel_rows(mcl)
+    scaling = _rows(bench_doc, "scaling")
+    assert {"hf_mcl_step_us_at_1000", "hf_mcl_numba_step_us_at_1000"} <= set(scaling)
     for name in ("map_match", "uhf_update", "mcl_step"):
         for r in _rows(bench_doc, name).values():
             if r["baseline"] is not None:
@@ -100,6 +103,29 @@ def test_estimator_correctness_and_ratios(bench_doc: dict[str, Any]) -> None:
     assert mem["uhf_bytes_per_particle"]["value"] >= 16  # at least x and y as float64
     assert mem["power_map_table"]["value"] > 0
     assert any(Path(p).name == "bench_scaling_particles.png" for p in bench_doc["plots"])
+
+
+def _assert_mcl_kernel_rows(mcl: dict[str, dict[str, Any]]) -> None:
+    """Main rows for the fastest kernel, ``_<kernel>_kernel`` rows for the other, each at
+    the library's accuracy."""
+    main = mcl["steps_per_s"]["detail"]["kernel"]
+    other = ({"numpy", "numba"} - {main}).pop()
+    suffix = f"_{other}_kernel"
+    assert {f"steps_per_s{suffix}", f"time_per_step{suffix}", f"mean_pos_error{suffix}"} <= set(mcl)
+    assert mcl[f"steps_per_s{suffix}"]["detail"]["kernel"] == other
+    assert mcl["steps_per_s"]["value"] >= mcl[f"steps_per_s{suffix}"]["value"]
+    for s in ("", suffix):
+        assert mcl[f"mean_pos_error{s}"]["detail"]["relative_difference"] <= 0.10
+        assert mcl[f"steps_per_s{s}"]["baseline"] == mcl["steps_per_s"]["baseline"]
+        t = mcl[f"time_per_step{s}"]
+        assert t["unit"] == "us" and math.isclose(t["value"] * mcl[f"steps_per_s{s}"]["value"], 1e6)
+
+
+def test_mcl_step_rows_compare_both_kernels_with_the_library() -> None:
+    rows = {r.metric: r.as_json() for r in bench_mcl_step(True, 3, lambda _: None)}
+    assert all(r["name"] == "mcl_step" for r in rows.values())
+    _assert_mcl_kernel_rows(rows)
+    assert rows["mean_pos_error"]["value"] < 30.0  # tracked, not just equal
 
 
 @pytest.mark.slow
