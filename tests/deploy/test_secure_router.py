@@ -15,6 +15,7 @@ import pytest
 import zenoh
 from zenoh_secure import client_config, make_certs
 
+from rfidloc import wire
 from rfidloc_client.local import free_port
 
 SECURE = Path(__file__).parents[2] / "docker" / "zenoh-router-secure.json5"
@@ -94,9 +95,8 @@ def test_a_readers_declared_publisher_reaches_the_service(secure_router: tuple[s
     service = zenoh.open(client_config(endpoint, certs, "service"))
     reader = zenoh.open(client_config(endpoint, certs, "reader"))
     got: list[bytes] = []
-    sub = service.declare_subscriber(
-        "rfid/v1/*/reads/*", lambda s: got.append(s.payload.to_bytes())
-    )
+    # the service's own subscription key (wire.INGEST_KEY), which the rule must let readers see
+    sub = service.declare_subscriber(wire.INGEST_KEY, lambda s: got.append(s.payload.to_bytes()))
     pub = reader.declare_publisher(
         "rfid/v1/lab/reads/fix0", congestion_control=zenoh.CongestionControl.BLOCK
     )

@@ -1,0 +1,241 @@
+"""docker/zenoh-router-secure-auth.json5 for real: TLS, user/password and ACL by user name.
+
+A real router process (the Python stand-in for zenohd) with the hardened config, a real
+``rfidloc serve`` and a real emulator unit, both configured by the client files in docker/
+(rendered with this test's certificates, endpoint and random passwords). Then intruders:
+no credentials, a wrong password, an unknown user (none can open a session), a peer that
+keeps retrying (opens with no transport: nothing it publishes is counted by the service, it
+receives no pose while a legitimate consumer does), and an authenticated consumer whose
+forged read the ACL drops. A read from an authenticated reader, which the service counts,
+shows the measurement would see an intruder's.
+"""
+
+from __future__ import annotations
+
+import json
+import secrets
+import shutil
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import httpx
+import pytest
+import zenoh
+from zenoh_secure import client_config, make_certs
+
+from rfidloc import wire
+from rfidloc.emulate.supervisor import unit_command
+from rfidloc.reliability.procs import metric_samples, wait_for
+from rfidloc.scenarios.schema import load_scenario
+from rfidloc.sites import dump_site
+from rfidloc_client.local import ChildProcess, free_port, router_process, serve_process, wait_ready
+
+DOCKER = Path(__file__).parents[2] / "docker"
+AUTH_ROUTER = DOCKER / "zenoh-router-secure-auth.json5"
+MTLS_ROUTER = DOCKER / "zenoh-router-secure.json5"
+SAMPLE_USERS = DOCKER / "zenoh-users.sample.txt"
+CLIENTS = {"rfidloc-service": DOCKER / "zenoh-client-service.json5",
+           "emulator": DOCKER / "zenoh-client-emulator.json5"}  # fmt: skip
+SCENARIO, SITE, UNIT = "warehouse-demo", "warehouse", "reader-dock-reader"
+POSES = f"{wire.PREFIX}/{SITE}/poses/**"
+#: how long an intruder is given to publish and to receive, while poses flow
+WINDOW_S = 3.0
+
+
+def sample_users() -> dict[str, str]:
+    """``user -> password`` of the sample dictionary (one ``user:password`` a line)."""
+    lines = [ln for ln in SAMPLE_USERS.read_text().splitlines() if ln.strip()]
+    return dict(ln.split(":", 1) for ln in lines)
+
+
+def _json(path: Path, key: str) -> Any:
+    """One key of a Zenoh JSON5 config file, as zenoh parses it."""
+    return json.loads(zenoh.Config.from_file(str(path)).get_json(key))
+
+
+def test_configs_are_consistent() -> None:
+    """Same rules and policies as the mTLS router, subjects by user name instead of CN, and
+    every user the ACL or a client file names is in the sample dictionary."""
+    for key in ("access_control/rules", "access_control/policies"):
+        assert _json(AUTH_ROUTER, key) == _json(MTLS_ROUTER, key), key
+    subjects = "access_control/subjects"
+    by_cn = {s["id"]: s["cert_common_names"] for s in _json(MTLS_ROUTER, subjects)}
+    by_user = {s["id"]: s["usernames"] for s in _json(AUTH_ROUTER, subjects)}
+    assert by_user == by_cn
+    users = sample_users()
+    assert {u for names in by_user.values() for u in names} == set(users)
+    assert _json(AUTH_ROUTER, "scouting/multicast/enabled") is False
+    assert _json(AUTH_ROUTER, "access_control/default_permission") == "deny"
+    for user, path in CLIENTS.items():
+        auth = _json(path, "transport/auth/usrpwd")
+        assert (auth["user"], auth["password"]) == (user, users[user]), path
+        assert _json(path, "mode") == "client" and _json(path, "listen/endpoints") == []
+        assert _json(path, "scouting/multicast/enabled") is False
+
+
+@dataclass
+class Stack:
+    """The router, the service and the emulator, with what the test needs to reach them."""
+
+    endpoint: str
+    certs: Path
+    passwords: dict[str, str]
+    url: str
+    service: ChildProcess
+    emulator: ChildProcess
+
+    def session(self, user: str | None, password: str | None = None, **kw: object) -> zenoh.Config:
+        usrpwd = None if user is None else (user, password or self.passwords[user])
+        return client_config(self.endpoint, self.certs, usrpwd=usrpwd, **kw)  # type: ignore[arg-type]
+
+    def metric(self, name: str, **labels: str) -> float:
+        return metric_samples(httpx.get(f"{self.url}/metrics", timeout=5).text, name, **labels)
+
+
+def _render(template: Path, out: Path, mapping: dict[str, str]) -> Path:
+    text = template.read_text()
+    for old, new in mapping.items():
+        assert old in text, f"{old!r} not in {template}"
+        text = text.replace(old, new)
+    out.write_text(text)
+    return out
+
+
+@pytest.fixture(scope="module")
+def stack(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Stack]:
+    if shutil.which("openssl") is None:
+        pytest.skip("openssl is needed to make test certificates")
+    tmp = tmp_path_factory.mktemp("auth")
+    make_certs(tmp)
+    passwords = {user: secrets.token_urlsafe(16) for user in sample_users()}
+    users_file = tmp / "users.txt"
+    users_file.write_text("".join(f"{u}:{p}\n" for u, p in passwords.items()))
+    users_file.chmod(0o400)
+    endpoint, http_port = f"tls/localhost:{free_port()}", free_port()
+    router_conf = _render(
+        AUTH_ROUTER,
+        tmp / "router.json5",
+        {"/etc/zenoh/certs/": f"{tmp}/", "/etc/zenoh/secrets/users.txt": str(users_file)},
+    )
+    client_files = {
+        user: _render(
+            template,
+            tmp / f"{user}.json5",
+            {
+                "tls/zenoh:7447": endpoint,
+                "/etc/rfidloc/certs/": f"{tmp}/",
+                sample_users()[user]: passwords[user],
+            },
+        )
+        for user, template in CLIENTS.items()
+    }
+    site_file = tmp / "warehouse.yaml"
+    site_file.write_text(dump_site(load_scenario(SCENARIO).site))
+    router = router_process(endpoint, tmp / "router.log", router_conf)
+    service = serve_process(
+        {
+            "RFIDLOC_PORT": str(http_port),
+            "RFIDLOC_DB_PATH": str(tmp / "db.sqlite3"),
+            "RFIDLOC_SITE_FILES": f'["{site_file}"]',
+            "RFIDLOC_ZENOH_CONFIG": str(client_files["rfidloc-service"]),
+        },
+        tmp / "service.log",
+    )
+    emulator = ChildProcess([], tmp / "emulator.log")
+    url = f"http://127.0.0.1:{http_port}"
+    try:
+        router.start()
+        wait_for(lambda: "listening" in router.output() or not router.running, 20.0)
+        assert router.running, router.output()
+        service.start()
+        wait_ready(url, 60.0, service)
+        emulator.argv = unit_command(SCENARIO, UNIT, epoch=time.time(), seed=1, speed=1.0,
+                                     duration_s=None, connect=[],
+                                     zenoh_config=str(client_files["emulator"]))  # fmt: skip
+        emulator.start()
+        yield Stack(endpoint, tmp, passwords, url, service, emulator)
+    finally:
+        for proc in (emulator, service, router):
+            proc.stop()
+
+
+def test_authenticated_emulator_feeds_the_service(stack: Stack) -> None:
+    """Rounds from the emulator (user ``emulator``) keep being applied and poses come out.
+
+    30 rounds, not 1: behind an ACL that hid the service's subscription from readers, the
+    emulator's declared publisher delivered its first round and then nothing."""
+    rounds = "rfidloc_rounds_received_total"
+    wait_for(lambda: stack.metric(rounds, site=SITE) >= 30, 60.0, 0.2)
+    poses = wait_for(
+        lambda: httpx.get(f"{stack.url}/api/v1/sites/{SITE}/poses", timeout=5).json(), 60.0, 0.2
+    )
+    assert {p["kind"] for p in poses} >= {"object"}
+    # the passwords are in the client files only: never in what the processes print
+    for proc in (stack.service, stack.emulator):
+        assert not any(pw in proc.output() for pw in stack.passwords.values())
+
+
+@pytest.mark.parametrize(
+    ("user", "password"),
+    [(None, None), ("emulator", "wrong-password"), ("intruder", "whatever")],
+    ids=["no-credentials", "wrong-password", "unknown-user"],
+)
+def test_without_valid_credentials_no_session_opens(
+    stack: Stack, user: str | None, password: str | None
+) -> None:
+    with pytest.raises(zenoh.ZError, match="Unable to connect"):
+        zenoh.open(stack.session(user, password or "x")).close()
+    # the same config with the right password opens: only the credentials differ
+    if user == "emulator":
+        zenoh.open(stack.session(user)).close()
+
+
+def _forged_round(seq: int) -> bytes:
+    read = wire.TagRead(epc="E2000017221101441890ABCD", rssi_dbm=-55.0)
+    return wire.encode(wire.ReadRound(reader_id="dock-reader", seq=seq, t=time.time(),
+                                      antenna=1, reads=[read]))  # fmt: skip
+
+
+def test_intruders_neither_publish_reads_nor_receive_poses(stack: Stack) -> None:
+    """During one window while poses flow: a peer without credentials that keeps retrying and
+    an authenticated consumer both put reads for site ``intruded`` (a drop the service would
+    count as unknown_site) and subscribe to poses. The consumer receives poses, the intruder
+    none and has no transport; neither's read is counted. Then one from a reader is."""
+    wait_for(lambda: stack.metric("rfidloc_poses_published_total", site=SITE) > 0, 60.0, 0.2)
+    unknown_site = {"channel": "reads", "reason": "unknown_site"}
+    before = stack.metric("rfidloc_dropped_total", **unknown_site)
+    got: dict[str, list[str]] = {"intruder": [], "consumer": []}
+    intruder = zenoh.open(stack.session(None, mode="peer", keep_trying=True))
+    consumer = zenoh.open(stack.session("consumer"))
+    subs = []
+    try:
+        for name, s in (("intruder", intruder), ("consumer", consumer)):
+            subs.append(s.declare_subscriber(POSES, lambda x, n=name: got[n].append(str(x))))
+        forged_key = wire.reads_key("intruded", "dock-reader")
+        deadline, seq = time.monotonic() + WINDOW_S, 0
+        while time.monotonic() < deadline:
+            for s in (intruder, consumer):
+                s.put(forged_key, _forged_round(seq))
+            seq += 1
+            time.sleep(0.1)
+        assert list(intruder.info.routers_zid()) == [] and list(intruder.info.peers_zid()) == []
+    finally:
+        for sub in subs:
+            sub.undeclare()
+        consumer.close()
+        intruder.close()
+    assert got["consumer"], "no pose reached the authenticated consumer in the window"
+    assert got["intruder"] == []
+    assert stack.metric("rfidloc_dropped_total", **unknown_site) == before, (
+        f"{seq} forged rounds each from the intruder and the consumer"
+    )
+    reader = zenoh.open(stack.session("reader"))
+    try:
+        time.sleep(0.5)  # the service's subscription reaches the new session
+        reader.put(forged_key, _forged_round(0))
+        wait_for(lambda: stack.metric("rfidloc_dropped_total", **unknown_site) == before + 1, 10.0)
+    finally:
+        reader.close()
