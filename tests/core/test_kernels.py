@@ -1,14 +1,17 @@
-"""The compiled HF MCL step (``HfMclConfig.kernel="numba"``) against the NumPy step.
+"""The compiled kernels (``kernel="numba"``) against the NumPy code they replace.
 
-Both kernels draw the same random numbers in the same order, so on the benchmark's recorded
-drive they give the same accuracy and status sequence; the numba kernel is deterministic by
-seed and continues bit-exactly after a snapshot/restore (including the variants, whose own
-parts stay NumPy code). Compilation happens once per machine (``cache=True``).
+HF MCL: both kernels draw the same random numbers in the same order, so on the benchmark's
+recorded drive they give the same accuracy and status sequence; the numba kernel is
+deterministic by seed and continues bit-exactly after a snapshot/restore (including the
+variants, whose own parts stay NumPy code). UHF tag filter: the compiled sweep likelihood
+gives the NumPy path's disagreement counts, hence its weights. Compilation happens once per
+machine (``cache=True``).
 """
 
 from __future__ import annotations
 
 import json
+import math
 import subprocess
 import sys
 
@@ -16,8 +19,18 @@ import numpy as np
 import pytest
 from pydantic import ValidationError
 
-from rfidloc.bench.estimators import McLRun, mcl_config, mean_error_mm, record_mcl_run
+from rfidloc.bench.estimators import (
+    McLRun,
+    mcl_config,
+    mean_error_mm,
+    naive_sweep_weights,
+    record_mcl_run,
+    sweep_for,
+    uhf_config,
+)
+from rfidloc.core.antenna import PatchPattern, TabulatedPattern
 from rfidloc.core.estimators.hf_mcl import VARIANTS, HfMcl, HfMclConfig, apply_variant
+from rfidloc.core.estimators.uhf_tag_pf import AntennaMount, UhfTagFilter, UhfTagFilterConfig
 from rfidloc.core.types import Status
 
 pytest.importorskip("numba")
@@ -131,16 +144,18 @@ import sys
 sys.modules["numba"] = None  # as if numba were not installed
 from pydantic import ValidationError
 from rfidloc.core.estimators.hf_mcl import HfMcl, HfMclConfig
+from rfidloc.core.estimators.uhf_tag_pf import UhfTagFilterConfig
 HfMcl(HfMclConfig(), [[0.0, 0.0], [0.1, 0.0]], seed=1).update_motion(0.01, 0.0, 0.0)
-try:
-    HfMclConfig(kernel="numba")
-except ValidationError as exc:
-    print(exc)
+for make in (HfMclConfig, UhfTagFilterConfig):
+    try:
+        make(kernel="numba")
+    except ValidationError as exc:
+        print(exc)
 """
     out = subprocess.run(
         [sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=True
     )
-    assert 'kernel="numba" needs the numba package' in out.stdout
+    assert out.stdout.count('kernel="numba" needs the numba package') == 2, out.stdout
     lazy = subprocess.run(
         [
             sys.executable,
@@ -154,3 +169,73 @@ except ValidationError as exc:
         check=True,
     )
     assert lazy.stdout.strip() == "False"
+
+
+# ------------------------------------------------------------------------- UHF tag filter
+
+MIXED_MOUNTS = (
+    AntennaMount(azimuth_rad=0.0, height_m=1.0),
+    AntennaMount(azimuth_rad=math.pi / 3, height_m=1.0),
+    AntennaMount(azimuth_rad=math.pi, height_m=0.5, x_m=-0.2),
+    AntennaMount(azimuth_rad=-math.pi / 2, height_m=1.0, pattern=PatchPattern(hpbw_h_deg=90)),
+)
+
+
+@pytest.mark.parametrize(
+    "update",
+    [
+        {},
+        {"propagation": "los"},
+        {"antennas": MIXED_MOUNTS, "tag_height_m": 0.7, "reflection_loss_db": 1.5},
+    ],
+    ids=["paper", "los", "mixed-mounts"],
+)
+def test_uhf_numba_kernel_counts_the_same_disagreements(update: dict[str, object]) -> None:
+    cfg = uhf_config(1000, resample=False).model_copy(update=update)
+    ref = UhfTagFilter(cfg, seed=1)
+    flt = UhfTagFilter(cfg.model_copy(update={"kernel": "numba"}), seed=1)
+    rng = np.random.default_rng(3)
+    xy = rng.uniform(-12.0, 12.0, (4000, 2))
+    for _ in range(3):
+        sweep = sweep_for(ref, (2.0, -1.0), rng, flip=0.2)
+        np.testing.assert_array_equal(
+            flt.sweep_disagreements(xy, *sweep), ref.sweep_disagreements(xy, *sweep)
+        )
+        # Only some antennas in a sweep: the others' paths are skipped, the counts agree.
+        part = tuple(a[sweep[0] % 2 == 1] for a in sweep)
+        np.testing.assert_array_equal(
+            flt.sweep_disagreements(xy, *part), ref.sweep_disagreements(xy, *part)
+        )
+        xy0, _, w0 = flt.particles()
+        naive = naive_sweep_weights(flt.config, xy0, w0, *sweep)
+        flt.update_observation(*sweep)
+        np.testing.assert_allclose(flt.particles()[2], naive, rtol=1e-9, atol=0)
+
+
+def test_uhf_numba_filter_runs_exactly_as_the_numpy_filter() -> None:
+    """Same counts, and everything else is shared code: the same particles bit for bit,
+    also across a snapshot/restore of the numba filter."""
+    cfg = uhf_config(500)
+    a = UhfTagFilter(cfg, seed=9)
+    b = UhfTagFilter(cfg.model_copy(update={"kernel": "numba"}), seed=9)
+    rng = np.random.default_rng(9)
+    for k in range(12):
+        odo = rng.normal([0.2, 0.0, 0.05], [0.02, 0.02, 0.02])
+        sweep = sweep_for(a, (3.0 - 0.2 * k, 1.5), rng)
+        for f in (a, b):
+            f.update_motion(*odo)
+            f.update_observation(*sweep)
+        if k == 5:
+            b = UhfTagFilter.restore(json.loads(json.dumps(b.snapshot())))
+            assert b.config.kernel == "numba"
+    for u, v in zip(a.particles(), b.particles(), strict=True):
+        np.testing.assert_array_equal(u, v)
+    assert (a.estimate().x, a.status) == (b.estimate().x, b.status)
+
+
+def test_uhf_numba_kernel_refuses_tabulated_patterns_by_field() -> None:
+    table = TabulatedPattern.from_pattern(PatchPattern())
+    mounts = (AntennaMount(azimuth_rad=0.0), AntennaMount(azimuth_rad=1.0, pattern=table))
+    UhfTagFilterConfig(antennas=mounts)  # fine with NumPy
+    with pytest.raises(ValidationError, match=r"antennas\[1\]\.pattern.*patch pattern only"):
+        UhfTagFilterConfig(antennas=mounts, kernel="numba")

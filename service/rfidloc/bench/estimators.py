@@ -6,7 +6,8 @@
 * ``uhf_update``: Deyle et al.'s tag filter (N=1000, 6 antennas x 9 power levels, ground and
   ceiling bounce): :meth:`UhfTagFilter.update_observation` against :func:`naive_sweep_weights`,
   a straightforward NumPy evaluation of eqs. 2-5 with one array pass per attempt (antenna and
-  power level) over the three paths; the weights must agree to 1e-9 relative.
+  power level) over the three paths; the weights must agree to 1e-9 relative. Main rows for
+  ``kernel="numpy"``, ``..._numba_kernel`` rows for ``kernel="numba"``.
 * ``mcl_step``: Mi & Takahashi's MCL (500 particles, 8 readers, combination likelihood,
   Algorithm 1) against the same model written on the ``pfilter`` library, on the same
   simulated odometry and detections, at equal accuracy; the main rows are the fastest of
@@ -199,57 +200,91 @@ def naive_sweep_weights(
     return w / w.sum()
 
 
-def bench_uhf_update(quick: bool, seed: int, progress: Progress) -> list[BenchRow]:
-    """update_observation vs the naive evaluation; identical weights to 1e-9 relative."""
-    rng = np.random.default_rng([seed, 2])
-    tag = (3.0, 1.5)
-    # Equality: fresh filters without resampling, several sweeps each.
-    max_rel = 0.0
-    n_checks = 3 if quick else 10
-    for i in range(n_checks):
-        flt = UhfTagFilter(uhf_config(resample=False), seed=seed + i)
-        xy, _, w = flt.particles()
-        for _ in range(3):
-            ant, tx, rd = sweep_for(flt, tag, rng)
-            ref = naive_sweep_weights(flt.config, xy, w, ant, tx, rd)
-            flt.update_observation(ant, tx, rd)
-            _, _, w = flt.particles()
-            max_rel = max(max_rel, float(np.max(np.abs(w - ref) / ref)))
-    progress(f"uhf_update: weights agree to {max_rel:.2e} relative over {n_checks * 3} sweeps")
-    if not max_rel <= 1e-9:
-        raise AssertionError(f"UHF weights differ from the naive evaluation: {max_rel:.3e}")
-    flt = UhfTagFilter(uhf_config(), seed=seed)
+UHF_KERNELS = ("numpy", "numba")
+
+
+def _uhf_update_seconds(
+    kernel: str, seed: int, rng: np.random.Generator, tag: tuple[float, float], reps: int
+) -> tuple[float, float, int]:
+    """Median seconds of one update_observation (cycling 8 sweeps) and of the naive
+    evaluation of one sweep, called alternately; and the attempts per sweep."""
+    flt = UhfTagFilter(uhf_config().model_copy(update={"kernel": kernel}), seed=seed)
     sweeps = [sweep_for(flt, tag, rng) for _ in range(8)]
     xy0, _, w0 = flt.particles()
     it = iter(range(10**9))
 
     def ours() -> None:
-        s = sweeps[next(it) % len(sweeps)]
-        flt.update_observation(*s)
+        flt.update_observation(*sweeps[next(it) % len(sweeps)])
 
     def base() -> None:
         naive_sweep_weights(flt.config, xy0, w0, *sweeps[0])
 
-    reps = 10 if quick else 40
+    ours()  # the numba kernel compiles (or loads its cache) on first use
     t_ours, t_base = interleaved_seconds(ours, base, reps)
-    return [
-        row(
-            "uhf_update",
-            "updates_per_s",
-            "updates/s",
-            1.0 / t_ours,
-            1.0 / t_base,
-            particles=1000,
-            attempts_per_sweep=int(sweeps[0][0].size),
-            max_rel_weight_difference=max_rel,
-            note="ours includes low-variance resampling and the recovery monitor; the "
-            "baseline only computes the weights",
-        ),
-        row(
-            "uhf_update", "time_per_update", "us", t_ours * 1e6, t_base * 1e6, lower_is_better=True
-        ),
-        row("uhf_update", "max_rel_weight_difference", "ratio", max_rel, None),
-    ]
+    return t_ours, t_base, int(sweeps[0][0].size)
+
+
+def bench_uhf_update(quick: bool, seed: int, progress: Progress) -> list[BenchRow]:
+    """update_observation (each kernel) vs the naive evaluation; identical weights to 1e-9
+    relative. The NumPy kernel keeps the main rows; ``..._numba_kernel`` rows are the
+    compiled sweep likelihood against the same baseline, timed alternately with it."""
+    rng = np.random.default_rng([seed, 2])
+    tag = (3.0, 1.5)
+    # Equality: fresh filters without resampling, several sweeps each, both kernels.
+    max_rel = dict.fromkeys(UHF_KERNELS, 0.0)
+    n_checks = 3 if quick else 10
+    for kernel in UHF_KERNELS:
+        cfg = uhf_config(resample=False).model_copy(update={"kernel": kernel})
+        for i in range(n_checks):
+            flt = UhfTagFilter(cfg, seed=seed + i)
+            xy, _, w = flt.particles()
+            for _ in range(3):
+                ant, tx, rd = sweep_for(flt, tag, rng)
+                ref = naive_sweep_weights(flt.config, xy, w, ant, tx, rd)
+                flt.update_observation(ant, tx, rd)
+                _, _, w = flt.particles()
+                max_rel[kernel] = max(max_rel[kernel], float(np.max(np.abs(w - ref) / ref)))
+    progress(
+        "uhf_update: weights agree to "
+        + ", ".join(f"{v:.2e} ({k})" for k, v in max_rel.items())
+        + f" relative over {n_checks * 3} sweeps"
+    )
+    for kernel, v in max_rel.items():
+        if not v <= 1e-9:
+            raise AssertionError(
+                f"UHF weights ({kernel}) differ from the naive evaluation: {v:.3e}"
+            )
+    rows: list[BenchRow] = []
+    for kernel in UHF_KERNELS:
+        reps = 10 if quick else 40
+        t_ours, t_base, attempts = _uhf_update_seconds(kernel, seed, rng, tag, reps)
+        suffix = "" if kernel == "numpy" else f"_{kernel}_kernel"
+        rows += [
+            row(
+                "uhf_update",
+                f"updates_per_s{suffix}",
+                "updates/s",
+                1.0 / t_ours,
+                1.0 / t_base,
+                kernel=kernel,
+                particles=1000,
+                attempts_per_sweep=attempts,
+                max_rel_weight_difference=max_rel[kernel],
+                note="ours includes low-variance resampling and the recovery monitor; the "
+                "baseline only computes the weights",
+            ),
+            row(
+                "uhf_update",
+                f"time_per_update{suffix}",
+                "us",
+                t_ours * 1e6,
+                t_base * 1e6,
+                lower_is_better=True,
+                kernel=kernel,
+            ),
+            row("uhf_update", f"max_rel_weight_difference{suffix}", "ratio", max_rel[kernel], None),
+        ]
+    return rows
 
 
 # --------------------------------------------------------------------------- HF MCL

@@ -1,7 +1,9 @@
-"""Compiled (Numba) estimator kernels: the HF MCL step of Mi & Takahashi (Sensors 2016).
+"""Compiled (Numba) estimator kernels: the HF MCL step of Mi & Takahashi (Sensors 2016) and
+the sweep likelihood of Deyle et al.'s UHF tag filter.
 
-The same arithmetic as the NumPy code in :mod:`rfidloc.core.estimators.hf_mcl`, fused into
-loops over the particles so a step costs a few calls instead of about sixty array operations.
+The same arithmetic as the NumPy code in :mod:`rfidloc.core.estimators.hf_mcl` and
+:mod:`rfidloc.core.estimators.uhf_tag_pf`, fused into loops over the particles so an update
+costs a few calls instead of tens of array operations.
 Every random number is drawn by the caller from the filter's own ``numpy.random.Generator``
 (in the NumPy kernel's order) and passed in, so the kernels are pure functions of their
 arguments: deterministic by seed, and a snapshot/restore continues bit-exactly. Results
@@ -40,7 +42,7 @@ def compiled() -> SimpleNamespace:
         from numba import njit
     except ImportError as exc:
         raise ImportError(f"{NEEDS_NUMBA}: {exc}") from exc
-    fns = (cos_sin, mcl_motion, mcl_observe, pose_stats, low_variance_gather)
+    fns = (cos_sin, mcl_motion, mcl_observe, pose_stats, low_variance_gather, uhf_disagreements)
     return SimpleNamespace(**{f.__name__: njit(cache=True)(f) for f in fns})
 
 
@@ -243,3 +245,90 @@ def low_variance_gather(
         s2[j] = sin_t[k]
         lp2[j] = log_pos[k]
     return xy2, th2, c2, s2, lp2
+
+
+def uhf_disagreements(
+    xy: FloatArray,
+    antenna_group: IntArray,
+    mount: FloatArray,
+    bore: FloatArray,
+    patch: FloatArray,
+    image_z: FloatArray,
+    bounces: FloatArray,
+    reflection_loss_db: float,
+    frequency_hz: float,
+    speed_of_light: float,
+    min_path_m: float,
+    base_dbm: float,
+    antenna: IntArray,
+    tx_power_dbm: FloatArray,
+    read: NDArray[np.bool_],
+) -> NDArray[np.int64]:
+    """Per particle, how many attempts of a sweep the power-up model gets wrong (Deyle et al.
+    eqs. 2-5), as ``UhfTagFilter.sweep_disagreements`` computes it in NumPy.
+
+    Antenna ``a`` sits at ``mount[antenna_group[a]] = (x, y, height)``; co-located antennas
+    share every image path's length and elevation (computed once per group). ``bore`` is
+    each antenna's boresight azimuth and ``patch`` its
+    :class:`~rfidloc.core.antenna.PatchPattern` (G0 dBi, HPBW_h deg, HPBW_v deg, front-back
+    dB). Per path (image heights ``image_z``, ``bounces`` reflections): pattern gain + Friis
+    loss (eq. 5, dB) - reflection loss, summed as linear power over the paths (eq. 3); the
+    required reader power is ``base_dbm - gain`` (eq. 4 solved for P_rdr), and an attempt
+    (``antenna``, ``tx_power_dbm``) powers the tag up when that is at most its power.
+    """
+    n = xy.shape[0]
+    n_groups = mount.shape[0]
+    n_paths = image_z.size
+    n_ant = bore.size
+    deg = 180.0 / math.pi
+    used_ant = np.zeros(n_ant, dtype=np.bool_)
+    used_group = np.zeros(n_groups, dtype=np.bool_)
+    for k in range(antenna.size):
+        used_ant[antenna[k]] = True
+        used_group[antenna_group[antenna[k]]] = True
+    friis = np.empty((n_groups, n_paths))
+    elev = np.empty((n_groups, n_paths))
+    az0 = np.empty(n_groups)
+    per_path = np.empty(n_paths)
+    required = np.empty(n_ant)
+    wrong = np.zeros(n, dtype=np.int64)
+    for i in range(n):
+        for g in range(n_groups):
+            if not used_group[g]:
+                continue
+            dx = xy[i, 0] - mount[g, 0]
+            dy = xy[i, 1] - mount[g, 1]
+            horiz = math.hypot(dx, dy)
+            az0[g] = math.atan2(dy, dx)
+            for p in range(n_paths):
+                dz = image_z[p] - mount[g, 2]
+                d = max(math.hypot(horiz, dz), min_path_m)
+                friis[g, p] = 20.0 * math.log10(speed_of_light / (4.0 * math.pi * d * frequency_hz))
+                elev[g, p] = math.atan2(dz, horiz) * deg
+        for a in range(n_ant):
+            if not used_ant[a]:
+                continue
+            g = antenna_group[a]
+            az = (az0[g] - bore[a] + math.pi) % _TWO_PI - math.pi
+            az_deg = ((az + math.pi) % _TWO_PI - math.pi) * deg
+            g0, h_bw, v_bw, fb = patch[a, 0], patch[a, 1], patch[a, 2], patch[a, 3]
+            top = -np.inf
+            for p in range(n_paths):
+                loss = 12.0 * ((az_deg / h_bw) ** 2 + (elev[g, p] / v_bw) ** 2)
+                v = (g0 - min(loss, fb)) + friis[g, p] - reflection_loss_db * bounces[p]
+                per_path[p] = v
+                top = max(top, v)
+            if n_paths == 1:
+                gain = per_path[0]
+            else:
+                acc = 0.0
+                for p in range(n_paths):
+                    acc += 10.0 ** ((per_path[p] - top) / 10.0)
+                gain = top + 10.0 * math.log10(acc)
+            required[a] = base_dbm - gain
+        c = 0
+        for k in range(antenna.size):
+            if (required[antenna[k]] <= tx_power_dbm[k]) != read[k]:
+                c += 1
+        wrong[i] = c
+    return wrong

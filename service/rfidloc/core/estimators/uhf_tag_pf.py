@@ -10,7 +10,9 @@ kept as logarithms; resampling is low-variance (Thrun et al. Table 4.4), as in t
 Faithful defaults: 1000 particles, uniform over a 20 m x 20 m square centred on the robot,
 weighted-mean point estimate. Named options: ``point_estimate="best_cluster"`` (AMCL's
 mean of the heaviest cluster) and the "kld" variant, a KLD-adaptive particle count
-(:func:`kld_variant_config`).
+(:func:`kld_variant_config`). ``kernel="numba"`` computes the sweep likelihood (eqs. 2-5) in
+one compiled loop over the particles (:func:`rfidloc.core.kernels.uhf_disagreements`; patch
+antenna patterns only), with the same disagreement counts as the NumPy code.
 """
 
 from __future__ import annotations
@@ -22,8 +24,8 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-from rfidloc.core import rf
-from rfidloc.core.antenna import AntennaPattern, maxrad_mp8906ptnf
+from rfidloc.core import kernels, rf
+from rfidloc.core.antenna import AntennaPattern, PatchPattern, maxrad_mp8906ptnf
 from rfidloc.core.particles import (
     ParticleFilterConfig,
     RecoveryMonitor,
@@ -129,6 +131,9 @@ class UhfTagFilterConfig(BaseModel):
         "disagrees with more than this share of its attempts",
     )
     lost_after_sweeps: int = Field(3, ge=1, description="consecutive bad sweeps before lost")
+    kernel: Literal["numpy", "numba"] = Field(
+        "numpy", description="numpy: the reference sweep likelihood; numba: the same compiled"
+    )
 
     @model_validator(mode="after")
     def _check_geometry(self) -> UhfTagFilterConfig:
@@ -143,6 +148,15 @@ class UhfTagFilterConfig(BaseModel):
                     f"antennas[{i}].height_m ({a.height_m}) must be below ceiling_height_m "
                     f"({self.ceiling_height_m})"
                 )
+        if self.kernel == "numba":
+            if not kernels.numba_available():
+                raise ValueError(kernels.NEEDS_NUMBA)
+            for i, a in enumerate(self.antennas):
+                if not isinstance(a.pattern, PatchPattern):
+                    raise ValueError(
+                        f'antennas[{i}].pattern: kernel="numba" supports the patch pattern '
+                        f'only, not {a.pattern.kind!r}; use kernel="numpy"'
+                    )
         return self
 
 
@@ -188,6 +202,9 @@ class UhfTagFilter:
             config.particles.recovery_alpha_slow, config.particles.recovery_alpha_fast
         )
         self._groups = self._antenna_groups()
+        self._kern = kernels.compiled() if config.kernel == "numba" else None
+        if self._kern is not None:
+            self._kernel_model = self._kernel_arrays()
 
     # -- model -------------------------------------------------------------------------
     def _uniform_particles(self, n: int) -> FloatArray:
@@ -207,6 +224,33 @@ class UhfTagFilter:
             else:
                 groups.append(([i], m))
         return groups
+
+    def _kernel_arrays(self) -> tuple[Any, ...]:
+        """The model as arrays for :func:`rfidloc.core.kernels.uhf_disagreements`, from the
+        same definitions the NumPy path uses (image heights as in :func:`rf.image_paths`)."""
+        cfg = self.config
+        group = np.empty(len(cfg.antennas), dtype=np.intp)
+        for g, (members, _) in enumerate(self._groups):
+            group[members] = g
+        mount = np.array([(m.x_m, m.y_m, m.height_m) for _, m in self._groups], dtype=float)
+        bore = np.array([a.azimuth_rad for a in cfg.antennas], dtype=float)
+        patch = np.array(
+            [
+                (p.boresight_gain_dbi, p.hpbw_h_deg, p.hpbw_v_deg, p.front_back_db)
+                for p in (a.pattern for a in cfg.antennas)
+                if isinstance(p, PatchPattern)
+            ],
+            dtype=float,
+        ).reshape(-1, 4)
+        h = cfg.tag_height_m
+        image_z = [h] if cfg.propagation == "los" else [h, -h, 2.0 * cfg.ceiling_height_m - h]
+        bounces = [0.0, 1.0, 1.0][: len(image_z)]
+        base = cfg.tag_threshold_dbm - cfg.cable_loss_db - cfg.tag_gain_dbi
+        return (
+            group, mount, bore, patch, np.array(image_z), np.array(bounces),
+            cfg.reflection_loss_db, cfg.frequency_hz, rf.SPEED_OF_LIGHT_M_S,
+            rf.MIN_PATH_LENGTH_M, base,
+        )  # fmt: skip
 
     def required_tx_dbm(self, xy: ArrayLike, antennas: ArrayLike | None = None) -> FloatArray:
         """Smallest reader power (dBm) that powers the tag up at each position, per antenna.
@@ -248,6 +292,9 @@ class UhfTagFilter:
     ) -> NDArray[np.int64]:
         """Per position, how many attempts the model's power-up prediction gets wrong."""
         ant, tx, rd = self._check_sweep(antenna, tx_power_dbm, read)
+        if self._kern is not None:
+            pts = np.ascontiguousarray(np.asarray(xy, dtype=float).reshape(-1, 2))
+            return self._kern.uhf_disagreements(pts, *self._kernel_model, ant, tx, rd)
         used, col = np.unique(ant, return_inverse=True)
         required = self.required_tx_dbm(xy, used)
         powered = required[:, col] <= tx[None, :]
