@@ -227,6 +227,9 @@ def test_intruders_neither_publish_reads_nor_receive_poses(stack: Stack) -> None
             sub.undeclare()
         consumer.close()
         intruder.close()
+    figures = {"forged_rounds_each": seq, "poses_to_consumer": len(got["consumer"]),
+               "poses_to_intruder": len(got["intruder"])}  # fmt: skip
+    print(json.dumps({"router_auth": figures}))  # quoted in docs/reliability.md (-s)
     assert got["consumer"], "no pose reached the authenticated consumer in the window"
     assert got["intruder"] == []
     assert stack.metric("rfidloc_dropped_total", **unknown_site) == before, (
