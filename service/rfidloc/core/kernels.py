@@ -27,6 +27,7 @@ FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.intp]
 
 _TWO_PI = 2.0 * math.pi
+_LN10_10 = math.log(10.0) / 10.0
 NEEDS_NUMBA = 'kernel="numba" needs the numba package (pip install numba), which is not installed'
 
 
@@ -323,7 +324,8 @@ def uhf_disagreements(
             else:
                 acc = 0.0
                 for p in range(n_paths):
-                    acc += 10.0 ** ((per_path[p] - top) / 10.0)
+                    x = per_path[p] - top
+                    acc += 1.0 if x == 0.0 else math.exp(x * _LN10_10)  # 10^(x / 10)
                 gain = top + 10.0 * math.log10(acc)
             required[a] = base_dbm - gain
         c = 0
