@@ -323,3 +323,34 @@ def test_posterior_and_temporal_reduce_error_on_static_object(cache: PowerMapCac
             errs[v].append(math.hypot(est[0] - pose[0], est[1] - pose[1]))
     assert np.mean(errs["temporal"]) < np.mean(errs["faithful"])
     assert np.mean(errs["posterior+temporal"]) < np.mean(errs["faithful"])
+
+
+@pytest.mark.parametrize("variant", ["faithful", "refine+temporal", "posterior"])
+def test_update_many_equals_one_search_each_bit_for_bit(variant: str) -> None:
+    """Batched k-d search over several objects sharing a table (the service's fixed-antenna
+    path) leaves each matcher exactly as sequential updates do, missing tags included."""
+    c = PowerMapCache(max_entries=4)
+    cfgs = [
+        small_config(variant=variant, averaging_window=w, confine_search=conf)
+        for w, conf in ((1, False), (2, False), (1, True), (3, False))
+    ]
+    one = [MapMatcher(cfg, 3, c) for cfg in cfgs]
+    many = [MapMatcher(cfg, 3, c) for cfg in cfgs]
+    rng = np.random.default_rng(5)
+    poses = [one[0].poses_of_cells(np.array([k]))[0] for k in (900, 4000, 12000, 20000)]
+    for step in range(15):
+        rounds = []
+        for m, pose in zip(one, poses, strict=True):
+            r = [float(v) for v in reading_for(m, pose, rng)]
+            if step % 5 == 2:
+                r[1] = None  # type: ignore[call-overload]
+            rounds.append(r)
+        for m, r in zip(one, rounds, strict=True):
+            m.update_observation(r, t=float(step))
+        MapMatcher.update_many(many, rounds, [float(step)] * len(many))
+        for a, b in zip(one, many, strict=True):
+            ea, eb = a.estimate(), b.estimate()
+            assert (ea.x, ea.y, ea.theta, ea.status) == (eb.x, eb.y, eb.theta, eb.status)
+            assert ea.cov.tobytes() == eb.cov.tobytes()
+            assert ea.quality == eb.quality
+    assert any(m.estimate().quality["n_valid"] > 0 for m in many)

@@ -263,7 +263,8 @@ class PowerMap:
 
     def __init__(self, geom: MapGeometry) -> None:
         self.geometry = geom
-        d, phi, theta = geom.axes()
+        self._axes = geom.axes()
+        d, phi, theta = self._axes
         dd, pp = np.meshgrid(d, phi, indexing="ij")
         pw = tag_powers(geom, dd.reshape(-1, 1), pp.reshape(-1, 1), theta.reshape(1, -1))
         self.powers: FloatArray = np.ascontiguousarray(pw.reshape(pw.shape[0], -1))
@@ -296,7 +297,7 @@ class PowerMap:
         """(d, phi, theta) of cells k."""
         g = self.geometry
         i_d, i_p, i_t = np.unravel_index(np.asarray(k), (g.n_d, g.n_phi, g.n_theta))
-        d, phi, theta = g.axes()
+        d, phi, theta = self._axes
         return d[i_d], phi[i_p], theta[i_t]
 
     def match_scan(self, reading: FloatArray, cells: IntArray | None = None) -> tuple[int, float]:
@@ -582,6 +583,39 @@ class MapMatcher:
         t: float | None = None,
     ) -> None:
         """One round of RSSI readings (dBm), one per tag; matches and maybe updates the pose."""
+        reading = self._take_reading(rssi_dbm, t)
+        if reading is not None:
+            self._apply_match(reading, *self._search(reading))
+
+    @staticmethod
+    def update_many(
+        matchers: Sequence[MapMatcher],
+        readings: Sequence[Sequence[float | None]],
+        t: Sequence[float | None],
+    ) -> None:
+        """``m.update_observation(r, t)`` for each matcher, with one batched k-d search per
+        shared table (the same cells and E as one search each, bit for bit)."""
+        batches: dict[int, tuple[PowerMap, list[tuple[MapMatcher, FloatArray]]]] = {}
+        for m, rssi, ti in zip(matchers, readings, t, strict=True):
+            reading = m._take_reading(rssi, ti)
+            if reading is None:
+                continue
+            if m.config.search == "kdtree" and not (m.config.confine_search and m._start_cell >= 0):
+                batches.setdefault(id(m._map), (m._map, []))[1].append((m, reading))
+            else:
+                m._apply_match(reading, *m._search(reading))
+        for pm, items in batches.values():
+            ks, es = pm.match_batch(np.array([r for _, r in items]))
+            for (m, reading), k, e in zip(items, ks.tolist(), es.tolist(), strict=True):
+                m._apply_match(reading, k, e)
+
+    def _take_reading(
+        self,
+        rssi_dbm: Mapping[int, float | None] | Mapping[str, float | None] | Sequence[float | None],
+        t: float | None,
+    ) -> FloatArray | None:
+        """Record a round (and the Remark 1 average); the reading to match, or None when a
+        tag is missing from it."""
         cfg = self.config
         vec = self._reading_vector(rssi_dbm)
         self._window[self._ptr] = vec
@@ -600,8 +634,12 @@ class MapMatcher:
         if np.any(np.isnan(reading)):
             self._n_incomplete += 1
             self._register_invalid()
-            return
-        k, e = self._search(reading)
+            return None
+        return reading
+
+    def _apply_match(self, reading: FloatArray, k: int, e: float) -> None:
+        """The state after matching ``reading`` to cell ``k`` with error ``e`` (eq. 14)."""
+        cfg = self.config
         self._last_cell, self._last_error = k, e
         d, phi, theta = (float(v) for v in self._map.cell_params(k))
         self._best_pose = self.pose_of(d, phi, theta)
