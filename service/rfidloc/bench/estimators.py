@@ -32,13 +32,13 @@ from numpy.typing import NDArray
 
 from rfidloc.bench.common import BenchRow, Progress, interleaved_seconds, row
 from rfidloc.core import rf
-from rfidloc.core.angles import angle_diff
 from rfidloc.core.estimators.hf_mcl import HfMcl, HfMclConfig, log_likelihood
 from rfidloc.core.estimators.map_match import MapMatchConfig, MapMatcher, PowerMap, PowerMapCache
 from rfidloc.core.estimators.uhf_tag_pf import UhfTagFilter, UhfTagFilterConfig
 from rfidloc.core.hf import TagField, cross_layout_8, tag_lattice
 from rfidloc.core.particles import ParticleFilterConfig
 from rfidloc.reproduce import mi
+from rfidloc.sim.motion import noisy_odometry, relative_motion
 
 FloatArray = NDArray[np.float64]
 
@@ -316,24 +316,26 @@ def mcl_config(n_particles: int = 500) -> HfMclConfig:
 
 
 def record_mcl_run(seed: int, edges: int) -> McLRun:
-    """Drive ``edges`` edges of the Mi reproduction's loop with noisy odometry (eq. 1) and
-    eq. 5 detections, as :func:`rfidloc.reproduce.mi.simulate` does."""
+    """Drive ``edges`` edges of the Mi reproduction's loop with noisy odometry (eq. 1's
+    sigma * dt, :func:`rfidloc.sim.motion.noisy_odometry`) and eq. 5 detections, as
+    :func:`rfidloc.reproduce.mi.simulate` does (nominal tag lattice, no installation jitter)."""
     rng = np.random.default_rng([seed, 3])
     route = mi.make_route(edges, None)
     layout = cross_layout_8()
     tags = tag_lattice(MCL_DENSITY, mi.FIELD_M, mi.FIELD_M)
     field = TagField(tags)
-    sig = np.asarray(mi.MOTION_SIGMA) * mi.DT_S
     poses = route.poses
     odo = np.zeros((poses.shape[0] - 1, 3))
     dets: list[list[tuple[int, int]]] = []
     for k in range(1, poses.shape[0]):
-        prev, cur = poses[k - 1], poses[k]
-        c, s = math.cos(prev[2]), math.sin(prev[2])
-        gx, gy = cur[0] - prev[0], cur[1] - prev[1]
-        o = np.array([c * gx + s * gy, -s * gx + c * gy, float(angle_diff(cur[2], prev[2]))])
-        odo[k - 1] = o + rng.normal(0.0, 1.0, 3) * sig
-        dets.append(field.detect(cur, layout))
+        odo[k - 1] = noisy_odometry(
+            rng,
+            relative_motion(poses[k - 1], poses[k]),
+            mi.DT_S,
+            trans_std_per_s=mi.MOTION_SIGMA[0],
+            rot_std_per_s=mi.MOTION_SIGMA[2],
+        )
+        dets.append(field.detect(poses[k], layout))
     return McLRun(odo, dets, poses, tags)
 
 
