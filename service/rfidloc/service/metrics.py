@@ -72,6 +72,11 @@ class Metrics:
         self.ws_dropped = Counter(
             "rfidloc_ws_poses_dropped", "Poses not sent to a slow WebSocket client", registry=r
         )
+        self.ws_timed_out = Counter(
+            "rfidloc_ws_clients_timed_out",
+            "WebSocket clients dropped because one send stayed blocked ws_send_timeout_s",
+            registry=r,
+        )
         self.snapshots = Counter(
             "rfidloc_snapshots_written", "Estimator snapshots written to SQLite", registry=r
         )

@@ -52,4 +52,7 @@ class ServiceSettings(BaseSettings):
     ws_queue_max: int = Field(
         1000, ge=1, description="pose batches buffered per WebSocket client (then counted missed)"
     )
+    ws_send_timeout_s: float = Field(
+        30.0, gt=0, description="a WebSocket client whose send stays blocked this long is dropped"
+    )
     seed: int = 0

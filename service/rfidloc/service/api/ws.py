@@ -7,6 +7,15 @@ Server messages: ``{"type": "snapshot", "poses": [...]}`` first (and after every
 (``ws_queue_max`` batches) overflowed and ``n`` poses were not sent to it. Client message:
 ``{"type": "subscribe", "site": "...", "entities": [...], "kinds": [...]}`` (omitted keys
 keep their value; empty lists mean everything).
+
+Isolation: the engine's worker threads hand batches to the event loop, where ``Hub._offer``
+only ever ``put_nowait``s into each client's bounded queue (overflow is counted, never
+awaited). Each client has its own sender coroutine; uvicorn's ``send`` waits only for that
+client's transport to drain below its write high-water mark, so a client that stops reading
+stalls nobody else. uvicorn's ping timeout does not free such a client (closing a transport
+waits for its buffer to flush), so a send blocked ``ws_send_timeout_s`` drops the client:
+counted in ``rfidloc_ws_clients_timed_out_total``, its undelivered poses in
+``rfidloc_ws_poses_dropped_total``.
 """
 
 from __future__ import annotations
@@ -45,6 +54,26 @@ class WsFilter:
 
 def _csv(value: str | None) -> set[str]:
     return {v for v in (value or "").split(",") if v}
+
+
+class _Stuck(Exception):
+    """A send stayed blocked ``ws_send_timeout_s``; ``poses`` were then not delivered."""
+
+    def __init__(self, poses: int) -> None:
+        super().__init__(poses)
+        self.poses = poses
+
+
+async def _send(websocket: WebSocket, msg: dict[str, Any], timeout: float, poses: int) -> None:
+    """``send_json``, or raise :class:`_Stuck` (``poses`` undelivered) after ``timeout`` s.
+
+    Cancelling is clean: uvicorn writes a frame at once after its transport became writable,
+    so a cancelled send wrote nothing.
+    """
+    try:
+        await asyncio.wait_for(websocket.send_json(msg), timeout)
+    except TimeoutError:
+        raise _Stuck(poses) from None
 
 
 class Hub:
@@ -112,29 +141,42 @@ async def pose_stream(websocket: WebSocket) -> None:
     hub.clients[cid] = (filt, queue)
     state.metrics.ws_clients.inc()
     settings = state.settings
+    timeout = settings.ws_send_timeout_s
     try:
-        await websocket.send_json({"type": "snapshot", "poses": _snapshot(state, filt)})
+        snapshot = {"type": "snapshot", "poses": _snapshot(state, filt)}
+        await _send(websocket, snapshot, timeout, 0)
         receiver = asyncio.create_task(_receive(websocket, state, filt, queue))
         try:
             while not receiver.done():
                 try:
                     _, poses = await asyncio.wait_for(queue.get(), settings.ws_keepalive_s)
                 except TimeoutError:
-                    await websocket.send_json({"type": "keepalive", "t": time.time()})
+                    await _send(websocket, {"type": "keepalive", "t": time.time()}, timeout, 0)
                     continue
                 if settings.ws_batch_s > 0:
                     await asyncio.sleep(settings.ws_batch_s)
                 while not queue.empty():
                     poses = poses + queue.get_nowait()[1]
                 missed = hub.missed.pop(cid, 0)
-                if missed:
-                    await websocket.send_json({"type": "missed", "poses": missed})
+                if missed:  # already counted when they overflowed
+                    await _send(websocket, {"type": "missed", "poses": missed}, timeout, len(poses))
                 if poses:
-                    await websocket.send_json({"type": "poses", "poses": poses})
+                    await _send(websocket, {"type": "poses", "poses": poses}, timeout, len(poses))
         finally:
             receiver.cancel()
             with contextlib.suppress(asyncio.CancelledError, Exception):
                 await receiver
+    except _Stuck as stuck:
+        hub.clients.pop(cid, None)  # offer it nothing more, then count what it never got
+        while not queue.empty():
+            stuck.poses += len(queue.get_nowait()[1])
+        state.metrics.ws_dropped.inc(stuck.poses)  # (hub.missed were counted on overflow)
+        state.metrics.ws_timed_out.inc()
+        with contextlib.suppress(Exception):  # only reaches a client that reads again at once
+            await asyncio.wait_for(
+                websocket.close(status.WS_1008_POLICY_VIOLATION, f"send blocked {timeout:g} s"),
+                1.0,
+            )
     except (WebSocketDisconnect, RuntimeError):
         pass
     finally:
