@@ -84,6 +84,7 @@ class Stack:
     certs: Path
     passwords: dict[str, str]
     url: str
+    router: ChildProcess
     service: ChildProcess
     emulator: ChildProcess
 
@@ -156,7 +157,7 @@ def stack(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Stack]:
                                      duration_s=None, connect=[],
                                      zenoh_config=str(client_files["emulator"]))  # fmt: skip
         emulator.start()
-        yield Stack(endpoint, tmp, passwords, url, service, emulator)
+        yield Stack(endpoint, tmp, passwords, url, router, service, emulator)
     finally:
         for proc in (emulator, service, router):
             proc.stop()
@@ -242,3 +243,22 @@ def test_intruders_neither_publish_reads_nor_receive_poses(stack: Stack) -> None
         wait_for(lambda: stack.metric("rfidloc_dropped_total", **unknown_site) == before + 1, 10.0)
     finally:
         reader.close()
+
+
+def test_service_and_emulator_authenticate_again_after_a_router_restart(stack: Stack) -> None:
+    """Rotating or revoking a password needs a router restart (the dictionary is read at
+    start): the service and the emulator reconnect with their credentials by themselves."""
+    rounds = "rfidloc_rounds_received_total"
+    stack.router.stop()
+    before = stack.metric(rounds, site=SITE)
+    down = time.monotonic()
+    stack.router.start()
+    wait_for(lambda: stack.router.output().count("listening") == 2 or not stack.router.running)
+    assert stack.router.running, stack.router.output()
+    back = time.monotonic()
+    wait_for(lambda: stack.metric(rounds, site=SITE) > before, 60.0, 0.05)
+    resumed = time.monotonic()
+    wait_for(lambda: stack.metric(rounds, site=SITE) >= before + 10, 60.0, 0.1)  # and goes on
+    figures = {"down_s": round(back - down, 2), "resumed_after_s": round(resumed - back, 2)}
+    print(json.dumps({"router_auth_restart": figures}))
+    assert stack.service.running and stack.emulator.running
