@@ -15,6 +15,8 @@ from __future__ import annotations
 import json
 import secrets
 import shutil
+import subprocess
+import sys
 import time
 from collections.abc import Iterator
 from dataclasses import dataclass
@@ -262,3 +264,17 @@ def test_service_and_emulator_authenticate_again_after_a_router_restart(stack: S
     figures = {"down_s": round(back - down, 2), "resumed_after_s": round(resumed - back, 2)}
     print(json.dumps({"router_auth_restart": figures}))
     assert stack.service.running and stack.emulator.running
+
+
+def test_emulate_refuses_a_bad_zenoh_config_naming_it(tmp_path: Path) -> None:
+    """A missing or malformed ``--zenoh-config`` stops ``rfidloc emulate`` before any unit
+    starts, with exit code 2 and the file's name in the message."""
+    bad = tmp_path / "bad.json5"
+    bad.write_text("{ mode: client")  # unterminated, and client unquoted
+    for path in (tmp_path / "missing.json5", bad):
+        out = subprocess.run(
+            [sys.executable, "-m", "rfidloc.cli", "emulate", SCENARIO, "--zenoh-config", str(path)],
+            capture_output=True, text=True, timeout=60,
+        )  # fmt: skip
+        assert out.returncode == 2, out.stderr
+        assert f"zenoh config {path}" in out.stderr and "processes" not in out.stdout
