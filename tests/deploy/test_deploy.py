@@ -43,9 +43,11 @@ COMPOSE_BIN = Path(compose.__file__).parent / "docker-compose"
 DOCS_SCREENSHOT = ROOT / "docs" / "img" / "dashboard.png"
 
 
-def compose_config(path: Path) -> subprocess.CompletedProcess[str]:
+def compose_config(*paths: Path) -> subprocess.CompletedProcess[str]:
+    """``docker-compose -f PATH ... config``: the files merged in order, as JSON."""
+    files = [arg for path in paths for arg in ("-f", str(path))]
     return subprocess.run(
-        [str(COMPOSE_BIN), "-f", str(path), "config", "--format", "json"],
+        [str(COMPOSE_BIN), *files, "config", "--format", "json"],
         capture_output=True,
         text=True,
         timeout=60,

@@ -278,3 +278,35 @@ def test_emulate_refuses_a_bad_zenoh_config_naming_it(tmp_path: Path) -> None:
         )  # fmt: skip
         assert out.returncode == 2, out.stderr
         assert f"zenoh config {path}" in out.stderr and "processes" not in out.stdout
+
+
+def test_compose_overlay_mounts_what_the_configs_name() -> None:
+    """docker-compose.secure.yml on top of the base file is valid, and every path the router
+    and client configs name is mounted where they look for it (no engine needed)."""
+    from test_deploy import COMPOSE_FILE, compose_config
+
+    out = compose_config(COMPOSE_FILE, DOCKER / "docker-compose.secure.yml")
+    assert out.returncode == 0, out.stderr
+    services = json.loads(out.stdout)["services"]
+
+    def mounts(name: str) -> dict[str, str]:
+        svc = services[name]
+        found = {v["target"]: v["source"] for v in svc.get("volumes", [])}
+        return found | {s["target"]: f"secret:{s['source']}" for s in svc.get("secrets", [])}
+
+    router = mounts("zenoh")
+    (flag, router_conf) = services["zenoh"]["command"]
+    assert flag == "-c" and Path(router[router_conf]) == AUTH_ROUTER
+    tls = _json(AUTH_ROUTER, "transport/link/tls")
+    for path in (tls["listen_certificate"], tls["listen_private_key"]):
+        assert str(Path(path).parent) in router, path
+    assert _json(AUTH_ROUTER, "transport/auth/usrpwd")["dictionary_file"] in router
+    port = _json(AUTH_ROUTER, "listen/endpoints")[0].rsplit(":", 1)[1]
+    service_conf = services["service"]["environment"]["RFIDLOC_ZENOH_CONFIG"]
+    cmd = services["emulators"]["command"]
+    emulator_conf = cmd[cmd.index("--zenoh-config") + 1]
+    for name, conf, template in (("service", service_conf, CLIENTS["rfidloc-service"]),
+                                 ("emulators", emulator_conf, CLIENTS["emulator"])):  # fmt: skip
+        assert mounts(name)[conf].startswith("secret:")  # the password file is a secret
+        assert _json(template, "transport/link/tls")["root_ca_certificate"] in mounts(name)
+        assert _json(template, "connect/endpoints") == [f"tls/zenoh:{port}"]
