@@ -16,8 +16,11 @@ they do not depend on ``--speed`` or on the machine's load:
   position error below ``threshold_m`` for ``hold_s`` of poses);
 - ``lost_s``: from the jump to the first pose whose status is ``lost``;
 - ``reconverged_s``: from the jump to the start of the first settled stretch after it;
-- ``confident_wrong_s``: how long after the jump poses still said converged while wrong
-  (error above the threshold): the window in which a consumer trusting the status is misled.
+- ``stale_s``: how long after the jump the poses still said converged while wrong (error
+  above the threshold), until the first pose that did not: the window in which a consumer
+  trusting the status is misled (the faithful filter skips its update while no tag is read);
+- ``wrong_share_before``/``_after``: share of the converged poses that were wrong (above
+  the threshold) between the cold fix and the jump, and after the fix again: false fixes.
 """
 
 from __future__ import annotations
@@ -56,9 +59,9 @@ DURATION_S = 35.0
 #: A fix counts as settled once it has been converged and within the threshold this long.
 HOLD_S = 1.0
 #: Position error (m) below which a converged pose is "near the truth". mi-8reader's normal
-#: accuracy (converged poses between cold convergence and the jump, 5 seeds offline) is
-#: about 1 cm mean and under 3 cm at the 99th percentile (docs/reliability.md); 5 cm is
-#: above every normal pose and far below the 1.1 m jump.
+#: accuracy (faithful, converged poses between the cold fix and the jump, 10 seeds offline)
+#: is 1.2 cm median of the means and at most 3.4 cm at the 99th percentile
+#: (docs/reliability.md); 5 cm is above every normal pose and far below a kidnap's jump.
 THRESHOLD_M = 0.05
 
 
@@ -73,7 +76,9 @@ class KidnapResult:
     cold_s: float | None
     lost_s: float | None
     reconverged_s: float | None
-    confident_wrong_s: float | None
+    stale_s: float
+    wrong_share_before: float
+    wrong_share_after: float
     normal_mean_error_m: float
     normal_p99_error_m: float
     poses: int
@@ -164,7 +169,8 @@ def analyse(
     after = [(t, s, e) for t, s, e in rows if t >= at_s - 1e-9]
     lost = next((t - at_s for t, s, _ in after if s == "lost"), None)
     reconverged = _settled_start(after, at_s)
-    wrong = [t for t, s, e in after if s == "converged" and e >= THRESHOLD_M]
+    stale = next((t - at_s for t, s, e in after if s != "converged" or e < THRESHOLD_M), None)
+    again = [] if reconverged is None else [(t, s, e) for t, s, e in after if t >= reconverged]
     return KidnapResult(
         mode=mode,
         variant=variant,
@@ -173,11 +179,21 @@ def analyse(
         cold_s=cold,
         lost_s=lost,
         reconverged_s=None if reconverged is None else reconverged - at_s,
-        confident_wrong_s=(max(wrong) - at_s) if wrong else 0.0,
+        stale_s=math.nan if stale is None else stale,
+        wrong_share_before=_wrong_share(
+            [(s, e) for t, s, e in rows if cold is not None and cold <= t < at_s]
+        ),
+        wrong_share_after=_wrong_share([(s, e) for _, s, e in again]),
         normal_mean_error_m=statistics.fmean(normal) if normal else math.nan,
         normal_p99_error_m=_quantile(normal, 0.99),
         poses=len(rows),
     )
+
+
+def _wrong_share(rows: list[tuple[str, float]]) -> float:
+    """Share of the converged poses whose error is above the threshold."""
+    errs = [e for s, e in rows if s == "converged"]
+    return sum(e >= THRESHOLD_M for e in errs) / len(errs) if errs else math.nan
 
 
 def _quantile(values: list[float], q: float) -> float:
@@ -226,11 +242,13 @@ def summary(results: list[KidnapResult]) -> list[dict[str, Any]]:
     for mode, variant in sorted({(r.mode, r.variant) for r in results}):
         group = [r for r in results if r.mode == mode and r.variant == variant]
         row: dict[str, Any] = {"mode": mode, "variant": variant, "runs": len(group)}
-        for name in ("cold_s", "lost_s", "reconverged_s", "confident_wrong_s"):
+        for name in ("cold_s", "lost_s", "reconverged_s", "stale_s"):
             vals = [getattr(r, name) for r in group if getattr(r, name) is not None]
             row[f"{name}_median"] = round(statistics.median(vals), 3) if vals else None
             row[f"{name}_max"] = round(max(vals), 3) if vals else None
             row[f"{name}_missing"] = len(group) - len(vals)
+        for name in ("wrong_share_before", "wrong_share_after"):
+            row[f"{name}_mean"] = round(statistics.fmean(getattr(r, name) for r in group), 4)
         row["normal_p99_error_m_max"] = round(max(r.normal_p99_error_m for r in group), 4)
         row["normal_mean_error_m_median"] = round(
             statistics.median(r.normal_mean_error_m for r in group), 4
