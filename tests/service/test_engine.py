@@ -99,7 +99,12 @@ def test_updates_run_in_order_per_entity_and_poses_go_out(
     assert updates == 19
     assert set(published) == {"rfid/v1/lab/poses/r1"}
     assert engine.snapshot_all() == 3
-    assert set(store.snapshots("lab")) == {"hf_mcl:r1", "uhf_tag_pf:r1", "map_match:box"}
+    # the objects of one fixed antenna share a slot (one batched search per round)
+    assert set(store.snapshots("lab")) == {
+        "hf_mcl:r1",
+        "uhf_tag_pf:r1",
+        "map_match:antenna/fix0/1",
+    }
 
 
 def test_queryable_source_matches_key_expressions(
@@ -195,3 +200,42 @@ def test_replacing_a_site_under_load_loses_no_update(
     assert hf.updates == 199  # every period closed by the next round, across replacements
     assert _dropped(metrics, "queue_full") == 0
     assert hf.last_seq == 198
+
+
+def test_objects_of_one_antenna_share_a_slot_and_actions_stay_per_object(tmp_path: Path) -> None:
+    """Two objects seen by one fixed antenna: one slot (one batched search per round), each
+    object's poses as with its own matcher, and a reset of one leaves the other alone."""
+    site = load_site(LAB)
+    doc = site.model_dump(mode="json")
+    crate = dict(doc["objects"][0], id="crate")
+    crate["tags"] = [dict(t, epc=f"C0C000{i + 1}") for i, t in enumerate(crate["tags"])]
+    doc["objects"].append(crate)
+    two = type(site).model_validate(doc)
+    engine, store, _, _ = _engine(tmp_path, workers=2)
+    try:
+        engine.start([two])
+        runtime = engine.site("lab")
+        assert runtime is not None
+        groups = [s for (k, _), s in runtime.slots.items() if k == "map_match"]
+        assert len(groups) == 1 and groups[0].adapter.routed_entities() == ["box", "crate"]
+        rssi = {"B0B0001": -50.0, "B0B0002": -53.0, "B0B0003": -54.0}
+        rssi |= {"C0C0001": -58.0, "C0C0002": -57.0, "C0C0003": -60.0}
+        for seq in range(5):
+            reads = [wire.TagRead(epc=e, rssi_dbm=v) for e, v in rssi.items()]
+            rnd = wire.ReadRound(reader_id="fix0", seq=seq, t=time.time(), antenna=1, reads=reads)
+            engine.ingest("reads", wire.reads_key("lab", "fix0"), wire.encode(rnd))
+        assert engine.drain(10.0)
+        assert {"box", "crate"} <= set(runtime.latest)
+        assert runtime.latest["box"]["x"] != runtime.latest["crate"]["x"]
+        group = groups[0].adapter
+        before = group.for_entity("crate").matcher.estimate()
+        engine.run_action(
+            "lab", "map_match", group.entity_id, lambda a: a.for_entity("box").reset(), "box"
+        )
+        statuses = {i.entity_id: i.status for i in group.entities()}
+        assert statuses == {"box": "initialising", "crate": "converged"}
+        after = group.for_entity("crate").matcher.estimate()
+        assert (after.x, after.y) == (before.x, before.y)
+    finally:
+        engine.stop()
+        store.close()

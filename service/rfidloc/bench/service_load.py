@@ -375,20 +375,22 @@ def _tick_function(
     counts: dict[str, Any],
     next_seq: Any,
     wire: Any,
+    clock: Any = time.time,
 ) -> tuple[Any, float, list[str]]:
+    """The tick of one generator role; ``clock()`` gives the read times (unix seconds)."""
     if role == "hf":
-        tick, keys = _hf_ticks(part, parts, plan, rng, pub, counts, next_seq, wire)
+        tick, keys = _hf_ticks(part, parts, plan, rng, pub, counts, next_seq, wire, clock)
         return tick, HF_PERIOD_S, keys
     if role == "objects":
-        tick, keys = _object_ticks(part, parts, plan, rng, pub, counts, next_seq, wire)
+        tick, keys = _object_ticks(part, parts, plan, rng, pub, counts, next_seq, wire, clock)
         return tick, OBJECT_PERIOD_S, keys
     if role == "uhf":
-        tick, keys = _uhf_ticks(plan, rng, pub, counts, next_seq, wire)
+        tick, keys = _uhf_ticks(plan, rng, pub, counts, next_seq, wire, clock)
         return tick, UHF_PERIOD_S, keys
     raise ValueError(role)
 
 
-def _hf_ticks(part, parts, plan, rng, pub, counts, next_seq, wire):  # type: ignore[no-untyped-def]
+def _hf_ticks(part, parts, plan, rng, pub, counts, next_seq, wire, clock):  # type: ignore[no-untyped-def]
     from rfidloc.core.hf import TagField, cross_layout_8
 
     lay = cross_layout_8()
@@ -421,7 +423,7 @@ def _hf_ticks(part, parts, plan, rng, pub, counts, next_seq, wire):  # type: ign
 
     def tick(k: int) -> None:
         for r in robots:
-            now = time.time()
+            now = clock()
             per_reader = dets[r][k % loop]
             for j in range(8):
                 rid = hf_reader_id(r, j)
@@ -448,7 +450,7 @@ def _hf_ticks(part, parts, plan, rng, pub, counts, next_seq, wire):  # type: ign
     return tick, [k for r in robots for k in keys[r]] + list(okeys.values())
 
 
-def _object_ticks(part, parts, plan, rng, pub, counts, next_seq, wire):  # type: ignore[no-untyped-def]
+def _object_ticks(part, parts, plan, rng, pub, counts, next_seq, wire, clock):  # type: ignore[no-untyped-def]
     from rfidloc.core.estimators.map_match import MapMatchConfig
     from rfidloc.core.pathloss import polar_from_antenna
 
@@ -478,7 +480,7 @@ def _object_ticks(part, parts, plan, rng, pub, counts, next_seq, wire):  # type:
 
     def tick(k: int) -> None:
         for rd in mine:
-            now = time.time()
+            now = clock()
             batch = []
             for a, port in plan_by_reader[rd]:
                 reads = []
@@ -500,7 +502,7 @@ def _object_ticks(part, parts, plan, rng, pub, counts, next_seq, wire):  # type:
     return tick, list(keys.values())
 
 
-def _uhf_ticks(plan, rng, pub, counts, next_seq, wire):  # type: ignore[no-untyped-def]
+def _uhf_ticks(plan, rng, pub, counts, next_seq, wire, clock):  # type: ignore[no-untyped-def]
     from rfidloc.core import rf
     from rfidloc.core.estimators.uhf_tag_pf import UhfTagFilter, UhfTagFilterConfig
 
@@ -513,7 +515,7 @@ def _uhf_ticks(plan, rng, pub, counts, next_seq, wire):  # type: ignore[no-untyp
 
     def tick(k: int) -> None:
         for r in range(N_UHF_ROBOTS):
-            now = time.time()
+            now = clock()
             need = model.required_tx_dbm(tags[r])  # (T, 6)
             batch = []
             for a in range(rf.N_ANTENNAS):

@@ -327,6 +327,14 @@ class Adapter:
         """Whether this slot publishes ``entity_id``."""
         return entity_id == self.entity_id
 
+    def routed_entities(self) -> list[str]:
+        """The site entities (routing targets of :meth:`Site.routes`) this slot serves."""
+        return [self.entity_id]
+
+    def for_entity(self, entity_id: str) -> Adapter:
+        """The adapter an action on ``entity_id`` applies to (a group's member; else self)."""
+        return self
+
     def _counted(self, update: str) -> None:
         self._update_counts.append(update)
         self.updates += 1
@@ -788,6 +796,96 @@ class MapMatchAdapter(Adapter):
         self.matcher = self._new_matcher()
 
 
+class MapMatchGroupAdapter(Adapter):
+    """The map matchers of every object one fixed antenna observes, in one slot.
+
+    A round of that antenna updates all of them with one batched k-d search per shared table
+    (:meth:`MapMatcher.update_many`; the same cells as one search each), and their poses
+    leave in one batch. Each object keeps its own :class:`MapMatchAdapter` (seed, state,
+    snapshot, actions), so the results equal those of one adapter per object.
+    """
+
+    kind = "map_match"
+    entity_kind = "object"
+
+    def __init__(
+        self, specs: list[ResolvedSpec], seed: int, resources: Resources | None = None
+    ) -> None:
+        first = specs[0].site.object(specs[0].entity_id)
+        assert first is not None
+        seen = first.observed_by
+        group = ResolvedSpec(
+            "map_match",
+            group_id(seen.reader, seen.antenna),
+            specs[0].variant,
+            specs[0].config,
+            specs[0].site,
+        )
+        super().__init__(group, seed)
+        self.members = {s.entity_id: MapMatchAdapter(s, seed, resources) for s in specs}
+
+    @property
+    def fingerprint(self) -> str:
+        return _fingerprint(
+            self.config, sorted((k, m.fingerprint) for k, m in self.members.items())
+        )
+
+    def owns(self, entity_id: str) -> bool:
+        return entity_id in self.members
+
+    def routed_entities(self) -> list[str]:
+        return list(self.members)
+
+    def for_entity(self, entity_id: str) -> Adapter:
+        return self.members.get(entity_id, self)
+
+    def take_update_counts(self) -> list[str]:
+        return [u for m in self.members.values() for u in m.take_update_counts()]
+
+    def on_rounds(self, rounds: list[wire.ReadRound], *, batch: bool) -> set[str]:
+        members = list(self.members.values())
+        matchers = [m.matcher for m in members]
+        for rnd in rounds:
+            best: dict[str, float] = {}
+            for read in rnd.reads:
+                if read.rssi_dbm is not None:
+                    best[read.epc] = max(read.rssi_dbm, best.get(read.epc, -math.inf))
+            readings = [[best.get(e) for e in m._epcs] for m in members]
+            matchers[0].update_many(matchers, readings, [rnd.t] * len(members))
+            for m in members:
+                m.last_seq = rnd.seq
+                m._counted("observation")
+        return set(self.members) if rounds else set()
+
+    def outputs(self, entities: set[str] | None = None) -> list[Output]:
+        return [
+            o
+            for k, m in self.members.items()
+            if entities is None or k in entities
+            for o in m.outputs()
+        ]
+
+    def entities(self) -> list[EntityInfo]:
+        return [i for m in self.members.values() for i in m.entities()]
+
+    def snapshot(self) -> dict[str, Any]:
+        return {"members": {k: m.snapshot() for k, m in self.members.items()}}
+
+    def restore(self, snap: dict[str, Any]) -> None:
+        for k, m in self.members.items():
+            m.restore(snap["members"][k])
+
+    def reset(self) -> None:
+        """Forget every member's pose (an action on one object resets only that one)."""
+        for m in self.members.values():
+            m.reset()
+
+
+def group_id(reader: str, antenna: int) -> str:
+    """Slot id of the objects observed by one fixed antenna (no object id contains '/')."""
+    return f"antenna/{reader}/{antenna}"
+
+
 @dataclass
 class Resources:
     """Shared, read-only helpers owned by the engine (the map matchers' table cache)."""
@@ -802,6 +900,23 @@ class Resources:
         except ImportError:
             return cls()
         return cls(power_maps=PowerMapCache(max_entries=max_power_maps))
+
+
+def build_adapters(
+    specs: list[ResolvedSpec], *, seed: int, resources: Resources | None = None
+) -> list[Adapter]:
+    """The service's adapters: one per robot estimator, one per observing fixed antenna."""
+    out: list[Adapter] = []
+    by_antenna: dict[tuple[str, int], list[ResolvedSpec]] = {}
+    for spec in specs:
+        if spec.kind != "map_match":
+            out.append(build_adapter(spec, seed=seed, resources=resources))
+            continue
+        obj = spec.site.object(spec.entity_id)
+        assert obj is not None
+        by_antenna.setdefault((obj.observed_by.reader, obj.observed_by.antenna), []).append(spec)
+    out += [MapMatchGroupAdapter(g, seed, resources) for g in by_antenna.values()]
+    return out
 
 
 def build_adapter(spec: ResolvedSpec, *, seed: int, resources: Resources | None = None) -> Adapter:

@@ -27,7 +27,7 @@ from typing import Any
 import zenoh
 
 from rfidloc import wire
-from rfidloc.service.adapters import Adapter, Output, Resources, build_adapter, resolve_site
+from rfidloc.service.adapters import Adapter, Output, Resources, build_adapters, resolve_site
 from rfidloc.service.metrics import Metrics, RateLimitedLog
 from rfidloc.service.storage import Store
 from rfidloc.sites import Route, Site
@@ -83,6 +83,7 @@ class SiteRuntime:
     robots: set[str] = field(default_factory=set)
     needs_power: set[tuple[str, int]] = field(default_factory=set)
     robot_slots: dict[str, list[Slot]] = field(default_factory=dict)
+    antenna_slots: dict[tuple[str, int], list[Slot]] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         self.routing = {
@@ -91,6 +92,14 @@ class SiteRuntime:
             for a in r.antennas
         }
         self.robots = {r.id for r in self.site.robots}
+        owner = {
+            (kind, e): slot
+            for (kind, _), slot in self.slots.items()
+            for e in slot.adapter.routed_entities()
+        }
+        for key, routes in self.routing.items():  # distinct slots, in route order
+            found = (owner.get((r.kind, r.entity_id)) for r in routes)
+            self.antenna_slots[key] = list({id(s): s for s in found if s is not None}.values())
         for (_, entity), slot in self.slots.items():
             if entity in self.robots:
                 self.robot_slots.setdefault(entity, []).append(slot)
@@ -218,10 +227,7 @@ class Engine:
         estimator's config does not validate.
         """
         resolved = resolve_site(site)
-        adapters = [
-            build_adapter(spec, seed=self.settings.seed, resources=self._resources)
-            for spec in resolved
-        ]
+        adapters = build_adapters(resolved, seed=self.settings.seed, resources=self._resources)
         slots = {
             (a.kind, a.entity_id): Slot(site.name, a, scheduled=True)  # held until resumed
             for a in adapters
@@ -392,7 +398,7 @@ class Engine:
         """Check order and freshness per round, then route the accepted rounds."""
         site = runtime.site
         drops: list[tuple[int, wire.WireError]] = []
-        by_slot: dict[tuple[str, str], list[wire.ReadRound]] = {}
+        by_slot: dict[int, tuple[Slot, list[wire.ReadRound]]] = {}
         n_rounds = n_reads = 0
         now = time.time()
         for i, rnd in enumerate(rounds):
@@ -418,15 +424,13 @@ class Engine:
                 continue
             n_rounds += 1
             n_reads += len(rnd.reads)
-            for route in routes:
-                by_slot.setdefault((route.kind, route.entity_id), []).append(rnd)
+            for slot in runtime.antenna_slots[(rnd.reader_id, rnd.antenna)]:
+                by_slot.setdefault(id(slot), (slot, []))[1].append(rnd)
         if n_rounds:  # one counter update per payload, not per round
             self._child(self.metrics.rounds_in, site.name).inc(n_rounds)
             self._child(self.metrics.reads_in, site.name).inc(n_reads)
-        for key, rs in by_slot.items():
-            slot = runtime.slots.get(key)
-            if slot is not None:
-                self._enqueue(slot, lambda a, rs=rs: a.on_rounds(rs, batch=batch), "reads")
+        for slot, rs in by_slot.values():
+            self._enqueue(slot, lambda a, rs=rs: a.on_rounds(rs, batch=batch), "reads")
         return drops
 
     def accept_odometry(
@@ -532,16 +536,23 @@ class Engine:
             self._emit(slot.site, adapter, outputs)
 
     def run_action(
-        self, site: str, kind: str, entity: str, action: Callable[[Adapter], Any]
+        self,
+        site: str,
+        kind: str,
+        entity: str,
+        action: Callable[[Adapter], Any],
+        scope: str | None = None,
     ) -> Any:
-        """Run ``action(adapter)`` exclusively with the slot's updates, then publish its poses."""
+        """Run ``action(adapter)`` exclusively with the slot's updates, then publish its poses
+        (only those of the adapter ``scope`` names, for a slot of several objects)."""
         runtime = self.site(site)
         slot = runtime.slots.get((kind, entity)) if runtime else None
         if slot is None:
             raise KeyError(entity)
         with slot.run_lock:
             result = action(slot.adapter)
-            outputs = slot.adapter.outputs()
+            target = slot.adapter if scope is None else slot.adapter.for_entity(scope)
+            outputs = target.outputs()
         if outputs:
             self._emit(site, slot.adapter, outputs)
         return result

@@ -201,15 +201,23 @@ def particles(
 
 
 async def _act(
-    runtime: SiteRuntime, engine: Any, slot: Slot, action: Any
+    runtime: SiteRuntime, engine: Any, slot: Slot, entity_id: str, action: Any
 ) -> list[wire.PoseMessage]:
+    """``action(adapter)`` on the adapter of ``entity_id`` (one object of a slot of several)."""
+
     def run(adapter: Adapter) -> list[wire.PoseMessage]:
-        action(adapter)
-        return [o.pose_message(runtime.site.name, time.time()) for o in adapter.outputs()]
+        target = adapter.for_entity(entity_id)
+        action(target)
+        return [o.pose_message(runtime.site.name, time.time()) for o in target.outputs()]
 
     try:
         return await run_in_threadpool(
-            engine.run_action, runtime.site.name, slot.adapter.kind, slot.adapter.entity_id, run
+            engine.run_action,
+            runtime.site.name,
+            slot.adapter.kind,
+            slot.adapter.entity_id,
+            run,
+            entity_id,
         )
     except ActionNotSupported as exc:
         raise HTTPException(status.HTTP_409_CONFLICT, str(exc)) from None
@@ -233,7 +241,11 @@ async def initial_pose(
     """Restart the estimator around a known pose (robots' MCL)."""
     slot = _slots(runtime, entity_id, estimator)[0]
     return await _act(
-        runtime, engine, slot, lambda a: a.initial_pose(body.x, body.y, body.theta, body.std)
+        runtime,
+        engine,
+        slot,
+        entity_id,
+        lambda a: a.initial_pose(body.x, body.y, body.theta, body.std),
     )
 
 
@@ -248,7 +260,7 @@ async def relocalise(
 ) -> list[wire.PoseMessage]:
     """Global relocalisation: forget the pose, spread the hypotheses over the whole map."""
     slot = _slots(runtime, entity_id, estimator)[0]
-    return await _act(runtime, engine, slot, lambda a: a.relocalise())
+    return await _act(runtime, engine, slot, entity_id, lambda a: a.relocalise())
 
 
 @router.post(
@@ -262,7 +274,7 @@ async def reset(
 ) -> list[wire.PoseMessage]:
     """Restart the estimator from its configured prior."""
     slot = _slots(runtime, entity_id, estimator)[0]
-    return await _act(runtime, engine, slot, lambda a: a.reset())
+    return await _act(runtime, engine, slot, entity_id, lambda a: a.reset())
 
 
 @router.get(
