@@ -41,6 +41,7 @@ from rfidloc.evaluate import Recorder, collect_live, offline_run
 from rfidloc.scenarios.schema import (
     Scenario,
     ScenarioError,
+    floor_bounds,
     load_scenario,
     parse_scenario,
     with_kidnap,
@@ -90,9 +91,7 @@ def kidnap_target(
     """A kidnap pose drawn uniformly (position over the floor map's tags, heading in
     [-pi, pi)) among those that keep the rest of the robot's route on the map."""
     scenario = load_scenario(base)
-    fmap = scenario.site.floor_maps[0]
-    xy = np.array([(t.x, t.y) for t in fmap.all_tags()], dtype=float)
-    lo, hi = xy.min(axis=0), xy.max(axis=0)
+    lo, hi = floor_bounds(scenario.site.floor_maps[0])
     rng = np.random.default_rng([seed, 0x6B1D])
     for _ in range(1000):
         x, y = rng.uniform(lo, hi)

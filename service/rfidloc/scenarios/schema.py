@@ -12,7 +12,7 @@ import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from rfidloc.core.pathloss import PathLossModel
-from rfidloc.sites import Site
+from rfidloc.sites import FloorMap, Site
 from rfidloc.wire import Epc, Identifier
 
 if TYPE_CHECKING:
@@ -246,8 +246,7 @@ class Scenario(_Strict):
             fmap = self.site.floor_map(spec.floor_map) if spec and spec.floor_map else None
             if fmap is None:
                 continue
-            xy = np.array([(t.x, t.y) for t in fmap.all_tags()], dtype=float)
-            lo, hi = xy.min(axis=0), xy.max(axis=0)
+            lo, hi = floor_bounds(fmap)
             route = self.truth_route(truth.id)
             for i, k in enumerate(self.world.kidnaps):
                 if k.robot != truth.id:
@@ -309,6 +308,12 @@ class Scenario(_Strict):
     def object_truth(self, object_id: str) -> ObjectTruth:
         """The world entry of a site object."""
         return next(o for o in self.world.objects if o.id == object_id)
+
+
+def floor_bounds(fmap: FloorMap) -> tuple[np.ndarray, np.ndarray]:
+    """(min x, min y), (max x, max y) of a floor map's tags: where a robot can be put down."""
+    xy = np.array([(t.x, t.y) for t in fmap.all_tags()], dtype=float)
+    return xy.min(axis=0), xy.max(axis=0)
 
 
 def with_kidnap(
