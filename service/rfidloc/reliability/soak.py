@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import signal
 import subprocess
 import sys
 import tempfile
@@ -26,7 +27,7 @@ import httpx
 from prometheus_client.parser import text_string_to_metric_families
 
 from rfidloc.bench import service_load
-from rfidloc.reliability.procs import READ, Service, rss_kib, stop_process
+from rfidloc.reliability.procs import READ, Service, metrics_by_label, rss_kib, stop_process
 
 
 def _drops(text: str) -> dict[str, float]:
@@ -48,23 +49,73 @@ def _counter(text: str, name: str) -> float:
     )
 
 
+def _queues(text: str) -> dict[str, float]:
+    return metrics_by_label(text, "rfidloc_queue_depth", "queue")
+
+
+def _slope_mib_per_min(samples: list[dict[str, Any]]) -> float:
+    """Least-squares RSS slope over ``samples`` (MiB per minute)."""
+    if len(samples) < 2:
+        return 0.0
+    t = [s["t_s"] for s in samples]
+    m = [s["rss_kib"] / 1024 for s in samples]
+    tm, mm = sum(t) / len(t), sum(m) / len(m)
+    den = sum((x - tm) ** 2 for x in t)
+    return 60.0 * sum((x - tm) * (y - mm) for x, y in zip(t, m, strict=True)) / max(den, 1e-9)
+
+
+def _memtrace_lines(path: Path) -> list[dict[str, Any]]:
+    if not path.exists():
+        return []
+    return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+
+
+def _wait_lines(path: Path, n: int, proc: subprocess.Popen[bytes], timeout: float) -> None:
+    deadline = time.monotonic() + timeout
+    while len(_memtrace_lines(path)) < n and time.monotonic() < deadline:
+        if proc.poll() is not None:
+            return
+        time.sleep(0.5)
+
+
 def run(
-    *, duration_s: float, warmup_s: float, sample_s: float = 5.0, seed: int = 1
+    *,
+    duration_s: float,
+    warmup_s: float,
+    sample_s: float = 5.0,
+    seed: int = 1,
+    generators: tuple[tuple[str, int, int], ...] = service_load.GENERATORS,
+    env: dict[str, str] | None = None,
+    tracemalloc_frames: int = 0,
 ) -> dict[str, Any]:
-    """Run the soak; returns the figures (RSS series, growth, drops after warm-up)."""
+    """Run the soak; returns the figures (RSS series, growth, drops after warm-up).
+
+    ``generators`` is a share of the bench load ((role, part, parts) as in
+    ``service_load.GENERATORS``; e.g. ``("hf", 0, 4)`` is a quarter of the HF robots).
+    ``env`` adds to the service's environment (e.g. ``MALLOC_ARENA_MAX``).
+    ``tracemalloc_frames > 0`` arms the service's memory diagnostic
+    (:mod:`rfidloc.service.memtrace`): tracing starts at the end of the warm-up, a baseline is
+    taken a third of the way through the rest (at most 60 s later), and the result's
+    ``tracemalloc`` holds the traced totals and the top growth from that baseline to the end.
+    """
     with tempfile.TemporaryDirectory(prefix="rfidloc-soak-") as tmp_s:
         tmp = Path(tmp_s)
         site_file = tmp / "bench-site.json"
         site_file.write_text(json.dumps(service_load.site_document(service_load.make_plan(seed))))
+        trace_file = tmp / "memtrace.jsonl"
         svc = Service(db=tmp / "db.sqlite3", log=tmp / "service.log", sites=[site_file])
-        svc.env = {"RFIDLOC_SNAPSHOT_INTERVAL_S": "30"}
+        svc.env = {"RFIDLOC_SNAPSHOT_INTERVAL_S": "30", **(env or {})}
+        if tracemalloc_frames > 0:
+            svc.env["RFIDLOC_TRACEMALLOC_PATH"] = str(trace_file)
+            svc.env["RFIDLOC_TRACEMALLOC_FRAMES"] = str(tracemalloc_frames)
         gens: list[subprocess.Popen[bytes]] = []
+        trace: list[dict[str, Any]] = []
         try:
             svc.start(timeout=240)
             assert svc.proc is not None
             total = warmup_s + duration_s
             outs = []
-            for role, part, parts in service_load.GENERATORS:
+            for role, part, parts in generators:
                 out = tmp / f"gen-{role}-{part}.json"
                 outs.append(out)
                 cmd = [sys.executable, "-m", "rfidloc.bench.service_load", "gen", "--role", role]
@@ -86,6 +137,7 @@ def run(
             time.sleep(max(0.0, start_at - time.time()))
             t0 = time.monotonic()
             samples: list[dict[str, Any]] = []
+            signals = [warmup_s, warmup_s + min(60.0, duration_s / 3)] if tracemalloc_frames else []
             with httpx.Client(base_url=svc.url, headers=READ, timeout=30) as http:
                 while True:
                     elapsed = time.monotonic() - t0
@@ -97,11 +149,21 @@ def run(
                             "drops": _drops(text),
                             "rounds": _counter(text, "rfidloc_rounds_received_total"),
                             "poses": _counter(text, "rfidloc_poses_published_total"),
+                            "queues": _queues(text),
                         }
                     )
+                    if signals and elapsed >= signals[0]:  # start tracing, then the baseline
+                        _wait_lines(trace_file, 2 - len(signals), svc.proc, 300)
+                        svc.proc.send_signal(signal.SIGUSR1)
+                        signals.pop(0)
                     if elapsed >= total or svc.proc.poll() is not None:
                         break
                     time.sleep(min(sample_s, max(0.1, total - elapsed)))
+            if tracemalloc_frames > 0 and svc.proc.poll() is None:
+                _wait_lines(trace_file, 2, svc.proc, 300)
+                svc.proc.send_signal(signal.SIGUSR1)  # the end's dump
+                _wait_lines(trace_file, 3, svc.proc, 300)
+            trace = _memtrace_lines(trace_file)
             alive = svc.proc.poll() is None
         finally:
             for g in gens:
@@ -115,20 +177,54 @@ def run(
         if v - warm["drops"].get(k, 0.0) > 0
     }
     span = max(1e-9, end["t_s"] - warm["t_s"])
-    return {
+    steady = [s for s in samples if s["t_s"] >= warm["t_s"]]
+    mid = steady[len(steady) // 2]
+    result: dict[str, Any] = {
         "duration_s": duration_s,
         "warmup_s": warmup_s,
+        "generators": [list(g) for g in generators],
+        "env": env or {},
         "alive": alive,
         "rss_warm_mib": round(warm["rss_kib"] / 1024, 1),
+        "rss_mid_mib": round(mid["rss_kib"] / 1024, 1),
         "rss_end_mib": round(end["rss_kib"] / 1024, 1),
         "rss_max_mib": round(max(s["rss_kib"] for s in samples) / 1024, 1),
         "rss_growth_pct": round(100.0 * (end["rss_kib"] / warm["rss_kib"] - 1.0), 2),
+        "rss_growth_second_half_pct": round(100.0 * (end["rss_kib"] / mid["rss_kib"] - 1.0), 2),
+        "rss_slope_mib_per_min": round(_slope_mib_per_min(steady), 2),
+        "queues_warm": warm["queues"],
+        "queues_end": end["queues"],
+        "queues_max": {q: max(s["queues"].get(q, 0.0) for s in samples) for q in end["queues"]},
         "drops_after_warmup": after,
         "drops_during_warmup": warm["drops"],
         "rounds_per_s": round((end["rounds"] - warm["rounds"]) / span, 1),
         "poses_per_s": round((end["poses"] - warm["poses"]) / span, 1),
         "samples": samples,
     }
+    if trace:
+        last = trace[-1]
+        result["tracemalloc"] = {
+            "frames": tracemalloc_frames,
+            "dumps": [{k: v for k, v in line.items() if k != "top"} for line in trace],
+            "top_growth_after_warmup": last["top"] if len(trace) >= 2 else [],
+            "top_growth_during_warmup": trace[0]["top"],
+        }
+    return result
+
+
+def _generators(text: str) -> tuple[tuple[str, int, int], ...]:
+    """``hf:0:4,objects:0:2`` -> ``(("hf", 0, 4), ("objects", 0, 2))``."""
+    out = []
+    for item in text.split(","):
+        parts = item.split(":")
+        ok = len(parts) == 3 and parts[0] in ("hf", "objects", "uhf")
+        ok = ok and all(p.isdigit() for p in parts[1:]) and int(parts[1]) < int(parts[2])
+        if not ok:
+            raise argparse.ArgumentTypeError(
+                f"generator {item!r}: want ROLE:PART:PARTS, ROLE hf|objects|uhf, PART < PARTS"
+            )
+        out.append((parts[0], int(parts[1]), int(parts[2])))
+    return tuple(out)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -137,10 +233,26 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--warmup", type=float, default=60.0)
     ap.add_argument("--sample", type=float, default=5.0)
     ap.add_argument("--seed", type=int, default=1)
-    ap.add_argument("--json", type=Path, default=None)
+    ap.add_argument("--json", type=Path, default=None, help="summary plus every sample")
+    ap.add_argument(
+        "--generators",
+        type=_generators,
+        default=service_load.GENERATORS,
+        help="share of the bench load, ROLE:PART:PARTS,... (default: all of it)",
+    )
+    ap.add_argument("--env", action="append", default=[], help="KEY=VALUE for the service")
+    ap.add_argument(
+        "--tracemalloc", type=int, default=0, help="frames per traceback (0: diagnostic off)"
+    )
     args = ap.parse_args(argv)
     result = run(
-        duration_s=args.duration, warmup_s=args.warmup, sample_s=args.sample, seed=args.seed
+        duration_s=args.duration,
+        warmup_s=args.warmup,
+        sample_s=args.sample,
+        seed=args.seed,
+        generators=args.generators,
+        env=dict(kv.split("=", 1) for kv in args.env),
+        tracemalloc_frames=args.tracemalloc,
     )
     summary = {k: v for k, v in result.items() if k != "samples"}
     print(json.dumps(summary, indent=2, sort_keys=True))

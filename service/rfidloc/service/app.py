@@ -181,11 +181,27 @@ def create_app(settings: ServiceSettings | None = None) -> FastAPI:
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         loop = asyncio.get_running_loop()
+        trace = None
+        if settings.tracemalloc_path is not None:  # memory diagnostic, off by default
+            from rfidloc.service.memtrace import MemTrace
+
+            trace = MemTrace(
+                settings.tracemalloc_path,
+                frames=settings.tracemalloc_frames,
+                top=settings.tracemalloc_top,
+                interval_s=settings.tracemalloc_interval_s,
+                at_start=settings.tracemalloc_at_start,
+            )
+            trace.start()
         try:
             await asyncio.to_thread(_start, state, loop, app)
             yield
         finally:
-            await asyncio.to_thread(_stop, state)
+            try:
+                await asyncio.to_thread(_stop, state)
+            finally:
+                if trace is not None:
+                    trace.stop()
 
     app = FastAPI(
         title="rfidloc",

@@ -56,3 +56,12 @@ class ServiceSettings(BaseSettings):
         30.0, gt=0, description="a WebSocket client whose send stays blocked this long is dropped"
     )
     seed: int = 0
+
+    # Diagnostics (off by default; see rfidloc.service.memtrace).
+    tracemalloc_path: Path | None = Field(
+        None, description="memory diagnostic: trace allocations, dump growth here on SIGUSR1"
+    )
+    tracemalloc_frames: int = Field(8, ge=1, le=100, description="frames per traceback")
+    tracemalloc_top: int = Field(25, ge=1, description="tracebacks per dump")
+    tracemalloc_interval_s: float = Field(0.0, ge=0, description="also dump periodically (0: off)")
+    tracemalloc_at_start: bool = Field(False, description="trace from start-up, not 1st SIGUSR1")
