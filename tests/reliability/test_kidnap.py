@@ -11,9 +11,16 @@ from __future__ import annotations
 import itertools
 import json
 import math
+import subprocess
+import sys
+import threading
+import time
 from dataclasses import asdict
 from pathlib import Path
 
+import zenoh
+
+from rfidloc import wire
 from rfidloc.reliability.kidnap import (
     AT_S,
     THRESHOLD_M,
@@ -22,6 +29,10 @@ from rfidloc.reliability.kidnap import (
     live_record,
     run_offline,
 )
+from rfidloc.reliability.procs import free_port, stop_process
+from rfidloc.scenarios.schema import load_scenario, with_kidnap
+from rfidloc.service.bus import zenoh_config
+from rfidloc.sim.world import stream, units
 
 SPEED = 2.0
 SEED = 1
@@ -57,3 +68,49 @@ def test_a_kidnapped_robot_says_lost_then_converges_again_near_the_new_truth(
     assert live.reconverged_s <= 10.0 * max(live.cold_s, scenario.robot_truth(robot).step_s)
     statuses = [p.status for p in rec.poses if p.entity == robot and p.t - epoch >= AT_S]
     assert statuses[-1] == "converged"
+
+
+def test_the_emulate_flags_publish_a_kidnap_whose_odometry_shows_no_jump(
+    tmp_path: Path, sessions: list[zenoh.Session]
+) -> None:
+    """``rfidloc emulate --kidnap-at/--kidnap-to`` over real Zenoh: what the unit process
+    publishes is byte-for-byte the kidnapped world's truth and the plain world's odometry."""
+    at_s, to, seconds = 2.0, (1.23, 1.29, 0.0), 4.0
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    session = zenoh.open(zenoh_config(listen=[endpoint], connect=[]))
+    sessions.append(session)
+    got: dict[str, list[bytes]] = {"odom": [], "truth": []}
+    lock = threading.Lock()
+
+    def on_sample(sample: zenoh.Sample) -> None:
+        channel = "odom" if "/odom/" in str(sample.key_expr) else "truth"
+        with lock:
+            got[channel].append(sample.payload.to_bytes())
+
+    subs = [
+        session.declare_subscriber(f"{wire.PREFIX}/mi-8reader/{part}/mi", on_sample)
+        for part in ("odom", "truth")
+    ]
+    epoch = time.time() + 5.0  # the unit process is up and connected before t = 0
+    cmd = [sys.executable, "-m", "rfidloc.cli", "emulate", "mi-8reader", "--connect", endpoint]
+    cmd += ["--speed", "2", "--duration", repr(seconds), "--epoch", repr(epoch)]
+    cmd += ["--kidnap-at", repr(at_s), "--kidnap-to", ",".join(map(repr, to))]
+    with (tmp_path / "emulate.log").open("wb") as log:
+        emu = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT)
+    try:
+        assert emu.wait(timeout=60) == 0, (tmp_path / "emulate.log").read_text()
+    finally:
+        stop_process(emu)
+        for s in subs:
+            s.undeclare()
+    plain = load_scenario("mi-8reader")
+    kidnapped = with_kidnap(plain, at_s=at_s, to=to)
+
+    def expected(scenario: object, channel: str) -> list[bytes]:
+        unit = units(scenario)[0]  # type: ignore[arg-type]
+        pubs = stream(scenario, unit, seed=1, epoch=epoch, duration_s=seconds)  # type: ignore[arg-type]
+        return [p.payload for p in pubs if p.channel == channel]
+
+    assert got["odom"] == expected(plain, "odom")
+    assert got["truth"] == expected(kidnapped, "truth")
+    assert got["truth"] != expected(plain, "truth")
