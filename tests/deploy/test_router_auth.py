@@ -90,9 +90,15 @@ class Stack:
     service: ChildProcess
     emulator: ChildProcess
 
-    def session(self, user: str | None, password: str | None = None, **kw: object) -> zenoh.Config:
+    def session(
+        self, user: str | None, password: str | None = None, *, mode: str = "client",
+        keep_trying: bool = False,
+    ) -> zenoh.Config:  # fmt: skip
+        """A client config as ``user`` (its own password unless ``password``; None: none)."""
         usrpwd = None if user is None else (user, password or self.passwords[user])
-        return client_config(self.endpoint, self.certs, usrpwd=usrpwd, **kw)  # type: ignore[arg-type]
+        return client_config(
+            self.endpoint, self.certs, usrpwd=usrpwd, mode=mode, keep_trying=keep_trying
+        )
 
     def metric(self, name: str, **labels: str) -> float:
         return metric_samples(httpx.get(f"{self.url}/metrics", timeout=5).text, name, **labels)
