@@ -99,11 +99,11 @@ def test_updates_run_in_order_per_entity_and_poses_go_out(
     assert updates == 19
     assert set(published) == {"rfid/v1/lab/poses/r1"}
     assert engine.snapshot_all() == 3
-    # the objects of one fixed antenna share a slot (one batched search per round)
+    # the objects of one fixed reader share a slot (one batched search per payload)
     assert set(store.snapshots("lab")) == {
         "hf_mcl:r1",
         "uhf_tag_pf:r1",
-        "map_match:antenna/fix0/1",
+        "map_match:reader/fix0",
     }
 
 
@@ -202,8 +202,8 @@ def test_replacing_a_site_under_load_loses_no_update(
     assert hf.last_seq == 198
 
 
-def test_objects_of_one_antenna_share_a_slot_and_actions_stay_per_object(tmp_path: Path) -> None:
-    """Two objects seen by one fixed antenna: one slot (one batched search per round), each
+def test_objects_of_one_reader_share_a_slot_and_actions_stay_per_object(tmp_path: Path) -> None:
+    """Two objects seen by one fixed reader: one slot (one batched search per payload), each
     object's poses as with its own matcher, and a reset of one leaves the other alone."""
     site = load_site(LAB)
     doc = site.model_dump(mode="json")

@@ -797,12 +797,13 @@ class MapMatchAdapter(Adapter):
 
 
 class MapMatchGroupAdapter(Adapter):
-    """The map matchers of every object one fixed antenna observes, in one slot.
+    """The map matchers of every object one fixed reader observes, in one slot.
 
-    A round of that antenna updates all of them with one batched k-d search per shared table
-    (:meth:`MapMatcher.update_many`; the same cells as one search each), and their poses
-    leave in one batch. Each object keeps its own :class:`MapMatchAdapter` (seed, state,
-    snapshot, actions), so the results equal those of one adapter per object.
+    The rounds of a payload (one per antenna) update all of them with one batched k-d search
+    per shared table (:meth:`MapMatcher.update_many`; the same cells as one search each, and
+    each object's rounds still in order), and their poses leave in one batch. Each object
+    keeps its own :class:`MapMatchAdapter` (seed, state, snapshot, actions), so the results
+    equal those of one adapter per object.
     """
 
     kind = "map_match"
@@ -811,18 +812,16 @@ class MapMatchGroupAdapter(Adapter):
     def __init__(
         self, specs: list[ResolvedSpec], seed: int, resources: Resources | None = None
     ) -> None:
-        first = specs[0].site.object(specs[0].entity_id)
-        assert first is not None
-        seen = first.observed_by
+        site = specs[0].site
+        seen = [site.object(s.entity_id).observed_by for s in specs]  # type: ignore[union-attr]
         group = ResolvedSpec(
-            "map_match",
-            group_id(seen.reader, seen.antenna),
-            specs[0].variant,
-            specs[0].config,
-            specs[0].site,
+            "map_match", group_id(seen[0].reader), specs[0].variant, specs[0].config, site
         )
         super().__init__(group, seed)
         self.members = {s.entity_id: MapMatchAdapter(s, seed, resources) for s in specs}
+        self._by_antenna: dict[int, list[MapMatchAdapter]] = {}
+        for spec, where in zip(specs, seen, strict=True):
+            self._by_antenna.setdefault(where.antenna, []).append(self.members[spec.entity_id])
 
     @property
     def fingerprint(self) -> str:
@@ -843,19 +842,31 @@ class MapMatchGroupAdapter(Adapter):
         return [u for m in self.members.values() for u in m.take_update_counts()]
 
     def on_rounds(self, rounds: list[wire.ReadRound], *, batch: bool) -> set[str]:
-        members = list(self.members.values())
-        matchers = [m.matcher for m in members]
+        todo: list[tuple[MapMatchAdapter, list[float | None], wire.ReadRound]] = []
+        dirty: set[str] = set()
         for rnd in rounds:
+            members = self._by_antenna.get(rnd.antenna, [])
+            if any(m.entity_id in dirty for m in members):
+                self._match(todo)  # an object's second round waits for its first
+                todo, dirty = [], set()
             best: dict[str, float] = {}
             for read in rnd.reads:
                 if read.rssi_dbm is not None:
                     best[read.epc] = max(read.rssi_dbm, best.get(read.epc, -math.inf))
-            readings = [[best.get(e) for e in m._epcs] for m in members]
-            matchers[0].update_many(matchers, readings, [rnd.t] * len(members))
-            for m in members:
-                m.last_seq = rnd.seq
-                m._counted("observation")
+            todo += [(m, [best.get(e) for e in m._epcs], rnd) for m in members]
+            dirty.update(m.entity_id for m in members)
+        self._match(todo)
         return set(self.members) if rounds else set()
+
+    @staticmethod
+    def _match(todo: list[tuple[MapMatchAdapter, list[float | None], wire.ReadRound]]) -> None:
+        if not todo:
+            return
+        matchers = [m.matcher for m, _, _ in todo]
+        matchers[0].update_many(matchers, [r for _, r, _ in todo], [rnd.t for _, _, rnd in todo])
+        for m, _, rnd in todo:
+            m.last_seq = rnd.seq
+            m._counted("observation")
 
     def outputs(self, entities: set[str] | None = None) -> list[Output]:
         return [
@@ -881,9 +892,9 @@ class MapMatchGroupAdapter(Adapter):
             m.reset()
 
 
-def group_id(reader: str, antenna: int) -> str:
-    """Slot id of the objects observed by one fixed antenna (no object id contains '/')."""
-    return f"antenna/{reader}/{antenna}"
+def group_id(reader: str) -> str:
+    """Slot id of the objects observed by one fixed reader (no object id contains '/')."""
+    return f"reader/{reader}"
 
 
 @dataclass
@@ -905,17 +916,17 @@ class Resources:
 def build_adapters(
     specs: list[ResolvedSpec], *, seed: int, resources: Resources | None = None
 ) -> list[Adapter]:
-    """The service's adapters: one per robot estimator, one per observing fixed antenna."""
+    """The service's adapters: one per robot estimator, one per observing fixed reader."""
     out: list[Adapter] = []
-    by_antenna: dict[tuple[str, int], list[ResolvedSpec]] = {}
+    by_reader: dict[str, list[ResolvedSpec]] = {}
     for spec in specs:
         if spec.kind != "map_match":
             out.append(build_adapter(spec, seed=seed, resources=resources))
             continue
         obj = spec.site.object(spec.entity_id)
         assert obj is not None
-        by_antenna.setdefault((obj.observed_by.reader, obj.observed_by.antenna), []).append(spec)
-    out += [MapMatchGroupAdapter(g, seed, resources) for g in by_antenna.values()]
+        by_reader.setdefault(obj.observed_by.reader, []).append(spec)
+    out += [MapMatchGroupAdapter(g, seed, resources) for g in by_reader.values()]
     return out
 
 
