@@ -37,11 +37,12 @@ from rfidloc.reliability.procs import READ_TOKEN, Service, metric_samples, wait_
 pytestmark = pytest.mark.timeout(150)
 
 N_OBJECTS = 20
-"""Boxes on the fixed reader; with ``max_batch`` 1 every round gives each a pose (a batch)."""
+"""Boxes on the fixed reader; with ``max_batch`` 1 every round gives each of them a pose."""
 ROUND_HZ = 20.0
 FAST = 3
 PHASE_S = 8.0
-QUEUE_MAX = 300
+QUEUE_MAX = 40
+"""Batches; a batch carries at most one pose per object (today all of one round: 2 s)."""
 PIPE_MAX_BYTES = 1 << 20
 """Generous bound on what the service and both kernels hold for one stuck client (~110 KB)."""
 
@@ -265,9 +266,10 @@ def test_a_slow_consumer_is_bounded_told_what_it_missed_and_slows_nobody(
     assert out["clients_while_stuck"] == FAST + 1
     assert out["dropped_while_stuck"] > 0, "the slow client never backed up: proves nothing"
     # ... its buffer was bounded: what reached it before the overflow is the pipeline, then at
-    # most ws_queue_max batches (one pose each here) ...
+    # most ws_queue_max batches ...
     assert 0 < slow.bytes_before_missed < PIPE_MAX_BYTES
-    assert slow.poses_after_missed is not None and slow.poses_after_missed <= QUEUE_MAX
+    assert slow.poses_after_missed is not None
+    assert slow.poses_after_missed <= QUEUE_MAX * N_OBJECTS
     # ... and it was told exactly what it missed, which is all the service counted
     assert slow.poses + slow.missed == published - published_a
     assert slow.missed == metric_samples(text, "rfidloc_ws_poses_dropped_total")
