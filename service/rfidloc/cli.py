@@ -94,7 +94,13 @@ def cmd_serve(args: argparse.Namespace) -> int:
             return 2
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s %(message)s")
     config = uvicorn.Config(
-        create_app(settings), host=settings.host, port=settings.port, log_level="warning"
+        create_app(settings),
+        host=settings.host,
+        port=settings.port,
+        log_level="warning",
+        # pose streams are small JSON batches at a high rate: compressing each message for
+        # each client cost more CPU than anything but decoding (py-spy under the bench load)
+        ws_per_message_deflate=False,
     )
     server = uvicorn.Server(config)
     zenoh_where = (

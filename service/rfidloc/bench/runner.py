@@ -33,11 +33,13 @@ def run_suites(
 
             r, d, p = estimators.run(quick=quick, seed=seed, progress=progress, plots_dir=plots_dir)
         elif suite == "service":
-            from rfidloc.bench import service_load
+            from rfidloc.bench import service_cpu, service_load
 
             r, d, p = service_load.run(
                 quick=quick, seed=seed, progress=progress, plots_dir=plots_dir, scale=scale
             )
+            cpu_rows, cpu = service_cpu.run(quick=quick, seed=seed, progress=progress)
+            r, d = r + cpu_rows, d | {"cpu": cpu}
         else:
             raise ValueError(f"unknown benchmark suite {suite!r}")
         rows += r

@@ -151,8 +151,8 @@ def measure(
 
 
 def run(*, quick: bool, seed: int, progress: Progress) -> tuple[list[BenchRow], dict[str, Any]]:
-    """Rows: cores needed for the whole load, in the dispatcher, and for each generator role
-    fed alone (HF robots, objects, UHF robots)."""
+    """Rows: cores needed for the whole load, in the dispatcher, and (full run only) for
+    each generator role fed alone (HF robots, objects, UHF robots)."""
     seconds = 2.0 if quick else 10.0
     whole = measure(seconds, seed, progress)
     s = whole["load_s"]
@@ -170,7 +170,7 @@ def run(*, quick: bool, seed: int, progress: Progress) -> tuple[list[BenchRow], 
         row("service_cpu", "realtime_factor", "x", s / whole["wall_s"], 1.0),
     ]
     details: dict[str, Any] = {"whole": whole}
-    for role in ROLES:
+    for role in () if quick else ROLES:
         m = measure(seconds, seed, progress, (role,))
         details[role] = m
         rows.append(row("service_cpu", f"{role}_cores", "cores", m["cpu_s"] / s, None))

@@ -67,6 +67,9 @@ N_WS_CLIENTS = 50
 #: Floor lattice of the HF robots: 60 x 60 tags at 0.1 m (100 tags/m^2, Mi's middle density).
 FLOOR_N = 60
 FLOOR_PITCH_M = 0.1
+#: The robots' estimators run their compiled kernels (the same model; ``kernel="numpy"`` is
+#: the reference the reproductions use; docs/performance.md compares both).
+KERNEL = "numba"
 #: Object tags (object frame): an L of 0.2 m legs, the same for every object so the matching
 #: tables are shared (one cached table for the whole site).
 OBJECT_TAGS = ((0.0, 0.0), (0.2, 0.0), (0.0, 0.2))
@@ -187,7 +190,10 @@ def site_document(plan: Plan) -> dict[str, Any]:
                 "floor_map": "floor",
                 "hf_period_s": HF_PERIOD_S,
                 "estimators": [
-                    {"kind": "hf_mcl", "params": {"initial_pose": [float(v) for v in start]}}
+                    {
+                        "kind": "hf_mcl",
+                        "params": {"initial_pose": [float(v) for v in start], "kernel": KERNEL},
+                    }
                 ],
             }
         )
@@ -209,7 +215,7 @@ def site_document(plan: Plan) -> dict[str, Any]:
         robots.append(
             {
                 "id": rid,
-                "estimators": [{"kind": "uhf_tag_pf"}],
+                "estimators": [{"kind": "uhf_tag_pf", "params": {"kernel": KERNEL}}],
                 "tracked_tags": [epc_uhf(i, t) for t in range(TAGS_PER_UHF_ROBOT)],
             }
         )
