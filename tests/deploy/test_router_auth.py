@@ -208,49 +208,66 @@ def _forged_round(seq: int) -> bytes:
                                       antenna=1, reads=[read]))  # fmt: skip
 
 
-def test_intruders_neither_publish_reads_nor_receive_poses(stack: Stack) -> None:
+def test_intruders_neither_publish_nor_receive(stack: Stack) -> None:
     """During one window while poses flow: a peer without credentials that keeps retrying and
     an authenticated consumer both put reads for site ``intruded`` (a drop the service would
-    count as unknown_site) and subscribe to poses. The consumer receives poses, the intruder
-    none and has no transport; neither's read is counted. Then one from a reader is."""
+    count as unknown_site) and forged poses, and subscribe to poses. Another authenticated
+    consumer (the observer) receives the service's poses and no forged one; the intruder
+    receives nothing and has no transport; no forged read is counted. Then the controls: a
+    reader's round for ``intruded`` is counted, a pose put as the service is observed."""
     wait_for(lambda: stack.metric("rfidloc_poses_published_total", site=SITE) > 0, 60.0, 0.2)
     unknown_site = {"channel": "reads", "reason": "unknown_site"}
     before = stack.metric("rfidloc_dropped_total", **unknown_site)
-    got: dict[str, list[str]] = {"intruder": [], "consumer": []}
-    intruder = zenoh.open(stack.session(None, mode="peer", keep_trying=True))
-    consumer = zenoh.open(stack.session("consumer"))
+    got: dict[str, list[str]] = {"intruder": [], "observer": []}
+    sessions = {
+        "intruder": zenoh.open(stack.session(None, mode="peer", keep_trying=True)),
+        "forger": zenoh.open(stack.session("consumer")),
+        "observer": zenoh.open(stack.session("consumer")),
+    }
+    forged_read, forged_pose = wire.reads_key("intruded", "dock-reader"), wire.pose_key(SITE, "x")
+    control_pose = wire.pose_key(SITE, "control")
     subs = []
     try:
-        for name, s in (("intruder", intruder), ("consumer", consumer)):
-            subs.append(s.declare_subscriber(POSES, lambda x, n=name: got[n].append(str(x))))
-        forged_key = wire.reads_key("intruded", "dock-reader")
+        for name in got:
+            subs.append(
+                sessions[name].declare_subscriber(
+                    POSES, lambda x, n=name: got[n].append(str(x.key_expr))
+                )
+            )
         deadline, seq = time.monotonic() + WINDOW_S, 0
         while time.monotonic() < deadline:
-            for s in (intruder, consumer):
-                s.put(forged_key, _forged_round(seq))
+            for name in ("intruder", "forger"):
+                sessions[name].put(forged_read, _forged_round(seq))
+                sessions[name].put(forged_pose, b'{"forged": true}')
             seq += 1
             time.sleep(0.1)
-        assert list(intruder.info.routers_zid()) == [] and list(intruder.info.peers_zid()) == []
+        intruder = sessions["intruder"].info
+        assert list(intruder.routers_zid()) == [] and list(intruder.peers_zid()) == []
+        # a session's own puts reach its own subscribers locally: not from the bus
+        from_bus = [k for k in got["intruder"] if k != forged_pose]
+        figures = {"forged_each": seq, "poses_to_observer": len(got["observer"]),
+                   "poses_to_intruder": len(from_bus)}  # fmt: skip
+        print(json.dumps({"router_auth": figures}))  # quoted in docs/reliability.md (-s)
+        assert got["observer"], "no pose reached the authenticated observer in the window"
+        assert forged_pose not in got["observer"]
+        assert from_bus == []
+        assert stack.metric("rfidloc_dropped_total", **unknown_site) == before, (
+            f"{seq} forged rounds each from the intruder and the consumer"
+        )
+        # controls: what the test would have seen had a forged message got through
+        sessions["reader"] = zenoh.open(stack.session("reader"))
+        sessions["service"] = zenoh.open(stack.session("rfidloc-service"))
+        time.sleep(0.5)  # the service's subscription reaches the new sessions
+        sessions["reader"].put(forged_read, _forged_round(0))
+        sessions["service"].put(control_pose, b'{"control": true}')
+        wait_for(lambda: stack.metric("rfidloc_dropped_total", **unknown_site) == before + 1, 10.0)
+        wait_for(lambda: control_pose in got["observer"], 10.0)
+        assert control_pose not in got["intruder"]
     finally:
         for sub in subs:
             sub.undeclare()
-        consumer.close()
-        intruder.close()
-    figures = {"forged_rounds_each": seq, "poses_to_consumer": len(got["consumer"]),
-               "poses_to_intruder": len(got["intruder"])}  # fmt: skip
-    print(json.dumps({"router_auth": figures}))  # quoted in docs/reliability.md (-s)
-    assert got["consumer"], "no pose reached the authenticated consumer in the window"
-    assert got["intruder"] == []
-    assert stack.metric("rfidloc_dropped_total", **unknown_site) == before, (
-        f"{seq} forged rounds each from the intruder and the consumer"
-    )
-    reader = zenoh.open(stack.session("reader"))
-    try:
-        time.sleep(0.5)  # the service's subscription reaches the new session
-        reader.put(forged_key, _forged_round(0))
-        wait_for(lambda: stack.metric("rfidloc_dropped_total", **unknown_site) == before + 1, 10.0)
-    finally:
-        reader.close()
+        for session in sessions.values():
+            session.close()
 
 
 def test_service_and_emulator_authenticate_again_after_a_router_restart(stack: Stack) -> None:

@@ -43,7 +43,7 @@ def test_roles_are_enforced_by_the_router(secure_router: tuple[str, Path]) -> No
         for role in ("service", "consumer", "reader")
     }
     service, consumer, reader = sessions["service"], sessions["consumer"], sessions["reader"]
-    got: dict[str, list[str]] = {"service": [], "consumer": []}
+    got: dict[str, list[str]] = {"service": [], "consumer": [], "service-poses": []}
     declared = []
     try:
         declared.append(
@@ -61,17 +61,25 @@ def test_roles_are_enforced_by_the_router(secure_router: tuple[str, Path]) -> No
                 "rfid/v1/*/poses/**", lambda s: got["consumer"].append(str(s.key_expr))
             )
         )
+        declared.append(
+            service.declare_subscriber(
+                "rfid/v1/*/poses/**", lambda s: got["service-poses"].append(str(s.key_expr))
+            )
+        )
         time.sleep(1.0)  # declarations propagate through the router
         reader.put("rfid/v1/lab/reads/fix0", b"{}")  # allowed: readers publish reads
         consumer.put("rfid/v1/lab/reads/forged", b"{}")  # denied: consumers only read poses
         reader.put("rfid/v1/lab/poses/fake", b"{}")  # denied: readers do not publish poses
+        consumer.put("rfid/v1/lab/poses/forged", b"{}")  # denied: consumers publish nothing
         service.put("rfid/v1/lab/poses/r1", b"{}")  # allowed: the service publishes poses
         deadline = time.monotonic() + 5.0
         while time.monotonic() < deadline and not (got["service"] and got["consumer"]):
             time.sleep(0.05)
         time.sleep(0.5)  # let anything that should have been denied arrive, if it would
         assert got["service"] == ["rfid/v1/lab/reads/fix0"]
-        assert got["consumer"] == ["rfid/v1/lab/poses/r1"]
+        # the consumer's own put reaches its own subscriber locally, nobody else's
+        assert got["consumer"] == ["rfid/v1/lab/poses/forged", "rfid/v1/lab/poses/r1"]
+        assert got["service-poses"] == ["rfid/v1/lab/poses/r1"]
         replies = [r.ok for r in consumer.get("rfid/v1/lab/poses/**", timeout=3.0)]
         assert [str(r.key_expr) for r in replies if r is not None] == ["rfid/v1/lab/poses/r1"]
     finally:
