@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import signal
 import subprocess
 import sys
@@ -15,6 +14,7 @@ import zenoh
 
 from rfidloc import wire
 from rfidloc.demo import free_port
+from rfidloc.service.bus import zenoh_config
 
 pytestmark = pytest.mark.slow
 
@@ -23,12 +23,7 @@ class Peer:
     """A stand-in for the service: a Zenoh peer listening on one loopback port."""
 
     def __init__(self, endpoint: str) -> None:
-        conf = zenoh.Config()
-        conf.insert_json5("mode", '"peer"')
-        conf.insert_json5("scouting/multicast/enabled", "false")
-        conf.insert_json5("listen/endpoints", json.dumps([endpoint]))
-        conf.insert_json5("connect/endpoints", "[]")
-        self.session = zenoh.open(conf)
+        self.session = zenoh.open(zenoh_config(listen=[endpoint]))  # multicast off
         self.keys: list[str] = []
         self.alive: list[tuple[str, str]] = []
         self.lock = threading.Lock()
