@@ -274,15 +274,17 @@ def test_a_slow_consumer_is_bounded_told_what_it_missed_and_slows_nobody(
     assert slow.poses + slow.missed == published - published_a
     assert slow.missed == metric_samples(text, "rfidloc_ws_poses_dropped_total")
     assert not slow.closed_by_server
-    # (c) the fast clients were not slowed (generous bounds: a loaded, shared 2-core machine)
+    # (c) the fast clients were not slowed. Generous bounds (a loaded, shared 2-core machine:
+    # p99 ratios of 0.6-3.6 were seen); a sender blocked by the slow client would stall the
+    # fast ones for the whole phase, i.e. ratios in the hundreds.
     assert report["p50_ratio"] < 3.0, report
-    assert report["p99_ratio"] < 5.0, report
+    assert report["p99_ratio"] < 10.0, report
 
 
 def test_a_client_stuck_beyond_the_send_timeout_is_dropped_and_counted(
     tmp_path: Path, service_factory: list[Service]
 ) -> None:
-    svc = _service(tmp_path, service_factory, RFIDLOC_WS_SEND_TIMEOUT_S="4")
+    svc = _service(tmp_path, service_factory, RFIDLOC_WS_SEND_TIMEOUT_S="7")
     bus = peer(svc.zenoh_endpoint)
     url = svc.url.replace("http", "ws") + f"/api/v1/ws?site=lab&token={READ_TOKEN}"
     fast, stuck = Fast(), Slow()
@@ -294,9 +296,9 @@ def test_a_client_stuck_beyond_the_send_timeout_is_dropped_and_counted(
         stuck_task = asyncio.create_task(stuck.run(svc.http_port, url, stuck_ready, drain))
         await ready.wait()
         await stuck_ready.wait()
-        # ~1,000 poses: the pipeline fills within a second, the send then blocks; the feed
-        # ends before the 4 s timeout, so every pose is published while the client is on
-        await asyncio.to_thread(_feed, bus, 0, 2.5)
+        # ~2,000 poses (~1.4 MB): the pipeline (~0.1-0.6 MB) fills, the send then blocks;
+        # the feed ends before the 7 s timeout, so every pose is published while it is on
+        await asyncio.to_thread(_feed, bus, 0, 5.0)
         out["published"] = await _all_delivered(svc, [fast])
         await asyncio.to_thread(wait_for, lambda: _metric(svc, "rfidloc_ws_clients") == 1, 15.0)
         drain.set()  # it reads again: it gets what was already in the pipeline, then EOF
