@@ -270,6 +270,22 @@ def test_intruders_neither_publish_nor_receive(stack: Stack) -> None:
             session.close()
 
 
+def test_an_emulator_restart_is_seen_through_liveliness(stack: Stack) -> None:
+    """A restarted emulator (seq from 0) is recognised by its liveliness token, so its rounds
+    are applied again at once (behind an ACL without the service's liveliness rights the
+    service never saw a reader's token)."""
+    restarts = {"site": SITE, "detected_by": "liveliness"}
+    rounds = "rfidloc_rounds_received_total"
+    before = stack.metric("rfidloc_source_restarts_total", **restarts)
+    stack.emulator.stop()
+    argv = stack.emulator.argv
+    argv[argv.index("--epoch") + 1] = repr(time.time())  # a new process: seq starts over
+    applied = stack.metric(rounds, site=SITE)
+    stack.emulator.start()
+    wait_for(lambda: stack.metric("rfidloc_source_restarts_total", **restarts) > before, 30.0)
+    wait_for(lambda: stack.metric(rounds, site=SITE) >= applied + 10, 60.0, 0.1)
+
+
 def test_service_and_emulator_authenticate_again_after_a_router_restart(stack: Stack) -> None:
     """Rotating or revoking a password needs a router restart (the dictionary is read at
     start): the service and the emulator reconnect with their credentials by themselves."""

@@ -122,3 +122,29 @@ def test_a_readers_declared_publisher_reaches_the_service(secure_router: tuple[s
         sub.undeclare()
         reader.close()
         service.close()
+
+
+def test_the_service_sees_a_readers_liveliness_token(secure_router: tuple[str, Path]) -> None:
+    """The service learns of reader restarts from ``rfid/v1/*/alive/reader/*`` tokens; its
+    rule must allow ``declare_liveliness_subscriber`` (without it nothing arrived)."""
+    endpoint, certs = secure_router
+    service = zenoh.open(client_config(endpoint, certs, "service"))
+    reader = zenoh.open(client_config(endpoint, certs, "reader"))
+    got: list[tuple[str, str]] = []
+    sub = service.liveliness().declare_subscriber(
+        f"{wire.PREFIX}/*/alive/reader/*", lambda s: got.append((str(s.kind), str(s.key_expr)))
+    )
+    key = wire.alive_reader_key("lab", "fix0")
+    try:
+        time.sleep(0.5)  # the declaration propagates through the router
+        token = reader.liveliness().declare_token(key)
+        time.sleep(0.5)
+        token.undeclare()
+        deadline = time.monotonic() + 5.0
+        while time.monotonic() < deadline and len(got) < 2:
+            time.sleep(0.05)
+        assert got == [("SampleKind.PUT", key), ("SampleKind.DELETE", key)]
+    finally:
+        sub.undeclare()
+        reader.close()
+        service.close()
