@@ -8,9 +8,11 @@ Server messages: ``{"type": "snapshot", "poses": [...]}`` first (and after every
 ``{"type": "subscribe", "site": "...", "entities": [...], "kinds": [...]}`` (omitted keys
 keep their value; empty lists mean everything).
 
-Isolation: the engine's worker threads hand batches to the event loop, where ``Hub._offer``
-only ever ``put_nowait``s into each client's bounded queue (overflow is counted, never
-awaited). Each client has its own sender coroutine; uvicorn's ``send`` waits only for that
+Isolation: the engine's worker threads hand batches to the event loop (coalesced: at most
+one wake-up of the loop is pending, and it offers everything published since), where
+``Hub._offer`` only ever ``put_nowait``s into each client's bounded queue (overflow is
+counted, never awaited). Clients with the same filter share one filtered batch and its JSON
+text. Each client has its own sender coroutine; uvicorn's ``send`` waits only for that
 client's transport to drain below its write high-water mark, so a client that stops reading
 stalls nobody else. uvicorn's ping timeout does not free such a client (closing a transport
 waits for its buffer to flush), so a send blocked ``ws_send_timeout_s`` drops the client:
@@ -23,6 +25,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import json
+import threading
 import time
 from dataclasses import dataclass, field
 from typing import Any
@@ -51,6 +54,24 @@ class WsFilter:
             return []
         return poses_filtered(poses, self.entities or None, self.kinds or None)
 
+    def key(self) -> tuple[str | None, frozenset[str], frozenset[str]]:
+        """Equal for filters that select the same poses (``subscribe`` changes it)."""
+        return self.site, frozenset(self.entities), frozenset(self.kinds)
+
+
+@dataclass
+class Batch:
+    """Poses offered together to the clients of one filter; encoded once, on first send."""
+
+    poses: list[dict[str, Any]]
+    _json: str | None = None
+
+    def json_items(self) -> str:
+        """The poses as JSON array items (no brackets), compact."""
+        if self._json is None:
+            self._json = json.dumps(self.poses, separators=(",", ":"), ensure_ascii=False)[1:-1]
+        return self._json
+
 
 def _csv(value: str | None) -> set[str]:
     return {v for v in (value or "").split(",") if v}
@@ -64,16 +85,26 @@ class _Stuck(Exception):
         self.poses = poses
 
 
-async def _send(websocket: WebSocket, msg: dict[str, Any], timeout: float, poses: int) -> None:
-    """``send_json``, or raise :class:`_Stuck` (``poses`` undelivered) after ``timeout`` s.
+async def _send(
+    websocket: WebSocket, msg: dict[str, Any] | str, timeout: float, poses: int
+) -> None:
+    """``send_json`` (or ``send_text`` of encoded JSON), or raise :class:`_Stuck` (``poses``
+    undelivered) after ``timeout`` s.
 
     Cancelling is clean: uvicorn writes a frame at once after its transport became writable,
     so a cancelled send wrote nothing.
     """
+    sending = websocket.send_text(msg) if isinstance(msg, str) else websocket.send_json(msg)
     try:
-        await asyncio.wait_for(websocket.send_json(msg), timeout)
+        await asyncio.wait_for(sending, timeout)
     except TimeoutError:
         raise _Stuck(poses) from None
+
+
+def _poses_message(batches: list[Batch]) -> str:
+    """``{"type": "poses", "poses": [...]}`` from already encoded batches."""
+    items = ",".join(b.json_items() for b in batches if b.poses)
+    return '{"type":"poses","poses":[' + items + "]}"
 
 
 class Hub:
@@ -82,27 +113,47 @@ class Hub:
     def __init__(self, state: ServiceState, loop: asyncio.AbstractEventLoop) -> None:
         self.state = state
         self.loop = loop
-        self.clients: dict[
-            int, tuple[WsFilter, asyncio.Queue[tuple[str, list[dict[str, Any]]]]]
-        ] = {}
+        self.clients: dict[int, tuple[WsFilter, asyncio.Queue[tuple[str, Batch]]]] = {}
         self.missed: dict[int, int] = {}
         """Poses not sent to each client since its last ``missed`` message."""
+        self._pending: list[tuple[str, list[dict[str, Any]]]] = []
+        self._scheduled = False
+        self._lock = threading.Lock()
 
     def publish(self, site: str, poses: list[dict[str, Any]]) -> None:
         """Engine listener: called on a worker thread; never blocks."""
-        if self.clients:
-            self.loop.call_soon_threadsafe(self._offer, site, poses)
+        if not self.clients:
+            return
+        with self._lock:
+            self._pending.append((site, poses))
+            if self._scheduled:
+                return
+            self._scheduled = True
+        self.loop.call_soon_threadsafe(self._flush)
+
+    def _flush(self) -> None:
+        with self._lock:
+            pending, self._pending, self._scheduled = self._pending, [], False
+        by_site: dict[str, list[dict[str, Any]]] = {}
+        for site, poses in pending:  # each site's poses in publication order
+            by_site.setdefault(site, []).extend(poses)
+        for site, poses in by_site.items():
+            self._offer(site, poses)
 
     def _offer(self, site: str, poses: list[dict[str, Any]]) -> None:
+        shared: dict[tuple[str | None, frozenset[str], frozenset[str]], Batch] = {}
         for cid, (filt, q) in list(self.clients.items()):
-            wanted = filt.apply(site, poses)
-            if not wanted:
+            key = filt.key()
+            batch = shared.get(key)
+            if batch is None:
+                batch = shared[key] = Batch(filt.apply(site, poses))
+            if not batch.poses:
                 continue
             try:
-                q.put_nowait((site, wanted))
+                q.put_nowait((site, batch))
             except asyncio.QueueFull:
-                self.state.metrics.ws_dropped.inc(len(wanted))
-                self.missed[cid] = self.missed.get(cid, 0) + len(wanted)
+                self.state.metrics.ws_dropped.inc(len(batch.poses))
+                self.missed[cid] = self.missed.get(cid, 0) + len(batch.poses)
 
 
 def _snapshot(state: ServiceState, filt: WsFilter) -> list[dict[str, Any]]:
@@ -133,9 +184,7 @@ async def pose_stream(websocket: WebSocket) -> None:
     filt = WsFilter(
         params.get("site") or None, _csv(params.get("entities")), _csv(params.get("kinds"))
     )
-    queue: asyncio.Queue[tuple[str, list[dict[str, Any]]]] = asyncio.Queue(
-        state.settings.ws_queue_max
-    )
+    queue: asyncio.Queue[tuple[str, Batch]] = asyncio.Queue(state.settings.ws_queue_max)
     await websocket.accept()
     cid = id(queue)
     hub.clients[cid] = (filt, queue)
@@ -149,19 +198,21 @@ async def pose_stream(websocket: WebSocket) -> None:
         try:
             while not receiver.done():
                 try:
-                    _, poses = await asyncio.wait_for(queue.get(), settings.ws_keepalive_s)
+                    _, first = await asyncio.wait_for(queue.get(), settings.ws_keepalive_s)
                 except TimeoutError:
                     await _send(websocket, {"type": "keepalive", "t": time.time()}, timeout, 0)
                     continue
                 if settings.ws_batch_s > 0:
                     await asyncio.sleep(settings.ws_batch_s)
+                batches = [first]
                 while not queue.empty():
-                    poses = poses + queue.get_nowait()[1]
+                    batches.append(queue.get_nowait()[1])
+                n = sum(len(b.poses) for b in batches)
                 missed = hub.missed.pop(cid, 0)
                 if missed:  # already counted when they overflowed
-                    await _send(websocket, {"type": "missed", "poses": missed}, timeout, len(poses))
-                if poses:
-                    await _send(websocket, {"type": "poses", "poses": poses}, timeout, len(poses))
+                    await _send(websocket, {"type": "missed", "poses": missed}, timeout, n)
+                if n:
+                    await _send(websocket, _poses_message(batches), timeout, n)
         finally:
             receiver.cancel()
             with contextlib.suppress(asyncio.CancelledError, Exception):
@@ -169,7 +220,7 @@ async def pose_stream(websocket: WebSocket) -> None:
     except _Stuck as stuck:
         hub.clients.pop(cid, None)  # offer it nothing more, then count what it never got
         while not queue.empty():
-            stuck.poses += len(queue.get_nowait()[1])
+            stuck.poses += len(queue.get_nowait()[1].poses)
         state.metrics.ws_dropped.inc(stuck.poses)  # (hub.missed were counted on overflow)
         state.metrics.ws_timed_out.inc()
         with contextlib.suppress(Exception):  # only reaches a client that reads again at once
@@ -189,7 +240,7 @@ async def _receive(
     websocket: WebSocket,
     state: ServiceState,
     filt: WsFilter,
-    queue: asyncio.Queue[tuple[str, list[dict[str, Any]]]],
+    queue: asyncio.Queue[tuple[str, Batch]],
 ) -> None:
     """Handle client messages until the socket closes."""
     while True:
