@@ -141,6 +141,12 @@ def test_service_rows_are_measured(bench_doc: dict[str, Any]) -> None:
     rest = _rows(bench_doc, "rest_pose_latency_p99")["p99"]
     assert rest["detail"]["requests"] > 0
     assert _rows(bench_doc, "ws_delay_p99")["p99"]["detail"]["clients"] == 50
+    # the engine's CPU budget: the recorded load all processed, nothing dropped
+    cpu = _rows(bench_doc, "service_cpu")
+    assert cpu["cores_needed"]["value"] > 0 and cpu["dispatch_cores"]["value"] > 0
+    whole = bench_doc["details"]["service"]["cpu"]["whole"]
+    assert whole["dropped"] == 0 and whole["poses"] > 0
+    assert whole["rounds"] > 0 and whole["reads"] > whole["rounds"] / 2
     for r in bench_doc["rows"]:
         if r["ratio"] is not None:
             assert math.isfinite(r["ratio"]) and r["ratio"] > 0
