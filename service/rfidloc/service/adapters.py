@@ -279,6 +279,36 @@ def _map_match_derived(site: Site, object_id: str) -> dict[str, Any]:
     return derived
 
 
+_WARM: set[str] = set()
+
+
+def _warm_hf_kernels(config: BaseModel, tags_xy: np.ndarray) -> None:
+    """Run a throwaway filter step once per process, so the compiled kernels are loaded
+    (numba's cache, a few seconds) at site load, not during the first rounds."""
+    if "hf" in _WARM:
+        return
+    from rfidloc.core.estimators.hf_mcl import HfMcl
+
+    f = HfMcl(config, tags_xy, 0)  # type: ignore[arg-type]
+    f.update_motion(0.01, 0.0, 0.001)
+    f.update_observation([(0, 0)], t=0.0)
+    f.estimate()
+    _WARM.add("hf")
+
+
+def _warm_uhf_kernels(config: BaseModel) -> None:
+    """The same for the UHF tag filter's sweep kernel."""
+    if "uhf" in _WARM:
+        return
+    from rfidloc.core.estimators.uhf_tag_pf import UhfTagFilter
+
+    f = UhfTagFilter(config, seed=0)  # type: ignore[arg-type]
+    f.update_observation(np.array([0, 0]), np.array([15.0, 30.0]), np.array([False, True]))
+    f.update_motion(0.0, 0.0, 0.01)
+    f.estimate()
+    _WARM.add("uhf")
+
+
 def _seed(base: int, *parts: str) -> int:
     return (base * 1_000_003 + zlib.crc32("/".join(parts).encode())) % (2**63)
 
@@ -427,6 +457,8 @@ class HfMclAdapter(Adapter):
         self._odom_t: float | None = None
         self._period_seq: int | None = None
         self.filter = self._new_filter(self.config)
+        if getattr(self.config, "kernel", "numpy") == "numba":
+            _warm_hf_kernels(self.config, self._tag_xy)
 
     def _fingerprint_extra(self) -> Any:
         return [self._tag_xy.tolist(), sorted(self._reader_index.values())]
@@ -577,6 +609,8 @@ class UhfTagsAdapter(Adapter):
         self._sweep_started = 0.0
         for epc in robot.tracked_tags:
             self._track(epc)
+        if getattr(self.config, "kernel", "numpy") == "numba":
+            _warm_uhf_kernels(self.config)
 
     def owns(self, entity_id: str) -> bool:
         prefix = f"{self.entity_id}/tags/"
