@@ -128,11 +128,26 @@ def cmd_bridge(args: argparse.Namespace) -> int:
         tx_power_dbm=args.tx_power_dbm,
         channels_mhz=channels,
         zenoh_connect=args.zenoh_connect or [],
+        zenoh_config=args.zenoh_config,
         url=args.url,
         token=args.token,
         duration_s=args.duration,
     )
-    return llrp_bridge.run_bridge(config)
+    if config.zenoh_config is not None:
+        from rfidloc.emulate.session import client_config
+
+        try:
+            client_config([], config_file=config.zenoh_config)  # a bad file fails here, once
+        except ValueError as exc:
+            print(f"rfidloc bridge llrp: {exc}", file=sys.stderr)
+            return 2
+    import zenoh
+
+    try:
+        return llrp_bridge.run_bridge(config)
+    except zenoh.ZError as exc:  # e.g. the router refused the credentials
+        print(f"rfidloc bridge llrp: zenoh: {exc}", file=sys.stderr)
+        return 1
 
 
 def dump_json(obj: object, out: TextIO = sys.stdout) -> None:

@@ -19,7 +19,8 @@ empty round: "nothing seen is news" in the wire contract). The transmit power is
 (sllurp ``LLRPClient.get_tx_power``), per antenna or one value for all.
 
 :func:`run_bridge` is the thin network part: sllurp client -> mapping -> Zenoh put (client
-mode, explicit endpoints) or ``POST /reads``. sllurp is GPL-3.0 and only imported there
+mode, explicit endpoints, multicast off; or a Zenoh JSON5 file with TLS and user/password,
+docs/deployment.md) or ``POST /reads``. sllurp is GPL-3.0 and only imported there
 (``pip install 'rfidloc[llrp]'``).
 """
 
@@ -214,6 +215,8 @@ class BridgeConfig:
     tx_power_dbm: float | None = None
     channels_mhz: list[float] | None = None
     zenoh_connect: list[str] = field(default_factory=list)
+    #: Zenoh JSON5 config file (TLS, user/password); wins over ``zenoh_connect``
+    zenoh_config: str | None = None
     url: str | None = None
     token: str | None = None
     duration_s: float | None = None
@@ -295,7 +298,7 @@ def run_bridge(config: BridgeConfig) -> int:
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     signal.signal(signal.SIGINT, lambda *_: stop.set())
     deadline = None if config.duration_s is None else time.monotonic() + config.duration_s
-    send, close = make_sender(config)
+    send, close = make_sender(config)  # before the reader connects
     try:
         reader.connect()
         while not stop.is_set() and (deadline is None or time.monotonic() < deadline):
@@ -316,13 +319,19 @@ def run_bridge(config: BridgeConfig) -> int:
 def make_sender(
     config: BridgeConfig,
 ) -> tuple[Callable[[list[wire.ReadRound]], None], Callable[[], None]]:
-    """Zenoh put when ``zenoh_connect`` is set, else ``POST /api/v1/sites/{site}/reads``."""
-    if config.zenoh_connect:
+    """Zenoh put when ``zenoh_config`` or ``zenoh_connect`` is set, else ``POST /reads``.
+
+    The Zenoh session is the emulators' (:func:`rfidloc.emulate.session.client_config`):
+    ``zenoh_config`` taken as written (``ValueError`` names a missing or malformed file), else
+    a client of ``zenoh_connect`` with multicast scouting off that waits for the router.
+    """
+    if config.zenoh_config is not None or config.zenoh_connect:
         import zenoh
 
-        from rfidloc_client.zenoh_poses import client_config
+        from rfidloc.emulate.session import client_config
 
-        session = zenoh.open(client_config(config.zenoh_connect))
+        conf = client_config(config.zenoh_connect, config_file=config.zenoh_config)
+        session = zenoh.open(conf)
         key = wire.reads_key(config.site, config.reader_id)
         token = session.liveliness().declare_token(
             wire.alive_reader_key(config.site, config.reader_id)

@@ -208,6 +208,9 @@ def add_client_verbs(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -
     ll.add_argument("--region", choices=["fcc", "etsi"], default="fcc", help="channel plan")
     ll.add_argument("--channels-mhz", help="comma-separated channel table (wins over --region)")
     ll.add_argument("--zenoh-connect", action="append", help="publish on Zenoh (else REST)")
+    ll.add_argument(
+        "--zenoh-config", metavar="FILE", help="Zenoh JSON5 config file (TLS, user/password; wins)"
+    )
     ll.add_argument("--duration", type=float, help="stop after S seconds")
     br.set_defaults(func=cmd_client, client_verb="cmd_bridge")
 

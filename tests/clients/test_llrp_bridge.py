@@ -2,8 +2,12 @@
 
 from __future__ import annotations
 
+import json
 import math
+import subprocess
+import sys
 import time
+from pathlib import Path
 
 import pytest
 from hypothesis import given
@@ -19,6 +23,7 @@ from rfidloc_client.llrp_bridge import (
     reports_to_rounds,
     sllurp_config,
 )
+from rfidloc_client.local import free_port
 
 # RO_ACCESS_REPORT["TagReportData"] as sllurp 3 hands it to add_tag_report_callback callbacks
 # (TVE values unwrapped, EPC hexlified bytes, Impinj custom parameters as plain numbers).
@@ -176,16 +181,39 @@ def _report_for(site, object_id: str, antenna: int, t_us: int) -> list[dict]:  #
     ]
 
 
-@pytest.mark.parametrize("transport", ["zenoh", "rest"])
+def _zenoh_config_file(path: Path, endpoint: str) -> Path:
+    """A Zenoh JSON5 client file like docker/zenoh-client-emulator.json5, minus TLS/auth."""
+    path.write_text(
+        "// the bridge's session, as an operator would write it\n"
+        + json.dumps(
+            {
+                "mode": "client",
+                "connect": {"endpoints": [endpoint], "timeout_ms": -1, "exit_on_failure": False},
+                "listen": {"endpoints": []},
+                "scouting": {"multicast": {"enabled": False}},
+            }
+        )
+    )
+    return path
+
+
+@pytest.mark.parametrize("transport", ["zenoh", "zenoh-config", "rest"])
 def test_bridge_output_localises_an_object_in_the_real_service(tmp_path, transport: str) -> None:
-    """Mapped reports sent the bridge's way (Zenoh put or POST /reads) reach the estimator."""
+    """Mapped reports sent the bridge's way (Zenoh put, configured by ``--zenoh-connect`` or by
+    a ``--zenoh-config`` file, or POST /reads) reach the estimator."""
     with live_service(tmp_path) as svc:
         config = BridgeConfig(
             host="unused",
             site="yard",
             reader_id="gate",
             zenoh_connect=[svc.zenoh_endpoint] if transport == "zenoh" else [],
-            url=svc.url,
+            zenoh_config=(
+                str(_zenoh_config_file(tmp_path / "bridge.json5", svc.zenoh_endpoint))
+                if transport == "zenoh-config"
+                else None
+            ),
+            # nothing listens on the Zenoh runs' URL: only the bus can deliver there
+            url=svc.url if transport == "rest" else f"http://127.0.0.1:{free_port()}",
         )
         mapper = RoundMapper("gate", antennas=[1], tx_power_dbm=30.0, first_seq=1)
         send, close = make_sender(config)
@@ -200,3 +228,23 @@ def test_bridge_output_localises_an_object_in_the_real_service(tmp_path, transpo
             close()
         assert crate["status"] == "converged" and crate["source_seq"] >= 1
         assert abs(crate["x"] - 1.9) < 1.0 and abs(crate["y"] - 0.1) < 1.0
+
+
+def test_bridge_refuses_a_bad_zenoh_config_naming_it(tmp_path: Path) -> None:
+    """A missing or malformed ``--zenoh-config`` stops ``rfidloc bridge llrp`` with exit code 2
+    and the file's name, before it connects to the reader or opens a session."""
+    bad = tmp_path / "bad.json5"
+    bad.write_text("{ mode: client")  # unterminated, and client unquoted
+    for path in (tmp_path / "missing.json5", bad):
+        out = subprocess.run(
+            [sys.executable, "-m", "rfidloc.cli", "bridge", "llrp", "127.0.0.1", "--site", "yard",
+             "--reader-id", "gate", "--zenoh-config", str(path)],
+            capture_output=True, text=True, timeout=60,
+        )  # fmt: skip
+        assert out.returncode == 2, out.stderr
+        assert f"rfidloc bridge llrp: zenoh config {path}" in out.stderr
+        assert "Traceback" not in out.stderr
+    with pytest.raises(ValueError, match=f"zenoh config {bad}"):
+        make_sender(
+            BridgeConfig(host="unused", site="yard", reader_id="gate", zenoh_config=str(bad))
+        )
