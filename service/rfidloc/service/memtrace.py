@@ -39,21 +39,32 @@ def _rss_kib() -> int | None:
     return None
 
 
-def growth(
-    before: tracemalloc.Snapshot, after: tracemalloc.Snapshot, top: int
-) -> list[dict[str, Any]]:
+Totals = dict[tracemalloc.Traceback, tuple[int, int]]
+"""Traced (size, count) by allocation traceback: what is kept between dumps (a whole
+``Snapshot`` would hold every trace, hundreds of MiB under load, and show up in the RSS)."""
+
+
+def totals(snapshot: tracemalloc.Snapshot) -> Totals:
+    """``snapshot`` grouped by traceback."""
+    return {s.traceback: (s.size, s.count) for s in snapshot.statistics("traceback")}
+
+
+def growth(before: Totals, after: Totals, top: int) -> list[dict[str, Any]]:
     """The ``top`` tracebacks by traced-size growth from ``before`` to ``after``."""
-    stats = after.compare_to(before, "traceback")
-    stats.sort(key=lambda s: s.size_diff, reverse=True)
+    rows = []
+    for tb, (size, count) in after.items():
+        size0, count0 = before.get(tb, (0, 0))
+        rows.append((size - size0, count - count0, size, count, tb))
+    rows.sort(key=lambda r: r[0], reverse=True)
     return [
         {
-            "size_diff_kib": round(s.size_diff / 1024, 1),
-            "count_diff": s.count_diff,
-            "size_kib": round(s.size / 1024, 1),
-            "count": s.count,
-            "traceback": [f"{f.filename}:{f.lineno}" for f in s.traceback],
+            "size_diff_kib": round(d_size / 1024, 1),
+            "count_diff": d_count,
+            "size_kib": round(size / 1024, 1),
+            "count": count,
+            "traceback": [f"{f.filename}:{f.lineno}" for f in tb],
         }
-        for s in stats[:top]
+        for d_size, d_count, size, count, tb in rows[:top]
     ]
 
 
@@ -77,7 +88,7 @@ class MemTrace:
         self._wake = threading.Event()
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
-        self._last: tracemalloc.Snapshot | None = None
+        self._last: Totals | None = None
         self._n = 0
 
     def start(self) -> None:
@@ -94,20 +105,23 @@ class MemTrace:
 
     def _begin(self) -> dict[str, Any]:
         tracemalloc.start(self.frames)
-        self._last = tracemalloc.take_snapshot()
-        return self._write({"started": True, "top": []})
+        self._last = {}
+        return self._write(self._head() | {"started": True, "top": []})
 
-    def _write(self, line: dict[str, Any]) -> dict[str, Any]:
+    def _head(self) -> dict[str, Any]:
+        """RSS and traced totals, read before a snapshot (which itself takes memory)."""
         current, peak = tracemalloc.get_traced_memory()
         self._n += 1
-        line = {
+        return {
             "n": self._n,
             "t": time.time(),
             "rss_kib": _rss_kib(),
             "traced_kib": round(current / 1024, 1),
             "traced_peak_kib": round(peak / 1024, 1),
             "tracemalloc_overhead_kib": round(tracemalloc.get_tracemalloc_memory() / 1024, 1),
-        } | line
+        }
+
+    def _write(self, line: dict[str, Any]) -> dict[str, Any]:
         with self.path.open("a") as f:
             f.write(json.dumps(line) + "\n")
         return line
@@ -126,10 +140,11 @@ class MemTrace:
         the previous line); return the line."""
         if self._last is None:
             return self._begin()
-        snap = tracemalloc.take_snapshot()
-        top = growth(self._last, snap, self.top)
-        self._last = snap
-        return self._write({"top": top})
+        head = self._head()
+        now = totals(tracemalloc.take_snapshot())
+        top = growth(self._last, now, self.top)
+        self._last = now
+        return self._write(head | {"top": top})
 
     def _run(self) -> None:
         timeout = self.interval_s if self.interval_s > 0 else None
