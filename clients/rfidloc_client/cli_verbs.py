@@ -148,6 +148,9 @@ def cmd_bridge(args: argparse.Namespace) -> int:
     except zenoh.ZError as exc:  # e.g. the router refused the credentials
         print(f"rfidloc bridge llrp: zenoh: {exc}", file=sys.stderr)
         return 1
+    except OSError as exc:  # the reader refused or is unreachable
+        print(f"rfidloc bridge llrp: reader {args.host}:{args.port}: {exc}", file=sys.stderr)
+        return 1
 
 
 def dump_json(obj: object, out: TextIO = sys.stdout) -> None:

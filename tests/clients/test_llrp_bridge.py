@@ -248,3 +248,17 @@ def test_bridge_refuses_a_bad_zenoh_config_naming_it(tmp_path: Path) -> None:
         make_sender(
             BridgeConfig(host="unused", site="yard", reader_id="gate", zenoh_config=str(bad))
         )
+
+
+def test_bridge_without_its_reader_exits_1_naming_it() -> None:
+    """No LLRP reader at HOST:PORT: a one-line error naming it, exit code 1, no traceback."""
+    pytest.importorskip("sllurp")
+    port = free_port()
+    out = subprocess.run(
+        [sys.executable, "-m", "rfidloc.cli", "bridge", "llrp", "127.0.0.1", "--port", str(port),
+         "--site", "yard", "--reader-id", "gate", "--url", f"http://127.0.0.1:{free_port()}"],
+        capture_output=True, text=True, timeout=60,
+    )  # fmt: skip
+    assert out.returncode == 1, out.stderr
+    assert f"rfidloc bridge llrp: reader 127.0.0.1:{port}: " in out.stderr
+    assert "Traceback" not in out.stderr

@@ -305,6 +305,64 @@ def test_service_and_emulator_authenticate_again_after_a_router_restart(stack: S
     assert stack.service.running and stack.emulator.running
 
 
+def _bridge_file(stack: Stack, out: Path, password: str | None) -> Path:
+    """docker/zenoh-client-emulator.json5 as an operator adapts it for the LLRP bridge: user
+    ``bridge`` with ``password``; None: no credentials and no waiting (fails at once)."""
+    mapping = {"tls/zenoh:7447": stack.endpoint, "/etc/rfidloc/certs/": f"{stack.certs}/"}
+    if password is None:
+        mapping |= {'auth: { usrpwd: { user: "emulator", password: "CHANGE-ME-emulator" } },': "",
+                    "timeout_ms: -1,": "", "exit_on_failure: false,": ""}  # fmt: skip
+    else:
+        mapping |= {'user: "emulator"': 'user: "bridge"', "CHANGE-ME-emulator": password}
+    return _render(CLIENTS["emulator"], out, mapping)
+
+
+def test_the_llrp_bridge_delivers_with_its_credentials_only(stack: Stack, tmp_path: Path) -> None:
+    """The bridge's Zenoh path configured by ``--zenoh-config`` (user ``bridge``): its rounds
+    reach the service through the router's ACL, counted one for one (site ``bridged`` is not
+    loaded, so each is an ``unknown_site`` drop no other process makes). Without credentials
+    ``rfidloc bridge llrp --zenoh-config`` cannot connect: exit 1 with zenoh's reason, before
+    it tries the reader, and the service counts nothing more."""
+    from rfidloc_client.llrp_bridge import BridgeConfig, make_sender
+
+    unknown_site = {"channel": "reads", "reason": "unknown_site"}
+    before = stack.metric("rfidloc_dropped_total", **unknown_site)
+    good = _bridge_file(stack, tmp_path / "bridge.json5", stack.passwords["bridge"])
+    config = BridgeConfig(host="unused", site="bridged", reader_id="gate", zenoh_config=str(good))
+    send, close = make_sender(config)
+    try:
+        seq = iter(range(1_000_000))
+
+        def one_round() -> None:
+            send([wire.ReadRound(reader_id="gate", seq=next(seq), t=time.time(), antenna=1)])
+
+        # the declared publisher delivers once the router has told it of the service's
+        # subscription; from then on every round counts
+        wait_for(lambda: one_round() or stack.metric("rfidloc_dropped_total", **unknown_site)
+                 > before, 20.0, 0.2)  # fmt: skip
+        time.sleep(0.5)  # the rounds still in flight arrive
+        counted = stack.metric("rfidloc_dropped_total", **unknown_site)
+        for _ in range(20):
+            one_round()
+        wait_for(lambda: stack.metric("rfidloc_dropped_total", **unknown_site) >= counted + 20, 10)
+        time.sleep(0.5)
+        assert stack.metric("rfidloc_dropped_total", **unknown_site) == counted + 20
+    finally:
+        close()
+    counted = stack.metric("rfidloc_dropped_total", **unknown_site)
+    no_creds = _bridge_file(stack, tmp_path / "no-creds.json5", None)
+    out = subprocess.run(
+        [sys.executable, "-m", "rfidloc.cli", "bridge", "llrp", "127.0.0.1", "--port",
+         str(free_port()), "--site", "bridged", "--reader-id", "gate",
+         "--zenoh-config", str(no_creds)],
+        capture_output=True, text=True, timeout=60,
+    )  # fmt: skip
+    assert out.returncode == 1, out.stderr
+    assert "rfidloc bridge llrp: zenoh: Unable to connect" in out.stderr
+    assert "Traceback" not in out.stderr
+    assert stack.metric("rfidloc_dropped_total", **unknown_site) == counted
+
+
 def test_emulate_refuses_a_bad_zenoh_config_naming_it(tmp_path: Path) -> None:
     """A missing or malformed ``--zenoh-config`` stops ``rfidloc emulate`` before any unit
     starts, with exit code 2 and the file's name in the message."""
