@@ -38,13 +38,15 @@ def numba_available() -> bool:
 
 @functools.cache
 def compiled() -> SimpleNamespace:
-    """The kernels below compiled by Numba (``cache=True``: compiled once per machine)."""
+    """The kernels below compiled by Numba (``cache=True``: compiled once per machine;
+    ``nogil=True``: they release the GIL while they run)."""
     try:
         from numba import njit
     except ImportError as exc:
         raise ImportError(f"{NEEDS_NUMBA}: {exc}") from exc
     fns = (cos_sin, mcl_motion, mcl_observe, pose_stats, low_variance_gather, uhf_disagreements)
-    return SimpleNamespace(**{f.__name__: njit(cache=True)(f) for f in fns})
+    # nogil: a kernel runs while other threads (the dispatcher, the other worker) hold the GIL
+    return SimpleNamespace(**{f.__name__: njit(cache=True, nogil=True)(f) for f in fns})
 
 
 def cos_sin(theta: FloatArray) -> tuple[FloatArray, FloatArray]:
