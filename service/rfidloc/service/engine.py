@@ -47,6 +47,11 @@ class EngineSettings:
 
     ingress_max: int = 10_000
     slot_queue_max: int = 1_000
+    slot_queue_age_s: float = 2.0
+    """Queued rounds older than this are dropped (``queue_full``) when new work arrives, so
+    an overloaded entity's backlog (and read-to-pose latency) is bounded in time, not only by
+    ``slot_queue_max`` jobs. Odometry is never shed (a filter that lost motion is wrong, not
+    late). 0: off."""
     workers: int = 2
     max_payload_bytes: int = wire.DEFAULT_MAX_PAYLOAD_BYTES
     max_age_s: float = 60.0
@@ -65,7 +70,8 @@ class Slot:
 
     site: str
     adapter: Adapter
-    pending: deque[Job] = field(default_factory=deque)
+    pending: deque[tuple[float, str, Job]] = field(default_factory=deque)
+    """(monotonic enqueue time, channel, job), oldest first."""
     scheduled: bool = False
     lock: threading.Lock = field(default_factory=threading.Lock)
     run_lock: threading.Lock = field(default_factory=threading.Lock)
@@ -467,17 +473,32 @@ class Engine:
     # ------------------------------------------------------------ per-slot work
 
     def _enqueue(self, slot: Slot, job: Job, channel: str) -> None:
+        now = time.monotonic()
+        max_age = self.settings.slot_queue_age_s
+        expired = 0
         with slot.lock:
-            if len(slot.pending) >= self.settings.slot_queue_max:
-                self._drop(channel, wire.DropReason.QUEUE_FULL, f"{slot.adapter.key} queue full")
-                return
-            slot.pending.append(job)
+            pending = slot.pending
+            while max_age > 0 and pending and pending[0][1] != "odom":  # shed from the head
+                if now - pending[0][0] <= max_age:
+                    break
+                pending.popleft()
+                expired += 1
+            full = len(pending) >= self.settings.slot_queue_max
+            if not full:
+                pending.append((now, channel, job))
             with self._count_lock:
-                self._pending_total += 1
-            if slot.scheduled:
-                return
-            slot.scheduled = True
-        self._ready.put(slot)
+                self._pending_total += (0 if full else 1) - expired
+            schedule = not full and not slot.scheduled
+            if schedule:
+                slot.scheduled = True
+        for _ in range(expired):
+            self._drop(
+                "reads", wire.DropReason.QUEUE_FULL, f"{slot.adapter.key} queued > {max_age}s"
+            )
+        if full:
+            self._drop(channel, wire.DropReason.QUEUE_FULL, f"{slot.adapter.key} queue full")
+        if schedule:
+            self._ready.put(slot)
 
     def _work(self) -> None:
         while True:
@@ -490,7 +511,7 @@ class Engine:
                         slot.scheduled = False
                         break
                     n = min(len(slot.pending), self.settings.max_batch)
-                    jobs = [slot.pending.popleft() for _ in range(n)]
+                    jobs = [slot.pending.popleft()[2] for _ in range(n)]
                 try:
                     self._run_batch(slot, jobs)
                 except Exception as exc:  # a worker never dies, whatever one batch does
