@@ -17,7 +17,7 @@ import pytest
 from conftest import LAB
 
 from rfidloc.reliability.procs import Service, wait_for
-from rfidloc.reliability.soak import _generators, _slope_mib_per_min, run
+from rfidloc.reliability.soak import _generators, _slope_mib_per_min, decoded_sizes, run
 
 
 # At the performance issue's load the service does not yet keep up on 2 cores (issue 6: it
@@ -79,3 +79,14 @@ def test_rss_slope_is_mib_per_minute() -> None:
     samples = [{"t_s": t, "rss_kib": 1024 * (100 + t / 60)} for t in (0.0, 30.0, 60.0, 90.0)]
     assert _slope_mib_per_min(samples) == pytest.approx(1.0)
     assert _slope_mib_per_min(samples[:1]) == 0.0
+
+
+def test_decoded_sizes_name_what_one_queued_job_holds() -> None:
+    sizes = decoded_sizes(n=20)
+    assert {k: v["rounds"] for k, v in sizes.items()} == {
+        "hf_round": 1,
+        "objects_batch": 4,
+        "uhf_sweep": 54,
+    }
+    for v in sizes.values():  # decoded rounds are far larger than their JSON
+        assert v["decoded_kib"] * 1024 > 2 * v["payload_bytes"]

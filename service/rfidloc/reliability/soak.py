@@ -212,6 +212,60 @@ def run(
     return result
 
 
+def decoded_sizes(n: int = 200) -> dict[str, dict[str, float]]:
+    """Bytes on the wire and KiB held once decoded (what one queued job keeps alive) for
+    the bench load's three payload shapes: an HF round of 3 reads, a fixed reader's batch of
+    4 antennas x 22 reads with RSSI (7.5 objects of 3 tags per antenna), a UHF sweep of
+    6 antennas x 9 power levels x 3 reads. Measured with ``tracemalloc`` over ``n`` decodes."""
+    import tracemalloc
+
+    from rfidloc import wire
+
+    now = time.time()
+
+    def rnd(reader: str, seq: int, port: int, reads: list[dict[str, Any]]) -> dict[str, Any]:
+        return {"v": 1, "reader_id": reader, "seq": seq, "t": now, "antenna": port, "reads": reads}
+
+    shapes = {
+        "hf_round": ("hf00-r0", rnd("hf00-r0", 1, 1, [{"epc": f"F100{i:04X}"} for i in range(3)])),
+        "objects_batch": (
+            "fix00",
+            [
+                rnd(
+                    "fix00",
+                    i,
+                    i + 1,
+                    [{"epc": f"0B{j:06X}", "rssi_dbm": -61.25} for j in range(22)],
+                )
+                for i in range(4)
+            ],
+        ),
+        "uhf_sweep": (
+            "uhf0-rdr",
+            [
+                rnd("uhf0-rdr", i, i % 6 + 1, [{"epc": f"0C00{j:02X}"} for j in range(3)])
+                | {"tx_power_dbm": 15.0 + i // 6}
+                for i in range(54)
+            ],
+        ),
+    }
+    out = {}
+    for name, (reader, doc) in shapes.items():
+        payload = json.dumps(doc).encode()
+        tracemalloc.start()
+        before = tracemalloc.get_traced_memory()[0]
+        kept = [wire.decode_reads(payload, reader_id=reader) for _ in range(n)]
+        held = (tracemalloc.get_traced_memory()[0] - before) / n
+        tracemalloc.stop()
+        out[name] = {
+            "payload_bytes": len(payload),
+            "rounds": len(kept[0]),
+            "decoded_kib": round(held / 1024, 1),
+            "ratio": round(held / len(payload), 1),
+        }
+    return out
+
+
 def _generators(text: str) -> tuple[tuple[str, int, int], ...]:
     """``hf:0:4,objects:0:2`` -> ``(("hf", 0, 4), ("objects", 0, 2))``."""
     out = []
@@ -244,7 +298,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument(
         "--tracemalloc", type=int, default=0, help="frames per traceback (0: diagnostic off)"
     )
+    ap.add_argument(
+        "--decoded-sizes", action="store_true", help="only print what one queued job holds"
+    )
     args = ap.parse_args(argv)
+    if args.decoded_sizes:
+        print(json.dumps(decoded_sizes(), indent=2))
+        return 0
     result = run(
         duration_s=args.duration,
         warmup_s=args.warmup,
