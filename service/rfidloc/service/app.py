@@ -62,6 +62,7 @@ def _start(state: ServiceState, loop: asyncio.AbstractEventLoop, app: FastAPI) -
         EngineSettings(
             ingress_max=s.ingress_max,
             slot_queue_max=s.slot_queue_max,
+            slot_queue_age_s=s.slot_queue_age_s,
             max_batch=s.max_batch,
             workers=s.workers,
             max_payload_bytes=s.max_payload_bytes,

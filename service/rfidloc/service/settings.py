@@ -46,6 +46,9 @@ class ServiceSettings(BaseSettings):
     workers: int = Field(2, ge=1, le=64)
     ingress_max: int = Field(10_000, ge=1)
     slot_queue_max: int = Field(1_000, ge=1)
+    slot_queue_age_s: float = Field(
+        2.0, ge=0, description="queued rounds older than this are shed, counted (0: off)"
+    )
     max_batch: int = Field(64, ge=1, description="queued updates coalesced into one estimate")
     ws_keepalive_s: float = Field(15.0, gt=0)
     ws_batch_s: float = Field(0.05, ge=0, description="WebSocket batching window")
