@@ -6,9 +6,16 @@ Reuses the load of ``rfidloc.bench.service_load`` (its generated warehouse site 
 entities and its five generator processes: 50 HF-MCL robots, 900 objects on 30 fixed
 readers, 10 UHF robots, all paced in real time with ``CongestionControl.BLOCK``) against one
 ``rfidloc serve`` process (tokens on, SQLite on disk, snapshots every 30 s). Every
-``--sample`` seconds it records the service's RSS (``/proc``) and the drop counters of
-``/metrics``. It reports the RSS growth from the end of the warm-up to the end, and every
-drop counted after the warm-up (by channel and reason).
+``--sample`` seconds it records the service's RSS (``/proc``), the drop counters and the
+queue depths of ``/metrics``. It reports the RSS growth from the first sample at or after the
+end of the warm-up (``--warmup``, default 60 s: it covers the first estimator snapshots) to
+the end, the growth over the second half and the least-squares slope after the warm-up, the
+queue depths, and every drop counted after the warm-up (by channel and reason); ``--json``
+also writes every sample. ``--generators`` runs a share of the load, ``--env`` sets the
+service's environment, ``--tracemalloc N`` turns on the service's memory diagnostic
+(:mod:`rfidloc.service.memtrace`) and reports the top growth by traceback, and
+``--decoded-sizes`` prints what one queued job holds. docs/reliability.md ("Soak result")
+has the figures.
 """
 
 from __future__ import annotations
@@ -141,7 +148,12 @@ def run(
             with httpx.Client(base_url=svc.url, headers=READ, timeout=30) as http:
                 while True:
                     elapsed = time.monotonic() - t0
-                    text = http.get("/metrics").text
+                    try:
+                        text = http.get("/metrics").text
+                    except httpx.HTTPError:  # the service died: report what was sampled
+                        if svc.proc.poll() is None:
+                            raise
+                        break
                     samples.append(
                         {
                             "t_s": round(elapsed, 1),
@@ -169,7 +181,7 @@ def run(
             for g in gens:
                 stop_process(g)
             svc.stop()
-    warm = next(s for s in samples if s["t_s"] >= warmup_s)
+    warm = next((s for s in samples if s["t_s"] >= warmup_s), samples[-1])
     end = samples[-1]
     after = {
         k: v - warm["drops"].get(k, 0.0)
