@@ -96,7 +96,9 @@ def measure(
     with tempfile.TemporaryDirectory(prefix="rfidloc-cpu-") as tmp:
         store = Store(Path(tmp) / "db.sqlite3")
         metrics = Metrics()
-        settings = EngineSettings(max_age_s=0, max_future_s=0, snapshot_interval_s=0)
+        settings = EngineSettings(  # as fast as it takes it: no time-based shedding
+            max_age_s=0, max_future_s=0, snapshot_interval_s=0, slot_queue_age_s=0
+        )
         engine = Engine(settings, store, metrics, publish)
         try:
             engine.start([site])
