@@ -241,11 +241,9 @@ def test_objects_of_one_reader_share_a_slot_and_actions_stay_per_object(tmp_path
         store.close()
 
 
-def test_entity_queue_sheds_rounds_older_than_its_age_bound_but_not_odometry(
-    tmp_path: Path,
-) -> None:
+def test_entity_queue_sheds_work_older_than_its_age_bound(tmp_path: Path) -> None:
     """An overloaded entity's backlog is bounded in time (``slot_queue_age_s``): queued
-    rounds that old are dropped (counted) when new work arrives; odometry is never shed."""
+    rounds and odometry that old are dropped, counted by channel, when new work arrives."""
     engine, store, metrics, _ = _engine(tmp_path, slot_queue_max=1000, slot_queue_age_s=0.2)
     try:
         engine.put_site(load_site(LAB))  # no worker threads: work waits in the queue
@@ -256,20 +254,17 @@ def test_entity_queue_sheds_rounds_older_than_its_age_bound_but_not_odometry(
             assert (
                 engine.accept_rounds(runtime, wire.decode_reads(_hf(seq, now)), batch=False) == []
             )
+        odo = wire.Odometry(robot_id="r1", seq=0, t=now, dx=0.1, dy=0.0, dtheta=0.0)
+        engine.accept_odometry(runtime, [odo])  # queued for both of r1's estimators
         time.sleep(0.3)
         later = wire.decode_reads(_hf(5, now + 0.3))
         assert engine.accept_rounds(runtime, later, batch=False) == []
-        assert _dropped(metrics, "queue_full") == 5  # the five older than 0.2 s
-        depth = metrics.registry.get_sample_value("rfidloc_queue_depth", {"queue": "entities"})
-        assert depth == 1.0
-        odo = wire.Odometry(robot_id="r1", seq=0, t=now + 0.3, dx=0.1, dy=0.0, dtheta=0.0)
-        engine.accept_odometry(runtime, [odo])  # queued for both of r1's estimators
-        time.sleep(0.3)
-        assert (
-            engine.accept_rounds(runtime, wire.decode_reads(_hf(6, now + 0.6)), batch=False) == []
+        assert _dropped(metrics, "queue_full") == 5  # the five rounds older than 0.2 s
+        odom_dropped = metrics.registry.get_sample_value(
+            "rfidloc_dropped_total", {"channel": "odom", "reason": "queue_full"}
         )
-        assert _dropped(metrics, "queue_full") == 6  # the old round went, the odometry stayed
+        assert odom_dropped == 1.0  # hf_mcl's copy; the UHF tracker's waits for its next work
         depth = metrics.registry.get_sample_value("rfidloc_queue_depth", {"queue": "entities"})
-        assert depth == 3.0  # hf_mcl: odometry + new round; uhf_tag_pf: odometry
+        assert depth == 2.0  # the new round, and the UHF tracker's odometry
     finally:
         store.close()

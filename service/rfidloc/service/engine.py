@@ -48,10 +48,11 @@ class EngineSettings:
     ingress_max: int = 10_000
     slot_queue_max: int = 1_000
     slot_queue_age_s: float = 2.0
-    """Queued rounds older than this are dropped (``queue_full``) when new work arrives, so
-    an overloaded entity's backlog (and read-to-pose latency) is bounded in time, not only by
-    ``slot_queue_max`` jobs. Odometry is never shed (a filter that lost motion is wrong, not
-    late). 0: off."""
+    """Queued work older than this is dropped (``queue_full``, by channel) when new work
+    arrives, so an overloaded entity's backlog (and read-to-pose latency) is bounded in time,
+    not only by ``slot_queue_max`` jobs. Odometry is shed too (else an overloaded robot's
+    backlog grows by its odometry rate for ever): the MCL then relocalises from the tags it
+    detects (eq. 4), as after a kidnapping. 0: off."""
     workers: int = 2
     max_payload_bytes: int = wire.DEFAULT_MAX_PAYLOAD_BYTES
     max_age_s: float = 60.0
@@ -475,26 +476,21 @@ class Engine:
     def _enqueue(self, slot: Slot, job: Job, channel: str) -> None:
         now = time.monotonic()
         max_age = self.settings.slot_queue_age_s
-        expired = 0
+        expired: list[str] = []
         with slot.lock:
             pending = slot.pending
-            while max_age > 0 and pending and pending[0][1] != "odom":  # shed from the head
-                if now - pending[0][0] <= max_age:
-                    break
-                pending.popleft()
-                expired += 1
+            while max_age > 0 and pending and now - pending[0][0] > max_age:
+                expired.append(pending.popleft()[1])  # oldest first
             full = len(pending) >= self.settings.slot_queue_max
             if not full:
                 pending.append((now, channel, job))
             with self._count_lock:
-                self._pending_total += (0 if full else 1) - expired
+                self._pending_total += (0 if full else 1) - len(expired)
             schedule = not full and not slot.scheduled
             if schedule:
                 slot.scheduled = True
-        for _ in range(expired):
-            self._drop(
-                "reads", wire.DropReason.QUEUE_FULL, f"{slot.adapter.key} queued > {max_age}s"
-            )
+        for ch in expired:
+            self._drop(ch, wire.DropReason.QUEUE_FULL, f"{slot.adapter.key} queued > {max_age}s")
         if full:
             self._drop(channel, wire.DropReason.QUEUE_FULL, f"{slot.adapter.key} queue full")
         if schedule:

@@ -47,7 +47,7 @@ class ServiceSettings(BaseSettings):
     ingress_max: int = Field(10_000, ge=1)
     slot_queue_max: int = Field(1_000, ge=1)
     slot_queue_age_s: float = Field(
-        2.0, ge=0, description="queued rounds older than this are shed, counted (0: off)"
+        2.0, ge=0, description="queued work older than this is shed, counted (0: off)"
     )
     max_batch: int = Field(64, ge=1, description="queued updates coalesced into one estimate")
     ws_keepalive_s: float = Field(15.0, gt=0)
