@@ -213,13 +213,12 @@ def run(
         "poses_per_s": round((end["poses"] - warm["poses"]) / span, 1),
         "samples": samples,
     }
-    if trace:
-        last = trace[-1]
+    if trace:  # lines: tracing started (end of warm-up), baseline, end
         result["tracemalloc"] = {
             "frames": tracemalloc_frames,
             "dumps": [{k: v for k, v in line.items() if k != "top"} for line in trace],
-            "top_growth_after_warmup": last["top"] if len(trace) >= 2 else [],
-            "top_growth_during_warmup": trace[0]["top"],
+            "top_growth_baseline_to_end": trace[2]["top"] if len(trace) >= 3 else [],
+            "top_growth_start_to_baseline": trace[1]["top"] if len(trace) >= 2 else [],
         }
     return result
 
