@@ -32,6 +32,20 @@ def test_short_soak_drops_nothing_after_warmup_and_stays_up() -> None:
     assert result["drops_after_warmup"] == {}
 
 
+@pytest.mark.long
+def test_a_sustainable_share_of_the_load_holds_its_memory() -> None:
+    """A leak shows where there is no backlog: at a share of the load the service keeps up
+    with (2 HF robots, 3 fixed readers), RSS after the warm-up (which covers the first
+    estimator snapshots) stays within the issue's 10 % and nothing is dropped."""
+    result = run(
+        duration_s=90.0, warmup_s=60.0, sample_s=5.0, generators=_generators("hf:0:25,objects:0:10")
+    )
+    print(json.dumps({k: v for k, v in result.items() if k != "samples"}, sort_keys=True))
+    assert result["alive"]
+    assert result["drops_after_warmup"] == {}
+    assert result["rss_growth_pct"] <= 10.0
+
+
 def _lines(path: Path) -> list[dict[str, Any]]:
     if not path.exists():
         return []
@@ -58,6 +72,7 @@ def test_memtrace_starts_on_sigusr1_then_dumps_growth(
     wait_for(lambda: len(_lines(trace)) == 2, timeout=30)
     first, second = _lines(trace)
     assert first["started"] is True and first["top"] == []
+    assert 0 < first["rss_after_malloc_trim_kib"] <= first["rss_kib"] * 1.05  # glibc here
     assert second["n"] == 2 and second["traced_kib"] > 0
     assert second["rss_kib"] > second["traced_kib"]
     assert second["top"], "no traceback in the growth dump"

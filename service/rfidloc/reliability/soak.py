@@ -94,6 +94,7 @@ def run(
     generators: tuple[tuple[str, int, int], ...] = service_load.GENERATORS,
     env: dict[str, str] | None = None,
     tracemalloc_frames: int = 0,
+    trim_probe: bool = False,
 ) -> dict[str, Any]:
     """Run the soak; returns the figures (RSS series, growth, drops after warm-up).
 
@@ -104,6 +105,8 @@ def run(
     (:mod:`rfidloc.service.memtrace`): tracing starts at the end of the warm-up, a baseline is
     taken a third of the way through the rest (at most 60 s later), and the result's
     ``tracemalloc`` holds the traced totals and the top growth from that baseline to the end.
+    ``trim_probe`` (without tracemalloc) signals the service once at the end: ``malloc_trim``
+    reports how much of its RSS is freed memory glibc kept.
     """
     with tempfile.TemporaryDirectory(prefix="rfidloc-soak-") as tmp_s:
         tmp = Path(tmp_s)
@@ -112,9 +115,9 @@ def run(
         trace_file = tmp / "memtrace.jsonl"
         svc = Service(db=tmp / "db.sqlite3", log=tmp / "service.log", sites=[site_file])
         svc.env = {"RFIDLOC_SNAPSHOT_INTERVAL_S": "30", **(env or {})}
-        if tracemalloc_frames > 0:
+        if tracemalloc_frames > 0 or trim_probe:
             svc.env["RFIDLOC_TRACEMALLOC_PATH"] = str(trace_file)
-            svc.env["RFIDLOC_TRACEMALLOC_FRAMES"] = str(tracemalloc_frames)
+            svc.env["RFIDLOC_TRACEMALLOC_FRAMES"] = str(max(1, tracemalloc_frames))
         gens: list[subprocess.Popen[bytes]] = []
         trace: list[dict[str, Any]] = []
         try:
@@ -175,6 +178,9 @@ def run(
                 _wait_lines(trace_file, 2, svc.proc, 300)
                 svc.proc.send_signal(signal.SIGUSR1)  # the end's dump
                 _wait_lines(trace_file, 3, svc.proc, 300)
+            if trim_probe and not tracemalloc_frames and svc.proc.poll() is None:
+                svc.proc.send_signal(signal.SIGUSR1)
+                _wait_lines(trace_file, 1, svc.proc, 120)
             trace = _memtrace_lines(trace_file)
             alive = svc.proc.poll() is None
         finally:
@@ -213,7 +219,13 @@ def run(
         "poses_per_s": round((end["poses"] - warm["poses"]) / span, 1),
         "samples": samples,
     }
-    if trace:  # lines: tracing started (end of warm-up), baseline, end
+    if trace and trace[0].get("rss_after_malloc_trim_kib") is not None:
+        result["malloc_trim"] = {
+            "t": "end" if trim_probe and not tracemalloc_frames else "warm-up",
+            "rss_mib": round(trace[0]["rss_kib"] / 1024, 1),
+            "rss_after_trim_mib": round(trace[0]["rss_after_malloc_trim_kib"] / 1024, 1),
+        }
+    if trace and tracemalloc_frames:  # lines: tracing started (end of warm-up), baseline, end
         result["tracemalloc"] = {
             "frames": tracemalloc_frames,
             "dumps": [{k: v for k, v in line.items() if k != "top"} for line in trace],
@@ -312,6 +324,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument(
         "--decoded-sizes", action="store_true", help="only print what one queued job holds"
     )
+    ap.add_argument(
+        "--trim-probe", action="store_true", help="at the end: RSS before/after malloc_trim"
+    )
     args = ap.parse_args(argv)
     if args.decoded_sizes:
         print(json.dumps(decoded_sizes(), indent=2))
@@ -324,6 +339,7 @@ def main(argv: list[str] | None = None) -> int:
         generators=args.generators,
         env=dict(kv.split("=", 1) for kv in args.env),
         tracemalloc_frames=args.tracemalloc,
+        trim_probe=args.trim_probe,
     )
     summary = {k: v for k, v in result.items() if k != "samples"}
     print(json.dumps(summary, indent=2, sort_keys=True))

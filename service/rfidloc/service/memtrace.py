@@ -6,7 +6,9 @@ Armed by ``RFIDLOC_TRACEMALLOC_PATH=/some/file.jsonl``. The first ``SIGUSR1`` st
 ``SIGUSR1`` (and every ``RFIDLOC_TRACEMALLOC_INTERVAL_S`` seconds when that is > 0) appends
 one JSON line to the file: the process's RSS, the bytes tracemalloc traces (Python objects
 and NumPy buffers; not glibc arena slack, not Zenoh's Rust buffers: compare with RSS), and
-the ``top`` tracebacks whose traced size grew the most since the previous line.
+the ``top`` tracebacks whose traced size grew the most since the previous line. The first
+line also has the RSS after glibc's ``malloc_trim(0)``: the difference is memory freed but
+kept by the allocator (fragmentation, arenas), not live data.
 
 Started late, tracing sees only what was allocated after it started; a diff between two
 later lines is exact for everything whose lifetime is shorter than the time since tracing
@@ -17,6 +19,7 @@ use it to find what grows, never while measuring throughput.
 
 from __future__ import annotations
 
+import ctypes
 import json
 import logging
 import signal
@@ -42,6 +45,16 @@ def _rss_kib() -> int | None:
 Totals = dict[tracemalloc.Traceback, tuple[int, int]]
 """Traced (size, count) by allocation traceback: what is kept between dumps (a whole
 ``Snapshot`` would hold every trace, hundreds of MiB under load, and show up in the RSS)."""
+
+
+def _trimmed_rss_kib() -> int | None:
+    """RSS after glibc's ``malloc_trim(0)`` (freed heap pages handed back to the kernel):
+    what RSS drops by is memory Python freed but glibc kept. None without glibc."""
+    try:
+        ctypes.CDLL("libc.so.6").malloc_trim(0)
+    except (OSError, AttributeError):
+        return None
+    return _rss_kib()
 
 
 def totals(snapshot: tracemalloc.Snapshot) -> Totals:
@@ -104,9 +117,11 @@ class MemTrace:
         log.warning("memtrace armed: %d frames, SIGUSR1 writes to %s", self.frames, self.path)
 
     def _begin(self) -> dict[str, Any]:
+        head = self._head()
+        head["rss_after_malloc_trim_kib"] = _trimmed_rss_kib()
         tracemalloc.start(self.frames)
         self._last = {}
-        return self._write(self._head() | {"started": True, "top": []})
+        return self._write(head | {"started": True, "top": []})
 
     def _head(self) -> dict[str, Any]:
         """RSS and traced totals, read before a snapshot (which itself takes memory)."""
