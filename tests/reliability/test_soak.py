@@ -14,10 +14,11 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from conftest import LAB
 
 from rfidloc.reliability.procs import Service, wait_for
 from rfidloc.reliability.soak import _generators, _slope_mib_per_min, decoded_sizes, run
+
+LAB = Path(__file__).parent / "data" / "lab.yaml"  # as conftest.LAB (not imported: module clash)
 
 
 # At the performance issue's load the service does not yet keep up on 2 cores (issue 6: it
