@@ -391,7 +391,7 @@ def _tick_function(
         tick, keys = _object_ticks(part, parts, plan, rng, pub, counts, next_seq, wire, clock)
         return tick, OBJECT_PERIOD_S, keys
     if role == "uhf":
-        tick, keys = _uhf_ticks(plan, rng, pub, counts, next_seq, wire, clock)
+        tick, keys = _uhf_ticks(part, parts, plan, rng, pub, counts, next_seq, wire, clock)
         return tick, UHF_PERIOD_S, keys
     raise ValueError(role)
 
@@ -508,19 +508,20 @@ def _object_ticks(part, parts, plan, rng, pub, counts, next_seq, wire, clock):  
     return tick, list(keys.values())
 
 
-def _uhf_ticks(plan, rng, pub, counts, next_seq, wire, clock):  # type: ignore[no-untyped-def]
+def _uhf_ticks(part, parts, plan, rng, pub, counts, next_seq, wire, clock):  # type: ignore[no-untyped-def]
     from rfidloc.core import rf
     from rfidloc.core.estimators.uhf_tag_pf import UhfTagFilter, UhfTagFilterConfig
 
     model = UhfTagFilter(UhfTagFilterConfig(), seed=0)
     levels = [float(p) for p in rf.POWER_LEVELS_DBM]
     tags = plan.uhf_tags.copy()
-    keys = {r: wire.reads_key(SITE, f"uhf{r}-rdr") for r in range(N_UHF_ROBOTS)}
-    okeys = {r: wire.odom_key(SITE, f"uhf{r}") for r in range(N_UHF_ROBOTS)}
+    robots = [r for r in range(N_UHF_ROBOTS) if r % parts == part]  # a share, like hf
+    keys = {r: wire.reads_key(SITE, f"uhf{r}-rdr") for r in robots}
+    okeys = {r: wire.odom_key(SITE, f"uhf{r}") for r in robots}
     turn = 0.02  # rad per tick: the robot turns slowly in place
 
     def tick(k: int) -> None:
-        for r in range(N_UHF_ROBOTS):
+        for r in robots:
             now = clock()
             need = model.required_tx_dbm(tags[r])  # (T, 6)
             batch = []
