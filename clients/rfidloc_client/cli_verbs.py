@@ -113,12 +113,8 @@ def cmd_bridge(args: argparse.Namespace) -> int:
     """``bridge llrp HOST``: an LLRP reader's tag reports as wire-contract read rounds."""
     from rfidloc_client import llrp_bridge
 
-    antennas = [int(a) for a in args.antennas.split(",")] if args.antennas else [1]
-    channels = (
-        [float(f) for f in args.channels_mhz.split(",")]
-        if args.channels_mhz
-        else llrp_bridge.REGION_CHANNELS_MHZ.get(args.region)
-    )
+    antennas = args.antennas or [1]  # lists: checked by the parser (rfidloc.cli)
+    channels = args.channels_mhz or llrp_bridge.REGION_CHANNELS_MHZ.get(args.region)
     config = llrp_bridge.BridgeConfig(
         host=args.host,
         port=args.port,

@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from collections.abc import Callable
 from pathlib import Path
 
 
@@ -163,6 +164,25 @@ def cmd_client(args: argparse.Namespace) -> int:
     return int(getattr(cli_verbs, args.client_verb)(args) or 0)
 
 
+def _positive_list(
+    kind: type[int] | type[float], what: str
+) -> Callable[[str], list[int] | list[float]]:
+    """An argparse ``type``: a comma-separated list of positive ``kind`` values."""
+
+    def parse(text: str) -> list[int] | list[float]:
+        try:
+            values = [kind(v) for v in text.split(",")]
+        except ValueError:
+            raise argparse.ArgumentTypeError(
+                f"{text!r} is not a comma-separated list of {what}"
+            ) from None
+        if any(v <= 0 for v in values):
+            raise argparse.ArgumentTypeError(f"{text!r}: every {what[:-1]} must be positive")
+        return values
+
+    return parse
+
+
 def add_client_verbs(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     """``poses``, ``sites``, ``history`` and ``bridge llrp``; ``--url``/``--token`` on each."""
     conn = argparse.ArgumentParser(add_help=False)
@@ -203,10 +223,19 @@ def add_client_verbs(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -
     ll.add_argument("--port", type=int, default=5084)
     ll.add_argument("--site", required=True)
     ll.add_argument("--reader-id", required=True, help="reader id in the site document")
-    ll.add_argument("--antennas", default="1", help="comma-separated AntennaIDs")
+    ll.add_argument(
+        "--antennas",
+        type=_positive_list(int, "AntennaIDs"),
+        default=[1],
+        help="comma-separated AntennaIDs",
+    )
     ll.add_argument("--tx-power-dbm", type=float, help="default: the ROSpec's power table")
     ll.add_argument("--region", choices=["fcc", "etsi"], default="fcc", help="channel plan")
-    ll.add_argument("--channels-mhz", help="comma-separated channel table (wins over --region)")
+    ll.add_argument(
+        "--channels-mhz",
+        type=_positive_list(float, "frequencies"),
+        help="comma-separated channel table, MHz (wins over --region)",
+    )
     ll.add_argument("--zenoh-connect", action="append", help="publish on Zenoh (else REST)")
     ll.add_argument(
         "--zenoh-config", metavar="FILE", help="Zenoh JSON5 config file (TLS, user/password; wins)"

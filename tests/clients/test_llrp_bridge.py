@@ -262,3 +262,23 @@ def test_bridge_without_its_reader_exits_1_naming_it() -> None:
     assert out.returncode == 1, out.stderr
     assert f"rfidloc bridge llrp: reader 127.0.0.1:{port}: " in out.stderr
     assert "Traceback" not in out.stderr
+
+
+@pytest.mark.parametrize(
+    ("option", "value", "says"),
+    [
+        ("--antennas", "1,x", "not a comma-separated list of AntennaIDs"),
+        ("--antennas", "0,2", "every AntennaID must be positive"),
+        ("--channels-mhz", "902.75,abc", "not a comma-separated list of frequencies"),
+    ],
+)
+def test_bridge_refuses_bad_lists_naming_the_option(option: str, value: str, says: str) -> None:
+    """A bad ``--antennas`` or ``--channels-mhz`` is a usage error (exit 2), not a traceback."""
+    out = subprocess.run(
+        [sys.executable, "-m", "rfidloc.cli", "bridge", "llrp", "127.0.0.1", "--site", "yard",
+         "--reader-id", "gate", option, value],
+        capture_output=True, text=True, timeout=60,
+    )  # fmt: skip
+    assert out.returncode == 2, out.stderr
+    assert f"argument {option}" in out.stderr and says in out.stderr
+    assert "Traceback" not in out.stderr
