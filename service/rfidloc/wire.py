@@ -326,7 +326,7 @@ def _parse_fast(model: type[M], raw: bytes) -> list[M] | None:
     field where it would let an infinity through, so it is checked here).
     """
     try:
-        if raw.lstrip()[:1] == b"[":
+        if is_batch(raw):
             adapter = _LIST_ADAPTERS.get(model)
             if adapter is None:
                 adapter = _LIST_ADAPTERS.setdefault(model, TypeAdapter(list[model]))  # type: ignore[valid-type]

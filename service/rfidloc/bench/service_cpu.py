@@ -49,13 +49,7 @@ def record_load(
     items: list[tuple[float, str, bytes]] = []
     for role in roles:
         rec = _Recorder()
-        seq: dict[str, int] = {}
-
-        def next_seq(key: str, seq: dict[str, int] = seq) -> int:
-            s = seq.get(key, 0)
-            seq[key] = s + 1
-            return s
-
+        next_seq = sl.seq_counter()
         counts: dict[str, Any] = {"payloads": 0, "rounds": 0, "reads": 0, "odometry": 0}
         rng = np.random.default_rng([seed, 61, 0])
 

@@ -22,17 +22,17 @@ from __future__ import annotations
 import argparse
 import asyncio
 import contextlib
+import itertools
 import json
 import math
 import os
 import re
-import signal
-import socket
 import subprocess
 import sys
 import tempfile
 import threading
 import time
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -40,6 +40,7 @@ from typing import Any
 import numpy as np
 
 from rfidloc.bench.common import BenchRow, Progress, row
+from rfidloc.reliability.procs import free_port, stop_process
 
 SITE = "bench"
 N_HF_ROBOTS = 50
@@ -97,13 +98,6 @@ def set_scale(scale: float) -> None:
         raise ValueError(f"--scale must be in (0, 1], got {scale}")
     for name, full in FULL_LOAD.items():
         globals()[name] = max(1, math.ceil(full * scale))
-
-
-def free_port() -> int:
-    """An unused TCP port on loopback."""
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 # --------------------------------------------------------------------------- the site
@@ -319,6 +313,16 @@ def _dumps(doc: Any) -> bytes:
     return json.dumps(doc, separators=(",", ":")).encode()
 
 
+def seq_counter() -> Callable[[str], int]:
+    """``next_seq(key)``: 0, 1, 2, ... per key (a reader's or robot's seq)."""
+    counters: dict[str, Iterator[int]] = {}
+
+    def next_seq(key: str) -> int:
+        return next(counters.setdefault(key, itertools.count()))
+
+    return next_seq
+
+
 def run_generator(args: argparse.Namespace) -> dict[str, Any]:
     """Publish one share of the load until ``duration`` is over; returns counts."""
     from rfidloc import wire
@@ -328,13 +332,7 @@ def run_generator(args: argparse.Namespace) -> dict[str, Any]:
     role, part, parts = args.role, args.part, args.parts
     pub = Publisher(args.connect)
     counts = {"payloads": 0, "rounds": 0, "reads": 0, "odometry": 0, "late_ticks": 0, "ticks": 0}
-    seq: dict[str, int] = {}
-
-    def next_seq(key: str) -> int:
-        s = seq.get(key, 0)
-        seq[key] = s + 1
-        return s
-
+    next_seq = seq_counter()
     tick_fn, period, keys = _tick_function(
         role, part, parts, plan, rng, pub, counts, next_seq, wire
     )
@@ -804,17 +802,6 @@ def _spawn(args: list[str], log: Path) -> subprocess.Popen[bytes]:
         )
 
 
-def _stop(proc: subprocess.Popen[bytes], timeout: float = 15.0) -> None:
-    if proc.poll() is not None:
-        return
-    proc.send_signal(signal.SIGTERM)
-    try:
-        proc.wait(timeout=timeout)
-    except subprocess.TimeoutExpired:
-        proc.kill()
-        proc.wait(timeout=5)
-
-
 def run(
     *, quick: bool, seed: int, progress: Progress, plots_dir: Path | None, scale: float = 1.0
 ) -> tuple[list[BenchRow], dict[str, Any], list[Path]]:
@@ -968,8 +955,8 @@ def run(
                 raise RuntimeError(f"load processes failed: {missing}: {logs}")
         finally:
             for p in procs:
-                _stop(p)
-            _stop(serve)
+                stop_process(p)
+            stop_process(serve)
             keep = os.environ.get("RFIDLOC_BENCH_KEEP_LOGS")
             if keep:
                 import shutil
