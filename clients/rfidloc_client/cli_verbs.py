@@ -130,7 +130,7 @@ def cmd_bridge(args: argparse.Namespace) -> int:
         duration_s=args.duration,
     )
     if config.zenoh_config is not None:
-        from rfidloc.emulate.session import client_config
+        from rfidloc.zenoh_config import client_config
 
         try:
             client_config([], config_file=config.zenoh_config)  # a bad file fails here, once

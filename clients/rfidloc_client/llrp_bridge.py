@@ -321,14 +321,14 @@ def make_sender(
 ) -> tuple[Callable[[list[wire.ReadRound]], None], Callable[[], None]]:
     """Zenoh put when ``zenoh_config`` or ``zenoh_connect`` is set, else ``POST /reads``.
 
-    The Zenoh session is the emulators' (:func:`rfidloc.emulate.session.client_config`):
+    The Zenoh session is the emulators' (:func:`rfidloc.zenoh_config.client_config`):
     ``zenoh_config`` taken as written (``ValueError`` names a missing or malformed file), else
     a client of ``zenoh_connect`` with multicast scouting off that waits for the router.
     """
     if config.zenoh_config is not None or config.zenoh_connect:
         import zenoh
 
-        from rfidloc.emulate.session import client_config
+        from rfidloc.zenoh_config import client_config
 
         conf = client_config(config.zenoh_connect, config_file=config.zenoh_config)
         session = zenoh.open(conf)

@@ -7,10 +7,8 @@ Used by the tests and by anyone who wants the docker-compose topology without Do
 
 from __future__ import annotations
 
-import json
 import os
 import signal
-import socket
 import subprocess
 import sys
 import threading
@@ -24,37 +22,16 @@ from typing import Self
 import httpx
 
 
-def free_port() -> int:
-    """A TCP port on 127.0.0.1 that was free a moment ago."""
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
-def router_config(listen: Sequence[str], config_file: str | Path | None = None) -> object:
-    """Router-mode Zenoh config listening on ``listen`` only, multicast scouting off.
-
-    ``config_file`` (e.g. ``docker/zenoh-router.json5``) is the starting point when given;
-    mode, scouting and endpoints are then forced as above.
-    """
-    import zenoh
-
-    conf = zenoh.Config.from_file(str(config_file)) if config_file else zenoh.Config()
-    conf.insert_json5("mode", '"router"')
-    conf.insert_json5("scouting/multicast/enabled", "false")
-    conf.insert_json5("listen/endpoints", json.dumps(list(listen)))
-    conf.insert_json5("connect/endpoints", "[]")
-    return conf
-
-
 def run_router(listen: Sequence[str], config_file: str | Path | None = None) -> None:
     """Serve as a Zenoh router until SIGTERM or SIGINT."""
     import zenoh
 
+    from rfidloc.zenoh_config import router_config
+
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     signal.signal(signal.SIGINT, lambda *_: stop.set())
-    session = zenoh.open(router_config(listen, config_file))  # type: ignore[arg-type]
+    session = zenoh.open(router_config(listen, config_file))
     try:
         print(f"zenoh router listening on {list(listen)}", flush=True)
         stop.wait()

@@ -12,7 +12,6 @@ queue, and everything declared is undeclared before the session closes (in ``fin
 
 from __future__ import annotations
 
-import json
 import logging
 import queue
 from collections.abc import Iterator
@@ -21,7 +20,7 @@ from typing import Any, Literal, Self
 
 import zenoh
 
-from rfidloc import wire
+from rfidloc import wire, zenoh_config
 
 log = logging.getLogger(__name__)
 
@@ -31,18 +30,13 @@ Mode = Literal["client", "peer"]
 def client_config(
     connect: list[str], *, mode: Mode = "client", listen: list[str] | None = None
 ) -> zenoh.Config:
-    """A Zenoh config that only talks to ``connect`` (waits for it; scouting off)."""
+    """A Zenoh config that only talks to ``connect`` (waits for it; scouting off).
+
+    :func:`rfidloc.zenoh_config.client_config`, refusing an empty ``connect`` (``ValueError``).
+    """
     if not connect:
         raise ValueError("connect: give at least one endpoint, e.g. tcp/127.0.0.1:7447")
-    conf = zenoh.Config()
-    conf.insert_json5("mode", json.dumps(mode))
-    conf.insert_json5("scouting/multicast/enabled", "false")
-    conf.insert_json5("listen/endpoints", json.dumps(listen or []))
-    conf.insert_json5("connect/endpoints", json.dumps(connect))
-    conf.insert_json5("connect/timeout_ms", "-1")
-    conf.insert_json5("connect/exit_on_failure", "false")
-    conf.insert_json5("connect/retry", '{"period_init_ms": 200, "period_max_ms": 1000}')
-    return conf
+    return zenoh_config.client_config(connect, mode=mode, listen=listen)
 
 
 def poses_selector(site: str = "*", entity: str = "**") -> str:

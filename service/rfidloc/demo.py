@@ -12,7 +12,6 @@ from __future__ import annotations
 import json
 import os
 import signal
-import socket
 import subprocess
 import sys
 import tempfile
@@ -23,17 +22,11 @@ from types import FrameType
 
 import httpx
 
+from rfidloc.ports import free_port
 from rfidloc.scenarios.schema import Scenario, load_scenario, site_yaml
 
 DEMO_SCENARIO = "warehouse-demo"
 STOP_GRACE_S = 8.0
-
-
-def free_port() -> int:
-    """A TCP port free on 127.0.0.1 right now."""
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 @dataclass

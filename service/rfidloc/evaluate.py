@@ -342,7 +342,7 @@ def collect_live(
     import zenoh
 
     from rfidloc.demo import emulate_command, start_service, stop_process, wait_ready
-    from rfidloc.emulate.session import client_config
+    from rfidloc.zenoh_config import client_config
 
     rec = Recorder()
     raw: list[tuple[str, bytes, float]] = []

@@ -22,8 +22,9 @@ import zenoh
 
 from rfidloc import wire
 from rfidloc.core.pathloss import PathLossModel
+from rfidloc.ports import free_port
 from rfidloc.sites import Site, load_site
-from rfidloc_client.local import ChildProcess, free_port, serve_process, wait_ready
+from rfidloc_client.local import ChildProcess, serve_process, wait_ready
 from rfidloc_client.zenoh_poses import client_config
 
 DATA = Path(__file__).parent / "data"

@@ -15,6 +15,7 @@ from hypothesis import strategies as st
 from support import live_service, object_rssi, poses_now, wait_for
 
 from rfidloc import wire
+from rfidloc.ports import free_port
 from rfidloc_client.llrp_bridge import (
     REGION_CHANNELS_MHZ,
     BridgeConfig,
@@ -23,7 +24,6 @@ from rfidloc_client.llrp_bridge import (
     reports_to_rounds,
     sllurp_config,
 )
-from rfidloc_client.local import free_port
 
 # RO_ACCESS_REPORT["TagReportData"] as sllurp 3 hands it to add_tag_report_callback callbacks
 # (TVE values unwrapped, EPC hexlified bytes, Impinj custom parameters as plain numbers).

@@ -24,10 +24,10 @@ import pytest
 import yaml
 from support import FRAME_STATS_JS, browser_missing, chromium_page
 
+from rfidloc.ports import free_port
 from rfidloc.service.settings import ServiceSettings
 from rfidloc_client.local import (
     ChildProcess,
-    free_port,
     router_process,
     serve_process,
     wait_ready,

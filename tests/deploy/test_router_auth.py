@@ -30,10 +30,11 @@ from zenoh_secure import client_config, make_certs
 
 from rfidloc import wire
 from rfidloc.emulate.supervisor import unit_command
+from rfidloc.ports import free_port
 from rfidloc.reliability.procs import metric_samples, wait_for
 from rfidloc.scenarios.schema import load_scenario
 from rfidloc.sites import dump_site
-from rfidloc_client.local import ChildProcess, free_port, router_process, serve_process, wait_ready
+from rfidloc_client.local import ChildProcess, router_process, serve_process, wait_ready
 
 DOCKER = Path(__file__).parents[2] / "docker"
 AUTH_ROUTER = DOCKER / "zenoh-router-secure-auth.json5"

@@ -16,7 +16,7 @@ import zenoh
 from zenoh_secure import client_config, make_certs
 
 from rfidloc import wire
-from rfidloc_client.local import free_port
+from rfidloc.ports import free_port
 
 SECURE = Path(__file__).parents[2] / "docker" / "zenoh-router-secure.json5"
 

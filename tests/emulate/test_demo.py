@@ -10,7 +10,7 @@ import time
 import httpx
 import pytest
 
-from rfidloc.demo import free_port
+from rfidloc.ports import free_port
 from rfidloc.scenarios.schema import load_scenario
 
 pytestmark = pytest.mark.slow

@@ -13,8 +13,8 @@ import pytest
 import zenoh
 
 from rfidloc import wire
-from rfidloc.demo import free_port
-from rfidloc.service.bus import zenoh_config
+from rfidloc.ports import free_port
+from rfidloc.zenoh_config import session_config
 
 pytestmark = pytest.mark.slow
 
@@ -23,7 +23,7 @@ class Peer:
     """A stand-in for the service: a Zenoh peer listening on one loopback port."""
 
     def __init__(self, endpoint: str) -> None:
-        self.session = zenoh.open(zenoh_config(listen=[endpoint]))  # multicast off
+        self.session = zenoh.open(session_config(listen=[endpoint]))  # multicast off
         self.keys: list[str] = []
         self.alive: list[tuple[str, str]] = []
         self.lock = threading.Lock()

@@ -14,7 +14,7 @@ import yaml
 import zenoh
 
 from rfidloc.reliability.procs import Service, free_port
-from rfidloc.service.bus import zenoh_config
+from rfidloc.zenoh_config import session_config
 
 DATA = Path(__file__).parent / "data"
 LAB = DATA / "lab.yaml"
@@ -31,7 +31,8 @@ def site_copy(tmp: Path, name: str) -> Path:
 
 def peer(endpoint: str) -> zenoh.Session:
     """A Zenoh peer of our own connected to ``endpoint`` (multicast off), once linked."""
-    session = zenoh.open(zenoh_config(listen=[f"tcp/127.0.0.1:{free_port()}"], connect=[endpoint]))
+    conf = session_config(listen=[f"tcp/127.0.0.1:{free_port()}"], connect=[endpoint])
+    session = zenoh.open(conf)
     deadline = time.monotonic() + 10
     while time.monotonic() < deadline and not list(session.info.peers_zid()):
         time.sleep(0.05)

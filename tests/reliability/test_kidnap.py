@@ -31,8 +31,8 @@ from rfidloc.reliability.kidnap import (
 )
 from rfidloc.reliability.procs import free_port, stop_process
 from rfidloc.scenarios.schema import load_scenario, with_kidnap
-from rfidloc.service.bus import zenoh_config
 from rfidloc.sim.world import stream, units
+from rfidloc.zenoh_config import session_config
 
 SPEED = 2.0
 SEED = 1
@@ -77,7 +77,7 @@ def test_the_emulate_flags_publish_a_kidnap_whose_odometry_shows_no_jump(
     publishes is byte-for-byte the kidnapped world's truth and the plain world's odometry."""
     at_s, to, seconds = 2.0, (1.23, 1.29, 0.0), 4.0
     endpoint = f"tcp/127.0.0.1:{free_port()}"
-    session = zenoh.open(zenoh_config(listen=[endpoint], connect=[]))
+    session = zenoh.open(session_config(listen=[endpoint], connect=[]))
     sessions.append(session)
     got: dict[str, list[bytes]] = {"odom": [], "truth": []}
     lock = threading.Lock()

@@ -11,9 +11,10 @@ from collections.abc import Iterator
 import httpx
 import pytest
 import zenoh
-from service_support import LAB, READ, Server, free_port
+from service_support import LAB, READ, Server
 
-from rfidloc.service.bus import zenoh_config
+from rfidloc.ports import free_port
+from rfidloc.zenoh_config import session_config
 
 
 @pytest.fixture(scope="module")
@@ -31,7 +32,7 @@ def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Server]:
 @pytest.fixture(scope="module")
 def bus(server: Server) -> Iterator[zenoh.Session]:
     """A Zenoh peer of our own, connected to the service's endpoint (multicast off)."""
-    conf = zenoh_config(listen=[f"tcp/127.0.0.1:{free_port()}"], connect=[server.zenoh_endpoint])
+    conf = session_config(listen=[f"tcp/127.0.0.1:{free_port()}"], connect=[server.zenoh_endpoint])
     session = zenoh.open(conf)
     try:
         deadline = time.monotonic() + 10

@@ -10,10 +10,11 @@ import threading
 import time
 
 import zenoh
-from service_support import free_port
 
 from rfidloc import wire
-from rfidloc.service.bus import Bus, zenoh_config
+from rfidloc.ports import free_port
+from rfidloc.service.bus import Bus
+from rfidloc.zenoh_config import session_config
 
 N = 4000
 
@@ -28,9 +29,9 @@ def test_reads_and_odometry_arrive_in_publication_order() -> None:
         if len(got) >= N:
             done.set()
 
-    bus = Bus(zenoh_config(listen=[f"tcp/127.0.0.1:{port}"]), sink, poses=lambda _k: [])
+    bus = Bus(session_config(listen=[f"tcp/127.0.0.1:{port}"]), sink, poses=lambda _k: [])
     bus.open()
-    pub_session = zenoh.open(zenoh_config(connect=[f"tcp/127.0.0.1:{port}"]))
+    pub_session = zenoh.open(session_config(connect=[f"tcp/127.0.0.1:{port}"]))
     try:
         reads = pub_session.declare_publisher(
             wire.reads_key("s", "r1"), congestion_control=zenoh.CongestionControl.BLOCK

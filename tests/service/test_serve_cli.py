@@ -9,9 +9,10 @@ from pathlib import Path
 import httpx
 import pytest
 import yaml
-from service_support import LAB, READ, WRITE, Server, free_port
+from service_support import LAB, READ, WRITE, Server
 
 from rfidloc.cli import main
+from rfidloc.ports import free_port
 
 
 def test_serve_without_site_starts_empty_and_takes_sites_over_rest(tmp_path: Path) -> None:

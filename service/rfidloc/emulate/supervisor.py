@@ -10,8 +10,8 @@ from dataclasses import dataclass, field
 from types import FrameType
 
 from rfidloc.emulate.options import KidnapOption, load_with_kidnap
-from rfidloc.emulate.session import DEFAULT_ENDPOINT, client_config
 from rfidloc.sim.world import units
+from rfidloc.zenoh_config import DEFAULT_ENDPOINT, client_config
 
 #: Seconds between starting the processes and simulated t = 0 (all units start together).
 START_DELAY_S = 3.0

@@ -28,8 +28,8 @@ from rfidloc.emulate.options import (
     kidnap_from_args,
     load_with_kidnap,
 )
-from rfidloc.emulate.session import DEFAULT_ENDPOINT, client_config
 from rfidloc.sim.world import stream, units
+from rfidloc.zenoh_config import DEFAULT_ENDPOINT, client_config
 
 #: Longest single sleep, so a stop request is seen quickly.
 MAX_SLEEP_S = 0.05

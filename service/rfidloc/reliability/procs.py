@@ -11,7 +11,6 @@ import contextlib
 import json
 import os
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -23,17 +22,12 @@ from typing import Any
 import httpx
 from prometheus_client.parser import text_string_to_metric_families
 
+from rfidloc.ports import free_port
+
 WRITE_TOKEN = "reliability-write-token-4f1c"
 READ_TOKEN = "reliability-read-token-9a2e"
 WRITE = {"Authorization": f"Bearer {WRITE_TOKEN}"}
 READ = {"Authorization": f"Bearer {READ_TOKEN}"}
-
-
-def free_port() -> int:
-    """A TCP port on 127.0.0.1 that was free a moment ago."""
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def stop_process(proc: subprocess.Popen[bytes] | None, timeout: float = 15.0) -> int | None:
@@ -198,14 +192,11 @@ def emulator_unit(
 
 
 ROUTER_CODE = """
-import json, signal, sys, threading, zenoh
+import signal, sys, threading, zenoh
+from rfidloc.zenoh_config import router_config
 conf = zenoh.Config.from_json5(sys.argv[1]) if len(sys.argv) > 1 and sys.argv[1] else None
 if conf is None:
-    conf = zenoh.Config()
-    conf.insert_json5("mode", '"router"')
-    conf.insert_json5("scouting/multicast/enabled", "false")
-    conf.insert_json5("listen/endpoints", json.dumps([sys.argv[2]]))
-    conf.insert_json5("connect/endpoints", "[]")
+    conf = router_config([sys.argv[2]])
 stop = threading.Event()
 signal.signal(signal.SIGTERM, lambda *a: stop.set())
 signal.signal(signal.SIGINT, lambda *a: stop.set())

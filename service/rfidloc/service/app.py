@@ -48,10 +48,11 @@ COMMON_ERRORS: dict[int | str, dict[str, Any]] = {
 def _start(state: ServiceState, loop: asyncio.AbstractEventLoop, app: FastAPI) -> None:
     """Open store, engine and bus (blocking; runs in a thread)."""
     from rfidloc.service.adapters import resolve_site
-    from rfidloc.service.bus import Bus, zenoh_config
+    from rfidloc.service.bus import Bus
     from rfidloc.service.engine import Engine, EngineSettings
     from rfidloc.service.storage import Store
     from rfidloc.sites import load_site
+    from rfidloc.zenoh_config import session_config
 
     s = state.settings
     extra = [load_site(path) for path in s.site_files]  # bad files fail before anything opens
@@ -81,7 +82,7 @@ def _start(state: ServiceState, loop: asyncio.AbstractEventLoop, app: FastAPI) -
     app.state.hub = hub
     engine.add_listener(hub.publish)
     if s.zenoh_enabled:
-        conf = zenoh_config(
+        conf = session_config(
             mode=s.zenoh_mode,
             listen=s.zenoh_listen,
             connect=s.zenoh_connect,

@@ -1,59 +1,35 @@
 """The Zenoh side of the service: one session, subscribers, the poses queryable, liveliness.
 
-Facts this follows (docs in /work/shared/notes/zenoh.md): configuration through
-``insert_json5`` only, multicast scouting off and explicit endpoints; callbacks run on Zenoh's
-threads, so they only hand the sample on (to the engine's bounded ingress queue) and never
-call Zenoh; queries are handed to our own thread which replies; everything declared is
+Facts this follows (docs in /work/shared/notes/zenoh.md): the configuration comes from
+:mod:`rfidloc.zenoh_config` (multicast scouting off, explicit endpoints); callbacks run on
+Zenoh's threads, so they only hand the sample on (to the engine's bounded ingress queue) and
+never call Zenoh; queries are handed to our own thread which replies; everything declared is
 undeclared before ``session.close()`` or the process hangs at exit.
 """
 
 from __future__ import annotations
 
-import json
 import logging
 import queue
 import threading
 from collections.abc import Callable
-from pathlib import Path
 from typing import Any
 
 import zenoh
 
 from rfidloc import wire
+from rfidloc.zenoh_config import session_config as zenoh_config
 
 log = logging.getLogger(__name__)
+
+# ``zenoh_config``: :func:`rfidloc.zenoh_config.session_config` by its old name (rfidloc.bench)
+__all__ = ["Bus", "PoseSource", "SampleSink", "zenoh_config"]
 
 SampleSink = Callable[[str, str, bytes], None]
 """``sink(channel, key, payload)``; must not block (it runs on a Zenoh thread)."""
 
 PoseSource = Callable[[str], list[tuple[str, bytes]]]
 """``source(selector_key)`` -> [(key, payload)] of the latest poses the selector matches."""
-
-
-def zenoh_config(
-    *,
-    mode: str = "peer",
-    listen: list[str] | None = None,
-    connect: list[str] | None = None,
-    config_file: str | Path | None = None,
-    json5: str | None = None,
-) -> zenoh.Config:
-    """A Zenoh config that stays where it is told: a file or inline JSON5 if given, else
-    explicit endpoints with multicast scouting off (a file or JSON5 is taken as written)."""
-    if config_file is not None:
-        return zenoh.Config.from_file(str(config_file))
-    if json5 is not None:
-        return zenoh.Config.from_json5(json5)
-    conf = zenoh.Config()
-    conf.insert_json5("mode", json.dumps(mode))
-    conf.insert_json5("scouting/multicast/enabled", "false")
-    conf.insert_json5("listen/endpoints", json.dumps(listen or []))
-    conf.insert_json5("connect/endpoints", json.dumps(connect or []))
-    if connect:
-        conf.insert_json5("connect/timeout_ms", "-1")
-        conf.insert_json5("connect/exit_on_failure", "false")
-        conf.insert_json5("connect/retry", '{"period_init_ms": 200, "period_max_ms": 1000}')
-    return conf
 
 
 class Bus:
