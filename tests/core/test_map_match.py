@@ -148,6 +148,45 @@ def test_noise_free_reading_recovers_pose(cache: PowerMapCache) -> None:
     assert np.all(np.linalg.eigvalsh(cov) > 0)
 
 
+@pytest.mark.parametrize(
+    ("boresight", "pivot"), [(0.0, TRIANGLE), (2.3, ((0.3, -0.2), *TRIANGLE[1:]))]
+)
+def test_validity_set_covariance_is_the_world_frame_covariance_of_its_cells(
+    boresight: float, pivot: tuple[tuple[float, float], ...], cache: PowerMapCache
+) -> None:
+    """The covariance, evaluated in the antenna frame on cached origin frames and rotated,
+    equals the covariance of the world poses of the coarse table's cells within C (as
+    ``weighted_pose_stats`` computes it) plus the search table's quantisation variance."""
+    from rfidloc.core.particles import weighted_pose_stats
+
+    cfg = small_config(
+        tags_xy=pivot, antenna_xy=(1.0, -2.0), antenna_boresight_rad=boresight, cov_q_levels=12
+    )
+    m = MapMatcher(cfg, 0, cache)
+    rng = np.random.default_rng(4)
+    checked = 0
+    for _ in range(20):
+        pose = m.poses_of_cells(np.array([int(rng.integers(m.power_map.n_cells))]))[0]
+        m._cov_memo = None  # evaluate afresh for this reading
+        m.update_observation(list(reading_for(m, pose, rng)), t=0.0)
+        if m.status is not Status.CONVERGED:
+            continue
+        cov = m.estimate().cov
+        pm = m._cov_map
+        cells = pm.cells_within(m._valid_reading, m._c)
+        if cells.size < 32:
+            pm = m.power_map
+            cells = pm.cells_within(m._valid_reading, m._c)
+        poses = m.poses_of_cells(cells, pm)
+        _, ref = weighted_pose_stats(poses[:, :2], poses[:, 2], np.ones(cells.size))
+        g = m.power_map.geometry
+        dd, dphi, dth = g.steps()
+        ref = ref + np.diag([(dd**2 + (g.d_max_m * dphi) ** 2) / 12.0] * 2 + [dth**2 / 12.0])
+        np.testing.assert_allclose(cov, ref, rtol=1e-9, atol=1e-12)
+        checked += 1
+    assert checked >= 10
+
+
 def test_validity_threshold_status_and_lost(cache: PowerMapCache) -> None:
     cfg = small_config(lost_after_invalid=3)
     m = MapMatcher(cfg, 0, cache)

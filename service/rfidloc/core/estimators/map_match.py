@@ -64,7 +64,6 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 from scipy.spatial import cKDTree
 
 from rfidloc.core.angles import angle_diff, wrap_angle
-from rfidloc.core.particles import weighted_pose_stats
 from rfidloc.core.pathloss import PathLossModel, PiecewiseLoss, polar_from_antenna
 from rfidloc.core.planning import match_threshold
 from rfidloc.core.types import (
@@ -88,6 +87,8 @@ _KD_BAND_REL = 1e-9
 _KD_BAND_ABS = 1e-9
 _KD_K = 8
 _COV_MIN_CELLS = 32
+#: Tables up to this many cells keep per-pivot origin frames (:meth:`PowerMap.origin_frames`).
+_ORIGIN_CACHE_MAX_CELLS = 200_000
 
 
 class MapMatchConfig(BaseModel):
@@ -270,6 +271,7 @@ class PowerMap:
         self.powers: FloatArray = np.ascontiguousarray(pw.reshape(pw.shape[0], -1))
         self._tree: cKDTree | None = None
         self._frames: FloatArray | None = None
+        self._origins: dict[tuple[float, float], FloatArray] = {}
 
     @property
     def cell_frames(self) -> FloatArray:
@@ -280,6 +282,25 @@ class PowerMap:
                 np.stack([d * np.cos(phi), d * np.sin(phi), np.cos(theta), np.sin(theta)])
             )
         return self._frames
+
+    def origin_frames(self, tag1_xy: tuple[float, float]) -> FloatArray:
+        """Per cell (5, K), antenna frame: object origin x, y, heading and its cos, sin, for
+        objects whose first tag (the pivot) sits at ``tag1_xy`` in the object frame.
+
+        Computed once per pivot offset and shared by every matcher of this table.
+        """
+        key = (float(tag1_xy[0]), float(tag1_xy[1]))
+        frames = self._origins.get(key)
+        if frames is None:
+            px, py, c, s = self.cell_frames
+            t1x, t1y = key
+            frames = np.ascontiguousarray(
+                np.stack(
+                    [px - (c * t1x - s * t1y), py - (s * t1x + c * t1y), np.arctan2(s, c), c, s]
+                )
+            )
+            self._origins[key] = frames
+        return frames
 
     @property
     def n_cells(self) -> int:
@@ -358,8 +379,15 @@ class PowerMap:
             es[i] = math.sqrt(m)
         return ks, es
 
-    def cells_within(self, reading: FloatArray, threshold: float) -> IntArray:
-        """Sorted cells with ``E <= threshold`` (exactly, by the scan's arithmetic)."""
+    def cells_within(
+        self, reading: FloatArray, threshold: float, *, exact: bool = True
+    ) -> IntArray:
+        """Sorted cells with ``E <= threshold`` (exactly, by the scan's arithmetic); with
+        ``exact=False`` the k-d tree's own answer, unsorted (cells at ``E`` within rounding
+        of the threshold may differ)."""
+        if not exact:
+            found = self.tree.query_ball_point(reading, threshold, return_sorted=False)
+            return np.fromiter(found, np.int64, len(found))
         r = threshold * (1.0 + _KD_BAND_REL) + _KD_BAND_ABS
         found = self.tree.query_ball_point(reading, r, return_sorted=False)
         cells = np.sort(np.fromiter(found, np.int64, len(found)))
@@ -742,10 +770,10 @@ class MapMatcher:
         if memo is not None and self._n_valid - memo[0] < self.config.cov_refresh_valid:
             return memo[1], memo[2]
         pm = self._cov_map
-        cells = pm.cells_within(self._valid_reading, self._c)
+        cells = pm.cells_within(self._valid_reading, self._c, exact=False)
         if pm is not self._map and cells.size < _COV_MIN_CELLS:
             pm = self._map
-            cells = pm.cells_within(self._valid_reading, self._c)
+            cells = pm.cells_within(self._valid_reading, self._c, exact=False)
         n = round(cells.size * self._map.n_cells / pm.n_cells)
         g = self._map.geometry
         dd, dphi, dth = g.steps()
@@ -753,13 +781,31 @@ class MapMatcher:
         if cells.size > self.config.cov_max_cells:
             cells = cells[:: math.ceil(cells.size / self.config.cov_max_cells)]
         if cells.size >= 2:
-            poses = self.poses_of_cells(cells, pm)
-            _, cov = weighted_pose_stats(poses[:, :2], poses[:, 2], np.ones(cells.size))
-            cov = cov + grid_var
+            b = self.config.antenna_boresight_rad  # antenna to world frame: x, y rotate by b
+            rot = np.array(
+                [[math.cos(b), -math.sin(b), 0.0], [math.sin(b), math.cos(b), 0.0], [0, 0, 1.0]]
+            )
+            cov = rot @ self._set_cov_antenna_frame(cells, pm) @ rot.T + grid_var
         else:
             cov = grid_var
         self._cov_memo = (self._n_valid, cov, n)
         return cov, n
+
+    def _set_cov_antenna_frame(self, cells: IntArray, pm: PowerMap) -> FloatArray:
+        """Unweighted covariance of the origin poses of ``cells`` in the antenna frame
+        (circular mean heading, wrapped deviations, as ``particles.weighted_pose_stats``)."""
+        if pm.n_cells > _ORIGIN_CACHE_MAX_CELLS:  # e.g. the search table's fallback: no cache
+            ox, oy, c, s = self._origins_antenna_frame(cells, pm)
+            sel = np.stack([ox, oy, np.arctan2(s, c), c, s])
+        else:
+            sel = pm.origin_frames(self.config.tags_xy[0])[:, cells]
+        n = sel.shape[1]
+        mean_t = math.atan2(float(np.sum(sel[4])), float(np.sum(sel[3])))
+        dev = np.empty((3, n))
+        dev[0] = sel[0] - np.sum(sel[0]) / n
+        dev[1] = sel[1] - np.sum(sel[1]) / n
+        dev[2] = angle_diff(sel[2], mean_t)
+        return (dev @ dev.T) / n
 
     def estimate(self) -> Estimate:
         """Current pose, covariance and match quality."""
