@@ -147,6 +147,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
         plots_dir=plots,
         progress=_progress,
         scale=args.scale,
+        hf_readout=args.hf_readout,
     )
     print(doc.pop("_table"))
     if args.json:
@@ -409,6 +410,13 @@ def build_parser() -> argparse.ArgumentParser:
         type=float,
         default=1.0,
         help="service bench: fraction of the issue's robots and objects (default 1)",
+    )
+    be.add_argument(
+        "--hf-readout",
+        choices=["reader", "robot"],
+        default="reader",
+        help="service bench: an HF robot's 8 readers publish one payload each (reader) or "
+        "one 8-round batch per period (robot); default reader",
     )
     be.set_defaults(func=cmd_bench)
 

@@ -199,3 +199,64 @@ def test_ratio_orientation_and_profile_summary() -> None:
     assert " 87.5%  b" in text  # b is the leaf of 3 + 4 of the 8 samples
     assert " 12.5%  c" in text
     assert " 50.0%  worker" in text
+
+
+@pytest.fixture
+def hf_readout_restored() -> Any:
+    from rfidloc.bench import service_load
+
+    yield service_load
+    service_load.set_hf_readout("reader")
+
+
+def test_hf_robot_readout_carries_the_same_rounds_in_one_payload_per_period(
+    hf_readout_restored: Any,
+) -> None:
+    """``--hf-readout robot``: each robot's 8 HF rounds in one batch on one 8-port reader;
+    routed through the site, the detections (robot, MCL reader index, EPC) are the same."""
+    from rfidloc import wire
+    from rfidloc.bench.service_cpu import record_load
+
+    sl = hf_readout_restored
+    seen: dict[str, list[tuple[float, str, int, tuple[str, ...]]]] = {}
+    payloads: dict[str, int] = {}
+    for readout in sl.HF_READOUTS:
+        sl.set_hf_readout(readout)
+        site = Site.model_validate(site_document(make_plan(1)))
+        index = {
+            (r.id, a.port): (r.robot, i)
+            for robot in site.robots
+            for i, (r, a) in enumerate(
+                (r, a) for r in site.hf_readers(robot.id) for a in r.antennas
+            )
+        }
+        items = record_load(0.3, 1, ("hf",), t_base=1000.0)
+        reads = [it for it in items if wire.ingest_channel(it[1]) == "reads"]
+        payloads[readout] = len(reads)
+        rows = []
+        for _, key, payload in reads:
+            for rnd in wire.decode_reads(payload, reader_id=key.rsplit("/", 1)[1]):
+                robot, i = index[(rnd.reader_id, rnd.antenna)]
+                rows.append((rnd.t, robot, i, tuple(r.epc for r in rnd.reads)))
+        seen[readout] = sorted(rows)
+        assert sum(len(site.hf_readers(f"hf{i:02d}")) for i in range(50)) == (
+            400 if readout == "reader" else 50
+        )
+    assert payloads["reader"] == 8 * payloads["robot"] > 0
+    assert seen["reader"] == seen["robot"]
+    assert any(epcs for *_, epcs in seen["robot"])  # some floor tags were detected
+    with pytest.raises(ValueError, match="--hf-readout"):
+        sl.set_hf_readout("bus")
+
+
+@pytest.mark.slow
+def test_paced_shard_replay_reports_latency_cores_and_drops() -> None:
+    """One paced engine process (the sharding rows' unit) feeds its share in real time."""
+    from rfidloc.bench.service_cpu import run_paced_processes
+
+    (res,) = run_paced_processes([("uhf",)], 1.0, 1, "reader", lead_s=15.0)
+    assert res["roles"] == ["uhf"] and res["ready_late_s"] < 0  # ready before the start
+    assert res["rounds"] == 10 * 9 * 6 * 10  # 1 s of 10 robots' 54-round sweeps at 10 Hz
+    assert res["poses"] > 0 and res["cores"] > 0
+    assert 0 <= res["latency_p50_ms"] <= res["latency_p99_ms"] < 60_000
+    assert res["dropped"] >= 0 and res["feeder_lag_p99_ms"] >= 0

@@ -20,6 +20,7 @@ def run_suites(
     plots_dir: Path | None,
     progress: Progress,
     scale: float = 1.0,
+    hf_readout: str = "reader",
 ) -> dict[str, Any]:
     """Run each suite in turn and return ``{"rows", "machine", "details", ...}``."""
     doc: dict[str, Any] = {"machine": machine(), "quick": quick, "seed": seed}
@@ -36,9 +37,16 @@ def run_suites(
             from rfidloc.bench import service_cpu, service_load
 
             r, d, p = service_load.run(
-                quick=quick, seed=seed, progress=progress, plots_dir=plots_dir, scale=scale
+                quick=quick,
+                seed=seed,
+                progress=progress,
+                plots_dir=plots_dir,
+                scale=scale,
+                hf_readout=hf_readout,
             )
-            cpu_rows, cpu = service_cpu.run(quick=quick, seed=seed, progress=progress)
+            cpu_rows, cpu = service_cpu.run(
+                quick=quick, seed=seed, progress=progress, hf_readout=hf_readout
+            )
             r, d = r + cpu_rows, d | {"cpu": cpu}
         else:
             raise ValueError(f"unknown benchmark suite {suite!r}")

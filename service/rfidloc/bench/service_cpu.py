@@ -39,13 +39,15 @@ ROLES = ("hf", "objects", "uhf")
 
 
 def record_load(
-    seconds: float, seed: int, roles: tuple[str, ...] = ROLES
+    seconds: float, seed: int, roles: tuple[str, ...] = ROLES, t_base: float | None = None
 ) -> list[tuple[float, str, bytes]]:
-    """``seconds`` of the payloads of the generators of ``roles``, ordered by due time."""
+    """``seconds`` of the payloads of the generators of ``roles``, ordered by due time; a
+    payload due at ``due`` carries the read time ``t_base + due`` (default: just past)."""
     from rfidloc import wire
 
     plan = sl.make_plan(seed)
-    t_base = time.time() - seconds - 1.0
+    if t_base is None:
+        t_base = time.time() - seconds - 1.0
     items: list[tuple[float, str, bytes]] = []
     for role in roles:
         rec = _Recorder()
@@ -146,9 +148,12 @@ def measure(
     }
 
 
-def run(*, quick: bool, seed: int, progress: Progress) -> tuple[list[BenchRow], dict[str, Any]]:
+def run(
+    *, quick: bool, seed: int, progress: Progress, hf_readout: str = "reader"
+) -> tuple[list[BenchRow], dict[str, Any]]:
     """Rows: cores needed for the whole load, in the dispatcher, and (full run only) for
     each generator role fed alone (HF robots, objects, UHF robots)."""
+    sl.set_hf_readout(hf_readout)
     seconds = 2.0 if quick else 10.0
     whole = measure(seconds, seed, progress)
     s = whole["load_s"]
@@ -175,4 +180,222 @@ def run(*, quick: bool, seed: int, progress: Progress) -> tuple[list[BenchRow], 
         + ", ".join(f"{r.metric} {r.value:.2f}" for r in rows if r.unit == "cores")
         + f"; real-time factor {s / whole['wall_s']:.2f}"
     )
+    if not quick:
+        shard_rows, details["sharding"] = run_sharding(
+            seconds=s, seed=seed, progress=progress, hf_readout=hf_readout
+        )
+        rows += shard_rows
     return rows, details
+
+
+# ------------------------------------------------------------------ sharding, measured
+
+
+def measure_paced(
+    seconds: float, seed: int, roles: tuple[str, ...], start_at: float, hf_readout: str
+) -> dict[str, Any]:
+    """Feed the load of ``roles`` through one engine *in real time*, as the bus would.
+
+    Each payload is handed to :meth:`Engine.ingest` at its due time (from ``start_at``, unix
+    seconds) and carries that time as its read time, with the service's default engine
+    settings (2 s queue age shedding). Read-to-pose latency is the pose's computation time
+    minus the newest read time it used, for every pose; it includes any lag of the feeding
+    thread (the dispatcher) behind the schedule. CPU is that of the whole process over the
+    load and its drain. Zenoh's own cost is not included (poses are counted, not sent).
+    """
+    from rfidloc import wire
+    from rfidloc.service.engine import Engine, EngineSettings
+    from rfidloc.service.metrics import Metrics
+    from rfidloc.service.storage import Store
+    from rfidloc.sites import Site
+
+    sl.set_hf_readout(hf_readout)
+    items = record_load(seconds, seed, roles, t_base=start_at)
+    site = Site.model_validate(sl.site_document(sl.make_plan(seed)))
+    delays: list[float] = []
+
+    def listener(_site: str, docs: list[dict[str, Any]]) -> None:
+        delays.extend(d["t_update"] - d["t"] for d in docs if d.get("t") is not None)
+
+    with tempfile.TemporaryDirectory(prefix="rfidloc-paced-") as tmp:
+        store = Store(Path(tmp) / "db.sqlite3")
+        metrics = Metrics()
+        engine = Engine(EngineSettings(snapshot_interval_s=0), store, metrics, lambda k, p: True)
+        engine.add_listener(listener)
+        lags: list[float] = []
+        try:
+            engine.start([site])
+            engine.drain(timeout=120)
+            ready_late = time.time() - start_at
+            while time.time() < start_at:
+                time.sleep(min(0.05, max(0.0, start_at - time.time())))
+            delays.clear()
+            c0 = time.process_time()
+            for due, key, payload in items:
+                ahead = start_at + due - time.time()
+                if ahead > 0:
+                    time.sleep(ahead)
+                else:
+                    lags.append(-ahead)
+                channel = wire.ingest_channel(key) or "reads"
+                try:
+                    engine.ingest(channel, key, payload)
+                except wire.WireError as exc:
+                    engine._drop(channel, exc.reason, exc.detail)
+            engine.drain(timeout=300)
+            cpu = time.process_time() - c0
+            wall = time.time() - start_at
+            samples = {
+                (s.name, tuple(sorted(s.labels.items()))): s.value
+                for f in metrics.registry.collect()
+                for s in f.samples
+            }
+        finally:
+            engine.stop()
+            store.close()
+
+    def total(name: str) -> float:
+        return sum(v for (n, _), v in samples.items() if n == name)
+
+    d = np.asarray(delays) * 1e3
+    lag = np.asarray(lags or [0.0]) * 1e3
+    return {
+        "roles": list(roles),
+        "hf_readout": hf_readout,
+        "load_s": seconds,
+        "payloads": len(items),
+        "rounds": total("rfidloc_rounds_received_total"),
+        "reads_per_s": total("rfidloc_reads_received_total") / seconds,
+        "dropped": total("rfidloc_dropped_total"),
+        "odometry": total("rfidloc_odometry_received_total"),
+        "poses": int(d.size),
+        "cores": cpu / seconds,
+        "wall_over_load": wall / seconds,
+        "ready_late_s": ready_late,
+        "latency_p50_ms": float(np.percentile(d, 50)) if d.size else float("nan"),
+        "latency_p99_ms": float(np.percentile(d, 99)) if d.size else float("nan"),
+        "feeder_lag_p99_ms": float(np.percentile(lag, 99)),
+    }
+
+
+def run_paced_processes(
+    groups: list[tuple[str, ...]],
+    seconds: float,
+    seed: int,
+    hf_readout: str,
+    lead_s: float | None = None,
+) -> list[dict[str, Any]]:
+    """One process per group of roles, all fed in real time from one common start
+    (``lead_s`` from now: the site load and the recording must be done by then)."""
+    import json
+    import subprocess
+    import sys
+
+    lead_s = 20.0 + seconds if lead_s is None else lead_s
+    start_at = time.time() + lead_s
+    common = ["--seconds", str(seconds), "--seed", str(seed), "--start-at", str(start_at)]
+    common += ["--hf-readout", hf_readout]
+    cmd = [sys.executable, "-m", "rfidloc.bench.service_cpu", "paced", *common, "--roles"]
+    procs = [subprocess.Popen([*cmd, ",".join(g)], stdout=subprocess.PIPE) for g in groups]
+    out = []
+    try:
+        for proc in procs:
+            stdout, _ = proc.communicate(timeout=lead_s + 20 * seconds + 300)
+            if proc.returncode != 0:
+                raise RuntimeError(f"paced replay exited {proc.returncode}")
+            out.append(json.loads(stdout.decode().strip().splitlines()[-1]))
+    finally:
+        for proc in procs:
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait()
+    return out
+
+
+def run_sharding(
+    *, seconds: float, seed: int, progress: Progress, hf_readout: str = "reader"
+) -> tuple[list[BenchRow], dict[str, Any]]:
+    """The engine sharded by routing component, against one engine, on the same load.
+
+    Each run feeds the load in real time (:func:`measure_paced`): the whole load through one
+    engine process; the three shards (HF robots, objects, UHF robots: each fed its share of
+    the payloads, as a shard subscribing to its own keys would be) as three processes at
+    once, which is what this host's cores give them; then each shard alone, which is what
+    it gets with a core of its own.
+    """
+    one = run_paced_processes([ROLES], seconds, seed, hf_readout)[0]
+    progress(
+        f"service shards ({hf_readout} readout): 1 process: p99 {one['latency_p99_ms']:.0f} ms, "
+        f"{one['cores']:.2f} cores, {one['dropped']:.0f} dropped"
+    )
+    together = run_paced_processes([(r,) for r in ROLES], seconds, seed, hf_readout)
+    alone = [run_paced_processes([(r,)], seconds, seed, hf_readout)[0] for r in ROLES]
+    for label, runs in (("3 processes at once", together), ("each alone", alone)):
+        progress(
+            f"service shards: {label}: "
+            + ", ".join(
+                f"{s['roles'][0]} p99 {s['latency_p99_ms']:.0f} ms {s['cores']:.2f} cores "
+                f"{s['dropped']:.0f} dropped"
+                for s in runs
+            )
+        )
+    target = sl.TARGETS["read_to_pose_latency_p99"]
+    rows = [
+        row(
+            "service_shards",
+            "read_to_pose_latency_p99",
+            "ms",
+            max(s["latency_p99_ms"] for s in together),
+            one["latency_p99_ms"],
+            lower_is_better=True,
+            note="3 shard processes at once; baseline: the same load through one process",
+        ),
+        row(
+            "service_shards",
+            "dropped_jobs",
+            "jobs",
+            sum(s["dropped"] for s in together),
+            None,
+            one_process=one["dropped"],
+        ),
+    ]
+    for s in alone:
+        role = s["roles"][0]
+        rows.append(
+            row(
+                "service_shard_alone",
+                f"{role}_latency_p99",
+                "ms",
+                s["latency_p99_ms"],
+                target,
+                lower_is_better=True,
+                note="one shard with the host to itself; baseline: the issue's target",
+            )
+        )
+        rows.append(row("service_shard_alone", f"{role}_cores", "cores", s["cores"], None))
+    return rows, {"one_process": one, "together": together, "alone": alone}
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m rfidloc.bench.service_cpu paced ...``: one paced engine process."""
+    import argparse
+    import json
+
+    ap = argparse.ArgumentParser(description="rfidloc bench: one engine fed in real time")
+    ap.add_argument("what", choices=["paced"])
+    ap.add_argument("--roles", required=True, help="comma-separated: hf, objects, uhf")
+    ap.add_argument("--seconds", type=float, required=True)
+    ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--start-at", type=float, required=True, help="unix seconds")
+    ap.add_argument("--hf-readout", choices=sl.HF_READOUTS, default="reader")
+    args = ap.parse_args(argv)
+    roles = tuple(args.roles.split(","))
+    if not set(roles) <= set(ROLES):
+        ap.error(f"--roles: each of {', '.join(ROLES)}")
+    result = measure_paced(args.seconds, args.seed, roles, args.start_at, args.hf_readout)
+    print(json.dumps(result))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

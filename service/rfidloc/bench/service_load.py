@@ -40,7 +40,8 @@ from typing import Any
 import numpy as np
 
 from rfidloc.bench.common import BenchRow, Progress, row
-from rfidloc.reliability.procs import free_port, stop_process
+from rfidloc.ports import free_port
+from rfidloc.reliability.procs import stop_process
 
 SITE = "bench"
 N_HF_ROBOTS = 50
@@ -87,6 +88,13 @@ TARGETS = {
 
 FULL_LOAD = {"N_HF_ROBOTS": 50, "N_OBJECTS": 900, "N_FIXED_READERS": 30, "N_UHF_ROBOTS": 10}
 
+#: How an HF robot's 8 readers reach the bus: ``"reader"``, 8 readers of one port, each
+#: publishing its own round (8 payloads per period); ``"robot"``, the robot's computer
+#: publishing one batch of the 8 rounds per period as one 8-port reader (same rounds, same
+#: reads, one payload). ``--hf-readout`` picks it; docs/performance.md compares both.
+HF_READOUTS = ("reader", "robot")
+HF_READOUT = "reader"
+
 
 def set_scale(scale: float) -> None:
     """Scale the number of robots, objects and fixed readers (rates stay the same).
@@ -100,11 +108,25 @@ def set_scale(scale: float) -> None:
         globals()[name] = max(1, math.ceil(full * scale))
 
 
+def set_hf_readout(readout: str) -> None:
+    """Choose how HF robots publish (:data:`HF_READOUTS`); every process applies the same."""
+    global HF_READOUT
+    if readout not in HF_READOUTS:
+        raise ValueError(f"--hf-readout must be one of {', '.join(HF_READOUTS)}, got {readout!r}")
+    HF_READOUT = readout
+
+
 # --------------------------------------------------------------------------- the site
 
 
 def hf_reader_id(robot: int, reader: int) -> str:
-    return f"hf{robot:02d}-r{reader}"
+    """The reader id of HF reader ``reader`` (0-7) of robot ``robot`` (see :data:`HF_READOUT`)."""
+    return f"hf{robot:02d}-rdr" if HF_READOUT == "robot" else f"hf{robot:02d}-r{reader}"
+
+
+def hf_reader_port(reader: int) -> int:
+    """The antenna port of HF reader ``reader`` (0-7) on its reader id."""
+    return reader + 1 if HF_READOUT == "robot" else 1
 
 
 def epc_floor(k: int) -> str:
@@ -161,22 +183,18 @@ def site_document(plan: Plan) -> dict[str, Any]:
     robots: list[dict[str, Any]] = []
     for i in range(N_HF_ROBOTS):
         rid = f"hf{i:02d}"
-        _cx, _cy = plan.hf_centres[i]
+        by_reader: dict[str, list[dict[str, Any]]] = {}
         for j, (x, y) in enumerate(lay.positions_xy.tolist()):
-            readers.append(
+            by_reader.setdefault(hf_reader_id(i, j), []).append(
                 {
-                    "id": hf_reader_id(i, j),
-                    "band": "hf",
-                    "robot": rid,
-                    "antennas": [
-                        {
-                            "port": 1,
-                            "pose": {"x": x, "y": y, "z": lay.antenna_height_m},
-                            "detection_radius_m": lay.radius_m,
-                        }
-                    ],
+                    "port": hf_reader_port(j),
+                    "pose": {"x": x, "y": y, "z": lay.antenna_height_m},
+                    "detection_radius_m": lay.radius_m,
                 }
             )
+        readers += [
+            {"id": r, "band": "hf", "robot": rid, "antennas": ants} for r, ants in by_reader.items()
+        ]
         start = hf_pose(plan, i, 0)
         robots.append(
             {
@@ -261,11 +279,11 @@ class Publisher:
     def __init__(self, connect: str) -> None:
         import zenoh
 
-        from rfidloc.service.bus import zenoh_config
+        from rfidloc.zenoh_config import session_config
 
         self._zenoh = zenoh
         self.session = zenoh.open(
-            zenoh_config(listen=[f"tcp/127.0.0.1:{free_port()}"], connect=[connect])
+            session_config(listen=[f"tcp/127.0.0.1:{free_port()}"], connect=[connect])
         )
         deadline = time.monotonic() + 20
         while not list(self.session.info.peers_zid()) and time.monotonic() < deadline:
@@ -424,11 +442,13 @@ def _hf_ticks(part, parts, plan, rng, pub, counts, next_seq, wire, clock):  # ty
         odo[r] = steps
     keys = {r: [wire.reads_key(SITE, hf_reader_id(r, j)) for j in range(8)] for r in robots}
     okeys = {r: wire.odom_key(SITE, f"hf{r:02d}") for r in robots}
+    one_batch = HF_READOUT == "robot"
 
     def tick(k: int) -> None:
         for r in robots:
             now = clock()
             per_reader = dets[r][k % loop]
+            batch = []
             for j in range(8):
                 rid = hf_reader_id(r, j)
                 epcs = per_reader[j]
@@ -437,13 +457,19 @@ def _hf_ticks(part, parts, plan, rng, pub, counts, next_seq, wire, clock):  # ty
                     "reader_id": rid,
                     "seq": next_seq(rid),
                     "t": now,
-                    "antenna": 1,
+                    "antenna": hf_reader_port(j),
                     "reads": [{"epc": e} for e in epcs],
                 }
-                pub.put(keys[r][j], _dumps(doc))
-                counts["payloads"] += 1
                 counts["rounds"] += 1
                 counts["reads"] += len(epcs)
+                if one_batch:
+                    batch.append(doc)
+                    continue
+                pub.put(keys[r][j], _dumps(doc))
+                counts["payloads"] += 1
+            if one_batch:
+                pub.put(keys[r][0], _dumps(batch))
+                counts["payloads"] += 1
             o = odo[r][k % loop] + rng.normal(0.0, 1e-3, 3)
             rid = f"hf{r:02d}"
             doc = {"v": 1, "robot_id": rid, "seq": next_seq(rid), "t": now}
@@ -451,7 +477,7 @@ def _hf_ticks(part, parts, plan, rng, pub, counts, next_seq, wire, clock):  # ty
             pub.put(okeys[r], _dumps(doc))
             counts["odometry"] += 1
 
-    return tick, [k for r in robots for k in keys[r]] + list(okeys.values())
+    return tick, sorted({k for r in robots for k in keys[r]}) + list(okeys.values())
 
 
 def _object_ticks(part, parts, plan, rng, pub, counts, next_seq, wire, clock):  # type: ignore[no-untyped-def]
@@ -582,10 +608,10 @@ def run_probe(args: argparse.Namespace) -> dict[str, Any]:
     import httpx
     import zenoh
 
-    from rfidloc.service.bus import zenoh_config
+    from rfidloc.zenoh_config import session_config
 
     session = zenoh.open(
-        zenoh_config(listen=[f"tcp/127.0.0.1:{free_port()}"], connect=[args.connect])
+        session_config(listen=[f"tcp/127.0.0.1:{free_port()}"], connect=[args.connect])
     )
     received: list[tuple[float, bytes]] = []
     subs = []
@@ -803,12 +829,19 @@ def _spawn(args: list[str], log: Path) -> subprocess.Popen[bytes]:
 
 
 def run(
-    *, quick: bool, seed: int, progress: Progress, plots_dir: Path | None, scale: float = 1.0
+    *,
+    quick: bool,
+    seed: int,
+    progress: Progress,
+    plots_dir: Path | None,
+    scale: float = 1.0,
+    hf_readout: str = "reader",
 ) -> tuple[list[BenchRow], dict[str, Any], list[Path]]:
     """Start the service, the generators and the probes; measure; return rows and details."""
     import httpx
 
     set_scale(scale)
+    set_hf_readout(hf_readout)
 
     duration = QUICK_S if quick else FULL_S
     profile_s = 0.0 if quick else PROFILE_S
@@ -846,6 +879,7 @@ def run(
             progress(f"service: ready in {startup_s:.1f} s (pid {serve.pid}); starting the load")
             common = ["--connect", endpoint, "--duration", str(duration)]
             common += ["--seed", str(seed), "--url", url, "--scale", str(scale)]
+            common += ["--hf-readout", hf_readout]
             outs: dict[str, Path] = {}
             for role, part, parts in GENERATORS:
                 out = tmp / f"gen-{role}-{part}.json"
@@ -965,6 +999,7 @@ def run(
                     shutil.copy(f, Path(keep) / f.name)
         rows, details, plots = _report(results, samples, m0, m1, m2, duration, startup_s, drain_s)
         details["scale"] = scale
+        details["hf_readout"] = hf_readout
         prof = tmp / "profile.txt"
         if prof.exists():
             details["profile_top"] = prof.read_text()[:20000]
@@ -1129,8 +1164,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--out", required=True)
     ap.add_argument("--scale", type=float, default=1.0)
+    ap.add_argument("--hf-readout", choices=HF_READOUTS, default="reader")
     args = ap.parse_args(argv)
     set_scale(args.scale)
+    set_hf_readout(args.hf_readout)
     if args.what == "gen":
         run_generator(args)
         return 0

@@ -18,12 +18,10 @@ from typing import Any
 import zenoh
 
 from rfidloc import wire
-from rfidloc.zenoh_config import session_config as zenoh_config
 
 log = logging.getLogger(__name__)
 
-# ``zenoh_config``: :func:`rfidloc.zenoh_config.session_config` by its old name (rfidloc.bench)
-__all__ = ["Bus", "PoseSource", "SampleSink", "zenoh_config"]
+__all__ = ["Bus", "PoseSource", "SampleSink"]
 
 SampleSink = Callable[[str, str, bytes], None]
 """``sink(channel, key, payload)``; must not block (it runs on a Zenoh thread)."""
