@@ -400,9 +400,13 @@ def decode_pose(payload: bytes | str, *, max_bytes: int = DEFAULT_MAX_PAYLOAD_BY
 def encode(message: _Message | list[_Message]) -> bytes:
     """UTF-8 JSON of one message or a batch, without NaN (the encoders' side of the contract)."""
     if isinstance(message, list):
-        body: Any = [m.model_dump(mode="json") for m in message]
-    else:
-        body = message.model_dump(mode="json")
+        return encode_json([m.model_dump(mode="json") for m in message])
+    return encode_json(message.model_dump(mode="json"))
+
+
+def encode_json(body: Any) -> bytes:
+    """UTF-8 JSON of a message already dumped to JSON types (``model_dump(mode="json")``);
+    ``ValueError`` on NaN or infinities."""
     return json.dumps(body, allow_nan=False, separators=(",", ":")).encode("utf-8")
 
 

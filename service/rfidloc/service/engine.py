@@ -144,7 +144,7 @@ class Engine:
             max_age_s=settings.max_age_s, max_future_s=settings.max_future_s
         )
         self._guard_lock = threading.Lock()
-        self._history: list[dict[str, Any]] = []
+        self._history: list[tuple[dict[str, Any], bytes]] = []  # (pose, its published JSON)
         self._history_lock = threading.Lock()
         self._listeners: list[PoseListener] = []
         self._threads: list[threading.Thread] = []
@@ -590,25 +590,25 @@ class Engine:
         if runtime is None:
             return
         now = time.time()
-        poses, payloads = [], []
+        docs, payloads = [], []
         for out in outputs:
             pose = out.pose_message(site, now)
+            doc = pose.model_dump(mode="json")  # dumped once: published, kept and stored
             try:
-                payloads.append(wire.encode(pose))  # refuses NaN and infinities
+                payload = wire.encode_json(doc)  # refuses NaN and infinities
             except ValueError:
                 self._drop(
                     "reads", wire.DropReason.ESTIMATOR_ERROR, f"{pose.entity_id}: non-finite"
                 )
                 continue
-            poses.append(pose)
-        docs = [p.model_dump(mode="json") for p in poses]
-        for pose, doc, payload in zip(poses, docs, payloads, strict=True):
             runtime.latest[pose.entity_id] = doc
             if self._publish is not None:
                 self._publish(_pose_key(site, pose), payload)
+            docs.append(doc)
+            payloads.append(payload)
         self._child(self.metrics.poses_out, site).inc(len(docs))
         with self._history_lock:
-            self._history.extend(docs)
+            self._history.extend(zip(docs, payloads, strict=True))
         for listener in list(self._listeners):
             try:
                 listener(site, docs)
@@ -642,7 +642,7 @@ class Engine:
             docs, self._history = self._history, []
         if docs:
             try:
-                self.store.append_poses(docs)
+                self.store.append_poses([d for d, _ in docs], encoded=[j for _, j in docs])
             except Exception as exc:
                 self._storage_failed("history", exc)
                 with self._history_lock:  # keep them (bounded) and retry at the next flush

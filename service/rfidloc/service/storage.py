@@ -10,7 +10,7 @@ import json
 import sqlite3
 import threading
 import time
-from collections.abc import Iterable
+from collections.abc import Iterable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -92,10 +92,15 @@ class Store:
 
     # ------------------------------------------------------------ pose history
 
-    def append_poses(self, poses: Iterable[dict[str, Any]]) -> int:
-        """Append pose messages (wire PoseMessage dicts) to the history."""
+    def append_poses(
+        self, poses: Sequence[dict[str, Any]], *, encoded: Sequence[bytes] | None = None
+    ) -> int:
+        """Append pose messages (wire PoseMessage dicts) to the history; ``encoded``, their
+        JSON as published (``wire.encode_json``), saves encoding them again."""
+        texts = [json.dumps(p) for p in poses] if encoded is None else [j.decode() for j in encoded]
         rows = [
-            (p["site"], p["entity_id"], p["t_update"], p.get("t"), json.dumps(p)) for p in poses
+            (p["site"], p["entity_id"], p["t_update"], p.get("t"), text)
+            for p, text in zip(poses, texts, strict=True)
         ]
         if rows:
             with self._lock, self._db:
