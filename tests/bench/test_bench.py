@@ -260,3 +260,18 @@ def test_paced_shard_replay_reports_latency_cores_and_drops() -> None:
     assert res["poses"] > 0 and res["cores"] > 0
     assert 0 <= res["latency_p50_ms"] <= res["latency_p99_ms"] < 60_000
     assert res["dropped"] >= 0 and res["feeder_lag_p99_ms"] >= 0
+
+
+def test_shard_roles_split_the_fixed_readers_and_bad_roles_are_named() -> None:
+    from rfidloc.bench.service_cpu import record_load, split_role
+
+    assert split_role("objects") == ("objects", 0, 1)
+    assert split_role("objects:1/2") == ("objects", 1, 2)
+    for bad in ("walls", "objects:2/2", "objects:x"):
+        with pytest.raises(ValueError, match="role"):
+            split_role(bad)
+    whole = record_load(0.2, 1, ("objects",), t_base=0.0)
+    halves = [record_load(0.2, 1, (f"objects:{i}/2",), t_base=0.0) for i in range(2)]
+    keys = [{k for _, k, _ in h} for h in halves]
+    assert not keys[0] & keys[1] and keys[0] | keys[1] == {k for _, k, _ in whole}
+    assert len(halves[0]) + len(halves[1]) == len(whole)

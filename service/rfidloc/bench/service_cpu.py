@@ -36,6 +36,19 @@ class _Recorder:
 
 
 ROLES = ("hf", "objects", "uhf")
+#: The engine shards measured by :func:`run_sharding`: by routing component, the fixed
+#: readers' objects split in two (their generators' halves).
+SHARDS = ("hf", "objects:0/2", "objects:1/2", "uhf")
+
+
+def split_role(role: str) -> tuple[str, int, int]:
+    """``"objects"`` -> ("objects", 0, 1); ``"objects:1/2"`` -> the second half of the
+    fixed readers (the generators' ``--part 1 --parts 2`` share)."""
+    name, _, share = role.partition(":")
+    part, parts = (int(v) for v in share.split("/")) if share else (0, 1)
+    if name not in ROLES or not 0 <= part < parts:
+        raise ValueError(f"role {role!r}: one of {', '.join(ROLES)}, optionally ':PART/PARTS'")
+    return name, part, parts
 
 
 def record_load(
@@ -50,16 +63,17 @@ def record_load(
         t_base = time.time() - seconds - 1.0
     items: list[tuple[float, str, bytes]] = []
     for role in roles:
+        name, part, parts = split_role(role)
         rec = _Recorder()
         next_seq = sl.seq_counter()
         counts: dict[str, Any] = {"payloads": 0, "rounds": 0, "reads": 0, "odometry": 0}
-        rng = np.random.default_rng([seed, 61, 0])
+        rng = np.random.default_rng([seed, 61, part])
 
         def clock(rec: _Recorder = rec) -> float:
             return t_base + rec.due
 
         tick, period, _ = sl._tick_function(
-            role, 0, 1, plan, rng, rec, counts, next_seq, wire, clock=clock
+            name, part, parts, plan, rng, rec, counts, next_seq, wire, clock=clock
         )
         for k in range(round(seconds / period)):
             rec.due = k * period
@@ -318,19 +332,19 @@ def run_sharding(
     """The engine sharded by routing component, against one engine, on the same load.
 
     Each run feeds the load in real time (:func:`measure_paced`): the whole load through one
-    engine process; the three shards (HF robots, objects, UHF robots: each fed its share of
-    the payloads, as a shard subscribing to its own keys would be) as three processes at
-    once, which is what this host's cores give them; then each shard alone, which is what
-    it gets with a core of its own.
+    engine process; the :data:`SHARDS` (HF robots, each half of the fixed readers' objects,
+    UHF robots: each fed its share of the payloads, as a shard subscribing to its own keys
+    would be) as processes all at once, which is what this host's cores give them; then
+    each shard alone, which is what it gets with a core of its own.
     """
     one = run_paced_processes([ROLES], seconds, seed, hf_readout)[0]
     progress(
         f"service shards ({hf_readout} readout): 1 process: p99 {one['latency_p99_ms']:.0f} ms, "
         f"{one['cores']:.2f} cores, {one['dropped']:.0f} dropped"
     )
-    together = run_paced_processes([(r,) for r in ROLES], seconds, seed, hf_readout)
-    alone = [run_paced_processes([(r,)], seconds, seed, hf_readout)[0] for r in ROLES]
-    for label, runs in (("3 processes at once", together), ("each alone", alone)):
+    together = run_paced_processes([(r,) for r in SHARDS], seconds, seed, hf_readout)
+    alone = [run_paced_processes([(r,)], seconds, seed, hf_readout)[0] for r in SHARDS]
+    for label, runs in ((f"{len(SHARDS)} processes at once", together), ("each alone", alone)):
         progress(
             f"service shards: {label}: "
             + ", ".join(
@@ -348,7 +362,7 @@ def run_sharding(
             max(s["latency_p99_ms"] for s in together),
             one["latency_p99_ms"],
             lower_is_better=True,
-            note="3 shard processes at once; baseline: the same load through one process",
+            note=f"{len(SHARDS)} shard processes at once; baseline: the load through one process",
         ),
         row(
             "service_shards",
@@ -360,7 +374,7 @@ def run_sharding(
         ),
     ]
     for s in alone:
-        role = s["roles"][0]
+        role = s["roles"][0].replace(":", "_").replace("/", "of")
         rows.append(
             row(
                 "service_shard_alone",
@@ -383,15 +397,22 @@ def main(argv: list[str] | None = None) -> int:
 
     ap = argparse.ArgumentParser(description="rfidloc bench: one engine fed in real time")
     ap.add_argument("what", choices=["paced"])
-    ap.add_argument("--roles", required=True, help="comma-separated: hf, objects, uhf")
+    ap.add_argument(
+        "--roles",
+        required=True,
+        help="comma-separated: hf, objects, uhf (ROLE:PART/PARTS: a share)",
+    )
     ap.add_argument("--seconds", type=float, required=True)
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--start-at", type=float, required=True, help="unix seconds")
     ap.add_argument("--hf-readout", choices=sl.HF_READOUTS, default="reader")
     args = ap.parse_args(argv)
     roles = tuple(args.roles.split(","))
-    if not set(roles) <= set(ROLES):
-        ap.error(f"--roles: each of {', '.join(ROLES)}")
+    try:
+        for role in roles:
+            split_role(role)
+    except ValueError as exc:
+        ap.error(f"--roles: {exc}")
     result = measure_paced(args.seconds, args.seed, roles, args.start_at, args.hf_readout)
     print(json.dumps(result))
     return 0
