@@ -45,9 +45,13 @@ def split_role(role: str) -> tuple[str, int, int]:
     """``"objects"`` -> ("objects", 0, 1); ``"objects:1/2"`` -> the second half of the
     fixed readers (the generators' ``--part 1 --parts 2`` share)."""
     name, _, share = role.partition(":")
-    part, parts = (int(v) for v in share.split("/")) if share else (0, 1)
+    bad = ValueError(f"role {role!r}: one of {', '.join(ROLES)}, optionally ':PART/PARTS'")
+    try:
+        part, parts = (int(v) for v in share.split("/")) if share else (0, 1)
+    except ValueError:
+        raise bad from None
     if name not in ROLES or not 0 <= part < parts:
-        raise ValueError(f"role {role!r}: one of {', '.join(ROLES)}, optionally ':PART/PARTS'")
+        raise bad
     return name, part, parts
 
 
