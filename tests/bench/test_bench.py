@@ -275,3 +275,12 @@ def test_shard_roles_split_the_fixed_readers_and_bad_roles_are_named() -> None:
     keys = [{k for _, k, _ in h} for h in halves]
     assert not keys[0] & keys[1] and keys[0] | keys[1] == {k for _, k, _ in whole}
     assert len(halves[0]) + len(halves[1]) == len(whole)
+
+
+def test_map_match_nees_counts_valid_estimates_and_is_finite() -> None:
+    from rfidloc.bench.map_match_nees import nees
+
+    res = nees(4, 5, seed=3)
+    assert 0 < res["valid_estimates"] <= 20
+    assert res["nees_median"] > 0 and math.isfinite(res["nees_mean"])
+    assert 0 <= res["inside_95"] <= 1 and 0 <= res["position_inside_95"] <= 1
