@@ -150,6 +150,43 @@ def test_encode_decode_round_trip(
     assert wire.decode_reads(wire.encode([rnd, rnd])) == [rnd, rnd]
 
 
+@settings(max_examples=60, deadline=None)
+@given(
+    xy=st.tuples(finite, finite),
+    theta=st.none() | finite,
+    cov=st.lists(finite, min_size=9, max_size=9),
+    quality=st.dictionaries(st.sampled_from(["a", "b", "n_valid"]), finite, max_size=3),
+)
+def test_encode_pose_is_the_same_document_as_encode(
+    xy: tuple[float, float], theta: float | None, cov: list[float], quality: dict[str, float]
+) -> None:
+    pose = wire.PoseMessage(
+        site="lab",
+        entity_id="obj1",
+        kind="object",
+        frame="world",
+        t=1.5,
+        t_update=2.5,
+        x=xy[0],
+        y=xy[1],
+        theta=theta,
+        cov=[cov[0:3], cov[3:6], cov[6:9]],
+        estimator="map_match",
+        variant="faithful",
+        status="converged",
+        quality=quality,
+    )
+    assert json.loads(wire.encode_pose(pose)) == json.loads(wire.encode(pose))
+    assert wire.decode_pose(wire.encode_pose(pose)) == pose
+    for field, bad in [("x", math.nan), ("t_update", math.inf), ("quality", {"a": -math.inf})]:
+        with pytest.raises(ValueError, match="NaN or infinite"):
+            wire.encode_pose(pose.model_copy(update={field: bad}))
+    nan_cov = [list(r) for r in pose.cov]
+    nan_cov[1][2] = math.nan
+    with pytest.raises(ValueError, match="NaN or infinite"):
+        wire.encode_pose(pose.model_copy(update={"cov": nan_cov}))
+
+
 def test_order_guard_reasons_and_restart() -> None:
     guard = wire.OrderGuard(max_age_s=10, max_future_s=1, restart_gap_s=5)
     now = 1000.0

@@ -593,14 +593,14 @@ class Engine:
         docs, payloads = [], []
         for out in outputs:
             pose = out.pose_message(site, now)
-            doc = pose.model_dump(mode="json")  # dumped once: published, kept and stored
             try:
-                payload = wire.encode_json(doc)  # refuses NaN and infinities
+                payload = wire.encode_pose(pose)  # refuses NaN and infinities
             except ValueError:
                 self._drop(
                     "reads", wire.DropReason.ESTIMATOR_ERROR, f"{pose.entity_id}: non-finite"
                 )
                 continue
+            doc = pose.model_dump(mode="json")  # dumped once: kept, listened to and stored
             runtime.latest[pose.entity_id] = doc
             if self._publish is not None:
                 self._publish(_pose_key(site, pose), payload)
