@@ -22,6 +22,7 @@ import numpy as np
 
 from rfidloc.bench import service_load as sl
 from rfidloc.bench.common import BenchRow, Progress, row
+from rfidloc.service.engine import EngineSettings
 
 
 class _Recorder:
@@ -93,7 +94,7 @@ def measure(
     """Feed ``seconds`` of the load (of ``roles``) through an engine; CPU and wall time,
     drops, poses."""
     from rfidloc import wire
-    from rfidloc.service.engine import Engine, EngineSettings
+    from rfidloc.service.engine import Engine
     from rfidloc.service.metrics import Metrics
     from rfidloc.service.storage import Store
     from rfidloc.sites import Site
@@ -210,7 +211,12 @@ def run(
 
 
 def measure_paced(
-    seconds: float, seed: int, roles: tuple[str, ...], start_at: float, hf_readout: str
+    seconds: float,
+    seed: int,
+    roles: tuple[str, ...],
+    start_at: float,
+    hf_readout: str,
+    workers: int = EngineSettings.workers,
 ) -> dict[str, Any]:
     """Feed the load of ``roles`` through one engine *in real time*, as the bus would.
 
@@ -222,7 +228,7 @@ def measure_paced(
     load and its drain. Zenoh's own cost is not included (poses are counted, not sent).
     """
     from rfidloc import wire
-    from rfidloc.service.engine import Engine, EngineSettings
+    from rfidloc.service.engine import Engine
     from rfidloc.service.metrics import Metrics
     from rfidloc.service.storage import Store
     from rfidloc.sites import Site
@@ -238,7 +244,8 @@ def measure_paced(
     with tempfile.TemporaryDirectory(prefix="rfidloc-paced-") as tmp:
         store = Store(Path(tmp) / "db.sqlite3")
         metrics = Metrics()
-        engine = Engine(EngineSettings(snapshot_interval_s=0), store, metrics, lambda k, p: True)
+        settings = EngineSettings(snapshot_interval_s=0, workers=workers)
+        engine = Engine(settings, store, metrics, lambda k, p: True)
         engine.add_listener(listener)
         lags: list[float] = []
         try:
@@ -410,6 +417,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--start-at", type=float, required=True, help="unix seconds")
     ap.add_argument("--hf-readout", choices=sl.HF_READOUTS, default="reader")
+    ap.add_argument("--workers", type=int, default=EngineSettings.workers, help="engine threads")
     args = ap.parse_args(argv)
     roles = tuple(args.roles.split(","))
     try:
@@ -417,7 +425,9 @@ def main(argv: list[str] | None = None) -> int:
             split_role(role)
     except ValueError as exc:
         ap.error(f"--roles: {exc}")
-    result = measure_paced(args.seconds, args.seed, roles, args.start_at, args.hf_readout)
+    result = measure_paced(
+        args.seconds, args.seed, roles, args.start_at, args.hf_readout, args.workers
+    )
     print(json.dumps(result))
     return 0
 
