@@ -160,7 +160,11 @@ def test_validity_set_covariance_is_the_world_frame_covariance_of_its_cells(
     from rfidloc.core.particles import weighted_pose_stats
 
     cfg = small_config(
-        tags_xy=pivot, antenna_xy=(1.0, -2.0), antenna_boresight_rad=boresight, cov_q_levels=12
+        tags_xy=pivot,
+        antenna_xy=(1.0, -2.0),
+        antenna_boresight_rad=boresight,
+        cov_q_levels=12,
+        cov_of="set",
     )
     m = MapMatcher(cfg, 0, cache)
     rng = np.random.default_rng(4)
@@ -185,6 +189,31 @@ def test_validity_set_covariance_is_the_world_frame_covariance_of_its_cells(
         np.testing.assert_allclose(cov, ref, rtol=1e-9, atol=1e-12)
         checked += 1
     assert checked >= 10
+
+
+@pytest.mark.parametrize(("variant", "factor"), [("faithful", 2.0), ("posterior", 1.0)])
+def test_estimate_covariance_is_twice_the_sets_for_one_cell_and_the_sets_for_its_mean(
+    variant: str, factor: float, cache: PowerMapCache
+) -> None:
+    """``cov_of="estimate"`` (default): the error of one cell of the set has twice the set's
+    covariance; the posterior mean's has the set's. The same readings for both settings."""
+    rng = np.random.default_rng(8)
+    by: dict[str, MapMatcher] = {
+        c: MapMatcher(small_config(variant=variant, cov_of=c), 0, cache)
+        for c in ("estimate", "set")
+    }
+    pose = by["set"].poses_of_cells(np.array([20_000]))[0]
+    compared = 0
+    for _ in range(5):
+        reading = list(reading_for(by["set"], pose, rng))
+        for m in by.values():
+            m.update_observation(reading, t=0.0)
+        if by["set"].status is Status.CONVERGED:
+            est, ref = by["estimate"].estimate(), by["set"].estimate()
+            np.testing.assert_allclose(est.cov, factor * ref.cov, rtol=1e-12)
+            assert (est.x, est.y, est.theta) == (ref.x, ref.y, ref.theta)
+            compared += 1
+    assert compared >= 3
 
 
 def test_validity_threshold_status_and_lost(cache: PowerMapCache) -> None:

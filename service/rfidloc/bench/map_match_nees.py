@@ -22,7 +22,9 @@ from rfidloc.core.pathloss import polar_from_antenna
 CHI2_95 = {2: 5.991, 3: 7.815}
 
 
-def nees(n_objects: int, rounds: int, seed: int) -> dict[str, float]:
+def nees(
+    n_objects: int, rounds: int, seed: int, variant: str = "faithful", cov_of: str = "estimate"
+) -> dict[str, float]:
     """Mean and median NEES (3 dof and position only) and the shares inside the 95 % regions."""
     plan = sl.make_plan(1)
     tags = np.asarray(sl.OBJECT_TAGS)
@@ -37,6 +39,8 @@ def nees(n_objects: int, rounds: int, seed: int) -> dict[str, float]:
             antenna_xy=(ax, ay),
             antenna_boresight_rad=bore,
             cov_refresh_valid=1,
+            variant=variant,
+            cov_of=cov_of,
         )
         matcher = MapMatcher(cfg, cache=cache)
         c, s = math.cos(th), math.sin(th)
@@ -68,8 +72,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--objects", type=int, default=150)
     ap.add_argument("--rounds", type=int, default=20)
     ap.add_argument("--seed", type=int, default=11)
+    ap.add_argument("--variant", default="faithful", help="MapMatchConfig.variant")
+    ap.add_argument("--cov-of", choices=["estimate", "set"], default="estimate")
     args = ap.parse_args(argv)
-    res = nees(args.objects, args.rounds, args.seed)
+    res = nees(args.objects, args.rounds, args.seed, args.variant, args.cov_of)
     print(
         f"{res['valid_estimates']:.0f} valid estimates: NEES mean {res['nees_mean']:.2f} "
         f"(consistent: 3), median {res['nees_median']:.2f}, {100 * res['inside_95']:.1f} % "

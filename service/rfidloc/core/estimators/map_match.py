@@ -137,6 +137,13 @@ class MapMatchConfig(BaseModel):
     cov_refresh_valid: int = Field(
         10, ge=1, description="recompute the covariance after this many valid rounds (1: each)"
     )
+    cov_of: Literal["estimate", "set"] = Field(
+        "estimate",
+        description="'set': the validity set's own covariance; 'estimate': the covariance "
+        "of the published pose's error, twice the set's for the variants that publish one "
+        "cell of the set (the cell and the true pose are both spread like the set), the "
+        "set's for 'posterior' (its mean); docs/performance.md measures both (NEES)",
+    )
     max_cells: int = Field(20_000_000, ge=1, description="refuse larger tables")
 
     @model_validator(mode="after")
@@ -819,6 +826,8 @@ class MapMatcher:
             cov = np.diag([cfg.d_max_m**2, cfg.d_max_m**2, np.pi**2 / 3.0])
         else:
             cov, n_cells = self._valid_set_cov()
+            if cfg.cov_of == "estimate" and "posterior" not in cfg.variant:
+                cov = 2.0 * cov  # Cov(cell - truth) for two independent draws from the set
             if "temporal" in cfg.variant and self._n_filtered > 0:
                 n = self._n_filtered
                 a = cfg.temporal_alpha_min
