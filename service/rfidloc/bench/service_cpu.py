@@ -217,6 +217,7 @@ def measure_paced(
     start_at: float,
     hf_readout: str,
     workers: int = EngineSettings.workers,
+    gc_freeze: bool = False,
 ) -> dict[str, Any]:
     """Feed the load of ``roles`` through one engine *in real time*, as the bus would.
 
@@ -226,7 +227,11 @@ def measure_paced(
     minus the newest read time it used, for every pose; it includes any lag of the feeding
     thread (the dispatcher) behind the schedule. CPU is that of the whole process over the
     load and its drain. Zenoh's own cost is not included (poses are counted, not sent).
+    Full (generation 2) garbage collections during the load are counted with their longest
+    pause; ``gc_freeze`` moves the heap built at site load out of the collector's reach.
     """
+    import gc
+
     from rfidloc import wire
     from rfidloc.service.engine import Engine
     from rfidloc.service.metrics import Metrics
@@ -251,10 +256,25 @@ def measure_paced(
         try:
             engine.start([site])
             engine.drain(timeout=120)
+            if gc_freeze:
+                gc.collect()
+                gc.freeze()
             ready_late = time.time() - start_at
             while time.time() < start_at:
                 time.sleep(min(0.05, max(0.0, start_at - time.time())))
             delays.clear()
+            gc_pauses: list[float] = []
+            gc_started = [0.0]
+
+            def on_gc(phase: str, info: dict[str, int]) -> None:
+                if info["generation"] != 2:
+                    return
+                if phase == "start":
+                    gc_started[0] = time.perf_counter()
+                else:
+                    gc_pauses.append(time.perf_counter() - gc_started[0])
+
+            gc.callbacks.append(on_gc)
             c0 = time.process_time()
             for due, key, payload in items:
                 ahead = start_at + due - time.time()
@@ -269,6 +289,7 @@ def measure_paced(
                     engine._drop(channel, exc.reason, exc.detail)
             engine.drain(timeout=300)
             cpu = time.process_time() - c0
+            gc.callbacks.remove(on_gc)
             wall = time.time() - start_at
             samples = {
                 (s.name, tuple(sorted(s.labels.items()))): s.value
@@ -300,6 +321,10 @@ def measure_paced(
         "latency_p50_ms": float(np.percentile(d, 50)) if d.size else float("nan"),
         "latency_p99_ms": float(np.percentile(d, 99)) if d.size else float("nan"),
         "feeder_lag_p99_ms": float(np.percentile(lag, 99)),
+        "workers": workers,
+        "gc_freeze": gc_freeze,
+        "gc_full_collections": len(gc_pauses),
+        "gc_full_max_ms": 1e3 * max(gc_pauses, default=0.0),
     }
 
 
@@ -418,6 +443,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--start-at", type=float, required=True, help="unix seconds")
     ap.add_argument("--hf-readout", choices=sl.HF_READOUTS, default="reader")
     ap.add_argument("--workers", type=int, default=EngineSettings.workers, help="engine threads")
+    ap.add_argument("--gc-freeze", action="store_true", help="gc.freeze() after the site load")
     args = ap.parse_args(argv)
     roles = tuple(args.roles.split(","))
     try:
@@ -426,7 +452,7 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError as exc:
         ap.error(f"--roles: {exc}")
     result = measure_paced(
-        args.seconds, args.seed, roles, args.start_at, args.hf_readout, args.workers
+        args.seconds, args.seed, roles, args.start_at, args.hf_readout, args.workers, args.gc_freeze
     )
     print(json.dumps(result))
     return 0
