@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import asyncio
-import gc
 import logging
 import sqlite3
 from collections.abc import AsyncIterator
@@ -21,6 +20,7 @@ from pydantic import TypeAdapter
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from rfidloc import __version__, wire
+from rfidloc.service import heap
 from rfidloc.service.api import entities, health, reads, sites, ws
 from rfidloc.service.api.deps import ServiceState
 from rfidloc.service.api.models import Problem
@@ -108,16 +108,12 @@ def _start(state: ServiceState, loop: asyncio.AbstractEventLoop, app: FastAPI) -
         engine.on_site_change = on_site
         bus.open()
     engine.start(extra)
-    # What start-up built (the sites' estimators and tables, the app) lives as long as the
-    # service: keep it out of the cyclic collector's full passes, which otherwise stop every
-    # thread for up to 140 ms under load (docs/performance.md). Refcounting still frees it.
-    gc.collect()
-    gc.freeze()
+    heap.freeze()  # the start-up heap out of full collections (service/heap.py)
 
 
 def _stop(state: ServiceState) -> None:
     """Stop ingress, drain and stop the engine (final snapshots), close Zenoh, then SQLite."""
-    gc.unfreeze()  # what start-up froze is collectable again
+    heap.unfreeze()
     try:
         if state.bus is not None:
             state.bus.stop_ingress()

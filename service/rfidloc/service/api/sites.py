@@ -7,6 +7,7 @@ from typing import Annotated, Any
 from fastapi import APIRouter, Body, HTTPException, Path, status
 from fastapi.concurrency import run_in_threadpool
 
+from rfidloc.service import heap
 from rfidloc.service.api.deps import EngineDep, Reader, SiteDep, Writer
 from rfidloc.service.api.models import Problem, SiteList, SitePut, SiteSummary
 from rfidloc.sites import Site
@@ -63,6 +64,7 @@ async def put_site(site: SiteName, doc: Annotated[Site, Body()], engine: EngineD
         created = await run_in_threadpool(engine.put_site, doc)
     except ValueError as exc:
         raise HTTPException(status.HTTP_422_UNPROCESSABLE_CONTENT, str(exc)) from None
+    await run_in_threadpool(heap.refreeze)  # the replaced estimators are collectable
     runtime = engine.site(site)
     return SitePut(name=site, created=created, entities=len(runtime.slots) if runtime else 0)
 
@@ -77,3 +79,4 @@ async def delete_site(site: SiteName, engine: EngineDep) -> None:
     """Delete a site with its history and snapshots."""
     if not await run_in_threadpool(engine.delete_site, site):
         raise HTTPException(status.HTTP_404_NOT_FOUND, f"unknown site {site!r}")
+    await run_in_threadpool(heap.refreeze)
