@@ -56,6 +56,27 @@ def split_role(role: str) -> tuple[str, int, int]:
     return name, part, parts
 
 
+Samples = dict[tuple[str, tuple[tuple[str, str], ...]], float]
+
+
+def _metric_samples(metrics: Any) -> Samples:
+    """Every Prometheus sample of the engine's registry, by (name, sorted labels)."""
+    return {
+        (s.name, tuple(sorted(s.labels.items()))): s.value
+        for f in metrics.registry.collect()
+        for s in f.samples
+    }
+
+
+def _metric_total(samples: Samples, name: str, **labels: str) -> float:
+    """Sum of the samples of ``name`` whose labels include ``labels``."""
+    return sum(
+        v
+        for (n, lab), v in samples.items()
+        if n == name and all(dict(lab).get(k) == val for k, val in labels.items())
+    )
+
+
 def record_load(
     seconds: float, seed: int, roles: tuple[str, ...] = ROLES, t_base: float | None = None
 ) -> list[tuple[float, str, bytes]]:
@@ -131,21 +152,13 @@ def measure(
             engine.drain(timeout=300)
             cpu, wall = time.process_time() - c0, time.perf_counter() - w0
             engine.flush_history()
-            samples = {
-                (s.name, tuple(sorted(s.labels.items()))): s.value
-                for f in metrics.registry.collect()
-                for s in f.samples
-            }
+            samples = _metric_samples(metrics)
         finally:
             engine.stop()
             store.close()
 
     def total(name: str, **labels: str) -> float:
-        return sum(
-            v
-            for (n, lab), v in samples.items()
-            if n == name and all(dict(lab).get(k) == val for k, val in labels.items())
-        )
+        return _metric_total(samples, name, **labels)
 
     update_s = {
         kind: total("rfidloc_estimator_update_seconds_sum", estimator=kind)
@@ -291,17 +304,13 @@ def measure_paced(
             cpu = time.process_time() - c0
             gc.callbacks.remove(on_gc)
             wall = time.time() - start_at
-            samples = {
-                (s.name, tuple(sorted(s.labels.items()))): s.value
-                for f in metrics.registry.collect()
-                for s in f.samples
-            }
+            samples = _metric_samples(metrics)
         finally:
             engine.stop()
             store.close()
 
     def total(name: str) -> float:
-        return sum(v for (n, _), v in samples.items() if n == name)
+        return _metric_total(samples, name)
 
     d = np.asarray(delays) * 1e3
     lag = np.asarray(lags or [0.0]) * 1e3
