@@ -13,8 +13,10 @@ so a figure above 1 means one process cannot keep up whatever the machine.
 
 from __future__ import annotations
 
+import contextlib
 import tempfile
 import time
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -77,6 +79,42 @@ def _metric_total(samples: Samples, name: str, **labels: str) -> float:
     )
 
 
+@contextlib.contextmanager
+def _bench_engine(
+    seed: int, settings: EngineSettings, publish: Callable[[str, bytes], bool], prefix: str
+) -> Iterator[tuple[Any, Any]]:
+    """(engine, metrics) on the bench site, SQLite history in a temporary folder, started
+    and drained of the site load; stopped and closed on exit."""
+    from rfidloc.service.engine import Engine
+    from rfidloc.service.metrics import Metrics
+    from rfidloc.service.storage import Store
+    from rfidloc.sites import Site
+
+    site = Site.model_validate(sl.site_document(sl.make_plan(seed)))
+    with tempfile.TemporaryDirectory(prefix=prefix) as tmp:
+        store = Store(Path(tmp) / "db.sqlite3")
+        metrics = Metrics()
+        engine = Engine(settings, store, metrics, publish)
+        try:
+            engine.start([site])
+            engine.drain(timeout=120)
+            yield engine, metrics
+        finally:
+            engine.stop()
+            store.close()
+
+
+def _feed(engine: Any, key: str, payload: bytes) -> None:
+    """Hand one recorded payload to the engine as the bus would; a refused one is counted."""
+    from rfidloc import wire
+
+    channel = wire.ingest_channel(key) or "reads"
+    try:
+        engine.ingest(channel, key, payload)
+    except wire.WireError as exc:
+        engine._drop(channel, exc.reason, exc.detail)
+
+
 def record_load(
     seconds: float, seed: int, roles: tuple[str, ...] = ROLES, t_base: float | None = None
 ) -> list[tuple[float, str, bytes]]:
@@ -114,48 +152,28 @@ def measure(
 ) -> dict[str, Any]:
     """Feed ``seconds`` of the load (of ``roles``) through an engine; CPU and wall time,
     drops, poses."""
-    from rfidloc import wire
-    from rfidloc.service.engine import Engine
-    from rfidloc.service.metrics import Metrics
-    from rfidloc.service.storage import Store
-    from rfidloc.sites import Site
-
     items = record_load(seconds, seed, roles)
     progress(f"service cpu: {'+'.join(roles)}: {len(items)} payloads ({seconds:.0f} s of load)")
-    site = Site.model_validate(sl.site_document(sl.make_plan(seed)))
     published = [0]
 
     def publish(key: str, payload: bytes) -> bool:
         published[0] += 1
         return True
 
-    with tempfile.TemporaryDirectory(prefix="rfidloc-cpu-") as tmp:
-        store = Store(Path(tmp) / "db.sqlite3")
-        metrics = Metrics()
-        settings = EngineSettings(  # as fast as it takes it: no time-based shedding
-            max_age_s=0, max_future_s=0, snapshot_interval_s=0, slot_queue_age_s=0
-        )
-        engine = Engine(settings, store, metrics, publish)
-        try:
-            engine.start([site])
-            engine.drain(timeout=60)
-            c0, w0, d0 = time.process_time(), time.perf_counter(), time.thread_time()
-            for i, (_, key, payload) in enumerate(items):
-                channel = wire.ingest_channel(key) or "reads"
-                try:
-                    engine.ingest(channel, key, payload)
-                except wire.WireError as exc:
-                    engine._drop(channel, exc.reason, exc.detail)
-                if i % 2000 == 1999:  # keep the per-entity queues below their bound
-                    engine.drain(timeout=120)
-            dispatch_cpu = time.thread_time() - d0
-            engine.drain(timeout=300)
-            cpu, wall = time.process_time() - c0, time.perf_counter() - w0
-            engine.flush_history()
-            samples = _metric_samples(metrics)
-        finally:
-            engine.stop()
-            store.close()
+    settings = EngineSettings(  # as fast as it takes it: no time-based shedding
+        max_age_s=0, max_future_s=0, snapshot_interval_s=0, slot_queue_age_s=0
+    )
+    with _bench_engine(seed, settings, publish, "rfidloc-cpu-") as (engine, metrics):
+        c0, w0, d0 = time.process_time(), time.perf_counter(), time.thread_time()
+        for i, (_, key, payload) in enumerate(items):
+            _feed(engine, key, payload)
+            if i % 2000 == 1999:  # keep the per-entity queues below their bound
+                engine.drain(timeout=120)
+        dispatch_cpu = time.thread_time() - d0
+        engine.drain(timeout=300)
+        cpu, wall = time.process_time() - c0, time.perf_counter() - w0
+        engine.flush_history()
+        samples = _metric_samples(metrics)
 
     def total(name: str, **labels: str) -> float:
         return _metric_total(samples, name, **labels)
@@ -245,69 +263,49 @@ def measure_paced(
     """
     import gc
 
-    from rfidloc import wire
-    from rfidloc.service.engine import Engine
-    from rfidloc.service.metrics import Metrics
-    from rfidloc.service.storage import Store
-    from rfidloc.sites import Site
+    from rfidloc.service import heap
 
     sl.set_hf_readout(hf_readout)
     items = record_load(seconds, seed, roles, t_base=start_at)
-    site = Site.model_validate(sl.site_document(sl.make_plan(seed)))
     delays: list[float] = []
+    lags: list[float] = []
+    gc_pauses: list[float] = []
+    gc_started = [0.0]
 
     def listener(_site: str, docs: list[dict[str, Any]]) -> None:
         delays.extend(d["t_update"] - d["t"] for d in docs if d.get("t") is not None)
 
-    with tempfile.TemporaryDirectory(prefix="rfidloc-paced-") as tmp:
-        store = Store(Path(tmp) / "db.sqlite3")
-        metrics = Metrics()
-        settings = EngineSettings(snapshot_interval_s=0, workers=workers)
-        engine = Engine(settings, store, metrics, lambda k, p: True)
+    def on_gc(phase: str, info: dict[str, int]) -> None:
+        if info["generation"] != 2:
+            return
+        if phase == "start":
+            gc_started[0] = time.perf_counter()
+        else:
+            gc_pauses.append(time.perf_counter() - gc_started[0])
+
+    settings = EngineSettings(snapshot_interval_s=0, workers=workers)
+    with _bench_engine(seed, settings, lambda k, p: True, "rfidloc-paced-") as (engine, metrics):
         engine.add_listener(listener)
-        lags: list[float] = []
-        try:
-            engine.start([site])
-            engine.drain(timeout=120)
-            if gc_freeze:
-                gc.collect()
-                gc.freeze()
-            ready_late = time.time() - start_at
-            while time.time() < start_at:
-                time.sleep(min(0.05, max(0.0, start_at - time.time())))
-            delays.clear()
-            gc_pauses: list[float] = []
-            gc_started = [0.0]
-
-            def on_gc(phase: str, info: dict[str, int]) -> None:
-                if info["generation"] != 2:
-                    return
-                if phase == "start":
-                    gc_started[0] = time.perf_counter()
-                else:
-                    gc_pauses.append(time.perf_counter() - gc_started[0])
-
-            gc.callbacks.append(on_gc)
-            c0 = time.process_time()
-            for due, key, payload in items:
-                ahead = start_at + due - time.time()
-                if ahead > 0:
-                    time.sleep(ahead)
-                else:
-                    lags.append(-ahead)
-                channel = wire.ingest_channel(key) or "reads"
-                try:
-                    engine.ingest(channel, key, payload)
-                except wire.WireError as exc:
-                    engine._drop(channel, exc.reason, exc.detail)
-            engine.drain(timeout=300)
-            cpu = time.process_time() - c0
-            gc.callbacks.remove(on_gc)
-            wall = time.time() - start_at
-            samples = _metric_samples(metrics)
-        finally:
-            engine.stop()
-            store.close()
+        if gc_freeze:
+            heap.freeze()  # what the service does after its site load
+        ready_late = time.time() - start_at
+        while time.time() < start_at:
+            time.sleep(min(0.05, max(0.0, start_at - time.time())))
+        delays.clear()
+        gc.callbacks.append(on_gc)
+        c0 = time.process_time()
+        for due, key, payload in items:
+            ahead = start_at + due - time.time()
+            if ahead > 0:
+                time.sleep(ahead)
+            else:
+                lags.append(-ahead)
+            _feed(engine, key, payload)
+        engine.drain(timeout=300)
+        cpu = time.process_time() - c0
+        gc.callbacks.remove(on_gc)
+        wall = time.time() - start_at
+        samples = _metric_samples(metrics)
 
     def total(name: str) -> float:
         return _metric_total(samples, name)
