@@ -266,6 +266,20 @@ def squared_match_error(powers: FloatArray, reading: FloatArray) -> FloatArray:
     return e2
 
 
+def _origins_of_pivots(frames: FloatArray, tag1_xy: Sequence[float]) -> FloatArray:
+    """Object origin x, y and cos/sin of heading (4, N), antenna frame, from cell frames
+    (4, N: pivot x, y, cos, sin) of objects whose first tag sits at ``tag1_xy``."""
+    px, py, c, s = frames
+    t1x, t1y = tag1_xy
+    return np.stack([px - (c * t1x - s * t1y), py - (s * t1x + c * t1y), c, s])
+
+
+def _with_heading(origins: FloatArray) -> FloatArray:
+    """(5, N): origin x, y, heading, cos, sin from :func:`_origins_of_pivots`' (4, N)."""
+    ox, oy, c, s = origins
+    return np.stack([ox, oy, np.arctan2(s, c), c, s])
+
+
 class PowerMap:
     """The lookup table of one geometry: M contiguous rows of modelled RSSI over all cells."""
 
@@ -299,13 +313,7 @@ class PowerMap:
         key = (float(tag1_xy[0]), float(tag1_xy[1]))
         frames = self._origins.get(key)
         if frames is None:
-            px, py, c, s = self.cell_frames
-            t1x, t1y = key
-            frames = np.ascontiguousarray(
-                np.stack(
-                    [px - (c * t1x - s * t1y), py - (s * t1x + c * t1y), np.arctan2(s, c), c, s]
-                )
-            )
+            frames = np.ascontiguousarray(_with_heading(_origins_of_pivots(self.cell_frames, key)))
             self._origins[key] = frames
         return frames
 
@@ -552,9 +560,7 @@ class MapMatcher:
 
     def _origins_antenna_frame(self, cells: IntArray, pm: PowerMap | None = None) -> FloatArray:
         """Object origin x, y and cos/sin of heading (4, N), antenna frame, for cells."""
-        px, py, c, s = (pm or self._map).cell_frames[:, cells]
-        t1x, t1y = self.config.tags_xy[0]
-        return np.stack([px - (c * t1x - s * t1y), py - (s * t1x + c * t1y), c, s])
+        return _origins_of_pivots((pm or self._map).cell_frames[:, cells], self.config.tags_xy[0])
 
     def _to_world(self, ox: FloatArray, oy: FloatArray, heading: FloatArray) -> FloatArray:
         cfg = self.config
@@ -802,8 +808,7 @@ class MapMatcher:
         """Unweighted covariance of the origin poses of ``cells`` in the antenna frame
         (circular mean heading, wrapped deviations, as ``particles.weighted_pose_stats``)."""
         if pm.n_cells > _ORIGIN_CACHE_MAX_CELLS:  # e.g. the search table's fallback: no cache
-            ox, oy, c, s = self._origins_antenna_frame(cells, pm)
-            sel = np.stack([ox, oy, np.arctan2(s, c), c, s])
+            sel = _with_heading(self._origins_antenna_frame(cells, pm))
         else:
             sel = pm.origin_frames(self.config.tags_xy[0])[:, cells]
         n = sel.shape[1]
