@@ -399,6 +399,12 @@ paths:
               schema:
                 $ref: '#/components/schemas/Problem'
           description: Conflict
+        '421':
+          description: Estimated by another instance (sharded service)
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
   /api/v1/sites/{site}/poses:
     get:
       tags:
@@ -538,6 +544,12 @@ paths:
               schema:
                 $ref: '#/components/schemas/Problem'
           description: Conflict
+        '421':
+          description: Estimated by another instance (sharded service)
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
   /api/v1/sites/{site}/entities/{entity_id}/history:
     get:
       tags:
@@ -652,6 +664,12 @@ paths:
               schema:
                 $ref: '#/components/schemas/Problem'
           description: Conflict
+        '421':
+          description: Estimated by another instance (sharded service)
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
   /api/v1/sites/{site}/entities/{entity_id}/particles:
     get:
       tags:
@@ -746,6 +764,12 @@ paths:
               schema:
                 $ref: '#/components/schemas/Problem'
           description: Conflict
+        '421':
+          description: Estimated by another instance (sharded service)
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
   /api/v1/sites/{site}/entities/{entity_id}/initial_pose:
     post:
       tags:
@@ -839,6 +863,12 @@ paths:
               schema:
                 $ref: '#/components/schemas/Problem'
           description: Conflict
+        '421':
+          description: Estimated by another instance (sharded service)
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
   /api/v1/sites/{site}/entities/{entity_id}/relocalise:
     post:
       tags:
@@ -927,6 +957,12 @@ paths:
               schema:
                 $ref: '#/components/schemas/Problem'
           description: Conflict
+        '421':
+          description: Estimated by another instance (sharded service)
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
   /api/v1/sites/{site}/entities/{entity_id}/reset:
     post:
       tags:
@@ -1014,6 +1050,12 @@ paths:
               schema:
                 $ref: '#/components/schemas/Problem'
           description: Conflict
+        '421':
+          description: Estimated by another instance (sharded service)
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
   /api/v1/sites/{site}/robots/{robot_id}/tags:
     get:
       tags:
@@ -1087,6 +1129,12 @@ paths:
               schema:
                 $ref: '#/components/schemas/Problem'
           description: Conflict
+        '421':
+          description: Estimated by another instance (sharded service)
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
   /api/v1/sites/{site}/robots/{robot_id}/tags/{epc}:
     get:
       tags:
@@ -1162,6 +1210,12 @@ paths:
               schema:
                 $ref: '#/components/schemas/Problem'
           description: Conflict
+        '421':
+          description: Estimated by another instance (sharded service)
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
   /api/v1/sites/{site}/reads:
     post:
       tags:
@@ -1354,6 +1408,7 @@ components:
       - future
       - queue_full
       - estimator_error
+      - other_instance
       title: DropReason
       description: Why an incoming payload was dropped (the label of the drop counter).
     Entity:

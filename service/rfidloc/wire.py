@@ -65,6 +65,7 @@ class DropReason(StrEnum):
     FUTURE = "future"
     QUEUE_FULL = "queue_full"
     ESTIMATOR_ERROR = "estimator_error"
+    OTHER_INSTANCE = "other_instance"
 
 
 class WireError(ValueError):

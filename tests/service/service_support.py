@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import itertools
 import json
 import os
 import signal
@@ -14,8 +15,10 @@ from pathlib import Path
 from typing import Any
 
 import httpx
+import zenoh
 from prometheus_client.parser import text_string_to_metric_families
 
+from rfidloc import wire
 from rfidloc.ports import free_port
 
 LAB = Path(__file__).parent / "data" / "lab.yaml"
@@ -38,6 +41,8 @@ class Server:
     zenoh_port: int = field(default_factory=free_port)
     proc: subprocess.Popen[bytes] | None = None
     returncodes: list[int] = field(default_factory=list)
+    env: dict[str, str] = field(default_factory=dict)
+    """More ``RFIDLOC_*`` settings (they win over the defaults below)."""
 
     @property
     def url(self) -> str:
@@ -58,6 +63,7 @@ class Server:
             "RFIDLOC_SNAPSHOT_INTERVAL_S": "0",
             "RFIDLOC_WS_KEEPALIVE_S": "0.5",
             "RFIDLOC_WORKERS": "2",
+            **self.env,
         }
         cmd = [sys.executable, "-m", "rfidloc.cli", "serve", "--port", str(self.http_port)]
         cmd += ["--db", str(self.db)]
@@ -112,3 +118,58 @@ def wait_for(predicate: Any, timeout: float = 10.0, interval: float = 0.05) -> A
             return value
         time.sleep(interval)
     raise AssertionError("condition not met in time")
+
+
+EPC = "E2001234"
+SEQ = itertools.count(1)
+"""seq of the lab site's reader rounds (one counter: every reader's seq increases)."""
+_odom_seq = itertools.count(1)
+
+
+def uhf_sweep(t: float, seen_on: int = 1) -> list[wire.ReadRound]:
+    """One UHF sweep of r1 (2 antennas x 2 power levels); the tag answers on ``seen_on``."""
+    return [
+        wire.ReadRound(
+            reader_id="uhf0",
+            seq=next(SEQ),
+            t=t,
+            antenna=ant,
+            tx_power_dbm=pw,
+            reads=[wire.TagRead(epc=EPC, rssi_dbm=-60.0)] if ant == seen_on else [],
+        )
+        for ant in (1, 2)
+        for pw in (15.0, 30.0)
+    ]
+
+
+def odom(t: float) -> wire.Odometry:
+    return wire.Odometry(robot_id="r1", seq=next(_odom_seq), t=t, dx=0.1, dy=0.0, dtheta=0.02)
+
+
+def hf_round(t: float) -> wire.ReadRound:
+    return wire.ReadRound(
+        reader_id="hf0", seq=next(SEQ), t=t, antenna=1, reads=[wire.TagRead(epc="F1000012")]
+    )
+
+
+def box_round(t: float) -> wire.ReadRound:
+    rssi = [-46.3, -49.3, -47.6]
+    epcs = ["B0B0001", "B0B0002", "B0B0003"]
+    return wire.ReadRound(
+        reader_id="fix0",
+        seq=next(SEQ),
+        t=t,
+        antenna=1,
+        reads=[wire.TagRead(epc=e, rssi_dbm=v) for e, v in zip(epcs, rssi, strict=True)],
+    )
+
+
+def publish_everything(bus: zenoh.Session, steps: int = 3) -> None:
+    """``steps`` rounds of every lab reader, plus odometry, 60 ms apart."""
+    for _ in range(steps):
+        t = time.time()
+        bus.put(wire.odom_key("lab", "r1"), wire.encode(odom(t)))
+        bus.put(wire.reads_key("lab", "uhf0"), wire.encode(uhf_sweep(t)))
+        bus.put(wire.reads_key("lab", "hf0"), wire.encode(hf_round(t)))
+        bus.put(wire.reads_key("lab", "fix0"), wire.encode(box_round(t)))
+        time.sleep(0.06)

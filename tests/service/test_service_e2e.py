@@ -5,7 +5,6 @@ The tests in this module share one server and run in file order; the last one re
 
 from __future__ import annotations
 
-import itertools
 import json
 import threading
 import time
@@ -16,14 +15,19 @@ import pytest
 import yaml
 import zenoh
 from service_support import (
+    EPC,
     LAB,
     MAX_BODY,
     MAX_PAYLOAD,
     READ,
     READ_TOKEN,
+    SEQ,
     WRITE,
     Server,
     metric,
+    odom,
+    publish_everything,
+    uhf_sweep,
     wait_for,
 )
 from websockets.exceptions import ConnectionClosed
@@ -32,58 +36,6 @@ from websockets.sync.client import connect
 from rfidloc import wire
 
 pytestmark = pytest.mark.timeout(120)
-
-EPC = "E2001234"
-_seq = itertools.count(1)
-_odom_seq = itertools.count(1)
-
-
-def uhf_sweep(t: float, seen_on: int = 1) -> list[wire.ReadRound]:
-    """One UHF sweep of r1 (2 antennas x 2 power levels); the tag answers on ``seen_on``."""
-    return [
-        wire.ReadRound(
-            reader_id="uhf0",
-            seq=next(_seq),
-            t=t,
-            antenna=ant,
-            tx_power_dbm=pw,
-            reads=[wire.TagRead(epc=EPC, rssi_dbm=-60.0)] if ant == seen_on else [],
-        )
-        for ant in (1, 2)
-        for pw in (15.0, 30.0)
-    ]
-
-
-def odom(t: float) -> wire.Odometry:
-    return wire.Odometry(robot_id="r1", seq=next(_odom_seq), t=t, dx=0.1, dy=0.0, dtheta=0.02)
-
-
-def hf_round(t: float) -> wire.ReadRound:
-    return wire.ReadRound(
-        reader_id="hf0", seq=next(_seq), t=t, antenna=1, reads=[wire.TagRead(epc="F1000012")]
-    )
-
-
-def box_round(t: float) -> wire.ReadRound:
-    rssi = [-46.3, -49.3, -47.6]
-    epcs = ["B0B0001", "B0B0002", "B0B0003"]
-    return wire.ReadRound(
-        reader_id="fix0",
-        seq=next(_seq),
-        t=t,
-        antenna=1,
-        reads=[wire.TagRead(epc=e, rssi_dbm=v) for e, v in zip(epcs, rssi, strict=True)],
-    )
-
-
-def publish_everything(bus: zenoh.Session, steps: int = 3) -> None:
-    for _ in range(steps):
-        t = time.time()
-        bus.put(wire.odom_key("lab", "r1"), wire.encode(odom(t)))
-        bus.put(wire.reads_key("lab", "uhf0"), wire.encode(uhf_sweep(t)))
-        bus.put(wire.reads_key("lab", "hf0"), wire.encode(hf_round(t)))
-        bus.put(wire.reads_key("lab", "fix0"), wire.encode(box_round(t)))
-        time.sleep(0.06)
 
 
 def test_ready_and_site_from_file(server: Server, http: httpx.Client) -> None:
@@ -201,8 +153,8 @@ def test_bad_inputs_are_counted_by_reason_and_ingestion_continues(
     bus.put(wire.reads_key("lab", "uhf0"), wire.encode(good))
     stale = uhf_sweep(t - 1000)
     future = uhf_sweep(t + 1000)
-    ghost = wire.ReadRound(reader_id="ghost", seq=next(_seq), t=t, antenna=1)
-    bad_antenna = wire.ReadRound(reader_id="uhf0", seq=next(_seq), t=t, antenna=9, tx_power_dbm=30)
+    ghost = wire.ReadRound(reader_id="ghost", seq=next(SEQ), t=t, antenna=1)
+    bad_antenna = wire.ReadRound(reader_id="uhf0", seq=next(SEQ), t=t, antenna=9, tx_power_dbm=30)
     round_doc = good[0].model_dump(mode="json")
     cases: dict[str, tuple[str, bytes]] = {
         "malformed_json": (wire.reads_key("lab", "uhf0"), b'{"v": 1, "reader_id": '),

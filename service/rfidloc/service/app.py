@@ -73,6 +73,8 @@ def _start(state: ServiceState, loop: asyncio.AbstractEventLoop, app: FastAPI) -
             snapshot_interval_s=s.snapshot_interval_s,
             history_retention_s=s.history_retention_s,
             seed=s.seed,
+            shard_readers=tuple(s.shard_readers),
+            mirror_poses=s.mirror_poses,
         ),
         state.store,
         state.metrics,
@@ -94,7 +96,14 @@ def _start(state: ServiceState, loop: asyncio.AbstractEventLoop, app: FastAPI) -
         def count_drop(channel: str, reason: str) -> None:
             state.metrics.dropped.labels(channel=channel, reason=reason).inc()
 
-        bus = Bus(conf, engine.submit, engine.latest_matching, on_drop=count_drop)
+        bus = Bus(
+            conf,
+            engine.submit,
+            engine.latest_matching,
+            on_drop=count_drop,
+            accepts=engine.accepts if engine.settings.sharded else None,
+            mirror_poses=s.mirror_poses,
+        )
         state.bus = bus
 
         def on_site(name: str, present: bool) -> None:

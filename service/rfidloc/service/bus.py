@@ -39,8 +39,14 @@ class Bus:
         sink: SampleSink,
         poses: PoseSource,
         on_drop: Callable[[str, str], None] | None = None,
+        accepts: Callable[[str], bool] | None = None,
+        mirror_poses: bool = False,
     ) -> None:
+        """``accepts(key)``: False for another instance's keys (sharded service), which are
+        left unread; ``mirror_poses``: also hand other sessions' poses to ``sink``."""
         self._config = config
+        self._accepts = accepts
+        self._mirror_poses = mirror_poses
         self._on_drop = on_drop
         self._sink = sink
         self._poses = poses
@@ -66,6 +72,14 @@ class Bus:
             self._subscribers.append(
                 self._session.declare_subscriber(wire.INGEST_KEY, self._on_ingest_sample)
             )
+            if self._mirror_poses:  # the other instances' poses; ours are not echoed back
+                self._subscribers.append(
+                    self._session.declare_subscriber(
+                        f"{wire.PREFIX}/*/poses/**",
+                        self._make_callback("poses"),
+                        allowed_origin=zenoh.Locality.REMOTE,
+                    )
+                )
             # a reader's token appearing means its emulator/bridge (re)started: seq starts over
             self._subscribers.append(
                 self._session.liveliness().declare_subscriber(
@@ -88,7 +102,8 @@ class Bus:
             return
         key = str(sample.key_expr)
         channel = wire.ingest_channel(key)
-        if channel is not None:  # truth and the service's own poses also match the wildcard
+        # truth and poses also match the wildcard; another instance's keys are left unread
+        if channel is not None and (self._accepts is None or self._accepts(key)):
             self._sink(channel, key, sample.payload.to_bytes())
 
     def _make_callback(self, channel: str) -> Callable[[zenoh.Sample], None]:

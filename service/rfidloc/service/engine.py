@@ -11,6 +11,11 @@ Threads (none of them the asyncio loop):
   per entity) while different entities run in parallel.
 - A housekeeping thread flushes pose history to SQLite, closes idle sampling periods,
   writes estimator snapshots every ``snapshot_interval_s`` and prunes history.
+
+Sharding (``shard_readers``): several instances split a site's estimators by the readers
+that feed them; each ingests only its readers' and robots' keys (:meth:`Engine.accepts`).
+An instance with ``mirror_poses`` also keeps, serves and stores the poses the others publish
+(channel ``poses``), so one API instance answers for the whole site.
 """
 
 from __future__ import annotations
@@ -22,6 +27,7 @@ import time
 from collections import deque
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
+from fnmatch import fnmatchcase
 from typing import Any
 
 import zenoh
@@ -63,6 +69,17 @@ class EngineSettings:
     history_buffer_max: int = 200_000
     max_batch: int = 64
     seed: int = 0
+    shard_readers: tuple[str, ...] = ("*",)
+    """Readers (fnmatch globs) whose estimators this instance runs: an estimator is this
+    instance's when the first (sorted) of the readers feeding it matches. ``()``: none (an
+    API instance). Other readers' and robots' payloads are left to the other instances."""
+    mirror_poses: bool = False
+    """Also keep, serve (REST, WebSocket) and store the poses other instances publish."""
+
+    @property
+    def sharded(self) -> bool:
+        """True unless this instance runs every estimator (``shard_readers == ("*",)``)."""
+        return tuple(self.shard_readers) != ("*",)
 
 
 @dataclass
@@ -91,6 +108,11 @@ class SiteRuntime:
     needs_power: set[tuple[str, int]] = field(default_factory=set)
     robot_slots: dict[str, list[Slot]] = field(default_factory=dict)
     antenna_slots: dict[tuple[str, int], list[Slot]] = field(default_factory=dict)
+    foreign: set[str] = field(default_factory=set)
+    """Entities of this site another instance estimates (``shard_readers``)."""
+    foreign_keys: frozenset[str] = frozenset()
+    """Ingest keys (reads of a reader, odometry of a robot) feeding none of this
+    instance's estimators: left to the other instances."""
 
     def __post_init__(self) -> None:
         self.routing = {
@@ -116,6 +138,10 @@ class SiteRuntime:
             if any(r.kind == "uhf_tag_pf" for r in routes)
             and len(self.site.reader(key[0]).power_levels_dbm) != 1  # type: ignore[union-attr]
         }
+
+    def is_foreign(self, entity_id: str) -> bool:
+        """Whether another instance estimates ``entity_id`` (a robot's tags go with it)."""
+        return entity_id in self.foreign or entity_id.split("/tags/")[0] in self.foreign
 
 
 class Engine:
@@ -154,6 +180,7 @@ class Engine:
         self._resources = Resources.create()
         self._count_lock = threading.Lock()
         self._children: dict[tuple[int, tuple[str, ...]], Any] = {}
+        self._foreign_keys: frozenset[str] = frozenset()
         self.on_site_change: Callable[[str, bool], None] | None = None
         self.storage_error: str | None = None
         metrics.track_queue("ingress", lambda: float(self._ingress.qsize()))
@@ -240,11 +267,15 @@ class Engine:
             for a in adapters
         }
         runtime = SiteRuntime(site, slots)
+        if self.settings.sharded:
+            runtime = self._shard(runtime)
+            adapters = [slot.adapter for slot in runtime.slots.values()]
         if persist:
             self.store.put_site(site.name, site.model_dump(mode="json"))
         with self._sites_lock:
             old = self._sites.get(site.name)
             self._sites[site.name] = runtime  # new rounds now queue on the held slots
+            self._refresh_foreign_keys()
         snaps = self.store.snapshots(site.name)
         if old is not None:
             for slot in old.slots.values():
@@ -269,8 +300,11 @@ class Engine:
         if old is not None:
             previous += list(old.latest.values())  # newer than anything stored
         for pose in previous:  # the latest poses of the estimators that resumed
-            if any(a.owns(pose["entity_id"]) for a in resumed):
-                runtime.latest[pose["entity_id"]] = pose
+            eid = pose["entity_id"]
+            if any(a.owns(eid) for a in resumed) or (
+                self.settings.mirror_poses and runtime.is_foreign(eid)
+            ):
+                runtime.latest[eid] = pose
         for slot in slots.values():
             with slot.lock:
                 slot.scheduled = bool(slot.pending)
@@ -279,6 +313,37 @@ class Engine:
         if self.on_site_change is not None:
             self.on_site_change(site.name, True)
         return old is None
+
+    def _shard(self, runtime: SiteRuntime) -> SiteRuntime:
+        """The part of ``runtime`` this instance estimates (``shard_readers``)."""
+        readers_of: dict[int, set[str]] = {}
+        for (reader, _), found in runtime.antenna_slots.items():
+            for slot in found:
+                readers_of.setdefault(id(slot), set()).add(reader)
+        globs = self.settings.shard_readers
+        owned, foreign = {}, set()
+        for key, slot in runtime.slots.items():
+            first = min(readers_of.get(id(slot), {slot.adapter.entity_id}))
+            if any(fnmatchcase(first, g) for g in globs):
+                owned[key] = slot
+            else:
+                foreign |= {slot.adapter.entity_id, *slot.adapter.routed_entities()}
+        mine = SiteRuntime(runtime.site, owned, foreign=foreign)
+        feeds_here: dict[str, bool] = {}  # a reader feeding no estimator at all stays ours
+        for (reader, port), found in runtime.antenna_slots.items():
+            if found:
+                here = bool(mine.antenna_slots[(reader, port)])
+                feeds_here[reader] = feeds_here.get(reader, False) or here
+        prefix, name = wire.PREFIX, runtime.site.name
+        mine.foreign_keys = frozenset(
+            [f"{prefix}/{name}/reads/{r}" for r, here in feeds_here.items() if not here]
+            + [
+                f"{prefix}/{name}/odom/{r}"
+                for r in runtime.robot_slots
+                if not mine.robot_slots.get(r)
+            ]
+        )
+        return mine
 
     def _wait_idle(self, slot: Slot, timeout: float = 10.0) -> None:
         """Wait until a slot's queue is empty and no worker runs it (if workers run)."""
@@ -293,6 +358,7 @@ class Engine:
         """Forget a site, its history and snapshots; False if unknown."""
         with self._sites_lock:
             runtime = self._sites.pop(name, None)
+            self._refresh_foreign_keys()
         if runtime is None:
             return False
         for slot in runtime.slots.values():
@@ -303,6 +369,15 @@ class Engine:
         if self.on_site_change is not None:
             self.on_site_change(name, False)
         return True
+
+    def _refresh_foreign_keys(self) -> None:
+        self._foreign_keys = frozenset().union(*(r.foreign_keys for r in self._sites.values()))
+
+    def accepts(self, key: str) -> bool:
+        """Whether a payload on ``key`` is this instance's to ingest: False only for the
+        reads of a reader and the odometry of a robot that feed none of its estimators
+        (another instance's, ``shard_readers``); called on Zenoh threads, so cheap."""
+        return key not in self._foreign_keys
 
     def site(self, name: str) -> SiteRuntime | None:
         """The runtime of a loaded site."""
@@ -380,6 +455,11 @@ class Engine:
         if channel == "alive":
             self.reader_alive(parsed)
             return []
+        if channel == "poses" and self.settings.mirror_poses:
+            if runtime is None:
+                raise wire.WireError(wire.DropReason.UNKNOWN_SITE, parsed.site)
+            self.mirror_pose(runtime, key, payload)
+            return []
         raise wire.WireError(wire.DropReason.BAD_KEY, f"channel {channel!r} is not ingested")
 
     def reader_alive(self, parsed: wire.ParsedKey) -> None:
@@ -417,6 +497,11 @@ class Engine:
                     raise wire.WireError(
                         wire.DropReason.UNKNOWN_ANTENNA, f"{rnd.reader_id} port {rnd.antenna}"
                     )
+                if runtime.foreign_keys and self._foreign_reader(runtime, rnd.reader_id):
+                    raise wire.WireError(
+                        wire.DropReason.OTHER_INSTANCE,
+                        f"reader {rnd.reader_id} feeds another instance's estimators",
+                    )
                 if rnd.tx_power_dbm is None and (rnd.reader_id, rnd.antenna) in runtime.needs_power:
                     raise wire.WireError(
                         wire.DropReason.INVALID_FIELD,
@@ -451,6 +536,11 @@ class Engine:
             try:
                 if msg.robot_id not in runtime.robots:
                     raise wire.WireError(wire.DropReason.UNKNOWN_ROBOT, msg.robot_id)
+                if f"{wire.PREFIX}/{site.name}/odom/{msg.robot_id}" in runtime.foreign_keys:
+                    raise wire.WireError(
+                        wire.DropReason.OTHER_INSTANCE,
+                        f"robot {msg.robot_id}: another instance runs its estimators",
+                    )
                 self._check_order(
                     site.name, f"{site.name}/odom/{msg.robot_id}", msg.seq, msg.t, now
                 )
@@ -462,6 +552,10 @@ class Engine:
             for slot in runtime.robot_slots.get(msg.robot_id, ()):
                 self._enqueue(slot, lambda a, m=msg: a.on_odometry(m), "odom")
         return drops
+
+    @staticmethod
+    def _foreign_reader(runtime: SiteRuntime, reader_id: str) -> bool:
+        return f"{wire.PREFIX}/{runtime.site.name}/reads/{reader_id}" in runtime.foreign_keys
 
     def _check_order(self, site: str, source: str, seq: int, t: float, now: float) -> None:
         with self._guard_lock:
@@ -612,6 +706,27 @@ class Engine:
         for listener in list(self._listeners):
             try:
                 listener(site, docs)
+            except Exception:
+                log.exception("pose listener failed")
+
+    def mirror_pose(self, runtime: SiteRuntime, key: str, payload: bytes) -> None:
+        """Keep, store and hand to the listeners a pose another instance published."""
+        pose = wire.decode_pose(payload, max_bytes=self.settings.max_payload_bytes)
+        if pose.site != runtime.site.name or key != _pose_key(runtime.site.name, pose):
+            raise wire.WireError(wire.DropReason.KEY_MISMATCH, f"{key}: pose of {pose.entity_id}")
+        if not runtime.is_foreign(pose.entity_id):
+            raise wire.WireError(
+                wire.DropReason.OTHER_INSTANCE,
+                f"{pose.entity_id} is estimated here too: shard_readers overlap",
+            )
+        doc = pose.model_dump(mode="json")
+        runtime.latest[pose.entity_id] = doc
+        self._child(self.metrics.poses_mirrored, runtime.site.name).inc()
+        with self._history_lock:
+            self._history.append((doc, payload))
+        for listener in list(self._listeners):
+            try:
+                listener(runtime.site.name, [doc])
             except Exception:
                 log.exception("pose listener failed")
 

@@ -62,6 +62,12 @@ class Metrics:
         self.poses_out = Counter(
             "rfidloc_poses_published", "Pose messages computed, by site", ["site"], registry=r
         )
+        self.poses_mirrored = Counter(
+            "rfidloc_poses_mirrored",
+            "Poses other instances published, kept and served here (mirror_poses), by site",
+            ["site"],
+            registry=r,
+        )
         self.queries = Counter(
             "rfidloc_pose_queries", "Zenoh queries on poses/** answered", registry=r
         )

@@ -59,6 +59,14 @@ class ServiceSettings(BaseSettings):
         30.0, gt=0, description="a WebSocket client whose send stays blocked this long is dropped"
     )
     seed: int = 0
+    shard_readers: list[str] = Field(
+        default_factory=lambda: ["*"],
+        description="readers (fnmatch globs) whose estimators this instance runs; an "
+        "estimator is its when the first (sorted) reader feeding it matches; [] for none",
+    )
+    mirror_poses: bool = Field(
+        False, description="also keep, serve and store the poses other instances publish"
+    )
 
     # Diagnostics (off by default; see rfidloc.service.memtrace).
     tracemalloc_path: Path | None = Field(

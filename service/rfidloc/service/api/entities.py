@@ -23,6 +23,7 @@ ERRORS: dict[int | str, dict[str, Any]] = {
     404: {"model": Problem},
     401: {"model": Problem},
     409: {"model": Problem},
+    421: {"model": Problem, "description": "Estimated by another instance (sharded service)"},
 }
 Estimator = Annotated[
     Literal["hf_mcl", "uhf_tag_pf", "map_match"] | None,
@@ -38,6 +39,12 @@ def _slots(runtime: SiteRuntime, entity_id: str, estimator: str | None) -> list[
         if (ent == entity_id or s.adapter.owns(entity_id)) and estimator in (None, kind)
     ]
     found.sort(key=lambda s: (s.adapter.kind == "uhf_tag_pf", s.adapter.kind))
+    if not found and runtime.is_foreign(entity_id):
+        raise HTTPException(
+            status.HTTP_421_MISDIRECTED_REQUEST,
+            f"{entity_id!r} in site {runtime.site.name!r} is estimated by another instance "
+            "(RFIDLOC_SHARD_READERS); ask that one",
+        )
     if not found:
         raise HTTPException(
             status.HTTP_404_NOT_FOUND,
@@ -142,8 +149,9 @@ def history(
     format: Annotated[Literal["json", "csv"], Query()] = "json",
 ) -> Any:
     """Stored poses of one entity, oldest first (``t_update`` in [from, to])."""
-    _slots(runtime, entity_id, None)
     assert state.engine is not None
+    if not (state.engine.settings.mirror_poses and runtime.is_foreign(entity_id)):
+        _slots(runtime, entity_id, None)  # 404 for an unknown entity, 421 for another's
     state.engine.flush_history()
     rows = state.engine.store.history(
         runtime.site.name,

@@ -1,0 +1,176 @@
+"""A sharded service with real parts: two `rfidloc serve` shards splitting the lab site by
+reader, and an API instance that estimates nothing and serves the whole site from the poses
+the shards publish over Zenoh (REST, WebSocket, history)."""
+
+from __future__ import annotations
+
+import json
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import httpx
+import pytest
+import zenoh
+from service_support import (
+    EPC,
+    LAB,
+    READ,
+    READ_TOKEN,
+    WRITE,
+    Server,
+    metric,
+    publish_everything,
+    wait_for,
+)
+from websockets.sync.client import connect
+
+from rfidloc import wire
+from rfidloc.ports import free_port
+from rfidloc.zenoh_config import session_config
+
+pytestmark = pytest.mark.timeout(180)
+
+OBJECTS = ["fix*"]  # the fixed reader: the box's map matcher
+ROBOTS = ["hf*", "uhf*"]  # r1's readers: its MCL and its tag filters
+
+
+@pytest.fixture(scope="module")
+def shards(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, Server]]:
+    """``objects`` and ``robots`` shards, then the ``api`` instance connected to both."""
+    tmp = tmp_path_factory.mktemp("shards")
+    servers: dict[str, Server] = {}
+    try:
+        for name, readers in (("objects", OBJECTS), ("robots", ROBOTS)):
+            servers[name] = Server(
+                db=tmp / f"{name}.sqlite3",
+                log=tmp / f"{name}.log",
+                sites=[LAB],
+                env={"RFIDLOC_SHARD_READERS": json.dumps(readers)},
+            )
+            servers[name].start()
+        servers["api"] = Server(
+            db=tmp / "api.sqlite3",
+            log=tmp / "api.log",
+            sites=[LAB],
+            env={
+                "RFIDLOC_SHARD_READERS": "[]",
+                "RFIDLOC_MIRROR_POSES": "true",
+                "RFIDLOC_ZENOH_CONNECT": json.dumps(
+                    [servers[n].zenoh_endpoint for n in ("objects", "robots")]
+                ),
+            },
+        )
+        servers["api"].start()
+        yield servers
+    finally:
+        for srv in reversed(servers.values()):
+            srv.stop()
+
+
+@pytest.fixture(scope="module")
+def bus(shards: dict[str, Server]) -> Iterator[zenoh.Session]:
+    """A publisher peer connected to both shards (not to the API instance)."""
+    endpoints = [shards[n].zenoh_endpoint for n in ("objects", "robots")]
+    conf = session_config(listen=[f"tcp/127.0.0.1:{free_port()}"], connect=endpoints)
+    session = zenoh.open(conf)
+    try:
+        wait_for(lambda: len(list(session.info.peers_zid())) >= 2)
+        yield session
+    finally:
+        session.close()
+
+
+def client(srv: Server) -> httpx.Client:
+    return httpx.Client(base_url=srv.url, headers=READ, timeout=10)
+
+
+def test_each_shard_ingests_and_estimates_only_its_readers(
+    shards: dict[str, Server], bus: zenoh.Session
+) -> None:
+    steps = 4
+    url = f"ws://127.0.0.1:{shards['api'].http_port}/api/v1/ws?site=lab&token={READ_TOKEN}"
+    with connect(url, open_timeout=10) as ws:
+        assert json.loads(ws.recv(timeout=10))["type"] == "snapshot"
+        publish_everything(bus, steps=steps)
+        seen: set[str] = set()
+        deadline = time.monotonic() + 30
+        while not seen >= {"r1", "box", f"r1/tags/{EPC}"} and time.monotonic() < deadline:
+            msg = json.loads(ws.recv(timeout=10))
+            if msg["type"] == "poses":
+                seen |= {p["entity_id"] for p in msg["poses"]}
+    assert seen >= {"r1", "box", f"r1/tags/{EPC}"}, "the API instance's WebSocket saw them all"
+
+    with client(shards["objects"]) as objects, client(shards["robots"]) as robots:
+        # fix0 sends one payload per step; r1 sends odometry, one hf0 and one uhf0 payload
+        wait_for(lambda: metric(objects, "rfidloc_payloads_received_total") >= steps)
+        wait_for(lambda: metric(robots, "rfidloc_payloads_received_total") >= 3 * steps)
+        time.sleep(0.5)  # anything misrouted would have arrived by now
+        assert metric(objects, "rfidloc_payloads_received_total", channel="reads") == steps
+        assert metric(objects, "rfidloc_payloads_received_total", channel="odom") == 0
+        assert metric(robots, "rfidloc_payloads_received_total", channel="reads") == 2 * steps
+        assert metric(robots, "rfidloc_payloads_received_total", channel="odom") == steps
+        for c in (objects, robots):
+            assert metric(c, "rfidloc_dropped_total") == 0
+
+        assert objects.get("/api/v1/sites/lab/entities/box/pose").status_code == 200
+        other = objects.get("/api/v1/sites/lab/entities/r1/particles")
+        assert other.status_code == 421 and "another instance" in other.json()["detail"]
+        assert robots.get("/api/v1/sites/lab/entities/r1/pose").json()["estimator"] == "hf_mcl"
+        assert robots.get("/api/v1/sites/lab/entities/box/pose").status_code == 421
+        assert robots.get("/api/v1/sites/lab/entities/nothing/pose").status_code == 404
+
+
+def test_the_api_instance_serves_every_pose_and_stores_its_history(
+    shards: dict[str, Server],
+) -> None:
+    with client(shards["api"]) as api, client(shards["objects"]) as objects:
+        latest = {p["entity_id"]: p for p in api.get("/api/v1/sites/lab/poses").json()}
+        assert {"r1", "box", f"r1/tags/{EPC}"} <= set(latest)
+        box = objects.get("/api/v1/sites/lab/entities/box/pose").json()
+        assert api.get("/api/v1/sites/lab/entities/box/pose").json() == box
+        published = metric(objects, "rfidloc_poses_published_total")
+        assert metric(api, "rfidloc_poses_mirrored_total", site="lab") >= published > 0
+        assert metric(api, "rfidloc_poses_published_total") == 0
+
+        def stored() -> list[dict[str, object]]:
+            return api.get("/api/v1/sites/lab/entities/box/history").json()  # type: ignore[no-any-return]
+
+        history = wait_for(lambda: len(stored()) >= published and stored())
+        assert history[-1]["t_update"] == box["t_update"]
+        assert api.get("/api/v1/sites/lab/entities/r1/particles").status_code == 421
+
+
+def test_reads_sent_to_the_wrong_shard_are_refused_and_counted(
+    shards: dict[str, Server],
+) -> None:
+    with client(shards["objects"]) as objects:
+        before = metric(objects, "rfidloc_dropped_total", reason="other_instance")
+        rnd = wire.ReadRound(reader_id="hf0", seq=10**6, t=time.time(), antenna=1)
+        answer = objects.post("/api/v1/sites/lab/reads", content=wire.encode(rnd), headers=WRITE)
+        assert answer.status_code == 422, answer.text
+        assert "another instance" in answer.text
+        after = metric(objects, "rfidloc_dropped_total", reason="other_instance")
+        assert after == before + 1
+
+
+def test_restarted_api_instance_serves_the_last_mirrored_poses(
+    shards: dict[str, Server],
+) -> None:
+    with client(shards["api"]) as api:
+        before = api.get("/api/v1/sites/lab/entities/box/pose").json()
+    shards["api"].stop()
+    shards["api"].start()
+    with client(shards["api"]) as api:
+        assert api.get("/api/v1/sites/lab/entities/box/pose").json() == before
+
+
+def test_shard_settings_are_checked(tmp_path: Path) -> None:
+    srv = Server(
+        db=tmp_path / "db.sqlite3",
+        log=tmp_path / "log",
+        sites=[LAB],
+        env={"RFIDLOC_SHARD_READERS": '"fix*"'},  # not a JSON list
+    )
+    with pytest.raises(RuntimeError, match="shard_readers"):
+        srv.start()
