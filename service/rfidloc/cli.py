@@ -148,6 +148,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
         progress=_progress,
         scale=args.scale,
         hf_readout=args.hf_readout,
+        shards=args.shards,
     )
     print(doc.pop("_table"))
     if args.json:
@@ -417,6 +418,12 @@ def build_parser() -> argparse.ArgumentParser:
         default="reader",
         help="service bench: an HF robot's 8 readers publish one payload each (reader) or "
         "one 8-round batch per period (robot); default reader",
+    )
+    be.add_argument(
+        "--shards",
+        action="store_true",
+        help="service bench: run the service as 4 shards (RFIDLOC_SHARD_READERS: HF robots, "
+        "each half of the fixed readers, UHF robots) plus an API instance (mirror_poses)",
     )
     be.set_defaults(func=cmd_bench)
 

@@ -13,7 +13,7 @@ from rfidloc import wire
 from rfidloc.service.engine import Engine, EngineSettings
 from rfidloc.service.metrics import Metrics
 from rfidloc.service.storage import Store
-from rfidloc.sites import load_site
+from rfidloc.sites import Site, load_site
 
 LAB = Path(__file__).parent / "data" / "lab.yaml"
 
@@ -268,3 +268,42 @@ def test_entity_queue_sheds_work_older_than_its_age_bound(tmp_path: Path) -> Non
         assert depth == 2.0  # the new round, and the UHF tracker's odometry
     finally:
         store.close()
+
+
+def test_shard_readers_partition_the_estimators_by_their_first_reader(tmp_path: Path) -> None:
+    doc = load_site(LAB).model_dump(mode="json")
+    doc["readers"].append(  # a fixed reader observing no object: every instance takes its reads
+        {"id": "spare", "band": "uhf", "antennas": [{"port": 1, "pose": {"x": 1.0}}]}
+    )
+    site = Site.model_validate(doc)
+    key = {r: wire.reads_key("lab", r) for r in ("hf0", "uhf0", "fix0", "spare")}
+    odom = wire.odom_key("lab", "r1")
+    whole, whole_store, *_ = _engine(tmp_path / "whole", shard_readers=("*",))
+    whole.put_site(site, persist=False)
+    every = set(whole.site("lab").slots)  # type: ignore[union-attr]
+    assert all(whole.accepts(k) for k in [*key.values(), odom])
+    whole_store.close()
+
+    expect = {  # globs -> (slot kinds, keys this instance ingests)
+        ("hf*",): ({"hf_mcl"}, {key["hf0"], key["spare"], odom}),
+        ("uhf*",): ({"uhf_tag_pf"}, {key["uhf0"], key["spare"], odom}),
+        ("fix*",): ({"map_match"}, {key["fix0"], key["spare"]}),
+        (): (set(), {key["spare"]}),
+    }
+    seen: list[tuple[str, str]] = []
+    for i, (globs, (kinds, keys)) in enumerate(expect.items()):
+        engine, store, *_ = _engine(tmp_path / str(i), shard_readers=globs)
+        try:
+            engine.put_site(site, persist=False)
+            runtime = engine.site("lab")
+            assert runtime is not None
+            assert {kind for kind, _ in runtime.slots} == kinds, globs
+            assert {k for k in [*key.values(), odom] if engine.accepts(k)} == keys, globs
+            seen += list(runtime.slots)
+            assert runtime.is_foreign("box") == ("map_match" not in kinds)
+            assert runtime.is_foreign("r1", "hf_mcl") == ("hf_mcl" not in kinds)
+            assert runtime.is_foreign("r1/tags/E2001234") == ("uhf_tag_pf" not in kinds)
+            assert not runtime.is_foreign("nothing")
+        finally:
+            store.close()
+    assert sorted(seen) == sorted(every), "the shards together run each estimator once"

@@ -21,9 +21,10 @@ def run_suites(
     progress: Progress,
     scale: float = 1.0,
     hf_readout: str = "reader",
+    shards: bool = False,
 ) -> dict[str, Any]:
     """Run each suite in turn and return ``{"rows", "machine", "details", ...}``."""
-    doc: dict[str, Any] = {"machine": machine(), "quick": quick, "seed": seed}
+    doc: dict[str, Any] = {"machine": machine(), "quick": quick, "seed": seed, "shards": shards}
     rows: list[BenchRow] = []
     details: dict[str, Any] = {}
     plots: list[Path] = []
@@ -43,6 +44,7 @@ def run_suites(
                 plots_dir=plots_dir,
                 scale=scale,
                 hf_readout=hf_readout,
+                shards=shards,
             )
             cpu_rows, cpu = service_cpu.run(
                 quick=quick, seed=seed, progress=progress, hf_readout=hf_readout

@@ -38,24 +38,7 @@ class _Recorder:
         self.items.append((self.due, key, payload))
 
 
-ROLES = ("hf", "objects", "uhf")
-#: The engine shards measured by :func:`run_sharding`: by routing component, the fixed
-#: readers' objects split in two (their generators' halves).
-SHARDS = ("hf", "objects:0/2", "objects:1/2", "uhf")
-
-
-def split_role(role: str) -> tuple[str, int, int]:
-    """``"objects"`` -> ("objects", 0, 1); ``"objects:1/2"`` -> the second half of the
-    fixed readers (the generators' ``--part 1 --parts 2`` share)."""
-    name, _, share = role.partition(":")
-    bad = ValueError(f"role {role!r}: one of {', '.join(ROLES)}, optionally ':PART/PARTS'")
-    try:
-        part, parts = (int(v) for v in share.split("/")) if share else (0, 1)
-    except ValueError:
-        raise bad from None
-    if name not in ROLES or not 0 <= part < parts:
-        raise bad
-    return name, part, parts
+ROLES, SHARDS, split_role = sl.ROLES, sl.SHARDS, sl.split_role
 
 
 Samples = dict[tuple[str, tuple[tuple[str, str], ...]], float]

@@ -61,6 +61,37 @@ GENERATORS: tuple[tuple[str, int, int], ...] = (
     ("objects", 1, 2),
     ("uhf", 0, 1),
 )
+ROLES = ("hf", "objects", "uhf")
+#: The engine shards measured by :func:`rfidloc.bench.service_cpu.run_sharding` and
+#: run as service instances by ``--shards``: by routing component, the fixed
+#: readers' objects split in two (their generators' halves).
+SHARDS = ("hf", "objects:0/2", "objects:1/2", "uhf")
+
+
+def split_role(role: str) -> tuple[str, int, int]:
+    """``"objects"`` -> ("objects", 0, 1); ``"objects:1/2"`` -> the second half of the
+    fixed readers (the generators' ``--part 1 --parts 2`` share)."""
+    name, _, share = role.partition(":")
+    bad = ValueError(f"role {role!r}: one of {', '.join(ROLES)}, optionally ':PART/PARTS'")
+    try:
+        part, parts = (int(v) for v in share.split("/")) if share else (0, 1)
+    except ValueError:
+        raise bad from None
+    if name not in ROLES or not 0 <= part < parts:
+        raise bad
+    return name, part, parts
+
+
+def shard_readers(role: str, plan: Plan) -> list[str]:
+    """``RFIDLOC_SHARD_READERS`` of the shard ``role`` (a :data:`SHARDS` entry): the readers
+    its generators publish."""
+    name, part, parts = split_role(role)
+    if name != "objects":
+        return [f"{name}*"]  # hf00-r0 ... or uhf0-rdr ...: no id of one is a prefix of the other's
+    fixed = sorted({a[0] for a in plan.antennas})
+    return [rd for i, rd in enumerate(fixed) if i % parts == part]  # as _object_ticks
+
+
 QUICK_S = 10.0
 FULL_S = 60.0
 PROFILE_S = 20.0  # py-spy sampling of the service during the full run (0: off)
@@ -283,7 +314,7 @@ class Publisher:
 
         self._zenoh = zenoh
         self.session = zenoh.open(
-            session_config(listen=[f"tcp/127.0.0.1:{free_port()}"], connect=[connect])
+            session_config(listen=[f"tcp/127.0.0.1:{free_port()}"], connect=connect.split(","))
         )
         deadline = time.monotonic() + 20
         while not list(self.session.info.peers_zid()) and time.monotonic() < deadline:
@@ -611,7 +642,7 @@ def run_probe(args: argparse.Namespace) -> dict[str, Any]:
     from rfidloc.zenoh_config import session_config
 
     session = zenoh.open(
-        session_config(listen=[f"tcp/127.0.0.1:{free_port()}"], connect=[args.connect])
+        session_config(listen=[f"tcp/127.0.0.1:{free_port()}"], connect=args.connect.split(","))
     )
     received: list[tuple[float, bytes]] = []
     subs = []
@@ -819,6 +850,93 @@ def summarise_collapsed(text: str, top: int = 40) -> str:
     return "\n".join(lines) + "\n"
 
 
+@dataclass
+class _Instance:
+    """One ``rfidloc serve`` process of the bench: the whole service, or a shard of it."""
+
+    name: str
+    env: dict[str, str]
+    http_port: int = 0
+    zenoh_port: int = 0
+    proc: subprocess.Popen[bytes] = None  # type: ignore[assignment]
+    log: Path = Path()
+
+    @property
+    def url(self) -> str:
+        return f"http://127.0.0.1:{self.http_port}"
+
+    @property
+    def endpoint(self) -> str:
+        return f"tcp/127.0.0.1:{self.zenoh_port}"
+
+    def start(self, site_file: Path, tmp: Path, connect: list[str]) -> None:
+        """Start it, connected to the instances before it (the API instance: the shards)."""
+        self.http_port, self.zenoh_port = free_port(), free_port()
+        self.log = tmp / f"serve-{self.name}.log"
+        env = os.environ | self.env
+        env |= {"RFIDLOC_ZENOH_LISTEN": json.dumps([self.endpoint])}
+        env |= {"RFIDLOC_SNAPSHOT_INTERVAL_S": "0"}
+        if env.get("RFIDLOC_MIRROR_POSES") == "true":
+            env["RFIDLOC_ZENOH_CONNECT"] = json.dumps(connect)
+        cmd = [sys.executable, "-m", "rfidloc.cli", "serve", "--site", str(site_file)]
+        cmd += ["--port", str(self.http_port), "--db", str(tmp / f"{self.name}.sqlite3")]
+        with self.log.open("ab") as fh:
+            self.proc = subprocess.Popen(cmd, env=env, stdout=fh, stderr=subprocess.STDOUT)
+
+    def wait_ready(self, deadline: float) -> None:
+        import httpx
+
+        while True:
+            if self.proc.poll() is not None:
+                raise RuntimeError(f"service {self.name} exited: {self.log.read_text()[-2000:]}")
+            with contextlib.suppress(httpx.HTTPError):
+                if httpx.get(f"{self.url}/api/v1/ready", timeout=2).status_code == 200:
+                    return
+            if time.monotonic() > deadline:
+                raise RuntimeError(f"service {self.name} not ready after 180 s")
+            time.sleep(0.2)
+
+
+def _instances(plan: Plan, shards: bool) -> list[_Instance]:
+    """One instance; or (``shards``) one per :data:`SHARDS` entry and then the API
+    instance, which estimates nothing and serves the poses the shards publish."""
+    if not shards:
+        return [_Instance("service", {})]
+    out = [
+        _Instance(
+            role.replace(":", "-").replace("/", "of"),
+            {"RFIDLOC_SHARD_READERS": json.dumps(shard_readers(role, plan))},
+        )
+        for role in SHARDS
+    ]
+    api = {"RFIDLOC_SHARD_READERS": "[]", "RFIDLOC_MIRROR_POSES": "true"}
+    return [*out, _Instance("api", api)]
+
+
+def _engine_of(engines: list[_Instance], role: str, part: int, parts: int) -> _Instance:
+    """The instance a generator publishes to: the shard of its readers."""
+    if len(engines) == 1:
+        return engines[0]
+    name = role if role != "objects" else f"objects-{part * 2 // parts}of2"
+    return next(e for e in engines if e.name == name)
+
+
+def _merged(metrics: list[dict[str, float]]) -> dict[str, float]:
+    """The instances' metrics summed sample by sample."""
+    out: dict[str, float] = {}
+    for m in metrics:
+        for k, v in m.items():
+            out[k] = out.get(k, 0.0) + v
+    return out
+
+
+def _ingested(m: dict[str, float]) -> float:
+    """Reads and odometry payloads received (an API instance's mirrored poses excluded)."""
+    return sum(
+        _sum(m, "rfidloc_payloads_received_total", f'channel="{c}"') for c in ("reads", "odom")
+    )
+
+
 def _spawn(args: list[str], log: Path) -> subprocess.Popen[bytes]:
     with log.open("ab") as fh:
         return subprocess.Popen(
@@ -836,9 +954,13 @@ def run(
     plots_dir: Path | None,
     scale: float = 1.0,
     hf_readout: str = "reader",
+    shards: bool = False,
 ) -> tuple[list[BenchRow], dict[str, Any], list[Path]]:
-    """Start the service, the generators and the probes; measure; return rows and details."""
-    import httpx
+    """Start the service, the generators and the probes; measure; return rows and details.
+
+    ``shards``: the service as the :data:`SHARDS` instances plus an API instance (REST,
+    WebSocket and the probes' ``GET`` go to it); each generator publishes to its shard.
+    """
 
     set_scale(scale)
     set_hf_readout(hf_readout)
@@ -850,61 +972,40 @@ def run(
         tmp = Path(tmp_s)
         site_file = tmp / "bench-site.json"
         site_file.write_text(json.dumps(site_document(plan)))
-        http_port, zenoh_port = free_port(), free_port()
-        endpoint = f"tcp/127.0.0.1:{zenoh_port}"
-        url = f"http://127.0.0.1:{http_port}"
-        env = os.environ | {
-            "RFIDLOC_ZENOH_LISTEN": json.dumps([endpoint]),
-            "RFIDLOC_SNAPSHOT_INTERVAL_S": "0",
-        }
-        serve_log = tmp / "serve.log"
-        cmd = [sys.executable, "-m", "rfidloc.cli", "serve", "--site", str(site_file)]
-        cmd += ["--port", str(http_port), "--db", str(tmp / "db.sqlite3")]
+        instances = _instances(plan, shards)
         t_start = time.monotonic()
-        with serve_log.open("ab") as fh:
-            serve = subprocess.Popen(cmd, env=env, stdout=fh, stderr=subprocess.STDOUT)
+        services: list[_Instance] = []
         procs: list[subprocess.Popen[bytes]] = []
         try:
-            deadline = time.monotonic() + 180
-            while True:
-                if serve.poll() is not None:
-                    raise RuntimeError(f"service exited: {serve_log.read_text()[-2000:]}")
-                with contextlib.suppress(httpx.HTTPError):
-                    if httpx.get(f"{url}/api/v1/ready", timeout=2).status_code == 200:
-                        break
-                if time.monotonic() > deadline:
-                    raise RuntimeError("service not ready after 180 s")
-                time.sleep(0.2)
+            for inst in instances:
+                inst.start(site_file, tmp, [s.endpoint for s in services])
+                services.append(inst)
+            for inst in services:
+                inst.wait_ready(deadline=time.monotonic() + 180)
             startup_s = time.monotonic() - t_start
-            progress(f"service: ready in {startup_s:.1f} s (pid {serve.pid}); starting the load")
-            common = ["--connect", endpoint, "--duration", str(duration)]
-            common += ["--seed", str(seed), "--url", url, "--scale", str(scale)]
-            common += ["--hf-readout", hf_readout]
+            api = services[-1]  # the REST, WebSocket and /metrics of the whole site
+            url = api.url
+            serve = api.proc
+            engines = services if len(services) == 1 else services[:-1]
+            progress(
+                f"service: {len(services)} instance(s) ready in {startup_s:.1f} s "
+                f"(pids {', '.join(str(i.proc.pid) for i in services)}); starting the load"
+            )
+            common = ["--duration", str(duration), "--seed", str(seed), "--url", url]
+            common += ["--scale", str(scale), "--hf-readout", hf_readout]
             outs: dict[str, Path] = {}
             for role, part, parts in GENERATORS:
-                out = tmp / f"gen-{role}-{part}.json"
-                outs[f"gen-{role}-{part}"] = out
-                procs.append(
-                    _spawn(
-                        [
-                            "gen",
-                            "--role",
-                            role,
-                            "--part",
-                            str(part),
-                            "--parts",
-                            str(parts),
-                            *common,
-                            "--out",
-                            str(out),
-                        ],
-                        tmp / f"gen-{role}-{part}.log",
-                    )
-                )
+                name = f"gen-{role}-{part}"
+                outs[name] = tmp / f"{name}.json"
+                cmd = ["gen", "--role", role, "--part", str(part), "--parts", str(parts)]
+                cmd += ["--connect", _engine_of(engines, role, part, parts).endpoint]
+                procs.append(_spawn([*cmd, *common, "--out", str(outs[name])], tmp / f"{name}.log"))
+            all_engines = ",".join(e.endpoint for e in engines)  # every shard's poses
             for what in ("probe", "ws"):
                 out = tmp / f"{what}.json"
                 outs[what] = out
-                procs.append(_spawn([what, *common, "--out", str(out)], tmp / f"{what}.log"))
+                cmd = [what, "--connect", all_engines, *common, "--out", str(out)]
+                procs.append(_spawn(cmd, tmp / f"{what}.log"))
             wait_t0 = time.monotonic()
             while not all(Path(str(v) + ".ready").exists() for v in outs.values()):
                 if any(p.poll() is not None for p in procs):
@@ -922,27 +1023,35 @@ def run(
             progress(f"load processes set up in {setup_s:.1f} s; load for {duration:.0f} s")
             while time.time() < start_at:
                 time.sleep(0.05)
-            m0 = _metrics(url)
+
+            def metrics_now() -> dict[str, float]:
+                return _merged([_metrics(i.url) for i in services])
+
+            m0 = metrics_now()
             samples = []
             t_run = time.monotonic()
             # sampled while the load runs (py-spy, when installed)
             profile = (
-                _profile_thread(serve.pid, tmp, min(profile_s, duration)) if profile_s else None
+                _profile_thread(serve.pid, tmp, min(profile_s, duration))
+                if profile_s and len(services) == 1
+                else None
             )
             while time.monotonic() - t_run < duration:
                 time.sleep(1.0)
-                m = _metrics(url)
+                m = metrics_now()
+                rss = [_rss_mib(i.proc.pid) for i in services]
                 samples.append(
                     {
                         "t": time.monotonic() - t_run,
-                        "rss_mib": _rss_mib(serve.pid),
+                        "rss_mib": sum(rss),
+                        "rss_mib_by_instance": rss,
                         "ingress": _sum(m, "rfidloc_queue_depth", 'queue="ingress"'),
                         "entities": _sum(m, "rfidloc_queue_depth", 'queue="entities"'),
                         "reads_in": _sum(m, "rfidloc_reads_received_total"),
                         "dropped": _sum(m, "rfidloc_dropped_total"),
                     }
                 )
-            m1 = _metrics(url)
+            m1 = metrics_now()
             # After the load: everything published must reach the service and be processed
             # (or counted as dropped); the generators hold their sessions open until then.
             drain_t0 = time.monotonic()
@@ -960,10 +1069,8 @@ def run(
             last, stable_since = -1.0, time.monotonic()
             drain_cap = 30.0 if quick else 120.0
             while time.monotonic() - drain_t0 < drain_cap:
-                m = _metrics(url)
-                got = _sum(m, "rfidloc_payloads_received_total") - _sum(
-                    m0, "rfidloc_payloads_received_total"
-                )
+                m = metrics_now()
+                got = _ingested(m) - _ingested(m0)
                 idle = (
                     _sum(m, "rfidloc_queue_depth", 'queue="ingress"')
                     + _sum(m, "rfidloc_queue_depth", 'queue="entities"')
@@ -975,7 +1082,7 @@ def run(
                     break
                 time.sleep(0.5)
             drain_s = time.monotonic() - drain_t0
-            m2 = _metrics(url)
+            m2 = metrics_now()
             for v in gen_outs:
                 Path(str(v) + ".release").touch()
             for p in procs:
@@ -990,7 +1097,8 @@ def run(
         finally:
             for p in procs:
                 stop_process(p)
-            stop_process(serve)
+            for inst in reversed(services):
+                stop_process(inst.proc)
             keep = os.environ.get("RFIDLOC_BENCH_KEEP_LOGS")
             if keep:
                 import shutil
@@ -1000,6 +1108,7 @@ def run(
         rows, details, plots = _report(results, samples, m0, m1, m2, duration, startup_s, drain_s)
         details["scale"] = scale
         details["hf_readout"] = hf_readout
+        details["instances"] = [{"name": i.name, "env": i.env} for i in services]
         prof = tmp / "profile.txt"
         if prof.exists():
             details["profile_top"] = prof.read_text()[:20000]
@@ -1031,9 +1140,7 @@ def _report(
     rounds_total = _sum(m2, "rfidloc_rounds_received_total") - _sum(
         m0, "rfidloc_rounds_received_total"
     )
-    payloads_rx = _sum(m2, "rfidloc_payloads_received_total") - _sum(
-        m0, "rfidloc_payloads_received_total"
-    )
+    payloads_rx = _ingested(m2) - _ingested(m0)
     drops: dict[str, float] = {}
     for k, v in m2.items():
         if k.startswith("rfidloc_dropped_total"):
@@ -1158,7 +1265,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--role", choices=["hf", "objects", "uhf"])
     ap.add_argument("--part", type=int, default=0)
     ap.add_argument("--parts", type=int, default=1)
-    ap.add_argument("--connect", required=True)
+    ap.add_argument("--connect", required=True, help="Zenoh endpoints, comma-separated")
     ap.add_argument("--url", required=True)
     ap.add_argument("--duration", type=float, required=True)
     ap.add_argument("--seed", type=int, default=1)

@@ -33,7 +33,14 @@ from typing import Any
 import zenoh
 
 from rfidloc import wire
-from rfidloc.service.adapters import Adapter, Output, Resources, build_adapters, resolve_site
+from rfidloc.service.adapters import (
+    Adapter,
+    Output,
+    ResolvedSpec,
+    Resources,
+    build_adapters,
+    resolve_site,
+)
 from rfidloc.service.metrics import Metrics, RateLimitedLog
 from rfidloc.service.storage import Store
 from rfidloc.sites import Route, Site
@@ -108,8 +115,8 @@ class SiteRuntime:
     needs_power: set[tuple[str, int]] = field(default_factory=set)
     robot_slots: dict[str, list[Slot]] = field(default_factory=dict)
     antenna_slots: dict[tuple[str, int], list[Slot]] = field(default_factory=dict)
-    foreign: set[str] = field(default_factory=set)
-    """Entities of this site another instance estimates (``shard_readers``)."""
+    foreign: dict[str, set[str]] = field(default_factory=dict)
+    """Entity -> the kinds of its estimators another instance runs (``shard_readers``)."""
     foreign_keys: frozenset[str] = frozenset()
     """Ingest keys (reads of a reader, odometry of a robot) feeding none of this
     instance's estimators: left to the other instances."""
@@ -139,9 +146,14 @@ class SiteRuntime:
             and len(self.site.reader(key[0]).power_levels_dbm) != 1  # type: ignore[union-attr]
         }
 
-    def is_foreign(self, entity_id: str) -> bool:
-        """Whether another instance estimates ``entity_id`` (a robot's tags go with it)."""
-        return entity_id in self.foreign or entity_id.split("/tags/")[0] in self.foreign
+    def is_foreign(self, entity_id: str, kind: str | None = None) -> bool:
+        """Whether another instance runs an estimator (``kind``, else any) of ``entity_id``
+        (a robot's ``{robot}/tags/{EPC}`` go with its tag tracker)."""
+        root, tags, _ = entity_id.partition("/tags/")
+        kinds = self.foreign.get(root, set())
+        if tags and kind is None:
+            kind = "uhf_tag_pf"
+        return bool(kinds) if kind is None else kind in kinds
 
 
 class Engine:
@@ -261,15 +273,16 @@ class Engine:
         estimator's config does not validate.
         """
         resolved = resolve_site(site)
+        foreign: dict[str, set[str]] = {}
+        foreign_keys: frozenset[str] = frozenset()
+        if self.settings.sharded:  # only this instance's estimators are built
+            resolved, foreign, foreign_keys = self._shard(site, resolved)
         adapters = build_adapters(resolved, seed=self.settings.seed, resources=self._resources)
         slots = {
             (a.kind, a.entity_id): Slot(site.name, a, scheduled=True)  # held until resumed
             for a in adapters
         }
-        runtime = SiteRuntime(site, slots)
-        if self.settings.sharded:
-            runtime = self._shard(runtime)
-            adapters = [slot.adapter for slot in runtime.slots.values()]
+        runtime = SiteRuntime(site, slots, foreign=foreign, foreign_keys=foreign_keys)
         if persist:
             self.store.put_site(site.name, site.model_dump(mode="json"))
         with self._sites_lock:
@@ -302,7 +315,7 @@ class Engine:
         for pose in previous:  # the latest poses of the estimators that resumed
             eid = pose["entity_id"]
             if any(a.owns(eid) for a in resumed) or (
-                self.settings.mirror_poses and runtime.is_foreign(eid)
+                self.settings.mirror_poses and runtime.is_foreign(eid, pose["estimator"])
             ):
                 runtime.latest[eid] = pose
         for slot in slots.values():
@@ -314,36 +327,42 @@ class Engine:
             self.on_site_change(site.name, True)
         return old is None
 
-    def _shard(self, runtime: SiteRuntime) -> SiteRuntime:
-        """The part of ``runtime`` this instance estimates (``shard_readers``)."""
-        readers_of: dict[int, set[str]] = {}
-        for (reader, _), found in runtime.antenna_slots.items():
-            for slot in found:
-                readers_of.setdefault(id(slot), set()).add(reader)
+    def _shard(
+        self, site: Site, specs: list[ResolvedSpec]
+    ) -> tuple[list[ResolvedSpec], dict[str, set[str]], frozenset[str]]:
+        """This instance's share of ``specs`` (``shard_readers``), the entities of the
+        others, and the ingest keys feeding none of this instance's estimators."""
+        readers_of: dict[tuple[str, str], set[str]] = {}
+        for reader in site.readers:
+            for antenna in reader.antennas:
+                for route in site.routes(reader.id, antenna.port):
+                    readers_of.setdefault((route.kind, route.entity_id), set()).add(reader.id)
         globs = self.settings.shard_readers
-        owned, foreign = {}, set()
-        for key, slot in runtime.slots.items():
-            first = min(readers_of.get(id(slot), {slot.adapter.entity_id}))
-            if any(fnmatchcase(first, g) for g in globs):
-                owned[key] = slot
-            else:
-                foreign |= {slot.adapter.entity_id, *slot.adapter.routed_entities()}
-        mine = SiteRuntime(runtime.site, owned, foreign=foreign)
+
+        def mine(kind: str, entity: str) -> bool:
+            first = min(readers_of.get((kind, entity), {entity}))
+            return any(fnmatchcase(first, g) for g in globs)
+
+        owned = [sp for sp in specs if mine(sp.kind, sp.entity_id)]
+        foreign: dict[str, set[str]] = {}
+        for sp in specs:
+            if not mine(sp.kind, sp.entity_id):
+                foreign.setdefault(sp.entity_id, set()).add(sp.kind)
         feeds_here: dict[str, bool] = {}  # a reader feeding no estimator at all stays ours
-        for (reader, port), found in runtime.antenna_slots.items():
-            if found:
-                here = bool(mine.antenna_slots[(reader, port)])
-                feeds_here[reader] = feeds_here.get(reader, False) or here
-        prefix, name = wire.PREFIX, runtime.site.name
-        mine.foreign_keys = frozenset(
-            [f"{prefix}/{name}/reads/{r}" for r, here in feeds_here.items() if not here]
-            + [
-                f"{prefix}/{name}/odom/{r}"
-                for r in runtime.robot_slots
-                if not mine.robot_slots.get(r)
-            ]
+        for (kind, entity), readers in readers_of.items():
+            for reader in readers:
+                feeds_here[reader] = feeds_here.get(reader, False) or mine(kind, entity)
+        robots_here: dict[str, bool] = {}
+        for sp in specs:
+            if site.robot(sp.entity_id) is not None:
+                here = mine(sp.kind, sp.entity_id)
+                robots_here[sp.entity_id] = robots_here.get(sp.entity_id, False) or here
+        prefix = f"{wire.PREFIX}/{site.name}"
+        foreign_keys = frozenset(
+            [f"{prefix}/reads/{r}" for r, here in feeds_here.items() if not here]
+            + [f"{prefix}/odom/{r}" for r, here in robots_here.items() if not here]
         )
-        return mine
+        return owned, foreign, foreign_keys
 
     def _wait_idle(self, slot: Slot, timeout: float = 10.0) -> None:
         """Wait until a slot's queue is empty and no worker runs it (if workers run)."""
@@ -714,7 +733,7 @@ class Engine:
         pose = wire.decode_pose(payload, max_bytes=self.settings.max_payload_bytes)
         if pose.site != runtime.site.name or key != _pose_key(runtime.site.name, pose):
             raise wire.WireError(wire.DropReason.KEY_MISMATCH, f"{key}: pose of {pose.entity_id}")
-        if not runtime.is_foreign(pose.entity_id):
+        if not runtime.is_foreign(pose.entity_id, pose.estimator):
             raise wire.WireError(
                 wire.DropReason.OTHER_INSTANCE,
                 f"{pose.entity_id} is estimated here too: shard_readers overlap",

@@ -39,7 +39,7 @@ def _slots(runtime: SiteRuntime, entity_id: str, estimator: str | None) -> list[
         if (ent == entity_id or s.adapter.owns(entity_id)) and estimator in (None, kind)
     ]
     found.sort(key=lambda s: (s.adapter.kind == "uhf_tag_pf", s.adapter.kind))
-    if not found and runtime.is_foreign(entity_id):
+    if not found and runtime.is_foreign(entity_id, estimator):
         raise HTTPException(
             status.HTTP_421_MISDIRECTED_REQUEST,
             f"{entity_id!r} in site {runtime.site.name!r} is estimated by another instance "
