@@ -284,3 +284,45 @@ def test_map_match_nees_counts_valid_estimates_and_is_finite() -> None:
     assert 0 < res["valid_estimates"] <= 20
     assert res["nees_median"] > 0 and math.isfinite(res["nees_mean"])
     assert 0 <= res["inside_95"] <= 1 and 0 <= res["position_inside_95"] <= 1
+
+
+def test_bench_shards_partition_the_readers_as_the_generators_split_them() -> None:
+    from fnmatch import fnmatchcase
+
+    from rfidloc.bench.service_cpu import record_load
+    from rfidloc.bench.service_load import SHARDS, shard_readers
+
+    plan = make_plan(1)
+    site = Site.model_validate(site_document(plan))
+    globs = {role: shard_readers(role, plan) for role in SHARDS}
+    for reader in site.readers:  # each reader is one shard's
+        owners = [r for r, g in globs.items() if any(fnmatchcase(reader.id, p) for p in g)]
+        assert len(owners) == 1, (reader.id, owners)
+    for role in SHARDS:  # and a shard's generators publish only its readers
+        keys = {k for _, k, _ in record_load(0.2, 1, (role,), t_base=0.0)}
+        readers = {k.split("/")[-1] for k in keys if "/reads/" in k}
+        assert readers and all(any(fnmatchcase(r, p) for p in globs[role]) for r in readers)
+
+
+@pytest.mark.slow
+def test_sharded_service_bench_runs_and_the_api_instance_serves_every_shard() -> None:
+    """``rfidloc bench service --shards`` at a twentieth of the load, in-process runner."""
+    from rfidloc.bench import service_load
+
+    rows, details, _ = service_load.run(
+        quick=True, seed=1, progress=lambda _: None, plots_dir=None, scale=0.05, shards=True
+    )
+    assert [i["name"] for i in details["instances"]] == [
+        "hf",
+        "objects-0of2",
+        "objects-1of2",
+        "uhf",
+        "api",
+    ]
+    by = {r.name: r for r in rows}
+    drops = by["drop_fraction"].detail
+    assert 0 < drops["payloads_received"] <= drops["payloads_published"]
+    assert by["rest_pose_latency_p99"].detail["requests"] > 0
+    assert math.isfinite(by["read_to_pose_latency_p99"].value)  # poses of the shards arrived
+    assert min(details["samples"][-1]["rss_mib_by_instance"]) > 0
+    assert by["ws_delay_p99"].detail["poses_min_per_client"] > 0, "via the API instance"
