@@ -80,17 +80,23 @@ def test_router_image_matches_the_zenoh_package(resolved: dict[str, Any]) -> Non
     assert re.search(r"multicast:\s*{\s*enabled:\s*false", router)
 
 
+def compose_settings(
+    compose_env: dict[str, str | None], monkeypatch: pytest.MonkeyPatch
+) -> ServiceSettings:
+    """A compose service's environment (and nothing of this shell's) as ``ServiceSettings``."""
+    for key in [k for k in os.environ if k.startswith("RFIDLOC_")]:
+        monkeypatch.delenv(key)
+    for key, value in compose_env.items():
+        if value is not None:
+            monkeypatch.setenv(key, value)
+    return ServiceSettings()  # raises if the compose environment is not valid
+
+
 def test_every_other_process_is_a_client_with_explicit_endpoints(
     resolved: dict[str, Any], monkeypatch: pytest.MonkeyPatch
 ) -> None:
     services = resolved["services"]
-    env = services["service"]["environment"]
-    for key in [k for k in os.environ if k.startswith("RFIDLOC_")]:
-        monkeypatch.delenv(key)
-    for key, value in env.items():
-        if value is not None:
-            monkeypatch.setenv(key, value)
-    settings = ServiceSettings()  # the compose environment is valid for the Settings model
+    settings = compose_settings(services["service"]["environment"], monkeypatch)
     assert settings.zenoh_mode == "client" and settings.zenoh_listen == []
     assert settings.zenoh_connect == ["tcp/zenoh:7447"]
     assert {p["target"] for p in services["service"]["ports"]} == {settings.port}
@@ -133,6 +139,42 @@ def _local_env(compose_env: dict[str, str | None], rewrite: dict[str, str]) -> d
     return out
 
 
+def export_warehouse(tmp: Path) -> Path:
+    """The warehouse-demo site file, written by the script the image build runs."""
+    site_file = tmp / "sites" / "warehouse.yaml"
+    subprocess.run(
+        [sys.executable, str(DOCKER / "export_site.py"), "warehouse-demo", str(site_file)],
+        check=True,
+        timeout=60,
+    )
+    return site_file
+
+
+def local_service(
+    service: dict[str, Any], local_zenoh: str, site_file: Path, data: Path, log: Path
+) -> tuple[str, ChildProcess]:
+    """A compose ``rfidloc serve`` service as a local process (not started) and its URL:
+    the router, site and data paths swapped for local ones, on a free HTTP port."""
+    rewrite = {
+        "tcp/zenoh:7447": local_zenoh,
+        "/app/sites/": f"{site_file.parent}/",
+        "/data/": f"{data}/",
+        "0.0.0.0": "127.0.0.1",
+    }
+    env = _local_env(service["environment"], rewrite)
+    http_port = free_port()
+    env["RFIDLOC_PORT"] = str(http_port)
+    data.mkdir(parents=True, exist_ok=True)
+    return f"http://127.0.0.1:{http_port}", serve_process(env, log, cwd=log.parent)
+
+
+def local_emulators(service: dict[str, Any], local_zenoh: str, log: Path) -> ChildProcess:
+    """The compose ``emulators`` service as a local process (not started)."""
+    command = [a.replace("tcp/zenoh:7447", local_zenoh) for a in service["command"]]
+    assert command[0] == "rfidloc"
+    return ChildProcess([sys.executable, "-m", "rfidloc.cli", *command[1:]], log)
+
+
 @dataclass
 class Topology:
     """The compose services as local processes (started by the ``topology`` fixture)."""
@@ -155,33 +197,17 @@ def topology(
     """Router stand-in, service and emulators with the compose file's own settings."""
     services = resolved["services"]
     tmp = tmp_path_factory.mktemp("topology")
-    zenoh_port, http_port = free_port(), free_port()
-    local_zenoh = f"tcp/127.0.0.1:{zenoh_port}"
-    site_file = tmp / "sites" / "warehouse.yaml"
-    subprocess.run(
-        [sys.executable, str(DOCKER / "export_site.py"), "warehouse-demo", str(site_file)],
-        check=True,
-        timeout=60,
+    local_zenoh = f"tcp/127.0.0.1:{free_port()}"
+    site_file = export_warehouse(tmp)
+    url, service = local_service(
+        services["service"], local_zenoh, site_file, tmp / "data", tmp / "service.log"
     )
-    rewrite = {
-        "tcp/zenoh:7447": local_zenoh,
-        "/app/sites/": f"{site_file.parent}/",
-        "/data/": f"{tmp}/data/",
-        "0.0.0.0": "127.0.0.1",
-    }
-    env = _local_env(services["service"]["environment"], rewrite)
-    env["RFIDLOC_PORT"] = str(http_port)
-    (tmp / "data").mkdir()
-    command = [a.replace("tcp/zenoh:7447", local_zenoh) for a in services["emulators"]["command"]]
-    assert command[0] == "rfidloc"
     topo = Topology(
-        url=f"http://127.0.0.1:{http_port}",
+        url=url,
         zenoh=local_zenoh,
         router=router_process(local_zenoh, tmp / "router.log", ROUTER_CONFIG),
-        service=serve_process(env, tmp / "service.log", cwd=tmp),
-        emulators=ChildProcess(
-            [sys.executable, "-m", "rfidloc.cli", *command[1:]], tmp / "emulators.log"
-        ),
+        service=service,
+        emulators=local_emulators(services["emulators"], local_zenoh, tmp / "emulators.log"),
     )
     try:
         topo.router.start()
