@@ -341,7 +341,13 @@ paths:
       tags:
       - entities
       summary: List Entities
-      description: 'Every estimated entity: kind, estimator, status, last update.'
+      description: 'Every estimated entity: kind, estimator, status, last update.
+        With ``mirror_poses``
+
+        also the other instances'' entities that have published a pose (``updates``
+        null: they
+
+        are counted where they are estimated).'
       operationId: list_entities_api_v1_sites__site__entities_get
       parameters:
       - name: site
@@ -1429,8 +1435,11 @@ components:
           type: string
           title: Status
         updates:
-          type: integer
+          anyOf:
+          - type: integer
+          - type: 'null'
           title: Updates
+          description: updates applied here; null for another instance's entity (mirror_poses)
         last_update:
           anyOf:
           - type: number

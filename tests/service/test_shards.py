@@ -28,6 +28,7 @@ from websockets.sync.client import connect
 from rfidloc import wire
 from rfidloc.ports import free_port
 from rfidloc.zenoh_config import session_config
+from rfidloc_client.zenoh_poses import ZenohPoses
 
 pytestmark = pytest.mark.timeout(180)
 
@@ -139,6 +140,22 @@ def test_the_api_instance_serves_every_pose_and_stores_its_history(
         history = wait_for(lambda: len(stored()) >= published and stored())
         assert history[-1]["t_update"] == box["t_update"]
         assert api.get("/api/v1/sites/lab/entities/r1/particles").status_code == 421
+
+        listed = {
+            e["entity_id"]: e for e in api.get("/api/v1/sites/lab/entities").json()["entities"]
+        }
+        assert set(listed) == {"r1", "box", f"r1/tags/{EPC}"}
+        assert listed["box"]["updates"] is None and listed["box"]["estimator"] == "map_match"
+        own = objects.get("/api/v1/sites/lab/entities").json()["entities"]
+        assert [(e["entity_id"], e["updates"] > 0) for e in own] == [("box", True)]
+
+
+def test_a_zenoh_query_answered_by_a_shard_and_the_api_instance_gives_each_pose_once(
+    shards: dict[str, Server],
+) -> None:
+    with ZenohPoses(connect=[shards["objects"].zenoh_endpoint, shards["api"].zenoh_endpoint]) as zp:
+        ids = [p.entity_id for p in zp.latest("lab")]
+    assert sorted(ids) == sorted({"r1", "box", f"r1/tags/{EPC}"})
 
 
 def test_reads_sent_to_the_wrong_shard_are_refused_and_counted(

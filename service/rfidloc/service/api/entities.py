@@ -95,13 +95,29 @@ def parse_time(value: str | None, name: str) -> float | None:
 
 @router.get("/entities", response_model=EntityList, responses=ERRORS, dependencies=[Reader])
 def list_entities(runtime: SiteDep, engine: EngineDep) -> EntityList:
-    """Every estimated entity: kind, estimator, status, last update."""
+    """Every estimated entity: kind, estimator, status, last update. With ``mirror_poses``
+    also the other instances' entities that have published a pose (``updates`` null: they
+    are counted where they are estimated)."""
     out: list[Entity] = []
     for slot in runtime.slots.values():
         infos = engine.read_slot(
             runtime.site.name, slot.adapter.kind, slot.adapter.entity_id, lambda a: a.entities()
         )
         out += [Entity(**info.__dict__) for info in infos]
+    if engine.settings.mirror_poses:
+        out += [
+            Entity(
+                entity_id=p["entity_id"],
+                kind=p["kind"],
+                estimator=p["estimator"],
+                variant=p["variant"],
+                status=p["status"],
+                updates=None,
+                last_update=p["t_update"],
+            )
+            for p in list(runtime.latest.values())
+            if runtime.is_foreign(p["entity_id"], p["estimator"])
+        ]
     return EntityList(site=runtime.site.name, entities=out)
 
 

@@ -54,7 +54,9 @@ class Entity(_Body):
     estimator: str
     variant: str
     status: str
-    updates: int
+    updates: int | None = Field(
+        description="updates applied here; null for another instance's entity (mirror_poses)"
+    )
     last_update: float | None
 
 
