@@ -411,6 +411,12 @@ paths:
             application/json:
               schema:
                 $ref: '#/components/schemas/Problem'
+        '504':
+          description: The instance estimating it did not answer
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
   /api/v1/sites/{site}/poses:
     get:
       tags:
@@ -556,6 +562,12 @@ paths:
             application/json:
               schema:
                 $ref: '#/components/schemas/Problem'
+        '504':
+          description: The instance estimating it did not answer
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
   /api/v1/sites/{site}/entities/{entity_id}/history:
     get:
       tags:
@@ -676,12 +688,21 @@ paths:
             application/json:
               schema:
                 $ref: '#/components/schemas/Problem'
+        '504':
+          description: The instance estimating it did not answer
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
   /api/v1/sites/{site}/entities/{entity_id}/particles:
     get:
       tags:
       - entities
       summary: Particles
-      description: The particle set of a particle-filter estimator, evenly downsampled.
+      description: 'The particle set of a particle-filter estimator, evenly downsampled
+        (another
+
+        instance''s, asked over Zenoh, on a sharded service).'
       operationId: particles_api_v1_sites__site__entities__entity_id__particles_get
       parameters:
       - name: entity_id
@@ -772,6 +793,12 @@ paths:
           description: Conflict
         '421':
           description: Estimated by another instance (sharded service)
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '504':
+          description: The instance estimating it did not answer
           content:
             application/json:
               schema:
@@ -875,6 +902,12 @@ paths:
             application/json:
               schema:
                 $ref: '#/components/schemas/Problem'
+        '504':
+          description: The instance estimating it did not answer
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
   /api/v1/sites/{site}/entities/{entity_id}/relocalise:
     post:
       tags:
@@ -965,6 +998,12 @@ paths:
           description: Conflict
         '421':
           description: Estimated by another instance (sharded service)
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '504':
+          description: The instance estimating it did not answer
           content:
             application/json:
               schema:
@@ -1062,6 +1101,12 @@ paths:
             application/json:
               schema:
                 $ref: '#/components/schemas/Problem'
+        '504':
+          description: The instance estimating it did not answer
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
   /api/v1/sites/{site}/robots/{robot_id}/tags:
     get:
       tags:
@@ -1137,6 +1182,12 @@ paths:
           description: Conflict
         '421':
           description: Estimated by another instance (sharded service)
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '504':
+          description: The instance estimating it did not answer
           content:
             application/json:
               schema:
@@ -1218,6 +1269,12 @@ paths:
           description: Conflict
         '421':
           description: Estimated by another instance (sharded service)
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '504':
+          description: The instance estimating it did not answer
           content:
             application/json:
               schema:

@@ -199,6 +199,14 @@ def pose_key(site: str, entity_id: str) -> str:
     return f"{PREFIX}/{check_chunk(site, 'site')}/poses/{check_chunk(entity_id, 'entity_id')}"
 
 
+def particles_key(site: str, entity_id: str) -> str:
+    """``rfid/v1/{site}/particles/{entity_id}``: the Zenoh queryable of a sharded instance
+    answering ``GET .../particles`` for its own estimators (selector parameters ``max``,
+    ``estimator``; an error reply carries ``{"status", "detail"}``)."""
+    check_chunk(site, "site")
+    return f"{PREFIX}/{site}/particles/{entity_id}"
+
+
 def tag_entity_id(robot_id: str, epc: str) -> str:
     """Entity id of a tag estimated relative to a robot: ``{robot_id}/tags/{EPC}``."""
     return f"{robot_id}/tags/{epc.upper()}"

@@ -115,10 +115,11 @@ def test_each_shard_ingests_and_estimates_only_its_readers(
             assert metric(c, "rfidloc_dropped_total") == 0
 
         assert objects.get("/api/v1/sites/lab/entities/box/pose").status_code == 200
-        other = objects.get("/api/v1/sites/lab/entities/r1/particles")
+        other = objects.get("/api/v1/sites/lab/entities/r1/pose")
         assert other.status_code == 421 and "another instance" in other.json()["detail"]
         assert robots.get("/api/v1/sites/lab/entities/r1/pose").json()["estimator"] == "hf_mcl"
         assert robots.get("/api/v1/sites/lab/entities/box/pose").status_code == 421
+        assert robots.post("/api/v1/sites/lab/entities/box/reset", headers=WRITE).status_code == 421
         assert robots.get("/api/v1/sites/lab/entities/nothing/pose").status_code == 404
 
 
@@ -139,7 +140,6 @@ def test_the_api_instance_serves_every_pose_and_stores_its_history(
 
         history = wait_for(lambda: len(stored()) >= published and stored())
         assert history[-1]["t_update"] == box["t_update"]
-        assert api.get("/api/v1/sites/lab/entities/r1/particles").status_code == 421
 
         listed = {
             e["entity_id"]: e for e in api.get("/api/v1/sites/lab/entities").json()["entities"]
@@ -156,6 +156,23 @@ def test_a_zenoh_query_answered_by_a_shard_and_the_api_instance_gives_each_pose_
     with ZenohPoses(connect=[shards["objects"].zenoh_endpoint, shards["api"].zenoh_endpoint]) as zp:
         ids = [p.entity_id for p in zp.latest("lab")]
     assert sorted(ids) == sorted({"r1", "box", f"r1/tags/{EPC}"})
+
+
+def test_particles_of_another_instance_are_asked_for_over_zenoh(
+    shards: dict[str, Server],
+) -> None:
+    """The map's particle clouds on the API instance: the shard answers, errors included."""
+    with client(shards["api"]) as api, client(shards["robots"]) as robots:
+        for entity in ("r1", f"r1/tags/{EPC}"):
+            path = f"/api/v1/sites/lab/entities/{entity}/particles"
+            own = robots.get(path, params={"max": 50})
+            assert own.status_code == 200 and own.json()["n"] == 50
+            assert api.get(path, params={"max": 50}).json() == own.json()  # no update since
+        mcl = api.get("/api/v1/sites/lab/entities/r1/particles", params={"estimator": "hf_mcl"})
+        assert mcl.status_code == 200 and mcl.json()["theta"] is not None
+        box = api.get("/api/v1/sites/lab/entities/box/particles")  # a map matcher has none
+        assert box.status_code == 409, box.text
+        assert api.get("/api/v1/sites/lab/entities/nothing/particles").status_code == 404
 
 
 def test_reads_sent_to_the_wrong_shard_are_refused_and_counted(
@@ -180,6 +197,16 @@ def test_restarted_api_instance_serves_the_last_mirrored_poses(
     shards["api"].start()
     with client(shards["api"]) as api:
         assert api.get("/api/v1/sites/lab/entities/box/pose").json() == before
+
+
+def test_particles_of_a_stopped_shard_time_out_with_504(shards: dict[str, Server]) -> None:
+    shards["robots"].stop()
+    try:
+        with client(shards["api"]) as api:
+            answer = api.get("/api/v1/sites/lab/entities/r1/particles")
+        assert answer.status_code == 504 and "did not answer" in answer.json()["detail"]
+    finally:
+        shards["robots"].start()
 
 
 def test_shard_settings_are_checked(tmp_path: Path) -> None:

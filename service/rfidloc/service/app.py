@@ -3,14 +3,15 @@
 from __future__ import annotations
 
 import asyncio
+import json
 import logging
 import sqlite3
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-from fastapi import FastAPI, Request, status
+from fastapi import FastAPI, HTTPException, Request, status
 from fastapi.exceptions import RequestValidationError
 from fastapi.middleware.cors import CORSMiddleware
 from fastapi.openapi.utils import get_openapi
@@ -26,6 +27,10 @@ from rfidloc.service.api.deps import ServiceState
 from rfidloc.service.api.models import Problem
 from rfidloc.service.metrics import Metrics
 from rfidloc.service.settings import ServiceSettings
+
+if TYPE_CHECKING:
+    from rfidloc.service.bus import ParticleSource
+    from rfidloc.service.engine import Engine
 
 log = logging.getLogger(__name__)
 
@@ -103,6 +108,7 @@ def _start(state: ServiceState, loop: asyncio.AbstractEventLoop, app: FastAPI) -
             on_drop=count_drop,
             accepts=engine.accepts if engine.settings.sharded else None,
             mirror_poses=s.mirror_poses,
+            particles=_particles_answer(engine) if engine.settings.sharded else None,
         )
         state.bus = bus
 
@@ -118,6 +124,28 @@ def _start(state: ServiceState, loop: asyncio.AbstractEventLoop, app: FastAPI) -
         bus.open()
     engine.start(extra)
     heap.freeze()  # the start-up heap out of full collections (service/heap.py)
+
+
+def _particles_answer(engine: Engine) -> ParticleSource:
+    """The Zenoh answer of a shard to ``rfid/v1/{site}/particles/{entity}``: what its REST
+    ``GET .../particles`` would answer, for its own estimators only (else no reply)."""
+
+    def answer(key: str, params: dict[str, str]) -> tuple[bool, bytes] | None:
+        parts = key.split("/", 4)
+        runtime = engine.site(parts[2]) if len(parts) == 5 else None
+        estimator = params.get("estimator") or None
+        if runtime is None or not runtime.slots_of(parts[4], estimator):
+            return None
+        try:
+            max_n = max(1, min(int(params.get("max", "500")), 100_000))
+            doc = entities.particles_of(runtime, engine, parts[4], max_n, estimator)
+        except HTTPException as exc:
+            return False, json.dumps({"status": exc.status_code, "detail": exc.detail}).encode()
+        except ValueError as exc:
+            return False, json.dumps({"status": 422, "detail": f"max: {exc}"}).encode()
+        return True, doc.model_dump_json().encode()
+
+    return answer
 
 
 def _stop(state: ServiceState) -> None:

@@ -21,13 +21,16 @@ from rfidloc import wire
 
 log = logging.getLogger(__name__)
 
-__all__ = ["Bus", "PoseSource", "SampleSink"]
+__all__ = ["Bus", "ParticleSource", "PoseSource", "SampleSink"]
 
 SampleSink = Callable[[str, str, bytes], None]
 """``sink(channel, key, payload)``; must not block (it runs on a Zenoh thread)."""
 
 PoseSource = Callable[[str], list[tuple[str, bytes]]]
 """``source(selector_key)`` -> [(key, payload)] of the latest poses the selector matches."""
+
+ParticleSource = Callable[[str, dict[str, str]], tuple[bool, bytes] | None]
+"""``source(key, parameters)`` -> (ok, JSON) for an entity estimated here, else None."""
 
 
 class Bus:
@@ -41,9 +44,13 @@ class Bus:
         on_drop: Callable[[str, str], None] | None = None,
         accepts: Callable[[str], bool] | None = None,
         mirror_poses: bool = False,
+        particles: ParticleSource | None = None,
     ) -> None:
         """``accepts(key)``: False for another instance's keys (sharded service), which are
-        left unread; ``mirror_poses``: also hand other sessions' poses to ``sink``."""
+        left unread; ``mirror_poses``: also hand other sessions' poses to ``sink``;
+        ``particles``: answer ``particles/**`` queries (sharded service)."""
+        self._particles = particles
+        self._particles_queryable: Any = None
         self._config = config
         self._accepts = accepts
         self._mirror_poses = mirror_poses
@@ -93,6 +100,10 @@ class Bus:
             self._queryable = self._session.declare_queryable(
                 f"{wire.PREFIX}/*/poses/**", self._on_query
             )
+            if self._particles is not None:
+                self._particles_queryable = self._session.declare_queryable(
+                    f"{wire.PREFIX}/*/particles/**", self._on_query
+                )
         except BaseException:
             self.close()
             raise
@@ -129,8 +140,19 @@ class Bus:
             if query is None:
                 return
             try:
-                for key, payload in self._poses(str(query.key_expr)):
-                    query.reply(key, payload, encoding=zenoh.Encoding.APPLICATION_JSON)
+                key = str(query.key_expr)
+                if self._particles is not None and key.split("/")[3:4] == ["particles"]:
+                    params = {k: v for k in ("max", "estimator") if (v := query.parameters.get(k))}
+                    answer = self._particles(key, params)
+                    if answer is not None:
+                        ok, payload = answer
+                        if ok:
+                            query.reply(key, payload, encoding=zenoh.Encoding.APPLICATION_JSON)
+                        else:
+                            query.reply_err(payload, encoding=zenoh.Encoding.APPLICATION_JSON)
+                else:
+                    for k, payload in self._poses(key):
+                        query.reply(k, payload, encoding=zenoh.Encoding.APPLICATION_JSON)
                 self.queries_answered += 1
             except Exception:
                 log.exception("answering a poses query failed")
@@ -149,6 +171,28 @@ class Bus:
             if self._on_drop is not None:
                 self._on_drop("poses", "publish_failed")
             return False
+
+    def query(
+        self, key: str, parameters: dict[str, str], timeout: float
+    ) -> tuple[bool, bytes] | None:
+        """The first reply to ``key?parameters`` from another session: (ok, payload), or
+        None if none came within ``timeout`` (blocking: call it off the event loop)."""
+        session = self._session
+        if session is None:
+            return None
+        selector = zenoh.Selector(key, zenoh.Parameters(parameters))
+        replies = session.get(
+            selector,
+            target=zenoh.QueryTarget.ALL,
+            timeout=timeout,
+            allowed_destination=zenoh.Locality.REMOTE,
+        )
+        for reply in replies:
+            if reply.ok is not None:
+                return True, reply.ok.payload.to_bytes()
+            if reply.err is not None:
+                return False, reply.err.payload.to_bytes()
+        return None
 
     def declare_token(self, key: str) -> None:
         """Declare a liveliness token (idempotent)."""
@@ -172,9 +216,10 @@ class Bus:
     def close(self) -> None:
         """Undeclare everything, then close the session. Safe to call twice."""
         self.stop_ingress()
-        if self._queryable is not None:
-            _quietly(self._queryable.undeclare)
-            self._queryable = None
+        for q in (self._queryable, self._particles_queryable):
+            if q is not None:
+                _quietly(q.undeclare)
+        self._queryable = self._particles_queryable = None
         if self._query_thread is not None:
             while True:  # unanswered queries are dropped (their replies end with the session)
                 try:

@@ -146,6 +146,17 @@ class SiteRuntime:
             and len(self.site.reader(key[0]).power_levels_dbm) != 1  # type: ignore[union-attr]
         }
 
+    def slots_of(self, entity_id: str, kind: str | None = None) -> list[Slot]:
+        """This instance's slots of ``entity_id`` (a robot, object or ``robot/tags/EPC``)
+        running ``kind`` (else any), MCL before tags."""
+        found = [
+            s
+            for (k, ent), s in self.slots.items()
+            if (ent == entity_id or s.adapter.owns(entity_id)) and kind in (None, k)
+        ]
+        found.sort(key=lambda s: (s.adapter.kind == "uhf_tag_pf", s.adapter.kind))
+        return found
+
     def is_foreign(self, entity_id: str, kind: str | None = None) -> bool:
         """Whether another instance runs an estimator (``kind``, else any) of ``entity_id``
         (a robot's ``{robot}/tags/{EPC}`` go with its tag tracker)."""

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import io
+import json
 import time
 from datetime import UTC, datetime
 from typing import Annotated, Any, Literal
@@ -24,7 +25,10 @@ ERRORS: dict[int | str, dict[str, Any]] = {
     401: {"model": Problem},
     409: {"model": Problem},
     421: {"model": Problem, "description": "Estimated by another instance (sharded service)"},
+    504: {"model": Problem, "description": "The instance estimating it did not answer"},
 }
+FORWARD_TIMEOUT_S = 2.0
+"""How long a sharded instance waits for the owner of an entity's particles (over Zenoh)."""
 Estimator = Annotated[
     Literal["hf_mcl", "uhf_tag_pf", "map_match"] | None,
     Query(description="which estimator of the entity (a robot may run two)"),
@@ -33,12 +37,7 @@ Estimator = Annotated[
 
 def _slots(runtime: SiteRuntime, entity_id: str, estimator: str | None) -> list[Slot]:
     """Slots of ``entity_id`` (a robot, object or ``robot/tags/EPC``), MCL before tags."""
-    found = [
-        s
-        for (kind, ent), s in runtime.slots.items()
-        if (ent == entity_id or s.adapter.owns(entity_id)) and estimator in (None, kind)
-    ]
-    found.sort(key=lambda s: (s.adapter.kind == "uhf_tag_pf", s.adapter.kind))
+    found = runtime.slots_of(entity_id, estimator)
     if not found and runtime.is_foreign(entity_id, estimator):
         raise HTTPException(
             status.HTTP_421_MISDIRECTED_REQUEST,
@@ -194,9 +193,41 @@ def history(
 def particles(
     runtime: SiteDep,
     engine: EngineDep,
+    state: State,
     entity_id: str,
     max: Annotated[int, Query(ge=1, le=100_000, description="downsample to at most this")] = 500,
     estimator: Estimator = None,
+) -> Particles:
+    """The particle set of a particle-filter estimator, evenly downsampled (another
+    instance's, asked over Zenoh, on a sharded service)."""
+    bus = state.bus
+    elsewhere = not runtime.slots_of(entity_id, estimator) and runtime.is_foreign(
+        entity_id, estimator
+    )
+    if bus is not None and elsewhere:
+        return _forwarded_particles(bus, runtime.site.name, entity_id, max, estimator)
+    return particles_of(runtime, engine, entity_id, max, estimator)
+
+
+def _forwarded_particles(
+    bus: Any, site: str, entity_id: str, max_n: int, estimator: str | None
+) -> Particles:
+    params = {"max": str(max_n)} | ({"estimator": estimator} if estimator else {})
+    answer = bus.query(wire.particles_key(site, entity_id), params, timeout=FORWARD_TIMEOUT_S)
+    if answer is None:
+        raise HTTPException(
+            status.HTTP_504_GATEWAY_TIMEOUT,
+            f"the instance estimating {entity_id!r} did not answer in {FORWARD_TIMEOUT_S} s",
+        )
+    ok, payload = answer
+    if not ok:
+        err = json.loads(payload)
+        raise HTTPException(int(err["status"]), str(err["detail"]))
+    return Particles.model_validate_json(payload)
+
+
+def particles_of(
+    runtime: SiteRuntime, engine: Any, entity_id: str, max: int, estimator: str | None
 ) -> Particles:
     """The particle set of a particle-filter estimator, evenly downsampled."""
     slot = _slots(runtime, entity_id, estimator)[0]
