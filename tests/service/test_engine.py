@@ -66,6 +66,24 @@ def test_full_ingress_queue_drops_and_counts(tmp_path: Path) -> None:
         store.close()
 
 
+def test_payloads_older_than_the_age_bound_in_the_ingress_queue_are_shed(tmp_path: Path) -> None:
+    engine, store, metrics, _ = _engine(tmp_path, slot_queue_age_s=0.3)
+    try:
+        engine.put_site(load_site(LAB), persist=False)
+        key = wire.reads_key("lab", "hf0")
+        engine.submit("reads", key, _hf(1, time.time()))  # not started: it waits
+        time.sleep(0.5)
+        engine.submit("reads", key, _hf(2, time.time()))
+        engine.start()
+        assert engine.drain(timeout=10)
+        assert _dropped(metrics, "queue_full") == 1
+        rounds = metrics.registry.get_sample_value("rfidloc_rounds_received_total", {"site": "lab"})
+        assert rounds == 1
+    finally:
+        engine.stop()
+        store.close()
+
+
 def test_full_entity_queue_drops_and_counts(tmp_path: Path) -> None:
     engine, store, metrics, _ = _engine(tmp_path, slot_queue_max=1)
     try:

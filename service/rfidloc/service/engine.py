@@ -61,11 +61,12 @@ class EngineSettings:
     ingress_max: int = 10_000
     slot_queue_max: int = 1_000
     slot_queue_age_s: float = 2.0
-    """Queued work older than this is dropped (``queue_full``, by channel) when new work
-    arrives, so an overloaded entity's backlog (and read-to-pose latency) is bounded in time,
-    not only by ``slot_queue_max`` jobs. Odometry is shed too (else an overloaded robot's
-    backlog grows by its odometry rate for ever): the MCL then relocalises from the tags it
-    detects (eq. 4), as after a kidnapping. 0: off."""
+    """Queued work older than this is dropped (``queue_full``, by channel): a payload that
+    waited longer in the ingress queue, and an entity's queued jobs when new work arrives, so
+    an overloaded service's backlog (and read-to-pose latency) is bounded in time, not only
+    by ``ingress_max`` payloads and ``slot_queue_max`` jobs. Odometry is shed too (else an
+    overloaded robot's backlog grows by its odometry rate for ever): the MCL then relocalises
+    from the tags it detects (eq. 4), as after a kidnapping. 0: off."""
     workers: int = 2
     max_payload_bytes: int = wire.DEFAULT_MAX_PAYLOAD_BYTES
     max_age_s: float = 60.0
@@ -185,7 +186,7 @@ class Engine:
         self._publish = publish
         self._sites: dict[str, SiteRuntime] = {}
         self._sites_lock = threading.RLock()
-        self._ingress: queue.Queue[tuple[str, str, bytes] | None] = queue.Queue(
+        self._ingress: queue.Queue[tuple[str, str, bytes, float] | None] = queue.Queue(
             settings.ingress_max
         )
         self._ready: queue.Queue[Slot | None] = queue.Queue()
@@ -425,7 +426,7 @@ class Engine:
         """Hand a raw payload on (called on Zenoh threads; never blocks)."""
         self._child(self.metrics.payloads_in, channel, "zenoh").inc()
         try:
-            self._ingress.put_nowait((channel, key, payload))
+            self._ingress.put_nowait((channel, key, payload, time.monotonic()))
         except queue.Full:
             self._drop(channel, wire.DropReason.QUEUE_FULL, "ingress queue full")
 
@@ -449,7 +450,11 @@ class Engine:
             try:
                 if item is None:
                     return
-                channel, key, payload = item
+                channel, key, payload, queued_at = item
+                max_age = self.settings.slot_queue_age_s
+                if max_age > 0 and time.monotonic() - queued_at > max_age:
+                    self._drop(channel, wire.DropReason.QUEUE_FULL, f"ingress queued > {max_age}s")
+                    continue
                 try:
                     self.ingest(channel, key, payload)
                 except wire.WireError as exc:
