@@ -90,6 +90,9 @@ def test_each_shard_ingests_and_estimates_only_its_readers(
     shards: dict[str, Server], bus: zenoh.Session
 ) -> None:
     steps = 4
+    with client(shards["api"]) as api:  # before the shards publish: no pose yet, not 421
+        early = api.get("/api/v1/sites/lab/entities/box/pose")
+        assert early.status_code == 404 and "no pose yet" in early.json()["detail"]
     url = f"ws://127.0.0.1:{shards['api'].http_port}/api/v1/ws?site=lab&token={READ_TOKEN}"
     with connect(url, open_timeout=10) as ws:
         assert json.loads(ws.recv(timeout=10))["type"] == "snapshot"

@@ -57,6 +57,12 @@ def _pose_of(runtime: SiteRuntime, engine: Any, entity_id: str) -> wire.PoseMess
     doc = runtime.latest.get(entity_id)
     if doc is not None:
         return wire.PoseMessage.model_validate(doc)
+    if engine.settings.mirror_poses and runtime.is_foreign(entity_id):
+        raise HTTPException(
+            status.HTTP_404_NOT_FOUND,
+            f"no pose yet for {entity_id!r} in site {runtime.site.name!r} from the instance "
+            "that estimates it",
+        )
     for slot in _slots(runtime, entity_id, None):
         outputs = engine.read_slot(
             runtime.site.name,
