@@ -41,7 +41,7 @@ import numpy as np
 
 from rfidloc.bench.common import BenchRow, Progress, row
 from rfidloc.ports import free_port
-from rfidloc.reliability.procs import stop_process
+from rfidloc.reliability.procs import Service, stop_process
 
 SITE = "bench"
 N_HF_ROBOTS = 50
@@ -850,75 +850,27 @@ def summarise_collapsed(text: str, top: int = 40) -> str:
     return "\n".join(lines) + "\n"
 
 
-@dataclass
-class _Instance:
-    """One ``rfidloc serve`` process of the bench: the whole service, or a shard of it."""
-
-    name: str
-    env: dict[str, str]
-    http_port: int = 0
-    zenoh_port: int = 0
-    proc: subprocess.Popen[bytes] = None  # type: ignore[assignment]
-    log: Path = Path()
-
-    @property
-    def url(self) -> str:
-        return f"http://127.0.0.1:{self.http_port}"
-
-    @property
-    def endpoint(self) -> str:
-        return f"tcp/127.0.0.1:{self.zenoh_port}"
-
-    def start(self, site_file: Path, tmp: Path, connect: list[str]) -> None:
-        """Start it, connected to the instances before it (the API instance: the shards)."""
-        self.http_port, self.zenoh_port = free_port(), free_port()
-        self.log = tmp / f"serve-{self.name}.log"
-        env = os.environ | self.env
-        env |= {"RFIDLOC_ZENOH_LISTEN": json.dumps([self.endpoint])}
-        env |= {"RFIDLOC_SNAPSHOT_INTERVAL_S": "0"}
-        if env.get("RFIDLOC_MIRROR_POSES") == "true":
-            env["RFIDLOC_ZENOH_CONNECT"] = json.dumps(connect)
-        cmd = [sys.executable, "-m", "rfidloc.cli", "serve", "--site", str(site_file)]
-        cmd += ["--port", str(self.http_port), "--db", str(tmp / f"{self.name}.sqlite3")]
-        with self.log.open("ab") as fh:
-            self.proc = subprocess.Popen(cmd, env=env, stdout=fh, stderr=subprocess.STDOUT)
-
-    def wait_ready(self, deadline: float) -> None:
-        import httpx
-
-        while True:
-            if self.proc.poll() is not None:
-                raise RuntimeError(f"service {self.name} exited: {self.log.read_text()[-2000:]}")
-            with contextlib.suppress(httpx.HTTPError):
-                if httpx.get(f"{self.url}/api/v1/ready", timeout=2).status_code == 200:
-                    return
-            if time.monotonic() > deadline:
-                raise RuntimeError(f"service {self.name} not ready after 180 s")
-            time.sleep(0.2)
-
-
-def _instances(plan: Plan, shards: bool) -> list[_Instance]:
-    """One instance; or (``shards``) one per :data:`SHARDS` entry and then the API
-    instance, which estimates nothing and serves the poses the shards publish."""
+def _instances(plan: Plan, shards: bool) -> list[tuple[str, dict[str, str]]]:
+    """(name, environment) of the service's processes: one; or (``shards``) one per
+    :data:`SHARDS` entry and then the API instance, which estimates nothing and serves the
+    poses the shards publish."""
     if not shards:
-        return [_Instance("service", {})]
+        return [("service", {})]
     out = [
-        _Instance(
+        (
             role.replace(":", "-").replace("/", "of"),
             {"RFIDLOC_SHARD_READERS": json.dumps(shard_readers(role, plan))},
         )
         for role in SHARDS
     ]
-    api = {"RFIDLOC_SHARD_READERS": "[]", "RFIDLOC_MIRROR_POSES": "true"}
-    return [*out, _Instance("api", api)]
+    return [*out, ("api", {"RFIDLOC_SHARD_READERS": "[]", "RFIDLOC_MIRROR_POSES": "true"})]
 
 
-def _engine_of(engines: list[_Instance], role: str, part: int, parts: int) -> _Instance:
+def _engine_of(engines: dict[str, Service], role: str, part: int, parts: int) -> Service:
     """The instance a generator publishes to: the shard of its readers."""
     if len(engines) == 1:
-        return engines[0]
-    name = role if role != "objects" else f"objects-{part * 2 // parts}of2"
-    return next(e for e in engines if e.name == name)
+        return next(iter(engines.values()))
+    return engines[role if role != "objects" else f"objects-{part * 2 // parts}of2"]
 
 
 def _merged(metrics: list[dict[str, float]]) -> dict[str, float]:
@@ -974,22 +926,35 @@ def run(
         site_file.write_text(json.dumps(site_document(plan)))
         instances = _instances(plan, shards)
         t_start = time.monotonic()
-        services: list[_Instance] = []
+        named: dict[str, Service] = {}
         procs: list[subprocess.Popen[bytes]] = []
         try:
-            for inst in instances:
-                inst.start(site_file, tmp, [s.endpoint for s in services])
-                services.append(inst)
-            for inst in services:
-                inst.wait_ready(deadline=time.monotonic() + 180)
+            for name, extra in instances:
+                mirror = extra.get("RFIDLOC_MIRROR_POSES") == "true"
+                svc = Service(
+                    db=tmp / f"{name}.sqlite3",
+                    log=tmp / f"serve-{name}.log",
+                    sites=[site_file],
+                    env=extra
+                    | {"RFIDLOC_SNAPSHOT_INTERVAL_S": "0", "RFIDLOC_WS_KEEPALIVE_S": "15"},
+                    tokens=False,
+                    zenoh_connect=[s.zenoh_endpoint for s in named.values()] if mirror else [],
+                )
+                svc.start(wait_ready=False)
+                named[name] = svc
+            for svc in named.values():
+                svc.wait_ready(timeout=180)
             startup_s = time.monotonic() - t_start
+            services = list(named.values())
             api = services[-1]  # the REST, WebSocket and /metrics of the whole site
             url = api.url
             serve = api.proc
-            engines = services if len(services) == 1 else services[:-1]
+            assert serve is not None
+            engines = named if len(named) == 1 else dict(list(named.items())[:-1])
             progress(
                 f"service: {len(services)} instance(s) ready in {startup_s:.1f} s "
-                f"(pids {', '.join(str(i.proc.pid) for i in services)}); starting the load"
+                f"(pids {', '.join(str(s.proc.pid) for s in services if s.proc)}); "
+                "starting the load"
             )
             common = ["--duration", str(duration), "--seed", str(seed), "--url", url]
             common += ["--scale", str(scale), "--hf-readout", hf_readout]
@@ -998,9 +963,9 @@ def run(
                 name = f"gen-{role}-{part}"
                 outs[name] = tmp / f"{name}.json"
                 cmd = ["gen", "--role", role, "--part", str(part), "--parts", str(parts)]
-                cmd += ["--connect", _engine_of(engines, role, part, parts).endpoint]
+                cmd += ["--connect", _engine_of(engines, role, part, parts).zenoh_endpoint]
                 procs.append(_spawn([*cmd, *common, "--out", str(outs[name])], tmp / f"{name}.log"))
-            all_engines = ",".join(e.endpoint for e in engines)  # every shard's poses
+            all_engines = ",".join(e.zenoh_endpoint for e in engines.values())  # all poses
             for what in ("probe", "ws"):
                 out = tmp / f"{what}.json"
                 outs[what] = out
@@ -1039,7 +1004,7 @@ def run(
             while time.monotonic() - t_run < duration:
                 time.sleep(1.0)
                 m = metrics_now()
-                rss = [_rss_mib(i.proc.pid) for i in services]
+                rss = [_rss_mib(i.proc.pid) if i.proc else math.nan for i in services]
                 samples.append(
                     {
                         "t": time.monotonic() - t_run,
@@ -1097,8 +1062,8 @@ def run(
         finally:
             for p in procs:
                 stop_process(p)
-            for inst in reversed(services):
-                stop_process(inst.proc)
+            for svc in reversed(named.values()):
+                svc.stop()
             keep = os.environ.get("RFIDLOC_BENCH_KEEP_LOGS")
             if keep:
                 import shutil
@@ -1108,7 +1073,7 @@ def run(
         rows, details, plots = _report(results, samples, m0, m1, m2, duration, startup_s, drain_s)
         details["scale"] = scale
         details["hf_readout"] = hf_readout
-        details["instances"] = [{"name": i.name, "env": i.env} for i in services]
+        details["instances"] = [{"name": n, "env": e} for n, e in instances]
         prof = tmp / "profile.txt"
         if prof.exists():
             details["profile_top"] = prof.read_text()[:20000]
