@@ -199,12 +199,19 @@ def pose_key(site: str, entity_id: str) -> str:
     return f"{PREFIX}/{check_chunk(site, 'site')}/poses/{check_chunk(entity_id, 'entity_id')}"
 
 
-def particles_key(site: str, entity_id: str) -> str:
-    """``rfid/v1/{site}/particles/{entity_id}``: the Zenoh queryable of a sharded instance
-    answering ``GET .../particles`` for its own estimators (selector parameters ``max``,
-    ``estimator``; an error reply carries ``{"status", "detail"}``)."""
+#: Queries a sharded instance answers for the estimators it runs, on behalf of the others:
+#: ``GET .../particles`` (selector parameters ``max``, ``estimator``) and the actions
+#: (``action``, ``estimator``; ``initial_pose`` carries its body as the query payload). The
+#: caller's bearer token is the attachment; an error reply is ``{"status", "detail"}``.
+FORWARDED_CHANNELS = ("particles", "actions")
+
+
+def forwarded_key(site: str, channel: str, entity_id: str) -> str:
+    """``rfid/v1/{site}/{particles|actions}/{entity_id}`` (see :data:`FORWARDED_CHANNELS`)."""
     check_chunk(site, "site")
-    return f"{PREFIX}/{site}/particles/{entity_id}"
+    if channel not in FORWARDED_CHANNELS:
+        raise ValueError(f"channel: {channel!r} is none of {FORWARDED_CHANNELS}")
+    return f"{PREFIX}/{site}/{channel}/{entity_id}"
 
 
 def tag_entity_id(robot_id: str, epc: str) -> str:

@@ -122,7 +122,8 @@ def test_each_shard_ingests_and_estimates_only_its_readers(
         assert other.status_code == 421 and "another instance" in other.json()["detail"]
         assert robots.get("/api/v1/sites/lab/entities/r1/pose").json()["estimator"] == "hf_mcl"
         assert robots.get("/api/v1/sites/lab/entities/box/pose").status_code == 421
-        assert robots.post("/api/v1/sites/lab/entities/box/reset", headers=WRITE).status_code == 421
+        forwarded = robots.post("/api/v1/sites/lab/entities/box/reset", headers=WRITE)
+        assert forwarded.status_code == 200, "run by the objects shard, asked over Zenoh"
         assert robots.get("/api/v1/sites/lab/entities/nothing/pose").status_code == 404
 
 
@@ -176,6 +177,48 @@ def test_particles_of_another_instance_are_asked_for_over_zenoh(
         box = api.get("/api/v1/sites/lab/entities/box/particles")  # a map matcher has none
         assert box.status_code == 409, box.text
         assert api.get("/api/v1/sites/lab/entities/nothing/particles").status_code == 404
+
+
+def test_actions_on_the_api_instance_run_on_the_shard_with_the_callers_token(
+    shards: dict[str, Server], bus: zenoh.Session
+) -> None:
+    with client(shards["api"]) as api:
+        pose = {"x": 0.5, "y": 0.5, "theta": 0.0, "std": [0.01, 0.01, 0.01]}
+        moved = api.post("/api/v1/sites/lab/entities/r1/initial_pose", json=pose, headers=WRITE)
+        assert moved.status_code == 200, moved.text
+        (r1,) = [p for p in moved.json() if p["entity_id"] == "r1"]
+        assert abs(r1["x"] - 0.5) < 0.1 and abs(r1["y"] - 0.5) < 0.1
+        reset = api.post("/api/v1/sites/lab/entities/box/reset", headers=WRITE)
+        assert reset.status_code == 200 and reset.json() == []  # a reset matcher has no pose
+    with client(shards["objects"]) as objects:
+        (box,) = objects.get("/api/v1/sites/lab/entities").json()["entities"]
+        assert box["status"] == "initialising", "the objects shard's matcher was reset"
+    with client(shards["api"]) as api:
+        assert api.post("/api/v1/sites/lab/entities/box/reset").status_code == 401
+        bad = api.post("/api/v1/sites/lab/entities/r1/initial_pose", json={"x": 1}, headers=WRITE)
+        assert bad.status_code == 422
+    with client(shards["robots"]) as robots:
+        mcl = robots.get("/api/v1/sites/lab/entities/r1/particles", params={"max": 200}).json()
+        xs = [xy[0] for xy in mcl["xy"]]
+        assert abs(sum(xs) / len(xs) - 0.5) < 0.1, "the shard's filter was moved"
+
+    def ask(token: bytes | None, action: str) -> dict[str, object]:
+        replies = list(
+            bus.get(
+                zenoh.Selector(
+                    wire.forwarded_key("lab", "actions", "box"),
+                    zenoh.Parameters({"action": action}),
+                ),
+                attachment=token,
+                timeout=5,
+            )
+        )
+        assert len(replies) == 1 and replies[0].err is not None
+        return json.loads(replies[0].err.payload.to_bytes())  # type: ignore[no-any-return]
+
+    assert ask(b"not-the-token", "reset")["status"] == 401  # the shard checks the token too
+    assert ask(None, "reset")["status"] == 401
+    assert ask(WRITE["Authorization"].split()[1].encode(), "jump")["status"] == 422
 
 
 def test_reads_sent_to_the_wrong_shard_are_refused_and_counted(

@@ -23,13 +23,13 @@ from starlette.types import ASGIApp, Message, Receive, Scope, Send
 from rfidloc import __version__, wire
 from rfidloc.service import heap
 from rfidloc.service.api import entities, health, reads, sites, ws
-from rfidloc.service.api.deps import ServiceState
-from rfidloc.service.api.models import Problem
+from rfidloc.service.api.deps import ServiceState, read_allowed, token_matches
+from rfidloc.service.api.models import InitialPose, Problem
 from rfidloc.service.metrics import Metrics
 from rfidloc.service.settings import ServiceSettings
 
 if TYPE_CHECKING:
-    from rfidloc.service.bus import ParticleSource
+    from rfidloc.service.bus import ForwardedSource
     from rfidloc.service.engine import Engine
 
 log = logging.getLogger(__name__)
@@ -108,7 +108,7 @@ def _start(state: ServiceState, loop: asyncio.AbstractEventLoop, app: FastAPI) -
             on_drop=count_drop,
             accepts=engine.accepts if engine.settings.sharded else None,
             mirror_poses=s.mirror_poses,
-            particles=_particles_answer(engine) if engine.settings.sharded else None,
+            forwarded=_forwarded_answer(engine, s) if engine.settings.sharded else None,
         )
         state.bus = bus
 
@@ -126,24 +126,36 @@ def _start(state: ServiceState, loop: asyncio.AbstractEventLoop, app: FastAPI) -
     heap.freeze()  # the start-up heap out of full collections (service/heap.py)
 
 
-def _particles_answer(engine: Engine) -> ParticleSource:
-    """The Zenoh answer of a shard to ``rfid/v1/{site}/particles/{entity}``: what its REST
-    ``GET .../particles`` would answer, for its own estimators only (else no reply)."""
+def _forwarded_answer(engine: Engine, settings: ServiceSettings) -> ForwardedSource:
+    """A shard's Zenoh answer to ``rfid/v1/{site}/{particles|actions}/{entity}``: what its
+    REST would answer, token checks included, for its own estimators only (else no reply)."""
 
-    def answer(key: str, params: dict[str, str]) -> tuple[bool, bytes] | None:
+    def answer(
+        channel: str, key: str, params: dict[str, str], body: bytes | None, token: bytes | None
+    ) -> tuple[bool, bytes] | None:
         parts = key.split("/", 4)
         runtime = engine.site(parts[2]) if len(parts) == 5 else None
         estimator = params.get("estimator") or None
         if runtime is None or not runtime.slots_of(parts[4], estimator):
             return None
+        caller = None if token is None else token.decode(errors="replace")
         try:
-            max_n = max(1, min(int(params.get("max", "500")), 100_000))
-            doc = entities.particles_of(runtime, engine, parts[4], max_n, estimator)
+            if channel == "particles":
+                if not read_allowed(caller, settings):
+                    raise HTTPException(status.HTTP_401_UNAUTHORIZED, "this read: bad token")
+                max_n = max(1, min(int(params.get("max", "500")), 100_000))
+                doc = entities.particles_of(runtime, engine, parts[4], max_n, estimator)
+                return True, doc.model_dump_json().encode()
+            if settings.api_token is not None and not token_matches(caller, settings.api_token):
+                raise HTTPException(status.HTTP_401_UNAUTHORIZED, "this write: bad token")
+            pose = None if body is None else InitialPose.model_validate_json(body)
+            name = params.get("action", "")
+            poses = entities.act_now(runtime, engine, parts[4], estimator, name, pose)
+            return True, json.dumps([p.model_dump(mode="json") for p in poses]).encode()
         except HTTPException as exc:
             return False, json.dumps({"status": exc.status_code, "detail": exc.detail}).encode()
-        except ValueError as exc:
-            return False, json.dumps({"status": 422, "detail": f"max: {exc}"}).encode()
-        return True, doc.model_dump_json().encode()
+        except ValueError as exc:  # a bad max, or a body that is no InitialPose
+            return False, json.dumps({"status": 422, "detail": str(exc)}).encode()
 
     return answer
 

@@ -21,7 +21,7 @@ from rfidloc import wire
 
 log = logging.getLogger(__name__)
 
-__all__ = ["Bus", "ParticleSource", "PoseSource", "SampleSink"]
+__all__ = ["Bus", "ForwardedSource", "PoseSource", "SampleSink"]
 
 SampleSink = Callable[[str, str, bytes], None]
 """``sink(channel, key, payload)``; must not block (it runs on a Zenoh thread)."""
@@ -29,8 +29,13 @@ SampleSink = Callable[[str, str, bytes], None]
 PoseSource = Callable[[str], list[tuple[str, bytes]]]
 """``source(selector_key)`` -> [(key, payload)] of the latest poses the selector matches."""
 
-ParticleSource = Callable[[str, dict[str, str]], tuple[bool, bytes] | None]
-"""``source(key, parameters)`` -> (ok, JSON) for an entity estimated here, else None."""
+ForwardedSource = Callable[
+    [str, str, dict[str, str], bytes | None, bytes | None], tuple[bool, bytes] | None
+]
+"""``source(channel, key, parameters, payload, attachment)`` for the queries of
+:data:`wire.FORWARDED_CHANNELS`: (ok, JSON) for an entity estimated here, else None."""
+
+_QUERY_PARAMETERS = ("max", "estimator", "action")
 
 
 class Bus:
@@ -44,13 +49,13 @@ class Bus:
         on_drop: Callable[[str, str], None] | None = None,
         accepts: Callable[[str], bool] | None = None,
         mirror_poses: bool = False,
-        particles: ParticleSource | None = None,
+        forwarded: ForwardedSource | None = None,
     ) -> None:
         """``accepts(key)``: False for another instance's keys (sharded service), which are
         left unread; ``mirror_poses``: also hand other sessions' poses to ``sink``;
-        ``particles``: answer ``particles/**`` queries (sharded service)."""
-        self._particles = particles
-        self._particles_queryable: Any = None
+        ``forwarded``: answer the particles and actions queries (sharded service)."""
+        self._forwarded = forwarded
+        self._forwarded_queryables: list[Any] = []
         self._config = config
         self._accepts = accepts
         self._mirror_poses = mirror_poses
@@ -100,10 +105,11 @@ class Bus:
             self._queryable = self._session.declare_queryable(
                 f"{wire.PREFIX}/*/poses/**", self._on_query
             )
-            if self._particles is not None:
-                self._particles_queryable = self._session.declare_queryable(
-                    f"{wire.PREFIX}/*/particles/**", self._on_query
-                )
+            if self._forwarded is not None:
+                self._forwarded_queryables = [
+                    self._session.declare_queryable(f"{wire.PREFIX}/*/{ch}/**", self._on_query)
+                    for ch in wire.FORWARDED_CHANNELS
+                ]
         except BaseException:
             self.close()
             raise
@@ -141,9 +147,17 @@ class Bus:
                 return
             try:
                 key = str(query.key_expr)
-                if self._particles is not None and key.split("/")[3:4] == ["particles"]:
-                    params = {k: v for k in ("max", "estimator") if (v := query.parameters.get(k))}
-                    answer = self._particles(key, params)
+                channel = key.split("/")[3] if key.count("/") >= 4 else ""
+                if self._forwarded is not None and channel in wire.FORWARDED_CHANNELS:
+                    params = {k: v for k in _QUERY_PARAMETERS if (v := query.parameters.get(k))}
+                    body, extra = query.payload, query.attachment
+                    answer = self._forwarded(
+                        channel,
+                        key,
+                        params,
+                        None if body is None else body.to_bytes(),
+                        None if extra is None else extra.to_bytes(),
+                    )
                     if answer is not None:
                         ok, payload = answer
                         if ok:
@@ -173,7 +187,12 @@ class Bus:
             return False
 
     def query(
-        self, key: str, parameters: dict[str, str], timeout: float
+        self,
+        key: str,
+        parameters: dict[str, str],
+        timeout: float,
+        payload: bytes | None = None,
+        attachment: bytes | None = None,
     ) -> tuple[bool, bytes] | None:
         """The first reply to ``key?parameters`` from another session: (ok, payload), or
         None if none came within ``timeout`` (blocking: call it off the event loop)."""
@@ -186,6 +205,8 @@ class Bus:
             target=zenoh.QueryTarget.ALL,
             timeout=timeout,
             allowed_destination=zenoh.Locality.REMOTE,
+            payload=payload,
+            attachment=attachment,
         )
         for reply in replies:
             if reply.ok is not None:
@@ -216,10 +237,10 @@ class Bus:
     def close(self) -> None:
         """Undeclare everything, then close the session. Safe to call twice."""
         self.stop_ingress()
-        for q in (self._queryable, self._particles_queryable):
+        for q in (self._queryable, *self._forwarded_queryables):
             if q is not None:
                 _quietly(q.undeclare)
-        self._queryable = self._particles_queryable = None
+        self._queryable, self._forwarded_queryables = None, []
         if self._query_thread is not None:
             while True:  # unanswered queries are dropped (their replies end with the session)
                 try:

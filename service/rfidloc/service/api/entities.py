@@ -6,15 +6,17 @@ import csv
 import io
 import json
 import time
+from collections.abc import Callable
 from datetime import UTC, datetime
 from typing import Annotated, Any, Literal
 
-from fastapi import APIRouter, HTTPException, Query, Response, status
+from fastapi import APIRouter, HTTPException, Query, Request, Response, status
 from fastapi.concurrency import run_in_threadpool
+from pydantic import TypeAdapter
 
 from rfidloc import wire
 from rfidloc.service.adapters import ActionNotSupported, Adapter
-from rfidloc.service.api.deps import EngineDep, Reader, SiteDep, State, Writer
+from rfidloc.service.api.deps import EngineDep, Reader, SiteDep, State, Writer, bearer
 from rfidloc.service.api.models import Entity, EntityList, InitialPose, Particles, Problem
 from rfidloc.service.engine import SiteRuntime, Slot
 
@@ -200,36 +202,54 @@ def particles(
     runtime: SiteDep,
     engine: EngineDep,
     state: State,
+    request: Request,
     entity_id: str,
     max: Annotated[int, Query(ge=1, le=100_000, description="downsample to at most this")] = 500,
     estimator: Estimator = None,
 ) -> Particles:
     """The particle set of a particle-filter estimator, evenly downsampled (another
     instance's, asked over Zenoh, on a sharded service)."""
-    bus = state.bus
-    elsewhere = not runtime.slots_of(entity_id, estimator) and runtime.is_foreign(
-        entity_id, estimator
-    )
-    if bus is not None and elsewhere:
-        return _forwarded_particles(bus, runtime.site.name, entity_id, max, estimator)
+    if _elsewhere(runtime, entity_id, estimator) and state.bus is not None:
+        params = {"max": str(max)} | ({"estimator": estimator} if estimator else {})
+        raw = _forward(state, request, runtime, "particles", entity_id, params)
+        return Particles.model_validate_json(raw)
     return particles_of(runtime, engine, entity_id, max, estimator)
 
 
-def _forwarded_particles(
-    bus: Any, site: str, entity_id: str, max_n: int, estimator: str | None
-) -> Particles:
-    params = {"max": str(max_n)} | ({"estimator": estimator} if estimator else {})
-    answer = bus.query(wire.particles_key(site, entity_id), params, timeout=FORWARD_TIMEOUT_S)
+def _elsewhere(runtime: SiteRuntime, entity_id: str, estimator: str | None) -> bool:
+    """Another instance runs the estimator asked for, and this one none of the entity's."""
+    return not runtime.slots_of(entity_id, estimator) and runtime.is_foreign(entity_id, estimator)
+
+
+def _forward(
+    state: Any,
+    request: Request,
+    runtime: SiteRuntime,
+    channel: str,
+    entity_id: str,
+    params: dict[str, str],
+    payload: bytes | None = None,
+) -> bytes:
+    """The answer of the instance that estimates ``entity_id`` (a Zenoh query carrying the
+    caller's token), its errors raised as theirs; 504 if none answers."""
+    token = bearer(request.headers.get("authorization"))
+    answer = state.bus.query(
+        wire.forwarded_key(runtime.site.name, channel, entity_id),
+        params,
+        timeout=FORWARD_TIMEOUT_S,
+        payload=payload,
+        attachment=None if token is None else token.encode(),
+    )
     if answer is None:
         raise HTTPException(
             status.HTTP_504_GATEWAY_TIMEOUT,
             f"the instance estimating {entity_id!r} did not answer in {FORWARD_TIMEOUT_S} s",
         )
-    ok, payload = answer
+    ok, raw = answer
     if not ok:
-        err = json.loads(payload)
+        err = json.loads(raw)
         raise HTTPException(int(err["status"]), str(err["detail"]))
-    return Particles.model_validate_json(payload)
+    return raw  # type: ignore[no-any-return]
 
 
 def particles_of(
@@ -261,29 +281,75 @@ def particles_of(
     )
 
 
-async def _act(
-    runtime: SiteRuntime, engine: Any, slot: Slot, entity_id: str, action: Any
+ACTIONS = ("initial_pose", "relocalise", "reset")
+
+
+def action(name: str, body: InitialPose | None = None) -> Callable[[Adapter], Any]:
+    """The estimator call of action ``name`` (:data:`ACTIONS`)."""
+    if name == "initial_pose":
+        if body is None:
+            raise HTTPException(
+                status.HTTP_422_UNPROCESSABLE_CONTENT, "initial_pose: a body {x, y, theta, std}"
+            )
+        return lambda a: a.initial_pose(body.x, body.y, body.theta, body.std)
+    if name == "relocalise":
+        return lambda a: a.relocalise()
+    if name == "reset":
+        return lambda a: a.reset()
+    raise HTTPException(
+        status.HTTP_422_UNPROCESSABLE_CONTENT, f"action: {name!r} is none of {', '.join(ACTIONS)}"
+    )
+
+
+def act_now(
+    runtime: SiteRuntime,
+    engine: Any,
+    entity_id: str,
+    estimator: str | None,
+    name: str,
+    body: InitialPose | None = None,
 ) -> list[wire.PoseMessage]:
-    """``action(adapter)`` on the adapter of ``entity_id`` (one object of a slot of several)."""
+    """Run action ``name`` on this instance's estimator of ``entity_id`` (blocking)."""
+    slot = _slots(runtime, entity_id, estimator)[0]
+    call = action(name, body)
 
     def run(adapter: Adapter) -> list[wire.PoseMessage]:
         target = adapter.for_entity(entity_id)
-        action(target)
+        call(target)
         return [o.pose_message(runtime.site.name, time.time()) for o in target.outputs()]
 
     try:
-        return await run_in_threadpool(
-            engine.run_action,
-            runtime.site.name,
-            slot.adapter.kind,
-            slot.adapter.entity_id,
-            run,
-            entity_id,
+        return engine.run_action(  # type: ignore[no-any-return]
+            runtime.site.name, slot.adapter.kind, slot.adapter.entity_id, run, entity_id
         )
     except ActionNotSupported as exc:
         raise HTTPException(status.HTTP_409_CONFLICT, str(exc)) from None
     except ValueError as exc:
         raise HTTPException(status.HTTP_422_UNPROCESSABLE_CONTENT, str(exc)) from None
+
+
+async def _act(
+    runtime: SiteRuntime,
+    engine: Any,
+    state: Any,
+    request: Request,
+    entity_id: str,
+    estimator: str | None,
+    name: str,
+    body: InitialPose | None = None,
+) -> list[wire.PoseMessage]:
+    """Action ``name`` here, or at the instance that estimates ``entity_id`` (sharded)."""
+    if _elsewhere(runtime, entity_id, estimator) and state.bus is not None:
+        params = {"action": name} | ({"estimator": estimator} if estimator else {})
+        payload = None if body is None else body.model_dump_json().encode()
+        raw = await run_in_threadpool(
+            _forward, state, request, runtime, "actions", entity_id, params, payload
+        )
+        return _POSES.validate_json(raw)
+    return await run_in_threadpool(act_now, runtime, engine, entity_id, estimator, name, body)
+
+
+_POSES: TypeAdapter[list[wire.PoseMessage]] = TypeAdapter(list[wire.PoseMessage])
 
 
 @router.post(
@@ -295,19 +361,14 @@ async def _act(
 async def initial_pose(
     runtime: SiteDep,
     engine: EngineDep,
+    state: State,
+    request: Request,
     entity_id: str,
     body: InitialPose,
     estimator: Estimator = None,
 ) -> list[wire.PoseMessage]:
     """Restart the estimator around a known pose (robots' MCL)."""
-    slot = _slots(runtime, entity_id, estimator)[0]
-    return await _act(
-        runtime,
-        engine,
-        slot,
-        entity_id,
-        lambda a: a.initial_pose(body.x, body.y, body.theta, body.std),
-    )
+    return await _act(runtime, engine, state, request, entity_id, estimator, "initial_pose", body)
 
 
 @router.post(
@@ -317,11 +378,15 @@ async def initial_pose(
     dependencies=[Writer],
 )
 async def relocalise(
-    runtime: SiteDep, engine: EngineDep, entity_id: str, estimator: Estimator = None
+    runtime: SiteDep,
+    engine: EngineDep,
+    state: State,
+    request: Request,
+    entity_id: str,
+    estimator: Estimator = None,
 ) -> list[wire.PoseMessage]:
     """Global relocalisation: forget the pose, spread the hypotheses over the whole map."""
-    slot = _slots(runtime, entity_id, estimator)[0]
-    return await _act(runtime, engine, slot, entity_id, lambda a: a.relocalise())
+    return await _act(runtime, engine, state, request, entity_id, estimator, "relocalise")
 
 
 @router.post(
@@ -331,11 +396,15 @@ async def relocalise(
     dependencies=[Writer],
 )
 async def reset(
-    runtime: SiteDep, engine: EngineDep, entity_id: str, estimator: Estimator = None
+    runtime: SiteDep,
+    engine: EngineDep,
+    state: State,
+    request: Request,
+    entity_id: str,
+    estimator: Estimator = None,
 ) -> list[wire.PoseMessage]:
     """Restart the estimator from its configured prior."""
-    slot = _slots(runtime, entity_id, estimator)[0]
-    return await _act(runtime, engine, slot, entity_id, lambda a: a.reset())
+    return await _act(runtime, engine, state, request, entity_id, estimator, "reset")
 
 
 @router.get(
