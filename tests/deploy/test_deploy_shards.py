@@ -198,10 +198,12 @@ def test_each_shard_serves_only_its_own_entities(sharded: Sharded) -> None:
             answer = httpx.get(f"{url}{entity}/{e}/pose", timeout=5)
             assert answer.status_code == 421, (name, e, answer.text)
             assert "another instance" in answer.json()["detail"]
-    # the API instance serves every pose but no particles: those are the shard's
+    # the API instance serves every pose, and the particles the robots shard answers for it
+    # over Zenoh through the router
     api = sharded.urls[API]
     assert httpx.get(f"{api}{entity}/agv-a/pose", timeout=5).status_code == 200
-    assert httpx.get(f"{api}{entity}/agv-a/particles", timeout=5).status_code == 421
+    cloud = httpx.get(f"{api}{entity}/agv-a/particles", params={"max": 30}, timeout=5)
+    assert cloud.status_code == 200 and cloud.json()["n"] == 30, cloud.text
     robots_url = sharded.urls["shard-robots"]
     assert httpx.get(f"{robots_url}{entity}/agv-a/particles", timeout=5).status_code == 200
 
