@@ -369,10 +369,9 @@ class Engine:
             if site.robot(sp.entity_id) is not None:
                 here = mine(sp.kind, sp.entity_id)
                 robots_here[sp.entity_id] = robots_here.get(sp.entity_id, False) or here
-        prefix = f"{wire.PREFIX}/{site.name}"
         foreign_keys = frozenset(
-            [f"{prefix}/reads/{r}" for r, here in feeds_here.items() if not here]
-            + [f"{prefix}/odom/{r}" for r, here in robots_here.items() if not here]
+            [wire.reads_key(site.name, r) for r, here in feeds_here.items() if not here]
+            + [wire.odom_key(site.name, r) for r, here in robots_here.items() if not here]
         )
         return owned, foreign, foreign_keys
 
@@ -532,7 +531,9 @@ class Engine:
                     raise wire.WireError(
                         wire.DropReason.UNKNOWN_ANTENNA, f"{rnd.reader_id} port {rnd.antenna}"
                     )
-                if runtime.foreign_keys and self._foreign_reader(runtime, rnd.reader_id):
+                if runtime.foreign_keys and wire.reads_key(site.name, rnd.reader_id) in (
+                    runtime.foreign_keys
+                ):
                     raise wire.WireError(
                         wire.DropReason.OTHER_INSTANCE,
                         f"reader {rnd.reader_id} feeds another instance's estimators",
@@ -571,7 +572,7 @@ class Engine:
             try:
                 if msg.robot_id not in runtime.robots:
                     raise wire.WireError(wire.DropReason.UNKNOWN_ROBOT, msg.robot_id)
-                if f"{wire.PREFIX}/{site.name}/odom/{msg.robot_id}" in runtime.foreign_keys:
+                if wire.odom_key(site.name, msg.robot_id) in runtime.foreign_keys:
                     raise wire.WireError(
                         wire.DropReason.OTHER_INSTANCE,
                         f"robot {msg.robot_id}: another instance runs its estimators",
@@ -587,10 +588,6 @@ class Engine:
             for slot in runtime.robot_slots.get(msg.robot_id, ()):
                 self._enqueue(slot, lambda a, m=msg: a.on_odometry(m), "odom")
         return drops
-
-    @staticmethod
-    def _foreign_reader(runtime: SiteRuntime, reader_id: str) -> bool:
-        return f"{wire.PREFIX}/{runtime.site.name}/reads/{reader_id}" in runtime.foreign_keys
 
     def _check_order(self, site: str, source: str, seq: int, t: float, now: float) -> None:
         with self._guard_lock:
