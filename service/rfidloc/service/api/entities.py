@@ -16,7 +16,15 @@ from pydantic import TypeAdapter
 
 from rfidloc import wire
 from rfidloc.service.adapters import ActionNotSupported, Adapter
-from rfidloc.service.api.deps import EngineDep, Reader, SiteDep, State, Writer, bearer
+from rfidloc.service.api.deps import (
+    EngineDep,
+    Reader,
+    ServiceState,
+    SiteDep,
+    State,
+    Writer,
+    bearer,
+)
 from rfidloc.service.api.models import Entity, EntityList, InitialPose, Particles, Problem
 from rfidloc.service.engine import SiteRuntime, Slot
 
@@ -30,7 +38,8 @@ ERRORS: dict[int | str, dict[str, Any]] = {
     504: {"model": Problem, "description": "The instance estimating it did not answer"},
 }
 FORWARD_TIMEOUT_S = 2.0
-"""How long a sharded instance waits for the owner of an entity's particles (over Zenoh)."""
+"""How long a sharded instance waits for the instance estimating an entity to answer a
+forwarded particles or action request (over Zenoh)."""
 Estimator = Annotated[
     Literal["hf_mcl", "uhf_tag_pf", "map_match"] | None,
     Query(description="which estimator of the entity (a robot may run two)"),
@@ -222,7 +231,7 @@ def _elsewhere(runtime: SiteRuntime, entity_id: str, estimator: str | None) -> b
 
 
 def _forward(
-    state: Any,
+    state: ServiceState,
     request: Request,
     runtime: SiteRuntime,
     channel: str,
@@ -232,6 +241,7 @@ def _forward(
 ) -> bytes:
     """The answer of the instance that estimates ``entity_id`` (a Zenoh query carrying the
     caller's token), its errors raised as theirs; 504 if none answers."""
+    assert state.bus is not None
     token = bearer(request.headers.get("authorization"))
     answer = state.bus.query(
         wire.forwarded_key(runtime.site.name, channel, entity_id),
@@ -249,7 +259,7 @@ def _forward(
     if not ok:
         err = json.loads(raw)
         raise HTTPException(int(err["status"]), str(err["detail"]))
-    return raw  # type: ignore[no-any-return]
+    return raw
 
 
 def particles_of(
@@ -331,7 +341,7 @@ def act_now(
 async def _act(
     runtime: SiteRuntime,
     engine: Any,
-    state: Any,
+    state: ServiceState,
     request: Request,
     entity_id: str,
     estimator: str | None,
