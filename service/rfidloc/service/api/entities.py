@@ -219,8 +219,7 @@ def particles(
     """The particle set of a particle-filter estimator, evenly downsampled (another
     instance's, asked over Zenoh, on a sharded service)."""
     if _elsewhere(runtime, entity_id, estimator) and state.bus is not None:
-        params = {"max": str(max)} | ({"estimator": estimator} if estimator else {})
-        raw = _forward(state, request, runtime, "particles", entity_id, params)
+        raw = _forward(state, request, runtime, "particles", entity_id, estimator, max=str(max))
         return Particles.model_validate_json(raw)
     return particles_of(runtime, engine, entity_id, max, estimator)
 
@@ -236,12 +235,16 @@ def _forward(
     runtime: SiteRuntime,
     channel: str,
     entity_id: str,
-    params: dict[str, str],
+    estimator: str | None,
     payload: bytes | None = None,
+    **params: str,
 ) -> bytes:
-    """The answer of the instance that estimates ``entity_id`` (a Zenoh query carrying the
-    caller's token), its errors raised as theirs; 504 if none answers."""
+    """The answer of the instance that estimates ``entity_id`` (a Zenoh query with the
+    selector ``params`` and ``estimator``, carrying the caller's token), its errors raised as
+    theirs; 504 if none answers."""
     assert state.bus is not None
+    if estimator:
+        params["estimator"] = estimator
     token = bearer(request.headers.get("authorization"))
     answer = state.bus.query(
         wire.forwarded_key(runtime.site.name, channel, entity_id),
@@ -350,10 +353,11 @@ async def _act(
 ) -> list[wire.PoseMessage]:
     """Action ``name`` here, or at the instance that estimates ``entity_id`` (sharded)."""
     if _elsewhere(runtime, entity_id, estimator) and state.bus is not None:
-        params = {"action": name} | ({"estimator": estimator} if estimator else {})
         payload = None if body is None else body.model_dump_json().encode()
         raw = await run_in_threadpool(
-            _forward, state, request, runtime, "actions", entity_id, params, payload
+            lambda: _forward(
+                state, request, runtime, "actions", entity_id, estimator, payload, action=name
+            )
         )
         return _POSES.validate_json(raw)
     return await run_in_threadpool(act_now, runtime, engine, entity_id, estimator, name, body)
