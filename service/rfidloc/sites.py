@@ -186,6 +186,12 @@ class FloorTag(_Strict):
     z: float = 0.0
 
 
+MAX_LATTICE_TAGS = 1_000_000
+"""Largest floor lattice a site may declare (100 m x 100 m at Mi's densest 0.1 m pitch).
+Its tags are generated when the site is validated, so an unbounded ``nx x ny`` let one
+request stall the service (a schemathesis run sent one)."""
+
+
 class Lattice(_Strict):
     """A square lattice of floor tags; EPCs are ``epc_prefix`` + row-major index in hex."""
 
@@ -202,6 +208,11 @@ class Lattice(_Strict):
     def _pitch(self) -> Self:
         if (self.spacing_m is None) == (self.density_per_m2 is None):
             raise ValueError("spacing_m: give exactly one of spacing_m or density_per_m2")
+        if self.nx * self.ny > MAX_LATTICE_TAGS:
+            raise ValueError(
+                f"nx, ny: a lattice of at most {MAX_LATTICE_TAGS:,} tags "
+                f"(nx x ny = {self.nx * self.ny:,})"
+            )
         return self
 
     @property

@@ -148,3 +148,23 @@ def test_built_in_variants_keep_the_sites_own_settings(lab_doc: dict[str, Any]) 
     assert specs["uhf_tag_pf"].config.particles.adaptive  # type: ignore[attr-defined]
     assert specs["map_match"].config.variant == "refine+temporal"  # type: ignore[attr-defined]
     assert {s.variant for s in specs.values()} == {"recovery", "kld", "refine+temporal"}
+
+
+def test_a_floor_lattice_too_large_to_generate_is_refused_naming_nx_ny() -> None:
+    """Its tags are generated at validation: nx x ny unbounded let one request stall the
+    service (schemathesis found it)."""
+    from pydantic import ValidationError
+
+    from rfidloc.sites import MAX_LATTICE_TAGS, FloorMap
+
+    ok = FloorMap.model_validate({"id": "f", "lattice": {"nx": 10, "ny": 10, "spacing_m": 0.1}})
+    assert len(ok.all_tags()) == 100
+    with pytest.raises(ValidationError, match=r"nx, ny: a lattice of at most 1,000,000 tags"):
+        FloorMap.model_validate(
+            {"id": "f", "lattice": {"nx": 10**9, "ny": 10**9, "spacing_m": 0.1}}
+        )
+    side = int(MAX_LATTICE_TAGS**0.5)
+    with pytest.raises(ValidationError, match="nx, ny"):
+        FloorMap.model_validate(
+            {"id": "f", "lattice": {"nx": side + 1, "ny": side, "spacing_m": 0.1}}
+        )
