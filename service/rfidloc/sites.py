@@ -187,9 +187,9 @@ class FloorTag(_Strict):
 
 
 MAX_LATTICE_TAGS = 1_000_000
-"""Largest floor lattice a site may declare (100 m x 100 m at Mi's densest 0.1 m pitch).
-Its tags are generated when the site is validated, so an unbounded ``nx x ny`` let one
-request stall the service (a schemathesis run sent one)."""
+"""Largest floor lattice a site may declare (100 m x 100 m at Mi's densest 0.1 m pitch): an
+estimator holds every lattice tag, so an unbounded ``nx x ny`` would let one site document
+take the service's memory."""
 
 
 class Lattice(_Strict):
@@ -223,6 +223,18 @@ class Lattice(_Strict):
         assert self.density_per_m2 is not None
         return lattice_pitch(self.density_per_m2)
 
+    @property
+    def _digits(self) -> int:
+        return max(4, len(f"{self.nx * self.ny - 1:X}"))
+
+    def contains_epc(self, epc: str) -> bool:
+        """Whether ``epc`` (upper case) is one of the lattice's, without generating them."""
+        prefix = self.epc_prefix.upper()
+        index = epc[len(prefix) :]
+        if not epc.startswith(prefix) or len(index) != self._digits:
+            return False
+        return int(index, 16) < self.nx * self.ny  # an Epc is hex digits
+
     def tags(self) -> list[FloorTag]:
         """The generated tags, row-major (x fastest).
 
@@ -230,14 +242,20 @@ class Lattice(_Strict):
         times; regenerating a few thousand validated tags each time dominated site loading).
         """
         key = (self.origin_x, self.origin_y, self.nx, self.ny, self.pitch_m, self.z)
-        return list(_lattice_tags(*key, self.epc_prefix))
+        return list(_lattice_tags(*key, self.epc_prefix, self._digits))
 
 
 @functools.lru_cache(maxsize=16)
 def _lattice_tags(
-    origin_x: float, origin_y: float, nx: int, ny: int, pitch: float, z: float, prefix: str
+    origin_x: float,
+    origin_y: float,
+    nx: int,
+    ny: int,
+    pitch: float,
+    z: float,
+    prefix: str,
+    digits: int,
 ) -> tuple[FloorTag, ...]:
-    digits = max(4, len(f"{nx * ny - 1:X}"))
     return tuple(
         FloorTag(
             epc=f"{prefix}{j * nx + i:0{digits}X}",
@@ -261,9 +279,12 @@ class FloorMap(_Strict):
     def _nonempty(self) -> Self:
         if not self.tags and self.lattice is None:
             raise ValueError("tags: a floor map needs tags or a lattice")
-        epcs = [t.epc for t in self.all_tags()]
+        epcs = [t.epc for t in self.tags]  # the lattice's own are distinct by construction
         if len(set(epcs)) != len(epcs):
             raise ValueError("tags: an EPC appears twice in the floor map")
+        lattice = self.lattice
+        if lattice is not None and (twice := next(filter(lattice.contains_epc, epcs), None)):
+            raise ValueError(f"tags: EPC {twice} is also one of the lattice's")
         return self
 
     def all_tags(self) -> list[FloorTag]:
@@ -305,8 +326,12 @@ class Site(_Strict):
         for i, reader in enumerate(self.readers):
             if reader.robot is not None and reader.robot not in robots:
                 raise ValueError(f"readers[{i}].robot: unknown robot {reader.robot!r}")
+        mounted: dict[str, list[ReaderSpec]] = {}
+        for reader in self.readers:
+            if reader.robot is not None:
+                mounted.setdefault(reader.robot, []).append(reader)
         for i, robot in enumerate(self.robots):
-            own = [r for r in self.readers if r.robot == robot.id]
+            own = mounted.get(robot.id, [])
             if not own:
                 raise ValueError(f"robots[{i}]: robot {robot.id!r} has no readers")
             if robot.floor_map is not None and robot.floor_map not in maps:

@@ -302,6 +302,10 @@ def test_config_errors_name_the_field() -> None:
         small_config(q_levels=1)
     with pytest.raises(ValidationError, match="tags_xy"):
         small_config(tags_xy=((0.0, 0.0), (0.0, 0.0), (1.0, 0.0)))
+    # the coarser tables are bounded like the search table (2000 levels: 8e9 cells)
+    for name in ("cov_q_levels", "posterior_q_levels"):
+        with pytest.raises(ValidationError, match=f"{name}: 2000 gives 8,008,002,000 cells"):
+            small_config(**{name: 2000})
 
 
 def _run(m: MapMatcher, readings: np.ndarray, start: int = 0) -> list[tuple]:

@@ -150,9 +150,8 @@ def test_built_in_variants_keep_the_sites_own_settings(lab_doc: dict[str, Any]) 
     assert {s.variant for s in specs.values()} == {"recovery", "kld", "refine+temporal"}
 
 
-def test_a_floor_lattice_too_large_to_generate_is_refused_naming_nx_ny() -> None:
-    """Its tags are generated at validation: nx x ny unbounded let one request stall the
-    service (schemathesis found it)."""
+def test_a_floor_lattice_too_large_to_hold_is_refused_naming_nx_ny() -> None:
+    """An estimator holds every lattice tag: nx x ny is bounded."""
     from pydantic import ValidationError
 
     from rfidloc.sites import MAX_LATTICE_TAGS, FloorMap
@@ -168,3 +167,34 @@ def test_a_floor_lattice_too_large_to_generate_is_refused_naming_nx_ny() -> None
         FloorMap.model_validate(
             {"id": "f", "lattice": {"nx": side + 1, "ny": side, "spacing_m": 0.1}}
         )
+
+
+def test_floor_map_validation_checks_epcs_without_generating_the_lattice() -> None:
+    """Generating a 1,000,000-tag lattice in the request's event loop stalled the service;
+    explicit tags are checked against the lattice's EPC pattern instead."""
+    from rfidloc import sites
+    from rfidloc.sites import FloorMap
+
+    before = sites._lattice_tags.cache_info()
+    lattice = {"nx": 1000, "ny": 1000, "spacing_m": 0.1, "epc_prefix": "f1"}
+    FloorMap.model_validate(
+        {"id": "f", "lattice": lattice, "tags": [{"epc": "F1FFFFF", "x": 0, "y": 0}]}
+    )
+    after = sites._lattice_tags.cache_info()
+    assert (after.hits, after.misses) == (before.hits, before.misses)
+    with pytest.raises(ValidationError, match="tags: EPC F1F423F is also one of the lattice's"):
+        FloorMap.model_validate(
+            {"id": "f", "lattice": lattice, "tags": [{"epc": "f1f423f", "x": 0, "y": 0}]}
+        )
+    small = FloorMap.model_validate(
+        {
+            "id": "f",
+            "lattice": {"nx": 2, "ny": 2, "spacing_m": 1.0},
+            "tags": [{"epc": "F1000004", "x": 9, "y": 9}],
+        }
+    )
+    generated = {t.epc for t in small.lattice.tags()}  # type: ignore[union-attr]
+    assert generated == {"F1000000", "F1000001", "F1000002", "F1000003"}
+    assert all(small.lattice.contains_epc(e) for e in generated)  # type: ignore[union-attr]
+    assert not small.lattice.contains_epc("F1000004")  # type: ignore[union-attr]
+    assert not small.lattice.contains_epc("F10000")  # type: ignore[union-attr]

@@ -23,7 +23,7 @@ from starlette.types import ASGIApp, Message, Receive, Scope, Send
 from rfidloc import __version__, wire
 from rfidloc.service import heap
 from rfidloc.service.api import entities, health, reads, sites, ws
-from rfidloc.service.api.deps import ServiceState, read_allowed, token_matches
+from rfidloc.service.api.deps import ServiceState, check_read, check_write
 from rfidloc.service.api.models import InitialPose, Problem
 from rfidloc.service.metrics import Metrics
 from rfidloc.service.settings import ServiceSettings
@@ -141,17 +141,15 @@ def _forwarded_answer(engine: Engine, settings: ServiceSettings) -> ForwardedSou
         caller = None if token is None else token.decode(errors="replace")
         try:
             if channel == "particles":
-                if not read_allowed(caller, settings):
-                    raise HTTPException(status.HTTP_401_UNAUTHORIZED, "this read: bad token")
+                check_read(caller, settings)
                 max_n = max(1, min(int(params.get("max", "500")), 100_000))
                 doc = entities.particles_of(runtime, engine, parts[4], max_n, estimator)
                 return True, doc.model_dump_json().encode()
-            if settings.api_token is not None and not token_matches(caller, settings.api_token):
-                raise HTTPException(status.HTTP_401_UNAUTHORIZED, "this write: bad token")
+            check_write(caller, settings)
             pose = None if body is None else InitialPose.model_validate_json(body)
             name = params.get("action", "")
             poses = entities.act_now(runtime, engine, parts[4], estimator, name, pose)
-            return True, json.dumps([p.model_dump(mode="json") for p in poses]).encode()
+            return True, entities.POSES.dump_json(poses)
         except HTTPException as exc:
             return False, json.dumps({"status": exc.status_code, "detail": exc.detail}).encode()
         except ValueError as exc:  # a bad max, or a body that is no InitialPose

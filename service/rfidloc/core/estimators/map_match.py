@@ -162,6 +162,10 @@ class MapMatchConfig(BaseModel):
         nd, nphi, nth = self.grid_shape
         if nd * nphi * nth > self.max_cells:
             raise ValueError(f"q_levels/q_d/q_phi/q_theta give {nd * nphi * nth} cells > max_cells")
+        for name in ("posterior_q_levels", "cov_q_levels"):
+            q = getattr(self, name)
+            if q is not None and (q + 1) ** 2 * q > self.max_cells:
+                raise ValueError(f"{name}: {q} gives {(q + 1) ** 2 * q:,} cells > max_cells")
         return self
 
     @property

@@ -66,13 +66,15 @@ def _unauthorised(what: str) -> HTTPException:
     )
 
 
-def require_write(request: Request, state: State) -> None:
-    """Writes need the API token when ``RFIDLOC_API_TOKEN`` is set."""
-    expected = state.settings.api_token
-    if expected is None:
-        return
-    if not token_matches(bearer(request.headers.get("authorization")), expected):
+def check_write(token: str | None, settings: ServiceSettings) -> None:
+    """Writes need the API token when ``RFIDLOC_API_TOKEN`` is set (401 otherwise); the one
+    check behind REST writes and the Zenoh-forwarded actions."""
+    if settings.api_token is not None and not token_matches(token, settings.api_token):
         raise _unauthorised("this write")
+
+
+def require_write(request: Request, state: State) -> None:
+    check_write(bearer(request.headers.get("authorization")), state.settings)
 
 
 def read_allowed(token: str | None, settings: ServiceSettings) -> bool:
@@ -82,10 +84,16 @@ def read_allowed(token: str | None, settings: ServiceSettings) -> bool:
     return token_matches(token, settings.read_token) or token_matches(token, settings.api_token)
 
 
+def check_read(token: str | None, settings: ServiceSettings) -> None:
+    """401 unless :func:`read_allowed`; the one check behind REST reads and forwarded
+    particle queries."""
+    if not read_allowed(token, settings):
+        raise _unauthorised("this read")
+
+
 def require_read(request: Request, state: State) -> None:
     token = bearer(request.headers.get("authorization")) or request.query_params.get("token")
-    if not read_allowed(token, state.settings):
-        raise _unauthorised("this read")
+    check_read(token, state.settings)
 
 
 def ws_read_allowed(websocket: WebSocket, settings: ServiceSettings) -> bool:

@@ -359,11 +359,12 @@ async def _act(
                 state, request, runtime, "actions", entity_id, estimator, payload, action=name
             )
         )
-        return _POSES.validate_json(raw)
+        return POSES.validate_json(raw)
     return await run_in_threadpool(act_now, runtime, engine, entity_id, estimator, name, body)
 
 
-_POSES: TypeAdapter[list[wire.PoseMessage]] = TypeAdapter(list[wire.PoseMessage])
+POSES: TypeAdapter[list[wire.PoseMessage]] = TypeAdapter(list[wire.PoseMessage])
+"""An action's answer, as JSON: encoded by the shard that runs it, decoded by the caller."""
 
 
 @router.post(
