@@ -173,10 +173,11 @@ def offline_run(
                         emit(a, a.on_odometry(msg))
         else:
             rounds = wire.decode_reads(pub.payload, reader_id=parsed.entity)
-            by_slot: dict[tuple[str, str], list[wire.ReadRound]] = {}
+            by_slot: dict[tuple[str, str], list[wire.QueuedRound]] = {}
             for rnd in rounds:
+                queued = wire.QueuedRound.of(rnd)
                 for route in site.routes(rnd.reader_id, rnd.antenna):
-                    by_slot.setdefault((route.kind, route.entity_id), []).append(rnd)
+                    by_slot.setdefault((route.kind, route.entity_id), []).append(queued)
             for key, rs in by_slot.items():
                 if key in adapters:
                     emit(adapters[key], adapters[key].on_rounds(rs, batch=len(rounds) > 1))

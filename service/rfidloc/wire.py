@@ -116,6 +116,26 @@ class ReadRound(_Message):
     reads: list[TagRead] = Field(default_factory=list)
 
 
+@dataclass(frozen=True, slots=True)
+class QueuedRound:
+    """A validated :class:`ReadRound` as it waits in an estimator's queue: the fields the
+    estimators use, each read an ``(epc, rssi_dbm)`` pair. It holds 6x less memory than the
+    model it comes from (docs/reliability.md, "What a queued job holds")."""
+
+    reader_id: str
+    seq: int
+    t: float
+    antenna: int
+    tx_power_dbm: float | None
+    reads: tuple[tuple[str, float | None], ...]
+
+    @classmethod
+    def of(cls, rnd: ReadRound) -> QueuedRound:
+        """The queued form of ``rnd`` (its phase, channel and seen count are not used)."""
+        reads = tuple([(r.epc, r.rssi_dbm) for r in rnd.reads])
+        return cls(rnd.reader_id, rnd.seq, rnd.t, rnd.antenna, rnd.tx_power_dbm, reads)
+
+
 class Odometry(_Message):
     """Motion since the previous message, in the robot frame at the previous pose."""
 

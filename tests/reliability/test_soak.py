@@ -106,3 +106,5 @@ def test_decoded_sizes_name_what_one_queued_job_holds() -> None:
     }
     for v in sizes.values():  # decoded rounds are far larger than their JSON
         assert v["decoded_kib"] * 1024 > 2 * v["payload_bytes"]
+        # and what the engine queues is at least 3x smaller than the decoded models
+        assert v["queued_kib"] * 3 < v["decoded_kib"]

@@ -26,9 +26,14 @@ def _adapters() -> dict[str, object]:
     return {s.kind: build_adapter(s, seed=3, resources=res) for s in resolve_site(load_site(LAB))}
 
 
-def _uhf_round(seq: int, antenna: int, power: float, seen: bool) -> wire.ReadRound:
-    reads = [wire.TagRead(epc="E2001234", rssi_dbm=-60.0)] if seen else []
-    return wire.ReadRound(
+def _queued(**fields: object) -> wire.QueuedRound:
+    """A round as the engine queues it for an adapter."""
+    return wire.QueuedRound.of(wire.ReadRound.model_validate(fields))
+
+
+def _uhf_round(seq: int, antenna: int, power: float, seen: bool) -> wire.QueuedRound:
+    reads = [{"epc": "E2001234", "rssi_dbm": -60.0}] if seen else []
+    return _queued(
         reader_id="uhf0", seq=seq, t=seq * 0.01, antenna=antenna, tx_power_dbm=power, reads=reads
     )
 
@@ -62,9 +67,7 @@ def test_hf_rounds_group_into_sampling_periods() -> None:
     assert isinstance(hf, HfMclAdapter)
     hf.on_odometry(wire.Odometry(robot_id="r1", seq=0, t=0.0, dx=0.01, dy=0.0, dtheta=0.0))
     r = [
-        wire.ReadRound(
-            reader_id="hf0", seq=i, t=t, antenna=1 + i % 2, reads=[wire.TagRead(epc="F1000012")]
-        )
+        _queued(reader_id="hf0", seq=i, t=t, antenna=1 + i % 2, reads=[{"epc": "F1000012"}])
         for i, t in enumerate([0.0, 0.02, 0.04, 0.051])
     ]
     assert hf.on_rounds(r[:3], batch=True) == set()  # same 50 ms period
@@ -88,9 +91,7 @@ def _drive(adapters: dict[str, object], start: int) -> list[object]:
         odom = wire.Odometry(robot_id="r1", seq=k, t=k, dx=0.05, dy=0.0, dtheta=0.01)
         hf.on_odometry(odom)
         uhf.on_odometry(odom)
-        hf_round = wire.ReadRound(
-            reader_id="hf0", seq=k, t=k, antenna=1, reads=[wire.TagRead(epc="F1000011")]
-        )
+        hf_round = _queued(reader_id="hf0", seq=k, t=k, antenna=1, reads=[{"epc": "F1000011"}])
         hf.on_rounds([hf_round], batch=False)
         record(hf, hf.tick())
         sweep = [
@@ -99,10 +100,10 @@ def _drive(adapters: dict[str, object], start: int) -> list[object]:
         record(uhf, uhf.on_rounds(sweep, batch=True))
         rssi = [-46.3 + 0.1 * k, -49.3, -47.6]
         reads = [
-            wire.TagRead(epc=e, rssi_dbm=v)
+            {"epc": e, "rssi_dbm": v}
             for e, v in zip(["B0B0001", "B0B0002", "B0B0003"], rssi, strict=True)
         ]
-        rnd = wire.ReadRound(reader_id="fix0", seq=k, t=k, antenna=1, reads=reads)
+        rnd = _queued(reader_id="fix0", seq=k, t=k, antenna=1, reads=reads)
         record(mm, mm.on_rounds([rnd], batch=False))
     return [
         (o.entity_id, o.estimate.x, o.estimate.y, o.estimate.theta, o.estimate.cov.tolist())  # type: ignore[attr-defined]
@@ -115,9 +116,7 @@ def test_snapshot_restore_continues_bit_exactly() -> None:
     _drive(original, 0)
     # leave an HF period and a UHF sweep open: they are part of the state too
     hf, uhf = original["hf_mcl"], original["uhf_tag_pf"]
-    open_round = wire.ReadRound(
-        reader_id="hf0", seq=99, t=3.5, antenna=2, reads=[wire.TagRead(epc="F1000013")]
-    )
+    open_round = _queued(reader_id="hf0", seq=99, t=3.5, antenna=2, reads=[{"epc": "F1000013"}])
     assert hf.on_rounds([open_round], batch=False) == set()  # type: ignore[attr-defined]
     assert uhf.on_rounds([_uhf_round(98, 1, 15.0, True)], batch=False) == set()  # type: ignore[attr-defined]
     snaps = {k: a.snapshot() for k, a in original.items()}  # type: ignore[attr-defined]

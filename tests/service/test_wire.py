@@ -42,6 +42,20 @@ def test_decodes_a_round_with_llrp_fields_and_normalises_the_epc() -> None:
     assert rnd.reads[0].count == 3 and rnd.reads[0].phase_rad is None
 
 
+def test_a_queued_round_keeps_what_the_estimators_use() -> None:
+    doc = _round(reads=[{"epc": "e200abcd", "rssi_dbm": -61.5, "count": 2}, {"epc": "E2000001"}])
+    (rnd,) = wire.decode_reads(json.dumps(doc).encode())
+    queued = wire.QueuedRound.of(rnd)
+    assert (queued.reader_id, queued.seq, queued.t, queued.antenna, queued.tx_power_dbm) == (
+        rnd.reader_id,
+        rnd.seq,
+        rnd.t,
+        rnd.antenna,
+        rnd.tx_power_dbm,
+    )
+    assert queued.reads == (("E200ABCD", -61.5), ("E2000001", None))
+
+
 def test_a_batch_is_a_list_of_rounds_and_an_empty_round_is_valid() -> None:
     rounds = wire.decode_reads(json.dumps([_round(seq=1), _round(seq=2, reads=[])]).encode())
     assert [r.seq for r in rounds] == [1, 2]

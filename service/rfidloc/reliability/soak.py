@@ -236,7 +236,8 @@ def run(
 
 
 def decoded_sizes(n: int = 200) -> dict[str, dict[str, float]]:
-    """Bytes on the wire and KiB held once decoded (what one queued job keeps alive) for
+    """Bytes on the wire, KiB held once decoded into the wire models, and KiB held as
+    :class:`~rfidloc.wire.QueuedRound` (what one queued job keeps alive) for
     the bench load's three payload shapes: an HF round of 3 reads, a fixed reader's batch of
     4 antennas x 22 reads with RSSI (7.5 objects of 3 tags per antenna), a UHF sweep of
     6 antennas x 9 power levels x 3 reads. Measured with ``tracemalloc`` over ``n`` decodes."""
@@ -272,19 +273,32 @@ def decoded_sizes(n: int = 200) -> dict[str, dict[str, float]]:
             ],
         ),
     }
+
+    def held_kib(decode: Any) -> float:
+        tracemalloc.start()
+        before = tracemalloc.get_traced_memory()[0]
+        kept = [decode() for _ in range(n)]
+        held = (tracemalloc.get_traced_memory()[0] - before) / n
+        tracemalloc.stop()
+        del kept
+        return held / 1024
+
     out = {}
     for name, (reader, doc) in shapes.items():
         payload = json.dumps(doc).encode()
-        tracemalloc.start()
-        before = tracemalloc.get_traced_memory()[0]
-        kept = [wire.decode_reads(payload, reader_id=reader) for _ in range(n)]
-        held = (tracemalloc.get_traced_memory()[0] - before) / n
-        tracemalloc.stop()
+        decoded = held_kib(lambda p=payload, r=reader: wire.decode_reads(p, reader_id=r))
+        queued = held_kib(
+            lambda p=payload, r=reader: [
+                wire.QueuedRound.of(m) for m in wire.decode_reads(p, reader_id=r)
+            ]
+        )
         out[name] = {
             "payload_bytes": len(payload),
-            "rounds": len(kept[0]),
-            "decoded_kib": round(held / 1024, 1),
-            "ratio": round(held / len(payload), 1),
+            "rounds": len(doc) if isinstance(doc, list) else 1,
+            "decoded_kib": round(decoded, 1),
+            "ratio": round(decoded * 1024 / len(payload), 1),
+            "queued_kib": round(queued, 1),
+            "queued_ratio": round(queued * 1024 / len(payload), 1),
         }
     return out
 

@@ -377,7 +377,7 @@ class Adapter:
 
     # hooks: updates return the entity ids whose estimate changed (the engine asks for
     # their outputs once per batch of queued updates, so bursts cost one estimate) ------
-    def on_rounds(self, rounds: list[wire.ReadRound], *, batch: bool) -> set[str]:
+    def on_rounds(self, rounds: list[wire.QueuedRound], *, batch: bool) -> set[str]:
         raise NotImplementedError
 
     def on_odometry(self, msg: wire.Odometry) -> set[str]:
@@ -479,7 +479,7 @@ class HfMclAdapter(Adapter):
         self._counted("observation")
         return {self.entity_id}
 
-    def on_rounds(self, rounds: list[wire.ReadRound], *, batch: bool) -> set[str]:
+    def on_rounds(self, rounds: list[wire.QueuedRound], *, batch: bool) -> set[str]:
         out: set[str] = set()
         for rnd in rounds:
             reader = self._reader_index.get((rnd.reader_id, rnd.antenna))
@@ -490,8 +490,8 @@ class HfMclAdapter(Adapter):
             if self._period_start is None:
                 self._period_start = rnd.t
             self._period_t = max(rnd.t, self._period_t or rnd.t)
-            for read in rnd.reads:
-                tag = self._tag_index.get(read.epc)
+            for epc, _ in rnd.reads:
+                tag = self._tag_index.get(epc)
                 if tag is None:
                     self._unknown_epcs += 1
                 else:
@@ -647,7 +647,7 @@ class UhfTagsAdapter(Adapter):
             self._counted("observation")
         return {wire.tag_entity_id(self.entity_id, epc) for epc in touched}
 
-    def on_rounds(self, rounds: list[wire.ReadRound], *, batch: bool) -> set[str]:
+    def on_rounds(self, rounds: list[wire.QueuedRound], *, batch: bool) -> set[str]:
         out: set[str] = set()
         for rnd in rounds:
             ant = self._antenna_index.get((rnd.reader_id, rnd.antenna))
@@ -673,7 +673,7 @@ class UhfTagsAdapter(Adapter):
                 out |= self._close_sweep()
             if not self._attempts:
                 self._sweep_started = rnd.t
-            self._attempts.append((ant, float(power), frozenset(r.epc for r in rnd.reads)))
+            self._attempts.append((ant, float(power), frozenset([epc for epc, _ in rnd.reads])))
             self._sweep_t = rnd.t
             self.last_seq = rnd.seq
             if not batch and self._sweep_size and len(self._attempts) >= self._sweep_size:
@@ -788,12 +788,12 @@ class MapMatchAdapter(Adapter):
             self._cache,
         )
 
-    def on_rounds(self, rounds: list[wire.ReadRound], *, batch: bool) -> set[str]:
+    def on_rounds(self, rounds: list[wire.QueuedRound], *, batch: bool) -> set[str]:
         for rnd in rounds:
             best: dict[str, float] = {}
-            for read in rnd.reads:
-                if read.rssi_dbm is not None and read.epc in self._epcs:
-                    best[read.epc] = max(read.rssi_dbm, best.get(read.epc, -math.inf))
+            for epc, rssi in rnd.reads:
+                if rssi is not None and epc in self._epcs:
+                    best[epc] = max(rssi, best.get(epc, -math.inf))
             self.matcher.update_observation([best.get(e) for e in self._epcs], t=rnd.t)
             self.last_seq = rnd.seq
             self._counted("observation")
@@ -875,8 +875,8 @@ class MapMatchGroupAdapter(Adapter):
     def take_update_counts(self) -> list[str]:
         return [u for m in self.members.values() for u in m.take_update_counts()]
 
-    def on_rounds(self, rounds: list[wire.ReadRound], *, batch: bool) -> set[str]:
-        todo: list[tuple[MapMatchAdapter, list[float | None], wire.ReadRound]] = []
+    def on_rounds(self, rounds: list[wire.QueuedRound], *, batch: bool) -> set[str]:
+        todo: list[tuple[MapMatchAdapter, list[float | None], wire.QueuedRound]] = []
         dirty: set[str] = set()
         for rnd in rounds:
             members = self._by_antenna.get(rnd.antenna, [])
@@ -884,16 +884,16 @@ class MapMatchGroupAdapter(Adapter):
                 self._match(todo)  # an object's second round waits for its first
                 todo, dirty = [], set()
             best: dict[str, float] = {}
-            for read in rnd.reads:
-                if read.rssi_dbm is not None:
-                    best[read.epc] = max(read.rssi_dbm, best.get(read.epc, -math.inf))
+            for epc, rssi in rnd.reads:
+                if rssi is not None:
+                    best[epc] = max(rssi, best.get(epc, -math.inf))
             todo += [(m, [best.get(e) for e in m._epcs], rnd) for m in members]
             dirty.update(m.entity_id for m in members)
         self._match(todo)
         return set(self.members) if rounds else set()
 
     @staticmethod
-    def _match(todo: list[tuple[MapMatchAdapter, list[float | None], wire.ReadRound]]) -> None:
+    def _match(todo: list[tuple[MapMatchAdapter, list[float | None], wire.QueuedRound]]) -> None:
         if not todo:
             return
         matchers = [m.matcher for m, _, _ in todo]

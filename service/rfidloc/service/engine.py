@@ -519,7 +519,7 @@ class Engine:
         """Check order and freshness per round, then route the accepted rounds."""
         site = runtime.site
         drops: list[tuple[int, wire.WireError]] = []
-        by_slot: dict[int, tuple[Slot, list[wire.ReadRound]]] = {}
+        by_slot: dict[int, tuple[Slot, list[wire.QueuedRound]]] = {}
         n_rounds = n_reads = 0
         now = time.time()
         for i, rnd in enumerate(rounds):
@@ -552,8 +552,9 @@ class Engine:
                 continue
             n_rounds += 1
             n_reads += len(rnd.reads)
+            queued = wire.QueuedRound.of(rnd)
             for slot in runtime.antenna_slots[(rnd.reader_id, rnd.antenna)]:
-                by_slot.setdefault(id(slot), (slot, []))[1].append(rnd)
+                by_slot.setdefault(id(slot), (slot, []))[1].append(queued)
         if n_rounds:  # one counter update per payload, not per round
             self._child(self.metrics.rounds_in, site.name).inc(n_rounds)
             self._child(self.metrics.reads_in, site.name).inc(n_reads)
