@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import json
 import math
 
@@ -426,3 +427,32 @@ def test_update_many_equals_one_search_each_bit_for_bit(variant: str) -> None:
             assert ea.cov.tobytes() == eb.cov.tobytes()
             assert ea.quality == eb.quality
     assert any(m.estimate().quality["n_valid"] > 0 for m in many)
+
+
+@pytest.mark.parametrize("stagger", [True, False])
+def test_covariance_refreshes_of_different_seeds_are_spread_when_staggered(
+    cache: PowerMapCache, stagger: bool
+) -> None:
+    """Objects of one reader start together; unstaggered, every matcher recomputes its
+    covariance in the same round (the 1 s latency spike of the object shards)."""
+    cfg = small_config(cov_refresh_valid=10, cov_refresh_stagger=stagger)
+    probe = MapMatcher(cfg, 0, cache)
+    true = probe.poses_of_cells(np.array([12_345]))[0]
+    reading = list(cfg.path_loss.mean_rss_dbm(*probe.polar_of_tags(true)))
+    refresh_rounds: dict[int, list[int]] = {}
+    for seed in range(10):
+        m = MapMatcher(cfg, seed, cache)
+        memos: list[int] = []
+        for k in range(25):
+            m.update_observation(reading, t=float(k))
+            m.estimate()
+            assert m._cov_memo is not None
+            if not memos or m._cov_memo[0] != memos[-1]:
+                memos.append(m._cov_memo[0])
+                refresh_rounds.setdefault(seed, []).append(k)
+    later = {b - a for rounds in refresh_rounds.values() for a, b in itertools.pairwise(rounds[1:])}
+    assert later == {10}  # after the first, every matcher refreshes every 10 valid rounds
+    first_gap = {rounds[1] - rounds[0] for rounds in refresh_rounds.values()}
+    assert first_gap <= set(range(1, 11))  # the first sooner, never later
+    second = {rounds[1] for rounds in refresh_rounds.values()}
+    assert len(second) == (10 if stagger else 1)

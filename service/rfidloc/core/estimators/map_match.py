@@ -137,6 +137,12 @@ class MapMatchConfig(BaseModel):
     cov_refresh_valid: int = Field(
         10, ge=1, description="recompute the covariance after this many valid rounds (1: each)"
     )
+    cov_refresh_stagger: bool = Field(
+        True,
+        description="spread the refreshes of matchers with different seeds over "
+        "cov_refresh_valid rounds (the objects of one reader start together and would all "
+        "recompute in the same round: a latency spike every cov_refresh_valid rounds)",
+    )
     cov_of: Literal["estimate", "set"] = Field(
         "estimate",
         description="'set': the validity set's own covariance; 'estimate': the covariance "
@@ -780,7 +786,8 @@ class MapMatcher:
         Evaluated on the coarser table of ``cov_q_levels`` (the set's spread, not its
         resolution, is what it measures; the search table is used when fewer than
         ``_COV_MIN_CELLS`` coarse cells qualify), plus the search table's quantisation
-        variance, and recomputed every ``cov_refresh_valid`` valid rounds. Also returns the
+        variance, and recomputed every ``cov_refresh_valid`` valid rounds (the first time
+        sooner by ``seed mod cov_refresh_valid`` with ``cov_refresh_stagger``). Also returns the
         number of search-table cells within C (estimated from the coarse count).
         """
         memo = self._cov_memo
@@ -805,7 +812,10 @@ class MapMatcher:
             cov = rot @ self._set_cov_antenna_frame(cells, pm) @ rot.T + grid_var
         else:
             cov = grid_var
-        self._cov_memo = (self._n_valid, cov, n)
+        done_at = self._n_valid
+        if memo is None and self.config.cov_refresh_stagger:  # the first: next one sooner
+            done_at -= self.seed % self.config.cov_refresh_valid
+        self._cov_memo = (done_at, cov, n)
         return cov, n
 
     def _set_cov_antenna_frame(self, cells: IntArray, pm: PowerMap) -> FloatArray:
