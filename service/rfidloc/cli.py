@@ -149,6 +149,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
         scale=args.scale,
         hf_readout=args.hf_readout,
         shards=args.shards,
+        api_alone=args.api_alone,
     )
     print(doc.pop("_table"))
     if args.json:
@@ -424,6 +425,12 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="service bench: run the service as 4 shards (RFIDLOC_SHARD_READERS: HF robots, "
         "each half of the fixed readers, UHF robots) plus an API instance (mirror_poses)",
+    )
+    be.add_argument(
+        "--api-alone",
+        action="store_true",
+        help="service bench: only the API instance, with the shards' pose streams at the full "
+        "load replayed to it, and the REST and WebSocket probes (no reads, no estimators)",
     )
     be.set_defaults(func=cmd_bench)
 

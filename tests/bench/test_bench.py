@@ -326,3 +326,23 @@ def test_sharded_service_bench_runs_and_the_api_instance_serves_every_shard() ->
     assert math.isfinite(by["read_to_pose_latency_p99"].value)  # poses of the shards arrived
     assert min(details["samples"][-1]["rss_mib_by_instance"]) > 0
     assert by["ws_delay_p99"].detail["poses_min_per_client"] > 0, "via the API instance"
+
+
+@pytest.mark.slow
+def test_api_alone_bench_replays_the_shards_pose_streams_to_the_api_instance() -> None:
+    """``rfidloc bench service --api-alone`` at a twentieth of the load: the API instance
+    alone takes the replayed poses (every one mirrored or counted) and serves them."""
+    from rfidloc.bench import service_load
+
+    rows, details, _ = service_load.run(
+        quick=True, seed=1, progress=lambda _: None, plots_dir=None, scale=0.05, api_alone=True
+    )
+    assert [i["name"] for i in details["instances"]] == ["api"]
+    by = {r.name: r for r in rows}
+    assert set(by) == {"api_poses_mirrored", *service_load.API_ALONE_ROWS}
+    mirrored = by["api_poses_mirrored"].detail
+    assert mirrored["poses_published"] > 0
+    assert mirrored["poses_mirrored"] + mirrored["dropped"] <= mirrored["poses_published"]
+    assert by["api_poses_mirrored"].value > 0.5  # most poses taken at a twentieth of the load
+    assert by["rest_pose_latency_p99"].detail["requests"] > 0
+    assert by["ws_delay_p99"].detail["poses_min_per_client"] > 0  # mirrored robot poses

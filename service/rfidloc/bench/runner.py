@@ -22,9 +22,11 @@ def run_suites(
     scale: float = 1.0,
     hf_readout: str = "reader",
     shards: bool = False,
+    api_alone: bool = False,
 ) -> dict[str, Any]:
     """Run each suite in turn and return ``{"rows", "machine", "details", ...}``."""
     doc: dict[str, Any] = {"machine": machine(), "quick": quick, "seed": seed, "shards": shards}
+    doc["api_alone"] = api_alone
     rows: list[BenchRow] = []
     details: dict[str, Any] = {}
     plots: list[Path] = []
@@ -45,11 +47,13 @@ def run_suites(
                 scale=scale,
                 hf_readout=hf_readout,
                 shards=shards,
+                api_alone=api_alone,
             )
-            cpu_rows, cpu = service_cpu.run(
-                quick=quick, seed=seed, progress=progress, hf_readout=hf_readout
-            )
-            r, d = r + cpu_rows, d | {"cpu": cpu}
+            if not api_alone:  # the engine's CPU: there is no engine to measure alone
+                cpu_rows, cpu = service_cpu.run(
+                    quick=quick, seed=seed, progress=progress, hf_readout=hf_readout
+                )
+                r, d = r + cpu_rows, d | {"cpu": cpu}
         else:
             raise ValueError(f"unknown benchmark suite {suite!r}")
         rows += r

@@ -440,7 +440,79 @@ def _tick_function(
     if role == "uhf":
         tick, keys = _uhf_ticks(part, parts, plan, rng, pub, counts, next_seq, wire, clock)
         return tick, UHF_PERIOD_S, keys
+    if role == "poses":
+        tick, keys = _pose_ticks(part, parts, plan, pub, counts, wire, clock)
+        return tick, HF_PERIOD_S, keys
     raise ValueError(role)
+
+
+API_ALONE_ROWS = ("rest_pose_latency_p99", "ws_delay_p99", "rss_peak")
+#: ``api_alone``: the pose streams the shards publish at the full load, replayed by these
+#: processes straight to an API instance (no reads, no estimators).
+POSE_GENERATORS: tuple[tuple[str, int, int], ...] = (("poses", 0, 2), ("poses", 1, 2))
+POSE_COMPUTE_S = 0.03
+"""Read-to-pose time stamped on a replayed pose (``t_update - t``), the shards' p50."""
+
+
+def _pose_ticks(part, parts, plan, pub, counts, wire, clock):  # type: ignore[no-untyped-def]
+    """A share of the poses the shards publish: HF robots at 20 Hz, objects at 10 Hz (all
+    of them in the same tick, as their readers' rounds arrive together), the UHF robots'
+    tags at 10 Hz; each stamped with the time it is sent."""
+    identity = [[1e-4, 0.0, 0.0], [0.0, 1e-4, 0.0], [0.0, 0.0, 1e-3]]
+
+    def pose(entity: str, kind: str, frame: str, estimator: str, x: float, y: float) -> dict:
+        doc = wire.PoseMessage(
+            site=SITE,
+            entity_id=entity,
+            kind=kind,
+            frame=frame,
+            t=0.0,
+            t_update=0.0,
+            x=x,
+            y=y,
+            theta=0.0 if kind != "tag" else None,
+            cov=identity,
+            estimator=estimator,
+            variant="faithful",
+            status="converged",
+            source_seq=0,
+        ).model_dump(mode="json")  # a valid pose, as the shards publish it
+        return doc
+
+    robots = [
+        (
+            wire.pose_key(SITE, f"hf{r:02d}"),
+            pose(f"hf{r:02d}", "robot", "world", "hf_mcl", *plan.hf_centres[r].tolist()),
+        )
+        for r in range(N_HF_ROBOTS)
+        if r % parts == part
+    ]
+    objects = [
+        (
+            wire.pose_key(SITE, f"obj{o:03d}"),
+            pose(f"obj{o:03d}", "object", "world", "map_match", x, y),
+        )
+        for o, (_, x, y, _) in enumerate(plan.objects)
+        if o % parts == part
+    ]
+    tags = []
+    for r in range(N_UHF_ROBOTS):
+        if r % parts != part:
+            continue
+        for t in range(TAGS_PER_UHF_ROBOT):
+            entity = wire.tag_entity_id(f"uhf{r}", epc_uhf(r, t))
+            key = f"{wire.PREFIX}/{SITE}/poses/{entity}"
+            tags.append((key, pose(entity, "tag", f"robot/uhf{r}", "uhf_tag_pf", 1.0, 0.5)))
+
+    def tick(k: int) -> None:
+        due = robots + (objects + tags if k % 2 == 0 else [])
+        for key, doc in due:
+            now = clock()
+            doc["t_update"], doc["t"], doc["source_seq"] = now, now - POSE_COMPUTE_S, k
+            pub.put(key, _dumps(doc))
+        counts["payloads"] += len(due)
+
+    return tick, [key for key, _ in robots + objects + tags]
 
 
 def _hf_ticks(part, parts, plan, rng, pub, counts, next_seq, wire, clock):  # type: ignore[no-untyped-def]
@@ -850,10 +922,15 @@ def summarise_collapsed(text: str, top: int = 40) -> str:
     return "\n".join(lines) + "\n"
 
 
-def _instances(plan: Plan, shards: bool) -> list[tuple[str, dict[str, str]]]:
+def _instances(
+    plan: Plan, shards: bool, api_alone: bool = False
+) -> list[tuple[str, dict[str, str]]]:
     """(name, environment) of the service's processes: one; or (``shards``) one per
     :data:`SHARDS` entry and then the API instance, which estimates nothing and serves the
-    poses the shards publish."""
+    poses the shards publish; or (``api_alone``) that API instance only."""
+    api = ("api", {"RFIDLOC_SHARD_READERS": "[]", "RFIDLOC_MIRROR_POSES": "true"})
+    if api_alone:
+        return [api]
     if not shards:
         return [("service", {})]
     out = [
@@ -863,7 +940,7 @@ def _instances(plan: Plan, shards: bool) -> list[tuple[str, dict[str, str]]]:
         )
         for role in SHARDS
     ]
-    return [*out, ("api", {"RFIDLOC_SHARD_READERS": "[]", "RFIDLOC_MIRROR_POSES": "true"})]
+    return [*out, api]
 
 
 def _engine_of(engines: dict[str, Service], role: str, part: int, parts: int) -> Service:
@@ -907,11 +984,15 @@ def run(
     scale: float = 1.0,
     hf_readout: str = "reader",
     shards: bool = False,
+    api_alone: bool = False,
 ) -> tuple[list[BenchRow], dict[str, Any], list[Path]]:
     """Start the service, the generators and the probes; measure; return rows and details.
 
     ``shards``: the service as the :data:`SHARDS` instances plus an API instance (REST,
     WebSocket and the probes' ``GET`` go to it); each generator publishes to its shard.
+    ``api_alone``: only the API instance, with the shards' pose streams at the full load
+    replayed to it (:data:`POSE_GENERATORS`): what it needs when the shards have cores of
+    their own. Its read rows are empty (no reads); its REST, WebSocket and RSS rows count.
     """
 
     set_scale(scale)
@@ -924,7 +1005,7 @@ def run(
         tmp = Path(tmp_s)
         site_file = tmp / "bench-site.json"
         site_file.write_text(json.dumps(site_document(plan)))
-        instances = _instances(plan, shards)
+        instances = _instances(plan, shards, api_alone)
         t_start = time.monotonic()
         named: dict[str, Service] = {}
         procs: list[subprocess.Popen[bytes]] = []
@@ -959,7 +1040,7 @@ def run(
             common = ["--duration", str(duration), "--seed", str(seed), "--url", url]
             common += ["--scale", str(scale), "--hf-readout", hf_readout]
             outs: dict[str, Path] = {}
-            for role, part, parts in GENERATORS:
+            for role, part, parts in POSE_GENERATORS if api_alone else GENERATORS:
                 name = f"gen-{role}-{part}"
                 outs[name] = tmp / f"{name}.json"
                 cmd = ["gen", "--role", role, "--part", str(part), "--parts", str(parts)]
@@ -1031,11 +1112,15 @@ def run(
                 if v.exists()
                 for k in ("payloads", "odometry")
             )
+
+            def ingested(m: dict[str, float]) -> float:
+                return _sum(m, "rfidloc_poses_mirrored_total") if api_alone else _ingested(m)
+
             last, stable_since = -1.0, time.monotonic()
             drain_cap = 30.0 if quick else 120.0
             while time.monotonic() - drain_t0 < drain_cap:
                 m = metrics_now()
-                got = _ingested(m) - _ingested(m0)
+                got = ingested(m) - ingested(m0)
                 idle = (
                     _sum(m, "rfidloc_queue_depth", 'queue="ingress"')
                     + _sum(m, "rfidloc_queue_depth", 'queue="entities"')
@@ -1071,6 +1156,27 @@ def run(
                 for f in tmp.glob("*.log"):
                     shutil.copy(f, Path(keep) / f.name)
         rows, details, plots = _report(results, samples, m0, m1, m2, duration, startup_s, drain_s)
+        if api_alone:  # no reads: the REST, WebSocket and memory rows, and the poses taken
+            rows = [r for r in rows if r.name in API_ALONE_ROWS]
+            sent = details["published"]["payloads"]
+            mirrored = _sum(m2, "rfidloc_poses_mirrored_total") - _sum(
+                m0, "rfidloc_poses_mirrored_total"
+            )
+            dropped = _sum(m2, "rfidloc_dropped_total") - _sum(m0, "rfidloc_dropped_total")
+            rows.insert(
+                0,
+                row(
+                    "api_poses_mirrored",
+                    "share",
+                    "ratio",
+                    mirrored / max(sent, 1),
+                    1.0,
+                    offered_poses_per_s=sent / duration,
+                    poses_published=sent,
+                    poses_mirrored=mirrored,
+                    dropped=dropped,
+                ),
+            )
         details["scale"] = scale
         details["hf_readout"] = hf_readout
         details["instances"] = [{"name": n, "env": e} for n, e in instances]
@@ -1227,7 +1333,7 @@ def _report(
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description="rfidloc bench service: worker processes")
     ap.add_argument("what", choices=["gen", "probe", "ws"])
-    ap.add_argument("--role", choices=["hf", "objects", "uhf"])
+    ap.add_argument("--role", choices=["hf", "objects", "uhf", "poses"])
     ap.add_argument("--part", type=int, default=0)
     ap.add_argument("--parts", type=int, default=1)
     ap.add_argument("--connect", required=True, help="Zenoh endpoints, comma-separated")
