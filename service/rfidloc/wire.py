@@ -429,8 +429,29 @@ def decode_truth(payload: bytes | str, *, max_bytes: int = DEFAULT_MAX_PAYLOAD_B
 
 
 def decode_pose(payload: bytes | str, *, max_bytes: int = DEFAULT_MAX_PAYLOAD_BYTES) -> PoseMessage:
-    """One pose message (what clients of the service receive)."""
-    return _validate(PoseMessage, parse_json(payload, max_bytes=max_bytes))
+    """One pose message (what clients of the service receive).
+
+    Parsed and validated in one pydantic-core pass, then checked finite (its floats are
+    unconstrained, and that parser reads ``NaN`` and ``Infinity``); anything the fast path
+    refuses goes the strict way, which names the drop reason.
+    """
+    raw = payload.encode("utf-8") if isinstance(payload, str) else bytes(payload)
+    if max_bytes > 0 and len(raw) > max_bytes:
+        raise WireError(DropReason.OVERSIZED, f"{len(raw)} bytes > limit {max_bytes}")
+    try:
+        pose = PoseMessage.model_validate_json(raw)
+    except (ValidationError, ValueError, RecursionError):
+        pose = None
+    if pose is not None and _pose_is_finite(pose):
+        return pose
+    return _validate(PoseMessage, parse_json(raw, max_bytes=max_bytes))
+
+
+def _pose_is_finite(pose: PoseMessage) -> bool:
+    values = [pose.t_update, pose.x, pose.y, *(v for row in pose.cov for v in row)]
+    values += [v for v in (pose.t, pose.theta, pose.range_m, pose.bearing_rad) if v is not None]
+    values += pose.quality.values()
+    return all(map(math.isfinite, values))
 
 
 def encode(message: _Message | list[_Message]) -> bytes:

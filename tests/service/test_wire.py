@@ -245,3 +245,33 @@ def test_is_batch_tells_arrays_from_single_rounds() -> None:
     assert not wire.is_batch(one)
     assert wire.is_batch(b"  [" + one + b"]")
     assert wire.decode_reads(b"[" + one + b"]") == wire.decode_reads(one)
+
+
+@pytest.mark.parametrize(
+    ("field", "text"),
+    [("x", "NaN"), ("t_update", "Infinity"), ("theta", "-Infinity"), ("t", "1e999")],
+)
+def test_decode_pose_refuses_non_finite_numbers_in_every_float(field: str, text: str) -> None:
+    """The one-pass pydantic-core parse reads NaN and Infinity; the pose decoder still
+    refuses them and names the reason, in plain fields, the covariance and the quality."""
+    doc = {
+        "v": 1, "site": "lab", "entity_id": "box1", "kind": "object", "frame": "world",
+        "t": 1.5, "t_update": 2.5, "x": 1.0, "y": 2.0, "theta": 0.1,
+        "cov": [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]],
+        "estimator": "map_match", "variant": "faithful", "status": "converged",
+        "quality": {"match_error_db": 0.5},
+    }  # fmt: skip
+    assert wire.decode_pose(json.dumps(doc).encode()).x == 1.0
+    text_doc = json.dumps(doc).replace(f'"{field}": {json.dumps(doc[field])}', f'"{field}": {text}')
+    with pytest.raises(WireError) as info:
+        wire.decode_pose(text_doc.encode())
+    assert info.value.reason is DropReason.NON_FINITE
+    for where in ("cov", "quality"):
+        bad = (
+            json.dumps(doc).replace("0.5}", "NaN}")
+            if where == "quality"
+            else (json.dumps(doc).replace("[0.0, 1.0, 0.0]", "[0.0, Infinity, 0.0]"))
+        )
+        with pytest.raises(WireError) as info:
+            wire.decode_pose(bad.encode())
+        assert info.value.reason is DropReason.NON_FINITE, where
