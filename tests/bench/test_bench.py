@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -141,6 +142,8 @@ def test_service_rows_are_measured(bench_doc: dict[str, Any]) -> None:
     rest = _rows(bench_doc, "rest_pose_latency_p99")["p99"]
     assert rest["detail"]["requests"] > 0
     assert _rows(bench_doc, "ws_delay_p99")["p99"]["detail"]["clients"] == 50
+    cores = _rows(bench_doc, "service_cores")["mean"]  # the service process did the work
+    assert len(cores["detail"]["by_instance"]) == 1 and 0 < cores["value"] < os.cpu_count() + 1
     # the engine's CPU budget: the recorded load all processed, nothing dropped
     cpu = _rows(bench_doc, "service_cpu")
     assert cpu["cores_needed"]["value"] > 0 and cpu["dispatch_cores"]["value"] > 0

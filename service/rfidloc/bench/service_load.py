@@ -446,7 +446,7 @@ def _tick_function(
     raise ValueError(role)
 
 
-API_ALONE_ROWS = ("rest_pose_latency_p99", "ws_delay_p99", "rss_peak")
+API_ALONE_ROWS = ("rest_pose_latency_p99", "ws_delay_p99", "rss_peak", "service_cores")
 #: ``api_alone``: the pose streams the shards publish at the full load, replayed by these
 #: processes straight to an API instance (no reads, no estimators).
 POSE_GENERATORS: tuple[tuple[str, int, int], ...] = (("poses", 0, 2), ("poses", 1, 2))
@@ -848,6 +848,16 @@ def _rss_mib(pid: int) -> float:
     return math.nan
 
 
+def _cpu_s(pid: int) -> float:
+    """User plus system CPU seconds of process ``pid`` so far (``/proc/PID/stat``)."""
+    try:
+        with open(f"/proc/{pid}/stat", encoding="utf-8") as fh:
+            fields = fh.read().rpartition(")")[2].split()
+        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    except (OSError, ValueError, IndexError):
+        return math.nan
+
+
 def _p(values: list[float], q: float) -> float:
     return float(np.percentile(values, q)) if values else math.nan
 
@@ -1091,6 +1101,9 @@ def run(
                         "t": time.monotonic() - t_run,
                         "rss_mib": sum(rss),
                         "rss_mib_by_instance": rss,
+                        "cpu_s_by_instance": [
+                            _cpu_s(i.proc.pid) if i.proc else math.nan for i in services
+                        ],
                         "ingress": _sum(m, "rfidloc_queue_depth", 'queue="ingress"'),
                         "entities": _sum(m, "rfidloc_queue_depth", 'queue="entities"'),
                         "reads_in": _sum(m, "rfidloc_reads_received_total"),
@@ -1233,6 +1246,9 @@ def _report(
         (np.mean(backlog[half:]) - np.mean(backlog[:half])) / (duration / 2) if half else math.nan
     )
     poses_robot = min(ws["poses"]) if ws["poses"] else 0
+    cpu = np.asarray([s_["cpu_s_by_instance"] for s_ in samples], dtype=float)
+    span = samples[-1]["t"] - samples[0]["t"] if len(samples) > 1 else math.nan
+    cores = (cpu[-1] - cpu[0]) / span if len(samples) > 1 else np.full(cpu.shape[1:], math.nan)
     ws_dropped = _sum(m2, "rfidloc_ws_poses_dropped_total") - _sum(
         m0, "rfidloc_ws_poses_dropped_total"
     )
@@ -1317,6 +1333,15 @@ def _report(
             t["rss_peak"],
             lower_is_better=True,
             series=rss,
+        ),
+        row(
+            "service_cores",
+            "mean",
+            "cores",
+            float(np.sum(cores)),
+            None,
+            note="CPU seconds per second of the service's processes while the load ran",
+            by_instance=cores.tolist(),
         ),
     ]
     details = {
