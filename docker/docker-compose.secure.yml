@@ -1,6 +1,8 @@
 # Overlay: the Zenoh bus with TLS and user/password authentication (docs/deployment.md,
 # "Zenoh user/password authentication"). Run it on top of the base file:
 #   docker compose -f docker/docker-compose.yml -f docker/docker-compose.secure.yml up --build
+# It configures service and emulators only; for the sharded deployment add
+# docker-compose.shards.yml and docker-compose.shards.secure.yml (see the latter's header).
 # It needs, next to this file and never committed:
 #   certs/ca.pem, certs/router.pem, certs/router-key.pem   (your CA and the router's certificate)
 #   secrets/zenoh-users.txt        (the router's dictionary, one user:password a line)

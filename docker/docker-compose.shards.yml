@@ -2,6 +2,8 @@
 # on top of the base file:
 #   docker compose -f docker/docker-compose.yml -f docker/docker-compose.shards.yml up --build
 #   open http://localhost:8000/        (the API instance: the whole site)
+# Behind the TLS + user/password router (docker-compose.secure.yml) add
+# docker-compose.shards.secure.yml as well: see its header for the order of the four files.
 # Three `rfidloc serve` instances on the same image, each with its own SQLite volume and the
 # same site file, each a Zenoh client of the router (explicit endpoint, multicast off):
 #   service       the API instance (RFIDLOC_SHARD_READERS=[]): estimates nothing; with
