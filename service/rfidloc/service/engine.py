@@ -860,13 +860,12 @@ def _pose_key(site: str, pose: wire.PoseMessage) -> str:
     return f"{wire.PREFIX}/{site}/poses/{pose.entity_id}"
 
 
-def pose_selected(pose: dict[str, Any], entities: set[str] | None, kinds: set[str] | None) -> bool:
-    """Whether a pose's entity and kind pass the (optional) filters."""
-    return (not entities or pose["entity_id"] in entities) and (not kinds or pose["kind"] in kinds)
-
-
 def poses_filtered(
     poses: Iterable[dict[str, Any]], entities: set[str] | None, kinds: set[str] | None
 ) -> list[dict[str, Any]]:
     """Poses whose entity and kind pass the (optional) filters."""
-    return [p for p in poses if pose_selected(p, entities, kinds)]
+    return [
+        p
+        for p in poses
+        if (not entities or p["entity_id"] in entities) and (not kinds or p["kind"] in kinds)
+    ]

@@ -33,7 +33,7 @@ from typing import Any
 from fastapi import APIRouter, WebSocket, WebSocketDisconnect, status
 
 from rfidloc.service.api.deps import ServiceState, ws_read_allowed
-from rfidloc.service.engine import pose_selected, poses_filtered
+from rfidloc.service.engine import poses_filtered
 
 router = APIRouter(tags=["ws"])
 
@@ -53,12 +53,6 @@ class WsFilter:
         if self.site and site != self.site:
             return []
         return poses_filtered(poses, self.entities or None, self.kinds or None)
-
-    def wants(self, site: str, pose: dict[str, Any]) -> bool:
-        """Whether :meth:`apply` keeps ``pose`` of ``site``."""
-        if self.site and site != self.site:
-            return False
-        return pose_selected(pose, self.entities or None, self.kinds or None)
 
     def key(self) -> tuple[str | None, frozenset[str], frozenset[str]]:
         """Equal for filters that select the same poses (``subscribe`` changes it)."""
@@ -127,17 +121,8 @@ class Hub:
         self._lock = threading.Lock()
 
     def publish(self, site: str, poses: list[dict[str, Any]]) -> None:
-        """Engine listener: called on a worker thread; never blocks.
-
-        Keeps only the poses some client wants: a loop that falls behind then holds just
-        those until it flushes (an API instance's clients of the robots' poses had it hold
-        the whole mirrored stream, 90 % objects: 500 MiB more, and later batches).
-        """
+        """Engine listener: called on a worker thread; never blocks."""
         if not self.clients:
-            return
-        filters = {f.key(): f for f, _ in list(self.clients.values())}.values()
-        poses = [p for p in poses if any(f.wants(site, p) for f in filters)]
-        if not poses:
             return
         with self._lock:
             self._pending.append((site, poses))
