@@ -15,6 +15,7 @@ from __future__ import annotations
 import json
 import math
 import re
+from collections.abc import Callable
 from dataclasses import dataclass
 from enum import StrEnum
 from typing import Annotated, Any, Literal, TypeVar
@@ -119,8 +120,8 @@ class ReadRound(_Message):
 @dataclass(frozen=True, slots=True)
 class QueuedRound:
     """A validated :class:`ReadRound` as it waits in an estimator's queue: the fields the
-    estimators use, each read an ``(epc, rssi_dbm)`` pair. It holds 6x less memory than the
-    model it comes from (docs/reliability.md, "What a queued job holds")."""
+    estimators use, each read an ``(epc, rssi_dbm)`` pair. It holds 6-13x less memory than
+    the models it comes from (docs/reliability.md, "Compact queued rounds")."""
 
     reader_id: str
     seq: int
@@ -315,11 +316,17 @@ def _finite_float(text: str) -> float:
     return value
 
 
-def parse_json(payload: bytes | str, *, max_bytes: int = DEFAULT_MAX_PAYLOAD_BYTES) -> Any:
-    """Strict JSON: size limit, UTF-8, no NaN/Infinity, no numbers that overflow."""
+def _bounded_bytes(payload: bytes | str, max_bytes: int) -> bytes:
+    """The payload as bytes, refused (``oversized``) above ``max_bytes`` (0: no limit)."""
     raw = payload.encode("utf-8") if isinstance(payload, str) else bytes(payload)
     if max_bytes > 0 and len(raw) > max_bytes:
         raise WireError(DropReason.OVERSIZED, f"{len(raw)} bytes > limit {max_bytes}")
+    return raw
+
+
+def parse_json(payload: bytes | str, *, max_bytes: int = DEFAULT_MAX_PAYLOAD_BYTES) -> Any:
+    """Strict JSON: size limit, UTF-8, no NaN/Infinity, no numbers that overflow."""
+    raw = _bounded_bytes(payload, max_bytes)
     try:
         text = raw.decode("utf-8")
     except UnicodeDecodeError as exc:
@@ -353,13 +360,20 @@ def _validate(model: type[M], obj: Any) -> M:
 _LIST_ADAPTERS: dict[type[BaseModel], TypeAdapter[Any]] = {}
 
 
-def _parse_fast(model: type[M], raw: bytes) -> list[M] | None:
+def _t_is_finite(msg: Any) -> bool:
+    """A round's or odometry message's one unconstrained float, ``t``, is finite."""
+    return math.isfinite(msg.t)
+
+
+def _parse_fast(
+    model: type[M], raw: bytes, finite: Callable[[M], bool] = _t_is_finite
+) -> list[M] | None:
     """Parse and validate in one pass in pydantic-core (no Python objects in between).
 
     None when the fast path refuses anything, so that the strict path
     (:func:`parse_json` then :func:`_validate`) names the precise drop reason; what the fast
-    path accepts, the strict path accepts too (the unconstrained float ``t`` is the only
-    field where it would let an infinity through, so it is checked here).
+    path accepts, the strict path accepts too (pydantic-core reads ``NaN`` and ``Infinity``
+    into unconstrained floats, so ``finite`` checks those of ``model``).
     """
     try:
         if is_batch(raw):
@@ -371,7 +385,7 @@ def _parse_fast(model: type[M], raw: bytes) -> list[M] | None:
             msgs = [model.model_validate_json(raw)]
     except (ValidationError, ValueError, RecursionError):
         return None
-    if not all(math.isfinite(m.t) for m in msgs):  # type: ignore[attr-defined]
+    if not all(map(finite, msgs)):
         return None
     return msgs
 
@@ -380,9 +394,7 @@ def _decode_batch(
     model: type[M], payload: bytes | str, id_field: str, key_id: str | None, max_bytes: int
 ) -> list[M]:
     """One message (object) or a batch (array) of ``model``, each carrying the key's id."""
-    raw = payload.encode("utf-8") if isinstance(payload, str) else bytes(payload)
-    if max_bytes > 0 and len(raw) > max_bytes:
-        raise WireError(DropReason.OVERSIZED, f"{len(raw)} bytes > limit {max_bytes}")
+    raw = _bounded_bytes(payload, max_bytes)
     msgs = _parse_fast(model, raw)
     if msgs is None:
         obj = parse_json(raw, max_bytes=max_bytes)
@@ -429,25 +441,17 @@ def decode_truth(payload: bytes | str, *, max_bytes: int = DEFAULT_MAX_PAYLOAD_B
 
 
 def decode_pose(payload: bytes | str, *, max_bytes: int = DEFAULT_MAX_PAYLOAD_BYTES) -> PoseMessage:
-    """One pose message (what clients of the service receive).
-
-    Parsed and validated in one pydantic-core pass, then checked finite (its floats are
-    unconstrained, and that parser reads ``NaN`` and ``Infinity``); anything the fast path
-    refuses goes the strict way, which names the drop reason.
-    """
-    raw = payload.encode("utf-8") if isinstance(payload, str) else bytes(payload)
-    if max_bytes > 0 and len(raw) > max_bytes:
-        raise WireError(DropReason.OVERSIZED, f"{len(raw)} bytes > limit {max_bytes}")
-    try:
-        pose = PoseMessage.model_validate_json(raw)
-    except (ValidationError, ValueError, RecursionError):
-        pose = None
-    if pose is not None and _pose_is_finite(pose):
-        return pose
+    """One pose message (what clients of the service receive); one pydantic-core pass
+    (:func:`_parse_fast`), the strict path naming the reason of a refusal."""
+    raw = _bounded_bytes(payload, max_bytes)
+    poses = None if is_batch(raw) else _parse_fast(PoseMessage, raw, _pose_is_finite)
+    if poses:
+        return poses[0]
     return _validate(PoseMessage, parse_json(raw, max_bytes=max_bytes))
 
 
 def _pose_is_finite(pose: PoseMessage) -> bool:
+    """Every float of a pose is finite (none of them is constrained)."""
     values = [pose.t_update, pose.x, pose.y, *(v for row in pose.cov for v in row)]
     values += [v for v in (pose.t, pose.theta, pose.range_m, pose.bearing_rad) if v is not None]
     values += pose.quality.values()
