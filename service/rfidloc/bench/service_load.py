@@ -461,7 +461,7 @@ def _pose_ticks(part, parts, plan, pub, counts, wire, clock):  # type: ignore[no
     identity = [[1e-4, 0.0, 0.0], [0.0, 1e-4, 0.0], [0.0, 0.0, 1e-3]]
 
     def pose(entity: str, kind: str, frame: str, estimator: str, x: float, y: float) -> dict:
-        doc = wire.PoseMessage(
+        return wire.PoseMessage(
             site=SITE,
             entity_id=entity,
             kind=kind,
@@ -477,7 +477,6 @@ def _pose_ticks(part, parts, plan, pub, counts, wire, clock):  # type: ignore[no
             status="converged",
             source_seq=0,
         ).model_dump(mode="json")  # a valid pose, as the shards publish it
-        return doc
 
     robots = [
         (
@@ -500,9 +499,10 @@ def _pose_ticks(part, parts, plan, pub, counts, wire, clock):  # type: ignore[no
         if r % parts != part:
             continue
         for t in range(TAGS_PER_UHF_ROBOT):
-            entity = wire.tag_entity_id(f"uhf{r}", epc_uhf(r, t))
-            key = f"{wire.PREFIX}/{SITE}/poses/{entity}"
-            tags.append((key, pose(entity, "tag", f"robot/uhf{r}", "uhf_tag_pf", 1.0, 0.5)))
+            robot, epc = f"uhf{r}", epc_uhf(r, t)
+            entity = wire.tag_entity_id(robot, epc)
+            key = wire.tag_pose_key(SITE, robot, epc)
+            tags.append((key, pose(entity, "tag", f"robot/{robot}", "uhf_tag_pf", 1.0, 0.5)))
 
     def tick(k: int) -> None:
         due = robots + (objects + tags if k % 2 == 0 else [])
