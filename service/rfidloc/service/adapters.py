@@ -78,6 +78,15 @@ class Output:
         )
 
 
+def _peak_rssi(rnd: wire.QueuedRound) -> dict[str, float]:
+    """The strongest RSSI of each EPC read with one in the round (the map matcher's P_i)."""
+    best: dict[str, float] = {}
+    for epc, rssi in rnd.reads:
+        if rssi is not None:
+            best[epc] = max(rssi, best.get(epc, -math.inf))
+    return best
+
+
 def _finite_or_none(v: float | None) -> float | None:
     return None if v is None or not math.isfinite(float(v)) else float(v)
 
@@ -790,10 +799,7 @@ class MapMatchAdapter(Adapter):
 
     def on_rounds(self, rounds: list[wire.QueuedRound], *, batch: bool) -> set[str]:
         for rnd in rounds:
-            best: dict[str, float] = {}
-            for epc, rssi in rnd.reads:
-                if rssi is not None and epc in self._epcs:
-                    best[epc] = max(rssi, best.get(epc, -math.inf))
+            best = _peak_rssi(rnd)
             self.matcher.update_observation([best.get(e) for e in self._epcs], t=rnd.t)
             self.last_seq = rnd.seq
             self._counted("observation")
@@ -883,10 +889,7 @@ class MapMatchGroupAdapter(Adapter):
             if any(m.entity_id in dirty for m in members):
                 self._match(todo)  # an object's second round waits for its first
                 todo, dirty = [], set()
-            best: dict[str, float] = {}
-            for epc, rssi in rnd.reads:
-                if rssi is not None:
-                    best[epc] = max(rssi, best.get(epc, -math.inf))
+            best = _peak_rssi(rnd)
             todo += [(m, [best.get(e) for e in m._epcs], rnd) for m in members]
             dirty.update(m.entity_id for m in members)
         self._match(todo)
