@@ -573,8 +573,12 @@ paths:
       tags:
       - entities
       summary: History
-      description: Stored poses of one entity, oldest first (``t_update`` in [from,
-        to]).
+      description: 'Poses of one entity, oldest first (``t_update`` in [from, to]),
+        the newest ``limit``
+
+        of those stored in SQLite and those computed but not written yet (a read writes
+
+        nothing).'
       operationId: history_api_v1_sites__site__entities__entity_id__history_get
       parameters:
       - name: entity_id
@@ -733,15 +737,13 @@ paths:
         required: false
         schema:
           anyOf:
-          - enum:
-            - hf_mcl
-            - uhf_tag_pf
-            - map_match
-            type: string
+          - type: string
           - type: 'null'
-          description: which estimator of the entity (a robot may run two)
+          description: 'which estimator of the entity (a robot may run two): a registered
+            estimator kind (hf_mcl, uhf_tag_pf, map_match)'
           title: Estimator
-        description: which estimator of the entity (a robot may run two)
+        description: 'which estimator of the entity (a robot may run two): a registered
+          estimator kind (hf_mcl, uhf_tag_pf, map_match)'
       responses:
         '200':
           description: Successful Response
@@ -828,15 +830,13 @@ paths:
         required: false
         schema:
           anyOf:
-          - enum:
-            - hf_mcl
-            - uhf_tag_pf
-            - map_match
-            type: string
+          - type: string
           - type: 'null'
-          description: which estimator of the entity (a robot may run two)
+          description: 'which estimator of the entity (a robot may run two): a registered
+            estimator kind (hf_mcl, uhf_tag_pf, map_match)'
           title: Estimator
-        description: which estimator of the entity (a robot may run two)
+        description: 'which estimator of the entity (a robot may run two): a registered
+          estimator kind (hf_mcl, uhf_tag_pf, map_match)'
       requestBody:
         required: true
         content:
@@ -934,15 +934,13 @@ paths:
         required: false
         schema:
           anyOf:
-          - enum:
-            - hf_mcl
-            - uhf_tag_pf
-            - map_match
-            type: string
+          - type: string
           - type: 'null'
-          description: which estimator of the entity (a robot may run two)
+          description: 'which estimator of the entity (a robot may run two): a registered
+            estimator kind (hf_mcl, uhf_tag_pf, map_match)'
           title: Estimator
-        description: which estimator of the entity (a robot may run two)
+        description: 'which estimator of the entity (a robot may run two): a registered
+          estimator kind (hf_mcl, uhf_tag_pf, map_match)'
       responses:
         '200':
           description: Successful Response
@@ -1033,15 +1031,13 @@ paths:
         required: false
         schema:
           anyOf:
-          - enum:
-            - hf_mcl
-            - uhf_tag_pf
-            - map_match
-            type: string
+          - type: string
           - type: 'null'
-          description: which estimator of the entity (a robot may run two)
+          description: 'which estimator of the entity (a robot may run two): a registered
+            estimator kind (hf_mcl, uhf_tag_pf, map_match)'
           title: Estimator
-        description: which estimator of the entity (a robot may run two)
+        description: 'which estimator of the entity (a robot may run two): a registered
+          estimator kind (hf_mcl, uhf_tag_pf, map_match)'
       responses:
         '200':
           description: Successful Response
@@ -1533,11 +1529,8 @@ components:
       properties:
         kind:
           type: string
-          enum:
-          - hf_mcl
-          - uhf_tag_pf
-          - map_match
           title: Kind
+          description: an estimator kind (rfidloc.estimation)
         variant:
           type: string
           title: Variant
@@ -2420,11 +2413,8 @@ components:
           title: Name
         kind:
           type: string
-          enum:
-          - hf_mcl
-          - uhf_tag_pf
-          - map_match
           title: Kind
+          description: an estimator kind (rfidloc.estimation)
         params:
           additionalProperties: true
           type: object

@@ -1,7 +1,8 @@
 """Typed Python client of the rfidloc service (REST, WebSocket stream, Zenoh).
 
-The models are the service's own (:mod:`rfidloc.wire`, :mod:`rfidloc.sites`,
-:mod:`rfidloc.service.api.models`): there is one definition of each message.
+The models are the service's own (:mod:`rfidloc.wire`, :mod:`rfidloc.api_models`, and
+:mod:`rfidloc.sites`, imported only where a site document is used): one definition of each
+message. Importing the package loads neither the estimation core nor scipy.
 """
 
 from __future__ import annotations

@@ -5,14 +5,16 @@ from __future__ import annotations
 import os
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import TYPE_CHECKING, Any, TypeVar
 from urllib.parse import quote
 
 import httpx
 from pydantic import BaseModel, TypeAdapter
 
 from rfidloc import wire
-from rfidloc.sites import Site, load_site
+
+if TYPE_CHECKING:  # the site document loads the estimation core: only where it is used
+    from rfidloc.sites import Site
 
 DEFAULT_URL = "http://127.0.0.1:8000"
 URL_ENV = "RFIDLOC_URL"
@@ -103,6 +105,8 @@ def check(response: httpx.Response) -> httpx.Response:
 
 def site_document(site: Site | dict[str, Any] | str | Path) -> Site:
     """A validated site: a model, a dict, or a YAML/JSON file path."""
+    from rfidloc.sites import Site, load_site
+
     if isinstance(site, Site):
         return site
     if isinstance(site, dict):

@@ -2,7 +2,7 @@
 
 The sync and async clients (:mod:`rfidloc_client.rest`) only execute these calls, so the
 two cannot drift apart. The models are the service's own: :mod:`rfidloc.wire`,
-:mod:`rfidloc.sites` and :mod:`rfidloc.service.api.models`.
+:mod:`rfidloc.sites` and :mod:`rfidloc.api_models`.
 """
 
 from __future__ import annotations
@@ -10,13 +10,13 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Generic, TypeVar
+from typing import TYPE_CHECKING, Any, Generic, TypeVar
 
 import httpx
 from pydantic import BaseModel
 
 from rfidloc import wire
-from rfidloc.service.api.models import (
+from rfidloc.api_models import (
     EntityList,
     Health,
     InitialPose,
@@ -26,7 +26,10 @@ from rfidloc.service.api.models import (
     SiteList,
     SitePut,
 )
-from rfidloc.sites import Site
+
+if TYPE_CHECKING:
+    from rfidloc.sites import Site
+
 from rfidloc_client._common import (
     POSE_LIST,
     entity_path,
@@ -78,6 +81,8 @@ def sites() -> Call[SiteList]:
 
 
 def site(name: str) -> Call[Site]:
+    from rfidloc.sites import Site  # the document loads the estimation core: only here
+
     return Call("GET", f"/sites/{seg(name)}", _model(Site))
 
 

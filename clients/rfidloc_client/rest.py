@@ -12,12 +12,12 @@ from __future__ import annotations
 
 from pathlib import Path
 from types import TracebackType
-from typing import Any, Self, TypeVar
+from typing import TYPE_CHECKING, Any, Self, TypeVar
 
 import httpx
 
 from rfidloc import wire
-from rfidloc.service.api.models import (
+from rfidloc.api_models import (
     EntityList,
     Health,
     InitialPose,
@@ -27,9 +27,11 @@ from rfidloc.service.api.models import (
     SiteList,
     SitePut,
 )
-from rfidloc.sites import Site
 from rfidloc_client import calls
 from rfidloc_client._common import ApiError, Endpoint, check
+
+if TYPE_CHECKING:
+    from rfidloc.sites import Site
 
 T = TypeVar("T")
 

@@ -84,7 +84,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
     if args.db:
         overrides["db_path"] = Path(args.db)
     settings = ServiceSettings(**overrides)  # type: ignore[arg-type]
-    from rfidloc.service.adapters import resolve_site
+    from rfidloc.estimation import resolve_site
     from rfidloc.sites import load_site
 
     for path in settings.site_files:

@@ -9,8 +9,8 @@ the robot's true pose at ``t``).
 
 The offline run is the same estimators, in process, on the same messages: the very streams
 the emulators publish (:mod:`rfidloc.sim.world`, same seed and epoch) merged in due order and
-fed to the service's adapters (:mod:`rfidloc.service.adapters`, same seed), without a
-network. The end-to-end figures should match it; a difference is what the network path
+fed to the estimation layer's feeders (:mod:`rfidloc.estimation.offline`, same seed), without
+a network. The end-to-end figures should match it; a difference is what the network path
 costs (lost or reordered messages, sweeps and periods closed by the idle timer). Under load
 the service folds queued updates into one published estimate, so the comparison
 (``comparison``) takes the offline poses at the same (entity, t) as the published ones;
@@ -37,7 +37,7 @@ import tempfile
 import threading
 import time
 from bisect import bisect_right
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -146,43 +146,26 @@ def merged_streams(
 def offline_run(
     scenario: Scenario, *, seed: int, epoch: float, duration_s: float, service_seed: int
 ) -> Recorder:
-    """The same estimators (the service's adapters, seeded alike) on the same messages."""
-    from rfidloc.service.adapters import Resources, build_adapter, resolve_site
+    """The same estimators (the estimation layer's feeders, seeded alike) on the same
+    messages (:func:`rfidloc.estimation.offline.run`)."""
+    from rfidloc.estimation import offline
 
     site = scenario.site
-    resources = Resources.create()
-    adapters = {
-        (spec.kind, spec.entity_id): build_adapter(spec, seed=service_seed, resources=resources)
-        for spec in resolve_site(site)
-    }
     rec = Recorder()
 
-    def emit(adapter: Any, dirty: set[str]) -> None:
-        if dirty:
-            for out in adapter.outputs(dirty):
-                rec.add_pose(pose_record(out.pose_message(site.name, math.nan)))
+    def messages() -> Iterator[offline.Message]:
+        for pub in merged_streams(scenario, seed=seed, epoch=epoch, duration_s=duration_s):
+            if pub.channel == "truth":
+                rec.add_truth(wire.decode_truth(pub.payload))
+            elif pub.channel == "odom":
+                yield from wire.decode_odometry(pub.payload)
+            else:
+                reader = wire.parse_key(pub.key).entity
+                rounds = wire.decode_reads(pub.payload, reader_id=reader)
+                yield rounds if len(rounds) > 1 else rounds[0]  # an array of more is a sweep
 
-    for pub in merged_streams(scenario, seed=seed, epoch=epoch, duration_s=duration_s):
-        parsed = wire.parse_key(pub.key)
-        if pub.channel == "truth":
-            rec.add_truth(wire.decode_truth(pub.payload))
-        elif pub.channel == "odom":
-            for msg in wire.decode_odometry(pub.payload):
-                for (_, entity), a in adapters.items():
-                    if entity == msg.robot_id:
-                        emit(a, a.on_odometry(msg))
-        else:
-            rounds = wire.decode_reads(pub.payload, reader_id=parsed.entity)
-            by_slot: dict[tuple[str, str], list[wire.QueuedRound]] = {}
-            for rnd in rounds:
-                queued = wire.QueuedRound.of(rnd)
-                for route in site.routes(rnd.reader_id, rnd.antenna):
-                    by_slot.setdefault((route.kind, route.entity_id), []).append(queued)
-            for key, rs in by_slot.items():
-                if key in adapters:
-                    emit(adapters[key], adapters[key].on_rounds(rs, batch=len(rounds) > 1))
-    for a in adapters.values():
-        emit(a, a.tick())
+    for out in offline.run(site, messages(), seed=service_seed):
+        rec.add_pose(pose_record(out.pose_message(site.name, math.nan)))
     rec.finalise()
     return rec
 
@@ -611,9 +594,9 @@ def results_markdown(docs: list[dict[str, Any]], json_dir: str) -> str:
         "",
         "Every figure below comes from the `rfidloc eval` runs listed with it (real processes:",
         "`rfidloc serve` and one emulator process per robot/fixed reader, Zenoh on loopback).",
-        "`offline` is the in-process library run of the same estimators (the service's",
-        "adapters) on the same simulated messages (same scenario, seed and epoch), taken at the",
-        "same observation times as the published poses; `rel` = e2e / offline - 1.",
+        "`offline` is the in-process library run of the same estimators (the estimation",
+        "layer's feeders) on the same simulated messages (same scenario, seed and epoch),",
+        "taken at the same observation times as the published poses; `rel` = e2e / offline - 1.",
         f"JSON documents: `{json_dir}`. Metrics are over the poses reported converged.",
         "",
     ]

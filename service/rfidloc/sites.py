@@ -2,30 +2,51 @@
 
 One validated pydantic document, loaded from YAML at start-up (``rfidloc serve --site``) or
 sent over REST (``PUT /api/v1/sites/{site}``). Cross-field errors name the offending field.
-Routing (which reader feeds which estimator) is derived from it by :meth:`Site.routes`.
+Routing (which reader feeds which estimator) is derived from it by each estimator's plug-in
+(:func:`rfidloc.estimation.routes`).
 
-Estimator parameters (``estimator.params``) are the fields of the estimator's own pydantic
-config class; :mod:`rfidloc.service.adapters` builds and validates that config from the site,
-so a parameter has exactly one definition (the estimator's).
+Estimator kinds are the names in :data:`rfidloc.estimation.ESTIMATORS`; validation checks
+them, and runs each plug-in's site checks, through that registry (imported when a document
+is validated: the estimation layer imports this module, not the other way round). Estimator
+parameters (``estimator.params``) are the fields of the estimator's own pydantic config
+class; :func:`rfidloc.estimation.resolve_site` builds and validates that config from the
+site, so a parameter has exactly one definition (the estimator's).
 """
 
 from __future__ import annotations
 
 import functools
 from collections.abc import Iterator
-from dataclasses import dataclass
 from pathlib import Path
-from typing import Annotated, Any, Literal, Self
+from typing import TYPE_CHECKING, Annotated, Any, Literal, Self
 
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field, model_validator
 
 from rfidloc.core.antenna import AntennaPattern
 from rfidloc.core.hf import lattice_pitch
 from rfidloc.core.pathloss import PathLossModel
 from rfidloc.wire import Epc, Identifier
 
-EstimatorKind = Literal["hf_mcl", "uhf_tag_pf", "map_match"]
+if TYPE_CHECKING:
+    from rfidloc.estimation.base import EstimatorPlugin
+
+
+def _estimator(kind: str) -> EstimatorPlugin[Any]:
+    """The registered plug-in of ``kind`` (ValueError naming the known kinds)."""
+    from rfidloc.estimation import plugin
+
+    return plugin(kind)
+
+
+def _registered(kind: str) -> str:
+    _estimator(kind)
+    return kind
+
+
+EstimatorKind = Annotated[
+    str, AfterValidator(_registered), Field(description="an estimator kind (rfidloc.estimation)")
+]
 
 
 class _Strict(BaseModel):
@@ -125,15 +146,14 @@ class RobotSpec(_Strict):
     @model_validator(mode="after")
     def _one_of_each(self) -> Self:
         kinds = [e.kind for e in self.estimators]
-        if "map_match" in kinds:
-            raise ValueError("estimators: map_match localises objects, not robots")
+        for kind in kinds:
+            if _estimator(kind).on_objects:
+                raise ValueError(f"estimators: {kind} localises objects, not robots")
         if len(set(kinds)) != len(kinds):
             raise ValueError("estimators: one estimator of each kind per robot")
-        if "hf_mcl" in kinds and self.floor_map is None:
-            raise ValueError("floor_map: required by the hf_mcl estimator")
         return self
 
-    def estimator(self, kind: EstimatorKind) -> EstimatorSpec | None:
+    def estimator(self, kind: str) -> EstimatorSpec | None:
         """The robot's estimator of ``kind``, or None."""
         return next((e for e in self.estimators if e.kind == kind), None)
 
@@ -168,8 +188,8 @@ class ObjectSpec(_Strict):
 
     @model_validator(mode="after")
     def _check(self) -> Self:
-        if self.estimator.kind != "map_match":
-            raise ValueError("estimator.kind: objects use map_match")
+        if not _estimator(self.estimator.kind).on_objects:
+            raise ValueError(f"estimator.kind: {self.estimator.kind} does not localise objects")
         epcs = [t.epc for t in self.tags]
         dup = sorted({e for e in epcs if epcs.count(e) > 1})
         if dup:
@@ -292,14 +312,6 @@ class FloorMap(_Strict):
         return list(self.tags) + (self.lattice.tags() if self.lattice else [])
 
 
-@dataclass(frozen=True)
-class Route:
-    """Where a reader's antenna feeds: an estimator of one entity."""
-
-    kind: EstimatorKind
-    entity_id: str
-
-
 class Site(_Strict):
     """A whole site. ``name`` is the ``{site}`` key chunk."""
 
@@ -336,9 +348,6 @@ class Site(_Strict):
                 raise ValueError(f"robots[{i}]: robot {robot.id!r} has no readers")
             if robot.floor_map is not None and robot.floor_map not in maps:
                 raise ValueError(f"robots[{i}].floor_map: unknown floor map {robot.floor_map!r}")
-            for kind, band in (("hf_mcl", "hf"), ("uhf_tag_pf", "uhf")):
-                if robot.estimator(kind) and not any(r.band == band for r in own):  # type: ignore[arg-type]
-                    raise ValueError(f"robots[{i}].estimators: {kind} needs a {band} reader")
             for j, est in enumerate(robot.estimators):
                 _check_variant(f"robots[{i}].estimators[{j}].variant", est, variants)
         claimed: dict[str, str] = {}
@@ -362,6 +371,9 @@ class Site(_Strict):
                     )
                 claimed[tag.epc] = obj.id
             _check_variant(f"objects[{i}].estimator.variant", obj.estimator, variants)
+        from rfidloc.estimation import check_site
+
+        check_site(self)  # each plug-in's own checks
         return self
 
     # ------------------------------------------------------------ lookups
@@ -396,34 +408,19 @@ class Site(_Strict):
         base = dict(variant.params) if variant is not None else {}
         return base | spec.params
 
-    def routes(self, reader_id: str, antenna: int) -> list[Route]:
-        """Estimators fed by one antenna of one reader (the issue's routing rules).
+    def estimator_specs(self) -> Iterator[tuple[str, str, EstimatorSpec]]:
+        """(field path, entity id, spec) of every estimator the site runs, in site order:
+        the robots' estimators, then the objects'."""
+        for i, robot in enumerate(self.robots):
+            for j, est in enumerate(robot.estimators):
+                yield f"robots[{i}].estimators[{j}]", robot.id, est
+        for i, obj in enumerate(self.objects):
+            yield f"objects[{i}].estimator", obj.id, obj.estimator
 
-        An HF reader on a robot feeds that robot's MCL; a UHF reader on a robot feeds the
-        robot's tag tracker (one filter per tracked tag); a fixed antenna feeds the map matcher
-        of every object it observes.
-        """
-        reader = self.reader(reader_id)
-        if reader is None or reader.antenna(antenna) is None:
-            return []
-        if reader.robot is not None:
-            robot = self.robot(reader.robot)
-            assert robot is not None
-            kind: EstimatorKind = "hf_mcl" if reader.band == "hf" else "uhf_tag_pf"
-            return [Route(kind, robot.id)] if robot.estimator(kind) else []
-        return [
-            Route("map_match", o.id)
-            for o in self.objects
-            if o.observed_by.reader == reader_id and o.observed_by.antenna == antenna
-        ]
-
-    def estimator_entities(self) -> Iterator[tuple[EstimatorKind, str]]:
+    def estimator_entities(self) -> Iterator[tuple[str, str]]:
         """Every (estimator kind, entity id) the site runs."""
-        for robot in self.robots:
-            for est in robot.estimators:
-                yield est.kind, robot.id
-        for obj in self.objects:
-            yield "map_match", obj.id
+        for _, entity_id, spec in self.estimator_specs():
+            yield spec.kind, entity_id
 
 
 def _unique(field: str, ids: list[str]) -> None:

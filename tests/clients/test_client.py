@@ -17,8 +17,8 @@ import yaml
 from support import YARD, ObjectFeeder, live_service, wait_for
 
 from rfidloc import wire
+from rfidloc.api_models import EntityList, Health, Particles, Ready, SiteList
 from rfidloc.cli import main as cli_main
-from rfidloc.service.api.models import EntityList, Health, Particles, Ready, SiteList
 from rfidloc.sites import Site, load_site
 from rfidloc_client import (
     ApiError,

@@ -183,7 +183,7 @@ def test_periodic_snapshots_let_a_crashed_engine_resume(tmp_path: Path) -> None:
         assert metrics.registry.get_sample_value("rfidloc_snapshots_restored_total") == 3
         runtime = other.site("lab")
         assert runtime is not None
-        assert runtime.slots[("hf_mcl", "r1")].adapter.updates == 5
+        assert runtime.slots[("hf_mcl", "r1")].feeder.updates == 5
         other_store.close()
     finally:
         engine.stop()
@@ -214,7 +214,7 @@ def test_replacing_a_site_under_load_loses_no_update(
     assert feeder_done.is_set() and engine.drain(20)
     runtime = engine.site("lab")
     assert runtime is not None
-    hf = runtime.slots[("hf_mcl", "r1")].adapter
+    hf = runtime.slots[("hf_mcl", "r1")].feeder
     assert hf.updates == 199  # every period closed by the next round, across replacements
     assert _dropped(metrics, "queue_full") == 0
     assert hf.last_seq == 198
@@ -235,7 +235,7 @@ def test_objects_of_one_reader_share_a_slot_and_actions_stay_per_object(tmp_path
         runtime = engine.site("lab")
         assert runtime is not None
         groups = [s for (k, _), s in runtime.slots.items() if k == "map_match"]
-        assert len(groups) == 1 and groups[0].adapter.routed_entities() == ["box", "crate"]
+        assert len(groups) == 1 and groups[0].feeder.routed_entities() == ["box", "crate"]
         rssi = {"B0B0001": -50.0, "B0B0002": -53.0, "B0B0003": -54.0}
         rssi |= {"C0C0001": -58.0, "C0C0002": -57.0, "C0C0003": -60.0}
         for seq in range(5):
@@ -243,9 +243,10 @@ def test_objects_of_one_reader_share_a_slot_and_actions_stay_per_object(tmp_path
             rnd = wire.ReadRound(reader_id="fix0", seq=seq, t=time.time(), antenna=1, reads=reads)
             engine.ingest("reads", wire.reads_key("lab", "fix0"), wire.encode(rnd))
         assert engine.drain(10.0)
-        assert {"box", "crate"} <= set(runtime.latest)
-        assert runtime.latest["box"]["x"] != runtime.latest["crate"]["x"]
-        group = groups[0].adapter
+        latest = engine.latest("lab")
+        assert {"box", "crate"} <= set(latest)
+        assert latest["box"]["x"] != latest["crate"]["x"]
+        group = groups[0].feeder
         before = group.for_entity("crate").matcher.estimate()
         engine.run_action(
             "lab", "map_match", group.entity_id, lambda a: a.for_entity("box").reset(), "box"

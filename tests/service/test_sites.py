@@ -10,8 +10,8 @@ import pytest
 import yaml
 from pydantic import ValidationError
 
-from rfidloc.service.adapters import resolve_site
-from rfidloc.sites import Lattice, Route, Site, dump_site, load_site
+from rfidloc.estimation import Route, resolve_site, routes
+from rfidloc.sites import Lattice, Site, dump_site, load_site
 
 LAB = Path(__file__).parent / "data" / "lab.yaml"
 
@@ -37,10 +37,10 @@ def test_lab_site_loads_and_round_trips_through_yaml(tmp_path: Path) -> None:
 
 def test_routing_follows_the_issue_rules() -> None:
     site = load_site(LAB)
-    assert site.routes("hf0", 1) == [Route("hf_mcl", "r1")]
-    assert site.routes("uhf0", 2) == [Route("uhf_tag_pf", "r1")]
-    assert site.routes("fix0", 1) == [Route("map_match", "box")]
-    assert site.routes("fix0", 9) == [] and site.routes("nobody", 1) == []
+    assert routes(site, "hf0", 1) == [Route("hf_mcl", "r1")]
+    assert routes(site, "uhf0", 2) == [Route("uhf_tag_pf", "r1")]
+    assert routes(site, "fix0", 1) == [Route("map_match", "box")]
+    assert routes(site, "fix0", 9) == [] and routes(site, "nobody", 1) == []
 
 
 def test_object_on_unknown_reader_is_named(lab_doc: dict[str, Any]) -> None:
@@ -145,8 +145,11 @@ def test_built_in_variants_keep_the_sites_own_settings(lab_doc: dict[str, Any]) 
     specs = {s.kind: s for s in resolve_site(Site.model_validate(lab_doc))}
     hf = specs["hf_mcl"].config.filter  # type: ignore[attr-defined]
     assert hf.recovery_alpha_fast > 0 and hf.max_particles == 200  # site's count kept
-    assert specs["uhf_tag_pf"].config.particles.adaptive  # type: ignore[attr-defined]
-    assert specs["map_match"].config.variant == "refine+temporal"  # type: ignore[attr-defined]
+    uhf = specs["uhf_tag_pf"].config
+    assert uhf.resample_min_ess_fraction == 0.5  # type: ignore[attr-defined]  # kld's own
+    assert not uhf.particles.adaptive  # type: ignore[attr-defined]  # the entity's 200 win
+    mm = specs["map_match"].config
+    assert mm.refine and mm.temporal and mm.point == "cell"  # type: ignore[attr-defined]
     assert {s.variant for s in specs.values()} == {"recovery", "kld", "refine+temporal"}
 
 

@@ -16,8 +16,9 @@ import numpy as np
 
 from rfidloc.bench import service_load as sl
 from rfidloc.core.angles import angle_diff
-from rfidloc.core.estimators.map_match import MapMatchConfig, MapMatcher, PowerMapCache
+from rfidloc.core.estimators.map_match import MapMatcher, PowerMapCache
 from rfidloc.core.pathloss import polar_from_antenna
+from rfidloc.estimation.map_match import PLUGIN as MAP_MATCH
 
 CHI2_95 = {2: 5.991, 3: 7.815}
 
@@ -34,14 +35,14 @@ def nees(
     xy: list[float] = []
     for a, x, y, th in plan.objects[:n_objects]:
         _, _, ax, ay, bore = plan.antennas[a]
-        cfg = MapMatchConfig(
-            tags_xy=sl.OBJECT_TAGS,
-            antenna_xy=(ax, ay),
-            antenna_boresight_rad=bore,
-            cov_refresh_valid=1,
-            variant=variant,
-            cov_of=cov_of,
-        )
+        fields = {
+            "tags_xy": sl.OBJECT_TAGS,
+            "antenna_xy": (ax, ay),
+            "antenna_boresight_rad": bore,
+            "cov_refresh_valid": 1,
+            "cov_of": cov_of,
+        }
+        cfg = MAP_MATCH.config(fields, variant)
         matcher = MapMatcher(cfg, cache=cache)
         c, s = math.cos(th), math.sin(th)
         world = np.column_stack(
@@ -72,7 +73,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--objects", type=int, default=150)
     ap.add_argument("--rounds", type=int, default=20)
     ap.add_argument("--seed", type=int, default=11)
-    ap.add_argument("--variant", default="faithful", help="MapMatchConfig.variant")
+    ap.add_argument("--variant", default="faithful", help="a named map_match variant")
     ap.add_argument("--cov-of", choices=["estimate", "set"], default="estimate")
     args = ap.parse_args(argv)
     res = nees(args.objects, args.rounds, args.seed, args.variant, args.cov_of)

@@ -41,23 +41,31 @@ class Estimate:
     t: float | None = None
     quality: dict[str, float] = field(default_factory=dict)
 
-    def cov_row_major(self) -> list[float]:
-        """The covariance flattened row-major, as in geometry_msgs/PoseWithCovariance."""
-        return [float(v) for v in np.asarray(self.cov, dtype=float).reshape(9)]
+
+FloatArray = NDArray[np.float64]
 
 
 class Estimator(Protocol):
-    """What the service needs from every estimator."""
+    """What the estimation layer (:mod:`rfidloc.estimation`) needs from every estimator;
+    each kind's own ``update_*`` calls are its plug-in's business."""
 
-    def estimate(self) -> Estimate: ...
+    def estimate(self) -> Estimate:
+        """The current estimate with covariance and status."""
+        ...
 
     @property
-    def status(self) -> Status: ...
+    def status(self) -> Status:
+        """The estimator's own judgement of its estimate."""
+        ...
 
-    def snapshot(self) -> dict[str, Any]: ...
+    def snapshot(self) -> dict[str, Any]:
+        """JSON-safe state; ``restore`` continues bit-exactly."""
+        ...
 
     @classmethod
-    def restore(cls, snap: dict[str, Any]) -> Self: ...
+    def restore(cls, snap: dict[str, Any]) -> Self:
+        """The estimator a :meth:`snapshot` describes."""
+        ...
 
 
 def encode_array(a: NDArray[Any]) -> dict[str, Any]:

@@ -27,8 +27,8 @@ from rfidloc.core.estimators.uhf_tag_pf import (
     DEFAULT_ANTENNA_HEIGHT_M,
     UhfTagFilter,
     UhfTagFilterConfig,
-    kld_variant_config,
 )
+from rfidloc.estimation.uhf_tag_pf import PLUGIN as UHF_TAG_PF
 from rfidloc.reproduce.common import PaperResult, Progress, Row, no_progress
 from rfidloc.sim import uhf as sim_uhf
 from rfidloc.sim.motion import noisy_odometry, relative_motion, to_robot_frame, to_world_frame
@@ -191,7 +191,7 @@ def variant_configs(tag_height_m: float, sc: Scenario) -> dict[str, UhfTagFilter
             propagation=model, tag_height_m=tag_height_m, ceiling_height_m=sc.ceiling_m
         )
         out[f"faithful/{model}"] = base
-        out[f"kld/{model}"] = kld_variant_config(base)
+        out[f"kld/{model}"] = UHF_TAG_PF.with_variant(base, "kld")
     return out
 
 
@@ -510,7 +510,7 @@ def run(
         "n_runs": len(logs),
         "pairs": [f"{r}:tag{i}" for r, i in pairs],
         "filter": UhfTagFilterConfig().model_dump(mode="json", exclude={"antennas"}),
-        "kld_particles": kld_variant_config().particles.model_dump(mode="json"),
+        "kld_particles": UHF_TAG_PF.config({}, "kld").particles.model_dump(mode="json"),
         "antenna": maxrad_mp8906ptnf().model_dump(mode="json"),
         "samples_after_convergence": {
             k: {c: v[c]["n"] for c in RANGES}

@@ -22,7 +22,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from rfidloc.core.angles import angle_diff, wrap_angle
-from rfidloc.core.estimators.hf_mcl import VARIANTS, HfMcl, HfMclConfig, apply_variant
+from rfidloc.core.estimators.hf_mcl import HfMcl, HfMclConfig
 from rfidloc.core.hf import (
     PAPER_DENSITIES,
     ReaderLayout,
@@ -32,6 +32,8 @@ from rfidloc.core.hf import (
     tag_lattice,
 )
 from rfidloc.core.types import Status
+from rfidloc.estimation import FAITHFUL
+from rfidloc.estimation.hf_mcl import PLUGIN as HF_MCL
 from rfidloc.reproduce.common import PaperResult, Progress, Row
 from rfidloc.sim.floor import installed_tags
 from rfidloc.sim.motion import noisy_odometry, relative_motion
@@ -147,6 +149,9 @@ METRICS: tuple[tuple[str, str], ...] = (
     ("var_theta", "rad^2"),
 )
 
+VARIANTS = tuple(v for v in HF_MCL.variants if v != FAITHFUL)
+"""The named improvements run next to the faithful filter (Table 4)."""
+
 
 @dataclass(frozen=True)
 class Route:
@@ -233,7 +238,7 @@ class Case:
             "likelihood": self.likelihood,
             "reinit": self.reinit,
         }
-        return apply_variant(HfMclConfig(**base), self.variant)
+        return HF_MCL.config(base, self.variant)
 
     def labels(self) -> dict[str, Any]:
         return {

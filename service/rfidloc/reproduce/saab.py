@@ -42,12 +42,14 @@ from rfidloc.core.planning import (
     separation_remark1,
 )
 from rfidloc.core.types import Status
+from rfidloc.estimation.map_match import PLUGIN as MAP_MATCH
 from rfidloc.reproduce.common import PaperResult, Progress, Row
 from rfidloc.sim.rssi import Channel, world_tags
 
 FloatArray = NDArray[np.float64]
 PAPER = "saab"
-VARIANTS = ("faithful", "refine", "temporal", "refine+temporal", "posterior", "posterior+temporal")
+VARIANTS = tuple(MAP_MATCH.variants)
+"""The faithful matcher and its named improvements, in that order."""
 P_R_D0_DBM = -40.0  # any value: the map and the simulation share it
 
 
@@ -418,7 +420,7 @@ def _section6(
                 sigma_db=1.0,
                 delta_p_db=1.0,
             )
-            cfgs = {v: base.model_copy(update={"variant": v}) for v in VARIANTS}
+            cfgs = {v: MAP_MATCH.with_variant(base, v) for v in VARIANTS}
             poses, _ = sec6_true_poses(m_tags, sep_cm / 100, spots)
             true = np.tile(poses, (trials, 1))
             rng = np.random.default_rng([seed, 6, sep_cm, m_tags])

@@ -21,10 +21,11 @@ from pydantic import TypeAdapter
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from rfidloc import __version__, wire
+from rfidloc.api_models import InitialPose, Problem
 from rfidloc.service import heap
 from rfidloc.service.api import entities, health, reads, sites, ws
 from rfidloc.service.api.deps import ServiceState, check_read, check_write
-from rfidloc.service.api.models import InitialPose, Problem
+from rfidloc.service.facade import Facade, FacadeError
 from rfidloc.service.metrics import Metrics
 from rfidloc.service.settings import ServiceSettings
 
@@ -53,9 +54,9 @@ COMMON_ERRORS: dict[int | str, dict[str, Any]] = {
 
 def _start(state: ServiceState, loop: asyncio.AbstractEventLoop, app: FastAPI) -> None:
     """Open store, engine and bus (blocking; runs in a thread)."""
-    from rfidloc.service.adapters import resolve_site
+    from rfidloc.estimation import resolve_site
     from rfidloc.service.bus import Bus
-    from rfidloc.service.engine import Engine, EngineSettings
+    from rfidloc.service.engine import Engine
     from rfidloc.service.storage import Store
     from rfidloc.sites import load_site
     from rfidloc.zenoh_config import session_config
@@ -65,26 +66,7 @@ def _start(state: ServiceState, loop: asyncio.AbstractEventLoop, app: FastAPI) -
     for site in extra:
         resolve_site(site)
     state.store = Store(s.db_path)
-    engine = Engine(
-        EngineSettings(
-            ingress_max=s.ingress_max,
-            slot_queue_max=s.slot_queue_max,
-            slot_queue_age_s=s.slot_queue_age_s,
-            max_batch=s.max_batch,
-            workers=s.workers,
-            max_payload_bytes=s.max_payload_bytes,
-            max_age_s=s.max_age_s,
-            max_future_s=s.max_future_s,
-            snapshot_interval_s=s.snapshot_interval_s,
-            history_retention_s=s.history_retention_s,
-            seed=s.seed,
-            shard_readers=tuple(s.shard_readers),
-            mirror_poses=s.mirror_poses,
-        ),
-        state.store,
-        state.metrics,
-        instance=s.instance,
-    )
+    engine = Engine(s, state.store, state.metrics, instance=s.instance)  # s is EngineSettings
     state.engine = engine
     hub = ws.Hub(state, loop)
     app.state.hub = hub
@@ -130,28 +112,32 @@ def _forwarded_answer(engine: Engine, settings: ServiceSettings) -> ForwardedSou
     """A shard's Zenoh answer to ``rfid/v1/{site}/{particles|actions}/{entity}``: what its
     REST would answer, token checks included, for its own estimators only (else no reply)."""
 
+    facade = Facade(engine)
+
     def answer(
         channel: str, key: str, params: dict[str, str], body: bytes | None, token: bytes | None
     ) -> tuple[bool, bytes] | None:
         parts = key.split("/", 4)
         runtime = engine.site(parts[2]) if len(parts) == 5 else None
         estimator = params.get("estimator") or None
-        if runtime is None or not runtime.slots_of(parts[4], estimator):
+        if runtime is None or not facade.runs(runtime, parts[4], estimator):
             return None
         caller = None if token is None else token.decode(errors="replace")
         try:
             if channel == "particles":
                 check_read(caller, settings)
                 max_n = max(1, min(int(params.get("max", "500")), 100_000))
-                doc = entities.particles_of(runtime, engine, parts[4], max_n, estimator)
+                doc = facade.particles(runtime, parts[4], max_n, estimator)
                 return True, doc.model_dump_json().encode()
             check_write(caller, settings)
             pose = None if body is None else InitialPose.model_validate_json(body)
             name = params.get("action", "")
-            poses = entities.act_now(runtime, engine, parts[4], estimator, name, pose)
+            poses = facade.act(runtime, parts[4], estimator, name, pose)
             return True, entities.POSES.dump_json(poses)
         except HTTPException as exc:
             return False, json.dumps({"status": exc.status_code, "detail": exc.detail}).encode()
+        except FacadeError as exc:
+            return False, json.dumps({"status": exc.status, "detail": exc.detail}).encode()
         except ValueError as exc:  # a bad max, or a body that is no InitialPose
             return False, json.dumps({"status": 422, "detail": str(exc)}).encode()
 
@@ -233,17 +219,10 @@ def create_app(settings: ServiceSettings | None = None) -> FastAPI:
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         loop = asyncio.get_running_loop()
-        trace = None
-        if settings.tracemalloc_path is not None:  # memory diagnostic, off by default
-            from rfidloc.service.memtrace import MemTrace
+        from rfidloc.service.memtrace import from_environment
 
-            trace = MemTrace(
-                settings.tracemalloc_path,
-                frames=settings.tracemalloc_frames,
-                top=settings.tracemalloc_top,
-                interval_s=settings.tracemalloc_interval_s,
-                at_start=settings.tracemalloc_at_start,
-            )
+        trace = from_environment()  # memory diagnostic, off unless RFIDLOC_TRACEMALLOC_PATH
+        if trace is not None:
             trace.start()
         try:
             await asyncio.to_thread(_start, state, loop, app)

@@ -1,21 +1,23 @@
-"""The engine: decode, check, route, update estimators in order per entity, publish poses.
+"""The engine: schedules the estimation layer's feeders (queues, workers, shedding, hot swap).
 
 Threads (none of them the asyncio loop):
 
 - Zenoh callbacks call :meth:`Engine.submit` which only puts the raw payload on a bounded
   ingress queue (full: dropped and counted as ``queue_full``).
 - One dispatcher thread decodes and checks payloads (drop reasons of :mod:`rfidloc.wire`),
-  and routes each round or odometry message to the estimator slots the site derives.
-- Each slot (one estimator adapter) has its own bounded FIFO; ``workers`` threads take
-  ready slots from a shared queue, so one slot is processed by one thread at a time (order
-  per entity) while different entities run in parallel.
+  and routes each round or odometry message to the feeders the site's plug-ins name
+  (:mod:`rfidloc.estimation`).
+- Each slot (one feeder) has its own bounded FIFO; ``workers`` threads take ready slots from
+  a shared queue, so one slot is processed by one thread at a time (order per entity) while
+  different entities run in parallel. The estimates a batch changed go to
+  :mod:`rfidloc.service.publication`.
 - A housekeeping thread flushes pose history to SQLite, closes idle sampling periods,
   writes estimator snapshots every ``snapshot_interval_s`` and prunes history.
 
-Sharding (``shard_readers``): several instances split a site's estimators by the readers
-that feed them; each ingests only its readers' and robots' keys (:meth:`Engine.accepts`).
-An instance with ``mirror_poses`` also keeps, serves and stores the poses the others publish
-(channel ``poses``), so one API instance answers for the whole site.
+Sharding (:mod:`rfidloc.service.sharding`): several instances split a site's estimators by
+the readers that feed them; each ingests only its readers' and robots' keys
+(:meth:`Engine.accepts`). An instance with ``mirror_poses`` also keeps, serves and stores
+the poses the others publish (channel ``poses``), so one API instance answers for the site.
 """
 
 from __future__ import annotations
@@ -27,149 +29,158 @@ import time
 from collections import deque
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
-from fnmatch import fnmatchcase
-from typing import Any
+from typing import Any, Literal, TypeVar
 
-import zenoh
+from pydantic import BaseModel, ConfigDict, Field
 
 from rfidloc import wire
-from rfidloc.service.adapters import (
-    Adapter,
+from rfidloc.estimation import (
+    ESTIMATORS,
+    Feeder,
     Output,
-    ResolvedSpec,
     Resources,
-    build_adapters,
+    build_feeders,
+    feeders_by_antenna,
+    feeders_by_robot,
     resolve_site,
 )
+from rfidloc.service import sharding
 from rfidloc.service.metrics import Metrics, RateLimitedLog
+from rfidloc.service.publication import PoseDoc, PoseListener, Publication
 from rfidloc.service.storage import Store
-from rfidloc.sites import Route, Site
+from rfidloc.sites import Site
 
 log = logging.getLogger(__name__)
 
-Job = Callable[[Adapter], set[str]]
-"""One queued update of an adapter; returns the entity ids whose estimate changed."""
+R = TypeVar("R")
 
-PoseListener = Callable[[str, list[dict[str, Any]]], None]
-"""``listener(site, poses)``, called on a worker thread; must not block."""
+Channel = Literal["reads", "odom", "tick"]
+"""What a queued job applies: read rounds, odometry, or the housekeeping tick that closes
+an idle sampling period or sweep (its failures are counted under its own channel)."""
+
+Job = Callable[[Feeder[Any]], set[str]]
+"""One queued update of a feeder; returns the entity ids whose estimate changed."""
 
 
-@dataclass
-class EngineSettings:
-    """The engine's knobs (the app fills them from :class:`ServiceSettings`)."""
+class EngineSettings(BaseModel):
+    """The engine's settings; :class:`rfidloc.service.settings.ServiceSettings` is one
+    (it adds the HTTP, Zenoh and API settings), so every field has one definition."""
 
-    ingress_max: int = 10_000
-    slot_queue_max: int = 1_000
-    slot_queue_age_s: float = 2.0
+    model_config = ConfigDict(extra="forbid")
+
+    ingress_max: int = Field(10_000, ge=1, description="payloads waiting to be decoded")
+    slot_queue_max: int = Field(1_000, ge=1, description="jobs waiting per estimator")
+    slot_queue_age_s: float = Field(
+        2.0, ge=0, description="queued work older than this is shed, counted (0: off)"
+    )
     """Queued work older than this is dropped (``queue_full``, by channel): a payload that
     waited longer in the ingress queue, and an entity's queued jobs when new work arrives, so
     an overloaded service's backlog (and read-to-pose latency) is bounded in time, not only
     by ``ingress_max`` payloads and ``slot_queue_max`` jobs. Odometry is shed too (else an
     overloaded robot's backlog grows by its odometry rate for ever): the MCL then relocalises
-    from the tags it detects (eq. 4), as after a kidnapping. 0: off."""
-    workers: int = 2
-    max_payload_bytes: int = wire.DEFAULT_MAX_PAYLOAD_BYTES
-    max_age_s: float = 60.0
-    max_future_s: float = 5.0
-    snapshot_interval_s: float = 30.0
-    history_retention_s: float = 7 * 24 * 3600.0
-    history_flush_s: float = 0.5
-    history_buffer_max: int = 200_000
-    max_batch: int = 64
+    from the tags it detects (eq. 4), as after a kidnapping."""
+    workers: int = Field(2, ge=1, le=64, description="estimator worker threads")
+    max_payload_bytes: int = Field(wire.DEFAULT_MAX_PAYLOAD_BYTES, ge=1)
+    max_age_s: float = Field(60.0, ge=0, description="older rounds are stale (0: off)")
+    max_future_s: float = Field(5.0, ge=0, description="rounds further ahead are future")
+    order_restart_gap_s: float = Field(
+        5.0, gt=0, description="a seq that goes back with t this much newer: the source restarted"
+    )
+    snapshot_interval_s: float = Field(30.0, ge=0, description="0: only at shutdown")
+    history_retention_s: float = Field(7 * 24 * 3600.0, gt=0)
+    history_flush_s: float = Field(0.5, gt=0, description="pose history written this often")
+    history_prune_interval_s: float = Field(
+        60.0, gt=0, description="history older than the retention deleted this often"
+    )
+    history_buffer_max: int = Field(
+        200_000, ge=1, description="poses kept in memory while SQLite writes fail"
+    )
+    max_batch: int = Field(64, ge=1, description="queued updates coalesced into one estimate")
     seed: int = 0
-    shard_readers: tuple[str, ...] = ("*",)
-    """Readers (fnmatch globs) whose estimators this instance runs: an estimator is this
-    instance's when the first (sorted) of the readers feeding it matches. ``()``: none (an
-    API instance). Other readers' and robots' payloads are left to the other instances."""
-    mirror_poses: bool = False
-    """Also keep, serve (REST, WebSocket) and store the poses other instances publish."""
+    shard_readers: list[str] = Field(
+        default_factory=lambda: list(sharding.ALL),
+        description="readers (fnmatch globs) whose estimators this instance runs; an "
+        "estimator is its when the first (sorted) reader feeding it matches; [] for none",
+    )
+    mirror_poses: bool = Field(
+        False, description="also keep, serve and store the poses other instances publish"
+    )
 
     @property
     def sharded(self) -> bool:
-        """True unless this instance runs every estimator (``shard_readers == ("*",)``)."""
-        return tuple(self.shard_readers) != ("*",)
+        """True unless this instance runs every estimator (``shard_readers == ["*"]``)."""
+        return tuple(self.shard_readers) != sharding.ALL
 
 
 @dataclass
 class Slot:
-    """One estimator adapter with its ordered, bounded work queue."""
+    """One feeder with its ordered, bounded work queue."""
 
     site: str
-    adapter: Adapter
-    pending: deque[tuple[float, str, Job]] = field(default_factory=deque)
+    feeder: Feeder[Any]
+    pending: deque[tuple[float, Channel, Job]] = field(default_factory=deque)
     """(monotonic enqueue time, channel, job), oldest first."""
     scheduled: bool = False
     lock: threading.Lock = field(default_factory=threading.Lock)
     run_lock: threading.Lock = field(default_factory=threading.Lock)
     active: bool = True
+    last_input: float = field(default_factory=time.monotonic)
+    """Monotonic time of the last round or odometry job run (the idle tick's reference)."""
+    last_update: dict[str, float] = field(default_factory=dict)
+    """Feeder entity id -> wall time of its last counted update."""
 
 
 @dataclass
 class SiteRuntime:
-    """A loaded site: its document, its slots, its routing table and its latest poses."""
+    """A loaded site: its document, its slots and how rounds and odometry reach them."""
 
     site: Site
     slots: dict[tuple[str, str], Slot]
-    latest: dict[str, dict[str, Any]] = field(default_factory=dict)
-    routing: dict[tuple[str, int], list[Route]] = field(default_factory=dict)
-    robots: set[str] = field(default_factory=set)
-    needs_power: set[tuple[str, int]] = field(default_factory=set)
-    robot_slots: dict[str, list[Slot]] = field(default_factory=dict)
+    share: sharding.Share
     antenna_slots: dict[tuple[str, int], list[Slot]] = field(default_factory=dict)
-    foreign: dict[str, set[str]] = field(default_factory=dict)
-    """Entity -> the kinds of its estimators another instance runs (``shard_readers``)."""
-    foreign_keys: frozenset[str] = frozenset()
-    """Ingest keys (reads of a reader, odometry of a robot) feeding none of this
-    instance's estimators: left to the other instances."""
+    robot_slots: dict[str, list[Slot]] = field(default_factory=dict)
+    needs_power: set[tuple[str, int]] = field(default_factory=set)
 
     def __post_init__(self) -> None:
-        self.routing = {
-            (r.id, a.port): self.site.routes(r.id, a.port)
-            for r in self.site.readers
-            for a in r.antennas
+        slot_of = {id(s.feeder): s for s in self.slots.values()}
+        feeders = [s.feeder for s in self.slots.values()]
+        self.antenna_slots = {
+            key: [slot_of[id(f)] for f in fs]
+            for key, fs in feeders_by_antenna(self.site, feeders).items()
         }
-        self.robots = {r.id for r in self.site.robots}
-        owner = {
-            (kind, e): slot
-            for (kind, _), slot in self.slots.items()
-            for e in slot.adapter.routed_entities()
+        self.robot_slots = {
+            robot: [slot_of[id(f)] for f in fs]
+            for robot, fs in feeders_by_robot(self.site, feeders).items()
         }
-        for key, routes in self.routing.items():  # distinct slots, in route order
-            found = (owner.get((r.kind, r.entity_id)) for r in routes)
-            self.antenna_slots[key] = list({id(s): s for s in found if s is not None}.values())
-        for (_, entity), slot in self.slots.items():
-            if entity in self.robots:
-                self.robot_slots.setdefault(entity, []).append(slot)
         self.needs_power = {
             key
-            for key, routes in self.routing.items()
-            if any(r.kind == "uhf_tag_pf" for r in routes)
-            and len(self.site.reader(key[0]).power_levels_dbm) != 1  # type: ignore[union-attr]
+            for key in self.antenna_slots
+            if any(p.needs_tx_power(self.site, *key) for p in ESTIMATORS.values())
         }
 
     def slots_of(self, entity_id: str, kind: str | None = None) -> list[Slot]:
         """This instance's slots of ``entity_id`` (a robot, object or ``robot/tags/EPC``)
-        running ``kind`` (else any), MCL before tags."""
+        running ``kind`` (else any), a robot's own pose before its tags."""
         found = [
             s
             for (k, ent), s in self.slots.items()
-            if (ent == entity_id or s.adapter.owns(entity_id)) and kind in (None, k)
+            if (ent == entity_id or s.feeder.owns(entity_id)) and kind in (None, k)
         ]
-        found.sort(key=lambda s: (s.adapter.kind == "uhf_tag_pf", s.adapter.kind))
+        found.sort(key=lambda s: (s.feeder.entity_kind == "tag", s.feeder.kind))
         return found
 
     def is_foreign(self, entity_id: str, kind: str | None = None) -> bool:
-        """Whether another instance runs an estimator (``kind``, else any) of ``entity_id``
-        (a robot's ``{robot}/tags/{EPC}`` go with its tag tracker)."""
-        root, tags, _ = entity_id.partition("/tags/")
-        kinds = self.foreign.get(root, set())
-        if tags and kind is None:
-            kind = "uhf_tag_pf"
-        return bool(kinds) if kind is None else kind in kinds
+        """Whether another instance runs an estimator (``kind``, else any) of ``entity_id``."""
+        return self.share.is_foreign(entity_id, kind)
+
+    @property
+    def foreign_keys(self) -> frozenset[str]:
+        """Ingest keys feeding none of this instance's estimators."""
+        return self.share.foreign_keys
 
 
 class Engine:
-    """Owns the sites' estimators; thread-safe; see the module docstring for the threads."""
+    """Owns the sites' feeders; thread-safe; see the module docstring for the threads."""
 
     def __init__(
         self,
@@ -183,7 +194,15 @@ class Engine:
         self.store = store
         self.metrics = metrics
         self.instance = instance
-        self._publish = publish
+        self.publication = Publication(
+            store,
+            metrics,
+            self._drop,
+            history_buffer_max=settings.history_buffer_max,
+            max_payload_bytes=settings.max_payload_bytes,
+        )
+        if publish is not None:
+            self.publication.set_publisher(publish)
         self._sites: dict[str, SiteRuntime] = {}
         self._sites_lock = threading.RLock()
         self._ingress: queue.Queue[tuple[str, str, bytes, float] | None] = queue.Queue(
@@ -191,31 +210,32 @@ class Engine:
         )
         self._ready: queue.Queue[Slot | None] = queue.Queue()
         self._guard = wire.OrderGuard(
-            max_age_s=settings.max_age_s, max_future_s=settings.max_future_s
+            max_age_s=settings.max_age_s,
+            max_future_s=settings.max_future_s,
+            restart_gap_s=settings.order_restart_gap_s,
         )
         self._guard_lock = threading.Lock()
-        self._history: list[tuple[dict[str, Any], bytes]] = []  # (pose, its published JSON)
-        self._history_lock = threading.Lock()
-        self._listeners: list[PoseListener] = []
         self._threads: list[threading.Thread] = []
         self._stop = threading.Event()
         self._rate_log = RateLimitedLog(log)
         self._pending_total = 0
-        self._resources = Resources.create()
+        self._resources = Resources()
         self._count_lock = threading.Lock()
-        self._children: dict[tuple[int, tuple[str, ...]], Any] = {}
         self._foreign_keys: frozenset[str] = frozenset()
         self.on_site_change: Callable[[str, bool], None] | None = None
         self.storage_error: str | None = None
         metrics.track_queue("ingress", lambda: float(self._ingress.qsize()))
         metrics.track_queue("entities", lambda: float(self._pending_total))
-        metrics.track_queue("history", lambda: float(len(self._history)))
 
     # ------------------------------------------------------------ life cycle
 
     def set_publisher(self, publish: Callable[[str, bytes], bool]) -> None:
         """Where pose messages go (the bus)."""
-        self._publish = publish
+        self.publication.set_publisher(publish)
+
+    def add_listener(self, listener: PoseListener) -> None:
+        """Call ``listener(site, poses)`` with every batch of new poses."""
+        self.publication.add_listener(listener)
 
     def start(self, extra_sites: Iterable[Site] = ()) -> None:
         """Resume the stored sites, load ``extra_sites`` (start-up files), start the threads.
@@ -233,7 +253,7 @@ class Engine:
         self._threads = [threading.Thread(target=self._dispatch, name="rfidloc-dispatch")]
         self._threads += [
             threading.Thread(target=self._work, name=f"rfidloc-worker-{i}")
-            for i in range(max(1, self.settings.workers))
+            for i in range(self.settings.workers)
         ]
         self._threads.append(threading.Thread(target=self._housekeep, name="rfidloc-housekeep"))
         for th in self._threads:
@@ -253,7 +273,7 @@ class Engine:
             self.drain(timeout=5.0)
         self._stop.set()
         self._ingress.put(None)
-        for _ in range(max(1, self.settings.workers)):
+        for _ in range(self.settings.workers):
             self._ready.put(None)
         for th in self._threads:
             th.join(timeout=5.0)
@@ -269,10 +289,6 @@ class Engine:
             time.sleep(0.005)
         return False
 
-    def add_listener(self, listener: PoseListener) -> None:
-        """Call ``listener(site, poses)`` with every batch of new poses."""
-        self._listeners.append(listener)
-
     # ------------------------------------------------------------ sites
 
     def put_site(self, site: Site, *, persist: bool = True) -> bool:
@@ -285,16 +301,13 @@ class Engine:
         estimator's config does not validate.
         """
         resolved = resolve_site(site)
-        foreign: dict[str, set[str]] = {}
-        foreign_keys: frozenset[str] = frozenset()
-        if self.settings.sharded:  # only this instance's estimators are built
-            resolved, foreign, foreign_keys = self._shard(site, resolved)
-        adapters = build_adapters(resolved, seed=self.settings.seed, resources=self._resources)
+        share = sharding.share(site, resolved, self.settings.shard_readers)
+        feeders = build_feeders(share.specs, seed=self.settings.seed, resources=self._resources)
         slots = {
-            (a.kind, a.entity_id): Slot(site.name, a, scheduled=True)  # held until resumed
-            for a in adapters
+            (f.kind, f.entity_id): Slot(site.name, f, scheduled=True)  # held until resumed
+            for f in feeders
         }
-        runtime = SiteRuntime(site, slots, foreign=foreign, foreign_keys=foreign_keys)
+        runtime = SiteRuntime(site, slots, share)
         if persist:
             self.store.put_site(site.name, site.model_dump(mode="json"))
         with self._sites_lock:
@@ -307,29 +320,31 @@ class Engine:
                 slot.active = False
                 self._wait_idle(slot)
                 with slot.run_lock:  # live state beats the last stored snapshot
-                    snaps[slot.adapter.key] = (slot.adapter.fingerprint, slot.adapter.snapshot())
-        resumed: list[Adapter] = []
-        for adapter in adapters:
-            stored = snaps.get(adapter.key)
-            if stored is not None and stored[0] == adapter.fingerprint:
+                    snaps[slot.feeder.key] = (slot.feeder.fingerprint, slot.feeder.snapshot())
+        resumed: list[Feeder[Any]] = []
+        for feeder in feeders:
+            stored = snaps.get(feeder.key)
+            if stored is not None and stored[0] == feeder.fingerprint:
                 try:
-                    adapter.restore(stored[1])
-                    resumed.append(adapter)
+                    feeder.restore(stored[1])
+                    resumed.append(feeder)
                     self.metrics.restored.inc()
                 except Exception:
                     log.exception(
-                        "snapshot of %s/%s unusable; starting fresh", site.name, adapter.key
+                        "snapshot of %s/%s unusable; starting fresh", site.name, feeder.key
                     )
         self.flush_history()
-        previous = self.store.latest_poses(site.name)
-        if old is not None:
-            previous += list(old.latest.values())  # newer than anything stored
-        for pose in previous:  # the latest poses of the estimators that resumed
-            eid = pose["entity_id"]
-            if any(a.owns(eid) for a in resumed) or (
-                self.settings.mirror_poses and runtime.is_foreign(eid, pose["estimator"])
-            ):
-                runtime.latest[eid] = pose
+        poses = {p["entity_id"]: p for p in self.store.latest_poses(site.name)}
+        poses |= self.publication.latest(site.name)  # the live ones are newer
+        self.publication.replace_site(
+            site.name,
+            [  # the latest poses of the estimators that resumed
+                p
+                for eid, p in poses.items()
+                if any(f.owns(eid) for f in resumed)
+                or (self.settings.mirror_poses and share.is_foreign(eid, p["estimator"]))
+            ],
+        )
         for slot in slots.values():
             with slot.lock:
                 slot.scheduled = bool(slot.pending)
@@ -338,42 +353,6 @@ class Engine:
         if self.on_site_change is not None:
             self.on_site_change(site.name, True)
         return old is None
-
-    def _shard(
-        self, site: Site, specs: list[ResolvedSpec]
-    ) -> tuple[list[ResolvedSpec], dict[str, set[str]], frozenset[str]]:
-        """This instance's share of ``specs`` (``shard_readers``), the entities of the
-        others, and the ingest keys feeding none of this instance's estimators."""
-        readers_of: dict[tuple[str, str], set[str]] = {}
-        for reader in site.readers:
-            for antenna in reader.antennas:
-                for route in site.routes(reader.id, antenna.port):
-                    readers_of.setdefault((route.kind, route.entity_id), set()).add(reader.id)
-        globs = self.settings.shard_readers
-
-        def mine(kind: str, entity: str) -> bool:
-            first = min(readers_of.get((kind, entity), {entity}))
-            return any(fnmatchcase(first, g) for g in globs)
-
-        owned = [sp for sp in specs if mine(sp.kind, sp.entity_id)]
-        foreign: dict[str, set[str]] = {}
-        for sp in specs:
-            if not mine(sp.kind, sp.entity_id):
-                foreign.setdefault(sp.entity_id, set()).add(sp.kind)
-        feeds_here: dict[str, bool] = {}  # a reader feeding no estimator at all stays ours
-        for (kind, entity), readers in readers_of.items():
-            for reader in readers:
-                feeds_here[reader] = feeds_here.get(reader, False) or mine(kind, entity)
-        robots_here: dict[str, bool] = {}
-        for sp in specs:
-            if site.robot(sp.entity_id) is not None:
-                here = mine(sp.kind, sp.entity_id)
-                robots_here[sp.entity_id] = robots_here.get(sp.entity_id, False) or here
-        foreign_keys = frozenset(
-            [wire.reads_key(site.name, r) for r, here in feeds_here.items() if not here]
-            + [wire.odom_key(site.name, r) for r, here in robots_here.items() if not here]
-        )
-        return owned, foreign, foreign_keys
 
     def _wait_idle(self, slot: Slot, timeout: float = 10.0) -> None:
         """Wait until a slot's queue is empty and no worker runs it (if workers run)."""
@@ -395,6 +374,8 @@ class Engine:
             slot.active = False
         with self._guard_lock:
             self._guard.forget(f"{name}/")
+        self.publication.forget_site(name)
+        self.publication.drop_site_history(name)
         self.store.delete_site(name)
         if self.on_site_change is not None:
             self.on_site_change(name, False)
@@ -423,22 +404,14 @@ class Engine:
 
     def submit(self, channel: str, key: str, payload: bytes) -> None:
         """Hand a raw payload on (called on Zenoh threads; never blocks)."""
-        self._child(self.metrics.payloads_in, channel, "zenoh").inc()
+        self.metrics.child(self.metrics.payloads_in, channel, "zenoh").inc()
         try:
             self._ingress.put_nowait((channel, key, payload, time.monotonic()))
         except queue.Full:
             self._drop(channel, wire.DropReason.QUEUE_FULL, "ingress queue full")
 
-    def _child(self, metric: Any, *labels: str) -> Any:
-        """``metric.labels(*labels)``, looked up once (it takes a lock and hashes each call)."""
-        key = (id(metric), labels)
-        child = self._children.get(key)
-        if child is None:
-            child = self._children.setdefault(key, metric.labels(*labels))
-        return child
-
     def _drop(self, channel: str, reason: wire.DropReason, detail: str) -> None:
-        self._child(self.metrics.dropped, channel, reason.value).inc()
+        self.metrics.child(self.metrics.dropped, channel, reason.value).inc()
         self._rate_log.warning(
             f"{channel}:{reason}", "dropped %s (%s): %s", channel, reason, detail
         )
@@ -492,7 +465,7 @@ class Engine:
         if channel == "poses" and self.settings.mirror_poses:
             if runtime is None:
                 raise wire.WireError(wire.DropReason.UNKNOWN_SITE, parsed.site)
-            self.mirror_pose(runtime, key, payload)
+            self.publication.mirror(runtime.site.name, key, payload, runtime.is_foreign)
             return []
         raise wire.WireError(wire.DropReason.BAD_KEY, f"channel {channel!r} is not ingested")
 
@@ -524,8 +497,8 @@ class Engine:
         now = time.time()
         for i, rnd in enumerate(rounds):
             try:
-                routes = runtime.routing.get((rnd.reader_id, rnd.antenna))
-                if routes is None:
+                targets = runtime.antenna_slots.get((rnd.reader_id, rnd.antenna))
+                if targets is None:
                     if site.reader(rnd.reader_id) is None:
                         raise wire.WireError(wire.DropReason.UNKNOWN_READER, rnd.reader_id)
                     raise wire.WireError(
@@ -553,13 +526,13 @@ class Engine:
             n_rounds += 1
             n_reads += len(rnd.reads)
             queued = wire.QueuedRound.of(rnd)
-            for slot in runtime.antenna_slots[(rnd.reader_id, rnd.antenna)]:
+            for slot in targets:
                 by_slot.setdefault(id(slot), (slot, []))[1].append(queued)
         if n_rounds:  # one counter update per payload, not per round
-            self._child(self.metrics.rounds_in, site.name).inc(n_rounds)
-            self._child(self.metrics.reads_in, site.name).inc(n_reads)
+            self.metrics.child(self.metrics.rounds_in, site.name).inc(n_rounds)
+            self.metrics.child(self.metrics.reads_in, site.name).inc(n_reads)
         for slot, rs in by_slot.values():
-            self._enqueue(slot, lambda a, rs=rs: a.on_rounds(rs, batch=batch), "reads")
+            self._enqueue(slot, lambda f, rs=rs: f.on_rounds(rs, batch=batch), "reads")
         return drops
 
     def accept_odometry(
@@ -571,7 +544,7 @@ class Engine:
         now = time.time()
         for i, msg in enumerate(msgs):
             try:
-                if msg.robot_id not in runtime.robots:
+                if site.robot(msg.robot_id) is None:
                     raise wire.WireError(wire.DropReason.UNKNOWN_ROBOT, msg.robot_id)
                 if wire.odom_key(site.name, msg.robot_id) in runtime.foreign_keys:
                     raise wire.WireError(
@@ -585,9 +558,9 @@ class Engine:
                 self._drop("odom", exc.reason, exc.detail)
                 drops.append((i, exc))
                 continue
-            self._child(self.metrics.odometry_in, site.name).inc()
+            self.metrics.child(self.metrics.odometry_in, site.name).inc()
             for slot in runtime.robot_slots.get(msg.robot_id, ()):
-                self._enqueue(slot, lambda a, m=msg: a.on_odometry(m), "odom")
+                self._enqueue(slot, lambda f, m=msg: f.on_odometry(m), "odom")
         return drops
 
     def _check_order(self, site: str, source: str, seq: int, t: float, now: float) -> None:
@@ -600,10 +573,10 @@ class Engine:
 
     # ------------------------------------------------------------ per-slot work
 
-    def _enqueue(self, slot: Slot, job: Job, channel: str) -> None:
+    def _enqueue(self, slot: Slot, job: Job, channel: Channel) -> None:
         now = time.monotonic()
         max_age = self.settings.slot_queue_age_s
-        expired: list[str] = []
+        expired: list[Channel] = []
         with slot.lock:
             pending = slot.pending
             while max_age > 0 and pending and now - pending[0][0] > max_age:
@@ -617,9 +590,9 @@ class Engine:
             if schedule:
                 slot.scheduled = True
         for ch in expired:
-            self._drop(ch, wire.DropReason.QUEUE_FULL, f"{slot.adapter.key} queued > {max_age}s")
+            self._drop(ch, wire.DropReason.QUEUE_FULL, f"{slot.feeder.key} queued > {max_age}s")
         if full:
-            self._drop(channel, wire.DropReason.QUEUE_FULL, f"{slot.adapter.key} queue full")
+            self._drop(channel, wire.DropReason.QUEUE_FULL, f"{slot.feeder.key} queue full")
         if schedule:
             self._ready.put(slot)
 
@@ -634,173 +607,108 @@ class Engine:
                         slot.scheduled = False
                         break
                     n = min(len(slot.pending), self.settings.max_batch)
-                    jobs = [slot.pending.popleft()[2] for _ in range(n)]
+                    jobs = [slot.pending.popleft() for _ in range(n)]
                 try:
-                    self._run_batch(slot, jobs)
+                    self._run_batch(slot, [(ch, job) for _, ch, job in jobs])
                 except Exception as exc:  # a worker never dies, whatever one batch does
-                    log.exception("batch of %s failed", slot.adapter.key)
-                    self._drop("reads", wire.DropReason.ESTIMATOR_ERROR, repr(exc))
+                    log.exception("batch of %s failed", slot.feeder.key)
+                    for _, ch, _ in jobs:
+                        self._drop(ch, wire.DropReason.ESTIMATOR_ERROR, repr(exc))
                 finally:
                     with self._count_lock:
                         self._pending_total -= len(jobs)
 
-    def _run_batch(self, slot: Slot, jobs: list[Job]) -> None:
+    def _run_batch(self, slot: Slot, jobs: list[tuple[Channel, Job]]) -> None:
         """Run queued updates in order, then compute the changed estimates once."""
-        adapter = slot.adapter
+        feeder = slot.feeder
         dirty: set[str] = set()
         outputs: list[Output] = []
+        last: Channel = jobs[-1][0]
         with slot.run_lock:
-            for job in jobs:
+            for channel, job in jobs:
                 start = time.perf_counter()
                 try:
-                    dirty |= job(adapter)
+                    dirty |= job(feeder)
                 except wire.WireError as exc:
-                    self._drop("reads", exc.reason, exc.detail)
+                    self._drop(channel, exc.reason, exc.detail)
                     continue
                 except Exception as exc:
-                    log.exception("estimator %s failed", adapter.key)
-                    self._drop("reads", wire.DropReason.ESTIMATOR_ERROR, repr(exc))
+                    log.exception("estimator %s failed", feeder.key)
+                    self._drop(channel, wire.DropReason.ESTIMATOR_ERROR, repr(exc))
                     continue
-                self._child(self.metrics.update_seconds, adapter.kind).observe(
+                finally:
+                    if channel != "tick":
+                        slot.last_input = time.monotonic()
+                self.metrics.child(self.metrics.update_seconds, feeder.kind).observe(
                     time.perf_counter() - start
                 )
+                last = channel
             if dirty:
                 start = time.perf_counter()
                 try:
-                    outputs = adapter.outputs(dirty)
+                    outputs = feeder.outputs(dirty)
                 except Exception as exc:
-                    log.exception("estimate of %s failed", adapter.key)
-                    self._drop("reads", wire.DropReason.ESTIMATOR_ERROR, repr(exc))
-                self._child(self.metrics.estimate_seconds, adapter.kind).observe(
+                    log.exception("estimate of %s failed", feeder.key)
+                    self._drop(last, wire.DropReason.ESTIMATOR_ERROR, repr(exc))
+                self.metrics.child(self.metrics.estimate_seconds, feeder.kind).observe(
                     time.perf_counter() - start
                 )
-        for update in adapter.take_update_counts():
-            self._child(self.metrics.updates, adapter.kind, update).inc()
+        now = time.time()
+        for entity, update in feeder.take_update_counts():
+            slot.last_update[entity] = now
+            self.metrics.child(self.metrics.updates, feeder.kind, update).inc()
         if slot.active and outputs:
-            self._emit(slot.site, adapter, outputs)
+            self.publication.emit(slot.site, outputs, now, channel=last)
 
     def run_action(
         self,
         site: str,
         kind: str,
         entity: str,
-        action: Callable[[Adapter], Any],
+        action: Callable[[Feeder[Any]], R],
         scope: str | None = None,
-    ) -> Any:
-        """Run ``action(adapter)`` exclusively with the slot's updates, then publish its poses
-        (only those of the adapter ``scope`` names, for a slot of several objects)."""
+    ) -> R:
+        """Run ``action(feeder)`` exclusively with the slot's updates, then publish its poses
+        (only those of the feeder ``scope`` names, for a slot of several objects)."""
         runtime = self.site(site)
         slot = runtime.slots.get((kind, entity)) if runtime else None
         if slot is None:
             raise KeyError(entity)
         with slot.run_lock:
-            result = action(slot.adapter)
-            target = slot.adapter if scope is None else slot.adapter.for_entity(scope)
+            result = action(slot.feeder)
+            target = slot.feeder if scope is None else slot.feeder.for_entity(scope)
             outputs = target.outputs()
         if outputs:
-            self._emit(site, slot.adapter, outputs)
+            self.publication.emit(site, outputs, time.time(), channel="reads")
         return result
 
-    def read_slot(self, site: str, kind: str, entity: str, read: Callable[[Adapter], Any]) -> Any:
-        """Run a read-only ``read(adapter)`` while no update runs on it."""
+    def read_slot(self, site: str, kind: str, entity: str, read: Callable[[Feeder[Any]], R]) -> R:
+        """Run a read-only ``read(feeder)`` while no update runs on it."""
         runtime = self.site(site)
         slot = runtime.slots.get((kind, entity)) if runtime else None
         if slot is None:
             raise KeyError(entity)
         with slot.run_lock:
-            return read(slot.adapter)
-
-    # ------------------------------------------------------------ output
-
-    def _emit(self, site: str, adapter: Adapter, outputs: list[Output]) -> None:
-        runtime = self.site(site)
-        if runtime is None:
-            return
-        now = time.time()
-        docs, payloads = [], []
-        for out in outputs:
-            pose = out.pose_message(site, now)
-            try:
-                payload = wire.encode_pose(pose)  # refuses NaN and infinities
-            except ValueError:
-                self._drop(
-                    "reads", wire.DropReason.ESTIMATOR_ERROR, f"{pose.entity_id}: non-finite"
-                )
-                continue
-            doc = pose.model_dump(mode="json")  # dumped once: kept, listened to and stored
-            runtime.latest[pose.entity_id] = doc
-            if self._publish is not None:
-                self._publish(_pose_key(site, pose), payload)
-            docs.append(doc)
-            payloads.append(payload)
-        self._child(self.metrics.poses_out, site).inc(len(docs))
-        with self._history_lock:
-            self._history.extend(zip(docs, payloads, strict=True))
-        for listener in list(self._listeners):
-            try:
-                listener(site, docs)
-            except Exception:
-                log.exception("pose listener failed")
-
-    def mirror_pose(self, runtime: SiteRuntime, key: str, payload: bytes) -> None:
-        """Keep, store and hand to the listeners a pose another instance published."""
-        pose = wire.decode_pose(payload, max_bytes=self.settings.max_payload_bytes)
-        if pose.site != runtime.site.name or key != _pose_key(runtime.site.name, pose):
-            raise wire.WireError(wire.DropReason.KEY_MISMATCH, f"{key}: pose of {pose.entity_id}")
-        if not runtime.is_foreign(pose.entity_id, pose.estimator):
-            raise wire.WireError(
-                wire.DropReason.OTHER_INSTANCE,
-                f"{pose.entity_id} is estimated here too: shard_readers overlap",
-            )
-        doc = pose.model_dump(mode="json")
-        runtime.latest[pose.entity_id] = doc
-        self._child(self.metrics.poses_mirrored, runtime.site.name).inc()
-        with self._history_lock:
-            self._history.append((doc, payload))
-        for listener in list(self._listeners):
-            try:
-                listener(runtime.site.name, [doc])
-            except Exception:
-                log.exception("pose listener failed")
+            return read(slot.feeder)
 
     def latest_matching(self, selector: str) -> list[tuple[str, bytes]]:
         """(key, payload) of the latest poses whose key intersects ``selector``."""
-        try:
-            sel = zenoh.KeyExpr(selector)
-        except Exception:
-            return []
-        out = []
-        for name in self.site_names():
-            runtime = self.site(name)
-            if runtime is None:
-                continue
-            for doc in list(runtime.latest.values()):
-                pose = wire.PoseMessage.model_validate(doc)
-                key = _pose_key(name, pose)
-                if sel.intersects(zenoh.KeyExpr(key)):
-                    out.append((key, wire.encode(pose)))
-        self.metrics.queries.inc()
-        return out
+        return self.publication.latest_matching(selector)
+
+    def latest(self, site: str) -> dict[str, PoseDoc]:
+        """Entity -> latest pose of a loaded site."""
+        return self.publication.latest(site)
 
     # ------------------------------------------------------------ housekeeping
 
     def flush_history(self) -> None:
-        """Write the buffered poses to SQLite now."""
-        with self._history_lock:
-            docs, self._history = self._history, []
-        if docs:
-            try:
-                self.store.append_poses([d for d, _ in docs], encoded=[j for _, j in docs])
-            except Exception as exc:
-                self._storage_failed("history", exc)
-                with self._history_lock:  # keep them (bounded) and retry at the next flush
-                    self._history = docs + self._history
-                    excess = len(self._history) - self.settings.history_buffer_max
-                    if excess > 0:
-                        del self._history[:excess]
-                        self.metrics.history_dropped.inc(excess)
-                return
-            self._storage_recovered()
+        """Write the buffered poses to SQLite now (a failure is counted and retried)."""
+        try:
+            self.publication.flush_history()
+        except Exception as exc:
+            self._storage_failed("history", exc)
+            return
+        self._storage_recovered()
 
     def _storage_failed(self, op: str, exc: Exception) -> None:
         self.metrics.storage_errors.labels(op=op).inc()
@@ -824,9 +732,7 @@ class Engine:
             snaps = []
             for slot in runtime.slots.values():
                 with slot.run_lock:
-                    snaps.append(
-                        (slot.adapter.key, slot.adapter.fingerprint, slot.adapter.snapshot())
-                    )
+                    snaps.append((slot.feeder.key, slot.feeder.fingerprint, slot.feeder.snapshot()))
             n += self.store.put_snapshots(name, snaps)
         self.metrics.snapshots.inc(n)
         return n
@@ -839,8 +745,8 @@ class Engine:
             for name in self.site_names():
                 runtime = self.site(name)
                 for slot in runtime.slots.values() if runtime else ():
-                    if slot.adapter.wants_tick(time.monotonic()):
-                        self._enqueue(slot, lambda a: a.tick(), "reads")
+                    if slot.feeder.wants_tick(time.monotonic() - slot.last_input):
+                        self._enqueue(slot, lambda f: f.tick(), "tick")
             now = time.monotonic()
             if s.snapshot_interval_s > 0 and now - last_snapshot >= s.snapshot_interval_s:
                 last_snapshot = now
@@ -848,24 +754,9 @@ class Engine:
                     self.snapshot_all()
                 except Exception as exc:
                     self._storage_failed("snapshots", exc)
-            if now - last_prune >= 60.0:
+            if now - last_prune >= s.history_prune_interval_s:
                 last_prune = now
                 try:
                     self.store.prune_history(time.time() - s.history_retention_s)
                 except Exception as exc:
                     self._storage_failed("prune", exc)
-
-
-def _pose_key(site: str, pose: wire.PoseMessage) -> str:
-    return f"{wire.PREFIX}/{site}/poses/{pose.entity_id}"
-
-
-def poses_filtered(
-    poses: Iterable[dict[str, Any]], entities: set[str] | None, kinds: set[str] | None
-) -> list[dict[str, Any]]:
-    """Poses whose entity and kind pass the (optional) filters."""
-    return [
-        p
-        for p in poses
-        if (not entities or p["entity_id"] in entities) and (not kinds or p["kind"] in kinds)
-    ]

@@ -29,7 +29,32 @@ import tracemalloc
 from pathlib import Path
 from typing import Any
 
+from pydantic import Field
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
 log = logging.getLogger(__name__)
+
+
+class MemTraceSettings(BaseSettings):
+    """The diagnostic's own settings, ``RFIDLOC_TRACEMALLOC_*`` (not the service's)."""
+
+    model_config = SettingsConfigDict(env_prefix="RFIDLOC_TRACEMALLOC_", extra="forbid")
+
+    path: Path | None = Field(None, description="trace allocations, dump growth here")
+    frames: int = Field(8, ge=1, le=100, description="frames per traceback")
+    top: int = Field(25, ge=1, description="tracebacks per dump")
+    interval_s: float = Field(0.0, ge=0, description="also dump periodically (0: off)")
+    at_start: bool = Field(False, description="trace from start-up, not the first SIGUSR1")
+
+
+def from_environment() -> MemTrace | None:
+    """The diagnostic the environment arms, or None (``RFIDLOC_TRACEMALLOC_PATH`` unset)."""
+    s = MemTraceSettings()
+    if s.path is None:
+        return None
+    return MemTrace(
+        s.path, frames=s.frames, top=s.top, interval_s=s.interval_s, at_start=s.at_start
+    )
 
 
 def _rss_kib() -> int | None:

@@ -13,10 +13,12 @@ from pydantic import Field, SecretStr
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
 from rfidloc import wire
+from rfidloc.service.engine import EngineSettings
 
 
-class ServiceSettings(BaseSettings):
-    """Everything ``rfidloc serve`` can be told."""
+class ServiceSettings(BaseSettings, EngineSettings):
+    """Everything ``rfidloc serve`` can be told: the engine's settings
+    (:class:`EngineSettings`, inherited) and the HTTP, Zenoh and API ones."""
 
     model_config = SettingsConfigDict(env_prefix="RFIDLOC_", extra="forbid")
 
@@ -37,19 +39,13 @@ class ServiceSettings(BaseSettings):
     read_token: SecretStr | None = Field(None, description="bearer token for reads and the WS")
     cors_origins: list[str] = Field(default_factory=list)
 
-    max_payload_bytes: int = Field(wire.DEFAULT_MAX_PAYLOAD_BYTES, ge=1)
     max_body_bytes: int = Field(1024 * 1024, ge=1, description="HTTP request body limit")
-    max_age_s: float = Field(60.0, ge=0, description="older rounds are stale (0: off)")
-    max_future_s: float = Field(5.0, ge=0, description="rounds further ahead are future")
-    history_retention_s: float = Field(7 * 24 * 3600.0, gt=0)
-    snapshot_interval_s: float = Field(30.0, ge=0, description="0: only at shutdown")
-    workers: int = Field(2, ge=1, le=64)
-    ingress_max: int = Field(10_000, ge=1)
-    slot_queue_max: int = Field(1_000, ge=1)
-    slot_queue_age_s: float = Field(
-        2.0, ge=0, description="queued work older than this is shed, counted (0: off)"
+    forward_timeout_s: float = Field(
+        2.0,
+        gt=0,
+        description="sharded: how long a forwarded particles or action request waits for "
+        "the instance estimating the entity",
     )
-    max_batch: int = Field(64, ge=1, description="queued updates coalesced into one estimate")
     ws_keepalive_s: float = Field(15.0, gt=0)
     ws_batch_s: float = Field(0.05, ge=0, description="WebSocket batching window")
     ws_queue_max: int = Field(
@@ -58,21 +54,3 @@ class ServiceSettings(BaseSettings):
     ws_send_timeout_s: float = Field(
         30.0, gt=0, description="a WebSocket client whose send stays blocked this long is dropped"
     )
-    seed: int = 0
-    shard_readers: list[str] = Field(
-        default_factory=lambda: ["*"],
-        description="readers (fnmatch globs) whose estimators this instance runs; an "
-        "estimator is its when the first (sorted) reader feeding it matches; [] for none",
-    )
-    mirror_poses: bool = Field(
-        False, description="also keep, serve and store the poses other instances publish"
-    )
-
-    # Diagnostics (off by default; see rfidloc.service.memtrace).
-    tracemalloc_path: Path | None = Field(
-        None, description="memory diagnostic: trace allocations, dump growth here on SIGUSR1"
-    )
-    tracemalloc_frames: int = Field(8, ge=1, le=100, description="frames per traceback")
-    tracemalloc_top: int = Field(25, ge=1, description="tracebacks per dump")
-    tracemalloc_interval_s: float = Field(0.0, ge=0, description="also dump periodically (0: off)")
-    tracemalloc_at_start: bool = Field(False, description="trace from start-up, not 1st SIGUSR1")

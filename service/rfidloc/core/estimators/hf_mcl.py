@@ -12,7 +12,8 @@ paper's "weight" is that likelihood; both likelihood models peak at 1, so alpha 
 scale for both). Steps 11-13 run over the resampled set, so each resampled particle carries its
 parent's likelihood and is reinitialised when that is below alpha.
 
-Named improvements (all off by default): negative information (``negative_information``),
+Named improvements (all off by default; the named variants are the estimation layer's,
+:mod:`rfidloc.estimation.hf_mcl`): negative information (``negative_information``),
 augmented-MCL recovery (``filter.recovery_alpha_slow/fast``), KLD-adaptive particle count
 (``filter.min_particles < filter.max_particles``) and the AMCL best-cluster estimate
 (``estimate_type="best_cluster"``).
@@ -164,41 +165,6 @@ def log_likelihood(
     if model == "gaussian":
         return g
     return np.where(d2 < sigma * sigma, 0.0, math.log(beta) + g)
-
-
-#: The named improvements over the faithful filter, as overlays of config fields. A nested
-#: config in an overlay contributes only the fields it sets (see :func:`apply_variant`).
-VARIANTS: dict[str, dict[str, Any]] = {
-    "negative": {"negative_information": True},
-    "recovery": {
-        "filter": ParticleFilterConfig(recovery_alpha_slow=0.001, recovery_alpha_fast=0.1)
-    },
-    "kld": {
-        "filter": ParticleFilterConfig(
-            min_particles=100, max_particles=1500, pf_err=0.05, kld_bin_xy=0.02, kld_bin_theta=0.1
-        )
-    },
-    "cluster": {"estimate_type": "best_cluster"},
-    "negative+recovery": {
-        "negative_information": True,
-        "filter": ParticleFilterConfig(recovery_alpha_slow=0.001, recovery_alpha_fast=0.1),
-    },
-}
-
-
-def apply_variant(config: HfMclConfig, name: str) -> HfMclConfig:
-    """``config`` with the named variant's overlay applied ("faithful" leaves it as it is)."""
-    if name == "faithful":
-        return config
-    if name not in VARIANTS:
-        raise ValueError(f"unknown hf_mcl variant {name!r}; known: faithful, {', '.join(VARIANTS)}")
-    fields = config.model_dump()
-    for key, value in VARIANTS[name].items():
-        if isinstance(value, BaseModel):
-            fields[key] = {**fields[key], **value.model_dump(exclude_unset=True)}
-        else:
-            fields[key] = value
-    return HfMclConfig.model_validate(fields)
 
 
 class HfMcl:

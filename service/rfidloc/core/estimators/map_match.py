@@ -28,14 +28,15 @@ exactly as ``numpy.argmin`` in the scan, so both return the same cell bit for bi
 on the hashable :class:`MapGeometry`; no module-level state). A matcher without a cache gets a
 private one.
 
-**Variants** (``variant``): ``"faithful"`` is the paper; ``"refine"`` polishes the best cell by a
-bounded Levenberg-Marquardt least-squares fit of eq. 14 over continuous ``(d, phi, theta)``;
-``"temporal"`` averages successive valid poses of a static or slowly moving object (cumulative
-mean turning into an exponential average with weight ``temporal_alpha_min``; circular in
-heading; restarted when the matcher becomes lost); ``"refine+temporal"`` does both;
-``"posterior"`` reports the likelihood-weighted mean pose of all cells with ``E <= C`` (on a
-coarser ``posterior_q_levels`` copy of the map) instead of the single best cell, and
-``"posterior+temporal"`` averages those over time. Remark 1's RSS moving average
+**Improvements** (off by default, the paper's defaults): ``refine=True`` polishes the best cell
+by a bounded Levenberg-Marquardt least-squares fit of eq. 14 over continuous
+``(d, phi, theta)``; ``temporal=True`` averages successive valid poses of a static or slowly
+moving object (cumulative mean turning into an exponential average with weight
+``temporal_alpha_min``; circular in heading; restarted when the matcher becomes lost);
+``point="posterior"`` reports the likelihood-weighted mean pose of all cells with ``E <= C``
+(on a coarser ``posterior_q_levels`` copy of the map) instead of the single best cell
+(``point="cell"``). The named variants combining them are the estimation layer's
+(:mod:`rfidloc.estimation.map_match`). Remark 1's RSS moving average
 (``averaging_window``) and Remark 4's search confinement (``confine_search``) are the paper's
 own options, off by default (Remark 4 is a speed-up the paper offers, not part of its
 experiments). Confinement searches, by scan, the cells whose tag-1 power is within C of the
@@ -71,16 +72,12 @@ from rfidloc.core.types import (
     Status,
     decode_array,
     encode_array,
-    rng_from_state,
-    rng_state,
 )
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
 
-Variant = Literal[
-    "faithful", "refine", "temporal", "refine+temporal", "posterior", "posterior+temporal"
-]
+PointEstimate = Literal["cell", "posterior"]
 SearchMethod = Literal["scan", "kdtree"]
 
 _KD_BAND_REL = 1e-9
@@ -119,7 +116,11 @@ class MapMatchConfig(BaseModel):
     averaging_window: int = Field(1, ge=1, le=100_000, description="Remark 1 RSS average, samples")
     confine_search: bool = Field(False, description="Remark 4 search confinement")
     search: SearchMethod = "kdtree"
-    variant: Variant = "faithful"
+    point: PointEstimate = Field(
+        "cell", description="cell: the best cell (eq. 14); posterior: the valid cells' mean"
+    )
+    refine: bool = Field(False, description="polish the best cell by least squares (eq. 14)")
+    temporal: bool = Field(False, description="average successive valid poses over time")
     temporal_alpha_min: float = Field(0.1, gt=0.0, le=1.0)
     refine_max_iter: int = Field(12, ge=1, le=200)
     posterior_q_levels: int = Field(
@@ -154,6 +155,8 @@ class MapMatchConfig(BaseModel):
 
     @model_validator(mode="after")
     def _check(self) -> MapMatchConfig:
+        if self.refine and self.point == "posterior":
+            raise ValueError("refine: polishes the best cell; point='posterior' publishes none")
         if self.d_min_m >= self.d_max_m:
             raise ValueError(f"d_min_m ({self.d_min_m}) must be below d_max_m ({self.d_max_m})")
         if self.phi_min_deg >= self.phi_max_deg:
@@ -455,7 +458,7 @@ def refine_cell(
     start: tuple[float, float, float],
     max_iter: int = 12,
 ) -> tuple[tuple[float, float, float], float]:
-    """Continuous least squares of eq. 14 over (d, phi, theta) from a cell (variant "refine").
+    """Continuous least squares of eq. 14 over (d, phi, theta) from a cell (``refine``).
 
     Levenberg-Marquardt in grid-step units with central-difference Jacobians, ``d`` and ``phi``
     clipped to the map's bounds; never returns a worse fit than ``start``. Returns the
@@ -509,12 +512,11 @@ class MapMatcher:
     ) -> None:
         self.config = config
         self.seed = seed
-        self._rng = np.random.default_rng(seed)  # no draws: matching is deterministic
         self._cache = cache if cache is not None else PowerMapCache(max_entries=1)
         self._map = self._cache.get(config.geometry())
         self._post_map = (
             self._cache.get(config.geometry(config.posterior_q_levels))
-            if "posterior" in config.variant
+            if config.point == "posterior"
             else None
         )
         cov_geom = config.geometry(config.cov_q_levels) if config.cov_q_levels else None
@@ -707,14 +709,14 @@ class MapMatcher:
         self._valid_reading = reading.copy()
         if self._start_cell < 0:
             self._start_cell = k
-        if "refine" in cfg.variant:
+        if cfg.refine:
             (d, phi, theta), _ = refine_cell(
                 self._map.geometry, reading, (d, phi, theta), cfg.refine_max_iter
             )
         self._pose = self.pose_of(d, phi, theta)
-        if "posterior" in cfg.variant:
+        if cfg.point == "posterior":
             self._pose = self._posterior_mean(reading)
-        if "temporal" in cfg.variant:
+        if cfg.temporal:
             self._n_filtered += 1
             alpha = max(1.0 / self._n_filtered, cfg.temporal_alpha_min)
             if self._n_filtered == 1:
@@ -744,7 +746,7 @@ class MapMatcher:
         """The pose estimate (x, y, heading) without covariance; None before any match."""
         if self._n_valid == 0:
             return None if np.isnan(self._best_pose[0]) else self._best_pose.copy()
-        if "temporal" in self.config.variant and self._n_filtered > 0:
+        if self.config.temporal and self._n_filtered > 0:
             return self._filtered.copy()
         return self._pose.copy()
 
@@ -754,7 +756,7 @@ class MapMatcher:
         return math.sqrt(cfg.sigma_db**2 / cfg.averaging_window + cfg.delta_p_db**2 / 12.0)
 
     def _posterior_mean(self, reading: FloatArray) -> FloatArray:
-        """Variant "posterior": likelihood-weighted mean pose over the cells with E <= C.
+        """``point="posterior"``: likelihood-weighted mean pose over the cells with E <= C.
 
         Averaged over a coarser map (``posterior_q_levels``, for speed) with weights
         ``exp(-E^2 / 2 s^2)``, ``s`` from :meth:`likelihood_sigma_db`: the mean minimises the
@@ -845,9 +847,9 @@ class MapMatcher:
             cov = np.diag([cfg.d_max_m**2, cfg.d_max_m**2, np.pi**2 / 3.0])
         else:
             cov, n_cells = self._valid_set_cov()
-            if cfg.cov_of == "estimate" and "posterior" not in cfg.variant:
+            if cfg.cov_of == "estimate" and cfg.point != "posterior":
                 cov = 2.0 * cov  # Cov(cell - truth) for two independent draws from the set
-            if "temporal" in cfg.variant and self._n_filtered > 0:
+            if cfg.temporal and self._n_filtered > 0:
                 n = self._n_filtered
                 a = cfg.temporal_alpha_min
                 cov = cov * (1.0 / n if 1.0 / n >= a else a / (2.0 - a))
@@ -879,7 +881,6 @@ class MapMatcher:
             "kind": "map_match",
             "config": self.config.model_dump(mode="json"),
             "seed": self.seed,
-            "rng": rng_state(self._rng),
             "window": encode_array(self._window),
             "ptr": self._ptr,
             "counters": [
@@ -909,7 +910,6 @@ class MapMatcher:
     def restore(cls, snap: dict[str, Any], cache: PowerMapCache | None = None) -> Self:
         """Rebuild a matcher from :meth:`snapshot` (table from ``cache``, else rebuilt)."""
         obj = cls(MapMatchConfig.model_validate(snap["config"]), snap["seed"], cache)
-        obj._rng = rng_from_state(snap["rng"])
         obj._window = decode_array(snap["window"])
         obj._ptr = int(snap["ptr"])
         (

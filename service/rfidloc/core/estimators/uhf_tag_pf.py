@@ -9,10 +9,11 @@ kept as logarithms; resampling is low-variance (Thrun et al. Table 4.4), as in t
 
 Faithful defaults: 1000 particles, uniform over a 20 m x 20 m square centred on the robot,
 weighted-mean point estimate. Named options: ``point_estimate="best_cluster"`` (AMCL's
-mean of the heaviest cluster) and the "kld" variant, a KLD-adaptive particle count
-(:func:`kld_variant_config`). ``kernel="numba"`` computes the sweep likelihood (eqs. 2-5) in
-one compiled loop over the particles (:func:`rfidloc.core.kernels.uhf_disagreements`; patch
-antenna patterns only), with the same disagreement counts as the NumPy code.
+mean of the heaviest cluster) and a KLD-adaptive particle count (``particles.min_particles <
+particles.max_particles``; the "kld" variant of :mod:`rfidloc.estimation.uhf_tag_pf`).
+``kernel="numba"`` computes the sweep likelihood (eqs. 2-5) in one compiled loop over the
+particles (:func:`rfidloc.core.kernels.uhf_disagreements`; patch antenna patterns only), with
+the same disagreement counts as the NumPy code.
 """
 
 from __future__ import annotations
@@ -158,28 +159,6 @@ class UhfTagFilterConfig(BaseModel):
                         f'only, not {a.pattern.kind!r}; use kernel="numpy"'
                     )
         return self
-
-
-def kld_variant_config(base: UhfTagFilterConfig | None = None) -> UhfTagFilterConfig:
-    """The named improvement "kld": KLD-adaptive particle count (Fox 2003) via AMCL settings.
-
-    Chosen once, on a pilot simulation (seed 100, not the reported seed): at most 1000
-    particles (the faithful count), at least 20; 1 m histogram cells (the size of a converged
-    posterior, cf. ``converged_std_m``), pf_err = 0.15, pf_z = 0.99; and resampling only when
-    the effective sample size falls below N/2, because resampling a few dozen particles after
-    every sweep lets the cloud drift (genetic drift) along the weakly observed range axis.
-    """
-    base = base if base is not None else UhfTagFilterConfig()
-    pf = base.particles.model_dump() | {
-        "min_particles": 20,
-        "max_particles": 1000,
-        "pf_err": 0.15,
-        "pf_z": 0.99,
-        "kld_bin_xy": 1.0,
-    }
-    return base.model_copy(
-        update={"particles": ParticleFilterConfig(**pf), "resample_min_ess_fraction": 0.5}
-    )
 
 
 class UhfTagFilter:

@@ -1,21 +1,24 @@
-"""Entities of a site: latest poses, history, particles, actions, and robots' tag estimates."""
+"""Entities of a site: latest poses, history, particles, actions, and robots' tag estimates.
+
+Every handler asks :class:`rfidloc.service.facade.Facade`; none touches the engine's state.
+"""
 
 from __future__ import annotations
 
 import csv
 import io
 import json
-import time
 from collections.abc import Callable
 from datetime import UTC, datetime
-from typing import Annotated, Any, Literal
+from typing import Annotated, Any, Literal, TypeVar
 
-from fastapi import APIRouter, HTTPException, Query, Request, Response, status
+from fastapi import APIRouter, Depends, HTTPException, Query, Request, Response, status
 from fastapi.concurrency import run_in_threadpool
-from pydantic import TypeAdapter
+from pydantic import AfterValidator, TypeAdapter
 
 from rfidloc import wire
-from rfidloc.service.adapters import ActionNotSupported, Adapter
+from rfidloc.api_models import Entity, EntityList, InitialPose, Particles, Problem
+from rfidloc.estimation import ESTIMATORS, plugin
 from rfidloc.service.api.deps import (
     EngineDep,
     Reader,
@@ -25,8 +28,10 @@ from rfidloc.service.api.deps import (
     Writer,
     bearer,
 )
-from rfidloc.service.api.models import Entity, EntityList, InitialPose, Particles, Problem
-from rfidloc.service.engine import SiteRuntime, Slot
+from rfidloc.service.engine import Engine, SiteRuntime
+from rfidloc.service.facade import Facade, FacadeError
+
+R = TypeVar("R")
 
 router = APIRouter(prefix="/sites/{site}", tags=["entities"])
 
@@ -37,56 +42,37 @@ ERRORS: dict[int | str, dict[str, Any]] = {
     421: {"model": Problem, "description": "Estimated by another instance (sharded service)"},
     504: {"model": Problem, "description": "The instance estimating it did not answer"},
 }
-FORWARD_TIMEOUT_S = 2.0
-"""How long a sharded instance waits for the instance estimating an entity to answer a
-forwarded particles or action request (over Zenoh)."""
+
+
+def _known_estimator(kind: str | None) -> str | None:
+    if kind is not None:
+        plugin(kind)  # ValueError (422) naming the registered kinds
+    return kind
+
+
 Estimator = Annotated[
-    Literal["hf_mcl", "uhf_tag_pf", "map_match"] | None,
-    Query(description="which estimator of the entity (a robot may run two)"),
+    str | None,
+    AfterValidator(_known_estimator),
+    Query(
+        description="which estimator of the entity (a robot may run two): a registered "
+        f"estimator kind ({', '.join(ESTIMATORS)})"
+    ),
 ]
 
 
-def _slots(runtime: SiteRuntime, entity_id: str, estimator: str | None) -> list[Slot]:
-    """Slots of ``entity_id`` (a robot, object or ``robot/tags/EPC``), MCL before tags."""
-    found = runtime.slots_of(entity_id, estimator)
-    if not found and runtime.is_foreign(entity_id, estimator):
-        raise HTTPException(
-            status.HTTP_421_MISDIRECTED_REQUEST,
-            f"{entity_id!r} in site {runtime.site.name!r} is estimated by another instance "
-            "(RFIDLOC_SHARD_READERS); ask that one",
-        )
-    if not found:
-        raise HTTPException(
-            status.HTTP_404_NOT_FOUND,
-            f"unknown entity {entity_id!r} in site {runtime.site.name!r}",
-        )
-    return found
+def get_facade(engine: EngineDep) -> Facade:
+    return Facade(engine)
 
 
-def _pose_of(runtime: SiteRuntime, engine: Any, entity_id: str) -> wire.PoseMessage:
-    """The latest published pose, else the estimator's current estimate (not yet published)."""
-    doc = runtime.latest.get(entity_id)
-    if doc is not None:
-        return wire.PoseMessage.model_validate(doc)
-    if engine.settings.mirror_poses and runtime.is_foreign(entity_id):
-        raise HTTPException(
-            status.HTTP_404_NOT_FOUND,
-            f"no pose yet for {entity_id!r} in site {runtime.site.name!r} from the instance "
-            "that estimates it",
-        )
-    for slot in _slots(runtime, entity_id, None):
-        outputs = engine.read_slot(
-            runtime.site.name,
-            slot.adapter.kind,
-            slot.adapter.entity_id,
-            lambda a: a.outputs({entity_id}),
-        )
-        for out in outputs:
-            return out.pose_message(runtime.site.name, time.time())  # type: ignore[no-any-return]
-    raise HTTPException(
-        status.HTTP_404_NOT_FOUND,
-        f"no pose yet for {entity_id!r} in site {runtime.site.name!r}",
-    )
+FacadeDep = Annotated[Facade, Depends(get_facade)]
+
+
+def _answer(call: Callable[[], R]) -> R:
+    """``call()``, its :class:`FacadeError` as the HTTP error it means."""
+    try:
+        return call()
+    except FacadeError as exc:
+        raise HTTPException(exc.status, exc.detail) from None
 
 
 def parse_time(value: str | None, name: str) -> float | None:
@@ -110,45 +96,23 @@ def parse_time(value: str | None, name: str) -> float | None:
 
 
 @router.get("/entities", response_model=EntityList, responses=ERRORS, dependencies=[Reader])
-def list_entities(runtime: SiteDep, engine: EngineDep) -> EntityList:
+def list_entities(runtime: SiteDep, facade: FacadeDep) -> EntityList:
     """Every estimated entity: kind, estimator, status, last update. With ``mirror_poses``
     also the other instances' entities that have published a pose (``updates`` null: they
     are counted where they are estimated)."""
-    out: list[Entity] = []
-    for slot in runtime.slots.values():
-        infos = engine.read_slot(
-            runtime.site.name, slot.adapter.kind, slot.adapter.entity_id, lambda a: a.entities()
-        )
-        out += [Entity(**info.__dict__) for info in infos]
-    if engine.settings.mirror_poses:
-        out += [
-            Entity(
-                entity_id=p["entity_id"],
-                kind=p["kind"],
-                estimator=p["estimator"],
-                variant=p["variant"],
-                status=p["status"],
-                updates=None,
-                last_update=p["t_update"],
-            )
-            for p in list(runtime.latest.values())
-            if runtime.is_foreign(p["entity_id"], p["estimator"])
-        ]
-    return EntityList(site=runtime.site.name, entities=out)
+    entities: list[Entity] = facade.entities(runtime)
+    return EntityList(site=runtime.site.name, entities=entities)
 
 
 @router.get("/poses", response_model=list[wire.PoseMessage], dependencies=[Reader])
 def latest_poses(
     runtime: SiteDep,
+    facade: FacadeDep,
     kinds: Annotated[str | None, Query(description="comma-separated robot,object,tag")] = None,
 ) -> list[wire.PoseMessage]:
     """The latest pose of every entity that has one."""
     wanted = set(kinds.split(",")) if kinds else None
-    return [
-        wire.PoseMessage.model_validate(p)
-        for p in list(runtime.latest.values())
-        if wanted is None or p["kind"] in wanted
-    ]
+    return [wire.PoseMessage.model_validate(p) for p in facade.latest_poses(runtime, wanted)]
 
 
 @router.get(
@@ -157,9 +121,9 @@ def latest_poses(
     responses=ERRORS,
     dependencies=[Reader],
 )
-def entity_pose(runtime: SiteDep, engine: EngineDep, entity_id: str) -> wire.PoseMessage:
+def entity_pose(runtime: SiteDep, facade: FacadeDep, entity_id: str) -> wire.PoseMessage:
     """The latest pose of one robot, object or tag (``{robot}/tags/{EPC}``)."""
-    return _pose_of(runtime, engine, entity_id)
+    return _answer(lambda: facade.pose(runtime, entity_id))
 
 
 _CSV_FIELDS = ["t_update", "t", "x", "y", "theta", "status", "range_m", "bearing_rad", "source_seq"]
@@ -173,24 +137,19 @@ _CSV_FIELDS = ["t_update", "t", "x", "y", "theta", "status", "range_m", "bearing
 )
 def history(
     runtime: SiteDep,
-    state: State,
+    facade: FacadeDep,
     entity_id: str,
     from_: Annotated[str | None, Query(alias="from", description="unix s or ISO 8601")] = None,
     to: Annotated[str | None, Query(description="unix s or ISO 8601")] = None,
     limit: Annotated[int, Query(ge=1, le=100_000)] = 1000,
     format: Annotated[Literal["json", "csv"], Query()] = "json",
 ) -> Any:
-    """Stored poses of one entity, oldest first (``t_update`` in [from, to])."""
-    assert state.engine is not None
-    if not (state.engine.settings.mirror_poses and runtime.is_foreign(entity_id)):
-        _slots(runtime, entity_id, None)  # 404 for an unknown entity, 421 for another's
-    state.engine.flush_history()
-    rows = state.engine.store.history(
-        runtime.site.name,
-        entity_id,
-        t_from=parse_time(from_, "from"),
-        t_to=parse_time(to, "to"),
-        limit=limit,
+    """Poses of one entity, oldest first (``t_update`` in [from, to]), the newest ``limit``
+    of those stored in SQLite and those computed but not written yet (a read writes
+    nothing)."""
+    t_from, t_to = parse_time(from_, "from"), parse_time(to, "to")
+    rows = _answer(
+        lambda: facade.history(runtime, entity_id, t_from=t_from, t_to=t_to, limit=limit)
     )
     if format == "csv":
         buf = io.StringIO()
@@ -209,7 +168,7 @@ def history(
 )
 def particles(
     runtime: SiteDep,
-    engine: EngineDep,
+    facade: FacadeDep,
     state: State,
     request: Request,
     entity_id: str,
@@ -218,15 +177,10 @@ def particles(
 ) -> Particles:
     """The particle set of a particle-filter estimator, evenly downsampled (another
     instance's, asked over Zenoh, on a sharded service)."""
-    if _elsewhere(runtime, entity_id, estimator) and state.bus is not None:
+    if facade.elsewhere(runtime, entity_id, estimator) and state.bus is not None:
         raw = _forward(state, request, runtime, "particles", entity_id, estimator, max=str(max))
         return Particles.model_validate_json(raw)
-    return particles_of(runtime, engine, entity_id, max, estimator)
-
-
-def _elsewhere(runtime: SiteRuntime, entity_id: str, estimator: str | None) -> bool:
-    """Another instance runs the estimator asked for, and this one none of the entity's."""
-    return not runtime.slots_of(entity_id, estimator) and runtime.is_foreign(entity_id, estimator)
+    return _answer(lambda: facade.particles(runtime, entity_id, max, estimator))
 
 
 def _forward(
@@ -246,17 +200,18 @@ def _forward(
     if estimator:
         params["estimator"] = estimator
     token = bearer(request.headers.get("authorization"))
+    timeout = state.settings.forward_timeout_s
     answer = state.bus.query(
         wire.forwarded_key(runtime.site.name, channel, entity_id),
         params,
-        timeout=FORWARD_TIMEOUT_S,
+        timeout=timeout,
         payload=payload,
         attachment=None if token is None else token.encode(),
     )
     if answer is None:
         raise HTTPException(
             status.HTTP_504_GATEWAY_TIMEOUT,
-            f"the instance estimating {entity_id!r} did not answer in {FORWARD_TIMEOUT_S} s",
+            f"the instance estimating {entity_id!r} did not answer in {timeout} s",
         )
     ok, raw = answer
     if not ok:
@@ -265,85 +220,9 @@ def _forward(
     return raw
 
 
-def particles_of(
-    runtime: SiteRuntime, engine: Any, entity_id: str, max: int, estimator: str | None
-) -> Particles:
-    """The particle set of a particle-filter estimator, evenly downsampled."""
-    slot = _slots(runtime, entity_id, estimator)[0]
-    try:
-        xy, theta, w = engine.read_slot(
-            runtime.site.name,
-            slot.adapter.kind,
-            slot.adapter.entity_id,
-            lambda a: a.particles(entity_id, max),
-        )
-    except ActionNotSupported as exc:
-        raise HTTPException(status.HTTP_409_CONFLICT, str(exc)) from None
-    except KeyError:
-        raise HTTPException(
-            status.HTTP_404_NOT_FOUND,
-            f"no particles for {entity_id!r} from {slot.adapter.kind} (address a tag as "
-            f"'{{robot}}/tags/{{epc}}')",
-        ) from None
-    return Particles(
-        entity_id=entity_id,
-        n=len(w),
-        xy=[[float(a), float(b)] for a, b in xy],
-        theta=None if theta is None else [float(v) for v in theta],
-        w=[float(v) for v in w],
-    )
-
-
-ACTIONS = ("initial_pose", "relocalise", "reset")
-
-
-def action(name: str, body: InitialPose | None = None) -> Callable[[Adapter], Any]:
-    """The estimator call of action ``name`` (:data:`ACTIONS`)."""
-    if name == "initial_pose":
-        if body is None:
-            raise HTTPException(
-                status.HTTP_422_UNPROCESSABLE_CONTENT, "initial_pose: a body {x, y, theta, std}"
-            )
-        return lambda a: a.initial_pose(body.x, body.y, body.theta, body.std)
-    if name == "relocalise":
-        return lambda a: a.relocalise()
-    if name == "reset":
-        return lambda a: a.reset()
-    raise HTTPException(
-        status.HTTP_422_UNPROCESSABLE_CONTENT, f"action: {name!r} is none of {', '.join(ACTIONS)}"
-    )
-
-
-def act_now(
-    runtime: SiteRuntime,
-    engine: Any,
-    entity_id: str,
-    estimator: str | None,
-    name: str,
-    body: InitialPose | None = None,
-) -> list[wire.PoseMessage]:
-    """Run action ``name`` on this instance's estimator of ``entity_id`` (blocking)."""
-    slot = _slots(runtime, entity_id, estimator)[0]
-    call = action(name, body)
-
-    def run(adapter: Adapter) -> list[wire.PoseMessage]:
-        target = adapter.for_entity(entity_id)
-        call(target)
-        return [o.pose_message(runtime.site.name, time.time()) for o in target.outputs()]
-
-    try:
-        return engine.run_action(  # type: ignore[no-any-return]
-            runtime.site.name, slot.adapter.kind, slot.adapter.entity_id, run, entity_id
-        )
-    except ActionNotSupported as exc:
-        raise HTTPException(status.HTTP_409_CONFLICT, str(exc)) from None
-    except ValueError as exc:
-        raise HTTPException(status.HTTP_422_UNPROCESSABLE_CONTENT, str(exc)) from None
-
-
 async def _act(
     runtime: SiteRuntime,
-    engine: Any,
+    engine: Engine,
     state: ServiceState,
     request: Request,
     entity_id: str,
@@ -352,7 +231,8 @@ async def _act(
     body: InitialPose | None = None,
 ) -> list[wire.PoseMessage]:
     """Action ``name`` here, or at the instance that estimates ``entity_id`` (sharded)."""
-    if _elsewhere(runtime, entity_id, estimator) and state.bus is not None:
+    facade = Facade(engine)
+    if facade.elsewhere(runtime, entity_id, estimator) and state.bus is not None:
         payload = None if body is None else body.model_dump_json().encode()
         raw = await run_in_threadpool(
             lambda: _forward(
@@ -360,7 +240,9 @@ async def _act(
             )
         )
         return POSES.validate_json(raw)
-    return await run_in_threadpool(act_now, runtime, engine, entity_id, estimator, name, body)
+    return await run_in_threadpool(
+        _answer, lambda: facade.act(runtime, entity_id, estimator, name, body)
+    )
 
 
 POSES: TypeAdapter[list[wire.PoseMessage]] = TypeAdapter(list[wire.PoseMessage])
@@ -428,18 +310,10 @@ async def reset(
     responses=ERRORS,
     dependencies=[Reader],
 )
-def robot_tags(runtime: SiteDep, robot_id: str) -> list[wire.PoseMessage]:
+def robot_tags(runtime: SiteDep, facade: FacadeDep, robot_id: str) -> list[wire.PoseMessage]:
     """Latest estimates of the tags a robot tracks, in the robot frame."""
-    if runtime.site.robot(robot_id) is None:
-        raise HTTPException(
-            status.HTTP_404_NOT_FOUND, f"unknown robot {robot_id!r} in site {runtime.site.name!r}"
-        )
-    prefix = f"{robot_id}/tags/"
-    return [
-        wire.PoseMessage.model_validate(p)
-        for eid, p in list(runtime.latest.items())
-        if eid.startswith(prefix)
-    ]
+    docs = _answer(lambda: facade.robot_tags(runtime, robot_id))
+    return [wire.PoseMessage.model_validate(p) for p in docs]
 
 
 @router.get(
@@ -448,16 +322,8 @@ def robot_tags(runtime: SiteDep, robot_id: str) -> list[wire.PoseMessage]:
     responses=ERRORS,
     dependencies=[Reader],
 )
-def robot_tag(runtime: SiteDep, robot_id: str, epc: str) -> wire.PoseMessage:
+def robot_tag(runtime: SiteDep, facade: FacadeDep, robot_id: str, epc: str) -> wire.PoseMessage:
     """Latest estimate of one tag relative to a robot."""
-    if runtime.site.robot(robot_id) is None:
-        raise HTTPException(
-            status.HTTP_404_NOT_FOUND, f"unknown robot {robot_id!r} in site {runtime.site.name!r}"
-        )
-    entity = wire.tag_entity_id(robot_id, epc)
-    doc = runtime.latest.get(entity)
-    if doc is None:
-        raise HTTPException(
-            status.HTTP_404_NOT_FOUND, f"robot {robot_id!r} tracks no tag {epc.upper()!r}"
-        )
-    return wire.PoseMessage.model_validate(doc)
+    return wire.PoseMessage.model_validate(
+        _answer(lambda: facade.robot_tag(runtime, robot_id, epc))
+    )

@@ -5,8 +5,8 @@ from __future__ import annotations
 from fastapi import APIRouter, Response, status
 
 from rfidloc import __version__
+from rfidloc.api_models import Health, Ready
 from rfidloc.service.api.deps import State
-from rfidloc.service.api.models import Health, Ready
 from rfidloc.service.metrics import CONTENT_TYPE
 
 router = APIRouter(tags=["health"])

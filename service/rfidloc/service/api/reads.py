@@ -8,8 +8,8 @@ from fastapi import APIRouter, HTTPException, Request, status
 from fastapi.concurrency import run_in_threadpool
 
 from rfidloc import wire
+from rfidloc.api_models import Problem, ReadsAccepted, RoundDrop
 from rfidloc.service.api.deps import EngineDep, SiteDep, State, Writer
-from rfidloc.service.api.models import Problem, ReadsAccepted, RoundDrop
 
 router = APIRouter(prefix="/sites/{site}", tags=["reads"])
 

@@ -7,9 +7,10 @@ from typing import Annotated, Any
 from fastapi import APIRouter, Body, HTTPException, Path, status
 from fastapi.concurrency import run_in_threadpool
 
+from rfidloc.api_models import Problem, SiteList, SitePut, SiteSummary
 from rfidloc.service import heap
 from rfidloc.service.api.deps import EngineDep, Reader, SiteDep, Writer
-from rfidloc.service.api.models import Problem, SiteList, SitePut, SiteSummary
+from rfidloc.service.facade import Facade
 from rfidloc.sites import Site
 from rfidloc.wire import ID_PATTERN
 
@@ -37,7 +38,7 @@ def list_sites(engine: EngineDep) -> SiteList:
     for name in engine.site_names():
         runtime = engine.site(name)
         if runtime is not None:
-            out.append(_summary(runtime.site, len(runtime.slots)))
+            out.append(_summary(runtime.site, Facade(engine).n_estimators(runtime)))
     return SiteList(sites=out)
 
 
@@ -66,7 +67,8 @@ async def put_site(site: SiteName, doc: Annotated[Site, Body()], engine: EngineD
         raise HTTPException(status.HTTP_422_UNPROCESSABLE_CONTENT, str(exc)) from None
     await run_in_threadpool(heap.refreeze)  # the replaced estimators are collectable
     runtime = engine.site(site)
-    return SitePut(name=site, created=created, entities=len(runtime.slots) if runtime else 0)
+    n = Facade(engine).n_estimators(runtime) if runtime else 0
+    return SitePut(name=site, created=created, entities=n)
 
 
 @router.delete(

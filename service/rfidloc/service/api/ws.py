@@ -33,7 +33,8 @@ from typing import Any
 from fastapi import APIRouter, WebSocket, WebSocketDisconnect, status
 
 from rfidloc.service.api.deps import ServiceState, ws_read_allowed
-from rfidloc.service.engine import poses_filtered
+from rfidloc.service.facade import Facade
+from rfidloc.service.publication import poses_filtered
 
 router = APIRouter(tags=["ws"])
 
@@ -160,11 +161,11 @@ def _snapshot(state: ServiceState, filt: WsFilter) -> list[dict[str, Any]]:
     engine = state.engine
     if engine is None:
         return []
-    out: list[dict[str, Any]] = []
+    facade, out = Facade(engine), []
     for name in engine.site_names():
         runtime = engine.site(name)
         if runtime is not None:
-            out += filt.apply(name, list(runtime.latest.values()))
+            out += filt.apply(name, facade.latest_poses(runtime))
     return out
 
 

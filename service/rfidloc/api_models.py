@@ -1,4 +1,8 @@
-"""Request and response bodies of the REST API (the pose itself is ``wire.PoseMessage``)."""
+"""Request and response bodies of the REST API (the pose itself is ``wire.PoseMessage``).
+
+The wire contract (:mod:`rfidloc.wire`) and pydantic only: clients import this module without
+the estimation core (no scipy).
+"""
 
 from __future__ import annotations
 

@@ -1,29 +1,30 @@
-"""The adapter layer with the real estimators: grouping rules and bit-exact resume."""
+"""The feeders with the real estimators: grouping rules, variants and bit-exact resume."""
 
 from __future__ import annotations
 
 from pathlib import Path
-from typing import get_args
+from typing import Any
 
 import numpy as np
+import pytest
 
 from rfidloc import wire
-from rfidloc.service.adapters import (
-    HfMclAdapter,
-    MapMatchAdapter,
-    Resources,
-    UhfTagsAdapter,
-    build_adapter,
-    resolve_site,
-)
-from rfidloc.sites import load_site
+from rfidloc.estimation import ESTIMATORS, FAITHFUL, Feeder, Resources, resolve_site
+from rfidloc.estimation.hf_mcl import HfMclFeeder
+from rfidloc.estimation.map_match import MapMatchFeeder
+from rfidloc.estimation.uhf_tag_pf import UhfTagsFeeder
+from rfidloc.sites import Site, load_site
 
-LAB = Path(__file__).parent / "data" / "lab.yaml"
+LAB = Path(__file__).parents[1] / "service" / "data" / "lab.yaml"
 
 
-def _adapters() -> dict[str, object]:
-    res = Resources.create()
-    return {s.kind: build_adapter(s, seed=3, resources=res) for s in resolve_site(load_site(LAB))}
+def _adapters() -> dict[str, Feeder[Any]]:
+    """One feeder per estimator of the lab site (the map matcher on its own, not grouped)."""
+    res = Resources()
+    return {
+        s.kind: ESTIMATORS[s.kind].feeder(s, seed=3, resources=res)
+        for s in resolve_site(load_site(LAB))
+    }
 
 
 def _queued(**fields: object) -> wire.QueuedRound:
@@ -40,7 +41,7 @@ def _uhf_round(seq: int, antenna: int, power: float, seen: bool) -> wire.QueuedR
 
 def test_uhf_single_rounds_close_a_sweep_when_every_pair_was_tried() -> None:
     uhf = _adapters()["uhf_tag_pf"]
-    assert isinstance(uhf, UhfTagsAdapter)
+    assert isinstance(uhf, UhfTagsFeeder)
     pairs = [(1, 15.0), (1, 30.0), (2, 15.0)]
     for seq, (ant, pw) in enumerate(pairs):
         assert uhf.on_rounds([_uhf_round(seq, ant, pw, ant == 1)], batch=False) == set()
@@ -52,7 +53,7 @@ def test_uhf_single_rounds_close_a_sweep_when_every_pair_was_tried() -> None:
 
 def test_uhf_repeated_pair_closes_the_sweep_and_empty_rounds_inform_tracked_tags() -> None:
     uhf = _adapters()["uhf_tag_pf"]
-    assert isinstance(uhf, UhfTagsAdapter)
+    assert isinstance(uhf, UhfTagsFeeder)
     uhf.on_rounds([_uhf_round(0, 1, 30.0, True)], batch=True)  # a batch is one sweep
     before = uhf.filters["E2001234"].particles()[0]
     assert uhf.on_rounds([_uhf_round(1, 2, 30.0, False)], batch=False) == set()
@@ -64,7 +65,7 @@ def test_uhf_repeated_pair_closes_the_sweep_and_empty_rounds_inform_tracked_tags
 
 def test_hf_rounds_group_into_sampling_periods() -> None:
     hf = _adapters()["hf_mcl"]
-    assert isinstance(hf, HfMclAdapter)
+    assert isinstance(hf, HfMclFeeder)
     hf.on_odometry(wire.Odometry(robot_id="r1", seq=0, t=0.0, dx=0.01, dy=0.0, dtheta=0.0))
     r = [
         _queued(reader_id="hf0", seq=i, t=t, antenna=1 + i % 2, reads=[{"epc": "F1000012"}])
@@ -74,18 +75,18 @@ def test_hf_rounds_group_into_sampling_periods() -> None:
     dirty = hf.on_rounds(r[3:], batch=False)  # next period starts: the first one closes
     out = hf.outputs(dirty)
     assert len(out) == 1 and out[0].entity_id == "r1" and out[0].frame == "world"
-    assert hf.take_update_counts() == ["motion", "observation"]
+    assert hf.take_update_counts() == [("r1", "motion"), ("r1", "observation")]
 
 
-def _drive(adapters: dict[str, object], start: int) -> list[object]:
+def _drive(adapters: dict[str, Feeder[Any]], start: int) -> list[object]:
     hf, uhf, mm = adapters["hf_mcl"], adapters["uhf_tag_pf"], adapters["map_match"]
-    assert isinstance(hf, HfMclAdapter) and isinstance(uhf, UhfTagsAdapter)
-    assert isinstance(mm, MapMatchAdapter)
-    outs: list[object] = []
+    assert isinstance(hf, HfMclFeeder) and isinstance(uhf, UhfTagsFeeder)
+    assert isinstance(mm, MapMatchFeeder)
+    outs: list[Any] = []
 
-    def record(adapter: object, dirty: set[str]) -> None:
+    def record(adapter: Feeder[Any], dirty: set[str]) -> None:
         assert dirty  # every step below changes an estimate
-        outs.extend(adapter.outputs(dirty))  # type: ignore[attr-defined]
+        outs.extend(adapter.outputs(dirty))
 
     for k in range(start, start + 4):
         odom = wire.Odometry(robot_id="r1", seq=k, t=k, dx=0.05, dy=0.0, dtheta=0.01)
@@ -106,7 +107,7 @@ def _drive(adapters: dict[str, object], start: int) -> list[object]:
         rnd = _queued(reader_id="fix0", seq=k, t=k, antenna=1, reads=reads)
         record(mm, mm.on_rounds([rnd], batch=False))
     return [
-        (o.entity_id, o.estimate.x, o.estimate.y, o.estimate.theta, o.estimate.cov.tolist())  # type: ignore[attr-defined]
+        (o.entity_id, o.estimate.x, o.estimate.y, o.estimate.theta, o.estimate.cov.tolist())
         for o in outs
     ]
 
@@ -117,24 +118,48 @@ def test_snapshot_restore_continues_bit_exactly() -> None:
     # leave an HF period and a UHF sweep open: they are part of the state too
     hf, uhf = original["hf_mcl"], original["uhf_tag_pf"]
     open_round = _queued(reader_id="hf0", seq=99, t=3.5, antenna=2, reads=[{"epc": "F1000013"}])
-    assert hf.on_rounds([open_round], batch=False) == set()  # type: ignore[attr-defined]
-    assert uhf.on_rounds([_uhf_round(98, 1, 15.0, True)], batch=False) == set()  # type: ignore[attr-defined]
-    snaps = {k: a.snapshot() for k, a in original.items()}  # type: ignore[attr-defined]
+    assert hf.on_rounds([open_round], batch=False) == set()
+    assert uhf.on_rounds([_uhf_round(98, 1, 15.0, True)], batch=False) == set()
+    snaps = {k: a.snapshot() for k, a in original.items()}
     restored = _adapters()
     for k, a in restored.items():
-        assert a.fingerprint == original[k].fingerprint  # type: ignore[attr-defined]
-        a.restore(snaps[k])  # type: ignore[attr-defined]
+        assert a.fingerprint == original[k].fingerprint
+        a.restore(snaps[k])
     assert _drive(restored, 4) == _drive(original, 4)
 
 
-def test_every_built_in_variant_of_each_estimator_resolves() -> None:
-    from rfidloc.core.estimators.hf_mcl import VARIANTS as HF_VARIANTS
-    from rfidloc.core.estimators.map_match import Variant
-    from rfidloc.service.adapters import _variant_transform
+def _with_variant(site: Site, kind: str, variant: str) -> Site:
+    doc = site.model_dump(mode="json")
+    for robot in doc["robots"]:
+        for est in robot["estimators"]:
+            if est["kind"] == kind:
+                est["variant"] = variant
+    for obj in doc["objects"]:
+        if obj["estimator"]["kind"] == kind:
+            obj["estimator"]["variant"] = variant
+    return Site.model_validate(doc)
 
-    cases = [("hf_mcl", v) for v in HF_VARIANTS]
-    cases += [("map_match", v) for v in get_args(Variant)] + [("uhf_tag_pf", "kld")]
-    for kind, name in cases:
-        assert _variant_transform(kind, name) is not None, (kind, name)
-    assert _variant_transform("map_match", "no-such-variant") is None
-    assert _variant_transform("hf_mcl", "no-such-variant") is None
+
+def test_every_built_in_variant_is_an_overlay_of_the_faithful_config() -> None:
+    site = load_site(LAB)
+    faithful = {s.kind: s.config for s in resolve_site(site)}
+    for kind, plugin in ESTIMATORS.items():
+        assert plugin.variants[FAITHFUL] == {}
+        for name, overlay in plugin.variants.items():
+            config = next(
+                s.config for s in resolve_site(_with_variant(site, kind, name)) if s.kind == kind
+            )
+            dump, base = config.model_dump(), faithful[kind].model_dump()
+            changed = {k for k in dump if dump[k] != base[k]}
+            assert changed == set(overlay), (kind, name, changed)  # what it names, nothing else
+    with pytest.raises(ValueError, match=r"robots\[0\]\.estimators\[0\]\.variant: unknown variant"):
+        resolve_site(_with_variant(site, "hf_mcl", "no-such-variant"))
+
+
+def test_entity_params_beat_the_variant_overlay() -> None:
+    site = _with_variant(load_site(LAB), "hf_mcl", "kld")
+    doc = site.model_dump(mode="json")
+    doc["robots"][0]["estimators"][0]["params"] = {"filter": {"max_particles": 700}}
+    spec = next(s for s in resolve_site(Site.model_validate(doc)) if s.kind == "hf_mcl")
+    assert spec.config.filter.max_particles == 700  # type: ignore[attr-defined]
+    assert spec.config.filter.min_particles == 100  # type: ignore[attr-defined]  # the overlay's

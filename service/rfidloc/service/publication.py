@@ -1,0 +1,227 @@
+"""Poses out: the latest pose of every entity, the history buffer, listeners and the bus.
+
+The engine hands each batch of :class:`~rfidloc.estimation.Output` s here; each becomes one
+wire pose, encoded once: kept as the entity's latest pose, published on
+``rfid/v1/{site}/poses/{entity}``, buffered for SQLite and handed to the listeners (the
+WebSocket hub). An API instance (``mirror_poses``) keeps the poses other instances publish
+the same way. History reads see the stored poses and the buffered ones not written yet.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+from collections.abc import Callable, Iterable
+from typing import Any
+
+import zenoh
+
+from rfidloc import wire
+from rfidloc.estimation import Output
+from rfidloc.service.metrics import Metrics
+from rfidloc.service.storage import Store
+
+log = logging.getLogger(__name__)
+
+PoseDoc = dict[str, Any]
+"""A pose as its JSON document (``wire.PoseMessage.model_dump(mode="json")``)."""
+
+PoseListener = Callable[[str, list[PoseDoc]], None]
+"""``listener(site, poses)``, called on a worker thread; must not block."""
+
+Drop = Callable[[str, wire.DropReason, str], None]
+"""``drop(channel, reason, detail)``: count (and log) a dropped message."""
+
+
+def pose_key(site: str, entity_id: str) -> str:
+    """The Zenoh key a pose of ``entity_id`` is published on."""
+    return f"{wire.PREFIX}/{site}/poses/{entity_id}"
+
+
+def poses_filtered(
+    poses: Iterable[PoseDoc], entities: set[str] | None, kinds: set[str] | None
+) -> list[PoseDoc]:
+    """Poses whose entity and kind pass the (optional) filters."""
+    return [
+        p
+        for p in poses
+        if (not entities or p["entity_id"] in entities) and (not kinds or p["kind"] in kinds)
+    ]
+
+
+class Publication:
+    """The latest-pose tables, the history buffer and where poses go; thread-safe."""
+
+    def __init__(
+        self,
+        store: Store,
+        metrics: Metrics,
+        drop: Drop,
+        *,
+        history_buffer_max: int,
+        max_payload_bytes: int,
+    ) -> None:
+        self.store = store
+        self.metrics = metrics
+        self._drop = drop
+        self._buffer_max = history_buffer_max
+        self._max_payload_bytes = max_payload_bytes
+        self._latest: dict[str, dict[str, PoseDoc]] = {}
+        self._history: list[tuple[PoseDoc, bytes]] = []  # (pose, its published JSON)
+        self._history_lock = threading.Lock()
+        self._flush_lock = threading.Lock()  # one flush at a time; reads wait for it
+        self._listeners: list[PoseListener] = []
+        self._publish: Callable[[str, bytes], bool] | None = None
+        metrics.track_queue("history", lambda: float(len(self._history)))
+
+    def set_publisher(self, publish: Callable[[str, bytes], bool]) -> None:
+        """Where pose messages go (the bus)."""
+        self._publish = publish
+
+    def add_listener(self, listener: PoseListener) -> None:
+        """Call ``listener(site, poses)`` with every batch of new poses."""
+        self._listeners.append(listener)
+
+    # ------------------------------------------------------------ latest poses
+
+    def latest(self, site: str) -> dict[str, PoseDoc]:
+        """Entity -> latest pose of a site (a copy)."""
+        return dict(self._latest.get(site, {}))
+
+    def latest_pose(self, site: str, entity_id: str) -> PoseDoc | None:
+        """The latest pose of one entity, or None."""
+        return self._latest.get(site, {}).get(entity_id)
+
+    def replace_site(self, site: str, poses: Iterable[PoseDoc]) -> None:
+        """A (re)loaded site's latest poses: those of the estimators that resumed."""
+        self._latest[site] = {p["entity_id"]: p for p in poses}
+
+    def forget_site(self, site: str) -> None:
+        """A deleted site has no poses."""
+        self._latest.pop(site, None)
+
+    # ------------------------------------------------------------ out
+
+    def emit(self, site: str, outputs: list[Output], now: float, *, channel: str) -> None:
+        """Publish estimates computed here (``t_update = now``) after updates of
+        ``channel`` (a non-finite estimate is counted as dropped under it)."""
+        latest = self._latest.get(site)
+        if latest is None:  # deleted meanwhile
+            return
+        docs, payloads = [], []
+        for out in outputs:
+            pose = out.pose_message(site, now)
+            try:
+                payload = wire.encode_pose(pose)  # refuses NaN and infinities
+            except ValueError:
+                self._drop(
+                    channel, wire.DropReason.ESTIMATOR_ERROR, f"{pose.entity_id}: non-finite"
+                )
+                continue
+            doc = pose.model_dump(mode="json")  # dumped once: kept, listened to and stored
+            latest[pose.entity_id] = doc
+            if self._publish is not None:
+                self._publish(pose_key(site, pose.entity_id), payload)
+            docs.append(doc)
+            payloads.append(payload)
+        self.metrics.child(self.metrics.poses_out, site).inc(len(docs))
+        with self._history_lock:
+            self._history.extend(zip(docs, payloads, strict=True))
+        self._tell(site, docs)
+
+    def mirror(
+        self, site: str, key: str, payload: bytes, is_foreign: Callable[[str, str], bool]
+    ) -> None:
+        """Keep, store and hand to the listeners a pose another instance published
+        (``is_foreign(entity, estimator)``: whether another instance runs it)."""
+        pose = wire.decode_pose(payload, max_bytes=self._max_payload_bytes)
+        if pose.site != site or key != pose_key(site, pose.entity_id):
+            raise wire.WireError(wire.DropReason.KEY_MISMATCH, f"{key}: pose of {pose.entity_id}")
+        if not is_foreign(pose.entity_id, pose.estimator):
+            raise wire.WireError(
+                wire.DropReason.OTHER_INSTANCE,
+                f"{pose.entity_id} is estimated here too: shard_readers overlap",
+            )
+        latest = self._latest.get(site)
+        if latest is None:
+            raise wire.WireError(wire.DropReason.UNKNOWN_SITE, site)
+        doc = pose.model_dump(mode="json")
+        latest[pose.entity_id] = doc
+        self.metrics.child(self.metrics.poses_mirrored, site).inc()
+        with self._history_lock:
+            self._history.append((doc, payload))
+        self._tell(site, [doc])
+
+    def _tell(self, site: str, docs: list[PoseDoc]) -> None:
+        for listener in list(self._listeners):
+            try:
+                listener(site, docs)
+            except Exception:
+                log.exception("pose listener failed")
+
+    def latest_matching(self, selector: str) -> list[tuple[str, bytes]]:
+        """(key, payload) of the latest poses whose key intersects ``selector`` (the answer
+        of the Zenoh queryable on ``poses/**``)."""
+        try:
+            sel = zenoh.KeyExpr(selector)
+        except Exception:
+            return []
+        out = []
+        for site in sorted(self._latest):
+            for doc in list(self._latest.get(site, {}).values()):
+                key = pose_key(site, doc["entity_id"])
+                if sel.intersects(zenoh.KeyExpr(key)):
+                    out.append((key, wire.encode(wire.PoseMessage.model_validate(doc))))
+        self.metrics.queries.inc()
+        return out
+
+    # ------------------------------------------------------------ history
+
+    def flush_history(self) -> None:
+        """Write the buffered poses to SQLite; raises what SQLite raises (the poses stay
+        buffered, at most ``history_buffer_max``, and are retried at the next flush)."""
+        with self._flush_lock:
+            with self._history_lock:
+                docs = list(self._history)
+            if not docs:
+                return
+            try:
+                self.store.append_poses([d for d, _ in docs], encoded=[j for _, j in docs])
+            except Exception:
+                with self._history_lock:
+                    excess = len(self._history) - self._buffer_max
+                    if excess > 0:
+                        del self._history[:excess]
+                        self.metrics.history_dropped.inc(excess)
+                raise
+            with self._history_lock:
+                del self._history[: len(docs)]
+
+    def history(
+        self,
+        site: str,
+        entity_id: str,
+        *,
+        t_from: float | None = None,
+        t_to: float | None = None,
+        limit: int = 1000,
+    ) -> list[PoseDoc]:
+        """Poses of one entity with ``t_from <= t_update <= t_to``, oldest first, the newest
+        ``limit``: the stored ones and those still buffered (a read writes nothing)."""
+        with self._flush_lock:
+            rows = self.store.history(site, entity_id, t_from=t_from, t_to=t_to, limit=limit)
+            with self._history_lock:
+                buffered = [
+                    d
+                    for d, _ in self._history
+                    if d["site"] == site
+                    and d["entity_id"] == entity_id
+                    and (t_from is None or d["t_update"] >= t_from)
+                    and (t_to is None or d["t_update"] <= t_to)
+                ]
+        return (rows + buffered)[-limit:]
+
+    def drop_site_history(self, site: str) -> None:
+        """Forget the buffered poses of a deleted site."""
+        with self._history_lock:
+            self._history = [(d, j) for d, j in self._history if d["site"] != site]
