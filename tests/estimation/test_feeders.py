@@ -163,3 +163,22 @@ def test_entity_params_beat_the_variant_overlay() -> None:
     spec = next(s for s in resolve_site(Site.model_validate(doc)) if s.kind == "hf_mcl")
     assert spec.config.filter.max_particles == 700  # type: ignore[attr-defined]
     assert spec.config.filter.min_particles == 100  # type: ignore[attr-defined]  # the overlay's
+
+
+def test_a_pose_after_odometry_is_stamped_with_the_odometry_time() -> None:
+    """Odometry closes the open period (or sweep) and then moves the filter: the pose it
+    publishes is the state after the motion, so its ``t`` is the odometry's."""
+    feeders = _adapters()
+    hf, uhf = feeders["hf_mcl"], feeders["uhf_tag_pf"]
+    rounds = [
+        _queued(reader_id="hf0", seq=i, t=t, antenna=1, reads=[{"epc": "F1000012"}])
+        for i, t in enumerate([0.0, 0.02])
+    ]
+    assert hf.on_rounds(rounds, batch=False) == set()
+    dirty = hf.on_odometry(wire.Odometry(robot_id="r1", seq=0, t=0.05, dx=0.01, dy=0, dtheta=0))
+    assert [o.estimate.t for o in hf.outputs(dirty)] == [0.05]
+    assert uhf.on_rounds([_uhf_round(0, 1, 15.0, True)], batch=False) == set()
+    dirty = uhf.on_odometry(wire.Odometry(robot_id="r1", seq=0, t=0.07, dx=0.01, dy=0, dtheta=0))
+    assert [o.estimate.t for o in uhf.outputs(dirty)] == [0.07]
+    sweep = uhf.on_rounds([_uhf_round(i, 1 + i % 2, 30.0, True) for i in range(2)], batch=True)
+    assert [o.estimate.t for o in uhf.outputs(sweep)] == [0.01]  # a sweep: its last round's

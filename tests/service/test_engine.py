@@ -326,3 +326,38 @@ def test_shard_readers_partition_the_estimators_by_their_first_reader(tmp_path: 
         finally:
             store.close()
     assert sorted(seen) == sorted(every), "the shards together run each estimator once"
+
+
+def test_failures_are_counted_under_the_channel_of_the_job(tmp_path: Path) -> None:
+    """An odometry update that raises is an ``odom`` drop, an idle tick that raises a
+    ``tick`` one; neither is filed under ``reads``."""
+    parts = _engine(tmp_path, workers=1, history_flush_s=0.05)
+    engine, store, metrics = parts[0], parts[1], parts[2]
+
+    def broken(*_: object) -> set[str]:
+        raise RuntimeError("estimator failed")
+
+    def count(channel: str) -> float:
+        labels = {"channel": channel, "reason": "estimator_error"}
+        return metrics.registry.get_sample_value("rfidloc_dropped_total", labels) or 0.0
+
+    try:
+        engine.start([load_site(LAB)])
+        runtime = engine.site("lab")
+        assert runtime is not None
+        hf = runtime.slots[("hf_mcl", "r1")].feeder
+        hf.on_odometry = broken  # type: ignore[method-assign]
+        hf.tick = broken  # type: ignore[method-assign]
+        t = time.time()
+        odom = wire.Odometry(robot_id="r1", seq=1, t=t, dx=0.01, dy=0.0, dtheta=0.0)
+        engine.submit("odom", wire.odom_key("lab", "r1"), wire.encode(odom))
+        assert engine.drain(10)
+        assert (count("odom"), count("reads"), count("tick")) == (1.0, 0.0, 0.0)
+        engine.submit("reads", wire.reads_key("lab", "hf0"), _hf(1, t))  # opens a period
+        deadline = time.monotonic() + 10
+        while count("tick") == 0 and time.monotonic() < deadline:
+            time.sleep(0.02)  # the housekeeping tick closes it after two idle periods
+        assert count("tick") >= 1.0 and count("reads") == 0.0
+    finally:
+        engine.stop()
+        store.close()

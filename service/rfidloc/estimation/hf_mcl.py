@@ -175,12 +175,12 @@ class HfMclFeeder(Feeder[HfMcl]):
         return out
 
     def on_odometry(self, msg: wire.Odometry) -> set[str]:
-        """Close the open period, then move (eq. 1)."""
+        """Close the open period, then move (eq. 1); the state then refers to ``msg.t``."""
         out = self._close_period()
         dt = None if self._odom_t is None else msg.t - self._odom_t
         self._odom_t = msg.t
         valid_dt = dt if dt is not None and 0 < dt <= ODOMETRY_DT_MAX_S else None
-        self.filter.update_motion(msg.dx, msg.dy, msg.dtheta, dt=valid_dt)
+        self.filter.update_motion(msg.dx, msg.dy, msg.dtheta, dt=valid_dt, t=msg.t)
         self._counted("motion")
         return out
 

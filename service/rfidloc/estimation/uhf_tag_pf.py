@@ -195,9 +195,10 @@ class UhfTagsFeeder(Feeder[UhfTagFilter]):
         return out
 
     def on_odometry(self, msg: wire.Odometry) -> set[str]:
+        """Close the open sweep, then move every tag; their states refer to ``msg.t``."""
         out = self._close_sweep()
         for f in self.filters.values():
-            f.update_motion(msg.dx, msg.dy, msg.dtheta)
+            f.update_motion(msg.dx, msg.dy, msg.dtheta, t=msg.t)
         self._counted("motion")
         return out
 

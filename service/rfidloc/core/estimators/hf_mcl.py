@@ -217,12 +217,17 @@ class HfMcl:
         self._no_extra = np.zeros(0)
 
     # ------------------------------------------------------------------ motion (eq. 1)
-    def update_motion(self, dx: float, dy: float, dtheta: float, dt: float | None = None) -> None:
+    def update_motion(
+        self, dx: float, dy: float, dtheta: float, dt: float | None = None, t: float | None = None
+    ) -> None:
         """Eq. 1: move every particle by the odometry (robot frame at the previous pose).
 
         The displacement is rotated by each particle's heading; the noise is
         N(0, sigma) * dt with dt the sampling period (``update_period_s`` unless given).
+        ``t``: the time the moved state refers to (the estimate's stamp from then on).
         """
+        if t is not None:
+            self._t = t
         step = self.config.update_period_s if dt is None else dt
         sx, sy, sw = self.config.motion_sigma
         th = self._theta

@@ -310,9 +310,12 @@ class UhfTagFilter:
         return ant.astype(np.intp), tx, rd.astype(bool)
 
     # -- updates -----------------------------------------------------------------------
-    def update_motion(self, dx: float, dy: float, dtheta: float) -> None:
+    def update_motion(self, dx: float, dy: float, dtheta: float, t: float | None = None) -> None:
         """The robot moved by (dx, dy, dtheta) in its previous frame: move every tag
-        hypothesis by the inverse motion, each with its own noisy copy of the step."""
+        hypothesis by the inverse motion, each with its own noisy copy of the step. ``t``:
+        the time the moved state (the new robot frame) refers to, the estimate's stamp."""
+        if t is not None:
+            self._t = t
         cfg = self.config
         n = self._xy.shape[0]
         d = math.hypot(dx, dy)
