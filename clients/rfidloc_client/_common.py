@@ -116,7 +116,7 @@ def site_document(site: Site | dict[str, Any] | str | Path) -> Site:
 
 def reads_body(rounds: wire.ReadRound | list[wire.ReadRound]) -> bytes:
     """The wire-contract JSON of one round or a sweep (batch)."""
-    return wire.encode(rounds)  # type: ignore[arg-type]
+    return wire.encode(rounds)
 
 
 def time_param(value: float | str | None) -> str | None:

@@ -349,11 +349,18 @@ def make_sender(
             finally:
                 session.close()
 
-        return (lambda rounds: publisher.put(wire.encode(rounds))), close_zenoh  # type: ignore[arg-type]
+        def put(rounds: list[wire.ReadRound]) -> None:
+            publisher.put(wire.encode(rounds))
+
+        return put, close_zenoh
     from rfidloc_client import RfidlocClient
 
     api = RfidlocClient(config.url, config.token)
-    return (lambda rounds: api.post_reads(config.site, rounds) and None), api.close
+
+    def post(rounds: list[wire.ReadRound]) -> None:
+        api.post_reads(config.site, rounds)
+
+    return post, api.close
 
 
 __all__ = [

@@ -293,7 +293,9 @@ def metric_rows(scenario: str, aligned: dict[str, EntityErrors]) -> list[dict[st
     return rows
 
 
-def _row(scenario: str, entity: str, kind: str, metric: str, unit: str, value: float) -> dict:
+def _row(
+    scenario: str, entity: str, kind: str, metric: str, unit: str, value: float
+) -> dict[str, Any]:
     return {
         "scenario": scenario,
         "entity": entity,
@@ -375,8 +377,12 @@ def collect_live(
             last = len(raw)
         try:
             m = httpx.get(f"{service.base_url}/metrics", timeout=5.0).text
-            wanted = ("rfidloc_dropped", "rfidloc_payloads_received", "rfidloc_rounds_received")
-            wanted += ("rfidloc_estimator_updates_total",)
+            wanted = (
+                "rfidloc_dropped",
+                "rfidloc_payloads_received",
+                "rfidloc_rounds_received",
+                "rfidloc_estimator_updates_total",
+            )
             facts["service_metrics"] = {
                 line.rsplit(" ", 1)[0]: float(line.rsplit(" ", 1)[1])
                 for line in m.splitlines()
@@ -421,8 +427,10 @@ def same_times(offline: Recorder, live: Recorder) -> Recorder:
 
 def compare(e2e: list[dict[str, Any]], offline: list[dict[str, Any]]) -> list[dict[str, Any]]:
     """Accuracy metrics side by side with the relative difference (e2e / offline - 1)."""
-    accuracy = ("mean_abs_x", "mean_abs_y", "mean_pos_error", "mean_orient_error")
-    accuracy += ("mean_range_error", "mean_bearing_error", "converged_share")
+    accuracy = (
+        *("mean_abs_x", "mean_abs_y", "mean_pos_error", "mean_orient_error"),
+        *("mean_range_error", "mean_bearing_error", "converged_share"),
+    )
     off = {(r["entity"], r["metric"]): r["value"] for r in offline}
     out = []
     for r in e2e:

@@ -352,15 +352,15 @@ class Site(_Strict):
                 _check_variant(f"robots[{i}].estimators[{j}].variant", est, variants)
         claimed: dict[str, str] = {}
         for i, obj in enumerate(self.objects):
-            reader = readers.get(obj.observed_by.reader)
+            observing = readers.get(obj.observed_by.reader)
             where = f"objects[{i}].observed_by"
-            if reader is None:
+            if observing is None:
                 raise ValueError(f"{where}.reader: unknown reader {obj.observed_by.reader!r}")
-            if reader.robot is not None:
-                raise ValueError(f"{where}.reader: {reader.id!r} is robot-mounted, not fixed")
-            if reader.antenna(obj.observed_by.antenna) is None:
+            if observing.robot is not None:
+                raise ValueError(f"{where}.reader: {observing.id!r} is robot-mounted, not fixed")
+            if observing.antenna(obj.observed_by.antenna) is None:
                 raise ValueError(
-                    f"{where}.antenna: reader {reader.id!r} has no antenna "
+                    f"{where}.antenna: reader {observing.id!r} has no antenna "
                     f"{obj.observed_by.antenna}"
                 )
             for tag in obj.tags:

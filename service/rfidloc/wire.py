@@ -15,7 +15,7 @@ from __future__ import annotations
 import json
 import math
 import re
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from enum import StrEnum
 from typing import Annotated, Any, Literal, TypeVar
@@ -458,11 +458,11 @@ def _pose_is_finite(pose: PoseMessage) -> bool:
     return all(map(math.isfinite, values))
 
 
-def encode(message: _Message | list[_Message]) -> bytes:
+def encode(message: _Message | Sequence[_Message]) -> bytes:
     """UTF-8 JSON of one message or a batch, without NaN (the encoders' side of the contract)."""
-    if isinstance(message, list):
-        return encode_json([m.model_dump(mode="json") for m in message])
-    return encode_json(message.model_dump(mode="json"))
+    if isinstance(message, _Message):
+        return encode_json(message.model_dump(mode="json"))
+    return encode_json([m.model_dump(mode="json") for m in message])
 
 
 def encode_pose(pose: PoseMessage) -> bytes:

@@ -24,6 +24,7 @@ import time
 import tracemalloc
 from collections.abc import Callable
 from dataclasses import dataclass
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -105,7 +106,7 @@ def bench_map_match(quick: bool, seed: int, progress: Progress) -> list[BenchRow
         lambda: pm.match_batch(block, "scan"),
         repeats=3 if quick else 5,
     )
-    common = {
+    common: dict[str, Any] = {
         "cells": pm.n_cells,
         "queries_checked": n_check,
         "mismatches": mismatches,
@@ -482,9 +483,11 @@ def bench_mcl_step(quick: bool, seed: int, progress: Progress) -> list[BenchRow]
     warm = record_mcl_run(seed, 1)
     run_ours(McLRun(warm.odometry[:20], warm.detections[:20], warm.truth[:21], warm.tag_map),
              cfgs["numba"], seed)  # fmt: skip
-    runners: dict[str, Callable[[McLRun, int], FloatArray]] = {
-        k: (lambda rec, sd, c=c: run_ours(rec, c, sd)) for k, c in cfgs.items()
-    }
+
+    def ours(config: HfMclConfig) -> Callable[[McLRun, int], FloatArray]:
+        return lambda rec, sd: run_ours(rec, config, sd)
+
+    runners = {k: ours(c) for k, c in cfgs.items()}
     runners["pfilter"] = lambda rec, sd: run_pfilter(rec, base_cfg, sd)
     names = list(runners)
     best_s = {(k, i): math.inf for k in names for i in range(n_runs)}
@@ -587,7 +590,7 @@ def bench_scaling(
     for n in counts:
         flt = UhfTagFilter(uhf_config(n), seed=seed)
         sweep = sweep_for(flt, (3.0, 1.5), rng)
-        uhf_us.append(_time_per_call(lambda f=flt, s=sweep: f.update_observation(*s), min_s) * 1e6)
+        uhf_us.append(_time_per_call(partial(flt.update_observation, *sweep), min_s) * 1e6)
         for kernel in MCL_KERNELS:
             pf = ParticleFilterConfig(min_particles=n, max_particles=n)
             cfg = hf_cfg.model_copy(update={"filter": pf, "kernel": kernel})
@@ -720,8 +723,8 @@ def memory_figures(seed: int) -> dict[str, float]:
         ("uhf", lambda n: UhfTagFilter(uhf_config(n), seed=seed)),
         ("hf_mcl", lambda n: HfMcl(mcl_config(n), tags, seed=seed)),
     ):
-        b_small, keep_small = _traced_bytes(lambda m=make: m(1000))
-        b_big, keep_big = _traced_bytes(lambda m=make: m(10_000))
+        b_small, keep_small = _traced_bytes(partial(make, 1000))
+        b_big, keep_big = _traced_bytes(partial(make, 10_000))
         out[f"{name}_bytes_per_particle"] = (b_big - b_small) / 9000.0
         del keep_small, keep_big
     geom = map_match_config().geometry()

@@ -54,6 +54,7 @@ def nees(
             if not matcher.estimate().quality["last_valid"]:
                 continue
             est = matcher.estimate()
+            assert est.theta is not None  # an object's pose has a heading
             err = np.array([est.x - x, est.y - y, float(angle_diff(est.theta, th))])
             full.append(float(err @ np.linalg.solve(est.cov, err)))
             xy.append(float(err[:2] @ np.linalg.solve(est.cov[:2, :2], err[:2])))

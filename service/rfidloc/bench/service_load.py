@@ -35,7 +35,7 @@ import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -304,6 +304,12 @@ def hf_pose(plan: Plan, robot: int, k: int) -> np.ndarray:
 # --------------------------------------------------------------------------- generators
 
 
+class Puts(Protocol):
+    """Where a generator's payloads go (a Zenoh publisher, or a recorder)."""
+
+    def put(self, key: str, payload: bytes) -> None: ...
+
+
 class Publisher:
     """A Zenoh peer session connected to the service, one BLOCK publisher per key."""
 
@@ -380,7 +386,9 @@ def run_generator(args: argparse.Namespace) -> dict[str, Any]:
     rng = np.random.default_rng([args.seed, 61, args.part])
     role, part, parts = args.role, args.part, args.parts
     pub = Publisher(args.connect)
-    counts = {"payloads": 0, "rounds": 0, "reads": 0, "odometry": 0, "late_ticks": 0, "ticks": 0}
+    counts: dict[str, float] = dict.fromkeys(
+        ("payloads", "rounds", "reads", "odometry", "late_ticks", "ticks"), 0
+    )
     next_seq = seq_counter()
     tick_fn, period, keys = _tick_function(
         role, part, parts, plan, rng, pub, counts, next_seq, wire
@@ -424,7 +432,7 @@ def _tick_function(
     parts: int,
     plan: Plan,
     rng: np.random.Generator,
-    pub: Publisher,
+    pub: Puts,
     counts: dict[str, Any],
     next_seq: Any,
     wire: Any,
@@ -454,13 +462,23 @@ POSE_COMPUTE_S = 0.03
 """Read-to-pose time stamped on a replayed pose (``t_update - t``), the shards' p50."""
 
 
-def _pose_ticks(part, parts, plan, pub, counts, wire, clock):  # type: ignore[no-untyped-def]
+def _pose_ticks(
+    part: int,
+    parts: int,
+    plan: Plan,
+    pub: Puts,
+    counts: dict[str, Any],
+    wire: Any,
+    clock: Callable[[], float],
+) -> tuple[Callable[[int], None], list[str]]:
     """A share of the poses the shards publish: HF robots at 20 Hz, objects at 10 Hz (all
     of them in the same tick, as their readers' rounds arrive together), the UHF robots'
     tags at 10 Hz; each stamped with the time it is sent."""
     identity = [[1e-4, 0.0, 0.0], [0.0, 1e-4, 0.0], [0.0, 0.0, 1e-3]]
 
-    def pose(entity: str, kind: str, frame: str, estimator: str, x: float, y: float) -> dict:
+    def pose(
+        entity: str, kind: str, frame: str, estimator: str, x: float, y: float
+    ) -> dict[str, Any]:
         return wire.PoseMessage(
             site=SITE,
             entity_id=entity,
@@ -515,7 +533,17 @@ def _pose_ticks(part, parts, plan, pub, counts, wire, clock):  # type: ignore[no
     return tick, [key for key, _ in robots + objects + tags]
 
 
-def _hf_ticks(part, parts, plan, rng, pub, counts, next_seq, wire, clock):  # type: ignore[no-untyped-def]
+def _hf_ticks(
+    part: int,
+    parts: int,
+    plan: Plan,
+    rng: np.random.Generator,
+    pub: Puts,
+    counts: dict[str, Any],
+    next_seq: Any,
+    wire: Any,
+    clock: Callable[[], float],
+) -> tuple[Callable[[int], None], list[str]]:
     from rfidloc.core.hf import TagField, cross_layout_8
 
     lay = cross_layout_8()
@@ -583,7 +611,17 @@ def _hf_ticks(part, parts, plan, rng, pub, counts, next_seq, wire, clock):  # ty
     return tick, sorted({k for r in robots for k in keys[r]}) + list(okeys.values())
 
 
-def _object_ticks(part, parts, plan, rng, pub, counts, next_seq, wire, clock):  # type: ignore[no-untyped-def]
+def _object_ticks(
+    part: int,
+    parts: int,
+    plan: Plan,
+    rng: np.random.Generator,
+    pub: Puts,
+    counts: dict[str, Any],
+    next_seq: Any,
+    wire: Any,
+    clock: Callable[[], float],
+) -> tuple[Callable[[int], None], list[str]]:
     from rfidloc.core.estimators.map_match import MapMatchConfig
     from rfidloc.core.pathloss import polar_from_antenna
 
@@ -635,7 +673,17 @@ def _object_ticks(part, parts, plan, rng, pub, counts, next_seq, wire, clock):  
     return tick, list(keys.values())
 
 
-def _uhf_ticks(part, parts, plan, rng, pub, counts, next_seq, wire, clock):  # type: ignore[no-untyped-def]
+def _uhf_ticks(
+    part: int,
+    parts: int,
+    plan: Plan,
+    rng: np.random.Generator,
+    pub: Puts,
+    counts: dict[str, Any],
+    next_seq: Any,
+    wire: Any,
+    clock: Callable[[], float],
+) -> tuple[Callable[[int], None], list[str]]:
     from rfidloc.core import rf
     from rfidloc.core.estimators.uhf_tag_pf import UhfTagFilter, UhfTagFilterConfig
 
@@ -724,8 +772,8 @@ def run_probe(args: argparse.Namespace) -> dict[str, Any]:
     def on_sample(sample: Any) -> None:
         received.append((time.time(), sample.payload.to_bytes()))
 
-    for k in keys:
-        subs.append(session.declare_subscriber(k, on_sample))
+    for key in keys:
+        subs.append(session.declare_subscriber(key, on_sample))
     entities = [f"hf{r:02d}" for r in range(N_HF_ROBOTS)] + [
         f"obj{o:03d}" for o in range(N_OBJECTS)
     ]
@@ -1204,7 +1252,7 @@ def run(
 
 def _report(
     results: dict[str, Any],
-    samples: list[dict[str, float]],
+    samples: list[dict[str, Any]],
     m0: dict[str, float],
     m1: dict[str, float],
     m2: dict[str, float],

@@ -82,7 +82,7 @@ def low_variance_resample(rng: np.random.Generator, w: FloatArray, n: int) -> ND
     return np.searchsorted(c, u, side="left")
 
 
-def kld_bound(k: NDArray | int, pf_err: float, pf_z: float) -> NDArray[np.float64]:
+def kld_bound(k: NDArray[np.int64] | int, pf_err: float, pf_z: float) -> NDArray[np.float64]:
     """KLD-sampling bound on the particle count for k occupied bins (Fox 2003, eq. 7).
 
     pf_z is the upper quantile probability (AMCL's ``pf_z``, default 0.99). One bin needs one
@@ -101,7 +101,9 @@ def kld_sample_count(k: int, pf_err: float, pf_z: float) -> int:
     return int(kld_bound(k, pf_err, pf_z))
 
 
-def bin_keys(xy: FloatArray, theta: FloatArray | None, cfg: ParticleFilterConfig) -> NDArray:
+def bin_keys(
+    xy: FloatArray, theta: FloatArray | None, cfg: ParticleFilterConfig
+) -> NDArray[np.int64]:
     """Integer histogram cell of each particle (x, y[, theta]) as one int64 key."""
     ix = np.floor(xy[:, 0] / cfg.kld_bin_xy).astype(np.int64)
     iy = np.floor(xy[:, 1] / cfg.kld_bin_xy).astype(np.int64)

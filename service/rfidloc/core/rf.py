@@ -195,4 +195,4 @@ def direct_read_range_m(
 
 def antenna_azimuths_rad(n: int = N_ANTENNAS) -> FloatArray:
     """Boresight azimuths of n antennas evenly spaced around the robot (0, 60, ... deg)."""
-    return np.arange(n) * (2.0 * np.pi / n)
+    return np.arange(n, dtype=np.float64) * (2.0 * np.pi / n)

@@ -37,7 +37,8 @@ def parse_pose(text: str) -> tuple[float, float, float]:
         values = ()
     if len(values) != 3 or not all(math.isfinite(v) for v in values):
         raise ScenarioError(f"--kidnap-to: expected X,Y,THETA (three finite numbers), got {text!r}")
-    return values  # type: ignore[return-value]
+    x, y, theta = values
+    return x, y, theta
 
 
 def add_kidnap_args(parser: argparse.ArgumentParser) -> None:

@@ -284,8 +284,11 @@ def main(argv: list[str] | None = None) -> int:
     for row in rows:
         print(json.dumps(row), flush=True)
     if args.json is not None:
-        doc = {"command": "python -m rfidloc.reliability.kidnap " + " ".join(argv or sys.argv[1:])}
-        doc |= {"runs": [asdict(r) for r in results], "summary": rows}
+        doc: dict[str, Any] = {
+            "command": "python -m rfidloc.reliability.kidnap " + " ".join(argv or sys.argv[1:]),
+            "runs": [asdict(r) for r in results],
+            "summary": rows,
+        }
         args.json.write_text(json.dumps(doc, indent=2) + "\n")
     return 0
 

@@ -68,7 +68,8 @@ def _slope_mib_per_min(samples: list[dict[str, Any]]) -> float:
     m = [s["rss_kib"] / 1024 for s in samples]
     tm, mm = sum(t) / len(t), sum(m) / len(m)
     den = sum((x - tm) ** 2 for x in t)
-    return 60.0 * sum((x - tm) * (y - mm) for x, y in zip(t, m, strict=True)) / max(den, 1e-9)
+    slope: float = sum((x - tm) * (y - mm) for x, y in zip(t, m, strict=True)) / max(den, 1e-9)
+    return 60.0 * slope
 
 
 def _memtrace_lines(path: Path) -> list[dict[str, Any]]:

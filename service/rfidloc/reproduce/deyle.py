@@ -37,7 +37,7 @@ from rfidloc.sim.uhf import TrueAntenna
 FloatArray = NDArray[np.float64]
 TITLE = "Deyle, Kemp & Reynolds — UHF tag range and bearing (Table I)"
 TABLE = "Table I"
-MODELS = ("los", "multipath")
+MODELS: tuple[rf.PropagationModel, ...] = ("los", "multipath")
 RANGES = ("all", "<=4m", ">4m")
 NEAR_FAR_SPLIT_M = 4.0
 QUICK_REPEATS = 3
@@ -150,7 +150,7 @@ def true_antennas(rng: np.random.Generator, sc: Scenario) -> list[TrueAntenna]:
     n = rf.N_ANTENNAS
     return sim_uhf.true_antennas(
         rng,
-        rf.antenna_azimuths_rad(n),
+        rf.antenna_azimuths_rad(n).tolist(),
         heights_m=[sc.antenna_height_m] * n,
         ripple_db=sc.pattern_ripple_db,
         gain_offset_db=sc.antenna_gain_offset_db,
@@ -253,7 +253,7 @@ def run_trial(
                 counts[key][k] = f.n_particles
                 if converged[key] is None and e.status == "converged":
                     converged[key] = k
-            if name == "faithful/multipath" and (k - log.start_step) in snapshot_steps:
+            if name == "faithful/multipath" and (k - (log.start_step or 0)) in snapshot_steps:
                 xy, _, w = f.particles()
                 log.snapshots[k] = (to_world_frame(poses[k], xy), w)
     return log
@@ -275,17 +275,17 @@ def _stats(values: FloatArray) -> tuple[float, float]:
     return (float(np.mean(values)), float(np.std(values))) if values.size else (math.nan, math.nan)
 
 
-def summarise(logs: list[TrialLog], sc: Scenario, variant_key: str) -> dict[str, dict]:
+def summarise(logs: list[TrialLog], sc: Scenario, variant_key: str) -> dict[str, dict[str, Any]]:
     """Pooled post-convergence errors per range category for one variant key."""
-    masks = [g.evaluated(sc.converged_after) for g in logs]
-    d_true = np.concatenate([g.d_true[m] for g, m in zip(logs, masks, strict=True)])
-    d_est = np.concatenate([g.d_est[variant_key][m] for g, m in zip(logs, masks, strict=True)])
+    evaluated = [g.evaluated(sc.converged_after) for g in logs]
+    d_true = np.concatenate([g.d_true[m] for g, m in zip(logs, evaluated, strict=True)])
+    d_est = np.concatenate([g.d_est[variant_key][m] for g, m in zip(logs, evaluated, strict=True)])
     b_err = np.degrees(
         np.abs(
             np.concatenate(
                 [
                     angle_diff(g.bearing_est[variant_key][m], g.bearing_true[m])
-                    for g, m in zip(logs, masks, strict=True)
+                    for g, m in zip(logs, evaluated, strict=True)
                 ]
             )
         )
@@ -450,7 +450,7 @@ def run(
         )
 
     rows: list[Row] = []
-    summaries: dict[str, dict] = {}
+    summaries: dict[str, dict[str, Any]] = {}
     for variant in ("faithful", "kld", "best_cluster"):
         for model in MODELS:
             summ = summarise(logs, sc, f"{variant}/{model}")
@@ -534,7 +534,7 @@ def _notes(
     sc: Scenario,
     n_repeats: int,
     logs: list[TrialLog],
-    summaries: dict[str, dict],
+    summaries: dict[str, dict[str, Any]],
     particle_counts: dict[str, float],
 ) -> str:
     """Setup, departures from the paper, and what the numbers of this run say."""

@@ -162,7 +162,7 @@ class Route:
 
     @property
     def t(self) -> FloatArray:
-        return np.arange(self.poses.shape[0]) * DT_S
+        return np.arange(self.poses.shape[0], dtype=np.float64) * DT_S
 
 
 def _segment(start: FloatArray, end: FloatArray) -> list[FloatArray]:
@@ -466,7 +466,9 @@ def run(*, quick: bool, seed: int, plots_dir: Path | None, progress: Progress) -
 def _notes(stats: dict[tuple[str, int, str, str], dict[str, float]], quick: bool, n: int) -> str:
     """Markdown notes; every figure quoted is read from this run's statistics."""
 
-    def get(table: str, density: int, likelihood: str, variant: str = "faithful") -> dict:
+    def get(
+        table: str, density: int, likelihood: str, variant: str = "faithful"
+    ) -> dict[str, float]:
         return stats.get((table, density, likelihood, variant), {})
 
     lines = [

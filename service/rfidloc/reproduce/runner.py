@@ -10,7 +10,7 @@ import sys
 import time
 from collections import defaultdict
 from pathlib import Path
-from typing import Any
+from typing import Any, TextIO
 
 from rfidloc.reproduce.common import PaperResult, Progress, Row
 
@@ -101,7 +101,7 @@ def by_table(rows: list[Row]) -> dict[str, list[Row]]:
     return out
 
 
-def print_results(results: list[PaperResult], out=sys.stdout) -> None:
+def print_results(results: list[PaperResult], out: TextIO = sys.stdout) -> None:
     for res in results:
         print(f"\n=== {res.title} ===", file=out)
         for table, rows in by_table(res.rows).items():

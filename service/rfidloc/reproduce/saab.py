@@ -43,11 +43,11 @@ from rfidloc.core.planning import (
 )
 from rfidloc.core.types import Status
 from rfidloc.estimation.map_match import PLUGIN as MAP_MATCH
-from rfidloc.reproduce.common import PaperResult, Progress, Row
+from rfidloc.reproduce.common import Paper, PaperResult, Progress, Row
 from rfidloc.sim.rssi import Channel, world_tags
 
 FloatArray = NDArray[np.float64]
-PAPER = "saab"
+PAPER: Paper = "saab"
 VARIANTS = tuple(MAP_MATCH.variants)
 """The faithful matcher and its named improvements, in that order."""
 P_R_D0_DBM = -40.0  # any value: the map and the simulation share it
@@ -174,7 +174,7 @@ def _example1(
                 for _ in range(20):  # Remark 3: retry until a valid match
                     reading = channel.sample(mean[i], rng)
                     for mt in ms.values():
-                        mt.update_observation(reading)
+                        mt.update_observation(reading.tolist())
                     if ms["faithful-subset"].status is Status.CONVERGED:
                         break
                 for v, mt in ms.items():

@@ -532,7 +532,7 @@ class Engine:
             self.metrics.child(self.metrics.rounds_in, site.name).inc(n_rounds)
             self.metrics.child(self.metrics.reads_in, site.name).inc(n_reads)
         for slot, rs in by_slot.values():
-            self._enqueue(slot, lambda f, rs=rs: f.on_rounds(rs, batch=batch), "reads")
+            self._enqueue(slot, _rounds_job(rs, batch), "reads")
         return drops
 
     def accept_odometry(
@@ -560,7 +560,7 @@ class Engine:
                 continue
             self.metrics.child(self.metrics.odometry_in, site.name).inc()
             for slot in runtime.robot_slots.get(msg.robot_id, ()):
-                self._enqueue(slot, lambda f, m=msg: f.on_odometry(m), "odom")
+                self._enqueue(slot, _odometry_job(msg), "odom")
         return drops
 
     def _check_order(self, site: str, source: str, seq: int, t: float, now: float) -> None:
@@ -760,3 +760,11 @@ class Engine:
                     self.store.prune_history(time.time() - s.history_retention_s)
                 except Exception as exc:
                     self._storage_failed("prune", exc)
+
+
+def _rounds_job(rounds: list[wire.QueuedRound], batch: bool) -> Job:
+    return lambda feeder: feeder.on_rounds(rounds, batch=batch)
+
+
+def _odometry_job(msg: wire.Odometry) -> Job:
+    return lambda feeder: feeder.on_odometry(msg)

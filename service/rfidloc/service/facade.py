@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable, Sequence
-from typing import Any
+from typing import Any, TypeVar
 
 from rfidloc import wire
 from rfidloc.api_models import Entity, InitialPose, Particles
@@ -18,6 +18,8 @@ from rfidloc.service.engine import Engine, SiteRuntime, Slot
 from rfidloc.service.publication import PoseDoc
 
 ACTIONS = ("initial_pose", "relocalise", "reset")
+
+R = TypeVar("R")
 
 
 class FacadeError(Exception):
@@ -224,7 +226,7 @@ class Facade:
         except ValueError as exc:
             raise FacadeError(422, str(exc)) from None
 
-    def _read(self, runtime: SiteRuntime, slot: Slot, read: Callable[[Feeder[Any]], Any]) -> Any:
+    def _read(self, runtime: SiteRuntime, slot: Slot, read: Callable[[Feeder[Any]], R]) -> R:
         return self.engine.read_slot(
             runtime.site.name, slot.feeder.kind, slot.feeder.entity_id, read
         )

@@ -87,7 +87,7 @@ def default_path_loss() -> PathLossModel:
 
     factory = MapMatchConfig.model_fields["path_loss"].default_factory
     assert factory is not None
-    return factory()  # type: ignore[call-arg,no-any-return]
+    return factory()  # type: ignore[call-arg]
 
 
 class WorldModel:
@@ -187,7 +187,9 @@ def stream(
         yield from _fixed_stream(world, unit, epoch, duration)
 
 
-def _truth(site: str, entity: str, kind: str, t: float, x: float, y: float, th: float | None):
+def _truth(
+    site: str, entity: str, kind: str, t: float, x: float, y: float, th: float | None
+) -> tuple[str, bytes]:
     msg = wire.Truth(entity_id=entity, kind=kind, t=t, x=x, y=y, theta=th)  # type: ignore[arg-type]
     return wire.truth_key(site, entity), wire.encode(msg)
 

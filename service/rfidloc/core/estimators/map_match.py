@@ -399,7 +399,7 @@ class PowerMap:
         ks = np.where(e2 == best, idx, np.iinfo(np.int64).max).min(axis=1)
         es = np.sqrt(best[:, 0])
         overflow = np.nonzero(in_band[:, -1] & (kk < self.n_cells))[0]
-        for i in overflow:  # more near-ties than kk: take every cell in the band
+        for i in overflow.tolist():  # more near-ties than kk: take every cell in the band
             cells = np.asarray(self.tree.query_ball_point(readings[i], band[i, 0]), np.int64)
             ce2 = squared_match_error(self.powers[:, cells], readings[i])
             m = ce2.min()
@@ -602,7 +602,9 @@ class MapMatcher:
         )
 
     # ------------------------------------------------------------------ observation
-    def _reading_vector(self, rssi_dbm: Mapping[Any, float | None] | Sequence[float | None]):
+    def _reading_vector(
+        self, rssi_dbm: Mapping[Any, float | None] | Sequence[float | None]
+    ) -> FloatArray:
         m = self.config.n_tags
         vec = np.full(m, np.nan)
         if isinstance(rssi_dbm, Mapping):
