@@ -31,9 +31,6 @@ NOTES: dict[str, str] = {
     "cors_origins": "origins allowed to call the API from a browser (JSON list)",
     "max_payload_bytes": "largest accepted Zenoh payload",
     "history_retention_s": "pose history older than this is pruned",
-    "workers": "estimator worker threads",
-    "ingress_max": "bounded ingress queue (full: dropped as queue_full)",
-    "slot_queue_max": "bounded queue per estimator",
     "ws_keepalive_s": "keepalive message period on an idle WebSocket",
     "seed": "seed of every estimator's random generator (deterministic runs)",
 }
