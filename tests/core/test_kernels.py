@@ -29,9 +29,12 @@ from rfidloc.bench.estimators import (
     uhf_config,
 )
 from rfidloc.core.antenna import PatchPattern, TabulatedPattern
-from rfidloc.core.estimators.hf_mcl import VARIANTS, HfMcl, HfMclConfig, apply_variant
+from rfidloc.core.estimators.hf_mcl import HfMcl, HfMclConfig
 from rfidloc.core.estimators.uhf_tag_pf import AntennaMount, UhfTagFilter, UhfTagFilterConfig
 from rfidloc.core.types import Status
+from rfidloc.estimation.hf_mcl import PLUGIN as HF_MCL
+
+VARIANTS = [v for v in HF_MCL.variants if v != "faithful"]
 
 pytest.importorskip("numba")
 
@@ -62,7 +65,7 @@ def _drive(
 
 @pytest.mark.parametrize("variant", ["faithful", *VARIANTS])
 def test_numba_kernel_has_the_numpy_kernels_accuracy(variant: str) -> None:
-    cfg = apply_variant(mcl_config(), variant)
+    cfg = HF_MCL.with_variant(mcl_config(), variant)
     est_np, st_np, _ = _drive(RUN, cfg, seed=2)
     est_nb, st_nb, _ = _drive(RUN, _numba(cfg), seed=2)
     e_np, e_nb = mean_error_mm(RUN, est_np), mean_error_mm(RUN, est_nb)
@@ -105,7 +108,7 @@ def test_numba_kernel_is_deterministic_by_seed() -> None:
     [
         _numba(mcl_config()),
         _numba(mcl_config()).model_copy(update={"initial_pose": None}),
-        _numba(apply_variant(apply_variant(mcl_config(), "negative+recovery"), "kld")),
+        _numba(HF_MCL.with_variant(HF_MCL.with_variant(mcl_config(), "negative+recovery"), "kld")),
     ],
     ids=["faithful", "unknown-start", "negative+recovery+kld"],
 )

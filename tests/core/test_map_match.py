@@ -23,13 +23,15 @@ from rfidloc.core.estimators.map_match import (
 )
 from rfidloc.core.pathloss import PathLossModel, QuadraticLoss, simulate_rss
 from rfidloc.core.types import Status
+from rfidloc.estimation.map_match import PLUGIN as MAP_MATCH
 
 TRIANGLE = ((0.0, 0.0), (0.8, 0.0), (0.0, 0.8))
 SQUARE = ((0.0, 0.0), (0.8, 0.0), (0.8, 0.8), (0.0, 0.8))
 MODEL = PathLossModel(p_r_d0_dbm=-40.0, q=2.0, angle_loss=QuadraticLoss(coeff_db_per_deg2=5e-3))
 
 
-def small_config(**kw: object) -> MapMatchConfig:
+def small_config(variant: str = "faithful", **kw: object) -> MapMatchConfig:
+    """A small matcher config; ``variant`` names one of the estimation layer's overlays."""
     base: dict[str, object] = {
         "tags_xy": TRIANGLE,
         "path_loss": MODEL,
@@ -37,6 +39,7 @@ def small_config(**kw: object) -> MapMatchConfig:
         "sigma_db": 1.0,
         "delta_p_db": 1.0,
     }
+    base.update(MAP_MATCH.variants[variant])
     base.update(kw)
     return MapMatchConfig.model_validate(base)
 
@@ -122,7 +125,7 @@ def test_cache_builds_once_and_is_bounded() -> None:
     c = PowerMapCache(max_entries=2)
     a = small_config(q_levels=8)
     MapMatcher(a, 0, c)
-    MapMatcher(a.model_copy(update={"variant": "refine"}), 1, c)
+    MapMatcher(a.model_copy(update={"refine": True}), 1, c)
     assert c.builds == 1
     for q in (9, 10, 11):
         MapMatcher(small_config(q_levels=q), 0, c)
@@ -297,8 +300,10 @@ def test_config_errors_name_the_field() -> None:
         small_config(tag_epcs=("A", "B"))
     with pytest.raises(ValidationError, match="bogus"):
         small_config(bogus=1)
-    with pytest.raises(ValidationError, match="variant"):
-        small_config(variant="magic")
+    with pytest.raises(ValidationError, match="point"):
+        small_config(point="magic")
+    with pytest.raises(ValidationError, match="refine: polishes the best cell"):
+        small_config(refine=True, point="posterior")
     with pytest.raises(ValidationError, match="q_levels"):
         small_config(q_levels=1)
     with pytest.raises(ValidationError, match="tags_xy"):
@@ -389,7 +394,7 @@ def test_posterior_and_temporal_reduce_error_on_static_object(cache: PowerMapCac
         pose = probe.pose_of(rng.uniform(1.2, 2.8), rng.uniform(-0.5, 0.5), rng.uniform(-3, 3))
         readings = [reading_for(probe, pose, rng) for _ in range(10)]
         for v in variants:
-            m = MapMatcher(base.model_copy(update={"variant": v}), 0, cache)
+            m = MapMatcher(MAP_MATCH.with_variant(base, v), 0, cache)
             for r in readings:
                 m.update_observation(list(r))
             est = m.current_pose()

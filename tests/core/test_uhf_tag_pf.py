@@ -17,10 +17,10 @@ from rfidloc.core.estimators.uhf_tag_pf import (
     AntennaMount,
     UhfTagFilter,
     UhfTagFilterConfig,
-    kld_variant_config,
 )
 from rfidloc.core.particles import ParticleFilterConfig
 from rfidloc.core.types import Status
+from rfidloc.estimation.uhf_tag_pf import PLUGIN as UHF_TAG_PF
 
 LEVELS = np.asarray(rf.POWER_LEVELS_DBM)
 ANT = np.repeat(np.arange(6), LEVELS.size)
@@ -119,7 +119,7 @@ def test_initialising_before_evidence() -> None:
 
 
 def test_kld_variant_shrinks_the_particle_set() -> None:
-    f = UhfTagFilter(kld_variant_config(), seed=5)
+    f = UhfTagFilter(UHF_TAG_PF.config({}, "kld"), seed=5)
     assert f.config.particles.adaptive
     drive(f, np.array([3.0, -2.0]), 30, np.random.default_rng(9))
     assert f.config.particles.min_particles <= f.n_particles < 300
@@ -147,7 +147,7 @@ def run_steps(f: UhfTagFilter, seed: int, steps: int) -> None:
 @settings(max_examples=8, deadline=None)
 @given(st.integers(0, 2**31 - 1), st.integers(0, 6), st.booleans())
 def test_snapshot_restore_continues_bit_exactly(seed: int, before: int, kld: bool) -> None:
-    cfg = kld_variant_config(small_config()) if kld else small_config(propagation="los")
+    cfg = UHF_TAG_PF.with_variant(small_config(), "kld") if kld else small_config(propagation="los")
     a = UhfTagFilter(cfg, seed=seed)
     run_steps(a, seed, before)
     snap = json.loads(json.dumps(a.snapshot()))  # must survive strict JSON
