@@ -163,8 +163,8 @@ def _example1(
             # single-sample variants on the first objects: same readings for each
             sub_cfgs = {
                 "faithful-subset": cfg,
-                "refine": cfg.model_copy(update={"variant": "refine"}),
-                "posterior": cfg.model_copy(update={"variant": "posterior"}),
+                "refine": MAP_MATCH.with_variant(cfg, "refine"),
+                "posterior": MAP_MATCH.with_variant(cfg, "posterior"),
             }
             sub = true[:n_refine]
             mean = channel.mean_rss(world_tags(cfg.tags_xy, sub))
