@@ -26,6 +26,9 @@ from rfidloc.bench import service_load as sl
 from rfidloc.bench.common import BenchRow, Progress, row
 from rfidloc.service.engine import EngineSettings
 
+DEFAULT_WORKERS: int = EngineSettings.model_fields["workers"].default
+"""The engine's default number of estimator worker threads."""
+
 
 class _Recorder:
     """Stands in for the generators' Zenoh publisher: keeps (due time, key, payload)."""
@@ -230,7 +233,7 @@ def measure_paced(
     roles: tuple[str, ...],
     start_at: float,
     hf_readout: str,
-    workers: int = EngineSettings.workers,
+    workers: int = DEFAULT_WORKERS,
     gc_freeze: bool = False,
 ) -> dict[str, Any]:
     """Feed the load of ``roles`` through one engine *in real time*, as the bus would.
@@ -432,7 +435,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--start-at", type=float, required=True, help="unix seconds")
     ap.add_argument("--hf-readout", choices=sl.HF_READOUTS, default="reader")
-    ap.add_argument("--workers", type=int, default=EngineSettings.workers, help="engine threads")
+    ap.add_argument("--workers", type=int, default=DEFAULT_WORKERS, help="engine threads")
     ap.add_argument("--gc-freeze", action="store_true", help="gc.freeze() after the site load")
     args = ap.parse_args(argv)
     roles = tuple(args.roles.split(","))
