@@ -1658,10 +1658,12 @@ components:
           type: integer
           minimum: 1.0
           title: Nx
+          description: columns (along x)
         ny:
           type: integer
           minimum: 1.0
           title: Ny
+          description: rows (along y)
         spacing_m:
           anyOf:
           - type: number
@@ -1680,18 +1682,52 @@ components:
           title: Z
           default: 0.0
         epc_prefix:
-          type: string
-          pattern: ^[0-9A-Fa-f]{0,56}$
+          anyOf:
+          - type: string
+            pattern: ^[0-9A-Fa-f]{0,56}$
+          - type: 'null'
           title: Epc Prefix
-          default: F100
+          description: hex digits before the tag number (default F100)
+        order:
+          type: string
+          enum:
+          - x_fastest
+          - y_fastest
+          - serpentine_x
+          - serpentine_y
+          title: Order
+          description: 'how tags are numbered: x_fastest (n = j*nx + i), y_fastest
+            (n = i*ny + j), serpentine_x (x fastest, odd rows in -x), serpentine_y
+            (y fastest, odd columns in -y)'
+          default: x_fastest
+        first_index:
+          type: integer
+          minimum: 0.0
+          title: First Index
+          description: number of the first tag, column and row (e.g. 1)
+          default: 0
+        epc_pattern:
+          anyOf:
+          - type: string
+          - type: 'null'
+          title: Epc Pattern
+          description: 'instead of epc_prefix: a format string over {i} (column),
+            {j} (row) and {n} (number in order), hex text and fields of fixed width,
+            e.g. ''F1{j:03d}{i:03d}'' or ''E200{n:06X}'''
       additionalProperties: false
       type: object
       required:
       - nx
       - ny
       title: Lattice
-      description: A square lattice of floor tags; EPCs are ``epc_prefix`` + row-major
-        index in hex.
+      description: 'A square lattice of floor tags: column ``i`` along x, row ``j``
+        along y.
+
+
+        EPCs are ``epc_prefix`` + the tag''s number in ``order`` in hex (at least
+        4 digits), or
+
+        ``epc_pattern`` filled in for each tag.'
     ObjectSpec:
       properties:
         id:

@@ -12,10 +12,12 @@ so a parameter has exactly one definition (the estimator's).
 from __future__ import annotations
 
 import functools
+import re
+import string
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Annotated, Any, Literal, Self
+from typing import Annotated, Any, Literal, Self, cast
 
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, model_validator
@@ -191,18 +193,135 @@ MAX_LATTICE_TAGS = 1_000_000
 estimator holds every lattice tag, so an unbounded ``nx x ny`` would let one site document
 take the service's memory."""
 
+DEFAULT_EPC_PREFIX = "F100"
+"""A lattice's EPC prefix when the site gives neither ``epc_prefix`` nor ``epc_pattern``."""
+
+LatticeOrder = Literal["x_fastest", "y_fastest", "serpentine_x", "serpentine_y"]
+"""How a lattice numbers its tags: column ``i`` runs along x, row ``j`` along y.
+``x_fastest``: n = j * nx + i; ``y_fastest``: n = i * ny + j; ``serpentine_x``: x fastest,
+odd rows numbered in -x (a boustrophedon laid row by row); ``serpentine_y``: y fastest, odd
+columns numbered in -y."""
+
+
+def _lattice_number(order: LatticeOrder, i: int, j: int, nx: int, ny: int) -> int:
+    """The number (from 0) of the tag in column ``i``, row ``j``, in ``order``."""
+    if order == "x_fastest":
+        return j * nx + i
+    if order == "y_fastest":
+        return i * ny + j
+    if order == "serpentine_x":
+        return j * nx + (i if j % 2 == 0 else nx - 1 - i)
+    return i * ny + (j if i % 2 == 0 else ny - 1 - j)
+
+
+def _lattice_position(order: LatticeOrder, n: int, nx: int, ny: int) -> tuple[int, int]:
+    """Column and row of tag number ``n`` (from 0): the inverse of :func:`_lattice_number`."""
+    if order in ("x_fastest", "serpentine_x"):
+        j, i = divmod(n, nx)
+        return (nx - 1 - i if order == "serpentine_x" and j % 2 else i), j
+    i, j = divmod(n, ny)
+    return i, (ny - 1 - j if order == "serpentine_y" and i % 2 else j)
+
+
+@dataclass(frozen=True)
+class _PatternField:
+    name: Literal["i", "j", "n"]
+    width: int
+    base: Literal[10, 16]
+
+
+@dataclass(frozen=True)
+class _EpcPattern:
+    """A parsed ``epc_pattern``: literal hex text and fixed-width fields, with the regular
+    expression that reads the fields back out of an EPC."""
+
+    template: str
+    fields: tuple[_PatternField, ...]
+    regex: re.Pattern[str]
+    length: int
+
+
+_FIELD_SPEC = re.compile(r"0(?P<width>[1-9][0-9]?)(?P<type>[dXx])")
+
+
+@functools.lru_cache(maxsize=64)
+def _parse_epc_pattern(pattern: str) -> _EpcPattern:
+    """Parse ``pattern`` (a format string over ``{i}``, ``{j}``, ``{n}``); raises ValueError
+    naming what is wrong."""
+    fields: list[_PatternField] = []
+    regex = []
+    template = []
+    length = 0
+    try:
+        parts = list(string.Formatter().parse(pattern))
+    except ValueError as exc:
+        raise ValueError(f"epc_pattern: {exc}") from None
+    for literal, name, spec, conversion in parts:
+        if literal:
+            if not re.fullmatch(r"[0-9A-Fa-f]+", literal):
+                raise ValueError(f"epc_pattern: {literal!r} is not hex digits (an EPC is hex)")
+            regex.append(re.escape(literal.upper()))
+            template.append(literal.upper())  # hex digits: no braces to escape
+            length += len(literal)
+        if name is None:
+            continue
+        if conversion:
+            raise ValueError(f"epc_pattern: {{{name}!{conversion}}}: no conversions, only a width")
+        if name not in ("i", "j", "n"):
+            raise ValueError(
+                f"epc_pattern: unknown field {{{name}}}: use {{i}} (column), {{j}} (row) "
+                "or {n} (number in order)"
+            )
+        match = _FIELD_SPEC.fullmatch(spec or "")
+        if match is None:
+            given = f"{{{name}:{spec}}}" if spec else f"{{{name}}}"
+            raise ValueError(
+                f"epc_pattern: {given} needs a zero-padded width and a type, "
+                f"e.g. {{{name}:04X}} (hex) or {{{name}:03d}} (decimal)"
+            )
+        width = int(match["width"])
+        base: Literal[10, 16] = 10 if match["type"] == "d" else 16
+        fields.append(_PatternField(cast(Literal["i", "j", "n"], name), width, base))
+        digits = "[0-9]" if base == 10 else "[0-9A-F]"
+        regex.append(f"({digits}{{{width}}})")
+        template.append(f"{{{name}:0{width}{'d' if base == 10 else 'X'}}}")
+        length += width
+    return _EpcPattern("".join(template), tuple(fields), re.compile("".join(regex)), length)
+
 
 class Lattice(_Strict):
-    """A square lattice of floor tags; EPCs are ``epc_prefix`` + row-major index in hex."""
+    """A square lattice of floor tags: column ``i`` along x, row ``j`` along y.
+
+    EPCs are ``epc_prefix`` + the tag's number in ``order`` in hex (at least 4 digits), or
+    ``epc_pattern`` filled in for each tag.
+    """
 
     origin_x: float = 0.0
     origin_y: float = 0.0
-    nx: int = Field(ge=1)
-    ny: int = Field(ge=1)
+    nx: int = Field(ge=1, description="columns (along x)")
+    ny: int = Field(ge=1, description="rows (along y)")
     spacing_m: float | None = Field(default=None, gt=0)
     density_per_m2: float | None = Field(default=None, gt=0, description="pitch 1/sqrt(density)")
     z: float = 0.0
-    epc_prefix: Annotated[str, Field(pattern=r"^[0-9A-Fa-f]{0,56}$")] = "F100"
+    epc_prefix: Annotated[str, Field(pattern=r"^[0-9A-Fa-f]{0,56}$")] | None = Field(
+        default=None,
+        description=f"hex digits before the tag number (default {DEFAULT_EPC_PREFIX})",
+    )
+    order: LatticeOrder = Field(
+        default="x_fastest",
+        description="how tags are numbered: x_fastest (n = j*nx + i), y_fastest "
+        "(n = i*ny + j), serpentine_x (x fastest, odd rows in -x), serpentine_y (y fastest, "
+        "odd columns in -y)",
+    )
+    first_index: int = Field(
+        default=0, ge=0, description="number of the first tag, column and row (e.g. 1)"
+    )
+    epc_pattern: str | None = Field(
+        default=None,
+        description="instead of epc_prefix: a format string over {i} (column), {j} (row) and "
+        "{n} (number in order), hex text and fields of fixed width, e.g. 'F1{j:03d}{i:03d}' "
+        "or 'E200{n:06X}'",
+    )
 
     @model_validator(mode="after")
     def _pitch(self) -> Self:
@@ -213,7 +332,32 @@ class Lattice(_Strict):
                 f"nx, ny: a lattice of at most {MAX_LATTICE_TAGS:,} tags "
                 f"(nx x ny = {self.nx * self.ny:,})"
             )
+        if self.epc_pattern is None:
+            if len(self._prefix) + self._digits > 64:
+                raise ValueError("epc_prefix: prefix and tag number exceed 64 hex digits")
+            return self
+        if self.epc_prefix is not None:
+            raise ValueError("epc_pattern: give either epc_prefix or epc_pattern, not both")
+        self._check_pattern(_parse_epc_pattern(self.epc_pattern))
         return self
+
+    def _check_pattern(self, pattern: _EpcPattern) -> None:
+        names = {f.name for f in pattern.fields}
+        if "n" not in names and not (
+            ("i" in names or self.nx == 1) and ("j" in names or self.ny == 1)
+        ):
+            raise ValueError(
+                "epc_pattern: two tags would share an EPC: use {n}, or both {i} and {j}"
+            )
+        largest = {"i": self.nx, "j": self.ny, "n": self.nx * self.ny}
+        for f in pattern.fields:
+            top = self.first_index + largest[f.name] - 1
+            if len(f"{top:X}" if f.base == 16 else f"{top}") > f.width:
+                raise ValueError(
+                    f"epc_pattern: {{{f.name}}} reaches {top}, wider than {f.width} digits"
+                )
+        if not 4 <= pattern.length <= 64:
+            raise ValueError(f"epc_pattern: EPCs of {pattern.length} hex digits (4 to 64)")
 
     @property
     def pitch_m(self) -> float:
@@ -224,25 +368,54 @@ class Lattice(_Strict):
         return lattice_pitch(self.density_per_m2)
 
     @property
+    def _prefix(self) -> str:
+        return (DEFAULT_EPC_PREFIX if self.epc_prefix is None else self.epc_prefix).upper()
+
+    @property
     def _digits(self) -> int:
-        return max(4, len(f"{self.nx * self.ny - 1:X}"))
+        return max(4, len(f"{self.first_index + self.nx * self.ny - 1:X}"))
+
+    @property
+    def _template(self) -> str:
+        """The EPC format string over i, j, n (first_index already added)."""
+        if self.epc_pattern is not None:
+            return _parse_epc_pattern(self.epc_pattern).template
+        return f"{self._prefix}{{n:0{self._digits}X}}"
 
     def contains_epc(self, epc: str) -> bool:
-        """Whether ``epc`` (upper case) is one of the lattice's, without generating them."""
-        prefix = self.epc_prefix.upper()
-        index = epc[len(prefix) :]
-        if not epc.startswith(prefix) or len(index) != self._digits:
+        """Whether ``epc`` (upper case) is one of the lattice's: O(1), nothing generated."""
+        n_tags = self.nx * self.ny
+        if self.epc_pattern is None:
+            prefix = self._prefix
+            number = epc[len(prefix) :]
+            if not epc.startswith(prefix) or len(number) != self._digits:
+                return False
+            return 0 <= int(number, 16) - self.first_index < n_tags  # an Epc is hex digits
+        pattern = _parse_epc_pattern(self.epc_pattern)
+        match = pattern.regex.fullmatch(epc)
+        if match is None:
             return False
-        return int(index, 16) < self.nx * self.ny  # an Epc is hex digits
+        values: dict[str, int] = {}
+        for f, text in zip(pattern.fields, match.groups(), strict=True):
+            value = int(text, f.base) - self.first_index
+            if values.setdefault(f.name, value) != value:
+                return False  # one field written twice, with two values
+        limits = {"i": self.nx, "j": self.ny, "n": n_tags}
+        if not all(0 <= value < limits[name] for name, value in values.items()):
+            return False
+        if "n" not in values:
+            return True
+        i, j = _lattice_position(self.order, values["n"], self.nx, self.ny)
+        return values.get("i", i) == i and values.get("j", j) == j
 
     def tags(self) -> list[FloorTag]:
-        """The generated tags, row-major (x fastest).
+        """The generated tags, x fastest in space (each EPC numbered as ``order`` says).
 
         Memoised per lattice value (a site's estimators ask for the same lattice many
         times; regenerating a few thousand validated tags each time dominated site loading).
         """
         key = (self.origin_x, self.origin_y, self.nx, self.ny, self.pitch_m, self.z)
-        return list(_lattice_tags(*key, self.epc_prefix, self._digits))
+        return list(_lattice_tags(*key, self._template, self.order, self.first_index))
 
 
 @functools.lru_cache(maxsize=16)
@@ -253,12 +426,15 @@ def _lattice_tags(
     ny: int,
     pitch: float,
     z: float,
-    prefix: str,
-    digits: int,
+    template: str,
+    order: LatticeOrder,
+    first: int,
 ) -> tuple[FloorTag, ...]:
     return tuple(
         FloorTag(
-            epc=f"{prefix}{j * nx + i:0{digits}X}",
+            epc=template.format(
+                i=first + i, j=first + j, n=first + _lattice_number(order, i, j, nx, ny)
+            ),
             x=origin_x + i * pitch,
             y=origin_y + j * pitch,
             z=z,

@@ -198,3 +198,105 @@ def test_floor_map_validation_checks_epcs_without_generating_the_lattice() -> No
     assert all(small.lattice.contains_epc(e) for e in generated)  # type: ignore[union-attr]
     assert not small.lattice.contains_epc("F1000004")  # type: ignore[union-attr]
     assert not small.lattice.contains_epc("F10000")  # type: ignore[union-attr]
+
+
+LATTICE_ORDERS = {
+    # order: the tag numbers of a 3 x 2 lattice, laid out row by row (j = 0 first, x fastest)
+    "x_fastest": [0, 1, 2, 3, 4, 5],
+    "y_fastest": [0, 2, 4, 1, 3, 5],
+    "serpentine_x": [0, 1, 2, 5, 4, 3],
+    "serpentine_y": [0, 3, 4, 1, 2, 5],
+}
+
+
+@pytest.mark.parametrize("order", sorted(LATTICE_ORDERS))
+def test_a_lattice_numbers_its_epcs_in_the_order_the_site_gives(
+    order: str, lab_doc: dict[str, Any]
+) -> None:
+    lattice = {"nx": 3, "ny": 2, "spacing_m": 0.5, "epc_prefix": "F2", "order": order}
+    lab_doc["floor_maps"] = [{"id": "floor", "lattice": lattice}]
+    site = Site.model_validate(lab_doc)
+    fmap = site.floor_map("floor")
+    assert fmap is not None and fmap.lattice is not None
+    tags = fmap.all_tags()
+    assert [(t.x, t.y) for t in tags] == [(i * 0.5, j * 0.5) for j in range(2) for i in range(3)]
+    assert [t.epc for t in tags] == [f"F2{n:04X}" for n in LATTICE_ORDERS[order]]
+    assert all(fmap.lattice.contains_epc(t.epc) for t in tags)
+    assert not fmap.lattice.contains_epc("F20006") and not fmap.lattice.contains_epc("F2006")
+    # an explicit tag that takes a lattice EPC is refused in every order, by name
+    corner = tags[3].epc  # (0, 0.5): a different number in each order
+    lab_doc["floor_maps"][0]["tags"] = [{"epc": corner, "x": 9.0, "y": 9.0}]
+    assert f"tags: EPC {corner} is also one of the lattice's" in _error(lab_doc)
+
+
+@pytest.mark.parametrize("order", sorted(LATTICE_ORDERS))
+def test_an_epc_pattern_over_column_row_and_number(order: str) -> None:
+    by_cell = Lattice(nx=3, ny=2, spacing_m=1.0, epc_pattern="E2{j:02d}{i:02d}", first_index=1)
+    assert [t.epc for t in by_cell.tags()] == [f"E20{j}0{i}" for j in (1, 2) for i in (1, 2, 3)]
+    assert by_cell.contains_epc("E20203") and not by_cell.contains_epc("E20204")
+    assert not by_cell.contains_epc("E20003") and not by_cell.contains_epc("E2020A")
+    both = Lattice(nx=3, ny=2, spacing_m=1.0, epc_pattern="E2{j:01X}{i:01X}{n:02X}", order=order)
+    epcs = [t.epc for t in both.tags()]
+    assert epcs == [
+        f"E2{j}{i}{n:02X}"
+        for (j, i), n in zip(
+            [(j, i) for j in range(2) for i in range(3)], LATTICE_ORDERS[order], strict=True
+        )
+    ]
+    assert all(both.contains_epc(e) for e in epcs)
+    wrong_number = f"E210{LATTICE_ORDERS[order][3] + 1:02X}"  # cell (0, 1), the next number
+    assert not both.contains_epc(wrong_number)
+
+
+def test_a_pattern_lattice_is_checked_without_generating_it() -> None:
+    from rfidloc import sites
+    from rfidloc.sites import FloorMap
+
+    before = sites._lattice_tags.cache_info()
+    lattice = {"nx": 1000, "ny": 1000, "spacing_m": 0.1, "epc_pattern": "F1{i:03d}{j:03d}"}
+    FloorMap.model_validate(
+        {"id": "f", "lattice": lattice, "tags": [{"epc": "F1999A00", "x": 0, "y": 0}]}
+    )
+    assert sites._lattice_tags.cache_info()[:2] == before[:2]
+    with pytest.raises(ValidationError, match="tags: EPC F1999000 is also one of the lattice's"):
+        FloorMap.model_validate(
+            {"id": "f", "lattice": lattice, "tags": [{"epc": "F1999000", "x": 0, "y": 0}]}
+        )
+
+
+@pytest.mark.parametrize(
+    ("pattern", "message"),
+    [
+        ("F1{i}{j:02d}", r"epc_pattern: \{i\} needs a zero-padded width"),
+        ("F1{k:02d}{j:02d}", r"epc_pattern: unknown field \{k\}"),
+        ("G1{n:04X}", "epc_pattern: 'G1' is not hex digits"),
+        ("F1{i:02d}", r"two tags would share an EPC: use \{n\}, or both \{i\} and \{j\}"),
+        ("F1{i:01d}{j:02d}", r"\{i\} reaches 11, wider than 1 digits"),
+        ("{n:03X}", "EPCs of 3 hex digits"),
+        ("F1{n:04X", "epc_pattern: unmatched"),
+    ],
+)
+def test_a_bad_epc_pattern_is_refused_naming_what_is_wrong(pattern: str, message: str) -> None:
+    with pytest.raises(ValidationError, match=message):
+        Lattice(nx=12, ny=3, spacing_m=1.0, epc_pattern=pattern)
+
+
+def test_a_lattice_takes_a_prefix_or_a_pattern_not_both_and_round_trips(tmp_path: Path) -> None:
+    with pytest.raises(ValidationError, match="give either epc_prefix or epc_pattern"):
+        Lattice(nx=2, ny=2, spacing_m=1.0, epc_prefix="F1", epc_pattern="F1{n:04X}")
+    doc = yaml.safe_load(LAB.read_text())
+    doc["floor_maps"][0]["lattice"] = {
+        "nx": 4,
+        "ny": 3,
+        "spacing_m": 0.1,
+        "epc_pattern": "F1{n:04X}",
+        "order": "serpentine_y",
+    }
+    site = Site.model_validate(doc)
+    path = tmp_path / "again.yaml"
+    path.write_text(dump_site(site))
+    again = load_site(path)
+    assert again == site
+    assert [t.epc for t in again.floor_maps[0].all_tags()] == [
+        t.epc for t in site.floor_maps[0].all_tags()
+    ]
