@@ -219,8 +219,14 @@ paths:
       tags:
       - sites
       summary: Put Site
-      description: Create or replace a site; estimators whose config is unchanged
+      description: 'Create or replace a site; estimators whose config is unchanged
         keep their state.
+
+
+        The answer says what the service derived from the document (each HF robot''s
+        detection
+
+        disc in the tag plane) and names any deprecated field it uses.'
       operationId: put_site_api_v1_sites__site__put
       parameters:
       - name: site
@@ -1436,13 +1442,25 @@ components:
           - type: 'null'
           title: Pattern
           description: 'gain pattern (core.antenna); None: the estimator''s default'
+        detection_sphere_radius_m:
+          anyOf:
+          - type: number
+            exclusiveMinimum: 0.0
+          - type: 'null'
+          title: Detection Sphere Radius M
+          description: 'HF: radius R of the detection sphere (Mi eq. 5), centred the
+            MCL''s detection_centre_depth_m below the antenna; the disc it cuts in
+            the tag plane is smaller the higher the antenna is (site validation reports
+            that disc)'
         detection_radius_m:
           anyOf:
           - type: number
             exclusiveMinimum: 0.0
           - type: 'null'
           title: Detection Radius M
-          description: 'HF: radius of the detection sphere (Mi eq. 5)'
+          description: 'deprecated: the former name of detection_sphere_radius_m,
+            read as it'
+          deprecated: true
       additionalProperties: false
       type: object
       required:
@@ -1554,6 +1572,46 @@ components:
       title: EstimatorSpec
       description: Which estimator runs, which variant, and overrides of its config
         fields.
+    FloorDisc:
+      properties:
+        robot_id:
+          type: string
+          title: Robot Id
+        radius_m:
+          type: number
+          title: Radius M
+          description: radius of the detection disc in the tag plane
+        sphere_radius_m:
+          type: number
+          title: Sphere Radius M
+          description: R, the detection sphere's radius
+        antenna_height_m:
+          type: number
+          title: Antenna Height M
+          description: h_a, the antennas' height above the floor
+        centre_depth_m:
+          type: number
+          title: Centre Depth M
+          description: h_c, the sphere centre's depth below h_a
+        tag_height_m:
+          type: number
+          title: Tag Height M
+          description: z_tag, the floor tags' height
+      additionalProperties: false
+      type: object
+      required:
+      - robot_id
+      - radius_m
+      - sphere_radius_m
+      - antenna_height_m
+      - centre_depth_m
+      - tag_height_m
+      title: FloorDisc
+      description: 'Where an HF robot''s readers detect floor tags: the disc the detection
+        sphere (Mi eq. 5)
+
+        cuts in the tag plane, radius sqrt(R^2 - (h_a - h_c - z_tag)^2), as its MCL
+        uses it.'
     FloorMap:
       properties:
         id:
@@ -2323,6 +2381,18 @@ components:
         entities:
           type: integer
           title: Entities
+        floor_discs:
+          items:
+            $ref: '#/components/schemas/FloorDisc'
+          type: array
+          title: Floor Discs
+          description: each HF robot's detection disc, derived from the site
+        notes:
+          items:
+            type: string
+          type: array
+          title: Notes
+          description: deprecated field names the document uses
       additionalProperties: false
       type: object
       required:

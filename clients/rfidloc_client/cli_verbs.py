@@ -82,6 +82,8 @@ def cmd_sites(args: argparse.Namespace, out: TextIO = sys.stdout) -> int:
             result = api.put_site(args.file)
             verb = "created" if result.created else "updated"
             print(f"site {result.name} {verb} ({result.entities} estimators)", file=out)
+            for line in [d.text() for d in result.floor_discs] + result.notes:
+                print(f"  {line}", file=out)
         elif args.sites_verb == "get":
             site = api.site(args.name)
             text = site.model_dump_json(indent=2) if args.format == "json" else dump_site(site)

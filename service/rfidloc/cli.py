@@ -85,14 +85,18 @@ def cmd_serve(args: argparse.Namespace) -> int:
         overrides["db_path"] = Path(args.db)
     settings = ServiceSettings(**overrides)  # type: ignore[arg-type]
     from rfidloc.service.adapters import resolve_site
+    from rfidloc.service.api.sites import floor_discs
     from rfidloc.sites import load_site
 
     for path in settings.site_files:
         try:
-            resolve_site(load_site(path))
+            site = load_site(path)
+            resolved = resolve_site(site)
         except (OSError, ValueError) as exc:
             print(f"rfidloc serve: site file {path}: {exc}", file=sys.stderr)
             return 2
+        for line in [d.text() for d in floor_discs(resolved)] + site.deprecations():
+            print(f"rfidloc serve: site file {path}: {line}", flush=True)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s %(message)s")
     config = uvicorn.Config(
         create_app(settings),

@@ -51,9 +51,31 @@ class AntennaSpec(_Strict):
     pattern: AntennaPattern | None = Field(
         default=None, description="gain pattern (core.antenna); None: the estimator's default"
     )
-    detection_radius_m: float | None = Field(
-        default=None, gt=0, description="HF: radius of the detection sphere (Mi eq. 5)"
+    detection_sphere_radius_m: float | None = Field(
+        default=None,
+        gt=0,
+        description="HF: radius R of the detection sphere (Mi eq. 5), centred the MCL's "
+        "detection_centre_depth_m below the antenna; the disc it cuts in the tag plane is "
+        "smaller the higher the antenna is (site validation reports that disc)",
     )
+    detection_radius_m: float | None = Field(
+        default=None,
+        gt=0,
+        description="deprecated: the former name of detection_sphere_radius_m, read as it",
+        json_schema_extra={"deprecated": True},
+    )
+
+    @model_validator(mode="after")
+    def _former_name(self) -> Self:
+        old, new = self.detection_radius_m, self.detection_sphere_radius_m
+        if old is not None and new is not None and old != new:
+            raise ValueError(
+                "detection_radius_m: the former name of detection_sphere_radius_m; "
+                "give only detection_sphere_radius_m"
+            )
+        if old is not None:
+            self.detection_sphere_radius_m = old
+        return self
 
 
 class ReaderSpec(_Strict):
@@ -539,6 +561,17 @@ class Site(_Strict):
                 claimed[tag.epc] = obj.id
             _check_variant(f"objects[{i}].estimator.variant", obj.estimator, variants)
         return self
+
+    def deprecations(self) -> list[str]:
+        """One line per deprecated field name the document uses, naming the field."""
+        return [
+            f"readers[{i}].antennas[{k}].detection_radius_m: deprecated name, read as "
+            "detection_sphere_radius_m (the radius of the detection sphere, Mi eq. 5, not of "
+            "the disc it cuts in the tag plane); rename it"
+            for i, reader in enumerate(self.readers)
+            for k, antenna in enumerate(reader.antennas)
+            if antenna.detection_radius_m is not None
+        ]
 
     # ------------------------------------------------------------ lookups
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import math
 import os
 import runpy
 import signal
@@ -142,7 +143,12 @@ def test_cli_poses_sites_history(fed_service, tmp_path: Path, capsys) -> None:
     changed = doc | {"description": "applied by the CLI test"}
     path = tmp_path / "yard.yaml"
     path.write_text(yaml.safe_dump(changed))
-    assert "site yard updated" in _cli(capsys, fed_service.url, "sites", "apply", str(path))
+    applied = _cli(capsys, fed_service.url, "sites", "apply", str(path))
+    assert "site yard updated" in applied
+    mcl = changed["robots"][0]["estimators"][0]["params"]
+    drop = mcl["reader_height_m"] - mcl["detection_centre_depth_m"]
+    disc_mm = 1000 * math.sqrt(mcl["detection_radius_m"] ** 2 - drop**2)
+    assert f"  bot: HF floor disc radius {disc_mm:.1f} mm" in applied.splitlines()[1]
     assert "applied by the CLI test" in _cli(capsys, fed_service.url, "sites", "list")
 
     csv_text = _cli(

@@ -23,8 +23,22 @@ def test_serve_without_site_starts_empty_and_takes_sites_over_rest(tmp_path: Pat
             assert http.get("/api/v1/sites").json() == {"sites": []}
             assert http.get("/api/v1/ready").json()["sites"] == []
             doc = yaml.safe_load(LAB.read_text())
+            hf_params = doc["robots"][0]["estimators"][0]["params"]
+            sphere = hf_params.pop("detection_radius_m")
+            for antenna in doc["readers"][1]["antennas"]:  # the former name, antennas raised
+                antenna["detection_radius_m"] = sphere
+                antenna["pose"]["z"] = 0.04
+            del hf_params["reader_height_m"]
             r = http.put("/api/v1/sites/lab", json=doc, headers=WRITE)
             assert r.status_code == 200 and r.json()["created"] is True
+            (disc,) = r.json()["floor_discs"]
+            depth = hf_params["detection_centre_depth_m"]
+            assert disc["robot_id"] == "r1" and disc["sphere_radius_m"] == sphere
+            assert disc["radius_m"] == pytest.approx((sphere**2 - (0.04 - depth) ** 2) ** 0.5)
+            notes = r.json()["notes"]
+            assert [n.split(":")[0] for n in notes] == [
+                f"readers[1].antennas[{k}].detection_radius_m" for k in (0, 1)
+            ]
             assert [s["name"] for s in http.get("/api/v1/sites").json()["sites"]] == ["lab"]
         log = srv.log.read_text()
         assert f"http://127.0.0.1:{srv.http_port}/api/v1" in log

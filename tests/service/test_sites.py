@@ -300,3 +300,64 @@ def test_a_lattice_takes_a_prefix_or_a_pattern_not_both_and_round_trips(tmp_path
     assert [t.epc for t in again.floor_maps[0].all_tags()] == [
         t.epc for t in site.floor_maps[0].all_tags()
     ]
+
+
+def _hf_antennas_at(lab_doc: dict[str, Any], height_m: float, **radius: float) -> None:
+    """The lab robot's HF antennas at ``height_m``, their sphere radius given as ``radius``
+    (one field name and value), the MCL's own geometry params removed."""
+    for antenna in lab_doc["readers"][1]["antennas"]:
+        antenna["pose"]["z"] = height_m
+        antenna.update(radius)
+    params = lab_doc["robots"][0]["estimators"][0]["params"]
+    for name in ("reader_height_m", "detection_radius_m"):
+        params.pop(name, None)
+
+
+def test_the_former_name_of_the_sphere_radius_is_read_with_a_note_naming_the_field(
+    lab_doc: dict[str, Any], tmp_path: Path
+) -> None:
+    _hf_antennas_at(lab_doc, 0.03, detection_radius_m=0.035)
+    site = Site.model_validate(lab_doc)
+    antenna = site.readers[1].antennas[1]
+    assert antenna.detection_sphere_radius_m == 0.035
+    notes = site.deprecations()
+    assert len(notes) == 2 and notes[1].startswith(
+        "readers[1].antennas[1].detection_radius_m: deprecated name, read as "
+        "detection_sphere_radius_m"
+    )
+    path = tmp_path / "again.yaml"
+    path.write_text(dump_site(site))
+    assert load_site(path) == site  # the dump keeps both names, equal: it loads again
+    new = copy.deepcopy(lab_doc)
+    _hf_antennas_at(new, 0.03, detection_sphere_radius_m=0.035)
+    for antenna_doc in new["readers"][1]["antennas"]:
+        del antenna_doc["detection_radius_m"]
+    assert Site.model_validate(new).deprecations() == []
+    assert [s.config for s in resolve_site(Site.model_validate(new))] == [
+        s.config for s in resolve_site(site)
+    ]
+    lab_doc["readers"][1]["antennas"][0]["detection_sphere_radius_m"] = 0.02
+    message = _error(lab_doc)
+    assert "readers.1.antennas.0" in message
+    assert "detection_radius_m: the former name of detection_sphere_radius_m" in message
+
+
+@pytest.mark.parametrize("height_m", [0.024, 0.05])
+def test_validation_reports_the_floor_disc_the_sphere_cuts_at_the_antenna_height(
+    lab_doc: dict[str, Any], height_m: float
+) -> None:
+    """The sphere radius is not the disc's: a higher antenna shrinks the disc, and the
+    service says by how much."""
+    from rfidloc.core.estimators.hf_mcl import HfMclConfig
+    from rfidloc.service.api.sites import floor_discs
+
+    radius = 0.035
+    _hf_antennas_at(lab_doc, height_m, detection_sphere_radius_m=radius)
+    depth = lab_doc["robots"][0]["estimators"][0]["params"]["detection_centre_depth_m"]
+    (disc,) = floor_discs(resolve_site(Site.model_validate(lab_doc)))
+    assert disc.robot_id == "r1" and disc.sphere_radius_m == radius
+    assert disc.antenna_height_m == height_m and disc.centre_depth_m == depth
+    assert disc.radius_m == pytest.approx((radius**2 - (height_m - depth) ** 2) ** 0.5)
+    assert disc.radius_m < radius or height_m == depth
+    assert f"HF floor disc radius {disc.radius_m * 1000:.1f} mm" in disc.text()
+    assert HfMclConfig.model_fields["detection_radius_m"].default != radius  # not a default

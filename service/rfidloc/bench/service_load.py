@@ -220,7 +220,7 @@ def site_document(plan: Plan) -> dict[str, Any]:
                 {
                     "port": hf_reader_port(j),
                     "pose": {"x": x, "y": y, "z": lay.antenna_height_m},
-                    "detection_radius_m": lay.radius_m,
+                    "detection_sphere_radius_m": lay.radius_m,
                 }
             )
         readers += [

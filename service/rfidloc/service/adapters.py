@@ -234,7 +234,7 @@ def _hf_derived(site: Site, robot_id: str) -> dict[str, Any]:
         "reader_positions_m": [(a.pose.x, a.pose.y) for _, a in antennas],
         "update_period_s": robot.hf_period_s,
     }
-    radii = {a.detection_radius_m for _, a in antennas if a.detection_radius_m is not None}
+    radii = {a.detection_sphere_radius_m for _, a in antennas if a.detection_sphere_radius_m}
     if len(radii) == 1:
         derived["detection_radius_m"] = radii.pop()
     heights = {a.pose.z for _, a in antennas if a.pose.z > 0}

@@ -123,10 +123,11 @@ class WorldModel:
         ants = reader.antennas
         radius = hf.radius_m
         if radius is None:
-            radii = {a.detection_radius_m for a in ants}
+            radii = {a.detection_sphere_radius_m for a in ants}
             if len(radii) != 1 or None in radii:
                 raise ValueError(
-                    f"world.hf.radius_m: reader {reader.id} gives no single detection_radius_m"
+                    f"world.hf.radius_m: reader {reader.id} gives no single "
+                    "detection_sphere_radius_m"
                 )
             radius = float(next(iter(radii)))  # type: ignore[arg-type]
         heights = {a.pose.z for a in ants}

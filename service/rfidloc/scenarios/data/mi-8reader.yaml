@@ -14,14 +14,14 @@ site:
       band: hf
       robot: mi
       antennas:
-        - {port: 1, pose: {x: 0.1, y: 0.0, z: 0.024}, detection_radius_m: 0.03}
-        - {port: 2, pose: {x: 0.2, y: 0.0, z: 0.024}, detection_radius_m: 0.03}
-        - {port: 3, pose: {x: -0.1, y: 0.0, z: 0.024}, detection_radius_m: 0.03}
-        - {port: 4, pose: {x: -0.2, y: 0.0, z: 0.024}, detection_radius_m: 0.03}
-        - {port: 5, pose: {x: 0.0, y: 0.1, z: 0.024}, detection_radius_m: 0.03}
-        - {port: 6, pose: {x: 0.0, y: 0.2, z: 0.024}, detection_radius_m: 0.03}
-        - {port: 7, pose: {x: 0.0, y: -0.1, z: 0.024}, detection_radius_m: 0.03}
-        - {port: 8, pose: {x: 0.0, y: -0.2, z: 0.024}, detection_radius_m: 0.03}
+        - {port: 1, pose: {x: 0.1, y: 0.0, z: 0.024}, detection_sphere_radius_m: 0.03}
+        - {port: 2, pose: {x: 0.2, y: 0.0, z: 0.024}, detection_sphere_radius_m: 0.03}
+        - {port: 3, pose: {x: -0.1, y: 0.0, z: 0.024}, detection_sphere_radius_m: 0.03}
+        - {port: 4, pose: {x: -0.2, y: 0.0, z: 0.024}, detection_sphere_radius_m: 0.03}
+        - {port: 5, pose: {x: 0.0, y: 0.1, z: 0.024}, detection_sphere_radius_m: 0.03}
+        - {port: 6, pose: {x: 0.0, y: 0.2, z: 0.024}, detection_sphere_radius_m: 0.03}
+        - {port: 7, pose: {x: 0.0, y: -0.1, z: 0.024}, detection_sphere_radius_m: 0.03}
+        - {port: 8, pose: {x: 0.0, y: -0.2, z: 0.024}, detection_sphere_radius_m: 0.03}
   robots:
     - id: mi
       floor_map: floor

@@ -26,49 +26,49 @@ site:
         x: 0.1
         y: 0
         z: 0.024
-      detection_radius_m: 0.03
+      detection_sphere_radius_m: 0.03
     - port: 2
       pose:
         x: 0.2
         y: 0
         z: 0.024
-      detection_radius_m: 0.03
+      detection_sphere_radius_m: 0.03
     - port: 3
       pose:
         x: -0.1
         y: 0
         z: 0.024
-      detection_radius_m: 0.03
+      detection_sphere_radius_m: 0.03
     - port: 4
       pose:
         x: -0.2
         y: 0
         z: 0.024
-      detection_radius_m: 0.03
+      detection_sphere_radius_m: 0.03
     - port: 5
       pose:
         x: 0
         y: 0.1
         z: 0.024
-      detection_radius_m: 0.03
+      detection_sphere_radius_m: 0.03
     - port: 6
       pose:
         x: 0
         y: 0.2
         z: 0.024
-      detection_radius_m: 0.03
+      detection_sphere_radius_m: 0.03
     - port: 7
       pose:
         x: 0
         y: -0.1
         z: 0.024
-      detection_radius_m: 0.03
+      detection_sphere_radius_m: 0.03
     - port: 8
       pose:
         x: 0
         y: -0.2
         z: 0.024
-      detection_radius_m: 0.03
+      detection_sphere_radius_m: 0.03
   - id: hf-b-readers
     band: hf
     robot: agv-b
@@ -78,49 +78,49 @@ site:
         x: 0.1
         y: 0
         z: 0.024
-      detection_radius_m: 0.03
+      detection_sphere_radius_m: 0.03
     - port: 2
       pose:
         x: 0.2
         y: 0
         z: 0.024
-      detection_radius_m: 0.03
+      detection_sphere_radius_m: 0.03
     - port: 3
       pose:
         x: -0.1
         y: 0
         z: 0.024
-      detection_radius_m: 0.03
+      detection_sphere_radius_m: 0.03
     - port: 4
       pose:
         x: -0.2
         y: 0
         z: 0.024
-      detection_radius_m: 0.03
+      detection_sphere_radius_m: 0.03
     - port: 5
       pose:
         x: 0
         y: 0.1
         z: 0.024
-      detection_radius_m: 0.03
+      detection_sphere_radius_m: 0.03
     - port: 6
       pose:
         x: 0
         y: 0.2
         z: 0.024
-      detection_radius_m: 0.03
+      detection_sphere_radius_m: 0.03
     - port: 7
       pose:
         x: 0
         y: -0.1
         z: 0.024
-      detection_radius_m: 0.03
+      detection_sphere_radius_m: 0.03
     - port: 8
       pose:
         x: 0
         y: -0.2
         z: 0.024
-      detection_radius_m: 0.03
+      detection_sphere_radius_m: 0.03
   - id: uhf-c-reader
     band: uhf
     robot: scout

@@ -42,10 +42,38 @@ class SiteList(_Body):
     sites: list[SiteSummary]
 
 
+class FloorDisc(_Body):
+    """Where an HF robot's readers detect floor tags: the disc the detection sphere (Mi eq. 5)
+    cuts in the tag plane, radius sqrt(R^2 - (h_a - h_c - z_tag)^2), as its MCL uses it."""
+
+    robot_id: str
+    radius_m: float = Field(description="radius of the detection disc in the tag plane")
+    sphere_radius_m: float = Field(description="R, the detection sphere's radius")
+    antenna_height_m: float = Field(description="h_a, the antennas' height above the floor")
+    centre_depth_m: float = Field(description="h_c, the sphere centre's depth below h_a")
+    tag_height_m: float = Field(description="z_tag, the floor tags' height")
+
+    def text(self) -> str:
+        """One line for a person."""
+        mm = 1000.0
+        return (
+            f"{self.robot_id}: HF floor disc radius {self.radius_m * mm:.1f} mm (detection "
+            f"sphere R {self.sphere_radius_m * mm:.1f} mm centred "
+            f"{self.centre_depth_m * mm:.1f} mm below antennas at "
+            f"{self.antenna_height_m * mm:.1f} mm, tags at {self.tag_height_m * mm:.1f} mm)"
+        )
+
+
 class SitePut(_Body):
     name: str
     created: bool
     entities: int
+    floor_discs: list[FloorDisc] = Field(
+        default_factory=list, description="each HF robot's detection disc, derived from the site"
+    )
+    notes: list[str] = Field(
+        default_factory=list, description="deprecated field names the document uses"
+    )
 
 
 class Entity(_Body):

@@ -2,14 +2,17 @@
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 from typing import Annotated, Any
 
 from fastapi import APIRouter, Body, HTTPException, Path, status
 from fastapi.concurrency import run_in_threadpool
 
+from rfidloc.core.estimators.hf_mcl import HfMclConfig
 from rfidloc.service import heap
+from rfidloc.service.adapters import ResolvedSpec, resolve_site
 from rfidloc.service.api.deps import EngineDep, Reader, SiteDep, Writer
-from rfidloc.service.api.models import Problem, SiteList, SitePut, SiteSummary
+from rfidloc.service.api.models import FloorDisc, Problem, SiteList, SitePut, SiteSummary
 from rfidloc.sites import Site
 from rfidloc.wire import ID_PATTERN
 
@@ -28,6 +31,22 @@ def _summary(site: Site, n_entities: int) -> SiteSummary:
         objects=len(site.objects),
         entities=n_entities,
     )
+
+
+def floor_discs(resolved: Iterable[ResolvedSpec]) -> list[FloorDisc]:
+    """Each HF robot's detection disc in the tag plane, from its validated MCL config."""
+    return [
+        FloorDisc(
+            robot_id=spec.entity_id,
+            radius_m=config.horizontal_radius_m,
+            sphere_radius_m=config.detection_radius_m,
+            antenna_height_m=config.reader_height_m,
+            centre_depth_m=config.detection_centre_depth_m,
+            tag_height_m=config.tag_height_m,
+        )
+        for spec in resolved
+        if isinstance(config := spec.config, HfMclConfig)
+    ]
 
 
 @router.get("", response_model=SiteList, dependencies=[Reader])
@@ -54,7 +73,10 @@ def get_site(runtime: SiteDep) -> Site:
     dependencies=[Writer],
 )
 async def put_site(site: SiteName, doc: Annotated[Site, Body()], engine: EngineDep) -> SitePut:
-    """Create or replace a site; estimators whose config is unchanged keep their state."""
+    """Create or replace a site; estimators whose config is unchanged keep their state.
+
+    The answer says what the service derived from the document (each HF robot's detection
+    disc in the tag plane) and names any deprecated field it uses."""
     if doc.name != site:
         raise HTTPException(
             status.HTTP_422_UNPROCESSABLE_CONTENT,
@@ -64,9 +86,16 @@ async def put_site(site: SiteName, doc: Annotated[Site, Body()], engine: EngineD
         created = await run_in_threadpool(engine.put_site, doc)
     except ValueError as exc:
         raise HTTPException(status.HTTP_422_UNPROCESSABLE_CONTENT, str(exc)) from None
+    discs = await run_in_threadpool(lambda: floor_discs(resolve_site(doc)))
     await run_in_threadpool(heap.refreeze)  # the replaced estimators are collectable
     runtime = engine.site(site)
-    return SitePut(name=site, created=created, entities=len(runtime.slots) if runtime else 0)
+    return SitePut(
+        name=site,
+        created=created,
+        entities=len(runtime.slots) if runtime else 0,
+        floor_discs=discs,
+        notes=doc.deprecations(),
+    )
 
 
 @router.delete(
