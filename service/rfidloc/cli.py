@@ -12,6 +12,8 @@ import sys
 from collections.abc import Callable
 from pathlib import Path
 
+from rfidloc.procs import Stopped, StopSignals
+
 
 def _progress(msg: str) -> None:
     print(msg, file=sys.stderr, flush=True)
@@ -65,6 +67,16 @@ def cmd_plan(args: argparse.Namespace) -> int:
 
 
 def cmd_serve(args: argparse.Namespace) -> int:
+    """Run the service until SIGINT (Ctrl-C), SIGTERM or SIGHUP: a clean stop exits 0."""
+    try:
+        with StopSignals() as stop:
+            return _serve(args, stop)
+    except Stopped as stopped:
+        print(f"rfidloc serve: stopped by {stopped.name}", flush=True)
+        return 0
+
+
+def _serve(args: argparse.Namespace, stop: StopSignals) -> int:
     import logging
 
     import uvicorn
@@ -121,7 +133,14 @@ def cmd_serve(args: argparse.Namespace) -> int:
         f"db {settings.db_path}",
         flush=True,
     )
-    server.run()
+    # uvicorn takes SIGINT and SIGTERM while it runs (a graceful shutdown: the lifespan stops
+    # the engine and writes the final snapshots), then raises the signal again, which lands
+    # in ``stop`` and ends here as Stopped instead of killing the process (exit -15) or
+    # raising KeyboardInterrupt through asyncio (Ctrl-C's double traceback). SIGHUP, which
+    # uvicorn leaves alone, asks it to shut down the same way.
+    stop.on_signal = lambda _signum: setattr(server, "should_exit", True)
+    with stop.held():
+        server.run()
     return 0
 
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import signal
 import subprocess
 import sys
 from pathlib import Path
@@ -13,6 +14,7 @@ from service_support import LAB, READ, WRITE, Server
 
 from rfidloc.cli import main
 from rfidloc.ports import free_port
+from rfidloc.service.storage import Store
 
 
 def test_serve_without_site_starts_empty_and_takes_sites_over_rest(tmp_path: Path) -> None:
@@ -66,3 +68,30 @@ def test_verbs_are_listed_in_help(verb: str) -> None:
         [sys.executable, "-m", "rfidloc.cli", "--help"], capture_output=True, text=True, check=True
     )
     assert verb in out.stdout
+
+
+@pytest.mark.parametrize("stop_signal", [signal.SIGTERM, signal.SIGINT, signal.SIGHUP])
+def test_serve_stops_cleanly_on_a_signal_with_one_line_and_status_0(
+    tmp_path: Path, stop_signal: signal.Signals
+) -> None:
+    """A supervisor's SIGTERM, Ctrl-C's SIGINT or a closed terminal's SIGHUP: the lifespan
+    shuts down (final snapshots written), one line says so, no traceback, exit status 0."""
+    srv = Server(db=tmp_path / "db.sqlite3", log=tmp_path / "log", sites=[LAB])
+    try:
+        srv.start()
+        store = Store(srv.db)
+        try:
+            assert store.snapshots("lab") == {}  # RFIDLOC_SNAPSHOT_INTERVAL_S=0: only at stop
+            assert srv.proc is not None
+            srv.proc.send_signal(stop_signal)
+            assert srv.proc.wait(timeout=30) == 0, srv.log.read_text()
+            assert len(store.snapshots("lab")) == 3  # r1's MCL and tag tracker, the box
+        finally:
+            store.close()
+        log = srv.log.read_text()
+        assert "Traceback" not in log, log
+        assert log.count("rfidloc serve: stopped") == 1
+        assert log.rstrip().endswith(f"rfidloc serve: stopped by {stop_signal.name}"), log
+        assert "r1: HF floor disc radius" in log  # what validation derived from the site
+    finally:
+        srv.stop()
