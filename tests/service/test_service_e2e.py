@@ -308,7 +308,15 @@ def test_sites_over_rest(server: Server, bus: zenoh.Session, http: httpx.Client)
     r = http.put("/api/v1/sites/annex", json=invalid, headers=WRITE)
     assert r.status_code == 422 and "spacing_m" in json.dumps(r.json()["detail"])
     r = http.put("/api/v1/sites/annex", json=doc, headers=WRITE)
-    assert r.status_code == 200 and r.json() == {"name": "annex", "created": True, "entities": 3}
+    assert r.status_code == 200
+    assert r.json() | {"floor_discs": []} == {
+        "name": "annex",
+        "created": True,
+        "entities": 3,
+        "floor_discs": [],
+        "notes": [],
+    }
+    assert [d["robot_id"] for d in r.json()["floor_discs"]] == ["r1"]
     assert http.get("/api/v1/sites/annex").json()["name"] == "annex"
 
     def alive() -> list[str]:
