@@ -12,7 +12,7 @@ import sys
 from collections.abc import Callable
 from pathlib import Path
 
-from rfidloc.procs import Stopped, StopSignals
+from rfidloc.procs import NotReady, Stopped, StopSignals
 
 
 def _progress(msg: str) -> None:
@@ -326,19 +326,26 @@ def cmd_eval(args: argparse.Namespace) -> int:
     from rfidloc.scenarios.schema import ScenarioError
 
     try:
-        return run_eval(
-            args.scenario,
-            duration_s=args.duration,
-            speed=args.speed,
-            seed=args.seed,
-            json_path=Path(args.json) if args.json else None,
-            plots_dir=Path(args.plots) if args.plots else None,
-            offline=not args.no_offline,
-            progress=_progress,
-        )
+        with StopSignals():  # a stop signal anywhere in the run ends it with one line
+            return run_eval(
+                args.scenario,
+                duration_s=args.duration,
+                speed=args.speed,
+                seed=args.seed,
+                json_path=Path(args.json) if args.json else None,
+                plots_dir=Path(args.plots) if args.plots else None,
+                offline=not args.no_offline,
+                progress=_progress,
+            )
     except ScenarioError as exc:
         print(f"rfidloc eval: {exc}", file=sys.stderr)
         return 2
+    except NotReady as exc:  # the service it started did not come up
+        print(f"rfidloc eval: {exc}", file=sys.stderr)
+        return 1
+    except Stopped as stopped:  # its service and emulators were stopped on the way out
+        print(f"rfidloc eval: stopped by {stopped.name}; no results", file=sys.stderr)
+        return 128 + stopped.signum
 
 
 def add_emulation_verbs(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:

@@ -342,75 +342,81 @@ def collect_live(
     import httpx
     import zenoh
 
-    from rfidloc.demo import emulate_command, start_service, stop_process, wait_ready
+    from rfidloc.demo import STOP_GRACE_S, emulate_command, scenario_service
+    from rfidloc.procs import ChildProcess, Supervisor
     from rfidloc.zenoh_config import client_config
 
     rec = Recorder()
     raw: list[tuple[str, bytes, float]] = []
-    service = start_service(
-        scenario, workdir, seed=service_seed, accept_any_time=speed != 1.0, quiet=True
-    )
-    emu: subprocess.Popen[bytes] | None = None
-    session = None
-    subs: list[Any] = []
     facts: dict[str, Any] = {}
-    try:
-        wait_ready(service)
-        session = zenoh.open(client_config([service.zenoh_endpoint]))
-        site = scenario.site.name
-
-        def on_sample(sample: zenoh.Sample) -> None:  # Zenoh thread: hand on only
-            if sample.kind == zenoh.SampleKind.PUT:
-                raw.append((str(sample.key_expr), sample.payload.to_bytes(), time.time()))
-
-        for key in (f"{wire.PREFIX}/{site}/poses/**", f"{wire.PREFIX}/{site}/truth/**"):
-            subs.append(session.declare_subscriber(key, on_sample))
-        time.sleep(0.5)
-        epoch = time.time() + EPOCH_DELAY_S
-        cmd = emulate_command(
-            scenario_ref,
-            service.zenoh_endpoint,
-            speed=speed,
-            duration_s=duration_s,
-            seed=seed,
-            epoch=epoch,
+    # a stop signal (Ctrl-C, SIGTERM, SIGHUP) raises Stopped here: the children are stopped
+    with Supervisor() as children:
+        service = scenario_service(
+            scenario,
+            workdir,
+            seed=service_seed,
+            accept_any_time=speed != 1.0,
+            log=workdir / "serve.log",
         )
-        progress(f"[eval] {scenario.name}: {duration_s:g} s simulated at speed {speed:g}")
-        emu = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, start_new_session=True)
-        limit = EPOCH_DELAY_S + duration_s / speed + 60.0
+        children.start(service)
+        service.wait_ready()
+        session = zenoh.open(client_config([service.zenoh_endpoint]))
+        subs: list[Any] = []
         try:
-            emu.wait(timeout=limit)
-        except subprocess.TimeoutExpired:
-            progress("[eval] emulators overran; stopping them")
-        facts["emulate_exit"] = emu.poll()
-        # let the service drain what is queued (it keeps up or the latencies will show it)
-        last = len(raw)
-        for _ in range(50):
-            time.sleep(0.2)
-            if len(raw) == last:
-                break
+            site = scenario.site.name
+
+            def on_sample(sample: zenoh.Sample) -> None:  # Zenoh thread: hand on only
+                if sample.kind == zenoh.SampleKind.PUT:
+                    raw.append((str(sample.key_expr), sample.payload.to_bytes(), time.time()))
+
+            for key in (f"{wire.PREFIX}/{site}/poses/**", f"{wire.PREFIX}/{site}/truth/**"):
+                subs.append(session.declare_subscriber(key, on_sample))
+            time.sleep(0.5)
+            epoch = time.time() + EPOCH_DELAY_S
+            cmd = emulate_command(
+                scenario_ref,
+                service.zenoh_endpoint,
+                speed=speed,
+                duration_s=duration_s,
+                seed=seed,
+                epoch=epoch,
+            )
+            progress(f"[eval] {scenario.name}: {duration_s:g} s simulated at speed {speed:g}")
+            emulators = children.start(
+                ChildProcess(cmd, log=workdir / "emulate.log", grace_s=STOP_GRACE_S)
+            )
+            limit = EPOCH_DELAY_S + duration_s / speed + 60.0
+            try:
+                emulators.wait(timeout=limit)
+            except subprocess.TimeoutExpired:
+                progress("[eval] emulators overran; stopping them")
+            facts["emulate_exit"] = emulators.poll()
+            if emulators.poll() not in (None, 0):
+                progress(f"[eval] rfidloc emulate failed:\n{emulators.output()[-2000:]}")
+            # let the service drain what is queued (it keeps up or the latencies will show it)
             last = len(raw)
-        try:
-            m = httpx.get(f"{service.base_url}/metrics", timeout=5.0).text
-            wanted = ("rfidloc_dropped", "rfidloc_payloads_received", "rfidloc_rounds_received")
-            wanted += ("rfidloc_estimator_updates_total",)
-            facts["service_metrics"] = {
-                line.rsplit(" ", 1)[0]: float(line.rsplit(" ", 1)[1])
-                for line in m.splitlines()
-                if line.startswith(wanted) and not line.split("{")[0].endswith("_created")
-            }
-        except Exception as exc:  # metrics are a diagnostic, not the result
-            facts["service_metrics"] = f"unavailable: {exc}"
-    finally:
-        if emu is not None:
-            stop_process(emu)
-        for s in subs:
-            with contextlib.suppress(Exception):
-                s.undeclare()
-        if session is not None:
+            for _ in range(50):
+                time.sleep(0.2)
+                if len(raw) == last:
+                    break
+                last = len(raw)
+            try:
+                m = httpx.get(f"{service.url}/metrics", timeout=5.0).text
+                wanted = ("rfidloc_dropped", "rfidloc_payloads_received", "rfidloc_rounds_received")
+                wanted += ("rfidloc_estimator_updates_total",)
+                facts["service_metrics"] = {
+                    line.rsplit(" ", 1)[0]: float(line.rsplit(" ", 1)[1])
+                    for line in m.splitlines()
+                    if line.startswith(wanted) and not line.split("{")[0].endswith("_created")
+                }
+            except Exception as exc:  # metrics are a diagnostic, not the result
+                facts["service_metrics"] = f"unavailable: {exc}"
+        finally:
+            for s in subs:
+                with contextlib.suppress(Exception):
+                    s.undeclare()
             with contextlib.suppress(Exception):
                 session.close()
-        stop_process(service.proc)
     n_pose = n_truth = 0
     for key, payload, _arrival in raw:
         if "/truth/" in key:

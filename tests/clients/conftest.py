@@ -10,7 +10,9 @@ import pytest
 
 sys.path.insert(0, str(Path(__file__).parent))
 
-from support import LiveService, ObjectFeeder, live_service, poses_now, wait_for
+from support import LiveService, ObjectFeeder, live_service, poses_now
+
+from rfidloc.procs import wait_for
 
 
 @pytest.fixture(scope="module")

@@ -23,8 +23,9 @@ import zenoh
 from rfidloc import wire
 from rfidloc.core.pathloss import PathLossModel
 from rfidloc.ports import free_port
+from rfidloc.procs import ChildProcess, wait_ready
 from rfidloc.sites import Site, load_site
-from rfidloc_client.local import ChildProcess, serve_process, wait_ready
+from rfidloc_client.local import serve_process
 from rfidloc_client.zenoh_poses import client_config
 
 DATA = Path(__file__).parent / "data"
@@ -167,17 +168,6 @@ def live_service(
         yield LiveService(proc, url, endpoint, load_site(site_file))
     finally:
         proc.stop()
-
-
-def wait_for(predicate, timeout_s: float = 20.0, period_s: float = 0.1, what: str = ""):  # type: ignore[no-untyped-def]
-    """Poll ``predicate()`` until it returns something truthy; return it or fail."""
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        value = predicate()
-        if value:
-            return value
-        time.sleep(period_s)
-    raise AssertionError(f"timed out after {timeout_s}s waiting for {what or predicate}")
 
 
 def poses_now(url: str, site: str) -> dict[str, dict]:  # type: ignore[type-arg]

@@ -15,10 +15,11 @@ from pathlib import Path
 
 import pytest
 import yaml
-from support import YARD, ObjectFeeder, live_service, wait_for
+from support import YARD, ObjectFeeder, live_service
 
 from rfidloc import wire
 from rfidloc.cli import main as cli_main
+from rfidloc.procs import wait_for
 from rfidloc.service.api.models import EntityList, Health, Particles, Ready, SiteList
 from rfidloc.sites import Site, load_site
 from rfidloc_client import (

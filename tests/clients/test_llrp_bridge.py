@@ -12,10 +12,11 @@ from pathlib import Path
 import pytest
 from hypothesis import given
 from hypothesis import strategies as st
-from support import live_service, object_rssi, poses_now, wait_for
+from support import live_service, object_rssi, poses_now
 
 from rfidloc import wire
 from rfidloc.ports import free_port
+from rfidloc.procs import wait_for
 from rfidloc_client.llrp_bridge import (
     REGION_CHANNELS_MHZ,
     BridgeConfig,

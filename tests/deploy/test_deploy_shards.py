@@ -26,7 +26,8 @@ from test_deploy import (
 )
 
 from rfidloc.ports import free_port
-from rfidloc.reliability.procs import metric_samples, wait_for
+from rfidloc.procs import wait_for
+from rfidloc.reliability.procs import metric_samples
 from rfidloc.sites import load_site
 from rfidloc_client.local import ChildProcess, router_process, wait_ready
 

@@ -35,7 +35,8 @@ from zenoh_secure import client_config, make_certs
 
 from rfidloc.emulate.supervisor import unit_command
 from rfidloc.ports import free_port
-from rfidloc.reliability.procs import metric_samples, wait_for
+from rfidloc.procs import wait_for
+from rfidloc.reliability.procs import metric_samples
 from rfidloc_client.local import ChildProcess, router_process, wait_ready
 
 pytestmark = pytest.mark.timeout(120)

@@ -31,7 +31,8 @@ from zenoh_secure import client_config, make_certs
 from rfidloc import wire
 from rfidloc.emulate.supervisor import unit_command
 from rfidloc.ports import free_port
-from rfidloc.reliability.procs import metric_samples, wait_for
+from rfidloc.procs import wait_for
+from rfidloc.reliability.procs import metric_samples
 from rfidloc.scenarios.schema import load_scenario
 from rfidloc.sites import dump_site
 from rfidloc_client.local import ChildProcess, router_process, serve_process, wait_ready

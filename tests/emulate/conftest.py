@@ -2,26 +2,19 @@
 
 from __future__ import annotations
 
-import signal
 import subprocess
 from collections.abc import Iterator
 
 import pytest
 
+from rfidloc.procs import ChildProcess, stop_all
+
 
 @pytest.fixture
 def started() -> Iterator[list[subprocess.Popen[bytes]]]:
-    """Append every Popen you start; they are terminated (then killed) at teardown."""
+    """Append every Popen you start; they are stopped (SIGTERM, then SIGKILL) at teardown."""
     procs: list[subprocess.Popen[bytes]] = []
     try:
         yield procs
     finally:
-        for proc in procs:
-            if proc.poll() is None:
-                proc.send_signal(signal.SIGTERM)
-        for proc in procs:
-            try:
-                proc.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait()
+        stop_all([ChildProcess(proc=proc) for proc in procs])

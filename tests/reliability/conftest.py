@@ -13,7 +13,8 @@ import pytest
 import yaml
 import zenoh
 
-from rfidloc.reliability.procs import Service, free_port
+from rfidloc.ports import free_port
+from rfidloc.reliability.procs import Service
 from rfidloc.zenoh_config import session_config
 
 DATA = Path(__file__).parent / "data"

@@ -19,17 +19,9 @@ import yaml
 from conftest import peer, site_copy
 
 from rfidloc import wire
-from rfidloc.reliability.procs import (
-    WRITE,
-    Service,
-    emulator_unit,
-    free_port,
-    kill9,
-    metric_samples,
-    stop_process,
-    wait_for,
-    zenoh_router,
-)
+from rfidloc.ports import free_port
+from rfidloc.procs import ChildProcess, wait_for
+from rfidloc.reliability.procs import WRITE, Service, emulator_unit, metric_samples, zenoh_router
 from rfidloc.scenarios.schema import load_scenario
 from rfidloc.sites import dump_site
 
@@ -99,7 +91,7 @@ def test_kill9_mid_stream_then_restart_loses_at_most_a_second_and_resumes_warm(
             )
             warm_s = _converged_after(http, "agv-a", restarted, timeout=90)
     finally:
-        stop_process(emu)
+        emu.stop()
     _report(
         "kill9",
         cold_converge_s=round(cold_s, 2),
@@ -116,7 +108,7 @@ def test_emulator_and_router_restarts_resume_ingestion_within_5_s(
 ) -> None:
     router_ep = f"tcp/127.0.0.1:{free_port()}"
     router = zenoh_router(router_ep, tmp_path / "router.log")
-    emu: subprocess.Popen[bytes] | None = None
+    emu: ChildProcess | None = None
     try:
         svc = Service(db=tmp_path / "db.sqlite3", log=tmp_path / "service.log")
         svc.sites = [_site_file(tmp_path)]
@@ -125,7 +117,7 @@ def test_emulator_and_router_restarts_resume_ingestion_within_5_s(
         service_factory.append(svc)
         svc.start()
 
-        def start_emulator() -> subprocess.Popen[bytes]:
+        def start_emulator() -> ChildProcess:
             return emulator_unit(
                 SCENARIO,
                 "reader-dock-reader",
@@ -142,7 +134,7 @@ def test_emulator_and_router_restarts_resume_ingestion_within_5_s(
             emu = start_emulator()
             wait_for(lambda: _rounds(http) > 20, timeout=30)
             # 1) the emulator dies and comes back: its seq starts over at 0
-            kill9(emu)
+            emu.kill9()
             time.sleep(1.0)
             before = _rounds(http)
             t0 = time.monotonic()
@@ -154,7 +146,7 @@ def test_emulator_and_router_restarts_resume_ingestion_within_5_s(
                 text, "rfidloc_dropped_total", channel="reads", reason="out_of_order"
             )
             # 2) the router dies and comes back on the same endpoint
-            kill9(router)
+            router.kill9()
             time.sleep(1.0)
             before = _rounds(http)
             t0 = time.monotonic()
@@ -162,8 +154,9 @@ def test_emulator_and_router_restarts_resume_ingestion_within_5_s(
             router_s = resumed_after(t0, before)
             assert http.get("/api/v1/ready").status_code == 200
     finally:
-        stop_process(emu)
-        stop_process(router)
+        if emu is not None:
+            emu.stop()
+        router.stop()
     _report(
         "restarts",
         emulator_resume_s=round(emulator_s, 2),
@@ -268,7 +261,7 @@ def test_disk_full_is_reported_and_ingestion_goes_on_in_memory(
     limit = 3 * 1024 * 1024  # RLIMIT_FSIZE: the kernel refuses to grow any file beyond this
 
     class Limited(Service):
-        def start(self, *, wait_ready: bool = True, timeout: float = 40.0) -> None:
+        def start(self, *, wait_ready: bool = True, timeout: float = 40.0) -> Service:
             original = subprocess.Popen
 
             def popen(*args: object, **kw: object) -> subprocess.Popen[bytes]:
@@ -277,7 +270,7 @@ def test_disk_full_is_reported_and_ingestion_goes_on_in_memory(
 
             subprocess.Popen = popen  # type: ignore[misc,assignment]
             try:
-                super().start(wait_ready=wait_ready, timeout=timeout)
+                return super().start(wait_ready=wait_ready, timeout=timeout)
             finally:
                 subprocess.Popen = original  # type: ignore[misc]
 

@@ -22,8 +22,9 @@ from conftest import peer, site_copy
 from hypothesis import HealthCheck, given, settings
 
 from rfidloc import wire
+from rfidloc.procs import wait_for
 from rfidloc.reliability.fuzz import Fuzzed, expected_units, fuzzed_payloads
-from rfidloc.reliability.procs import Service, metric_samples, metrics_by_label, wait_for
+from rfidloc.reliability.procs import Service, metric_samples, metrics_by_label
 
 MAX_PAYLOAD = 20_000
 PAYLOADS = int(os.environ.get("RFIDLOC_FUZZ_PAYLOADS", "1000"))

@@ -11,7 +11,6 @@ from __future__ import annotations
 import itertools
 import json
 import math
-import subprocess
 import sys
 import threading
 import time
@@ -21,6 +20,8 @@ from pathlib import Path
 import zenoh
 
 from rfidloc import wire
+from rfidloc.ports import free_port
+from rfidloc.procs import ChildProcess
 from rfidloc.reliability.kidnap import (
     AT_S,
     THRESHOLD_M,
@@ -29,7 +30,6 @@ from rfidloc.reliability.kidnap import (
     live_record,
     run_offline,
 )
-from rfidloc.reliability.procs import free_port, stop_process
 from rfidloc.scenarios.schema import load_scenario, with_kidnap
 from rfidloc.sim.world import stream, units
 from rfidloc.zenoh_config import session_config
@@ -95,12 +95,11 @@ def test_the_emulate_flags_publish_a_kidnap_whose_odometry_shows_no_jump(
     cmd = [sys.executable, "-m", "rfidloc.cli", "emulate", "mi-8reader", "--connect", endpoint]
     cmd += ["--speed", "2", "--duration", repr(seconds), "--epoch", repr(epoch)]
     cmd += ["--kidnap-at", repr(at_s), "--kidnap-to", ",".join(map(repr, to))]
-    with (tmp_path / "emulate.log").open("wb") as log:
-        emu = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT)
+    emu = ChildProcess(cmd, tmp_path / "emulate.log").start()
     try:
-        assert emu.wait(timeout=60) == 0, (tmp_path / "emulate.log").read_text()
+        assert emu.wait(timeout=60) == 0, emu.output()
     finally:
-        stop_process(emu)
+        emu.stop()
         for s in subs:
             s.undeclare()
     plain = load_scenario("mi-8reader")

@@ -15,7 +15,8 @@ from typing import Any
 
 import pytest
 
-from rfidloc.reliability.procs import Service, wait_for
+from rfidloc.procs import wait_for
+from rfidloc.reliability.procs import Service
 from rfidloc.reliability.soak import _generators, _slope_mib_per_min, decoded_sizes, run
 
 LAB = Path(__file__).parent / "data" / "lab.yaml"  # as conftest.LAB (not imported: module clash)

@@ -32,7 +32,8 @@ import zenoh
 from conftest import LAB, peer
 
 from rfidloc import wire
-from rfidloc.reliability.procs import READ_TOKEN, Service, metric_samples, wait_for
+from rfidloc.procs import wait_for
+from rfidloc.reliability.procs import READ_TOKEN, Service, metric_samples
 
 pytestmark = pytest.mark.timeout(150)
 

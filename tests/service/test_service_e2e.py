@@ -28,12 +28,12 @@ from service_support import (
     odom,
     publish_everything,
     uhf_sweep,
-    wait_for,
 )
 from websockets.exceptions import ConnectionClosed
 from websockets.sync.client import connect
 
 from rfidloc import wire
+from rfidloc.procs import wait_for
 
 pytestmark = pytest.mark.timeout(120)
 
@@ -355,7 +355,7 @@ def test_replacing_a_site_keeps_unchanged_estimators_live(http: httpx.Client) ->
 def test_restart_resumes_site_and_estimators(server: Server, http: httpx.Client) -> None:
     before = {e["entity_id"]: e for e in http.get("/api/v1/sites/lab/entities").json()["entities"]}
     pose_before = http.get("/api/v1/sites/lab/entities/r1/pose").json()
-    assert server.stop() in (0, -15)  # graceful: lifespan shutdown ran
+    assert server.stop() == 0  # graceful: lifespan shutdown ran
     server.start(with_sites=False)  # the site comes from SQLite this time
     after = {e["entity_id"]: e for e in http.get("/api/v1/sites/lab/entities").json()["entities"]}
     assert set(after) == set(before)

@@ -21,12 +21,12 @@ from service_support import (
     Server,
     metric,
     publish_everything,
-    wait_for,
 )
 from websockets.sync.client import connect
 
 from rfidloc import wire
 from rfidloc.ports import free_port
+from rfidloc.procs import wait_for
 from rfidloc.zenoh_config import session_config
 from rfidloc_client.zenoh_poses import ZenohPoses
 

@@ -41,7 +41,8 @@ import numpy as np
 
 from rfidloc.bench.common import BenchRow, Progress, row
 from rfidloc.ports import free_port
-from rfidloc.reliability.procs import Service, stop_process
+from rfidloc.procs import ChildProcess, stop_all
+from rfidloc.reliability.procs import Service
 
 SITE = "bench"
 N_HF_ROBOTS = 50
@@ -976,13 +977,8 @@ def _ingested(m: dict[str, float]) -> float:
     )
 
 
-def _spawn(args: list[str], log: Path) -> subprocess.Popen[bytes]:
-    with log.open("ab") as fh:
-        return subprocess.Popen(
-            [sys.executable, "-m", "rfidloc.bench.service_load", *args],
-            stdout=fh,
-            stderr=subprocess.STDOUT,
-        )
+def _spawn(args: list[str], log: Path) -> ChildProcess:
+    return ChildProcess([sys.executable, "-m", "rfidloc.bench.service_load", *args], log).start()
 
 
 def run(
@@ -1018,7 +1014,7 @@ def run(
         instances = _instances(plan, shards, api_alone)
         t_start = time.monotonic()
         named: dict[str, Service] = {}
-        procs: list[subprocess.Popen[bytes]] = []
+        procs: list[ChildProcess] = []
         try:
             for name, extra in instances:
                 mirror = extra.get("RFIDLOC_MIRROR_POSES") == "true"
@@ -1158,8 +1154,7 @@ def run(
                 logs = {p.name: p.read_text()[-1500:] for p in tmp.glob("*.log")}
                 raise RuntimeError(f"load processes failed: {missing}: {logs}")
         finally:
-            for p in procs:
-                stop_process(p)
+            stop_all(procs)
             for svc in reversed(named.values()):
                 svc.stop()
             keep = os.environ.get("RFIDLOC_BENCH_KEEP_LOGS")

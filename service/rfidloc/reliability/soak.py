@@ -34,7 +34,8 @@ import httpx
 from prometheus_client.parser import text_string_to_metric_families
 
 from rfidloc.bench import service_load
-from rfidloc.reliability.procs import READ, Service, metrics_by_label, rss_kib, stop_process
+from rfidloc.procs import ChildProcess, stop_all
+from rfidloc.reliability.procs import READ, Service, metrics_by_label, rss_kib
 
 
 def _drops(text: str) -> dict[str, float]:
@@ -118,7 +119,7 @@ def run(
         if tracemalloc_frames > 0 or trim_probe:
             svc.env["RFIDLOC_TRACEMALLOC_PATH"] = str(trace_file)
             svc.env["RFIDLOC_TRACEMALLOC_FRAMES"] = str(max(1, tracemalloc_frames))
-        gens: list[subprocess.Popen[bytes]] = []
+        gens: list[ChildProcess] = []
         trace: list[dict[str, Any]] = []
         try:
             svc.start(timeout=240)
@@ -132,8 +133,7 @@ def run(
                 cmd += ["--part", str(part), "--parts", str(parts), "--seed", str(seed)]
                 cmd += ["--connect", svc.zenoh_endpoint, "--url", svc.url]
                 cmd += ["--duration", str(total), "--out", str(out)]
-                with (tmp / f"gen-{role}-{part}.log").open("ab") as log:
-                    gens.append(subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT))
+                gens.append(ChildProcess(cmd, tmp / f"gen-{role}-{part}.log").start())
             deadline = time.monotonic() + 300
             while not all(Path(str(o) + ".ready").exists() for o in outs):
                 if any(g.poll() is not None for g in gens) or time.monotonic() > deadline:
@@ -184,8 +184,7 @@ def run(
             trace = _memtrace_lines(trace_file)
             alive = svc.proc.poll() is None
         finally:
-            for g in gens:
-                stop_process(g)
+            stop_all(gens)
             svc.stop()
     warm = next((s for s in samples if s["t_s"] >= warmup_s), samples[-1])
     end = samples[-1]
