@@ -215,6 +215,28 @@ class ChildProcess:
         self.stop()
 
 
+def pid_running(pid: int) -> bool:
+    """Whether process ``pid`` runs (a zombie waiting for its parent to reap it does not)."""
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return False
+    return stat.rsplit(")", 1)[1].split()[0] not in ("Z", "X")
+
+
+def descendants(pid: int) -> set[int]:
+    """Every process below ``pid`` (its children, theirs, ...), from Linux's /proc."""
+    out: set[int] = set()
+    todo = [pid]
+    while todo:
+        for task in Path(f"/proc/{todo.pop()}/task").glob("*/children"):
+            with contextlib.suppress(OSError):
+                kids = {int(c) for c in task.read_text().split()}
+                todo += sorted(kids - out)
+                out |= kids
+    return out
+
+
 def stop_all(children: Iterable[ChildProcess]) -> None:
     """SIGTERM every running child at once (in the given order), wait for them together,
     each up to its ``grace_s``, then SIGKILL and reap the ones still running."""

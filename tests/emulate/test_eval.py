@@ -3,11 +3,14 @@
 from __future__ import annotations
 
 import json
+import signal
 import subprocess
 import sys
 from pathlib import Path
 
 import pytest
+
+from rfidloc.procs import ChildProcess, descendants, pid_running, stop_all, wait_for
 
 pytestmark = pytest.mark.slow
 
@@ -45,3 +48,24 @@ def test_short_end_to_end_evaluation(tmp_path: Path) -> None:
     assert doc["facts"]["poses_received"] > 100
     plots = sorted(p.name for p in (tmp_path / "plots").iterdir())
     assert plots == ["e2e_mi-8reader_errors.png", "e2e_mi-8reader_trajectories.png"]
+
+
+def test_eval_stopped_by_sigterm_stops_its_service_and_emulators() -> None:
+    """A supervisor's SIGTERM: one line, status 128 + 15, and no orphan (serve, emulate and
+    its unit were left running before)."""
+    cmd = [sys.executable, "-m", "rfidloc.cli", "eval", "mi-8reader", "--duration", "600"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+    def started() -> set[int] | None:  # rfidloc serve, rfidloc emulate, its one unit
+        below = descendants(proc.pid)
+        return below if len(below) >= 3 else None
+
+    try:
+        below = wait_for(started, 120.0, 0.2, "the service and the emulators")
+        proc.send_signal(signal.SIGTERM)
+        _, err = proc.communicate(timeout=60)
+    finally:
+        stop_all([ChildProcess(proc=proc)])  # type: ignore[arg-type]
+    assert proc.returncode == 128 + signal.SIGTERM, err
+    assert "rfidloc eval: stopped by SIGTERM" in err and "Traceback" not in err
+    assert not any(pid_running(p) for p in below)

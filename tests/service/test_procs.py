@@ -11,7 +11,15 @@ from pathlib import Path
 
 import pytest
 
-from rfidloc.procs import ChildProcess, NotReady, ServeProcess, stop_all, wait_for
+from rfidloc.procs import (
+    ChildProcess,
+    NotReady,
+    ServeProcess,
+    descendants,
+    pid_running,
+    stop_all,
+    wait_for,
+)
 
 # A supervisor as the tools write one: two children (one ignores SIGTERM), their PIDs in a
 # file, then it waits for a signal, or fails when told to.
@@ -43,15 +51,6 @@ SUPERVISOR = textwrap.dedent(
 )
 
 
-def _alive(pid: int) -> bool:
-    """Whether ``pid`` runs (a zombie waiting for its reaper does not)."""
-    try:
-        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
-    except (FileNotFoundError, ProcessLookupError):
-        return False
-    return state not in ("Z", "X")
-
-
 def _supervisor(tmp_path: Path, mode: str) -> tuple[subprocess.Popen[str], list[int]]:
     pid_file = tmp_path / "pids"
     proc = subprocess.Popen(
@@ -75,14 +74,15 @@ def test_a_supervisor_stops_its_children_on_every_stop_signal(
 ) -> None:
     proc, pids = _supervisor(tmp_path, "wait")
     try:
-        assert len(pids) == 2 and all(_alive(p) for p in pids)
+        assert len(pids) == 2 and all(pid_running(p) for p in pids)
+        assert descendants(proc.pid) == set(pids)
         proc.send_signal(stop_signal)
         out, err = proc.communicate(timeout=30)
     finally:
         stop_all([ChildProcess(proc=proc)])  # type: ignore[arg-type]
     assert proc.returncode == 0, err
     assert out.strip() == f"stopped by {stop_signal.name}" and "Traceback" not in err
-    assert not any(_alive(p) for p in pids)  # the one ignoring SIGTERM was killed after 1 s
+    assert not any(pid_running(p) for p in pids)  # the one ignoring SIGTERM was killed after 1 s
 
 
 def test_a_supervisor_stops_its_children_when_it_fails(tmp_path: Path) -> None:
@@ -92,7 +92,7 @@ def test_a_supervisor_stops_its_children_when_it_fails(tmp_path: Path) -> None:
     finally:
         stop_all([ChildProcess(proc=proc)])  # type: ignore[arg-type]
     assert proc.returncode == 1 and "the supervisor's own failure" in err
-    assert len(pids) == 2 and not any(_alive(p) for p in pids)
+    assert len(pids) == 2 and not any(pid_running(p) for p in pids)
 
 
 def test_a_child_stops_by_sigterm_then_sigkill_and_restarts(tmp_path: Path) -> None:
