@@ -32,7 +32,7 @@ from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import FrameType
-from typing import IO, Self, TypeVar
+from typing import IO, Any, Self, TypeVar
 
 from rfidloc.ports import free_port
 
@@ -66,7 +66,7 @@ class StopSignals:
         self.received: int | None = None
         self._held = 0
         self._pending = False
-        self._previous: dict[signal.Signals, object] = {}
+        self._previous: dict[signal.Signals, Any] = {}
 
     def __enter__(self) -> Self:
         if threading.current_thread() is threading.main_thread():
@@ -75,7 +75,7 @@ class StopSignals:
 
     def __exit__(self, *exc: object) -> None:
         for s, handler in self._previous.items():
-            signal.signal(s, handler)  # type: ignore[arg-type]
+            signal.signal(s, handler)
         self._previous = {}
 
     def _handle(self, signum: int, frame: FrameType | None) -> None:
@@ -142,7 +142,7 @@ class ChildProcess:
     cwd: Path | None = None
     quiet: bool = False
     grace_s: float = STOP_GRACE_S
-    proc: subprocess.Popen[bytes] | None = None
+    proc: subprocess.Popen[Any] | None = None  # bytes, or text for one adopted from a caller
 
     def start(self) -> Self:
         """Start it (again, after a stop: same command, same log)."""

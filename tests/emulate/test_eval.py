@@ -65,7 +65,7 @@ def test_eval_stopped_by_sigterm_stops_its_service_and_emulators() -> None:
         proc.send_signal(signal.SIGTERM)
         _, err = proc.communicate(timeout=60)
     finally:
-        stop_all([ChildProcess(proc=proc)])  # type: ignore[arg-type]
+        stop_all([ChildProcess(proc=proc)])
     assert proc.returncode == 128 + signal.SIGTERM, err
     assert "rfidloc eval: stopped by SIGTERM" in err and "Traceback" not in err
     assert not any(pid_running(p) for p in below)

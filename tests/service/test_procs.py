@@ -79,7 +79,7 @@ def test_a_supervisor_stops_its_children_on_every_stop_signal(
         proc.send_signal(stop_signal)
         out, err = proc.communicate(timeout=30)
     finally:
-        stop_all([ChildProcess(proc=proc)])  # type: ignore[arg-type]
+        stop_all([ChildProcess(proc=proc)])
     assert proc.returncode == 0, err
     assert out.strip() == f"stopped by {stop_signal.name}" and "Traceback" not in err
     assert not any(pid_running(p) for p in pids)  # the one ignoring SIGTERM was killed after 1 s
@@ -90,7 +90,7 @@ def test_a_supervisor_stops_its_children_when_it_fails(tmp_path: Path) -> None:
     try:
         _, err = proc.communicate(timeout=30)
     finally:
-        stop_all([ChildProcess(proc=proc)])  # type: ignore[arg-type]
+        stop_all([ChildProcess(proc=proc)])
     assert proc.returncode == 1 and "the supervisor's own failure" in err
     assert len(pids) == 2 and not any(pid_running(p) for p in pids)
 
