@@ -96,7 +96,7 @@ def _serve(args: argparse.Namespace, stop: StopSignals) -> int:
     if args.db:
         overrides["db_path"] = Path(args.db)
     settings = ServiceSettings(**overrides)  # type: ignore[arg-type]
-    from rfidloc.service.adapters import resolve_site
+    from rfidloc.estimation import resolve_site
     from rfidloc.service.api.sites import floor_discs
     from rfidloc.sites import load_site
 

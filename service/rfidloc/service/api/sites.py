@@ -8,11 +8,12 @@ from typing import Annotated, Any
 from fastapi import APIRouter, Body, HTTPException, Path, status
 from fastapi.concurrency import run_in_threadpool
 
+from rfidloc.api_models import FloorDisc, Problem, SiteList, SitePut, SiteSummary
 from rfidloc.core.estimators.hf_mcl import HfMclConfig
+from rfidloc.estimation import ResolvedSpec, resolve_site
 from rfidloc.service import heap
-from rfidloc.service.adapters import ResolvedSpec, resolve_site
 from rfidloc.service.api.deps import EngineDep, Reader, SiteDep, Writer
-from rfidloc.service.api.models import FloorDisc, Problem, SiteList, SitePut, SiteSummary
+from rfidloc.service.facade import Facade
 from rfidloc.sites import Site
 from rfidloc.wire import ID_PATTERN
 
@@ -56,7 +57,7 @@ def list_sites(engine: EngineDep) -> SiteList:
     for name in engine.site_names():
         runtime = engine.site(name)
         if runtime is not None:
-            out.append(_summary(runtime.site, len(runtime.slots)))
+            out.append(_summary(runtime.site, Facade(engine).n_estimators(runtime)))
     return SiteList(sites=out)
 
 
@@ -89,12 +90,9 @@ async def put_site(site: SiteName, doc: Annotated[Site, Body()], engine: EngineD
     discs = await run_in_threadpool(lambda: floor_discs(resolve_site(doc)))
     await run_in_threadpool(heap.refreeze)  # the replaced estimators are collectable
     runtime = engine.site(site)
+    n = Facade(engine).n_estimators(runtime) if runtime else 0
     return SitePut(
-        name=site,
-        created=created,
-        entities=len(runtime.slots) if runtime else 0,
-        floor_discs=discs,
-        notes=doc.deprecations(),
+        name=site, created=created, entities=n, floor_discs=discs, notes=doc.deprecations()
     )
 
 
