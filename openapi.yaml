@@ -219,8 +219,14 @@ paths:
       tags:
       - sites
       summary: Put Site
-      description: Create or replace a site; estimators whose config is unchanged
+      description: 'Create or replace a site; estimators whose config is unchanged
         keep their state.
+
+
+        The answer says what the service derived from the document (each HF robot''s
+        detection
+
+        disc in the tag plane) and names any deprecated field it uses.'
       operationId: put_site_api_v1_sites__site__put
       parameters:
       - name: site
@@ -1432,13 +1438,25 @@ components:
           - type: 'null'
           title: Pattern
           description: 'gain pattern (core.antenna); None: the estimator''s default'
+        detection_sphere_radius_m:
+          anyOf:
+          - type: number
+            exclusiveMinimum: 0.0
+          - type: 'null'
+          title: Detection Sphere Radius M
+          description: 'HF: radius R of the detection sphere (Mi eq. 5), centred the
+            MCL''s detection_centre_depth_m below the antenna; the disc it cuts in
+            the tag plane is smaller the higher the antenna is (site validation reports
+            that disc)'
         detection_radius_m:
           anyOf:
           - type: number
             exclusiveMinimum: 0.0
           - type: 'null'
           title: Detection Radius M
-          description: 'HF: radius of the detection sphere (Mi eq. 5)'
+          description: 'deprecated: the former name of detection_sphere_radius_m,
+            read as it'
+          deprecated: true
       additionalProperties: false
       type: object
       required:
@@ -1547,6 +1565,46 @@ components:
       title: EstimatorSpec
       description: Which estimator runs, which variant, and overrides of its config
         fields.
+    FloorDisc:
+      properties:
+        robot_id:
+          type: string
+          title: Robot Id
+        radius_m:
+          type: number
+          title: Radius M
+          description: radius of the detection disc in the tag plane
+        sphere_radius_m:
+          type: number
+          title: Sphere Radius M
+          description: R, the detection sphere's radius
+        antenna_height_m:
+          type: number
+          title: Antenna Height M
+          description: h_a, the antennas' height above the floor
+        centre_depth_m:
+          type: number
+          title: Centre Depth M
+          description: h_c, the sphere centre's depth below h_a
+        tag_height_m:
+          type: number
+          title: Tag Height M
+          description: z_tag, the floor tags' height
+      additionalProperties: false
+      type: object
+      required:
+      - robot_id
+      - radius_m
+      - sphere_radius_m
+      - antenna_height_m
+      - centre_depth_m
+      - tag_height_m
+      title: FloorDisc
+      description: 'Where an HF robot''s readers detect floor tags: the disc the detection
+        sphere (Mi eq. 5)
+
+        cuts in the tag plane, radius sqrt(R^2 - (h_a - h_c - z_tag)^2), as its MCL
+        uses it.'
     FloorMap:
       properties:
         id:
@@ -1651,10 +1709,12 @@ components:
           type: integer
           minimum: 1.0
           title: Nx
+          description: columns (along x)
         ny:
           type: integer
           minimum: 1.0
           title: Ny
+          description: rows (along y)
         spacing_m:
           anyOf:
           - type: number
@@ -1673,18 +1733,52 @@ components:
           title: Z
           default: 0.0
         epc_prefix:
-          type: string
-          pattern: ^[0-9A-Fa-f]{0,56}$
+          anyOf:
+          - type: string
+            pattern: ^[0-9A-Fa-f]{0,56}$
+          - type: 'null'
           title: Epc Prefix
-          default: F100
+          description: hex digits before the tag number (default F100)
+        order:
+          type: string
+          enum:
+          - x_fastest
+          - y_fastest
+          - serpentine_x
+          - serpentine_y
+          title: Order
+          description: 'how tags are numbered: x_fastest (n = j*nx + i), y_fastest
+            (n = i*ny + j), serpentine_x (x fastest, odd rows in -x), serpentine_y
+            (y fastest, odd columns in -y)'
+          default: x_fastest
+        first_index:
+          type: integer
+          minimum: 0.0
+          title: First Index
+          description: number of the first tag, column and row (e.g. 1)
+          default: 0
+        epc_pattern:
+          anyOf:
+          - type: string
+          - type: 'null'
+          title: Epc Pattern
+          description: 'instead of epc_prefix: a format string over {i} (column),
+            {j} (row) and {n} (number in order), hex text and fields of fixed width,
+            e.g. ''F1{j:03d}{i:03d}'' or ''E200{n:06X}'''
       additionalProperties: false
       type: object
       required:
       - nx
       - ny
       title: Lattice
-      description: A square lattice of floor tags; EPCs are ``epc_prefix`` + row-major
-        index in hex.
+      description: 'A square lattice of floor tags: column ``i`` along x, row ``j``
+        along y.
+
+
+        EPCs are ``epc_prefix`` + the tag''s number in ``order`` in hex (at least
+        4 digits), or
+
+        ``epc_pattern`` filled in for each tag.'
     ObjectSpec:
       properties:
         id:
@@ -2280,6 +2374,18 @@ components:
         entities:
           type: integer
           title: Entities
+        floor_discs:
+          items:
+            $ref: '#/components/schemas/FloorDisc'
+          type: array
+          title: Floor Discs
+          description: each HF robot's detection disc, derived from the site
+        notes:
+          items:
+            type: string
+          type: array
+          title: Notes
+          description: deprecated field names the document uses
       additionalProperties: false
       type: object
       required:

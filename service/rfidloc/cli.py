@@ -12,6 +12,8 @@ import sys
 from collections.abc import Callable
 from pathlib import Path
 
+from rfidloc.procs import NotReady, Stopped, StopSignals
+
 
 def _progress(msg: str) -> None:
     print(msg, file=sys.stderr, flush=True)
@@ -65,6 +67,16 @@ def cmd_plan(args: argparse.Namespace) -> int:
 
 
 def cmd_serve(args: argparse.Namespace) -> int:
+    """Run the service until SIGINT (Ctrl-C), SIGTERM or SIGHUP: a clean stop exits 0."""
+    try:
+        with StopSignals() as stop:
+            return _serve(args, stop)
+    except Stopped as stopped:
+        print(f"rfidloc serve: stopped by {stopped.name}", flush=True)
+        return 0
+
+
+def _serve(args: argparse.Namespace, stop: StopSignals) -> int:
     import logging
 
     import uvicorn
@@ -85,14 +97,18 @@ def cmd_serve(args: argparse.Namespace) -> int:
         overrides["db_path"] = Path(args.db)
     settings = ServiceSettings(**overrides)  # type: ignore[arg-type]
     from rfidloc.estimation import resolve_site
+    from rfidloc.service.api.sites import floor_discs
     from rfidloc.sites import load_site
 
     for path in settings.site_files:
         try:
-            resolve_site(load_site(path))
+            site = load_site(path)
+            resolved = resolve_site(site)
         except (OSError, ValueError) as exc:
             print(f"rfidloc serve: site file {path}: {exc}", file=sys.stderr)
             return 2
+        for line in [d.text() for d in floor_discs(resolved)] + site.deprecations():
+            print(f"rfidloc serve: site file {path}: {line}", flush=True)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s %(message)s")
     config = uvicorn.Config(
         create_app(settings),
@@ -117,7 +133,14 @@ def cmd_serve(args: argparse.Namespace) -> int:
         f"db {settings.db_path}",
         flush=True,
     )
-    server.run()
+    # uvicorn takes SIGINT and SIGTERM while it runs (a graceful shutdown: the lifespan stops
+    # the engine and writes the final snapshots), then raises the signal again, which lands
+    # in ``stop`` and ends here as Stopped instead of killing the process (exit -15) or
+    # raising KeyboardInterrupt through asyncio (Ctrl-C's double traceback). SIGHUP, which
+    # uvicorn leaves alone, asks it to shut down the same way.
+    stop.on_signal = lambda _signum: setattr(server, "should_exit", True)
+    with stop.held():
+        server.run()
     return 0
 
 
@@ -303,19 +326,26 @@ def cmd_eval(args: argparse.Namespace) -> int:
     from rfidloc.scenarios.schema import ScenarioError
 
     try:
-        return run_eval(
-            args.scenario,
-            duration_s=args.duration,
-            speed=args.speed,
-            seed=args.seed,
-            json_path=Path(args.json) if args.json else None,
-            plots_dir=Path(args.plots) if args.plots else None,
-            offline=not args.no_offline,
-            progress=_progress,
-        )
+        with StopSignals():  # a stop signal anywhere in the run ends it with one line
+            return run_eval(
+                args.scenario,
+                duration_s=args.duration,
+                speed=args.speed,
+                seed=args.seed,
+                json_path=Path(args.json) if args.json else None,
+                plots_dir=Path(args.plots) if args.plots else None,
+                offline=not args.no_offline,
+                progress=_progress,
+            )
     except ScenarioError as exc:
         print(f"rfidloc eval: {exc}", file=sys.stderr)
         return 2
+    except NotReady as exc:  # the service it started did not come up
+        print(f"rfidloc eval: {exc}", file=sys.stderr)
+        return 1
+    except Stopped as stopped:  # its service and emulators were stopped on the way out
+        print(f"rfidloc eval: stopped by {stopped.name}; no results", file=sys.stderr)
+        return 128 + stopped.signum
 
 
 def add_emulation_verbs(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import math
 import os
 import runpy
 import signal
@@ -14,11 +15,12 @@ from pathlib import Path
 
 import pytest
 import yaml
-from support import YARD, ObjectFeeder, live_service, wait_for
+from support import YARD, ObjectFeeder, live_service
 
 from rfidloc import wire
 from rfidloc.api_models import EntityList, Health, Particles, Ready, SiteList
 from rfidloc.cli import main as cli_main
+from rfidloc.procs import wait_for
 from rfidloc.sites import Site, load_site
 from rfidloc_client import (
     ApiError,
@@ -142,7 +144,12 @@ def test_cli_poses_sites_history(fed_service, tmp_path: Path, capsys) -> None:
     changed = doc | {"description": "applied by the CLI test"}
     path = tmp_path / "yard.yaml"
     path.write_text(yaml.safe_dump(changed))
-    assert "site yard updated" in _cli(capsys, fed_service.url, "sites", "apply", str(path))
+    applied = _cli(capsys, fed_service.url, "sites", "apply", str(path))
+    assert "site yard updated" in applied
+    mcl = changed["robots"][0]["estimators"][0]["params"]
+    drop = mcl["reader_height_m"] - mcl["detection_centre_depth_m"]
+    disc_mm = 1000 * math.sqrt(mcl["detection_radius_m"] ** 2 - drop**2)
+    assert f"  bot: HF floor disc radius {disc_mm:.1f} mm" in applied.splitlines()[1]
     assert "applied by the CLI test" in _cli(capsys, fed_service.url, "sites", "list")
 
     csv_text = _cli(
