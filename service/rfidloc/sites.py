@@ -18,12 +18,13 @@ from pathlib import Path
 from typing import Annotated, Any, Literal, Self
 
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from rfidloc.core.antenna import AntennaPattern
 from rfidloc.core.hf import lattice_pitch
 from rfidloc.core.pathloss import PathLossModel
 from rfidloc.wire import Epc, Identifier
+from rfidloc.yamldoc import DocumentError, parse_yaml, validation_summary
 
 EstimatorKind = Literal["hf_mcl", "uhf_tag_pf", "map_match"]
 
@@ -443,9 +444,20 @@ def _check_variant(where: str, spec: EstimatorSpec, variants: dict[str, VariantS
 
 
 def load_site(path: str | Path) -> Site:
-    """Read and validate a site YAML (or JSON) file."""
-    doc = yaml.safe_load(Path(path).read_text(encoding="utf-8"))
-    return Site.model_validate(doc)
+    """Read and validate a site YAML (or JSON) file.
+
+    Raises :class:`rfidloc.yamldoc.DocumentError` (a ValueError) with one line naming the
+    file and the line and column (syntax) or the field (schema), and OSError when it cannot
+    be read.
+    """
+    path = Path(path)
+    doc = parse_yaml(path.read_text(encoding="utf-8"), str(path))
+    if not isinstance(doc, dict):
+        raise DocumentError(f"{path}: a site is a mapping (name, readers, ...)")
+    try:
+        return Site.model_validate(doc)
+    except ValidationError as exc:
+        raise DocumentError(f"{path}: {validation_summary(exc)}") from None
 
 
 def dump_site(site: Site) -> str:

@@ -14,6 +14,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_valida
 from rfidloc.core.pathloss import PathLossModel
 from rfidloc.sites import FloorMap, Site
 from rfidloc.wire import Epc, Identifier
+from rfidloc.yamldoc import DocumentError, parse_yaml, validation_summary
 
 if TYPE_CHECKING:
     from rfidloc.sim.motion import KidnappedRoute
@@ -338,15 +339,6 @@ def with_kidnap(
     return parse_scenario(doc, source=f"{scenario.name} + kidnap")
 
 
-def _format_error(exc: ValidationError) -> str:
-    parts = []
-    for err in exc.errors()[:5]:
-        loc = ".".join(str(p) for p in err["loc"]) or "scenario"
-        msg = str(err["msg"]).removeprefix("Value error, ")
-        parts.append(f"{loc}: {msg}")
-    return "; ".join(parts)
-
-
 def parse_scenario(doc: Any, *, source: str = "scenario") -> Scenario:
     """Validate a parsed document; raise :class:`ScenarioError` naming the field."""
     if not isinstance(doc, dict):
@@ -354,7 +346,7 @@ def parse_scenario(doc: Any, *, source: str = "scenario") -> Scenario:
     try:
         return Scenario.model_validate(doc)
     except ValidationError as exc:
-        raise ScenarioError(f"{source}: {_format_error(exc)}") from None
+        raise ScenarioError(f"{source}: {validation_summary(exc)}") from None
 
 
 def _data_dir() -> Any:
@@ -387,9 +379,9 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
     """Load and validate a bundled scenario by name, or a YAML file by path."""
     text, source = scenario_text(name_or_path)
     try:
-        doc = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        raise ScenarioError(f"{source}: not valid YAML: {exc}") from None
+        doc = parse_yaml(text, source)
+    except DocumentError as exc:
+        raise ScenarioError(str(exc)) from None
     return parse_scenario(doc, source=source)
 
 
