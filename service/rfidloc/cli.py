@@ -86,11 +86,18 @@ def cmd_serve(args: argparse.Namespace) -> int:
     settings = ServiceSettings(**overrides)  # type: ignore[arg-type]
     from rfidloc.service.adapters import resolve_site
     from rfidloc.sites import load_site
+    from rfidloc.yamldoc import DocumentError
 
     for path in settings.site_files:
         try:
             resolve_site(load_site(path))
-        except (OSError, ValueError) as exc:
+        except DocumentError as exc:  # names the file, and the line or the field
+            print(f"rfidloc serve: {exc}", file=sys.stderr)
+            return 2
+        except OSError as exc:
+            print(f"rfidloc serve: site file {path}: {exc.strerror or exc}", file=sys.stderr)
+            return 2
+        except ValueError as exc:
             print(f"rfidloc serve: site file {path}: {exc}", file=sys.stderr)
             return 2
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s %(message)s")
@@ -164,7 +171,7 @@ def cmd_client(args: argparse.Namespace) -> int:
     """The client verbs (poses, sites, history, bridge) live in ``rfidloc_client.cli_verbs``."""
     from rfidloc_client import cli_verbs
 
-    return int(getattr(cli_verbs, args.client_verb)(args) or 0)
+    return cli_verbs.run(args)
 
 
 def _positive_list(
@@ -186,6 +193,48 @@ def _positive_list(
     return parse
 
 
+def _kinds_arg(text: str) -> list[str]:
+    """An argparse ``type``: comma-separated entity kinds, each one of the wire contract's."""
+    from typing import get_args
+
+    from rfidloc.wire import EntityKind
+
+    valid = get_args(EntityKind)
+    kinds = [k.strip() for k in text.split(",") if k.strip()]
+    unknown = [k for k in kinds if k not in valid]
+    if unknown or not kinds:
+        raise argparse.ArgumentTypeError(
+            f"unknown kind {unknown[0] if unknown else text!r}: choose from {', '.join(valid)}"
+        )
+    return kinds
+
+
+def _time_arg(text: str) -> str:
+    """An argparse ``type``: unix seconds or an ISO 8601 time (what the history endpoint takes)."""
+    from datetime import datetime
+
+    try:
+        float(text)
+    except ValueError:
+        try:
+            datetime.fromisoformat(text.replace("Z", "+00:00"))
+        except ValueError:
+            raise argparse.ArgumentTypeError(
+                f"{text!r} is neither unix seconds nor ISO 8601 (e.g. 2025-06-01T08:00:00Z)"
+            ) from None
+    return text
+
+
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"{value} must be at least 1")
+    return value
+
+
 def add_client_verbs(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     """``poses``, ``sites``, ``history`` and ``bridge llrp``; ``--url``/``--token`` on each."""
     conn = argparse.ArgumentParser(add_help=False)
@@ -194,7 +243,7 @@ def add_client_verbs(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -
 
     po = sub.add_parser("poses", parents=[conn], help="latest poses as a table (--watch: live)")
     po.add_argument("--site", help="only this site (default: every site)")
-    po.add_argument("--kinds", help="comma-separated robot,object,tag")
+    po.add_argument("--kinds", type=_kinds_arg, help="comma-separated robot,object,tag")
     po.add_argument("--watch", action="store_true", help="live table from the WebSocket")
     po.add_argument("--refresh", type=float, default=0.5, help="--watch redraw period, s")
     po.add_argument("--idle-exit", type=float, default=None, help="--watch: stop after S idle")
@@ -213,9 +262,9 @@ def add_client_verbs(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -
     hi = sub.add_parser("history", parents=[conn], help="stored poses of one entity")
     hi.add_argument("entity")
     hi.add_argument("--site", required=True)
-    hi.add_argument("--from", dest="t_from", help="unix seconds or ISO 8601")
-    hi.add_argument("--to", dest="t_to", help="unix seconds or ISO 8601")
-    hi.add_argument("--limit", type=int, default=1000)
+    hi.add_argument("--from", dest="t_from", type=_time_arg, help="unix seconds or ISO 8601")
+    hi.add_argument("--to", dest="t_to", type=_time_arg, help="unix seconds or ISO 8601")
+    hi.add_argument("--limit", type=_positive_int, default=1000, help="at most N poses")
     hi.add_argument("--format", choices=["csv", "json"], default="csv")
     hi.set_defaults(func=cmd_client, client_verb="cmd_history")
 
@@ -361,8 +410,12 @@ def add_emulation_verbs(sub: argparse._SubParsersAction[argparse.ArgumentParser]
     ev.set_defaults(func=cmd_eval)
 
 
+DESCRIPTION = "rfidloc: networked RFID localisation (service, emulators, clients, the papers)."
+EPILOG = "Run 'rfidloc VERB --help' for a verb's options; README.md lists every verb."
+
+
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="rfidloc", description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(prog="rfidloc", description=DESCRIPTION, epilog=EPILOG)
     sub = p.add_subparsers(dest="verb", required=True, metavar="VERB")
 
     r = sub.add_parser("reproduce", help="run the papers' experiments and print their tables")
