@@ -1,7 +1,11 @@
 """The client verbs of the ``rfidloc`` command: ``poses``, ``sites``, ``history``, ``bridge``.
 
-``rfidloc.cli`` defines the arguments and calls these handlers; the handlers import the
-client only when they run, so ``rfidloc --help`` stays fast.
+``rfidloc.cli`` defines the arguments and calls :func:`run`; the handlers import the client
+only when they run, so ``rfidloc --help`` stays fast.
+
+Every expected failure is one line on stderr and an exit status (:data:`EXIT_STATUSES`),
+never a stack trace: no service at the URL, a refused token, an unknown site or entity, an
+invalid value, a site file that does not validate.
 """
 
 from __future__ import annotations
@@ -11,12 +15,152 @@ import json
 import math
 import sys
 import time
-from collections.abc import Iterable
-from typing import TextIO
+from collections.abc import Callable, Iterable
+from typing import Any, TextIO
 
 from rfidloc import wire
 
 CLEAR = "\x1b[H\x1b[2J"
+
+EXIT_OK = 0
+EXIT_REFUSED = 1
+EXIT_USAGE = 2
+EXIT_UNREACHABLE = 3
+#: The exit statuses of the client verbs (README, "Commands").
+EXIT_STATUSES = {
+    EXIT_OK: "done",
+    EXIT_REFUSED: "the service refused the request (unknown site or entity, bad token, ...)",
+    EXIT_USAGE: "bad arguments or an invalid input file (nothing was sent)",
+    EXIT_UNREACHABLE: "no service answered at the URL",
+}
+
+NAMES_SHOWN = 8
+"""An unknown site or entity error lists at most this many of the valid ones."""
+
+
+class CliError(Exception):
+    """An expected failure: one line for the person at the terminal, and the exit status."""
+
+    def __init__(self, message: str, status: int) -> None:
+        super().__init__(message)
+        self.status = status
+
+
+def _command(args: argparse.Namespace) -> str:
+    """``rfidloc poses``, ``rfidloc sites get``, ... as the person typed it."""
+    verb = args.client_verb.removeprefix("cmd_")
+    sub = getattr(args, "sites_verb", None) or getattr(args, "bridge_kind", None)
+    return f"rfidloc {verb} {sub}" if sub else f"rfidloc {verb}"
+
+
+def no_service(url: str, reason: str = "") -> CliError:
+    """The error of a URL nothing answers on, with what to do about it."""
+    why = f" ({reason})" if reason else ""
+    return CliError(
+        f"no service at {url}{why}: is `rfidloc serve` or `make demo` running? pass --url",
+        EXIT_UNREACHABLE,
+    )
+
+
+def _names(names: list[str]) -> str:
+    shown = ", ".join(names[:NAMES_SHOWN]) or "none"
+    return shown + (f", ... ({len(names)} in all)" if len(names) > NAMES_SHOWN else "")
+
+
+def _refusal(exc: Any, args: argparse.Namespace) -> CliError:
+    """One line for an :class:`ApiError`; an unknown site or entity lists the valid ones."""
+    detail = exc.detail
+    if isinstance(detail, list):  # 422: [{"loc": [...], "msg": ...}]
+        detail = "; ".join(
+            f"{'.'.join(str(p) for p in d.get('loc', [])[1:])}: {d.get('msg')}"
+            if isinstance(d, dict)
+            else str(d)
+            for d in detail
+        )
+    text = str(detail)
+    if exc.status in (401, 403):
+        text = f"{text}: pass --token or set RFIDLOC_API_TOKEN"
+    elif exc.status == 404 and text.startswith("unknown site"):
+        text += f" (sites: {_names(_site_names(args))})"
+    elif exc.status == 404 and text.startswith("unknown entity"):
+        site = getattr(args, "site", None)
+        text += f" (entities: {_names(_entity_names(args, site))})" if site else ""
+    return CliError(f"{text} [HTTP {exc.status}]", EXIT_REFUSED)
+
+
+def _site_names(args: argparse.Namespace) -> list[str]:
+    from rfidloc_client import RfidlocClient
+
+    try:
+        with RfidlocClient(args.url, args.token) as api:
+            return sorted(s.name for s in api.sites().sites)
+    except Exception:  # only a hint: the error line is printed either way
+        return []
+
+
+def _entity_names(args: argparse.Namespace, site: str) -> list[str]:
+    from rfidloc_client import RfidlocClient
+
+    try:
+        with RfidlocClient(args.url, args.token) as api:
+            return sorted(e.entity_id for e in api.entities(site).entities)
+    except Exception:  # only a hint, as above
+        return []
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run the client verb ``args.client_verb``; an expected failure is one stderr line."""
+    import httpx
+    from pydantic import ValidationError
+
+    from rfidloc_client import ApiError, Endpoint, StreamUnauthorised
+
+    verbs: dict[str, Callable[[argparse.Namespace], int]] = {
+        "cmd_poses": cmd_poses,
+        "cmd_sites": cmd_sites,
+        "cmd_history": cmd_history,
+        "cmd_bridge": cmd_bridge,
+    }
+    url = Endpoint.resolve(getattr(args, "url", None)).base_url
+    try:
+        try:
+            return verbs[args.client_verb](args)
+        except httpx.TimeoutException:
+            raise CliError(
+                f"the service at {url} did not answer in time; is it overloaded? pass --url",
+                EXIT_UNREACHABLE,
+            ) from None
+        except httpx.TransportError as exc:
+            raise no_service(url, _reason(exc)) from None
+        except ApiError as exc:
+            raise _refusal(exc, args) from None
+        except StreamUnauthorised:
+            raise CliError(
+                f"the service at {url} refused the stream: pass --token or set RFIDLOC_API_TOKEN",
+                EXIT_REFUSED,
+            ) from None
+        except ValidationError as exc:  # a site document built in memory
+            from rfidloc.yamldoc import validation_summary
+
+            raise CliError(validation_summary(exc), EXIT_USAGE) from None
+        except ValueError as exc:  # a site file (rfidloc.yamldoc.DocumentError) and the like
+            raise CliError(str(exc), EXIT_USAGE) from None
+        except OSError as exc:  # a file that cannot be read
+            where = f"{exc.filename}: " if exc.filename else ""
+            raise CliError(f"{where}{exc.strerror or exc}", EXIT_USAGE) from None
+    except CliError as exc:
+        print(f"{_command(args)}: {exc}", file=sys.stderr)
+        return exc.status
+    except KeyboardInterrupt:
+        return 130
+
+
+def _reason(exc: BaseException) -> str:
+    """``connection refused``, ``name or service not known``: the OS's words, lower case."""
+    text = str(exc) or type(exc).__name__
+    if "] " in text:  # "[Errno 111] Connection refused"
+        text = text.split("] ", 1)[1]
+    return text[:1].lower() + text[1:]
 
 
 def _sigma_xy(pose: wire.PoseMessage) -> float:
@@ -27,16 +171,23 @@ def _sigma_xy(pose: wire.PoseMessage) -> float:
 
 
 def pose_table(poses: Iterable[wire.PoseMessage], now: float) -> str:
-    """A fixed-width table of poses, one row per entity, sorted by site and id."""
+    """A fixed-width table of poses, one row per entity, sorted by site and id.
+
+    x and y are in the row's ``frame``: ``world``, or ``robot/{id}`` for a tag estimated
+    relative to its robot; the entity column is as wide as the longest id.
+    """
+    ordered = sorted(poses, key=lambda q: (q.site, q.entity_id))
+    wide = max([28, *(len(p.entity_id) for p in ordered)])
+    frame_w = max([12, *(len(p.frame) for p in ordered)])
     header = (
-        f"{'site':<12} {'entity':<28} {'kind':<6} {'status':<12} "
+        f"{'site':<12} {'entity':<{wide}} {'kind':<6} {'status':<12} {'frame':<{frame_w}} "
         f"{'x m':>8} {'y m':>8} {'theta deg':>9} {'sigma m':>8} {'age s':>7}"
     )
     rows = [header, "-" * len(header)]
-    for p in sorted(poses, key=lambda q: (q.site, q.entity_id)):
+    for p in ordered:
         theta = "" if p.theta is None else f"{math.degrees(p.theta):9.1f}"
         rows.append(
-            f"{p.site:<12} {p.entity_id:<28} {p.kind:<6} {p.status:<12} "
+            f"{p.site:<12} {p.entity_id:<{wide}} {p.kind:<6} {p.status:<12} {p.frame:<{frame_w}} "
             f"{p.x:8.3f} {p.y:8.3f} {theta:>9} {_sigma_xy(p):8.3f} {now - p.t_update:7.1f}"
         )
     return "\n".join(rows)
@@ -46,7 +197,7 @@ def cmd_poses(args: argparse.Namespace, out: TextIO = sys.stdout) -> int:
     """Print the latest poses once, or keep a live table (``--watch``) from the WebSocket."""
     from rfidloc_client import RfidlocClient, SyncPoseStream
 
-    kinds = args.kinds.split(",") if args.kinds else None
+    kinds = args.kinds or None  # a list, checked by the parser (rfidloc.cli)
     if not args.watch:
         with RfidlocClient(args.url, args.token) as api:
             names = [args.site] if args.site else [s.name for s in api.sites().sites]
@@ -55,9 +206,29 @@ def cmd_poses(args: argparse.Namespace, out: TextIO = sys.stdout) -> int:
         return 0
     latest: dict[tuple[str, str], wire.PoseMessage] = {}
     last_draw = 0.0
+    last_heard = time.monotonic()
+    stream = SyncPoseStream(args.url, args.token, site=args.site, kinds=kinds)
+    where = stream.endpoint.ws_url(args.site, None, kinds)
+
+    def on_state(state: str) -> None:
+        if state == "connecting" and stream.connects == 0:
+            print(CLEAR + f"connecting to {where} ... (Ctrl-C stops)", file=out, flush=True)
+
+    def on_retry(failures: int, delay: float, exc: BaseException) -> None:
+        """Say why the table is not there; with ``--idle-exit``, give up after that long."""
+        if args.idle_exit is not None and time.monotonic() - last_heard > args.idle_exit:
+            raise no_service(stream.endpoint.base_url, _reason(exc))
+        print(
+            CLEAR + f"connecting to {where}: attempt {failures} failed ({_reason(exc)}); "
+            f"retrying in {delay:.1f} s (Ctrl-C stops)",
+            file=out,
+            flush=True,
+        )
+
+    stream.on_state, stream.on_retry = on_state, on_retry
     try:
-        stream = SyncPoseStream(args.url, args.token, site=args.site, kinds=kinds)
         for batch in stream.batches(idle_timeout_s=args.idle_exit):
+            last_heard = time.monotonic()
             if batch.type == "snapshot":
                 latest.clear()
             for p in batch.poses:
@@ -100,13 +271,32 @@ def cmd_history(args: argparse.Namespace, out: TextIO = sys.stdout) -> int:
     """Stored poses of one entity between ``--from`` and ``--to`` as CSV or JSON lines."""
     from rfidloc_client import RfidlocClient
 
+    # one pose more than asked for tells whether the answer was cut at --limit
+    ask = min(args.limit + 1, HISTORY_LIMIT_MAX)
     with RfidlocClient(args.url, args.token) as api:
         if args.format == "csv":
-            out.write(api.history_csv(args.site, args.entity, args.t_from, args.t_to, args.limit))
+            lines = api.history_csv(args.site, args.entity, args.t_from, args.t_to, ask)
+            header, *rows = lines.splitlines(keepends=True)
+            more = len(rows) > args.limit or len(rows) == HISTORY_LIMIT_MAX
+            out.write(header + "".join(rows[: args.limit]))
+            last = rows[args.limit - 1].split(",", 1)[0] if more else ""
         else:
-            for p in api.history(args.site, args.entity, args.t_from, args.t_to, args.limit):
+            poses = api.history(args.site, args.entity, args.t_from, args.t_to, ask)
+            more = len(poses) > args.limit or len(poses) == HISTORY_LIMIT_MAX
+            for p in poses[: args.limit]:
                 print(p.model_dump_json(), file=out)
+            last = repr(poses[args.limit - 1].t_update) if more else ""
+    if more:
+        print(
+            f"{_command(args)}: the first {args.limit} poses only (oldest first); more are "
+            f"stored after t_update {last}: pass --from {last} or a larger --limit",
+            file=sys.stderr,
+        )
     return 0
+
+
+HISTORY_LIMIT_MAX = 100_000
+"""The largest ``limit`` the history endpoint takes."""
 
 
 def cmd_bridge(args: argparse.Namespace) -> int:

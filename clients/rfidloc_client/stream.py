@@ -101,12 +101,15 @@ class _StreamBase:
         backoff: Backoff | None = None,
         max_attempts: int | None = None,
         on_state: Callable[[ConnectionState], None] | None = None,
+        on_retry: Callable[[int, float, BaseException], None] | None = None,
     ) -> None:
         self.endpoint = Endpoint.resolve(url, token)
         self.site, self.entities, self.kinds = site, entities, kinds
         self.backoff = backoff or Backoff()
         self.max_attempts = max_attempts
         self.on_state = on_state
+        self.on_retry = on_retry
+        """Called before each reconnect: (failures in a row, delay s, what failed)."""
         self.connects = 0
         self.state: ConnectionState = "disconnected"
 
@@ -118,11 +121,16 @@ class _StreamBase:
     def _url(self) -> str:
         return self.endpoint.ws_url(self.site, self.entities, self.kinds)
 
-    def _give_up(self, failures: int, exc: BaseException) -> None:
+    def _give_up(self, failures: int, exc: BaseException) -> float:
+        """Raise if this failure is final, else the delay before the next attempt."""
         if _refused(exc):
             raise StreamUnauthorised(f"{self._url()}: {exc}") from exc
         if self.max_attempts is not None and failures >= self.max_attempts:
             raise ConnectionError(f"{self._url()}: gave up after {failures} attempts") from exc
+        delay = self.backoff.next_delay()
+        if self.on_retry is not None:
+            self.on_retry(failures, delay, exc)
+        return delay
 
 
 _RETRYABLE = (
@@ -142,6 +150,7 @@ class PoseStream(_StreamBase):
     async def batches(self) -> AsyncIterator[PoseBatch]:
         """Server pose batches, forever, reconnecting after failures."""
         failures = 0
+        delay = 0.0
         while True:
             self._set_state("connecting")
             try:
@@ -159,11 +168,13 @@ class PoseStream(_StreamBase):
                             yield batch
             except _RETRYABLE as exc:
                 failures += 1
-                self._give_up(failures, exc)
+                delay = self._give_up(failures, exc)
+            else:
+                delay = self.backoff.next_delay()
             finally:
                 self._ws = None
                 self._set_state("disconnected")
-            await asyncio.sleep(self.backoff.next_delay())
+            await asyncio.sleep(delay)
 
     async def __aiter__(self) -> AsyncIterator[wire.PoseMessage]:
         async for batch in self.batches():
@@ -188,6 +199,7 @@ class SyncPoseStream(_StreamBase):
     def batches(self, *, idle_timeout_s: float | None = None) -> Iterator[PoseBatch]:
         """Server pose batches; stops (returns) after ``idle_timeout_s`` without a message."""
         failures = 0
+        delay = 0.0
         while True:
             self._set_state("connecting")
             try:
@@ -208,10 +220,12 @@ class SyncPoseStream(_StreamBase):
                             yield batch
             except _RETRYABLE as exc:
                 failures += 1
-                self._give_up(failures, exc)
+                delay = self._give_up(failures, exc)
+            else:
+                delay = self.backoff.next_delay()
             finally:
                 self._set_state("disconnected")
-            time.sleep(self.backoff.next_delay())
+            time.sleep(delay)
 
     def __iter__(self) -> Iterator[wire.PoseMessage]:
         for batch in self.batches():

@@ -8,7 +8,7 @@ import json
 import time
 from collections.abc import Callable
 from datetime import UTC, datetime
-from typing import Annotated, Any, Literal
+from typing import Annotated, Any, Literal, get_args
 
 from fastapi import APIRouter, HTTPException, Query, Request, Response, status
 from fastapi.concurrency import run_in_threadpool
@@ -144,6 +144,13 @@ def latest_poses(
 ) -> list[wire.PoseMessage]:
     """The latest pose of every entity that has one."""
     wanted = set(kinds.split(",")) if kinds else None
+    valid = get_args(wire.EntityKind)
+    unknown = sorted((wanted or set()) - set(valid))
+    if unknown:
+        raise HTTPException(
+            status.HTTP_422_UNPROCESSABLE_CONTENT,
+            f"kinds: unknown kind {unknown[0]!r}; choose from {', '.join(valid)}",
+        )
     return [
         wire.PoseMessage.model_validate(p)
         for p in list(runtime.latest.values())
