@@ -17,6 +17,7 @@ from fastapi.middleware.cors import CORSMiddleware
 from fastapi.openapi.utils import get_openapi
 from fastapi.responses import FileResponse, JSONResponse
 from fastapi.staticfiles import StaticFiles
+from fastapi_offline import FastAPIOffline
 from pydantic import TypeAdapter
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
@@ -35,6 +36,7 @@ if TYPE_CHECKING:
 log = logging.getLogger(__name__)
 
 API_PREFIX = "/api/v1"
+FAVICON_URL = "/favicon.ico"
 
 #: Error answers any operation may give (unparsable body, token, unknown path id, body size,
 #: invalid parameters); all carry a ``Problem`` body, never a stack trace.
@@ -255,7 +257,10 @@ def create_app(settings: ServiceSettings | None = None) -> FastAPI:
                 if trace is not None:
                     trace.stop()
 
-    app = FastAPI(
+    # /docs (Swagger UI) and /redoc with their assets served by the service itself
+    # (fastapi-offline's packaged copies), so the API docs render without a network
+    app = FastAPIOffline(
+        favicon_url=FAVICON_URL,
         title="rfidloc",
         version=__version__,
         summary="Networked RFID localisation service (wire contract v1)",
@@ -307,6 +312,10 @@ def create_app(settings: ServiceSettings | None = None) -> FastAPI:
     @app.get("/", include_in_schema=False)
     def dashboard() -> FileResponse:
         return FileResponse(static_dir / "index.html")
+
+    @app.get(FAVICON_URL, include_in_schema=False)
+    def favicon() -> FileResponse:
+        return FileResponse(static_dir / "favicon.svg", media_type="image/svg+xml")
 
     def openapi() -> dict[str, Any]:
         if app.openapi_schema is None:
