@@ -53,3 +53,20 @@ def test_tables_printed_report_written_plots_saved(quick_reproduction: dict[str,
     assert len(pngs) >= 3
     assert all(p.stat().st_size > 1000 for p in pngs)
     assert "[deyle] done" in quick_reproduction["_stderr"]
+
+
+def test_terminal_output_is_a_summary_first_then_compact_tables(
+    quick_reproduction: dict[str, Any],
+) -> None:
+    out = quick_reproduction["_stdout"].splitlines()
+    assert out[0] == "Summary"
+    heads = [ln for ln in out if "published mean errors within x1.5 of the paper" in ln]
+    assert len(heads) == 3 and out.index(heads[-1]) < next(
+        i for i, ln in enumerate(out) if ln.startswith("=== ")
+    )
+    assert any(ln.startswith("  variant ") and "lower than faithful on" in ln for ln in out)
+    tables = [ln for ln in out if ln.startswith("    ")]  # was up to 179 characters wide
+    assert tables and max(len(ln) for ln in tables) <= 100
+    # --markdown keeps the full form: every variant as its own column
+    md = quick_reproduction["_markdown"]
+    assert "| row | metric | unit | paper | ours | ours/paper |" in md.replace(" | kld", "")

@@ -68,3 +68,36 @@ def test_markdown_embeds_the_end_to_end_report_beside_it(tmp_path: Path) -> None
     res = PaperResult("mi", "Mi", _rows(), {}, "", [])
     md = markdown_report([res], 1, False, "rfidloc reproduce mi", md_path=tmp_path / "r.md")
     assert "\n## End-to-end results\n" in md and "\n### mi-8reader\n" in md
+
+
+def test_terminal_output_is_a_summary_then_compact_tables() -> None:
+    import io
+
+    from rfidloc.reproduce.runner import compact_table, print_results, summary_text
+
+    long_row = {"density": 16, "likelihood": "combination", "readers": 96, "reinit": False}
+    rows = [
+        *_rows(),
+        Row("mi", "Table 3", long_row, "mean_abs_x", "mm", 10.0, 40.0),
+        Row("mi", "Table 3", long_row, "mean_abs_x", "mm", 10.0, 12.0, variant="negative"),
+        Row("mi", "Table 3", long_row, "var_x", "mm^2", 4.0, 5.0),
+    ]
+    res = PaperResult("mi", "Mi", rows, {})
+    summary = summary_text(res).splitlines()
+    # published means: 9.3/6.2 = 1.5 and 5.0/4.9 within, 40/10 outside
+    assert summary[0] == (
+        "Mi: 2 of 3 published mean errors within x1.5 of the paper (all published numbers: 3 of 4)"
+    )
+    assert summary[1].startswith("  furthest: Table 3, density=16") and summary[1].endswith("x4")
+    assert summary[2] == "  variant negative: lower than faithful on 2 of 2 rows (median x0.44)"
+    table = compact_table([r for r in rows if r.table == "Table 3"]).splitlines()
+    assert sum("readers=96" in ln for ln in table) == 1  # the long label once, as a heading
+    x_line = next(ln for ln in table if "mean_abs_x" in ln)
+    assert x_line.split()[1:] == ["mm", "10.00", "40.00", "4.00", "negative", "12.00"]
+    var_line = next(ln for ln in table if "var_x" in ln)
+    assert var_line.split() == ["var_x", "mm^2", "4.00", "5.00", "1.25"]  # no empty columns
+    out = io.StringIO()
+    print_results([res], out=out)
+    text = out.getvalue()
+    assert text.startswith("Summary\nMi: 2 of 3") and text.index("=== Mi ===") > 0
+    assert max(len(ln) for ln in text.splitlines()) <= 100

@@ -101,12 +101,105 @@ def by_table(rows: list[Row]) -> dict[str, list[Row]]:
     return out
 
 
+WITHIN = 1.5
+"""The summary counts the published numbers ours is within this factor of (either way)."""
+
+
+def summary_text(res: PaperResult) -> str:
+    """How close the faithful variant came to the paper, and what each named variant changed.
+
+    Every metric is an error, spread or cost (``mean_``/``max_``/``std_``/``var_``), so a
+    variant "lower than faithful" on a row did better there.
+    """
+    faithful = {(_label(r.row), r.table, r.metric): r for r in res.rows if r.variant == "faithful"}
+    compared = [r for r in faithful.values() if r.paper_value]
+    ratios = [(r.ours / r.paper_value, r) for r in compared if r.paper_value]
+
+    def near(x: float) -> bool:
+        return 1 / WITHIN <= x <= WITHIN
+
+    means = [x for x, r in ratios if r.metric.startswith("mean_")]
+    lines = [
+        f"{res.title}: {sum(map(near, means))} of {len(means)} published mean errors within "
+        f"x{WITHIN:g} of the paper (all published numbers: "
+        f"{sum(near(x) for x, _ in ratios)} of {len(ratios)})"
+    ]
+    outside = sorted(
+        (x for x in ratios if not near(x[0]) and x[1].metric.startswith("mean_")),
+        key=lambda x: -abs(math.log(x[0])) if x[0] > 0 else -math.inf,
+    )
+    for x, r in outside[:3]:
+        lines.append(f"  furthest: {r.table}, {_label(r.row)}, {r.metric}: x{x:.2g}")
+    if len(outside) > 3:
+        lines.append(f"  ... and {len(outside) - 3} more mean errors outside (tables below)")
+    by_variant: dict[str, list[tuple[Row, Row]]] = defaultdict(list)
+    for r in res.rows:
+        base = faithful.get((_label(r.row), r.table, r.metric))
+        if r.variant != "faithful" and base is not None:
+            by_variant[r.variant].append((r, base))
+    for variant, pairs in sorted(by_variant.items()):
+        lower = [(v, b) for v, b in pairs if v.ours < b.ours]
+        change = [v.ours / b.ours for v, b in pairs if b.ours > 0]
+        median = sorted(change)[len(change) // 2] if change else math.nan
+        lines.append(
+            f"  variant {variant}: lower than faithful on {len(lower)} of {len(pairs)} rows "
+            f"(median x{median:.2g})"
+        )
+    return "\n".join(lines)
+
+
+TERMINAL_WIDTH = 100
+"""The compact tables wrap their variants column to stay within this many characters."""
+
+
+def compact_table(rows: list[Row]) -> str:
+    """The terminal form: each row label once as a heading, its metrics under it, and only
+    the variants measured on that line (``name value``, wrapped to :data:`TERMINAL_WIDTH`),
+    instead of one mostly empty column per variant; ``table_text(markdown=True)`` keeps the
+    full form."""
+    groups: dict[str, dict[tuple[str, str], dict[str, Row]]] = defaultdict(dict)
+    for r in rows:
+        groups[_label(r.row)].setdefault((r.metric, r.unit), {})[r.variant] = r
+    cells: list[tuple[str, list[str], list[str]]] = []
+    for label, metrics in groups.items():
+        for (metric, unit), g in metrics.items():
+            f = g.get("faithful")
+            paper = f.paper_value if f else next(iter(g.values())).paper_value
+            ours = f.ours if f else None
+            ratio = ours / paper if (ours is not None and paper) else None
+            others = [f"{v} {_fmt(x.ours)}" for v, x in sorted(g.items()) if v != "faithful"]
+            cells.append((label, [metric, unit, _fmt(paper), _fmt(ours), _fmt(ratio)], others))
+    head = ["metric", "unit", "paper", "ours", "ours/paper"]
+    widths = [max(len(h), *(len(c[i]) for _, c, _ in cells)) for i, h in enumerate(head)]
+    fmt = "    " + "  ".join(f"{{:<{w}}}" for w in widths) + "  "
+    room = max(TERMINAL_WIDTH - len(fmt.format(*head)), 20)
+    out = [fmt.format(*head) + "variants"]
+    last = None
+    for label, c, others in cells:
+        if label != last:
+            out.append(f"  {label or '(all)'}")
+            last = label
+        lines = [""]
+        for item in others:
+            if lines[-1] and len(lines[-1]) + len(item) + 3 > room:  # ", " before, "," after
+                lines[-1] += ","
+                lines.append("")
+            lines[-1] += (", " if lines[-1] else "") + item
+        out.append((fmt.format(*c) + lines[0]).rstrip())
+        out += [" " * len(fmt.format(*head)) + more for more in lines[1:]]
+    return "\n".join(out)
+
+
 def print_results(results: list[PaperResult], out=sys.stdout) -> None:
+    """The summary of every paper first, then each paper's tables in compact form."""
+    print("Summary", file=out)
+    for res in results:
+        print(summary_text(res), file=out)
     for res in results:
         print(f"\n=== {res.title} ===", file=out)
         for table, rows in by_table(res.rows).items():
             print(f"\n--- {table} ---", file=out)
-            print(table_text(rows, markdown=False), file=out)
+            print(compact_table(rows), file=out)
 
 
 def markdown_report(
