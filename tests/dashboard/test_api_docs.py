@@ -76,6 +76,9 @@ def test_dashboard_and_favicon_load_without_a_404(offline_page, service: LiveSer
     page.goto(f"{service.url}/")
     page.wait_for_selector('body[data-connection="open"]', timeout=20_000)
     page.wait_for_timeout(500)  # the browser asks for the icon after the load
+    # truth is opt-in (RFIDLOC_WS_TRUTH): off here, and the page offers no truth switch
+    assert httpx.get(f"{service.url}/dashboard/vocabulary.json").json()["truth"] is False
+    assert page.locator("#show-truth").is_hidden()
     icon = httpx.get(f"{service.url}/favicon.ico")
     assert icon.status_code == 200 and icon.headers["content-type"].startswith("image/svg")
     assert problems == []

@@ -9,7 +9,7 @@ import sqlite3
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, get_args
 
 from fastapi import FastAPI, HTTPException, Request, status
 from fastapi.exceptions import RequestValidationError
@@ -103,6 +103,16 @@ def _start(state: ServiceState, loop: asyncio.AbstractEventLoop, app: FastAPI) -
         def count_drop(channel: str, reason: str) -> None:
             state.metrics.dropped.labels(channel=channel, reason=reason).inc()
 
+        def on_truth(key: str, payload: bytes) -> None:
+            """Ground truth to the WebSocket clients that asked (setting ``ws_truth``)."""
+            try:
+                msg = wire.decode_truth(payload, max_bytes=s.max_payload_bytes)
+                site = wire.check_chunk(key.split("/")[2], "site")
+            except wire.WireError as exc:
+                count_drop("truth", exc.reason.value)
+                return
+            hub.publish_truth(site, msg.model_dump(mode="json"))
+
         bus = Bus(
             conf,
             engine.submit,
@@ -111,6 +121,7 @@ def _start(state: ServiceState, loop: asyncio.AbstractEventLoop, app: FastAPI) -
             accepts=engine.accepts if engine.settings.sharded else None,
             mirror_poses=s.mirror_poses,
             forwarded=_forwarded_answer(engine, s) if engine.settings.sharded else None,
+            truth=on_truth if s.ws_truth else None,
         )
         state.bus = bus
 
@@ -312,6 +323,18 @@ def create_app(settings: ServiceSettings | None = None) -> FastAPI:
     @app.get("/", include_in_schema=False)
     def dashboard() -> FileResponse:
         return FileResponse(static_dir / "index.html")
+
+    @app.get("/dashboard/vocabulary.json", include_in_schema=False)
+    def vocabulary() -> dict[str, Any]:
+        """What the dashboard draws: the status values (core ``Status``, in its order), the
+        entity kinds, and whether ground truth is forwarded (``ws_truth``)."""
+        from rfidloc.core.types import Status
+
+        return {
+            "statuses": [s.value for s in Status],
+            "kinds": list(get_args(wire.EntityKind)),
+            "truth": settings.ws_truth,
+        }
 
     @app.get(FAVICON_URL, include_in_schema=False)
     def favicon() -> FileResponse:

@@ -50,10 +50,14 @@ class Bus:
         accepts: Callable[[str], bool] | None = None,
         mirror_poses: bool = False,
         forwarded: ForwardedSource | None = None,
+        truth: Callable[[str, bytes], None] | None = None,
     ) -> None:
         """``accepts(key)``: False for another instance's keys (sharded service), which are
         left unread; ``mirror_poses``: also hand other sessions' poses to ``sink``;
-        ``forwarded``: answer the particles and actions queries (sharded service)."""
+        ``forwarded``: answer the particles and actions queries (sharded service);
+        ``truth(key, payload)``: the emulators' ground truth (setting ``ws_truth``; it never
+        reaches an estimator)."""
+        self._truth = truth
         self._forwarded = forwarded
         self._forwarded_queryables: list[Any] = []
         self._config = config
@@ -90,6 +94,18 @@ class Bus:
                         f"{wire.PREFIX}/*/poses/**",
                         self._make_callback("poses"),
                         allowed_origin=zenoh.Locality.REMOTE,
+                    )
+                )
+            if self._truth is not None:
+                truth = self._truth
+                self._subscribers.append(
+                    self._session.declare_subscriber(
+                        f"{wire.PREFIX}/*/truth/**",
+                        lambda sample: (
+                            truth(str(sample.key_expr), sample.payload.to_bytes())
+                            if sample.kind == zenoh.SampleKind.PUT
+                            else None
+                        ),
                     )
                 )
             # a reader's token appearing means its emulator/bridge (re)started: seq starts over

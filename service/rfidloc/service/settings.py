@@ -58,6 +58,11 @@ class ServiceSettings(BaseSettings):
     ws_send_timeout_s: float = Field(
         30.0, gt=0, description="a WebSocket client whose send stays blocked this long is dropped"
     )
+    ws_truth: bool = Field(
+        False,
+        description="forward the emulators' ground truth (rfid/v1/{site}/truth/**) to WebSocket "
+        "clients that ask (?truth=1), for the dashboard's truth ghosts; demos and evaluation only",
+    )
     seed: int = 0
     shard_readers: list[str] = Field(
         default_factory=lambda: ["*"],

@@ -4,7 +4,10 @@ Server messages: ``{"type": "snapshot", "poses": [...]}`` first (and after every
 ``{"type": "poses", "poses": [...]}`` batches, ``{"type": "keepalive", "t": ...}`` when idle,
 ``{"type": "error", "detail": ...}`` on a bad client message, and
 ``{"type": "missed", "poses": n}`` before the next batch when a slow client's bounded buffer
-(``ws_queue_max`` batches) overflowed and ``n`` poses were not sent to it. Client message:
+(``ws_queue_max`` batches) overflowed and ``n`` poses were not sent to it, and, when the
+setting ``ws_truth`` is on and the client asked with ``truth=1``,
+``{"type": "truth", "truth": [...]}`` with the emulators' ground truth (wire ``Truth``, world
+frame; for the dashboard's ghosts, never used to estimate). Client message:
 ``{"type": "subscribe", "site": "...", "entities": [...], "kinds": [...]}`` (omitted keys
 keep their value; empty lists mean everything).
 
@@ -48,6 +51,8 @@ class WsFilter:
     site: str | None = None
     entities: set[str] = field(default_factory=set)
     kinds: set[str] = field(default_factory=set)
+    truth: bool = False
+    """Also the ground truth (setting ``ws_truth``), unfiltered by entity and kind."""
 
     def apply(self, site: str, poses: list[dict[str, Any]]) -> list[dict[str, Any]]:
         if self.site and site != self.site:
@@ -65,6 +70,8 @@ class Batch:
 
     poses: list[dict[str, Any]]
     _json: str | None = None
+    truth: bool = False
+    """Ground-truth messages, not poses (sent as ``{"type": "truth"}``)."""
 
     def json_items(self) -> str:
         """The poses as JSON array items (no brackets), compact."""
@@ -101,10 +108,10 @@ async def _send(
         raise _Stuck(poses) from None
 
 
-def _poses_message(batches: list[Batch]) -> str:
-    """``{"type": "poses", "poses": [...]}`` from already encoded batches."""
+def _poses_message(batches: list[Batch], kind: str = "poses") -> str:
+    """``{"type": "poses", "poses": [...]}`` (or ``truth``) from already encoded batches."""
     items = ",".join(b.json_items() for b in batches if b.poses)
-    return '{"type":"poses","poses":[' + items + "]}"
+    return f'{{"type":"{kind}","{kind}":[' + items + "]}"
 
 
 class Hub:
@@ -117,6 +124,7 @@ class Hub:
         self.missed: dict[int, int] = {}
         """Poses not sent to each client since its last ``missed`` message."""
         self._pending: list[tuple[str, list[dict[str, Any]]]] = []
+        self._pending_truth: dict[tuple[str, str], dict[str, Any]] = {}
         self._scheduled = False
         self._lock = threading.Lock()
 
@@ -131,14 +139,36 @@ class Hub:
             self._scheduled = True
         self.loop.call_soon_threadsafe(self._flush)
 
+    def publish_truth(self, site: str, truth: dict[str, Any]) -> None:
+        """One entity's ground truth (a Zenoh thread); only the newest per entity is kept
+        until the loop offers it."""
+        if not self.clients:
+            return
+        with self._lock:
+            self._pending_truth[(site, truth["entity_id"])] = truth
+            if self._scheduled:
+                return
+            self._scheduled = True
+        self.loop.call_soon_threadsafe(self._flush)
+
     def _flush(self) -> None:
         with self._lock:
             pending, self._pending, self._scheduled = self._pending, [], False
+            truth, self._pending_truth = self._pending_truth, {}
         by_site: dict[str, list[dict[str, Any]]] = {}
         for site, poses in pending:  # each site's poses in publication order
             by_site.setdefault(site, []).extend(poses)
         for site, poses in by_site.items():
             self._offer(site, poses)
+        truth_by_site: dict[str, list[dict[str, Any]]] = {}
+        for (site, _), msg in truth.items():
+            truth_by_site.setdefault(site, []).append(msg)
+        for site, msgs in truth_by_site.items():
+            batch = Batch(msgs, truth=True)
+            for filt, q in list(self.clients.values()):
+                if filt.truth and (not filt.site or filt.site == site):
+                    with contextlib.suppress(asyncio.QueueFull):  # truth is only a view aid
+                        q.put_nowait((site, batch))
 
     def _offer(self, site: str, poses: list[dict[str, Any]]) -> None:
         shared: dict[tuple[str | None, frozenset[str], frozenset[str]], Batch] = {}
@@ -182,7 +212,10 @@ async def pose_stream(websocket: WebSocket) -> None:
         return
     params = websocket.query_params
     filt = WsFilter(
-        params.get("site") or None, _csv(params.get("entities")), _csv(params.get("kinds"))
+        params.get("site") or None,
+        _csv(params.get("entities")),
+        _csv(params.get("kinds")),
+        truth=state.settings.ws_truth and params.get("truth") in ("1", "true"),
     )
     queue: asyncio.Queue[tuple[str, Batch]] = asyncio.Queue(state.settings.ws_queue_max)
     await websocket.accept()
@@ -207,6 +240,10 @@ async def pose_stream(websocket: WebSocket) -> None:
                 batches = [first]
                 while not queue.empty():
                     batches.append(queue.get_nowait()[1])
+                if any(b.truth for b in batches):
+                    truth = [b for b in batches if b.truth]
+                    batches = [b for b in batches if not b.truth]
+                    await _send(websocket, _poses_message(truth, "truth"), timeout, 0)
                 n = sum(len(b.poses) for b in batches)
                 missed = hub.missed.pop(cid, 0)
                 if missed:  # already counted when they overflowed
@@ -220,7 +257,8 @@ async def pose_stream(websocket: WebSocket) -> None:
     except _Stuck as stuck:
         hub.clients.pop(cid, None)  # offer it nothing more, then count what it never got
         while not queue.empty():
-            stuck.poses += len(queue.get_nowait()[1].poses)
+            left = queue.get_nowait()[1]
+            stuck.poses += 0 if left.truth else len(left.poses)
         state.metrics.ws_dropped.inc(stuck.poses)  # (hub.missed were counted on overflow)
         state.metrics.ws_timed_out.inc()
         with contextlib.suppress(Exception):  # only reaches a client that reads again at once

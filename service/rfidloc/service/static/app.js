@@ -2,7 +2,9 @@
 //
 // Data: GET /api/v1/sites (names), GET /api/v1/sites/{site} (geometry),
 // GET /api/v1/sites/{site}/entities (every estimated entity, polled), WebSocket /api/v1/ws
-// (snapshot then pose batches), GET .../entities/{id}/particles (clouds of the selection).
+// (snapshot then pose batches; with ?truth=1 also the scenario's ground truth when the service
+// forwards it), GET .../entities/{id}/particles (clouds of the selection), and
+// GET dashboard/vocabulary.json (the status values of the estimators, in one place: core Status).
 // Messages only update state and mark it dirty; one requestAnimationFrame loop draws the map
 // and patches the entity rows that changed, so 100 entities at 10 Hz stay smooth.
 "use strict";
@@ -14,13 +16,22 @@
   if (params.get("token")) localStorage.setItem("rfidloc.token", token);
 
   const TRAIL_MAX = 300;          // poses kept per entity for its trail
+  const TRAIL_WINDOW_S = 30;      // trails show this much history, fading with age
+  const TRAIL_JUMP_M = 0.5;       // a step longer than this is a jump of the estimate: a gap
   const STALE_S = 10;             // rows fade after this long without an update
   const PARTICLE_PERIOD_MS = 1000;
   const ENTITY_POLL_MS = 3000;
   const BEAM_HALF_DEG = 35;       // drawn beam half-width where the site gives no patch pattern
   const BEAM_FIXED_M = 3.5;       // drawn reach of a fixed antenna (map matcher's d_max default)
   const BEAM_ROBOT_M = 0.8;
-  const COLORS = { converged: "#1a9e55", initialising: "#d9901a", lost: "#d2373c" };
+  // Colours of the statuses the service reports (the values come from the service's
+  // vocabulary; a value without a colour here gets one of the spares, and the legend says so).
+  const STATUS_COLORS = { converged: "#1a9e55", initialising: "#d9901a", lost: "#d2373c",
+                          ambiguous: "#7c3aed" };
+  const SPARE_COLORS = ["#0e7490", "#a16207", "#be185d", "#4d7c0f"];
+  const GHOST = "#d946ef";        // ground truth ("ghosts"), drawn in no other colour
+  const COLORS = { ...STATUS_COLORS };
+  const LABEL_FONT = "12px system-ui";
 
   const $ = (id) => document.getElementById(id);
   const canvas = $("map");
@@ -45,6 +56,9 @@
     inset: null,           // robot whose frame the inset shows
     particleFetches: 0,
     draws: 0,
+    statuses: Object.keys(STATUS_COLORS).slice(0, 3), // replaced by the service's vocabulary
+    truth: new Map(),      // entity id -> latest ground truth (when the service forwards it)
+    lastDraw: { ghosts: 0, labels: 0, labelsHidden: 0, trailSegments: 0 },
   };
   window.rfidlocDashboard = state; // for debugging from the console
 
@@ -209,7 +223,7 @@
         g.fillRect(sx(t.x) - r, sy(t.y) - r, 2 * r, 2 * r);
       }
       for (const a of fixedAntennas(site)) drawBeam(g, a.pose, BEAM_FIXED_M, "rgba(36,99,235,0.08)",
-                                                     "rgba(36,99,235,0.45)", `${a.reader}:${a.port}`, a.half);
+                                                     "rgba(36,99,235,0.45)", "", a.half);
     }
     state.staticLayer = layer;
   }
@@ -247,35 +261,53 @@
   // ------------------------------------------------------------------ dynamic drawing
 
   // Outlines for every entity; only the selection is filled, so 100 overlapping ellipses
-  // stay readable.
-  function drawEllipse(x, y, cov, color, filled) {
+  // stay readable. An estimate that is not converged has a dashed ellipse: its position is
+  // not to be read as a fix.
+  function drawEllipse(x, y, cov, color, filled, settled = true) {
     const el = ellipse(cov[0][0], cov[0][1], cov[1][1]);
     const s = state.view.scale;
     if (!(el.a > 0)) return;
     ctx.beginPath();
     ctx.ellipse(sx(x), sy(y), Math.max(el.a * s, 1), Math.max(el.b * s, 1), -el.angle, 0, 2 * Math.PI);
     if (filled) { ctx.fillStyle = color + "22"; ctx.fill(); }
-    ctx.strokeStyle = color + (filled ? "cc" : "66"); ctx.lineWidth = 1; ctx.stroke();
+    ctx.setLineDash(settled ? [] : [4, 3]);
+    ctx.strokeStyle = color + (filled ? "cc" : "88"); ctx.lineWidth = 1; ctx.stroke();
+    ctx.setLineDash([]);
   }
 
-  function drawTrail(e) {
+  // The last TRAIL_WINDOW_S of an entity's world poses, older segments fainter; a jump of the
+  // estimate (a step over TRAIL_JUMP_M) is left as a gap instead of a line across the map.
+  function drawTrail(e, now) {
     if (e.trail.length < 2) return;
-    ctx.beginPath();
-    let started = false;
+    const sel = e.id === state.selected;
+    ctx.lineWidth = sel ? 2 : 1.2;
+    let prev = null;
     for (const p of e.trail) {
-      const w = p.frame === "world" ? p : null;
-      if (!w) continue;
-      if (!started) { ctx.moveTo(sx(w.x), sy(w.y)); started = true; } else ctx.lineTo(sx(w.x), sy(w.y));
+      const age = now - p.t_update;
+      if (p.frame !== "world" || age > TRAIL_WINDOW_S) { prev = null; continue; }
+      if (prev && Math.hypot(p.x - prev.x, p.y - prev.y) <= TRAIL_JUMP_M) {
+        const alpha = (sel ? 0.85 : 0.5) * (1 - age / TRAIL_WINDOW_S);
+        ctx.strokeStyle = `rgba(36,99,235,${alpha.toFixed(3)})`;
+        ctx.beginPath(); ctx.moveTo(sx(prev.x), sy(prev.y)); ctx.lineTo(sx(p.x), sy(p.y)); ctx.stroke();
+        state.lastDraw.trailSegments++;
+      }
+      prev = p;
     }
-    ctx.strokeStyle = e.id === state.selected ? "#2463ebcc" : "#2463eb44";
-    ctx.lineWidth = e.id === state.selected ? 2 : 1;
-    ctx.stroke();
+  }
+
+  // A status's colour: the known ones above, the others a spare colour each (stable order).
+  function colorOf(status) {
+    if (!(status in COLORS)) {
+      const spare = state.statuses.filter((s) => !(s in STATUS_COLORS)).indexOf(status);
+      COLORS[status] = SPARE_COLORS[Math.max(spare, 0) % SPARE_COLORS.length];
+    }
+    return COLORS[status];
   }
 
   function drawRobot(e, w, color) {
     const s = state.view.scale, th = w.theta || 0;
     const size = Math.max(8, 0.25 * s);
-    drawEllipse(w.x, w.y, w.cov, color, e.id === state.selected);
+    drawEllipse(w.x, w.y, w.cov, color, e.id === state.selected, e.status === "converged");
     if (w.theta !== null && w.cov[2] && w.cov[2][2] > 0) {
       const sd = 2 * Math.sqrt(w.cov[2][2]);
       ctx.beginPath();
@@ -299,15 +331,20 @@
     ctx.beginPath();
     ctx.moveTo(size, 0); ctx.lineTo(-size * 0.7, size * 0.6); ctx.lineTo(-size * 0.4, 0);
     ctx.lineTo(-size * 0.7, -size * 0.6); ctx.closePath();
-    ctx.fillStyle = color; ctx.fill();
-    ctx.strokeStyle = e.id === state.selected ? "#2463eb" : "#fff"; ctx.lineWidth = 2; ctx.stroke();
+    if (e.status === "converged") {
+      ctx.fillStyle = color; ctx.fill();
+      ctx.strokeStyle = e.id === state.selected ? "#2463eb" : "#fff"; ctx.lineWidth = 2; ctx.stroke();
+    } else {                             // hollow: not a fix
+      ctx.fillStyle = "#ffffffcc"; ctx.fill();
+      ctx.strokeStyle = e.id === state.selected ? "#2463eb" : color; ctx.lineWidth = 2.5; ctx.stroke();
+    }
     ctx.restore();
-    label(e.id, w);
+    label(e.id, w, rank(e, 3));
   }
 
   function drawObject(e, w, color) {
     const spec = state.site && (state.site.objects || []).find((o) => o.id === e.id);
-    drawEllipse(w.x, w.y, w.cov, color, e.id === state.selected);
+    drawEllipse(w.x, w.y, w.cov, color, e.id === state.selected, e.status === "converged");
     const pose = { x: w.x, y: w.y, theta: w.theta || 0 };
     if (spec) {
       const pts = spec.tags.map((t) => compose(pose, t.x, t.y));
@@ -315,7 +352,9 @@
       pts.forEach((p, i) => (i ? ctx.lineTo(sx(p.x), sy(p.y)) : ctx.moveTo(sx(p.x), sy(p.y))));
       ctx.closePath();
       ctx.fillStyle = color + (e.id === state.selected ? "40" : "18"); ctx.fill();
+      ctx.setLineDash(e.status === "converged" ? [] : [5, 3]);
       ctx.strokeStyle = e.id === state.selected ? "#2463eb" : color; ctx.lineWidth = 2; ctx.stroke();
+      ctx.setLineDash([]);
       for (const p of pts) { ctx.fillStyle = "#333"; ctx.fillRect(sx(p.x) - 3, sy(p.y) - 3, 6, 6); }
     }
     // orientation: an arrow along the object's x axis from the pivot tag
@@ -323,7 +362,7 @@
     ctx.beginPath(); ctx.moveTo(sx(pose.x), sy(pose.y)); ctx.lineTo(sx(tip.x), sy(tip.y));
     ctx.strokeStyle = color; ctx.lineWidth = 3; ctx.stroke();
     ctx.beginPath(); ctx.arc(sx(pose.x), sy(pose.y), 5, 0, 2 * Math.PI); ctx.fillStyle = color; ctx.fill();
-    label(e.id, w);
+    label(e.id, w, rank(e, 2));
   }
 
   function drawTag(e, w, color) {
@@ -331,16 +370,104 @@
       ctx.beginPath(); ctx.moveTo(sx(w.base.x), sy(w.base.y)); ctx.lineTo(sx(w.x), sy(w.y));
       ctx.strokeStyle = "#7850c833"; ctx.lineWidth = 1; ctx.stroke();
     }
-    drawEllipse(w.x, w.y, w.cov, color, e.id === state.selected);
+    drawEllipse(w.x, w.y, w.cov, color, e.id === state.selected, e.status === "converged");
     ctx.beginPath(); ctx.arc(sx(w.x), sy(w.y), 4, 0, 2 * Math.PI);
-    ctx.fillStyle = color; ctx.fill();
+    if (e.status === "converged") { ctx.fillStyle = color; ctx.fill(); }
+    else { ctx.strokeStyle = color; ctx.lineWidth = 2; ctx.stroke(); }
     if (e.id === state.selected) { ctx.strokeStyle = "#2463eb"; ctx.lineWidth = 2; ctx.stroke(); }
-    if (state.view.scale > 60 || e.id === state.selected) label(e.id.split("/").pop(), w);
+    label(e.id.split("/").pop(), w, rank(e, 1));
   }
 
-  function label(text, w) {
-    ctx.font = "12px system-ui"; ctx.fillStyle = "#1d2433";
-    ctx.fillText(text, sx(w.x) + 8, sy(w.y) - 8);
+  // Labels are queued while drawing and placed last, each at the first of eight spots around
+  // its point that overlaps no label placed before it (higher priority first: the selection,
+  // robots, objects, tags, antennas); a label with no free spot is left out.
+  const pendingLabels = [];
+  const rank = (e, priority) => (e.id === state.selected ? 9 : priority);
+  function label(text, w, priority = 0, muted = false) {
+    pendingLabels.push({ text, x: sx(w.x), y: sy(w.y), priority, muted });
+  }
+
+  function placeLabels() {
+    ctx.font = LABEL_FONT;
+    const placed = [];
+    const h = 14, pad = 2, d = 8;
+    const spots = (tw) => [[d, -d - h], [d, d], [-d - tw, -d - h], [-d - tw, d],
+                           [-tw / 2, -2 * d - h], [-tw / 2, 2 * d], [d + 4, -h / 2], [-d - 4 - tw, -h / 2]];
+    pendingLabels.sort((a, b) => b.priority - a.priority);
+    let hidden = 0;
+    for (const l of pendingLabels) {
+      const tw = ctx.measureText(l.text).width;
+      let box = null;
+      for (const [ox, oy] of spots(tw)) {
+        const b = { x0: l.x + ox - pad, y0: l.y + oy - pad, x1: l.x + ox + tw + pad, y1: l.y + oy + h + pad };
+        if (!placed.some((p) => b.x0 < p.x1 && p.x0 < b.x1 && b.y0 < p.y1 && p.y0 < b.y1)) { box = b; break; }
+      }
+      if (!box) { hidden++; continue; }
+      placed.push(box);
+      ctx.fillStyle = "rgba(251,251,252,0.8)";
+      ctx.fillRect(box.x0, box.y0, box.x1 - box.x0, box.y1 - box.y0);
+      ctx.fillStyle = l.muted ? "#44506a" : "#1d2433";
+      ctx.fillText(l.text, box.x0 + pad, box.y1 - pad - 3);
+    }
+    state.lastDraw.labels = placed.length;
+    state.lastDraw.labelsHidden = hidden;
+    state.lastDraw.labelBoxes = placed;
+    pendingLabels.length = 0;
+  }
+
+  // ------------------------------------------------------------------ truth ghosts
+
+  // The scenario's ground truth, where the service forwards it: a dashed outline of the
+  // robot or object at its true pose and a line from there to the estimate, so the error is
+  // seen; tags relative to a robot placed on the map the same way.
+  function drawGhosts() {
+    let n = 0;
+    ctx.save();
+    ctx.strokeStyle = GHOST; ctx.fillStyle = GHOST; ctx.lineWidth = 1.5; ctx.setLineDash([4, 3]);
+    for (const [id, t] of state.truth) {
+      const e = state.entities.get(id);
+      const est = e ? worldPose(e) : null;
+      if (e && e.kind === "tag" && !est) continue;       // its robot is not on the map: inset
+      const x = sx(t.x), y = sy(t.y);
+      if (est) {                                           // the error, truth to estimate
+        ctx.globalAlpha = 0.8;
+        ctx.beginPath(); ctx.moveTo(x, y); ctx.lineTo(sx(est.x), sy(est.y)); ctx.stroke();
+      }
+      ctx.globalAlpha = 0.9;
+      ctx.beginPath();
+      if (t.kind === "robot") {
+        const size = Math.max(8, 0.25 * state.view.scale), th = t.theta || 0;
+        const pts = [[size, 0], [-size * 0.7, size * 0.6], [-size * 0.4, 0], [-size * 0.7, -size * 0.6]];
+        pts.forEach(([px, py], i) => {
+          const qx = x + Math.cos(-th) * px - Math.sin(-th) * py, qy = y + Math.sin(-th) * px + Math.cos(-th) * py;
+          if (i) ctx.lineTo(qx, qy); else ctx.moveTo(qx, qy);
+        });
+        ctx.closePath();
+      } else if (t.kind === "object") {
+        const spec = state.site && (state.site.objects || []).find((o) => o.id === id);
+        const pose = { x: t.x, y: t.y, theta: t.theta || 0 };
+        const pts = spec ? spec.tags.map((tag) => compose(pose, tag.x, tag.y)) : [];
+        if (pts.length) {
+          pts.forEach((p, i) => (i ? ctx.lineTo(sx(p.x), sy(p.y)) : ctx.moveTo(sx(p.x), sy(p.y))));
+          ctx.closePath();
+        } else ctx.arc(x, y, 6, 0, 2 * Math.PI);
+      } else {
+        ctx.arc(x, y, 5, 0, 2 * Math.PI);
+      }
+      ctx.stroke();
+      if (!est) label(`${id} (truth)`, t, 0, true);  // nothing estimated on the map for it
+      n++;
+    }
+    ctx.restore();
+    state.lastDraw.ghosts = n;
+  }
+
+  // A tag's truth in its robot's frame (from the robot's own truth), for the inset.
+  function ghostInRobotFrame(tagId, rid) {
+    const t = state.truth.get(tagId), r = state.truth.get(rid);
+    if (!t || !r) return null;
+    const c = Math.cos(r.theta || 0), s = Math.sin(r.theta || 0), dx = t.x - r.x, dy = t.y - r.y;
+    return { x: c * dx + s * dy, y: -s * dx + c * dy };
   }
 
   function drawParticles() {
@@ -377,19 +504,26 @@
     const order = { tag: 0, object: 1, robot: 2 };
     const list = [...state.entities.values()].filter((e) => e.pose)
       .sort((a, b) => (order[a.kind] ?? 0) - (order[b.kind] ?? 0));
-    if (showTrails) for (const e of list) drawTrail(e);
+    const now = Date.now() / 1000;
+    state.lastDraw.trailSegments = 0;
+    // robots' trails; an object's or tag's only when selected (their jitter is a scribble)
+    if (showTrails) for (const e of list) if (e.kind === "robot" || e.id === state.selected) drawTrail(e, now);
+    if ($("show-truth").checked) drawGhosts(); else state.lastDraw.ghosts = 0;
     for (const e of list) {
       const w = worldPose(e);
       if (!w) continue;
-      const color = COLORS[e.status] || "#666666";
-      ctx.globalAlpha = e.status === "converged" || e.id === state.selected ? 1 : 0.55;
+      const color = colorOf(e.status);
+      ctx.globalAlpha = e.status === "converged" || e.id === state.selected ? 1 : 0.75;
       if (e.kind === "robot") drawRobot(e, w, color);
       else if (e.kind === "object") drawObject(e, w, color);
       else drawTag(e, w, color);
       ctx.globalAlpha = 1;
     }
+    if (state.site) for (const a of fixedAntennas(state.site)) label(`${a.reader}:${a.port}`, a.pose, 0, true);
+    placeLabels();
     state.inset = insetRobot();
     drawInset(state.inset);
+    updateLegend();
   }
 
   // ------------------------------------------------------------------ robot-frame inset
@@ -429,6 +563,7 @@
     ctx.clearRect(0, 0, size, size);
     const x0 = 0, y0 = 0, cx = size / 2, cy = size / 2 + 8;
     const tags = tagsOf(rid).filter((e) => e.pose);
+    state.lastDraw.insetGhosts = 0;
     let reach = 1.5;
     for (const t of tags) reach = Math.max(reach, Math.hypot(t.pose.x, t.pose.y));
     const s = (size / 2 - 22) / (reach * 1.1);
@@ -464,7 +599,15 @@
       }
     }
     for (const t of tags) {
-      const p = t.pose, color = COLORS[t.status] || "#666666";
+      const p = t.pose, color = colorOf(t.status);
+      const g = $("show-truth").checked ? ghostInRobotFrame(t.id, rid) : null;
+      if (g) {                             // truth ghost and the error line, robot frame
+        ctx.save(); ctx.strokeStyle = GHOST; ctx.setLineDash([3, 2]); ctx.lineWidth = 1.5;
+        ctx.beginPath(); ctx.moveTo(px(g.x, g.y), py(g.x, g.y)); ctx.lineTo(px(p.x, p.y), py(p.x, p.y)); ctx.stroke();
+        ctx.beginPath(); ctx.arc(px(g.x, g.y), py(g.x, g.y), 5, 0, 2 * Math.PI); ctx.stroke();
+        ctx.restore();
+        state.lastDraw.insetGhosts = (state.lastDraw.insetGhosts || 0) + 1;
+      }
       const el = ellipse(p.cov[1][1], p.cov[0][1], p.cov[0][0]);
       if (el.a > 0) {
         ctx.beginPath();
@@ -513,6 +656,7 @@
     c1.textContent = e.kind;
     c2.textContent = e.status;
     c2.className = `status ${e.status}`;
+    c2.style.color = colorOf(e.status);
     const age = e.lastUpdate ? Math.max(0, now - e.lastUpdate) : null;
     c3.textContent = age === null ? "–" : age.toFixed(1);
     tr.dataset.status = e.status;
@@ -584,6 +728,9 @@
     if (msg.type === "snapshot" || msg.type === "poses") {
       for (const p of msg.poses || []) applyPose(p);
       if (!state.view.fitted && state.site) fit();
+    } else if (msg.type === "truth") {
+      for (const t of msg.truth || []) state.truth.set(t.entity_id, t);
+      state.dirty = true;
     }
   }
 
@@ -602,6 +749,7 @@
     const url = new URL("ws", API);
     url.protocol = location.protocol === "https:" ? "wss:" : "ws:";
     url.searchParams.set("site", state.siteName);
+    url.searchParams.set("truth", "1");    // ignored unless the service forwards truth
     if (token) url.searchParams.set("token", token);
     setConnection("connecting", "connecting…");
     const ws = new WebSocket(url);
@@ -676,6 +824,7 @@
     state.siteName = name;
     state.entities.clear();
     state.particles.clear();
+    state.truth.clear();
     $("entity-rows").replaceChildren();
     state.view.fitted = false;
     try {
@@ -690,7 +839,62 @@
     connect();
   }
 
+  // ------------------------------------------------------------------ legend
+
+  const SWATCH = {
+    robot: '<path d="M17 8 L3 14 L6 8 L3 2 Z" fill="#44506a"/>',
+    object: '<path d="M3 13 L10 3 L17 11 Z" fill="#44506a22" stroke="#44506a" stroke-width="1.5"/>' +
+            '<rect x="1.5" y="11.5" width="3" height="3" fill="#333"/><rect x="8.5" y="1.5" width="3" height="3" fill="#333"/>',
+    tag: '<circle cx="10" cy="8" r="4" fill="#44506a"/>',
+    floor: '<rect x="4" y="5" width="3" height="3" fill="#9aa3b5"/><rect x="12" y="5" width="3" height="3" fill="#9aa3b5"/>',
+    fixed: '<path d="M3 8 L17 2 A 15 15 0 0 1 17 14 Z" fill="rgba(36,99,235,0.12)" stroke="rgba(36,99,235,0.6)"/>' +
+           '<rect x="1" y="6" width="4" height="4" fill="#2463eb"/>',
+    mounted: '<path d="M3 8 L17 2 A 15 15 0 0 1 17 14 Z" fill="rgba(120,80,200,0.10)" stroke="rgba(120,80,200,0.5)"/>',
+    particles: '<circle cx="5" cy="6" r="1.2" fill="#7850c8"/><circle cx="10" cy="10" r="1.2" fill="#7850c8"/><circle cx="14" cy="5" r="1.2" fill="#7850c8aa"/>',
+    ellipse: '<ellipse cx="10" cy="8" rx="8" ry="5" fill="none" stroke="#44506a"/>',
+    trail: '<path d="M2 12 Q 8 2 18 6" fill="none" stroke="rgba(36,99,235,0.6)" stroke-width="1.5"/>',
+    ghost: `<path d="M17 8 L3 14 L6 8 L3 2 Z" fill="none" stroke="${GHOST}" stroke-width="1.5" stroke-dasharray="3 2"/>`,
+  };
+
+  function legendItem(key, svg, text) {
+    return `<li data-legend="${key}"><svg viewBox="0 0 20 16" width="20" height="16">${svg}</svg>${text}</li>`;
+  }
+
+  let legendKey = "";
+  function updateLegend() {
+    const kinds = new Set([...state.entities.values()].map((e) => e.kind));
+    const hasGhosts = state.lastDraw.ghosts + (state.lastDraw.insetGhosts || 0) > 0;
+    const key = [...state.statuses, ...kinds, hasGhosts].join(",");
+    if (key === legendKey) return;
+    legendKey = key;
+    const items = state.statuses.map((st) => legendItem(`status-${st}`,
+      `<circle cx="10" cy="8" r="5" fill="${st === "converged" ? colorOf(st) : "#fff"}" stroke="${colorOf(st)}" stroke-width="2"/>`,
+      st === "converged" ? `${st} (filled: a fix)` : `${st} (hollow, dashed: not a fix)`));
+    items.push(legendItem("robot", SWATCH.robot, "robot, pointing along its heading"));
+    items.push(legendItem("object", SWATCH.object, "object: its tags (squares) and heading"));
+    if (kinds.has("tag")) items.push(legendItem("tag", SWATCH.tag, "tag tracked by a robot"));
+    items.push(legendItem("ellipse", SWATCH.ellipse, "2σ of the position covariance"));
+    items.push(legendItem("trail", SWATCH.trail, `trail: last ${TRAIL_WINDOW_S} s, fading; gaps are jumps`));
+    items.push(legendItem("fixed-antenna", SWATCH.fixed, "fixed antenna and its beam"));
+    items.push(legendItem("robot-antenna", SWATCH.mounted, "robot-mounted UHF antenna beam"));
+    items.push(legendItem("floor-tag", SWATCH.floor, "floor tag (HF map)"));
+    items.push(legendItem("particles", SWATCH.particles, "particles of the selection"));
+    if (hasGhosts) items.push(legendItem("ghost", SWATCH.ghost, "ground truth (scenario) and the error line"));
+    $("legend").innerHTML = items.join("");
+  }
+
+  async function loadVocabulary() {
+    try {
+      const doc = await (await fetch(new URL("dashboard/vocabulary.json", document.baseURI), { cache: "no-store" })).json();
+      if (Array.isArray(doc.statuses) && doc.statuses.length) state.statuses = doc.statuses;
+      $("show-truth").closest("label").hidden = !doc.truth;
+    } catch { /* an older service: the defaults above */ }
+    legendKey = "";
+    state.dirty = true;
+  }
+
   async function start() {
+    await loadVocabulary();
     const siteSelect = $("site-select");
     let names = [];
     for (;;) {
