@@ -48,3 +48,29 @@ def quick_reproduction(tmp_path_factory: pytest.TempPathFactory) -> dict[str, An
     doc["_plots"] = plots
     doc["_markdown"] = Path(out / "results.md").read_text()
     return doc
+
+
+@pytest.fixture(scope="session")
+def demo_service(tmp_path_factory: pytest.TempPathFactory) -> Any:
+    """``rfidloc demo`` on free ports (the service forwarding the scenario's truth, as the
+    dashboard's ghosts need), shared by the tests that act as a person in front of the demo;
+    its base URL. Stopped (SIGTERM: the demo stops what it started) even when tests fail."""
+    from rfidloc.ports import free_port
+    from rfidloc_client.local import ChildProcess, wait_ready
+
+    tmp = tmp_path_factory.mktemp("demo")
+    port, zenoh_port = free_port(), free_port()
+    argv = [sys.executable, "-m", "rfidloc.cli", "demo", "--port", str(port)]
+    proc = ChildProcess(
+        [*argv, "--zenoh-port", str(zenoh_port)],
+        tmp / "demo.log",
+        env={"RFIDLOC_WS_TRUTH": "true"},
+        cwd=tmp,
+    )
+    url = f"http://127.0.0.1:{port}"
+    try:
+        proc.start()
+        wait_ready(url, 120.0, proc)
+        yield url
+    finally:
+        proc.stop(20.0)

@@ -145,6 +145,8 @@ def run(args: argparse.Namespace) -> int:
             raise CliError(validation_summary(exc), EXIT_USAGE) from None
         except ValueError as exc:  # a site file (rfidloc.yamldoc.DocumentError) and the like
             raise CliError(str(exc), EXIT_USAGE) from None
+        except BrokenPipeError:
+            raise  # (handled below: not a file problem)
         except OSError as exc:  # a file that cannot be read
             where = f"{exc.filename}: " if exc.filename else ""
             raise CliError(f"{where}{exc.strerror or exc}", EXIT_USAGE) from None
@@ -153,6 +155,11 @@ def run(args: argparse.Namespace) -> int:
         return exc.status
     except KeyboardInterrupt:
         return 130
+    except BrokenPipeError:  # `rfidloc ... | head`: the reader has what it wanted
+        import os
+
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return EXIT_OK
 
 
 def _reason(exc: BaseException) -> str:

@@ -6,40 +6,13 @@ headless Chromium."""
 from __future__ import annotations
 
 import io
-import sys
-from collections.abc import Iterator
 from pathlib import Path
 
 import httpx
-import pytest
 from support import chromium_page
 from test_dashboard import require_browser
 
-from rfidloc.ports import free_port
-from rfidloc_client.local import ChildProcess, wait_ready
-
 GHOST_RGB = (0xD9, 0x46, 0xEF)  # app.js GHOST: the truth, drawn in no other colour
-
-
-@pytest.fixture(scope="module")
-def demo(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
-    """``rfidloc demo`` on free ports, the service forwarding truth; its base URL."""
-    tmp = tmp_path_factory.mktemp("demo")
-    port, zenoh_port = free_port(), free_port()
-    argv = [sys.executable, "-m", "rfidloc.cli", "demo", "--port", str(port)]
-    proc = ChildProcess(
-        [*argv, "--zenoh-port", str(zenoh_port)],
-        tmp / "demo.log",
-        env={"RFIDLOC_WS_TRUTH": "true"},
-        cwd=tmp,
-    )
-    url = f"http://127.0.0.1:{port}"
-    try:
-        proc.start()
-        wait_ready(url, 120.0, proc)
-        yield url
-    finally:
-        proc.stop(20.0)
 
 
 def ghost_pixels(png: bytes) -> int:
@@ -51,7 +24,8 @@ def ghost_pixels(png: bytes) -> int:
     return int((np.abs(rgb - np.array(GHOST_RGB)).sum(axis=2) < 90).sum())
 
 
-def test_legend_status_colours_labels_and_truth_ghosts(demo: str, tmp_path: Path) -> None:
+def test_legend_status_colours_labels_and_truth_ghosts(demo_service: str, tmp_path: Path) -> None:
+    demo = demo_service
     require_browser()
     vocabulary = httpx.get(f"{demo}/dashboard/vocabulary.json").json()
     assert vocabulary["truth"] is True and "converged" in vocabulary["statuses"]
