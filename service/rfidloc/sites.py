@@ -18,13 +18,13 @@ from pathlib import Path
 from typing import Annotated, Any, Literal, Self
 
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from rfidloc.core.antenna import AntennaPattern
 from rfidloc.core.hf import lattice_pitch
 from rfidloc.core.pathloss import PathLossModel
 from rfidloc.wire import Epc, Identifier
-from rfidloc.yamldoc import DocumentError, parse_yaml, validation_summary
+from rfidloc.yamldoc import parse_yaml, validate_document
 
 EstimatorKind = Literal["hf_mcl", "uhf_tag_pf", "map_match"]
 
@@ -452,12 +452,7 @@ def load_site(path: str | Path) -> Site:
     """
     path = Path(path)
     doc = parse_yaml(path.read_text(encoding="utf-8"), str(path))
-    if not isinstance(doc, dict):
-        raise DocumentError(f"{path}: a site is a mapping (name, readers, ...)")
-    try:
-        return Site.model_validate(doc)
-    except ValidationError as exc:
-        raise DocumentError(f"{path}: {validation_summary(exc)}") from None
+    return validate_document(Site, doc, str(path), "a site (name, readers, ...)")
 
 
 def dump_site(site: Site) -> str:

@@ -8,10 +8,12 @@ and what: ``site.yaml:4:5: mapping values are not allowed here``,
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, TypeVar
 
 import yaml
-from pydantic import ValidationError
+from pydantic import BaseModel, ValidationError
+
+M = TypeVar("M", bound=BaseModel)
 
 
 class DocumentError(ValueError):
@@ -49,3 +51,16 @@ def validation_summary(exc: ValidationError, max_errors: int = 5) -> str:
     if len(errors) > max_errors:
         parts.append(f"and {len(errors) - max_errors} more")
     return "; ".join(parts)
+
+
+def validate_document(
+    model: type[M], doc: Any, source: str, what: str, error: type[ValueError] = DocumentError
+) -> M:
+    """``doc`` (parsed YAML) validated as ``model``, or ``error`` naming ``source`` and the
+    field; ``what`` names the document in the error for anything but a mapping."""
+    if not isinstance(doc, dict):
+        raise error(f"{source}: {what} is a mapping, got {type(doc).__name__}")
+    try:
+        return model.model_validate(doc)
+    except ValidationError as exc:
+        raise error(f"{source}: {validation_summary(exc)}") from None

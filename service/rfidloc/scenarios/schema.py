@@ -9,12 +9,12 @@ from typing import TYPE_CHECKING, Any, Self
 
 import numpy as np
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from rfidloc.core.pathloss import PathLossModel
 from rfidloc.sites import FloorMap, Site
 from rfidloc.wire import Epc, Identifier
-from rfidloc.yamldoc import DocumentError, parse_yaml, validation_summary
+from rfidloc.yamldoc import DocumentError, parse_yaml, validate_document
 
 if TYPE_CHECKING:
     from rfidloc.sim.motion import KidnappedRoute
@@ -341,12 +341,7 @@ def with_kidnap(
 
 def parse_scenario(doc: Any, *, source: str = "scenario") -> Scenario:
     """Validate a parsed document; raise :class:`ScenarioError` naming the field."""
-    if not isinstance(doc, dict):
-        raise ScenarioError(f"{source}: a scenario is a mapping, got {type(doc).__name__}")
-    try:
-        return Scenario.model_validate(doc)
-    except ValidationError as exc:
-        raise ScenarioError(f"{source}: {validation_summary(exc)}") from None
+    return validate_document(Scenario, doc, source, "a scenario", ScenarioError)
 
 
 def _data_dir() -> Any:
