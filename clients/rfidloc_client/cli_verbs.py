@@ -22,17 +22,14 @@ from rfidloc import wire
 
 CLEAR = "\x1b[H\x1b[2J"
 
+# The exit statuses of the client verbs (README, "First steps against the demo").
 EXIT_OK = 0
 EXIT_REFUSED = 1
+"""The service refused the request: unknown site or entity, bad token, invalid value."""
 EXIT_USAGE = 2
+"""Bad arguments or an invalid input file; nothing was sent (argparse's own status too)."""
 EXIT_UNREACHABLE = 3
-#: The exit statuses of the client verbs (README, "Commands").
-EXIT_STATUSES = {
-    EXIT_OK: "done",
-    EXIT_REFUSED: "the service refused the request (unknown site or entity, bad token, ...)",
-    EXIT_USAGE: "bad arguments or an invalid input file (nothing was sent)",
-    EXIT_UNREACHABLE: "no service answered at the URL",
-}
+"""No service answered at the URL."""
 
 NAMES_SHOWN = 8
 """An unknown site or entity error lists at most this many of the valid ones."""
@@ -200,8 +197,9 @@ def pose_table(poses: Iterable[wire.PoseMessage], now: float) -> str:
     return "\n".join(rows)
 
 
-def cmd_poses(args: argparse.Namespace, out: TextIO = sys.stdout) -> int:
+def cmd_poses(args: argparse.Namespace, out: TextIO | None = None) -> int:
     """Print the latest poses once, or keep a live table (``--watch``) from the WebSocket."""
+    out = out or sys.stdout  # looked up at call time (tests capture it)
     from rfidloc_client import RfidlocClient, SyncPoseStream
 
     kinds = args.kinds or None  # a list, checked by the parser (rfidloc.cli)
@@ -250,8 +248,9 @@ def cmd_poses(args: argparse.Namespace, out: TextIO = sys.stdout) -> int:
     return 0
 
 
-def cmd_sites(args: argparse.Namespace, out: TextIO = sys.stdout) -> int:
+def cmd_sites(args: argparse.Namespace, out: TextIO | None = None) -> int:
     """``sites list``, ``sites get S`` (YAML or JSON) and ``sites apply FILE``."""
+    out = out or sys.stdout  # looked up at call time (tests capture it)
     from rfidloc.sites import dump_site
     from rfidloc_client import RfidlocClient
 
@@ -274,8 +273,9 @@ def cmd_sites(args: argparse.Namespace, out: TextIO = sys.stdout) -> int:
     return 0
 
 
-def cmd_history(args: argparse.Namespace, out: TextIO = sys.stdout) -> int:
+def cmd_history(args: argparse.Namespace, out: TextIO | None = None) -> int:
     """Stored poses of one entity between ``--from`` and ``--to`` as CSV or JSON lines."""
+    out = out or sys.stdout  # looked up at call time (tests capture it)
     from rfidloc_client import RfidlocClient
 
     # one pose more than asked for tells whether the answer was cut at --limit
@@ -346,6 +346,7 @@ def cmd_bridge(args: argparse.Namespace) -> int:
         return 1
 
 
-def dump_json(obj: object, out: TextIO = sys.stdout) -> None:
+def dump_json(obj: object, out: TextIO | None = None) -> None:
     """Pretty JSON on ``out``."""
+    out = out or sys.stdout  # looked up at call time (tests capture it)
     print(json.dumps(obj, indent=2, default=str), file=out)

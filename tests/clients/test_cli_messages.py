@@ -6,6 +6,7 @@ Each command runs as a subprocess (``python -m rfidloc.cli``), as a person would
 
 from __future__ import annotations
 
+import json
 import signal
 import subprocess
 import sys
@@ -79,6 +80,13 @@ def test_refusals_name_what_is_wrong_and_list_the_valid_names(fed_service) -> No
     r = httpx.get(f"{url}/api/v1/sites/yard/poses", params={"kinds": "object,robots"})
     assert r.status_code == 422
     assert r.json()["detail"] == "kinds: unknown kind 'robots'; choose from robot, object, tag"
+    # and so does the WebSocket
+    from websockets.sync.client import connect
+
+    ws_url = url.replace("http", "ws") + "/api/v1/ws?kinds=robots"
+    with connect(ws_url, open_timeout=10) as ws:
+        first = json.loads(ws.recv(timeout=10))
+    assert first == {"type": "error", "detail": r.json()["detail"]}
 
 
 @pytest.mark.parametrize(

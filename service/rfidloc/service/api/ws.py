@@ -31,10 +31,11 @@ import json
 import threading
 import time
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, get_args
 
 from fastapi import APIRouter, WebSocket, WebSocketDisconnect, status
 
+from rfidloc import wire
 from rfidloc.service.api.deps import ServiceState, ws_read_allowed
 from rfidloc.service.engine import poses_filtered
 
@@ -217,6 +218,15 @@ async def pose_stream(websocket: WebSocket) -> None:
         _csv(params.get("kinds")),
         truth=state.settings.ws_truth and params.get("truth") in ("1", "true"),
     )
+    unknown = sorted(filt.kinds - set(get_args(wire.EntityKind)))
+    if unknown:  # as GET /poses does: refused, naming the valid kinds
+        await websocket.accept()
+        detail = f"kinds: unknown kind {unknown[0]!r}; choose from "
+        await websocket.send_json(
+            {"type": "error", "detail": detail + ", ".join(get_args(wire.EntityKind))}
+        )
+        await websocket.close(code=status.WS_1003_UNSUPPORTED_DATA, reason="unknown kind")
+        return
     queue: asyncio.Queue[tuple[str, Batch]] = asyncio.Queue(state.settings.ws_queue_max)
     await websocket.accept()
     cid = id(queue)
