@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import re
 from typing import Any
 
 TABLES = {
@@ -69,4 +70,4 @@ def test_terminal_output_is_a_summary_first_then_compact_tables(
     assert tables and max(len(ln) for ln in tables) <= 100
     # --markdown keeps the full form: every variant as its own column
     md = quick_reproduction["_markdown"]
-    assert "| row | metric | unit | paper | ours | ours/paper |" in md.replace(" | kld", "")
+    assert re.search(r"^\| row \| metric \| unit \| paper \| ours \| ours/paper \| \w", md, re.M)
