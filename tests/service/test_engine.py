@@ -183,7 +183,7 @@ def test_periodic_snapshots_let_a_crashed_engine_resume(tmp_path: Path) -> None:
         assert metrics.registry.get_sample_value("rfidloc_snapshots_restored_total") == 3
         runtime = other.site("lab")
         assert runtime is not None
-        assert runtime.slots[("hf_mcl", "r1")].adapter.updates == 5
+        assert runtime.slots[("hf_mcl", "r1")].feeder.updates == 5
         other_store.close()
     finally:
         engine.stop()
@@ -214,7 +214,7 @@ def test_replacing_a_site_under_load_loses_no_update(
     assert feeder_done.is_set() and engine.drain(20)
     runtime = engine.site("lab")
     assert runtime is not None
-    hf = runtime.slots[("hf_mcl", "r1")].adapter
+    hf = runtime.slots[("hf_mcl", "r1")].feeder
     assert hf.updates == 199  # every period closed by the next round, across replacements
     assert _dropped(metrics, "queue_full") == 0
     assert hf.last_seq == 198
@@ -235,7 +235,7 @@ def test_objects_of_one_reader_share_a_slot_and_actions_stay_per_object(tmp_path
         runtime = engine.site("lab")
         assert runtime is not None
         groups = [s for (k, _), s in runtime.slots.items() if k == "map_match"]
-        assert len(groups) == 1 and groups[0].adapter.routed_entities() == ["box", "crate"]
+        assert len(groups) == 1 and groups[0].feeder.routed_entities() == ["box", "crate"]
         rssi = {"B0B0001": -50.0, "B0B0002": -53.0, "B0B0003": -54.0}
         rssi |= {"C0C0001": -58.0, "C0C0002": -57.0, "C0C0003": -60.0}
         for seq in range(5):
@@ -243,9 +243,10 @@ def test_objects_of_one_reader_share_a_slot_and_actions_stay_per_object(tmp_path
             rnd = wire.ReadRound(reader_id="fix0", seq=seq, t=time.time(), antenna=1, reads=reads)
             engine.ingest("reads", wire.reads_key("lab", "fix0"), wire.encode(rnd))
         assert engine.drain(10.0)
-        assert {"box", "crate"} <= set(runtime.latest)
-        assert runtime.latest["box"]["x"] != runtime.latest["crate"]["x"]
-        group = groups[0].adapter
+        latest = engine.latest("lab")
+        assert {"box", "crate"} <= set(latest)
+        assert latest["box"]["x"] != latest["crate"]["x"]
+        group = groups[0].feeder
         before = group.for_entity("crate").matcher.estimate()
         engine.run_action(
             "lab", "map_match", group.entity_id, lambda a: a.for_entity("box").reset(), "box"
@@ -325,3 +326,38 @@ def test_shard_readers_partition_the_estimators_by_their_first_reader(tmp_path: 
         finally:
             store.close()
     assert sorted(seen) == sorted(every), "the shards together run each estimator once"
+
+
+def test_failures_are_counted_under_the_channel_of_the_job(tmp_path: Path) -> None:
+    """An odometry update that raises is an ``odom`` drop, an idle tick that raises a
+    ``tick`` one; neither is filed under ``reads``."""
+    parts = _engine(tmp_path, workers=1, history_flush_s=0.05)
+    engine, store, metrics = parts[0], parts[1], parts[2]
+
+    def broken(*_: object) -> set[str]:
+        raise RuntimeError("estimator failed")
+
+    def count(channel: str) -> float:
+        labels = {"channel": channel, "reason": "estimator_error"}
+        return metrics.registry.get_sample_value("rfidloc_dropped_total", labels) or 0.0
+
+    try:
+        engine.start([load_site(LAB)])
+        runtime = engine.site("lab")
+        assert runtime is not None
+        hf = runtime.slots[("hf_mcl", "r1")].feeder
+        hf.on_odometry = broken  # type: ignore[method-assign]
+        hf.tick = broken  # type: ignore[method-assign]
+        t = time.time()
+        odom = wire.Odometry(robot_id="r1", seq=1, t=t, dx=0.01, dy=0.0, dtheta=0.0)
+        engine.submit("odom", wire.odom_key("lab", "r1"), wire.encode(odom))
+        assert engine.drain(10)
+        assert (count("odom"), count("reads"), count("tick")) == (1.0, 0.0, 0.0)
+        engine.submit("reads", wire.reads_key("lab", "hf0"), _hf(1, t))  # opens a period
+        deadline = time.monotonic() + 10
+        while count("tick") == 0 and time.monotonic() < deadline:
+            time.sleep(0.02)  # the housekeeping tick closes it after two idle periods
+        assert count("tick") >= 1.0 and count("reads") == 0.0
+    finally:
+        engine.stop()
+        store.close()

@@ -10,7 +10,7 @@ import sys
 import time
 from collections import defaultdict
 from pathlib import Path
-from typing import Any
+from typing import Any, TextIO
 
 from rfidloc.reproduce.common import PaperResult, Progress, Row
 
@@ -190,7 +190,7 @@ def compact_table(rows: list[Row]) -> str:
     return "\n".join(out)
 
 
-def print_results(results: list[PaperResult], out=sys.stdout) -> None:
+def print_results(results: list[PaperResult], out: TextIO = sys.stdout) -> None:
     """The summary of every paper first, then each paper's tables in compact form."""
     print("Summary", file=out)
     for res in results:

@@ -42,12 +42,14 @@ from rfidloc.core.planning import (
     separation_remark1,
 )
 from rfidloc.core.types import Status
-from rfidloc.reproduce.common import PaperResult, Progress, Row
+from rfidloc.estimation.map_match import PLUGIN as MAP_MATCH
+from rfidloc.reproduce.common import Paper, PaperResult, Progress, Row
 from rfidloc.sim.rssi import Channel, world_tags
 
 FloatArray = NDArray[np.float64]
-PAPER = "saab"
-VARIANTS = ("faithful", "refine", "temporal", "refine+temporal", "posterior", "posterior+temporal")
+PAPER: Paper = "saab"
+VARIANTS = tuple(MAP_MATCH.variants)
+"""The faithful matcher and its named improvements, in that order."""
 P_R_D0_DBM = -40.0  # any value: the map and the simulation share it
 
 
@@ -161,8 +163,8 @@ def _example1(
             # single-sample variants on the first objects: same readings for each
             sub_cfgs = {
                 "faithful-subset": cfg,
-                "refine": cfg.model_copy(update={"variant": "refine"}),
-                "posterior": cfg.model_copy(update={"variant": "posterior"}),
+                "refine": MAP_MATCH.with_variant(cfg, "refine"),
+                "posterior": MAP_MATCH.with_variant(cfg, "posterior"),
             }
             sub = true[:n_refine]
             mean = channel.mean_rss(world_tags(cfg.tags_xy, sub))
@@ -172,7 +174,7 @@ def _example1(
                 for _ in range(20):  # Remark 3: retry until a valid match
                     reading = channel.sample(mean[i], rng)
                     for mt in ms.values():
-                        mt.update_observation(reading)
+                        mt.update_observation(reading.tolist())
                     if ms["faithful-subset"].status is Status.CONVERGED:
                         break
                 for v, mt in ms.items():
@@ -418,7 +420,7 @@ def _section6(
                 sigma_db=1.0,
                 delta_p_db=1.0,
             )
-            cfgs = {v: base.model_copy(update={"variant": v}) for v in VARIANTS}
+            cfgs = {v: MAP_MATCH.with_variant(base, v) for v in VARIANTS}
             poses, _ = sec6_true_poses(m_tags, sep_cm / 100, spots)
             true = np.tile(poses, (trials, 1))
             rng = np.random.default_rng([seed, 6, sep_cm, m_tags])
