@@ -253,8 +253,10 @@ def cmd_sites(args: argparse.Namespace, out: TextIO | None = None) -> int:
     out = out or sys.stdout  # looked up at call time (tests capture it)
     from rfidloc.sites import dump_site
     from rfidloc_client import RfidlocClient
+    from rfidloc_client.rest import DEFAULT_TIMEOUT_S
 
-    with RfidlocClient(args.url, args.token) as api:
+    timeout = SITE_APPLY_TIMEOUT_S if args.sites_verb == "apply" else DEFAULT_TIMEOUT_S
+    with RfidlocClient(args.url, args.token, timeout_s=timeout) as api:
         if args.sites_verb == "apply":
             result = api.put_site(args.file)
             verb = "created" if result.created else "updated"
@@ -271,6 +273,11 @@ def cmd_sites(args: argparse.Namespace, out: TextIO | None = None) -> int:
                     file=out,
                 )
     return 0
+
+
+SITE_APPLY_TIMEOUT_S = 120.0
+"""``sites apply`` waits this long: the service builds the site's estimators (a map
+matcher's power map, a floor map's index) before it answers."""
 
 
 def cmd_history(args: argparse.Namespace, out: TextIO | None = None) -> int:

@@ -4,8 +4,8 @@
 and the models disagree. Everything is read from the schema: each model reachable from
 :class:`rfidloc.sites.Site` (its docstring, and per field the type, default, constraints and
 description), the unit from the field's name (the project's ``_m``, ``_s``, ``_dbm``, ...
-suffixes), and for every estimator kind the fields of its config class that
-``estimator.params`` and ``variants[].params`` may set.
+suffixes), and for every estimator kind in the registry (:data:`rfidloc.estimation.ESTIMATORS`)
+the fields of its config class that ``estimator.params`` and ``variants[].params`` may set.
 """
 
 from __future__ import annotations
@@ -15,7 +15,7 @@ import json
 import re
 import sys
 import typing
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -23,7 +23,7 @@ from pydantic import BaseModel
 from pydantic.fields import FieldInfo
 from pydantic_core import PydanticUndefined
 
-from rfidloc.sites import EstimatorKind, Site
+from rfidloc.sites import Site
 
 COMMAND = "python -m rfidloc.site_format docs/site-format.md"
 
@@ -172,15 +172,10 @@ def model_table(model: type[BaseModel], shown_name: str | None = None) -> str:
 
 
 def _estimator_configs() -> dict[str, type[BaseModel]]:
-    """Each estimator kind's config class: the fields ``params`` may set."""
-    config_class: Callable[[Any], type[BaseModel]]
-    try:
-        from rfidloc.estimation.adapters import (  # type: ignore[import-not-found]
-            _config_class as config_class,
-        )
-    except ImportError:
-        from rfidloc.service.adapters import _config_class as config_class
-    return {kind: config_class(kind) for kind in typing.get_args(EstimatorKind)}
+    """Each registered estimator kind's config class: the fields ``params`` may set."""
+    from rfidloc.estimation import ESTIMATORS
+
+    return {kind: plugin.config_class for kind, plugin in ESTIMATORS.items()}
 
 
 def document() -> str:
@@ -208,17 +203,20 @@ def document() -> str:
         "",
     ]
     parts += [model_table(m) + "\n" for m in models]
+    configs = _estimator_configs()
     parts += [
         "## Estimator parameters",
         "",
-        "`estimator.params` (of a robot's estimator or an object) and `variants[].params` "
+        "The estimator kinds a `kind` field may name are the registered ones: "
+        + ", ".join(f"`{kind}`" for kind in configs)
+        + ". `estimator.params` (of a robot's estimator or an object) and `variants[].params` "
         "override fields of the estimator's own config; a variant's params are applied "
         "first, the entity's own on top. Fields the site itself determines (tags, antenna "
         "poses, the floor map) are filled in from the site.",
         "",
     ]
     documented = set(models)
-    for kind, config in _estimator_configs().items():
+    for kind, config in configs.items():
         parts += [model_table(config, f"{kind}: {config.__name__}") + "\n"]
         for model in reachable_models(config)[1:]:  # their nested settings, once each
             if model not in documented:

@@ -78,7 +78,7 @@ SITE_FORMAT = ROOT / "docs" / "site-format.md"
 
 
 def _kinds(path: Path) -> set[str]:
-    from rfidloc.service.adapters import resolve_site
+    from rfidloc.estimation import resolve_site
     from rfidloc.sites import load_site
 
     return {spec.kind for spec in resolve_site(load_site(path))}  # builds every config
@@ -92,16 +92,14 @@ def test_every_example_site_loads_and_builds_its_estimators() -> None:
 
 
 def test_there_is_a_minimal_example_site_per_estimator_kind() -> None:
-    from typing import get_args
-
-    from rfidloc.sites import EstimatorKind
+    from rfidloc.estimation import ESTIMATORS
 
     single = {}
     for path in sorted(EXAMPLES.glob("*.yaml")):
         kinds = _kinds(path)
         if len(kinds) == 1:
             single.setdefault(kinds.pop(), path)
-    missing = set(get_args(EstimatorKind)) - set(single)
+    missing = set(ESTIMATORS) - set(single)
     assert not missing, f"examples/sites/ needs a minimal site for {sorted(missing)}"
 
 
