@@ -39,7 +39,8 @@ def scenario_service(
     checks off (needed when emulators run faster than real time)."""
     site_path = workdir / f"{scenario.site.name}.site.yaml"
     site_path.write_text(site_yaml(scenario), encoding="utf-8")
-    env = {"RFIDLOC_SEED": str(seed)}
+    # the scenario's emulators publish truth: the dashboard draws it as ghosts
+    env = {"RFIDLOC_SEED": str(seed), "RFIDLOC_WS_TRUTH": "true"}
     if accept_any_time:
         env |= {"RFIDLOC_MAX_FUTURE_S": "0", "RFIDLOC_MAX_AGE_S": "0"}
     return ServeProcess(

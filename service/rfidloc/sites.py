@@ -30,6 +30,7 @@ from rfidloc.core.antenna import AntennaPattern
 from rfidloc.core.hf import lattice_pitch
 from rfidloc.core.pathloss import PathLossModel
 from rfidloc.wire import Epc, Identifier
+from rfidloc.yamldoc import parse_yaml, validate_document
 
 if TYPE_CHECKING:
     from rfidloc.estimation.base import EstimatorPlugin
@@ -650,9 +651,15 @@ def _check_variant(where: str, spec: EstimatorSpec, variants: dict[str, VariantS
 
 
 def load_site(path: str | Path) -> Site:
-    """Read and validate a site YAML (or JSON) file."""
-    doc = yaml.safe_load(Path(path).read_text(encoding="utf-8"))
-    return Site.model_validate(doc)
+    """Read and validate a site YAML (or JSON) file.
+
+    Raises :class:`rfidloc.yamldoc.DocumentError` (a ValueError) with one line naming the
+    file and the line and column (syntax) or the field (schema), and OSError when it cannot
+    be read.
+    """
+    path = Path(path)
+    doc = parse_yaml(path.read_text(encoding="utf-8"), str(path))
+    return validate_document(Site, doc, str(path), "a site (name, readers, ...)")
 
 
 def dump_site(site: Site) -> str:

@@ -10,7 +10,7 @@ import io
 import json
 from collections.abc import Callable
 from datetime import UTC, datetime
-from typing import Annotated, Any, Literal, TypeVar
+from typing import Annotated, Any, Literal, TypeVar, get_args
 
 from fastapi import APIRouter, Depends, HTTPException, Query, Request, Response, status
 from fastapi.concurrency import run_in_threadpool
@@ -112,6 +112,13 @@ def latest_poses(
 ) -> list[wire.PoseMessage]:
     """The latest pose of every entity that has one."""
     wanted = set(kinds.split(",")) if kinds else None
+    valid = get_args(wire.EntityKind)
+    unknown = sorted((wanted or set()) - set(valid))
+    if unknown:
+        raise HTTPException(
+            status.HTTP_422_UNPROCESSABLE_CONTENT,
+            f"kinds: unknown kind {unknown[0]!r}; choose from {', '.join(valid)}",
+        )
     return [wire.PoseMessage.model_validate(p) for p in facade.latest_poses(runtime, wanted)]
 
 
