@@ -121,7 +121,12 @@ class ReadRound(_Message):
 class QueuedRound:
     """A validated :class:`ReadRound` as it waits in an estimator's queue: the fields the
     estimators use, each read an ``(epc, rssi_dbm)`` pair. It holds 6-13x less memory than
-    the models it comes from (docs/reliability.md, "Compact queued rounds")."""
+    the models it comes from (docs/reliability.md, "Compact queued rounds").
+
+    ``phase_rad``, ``channel_mhz`` and ``count`` run parallel to ``reads`` (one entry per
+    read, in the same order); each is None as a whole when no read of the round carries it
+    (``count``: when every read has the default count 1), so rounds without phase stay as
+    compact as before."""
 
     reader_id: str
     seq: int
@@ -129,12 +134,29 @@ class QueuedRound:
     antenna: int
     tx_power_dbm: float | None
     reads: tuple[tuple[str, float | None], ...]
+    phase_rad: tuple[float | None, ...] | None = None
+    channel_mhz: tuple[float | None, ...] | None = None
+    count: tuple[int, ...] | None = None
 
     @classmethod
     def of(cls, rnd: ReadRound) -> QueuedRound:
-        """The queued form of ``rnd`` (its phase, channel and seen count are not used)."""
-        reads = tuple([(r.epc, r.rssi_dbm) for r in rnd.reads])
-        return cls(rnd.reader_id, rnd.seq, rnd.t, rnd.antenna, rnd.tx_power_dbm, reads)
+        """The queued form of ``rnd``."""
+        reads = rnd.reads
+        pairs = tuple([(r.epc, r.rssi_dbm) for r in reads])
+        phases = [r.phase_rad for r in reads]
+        channels = [r.channel_mhz for r in reads]
+        counts = [r.count for r in reads]
+        return cls(
+            rnd.reader_id,
+            rnd.seq,
+            rnd.t,
+            rnd.antenna,
+            rnd.tx_power_dbm,
+            pairs,
+            tuple(phases) if any(p is not None for p in phases) else None,
+            tuple(channels) if any(c is not None for c in channels) else None,
+            tuple(counts) if any(c != 1 for c in counts) else None,
+        )
 
 
 class Odometry(_Message):

@@ -54,6 +54,23 @@ def test_a_queued_round_keeps_what_the_estimators_use() -> None:
         rnd.tx_power_dbm,
     )
     assert queued.reads == (("E200ABCD", -61.5), ("E2000001", None))
+    assert queued.count == (2, 1)
+    assert queued.phase_rad is None and queued.channel_mhz is None  # no read carries them
+
+
+def test_a_queued_round_keeps_phase_channel_and_count_parallel_to_its_reads() -> None:
+    reads = [
+        {"epc": "e200abcd", "rssi_dbm": -61.5, "phase_rad": 1.25, "channel_mhz": 915.25},
+        {"epc": "E2000001", "rssi_dbm": -70.0, "channel_mhz": 902.75},
+    ]
+    (rnd,) = wire.decode_reads(json.dumps(_round(reads=reads)).encode())
+    queued = wire.QueuedRound.of(rnd)
+    assert queued.reads == (("E200ABCD", -61.5), ("E2000001", -70.0))
+    assert queued.phase_rad == (1.25, None)
+    assert queued.channel_mhz == (915.25, 902.75)
+    assert queued.count is None  # every read seen once: the default, left out
+    empty = wire.QueuedRound.of(wire.ReadRound(reader_id="r", seq=1, t=1.0, antenna=1))
+    assert (empty.reads, empty.phase_rad, empty.channel_mhz, empty.count) == ((), None, None, None)
 
 
 def test_a_batch_is_a_list_of_rounds_and_an_empty_round_is_valid() -> None:
