@@ -1,0 +1,242 @@
+"""The log formats by name, the guess when none is given, and :func:`read_log`.
+
+:func:`read_log` reads every data file of a LOG with one format, then orders the whole log
+in time: files by their first time (their natural name order when they carry none, or when
+times tie), rows within a file by time, files that overlap merged by time (noted). It then
+numbers the messages (``seq`` per reader and per robot, from 1, in that order; a JSON-lines
+log keeps its recorded ``seq``) and turns a track's positions into odometry (``dx``: the
+change of position since the previous one, from 0).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any, Protocol
+
+import yaml
+from pydantic import ValidationError
+
+from rfidloc import wire
+from rfidloc.logs.impinj import ImpinjIotReader, SpeedwayConnectReader, json_values
+from rfidloc.logs.jsonl import parse_jsonl
+from rfidloc.logs.model import (
+    Drops,
+    Log,
+    LogDropReason,
+    LogError,
+    LogItem,
+    RawEvent,
+    RawPosition,
+    RawRound,
+    SourceSpan,
+)
+from rfidloc.logs.sources import SourceFile, log_name, open_log
+from rfidloc.logs.tabular import PRESETS, CsvReader, csv_format
+
+
+class FormatReader(Protocol):
+    """Reads one file of a LOG: its raw events and its row count, drops counted."""
+
+    name: str
+    suffixes: tuple[str, ...]
+
+    def read(self, file: SourceFile, index: int, drops: Drops) -> tuple[list[RawEvent], int]: ...
+
+
+class JsonlReader:
+    """The project's own JSON-lines format (:mod:`rfidloc.logs.jsonl`)."""
+
+    name = "jsonl"
+    suffixes = (".jsonl", ".ndjson", ".json")
+
+    def read(self, file: SourceFile, index: int, drops: Drops) -> tuple[list[RawEvent], int]:
+        """The file's wire messages as they were recorded."""
+        items, n = parse_jsonl(file, drops)
+        return list(items), n
+
+
+FORMATS = ("jsonl", *PRESETS, "speedway-connect", "impinj-iot")
+"""Every format name ``--format`` takes (or a YAML file of a CSV format)."""
+
+_CSV_SUFFIXES = (".csv", ".tsv")
+_JSON_SUFFIXES = (".jsonl", ".ndjson", ".json")
+
+# header columns that identify a CSV preset, most specific first
+_HEADER_RULES: list[tuple[str, frozenset[str]]] = [
+    ("adarf", frozenset({"epc", "antennaIndex", "frequency", "RSSI", "phase", "x"})),
+    (
+        "rfid-locate",
+        frozenset({"timestamp", "antenna", "rssi", "epc", "phase_angle", "channel_index"}),
+    ),
+    ("sllurp-csv", frozenset({"timestamp", "reader", "antenna", "rssi", "epc"})),
+    ("csv", frozenset({"t", "epc"})),
+]
+
+
+def resolve_format(spec: str, *, reader_id: str = "reader") -> FormatReader:
+    """The reader of format ``spec``: a name of :data:`FORMATS` or a CSV format YAML file."""
+    if spec == "jsonl":
+        return JsonlReader()
+    if spec == "speedway-connect":
+        return SpeedwayConnectReader(reader_id)
+    if spec == "impinj-iot":
+        return ImpinjIotReader(reader_id)
+    if spec in PRESETS:
+        return CsvReader(PRESETS[spec])
+    path = Path(spec)
+    if path.suffix.lower() in (".yaml", ".yml") and path.is_file():
+        try:
+            doc = yaml.safe_load(path.read_text(encoding="utf-8")) or {}
+            if not isinstance(doc, dict):
+                raise ValueError("a CSV format is a mapping of fields")
+            return CsvReader(csv_format(doc))
+        except (ValidationError, ValueError, yaml.YAMLError) as exc:
+            raise LogError(f"format file {path}: {exc}") from None
+    raise LogError(f"format {spec!r}: none of {', '.join(FORMATS)}, nor a CSV format YAML file")
+
+
+def guess_format(file: SourceFile) -> str:
+    """The format of a data file from its name and first line (header or first value)."""
+    if file.suffix in _CSV_SUFFIXES:
+        header = set(CsvReader(PRESETS["csv"]).header(file))
+        for name, needed in _HEADER_RULES:
+            if needed <= header:
+                return name
+        raise LogError(
+            f"{file.name}: cannot guess the CSV format from its header {sorted(header)}; "
+            f"give --format (one of {', '.join(FORMATS)}, or a CSV format YAML file)"
+        )
+    if file.suffix in _JSON_SUFFIXES:
+        head = SourceFile(file.name, file.data[: 1 << 20].decode("utf-8", "replace").encode())
+        first = next(json_values(head, Drops()), (0, None))[1]
+        if isinstance(first, dict):
+            if "channel" in first and ("message" in first or first.get("channel") == "meta"):
+                return "jsonl"
+            if {"tagInventoryEvent", "TagInventoryEvent", "eventType"} & set(first):
+                return "impinj-iot"
+            if {"tag_reads", "isHeartBeat", "antennaPort"} & set(first):
+                return "speedway-connect"
+        raise LogError(
+            f"{file.name}: cannot guess the JSON format from its first value; give --format "
+            "(jsonl, speedway-connect or impinj-iot)"
+        )
+    raise LogError(
+        f"{file.name}: cannot guess the format of a {file.suffix or 'suffix-less'} file; "
+        f"give --format (one of {', '.join(FORMATS)})"
+    )
+
+
+def read_log(path: str | Path, fmt: str | None = None, *, reader_id: str | None = None) -> Log:
+    """Read a LOG (file, folder or tar archive) into time-ordered wire messages.
+
+    ``fmt`` None guesses the format from the first data file. ``reader_id`` replaces every
+    round's reader id (a log whose reader the site names differently).
+    """
+    path = Path(path)
+    files = open_log(path)
+    data_suffixes = _CSV_SUFFIXES + _JSON_SUFFIXES
+    if fmt is None:
+        first = next((f for f in files if f.suffix in data_suffixes), None)
+        if first is None:
+            raise LogError(f"{path}: no data file (.csv, .tsv, .json, .jsonl, .ndjson) in it")
+        fmt = guess_format(first)
+    reader = resolve_format(fmt, reader_id=reader_id or "reader")
+    data = [f for f in files if f.suffix in reader.suffixes]
+    ignored = [f.name for f in files if f.suffix not in reader.suffixes]
+    if not data:
+        raise LogError(f"{path}: no file of format {reader.name} ({', '.join(reader.suffixes)})")
+    drops = Drops()
+    per_file: list[tuple[SourceFile, list[RawEvent], int]] = []
+    for index, file in enumerate(data):
+        events, rows = reader.read(file, index, drops)
+        per_file.append((file, events, rows))
+    log = Log(log_name(path), reader.name, [], [], drops, ignored)
+    _assemble(log, per_file, reader_id)
+    return log
+
+
+def _assemble(
+    log: Log, per_file: Sequence[tuple[SourceFile, list[RawEvent], int]], reader_id: str | None
+) -> None:
+    """Order the files and their events in time, number them, make odometry of positions."""
+    order = sorted(
+        range(len(per_file)),
+        key=lambda i: (per_file[i][1][0].t if per_file[i][1] else math.inf, i),
+    )
+    tagged: list[tuple[RawEvent, str]] = []
+    last_t = -math.inf
+    for i in order:
+        file, events, rows = per_file[i]
+        log.sources.append(SourceSpan(file.name, rows=rows))
+        if events and events[0].t < last_t:
+            log.notes.append(f"{file.name} overlaps the file before it in time: merged by time")
+        if events:
+            last_t = max(last_t, events[-1].t)
+        tagged += [(e, file.name) for e in events]
+    tagged.sort(key=lambda pair: pair[0].t)  # stable: a merge when files overlap
+    spans = {s.name: s for s in log.sources}
+    seqs: dict[str, int] = {}
+    where: dict[str, float] = {}
+    for event, name in tagged:
+        item = _item(event, name, seqs, where, reader_id, log.drops)
+        if item is None:
+            continue
+        log.items.append(item)
+        span = spans[name]
+        span.t_first = item.t if span.t_first is None else span.t_first
+        span.t_last = item.t
+        if item.channel == "odom":
+            span.odometry += 1
+        rounds = item.rounds()
+        span.rounds += len(rounds)
+        span.reads += sum(len(r.reads) for r in rounds)
+
+
+def _item(
+    event: RawEvent,
+    source: str,
+    seqs: dict[str, int],
+    where: dict[str, float],
+    reader_id: str | None,
+    drops: Drops,
+) -> LogItem | None:
+    if isinstance(event, LogItem):
+        if reader_id is None:
+            return event
+        msg: Any = event.message
+        if isinstance(msg, tuple):
+            msg = tuple(r.model_copy(update={"reader_id": reader_id}) for r in msg)
+        elif isinstance(msg, wire.ReadRound):
+            msg = msg.model_copy(update={"reader_id": reader_id})
+        return LogItem(msg, event.source)
+    if isinstance(event, RawRound):
+        reader = reader_id or event.round.reader_id
+        seq = seqs[f"reader/{reader}"] = seqs.get(f"reader/{reader}", 0) + 1
+        r = event.round  # validated when parsed: numbered without validating it again
+        rnd = wire.ReadRound.model_construct(
+            v=1,
+            reader_id=reader,
+            seq=seq,
+            t=r.t,
+            antenna=r.antenna,
+            tx_power_dbm=r.tx_power_dbm,
+            reads=r.reads,
+        )
+        return LogItem(rnd, source)
+    assert isinstance(event, RawPosition)
+    dx = event.x - where.get(event.robot_id, 0.0)
+    where[event.robot_id] = event.x
+    if dx == 0.0:
+        return None
+    key = f"robot/{event.robot_id}"
+    try:
+        odom = wire.Odometry(
+            robot_id=event.robot_id, seq=seqs.get(key, 0) + 1, t=event.t, dx=dx, dy=0.0, dtheta=0.0
+        )
+    except ValidationError as exc:
+        drops.add(LogDropReason.INVALID_FIELD, f"{source}: odometry {exc.errors()[0]['msg']}")
+        return None
+    seqs[key] = odom.seq
+    return LogItem(odom, source)

@@ -1,0 +1,315 @@
+"""Ground truth files turned into :class:`wire.Truth` messages aligned with a log's rounds.
+
+The file a round came from decides which truth applies: every truth message of a file is
+stamped with the time of that file's first message (its epoch), so the evaluation's "latest
+truth at or before the pose's time" picks it for the file's rounds. Three layouts are read
+(the keys decide):
+
+- ``experiments`` (AdaRF): per experiment (the archive's or folder's name) ``tags`` (``epc``,
+  ``x``, ``y``) and ``antenna.apertures`` (``file``, ``x``, ``y``). Per aperture file: the
+  track robot's pose (the aperture, heading 0: the robot moves along its own x axis, which
+  is the world's, as the ``adarf`` reader's odometry says), and, at the experiment's first
+  file, every tag's world position.
+- ``tests`` (RFID-Locate): per test ``tag.epc`` and ``files`` (``file`` with ``x``, ``y``, or
+  with ``distance_m``: the tag that far along the boresight of the test's ``antenna.port``,
+  posed by the site when one is given, else at the origin facing +x).
+- ``truth`` (anyone's own log): a list of ``{"entity", "kind", "x", "y", "theta"}`` entries,
+  each with ``"file"`` (from that file's first message), ``"t"`` (from that time, the log's
+  own clock) or neither (from the log's start).
+
+Names follow the site when one is given: a tag is ``EPC`` (world frame) and, for every robot
+tracking tags, ``{robot}/tags/{EPC}``; the robot is the site's robot carrying the reader
+(``track`` without a site); every site object whose tags all have a true position gets its
+own truth, its pose fitted to those positions (least squares, Umeyama's 2D rotation).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
+
+from rfidloc import wire
+from rfidloc.logs.model import Log, LogError, LogItem
+from rfidloc.sites import Site
+
+DEFAULT_ROBOT = "track"
+
+
+class _Loose(BaseModel):
+    model_config = ConfigDict(extra="ignore")
+
+
+class _Tag(_Loose):
+    epc: wire.Epc
+    x: float
+    y: float
+
+
+class _Aperture(_Loose):
+    file: str
+    x: float
+    y: float = 0.0
+
+
+class _ApertureAntenna(_Loose):
+    port: int = 1
+    apertures: list[_Aperture] = Field(default_factory=list)
+
+
+class _Experiment(_Loose):
+    archive: str | None = None
+    tags: list[_Tag] = Field(default_factory=list)
+    antenna: _ApertureAntenna = Field(default_factory=_ApertureAntenna)
+
+
+class _TestTag(_Loose):
+    epc: wire.Epc
+
+
+class _TestFile(_Loose):
+    file: str
+    x: float | None = None
+    y: float | None = None
+    distance_m: float | None = None
+
+
+class _TestAntenna(_Loose):
+    port: int = 1
+
+
+class _Test(_Loose):
+    archive: str | None = None
+    tag: _TestTag
+    files: list[_TestFile] = Field(default_factory=list)
+    antenna: _TestAntenna = Field(default_factory=_TestAntenna)
+
+
+class TruthEntry(BaseModel):
+    """One entry of the generic layout: where an entity is from a file, a time or the start."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    entity: str = Field(min_length=1, max_length=300)
+    kind: wire.EntityKind
+    x: float
+    y: float
+    theta: float | None = None
+    file: str | None = Field(default=None, description="from this file's first message")
+    t: float | None = Field(default=None, description="from this time (the log's clock)")
+
+
+class TruthDocument(BaseModel):
+    """The generic layout: ``{"truth": [TruthEntry, ...]}``."""
+
+    model_config = ConfigDict(extra="ignore")
+    truth: list[TruthEntry]
+
+
+Layout = Literal["experiments", "tests", "truth"]
+
+
+@dataclass
+class Truths:
+    """The truth messages of a log and the files that had none."""
+
+    items: list[LogItem]
+    missing: list[str]
+
+
+def load_truth(path: str | Path) -> dict[str, Any]:
+    """A truth file as JSON; ``LogError`` names the file when it is no JSON object."""
+    path = Path(path)
+    try:
+        doc = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise LogError(f"truth file {path}: {exc}") from None
+    if not isinstance(doc, dict) or not ({"experiments", "tests", "truth"} & set(doc)):
+        raise LogError(
+            f"truth file {path}: none of the layouts 'experiments', 'tests', 'truth' "
+            "(docs/replay.md)"
+        )
+    return doc
+
+
+def truth_messages(doc: dict[str, Any], log: Log, site: Site | None = None) -> Truths:
+    """The truth of ``log`` from a truth document, one epoch per file (module docstring)."""
+    try:
+        if "experiments" in doc:
+            return _experiments(doc["experiments"], log, site)
+        if "tests" in doc:
+            return _tests(doc["tests"], log, site)
+        return _generic(TruthDocument.model_validate(doc), log)
+    except ValidationError as exc:
+        err = exc.errors()[0]
+        where = ".".join(str(p) for p in err["loc"])
+        raise LogError(f"truth: {where}: {err['msg']}") from None
+
+
+def _epochs(log: Log) -> dict[str, float]:
+    """Each file's first time, by its ``group/file`` name."""
+    return {s.name: s.t_first for s in log.sources if s.t_first is not None}
+
+
+def _group_of(name: str) -> tuple[str, str]:
+    group, _, rest = name.partition("/")
+    return group, rest.rsplit("/", 1)[-1]
+
+
+def _pick(table: dict[str, Any], group: str) -> Any | None:
+    """The experiment or test of a group: by key, by its archive's name, else the only one."""
+    if group in table:
+        return table[group]
+    for value in table.values():
+        archive = value.get("archive") if isinstance(value, dict) else None
+        if isinstance(archive, str) and archive.split(".", 1)[0] == group:
+            return value
+    return next(iter(table.values())) if len(table) == 1 else None
+
+
+def _robot(site: Site | None, port: int) -> str:
+    """The site's robot carrying a reader with antenna ``port`` (else the only robot)."""
+    if site is None:
+        return DEFAULT_ROBOT
+    for reader in site.readers:
+        if reader.robot is not None and reader.antenna(port) is not None:
+            return reader.robot
+    return site.robots[0].id if len(site.robots) == 1 else DEFAULT_ROBOT
+
+
+def _trackers(site: Site | None, default: list[str]) -> list[str]:
+    """The robots tracking tags relative to themselves (``default`` without a site)."""
+    return [r.id for r in site.robots if r.estimator("uhf_tag_pf")] if site else default
+
+
+def _tag_truths(robots: list[str], epc: str, t: float, x: float, y: float) -> list[wire.Truth]:
+    """A tag in the world frame, under its EPC and as each robot's ``{robot}/tags/{EPC}``."""
+    out = [wire.Truth(entity_id=epc, kind="tag", t=t, x=x, y=y)]
+    out += [
+        wire.Truth(entity_id=wire.tag_entity_id(r, epc), kind="tag", t=t, x=x, y=y) for r in robots
+    ]
+    return out
+
+
+def object_pose(
+    frame_xy: list[tuple[float, float]], world_xy: list[tuple[float, float]]
+) -> tuple[float, float, float]:
+    """The pose (x, y, theta) that maps object-frame tag positions onto world ones, in the
+    least-squares sense (Umeyama 1991, the 2D rotation of the centred cross-covariance)."""
+    n = len(frame_xy)
+    px = sum(p[0] for p in frame_xy) / n
+    py = sum(p[1] for p in frame_xy) / n
+    qx = sum(q[0] for q in world_xy) / n
+    qy = sum(q[1] for q in world_xy) / n
+    sxx = sum((p[0] - px) * (q[0] - qx) for p, q in zip(frame_xy, world_xy, strict=True))
+    syy = sum((p[1] - py) * (q[1] - qy) for p, q in zip(frame_xy, world_xy, strict=True))
+    sxy = sum((p[0] - px) * (q[1] - qy) for p, q in zip(frame_xy, world_xy, strict=True))
+    syx = sum((p[1] - py) * (q[0] - qx) for p, q in zip(frame_xy, world_xy, strict=True))
+    theta = math.atan2(sxy - syx, sxx + syy)
+    c, s = math.cos(theta), math.sin(theta)
+    return qx - (c * px - s * py), qy - (s * px + c * py), theta
+
+
+def _object_truths(site: Site | None, t: float, tags: dict[str, tuple[float, float]]) -> list:
+    out: list[wire.Truth] = []
+    for obj in site.objects if site else []:
+        if obj.tags and all(tag.epc in tags for tag in obj.tags):
+            frame = [(tag.x, tag.y) for tag in obj.tags]
+            x, y, theta = object_pose(frame, [tags[tag.epc] for tag in obj.tags])
+            out.append(wire.Truth(entity_id=obj.id, kind="object", t=t, x=x, y=y, theta=theta))
+    return out
+
+
+def _experiments(table: dict[str, Any], log: Log, site: Site | None) -> Truths:
+    items: list[LogItem] = []
+    missing: list[str] = []
+    started: set[str] = set()
+    for name, t in _epochs(log).items():
+        group, file = _group_of(name)
+        raw = _pick(table, group)
+        if raw is None:
+            missing.append(name)
+            continue
+        exp = _Experiment.model_validate(raw)
+        robot = _robot(site, exp.antenna.port)
+        msgs: list[wire.Truth] = []
+        if group not in started:  # static tags: once, at the experiment's first file
+            started.add(group)
+            for tag in exp.tags:
+                msgs += _tag_truths(_trackers(site, [robot]), tag.epc, t, tag.x, tag.y)
+            msgs += _object_truths(site, t, {tag.epc: (tag.x, tag.y) for tag in exp.tags})
+        aperture = next((a for a in exp.antenna.apertures if a.file == file), None)
+        if aperture is None:
+            missing.append(name)
+        else:
+            msgs.append(
+                wire.Truth(
+                    entity_id=robot, kind="robot", t=t, x=aperture.x, y=aperture.y, theta=0.0
+                )
+            )
+        items += [LogItem(m, name) for m in msgs]
+    return Truths(items, missing)
+
+
+def _boresight(site: Site | None, port: int) -> tuple[float, float, float]:
+    """The world pose of the fixed antenna on ``port`` (the origin facing +x by default)."""
+    for reader in site.readers if site else []:
+        antenna = reader.antenna(port)
+        if reader.robot is None and antenna is not None:
+            return antenna.pose.x, antenna.pose.y, antenna.pose.theta
+    return 0.0, 0.0, 0.0
+
+
+def _tests(table: dict[str, Any], log: Log, site: Site | None) -> Truths:
+    items: list[LogItem] = []
+    missing: list[str] = []
+    for name, t in _epochs(log).items():
+        group, file = _group_of(name)
+        raw = _pick(table, group)
+        entry = None
+        if raw is not None:
+            test = _Test.model_validate(raw)
+            entry = next((f for f in test.files if f.file == file), None)
+        if raw is None or entry is None:
+            missing.append(name)
+            continue
+        if entry.x is not None and entry.y is not None:
+            x, y = entry.x, entry.y
+        elif entry.distance_m is not None:
+            ax, ay, heading = _boresight(site, test.antenna.port)
+            x = ax + entry.distance_m * math.cos(heading)
+            y = ay + entry.distance_m * math.sin(heading)
+        else:
+            raise LogError(f"truth: tests.{group}.files[{entry.file}]: no x, y or distance_m")
+        msgs = _tag_truths(_trackers(site, []), test.tag.epc, t, x, y)
+        msgs += _object_truths(site, t, {test.tag.epc: (x, y)})
+        items += [LogItem(m, name) for m in msgs]
+    return Truths(items, missing)
+
+
+def _generic(doc: TruthDocument, log: Log) -> Truths:
+    epochs = _epochs(log)
+    by_file = {_group_of(name)[1]: t for name, t in epochs.items()} | epochs
+    start = min(epochs.values(), default=0.0)
+    items: list[LogItem] = []
+    missing: list[str] = []
+    for e in doc.truth:
+        if e.file is not None and e.file not in by_file:
+            missing.append(e.file)
+            continue
+        t = by_file[e.file] if e.file is not None else e.t if e.t is not None else start
+        msg = wire.Truth(entity_id=e.entity, kind=e.kind, t=t, x=e.x, y=e.y, theta=e.theta)
+        items.append(LogItem(msg, e.file or log.name))
+    return Truths(items, missing)
+
+
+def with_truth(log: Log, truths: Truths) -> list[LogItem]:
+    """The log's items with the truth merged in time order (truth first at equal times)."""
+    tagged = [(i.t, 0, n, i) for n, i in enumerate(truths.items)]
+    tagged += [(i.t, 1, n, i) for n, i in enumerate(log.items)]
+    tagged.sort(key=lambda x: (x[0], x[1], x[2]))
+    return [item for *_, item in tagged]
