@@ -144,9 +144,11 @@ def test_jsonl_drops_each_bad_line_by_reason(tmp_path: Path) -> None:
         '{"channel": "meta", "format": "rfidloc-jsonl"}',
         f'{{"channel": "reads", "message": {good}}}',
         '{"channel": "reads", "message": ',
-        '{"channel": "reads", "message": {"v": 1, "reader_id": "r", "seq": 2, "t": NaN, "antenna": 1}}',
+        '{"channel": "reads", "message": {"v": 1, "reader_id": "r", "seq": 2, "t": NaN, '
+        '"antenna": 1}}',
         good.replace('"v":1', '"v":2').join(['{"channel": "reads", "message": ', "}"]),
-        '{"channel": "reads", "message": {"v": 1, "reader_id": "r", "seq": 3, "t": 1, "antenna": 0}}',
+        '{"channel": "reads", "message": {"v": 1, "reader_id": "r", "seq": 3, "t": 1, '
+        '"antenna": 0}}',
         f'{{"channel": "poses", "message": {good}}}',
     ]
     path = tmp_path / "bad.jsonl"
@@ -232,7 +234,7 @@ def test_a_csv_format_written_in_yaml_overrides_a_preset(tmp_path: Path) -> None
     assert r.reads[0].rssi_dbm == -51.0 and r.reads[0].phase_rad == pytest.approx(math.pi)
     assert r.reads[0].channel_mhz == pytest.approx(903.25)
     (tmp_path / "over.yaml").write_text(yaml.safe_dump({"preset": "rfid-locate", "dwell": 1}))
-    with pytest.raises(LogError, match="over.yaml"):
+    with pytest.raises(LogError, match=r"over\.yaml"):
         read_log(tmp_path / "l", str(tmp_path / "over.yaml"))
 
 
