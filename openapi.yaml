@@ -2258,6 +2258,17 @@ components:
             $ref: '#/components/schemas/VariantSpec'
           type: array
           title: Variants
+        clock:
+          type: string
+          enum:
+          - wall
+          - replay
+          title: Clock
+          description: '''replay'': a round''s or odometry''s freshness (stale, future)
+            is judged against the replay clock it declares (wall time plus its clock_offset_s),
+            for a site loaded to replay a log; ''wall'': wall time, whatever a message
+            declares'
+          default: wall
       additionalProperties: false
       type: object
       required:
@@ -2522,6 +2533,17 @@ components:
             $ref: '#/components/schemas/TagRead'
           title: Reads
           type: array
+        clock_offset_s:
+          anyOf:
+          - maximum: 10000000000.0
+            minimum: -10000000000.0
+            type: number
+          - type: 'null'
+          default: null
+          description: 'replays only: the sender''s replay clock minus its wall clock
+            when it published (s); a site with clock ''replay'' judges freshness against
+            it, others ignore it'
+          title: Clock Offset S
       required:
       - reader_id
       - seq

@@ -118,6 +118,11 @@ components:
         reads:
           type: array
           items: {$ref: '#/components/schemas/TagRead'}
+        clock_offset_s:
+          type: [number, 'null']
+          description: >-
+            replays only: the sender's replay clock minus its wall clock when published (s);
+            a site with clock 'replay' judges freshness against it, other sites ignore it
     Odometry:
       type: object
       required: [robot_id, seq, t, dx, dy, dtheta]
@@ -129,6 +134,9 @@ components:
         dx: {type: number, description: metres, robot frame at the previous pose}
         dy: {type: number}
         dtheta: {type: number, description: radians}
+        clock_offset_s:
+          type: [number, 'null']
+          description: replays only, as in ReadRound
     Truth:
       type: object
       required: [entity_id, kind, t, x, y]

@@ -311,6 +311,12 @@ class Site(_Strict):
     objects: list[ObjectSpec] = Field(default_factory=list)
     floor_maps: list[FloorMap] = Field(default_factory=list)
     variants: list[VariantSpec] = Field(default_factory=list)
+    clock: Literal["wall", "replay"] = Field(
+        default="wall",
+        description="'replay': a round's or odometry's freshness (stale, future) is judged "
+        "against the replay clock it declares (wall time plus its clock_offset_s), for a site "
+        "loaded to replay a log; 'wall': wall time, whatever a message declares",
+    )
 
     @model_validator(mode="after")
     def _cross_check(self) -> Self:

@@ -115,6 +115,13 @@ class ReadRound(_Message):
         description="transmit power of the round (UHF power sweeps need it)",
     )
     reads: list[TagRead] = Field(default_factory=list)
+    clock_offset_s: float | None = Field(
+        default=None,
+        ge=-1e10,
+        le=1e10,
+        description="replays only: the sender's replay clock minus its wall clock when it "
+        "published (s); a site with clock 'replay' judges freshness against it, others ignore it",
+    )
 
 
 @dataclass(frozen=True, slots=True)
@@ -169,6 +176,13 @@ class Odometry(_Message):
     dx: float = Field(ge=-1000.0, le=1000.0, description="metres")
     dy: float = Field(ge=-1000.0, le=1000.0, description="metres")
     dtheta: float = Field(ge=-1000.0, le=1000.0, description="radians")
+    clock_offset_s: float | None = Field(
+        default=None,
+        ge=-1e10,
+        le=1e10,
+        description="replays only: the sender's replay clock minus its wall clock when it "
+        "published (s); a site with clock 'replay' judges freshness against it, others ignore it",
+    )
 
 
 EntityKind = Literal["robot", "object", "tag"]

@@ -543,8 +543,9 @@ class Engine:
                         wire.DropReason.INVALID_FIELD,
                         f"tx_power_dbm: required for the UHF sweeps of reader {rnd.reader_id}",
                     )
+                at = _clock(site, rnd, now)
                 self._check_order(
-                    site.name, f"{site.name}/reader/{rnd.reader_id}", rnd.seq, rnd.t, now
+                    site.name, f"{site.name}/reader/{rnd.reader_id}", rnd.seq, rnd.t, at
                 )
             except wire.WireError as exc:
                 self._drop("reads", exc.reason, exc.detail)
@@ -578,9 +579,8 @@ class Engine:
                         wire.DropReason.OTHER_INSTANCE,
                         f"robot {msg.robot_id}: another instance runs its estimators",
                     )
-                self._check_order(
-                    site.name, f"{site.name}/odom/{msg.robot_id}", msg.seq, msg.t, now
-                )
+                at = _clock(site, msg, now)
+                self._check_order(site.name, f"{site.name}/odom/{msg.robot_id}", msg.seq, msg.t, at)
             except wire.WireError as exc:
                 self._drop("odom", exc.reason, exc.detail)
                 drops.append((i, exc))
@@ -854,6 +854,15 @@ class Engine:
                     self.store.prune_history(time.time() - s.history_retention_s)
                 except Exception as exc:
                     self._storage_failed("prune", exc)
+
+
+def _clock(site: Site, msg: wire.ReadRound | wire.Odometry, wall: float) -> float:
+    """The time a message's freshness is judged against: wall time, or, on a site loaded to
+    replay a log (``clock: replay``), the replay's clock the message declares (wall time plus
+    its ``clock_offset_s``), so a replay at any speed is neither stale nor from the future. A
+    message on any other site cannot move the clock (docs/replay.md)."""
+    offset = msg.clock_offset_s
+    return wall if offset is None or site.clock != "replay" else wall + offset
 
 
 def _pose_key(site: str, pose: wire.PoseMessage) -> str:
