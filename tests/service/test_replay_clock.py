@@ -23,9 +23,7 @@ def _site(name: str, clock: str) -> dict[str, object]:
 
 def _post(http: httpx.Client, site: str, t: float, seq: int, offset: float | None) -> str | None:
     """The drop reason of one round, or None when it was accepted."""
-    rnd = wire.ReadRound(
-        reader_id="fix0", seq=seq, t=t, antenna=1, reads=[], clock_offset_s=offset
-    )
+    rnd = wire.ReadRound(reader_id="fix0", seq=seq, t=t, antenna=1, reads=[], clock_offset_s=offset)
     r = http.post(f"/api/v1/sites/{site}/reads", content=wire.encode(rnd), headers=WRITE)
     if r.status_code == 202:
         return None
