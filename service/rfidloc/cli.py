@@ -361,6 +361,93 @@ def add_emulation_verbs(sub: argparse._SubParsersAction[argparse.ArgumentParser]
     ev.set_defaults(func=cmd_eval)
 
 
+def cmd_replay(args: argparse.Namespace) -> int:
+    from rfidloc.logs import LogError
+    from rfidloc.replay import LiveTarget, format_report, run_replay
+
+    target = LiveTarget(args.url, args.token, args.connect or (), args.zenoh_config)
+    try:
+        doc = run_replay(
+            args.logs,
+            args.site,
+            fmt=args.format,
+            truth_path=args.truth,
+            speed=None if args.fast else args.speed,
+            offline=args.offline,
+            seed=args.seed,
+            reader_id=args.reader_id,
+            target=target,
+            json_path=args.json,
+            progress=_progress,
+        )
+    except (LogError, ValueError, OSError) as exc:
+        print(f"rfidloc replay: {exc}", file=sys.stderr)
+        return 2
+    print(format_report(doc))
+    return 0
+
+
+def cmd_record(args: argparse.Namespace) -> int:
+    import signal
+    import threading
+
+    from rfidloc.replay import record
+
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    try:
+        summary = record(
+            args.site,
+            args.out,
+            connect=args.connect or (),
+            zenoh_config=args.zenoh_config,
+            duration_s=args.duration,
+            stop=stop,
+        )
+    except (ValueError, OSError) as exc:
+        print(f"rfidloc record: {exc}", file=sys.stderr)
+        return 2
+    print(json.dumps(summary))
+    return 0
+
+
+def add_log_verbs(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    """``record`` and ``replay`` (docs/replay.md)."""
+    zen = argparse.ArgumentParser(add_help=False)
+    zen.add_argument(
+        "--connect", action="append", metavar="ENDPOINT", help="Zenoh endpoint (tcp/127.0.0.1:7447)"
+    )
+    zen.add_argument(
+        "--zenoh-config", metavar="FILE", help="Zenoh JSON5 config file (TLS, user/password; wins)"
+    )
+    rec = sub.add_parser("record", parents=[zen], help="write a site's reads, odometry, truth")
+    rec.add_argument("site", help="site name")
+    rec.add_argument("out", help="JSON-lines file to write")
+    rec.add_argument("--duration", type=float, help="stop after S seconds (default: Ctrl-C)")
+    rec.set_defaults(func=cmd_record)
+
+    rp = sub.add_parser("replay", parents=[zen], help="feed recorded logs to the estimators")
+    rp.add_argument("logs", nargs="+", metavar="LOG", help="file, folder or .tar.xz archive")
+    rp.add_argument("--site", required=True, metavar="SITE.yaml", help="the site document")
+    rp.add_argument(
+        "--format",
+        help="jsonl, csv, sllurp-csv, rfid-locate, adarf, speedway-connect, impinj-iot, or a "
+        "CSV format YAML file (default: guessed from the file names and headers)",
+    )
+    rp.add_argument("--truth", metavar="TRUTH.json", help="ground truth: score the poses")
+    pace = rp.add_mutually_exclusive_group()
+    pace.add_argument("--speed", type=float, default=1.0, help="time factor (default 1)")
+    pace.add_argument("--fast", action="store_true", help="as fast as the service takes it")
+    rp.add_argument("--offline", action="store_true", help="the estimators in process")
+    rp.add_argument("--json", metavar="OUT", help="write the report and rows as JSON")
+    rp.add_argument("--seed", type=int, default=0, help="offline estimators' seed (default 0)")
+    rp.add_argument("--reader-id", help="replace every round's reader id by this one")
+    rp.add_argument("--url", help="service URL (default $RFIDLOC_URL or http://127.0.0.1:8000)")
+    rp.add_argument("--token", help="write token (default $RFIDLOC_API_TOKEN)")
+    rp.set_defaults(func=cmd_replay)
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="rfidloc", description=__doc__.splitlines()[0])
     sub = p.add_subparsers(dest="verb", required=True, metavar="VERB")
@@ -436,6 +523,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     add_client_verbs(sub)
     add_emulation_verbs(sub)
+    add_log_verbs(sub)
     return p
 
 

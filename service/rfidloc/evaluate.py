@@ -49,6 +49,7 @@ from rfidloc.core.angles import angle_diff
 from rfidloc.scenarios.schema import Scenario, load_scenario
 from rfidloc.sim.motion import to_robot_frame, to_world_frame
 from rfidloc.sim.world import Publication, stream, units
+from rfidloc.sites import Site
 
 Progress = Callable[[str], None]
 
@@ -72,6 +73,9 @@ class PoseRecord:
     range_m: float | None
     bearing_rad: float | None
     status: str
+    estimator: str = ""
+    cov_xy: tuple[float, float, float] | None = None
+    """(var x, cov xy, var y) of the pose, in its own frame."""
 
 
 @dataclass
@@ -127,6 +131,8 @@ def pose_record(msg: wire.PoseMessage) -> PoseRecord:
         msg.range_m,
         msg.bearing_rad,
         msg.status,
+        msg.estimator,
+        (msg.cov[0][0], msg.cov[0][1], msg.cov[1][1]),
     )
 
 
@@ -143,13 +149,36 @@ def merged_streams(
     return heapq.merge(*streams, key=lambda p: p.sim_t)
 
 
+OfflineMessage = wire.ReadRound | tuple[wire.ReadRound, ...] | wire.Odometry | wire.Truth
+"""One payload's worth of wire messages; a tuple of rounds is one batch (a UHF sweep)."""
+
+
 def offline_run(
     scenario: Scenario, *, seed: int, epoch: float, duration_s: float, service_seed: int
 ) -> Recorder:
     """The same estimators (the service's adapters, seeded alike) on the same messages."""
+
+    def messages() -> Iterable[OfflineMessage]:
+        for pub in merged_streams(scenario, seed=seed, epoch=epoch, duration_s=duration_s):
+            if pub.channel == "truth":
+                yield wire.decode_truth(pub.payload)
+            elif pub.channel == "odom":
+                yield from wire.decode_odometry(pub.payload)
+            else:
+                rounds = wire.decode_reads(pub.payload, reader_id=wire.parse_key(pub.key).entity)
+                yield tuple(rounds) if wire.is_batch(pub.payload) else rounds[0]
+
+    return offline_messages(scenario.site, messages(), service_seed=service_seed)
+
+
+def offline_messages(
+    site: Site, messages: Iterable[OfflineMessage], *, service_seed: int
+) -> Recorder:
+    """The service's estimators (its adapters, seeded alike) fed ``messages`` in order, in
+    process: rounds routed as the site says, a tuple as one batch payload, odometry to every
+    estimator of its robot; truth is kept for the alignment."""
     from rfidloc.service.adapters import Resources, build_adapter, resolve_site
 
-    site = scenario.site
     resources = Resources.create()
     adapters = {
         (spec.kind, spec.entity_id): build_adapter(spec, seed=service_seed, resources=resources)
@@ -162,17 +191,15 @@ def offline_run(
             for out in adapter.outputs(dirty):
                 rec.add_pose(pose_record(out.pose_message(site.name, math.nan)))
 
-    for pub in merged_streams(scenario, seed=seed, epoch=epoch, duration_s=duration_s):
-        parsed = wire.parse_key(pub.key)
-        if pub.channel == "truth":
-            rec.add_truth(wire.decode_truth(pub.payload))
-        elif pub.channel == "odom":
-            for msg in wire.decode_odometry(pub.payload):
-                for (_, entity), a in adapters.items():
-                    if entity == msg.robot_id:
-                        emit(a, a.on_odometry(msg))
+    for msg in messages:
+        if isinstance(msg, wire.Truth):
+            rec.add_truth(msg)
+        elif isinstance(msg, wire.Odometry):
+            for (_, entity), a in adapters.items():
+                if entity == msg.robot_id:
+                    emit(a, a.on_odometry(msg))
         else:
-            rounds = wire.decode_reads(pub.payload, reader_id=parsed.entity)
+            rounds = msg if isinstance(msg, tuple) else (msg,)
             by_slot: dict[tuple[str, str], list[wire.QueuedRound]] = {}
             for rnd in rounds:
                 queued = wire.QueuedRound.of(rnd)
@@ -180,7 +207,7 @@ def offline_run(
                     by_slot.setdefault((route.kind, route.entity_id), []).append(queued)
             for key, rs in by_slot.items():
                 if key in adapters:
-                    emit(adapters[key], adapters[key].on_rounds(rs, batch=len(rounds) > 1))
+                    emit(adapters[key], adapters[key].on_rounds(rs, batch=isinstance(msg, tuple)))
     for a in adapters.values():
         emit(a, a.tick())
     rec.finalise()
@@ -204,6 +231,7 @@ class EntityErrors:
     dbearing: list[float] = field(default_factory=list)
     est_xy: list[tuple[float, float]] = field(default_factory=list)
     true_xy: list[tuple[float, float]] = field(default_factory=list)
+    cov_xy: list[tuple[float, float, float] | None] = field(default_factory=list)
     n_poses: int = 0
     n_converged: int = 0
     latency_s: list[float] = field(default_factory=list)
@@ -223,7 +251,7 @@ def align(rec: Recorder, *, epoch: float, speed: float) -> dict[str, EntityError
         if p.status != "converged":
             continue
         e.n_converged += 1
-        if p.kind == "tag":
+        if p.kind == "tag" and "/tags/" in p.entity:  # relative to a robot
             robot = p.entity.split("/tags/")[0]
             tag = rec.truth_at(p.entity, p.t)
             pose = rec.truth_at(robot, p.t)
@@ -242,6 +270,7 @@ def align(rec: Recorder, *, epoch: float, speed: float) -> dict[str, EntityError
             world = to_world_frame(np.array(pose), np.array([p.x, p.y]))
             e.est_xy.append((float(world[0]), float(world[1])))
             e.true_xy.append((tag[0], tag[1]))
+            e.cov_xy.append(p.cov_xy)
         else:
             truth = rec.truth_at(p.entity, p.t)
             if truth is None:
@@ -253,6 +282,7 @@ def align(rec: Recorder, *, epoch: float, speed: float) -> dict[str, EntityError
                 e.dtheta.append(float(angle_diff(p.theta, truth[2])))
             e.est_xy.append((p.x, p.y))
             e.true_xy.append((truth[0], truth[1]))
+            e.cov_xy.append(p.cov_xy)
     return out
 
 
