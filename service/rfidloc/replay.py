@@ -282,7 +282,7 @@ def _shifted(msg: Any, shift: float, offset: float | None) -> bytes:
     fields["t"] = msg.t + shift
     if offset is not None:
         fields["clock_offset_s"] = offset
-    return type(msg).model_construct(**fields).model_dump_json().encode()
+    return type(msg).model_construct(**fields).model_dump_json(exclude_none=True).encode()
 
 
 def _encode(p: Payload, shift: float, offset: float | None) -> bytes:
@@ -489,6 +489,7 @@ def replay_log(
     """One log through the estimators (live or offline), with its facts for the report."""
     payloads = plan_payloads(with_truth(log, truths), site)
     facts: dict[str, Any] = {"log": log.summary(), "site": site_facts(site, payloads)}
+    facts["log"]["truth"] = len(truths.items)
     facts["truth_missing_files"] = truths.missing
     t0 = time.monotonic()
     if offline:
