@@ -53,6 +53,7 @@ from rfidloc.evaluate import EntityErrors, OfflineMessage, Recorder, _row, align
 from rfidloc.evaluate import offline_messages as estimate_offline
 from rfidloc.logs import Log, LogItem, read_log
 from rfidloc.logs.jsonl import JsonlWriter
+from rfidloc.logs.model import message_time
 from rfidloc.logs.truth import Truths, load_truth, truth_messages, with_truth
 from rfidloc.sites import Site, load_site
 
@@ -83,8 +84,7 @@ class Payload:
     @property
     def t(self) -> float:
         """Its time (a batch: the last round's)."""
-        m = self.message
-        return m[-1].t if isinstance(m, tuple) else m.t
+        return message_time(self.message)
 
 
 def _sweeping_readers(site: Site) -> set[str]:

@@ -84,6 +84,18 @@ class _Message(BaseModel):
     model_config = ConfigDict(extra="ignore", frozen=True)
 
 
+ClockOffset = Annotated[
+    float | None,
+    Field(
+        ge=-1e10,
+        le=1e10,
+        description="replays only: the sender's replay clock minus its wall clock when it "
+        "published (s); a site with clock 'replay' judges freshness against it, others ignore it",
+    ),
+]
+"""A round's or odometry's declared replay clock offset (docs/wire-contract.md)."""
+
+
 class TagRead(_Message):
     """One tag seen in one inventory round (LLRP TagReportData)."""
 
@@ -115,13 +127,7 @@ class ReadRound(_Message):
         description="transmit power of the round (UHF power sweeps need it)",
     )
     reads: list[TagRead] = Field(default_factory=list)
-    clock_offset_s: float | None = Field(
-        default=None,
-        ge=-1e10,
-        le=1e10,
-        description="replays only: the sender's replay clock minus its wall clock when it "
-        "published (s); a site with clock 'replay' judges freshness against it, others ignore it",
-    )
+    clock_offset_s: ClockOffset = None
 
 
 @dataclass(frozen=True, slots=True)
@@ -176,13 +182,7 @@ class Odometry(_Message):
     dx: float = Field(ge=-1000.0, le=1000.0, description="metres")
     dy: float = Field(ge=-1000.0, le=1000.0, description="metres")
     dtheta: float = Field(ge=-1000.0, le=1000.0, description="radians")
-    clock_offset_s: float | None = Field(
-        default=None,
-        ge=-1e10,
-        le=1e10,
-        description="replays only: the sender's replay clock minus its wall clock when it "
-        "published (s); a site with clock 'replay' judges freshness against it, others ignore it",
-    )
+    clock_offset_s: ClockOffset = None
 
 
 EntityKind = Literal["robot", "object", "tag"]

@@ -42,17 +42,12 @@ from rfidloc.logs.model import (
     LogError,
     RawEvent,
     RawRound,
+    RowDrop,
+    parse_number,
     validated_round,
 )
 from rfidloc.logs.sources import SourceFile
 from rfidloc.logs.tabular import TWO_PI
-
-
-class _Skip(Exception):
-    def __init__(self, reason: str, detail: str) -> None:
-        super().__init__(detail)
-        self.reason = reason
-        self.detail = detail
 
 
 def json_values(file: SourceFile, drops: Drops) -> Iterator[tuple[int, Any]]:
@@ -93,14 +88,14 @@ def _no_constant(name: str) -> float:
 def _time(value: Any, what: str) -> float:
     """Unix seconds from ISO 8601 (UTC when no offset) or a number (s, ms or us)."""
     if isinstance(value, bool) or value is None:
-        raise _Skip(LogDropReason.MALFORMED_ROW, f"{what} missing")
+        raise RowDrop(LogDropReason.MALFORMED_ROW, f"{what} missing")
     if isinstance(value, int | float):
         x = float(value)
         return x * (1e-6 if abs(x) > 1e14 else 1e-3 if abs(x) > 1e11 else 1.0)
     try:
         stamp = datetime.fromisoformat(str(value))
     except ValueError:
-        raise _Skip(LogDropReason.MALFORMED_ROW, f"{what} {value!r} is not ISO 8601") from None
+        raise RowDrop(LogDropReason.MALFORMED_ROW, f"{what} {value!r} is not ISO 8601") from None
     if stamp.tzinfo is None:
         stamp = stamp.replace(tzinfo=UTC)
     return stamp.timestamp()
@@ -108,28 +103,18 @@ def _time(value: Any, what: str) -> float:
 
 def _num(obj: dict[str, Any], key: str, scale: float = 1.0) -> float | None:
     value = obj.get(key)
-    if value is None:
-        return None
-    if isinstance(value, bool) or not isinstance(value, int | float | str):
-        raise _Skip(LogDropReason.MALFORMED_ROW, f"{key} {value!r} is not a number")
-    try:
-        x = float(value)
-    except ValueError:
-        raise _Skip(LogDropReason.MALFORMED_ROW, f"{key} {value!r} is not a number") from None
-    if not math.isfinite(x):
-        raise _Skip(LogDropReason.NON_FINITE, f"{key} {value!r}")
-    return x * scale
+    return None if value is None else parse_number(value, key) * scale
 
 
 def _round(
     t: float, reader: Any, default_reader: str, antenna: Any, power: float | None, read: dict
 ) -> RawRound:
     if isinstance(antenna, bool) or not isinstance(antenna, int | float | str):
-        raise _Skip(LogDropReason.MALFORMED_ROW, f"antennaPort {antenna!r} is not a number")
+        raise RowDrop(LogDropReason.MALFORMED_ROW, f"antennaPort {antenna!r} is not a number")
     try:
         port = int(antenna)
     except ValueError:
-        raise _Skip(LogDropReason.MALFORMED_ROW, f"antennaPort {antenna!r}") from None
+        raise RowDrop(LogDropReason.MALFORMED_ROW, f"antennaPort {antenna!r}") from None
     doc = {
         "reader_id": reader if isinstance(reader, str) else default_reader,
         "seq": 0,
@@ -138,7 +123,7 @@ def _round(
         "tx_power_dbm": power,
         "reads": [{k: v for k, v in read.items() if v is not None}],
     }
-    return RawRound(t, validated_round(doc, _Skip))
+    return RawRound(t, validated_round(doc, RowDrop))
 
 
 class _JsonReader:
@@ -159,7 +144,7 @@ class _JsonReader:
                 n += 1
                 try:
                     events.append(self._parse(report))
-                except _Skip as exc:
+                except RowDrop as exc:
                     drops.add(exc.reason, f"{file.name} line {line}: {exc.detail}")
         events.sort(key=lambda e: e.t)
         return events, n
@@ -186,7 +171,7 @@ class SpeedwayConnectReader(_JsonReader):
 
     def _parse(self, report: Any) -> RawRound:
         if not isinstance(report, dict) or report.get("isHeartBeat") is True or "epc" not in report:
-            raise _Skip(LogDropReason.NOT_A_TAG_REPORT, "a heartbeat or status, no tag read")
+            raise RowDrop(LogDropReason.NOT_A_TAG_REPORT, "a heartbeat or status, no tag read")
         stamp = report.get("firstSeenTimestamp", report.get("lastSeenTimestamp"))
         t = _time(stamp, "firstSeenTimestamp")
         read = {"epc": str(report["epc"]), "rssi_dbm": _num(report, "peakRssi")}
@@ -204,15 +189,15 @@ class ImpinjIotReader(_JsonReader):
         if isinstance(report, dict):
             event = report.get("tagInventoryEvent", report.get("TagInventoryEvent"))
         if not isinstance(event, dict):
-            raise _Skip(LogDropReason.NOT_A_TAG_REPORT, "no tagInventoryEvent")
+            raise RowDrop(LogDropReason.NOT_A_TAG_REPORT, "no tagInventoryEvent")
         epc = event.get("epcHex")
         if epc is None and isinstance(event.get("epc"), str):
             try:
                 epc = base64.b64decode(event["epc"], validate=True).hex()
             except (binascii.Error, ValueError):
-                raise _Skip(LogDropReason.INVALID_FIELD, "epc is not base64") from None
+                raise RowDrop(LogDropReason.INVALID_FIELD, "epc is not base64") from None
         if epc is None:
-            raise _Skip(LogDropReason.MALFORMED_ROW, "no epcHex or epc")
+            raise RowDrop(LogDropReason.MALFORMED_ROW, "no epcHex or epc")
         phase = _num(event, "phaseAngle", math.pi / 180.0)
         freq = _num(event, "frequency", 1e-3)
         t = _time(event.get("lastSeenTime", report.get("timestamp")), "lastSeenTime")

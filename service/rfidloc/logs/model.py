@@ -7,6 +7,7 @@ reader, an odometry or a truth message), tagged with the file of the log it came
 
 from __future__ import annotations
 
+import math
 import re
 from collections import Counter
 from collections.abc import Callable
@@ -79,6 +80,33 @@ class Drops:
         }
 
 
+class RowDrop(Exception):
+    """A row or value a reader drops: ``reason`` (a :class:`LogDropReason`) and where."""
+
+    def __init__(self, reason: str, detail: str) -> None:
+        super().__init__(detail)
+        self.reason = reason
+        self.detail = detail
+
+
+def message_time(message: Message) -> float:
+    """A message's time (a batch: its last round's)."""
+    return message[-1].t if isinstance(message, tuple) else message.t
+
+
+def parse_number(value: object, what: str) -> float:
+    """A finite number from a cell or JSON value; :class:`RowDrop` names what it is not."""
+    if isinstance(value, bool) or not isinstance(value, int | float | str):
+        raise RowDrop(LogDropReason.MALFORMED_ROW, f"{what} {value!r} is not a number")
+    try:
+        x = float(value)
+    except ValueError:
+        raise RowDrop(LogDropReason.MALFORMED_ROW, f"{what} {value!r} is not a number") from None
+    if not math.isfinite(x):
+        raise RowDrop(LogDropReason.NON_FINITE, f"{what} {value!r}")
+    return x
+
+
 @dataclass(frozen=True, slots=True)
 class LogItem:
     """One payload of a log in publication order, and the log file it came from."""
@@ -90,8 +118,7 @@ class LogItem:
     @property
     def t(self) -> float:
         """The message's time (a batch: its last round's)."""
-        m = self.message
-        return m[-1].t if isinstance(m, tuple) else m.t
+        return message_time(self.message)
 
     @property
     def channel(self) -> str:

@@ -63,6 +63,8 @@ from rfidloc.logs.model import (
     RawEvent,
     RawPosition,
     RawRound,
+    RowDrop,
+    parse_number,
     validated_round,
 )
 from rfidloc.logs.sources import SourceFile
@@ -169,27 +171,10 @@ class CsvFormat(_Strict):
         return self
 
 
-class _RowError(Exception):
-    def __init__(self, reason: str, detail: str) -> None:
-        super().__init__(detail)
-        self.reason = reason
-        self.detail = detail
-
-
-def _number(value: str, what: str) -> float:
-    try:
-        x = float(value)
-    except ValueError:
-        raise _RowError(LogDropReason.MALFORMED_ROW, f"{what} {value!r} is not a number") from None
-    if not math.isfinite(x):
-        raise _RowError(LogDropReason.NON_FINITE, f"{what} {value!r}")
-    return x
-
-
 def _integer(value: str, what: str) -> int:
-    x = _number(value, what)
+    x = parse_number(value, what)
     if x != int(x):
-        raise _RowError(LogDropReason.MALFORMED_ROW, f"{what} {value!r} is not a whole number")
+        raise RowDrop(LogDropReason.MALFORMED_ROW, f"{what} {value!r} is not a whole number")
     return int(x)
 
 
@@ -212,7 +197,7 @@ class _TimeParser:
     def __call__(self, value: str) -> float:
         value = value.strip()
         if not value:
-            raise _RowError(LogDropReason.MALFORMED_ROW, "time is empty")
+            raise RowDrop(LogDropReason.MALFORMED_ROW, "time is empty")
         if self._unit == "auto":
             try:
                 x = float(value)
@@ -224,14 +209,14 @@ class _TimeParser:
             try:
                 stamp = datetime.fromisoformat(value)
             except ValueError:
-                raise _RowError(
+                raise RowDrop(
                     LogDropReason.MALFORMED_ROW, f"time {value!r} is not ISO 8601"
                 ) from None
             if stamp.tzinfo is None:
                 stamp = stamp.replace(tzinfo=self._zone)
             return stamp.astimezone(UTC).timestamp()
         assert self._scale is not None
-        return _number(value, "time") * self._scale
+        return parse_number(value, "time") * self._scale
 
 
 class CsvReader:
@@ -282,19 +267,19 @@ class CsvReader:
         for k, (lineno, row) in enumerate(body):
             try:
                 if len(row) != len(header):
-                    raise _RowError(
+                    raise RowDrop(
                         LogDropReason.MALFORMED_ROW,
                         f"{len(row)} fields, the header has {len(header)}",
                     )
                 t = parse_time(row[col["time"]]) if parse_time else t0 + (k + 0.5) * step
                 rnd = self._round(row, col, t)
-            except _RowError as exc:
+            except RowDrop as exc:
                 drops.add(exc.reason, f"{file.name} line {lineno}: {exc.detail}")
                 continue
             if "track_x" in col:
                 try:
-                    x = _number(row[col["track_x"]], "track_x") * _LENGTH_M[fmt.length_unit]
-                except _RowError as exc:
+                    x = parse_number(row[col["track_x"]], "track_x") * _LENGTH_M[fmt.length_unit]
+                except RowDrop as exc:
                     drops.add(exc.reason, f"{file.name} line {lineno}: {exc.detail}")
                     continue
                 if x != last_x:  # the antenna moved: odometry before this round
@@ -310,12 +295,12 @@ class CsvReader:
         fmt = self.fmt
         epc = unwrap_epc(row[col["epc"]])
         if not epc:
-            raise _RowError(LogDropReason.MALFORMED_ROW, "epc is empty")
+            raise RowDrop(LogDropReason.MALFORMED_ROW, "epc is empty")
         read: dict[str, object] = {"epc": epc}
         if "rssi" in col and row[col["rssi"]].strip():
-            read["rssi_dbm"] = _number(row[col["rssi"]], "rssi") * _POWER_DBM[fmt.rssi_unit]
+            read["rssi_dbm"] = parse_number(row[col["rssi"]], "rssi") * _POWER_DBM[fmt.rssi_unit]
         if "phase" in col and row[col["phase"]].strip():
-            phase = _number(row[col["phase"]], "phase") * _PHASE_RAD[fmt.phase_unit]
+            phase = parse_number(row[col["phase"]], "phase") * _PHASE_RAD[fmt.phase_unit]
             read["phase_rad"] = phase % TWO_PI
         if "frequency" in col and row[col["frequency"]].strip():
             read["channel_mhz"] = self._frequency(row[col["frequency"]])
@@ -323,7 +308,7 @@ class CsvReader:
             read["count"] = _integer(row[col["count"]], "count")
         power = fmt.tx_power_dbm
         if "tx_power" in col and row[col["tx_power"]].strip():
-            power = _number(row[col["tx_power"]], "tx_power") * _POWER_DBM[fmt.tx_power_unit]
+            power = parse_number(row[col["tx_power"]], "tx_power") * _POWER_DBM[fmt.tx_power_unit]
         doc = {
             "reader_id": row[col["reader"]].strip() if "reader" in col else fmt.reader_id,
             "seq": 0,
@@ -334,17 +319,17 @@ class CsvReader:
             "tx_power_dbm": power,
             "reads": [read],
         }
-        return RawRound(t, validated_round(doc, _RowError))
+        return RawRound(t, validated_round(doc, RowDrop))
 
     def _frequency(self, value: str) -> float:
         fmt = self.fmt
         if fmt.frequency_unit != "channel_index":
-            return _number(value, "frequency") * _FREQ_MHZ[fmt.frequency_unit]
+            return parse_number(value, "frequency") * _FREQ_MHZ[fmt.frequency_unit]
         index = _integer(value, "channel index")
         assert fmt.hop_table is not None
         mhz = fmt.hop_table.frequency_mhz(index)
         if mhz is None:
-            raise _RowError(LogDropReason.INVALID_FIELD, f"channel index {index} not in hop_table")
+            raise RowDrop(LogDropReason.INVALID_FIELD, f"channel index {index} not in hop_table")
         return mhz
 
 
