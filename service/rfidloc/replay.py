@@ -65,6 +65,8 @@ MAX_BATCH_BYTES = 16_384
 QUEUED_WORK_S = 0.4
 """How much of the service's work the replay keeps queued, in seconds at its measured rate:
 well under ``slot_queue_age_s`` (2 s by default), so nothing waits long enough to be shed."""
+SITE_LOAD_TIMEOUT_S = 300.0
+"""Applying a site builds its estimators (a map matcher's power map: seconds of CPU)."""
 TWO_SIGMA_SQ = 4.0
 """Squared Mahalanobis distance of the 2-sigma ellipse."""
 
@@ -232,7 +234,10 @@ class _Flow:
         self._site = site
         self.base = _scrape(http)
         self.sent = 0
-        self.window = 256.0
+        self.window = 1.0
+        """Payloads the replay may have outstanding: ``QUEUED_WORK_S`` at the measured rate,
+        at least 1 (then a payload is sent only once the one before it is being worked on, so
+        none waits behind more than one job, however long the service takes per job)."""
         self._last: tuple[float, float] | None = None  # (time, completed)
         self.waits = 0
 
@@ -255,7 +260,7 @@ class _Flow:
         done = self.sent - backlog
         if self._last is not None and t - self._last[0] > 0.2:
             rate = max(0.0, done - self._last[1]) / (t - self._last[0])
-            self.window = min(8192.0, max(64.0, 0.7 * self.window + 0.3 * rate * QUEUED_WORK_S))
+            self.window = min(8192.0, max(1.0, 0.5 * self.window + 0.5 * rate * QUEUED_WORK_S))
             self._last = (t, done)
         elif self._last is None:
             self._last = (t, done)
@@ -308,7 +313,7 @@ def replay_live(
     from rfidloc_client import ApiError, RfidlocClient
 
     replay_site = site.model_copy(update={"clock": "replay"})
-    api = RfidlocClient(target.url, target.token)
+    api = RfidlocClient(target.url, target.token, timeout_s=SITE_LOAD_TIMEOUT_S)
     raw: list[bytes] = []
     session = None
     subscriber = None
@@ -355,7 +360,7 @@ def replay_live(
             if p.channel != "truth":
                 flow.sent += 1
                 since_check += 1
-                if since_check >= flow.window / 4:
+                if since_check >= max(1.0, flow.window / 4):
                     since_check = 0
                     flow.wait_below(flow.window)
         flow.wait_below(0.0)

@@ -16,7 +16,7 @@ from pathlib import Path
 from typing import Any, Protocol
 
 import yaml
-from pydantic import ValidationError
+from pydantic import TypeAdapter, ValidationError
 
 from rfidloc import wire
 from rfidloc.logs.impinj import ImpinjIotReader, SpeedwayConnectReader, json_values
@@ -176,11 +176,15 @@ def _assemble(
             last_t = max(last_t, events[-1].t)
         tagged += [(e, file.name) for e in events]
     tagged.sort(key=lambda pair: pair[0].t)  # stable: a merge when files overlap
+    rounds = _numbered_rounds(tagged, reader_id, log.drops)
     spans = {s.name: s for s in log.sources}
-    seqs: dict[str, int] = {}
     where: dict[str, float] = {}
-    for event, name in tagged:
-        item = _item(event, name, seqs, where, reader_id, log.drops)
+    seqs: dict[str, int] = {}
+    for n, (event, name) in enumerate(tagged):
+        if isinstance(event, RawRound):
+            item = None if n not in rounds else LogItem(rounds[n], name)
+        else:
+            item = _item(event, name, seqs, where, reader_id, log.drops)
         if item is None:
             continue
         log.items.append(item)
@@ -189,9 +193,49 @@ def _assemble(
         span.t_last = item.t
         if item.channel == "odom":
             span.odometry += 1
-        rounds = item.rounds()
-        span.rounds += len(rounds)
-        span.reads += sum(len(r.reads) for r in rounds)
+        in_item = item.rounds()
+        span.rounds += len(in_item)
+        span.reads += sum(len(r.reads) for r in in_item)
+
+
+_ROUNDS: TypeAdapter[list[wire.ReadRound]] = TypeAdapter(list[wire.ReadRound])
+
+
+def _numbered_rounds(
+    tagged: list[tuple[RawEvent, str]], reader_id: str | None, drops: Drops
+) -> dict[int, wire.ReadRound]:
+    """The raw rounds (by position in ``tagged``) numbered per reader in time order and
+    validated in one pass; when any breaks the contract, one by one, each refusal counted
+    with its file and line (its ``seq`` is then skipped: still strictly increasing)."""
+    places = [n for n, (e, _) in enumerate(tagged) if isinstance(e, RawRound)]
+    docs = [tagged[n][0].doc for n in places]  # type: ignore[union-attr]
+    for doc in docs:
+        if reader_id is not None:
+            doc["reader_id"] = reader_id
+    _number(docs)
+    try:
+        return dict(zip(places, _ROUNDS.validate_python(docs), strict=True))
+    except ValidationError:
+        pass
+    good: dict[int, wire.ReadRound] = {}
+    for n, doc in zip(places, docs, strict=True):
+        try:
+            good[n] = wire.ReadRound.model_validate(doc)
+        except ValidationError as exc:
+            err = exc.errors()[0]
+            loc = ".".join(str(p) for p in err["loc"])
+            event, name = tagged[n]
+            line = event.line  # type: ignore[union-attr]
+            drops.add(LogDropReason.INVALID_FIELD, f"{name} line {line}: {loc}: {err['msg']}")
+    return good
+
+
+def _number(docs: list[dict[str, Any]]) -> None:
+    """``seq`` per reader, from 1, in the order given."""
+    seqs: dict[object, int] = {}
+    for doc in docs:
+        seq = seqs[doc.get("reader_id")] = seqs.get(doc.get("reader_id"), 0) + 1
+        doc["seq"] = seq
 
 
 def _item(
@@ -202,6 +246,7 @@ def _item(
     reader_id: str | None,
     drops: Drops,
 ) -> LogItem | None:
+    """A recorded message (its reader renamed), or a track position as odometry."""
     if isinstance(event, LogItem):
         if reader_id is None:
             return event
@@ -211,20 +256,6 @@ def _item(
         elif isinstance(msg, wire.ReadRound):
             msg = msg.model_copy(update={"reader_id": reader_id})
         return LogItem(msg, event.source)
-    if isinstance(event, RawRound):
-        reader = reader_id or event.round.reader_id
-        seq = seqs[f"reader/{reader}"] = seqs.get(f"reader/{reader}", 0) + 1
-        r = event.round  # validated when parsed: numbered without validating it again
-        rnd = wire.ReadRound.model_construct(
-            v=1,
-            reader_id=reader,
-            seq=seq,
-            t=r.t,
-            antenna=r.antenna,
-            tx_power_dbm=r.tx_power_dbm,
-            reads=r.reads,
-        )
-        return LogItem(rnd, source)
     assert isinstance(event, RawPosition)
     dx = event.x - where.get(event.robot_id, 0.0)
     where[event.robot_id] = event.x

@@ -44,7 +44,6 @@ from rfidloc.logs.model import (
     RawRound,
     RowDrop,
     parse_number,
-    validated_round,
 )
 from rfidloc.logs.sources import SourceFile
 from rfidloc.logs.tabular import TWO_PI
@@ -123,7 +122,7 @@ def _round(
         "tx_power_dbm": power,
         "reads": [{k: v for k, v in read.items() if v is not None}],
     }
-    return RawRound(t, validated_round(doc, RowDrop))
+    return RawRound(t, doc, 0)
 
 
 class _JsonReader:
@@ -143,7 +142,9 @@ class _JsonReader:
             for report in self._reports(value):
                 n += 1
                 try:
-                    events.append(self._parse(report))
+                    rnd = self._parse(report)
+                    rnd.line = line
+                    events.append(rnd)
                 except RowDrop as exc:
                     drops.add(exc.reason, f"{file.name} line {line}: {exc.detail}")
         events.sort(key=lambda e: e.t)

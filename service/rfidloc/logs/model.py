@@ -10,12 +10,9 @@ from __future__ import annotations
 import math
 import re
 from collections import Counter
-from collections.abc import Callable
 from dataclasses import dataclass, field
 from enum import StrEnum
 from typing import Any
-
-from pydantic import ValidationError
 
 from rfidloc import wire
 
@@ -138,10 +135,12 @@ class LogItem:
 
 @dataclass(slots=True)
 class RawRound:
-    """A validated round as a reader parsed it, its ``seq`` not yet numbered (0)."""
+    """A round as a reader parsed it: the document of a :class:`wire.ReadRound` without its
+    ``seq``, validated once the log is ordered and numbered, and the line it came from."""
 
     t: float
-    round: wire.ReadRound
+    doc: dict[str, Any]
+    line: int
 
 
 @dataclass(slots=True)
@@ -155,17 +154,6 @@ class RawPosition:
 
 RawEvent = RawRound | RawPosition | LogItem
 """What a format reader yields per file; a :class:`LogItem` is already a wire message."""
-
-
-def validated_round(doc: dict[str, Any], error: Callable[[str, str], Exception]) -> wire.ReadRound:
-    """``doc`` as a :class:`wire.ReadRound`; ``error(reason, detail)`` is raised when it breaks
-    the contract (``invalid_field`` naming the field)."""
-    try:
-        return wire.ReadRound.model_validate(doc)
-    except ValidationError as exc:
-        err = exc.errors()[0]
-        where = ".".join(str(p) for p in err["loc"])
-        raise error(LogDropReason.INVALID_FIELD, f"{where}: {err['msg']}") from None
 
 
 @dataclass

@@ -50,7 +50,7 @@ import csv
 import io
 import math
 from datetime import UTC, datetime
-from typing import Literal, Self
+from typing import Any, Literal, Self
 from zoneinfo import ZoneInfo, ZoneInfoNotFoundError
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
@@ -65,7 +65,6 @@ from rfidloc.logs.model import (
     RawRound,
     RowDrop,
     parse_number,
-    validated_round,
 )
 from rfidloc.logs.sources import SourceFile
 
@@ -272,7 +271,7 @@ class CsvReader:
                         f"{len(row)} fields, the header has {len(header)}",
                     )
                 t = parse_time(row[col["time"]]) if parse_time else t0 + (k + 0.5) * step
-                rnd = self._round(row, col, t)
+                doc = self._round(row, col, t)
             except RowDrop as exc:
                 drops.add(exc.reason, f"{file.name} line {lineno}: {exc.detail}")
                 continue
@@ -286,12 +285,12 @@ class CsvReader:
                     moved_at = t if parse_time else t - 0.5 * step  # just before the row
                     events.append(RawPosition(moved_at, fmt.track_robot, x))
                     last_x = x
-            events.append(rnd)
+            events.append(RawRound(t, doc, lineno))
         if fmt.sort_by_time and parse_time:
             events.sort(key=lambda e: e.t)  # stable: equal times keep file order
         return events, len(body)
 
-    def _round(self, row: list[str], col: dict[str, int], t: float) -> RawRound:
+    def _round(self, row: list[str], col: dict[str, int], t: float) -> dict[str, Any]:
         fmt = self.fmt
         epc = unwrap_epc(row[col["epc"]])
         if not epc:
@@ -319,7 +318,7 @@ class CsvReader:
             "tx_power_dbm": power,
             "reads": [read],
         }
-        return RawRound(t, validated_round(doc, RowDrop))
+        return doc
 
     def _frequency(self, value: str) -> float:
         fmt = self.fmt
