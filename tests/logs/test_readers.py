@@ -257,6 +257,10 @@ def test_rfid_locate_truth_aligns_each_file_with_its_position(tmp_path: Path) ->
     by_t = {round(i.t, 3): (i.message.x, i.message.y) for i in truths.items}
     assert by_t == {round(t, 3): (x, y) for x, y, t in starts.values()}
     assert {i.message.entity_id for i in truths.items} == {syn.EPCS[0]}
+    # a JSON-lines copy of the log keeps the sources, hence the same truth epochs
+    write_jsonl(tmp_path / "copy.jsonl", log.items)
+    copy = truth_messages(doc, read_log(tmp_path / "copy.jsonl"))
+    assert [i.message for i in copy.items] == [i.message for i in truths.items]
     merged = with_truth(log, truths)
     assert merged[0].channel == "truth" and len(merged) == len(log.items) + 3
     # every round's latest truth is the one of its own file

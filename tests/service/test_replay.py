@@ -292,3 +292,15 @@ def test_score_counts_converged_poses_inside_their_two_sigma_ellipse() -> None:
     assert rows["converged_share"] == pytest.approx(3 / 4)
     assert rows["median_pos_error"] == pytest.approx(0.5)
     assert rows["mean_orient_error"] == pytest.approx(math.degrees(0.2))
+
+
+def test_a_paced_replay_is_neither_stale_nor_future(server: Server, synthetic_log: Path) -> None:
+    site = _site()
+    log = read_log(synthetic_log)
+    _, facts = replay_live(site, plan_payloads(log.items, site), _target(server), speed=20.0)
+    service = facts["service"]
+    assert facts["speed"] == 20.0
+    assert service["rounds_accepted"] == log.rounds - 3  # the 3 rounds of the unknown reader
+    assert set(service["dropped"]) == {
+        'rfidloc_dropped_total{channel="reads",reason="unknown_reader"}'
+    }

@@ -151,8 +151,12 @@ def truth_messages(doc: dict[str, Any], log: Log, site: Site | None = None) -> T
 
 
 def _epochs(log: Log) -> dict[str, float]:
-    """Each file's first time, by its ``group/file`` name."""
-    return {s.name: s.t_first for s in log.sources if s.t_first is not None}
+    """The first time of each source (a file, or the ``source`` a JSON-lines log recorded),
+    by its ``group/file`` name, in log order."""
+    first: dict[str, float] = {}
+    for item in log.items:
+        first.setdefault(item.source, item.t)
+    return first
 
 
 def _group_of(name: str) -> tuple[str, str]:
