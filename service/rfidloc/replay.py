@@ -65,6 +65,8 @@ MAX_BATCH_BYTES = 16_384
 QUEUED_WORK_S = 0.4
 """How much of the service's work the replay keeps queued, in seconds at its measured rate:
 well under ``slot_queue_age_s`` (2 s by default), so nothing waits long enough to be shed."""
+DRAIN_TIMEOUT_S = 120.0
+"""How long the end of a live replay waits for the service's queues to empty."""
 SITE_LOAD_TIMEOUT_S = 300.0
 """Applying a site builds its estimators (a map matcher's power map: seconds of CPU)."""
 TWO_SIGMA_SQ = 4.0
@@ -266,11 +268,15 @@ class _Flow:
             self._last = (t, done)
         return backlog
 
-    def wait_below(self, limit: float) -> None:
-        """Block until the backlog is at most ``limit``."""
+    def wait_below(self, limit: float, timeout_s: float | None = None) -> bool:
+        """Block until the backlog is at most ``limit`` (False: ``timeout_s`` passed first)."""
+        deadline = None if timeout_s is None else time.monotonic() + timeout_s
         while self.backlog() > limit:
+            if deadline is not None and time.monotonic() > deadline:
+                return False
             self.waits += 1
             time.sleep(0.005)
+        return True
 
     def delta(self, now: dict[str, float], prefix: str) -> dict[str, float]:
         """Increase since the start of every sample whose name starts with ``prefix``."""
@@ -363,7 +369,9 @@ def replay_live(
                 if since_check >= max(1.0, flow.window / 4):
                     since_check = 0
                     flow.wait_below(flow.window)
-        flow.wait_below(0.0)
+        # the queues empty (they are the whole instance's: another site's traffic could keep
+        # them from it, hence the time limit)
+        facts["drained"] = flow.wait_below(0.0, timeout_s=DRAIN_TIMEOUT_S)
         wall = time.monotonic() - start
         metrics = _scrape(http)
         published = flow.delta(metrics, "rfidloc_poses_published_total").get(
