@@ -46,14 +46,11 @@ from typing import Any, Literal
 import numpy as np
 
 from rfidloc import wire
-from rfidloc.evaluate import EntityErrors, OfflineMessage, Recorder, _row, align, pose_record
-
-# seam: the in-process estimators; rfidloc.estimation.offline (site, seed, wire messages)
-# takes this place once the estimation layer lands
-from rfidloc.evaluate import offline_messages as estimate_offline
+from rfidloc.estimation import routes
+from rfidloc.evaluate import EntityErrors, Recorder, _row, align, pose_record
 from rfidloc.logs import Log, LogItem, read_log
 from rfidloc.logs.jsonl import JsonlWriter
-from rfidloc.logs.model import message_time
+from rfidloc.logs.model import Message, message_time
 from rfidloc.logs.truth import Truths, load_truth, truth_messages, with_truth
 from rfidloc.sites import Site, load_site
 
@@ -82,7 +79,7 @@ class Payload:
 
     channel: Literal["reads", "odom", "truth"]
     key: str
-    message: OfflineMessage
+    message: Message
     source: str
 
     @property
@@ -98,7 +95,7 @@ def _sweeping_readers(site: Site) -> set[str]:
         r.id
         for r in site.readers
         for a in r.antennas
-        if any(route.kind == "uhf_tag_pf" for route in site.routes(r.id, a.port))
+        if any(route.kind == "uhf_tag_pf" for route in routes(site, r.id, a.port))
     }
 
 
@@ -122,7 +119,7 @@ def plan_payloads(
     def flush() -> None:
         nonlocal pending, pending_bytes
         if pending:
-            msg: OfflineMessage = tuple(pending) if len(pending) > 1 else pending[0]
+            msg: Message = tuple(pending) if len(pending) > 1 else pending[0]
             key = wire.reads_key(site.name, pending[0].reader_id)
             out.append(Payload("reads", key, msg, pending_source))
         pending, pending_bytes = [], 0
@@ -163,27 +160,29 @@ def site_facts(site: Site, payloads: Sequence[Payload]) -> dict[str, int]:
     lattices = [m.lattice for m in site.floor_maps if m.lattice is not None]
     facts: Counter[str] = Counter()
     for p in payloads:
-        if p.channel == "odom":
+        m = p.message
+        if isinstance(m, wire.Odometry):
             facts["odometry"] += 1
-            if p.message.robot_id not in robots:  # type: ignore[union-attr]
+            if m.robot_id not in robots:
                 facts["odometry_unknown_robot"] += 1
             continue
-        if p.channel != "reads":
-            continue
-        rounds = p.message if isinstance(p.message, tuple) else (p.message,)
+        rounds = m if isinstance(m, tuple) else (m,) if isinstance(m, wire.ReadRound) else ()
         for rnd in rounds:
             facts["rounds"] += 1
-            facts["reads"] += len(rnd.reads)  # type: ignore[union-attr]
-            reader = site.reader(rnd.reader_id)  # type: ignore[union-attr]
+            facts["reads"] += len(rnd.reads)
+            reader = site.reader(rnd.reader_id)
             if reader is None:
                 facts["rounds_unknown_reader"] += 1
-            elif reader.antenna(rnd.antenna) is None:  # type: ignore[union-attr]
+            elif reader.antenna(rnd.antenna) is None:
                 facts["rounds_unknown_antenna"] += 1
             if not tracks_all:
-                facts["reads_unknown_epc"] += sum(
-                    1
-                    for r in rnd.reads  # type: ignore[union-attr]
-                    if r.epc not in known and not any(lat.contains_epc(r.epc) for lat in lattices)
+                facts["reads_unknown_epc"] += len(
+                    [
+                        r
+                        for r in rnd.reads
+                        if r.epc not in known
+                        and not any(lat.contains_epc(r.epc) for lat in lattices)
+                    ]
                 )
     return dict(sorted(facts.items()))
 
@@ -191,9 +190,27 @@ def site_facts(site: Site, payloads: Sequence[Payload]) -> dict[str, int]:
 # ---------------------------------------------------------------- offline
 
 
-def replay_offline(site: Site, payloads: Sequence[Payload], *, seed: int) -> Recorder:
-    """The site's estimators in process on the payloads (poses keep the log's times)."""
-    return estimate_offline(site, (p.message for p in payloads), service_seed=seed)
+def replay_offline(
+    site: Site, payloads: Sequence[Payload], *, seed: int
+) -> tuple[Recorder, dict[str, int]]:
+    """The site's estimators in process on the payloads (:class:`rfidloc.estimation.offline.
+    OfflineRun`, the service's feeders seeded alike); poses keep the log's times. Also what
+    it dropped, by reason."""
+    from rfidloc.estimation.offline import OfflineRun
+
+    run = OfflineRun(site, seed=seed)
+    rec = Recorder()
+    for p in payloads:
+        m = p.message
+        if isinstance(m, wire.Truth):
+            rec.add_truth(m)
+            continue
+        for out in run.feed(m):
+            rec.add_pose(pose_record(out.pose_message(site.name, math.nan)))
+    for out in run.finish():
+        rec.add_pose(pose_record(out.pose_message(site.name, math.nan)))
+    rec.finalise()
+    return rec, dict(sorted(run.drops.items()))
 
 
 # ---------------------------------------------------------------- live
@@ -293,7 +310,8 @@ def _shifted(msg: Any, shift: float, offset: float | None) -> bytes:
     fields["t"] = msg.t + shift
     if offset is not None:
         fields["clock_offset_s"] = offset
-    return type(msg).model_construct(**fields).model_dump_json(exclude_none=True).encode()
+    text: str = type(msg).model_construct(**fields).model_dump_json(exclude_none=True)
+    return text.encode()
 
 
 def _encode(p: Payload, shift: float, offset: float | None) -> bytes:
@@ -506,8 +524,12 @@ def replay_log(
     facts["truth_missing_files"] = truths.missing
     t0 = time.monotonic()
     if offline:
-        rec = replay_offline(site, payloads, seed=seed)
-        facts["run"] = {"mode": "offline", "wall_s": round(time.monotonic() - t0, 3)}
+        rec, dropped = replay_offline(site, payloads, seed=seed)
+        facts["run"] = {
+            "mode": "offline",
+            "wall_s": round(time.monotonic() - t0, 3),
+            "dropped": dropped,
+        }
     else:
         rec, facts["run"] = replay_live(site, payloads, target, speed=speed, progress=progress)
     wall = facts["run"]["wall_s"]

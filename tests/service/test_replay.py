@@ -152,7 +152,8 @@ def test_live_fast_replay_applies_every_round_and_gives_the_offline_poses(
     log = read_log(synthetic_log)
     payloads = plan_payloads(log.items, site)
     live, facts = replay_live(site, payloads, _target(server), speed=None)
-    offline = replay_offline(site, payloads, seed=0)
+    offline, offline_drops = replay_offline(site, payloads, seed=0)
+    assert offline_drops == {"unknown_reader": 3}
     service = facts["service"]
     rounds = log.rounds
     ghost = sum(1 for r in (r for i in log.items for r in i.rounds()) if r.reader_id == "ghost")
@@ -164,15 +165,21 @@ def test_live_fast_replay_applies_every_round_and_gives_the_offline_poses(
     }
     assert facts["poses_received"] == facts["poses_published"] > 0
     # The service publishes a subset of the offline poses (it folds queued updates into one
-    # estimate). A map matcher's pose at t depends on the rounds up to t alone: equal. A tag's
-    # pose at t may include odometry the service applied after t in the same batch, so the
-    # tags are compared where the log ends with a sweep: their last poses.
+    # estimate), each stamped with the time its state refers to: a tag's pose after odometry
+    # it folded in carries the odometry's time, a state the offline run, publishing after each
+    # sweep, never shows. Every other live pose is the offline one at the same time.
     assert {p.entity for p in live.poses} == {p.entity for p in offline.poses}
+    odometry_t = {round(i.t, 6) for i in log.items if i.channel == "odom"}
     offline_at = {(p.entity, round(p.t, 6)): p for p in offline.poses}
+    compared = 0
     for p in live.poses:
-        o = offline_at[(p.entity, round(p.t, 6))]
-        if p.estimator == "map_match":
-            assert (p.x, p.y, p.theta, p.status) == (o.x, o.y, o.theta, o.status)
+        o = offline_at.get((p.entity, round(p.t, 6)))
+        if o is None:
+            assert p.estimator == "uhf_tag_pf" and round(p.t, 6) in odometry_t
+            continue
+        compared += 1
+        assert (p.x, p.y, p.theta, p.status) == (o.x, o.y, o.theta, o.status)
+    assert compared > len(live.poses) / 2
     last_live = {p.entity: p for p in live.poses}
     last_offline = {p.entity: p for p in offline.poses}
     for entity, p in last_live.items():

@@ -49,7 +49,7 @@ class JsonlReader:
     """The project's own JSON-lines format (:mod:`rfidloc.logs.jsonl`)."""
 
     name = "jsonl"
-    suffixes = (".jsonl", ".ndjson", ".json")
+    suffixes: tuple[str, ...] = (".jsonl", ".ndjson", ".json")
 
     def read(self, file: SourceFile, index: int, drops: Drops) -> tuple[list[RawEvent], int]:
         """The file's wire messages as they were recorded."""

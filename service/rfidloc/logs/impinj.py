@@ -106,7 +106,12 @@ def _num(obj: dict[str, Any], key: str, scale: float = 1.0) -> float | None:
 
 
 def _round(
-    t: float, reader: Any, default_reader: str, antenna: Any, power: float | None, read: dict
+    t: float,
+    reader: Any,
+    default_reader: str,
+    antenna: Any,
+    power: float | None,
+    read: dict[str, Any],
 ) -> RawRound:
     if isinstance(antenna, bool) or not isinstance(antenna, int | float | str):
         raise RowDrop(LogDropReason.MALFORMED_ROW, f"antennaPort {antenna!r} is not a number")
@@ -129,7 +134,7 @@ class _JsonReader:
     """Shared loop: values of a file to raw rounds, each refusal counted with its line."""
 
     name = ""
-    suffixes = (".json", ".jsonl", ".ndjson", ".log", ".txt")
+    suffixes: tuple[str, ...] = (".json", ".jsonl", ".ndjson")
 
     def __init__(self, reader_id: str = "reader") -> None:
         self.reader_id = reader_id

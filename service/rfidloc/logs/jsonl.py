@@ -147,7 +147,7 @@ class JsonlWriter:
     def write(self, message: Message, source: str | None = None) -> None:
         """One line: the message (a batch as an array) and, if given, its source."""
         if isinstance(message, tuple):
-            body, channel = wire.encode(list(message)), "reads"  # type: ignore[arg-type]
+            body, channel = wire.encode(list(message)), "reads"
         else:
             body = wire.encode(message)
             channel = LogItem(message, "").channel

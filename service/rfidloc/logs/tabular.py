@@ -221,7 +221,7 @@ class _TimeParser:
 class CsvReader:
     """Reads files of one :class:`CsvFormat` into raw rounds (and track positions)."""
 
-    suffixes = (".csv", ".tsv", ".txt")
+    suffixes: tuple[str, ...] = (".csv", ".tsv")
 
     def __init__(self, fmt: CsvFormat) -> None:
         self.fmt = fmt

@@ -218,7 +218,9 @@ def object_pose(
     return qx - (c * px - s * py), qy - (s * px + c * py), theta
 
 
-def _object_truths(site: Site | None, t: float, tags: dict[str, tuple[float, float]]) -> list:
+def _object_truths(
+    site: Site | None, t: float, tags: dict[str, tuple[float, float]]
+) -> list[wire.Truth]:
     out: list[wire.Truth] = []
     for obj in site.objects if site else []:
         if obj.tags and all(tag.epc in tags for tag in obj.tags):
