@@ -397,44 +397,49 @@ def cmd_replay(args: argparse.Namespace) -> int:
 
     target = LiveTarget(args.url, args.token, args.connect or (), args.zenoh_config)
     try:
-        doc = run_replay(
-            args.logs,
-            args.site,
-            fmt=args.format,
-            truth_path=args.truth,
-            speed=None if args.fast else args.speed,
-            offline=args.offline,
-            seed=args.seed,
-            reader_id=args.reader_id,
-            target=target,
-            json_path=args.json,
-            progress=_progress,
-        )
+        with StopSignals():  # a stop signal ends the replay, its sessions closed, one line
+            doc = run_replay(
+                args.logs,
+                args.site,
+                fmt=args.format,
+                truth_path=args.truth,
+                speed=None if args.fast else args.speed,
+                offline=args.offline,
+                seed=args.seed,
+                reader_id=args.reader_id,
+                target=target,
+                json_path=args.json,
+                progress=_progress,
+            )
     except (LogError, ValueError, OSError) as exc:
         print(f"rfidloc replay: {exc}", file=sys.stderr)
         return 2
+    except Stopped as stopped:
+        print(f"rfidloc replay: stopped by {stopped.name}; no results", file=sys.stderr)
+        return 128 + stopped.signum
     print(format_report(doc))
     return 0
 
 
 def cmd_record(args: argparse.Namespace) -> int:
-    import signal
     import threading
 
     from rfidloc.replay import record
 
-    stop = threading.Event()
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: stop.set())
+    stop = threading.Event()  # a stop signal ends the recording, which is then complete
+    summary: dict[str, object] = {}
     try:
-        summary = record(
-            args.site,
-            args.out,
-            connect=args.connect or (),
-            zenoh_config=args.zenoh_config,
-            duration_s=args.duration,
-            stop=stop,
-        )
+        with StopSignals(on_signal=lambda _sig: stop.set()) as signals, signals.held():
+            summary = record(
+                args.site,
+                args.out,
+                connect=args.connect or (),
+                zenoh_config=args.zenoh_config,
+                duration_s=args.duration,
+                stop=stop,
+            )
+    except Stopped:
+        pass
     except (ValueError, OSError) as exc:
         print(f"rfidloc record: {exc}", file=sys.stderr)
         return 2

@@ -676,10 +676,12 @@ def record(
             ready.set()
         with Path(out).open("wb") as fh:
             writer = JsonlWriter(fh, site=site, started=time.time())
+            fh.flush()
             while not stop.is_set() and (deadline is None or time.monotonic() < deadline):
                 try:
                     key, payload = inbox.get(timeout=0.1)
                 except queue.Empty:
+                    fh.flush()  # idle: what was recorded is on disk
                     continue
                 _record_one(writer, key, payload, counts, drops)
             while True:  # what arrived before the stop

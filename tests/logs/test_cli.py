@@ -10,7 +10,7 @@ import synthetic as syn
 import yaml
 
 from rfidloc.cli import build_parser, main
-from rfidloc.logs import FORMATS
+from rfidloc.logs import FORMATS, read_log
 
 
 def _site(path: Path) -> Path:
@@ -54,3 +54,45 @@ def test_bad_input_is_one_clear_error(tmp_path: Path, capsys: pytest.CaptureFixt
     assert "no such file or folder" in capsys.readouterr().err
     assert main(["record", "not/a/site", str(tmp_path / "r.jsonl"), "--duration", "0"]) == 2
     assert "is not a single key chunk" in capsys.readouterr().err
+
+
+def test_record_until_sigterm_writes_what_was_published(tmp_path: Path) -> None:
+    """``rfidloc record`` as a process, a real publisher on loopback; SIGTERM ends it with
+    the file complete and the summary printed (status 0)."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    import zenoh
+
+    from rfidloc import wire
+    from rfidloc.ports import free_port
+    from rfidloc.procs import ChildProcess, stop_all, wait_for
+    from rfidloc.zenoh_config import session_config
+
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    out = tmp_path / "rec.jsonl"
+    session = zenoh.open(session_config(listen=[endpoint]))
+    cmd = [sys.executable, "-m", "rfidloc.cli", "record", "lab", str(out), "--connect", endpoint]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        wait_for(lambda: out.exists() and out.read_text().count("\n") >= 1, 60.0, 0.05, "record")
+        pub = session.declare_publisher(wire.reads_key("lab", "r1"))
+        wait_for(lambda: pub.matching_status.matching, 20.0, 0.02, "the recorder's subscriber")
+        rounds = [wire.ReadRound(reader_id="r1", seq=s, t=1.7e9 + s, antenna=1) for s in (1, 2, 3)]
+        for rnd in rounds:
+            pub.put(wire.encode(rnd))
+        pub.put(b"{not json")
+        wait_for(lambda: out.read_text().count("\n") >= 4, 20.0, 0.05, "the recorded lines")
+        time.sleep(0.2)  # the bad payload too
+        proc.send_signal(signal.SIGTERM)
+        stdout, stderr = proc.communicate(timeout=30)
+    finally:
+        stop_all([ChildProcess(proc=proc)])
+        session.close()
+    assert proc.returncode == 0, stderr
+    summary = json.loads(stdout)
+    assert summary["lines"] == {"reads": 3} and summary["dropped"] == {"reads:malformed_json": 1}
+    back = read_log(out)
+    assert [i.message for i in back.items] == rounds
