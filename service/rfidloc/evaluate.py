@@ -72,6 +72,9 @@ class PoseRecord:
     range_m: float | None
     bearing_rad: float | None
     status: str
+    estimator: str = ""
+    cov_xy: tuple[float, float, float] | None = None
+    """(var x, cov xy, var y) of the pose, in its own frame."""
 
 
 @dataclass
@@ -127,6 +130,8 @@ def pose_record(msg: wire.PoseMessage) -> PoseRecord:
         msg.range_m,
         msg.bearing_rad,
         msg.status,
+        msg.estimator,
+        (msg.cov[0][0], msg.cov[0][1], msg.cov[1][1]),
     )
 
 
@@ -187,6 +192,7 @@ class EntityErrors:
     dbearing: list[float] = field(default_factory=list)
     est_xy: list[tuple[float, float]] = field(default_factory=list)
     true_xy: list[tuple[float, float]] = field(default_factory=list)
+    cov_xy: list[tuple[float, float, float] | None] = field(default_factory=list)
     n_poses: int = 0
     n_converged: int = 0
     latency_s: list[float] = field(default_factory=list)
@@ -206,7 +212,7 @@ def align(rec: Recorder, *, epoch: float, speed: float) -> dict[str, EntityError
         if p.status != "converged":
             continue
         e.n_converged += 1
-        if p.kind == "tag":
+        if p.kind == "tag" and "/tags/" in p.entity:  # relative to a robot
             robot = p.entity.split("/tags/")[0]
             tag = rec.truth_at(p.entity, p.t)
             pose = rec.truth_at(robot, p.t)
@@ -225,6 +231,7 @@ def align(rec: Recorder, *, epoch: float, speed: float) -> dict[str, EntityError
             world = to_world_frame(np.array(pose), np.array([p.x, p.y]))
             e.est_xy.append((float(world[0]), float(world[1])))
             e.true_xy.append((tag[0], tag[1]))
+            e.cov_xy.append(p.cov_xy)
         else:
             truth = rec.truth_at(p.entity, p.t)
             if truth is None:
@@ -236,6 +243,7 @@ def align(rec: Recorder, *, epoch: float, speed: float) -> dict[str, EntityError
                 e.dtheta.append(float(angle_diff(p.theta, truth[2])))
             e.est_xy.append((p.x, p.y))
             e.true_xy.append((truth[0], truth[1]))
+            e.cov_xy.append(p.cov_xy)
     return out
 
 
