@@ -1443,6 +1443,11 @@ components:
           - type: 'null'
           title: Detection Radius M
           description: 'HF: radius of the detection sphere (Mi eq. 5)'
+        gain_offset_db:
+          type: number
+          title: Gain Offset Db
+          description: 'UHF: gain offset g_a of the reader''s rssi_model, dB'
+          default: 0.0
       additionalProperties: false
       type: object
       required:
@@ -1710,7 +1715,8 @@ components:
           anyOf:
           - $ref: '#/components/schemas/PathLossModel'
           - type: 'null'
-          description: 'log-distance model (core.pathloss); None: estimator default'
+          description: 'log-distance model (core.pathloss); None: the observing reader''s
+            rssi_model, else the estimator default'
         estimator:
           $ref: '#/components/schemas/EstimatorSpec'
       additionalProperties: false
@@ -2082,6 +2088,23 @@ components:
           type: array
           minItems: 1
           title: Antennas
+        rssi_model:
+          anyOf:
+          - $ref: '#/components/schemas/RssiModel'
+          - type: 'null'
+          description: 'calibrated RSSI model (core.pathloss.RssiModel, rfidloc calibrate);
+            None: each estimator''s default'
+        phase_offsets_rad:
+          anyOf:
+          - additionalProperties:
+              additionalProperties:
+                type: number
+              type: object
+            type: object
+          - type: 'null'
+          title: Phase Offsets Rad
+          description: 'calibrated phase offset per antenna port (key: the port) and
+            channel (MHz), rad: phase = 4 pi d f / c + offset (mod 2 pi)'
       additionalProperties: false
       type: object
       required:
@@ -2218,6 +2241,58 @@ components:
       - reason
       - detail
       title: RoundDrop
+    RssiModel:
+      properties:
+        p_r_d0_dbm:
+          type: number
+          title: P R D0 Dbm
+          default: -40.0
+        d0_m:
+          type: number
+          exclusiveMinimum: 0.0
+          title: D0 M
+          default: 1.0
+        q:
+          type: number
+          exclusiveMinimum: 0.0
+          title: Q
+          default: 2.0
+        angle_loss:
+          oneOf:
+          - $ref: '#/components/schemas/QuadraticLoss'
+          - $ref: '#/components/schemas/PiecewiseLoss'
+          - $ref: '#/components/schemas/TabulatedLoss'
+          title: Angle Loss
+          discriminator:
+            propertyName: kind
+            mapping:
+              piecewise: '#/components/schemas/PiecewiseLoss'
+              quadratic: '#/components/schemas/QuadraticLoss'
+              tabulated: '#/components/schemas/TabulatedLoss'
+        sigma_db:
+          type: number
+          minimum: 0.0
+          title: Sigma Db
+          description: shadowing std, dB
+          default: 1.0
+        channel_offsets_db:
+          additionalProperties:
+            type: number
+          type: object
+          title: Channel Offsets Db
+          description: channel (MHz) -> offset (dB); missing channels 0
+      additionalProperties: false
+      type: object
+      title: RssiModel
+      description: "A reader's calibrated RSSI model: eq. 3 with the terms a real\
+        \ installation adds.\n\nThe mean RSSI of tag ``t`` read by antenna ``a`` on\
+        \ channel ``f`` is eq. 4 plus three\noffsets,\n\n    E[P_r] = P_r(d0) - 10\
+        \ q log10(d / d0) - L_D(phi) + g_a + tau_t + c_f,\n\nwith ``g_a`` the antenna's\
+        \ gain offset (``AntennaSpec.gain_offset_db``), ``tau_t`` the\ntag's sensitivity\
+        \ offset (``Site.tag_offsets_db``) and ``c_f`` the channel offset\n(``channel_offsets_db``,\
+        \ MHz -> dB; a channel not listed is 0 dB, the average channel when\nthe offsets\
+        \ were fitted with zero mean). ``sigma_db`` is the std of ``X_sigma`` in eq.\
+        \ 3."
     Site:
       properties:
         v:
@@ -2258,6 +2333,14 @@ components:
             $ref: '#/components/schemas/VariantSpec'
           type: array
           title: Variants
+        tag_offsets_db:
+          patternProperties:
+            ^[0-9A-Fa-f]{4,64}$:
+              type: number
+          type: object
+          title: Tag Offsets Db
+          description: 'per-tag sensitivity offset tau_t of the readers'' rssi_model,
+            dB (tags not listed: 0)'
       additionalProperties: false
       type: object
       required:

@@ -22,10 +22,11 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from rfidloc.core.antenna import AntennaPattern
 from rfidloc.core.hf import lattice_pitch
-from rfidloc.core.pathloss import PathLossModel
+from rfidloc.core.pathloss import PathLossModel, RssiModel
 from rfidloc.wire import Epc, Identifier
 
 EstimatorKind = Literal["hf_mcl", "uhf_tag_pf", "map_match"]
+FiniteFloat = Annotated[float, Field(allow_inf_nan=False)]
 
 
 class _Strict(BaseModel):
@@ -52,6 +53,9 @@ class AntennaSpec(_Strict):
     detection_radius_m: float | None = Field(
         default=None, gt=0, description="HF: radius of the detection sphere (Mi eq. 5)"
     )
+    gain_offset_db: FiniteFloat = Field(
+        default=0.0, description="UHF: gain offset g_a of the reader's rssi_model, dB"
+    )
 
 
 class ReaderSpec(_Strict):
@@ -70,6 +74,16 @@ class ReaderSpec(_Strict):
         default_factory=list, description="UHF transmit power sweep, dBm"
     )
     antennas: list[AntennaSpec] = Field(min_length=1)
+    rssi_model: RssiModel | None = Field(
+        default=None,
+        description="calibrated RSSI model (core.pathloss.RssiModel, rfidloc calibrate); "
+        "None: each estimator's default",
+    )
+    phase_offsets_rad: dict[str, dict[float, FiniteFloat]] | None = Field(
+        default=None,
+        description="calibrated phase offset per antenna port (key: the port) and channel "
+        "(MHz), rad: phase = 4 pi d f / c + offset (mod 2 pi)",
+    )
 
     @model_validator(mode="after")
     def _unique_ports(self) -> Self:
@@ -77,6 +91,9 @@ class ReaderSpec(_Strict):
         dup = sorted({p for p in ports if ports.count(p) > 1})
         if dup:
             raise ValueError(f"antennas: port {dup[0]} listed twice")
+        for key in self.phase_offsets_rad or {}:
+            if not key.isdigit() or int(key) not in ports:
+                raise ValueError(f"phase_offsets_rad: {key!r} is not one of the antenna ports")
         if len(set(self.power_levels_dbm)) != len(self.power_levels_dbm):
             raise ValueError("power_levels_dbm: a power level is listed twice")
         return self
@@ -160,7 +177,9 @@ class ObjectSpec(_Strict):
     tags: list[ObjectTag] = Field(min_length=3)
     observed_by: AntennaRef
     path_loss: PathLossModel | None = Field(
-        default=None, description="log-distance model (core.pathloss); None: estimator default"
+        default=None,
+        description="log-distance model (core.pathloss); None: the observing reader's "
+        "rssi_model, else the estimator default",
     )
     estimator: EstimatorSpec = Field(
         default_factory=lambda: EstimatorSpec(kind="map_match"), validate_default=True
@@ -311,6 +330,11 @@ class Site(_Strict):
     objects: list[ObjectSpec] = Field(default_factory=list)
     floor_maps: list[FloorMap] = Field(default_factory=list)
     variants: list[VariantSpec] = Field(default_factory=list)
+    tag_offsets_db: dict[Epc, FiniteFloat] = Field(
+        default_factory=dict,
+        description="per-tag sensitivity offset tau_t of the readers' rssi_model, dB "
+        "(tags not listed: 0)",
+    )
 
     @model_validator(mode="after")
     def _cross_check(self) -> Self:

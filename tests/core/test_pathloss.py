@@ -110,3 +110,40 @@ def test_polar_from_antenna_uses_boresight() -> None:
     d, phi = polar_from_antenna(np.array([[0.0, 2.0], [1.0, 1.0]]), (0.0, 0.0), math.pi / 2)
     np.testing.assert_allclose(d, [2.0, math.sqrt(2.0)])
     np.testing.assert_allclose(phi, [0.0, -math.pi / 4], atol=1e-12)
+
+
+def test_rssi_model_adds_antenna_tag_and_channel_offsets() -> None:
+    from rfidloc.core.pathloss import RssiModel
+
+    m = RssiModel(
+        p_r_d0_dbm=-45.0,
+        q=2.0,
+        angle_loss=QuadraticLoss(coeff_db_per_deg2=1e-3),
+        sigma_db=1.5,
+        channel_offsets_db={920.625: 0.7, 921.125: -0.7},
+    )
+    base = PathLossModel(p_r_d0_dbm=-45.0, q=2.0, angle_loss=QuadraticLoss(coeff_db_per_deg2=1e-3))
+    d, phi = np.array([0.5, 1.0, 2.0]), np.radians([0.0, 20.0, -40.0])
+    plain = base.mean_rss_dbm(d, phi)
+    np.testing.assert_allclose(m.mean_rss_dbm(d, phi), plain)
+    got = m.mean_rss_dbm(
+        d,
+        phi,
+        antenna_offset_db=np.array([1.0, 0.0, -2.0]),
+        tag_offset_db=0.5,
+        channel_mhz=np.array([920.6251, 921.125, 999.0]),  # within 1 kHz, exact, unknown
+    )
+    np.testing.assert_allclose(got, plain + np.array([1.0 + 0.5 + 0.7, 0.5 - 0.7, -2.0 + 0.5]))
+    assert m.channel_offset_db(np.array([np.nan])).tolist() == [0.0]
+    folded = m.path_loss(antenna_offset_db=-4.0)
+    assert type(folded) is PathLossModel
+    np.testing.assert_allclose(folded.mean_rss_dbm(d, phi), plain - 4.0)
+
+
+def test_rssi_model_rejects_non_finite_offsets() -> None:
+    from rfidloc.core.pathloss import RssiModel
+
+    with pytest.raises(ValidationError, match="channel_offsets_db"):
+        RssiModel(channel_offsets_db={920.0: float("nan")})
+    with pytest.raises(ValidationError, match="sigma_db"):
+        RssiModel(sigma_db=-1.0)

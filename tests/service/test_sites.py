@@ -198,3 +198,52 @@ def test_floor_map_validation_checks_epcs_without_generating_the_lattice() -> No
     assert all(small.lattice.contains_epc(e) for e in generated)  # type: ignore[union-attr]
     assert not small.lattice.contains_epc("F1000004")  # type: ignore[union-attr]
     assert not small.lattice.contains_epc("F10000")  # type: ignore[union-attr]
+
+
+def test_calibrated_rf_fields_round_trip_and_feed_the_object_matcher(
+    lab_doc: dict[str, Any], tmp_path: Path
+) -> None:
+    """rssi_model, gain offsets, tag offsets and phase offsets survive YAML; the object
+    matcher without its own path_loss takes its reader's model and antenna gain offset."""
+    fix = lab_doc["readers"][2]
+    fix["rssi_model"] = {
+        "p_r_d0_dbm": -47.5,
+        "q": 1.8,
+        "sigma_db": 2.5,
+        "angle_loss": {"kind": "tabulated", "angles_deg": [0, 30, 60], "loss_db_values": [0, 1, 5]},
+        "channel_offsets_db": {920.625: 0.4, 921.125: -0.4},
+    }
+    fix["antennas"][0]["gain_offset_db"] = -1.5
+    fix["phase_offsets_rad"] = {"1": {920.625: 1.0, 921.125: 2.0}}
+    lab_doc["tag_offsets_db"] = {"b0b0001": 0.9}
+    del lab_doc["objects"][0]["path_loss"]
+    site = Site.model_validate(lab_doc)
+    assert site.tag_offsets_db == {"B0B0001": 0.9}  # EPC keys normalised like every EPC
+    path = tmp_path / "cal.yaml"
+    path.write_text(dump_site(site))
+    again = load_site(path)
+    assert again == site
+    assert again.readers[2].rssi_model is not None
+    assert again.readers[2].rssi_model.channel_offsets_db == {920.625: 0.4, 921.125: -0.4}
+    mm = {s.kind: s for s in resolve_site(again)}["map_match"].config
+    assert mm.path_loss.p_r_d0_dbm == pytest.approx(-47.5 - 1.5)  # type: ignore[attr-defined]
+    assert mm.path_loss.q == pytest.approx(1.8)  # type: ignore[attr-defined]
+    assert mm.path_loss.angle_loss.kind == "tabulated"  # type: ignore[attr-defined]
+    assert mm.sigma_db == pytest.approx(2.5)  # type: ignore[attr-defined]
+    # the object's own path_loss still wins
+    lab_doc["objects"][0]["path_loss"] = {"p_r_d0_dbm": -40.0, "q": 2.0}
+    mm = {s.kind: s for s in resolve_site(Site.model_validate(lab_doc))}["map_match"].config
+    assert mm.path_loss.p_r_d0_dbm == pytest.approx(-40.0)  # type: ignore[attr-defined]
+
+
+def test_calibrated_rf_field_errors_are_named(lab_doc: dict[str, Any]) -> None:
+    lab_doc["readers"][2]["phase_offsets_rad"] = {"3": {920.0: 0.1}}
+    assert "phase_offsets_rad" in _error(lab_doc) and "'3'" in _error(lab_doc)
+    del lab_doc["readers"][2]["phase_offsets_rad"]
+    lab_doc["tag_offsets_db"] = {"not-hex": 1.0}
+    assert "tag_offsets_db" in _error(lab_doc)
+    lab_doc["tag_offsets_db"] = {"B0B0001": float("inf")}
+    assert "tag_offsets_db" in _error(lab_doc)
+    del lab_doc["tag_offsets_db"]
+    lab_doc["readers"][2]["antennas"][0]["gain_offset_db"] = float("nan")
+    assert "gain_offset_db" in _error(lab_doc)

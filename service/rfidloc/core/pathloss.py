@@ -18,6 +18,10 @@ That is the only reading under which the paper's examples describe a directive a
 The reader reports RSSI quantised to its resolution ``Delta P`` (power quantisation error,
 PQE, Section III-B): the reported value is the nearest multiple of ``Delta P``, so the
 error is uniform on ``±Delta P / 2``.
+
+:class:`RssiModel` is a reader's calibrated model (``rfidloc calibrate``): eq. 4 plus the
+shadowing std and per-antenna, per-tag and per-channel offsets; it is the one definition
+every estimator that models RSSI uses.
 """
 
 from __future__ import annotations
@@ -116,6 +120,72 @@ class PathLossModel(BaseModel):
             self.p_r_d0_dbm
             - 10.0 * self.q * np.log10(d / self.d0_m)
             - self.angle_loss.loss_db(phi_rad)
+        )
+
+
+CHANNEL_MATCH_MHZ = 1e-3
+"""Channels closer than this (1 kHz) are the same channel when offsets are looked up."""
+
+
+class RssiModel(PathLossModel):
+    """A reader's calibrated RSSI model: eq. 3 with the terms a real installation adds.
+
+    The mean RSSI of tag ``t`` read by antenna ``a`` on channel ``f`` is eq. 4 plus three
+    offsets,
+
+        E[P_r] = P_r(d0) - 10 q log10(d / d0) - L_D(phi) + g_a + tau_t + c_f,
+
+    with ``g_a`` the antenna's gain offset (``AntennaSpec.gain_offset_db``), ``tau_t`` the
+    tag's sensitivity offset (``Site.tag_offsets_db``) and ``c_f`` the channel offset
+    (``channel_offsets_db``, MHz -> dB; a channel not listed is 0 dB, the average channel when
+    the offsets were fitted with zero mean). ``sigma_db`` is the std of ``X_sigma`` in eq. 3.
+    """
+
+    sigma_db: float = Field(1.0, ge=0.0, allow_inf_nan=False, description="shadowing std, dB")
+    channel_offsets_db: dict[float, Annotated[float, Field(allow_inf_nan=False)]] = Field(
+        default_factory=dict, description="channel (MHz) -> offset (dB); missing channels 0"
+    )
+
+    def channel_offset_db(self, channel_mhz: ArrayLike | None) -> FloatArray:
+        """``c_f`` per channel (0 for unknown channels, NaN entries and ``None``)."""
+        if channel_mhz is None:
+            return np.zeros(())
+        f = np.asarray(channel_mhz, dtype=float)
+        if not self.channel_offsets_db:
+            return np.zeros(f.shape)
+        keys = np.array(sorted(self.channel_offsets_db))
+        values = np.array([self.channel_offsets_db[k] for k in keys])
+        above = np.clip(np.searchsorted(keys, f), 0, len(keys) - 1)
+        below = np.maximum(above - 1, 0)
+        nearest = np.where(np.abs(keys[below] - f) < np.abs(keys[above] - f), below, above)
+        hit = np.abs(keys[nearest] - f) <= CHANNEL_MATCH_MHZ  # False for NaN
+        return np.where(hit, values[nearest], 0.0)
+
+    def mean_rss_dbm(
+        self,
+        d_m: ArrayLike,
+        phi_rad: ArrayLike,
+        *,
+        antenna_offset_db: ArrayLike = 0.0,
+        tag_offset_db: ArrayLike = 0.0,
+        channel_mhz: ArrayLike | None = None,
+    ) -> FloatArray:
+        """Eq. 4 plus the antenna, tag and channel offsets (class docstring)."""
+        return (
+            super().mean_rss_dbm(d_m, phi_rad)
+            + np.asarray(antenna_offset_db, dtype=float)
+            + np.asarray(tag_offset_db, dtype=float)
+            + self.channel_offset_db(channel_mhz)
+        )
+
+    def path_loss(self, antenna_offset_db: float = 0.0) -> PathLossModel:
+        """Eq. 4 alone for one antenna (its gain offset folded into ``P_r(d0)``), for
+        estimators that model neither channels nor tag offsets."""
+        return PathLossModel(
+            p_r_d0_dbm=self.p_r_d0_dbm + antenna_offset_db,
+            d0_m=self.d0_m,
+            q=self.q,
+            angle_loss=self.angle_loss,
         )
 
 

@@ -285,6 +285,9 @@ def _map_match_derived(site: Site, object_id: str) -> dict[str, Any]:
     }
     if obj.path_loss is not None:
         derived["path_loss"] = obj.path_loss.model_dump()
+    elif reader.rssi_model is not None:  # the reader's calibrated model, this antenna's gain
+        derived["path_loss"] = reader.rssi_model.path_loss(antenna.gain_offset_db).model_dump()
+        derived["sigma_db"] = reader.rssi_model.sigma_db
     return derived
 
 
