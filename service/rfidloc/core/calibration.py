@@ -1,0 +1,1294 @@
+"""Calibrating a site's RF model from reads at known positions.
+
+**RSSI model** (:class:`rfidloc.core.pathloss.RssiModel`, Saab & Msheik eq. 3 with offsets).
+A read of tag ``t`` by antenna ``a`` of reader ``r`` on channel ``f`` at distance ``d`` and
+off-boresight angle ``phi`` is modelled as
+
+    P = P_r(d0) - 10 q log10(d / d0) - L_D(phi) + g_a + tau_t + c_{r,f} + X_sigma.
+
+For a fixed form of ``L_D`` every term is linear in its parameters: ``L_D`` is ``c phi^2``
+(quadratic, Example 1), ``0`` then ``c phi^2`` beyond a flat half width (piecewise, Section
+VI; the width is part of the form) or a table of losses at knots, linearly interpolated
+(tabulated, symmetric in ``|phi|`` or not; the knot step is part of the form), each anchored
+at ``L_D(0) = 0``. So a form is fitted by weighted linear least squares
+(:func:`scipy.optimize.lsq_linear`, bounds ``q > 0`` and ``c >= 0``) on the reads
+aggregated per (position, antenna, tag, channel): the same minimiser as over single reads.
+
+**Identifiability.** ``P_r(d0)`` is a level that every offset could absorb, so each offset
+group has zero mean over its levels seen in the fit (sum-to-zero coding): antennas within
+their reader, channels within their reader, tags over all tags. ``P_r(d0)`` is then the
+reader's average antenna, channel and tag; a channel or tag the fit never saw gets 0, that
+average. ``q`` is fitted only when the reader's distances vary (else it keeps the previous
+or default value), ``L_D`` only when its angles do.
+
+**Regularisation.** The offsets can be shrunk towards 0 by a ridge penalty worth ``ridge``
+positions of reads per level (0: none).
+
+**Held-out error** is k-fold over positions: a position (a file, a truth epoch) is never
+split between folds; folds are contiguous blocks in log order (a spatial block design,
+harder than random folds when neighbouring positions look alike). The form and ridge are
+chosen by their k-fold error; :func:`calibrate` also reports a nested estimate (the choice
+made inside each outer training set), which does not reuse the test reads for the choice.
+The baseline predicts each reader's mean RSSI.
+
+**Censoring.** A log that keeps only successful reads is truncated: where links are weak the
+logged RSSI is biased upwards (missed reads would have been low), which flattens the fitted
+path loss (``q`` too small). :func:`fit_rssi` can refine the fit by maximum likelihood of a
+Gaussian truncated at a floor (the lowest RSSI the log can hold); that corrects truncation
+at the floor only, not a log that drops whole rounds for reasons it does not record.
+
+**Phase** (:func:`fit_phase_offsets`): ``phase = 4 pi d f / c + o_{a,f} (mod 2 pi)``;
+``o_{a,f}`` is the circular mean of ``phase - 4 pi d f / c`` per antenna and channel.
+
+**Read/no-read** (:func:`fit_read_model`): Deyle et al.'s forward link (eqs. 3-5) predicts
+a read iff ``P_rdr + CL + G_tag + gain(d, theta; reflection) >= P_th``; the threshold and
+the cable loss enter only through ``P_th - CL - G_tag``, so the fit gives that sum (reported
+as ``P_th`` with the cable loss kept) and the reflection loss per bounce, by minimising
+disagreements as eq. 2 counts them.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass, field, replace
+from typing import Literal
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.optimize import lsq_linear, minimize
+from scipy.special import log_ndtr
+
+from rfidloc.core import rf
+from rfidloc.core.pathloss import (
+    AngleLoss,
+    PathLossModel,
+    PiecewiseLoss,
+    QuadraticLoss,
+    RssiModel,
+    TabulatedLoss,
+)
+
+FloatArray = NDArray[np.float64]
+IntArray = NDArray[np.int64]
+AntennaKey = tuple[str, int]
+"""(reader id, antenna port)."""
+
+OffsetGroup = Literal["antenna", "tag", "channel"]
+OFFSET_GROUPS: tuple[OffsetGroup, ...] = ("antenna", "tag", "channel")
+
+_MIN_LOG_DISTANCE_SPREAD = 0.01
+"""q is fitted only when the reader's log10 distances spread by more than this (2 %)."""
+_MIN_ANGLE_SPREAD_DEG = 5.0
+"""L_D is fitted only when the reader's angles reach this far off boresight."""
+_Q_BOUNDS = (0.05, 10.0)
+_STABILISER = 1e-9
+"""Relative ridge on every coefficient but the level, so unsupported knots stay finite."""
+
+
+# ------------------------------------------------------------------ data
+
+
+@dataclass(frozen=True)
+class Survey:
+    """Reads at known geometry, one entry per read (arrays of equal length).
+
+    ``antenna`` and ``tag`` index ``antennas`` and ``tags``; ``position`` labels the unit
+    of the k-fold (reads of one file or truth epoch share it); ``channel_mhz`` and
+    ``phase_rad`` are NaN where not reported.
+    """
+
+    distance_m: FloatArray
+    angle_rad: FloatArray
+    antenna: IntArray
+    tag: IntArray
+    channel_mhz: FloatArray
+    rssi_dbm: FloatArray
+    position: IntArray
+    antennas: tuple[AntennaKey, ...]
+    tags: tuple[str, ...]
+    phase_rad: FloatArray | None = None
+
+    def __post_init__(self) -> None:
+        n = self.rssi_dbm.shape[0]
+        arrays = {
+            "distance_m": self.distance_m,
+            "angle_rad": self.angle_rad,
+            "antenna": self.antenna,
+            "tag": self.tag,
+            "channel_mhz": self.channel_mhz,
+            "position": self.position,
+        }
+        if self.phase_rad is not None:
+            arrays["phase_rad"] = self.phase_rad
+        for name, arr in arrays.items():
+            if arr.shape != (n,):
+                raise ValueError(f"{name}: {arr.shape[0]} entries, rssi_dbm has {n}")
+        for name in ("distance_m", "angle_rad", "rssi_dbm"):
+            if not np.all(np.isfinite(getattr(self, name))):
+                raise ValueError(f"{name}: every value must be finite")
+        if n and np.min(self.distance_m) <= 0:
+            raise ValueError("distance_m: distances must be positive")
+        if n and (self.antenna.min() < 0 or self.antenna.max() >= len(self.antennas)):
+            raise ValueError(f"antenna: indices must be in [0, {len(self.antennas)})")
+        if n and (self.tag.min() < 0 or self.tag.max() >= len(self.tags)):
+            raise ValueError(f"tag: indices must be in [0, {len(self.tags)})")
+
+    @property
+    def n_reads(self) -> int:
+        """Number of reads."""
+        return int(self.rssi_dbm.shape[0])
+
+    @property
+    def readers(self) -> tuple[str, ...]:
+        """Reader ids in the order their antennas are listed."""
+        return tuple(dict.fromkeys(r for r, _ in self.antennas))
+
+    def reader_index(self) -> IntArray:
+        """Per read, the index of its reader in :attr:`readers`."""
+        readers = self.readers
+        of_antenna = np.array([readers.index(r) for r, _ in self.antennas], dtype=np.int64)
+        return of_antenna[self.antenna]
+
+    def subset(self, mask: NDArray[np.bool_]) -> Survey:
+        """The reads where ``mask`` is true (same level tables)."""
+        return replace(
+            self,
+            distance_m=self.distance_m[mask],
+            angle_rad=self.angle_rad[mask],
+            antenna=self.antenna[mask],
+            tag=self.tag[mask],
+            channel_mhz=self.channel_mhz[mask],
+            rssi_dbm=self.rssi_dbm[mask],
+            position=self.position[mask],
+            phase_rad=None if self.phase_rad is None else self.phase_rad[mask],
+        )
+
+
+def position_folds(position: IntArray, k: int) -> IntArray:
+    """Fold of each read: positions in order of first appearance, cut into ``k`` contiguous
+    blocks (whole positions only). ``k`` is capped at the number of positions."""
+    _, first = np.unique(position, return_index=True)
+    order = position[np.sort(first)]
+    n = order.size
+    if n < 2:
+        raise ValueError(f"k-fold needs at least 2 positions, the reads have {n}")
+    k = min(k, n)
+    fold_of = {int(p): i * k // n for i, p in enumerate(order)}
+    return np.array([fold_of[int(p)] for p in position], dtype=np.int64)
+
+
+@dataclass(frozen=True)
+class _Cells:
+    """Reads aggregated per (position, antenna, tag, channel, geometry)."""
+
+    index: IntArray  # cell of each read
+    count: FloatArray
+    mean: FloatArray
+    within_ss: float  # sum of squared deviations from the cell means
+    distance_m: FloatArray
+    angle_rad: FloatArray
+    antenna: IntArray
+    tag: IntArray
+    reader: IntArray
+    channel_mhz: FloatArray
+    position: IntArray
+
+    @classmethod
+    def of(cls, s: Survey) -> _Cells:
+        reader = s.reader_index()
+        chan = np.nan_to_num(s.channel_mhz, nan=-1.0)
+        keys = np.column_stack(
+            [s.position, s.antenna, s.tag, chan, s.distance_m, s.angle_rad]
+        ).astype(float)
+        uniq, first, inverse, count = np.unique(
+            keys, axis=0, return_index=True, return_inverse=True, return_counts=True
+        )
+        inverse = inverse.ravel()
+        total = np.bincount(inverse, s.rssi_dbm, minlength=len(uniq))
+        mean = total / count
+        within = float(np.sum((s.rssi_dbm - mean[inverse]) ** 2))
+        return cls(
+            index=inverse.astype(np.int64),
+            count=count.astype(float),
+            mean=mean,
+            within_ss=within,
+            distance_m=s.distance_m[first],
+            angle_rad=s.angle_rad[first],
+            antenna=s.antenna[first],
+            tag=s.tag[first],
+            reader=reader[first],
+            channel_mhz=s.channel_mhz[first],
+            position=s.position[first],
+        )
+
+
+# ------------------------------------------------------------------ model forms
+
+
+@dataclass(frozen=True)
+class ModelForm:
+    """One candidate: the L_D form, its shape parameter, the offsets used and the ridge."""
+
+    angle: Literal["quadratic", "piecewise", "tabulated"] = "quadratic"
+    flat_half_width_deg: float = 30.0
+    step_deg: float = 10.0
+    symmetric: bool = True
+    groups: frozenset[OffsetGroup] = frozenset(OFFSET_GROUPS)
+    ridge: float = 0.0
+
+    @property
+    def label(self) -> str:
+        """A short name, e.g. ``tabulated-10deg,ridge=1``."""
+        if self.angle == "piecewise":
+            shape = f"piecewise-{self.flat_half_width_deg:g}deg"
+        elif self.angle == "tabulated":
+            side = "" if self.symmetric else "-asymmetric"
+            shape = f"tabulated-{self.step_deg:g}deg{side}"
+        else:
+            shape = "quadratic"
+        return f"{shape},ridge={self.ridge:g}"
+
+    def without(self, group: OffsetGroup) -> ModelForm:
+        """The same form without one offset group."""
+        return replace(self, groups=self.groups - {group})
+
+    def loss_basis(self, phi_rad: FloatArray) -> tuple[FloatArray, Sequence[float]]:
+        """Columns of ``L_D`` per unit coefficient (from the loss classes themselves) and,
+        for the tabulated form, the knots (the zero knot carries no column)."""
+        if self.angle == "quadratic":
+            return QuadraticLoss(coeff_db_per_deg2=1.0).loss_db(phi_rad)[:, None], ()
+        if self.angle == "piecewise":
+            loss = PiecewiseLoss(flat_half_width_deg=self.flat_half_width_deg, coeff_db_per_deg2=1)
+            return loss.loss_db(phi_rad)[:, None], ()
+        knots = self.knots(phi_rad)
+        cols = []
+        for j, k in enumerate(knots):
+            if k == 0.0:
+                continue
+            unit = tuple(1.0 if i == j else 0.0 for i in range(len(knots)))
+            table = TabulatedLoss(angles_deg=knots, loss_db_values=unit, symmetric=self.symmetric)
+            cols.append(table.loss_db(phi_rad))
+        return np.column_stack(cols), knots
+
+    def knots(self, phi_rad: FloatArray) -> tuple[float, ...]:
+        """Tabulated knots: multiples of the step covering the angles (0 always a knot)."""
+        deg = np.degrees(phi_rad)
+        s = self.step_deg
+        hi = max(1, math.ceil(np.max(np.abs(deg) if self.symmetric else deg) / s - 1e-9))
+        lo = 0 if self.symmetric else min(0, math.floor(np.min(deg) / s + 1e-9))
+        hi = max(hi, 1) if self.symmetric else max(0, hi)
+        if lo == hi:
+            hi += 1
+        return tuple(float(i * s) for i in range(lo, hi + 1))
+
+    def angle_loss(self, coefs: FloatArray, knots: Sequence[float]) -> AngleLoss:
+        """The fitted ``L_D`` as one of :mod:`rfidloc.core.pathloss`'s loss models."""
+        if self.angle == "quadratic":
+            return QuadraticLoss(coeff_db_per_deg2=max(0.0, float(coefs[0])))
+        if self.angle == "piecewise":
+            return PiecewiseLoss(
+                flat_half_width_deg=self.flat_half_width_deg,
+                coeff_db_per_deg2=max(0.0, float(coefs[0])),
+            )
+        values = iter(coefs.tolist())
+        table = tuple(0.0 if k == 0.0 else float(next(values)) for k in knots)
+        return TabulatedLoss(
+            angles_deg=tuple(knots), loss_db_values=table, symmetric=self.symmetric
+        )
+
+
+def default_candidates(ridges: Sequence[float] = (0.0, 1.0, 10.0)) -> list[ModelForm]:
+    """The forms compared by default: quadratic; piecewise with a flat 15, 30 or 45 deg;
+    tabulated symmetric every 10 or 20 deg and asymmetric every 20 deg; each with every
+    ridge (in positions' worth of reads per offset level)."""
+    shapes = [
+        ModelForm("quadratic"),
+        *(ModelForm("piecewise", flat_half_width_deg=w) for w in (15.0, 30.0, 45.0)),
+        *(ModelForm("tabulated", step_deg=s) for s in (10.0, 20.0)),
+        ModelForm("tabulated", step_deg=20.0, symmetric=False),
+    ]
+    return [replace(f, ridge=r) for f in shapes for r in ridges]
+
+
+# ------------------------------------------------------------------ the fitted model
+
+
+@dataclass(frozen=True)
+class RssiCalibration:
+    """A fitted RSSI model: one :class:`RssiModel` per reader and the offsets."""
+
+    models: dict[str, RssiModel]
+    antenna_offsets_db: dict[AntennaKey, float]
+    tag_offsets_db: dict[str, float]
+    form: ModelForm
+    fitted: dict[str, tuple[str, ...]] = field(default_factory=dict)
+    """Per reader, the terms actually fitted (``q``, ``angle_loss``, offset groups)."""
+
+    def predict(self, s: Survey) -> FloatArray:
+        """Mean RSSI of each read (``RssiModel.mean_rss_dbm``; unseen levels get 0 dB)."""
+        out = np.empty(s.n_reads)
+        reader = s.reader_index()
+        ant = np.array([self.antenna_offsets_db.get(a, 0.0) for a in s.antennas])
+        tag = np.array([self.tag_offsets_db.get(t, 0.0) for t in s.tags])
+        for i, rid in enumerate(s.readers):
+            m = reader == i
+            model = self.models.get(rid)
+            if model is None:  # a reader the fit never saw
+                out[m] = np.nan
+                continue
+            out[m] = model.mean_rss_dbm(
+                s.distance_m[m],
+                s.angle_rad[m],
+                antenna_offset_db=ant[s.antenna[m]] if len(ant) else 0.0,
+                tag_offset_db=tag[s.tag[m]] if len(tag) else 0.0,
+                channel_mhz=s.channel_mhz[m],
+            )
+        return out
+
+    def with_sigma(self, sigma_db: Mapping[str, float]) -> RssiCalibration:
+        """The same calibration with each reader's ``sigma_db`` replaced."""
+        models = {
+            r: m.model_copy(update={"sigma_db": float(sigma_db.get(r, m.sigma_db))})
+            for r, m in self.models.items()
+        }
+        return replace(self, models=models)
+
+
+def _effects(levels: IntArray, n_levels: int) -> tuple[FloatArray, FloatArray]:
+    """Sum-to-zero coding: per read its row of E (K x (K-1)), and E itself."""
+    e = np.zeros((n_levels, max(n_levels - 1, 0)))
+    if n_levels > 1:
+        e[: n_levels - 1] = np.eye(n_levels - 1)
+        e[n_levels - 1] = -1.0
+    return e[levels], e
+
+
+@dataclass
+class _Design:
+    columns: list[FloatArray] = field(default_factory=list)
+    lower: list[float] = field(default_factory=list)
+    upper: list[float] = field(default_factory=list)
+    penalties: list[tuple[slice, FloatArray, float]] = field(default_factory=list)
+    # slots of the parameters, filled per reader / group
+    slots: dict[str, slice] = field(default_factory=dict)
+
+    def add(self, name: str, cols: FloatArray, lo: float = -np.inf, hi: float = np.inf) -> None:
+        cols = cols.reshape(cols.shape[0], -1)
+        start = sum(c.shape[1] for c in self.columns)
+        self.columns.append(cols)
+        self.lower += [lo] * cols.shape[1]
+        self.upper += [hi] * cols.shape[1]
+        self.slots[name] = slice(start, start + cols.shape[1])
+
+    @property
+    def n_params(self) -> int:
+        return sum(c.shape[1] for c in self.columns)
+
+
+def _levels(values: IntArray) -> tuple[NDArray[np.int64], IntArray]:
+    uniq, inv = np.unique(values, return_inverse=True)
+    return uniq.astype(np.int64), inv.ravel().astype(np.int64)
+
+
+def _channel_levels(mhz: FloatArray) -> tuple[FloatArray, IntArray]:
+    """Distinct channels (rounded to 1 kHz) and the index of each entry (-1: unknown)."""
+    known = np.isfinite(mhz)
+    rounded = np.round(np.where(known, mhz, 0.0), 3)
+    uniq = np.unique(rounded[known])
+    idx = np.where(known, np.searchsorted(uniq, rounded), -1)
+    return uniq, idx.astype(np.int64)
+
+
+def _unit_log_distance(d_m: FloatArray, d0_m: float) -> FloatArray:
+    """``-10 log10(d / d0)``, the term ``q`` multiplies, from eq. 4 itself (q = 1)."""
+    unit = PathLossModel(
+        p_r_d0_dbm=0.0, d0_m=d0_m, q=1.0, angle_loss=QuadraticLoss(coeff_db_per_deg2=0)
+    )
+    return unit.mean_rss_dbm(d_m, np.zeros_like(d_m))
+
+
+def fit_rssi(
+    survey: Survey,
+    form: ModelForm,
+    *,
+    previous: Mapping[str, RssiModel] | None = None,
+    d0_m: float = 1.0,
+    truncation_floor_dbm: Mapping[str, float] | None = None,
+) -> RssiCalibration:
+    """Fit the RSSI model of every reader in ``survey`` with one form (module docstring).
+
+    ``previous`` gives, per reader, the ``q`` and ``L_D`` kept when the reads cannot
+    identify them (one distance, or no angle off boresight) and the ``sigma_db`` kept;
+    without it the defaults of :class:`RssiModel`. With ``truncation_floor_dbm`` (per
+    reader) the least-squares fit is refined by the truncated-Gaussian likelihood.
+    """
+    cells = _Cells.of(survey)
+    return _fit_cells(
+        survey, cells, np.ones(len(cells.count), bool), form, previous, d0_m, truncation_floor_dbm
+    )
+
+
+def _fit_cells(
+    survey: Survey,
+    cells: _Cells,
+    use: NDArray[np.bool_],
+    form: ModelForm,
+    previous: Mapping[str, RssiModel] | None,
+    d0_m: float,
+    truncation_floor_dbm: Mapping[str, float] | None = None,
+) -> RssiCalibration:
+    previous = previous or {}
+    readers = survey.readers
+    w = cells.count[use]
+    y = cells.mean[use].copy()
+    d = cells.distance_m[use]
+    phi = cells.angle_rad[use]
+    reader = cells.reader[use]
+    n_positions = max(1, np.unique(cells.position[use]).size)
+    ridge_weight = form.ridge * float(w.sum()) / n_positions
+    design = _Design()
+    fixed = np.zeros(y.shape)  # contributions of terms kept, not fitted
+    knots_of: dict[str, Sequence[float]] = {}
+    fitted: dict[str, list[str]] = {}
+    kept: dict[str, PathLossModel] = {}
+    for i, rid in enumerate(readers):
+        m = reader == i
+        if not m.any():
+            continue
+        base = previous.get(rid) or RssiModel()
+        kept[rid] = base
+        fitted[rid] = []
+        design.add(f"{rid}/level", m.astype(float))
+        unit = _unit_log_distance(d, d0_m) * m
+        if np.ptp(np.log10(d[m])) > _MIN_LOG_DISTANCE_SPREAD:
+            design.add(f"{rid}/q", unit, *_Q_BOUNDS)
+            fitted[rid].append("q")
+        else:
+            fixed += base.q * unit
+        if np.max(np.abs(np.degrees(phi[m]))) >= _MIN_ANGLE_SPREAD_DEG:
+            basis, knots = form.loss_basis(phi)
+            knots_of[rid] = knots
+            lo = 0.0 if form.angle != "tabulated" else -np.inf
+            design.add(f"{rid}/angle", -basis * m[:, None], lo)
+            fitted[rid].append("angle_loss")
+        else:
+            fixed -= np.where(m, base.angle_loss.loss_db(phi), 0.0)
+    groups: dict[str, tuple[FloatArray, IntArray, NDArray[np.bool_]]] = {}
+    if "antenna" in form.groups:
+        for i, rid in enumerate(readers):
+            m = reader == i
+            levels, inv = _levels(cells.antenna[use][m])
+            groups[f"{rid}/antenna"] = (levels.astype(float), inv, m)
+    if "channel" in form.groups:
+        for i, rid in enumerate(readers):
+            m = (reader == i) & np.isfinite(cells.channel_mhz[use])
+            levels_f, inv = _channel_levels(cells.channel_mhz[use][m])
+            groups[f"{rid}/channel"] = (levels_f, inv, m)
+    if "tag" in form.groups:
+        levels, inv = _levels(cells.tag[use])
+        groups["tag"] = (levels.astype(float), inv, np.ones(y.shape, bool))
+    for name, (levels_f, inv, m) in groups.items():
+        k = len(levels_f)
+        if k < 2:
+            continue
+        rows, e = _effects(inv, k)
+        cols = np.zeros((y.size, k - 1))
+        cols[m] = rows
+        design.add(name, cols)
+        design.penalties.append((design.slots[name], e, ridge_weight))
+        owner, _, group = name.rpartition("/")
+        for rid in [owner] if owner else list(fitted):
+            fitted[rid].append(f"{group}_offsets")
+    x = np.column_stack(design.columns)
+    beta = _solve(x, w, y - fixed, design, stabilise=True)
+    sigma_start: dict[str, float] = {}
+    if truncation_floor_dbm:
+        beta, sigma_start = _refine_truncated(
+            survey, cells, use, x, fixed, design, beta, readers, truncation_floor_dbm
+        )
+    return _assemble(
+        survey,
+        cells,
+        use,
+        design,
+        beta,
+        groups,
+        readers,
+        kept,
+        knots_of,
+        fitted,
+        form,
+        d0_m,
+        sigma_start,
+    )
+
+
+def _solve(
+    x: FloatArray, w: FloatArray, y: FloatArray, design: _Design, *, stabilise: bool
+) -> FloatArray:
+    """Weighted least squares with the design's ridge penalties and bounds.
+
+    Normal equations ``(X'WX + sum lam E'E) beta = X'Wy`` (a few dozen parameters); when a
+    bound is violated, the bounded problem on the Cholesky factor (the same objective).
+    """
+    gram = x.T @ (x * w[:, None])
+    rhs = x.T @ (w * y)
+    for sl, e, lam in design.penalties:
+        if lam > 0:
+            gram[sl, sl] += lam * (e.T @ e)
+    if stabilise:  # every coefficient but the levels, so unsupported knots stay finite
+        levels = {sl.start for name, sl in design.slots.items() if name.endswith("/level")}
+        diag = np.array([0.0 if j in levels else 1.0 for j in range(gram.shape[0])])
+        gram += np.diag(diag * _STABILISER * float(w.sum()))
+    lower, upper = np.array(design.lower), np.array(design.upper)
+    try:
+        chol = np.linalg.cholesky(gram)
+    except np.linalg.LinAlgError:  # rank-deficient without the stabiliser: minimum norm
+        return np.clip(np.linalg.lstsq(gram, rhs, rcond=None)[0], lower, upper)
+    beta = np.linalg.solve(chol.T, np.linalg.solve(chol, rhs))
+    if np.any(beta < lower) or np.any(beta > upper):  # a bound is active: solve with it
+        target = np.linalg.solve(chol, rhs)  # |X b - y|_W^2 = |L' b - target|^2 + const
+        beta = lsq_linear(chol.T, target, bounds=(lower, upper), method="bvls").x
+    return np.asarray(beta, dtype=float)
+
+
+def _assemble(
+    survey: Survey,
+    cells: _Cells,
+    use: NDArray[np.bool_],
+    design: _Design,
+    beta: FloatArray,
+    groups: Mapping[str, tuple[FloatArray, IntArray, NDArray[np.bool_]]],
+    readers: tuple[str, ...],
+    kept: Mapping[str, PathLossModel],
+    knots_of: Mapping[str, Sequence[float]],
+    fitted: Mapping[str, list[str]],
+    form: ModelForm,
+    d0_m: float,
+    sigma: Mapping[str, float],
+) -> RssiCalibration:
+    def offsets(name: str) -> FloatArray:
+        levels = groups[name][0]
+        if name not in design.slots:
+            return np.zeros(len(levels))
+        return _effects(np.arange(len(levels)), len(levels))[1] @ beta[design.slots[name]]
+
+    models: dict[str, RssiModel] = {}
+    antenna_offsets: dict[AntennaKey, float] = {}
+    tag_offsets: dict[str, float] = {}
+    for rid in readers:
+        if rid not in kept:
+            continue
+        base = kept[rid]
+        q = float(beta[design.slots[f"{rid}/q"]][0]) if f"{rid}/q" in design.slots else base.q
+        if f"{rid}/angle" in design.slots:
+            loss = form.angle_loss(beta[design.slots[f"{rid}/angle"]], knots_of[rid])
+        else:
+            loss = base.angle_loss
+        channels: dict[float, float] = {}
+        if f"{rid}/channel" in groups:
+            levels_f = groups[f"{rid}/channel"][0]
+            channels = dict(zip(levels_f.tolist(), offsets(f"{rid}/channel").tolist(), strict=True))
+        old_sigma = base.sigma_db if isinstance(base, RssiModel) else RssiModel().sigma_db
+        models[rid] = RssiModel(
+            p_r_d0_dbm=float(beta[design.slots[f"{rid}/level"]][0]),
+            d0_m=d0_m,
+            q=q,
+            angle_loss=loss,
+            sigma_db=float(sigma.get(rid, old_sigma)),
+            channel_offsets_db=channels,
+        )
+        if f"{rid}/antenna" in groups:
+            levels = groups[f"{rid}/antenna"][0].astype(int)
+            for lvl, off in zip(levels, offsets(f"{rid}/antenna"), strict=True):
+                antenna_offsets[survey.antennas[lvl]] = float(off)
+    if "tag" in groups:
+        levels = groups["tag"][0].astype(int)
+        for lvl, off in zip(levels, offsets("tag"), strict=True):
+            tag_offsets[survey.tags[lvl]] = float(off)
+    return RssiCalibration(
+        models=models,
+        antenna_offsets_db=antenna_offsets,
+        tag_offsets_db=tag_offsets,
+        form=form,
+        fitted={r: tuple(v) for r, v in fitted.items()},
+    )
+
+
+def _refine_truncated(
+    survey: Survey,
+    cells: _Cells,
+    use: NDArray[np.bool_],
+    x: FloatArray,
+    fixed: FloatArray,
+    design: _Design,
+    beta0: FloatArray,
+    readers: tuple[str, ...],
+    floor_dbm: Mapping[str, float],
+) -> tuple[FloatArray, dict[str, float]]:
+    """Maximum likelihood of a Gaussian truncated below at each reader's floor.
+
+    ``-log L = sum n [log s + z^2 / 2 - log(1 - Phi(a))]`` with ``z = (y - mu) / s`` and
+    ``a = (F - mu) / s``, over the distinct (cell, RSSI) values of the reads.
+    """
+    cell_of_use = -np.ones(len(cells.count), dtype=np.int64)
+    cell_of_use[np.flatnonzero(use)] = np.arange(int(use.sum()))
+    row = cell_of_use[cells.index]
+    keep = row >= 0
+    pairs = np.column_stack([row[keep], survey.rssi_dbm[keep]])
+    uniq, counts = np.unique(pairs, axis=0, return_counts=True)
+    r_idx = uniq[:, 0].astype(np.int64)
+    value = uniq[:, 1]
+    n = counts.astype(float)
+    xr = x[r_idx]
+    fr = fixed[r_idx]
+    reader = cells.reader[use][r_idx]
+    floor = np.array([floor_dbm.get(readers[i], -np.inf) for i in reader])
+    n_beta = beta0.size
+    n_r = len(readers)
+    resid0 = value - (xr @ beta0 + fr)
+    s0 = np.array(
+        [math.sqrt(max(np.average(resid0[reader == i] ** 2, weights=n[reader == i]), 1e-4))
+         if np.any(reader == i) else 1.0 for i in range(n_r)]
+    )  # fmt: skip
+    pen = [(sl, e, lam) for sl, e, lam in design.penalties if lam > 0]
+
+    def nll(theta: FloatArray) -> tuple[float, FloatArray]:
+        beta, log_s = theta[:n_beta], theta[n_beta:]
+        s = np.exp(log_s)[reader]
+        mu = xr @ beta + fr
+        z = (value - mu) / s
+        a = (floor - mu) / s
+        log_surv = log_ndtr(-a)
+        mills = np.exp(-0.5 * a**2 - 0.5 * math.log(2 * math.pi) - log_surv)
+        mills = np.where(np.isfinite(a), mills, 0.0)
+        a_term = np.where(np.isfinite(a), a * mills, 0.0)
+        f = float(np.sum(n * (np.log(s) + 0.5 * z**2 - log_surv)))
+        d_mu = -n * (z + mills) / s
+        g_beta = xr.T @ d_mu
+        g_s = np.bincount(reader, n * (1.0 - z**2 - a_term), minlength=n_r)
+        for sl, e, lam in pen:
+            v = e @ beta[sl]
+            scale = 1.0 / float(np.mean(s) ** 2)
+            f += 0.5 * lam * scale * float(v @ v)
+            g_beta[sl] += lam * scale * (e.T @ v)
+        return f, np.concatenate([g_beta, g_s])
+
+    bounds: list[tuple[float | None, float | None]] = [
+        (None if math.isinf(lo) else lo, None if math.isinf(hi) else hi)
+        for lo, hi in zip(design.lower, design.upper, strict=True)
+    ] + [(math.log(1e-3), None)] * n_r
+    theta0 = np.concatenate([beta0, np.log(s0)])
+    res = minimize(nll, theta0, jac=True, method="L-BFGS-B", bounds=bounds)
+    beta = res.x[:n_beta]
+    sig = np.exp(res.x[n_beta:])
+    return beta, {readers[i]: float(sig[i]) for i in range(n_r) if np.any(reader == i)}
+
+
+# ------------------------------------------------------------------ held-out error
+
+
+@dataclass(frozen=True)
+class HeldOut:
+    """k-fold predictions of every read and the RMSE they give."""
+
+    prediction: FloatArray  # per read
+    rmse_db: float
+    rmse_by_reader_db: dict[str, float]
+
+
+def _rmse(s: Survey, prediction: FloatArray) -> tuple[float, dict[str, float]]:
+    err = s.rssi_dbm - prediction  # NaN where a reader had no training reads
+    reader = s.reader_index()
+    by = {
+        rid: float(np.sqrt(np.nanmean(err[reader == i] ** 2)))
+        for i, rid in enumerate(s.readers)
+        if np.any(reader == i)
+    }
+    return float(np.sqrt(np.nanmean(err**2))), by
+
+
+def cross_validate(
+    survey: Survey,
+    form: ModelForm,
+    folds: IntArray,
+    *,
+    previous: Mapping[str, RssiModel] | None = None,
+    d0_m: float = 1.0,
+    truncation_floor_dbm: Mapping[str, float] | None = None,
+) -> HeldOut:
+    """k-fold held-out predictions of one form (``folds``: per read, from
+    :func:`position_folds`)."""
+    cells = _Cells.of(survey)
+    cell_fold = folds[np.unique(cells.index, return_index=True)[1]]
+    pred_cell = _cv_cells(survey, cells, cell_fold, form, previous, d0_m, truncation_floor_dbm)
+    pred = pred_cell[cells.index]
+    total, by = _rmse(survey, pred)
+    return HeldOut(pred, total, by)
+
+
+def _predict_cells(
+    cal: RssiCalibration, survey: Survey, cells: _Cells, which: NDArray[np.bool_]
+) -> FloatArray:
+    sub = Survey(
+        distance_m=cells.distance_m[which],
+        angle_rad=cells.angle_rad[which],
+        antenna=cells.antenna[which],
+        tag=cells.tag[which],
+        channel_mhz=cells.channel_mhz[which],
+        rssi_dbm=cells.mean[which],
+        position=cells.position[which],
+        antennas=survey.antennas,
+        tags=survey.tags,
+    )
+    return cal.predict(sub)
+
+
+def _cv_cells(
+    survey: Survey,
+    cells: _Cells,
+    cell_fold: IntArray,
+    form: ModelForm,
+    previous: Mapping[str, RssiModel] | None,
+    d0_m: float,
+    truncation_floor_dbm: Mapping[str, float] | None = None,
+) -> FloatArray:
+    pred = np.empty(len(cells.count))
+    for k in np.unique(cell_fold):
+        test = cell_fold == k
+        cal = _fit_cells(survey, cells, ~test, form, previous, d0_m, truncation_floor_dbm)
+        pred[test] = _predict_cells(cal, survey, cells, test)
+    return pred
+
+
+def baseline(survey: Survey, folds: IntArray) -> HeldOut:
+    """The constant-power baseline: each reader's mean RSSI over the training folds."""
+    pred = np.empty(survey.n_reads)
+    reader = survey.reader_index()
+    overall = float(np.mean(survey.rssi_dbm))
+    for k in np.unique(folds):
+        test = folds == k
+        train = ~test
+        for i in np.unique(reader[test]):
+            m = train & (reader == i)
+            level = float(np.mean(survey.rssi_dbm[m])) if m.any() else overall
+            pred[test & (reader == i)] = level
+    total, by = _rmse(survey, pred)
+    return HeldOut(pred, total, by)
+
+
+# ------------------------------------------------------------------ the whole calibration
+
+
+@dataclass(frozen=True)
+class AngleBin:
+    """Held-out error of the chosen model in one bin of off-boresight angle."""
+
+    reader: str
+    lo_deg: float
+    hi_deg: float
+    reads: int
+    rmse_db: float
+    bias_db: float  # mean of (measured - predicted)
+
+
+@dataclass(frozen=True)
+class CalibrationResult:
+    """Everything :func:`calibrate` measured, and the model to ship."""
+
+    calibration: RssiCalibration
+    heldout: HeldOut  # the chosen form, k-fold
+    nested_rmse_db: float  # form chosen inside each outer training set
+    nested_rmse_by_reader_db: dict[str, float]
+    baseline: HeldOut
+    candidates: dict[str, float]  # label -> k-fold RMSE
+    without_group_rmse_db: dict[str, float]  # offset group -> k-fold RMSE of the form without it
+    angle_bins: list[AngleBin]
+    fit_rmse_db: float  # in-sample
+    n_folds: int
+    n_positions: int
+    n_reads: int
+    truncated: HeldOut | None = None  # the chosen form refined for truncation, if asked
+    truncated_calibration: RssiCalibration | None = None
+
+
+def _choose(
+    survey: Survey,
+    cells: _Cells,
+    cell_fold: IntArray,
+    candidates: Sequence[ModelForm],
+    previous: Mapping[str, RssiModel] | None,
+    d0_m: float,
+    use: NDArray[np.bool_] | None = None,
+) -> tuple[ModelForm, dict[str, float]]:
+    """The candidate with the lowest k-fold RMSE over the cells in ``use``."""
+    use = np.ones(len(cells.count), bool) if use is None else use
+    scores: dict[str, float] = {}
+    best: tuple[float, int] | None = None
+    idx = np.flatnonzero(use)
+    for j, form in enumerate(candidates):
+        sse = 0.0
+        for k in np.unique(cell_fold[use]):
+            test = use & (cell_fold == k)
+            train = use & ~test
+            cal = _fit_cells(survey, cells, train, form, previous, d0_m)
+            pred = _predict_cells(cal, survey, cells, test)
+            sse += float(np.sum(cells.count[test] * (cells.mean[test] - pred) ** 2))
+        n = float(cells.count[idx].sum())
+        score = math.sqrt(sse / n)  # within-cell part is common to every candidate: left out
+        scores[form.label] = score
+        if best is None or score < best[0] - 1e-12:
+            best = (score, j)
+    assert best is not None
+    return candidates[best[1]], scores
+
+
+def calibrate(
+    survey: Survey,
+    *,
+    candidates: Sequence[ModelForm] | None = None,
+    folds: int = 5,
+    previous: Mapping[str, RssiModel] | None = None,
+    d0_m: float = 1.0,
+    truncation_floor_dbm: Mapping[str, float] | None = None,
+    angle_bin_deg: float = 10.0,
+) -> CalibrationResult:
+    """Choose the form and ridge by k-fold error over positions, fit it on every read, and
+    measure it (module docstring): held-out RMSE, a nested estimate, the baseline, each
+    candidate's error, what each offset group is worth, and the error per angle bin.
+
+    ``sigma_db`` of each reader's model is its held-out RMSE (the spread of a new read
+    about the model's mean, the quantity eq. 3's ``X_sigma`` stands for).
+    """
+    if survey.n_reads == 0:
+        raise ValueError("no reads to calibrate from")
+    candidates = list(candidates) if candidates is not None else default_candidates()
+    fold = position_folds(survey.position, folds)
+    cells = _Cells.of(survey)
+    cell_fold = fold[np.unique(cells.index, return_index=True)[1]]
+    best, scores = _choose(survey, cells, cell_fold, candidates, previous, d0_m)
+    pred_best = _cv_cells(survey, cells, cell_fold, best, previous, d0_m)[cells.index]
+    rmse, by = _rmse(survey, pred_best)
+    heldout = HeldOut(pred_best, rmse, by)
+    # nested: the choice made on each outer training set's own k-fold
+    nested = np.empty(len(cells.count))
+    n_outer = int(cell_fold.max()) + 1
+    for k in range(n_outer):
+        test = cell_fold == k
+        inner = _inner_folds(survey, cells, ~test, folds)
+        chosen = best
+        if inner is not None:
+            chosen, _ = _choose(survey, cells, inner, candidates, previous, d0_m, use=~test)
+        cal = _fit_cells(survey, cells, ~test, chosen, previous, d0_m)
+        nested[test] = _predict_cells(cal, survey, cells, test)
+    nested_rmse, nested_by = _rmse(survey, nested[cells.index])
+    without: dict[str, float] = {}
+    for group in OFFSET_GROUPS:
+        if group in best.groups:
+            form = best.without(group)
+            pred = _cv_cells(survey, cells, cell_fold, form, previous, d0_m)[cells.index]
+            without[group] = _rmse(survey, pred)[0]
+    final = _fit_cells(survey, cells, np.ones(len(cells.count), bool), best, previous, d0_m)
+    final = final.with_sigma(by)
+    fit_rmse = _rmse(survey, final.predict(survey))[0]
+    truncated = truncated_cal = None
+    if truncation_floor_dbm:
+        pred_t = _cv_cells(survey, cells, cell_fold, best, previous, d0_m, truncation_floor_dbm)
+        t_rmse, t_by = _rmse(survey, pred_t[cells.index])
+        truncated = HeldOut(pred_t[cells.index], t_rmse, t_by)
+        truncated_cal = _fit_cells(
+            survey,
+            cells,
+            np.ones(len(cells.count), bool),
+            best,
+            previous,
+            d0_m,
+            truncation_floor_dbm,
+        )
+    return CalibrationResult(
+        calibration=final,
+        heldout=heldout,
+        nested_rmse_db=nested_rmse,
+        nested_rmse_by_reader_db=nested_by,
+        baseline=baseline(survey, fold),
+        candidates=scores,
+        without_group_rmse_db=without,
+        angle_bins=angle_bins(survey, pred_best, angle_bin_deg),
+        fit_rmse_db=fit_rmse,
+        n_folds=n_outer,
+        n_positions=int(np.unique(survey.position).size),
+        n_reads=survey.n_reads,
+        truncated=truncated,
+        truncated_calibration=truncated_cal,
+    )
+
+
+def _inner_folds(
+    survey: Survey, cells: _Cells, train: NDArray[np.bool_], k: int
+) -> IntArray | None:
+    """Folds of the training cells (their positions in log order, contiguous blocks; -1
+    elsewhere), or None when they hold fewer than 2 positions."""
+    present = set(cells.position[train].tolist())
+    order = [p for p in dict.fromkeys(survey.position.tolist()) if p in present]
+    if len(order) < 2:
+        return None
+    kk = min(k, len(order))
+    fold_of = {p: i * kk // len(order) for i, p in enumerate(order)}
+    out = -np.ones(len(cells.count), dtype=np.int64)
+    out[train] = [fold_of[int(p)] for p in cells.position[train]]
+    return out
+
+
+def angle_bins(survey: Survey, prediction: FloatArray, width_deg: float = 10.0) -> list[AngleBin]:
+    """Error of ``prediction`` per reader and bin of off-boresight angle."""
+    out: list[AngleBin] = []
+    deg = np.degrees(survey.angle_rad)
+    err = survey.rssi_dbm - prediction
+    reader = survey.reader_index()
+    edges = np.floor(deg / width_deg) * width_deg
+    for i, rid in enumerate(survey.readers):
+        m = reader == i
+        for lo in np.unique(edges[m]):
+            b = m & (edges == lo)
+            out.append(
+                AngleBin(
+                    rid,
+                    float(lo),
+                    float(lo + width_deg),
+                    int(b.sum()),
+                    float(np.sqrt(np.mean(err[b] ** 2))),
+                    float(np.mean(err[b])),
+                )
+            )
+    return out
+
+
+# ------------------------------------------------------------------ offsets only
+
+
+def refit_offsets(
+    survey: Survey,
+    previous: RssiCalibration,
+    *,
+    ridge: float = 0.0,
+) -> RssiCalibration:
+    """Refit only the offsets from a (short) new log, keeping ``P_r(d0)``, ``q``, ``L_D``
+    and ``sigma`` of ``previous``.
+
+    A common change of level since the first calibration (transmit power, cables, the day)
+    goes to the antenna offsets, which are free here; the tags and channels seen keep the
+    mean their previous offsets had (tags and channels not seen keep theirs), so one
+    reference serves old and new offsets alike.
+    """
+    readers = survey.readers
+    missing = [r for r in readers if r not in previous.models]
+    if missing:
+        raise ValueError(f"no previous RSSI model for reader {missing[0]!r}")
+    cells = _Cells.of(survey)
+    w = cells.count
+    y = cells.mean.copy()
+    s_cells = Survey(
+        distance_m=cells.distance_m,
+        angle_rad=cells.angle_rad,
+        antenna=cells.antenna,
+        tag=cells.tag,
+        channel_mhz=np.full(cells.count.shape, np.nan),
+        rssi_dbm=cells.mean,
+        position=cells.position,
+        antennas=survey.antennas,
+        tags=survey.tags,
+    )
+    bare = replace(
+        previous,
+        models={
+            r: m.model_copy(update={"channel_offsets_db": {}}) for r, m in previous.models.items()
+        },
+        antenna_offsets_db={},
+        tag_offsets_db={},
+    )
+    y -= bare.predict(s_cells)
+    design = _Design()
+    n_positions = max(1, np.unique(cells.position).size)
+    lam = ridge * float(w.sum()) / n_positions
+    means: dict[str, float] = {}
+    tag_levels, tag_inv = _levels(cells.tag)
+    if len(tag_levels):
+        old = np.array([previous.tag_offsets_db.get(survey.tags[t], 0.0) for t in tag_levels])
+        means["tag"] = float(old.mean())
+        y -= means["tag"]
+        if len(tag_levels) > 1:
+            rows, e = _effects(tag_inv, len(tag_levels))
+            design.add("tag", rows)
+            design.penalties.append((design.slots["tag"], e, lam))
+    chan_info: dict[str, tuple[FloatArray, IntArray, NDArray[np.bool_]]] = {}
+    for i, rid in enumerate(readers):
+        m = (cells.reader == i) & np.isfinite(cells.channel_mhz)
+        levels_f, inv = _channel_levels(cells.channel_mhz[m])
+        chan_info[rid] = (levels_f, inv, m)
+        if not len(levels_f):
+            continue
+        old_map = previous.models[rid]
+        old = old_map.channel_offset_db(levels_f)
+        means[f"{rid}/channel"] = float(old.mean())
+        y[m] -= means[f"{rid}/channel"]
+        if len(levels_f) > 1:
+            rows, e = _effects(inv, len(levels_f))
+            cols = np.zeros((y.size, len(levels_f) - 1))
+            cols[m] = rows
+            design.add(f"{rid}/channel", cols)
+            design.penalties.append((design.slots[f"{rid}/channel"], e, lam))
+    ant_levels, ant_inv = _levels(cells.antenna)
+    onehot = np.zeros((y.size, len(ant_levels)))
+    onehot[np.arange(y.size), ant_inv] = 1.0
+    design.add("antenna", onehot)
+    beta = _solve(np.column_stack(design.columns), w, y, design, stabilise=False)
+    antenna_offsets = dict(previous.antenna_offsets_db)
+    for lvl, off in zip(ant_levels, beta[design.slots["antenna"]], strict=True):
+        antenna_offsets[survey.antennas[int(lvl)]] = float(off)
+    tag_offsets = dict(previous.tag_offsets_db)
+    if len(tag_levels):
+        offs = np.full(len(tag_levels), means["tag"])
+        if "tag" in design.slots:
+            offs = (
+                offs
+                + _effects(np.arange(len(tag_levels)), len(tag_levels))[1]
+                @ beta[design.slots["tag"]]
+            )
+        for lvl, off in zip(tag_levels, offs, strict=True):
+            tag_offsets[survey.tags[int(lvl)]] = float(off)
+    models = dict(previous.models)
+    for rid in readers:
+        levels_f = chan_info[rid][0]
+        if not len(levels_f):
+            continue
+        offs = np.full(len(levels_f), means[f"{rid}/channel"])
+        if f"{rid}/channel" in design.slots:
+            e = _effects(np.arange(len(levels_f)), len(levels_f))[1]
+            offs = offs + e @ beta[design.slots[f"{rid}/channel"]]
+        table = dict(previous.models[rid].channel_offsets_db)
+        for key in list(table):
+            if np.any(np.abs(levels_f - key) <= 1e-3):
+                del table[key]
+        table.update(zip(levels_f.tolist(), offs.tolist(), strict=True))
+        models[rid] = previous.models[rid].model_copy(update={"channel_offsets_db": table})
+    return replace(
+        previous, models=models, antenna_offsets_db=antenna_offsets, tag_offsets_db=tag_offsets
+    )
+
+
+@dataclass(frozen=True)
+class OffsetsResult:
+    """What :func:`calibrate_offsets` measured."""
+
+    calibration: RssiCalibration
+    heldout: HeldOut  # offsets refitted on the training folds
+    previous_rmse_db: float  # the previous calibration as it was, on every read
+    baseline: HeldOut
+    n_folds: int
+    n_positions: int
+    n_reads: int
+
+
+def calibrate_offsets(
+    survey: Survey, previous: RssiCalibration, *, folds: int = 5, ridge: float = 0.0
+) -> OffsetsResult:
+    """:func:`refit_offsets` on every read, with its k-fold error over positions beside the
+    previous calibration's error on the same reads and the constant baseline."""
+    fold = position_folds(survey.position, folds)
+    pred = np.empty(survey.n_reads)
+    for k in np.unique(fold):
+        test = fold == k
+        cal = refit_offsets(survey.subset(~test), previous, ridge=ridge)
+        pred[test] = cal.predict(survey.subset(test))
+    rmse, by = _rmse(survey, pred)
+    return OffsetsResult(
+        calibration=refit_offsets(survey, previous, ridge=ridge),
+        heldout=HeldOut(pred, rmse, by),
+        previous_rmse_db=_rmse(survey, previous.predict(survey))[0],
+        baseline=baseline(survey, fold),
+        n_folds=int(fold.max()) + 1,
+        n_positions=int(np.unique(survey.position).size),
+        n_reads=survey.n_reads,
+    )
+
+
+# ------------------------------------------------------------------ phase
+
+
+def round_trip_phase_rad(distance_m: FloatArray, channel_mhz: FloatArray) -> FloatArray:
+    """``4 pi d f / c``, the phase a backscatter round trip of ``d`` adds (unwrapped)."""
+    return 4.0 * np.pi * distance_m * channel_mhz * 1e6 / rf.SPEED_OF_LIGHT_M_S
+
+
+@dataclass(frozen=True)
+class PhaseFit:
+    """Per (antenna, channel) phase offsets and their errors (radians)."""
+
+    offsets_rad: dict[AntennaKey, dict[float, float]]
+    fit_rms_rad: float  # circular residual RMS on the reads fitted
+    heldout_rms_rad: float  # k-fold over positions (reads whose pair was fitted)
+    heldout_reads: int
+    unpredicted_reads: int  # held-out reads whose (antenna, channel) no training read had
+    n_reads: int
+
+
+def _wrap(a: FloatArray) -> FloatArray:
+    return (a + np.pi) % (2.0 * np.pi) - np.pi
+
+
+def _phase_offsets(s: Survey) -> dict[tuple[int, float], float]:
+    assert s.phase_rad is not None
+    ok = np.isfinite(s.phase_rad) & np.isfinite(s.channel_mhz)
+    chan = np.round(s.channel_mhz[ok], 3)
+    resid = s.phase_rad[ok] - round_trip_phase_rad(s.distance_m[ok], s.channel_mhz[ok])
+    keys = np.column_stack([s.antenna[ok].astype(float), chan])
+    uniq, inv = np.unique(keys, axis=0, return_inverse=True)
+    inv = inv.ravel()
+    c = np.bincount(inv, np.cos(resid), minlength=len(uniq))
+    sn = np.bincount(inv, np.sin(resid), minlength=len(uniq))
+    off = np.arctan2(sn, c) % (2.0 * np.pi)
+    return {(int(a), float(f)): float(o) for (a, f), o in zip(uniq, off, strict=True)}
+
+
+def _phase_residual(s: Survey, offsets: Mapping[tuple[int, float], float]) -> FloatArray:
+    assert s.phase_rad is not None
+    out = np.full(s.n_reads, np.nan)
+    ok = np.isfinite(s.phase_rad) & np.isfinite(s.channel_mhz)
+    chan = np.round(s.channel_mhz, 3)
+    off = np.array(
+        [
+            offsets.get((int(a), float(f)), np.nan)
+            for a, f in zip(s.antenna[ok], chan[ok], strict=True)
+        ]
+    )
+    model = round_trip_phase_rad(s.distance_m[ok], s.channel_mhz[ok]) + off
+    out[ok] = _wrap(s.phase_rad[ok] - model)
+    return out
+
+
+def fit_phase_offsets(survey: Survey, *, folds: int = 5) -> PhaseFit:
+    """Phase offset per (antenna, channel): circular mean of ``phase - 4 pi d f / c``, with
+    its circular residual RMS in sample and k-fold over positions."""
+    if survey.phase_rad is None or not np.any(np.isfinite(survey.phase_rad)):
+        raise ValueError("phase_rad: the reads carry no phase")
+    offsets = _phase_offsets(survey)
+    fit_res = _phase_residual(survey, offsets)
+    fold = position_folds(survey.position, folds)
+    held = np.full(survey.n_reads, np.nan)
+    for k in np.unique(fold):
+        test = fold == k
+        held[test] = _phase_residual(survey.subset(test), _phase_offsets(survey.subset(~test)))
+    has_phase = np.isfinite(survey.phase_rad) & np.isfinite(survey.channel_mhz)
+    predicted = np.isfinite(held)
+    by_antenna: dict[AntennaKey, dict[float, float]] = {}
+    for (a, f), o in sorted(offsets.items()):
+        by_antenna.setdefault(survey.antennas[a], {})[f] = o
+    return PhaseFit(
+        offsets_rad=by_antenna,
+        fit_rms_rad=float(np.sqrt(np.nanmean(fit_res**2))),
+        heldout_rms_rad=float(np.sqrt(np.mean(held[predicted] ** 2)))
+        if predicted.any()
+        else math.nan,
+        heldout_reads=int(predicted.sum()),
+        unpredicted_reads=int((has_phase & ~predicted).sum()),
+        n_reads=int(has_phase.sum()),
+    )
+
+
+UNIFORM_PHASE_RMS_RAD = math.pi / math.sqrt(3.0)
+"""Circular residual RMS of a phase that the model does not predict at all (uniform)."""
+
+
+# ------------------------------------------------------------------ read / no-read
+
+
+@dataclass(frozen=True)
+class ReadModelFit:
+    """Deyle's forward-link threshold and reflection loss fitted to read/no-read attempts."""
+
+    identifiable: bool
+    reason: str
+    tag_threshold_dbm: float | None = None
+    threshold_interval_dbm: tuple[float, float] | None = None
+    reflection_loss_db: float | None = None
+    reflection_candidates_db: tuple[float, ...] = ()
+    disagreement_share: float | None = None
+    attempts: int = 0
+    reads: int = 0
+    power_levels: int = 0
+
+
+def fit_read_model(
+    config: object,
+    tag_xy: FloatArray,
+    antenna: IntArray,
+    tx_power_dbm: FloatArray,
+    read: NDArray[np.bool_],
+    *,
+    reflection_losses_db: Iterable[float] = (0.0, 1.0, 2.0, 3.0, 4.0, 6.0, 8.0, 10.0),
+) -> ReadModelFit:
+    """Fit ``P_th`` (the cable loss and tag gain kept) and the reflection loss of a
+    :class:`~rfidloc.core.estimators.uhf_tag_pf.UhfTagFilterConfig` to attempts at known tag
+    positions (robot frame, one row per attempt).
+
+    For each reflection loss the attempt's margin ``P_rdr - P_required`` is computed with the
+    filter's own forward link (``UhfTagFilter.required_tx_dbm``); the threshold shift that
+    disagrees with the fewest outcomes (eq. 2's count) is found exactly by sorting margins.
+    Not identifiable without both reads and misses; the reflection loss only when it changes
+    the count.
+    """
+    from rfidloc.core.estimators.uhf_tag_pf import UhfTagFilter, UhfTagFilterConfig
+
+    if not isinstance(config, UhfTagFilterConfig):
+        raise TypeError("config must be a UhfTagFilterConfig")
+    read = np.asarray(read, dtype=bool)
+    tx = np.asarray(tx_power_dbm, dtype=float)
+    n = read.size
+    levels = int(np.unique(tx).size)
+    common = {"attempts": n, "reads": int(read.sum()), "power_levels": levels}
+    if n == 0:
+        return ReadModelFit(False, "no read attempts with a transmit power", **common)  # type: ignore[arg-type]
+    if read.all():
+        return ReadModelFit(
+            False,
+            "every attempt read the tag: the threshold is bounded on one side only",
+            **common,  # type: ignore[arg-type]
+        )
+    if not read.any():
+        return ReadModelFit(False, "no attempt read the tag", **common)  # type: ignore[arg-type]
+    results: list[tuple[int, float, float, float]] = []
+    for loss in reflection_losses_db:
+        cfg = config.model_copy(update={"reflection_loss_db": float(loss)})
+        required = UhfTagFilter(cfg, seed=0).required_tx_dbm(tag_xy)
+        margin = tx - required[np.arange(n), antenna]
+        order = np.argsort(margin)
+        m_sorted = margin[order]
+        r_sorted = read[order]
+        # threshold shift delta between m_sorted[i-1] and m_sorted[i]: predicted read iff
+        # margin >= delta; wrong = reads below + misses at or above
+        reads_below = np.concatenate([[0], np.cumsum(r_sorted)])
+        misses_above = np.concatenate([np.cumsum((~r_sorted)[::-1])[::-1], [0]])
+        wrong = reads_below + misses_above
+        best = int(wrong.min())
+        at = np.flatnonzero(wrong == best)  # delta in (m_sorted[i - 1], m_sorted[i]]
+        lo = m_sorted[at[0] - 1] if at[0] > 0 else m_sorted[0] - 1.0
+        hi = m_sorted[at[-1]] if at[-1] < n else m_sorted[-1] + 1.0
+        results.append((best, float(loss), float(lo), float(hi)))
+    best_count = min(r[0] for r in results)
+    winners = [r for r in results if r[0] == best_count]
+    chosen = winners[len(winners) // 2]
+    _, loss, lo, hi = chosen
+    p_th = config.tag_threshold_dbm
+    reflection_identified = len(winners) < len(results)
+    return ReadModelFit(
+        identifiable=True,
+        reason="threshold from reads and misses"
+        + ("" if reflection_identified else "; reflection loss not identified (no effect)"),
+        tag_threshold_dbm=p_th + 0.5 * (lo + hi),
+        threshold_interval_dbm=(p_th + lo, p_th + hi),
+        reflection_loss_db=loss if reflection_identified else None,
+        reflection_candidates_db=tuple(r[1] for r in winners),
+        disagreement_share=best_count / n,
+        **common,  # type: ignore[arg-type]
+    )
