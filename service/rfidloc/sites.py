@@ -335,6 +335,12 @@ class Site(_Strict):
         description="per-tag sensitivity offset tau_t of the readers' rssi_model, dB "
         "(tags not listed: 0)",
     )
+    clock: Literal["wall", "replay"] = Field(
+        default="wall",
+        description="'replay': a round's or odometry's freshness (stale, future) is judged "
+        "against the replay clock it declares (wall time plus its clock_offset_s), for a site "
+        "loaded to replay a log; 'wall': wall time, whatever a message declares",
+    )
 
     @model_validator(mode="after")
     def _cross_check(self) -> Self:
