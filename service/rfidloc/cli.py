@@ -318,6 +318,58 @@ def cmd_eval(args: argparse.Namespace) -> int:
         return 2
 
 
+def cmd_calibrate(args: argparse.Namespace) -> int:
+    from rfidloc.calibrate import CalibrationError, LogError, run_calibrate
+
+    try:
+        return run_calibrate(
+            args.logs,
+            truth=args.truth,
+            site_path=args.site,
+            fmt=args.format,
+            out=args.out,
+            json_path=args.json,
+            offsets_only=args.offsets_only,
+            folds=args.folds,
+            phase_offsets=args.phase_offsets,
+            truncated=args.truncated,
+            progress=_progress,
+        )
+    except (CalibrationError, LogError, OSError) as exc:
+        print(f"rfidloc calibrate: {exc}", file=sys.stderr)
+        return 2
+
+
+def add_calibrate_verb(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    """``rfidloc calibrate LOG... --truth T --site S``: the site's RF model from reads at
+    known positions."""
+    ca = sub.add_parser(
+        "calibrate", help="fit a site's RSSI model (and phase offsets) from logs with truth"
+    )
+    ca.add_argument("logs", nargs="+", metavar="LOG", help="log file, folder or .tar.xz archive")
+    ca.add_argument("--truth", required=True, metavar="TRUTH.json", help="ground truth file")
+    ca.add_argument("--site", required=True, metavar="SITE.yaml", help="the site document")
+    ca.add_argument("--format", help="log format (guessed when omitted)")
+    ca.add_argument("--out", metavar="CALIBRATED.yaml", help="write the site with the model")
+    ca.add_argument("--json", metavar="OUT", help="write the rows as JSON")
+    ca.add_argument(
+        "--offsets-only",
+        action="store_true",
+        help="refit only the antenna, tag and channel offsets, keeping the site's model",
+    )
+    ca.add_argument("--folds", type=int, default=5, help="k of the k-fold over positions")
+    ca.add_argument(
+        "--phase-offsets", action="store_true", help="also fit phase offsets per antenna/channel"
+    )
+    ca.add_argument(
+        "--truncated",
+        action="store_true",
+        help="also fit a Gaussian truncated at the lowest RSSI logged (logs that keep "
+        "successful reads only)",
+    )
+    ca.set_defaults(func=cmd_calibrate)
+
+
 def add_emulation_verbs(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     """Verbs of issue 4: scenarios, emulate, demo, eval."""
     sc = sub.add_parser("scenarios", help="list the bundled scenarios")
@@ -436,6 +488,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     add_client_verbs(sub)
     add_emulation_verbs(sub)
+    add_calibrate_verb(sub)
     return p
 
 

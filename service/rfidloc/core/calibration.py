@@ -185,7 +185,7 @@ class _Cells:
     index: IntArray  # cell of each read
     count: FloatArray
     mean: FloatArray
-    within_ss: float  # sum of squared deviations from the cell means
+    within_ss: FloatArray  # per cell, the reads' squared deviations from its mean
     distance_m: FloatArray
     angle_rad: FloatArray
     antenna: IntArray
@@ -207,7 +207,7 @@ class _Cells:
         inverse = inverse.ravel()
         total = np.bincount(inverse, s.rssi_dbm, minlength=len(uniq))
         mean = total / count
-        within = float(np.sum((s.rssi_dbm - mean[inverse]) ** 2))
+        within = np.bincount(inverse, (s.rssi_dbm - mean[inverse]) ** 2, minlength=len(uniq))
         return cls(
             index=inverse.astype(np.int64),
             count=count.astype(float),
@@ -629,7 +629,8 @@ def _refine_truncated(
 ) -> tuple[FloatArray, dict[str, float]]:
     """Maximum likelihood of a Gaussian truncated below at each reader's floor.
 
-    ``-log L = sum n [log s + z^2 / 2 - log(1 - Phi(a))]`` with ``z = (y - mu) / s`` and
+    The density of a logged read is ``phi(z) / (s (1 - Phi(a)))``, so
+    ``-log L = sum n [log s + z^2 / 2 + log(1 - Phi(a))]`` with ``z = (y - mu) / s`` and
     ``a = (F - mu) / s``, over the distinct (cell, RSSI) values of the reads.
     """
     cell_of_use = -np.ones(len(cells.count), dtype=np.int64)
@@ -664,10 +665,10 @@ def _refine_truncated(
         mills = np.exp(-0.5 * a**2 - 0.5 * math.log(2 * math.pi) - log_surv)
         mills = np.where(np.isfinite(a), mills, 0.0)
         a_term = np.where(np.isfinite(a), a * mills, 0.0)
-        f = float(np.sum(n * (np.log(s) + 0.5 * z**2 - log_surv)))
-        d_mu = -n * (z + mills) / s
+        f = float(np.sum(n * (np.log(s) + 0.5 * z**2 + log_surv)))
+        d_mu = n * (mills - z) / s
         g_beta = xr.T @ d_mu
-        g_s = np.bincount(reader, n * (1.0 - z**2 - a_term), minlength=n_r)
+        g_s = np.bincount(reader, n * (1.0 - z**2 + a_term), minlength=n_r)
         for sl, e, lam in pen:
             v = e @ beta[sl]
             scale = 1.0 / float(np.mean(s) ** 2)
@@ -836,7 +837,7 @@ def _choose(
             pred = _predict_cells(cal, survey, cells, test)
             sse += float(np.sum(cells.count[test] * (cells.mean[test] - pred) ** 2))
         n = float(cells.count[idx].sum())
-        score = math.sqrt(sse / n)  # within-cell part is common to every candidate: left out
+        score = math.sqrt((sse + float(cells.within_ss[idx].sum())) / n)  # per read
         scores[form.label] = score
         if best is None or score < best[0] - 1e-12:
             best = (score, j)

@@ -1,0 +1,284 @@
+"""Calibration of the RSSI model, phase offsets and the read/no-read model, on synthetic
+reads drawn from known models (core.calibration)."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterator
+from dataclasses import replace
+
+import numpy as np
+import pytest
+from threadpoolctl import threadpool_limits
+
+from rfidloc.core import calibration as cal
+from rfidloc.core.pathloss import QuadraticLoss, RssiModel
+
+ANTENNAS = (("r", 1), ("r", 2), ("r", 3))
+ANTENNA_POSES = ((0.0, 0.0, 0.0), (0.0, 1.6, -0.6), (0.0, -1.6, 0.6))
+TAGS = ("E001", "E002", "E003", "E004")
+CHANNELS = (902.75, 903.25, 903.75, 904.25)
+TRUE = RssiModel(
+    p_r_d0_dbm=-48.0,
+    q=2.3,
+    angle_loss=QuadraticLoss(coeff_db_per_deg2=1.5e-3),
+    channel_offsets_db=dict(zip(CHANNELS, (-0.9, -0.3, 0.4, 0.8), strict=True)),
+)
+ANTENNA_OFF = np.array([1.0, 0.5, -1.5])
+TAG_OFF = np.array([1.2, -0.4, 0.3, -1.1])
+
+
+@pytest.fixture(autouse=True)
+def _one_blas_thread() -> Iterator[None]:
+    """As ``rfidloc calibrate`` runs the fits (small problems, threads only cost)."""
+    with threadpool_limits(limits=1, user_api="blas"):
+        yield
+
+
+def synthetic(
+    seed: int,
+    *,
+    model: RssiModel = TRUE,
+    antenna_off: np.ndarray = ANTENNA_OFF,
+    tag_off: np.ndarray = TAG_OFF,
+    nx: int = 6,
+    ny: int = 4,
+    reads: int = 3,
+    shadow_db: float = 0.6,
+    noise_db: float = 0.5,
+    phase_offsets: dict[tuple[int, float], float] | None = None,
+    phase_noise_rad: float = 0.05,
+) -> cal.Survey:
+    """Positions on a grid, every antenna within 70 deg reading every tag on every channel;
+    a shadowing draw per (position, antenna, tag) plus noise per read."""
+    rng = np.random.default_rng(seed)
+    cols: dict[str, list[float]] = {k: [] for k in ["d", "phi", "a", "t", "f", "y", "p", "pos"]}
+    pos = 0
+    for px in np.linspace(0.4, 2.4, nx):
+        for py in np.linspace(-0.9, 0.9, ny):
+            for a, (ax, ay, bore) in enumerate(ANTENNA_POSES):
+                for t in range(len(TAGS)):
+                    tx, ty = px + 0.07 * t, py
+                    d = math.hypot(tx - ax, ty - ay)
+                    phi = (math.atan2(ty - ay, tx - ax) - bore + math.pi) % (2 * math.pi) - math.pi
+                    if abs(phi) > math.radians(70):
+                        continue
+                    shadow = rng.normal(0.0, shadow_db)
+                    for f in CHANNELS:
+                        mean = model.mean_rss_dbm(
+                            d, phi, antenna_offset_db=antenna_off[a], tag_offset_db=tag_off[t],
+                            channel_mhz=f,
+                        )  # fmt: skip
+                        for _ in range(reads):
+                            off = (phase_offsets or {}).get((a, f), 0.0)
+                            ph = (4 * math.pi * d * f * 1e6 / 3.0e8 + off) % (2 * math.pi)
+                            ph = (ph + rng.normal(0.0, phase_noise_rad)) % (2 * math.pi)
+                            row = (d, phi, a, t, f, float(mean) + shadow + rng.normal(0, noise_db))
+                            for k, v in zip(["d", "phi", "a", "t", "f", "y"], row, strict=True):
+                                cols[k].append(v)
+                            cols["p"].append(ph)
+                            cols["pos"].append(pos)
+            pos += 1
+    return cal.Survey(
+        distance_m=np.array(cols["d"]),
+        angle_rad=np.array(cols["phi"]),
+        antenna=np.array(cols["a"], dtype=np.int64),
+        tag=np.array(cols["t"], dtype=np.int64),
+        channel_mhz=np.array(cols["f"]),
+        rssi_dbm=np.array(cols["y"]),
+        position=np.array(cols["pos"], dtype=np.int64),
+        antennas=ANTENNAS,
+        tags=TAGS,
+        phase_rad=np.array(cols["p"]) if phase_offsets is not None else None,
+    )
+
+
+def _check_recovered(fit: cal.RssiCalibration, tol_db: float = 0.3) -> None:
+    m = fit.models["r"]
+    assert m.p_r_d0_dbm == pytest.approx(TRUE.p_r_d0_dbm, abs=tol_db)
+    assert m.q == pytest.approx(TRUE.q, abs=0.15)
+    assert isinstance(m.angle_loss, QuadraticLoss)
+    assert m.angle_loss.coeff_db_per_deg2 == pytest.approx(1.5e-3, rel=0.2)
+    # zero-mean offsets: the truth's own are zero-mean, so they come back as they are
+    got_ant = np.array([fit.antenna_offsets_db[a] for a in ANTENNAS])
+    np.testing.assert_allclose(got_ant, ANTENNA_OFF - ANTENNA_OFF.mean(), atol=tol_db)
+    assert abs(got_ant.mean()) < 1e-9
+    got_tag = np.array([fit.tag_offsets_db[t] for t in TAGS])
+    np.testing.assert_allclose(got_tag, TAG_OFF - TAG_OFF.mean(), atol=tol_db)
+    assert abs(got_tag.mean()) < 1e-9
+    got_ch = np.array([m.channel_offsets_db[f] for f in CHANNELS])
+    np.testing.assert_allclose(got_ch, np.array(list(TRUE.channel_offsets_db.values())), atol=0.15)
+
+
+def test_fit_recovers_the_model_and_every_offset_group() -> None:
+    s = synthetic(1)
+    fit = cal.fit_rssi(s, cal.ModelForm("quadratic"))
+    _check_recovered(fit)
+    assert fit.fitted["r"] == (
+        "q", "angle_loss", "antenna_offsets", "channel_offsets", "tag_offsets",
+    )  # fmt: skip
+    # predictions go through RssiModel.mean_rss_dbm with the fitted offsets
+    pred = fit.predict(s)
+    m = fit.models["r"]
+    i = 17
+    expected = m.mean_rss_dbm(
+        s.distance_m[i],
+        s.angle_rad[i],
+        antenna_offset_db=fit.antenna_offsets_db[ANTENNAS[s.antenna[i]]],
+        tag_offset_db=fit.tag_offsets_db[TAGS[s.tag[i]]],
+        channel_mhz=s.channel_mhz[i],
+    )
+    assert pred[i] == pytest.approx(float(expected))
+
+
+def test_calibrate_chooses_a_form_and_beats_the_baseline_on_held_out_positions() -> None:
+    s = synthetic(2)
+    forms = [
+        cal.ModelForm("quadratic"),
+        cal.ModelForm("tabulated", step_deg=20.0),
+        cal.ModelForm("quadratic", ridge=10.0),
+    ]
+    res = cal.calibrate(s, candidates=forms, folds=4)
+    assert set(res.candidates) == {f.label for f in forms}
+    assert res.calibration.form.label == min(res.candidates, key=res.candidates.__getitem__)
+    # the noise about the mean is sqrt(0.6^2 + 0.5^2) = 0.78 dB: held out comes close to it
+    assert 0.6 < res.nested_rmse_db < 1.0
+    assert res.heldout.rmse_db < 1.0
+    assert res.baseline.rmse_db > 2.5 * res.nested_rmse_db
+    assert res.fit_rmse_db <= res.heldout.rmse_db
+    # every offset group is real here: dropping one makes held-out worse
+    for group in cal.OFFSET_GROUPS:
+        assert res.without_group_rmse_db[group] > res.heldout.rmse_db + 0.1, group
+    # sigma of the model is its held-out error; reads, positions and folds as given
+    assert res.calibration.models["r"].sigma_db == pytest.approx(res.heldout.rmse_db)
+    assert res.n_folds == 4 and res.n_positions == 24 and res.n_reads == s.n_reads
+    assert {b.reader for b in res.angle_bins} == {"r"}
+    assert sum(b.reads for b in res.angle_bins) == s.n_reads
+
+
+def test_folds_keep_positions_whole_and_contiguous() -> None:
+    position = np.array([5, 5, 9, 9, 9, 2, 7, 7, 1, 1])
+    fold = cal.position_folds(position, 3)
+    for p in np.unique(position):
+        assert np.unique(fold[position == p]).size == 1
+    # log order 5, 9, 2, 7, 1 in 3 contiguous blocks
+    assert fold.tolist() == [0, 0, 0, 0, 0, 1, 1, 1, 2, 2]
+    assert cal.position_folds(np.array([3, 4]), 10).tolist() == [0, 1]
+    with pytest.raises(ValueError, match="at least 2 positions"):
+        cal.position_folds(np.array([1, 1, 1]), 5)
+
+
+def test_one_distance_and_no_angle_keep_q_and_angle_loss() -> None:
+    s = synthetic(3)
+    m = s.subset((s.antenna == 0) & (np.abs(s.distance_m - s.distance_m[0]) < 1e-12))
+    flat = replace(m, angle_rad=np.zeros(m.n_reads))
+    previous = {"r": RssiModel(q=3.1, angle_loss=QuadraticLoss(coeff_db_per_deg2=4e-3))}
+    fit = cal.fit_rssi(flat, cal.ModelForm("tabulated"), previous=previous)
+    assert fit.models["r"].q == 3.1
+    assert fit.models["r"].angle_loss == previous["r"].angle_loss
+    assert "q" not in fit.fitted["r"] and "angle_loss" not in fit.fitted["r"]
+
+
+def test_offsets_only_refit_keeps_the_rest_and_follows_a_drift() -> None:
+    first = cal.fit_rssi(synthetic(4), cal.ModelForm("quadratic"))
+    first = first.with_sigma({"r": 0.8})
+    # a new day: every antenna 2 dB weaker, antenna 3 recabled, tags re-stuck
+    new_ant = ANTENNA_OFF - 2.0 + np.array([0.0, 0.0, 1.0])
+    new_tag = TAG_OFF + np.array([0.5, -0.5, 0.0, 0.0])
+    short = synthetic(5, antenna_off=new_ant, tag_off=new_tag, nx=3, ny=2, reads=1)
+    again = cal.refit_offsets(short, first)
+    for rid, m in again.models.items():
+        old = first.models[rid]
+        assert (m.p_r_d0_dbm, m.q, m.angle_loss, m.sigma_db, m.d0_m) == (
+            old.p_r_d0_dbm, old.q, old.angle_loss, old.sigma_db, old.d0_m,
+        )  # fmt: skip
+    drift = np.array([again.antenna_offsets_db[a] - first.antenna_offsets_db[a] for a in ANTENNAS])
+    np.testing.assert_allclose(drift, [-2.0, -2.0, -1.0], atol=0.4)
+    # the tags' mean is kept: the common level went to the antennas
+    old_tags = np.array([first.tag_offsets_db[t] for t in TAGS])
+    new_tags = np.array([again.tag_offsets_db[t] for t in TAGS])
+    assert new_tags.mean() == pytest.approx(old_tags.mean())
+    res = cal.calibrate_offsets(short, first, folds=3)
+    assert res.heldout.rmse_db < res.previous_rmse_db - 0.5
+    assert res.heldout.rmse_db < res.baseline.rmse_db
+
+
+def test_offsets_only_needs_a_previous_model() -> None:
+    s = synthetic(6, nx=2, ny=2, reads=1)
+    empty = cal.RssiCalibration(
+        models={}, antenna_offsets_db={}, tag_offsets_db={}, form=cal.ModelForm()
+    )
+    with pytest.raises(ValueError, match="no previous RSSI model for reader 'r'"):
+        cal.refit_offsets(s, empty)
+
+
+def test_truncated_fit_undoes_the_flattening_of_a_floor() -> None:
+    """Reads below a floor never logged: least squares flattens q, the truncated-Gaussian
+    likelihood recovers it."""
+    model = RssiModel(p_r_d0_dbm=-55.0, q=3.0, angle_loss=QuadraticLoss(coeff_db_per_deg2=0.0))
+    s = synthetic(7, model=model, nx=10, ny=2, reads=4, shadow_db=0.0, noise_db=3.0)
+    floor = -70.0
+    kept = s.subset(s.rssi_dbm >= floor)
+    assert kept.n_reads < 0.9 * s.n_reads
+    form = cal.ModelForm("quadratic")
+    plain = cal.fit_rssi(kept, form).models["r"]
+    trunc = cal.fit_rssi(kept, form, truncation_floor_dbm={"r": floor}).models["r"]
+    assert plain.q < 2.8
+    assert abs(trunc.q - 3.0) < abs(plain.q - 3.0) / 2
+    assert trunc.sigma_db == pytest.approx(3.0, abs=0.4)
+
+
+def test_phase_offsets_per_antenna_and_channel() -> None:
+    rng = np.random.default_rng(8)
+    offsets = {(a, f): float(rng.uniform(0, 2 * math.pi)) for a in range(3) for f in CHANNELS}
+    s = synthetic(8, phase_offsets=offsets, nx=3, ny=2, reads=2)
+    fit = cal.fit_phase_offsets(s, folds=3)
+    for (a, f), o in offsets.items():
+        got = fit.offsets_rad[ANTENNAS[a]][f]
+        assert abs((got - o + math.pi) % (2 * math.pi) - math.pi) < 0.03
+    assert fit.fit_rms_rad == pytest.approx(0.05, abs=0.01)
+    assert fit.heldout_rms_rad == pytest.approx(0.05, abs=0.015)
+    assert fit.heldout_rms_rad < cal.UNIFORM_PHASE_RMS_RAD / 10
+    with pytest.raises(ValueError, match="no phase"):
+        cal.fit_phase_offsets(synthetic(9, nx=2, ny=2, reads=1))
+
+
+def test_read_model_recovers_threshold_and_reflection_loss() -> None:
+    from rfidloc.core.estimators.uhf_tag_pf import AntennaMount, UhfTagFilter, UhfTagFilterConfig
+
+    mounts = tuple(AntennaMount(azimuth_rad=a) for a in (0.0, math.pi / 2, math.pi))
+    truth_cfg = UhfTagFilterConfig(antennas=mounts, tag_threshold_dbm=-10.0, reflection_loss_db=4.0)
+    rng = np.random.default_rng(9)
+    xy = rng.uniform(-4.0, 4.0, size=(600, 2))
+    ant = rng.integers(0, 3, size=600)
+    required = UhfTagFilter(truth_cfg, seed=0).required_tx_dbm(xy)[np.arange(600), ant]
+    # a power sweep around each attempt's own need: outcomes on both sides of the boundary
+    power = np.round(required + rng.uniform(-3.0, 3.0, size=600))
+    read = power >= required
+    start = truth_cfg.model_copy(update={"tag_threshold_dbm": -13.0, "reflection_loss_db": 0.0})
+    fit = cal.fit_read_model(start, xy, ant, power, read)
+    assert fit.identifiable and fit.disagreement_share == 0.0
+    assert fit.threshold_interval_dbm is not None
+    lo, hi = fit.threshold_interval_dbm
+    assert lo <= -10.0 <= hi and hi - lo < 1.5
+    # the reflection losses that explain the outcomes as well: the truth's among them
+    assert 4.0 in fit.reflection_candidates_db and len(fit.reflection_candidates_db) < 8
+    assert fit.reflection_loss_db in fit.reflection_candidates_db
+    assert fit.power_levels > 2 and fit.attempts == 600 and fit.reads == int(read.sum())
+    assert 0.2 < fit.reads / fit.attempts < 0.8
+    every = cal.fit_read_model(start, xy, ant, power, np.ones(600, bool))
+    assert not every.identifiable and "bounded on one side" in every.reason
+    none = cal.fit_read_model(start, xy[:0], ant[:0], power[:0], read[:0])
+    assert not none.identifiable and "no read attempts" in none.reason
+
+
+def test_survey_rejects_inconsistent_arrays() -> None:
+    s = synthetic(10, nx=2, ny=2, reads=1)
+    with pytest.raises(ValueError, match="distance_m"):
+        replace(s, distance_m=s.distance_m[:-1])
+    with pytest.raises(ValueError, match="rssi_dbm: every value must be finite"):
+        replace(s, rssi_dbm=np.where(np.arange(s.n_reads) == 0, np.nan, s.rssi_dbm))
+    with pytest.raises(ValueError, match="antenna: indices"):
+        replace(s, antennas=ANTENNAS[:1])
+    with pytest.raises(ValueError, match="no reads"):
+        cal.calibrate(s.subset(np.zeros(s.n_reads, bool)))
