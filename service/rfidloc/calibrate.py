@@ -446,6 +446,7 @@ def run_calibrate(
     folds: int = 5,
     phase_offsets: bool = False,
     truncated: bool = False,
+    fold_order: cal.FoldOrder = "blocks",
     progress: Progress = lambda _m: None,
 ) -> int:
     """``rfidloc calibrate``: 0 on success; a bad input raises :class:`CalibrationError`
@@ -481,14 +482,18 @@ def run_calibrate(
                     f"--offsets-only: reader {missing[0]!r} has no rssi_model in {site_path}; "
                     "calibrate it fully first"
                 )
-            ores = cal.calibrate_offsets(survey, previous, folds=folds)
+            ores = cal.calibrate_offsets(survey, previous, folds=folds, fold_order=fold_order)
             fitted = ores.calibration
             rows += offsets_rows(scenario, ores)
         else:
             previous_models = {r.id: r.rssi_model for r in site.readers if r.rssi_model}
             floors = _truncation_floors(survey) if truncated else None
             res = cal.calibrate(
-                survey, folds=folds, previous=previous_models, truncation_floor_dbm=floors
+                survey,
+                folds=folds,
+                previous=previous_models,
+                truncation_floor_dbm=floors,
+                fold_order=fold_order,
             )
             fitted = res.calibration
             rows += calibration_rows(scenario, res)
@@ -499,7 +504,7 @@ def run_calibrate(
         if phase_offsets:
             if survey.phase_rad is None:
                 raise CalibrationError("--phase-offsets: the logs carry no phase")
-            phase_fit = cal.fit_phase_offsets(survey, folds=folds)
+            phase_fit = cal.fit_phase_offsets(survey, folds=folds, fold_order=fold_order)
             rows += phase_rows(scenario, phase_fit)
         read_fits = _read_models(site, build)
     for robot, fit in read_fits.items():

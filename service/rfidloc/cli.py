@@ -333,6 +333,7 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
             folds=args.folds,
             phase_offsets=args.phase_offsets,
             truncated=args.truncated,
+            fold_order=args.fold_order,
             progress=_progress,
         )
     except (CalibrationError, LogError, OSError) as exc:
@@ -358,6 +359,12 @@ def add_calibrate_verb(sub: argparse._SubParsersAction[argparse.ArgumentParser])
         help="refit only the antenna, tag and channel offsets, keeping the site's model",
     )
     ca.add_argument("--folds", type=int, default=5, help="k of the k-fold over positions")
+    ca.add_argument(
+        "--fold-order",
+        choices=["blocks", "interleaved"],
+        default="blocks",
+        help="positions (in log order) into folds as contiguous blocks (default) or one by one",
+    )
     ca.add_argument(
         "--phase-offsets", action="store_true", help="also fit phase offsets per antenna/channel"
     )

@@ -163,6 +163,7 @@ def test_folds_keep_positions_whole_and_contiguous() -> None:
         assert np.unique(fold[position == p]).size == 1
     # log order 5, 9, 2, 7, 1 in 3 contiguous blocks
     assert fold.tolist() == [0, 0, 0, 0, 0, 1, 1, 1, 2, 2]
+    assert cal.position_folds(position, 3, "interleaved").tolist() == [0, 0, 1, 1, 1, 2, 0, 0, 1, 1]
     assert cal.position_folds(np.array([3, 4]), 10).tolist() == [0, 1]
     with pytest.raises(ValueError, match="at least 2 positions"):
         cal.position_folds(np.array([1, 1, 1]), 5)

@@ -10,9 +10,10 @@ For a fixed form of ``L_D`` every term is linear in its parameters: ``L_D`` is `
 (quadratic, Example 1), ``0`` then ``c phi^2`` beyond a flat half width (piecewise, Section
 VI; the width is part of the form) or a table of losses at knots, linearly interpolated
 (tabulated, symmetric in ``|phi|`` or not; the knot step is part of the form), each anchored
-at ``L_D(0) = 0``. So a form is fitted by weighted linear least squares
-(:func:`scipy.optimize.lsq_linear`, bounds ``q > 0`` and ``c >= 0``) on the reads
-aggregated per (position, antenna, tag, channel): the same minimiser as over single reads.
+at ``L_D(0) = 0``. So a form is fitted by weighted linear least squares (the normal
+equations; :func:`scipy.optimize.lsq_linear` when a bound, ``q > 0`` or ``c >= 0``, is
+active) on the reads aggregated per (position, antenna, tag, channel, geometry): the same
+minimiser as over single reads, since a cell's reads share their model mean.
 
 **Identifiability.** ``P_r(d0)`` is a level that every offset could absorb, so each offset
 group has zero mean over its levels seen in the fit (sum-to-zero coding): antennas within
@@ -25,11 +26,13 @@ or default value), ``L_D`` only when its angles do.
 positions of reads per level (0: none).
 
 **Held-out error** is k-fold over positions: a position (a file, a truth epoch) is never
-split between folds; folds are contiguous blocks in log order (a spatial block design,
-harder than random folds when neighbouring positions look alike). The form and ridge are
-chosen by their k-fold error; :func:`calibrate` also reports a nested estimate (the choice
-made inside each outer training set), which does not reuse the test reads for the choice.
-The baseline predicts each reader's mean RSSI.
+split between folds. By default folds are contiguous blocks of positions in log order, a
+spatial block design (Roberts et al. 2017, Ecography 40:913): neighbouring positions see
+the same multipath, so folds that interleave them measure interpolation between surveyed
+points rather than the error at a new place; ``interleaved`` deals positions one by one.
+The form and ridge are chosen by their k-fold error; :func:`calibrate` also reports a
+nested estimate (the choice made inside each outer training set), which does not reuse the
+test reads for the choice. The baseline predicts each reader's mean RSSI.
 
 **Censoring.** A log that keeps only successful reads is truncated: where links are weak the
 logged RSSI is biased upwards (missed reads would have been low), which flattens the fitted
@@ -75,6 +78,8 @@ AntennaKey = tuple[str, int]
 """(reader id, antenna port)."""
 
 OffsetGroup = Literal["antenna", "tag", "channel"]
+FoldOrder = Literal["blocks", "interleaved"]
+"""How positions (in log order) are dealt into folds: contiguous blocks, or one by one."""
 OFFSET_GROUPS: tuple[OffsetGroup, ...] = ("antenna", "tag", "channel")
 
 _MIN_LOG_DISTANCE_SPREAD = 0.01
@@ -165,17 +170,24 @@ class Survey:
         )
 
 
-def position_folds(position: IntArray, k: int) -> IntArray:
+def position_folds(position: IntArray, k: int, order: FoldOrder = "blocks") -> IntArray:
     """Fold of each read: positions in order of first appearance, cut into ``k`` contiguous
-    blocks (whole positions only). ``k`` is capped at the number of positions."""
+    blocks or dealt one by one (``interleaved``); whole positions only. ``k`` is capped at
+    the number of positions."""
     _, first = np.unique(position, return_index=True)
-    order = position[np.sort(first)]
-    n = order.size
+    return _deal([int(p) for p in position[np.sort(first)]], k, order)[position]
+
+
+def _deal(positions: Sequence[int], k: int, order: FoldOrder) -> IntArray:
+    """A lookup array position -> fold for ``positions`` in log order."""
+    n = len(positions)
     if n < 2:
         raise ValueError(f"k-fold needs at least 2 positions, the reads have {n}")
     k = min(k, n)
-    fold_of = {int(p): i * k // n for i, p in enumerate(order)}
-    return np.array([fold_of[int(p)] for p in position], dtype=np.int64)
+    table = -np.ones(max(positions) + 1, dtype=np.int64)
+    for i, p in enumerate(positions):
+        table[p] = i * k // n if order == "blocks" else i % k
+    return table
 
 
 @dataclass(frozen=True)
@@ -854,6 +866,7 @@ def calibrate(
     d0_m: float = 1.0,
     truncation_floor_dbm: Mapping[str, float] | None = None,
     angle_bin_deg: float = 10.0,
+    fold_order: FoldOrder = "blocks",
 ) -> CalibrationResult:
     """Choose the form and ridge by k-fold error over positions, fit it on every read, and
     measure it (module docstring): held-out RMSE, a nested estimate, the baseline, each
@@ -865,7 +878,7 @@ def calibrate(
     if survey.n_reads == 0:
         raise ValueError("no reads to calibrate from")
     candidates = list(candidates) if candidates is not None else default_candidates()
-    fold = position_folds(survey.position, folds)
+    fold = position_folds(survey.position, folds, fold_order)
     cells = _Cells.of(survey)
     cell_fold = fold[np.unique(cells.index, return_index=True)[1]]
     best, scores = _choose(survey, cells, cell_fold, candidates, previous, d0_m)
@@ -877,7 +890,7 @@ def calibrate(
     n_outer = int(cell_fold.max()) + 1
     for k in range(n_outer):
         test = cell_fold == k
-        inner = _inner_folds(survey, cells, ~test, folds)
+        inner = _inner_folds(survey, cells, ~test, folds, fold_order)
         chosen = best
         if inner is not None:
             chosen, _ = _choose(survey, cells, inner, candidates, previous, d0_m, use=~test)
@@ -926,18 +939,16 @@ def calibrate(
 
 
 def _inner_folds(
-    survey: Survey, cells: _Cells, train: NDArray[np.bool_], k: int
+    survey: Survey, cells: _Cells, train: NDArray[np.bool_], k: int, order: FoldOrder
 ) -> IntArray | None:
-    """Folds of the training cells (their positions in log order, contiguous blocks; -1
-    elsewhere), or None when they hold fewer than 2 positions."""
+    """Folds of the training cells (their positions in log order, dealt as the outer
+    folds; -1 elsewhere), or None when they hold fewer than 2 positions."""
     present = set(cells.position[train].tolist())
-    order = [p for p in dict.fromkeys(survey.position.tolist()) if p in present]
-    if len(order) < 2:
+    positions = [p for p in dict.fromkeys(survey.position.tolist()) if p in present]
+    if len(positions) < 2:
         return None
-    kk = min(k, len(order))
-    fold_of = {p: i * kk // len(order) for i, p in enumerate(order)}
     out = -np.ones(len(cells.count), dtype=np.int64)
-    out[train] = [fold_of[int(p)] for p in cells.position[train]]
+    out[train] = _deal(positions, k, order)[cells.position[train]]
     return out
 
 
@@ -1092,11 +1103,16 @@ class OffsetsResult:
 
 
 def calibrate_offsets(
-    survey: Survey, previous: RssiCalibration, *, folds: int = 5, ridge: float = 0.0
+    survey: Survey,
+    previous: RssiCalibration,
+    *,
+    folds: int = 5,
+    ridge: float = 0.0,
+    fold_order: FoldOrder = "blocks",
 ) -> OffsetsResult:
     """:func:`refit_offsets` on every read, with its k-fold error over positions beside the
     previous calibration's error on the same reads and the constant baseline."""
-    fold = position_folds(survey.position, folds)
+    fold = position_folds(survey.position, folds, fold_order)
     pred = np.empty(survey.n_reads)
     for k in np.unique(fold):
         test = fold == k
@@ -1168,14 +1184,16 @@ def _phase_residual(s: Survey, offsets: Mapping[tuple[int, float], float]) -> Fl
     return out
 
 
-def fit_phase_offsets(survey: Survey, *, folds: int = 5) -> PhaseFit:
+def fit_phase_offsets(
+    survey: Survey, *, folds: int = 5, fold_order: FoldOrder = "blocks"
+) -> PhaseFit:
     """Phase offset per (antenna, channel): circular mean of ``phase - 4 pi d f / c``, with
     its circular residual RMS in sample and k-fold over positions."""
     if survey.phase_rad is None or not np.any(np.isfinite(survey.phase_rad)):
         raise ValueError("phase_rad: the reads carry no phase")
     offsets = _phase_offsets(survey)
     fit_res = _phase_residual(survey, offsets)
-    fold = position_folds(survey.position, folds)
+    fold = position_folds(survey.position, folds, fold_order)
     held = np.full(survey.n_reads, np.nan)
     for k in np.unique(fold):
         test = fold == k
