@@ -219,7 +219,10 @@ class _Cells:
         inverse = inverse.ravel()
         total = np.bincount(inverse, s.rssi_dbm, minlength=len(uniq))
         mean = total / count
-        within = np.bincount(inverse, (s.rssi_dbm - mean[inverse]) ** 2, minlength=len(uniq))
+        within = np.asarray(
+            np.bincount(inverse, (s.rssi_dbm - mean[inverse]) ** 2, minlength=len(uniq)),
+            dtype=float,
+        )
         return cls(
             index=inverse.astype(np.int64),
             count=count.astype(float),
@@ -409,7 +412,7 @@ def _channel_levels(mhz: FloatArray) -> tuple[FloatArray, IntArray]:
     rounded = np.round(np.where(known, mhz, 0.0), 3)
     uniq = np.unique(rounded[known])
     idx = np.where(known, np.searchsorted(uniq, rounded), -1)
-    return uniq, idx.astype(np.int64)
+    return uniq.astype(float), idx.astype(np.int64)
 
 
 def _unit_log_distance(d_m: FloatArray, d0_m: float) -> FloatArray:
@@ -1265,17 +1268,15 @@ def fit_read_model(
     tx = np.asarray(tx_power_dbm, dtype=float)
     n = read.size
     levels = int(np.unique(tx).size)
-    common = {"attempts": n, "reads": int(read.sum()), "power_levels": levels}
+    counts = ReadModelFit(False, "", attempts=n, reads=int(read.sum()), power_levels=levels)
     if n == 0:
-        return ReadModelFit(False, "no read attempts with a transmit power", **common)  # type: ignore[arg-type]
+        return replace(counts, reason="no read attempts with a transmit power")
     if read.all():
-        return ReadModelFit(
-            False,
-            "every attempt read the tag: the threshold is bounded on one side only",
-            **common,  # type: ignore[arg-type]
+        return replace(
+            counts, reason="every attempt read the tag: the threshold is bounded on one side only"
         )
     if not read.any():
-        return ReadModelFit(False, "no attempt read the tag", **common)  # type: ignore[arg-type]
+        return replace(counts, reason="no attempt read the tag")
     results: list[tuple[int, float, float, float]] = []
     for loss in reflection_losses_db:
         cfg = config.model_copy(update={"reflection_loss_db": float(loss)})
@@ -1300,7 +1301,8 @@ def fit_read_model(
     _, loss, lo, hi = chosen
     p_th = config.tag_threshold_dbm
     reflection_identified = len(winners) < len(results)
-    return ReadModelFit(
+    return replace(
+        counts,
         identifiable=True,
         reason="threshold from reads and misses"
         + ("" if reflection_identified else "; reflection loss not identified (no effect)"),
@@ -1309,5 +1311,4 @@ def fit_read_model(
         reflection_loss_db=loss if reflection_identified else None,
         reflection_candidates_db=tuple(r[1] for r in winners),
         disagreement_share=best_count / n,
-        **common,  # type: ignore[arg-type]
     )
