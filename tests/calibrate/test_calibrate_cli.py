@@ -257,3 +257,11 @@ def test_error_lines_name_what_is_wrong(
     with pytest.raises(SystemExit) as info:
         main(["calibrate", log, "--site", site])
     assert info.value.code == 2 and "--truth" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("name", ["adarf", "rfid-locate"])
+def test_example_sites_load_and_resolve(name: str) -> None:
+    root = Path(__file__).resolve().parents[2]
+    site = load_site(root / "examples" / "sites" / f"{name}.yaml")
+    resolve_site(site)
+    assert all(r.rssi_model is None for r in site.readers)  # fitted by calibrate, not shipped
