@@ -237,6 +237,21 @@ class _Cells:
             position=s.position[first],
         )
 
+    def as_survey(self, survey: Survey, which: NDArray[np.bool_] | None = None) -> Survey:
+        """The cells (those in ``which``) as a survey of one read each, at their means."""
+        w = np.ones(self.count.shape, bool) if which is None else which
+        return Survey(
+            distance_m=self.distance_m[w],
+            angle_rad=self.angle_rad[w],
+            antenna=self.antenna[w],
+            tag=self.tag[w],
+            channel_mhz=self.channel_mhz[w],
+            rssi_dbm=self.mean[w],
+            position=self.position[w],
+            antennas=survey.antennas,
+            tags=survey.tags,
+        )
+
 
 # ------------------------------------------------------------------ model forms
 
@@ -747,17 +762,7 @@ def cross_validate(
 def _predict_cells(
     cal: RssiCalibration, survey: Survey, cells: _Cells, which: NDArray[np.bool_]
 ) -> FloatArray:
-    sub = Survey(
-        distance_m=cells.distance_m[which],
-        angle_rad=cells.angle_rad[which],
-        antenna=cells.antenna[which],
-        tag=cells.tag[which],
-        channel_mhz=cells.channel_mhz[which],
-        rssi_dbm=cells.mean[which],
-        position=cells.position[which],
-        antennas=survey.antennas,
-        tags=survey.tags,
-    )
+    sub = cells.as_survey(survey, which)
     return cal.predict(sub)
 
 
@@ -1003,17 +1008,6 @@ def refit_offsets(
     cells = _Cells.of(survey)
     w = cells.count
     y = cells.mean.copy()
-    s_cells = Survey(
-        distance_m=cells.distance_m,
-        angle_rad=cells.angle_rad,
-        antenna=cells.antenna,
-        tag=cells.tag,
-        channel_mhz=np.full(cells.count.shape, np.nan),
-        rssi_dbm=cells.mean,
-        position=cells.position,
-        antennas=survey.antennas,
-        tags=survey.tags,
-    )
     bare = replace(
         previous,
         models={
@@ -1022,7 +1016,7 @@ def refit_offsets(
         antenna_offsets_db={},
         tag_offsets_db={},
     )
-    y -= bare.predict(s_cells)
+    y -= bare.predict(cells.as_survey(survey))
     design = _Design()
     n_positions = max(1, np.unique(cells.position).size)
     lam = ridge * float(w.sum()) / n_positions
