@@ -283,3 +283,18 @@ def test_survey_rejects_inconsistent_arrays() -> None:
         replace(s, antennas=ANTENNAS[:1])
     with pytest.raises(ValueError, match="no reads"):
         cal.calibrate(s.subset(np.zeros(s.n_reads, bool)))
+
+
+def test_without_angles_the_candidates_differ_by_ridge_only() -> None:
+    s = synthetic(11, nx=4, ny=2, reads=1)
+    on_axis = replace(s.subset(s.antenna == 0), angle_rad=np.zeros(int((s.antenna == 0).sum())))
+    res = cal.calibrate(on_axis, folds=3)
+    assert sorted(res.candidates) == [
+        "quadratic,ridge=0",
+        "quadratic,ridge=1",
+        "quadratic,ridge=10",
+    ]
+    assert "angle_loss" not in res.calibration.fitted["r"]
+    # one antenna: no antenna term, so no row for what it would be worth
+    assert "antenna" not in res.without_group_rmse_db
+    assert set(res.without_group_rmse_db) == {"tag", "channel"}

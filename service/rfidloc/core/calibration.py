@@ -886,6 +886,9 @@ def calibrate(
     if survey.n_reads == 0:
         raise ValueError("no reads to calibrate from")
     candidates = list(candidates) if candidates is not None else default_candidates()
+    if np.max(np.abs(np.degrees(survey.angle_rad))) < _MIN_ANGLE_SPREAD_DEG:
+        # no angle loss is fitted: the forms differ by their ridge and offsets only
+        candidates = list({(f.groups, f.ridge): f for f in reversed(candidates)}.values())[::-1]
     fold = position_folds(survey.position, folds, fold_order)
     cells = _Cells.of(survey)
     cell_fold = fold[np.unique(cells.index, return_index=True)[1]]
@@ -905,14 +908,15 @@ def calibrate(
         cal = _fit_cells(survey, cells, ~test, chosen, previous, d0_m)
         nested[test] = _predict_cells(cal, survey, cells, test)
     nested_rmse, nested_by = _rmse(survey, nested[cells.index])
+    final = _fit_cells(survey, cells, np.ones(len(cells.count), bool), best, previous, d0_m)
+    final = final.with_sigma(by)
+    fitted_terms = {t for terms in final.fitted.values() for t in terms}
     without: dict[str, float] = {}
     for group in OFFSET_GROUPS:
-        if group in best.groups:
+        if f"{group}_offsets" in fitted_terms:  # a group of one level is no term
             form = best.without(group)
             pred = _cv_cells(survey, cells, cell_fold, form, previous, d0_m)[cells.index]
             without[group] = _rmse(survey, pred)[0]
-    final = _fit_cells(survey, cells, np.ones(len(cells.count), bool), best, previous, d0_m)
-    final = final.with_sigma(by)
     fit_rmse = _rmse(survey, final.predict(survey))[0]
     truncated = truncated_cal = None
     if truncation_floor_dbm:
