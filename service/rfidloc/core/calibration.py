@@ -302,15 +302,24 @@ class ModelForm:
         return np.column_stack(cols), knots
 
     def knots(self, phi_rad: FloatArray) -> tuple[float, ...]:
-        """Tabulated knots: multiples of the step covering the angles (0 always a knot)."""
+        """Tabulated knots: 0, multiples of the step, and the widest angle seen on each side
+        (rounded up to 0.1 deg); no knot lies beyond the data, and past the table the loss
+        at its end holds (``TabulatedLoss``), so the fit never extrapolates a slope."""
         deg = np.degrees(phi_rad)
+        if self.symmetric:
+            return (0.0, *self._side(float(np.max(np.abs(deg)))))
+        left = self._side(float(max(0.0, -np.min(deg))))
+        return (*(-k for k in reversed(left)), 0.0, *self._side(float(max(0.0, np.max(deg)))))
+
+    def _side(self, extent_deg: float) -> list[float]:
+        """Positive knots up to ``extent_deg``: the step's multiples, then the extent (a last
+        interval shorter than half a step is merged into the one before)."""
+        edge = math.ceil(extent_deg * 10.0 - 1e-9) / 10.0
+        if edge <= 0.0:
+            return []
         s = self.step_deg
-        hi = max(1, math.ceil(np.max(np.abs(deg) if self.symmetric else deg) / s - 1e-9))
-        lo = 0 if self.symmetric else min(0, math.floor(np.min(deg) / s + 1e-9))
-        hi = max(hi, 1) if self.symmetric else max(0, hi)
-        if lo == hi:
-            hi += 1
-        return tuple(float(i * s) for i in range(lo, hi + 1))
+        inner = [i * s for i in range(1, math.ceil(edge / s)) if i * s < edge - 0.5 * s]
+        return [*inner, edge]
 
     def angle_loss(self, coefs: FloatArray, knots: Sequence[float]) -> AngleLoss:
         """The fitted ``L_D`` as one of :mod:`rfidloc.core.pathloss`'s loss models."""
