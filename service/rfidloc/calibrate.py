@@ -92,8 +92,10 @@ def _compose(
 def survey_from_logs(site: Site, logs: Sequence[tuple[str, list[LogItem]]]) -> SurveyBuild:
     """Every read of the logs (each a list of items with its truth merged in time order)
     placed by the site and the truth (module docstring)."""
-    antennas = [(r.id, a.port) for r, a in _uhf_antennas(site)]
-    antenna_index = {k: i for i, k in enumerate(antennas)}
+    pairs = _uhf_antennas(site)
+    antennas = [(r.id, a.port) for r, a in pairs]
+    placed = {(r.id, a.port): (r, a, i) for i, (r, a) in enumerate(pairs)}
+    uhf_readers = {r.id for r, _ in pairs}
     tags: dict[str, int] = {}
     positions: dict[tuple[int, str], int] = {}
     # per read: antenna x, y, boresight, tag x, y, antenna, tag, channel, rssi, phase, position
@@ -109,14 +111,12 @@ def survey_from_logs(site: Site, logs: Sequence[tuple[str, list[LogItem]]]) -> S
                 truth[msg.entity_id] = msg
                 continue
             for rnd in item.rounds():
-                reader = site.reader(rnd.reader_id)
-                if reader is None or reader.band != "uhf":
-                    drops["unknown_reader"] += len(rnd.reads)
+                where = placed.get((rnd.reader_id, rnd.antenna))
+                if where is None:
+                    reason = "unknown_antenna" if rnd.reader_id in uhf_readers else "unknown_reader"
+                    drops[reason] += len(rnd.reads)
                     continue
-                antenna = reader.antenna(rnd.antenna)
-                if antenna is None:
-                    drops["unknown_antenna"] += len(rnd.reads)
-                    continue
+                reader, antenna, index = where
                 mount = (antenna.pose.x, antenna.pose.y, antenna.pose.theta)
                 robot_pose: tuple[float, float, float] | None = None
                 if reader.robot is not None:
@@ -130,7 +130,6 @@ def survey_from_logs(site: Site, logs: Sequence[tuple[str, list[LogItem]]]) -> S
                     ax, ay, bore = mount
                 pos_key = (log_no, item.source)
                 position = positions.setdefault(pos_key, len(positions))
-                index = antenna_index[(reader.id, antenna.port)]
                 for read in rnd.reads:
                     tt = truth.get(read.epc)
                     if tt is None or tt.kind != "tag":
