@@ -361,7 +361,12 @@ def offsets_rows(scenario: str, res: cal.OffsetsResult) -> list[Row]:
     """Rows of an offsets-only refit."""
     return [
         *model_rows(scenario, res.calibration),
-        _row(scenario, "*", "heldout_rssi_rmse", "dB", res.heldout.rmse_db),
+        *(
+            _row(scenario, f"form={label}", "candidate_heldout_rssi_rmse", "dB", v)
+            for label, v in sorted(res.candidates.items())
+        ),
+        _row(scenario, "*", "heldout_rssi_rmse", "dB", res.nested_rmse_db),
+        _row(scenario, "*", "heldout_rssi_rmse_chosen_form", "dB", res.heldout.rmse_db),
         _row(scenario, "*", "previous_rssi_rmse", "dB", res.previous_rmse_db),
         _row(scenario, "*", "baseline_rssi_rmse", "dB", res.baseline.rmse_db),
         _row(scenario, "*", "reads", "reads", res.n_reads),
@@ -472,6 +477,7 @@ def run_calibrate(
     rows: list[Row] = []
     read_fits: dict[str, cal.ReadModelFit] = {}
     phase_fit: cal.PhaseFit | None = None
+    chosen: list[str] = []
     with threadpool_limits(limits=1, user_api="blas"):  # small problems: threads only cost
         if offsets_only:
             previous = previous_calibration(site)
@@ -484,6 +490,7 @@ def run_calibrate(
             ores = cal.calibrate_offsets(survey, previous, folds=folds, fold_order=fold_order)
             fitted = ores.calibration
             rows += offsets_rows(scenario, ores)
+            chosen.append(f"offsets-only: {ores.form.label} (lowest k-fold error)")
         else:
             previous_models = {r.id: r.rssi_model for r in site.readers if r.rssi_model}
             floors = _truncation_floors(survey) if truncated else None
@@ -496,6 +503,7 @@ def run_calibrate(
             )
             fitted = res.calibration
             rows += calibration_rows(scenario, res)
+            chosen.append(f"model form: {res.calibration.form.label} (lowest k-fold error)")
             if floors:
                 rows += [
                     _row(scenario, r, "truncation_floor_dbm", "dBm", v) for r, v in floors.items()
@@ -510,11 +518,15 @@ def run_calibrate(
         rows += read_model_rows(scenario, robot, fit)
     for reason, n in sorted(drops.items()):
         rows.append(_row(scenario, reason, "dropped_reads", "reads", n))
-    notes = _notes(survey, fitted, drops) + [
-        f"robot {robot}: read/no-read model "
-        f"{'fitted' if f.identifiable else 'not identifiable'}: {f.reason}"
-        for robot, f in read_fits.items()
-    ]
+    notes = (
+        chosen
+        + _notes(survey, fitted, drops)
+        + [
+            f"robot {robot}: read/no-read model "
+            f"{'fitted' if f.identifiable else 'not identifiable'}: {f.reason}"
+            for robot, f in read_fits.items()
+        ]
+    )
     print(format_rows(rows, notes))
     if json_path:
         path = Path(json_path)

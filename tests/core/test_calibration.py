@@ -201,7 +201,19 @@ def test_offsets_only_refit_keeps_the_rest_and_follows_a_drift() -> None:
     assert new_tags.mean() == pytest.approx(old_tags.mean())
     res = cal.calibrate_offsets(short, first, folds=3)
     assert res.heldout.rmse_db < res.previous_rmse_db - 0.5
+    assert res.nested_rmse_db < res.previous_rmse_db - 0.5
     assert res.heldout.rmse_db < res.baseline.rmse_db
+    assert set(res.candidates) == {f.label for f in cal.default_offsets_candidates()}
+    assert res.form.label == min(res.candidates, key=res.candidates.__getitem__)
+    # a strong ridge keeps the tags where they were; the antennas still take the drift
+    stiff = cal.refit_offsets(short, first, cal.OffsetsForm(ridge=1e6))
+    stiff_tags = np.array([stiff.tag_offsets_db[t] for t in TAGS])
+    np.testing.assert_allclose(stiff_tags, old_tags, atol=0.02)
+    assert stiff.antenna_offsets_db[ANTENNAS[0]] - first.antenna_offsets_db[ANTENNAS[0]] < -1.0
+    # antennas alone: tags and channels untouched
+    alone = cal.refit_offsets(short, first, cal.OffsetsForm(frozenset({"antenna"})))
+    assert alone.tag_offsets_db == first.tag_offsets_db
+    assert alone.models["r"].channel_offsets_db == first.models["r"].channel_offsets_db
 
 
 def test_offsets_only_needs_a_previous_model() -> None:

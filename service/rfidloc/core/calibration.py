@@ -1000,100 +1000,103 @@ def angle_bins(survey: Survey, prediction: FloatArray, width_deg: float = 10.0) 
 # ------------------------------------------------------------------ offsets only
 
 
+@dataclass(frozen=True)
+class OffsetsForm:
+    """One candidate of an offsets-only refit: which groups change besides the antennas
+    (whose change is the drift of level), and the ridge pulling the changes to 0."""
+
+    groups: frozenset[OffsetGroup] = frozenset(OFFSET_GROUPS)
+    ridge: float = 0.0
+
+    @property
+    def label(self) -> str:
+        """E.g. ``refit=antenna+tag,ridge=1``."""
+        names = [g for g in OFFSET_GROUPS if g == "antenna" or g in self.groups]
+        return f"refit={'+'.join(names)},ridge={self.ridge:g}"
+
+
+def default_offsets_candidates(ridges: Sequence[float] = (0.0, 1.0, 10.0)) -> list[OffsetsForm]:
+    """Antennas alone, with tags, with channels, with both; each with every ridge."""
+    groups: list[frozenset[OffsetGroup]] = [
+        frozenset({"antenna"}),
+        frozenset({"antenna", "tag"}),
+        frozenset({"antenna", "channel"}),
+        frozenset(OFFSET_GROUPS),
+    ]
+    return [OffsetsForm(g, r) for g in groups for r in ridges]
+
+
 def refit_offsets(
     survey: Survey,
     previous: RssiCalibration,
-    *,
-    ridge: float = 0.0,
+    form: OffsetsForm | None = None,
 ) -> RssiCalibration:
     """Refit only the offsets from a (short) new log, keeping ``P_r(d0)``, ``q``, ``L_D``
-    and ``sigma`` of ``previous``.
+    and ``sigma`` of ``previous``: new offset = previous offset + change.
 
-    A common change of level since the first calibration (transmit power, cables, the day)
-    goes to the antenna offsets, which are free here; the tags and channels seen keep the
-    mean their previous offsets had (tags and channels not seen keep theirs), so one
-    reference serves old and new offsets alike.
+    The antennas' changes are free: a common change of level since the first calibration
+    (transmit power, cables, the day) goes there. The tags' and channels' changes (those in
+    ``form.groups``; the others keep their offsets) have zero mean over the levels seen, so
+    the offsets keep one reference, and a ridge worth ``form.ridge`` positions of reads per
+    level pulls them to no change.
     """
+    form = form or OffsetsForm()
     readers = survey.readers
     missing = [r for r in readers if r not in previous.models]
     if missing:
         raise ValueError(f"no previous RSSI model for reader {missing[0]!r}")
     cells = _Cells.of(survey)
     w = cells.count
-    y = cells.mean.copy()
-    bare = replace(
-        previous,
-        models={
-            r: m.model_copy(update={"channel_offsets_db": {}}) for r, m in previous.models.items()
-        },
-        antenna_offsets_db={},
-        tag_offsets_db={},
-    )
-    y -= bare.predict(cells.as_survey(survey))
+    y = cells.mean - previous.predict(cells.as_survey(survey))
     design = _Design()
-    n_positions = max(1, np.unique(cells.position).size)
-    lam = ridge * float(w.sum()) / n_positions
-    means: dict[str, float] = {}
+    lam = form.ridge * float(w.sum()) / max(1, np.unique(cells.position).size)
+    ant_levels, ant_inv = _levels(cells.antenna)
+    onehot = np.zeros((y.size, len(ant_levels)))
+    onehot[np.arange(y.size), ant_inv] = 1.0
+    design.add("antenna", onehot)
     tag_levels, tag_inv = _levels(cells.tag)
-    if len(tag_levels):
-        old = np.array([previous.tag_offsets_db.get(survey.tags[t], 0.0) for t in tag_levels])
-        means["tag"] = float(old.mean())
-        y -= means["tag"]
-        if len(tag_levels) > 1:
-            rows, e = _effects(tag_inv, len(tag_levels))
-            design.add("tag", rows)
-            design.penalties.append((design.slots["tag"], e, lam))
-    chan_info: dict[str, tuple[FloatArray, IntArray, NDArray[np.bool_]]] = {}
+    if "tag" in form.groups and len(tag_levels) > 1:
+        rows, e = _effects(tag_inv, len(tag_levels))
+        design.add("tag", rows)
+        design.penalties.append((design.slots["tag"], e, lam))
+    chan: dict[str, FloatArray] = {}
     for i, rid in enumerate(readers):
         m = (cells.reader == i) & np.isfinite(cells.channel_mhz)
         levels_f, inv = _channel_levels(cells.channel_mhz[m])
-        chan_info[rid] = (levels_f, inv, m)
-        if not len(levels_f):
-            continue
-        old_map = previous.models[rid]
-        old = old_map.channel_offset_db(levels_f)
-        means[f"{rid}/channel"] = float(old.mean())
-        y[m] -= means[f"{rid}/channel"]
-        if len(levels_f) > 1:
+        chan[rid] = levels_f
+        if "channel" in form.groups and len(levels_f) > 1:
             rows, e = _effects(inv, len(levels_f))
             cols = np.zeros((y.size, len(levels_f) - 1))
             cols[m] = rows
             design.add(f"{rid}/channel", cols)
             design.penalties.append((design.slots[f"{rid}/channel"], e, lam))
-    ant_levels, ant_inv = _levels(cells.antenna)
-    onehot = np.zeros((y.size, len(ant_levels)))
-    onehot[np.arange(y.size), ant_inv] = 1.0
-    design.add("antenna", onehot)
     beta = _solve(np.column_stack(design.columns), w, y, design, stabilise=False)
+
+    def change(name: str, n: int) -> FloatArray:
+        if name not in design.slots:
+            return np.zeros(n)
+        return _effects(np.arange(n), n)[1] @ beta[design.slots[name]]
+
     antenna_offsets = dict(previous.antenna_offsets_db)
-    for lvl, off in zip(ant_levels, beta[design.slots["antenna"]], strict=True):
-        antenna_offsets[survey.antennas[int(lvl)]] = float(off)
+    for lvl, delta in zip(ant_levels, beta[design.slots["antenna"]], strict=True):
+        key = survey.antennas[int(lvl)]
+        antenna_offsets[key] = antenna_offsets.get(key, 0.0) + float(delta)
     tag_offsets = dict(previous.tag_offsets_db)
-    if len(tag_levels):
-        offs = np.full(len(tag_levels), means["tag"])
-        if "tag" in design.slots:
-            offs = (
-                offs
-                + _effects(np.arange(len(tag_levels)), len(tag_levels))[1]
-                @ beta[design.slots["tag"]]
-            )
-        for lvl, off in zip(tag_levels, offs, strict=True):
-            tag_offsets[survey.tags[int(lvl)]] = float(off)
+    for lvl, delta in zip(tag_levels, change("tag", len(tag_levels)), strict=True):
+        epc = survey.tags[int(lvl)]
+        tag_offsets[epc] = tag_offsets.get(epc, 0.0) + float(delta)
     models = dict(previous.models)
     for rid in readers:
-        levels_f = chan_info[rid][0]
-        if not len(levels_f):
+        levels_f = chan[rid]
+        if f"{rid}/channel" not in design.slots:
             continue
-        offs = np.full(len(levels_f), means[f"{rid}/channel"])
-        if f"{rid}/channel" in design.slots:
-            e = _effects(np.arange(len(levels_f)), len(levels_f))[1]
-            offs = offs + e @ beta[design.slots[f"{rid}/channel"]]
-        table = dict(previous.models[rid].channel_offsets_db)
-        for key in list(table):
-            if np.any(np.abs(levels_f - key) <= 1e-3):
-                del table[key]
-        table.update(zip(levels_f.tolist(), offs.tolist(), strict=True))
-        models[rid] = previous.models[rid].model_copy(update={"channel_offsets_db": table})
+        old = previous.models[rid]
+        new = old.channel_offset_db(levels_f) + change(f"{rid}/channel", len(levels_f))
+        table = {
+            k: v for k, v in old.channel_offsets_db.items() if np.all(np.abs(levels_f - k) > 1e-3)
+        }
+        table.update(zip(levels_f.tolist(), new.tolist(), strict=True))
+        models[rid] = old.model_copy(update={"channel_offsets_db": table})
     return replace(
         previous, models=models, antenna_offsets_db=antenna_offsets, tag_offsets_db=tag_offsets
     )
@@ -1104,12 +1107,47 @@ class OffsetsResult:
     """What :func:`calibrate_offsets` measured."""
 
     calibration: RssiCalibration
-    heldout: HeldOut  # offsets refitted on the training folds
+    heldout: HeldOut  # the chosen candidate, offsets refitted on the training folds
+    nested_rmse_db: float  # the candidate chosen inside each outer training set
     previous_rmse_db: float  # the previous calibration as it was, on every read
     baseline: HeldOut
+    candidates: dict[str, float]  # label -> k-fold RMSE
+    form: OffsetsForm
     n_folds: int
     n_positions: int
     n_reads: int
+
+
+def _offsets_cv(
+    survey: Survey, previous: RssiCalibration, form: OffsetsForm, fold: IntArray
+) -> FloatArray:
+    pred = np.full(survey.n_reads, np.nan)
+    for k in np.unique(fold[fold >= 0]):
+        test = fold == k
+        train = (fold >= 0) & ~test
+        pred[test] = refit_offsets(survey.subset(train), previous, form).predict(
+            survey.subset(test)
+        )
+    return pred
+
+
+def _choose_offsets(
+    survey: Survey,
+    previous: RssiCalibration,
+    candidates: Sequence[OffsetsForm],
+    fold: IntArray,
+) -> tuple[OffsetsForm, dict[str, float]]:
+    scores: dict[str, float] = {}
+    best: tuple[float, OffsetsForm] | None = None
+    used = fold >= 0
+    for form in candidates:
+        err = (survey.rssi_dbm - _offsets_cv(survey, previous, form, fold))[used]
+        score = float(np.sqrt(np.nanmean(err**2)))
+        scores[form.label] = score
+        if best is None or score < best[0] - 1e-12:
+            best = (score, form)
+    assert best is not None
+    return best[1], scores
 
 
 def calibrate_offsets(
@@ -1117,23 +1155,38 @@ def calibrate_offsets(
     previous: RssiCalibration,
     *,
     folds: int = 5,
-    ridge: float = 0.0,
+    candidates: Sequence[OffsetsForm] | None = None,
     fold_order: FoldOrder = "blocks",
 ) -> OffsetsResult:
-    """:func:`refit_offsets` on every read, with its k-fold error over positions beside the
-    previous calibration's error on the same reads and the constant baseline."""
+    """:func:`refit_offsets` with the groups and ridge chosen by k-fold error over
+    positions (and a nested estimate, as :func:`calibrate`), beside the previous
+    calibration's error on the same reads and the constant baseline."""
+    candidates = list(candidates) if candidates is not None else default_offsets_candidates()
     fold = position_folds(survey.position, folds, fold_order)
-    pred = np.empty(survey.n_reads)
+    best, scores = _choose_offsets(survey, previous, candidates, fold)
+    pred = _offsets_cv(survey, previous, best, fold)
+    rmse, by = _rmse(survey, pred)
+    nested = np.full(survey.n_reads, np.nan)
+    _, first = np.unique(survey.position, return_index=True)
+    order = [int(p) for p in survey.position[np.sort(first)]]
     for k in np.unique(fold):
         test = fold == k
-        cal = refit_offsets(survey.subset(~test), previous, ridge=ridge)
-        pred[test] = cal.predict(survey.subset(test))
-    rmse, by = _rmse(survey, pred)
+        inner_positions = [p for p in order if p in set(survey.position[~test].tolist())]
+        chosen = best
+        if len(inner_positions) >= 2:
+            inner = np.full(survey.n_reads, -1, dtype=np.int64)
+            inner[~test] = _deal(inner_positions, folds, fold_order)[survey.position[~test]]
+            chosen, _ = _choose_offsets(survey, previous, candidates, inner)
+        cal = refit_offsets(survey.subset(~test), previous, chosen)
+        nested[test] = cal.predict(survey.subset(test))
     return OffsetsResult(
-        calibration=refit_offsets(survey, previous, ridge=ridge),
+        calibration=refit_offsets(survey, previous, best),
         heldout=HeldOut(pred, rmse, by),
+        nested_rmse_db=_rmse(survey, nested)[0],
         previous_rmse_db=_rmse(survey, previous.predict(survey))[0],
         baseline=baseline(survey, fold),
+        candidates=scores,
+        form=best,
         n_folds=int(fold.max()) + 1,
         n_positions=int(np.unique(survey.position).size),
         n_reads=survey.n_reads,
