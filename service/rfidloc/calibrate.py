@@ -451,6 +451,7 @@ def run_calibrate(
     phase_offsets: bool = False,
     truncated: bool = False,
     fold_order: cal.FoldOrder = "blocks",
+    refit: Sequence[str] = (),
     progress: Progress = lambda _m: None,
 ) -> int:
     """``rfidloc calibrate``: 0 on success; a bad input raises :class:`CalibrationError`
@@ -461,6 +462,9 @@ def run_calibrate(
         raise CalibrationError(f"site file {site_path}: {exc}") from None
     if folds < 2:
         raise CalibrationError(f"--folds: k-fold needs k >= 2, not {folds}")
+    unknown = sorted(set(refit) - {"tag", "channel"})
+    if unknown:
+        raise CalibrationError(f"--refit: {unknown[0]!r} is none of tag, channel")
     if not Path(truth).is_file():
         raise CalibrationError(f"truth file {truth}: no such file")
     items, drops, summaries = read_logs(logs, truth, site, fmt)
@@ -487,7 +491,14 @@ def run_calibrate(
                     f"--offsets-only: reader {missing[0]!r} has no rssi_model in {site_path}; "
                     "calibrate it fully first"
                 )
-            ores = cal.calibrate_offsets(survey, previous, folds=folds, fold_order=fold_order)
+            groups: list[cal.OffsetGroup] = [g for g in ("tag", "channel") if g in refit]
+            ores = cal.calibrate_offsets(
+                survey,
+                previous,
+                folds=folds,
+                fold_order=fold_order,
+                candidates=cal.offsets_candidates(groups),
+            )
             fitted = ores.calibration
             rows += offsets_rows(scenario, ores)
             chosen.append(f"offsets-only: {ores.form.label} (lowest k-fold error)")

@@ -334,6 +334,7 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
             phase_offsets=args.phase_offsets,
             truncated=args.truncated,
             fold_order=args.fold_order,
+            refit=args.refit.split(",") if args.refit else (),
             progress=_progress,
         )
     except (CalibrationError, LogError, OSError) as exc:
@@ -357,6 +358,12 @@ def add_calibrate_verb(sub: argparse._SubParsersAction[argparse.ArgumentParser])
         "--offsets-only",
         action="store_true",
         help="refit only the antenna, tag and channel offsets, keeping the site's model",
+    )
+    ca.add_argument(
+        "--refit",
+        metavar="GROUPS",
+        help="--offsets-only: also let these change besides the antennas (tag, channel; "
+        "comma-separated), kept if their k-fold error is lower",
     )
     ca.add_argument("--folds", type=int, default=5, help="k of the k-fold over positions")
     ca.add_argument(

@@ -138,6 +138,7 @@ def test_calibrate_writes_rows_and_a_site_that_serve_takes(
     assert main(args) == 0
     rows2 = _rows(rows_path)
     assert rows2[("*", "heldout_rssi_rmse")] < rows2[("*", "previous_rssi_rmse")]
+    assert ("form=refit=antenna,ridge=0", "candidate_heldout_rssi_rmse") in rows2
     site2 = load_site(again)
     m1, m2 = reader.rssi_model, site2.readers[0].rssi_model
     assert m2 is not None
@@ -240,6 +241,10 @@ def test_error_lines_name_what_is_wrong(
     assert code == 2 and "format 'morse'" in err
     code, err = _run([log, "--truth", truth, "--site", site, "--offsets-only"], capsys)
     assert code == 2 and "--offsets-only: reader 'r1' has no rssi_model" in err
+    code, err = _run(
+        [log, "--truth", truth, "--site", site, "--offsets-only", "--refit", "x"], capsys
+    )
+    assert code == 2 and "--refit: 'x' is none of tag, channel" in err
     code, err = _run([log, "--truth", truth, "--site", site, "--folds", "1"], capsys)
     assert code == 2 and "--folds" in err
     code, err = _run([log, "--truth", truth, "--site", site, "--phase-offsets"], capsys)

@@ -199,12 +199,17 @@ def test_offsets_only_refit_keeps_the_rest_and_follows_a_drift() -> None:
     old_tags = np.array([first.tag_offsets_db[t] for t in TAGS])
     new_tags = np.array([again.tag_offsets_db[t] for t in TAGS])
     assert new_tags.mean() == pytest.approx(old_tags.mean())
-    res = cal.calibrate_offsets(short, first, folds=3)
+    res = cal.calibrate_offsets(short, first, folds=3)  # the antennas alone by default
+    assert list(res.candidates) == ["refit=antenna,ridge=0"]
+    assert res.calibration.tag_offsets_db == first.tag_offsets_db
     assert res.heldout.rmse_db < res.previous_rmse_db - 0.5
-    assert res.nested_rmse_db < res.previous_rmse_db - 0.5
     assert res.heldout.rmse_db < res.baseline.rmse_db
-    assert set(res.candidates) == {f.label for f in cal.default_offsets_candidates()}
+    candidates = cal.offsets_candidates(["tag", "channel"])
+    assert len(candidates) == 1 + 3 * 3
+    res = cal.calibrate_offsets(short, first, folds=3, candidates=candidates)
+    assert set(res.candidates) == {f.label for f in candidates}
     assert res.form.label == min(res.candidates, key=res.candidates.__getitem__)
+    assert res.nested_rmse_db < res.previous_rmse_db - 0.5
     # a strong ridge keeps the tags where they were; the antennas still take the drift
     stiff = cal.refit_offsets(short, first, cal.OffsetsForm(ridge=1e6))
     stiff_tags = np.array([stiff.tag_offsets_db[t] for t in TAGS])

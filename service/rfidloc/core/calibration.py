@@ -1015,15 +1015,21 @@ class OffsetsForm:
         return f"refit={'+'.join(names)},ridge={self.ridge:g}"
 
 
-def default_offsets_candidates(ridges: Sequence[float] = (0.0, 1.0, 10.0)) -> list[OffsetsForm]:
-    """Antennas alone, with tags, with channels, with both; each with every ridge."""
-    groups: list[frozenset[OffsetGroup]] = [
-        frozenset({"antenna"}),
-        frozenset({"antenna", "tag"}),
-        frozenset({"antenna", "channel"}),
-        frozenset(OFFSET_GROUPS),
-    ]
-    return [OffsetsForm(g, r) for g in groups for r in ridges]
+def offsets_candidates(
+    groups: Iterable[OffsetGroup] = (), ridges: Sequence[float] = (0.0, 1.0, 10.0)
+) -> list[OffsetsForm]:
+    """The antennas alone (their change is free, no ridge), and, for each group in
+    ``groups`` and for both when two are given, those changes too with every ridge.
+
+    The default is the antennas alone: a change from one day to the next is a change of
+    level (transmit power, cables, temperature), and a short log seen from a few positions
+    cannot tell a tag's or channel's change from the multipath of those positions, which a
+    k-fold within that log does not see either (``docs/calibration.md``)."""
+    extra = sorted(set(groups) - {"antenna"})
+    sets: list[frozenset[OffsetGroup]] = [frozenset({"antenna", g}) for g in extra]
+    if len(extra) > 1:
+        sets.append(frozenset({"antenna", *extra}))
+    return [OffsetsForm(frozenset({"antenna"})), *(OffsetsForm(g, r) for g in sets for r in ridges)]
 
 
 def refit_offsets(
@@ -1158,10 +1164,11 @@ def calibrate_offsets(
     candidates: Sequence[OffsetsForm] | None = None,
     fold_order: FoldOrder = "blocks",
 ) -> OffsetsResult:
-    """:func:`refit_offsets` with the groups and ridge chosen by k-fold error over
-    positions (and a nested estimate, as :func:`calibrate`), beside the previous
-    calibration's error on the same reads and the constant baseline."""
-    candidates = list(candidates) if candidates is not None else default_offsets_candidates()
+    """:func:`refit_offsets` with the candidate (default: the antennas alone,
+    :func:`offsets_candidates`) chosen by k-fold error over positions (and a nested
+    estimate, as :func:`calibrate`), beside the previous calibration's error on the same
+    reads and the constant baseline."""
+    candidates = list(candidates) if candidates is not None else offsets_candidates()
     fold = position_folds(survey.position, folds, fold_order)
     best, scores = _choose_offsets(survey, previous, candidates, fold)
     pred = _offsets_cv(survey, previous, best, fold)
