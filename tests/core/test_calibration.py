@@ -315,3 +315,24 @@ def test_without_angles_the_candidates_differ_by_ridge_only() -> None:
     # one antenna: no antenna term, so no row for what it would be worth
     assert "antenna" not in res.without_group_rmse_db
     assert set(res.without_group_rmse_db) == {"tag", "channel"}
+
+
+def test_two_readers_get_their_own_model_and_share_the_tag_offsets() -> None:
+    s = synthetic(12, nx=5, ny=3, reads=2)
+    two = replace(
+        s,
+        antennas=(("r", 1), ("r", 2), ("s", 1)),
+        rssi_dbm=s.rssi_dbm - 3.0 * (s.antenna == 2),
+    )
+    fit = cal.fit_rssi(two, cal.ModelForm("quadratic"))
+    assert set(fit.models) == {"r", "s"}
+    # antenna offsets have zero mean within their reader; the rest goes to each level
+    assert fit.antenna_offsets_db[("r", 1)] == pytest.approx(0.25, abs=0.3)
+    assert fit.antenna_offsets_db[("r", 2)] == pytest.approx(-0.25, abs=0.3)
+    # one antenna: its level is the reader's, so its offset is 0 (a stale one is reset)
+    assert fit.antenna_offsets_db[("s", 1)] == 0.0
+    assert fit.models["r"].p_r_d0_dbm == pytest.approx(-48.0 + 0.75, abs=0.4)
+    assert fit.models["s"].p_r_d0_dbm == pytest.approx(-48.0 - 1.5 - 3.0, abs=0.4)
+    got_tag = np.array([fit.tag_offsets_db[t] for t in TAGS])
+    np.testing.assert_allclose(got_tag, TAG_OFF - TAG_OFF.mean(), atol=0.3)
+    assert fit.fitted["s"] == ("q", "angle_loss", "channel_offsets", "tag_offsets")

@@ -506,10 +506,12 @@ def _fit_cells(
         else:
             fixed += base.q * unit
         if np.max(np.abs(np.degrees(phi[m]))) >= _MIN_ANGLE_SPREAD_DEG:
-            basis, knots = form.loss_basis(phi)
+            own, knots = form.loss_basis(phi[m])  # knots from this reader's angles
+            basis = np.zeros((y.size, own.shape[1]))
+            basis[m] = own
             knots_of[rid] = knots
             lo = 0.0 if form.angle != "tabulated" else -np.inf
-            design.add(f"{rid}/angle", -basis * m[:, None], lo)
+            design.add(f"{rid}/angle", -basis, lo)
             fitted[rid].append("angle_loss")
         else:
             fixed -= np.where(m, base.angle_loss.loss_db(phi), 0.0)
@@ -541,9 +543,9 @@ def _fit_cells(
             fitted[rid].append(f"{group}_offsets")
     x = np.column_stack(design.columns)
     beta = _solve(x, w, y - fixed, design, stabilise=True)
-    sigma_start: dict[str, float] = {}
+    sigma_fit: dict[str, float] = {}
     if truncation_floor_dbm:
-        beta, sigma_start = _refine_truncated(
+        beta, sigma_fit = _refine_truncated(
             survey, cells, use, x, fixed, design, beta, readers, truncation_floor_dbm
         )
     return _assemble(
@@ -559,7 +561,7 @@ def _fit_cells(
         fitted,
         form,
         d0_m,
-        sigma_start,
+        sigma_fit,
     )
 
 
