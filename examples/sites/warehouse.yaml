@@ -12,56 +12,56 @@ readers:
   antennas:
   - port: 1
     pose: {x: 0.1, z: 0.024}
-    detection_radius_m: 0.03
+    detection_sphere_radius_m: 0.03
   - port: 2
     pose: {x: 0.2, z: 0.024}
-    detection_radius_m: 0.03
+    detection_sphere_radius_m: 0.03
   - port: 3
     pose: {x: -0.1, z: 0.024}
-    detection_radius_m: 0.03
+    detection_sphere_radius_m: 0.03
   - port: 4
     pose: {x: -0.2, z: 0.024}
-    detection_radius_m: 0.03
+    detection_sphere_radius_m: 0.03
   - port: 5
     pose: {y: 0.1, z: 0.024}
-    detection_radius_m: 0.03
+    detection_sphere_radius_m: 0.03
   - port: 6
     pose: {y: 0.2, z: 0.024}
-    detection_radius_m: 0.03
+    detection_sphere_radius_m: 0.03
   - port: 7
     pose: {y: -0.1, z: 0.024}
-    detection_radius_m: 0.03
+    detection_sphere_radius_m: 0.03
   - port: 8
     pose: {y: -0.2, z: 0.024}
-    detection_radius_m: 0.03
+    detection_sphere_radius_m: 0.03
 - id: hf-b-readers
   band: hf
   robot: agv-b
   antennas:
   - port: 1
     pose: {x: 0.1, z: 0.024}
-    detection_radius_m: 0.03
+    detection_sphere_radius_m: 0.03
   - port: 2
     pose: {x: 0.2, z: 0.024}
-    detection_radius_m: 0.03
+    detection_sphere_radius_m: 0.03
   - port: 3
     pose: {x: -0.1, z: 0.024}
-    detection_radius_m: 0.03
+    detection_sphere_radius_m: 0.03
   - port: 4
     pose: {x: -0.2, z: 0.024}
-    detection_radius_m: 0.03
+    detection_sphere_radius_m: 0.03
   - port: 5
     pose: {y: 0.1, z: 0.024}
-    detection_radius_m: 0.03
+    detection_sphere_radius_m: 0.03
   - port: 6
     pose: {y: 0.2, z: 0.024}
-    detection_radius_m: 0.03
+    detection_sphere_radius_m: 0.03
   - port: 7
     pose: {y: -0.1, z: 0.024}
-    detection_radius_m: 0.03
+    detection_sphere_radius_m: 0.03
   - port: 8
     pose: {y: -0.2, z: 0.024}
-    detection_radius_m: 0.03
+    detection_sphere_radius_m: 0.03
 - id: uhf-c-reader
   robot: scout
   cable_loss_db: -2.5
@@ -124,5 +124,5 @@ objects:
   observed_by: {reader: dock-reader, antenna: 1}
 floor_maps:
 - id: floor
-  lattice: {nx: 31, ny: 31, density_per_m2: 100.0}
+  lattice: {nx: 31, ny: 31, density_per_m2: 100.0, epc_prefix: F100}
 
