@@ -28,7 +28,7 @@ from pydantic import AfterValidator, BaseModel, ConfigDict, Field, model_validat
 
 from rfidloc.core.antenna import AntennaPattern
 from rfidloc.core.hf import lattice_pitch
-from rfidloc.core.pathloss import PathLossModel
+from rfidloc.core.pathloss import PathLossModel, RssiModel
 from rfidloc.wire import Epc, Identifier
 from rfidloc.yamldoc import parse_yaml, validate_document
 
@@ -51,6 +51,7 @@ def _registered(kind: str) -> str:
 EstimatorKind = Annotated[
     str, AfterValidator(_registered), Field(description="an estimator kind (rfidloc.estimation)")
 ]
+FiniteFloat = Annotated[float, Field(allow_inf_nan=False)]
 
 
 class _Strict(BaseModel):
@@ -100,6 +101,10 @@ class AntennaSpec(_Strict):
             self.detection_sphere_radius_m = old
         return self
 
+    gain_offset_db: FiniteFloat = Field(
+        default=0.0, description="UHF: gain offset g_a of the reader's rssi_model, dB"
+    )
+
 
 class ReaderSpec(_Strict):
     """A reader: fixed in the world (``robot`` unset) or mounted on a robot."""
@@ -117,6 +122,16 @@ class ReaderSpec(_Strict):
         default_factory=list, description="UHF transmit power sweep, dBm"
     )
     antennas: list[AntennaSpec] = Field(min_length=1)
+    rssi_model: RssiModel | None = Field(
+        default=None,
+        description="calibrated RSSI model (core.pathloss.RssiModel, rfidloc calibrate); "
+        "None: each estimator's default",
+    )
+    phase_offsets_rad: dict[str, dict[float, FiniteFloat]] | None = Field(
+        default=None,
+        description="calibrated phase offset per antenna port (key: the port) and channel "
+        "(MHz), rad: phase = 4 pi d f / c + offset (mod 2 pi)",
+    )
 
     @model_validator(mode="after")
     def _unique_ports(self) -> Self:
@@ -124,6 +139,9 @@ class ReaderSpec(_Strict):
         dup = sorted({p for p in ports if ports.count(p) > 1})
         if dup:
             raise ValueError(f"antennas: port {dup[0]} listed twice")
+        for key in self.phase_offsets_rad or {}:
+            if not key.isdigit() or int(key) not in ports:
+                raise ValueError(f"phase_offsets_rad: {key!r} is not one of the antenna ports")
         if len(set(self.power_levels_dbm)) != len(self.power_levels_dbm):
             raise ValueError("power_levels_dbm: a power level is listed twice")
         return self
@@ -206,7 +224,9 @@ class ObjectSpec(_Strict):
     tags: list[ObjectTag] = Field(min_length=3)
     observed_by: AntennaRef
     path_loss: PathLossModel | None = Field(
-        default=None, description="log-distance model (core.pathloss); None: estimator default"
+        default=None,
+        description="log-distance model (core.pathloss); None: the observing reader's "
+        "rssi_model, else the estimator default",
     )
     estimator: EstimatorSpec = Field(
         default_factory=lambda: EstimatorSpec(kind="map_match"), validate_default=True
@@ -523,6 +543,11 @@ class Site(_Strict):
     objects: list[ObjectSpec] = Field(default_factory=list)
     floor_maps: list[FloorMap] = Field(default_factory=list)
     variants: list[VariantSpec] = Field(default_factory=list)
+    tag_offsets_db: dict[Epc, FiniteFloat] = Field(
+        default_factory=dict,
+        description="per-tag sensitivity offset tau_t of the readers' rssi_model, dB "
+        "(tags not listed: 0)",
+    )
     clock: Literal["wall", "replay"] = Field(
         default="wall",
         description="'replay': a round's or odometry's freshness (stale, future) is judged "
