@@ -30,7 +30,7 @@ from threadpoolctl import threadpool_limits
 from rfidloc import wire
 from rfidloc.core import calibration as cal
 from rfidloc.core.angles import wrap_angle
-from rfidloc.logs import LogError, LogItem, read_log
+from rfidloc.logs import LogError, LogItem, read_log, site_reader_id
 from rfidloc.logs.truth import load_truth, truth_messages, with_truth
 from rfidloc.sites import AntennaSpec, ReaderSpec, Site, dump_site, load_site
 
@@ -208,8 +208,7 @@ def read_logs(
     """Each LOG read with ``rfidloc.logs`` and its truth merged in; the log readers' drops
     and summaries."""
     doc = load_truth(truth_path)
-    uhf = [r for r in site.readers if r.band == "uhf"]
-    reader_id = uhf[0].id if len(uhf) == 1 else None  # one reader: the log's is that one
+    reader_id = site_reader_id(site)  # one reader: the log's is that one
     out: list[tuple[str, list[LogItem]]] = []
     drops: Counter[str] = Counter()
     summaries: list[dict[str, object]] = []

@@ -592,7 +592,11 @@ def add_log_verbs(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> N
     rp.add_argument("--offline", action="store_true", help="the estimators in process")
     rp.add_argument("--json", metavar="OUT", help="write the report and rows as JSON")
     rp.add_argument("--seed", type=int, default=0, help="offline estimators' seed (default 0)")
-    rp.add_argument("--reader-id", help="replace every round's reader id by this one")
+    rp.add_argument(
+        "--reader-id",
+        help="replace every round's reader id by this one (default: the site's reader when "
+        "it has exactly one UHF reader)",
+    )
     rp.add_argument("--url", help="service URL (default $RFIDLOC_URL or http://127.0.0.1:8000)")
     rp.add_argument("--token", help="write token (default $RFIDLOC_API_TOKEN)")
     rp.set_defaults(func=cmd_replay)

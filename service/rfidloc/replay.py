@@ -48,7 +48,7 @@ import numpy as np
 from rfidloc import wire
 from rfidloc.estimation import routes
 from rfidloc.evaluate import EntityErrors, Recorder, _row, align, pose_record
-from rfidloc.logs import Log, LogItem, read_log
+from rfidloc.logs import Log, LogItem, read_log, site_reader_id
 from rfidloc.logs.jsonl import JsonlWriter
 from rfidloc.logs.model import Message, message_time
 from rfidloc.logs.truth import Truths, load_truth, truth_messages, with_truth
@@ -561,6 +561,7 @@ def run_replay(
     doc: dict[str, Any] = {"command": "rfidloc " + " ".join(sys.argv[1:]), "logs": [], "rows": []}
     pooled: dict[str, list[EntityErrors]] = {}
     pooled_est: dict[str, str] = {}
+    reader_id = reader_id or site_reader_id(site)
     for path in logs:
         log = read_log(path, fmt, reader_id=reader_id)
         truths = truth_messages(truth_doc, log, site) if truth_doc else Truths([], [])

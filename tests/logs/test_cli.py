@@ -96,3 +96,18 @@ def test_record_until_sigterm_writes_what_was_published(tmp_path: Path) -> None:
     assert summary["lines"] == {"reads": 3} and summary["dropped"] == {"reads:malformed_json": 1}
     back = read_log(out)
     assert [i.message for i in back.items] == rounds
+
+
+def test_a_site_with_one_reader_takes_the_logs_rounds_whatever_their_reader(
+    tmp_path: Path,
+) -> None:
+    log = syn.sllurp_log(tmp_path / "run" / "log.csv")  # reader "192.0.2.7:5084"
+    out = tmp_path / "out.json"
+    site = ["--site", str(_site(tmp_path / "s.yaml"))]
+    assert main(["replay", str(log), *site, "--offline", "--json", str(out)]) == 0
+    facts = json.loads(out.read_text())["logs"][0]["site"]
+    assert facts["rounds"] == 5 and "rounds_unknown_reader" not in facts
+    assert (
+        main(["replay", str(log), *site, "--offline", "--reader-id", "x", "--json", str(out)]) == 0
+    )
+    assert json.loads(out.read_text())["logs"][0]["site"]["rounds_unknown_reader"] == 5

@@ -3,7 +3,7 @@ wire messages (:class:`rfidloc.wire.ReadRound`, :class:`~rfidloc.wire.Odometry`,
 :class:`~rfidloc.wire.Truth`) with every dropped row counted by reason, and the truth files
 that score them. Pure parsing: no network, no clock (docs/replay.md)."""
 
-from rfidloc.logs.formats import FORMATS, guess_format, read_log, resolve_format
+from rfidloc.logs.formats import FORMATS, guess_format, read_log, resolve_format, site_reader_id
 from rfidloc.logs.jsonl import JsonlWriter, write_jsonl
 from rfidloc.logs.model import Drops, Log, LogDropReason, LogError, LogItem, SourceSpan
 from rfidloc.logs.sources import open_log
@@ -26,5 +26,6 @@ __all__ = [
     "open_log",
     "read_log",
     "resolve_format",
+    "site_reader_id",
     "write_jsonl",
 ]

@@ -34,6 +34,7 @@ from rfidloc.logs.model import (
 )
 from rfidloc.logs.sources import SourceFile, log_name, open_log
 from rfidloc.logs.tabular import PRESETS, CsvReader, csv_format
+from rfidloc.sites import Site
 
 
 class FormatReader(Protocol):
@@ -126,6 +127,14 @@ def guess_format(file: SourceFile) -> str:
         f"{file.name}: cannot guess the format of a {file.suffix or 'suffix-less'} file; "
         f"give --format (one of {', '.join(FORMATS)})"
     )
+
+
+def site_reader_id(site: Site) -> str | None:
+    """The reader a log's rounds are given when the site has exactly one UHF reader (a log
+    rarely names its reader as the site does: an IP address, or no reader column at all);
+    None when the site has several, whose ids the log must then carry."""
+    uhf = [r for r in site.readers if r.band == "uhf"]
+    return uhf[0].id if len(uhf) == 1 else None
 
 
 def read_log(path: str | Path, fmt: str | None = None, *, reader_id: str | None = None) -> Log:
