@@ -68,9 +68,10 @@ def cmd_serve(args: argparse.Namespace) -> int:
     import logging
 
     import uvicorn
+    from pydantic import ValidationError
 
     from rfidloc.service.app import create_app
-    from rfidloc.service.settings import ServiceSettings
+    from rfidloc.service.settings import ServiceSettings, settings_error
 
     overrides: dict[str, object] = {}
     if args.site:
@@ -83,7 +84,11 @@ def cmd_serve(args: argparse.Namespace) -> int:
         overrides["zenoh_config"] = Path(args.zenoh_config)
     if args.db:
         overrides["db_path"] = Path(args.db)
-    settings = ServiceSettings(**overrides)  # type: ignore[arg-type]
+    try:
+        settings = ServiceSettings(**overrides)  # type: ignore[arg-type]
+    except ValidationError as exc:
+        print(f"rfidloc serve: {settings_error(exc)}", file=sys.stderr)
+        return 2
     from rfidloc.service.adapters import resolve_site
     from rfidloc.sites import load_site
 

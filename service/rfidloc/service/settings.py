@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from pydantic import Field, SecretStr
+from pydantic import Field, SecretStr, ValidationError, ValidationInfo, field_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
 from rfidloc import wire
@@ -76,3 +76,25 @@ class ServiceSettings(BaseSettings):
     tracemalloc_top: int = Field(25, ge=1, description="tracebacks per dump")
     tracemalloc_interval_s: float = Field(0.0, ge=0, description="also dump periodically (0: off)")
     tracemalloc_at_start: bool = Field(False, description="trace from start-up, not 1st SIGUSR1")
+
+    @field_validator("api_token", "read_token")
+    @classmethod
+    def _token_not_empty(cls, value: SecretStr | None, info: ValidationInfo) -> SecretStr | None:
+        """A token variable that is set but empty (``RFIDLOC_API_TOKEN=``) would lock everyone
+        out of writes and let ``?token=`` (empty) read: refuse it at start-up."""
+        if value is not None and not value.get_secret_value().strip():
+            name = f"RFIDLOC_{(info.field_name or '').upper()}"
+            raise ValueError(f"{name} is set but empty: unset it or give it a token")
+        return value
+
+
+def settings_error(exc: ValidationError) -> str:
+    """One line naming every setting ``exc`` refuses (environment variable and reason)."""
+    prefix = ServiceSettings.model_config.get("env_prefix", "")
+    parts = []
+    for err in exc.errors():
+        loc = ".".join(str(p) for p in err.get("loc", ()))
+        name = f"{prefix}{loc}".upper() if loc else "settings"
+        msg = str(err.get("msg", "")).removeprefix("Value error, ")
+        parts.append(msg if msg.startswith(name) else f"{name}: {msg}")
+    return "; ".join(parts)

@@ -44,8 +44,8 @@ EngineDep = Annotated[Engine, Depends(get_engine)]
 
 
 def token_matches(given: str | None, expected: SecretStr | None) -> bool:
-    """Constant-time comparison; the token is never logged."""
-    if expected is None or given is None:
+    """Constant-time comparison; the token is never logged. An empty token matches nothing."""
+    if expected is None or not given:
         return False
     return hmac.compare_digest(given.encode(), expected.get_secret_value().encode())
 

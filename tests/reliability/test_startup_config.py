@@ -1,0 +1,50 @@
+"""Start-up refusals and warnings of a real ``rfidloc serve`` process.
+
+A configuration that would leave the service open or inconsistent stops it before anything
+listens, with exit code 2 and one line naming the setting; a configuration that is allowed
+but open is said loudly in the log.
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+SERVE = [sys.executable, "-m", "rfidloc.cli", "serve"]
+
+
+def _clean_env(**settings: str) -> dict[str, str]:
+    """This shell's environment without any ``RFIDLOC_*``, plus ``settings``."""
+    env = {k: v for k, v in os.environ.items() if not k.startswith("RFIDLOC_")}
+    env["RFIDLOC_ZENOH_ENABLED"] = "false"
+    return env | settings
+
+
+def _refused(tmp_path: Path, *args: str, **settings: str) -> str:
+    """Run ``rfidloc serve`` expecting a refusal: exit 2 within seconds; its one line."""
+    proc = subprocess.run(
+        [*SERVE, "--db", str(tmp_path / "db.sqlite3"), "--port", "0", *args],
+        env=_clean_env(**settings),
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert proc.returncode == 2, (proc.returncode, proc.stdout[-2000:], proc.stderr[-2000:])
+    lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1, proc.stderr
+    assert "Traceback" not in proc.stderr
+    return lines[0]
+
+
+@pytest.mark.parametrize("name", ["RFIDLOC_API_TOKEN", "RFIDLOC_READ_TOKEN"])
+@pytest.mark.parametrize("value", ["", "   "])
+def test_an_empty_token_variable_is_a_configuration_error(
+    tmp_path: Path, name: str, value: str
+) -> None:
+    line = _refused(tmp_path, **{name: value})
+    assert line.startswith("rfidloc serve: ") and name in line and "empty" in line
+    assert not (tmp_path / "db.sqlite3").exists(), "nothing opens before the settings hold"
