@@ -5,6 +5,10 @@
 # endpoint and multicast scouting off. Settings are RFIDLOC_* environment variables
 # (docs/deployment.md lists them all). Tokens are passed through from your shell or .env:
 #   RFIDLOC_API_TOKEN=... RFIDLOC_READ_TOKEN=... docker compose ... up
+# Both ports are published on the host's loopback only. Without RFIDLOC_API_TOKEN writes are
+# open (the service says so loudly at start-up); RFIDLOC_ALLOW_OPEN_NETWORK=true lets it
+# listen on the container's network that way. Set the tokens, drop that line and widen the
+# port bindings only together (docs/deployment.md, "Securing it").
 name: rfidloc
 
 services:
@@ -14,7 +18,7 @@ services:
     volumes:
       - ./zenoh-router.json5:/etc/zenoh/router.json5:ro
     ports:
-      - "7447:7447"  # Zenoh clients: bridges, robots, your own code (tcp/<host>:7447)
+      - "127.0.0.1:7447:7447"  # Zenoh clients: bridges, robots, your own code (tcp/<host>:7447)
     restart: unless-stopped
 
   service:
@@ -37,10 +41,11 @@ services:
       - RFIDLOC_SNAPSHOT_INTERVAL_S=30
       - RFIDLOC_API_TOKEN
       - RFIDLOC_READ_TOKEN
+      - RFIDLOC_ALLOW_OPEN_NETWORK=true  # the quickstart without tokens (see the header)
     volumes:
       - rfidloc-data:/data
     ports:
-      - "8000:8000"  # REST /api/v1, WebSocket /api/v1/ws, dashboard /, metrics /metrics
+      - "127.0.0.1:8000:8000"  # REST /api/v1, WebSocket /api/v1/ws, dashboard /, metrics /metrics
     restart: unless-stopped
 
   emulators:

@@ -70,6 +70,13 @@ def test_compose_file_is_valid_and_a_broken_one_is_not(tmp_path: Path) -> None:
     assert out.returncode != 0 and "portz" in out.stderr
 
 
+def test_compose_publishes_its_ports_on_the_hosts_loopback_only(resolved: dict[str, Any]) -> None:
+    """Without tokens the quickstart's writes are open: nothing beyond this host reaches it."""
+    published = [p for svc in resolved["services"].values() for p in svc.get("ports", [])]
+    assert {p["target"] for p in published} == {7447, 8000}
+    assert {p.get("host_ip") for p in published} == {"127.0.0.1"}
+
+
 def test_router_image_matches_the_zenoh_package(resolved: dict[str, Any]) -> None:
     image = resolved["services"]["zenoh"]["image"]
     assert image == f"eclipse/zenoh:{metadata.version('eclipse-zenoh')}"

@@ -7,7 +7,9 @@ from __future__ import annotations
 
 import time
 from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
+from typing import Any
 
 import pytest
 import yaml
@@ -27,6 +29,20 @@ def site_copy(tmp: Path, name: str) -> Path:
     path = tmp / f"{name}.yaml"
     path.write_text(yaml.safe_dump(doc))
     return path
+
+
+@contextmanager
+def lab_service(tmp: Path, **options: Any) -> Iterator[Service]:
+    """A started ``rfidloc serve`` of the lab site in ``tmp`` (``Service`` options), stopped
+    on exit whatever happens."""
+    service = Service(
+        db=tmp / "db.sqlite3", log=tmp / "service.log", sites=[site_copy(tmp, "lab")], **options
+    )
+    try:
+        service.start()
+        yield service
+    finally:
+        service.stop()
 
 
 def peer(endpoint: str) -> zenoh.Session:

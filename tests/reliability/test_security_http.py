@@ -17,7 +17,7 @@ from unittest import mock
 import httpx
 import pytest
 import websockets
-from conftest import LAB, site_copy
+from conftest import LAB, lab_service
 
 from rfidloc.reliability.procs import READ, READ_TOKEN, WRITE, WRITE_TOKEN, Service
 from rfidloc.service.api import deps
@@ -27,18 +27,9 @@ MAX_BODY = 60_000
 
 @pytest.fixture(scope="module")
 def svc(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Service]:
-    tmp = tmp_path_factory.mktemp("security")
-    service = Service(
-        db=tmp / "db.sqlite3",
-        log=tmp / "service.log",
-        sites=[site_copy(tmp, "lab")],
-        env={"RFIDLOC_MAX_BODY_BYTES": str(MAX_BODY), "RFIDLOC_MAX_PAYLOAD_BYTES": "20000"},
-    )
-    try:
-        service.start()
+    env = {"RFIDLOC_MAX_BODY_BYTES": str(MAX_BODY), "RFIDLOC_MAX_PAYLOAD_BYTES": "20000"}
+    with lab_service(tmp_path_factory.mktemp("security"), env=env) as service:
         yield service
-    finally:
-        service.stop()
 
 
 BAD = [{}, {"Authorization": "Bearer wrong"}, {"Authorization": f"Basic {WRITE_TOKEN}"}]

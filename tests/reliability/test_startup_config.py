@@ -48,3 +48,24 @@ def test_an_empty_token_variable_is_a_configuration_error(
     line = _refused(tmp_path, **{name: value})
     assert line.startswith("rfidloc serve: ") and name in line and "empty" in line
     assert not (tmp_path / "db.sqlite3").exists(), "nothing opens before the settings hold"
+
+
+@pytest.mark.parametrize("host", ["0.0.0.0", "::", "192.0.2.10"])
+def test_no_write_token_beyond_loopback_refuses_to_start(tmp_path: Path, host: str) -> None:
+    line = _refused(tmp_path, "--host", host)
+    assert f"RFIDLOC_HOST={host}" in line and "RFIDLOC_API_TOKEN" in line
+    assert "RFIDLOC_ALLOW_OPEN_NETWORK" in line
+
+
+def test_beyond_loopback_needs_a_write_token_or_an_explicit_setting() -> None:
+    """The same rule, on the settings alone (no process may listen beyond loopback here)."""
+    from pydantic import ValidationError
+
+    from rfidloc.service.settings import ServiceSettings
+
+    for host in ("127.0.0.1", "localhost", "::1", "127.0.0.2"):
+        assert ServiceSettings(host=host).api_token is None
+    ServiceSettings(host="0.0.0.0", api_token="w")  # type: ignore[arg-type]
+    ServiceSettings(host="0.0.0.0", allow_open_network=True)
+    with pytest.raises(ValidationError):
+        ServiceSettings(host="0.0.0.0", read_token="r")  # type: ignore[arg-type]

@@ -24,9 +24,10 @@ from rfidloc import __version__, wire
 from rfidloc.service import heap
 from rfidloc.service.api import entities, health, reads, sites, ws
 from rfidloc.service.api.deps import ServiceState, check_read, check_write
+from rfidloc.service.api.guards import RequestGuard
 from rfidloc.service.api.models import InitialPose, Problem
 from rfidloc.service.metrics import Metrics
-from rfidloc.service.settings import ServiceSettings
+from rfidloc.service.settings import ServiceSettings, open_surfaces
 
 if TYPE_CHECKING:
     from rfidloc.service.bus import ForwardedSource
@@ -41,8 +42,9 @@ API_PREFIX = "/api/v1"
 COMMON_ERRORS: dict[int | str, dict[str, Any]] = {
     code: {"model": Problem, "description": what}
     for code, what in [
-        (400, "Bad request (the body could not be parsed)"),
+        (400, "Bad request: a body that does not parse, or a Host not answered here"),
         (401, "Missing or wrong bearer token"),
+        (403, "A browser Origin that may not change state here (RFIDLOC_CORS_ORIGINS)"),
         (404, "Unknown site, entity or path"),
         (413, "Request body too large"),
         (422, "Invalid parameters or body"),
@@ -61,6 +63,8 @@ def _start(state: ServiceState, loop: asyncio.AbstractEventLoop, app: FastAPI) -
     from rfidloc.zenoh_config import session_config
 
     s = state.settings
+    for warning in open_surfaces(s):  # loud, once, before anything opens
+        log.warning("%s", warning)
     extra = [load_site(path) for path in s.site_files]  # bad files fail before anything opens
     for site in extra:
         resolve_site(site)
@@ -272,6 +276,7 @@ def create_app(settings: ServiceSettings | None = None) -> FastAPI:
         )
 
     app.add_middleware(BodyLimit, max_bytes=settings.max_body_bytes)
+    app.add_middleware(RequestGuard, settings=settings, metrics=state.metrics)  # outermost
 
     @app.exception_handler(sqlite3.Error)
     async def storage_failed(request: Request, exc: sqlite3.Error) -> JSONResponse:

@@ -114,6 +114,14 @@ class Metrics:
             registry=r,
         )
 
+        self.refused = Counter(
+            "rfidloc_requests_refused",
+            "HTTP requests and WebSocket handshakes refused before the route ran, by reason "
+            "(host, origin, unauthorised, ws_max_clients, ws_control_rate)",
+            ["reason"],
+            registry=r,
+        )
+
     def track_queue(self, name: str, depth: Callable[[], float]) -> None:
         """Export ``depth()`` as the depth of queue ``name`` at scrape time."""
         self.queue_depth.labels(queue=name).set_function(depth)

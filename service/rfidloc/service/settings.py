@@ -7,9 +7,19 @@ the environment, e.g. ``RFIDLOC_ZENOH_LISTEN='["tcp/127.0.0.1:7448"]'``.
 
 from __future__ import annotations
 
+import ipaddress
 from pathlib import Path
+from typing import Self
+from urllib.parse import urlsplit
 
-from pydantic import Field, SecretStr, ValidationError, ValidationInfo, field_validator
+from pydantic import (
+    Field,
+    SecretStr,
+    ValidationError,
+    ValidationInfo,
+    field_validator,
+    model_validator,
+)
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
 from rfidloc import wire
@@ -36,6 +46,16 @@ class ServiceSettings(BaseSettings):
     api_token: SecretStr | None = Field(None, description="bearer token for every write")
     read_token: SecretStr | None = Field(None, description="bearer token for reads and the WS")
     cors_origins: list[str] = Field(default_factory=list)
+    allowed_hosts: list[str] = Field(
+        default_factory=list,
+        description="Host header names answered (fnmatch globs, e.g. *.example.com); []: "
+        "the loopback names when HOST is loopback (a DNS-rebinding page is refused), any otherwise",
+    )
+    allow_open_network: bool = Field(
+        False,
+        description="listen beyond loopback (HOST) without RFIDLOC_API_TOKEN, i.e. with "
+        "writes open to the network; refused at start-up unless true",
+    )
 
     max_payload_bytes: int = Field(wire.DEFAULT_MAX_PAYLOAD_BYTES, ge=1)
     max_body_bytes: int = Field(1024 * 1024, ge=1, description="HTTP request body limit")
@@ -87,6 +107,59 @@ class ServiceSettings(BaseSettings):
             raise ValueError(f"{name} is set but empty: unset it or give it a token")
         return value
 
+    @model_validator(mode="after")
+    def _no_open_writes_beyond_loopback(self) -> Self:
+        if self.api_token is None and not is_loopback(self.host) and not self.allow_open_network:
+            raise ValueError(
+                f"RFIDLOC_HOST={self.host} listens beyond loopback while RFIDLOC_API_TOKEN is "
+                "unset (anyone who reaches it could change sites and post reads): set a write "
+                "token, or RFIDLOC_ALLOW_OPEN_NETWORK=true to serve open writes on purpose"
+            )
+        return self
+
+
+LOOPBACK_NAMES = ("localhost", "127.0.0.1", "::1")
+"""Host names that are loopback without a lookup (any 127.0.0.0/8 address is, too)."""
+
+
+def is_loopback(host: str) -> bool:
+    """Whether ``host`` (an address or ``localhost``, brackets allowed) is loopback only."""
+    name = host.strip().strip("[]").lower()
+    if name in LOOPBACK_NAMES:
+        return True
+    try:
+        return ipaddress.ip_address(name).is_loopback
+    except ValueError:
+        return False  # a host name, or 0.0.0.0 / :: (every interface)
+
+
+def open_surfaces(settings: ServiceSettings) -> list[str]:
+    """What this configuration leaves open to anyone who reaches it, one sentence each."""
+    where = f"http://{settings.host}:{settings.port}"
+    out = []
+    if settings.api_token is None:
+        out.append(
+            f"WRITES ARE OPEN: RFIDLOC_API_TOKEN is unset, so anyone who reaches {where} can "
+            "replace or delete sites, post reads and run estimator actions"
+        )
+    if settings.read_token is None:
+        out.append(f"reads are open: RFIDLOC_READ_TOKEN is unset ({where} serves every pose)")
+    if settings.zenoh_enabled and settings.zenoh_config is None and settings.zenoh_json5 is None:
+        wide = [e for e in settings.zenoh_listen if not is_loopback(_endpoint_host(e))]
+        if wide:
+            out.append(
+                f"the Zenoh session listens on {', '.join(wide)} without authentication: any "
+                "process that reaches it can publish reads and poses (docs/deployment.md, "
+                "Securing it)"
+            )
+    return out
+
+
+def _endpoint_host(endpoint: str) -> str:
+    """The host of a Zenoh endpoint ``proto/host:port`` (brackets kept off)."""
+    _, _, address = endpoint.partition("/")
+    return urlsplit(f"//{address}").hostname or address
+
 
 def settings_error(exc: ValidationError) -> str:
     """One line naming every setting ``exc`` refuses (environment variable and reason)."""
@@ -94,7 +167,7 @@ def settings_error(exc: ValidationError) -> str:
     parts = []
     for err in exc.errors():
         loc = ".".join(str(p) for p in err.get("loc", ()))
-        name = f"{prefix}{loc}".upper() if loc else "settings"
+        name = f"{prefix}{loc}".upper()
         msg = str(err.get("msg", "")).removeprefix("Value error, ")
-        parts.append(msg if msg.startswith(name) else f"{name}: {msg}")
+        parts.append(msg if not loc or msg.startswith(name) else f"{name}: {msg}")
     return "; ".join(parts)
