@@ -197,3 +197,39 @@ def test_inconsistent_site_documents_get_422_naming_the_field(
         httpx.get(f"{svc.url}/api/v1/sites/lab", headers=READ).json()["description"]
         == (_lab_doc()["description"])
     )
+
+
+def _first_answer(url: str, request: bytes, timeout: float = 5.0) -> bytes:
+    """Send ``request`` raw (a body it announces but never finishes) and read the status
+    line the service answers with meanwhile."""
+    import socket
+    from urllib.parse import urlsplit
+
+    parts = urlsplit(url)
+    with socket.create_connection((parts.hostname, parts.port), timeout=timeout) as sock:
+        sock.sendall(request)
+        return sock.recv(4096).split(b"\r\n", 1)[0]
+
+
+@pytest.mark.parametrize("framing", ["content-length", "chunked"])
+@pytest.mark.parametrize(
+    "path", ["/api/v1/sites/lab", "/api/v1/sites/lab/reads", "/api/v1/sites/lab/entities/r1/reset"]
+)
+def test_writes_are_refused_before_the_body_is_read(svc: Service, framing: str, path: str) -> None:
+    """Without the token the answer is 401 at once, though the body never finishes: the
+    service neither waits for it nor parses it (a deep JSON used to get 400, not 401)."""
+    head = f"PUT {path} HTTP/1.1\r\nHost: 127.0.0.1\r\nContent-Type: application/json\r\n"
+    if path.endswith(("/reads", "/reset")):
+        head = head.replace("PUT", "POST", 1)
+    if framing == "chunked":
+        head += "Transfer-Encoding: chunked\r\n\r\n1000\r\n" + "[" * 100
+    else:
+        head += f"Content-Length: {MAX_BODY - 1}\r\n\r\n" + "[" * 100
+    assert _first_answer(svc.url, head.encode()) == b"HTTP/1.1 401 Unauthorized"
+    deep = b"[" * 25_000 + b"]" * 25_000  # 50 KB, under the body limit
+    with httpx.Client(base_url=svc.url) as c:
+        r = c.put("/api/v1/sites/lab", content=deep, headers={"Content-Type": "application/json"})
+        assert r.status_code == 401 and r.headers["www-authenticate"] == "Bearer"
+        pose = "/api/v1/sites/lab/entities/r1/initial_pose?estimator=hf_mcl"
+        assert c.post(pose, content=deep).status_code == 401
+        assert c.put("/api/v1/sites/lab", content=deep, headers=WRITE).status_code in (400, 422)

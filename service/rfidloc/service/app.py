@@ -24,7 +24,7 @@ from rfidloc import __version__, wire
 from rfidloc.service import heap
 from rfidloc.service.api import entities, health, reads, sites, ws
 from rfidloc.service.api.deps import ServiceState, check_read, check_write
-from rfidloc.service.api.guards import RequestGuard
+from rfidloc.service.api.guards import RequestGuard, WriteGate
 from rfidloc.service.api.models import InitialPose, Problem
 from rfidloc.service.metrics import Metrics
 from rfidloc.service.settings import ServiceSettings, open_surfaces
@@ -276,6 +276,7 @@ def create_app(settings: ServiceSettings | None = None) -> FastAPI:
         )
 
     app.add_middleware(BodyLimit, max_bytes=settings.max_body_bytes)
+    app.add_middleware(WriteGate, settings=settings, metrics=state.metrics, prefix=API_PREFIX)
     app.add_middleware(RequestGuard, settings=settings, metrics=state.metrics)  # outermost
 
     @app.exception_handler(sqlite3.Error)

@@ -58,18 +58,29 @@ def bearer(header: str | None) -> str | None:
     return token.strip() if scheme.lower() == "bearer" and token.strip() else None
 
 
+_NEEDS_TOKEN = "{what} needs Authorization: Bearer <token>"
+
+
 def _unauthorised(what: str) -> HTTPException:
     return HTTPException(
         status.HTTP_401_UNAUTHORIZED,
-        f"{what} needs Authorization: Bearer <token>",
+        _NEEDS_TOKEN.format(what=what),
         headers={"WWW-Authenticate": "Bearer"},
     )
 
 
-def check_write(token: str | None, settings: ServiceSettings) -> None:
-    """Writes need the API token when ``RFIDLOC_API_TOKEN`` is set (401 otherwise); the one
-    check behind REST writes and the Zenoh-forwarded actions."""
+def write_refusal(token: str | None, settings: ServiceSettings) -> str | None:
+    """Why a write with ``token`` is refused (None: allowed). Writes need the API token when
+    ``RFIDLOC_API_TOKEN`` is set; the one rule behind REST writes (checked before the body is
+    read, and again by the route) and the Zenoh-forwarded actions."""
     if settings.api_token is not None and not token_matches(token, settings.api_token):
+        return _NEEDS_TOKEN.format(what="this write")
+    return None
+
+
+def check_write(token: str | None, settings: ServiceSettings) -> None:
+    """401 unless :func:`write_refusal` allows ``token``."""
+    if write_refusal(token, settings) is not None:
         raise _unauthorised("this write")
 
 

@@ -7,6 +7,10 @@
   ``cors_origins``. Requests without ``Origin`` (curl, the Python client, readers) pass: a
   browser always sends it on a cross-site POST and on a WebSocket handshake.
 
+- :class:`WriteGate`: every state-changing request under ``/api/v1`` needs the write token
+  (when one is set) before its body is read, so an unauthenticated client cannot make the
+  service read, buffer or parse a large or deeply nested body (the routes check again).
+
 Refusals answer a JSON ``Problem`` (HTTP) or close the handshake (an HTTP 403) and are
 counted in ``rfidloc_requests_refused_total{reason}``.
 """
@@ -19,6 +23,7 @@ from urllib.parse import urlsplit
 
 from starlette.types import ASGIApp, Receive, Scope, Send
 
+from rfidloc.service.api.deps import bearer, write_refusal
 from rfidloc.service.metrics import Metrics
 from rfidloc.service.settings import ServiceSettings, is_loopback
 
@@ -113,4 +118,29 @@ class RequestGuard:
                 "(RFIDLOC_CORS_ORIGINS lists the other origins allowed)",
             )
             return
+        await self.app(scope, receive, send)
+
+
+class WriteGate:
+    """401 for a state-changing ``/api/v1`` request without the write token, unread."""
+
+    def __init__(
+        self, app: ASGIApp, settings: ServiceSettings, metrics: Metrics, prefix: str
+    ) -> None:
+        self.app = app
+        self.settings = settings
+        self.metrics = metrics
+        self.prefix = prefix + "/"
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if (
+            scope["type"] == "http"
+            and scope.get("method") not in SAFE_METHODS
+            and str(scope.get("path", "")).startswith(self.prefix)
+        ):
+            refusal = write_refusal(bearer(header(scope, b"authorization")), self.settings)
+            if refusal is not None:
+                self.metrics.refused.labels(reason="unauthorised").inc()
+                await refuse(scope, send, 401, refusal, WWW_Authenticate="Bearer")
+                return
         await self.app(scope, receive, send)
