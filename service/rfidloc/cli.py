@@ -11,6 +11,10 @@ import json
 import sys
 from collections.abc import Callable
 from pathlib import Path
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from rfidloc.service.settings import ServiceSettings
 
 
 def _progress(msg: str) -> None:
@@ -67,10 +71,8 @@ def cmd_plan(args: argparse.Namespace) -> int:
 def cmd_serve(args: argparse.Namespace) -> int:
     import logging
 
-    import uvicorn
     from pydantic import ValidationError
 
-    from rfidloc.service.app import create_app
     from rfidloc.service.settings import ServiceSettings, settings_error
 
     overrides: dict[str, object] = {}
@@ -99,6 +101,28 @@ def cmd_serve(args: argparse.Namespace) -> int:
             print(f"rfidloc serve: site file {path}: {exc}", file=sys.stderr)
             return 2
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s %(message)s")
+    from rfidloc.service.storage import DataDirInUse, DataDirLock
+
+    lock = DataDirLock(settings.db_path)
+    try:
+        if str(settings.db_path) != ":memory:":
+            settings.db_path.parent.mkdir(parents=True, exist_ok=True)
+            lock.acquire()
+    except (DataDirInUse, OSError) as exc:
+        print(f"rfidloc serve: {exc}", file=sys.stderr)
+        return 2
+    try:
+        return _run_server(settings)
+    finally:
+        lock.release()
+
+
+def _run_server(settings: ServiceSettings) -> int:
+    """uvicorn with the service app until it stops (``rfidloc serve``)."""
+    import uvicorn
+
+    from rfidloc.service.app import create_app
+
     config = uvicorn.Config(
         create_app(settings),
         host=settings.host,

@@ -12,7 +12,10 @@ import subprocess
 import sys
 from pathlib import Path
 
+import httpx
 import pytest
+
+from rfidloc.reliability.procs import Service
 
 SERVE = [sys.executable, "-m", "rfidloc.cli", "serve"]
 
@@ -69,3 +72,20 @@ def test_beyond_loopback_needs_a_write_token_or_an_explicit_setting() -> None:
     ServiceSettings(host="0.0.0.0", allow_open_network=True)
     with pytest.raises(ValidationError):
         ServiceSettings(host="0.0.0.0", read_token="r")  # type: ignore[arg-type]
+
+
+def test_a_second_instance_on_the_same_data_directory_refuses_to_start(
+    tmp_path: Path, service_factory: list[Service]
+) -> None:
+    """Both used to start and write one history (1,045 rows for 570 seqs in 30 s)."""
+    first = Service(db=tmp_path / "db.sqlite3", log=tmp_path / "first.log", tokens=False)
+    service_factory.append(first)
+    first.start()
+    assert first.proc is not None
+    line = _refused(tmp_path, "--db", str(tmp_path / "db.sqlite3"))
+    assert f"pid {first.proc.pid}" in line and "RFIDLOC_DB_PATH" in line, line
+    assert httpx.get(f"{first.url}/api/v1/ready").status_code == 200
+    first.kill9()  # the kernel releases the lock of a crashed holder
+    second = Service(db=tmp_path / "db.sqlite3", log=tmp_path / "second.log", tokens=False)
+    service_factory.append(second)
+    second.start()

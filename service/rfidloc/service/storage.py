@@ -2,17 +2,25 @@
 
 One connection shared by the service's threads behind a lock; every method is a short
 transaction. Retention of pose history is enforced by :meth:`Store.prune_history`.
+
+:class:`DataDirLock` keeps a second service off the same database.
 """
 
 from __future__ import annotations
 
+import contextlib
+import fcntl
 import json
+import logging
+import os
 import sqlite3
 import threading
 import time
 from collections.abc import Iterable, Sequence
 from pathlib import Path
 from typing import Any
+
+log = logging.getLogger(__name__)
 
 _SCHEMA = """
 CREATE TABLE IF NOT EXISTS sites (
@@ -185,3 +193,47 @@ class Store:
                 self._db.execute(
                     "DELETE FROM snapshots WHERE site = ? AND entity_key = ?", (site, entity_key)
                 )
+
+
+class DataDirInUse(RuntimeError):
+    """Another process holds the database's lock (:class:`DataDirLock`)."""
+
+
+class DataDirLock:
+    """An exclusive ``flock`` on ``{db_path}.lock`` next to the database, for as long as the
+    service runs: a second service on the same data directory is refused, so two processes
+    never write one history. The lock file holds the owner's PID; the kernel releases the
+    lock when the process ends, however it ends."""
+
+    def __init__(self, db_path: str | Path) -> None:
+        self.path = Path(f"{db_path}.lock")
+        self._fd: int | None = None
+
+    def acquire(self) -> None:
+        """Take the lock or raise :class:`DataDirInUse` naming the holder. A data directory
+        where no lock file can be made (read-only) is used unlocked, with a warning."""
+        try:
+            fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
+        except OSError as exc:
+            log.warning("no lock on %s (%s): a second service would not be refused", self.path, exc)
+            return
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            holder = os.pread(fd, 32, 0).decode(errors="replace").strip() or "unknown"
+            os.close(fd)
+            raise DataDirInUse(
+                f"{self.path.parent}/ is in use by another rfidloc serve (pid {holder}, lock "
+                f"{self.path}): stop it, or give this one its own RFIDLOC_DB_PATH"
+            ) from None
+        with contextlib.suppress(OSError):  # a full disk still locks
+            os.ftruncate(fd, 0)
+            os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
+        self._fd = fd
+
+    def release(self) -> None:
+        """Give the lock up (the file stays; a stale one locks nothing)."""
+        if self._fd is not None:
+            fcntl.flock(self._fd, fcntl.LOCK_UN)
+            os.close(self._fd)
+            self._fd = None
