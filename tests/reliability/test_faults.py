@@ -8,7 +8,6 @@ The measured figures are printed as JSON lines (``-s``) and quoted in docs/relia
 from __future__ import annotations
 
 import json
-import resource
 import sqlite3
 import subprocess
 import time
@@ -267,21 +266,7 @@ def test_disk_full_is_reported_and_ingestion_goes_on_in_memory(
 ) -> None:
     limit = 3 * 1024 * 1024  # RLIMIT_FSIZE: the kernel refuses to grow any file beyond this
 
-    class Limited(Service):
-        def start(self, *, wait_ready: bool = True, timeout: float = 40.0) -> None:
-            original = subprocess.Popen
-
-            def popen(*args: object, **kw: object) -> subprocess.Popen[bytes]:
-                kw["preexec_fn"] = lambda: resource.setrlimit(resource.RLIMIT_FSIZE, (limit, limit))
-                return original(*args, **kw)  # type: ignore[call-overload,no-any-return]
-
-            subprocess.Popen = popen  # type: ignore[misc,assignment]
-            try:
-                super().start(wait_ready=wait_ready, timeout=timeout)
-            finally:
-                subprocess.Popen = original  # type: ignore[misc]
-
-    svc = Limited(db=tmp_path / "db.sqlite3", log=tmp_path / "service.log")
+    svc = Service(db=tmp_path / "db.sqlite3", log=tmp_path / "service.log", file_size_limit=limit)
     svc.sites = [site_copy(tmp_path, "lab")]
     service_factory.append(svc)
     svc.start()

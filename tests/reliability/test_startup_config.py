@@ -10,12 +10,16 @@ from __future__ import annotations
 import os
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import httpx
 import pytest
+from conftest import site_copy
 
-from rfidloc.reliability.procs import Service
+from rfidloc.reliability.procs import WRITE, Service, wait_for
+
+BOX = ("B0B0001", "B0B0002", "B0B0003")
 
 SERVE = [sys.executable, "-m", "rfidloc.cli", "serve"]
 
@@ -89,3 +93,45 @@ def test_a_second_instance_on_the_same_data_directory_refuses_to_start(
     second = Service(db=tmp_path / "db.sqlite3", log=tmp_path / "second.log", tokens=False)
     service_factory.append(second)
     second.start()
+
+
+def test_a_full_disk_at_start_up_runs_read_only_in_memory_and_says_so(
+    tmp_path: Path, service_factory: list[Service]
+) -> None:
+    """The stored site and a start-up file both load; reads become poses (in memory); /ready
+    is 200 and says storage is read-only, with the reason (it was `Application startup
+    failed`)."""
+    db = tmp_path / "db.sqlite3"
+    stored = Service(db=db, log=tmp_path / "first.log", sites=[site_copy(tmp_path, "stored")])
+    service_factory.append(stored)
+    stored.start()
+    stored.stop()  # clean: the WAL is folded into the database, -wal and -shm removed
+    size = db.stat().st_size
+    full = Service(
+        db=db,
+        log=tmp_path / "full.log",
+        sites=[site_copy(tmp_path, "lab")],
+        file_size_limit=16 * 1024,  # below the database and SQLite's 32 KiB -shm: nothing grows
+    )
+    service_factory.append(full)
+    full.start()
+    assert db.stat().st_size == size
+    with full.client() as http:
+        ready = http.get("/api/v1/ready")
+        assert ready.status_code == 200
+        doc = ready.json()
+        assert doc["storage"] is False and doc["storage_mode"] == "read-only", doc
+        assert str(db) in doc["storage_error"] and doc["sites"] == ["lab", "stored"]
+        assert http.get("/api/v1/sites/stored").status_code == 200
+        reads = [{"epc": e, "rssi_dbm": -50.0 - 3 * i} for i, e in enumerate(BOX)]
+        for seq in range(1, 4):
+            rnd = {"v": 1, "reader_id": "fix0", "seq": seq, "t": time.time(), "antenna": 1}
+            r = http.post("/api/v1/sites/lab/reads", json=rnd | {"reads": reads}, headers=WRITE)
+            assert r.status_code == 202, r.text
+        wait_for(lambda: http.get("/api/v1/sites/lab/entities/box/pose").status_code == 200)
+        put = http.put(
+            "/api/v1/sites/lab", json=http.get("/api/v1/sites/lab").json(), headers=WRITE
+        )
+        assert put.status_code == 503 and "storage unavailable" in put.json()["detail"]
+    assert full.stop() in (0, -15)  # the final snapshots fail too, counted, not a crash
+    assert "Traceback" not in full.log_text()

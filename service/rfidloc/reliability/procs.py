@@ -10,6 +10,7 @@ from __future__ import annotations
 import contextlib
 import json
 import os
+import resource
 import signal
 import subprocess
 import sys
@@ -72,6 +73,9 @@ class Service:
     zenoh_port: int = field(default_factory=free_port)
     zenoh_connect: list[str] = field(default_factory=list)
     zenoh_mode: str = "peer"
+    file_size_limit: int | None = None
+    """``RLIMIT_FSIZE`` of the process, bytes: the kernel refuses to grow any file it writes
+    beyond this (a full disk, as SQLite sees it)."""
     proc: subprocess.Popen[bytes] | None = None
 
     @property
@@ -103,9 +107,16 @@ class Service:
         cmd += ["--db", str(self.db)]
         for site in self.sites:
             cmd += ["--site", str(site)]
+        limit = self.file_size_limit
         with self.log.open("ab") as log:
             self.proc = subprocess.Popen(
-                cmd, env=self.environment(), stdout=log, stderr=subprocess.STDOUT
+                cmd,
+                env=self.environment(),
+                stdout=log,
+                stderr=subprocess.STDOUT,
+                preexec_fn=None
+                if limit is None
+                else lambda: resource.setrlimit(resource.RLIMIT_FSIZE, (limit, limit)),
             )
         if wait_ready:
             self.wait_ready(timeout)

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import logging
 import queue
+import sqlite3
 import threading
 import time
 from collections import deque
@@ -228,8 +229,14 @@ class Engine:
                 self.put_site(Site.model_validate(doc), persist=False)
             except Exception:
                 log.exception("stored site %s no longer validates; skipped", name)
+        if self.store.open_error is not None:
+            self._storage_failed("open", RuntimeError(self.store.open_error))
         for site in extra_sites:
-            self.put_site(site)
+            self.put_site(site, persist=False)
+            try:  # a full disk: the file's site runs in memory (said on /ready)
+                self.store.put_site(site.name, site.model_dump(mode="json"))
+            except sqlite3.Error as exc:
+                self._storage_failed("sites", exc)
         self._threads = [threading.Thread(target=self._dispatch, name="rfidloc-dispatch")]
         self._threads += [
             threading.Thread(target=self._work, name=f"rfidloc-worker-{i}")
@@ -258,7 +265,10 @@ class Engine:
         for th in self._threads:
             th.join(timeout=5.0)
         self.flush_history()
-        self.snapshot_all()
+        try:
+            self.snapshot_all()
+        except sqlite3.Error as exc:  # a full or read-only disk: the last state is lost
+            self._storage_failed("snapshots", exc)
 
     def drain(self, timeout: float = 5.0) -> bool:
         """Wait until every queued item has been processed (True) or ``timeout`` passed."""

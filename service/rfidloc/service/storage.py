@@ -3,6 +3,9 @@
 One connection shared by the service's threads behind a lock; every method is a short
 transaction. Retention of pose history is enforced by :meth:`Store.prune_history`.
 
+A database that cannot be opened for writing (a full disk, a read-only volume) is opened
+read-only instead (``Store.open_error`` says why), or kept in memory when it cannot be read
+either: the service starts, serves what is stored, and counts every write that fails.
 :class:`DataDirLock` keeps a second service off the same database.
 """
 
@@ -18,7 +21,7 @@ import threading
 import time
 from collections.abc import Iterable, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 log = logging.getLogger(__name__)
 
@@ -52,15 +55,52 @@ class Store:
     """The service's database at ``path`` (``:memory:`` for a throwaway one)."""
 
     def __init__(self, path: str | Path) -> None:
-        if str(path) != ":memory:":
-            Path(path).parent.mkdir(parents=True, exist_ok=True)
         self.path = str(path)
         self._lock = threading.Lock()
-        self._db = sqlite3.connect(self.path, check_same_thread=False, isolation_level=None)
-        self._db.execute("PRAGMA journal_mode=WAL")
-        self._db.execute("PRAGMA synchronous=NORMAL")
-        self._db.execute("PRAGMA busy_timeout=5000")
-        self._db.executescript(_SCHEMA)
+        self.open_error: str | None = None
+        """Why the database is read-only or in memory (None: open for writing)."""
+        self.mode: Literal["read-write", "read-only", "memory"] = "read-write"
+        try:
+            if self.path != ":memory:":
+                Path(path).parent.mkdir(parents=True, exist_ok=True)
+            self._db = self._open(self.path)
+        except (OSError, sqlite3.Error) as exc:
+            self._db = self._fallback(exc)
+
+    @staticmethod
+    def _open(target: str, *, uri: bool = False, schema: bool = True) -> sqlite3.Connection:
+        db = sqlite3.connect(target, check_same_thread=False, isolation_level=None, uri=uri)
+        try:
+            if schema:
+                db.execute("PRAGMA journal_mode=WAL")
+                db.execute("PRAGMA synchronous=NORMAL")
+            db.execute("PRAGMA busy_timeout=5000")
+            if schema:
+                db.executescript(_SCHEMA)
+            else:
+                db.execute("SELECT count(*) FROM sites").fetchone()  # readable at all?
+        except sqlite3.Error:
+            db.close()
+            raise
+        return db
+
+    def _fallback(self, exc: Exception) -> sqlite3.Connection:
+        """Read-only (``immutable``: no ``-shm``/``-wal`` files are made), else in memory."""
+        if Path(self.path).is_file():
+            try:
+                db = self._open(
+                    f"{Path(self.path).resolve().as_uri()}?immutable=1", uri=True, schema=False
+                )
+                self.open_error = f"{self.path} is read-only here ({exc}): nothing is stored"
+                self.mode = "read-only"
+                log.warning("SQLite %s not writable (%s): opened read-only", self.path, exc)
+                return db
+            except sqlite3.Error as ro_exc:
+                exc = ro_exc
+        self.open_error = f"{self.path} unusable ({exc}): running in memory, nothing is stored"
+        self.mode = "memory"
+        log.warning("SQLite %s unusable (%s): running in memory", self.path, exc)
+        return self._open(":memory:")
 
     def close(self) -> None:
         """Checkpoint and close."""

@@ -30,12 +30,14 @@ def ready(state: State, response: Response) -> Ready:
         response.status_code = status.HTTP_503_SERVICE_UNAVAILABLE
     sites = state.engine.site_names() if state.engine else []
     error = state.engine.storage_error if state.engine else None
+    mode = state.store.mode if state.store else "read-write"
     return Ready(
         ready=ok,
         engine=engine_ok,
         zenoh=zenoh_ok,
-        storage=error is None,
-        storage_error=error,
+        storage=error is None and mode == "read-write",
+        storage_error=(state.store.open_error if state.store else None) or error,
+        storage_mode=mode,
         sites=sites,
     )
 

@@ -26,6 +26,11 @@ class Ready(_Body):
         True, description="False while SQLite writes fail (poses are kept in memory meanwhile)"
     )
     storage_error: str | None = Field(None, description="the last SQLite failure, if failing")
+    storage_mode: Literal["read-write", "read-only", "memory"] = Field(
+        "read-write",
+        description="how the database opened: read-only (or memory) when it could not be "
+        "written at start-up (a full disk); the service then runs in memory",
+    )
     sites: list[str]
 
 
