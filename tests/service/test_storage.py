@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+import sqlite3
 from pathlib import Path
 
 from rfidloc.service.storage import Store
@@ -51,3 +53,40 @@ def test_snapshots_replace_and_go_with_the_site(tmp_path: Path) -> None:
     assert store.snapshots("lab") == {} and store.history("lab", "a") == []
     assert store.delete_site("lab") is False
     store.close()
+
+
+def test_latest_poses_follow_appends_prunes_and_site_deletes(tmp_path: Path) -> None:
+    store = Store(tmp_path / "db.sqlite3")
+    store.append_poses([_pose("a", 1.0), _pose("a", 2.0), _pose("b", 1.5)])
+    store.append_poses([_pose("a", 3.0)])
+    latest = {p["entity_id"]: p["t_update"] for p in store.latest_poses("lab")}
+    assert latest == {"a": 3.0, "b": 1.5}
+    store.prune_history(older_than=2.0)  # b's only pose goes, and with it its latest
+    assert [p["entity_id"] for p in store.latest_poses("lab")] == ["a"]
+    store.delete_site("lab")
+    assert store.latest_poses("lab") == []
+    store.close()
+
+
+def test_a_database_of_the_previous_version_gets_its_latest_poses_once(tmp_path: Path) -> None:
+    """The latest-pose table is filled from the history when an older database opens."""
+    path = tmp_path / "db.sqlite3"
+    old = sqlite3.connect(path)
+    old.executescript(
+        "CREATE TABLE poses (site TEXT NOT NULL, entity_id TEXT NOT NULL, "
+        "t_update REAL NOT NULL, t REAL, doc TEXT NOT NULL);"
+    )
+    rows = [
+        ("lab", e, float(t), None, json.dumps(_pose(e, float(t)))) for t in range(5) for e in "ab"
+    ]
+    old.executemany("INSERT INTO poses VALUES (?, ?, ?, ?, ?)", rows)
+    old.commit()
+    old.close()
+    store = Store(path)
+    assert {p["entity_id"]: p["t_update"] for p in store.latest_poses("lab")} == {
+        "a": 4.0,
+        "b": 4.0,
+    }
+    store.close()
+    with sqlite3.connect(path) as db:  # filled once: the version says so
+        assert db.execute("PRAGMA user_version").fetchone()[0] >= 1

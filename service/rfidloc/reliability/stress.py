@@ -1,6 +1,6 @@
-"""What hostile clients cost a real service: health latency while they run.
+"""What hostile clients and a long history cost a real service, measured from outside.
 
-``python -m rfidloc.reliability.stress bodies|ws-idle|ws-subscribe|history [--json OUT]``
+``python -m rfidloc.reliability.stress bodies|ws-idle|ws-subscribe|history|startup [--json OUT]``
 
 Each run starts one ``rfidloc serve`` (tokens on, loopback, the ``warehouse-demo`` site, no
 emulators) and probes ``GET /api/v1/health`` every 50 ms, first for ``--idle`` seconds alone,
@@ -15,6 +15,13 @@ clients measure an older commit side by side.
   they can (each answered by a snapshot).
 - ``history``: ``--clients`` threads GET ``--rows`` poses of one entity's history, in a
   loop, from a history of ``--rows`` rows written before the start.
+- ``latest``: no service; for each of ``--rows`` (comma-separated) a history of that many
+  rows over the site's robots and objects, and the seconds of reading every entity's newest
+  pose with ``Store.latest_poses`` and with the correlated subquery it replaced
+  (``--old-up-to``: only for histories up to that size; it grows with their square).
+- ``startup``: no clients; a history of ``--rows`` rows over the site's robots and objects
+  is written first, then the seconds from starting the process to ``/ready``, and of one
+  ``PUT`` of the unchanged site, are measured.
 """
 
 from __future__ import annotations
@@ -34,7 +41,7 @@ from typing import Any
 
 import httpx
 
-from rfidloc.reliability.procs import READ, READ_TOKEN, Service, rss_kib
+from rfidloc.reliability.procs import READ, READ_TOKEN, WRITE, Service, rss_kib
 from rfidloc.scenarios.schema import load_scenario
 from rfidloc.sites import dump_site
 
@@ -202,15 +209,15 @@ def _flood(kind: str, url: str, clients: int, rows: int, stop: Any, results: Any
     results.put(finish())
 
 
-def write_history(db: Path, entity: str, rows: int) -> None:
-    """``rows`` stored poses of ``entity`` (site ``warehouse``), 0.1 s apart, ending now."""
+def write_history(db: Path, entities: list[str], rows: int) -> None:
+    """``rows`` stored poses of ``entities`` in turn (site ``warehouse``), 0.1 s apart,
+    ending now."""
     from rfidloc.service.storage import Store
 
     now = time.time()
     pose = {
         "v": 1,
         "site": SITE,
-        "entity_id": entity,
         "kind": "object",
         "frame": "world",
         "x": 1.0,
@@ -228,7 +235,8 @@ def write_history(db: Path, entity: str, rows: int) -> None:
             batch = []
             for i in range(start, min(rows, start + 10_000)):
                 t = now - 0.1 * (rows - i)
-                batch.append(pose | {"t": t, "t_update": t, "source_seq": i})
+                entity = entities[i % len(entities)]
+                batch.append(pose | {"entity_id": entity, "t": t, "t_update": t, "source_seq": i})
             store.append_poses(batch)
     finally:
         store.close()
@@ -248,8 +256,13 @@ def run(kind: str, args: argparse.Namespace) -> dict[str, Any]:
             key, _, value = item.partition("=")
             env[key] = value
         if kind == "history":
-            write_history(tmp / "db.sqlite3", "pallet-a", args.rows)
+            write_history(tmp / "db.sqlite3", ["pallet-a"], args.rows)
+        if kind == "startup":
+            doc = load_scenario("warehouse-demo").site
+            write_history(tmp / "db.sqlite3", [e for _, e in doc.estimator_entities()], args.rows)
         svc = Service(db=tmp / "db.sqlite3", log=tmp / "service.log", sites=[site], env=env)
+        if kind == "startup":
+            return _startup(svc, args.rows, args.service_path)
         try:
             svc.start(timeout=120)
             assert svc.proc is not None
@@ -287,19 +300,85 @@ def run(kind: str, args: argparse.Namespace) -> dict[str, Any]:
     }
 
 
+CORRELATED_LATEST = (
+    "SELECT doc FROM poses p WHERE site = ? AND rowid = (SELECT MAX(rowid) FROM poses "
+    "q WHERE q.site = p.site AND q.entity_id = p.entity_id)"
+)
+"""How the newest pose of every entity was read before ``latest_poses`` (for the figures)."""
+
+
+def latest_timings(rows_list: list[int], old_up_to: int) -> list[dict[str, Any]]:
+    """Seconds of ``Store.latest_poses`` and of :data:`CORRELATED_LATEST` per history size."""
+    import sqlite3
+
+    from rfidloc.service.storage import Store
+
+    entities = [e for _, e in load_scenario("warehouse-demo").site.estimator_entities()]
+    out = []
+    for rows in rows_list:
+        with tempfile.TemporaryDirectory(prefix="rfidloc-latest-") as tmp_dir:
+            db = Path(tmp_dir) / "db.sqlite3"
+            write_history(db, entities, rows)
+            store = Store(db)
+            start = time.perf_counter()
+            n = len(store.latest_poses(SITE))
+            new_s = time.perf_counter() - start
+            store.close()
+            old_s = None
+            if rows <= old_up_to:
+                raw = sqlite3.connect(db)
+                start = time.perf_counter()
+                assert len(raw.execute(CORRELATED_LATEST, (SITE,)).fetchall()) == n
+                old_s = round(time.perf_counter() - start, 3)
+                raw.close()
+        out.append({"rows": rows, "entities": n, "latest_poses_s": round(new_s, 5), "old_s": old_s})
+        print(json.dumps(out[-1]), flush=True)
+    return out
+
+
+def _startup(svc: Service, rows: int, service_path: str | None) -> dict[str, Any]:
+    """Seconds to ``/ready`` and of one unchanged site ``PUT`` with ``rows`` of history."""
+    try:
+        start = time.monotonic()
+        svc.start(timeout=3600)
+        ready_s = time.monotonic() - start
+        with svc.client() as http:
+            doc = http.get(f"/api/v1/sites/{SITE}").json()
+            start = time.monotonic()
+            put = http.put(f"/api/v1/sites/{SITE}", json=doc, headers=WRITE, timeout=3600)
+            put_s = time.monotonic() - start
+    finally:
+        svc.stop()
+    return {
+        "kind": "startup",
+        "rows": rows,
+        "service_path": service_path or "this tree",
+        "ready_s": round(ready_s, 2),
+        "put_status": put.status_code,
+        "put_s": round(put_s, 3),
+    }
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("kind", choices=["bodies", "ws-idle", "ws-subscribe", "history"])
+    ap.add_argument("kind", choices=["bodies", "ws-idle", "ws-subscribe", "history", "startup"])
     ap.add_argument("--clients", type=int, default=16)
     ap.add_argument("--duration", type=float, default=10.0, help="probe seconds under load")
     ap.add_argument("--idle", type=float, default=3.0, help="probe seconds before the load")
     ap.add_argument("--settle", type=float, default=2.0, help="seconds between load and probe")
-    ap.add_argument("--rows", type=int, default=100_000, help="history: rows stored and asked")
+    ap.add_argument("--rows", default="100000", help="history rows (latest: a list)")
     ap.add_argument("--service-path", default=None, help="run the service from this tree")
     ap.add_argument("--env", action="append", default=[], help="KEY=VALUE for the service")
     ap.add_argument("--json", type=Path, default=None)
+    ap.add_argument("--old-up-to", type=int, default=40_000, help="latest: old query up to")
     args = ap.parse_args(argv)
-    report = run(args.kind, args)
+    if args.kind != "latest":
+        args.rows = int(args.rows)
+    if args.kind == "latest":
+        sizes = [int(v) for v in str(args.rows).split(",")]
+        report: Any = latest_timings(sizes, args.old_up_to)
+    else:
+        report = run(args.kind, args)
     text = json.dumps(report, indent=2)
     print(text)
     if args.json is not None:

@@ -48,7 +48,26 @@ CREATE TABLE IF NOT EXISTS snapshots (
     updated REAL NOT NULL,
     PRIMARY KEY (site, entity_key)
 );
+CREATE TABLE IF NOT EXISTS latest_poses (
+    site TEXT NOT NULL,
+    entity_id TEXT NOT NULL,
+    t_update REAL NOT NULL,
+    doc TEXT NOT NULL,
+    PRIMARY KEY (site, entity_id)
+);
 """
+
+_SCHEMA_VERSION = 1
+"""``PRAGMA user_version``: 1 since ``latest_poses`` (filled from the history once, when a
+database of an older version is opened)."""
+
+_LATEST_OF_HISTORY = (
+    "SELECT site, entity_id, t_update, doc FROM poses WHERE rowid IN "
+    "(SELECT MAX(rowid) FROM poses {where} GROUP BY site, entity_id)"
+)
+"""The newest stored pose of every entity, from the history itself: one pass over the
+index (a correlated subquery per row, as before ``latest_poses``, grew with the square of
+the history: 71,093 rows took 245 s)."""
 
 
 class Store:
@@ -77,6 +96,7 @@ class Store:
             db.execute("PRAGMA busy_timeout=5000")
             if schema:
                 db.executescript(_SCHEMA)
+                _migrate(db)
             else:
                 db.execute("SELECT count(*) FROM sites").fetchone()  # readable at all?
         except sqlite3.Error:
@@ -129,6 +149,7 @@ class Store:
             self._db.execute("BEGIN")
             cur = self._db.execute("DELETE FROM sites WHERE name = ?", (name,))
             self._db.execute("DELETE FROM poses WHERE site = ?", (name,))
+            self._db.execute("DELETE FROM latest_poses WHERE site = ?", (name,))
             self._db.execute("DELETE FROM snapshots WHERE site = ?", (name,))
             return cur.rowcount > 0
 
@@ -150,12 +171,19 @@ class Store:
             (p["site"], p["entity_id"], p["t_update"], p.get("t"), text)
             for p, text in zip(poses, texts, strict=True)
         ]
+        latest = {(r[0], r[1]): (r[0], r[1], r[2], r[4]) for r in rows}  # the last of each
         if rows:
             with self._lock, self._db:
                 self._db.execute("BEGIN")
                 self._db.executemany(
                     "INSERT INTO poses (site, entity_id, t_update, t, doc) VALUES (?, ?, ?, ?, ?)",
                     rows,
+                )
+                self._db.executemany(
+                    "INSERT INTO latest_poses (site, entity_id, t_update, doc) VALUES (?, ?, ?, ?) "
+                    "ON CONFLICT(site, entity_id) DO UPDATE SET "
+                    "t_update=excluded.t_update, doc=excluded.doc",
+                    latest.values(),
                 )
         return len(rows)
 
@@ -184,19 +212,25 @@ class Store:
         return [json.loads(doc) for (doc,) in reversed(rows)]
 
     def latest_poses(self, site: str) -> list[dict[str, Any]]:
-        """The newest stored pose of every entity of a site."""
+        """The newest stored pose of every entity of a site: O(entities), whatever the length
+        of the history (from the history itself on a read-only database of an older
+        version, which has no ``latest_poses``)."""
         with self._lock:
-            rows = self._db.execute(
-                "SELECT doc FROM poses p WHERE site = ? AND rowid = (SELECT MAX(rowid) FROM poses "
-                "q WHERE q.site = p.site AND q.entity_id = p.entity_id)",
-                (site,),
-            ).fetchall()
+            try:
+                rows = self._db.execute(
+                    "SELECT doc FROM latest_poses WHERE site = ?", (site,)
+                ).fetchall()
+            except sqlite3.OperationalError:  # no such table, and it cannot be made
+                sql = _LATEST_OF_HISTORY.format(where="WHERE site = ?")
+                rows = [(r[3],) for r in self._db.execute(sql, (site,)).fetchall()]
         return [json.loads(doc) for (doc,) in rows]
 
     def prune_history(self, older_than: float) -> int:
         """Delete poses with ``t_update < older_than``; returns how many went."""
-        with self._lock:
+        with self._lock, self._db:
+            self._db.execute("BEGIN")
             cur = self._db.execute("DELETE FROM poses WHERE t_update < ?", (older_than,))
+            self._db.execute("DELETE FROM latest_poses WHERE t_update < ?", (older_than,))
             return cur.rowcount
 
     # ------------------------------------------------------------ snapshots
@@ -233,6 +267,20 @@ class Store:
                 self._db.execute(
                     "DELETE FROM snapshots WHERE site = ? AND entity_key = ?", (site, entity_key)
                 )
+
+
+def _migrate(db: sqlite3.Connection) -> None:
+    """Bring a database of an older version up to :data:`_SCHEMA_VERSION` (one pass over the
+    history for ``latest_poses``), in one transaction."""
+    if db.execute("PRAGMA user_version").fetchone()[0] >= _SCHEMA_VERSION:
+        return
+    with db:
+        db.execute("BEGIN")
+        db.execute(
+            "INSERT OR REPLACE INTO latest_poses (site, entity_id, t_update, doc) "
+            + _LATEST_OF_HISTORY.format(where="")
+        )
+        db.execute(f"PRAGMA user_version = {_SCHEMA_VERSION}")
 
 
 class DataDirInUse(RuntimeError):
