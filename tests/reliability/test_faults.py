@@ -86,7 +86,7 @@ def test_kill9_mid_stream_then_restart_loses_at_most_a_second_and_resumes_warm(
         with svc.client() as http:
             assert http.get(f"/api/v1/sites/{SITE}").json() == site_before
             hist = http.get(
-                f"/api/v1/sites/{SITE}/entities/agv-a/history", params={"limit": 100000}
+                f"/api/v1/sites/{SITE}/entities/agv-a/history", params={"limit": 10_000}
             ).json()
             stored = [p["t_update"] for p in hist if p["t_update"] <= killed_at]
             gap_s = killed_at - max(stored)
@@ -246,7 +246,7 @@ def test_sqlite_locked_then_released_keeps_ingesting_and_writes_the_backlog(
                 locker.close()
             wait_for(lambda: _storage_state(http)[0], timeout=30)
             hist = http.get(
-                "/api/v1/sites/lab/entities/box/history", params={"limit": 100000}
+                "/api/v1/sites/lab/entities/box/history", params={"limit": 10_000}
             ).json()
             seqs = {p["source_seq"] for p in hist}
             published = metric_samples(

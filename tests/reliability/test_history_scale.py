@@ -1,5 +1,5 @@
-"""A long pose history against a real ``rfidloc serve``: start-up and site replacement
-stay cheap however many rows are stored.
+"""A long pose history against a real ``rfidloc serve``: start-up, site replacement and
+history requests stay cheap however many rows are stored.
 
 The newest pose of every entity comes from the ``latest_poses`` table (O(entities)); it
 came from a correlated subquery over the history, whose cost grew with the square of the
@@ -8,6 +8,7 @@ history (71,093 rows: 245 s before the service answered HTTP).
 
 from __future__ import annotations
 
+import json
 import sqlite3
 import statistics
 import time
@@ -129,3 +130,25 @@ def test_start_up_and_site_put_do_not_grow_with_the_history(
     # within 5x (the quadratic query took minutes at 71,093 rows, hours at a million)
     assert ready_big < 3.0 * ready_small, figures
     assert put_big < 5.0 * put_small, figures
+
+
+@pytest.mark.slow
+def test_history_is_bounded_and_streamed(
+    measured: tuple[dict[int, tuple[float, float]], Service],
+) -> None:
+    _, svc = measured
+    path = "/api/v1/sites/lab/entities/box/history"
+    with svc.client() as http:
+        over = http.get(path, params={"limit": 10_001})
+        assert over.status_code == 422 and "limit" in over.json()["detail"]
+        assert "RFIDLOC_HISTORY_LIMIT_MAX" in over.json()["detail"]
+        with http.stream("GET", path, params={"limit": 10_000}) as r:
+            assert r.status_code == 200 and "content-length" not in r.headers
+            assert r.headers["transfer-encoding"] == "chunked"
+            rows = json.loads(r.read())
+        seqs = [p["source_seq"] for p in rows]
+        newest = max(i for i in range(BIG) if ENTITIES[i % 3] == "box")
+        assert len(rows) == 10_000 and seqs[-1] == newest and seqs == sorted(seqs)
+        csv_text = http.get(path, params={"limit": 2_500, "format": "csv"}).text
+        lines = csv_text.splitlines()
+        assert lines[0].startswith("t_update,") and len(lines) == 2_501

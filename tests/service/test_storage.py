@@ -90,3 +90,17 @@ def test_a_database_of_the_previous_version_gets_its_latest_poses_once(tmp_path:
     store.close()
     with sqlite3.connect(path) as db:  # filled once: the version says so
         assert db.execute("PRAGMA user_version").fetchone()[0] >= 1
+
+
+def test_history_streams_in_chunks_the_same_rows_as_one_query(tmp_path: Path) -> None:
+    store = Store(tmp_path / "db.sqlite3")
+    ties = [_pose("a", float(t // 2)) for t in range(20)]  # two rows per t_update
+    store.append_poses([*ties, _pose("b", 1.0)])
+    for limit, t_from in [(1000, None), (7, None), (1, None), (5, 3.0), (50, 8.5)]:
+        whole = [json.dumps(p) for p in store.history("lab", "a", t_from=t_from, limit=limit)]
+        stream = store.history_json("lab", "a", t_from=t_from, limit=limit, chunk=3)
+        first = next(stream, [])
+        store.append_poses([_pose("a", 99.0)])  # appended while streaming: not in the answer
+        rows = [json.dumps(json.loads(d)) for d in first + [d for c in stream for d in c]]
+        assert rows == whole[: len(rows)] and len(rows) == min(limit, len(whole)), (limit, t_from)
+    store.close()

@@ -14,7 +14,7 @@ clients measure an older commit side by side.
 - ``ws-subscribe``: ``--clients`` WebSocket clients send ``subscribe`` messages as fast as
   they can (each answered by a snapshot).
 - ``history``: ``--clients`` threads GET ``--rows`` poses of one entity's history, in a
-  loop, from a history of ``--rows`` rows written before the start.
+  loop, from a history of ``--rows`` rows written once the service runs.
 - ``latest``: no service; for each of ``--rows`` (comma-separated) a history of that many
   rows over the site's robots and objects, and the seconds of reading every entity's newest
   pose with ``Store.latest_poses`` and with the correlated subquery it replaced
@@ -146,7 +146,11 @@ def flood_history(url: str, clients: int, entity: str, rows: int) -> Callable[[]
     def work(stop: threading.Event, count: Counter) -> None:
         with httpx.Client(timeout=120, headers=READ) as client:
             while not stop.is_set():
-                r = client.get(path, params={"limit": rows})
+                try:
+                    r = client.get(path, params={"limit": rows})
+                except httpx.HTTPError as exc:
+                    count(type(exc).__name__, 1)
+                    continue
                 count(str(r.status_code), 1)
                 count("bytes", len(r.content))
                 count("poses", len(r.json()) if r.status_code == 200 else 0)
@@ -197,14 +201,18 @@ def flood_websockets(url: str, clients: int, subscribe: bool) -> Callable[[], An
     return finish
 
 
-def _flood(kind: str, url: str, clients: int, rows: int, stop: Any, results: Any) -> None:
-    """The clients of ``kind`` until ``stop`` is set; their counts go to ``results``."""
+def _flood(
+    kind: str, url: str, clients: int, rows: int, started: Any, stop: Any, results: Any
+) -> None:
+    """The clients of ``kind`` (``started`` set once they run) until ``stop`` is set; their
+    counts go to ``results``."""
     if kind == "bodies":
         finish = flood_bodies(url, clients)
     elif kind == "history":
         finish = flood_history(url, clients, "pallet-a", rows)
     else:
         finish = flood_websockets(url, clients, kind == "ws-subscribe")
+    started.set()
     stop.wait()
     results.put(finish())
 
@@ -255,8 +263,6 @@ def run(kind: str, args: argparse.Namespace) -> dict[str, Any]:
         for item in args.env:
             key, _, value = item.partition("=")
             env[key] = value
-        if kind == "history":
-            write_history(tmp / "db.sqlite3", ["pallet-a"], args.rows)
         if kind == "startup":
             doc = load_scenario("warehouse-demo").site
             write_history(tmp / "db.sqlite3", [e for _, e in doc.estimator_entities()], args.rows)
@@ -266,15 +272,20 @@ def run(kind: str, args: argparse.Namespace) -> dict[str, Any]:
         try:
             svc.start(timeout=120)
             assert svc.proc is not None
+            if kind == "history":  # once running: an older tree's start-up would read it all
+                write_history(tmp / "db.sqlite3", ["pallet-a"], args.rows)
             idle = probe_health(svc.url, args.idle)
             rss_before = rss_kib(svc.proc.pid)
             ctx = multiprocessing.get_context("spawn")
-            stop, results = ctx.Event(), ctx.Queue()
+            started, stop, results = ctx.Event(), ctx.Event(), ctx.Queue()
             clients_proc = ctx.Process(
-                target=_flood, args=(kind, svc.url, args.clients, args.rows, stop, results)
+                target=_flood,
+                args=(kind, svc.url, args.clients, args.rows, started, stop, results),
             )
             clients_proc.start()  # its own process: the probe shares no GIL with the clients
             try:
+                if not started.wait(120):
+                    raise RuntimeError("the clients' process did not start")
                 time.sleep(args.settle)
                 loaded = probe_health(svc.url, args.duration)
                 rss_during = rss_kib(svc.proc.pid)
@@ -282,7 +293,7 @@ def run(kind: str, args: argparse.Namespace) -> dict[str, Any]:
                 stop.set()
                 clients = results.get(timeout=120)
                 clients_proc.join(timeout=60)
-            metrics = httpx.get(f"{svc.url}/metrics").text
+            metrics = httpx.get(f"{svc.url}/metrics", timeout=HEALTH_TIMEOUT_S * 4).text
         finally:
             svc.stop()
     refused = [ln for ln in metrics.splitlines() if ln.startswith("rfidloc_requests_refused_total")]
@@ -361,7 +372,8 @@ def _startup(svc: Service, rows: int, service_path: str | None) -> dict[str, Any
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("kind", choices=["bodies", "ws-idle", "ws-subscribe", "history", "startup"])
+    kinds = ["bodies", "ws-idle", "ws-subscribe", "history", "startup", "latest"]
+    ap.add_argument("kind", choices=kinds)
     ap.add_argument("--clients", type=int, default=16)
     ap.add_argument("--duration", type=float, default=10.0, help="probe seconds under load")
     ap.add_argument("--idle", type=float, default=3.0, help="probe seconds before the load")

@@ -62,6 +62,9 @@ class ServiceSettings(BaseSettings):
     max_age_s: float = Field(60.0, ge=0, description="older rounds are stale (0: off)")
     max_future_s: float = Field(5.0, ge=0, description="rounds further ahead are future")
     history_retention_s: float = Field(7 * 24 * 3600.0, gt=0)
+    history_limit_max: int = Field(
+        10_000, ge=1, description="largest limit of one history request (more: page by time)"
+    )
     snapshot_interval_s: float = Field(30.0, ge=0, description="0: only at shutdown")
     workers: int = Field(2, ge=1, le=64)
     ingress_max: int = Field(10_000, ge=1)

@@ -15,11 +15,12 @@ import contextlib
 import fcntl
 import json
 import logging
+import math
 import os
 import sqlite3
 import threading
 import time
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Iterator, Sequence
 from pathlib import Path
 from typing import Any, Literal
 
@@ -56,6 +57,9 @@ CREATE TABLE IF NOT EXISTS latest_poses (
     PRIMARY KEY (site, entity_id)
 );
 """
+
+HISTORY_CHUNK = 1000
+"""Rows of history read under the store's lock at a time (:meth:`Store.history_json`)."""
 
 _SCHEMA_VERSION = 1
 """``PRAGMA user_version``: 1 since ``latest_poses`` (filled from the history once, when a
@@ -187,7 +191,13 @@ class Store:
                 )
         return len(rows)
 
-    def history(
+    def history(self, site: str, entity_id: str, **window: Any) -> list[dict[str, Any]]:
+        """Poses of one entity with ``t_from <= t_update <= t_to``, oldest first (the newest
+        ``limit`` of them; the window arguments of :meth:`history_json`), parsed."""
+        chunks = self.history_json(site, entity_id, **window)
+        return [json.loads(doc) for chunk in chunks for doc in chunk]
+
+    def history_json(
         self,
         site: str,
         entity_id: str,
@@ -195,21 +205,53 @@ class Store:
         t_from: float | None = None,
         t_to: float | None = None,
         limit: int = 1000,
-    ) -> list[dict[str, Any]]:
-        """Poses of one entity with ``t_from <= t_update <= t_to``, oldest first."""
-        sql = "SELECT doc FROM poses WHERE site = ? AND entity_id = ?"
+        chunk: int = HISTORY_CHUNK,
+    ) -> Iterator[list[str]]:
+        """:meth:`history` as the stored JSON texts, ``chunk`` rows at a time, each chunk
+        one short query under the lock: a long answer streams without holding the database
+        from the writers, and rows appended meanwhile are not in it. The window is read at
+        the call (a failing database raises here, not while the answer streams)."""
+        where = "site = ? AND entity_id = ?"
         args: list[Any] = [site, entity_id]
         if t_from is not None:
-            sql += " AND t_update >= ?"
+            where += " AND t_update >= ?"
             args.append(t_from)
         if t_to is not None:
-            sql += " AND t_update <= ?"
+            where += " AND t_update <= ?"
             args.append(t_to)
-        sql += " ORDER BY t_update DESC, rowid DESC LIMIT ?"
-        args.append(limit)
-        with self._lock:
-            rows = self._db.execute(sql, args).fetchall()
-        return [json.loads(doc) for (doc,) in reversed(rows)]
+        newest_first = f"SELECT t_update, rowid FROM poses WHERE {where} " + (
+            "ORDER BY t_update DESC, rowid DESC LIMIT 1 OFFSET ?"
+        )
+        with self._lock:  # the window, now: from the limit-th newest row to the newest one
+            last = self._db.execute(newest_first, [*args, 0]).fetchone()
+            first = self._db.execute(newest_first, [*args, limit - 1]).fetchone()
+        if last is None:
+            return iter(())
+        after = (-math.inf, -1) if first is None else (first[0], first[1] - 1)
+        return self._pages(where, args, after, (last[0], last[1]), chunk)
+
+    def _pages(
+        self,
+        where: str,
+        args: list[Any],
+        after: tuple[float, int],
+        last: tuple[float, int],
+        chunk: int,
+    ) -> Iterator[list[str]]:
+        """The docs with ``after < (t_update, rowid) <= last``, in that order, by chunks."""
+        page = (
+            f"SELECT t_update, rowid, doc FROM poses WHERE {where} AND t_update >= ? "
+            "AND (t_update > ? OR rowid > ?) AND (t_update < ? OR (t_update = ? AND rowid <= ?)) "
+            "ORDER BY t_update, rowid LIMIT ?"
+        )
+        while True:
+            bound = [after[0], after[0], after[1], last[0], last[0], last[1], chunk]
+            with self._lock:
+                rows = self._db.execute(page, [*args, *bound]).fetchall()
+            if not rows:
+                return
+            yield [doc for _, _, doc in rows]
+            after = (rows[-1][0], rows[-1][1])
 
     def latest_poses(self, site: str) -> list[dict[str, Any]]:
         """The newest stored pose of every entity of a site: O(entities), whatever the length

@@ -6,12 +6,13 @@ import csv
 import io
 import json
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from datetime import UTC, datetime
 from typing import Annotated, Any, Literal
 
-from fastapi import APIRouter, HTTPException, Query, Request, Response, status
+from fastapi import APIRouter, HTTPException, Query, Request, status
 from fastapi.concurrency import run_in_threadpool
+from fastapi.responses import StreamingResponse
 from pydantic import TypeAdapter
 
 from rfidloc import wire
@@ -177,15 +178,29 @@ def history(
     entity_id: str,
     from_: Annotated[str | None, Query(alias="from", description="unix s or ISO 8601")] = None,
     to: Annotated[str | None, Query(description="unix s or ISO 8601")] = None,
-    limit: Annotated[int, Query(ge=1, le=100_000)] = 1000,
+    limit: Annotated[
+        int,
+        Query(
+            ge=1,
+            description="the newest this many poses of [from, to]; at most "
+            "RFIDLOC_HISTORY_LIMIT_MAX (default 10,000) per request: page with from and to",
+        ),
+    ] = 1000,
     format: Annotated[Literal["json", "csv"], Query()] = "json",
 ) -> Any:
-    """Stored poses of one entity, oldest first (``t_update`` in [from, to])."""
+    """Stored poses of one entity, oldest first (``t_update`` in [from, to]), streamed."""
     assert state.engine is not None
+    most = state.settings.history_limit_max
+    if limit > most:
+        raise HTTPException(
+            status.HTTP_422_UNPROCESSABLE_CONTENT,
+            f"limit: at most {most:,} poses per request (RFIDLOC_HISTORY_LIMIT_MAX); "
+            "page with from and to",
+        )
     if not (state.engine.settings.mirror_poses and runtime.is_foreign(entity_id)):
         _slots(runtime, entity_id, None)  # 404 for an unknown entity, 421 for another's
     state.engine.flush_history()
-    rows = state.engine.store.history(
+    chunks = state.engine.store.history_json(
         runtime.site.name,
         entity_id,
         t_from=parse_time(from_, "from"),
@@ -193,12 +208,31 @@ def history(
         limit=limit,
     )
     if format == "csv":
-        buf = io.StringIO()
-        writer = csv.DictWriter(buf, fieldnames=_CSV_FIELDS, extrasaction="ignore")
-        writer.writeheader()
-        writer.writerows(rows)
-        return Response(buf.getvalue(), media_type="text/csv")
-    return rows
+        return StreamingResponse(_csv_lines(chunks), media_type="text/csv")
+    return StreamingResponse(_json_array(chunks), media_type="application/json")
+
+
+def _json_array(chunks: Iterator[list[str]]) -> Iterator[str]:
+    """``[doc,doc,...]`` from chunks of stored pose JSON, as they come (not parsed again)."""
+    yield "["
+    sep = ""
+    for docs in chunks:
+        yield sep + ",".join(docs)
+        sep = ","
+    yield "]"
+
+
+def _csv_lines(chunks: Iterator[list[str]]) -> Iterator[str]:
+    """The CSV header, then one chunk of rows at a time."""
+    buf = io.StringIO()
+    writer = csv.DictWriter(buf, fieldnames=_CSV_FIELDS, extrasaction="ignore")
+    writer.writeheader()
+    for docs in chunks:
+        writer.writerows(json.loads(doc) for doc in docs)
+        yield buf.getvalue()
+        buf.seek(0)
+        buf.truncate()
+    yield buf.getvalue()
 
 
 @router.get(
