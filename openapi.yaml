@@ -19,13 +19,20 @@ paths:
               schema:
                 $ref: '#/components/schemas/Health'
         '400':
-          description: Bad request (the body could not be parsed)
+          description: 'Bad request: a body that does not parse, or a Host not answered
+            here'
           content:
             application/json:
               schema:
                 $ref: '#/components/schemas/Problem'
         '401':
           description: Missing or wrong bearer token
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '403':
+          description: A browser Origin that may not change state here (RFIDLOC_CORS_ORIGINS)
           content:
             application/json:
               schema:
@@ -73,13 +80,20 @@ paths:
               schema:
                 $ref: '#/components/schemas/Ready'
         '400':
-          description: Bad request (the body could not be parsed)
+          description: 'Bad request: a body that does not parse, or a Host not answered
+            here'
           content:
             application/json:
               schema:
                 $ref: '#/components/schemas/Problem'
         '401':
           description: Missing or wrong bearer token
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '403':
+          description: A browser Origin that may not change state here (RFIDLOC_CORS_ORIGINS)
           content:
             application/json:
               schema:
@@ -123,13 +137,20 @@ paths:
               schema:
                 $ref: '#/components/schemas/SiteList'
         '400':
-          description: Bad request (the body could not be parsed)
+          description: 'Bad request: a body that does not parse, or a Host not answered
+            here'
           content:
             application/json:
               schema:
                 $ref: '#/components/schemas/Problem'
         '401':
           description: Missing or wrong bearer token
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '403':
+          description: A browser Origin that may not change state here (RFIDLOC_CORS_ORIGINS)
           content:
             application/json:
               schema:
@@ -180,13 +201,20 @@ paths:
               schema:
                 $ref: '#/components/schemas/Site'
         '400':
-          description: Bad request (the body could not be parsed)
+          description: 'Bad request: a body that does not parse, or a Host not answered
+            here'
           content:
             application/json:
               schema:
                 $ref: '#/components/schemas/Problem'
         '401':
           description: Missing or wrong bearer token
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '403':
+          description: A browser Origin that may not change state here (RFIDLOC_CORS_ORIGINS)
           content:
             application/json:
               schema:
@@ -246,7 +274,8 @@ paths:
               schema:
                 $ref: '#/components/schemas/SitePut'
         '400':
-          description: Bad request (the body could not be parsed)
+          description: 'Bad request: a body that does not parse, or a Host not answered
+            here'
           content:
             application/json:
               schema:
@@ -257,6 +286,12 @@ paths:
               schema:
                 $ref: '#/components/schemas/Problem'
           description: Unauthorized
+        '403':
+          description: A browser Origin that may not change state here (RFIDLOC_CORS_ORIGINS)
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
         '404':
           description: Unknown site, entity or path
           content:
@@ -301,7 +336,8 @@ paths:
         '204':
           description: Successful Response
         '400':
-          description: Bad request (the body could not be parsed)
+          description: 'Bad request: a body that does not parse, or a Host not answered
+            here'
           content:
             application/json:
               schema:
@@ -312,6 +348,12 @@ paths:
               schema:
                 $ref: '#/components/schemas/Problem'
           description: Unauthorized
+        '403':
+          description: A browser Origin that may not change state here (RFIDLOC_CORS_ORIGINS)
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
         '404':
           content:
             application/json:
@@ -364,7 +406,8 @@ paths:
               schema:
                 $ref: '#/components/schemas/EntityList'
         '400':
-          description: Bad request (the body could not be parsed)
+          description: 'Bad request: a body that does not parse, or a Host not answered
+            here'
           content:
             application/json:
               schema:
@@ -375,6 +418,12 @@ paths:
               schema:
                 $ref: '#/components/schemas/Problem'
           description: Unauthorized
+        '403':
+          description: A browser Origin that may not change state here (RFIDLOC_CORS_ORIGINS)
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
         '404':
           content:
             application/json:
@@ -452,13 +501,20 @@ paths:
                   $ref: '#/components/schemas/PoseMessage'
                 title: Response Latest Poses Api V1 Sites  Site  Poses Get
         '400':
-          description: Bad request (the body could not be parsed)
+          description: 'Bad request: a body that does not parse, or a Host not answered
+            here'
           content:
             application/json:
               schema:
                 $ref: '#/components/schemas/Problem'
         '401':
           description: Missing or wrong bearer token
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '403':
+          description: A browser Origin that may not change state here (RFIDLOC_CORS_ORIGINS)
           content:
             application/json:
               schema:
@@ -515,7 +571,8 @@ paths:
               schema:
                 $ref: '#/components/schemas/PoseMessage'
         '400':
-          description: Bad request (the body could not be parsed)
+          description: 'Bad request: a body that does not parse, or a Host not answered
+            here'
           content:
             application/json:
               schema:
@@ -526,6 +583,12 @@ paths:
               schema:
                 $ref: '#/components/schemas/Problem'
           description: Unauthorized
+        '403':
+          description: A browser Origin that may not change state here (RFIDLOC_CORS_ORIGINS)
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
         '404':
           content:
             application/json:
@@ -573,8 +636,12 @@ paths:
       tags:
       - entities
       summary: History
-      description: Stored poses of one entity, oldest first (``t_update`` in [from,
-        to]).
+      description: 'Poses of one entity, oldest first (``t_update`` in [from, to]),
+        the newest ``limit``
+
+        of those stored in SQLite and those computed but not written yet (a read writes
+
+        nothing), streamed as they are read.'
       operationId: history_api_v1_sites__site__entities__entity_id__history_get
       parameters:
       - name: entity_id
@@ -614,10 +681,13 @@ paths:
         required: false
         schema:
           type: integer
-          maximum: 100000
           minimum: 1
+          description: 'the newest this many poses of [from, to]; at most RFIDLOC_HISTORY_LIMIT_MAX
+            (default 10,000) per request: page with from and to'
           default: 1000
           title: Limit
+        description: 'the newest this many poses of [from, to]; at most RFIDLOC_HISTORY_LIMIT_MAX
+          (default 10,000) per request: page with from and to'
       - name: format
         in: query
         required: false
@@ -641,7 +711,8 @@ paths:
                   Get
             text/csv: {}
         '400':
-          description: Bad request (the body could not be parsed)
+          description: 'Bad request: a body that does not parse, or a Host not answered
+            here'
           content:
             application/json:
               schema:
@@ -652,6 +723,12 @@ paths:
               schema:
                 $ref: '#/components/schemas/Problem'
           description: Unauthorized
+        '403':
+          description: A browser Origin that may not change state here (RFIDLOC_CORS_ORIGINS)
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
         '404':
           content:
             application/json:
@@ -733,15 +810,13 @@ paths:
         required: false
         schema:
           anyOf:
-          - enum:
-            - hf_mcl
-            - uhf_tag_pf
-            - map_match
-            type: string
+          - type: string
           - type: 'null'
-          description: which estimator of the entity (a robot may run two)
+          description: 'which estimator of the entity (a robot may run two): a registered
+            estimator kind (hf_mcl, uhf_tag_pf, map_match)'
           title: Estimator
-        description: which estimator of the entity (a robot may run two)
+        description: 'which estimator of the entity (a robot may run two): a registered
+          estimator kind (hf_mcl, uhf_tag_pf, map_match)'
       responses:
         '200':
           description: Successful Response
@@ -750,7 +825,8 @@ paths:
               schema:
                 $ref: '#/components/schemas/Particles'
         '400':
-          description: Bad request (the body could not be parsed)
+          description: 'Bad request: a body that does not parse, or a Host not answered
+            here'
           content:
             application/json:
               schema:
@@ -761,6 +837,12 @@ paths:
               schema:
                 $ref: '#/components/schemas/Problem'
           description: Unauthorized
+        '403':
+          description: A browser Origin that may not change state here (RFIDLOC_CORS_ORIGINS)
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
         '404':
           content:
             application/json:
@@ -828,15 +910,13 @@ paths:
         required: false
         schema:
           anyOf:
-          - enum:
-            - hf_mcl
-            - uhf_tag_pf
-            - map_match
-            type: string
+          - type: string
           - type: 'null'
-          description: which estimator of the entity (a robot may run two)
+          description: 'which estimator of the entity (a robot may run two): a registered
+            estimator kind (hf_mcl, uhf_tag_pf, map_match)'
           title: Estimator
-        description: which estimator of the entity (a robot may run two)
+        description: 'which estimator of the entity (a robot may run two): a registered
+          estimator kind (hf_mcl, uhf_tag_pf, map_match)'
       requestBody:
         required: true
         content:
@@ -855,7 +935,8 @@ paths:
                 title: Response Initial Pose Api V1 Sites  Site  Entities  Entity
                   Id  Initial Pose Post
         '400':
-          description: Bad request (the body could not be parsed)
+          description: 'Bad request: a body that does not parse, or a Host not answered
+            here'
           content:
             application/json:
               schema:
@@ -866,6 +947,12 @@ paths:
               schema:
                 $ref: '#/components/schemas/Problem'
           description: Unauthorized
+        '403':
+          description: A browser Origin that may not change state here (RFIDLOC_CORS_ORIGINS)
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
         '404':
           content:
             application/json:
@@ -934,15 +1021,13 @@ paths:
         required: false
         schema:
           anyOf:
-          - enum:
-            - hf_mcl
-            - uhf_tag_pf
-            - map_match
-            type: string
+          - type: string
           - type: 'null'
-          description: which estimator of the entity (a robot may run two)
+          description: 'which estimator of the entity (a robot may run two): a registered
+            estimator kind (hf_mcl, uhf_tag_pf, map_match)'
           title: Estimator
-        description: which estimator of the entity (a robot may run two)
+        description: 'which estimator of the entity (a robot may run two): a registered
+          estimator kind (hf_mcl, uhf_tag_pf, map_match)'
       responses:
         '200':
           description: Successful Response
@@ -955,7 +1040,8 @@ paths:
                 title: Response Relocalise Api V1 Sites  Site  Entities  Entity Id  Relocalise
                   Post
         '400':
-          description: Bad request (the body could not be parsed)
+          description: 'Bad request: a body that does not parse, or a Host not answered
+            here'
           content:
             application/json:
               schema:
@@ -966,6 +1052,12 @@ paths:
               schema:
                 $ref: '#/components/schemas/Problem'
           description: Unauthorized
+        '403':
+          description: A browser Origin that may not change state here (RFIDLOC_CORS_ORIGINS)
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
         '404':
           content:
             application/json:
@@ -1033,15 +1125,13 @@ paths:
         required: false
         schema:
           anyOf:
-          - enum:
-            - hf_mcl
-            - uhf_tag_pf
-            - map_match
-            type: string
+          - type: string
           - type: 'null'
-          description: which estimator of the entity (a robot may run two)
+          description: 'which estimator of the entity (a robot may run two): a registered
+            estimator kind (hf_mcl, uhf_tag_pf, map_match)'
           title: Estimator
-        description: which estimator of the entity (a robot may run two)
+        description: 'which estimator of the entity (a robot may run two): a registered
+          estimator kind (hf_mcl, uhf_tag_pf, map_match)'
       responses:
         '200':
           description: Successful Response
@@ -1054,7 +1144,8 @@ paths:
                 title: Response Reset Api V1 Sites  Site  Entities  Entity Id  Reset
                   Post
         '400':
-          description: Bad request (the body could not be parsed)
+          description: 'Bad request: a body that does not parse, or a Host not answered
+            here'
           content:
             application/json:
               schema:
@@ -1065,6 +1156,12 @@ paths:
               schema:
                 $ref: '#/components/schemas/Problem'
           description: Unauthorized
+        '403':
+          description: A browser Origin that may not change state here (RFIDLOC_CORS_ORIGINS)
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
         '404':
           content:
             application/json:
@@ -1139,7 +1236,8 @@ paths:
                 title: Response Robot Tags Api V1 Sites  Site  Robots  Robot Id  Tags
                   Get
         '400':
-          description: Bad request (the body could not be parsed)
+          description: 'Bad request: a body that does not parse, or a Host not answered
+            here'
           content:
             application/json:
               schema:
@@ -1150,6 +1248,12 @@ paths:
               schema:
                 $ref: '#/components/schemas/Problem'
           description: Unauthorized
+        '403':
+          description: A browser Origin that may not change state here (RFIDLOC_CORS_ORIGINS)
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
         '404':
           content:
             application/json:
@@ -1226,7 +1330,8 @@ paths:
               schema:
                 $ref: '#/components/schemas/PoseMessage'
         '400':
-          description: Bad request (the body could not be parsed)
+          description: 'Bad request: a body that does not parse, or a Host not answered
+            here'
           content:
             application/json:
               schema:
@@ -1237,6 +1342,12 @@ paths:
               schema:
                 $ref: '#/components/schemas/Problem'
           description: Unauthorized
+        '403':
+          description: A browser Origin that may not change state here (RFIDLOC_CORS_ORIGINS)
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
         '404':
           content:
             application/json:
@@ -1301,7 +1412,8 @@ paths:
               schema:
                 $ref: '#/components/schemas/ReadsAccepted'
         '400':
-          description: Bad request (the body could not be parsed)
+          description: 'Bad request: a body that does not parse, or a Host not answered
+            here'
           content:
             application/json:
               schema:
@@ -1312,6 +1424,12 @@ paths:
               schema:
                 $ref: '#/components/schemas/Problem'
           description: Unauthorized
+        '403':
+          description: A browser Origin that may not change state here (RFIDLOC_CORS_ORIGINS)
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
         '404':
           content:
             application/json:
@@ -1360,13 +1478,20 @@ paths:
           content:
             text/plain; version=1.0.0; charset=utf-8: {}
         '400':
-          description: Bad request (the body could not be parsed)
+          description: 'Bad request: a body that does not parse, or a Host not answered
+            here'
           content:
             application/json:
               schema:
                 $ref: '#/components/schemas/Problem'
         '401':
           description: Missing or wrong bearer token
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '403':
+          description: A browser Origin that may not change state here (RFIDLOC_CORS_ORIGINS)
           content:
             application/json:
               schema:
@@ -1533,11 +1658,8 @@ components:
       properties:
         kind:
           type: string
-          enum:
-          - hf_mcl
-          - uhf_tag_pf
-          - map_match
           title: Kind
+          description: an estimator kind (rfidloc.estimation)
         variant:
           type: string
           title: Variant
@@ -2131,6 +2253,16 @@ components:
           - type: 'null'
           title: Storage Error
           description: the last SQLite failure, if failing
+        storage_mode:
+          type: string
+          enum:
+          - read-write
+          - read-only
+          - memory
+          title: Storage Mode
+          description: 'how the database opened: read-only (or memory) when it could
+            not be written at start-up (a full disk); the service then runs in memory'
+          default: read-write
         sites:
           items:
             type: string
@@ -2420,11 +2552,8 @@ components:
           title: Name
         kind:
           type: string
-          enum:
-          - hf_mcl
-          - uhf_tag_pf
-          - map_match
           title: Kind
+          description: an estimator kind (rfidloc.estimation)
         params:
           additionalProperties: true
           type: object

@@ -91,7 +91,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
     except ValidationError as exc:
         print(f"rfidloc serve: {settings_error(exc)}", file=sys.stderr)
         return 2
-    from rfidloc.service.adapters import resolve_site
+    from rfidloc.estimation import resolve_site
     from rfidloc.sites import load_site
 
     for path in settings.site_files:

@@ -111,7 +111,7 @@ def _threads(n: int, work: Callable[[threading.Event, Counter], None]) -> Callab
 
 def big_site_document(n_bytes: int) -> bytes:
     """A site document of about ``n_bytes`` bytes: many readers, valid field by field."""
-    readers = []
+    readers: list[dict[str, Any]] = []
     size = 0
     while size < n_bytes - 200:
         reader = {"id": f"r{len(readers)}", "antennas": [{"port": 1, "pose": {"x": 1.5}}]}

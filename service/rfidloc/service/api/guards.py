@@ -95,9 +95,11 @@ class RequestGuard:
         if scope["type"] not in ("http", "websocket"):
             await self.app(scope, receive, send)
             return
-        hosts = [bytes(v).decode("latin-1") for k, v in scope.get("headers", ()) if k == b"host"]
+        hosts: list[str | None] = [
+            bytes(v).decode("latin-1") for k, v in scope.get("headers", ()) if k == b"host"
+        ]
         host = hosts[0] if hosts else None
-        if not all(self.host_allowed(h) for h in hosts or [None]):
+        if not all(self.host_allowed(h) for h in (hosts or [None])):
             self.metrics.refused.labels(reason="host").inc()
             await refuse(
                 scope,
