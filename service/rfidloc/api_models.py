@@ -6,11 +6,11 @@ the estimation core (no scipy).
 
 from __future__ import annotations
 
-from typing import Literal
+from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
-from rfidloc.wire import DropReason
+from rfidloc.wire import DropReason, EntityKind, Identifier
 
 
 class _Body(BaseModel):
@@ -104,3 +104,26 @@ class ReadsAccepted(_Body):
 
 class Problem(_Body):
     detail: str | list[dict[str, object]] | dict[str, object]
+
+
+WS_MAX_FILTER_ITEMS = 10_000
+"""Most entity ids one WebSocket filter may list."""
+
+
+class WsFilterSpec(_Body):
+    """Which poses a WebSocket client wants: one site (``None``: every site), the entities
+    (``robot``, ``object`` or ``{robot}/tags/{EPC}`` ids) and kinds it lists (empty or
+    ``None``: every one). The query of ``/api/v1/ws`` (comma-separated lists) and the
+    ``subscribe`` message are validated by it; an invalid one changes nothing."""
+
+    site: Identifier | None = None
+    entities: list[Annotated[str, Field(min_length=1, max_length=300)]] | None = Field(
+        None, max_length=WS_MAX_FILTER_ITEMS
+    )
+    kinds: list[EntityKind] | None = Field(None, max_length=3)
+
+
+class WsSubscribe(WsFilterSpec):
+    """The client's message ``{"type": "subscribe", ...}``: omitted keys keep their value."""
+
+    type: Literal["subscribe"]

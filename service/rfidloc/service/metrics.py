@@ -123,6 +123,11 @@ class Metrics:
             ["reason"],
             registry=r,
         )
+        self.ws_client_errors = Counter(
+            "rfidloc_ws_client_errors",
+            "WebSocket clients closed (1011) because serving them failed; logged once a minute",
+            registry=r,
+        )
         self._children: dict[tuple[int, tuple[str, ...]], Any] = {}
 
     def child(self, metric: M, *labels: str) -> M:

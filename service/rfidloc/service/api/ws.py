@@ -6,7 +6,12 @@ Server messages: ``{"type": "snapshot", "poses": [...]}`` first (and after every
 ``{"type": "missed", "poses": n}`` before the next batch when a slow client's bounded buffer
 (``ws_queue_max`` batches) overflowed and ``n`` poses were not sent to it. Client message:
 ``{"type": "subscribe", "site": "...", "entities": [...], "kinds": [...]}`` (omitted keys
-keep their value; empty lists mean everything).
+keep their value; empty lists mean everything), validated by ``api_models.WsSubscribe`` (the
+connection's query by ``WsFilterSpec``): an invalid one is answered by an ``error`` naming the
+field and changes nothing.
+
+Serving one client can never fail the others: a client whose filtering fails is closed
+(1011) and counted in ``rfidloc_ws_client_errors_total``, logged once.
 
 Isolation: the engine's worker threads hand batches to the event loop (coalesced: at most
 one wake-up of the loop is pending, and it offers everything published since), where
@@ -25,18 +30,23 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import json
+import logging
 import threading
 import time
 from dataclasses import dataclass, field
 from typing import Any
 
 from fastapi import APIRouter, WebSocket, WebSocketDisconnect, status
+from pydantic import ValidationError
 
+from rfidloc.api_models import WsFilterSpec, WsSubscribe
 from rfidloc.service.api.deps import ServiceState, ws_read_allowed
 from rfidloc.service.facade import Facade
+from rfidloc.service.metrics import RateLimitedLog
 from rfidloc.service.publication import poses_filtered
 
 router = APIRouter(tags=["ws"])
+log = logging.getLogger(__name__)
 
 CLIENT_QUEUE_MAX = 1000
 """Default buffer of one client, in pose batches (setting ``ws_queue_max``)."""
@@ -49,6 +59,16 @@ class WsFilter:
     site: str | None = None
     entities: set[str] = field(default_factory=set)
     kinds: set[str] = field(default_factory=set)
+
+    def update(self, spec: WsFilterSpec) -> None:
+        """Take the fields ``spec`` sets (a ``subscribe`` leaves the others as they are)."""
+        given = spec.model_fields_set
+        if "site" in given:
+            self.site = spec.site or None
+        if "entities" in given:
+            self.entities = set(spec.entities or ())
+        if "kinds" in given:
+            self.kinds = set(spec.kinds or ())
 
     def apply(self, site: str, poses: list[dict[str, Any]]) -> list[dict[str, Any]]:
         if self.site and site != self.site:
@@ -74,8 +94,24 @@ class Batch:
         return self._json
 
 
-def _csv(value: str | None) -> set[str]:
-    return {v for v in (value or "").split(",") if v}
+def _csv(value: str | None) -> list[str] | None:
+    return [v for v in value.split(",") if v] if value else None
+
+
+def _invalid(exc: ValidationError) -> str:
+    """``field: message; ...`` of a refused filter (the input is not echoed)."""
+    return "; ".join(
+        f"{'.'.join(str(p) for p in e['loc']) or 'message'}: {e['msg']}" for e in exc.errors()
+    )
+
+
+@dataclass
+class _Client:
+    """One connection as the hub sees it."""
+
+    filt: WsFilter
+    queue: asyncio.Queue[tuple[str, Batch]]
+    websocket: WebSocket
 
 
 class _Stuck(Exception):
@@ -114,9 +150,10 @@ class Hub:
     def __init__(self, state: ServiceState, loop: asyncio.AbstractEventLoop) -> None:
         self.state = state
         self.loop = loop
-        self.clients: dict[int, tuple[WsFilter, asyncio.Queue[tuple[str, Batch]]]] = {}
+        self.clients: dict[int, _Client] = {}
         self.missed: dict[int, int] = {}
         """Poses not sent to each client since its last ``missed`` message."""
+        self._log = RateLimitedLog(log, burst=1, period_s=60.0)
         self._pending: list[tuple[str, list[dict[str, Any]]]] = []
         self._scheduled = False
         self._lock = threading.Lock()
@@ -143,18 +180,32 @@ class Hub:
 
     def _offer(self, site: str, poses: list[dict[str, Any]]) -> None:
         shared: dict[tuple[str | None, frozenset[str], frozenset[str]], Batch] = {}
-        for cid, (filt, q) in list(self.clients.items()):
-            key = filt.key()
-            batch = shared.get(key)
-            if batch is None:
-                batch = shared[key] = Batch(filt.apply(site, poses))
+        for cid, client in list(self.clients.items()):
+            try:
+                key = client.filt.key()
+                batch = shared.get(key)
+                if batch is None:
+                    batch = shared[key] = Batch(client.filt.apply(site, poses))
+            except Exception as exc:  # this client's failure, nobody else's
+                self._fail(cid, client, exc)
+                continue
             if not batch.poses:
                 continue
             try:
-                q.put_nowait((site, batch))
+                client.queue.put_nowait((site, batch))
             except asyncio.QueueFull:
                 self.state.metrics.ws_dropped.inc(len(batch.poses))
                 self.missed[cid] = self.missed.get(cid, 0) + len(batch.poses)
+
+    def _fail(self, cid: int, client: _Client, exc: Exception) -> None:
+        """Offer ``client`` nothing more and close it (1011); counted, logged once a minute."""
+        self.clients.pop(cid, None)
+        self.state.metrics.ws_client_errors.inc()
+        self._log.warning("client", "closing a WebSocket client whose filter failed: %r", exc)
+        task = self.loop.create_task(
+            client.websocket.close(status.WS_1011_INTERNAL_ERROR, "serving this client failed")
+        )
+        task.add_done_callback(lambda t: t.cancelled() or t.exception())
 
 
 def _snapshot(state: ServiceState, filt: WsFilter) -> list[dict[str, Any]]:
@@ -181,16 +232,34 @@ async def pose_stream(websocket: WebSocket) -> None:
     if hub is None:
         await websocket.close(code=status.WS_1011_INTERNAL_ERROR, reason="not ready")
         return
+    await _serve(websocket, state, hub)
+
+
+async def _serve(websocket: WebSocket, state: ServiceState, hub: Hub) -> None:
+    """One accepted client: its filter from the query, the snapshot, then the stream."""
     params = websocket.query_params
-    filt = WsFilter(
-        params.get("site") or None, _csv(params.get("entities")), _csv(params.get("kinds"))
-    )
-    queue: asyncio.Queue[tuple[str, Batch]] = asyncio.Queue(state.settings.ws_queue_max)
+    filt = WsFilter()
+    try:
+        filt.update(
+            WsFilterSpec.model_validate(
+                {
+                    "site": params.get("site") or None,
+                    "entities": _csv(params.get("entities")),
+                    "kinds": _csv(params.get("kinds")),
+                }
+            )
+        )
+    except ValidationError as exc:
+        await websocket.accept()
+        await websocket.send_json({"type": "error", "detail": _invalid(exc)})
+        await websocket.close(code=status.WS_1008_POLICY_VIOLATION, reason="invalid filter")
+        return
+    settings = state.settings
+    queue: asyncio.Queue[tuple[str, Batch]] = asyncio.Queue(settings.ws_queue_max)
     await websocket.accept()
     cid = id(queue)
-    hub.clients[cid] = (filt, queue)
+    hub.clients[cid] = _Client(filt, queue, websocket)
     state.metrics.ws_clients.inc()
-    settings = state.settings
     timeout = settings.ws_send_timeout_s
     try:
         snapshot = {"type": "snapshot", "poses": _snapshot(state, filt)}
@@ -247,18 +316,11 @@ async def _receive(
     while True:
         text = await websocket.receive_text()
         try:
-            msg = json.loads(text)
-            if not isinstance(msg, dict) or msg.get("type") != "subscribe":
-                raise ValueError("expected {'type': 'subscribe', ...}")
-            if "site" in msg:
-                filt.site = msg["site"] or None
-            if "entities" in msg:
-                filt.entities = set(msg["entities"] or [])
-            if "kinds" in msg:
-                filt.kinds = set(msg["kinds"] or [])
-        except (ValueError, TypeError) as exc:
-            await websocket.send_json({"type": "error", "detail": str(exc)})
+            msg = WsSubscribe.model_validate_json(text)
+        except ValidationError as exc:
+            await websocket.send_json({"type": "error", "detail": _invalid(exc)})
             continue
+        filt.update(msg)
         while not queue.empty():
             queue.get_nowait()
         await websocket.send_json({"type": "snapshot", "poses": _snapshot(state, filt)})
