@@ -131,6 +131,7 @@ def _run_server(settings: ServiceSettings) -> int:
         # pose streams are small JSON batches at a high rate: compressing each message for
         # each client cost more CPU than anything but decoding (py-spy under the bench load)
         ws_per_message_deflate=False,
+        ws_max_size=settings.ws_max_message_bytes,
     )
     server = uvicorn.Server(config)
     zenoh_where = (

@@ -1,5 +1,6 @@
 """Hostile WebSocket clients against a real ``rfidloc serve``: a malformed ``subscribe`` must
-not blind anybody else.
+not blind anybody else, connections are capped, control messages are rate-limited, and the
+service keeps answering meanwhile.
 
 The probe this reproduces: ``{"type": "subscribe", "site": ["x"]}`` from one read-token
 client made every flush of the pose hub raise ``TypeError: unhashable type: 'list'`` (850
@@ -19,14 +20,19 @@ import pytest
 import websockets
 from conftest import lab_service
 
-from rfidloc.reliability.procs import READ_TOKEN, WRITE, Service, metric_samples
+from rfidloc.reliability.procs import READ_TOKEN, WRITE, Service, metric_samples, wait_for
 
+MAX_CLIENTS = 6
 BOX = ("B0B0001", "B0B0002", "B0B0003")
 
 
 @pytest.fixture(scope="module")
 def svc(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Service]:
     env = {
+        "RFIDLOC_WS_MAX_CLIENTS": str(MAX_CLIENTS),
+        "RFIDLOC_WS_CONTROL_RATE_PER_S": "2",
+        "RFIDLOC_WS_CONTROL_BURST": "5",
+        "RFIDLOC_WS_MAX_MESSAGE_BYTES": "4096",
         "RFIDLOC_ZENOH_ENABLED": "false",
     }
     with lab_service(tmp_path_factory.mktemp("ws-abuse"), env=env) as service:
@@ -89,6 +95,7 @@ def test_a_malformed_subscribe_is_refused_and_blinds_nobody(svc: Service) -> Non
             for msg in bad:
                 await attacker.send(msg if isinstance(msg, str) else json.dumps(msg))
                 errors.append((await _next(attacker, "error"))["detail"])
+                await asyncio.sleep(0.6)  # within the control-message rate
             async with websockets.connect(_url(svc)) as later:  # connected after the attack
                 await _next(later, "snapshot")
                 seq = await asyncio.to_thread(_post_box_round, svc)
@@ -116,3 +123,62 @@ def test_a_bad_filter_in_the_query_is_refused_with_the_field(svc: Service) -> No
     )
     assert msg["type"] == "error" and msg["detail"].startswith("kinds.1") and code == 1008
     assert msg2["detail"].startswith("site") and code2 == 1008
+
+
+def _open_clients(svc: Service) -> float:
+    return metric_samples(httpx.get(f"{svc.url}/metrics").text, "rfidloc_ws_clients")
+
+
+def test_websocket_connections_are_capped_and_counted(svc: Service) -> None:
+    async def run() -> tuple[int | None, str, float]:
+        clients = [await websockets.connect(_url(svc)) for _ in range(MAX_CLIENTS)]
+        try:
+            for ws in clients:
+                await _next(ws, "snapshot")
+            extra = await websockets.connect(_url(svc))
+            code = await _close_code(extra)
+            start = time.monotonic()
+            health = await asyncio.to_thread(httpx.get, f"{svc.url}/api/v1/health")
+            health_s = time.monotonic() - start
+            assert health.status_code == 200
+            await clients.pop().close()
+            await asyncio.to_thread(wait_for, lambda: _open_clients(svc) == MAX_CLIENTS - 1)
+            async with websockets.connect(_url(svc)) as again:  # a place is free again
+                kind = (await _next(again, "snapshot"))["type"]
+        finally:
+            for ws in clients:
+                await ws.close()
+        return code, kind, health_s
+
+    wait_for(lambda: _open_clients(svc) == 0)  # the earlier tests' are gone on its side too
+    before = _refused(svc, "ws_max_clients")
+    code, kind, _ = asyncio.run(run())
+    assert code == 1013 and kind == "snapshot"
+    assert _refused(svc, "ws_max_clients") == before + 1
+
+
+def test_control_messages_are_rate_limited(svc: Service) -> None:
+    async def run() -> tuple[int | None, int | None, str]:
+        async with (
+            websockets.connect(_url(svc)) as flooder,
+            websockets.connect(_url(svc)) as calm,
+        ):
+            await _next(flooder, "snapshot")
+            await _next(calm, "snapshot")
+            msg = json.dumps({"type": "subscribe", "site": "lab"})
+            for _ in range(50):  # a flood: each used to cost a snapshot
+                await flooder.send(msg)
+            flooded = await _close_code(flooder)
+            async with websockets.connect(_url(svc)) as big:
+                await _next(big, "snapshot")
+                await big.send(json.dumps({"type": "subscribe", "entities": ["e" * 200] * 40}))
+                too_big = await _close_code(big)
+            await calm.send(msg)
+            return flooded, too_big, (await _next(calm, "snapshot"))["type"]
+
+    wait_for(lambda: _open_clients(svc) == 0)
+    before = _refused(svc, "ws_control_rate")
+    flooded, too_big, calm = asyncio.run(run())
+    assert flooded == 1008 and too_big == 1009 and calm == "snapshot"
+    assert _refused(svc, "ws_control_rate") == before + 1
+    assert httpx.get(f"{svc.url}/api/v1/health").status_code == 200

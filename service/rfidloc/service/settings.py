@@ -77,6 +77,18 @@ class ServiceSettings(BaseSettings, EngineSettings):
     ws_send_timeout_s: float = Field(
         30.0, gt=0, description="a WebSocket client whose send stays blocked this long is dropped"
     )
+    ws_max_clients: int = Field(
+        256, ge=1, description="open WebSocket connections at most (the next: closed 1013, counted)"
+    )
+    ws_control_rate_per_s: float = Field(
+        2.0, gt=0, description="messages a WebSocket client may send per second (then closed 1008)"
+    )
+    ws_control_burst: int = Field(
+        20, ge=1, description="messages a WebSocket client may send at once, above that rate"
+    )
+    ws_max_message_bytes: int = Field(
+        64 * 1024, ge=256, description="largest message a WebSocket client may send (else 1009)"
+    )
 
     @field_validator("api_token", "read_token")
     @classmethod

@@ -10,7 +10,11 @@ keep their value; empty lists mean everything), validated by ``api_models.WsSubs
 connection's query by ``WsFilterSpec``): an invalid one is answered by an ``error`` naming the
 field and changes nothing.
 
-Serving one client can never fail the others: a client whose filtering fails is closed
+Limits: at most ``ws_max_clients`` connections (the next is closed with 1013 and counted in
+``rfidloc_requests_refused_total{reason="ws_max_clients"}``); a client's messages at most
+``ws_control_rate_per_s`` (burst ``ws_control_burst``; beyond: closed with 1008, counted as
+``reason="ws_control_rate"``), each at most ``ws_max_message_bytes`` (uvicorn closes with
+1009). Serving one client can never fail the others: a client whose filtering fails is closed
 (1011) and counted in ``rfidloc_ws_client_errors_total``, logged once.
 
 Isolation: the engine's worker threads hand batches to the event loop (coalesced: at most
@@ -153,6 +157,8 @@ class Hub:
         self.clients: dict[int, _Client] = {}
         self.missed: dict[int, int] = {}
         """Poses not sent to each client since its last ``missed`` message."""
+        self.connections = 0
+        """Open connections, counted from the handshake (``ws_max_clients``)."""
         self._log = RateLimitedLog(log, burst=1, period_s=60.0)
         self._pending: list[tuple[str, list[dict[str, Any]]]] = []
         self._scheduled = False
@@ -232,7 +238,20 @@ async def pose_stream(websocket: WebSocket) -> None:
     if hub is None:
         await websocket.close(code=status.WS_1011_INTERNAL_ERROR, reason="not ready")
         return
-    await _serve(websocket, state, hub)
+    settings = state.settings
+    if hub.connections >= settings.ws_max_clients:
+        state.metrics.refused.labels(reason="ws_max_clients").inc()
+        await websocket.accept()
+        await websocket.close(
+            code=status.WS_1013_TRY_AGAIN_LATER,
+            reason=f"{settings.ws_max_clients} clients already (RFIDLOC_WS_MAX_CLIENTS)",
+        )
+        return
+    hub.connections += 1
+    try:
+        await _serve(websocket, state, hub)
+    finally:
+        hub.connections -= 1
 
 
 async def _serve(websocket: WebSocket, state: ServiceState, hub: Hub) -> None:
@@ -306,15 +325,42 @@ async def _serve(websocket: WebSocket, state: ServiceState, hub: Hub) -> None:
         state.metrics.ws_clients.dec()
 
 
+class _ControlRate:
+    """A token bucket: ``rate`` messages a second, ``burst`` at once."""
+
+    def __init__(self, rate: float, burst: int) -> None:
+        self.rate, self.burst = rate, float(burst)
+        self.tokens, self.last = float(burst), time.monotonic()
+
+    def take(self) -> bool:
+        now = time.monotonic()
+        self.tokens = min(self.burst, self.tokens + (now - self.last) * self.rate)
+        self.last = now
+        if self.tokens < 1.0:
+            return False
+        self.tokens -= 1.0
+        return True
+
+
 async def _receive(
     websocket: WebSocket,
     state: ServiceState,
     filt: WsFilter,
     queue: asyncio.Queue[tuple[str, Batch]],
 ) -> None:
-    """Handle client messages until the socket closes."""
+    """Handle client messages until the socket closes (or sends them too fast)."""
+    settings = state.settings
+    bucket = _ControlRate(settings.ws_control_rate_per_s, settings.ws_control_burst)
     while True:
         text = await websocket.receive_text()
+        if not bucket.take():  # before any parsing: a flood costs a counter, not snapshots
+            state.metrics.refused.labels(reason="ws_control_rate").inc()
+            await websocket.close(
+                code=status.WS_1008_POLICY_VIOLATION,
+                reason=f"over {settings.ws_control_rate_per_s:g} messages/s "
+                "(RFIDLOC_WS_CONTROL_RATE_PER_S)",
+            )
+            return
         try:
             msg = WsSubscribe.model_validate_json(text)
         except ValidationError as exc:
