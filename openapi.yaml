@@ -247,8 +247,14 @@ paths:
       tags:
       - sites
       summary: Put Site
-      description: Create or replace a site; estimators whose config is unchanged
+      description: 'Create or replace a site; estimators whose config is unchanged
         keep their state.
+
+
+        The answer says what the service derived from the document (each HF robot''s
+        detection
+
+        disc in the tag plane) and names any deprecated field it uses.'
       operationId: put_site_api_v1_sites__site__put
       parameters:
       - name: site
@@ -1561,13 +1567,30 @@ components:
           - type: 'null'
           title: Pattern
           description: 'gain pattern (core.antenna); None: the estimator''s default'
+        detection_sphere_radius_m:
+          anyOf:
+          - type: number
+            exclusiveMinimum: 0.0
+          - type: 'null'
+          title: Detection Sphere Radius M
+          description: 'HF: radius R of the detection sphere (Mi eq. 5), centred the
+            MCL''s detection_centre_depth_m below the antenna; the disc it cuts in
+            the tag plane is smaller the higher the antenna is (site validation reports
+            that disc)'
         detection_radius_m:
           anyOf:
           - type: number
             exclusiveMinimum: 0.0
           - type: 'null'
           title: Detection Radius M
-          description: 'HF: radius of the detection sphere (Mi eq. 5)'
+          description: 'deprecated: the former name of detection_sphere_radius_m,
+            read as it'
+          deprecated: true
+        gain_offset_db:
+          type: number
+          title: Gain Offset Db
+          description: 'UHF: gain offset g_a of the reader''s rssi_model, dB'
+          default: 0.0
       additionalProperties: false
       type: object
       required:
@@ -1676,6 +1699,46 @@ components:
       title: EstimatorSpec
       description: Which estimator runs, which variant, and overrides of its config
         fields.
+    FloorDisc:
+      properties:
+        robot_id:
+          type: string
+          title: Robot Id
+        radius_m:
+          type: number
+          title: Radius M
+          description: radius of the detection disc in the tag plane
+        sphere_radius_m:
+          type: number
+          title: Sphere Radius M
+          description: R, the detection sphere's radius
+        antenna_height_m:
+          type: number
+          title: Antenna Height M
+          description: h_a, the antennas' height above the floor
+        centre_depth_m:
+          type: number
+          title: Centre Depth M
+          description: h_c, the sphere centre's depth below h_a
+        tag_height_m:
+          type: number
+          title: Tag Height M
+          description: z_tag, the floor tags' height
+      additionalProperties: false
+      type: object
+      required:
+      - robot_id
+      - radius_m
+      - sphere_radius_m
+      - antenna_height_m
+      - centre_depth_m
+      - tag_height_m
+      title: FloorDisc
+      description: 'Where an HF robot''s readers detect floor tags: the disc the detection
+        sphere (Mi eq. 5)
+
+        cuts in the tag plane, radius sqrt(R^2 - (h_a - h_c - z_tag)^2), as its MCL
+        uses it.'
     FloorMap:
       properties:
         id:
@@ -1780,10 +1843,12 @@ components:
           type: integer
           minimum: 1.0
           title: Nx
+          description: columns (along x)
         ny:
           type: integer
           minimum: 1.0
           title: Ny
+          description: rows (along y)
         spacing_m:
           anyOf:
           - type: number
@@ -1802,18 +1867,52 @@ components:
           title: Z
           default: 0.0
         epc_prefix:
-          type: string
-          pattern: ^[0-9A-Fa-f]{0,56}$
+          anyOf:
+          - type: string
+            pattern: ^[0-9A-Fa-f]{0,56}$
+          - type: 'null'
           title: Epc Prefix
-          default: F100
+          description: hex digits before the tag number (default F100)
+        order:
+          type: string
+          enum:
+          - x_fastest
+          - y_fastest
+          - serpentine_x
+          - serpentine_y
+          title: Order
+          description: 'how tags are numbered: x_fastest (n = j*nx + i), y_fastest
+            (n = i*ny + j), serpentine_x (x fastest, odd rows in -x), serpentine_y
+            (y fastest, odd columns in -y)'
+          default: x_fastest
+        first_index:
+          type: integer
+          minimum: 0.0
+          title: First Index
+          description: number of the first tag, column and row (e.g. 1)
+          default: 0
+        epc_pattern:
+          anyOf:
+          - type: string
+          - type: 'null'
+          title: Epc Pattern
+          description: 'instead of epc_prefix: a format string over {i} (column),
+            {j} (row) and {n} (number in order), hex text and fields of fixed width,
+            e.g. ''F1{j:03d}{i:03d}'' or ''E200{n:06X}'''
       additionalProperties: false
       type: object
       required:
       - nx
       - ny
       title: Lattice
-      description: A square lattice of floor tags; EPCs are ``epc_prefix`` + row-major
-        index in hex.
+      description: 'A square lattice of floor tags: column ``i`` along x, row ``j``
+        along y.
+
+
+        EPCs are ``epc_prefix`` + the tag''s number in ``order`` in hex (at least
+        4 digits), or
+
+        ``epc_pattern`` filled in for each tag.'
     ObjectSpec:
       properties:
         id:
@@ -1832,7 +1931,8 @@ components:
           anyOf:
           - $ref: '#/components/schemas/PathLossModel'
           - type: 'null'
-          description: 'log-distance model (core.pathloss); None: estimator default'
+          description: 'log-distance model (core.pathloss); None: the observing reader''s
+            rssi_model, else the estimator default'
         estimator:
           $ref: '#/components/schemas/EstimatorSpec'
       additionalProperties: false
@@ -2204,6 +2304,23 @@ components:
           type: array
           minItems: 1
           title: Antennas
+        rssi_model:
+          anyOf:
+          - $ref: '#/components/schemas/RssiModel'
+          - type: 'null'
+          description: 'calibrated RSSI model (core.pathloss.RssiModel, rfidloc calibrate);
+            None: each estimator''s default'
+        phase_offsets_rad:
+          anyOf:
+          - additionalProperties:
+              additionalProperties:
+                type: number
+              type: object
+            type: object
+          - type: 'null'
+          title: Phase Offsets Rad
+          description: 'calibrated phase offset per antenna port (key: the port) and
+            channel (MHz), rad: phase = 4 pi d f / c + offset (mod 2 pi)'
       additionalProperties: false
       type: object
       required:
@@ -2350,6 +2467,58 @@ components:
       - reason
       - detail
       title: RoundDrop
+    RssiModel:
+      properties:
+        p_r_d0_dbm:
+          type: number
+          title: P R D0 Dbm
+          default: -40.0
+        d0_m:
+          type: number
+          exclusiveMinimum: 0.0
+          title: D0 M
+          default: 1.0
+        q:
+          type: number
+          exclusiveMinimum: 0.0
+          title: Q
+          default: 2.0
+        angle_loss:
+          oneOf:
+          - $ref: '#/components/schemas/QuadraticLoss'
+          - $ref: '#/components/schemas/PiecewiseLoss'
+          - $ref: '#/components/schemas/TabulatedLoss'
+          title: Angle Loss
+          discriminator:
+            propertyName: kind
+            mapping:
+              piecewise: '#/components/schemas/PiecewiseLoss'
+              quadratic: '#/components/schemas/QuadraticLoss'
+              tabulated: '#/components/schemas/TabulatedLoss'
+        sigma_db:
+          type: number
+          minimum: 0.0
+          title: Sigma Db
+          description: shadowing std, dB
+          default: 1.0
+        channel_offsets_db:
+          additionalProperties:
+            type: number
+          type: object
+          title: Channel Offsets Db
+          description: channel (MHz) -> offset (dB); missing channels 0
+      additionalProperties: false
+      type: object
+      title: RssiModel
+      description: "A reader's calibrated RSSI model: eq. 3 with the terms a real\
+        \ installation adds.\n\nThe mean RSSI of tag ``t`` read by antenna ``a`` on\
+        \ channel ``f`` is eq. 4 plus three\noffsets,\n\n    E[P_r] = P_r(d0) - 10\
+        \ q log10(d / d0) - L_D(phi) + g_a + tau_t + c_f,\n\nwith ``g_a`` the antenna's\
+        \ gain offset (``AntennaSpec.gain_offset_db``), ``tau_t`` the\ntag's sensitivity\
+        \ offset (``Site.tag_offsets_db``) and ``c_f`` the channel offset\n(``channel_offsets_db``,\
+        \ MHz -> dB; a channel not listed is 0 dB, the average channel when\nthe offsets\
+        \ were fitted with zero mean). ``sigma_db`` is the std of ``X_sigma`` in eq.\
+        \ 3."
     Site:
       properties:
         v:
@@ -2390,6 +2559,25 @@ components:
             $ref: '#/components/schemas/VariantSpec'
           type: array
           title: Variants
+        tag_offsets_db:
+          patternProperties:
+            ^[0-9A-Fa-f]{4,64}$:
+              type: number
+          type: object
+          title: Tag Offsets Db
+          description: 'per-tag sensitivity offset tau_t of the readers'' rssi_model,
+            dB (tags not listed: 0)'
+        clock:
+          type: string
+          enum:
+          - wall
+          - replay
+          title: Clock
+          description: '''replay'': a round''s or odometry''s freshness (stale, future)
+            is judged against the replay clock it declares (wall time plus its clock_offset_s),
+            for a site loaded to replay a log; ''wall'': wall time, whatever a message
+            declares'
+          default: wall
       additionalProperties: false
       type: object
       required:
@@ -2419,6 +2607,18 @@ components:
         entities:
           type: integer
           title: Entities
+        floor_discs:
+          items:
+            $ref: '#/components/schemas/FloorDisc'
+          type: array
+          title: Floor Discs
+          description: each HF robot's detection disc, derived from the site
+        notes:
+          items:
+            type: string
+          type: array
+          title: Notes
+          description: deprecated field names the document uses
       additionalProperties: false
       type: object
       required:
@@ -2651,6 +2851,17 @@ components:
             $ref: '#/components/schemas/TagRead'
           title: Reads
           type: array
+        clock_offset_s:
+          anyOf:
+          - maximum: 10000000000.0
+            minimum: -10000000000.0
+            type: number
+          - type: 'null'
+          default: null
+          description: 'replays only: the sender''s replay clock minus its wall clock
+            when it published (s); a site with clock ''replay'' judges freshness against
+            it, others ignore it'
+          title: Clock Offset S
       required:
       - reader_id
       - seq

@@ -13,6 +13,8 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from rfidloc.procs import NotReady, Stopped, StopSignals
+
 if TYPE_CHECKING:
     from rfidloc.service.settings import ServiceSettings
 
@@ -69,11 +71,22 @@ def cmd_plan(args: argparse.Namespace) -> int:
 
 
 def cmd_serve(args: argparse.Namespace) -> int:
+    """Run the service until SIGINT (Ctrl-C), SIGTERM or SIGHUP: a clean stop exits 0."""
+    try:
+        with StopSignals() as stop:
+            return _serve(args, stop)
+    except Stopped as stopped:
+        print(f"rfidloc serve: stopped by {stopped.name}", flush=True)
+        return 0
+
+
+def _serve(args: argparse.Namespace, stop: StopSignals) -> int:
     import logging
 
     from pydantic import ValidationError
 
     from rfidloc.service.settings import ServiceSettings, settings_error
+    from rfidloc.service.storage import DataDirInUse, DataDirLock
 
     overrides: dict[str, object] = {}
     if args.site:
@@ -92,18 +105,27 @@ def cmd_serve(args: argparse.Namespace) -> int:
         print(f"rfidloc serve: {settings_error(exc)}", file=sys.stderr)
         return 2
     from rfidloc.estimation import resolve_site
+    from rfidloc.service.api.sites import floor_discs
     from rfidloc.sites import load_site
+    from rfidloc.yamldoc import DocumentError
 
     for path in settings.site_files:
         try:
-            resolve_site(load_site(path))
-        except (OSError, ValueError) as exc:
+            site = load_site(path)
+            resolved = resolve_site(site)
+        except DocumentError as exc:  # names the file, and the line or the field
+            print(f"rfidloc serve: {exc}", file=sys.stderr)
+            return 2
+        except OSError as exc:
+            print(f"rfidloc serve: site file {path}: {exc.strerror or exc}", file=sys.stderr)
+            return 2
+        except ValueError as exc:
             print(f"rfidloc serve: site file {path}: {exc}", file=sys.stderr)
             return 2
+        for line in [d.text() for d in floor_discs(resolved)] + site.deprecations():
+            print(f"rfidloc serve: site file {path}: {line}", flush=True)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s %(message)s")
-    from rfidloc.service.storage import DataDirInUse, DataDirLock
-
-    lock = DataDirLock(settings.db_path)
+    lock = DataDirLock(settings.db_path)  # one service per data directory, until it exits
     try:
         if str(settings.db_path) != ":memory:":
             settings.db_path.parent.mkdir(parents=True, exist_ok=True)
@@ -112,12 +134,12 @@ def cmd_serve(args: argparse.Namespace) -> int:
         print(f"rfidloc serve: {exc}", file=sys.stderr)
         return 2
     try:
-        return _run_server(settings)
+        return _run_server(settings, stop)
     finally:
         lock.release()
 
 
-def _run_server(settings: ServiceSettings) -> int:
+def _run_server(settings: ServiceSettings, stop: StopSignals) -> int:
     """uvicorn with the service app until it stops (``rfidloc serve``)."""
     import uvicorn
 
@@ -147,7 +169,14 @@ def _run_server(settings: ServiceSettings) -> int:
         f"db {settings.db_path}",
         flush=True,
     )
-    server.run()
+    # uvicorn takes SIGINT and SIGTERM while it runs (a graceful shutdown: the lifespan stops
+    # the engine and writes the final snapshots), then raises the signal again, which lands
+    # in ``stop`` and ends here as Stopped instead of killing the process (exit -15) or
+    # raising KeyboardInterrupt through asyncio (Ctrl-C's double traceback). SIGHUP, which
+    # uvicorn leaves alone, asks it to shut down the same way.
+    stop.on_signal = lambda _signum: setattr(server, "should_exit", True)
+    with stop.held():
+        server.run()
     return 0
 
 
@@ -194,7 +223,7 @@ def cmd_client(args: argparse.Namespace) -> int:
     """The client verbs (poses, sites, history, bridge) live in ``rfidloc_client.cli_verbs``."""
     from rfidloc_client import cli_verbs
 
-    return int(getattr(cli_verbs, args.client_verb)(args) or 0)
+    return cli_verbs.run(args)
 
 
 def _positive_list(
@@ -216,6 +245,48 @@ def _positive_list(
     return parse
 
 
+def _kinds_arg(text: str) -> list[str]:
+    """An argparse ``type``: comma-separated entity kinds, each one of the wire contract's."""
+    from typing import get_args
+
+    from rfidloc.wire import EntityKind
+
+    valid = get_args(EntityKind)
+    kinds = [k.strip() for k in text.split(",") if k.strip()]
+    unknown = [k for k in kinds if k not in valid]
+    if unknown or not kinds:
+        raise argparse.ArgumentTypeError(
+            f"unknown kind {unknown[0] if unknown else text!r}: choose from {', '.join(valid)}"
+        )
+    return kinds
+
+
+def _time_arg(text: str) -> str:
+    """An argparse ``type``: unix seconds or an ISO 8601 time (what the history endpoint takes)."""
+    from datetime import datetime
+
+    try:
+        float(text)
+    except ValueError:
+        try:
+            datetime.fromisoformat(text.replace("Z", "+00:00"))
+        except ValueError:
+            raise argparse.ArgumentTypeError(
+                f"{text!r} is neither unix seconds nor ISO 8601 (e.g. 2025-06-01T08:00:00Z)"
+            ) from None
+    return text
+
+
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"{value} must be at least 1")
+    return value
+
+
 def add_client_verbs(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     """``poses``, ``sites``, ``history`` and ``bridge llrp``; ``--url``/``--token`` on each."""
     conn = argparse.ArgumentParser(add_help=False)
@@ -224,7 +295,7 @@ def add_client_verbs(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -
 
     po = sub.add_parser("poses", parents=[conn], help="latest poses as a table (--watch: live)")
     po.add_argument("--site", help="only this site (default: every site)")
-    po.add_argument("--kinds", help="comma-separated robot,object,tag")
+    po.add_argument("--kinds", type=_kinds_arg, help="comma-separated robot,object,tag")
     po.add_argument("--watch", action="store_true", help="live table from the WebSocket")
     po.add_argument("--refresh", type=float, default=0.5, help="--watch redraw period, s")
     po.add_argument("--idle-exit", type=float, default=None, help="--watch: stop after S idle")
@@ -243,9 +314,9 @@ def add_client_verbs(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -
     hi = sub.add_parser("history", parents=[conn], help="stored poses of one entity")
     hi.add_argument("entity")
     hi.add_argument("--site", required=True)
-    hi.add_argument("--from", dest="t_from", help="unix seconds or ISO 8601")
-    hi.add_argument("--to", dest="t_to", help="unix seconds or ISO 8601")
-    hi.add_argument("--limit", type=int, default=1000)
+    hi.add_argument("--from", dest="t_from", type=_time_arg, help="unix seconds or ISO 8601")
+    hi.add_argument("--to", dest="t_to", type=_time_arg, help="unix seconds or ISO 8601")
+    hi.add_argument("--limit", type=_positive_int, default=1000, help="at most N poses")
     hi.add_argument("--format", choices=["csv", "json"], default="csv")
     hi.set_defaults(func=cmd_client, client_verb="cmd_history")
 
@@ -333,19 +404,92 @@ def cmd_eval(args: argparse.Namespace) -> int:
     from rfidloc.scenarios.schema import ScenarioError
 
     try:
-        return run_eval(
-            args.scenario,
-            duration_s=args.duration,
-            speed=args.speed,
-            seed=args.seed,
-            json_path=Path(args.json) if args.json else None,
-            plots_dir=Path(args.plots) if args.plots else None,
-            offline=not args.no_offline,
-            progress=_progress,
-        )
+        with StopSignals():  # a stop signal anywhere in the run ends it with one line
+            return run_eval(
+                args.scenario,
+                duration_s=args.duration,
+                speed=args.speed,
+                seed=args.seed,
+                json_path=Path(args.json) if args.json else None,
+                plots_dir=Path(args.plots) if args.plots else None,
+                offline=not args.no_offline,
+                progress=_progress,
+            )
     except ScenarioError as exc:
         print(f"rfidloc eval: {exc}", file=sys.stderr)
         return 2
+    except NotReady as exc:  # the service it started did not come up
+        print(f"rfidloc eval: {exc}", file=sys.stderr)
+        return 1
+    except Stopped as stopped:  # its service and emulators were stopped on the way out
+        print(f"rfidloc eval: stopped by {stopped.name}; no results", file=sys.stderr)
+        return 128 + stopped.signum
+
+
+def cmd_calibrate(args: argparse.Namespace) -> int:
+    from rfidloc.calibrate import CalibrationError, LogError, run_calibrate
+
+    try:
+        return run_calibrate(
+            args.logs,
+            truth=args.truth,
+            site_path=args.site,
+            fmt=args.format,
+            out=args.out,
+            json_path=args.json,
+            offsets_only=args.offsets_only,
+            folds=args.folds,
+            phase_offsets=args.phase_offsets,
+            truncated=args.truncated,
+            fold_order=args.fold_order,
+            refit=args.refit.split(",") if args.refit else (),
+            progress=_progress,
+        )
+    except (CalibrationError, LogError, OSError) as exc:
+        print(f"rfidloc calibrate: {exc}", file=sys.stderr)
+        return 2
+
+
+def add_calibrate_verb(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    """``rfidloc calibrate LOG... --truth T --site S``: the site's RF model from reads at
+    known positions."""
+    ca = sub.add_parser(
+        "calibrate", help="fit a site's RSSI model (and phase offsets) from logs with truth"
+    )
+    ca.add_argument("logs", nargs="+", metavar="LOG", help="log file, folder or .tar.xz archive")
+    ca.add_argument("--truth", required=True, metavar="TRUTH.json", help="ground truth file")
+    ca.add_argument("--site", required=True, metavar="SITE.yaml", help="the site document")
+    ca.add_argument("--format", help="log format (guessed when omitted)")
+    ca.add_argument("--out", metavar="CALIBRATED.yaml", help="write the site with the model")
+    ca.add_argument("--json", metavar="OUT", help="write the rows as JSON")
+    ca.add_argument(
+        "--offsets-only",
+        action="store_true",
+        help="refit only the antenna, tag and channel offsets, keeping the site's model",
+    )
+    ca.add_argument(
+        "--refit",
+        metavar="GROUPS",
+        help="--offsets-only: also let these change besides the antennas (tag, channel; "
+        "comma-separated), kept if their k-fold error is lower",
+    )
+    ca.add_argument("--folds", type=int, default=5, help="k of the k-fold over positions")
+    ca.add_argument(
+        "--fold-order",
+        choices=["blocks", "interleaved"],
+        default="blocks",
+        help="positions (in log order) into folds as contiguous blocks (default) or one by one",
+    )
+    ca.add_argument(
+        "--phase-offsets", action="store_true", help="also fit phase offsets per antenna/channel"
+    )
+    ca.add_argument(
+        "--truncated",
+        action="store_true",
+        help="also fit a Gaussian truncated at the lowest RSSI logged (logs that keep "
+        "successful reads only)",
+    )
+    ca.set_defaults(func=cmd_calibrate)
 
 
 def add_emulation_verbs(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -391,8 +535,104 @@ def add_emulation_verbs(sub: argparse._SubParsersAction[argparse.ArgumentParser]
     ev.set_defaults(func=cmd_eval)
 
 
+def cmd_replay(args: argparse.Namespace) -> int:
+    from rfidloc.logs import LogError
+    from rfidloc.replay import LiveTarget, format_report, run_replay
+
+    target = LiveTarget(args.url, args.token, args.connect or (), args.zenoh_config)
+    try:
+        with StopSignals():  # a stop signal ends the replay, its sessions closed, one line
+            doc = run_replay(
+                args.logs,
+                args.site,
+                fmt=args.format,
+                truth_path=args.truth,
+                speed=None if args.fast else args.speed,
+                offline=args.offline,
+                seed=args.seed,
+                reader_id=args.reader_id,
+                target=target,
+                json_path=args.json,
+                progress=_progress,
+            )
+    except (LogError, ValueError, OSError) as exc:
+        print(f"rfidloc replay: {exc}", file=sys.stderr)
+        return 2
+    except Stopped as stopped:
+        print(f"rfidloc replay: stopped by {stopped.name}; no results", file=sys.stderr)
+        return 128 + stopped.signum
+    print(format_report(doc))
+    return 0
+
+
+def cmd_record(args: argparse.Namespace) -> int:
+    import threading
+
+    from rfidloc.replay import record
+
+    stop = threading.Event()  # a stop signal ends the recording, which is then complete
+    summary: dict[str, object] = {}
+    try:
+        with StopSignals(on_signal=lambda _sig: stop.set()) as signals, signals.held():
+            summary = record(
+                args.site,
+                args.out,
+                connect=args.connect or (),
+                zenoh_config=args.zenoh_config,
+                duration_s=args.duration,
+                stop=stop,
+            )
+    except Stopped:
+        pass
+    except (ValueError, OSError) as exc:
+        print(f"rfidloc record: {exc}", file=sys.stderr)
+        return 2
+    print(json.dumps(summary))
+    return 0
+
+
+def add_log_verbs(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    """``record`` and ``replay`` (docs/replay.md)."""
+    zen = argparse.ArgumentParser(add_help=False)
+    zen.add_argument(
+        "--connect", action="append", metavar="ENDPOINT", help="Zenoh endpoint (tcp/127.0.0.1:7447)"
+    )
+    zen.add_argument(
+        "--zenoh-config", metavar="FILE", help="Zenoh JSON5 config file (TLS, user/password; wins)"
+    )
+    rec = sub.add_parser("record", parents=[zen], help="write a site's reads, odometry, truth")
+    rec.add_argument("site", help="site name")
+    rec.add_argument("out", help="JSON-lines file to write")
+    rec.add_argument("--duration", type=float, help="stop after S seconds (default: Ctrl-C)")
+    rec.set_defaults(func=cmd_record)
+
+    rp = sub.add_parser("replay", parents=[zen], help="feed recorded logs to the estimators")
+    rp.add_argument("logs", nargs="+", metavar="LOG", help="file, folder or .tar.xz archive")
+    rp.add_argument("--site", required=True, metavar="SITE.yaml", help="the site document")
+    rp.add_argument(
+        "--format",
+        help="jsonl, csv, sllurp-csv, rfid-locate, adarf, speedway-connect, impinj-iot, or a "
+        "CSV format YAML file (default: guessed from the file names and headers)",
+    )
+    rp.add_argument("--truth", metavar="TRUTH.json", help="ground truth: score the poses")
+    pace = rp.add_mutually_exclusive_group()
+    pace.add_argument("--speed", type=float, default=1.0, help="time factor (default 1)")
+    pace.add_argument("--fast", action="store_true", help="as fast as the service takes it")
+    rp.add_argument("--offline", action="store_true", help="the estimators in process")
+    rp.add_argument("--json", metavar="OUT", help="write the report and rows as JSON")
+    rp.add_argument("--seed", type=int, default=0, help="offline estimators' seed (default 0)")
+    rp.add_argument("--reader-id", help="replace every round's reader id by this one")
+    rp.add_argument("--url", help="service URL (default $RFIDLOC_URL or http://127.0.0.1:8000)")
+    rp.add_argument("--token", help="write token (default $RFIDLOC_API_TOKEN)")
+    rp.set_defaults(func=cmd_replay)
+
+
+DESCRIPTION = "rfidloc: networked RFID localisation (service, emulators, clients, the papers)."
+EPILOG = "Run 'rfidloc VERB --help' for a verb's options; README.md lists every verb."
+
+
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="rfidloc", description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(prog="rfidloc", description=DESCRIPTION, epilog=EPILOG)
     sub = p.add_subparsers(dest="verb", required=True, metavar="VERB")
 
     r = sub.add_parser("reproduce", help="run the papers' experiments and print their tables")
@@ -466,6 +706,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     add_client_verbs(sub)
     add_emulation_verbs(sub)
+    add_log_verbs(sub)
+    add_calibrate_verb(sub)
     return p
 
 

@@ -84,6 +84,18 @@ class _Message(BaseModel):
     model_config = ConfigDict(extra="ignore", frozen=True)
 
 
+ClockOffset = Annotated[
+    float | None,
+    Field(
+        ge=-1e10,
+        le=1e10,
+        description="replays only: the sender's replay clock minus its wall clock when it "
+        "published (s); a site with clock 'replay' judges freshness against it, others ignore it",
+    ),
+]
+"""A round's or odometry's declared replay clock offset (docs/wire-contract.md)."""
+
+
 class TagRead(_Message):
     """One tag seen in one inventory round (LLRP TagReportData)."""
 
@@ -115,13 +127,19 @@ class ReadRound(_Message):
         description="transmit power of the round (UHF power sweeps need it)",
     )
     reads: list[TagRead] = Field(default_factory=list)
+    clock_offset_s: ClockOffset = None
 
 
 @dataclass(frozen=True, slots=True)
 class QueuedRound:
     """A validated :class:`ReadRound` as it waits in an estimator's queue: the fields the
     estimators use, each read an ``(epc, rssi_dbm)`` pair. It holds 6-13x less memory than
-    the models it comes from (docs/reliability.md, "Compact queued rounds")."""
+    the models it comes from (docs/reliability.md, "Compact queued rounds").
+
+    ``phase_rad``, ``channel_mhz`` and ``count`` run parallel to ``reads`` (one entry per
+    read, in the same order); each is None as a whole when no read of the round carries it
+    (``count``: when every read has the default count 1), so rounds without phase stay as
+    compact as before."""
 
     reader_id: str
     seq: int
@@ -129,12 +147,29 @@ class QueuedRound:
     antenna: int
     tx_power_dbm: float | None
     reads: tuple[tuple[str, float | None], ...]
+    phase_rad: tuple[float | None, ...] | None = None
+    channel_mhz: tuple[float | None, ...] | None = None
+    count: tuple[int, ...] | None = None
 
     @classmethod
     def of(cls, rnd: ReadRound) -> QueuedRound:
-        """The queued form of ``rnd`` (its phase, channel and seen count are not used)."""
-        reads = tuple([(r.epc, r.rssi_dbm) for r in rnd.reads])
-        return cls(rnd.reader_id, rnd.seq, rnd.t, rnd.antenna, rnd.tx_power_dbm, reads)
+        """The queued form of ``rnd``."""
+        reads = rnd.reads
+        pairs = tuple([(r.epc, r.rssi_dbm) for r in reads])
+        phases = [r.phase_rad for r in reads]
+        channels = [r.channel_mhz for r in reads]
+        counts = [r.count for r in reads]
+        return cls(
+            rnd.reader_id,
+            rnd.seq,
+            rnd.t,
+            rnd.antenna,
+            rnd.tx_power_dbm,
+            pairs,
+            tuple(phases) if any(p is not None for p in phases) else None,
+            tuple(channels) if any(c is not None for c in channels) else None,
+            tuple(counts) if any(c != 1 for c in counts) else None,
+        )
 
 
 class Odometry(_Message):
@@ -147,6 +182,7 @@ class Odometry(_Message):
     dx: float = Field(ge=-1000.0, le=1000.0, description="metres")
     dy: float = Field(ge=-1000.0, le=1000.0, description="metres")
     dtheta: float = Field(ge=-1000.0, le=1000.0, description="radians")
+    clock_offset_s: ClockOffset = None
 
 
 EntityKind = Literal["robot", "object", "tag"]

@@ -121,7 +121,8 @@ def test_a_bad_filter_in_the_query_is_refused_with_the_field(svc: Service) -> No
         asyncio.run(first("&kinds=robot,ghost")),
         asyncio.run(first("&site=no%20such%20site")),
     )
-    assert msg["type"] == "error" and msg["detail"].startswith("kinds.1") and code == 1008
+    assert msg["type"] == "error" and msg["detail"].startswith("kinds: unknown kind 'ghost'")
+    assert code == 1003
     assert msg2["detail"].startswith("site") and code2 == 1008
 
 

@@ -28,12 +28,12 @@ from service_support import (
     odom,
     publish_everything,
     uhf_sweep,
-    wait_for,
 )
 from websockets.exceptions import ConnectionClosed
 from websockets.sync.client import connect
 
 from rfidloc import wire
+from rfidloc.procs import wait_for
 
 pytestmark = pytest.mark.timeout(120)
 
@@ -308,7 +308,15 @@ def test_sites_over_rest(server: Server, bus: zenoh.Session, http: httpx.Client)
     r = http.put("/api/v1/sites/annex", json=invalid, headers=WRITE)
     assert r.status_code == 422 and "spacing_m" in json.dumps(r.json()["detail"])
     r = http.put("/api/v1/sites/annex", json=doc, headers=WRITE)
-    assert r.status_code == 200 and r.json() == {"name": "annex", "created": True, "entities": 3}
+    assert r.status_code == 200
+    assert r.json() | {"floor_discs": []} == {
+        "name": "annex",
+        "created": True,
+        "entities": 3,
+        "floor_discs": [],
+        "notes": [],
+    }
+    assert [d["robot_id"] for d in r.json()["floor_discs"]] == ["r1"]
     assert http.get("/api/v1/sites/annex").json()["name"] == "annex"
 
     def alive() -> list[str]:
@@ -347,7 +355,7 @@ def test_replacing_a_site_keeps_unchanged_estimators_live(http: httpx.Client) ->
 def test_restart_resumes_site_and_estimators(server: Server, http: httpx.Client) -> None:
     before = {e["entity_id"]: e for e in http.get("/api/v1/sites/lab/entities").json()["entities"]}
     pose_before = http.get("/api/v1/sites/lab/entities/r1/pose").json()
-    assert server.stop() in (0, -15)  # graceful: lifespan shutdown ran
+    assert server.stop() == 0  # graceful: lifespan shutdown ran
     server.start(with_sites=False)  # the site comes from SQLite this time
     after = {e["entity_id"]: e for e in http.get("/api/v1/sites/lab/entities").json()["entities"]}
     assert set(after) == set(before)

@@ -9,11 +9,12 @@ from typing import TYPE_CHECKING, Any, Self
 
 import numpy as np
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from rfidloc.core.pathloss import PathLossModel
 from rfidloc.sites import FloorMap, Site
 from rfidloc.wire import Epc, Identifier
+from rfidloc.yamldoc import DocumentError, parse_yaml, validate_document
 
 if TYPE_CHECKING:
     from rfidloc.sim.motion import KidnappedRoute
@@ -338,23 +339,9 @@ def with_kidnap(
     return parse_scenario(doc, source=f"{scenario.name} + kidnap")
 
 
-def _format_error(exc: ValidationError) -> str:
-    parts = []
-    for err in exc.errors()[:5]:
-        loc = ".".join(str(p) for p in err["loc"]) or "scenario"
-        msg = str(err["msg"]).removeprefix("Value error, ")
-        parts.append(f"{loc}: {msg}")
-    return "; ".join(parts)
-
-
 def parse_scenario(doc: Any, *, source: str = "scenario") -> Scenario:
     """Validate a parsed document; raise :class:`ScenarioError` naming the field."""
-    if not isinstance(doc, dict):
-        raise ScenarioError(f"{source}: a scenario is a mapping, got {type(doc).__name__}")
-    try:
-        return Scenario.model_validate(doc)
-    except ValidationError as exc:
-        raise ScenarioError(f"{source}: {_format_error(exc)}") from None
+    return validate_document(Scenario, doc, source, "a scenario", ScenarioError)
 
 
 def _data_dir() -> Any:
@@ -387,9 +374,9 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
     """Load and validate a bundled scenario by name, or a YAML file by path."""
     text, source = scenario_text(name_or_path)
     try:
-        doc = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        raise ScenarioError(f"{source}: not valid YAML: {exc}") from None
+        doc = parse_yaml(text, source)
+    except DocumentError as exc:
+        raise ScenarioError(str(exc)) from None
     return parse_scenario(doc, source=source)
 
 

@@ -89,6 +89,11 @@ class ServiceSettings(BaseSettings, EngineSettings):
     ws_max_message_bytes: int = Field(
         64 * 1024, ge=256, description="largest message a WebSocket client may send (else 1009)"
     )
+    ws_truth: bool = Field(
+        False,
+        description="forward the emulators' ground truth (rfid/v1/{site}/truth/**) to WebSocket "
+        "clients that ask (?truth=1), for the dashboard's truth ghosts; demos and evaluation only",
+    )
 
     @field_validator("api_token", "read_token")
     @classmethod

@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 from typing import Annotated, Any
 
 from fastapi import APIRouter, Body, HTTPException, Path, status
 from fastapi.concurrency import run_in_threadpool
 
-from rfidloc.api_models import Problem, SiteList, SitePut, SiteSummary
+from rfidloc.api_models import FloorDisc, Problem, SiteList, SitePut, SiteSummary
+from rfidloc.core.estimators.hf_mcl import HfMclConfig
+from rfidloc.estimation import ResolvedSpec, resolve_site
 from rfidloc.service import heap
 from rfidloc.service.api.deps import EngineDep, Reader, SiteDep, Writer
 from rfidloc.service.facade import Facade
@@ -29,6 +32,22 @@ def _summary(site: Site, n_entities: int) -> SiteSummary:
         objects=len(site.objects),
         entities=n_entities,
     )
+
+
+def floor_discs(resolved: Iterable[ResolvedSpec]) -> list[FloorDisc]:
+    """Each HF robot's detection disc in the tag plane, from its validated MCL config."""
+    return [
+        FloorDisc(
+            robot_id=spec.entity_id,
+            radius_m=config.horizontal_radius_m,
+            sphere_radius_m=config.detection_radius_m,
+            antenna_height_m=config.reader_height_m,
+            centre_depth_m=config.detection_centre_depth_m,
+            tag_height_m=config.tag_height_m,
+        )
+        for spec in resolved
+        if isinstance(config := spec.config, HfMclConfig)
+    ]
 
 
 @router.get("", response_model=SiteList, dependencies=[Reader])
@@ -55,7 +74,10 @@ def get_site(runtime: SiteDep) -> Site:
     dependencies=[Writer],
 )
 async def put_site(site: SiteName, doc: Annotated[Site, Body()], engine: EngineDep) -> SitePut:
-    """Create or replace a site; estimators whose config is unchanged keep their state."""
+    """Create or replace a site; estimators whose config is unchanged keep their state.
+
+    The answer says what the service derived from the document (each HF robot's detection
+    disc in the tag plane) and names any deprecated field it uses."""
     if doc.name != site:
         raise HTTPException(
             status.HTTP_422_UNPROCESSABLE_CONTENT,
@@ -65,10 +87,13 @@ async def put_site(site: SiteName, doc: Annotated[Site, Body()], engine: EngineD
         created = await run_in_threadpool(engine.put_site, doc)
     except ValueError as exc:
         raise HTTPException(status.HTTP_422_UNPROCESSABLE_CONTENT, str(exc)) from None
+    discs = await run_in_threadpool(lambda: floor_discs(resolve_site(doc)))
     await run_in_threadpool(heap.refreeze)  # the replaced estimators are collectable
     runtime = engine.site(site)
     n = Facade(engine).n_estimators(runtime) if runtime else 0
-    return SitePut(name=site, created=created, entities=n)
+    return SitePut(
+        name=site, created=created, entities=n, floor_discs=discs, notes=doc.deprecations()
+    )
 
 
 @router.delete(
