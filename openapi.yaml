@@ -19,13 +19,20 @@ paths:
               schema:
                 $ref: '#/components/schemas/Health'
         '400':
-          description: Bad request (the body could not be parsed)
+          description: 'Bad request: a body that does not parse, or a Host not answered
+            here'
           content:
             application/json:
               schema:
                 $ref: '#/components/schemas/Problem'
         '401':
           description: Missing or wrong bearer token
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '403':
+          description: A browser Origin that may not change state here (RFIDLOC_CORS_ORIGINS)
           content:
             application/json:
               schema:
@@ -73,13 +80,20 @@ paths:
               schema:
                 $ref: '#/components/schemas/Ready'
         '400':
-          description: Bad request (the body could not be parsed)
+          description: 'Bad request: a body that does not parse, or a Host not answered
+            here'
           content:
             application/json:
               schema:
                 $ref: '#/components/schemas/Problem'
         '401':
           description: Missing or wrong bearer token
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '403':
+          description: A browser Origin that may not change state here (RFIDLOC_CORS_ORIGINS)
           content:
             application/json:
               schema:
@@ -123,13 +137,20 @@ paths:
               schema:
                 $ref: '#/components/schemas/SiteList'
         '400':
-          description: Bad request (the body could not be parsed)
+          description: 'Bad request: a body that does not parse, or a Host not answered
+            here'
           content:
             application/json:
               schema:
                 $ref: '#/components/schemas/Problem'
         '401':
           description: Missing or wrong bearer token
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '403':
+          description: A browser Origin that may not change state here (RFIDLOC_CORS_ORIGINS)
           content:
             application/json:
               schema:
@@ -180,13 +201,20 @@ paths:
               schema:
                 $ref: '#/components/schemas/Site'
         '400':
-          description: Bad request (the body could not be parsed)
+          description: 'Bad request: a body that does not parse, or a Host not answered
+            here'
           content:
             application/json:
               schema:
                 $ref: '#/components/schemas/Problem'
         '401':
           description: Missing or wrong bearer token
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '403':
+          description: A browser Origin that may not change state here (RFIDLOC_CORS_ORIGINS)
           content:
             application/json:
               schema:
@@ -252,7 +280,8 @@ paths:
               schema:
                 $ref: '#/components/schemas/SitePut'
         '400':
-          description: Bad request (the body could not be parsed)
+          description: 'Bad request: a body that does not parse, or a Host not answered
+            here'
           content:
             application/json:
               schema:
@@ -263,6 +292,12 @@ paths:
               schema:
                 $ref: '#/components/schemas/Problem'
           description: Unauthorized
+        '403':
+          description: A browser Origin that may not change state here (RFIDLOC_CORS_ORIGINS)
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
         '404':
           description: Unknown site, entity or path
           content:
@@ -307,7 +342,8 @@ paths:
         '204':
           description: Successful Response
         '400':
-          description: Bad request (the body could not be parsed)
+          description: 'Bad request: a body that does not parse, or a Host not answered
+            here'
           content:
             application/json:
               schema:
@@ -318,6 +354,12 @@ paths:
               schema:
                 $ref: '#/components/schemas/Problem'
           description: Unauthorized
+        '403':
+          description: A browser Origin that may not change state here (RFIDLOC_CORS_ORIGINS)
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
         '404':
           content:
             application/json:
@@ -370,7 +412,8 @@ paths:
               schema:
                 $ref: '#/components/schemas/EntityList'
         '400':
-          description: Bad request (the body could not be parsed)
+          description: 'Bad request: a body that does not parse, or a Host not answered
+            here'
           content:
             application/json:
               schema:
@@ -381,6 +424,12 @@ paths:
               schema:
                 $ref: '#/components/schemas/Problem'
           description: Unauthorized
+        '403':
+          description: A browser Origin that may not change state here (RFIDLOC_CORS_ORIGINS)
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
         '404':
           content:
             application/json:
@@ -458,13 +507,20 @@ paths:
                   $ref: '#/components/schemas/PoseMessage'
                 title: Response Latest Poses Api V1 Sites  Site  Poses Get
         '400':
-          description: Bad request (the body could not be parsed)
+          description: 'Bad request: a body that does not parse, or a Host not answered
+            here'
           content:
             application/json:
               schema:
                 $ref: '#/components/schemas/Problem'
         '401':
           description: Missing or wrong bearer token
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '403':
+          description: A browser Origin that may not change state here (RFIDLOC_CORS_ORIGINS)
           content:
             application/json:
               schema:
@@ -521,7 +577,8 @@ paths:
               schema:
                 $ref: '#/components/schemas/PoseMessage'
         '400':
-          description: Bad request (the body could not be parsed)
+          description: 'Bad request: a body that does not parse, or a Host not answered
+            here'
           content:
             application/json:
               schema:
@@ -532,6 +589,12 @@ paths:
               schema:
                 $ref: '#/components/schemas/Problem'
           description: Unauthorized
+        '403':
+          description: A browser Origin that may not change state here (RFIDLOC_CORS_ORIGINS)
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
         '404':
           content:
             application/json:
@@ -584,7 +647,7 @@ paths:
 
         of those stored in SQLite and those computed but not written yet (a read writes
 
-        nothing).'
+        nothing), streamed as they are read.'
       operationId: history_api_v1_sites__site__entities__entity_id__history_get
       parameters:
       - name: entity_id
@@ -624,10 +687,13 @@ paths:
         required: false
         schema:
           type: integer
-          maximum: 100000
           minimum: 1
+          description: 'the newest this many poses of [from, to]; at most RFIDLOC_HISTORY_LIMIT_MAX
+            (default 10,000) per request: page with from and to'
           default: 1000
           title: Limit
+        description: 'the newest this many poses of [from, to]; at most RFIDLOC_HISTORY_LIMIT_MAX
+          (default 10,000) per request: page with from and to'
       - name: format
         in: query
         required: false
@@ -651,7 +717,8 @@ paths:
                   Get
             text/csv: {}
         '400':
-          description: Bad request (the body could not be parsed)
+          description: 'Bad request: a body that does not parse, or a Host not answered
+            here'
           content:
             application/json:
               schema:
@@ -662,6 +729,12 @@ paths:
               schema:
                 $ref: '#/components/schemas/Problem'
           description: Unauthorized
+        '403':
+          description: A browser Origin that may not change state here (RFIDLOC_CORS_ORIGINS)
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
         '404':
           content:
             application/json:
@@ -758,7 +831,8 @@ paths:
               schema:
                 $ref: '#/components/schemas/Particles'
         '400':
-          description: Bad request (the body could not be parsed)
+          description: 'Bad request: a body that does not parse, or a Host not answered
+            here'
           content:
             application/json:
               schema:
@@ -769,6 +843,12 @@ paths:
               schema:
                 $ref: '#/components/schemas/Problem'
           description: Unauthorized
+        '403':
+          description: A browser Origin that may not change state here (RFIDLOC_CORS_ORIGINS)
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
         '404':
           content:
             application/json:
@@ -861,7 +941,8 @@ paths:
                 title: Response Initial Pose Api V1 Sites  Site  Entities  Entity
                   Id  Initial Pose Post
         '400':
-          description: Bad request (the body could not be parsed)
+          description: 'Bad request: a body that does not parse, or a Host not answered
+            here'
           content:
             application/json:
               schema:
@@ -872,6 +953,12 @@ paths:
               schema:
                 $ref: '#/components/schemas/Problem'
           description: Unauthorized
+        '403':
+          description: A browser Origin that may not change state here (RFIDLOC_CORS_ORIGINS)
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
         '404':
           content:
             application/json:
@@ -959,7 +1046,8 @@ paths:
                 title: Response Relocalise Api V1 Sites  Site  Entities  Entity Id  Relocalise
                   Post
         '400':
-          description: Bad request (the body could not be parsed)
+          description: 'Bad request: a body that does not parse, or a Host not answered
+            here'
           content:
             application/json:
               schema:
@@ -970,6 +1058,12 @@ paths:
               schema:
                 $ref: '#/components/schemas/Problem'
           description: Unauthorized
+        '403':
+          description: A browser Origin that may not change state here (RFIDLOC_CORS_ORIGINS)
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
         '404':
           content:
             application/json:
@@ -1056,7 +1150,8 @@ paths:
                 title: Response Reset Api V1 Sites  Site  Entities  Entity Id  Reset
                   Post
         '400':
-          description: Bad request (the body could not be parsed)
+          description: 'Bad request: a body that does not parse, or a Host not answered
+            here'
           content:
             application/json:
               schema:
@@ -1067,6 +1162,12 @@ paths:
               schema:
                 $ref: '#/components/schemas/Problem'
           description: Unauthorized
+        '403':
+          description: A browser Origin that may not change state here (RFIDLOC_CORS_ORIGINS)
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
         '404':
           content:
             application/json:
@@ -1141,7 +1242,8 @@ paths:
                 title: Response Robot Tags Api V1 Sites  Site  Robots  Robot Id  Tags
                   Get
         '400':
-          description: Bad request (the body could not be parsed)
+          description: 'Bad request: a body that does not parse, or a Host not answered
+            here'
           content:
             application/json:
               schema:
@@ -1152,6 +1254,12 @@ paths:
               schema:
                 $ref: '#/components/schemas/Problem'
           description: Unauthorized
+        '403':
+          description: A browser Origin that may not change state here (RFIDLOC_CORS_ORIGINS)
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
         '404':
           content:
             application/json:
@@ -1228,7 +1336,8 @@ paths:
               schema:
                 $ref: '#/components/schemas/PoseMessage'
         '400':
-          description: Bad request (the body could not be parsed)
+          description: 'Bad request: a body that does not parse, or a Host not answered
+            here'
           content:
             application/json:
               schema:
@@ -1239,6 +1348,12 @@ paths:
               schema:
                 $ref: '#/components/schemas/Problem'
           description: Unauthorized
+        '403':
+          description: A browser Origin that may not change state here (RFIDLOC_CORS_ORIGINS)
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
         '404':
           content:
             application/json:
@@ -1303,7 +1418,8 @@ paths:
               schema:
                 $ref: '#/components/schemas/ReadsAccepted'
         '400':
-          description: Bad request (the body could not be parsed)
+          description: 'Bad request: a body that does not parse, or a Host not answered
+            here'
           content:
             application/json:
               schema:
@@ -1314,6 +1430,12 @@ paths:
               schema:
                 $ref: '#/components/schemas/Problem'
           description: Unauthorized
+        '403':
+          description: A browser Origin that may not change state here (RFIDLOC_CORS_ORIGINS)
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
         '404':
           content:
             application/json:
@@ -1362,13 +1484,20 @@ paths:
           content:
             text/plain; version=1.0.0; charset=utf-8: {}
         '400':
-          description: Bad request (the body could not be parsed)
+          description: 'Bad request: a body that does not parse, or a Host not answered
+            here'
           content:
             application/json:
               schema:
                 $ref: '#/components/schemas/Problem'
         '401':
           description: Missing or wrong bearer token
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '403':
+          description: A browser Origin that may not change state here (RFIDLOC_CORS_ORIGINS)
           content:
             application/json:
               schema:
@@ -2241,6 +2370,16 @@ components:
           - type: 'null'
           title: Storage Error
           description: the last SQLite failure, if failing
+        storage_mode:
+          type: string
+          enum:
+          - read-write
+          - read-only
+          - memory
+          title: Storage Mode
+          description: 'how the database opened: read-only (or memory) when it could
+            not be written at start-up (a full disk); the service then runs in memory'
+          default: read-write
         sites:
           items:
             type: string

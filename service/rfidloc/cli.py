@@ -11,8 +11,12 @@ import json
 import sys
 from collections.abc import Callable
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from rfidloc.procs import NotReady, Stopped, StopSignals
+
+if TYPE_CHECKING:
+    from rfidloc.service.settings import ServiceSettings
 
 
 def _progress(msg: str) -> None:
@@ -79,10 +83,10 @@ def cmd_serve(args: argparse.Namespace) -> int:
 def _serve(args: argparse.Namespace, stop: StopSignals) -> int:
     import logging
 
-    import uvicorn
+    from pydantic import ValidationError
 
-    from rfidloc.service.app import create_app
-    from rfidloc.service.settings import ServiceSettings
+    from rfidloc.service.settings import ServiceSettings, settings_error
+    from rfidloc.service.storage import DataDirInUse, DataDirLock
 
     overrides: dict[str, object] = {}
     if args.site:
@@ -95,7 +99,11 @@ def _serve(args: argparse.Namespace, stop: StopSignals) -> int:
         overrides["zenoh_config"] = Path(args.zenoh_config)
     if args.db:
         overrides["db_path"] = Path(args.db)
-    settings = ServiceSettings(**overrides)  # type: ignore[arg-type]
+    try:
+        settings = ServiceSettings(**overrides)  # type: ignore[arg-type]
+    except ValidationError as exc:
+        print(f"rfidloc serve: {settings_error(exc)}", file=sys.stderr)
+        return 2
     from rfidloc.estimation import resolve_site
     from rfidloc.service.api.sites import floor_discs
     from rfidloc.sites import load_site
@@ -117,6 +125,26 @@ def _serve(args: argparse.Namespace, stop: StopSignals) -> int:
         for line in [d.text() for d in floor_discs(resolved)] + site.deprecations():
             print(f"rfidloc serve: site file {path}: {line}", flush=True)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s %(message)s")
+    lock = DataDirLock(settings.db_path)  # one service per data directory, until it exits
+    try:
+        if str(settings.db_path) != ":memory:":
+            settings.db_path.parent.mkdir(parents=True, exist_ok=True)
+            lock.acquire()
+    except (DataDirInUse, OSError) as exc:
+        print(f"rfidloc serve: {exc}", file=sys.stderr)
+        return 2
+    try:
+        return _run_server(settings, stop)
+    finally:
+        lock.release()
+
+
+def _run_server(settings: ServiceSettings, stop: StopSignals) -> int:
+    """uvicorn with the service app until it stops (``rfidloc serve``)."""
+    import uvicorn
+
+    from rfidloc.service.app import create_app
+
     config = uvicorn.Config(
         create_app(settings),
         host=settings.host,
@@ -125,6 +153,7 @@ def _serve(args: argparse.Namespace, stop: StopSignals) -> int:
         # pose streams are small JSON batches at a high rate: compressing each message for
         # each client cost more CPU than anything but decoding (py-spy under the bench load)
         ws_per_message_deflate=False,
+        ws_max_size=settings.ws_max_message_bytes,
     )
     server = uvicorn.Server(config)
     zenoh_where = (

@@ -8,9 +8,7 @@ The measured figures are printed as JSON lines (``-s``) and quoted in docs/relia
 from __future__ import annotations
 
 import json
-import resource
 import sqlite3
-import subprocess
 import time
 from pathlib import Path
 
@@ -79,7 +77,7 @@ def test_kill9_mid_stream_then_restart_loses_at_most_a_second_and_resumes_warm(
         with svc.client() as http:
             assert http.get(f"/api/v1/sites/{SITE}").json() == site_before
             hist = http.get(
-                f"/api/v1/sites/{SITE}/entities/agv-a/history", params={"limit": 100000}
+                f"/api/v1/sites/{SITE}/entities/agv-a/history", params={"limit": 10_000}
             ).json()
             stored = [p["t_update"] for p in hist if p["t_update"] <= killed_at]
             gap_s = killed_at - max(stored)
@@ -240,7 +238,7 @@ def test_sqlite_locked_then_released_keeps_ingesting_and_writes_the_backlog(
                 locker.close()
             wait_for(lambda: _storage_state(http)[0], timeout=30)
             hist = http.get(
-                "/api/v1/sites/lab/entities/box/history", params={"limit": 100000}
+                "/api/v1/sites/lab/entities/box/history", params={"limit": 10_000}
             ).json()
             seqs = {p["source_seq"] for p in hist}
             published = metric_samples(
@@ -260,21 +258,7 @@ def test_disk_full_is_reported_and_ingestion_goes_on_in_memory(
 ) -> None:
     limit = 3 * 1024 * 1024  # RLIMIT_FSIZE: the kernel refuses to grow any file beyond this
 
-    class Limited(Service):
-        def start(self, *, wait_ready: bool = True, timeout: float = 40.0) -> Service:
-            original = subprocess.Popen
-
-            def popen(*args: object, **kw: object) -> subprocess.Popen[bytes]:
-                kw["preexec_fn"] = lambda: resource.setrlimit(resource.RLIMIT_FSIZE, (limit, limit))
-                return original(*args, **kw)  # type: ignore[call-overload,no-any-return]
-
-            subprocess.Popen = popen  # type: ignore[misc,assignment]
-            try:
-                return super().start(wait_ready=wait_ready, timeout=timeout)
-            finally:
-                subprocess.Popen = original  # type: ignore[misc]
-
-    svc = Limited(db=tmp_path / "db.sqlite3", log=tmp_path / "service.log")
+    svc = Service(db=tmp_path / "db.sqlite3", log=tmp_path / "service.log", file_size_limit=limit)
     svc.sites = [site_copy(tmp_path, "lab")]
     service_factory.append(svc)
     svc.start()

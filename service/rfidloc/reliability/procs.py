@@ -32,12 +32,28 @@ def rss_kib(pid: int) -> int:
     raise RuntimeError(f"no VmRSS for pid {pid}")
 
 
+_LIMITED = (
+    "import os, resource, sys; n = int(sys.argv[1]); "
+    "resource.setrlimit(resource.RLIMIT_FSIZE, (n, n)); os.execv(sys.argv[2], sys.argv[2:])"
+)
+"""Set ``RLIMIT_FSIZE`` to ``argv[1]``, then become the command after it (same PID)."""
+
+
 @dataclass(kw_only=True)
 class Service(ServeProcess):
     """``rfidloc serve`` with the reliability runs' settings: tokens on (``tokens``), a
     snapshot a second, a fast WebSocket keepalive, two workers (``env`` wins)."""
 
     tokens: bool = True
+    file_size_limit: int | None = None
+    """``RLIMIT_FSIZE`` of the process, bytes: the kernel refuses to grow any file it writes
+    beyond this (a full disk, as SQLite sees it)."""
+
+    def command(self) -> list[str]:
+        cmd = super().command()
+        if self.file_size_limit is None:
+            return cmd
+        return [sys.executable, "-c", _LIMITED, str(self.file_size_limit), *cmd]
 
     def environment(self) -> dict[str, str]:
         env = {

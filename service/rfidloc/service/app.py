@@ -26,9 +26,10 @@ from rfidloc.api_models import InitialPose, Problem
 from rfidloc.service import heap
 from rfidloc.service.api import entities, health, reads, sites, ws
 from rfidloc.service.api.deps import ServiceState, check_read, check_write
+from rfidloc.service.api.guards import RequestGuard, WriteGate
 from rfidloc.service.facade import Facade, FacadeError
 from rfidloc.service.metrics import Metrics
-from rfidloc.service.settings import ServiceSettings
+from rfidloc.service.settings import ServiceSettings, open_surfaces
 
 if TYPE_CHECKING:
     from rfidloc.service.bus import ForwardedSource
@@ -44,8 +45,9 @@ FAVICON_URL = "/favicon.ico"
 COMMON_ERRORS: dict[int | str, dict[str, Any]] = {
     code: {"model": Problem, "description": what}
     for code, what in [
-        (400, "Bad request (the body could not be parsed)"),
+        (400, "Bad request: a body that does not parse, or a Host not answered here"),
         (401, "Missing or wrong bearer token"),
+        (403, "A browser Origin that may not change state here (RFIDLOC_CORS_ORIGINS)"),
         (404, "Unknown site, entity or path"),
         (413, "Request body too large"),
         (422, "Invalid parameters or body"),
@@ -64,6 +66,8 @@ def _start(state: ServiceState, loop: asyncio.AbstractEventLoop, app: FastAPI) -
     from rfidloc.zenoh_config import session_config
 
     s = state.settings
+    for warning in open_surfaces(s):  # loud, once, before anything opens
+        log.warning("%s", warning)
     extra = [load_site(path) for path in s.site_files]  # bad files fail before anything opens
     for site in extra:
         resolve_site(site)
@@ -267,6 +271,8 @@ def create_app(settings: ServiceSettings | None = None) -> FastAPI:
         )
 
     app.add_middleware(BodyLimit, max_bytes=settings.max_body_bytes)
+    app.add_middleware(WriteGate, settings=settings, metrics=state.metrics, prefix=API_PREFIX)
+    app.add_middleware(RequestGuard, settings=settings, metrics=state.metrics)  # outermost
 
     @app.exception_handler(sqlite3.Error)
     async def storage_failed(request: Request, exc: sqlite3.Error) -> JSONResponse:

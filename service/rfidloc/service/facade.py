@@ -8,7 +8,7 @@ the HTTP status they mean (the forwarded Zenoh answers carry the same).
 from __future__ import annotations
 
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from typing import Any, TypeVar
 
 from rfidloc import wire
@@ -122,7 +122,7 @@ class Facade:
         if runtime.site.robot(robot_id) is None:
             raise FacadeError(404, f"unknown robot {robot_id!r} in site {runtime.site.name!r}")
 
-    def history(
+    def history_json(
         self,
         runtime: SiteRuntime,
         entity_id: str,
@@ -130,8 +130,9 @@ class Facade:
         t_from: float | None,
         t_to: float | None,
         limit: int,
-    ) -> list[PoseDoc]:
-        """Poses of one entity, oldest first: the stored ones and those not yet written."""
+    ) -> Iterator[list[str]]:
+        """Poses of one entity, oldest first: the stored ones and those not yet written, as
+        JSON texts by chunks (``Publication.history``)."""
         if not (self.mirror_poses and runtime.is_foreign(entity_id)):
             self.slots(runtime, entity_id, None)  # 404 for an unknown entity, 421 another's
         return self.engine.publication.history(

@@ -116,6 +116,18 @@ class Metrics:
             "Poses never written to history (the in-memory buffer overflowed while SQLite failed)",
             registry=r,
         )
+        self.refused = Counter(
+            "rfidloc_requests_refused",
+            "HTTP requests and WebSocket handshakes refused before the route ran, by reason "
+            "(host, origin, unauthorised, ws_max_clients, ws_control_rate)",
+            ["reason"],
+            registry=r,
+        )
+        self.ws_client_errors = Counter(
+            "rfidloc_ws_client_errors",
+            "WebSocket clients closed (1011) because serving them failed; logged once a minute",
+            registry=r,
+        )
         self._children: dict[tuple[int, tuple[str, ...]], Any] = {}
 
     def child(self, metric: M, *labels: str) -> M:

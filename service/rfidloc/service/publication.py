@@ -9,9 +9,10 @@ the same way. History reads see the stored poses and the buffered ones not writt
 
 from __future__ import annotations
 
+import itertools
 import logging
 import threading
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Iterator
 from typing import Any
 
 import zenoh
@@ -205,21 +206,29 @@ class Publication:
         t_from: float | None = None,
         t_to: float | None = None,
         limit: int = 1000,
-    ) -> list[PoseDoc]:
+    ) -> Iterator[list[str]]:
         """Poses of one entity with ``t_from <= t_update <= t_to``, oldest first, the newest
-        ``limit``: the stored ones and those still buffered (a read writes nothing)."""
+        ``limit``: the stored ones and those still buffered (a read writes nothing), as their
+        JSON texts, a chunk at a time (``Store.history_json``: the stored window is fixed at
+        the call, so a flush meanwhile neither adds nor repeats a pose)."""
         with self._flush_lock:
-            rows = self.store.history(site, entity_id, t_from=t_from, t_to=t_to, limit=limit)
             with self._history_lock:
                 buffered = [
-                    d
-                    for d, _ in self._history
+                    j.decode()
+                    for d, j in self._history
                     if d["site"] == site
                     and d["entity_id"] == entity_id
                     and (t_from is None or d["t_update"] >= t_from)
                     and (t_to is None or d["t_update"] <= t_to)
-                ]
-        return (rows + buffered)[-limit:]
+                ][-limit:]
+            stored = (
+                self.store.history_json(
+                    site, entity_id, t_from=t_from, t_to=t_to, limit=limit - len(buffered)
+                )
+                if len(buffered) < limit
+                else iter(())
+            )
+        return itertools.chain(stored, [buffered] if buffered else [])
 
     def drop_site_history(self, site: str) -> None:
         """Forget the buffered poses of a deleted site."""

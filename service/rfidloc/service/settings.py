@@ -7,9 +7,19 @@ the environment, e.g. ``RFIDLOC_ZENOH_LISTEN='["tcp/127.0.0.1:7448"]'``.
 
 from __future__ import annotations
 
+import ipaddress
 from pathlib import Path
+from typing import Self
+from urllib.parse import urlsplit
 
-from pydantic import Field, SecretStr
+from pydantic import (
+    Field,
+    SecretStr,
+    ValidationError,
+    ValidationInfo,
+    field_validator,
+    model_validator,
+)
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
 from rfidloc import wire
@@ -38,8 +48,21 @@ class ServiceSettings(BaseSettings, EngineSettings):
     api_token: SecretStr | None = Field(None, description="bearer token for every write")
     read_token: SecretStr | None = Field(None, description="bearer token for reads and the WS")
     cors_origins: list[str] = Field(default_factory=list)
+    allowed_hosts: list[str] = Field(
+        default_factory=list,
+        description="Host header names answered (fnmatch globs, e.g. *.example.com); []: "
+        "the loopback names when HOST is loopback (a DNS-rebinding page is refused), any otherwise",
+    )
+    allow_open_network: bool = Field(
+        False,
+        description="listen beyond loopback (HOST) without RFIDLOC_API_TOKEN, i.e. with "
+        "writes open to the network; refused at start-up unless true",
+    )
 
     max_body_bytes: int = Field(1024 * 1024, ge=1, description="HTTP request body limit")
+    history_limit_max: int = Field(
+        10_000, ge=1, description="largest limit of one history request (more: page by time)"
+    )
     forward_timeout_s: float = Field(
         2.0,
         gt=0,
@@ -54,8 +77,95 @@ class ServiceSettings(BaseSettings, EngineSettings):
     ws_send_timeout_s: float = Field(
         30.0, gt=0, description="a WebSocket client whose send stays blocked this long is dropped"
     )
+    ws_max_clients: int = Field(
+        256, ge=1, description="open WebSocket connections at most (the next: closed 1013, counted)"
+    )
+    ws_control_rate_per_s: float = Field(
+        2.0, gt=0, description="messages a WebSocket client may send per second (then closed 1008)"
+    )
+    ws_control_burst: int = Field(
+        20, ge=1, description="messages a WebSocket client may send at once, above that rate"
+    )
+    ws_max_message_bytes: int = Field(
+        64 * 1024, ge=256, description="largest message a WebSocket client may send (else 1009)"
+    )
     ws_truth: bool = Field(
         False,
         description="forward the emulators' ground truth (rfid/v1/{site}/truth/**) to WebSocket "
         "clients that ask (?truth=1), for the dashboard's truth ghosts; demos and evaluation only",
     )
+
+    @field_validator("api_token", "read_token")
+    @classmethod
+    def _token_not_empty(cls, value: SecretStr | None, info: ValidationInfo) -> SecretStr | None:
+        """A token variable that is set but empty (``RFIDLOC_API_TOKEN=``) would lock everyone
+        out of writes and let ``?token=`` (empty) read: refuse it at start-up."""
+        if value is not None and not value.get_secret_value().strip():
+            name = f"RFIDLOC_{(info.field_name or '').upper()}"
+            raise ValueError(f"{name} is set but empty: unset it or give it a token")
+        return value
+
+    @model_validator(mode="after")
+    def _no_open_writes_beyond_loopback(self) -> Self:
+        if self.api_token is None and not is_loopback(self.host) and not self.allow_open_network:
+            raise ValueError(
+                f"RFIDLOC_HOST={self.host} listens beyond loopback while RFIDLOC_API_TOKEN is "
+                "unset (anyone who reaches it could change sites and post reads): set a write "
+                "token, or RFIDLOC_ALLOW_OPEN_NETWORK=true to serve open writes on purpose"
+            )
+        return self
+
+
+LOOPBACK_NAMES = ("localhost", "127.0.0.1", "::1")
+"""Host names that are loopback without a lookup (any 127.0.0.0/8 address is, too)."""
+
+
+def is_loopback(host: str) -> bool:
+    """Whether ``host`` (an address or ``localhost``, brackets allowed) is loopback only."""
+    name = host.strip().strip("[]").lower()
+    if name in LOOPBACK_NAMES:
+        return True
+    try:
+        return ipaddress.ip_address(name).is_loopback
+    except ValueError:
+        return False  # a host name, or 0.0.0.0 / :: (every interface)
+
+
+def open_surfaces(settings: ServiceSettings) -> list[str]:
+    """What this configuration leaves open to anyone who reaches it, one sentence each."""
+    where = f"http://{settings.host}:{settings.port}"
+    out = []
+    if settings.api_token is None:
+        out.append(
+            f"WRITES ARE OPEN: RFIDLOC_API_TOKEN is unset, so anyone who reaches {where} can "
+            "replace or delete sites, post reads and run estimator actions"
+        )
+    if settings.read_token is None:
+        out.append(f"reads are open: RFIDLOC_READ_TOKEN is unset ({where} serves every pose)")
+    if settings.zenoh_enabled and settings.zenoh_config is None and settings.zenoh_json5 is None:
+        wide = [e for e in settings.zenoh_listen if not is_loopback(_endpoint_host(e))]
+        if wide:
+            out.append(
+                f"the Zenoh session listens on {', '.join(wide)} without authentication: any "
+                "process that reaches it can publish reads and poses (docs/deployment.md, "
+                "Securing it)"
+            )
+    return out
+
+
+def _endpoint_host(endpoint: str) -> str:
+    """The host of a Zenoh endpoint ``proto/host:port`` (brackets kept off)."""
+    _, _, address = endpoint.partition("/")
+    return urlsplit(f"//{address}").hostname or address
+
+
+def settings_error(exc: ValidationError) -> str:
+    """One line naming every setting ``exc`` refuses (environment variable and reason)."""
+    prefix = ServiceSettings.model_config.get("env_prefix", "")
+    parts = []
+    for err in exc.errors():
+        loc = ".".join(str(p) for p in err.get("loc", ()))
+        name = f"{prefix}{loc}".upper()
+        msg = str(err.get("msg", "")).removeprefix("Value error, ")
+        parts.append(msg if not loc or msg.startswith(name) else f"{name}: {msg}")
+    return "; ".join(parts)

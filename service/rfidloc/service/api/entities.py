@@ -8,12 +8,13 @@ from __future__ import annotations
 import csv
 import io
 import json
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from datetime import UTC, datetime
 from typing import Annotated, Any, Literal, TypeVar, get_args
 
-from fastapi import APIRouter, Depends, HTTPException, Query, Request, Response, status
+from fastapi import APIRouter, Depends, HTTPException, Query, Request, status
 from fastapi.concurrency import run_in_threadpool
+from fastapi.responses import StreamingResponse
 from pydantic import AfterValidator, TypeAdapter
 
 from rfidloc import wire
@@ -145,26 +146,59 @@ _CSV_FIELDS = ["t_update", "t", "x", "y", "theta", "status", "range_m", "bearing
 def history(
     runtime: SiteDep,
     facade: FacadeDep,
+    state: State,
     entity_id: str,
     from_: Annotated[str | None, Query(alias="from", description="unix s or ISO 8601")] = None,
     to: Annotated[str | None, Query(description="unix s or ISO 8601")] = None,
-    limit: Annotated[int, Query(ge=1, le=100_000)] = 1000,
+    limit: Annotated[
+        int,
+        Query(
+            ge=1,
+            description="the newest this many poses of [from, to]; at most "
+            "RFIDLOC_HISTORY_LIMIT_MAX (default 10,000) per request: page with from and to",
+        ),
+    ] = 1000,
     format: Annotated[Literal["json", "csv"], Query()] = "json",
 ) -> Any:
     """Poses of one entity, oldest first (``t_update`` in [from, to]), the newest ``limit``
     of those stored in SQLite and those computed but not written yet (a read writes
-    nothing)."""
+    nothing), streamed as they are read."""
+    if limit > state.settings.history_limit_max:
+        raise HTTPException(
+            status.HTTP_422_UNPROCESSABLE_CONTENT,
+            f"limit: at most {state.settings.history_limit_max:,} poses per request "
+            "(RFIDLOC_HISTORY_LIMIT_MAX); page with from and to",
+        )
     t_from, t_to = parse_time(from_, "from"), parse_time(to, "to")
-    rows = _answer(
-        lambda: facade.history(runtime, entity_id, t_from=t_from, t_to=t_to, limit=limit)
+    chunks = _answer(
+        lambda: facade.history_json(runtime, entity_id, t_from=t_from, t_to=t_to, limit=limit)
     )
     if format == "csv":
-        buf = io.StringIO()
-        writer = csv.DictWriter(buf, fieldnames=_CSV_FIELDS, extrasaction="ignore")
-        writer.writeheader()
-        writer.writerows(rows)
-        return Response(buf.getvalue(), media_type="text/csv")
-    return rows
+        return StreamingResponse(_csv_lines(chunks), media_type="text/csv")
+    return StreamingResponse(_json_array(chunks), media_type="application/json")
+
+
+def _json_array(chunks: Iterator[list[str]]) -> Iterator[str]:
+    """``[doc,doc,...]`` from chunks of stored pose JSON, as they come (not parsed again)."""
+    yield "["
+    sep = ""
+    for docs in chunks:
+        yield sep + ",".join(docs)
+        sep = ","
+    yield "]"
+
+
+def _csv_lines(chunks: Iterator[list[str]]) -> Iterator[str]:
+    """The CSV header, then one chunk of rows at a time."""
+    buf = io.StringIO()
+    writer = csv.DictWriter(buf, fieldnames=_CSV_FIELDS, extrasaction="ignore")
+    writer.writeheader()
+    for docs in chunks:
+        writer.writerows(json.loads(doc) for doc in docs)
+        yield buf.getvalue()
+        buf.seek(0)
+        buf.truncate()
+    yield buf.getvalue()
 
 
 @router.get(

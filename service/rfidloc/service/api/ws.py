@@ -9,7 +9,16 @@ setting ``ws_truth`` is on and the client asked with ``truth=1``,
 ``{"type": "truth", "truth": [...]}`` with the emulators' ground truth (wire ``Truth``, world
 frame; for the dashboard's ghosts, never used to estimate). Client message:
 ``{"type": "subscribe", "site": "...", "entities": [...], "kinds": [...]}`` (omitted keys
-keep their value; empty lists mean everything).
+keep their value; empty lists mean everything), validated by ``api_models.WsSubscribe`` (the
+connection's query by ``WsFilterSpec``): an invalid one is answered by an ``error`` naming the
+field and changes nothing.
+
+Limits: at most ``ws_max_clients`` connections (the next is closed with 1013 and counted in
+``rfidloc_requests_refused_total{reason="ws_max_clients"}``); a client's messages at most
+``ws_control_rate_per_s`` (burst ``ws_control_burst``; beyond: closed with 1008, counted as
+``reason="ws_control_rate"``), each at most ``ws_max_message_bytes`` (uvicorn closes with
+1009). Serving one client can never fail the others: a client whose filtering fails is closed
+(1011) and counted in ``rfidloc_ws_client_errors_total``, logged once.
 
 Isolation: the engine's worker threads hand batches to the event loop (coalesced: at most
 one wake-up of the loop is pending, and it offers everything published since), where
@@ -28,19 +37,24 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import json
+import logging
 import threading
 import time
 from dataclasses import dataclass, field
 from typing import Any, get_args
 
 from fastapi import APIRouter, WebSocket, WebSocketDisconnect, status
+from pydantic import ValidationError
 
 from rfidloc import wire
+from rfidloc.api_models import WsFilterSpec, WsSubscribe
 from rfidloc.service.api.deps import ServiceState, ws_read_allowed
 from rfidloc.service.facade import Facade
+from rfidloc.service.metrics import RateLimitedLog
 from rfidloc.service.publication import poses_filtered
 
 router = APIRouter(tags=["ws"])
+log = logging.getLogger(__name__)
 
 CLIENT_QUEUE_MAX = 1000
 """Default buffer of one client, in pose batches (setting ``ws_queue_max``)."""
@@ -55,6 +69,16 @@ class WsFilter:
     kinds: set[str] = field(default_factory=set)
     truth: bool = False
     """Also the ground truth (setting ``ws_truth``), unfiltered by entity and kind."""
+
+    def update(self, spec: WsFilterSpec) -> None:
+        """Take the fields ``spec`` sets (a ``subscribe`` leaves the others as they are)."""
+        given = spec.model_fields_set
+        if "site" in given:
+            self.site = spec.site or None
+        if "entities" in given:
+            self.entities = set(spec.entities or ())
+        if "kinds" in given:
+            self.kinds = set(spec.kinds or ())
 
     def apply(self, site: str, poses: list[dict[str, Any]]) -> list[dict[str, Any]]:
         if self.site and site != self.site:
@@ -82,8 +106,24 @@ class Batch:
         return self._json
 
 
-def _csv(value: str | None) -> set[str]:
-    return {v for v in (value or "").split(",") if v}
+def _csv(value: str | None) -> list[str] | None:
+    return [v for v in value.split(",") if v] if value else None
+
+
+def _invalid(exc: ValidationError) -> str:
+    """``field: message; ...`` of a refused filter (the input is not echoed)."""
+    return "; ".join(
+        f"{'.'.join(str(p) for p in e['loc']) or 'message'}: {e['msg']}" for e in exc.errors()
+    )
+
+
+@dataclass
+class _Client:
+    """One connection as the hub sees it."""
+
+    filt: WsFilter
+    queue: asyncio.Queue[tuple[str, Batch]]
+    websocket: WebSocket
 
 
 class _Stuck(Exception):
@@ -122,9 +162,12 @@ class Hub:
     def __init__(self, state: ServiceState, loop: asyncio.AbstractEventLoop) -> None:
         self.state = state
         self.loop = loop
-        self.clients: dict[int, tuple[WsFilter, asyncio.Queue[tuple[str, Batch]]]] = {}
+        self.clients: dict[int, _Client] = {}
         self.missed: dict[int, int] = {}
         """Poses not sent to each client since its last ``missed`` message."""
+        self.connections = 0
+        """Open connections, counted from the handshake (``ws_max_clients``)."""
+        self._log = RateLimitedLog(log, burst=1, period_s=60.0)
         self._pending: list[tuple[str, list[dict[str, Any]]]] = []
         self._pending_truth: dict[tuple[str, str], dict[str, Any]] = {}
         self._scheduled = False
@@ -167,25 +210,40 @@ class Hub:
             truth_by_site.setdefault(site, []).append(msg)
         for site, msgs in truth_by_site.items():
             batch = Batch(msgs, truth=True)
-            for filt, q in list(self.clients.values()):
+            for client in list(self.clients.values()):
+                filt = client.filt
                 if filt.truth and (not filt.site or filt.site == site):
                     with contextlib.suppress(asyncio.QueueFull):  # truth is only a view aid
-                        q.put_nowait((site, batch))
+                        client.queue.put_nowait((site, batch))
 
     def _offer(self, site: str, poses: list[dict[str, Any]]) -> None:
         shared: dict[tuple[str | None, frozenset[str], frozenset[str]], Batch] = {}
-        for cid, (filt, q) in list(self.clients.items()):
-            key = filt.key()
-            batch = shared.get(key)
-            if batch is None:
-                batch = shared[key] = Batch(filt.apply(site, poses))
+        for cid, client in list(self.clients.items()):
+            try:
+                key = client.filt.key()
+                batch = shared.get(key)
+                if batch is None:
+                    batch = shared[key] = Batch(client.filt.apply(site, poses))
+            except Exception as exc:  # this client's failure, nobody else's
+                self._fail(cid, client, exc)
+                continue
             if not batch.poses:
                 continue
             try:
-                q.put_nowait((site, batch))
+                client.queue.put_nowait((site, batch))
             except asyncio.QueueFull:
                 self.state.metrics.ws_dropped.inc(len(batch.poses))
                 self.missed[cid] = self.missed.get(cid, 0) + len(batch.poses)
+
+    def _fail(self, cid: int, client: _Client, exc: Exception) -> None:
+        """Offer ``client`` nothing more and close it (1011); counted, logged once a minute."""
+        self.clients.pop(cid, None)
+        self.state.metrics.ws_client_errors.inc()
+        self._log.warning("client", "closing a WebSocket client whose filter failed: %r", exc)
+        task = self.loop.create_task(
+            client.websocket.close(status.WS_1011_INTERNAL_ERROR, "serving this client failed")
+        )
+        task.add_done_callback(lambda t: t.cancelled() or t.exception())
 
 
 def _snapshot(state: ServiceState, filt: WsFilter) -> list[dict[str, Any]]:
@@ -212,28 +270,55 @@ async def pose_stream(websocket: WebSocket) -> None:
     if hub is None:
         await websocket.close(code=status.WS_1011_INTERNAL_ERROR, reason="not ready")
         return
+    settings = state.settings
+    if hub.connections >= settings.ws_max_clients:
+        state.metrics.refused.labels(reason="ws_max_clients").inc()
+        await websocket.accept()
+        await websocket.close(
+            code=status.WS_1013_TRY_AGAIN_LATER,
+            reason=f"{settings.ws_max_clients} clients already (RFIDLOC_WS_MAX_CLIENTS)",
+        )
+        return
+    hub.connections += 1
+    try:
+        await _serve(websocket, state, hub)
+    finally:
+        hub.connections -= 1
+
+
+async def _serve(websocket: WebSocket, state: ServiceState, hub: Hub) -> None:
+    """One accepted client: its filter from the query, the snapshot, then the stream."""
     params = websocket.query_params
-    filt = WsFilter(
-        params.get("site") or None,
-        _csv(params.get("entities")),
-        _csv(params.get("kinds")),
-        truth=state.settings.ws_truth and params.get("truth") in ("1", "true"),
-    )
-    unknown = sorted(filt.kinds - set(get_args(wire.EntityKind)))
+    valid = get_args(wire.EntityKind)
+    unknown = sorted(set(_csv(params.get("kinds")) or ()) - set(valid))
     if unknown:  # as GET /poses does: refused, naming the valid kinds
         await websocket.accept()
-        detail = f"kinds: unknown kind {unknown[0]!r}; choose from "
-        await websocket.send_json(
-            {"type": "error", "detail": detail + ", ".join(get_args(wire.EntityKind))}
-        )
+        detail = f"kinds: unknown kind {unknown[0]!r}; choose from {', '.join(valid)}"
+        await websocket.send_json({"type": "error", "detail": detail})
         await websocket.close(code=status.WS_1003_UNSUPPORTED_DATA, reason="unknown kind")
         return
-    queue: asyncio.Queue[tuple[str, Batch]] = asyncio.Queue(state.settings.ws_queue_max)
+    filt = WsFilter(truth=state.settings.ws_truth and params.get("truth") in ("1", "true"))
+    try:
+        filt.update(
+            WsFilterSpec.model_validate(
+                {
+                    "site": params.get("site") or None,
+                    "entities": _csv(params.get("entities")),
+                    "kinds": _csv(params.get("kinds")),
+                }
+            )
+        )
+    except ValidationError as exc:
+        await websocket.accept()
+        await websocket.send_json({"type": "error", "detail": _invalid(exc)})
+        await websocket.close(code=status.WS_1008_POLICY_VIOLATION, reason="invalid filter")
+        return
+    settings = state.settings
+    queue: asyncio.Queue[tuple[str, Batch]] = asyncio.Queue(settings.ws_queue_max)
     await websocket.accept()
     cid = id(queue)
-    hub.clients[cid] = (filt, queue)
+    hub.clients[cid] = _Client(filt, queue, websocket)
     state.metrics.ws_clients.inc()
-    settings = state.settings
     timeout = settings.ws_send_timeout_s
     try:
         snapshot = {"type": "snapshot", "poses": _snapshot(state, filt)}
@@ -285,28 +370,48 @@ async def pose_stream(websocket: WebSocket) -> None:
         state.metrics.ws_clients.dec()
 
 
+class _ControlRate:
+    """A token bucket: ``rate`` messages a second, ``burst`` at once."""
+
+    def __init__(self, rate: float, burst: int) -> None:
+        self.rate, self.burst = rate, float(burst)
+        self.tokens, self.last = float(burst), time.monotonic()
+
+    def take(self) -> bool:
+        now = time.monotonic()
+        self.tokens = min(self.burst, self.tokens + (now - self.last) * self.rate)
+        self.last = now
+        if self.tokens < 1.0:
+            return False
+        self.tokens -= 1.0
+        return True
+
+
 async def _receive(
     websocket: WebSocket,
     state: ServiceState,
     filt: WsFilter,
     queue: asyncio.Queue[tuple[str, Batch]],
 ) -> None:
-    """Handle client messages until the socket closes."""
+    """Handle client messages until the socket closes (or sends them too fast)."""
+    settings = state.settings
+    bucket = _ControlRate(settings.ws_control_rate_per_s, settings.ws_control_burst)
     while True:
         text = await websocket.receive_text()
+        if not bucket.take():  # before any parsing: a flood costs a counter, not snapshots
+            state.metrics.refused.labels(reason="ws_control_rate").inc()
+            await websocket.close(
+                code=status.WS_1008_POLICY_VIOLATION,
+                reason=f"over {settings.ws_control_rate_per_s:g} messages/s "
+                "(RFIDLOC_WS_CONTROL_RATE_PER_S)",
+            )
+            return
         try:
-            msg = json.loads(text)
-            if not isinstance(msg, dict) or msg.get("type") != "subscribe":
-                raise ValueError("expected {'type': 'subscribe', ...}")
-            if "site" in msg:
-                filt.site = msg["site"] or None
-            if "entities" in msg:
-                filt.entities = set(msg["entities"] or [])
-            if "kinds" in msg:
-                filt.kinds = set(msg["kinds"] or [])
-        except (ValueError, TypeError) as exc:
-            await websocket.send_json({"type": "error", "detail": str(exc)})
+            msg = WsSubscribe.model_validate_json(text)
+        except ValidationError as exc:
+            await websocket.send_json({"type": "error", "detail": _invalid(exc)})
             continue
+        filt.update(msg)
         while not queue.empty():
             queue.get_nowait()
         await websocket.send_json({"type": "snapshot", "poses": _snapshot(state, filt)})
