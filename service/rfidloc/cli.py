@@ -311,6 +311,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
             json_path=Path(args.json) if args.json else None,
             plots_dir=Path(args.plots) if args.plots else None,
             offline=not args.no_offline,
+            live=not args.offline_only,
             progress=_progress,
         )
     except ScenarioError as exc:
@@ -358,6 +359,12 @@ def add_emulation_verbs(sub: argparse._SubParsersAction[argparse.ArgumentParser]
     ev.add_argument("--json", metavar="PATH", help="write rows as JSON")
     ev.add_argument("--plots", metavar="DIR", help="write PNG plots into DIR")
     ev.add_argument("--no-offline", action="store_true", help="skip the offline comparison run")
+    ev.add_argument(
+        "--offline-only",
+        action="store_true",
+        help="only the in-process run of the same estimators on the same messages "
+        "(no service, no network; a fixed epoch, so it repeats exactly)",
+    )
     ev.set_defaults(func=cmd_eval)
 
 

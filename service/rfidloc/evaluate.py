@@ -20,9 +20,12 @@ Metrics (the reproductions' names): ``mean_abs_x``, ``mean_abs_y``, ``mean_pos_e
 ``std_pos_error``, ``mean_orient_error`` (robots, objects), ``mean_range_error``,
 ``mean_bearing_error`` (tags, Deyle Table I), over the poses the estimator reported as
 converged; ``converged_share`` (share of poses whose status was converged, after the first
-pose); ``read_to_pose_latency_p50/_p95/_p99``: pose publication wall time (``t_update``)
-minus the wall time at which the newest read it used was due for publication (``t``,
-mapped back from simulated time when ``--speed`` is not 1), in milliseconds.
+pose); the status rows of :mod:`rfidloc.scoring` over every pose with a truth
+(``converged_in_2sigma``, ``converged_heading_in_2sigma``, ``mean_pos_error_converged``,
+``mean_pos_error_not_converged``); ``read_to_pose_latency_p50/_p95/_p99``: pose
+publication wall time (``t_update``) minus the wall time at which the newest read it used
+was due for publication (``t``, mapped back from simulated time when ``--speed`` is not 1),
+in milliseconds.
 """
 
 from __future__ import annotations
@@ -47,6 +50,7 @@ import numpy as np
 from rfidloc import wire
 from rfidloc.core.angles import angle_diff
 from rfidloc.scenarios.schema import Scenario, load_scenario
+from rfidloc.scoring import StatusScore
 from rfidloc.sim.motion import to_robot_frame, to_world_frame
 from rfidloc.sim.world import Publication, stream, units
 
@@ -72,6 +76,7 @@ class PoseRecord:
     range_m: float | None
     bearing_rad: float | None
     status: str
+    cov: tuple[float, ...] | None = None  # 3x3 row-major, as published
 
 
 @dataclass
@@ -127,6 +132,7 @@ def pose_record(msg: wire.PoseMessage) -> PoseRecord:
         msg.range_m,
         msg.bearing_rad,
         msg.status,
+        tuple(v for row in msg.cov for v in row),
     )
 
 
@@ -207,10 +213,19 @@ class EntityErrors:
     n_poses: int = 0
     n_converged: int = 0
     latency_s: list[float] = field(default_factory=list)
+    #: Every pose with a truth and a covariance, by status (:mod:`rfidloc.scoring`).
+    score: StatusScore = field(default_factory=StatusScore)
+
+
+def _score(e: EntityErrors, p: PoseRecord, dx: float, dy: float, dtheta: float | None) -> None:
+    """Add one pose to its entity's status score (poses without a covariance are not)."""
+    if p.cov is not None:
+        e.score.add(p.status, (dx, dy), np.asarray(p.cov).reshape(3, 3), dtheta)
 
 
 def align(rec: Recorder, *, epoch: float, speed: float) -> dict[str, EntityErrors]:
-    """Per entity: errors of the converged poses against the truth at each pose's ``t``."""
+    """Per entity: errors of the converged poses against the truth at each pose's ``t``,
+    and every pose's error against its covariance (``score``)."""
     out: dict[str, EntityErrors] = {}
     for p in rec.poses:
         if not math.isfinite(p.t):
@@ -220,9 +235,8 @@ def align(rec: Recorder, *, epoch: float, speed: float) -> dict[str, EntityError
         if p.t_update is not None and math.isfinite(p.t_update):
             due_wall = epoch + (p.t - epoch) / speed
             e.latency_s.append(p.t_update - due_wall)
-        if p.status != "converged":
-            continue
-        e.n_converged += 1
+        converged = p.status == "converged"
+        e.n_converged += converged
         if p.kind == "tag":
             robot = p.entity.split("/tags/")[0]
             tag = rec.truth_at(p.entity, p.t)
@@ -230,6 +244,9 @@ def align(rec: Recorder, *, epoch: float, speed: float) -> dict[str, EntityError
             if tag is None or pose is None or pose[2] is None:
                 continue
             rel = to_robot_frame(np.array(pose), np.array(tag[:2]))
+            _score(e, p, p.x - float(rel[0]), p.y - float(rel[1]), None)
+            if not converged:
+                continue
             r_true = float(math.hypot(rel[0], rel[1]))
             b_true = float(math.atan2(rel[1], rel[0]))
             r_est = p.range_m if p.range_m is not None else math.hypot(p.x, p.y)
@@ -245,6 +262,12 @@ def align(rec: Recorder, *, epoch: float, speed: float) -> dict[str, EntityError
         else:
             truth = rec.truth_at(p.entity, p.t)
             if truth is None:
+                continue
+            dtheta = None
+            if p.theta is not None and truth[2] is not None:
+                dtheta = float(angle_diff(p.theta, truth[2]))
+            _score(e, p, p.x - truth[0], p.y - truth[1], dtheta)
+            if not converged:
                 continue
             e.t.append(p.t)
             e.dx.append(p.x - truth[0])
@@ -277,6 +300,9 @@ def entity_metrics(e: EntityErrors) -> list[tuple[str, str, float]]:
         rows.append(("mean_pos_error", unit, scale * float(pos.mean()) if pos.size else math.nan))
         rows.append(("std_pos_error", unit, scale * float(pos.std()) if pos.size else math.nan))
         rows.append(("mean_orient_error", "deg", math.degrees(_mean_abs(e.dtheta))))
+    scale, unit = {"robot": (1000.0, "mm"), "object": (100.0, "cm")}.get(e.kind, (1.0, "m"))
+    for metric, value in e.score.rows(scale):
+        rows.append((metric, "1" if metric.startswith("converged_") else unit, value))
     if e.latency_s:
         lat = 1000.0 * np.asarray(e.latency_s)
         for q in (50, 95, 99):
@@ -292,6 +318,7 @@ def kind_metrics(errs: list[EntityErrors], kind: str) -> list[tuple[str, str, fl
             getattr(pooled, name).extend(getattr(e, name))
         pooled.n_poses += e.n_poses
         pooled.n_converged += e.n_converged
+        pooled.score.merge(e.score)
     return [r for r in entity_metrics(pooled) if r[0] != "n_poses"]
 
 
@@ -473,12 +500,19 @@ def run_eval(
     json_path: Path | None = None,
     plots_dir: Path | None = None,
     offline: bool = True,
+    live: bool = True,
     progress: Progress = lambda _m: None,
 ) -> int:
-    """``rfidloc eval``: the live run, the offline run, rows, comparison, plots."""
+    """``rfidloc eval``: the live run, the offline run, rows, comparison, plots.
+
+    Without ``live`` only the offline run is made (at a fixed epoch, so it repeats exactly)
+    and its rows are the document's rows.
+    """
     scenario = load_scenario(scenario_ref)
     duration = scenario.duration_s if duration_s is None else duration_s
     service_seed = seed
+    if not live:
+        return _run_offline_only(scenario, duration, seed, json_path, progress)
     t0 = time.monotonic()
     with tempfile.TemporaryDirectory(prefix="rfidloc-eval-") as tmp:
         rec, epoch, facts = collect_live(
@@ -528,12 +562,44 @@ def run_eval(
     return 0
 
 
+#: The epoch of an offline-only evaluation (any fixed value: the run then repeats exactly).
+OFFLINE_EPOCH = 1_700_000_000.0
+
+
+def _run_offline_only(
+    scenario: Scenario, duration: float, seed: int, json_path: Path | None, progress: Progress
+) -> int:
+    """The offline run alone: the same estimators in process, no service, no network."""
+    t0 = time.monotonic()
+    rec = offline_run(
+        scenario, seed=seed, epoch=OFFLINE_EPOCH, duration_s=duration, service_seed=seed
+    )
+    doc: dict[str, Any] = {
+        "scenario": scenario.name,
+        "seed": seed,
+        "speed": 1.0,
+        "duration_s": duration,
+        "command": "rfidloc " + " ".join(sys.argv[1:]),
+        "facts": {"live": False, "wall_s_offline": round(time.monotonic() - t0, 1)},
+        "rows": metric_rows(scenario.name, align(rec, epoch=OFFLINE_EPOCH, speed=1.0)),
+    }
+    print(format_rows(doc))
+    if json_path is not None:
+        json_path.parent.mkdir(parents=True, exist_ok=True)
+        json_path.write_text(json.dumps(doc, indent=2) + "\n", encoding="utf-8")
+        progress(f"wrote {json_path}")
+    return 0
+
+
 def format_rows(doc: dict[str, Any]) -> str:
     """A plain-text table of the rows (with the offline value when there is one)."""
     off = {(r["entity"], r["metric"]): r["value"] for r in doc.get("offline_same_t_rows", [])}
     lines = [f"end-to-end evaluation: {doc['scenario']} (seed {doc['seed']}, speed {doc['speed']})"]
-    lines.append(f"{'entity':<28} {'metric':<28} {'e2e':>12} {'offline':>12}  unit")
-    lines.append("(offline: the library run's poses at the same observation times)")
+    if doc["facts"].get("live") is False:
+        lines.append(f"{'entity':<28} {'metric':<28} {'offline':>12} {'':>12}  unit")
+    else:
+        lines.append(f"{'entity':<28} {'metric':<28} {'e2e':>12} {'offline':>12}  unit")
+        lines.append("(offline: the library run's poses at the same observation times)")
     for r in doc["rows"]:
         o = off.get((r["entity"], r["metric"]))
         v = "-" if r["value"] is None else f"{r['value']:.4g}"

@@ -6,9 +6,9 @@ import math
 from typing import Any
 
 TABLES = {
-    "deyle": {"Table I"},
-    "saab": {"Fig. 3", "Table 1", "Table 2", "Table 3", "Table 4", "Table 5"},
-    "mi": {"Table 2", "Table 3", "Table 4", "Table 5", "Table 6"},
+    "deyle": {"Table I", "Statuses"},
+    "saab": {"Fig. 3", "Table 1", "Table 2", "Table 3", "Table 4", "Table 5", "Statuses"},
+    "mi": {"Table 2", "Table 3", "Table 4", "Table 5", "Table 6", "Statuses"},
 }
 
 
@@ -19,7 +19,7 @@ def test_every_paper_reports_rows(quick_reproduction: dict[str, Any]) -> None:
     assert papers == {"deyle", "saab", "mi"}
     for r in doc["rows"]:
         assert r["table"] in TABLES[r["paper"]], r
-        assert r["metric"].split("_")[0] in {"mean", "max", "std", "var"}, r
+        assert r["metric"].split("_")[0] in {"mean", "max", "std", "var", "converged"}, r
         assert isinstance(r["row"], dict) and r["unit"]
         assert isinstance(r["ours"], int | float) and math.isfinite(r["ours"]), r
         assert r["paper_value"] is None or math.isfinite(r["paper_value"])
@@ -36,6 +36,20 @@ def test_each_paper_has_faithful_rows_with_published_values(
             if r["paper"] == paper and r["variant"] == "faithful"
         ]
         assert sum(r["paper_value"] is not None for r in faithful) >= 6, paper
+
+
+def test_each_paper_scores_its_statuses(quick_reproduction: dict[str, Any]) -> None:
+    """Every paper reports, per configuration, how many poses said converged and how many
+    of those lie inside their 95 % ellipse; shares are shares."""
+    for paper in ("deyle", "saab", "mi"):
+        rows = [r for r in quick_reproduction["rows"] if r["paper"] == paper]
+        status = [r for r in rows if r["table"] == "Statuses"]
+        metrics = {r["metric"] for r in status}
+        assert {"converged_share", "converged_in_2sigma", "mean_pos_error_converged"} <= metrics
+        for r in status:
+            if r["metric"].startswith("converged_"):
+                assert r["unit"] == "1" and 0.0 <= r["ours"] <= 1.0, r
+            assert r["paper_value"] is None
 
 
 def test_each_paper_measures_an_improvement(quick_reproduction: dict[str, Any]) -> None:

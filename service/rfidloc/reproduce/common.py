@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, Literal
+
+from rfidloc.scoring import StatusScore
 
 Paper = Literal["deyle", "saab", "mi"]
 Progress = Callable[[str], None]
@@ -15,9 +18,10 @@ Progress = Callable[[str], None]
 class Row:
     """One published number and ours.
 
-    ``metric`` begins with ``mean_``, ``max_``, ``std_`` or ``var_``; ``paper_value`` is None
-    where the paper prints no number for the row (an improved variant, a figure read-off we
-    do not claim).
+    ``metric`` begins with ``mean_``, ``max_``, ``std_`` or ``var_``, or is a share of
+    ``converged_`` poses (:func:`status_rows`); ``paper_value`` is None where the paper
+    prints no number for the row (an improved variant, a figure read-off we do not claim,
+    every status row: the papers define no statuses).
     """
 
     paper: Paper
@@ -30,8 +34,10 @@ class Row:
     variant: str = "faithful"
 
     def __post_init__(self) -> None:
-        if not self.metric.startswith(("mean_", "max_", "std_", "var_")):
-            raise ValueError(f"metric {self.metric!r} must start with mean_/max_/std_/var_")
+        if not self.metric.startswith(("mean_", "max_", "std_", "var_", "converged_")):
+            raise ValueError(
+                f"metric {self.metric!r} must start with mean_/max_/std_/var_/converged_"
+            )
 
     def to_json(self) -> dict[str, Any]:
         return asdict(self)
@@ -47,6 +53,39 @@ class PaperResult:
     settings: dict[str, Any]
     notes_md: str = ""
     plots: list[Path] = field(default_factory=list)
+
+
+#: The table of every paper's status rows.
+STATUS_TABLE = "Statuses"
+
+
+def status_rows(
+    paper: Paper,
+    row: dict[str, Any],
+    score: StatusScore,
+    unit: str,
+    scale: float,
+    variant: str = "faithful",
+) -> list[Row]:
+    """The :class:`~rfidloc.scoring.StatusScore` rows of one configuration: the share of
+    poses that said converged, the shares of converged poses inside their 95 % region
+    (unit 1) and the mean position errors of converged and other poses (metres times
+    ``scale``, in ``unit``); a row with nothing to average (no converged pose) is left out."""
+    values = [("converged_share", score.converged_share), *score.rows(scale)]
+    return [
+        Row(
+            paper,
+            STATUS_TABLE,
+            row,
+            metric,
+            "1" if metric.startswith("converged_") else unit,
+            None,
+            value,
+            variant,
+        )
+        for metric, value in values
+        if math.isfinite(value)
+    ]
 
 
 def no_progress(_: str) -> None:

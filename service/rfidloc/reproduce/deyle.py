@@ -29,7 +29,8 @@ from rfidloc.core.estimators.uhf_tag_pf import (
     UhfTagFilterConfig,
     kld_variant_config,
 )
-from rfidloc.reproduce.common import PaperResult, Progress, Row, no_progress
+from rfidloc.reproduce.common import PaperResult, Progress, Row, no_progress, status_rows
+from rfidloc.scoring import StatusScore
 from rfidloc.sim import uhf as sim_uhf
 from rfidloc.sim.motion import noisy_odometry, relative_motion, to_robot_frame, to_world_frame
 from rfidloc.sim.uhf import TrueAntenna
@@ -119,6 +120,8 @@ class TrialLog:
     snapshots: dict[int, tuple[FloatArray, FloatArray]] = field(default_factory=dict)
     #: First sweep with a read, when the filters start (None: the tag was never read).
     start_step: int | None = None
+    #: Every pose since the start against the truth, by status (:mod:`rfidloc.scoring`).
+    scores: dict[str, StatusScore] = field(default_factory=dict)
 
     def evaluated(self, converged_after: int) -> NDArray[np.bool_]:
         """Steps counted "after convergence": ``converged_after`` sweeps past the start."""
@@ -248,6 +251,8 @@ def run_trial(
                 model = name.split("/")[1]
                 ests[f"best_cluster/{model}"] = f.estimate(point_estimate="best_cluster")
             for key, e in ests.items():
+                err = np.array([e.x, e.y]) - rel
+                log.scores.setdefault(key, StatusScore()).add(str(e.status), err, e.cov)
                 d_est[key][k] = e.range_m
                 b_est[key][k] = e.bearing_rad
                 counts[key][k] = f.n_particles
@@ -497,6 +502,13 @@ def run(
                 variant="kld",
             )
         )
+    for key in logs[0].converged_step:
+        variant, model = key.split("/")
+        pooled = StatusScore()
+        for g in logs:
+            if key in g.scores:
+                pooled.merge(g.scores[key])
+        rows += status_rows("deyle", {"model": model}, pooled, "m", 1.0, variant)
     plots: list[Path] = []
     if plots_dir is not None and example is not None:
         plots = _plots(plots_dir, sc, example[0], example[1], example[2], logs)

@@ -32,7 +32,8 @@ from rfidloc.core.hf import (
     tag_lattice,
 )
 from rfidloc.core.types import Status
-from rfidloc.reproduce.common import PaperResult, Progress, Row
+from rfidloc.reproduce.common import PaperResult, Progress, Row, status_rows
+from rfidloc.scoring import StatusScore
 from rfidloc.sim.floor import installed_tags
 from rfidloc.sim.motion import noisy_odometry, relative_motion
 
@@ -253,6 +254,8 @@ class Trace:
     evaluate: NDArray[np.bool_]
     t: FloatArray
     extra: dict[str, float] = field(default_factory=dict)
+    #: Every pose of the run against the truth, by status (:mod:`rfidloc.scoring`).
+    score: StatusScore = field(default_factory=StatusScore)
 
 
 def simulate(case: Case, route: Route, seed: int) -> Trace:
@@ -269,6 +272,7 @@ def simulate(case: Case, route: Route, seed: int) -> Trace:
     est = np.zeros_like(poses)
     est[0] = np.nan
     first_converged: int | None = None
+    score = StatusScore()
     for k in range(1, poses.shape[0]):
         prev, cur = poses[k - 1], poses[k]
         odo = noisy_odometry(  # eq. 1's sigma * dt on each axis
@@ -282,6 +286,7 @@ def simulate(case: Case, route: Route, seed: int) -> Trace:
         mcl.update_observation(tags.detect(cur, layout), t=k * DT_S)
         e = mcl.estimate()
         est[k] = (e.x, e.y, e.theta)
+        score.add(str(e.status), est[k, :2] - cur[:2], e.cov, angle_diff(e.theta, cur[2]))
         if first_converged is None and e.status is Status.CONVERGED:
             first_converged = k
     start = poses.shape[0] if first_converged is None else first_converged
@@ -294,6 +299,7 @@ def simulate(case: Case, route: Route, seed: int) -> Trace:
         evaluate=evaluate,
         t=route.t,
         extra={"time_to_converge_s": start * DT_S},
+        score=score,
     )
 
 
@@ -424,6 +430,11 @@ def run(*, quick: bool, seed: int, plots_dir: Path | None, progress: Progress) -
         stats = error_stats(traces)
         stats_by[(case.table, case.density, case.likelihood, case.variant)] = stats
         rows += _rows(case, paper, stats)
+        pooled = StatusScore()
+        for tr in traces:
+            pooled.merge(tr.score)
+        labels = {"table": case.table, **case.labels()}
+        rows += status_rows("mi", labels, pooled, "mm", 1000.0, case.variant)
         if case.table == "Table 6" and case.density == 100:
             fig14[case.likelihood] = traces[0]
         if case.table == "Table 4" and case.density == 16 and case.likelihood == "combination":

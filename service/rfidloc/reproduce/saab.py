@@ -41,8 +41,8 @@ from rfidloc.core.planning import (
     rse_std,
     separation_remark1,
 )
-from rfidloc.core.types import Status
-from rfidloc.reproduce.common import PaperResult, Progress, Row
+from rfidloc.reproduce.common import PaperResult, Progress, Row, status_rows
+from rfidloc.scoring import StatusScore
 from rfidloc.sim.rssi import Channel, world_tags
 
 FloatArray = NDArray[np.float64]
@@ -173,7 +173,7 @@ def _example1(
                     reading = channel.sample(mean[i], rng)
                     for mt in ms.values():
                         mt.update_observation(reading)
-                    if ms["faithful-subset"].status is Status.CONVERGED:
+                    if ms["faithful-subset"].last_valid:
                         break
                 for v, mt in ms.items():
                     sub_est[v][i] = mt.current_pose()
@@ -427,12 +427,21 @@ def _section6(
                 np.broadcast_to(mean, (SEC6_ROUNDS, *mean.shape)).copy(), rng
             )  # (rounds, N, M)
             est = {v: np.empty_like(true) for v in VARIANTS}
+            scores = {v: StatusScore() for v in VARIANTS}
             n_invalid = 0
             for i in range(len(true)):
                 matchers = {v: MapMatcher(c, seed, cache) for v, c in cfgs.items()}
                 for r in range(SEC6_ROUNDS):
-                    for mt in matchers.values():
+                    for v, mt in matchers.items():
                         mt.update_observation(readings[r, i], t=float(r))
+                        if mt.current_pose() is not None:  # a pose the service publishes
+                            e = mt.estimate()
+                            scores[v].add(
+                                str(e.status),
+                                (e.x - true[i, 0], e.y - true[i, 1]),
+                                e.cov,
+                                angle_diff(e.theta, true[i, 2]),
+                            )
                 for v, mt in matchers.items():
                     est[v][i] = mt.current_pose()
                 n_invalid += int(matchers["faithful"].estimate().quality["n_invalid"])
@@ -479,6 +488,7 @@ def _section6(
                         )
                     )
                 cdfs[f"{sep_cm} cm, M={m_tags}, {v}"] = (pos_cm, ori_deg)
+                rows += status_rows(PAPER, lab, scores[v], "cm", 100.0, v)
             progress(f"[saab] Section VI: separation {sep_cm} cm M={m_tags} done")
     settings = {
         "layout_centroids_polar_m_deg": spots,

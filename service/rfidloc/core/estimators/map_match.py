@@ -740,6 +740,11 @@ class MapMatcher:
             return Status.LOST
         return Status.CONVERGED
 
+    @property
+    def last_valid(self) -> bool:
+        """Whether the latest round matched a cell within C (eq. 19)."""
+        return self._last_valid
+
     def current_pose(self) -> FloatArray | None:
         """The pose estimate (x, y, heading) without covariance; None before any match."""
         if self._n_valid == 0:
