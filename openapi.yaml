@@ -1973,6 +1973,7 @@ components:
           enum:
           - initialising
           - converged
+          - ambiguous
           - lost
           title: Status
         quality:

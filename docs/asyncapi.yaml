@@ -163,6 +163,6 @@ components:
         bearing_rad: {type: [number, 'null']}
         estimator: {enum: [hf_mcl, uhf_tag_pf, map_match]}
         variant: {type: string}
-        status: {enum: [initialising, converged, lost]}
+        status: {enum: [initialising, converged, ambiguous, lost]}
         quality: {type: object, additionalProperties: {type: number}}
         source_seq: {type: [integer, 'null']}

@@ -164,7 +164,7 @@ class Truth(_Message):
     theta: float | None = None
 
 
-PoseStatus = Literal["initialising", "converged", "lost"]
+PoseStatus = Literal["initialising", "converged", "ambiguous", "lost"]
 
 
 class PoseMessage(_Message):

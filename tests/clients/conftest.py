@@ -15,18 +15,20 @@ from support import LiveService, ObjectFeeder, live_service, poses_now, wait_for
 
 @pytest.fixture(scope="module")
 def fed_service(tmp_path_factory: pytest.TempPathFactory) -> Iterator[LiveService]:
-    """The yard site served on free ports, objects moving, both objects converged."""
+    """The yard site served on free ports, objects moving, both objects matched (a pose
+    whose last round passed eq. 19; with one antenna a triangle's status is rarely
+    converged, so readiness is the match, not the status)."""
     tmp = tmp_path_factory.mktemp("svc")
     with live_service(tmp) as svc:
         feeder = ObjectFeeder([svc.zenoh_endpoint], svc.site).start()
         try:
             wait_for(
                 lambda: (
-                    {p["status"] for p in poses_now(svc.url, "yard").values()} == {"converged"}
-                    and len(poses_now(svc.url, "yard")) == 2
+                    [p["quality"].get("last_valid") for p in poses_now(svc.url, "yard").values()]
+                    == [1.0, 1.0]
                 ),
                 30.0,
-                what="both objects converged",
+                what="both objects matched",
             )
             yield svc
         finally:

@@ -11,6 +11,7 @@ import sys
 import threading
 import time
 from pathlib import Path
+from typing import get_args
 
 import pytest
 import yaml
@@ -52,7 +53,8 @@ def test_rest_returns_the_services_own_models(fed_service) -> None:
         assert {p.entity_id for p in api.poses("yard", kinds=["object"])} == {"crate", "pallet"}
         assert api.poses("yard", kinds=["robot"]) == []
         crate = api.pose("yard", "crate")
-        assert crate.entity_id == "crate" and crate.status == "converged"
+        assert crate.entity_id == "crate" and crate.status in get_args(wire.PoseStatus)
+        assert crate.status != "lost" and crate.quality["n_valid"] >= 1
         assert len(crate.cov) == 3 and all(len(row) == 3 for row in crate.cov)
 
 

@@ -226,7 +226,8 @@ def test_bridge_output_localises_an_object_in_the_real_service(tmp_path, transpo
             )
         finally:
             close()
-        assert crate["status"] == "converged" and crate["source_seq"] >= 1
+        assert crate["quality"]["last_valid"] == 1.0 and crate["status"] != "lost"
+        assert crate["source_seq"] >= 1
         assert abs(crate["x"] - 1.9) < 1.0 and abs(crate["y"] - 0.1) < 1.0
 
 

@@ -268,3 +268,47 @@ def test_kld_shrinks_the_particle_set_once_converged() -> None:
     _drive(mcl, poses, field, np.random.default_rng(3))
     n = mcl.particles()[0].shape[0]
     assert 100 <= n < 500
+
+
+def test_a_tight_cloud_split_between_two_places_is_ambiguous_not_converged() -> None:
+    """Two clusters 5.2 cm apart, both inside the one detection's disc (r_h = 3 cm), each
+    1 mm wide: the whole cloud's spread passes the converged thresholds, its weight does
+    not sit in one place."""
+    cfg = HfMclConfig(reader_positions_m=((0.0, 0.0),), converged_min_tags=1)
+    tags = np.array([[1.0, 1.0], [2.0, 2.0]])
+    rng = np.random.default_rng(0)
+    n = cfg.filter.max_particles
+    xy = np.vstack(
+        [rng.normal((0.974, 1.0), 0.001, (n // 2, 2)), rng.normal((1.026, 1.0), 0.001, (n // 2, 2))]
+    )
+    mcl = _with_particles(HfMcl(cfg, tags, seed=3), xy, rng.normal(0.0, 0.01, n))
+    mcl.update_observation([(0, 0)])
+    e = mcl.estimate()
+    _, cov = weighted_pose_stats(xy, None, np.ones(n))
+    assert math.sqrt(np.linalg.eigvalsh(cov[:2, :2])[-1]) < cfg.converged_xy_std_m
+    assert e.quality["second_mode_weight"] > 0.4 and e.quality["mode_separation"] > 2.0
+    assert mcl.status is Status.AMBIGUOUS
+    # one of the two clusters alone is a fix
+    one = _with_particles(HfMcl(cfg, tags, seed=3), xy[: n // 2], rng.normal(0.0, 0.01, n // 2))
+    one.update_observation([(0, 0)])
+    assert one.status is Status.CONVERGED
+
+
+def test_a_fix_whose_cloud_spreads_is_no_longer_converged() -> None:
+    """A converged filter whose particles are then 10 cm apart (as after a long stretch of
+    odometry) and whose detection hardly narrows them (a wide likelihood): the spread says
+    initialising, the fix is not lost (the read fits)."""
+    mcl, poses, field = _sequence(HfMclConfig(), seed=2, steps=160)
+    _drive(mcl, poses, field, np.random.default_rng(3))
+    assert mcl.status is Status.CONVERGED
+    e = mcl.estimate()
+    rng = np.random.default_rng(4)
+    n = mcl.config.filter.max_particles
+    wide = _with_particles(mcl, rng.normal((e.x, e.y), 0.1, (n, 2)), rng.normal(e.theta, 0.02, n))
+    snap = wide.snapshot()
+    snap["config"]["likelihood_sigma_m"] = 1.0
+    wide = HfMcl.restore(snap)
+    near = int(np.argmin(np.hypot(TAGS_100[:, 0] - e.x, TAGS_100[:, 1] - e.y)))
+    wide.update_observation([(0, near)])
+    assert math.sqrt(np.linalg.eigvalsh(wide.estimate().cov[:2, :2])[-1]) > 0.05
+    assert wide.status is Status.INITIALISING

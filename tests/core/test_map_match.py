@@ -141,7 +141,7 @@ def test_noise_free_reading_recovers_pose(cache: PowerMapCache) -> None:
     m.update_observation(list(cfg.path_loss.mean_rss_dbm(d, phi)), t=3.5)
     est = m.estimate()
     assert (est.x, est.y, est.theta) == pytest.approx(tuple(true), abs=1e-9)
-    assert est.status is Status.CONVERGED and est.t == 3.5
+    assert m.last_valid and est.t == 3.5
     assert est.quality["match_error_db"] == pytest.approx(0.0, abs=1e-9)
     assert pm.match_scan(cfg.path_loss.mean_rss_dbm(d, phi))[0] == k
     cov = est.cov
@@ -174,7 +174,7 @@ def test_validity_set_covariance_is_the_world_frame_covariance_of_its_cells(
         pose = m.poses_of_cells(np.array([int(rng.integers(m.power_map.n_cells))]))[0]
         m._cov_memo = None  # evaluate afresh for this reading
         m.update_observation(list(reading_for(m, pose, rng)), t=0.0)
-        if m.status is not Status.CONVERGED:
+        if not m.last_valid:
             continue
         cov = m.estimate().cov
         pm = m._cov_map
@@ -209,7 +209,7 @@ def test_estimate_covariance_is_twice_the_sets_for_one_cell_and_the_sets_for_its
         reading = list(reading_for(by["set"], pose, rng))
         for m in by.values():
             m.update_observation(reading, t=0.0)
-        if by["set"].status is Status.CONVERGED:
+        if by["set"].last_valid:
             est, ref = by["estimate"].estimate(), by["set"].estimate()
             np.testing.assert_allclose(est.cov, factor * ref.cov, rtol=1e-12)
             assert (est.x, est.y, est.theta) == (ref.x, ref.y, ref.theta)
@@ -230,16 +230,18 @@ def test_validity_threshold_status_and_lost(cache: PowerMapCache) -> None:
     d, phi = m.polar_of_tags(pose)
     good = list(cfg.path_loss.mean_rss_dbm(d, phi))
     m.update_observation(good)
-    assert m.status is Status.CONVERGED
+    assert m.last_valid
+    found = m.status
+    assert found is not Status.LOST
     before = m.current_pose()
     for i in range(3):
         m.update_observation([-200.0, -200.0, -200.0])
         np.testing.assert_array_equal(m.current_pose(), before)  # invalid: pose unchanged
-        assert m.status is (Status.LOST if i == 2 else Status.CONVERGED)
+        assert m.status is (Status.LOST if i == 2 else found)
     m.update_observation({0: good[0], 1: good[1]})  # tag 2 not read: incomplete round
     assert m.estimate().quality["n_incomplete"] == 1.0
     m.update_observation(good)
-    assert m.status is Status.CONVERGED
+    assert m.last_valid and m.status is found
 
 
 def test_explicit_threshold_is_used(cache: PowerMapCache) -> None:
@@ -250,9 +252,9 @@ def test_explicit_threshold_is_used(cache: PowerMapCache) -> None:
     clean = cfg.path_loss.mean_rss_dbm(d, phi)
     m.update_observation(list(clean + np.array([2.0, 0.0, 0.0])))
     _k, e = m.power_map.match_scan(clean + np.array([2.0, 0.0, 0.0]))
-    assert (m.status is Status.CONVERGED) == (e <= 0.5)
+    assert m.last_valid == (e <= 0.5)
     m.update_observation(list(clean))
-    assert m.status is Status.CONVERGED
+    assert m.last_valid
 
 
 def test_epc_keys_and_averaging_window(cache: PowerMapCache) -> None:
@@ -456,3 +458,53 @@ def test_covariance_refreshes_of_different_seeds_are_spread_when_staggered(
     assert first_gap <= set(range(1, 11))  # the first sooner, never later
     second = {rounds[1] for rounds in refresh_rounds.values()}
     assert len(second) == (10 if stagger else 1)
+
+
+def test_a_second_distant_set_of_cells_within_c_is_ambiguous(cache: PowerMapCache) -> None:
+    """A noise-free reading of this triangle is also matched within C by a set of cells
+    about 1.3 m and half a turn away: the matcher cannot tell the two apart."""
+    from rfidloc.core.angles import angle_diff
+
+    cfg = small_config(antenna_xy=(1.0, -2.0), antenna_boresight_rad=0.7)
+    m = MapMatcher(cfg, 0, cache)
+    true = m.poses_of_cells(np.array([12_345]))[0]
+    d, phi = m.polar_of_tags(true)
+    m.update_observation(list(cfg.path_loss.mean_rss_dbm(d, phi)))
+    e = m.estimate()
+    assert e.status is Status.AMBIGUOUS
+    assert e.quality["second_mode_share"] >= cfg.ambiguous_min_weight
+    assert e.quality["mode_separation"] >= cfg.ambiguous_min_separation
+    # the two parts: cells near the truth and cells far from it
+    pm = m._cov_map
+    poses = m.poses_of_cells(pm.cells_within(m._valid_reading, cfg.threshold_db), pm)
+    far = np.hypot(poses[:, 0] - true[0], poses[:, 1] - true[1]) > 0.8
+    turned = np.abs(np.asarray(angle_diff(poses[:, 2], true[2]))) > 2.0
+    assert far.any() and (~far).any() and (far == turned).mean() > 0.9
+
+
+LINE = ((0.0, 0.0), (0.4, 0.0), (0.8, 0.0))
+
+
+def test_a_collinear_layout_leaves_the_heading_open(cache: PowerMapCache) -> None:
+    """Three tags on a line: the mirror pose about the antenna's ray keeps every tag's
+    distance; the status says ambiguous and the quality says why."""
+    cfg = small_config(tags_xy=LINE)
+    assert cfg.collinear and not small_config().collinear
+    m = MapMatcher(cfg, 0, cache)
+    pose = m.poses_of_cells(np.array([3007]))[0]
+    d, phi = m.polar_of_tags(pose)
+    m.update_observation(list(cfg.path_loss.mean_rss_dbm(d, phi)))
+    e = m.estimate()
+    published = m.current_pose()
+    mirror = m.mirror_pose(published)
+    assert mirror is not None
+    np.testing.assert_allclose(m.polar_of_tags(mirror)[0], m.polar_of_tags(published)[0])
+    dtheta = float(np.remainder(mirror[2] - published[2] + np.pi, 2 * np.pi) - np.pi)
+    assert abs(dtheta) > 1.0
+    assert e.quality["heading_ambiguous"] == 1.0
+    assert e.quality["mirror_heading_rad"] == pytest.approx(mirror[2])
+    assert e.quality["mirror_separation"] >= cfg.ambiguous_min_separation
+    assert e.status is Status.AMBIGUOUS
+    # a triangle's mirror image is no pose of the triangle: no such term
+    tri = MapMatcher(small_config(), 0, cache)
+    assert tri.mirror_pose(published) is None

@@ -13,6 +13,7 @@ from pydantic import ValidationError
 
 from rfidloc.core.angles import angle_diff, circular_mean, wrap_angle
 from rfidloc.core.particles import (
+    LikelihoodMonitor,
     ParticleFilterConfig,
     RecoveryMonitor,
     best_cluster_mask,
@@ -20,6 +21,7 @@ from rfidloc.core.particles import (
     kld_resample,
     kld_sample_count,
     low_variance_resample,
+    mode_split,
     normalise_log_weights,
     weighted_pose_stats,
 )
@@ -129,6 +131,42 @@ def test_best_cluster_picks_heavier_mode() -> None:
     w = np.concatenate([np.full(300, 1.0), np.full(100, 5.0)])
     mask = best_cluster_mask(xy, w, cell=0.25)
     assert mask.sum() == 100 and mask[300:].all()
+
+
+def _blobs(rng: np.random.Generator, centres: list[tuple[float, float]], n: int, std: float):
+    return np.vstack([rng.normal(c, std, size=(n, 2)) for c in centres])
+
+
+def test_mode_split_sees_two_separated_blobs_and_one_blob_as_one() -> None:
+    rng = np.random.default_rng(3)
+    xy = _blobs(rng, [(0.0, 0.0), (3.0, 0.0)], 200, 0.2)
+    w = np.r_[np.full(200, 0.7), np.full(200, 0.3)]
+    split = mode_split(xy, w, 0.5)
+    assert split.second_weight == pytest.approx(0.3, abs=0.01)
+    # Ashman's D of two 0.2 m blobs 3 m apart: sqrt(2) 3 / sqrt(2 (0.04 + 0.25^2 / 12)) ~ 14
+    assert 12.0 < split.separation < 16.0
+    assert split.spread < 0.3
+    assert split.ambiguous(0.05, 2.0, 1.0)
+    assert not split.ambiguous(0.35, 2.0, 1.0)  # the second mode is too light
+    assert not split.ambiguous(0.05, 2.0, 0.1)  # each mode wider than a converged one
+    one = mode_split(_blobs(rng, [(0.0, 0.0)], 400, 0.2), np.ones(400), 0.5)
+    assert one.second_weight < 0.05 or one.separation < 2.0
+
+
+def test_likelihood_monitor_falls_below_after_a_drop_only_once_averaged() -> None:
+    m = LikelihoodMonitor(alpha_slow=0.001, alpha_fast=0.1)
+    for _ in range(30):
+        m.update(0.2)
+    assert m.w_slow == pytest.approx(0.2) and not m.below(0.5)
+    steps = 0
+    while not m.below(0.5) and steps < 30:
+        m.update(0.02)
+        steps += 1
+    assert 6 <= steps <= 16  # about ten updates at a tenth of the level halve the ratio
+    fresh = LikelihoodMonitor(alpha_slow=0.001, alpha_fast=0.1)
+    for _ in range(9):
+        fresh.update(1e-6)
+    assert not fresh.below(0.5)  # fewer than 1 / alpha_fast updates: no verdict
 
 
 @settings(max_examples=30)

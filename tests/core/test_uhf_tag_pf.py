@@ -20,7 +20,7 @@ from rfidloc.core.estimators.uhf_tag_pf import (
     kld_variant_config,
 )
 from rfidloc.core.particles import ParticleFilterConfig
-from rfidloc.core.types import Status
+from rfidloc.core.types import Status, encode_array
 
 LEVELS = np.asarray(rf.POWER_LEVELS_DBM)
 ANT = np.repeat(np.arange(6), LEVELS.size)
@@ -232,3 +232,49 @@ def test_grouped_antenna_paths_match_one_antenna_at_a_time() -> None:
         g = rf.channel_gain_db(paths, m.pattern, reflection_loss_db=1.5)
         assert np.allclose(got[:, i], -13.0 + 2.5 - 1.0 - g)
     assert np.array_equal(f.required_tx_dbm(xy, [3, 0]), got[:, [3, 0]])
+
+
+def test_a_moved_tag_is_lost_by_the_likelihood_of_its_reads() -> None:
+    """Converged on a tag, which is then carried 6 m away: no particle disagrees with a
+    quarter of the attempts (the bad-sweep rule stays quiet), but the sweeps' likelihood
+    under the belief falls below half its converged mean and the filter says lost."""
+    f = UhfTagFilter(UhfTagFilterConfig(), seed=1)
+    rng = np.random.default_rng(101)
+    drive(f, np.array([4.0, 2.5]), 36, rng)
+    assert f.status is Status.CONVERGED
+    moved = np.array([0.2 * 35 - 3.0, -3.0]) - np.array([0.2 * 35, 0.0])
+    seen = []
+    for k in range(25):
+        req = f.required_tx_dbm(moved[None])[0][ANT]
+        f.update_observation(ANT, TX, req + rng.normal(0, 1.5, req.size) <= TX, t=float(k))
+        q = f.estimate().quality
+        seen.append((f.status, q["likelihood_ratio"], q["best_disagreement"]))
+    assert all(d <= f.config.lost_disagreement_fraction for _, _, d in seen)
+    first = next(i for i, (s, _, _) in enumerate(seen) if s is Status.LOST)
+    assert seen[first][1] < f.config.lost_likelihood_ratio <= seen[first - 1][1]
+    assert all(s is Status.LOST for s, _, _ in seen[first:])  # kept until it converges again
+
+
+def test_two_mirror_image_clouds_are_ambiguous() -> None:
+    """One forward antenna cannot tell left from right: a belief split between a tag's
+    position and its mirror image across the boresight stays split under its reads, each
+    half tight, and the status says ambiguous."""
+    cfg = UhfTagFilterConfig(
+        particles=ParticleFilterConfig(min_particles=400, max_particles=400),
+        antennas=(AntennaMount(azimuth_rad=0.0),),
+    )
+    f = UhfTagFilter(cfg, seed=2)
+    rng = np.random.default_rng(3)
+    xy = np.vstack(
+        [rng.normal((3.0, 1.5), 0.15, (200, 2)), rng.normal((3.0, -1.5), 0.15, (200, 2))]
+    )
+    snap = f.snapshot()
+    snap["xy"] = encode_array(xy)
+    snap["log_w"] = encode_array(np.zeros(400))
+    f = UhfTagFilter.restore(snap)
+    ant, tx = np.zeros(LEVELS.size, dtype=np.intp), LEVELS
+    f.update_observation(ant, tx, f.required_tx_dbm(np.array([[3.0, 1.5]]))[0][ant] <= tx)
+    e = f.estimate()
+    assert e.quality["second_mode_weight"] > 0.3 and e.quality["mode_separation"] > 2.0
+    assert f.status is Status.AMBIGUOUS
+    assert abs(e.y) < 0.5  # the mean sits between the two, where the tag is not

@@ -276,7 +276,8 @@ def test_dashboard_on_the_emulated_warehouse(topology: Topology, tmp_path: Path)
             ".some((k) => k.startsWith('scout/tags/'))",
             timeout=15_000,
         )
-        page.wait_for_selector('tr[data-kind="object"][data-status="converged"]')
+        # an object's status is its own validity set's (rarely converged with one antenna)
+        page.wait_for_selector('tr[data-kind="object"][data-x]')
         page.wait_for_function(
             "() => window.rfidlocDashboard.entities.get('agv-a').trail.length >= 10",
             timeout=20_000,

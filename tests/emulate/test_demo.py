@@ -1,4 +1,5 @@
-"""``rfidloc demo`` as a real process: every entity converged within 30 s, clean Ctrl-C."""
+"""``rfidloc demo`` as a real process: every robot and tag converged and every object posed
+within 30 s, clean Ctrl-C."""
 
 from __future__ import annotations
 
@@ -16,13 +17,14 @@ from rfidloc.scenarios.schema import load_scenario
 pytestmark = pytest.mark.slow
 
 
-def _expected_entities() -> set[str]:
+def _expected_entities() -> tuple[set[str], set[str]]:
+    """(robots and tags, which converge; objects, which one antenna rarely pins down: their
+    status is their validity set's, mostly initialising or ambiguous)."""
     site = load_scenario("warehouse-demo").site
     out = {r.id for r in site.robots if r.estimator("hf_mcl")}
-    out |= {o.id for o in site.objects}
     for r in site.robots:
         out |= {f"{r.id}/tags/{e}" for e in r.tracked_tags}
-    return out
+    return out, {o.id for o in site.objects}
 
 
 def test_demo_converges_and_stops(started: list[subprocess.Popen[bytes]]) -> None:
@@ -33,7 +35,7 @@ def test_demo_converges_and_stops(started: list[subprocess.Popen[bytes]]) -> Non
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
     started.append(proc)
     url = f"http://127.0.0.1:{http}/api/v1/sites/warehouse/poses"
-    want = _expected_entities()
+    want, objects = _expected_entities()
     t_ready: float | None = None
     converged: set[str] = set()
     seen: dict[str, str] = {}
@@ -48,7 +50,8 @@ def test_demo_converges_and_stops(started: list[subprocess.Popen[bytes]]) -> Non
             t_ready = time.monotonic()
         seen = {p["entity_id"]: p["status"] for p in poses}
         converged = {e for e, s in seen.items() if s == "converged"}
-        if want <= converged or time.monotonic() - t_ready > 30.0:
+        posed = {e for e, s in seen.items() if s != "lost"}
+        if (want <= converged and objects <= posed) or time.monotonic() - t_ready > 30.0:
             break
         time.sleep(0.5)
     assert t_ready is not None, "the service never answered"
@@ -58,6 +61,7 @@ def test_demo_converges_and_stops(started: list[subprocess.Popen[bytes]]) -> Non
         f"({time.monotonic() - t_start:.1f} s after start)"
     )
     assert want <= converged, f"not converged within 30 s: {sorted(want - converged)} {seen}"
+    assert objects <= posed, f"objects without a pose: {sorted(objects - posed)} {seen}"
     proc.send_signal(signal.SIGINT)
     out, _ = proc.communicate(timeout=30)
     text = out.decode(errors="replace")

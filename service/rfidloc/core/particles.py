@@ -164,6 +164,33 @@ class RecoveryMonitor:
         return max(0.0, 1.0 - self.w_fast / self.w_slow)
 
 
+@dataclass
+class LikelihoodMonitor:
+    """Recent against long-run mean likelihood of the observations under the belief.
+
+    AMCL's ``w_fast``/``w_slow`` (Thrun et al., Table 8.3) used as evidence rather than for
+    injection: both start as cumulative means (weight ``max(1/n, alpha)``), so the long-run
+    mean is the expectation over the ``n`` updates seen, not the first value.
+    """
+
+    alpha_slow: float
+    alpha_fast: float
+    n: int = 0
+    w_slow: float = 0.0
+    w_fast: float = 0.0
+
+    def update(self, mean_likelihood: float) -> None:
+        """Fold in one update's mean likelihood."""
+        self.n += 1
+        self.w_slow += max(1.0 / self.n, self.alpha_slow) * (mean_likelihood - self.w_slow)
+        self.w_fast += max(1.0 / self.n, self.alpha_fast) * (mean_likelihood - self.w_fast)
+
+    def below(self, ratio: float) -> bool:
+        """Whether the recent mean has fallen below ``ratio`` times the long-run mean (only
+        once the recent mean spans ``1 / alpha_fast`` updates)."""
+        return self.n * self.alpha_fast >= 1.0 and self.w_fast < ratio * self.w_slow
+
+
 def weighted_pose_stats(
     xy: FloatArray,
     theta: FloatArray | None,
@@ -190,23 +217,97 @@ def weighted_pose_stats(
     return np.array([mean_xy[0], mean_xy[1], mean_t]), cov
 
 
-def best_cluster_mask(xy: FloatArray, w: FloatArray, cell: float) -> NDArray[np.bool_]:
-    """Particles in the heaviest spatial cluster (AMCL's pose hypothesis).
+def cluster_labels(xy: FloatArray, cell: float) -> tuple[NDArray[np.int32], int]:
+    """AMCL's spatial clusters: each particle's cluster label (1..n) and n.
 
     Particles are binned on an x-y grid of ``cell`` metres; 8-connected occupied cells form
-    clusters; the cluster with the largest total weight wins.
+    clusters. An absurdly spread set (more than 4 million cells) is one cluster.
     """
     ij = np.floor(xy / cell).astype(np.int64)
     lo = ij.min(axis=0)
     ij -= lo
     shape = ij.max(axis=0) + 1
     if shape[0] * shape[1] > 4_000_000:  # absurdly spread: fall back to the whole set
-        return np.ones(xy.shape[0], dtype=bool)
+        return np.ones(xy.shape[0], dtype=np.int32), 1
     occ = np.zeros(shape, dtype=bool)
     occ[ij[:, 0], ij[:, 1]] = True
     labels, n = ndimage.label(occ, structure=np.ones((3, 3), dtype=bool))
-    lab = labels[ij[:, 0], ij[:, 1]]
+    return labels[ij[:, 0], ij[:, 1]], int(n)
+
+
+def best_cluster_mask(xy: FloatArray, w: FloatArray, cell: float) -> NDArray[np.bool_]:
+    """Particles in the heaviest spatial cluster (AMCL's pose hypothesis, see
+    :func:`cluster_labels`): the cluster with the largest total weight wins."""
+    lab, n = cluster_labels(xy, cell)
     if n <= 1:
         return np.ones(xy.shape[0], dtype=bool)
     mass = np.bincount(lab, weights=w, minlength=n + 1)
     return lab == int(np.argmax(mass))
+
+
+@dataclass(frozen=True)
+class ModeSplit:
+    """The heaviest two separated modes of a weighted particle set (:func:`mode_split`)."""
+
+    #: Weight of the heaviest cluster that is not the main one (0 when there is none).
+    second_weight: float
+    #: Ashman's D between the main and that cluster (0 when there is none).
+    separation: float
+    #: The larger of the two clusters' positional spreads (sqrt of the top eigenvalue of
+    #: each one's x-y covariance), m; 0 when there is no second cluster.
+    spread: float = 0.0
+
+    def ambiguous(self, min_weight: float, min_separation: float, max_spread: float) -> bool:
+        """Whether the evidence has narrowed the pose to separate places it cannot tell
+        apart: a second mode holds at least ``min_weight``, lies ``min_separation``
+        (Ashman's D) or more from the main one, and both are tighter than ``max_spread``
+        (each would be a converged estimate on its own)."""
+        return (
+            self.second_weight >= min_weight
+            and self.separation >= min_separation
+            and self.spread < max_spread
+        )
+
+
+def top_std(cov: FloatArray) -> float:
+    """sqrt of the largest eigenvalue of the x-y block of ``cov`` (2x2 or 3x3)."""
+    a, b, d = float(cov[0, 0]), float(cov[0, 1]), float(cov[1, 1])
+    top = 0.5 * (a + d) + math.sqrt(0.25 * (a - d) ** 2 + b * b)
+    return math.sqrt(max(top, 0.0))
+
+
+def mode_split(xy: FloatArray, w: FloatArray, cell: float) -> ModeSplit:
+    """The main mode (heaviest cluster of :func:`cluster_labels`) against the next heaviest.
+
+    Separation is Ashman's D along the line joining the two clusters' weighted means,
+    ``D = sqrt(2) |mu_1 - mu_2| / sqrt(s_1^2 + s_2^2)``, each ``s_k^2`` the cluster's
+    weighted variance along that line plus the grid's ``cell^2 / 12`` (a cluster of
+    duplicates has no spread of its own). Two Gaussians of equal weight look bimodal only
+    for D > 2 (Ashman, Bird & Zepf 1994), the usual test of a clean separation.
+    """
+    lab, n = cluster_labels(xy, cell)
+    if n <= 1:
+        return ModeSplit(0.0, 0.0)
+    w = w / np.sum(w)
+    mass = np.bincount(lab, weights=w, minlength=n + 1)
+    order = np.argsort(mass)
+    first, second = int(order[-1]), int(order[-2])
+    if mass[second] <= 0.0:
+        return ModeSplit(0.0, 0.0)
+    stats = []
+    for k in (first, second):
+        sel = lab == k
+        wk = w[sel] / mass[k]
+        mu = wk @ xy[sel]
+        dev = xy[sel] - mu
+        stats.append((mu, (dev * wk[:, None]).T @ dev))
+    (mu1, cov1), (mu2, cov2) = stats
+    floor = cell * cell / 12.0
+    spread = max(top_std(cov1 + floor * np.eye(2)), top_std(cov2 + floor * np.eye(2)))
+    gap = mu2 - mu1
+    dist = float(math.hypot(gap[0], gap[1]))
+    if dist == 0.0:
+        return ModeSplit(float(mass[second]), 0.0, spread)
+    u = gap / dist
+    s2 = float(u @ cov1 @ u) + float(u @ cov2 @ u) + 2.0 * floor
+    return ModeSplit(float(mass[second]), math.sqrt(2.0) * dist / math.sqrt(s2), spread)

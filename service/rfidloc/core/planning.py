@@ -17,7 +17,10 @@ the paper's "separation >= 70 cm" matches Remark 1's approximation
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass
+
+import numpy as np
 
 LN10 = math.log(10.0)
 
@@ -162,6 +165,21 @@ def averaging_samples(sampling_rate_hz: float, window_s: float) -> int:
 def averaged_sigma(sigma_db: float, sampling_rate_hz: float, window_s: float) -> float:
     """Remark 1: shadowing std after an N-sample moving average, ``sigma / sqrt(N)``."""
     return sigma_db / math.sqrt(averaging_samples(sampling_rate_hz, window_s))
+
+
+#: A tag layout is (nearly) collinear when the smallest singular value of its centred
+#: positions is below this fraction of the largest: the tags lie in a strip less than a
+#: tenth as wide as it is long (for three tags at the corners of a right isosceles triangle,
+#: Section VI's shape, the ratio is 0.58; for a square, 1).
+COLLINEAR_RATIO = 0.1
+
+
+def collinearity(tags_xy: Sequence[Sequence[float]]) -> float:
+    """Smallest over largest singular value of the centred tag positions: 0 for tags on a
+    line, 1 for a layout as wide as it is long (a square, an equilateral triangle)."""
+    pts = np.asarray(tags_xy, dtype=float).reshape(-1, 2)
+    sv = np.linalg.svd(pts - pts.mean(axis=0), compute_uv=False)
+    return float(sv[-1] / sv[0]) if sv[0] > 0.0 else 0.0
 
 
 @dataclass(frozen=True)

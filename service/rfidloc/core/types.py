@@ -16,10 +16,22 @@ from numpy.typing import NDArray
 
 
 class Status(StrEnum):
-    """Life cycle of an estimator."""
+    """What the estimator's own evidence says about its estimate.
+
+    - ``initialising``: the evidence does not (yet, or no longer) pin the pose down: its
+      spread is above the estimator's thresholds, with no sign of failure.
+    - ``converged``: one mode whose spread is below the thresholds; the covariance describes
+      the estimate's error.
+    - ``ambiguous``: separated modes (distant poses the evidence cannot tell apart, e.g. a
+      second set of power-map cells within C, a split particle cloud, or a heading the tag
+      geometry leaves open); the estimate may lie in the wrong one.
+    - ``lost``: the recent observations disagree with the estimate (it was converged and the
+      reads no longer fit it); kept until the estimator converges again.
+    """
 
     INITIALISING = "initialising"
     CONVERGED = "converged"
+    AMBIGUOUS = "ambiguous"
     LOST = "lost"
 
 

@@ -38,11 +38,13 @@ from rfidloc.core import kernels
 from rfidloc.core.angles import wrap_angle
 from rfidloc.core.hf import TagDiscIndex, cross_layout_8, horizontal_detection_radius
 from rfidloc.core.particles import (
+    ModeSplit,
     ParticleFilterConfig,
     RecoveryMonitor,
     best_cluster_mask,
     kld_resample,
     low_variance_resample,
+    mode_split,
     normalise_log_weights,
     weighted_pose_stats,
 )
@@ -93,18 +95,48 @@ class HfMclConfig(BaseModel):
         (0.01, 0.01, 0.05), description="spread around a known start (m, m, rad)"
     )
     estimate_type: Literal["weighted_mean", "best_cluster"] = "weighted_mean"
-    cluster_cell_m: float = Field(0.02, gt=0.0, description="cell of the best-cluster grid")
+    cluster_cell_m: float = Field(
+        0.02,
+        gt=0.0,
+        description="cell of the grid whose 8-connected occupied cells are AMCL's clusters "
+        "(the best-cluster estimate, and the modes of the ambiguity test)",
+    )
     negative_information: bool = False
     miss_probability: float = Field(
         0.05, gt=0.0, le=1.0, description="P(no read | tag inside the sphere), negative info"
     )
     recovery_injection: Literal["tags", "uniform"] = "tags"
-    converged_xy_std_m: float = Field(0.03, gt=0.0)
-    converged_theta_std_rad: float = Field(0.1, gt=0.0)
+    converged_xy_std_m: float = Field(
+        0.03,
+        gt=0.0,
+        description="converged only while the particles' largest positional std is below",
+    )
+    converged_theta_std_rad: float = Field(
+        0.1, gt=0.0, description="converged only while the particles' heading std is below"
+    )
     converged_min_tags: int = Field(
         3, ge=1, description="distinct tags read since the last reset before converging"
     )
-    lost_reinit_fraction: float = Field(0.5, gt=0.0, le=1.0)
+    lost_reinit_fraction: float = Field(
+        0.5,
+        gt=0.0,
+        le=1.0,
+        description="lost (after a fix) when an update reinitialises or injects at least this "
+        "share of the particles: most of the belief no longer explains the reads",
+    )
+    ambiguous_min_weight: float = Field(
+        0.05,
+        gt=0.0,
+        le=0.5,
+        description="ambiguous when a second mode (cluster) holds at least this share of the "
+        "weight; 0.05 is what a 95 % (2-sigma) region around the estimate may leave out",
+    )
+    ambiguous_min_separation: float = Field(
+        2.0,
+        gt=0.0,
+        description="... and lies at least this Ashman's D from the main mode; D > 2 is the "
+        "usual test for a clean separation of two modes (Ashman, Bird & Zepf 1994)",
+    )
     kernel: Literal["numpy", "numba"] = Field(
         "numpy",
         description="numpy: the reference step; numba: the same step compiled (equal "
@@ -226,6 +258,9 @@ class HfMcl:
         self._trig: tuple[FloatArray, FloatArray] | None = None  # cos, sin of self._theta
         self._uniform = True  # weights known uniform: skip log(w) in the next update
         self._status = Status.INITIALISING
+        self._fixed = False  # converged by spread since the start or the last loss
+        self._lost = False
+        self._modes = ModeSplit(0.0, 0.0)
         self._t: float | None = None
         self._cached: tuple[FloatArray, FloatArray] | None = None
         self._recovery = RecoveryMonitor(
@@ -399,8 +434,9 @@ class HfMcl:
             max_lik = float(np.max(log_lik))
             max_pos = max_lik if log_neg is None else float(np.max(log_pos))
         self._uniform = False
-        # Eq. 3 with the weights before resampling.
+        # Eq. 3 with the weights before resampling; the modes of the same weighted set.
         self._cached = self._pose_stats(self._w)
+        self._modes = mode_split(self._xy, self._w, cfg.cluster_cell_m)
         # The recovery monitor tracks how well the reads are explained (eq. 6 part only).
         inject = (
             self._recovery.update(float(np.mean(np.exp(log_pos))))
@@ -454,6 +490,8 @@ class HfMcl:
             "inject_fraction": inject,
             "max_log_likelihood": max_lik,
             "n_particles": float(self._theta.size),
+            "second_mode_weight": self._modes.second_weight,
+            "mode_separation": self._modes.separation,
         }
         self._update_status(reinit_frac, inject, collapsed)
 
@@ -475,34 +513,54 @@ class HfMcl:
         return self._cached
 
     def _update_status(self, reinit_frac: float, inject: float, collapsed: bool) -> None:
-        """Converged when the xy std (largest eigenvalue) and heading std are below the
+        """The status from this update's evidence (the particle set before resampling).
+
+        Tight: the particles' xy std (largest eigenvalue) and heading std are below the
         configured thresholds and at least ``converged_min_tags`` distinct tags were read
         since the last reset (start, or an update that reinitialised/injected most particles;
-        a cloud collapsed onto one tag's ring is not a fix). Lost (once converged) when most
-        particles were reinitialised or injected, or every particle's likelihood fell below
-        alpha."""
+        a cloud collapsed onto one tag's ring is not a fix). Bad: most particles were
+        reinitialised or injected, or every particle's likelihood fell below alpha.
+
+        The filter gains a fix when it is tight and not bad; lost when an update is bad
+        after a fix (kept until the next fix). Published: lost; else ambiguous when a
+        second mode holds ``ambiguous_min_weight`` and lies ``ambiguous_min_separation``
+        (Ashman's D) from the main one, both modes spread less than ``converged_xy_std_m``
+        (converged, but to more than one place); else converged while tight and not bad; else
+        initialising (not yet, or no longer, tight).
+        """
+        cfg = self.config
         _, cov = self._stats()
         a, b, d = float(cov[0, 0]), float(cov[0, 1]), float(cov[1, 1])
         top = 0.5 * (a + d) + math.sqrt(0.25 * (a - d) ** 2 + b * b)  # largest eigenvalue
         xy_std = math.sqrt(max(top, 0.0))
         th_std = math.sqrt(max(float(cov[2, 2]), 0.0))
         tight = (
-            xy_std < self.config.converged_xy_std_m
-            and th_std < self.config.converged_theta_std_rad
-            and len(self._tags_since_reset) >= self.config.converged_min_tags
+            xy_std < cfg.converged_xy_std_m
+            and th_std < cfg.converged_theta_std_rad
+            and len(self._tags_since_reset) >= cfg.converged_min_tags
         )
-        frac = self.config.lost_reinit_fraction
+        frac = cfg.lost_reinit_fraction
         bad = collapsed or reinit_frac >= frac or inject >= frac
-        if self._status is Status.CONVERGED and bad:
-            self._status = Status.LOST
-        elif tight and not bad and self._status is not Status.CONVERGED:
-            self._status = Status.CONVERGED
-            # Restart the recovery averages at convergence: seeded with the tiny likelihoods
+        if self._fixed and bad:
+            self._fixed, self._lost = False, True
+        elif tight and not bad and not self._fixed:
+            self._fixed, self._lost = True, False
+            # Restart the recovery averages at the fix: seeded with the tiny likelihoods
             # of the unknown start, w_slow would take ~1/alpha_slow updates to catch up and
             # suppress recovery until then.
             self._recovery = RecoveryMonitor(
-                self.config.filter.recovery_alpha_slow, self.config.filter.recovery_alpha_fast
+                cfg.filter.recovery_alpha_slow, cfg.filter.recovery_alpha_fast
             )
+        if self._lost:
+            self._status = Status.LOST
+        elif self._modes.ambiguous(
+            cfg.ambiguous_min_weight, cfg.ambiguous_min_separation, cfg.converged_xy_std_m
+        ):
+            self._status = Status.AMBIGUOUS
+        elif tight and not bad:
+            self._status = Status.CONVERGED
+        else:
+            self._status = Status.INITIALISING
 
     def estimate(self) -> Estimate:
         """Weighted mean pose (eq. 3) or the best cluster's mean, with its covariance."""
@@ -519,7 +577,7 @@ class HfMcl:
 
     @property
     def status(self) -> Status:
-        """initialising / converged / lost (see :meth:`_update_status`)."""
+        """initialising / converged / ambiguous / lost (see :meth:`_update_status`)."""
         return self._status
 
     def particles(
@@ -545,6 +603,8 @@ class HfMcl:
             "uniform": self._uniform,
             "rng": rng_state(self._rng),
             "status": str(self._status),
+            "fix": [self._fixed, self._lost],
+            "modes": [self._modes.second_weight, self._modes.separation, self._modes.spread],
             "t": self._t,
             "cached": None
             if self._cached is None
@@ -570,6 +630,10 @@ class HfMcl:
         self._uniform = bool(snap["uniform"])
         self._rng = rng_from_state(snap["rng"])
         self._status = Status(snap["status"])
+        # snapshots written before ``fix``/``modes`` existed: the former statuses
+        fix = snap.get("fix", [self._status is Status.CONVERGED, self._status is Status.LOST])
+        self._fixed, self._lost = bool(fix[0]), bool(fix[1])
+        self._modes = ModeSplit(*(float(v) for v in snap.get("modes", [0.0, 0.0, 0.0])))
         self._t = snap["t"]
         cached = snap["cached"]
         self._cached = (

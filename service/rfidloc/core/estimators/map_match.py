@@ -61,11 +61,15 @@ from typing import Any, Literal, Self
 import numpy as np
 from numpy.typing import NDArray
 from pydantic import BaseModel, ConfigDict, Field, model_validator
+from scipy import ndimage
+from scipy.sparse import coo_array
+from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 from rfidloc.core.angles import angle_diff, wrap_angle
+from rfidloc.core.particles import ModeSplit, top_std
 from rfidloc.core.pathloss import PathLossModel, PiecewiseLoss, polar_from_antenna
-from rfidloc.core.planning import match_threshold
+from rfidloc.core.planning import COLLINEAR_RATIO, collinearity, match_threshold
 from rfidloc.core.types import (
     Estimate,
     Status,
@@ -151,6 +155,42 @@ class MapMatchConfig(BaseModel):
         "set's for 'posterior' (its mean); docs/performance.md measures both (NEES)",
     )
     max_cells: int = Field(20_000_000, ge=1, description="refuse larger tables")
+    converged_xy_std_m: float | None = Field(
+        None,
+        gt=0.0,
+        description="converged only while the validity set's largest positional std is "
+        "below; None: that of a uniform spread over the object's own extent (its largest "
+        "tag separation / sqrt(12)), i.e. the set places the object to within its size",
+    )
+    converged_theta_std_rad: float = Field(
+        math.pi / 2.0 / math.sqrt(12.0),
+        gt=0.0,
+        description="converged only while the set's heading std is below; default: that of "
+        "a uniform heading over a quarter turn, i.e. the side facing the antenna is known",
+    )
+    ambiguous_min_weight: float = Field(
+        0.05,
+        gt=0.0,
+        le=0.5,
+        description="ambiguous when a second connected set of cells within C holds at least "
+        "this share of the set; 0.05 is what a 95 % (2-sigma) region may leave out",
+    )
+    ambiguous_min_separation: float = Field(
+        2.0,
+        gt=0.0,
+        description="... and lies at least this Ashman's D from the main one (D > 2: a clean "
+        "separation of two modes, Ashman, Bird & Zepf 1994); also the test of the mirror "
+        "pose of a collinear layout against the set",
+    )
+    collinear_ratio: float = Field(
+        COLLINEAR_RATIO,
+        ge=0.0,
+        lt=1.0,
+        description="the layout is (nearly) collinear when the smallest singular value of its "
+        "centred tag positions is below this fraction of the largest (planning.collinearity): "
+        "its mirror image about the antenna's ray has the same tag distances, so the heading "
+        "is open between the pose and its mirror (pi apart when the line faces the antenna)",
+    )
 
     @model_validator(mode="after")
     def _check(self) -> MapMatchConfig:
@@ -184,6 +224,20 @@ class MapMatchConfig(BaseModel):
         """Number of (d, phi, theta) grid values."""
         q = self.q_levels
         return ((self.q_d or q) + 1, (self.q_phi or q) + 1, self.q_theta or q)
+
+    @property
+    def converged_xy_std(self) -> float:
+        """The positional spread below which the matcher may converge (see the field)."""
+        if self.converged_xy_std_m is not None:
+            return self.converged_xy_std_m
+        t = np.asarray(self.tags_xy, dtype=float)
+        extent = float(np.max(np.hypot(*(t[:, None, :] - t[None, :, :]).transpose(2, 0, 1))))
+        return extent / math.sqrt(12.0)
+
+    @property
+    def collinear(self) -> bool:
+        """Whether the tag layout leaves the heading open (see ``collinear_ratio``)."""
+        return collinearity(self.tags_xy) < self.collinear_ratio
 
     @property
     def threshold_db(self) -> float:
@@ -536,6 +590,7 @@ class MapMatcher:
         self._n_incomplete = 0
         self._consecutive_invalid = 0
         self._last_cell = -1
+        self._last_valid_cell = -1
         self._last_error = math.inf
         self._last_valid = False
         self._last_reading = np.full(m, np.nan)
@@ -547,7 +602,8 @@ class MapMatcher:
         self._start_cell = -1
         self._t: float | None = None
         self._confined: IntArray | None = None
-        self._cov_memo: tuple[int, FloatArray, int] | None = None
+        # (valid rounds at computation, set covariance, cells within C, its modes, reading)
+        self._cov_memo: tuple[int, FloatArray, int, ModeSplit, FloatArray] | None = None
 
     @property
     def power_map(self) -> PowerMap:
@@ -705,6 +761,7 @@ class MapMatcher:
         self._n_valid += 1
         self._consecutive_invalid = 0
         self._valid_reading = reading.copy()
+        self._last_valid_cell = k
         if self._start_cell < 0:
             self._start_cell = k
         if "refine" in cfg.variant:
@@ -733,12 +790,78 @@ class MapMatcher:
     # ------------------------------------------------------------------ outputs
     @property
     def status(self) -> Status:
-        """initialising before the first valid match; lost after too many invalid rounds."""
+        """What the validity set of the latest valid reading says (the set of cells within C,
+        as memoised for the covariance, see :meth:`_valid_set_cov`).
+
+        Initialising before the first valid match, or while the set's largest positional
+        std or its heading std is above ``converged_xy_std`` / ``converged_theta_std_rad``
+        (the reading does not pin the pose down); lost after ``lost_after_invalid`` rounds
+        in a row without a valid match (no cell explains the reads); ambiguous when a second
+        connected set of cells within C holds ``ambiguous_min_weight`` of the set and lies
+        ``ambiguous_min_separation`` (Ashman's D) from the main one, both parts spread less
+        than ``converged_xy_std`` (converged, but to more than one place), or when the set
+        is tight and the layout is collinear with the pose's mirror that far from the pose
+        (:meth:`mirror_pose`); converged otherwise.
+        """
+        cfg = self.config
         if self._n_valid == 0:
             return Status.INITIALISING
-        if self._consecutive_invalid >= self.config.lost_after_invalid:
+        if self._consecutive_invalid >= cfg.lost_after_invalid:
             return Status.LOST
+        cov, _, modes = self._set_evidence()
+        if modes.ambiguous(
+            cfg.ambiguous_min_weight, cfg.ambiguous_min_separation, cfg.converged_xy_std
+        ):
+            return Status.AMBIGUOUS
+        tight = top_std(cov) < cfg.converged_xy_std
+        if not tight or math.sqrt(cov[2, 2]) >= cfg.converged_theta_std_rad:
+            return Status.INITIALISING
+        if self._mirror_separation(cov) >= cfg.ambiguous_min_separation:
+            return Status.AMBIGUOUS  # converged but for the heading the layout leaves open
         return Status.CONVERGED
+
+    def mirror_pose(self, pose: Sequence[float]) -> FloatArray | None:
+        """For a (nearly) collinear layout, the pose whose tags are the mirror image of
+        ``pose``'s about the ray from the antenna through their centroid (every tag keeps
+        its distance to the antenna, and nearly its angle off boresight), fitted as a rigid
+        pose of the layout; None for a layout that determines its heading."""
+        if not self.config.collinear:
+            return None
+        tags = self.tag_positions(pose)
+        a = np.asarray(self.config.antenna_xy, dtype=float)
+        ray = tags.mean(axis=0) - a
+        norm = math.hypot(ray[0], ray[1])
+        e = ray / norm if norm > 0.0 else np.array([1.0, 0.0])
+        mirrored = a + (tags - a) @ (2.0 * np.outer(e, e) - np.eye(2))
+        # rigid fit of the object-frame layout onto the mirrored tags (2-D Procrustes)
+        local = np.asarray(self.config.tags_xy, dtype=float)
+        lc, mc = local.mean(axis=0), mirrored.mean(axis=0)
+        p, q = local - lc, mirrored - mc
+        heading = math.atan2(
+            float(np.sum(p[:, 0] * q[:, 1] - p[:, 1] * q[:, 0])),
+            float(np.sum(p[:, 0] * q[:, 0] + p[:, 1] * q[:, 1])),
+        )
+        c, sn = math.cos(heading), math.sin(heading)
+        origin = mc - np.array([c * lc[0] - sn * lc[1], sn * lc[0] + c * lc[1]])
+        return np.array([origin[0], origin[1], float(wrap_angle(heading))])
+
+    def _mirror_offset(self) -> FloatArray | None:
+        """Mirror pose minus the current pose (x, y, wrapped heading), or None."""
+        pose = self.current_pose()
+        mirror = None if pose is None else self.mirror_pose(pose)
+        if pose is None or mirror is None:
+            return None
+        delta = mirror - pose
+        delta[2] = float(angle_diff(mirror[2], pose[2]))
+        return delta
+
+    def _mirror_separation(self, cov: FloatArray) -> float:
+        """Ashman's D between the pose and its mirror, each spread like the set (0 without a
+        mirror): ``D^2 = 2 delta^T (2 cov)^-1 delta``."""
+        delta = self._mirror_offset()
+        if delta is None:
+            return 0.0
+        return math.sqrt(max(float(delta @ np.linalg.solve(cov, delta)), 0.0))
 
     @property
     def last_valid(self) -> bool:
@@ -786,24 +909,38 @@ class MapMatcher:
         return pose[0]
 
     def _valid_set_cov(self) -> tuple[FloatArray, int]:
-        """Covariance of the poses of the cells with E <= C for the last valid reading.
+        """Covariance of the poses of the cells with E <= C for the last valid reading and
+        the number of search-table cells within C (see :meth:`_set_evidence`)."""
+        cov, n, _ = self._set_evidence()
+        return cov, n
+
+    def _set_evidence(self) -> tuple[FloatArray, int, ModeSplit]:
+        """The validity set of the last valid reading: its covariance, size and modes.
 
         Evaluated on the coarser table of ``cov_q_levels`` (the set's spread, not its
         resolution, is what it measures; the search table is used when fewer than
         ``_COV_MIN_CELLS`` coarse cells qualify), plus the search table's quantisation
         variance, and recomputed every ``cov_refresh_valid`` valid rounds (the first time
-        sooner by ``seed mod cov_refresh_valid`` with ``cov_refresh_stagger``). Also returns the
-        number of search-table cells within C (estimated from the coarse count).
+        sooner by ``seed mod cov_refresh_valid`` with ``cov_refresh_stagger``), or sooner
+        when the latest valid cell is not within C of the reading the set was computed for
+        (the set no longer describes the published match: the pose jumped out of it). The
+        size is the number of search-table cells within C (estimated from the coarse count);
+        the modes are the set's connected parts on that table (:meth:`_set_modes`).
         """
         memo = self._cov_memo
-        if memo is not None and self._n_valid - memo[0] < self.config.cov_refresh_valid:
-            return memo[1], memo[2]
+        if (
+            memo is not None
+            and self._n_valid - memo[0] < self.config.cov_refresh_valid
+            and self._cell_within_c(self._last_valid_cell, memo[4])
+        ):
+            return memo[1], memo[2], memo[3]
         pm = self._cov_map
         cells = pm.cells_within(self._valid_reading, self._c, exact=False)
         if pm is not self._map and cells.size < _COV_MIN_CELLS:
             pm = self._map
             cells = pm.cells_within(self._valid_reading, self._c, exact=False)
         n = round(cells.size * self._map.n_cells / pm.n_cells)
+        modes = self._set_modes(cells, pm)
         g = self._map.geometry
         dd, dphi, dth = g.steps()
         grid_var = np.diag([(dd**2 + (g.d_max_m * dphi) ** 2) / 12.0] * 2 + [dth**2 / 12.0])
@@ -820,42 +957,107 @@ class MapMatcher:
         done_at = self._n_valid
         if memo is None and self.config.cov_refresh_stagger:  # the first: next one sooner
             done_at -= self.seed % self.config.cov_refresh_valid
-        self._cov_memo = (done_at, cov, n)
-        return cov, n
+        self._cov_memo = (done_at, cov, n, modes, self._valid_reading.copy())
+        return cov, n, modes
 
-    def _set_cov_antenna_frame(self, cells: IntArray, pm: PowerMap) -> FloatArray:
-        """Unweighted covariance of the origin poses of ``cells`` in the antenna frame
-        (circular mean heading, wrapped deviations, as ``particles.weighted_pose_stats``)."""
+    def _cell_within_c(self, k: int, reading: FloatArray) -> bool:
+        """Whether search-table cell ``k`` passes eq. 19 (E <= C) for ``reading`` (True for
+        no cell: a matcher restored from a snapshot that did not keep it)."""
+        if k < 0:
+            return True
+        e2 = squared_match_error(self._map.powers[:, k : k + 1], reading)
+        return bool(e2[0] <= self._c * self._c)
+
+    def _set_moments(self, cells: IntArray, pm: PowerMap) -> tuple[FloatArray, FloatArray]:
+        """Unweighted mean and covariance of the origin poses of ``cells`` in the antenna
+        frame (circular mean heading, wrapped deviations, as ``particles.weighted_pose_stats``)."""
         if pm.n_cells > _ORIGIN_CACHE_MAX_CELLS:  # e.g. the search table's fallback: no cache
             sel = _with_heading(self._origins_antenna_frame(cells, pm))
         else:
             sel = pm.origin_frames(self.config.tags_xy[0])[:, cells]
         n = sel.shape[1]
-        mean_t = math.atan2(float(np.sum(sel[4])), float(np.sum(sel[3])))
+        mean = np.array(
+            [
+                np.sum(sel[0]) / n,
+                np.sum(sel[1]) / n,
+                math.atan2(float(np.sum(sel[4])), float(np.sum(sel[3]))),
+            ]
+        )
         dev = np.empty((3, n))
-        dev[0] = sel[0] - np.sum(sel[0]) / n
-        dev[1] = sel[1] - np.sum(sel[1]) / n
-        dev[2] = angle_diff(sel[2], mean_t)
-        return (dev @ dev.T) / n
+        dev[0] = sel[0] - mean[0]
+        dev[1] = sel[1] - mean[1]
+        dev[2] = angle_diff(sel[2], mean[2])
+        return mean, (dev @ dev.T) / n
+
+    def _set_cov_antenna_frame(self, cells: IntArray, pm: PowerMap) -> FloatArray:
+        """Unweighted covariance of the origin poses of ``cells`` in the antenna frame."""
+        return self._set_moments(cells, pm)[1]
+
+    def _set_modes(self, cells: IntArray, pm: PowerMap) -> ModeSplit:
+        """The set's two largest connected parts on ``pm``'s grid and how far apart they are.
+
+        Cells are connected when they touch in (d, phi, theta) index space (26-neighbours,
+        theta wrapping round); a part's share is its number of cells over the set's (the
+        cells are counted alike, as in the covariance). Separation is Ashman's D of the two
+        largest parts in pose space, ``D^2 = 2 delta^T (S_1 + S_2 + 2 G)^-1 delta`` with
+        ``G`` ``pm``'s own quantisation variance (steps^2 / 12).
+        """
+        g = pm.geometry
+        if cells.size < 2:
+            return ModeSplit(0.0, 0.0)
+        idx = np.unravel_index(cells, (g.n_d, g.n_phi, g.n_theta))
+        occ = np.zeros((g.n_d, g.n_phi, g.n_theta + 1), dtype=bool)
+        occ[idx] = True
+        occ[:, :, -1] = occ[:, :, 0]  # theta wraps: the first slice again after the last
+        labels, n = ndimage.label(occ, structure=np.ones((3, 3, 3), dtype=bool))
+        if n > 1:  # a part touching the seam appears twice: join its two labels
+            seam = np.stack([labels[:, :, 0].ravel(), labels[:, :, -1].ravel()])
+            seam = seam[:, seam[0] > 0]
+            graph = coo_array((np.ones(seam.shape[1]), (seam[0], seam[1])), shape=(n + 1,) * 2)
+            _, join = connected_components(graph, directed=False)
+            labels = join[labels]
+        part = labels[idx]
+        _, part, size = np.unique(part, return_inverse=True, return_counts=True)
+        if size.size < 2:
+            return ModeSplit(0.0, 0.0)
+        order = np.argsort(size, kind="stable")
+        first, second = int(order[-1]), int(order[-2])
+        moments = []
+        for k in (first, second):
+            sel = cells[part == k]
+            if sel.size > self.config.cov_max_cells:
+                sel = sel[:: math.ceil(sel.size / self.config.cov_max_cells)]
+            moments.append(self._set_moments(sel, pm))
+        (m1, s1), (m2, s2) = moments
+        delta = m2 - m1
+        delta[2] = float(angle_diff(m2[2], m1[2]))
+        dd, dphi, dth = g.steps()
+        grid = np.diag([(dd**2 + (g.d_max_m * dphi) ** 2) / 12.0] * 2 + [dth**2 / 12.0])
+        d2 = 2.0 * float(delta @ np.linalg.solve(s1 + s2 + 2.0 * grid, delta))
+        spread = max(top_std(s1 + grid), top_std(s2 + grid))
+        return ModeSplit(float(size[second]) / cells.size, math.sqrt(max(d2, 0.0)), spread)
 
     def estimate(self) -> Estimate:
         """Current pose, covariance and match quality."""
         cfg = self.config
         pose = self.current_pose()
         n_cells = 0
+        modes, mirror, set_cov = ModeSplit(0.0, 0.0), None, np.eye(3)
         if pose is None:
             pose = np.array([cfg.antenna_xy[0], cfg.antenna_xy[1], 0.0])
             cov = np.diag([cfg.d_max_m**2, cfg.d_max_m**2, np.pi**2 / 3.0])
         elif self._n_valid == 0:
             cov = np.diag([cfg.d_max_m**2, cfg.d_max_m**2, np.pi**2 / 3.0])
         else:
-            cov, n_cells = self._valid_set_cov()
+            cov, n_cells, modes = self._set_evidence()
+            set_cov = cov
             if cfg.cov_of == "estimate" and "posterior" not in cfg.variant:
                 cov = 2.0 * cov  # Cov(cell - truth) for two independent draws from the set
             if "temporal" in cfg.variant and self._n_filtered > 0:
                 n = self._n_filtered
                 a = cfg.temporal_alpha_min
                 cov = cov * (1.0 / n if 1.0 / n >= a else a / (2.0 - a))
+            mirror = self._mirror_offset()
         quality = {
             "match_error_db": float(self._last_error),
             "threshold_db": float(self._c),
@@ -866,7 +1068,14 @@ class MapMatcher:
             "n_incomplete": float(self._n_incomplete),
             "consecutive_invalid": float(self._consecutive_invalid),
             "n_cells_within_c": float(n_cells),
+            "heading_ambiguous": float(cfg.collinear),
         }
+        if self._n_valid > 0:
+            quality["second_mode_share"] = modes.second_weight
+            quality["mode_separation"] = modes.separation
+            if mirror is not None:
+                quality["mirror_heading_rad"] = float(wrap_angle(pose[2] + mirror[2]))
+                quality["mirror_separation"] = self._mirror_separation(set_cov)
         return Estimate(
             x=float(pose[0]),
             y=float(pose[1]),
@@ -899,6 +1108,7 @@ class MapMatcher:
             ],
             "last_error": encode_array(np.array([self._last_error])),
             "last_valid": self._last_valid,
+            "last_valid_cell": self._last_valid_cell,
             "last_reading": encode_array(self._last_reading),
             "valid_reading": encode_array(self._valid_reading),
             "pose": encode_array(self._pose),
@@ -907,7 +1117,17 @@ class MapMatcher:
             "t": self._t,
             "cov_memo": None
             if self._cov_memo is None
-            else [self._cov_memo[0], encode_array(self._cov_memo[1]), self._cov_memo[2]],
+            else [
+                self._cov_memo[0],
+                encode_array(self._cov_memo[1]),
+                self._cov_memo[2],
+                [
+                    self._cov_memo[3].second_weight,
+                    self._cov_memo[3].separation,
+                    self._cov_memo[3].spread,
+                ],
+                encode_array(self._cov_memo[4]),
+            ],
         }
 
     @classmethod
@@ -929,6 +1149,7 @@ class MapMatcher:
         ) = (int(v) for v in snap["counters"])
         obj._last_error = float(decode_array(snap["last_error"])[0])
         obj._last_valid = bool(snap["last_valid"])
+        obj._last_valid_cell = int(snap.get("last_valid_cell", -1))
         obj._last_reading = decode_array(snap["last_reading"])
         obj._valid_reading = decode_array(snap["valid_reading"])
         obj._pose = decode_array(snap["pose"])
@@ -936,8 +1157,10 @@ class MapMatcher:
         obj._filtered = decode_array(snap["filtered"])
         obj._t = snap["t"]
         memo = snap.get("cov_memo")
-        if memo is not None:
-            obj._cov_memo = (int(memo[0]), decode_array(memo[1]), int(memo[2]))
+        if memo is not None and len(memo) == 5:  # older snapshots: recomputed when next due
+            modes = ModeSplit(*(float(v) for v in memo[3]))
+            cov, reading = decode_array(memo[1]), decode_array(memo[4])
+            obj._cov_memo = (int(memo[0]), cov, int(memo[2]), modes, reading)
         return obj
 
 

@@ -27,12 +27,15 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 from rfidloc.core import kernels, rf
 from rfidloc.core.antenna import AntennaPattern, PatchPattern, maxrad_mp8906ptnf
 from rfidloc.core.particles import (
+    LikelihoodMonitor,
+    ModeSplit,
     ParticleFilterConfig,
     RecoveryMonitor,
     best_cluster_mask,
     effective_sample_size,
     kld_resample,
     low_variance_resample,
+    mode_split,
     normalise_log_weights,
     weighted_pose_stats,
 )
@@ -119,9 +122,49 @@ class UhfTagFilterConfig(BaseModel):
         "after every sweep",
     )
     point_estimate: Literal["mean", "best_cluster"] = "mean"
-    cluster_cell_m: float = Field(0.5, gt=0.0, description="best_cluster grid cell, m")
+    cluster_cell_m: float = Field(
+        0.5,
+        gt=0.0,
+        description="cell of the grid whose 8-connected occupied cells are AMCL's clusters "
+        "(best_cluster, and the modes of the ambiguity test), m",
+    )
     converged_std_m: float = Field(
         1.0, gt=0.0, description="converged when sqrt(largest eigenvalue of cov_xy) is below"
+    )
+    ambiguous_min_weight: float = Field(
+        0.05,
+        gt=0.0,
+        le=0.5,
+        description="ambiguous when a second mode (cluster) holds at least this share of the "
+        "weight; 0.05 is what a 95 % (2-sigma) region around the estimate may leave out",
+    )
+    ambiguous_min_separation: float = Field(
+        2.0,
+        gt=0.0,
+        description="... and lies at least this Ashman's D from the main mode; D > 2 is the "
+        "usual test for a clean separation of two modes (Ashman, Bird & Zepf 1994)",
+    )
+    lost_alpha_slow: float = Field(
+        0.001,
+        gt=0.0,
+        le=1.0,
+        description="weight of the long-run mean of the sweeps' likelihood under the belief "
+        "since the last convergence (AMCL's recovery_alpha_slow value)",
+    )
+    lost_alpha_fast: float = Field(
+        0.1,
+        gt=0.0,
+        le=1.0,
+        description="weight of its recent mean (AMCL's recovery_alpha_fast value); both start "
+        "as cumulative means",
+    )
+    lost_likelihood_ratio: float = Field(
+        0.5,
+        gt=0.0,
+        lt=1.0,
+        description="lost (after a convergence) when the recent mean likelihood falls below "
+        "this share of the long-run one: augmented MCL would then replace at least half the "
+        "particles (1 - w_fast / w_slow >= 0.5), the HF filter's lost_reinit_fraction",
     )
     lost_disagreement_fraction: float = Field(
         0.25,
@@ -201,6 +244,10 @@ class UhfTagFilter:
         self._monitor = RecoveryMonitor(
             config.particles.recovery_alpha_slow, config.particles.recovery_alpha_fast
         )
+        self._status = Status.INITIALISING
+        self._fixed = False  # converged since the start or the last loss
+        self._lik = LikelihoodMonitor(config.lost_alpha_slow, config.lost_alpha_fast)
+        self._modes = ModeSplit(0.0, 0.0)
         self._groups = self._antenna_groups()
         self._kern = kernels.compiled() if config.kernel == "numba" else None
         if self._kern is not None:
@@ -382,11 +429,15 @@ class UhfTagFilter:
         else:
             self._bad_sweeps = 0
         prior_w = normalise_log_weights(self._log_w)
-        inject = self._monitor.update(float(prior_w @ np.exp(log_lik)))
+        predictive = float(prior_w @ np.exp(log_lik))  # p(z_t | z_1:t-1) under the belief
+        inject = self._monitor.update(predictive)
+        if self._fixed or self._status is Status.LOST:
+            self._lik.update(predictive)
         self._log_w = self._log_w + log_lik
         self._n_observations += 1
         if self._n_observations % pf.resample_interval == 0 and self._resampling_due():
             self._resample(inject)
+        self._update_status()
 
     def _resampling_due(self) -> bool:
         frac = self.config.resample_min_ess_fraction
@@ -418,20 +469,42 @@ class UhfTagFilter:
     def _spread_std_m(self, cov: FloatArray) -> float:
         return float(math.sqrt(max(float(np.linalg.eigvalsh(cov[:2, :2])[-1]), 0.0)))
 
-    @property
-    def status(self) -> Status:
-        """Lost after ``lost_after_sweeps`` bad sweeps in a row; converged while the cloud's
-        largest positional std (sqrt of the top eigenvalue of cov_xy) is below
-        ``converged_std_m``; initialising otherwise."""
-        if self._bad_sweeps >= self.config.lost_after_sweeps:
-            return Status.LOST
+    def _update_status(self) -> None:
+        """The status after an applied sweep, from the particles and the recent sweeps.
+
+        Lost after ``lost_after_sweeps`` bad sweeps in a row, or, once converged, while the
+        sweeps' recent mean likelihood under the belief (:class:`LikelihoodMonitor`) is
+        below ``lost_likelihood_ratio`` of its long-run mean since the convergence; else
+        ambiguous when a second cluster holds ``ambiguous_min_weight`` and lies
+        ``ambiguous_min_separation`` (Ashman's D) from the main one, both tighter than
+        ``converged_std_m`` (converged, but to more than one place); else converged while the
+        cloud's largest positional std (sqrt of the top eigenvalue of cov_xy) is below
+        ``converged_std_m``; initialising otherwise. The likelihood monitor restarts at each
+        convergence that follows a start or a loss.
+        """
+        cfg = self.config
         w = normalise_log_weights(self._log_w)
         _, cov = weighted_pose_stats(self._xy, None, w)
-        return (
-            Status.CONVERGED
-            if self._spread_std_m(cov) < self.config.converged_std_m
-            else (Status.INITIALISING)
-        )
+        self._modes = mode_split(self._xy, w, cfg.cluster_cell_m)
+        lik_lost = self._lik.n > 0 and self._lik.below(cfg.lost_likelihood_ratio)
+        if self._bad_sweeps >= cfg.lost_after_sweeps or lik_lost:
+            self._status, self._fixed = Status.LOST, False
+        elif self._modes.ambiguous(
+            cfg.ambiguous_min_weight, cfg.ambiguous_min_separation, cfg.converged_std_m
+        ):
+            self._status = Status.AMBIGUOUS
+        elif self._spread_std_m(cov) < cfg.converged_std_m:
+            if not self._fixed:
+                self._lik = LikelihoodMonitor(cfg.lost_alpha_slow, cfg.lost_alpha_fast)
+            self._status, self._fixed = Status.CONVERGED, True
+        else:
+            self._status = Status.INITIALISING
+
+    @property
+    def status(self) -> Status:
+        """initialising / converged / ambiguous / lost after the latest applied sweep (see
+        :meth:`_update_status`)."""
+        return self._status
 
     def estimate(self, point_estimate: Literal["mean", "best_cluster"] | None = None) -> Estimate:
         """Tag position in the robot frame with range and bearing; theta is None.
@@ -452,7 +525,7 @@ class UhfTagFilter:
             y=y,
             theta=None,
             cov=cov,
-            status=self.status,
+            status=self._status,
             range_m=math.hypot(x, y),
             bearing_rad=math.atan2(y, x),
             t=self._t,
@@ -461,6 +534,11 @@ class UhfTagFilter:
                 "ess": effective_sample_size(w),
                 "spread_std_m": spread,
                 "best_disagreement": self._best_disagreement,
+                "second_mode_weight": self._modes.second_weight,
+                "mode_separation": self._modes.separation,
+                "likelihood_ratio": self._lik.w_fast / self._lik.w_slow
+                if self._lik.w_slow > 0.0
+                else math.nan,
             },
         )
 
@@ -496,6 +574,10 @@ class UhfTagFilter:
             "t": self._t,
             "w_slow": self._monitor.w_slow,
             "w_fast": self._monitor.w_fast,
+            "status": str(self._status),
+            "fixed": self._fixed,
+            "likelihood": [self._lik.n, self._lik.w_slow, self._lik.w_fast],
+            "modes": [self._modes.second_weight, self._modes.separation, self._modes.spread],
         }
 
     @classmethod
@@ -514,4 +596,12 @@ class UhfTagFilter:
         obj._t = snap["t"]
         obj._monitor.w_slow = float(snap["w_slow"])
         obj._monitor.w_fast = float(snap["w_fast"])
+        if "status" in snap:  # snapshots written before statuses were kept: recomputed
+            obj._status = Status(snap["status"])
+            obj._fixed = bool(snap["fixed"])
+            n, w_slow, w_fast = snap["likelihood"]
+            obj._lik.n, obj._lik.w_slow, obj._lik.w_fast = int(n), float(w_slow), float(w_fast)
+            obj._modes = ModeSplit(*(float(v) for v in snap["modes"]))
+        elif obj._n_observations:
+            obj._update_status()
         return obj

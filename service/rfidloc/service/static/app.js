@@ -20,7 +20,9 @@
   const BEAM_HALF_DEG = 35;       // drawn beam half-width where the site gives no patch pattern
   const BEAM_FIXED_M = 3.5;       // drawn reach of a fixed antenna (map matcher's d_max default)
   const BEAM_ROBOT_M = 0.8;
-  const COLORS = { converged: "#1a9e55", initialising: "#d9901a", lost: "#d2373c" };
+  const COLORS = {
+    converged: "#1a9e55", initialising: "#d9901a", ambiguous: "#7b4fc9", lost: "#d2373c",
+  };
 
   const $ = (id) => document.getElementById(id);
   const canvas = $("map");
