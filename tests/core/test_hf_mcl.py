@@ -312,3 +312,31 @@ def test_a_fix_whose_cloud_spreads_is_no_longer_converged() -> None:
     wide.update_observation([(0, near)])
     assert math.sqrt(np.linalg.eigvalsh(wide.estimate().cov[:2, :2])[-1]) > 0.05
     assert wide.status is Status.INITIALISING
+
+
+def test_published_covariance_adds_the_detection_disc() -> None:
+    """``cov_of="estimate"`` (default) = the particles' covariance + r_h^2/4 per axis and
+    2 (r_h/2)^2 / b^2 on heading (b = 0.4 m across the 8-reader cross); same estimate."""
+    runs = {}
+    for cov_of in ("estimate", "particles"):
+        mcl, poses, field = _sequence(HfMclConfig(cov_of=cov_of), seed=5, steps=60)
+        _drive(mcl, poses, field, np.random.default_rng(6))
+        runs[cov_of] = mcl.estimate()
+    a, b = runs["estimate"], runs["particles"]
+    assert (a.x, a.y, a.theta, a.status) == (b.x, b.y, b.theta, b.status)
+    r_h = HfMclConfig().horizontal_radius_m
+    disc = np.diag([r_h**2 / 4, r_h**2 / 4, 2 * (r_h / 2) ** 2 / 0.4**2])
+    np.testing.assert_allclose(a.cov - b.cov, disc, rtol=1e-9, atol=1e-15)
+
+
+def test_converged_poses_lie_in_their_2sigma_ellipse_on_a_seeded_sim_run() -> None:
+    """Mi & Takahashi's real-environment setting (8 readers, 100 tags/m², tags installed
+    with 5 mm error), one edge of the loop: at least 90 % of the converged poses have
+    their true error inside the published 95 % ellipse."""
+    from rfidloc.reproduce.mi import Case, make_route, simulate
+
+    trace = simulate(Case("Table 6", 8, 100, "combination", real=True), make_route(2, None), 11)
+    score = trace.score
+    assert score.n_converged > 100
+    assert score.converged_in_2sigma >= 0.9
+    assert score.converged_heading_in_2sigma >= 0.9

@@ -197,7 +197,8 @@ def test_estimate_covariance_is_twice_the_sets_for_one_cell_and_the_sets_for_its
     variant: str, factor: float, cache: PowerMapCache
 ) -> None:
     """``cov_of="estimate"`` (default): the error of one cell of the set has twice the set's
-    covariance; the posterior mean's has the set's. The same readings for both settings."""
+    covariance; the posterior mean's has the set's; both plus the model's own error. The
+    same readings for both settings."""
     rng = np.random.default_rng(8)
     by: dict[str, MapMatcher] = {
         c: MapMatcher(small_config(variant=variant, cov_of=c), 0, cache)
@@ -211,7 +212,9 @@ def test_estimate_covariance_is_twice_the_sets_for_one_cell_and_the_sets_for_its
             m.update_observation(reading, t=0.0)
         if by["set"].last_valid:
             est, ref = by["estimate"].estimate(), by["set"].estimate()
-            np.testing.assert_allclose(est.cov, factor * ref.cov, rtol=1e-12)
+            cfg = by["estimate"].config
+            model = np.diag([cfg.model_xy_error_m**2] * 2 + [cfg.model_theta_error_rad**2])
+            np.testing.assert_allclose(est.cov - model, factor * ref.cov, rtol=1e-9, atol=1e-15)
             assert (est.x, est.y, est.theta) == (ref.x, ref.y, ref.theta)
             compared += 1
     assert compared >= 3
@@ -487,7 +490,8 @@ LINE = ((0.0, 0.0), (0.4, 0.0), (0.8, 0.0))
 
 def test_a_collinear_layout_leaves_the_heading_open(cache: PowerMapCache) -> None:
     """Three tags on a line: the mirror pose about the antenna's ray keeps every tag's
-    distance; the status says ambiguous and the quality says why."""
+    distance; the status says ambiguous, the quality says why, and theta's variance holds
+    half the squared heading difference to the mirror."""
     cfg = small_config(tags_xy=LINE)
     assert cfg.collinear and not small_config().collinear
     m = MapMatcher(cfg, 0, cache)
@@ -505,6 +509,29 @@ def test_a_collinear_layout_leaves_the_heading_open(cache: PowerMapCache) -> Non
     assert e.quality["mirror_heading_rad"] == pytest.approx(mirror[2])
     assert e.quality["mirror_separation"] >= cfg.ambiguous_min_separation
     assert e.status is Status.AMBIGUOUS
+    assert e.cov[2, 2] >= 0.5 * dtheta**2
+    assert np.all(np.linalg.eigvalsh(e.cov) > 0)
     # a triangle's mirror image is no pose of the triangle: no such term
     tri = MapMatcher(small_config(), 0, cache)
     assert tri.mirror_pose(published) is None
+
+
+def test_converged_matches_of_a_square_lie_in_their_2sigma_ellipse(cache: PowerMapCache) -> None:
+    """Noisy single readings of a square anywhere on the map: many converge, and at least
+    90 % of those have the true pose inside the published 95 % ellipse."""
+    from rfidloc.scoring import StatusScore
+
+    cfg = small_config(tags_xy=SQUARE)
+    rng = np.random.default_rng(1)
+    score = StatusScore()
+    for _ in range(60):
+        m = MapMatcher(cfg, 0, cache)
+        pose = m.poses_of_cells(np.array([int(rng.integers(m.power_map.n_cells))]))[0]
+        m.update_observation(list(reading_for(m, pose, rng)))
+        if m.last_valid:
+            e = m.estimate()
+            dtheta = float(np.remainder(e.theta - pose[2] + np.pi, 2 * np.pi) - np.pi)
+            score.add(str(e.status), (e.x - pose[0], e.y - pose[1]), e.cov, dtheta)
+    assert score.n_converged >= 10
+    assert score.converged_in_2sigma >= 0.9
+    assert np.mean(score.error_converged) < np.mean(score.error_not_converged)

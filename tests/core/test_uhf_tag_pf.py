@@ -278,3 +278,57 @@ def test_two_mirror_image_clouds_are_ambiguous() -> None:
     assert e.quality["second_mode_weight"] > 0.3 and e.quality["mode_separation"] > 2.0
     assert f.status is Status.AMBIGUOUS
     assert abs(e.y) < 0.5  # the mean sits between the two, where the tag is not
+
+
+def test_published_covariance_adds_the_models_own_error() -> None:
+    """``cov_of="estimate"`` (default): the particles' covariance plus Table I's model error,
+    model_range_error_frac * r along the range and model_bearing_error_rad * r across it."""
+    runs = {}
+    for cov_of in ("estimate", "particles"):
+        f = UhfTagFilter(UhfTagFilterConfig(cov_of=cov_of), seed=4)
+        drive(f, np.array([4.0, 2.5]), 20, np.random.default_rng(5))
+        runs[cov_of] = f.estimate()
+    a, b = runs["estimate"], runs["particles"]
+    assert (a.x, a.y, a.status) == (b.x, b.y, b.status)
+    u = np.array([a.x, a.y]) / a.range_m
+    v = np.array([-u[1], u[0]])
+    extra = (a.cov - b.cov)[:2, :2]
+    cfg = UhfTagFilterConfig()
+    assert u @ extra @ u == pytest.approx((cfg.model_range_error_frac * a.range_m) ** 2)
+    assert v @ extra @ v == pytest.approx((cfg.model_bearing_error_rad * a.range_m) ** 2)
+    assert u @ extra @ v == pytest.approx(0.0, abs=1e-12)
+
+
+def test_converged_poses_lie_in_their_2sigma_ellipse_on_a_seeded_sim_run() -> None:
+    """The Deyle reproduction's world (threshold spread, fading, pattern errors, 2 dB
+    reflection loss), every fourth (route, tag) pair once: at least 90 % of the faithful
+    filter's converged poses have the true tag inside the published 95 % ellipse."""
+    from rfidloc.reproduce import deyle
+    from rfidloc.scoring import StatusScore
+    from rfidloc.sim.motion import noisy_odometry, relative_motion, to_robot_frame
+
+    sc = deyle.Scenario()
+    hw_rng = np.random.default_rng([21, 0, 0])
+    hardware = deyle.true_antennas(hw_rng, sc)
+    offsets = hw_rng.normal(0.0, sc.threshold_spread_db, len(sc.tags))
+    score = StatusScore()
+    for j, (route, ti) in enumerate(deyle.trial_pairs(sc)[::4]):
+        poses = deyle.route_poses(sc.routes[route], sc.step_m, sc.n_steps)
+        tag = sc.tags[ti]
+        rng = np.random.default_rng([21, 1, j])
+        cfg = UhfTagFilterConfig(tag_height_m=tag[2], ceiling_height_m=sc.ceiling_m)
+        f = None
+        for k in range(poses.shape[0]):
+            if k and f is not None:
+                step = relative_motion(poses[k - 1], poses[k])
+                f.update_motion(*noisy_odometry(rng, step, 1.0, trans_std_frac=0.05))
+            rel = to_robot_frame(poses[k], np.asarray(tag[:2]))
+            sweep = deyle.simulate_sweep(rng, sc, hardware, rel, tag[2], float(offsets[ti]))
+            if f is None and np.any(sweep[2]):
+                f = UhfTagFilter(cfg, seed=j)
+            if f is not None:
+                f.update_observation(*sweep)
+                e = f.estimate()
+                score.add(str(e.status), np.array([e.x, e.y]) - rel, e.cov)
+    assert score.n_converged > 50
+    assert score.converged_in_2sigma >= 0.9

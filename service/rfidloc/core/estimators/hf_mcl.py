@@ -137,6 +137,15 @@ class HfMclConfig(BaseModel):
         description="... and lies at least this Ashman's D from the main mode; D > 2 is the "
         "usual test for a clean separation of two modes (Ashman, Bird & Zepf 1994)",
     )
+    cov_of: Literal["estimate", "particles"] = Field(
+        "estimate",
+        description="published covariance. 'particles': the particle set's; 'estimate': the "
+        "covariance of the estimate's error, the particles' plus the detection disc they do "
+        "not carry (eq. 5: a detection puts the reader anywhere within r_h of its tag, "
+        "variance r_h^2 / 4 per axis; eq. 4 places particles at the disc centre and the "
+        "flat top of eq. 6 never spreads them), and for heading 2 (r_h / 2)^2 / b^2 with b "
+        "the largest distance between two readers",
+    )
     kernel: Literal["numpy", "numba"] = Field(
         "numpy",
         description="numpy: the reference step; numba: the same step compiled (equal "
@@ -233,6 +242,17 @@ def apply_variant(config: HfMclConfig, name: str) -> HfMclConfig:
     return HfMclConfig.model_validate(fields)
 
 
+def _detection_disc_cov(readers: FloatArray, r_h: float) -> FloatArray:
+    """What one update's detections leave open (``cov_of="estimate"``): the reader anywhere
+    in its eq. 5 disc, variance r_h^2 / 4 per axis, and a heading variance of
+    2 (r_h / 2)^2 / b^2 from two readers b apart (the layout's largest separation; none for
+    one reader)."""
+    d = readers[:, None, :] - readers[None, :, :]
+    b = float(np.sqrt(np.max(np.sum(d * d, axis=2))))
+    var_xy = r_h * r_h / 4.0
+    return np.diag([var_xy, var_xy, 2.0 * var_xy / (b * b) if b > 0.0 else 0.0])
+
+
 class HfMcl:
     """Monte Carlo localisation of a robot carrying HF readers over a floor-tag map."""
 
@@ -284,6 +304,7 @@ class HfMcl:
         self._kern = kernels.compiled() if cfg.kernel == "numba" else None
         self._sigma_dt = np.asarray(cfg.motion_sigma, dtype=float) * cfg.update_period_s
         self._no_extra = np.zeros(0)
+        self._disc_cov = _detection_disc_cov(self._readers, self._r_h)
 
     # ------------------------------------------------------------------ motion (eq. 1)
     def update_motion(self, dx: float, dy: float, dtheta: float, dt: float | None = None) -> None:
@@ -563,8 +584,11 @@ class HfMcl:
             self._status = Status.INITIALISING
 
     def estimate(self) -> Estimate:
-        """Weighted mean pose (eq. 3) or the best cluster's mean, with its covariance."""
+        """Weighted mean pose (eq. 3) or the best cluster's mean, with its covariance
+        (``cov_of``: the particles', or that plus the detection disc's)."""
         mean, cov = self._stats()
+        if self.config.cov_of == "estimate":
+            cov = cov + self._disc_cov
         return Estimate(
             x=float(mean[0]),
             y=float(mean[1]),

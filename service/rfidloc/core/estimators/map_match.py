@@ -152,7 +152,21 @@ class MapMatchConfig(BaseModel):
         description="'set': the validity set's own covariance; 'estimate': the covariance "
         "of the published pose's error, twice the set's for the variants that publish one "
         "cell of the set (the cell and the true pose are both spread like the set), the "
-        "set's for 'posterior' (its mean); docs/performance.md measures both (NEES)",
+        "set's for 'posterior' (its mean), plus the model's own error (model_xy_error_m, "
+        "model_theta_error_rad) and, for a collinear layout, the mirror pose's share",
+    )
+    model_xy_error_m: float = Field(
+        0.224,
+        ge=0.0,
+        description="std per axis of the model's own position error, which no reading "
+        "averages out (the antenna's real pattern, multipath): Table 5's best case (80 cm, "
+        "M = 4: mean distance error 28.1 cm) as a 2-D Gaussian (x sqrt(2 / pi))",
+    )
+    model_theta_error_rad: float = Field(
+        0.175,
+        ge=0.0,
+        description="std of the model's own heading error: Table 5's best case (8.0 deg "
+        "mean) as a Gaussian (x sqrt(pi / 2))",
     )
     max_cells: int = Field(20_000_000, ge=1, description="refuse larger tables")
     converged_xy_std_m: float | None = Field(
@@ -1058,6 +1072,13 @@ class MapMatcher:
                 a = cfg.temporal_alpha_min
                 cov = cov * (1.0 / n if 1.0 / n >= a else a / (2.0 - a))
             mirror = self._mirror_offset()
+            if cfg.cov_of == "estimate":
+                xy2, th2 = cfg.model_xy_error_m**2, cfg.model_theta_error_rad**2
+                cov = cov + np.diag([xy2, xy2, th2])
+                if mirror is not None:
+                    # the truth is the pose or its mirror, evenly: E[err err^T] gains half
+                    # of delta delta^T (for a heading pi apart, pi^2 / 2 on var theta)
+                    cov = cov + 0.5 * np.outer(mirror, mirror)
         quality = {
             "match_error_db": float(self._last_error),
             "threshold_db": float(self._c),

@@ -166,6 +166,25 @@ class UhfTagFilterConfig(BaseModel):
         "this share of the long-run one: augmented MCL would then replace at least half the "
         "particles (1 - w_fast / w_slow >= 0.5), the HF filter's lost_reinit_fraction",
     )
+    cov_of: Literal["estimate", "particles"] = Field(
+        "estimate",
+        description="published covariance. 'particles': the particle set's; 'estimate': the "
+        "covariance of the estimate's error, the particles' plus the model's own error, "
+        "which repeated sweeps do not average out (tag sensitivity, antenna patterns, "
+        "multipath): model_range_error_frac along the range, model_bearing_error_rad across",
+    )
+    model_range_error_frac: float = Field(
+        0.199,
+        ge=0.0,
+        description="std of the model's relative range error: Table I's mean relative range "
+        "error (15.9 %, multipath, all ranges) as a Gaussian std (x sqrt(pi / 2))",
+    )
+    model_bearing_error_rad: float = Field(
+        0.134,
+        ge=0.0,
+        description="std of the model's bearing error: Table I's mean bearing error "
+        "(6.11 deg) as a Gaussian std (x sqrt(pi / 2))",
+    )
     lost_disagreement_fraction: float = Field(
         0.25,
         gt=0.0,
@@ -506,6 +525,20 @@ class UhfTagFilter:
         :meth:`_update_status`)."""
         return self._status
 
+    def _model_cov(self, x: float, y: float) -> FloatArray:
+        """The model's own error at (x, y) (``cov_of="estimate"``): std
+        ``model_range_error_frac * r`` along the range, ``model_bearing_error_rad * r``
+        across it."""
+        cfg = self.config
+        r = math.hypot(x, y)
+        u = np.array([x, y]) / r if r > 0.0 else np.array([1.0, 0.0])
+        v = np.array([-u[1], u[0]])
+        out = np.zeros((3, 3))
+        out[:2, :2] = (cfg.model_range_error_frac * r) ** 2 * np.outer(u, u) + (
+            cfg.model_bearing_error_rad * r
+        ) ** 2 * np.outer(v, v)
+        return out
+
     def estimate(self, point_estimate: Literal["mean", "best_cluster"] | None = None) -> Estimate:
         """Tag position in the robot frame with range and bearing; theta is None.
 
@@ -520,6 +553,8 @@ class UhfTagFilter:
             mask = best_cluster_mask(self._xy, w, self.config.cluster_cell_m)
             mean, cov = weighted_pose_stats(self._xy[mask], None, w[mask])
         x, y = float(mean[0]), float(mean[1])
+        if self.config.cov_of == "estimate":
+            cov = cov + self._model_cov(x, y)
         return Estimate(
             x=x,
             y=y,
