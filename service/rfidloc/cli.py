@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 from collections.abc import Callable
 from pathlib import Path
@@ -43,20 +44,40 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     return 0
 
 
+def _xy(text: str) -> tuple[float, float]:
+    """One ``X,Y`` position in metres (``--layout``)."""
+    try:
+        x, y = (float(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not X,Y in metres (e.g. 0.4,0)") from None
+    if not (math.isfinite(x) and math.isfinite(y)):
+        raise argparse.ArgumentTypeError(f"{text!r}: X and Y must be finite")
+    return x, y
+
+
 def cmd_plan(args: argparse.Namespace) -> int:
     from rfidloc.core import planning
 
-    report = planning.plan(
-        sigma_db=args.sigma,
-        q=args.q,
-        delta_p_db=args.delta_p,
-        d_max_m=args.d_max,
-        d_min_m=args.d_min,
-        phi_max_deg=args.phi_max,
-        n_tags=args.tags,
-        sampling_rate_hz=args.sampling_rate,
-        window_s=args.window,
-    )
+    layout = args.layout
+    if layout is not None and args.tags is not None and args.tags != len(layout):
+        print(f"rfidloc plan: -M {args.tags} but --layout has {len(layout)} tags", file=sys.stderr)
+        return 2
+    try:
+        report = planning.plan(
+            sigma_db=args.sigma,
+            q=args.q,
+            delta_p_db=args.delta_p,
+            d_max_m=args.d_max,
+            d_min_m=args.d_min,
+            phi_max_deg=args.phi_max,
+            n_tags=args.tags if args.tags is not None else 3,
+            sampling_rate_hz=args.sampling_rate,
+            window_s=args.window,
+            tags_xy=layout,
+        )
+    except ValueError as exc:
+        print(f"rfidloc plan: {exc}", file=sys.stderr)
+        return 2
     if args.json:
         print(json.dumps(report.as_dict(), indent=2))
     else:
@@ -390,9 +411,18 @@ def build_parser() -> argparse.ArgumentParser:
     pl.add_argument("--d-max", type=float, required=True, help="antenna range, m")
     pl.add_argument("--d-min", type=float, default=0.0, help="far-field start, m (default 0)")
     pl.add_argument("--phi-max", type=float, default=70.0, help="main-lobe half width, deg")
-    pl.add_argument("-M", "--tags", type=int, default=3, help="tags per object (default 3)")
+    pl.add_argument(
+        "-M", "--tags", type=int, help="tags per object (default 3, or --layout's count)"
+    )
     pl.add_argument("--sampling-rate", type=float, default=1.0, help="RSSI samples/s per tag")
     pl.add_argument("--window", type=float, default=0.0, help="moving-average window, s")
+    pl.add_argument(
+        "--layout",
+        nargs="+",
+        type=_xy,
+        metavar="X,Y",
+        help="the object's tag positions in its own frame, m (sets -M; warns when collinear)",
+    )
     pl.add_argument("--json", action="store_true", help="print JSON")
     pl.set_defaults(func=cmd_plan)
 

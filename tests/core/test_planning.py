@@ -148,3 +148,36 @@ def test_plan_cli_end_to_end() -> None:
     doc = json.loads(out4.stdout)
     assert doc["q_levels"] == 104
     assert doc["match_threshold_db"] == pytest.approx(2.573, abs=1e-3)
+
+
+def test_collinearity_of_lines_triangles_and_squares() -> None:
+    assert pl.collinearity([(0, 0), (0.4, 0), (0.8, 0)]) == pytest.approx(0.0, abs=1e-12)
+    assert pl.collinearity([(0, 0), (0.8, 0), (0, 0.8)]) == pytest.approx(1 / math.sqrt(3))
+    assert pl.collinearity([(0, 0), (1, 0), (1, 1), (0, 1)]) == pytest.approx(1.0)
+    # rotated and shifted: the same
+    rot = [(2 + math.cos(0.3) * x - math.sin(0.3) * y, 1 + math.sin(0.3) * x + math.cos(0.3) * y)
+           for x, y in [(0, 0), (0.8, 0), (0, 0.8)]]  # fmt: skip
+    assert pl.collinearity(rot) == pytest.approx(1 / math.sqrt(3))
+    assert pl.collinear_warning([(0, 0), (0.8, 0), (0, 0.8)]) == ""
+    nearly = pl.collinear_warning([(0, 0), (0.5, 0.01), (1.0, -0.01)])
+    assert nearly.startswith("warning: the tags are nearly collinear") and "\n" not in nearly
+    assert "heading" in nearly and "mirror" in nearly
+
+
+def test_plan_cli_warns_about_a_collinear_layout_in_one_line() -> None:
+    base = [sys.executable, "-m", "rfidloc.cli", "plan", "--sigma", "1", "--q", "2"]
+    args = [*base, "--delta-p", "1", "--d-max", "3.5"]
+    line = [*args, "--layout", "0,0", "0.4,0", "0.8,0", "1.2,0"]
+    out = subprocess.run(line, capture_output=True, text=True, check=True).stdout
+    warnings = [ln for ln in out.splitlines() if ln.startswith("warning:")]
+    assert len(warnings) == 1 and "collinear" in warnings[0] and "heading" in warnings[0]
+    assert "M=4 tags" in out  # the layout sets M
+    tri = subprocess.run([*args, "--layout", "0,0", "0.8,0", "0,0.8", "--json"],
+                         capture_output=True, text=True, check=True)  # fmt: skip
+    doc = json.loads(tri.stdout)
+    assert doc["warnings"] == [] and doc["layout_collinearity"] == pytest.approx(0.577, abs=1e-3)
+    bad = subprocess.run([*args, "--layout", "0,0", "x,0", "1,1"], capture_output=True, text=True)
+    assert bad.returncode == 2 and "--layout" in bad.stderr and "'x,0'" in bad.stderr
+    clash = subprocess.run([*args, "-M", "4", "--layout", "0,0", "1,0", "0,1"],
+                           capture_output=True, text=True)  # fmt: skip
+    assert clash.returncode == 2 and "-M 4" in clash.stderr

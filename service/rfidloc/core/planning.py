@@ -182,6 +182,19 @@ def collinearity(tags_xy: Sequence[Sequence[float]]) -> float:
     return float(sv[-1] / sv[0]) if sv[0] > 0.0 else 0.0
 
 
+def collinear_warning(tags_xy: Sequence[Sequence[float]], ratio: float = COLLINEAR_RATIO) -> str:
+    """One line when the layout is (nearly) collinear, else an empty string."""
+    c = collinearity(tags_xy)
+    if c >= ratio:
+        return ""
+    return (
+        f"warning: the tags are {'collinear' if c < 1e-9 else 'nearly collinear'} "
+        f"(width/length {c:.3g} < {ratio:g}): the mirror image of a line about the antenna's "
+        "ray gives every tag the same distance, so one antenna's RSSI cannot tell the heading "
+        "from its mirror (off by pi when the line faces the antenna); add a tag off the line"
+    )
+
+
 @dataclass(frozen=True)
 class PlanReport:
     """The design numbers for one deployment (all lengths in metres, powers in dB)."""
@@ -208,10 +221,16 @@ class PlanReport:
     rse_bound_m: float
     pqe_radius_m: float
     mqe_radius_m: float | None
+    #: :func:`collinearity` of the tag layout, when one was given.
+    layout_collinearity: float | None = None
+    #: One line each: what the design will not deliver (a collinear layout's heading).
+    warnings: tuple[str, ...] = ()
 
-    def as_dict(self) -> dict[str, float | int | None]:
+    def as_dict(self) -> dict[str, float | int | list[str] | None]:
         """Every field, JSON-ready."""
-        return asdict(self)
+        out: dict[str, float | int | list[str] | None] = asdict(self)
+        out["warnings"] = list(self.warnings)
+        return out
 
     def text(self) -> str:
         """A readable multi-line report."""
@@ -247,6 +266,7 @@ class PlanReport:
             f"bound {cm(self.rse_bound_m)} (eqs. 5-7, sigma_eff)",
             f"  PQE radius {cm(self.pqe_radius_m)} (eq. 8)",
             f"  MQE radius {cm(self.mqe_radius_m)} (eq. 10)",
+            *self.warnings,
         ]
         return "\n".join(lines)
 
@@ -262,12 +282,18 @@ def plan(
     n_tags: int = 3,
     sampling_rate_hz: float = 1.0,
     window_s: float = 0.0,
+    tags_xy: Sequence[Sequence[float]] | None = None,
 ) -> PlanReport:
     """All design numbers of Sections III-IV for one deployment.
 
     Averaging (Remark 1) lowers sigma to ``sigma / sqrt(N)``; C, the separations and the RSE
-    use that effective sigma (C at the raw sigma is reported beside it).
+    use that effective sigma (C at the raw sigma is reported beside it). ``tags_xy``, the
+    object's tag layout, sets M and is checked for collinearity (:func:`collinear_warning`).
     """
+    if tags_xy is not None:
+        if len(tags_xy) < 3 or any(len(t) != 2 for t in tags_xy):
+            raise ValueError("the tag layout needs at least 3 (x, y) positions")
+        n_tags = len(tags_xy)
     if sigma_db < 0 or q <= 0 or delta_p_db < 0 or d_max_m <= 0:
         raise ValueError("need sigma_db >= 0, q > 0, delta_p_db >= 0, d_max_m > 0")
     if not 0 <= d_min_m < d_max_m:
@@ -304,4 +330,6 @@ def plan(
         rse_bound_m=rse_bound(d_max_m, sigma_eff, q),
         pqe_radius_m=pqe_radius(d_max_m, delta_p_db, q),
         mqe_radius_m=mqe_design_radius(d_max_m, delta_p_db, q) if delta_p_db > 0 else None,
+        layout_collinearity=None if tags_xy is None else collinearity(tags_xy),
+        warnings=() if tags_xy is None else tuple(w for w in [collinear_warning(tags_xy)] if w),
     )
