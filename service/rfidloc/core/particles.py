@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Annotated
 
 import numpy as np
 from numpy.typing import NDArray
@@ -243,6 +244,29 @@ def best_cluster_mask(xy: FloatArray, w: FloatArray, cell: float) -> NDArray[np.
         return np.ones(xy.shape[0], dtype=bool)
     mass = np.bincount(lab, weights=w, minlength=n + 1)
     return lab == int(np.argmax(mass))
+
+
+#: Share of the evidence (particle weight, or cells within C) a second mode must hold for
+#: the estimate to be ambiguous: 0.05 is what a 95 % (2-sigma) region around it may leave out.
+AmbiguousMinWeight = Annotated[
+    float,
+    Field(
+        gt=0.0,
+        le=0.5,
+        description="ambiguous when a second mode holds at least this share of the evidence "
+        "(particle weight, or cells within C); 0.05 is what a 95 % (2-sigma) region around "
+        "the estimate may leave out",
+    ),
+]
+#: Ashman's D from the main mode beyond which a second mode counts as separated.
+AmbiguousMinSeparation = Annotated[
+    float,
+    Field(
+        gt=0.0,
+        description="... and lies at least this Ashman's D from the main mode; D > 2 is the "
+        "usual test for a clean separation of two modes (Ashman, Bird & Zepf 1994)",
+    ),
+]
 
 
 @dataclass(frozen=True)

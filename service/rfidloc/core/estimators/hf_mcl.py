@@ -38,6 +38,8 @@ from rfidloc.core import kernels
 from rfidloc.core.angles import wrap_angle
 from rfidloc.core.hf import TagDiscIndex, cross_layout_8, horizontal_detection_radius
 from rfidloc.core.particles import (
+    AmbiguousMinSeparation,
+    AmbiguousMinWeight,
     ModeSplit,
     ParticleFilterConfig,
     RecoveryMonitor,
@@ -46,6 +48,7 @@ from rfidloc.core.particles import (
     low_variance_resample,
     mode_split,
     normalise_log_weights,
+    top_std,
     weighted_pose_stats,
 )
 from rfidloc.core.types import (
@@ -124,19 +127,8 @@ class HfMclConfig(BaseModel):
         description="lost (after a fix) when an update reinitialises or injects at least this "
         "share of the particles: most of the belief no longer explains the reads",
     )
-    ambiguous_min_weight: float = Field(
-        0.05,
-        gt=0.0,
-        le=0.5,
-        description="ambiguous when a second mode (cluster) holds at least this share of the "
-        "weight; 0.05 is what a 95 % (2-sigma) region around the estimate may leave out",
-    )
-    ambiguous_min_separation: float = Field(
-        2.0,
-        gt=0.0,
-        description="... and lies at least this Ashman's D from the main mode; D > 2 is the "
-        "usual test for a clean separation of two modes (Ashman, Bird & Zepf 1994)",
-    )
+    ambiguous_min_weight: AmbiguousMinWeight = 0.05
+    ambiguous_min_separation: AmbiguousMinSeparation = 2.0
     cov_of: Literal["estimate", "particles"] = Field(
         "estimate",
         description="published covariance. 'particles': the particle set's; 'estimate': the "
@@ -551,9 +543,7 @@ class HfMcl:
         """
         cfg = self.config
         _, cov = self._stats()
-        a, b, d = float(cov[0, 0]), float(cov[0, 1]), float(cov[1, 1])
-        top = 0.5 * (a + d) + math.sqrt(0.25 * (a - d) ** 2 + b * b)  # largest eigenvalue
-        xy_std = math.sqrt(max(top, 0.0))
+        xy_std = top_std(cov)  # sqrt of the largest eigenvalue of cov_xy
         th_std = math.sqrt(max(float(cov[2, 2]), 0.0))
         tight = (
             xy_std < cfg.converged_xy_std_m

@@ -67,7 +67,12 @@ from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 from rfidloc.core.angles import angle_diff, wrap_angle
-from rfidloc.core.particles import ModeSplit, top_std
+from rfidloc.core.particles import (
+    AmbiguousMinSeparation,
+    AmbiguousMinWeight,
+    ModeSplit,
+    top_std,
+)
 from rfidloc.core.pathloss import PathLossModel, PiecewiseLoss, polar_from_antenna
 from rfidloc.core.planning import COLLINEAR_RATIO, collinearity, match_threshold
 from rfidloc.core.types import (
@@ -182,20 +187,8 @@ class MapMatchConfig(BaseModel):
         description="converged only while the set's heading std is below; default: that of "
         "a uniform heading over a quarter turn, i.e. the side facing the antenna is known",
     )
-    ambiguous_min_weight: float = Field(
-        0.05,
-        gt=0.0,
-        le=0.5,
-        description="ambiguous when a second connected set of cells within C holds at least "
-        "this share of the set; 0.05 is what a 95 % (2-sigma) region may leave out",
-    )
-    ambiguous_min_separation: float = Field(
-        2.0,
-        gt=0.0,
-        description="... and lies at least this Ashman's D from the main one (D > 2: a clean "
-        "separation of two modes, Ashman, Bird & Zepf 1994); also the test of the mirror "
-        "pose of a collinear layout against the set",
-    )
+    ambiguous_min_weight: AmbiguousMinWeight = 0.05  # a connected part of the set
+    ambiguous_min_separation: AmbiguousMinSeparation = 2.0  # also the mirror pose's test
     collinear_ratio: float = Field(
         COLLINEAR_RATIO,
         ge=0.0,

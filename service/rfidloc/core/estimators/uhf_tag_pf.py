@@ -27,6 +27,8 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 from rfidloc.core import kernels, rf
 from rfidloc.core.antenna import AntennaPattern, PatchPattern, maxrad_mp8906ptnf
 from rfidloc.core.particles import (
+    AmbiguousMinSeparation,
+    AmbiguousMinWeight,
     LikelihoodMonitor,
     ModeSplit,
     ParticleFilterConfig,
@@ -131,19 +133,8 @@ class UhfTagFilterConfig(BaseModel):
     converged_std_m: float = Field(
         1.0, gt=0.0, description="converged when sqrt(largest eigenvalue of cov_xy) is below"
     )
-    ambiguous_min_weight: float = Field(
-        0.05,
-        gt=0.0,
-        le=0.5,
-        description="ambiguous when a second mode (cluster) holds at least this share of the "
-        "weight; 0.05 is what a 95 % (2-sigma) region around the estimate may leave out",
-    )
-    ambiguous_min_separation: float = Field(
-        2.0,
-        gt=0.0,
-        description="... and lies at least this Ashman's D from the main mode; D > 2 is the "
-        "usual test for a clean separation of two modes (Ashman, Bird & Zepf 1994)",
-    )
+    ambiguous_min_weight: AmbiguousMinWeight = 0.05
+    ambiguous_min_separation: AmbiguousMinSeparation = 2.0
     lost_alpha_slow: float = Field(
         0.001,
         gt=0.0,
