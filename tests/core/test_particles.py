@@ -13,8 +13,8 @@ from pydantic import ValidationError
 
 from rfidloc.core.angles import angle_diff, circular_mean, wrap_angle
 from rfidloc.core.particles import (
-    LikelihoodMonitor,
     ParticleFilterConfig,
+    RecentMean,
     RecoveryMonitor,
     best_cluster_mask,
     effective_sample_size,
@@ -153,20 +153,16 @@ def test_mode_split_sees_two_separated_blobs_and_one_blob_as_one() -> None:
     assert one.second_weight < 0.05 or one.separation < 2.0
 
 
-def test_likelihood_monitor_falls_below_after_a_drop_only_once_averaged() -> None:
-    m = LikelihoodMonitor(alpha_slow=0.001, alpha_fast=0.1)
-    for _ in range(30):
-        m.update(0.2)
-    assert m.w_slow == pytest.approx(0.2) and not m.below(0.5)
-    steps = 0
-    while not m.below(0.5) and steps < 30:
-        m.update(0.02)
-        steps += 1
-    assert 6 <= steps <= 16  # about ten updates at a tenth of the level halve the ratio
-    fresh = LikelihoodMonitor(alpha_slow=0.001, alpha_fast=0.1)
-    for _ in range(9):
-        fresh.update(1e-6)
-    assert not fresh.below(0.5)  # fewer than 1 / alpha_fast updates: no verdict
+def test_recent_mean_is_cumulative_until_it_spans_one_over_alpha() -> None:
+    m = RecentMean(alpha=0.1)
+    for v in (1.0, 2.0, 3.0):
+        m.update(v)
+    assert m.mean == pytest.approx(2.0) and not m.spans  # the plain mean of three
+    for _ in range(7):
+        m.update(2.0)
+    assert m.spans and m.mean == pytest.approx(2.0)
+    m.update(12.0)  # now exponential: a tenth of the step
+    assert m.mean == pytest.approx(3.0)
 
 
 @settings(max_examples=30)

@@ -235,14 +235,15 @@ def test_grouped_antenna_paths_match_one_antenna_at_a_time() -> None:
 
 
 def test_a_moved_tag_is_lost_by_the_likelihood_of_its_reads() -> None:
-    """Converged on a tag, which is then carried 6 m away: no particle disagrees with a
-    quarter of the attempts (the bad-sweep rule stays quiet), but the sweeps' likelihood
-    under the belief falls below half its converged mean and the filter says lost."""
+    """Converged on a tag behind the robot, which is then carried ahead of it: no particle
+    disagrees with a quarter of the attempts (the bad-sweep rule stays quiet), but even the
+    best particle explains the sweeps less than half as well as it did since converging,
+    and the filter says lost (and keeps saying it)."""
     f = UhfTagFilter(UhfTagFilterConfig(), seed=1)
     rng = np.random.default_rng(101)
     drive(f, np.array([4.0, 2.5]), 36, rng)
     assert f.status is Status.CONVERGED
-    moved = np.array([0.2 * 35 - 3.0, -3.0]) - np.array([0.2 * 35, 0.0])
+    moved = np.array([3.0, 0.5])  # robot frame; it was about 3 m behind, 2.5 m left
     seen = []
     for k in range(25):
         req = f.required_tx_dbm(moved[None])[0][ANT]

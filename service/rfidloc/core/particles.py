@@ -166,30 +166,24 @@ class RecoveryMonitor:
 
 
 @dataclass
-class LikelihoodMonitor:
-    """Recent against long-run mean likelihood of the observations under the belief.
+class RecentMean:
+    """Mean of the recent values of a statistic, as AMCL's ``w_fast`` (Thrun et al., Table
+    8.3): exponential with weight ``alpha``, cumulative (weight ``1/n``) until it spans
+    ``1 / alpha`` updates, so that it never rests on its first value alone."""
 
-    AMCL's ``w_fast``/``w_slow`` (Thrun et al., Table 8.3) used as evidence rather than for
-    injection: both start as cumulative means (weight ``max(1/n, alpha)``), so the long-run
-    mean is the expectation over the ``n`` updates seen, not the first value.
-    """
-
-    alpha_slow: float
-    alpha_fast: float
+    alpha: float
     n: int = 0
-    w_slow: float = 0.0
-    w_fast: float = 0.0
+    mean: float = 0.0
 
-    def update(self, mean_likelihood: float) -> None:
-        """Fold in one update's mean likelihood."""
+    def update(self, value: float) -> None:
+        """Fold in one update's value."""
         self.n += 1
-        self.w_slow += max(1.0 / self.n, self.alpha_slow) * (mean_likelihood - self.w_slow)
-        self.w_fast += max(1.0 / self.n, self.alpha_fast) * (mean_likelihood - self.w_fast)
+        self.mean += max(1.0 / self.n, self.alpha) * (value - self.mean)
 
-    def below(self, ratio: float) -> bool:
-        """Whether the recent mean has fallen below ``ratio`` times the long-run mean (only
-        once the recent mean spans ``1 / alpha_fast`` updates)."""
-        return self.n * self.alpha_fast >= 1.0 and self.w_fast < ratio * self.w_slow
+    @property
+    def spans(self) -> bool:
+        """Whether the mean already spans ``1 / alpha`` updates."""
+        return self.n * self.alpha >= 1.0
 
 
 def weighted_pose_stats(

@@ -29,9 +29,9 @@ from rfidloc.core.antenna import AntennaPattern, PatchPattern, maxrad_mp8906ptnf
 from rfidloc.core.particles import (
     AmbiguousMinSeparation,
     AmbiguousMinWeight,
-    LikelihoodMonitor,
     ModeSplit,
     ParticleFilterConfig,
+    RecentMean,
     RecoveryMonitor,
     best_cluster_mask,
     effective_sample_size,
@@ -139,23 +139,24 @@ class UhfTagFilterConfig(BaseModel):
         0.001,
         gt=0.0,
         le=1.0,
-        description="weight of the long-run mean of the sweeps' likelihood under the belief "
-        "since the last convergence (AMCL's recovery_alpha_slow value)",
+        description="weight of the long-run mean, since the last convergence, of how well the "
+        "belief's best particle explains each sweep (log eq. 2; AMCL's recovery_alpha_slow)",
     )
     lost_alpha_fast: float = Field(
         0.1,
         gt=0.0,
         le=1.0,
-        description="weight of its recent mean (AMCL's recovery_alpha_fast value); both start "
-        "as cumulative means",
+        description="weight of its recent mean (AMCL's recovery_alpha_fast: about ten sweeps); "
+        "both are cumulative means until they span 1 / alpha sweeps",
     )
     lost_likelihood_ratio: float = Field(
         0.5,
         gt=0.0,
         lt=1.0,
         description="lost (after a convergence) when the recent mean likelihood falls below "
-        "this share of the long-run one: augmented MCL would then replace at least half the "
-        "particles (1 - w_fast / w_slow >= 0.5), the HF filter's lost_reinit_fraction",
+        "this share of the long-run one (geometric means): augmented MCL would then replace "
+        "at least half the particles (1 - w_fast / w_slow >= 0.5), the HF filter's "
+        "lost_reinit_fraction",
     )
     cov_of: Literal["estimate", "particles"] = Field(
         "estimate",
@@ -256,7 +257,8 @@ class UhfTagFilter:
         )
         self._status = Status.INITIALISING
         self._fixed = False  # converged since the start or the last loss
-        self._lik = LikelihoodMonitor(config.lost_alpha_slow, config.lost_alpha_fast)
+        # log p(z | best particle) per sweep: long-run and recent means since convergence
+        self._lik = (RecentMean(config.lost_alpha_slow), RecentMean(config.lost_alpha_fast))
         self._modes = ModeSplit(0.0, 0.0)
         self._groups = self._antenna_groups()
         self._kern = kernels.compiled() if config.kernel == "numba" else None
@@ -439,10 +441,10 @@ class UhfTagFilter:
         else:
             self._bad_sweeps = 0
         prior_w = normalise_log_weights(self._log_w)
-        predictive = float(prior_w @ np.exp(log_lik))  # p(z_t | z_1:t-1) under the belief
-        inject = self._monitor.update(predictive)
+        inject = self._monitor.update(float(prior_w @ np.exp(log_lik)))
         if self._fixed or self._status is Status.LOST:
-            self._lik.update(predictive)
+            for mean in self._lik:
+                mean.update(float(log_lik.max()))
         self._log_w = self._log_w + log_lik
         self._n_observations += 1
         if self._n_observations % pf.resample_interval == 0 and self._resampling_due():
@@ -482,21 +484,23 @@ class UhfTagFilter:
     def _update_status(self) -> None:
         """The status after an applied sweep, from the particles and the recent sweeps.
 
-        Lost after ``lost_after_sweeps`` bad sweeps in a row, or, once converged, while the
-        sweeps' recent mean likelihood under the belief (:class:`LikelihoodMonitor`) is
-        below ``lost_likelihood_ratio`` of its long-run mean since the convergence; else
+        Lost after ``lost_after_sweeps`` bad sweeps in a row, or, once converged, while even
+        the belief's best particle explains the recent sweeps (:class:`RecentMean` of log
+        eq. 2) ``lost_likelihood_ratio`` times less well than it did on average since the
+        convergence: the reads no longer fit the belief; else
         ambiguous when a second cluster holds ``ambiguous_min_weight`` and lies
         ``ambiguous_min_separation`` (Ashman's D) from the main one, both tighter than
         ``converged_std_m`` (converged, but to more than one place); else converged while the
         cloud's largest positional std (sqrt of the top eigenvalue of cov_xy) is below
-        ``converged_std_m``; initialising otherwise. The likelihood monitor restarts at each
+        ``converged_std_m``; initialising otherwise. The recent mean restarts at each
         convergence that follows a start or a loss.
         """
         cfg = self.config
         w = normalise_log_weights(self._log_w)
         _, cov = weighted_pose_stats(self._xy, None, w)
         self._modes = mode_split(self._xy, w, cfg.cluster_cell_m)
-        lik_lost = self._lik.n > 0 and self._lik.below(cfg.lost_likelihood_ratio)
+        slow, fast = self._lik
+        lik_lost = fast.spans and fast.mean - slow.mean < math.log(cfg.lost_likelihood_ratio)
         if self._bad_sweeps >= cfg.lost_after_sweeps or lik_lost:
             self._status, self._fixed = Status.LOST, False
         elif self._modes.ambiguous(
@@ -505,7 +509,7 @@ class UhfTagFilter:
             self._status = Status.AMBIGUOUS
         elif self._spread_std_m(cov) < cfg.converged_std_m:
             if not self._fixed:
-                self._lik = LikelihoodMonitor(cfg.lost_alpha_slow, cfg.lost_alpha_fast)
+                self._lik = (RecentMean(cfg.lost_alpha_slow), RecentMean(cfg.lost_alpha_fast))
             self._status, self._fixed = Status.CONVERGED, True
         else:
             self._status = Status.INITIALISING
@@ -562,8 +566,8 @@ class UhfTagFilter:
                 "best_disagreement": self._best_disagreement,
                 "second_mode_weight": self._modes.second_weight,
                 "mode_separation": self._modes.separation,
-                "likelihood_ratio": self._lik.w_fast / self._lik.w_slow
-                if self._lik.w_slow > 0.0
+                "likelihood_ratio": math.exp(self._lik[1].mean - self._lik[0].mean)
+                if self._lik[0].n
                 else math.nan,
             },
         )
@@ -602,7 +606,7 @@ class UhfTagFilter:
             "w_fast": self._monitor.w_fast,
             "status": str(self._status),
             "fixed": self._fixed,
-            "likelihood": [self._lik.n, self._lik.w_slow, self._lik.w_fast],
+            "likelihood": [[m.n, m.mean] for m in self._lik],
             "modes": [self._modes.second_weight, self._modes.separation, self._modes.spread],
         }
 
@@ -625,8 +629,8 @@ class UhfTagFilter:
         if "status" in snap:  # snapshots written before statuses were kept: recomputed
             obj._status = Status(snap["status"])
             obj._fixed = bool(snap["fixed"])
-            n, w_slow, w_fast = snap["likelihood"]
-            obj._lik.n, obj._lik.w_slow, obj._lik.w_fast = int(n), float(w_slow), float(w_fast)
+            for m, (n, mean) in zip(obj._lik, snap["likelihood"], strict=True):
+                m.n, m.mean = int(n), float(mean)
             obj._modes = ModeSplit(*(float(v) for v in snap["modes"]))
         elif obj._n_observations:
             obj._update_status()
