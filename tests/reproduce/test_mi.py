@@ -28,6 +28,8 @@ def _rows(doc: dict[str, Any]) -> list[dict[str, Any]]:
 def _groups(doc: dict[str, Any]) -> dict[tuple[str, tuple, str], dict[str, float]]:
     out: dict[tuple[str, tuple, str], dict[str, float]] = defaultdict(dict)
     for r in _rows(doc):
+        if r["table"] == "Statuses":  # the scored statuses (test_quick_all checks them)
+            continue
         key = (r["table"], tuple(sorted(r["row"].items())), r["variant"])
         out[key][r["metric"]] = r["ours"]
     return out

@@ -66,7 +66,9 @@ def test_values_finite_and_units_sane(quick_reproduction: dict[str, Any]) -> Non
     assert len(rows) > 100
     for r in rows:
         assert math.isfinite(r["ours"]) and r["ours"] >= 0, r
-        if "orient" in r["metric"]:
+        if r["table"] == "Statuses":  # shares (unit 1) and errors of the scored statuses
+            assert r["unit"] == ("1" if r["metric"].startswith("converged_") else "cm"), r
+        elif "orient" in r["metric"]:
             assert r["unit"] == "deg" and r["ours"] <= 180.0 + 1e-9, r
         else:
             assert r["unit"] == "cm", r

@@ -508,7 +508,7 @@ def run(
         for g in logs:
             if key in g.scores:
                 pooled.merge(g.scores[key])
-        rows += status_rows("deyle", {"model": model}, pooled, "m", 1.0, variant)
+        rows += status_rows("deyle", {"range": "all", "model": model}, pooled, "m", 1.0, variant)
     plots: list[Path] = []
     if plots_dir is not None and example is not None:
         plots = _plots(plots_dir, sc, example[0], example[1], example[2], logs)
