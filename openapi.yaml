@@ -2195,6 +2195,7 @@ components:
           enum:
           - initialising
           - converged
+          - ambiguous
           - lost
           title: Status
         quality:

@@ -19,9 +19,9 @@ With ``--truth`` the poses are scored as ``rfidloc eval`` aligns them
 (:func:`rfidloc.evaluate.align`): JSON rows ``{scenario, entity, kind, metric, unit, value}``
 per entity, per estimator (entity ``*``, kind the estimator) and pooled (``*``, ``*``):
 ``mean_pos_error`` and ``median_pos_error`` (m), ``mean_orient_error`` (deg, where an
-orientation is estimated), ``converged_share`` and ``converged_in_2sigma`` (the share of
-converged poses whose error lies inside their own 2-sigma ellipse, Mahalanobis distance at
-most 2; a calibrated Gaussian puts 86.5 % there).
+orientation is estimated), ``converged_share`` and :mod:`rfidloc.scoring`'s rows
+(``converged_in_2sigma``: the share of converged poses whose error lies inside their own
+95 % ellipse).
 
 ``record SITE OUT.jsonl`` subscribes to a site's reads, odometry and truth and writes them
 as JSON lines (:mod:`rfidloc.logs.jsonl`).
@@ -52,6 +52,7 @@ from rfidloc.logs import Log, LogItem, read_log, site_reader_id
 from rfidloc.logs.jsonl import JsonlWriter
 from rfidloc.logs.model import Message, message_time
 from rfidloc.logs.truth import Truths, load_truth, truth_messages, with_truth
+from rfidloc.scoring import StatusScore
 from rfidloc.sites import Site, load_site
 
 Progress = Callable[[str], None]
@@ -66,8 +67,6 @@ DRAIN_TIMEOUT_S = 120.0
 """How long the end of a live replay waits for the service's queues to empty."""
 SITE_LOAD_TIMEOUT_S = 300.0
 """Applying a site builds its estimators (a map matcher's power map: seconds of CPU)."""
-TWO_SIGMA_SQ = 4.0
-"""Squared Mahalanobis distance of the 2-sigma ellipse."""
 
 
 # ---------------------------------------------------------------- payloads
@@ -460,15 +459,9 @@ def _group_metrics(errs: Sequence[EntityErrors]) -> list[tuple[str, str, float]]
     dy = np.concatenate([np.asarray(e.dy, dtype=float) for e in errs]) if errs else np.zeros(0)
     pos = np.hypot(dx, dy)
     dtheta = [d for e in errs for d in e.dtheta]
-    inside = []
+    status = StatusScore()
     for e in errs:
-        for ex, ey, cov in zip(e.dx, e.dy, e.cov_xy, strict=True):
-            if cov is not None:
-                sxx, sxy, syy = cov
-                det = sxx * syy - sxy * sxy
-                if det > 0 and math.isfinite(det):
-                    d2 = (syy * ex * ex - 2 * sxy * ex * ey + sxx * ey * ey) / det
-                    inside.append(d2 <= TWO_SIGMA_SQ)
+        status.merge(e.score)
     rows = [
         ("n_poses", "poses", float(n_poses)),
         ("converged_share", "1", n_conv / n_poses if n_poses else math.nan),
@@ -478,7 +471,7 @@ def _group_metrics(errs: Sequence[EntityErrors]) -> list[tuple[str, str, float]]
     ]
     if dtheta:
         rows.append(("mean_orient_error", "deg", math.degrees(float(np.mean(np.abs(dtheta))))))
-    rows.append(("converged_in_2sigma", "1", float(np.mean(inside)) if inside else math.nan))
+    rows += [(m, "1" if m.startswith("converged_") else "m", v) for m, v in status.rows()]
     return rows
 
 
@@ -596,8 +589,9 @@ def run_replay(
 def _merge(errs: list[EntityErrors]) -> EntityErrors:
     out = EntityErrors(errs[0].entity, errs[0].kind)
     for e in errs:
-        for f in ("t", "dx", "dy", "dtheta", "drange", "dbearing", "est_xy", "true_xy", "cov_xy"):
+        for f in ("t", "dx", "dy", "dtheta", "drange", "dbearing", "est_xy", "true_xy"):
             getattr(out, f).extend(getattr(e, f))
+        out.score.merge(e.score)
         out.n_poses += e.n_poses
         out.n_converged += e.n_converged
     return out

@@ -268,3 +268,75 @@ def test_kld_shrinks_the_particle_set_once_converged() -> None:
     _drive(mcl, poses, field, np.random.default_rng(3))
     n = mcl.particles()[0].shape[0]
     assert 100 <= n < 500
+
+
+def test_a_tight_cloud_split_between_two_places_is_ambiguous_not_converged() -> None:
+    """Two clusters 5.2 cm apart, both inside the one detection's disc (r_h = 3 cm), each
+    1 mm wide: the whole cloud's spread passes the converged thresholds, its weight does
+    not sit in one place."""
+    cfg = HfMclConfig(reader_positions_m=((0.0, 0.0),), converged_min_tags=1)
+    tags = np.array([[1.0, 1.0], [2.0, 2.0]])
+    rng = np.random.default_rng(0)
+    n = cfg.filter.max_particles
+    xy = np.vstack(
+        [rng.normal((0.974, 1.0), 0.001, (n // 2, 2)), rng.normal((1.026, 1.0), 0.001, (n // 2, 2))]
+    )
+    mcl = _with_particles(HfMcl(cfg, tags, seed=3), xy, rng.normal(0.0, 0.01, n))
+    mcl.update_observation([(0, 0)])
+    e = mcl.estimate()
+    _, cov = weighted_pose_stats(xy, None, np.ones(n))
+    assert math.sqrt(np.linalg.eigvalsh(cov[:2, :2])[-1]) < cfg.converged_xy_std_m
+    assert e.quality["second_mode_weight"] > 0.4 and e.quality["mode_separation"] > 2.0
+    assert mcl.status is Status.AMBIGUOUS
+    # one of the two clusters alone is a fix
+    one = _with_particles(HfMcl(cfg, tags, seed=3), xy[: n // 2], rng.normal(0.0, 0.01, n // 2))
+    one.update_observation([(0, 0)])
+    assert one.status is Status.CONVERGED
+
+
+def test_a_fix_whose_cloud_spreads_is_no_longer_converged() -> None:
+    """A converged filter whose particles are then 10 cm apart (as after a long stretch of
+    odometry) and whose detection hardly narrows them (a wide likelihood): the spread says
+    initialising, the fix is not lost (the read fits)."""
+    mcl, poses, field = _sequence(HfMclConfig(), seed=2, steps=160)
+    _drive(mcl, poses, field, np.random.default_rng(3))
+    assert mcl.status is Status.CONVERGED
+    e = mcl.estimate()
+    rng = np.random.default_rng(4)
+    n = mcl.config.filter.max_particles
+    wide = _with_particles(mcl, rng.normal((e.x, e.y), 0.1, (n, 2)), rng.normal(e.theta, 0.02, n))
+    snap = wide.snapshot()
+    snap["config"]["likelihood_sigma_m"] = 1.0
+    wide = HfMcl.restore(snap)
+    near = int(np.argmin(np.hypot(TAGS_100[:, 0] - e.x, TAGS_100[:, 1] - e.y)))
+    wide.update_observation([(0, near)])
+    assert math.sqrt(np.linalg.eigvalsh(wide.estimate().cov[:2, :2])[-1]) > 0.05
+    assert wide.status is Status.INITIALISING
+
+
+def test_published_covariance_adds_the_detection_disc() -> None:
+    """``cov_of="estimate"`` (default) = the particles' covariance + r_h^2/4 per axis and
+    2 (r_h/2)^2 / b^2 on heading (b = 0.4 m across the 8-reader cross); same estimate."""
+    runs = {}
+    for cov_of in ("estimate", "particles"):
+        mcl, poses, field = _sequence(HfMclConfig(cov_of=cov_of), seed=5, steps=60)
+        _drive(mcl, poses, field, np.random.default_rng(6))
+        runs[cov_of] = mcl.estimate()
+    a, b = runs["estimate"], runs["particles"]
+    assert (a.x, a.y, a.theta, a.status) == (b.x, b.y, b.theta, b.status)
+    r_h = HfMclConfig().horizontal_radius_m
+    disc = np.diag([r_h**2 / 4, r_h**2 / 4, 2 * (r_h / 2) ** 2 / 0.4**2])
+    np.testing.assert_allclose(a.cov - b.cov, disc, rtol=1e-9, atol=1e-15)
+
+
+def test_converged_poses_lie_in_their_2sigma_ellipse_on_a_seeded_sim_run() -> None:
+    """Mi & Takahashi's real-environment setting (8 readers, 100 tags/m², tags installed
+    with 5 mm error), one edge of the loop: at least 90 % of the converged poses have
+    their true error inside the published 95 % ellipse."""
+    from rfidloc.reproduce.mi import Case, make_route, simulate
+
+    trace = simulate(Case("Table 6", 8, 100, "combination", real=True), make_route(2, None), 11)
+    score = trace.score
+    assert score.n_converged > 100
+    assert score.converged_in_2sigma >= 0.9
+    assert score.converged_heading_in_2sigma >= 0.9

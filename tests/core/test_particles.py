@@ -14,12 +14,14 @@ from pydantic import ValidationError
 from rfidloc.core.angles import angle_diff, circular_mean, wrap_angle
 from rfidloc.core.particles import (
     ParticleFilterConfig,
+    RecentMean,
     RecoveryMonitor,
     best_cluster_mask,
     effective_sample_size,
     kld_resample,
     kld_sample_count,
     low_variance_resample,
+    mode_split,
     normalise_log_weights,
     weighted_pose_stats,
 )
@@ -129,6 +131,38 @@ def test_best_cluster_picks_heavier_mode() -> None:
     w = np.concatenate([np.full(300, 1.0), np.full(100, 5.0)])
     mask = best_cluster_mask(xy, w, cell=0.25)
     assert mask.sum() == 100 and mask[300:].all()
+
+
+def _blobs(rng: np.random.Generator, centres: list[tuple[float, float]], n: int, std: float):
+    return np.vstack([rng.normal(c, std, size=(n, 2)) for c in centres])
+
+
+def test_mode_split_sees_two_separated_blobs_and_one_blob_as_one() -> None:
+    rng = np.random.default_rng(3)
+    xy = _blobs(rng, [(0.0, 0.0), (3.0, 0.0)], 200, 0.2)
+    w = np.r_[np.full(200, 0.7), np.full(200, 0.3)]
+    split = mode_split(xy, w, 0.5)
+    assert split.second_weight == pytest.approx(0.3, abs=0.01)
+    # Ashman's D of two 0.2 m blobs 3 m apart: sqrt(2) 3 / sqrt(2 (0.04 + 0.25^2 / 12)) ~ 14
+    assert 12.0 < split.separation < 16.0
+    assert split.spread < 0.3
+    assert split.ambiguous(0.05, 2.0, 1.0)
+    assert not split.ambiguous(0.35, 2.0, 1.0)  # the second mode is too light
+    assert not split.ambiguous(0.05, 2.0, 0.1)  # each mode wider than a converged one
+    one = mode_split(_blobs(rng, [(0.0, 0.0)], 400, 0.2), np.ones(400), 0.5)
+    assert one.second_weight < 0.05 or one.separation < 2.0
+
+
+def test_recent_mean_is_cumulative_until_it_spans_one_over_alpha() -> None:
+    m = RecentMean(alpha=0.1)
+    for v in (1.0, 2.0, 3.0):
+        m.update(v)
+    assert m.mean == pytest.approx(2.0) and not m.spans  # the plain mean of three
+    for _ in range(7):
+        m.update(2.0)
+    assert m.spans and m.mean == pytest.approx(2.0)
+    m.update(12.0)  # now exponential: a tenth of the step
+    assert m.mean == pytest.approx(3.0)
 
 
 @settings(max_examples=30)

@@ -186,7 +186,7 @@ def test_live_fast_replay_applies_every_round_and_gives_the_offline_poses(
         o = last_offline[entity]
         assert (p.t, p.x, p.y, p.theta, p.status) == (o.t, o.x, o.y, o.theta, o.status)
         if p.estimator != "map_match":  # a matcher's covariance is a memo refreshed when asked
-            assert p.cov_xy == o.cov_xy  # for (every cov_refresh_valid rounds)
+            assert p.cov == o.cov  # for (every cov_refresh_valid rounds)
 
 
 def test_record_of_a_live_replay_gives_the_log_back(

@@ -28,12 +28,17 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 from rfidloc.core import kernels, rf
 from rfidloc.core.antenna import AntennaPattern, PatchPattern, maxrad_mp8906ptnf
 from rfidloc.core.particles import (
+    AmbiguousMinSeparation,
+    AmbiguousMinWeight,
+    ModeSplit,
     ParticleFilterConfig,
+    RecentMean,
     RecoveryMonitor,
     best_cluster_mask,
     effective_sample_size,
     kld_resample,
     low_variance_resample,
+    mode_split,
     normalise_log_weights,
     weighted_pose_stats,
 )
@@ -120,9 +125,58 @@ class UhfTagFilterConfig(BaseModel):
         "after every sweep",
     )
     point_estimate: Literal["mean", "best_cluster"] = "mean"
-    cluster_cell_m: float = Field(0.5, gt=0.0, description="best_cluster grid cell, m")
+    cluster_cell_m: float = Field(
+        0.5,
+        gt=0.0,
+        description="cell of the grid whose 8-connected occupied cells are AMCL's clusters "
+        "(best_cluster, and the modes of the ambiguity test), m",
+    )
     converged_std_m: float = Field(
         1.0, gt=0.0, description="converged when sqrt(largest eigenvalue of cov_xy) is below"
+    )
+    ambiguous_min_weight: AmbiguousMinWeight = 0.05
+    ambiguous_min_separation: AmbiguousMinSeparation = 2.0
+    lost_alpha_slow: float = Field(
+        0.001,
+        gt=0.0,
+        le=1.0,
+        description="weight of the long-run mean, since the last convergence, of how well the "
+        "belief's best particle explains each sweep (log eq. 2; AMCL's recovery_alpha_slow)",
+    )
+    lost_alpha_fast: float = Field(
+        0.1,
+        gt=0.0,
+        le=1.0,
+        description="weight of its recent mean (AMCL's recovery_alpha_fast: about ten sweeps); "
+        "both are cumulative means until they span 1 / alpha sweeps",
+    )
+    lost_likelihood_ratio: float = Field(
+        0.5,
+        gt=0.0,
+        lt=1.0,
+        description="lost (after a convergence) when the recent mean likelihood falls below "
+        "this share of the long-run one (geometric means): augmented MCL would then replace "
+        "at least half the particles (1 - w_fast / w_slow >= 0.5), the HF filter's "
+        "lost_reinit_fraction",
+    )
+    cov_of: Literal["estimate", "particles"] = Field(
+        "estimate",
+        description="published covariance. 'particles': the particle set's; 'estimate': the "
+        "covariance of the estimate's error, the particles' plus the model's own error, "
+        "which repeated sweeps do not average out (tag sensitivity, antenna patterns, "
+        "multipath): model_range_error_frac along the range, model_bearing_error_rad across",
+    )
+    model_range_error_frac: float = Field(
+        0.199,
+        ge=0.0,
+        description="std of the model's relative range error: Table I's mean relative range "
+        "error (15.9 %, multipath, all ranges) as a Gaussian std (x sqrt(pi / 2))",
+    )
+    model_bearing_error_rad: float = Field(
+        0.134,
+        ge=0.0,
+        description="std of the model's bearing error: Table I's mean bearing error "
+        "(6.11 deg) as a Gaussian std (x sqrt(pi / 2))",
     )
     lost_disagreement_fraction: float = Field(
         0.25,
@@ -180,6 +234,11 @@ class UhfTagFilter:
         self._monitor = RecoveryMonitor(
             config.particles.recovery_alpha_slow, config.particles.recovery_alpha_fast
         )
+        self._status = Status.INITIALISING
+        self._fixed = False  # converged since the start or the last loss
+        # log p(z | best particle) per sweep: long-run and recent means since convergence
+        self._lik = (RecentMean(config.lost_alpha_slow), RecentMean(config.lost_alpha_fast))
+        self._modes = ModeSplit(0.0, 0.0)
         self._groups = self._antenna_groups()
         self._kern = kernels.compiled() if config.kernel == "numba" else None
         if self._kern is not None:
@@ -365,10 +424,14 @@ class UhfTagFilter:
             self._bad_sweeps = 0
         prior_w = normalise_log_weights(self._log_w)
         inject = self._monitor.update(float(prior_w @ np.exp(log_lik)))
+        if self._fixed or self._status is Status.LOST:
+            for mean in self._lik:
+                mean.update(float(log_lik.max()))
         self._log_w = self._log_w + log_lik
         self._n_observations += 1
         if self._n_observations % pf.resample_interval == 0 and self._resampling_due():
             self._resample(inject)
+        self._update_status()
 
     def _resampling_due(self) -> bool:
         frac = self.config.resample_min_ess_fraction
@@ -400,20 +463,58 @@ class UhfTagFilter:
     def _spread_std_m(self, cov: FloatArray) -> float:
         return float(math.sqrt(max(float(np.linalg.eigvalsh(cov[:2, :2])[-1]), 0.0)))
 
-    @property
-    def status(self) -> Status:
-        """Lost after ``lost_after_sweeps`` bad sweeps in a row; converged while the cloud's
-        largest positional std (sqrt of the top eigenvalue of cov_xy) is below
-        ``converged_std_m``; initialising otherwise."""
-        if self._bad_sweeps >= self.config.lost_after_sweeps:
-            return Status.LOST
+    def _update_status(self) -> None:
+        """The status after an applied sweep, from the particles and the recent sweeps.
+
+        Lost after ``lost_after_sweeps`` bad sweeps in a row, or, once converged, while even
+        the belief's best particle explains the recent sweeps (:class:`RecentMean` of log
+        eq. 2) ``lost_likelihood_ratio`` times less well than it did on average since the
+        convergence: the reads no longer fit the belief; else
+        ambiguous when a second cluster holds ``ambiguous_min_weight`` and lies
+        ``ambiguous_min_separation`` (Ashman's D) from the main one, both tighter than
+        ``converged_std_m`` (converged, but to more than one place); else converged while the
+        cloud's largest positional std (sqrt of the top eigenvalue of cov_xy) is below
+        ``converged_std_m``; initialising otherwise. The recent mean restarts at each
+        convergence that follows a start or a loss.
+        """
+        cfg = self.config
         w = normalise_log_weights(self._log_w)
         _, cov = weighted_pose_stats(self._xy, None, w)
-        return (
-            Status.CONVERGED
-            if self._spread_std_m(cov) < self.config.converged_std_m
-            else (Status.INITIALISING)
-        )
+        self._modes = mode_split(self._xy, w, cfg.cluster_cell_m)
+        slow, fast = self._lik
+        lik_lost = fast.spans and fast.mean - slow.mean < math.log(cfg.lost_likelihood_ratio)
+        if self._bad_sweeps >= cfg.lost_after_sweeps or lik_lost:
+            self._status, self._fixed = Status.LOST, False
+        elif self._modes.ambiguous(
+            cfg.ambiguous_min_weight, cfg.ambiguous_min_separation, cfg.converged_std_m
+        ):
+            self._status = Status.AMBIGUOUS
+        elif self._spread_std_m(cov) < cfg.converged_std_m:
+            if not self._fixed:
+                self._lik = (RecentMean(cfg.lost_alpha_slow), RecentMean(cfg.lost_alpha_fast))
+            self._status, self._fixed = Status.CONVERGED, True
+        else:
+            self._status = Status.INITIALISING
+
+    @property
+    def status(self) -> Status:
+        """initialising / converged / ambiguous / lost after the latest applied sweep (see
+        :meth:`_update_status`)."""
+        return self._status
+
+    def _model_cov(self, x: float, y: float) -> FloatArray:
+        """The model's own error at (x, y) (``cov_of="estimate"``): std
+        ``model_range_error_frac * r`` along the range, ``model_bearing_error_rad * r``
+        across it."""
+        cfg = self.config
+        r = math.hypot(x, y)
+        u = np.array([x, y]) / r if r > 0.0 else np.array([1.0, 0.0])
+        v = np.array([-u[1], u[0]])
+        out = np.zeros((3, 3))
+        out[:2, :2] = (cfg.model_range_error_frac * r) ** 2 * np.outer(u, u) + (
+            cfg.model_bearing_error_rad * r
+        ) ** 2 * np.outer(v, v)
+        return out
 
     def estimate(self, point_estimate: Literal["mean", "best_cluster"] | None = None) -> Estimate:
         """Tag position in the robot frame with range and bearing; theta is None.
@@ -429,12 +530,14 @@ class UhfTagFilter:
             mask = best_cluster_mask(self._xy, w, self.config.cluster_cell_m)
             mean, cov = weighted_pose_stats(self._xy[mask], None, w[mask])
         x, y = float(mean[0]), float(mean[1])
+        if self.config.cov_of == "estimate":
+            cov = cov + self._model_cov(x, y)
         return Estimate(
             x=x,
             y=y,
             theta=None,
             cov=cov,
-            status=self.status,
+            status=self._status,
             range_m=math.hypot(x, y),
             bearing_rad=math.atan2(y, x),
             t=self._t,
@@ -443,6 +546,11 @@ class UhfTagFilter:
                 "ess": effective_sample_size(w),
                 "spread_std_m": spread,
                 "best_disagreement": self._best_disagreement,
+                "second_mode_weight": self._modes.second_weight,
+                "mode_separation": self._modes.separation,
+                "likelihood_ratio": math.exp(self._lik[1].mean - self._lik[0].mean)
+                if self._lik[0].n
+                else math.nan,
             },
         )
 
@@ -478,6 +586,10 @@ class UhfTagFilter:
             "t": self._t,
             "w_slow": self._monitor.w_slow,
             "w_fast": self._monitor.w_fast,
+            "status": str(self._status),
+            "fixed": self._fixed,
+            "likelihood": [[m.n, m.mean] for m in self._lik],
+            "modes": [self._modes.second_weight, self._modes.separation, self._modes.spread],
         }
 
     @classmethod
@@ -496,4 +608,12 @@ class UhfTagFilter:
         obj._t = snap["t"]
         obj._monitor.w_slow = float(snap["w_slow"])
         obj._monitor.w_fast = float(snap["w_fast"])
+        if "status" in snap:  # snapshots written before statuses were kept: recomputed
+            obj._status = Status(snap["status"])
+            obj._fixed = bool(snap["fixed"])
+            for m, (n, mean) in zip(obj._lik, snap["likelihood"], strict=True):
+                m.n, m.mean = int(n), float(mean)
+            obj._modes = ModeSplit(*(float(v) for v in snap["modes"]))
+        elif obj._n_observations:
+            obj._update_status()
         return obj
