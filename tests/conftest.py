@@ -66,6 +66,7 @@ def demo_service(tmp_path_factory: pytest.TempPathFactory) -> Any:
         tmp / "demo.log",
         env={"RFIDLOC_WS_TRUTH": "true"},
         cwd=tmp,
+        grace_s=20.0,
     )
     url = f"http://127.0.0.1:{port}"
     try:
@@ -73,4 +74,4 @@ def demo_service(tmp_path_factory: pytest.TempPathFactory) -> Any:
         wait_ready(url, 120.0, proc)
         yield url
     finally:
-        proc.stop(20.0)
+        proc.stop()
