@@ -1,0 +1,472 @@
+"""Phase-based localisation of a tag from an antenna moving along a known path.
+
+The antenna (on a robot with odometry, or a carriage on a known track) reads the tag at many
+positions ``a_m`` (its *apertures*, dead-reckoned from odometry). The reader reports the
+backscatter phase of every read, which follows the round-trip model (Nikitin et al., "Phase
+based spatial identification of UHF RFID tags", IEEE RFID 2010, eq. 1; Miesen et al.,
+"Holographic localization of passive UHF RFID transponders", IEEE RFID 2011, eq. 3)::
+
+    phi = (4 pi d / lambda_ch + c_ch) mod 2 pi + n,    d = |p - a_m|             (1)
+
+with ``p`` the tag position, ``lambda_ch`` the carrier wavelength of the read's channel,
+``c_ch`` an offset per tag, antenna port and channel (reader, cable, antenna and tag
+response), and ``n`` von Mises noise of concentration ``kappa``. The log-likelihood of the
+reads is (von Mises)::
+
+    l(p, c) = kappa sum_ch sum_k cos(phi_k - 4 pi d_k / lambda_ch - c_ch)         (2)
+
+Unknown offsets are profiled out (maximised over ``c_ch`` in closed form), which gives the
+coherent (holographic) sum of Miesen et al. eq. 6, one per channel, summed over channels::
+
+    l(p) = kappa sum_ch |H_ch(p)|,  H_ch(p) = sum_m w_m u_ch,m exp(-j 4 pi d_m / lambda_ch) (3)
+
+A calibrated offset (a reader's ``phase_offsets_rad``) replaces the modulus by the real part
+of ``exp(-j c_ch) H_ch(p)`` (eq. 2 with ``c_ch`` known)                                 (4)
+
+**Sufficient statistics, bounded memory.** All reads at one aperture share ``d_m``, so only
+the phasor sum ``Z_ch,m = sum exp(j phi_k)`` of each (aperture, channel) is kept, never the
+reads; ``u_ch,m = Z_ch,m / |Z_ch,m|`` is its direction. At most ``max_apertures`` apertures
+are kept (the oldest is dropped). **Observation unit.** What limits the fit on real
+recordings is not the read noise (a few hundredths of a radian) but the model's mismatch
+(multipath, coupling, antenna and tag phase patterns), which all reads at one aperture and
+all channels of a few MHz share. So one aperture is one observation: ``w_m`` splits weight 1
+over the channels read there, and ``kappa`` is fitted at run time from the residuals at the
+peak: the mean resultant length ``R = sum_ch |H_ch(p_hat)| / M`` gives ``kappa = A1^-1(R)``
+(Best & Fisher's approximation, Mardia & Jupp 2000, sec. 5.3.1, eq. 5.3.7), scaled by the
+effective share of independent apertures of an AR(1) residual sequence, ``(1 - rho) /
+(1 + rho)`` with ``rho`` the lag-1 autocorrelation of the per-aperture residual phases.
+
+**Search.** ``l(p)`` is evaluated on a grid of step ``lambda / 8`` over the half-plane in
+front of the antenna (the side its boresight faces, averaged over the apertures, from
+``min_range_m`` to ``max_range_m`` off the aperture line and ``max_range_m`` beyond its
+ends): a straight path cannot tell a tag from its mirror image about the path, so the side
+behind the antenna is ruled out by assumption. The best cell is refined on a grid 8 times
+finer. The posterior ``exp(l(p) - l(p_hat))`` (uniform prior over the search region) on a
+local grid around the peak gives the covariance (its second moment about ``p_hat``); on
+the search grid, the posterior mass farther than 3 standard deviations from the peak (the
+covariance widened by the grid step) says whether a second peak competes.
+
+**Status.** ``initialising`` while the apertures span less than ``min_extent_m`` or fewer
+than ``min_apertures`` exist, or while the covariance's largest standard deviation exceeds
+``converged_std_m``; ``ambiguous`` when more than ``ambiguous_mass`` of the posterior lies
+away from the peak; else ``converged``.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any, Self
+
+import numpy as np
+from numpy.typing import NDArray
+from pydantic import BaseModel, ConfigDict, Field
+
+from rfidloc.core.types import Estimate, FloatArray, Status, decode_array, encode_array
+
+C_M_S = 299_792_458.0
+TWO_PI = 2.0 * math.pi
+ComplexArray = NDArray[np.complex128]
+
+
+class PhaseTrackConfig(BaseModel):
+    """Settings of :class:`PhaseTagLocator` (physically motivated defaults)."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    frequency_hz: float = Field(
+        default=915e6, gt=0, description="carrier of reads that carry no channel"
+    )
+    antennas: list[dict[str, float]] = Field(
+        default_factory=lambda: [{"x_m": 0.0, "y_m": 0.0, "azimuth_rad": 0.0}],
+        description="antenna mounts on the robot (x_m, y_m, azimuth_rad), by index",
+    )
+    phase_offsets_rad: dict[str, dict[str, float]] = Field(
+        default_factory=dict,
+        description="calibrated offsets c_ch by antenna index and channel MHz (eq. 4); "
+        "others are profiled out (eq. 3)",
+    )
+    aperture_merge_m: float = Field(
+        default=0.005,
+        ge=0,
+        description="reads within this of the last aperture join it (a 16th of lambda/4: "
+        "the round-trip phase moves by about 0.2 rad)",
+    )
+    max_apertures: int = Field(default=200, ge=3, description="apertures kept (oldest dropped)")
+    min_apertures: int = Field(default=5, ge=3)
+    min_extent_m: float = Field(
+        default=0.33,
+        ge=0,
+        description="aperture span needed before converging (about one wavelength)",
+    )
+    min_range_m: float = Field(default=0.05, gt=0, description="search: nearest to the path")
+    max_range_m: float = Field(
+        default=3.0, gt=0, description="search: farthest from the path (passive UHF range)"
+    )
+    converged_std_m: float = Field(
+        default=0.25, gt=0, description="largest standard deviation of a converged pose"
+    )
+    ambiguous_mass: float = Field(
+        default=0.05, gt=0, lt=1, description="posterior mass away from the peak: ambiguous"
+    )
+    kappa_max: float = Field(
+        default=400.0, gt=0, description="cap of the fitted concentration (0.05 rad)"
+    )
+    update_min_d_m: float = Field(
+        default=0.05,
+        ge=0,
+        description="the feeder re-solves a tag after the antenna moved this far (AMCL's "
+        "update_min_d)",
+    )
+
+
+def compose(pose: tuple[float, float, float], dx: float, dy: float, dtheta: float) -> tuple[
+    float, float, float
+]:
+    """Dead reckoning: ``pose`` moved by odometry (dx, dy in its own frame, then dtheta)."""
+    x, y, th = pose
+    c, s = math.cos(th), math.sin(th)
+    th2 = math.atan2(math.sin(th + dtheta), math.cos(th + dtheta))
+    return (x + c * dx - s * dy, y + s * dx + c * dy, th2)
+
+
+def antenna_pose(
+    robot: tuple[float, float, float], mount: dict[str, float]
+) -> tuple[float, float, float]:
+    """World pose (x, y, boresight heading) of an antenna mounted on the robot."""
+    x, y, th = robot
+    c, s = math.cos(th), math.sin(th)
+    mx, my = float(mount.get("x_m", 0.0)), float(mount.get("y_m", 0.0))
+    return (x + c * mx - s * my, y + s * mx + c * my, th + float(mount.get("azimuth_rad", 0.0)))
+
+
+def kappa_from_r(r: float) -> float:
+    """``A1^-1(R)``: the von Mises concentration of mean resultant length ``R`` (Best &
+    Fisher's approximation; Mardia & Jupp 2000, eq. 5.3.7)."""
+    r = min(max(r, 0.0), 1.0 - 1e-9)
+    if r < 0.53:
+        return 2.0 * r + r**3 + 5.0 * r**5 / 6.0
+    if r < 0.85:
+        return -0.4 + 1.39 * r + 0.43 / (1.0 - r)
+    return 1.0 / (r**3 - 4.0 * r**2 + 3.0 * r)
+
+
+class PhaseTagLocator:
+    """One tag: apertures (antenna poses), phasor sums per (aperture, channel key), the fit.
+
+    Channel keys are ``(antenna index, channel MHz)``; the offset ``c_ch`` is per key.
+    Deterministic (no random draws); ``seed`` is kept for the estimator protocol.
+    """
+
+    def __init__(self, config: PhaseTrackConfig, seed: int = 0) -> None:
+        self.config = config
+        self.seed = seed
+        self._ap = np.zeros((0, 4))  # x, y, heading, antenna index
+        self._z = np.zeros((0, 0), dtype=np.complex128)  # (apertures, keys) phasor sums
+        self._n = np.zeros((0, 0))  # read counts
+        self._keys: list[tuple[int, float]] = []
+        self._t: float | None = None
+        self._reads = 0
+        self._result: tuple[float, float, FloatArray, Status, dict[str, float]] | None = None
+        self._dirty = True
+
+    # ------------------------------------------------------------ data
+
+    @property
+    def n_apertures(self) -> int:
+        """Apertures kept."""
+        return int(self._ap.shape[0])
+
+    @property
+    def reads(self) -> int:
+        """Reads added (with a phase)."""
+        return self._reads
+
+    def add_reads(
+        self,
+        antenna: tuple[float, float, float],
+        antenna_index: int,
+        channel_mhz: float,
+        phases_rad: list[float],
+        counts: list[int] | None = None,
+        t: float | None = None,
+    ) -> None:
+        """Reads of one channel at the antenna pose ``antenna`` (x, y, heading, world)."""
+        if not phases_rad:
+            return
+        w = np.ones(len(phases_rad)) if counts is None else np.asarray(counts, dtype=float)
+        z = complex(np.sum(w * np.exp(1j * np.asarray(phases_rad, dtype=float))))
+        m = self._aperture(antenna, antenna_index)
+        k = self._key(antenna_index, channel_mhz)
+        self._z[m, k] += z
+        self._n[m, k] += float(w.sum())
+        self._reads += len(phases_rad)
+        if t is not None:
+            self._t = t if self._t is None else max(self._t, t)
+        self._dirty = True
+
+    def _aperture(self, pose: tuple[float, float, float], index: int) -> int:
+        if self.n_apertures:
+            last = self._ap[-1]
+            if (
+                int(last[3]) == index
+                and math.hypot(pose[0] - last[0], pose[1] - last[1]) <= self.config.aperture_merge_m
+            ):
+                return self.n_apertures - 1
+        row = np.array([[pose[0], pose[1], pose[2], float(index)]])
+        self._ap = np.vstack([self._ap, row])
+        self._z = np.vstack([self._z, np.zeros((1, len(self._keys)), dtype=np.complex128)])
+        self._n = np.vstack([self._n, np.zeros((1, len(self._keys)))])
+        if self.n_apertures > self.config.max_apertures:
+            self._ap, self._z, self._n = self._ap[1:], self._z[1:], self._n[1:]
+            used = self._n.sum(axis=0) > 0
+            if not used.all():
+                self._keys = [k for k, u in zip(self._keys, used, strict=True) if u]
+                self._z, self._n = self._z[:, used], self._n[:, used]
+        return self.n_apertures - 1
+
+    def _key(self, antenna_index: int, channel_mhz: float) -> int:
+        key = (antenna_index, round(float(channel_mhz), 6))
+        if key in self._keys:
+            return self._keys.index(key)
+        self._keys.append(key)
+        self._z = np.hstack([self._z, np.zeros((self.n_apertures, 1), dtype=np.complex128)])
+        self._n = np.hstack([self._n, np.zeros((self.n_apertures, 1))])
+        return len(self._keys) - 1
+
+    # ------------------------------------------------------------ model
+
+    def _terms(self) -> tuple[FloatArray, ComplexArray, FloatArray, list[complex | None]]:
+        """(apertures xy (M, 2), weighted unit phasors w_m u_ch,m (M, K), wavenumbers
+        4 pi f / c per key (K,), known offset phasor exp(-j c) per key or None)."""
+        n = self._n
+        read = n > 0
+        per_ap = read.sum(axis=1, keepdims=True)
+        w = np.where(read, 1.0 / np.maximum(per_ap, 1), 0.0)
+        mag = np.abs(self._z)
+        u = np.where(mag > 0, self._z / np.where(mag > 0, mag, 1.0), 0.0)
+        beta = np.array([4.0 * math.pi * f * 1e6 / C_M_S for _, f in self._keys])
+        known: list[complex | None] = []
+        for ant, f in self._keys:
+            table = self.config.phase_offsets_rad.get(str(ant), {})
+            off = _lookup(table, f)
+            known.append(None if off is None else complex(np.exp(-1j * off)))
+        return self._ap[:, :2], (w * u).astype(np.complex128), beta, known
+
+    def _loglik_sum(self, pts: FloatArray) -> FloatArray:
+        """``sum_ch |H_ch(p)|`` (eq. 3; eq. 4 for keys with a known offset) at points (G, 2)."""
+        xy, wu, beta, known = self._terms()
+        d = np.hypot(pts[:, None, 0] - xy[None, :, 0], pts[:, None, 1] - xy[None, :, 1])
+        total = np.zeros(pts.shape[0])
+        for k in range(len(beta)):
+            col = wu[:, k]
+            used = col != 0
+            if not used.any():
+                continue
+            h = np.exp(-1j * beta[k] * d[:, used]) @ col[used]
+            off = known[k]
+            total += np.abs(h) if off is None else np.real(off * h)
+        return total
+
+    def _residuals(self, p: FloatArray) -> FloatArray:
+        """Per-aperture residual phase at ``p`` (channels combined, offsets at their fit)."""
+        xy, wu, beta, known = self._terms()
+        d = np.hypot(p[0] - xy[:, 0], p[1] - xy[:, 1])
+        rot = wu * np.exp(-1j * beta[None, :] * d[:, None])
+        h = rot.sum(axis=0)
+        off = np.array(
+            [
+                (known[k] if known[k] is not None else np.exp(-1j * np.angle(h[k])))
+                for k in range(len(beta))
+            ]
+        )
+        return np.angle((rot * off[None, :]).sum(axis=1))
+
+    # ------------------------------------------------------------ solve
+
+    def _frame(self) -> tuple[FloatArray, FloatArray, FloatArray, float, float]:
+        """Search frame: origin, along-path unit u, front unit v, path span (s_min, s_max)."""
+        xy = self._ap[:, :2]
+        origin = xy.mean(axis=0)
+        head = self._ap[:, 2]
+        bore = np.array([np.cos(head).mean(), np.sin(head).mean()])
+        if xy.shape[0] >= 2 and np.ptp(xy, axis=0).max() > 1e-9:
+            _, _, vt = np.linalg.svd(xy - origin)
+            u = vt[0]
+        else:
+            u = np.array([-bore[1], bore[0]])
+        v = np.array([-u[1], u[0]])
+        if float(v @ bore) < 0:
+            v = -v
+        s = (xy - origin) @ u
+        return origin, u, v, float(s.min()), float(s.max())
+
+    def _wavelength(self) -> float:
+        f = max((f for _, f in self._keys), default=self.config.frequency_hz / 1e6)
+        return C_M_S / (f * 1e6)
+
+    def _solve(self) -> tuple[float, float, FloatArray, Status, dict[str, float]]:
+        cfg = self.config
+        m = self.n_apertures
+        origin, u, v, s0, s1 = self._frame() if m else (np.zeros(2),) * 3 + (0.0, 0.0)
+        extent = s1 - s0
+        if m < 3 or not self._keys:
+            return self._prior(origin, v, extent)
+        lam = self._wavelength()
+        step = lam / 8.0
+        ss = np.arange(s0 - cfg.max_range_m, s1 + cfg.max_range_m + step / 2, step)
+        rr = np.arange(cfg.min_range_m, cfg.max_range_m + step / 2, step)
+        S, R = np.meshgrid(ss, rr, indexing="ij")
+        grid = origin + S.reshape(-1, 1) * u + R.reshape(-1, 1) * v
+        ll = self._loglik_sum(grid)
+        best = int(np.argmax(ll))
+        # refine on a grid 8x finer around the best cell
+        fine = np.arange(-1.0, 1.0 + 1e-9, 1.0 / 8.0) * step
+        fs, fr = np.meshgrid(fine, fine, indexing="ij")
+        s_b, r_b = S.reshape(-1)[best], R.reshape(-1)[best]
+        local = (
+            origin
+            + (s_b + fs.reshape(-1, 1)) * u
+            + np.maximum(cfg.min_range_m, r_b + fr.reshape(-1, 1)) * v
+        )
+        ll_local = self._loglik_sum(local)
+        p_hat = local[int(np.argmax(ll_local))]
+        peak = float(ll_local.max())
+        # the concentration from the residuals (Best & Fisher), per independent aperture
+        r_bar = peak / m
+        kappa = min(kappa_from_r(r_bar), cfg.kappa_max)
+        res = self._residuals(p_hat)
+        res = res - np.angle(np.exp(1j * res).mean())
+        res = np.angle(np.exp(1j * res))
+        rho = 0.0
+        if m >= 4 and float(res @ res) > 0:
+            rho = float(np.clip((res[:-1] @ res[1:]) / (res @ res), 0.0, 0.95))
+        kappa_eff = kappa * (1.0 - rho) / (1.0 + rho)
+        # posterior on the search grid (ambiguity) and on a local grid (covariance)
+        post = np.exp(kappa_eff * (ll - peak))
+        post /= post.sum()
+        dg = grid - p_hat
+        cov_g = (dg * post[:, None]).T @ dg
+        sd_g = math.sqrt(max(float(np.linalg.eigvalsh(cov_g).max()), step**2 / 12.0))
+        half = min(max(4.0 * sd_g, 2.0 * step), cfg.max_range_m)
+        n_loc = 41
+        off = np.linspace(-half, half, n_loc)
+        ls, lr = np.meshgrid(off, off, indexing="ij")
+        r_loc = float(p_hat @ v - origin @ v)
+        s_loc = float(p_hat @ u - origin @ u)
+        rs = r_loc + lr.reshape(-1)
+        keep = rs >= cfg.min_range_m
+        pts = origin + (s_loc + ls.reshape(-1)[keep])[:, None] * u + rs[keep][:, None] * v
+        pl = np.exp(kappa_eff * (self._loglik_sum(pts) - peak))
+        pl /= pl.sum()
+        dl = pts - p_hat
+        cell = (2.0 * half / (n_loc - 1)) ** 2 / 12.0
+        cov = (dl * pl[:, None]).T @ dl + cell * np.eye(2)
+        sd = math.sqrt(float(np.linalg.eigvalsh(cov).max()))
+        # posterior mass away from the main peak
+        inv = np.linalg.inv(cov + step**2 * np.eye(2))  # the search grid's own resolution
+        maha = np.einsum("gi,ij,gj->g", dg, inv, dg)
+        away = float(post[maha > 9.0].sum())
+        if m < cfg.min_apertures or extent < cfg.min_extent_m:
+            status = Status.INITIALISING
+        elif away > cfg.ambiguous_mass:
+            status = Status.AMBIGUOUS
+        elif sd > cfg.converged_std_m:
+            status = Status.INITIALISING
+        else:
+            status = Status.CONVERGED
+        quality = {
+            "apertures": float(m),
+            "extent_m": extent,
+            "mean_resultant": r_bar,
+            "kappa": kappa,
+            "residual_rho": rho,
+            "kappa_eff": kappa_eff,
+            "mass_away": away,
+            "std_m": sd,
+        }
+        return float(p_hat[0]), float(p_hat[1]), cov, status, quality
+
+    def _prior(
+        self, origin: FloatArray, v: FloatArray, extent: float
+    ) -> tuple[float, float, FloatArray, Status, dict[str, float]]:
+        """Too few apertures: the centre of the search region, its spread as covariance."""
+        cfg = self.config
+        r = 0.5 * (cfg.min_range_m + cfg.max_range_m)
+        p = origin + r * v
+        var = (cfg.max_range_m - cfg.min_range_m) ** 2 / 12.0 + (extent + cfg.max_range_m) ** 2 / 3
+        q = {"apertures": float(self.n_apertures), "extent_m": extent}
+        return float(p[0]), float(p[1]), var * np.eye(2), Status.INITIALISING, q
+
+    def world_estimate(self) -> tuple[float, float, FloatArray, Status, dict[str, float]]:
+        """(x, y, 2x2 covariance, status, quality) in the frame of the apertures (cached
+        until new reads arrive)."""
+        if self._dirty or self._result is None:
+            self._result = self._solve()
+            self._dirty = False
+        return self._result
+
+    @property
+    def status(self) -> Status:
+        """The status of the latest solve (initialising before any)."""
+        return self._result[3] if self._result is not None else Status.INITIALISING
+
+    def estimate(self, robot: tuple[float, float, float] = (0.0, 0.0, 0.0)) -> Estimate:
+        """The tag in the frame of the robot at pose ``robot`` (x, y, theta in the apertures'
+        frame): position, covariance rotated into that frame, range and bearing."""
+        x, y, cov2, status, quality = self.world_estimate()
+        c, s = math.cos(robot[2]), math.sin(robot[2])
+        dx, dy = x - robot[0], y - robot[1]
+        rx, ry = c * dx + s * dy, -s * dx + c * dy
+        rot = np.array([[c, s], [-s, c]])
+        cov = np.zeros((3, 3))
+        cov[:2, :2] = rot @ cov2 @ rot.T
+        cov[2, 2] = math.inf
+        return Estimate(
+            x=rx,
+            y=ry,
+            theta=None,
+            cov=cov,
+            status=status,
+            range_m=math.hypot(rx, ry),
+            bearing_rad=math.atan2(ry, rx),
+            t=self._t,
+            quality=dict(quality),
+        )
+
+    # ------------------------------------------------------------ snapshot
+
+    def snapshot(self) -> dict[str, Any]:
+        """JSON-safe state (:meth:`restore` continues exactly)."""
+        return {
+            "config": self.config.model_dump(mode="json"),
+            "seed": self.seed,
+            "ap": encode_array(self._ap),
+            "z_re": encode_array(self._z.real.copy()),
+            "z_im": encode_array(self._z.imag.copy()),
+            "n": encode_array(self._n),
+            "keys": [[a, f] for a, f in self._keys],
+            "t": self._t,
+            "reads": self._reads,
+        }
+
+    @classmethod
+    def restore(cls, snap: dict[str, Any]) -> Self:
+        """A locator from :meth:`snapshot`."""
+        out = cls(PhaseTrackConfig.model_validate(snap["config"]), int(snap["seed"]))
+        out._ap = decode_array(snap["ap"])
+        out._z = (decode_array(snap["z_re"]) + 1j * decode_array(snap["z_im"])).astype(
+            np.complex128
+        )
+        out._n = decode_array(snap["n"])
+        out._keys = [(int(a), float(f)) for a, f in snap["keys"]]
+        out._t = snap["t"]
+        out._reads = int(snap["reads"])
+        return out
+
+
+def _lookup(table: dict[str, float], mhz: float) -> float | None:
+    """The offset of channel ``mhz`` in a table keyed by MHz strings (1 kHz tolerance)."""
+    for key, value in table.items():
+        if abs(float(key) - mhz) < 1e-3:
+            return float(value)
+    return None
