@@ -8,6 +8,11 @@
 # antenna are taken as coplanar. The reader hops over 8 channels, 920.625 to 924.125 MHz in
 # 0.5 MHz steps; transmit power, antenna and tag models are not stated. No RF model is
 # given here: `rfidloc calibrate` fits one (rssi_model, tag_offsets_db) from the reads.
+#
+# The tags are located from their phase along the track (phase_track: per-channel offsets
+# profiled out, channels combined; tags in front of the antenna, the +y side). The RSSI
+# particle filter uhf_tag_pf runs on the same robot in adarf-uhf-tag-pf.yaml (both publish
+# track/tags/EPC, so a robot runs one of them).
 v: 1
 name: adarf
 description: >-
@@ -30,4 +35,4 @@ robots:
       - "100000000000000000000003"
       - "100000000000000000000004"
     estimators:
-      - kind: uhf_tag_pf
+      - kind: phase_track

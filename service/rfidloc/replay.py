@@ -46,7 +46,7 @@ from typing import Any, Literal
 import numpy as np
 
 from rfidloc import wire
-from rfidloc.estimation import routes
+from rfidloc.estimation import plugin, routes
 from rfidloc.evaluate import EntityErrors, Recorder, _row, align, pose_record
 from rfidloc.logs import Log, LogItem, read_log, site_reader_id
 from rfidloc.logs.jsonl import JsonlWriter
@@ -151,7 +151,10 @@ def site_facts(site: Site, payloads: Sequence[Payload]) -> dict[str, int]:
     """What the site cannot take from the log: rounds of unknown readers or antennas,
     odometry of unknown robots, and reads of EPCs no estimator of the site knows."""
     robots = {r.id for r in site.robots}
-    tracks_all = any(r.estimator("uhf_tag_pf") and not r.tracked_tags for r in site.robots)
+    tracks_all = any(
+        not r.tracked_tags and any(plugin(e.kind).entity_kind == "tag" for e in r.estimators)
+        for r in site.robots
+    )
     known = {t.epc for o in site.objects for t in o.tags}
     known |= {e for r in site.robots for e in r.tracked_tags}
     for fmap in site.floor_maps:

@@ -187,7 +187,13 @@ def _robot(site: Site | None, port: int) -> str:
 
 def _trackers(site: Site | None, default: list[str]) -> list[str]:
     """The robots tracking tags relative to themselves (``default`` without a site)."""
-    return [r.id for r in site.robots if r.estimator("uhf_tag_pf")] if site else default
+    if site is None:
+        return default
+    from rfidloc.estimation import plugin
+
+    return [
+        r.id for r in site.robots if any(plugin(e.kind).entity_kind == "tag" for e in r.estimators)
+    ]
 
 
 def _tag_truths(robots: list[str], epc: str, t: float, x: float, y: float) -> list[wire.Truth]:

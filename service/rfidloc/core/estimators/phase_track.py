@@ -20,8 +20,12 @@ coherent (holographic) sum of Miesen et al. eq. 6, one per channel, summed over 
 
     l(p) = kappa sum_ch |H_ch(p)|,  H_ch(p) = sum_m w_m u_ch,m exp(-j 4 pi d_m / lambda_ch) (3)
 
-A calibrated offset (a reader's ``phase_offsets_rad``) replaces the modulus by the real part
-of ``exp(-j c_ch) H_ch(p)`` (eq. 2 with ``c_ch`` known)                                 (4)
+A calibrated offset table (a reader's ``phase_offsets_rad``, fitted per antenna port and
+channel by ``rfidloc calibrate``) leaves one unknown constant per tag and antenna, ``c_ch =
+o_ch + c_tag`` (tags differ: their chips and antennas add their own phase), so the channels
+with a calibrated ``o_ch`` add coherently before the one constant is profiled out::
+
+    l(p) = kappa |sum_ch exp(-j o_ch) H_ch(p)|  (+ eq. 3's terms of the other channels) (4)
 
 **Sufficient statistics, bounded memory.** All reads at one aperture share ``d_m``, so only
 the phasor sum ``Z_ch,m = sum exp(j phi_k)`` of each (aperture, channel) is kept, never the
@@ -82,8 +86,8 @@ class PhaseTrackConfig(BaseModel):
     )
     phase_offsets_rad: dict[str, dict[str, float]] = Field(
         default_factory=dict,
-        description="calibrated offsets c_ch by antenna index and channel MHz (eq. 4); "
-        "others are profiled out (eq. 3)",
+        description="calibrated offsets o_ch by antenna index and channel MHz (eq. 4); "
+        "channels without one are profiled out one by one (eq. 3)",
     )
     aperture_merge_m: float = Field(
         default=0.005,
@@ -119,9 +123,9 @@ class PhaseTrackConfig(BaseModel):
     )
 
 
-def compose(pose: tuple[float, float, float], dx: float, dy: float, dtheta: float) -> tuple[
-    float, float, float
-]:
+def compose(
+    pose: tuple[float, float, float], dx: float, dy: float, dtheta: float
+) -> tuple[float, float, float]:
     """Dead reckoning: ``pose`` moved by odometry (dx, dy in its own frame, then dtheta)."""
     x, y, th = pose
     c, s = math.cos(th), math.sin(th)
@@ -257,6 +261,7 @@ class PhaseTagLocator:
         xy, wu, beta, known = self._terms()
         d = np.hypot(pts[:, None, 0] - xy[None, :, 0], pts[:, None, 1] - xy[None, :, 1])
         total = np.zeros(pts.shape[0])
+        common: dict[int, ComplexArray] = {}
         for k in range(len(beta)):
             col = wu[:, k]
             used = col != 0
@@ -264,7 +269,13 @@ class PhaseTagLocator:
                 continue
             h = np.exp(-1j * beta[k] * d[:, used]) @ col[used]
             off = known[k]
-            total += np.abs(h) if off is None else np.real(off * h)
+            if off is None:
+                total += np.abs(h)
+            else:
+                ant = self._keys[k][0]
+                common[ant] = common.get(ant, np.zeros(pts.shape[0], np.complex128)) + off * h
+        for h in common.values():
+            total += np.abs(h)
         return total
 
     def _residuals(self, p: FloatArray) -> FloatArray:
@@ -273,12 +284,17 @@ class PhaseTagLocator:
         d = np.hypot(p[0] - xy[:, 0], p[1] - xy[:, 1])
         rot = wu * np.exp(-1j * beta[None, :] * d[:, None])
         h = rot.sum(axis=0)
-        off = np.array(
-            [
-                (known[k] if known[k] is not None else np.exp(-1j * np.angle(h[k])))
-                for k in range(len(beta))
-            ]
-        )
+        common: dict[int, complex] = {}
+        for k, off_k in enumerate(known):
+            if off_k is not None:
+                ant = self._keys[k][0]
+                common[ant] = common.get(ant, 0j) + off_k * complex(h[k])
+        off = np.empty(len(beta), dtype=np.complex128)
+        for k, off_k in enumerate(known):
+            if off_k is None:
+                off[k] = np.exp(-1j * np.angle(h[k]))
+            else:
+                off[k] = off_k * np.exp(-1j * np.angle(common[self._keys[k][0]]))
         return np.angle((rot * off[None, :]).sum(axis=1))
 
     # ------------------------------------------------------------ solve
