@@ -283,36 +283,55 @@ matcher's power map, a floor map's index) before it answers."""
 
 
 def cmd_history(args: argparse.Namespace, out: TextIO | None = None) -> int:
-    """Stored poses of one entity between ``--from`` and ``--to`` as CSV or JSON lines."""
+    """Stored poses of one entity between ``--from`` and ``--to`` as CSV or JSON lines;
+    a ``--limit`` beyond one request's page is fetched page by page (by time)."""
     out = out or sys.stdout  # looked up at call time (tests capture it)
     from rfidloc_client import RfidlocClient
 
-    # one pose more than asked for tells whether the answer was cut at --limit
-    ask = min(args.limit + 1, HISTORY_LIMIT_MAX)
+    csv = args.format == "csv"
+    printed = 0
+    t_from = args.t_from
+    last: float | None = None
+    at_last = 0  # rows already printed whose t_update is ``last`` (the next page repeats them)
+    more = False
     with RfidlocClient(args.url, args.token) as api:
-        if args.format == "csv":
-            lines = api.history_csv(args.site, args.entity, args.t_from, args.t_to, ask)
-            header, *rows = lines.splitlines(keepends=True)
-            more = len(rows) > args.limit or len(rows) == HISTORY_LIMIT_MAX
-            out.write(header + "".join(rows[: args.limit]))
-            last = rows[args.limit - 1].split(",", 1)[0] if more else ""
-        else:
-            poses = api.history(args.site, args.entity, args.t_from, args.t_to, ask)
-            more = len(poses) > args.limit or len(poses) == HISTORY_LIMIT_MAX
-            for p in poses[: args.limit]:
-                print(p.model_dump_json(), file=out)
-            last = repr(poses[args.limit - 1].t_update) if more else ""
+        while True:
+            # one pose more than asked for tells whether the answer was cut at --limit
+            ask = min(args.limit - printed + at_last + 1, HISTORY_PAGE)
+            if csv:
+                header, *lines = api.history_csv(
+                    args.site, args.entity, t_from, args.t_to, ask
+                ).splitlines(keepends=True)
+                rows = [(float(line.split(",", 1)[0]), line) for line in lines]
+                if printed == 0:
+                    out.write(header)
+            else:
+                poses = api.history(args.site, args.entity, t_from, args.t_to, ask)
+                rows = [(p.t_update, p.model_dump_json() + "\n") for p in poses]
+            full_page = len(rows) == ask
+            fresh = rows[at_last:] if last is not None else rows
+            for t_update, line in fresh:
+                if printed == args.limit:
+                    more = True
+                    break
+                out.write(line)
+                printed += 1
+                at_last = at_last + 1 if t_update == last else 1
+                last = t_update
+            if more or not full_page or not fresh:
+                break
+            t_from = last
     if more:
         print(
             f"{_command(args)}: the first {args.limit} poses only (oldest first); more are "
-            f"stored after t_update {last}: pass --from {last} or a larger --limit",
+            f"stored after t_update {last!r}: pass --from {last!r} or a larger --limit",
             file=sys.stderr,
         )
     return 0
 
 
-HISTORY_LIMIT_MAX = 100_000
-"""The largest ``limit`` the history endpoint takes."""
+HISTORY_PAGE = 10_000
+"""Poses asked for per request (the service's default ``RFIDLOC_HISTORY_LIMIT_MAX``)."""
 
 
 def cmd_bridge(args: argparse.Namespace) -> int:
