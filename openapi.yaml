@@ -179,6 +179,9 @@ paths:
             application/json:
               schema:
                 $ref: '#/components/schemas/Problem'
+      security:
+      - bearer: []
+      - query_token: []
   /api/v1/sites/{site}:
     get:
       tags:
@@ -186,6 +189,9 @@ paths:
       summary: Get Site
       description: The site document.
       operationId: get_site_api_v1_sites__site__get
+      security:
+      - bearer: []
+      - query_token: []
       parameters:
       - name: site
         in: path
@@ -256,6 +262,8 @@ paths:
 
         disc in the tag plane) and names any deprecated field it uses.'
       operationId: put_site_api_v1_sites__site__put
+      security:
+      - bearer: []
       parameters:
       - name: site
         in: path
@@ -328,6 +336,8 @@ paths:
       summary: Delete Site
       description: Delete a site with its history and snapshots.
       operationId: delete_site_api_v1_sites__site__delete
+      security:
+      - bearer: []
       parameters:
       - name: site
         in: path
@@ -397,6 +407,9 @@ paths:
 
         are counted where they are estimated).'
       operationId: list_entities_api_v1_sites__site__entities_get
+      security:
+      - bearer: []
+      - query_token: []
       parameters:
       - name: site
         in: path
@@ -479,6 +492,9 @@ paths:
       summary: Latest Poses
       description: The latest pose of every entity that has one.
       operationId: latest_poses_api_v1_sites__site__poses_get
+      security:
+      - bearer: []
+      - query_token: []
       parameters:
       - name: site
         in: path
@@ -556,6 +572,9 @@ paths:
       summary: Entity Pose
       description: The latest pose of one robot, object or tag (``{robot}/tags/{EPC}``).
       operationId: entity_pose_api_v1_sites__site__entities__entity_id__pose_get
+      security:
+      - bearer: []
+      - query_token: []
       parameters:
       - name: entity_id
         in: path
@@ -649,6 +668,9 @@ paths:
 
         nothing), streamed as they are read.'
       operationId: history_api_v1_sites__site__entities__entity_id__history_get
+      security:
+      - bearer: []
+      - query_token: []
       parameters:
       - name: entity_id
         in: path
@@ -787,6 +809,9 @@ paths:
 
         instance''s, asked over Zenoh, on a sharded service).'
       operationId: particles_api_v1_sites__site__entities__entity_id__particles_get
+      security:
+      - bearer: []
+      - query_token: []
       parameters:
       - name: entity_id
         in: path
@@ -898,6 +923,8 @@ paths:
       summary: Initial Pose
       description: Restart the estimator around a known pose (robots' MCL).
       operationId: initial_pose_api_v1_sites__site__entities__entity_id__initial_pose_post
+      security:
+      - bearer: []
       parameters:
       - name: entity_id
         in: path
@@ -1009,6 +1036,8 @@ paths:
       description: 'Global relocalisation: forget the pose, spread the hypotheses
         over the whole map.'
       operationId: relocalise_api_v1_sites__site__entities__entity_id__relocalise_post
+      security:
+      - bearer: []
       parameters:
       - name: entity_id
         in: path
@@ -1113,6 +1142,8 @@ paths:
       summary: Reset
       description: Restart the estimator from its configured prior.
       operationId: reset_api_v1_sites__site__entities__entity_id__reset_post
+      security:
+      - bearer: []
       parameters:
       - name: entity_id
         in: path
@@ -1217,6 +1248,9 @@ paths:
       summary: Robot Tags
       description: Latest estimates of the tags a robot tracks, in the robot frame.
       operationId: robot_tags_api_v1_sites__site__robots__robot_id__tags_get
+      security:
+      - bearer: []
+      - query_token: []
       parameters:
       - name: robot_id
         in: path
@@ -1309,6 +1343,9 @@ paths:
       summary: Robot Tag
       description: Latest estimate of one tag relative to a robot.
       operationId: robot_tag_api_v1_sites__site__robots__robot_id__tags__epc__get
+      security:
+      - bearer: []
+      - query_token: []
       parameters:
       - name: robot_id
         in: path
@@ -1403,6 +1440,8 @@ paths:
       summary: Post Reads
       description: 'One read round or a batch (array): a batch is one UHF sweep (docs/wire-contract.md).'
       operationId: post_reads_api_v1_sites__site__reads_post
+      security:
+      - bearer: []
       parameters:
       - name: site
         in: path
@@ -1804,31 +1843,41 @@ components:
         x:
           type: number
           title: X
+          description: m, site frame
         y:
           type: number
           title: Y
+          description: m, site frame
         theta:
           type: number
           title: Theta
+          description: rad
           default: 0.0
         std:
           anyOf:
           - prefixItems:
             - type: number
+              exclusiveMinimum: 0.0
             - type: number
+              exclusiveMinimum: 0.0
             - type: number
+              exclusiveMinimum: 0.0
             type: array
             maxItems: 3
             minItems: 3
           - type: 'null'
           title: Std
-          description: 'spread (m, m, rad); None: the estimator''s default'
+          description: 'spread (m, m, rad), each > 0; None: the estimator''s default'
       additionalProperties: false
       type: object
       required:
       - x
       - y
       title: InitialPose
+      description: 'A known pose (site frame) to restart around; finite numbers only,
+        on the entity''s
+
+        map (the estimator refuses a pose off it with 422).'
     Lattice:
       properties:
         origin_x:
@@ -2870,3 +2919,16 @@ components:
       - antenna
       title: ReadRound
       type: object
+  securitySchemes:
+    bearer:
+      type: http
+      description: '`Authorization: Bearer <token>`: RFIDLOC_API_TOKEN for writes
+        (it reads too), RFIDLOC_READ_TOKEN for reads; needed only when the service
+        has that token set'
+      scheme: bearer
+    query_token:
+      type: apiKey
+      description: the read token as `?token=`, for clients that cannot set headers
+        (browsers' WebSockets, the dashboard); reads only
+      in: query
+      name: token

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from typing import Annotated, Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, PositiveFloat
 
 from rfidloc.wire import DropReason, EntityKind, Identifier
 
@@ -111,11 +111,16 @@ class Particles(_Body):
 
 
 class InitialPose(_Body):
-    x: float
-    y: float
-    theta: float = 0.0
-    std: tuple[float, float, float] | None = Field(
-        None, description="spread (m, m, rad); None: the estimator's default"
+    """A known pose (site frame) to restart around; finite numbers only, on the entity's
+    map (the estimator refuses a pose off it with 422)."""
+
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
+
+    x: float = Field(description="m, site frame")
+    y: float = Field(description="m, site frame")
+    theta: float = Field(0.0, description="rad")
+    std: tuple[PositiveFloat, PositiveFloat, PositiveFloat] | None = Field(
+        None, description="spread (m, m, rad), each > 0; None: the estimator's default"
     )
 
 

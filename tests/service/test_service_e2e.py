@@ -261,6 +261,13 @@ def test_history_particles_and_actions(http: httpx.Client) -> None:
     pose = r.json()[0]
     assert pose["x"] == pytest.approx(0.5, abs=0.05) and pose["y"] == pytest.approx(0.5, abs=0.05)
     assert http.post(url, json={"x": "here"}, headers=WRITE).status_code == 422
+    for bad in ('{"x": NaN, "y": 0.5}', '{"x": 0.5, "y": Infinity}', '{"x": 1e309, "y": 0.5}'):
+        r = http.post(url, content=bad, headers=WRITE | {"content-type": "application/json"})
+        assert r.status_code == 422, bad  # non-finite numbers are refused, not turned into null
+    r = http.post(url, json={"x": 1e308, "y": 0.5}, headers=WRITE)
+    assert r.status_code == 422 and "off the floor map" in r.json()["detail"]
+    r = http.post(url, json={"x": 0.5, "y": 0.5, "std": [0.1, 0.0, 0.1]}, headers=WRITE)
+    assert r.status_code == 422  # a spread must be positive
     r = http.post("/api/v1/sites/lab/entities/r1/relocalise", headers=WRITE)
     assert r.status_code == 200 and r.json()[0]["status"] == "initialising"
     r = http.post("/api/v1/sites/lab/entities/r1/reset?estimator=uhf_tag_pf", headers=WRITE)

@@ -244,6 +244,15 @@ class HfMclFeeder(Feeder[HfMcl]):
         self.filter = self._new_filter(self.config.model_copy(update={"initial_pose": None}))
 
     def initial_pose(self, x: float, y: float, theta: float, std: Sequence[float] | None) -> None:
+        """Start over around (x, y, theta); refused (ValueError) off the floor map: outside
+        its tags' bounding box grown by the readers' detection radius."""
+        lo = self._tag_xy.min(axis=0) - self.config.detection_radius_m
+        hi = self._tag_xy.max(axis=0) + self.config.detection_radius_m
+        if not (lo[0] <= x <= hi[0] and lo[1] <= y <= hi[1]):
+            raise ValueError(
+                f"initial_pose: ({x:g}, {y:g}) lies off the floor map "
+                f"(x {lo[0]:g}..{hi[0]:g} m, y {lo[1]:g}..{hi[1]:g} m)"
+            )
         update: dict[str, Any] = {"initial_pose": (x, y, theta)}
         if std is not None:
             update["initial_std"] = tuple(std)

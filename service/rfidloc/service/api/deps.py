@@ -7,6 +7,7 @@ from dataclasses import dataclass
 from typing import Annotated
 
 from fastapi import Depends, HTTPException, Request, WebSocket, status
+from fastapi.security import APIKeyQuery, HTTPAuthorizationCredentials, HTTPBearer
 from pydantic import SecretStr
 
 from rfidloc.service.bus import Bus
@@ -84,8 +85,25 @@ def check_write(token: str | None, settings: ServiceSettings) -> None:
         raise _unauthorised("this write")
 
 
-def require_write(request: Request, state: State) -> None:
-    check_write(bearer(request.headers.get("authorization")), state.settings)
+BEARER = HTTPBearer(
+    auto_error=False,
+    scheme_name="bearer",
+    description="`Authorization: Bearer <token>`: RFIDLOC_API_TOKEN for writes (it reads too), "
+    "RFIDLOC_READ_TOKEN for reads; needed only when the service has that token set",
+)
+QUERY_TOKEN = APIKeyQuery(
+    name="token",
+    auto_error=False,
+    scheme_name="query_token",
+    description="the read token as `?token=`, for clients that cannot set headers (browsers' "
+    "WebSockets, the dashboard); reads only",
+)
+Credentials = Annotated[HTTPAuthorizationCredentials | None, Depends(BEARER)]
+QueryToken = Annotated[str | None, Depends(QUERY_TOKEN)]
+
+
+def require_write(state: State, creds: Credentials) -> None:
+    check_write(creds.credentials.strip() if creds else None, state.settings)
 
 
 def read_allowed(token: str | None, settings: ServiceSettings) -> bool:
@@ -102,9 +120,8 @@ def check_read(token: str | None, settings: ServiceSettings) -> None:
         raise _unauthorised("this read")
 
 
-def require_read(request: Request, state: State) -> None:
-    token = bearer(request.headers.get("authorization")) or request.query_params.get("token")
-    check_read(token, state.settings)
+def require_read(state: State, creds: Credentials, query_token: QueryToken) -> None:
+    check_read((creds.credentials.strip() if creds else None) or query_token, state.settings)
 
 
 def ws_read_allowed(websocket: WebSocket, settings: ServiceSettings) -> bool:
