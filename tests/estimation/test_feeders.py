@@ -16,6 +16,15 @@ from rfidloc.estimation.uhf_tag_pf import UhfTagsFeeder
 from rfidloc.sites import Site, load_site
 
 LAB = Path(__file__).parents[1] / "service" / "data" / "lab.yaml"
+ADARF = Path(__file__).parents[2] / "examples" / "sites" / "adarf.yaml"
+
+
+def _calibrated_adarf() -> Site:
+    """The AdaRF example site (``phase_track``, which the lab does not run: its UHF robot runs
+    ``uhf_tag_pf``) with a phase offset table, so every variant has a field to change."""
+    doc = load_site(ADARF).model_dump(mode="json")
+    doc["readers"][0]["phase_offsets_rad"] = {"1": {"920.625": 0.5, "921.125": 1.5}}
+    return Site.model_validate(doc)
 
 
 def _adapters() -> dict[str, Feeder[Any]]:
@@ -141,11 +150,14 @@ def _with_variant(site: Site, kind: str, variant: str) -> Site:
 
 
 def test_every_built_in_variant_is_an_overlay_of_the_faithful_config() -> None:
-    site = load_site(LAB)
-    faithful = {s.kind: s.config for s in resolve_site(site)}
+    lab = load_site(LAB)
+    sites = {s.kind: lab for s in resolve_site(lab)} | {"phase_track": _calibrated_adarf()}
+    faithful = {k: s.config for k, site in sites.items() for s in resolve_site(site) if s.kind == k}
+    assert set(ESTIMATORS) <= set(sites)
     for kind, plugin in ESTIMATORS.items():
         assert plugin.variants[FAITHFUL] == {}
         for name, overlay in plugin.variants.items():
+            site = sites[kind]
             config = next(
                 s.config for s in resolve_site(_with_variant(site, kind, name)) if s.kind == kind
             )
@@ -153,7 +165,7 @@ def test_every_built_in_variant_is_an_overlay_of_the_faithful_config() -> None:
             changed = {k for k in dump if dump[k] != base[k]}
             assert changed == set(overlay), (kind, name, changed)  # what it names, nothing else
     with pytest.raises(ValueError, match=r"robots\[0\]\.estimators\[0\]\.variant: unknown variant"):
-        resolve_site(_with_variant(site, "hf_mcl", "no-such-variant"))
+        resolve_site(_with_variant(lab, "hf_mcl", "no-such-variant"))
 
 
 def test_entity_params_beat_the_variant_overlay() -> None:

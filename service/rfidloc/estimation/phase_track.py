@@ -48,7 +48,7 @@ from rfidloc.sites import Site
 VARIANTS: dict[str, dict[str, Any]] = {
     FAITHFUL: {},
     # every channel's offset profiled out, whatever the site's calibration says
-    "profiled": {"phase_offsets_rad": {}},
+    "profiled": {"use_phase_offsets": False},
 }
 
 IDLE_SOLVE_S = 1.0

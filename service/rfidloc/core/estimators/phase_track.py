@@ -89,6 +89,10 @@ class PhaseTrackConfig(BaseModel):
         description="calibrated offsets o_ch by antenna index and channel MHz (eq. 4); "
         "channels without one are profiled out one by one (eq. 3)",
     )
+    use_phase_offsets: bool = Field(
+        default=True,
+        description="use phase_offsets_rad (eq. 4); off: every channel profiled out (eq. 3)",
+    )
     aperture_merge_m: float = Field(
         default=0.005,
         ge=0,
@@ -250,8 +254,9 @@ class PhaseTagLocator:
         u = np.where(mag > 0, self._z / np.where(mag > 0, mag, 1.0), 0.0)
         beta = np.array([4.0 * math.pi * f * 1e6 / C_M_S for _, f in self._keys])
         known: list[complex | None] = []
+        tables = self.config.phase_offsets_rad if self.config.use_phase_offsets else {}
         for ant, f in self._keys:
-            table = self.config.phase_offsets_rad.get(str(ant), {})
+            table = tables.get(str(ant), {})
             off = _lookup(table, f)
             known.append(None if off is None else complex(np.exp(-1j * off)))
         return self._ap[:, :2], (w * u).astype(np.complex128), beta, known

@@ -1,0 +1,103 @@
+"""The phase tag locator on a synthetic moving antenna: round-trip phase (eq. 1) with a
+different offset on every channel, von Mises read noise, a straight aperture path."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from rfidloc.core.estimators.phase_track import (
+    C_M_S,
+    PhaseTagLocator,
+    PhaseTrackConfig,
+    kappa_from_r,
+)
+from rfidloc.core.types import Status
+from rfidloc.scoring import POSITION_CHI2_95
+
+CHANNELS_MHZ = [920.625 + 0.5 * i for i in range(8)]
+TAG = (0.43, 0.62)
+
+
+def _locator(
+    seed: int,
+    *,
+    tag: tuple[float, float] = TAG,
+    apertures: int = 50,
+    step_m: float = 0.02,
+    noise_rad: float = 0.1,
+    reads: int = 3,
+    config: PhaseTrackConfig | None = None,
+) -> tuple[PhaseTagLocator, dict[float, float]]:
+    """A locator fed by an antenna at x = step, 2 step, ... on y = 0 facing +y; the
+    channel offsets it drew (uniform on the circle)."""
+    rng = np.random.default_rng(seed)
+    offsets = {f: float(rng.uniform(0.0, 2.0 * math.pi)) for f in CHANNELS_MHZ}
+    loc = PhaseTagLocator(config or PhaseTrackConfig(max_range_m=2.0), seed)
+    kappa = 1.0 / noise_rad**2
+    for k in range(apertures):
+        ax = step_m * (k + 1)
+        d = math.hypot(tag[0] - ax, tag[1])
+        for f in CHANNELS_MHZ:
+            mean = 4.0 * math.pi * d * f * 1e6 / C_M_S + offsets[f]
+            phases = (mean + rng.vonmises(0.0, kappa, size=reads)) % (2.0 * math.pi)
+            loc.add_reads((ax, 0.0, math.pi / 2), 0, f, phases.tolist(), t=float(k))
+    return loc, offsets
+
+
+def test_a_tag_is_found_within_two_centimetres_with_every_channel_offset_unknown() -> None:
+    loc, _ = _locator(seed=3)
+    x, y, cov, status, quality = loc.world_estimate()
+    err = np.array([x - TAG[0], y - TAG[1]])
+    assert float(np.hypot(*err)) < 0.02, (x, y)
+    assert status is Status.CONVERGED
+    assert err @ np.linalg.solve(cov, err) <= POSITION_CHI2_95
+    assert quality["apertures"] == 50 and quality["extent_m"] == pytest.approx(0.98)
+    assert loc.reads == 50 * 8 * 3
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_calibrated_offsets_add_the_channels_coherently_and_also_find_the_tag(seed: int) -> None:
+    probe, offsets = _locator(seed, apertures=1)
+    del probe
+    tag_constant = 1.3  # the tag's own phase: one unknown on top of the channel table
+    table = {str(f): (o - tag_constant) % (2.0 * math.pi) for f, o in offsets.items()}
+    cfg = PhaseTrackConfig(max_range_m=2.0, phase_offsets_rad={"0": table})
+    loc, _ = _locator(seed, config=cfg)
+    x, y, _, status, _ = loc.world_estimate()
+    assert math.hypot(x - TAG[0], y - TAG[1]) < 0.02 and status is Status.CONVERGED
+
+
+def test_the_same_seed_gives_the_same_estimate_and_another_seed_another_fit() -> None:
+    a = _locator(seed=7)[0].world_estimate()
+    b = _locator(seed=7)[0].world_estimate()
+    c = _locator(seed=8)[0].world_estimate()
+    assert (a[0], a[1]) == (b[0], b[1]) and np.array_equal(a[2], b[2])
+    assert not np.array_equal(a[2], c[2])  # other noise: another fitted concentration
+
+
+def test_a_short_aperture_is_initialising_and_its_covariance_wide() -> None:
+    loc, _ = _locator(seed=1, apertures=5)  # 0.08 m of track: far less than a wavelength
+    x, y, cov, status, _ = loc.world_estimate()
+    assert status is Status.INITIALISING
+    assert math.sqrt(float(np.linalg.eigvalsh(cov).max())) > 0.1
+
+
+def test_estimate_is_in_the_robot_frame_and_snapshot_restores_exactly() -> None:
+    loc, _ = _locator(seed=5)
+    x, y, _, _, _ = loc.world_estimate()
+    est = loc.estimate((1.0, 0.0, math.pi / 2))  # robot at x = 1 facing +y
+    assert est.x == pytest.approx(y) and est.y == pytest.approx(1.0 - x)
+    assert est.range_m == pytest.approx(math.hypot(x - 1.0, y))
+    again = PhaseTagLocator.restore(loc.snapshot())
+    assert again.world_estimate()[:2] == (x, y)
+
+
+def test_kappa_from_r_inverts_the_von_mises_mean_resultant_length() -> None:
+    from scipy.special import i0, i1
+
+    for kappa in (0.5, 2.0, 10.0, 100.0):
+        r = float(i1(kappa) / i0(kappa))
+        assert kappa_from_r(r) == pytest.approx(kappa, rel=0.05)
