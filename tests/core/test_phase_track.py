@@ -80,7 +80,7 @@ def test_the_same_seed_gives_the_same_estimate_and_another_seed_another_fit() ->
 
 def test_a_short_aperture_is_initialising_and_its_covariance_wide() -> None:
     loc, _ = _locator(seed=1, apertures=5)  # 0.08 m of track: far less than a wavelength
-    x, y, cov, status, _ = loc.world_estimate()
+    _, _, cov, status, _ = loc.world_estimate()
     assert status is Status.INITIALISING
     assert math.sqrt(float(np.linalg.eigvalsh(cov).max())) > 0.1
 

@@ -77,7 +77,9 @@ def _site(path: Path) -> Path:
                 "id": "track",
                 "tracked_tags": EPCS,
                 # a search region of the lab's size and fewer re-solves keep the test fast
-                "estimators": [{"kind": "phase_track", "params": {"max_range_m": 1.5, "update_min_d_m": 0.12}}],
+                "estimators": [
+                    {"kind": "phase_track", "params": {"max_range_m": 1.5, "update_min_d_m": 0.12}}
+                ],
             }
         ],
     }
