@@ -101,3 +101,28 @@ def test_kappa_from_r_inverts_the_von_mises_mean_resultant_length() -> None:
     for kappa in (0.5, 2.0, 10.0, 100.0):
         r = float(i1(kappa) / i0(kappa))
         assert kappa_from_r(r) == pytest.approx(kappa, rel=0.05)
+
+
+def test_the_block_jackknife_widens_the_covariance_of_a_smoothly_mismatched_fit() -> None:
+    """A phase error smooth along the path (as multipath and phase patterns give) biases
+    the fit; the posterior of independent apertures does not see it, the jackknife in part."""
+    covs, errs = {}, {}
+    for kind in ("posterior", "block_jackknife"):
+        loc = PhaseTagLocator(PhaseTrackConfig(max_range_m=2.0, covariance=kind))
+        for k in range(50):
+            ax = 0.02 * (k + 1)
+            d = math.hypot(TAG[0] - ax, TAG[1])
+            mismatch = 0.4 * math.cos(3.0 * math.atan2(ax - TAG[0], TAG[1]))
+            for f in CHANNELS_MHZ:
+                phase = 4.0 * math.pi * d * f * 1e6 / C_M_S + mismatch
+                loc.add_reads((ax, 0.0, math.pi / 2), 0, f, [phase % (2.0 * math.pi)])
+        x, y, covs[kind], _, _ = loc.world_estimate()
+        errs[kind] = np.array([x - TAG[0], y - TAG[1]])
+    extra = covs["block_jackknife"] - covs["posterior"]
+    assert np.all(np.linalg.eigvalsh(extra) >= -1e-12) and np.trace(extra) > 0.0
+    assert np.array_equal(errs["posterior"], errs["block_jackknife"])  # the same peak
+    e = errs["posterior"]
+    # the error, mostly in range, moves towards the ellipse (a mismatch this smooth over the
+    # whole path is a bias no delete-a-block spread captures in full)
+    m2 = {k: float(e @ np.linalg.solve(c, e)) for k, c in covs.items()}
+    assert m2["block_jackknife"] < 0.8 * m2["posterior"]

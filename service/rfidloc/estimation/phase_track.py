@@ -49,6 +49,8 @@ VARIANTS: dict[str, dict[str, Any]] = {
     FAITHFUL: {},
     # every channel's offset profiled out, whatever the site's calibration says
     "profiled": {"use_phase_offsets": False},
+    # the covariance widened by the block jackknife of the fit (smooth model mismatch)
+    "jackknife": {"covariance": "block_jackknife"},
 }
 
 IDLE_SOLVE_S = 1.0

@@ -59,7 +59,7 @@ away from the peak; else ``converged``.
 from __future__ import annotations
 
 import math
-from typing import Any, Self
+from typing import Any, Literal, Self
 
 import numpy as np
 from numpy.typing import NDArray
@@ -118,6 +118,14 @@ class PhaseTrackConfig(BaseModel):
     )
     kappa_max: float = Field(
         default=400.0, gt=0, description="cap of the fitted concentration (0.05 rad)"
+    )
+    covariance: Literal["posterior", "block_jackknife"] = Field(
+        default="posterior",
+        description="posterior: the grid posterior's second moment; block_jackknife: plus "
+        "the delete-one-block jackknife covariance of the fit (model mismatch)",
+    )
+    jackknife_blocks: int = Field(
+        default=5, ge=3, description="contiguous aperture blocks of the jackknife"
     )
     update_min_d_m: float = Field(
         default=0.05,
@@ -261,9 +269,12 @@ class PhaseTagLocator:
             known.append(None if off is None else complex(np.exp(-1j * off)))
         return self._ap[:, :2], (w * u).astype(np.complex128), beta, known
 
-    def _loglik_sum(self, pts: FloatArray) -> FloatArray:
-        """``sum_ch |H_ch(p)|`` (eq. 3; eq. 4 for keys with a known offset) at points (G, 2)."""
+    def _loglik_sum(self, pts: FloatArray, keep: NDArray[np.bool_] | None = None) -> FloatArray:
+        """``sum_ch |H_ch(p)|`` (eq. 3; eq. 4 for keys with a known offset) at points (G, 2),
+        over the apertures ``keep`` (all by default)."""
         xy, wu, beta, known = self._terms()
+        if keep is not None:
+            xy, wu = xy[keep], wu[keep]
         d = np.hypot(pts[:, None, 0] - xy[None, :, 0], pts[:, None, 1] - xy[None, :, 1])
         total = np.zeros(pts.shape[0])
         common: dict[int, ComplexArray] = {}
@@ -382,6 +393,8 @@ class PhaseTagLocator:
         dl = pts - p_hat
         cell = (2.0 * half / (n_loc - 1)) ** 2 / 12.0
         cov = (dl * pl[:, None]).T @ dl + cell * np.eye(2)
+        if cfg.covariance == "block_jackknife" and m >= 2 * cfg.jackknife_blocks:
+            cov = cov + self._jackknife_cov(p_hat, origin, u, v, step)
         sd = math.sqrt(float(np.linalg.eigvalsh(cov).max()))
         # posterior mass away from the main peak
         inv = np.linalg.inv(cov + step**2 * np.eye(2))  # the search grid's own resolution
@@ -406,6 +419,38 @@ class PhaseTagLocator:
             "std_m": sd,
         }
         return float(p_hat[0]), float(p_hat[1]), cov, status, quality
+
+    def _jackknife_cov(
+        self, p_hat: FloatArray, origin: FloatArray, u: FloatArray, v: FloatArray, step: float
+    ) -> FloatArray:
+        """Delete-one-block jackknife covariance of the peak (Kunsch 1989, Ann. Stat. 17,
+        eq. 2.2): the fit without each of ``B`` contiguous aperture blocks in turn, searched
+        within 4 grid steps of ``p_hat`` then refined, ``(B - 1) / B sum (p_b - p_bar)^2``.
+        The residuals of a real aperture are smooth along the path (multipath, phase
+        patterns), so the fit's spread over blocks measures what the posterior of
+        independent apertures cannot."""
+        cfg = self.config
+        b = cfg.jackknife_blocks
+        m = self.n_apertures
+        s_hat, r_hat = float((p_hat - origin) @ u), float((p_hat - origin) @ v)
+        coarse = np.arange(-4.0, 4.0 + 1e-9, 0.5) * step
+        fine = np.arange(-0.5, 0.5 + 1e-9, 1.0 / 16.0) * step
+        fits = []
+        for j in range(b):
+            keep = np.ones(m, dtype=bool)
+            keep[j * m // b : (j + 1) * m // b] = False
+            s_c, r_c = s_hat, r_hat
+            for grid in (coarse, fine):
+                gs, gr = np.meshgrid(grid, grid, indexing="ij")
+                ss = s_c + gs.reshape(-1)
+                rr = np.maximum(cfg.min_range_m, r_c + gr.reshape(-1))
+                pts = origin + ss[:, None] * u + rr[:, None] * v
+                i = int(np.argmax(self._loglik_sum(pts, keep)))
+                s_c, r_c = float(ss[i]), float(rr[i])
+            fits.append(origin + s_c * u + r_c * v)
+        p = np.array(fits)
+        dp = p - p.mean(axis=0)
+        return (b - 1.0) / b * (dp.T @ dp)
 
     def _prior(
         self, origin: FloatArray, v: FloatArray, extent: float
