@@ -61,6 +61,7 @@ class DropReason(StrEnum):
     UNKNOWN_ANTENNA = "unknown_antenna"
     BAD_KEY = "bad_key"
     OUT_OF_ORDER = "out_of_order"
+    SEQ_JUMP = "seq_jump"
     DUPLICATE = "duplicate"
     STALE = "stale"
     FUTURE = "future"
@@ -526,27 +527,57 @@ def encode_json(body: Any) -> bytes:
 class _SourceState:
     seq: int
     t: float
+    run: int = 1
+    """Candidate stream only: how many consecutive messages continued it."""
+
+
+DEFAULT_MAX_SEQ_JUMP = 10_000
+DEFAULT_RESTART_CONFIRM = 3
+DEFAULT_TIME_SLACK_S = 5.0
 
 
 class OrderGuard:
-    """Per-source ordering and freshness: ``duplicate``, ``out_of_order``, ``stale``, ``future``.
+    """Per-source ordering and freshness: ``duplicate``, ``out_of_order``, ``seq_jump``,
+    ``stale``, ``future``.
 
-    A source (reader or robot) must send strictly increasing ``seq``. A ``seq`` at or below the
-    last accepted one is a duplicate (equal) or out of order (lower), unless its ``t`` is more
-    than ``restart_gap_s`` newer than the last accepted round: then the source restarted and
-    its sequence starts over. ``t`` older than ``now - max_age_s`` is stale, newer than
-    ``now + max_future_s`` is from the future (0 disables either check). ``now`` is passed in,
-    so the guard has no clock of its own.
+    A message *continues* a source's stream when its ``seq`` is above the last accepted one
+    by at most ``max_seq_jump`` and its ``t`` is not more than ``time_slack_s`` older than
+    the last accepted ``t`` (where seq and time disagree, time wins: the message is out of
+    order). A continuing message is accepted. Anything else (a seq at or below the last, a
+    jump beyond ``max_seq_jump``, a seq step back in time) is dropped (``duplicate``,
+    ``out_of_order``, ``seq_jump``) but remembered as the start of a *candidate* stream: when
+    ``restart_confirm`` consecutive messages continue the candidate (no accepted message in
+    between), the source restarted (or the accepted stream was a forgery) and the candidate
+    becomes the accepted stream. So one forged message, whatever its seq and ``t``, can cost
+    a real stream at most ``restart_confirm - 1`` messages, and a restarted source (seq from
+    0) loses its first ``restart_confirm - 1`` messages unless its liveliness token told us
+    first (:meth:`forget_source`). ``t`` older than ``now - max_age_s`` is stale, newer than
+    ``now + max_future_s`` is from the future (0 disables either check). ``now`` is passed
+    in, so the guard has no clock of its own.
     """
 
     def __init__(
-        self, *, max_age_s: float = 60.0, max_future_s: float = 5.0, restart_gap_s: float = 5.0
+        self,
+        *,
+        max_age_s: float = 60.0,
+        max_future_s: float = 5.0,
+        max_seq_jump: int = DEFAULT_MAX_SEQ_JUMP,
+        restart_confirm: int = DEFAULT_RESTART_CONFIRM,
+        time_slack_s: float = DEFAULT_TIME_SLACK_S,
     ) -> None:
+        if max_seq_jump < 1 or restart_confirm < 1 or time_slack_s < 0:
+            raise ValueError("max_seq_jump and restart_confirm >= 1, time_slack_s >= 0")
         self.max_age_s = max_age_s
         self.max_future_s = max_future_s
-        self.restart_gap_s = restart_gap_s
+        self.max_seq_jump = max_seq_jump
+        self.restart_confirm = restart_confirm
+        self.time_slack_s = time_slack_s
         self._last: dict[str, _SourceState] = {}
+        self._candidate: dict[str, _SourceState] = {}
         self.restarts = 0
+
+    def _continues(self, state: _SourceState, seq: int, t: float) -> bool:
+        return 0 < seq - state.seq <= self.max_seq_jump and t >= state.t - self.time_slack_s
 
     def check(self, source: str, seq: int, t: float, now: float) -> None:
         """Accept (and remember) or raise ``WireError`` with the reason."""
@@ -555,14 +586,35 @@ class OrderGuard:
         if self.max_future_s > 0 and t > now + self.max_future_s:
             raise WireError(DropReason.FUTURE, f"{source}: t={t:.3f} ahead of now={now:.3f}")
         last = self._last.get(source)
-        if last is not None and seq <= last.seq:
-            if t > last.t + self.restart_gap_s:
-                self.restarts += 1
-            elif seq == last.seq:
-                raise WireError(DropReason.DUPLICATE, f"{source}: seq {seq} again")
-            else:
-                raise WireError(DropReason.OUT_OF_ORDER, f"{source}: seq {seq} after {last.seq}")
-        self._last[source] = _SourceState(seq, t)
+        if last is None or self._continues(last, seq, t):
+            self._last[source] = _SourceState(seq, t)
+            self._candidate.pop(source, None)
+            return
+        cand = self._candidate.get(source)
+        if cand is not None and self._continues(cand, seq, t):
+            cand.seq, cand.t, cand.run = seq, t, cand.run + 1
+        else:
+            cand = self._candidate[source] = _SourceState(seq, t)
+        if cand.run >= self.restart_confirm:
+            self.restarts += 1
+            self._last[source] = _SourceState(seq, t)
+            del self._candidate[source]
+            return
+        if seq == last.seq:
+            raise WireError(DropReason.DUPLICATE, f"{source}: seq {seq} again")
+        if seq - last.seq > self.max_seq_jump:
+            raise WireError(
+                DropReason.SEQ_JUMP,
+                f"{source}: seq {seq} jumps {seq - last.seq} past {last.seq} "
+                f"(> {self.max_seq_jump}; accepted once {self.restart_confirm} in a row continue)",
+            )
+        if seq > last.seq:
+            raise WireError(
+                DropReason.OUT_OF_ORDER,
+                f"{source}: seq {seq} after {last.seq} but t={t:.3f} is "
+                f"{last.t - t:.3f}s older than the last accepted",
+            )
+        raise WireError(DropReason.OUT_OF_ORDER, f"{source}: seq {seq} after {last.seq}")
 
     def last_seq(self, source: str) -> int | None:
         """The last accepted seq of ``source`` (None when unknown)."""
@@ -572,8 +624,10 @@ class OrderGuard:
     def forget_source(self, source: str) -> None:
         """Forget exactly one source (its next seq is accepted whatever it is)."""
         self._last.pop(source, None)
+        self._candidate.pop(source, None)
 
     def forget(self, prefix: str = "") -> None:
         """Forget the sources whose name starts with ``prefix`` (all by default)."""
-        for key in [k for k in self._last if k.startswith(prefix)]:
-            del self._last[key]
+        for table in (self._last, self._candidate):
+            for key in [k for k in table if k.startswith(prefix)]:
+                del table[key]

@@ -77,23 +77,34 @@ def test_key_parser_refuses_anything_but_v1_keys(key: str) -> None:
 @given(
     st.lists(st.tuples(st.sampled_from("ab"), st.integers(0, 30), st.floats(0, 100)), max_size=60)
 )
-def test_order_guard_accepts_only_increasing_seq_or_a_restart(
+def test_order_guard_accepts_only_a_continuing_seq_or_a_corroborated_restart(
     events: list[tuple[str, int, float]],
 ) -> None:
-    guard = wire.OrderGuard(max_age_s=0, max_future_s=0, restart_gap_s=5.0)
+    guard = wire.OrderGuard(
+        max_age_s=0, max_future_s=0, max_seq_jump=5, restart_confirm=2, time_slack_s=5.0
+    )
     last: dict[str, tuple[int, float]] = {}
+    previous: dict[str, tuple[int, float]] = {}  # the source's previous message, accepted or not
     for source, seq, t in events:
+        prev_msg = previous.get(source)
+        previous[source] = (seq, t)
         try:
             guard.check(source, seq, t, now=0.0)
         except wire.WireError as exc:
             prev = last[source]
-            assert seq <= prev[0] and t <= prev[1] + 5.0
-            assert exc.reason == (
-                wire.DropReason.DUPLICATE if seq == prev[0] else wire.DropReason.OUT_OF_ORDER
+            assert not (0 < seq - prev[0] <= 5 and t >= prev[1] - 5.0)
+            assert exc.reason in (
+                wire.DropReason.DUPLICATE,
+                wire.DropReason.OUT_OF_ORDER,
+                wire.DropReason.SEQ_JUMP,
             )
             continue
         if source in last:
-            assert seq > last[source][0] or t > last[source][1] + 5.0
+            continues = 0 < seq - last[source][0] <= 5 and t >= last[source][1] - 5.0
+            # else a restart: this message continues the one just before it (dropped)
+            assert continues or (
+                prev_msg is not None and 0 < seq - prev_msg[0] <= 5 and t >= prev_msg[1] - 5.0
+            )
         last[source] = (seq, t)
 
 

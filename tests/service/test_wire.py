@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import contextlib
+
 import json
 import math
 from pathlib import Path
@@ -219,7 +221,7 @@ def test_encode_pose_is_the_same_document_as_encode(
 
 
 def test_order_guard_reasons_and_restart() -> None:
-    guard = wire.OrderGuard(max_age_s=10, max_future_s=1, restart_gap_s=5)
+    guard = wire.OrderGuard(max_age_s=10, max_future_s=1, max_seq_jump=100, restart_confirm=3)
     now = 1000.0
     guard.check("r", 5, now, now)
     for seq, t, reason in [
@@ -227,15 +229,40 @@ def test_order_guard_reasons_and_restart() -> None:
         (4, now, DropReason.OUT_OF_ORDER),
         (9, now - 11, DropReason.STALE),
         (9, now + 2, DropReason.FUTURE),
+        (106, now, DropReason.SEQ_JUMP),
+        (7, now - 6, DropReason.OUT_OF_ORDER),  # seq says newer, t says older: time wins
     ]:
         with pytest.raises(WireError) as info:
             guard.check("r", seq, t, now)
         assert info.value.reason == reason
     guard.check("r", 6, now, now)
     guard.check("other", 0, now, now)  # sources are independent
-    guard.check("r", 0, now + 6, now + 6)  # a restarted reader starts its seq over
+    for seq in (0, 1):  # a restarted reader starts its seq over: corroborated, not believed
+        with pytest.raises(WireError):
+            guard.check("r", seq, now + 1, now + 1)
+    guard.check("r", 2, now + 1, now + 1)  # the third in a row confirms the restart
     assert guard.restarts == 1
-    assert not math.isnan(now)
+    guard.check("r", 3, now + 1, now + 1)
+
+
+def test_one_forged_message_costs_a_real_stream_at_most_confirm_minus_one() -> None:
+    confirm = 3
+    # forged seq -> real messages lost: beyond the jump bound or behind, none; inside it
+    # (indistinguishable from the real stream), fewer than confirm
+    for forged_seq, lost in {2**62: 0, 0: 0, 50: 2, 12: 2, 10: 1}.items():
+        guard = wire.OrderGuard(max_age_s=60, max_future_s=5, restart_confirm=confirm)
+        now, dropped = 1000.0, 0
+        for seq in range(1, 40):
+            if seq == 10:
+                with contextlib.suppress(WireError):
+                    guard.check("r", forged_seq, now + 4.9, now)
+            try:
+                guard.check("r", seq, now, now)
+            except WireError:
+                dropped += 1
+            now += 0.1
+        assert dropped == lost <= confirm - 1, forged_seq
+        assert guard.last_seq("r") == 39
 
 
 def test_asyncapi_document_matches_the_models() -> None:

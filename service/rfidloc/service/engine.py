@@ -84,8 +84,23 @@ class EngineSettings(BaseModel):
     max_payload_bytes: int = Field(wire.DEFAULT_MAX_PAYLOAD_BYTES, ge=1)
     max_age_s: float = Field(60.0, ge=0, description="older rounds are stale (0: off)")
     max_future_s: float = Field(5.0, ge=0, description="rounds further ahead are future")
-    order_restart_gap_s: float = Field(
-        5.0, gt=0, description="a seq that goes back with t this much newer: the source restarted"
+    order_max_seq_jump: int = Field(
+        wire.DEFAULT_MAX_SEQ_JUMP,
+        ge=1,
+        description="a seq further ahead of a source's last is a jump (seq_jump), accepted only "
+        "once order_restart_confirm messages in a row continue it",
+    )
+    order_restart_confirm: int = Field(
+        wire.DEFAULT_RESTART_CONFIRM,
+        ge=1,
+        description="consecutive messages that must continue a new seq (a jump, or a seq that "
+        "went back) before the source counts as restarted",
+    )
+    order_time_slack_s: float = Field(
+        wire.DEFAULT_TIME_SLACK_S,
+        ge=0,
+        description="a next seq whose t is this much older than the last accepted is out of "
+        "order (time wins over seq)",
     )
     snapshot_interval_s: float = Field(30.0, ge=0, description="0: only at shutdown")
     history_retention_s: float = Field(7 * 24 * 3600.0, gt=0)
@@ -213,7 +228,9 @@ class Engine:
         self._guard = wire.OrderGuard(
             max_age_s=settings.max_age_s,
             max_future_s=settings.max_future_s,
-            restart_gap_s=settings.order_restart_gap_s,
+            max_seq_jump=settings.order_max_seq_jump,
+            restart_confirm=settings.order_restart_confirm,
+            time_slack_s=settings.order_time_slack_s,
         )
         self._guard_lock = threading.Lock()
         self._threads: list[threading.Thread] = []
@@ -579,7 +596,7 @@ class Engine:
             self._guard.check(source, seq, t, now)
             restarted = self._guard.restarts > before
         if restarted:
-            self.metrics.source_restarts.labels(site=site, detected_by="time_gap").inc()
+            self.metrics.source_restarts.labels(site=site, detected_by="confirmed_seq").inc()
 
     # ------------------------------------------------------------ per-slot work
 
