@@ -49,7 +49,8 @@ def test_one_forged_round_or_odometry_does_not_freeze_the_real_stream(
             forged = wire.Odometry(robot_id="r1", seq=FORGED_SEQ, t=t + 4.9, dx=5, dy=5, dtheta=1)
             bus.put(odom_key, wire.encode(forged))
         bus.put(reads_key, wire.encode(_box_round(i, t)))
-        bus.put(odom_key, wire.encode(wire.Odometry(robot_id="r1", seq=i, t=t, dx=0.01, dy=0, dtheta=0)))
+        real_odom = wire.Odometry(robot_id="r1", seq=i, t=t, dx=0.01, dy=0, dtheta=0)
+        bus.put(odom_key, wire.encode(real_odom))
         time.sleep(0.01)
     real = n_before + n_after
     wait_for(lambda: counts()["rounds"] - start["rounds"] >= real, timeout=20)
