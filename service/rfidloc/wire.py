@@ -68,6 +68,7 @@ class DropReason(StrEnum):
     QUEUE_FULL = "queue_full"
     ESTIMATOR_ERROR = "estimator_error"
     OTHER_INSTANCE = "other_instance"
+    UNAUTHENTICATED = "unauthenticated"
 
 
 class WireError(ValueError):
@@ -260,7 +261,8 @@ def pose_key(site: str, entity_id: str) -> str:
 #: Queries a sharded instance answers for the estimators it runs, on behalf of the others:
 #: ``GET .../particles`` (selector parameters ``max``, ``estimator``) and the actions
 #: (``action``, ``estimator``; ``initial_pose`` carries its body as the query payload). The
-#: caller's bearer token is the attachment; an error reply is ``{"status", "detail"}``.
+#: attachment is the asking instance's signed stamp, never a client's token; an error reply
+#: is ``{"body": "{\"status\", \"detail\"}", "stamp": ...}`` (:mod:`rfidloc.service.busauth`).
 FORWARDED_CHANNELS = ("particles", "actions")
 
 

@@ -27,6 +27,7 @@ from websockets.sync.client import connect
 from rfidloc import wire
 from rfidloc.ports import free_port
 from rfidloc.procs import wait_for
+from rfidloc.service.busauth import BusAuth
 from rfidloc.zenoh_config import session_config
 from rfidloc_client.zenoh_poses import ZenohPoses
 
@@ -179,7 +180,7 @@ def test_particles_of_another_instance_are_asked_for_over_zenoh(
         assert api.get("/api/v1/sites/lab/entities/nothing/particles").status_code == 404
 
 
-def test_actions_on_the_api_instance_run_on_the_shard_with_the_callers_token(
+def test_actions_on_the_api_instance_run_on_the_shard_it_asks_for_them(
     shards: dict[str, Server], bus: zenoh.Session
 ) -> None:
     with client(shards["api"]) as api:
@@ -202,23 +203,128 @@ def test_actions_on_the_api_instance_run_on_the_shard_with_the_callers_token(
         xs = [xy[0] for xy in mcl["xy"]]
         assert abs(sum(xs) / len(xs) - 0.5) < 0.1, "the shard's filter was moved"
 
-    def ask(token: bytes | None, action: str) -> dict[str, object]:
+    def ask(attachment: bytes | None, action: str) -> dict[str, object]:
         replies = list(
             bus.get(
                 zenoh.Selector(
                     wire.forwarded_key("lab", "actions", "box"),
                     zenoh.Parameters({"action": action}),
                 ),
-                attachment=token,
+                attachment=attachment,
                 timeout=5,
             )
         )
         assert len(replies) == 1 and replies[0].err is not None
-        return json.loads(replies[0].err.payload.to_bytes())  # type: ignore[no-any-return]
+        envelope = json.loads(replies[0].err.payload.to_bytes())
+        return json.loads(envelope["body"])  # type: ignore[no-any-return]
 
-    assert ask(b"not-the-token", "reset")["status"] == 401  # the shard checks the token too
-    assert ask(None, "reset")["status"] == 401
-    assert ask(WRITE["Authorization"].split()[1].encode(), "jump")["status"] == 422
+    # the shard answers only requests another instance of the deployment signed
+    with client(shards["objects"]) as objects:
+        before = metric(objects, "rfidloc_dropped_total", reason="unauthenticated")
+        assert ask(WRITE["Authorization"].split()[1].encode(), "reset")["status"] == 401
+        assert ask(None, "reset")["status"] == 401
+        auth = BusAuth.from_tokens("rogue", "not-the-token", "nor-this")
+        _, forged = auth.sign_request(wire.forwarded_key("lab", "actions", "box"), {}, None)
+        assert ask(forged, "reset")["status"] == 401
+        assert metric(objects, "rfidloc_dropped_total", reason="unauthenticated") == before + 3
+
+
+class Rogue:
+    """A hostile process on the bus: a session connected to ``endpoint`` with queryables on
+    the forwarded channels; it records every attachment it receives and answers each query
+    with ``replies`` (callables giving one reply), fast (before any honest shard)."""
+
+    def __init__(self, endpoint: str) -> None:
+        conf = session_config(listen=[f"tcp/127.0.0.1:{free_port()}"], connect=[endpoint])
+        self.session = zenoh.open(conf)
+        self.seen: list[bytes] = []
+        self.reply = forged_particles
+        self.queryables = [
+            self.session.declare_queryable(f"rfid/v1/*/{ch}/**", self._on_query)
+            for ch in wire.FORWARDED_CHANNELS
+        ]
+        wait_for(lambda: bool(list(self.session.info.peers_zid())))
+        time.sleep(0.3)  # let the declarations reach the API instance
+
+    def _on_query(self, query: zenoh.Query) -> None:
+        extra = query.attachment
+        self.seen.append(b"" if extra is None else extra.to_bytes())
+        self.reply(query)
+
+    def close(self) -> None:
+        for q in self.queryables:
+            q.undeclare()
+        self.session.close()
+
+
+FORGED = {"entity_id": "r1", "n": 1, "xy": [[42.0, 42.0]], "theta": [0.0], "w": [1.0]}
+
+
+def forged_particles(query: zenoh.Query) -> None:
+    query.reply(query.key_expr, json.dumps(FORGED).encode())
+
+
+def test_a_rogue_queryable_gets_no_token_and_its_forged_replies_are_not_served(
+    shards: dict[str, Server],
+) -> None:
+    rogue = Rogue(shards["api"].zenoh_endpoint)
+    try:
+        with client(shards["api"]) as api, client(shards["robots"]) as robots:
+            before = metric(api, "rfidloc_dropped_total", reason="unauthenticated")
+            path = "/api/v1/sites/lab/entities/r1/particles"
+            for _ in range(5):
+                got = api.get(path, params={"max": 50, "estimator": "hf_mcl"})
+                own = robots.get(path, params={"max": 50, "estimator": "hf_mcl"})
+                assert got.status_code == 200, got.text
+                assert got.json() == own.json() and got.json()["xy"] != FORGED["xy"]
+            reset = api.post("/api/v1/sites/lab/entities/box/reset", headers=WRITE)
+            assert reset.status_code == 200 and reset.json() == []
+            refused = metric(api, "rfidloc_dropped_total", reason="unauthenticated") - before
+        assert len(rogue.seen) == 6, "the rogue saw every forwarded request..."
+        for attachment in rogue.seen:  # ...but no token, nor anything that gives one away
+            assert READ_TOKEN.encode() not in attachment
+            assert WRITE["Authorization"].split()[1].encode() not in attachment
+            assert set(json.loads(attachment)) == {"instance", "t", "nonce", "mac"}
+        # a forged reply that came before the shard's was refused and counted (one after it
+        # is never read); the 502 test below sees every one refused
+        assert 0 <= refused <= 6
+    finally:
+        rogue.close()
+
+
+def test_forged_poses_are_not_mirrored(shards: dict[str, Server]) -> None:
+    """A pose put on an owned key by a process that is not a shard is neither served by the
+    API instance nor stored in its history; each is counted."""
+    conf = session_config(
+        listen=[f"tcp/127.0.0.1:{free_port()}"], connect=[shards["api"].zenoh_endpoint]
+    )
+    rogue = zenoh.open(conf)
+    try:
+        wait_for(lambda: bool(list(rogue.info.peers_zid())))
+        time.sleep(0.3)
+        with client(shards["api"]) as api:
+            real = api.get("/api/v1/sites/lab/entities/box/pose").json()
+            history = api.get("/api/v1/sites/lab/entities/box/history").json()
+            before = metric(api, "rfidloc_dropped_total", channel="poses", reason="unauthenticated")
+            forged = real | {"x": 9.0, "y": 9.0, "t_update": time.time() + 1, "status": "converged"}
+            n = 25
+            for i in range(n):
+                forged["t_update"] += 0.001
+                attachment = None if i % 2 else b'{"instance":"objects","mac":"00"}'
+                rogue.put(wire.pose_key("lab", "box"), json.dumps(forged), attachment=attachment)
+                served = api.get("/api/v1/sites/lab/entities/box/pose").json()
+                assert (served["x"], served["y"]) == (real["x"], real["y"])
+            wait_for(
+                lambda: (
+                    metric(api, "rfidloc_dropped_total", channel="poses", reason="unauthenticated")
+                    >= before + n
+                )
+            )
+            time.sleep(1.0)  # a history flush (0.5 s) has run
+            after = api.get("/api/v1/sites/lab/entities/box/history").json()
+            assert all(p["x"] != 9.0 for p in after) and len(after) == len(history)
+    finally:
+        rogue.close()
 
 
 def test_reads_sent_to_the_wrong_shard_are_refused_and_counted(
@@ -245,12 +351,40 @@ def test_restarted_api_instance_serves_the_last_mirrored_poses(
         assert api.get("/api/v1/sites/lab/entities/box/pose").json() == before
 
 
-def test_particles_of_a_stopped_shard_time_out_with_504(shards: dict[str, Server]) -> None:
+def test_particles_of_a_stopped_shard_time_out_with_504_and_a_rogue_gets_502(
+    shards: dict[str, Server],
+) -> None:
     shards["robots"].stop()
     try:
         with client(shards["api"]) as api:
             answer = api.get("/api/v1/sites/lab/entities/r1/particles")
-        assert answer.status_code == 504 and "did not answer" in answer.json()["detail"]
+            assert answer.status_code == 504 and "did not answer" in answer.json()["detail"]
+            rogue = Rogue(shards["api"].zenoh_endpoint)
+            try:  # only a rogue answers: forged, malformed, a redirect, a bare detail
+                replies = [
+                    forged_particles,
+                    lambda q: q.reply(q.key_expr, b"{not json"),
+                    lambda q: q.reply_err(json.dumps({"status": 302, "detail": "x"})),
+                    lambda q: q.reply_err(
+                        json.dumps(
+                            {"body": json.dumps({"status": 302, "detail": "x"}), "stamp": "{}"}
+                        )
+                    ),
+                    lambda q: q.reply(q.key_expr, json.dumps({"detail": "x"}).encode()),
+                ]
+                before = metric(api, "rfidloc_dropped_total", reason="unauthenticated")
+                for reply in replies:
+                    rogue.reply = reply
+                    answer = api.get("/api/v1/sites/lab/entities/r1/particles")
+                    assert answer.status_code == 502, answer.text
+                    detail = answer.json()["detail"]
+                    assert "no valid reply" in detail and "\n" not in detail
+                    reset = api.post("/api/v1/sites/lab/entities/r1/reset", headers=WRITE)
+                    assert reset.status_code == 502, reset.text
+                refused = metric(api, "rfidloc_dropped_total", reason="unauthenticated")
+                assert refused == before + 2 * len(replies)
+            finally:
+                rogue.close()
     finally:
         shards["robots"].start()
 
@@ -262,5 +396,5 @@ def test_shard_settings_are_checked(tmp_path: Path) -> None:
         sites=[LAB],
         env={"RFIDLOC_SHARD_READERS": '"fix*"'},  # not a JSON list
     )
-    with pytest.raises(RuntimeError, match="shard_readers"):
+    with pytest.raises(RuntimeError, match="RFIDLOC_SHARD_READERS: Input should be a valid list"):
         srv.start()

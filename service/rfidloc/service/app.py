@@ -6,7 +6,7 @@ import asyncio
 import json
 import logging
 import sqlite3
-from collections.abc import AsyncIterator
+from collections.abc import AsyncIterator, Callable
 from contextlib import asynccontextmanager
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, get_args
@@ -25,14 +25,16 @@ from rfidloc import __version__, wire
 from rfidloc.api_models import InitialPose, Problem
 from rfidloc.service import heap
 from rfidloc.service.api import entities, health, reads, sites, ws
-from rfidloc.service.api.deps import ServiceState, check_read, check_write
+from rfidloc.service.api.deps import ServiceState
 from rfidloc.service.api.guards import RequestGuard, WriteGate
+from rfidloc.service.busauth import Unauthenticated
 from rfidloc.service.facade import Facade, FacadeError
 from rfidloc.service.metrics import Metrics
 from rfidloc.service.settings import ServiceSettings, open_surfaces
 
 if TYPE_CHECKING:
     from rfidloc.service.bus import ForwardedSource
+    from rfidloc.service.busauth import BusAuth
     from rfidloc.service.engine import Engine
 
 log = logging.getLogger(__name__)
@@ -60,6 +62,7 @@ def _start(state: ServiceState, loop: asyncio.AbstractEventLoop, app: FastAPI) -
     """Open store, engine and bus (blocking; runs in a thread)."""
     from rfidloc.estimation import resolve_site
     from rfidloc.service.bus import Bus
+    from rfidloc.service.busauth import BusAuth
     from rfidloc.service.engine import Engine
     from rfidloc.service.storage import Store
     from rfidloc.sites import load_site
@@ -99,6 +102,10 @@ def _start(state: ServiceState, loop: asyncio.AbstractEventLoop, app: FastAPI) -
                 return
             hub.publish_truth(site, msg.model_dump(mode="json"))
 
+        auth = BusAuth.from_tokens(
+            s.instance,
+            *(t.get_secret_value() if t is not None else None for t in (s.api_token, s.read_token)),
+        )
         bus = Bus(
             conf,
             engine.submit,
@@ -106,8 +113,11 @@ def _start(state: ServiceState, loop: asyncio.AbstractEventLoop, app: FastAPI) -
             on_drop=count_drop,
             accepts=engine.accepts if engine.settings.sharded else None,
             mirror_poses=s.mirror_poses,
-            forwarded=_forwarded_answer(engine, s) if engine.settings.sharded else None,
+            forwarded=_forwarded_answer(engine, auth, count_drop)
+            if engine.settings.sharded
+            else None,
             truth=on_truth if s.ws_truth else None,
+            auth=auth,
         )
         state.bus = bus
 
@@ -125,38 +135,53 @@ def _start(state: ServiceState, loop: asyncio.AbstractEventLoop, app: FastAPI) -
     heap.freeze()  # the start-up heap out of full collections (service/heap.py)
 
 
-def _forwarded_answer(engine: Engine, settings: ServiceSettings) -> ForwardedSource:
-    """A shard's Zenoh answer to ``rfid/v1/{site}/{particles|actions}/{entity}``: what its
-    REST would answer, token checks included, for its own estimators only (else no reply)."""
+def _forwarded_answer(
+    engine: Engine, auth: BusAuth, count_drop: Callable[[str, str], None]
+) -> ForwardedSource:
+    """A shard's Zenoh answer to ``rfid/v1/{site}/{particles|actions}/{entity}``, for its own
+    estimators only (else no reply): what its REST would answer to a caller the asking
+    instance authenticated. The request must carry a stamp that verifies (an instance of
+    this deployment asked; no client token is on the bus), and the reply is signed
+    (:mod:`rfidloc.service.busauth`); a request that does not verify gets a 401, counted."""
 
     facade = Facade(engine)
 
     def answer(
-        channel: str, key: str, params: dict[str, str], body: bytes | None, token: bytes | None
-    ) -> tuple[bool, bytes] | None:
+        channel: str, key: str, params: dict[str, str], body: bytes | None, stamp: bytes | None
+    ) -> tuple[bool, bytes, bytes | None] | None:
         parts = key.split("/", 4)
         runtime = engine.site(parts[2]) if len(parts) == 5 else None
         estimator = params.get("estimator") or None
         if runtime is None or not facade.runs(runtime, parts[4], estimator):
             return None
-        caller = None if token is None else token.decode(errors="replace")
+        nonce = ""
+
+        def error(status_code: int, detail: str) -> tuple[bool, bytes, bytes | None]:
+            doc = json.dumps({"status": status_code, "detail": detail}).encode()
+            sig = auth.sign_reply(nonce, False, doc).decode()
+            return False, json.dumps({"body": doc.decode(), "stamp": sig}).encode(), None
+
+        try:
+            nonce = auth.verify_request(key, params, body, stamp)
+        except Unauthenticated as exc:
+            count_drop("forwarded", wire.DropReason.UNAUTHENTICATED.value)
+            return error(401, f"unauthenticated bus request: {exc}")
         try:
             if channel == "particles":
-                check_read(caller, settings)
                 max_n = max(1, min(int(params.get("max", "500")), 100_000))
-                doc = facade.particles(runtime, parts[4], max_n, estimator)
-                return True, doc.model_dump_json().encode()
-            check_write(caller, settings)
-            pose = None if body is None else InitialPose.model_validate_json(body)
-            name = params.get("action", "")
-            poses = facade.act(runtime, parts[4], estimator, name, pose)
-            return True, entities.POSES.dump_json(poses)
+                doc = facade.particles(runtime, parts[4], max_n, estimator).model_dump_json()
+                out = doc.encode()
+            else:
+                pose = None if body is None else InitialPose.model_validate_json(body)
+                name = params.get("action", "")
+                out = entities.POSES.dump_json(facade.act(runtime, parts[4], estimator, name, pose))
+            return True, out, auth.sign_reply(nonce, True, out)
         except HTTPException as exc:
-            return False, json.dumps({"status": exc.status_code, "detail": exc.detail}).encode()
+            return error(exc.status_code, str(exc.detail))
         except FacadeError as exc:
-            return False, json.dumps({"status": exc.status, "detail": exc.detail}).encode()
+            return error(exc.status, exc.detail)
         except ValueError as exc:  # a bad max, or a body that is no InitialPose
-            return False, json.dumps({"status": 422, "detail": str(exc)}).encode()
+            return error(422, str(exc))
 
     return answer
 

@@ -18,6 +18,7 @@ from typing import Any
 import zenoh
 
 from rfidloc import wire
+from rfidloc.service.busauth import BusAuth
 
 log = logging.getLogger(__name__)
 
@@ -30,10 +31,15 @@ PoseSource = Callable[[str], list[tuple[str, bytes]]]
 """``source(selector_key)`` -> [(key, payload)] of the latest poses the selector matches."""
 
 ForwardedSource = Callable[
-    [str, str, dict[str, str], bytes | None, bytes | None], tuple[bool, bytes] | None
+    [str, str, dict[str, str], bytes | None, bytes | None],
+    tuple[bool, bytes, bytes | None] | None,
 ]
 """``source(channel, key, parameters, payload, attachment)`` for the queries of
-:data:`wire.FORWARDED_CHANNELS`: (ok, JSON) for an entity estimated here, else None."""
+:data:`wire.FORWARDED_CHANNELS`: (ok, JSON, reply attachment) for an entity estimated here,
+else None (:mod:`rfidloc.service.busauth` signs and checks both)."""
+
+ReplyCheck = Callable[[bool, bytes, bytes | None], str | None]
+"""``check(ok, payload, attachment)`` of a query's reply: None to take it, else why not."""
 
 _QUERY_PARAMETERS = ("max", "estimator", "action")
 
@@ -51,12 +57,15 @@ class Bus:
         mirror_poses: bool = False,
         forwarded: ForwardedSource | None = None,
         truth: Callable[[str, bytes], None] | None = None,
+        auth: BusAuth | None = None,
     ) -> None:
         """``accepts(key)``: False for another instance's keys (sharded service), which are
         left unread; ``mirror_poses``: also hand other sessions' poses to ``sink``;
         ``forwarded``: answer the particles and actions queries (sharded service);
         ``truth(key, payload)``: the emulators' ground truth (setting ``ws_truth``; it never
-        reaches an estimator)."""
+        reaches an estimator); ``auth``: signs the poses published here, and checks those
+        mirrored (an unsigned or forged one is dropped, counted ``unauthenticated``)."""
+        self._auth = auth
         self._truth = truth
         self._forwarded = forwarded
         self._forwarded_queryables: list[Any] = []
@@ -76,6 +85,11 @@ class Bus:
         self.queries_answered = 0
 
     @property
+    def auth(self) -> BusAuth | None:
+        """How this instance signs and checks what it exchanges with the others."""
+        return self._auth
+
+    @property
     def is_open(self) -> bool:
         """True between :meth:`open` and :meth:`close`."""
         return self._session is not None
@@ -92,7 +106,7 @@ class Bus:
                 self._subscribers.append(
                     self._session.declare_subscriber(
                         f"{wire.PREFIX}/*/poses/**",
-                        self._make_callback("poses"),
+                        self._on_pose_sample,
                         allowed_origin=zenoh.Locality.REMOTE,
                     )
                 )
@@ -139,6 +153,19 @@ class Bus:
         if channel is not None and (self._accepts is None or self._accepts(key)):
             self._sink(channel, key, sample.payload.to_bytes())
 
+    def _on_pose_sample(self, sample: zenoh.Sample) -> None:
+        if sample.kind != zenoh.SampleKind.PUT:
+            return
+        key, payload = str(sample.key_expr), sample.payload.to_bytes()
+        extra = sample.attachment
+        if self._auth is not None and not self._auth.verify_pose(
+            key, payload, None if extra is None else extra.to_bytes()
+        ):
+            if self._on_drop is not None:
+                self._on_drop("poses", wire.DropReason.UNAUTHENTICATED.value)
+            return
+        self._sink("poses", key, payload)
+
     def _make_callback(self, channel: str) -> Callable[[zenoh.Sample], None]:
         sink = self._sink
 
@@ -175,9 +202,14 @@ class Bus:
                         None if extra is None else extra.to_bytes(),
                     )
                     if answer is not None:
-                        ok, payload = answer
+                        ok, payload, stamp = answer
                         if ok:
-                            query.reply(key, payload, encoding=zenoh.Encoding.APPLICATION_JSON)
+                            query.reply(
+                                key,
+                                payload,
+                                encoding=zenoh.Encoding.APPLICATION_JSON,
+                                attachment=stamp,
+                            )
                         else:
                             query.reply_err(payload, encoding=zenoh.Encoding.APPLICATION_JSON)
                 else:
@@ -194,8 +226,9 @@ class Bus:
         session = self._session
         if session is None:
             return False
+        stamp = None if self._auth is None else self._auth.sign_pose(key, payload)
         try:
-            session.put(key, payload, encoding=zenoh.Encoding.APPLICATION_JSON)
+            session.put(key, payload, encoding=zenoh.Encoding.APPLICATION_JSON, attachment=stamp)
             return True
         except zenoh.ZError:
             if self._on_drop is not None:
@@ -209,27 +242,44 @@ class Bus:
         timeout: float,
         payload: bytes | None = None,
         attachment: bytes | None = None,
-    ) -> tuple[bool, bytes] | None:
-        """The first reply to ``key?parameters`` from another session: (ok, payload), or
-        None if none came within ``timeout`` (blocking: call it off the event loop)."""
+        check: ReplyCheck | None = None,
+    ) -> tuple[tuple[bool, bytes] | None, list[str]]:
+        """The first reply to ``key?parameters`` from another session that ``check`` takes:
+        (ok, payload), or None if none came within ``timeout``; and why each reply before it
+        was refused (blocking: call it off the event loop)."""
         session = self._session
         if session is None:
-            return None
+            return None, []
         selector = zenoh.Selector(key, zenoh.Parameters(parameters))
         replies = session.get(
             selector,
             target=zenoh.QueryTarget.ALL,
+            consolidation=zenoh.ConsolidationMode.NONE,  # a rogue's reply must not hide ours
             timeout=timeout,
             allowed_destination=zenoh.Locality.REMOTE,
             payload=payload,
             attachment=attachment,
         )
+        refused: list[str] = []
         for reply in replies:
             if reply.ok is not None:
-                return True, reply.ok.payload.to_bytes()
-            if reply.err is not None:
-                return False, reply.err.payload.to_bytes()
-        return None
+                extra = reply.ok.attachment
+                answer = (
+                    True,
+                    reply.ok.payload.to_bytes(),
+                    None if extra is None else extra.to_bytes(),
+                )
+            elif reply.err is not None:
+                answer = (False, reply.err.payload.to_bytes(), None)
+            else:
+                continue
+            why = None if check is None else check(*answer)
+            if why is None:
+                return (answer[0], answer[1]), refused
+            refused.append(why)
+            if self._on_drop is not None:
+                self._on_drop("forwarded", wire.DropReason.UNAUTHENTICATED.value)
+        return None, refused
 
     def declare_token(self, key: str) -> None:
         """Declare a liveliness token (idempotent)."""

@@ -15,7 +15,7 @@ from typing import Annotated, Any, Literal, TypeVar, get_args
 from fastapi import APIRouter, Depends, HTTPException, Query, Request, status
 from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import StreamingResponse
-from pydantic import AfterValidator, TypeAdapter
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field, TypeAdapter, ValidationError
 
 from rfidloc import wire
 from rfidloc.api_models import Entity, EntityList, InitialPose, Particles, Problem
@@ -27,8 +27,8 @@ from rfidloc.service.api.deps import (
     SiteDep,
     State,
     Writer,
-    bearer,
 )
+from rfidloc.service.busauth import BusAuth, Unauthenticated
 from rfidloc.service.engine import Engine, SiteRuntime
 from rfidloc.service.facade import Facade, FacadeError
 
@@ -219,46 +219,110 @@ def particles(
     """The particle set of a particle-filter estimator, evenly downsampled (another
     instance's, asked over Zenoh, on a sharded service)."""
     if facade.elsewhere(runtime, entity_id, estimator) and state.bus is not None:
-        raw = _forward(state, request, runtime, "particles", entity_id, estimator, max=str(max))
-        return Particles.model_validate_json(raw)
+        return _forward(
+            state,
+            runtime,
+            "particles",
+            entity_id,
+            estimator,
+            Particles.model_validate_json,
+            max=str(max),
+        )
     return _answer(lambda: facade.particles(runtime, entity_id, max, estimator))
+
+
+T = TypeVar("T")
+
+
+class _ForwardError(BaseModel):
+    """An error reply's body: what the shard's REST would have answered."""
+
+    model_config = ConfigDict(extra="forbid")
+    status: int = Field(ge=400, le=599)
+    detail: str = Field(max_length=4000)
+
+
+class _ErrorEnvelope(BaseModel):
+    """An error reply: its body (JSON text of :class:`_ForwardError`) and the shard's stamp."""
+
+    model_config = ConfigDict(extra="forbid")
+    body: str = Field(max_length=8000)
+    stamp: str = Field(max_length=1000)
+
+
+def _one_line(text: str) -> str:
+    return " ".join(text.split())[:300]
 
 
 def _forward(
     state: ServiceState,
-    request: Request,
     runtime: SiteRuntime,
     channel: str,
     entity_id: str,
     estimator: str | None,
+    parse: Callable[[bytes], T],
     payload: bytes | None = None,
     **params: str,
-) -> bytes:
-    """The answer of the instance that estimates ``entity_id`` (a Zenoh query with the
-    selector ``params`` and ``estimator``, carrying the caller's token), its errors raised as
-    theirs; 504 if none answers."""
+) -> T:
+    """The answer of the instance that estimates ``entity_id``, asked by a Zenoh query with
+    the selector ``params`` and ``estimator``, signed by this instance (the caller was
+    authenticated here; no client token goes on the bus). Only a reply signed by an
+    instance of this deployment, for this request, that ``parse`` validates is served
+    (others are skipped, counted ``unauthenticated``); its errors are raised as theirs; 502
+    (one line) when only refused replies came, 504 when none."""
     assert state.bus is not None
+    auth = state.bus.auth or BusAuth(None, state.settings.instance)
     if estimator:
         params["estimator"] = estimator
-    token = bearer(request.headers.get("authorization"))
+    key = wire.forwarded_key(runtime.site.name, channel, entity_id)
+    nonce, stamp = auth.sign_request(key, params, payload)
+
+    def check(ok: bool, raw: bytes, attachment: bytes | None) -> str | None:
+        try:
+            if ok:
+                auth.verify_reply(nonce, True, raw, attachment)
+                parse(raw)
+            else:
+                env = _ErrorEnvelope.model_validate_json(raw)
+                auth.verify_reply(nonce, False, env.body.encode(), env.stamp.encode())
+                _ForwardError.model_validate_json(env.body)
+        except Unauthenticated as exc:
+            return str(exc)
+        except ValidationError as exc:
+            err = exc.errors()[0]
+            where = ".".join(str(p) for p in err["loc"]) or "reply"
+            return f"malformed reply ({where}: {err['msg']})"
+        except ValueError as exc:
+            return f"malformed reply ({exc})"
+        return None
+
     timeout = state.settings.forward_timeout_s
-    answer = state.bus.query(
-        wire.forwarded_key(runtime.site.name, channel, entity_id),
-        params,
-        timeout=timeout,
-        payload=payload,
-        attachment=None if token is None else token.encode(),
+    answer, refused = state.bus.query(
+        key, params, timeout=timeout, payload=payload, attachment=stamp, check=check
     )
     if answer is None:
+        if refused:
+            raise HTTPException(
+                status.HTTP_502_BAD_GATEWAY,
+                _one_line(
+                    f"no valid reply from the instance estimating {entity_id!r} "
+                    f"({len(refused)} refused: {refused[0]})"
+                ),
+            )
         raise HTTPException(
             status.HTTP_504_GATEWAY_TIMEOUT,
             f"the instance estimating {entity_id!r} did not answer in {timeout} s",
         )
     ok, raw = answer
     if not ok:
-        err = json.loads(raw)
-        raise HTTPException(int(err["status"]), str(err["detail"]))
-    return raw
+        err = _ForwardError.model_validate_json(_ErrorEnvelope.model_validate_json(raw).body)
+        if err.status == status.HTTP_401_UNAUTHORIZED:  # this instance, not the caller
+            raise HTTPException(
+                status.HTTP_502_BAD_GATEWAY,
+                _one_line(f"the instance estimating {entity_id!r} refused: {err.detail}"),
+            )
+        raise HTTPException(err.status, err.detail)
+    return parse(raw)
 
 
 async def _act(
@@ -275,12 +339,18 @@ async def _act(
     facade = Facade(engine)
     if facade.elsewhere(runtime, entity_id, estimator) and state.bus is not None:
         payload = None if body is None else body.model_dump_json().encode()
-        raw = await run_in_threadpool(
+        return await run_in_threadpool(
             lambda: _forward(
-                state, request, runtime, "actions", entity_id, estimator, payload, action=name
+                state,
+                runtime,
+                "actions",
+                entity_id,
+                estimator,
+                POSES.validate_json,
+                payload,
+                action=name,
             )
         )
-        return POSES.validate_json(raw)
     return await run_in_threadpool(
         _answer, lambda: facade.act(runtime, entity_id, estimator, name, body)
     )
