@@ -18,6 +18,7 @@ from service_support import (
     READ,
     READ_TOKEN,
     WRITE,
+    WRITE_TOKEN,
     Server,
     metric,
     publish_everything,
@@ -323,6 +324,19 @@ def test_forged_poses_are_not_mirrored(shards: dict[str, Server]) -> None:
             time.sleep(1.0)  # a history flush (0.5 s) has run
             after = api.get("/api/v1/sites/lab/entities/box/history").json()
             assert all(p["x"] != 9.0 for p in after) and len(after) == len(history)
+            # a replay of a genuinely signed but older pose is refused too
+            old = json.dumps(real | {"x": 8.0, "t_update": real["t_update"] - 10}).encode()
+            key = wire.pose_key("lab", "box")
+            signed = BusAuth.from_tokens("objects", WRITE_TOKEN, READ_TOKEN).sign_pose(key, old)
+            ooo = metric(api, "rfidloc_dropped_total", channel="poses", reason="out_of_order")
+            rogue.put(key, old, attachment=signed)
+            wait_for(
+                lambda: (
+                    metric(api, "rfidloc_dropped_total", channel="poses", reason="out_of_order")
+                    == ooo + 1
+                )
+            )
+            assert api.get("/api/v1/sites/lab/entities/box/pose").json()["x"] == real["x"]
     finally:
         rogue.close()
 

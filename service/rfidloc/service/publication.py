@@ -146,6 +146,12 @@ class Publication:
         latest = self._latest.get(site)
         if latest is None:
             raise wire.WireError(wire.DropReason.UNKNOWN_SITE, site)
+        held = latest.get(pose.entity_id)
+        if held is not None and pose.t_update <= held["t_update"]:  # a replayed, older pose
+            raise wire.WireError(
+                wire.DropReason.OUT_OF_ORDER,
+                f"{key}: t_update {pose.t_update:.3f} not after the held {held['t_update']:.3f}",
+            )
         doc = pose.model_dump(mode="json")
         latest[pose.entity_id] = doc
         self.metrics.child(self.metrics.poses_mirrored, site).inc()
