@@ -69,6 +69,7 @@ class DropReason(StrEnum):
     ESTIMATOR_ERROR = "estimator_error"
     OTHER_INSTANCE = "other_instance"
     UNAUTHENTICATED = "unauthenticated"
+    RATE_LIMITED = "rate_limited"
 
 
 class WireError(ValueError):

@@ -7,14 +7,17 @@ publishing the real stream and the forgery.
 from __future__ import annotations
 
 import time
+from pathlib import Path
 
 import httpx
 import pytest
 import zenoh
-from service_support import box_round, metric
+from service_support import LAB, READ, Server, box_round, hf_round, metric
 
 from rfidloc import wire
+from rfidloc.ports import free_port
 from rfidloc.procs import wait_for
+from rfidloc.zenoh_config import session_config
 
 pytestmark = pytest.mark.timeout(120)
 
@@ -60,3 +63,62 @@ def test_one_forged_round_or_odometry_does_not_freeze_the_real_stream(
     assert got == {"rounds": real, "odom": real, "reads_jump": 1, "odom_jump": 1, "ooo": 0}
     pose = http.get("/api/v1/sites/lab/entities/box/pose").json()
     assert pose["source_seq"] == real, "the box follows the real stream, not seq 2^62"
+
+
+def test_one_flooded_key_is_rate_limited_and_the_other_readers_go_on(
+    tmp_path: Path,
+) -> None:
+    """A publisher flooding one reader's key costs that key its rate (counted
+    ``rate_limited``, dropped before decoding); another reader's rounds are all applied; a
+    flood on a key no site has is dropped undecoded as ``unknown_reader``."""
+    rate = 20
+    srv = Server(
+        db=tmp_path / "db.sqlite3",
+        log=tmp_path / "server.log",
+        sites=[LAB],
+        env={"RFIDLOC_INGEST_KEY_RATE_PER_S": str(rate)},
+    )
+    srv.start()
+    session = zenoh.open(
+        session_config(listen=[f"tcp/127.0.0.1:{free_port()}"], connect=[srv.zenoh_endpoint])
+    )
+    try:
+        wait_for(lambda: bool(list(session.info.peers_zid())))
+        time.sleep(0.3)
+        with httpx.Client(base_url=srv.url, headers=READ, timeout=10) as http:
+            flood, n_flood, n_real = wire.reads_key("lab", "hf0"), 400, 20
+            big = wire.encode([hf_round(time.time()) for _ in range(50)])  # one valid batch
+            pubs = [  # BLOCK: nothing lost in the publisher's own queue
+                session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK)
+                for key in (flood, wire.reads_key("lab", "ghost"), wire.reads_key("lab", "fix0"))
+            ]
+            time.sleep(0.3)
+            start = time.monotonic()
+            for i in range(n_flood):
+                pubs[0].put(big)
+                pubs[1].put(big)
+                if i % (n_flood // n_real) == 0:
+                    pubs[2].put(wire.encode(box_round(time.time())))
+            elapsed = time.monotonic() - start
+
+            def dropped(reason: str) -> float:
+                return metric(http, "rfidloc_dropped_total", channel="reads", reason=reason)
+
+            wait_for(lambda: dropped("unknown_reader") >= n_flood, timeout=20)
+            allowed = 2 * rate + rate * elapsed  # the burst plus the refill
+            wait_for(lambda: dropped("rate_limited") >= n_flood - allowed - 1, timeout=20)
+            wait_for(
+                lambda: (
+                    metric(http, "rfidloc_payloads_received_total", channel="reads")
+                    >= 2 * n_flood + n_real
+                )
+            )
+            time.sleep(0.5)
+            assert dropped("rate_limited") <= n_flood - 2 * rate  # the burst went through
+            received = metric(http, "rfidloc_rounds_received_total", site="lab")
+            # fix0's rounds (1 each) all accepted, and at most the flood's allowance
+            assert n_real <= received <= n_real + 50 * (allowed + 1)
+            assert dropped("rate_limited") >= n_flood - allowed - 1
+    finally:
+        session.close()
+        srv.stop()

@@ -3,7 +3,8 @@
 Used by the CI fuzz tests (tests/reliability/) and the long run
 ``python -m rfidloc.reliability.fuzz_live`` (100,000 payloads). A :class:`Fuzzed` is a key
 and a payload; :func:`expected_units` says how many counter increments the service owes it:
-a payload that fails to decode (or names an unknown site) is one drop, a decodable payload
+a payload that fails to decode (or whose key names an unknown site, reader or robot: dropped
+before decoding) is one drop, a decodable payload
 of ``k`` rounds or odometry messages is ``k`` outcomes (each accepted or dropped by reason).
 """
 
@@ -23,6 +24,8 @@ from rfidloc import wire
 SITES = ("lab", "lab", "lab", "nowhere")
 READERS = ("uhf0", "hf0", "fix0", "ghost")
 ROBOTS = ("r1", "r1", "ghost")
+UNKNOWN_IDS = frozenset({"ghost"})
+"""The readers and robots of :data:`READERS` and :data:`ROBOTS` no site has."""
 LAB_EPCS = ("B0B0001", "B0B0002", "B0B0003", "F1000000", "F1000001")
 
 
@@ -39,6 +42,8 @@ class Fuzzed:
 def expected_units(f: Fuzzed, known_sites: set[str], max_bytes: int) -> int:
     """Counter increments owed to one payload (see the module docstring)."""
     parsed = wire.parse_key(f.key)
+    if parsed.site not in known_sites or parsed.entity in UNKNOWN_IDS:
+        return 1
     try:
         if f.channel == "reads":
             items: list[Any] = wire.decode_reads(
@@ -48,7 +53,7 @@ def expected_units(f: Fuzzed, known_sites: set[str], max_bytes: int) -> int:
             items = wire.decode_odometry(f.payload, robot_id=parsed.entity, max_bytes=max_bytes)
     except wire.WireError:
         return 1
-    return len(items) if parsed.site in known_sites else 1
+    return len(items)
 
 
 # ---------------------------------------------------------------- building blocks

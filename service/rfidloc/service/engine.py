@@ -81,6 +81,18 @@ class EngineSettings(BaseModel):
     overloaded robot's backlog grows by its odometry rate for ever): the MCL then relocalises
     from the tags it detects (eq. 4), as after a kidnapping."""
     workers: int = Field(2, ge=1, le=64, description="estimator worker threads")
+    ingest_key_rate_per_s: float = Field(
+        1000.0,
+        ge=0,
+        description="Zenoh payloads a second per reads/odom key, bursts of twice that; the "
+        "excess is dropped before decoding, counted rate_limited (0: off)",
+    )
+    ingest_key_bytes_per_s: int = Field(
+        4 * 1024 * 1024,
+        ge=0,
+        description="Zenoh payload bytes a second per reads/odom key, bursts of twice that (at "
+        "least max_payload_bytes); the excess is dropped, counted rate_limited (0: off)",
+    )
     max_payload_bytes: int = Field(wire.DEFAULT_MAX_PAYLOAD_BYTES, ge=1)
     max_age_s: float = Field(60.0, ge=0, description="older rounds are stale (0: off)")
     max_future_s: float = Field(5.0, ge=0, description="rounds further ahead are future")
@@ -154,6 +166,8 @@ class SiteRuntime:
     slots: dict[tuple[str, str], Slot]
     share: sharding.Share
     antenna_slots: dict[tuple[str, int], list[Slot]] = field(default_factory=dict)
+    ingest_keys: frozenset[str] = frozenset()
+    """The reads keys of its readers and odom keys of its robots (others: not decoded)."""
     robot_slots: dict[str, list[Slot]] = field(default_factory=dict)
     needs_power: set[tuple[str, int]] = field(default_factory=set)
 
@@ -173,6 +187,11 @@ class SiteRuntime:
             for key in self.antenna_slots
             if any(p.needs_tx_power(self.site, *key) for p in ESTIMATORS.values())
         }
+        name = self.site.name
+        self.ingest_keys = frozenset(
+            [wire.reads_key(name, r.id) for r in self.site.readers]
+            + [wire.odom_key(name, r.id) for r in self.site.robots]
+        )
 
     def slots_of(self, entity_id: str, kind: str | None = None) -> list[Slot]:
         """This instance's slots of ``entity_id`` (a robot, object or ``robot/tags/EPC``)
@@ -240,6 +259,10 @@ class Engine:
         self._resources = Resources()
         self._count_lock = threading.Lock()
         self._foreign_keys: frozenset[str] = frozenset()
+        self._ingest_keys: frozenset[str] = frozenset()
+        self._buckets: dict[str, list[float]] = {}
+        """Ingest key -> [payload tokens, byte tokens, monotonic time of the last refill]."""
+        self._bucket_lock = threading.Lock()
         self.on_site_change: Callable[[str, bool], None] | None = None
         self.storage_error: str | None = None
         metrics.track_queue("ingress", lambda: float(self._ingress.qsize()))
@@ -410,6 +433,7 @@ class Engine:
 
     def _refresh_foreign_keys(self) -> None:
         self._foreign_keys = frozenset().union(*(r.foreign_keys for r in self._sites.values()))
+        self._ingest_keys = frozenset().union(*(r.ingest_keys for r in self._sites.values()))
 
     def accepts(self, key: str) -> bool:
         """Whether a payload on ``key`` is this instance's to ingest: False only for the
@@ -430,12 +454,45 @@ class Engine:
     # ------------------------------------------------------------ ingress
 
     def submit(self, channel: str, key: str, payload: bytes) -> None:
-        """Hand a raw payload on (called on Zenoh threads; never blocks)."""
+        """Hand a raw payload on (called on Zenoh threads; never blocks). A reads or odom
+        payload on a key of no loaded site's reader or robot is dropped without decoding,
+        and so is one over its key's rate (:meth:`_within_rate`)."""
         self.metrics.child(self.metrics.payloads_in, channel, "zenoh").inc()
+        if channel in wire.INGEST_CHANNELS:
+            if key not in self._ingest_keys:
+                self._drop(channel, _unknown_key_reason(key, self._sites), key)
+                return
+            if not self._within_rate(key, len(payload)):
+                self._drop(channel, wire.DropReason.RATE_LIMITED, f"{key} over its rate")
+                return
         try:
             self._ingress.put_nowait((channel, key, payload, time.monotonic()))
         except queue.Full:
             self._drop(channel, wire.DropReason.QUEUE_FULL, "ingress queue full")
+
+    def _within_rate(self, key: str, n_bytes: int) -> bool:
+        """Token buckets per key: ``ingest_key_rate_per_s`` payloads and
+        ``ingest_key_bytes_per_s`` bytes a second, bursts of two seconds' worth (the byte
+        burst at least one largest payload). Keys are only those of loaded sites."""
+        rate, byte_rate = self.settings.ingest_key_rate_per_s, self.settings.ingest_key_bytes_per_s
+        if rate <= 0 and byte_rate <= 0:
+            return True
+        burst = 2 * rate
+        byte_burst = max(2 * byte_rate, self.settings.max_payload_bytes)
+        now = time.monotonic()
+        with self._bucket_lock:
+            b = self._buckets.get(key)
+            if b is None:
+                b = self._buckets[key] = [burst, float(byte_burst), now]
+            dt = now - b[2]
+            b[0] = min(burst, b[0] + dt * rate)
+            b[1] = min(byte_burst, b[1] + dt * byte_rate)
+            b[2] = now
+            if (rate > 0 and b[0] < 1) or (byte_rate > 0 and b[1] < n_bytes):
+                return False
+            b[0] -= 1
+            b[1] -= n_bytes
+            return True
 
     def _drop(self, channel: str, reason: wire.DropReason, detail: str) -> None:
         self.metrics.child(self.metrics.dropped, channel, reason.value).inc()
@@ -787,6 +844,16 @@ class Engine:
                     self.store.prune_history(time.time() - s.history_retention_s)
                 except Exception as exc:
                     self._storage_failed("prune", exc)
+
+
+def _unknown_key_reason(key: str, sites: dict[str, SiteRuntime]) -> wire.DropReason:
+    """Why a reads/odom key names no loaded reader or robot."""
+    parts = key.split("/")
+    if len(parts) != 5:
+        return wire.DropReason.BAD_KEY
+    if parts[2] not in sites:
+        return wire.DropReason.UNKNOWN_SITE
+    return wire.DropReason.UNKNOWN_READER if parts[3] == "reads" else wire.DropReason.UNKNOWN_ROBOT
 
 
 def _clock(site: Site, msg: wire.ReadRound | wire.Odometry, wall: float) -> float:
