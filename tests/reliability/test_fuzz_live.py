@@ -27,6 +27,8 @@ from rfidloc.reliability.fuzz import Fuzzed, expected_units, fuzzed_payloads
 from rfidloc.reliability.procs import Service, metric_samples, metrics_by_label
 
 MAX_PAYLOAD = 20_000
+NO_KEY_LIMITS = {f"RFIDLOC_INGEST_KEY_{v}_PER_S": "0" for v in ("RATE", "BYTES", "MESSAGES")}
+"""The per-key ingest limits off: a burst of payloads on one key would be rate_limited."""
 PAYLOADS = int(os.environ.get("RFIDLOC_FUZZ_PAYLOADS", "1000"))
 VALID_EVERY = 10
 BOX = ("B0B0001", "B0B0002", "B0B0003")
@@ -46,7 +48,8 @@ def test_fuzzed_payloads_are_each_applied_or_counted_and_valid_traffic_goes_on(
         db=tmp_path / "db.sqlite3",
         log=tmp_path / "service.log",
         sites=[site_copy(tmp_path, "lab"), site_copy(tmp_path, "lab-valid")],
-        env={"RFIDLOC_MAX_PAYLOAD_BYTES": str(MAX_PAYLOAD), "RFIDLOC_SLOT_QUEUE_MAX": "100000"},
+        env={"RFIDLOC_MAX_PAYLOAD_BYTES": str(MAX_PAYLOAD), "RFIDLOC_SLOT_QUEUE_MAX": "100000"}
+        | NO_KEY_LIMITS,  # decoding and counting, not rate limits, are under test here
     )
     service_factory.append(svc)
     svc.start()

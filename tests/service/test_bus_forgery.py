@@ -6,6 +6,8 @@ publishing the real stream and the forgery.
 
 from __future__ import annotations
 
+import json
+import threading
 import time
 from pathlib import Path
 
@@ -76,7 +78,7 @@ def test_one_flooded_key_is_rate_limited_and_the_other_readers_go_on(
         db=tmp_path / "db.sqlite3",
         log=tmp_path / "server.log",
         sites=[LAB],
-        env={"RFIDLOC_INGEST_KEY_RATE_PER_S": str(rate)},
+        env={"RFIDLOC_INGEST_KEY_RATE_PER_S": str(rate), "RFIDLOC_INGEST_KEY_MESSAGES_PER_S": "0"},
     )
     srv.start()
     session = zenoh.open(
@@ -99,26 +101,118 @@ def test_one_flooded_key_is_rate_limited_and_the_other_readers_go_on(
                 pubs[1].put(big)
                 if i % (n_flood // n_real) == 0:
                     pubs[2].put(wire.encode(box_round(time.time())))
-            elapsed = time.monotonic() - start
 
             def dropped(reason: str) -> float:
                 return metric(http, "rfidloc_dropped_total", channel="reads", reason=reason)
 
-            wait_for(lambda: dropped("unknown_reader") >= n_flood, timeout=20)
-            allowed = 2 * rate + rate * elapsed  # the burst plus the refill
-            wait_for(lambda: dropped("rate_limited") >= n_flood - allowed - 1, timeout=20)
             wait_for(
                 lambda: (
                     metric(http, "rfidloc_payloads_received_total", channel="reads")
                     >= 2 * n_flood + n_real
-                )
+                ),
+                timeout=20,
             )
+            # everything arrived within `elapsed`: the burst plus at most that much refill
+            allowed = 2 * rate + rate * (time.monotonic() - start)
+            wait_for(lambda: dropped("unknown_reader") >= n_flood, timeout=20)
             time.sleep(0.5)
             assert dropped("rate_limited") <= n_flood - 2 * rate  # the burst went through
             received = metric(http, "rfidloc_rounds_received_total", site="lab")
             # fix0's rounds (1 each) all accepted, and at most the flood's allowance
             assert n_real <= received <= n_real + 50 * (allowed + 1)
             assert dropped("rate_limited") >= n_flood - allowed - 1
+    finally:
+        session.close()
+        srv.stop()
+
+
+def _flooded_phase(
+    session: zenoh.Session, http: httpx.Client, *, flood: bool, n_real: int = 150
+) -> dict[str, float]:
+    """``n_real`` rounds of lab's fixed reader, paced as a reader would publish them, while
+    (``flood``) another thread floods site lab2's hf0 key with fresh valid 50-round batches
+    as fast as Zenoh takes them. Returns lab's applied rounds a second (from the first real
+    publish until the last is applied) and the flood's payloads sent and rate-limited."""
+    stop, sent = threading.Event(), [0]
+    flooder = session.declare_publisher(
+        wire.reads_key("lab2", "hf0"), congestion_control=zenoh.CongestionControl.BLOCK
+    )
+    real = session.declare_publisher(
+        wire.reads_key("lab", "fix0"), congestion_control=zenoh.CongestionControl.BLOCK
+    )
+
+    def run_flood() -> None:
+        while not stop.is_set():
+            flooder.put(wire.encode([hf_round(time.time()) for _ in range(50)]))
+            sent[0] += 1
+
+    limited = {"channel": "reads", "reason": "rate_limited"}
+    flood_before = metric(http, "rfidloc_rounds_received_total", site="lab2")
+    phase_start = time.monotonic()
+    before = metric(http, "rfidloc_rounds_received_total", site="lab")
+    limited_before = metric(http, "rfidloc_dropped_total", **limited)
+    thread = threading.Thread(target=run_flood, daemon=True)
+    try:
+        if flood:
+            thread.start()
+            time.sleep(0.5)  # the flood is under way, past its key's burst
+        start = time.monotonic()
+        for _ in range(n_real):
+            real.put(wire.encode(box_round(time.time())))
+            time.sleep(0.01)
+        wait_for(
+            lambda: metric(http, "rfidloc_rounds_received_total", site="lab") >= before + n_real,
+            timeout=60,
+            interval=0.02,
+        )
+        elapsed = time.monotonic() - start
+    finally:
+        stop.set()
+        if flood:
+            thread.join(10)
+        flooder.undeclare()
+        real.undeclare()
+    time.sleep(0.3)  # the flood's last payloads are decoded
+    return {
+        "rounds_per_s": n_real / elapsed,
+        "phase_s": time.monotonic() - phase_start,
+        "flood_applied": metric(http, "rfidloc_rounds_received_total", site="lab2") - flood_before,
+        "flood_sent": sent[0],
+        "flood_rate_limited": metric(http, "rfidloc_dropped_total", **limited) - limited_before,
+    }
+
+
+def test_a_flooding_publisher_does_not_starve_another_keys_rounds(tmp_path: Path) -> None:
+    """Side by side on one service: lab's reader alone, then the same while a publisher
+    floods site lab2's hf0 key with valid batches. The real reader's applied rate under the
+    flood stays within a factor of two of its rate alone (figures printed, quoted in
+    docs/reliability.md); the flood gets no more than its key's rounds a second, the rest is
+    counted rate_limited."""
+    lab2 = tmp_path / "lab2.yaml"
+    lab2.write_text(LAB.read_text().replace("name: lab\n", "name: lab2\n", 1))
+    srv = Server(
+        db=tmp_path / "db.sqlite3",
+        log=tmp_path / "server.log",
+        sites=[LAB, lab2],
+        env={"RFIDLOC_MAX_PAYLOAD_BYTES": "200000"},
+    )
+    srv.start()
+    session = zenoh.open(
+        session_config(listen=[f"tcp/127.0.0.1:{free_port()}"], connect=[srv.zenoh_endpoint])
+    )
+    try:
+        wait_for(lambda: bool(list(session.info.peers_zid())))
+        time.sleep(0.3)
+        with httpx.Client(base_url=srv.url, headers=READ, timeout=10) as http:
+            alone = _flooded_phase(session, http, flood=False)
+            flooded = _flooded_phase(session, http, flood=True)
+        ratio = flooded["rounds_per_s"] / alone["rounds_per_s"]
+        print(json.dumps({"flood_side_by_side": {"alone": alone, "flooded": flooded,
+                                                 "ratio": round(ratio, 3)}}))  # fmt: skip
+        assert flooded["flood_rate_limited"] > 0, "the flood never reached its key's limit"
+        # lab2's hf0 got at most its key's burst and rate (the default 200 rounds a second)
+        assert 0 < flooded["flood_applied"] <= 2 * 200 + 200 * flooded["phase_s"]
+        assert ratio >= 0.5, (alone, flooded)
     finally:
         session.close()
         srv.stop()

@@ -57,11 +57,15 @@ def _hf(seq: int, t: float) -> bytes:
 
 
 def test_full_ingress_queue_drops_and_counts(tmp_path: Path) -> None:
-    engine, store, metrics, _ = _engine(tmp_path, ingress_max=2)
+    """A key holds at most a tenth of the ingress queue; payloads past it are counted."""
+    engine, store, metrics, _ = _engine(tmp_path, ingress_max=20)
     try:  # not started: nothing drains the queue
+        engine.put_site(load_site(LAB), persist=False)
         for seq in range(5):
             engine.submit("reads", wire.reads_key("lab", "hf0"), _hf(seq, time.time()))
         assert _dropped(metrics, "queue_full") == 3
+        engine.submit("reads", wire.reads_key("lab", "fix0"), _hf(0, time.time()))
+        assert _dropped(metrics, "queue_full") == 3, "another key still has its share"
     finally:
         store.close()
 

@@ -46,6 +46,7 @@ from rfidloc.estimation import (
     resolve_site,
 )
 from rfidloc.service import sharding
+from rfidloc.service.fairq import FairQueue
 from rfidloc.service.metrics import Metrics, RateLimitedLog
 from rfidloc.service.publication import PoseDoc, PoseListener, Publication
 from rfidloc.service.storage import Store
@@ -69,7 +70,12 @@ class EngineSettings(BaseModel):
 
     model_config = ConfigDict(extra="forbid")
 
-    ingress_max: int = Field(10_000, ge=1, description="payloads waiting to be decoded")
+    ingress_max: int = Field(
+        10_000,
+        ge=1,
+        description="payloads waiting to be decoded, a tenth of them at most from one key "
+        "(keys are served in turn)",
+    )
     slot_queue_max: int = Field(1_000, ge=1, description="jobs waiting per estimator")
     slot_queue_age_s: float = Field(
         2.0, ge=0, description="queued work older than this is shed, counted (0: off)"
@@ -82,16 +88,24 @@ class EngineSettings(BaseModel):
     from the tags it detects (eq. 4), as after a kidnapping."""
     workers: int = Field(2, ge=1, le=64, description="estimator worker threads")
     ingest_key_rate_per_s: float = Field(
-        1000.0,
+        200.0,
         ge=0,
         description="Zenoh payloads a second per reads/odom key, bursts of twice that; the "
         "excess is dropped before decoding, counted rate_limited (0: off)",
     )
     ingest_key_bytes_per_s: int = Field(
-        4 * 1024 * 1024,
+        1024 * 1024,
         ge=0,
         description="Zenoh payload bytes a second per reads/odom key, bursts of twice that (at "
-        "least max_payload_bytes); the excess is dropped, counted rate_limited (0: off)",
+        "least max_payload_bytes); the excess is dropped before decoding, counted "
+        "rate_limited (0: off)",
+    )
+    ingest_key_messages_per_s: float = Field(
+        200.0,
+        ge=0,
+        description="rounds or odometry messages a second per reads/odom key (a batch counts "
+        "each), bursts of twice that; the excess is dropped after decoding, each counted "
+        "rate_limited (0: off). Sites with clock: replay are not limited",
     )
     max_payload_bytes: int = Field(wire.DEFAULT_MAX_PAYLOAD_BYTES, ge=1)
     max_age_s: float = Field(60.0, ge=0, description="older rounds are stale (0: off)")
@@ -168,6 +182,9 @@ class SiteRuntime:
     antenna_slots: dict[tuple[str, int], list[Slot]] = field(default_factory=dict)
     ingest_keys: frozenset[str] = frozenset()
     """The reads keys of its readers and odom keys of its robots (others: not decoded)."""
+    limited_keys: frozenset[str] = frozenset()
+    """Those of :attr:`ingest_keys` under the per-key ingest limits (all, but for a site
+    loaded to replay a log as fast as it can be published: none)."""
     robot_slots: dict[str, list[Slot]] = field(default_factory=dict)
     needs_power: set[tuple[str, int]] = field(default_factory=set)
 
@@ -192,6 +209,8 @@ class SiteRuntime:
             [wire.reads_key(name, r.id) for r in self.site.readers]
             + [wire.odom_key(name, r.id) for r in self.site.robots]
         )
+        if self.site.clock == "wall":
+            self.limited_keys = self.ingest_keys
 
     def slots_of(self, entity_id: str, kind: str | None = None) -> list[Slot]:
         """This instance's slots of ``entity_id`` (a robot, object or ``robot/tags/EPC``)
@@ -240,8 +259,8 @@ class Engine:
             self.publication.set_publisher(publish)
         self._sites: dict[str, SiteRuntime] = {}
         self._sites_lock = threading.RLock()
-        self._ingress: queue.Queue[tuple[str, str, bytes, float] | None] = queue.Queue(
-            settings.ingress_max
+        self._ingress: FairQueue[tuple[str, str, bytes, float]] = FairQueue(
+            settings.ingress_max, max(1, settings.ingress_max // 10)
         )
         self._ready: queue.Queue[Slot | None] = queue.Queue()
         self._guard = wire.OrderGuard(
@@ -260,9 +279,7 @@ class Engine:
         self._count_lock = threading.Lock()
         self._foreign_keys: frozenset[str] = frozenset()
         self._ingest_keys: frozenset[str] = frozenset()
-        self._buckets: dict[str, list[float]] = {}
-        """Ingest key -> [payload tokens, byte tokens, monotonic time of the last refill]."""
-        self._bucket_lock = threading.Lock()
+        self._limits = _KeyLimits(settings)
         self.on_site_change: Callable[[str, bool], None] | None = None
         self.storage_error: str | None = None
         metrics.track_queue("ingress", lambda: float(self._ingress.qsize()))
@@ -319,7 +336,7 @@ class Engine:
         if self._threads:
             self.drain(timeout=5.0)
         self._stop.set()
-        self._ingress.put(None)
+        self._ingress.put_stop()
         for _ in range(self.settings.workers):
             self._ready.put(None)
         for th in self._threads:
@@ -434,6 +451,7 @@ class Engine:
     def _refresh_foreign_keys(self) -> None:
         self._foreign_keys = frozenset().union(*(r.foreign_keys for r in self._sites.values()))
         self._ingest_keys = frozenset().union(*(r.ingest_keys for r in self._sites.values()))
+        self._limits.keep(frozenset().union(*(r.limited_keys for r in self._sites.values())))
 
     def accepts(self, key: str) -> bool:
         """Whether a payload on ``key`` is this instance's to ingest: False only for the
@@ -456,43 +474,19 @@ class Engine:
     def submit(self, channel: str, key: str, payload: bytes) -> None:
         """Hand a raw payload on (called on Zenoh threads; never blocks). A reads or odom
         payload on a key of no loaded site's reader or robot is dropped without decoding,
-        and so is one over its key's rate (:meth:`_within_rate`)."""
+        and so is one over its key's payload or byte rate (:class:`_KeyLimits`)."""
         self.metrics.child(self.metrics.payloads_in, channel, "zenoh").inc()
         if channel in wire.INGEST_CHANNELS:
             if key not in self._ingest_keys:
                 self._drop(channel, _unknown_key_reason(key, self._sites), key)
                 return
-            if not self._within_rate(key, len(payload)):
+            if not self._limits.take(key, payloads=1, n_bytes=len(payload)):
                 self._drop(channel, wire.DropReason.RATE_LIMITED, f"{key} over its rate")
                 return
         try:
-            self._ingress.put_nowait((channel, key, payload, time.monotonic()))
+            self._ingress.put_nowait(key, (channel, key, payload, time.monotonic()))
         except queue.Full:
             self._drop(channel, wire.DropReason.QUEUE_FULL, "ingress queue full")
-
-    def _within_rate(self, key: str, n_bytes: int) -> bool:
-        """Token buckets per key: ``ingest_key_rate_per_s`` payloads and
-        ``ingest_key_bytes_per_s`` bytes a second, bursts of two seconds' worth (the byte
-        burst at least one largest payload). Keys are only those of loaded sites."""
-        rate, byte_rate = self.settings.ingest_key_rate_per_s, self.settings.ingest_key_bytes_per_s
-        if rate <= 0 and byte_rate <= 0:
-            return True
-        burst = 2 * rate
-        byte_burst = max(2 * byte_rate, self.settings.max_payload_bytes)
-        now = time.monotonic()
-        with self._bucket_lock:
-            b = self._buckets.get(key)
-            if b is None:
-                b = self._buckets[key] = [burst, float(byte_burst), now]
-            dt = now - b[2]
-            b[0] = min(burst, b[0] + dt * rate)
-            b[1] = min(byte_burst, b[1] + dt * byte_rate)
-            b[2] = now
-            if (rate > 0 and b[0] < 1) or (byte_rate > 0 and b[1] < n_bytes):
-                return False
-            b[0] -= 1
-            b[1] -= n_bytes
-            return True
 
     def _drop(self, channel: str, reason: wire.DropReason, detail: str) -> None:
         self.metrics.child(self.metrics.dropped, channel, reason.value).inc()
@@ -600,6 +594,10 @@ class Engine:
                         wire.DropReason.INVALID_FIELD,
                         f"tx_power_dbm: required for the UHF sweeps of reader {rnd.reader_id}",
                     )
+                if not self._limits.take(wire.reads_key(site.name, rnd.reader_id), messages=1):
+                    raise wire.WireError(
+                        wire.DropReason.RATE_LIMITED, f"reader {rnd.reader_id} over its rate"
+                    )
                 at = _clock(site, rnd, now)
                 self._check_order(
                     site.name, f"{site.name}/reader/{rnd.reader_id}", rnd.seq, rnd.t, at
@@ -635,6 +633,10 @@ class Engine:
                     raise wire.WireError(
                         wire.DropReason.OTHER_INSTANCE,
                         f"robot {msg.robot_id}: another instance runs its estimators",
+                    )
+                if not self._limits.take(wire.odom_key(site.name, msg.robot_id), messages=1):
+                    raise wire.WireError(
+                        wire.DropReason.RATE_LIMITED, f"robot {msg.robot_id} over its rate"
                     )
                 at = _clock(site, msg, now)
                 self._check_order(site.name, f"{site.name}/odom/{msg.robot_id}", msg.seq, msg.t, at)
@@ -844,6 +846,55 @@ class Engine:
                     self.store.prune_history(time.time() - s.history_retention_s)
                 except Exception as exc:
                     self._storage_failed("prune", exc)
+
+
+class _KeyLimits:
+    """Token buckets per ingest key: payloads, bytes and messages a second
+    (``ingest_key_*_per_s``), each with a burst of two seconds' worth (the byte burst at
+    least one largest payload). Only the keys :meth:`keep` names are limited."""
+
+    def __init__(self, settings: EngineSettings) -> None:
+        self._rates = (
+            settings.ingest_key_rate_per_s,
+            float(settings.ingest_key_bytes_per_s),
+            settings.ingest_key_messages_per_s,
+        )
+        self._bursts = (
+            2 * self._rates[0],
+            max(2 * self._rates[1], float(settings.max_payload_bytes)),
+            2 * self._rates[2],
+        )
+        self._keys: frozenset[str] = frozenset()
+        self._buckets: dict[str, tuple[list[float], float]] = {}
+        """key -> (tokens per dimension, monotonic time of the last refill)"""
+        self._lock = threading.Lock()
+
+    def keep(self, keys: frozenset[str]) -> None:
+        """Limit these keys from now on (a removed site's buckets go)."""
+        with self._lock:
+            self._keys = keys
+            self._buckets = {k: b for k, b in self._buckets.items() if k in keys}
+
+    def take(self, key: str, *, payloads: int = 0, n_bytes: int = 0, messages: int = 0) -> bool:
+        """Whether ``key`` may have this much now (then it is taken from its buckets)."""
+        if key not in self._keys:
+            return True
+        want = (payloads, n_bytes, messages)
+        now = time.monotonic()
+        with self._lock:
+            tokens, last = self._buckets.get(key, (list(self._bursts), now))
+            tokens = [
+                min(burst, tok + (now - last) * rate)
+                for tok, rate, burst in zip(tokens, self._rates, self._bursts, strict=True)
+            ]
+            ok = all(
+                rate <= 0 or tok >= w
+                for tok, rate, w in zip(tokens, self._rates, want, strict=True)
+            )
+            if ok:
+                tokens = [tok - w for tok, w in zip(tokens, want, strict=True)]
+            self._buckets[key] = (tokens, now)
+            return ok
 
 
 def _unknown_key_reason(key: str, sites: dict[str, SiteRuntime]) -> wire.DropReason:

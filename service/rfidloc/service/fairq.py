@@ -1,0 +1,73 @@
+"""A bounded queue served round-robin by key: one key's backlog never delays another's.
+
+The ingress of :class:`rfidloc.service.engine.Engine` (one key per Zenoh key): a publisher
+flooding its key fills that key's share (``per_key_max``) and waits its turn like the
+others, so another key's payload waits at most one payload of every busy key.
+"""
+
+from __future__ import annotations
+
+import queue
+import threading
+from collections import deque
+from typing import Generic, TypeVar
+
+_T = TypeVar("_T")
+
+
+class FairQueue(Generic[_T]):
+    """FIFO per key, keys served in turn; ``put_nowait`` raises :class:`queue.Full` when
+    the key holds ``per_key_max`` items or all keys ``maxsize``. ``get`` returns None once
+    :meth:`put_stop` was called and the items before it are served."""
+
+    def __init__(self, maxsize: int, per_key_max: int) -> None:
+        self._maxsize, self._per_key_max = maxsize, per_key_max
+        self._items: dict[str, deque[_T]] = {}
+        self._turns: deque[str] = deque()  # keys with items, in serving order
+        self._size = 0
+        self._stopped = False
+        self._cond = threading.Condition()
+        self.unfinished_tasks = 0
+
+    def qsize(self) -> int:
+        return self._size
+
+    def put_nowait(self, key: str, item: _T) -> None:
+        with self._cond:
+            q = self._items.get(key)
+            if self._size >= self._maxsize or (q is not None and len(q) >= self._per_key_max):
+                raise queue.Full
+            if q is None:
+                q = self._items[key] = deque()
+                self._turns.append(key)
+            q.append(item)
+            self._size += 1
+            self.unfinished_tasks += 1
+            self._cond.notify()
+
+    def put_stop(self) -> None:
+        """Make ``get`` return None once it has served everything queued."""
+        with self._cond:
+            self._stopped = True
+            self.unfinished_tasks += 1
+            self._cond.notify_all()
+
+    def get(self) -> _T | None:
+        with self._cond:
+            while not self._turns and not self._stopped:
+                self._cond.wait()
+            if not self._turns:
+                return None
+            key = self._turns.popleft()
+            q = self._items[key]
+            item = q.popleft()
+            if q:
+                self._turns.append(key)
+            else:
+                del self._items[key]
+            self._size -= 1
+            return item
+
+    def task_done(self) -> None:
+        with self._cond:
+            self.unfinished_tasks -= 1
