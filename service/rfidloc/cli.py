@@ -215,6 +215,27 @@ def cmd_openapi(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_zenoh_acl(args: argparse.Namespace) -> int:
+    from rfidloc.sites import load_site
+    from rfidloc.zenoh_acl import identities, router_config
+
+    try:
+        sites = [load_site(p) for p in args.site]
+        conf = router_config(args.template, sites, keep_role_publishers=args.keep_role_publishers)
+    except (OSError, ValueError) as exc:
+        print(f"rfidloc zenoh-acl: {exc}", file=sys.stderr)
+        return 2
+    text = json.dumps(conf, indent=2) + "\n"
+    if args.output == "-":
+        sys.stdout.write(text)
+    else:
+        Path(args.output).write_text(text, encoding="utf-8")
+        _progress(f"wrote {args.output}")
+    for user, keys in identities(sites).items():
+        _progress(f"  {user}: {' '.join(keys)}")
+    return 0
+
+
 def cmd_bench(args: argparse.Namespace) -> int:
     from rfidloc.bench import runner
 
@@ -711,6 +732,19 @@ def build_parser() -> argparse.ArgumentParser:
     oa = sub.add_parser("openapi", help="write the service's OpenAPI document (YAML)")
     oa.add_argument("-o", "--output", default="openapi.yaml", help="path, or - for stdout")
     oa.set_defaults(func=cmd_openapi)
+
+    za = sub.add_parser(
+        "zenoh-acl", help="a router config with one Zenoh user per reader and robot of the sites"
+    )
+    za.add_argument("site", nargs="+", help="site YAML files")
+    za.add_argument("--template", required=True, help="router JSON5 to start from")
+    za.add_argument("-o", "--output", default="-", help="path, or - for stdout (default)")
+    za.add_argument(
+        "--keep-role-publishers",
+        action="store_true",
+        help="keep the template's users that may publish every input (a demo's emulator)",
+    )
+    za.set_defaults(func=cmd_zenoh_acl)
 
     be = sub.add_parser("bench", help="benchmarks: estimators vs baselines, service under load")
     be.add_argument("suite", choices=["estimators", "service", "all"])
