@@ -231,8 +231,9 @@ def cmd_zenoh_acl(args: argparse.Namespace) -> int:
     else:
         Path(args.output).write_text(text, encoding="utf-8")
         _progress(f"wrote {args.output}")
+    listing = sys.stderr if args.output == "-" else sys.stdout  # never mixed with the config
     for user, keys in identities(sites).items():
-        _progress(f"  {user}: {' '.join(keys)}")
+        print(f"{user}: {' '.join(keys)}", file=listing)
     return 0
 
 
