@@ -36,13 +36,15 @@ def scenario_service(
 ) -> ServeProcess:
     """``rfidloc serve`` (not started) with the scenario's site, its database in ``workdir``,
     its output in ``log`` (None: this process's); ``accept_any_time`` turns the freshness
-    checks off (needed when emulators run faster than real time)."""
+    checks and the per-key ingest limits off (needed when emulators run faster than real
+    time: they publish ``speed`` times a real reader's rate)."""
     site_path = workdir / f"{scenario.site.name}.site.yaml"
     site_path.write_text(site_yaml(scenario), encoding="utf-8")
     # the scenario's emulators publish truth: the dashboard draws it as ghosts
     env = {"RFIDLOC_SEED": str(seed), "RFIDLOC_WS_TRUTH": "true"}
     if accept_any_time:
         env |= {"RFIDLOC_MAX_FUTURE_S": "0", "RFIDLOC_MAX_AGE_S": "0"}
+        env |= {f"RFIDLOC_INGEST_KEY_{v}_PER_S": "0" for v in ("RATE", "BYTES", "MESSAGES")}
     return ServeProcess(
         db=workdir / "rfidloc.sqlite3",
         sites=[site_path],

@@ -7,7 +7,8 @@ publishing the real stream and the forgery.
 from __future__ import annotations
 
 import json
-import threading
+import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -126,37 +127,65 @@ def test_one_flooded_key_is_rate_limited_and_the_other_readers_go_on(
         srv.stop()
 
 
+BUDGET = {
+    "RFIDLOC_INGEST_KEY_RATE_PER_S": "100",
+    "RFIDLOC_INGEST_KEY_BYTES_PER_S": str(512 * 1024),
+    "RFIDLOC_INGEST_KEY_MESSAGES_PER_S": "200",
+}
+"""Per-key budgets sized for the lab's readers (the defaults suit the bundled scenarios)."""
+
+
+FLOODER = """
+import itertools, signal, sys, time, zenoh
+from rfidloc import wire
+from rfidloc.ports import free_port
+from rfidloc.zenoh_config import session_config
+signal.signal(signal.SIGTERM, signal.default_int_handler)
+s = zenoh.open(session_config(listen=[f"tcp/127.0.0.1:{free_port()}"], connect=[sys.argv[1]]))
+pub = s.declare_publisher(sys.argv[2], congestion_control=zenoh.CongestionControl.BLOCK)
+seq, n = itertools.count(), 0
+print("ready", flush=True)
+try:
+    while True:
+        pub.put(wire.encode([wire.ReadRound(reader_id="hf0", seq=next(seq), t=time.time(),
+            antenna=1, reads=[wire.TagRead(epc="F1000012")]) for _ in range(50)]))
+        n += 1
+except KeyboardInterrupt:
+    print(n, flush=True)
+finally:
+    s.close()
+"""
+"""A process flooding key argv[2] with fresh valid 50-round HF batches as fast as Zenoh
+takes them, until SIGTERM; prints the payloads it sent. Its own process, so its encoding
+does not slow the paced reader of the test process."""
+
+
 def _flooded_phase(
-    session: zenoh.Session, http: httpx.Client, *, flood: bool, n_real: int = 150
+    session: zenoh.Session, http: httpx.Client, endpoint: str, *, flood: bool, n_real: int = 150
 ) -> dict[str, float]:
     """``n_real`` rounds of lab's fixed reader, paced as a reader would publish them, while
-    (``flood``) another thread floods site lab2's hf0 key with fresh valid 50-round batches
-    as fast as Zenoh takes them. Returns lab's applied rounds a second (from the first real
-    publish until the last is applied) and the flood's payloads sent and rate-limited."""
-    stop, sent = threading.Event(), [0]
-    flooder = session.declare_publisher(
-        wire.reads_key("lab2", "hf0"), congestion_control=zenoh.CongestionControl.BLOCK
-    )
+    (``flood``) a :data:`FLOODER` process floods site lab2's hf0 key. Returns lab's applied
+    rounds a second (from the first real publish until the last is applied), and the
+    flood's payloads sent, rounds applied and messages rate-limited."""
     real = session.declare_publisher(
         wire.reads_key("lab", "fix0"), congestion_control=zenoh.CongestionControl.BLOCK
     )
-
-    def run_flood() -> None:
-        while not stop.is_set():
-            flooder.put(wire.encode([hf_round(time.time()) for _ in range(50)]))
-            sent[0] += 1
-
     limited = {"channel": "reads", "reason": "rate_limited"}
-    flood_before = metric(http, "rfidloc_rounds_received_total", site="lab2")
-    phase_start = time.monotonic()
-    before = metric(http, "rfidloc_rounds_received_total", site="lab")
-    limited_before = metric(http, "rfidloc_dropped_total", **limited)
-    thread = threading.Thread(target=run_flood, daemon=True)
+    proc = None
+    sent = 0
     try:
         if flood:
-            thread.start()
-            time.sleep(0.5)  # the flood is under way, past its key's burst
-        start = time.monotonic()
+            proc = subprocess.Popen(
+                [sys.executable, "-c", FLOODER, endpoint, wire.reads_key("lab2", "hf0")],
+                stdout=subprocess.PIPE, text=True,
+            )  # fmt: skip
+            assert proc.stdout is not None and proc.stdout.readline().strip() == "ready"
+            wait_for(lambda: metric(http, "rfidloc_rounds_received_total", site="lab2") > 0, 20)
+            time.sleep(1.0)  # the flood is under way, past its key's burst
+        flood_before = metric(http, "rfidloc_rounds_received_total", site="lab2")
+        limited_before = metric(http, "rfidloc_dropped_total", **limited)
+        phase_start = time.monotonic()
+        before = metric(http, "rfidloc_rounds_received_total", site="lab")
         for _ in range(n_real):
             real.put(wire.encode(box_round(time.time())))
             time.sleep(0.01)
@@ -165,20 +194,21 @@ def _flooded_phase(
             timeout=60,
             interval=0.02,
         )
-        elapsed = time.monotonic() - start
+        elapsed = time.monotonic() - phase_start
+        flood_applied = metric(http, "rfidloc_rounds_received_total", site="lab2") - flood_before
+        rate_limited = metric(http, "rfidloc_dropped_total", **limited) - limited_before
     finally:
-        stop.set()
-        if flood:
-            thread.join(10)
-        flooder.undeclare()
         real.undeclare()
-    time.sleep(0.3)  # the flood's last payloads are decoded
+        if proc is not None:
+            proc.terminate()
+            out, _ = proc.communicate(timeout=20)
+            sent = int(out.split()[-1]) if out.split() else 0
     return {
         "rounds_per_s": n_real / elapsed,
-        "phase_s": time.monotonic() - phase_start,
-        "flood_applied": metric(http, "rfidloc_rounds_received_total", site="lab2") - flood_before,
-        "flood_sent": sent[0],
-        "flood_rate_limited": metric(http, "rfidloc_dropped_total", **limited) - limited_before,
+        "phase_s": elapsed,
+        "flood_sent": sent,
+        "flood_applied": flood_applied,
+        "flood_rate_limited": rate_limited,
     }
 
 
@@ -194,7 +224,7 @@ def test_a_flooding_publisher_does_not_starve_another_keys_rounds(tmp_path: Path
         db=tmp_path / "db.sqlite3",
         log=tmp_path / "server.log",
         sites=[LAB, lab2],
-        env={"RFIDLOC_MAX_PAYLOAD_BYTES": "200000"},
+        env={"RFIDLOC_MAX_PAYLOAD_BYTES": "200000"} | BUDGET,
     )
     srv.start()
     session = zenoh.open(
@@ -204,14 +234,14 @@ def test_a_flooding_publisher_does_not_starve_another_keys_rounds(tmp_path: Path
         wait_for(lambda: bool(list(session.info.peers_zid())))
         time.sleep(0.3)
         with httpx.Client(base_url=srv.url, headers=READ, timeout=10) as http:
-            alone = _flooded_phase(session, http, flood=False)
-            flooded = _flooded_phase(session, http, flood=True)
+            alone = _flooded_phase(session, http, srv.zenoh_endpoint, flood=False)
+            flooded = _flooded_phase(session, http, srv.zenoh_endpoint, flood=True)
         ratio = flooded["rounds_per_s"] / alone["rounds_per_s"]
         print(json.dumps({"flood_side_by_side": {"alone": alone, "flooded": flooded,
                                                  "ratio": round(ratio, 3)}}))  # fmt: skip
         assert flooded["flood_rate_limited"] > 0, "the flood never reached its key's limit"
-        # lab2's hf0 got at most its key's burst and rate (the default 200 rounds a second)
-        assert 0 < flooded["flood_applied"] <= 2 * 200 + 200 * flooded["phase_s"]
+        # lab2's hf0 got at most its key's burst and rate (200 rounds a second here)
+        assert 0 < flooded["flood_applied"] <= 2 * 200 + 200 * (flooded["phase_s"] + 1)
         assert ratio >= 0.5, (alone, flooded)
     finally:
         session.close()

@@ -88,20 +88,20 @@ class EngineSettings(BaseModel):
     from the tags it detects (eq. 4), as after a kidnapping."""
     workers: int = Field(2, ge=1, le=64, description="estimator worker threads")
     ingest_key_rate_per_s: float = Field(
-        200.0,
+        500.0,
         ge=0,
         description="Zenoh payloads a second per reads/odom key, bursts of twice that; the "
         "excess is dropped before decoding, counted rate_limited (0: off)",
     )
     ingest_key_bytes_per_s: int = Field(
-        1024 * 1024,
+        2 * 1024 * 1024,
         ge=0,
         description="Zenoh payload bytes a second per reads/odom key, bursts of twice that (at "
         "least max_payload_bytes); the excess is dropped before decoding, counted "
         "rate_limited (0: off)",
     )
     ingest_key_messages_per_s: float = Field(
-        200.0,
+        5000.0,
         ge=0,
         description="rounds or odometry messages a second per reads/odom key (a batch counts "
         "each), bursts of twice that; the excess is dropped after decoding, each counted "
@@ -851,7 +851,10 @@ class Engine:
 class _KeyLimits:
     """Token buckets per ingest key: payloads, bytes and messages a second
     (``ingest_key_*_per_s``), each with a burst of two seconds' worth (the byte burst at
-    least one largest payload). Only the keys :meth:`keep` names are limited."""
+    least one largest payload). Only the keys :meth:`keep` names are limited. The defaults
+    are about 10x the busiest key of the bundled scenarios at real time (warehouse-demo's
+    swept UHF reader: 10 payloads, 86 KB and 545 rounds a second; its HF readers 20 payloads
+    a second)."""
 
     def __init__(self, settings: EngineSettings) -> None:
         self._rates = (
