@@ -18,6 +18,7 @@ from __future__ import annotations
 import functools
 import re
 import string
+import weakref
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -475,14 +476,24 @@ class Lattice(_Strict):
     def tags(self) -> list[FloorTag]:
         """The generated tags, x fastest in space (each EPC numbered as ``order`` says).
 
-        Memoised per lattice value (a site's estimators ask for the same lattice many
-        times; regenerating a few thousand validated tags each time dominated site loading).
+        Memoised per lattice object (a site's estimators ask for the same lattice many
+        times; regenerating a few thousand validated tags each time dominated site loading)
+        and freed with it, so a deleted site's tags go with its document.
         """
-        key = (self.origin_x, self.origin_y, self.nx, self.ny, self.pitch_m, self.z)
-        return list(_lattice_tags(*key, self._template, self.order, self.first_index))
+        tags = _LATTICE_TAGS.get(id(self))
+        if tags is None:
+            key = (self.origin_x, self.origin_y, self.nx, self.ny, self.pitch_m, self.z)
+            tags = _lattice_tags(*key, self._template, self.order, self.first_index)
+            _LATTICE_TAGS[id(self)] = tags
+            weakref.finalize(self, _LATTICE_TAGS.pop, id(self), None)
+        return list(tags)
 
 
-@functools.lru_cache(maxsize=16)
+_LATTICE_TAGS: dict[int, tuple[FloorTag, ...]] = {}
+"""id of a live :class:`Lattice` -> its generated tags (dropped when the lattice is
+collected; not a field, so equal documents stay equal)."""
+
+
 def _lattice_tags(
     origin_x: float,
     origin_y: float,
@@ -526,6 +537,10 @@ class FloorMap(_Strict):
         if lattice is not None and (twice := next(filter(lattice.contains_epc, epcs), None)):
             raise ValueError(f"tags: EPC {twice} is also one of the lattice's")
         return self
+
+    def tag_heights(self) -> set[float]:
+        """The heights of its tags, without generating the lattice's."""
+        return {t.z for t in self.tags} | ({self.lattice.z} if self.lattice else set())
 
     def all_tags(self) -> list[FloorTag]:
         """Explicit tags followed by the lattice's."""

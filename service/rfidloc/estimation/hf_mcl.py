@@ -86,7 +86,7 @@ class HfMclPlugin(EstimatorPlugin[HfMclConfig]):
             derived["reader_height_m"] = heights.pop()
         fmap = site.floor_map(robot.floor_map)
         assert fmap is not None
-        zs = {t.z for t in fmap.all_tags()}
+        zs = fmap.tag_heights()  # not all_tags(): the site's budget is checked before that
         if len(zs) == 1:
             derived["tag_height_m"] = zs.pop()
         return derived | dict(robot.motion_noise)

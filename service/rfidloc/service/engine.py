@@ -50,6 +50,7 @@ from rfidloc.service.fairq import FairQueue
 from rfidloc.service.metrics import Metrics, RateLimitedLog
 from rfidloc.service.publication import PoseDoc, PoseListener, Publication
 from rfidloc.service.storage import Store
+from rfidloc.site_budget import check_budget
 from rfidloc.sites import Site
 
 log = logging.getLogger(__name__)
@@ -87,6 +88,13 @@ class EngineSettings(BaseModel):
     overloaded robot's backlog grows by its odometry rate for ever): the MCL then relocalises
     from the tags it detects (eq. 4), as after a kidnapping."""
     workers: int = Field(2, ge=1, le=64, description="estimator worker threads")
+    site_max_bytes: int = Field(
+        2 * 1024**3,
+        ge=0,
+        description="estimated memory one site may take (its floor and object tags, its "
+        "estimators' particles; rfidloc.site_budget); a larger site document is refused "
+        "naming its largest field (0: off)",
+    )
     ingest_key_rate_per_s: float = Field(
         500.0,
         ge=0,
@@ -368,6 +376,7 @@ class Engine:
         estimator's config does not validate.
         """
         resolved = resolve_site(site)
+        check_budget(site, resolved, self.settings.site_max_bytes)
         share = sharding.share(site, resolved, self.settings.shard_readers)
         feeders = build_feeders(share.specs, seed=self.settings.seed, resources=self._resources)
         slots = {
