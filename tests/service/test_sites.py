@@ -178,13 +178,13 @@ def test_floor_map_validation_checks_epcs_without_generating_the_lattice() -> No
     from rfidloc import sites
     from rfidloc.sites import FloorMap
 
-    before = sites._lattice_tags.cache_info()
+    before = len(sites._LATTICE_TAGS)
     lattice = {"nx": 1000, "ny": 1000, "spacing_m": 0.1, "epc_prefix": "f1"}
-    FloorMap.model_validate(
+    fm = FloorMap.model_validate(
         {"id": "f", "lattice": lattice, "tags": [{"epc": "F1FFFFF", "x": 0, "y": 0}]}
     )
-    after = sites._lattice_tags.cache_info()
-    assert (after.hits, after.misses) == (before.hits, before.misses)
+    assert len(sites._LATTICE_TAGS) == before, "validating generated the lattice"
+    del fm
     with pytest.raises(ValidationError, match="tags: EPC F1F423F is also one of the lattice's"):
         FloorMap.model_validate(
             {"id": "f", "lattice": lattice, "tags": [{"epc": "f1f423f", "x": 0, "y": 0}]}
@@ -255,12 +255,13 @@ def test_a_pattern_lattice_is_checked_without_generating_it() -> None:
     from rfidloc import sites
     from rfidloc.sites import FloorMap
 
-    before = sites._lattice_tags.cache_info()
+    before = len(sites._LATTICE_TAGS)
     lattice = {"nx": 1000, "ny": 1000, "spacing_m": 0.1, "epc_pattern": "F1{i:03d}{j:03d}"}
-    FloorMap.model_validate(
+    fm = FloorMap.model_validate(
         {"id": "f", "lattice": lattice, "tags": [{"epc": "F1999A00", "x": 0, "y": 0}]}
     )
-    assert sites._lattice_tags.cache_info()[:2] == before[:2]
+    assert len(sites._LATTICE_TAGS) == before, "validating generated the lattice"
+    del fm
     with pytest.raises(ValidationError, match="tags: EPC F1999000 is also one of the lattice's"):
         FloorMap.model_validate(
             {"id": "f", "lattice": lattice, "tags": [{"epc": "F1999000", "x": 0, "y": 0}]}
