@@ -127,6 +127,7 @@ def _serve(args: argparse.Namespace, stop: StopSignals) -> int:
         return 2
     from rfidloc.estimation import resolve_site
     from rfidloc.service.api.sites import floor_discs
+    from rfidloc.site_budget import check_budget
     from rfidloc.sites import load_site
     from rfidloc.yamldoc import DocumentError
 
@@ -134,6 +135,7 @@ def _serve(args: argparse.Namespace, stop: StopSignals) -> int:
         try:
             site = load_site(path)
             resolved = resolve_site(site)
+            check_budget(site, resolved, settings.site_max_bytes)
         except DocumentError as exc:  # names the file, and the line or the field
             print(f"rfidloc serve: {exc}", file=sys.stderr)
             return 2

@@ -67,8 +67,13 @@ def check_budget(site: Site, resolved: Sequence[ResolvedSpec], max_bytes: int) -
     if max_bytes > 0 and total > max_bytes:
         top = costs[0]
         raise ValueError(
-            f"{top.field}: the site is estimated at {total / 2**20:,.0f} MiB, over the "
-            f"budget of {max_bytes / 2**20:,.0f} MiB (RFIDLOC_SITE_MAX_BYTES); the largest "
-            f"part is {top.field} ({top.what}, {top.n_bytes / 2**20:,.0f} MiB)"
+            f"{top.field}: the site is estimated at {_size(total)}, over the budget of "
+            f"{_size(max_bytes)} (RFIDLOC_SITE_MAX_BYTES); the largest part is {top.field} "
+            f"({top.what}, {_size(top.n_bytes)})"
         )
     return total
+
+
+def _size(n: int) -> str:
+    """``n`` bytes in MiB, or KiB below 1 MiB."""
+    return f"{n / 2**20:,.0f} MiB" if n >= 2**20 else f"{n / 2**10:,.1f} KiB"

@@ -89,3 +89,20 @@ def test_an_over_budget_put_is_a_422_naming_the_field(tmp_path: Path) -> None:
             assert http.put("/api/v1/sites/lab", json=_lab_doc()).status_code in (200, 201)
     finally:
         srv.stop()
+
+
+def test_a_start_up_site_file_over_budget_stops_serve_with_one_line(tmp_path: Path) -> None:
+    import os
+    import subprocess
+    import sys
+
+    env = os.environ | {"RFIDLOC_SITE_MAX_BYTES": "1000"}
+    out = subprocess.run(
+        [sys.executable, "-m", "rfidloc.cli", "serve", "--site", str(LAB), "--port", "0",
+         "--db", str(tmp_path / "db.sqlite3")],
+        capture_output=True, text=True, timeout=60, env=env,
+    )  # fmt: skip
+    assert out.returncode == 2, out.stderr
+    assert "floor_maps[0]: the site is estimated at" in out.stderr
+    assert "Traceback" not in out.stderr
+    assert not (tmp_path / "db.sqlite3").exists()
