@@ -1653,12 +1653,15 @@ components:
       - unknown_antenna
       - bad_key
       - out_of_order
+      - seq_jump
       - duplicate
       - stale
       - future
       - queue_full
       - estimator_error
       - other_instance
+      - unauthenticated
+      - rate_limited
       title: DropReason
       description: Why an incoming payload was dropped (the label of the drop counter).
     Entity:

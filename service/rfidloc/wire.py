@@ -15,6 +15,7 @@ from __future__ import annotations
 import json
 import math
 import re
+from collections import deque
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from enum import StrEnum
@@ -536,6 +537,8 @@ class _SourceState:
 
 DEFAULT_MAX_SEQ_JUMP = 10_000
 DEFAULT_RESTART_CONFIRM = 3
+REPLAY_MEMORY = 64
+"""Accepted (seq, t) pairs remembered per source: one of them again is a replay."""
 DEFAULT_TIME_SLACK_S = 5.0
 
 
@@ -551,12 +554,14 @@ class OrderGuard:
     ``out_of_order``, ``seq_jump``) but remembered as the start of a *candidate* stream: when
     ``restart_confirm`` consecutive messages continue the candidate (no accepted message in
     between), the source restarted (or the accepted stream was a forgery) and the candidate
-    becomes the accepted stream. So one forged message, whatever its seq and ``t``, can cost
-    a real stream at most ``restart_confirm - 1`` messages, and a restarted source (seq from
-    0) loses its first ``restart_confirm - 1`` messages unless its liveliness token told us
-    first (:meth:`forget_source`). ``t`` older than ``now - max_age_s`` is stale, newer than
-    ``now + max_future_s`` is from the future (0 disables either check). ``now`` is passed
-    in, so the guard has no clock of its own.
+    becomes the accepted stream. A message equal in ``seq`` and ``t`` to one of the last
+    :data:`REPLAY_MEMORY` accepted is a replay: dropped, and never part of a candidate (a
+    replayed batch is not taken for a restart). So one forged message, whatever its seq
+    and ``t``, can cost a real stream at most ``restart_confirm - 1`` messages, and a
+    restarted source (seq from 0) loses its first ``restart_confirm - 1`` messages unless
+    its liveliness token told us first (:meth:`forget_source`). ``t`` older than
+    ``now - max_age_s`` is stale, newer than ``now + max_future_s`` is from the future (0
+    disables either check). ``now`` is passed in, so the guard has no clock of its own.
     """
 
     def __init__(
@@ -577,6 +582,7 @@ class OrderGuard:
         self.time_slack_s = time_slack_s
         self._last: dict[str, _SourceState] = {}
         self._candidate: dict[str, _SourceState] = {}
+        self._seen: dict[str, deque[tuple[int, float]]] = {}
         self.restarts = 0
 
     def _continues(self, state: _SourceState, seq: int, t: float) -> bool:
@@ -589,10 +595,17 @@ class OrderGuard:
         if self.max_future_s > 0 and t > now + self.max_future_s:
             raise WireError(DropReason.FUTURE, f"{source}: t={t:.3f} ahead of now={now:.3f}")
         last = self._last.get(source)
+        seen = self._seen.setdefault(source, deque(maxlen=REPLAY_MEMORY))
         if last is None or self._continues(last, seq, t):
             self._last[source] = _SourceState(seq, t)
             self._candidate.pop(source, None)
+            seen.append((seq, t))
             return
+        if (seq, t) in seen:  # a message accepted before, again: never a restart
+            raise WireError(
+                DropReason.DUPLICATE if seq == last.seq else DropReason.OUT_OF_ORDER,
+                f"{source}: seq {seq} at t={t:.3f} was accepted before (a replay)",
+            )
         cand = self._candidate.get(source)
         if cand is not None and self._continues(cand, seq, t):
             cand.seq, cand.t, cand.run = seq, t, cand.run + 1
@@ -602,6 +615,7 @@ class OrderGuard:
             self.restarts += 1
             self._last[source] = _SourceState(seq, t)
             del self._candidate[source]
+            seen.append((seq, t))
             return
         if seq == last.seq:
             raise WireError(DropReason.DUPLICATE, f"{source}: seq {seq} again")
@@ -628,9 +642,10 @@ class OrderGuard:
         """Forget exactly one source (its next seq is accepted whatever it is)."""
         self._last.pop(source, None)
         self._candidate.pop(source, None)
+        self._seen.pop(source, None)
 
     def forget(self, prefix: str = "") -> None:
         """Forget the sources whose name starts with ``prefix`` (all by default)."""
-        for table in (self._last, self._candidate):
+        for table in (self._last, self._candidate, self._seen):
             for key in [k for k in table if k.startswith(prefix)]:
                 del table[key]

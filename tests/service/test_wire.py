@@ -318,3 +318,23 @@ def test_decode_pose_refuses_non_finite_numbers_in_every_float(field: str, text:
         with pytest.raises(WireError) as info:
             wire.decode_pose(bad.encode())
         assert info.value.reason is DropReason.NON_FINITE, where
+
+
+def test_a_replayed_batch_is_dropped_not_taken_for_a_restart() -> None:
+    """Rounds accepted before, sent again (same seq and t), never form a candidate stream:
+    a replay of three or more of them is not a restart; a real restart still is."""
+    guard = wire.OrderGuard(max_age_s=60, max_future_s=5, restart_confirm=3)
+    now = 1000.0
+    accepted = [(seq, now + 0.1 * seq) for seq in range(1, 6)]
+    for seq, t in accepted:
+        guard.check("r", seq, t, now + 1)
+    for _ in range(2):  # the whole batch again, twice
+        for seq, t in accepted:
+            with pytest.raises(WireError) as info:
+                guard.check("r", seq, t, now + 1)
+            assert info.value.reason in ("out_of_order", "duplicate")
+    assert guard.restarts == 0 and guard.last_seq("r") == 5
+    for seq in (0, 1, 2):  # a restarted source: seq over, its clock moved on
+        with contextlib.suppress(WireError):
+            guard.check("r", seq, now + 2 + 0.1 * seq, now + 3)
+    assert guard.restarts == 1 and guard.last_seq("r") == 2
