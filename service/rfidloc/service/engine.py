@@ -75,7 +75,8 @@ class EngineSettings(BaseModel):
         10_000,
         ge=1,
         description="payloads waiting to be decoded, a tenth of them at most from one key "
-        "(keys are served in turn)",
+        "(keys are served in turn; a robot's odometry and its readers' reads are one lane, "
+        "in arrival order)",
     )
     slot_queue_max: int = Field(1_000, ge=1, description="jobs waiting per estimator")
     slot_queue_age_s: float = Field(
@@ -190,6 +191,10 @@ class SiteRuntime:
     antenna_slots: dict[tuple[str, int], list[Slot]] = field(default_factory=dict)
     ingest_keys: frozenset[str] = frozenset()
     """The reads keys of its readers and odom keys of its robots (others: not decoded)."""
+    lanes: dict[str, str] = field(default_factory=dict)
+    """Ingest key -> its lane in the ingress queue: a robot's odometry and the reads of the
+    readers it carries share the robot's lane (kept in arrival order); any other key is a
+    lane of its own."""
     limited_keys: frozenset[str] = frozenset()
     """Those of :attr:`ingest_keys` under the per-key ingest limits (all, but for a site
     loaded to replay a log as fast as it can be published: none)."""
@@ -219,6 +224,12 @@ class SiteRuntime:
         )
         if self.site.clock == "wall":
             self.limited_keys = self.ingest_keys
+        self.lanes = {wire.odom_key(name, r.id): f"{name}/robot/{r.id}" for r in self.site.robots}
+        self.lanes |= {
+            wire.reads_key(name, r.id): f"{name}/robot/{r.robot}"
+            for r in self.site.readers
+            if r.robot is not None
+        }
 
     def slots_of(self, entity_id: str, kind: str | None = None) -> list[Slot]:
         """This instance's slots of ``entity_id`` (a robot, object or ``robot/tags/EPC``)
@@ -287,6 +298,7 @@ class Engine:
         self._count_lock = threading.Lock()
         self._foreign_keys: frozenset[str] = frozenset()
         self._ingest_keys: frozenset[str] = frozenset()
+        self._lanes: dict[str, str] = {}
         self._limits = _KeyLimits(settings)
         self.on_site_change: Callable[[str, bool], None] | None = None
         self.storage_error: str | None = None
@@ -460,6 +472,7 @@ class Engine:
     def _refresh_foreign_keys(self) -> None:
         self._foreign_keys = frozenset().union(*(r.foreign_keys for r in self._sites.values()))
         self._ingest_keys = frozenset().union(*(r.ingest_keys for r in self._sites.values()))
+        self._lanes = {k: v for r in self._sites.values() for k, v in r.lanes.items()}
         self._limits.keep(frozenset().union(*(r.limited_keys for r in self._sites.values())))
 
     def accepts(self, key: str) -> bool:
@@ -493,7 +506,8 @@ class Engine:
                 self._drop(channel, wire.DropReason.RATE_LIMITED, f"{key} over its rate")
                 return
         try:
-            self._ingress.put_nowait(key, (channel, key, payload, time.monotonic()))
+            lane = self._lanes.get(key, key)
+            self._ingress.put_nowait(lane, (channel, key, payload, time.monotonic()))
         except queue.Full:
             self._drop(channel, wire.DropReason.QUEUE_FULL, "ingress queue full")
 
