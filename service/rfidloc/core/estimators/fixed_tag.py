@@ -1,0 +1,432 @@
+"""A tag's planar position from the mean RSSI of several fixed antennas (grid likelihood).
+
+**Model.** Antenna ``a`` of reader ``r`` at ``(x_a, y_a)`` with boresight ``beta_a`` reads a
+tag at ``p = (x, y)`` with the reader's calibrated RSSI model
+(:class:`rfidloc.core.pathloss.RssiModel`, Saab & Msheik eq. 3 with offsets):
+
+    (1)  mu_a(p) = P_r(d0) - 10 q log10(d_a / d0) - L_D(phi_a) + g_a + tau_t,
+
+``d_a = |p - (x_a, y_a)|`` (the floor-plane distance, as ``rfidloc calibrate`` measures it),
+``phi_a`` the angle off ``beta_a``; a read on channel ``f`` adds ``c_f``, which is removed
+from each read before averaging (``r - c_f``).
+
+**Observation.** In one observation antenna ``a`` gives ``n_a`` reads of mean ``m_a``. The
+model's ``sigma_r`` is the held-out spread of one read about (1) at a new position; it is
+split into a part shared by every read of one position (multipath, pattern error: it does not
+average out) and the spread of reads within a position, ``s_w^2`` (pooled over the
+observation's antennas, :func:`within_variance`):
+
+    (2)  v_a = sigma_sys^2 + s_w^2 / n_a,   sigma_sys^2 = max(sigma_r^2 - s_w^2, sigma_min^2),
+
+so the mean of many reads is never trusted beyond what a new position's model error allows
+(dividing ``sigma_r^2`` by ``n_a`` would make the covariance far too small).
+
+**Likelihood** (Gaussian in dB, uniform prior over the bounds):
+
+    (3)  log L(p) = -1/2 sum_a (m_a - mu_a(p) - c)^2 / v_a
+                    + sum_{a unread} log Phi((T - mu_a(p)) / sigma_r)
+
+with ``c = 0`` (faithful) or, with ``profile_offset``, ``c`` profiled out: the
+``1/v_a``-weighted mean of ``m_a - mu_a(p)`` (an uncalibrated tag's unknown sensitivity, or
+an unknown transmit power). The censored term is used only when the config gives a read
+threshold ``T``: antennas that should read the tag but did not.
+
+**Search.** (3) on a grid of ``grid_step_m`` over ``bounds``; then on a grid five times finer
+over the main mode's window (mean +- 4 std). The estimate is the posterior mean; its
+covariance the posterior's (plus the cell's ``step^2 / 12``).
+
+**Status.** ``initialising`` with reads from fewer than ``min_antennas`` antennas;
+``ambiguous`` when the 99 % highest-density cells split into modes of which a second holds
+``ambiguous_min_weight`` and lies ``ambiguous_min_separation`` (Ashman's D) from the main one
+(:func:`rfidloc.core.particles.mode_split`); ``converged`` when unimodal and the posterior's
+largest std is below ``converged_xy_std_m``; else ``initialising``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any, Self
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+from scipy.special import log_ndtr
+
+from rfidloc.core.particles import (
+    AmbiguousMinSeparation,
+    AmbiguousMinWeight,
+    mode_split,
+    top_std,
+)
+from rfidloc.core.pathloss import RssiModel, polar_from_antenna
+from rfidloc.core.types import Estimate, Status
+
+FloatArray = NDArray[np.float64]
+IntArray = NDArray[np.int64]
+
+_HPD_MASS = 0.99
+"""Share of the posterior whose cells are tested for separate modes."""
+_REFINE_FACTOR = 5
+_REFINE_HALF_WIDTH_STD = 4.0
+
+
+class FixedAntenna(BaseModel):
+    """One fixed antenna as the localiser sees it (world frame)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    reader: str
+    port: int = Field(ge=1)
+    x: float
+    y: float
+    boresight_rad: float = 0.0
+    gain_offset_db: float = Field(0.0, allow_inf_nan=False, description="g_a of eq. 1")
+
+
+class FixedTagConfig(BaseModel):
+    """Validated configuration of a :class:`FixedTagLocaliser` (module docstring)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    antennas: tuple[FixedAntenna, ...] = Field(min_length=1)
+    models: dict[str, RssiModel] = Field(
+        default_factory=dict, description="reader -> RSSI model (missing: RssiModel())"
+    )
+    tag_offset_db: float = Field(0.0, allow_inf_nan=False, description="tau_t of eq. 1")
+    bounds: tuple[float, float, float, float] = Field(
+        description="x_min, y_min, x_max, y_max of the search, m"
+    )
+    grid_step_m: float = Field(0.05, gt=0.0)
+    profile_offset: bool = Field(False, description="profile out a common offset c (eq. 3)")
+    sigma_min_db: float = Field(
+        0.5,
+        ge=0.0,
+        description="floor of sigma_sys in eq. 2: half the 1 dB RSSI step readers report in",
+    )
+    read_threshold_dbm: float | None = Field(
+        None, description="T of eq. 3: unread antennas are censored below it (None: ignored)"
+    )
+    min_antennas: int = Field(3, ge=1, description="antennas with reads needed for a pose")
+    period_s: float = Field(10.0, gt=0.0, description="the feeder's observation period")
+    converged_xy_std_m: float | None = Field(
+        None,
+        gt=0.0,
+        description="converged only below this largest posterior std; None: 1/8 of the "
+        "bounds' smaller side",
+    )
+    ambiguous_min_weight: AmbiguousMinWeight = 0.05
+    ambiguous_min_separation: AmbiguousMinSeparation = 2.0
+    max_cells: int = Field(4_000_000, ge=1, description="refuse larger grids")
+
+    @model_validator(mode="after")
+    def _check(self) -> Self:
+        x0, y0, x1, y1 = self.bounds
+        if not (x1 > x0 and y1 > y0):
+            raise ValueError("bounds: need x_max > x_min and y_max > y_min")
+        if self.n_cells > self.max_cells:
+            raise ValueError(f"grid_step_m: {self.n_cells:,} cells exceed max_cells")
+        keys = [(a.reader, a.port) for a in self.antennas]
+        if len(set(keys)) != len(keys):
+            raise ValueError("antennas: an antenna is listed twice")
+        return self
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        """Grid cells along x and y."""
+        x0, y0, x1, y1 = self.bounds
+        return (
+            max(1, math.ceil((x1 - x0) / self.grid_step_m - 1e-9)),
+            max(1, math.ceil((y1 - y0) / self.grid_step_m - 1e-9)),
+        )
+
+    @property
+    def n_cells(self) -> int:
+        """Cells of the coarse grid."""
+        nx, ny = self.shape
+        return nx * ny
+
+    @property
+    def converged_std_m(self) -> float:
+        """The converged threshold (``converged_xy_std_m`` or its default)."""
+        if self.converged_xy_std_m is not None:
+            return self.converged_xy_std_m
+        x0, y0, x1, y1 = self.bounds
+        return min(x1 - x0, y1 - y0) / 8.0
+
+    def model(self, reader: str) -> RssiModel:
+        """The RSSI model of ``reader``."""
+        return self.models.get(reader) or RssiModel()
+
+    def index(self, reader: str, port: int) -> int | None:
+        """Index of an antenna in :attr:`antennas`, or None."""
+        for i, a in enumerate(self.antennas):
+            if a.reader == reader and a.port == port:
+                return i
+        return None
+
+
+@dataclass(frozen=True)
+class Observation:
+    """Per antenna (index in the config): reads ``n``, their mean ``m`` (channel offsets
+    removed) and the pooled within-antenna variance ``s_w^2`` of eq. 2."""
+
+    n: IntArray
+    mean_dbm: FloatArray
+    within_var_db2: float
+
+    @property
+    def read(self) -> NDArray[np.bool_]:
+        """Antennas with at least one read."""
+        return self.n > 0
+
+
+def within_variance(antenna: IntArray, rssi: FloatArray) -> float | None:
+    """Pooled variance of reads about their antenna's mean (None: no antenna read twice)."""
+    if rssi.size == 0:
+        return None
+    counts = np.bincount(antenna)
+    sums = np.bincount(antenna, rssi)
+    means = np.divide(sums, counts, out=np.zeros_like(sums), where=counts > 0)
+    dof = int(np.sum(np.maximum(counts - 1, 0)))
+    if dof == 0:
+        return None
+    return float(np.sum((rssi - means[antenna]) ** 2) / dof)
+
+
+def observe(
+    config: FixedTagConfig,
+    antenna: ArrayLike,
+    rssi_dbm: ArrayLike,
+    channel_mhz: ArrayLike | None = None,
+) -> Observation:
+    """Reads (antenna index, RSSI, channel or NaN) as one observation: each read's channel
+    offset ``c_f`` removed, then the per-antenna means and the pooled within variance."""
+    ant = np.asarray(antenna, dtype=np.int64).reshape(-1)
+    r = np.asarray(rssi_dbm, dtype=float).reshape(-1)
+    if channel_mhz is not None:
+        f = np.asarray(channel_mhz, dtype=float).reshape(-1)
+        corr = np.zeros_like(r)
+        for i, a in enumerate(config.antennas):
+            m = ant == i
+            if m.any():
+                corr[m] = config.model(a.reader).channel_offset_db(f[m])
+        r = r - corr
+    k = len(config.antennas)
+    n = np.bincount(ant, minlength=k)[:k].astype(np.int64)
+    sums = np.bincount(ant, r, minlength=k)[:k]
+    mean = np.divide(sums, n, out=np.full(k, np.nan), where=n > 0)
+    w = within_variance(ant, r)
+    if w is None:  # one read per antenna: the within spread is the model's
+        w = min(config.model(a.reader).sigma_db for a in config.antennas) ** 2
+    return Observation(n, mean, w)
+
+
+@dataclass(frozen=True)
+class Posterior:
+    """The grid posterior of one observation."""
+
+    xy: FloatArray  # cells, (n, 2)
+    weight: FloatArray  # normalised
+    step: float
+
+
+def _model_means(config: FixedTagConfig, xy: FloatArray) -> FloatArray:
+    """Eq. 1 at each point for each antenna, (n_points, n_antennas)."""
+    out = np.empty((xy.shape[0], len(config.antennas)))
+    for i, a in enumerate(config.antennas):
+        d, phi = polar_from_antenna(xy, (a.x, a.y), a.boresight_rad)
+        out[:, i] = config.model(a.reader).mean_rss_dbm(
+            d, phi, antenna_offset_db=a.gain_offset_db, tag_offset_db=config.tag_offset_db
+        )
+    return out
+
+
+def variances(config: FixedTagConfig, obs: Observation) -> FloatArray:
+    """Eq. 2 per antenna (inf where unread)."""
+    sigma = np.array([config.model(a.reader).sigma_db for a in config.antennas])
+    sys2 = np.maximum(sigma**2 - obs.within_var_db2, config.sigma_min_db**2)
+    n = np.maximum(obs.n, 1)
+    return np.where(obs.read, sys2 + obs.within_var_db2 / n, np.inf)
+
+
+def log_likelihood(config: FixedTagConfig, obs: Observation, xy: FloatArray) -> FloatArray:
+    """Eq. 3 at each point (up to a constant)."""
+    mu = _model_means(config, xy)
+    v = variances(config, obs)
+    read = obs.read
+    out = np.zeros(xy.shape[0])
+    if read.any():
+        resid = obs.mean_dbm[read][None, :] - mu[:, read]
+        w = 1.0 / v[read]
+        if config.profile_offset:
+            c = (resid @ w) / np.sum(w)
+            resid = resid - c[:, None]
+        out -= 0.5 * (resid**2) @ w
+    if config.read_threshold_dbm is not None and (~read).any():
+        sigma = np.array([config.model(a.reader).sigma_db for a in config.antennas])[~read]
+        z = (config.read_threshold_dbm - mu[:, ~read]) / np.maximum(sigma, 1e-6)
+        out += log_ndtr(z).sum(axis=1)
+    return out
+
+
+def _grid(bounds: Sequence[float], step: float) -> tuple[FloatArray, float]:
+    x0, y0, x1, y1 = bounds
+    nx = max(1, math.ceil((x1 - x0) / step - 1e-9))
+    ny = max(1, math.ceil((y1 - y0) / step - 1e-9))
+    sx, sy = (x1 - x0) / nx, (y1 - y0) / ny
+    gx = x0 + (np.arange(nx) + 0.5) * sx
+    gy = y0 + (np.arange(ny) + 0.5) * sy
+    xx, yy = np.meshgrid(gx, gy, indexing="ij")
+    return np.column_stack([xx.ravel(), yy.ravel()]), max(sx, sy)
+
+
+def posterior(
+    config: FixedTagConfig,
+    obs: Observation,
+    bounds: Sequence[float] | None = None,
+    step: float | None = None,
+) -> Posterior:
+    """Eq. 3 normalised over a grid (the config's, or ``bounds`` at ``step``)."""
+    xy, cell = _grid(bounds or config.bounds, step or config.grid_step_m)
+    ll = log_likelihood(config, obs, xy)
+    w = np.exp(ll - ll.max())
+    return Posterior(xy, w / w.sum(), cell)
+
+
+def moments(post: Posterior) -> tuple[FloatArray, FloatArray]:
+    """Posterior mean (2,) and covariance (2, 2), the cell's ``step^2 / 12`` added."""
+    mean = post.weight @ post.xy
+    dev = post.xy - mean
+    cov = (dev * post.weight[:, None]).T @ dev + np.eye(2) * post.step**2 / 12.0
+    return mean, cov
+
+
+def hpd_mask(weight: FloatArray, mass: float = _HPD_MASS) -> NDArray[np.bool_]:
+    """The highest-weight cells holding ``mass`` of the posterior."""
+    order = np.argsort(weight)[::-1]
+    keep = np.searchsorted(np.cumsum(weight[order]), mass) + 1
+    mask = np.zeros(weight.shape, bool)
+    mask[order[:keep]] = True
+    return mask
+
+
+def localise(config: FixedTagConfig, obs: Observation) -> Estimate:
+    """One observation's estimate: coarse grid, refined window, status (module docstring)."""
+    n_read = int(np.sum(obs.read))
+    coarse = posterior(config, obs)
+    mean, cov = moments(coarse)
+    hpd = hpd_mask(coarse.weight)
+    split = mode_split(coarse.xy[hpd], coarse.weight[hpd], coarse.step)
+    ambiguous = split.ambiguous(
+        config.ambiguous_min_weight, config.ambiguous_min_separation, config.converged_std_m
+    )
+    if not ambiguous:  # refine the one mode on a finer grid
+        half = np.maximum(_REFINE_HALF_WIDTH_STD * np.sqrt(np.diag(cov)), 2 * coarse.step)
+        x0, y0, x1, y1 = config.bounds
+        window = (
+            max(x0, mean[0] - half[0]),
+            max(y0, mean[1] - half[1]),
+            min(x1, mean[0] + half[0]),
+            min(y1, mean[1] + half[1]),
+        )
+        fine = posterior(config, obs, window, coarse.step / _REFINE_FACTOR)
+        mean, cov = moments(fine)
+    spread = top_std(cov)
+    if n_read < config.min_antennas:
+        status = Status.INITIALISING
+    elif ambiguous:
+        status = Status.AMBIGUOUS
+    elif spread < config.converged_std_m:
+        status = Status.CONVERGED
+    else:
+        status = Status.INITIALISING
+    full = np.zeros((3, 3))
+    full[:2, :2] = cov
+    return Estimate(
+        x=float(mean[0]),
+        y=float(mean[1]),
+        theta=None,
+        cov=full,
+        status=status,
+        quality={
+            "antennas_read": float(n_read),
+            "reads": float(np.sum(obs.n)),
+            "spread_std_m": spread,
+            "second_mode_weight": split.second_weight,
+            "within_std_db": math.sqrt(obs.within_var_db2),
+        },
+    )
+
+
+class FixedTagLocaliser:
+    """The latest observation's estimate of one tag (stateless between observations)."""
+
+    def __init__(self, config: FixedTagConfig, seed: int = 0) -> None:
+        self.config = config
+        self.seed = seed  # the grid search draws nothing: kept for the estimator interface
+        self._estimate: Estimate | None = None
+        self._t: float | None = None
+
+    def update(
+        self,
+        antenna: ArrayLike,
+        rssi_dbm: ArrayLike,
+        channel_mhz: ArrayLike | None = None,
+        *,
+        t: float | None = None,
+    ) -> Estimate:
+        """Localise from one observation's reads (antenna indices into the config)."""
+        est = localise(self.config, observe(self.config, antenna, rssi_dbm, channel_mhz))
+        self._estimate = Estimate(**{**est.__dict__, "t": t})
+        self._t = t
+        return self._estimate
+
+    def current(self) -> Estimate | None:
+        """The latest estimate, or None before the first observation."""
+        return self._estimate
+
+    def estimate(self) -> Estimate:
+        """The latest estimate (before any: the bounds' centre, uniform spread)."""
+        if self._estimate is not None:
+            return self._estimate
+        x0, y0, x1, y1 = self.config.bounds
+        cov = np.diag([(x1 - x0) ** 2 / 12.0, (y1 - y0) ** 2 / 12.0, 0.0])
+        return Estimate(0.5 * (x0 + x1), 0.5 * (y0 + y1), None, cov, Status.INITIALISING)
+
+    @property
+    def status(self) -> Status:
+        """The latest estimate's status."""
+        return self.estimate().status
+
+    def snapshot(self) -> dict[str, Any]:
+        """JSON-safe state."""
+        e = self._estimate
+        return {
+            "config": self.config.model_dump(mode="json"),
+            "seed": self.seed,
+            "estimate": None
+            if e is None
+            else {
+                "x": e.x,
+                "y": e.y,
+                "cov": np.asarray(e.cov).tolist(),
+                "status": e.status.value,
+                "t": e.t,
+                "quality": e.quality,
+            },
+        }
+
+    @classmethod
+    def restore(cls, snap: Mapping[str, Any]) -> Self:
+        """The localiser a :meth:`snapshot` describes."""
+        out = cls(FixedTagConfig.model_validate(snap["config"]), int(snap["seed"]))
+        e = snap["estimate"]
+        if e is not None:
+            cov = np.array(e["cov"], dtype=float)
+            out._estimate = Estimate(
+                e["x"], e["y"], None, cov, Status(e["status"]), t=e["t"], quality=e["quality"]
+            )
+            out._t = e["t"]
+        return out
