@@ -24,3 +24,8 @@ readers:
       - {port: 2, pose: {x: 2.1336, y: 2.1336, z: 0.0, theta: -2.356194490192345}}
       - {port: 3, pose: {x: 2.1336, y: 0.0, z: 0.0, theta: 2.356194490192345}}
       - {port: 4, pose: {x: 0.0, y: 0.0, z: 0.0, theta: 0.7853981633974483}}
+# The tests' one tag, localised from the four antennas' RSSI (the fixed_tag estimator; its
+# search area is the square the antennas stand at the corners of).
+tags:
+  - epc: 303435FC8803D056D15B963F
+    estimator: {kind: fixed_tag}

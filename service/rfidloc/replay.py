@@ -153,6 +153,7 @@ def site_facts(site: Site, payloads: Sequence[Payload]) -> dict[str, int]:
     robots = {r.id for r in site.robots}
     tracks_all = any(r.estimator("uhf_tag_pf") and not r.tracked_tags for r in site.robots)
     known = {t.epc for o in site.objects for t in o.tags}
+    known |= {t.epc for t in site.tags}
     known |= {e for r in site.robots for e in r.tracked_tags}
     for fmap in site.floor_maps:
         known |= {t.epc for t in fmap.tags}

@@ -193,6 +193,8 @@ class RobotSpec(_Strict):
         for kind in kinds:
             if _estimator(kind).on_objects:
                 raise ValueError(f"estimators: {kind} localises objects, not robots")
+            if _estimator(kind).on_fixed_tags:
+                raise ValueError(f"estimators: {kind} localises the site's tags, not robots")
         if len(set(kinds)) != len(kinds):
             raise ValueError("estimators: one estimator of each kind per robot")
         return self
@@ -240,6 +242,37 @@ class ObjectSpec(_Strict):
         dup = sorted({e for e in epcs if epcs.count(e) > 1})
         if dup:
             raise ValueError(f"tags: EPC {dup[0]} listed twice")
+        return self
+
+
+class FixedTagSpec(_Strict):
+    """A tag localised in the world from the reads of fixed antennas (its EPC is its entity
+    id, as the truth files name a tag)."""
+
+    epc: Epc
+    observed_by: list[Identifier] = Field(
+        default_factory=list,
+        description="fixed UHF readers whose antennas read it (empty: every fixed UHF reader)",
+    )
+    bounds: tuple[FiniteFloat, FiniteFloat, FiniteFloat, FiniteFloat] | None = Field(
+        default=None,
+        description="x_min, y_min, x_max, y_max of the search, m; None: the bounding box of "
+        "the observing antennas",
+    )
+    estimator: EstimatorSpec = Field(
+        default_factory=lambda: EstimatorSpec(kind="fixed_tag"), validate_default=True
+    )
+
+    @model_validator(mode="after")
+    def _check(self) -> Self:
+        if not _estimator(self.estimator.kind).on_fixed_tags:
+            raise ValueError(f"estimator.kind: {self.estimator.kind} does not localise tags")
+        if len(set(self.observed_by)) != len(self.observed_by):
+            raise ValueError("observed_by: a reader is listed twice")
+        if self.bounds is not None:
+            x0, y0, x1, y1 = self.bounds
+            if not (x1 > x0 and y1 > y0):
+                raise ValueError("bounds: need x_max > x_min and y_max > y_min")
         return self
 
 
@@ -541,6 +574,9 @@ class Site(_Strict):
     readers: list[ReaderSpec] = Field(default_factory=list)
     robots: list[RobotSpec] = Field(default_factory=list)
     objects: list[ObjectSpec] = Field(default_factory=list)
+    tags: list[FixedTagSpec] = Field(
+        default_factory=list, description="tags localised from fixed antennas' reads"
+    )
     floor_maps: list[FloorMap] = Field(default_factory=list)
     variants: list[VariantSpec] = Field(default_factory=list)
     tag_offsets_db: dict[Epc, FiniteFloat] = Field(
@@ -602,6 +638,18 @@ class Site(_Strict):
                     )
                 claimed[tag.epc] = obj.id
             _check_variant(f"objects[{i}].estimator.variant", obj.estimator, variants)
+        _unique("tags", [t.epc for t in self.tags], "epc")
+        for i, tag in enumerate(self.tags):
+            if tag.epc in claimed:
+                owner = claimed[tag.epc]
+                raise ValueError(f"tags[{i}].epc: {tag.epc} is a tag of object {owner!r}")
+            for j, rid in enumerate(tag.observed_by):
+                reader = readers.get(rid)
+                if reader is None:
+                    raise ValueError(f"tags[{i}].observed_by[{j}]: unknown reader {rid!r}")
+                if reader.robot is not None:
+                    raise ValueError(f"tags[{i}].observed_by[{j}]: {rid!r} is robot-mounted")
+            _check_variant(f"tags[{i}].estimator.variant", tag.estimator, variants)
         from rfidloc.estimation import check_site
 
         check_site(self)  # each plug-in's own checks
@@ -632,6 +680,10 @@ class Site(_Strict):
         """The object with ``object_id``, or None."""
         return next((o for o in self.objects if o.id == object_id), None)
 
+    def tag(self, epc: str) -> FixedTagSpec | None:
+        """The fixed-antenna tag with ``epc`` (any case), or None."""
+        return next((t for t in self.tags if t.epc == epc.upper()), None)
+
     def floor_map(self, map_id: str) -> FloorMap | None:
         """The floor map with ``map_id``, or None."""
         return next((m for m in self.floor_maps if m.id == map_id), None)
@@ -652,12 +704,14 @@ class Site(_Strict):
 
     def estimator_specs(self) -> Iterator[tuple[str, str, EstimatorSpec]]:
         """(field path, entity id, spec) of every estimator the site runs, in site order:
-        the robots' estimators, then the objects'."""
+        the robots' estimators, then the objects', then the tags'."""
         for i, robot in enumerate(self.robots):
             for j, est in enumerate(robot.estimators):
                 yield f"robots[{i}].estimators[{j}]", robot.id, est
         for i, obj in enumerate(self.objects):
             yield f"objects[{i}].estimator", obj.id, obj.estimator
+        for i, tag in enumerate(self.tags):
+            yield f"tags[{i}].estimator", tag.epc, tag.estimator
 
     def estimator_entities(self) -> Iterator[tuple[str, str]]:
         """Every (estimator kind, entity id) the site runs."""
@@ -665,11 +719,11 @@ class Site(_Strict):
             yield spec.kind, entity_id
 
 
-def _unique(field: str, ids: list[str]) -> None:
+def _unique(field: str, ids: list[str], key: str = "id") -> None:
     seen: set[str] = set()
     for i, ident in enumerate(ids):
         if ident in seen:
-            raise ValueError(f"{field}[{i}].id: {ident!r} is used twice")
+            raise ValueError(f"{field}[{i}].{key}: {ident!r} is used twice")
         seen.add(ident)
 
 

@@ -18,7 +18,7 @@ from contextlib import contextmanager
 from types import MappingProxyType
 from typing import Any
 
-from rfidloc.estimation import hf_mcl, map_match, uhf_tag_pf
+from rfidloc.estimation import fixed_tag, hf_mcl, map_match, uhf_tag_pf
 from rfidloc.estimation.base import (
     FAITHFUL,
     ActionNotSupported,
@@ -58,7 +58,12 @@ __all__ = [
     "routes",
 ]
 
-_BUILT_IN: tuple[EstimatorPlugin[Any], ...] = (hf_mcl.PLUGIN, uhf_tag_pf.PLUGIN, map_match.PLUGIN)
+_BUILT_IN: tuple[EstimatorPlugin[Any], ...] = (
+    hf_mcl.PLUGIN,
+    uhf_tag_pf.PLUGIN,
+    map_match.PLUGIN,
+    fixed_tag.PLUGIN,
+)
 
 _REGISTRY: dict[str, EstimatorPlugin[Any]] = {p.kind: p for p in _BUILT_IN}
 

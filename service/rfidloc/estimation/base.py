@@ -207,15 +207,20 @@ class EstimatorPlugin(ABC, Generic[C]):
     band: Literal["hf", "uhf"] | None = None
     """The band of the robot's readers that feed it (robot estimators)."""
 
+    on_fixed_tags: bool = False
+    """True when it runs on the site's ``tags`` (tags localised from fixed antennas)."""
+
     @property
     def on_objects(self) -> bool:
-        """True when it runs on the site's objects, else on robots."""
+        """True when it runs on the site's objects, else on robots (or the site's tags)."""
         return self.entity_kind == "object"
 
     def entities(self, site: Site) -> list[tuple[str, EstimatorSpec]]:
         """The entity ids of ``site`` it runs, with their estimator spec, in site order."""
         if self.on_objects:
             return [(o.id, o.estimator) for o in site.objects if o.estimator.kind == self.kind]
+        if self.on_fixed_tags:
+            return [(t.epc, t.estimator) for t in site.tags if t.estimator.kind == self.kind]
         return [(r.id, e) for r in site.robots for e in r.estimators if e.kind == self.kind]
 
     def routes(self, site: Site, reader_id: str, antenna: int) -> list[str]:
