@@ -451,6 +451,7 @@ def run_calibrate(
     truncated: bool = False,
     fold_order: cal.FoldOrder = "blocks",
     refit: Sequence[str] = (),
+    localise_heldout: bool = False,
     progress: Progress = lambda _m: None,
 ) -> int:
     """``rfidloc calibrate``: 0 on success; a bad input raises :class:`CalibrationError`
@@ -524,6 +525,22 @@ def run_calibrate(
             phase_fit = cal.fit_phase_offsets(survey, folds=folds, fold_order=fold_order)
             rows += phase_rows(scenario, phase_fit)
         read_fits = _read_models(site, build)
+        if localise_heldout:
+            from rfidloc.heldout import localise_heldout as heldout_rows
+            from rfidloc.heldout import position_truths
+
+            if not any(t.estimator.kind == "fixed_tag" for t in site.tags):
+                raise CalibrationError(
+                    f"--localise-heldout: {site_path} declares no tag localised by fixed_tag"
+                )
+            rows += heldout_rows(
+                site,
+                survey,
+                position_truths(site, items),
+                folds=folds,
+                fold_order=fold_order,
+                progress=progress,
+            )
     for robot, fit in read_fits.items():
         rows += read_model_rows(scenario, robot, fit)
     for reason, n in sorted(drops.items()):
@@ -594,6 +611,12 @@ _HEADLINE = (
     "tag_threshold_dbm",
     "reflection_loss_db",
     "dropped_reads",
+    "median_pos_error",
+    "mean_pos_error",
+    "converged_share",
+    "converged_in_2sigma",
+    "centre_median_pos_error",
+    "centre_mean_pos_error",
 )
 
 
@@ -604,7 +627,8 @@ def format_rows(rows: Sequence[Row], notes: Sequence[str]) -> str:
         for r in rows:
             if r["metric"] == metric:
                 v = "-" if r["value"] is None else f"{r['value']:.4g}"
-                lines.append(f"{r['entity']:<34} {r['metric']:<44} {v:>10}  {r['unit']}")
+                entity = r["entity"] if r["kind"] == KIND else f"{r['entity'][:12]}.. {r['kind']}"
+                lines.append(f"{entity:<34} {r['metric']:<44} {v:>10}  {r['unit']}")
     lines += [f"note: {n}" for n in notes]
     return "\n".join(lines)
 

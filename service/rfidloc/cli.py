@@ -465,6 +465,7 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
             truncated=args.truncated,
             fold_order=args.fold_order,
             refit=args.refit.split(",") if args.refit else (),
+            localise_heldout=args.localise_heldout,
             progress=_progress,
         )
     except (CalibrationError, LogError, OSError) as exc:
@@ -510,6 +511,12 @@ def add_calibrate_verb(sub: argparse._SubParsersAction[argparse.ArgumentParser])
         action="store_true",
         help="also fit a Gaussian truncated at the lowest RSSI logged (logs that keep "
         "successful reads only)",
+    )
+    ca.add_argument(
+        "--localise-heldout",
+        action="store_true",
+        help="also, per position, calibrate on the other positions and localise the site's "
+        "fixed_tag tags from the held-out position's reads (leave-one-position-out errors)",
     )
     ca.set_defaults(func=cmd_calibrate)
 

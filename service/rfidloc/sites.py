@@ -639,17 +639,17 @@ class Site(_Strict):
                 claimed[tag.epc] = obj.id
             _check_variant(f"objects[{i}].estimator.variant", obj.estimator, variants)
         _unique("tags", [t.epc for t in self.tags], "epc")
-        for i, tag in enumerate(self.tags):
-            if tag.epc in claimed:
-                owner = claimed[tag.epc]
-                raise ValueError(f"tags[{i}].epc: {tag.epc} is a tag of object {owner!r}")
-            for j, rid in enumerate(tag.observed_by):
-                reader = readers.get(rid)
-                if reader is None:
+        for i, fixed in enumerate(self.tags):
+            if fixed.epc in claimed:
+                owner = claimed[fixed.epc]
+                raise ValueError(f"tags[{i}].epc: {fixed.epc} is a tag of object {owner!r}")
+            for j, rid in enumerate(fixed.observed_by):
+                observer = readers.get(rid)
+                if observer is None:
                     raise ValueError(f"tags[{i}].observed_by[{j}]: unknown reader {rid!r}")
-                if reader.robot is not None:
+                if observer.robot is not None:
                     raise ValueError(f"tags[{i}].observed_by[{j}]: {rid!r} is robot-mounted")
-            _check_variant(f"tags[{i}].estimator.variant", tag.estimator, variants)
+            _check_variant(f"tags[{i}].estimator.variant", fixed.estimator, variants)
         from rfidloc.estimation import check_site
 
         check_site(self)  # each plug-in's own checks

@@ -1,0 +1,162 @@
+"""``rfidloc calibrate --localise-heldout``: leave-one-position-out localisation of fixed tags.
+
+For each position (one file of one log: one truth epoch) the site's RSSI model is calibrated
+(:func:`rfidloc.core.calibration.calibrate`, the form chosen by its own k-fold) on the reads
+of every *other* position, merged into the site as ``--out`` would write it, and each site
+tag (``tags:``, the ``fixed_tag`` estimator) read at the held-out position is localised from
+all of that position's reads as one observation, with the config the merged site derives
+under each of the plug-in's variants. The baseline is the centre of the tag's search bounds.
+
+Rows ``{scenario, entity, kind, metric, unit, value}``: per position ``heldout_pos_error``
+(entity ``EPC/file``), per tag and variant (kind ``fixed_tag`` or ``fixed_tag+VARIANT``)
+``median_pos_error``, ``mean_pos_error``, ``converged_share`` and :mod:`rfidloc.scoring`'s
+rows (``converged_in_2sigma``), and ``centre_median_pos_error``/``centre_mean_pos_error``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+
+from rfidloc import wire
+from rfidloc.core import calibration as cal
+from rfidloc.core.estimators.fixed_tag import FixedTagConfig, localise, observe
+from rfidloc.logs import LogItem
+from rfidloc.scoring import StatusScore
+from rfidloc.sites import Site
+
+KIND = "fixed_tag"
+Row = dict[str, Any]
+
+
+def position_truths(
+    site: Site, logs: Sequence[tuple[str, list[LogItem]]]
+) -> list[tuple[str, str, dict[str, tuple[float, float]]]]:
+    """Per survey position (the order :func:`rfidloc.calibrate.survey_from_logs` numbers
+    them): the log's name, the file and the true world position of each tag there."""
+    placed = {(r.id, a.port) for r in site.readers if r.band == "uhf" for a in r.antennas}
+    out: dict[tuple[int, str], tuple[str, str, dict[str, tuple[float, float]]]] = {}
+    for log_no, (name, items) in enumerate(logs):
+        truth: dict[str, wire.Truth] = {}
+        for item in items:
+            msg = item.message
+            if isinstance(msg, wire.Truth):
+                truth[msg.entity_id] = msg
+                continue
+            for rnd in item.rounds():
+                if (rnd.reader_id, rnd.antenna) not in placed:
+                    continue
+                key = (log_no, item.source)
+                if key not in out:
+                    out[key] = (name, item.source, {})
+                tags = out[key][2]
+                for read in rnd.reads:
+                    tt = truth.get(read.epc)
+                    if tt is not None and tt.kind == "tag":
+                        tags.setdefault(read.epc, (tt.x, tt.y))
+    return list(out.values())
+
+
+def _row(scenario: str, entity: str, kind: str, metric: str, unit: str, value: float) -> Row:
+    return {
+        "scenario": scenario,
+        "entity": entity,
+        "kind": kind,
+        "metric": metric,
+        "unit": unit,
+        "value": None if not math.isfinite(value) else round(float(value), 6),
+    }
+
+
+def _tag_configs(site: Site) -> dict[str, dict[str, FixedTagConfig]]:
+    """EPC -> variant -> config of every fixed_tag of ``site`` (its own variant first)."""
+    from rfidloc.estimation import plugin, resolve_site
+
+    est = plugin(KIND)
+    out: dict[str, dict[str, FixedTagConfig]] = {}
+    for spec in resolve_site(site):
+        if spec.kind != KIND:
+            continue
+        assert isinstance(spec.config, FixedTagConfig)
+        configs = {spec.variant: spec.config}
+        for name in est.variants:
+            if name not in configs:
+                configs[name] = est.with_variant(spec.config, name)
+        out[spec.entity_id] = configs
+    return out
+
+
+def localise_heldout(
+    site: Site,
+    survey: cal.Survey,
+    positions: Sequence[tuple[str, str, dict[str, tuple[float, float]]]],
+    *,
+    folds: int = 5,
+    fold_order: cal.FoldOrder = "blocks",
+    progress: Any = lambda _m: None,
+) -> list[Row]:
+    """The leave-one-position-out rows (module docstring)."""
+    from rfidloc.calibrate import merged_site
+
+    tags = {t.epc for t in site.tags if t.estimator.kind == KIND}
+    errors: dict[tuple[str, str, str], list[float]] = {}
+    centre: dict[tuple[str, str], list[float]] = {}
+    scores: dict[tuple[str, str, str], StatusScore] = {}
+    rows: list[Row] = []
+    ids = np.unique(survey.position)
+    for p in ids:
+        scenario, source, truth = positions[int(p)]
+        here = survey.position == p
+        wanted = [e for e in truth if e in tags and e in survey.tags]
+        if not wanted or np.all(here):
+            continue
+        fit = cal.calibrate(survey.subset(~here), folds=folds, fold_order=fold_order)
+        configs = _tag_configs(merged_site(site, fit.calibration))
+        progress(f"localise-heldout: {source} ({int(p) + 1}/{ids.size})")
+        for epc in wanted:
+            sel = here & (survey.tag == survey.tags.index(epc))
+            tx, ty = truth[epc]
+            for variant, config in configs[epc].items():
+                index = [config.index(*survey.antennas[a]) for a in range(len(survey.antennas))]
+                keep = np.array([index[a] is not None for a in survey.antenna[sel]], bool)
+                ant = np.array([index[a] for a in survey.antenna[sel][keep]], dtype=np.int64)
+                obs = observe(
+                    config, ant, survey.rssi_dbm[sel][keep], survey.channel_mhz[sel][keep]
+                )
+                est = localise(config, obs)
+                err = (est.x - tx, est.y - ty)
+                label = KIND if variant == "faithful" else f"{KIND}+{variant}"
+                errors.setdefault((scenario, epc, label), []).append(math.hypot(*err))
+                scores.setdefault((scenario, epc, label), StatusScore()).add(
+                    est.status.value, err, est.cov
+                )
+                file = source.rsplit("/", 1)[-1]
+                rows.append(
+                    _row(
+                        scenario, f"{epc}/{file}", label, "heldout_pos_error", "m", math.hypot(*err)
+                    )
+                )
+            x0, y0, x1, y1 = next(iter(configs[epc].values())).bounds
+            cx, cy = 0.5 * (x0 + x1), 0.5 * (y0 + y1)
+            centre.setdefault((scenario, epc), []).append(math.hypot(cx - tx, cy - ty))
+    for (scenario, epc, label), errs in errors.items():
+        e = np.array(errs)
+        s = scores[(scenario, epc, label)]
+        rows += [
+            _row(scenario, epc, label, "n_positions", "positions", float(e.size)),
+            _row(scenario, epc, label, "median_pos_error", "m", float(np.median(e))),
+            _row(scenario, epc, label, "mean_pos_error", "m", float(np.mean(e))),
+            _row(scenario, epc, label, "converged_share", "1", s.converged_share),
+            *(_row(scenario, epc, label, m, "1" if m.startswith("converged_") else "m", v)
+              for m, v in s.rows()),
+        ]  # fmt: skip
+    for (scenario, epc), errs in centre.items():
+        e = np.array(errs)
+        rows += [
+            _row(scenario, epc, "centre", "centre_median_pos_error", "m", float(np.median(e))),
+            _row(scenario, epc, "centre", "centre_mean_pos_error", "m", float(np.mean(e))),
+        ]
+    return rows
