@@ -87,14 +87,19 @@ class Payload:
         return message_time(self.message)
 
 
+PERIOD_CLOSING = ("uhf_tag_pf", "fixed_tag")
+"""Estimators whose rounds close sweeps or periods one by one (each closed one is a pose)."""
+
+
 def _sweeping_readers(site: Site) -> set[str]:
-    """Readers feeding a UHF tag tracker: their rounds close sweeps one by one, so their
-    payloads are published as the log has them, never batched."""
+    """Readers feeding a UHF tag tracker or a fixed-antenna tag localiser: their rounds close
+    sweeps or periods one by one, so their payloads are published as the log has them, never
+    batched (a batch would fold the poses of the periods it closes into one)."""
     return {
         r.id
         for r in site.readers
         for a in r.antennas
-        if any(route.kind == "uhf_tag_pf" for route in routes(site, r.id, a.port))
+        if any(route.kind in PERIOD_CLOSING for route in routes(site, r.id, a.port))
     }
 
 

@@ -1,0 +1,166 @@
+"""The fixed-antenna tag localiser on a synthetic world drawn from its own model."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from rfidloc.core.estimators.fixed_tag import (
+    FixedAntenna,
+    FixedTagConfig,
+    FixedTagLocaliser,
+    localise,
+    observe,
+)
+from rfidloc.core.pathloss import QuadraticLoss, RssiModel
+from rfidloc.core.types import Status
+from rfidloc.scoring import position_mahalanobis2
+
+SIDE = 3.0
+MODEL = RssiModel(
+    p_r_d0_dbm=-50.0, q=2.5, angle_loss=QuadraticLoss(coeff_db_per_deg2=1e-3), sigma_db=0.6
+)
+GAINS = (0.0, 2.0, -1.5, 1.0)
+
+
+def corners(model: RssiModel = MODEL, **extra: object) -> FixedTagConfig:
+    """Four antennas at the corners of a square, each aimed at its centre."""
+    xy = [(0.0, 0.0), (SIDE, 0.0), (SIDE, SIDE), (0.0, SIDE)]
+    antennas = tuple(
+        FixedAntenna(
+            reader="r",
+            port=i + 1,
+            x=x,
+            y=y,
+            boresight_rad=math.atan2(SIDE / 2 - y, SIDE / 2 - x),
+            gain_offset_db=g,
+        )
+        for i, ((x, y), g) in enumerate(zip(xy, GAINS, strict=True))
+    )
+    fields: dict[str, object] = {
+        "antennas": antennas,
+        "models": {"r": model},
+        "bounds": (0.0, 0.0, SIDE, SIDE),
+    } | extra
+    return FixedTagConfig.model_validate(fields)
+
+
+def draw(
+    config: FixedTagConfig,
+    xy: tuple[float, float],
+    rng: np.random.Generator,
+    *,
+    n: int = 40,
+    noise_db: float = 0.6,
+    offset_db: float = 0.0,
+    skip: tuple[int, ...] = (),
+) -> tuple[np.ndarray, np.ndarray]:
+    """``n`` reads per antenna of a tag at ``xy``: eq. 1 plus Gaussian noise."""
+    ant, rssi = [], []
+    for i, a in enumerate(config.antennas):
+        if i in skip:
+            continue
+        d = math.hypot(xy[0] - a.x, xy[1] - a.y)
+        phi = math.atan2(xy[1] - a.y, xy[0] - a.x) - a.boresight_rad
+        mu = float(MODEL.mean_rss_dbm(d, phi, antenna_offset_db=a.gain_offset_db)) + offset_db
+        ant += [i] * n
+        rssi += list(mu + noise_db * rng.standard_normal(n))
+    return np.array(ant), np.array(rssi)
+
+
+@pytest.mark.parametrize("true_xy", [(0.9, 2.1), (1.6, 0.7), (2.4, 2.5)])
+def test_recovers_the_position_within_a_few_cm_and_claims_it_honestly(
+    true_xy: tuple[float, float],
+) -> None:
+    config = corners()
+    ant, rssi = draw(config, true_xy, np.random.default_rng(7))
+    est = localise(config, observe(config, ant, rssi))
+    err = (est.x - true_xy[0], est.y - true_xy[1])
+    assert math.hypot(*err) < 0.05
+    assert est.status is Status.CONVERGED
+    assert position_mahalanobis2(err, est.cov) < 9.21  # inside the 99 % ellipse
+    assert est.theta is None and est.quality["antennas_read"] == 4
+
+
+def test_same_seed_same_estimate_and_snapshot_restores_it() -> None:
+    config = corners()
+    out = []
+    for _ in range(2):
+        ant, rssi = draw(config, (1.2, 1.9), np.random.default_rng(3))
+        loc = FixedTagLocaliser(config, seed=11)
+        out.append(loc.update(ant, rssi, t=5.0))
+    assert (out[0].x, out[0].y) == (out[1].x, out[1].y)
+    assert np.array_equal(out[0].cov, out[1].cov)
+    again = FixedTagLocaliser.restore(loc.snapshot())
+    assert again.estimate().x == out[1].x and again.estimate().t == 5.0
+
+
+def test_covariance_keeps_the_model_error_however_many_reads() -> None:
+    """Eq. 2: more reads shrink only the within part; the model's sigma stays."""
+    config = corners(MODEL.model_copy(update={"sigma_db": 3.0}))
+    rng = np.random.default_rng(5)
+    few = localise(config, observe(config, *draw(config, (1.5, 1.5), rng, n=5)))
+    many = localise(config, observe(config, *draw(config, (1.5, 1.5), rng, n=500)))
+    assert many.quality["spread_std_m"] > 0.7 * few.quality["spread_std_m"]
+
+
+def test_profile_offset_absorbs_an_unknown_common_offset() -> None:
+    rng = np.random.default_rng(9)
+    faithful = corners()
+    profiled = corners(profile_offset=True)
+    true_xy = (0.8, 1.1)
+    ant, rssi = draw(faithful, true_xy, rng, offset_db=8.0)
+    biased = localise(faithful, observe(faithful, ant, rssi))
+    fixed = localise(profiled, observe(profiled, ant, rssi))
+    e_biased = math.hypot(biased.x - true_xy[0], biased.y - true_xy[1])
+    e_fixed = math.hypot(fixed.x - true_xy[0], fixed.y - true_xy[1])
+    assert e_fixed < 0.1 < e_biased
+
+
+def test_channel_offsets_are_removed_from_each_read() -> None:
+    model = MODEL.model_copy(update={"channel_offsets_db": {902.75: 6.0, 903.25: -6.0}})
+    config = corners(model)
+    ant, rssi = draw(config, (2.0, 1.0), np.random.default_rng(2))
+    chan = np.where(np.arange(ant.size) % 2 == 0, 902.75, 903.25)
+    rssi = rssi + np.where(chan == 902.75, 6.0, -6.0)
+    est = localise(config, observe(config, ant, rssi, chan))
+    assert math.hypot(est.x - 2.0, est.y - 1.0) < 0.05
+    assert est.quality["within_std_db"] < 1.0  # the hopping spread is gone
+
+
+def test_mirror_modes_are_ambiguous_and_too_few_antennas_initialising() -> None:
+    flat = RssiModel(p_r_d0_dbm=-50.0, q=2.5, angle_loss=QuadraticLoss(coeff_db_per_deg2=0.0))
+    two = FixedTagConfig(
+        antennas=(
+            FixedAntenna(reader="r", port=1, x=0.0, y=0.0),
+            FixedAntenna(reader="r", port=2, x=3.0, y=0.0),
+        ),
+        models={"r": flat.model_copy(update={"sigma_db": 0.3})},
+        bounds=(0.0, -2.0, 3.0, 2.0),
+        min_antennas=2,
+    )
+    rng = np.random.default_rng(4)
+    ant = np.repeat([0, 1], 30)
+    d = np.array([math.hypot(1.0, 1.2), math.hypot(2.0, 1.2)])
+    rssi = flat.mean_rss_dbm(d[ant], 0.0) + 0.3 * rng.standard_normal(ant.size)
+    est = localise(two, observe(two, ant, rssi))
+    assert est.status is Status.AMBIGUOUS
+    assert est.quality["second_mode_weight"] > 0.3
+    one = two.model_copy(update={"min_antennas": 3})
+    assert localise(one, observe(one, ant, rssi)).status is Status.INITIALISING
+
+
+def test_an_unread_antenna_is_censored_below_the_threshold() -> None:
+    rng = np.random.default_rng(6)
+    true_xy = (0.4, 0.5)  # far from antenna 3 (the opposite corner)
+    plain = corners()
+    ant, rssi = draw(plain, true_xy, rng, skip=(2,))
+    without = localise(plain, observe(plain, ant, rssi))
+    censored = corners(read_threshold_dbm=-55.0)
+    with_threshold = localise(censored, observe(censored, ant, rssi))
+    # the missing read says "far from antenna 3": the posterior cannot drift towards it
+    d3 = [math.hypot(e.x - SIDE, e.y - SIDE) for e in (without, with_threshold)]
+    assert d3[1] >= d3[0] - 1e-9
+    assert math.hypot(with_threshold.x - true_xy[0], with_threshold.y - true_xy[1]) < 0.1

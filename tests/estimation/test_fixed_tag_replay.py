@@ -1,0 +1,145 @@
+"""``fixed_tag`` end to end: a small synthetic RFID-Locate-format log (made here, never real
+rows) replayed offline through a site file, and the leave-one-position-out command."""
+
+from __future__ import annotations
+
+import json
+import math
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+import yaml
+
+from rfidloc.cli import main
+from rfidloc.core.pathloss import QuadraticLoss, RssiModel
+from rfidloc.estimation import resolve_site, routes
+from rfidloc.sites import Site, load_site
+
+EPC = "30BB00000000000000000007"
+SIDE_M = 2.4
+CORNERS = {1: (0.0, SIDE_M), 2: (SIDE_M, SIDE_M), 3: (SIDE_M, 0.0), 4: (0.0, 0.0)}
+GAIN = {1: 0.5, 2: 1.5, 3: 0.0, 4: -2.0}
+TRUE = RssiModel(
+    p_r_d0_dbm=-50.0, q=2.6, angle_loss=QuadraticLoss(coeff_db_per_deg2=8e-4), sigma_db=1.2
+)
+HEADER = "timestamp,antenna,rssi,epc,phase_angle,channel_index,doppler_frequency\n"
+GRID = (0.5, 1.2, 1.9)
+
+
+def _boresight(port: int) -> float:
+    x, y = CORNERS[port]
+    return math.atan2(SIDE_M / 2 - y, SIDE_M / 2 - x)
+
+
+def _site(tmp: Path, *, calibrated: bool) -> Path:
+    reader: dict[str, Any] = {
+        "id": "r1",
+        "band": "uhf",
+        "antennas": [
+            {
+                "port": p,
+                "pose": {"x": x, "y": y, "theta": _boresight(p)},
+                "gain_offset_db": GAIN[p] if calibrated else 0.0,
+            }
+            for p, (x, y) in CORNERS.items()
+        ],
+    }
+    if calibrated:
+        reader["rssi_model"] = TRUE.model_dump(mode="json")
+    doc = {"v": 1, "name": "square", "readers": [reader], "tags": [{"epc": EPC}]}
+    path = tmp / ("calibrated.yaml" if calibrated else "square.yaml")
+    path.write_text(yaml.safe_dump(doc), encoding="utf-8")
+    return path
+
+
+def _log(folder: Path, seed: int) -> dict[str, Any]:
+    """One file per position, 30 s of 2 s runs with one report per antenna each (rows of a
+    run out of time order, channels hopping); the truth entry (layout ``tests``)."""
+    rng = np.random.default_rng(seed)
+    folder.mkdir(parents=True)
+    files = []
+    t = 1_750_000_000.0
+    for gx in GRID:
+        for gy in GRID:
+            name = f"({gx:g},{gy:g}).csv"
+            rows = []
+            shadow = {p: rng.normal(0.0, 0.8) for p in CORNERS}  # this position's multipath
+            for run in range(15):
+                for port in (3, 1, 4, 2):
+                    ax, ay = CORNERS[port]
+                    d = math.hypot(gx - ax, gy - ay)
+                    phi = math.atan2(gy - ay, gx - ax) - _boresight(port)
+                    mean = float(TRUE.mean_rss_dbm(d, phi, antenna_offset_db=GAIN[port]))
+                    rssi = round(mean + shadow[port] + rng.normal(0.0, 0.8))
+                    when = t + 2.0 * run + 0.1 * port
+                    stamp = datetime.fromtimestamp(when, UTC).replace(tzinfo=None).isoformat()
+                    ch = int(rng.integers(1, 51))
+                    rows.append(f"{stamp},{port},{rssi},{EPC.lower()},{(run * 97) % 4096},{ch},0")
+            (folder / name).write_text(HEADER + "\n".join(rows) + "\n", encoding="utf-8")
+            files.append({"file": name, "x": gx, "y": gy})
+            t += 100.0
+    return {"tag": {"epc": EPC}, "files": files}
+
+
+@pytest.fixture
+def square(tmp_path: Path) -> dict[str, Path]:
+    log = tmp_path / "Square"
+    truth = tmp_path / "truth.json"
+    truth.write_text(json.dumps({"tests": {"Square": _log(log, 3)}}), encoding="utf-8")
+    return {"log": log, "truth": truth}
+
+
+def _rows(path: Path) -> dict[tuple[str, str, str], float]:
+    doc = json.loads(path.read_text(encoding="utf-8"))
+    for r in doc["rows"]:
+        assert set(r) == {"scenario", "entity", "kind", "metric", "unit", "value"}
+    return {(r["entity"], r["kind"], r["metric"]): r["value"] for r in doc["rows"]}
+
+
+def test_the_site_declares_the_tag_and_routes_its_fixed_antennas(tmp_path: Path) -> None:
+    site = load_site(_site(tmp_path, calibrated=True))
+    (spec,) = resolve_site(site)
+    assert (spec.kind, spec.entity_id) == ("fixed_tag", EPC)
+    assert spec.config.bounds == (0.0, 0.0, SIDE_M, SIDE_M)  # type: ignore[attr-defined]
+    assert [r.entity_id for r in routes(site, "r1", 2)] == [EPC]
+    doc = site.model_dump(mode="json")
+    doc["readers"][0]["robot"] = "bot"
+    doc["robots"] = [{"id": "bot", "estimators": [{"kind": "fixed_tag"}]}]
+    with pytest.raises(ValueError, match="localises the site's tags, not robots"):
+        Site.model_validate(doc)
+    doc = site.model_dump(mode="json")
+    doc["tags"][0]["observed_by"] = ["nope"]
+    with pytest.raises(ValueError, match=r"tags\[0\].observed_by\[0\]: unknown reader"):
+        Site.model_validate(doc)
+
+
+def test_offline_replay_of_a_synthetic_log_localises_the_tag(
+    square: dict[str, Path], tmp_path: Path
+) -> None:
+    out = tmp_path / "replay.json"
+    args = ["replay", str(square["log"]), "--site", str(_site(tmp_path, calibrated=True))]
+    args += ["--format", "rfid-locate", "--truth", str(square["truth"]), "--offline"]
+    assert main([*args, "--json", str(out)]) == 0
+    rows = _rows(out)
+    n_poses = rows[(EPC, "tag", "n_poses")]
+    assert n_poses >= 2 * len(GRID) ** 2  # 30 s per position, 10 s periods
+    assert rows[(EPC, "tag", "converged_share")] > 0.5
+    assert rows[(EPC, "tag", "median_pos_error")] < 0.25
+    assert rows[(EPC, "tag", "converged_in_2sigma")] >= 0.8
+
+
+def test_localise_heldout_beats_the_centre(square: dict[str, Path], tmp_path: Path) -> None:
+    out = tmp_path / "lopo.json"
+    args = ["calibrate", str(square["log"]), "--truth", str(square["truth"]), "--folds", "3"]
+    args += ["--site", str(_site(tmp_path, calibrated=False)), "--format", "rfid-locate"]
+    assert main([*args, "--localise-heldout", "--json", str(out)]) == 0
+    rows = _rows(out)
+    assert rows[(EPC, "fixed_tag", "n_positions")] == len(GRID) ** 2
+    assert rows[(EPC, "fixed_tag+profile_offset", "n_positions")] == len(GRID) ** 2
+    centre = rows[(EPC, "centre", "centre_mean_pos_error")]
+    assert rows[(EPC, "fixed_tag", "mean_pos_error")] < 0.5 * centre
+    per_position = [k for k in rows if k[2] == "heldout_pos_error" and k[1] == "fixed_tag"]
+    assert len(per_position) == len(GRID) ** 2
