@@ -16,6 +16,7 @@ from rfidloc.estimation.uhf_tag_pf import UhfTagsFeeder
 from rfidloc.sites import Site, load_site
 
 LAB = Path(__file__).parents[1] / "service" / "data" / "lab.yaml"
+RFID_LOCATE = Path(__file__).parents[2] / "examples" / "sites" / "rfid-locate.yaml"
 
 
 def _adapters() -> dict[str, Feeder[Any]]:
@@ -134,7 +135,7 @@ def _with_variant(site: Site, kind: str, variant: str) -> Site:
         for est in robot["estimators"]:
             if est["kind"] == kind:
                 est["variant"] = variant
-    for obj in doc["objects"]:
+    for obj in doc["objects"] + doc["tags"]:
         if obj["estimator"]["kind"] == kind:
             obj["estimator"]["variant"] = variant
     return Site.model_validate(doc)
@@ -142,9 +143,11 @@ def _with_variant(site: Site, kind: str, variant: str) -> Site:
 
 def test_every_built_in_variant_is_an_overlay_of_the_faithful_config() -> None:
     site = load_site(LAB)
-    faithful = {s.kind: s.config for s in resolve_site(site)}
+    fixed = load_site(RFID_LOCATE)  # the lab has no fixed-antenna tag
+    faithful = {s.kind: s.config for s in resolve_site(site) + resolve_site(fixed)}
     for kind, plugin in ESTIMATORS.items():
         assert plugin.variants[FAITHFUL] == {}
+        site = fixed if kind == "fixed_tag" else load_site(LAB)
         for name, overlay in plugin.variants.items():
             config = next(
                 s.config for s in resolve_site(_with_variant(site, kind, name)) if s.kind == kind
@@ -153,7 +156,7 @@ def test_every_built_in_variant_is_an_overlay_of_the_faithful_config() -> None:
             changed = {k for k in dump if dump[k] != base[k]}
             assert changed == set(overlay), (kind, name, changed)  # what it names, nothing else
     with pytest.raises(ValueError, match=r"robots\[0\]\.estimators\[0\]\.variant: unknown variant"):
-        resolve_site(_with_variant(site, "hf_mcl", "no-such-variant"))
+        resolve_site(_with_variant(load_site(LAB), "hf_mcl", "no-such-variant"))
 
 
 def test_entity_params_beat_the_variant_overlay() -> None:
