@@ -844,10 +844,10 @@ paths:
           - type: string
           - type: 'null'
           description: 'which estimator of the entity (a robot may run two): a registered
-            estimator kind (hf_mcl, uhf_tag_pf, map_match)'
+            estimator kind (hf_mcl, uhf_tag_pf, map_match, fixed_tag)'
           title: Estimator
         description: 'which estimator of the entity (a robot may run two): a registered
-          estimator kind (hf_mcl, uhf_tag_pf, map_match)'
+          estimator kind (hf_mcl, uhf_tag_pf, map_match, fixed_tag)'
       responses:
         '200':
           description: Successful Response
@@ -946,10 +946,10 @@ paths:
           - type: string
           - type: 'null'
           description: 'which estimator of the entity (a robot may run two): a registered
-            estimator kind (hf_mcl, uhf_tag_pf, map_match)'
+            estimator kind (hf_mcl, uhf_tag_pf, map_match, fixed_tag)'
           title: Estimator
         description: 'which estimator of the entity (a robot may run two): a registered
-          estimator kind (hf_mcl, uhf_tag_pf, map_match)'
+          estimator kind (hf_mcl, uhf_tag_pf, map_match, fixed_tag)'
       requestBody:
         required: true
         content:
@@ -1059,10 +1059,10 @@ paths:
           - type: string
           - type: 'null'
           description: 'which estimator of the entity (a robot may run two): a registered
-            estimator kind (hf_mcl, uhf_tag_pf, map_match)'
+            estimator kind (hf_mcl, uhf_tag_pf, map_match, fixed_tag)'
           title: Estimator
         description: 'which estimator of the entity (a robot may run two): a registered
-          estimator kind (hf_mcl, uhf_tag_pf, map_match)'
+          estimator kind (hf_mcl, uhf_tag_pf, map_match, fixed_tag)'
       responses:
         '200':
           description: Successful Response
@@ -1165,10 +1165,10 @@ paths:
           - type: string
           - type: 'null'
           description: 'which estimator of the entity (a robot may run two): a registered
-            estimator kind (hf_mcl, uhf_tag_pf, map_match)'
+            estimator kind (hf_mcl, uhf_tag_pf, map_match, fixed_tag)'
           title: Estimator
         description: 'which estimator of the entity (a robot may run two): a registered
-          estimator kind (hf_mcl, uhf_tag_pf, map_match)'
+          estimator kind (hf_mcl, uhf_tag_pf, map_match, fixed_tag)'
       responses:
         '200':
           description: Successful Response
@@ -1738,6 +1738,45 @@ components:
       title: EstimatorSpec
       description: Which estimator runs, which variant, and overrides of its config
         fields.
+    FixedTagSpec:
+      properties:
+        epc:
+          type: string
+          pattern: ^[0-9A-Fa-f]{4,64}$
+          title: Epc
+        observed_by:
+          items:
+            type: string
+            pattern: ^[A-Za-z0-9_.:-]{1,128}$
+          type: array
+          title: Observed By
+          description: 'fixed UHF readers whose antennas read it (empty: every fixed
+            UHF reader)'
+        bounds:
+          anyOf:
+          - prefixItems:
+            - type: number
+            - type: number
+            - type: number
+            - type: number
+            type: array
+            maxItems: 4
+            minItems: 4
+          - type: 'null'
+          title: Bounds
+          description: 'x_min, y_min, x_max, y_max of the search, m; None: the bounding
+            box of the observing antennas'
+        estimator:
+          $ref: '#/components/schemas/EstimatorSpec'
+      additionalProperties: false
+      type: object
+      required:
+      - epc
+      title: FixedTagSpec
+      description: 'A tag localised in the world from the reads of fixed antennas
+        (its EPC is its entity
+
+        id, as the truth files name a tag).'
     FloorDisc:
       properties:
         robot_id:
@@ -2599,6 +2638,12 @@ components:
             $ref: '#/components/schemas/ObjectSpec'
           type: array
           title: Objects
+        tags:
+          items:
+            $ref: '#/components/schemas/FixedTagSpec'
+          type: array
+          title: Tags
+          description: tags localised from fixed antennas' reads
         floor_maps:
           items:
             $ref: '#/components/schemas/FloorMap'
