@@ -260,7 +260,16 @@ paths:
         The answer says what the service derived from the document (each HF robot''s
         detection
 
-        disc in the tag plane) and names any deprecated field it uses.'
+        disc in the tag plane) and names any deprecated field it uses. Rules the schema
+        cannot
+
+        state answer 422 naming the field: the document''s ``name`` is the path''s
+        site, a
+
+        lattice holds at most 1,000,000 tags, an EPC appears once per floor map, and
+        the
+
+        estimators'' own site checks (e.g. a UHF sweep needs a transmit power).'
       operationId: put_site_api_v1_sites__site__put
       security:
       - bearer: []
@@ -845,6 +854,10 @@ paths:
           - type: 'null'
           description: 'which estimator of the entity (a robot may run two): a registered
             estimator kind (hf_mcl, uhf_tag_pf, map_match)'
+          enum:
+          - hf_mcl
+          - uhf_tag_pf
+          - map_match
           title: Estimator
         description: 'which estimator of the entity (a robot may run two): a registered
           estimator kind (hf_mcl, uhf_tag_pf, map_match)'
@@ -947,6 +960,10 @@ paths:
           - type: 'null'
           description: 'which estimator of the entity (a robot may run two): a registered
             estimator kind (hf_mcl, uhf_tag_pf, map_match)'
+          enum:
+          - hf_mcl
+          - uhf_tag_pf
+          - map_match
           title: Estimator
         description: 'which estimator of the entity (a robot may run two): a registered
           estimator kind (hf_mcl, uhf_tag_pf, map_match)'
@@ -1060,6 +1077,10 @@ paths:
           - type: 'null'
           description: 'which estimator of the entity (a robot may run two): a registered
             estimator kind (hf_mcl, uhf_tag_pf, map_match)'
+          enum:
+          - hf_mcl
+          - uhf_tag_pf
+          - map_match
           title: Estimator
         description: 'which estimator of the entity (a robot may run two): a registered
           estimator kind (hf_mcl, uhf_tag_pf, map_match)'
@@ -1166,6 +1187,10 @@ paths:
           - type: 'null'
           description: 'which estimator of the entity (a robot may run two): a registered
             estimator kind (hf_mcl, uhf_tag_pf, map_match)'
+          enum:
+          - hf_mcl
+          - uhf_tag_pf
+          - map_match
           title: Estimator
         description: 'which estimator of the entity (a robot may run two): a registered
           estimator kind (hf_mcl, uhf_tag_pf, map_match)'
@@ -1438,7 +1463,13 @@ paths:
       tags:
       - reads
       summary: Post Reads
-      description: 'One read round or a batch (array): a batch is one UHF sweep (docs/wire-contract.md).'
+      description: 'One read round or a batch (array): a batch is one UHF sweep (docs/wire-contract.md).
+
+
+        A round of a reader the site does not have, or out of time order, answers
+        422 with
+
+        the drop''s reason (the site decides what is known, so the schema cannot).'
       operationId: post_reads_api_v1_sites__site__reads_post
       security:
       - bearer: []
@@ -1720,6 +1751,10 @@ components:
       properties:
         kind:
           type: string
+          enum:
+          - hf_mcl
+          - uhf_tag_pf
+          - map_match
           title: Kind
           description: an estimator kind (rfidloc.estimation)
         variant:
@@ -1779,6 +1814,17 @@ components:
         cuts in the tag plane, radius sqrt(R^2 - (h_a - h_c - z_tag)^2), as its MCL
         uses it.'
     FloorMap:
+      anyOf:
+      - properties:
+          tags:
+            minItems: 1
+        required:
+        - tags
+      - properties:
+          lattice:
+            type: object
+        required:
+        - lattice
       properties:
         id:
           type: string
@@ -1798,7 +1844,10 @@ components:
       required:
       - id
       title: FloorMap
-      description: 'Floor tags for HF MCL: an explicit list, a lattice, or both.'
+      description: 'Floor tags for HF MCL: an explicit list, a lattice, or both (the
+        schema''s ``anyOf``);
+
+        every EPC once (a rule JSON Schema cannot state).'
     FloorTag:
       properties:
         epc:
@@ -1879,6 +1928,21 @@ components:
 
         map (the estimator refuses a pose off it with 422).'
     Lattice:
+      oneOf:
+      - properties:
+          spacing_m:
+            type: number
+          density_per_m2:
+            type: 'null'
+        required:
+        - spacing_m
+      - properties:
+          density_per_m2:
+            type: number
+          spacing_m:
+            type: 'null'
+        required:
+        - density_per_m2
       properties:
         origin_x:
           type: number
@@ -1956,6 +2020,12 @@ components:
       title: Lattice
       description: 'A square lattice of floor tags: column ``i`` along x, row ``j``
         along y.
+
+
+        Exactly one of ``spacing_m`` and ``density_per_m2`` (the schema''s ``oneOf``);
+        at most
+
+        1,000,000 tags (``nx * ny``, a rule JSON Schema cannot state).
 
 
         EPCs are ``epc_prefix`` + the tag''s number in ``order`` in hex (at least
@@ -2802,6 +2872,10 @@ components:
           title: Name
         kind:
           type: string
+          enum:
+          - hf_mcl
+          - uhf_tag_pf
+          - map_match
           title: Kind
           description: an estimator kind (rfidloc.estimation)
         params:

@@ -48,8 +48,21 @@ def _registered(kind: str) -> str:
     return kind
 
 
+def registered_kinds_schema(schema: dict[str, Any]) -> None:
+    """JSON-schema hook: an estimator kind is one of the kinds registered when the schema
+    is generated (so openapi.yaml lists them)."""
+    from rfidloc.estimation import ESTIMATORS
+
+    schema["enum"] = list(ESTIMATORS)
+
+
 EstimatorKind = Annotated[
-    str, AfterValidator(_registered), Field(description="an estimator kind (rfidloc.estimation)")
+    str,
+    AfterValidator(_registered),
+    Field(
+        description="an estimator kind (rfidloc.estimation)",
+        json_schema_extra=registered_kinds_schema,
+    ),
 ]
 FiniteFloat = Annotated[float, Field(allow_inf_nan=False)]
 
@@ -353,12 +366,31 @@ def _parse_epc_pattern(pattern: str) -> _EpcPattern:
     return _EpcPattern("".join(template), tuple(fields), re.compile("".join(regex)), length)
 
 
+_PITCH_CHOICES = (("spacing_m", "density_per_m2"), ("density_per_m2", "spacing_m"))
+
+
 class Lattice(_Strict):
     """A square lattice of floor tags: column ``i`` along x, row ``j`` along y.
+
+    Exactly one of ``spacing_m`` and ``density_per_m2`` (the schema's ``oneOf``); at most
+    1,000,000 tags (``nx * ny``, a rule JSON Schema cannot state).
 
     EPCs are ``epc_prefix`` + the tag's number in ``order`` in hex (at least 4 digits), or
     ``epc_pattern`` filled in for each tag.
     """
+
+    model_config = ConfigDict(
+        extra="forbid",
+        json_schema_extra={
+            "oneOf": [
+                {
+                    "required": [given],
+                    "properties": {given: {"type": "number"}, other: {"type": "null"}},
+                }
+                for given, other in _PITCH_CHOICES
+            ]
+        },
+    )
 
     origin_x: float = 0.0
     origin_y: float = 0.0
@@ -509,7 +541,18 @@ def _lattice_tags(
 
 
 class FloorMap(_Strict):
-    """Floor tags for HF MCL: an explicit list, a lattice, or both."""
+    """Floor tags for HF MCL: an explicit list, a lattice, or both (the schema's ``anyOf``);
+    every EPC once (a rule JSON Schema cannot state)."""
+
+    model_config = ConfigDict(
+        extra="forbid",
+        json_schema_extra={
+            "anyOf": [
+                {"required": ["tags"], "properties": {"tags": {"minItems": 1}}},
+                {"required": ["lattice"], "properties": {"lattice": {"type": "object"}}},
+            ]
+        },
+    )
 
     id: Identifier
     tags: list[FloorTag] = Field(default_factory=list)

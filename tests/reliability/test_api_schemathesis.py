@@ -1,6 +1,8 @@
 """schemathesis (its CLI, on the committed openapi.yaml) against a running service, every
 operation, without a token, with the read token and with the write token: no 5xx, every
-status code documented, every body matching its schema, every content type declared.
+status code documented, every body and header matching its schema, every content type
+declared, invalid data refused, an ``Allow`` header on every 405 naming the path's methods,
+auth never ignored.
 
 CI uses ``RFIDLOC_ST_EXAMPLES`` (default 5) examples per operation and phase; the figures
 in docs/reliability.md come from runs with 10 and 15.
@@ -26,8 +28,17 @@ CHECKS = ",".join(
         "response_schema_conformance",
         "status_code_conformance",
         "content_type_conformance",
+        "response_headers_conformance",
+        "negative_data_rejection",
+        "missing_required_header",
+        "unsupported_method",
+        "allow_header_conformance",
+        "ignored_auth",
     ]
 )
+"""Every check of ``--checks all`` but positive_data_acceptance (ST202): a schema-valid
+document can still break a rule that depends on the site (an unknown reader, the path's
+site name, a lattice over 1,000,000 tags); the operations' descriptions state those rules."""
 
 
 @pytest.mark.parametrize("token", [None, READ_TOKEN, WRITE_TOKEN], ids=["none", "read", "write"])

@@ -225,6 +225,11 @@ def test_http_reads_and_status_codes(http: httpx.Client) -> None:
     assert r.status_code == 404 and "ghost" in r.json()["detail"]
     r = http.get("/api/v1/sites/lab/robots/r1/tags/ABCDEF")
     assert r.status_code == 404 and "ABCDEF" in r.json()["detail"]
+    # a 405 lists every method of the path, not only the first route's (RFC 9110 15.5.6)
+    r = http.request("OPTIONS", "/api/v1/sites/lab")
+    assert r.status_code == 405 and r.headers["allow"] == "DELETE, GET, PUT"
+    r = http.request("PATCH", "/api/v1/sites/lab/reads", headers=WRITE)
+    assert r.status_code == 405 and r.headers["allow"] == "POST"
 
 
 def test_history_particles_and_actions(http: httpx.Client) -> None:

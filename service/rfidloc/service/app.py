@@ -12,13 +12,15 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any, get_args
 
 from fastapi import FastAPI, HTTPException, Request, status
+from fastapi.exception_handlers import http_exception_handler
 from fastapi.exceptions import RequestValidationError
 from fastapi.middleware.cors import CORSMiddleware
 from fastapi.openapi.utils import get_openapi
-from fastapi.responses import FileResponse, JSONResponse
+from fastapi.responses import FileResponse, JSONResponse, Response
 from fastapi.staticfiles import StaticFiles
 from fastapi_offline import FastAPIOffline
 from pydantic import TypeAdapter
+from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from rfidloc import __version__, wire
@@ -26,7 +28,7 @@ from rfidloc.api_models import InitialPose, Problem
 from rfidloc.service import heap
 from rfidloc.service.api import entities, health, reads, sites, ws
 from rfidloc.service.api.deps import ServiceState, check_read, check_write
-from rfidloc.service.api.guards import RequestGuard, WriteGate
+from rfidloc.service.api.guards import RequestGuard, WriteGate, routed_methods
 from rfidloc.service.facade import Facade, FacadeError
 from rfidloc.service.metrics import Metrics
 from rfidloc.service.settings import ServiceSettings, open_surfaces
@@ -271,7 +273,9 @@ def create_app(settings: ServiceSettings | None = None) -> FastAPI:
         )
 
     app.add_middleware(BodyLimit, max_bytes=settings.max_body_bytes)
-    app.add_middleware(WriteGate, settings=settings, metrics=state.metrics, prefix=API_PREFIX)
+    app.add_middleware(
+        WriteGate, settings=settings, metrics=state.metrics, prefix=API_PREFIX, router=app.router
+    )
     app.add_middleware(RequestGuard, settings=settings, metrics=state.metrics)  # outermost
 
     @app.exception_handler(sqlite3.Error)
@@ -283,6 +287,15 @@ def create_app(settings: ServiceSettings | None = None) -> FastAPI:
             status_code=status.HTTP_503_SERVICE_UNAVAILABLE,
             headers={"Retry-After": "5"},
         )
+
+    @app.exception_handler(StarletteHTTPException)
+    async def http_error(request: Request, exc: StarletteHTTPException) -> Response:
+        """FastAPI's own answer, except that a 405's ``Allow`` lists the methods of every
+        route on the path (Starlette names only the first route's, RFC 9110 15.5.6)."""
+        if exc.status_code == status.HTTP_405_METHOD_NOT_ALLOWED:
+            allowed = routed_methods(app.router, request.scope)
+            exc = StarletteHTTPException(405, exc.detail, headers={"Allow": ", ".join(allowed)})
+        return await http_exception_handler(request, exc)
 
     @app.exception_handler(RequestValidationError)
     async def invalid_request(request: Request, exc: RequestValidationError) -> JSONResponse:

@@ -31,6 +31,7 @@ from rfidloc.service.api.deps import (
 )
 from rfidloc.service.engine import Engine, SiteRuntime
 from rfidloc.service.facade import Facade, FacadeError
+from rfidloc.sites import registered_kinds_schema
 
 R = TypeVar("R")
 
@@ -56,7 +57,8 @@ Estimator = Annotated[
     AfterValidator(_known_estimator),
     Query(
         description="which estimator of the entity (a robot may run two): a registered "
-        f"estimator kind ({', '.join(ESTIMATORS)})"
+        f"estimator kind ({', '.join(ESTIMATORS)})",
+        json_schema_extra=registered_kinds_schema,
     ),
 ]
 

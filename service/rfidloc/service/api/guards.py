@@ -21,6 +21,7 @@ import json
 from fnmatch import fnmatchcase
 from urllib.parse import urlsplit
 
+from starlette.routing import Match, Router
 from starlette.types import ASGIApp, Receive, Scope, Send
 
 from rfidloc.service.api.deps import bearer, write_refusal
@@ -28,6 +29,17 @@ from rfidloc.service.metrics import Metrics
 from rfidloc.service.settings import ServiceSettings, is_loopback
 
 SAFE_METHODS = frozenset({"GET", "HEAD", "OPTIONS"})
+_ROUTABLE = ("DELETE", "GET", "HEAD", "PATCH", "POST", "PUT")
+
+
+def routed_methods(router: Router, scope: Scope) -> list[str]:
+    """The methods some route of ``router`` answers on ``scope``'s path, sorted (the
+    ``Allow`` of a 405)."""
+    return [
+        method
+        for method in _ROUTABLE
+        if any(r.matches({**scope, "method": method})[0] == Match.FULL for r in router.routes)
+    ]
 
 
 def header(scope: Scope, name: bytes) -> str | None:
@@ -124,15 +136,22 @@ class RequestGuard:
 
 
 class WriteGate:
-    """401 for a state-changing ``/api/v1`` request without the write token, unread."""
+    """401 for a state-changing ``/api/v1`` request without the write token, unread (a
+    method the path does not have is left to the router's 405)."""
 
     def __init__(
-        self, app: ASGIApp, settings: ServiceSettings, metrics: Metrics, prefix: str
+        self,
+        app: ASGIApp,
+        settings: ServiceSettings,
+        metrics: Metrics,
+        prefix: str,
+        router: Router,
     ) -> None:
         self.app = app
         self.settings = settings
         self.metrics = metrics
         self.prefix = prefix + "/"
+        self.router = router
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
         if (
@@ -141,7 +160,8 @@ class WriteGate:
             and str(scope.get("path", "")).startswith(self.prefix)
         ):
             refusal = write_refusal(bearer(header(scope, b"authorization")), self.settings)
-            if refusal is not None:
+            # a method no route of the path answers goes on to its 405, token or not
+            if refusal is not None and scope["method"] in routed_methods(self.router, scope):
                 self.metrics.refused.labels(reason="unauthorised").inc()
                 await refuse(scope, send, 401, refusal, WWW_Authenticate="Bearer")
                 return

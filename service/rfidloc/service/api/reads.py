@@ -40,7 +40,10 @@ _BODY_SCHEMA = {
     },
 )
 async def post_reads(request: Request, runtime: SiteDep, engine: EngineDep, state: State) -> Any:
-    """One read round or a batch (array): a batch is one UHF sweep (docs/wire-contract.md)."""
+    """One read round or a batch (array): a batch is one UHF sweep (docs/wire-contract.md).
+
+    A round of a reader the site does not have, or out of time order, answers 422 with
+    the drop's reason (the site decides what is known, so the schema cannot)."""
     body = await request.body()
     engine.metrics.payloads_in.labels(channel="reads", transport="http").inc()
     try:

@@ -77,7 +77,10 @@ async def put_site(site: SiteName, doc: Annotated[Site, Body()], engine: EngineD
     """Create or replace a site; estimators whose config is unchanged keep their state.
 
     The answer says what the service derived from the document (each HF robot's detection
-    disc in the tag plane) and names any deprecated field it uses."""
+    disc in the tag plane) and names any deprecated field it uses. Rules the schema cannot
+    state answer 422 naming the field: the document's ``name`` is the path's site, a
+    lattice holds at most 1,000,000 tags, an EPC appears once per floor map, and the
+    estimators' own site checks (e.g. a UHF sweep needs a transmit power)."""
     if doc.name != site:
         raise HTTPException(
             status.HTTP_422_UNPROCESSABLE_CONTENT,
