@@ -1,6 +1,6 @@
 """Poses straight from the Zenoh bus: subscribe to ``rfid/v1/{site}/poses/**``, query the latest.
 
-Follows the project's Zenoh rules (/work/shared/notes/zenoh.md): multicast scouting off,
+Follows the project's Zenoh rules: multicast scouting off,
 explicit endpoints (never a bare ``zenoh.Config()``), callbacks only hand the sample to a
 queue, and everything declared is undeclared before the session closes (in ``finally``).
 

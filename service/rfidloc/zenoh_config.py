@@ -1,7 +1,7 @@
 """The Zenoh configurations every session of the project opens with: the service's bus, the
 emulators, the LLRP bridge, the clients and the Python router standing in for ``zenohd``.
 
-Follows /work/shared/notes/zenoh.md: configuration through ``insert_json5`` only (values are
+Facts of zenoh-python it follows: configuration through ``insert_json5`` only (values are
 JSON5 strings), multicast scouting off and explicit endpoints (never a bare ``zenoh.Config()``);
 a session with connect endpoints waits for them (``timeout_ms: -1``, no exit on failure) and
 retries every 200 ms to 1 s, so it may start before its peer and survives the peer restarting.

@@ -1,6 +1,6 @@
 """The Zenoh side of the service: one session, subscribers, the poses queryable, liveliness.
 
-Facts this follows (docs in /work/shared/notes/zenoh.md): the configuration comes from
+Facts of zenoh-python this follows: the configuration comes from
 :mod:`rfidloc.zenoh_config` (multicast scouting off, explicit endpoints); callbacks run on
 Zenoh's threads, so they only hand the sample on (to the engine's bounded ingress queue) and
 never call Zenoh; queries are handed to our own thread which replies; everything declared is
