@@ -260,7 +260,16 @@ paths:
         The answer says what the service derived from the document (each HF robot''s
         detection
 
-        disc in the tag plane) and names any deprecated field it uses.'
+        disc in the tag plane) and names any deprecated field it uses. Rules the schema
+        cannot
+
+        state answer 422 naming the field: the document''s ``name`` is the path''s
+        site, a
+
+        lattice holds at most 1,000,000 tags, an EPC appears once per floor map, and
+        the
+
+        estimators'' own site checks (e.g. a UHF sweep needs a transmit power).'
       operationId: put_site_api_v1_sites__site__put
       security:
       - bearer: []
@@ -845,6 +854,11 @@ paths:
           - type: 'null'
           description: 'which estimator of the entity (a robot may run two): a registered
             estimator kind (hf_mcl, uhf_tag_pf, map_match, fixed_tag)'
+          enum:
+          - hf_mcl
+          - uhf_tag_pf
+          - map_match
+          - fixed_tag
           title: Estimator
         description: 'which estimator of the entity (a robot may run two): a registered
           estimator kind (hf_mcl, uhf_tag_pf, map_match, fixed_tag)'
@@ -947,6 +961,11 @@ paths:
           - type: 'null'
           description: 'which estimator of the entity (a robot may run two): a registered
             estimator kind (hf_mcl, uhf_tag_pf, map_match, fixed_tag)'
+          enum:
+          - hf_mcl
+          - uhf_tag_pf
+          - map_match
+          - fixed_tag
           title: Estimator
         description: 'which estimator of the entity (a robot may run two): a registered
           estimator kind (hf_mcl, uhf_tag_pf, map_match, fixed_tag)'
@@ -1060,6 +1079,11 @@ paths:
           - type: 'null'
           description: 'which estimator of the entity (a robot may run two): a registered
             estimator kind (hf_mcl, uhf_tag_pf, map_match, fixed_tag)'
+          enum:
+          - hf_mcl
+          - uhf_tag_pf
+          - map_match
+          - fixed_tag
           title: Estimator
         description: 'which estimator of the entity (a robot may run two): a registered
           estimator kind (hf_mcl, uhf_tag_pf, map_match, fixed_tag)'
@@ -1166,6 +1190,11 @@ paths:
           - type: 'null'
           description: 'which estimator of the entity (a robot may run two): a registered
             estimator kind (hf_mcl, uhf_tag_pf, map_match, fixed_tag)'
+          enum:
+          - hf_mcl
+          - uhf_tag_pf
+          - map_match
+          - fixed_tag
           title: Estimator
         description: 'which estimator of the entity (a robot may run two): a registered
           estimator kind (hf_mcl, uhf_tag_pf, map_match, fixed_tag)'
@@ -1438,7 +1467,13 @@ paths:
       tags:
       - reads
       summary: Post Reads
-      description: 'One read round or a batch (array): a batch is one UHF sweep (docs/wire-contract.md).'
+      description: 'One read round or a batch (array): a batch is one UHF sweep (docs/wire-contract.md).
+
+
+        A round of a reader the site does not have, or out of time order, answers
+        422 with
+
+        the drop''s reason (the site decides what is known, so the schema cannot).'
       operationId: post_reads_api_v1_sites__site__reads_post
       security:
       - bearer: []
@@ -1720,6 +1755,11 @@ components:
       properties:
         kind:
           type: string
+          enum:
+          - hf_mcl
+          - uhf_tag_pf
+          - map_match
+          - fixed_tag
           title: Kind
           description: an estimator kind (rfidloc.estimation)
         variant:
@@ -1818,6 +1858,17 @@ components:
         cuts in the tag plane, radius sqrt(R^2 - (h_a - h_c - z_tag)^2), as its MCL
         uses it.'
     FloorMap:
+      anyOf:
+      - properties:
+          tags:
+            minItems: 1
+        required:
+        - tags
+      - properties:
+          lattice:
+            type: object
+        required:
+        - lattice
       properties:
         id:
           type: string
@@ -1837,7 +1888,10 @@ components:
       required:
       - id
       title: FloorMap
-      description: 'Floor tags for HF MCL: an explicit list, a lattice, or both.'
+      description: 'Floor tags for HF MCL: an explicit list, a lattice, or both (the
+        schema''s ``anyOf``);
+
+        every EPC once (a rule JSON Schema cannot state).'
     FloorTag:
       properties:
         epc:
@@ -1918,6 +1972,21 @@ components:
 
         map (the estimator refuses a pose off it with 422).'
     Lattice:
+      oneOf:
+      - properties:
+          spacing_m:
+            type: number
+          density_per_m2:
+            type: 'null'
+        required:
+        - spacing_m
+      - properties:
+          density_per_m2:
+            type: number
+          spacing_m:
+            type: 'null'
+        required:
+        - density_per_m2
       properties:
         origin_x:
           type: number
@@ -1995,6 +2064,12 @@ components:
       title: Lattice
       description: 'A square lattice of floor tags: column ``i`` along x, row ``j``
         along y.
+
+
+        Exactly one of ``spacing_m`` and ``density_per_m2`` (the schema''s ``oneOf``);
+        at most
+
+        1,000,000 tags (``nx * ny``, a rule JSON Schema cannot state).
 
 
         EPCs are ``epc_prefix`` + the tag''s number in ``order`` in hex (at least
@@ -2847,6 +2922,11 @@ components:
           title: Name
         kind:
           type: string
+          enum:
+          - hf_mcl
+          - uhf_tag_pf
+          - map_match
+          - fixed_tag
           title: Kind
           description: an estimator kind (rfidloc.estimation)
         params:
