@@ -31,8 +31,9 @@ if TYPE_CHECKING:
     from rfidloc.sites import AntennaSpec, EstimatorSpec, Site
 
 EntityKind = Literal["robot", "object", "tag"]
-"""What an estimator's poses describe: a robot (world frame), an object (world frame) or the
-tags a robot tracks (robot frame)."""
+"""What an estimator's poses describe: a robot (world frame), an object (world frame) or a
+tag: one a robot tracks (robot frame, ``{robot}/tags/{EPC}``) or one of the site's tags
+located from fixed antennas (world frame, its EPC)."""
 
 C = TypeVar("C", bound=BaseModel)
 E = TypeVar("E", bound=Estimator)
