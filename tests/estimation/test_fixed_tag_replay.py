@@ -13,9 +13,10 @@ import numpy as np
 import pytest
 import yaml
 
+from rfidloc import wire
 from rfidloc.cli import main
 from rfidloc.core.pathloss import QuadraticLoss, RssiModel
-from rfidloc.estimation import resolve_site, routes
+from rfidloc.estimation import build_feeders, resolve_site, routes
 from rfidloc.sites import Site, load_site
 
 EPC = "30BB00000000000000000007"
@@ -143,3 +144,47 @@ def test_localise_heldout_beats_the_centre(square: dict[str, Path], tmp_path: Pa
     assert rows[(EPC, "fixed_tag", "mean_pos_error")] < 0.5 * centre
     per_position = [k for k in rows if k[2] == "heldout_pos_error" and k[1] == "fixed_tag"]
     assert len(per_position) == len(GRID) ** 2
+
+
+def _rounds(seed: int, n: int) -> list[wire.QueuedRound]:
+    """Rounds of the four antennas, one read of the tag each (a tag at (0.9, 1.6))."""
+    rng = np.random.default_rng(seed)
+    out = []
+    for k in range(n):
+        port = 1 + k % 4
+        ax, ay = CORNERS[port]
+        d, phi = math.hypot(0.9 - ax, 1.6 - ay), math.atan2(1.6 - ay, 0.9 - ax) - _boresight(port)
+        rssi = float(TRUE.mean_rss_dbm(d, phi, antenna_offset_db=GAIN[port])) + rng.normal()
+        reads = [{"epc": EPC, "rssi_dbm": round(rssi), "channel_mhz": 902.75 + 0.5 * (k % 50)}]
+        reads.append({"epc": "30BB00000000000000000099", "rssi_dbm": -40.0})  # not this tag
+        rnd = wire.ReadRound(reader_id="r1", seq=k, t=100.0 + 0.5 * k, antenna=port, reads=reads)
+        out.append(wire.QueuedRound.of(rnd))
+    return out
+
+
+def test_the_feeder_closes_periods_and_restores_bit_exactly(tmp_path: Path) -> None:
+    site = load_site(_site(tmp_path, calibrated=True))
+    (feeder,) = build_feeders(resolve_site(site), seed=4)
+    rounds = _rounds(1, 100)  # 50 s: 10 s periods
+    assert feeder.on_rounds(rounds[:19], batch=False) == set()  # 9 s: the period is open
+    assert feeder.outputs() == []
+    assert feeder.on_rounds(rounds[19:21], batch=False) == {EPC}  # the round at 10 s closes it
+    (first,) = feeder.outputs()
+    assert first.entity_id == EPC and first.kind == "tag" and first.frame == "world"
+    assert first.estimate.quality["reads"] == 20  # the other EPC's reads are not the tag's
+    assert first.estimate.t == rounds[19].t  # the closed period's last round
+    assert first.source_seq == rounds[19].seq
+    snap = json.loads(json.dumps(feeder.snapshot()))  # JSON-safe mid-period
+    (again,) = build_feeders(resolve_site(site), seed=4)
+    assert again.fingerprint == feeder.fingerprint
+    again.restore(snap)
+    for f in (feeder, again):
+        f.on_rounds(rounds[21:], batch=False)
+        assert f.wants_tick(11.0) and not f.wants_tick(5.0)
+        f.tick()
+    a, b = feeder.outputs()[0].estimate, again.outputs()[0].estimate
+    assert (a.x, a.y, a.status) == (b.x, b.y, b.status) and np.array_equal(a.cov, b.cov)
+    assert math.hypot(a.x - 0.9, a.y - 1.6) < 0.3
+    assert feeder.updates == 5
+    feeder.reset()
+    assert feeder.outputs() == [] and not feeder.wants_tick(100.0)

@@ -13,6 +13,7 @@ reader's ``rssi_model``, the tag's ``tag_offsets_db`` entry and the search bound
 
 from __future__ import annotations
 
+import dataclasses
 from typing import Any
 
 import numpy as np
@@ -132,6 +133,8 @@ class FixedTagFeeder(Feeder[FixedTagLocaliser]):
         self._start: float | None = None
         self._t: float | None = None
         self._reads: list[tuple[int, float, float]] = []  # antenna index, rssi, channel
+        self._seq: int | None = None  # the last round of the open period
+        self._pose_seq: int | None = None  # the last round of the period the pose is of
 
     def _new(self) -> FixedTagLocaliser:
         return FixedTagLocaliser(self.config, derive_seed(self.seed, self.key, str(self.resets)))
@@ -151,7 +154,7 @@ class FixedTagFeeder(Feeder[FixedTagLocaliser]):
                     continue
                 ch = rnd.channel_mhz[k] if rnd.channel_mhz is not None else None
                 self._reads.append((index, rssi, np.nan if ch is None else ch))
-            self._t = rnd.t
+            self._t, self._seq = rnd.t, rnd.seq
             self.last_seq = rnd.seq
         return dirty
 
@@ -163,6 +166,7 @@ class FixedTagFeeder(Feeder[FixedTagLocaliser]):
             return set()
         a = np.array(reads, dtype=float)
         self.localiser.update(a[:, 0].astype(np.int64), a[:, 1], a[:, 2], t=t)
+        self._pose_seq = self._seq
         self._counted("period")
         return {self.entity_id}
 
@@ -177,7 +181,8 @@ class FixedTagFeeder(Feeder[FixedTagLocaliser]):
             return []
         if self.localiser.current() is None:
             return []
-        return [self._output(self.entity_id, "world", self.localiser.estimate())]
+        out = self._output(self.entity_id, "world", self.localiser.estimate())
+        return [dataclasses.replace(out, source_seq=self._pose_seq)]
 
     def entities(self) -> list[EntityInfo]:
         return [self._info(self.entity_id, self.localiser.status)]
@@ -187,6 +192,7 @@ class FixedTagFeeder(Feeder[FixedTagLocaliser]):
             "localiser": self.localiser.snapshot(),
             "start": self._start,
             "t": self._t,
+            "seq": [self._seq, self._pose_seq],
             "reads": [[a, r, None if c != c else c] for a, r, c in self._reads],
             "resets": self.resets,
             "updates": self.updates,
@@ -196,6 +202,7 @@ class FixedTagFeeder(Feeder[FixedTagLocaliser]):
     def restore(self, snap: dict[str, Any]) -> None:
         self.localiser = FixedTagLocaliser.restore(snap["localiser"])
         self._start, self._t = snap["start"], snap["t"]
+        self._seq, self._pose_seq = snap["seq"]
         self._reads = [
             (int(a), float(r), np.nan if c is None else float(c)) for a, r, c in snap["reads"]
         ]
@@ -207,6 +214,7 @@ class FixedTagFeeder(Feeder[FixedTagLocaliser]):
         self.resets += 1
         self.localiser = self._new()
         self._reads, self._start, self._t = [], None, None
+        self._seq = self._pose_seq = None
 
 
 PLUGIN = FixedTagPlugin()
