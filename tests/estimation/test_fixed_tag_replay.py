@@ -157,7 +157,9 @@ def _rounds(seed: int, n: int) -> list[wire.QueuedRound]:
         rssi = float(TRUE.mean_rss_dbm(d, phi, antenna_offset_db=GAIN[port])) + rng.normal()
         reads = [{"epc": EPC, "rssi_dbm": round(rssi), "channel_mhz": 902.75 + 0.5 * (k % 50)}]
         reads.append({"epc": "30BB00000000000000000099", "rssi_dbm": -40.0})  # not this tag
-        rnd = wire.ReadRound(reader_id="r1", seq=k, t=100.0 + 0.5 * k, antenna=port, reads=reads)
+        rnd = wire.ReadRound.model_validate(
+            {"reader_id": "r1", "seq": k, "t": 100.0 + 0.5 * k, "antenna": port, "reads": reads}
+        )
         out.append(wire.QueuedRound.of(rnd))
     return out
 
