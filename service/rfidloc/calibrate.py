@@ -527,16 +527,22 @@ def run_calibrate(
         read_fits = _read_models(site, build)
         if localise_heldout:
             from rfidloc.heldout import localise_heldout as heldout_rows
-            from rfidloc.heldout import position_truths
+            from rfidloc.heldout import position_truths, with_default_tags
 
-            if not any(t.estimator.kind == "fixed_tag" for t in site.tags):
+            target, added = with_default_tags(site, survey.tags)
+            if added:
+                chosen.append(
+                    f"--localise-heldout: {site_path} declares none of the logs' tags; "
+                    f"localising {', '.join(added)} with a default fixed_tag entry"
+                )
+            if not target.tags:
                 raise CalibrationError(
                     f"--localise-heldout: {site_path} declares no tag localised by fixed_tag"
                 )
             rows += heldout_rows(
-                site,
+                target,
                 survey,
-                position_truths(site, items),
+                position_truths(target, items),
                 folds=folds,
                 fold_order=fold_order,
                 progress=progress,

@@ -6,6 +6,8 @@ of every *other* position, merged into the site as ``--out`` would write it, and
 tag (``tags:``, the ``fixed_tag`` estimator) read at the held-out position is localised from
 all of that position's reads as one observation, with the config the merged site derives
 under each of the plug-in's variants. The baseline is the centre of the tag's search bounds.
+A site that declares none of the logs' tags gets a default entry for each
+(:func:`with_default_tags`; a note says so).
 
 Rows ``{scenario, entity, kind, metric, unit, value}``: per position ``heldout_pos_error``
 (entity ``EPC/file``), per tag and variant (kind ``fixed_tag`` or ``fixed_tag+VARIANT``)
@@ -58,6 +60,22 @@ def position_truths(
                     if tt is not None and tt.kind == "tag":
                         tags.setdefault(read.epc, (tt.x, tt.y))
     return list(out.values())
+
+
+def with_default_tags(site: Site, epcs: Sequence[str]) -> tuple[Site, list[str]]:
+    """``site`` itself when it localises one of ``epcs`` with fixed_tag; else the site with a
+    default ``tags:`` entry (every fixed UHF reader, the antennas' bounding box) for each of
+    ``epcs`` it does not already place on an object, and those EPCs."""
+    declared = {t.epc for t in site.tags if t.estimator.kind == KIND}
+    if declared & set(epcs) or not any(r.robot is None and r.band == "uhf" for r in site.readers):
+        return site, []
+    on_objects = {t.epc for o in site.objects for t in o.tags}
+    added = [e for e in epcs if e not in on_objects and site.tag(e) is None]
+    if not added:
+        return site, []
+    doc = site.model_dump(mode="json")
+    doc["tags"] = list(doc["tags"]) + [{"epc": e, "estimator": {"kind": KIND}} for e in added]
+    return Site.model_validate(doc), added
 
 
 def _row(scenario: str, entity: str, kind: str, metric: str, unit: str, value: float) -> Row:

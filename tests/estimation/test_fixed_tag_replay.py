@@ -190,3 +190,15 @@ def test_the_feeder_closes_periods_and_restores_bit_exactly(tmp_path: Path) -> N
     assert feeder.updates == 5
     feeder.reset()
     assert feeder.outputs() == [] and not feeder.wants_tick(100.0)
+
+
+def test_localise_heldout_gives_undeclared_tags_a_default_entry(tmp_path: Path) -> None:
+    from rfidloc.heldout import with_default_tags
+
+    site = load_site(_site(tmp_path, calibrated=False))
+    assert with_default_tags(site, [EPC, "30BB00000000000000000099"]) == (site, [])
+    bare = Site.model_validate(site.model_dump(mode="json") | {"tags": []})
+    other = "30BB00000000000000000099"
+    target, added = with_default_tags(bare, [other])
+    assert added == [other] and [t.epc for t in target.tags] == [other]
+    assert [s.kind for s in resolve_site(target)] == ["fixed_tag"]
