@@ -633,7 +633,7 @@ def format_rows(rows: Sequence[Row], notes: Sequence[str]) -> str:
         for r in rows:
             if r["metric"] == metric:
                 v = "-" if r["value"] is None else f"{r['value']:.4g}"
-                entity = r["entity"] if r["kind"] == KIND else f"{r['entity'][:12]}.. {r['kind']}"
+                entity = r["entity"] if r["kind"] == KIND else f"{r['entity'][:6]}.. {r['kind']}"
                 lines.append(f"{entity:<34} {r['metric']:<44} {v:>10}  {r['unit']}")
     lines += [f"note: {n}" for n in notes]
     return "\n".join(lines)
