@@ -456,6 +456,9 @@ def _wait_matching(publishers: list[Any], timeout_s: float = 10.0) -> None:
 
 # ---------------------------------------------------------------- scoring
 
+ORIENTED_KINDS = frozenset({"robot", "object"})
+"""Entity kinds whose poses estimate a heading (a tag's has none)."""
+
 
 def _group_metrics(errs: Sequence[EntityErrors]) -> list[tuple[str, str, float]]:
     """(metric, unit, value) pooled over ``errs`` (the rows of the module docstring)."""
@@ -475,8 +478,9 @@ def _group_metrics(errs: Sequence[EntityErrors]) -> list[tuple[str, str, float]]
         ("mean_pos_error", "m", float(pos.mean()) if pos.size else math.nan),
         ("median_pos_error", "m", float(np.median(pos)) if pos.size else math.nan),
     ]
-    if dtheta:
-        rows.append(("mean_orient_error", "deg", math.degrees(float(np.mean(np.abs(dtheta))))))
+    if dtheta or any(e.kind in ORIENTED_KINDS for e in errs):  # NaN: no converged heading
+        mean = math.degrees(float(np.mean(np.abs(dtheta)))) if dtheta else math.nan
+        rows.append(("mean_orient_error", "deg", mean))
     rows += [(m, "1" if m.startswith("converged_") else "m", v) for m, v in status.rows()]
     return rows
 

@@ -289,7 +289,7 @@ def test_score_counts_converged_poses_inside_their_two_sigma_ellipse() -> None:
                 None,
                 status,
                 "map_match",
-                (var, 0.0, var),
+                (var, 0.0, 0.0, 0.0, var, 0.0, 0.0, 0.0, 0.04),  # row-major x, y, theta
             )
         )
     rec.finalise()

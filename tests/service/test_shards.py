@@ -262,5 +262,5 @@ def test_shard_settings_are_checked(tmp_path: Path) -> None:
         sites=[LAB],
         env={"RFIDLOC_SHARD_READERS": '"fix*"'},  # not a JSON list
     )
-    with pytest.raises(RuntimeError, match="shard_readers"):
+    with pytest.raises(RuntimeError, match="RFIDLOC_SHARD_READERS: Input should be a valid list"):
         srv.start()
