@@ -601,7 +601,8 @@ class OrderGuard:
             self._candidate.pop(source, None)
             seen.append((seq, t))
             return
-        if (seq, t) in seen:  # a message accepted before, again: never a restart
+        if (seq, t) in seen:  # accepted before, again: never a restart, and it breaks a run
+            self._candidate.pop(source, None)
             raise WireError(
                 DropReason.DUPLICATE if seq == last.seq else DropReason.OUT_OF_ORDER,
                 f"{source}: seq {seq} at t={t:.3f} was accepted before (a replay)",
