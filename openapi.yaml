@@ -260,7 +260,16 @@ paths:
         The answer says what the service derived from the document (each HF robot''s
         detection
 
-        disc in the tag plane) and names any deprecated field it uses.'
+        disc in the tag plane) and names any deprecated field it uses. Rules the schema
+        cannot
+
+        state answer 422 naming the field: the document''s ``name`` is the path''s
+        site, a
+
+        lattice holds at most 1,000,000 tags, an EPC appears once per floor map, and
+        the
+
+        estimators'' own site checks (e.g. a UHF sweep needs a transmit power).'
       operationId: put_site_api_v1_sites__site__put
       security:
       - bearer: []
@@ -844,10 +853,15 @@ paths:
           - type: string
           - type: 'null'
           description: 'which estimator of the entity (a robot may run two): a registered
-            estimator kind (hf_mcl, uhf_tag_pf, map_match)'
+            estimator kind (hf_mcl, uhf_tag_pf, map_match, fixed_tag)'
+          enum:
+          - hf_mcl
+          - uhf_tag_pf
+          - map_match
+          - fixed_tag
           title: Estimator
         description: 'which estimator of the entity (a robot may run two): a registered
-          estimator kind (hf_mcl, uhf_tag_pf, map_match)'
+          estimator kind (hf_mcl, uhf_tag_pf, map_match, fixed_tag)'
       responses:
         '200':
           description: Successful Response
@@ -946,10 +960,15 @@ paths:
           - type: string
           - type: 'null'
           description: 'which estimator of the entity (a robot may run two): a registered
-            estimator kind (hf_mcl, uhf_tag_pf, map_match)'
+            estimator kind (hf_mcl, uhf_tag_pf, map_match, fixed_tag)'
+          enum:
+          - hf_mcl
+          - uhf_tag_pf
+          - map_match
+          - fixed_tag
           title: Estimator
         description: 'which estimator of the entity (a robot may run two): a registered
-          estimator kind (hf_mcl, uhf_tag_pf, map_match)'
+          estimator kind (hf_mcl, uhf_tag_pf, map_match, fixed_tag)'
       requestBody:
         required: true
         content:
@@ -1059,10 +1078,15 @@ paths:
           - type: string
           - type: 'null'
           description: 'which estimator of the entity (a robot may run two): a registered
-            estimator kind (hf_mcl, uhf_tag_pf, map_match)'
+            estimator kind (hf_mcl, uhf_tag_pf, map_match, fixed_tag)'
+          enum:
+          - hf_mcl
+          - uhf_tag_pf
+          - map_match
+          - fixed_tag
           title: Estimator
         description: 'which estimator of the entity (a robot may run two): a registered
-          estimator kind (hf_mcl, uhf_tag_pf, map_match)'
+          estimator kind (hf_mcl, uhf_tag_pf, map_match, fixed_tag)'
       responses:
         '200':
           description: Successful Response
@@ -1165,10 +1189,15 @@ paths:
           - type: string
           - type: 'null'
           description: 'which estimator of the entity (a robot may run two): a registered
-            estimator kind (hf_mcl, uhf_tag_pf, map_match)'
+            estimator kind (hf_mcl, uhf_tag_pf, map_match, fixed_tag)'
+          enum:
+          - hf_mcl
+          - uhf_tag_pf
+          - map_match
+          - fixed_tag
           title: Estimator
         description: 'which estimator of the entity (a robot may run two): a registered
-          estimator kind (hf_mcl, uhf_tag_pf, map_match)'
+          estimator kind (hf_mcl, uhf_tag_pf, map_match, fixed_tag)'
       responses:
         '200':
           description: Successful Response
@@ -1438,7 +1467,13 @@ paths:
       tags:
       - reads
       summary: Post Reads
-      description: 'One read round or a batch (array): a batch is one UHF sweep (docs/wire-contract.md).'
+      description: 'One read round or a batch (array): a batch is one UHF sweep (docs/wire-contract.md).
+
+
+        A round of a reader the site does not have, or out of time order, answers
+        422 with
+
+        the drop''s reason (the site decides what is known, so the schema cannot).'
       operationId: post_reads_api_v1_sites__site__reads_post
       security:
       - bearer: []
@@ -1653,12 +1688,15 @@ components:
       - unknown_antenna
       - bad_key
       - out_of_order
+      - seq_jump
       - duplicate
       - stale
       - future
       - queue_full
       - estimator_error
       - other_instance
+      - unauthenticated
+      - rate_limited
       title: DropReason
       description: Why an incoming payload was dropped (the label of the drop counter).
     Entity:
@@ -1720,6 +1758,11 @@ components:
       properties:
         kind:
           type: string
+          enum:
+          - hf_mcl
+          - uhf_tag_pf
+          - map_match
+          - fixed_tag
           title: Kind
           description: an estimator kind (rfidloc.estimation)
         variant:
@@ -1738,6 +1781,45 @@ components:
       title: EstimatorSpec
       description: Which estimator runs, which variant, and overrides of its config
         fields.
+    FixedTagSpec:
+      properties:
+        epc:
+          type: string
+          pattern: ^[0-9A-Fa-f]{4,64}$
+          title: Epc
+        observed_by:
+          items:
+            type: string
+            pattern: ^[A-Za-z0-9_.:-]{1,128}$
+          type: array
+          title: Observed By
+          description: 'fixed UHF readers whose antennas read it (empty: every fixed
+            UHF reader)'
+        bounds:
+          anyOf:
+          - prefixItems:
+            - type: number
+            - type: number
+            - type: number
+            - type: number
+            type: array
+            maxItems: 4
+            minItems: 4
+          - type: 'null'
+          title: Bounds
+          description: 'x_min, y_min, x_max, y_max of the search, m; None: the bounding
+            box of the observing antennas'
+        estimator:
+          $ref: '#/components/schemas/EstimatorSpec'
+      additionalProperties: false
+      type: object
+      required:
+      - epc
+      title: FixedTagSpec
+      description: 'A tag localised in the world from the reads of fixed antennas
+        (its EPC is its entity
+
+        id, as the truth files name a tag).'
     FloorDisc:
       properties:
         robot_id:
@@ -1779,6 +1861,17 @@ components:
         cuts in the tag plane, radius sqrt(R^2 - (h_a - h_c - z_tag)^2), as its MCL
         uses it.'
     FloorMap:
+      anyOf:
+      - properties:
+          tags:
+            minItems: 1
+        required:
+        - tags
+      - properties:
+          lattice:
+            type: object
+        required:
+        - lattice
       properties:
         id:
           type: string
@@ -1798,7 +1891,10 @@ components:
       required:
       - id
       title: FloorMap
-      description: 'Floor tags for HF MCL: an explicit list, a lattice, or both.'
+      description: 'Floor tags for HF MCL: an explicit list, a lattice, or both (the
+        schema''s ``anyOf``);
+
+        every EPC once (a rule JSON Schema cannot state).'
     FloorTag:
       properties:
         epc:
@@ -1879,6 +1975,21 @@ components:
 
         map (the estimator refuses a pose off it with 422).'
     Lattice:
+      oneOf:
+      - properties:
+          spacing_m:
+            type: number
+          density_per_m2:
+            type: 'null'
+        required:
+        - spacing_m
+      - properties:
+          density_per_m2:
+            type: number
+          spacing_m:
+            type: 'null'
+        required:
+        - density_per_m2
       properties:
         origin_x:
           type: number
@@ -1956,6 +2067,12 @@ components:
       title: Lattice
       description: 'A square lattice of floor tags: column ``i`` along x, row ``j``
         along y.
+
+
+        Exactly one of ``spacing_m`` and ``density_per_m2`` (the schema''s ``oneOf``);
+        at most
+
+        1,000,000 tags (``nx * ny``, a rule JSON Schema cannot state).
 
 
         EPCs are ``epc_prefix`` + the tag''s number in ``order`` in hex (at least
@@ -2599,6 +2716,12 @@ components:
             $ref: '#/components/schemas/ObjectSpec'
           type: array
           title: Objects
+        tags:
+          items:
+            $ref: '#/components/schemas/FixedTagSpec'
+          type: array
+          title: Tags
+          description: tags localised from fixed antennas' reads
         floor_maps:
           items:
             $ref: '#/components/schemas/FloorMap'
@@ -2802,6 +2925,11 @@ components:
           title: Name
         kind:
           type: string
+          enum:
+          - hf_mcl
+          - uhf_tag_pf
+          - map_match
+          - fixed_tag
           title: Kind
           description: an estimator kind (rfidloc.estimation)
         params:

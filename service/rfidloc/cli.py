@@ -127,6 +127,7 @@ def _serve(args: argparse.Namespace, stop: StopSignals) -> int:
         return 2
     from rfidloc.estimation import resolve_site
     from rfidloc.service.api.sites import floor_discs
+    from rfidloc.site_budget import check_budget
     from rfidloc.sites import load_site
     from rfidloc.yamldoc import DocumentError
 
@@ -134,6 +135,7 @@ def _serve(args: argparse.Namespace, stop: StopSignals) -> int:
         try:
             site = load_site(path)
             resolved = resolve_site(site)
+            check_budget(site, resolved, settings.site_max_bytes)
         except DocumentError as exc:  # names the file, and the line or the field
             print(f"rfidloc serve: {exc}", file=sys.stderr)
             return 2
@@ -212,6 +214,28 @@ def cmd_openapi(args: argparse.Namespace) -> int:
     else:
         Path(args.output).write_text(text, encoding="utf-8")
         _progress(f"wrote {args.output}")
+    return 0
+
+
+def cmd_zenoh_acl(args: argparse.Namespace) -> int:
+    from rfidloc.sites import load_site
+    from rfidloc.zenoh_acl import identities, router_config
+
+    try:
+        sites = [load_site(p) for p in args.site]
+        conf = router_config(args.template, sites, keep_role_publishers=args.keep_role_publishers)
+    except (OSError, ValueError) as exc:
+        print(f"rfidloc zenoh-acl: {exc}", file=sys.stderr)
+        return 2
+    text = json.dumps(conf, indent=2) + "\n"
+    if args.output == "-":
+        sys.stdout.write(text)
+    else:
+        Path(args.output).write_text(text, encoding="utf-8")
+        _progress(f"wrote {args.output}")
+    listing = sys.stderr if args.output == "-" else sys.stdout  # never mixed with the config
+    for user, keys in identities(sites).items():
+        print(f"{user}: {' '.join(keys)}", file=listing)
     return 0
 
 
@@ -465,6 +489,7 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
             truncated=args.truncated,
             fold_order=args.fold_order,
             refit=args.refit.split(",") if args.refit else (),
+            localise_heldout=args.localise_heldout,
             progress=_progress,
         )
     except (CalibrationError, LogError, OSError) as exc:
@@ -510,6 +535,12 @@ def add_calibrate_verb(sub: argparse._SubParsersAction[argparse.ArgumentParser])
         action="store_true",
         help="also fit a Gaussian truncated at the lowest RSSI logged (logs that keep "
         "successful reads only)",
+    )
+    ca.add_argument(
+        "--localise-heldout",
+        action="store_true",
+        help="also, per position, calibrate on the other positions and localise the site's "
+        "fixed_tag tags from the held-out position's reads (leave-one-position-out errors)",
     )
     ca.set_defaults(func=cmd_calibrate)
 
@@ -711,6 +742,19 @@ def build_parser() -> argparse.ArgumentParser:
     oa = sub.add_parser("openapi", help="write the service's OpenAPI document (YAML)")
     oa.add_argument("-o", "--output", default="openapi.yaml", help="path, or - for stdout")
     oa.set_defaults(func=cmd_openapi)
+
+    za = sub.add_parser(
+        "zenoh-acl", help="a router config with one Zenoh user per reader and robot of the sites"
+    )
+    za.add_argument("site", nargs="+", help="site YAML files")
+    za.add_argument("--template", required=True, help="router JSON5 to start from")
+    za.add_argument("-o", "--output", default="-", help="path, or - for stdout (default)")
+    za.add_argument(
+        "--keep-role-publishers",
+        action="store_true",
+        help="keep the template's users that may publish every input (a demo's emulator)",
+    )
+    za.set_defaults(func=cmd_zenoh_acl)
 
     be = sub.add_parser("bench", help="benchmarks: estimators vs baselines, service under load")
     be.add_argument("suite", choices=["estimators", "service", "all"])

@@ -87,14 +87,19 @@ class Payload:
         return message_time(self.message)
 
 
+PERIOD_CLOSING = ("uhf_tag_pf", "fixed_tag")
+"""Estimators whose rounds close sweeps or periods one by one (each closed one is a pose)."""
+
+
 def _sweeping_readers(site: Site) -> set[str]:
-    """Readers feeding a UHF tag tracker: their rounds close sweeps one by one, so their
-    payloads are published as the log has them, never batched."""
+    """Readers feeding a UHF tag tracker or a fixed-antenna tag localiser: their rounds close
+    sweeps or periods one by one, so their payloads are published as the log has them, never
+    batched (a batch would fold the poses of the periods it closes into one)."""
     return {
         r.id
         for r in site.readers
         for a in r.antennas
-        if any(route.kind == "uhf_tag_pf" for route in routes(site, r.id, a.port))
+        if any(route.kind in PERIOD_CLOSING for route in routes(site, r.id, a.port))
     }
 
 
@@ -156,6 +161,7 @@ def site_facts(site: Site, payloads: Sequence[Payload]) -> dict[str, int]:
         for r in site.robots
     )
     known = {t.epc for o in site.objects for t in o.tags}
+    known |= {t.epc for t in site.tags}
     known |= {e for r in site.robots for e in r.tracked_tags}
     for fmap in site.floor_maps:
         known |= {t.epc for t in fmap.tags}
@@ -453,6 +459,9 @@ def _wait_matching(publishers: list[Any], timeout_s: float = 10.0) -> None:
 
 # ---------------------------------------------------------------- scoring
 
+ORIENTED_KINDS = frozenset({"robot", "object"})
+"""Entity kinds whose poses estimate a heading (a tag's has none)."""
+
 
 def _group_metrics(errs: Sequence[EntityErrors]) -> list[tuple[str, str, float]]:
     """(metric, unit, value) pooled over ``errs`` (the rows of the module docstring)."""
@@ -472,8 +481,9 @@ def _group_metrics(errs: Sequence[EntityErrors]) -> list[tuple[str, str, float]]
         ("mean_pos_error", "m", float(pos.mean()) if pos.size else math.nan),
         ("median_pos_error", "m", float(np.median(pos)) if pos.size else math.nan),
     ]
-    if dtheta:
-        rows.append(("mean_orient_error", "deg", math.degrees(float(np.mean(np.abs(dtheta))))))
+    if dtheta or any(e.kind in ORIENTED_KINDS for e in errs):  # NaN: no converged heading
+        mean = math.degrees(float(np.mean(np.abs(dtheta)))) if dtheta else math.nan
+        rows.append(("mean_orient_error", "deg", mean))
     rows += [(m, "1" if m.startswith("converged_") else "m", v) for m, v in status.rows()]
     return rows
 

@@ -27,6 +27,9 @@ def _calibrated_adarf() -> Site:
     return Site.model_validate(doc)
 
 
+RFID_LOCATE = Path(__file__).parents[2] / "examples" / "sites" / "rfid-locate.yaml"
+
+
 def _adapters() -> dict[str, Feeder[Any]]:
     """One feeder per estimator of the lab site (the map matcher on its own, not grouped)."""
     res = Resources()
@@ -143,7 +146,7 @@ def _with_variant(site: Site, kind: str, variant: str) -> Site:
         for est in robot["estimators"]:
             if est["kind"] == kind:
                 est["variant"] = variant
-    for obj in doc["objects"]:
+    for obj in doc["objects"] + doc["tags"]:
         if obj["estimator"]["kind"] == kind:
             obj["estimator"]["variant"] = variant
     return Site.model_validate(doc)
@@ -151,13 +154,15 @@ def _with_variant(site: Site, kind: str, variant: str) -> Site:
 
 def test_every_built_in_variant_is_an_overlay_of_the_faithful_config() -> None:
     lab = load_site(LAB)
-    sites = {s.kind: lab for s in resolve_site(lab)} | {"phase_track": _calibrated_adarf()}
+    fixed = load_site(RFID_LOCATE)  # the lab has no fixed-antenna tag
+    sites = {s.kind: lab for s in resolve_site(lab)}
+    sites |= {"fixed_tag": fixed, "phase_track": _calibrated_adarf()}
     faithful = {k: s.config for k, site in sites.items() for s in resolve_site(site) if s.kind == k}
     assert set(ESTIMATORS) <= set(sites)
     for kind, plugin in ESTIMATORS.items():
         assert plugin.variants[FAITHFUL] == {}
+        site = sites[kind]
         for name, overlay in plugin.variants.items():
-            site = sites[kind]
             config = next(
                 s.config for s in resolve_site(_with_variant(site, kind, name)) if s.kind == kind
             )

@@ -18,7 +18,7 @@ from contextlib import contextmanager
 from types import MappingProxyType
 from typing import Any
 
-from rfidloc.estimation import hf_mcl, map_match, phase_track, uhf_tag_pf
+from rfidloc.estimation import fixed_tag, hf_mcl, map_match, phase_track, uhf_tag_pf
 from rfidloc.estimation.base import (
     FAITHFUL,
     ActionNotSupported,
@@ -62,6 +62,7 @@ _BUILT_IN: tuple[EstimatorPlugin[Any], ...] = (
     hf_mcl.PLUGIN,
     uhf_tag_pf.PLUGIN,
     map_match.PLUGIN,
+    fixed_tag.PLUGIN,
     phase_track.PLUGIN,
 )
 
