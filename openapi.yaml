@@ -853,15 +853,16 @@ paths:
           - type: string
           - type: 'null'
           description: 'which estimator of the entity (a robot may run two): a registered
-            estimator kind (hf_mcl, uhf_tag_pf, map_match, fixed_tag)'
+            estimator kind (hf_mcl, uhf_tag_pf, map_match, fixed_tag, phase_track)'
           enum:
           - hf_mcl
           - uhf_tag_pf
           - map_match
           - fixed_tag
+          - phase_track
           title: Estimator
         description: 'which estimator of the entity (a robot may run two): a registered
-          estimator kind (hf_mcl, uhf_tag_pf, map_match, fixed_tag)'
+          estimator kind (hf_mcl, uhf_tag_pf, map_match, fixed_tag, phase_track)'
       responses:
         '200':
           description: Successful Response
@@ -960,15 +961,16 @@ paths:
           - type: string
           - type: 'null'
           description: 'which estimator of the entity (a robot may run two): a registered
-            estimator kind (hf_mcl, uhf_tag_pf, map_match, fixed_tag)'
+            estimator kind (hf_mcl, uhf_tag_pf, map_match, fixed_tag, phase_track)'
           enum:
           - hf_mcl
           - uhf_tag_pf
           - map_match
           - fixed_tag
+          - phase_track
           title: Estimator
         description: 'which estimator of the entity (a robot may run two): a registered
-          estimator kind (hf_mcl, uhf_tag_pf, map_match, fixed_tag)'
+          estimator kind (hf_mcl, uhf_tag_pf, map_match, fixed_tag, phase_track)'
       requestBody:
         required: true
         content:
@@ -1078,15 +1080,16 @@ paths:
           - type: string
           - type: 'null'
           description: 'which estimator of the entity (a robot may run two): a registered
-            estimator kind (hf_mcl, uhf_tag_pf, map_match, fixed_tag)'
+            estimator kind (hf_mcl, uhf_tag_pf, map_match, fixed_tag, phase_track)'
           enum:
           - hf_mcl
           - uhf_tag_pf
           - map_match
           - fixed_tag
+          - phase_track
           title: Estimator
         description: 'which estimator of the entity (a robot may run two): a registered
-          estimator kind (hf_mcl, uhf_tag_pf, map_match, fixed_tag)'
+          estimator kind (hf_mcl, uhf_tag_pf, map_match, fixed_tag, phase_track)'
       responses:
         '200':
           description: Successful Response
@@ -1189,15 +1192,16 @@ paths:
           - type: string
           - type: 'null'
           description: 'which estimator of the entity (a robot may run two): a registered
-            estimator kind (hf_mcl, uhf_tag_pf, map_match, fixed_tag)'
+            estimator kind (hf_mcl, uhf_tag_pf, map_match, fixed_tag, phase_track)'
           enum:
           - hf_mcl
           - uhf_tag_pf
           - map_match
           - fixed_tag
+          - phase_track
           title: Estimator
         description: 'which estimator of the entity (a robot may run two): a registered
-          estimator kind (hf_mcl, uhf_tag_pf, map_match, fixed_tag)'
+          estimator kind (hf_mcl, uhf_tag_pf, map_match, fixed_tag, phase_track)'
       responses:
         '200':
           description: Successful Response
@@ -1763,6 +1767,7 @@ components:
           - uhf_tag_pf
           - map_match
           - fixed_tag
+          - phase_track
           title: Kind
           description: an estimator kind (rfidloc.estimation)
         variant:
@@ -2930,6 +2935,7 @@ components:
           - uhf_tag_pf
           - map_match
           - fixed_tag
+          - phase_track
           title: Kind
           description: an estimator kind (rfidloc.estimation)
         params:
