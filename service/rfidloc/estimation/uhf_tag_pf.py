@@ -6,6 +6,7 @@ JSON-array batch is one sweep. Single rounds accumulate until odometry arrives, 
 tried, or ``robot.sweep_period_s`` passed; then every tracked tag's filter gets the whole
 sweep, read or not (a round that saw nothing informs every tracked tag). One filter per
 (robot, EPC); a tag is tracked from its first read (or listed in ``robot.tracked_tags``).
+The "phase" variant also hands each filter the phase and channel of its tag's reads.
 """
 
 from __future__ import annotations
@@ -48,6 +49,9 @@ VARIANTS: dict[str, dict[str, Any]] = {
         },
         "resample_min_ess_fraction": 0.5,
     },
+    # Phase differences between successive looks on one antenna and channel, with the
+    # odometry-predicted antenna displacement (P1-P2 of the core module), on top of eq. 2.
+    "phase": {"phase": "difference"},
 }
 
 
@@ -119,6 +123,8 @@ class UhfTagsFeeder(Feeder[UhfTagFilter]):
         self.filters: dict[str, UhfTagFilter] = {}
         self._tag_seq: dict[str, int | None] = {}
         self._attempts: list[tuple[int, float, frozenset[str]]] = []
+        # per attempt: EPC -> (phase rad, channel MHz) of the reads that carried a phase
+        self._phases: list[dict[str, tuple[float, float | None]]] = []
         self._sweep_t: float | None = None
         self._sweep_started = 0.0
         for epc in robot.tracked_tags:
@@ -142,6 +148,8 @@ class UhfTagsFeeder(Feeder[UhfTagFilter]):
         if not self._attempts:
             return set()
         attempts, self._attempts = self._attempts, []
+        phases, self._phases = self._phases, []
+        use_phase = self.config.phase != "off" and any(phases)
         ant = np.array([a for a, _, _ in attempts], dtype=np.intp)
         tx = np.array([p for _, p, _ in attempts], dtype=float)
         seen = frozenset[str]().union(*(s for _, _, s in attempts))
@@ -151,7 +159,15 @@ class UhfTagsFeeder(Feeder[UhfTagFilter]):
         touched = []
         for epc, f in self.filters.items():
             read = np.array([epc in s for _, _, s in attempts], dtype=bool)
-            f.update_observation(ant, tx, read, t=self._sweep_t)
+            if use_phase:
+                looks = [p.get(epc) for p in phases]
+                phi = np.array([np.nan if k is None else k[0] for k in looks])
+                chan = np.array([np.nan if k is None or k[1] is None else k[1] for k in looks])
+                f.update_observation(
+                    ant, tx, read, t=self._sweep_t, phase_rad=phi, channel_mhz=chan
+                )
+            else:
+                f.update_observation(ant, tx, read, t=self._sweep_t)
             if epc in seen:
                 self._tag_seq[epc] = self.last_seq
             touched.append(epc)
@@ -186,6 +202,7 @@ class UhfTagsFeeder(Feeder[UhfTagFilter]):
             if not self._attempts:
                 self._sweep_started = rnd.t
             self._attempts.append((ant, float(power), frozenset([epc for epc, _ in rnd.reads])))
+            self._phases.append(_round_phases(rnd) if self.config.phase != "off" else {})
             self._sweep_t = rnd.t
             self.last_seq = rnd.seq
             if not batch and self._sweep_size and len(self._attempts) >= self._sweep_size:
@@ -250,6 +267,7 @@ class UhfTagsFeeder(Feeder[UhfTagFilter]):
             "last_seq": self.last_seq,
             "sweep": {
                 "attempts": [[a, p, sorted(seen)] for a, p, seen in self._attempts],
+                "phases": [{epc: [phi, ch] for epc, (phi, ch) in p.items()} for p in self._phases],
                 "t": self._sweep_t,
                 "started": self._sweep_started,
             },
@@ -262,15 +280,31 @@ class UhfTagsFeeder(Feeder[UhfTagFilter]):
         self.last_seq = snap["last_seq"]
         sweep = snap.get("sweep", {"attempts": [], "t": None, "started": 0.0})
         self._attempts = [(int(a), float(p), frozenset(seen)) for a, p, seen in sweep["attempts"]]
+        self._phases = [
+            {epc: (float(phi), None if ch is None else float(ch)) for epc, (phi, ch) in p.items()}
+            for p in sweep.get("phases", [{} for _ in self._attempts])
+        ]
         self._sweep_t, self._sweep_started = sweep["t"], float(sweep["started"])
 
     def reset(self) -> None:
         """Forget every tag hypothesis: filters start over from the uniform prior."""
         self.resets += 1
-        self._attempts = []
+        self._attempts, self._phases = [], []
         self.filters, self._tag_seq = {}, {}
         for epc in self._robot.tracked_tags:
             self._track(epc)
+
+
+def _round_phases(rnd: wire.QueuedRound) -> dict[str, tuple[float, float | None]]:
+    """EPC -> (phase, channel) of a round's reads that carry a phase."""
+    if rnd.phase_rad is None:
+        return {}
+    chans = rnd.channel_mhz if rnd.channel_mhz is not None else (None,) * len(rnd.reads)
+    return {
+        epc: (float(phi), ch)
+        for (epc, _), phi, ch in zip(rnd.reads, rnd.phase_rad, chans, strict=True)
+        if phi is not None
+    }
 
 
 def _warm_kernels(config: UhfTagFilterConfig) -> bool:

@@ -7,6 +7,11 @@ A robot carrying the paper's 6-antenna array drives straight and L-shaped routes
 from a simulated world that is deliberately *not* the filter's model (threshold spread,
 shadowing, pattern error, reflection loss, all fixed below). Errors are pooled over the steps
 after convergence (the second half of each run) as in the paper's Table I.
+
+Every read also carries the round-trip phase of :mod:`rfidloc.sim.phase` (the complex sum of
+the true world's direct and bounce paths, per-antenna and per-channel offsets, reader phase
+noise), drawn from generators of its own so the read/no-read outcomes, odometry and the
+faithful rows are the same with or without it; the "phase" variant uses it.
 """
 
 from __future__ import annotations
@@ -31,6 +36,7 @@ from rfidloc.core.estimators.uhf_tag_pf import (
 from rfidloc.estimation.uhf_tag_pf import PLUGIN as UHF_TAG_PF
 from rfidloc.reproduce.common import PaperResult, Progress, Row, no_progress, status_rows
 from rfidloc.scoring import StatusScore
+from rfidloc.sim import phase as sim_phase
 from rfidloc.sim import uhf as sim_uhf
 from rfidloc.sim.motion import noisy_odometry, relative_motion, to_robot_frame, to_world_frame
 from rfidloc.sim.uhf import TrueAntenna
@@ -105,6 +111,8 @@ class Scenario:
     antenna_gain_offset_db: float = 0.5
     pointing_error_deg: float = 3.0
     true_reflection_loss_db: float = 2.0
+    #: reader phase noise per read (rad); the reader stays on the paper's 915 MHz
+    phase_noise_std_rad: float = sim_phase.PHASE_NOISE_STD_RAD
 
 
 @dataclass
@@ -186,8 +194,50 @@ def simulate_sweep(
     return antenna, tx, read[:, 0]
 
 
+@dataclass(frozen=True)
+class PhaseHardware:
+    """The true reader's constant phase offsets (rad): per antenna and for its one channel."""
+
+    antenna_offsets_rad: FloatArray
+    channel_offset_rad: float
+
+
+def phase_hardware(rng: np.random.Generator) -> PhaseHardware:
+    """Offsets uniform in [0, 2 pi) (:func:`rfidloc.sim.phase.offsets_rad`)."""
+    ants = sim_phase.offsets_rad(rng, rf.N_ANTENNAS)
+    return PhaseHardware(ants, float(sim_phase.offsets_rad(rng, 1)[0]))
+
+
+def simulate_phases(
+    rng: np.random.Generator,
+    sc: Scenario,
+    hardware: list[TrueAntenna],
+    phase_hw: PhaseHardware,
+    tag_robot_xy: FloatArray,
+    tag_height_m: float,
+    antenna: NDArray[np.intp],
+    read: NDArray[np.bool_],
+) -> FloatArray:
+    """The phase of each attempt of one sweep (NaN where not read), one tag
+    (:func:`rfidloc.sim.phase.sweep_phases` on the true world's paths)."""
+    return sim_phase.sweep_phases(
+        rng,
+        hardware,
+        np.asarray(tag_robot_xy, dtype=float)[None, :],
+        tag_height_m,
+        antenna,
+        read[:, None],
+        antenna_offsets_rad=phase_hw.antenna_offsets_rad,
+        channel_offset_rad=phase_hw.channel_offset_rad,
+        ceiling_m=sc.ceiling_m,
+        reflection_loss_db=sc.true_reflection_loss_db,
+        noise_std_rad=sc.phase_noise_std_rad,
+    )[:, 0]
+
+
 def variant_configs(tag_height_m: float, sc: Scenario) -> dict[str, UhfTagFilterConfig]:
-    """Filters run on every trial: faithful and kld, each with both propagation models."""
+    """Filters run on every trial: faithful, kld and phase, each with both propagation
+    models."""
     out: dict[str, UhfTagFilterConfig] = {}
     for model in MODELS:
         base = UhfTagFilterConfig(
@@ -195,6 +245,7 @@ def variant_configs(tag_height_m: float, sc: Scenario) -> dict[str, UhfTagFilter
         )
         out[f"faithful/{model}"] = base
         out[f"kld/{model}"] = UHF_TAG_PF.with_variant(base, "kld")
+        out[f"phase/{model}"] = UHF_TAG_PF.with_variant(base, "phase")
     return out
 
 
@@ -207,8 +258,14 @@ def run_trial(
     rng: np.random.Generator,
     filter_seed: int,
     snapshot_steps: tuple[int, ...] = (),
+    *,
+    phase_rng: np.random.Generator | None = None,
+    phase_hw: PhaseHardware | None = None,
 ) -> TrialLog:
     """Drive the route once, feeding every variant the same odometry and reads.
+
+    Phases come from ``phase_rng`` and ``phase_hw`` (default: seeded from ``filter_seed``),
+    never from ``rng``, so the reads and odometry do not depend on them.
 
     The tag's filters are created at the first sweep that reads the tag (a deployed system
     starts a tag's filter on its first detection); until then estimates are NaN.
@@ -225,6 +282,10 @@ def run_trial(
     converged: dict[str, int | None] = dict.fromkeys(names)
     log = TrialLog(d_true, b_true, d_est, b_est, counts, converged)
     tag_xy = np.asarray(tag[:2])
+    if phase_rng is None:
+        phase_rng = np.random.default_rng([filter_seed, 2])
+    if phase_hw is None:
+        phase_hw = phase_hardware(np.random.default_rng([filter_seed, 3]))
     for k in range(n):
         if k > 0:
             odo = noisy_odometry(  # one step: the per-step rotation std enters as "per_s"
@@ -239,13 +300,14 @@ def run_trial(
                 f.update_motion(*odo)
         rel = to_robot_frame(poses[k], tag_xy)
         sweep = simulate_sweep(rng, sc, hardware, rel, tag[2], threshold_offset_db)
+        phase = simulate_phases(phase_rng, sc, hardware, phase_hw, rel, tag[2], *sweep[::2])
         d_true[k] = math.hypot(rel[0], rel[1])
         b_true[k] = math.atan2(rel[1], rel[0])
         if not filters and np.any(sweep[2]):
             filters = {name: UhfTagFilter(cfg, filter_seed) for name, cfg in configs.items()}
             log.start_step = k
         for name, f in filters.items():
-            f.update_observation(*sweep, t=float(k))
+            f.update_observation(*sweep, t=float(k), phase_rad=phase)
             ests = {name: f.estimate()}
             if name.startswith("faithful/"):
                 model = name.split("/")[1]
@@ -433,6 +495,7 @@ def run(
         hw_rng = np.random.default_rng([seed, rep, 0])
         hardware = true_antennas(hw_rng, sc)
         offsets = hw_rng.normal(0.0, sc.threshold_spread_db, len(sc.tags))
+        phase_hw = phase_hardware(np.random.default_rng([seed, rep, 2]))
         for j, (route, ti) in enumerate(pairs):
             poses = route_poses(sc.routes[route], sc.step_m, sc.n_steps)
             rng = np.random.default_rng([seed, rep, 1, j])
@@ -446,6 +509,8 @@ def run(
                 rng,
                 filter_seed=int(rng.integers(2**31)),
                 snapshot_steps=snap_steps if want_snap else (),
+                phase_rng=np.random.default_rng([seed, rep, 3, j]),
+                phase_hw=phase_hw,
             )
             if want_snap and log.start_step == 0:
                 example = (log, poses, sc.tags[ti])
@@ -456,7 +521,7 @@ def run(
 
     rows: list[Row] = []
     summaries: dict[str, dict[str, Any]] = {}
-    for variant in ("faithful", "kld", "best_cluster"):
+    for variant in ("faithful", "kld", "best_cluster", "phase"):
         for model in MODELS:
             summ = summarise(logs, sc, f"{variant}/{model}")
             summaries[f"{variant}/{model}"] = summ

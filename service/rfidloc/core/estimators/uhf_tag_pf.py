@@ -14,6 +14,29 @@ particles.max_particles``; the "kld" variant of :mod:`rfidloc.estimation.uhf_tag
 ``kernel="numba"`` computes the sweep likelihood (eqs. 2-5) in one compiled loop over the
 particles (:func:`rfidloc.core.kernels.uhf_disagreements`; patch antenna patterns only), with
 the same disagreement counts as the NumPy code.
+
+Phase (``phase="difference"``, the "phase" variant; not in the paper, which uses read/no-read
+only). A reader reports each read's round-trip phase ``phi = (4 pi d / lambda + phi_0) mod
+2 pi`` (Nikitin et al., IEEE RFID 2010, eq. 1), with an unknown constant offset ``phi_0`` per
+antenna and channel. Between two looks at the tag on the same antenna and channel the offset
+cancels; the odometry since the first look moves that antenna's earlier position into the
+current robot frame (``a_prev``), so a particle at ``x`` predicts::
+
+    mu(x) = 4 pi (|x - a_now| - |x - a_prev|) / lambda                          (P1)
+
+(distances in 3-D, with the tag and antenna heights). The observed difference ``dphi =
+phi_now - phi_prev`` (each the circular mean of that antenna's reads in its sweep) is scored
+with a von Mises density robustified by a uniform outlier share ``eps``::
+
+    p(dphi | x) = eps / (2 pi) + (1 - eps) exp(kappa cos(dphi - mu(x))) / (2 pi I_0(kappa))
+    1 / kappa = 2 sigma_phi^2 + sigma_mp^2 + (4 pi sigma_d / lambda)^2          (P2)
+
+(the von Mises concentration from the variance of the wrapped difference: reader phase noise
+on both looks, the multipath phase error, which this model treats as noise, and the odometry
+error of the antenna displacement, ``sigma_d = phase_odometry_std_abs_m +
+phase_odometry_std_frac * travelled``). The looks of several antennas in one sweep share that
+odometry error, so their log-likelihoods are averaged, not summed (one look per sweep). The
+phase factor multiplies eq. 2's weights; the status and lost monitors keep eq. 2 alone.
 """
 
 from __future__ import annotations
@@ -189,6 +212,39 @@ class UhfTagFilterConfig(BaseModel):
     kernel: Literal["numpy", "numba"] = Field(
         "numpy", description="numpy: the reference sweep likelihood; numba: the same compiled"
     )
+    phase: Literal["off", "difference"] = Field(
+        "off",
+        description="off: read/no-read only (the paper); difference: also weigh particles by "
+        "the phase difference between successive looks on one antenna and channel (P1-P2)",
+    )
+    phase_noise_std_rad: float = Field(
+        0.1, gt=0.0, description="reader phase noise per look, rad (sigma_phi of P2)"
+    )
+    phase_multipath_std_rad: float = Field(
+        0.3,
+        ge=0.0,
+        description="std of the change of the multipath phase error between two looks, rad "
+        "(sigma_mp of P2): floor and ceiling bounces some 5 dB below the direct path move "
+        "the phase of the sum by up to about 0.5 rad, slowly along a drive",
+    )
+    phase_odometry_std_frac: float = Field(
+        0.05,
+        ge=0.0,
+        description="odometry error of the antenna displacement between two looks, as a "
+        "share of the distance travelled (typical wheel odometry over a short drive)",
+    )
+    phase_odometry_std_abs_m: float = Field(
+        0.005, ge=0.0, description="its constant part, m (P2's sigma_d)"
+    )
+    phase_outlier_share: float = Field(
+        0.1, gt=0.0, lt=1.0, description="eps of P2: share of looks the model cannot explain"
+    )
+    phase_max_travel_m: float = Field(
+        2.0,
+        gt=0.0,
+        description="a look older than this much travel is forgotten (its odometry error "
+        "makes the difference uninformative)",
+    )
 
     @model_validator(mode="after")
     def _check_geometry(self) -> UhfTagFilterConfig:
@@ -239,6 +295,9 @@ class UhfTagFilter:
         # log p(z | best particle) per sweep: long-run and recent means since convergence
         self._lik = (RecentMean(config.lost_alpha_slow), RecentMean(config.lost_alpha_fast))
         self._modes = ModeSplit(0.0, 0.0)
+        # (antenna, channel MHz) -> (phase, that antenna's position then in today's robot
+        # frame, distance travelled since): the previous look of P1
+        self._looks: dict[tuple[int, float], tuple[float, float, float, float]] = {}
         self._groups = self._antenna_groups()
         self._kern = kernels.compiled() if config.kernel == "numba" else None
         if self._kern is not None:
@@ -388,6 +447,14 @@ class UhfTagFilter:
         py = self._xy[:, 1] - ndy
         c, s = np.cos(nth), np.sin(nth)
         self._xy = np.column_stack([c * px + s * py, -s * px + c * py])
+        if self._looks:
+            c0, s0 = math.cos(dtheta), math.sin(dtheta)
+            moved: dict[tuple[int, float], tuple[float, float, float, float]] = {}
+            for key, (phi, ax, ay, travelled) in self._looks.items():
+                if travelled + d <= cfg.phase_max_travel_m:
+                    qx, qy = ax - dx, ay - dy
+                    moved[key] = (phi, c0 * qx + s0 * qy, -s0 * qx + c0 * qy, travelled + d)
+            self._looks = moved
         self._since_update_d += d
         self._since_update_a += abs(dtheta)
 
@@ -397,6 +464,9 @@ class UhfTagFilter:
         tx_power_dbm: ArrayLike,
         read: ArrayLike,
         t: float | None = None,
+        *,
+        phase_rad: ArrayLike | None = None,
+        channel_mhz: ArrayLike | float | None = None,
     ) -> None:
         """Fold in one sweep of read attempts (eq. 2), then resample every
         ``resample_interval`` sweeps (low-variance, or KLD-adaptive when configured) when
@@ -404,6 +474,10 @@ class UhfTagFilter:
 
         Skipped (only the stamp is kept) until the robot has moved ``update_min_d`` or
         turned ``update_min_a`` since the last applied sweep, as in AMCL.
+
+        ``phase_rad`` (per attempt, NaN where the tag was not read or no phase was reported)
+        and ``channel_mhz`` (per attempt or one value; default ``frequency_hz``) are used
+        only with ``phase="difference"`` (P1-P2).
         """
         ant, tx, rd = self._check_sweep(antenna, tx_power_dbm, read)
         self._t = t
@@ -428,10 +502,72 @@ class UhfTagFilter:
             for mean in self._lik:
                 mean.update(float(log_lik.max()))
         self._log_w = self._log_w + log_lik
+        if self.config.phase == "difference" and phase_rad is not None:
+            self._log_w = self._log_w + self.phase_log_likelihood(ant, phase_rad, channel_mhz)
         self._n_observations += 1
         if self._n_observations % pf.resample_interval == 0 and self._resampling_due():
             self._resample(inject)
         self._update_status()
+
+    def phase_log_likelihood(
+        self,
+        antenna: ArrayLike,
+        phase_rad: ArrayLike,
+        channel_mhz: ArrayLike | float | None = None,
+        *,
+        remember: bool = True,
+    ) -> FloatArray:
+        """log p(dphi | x) of P2 for every particle, averaged over the antennas and channels
+        with an earlier look; zeros when none has one. With ``remember`` the sweep's looks
+        replace the earlier ones."""
+        cfg = self.config
+        ant = np.asarray(antenna, dtype=np.intp).ravel()
+        phi = np.asarray(phase_rad, dtype=float).ravel()
+        if phi.shape != ant.shape:
+            raise ValueError(f"phase_rad has {phi.size} entries for {ant.size} attempts")
+        default_mhz = cfg.frequency_hz / 1e6
+        if channel_mhz is None:
+            chan = np.full(ant.size, default_mhz)
+        else:
+            chan = np.broadcast_to(np.asarray(channel_mhz, dtype=float), ant.shape)
+            chan = np.where(np.isfinite(chan), chan, default_mhz)
+        ok = np.isfinite(phi)
+        total = np.zeros(self._xy.shape[0])
+        count = 0
+        looks: dict[tuple[int, float], tuple[float, float, float, float]] = {}
+        eps = cfg.phase_outlier_share
+        for a in np.unique(ant[ok]):
+            mount = cfg.antennas[int(a)]
+            dz2 = (cfg.tag_height_m - mount.height_m) ** 2
+            for ch in np.unique(chan[ok & (ant == a)]):
+                sel = ok & (ant == a) & (chan == ch)
+                now = float(np.angle(np.mean(np.exp(1j * phi[sel]))))
+                key = (int(a), float(ch))
+                looks[key] = (now, mount.x_m, mount.y_m, 0.0)
+                prev = self._looks.get(key)
+                if prev is None:
+                    continue
+                before, px, py, travelled = prev
+                lam = rf.SPEED_OF_LIGHT_M_S / (float(ch) * 1e6)
+                d_now = np.sqrt(
+                    (self._xy[:, 0] - mount.x_m) ** 2 + (self._xy[:, 1] - mount.y_m) ** 2 + dz2
+                )
+                d_prev = np.sqrt((self._xy[:, 0] - px) ** 2 + (self._xy[:, 1] - py) ** 2 + dz2)
+                mu = 4.0 * math.pi * (d_now - d_prev) / lam
+                s_d = cfg.phase_odometry_std_abs_m + cfg.phase_odometry_std_frac * travelled
+                var = (
+                    2.0 * cfg.phase_noise_std_rad**2
+                    + cfg.phase_multipath_std_rad**2
+                    + (4.0 * math.pi * s_d / lam) ** 2
+                )
+                kappa = min(1.0 / var, 500.0)
+                log_norm = kappa - math.log(2.0 * math.pi * float(np.i0(kappa)))
+                vm = np.exp(kappa * (np.cos(now - before - mu) - 1.0) + log_norm)
+                total += np.log(eps / (2.0 * math.pi) + (1.0 - eps) * vm)
+                count += 1
+        if remember:
+            self._looks.update(looks)
+        return total / count if count else total
 
     def _resampling_due(self) -> bool:
         frac = self.config.resample_min_ess_fraction
@@ -590,6 +726,7 @@ class UhfTagFilter:
             "fixed": self._fixed,
             "likelihood": [[m.n, m.mean] for m in self._lik],
             "modes": [self._modes.second_weight, self._modes.separation, self._modes.spread],
+            "phase_looks": [[a, ch, *look] for (a, ch), look in self._looks.items()],
         }
 
     @classmethod
@@ -616,4 +753,8 @@ class UhfTagFilter:
             obj._modes = ModeSplit(*(float(v) for v in snap["modes"]))
         elif obj._n_observations:
             obj._update_status()
+        obj._looks = {
+            (int(a), float(ch)): (float(phi), float(x), float(y), float(tr))
+            for a, ch, phi, x, y, tr in snap.get("phase_looks", [])
+        }
         return obj
