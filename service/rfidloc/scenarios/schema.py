@@ -126,6 +126,9 @@ class UhfNoise(_Strict):
     antenna_gain_offset_db: float = Field(0.5, ge=0)
     pointing_error_deg: float = Field(3.0, ge=0)
     reflection_loss_db: float = Field(2.0, ge=0)
+    phase_noise_std_rad: float = Field(
+        0.1, ge=0, description="reader phase noise per read (rfidloc.sim.phase)"
+    )
 
 
 class FixedReaderNoise(_Strict):
@@ -138,6 +141,9 @@ class FixedReaderNoise(_Strict):
     )
     read_rate_hz: float = Field(100.0, gt=0, le=1000, description="inventory rounds per second")
     sensitivity_dbm: float = Field(-90.0, description="weaker tags are not reported")
+    phase_noise_std_rad: float = Field(
+        0.1, ge=0, description="reader phase noise per read (rfidloc.sim.phase)"
+    )
 
 
 class KidnapPose(_Strict):

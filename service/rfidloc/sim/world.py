@@ -10,6 +10,13 @@ Rates follow the hardware: a robot steps every ``step_s`` (Mi: 50 ms) with one o
 message and one round per HF antenna; a UHF reader sweeps every antenna x power level every
 ``uhf_sweep_period_s`` (Deyle: 50-100 ms) as one batch (the adapter's sweep); a fixed antenna
 runs ``read_rate_hz`` inventory rounds per second (Saab: about 100).
+
+Every read carries its round-trip phase and channel (:mod:`rfidloc.sim.phase`): UHF sweeps
+through the complex sum of the true direct and bounce paths, fixed antennas through the
+direct path (their world has no multipath model), each with per-antenna and per-channel
+offsets drawn per reader (``rng("phase-offsets", reader)``) and phase noise from the unit's
+own phase generator (``rng("phase", unit)``), so every other draw is as without phase.
+Readers stay on one channel: the site's ``frequency_mhz`` or 915 MHz.
 """
 
 from __future__ import annotations
@@ -26,6 +33,7 @@ from rfidloc.core import rf
 from rfidloc.core.hf import ReaderLayout, TagField
 from rfidloc.core.pathloss import PathLossModel
 from rfidloc.scenarios.schema import RobotTruth, Scenario
+from rfidloc.sim import phase as sim_phase
 from rfidloc.sim.floor import detect, installed_tags
 from rfidloc.sim.motion import noisy_odometry, relative_motion, to_robot_frame
 from rfidloc.sim.rssi import Channel, world_tags
@@ -155,6 +163,15 @@ class WorldModel:
             nominal=nominal,
         )
 
+    def phase_offsets(self, reader: ReaderSpec) -> tuple[np.ndarray, float, float]:
+        """A reader's true phase offsets: per antenna (site order), for its channel, and the
+        channel (MHz)."""
+        rng = self.rng("phase-offsets", reader.id)
+        ants = sim_phase.offsets_rad(rng, len(reader.antennas))
+        chan = float(sim_phase.offsets_rad(rng, 1)[0])
+        mhz = reader.frequency_mhz if reader.frequency_mhz else rf.FREQUENCY_HZ / 1e6
+        return ants, chan, float(mhz)
+
     @cached_property
     def uhf_thresholds_dbm(self) -> np.ndarray:
         """Each world UHF tag's true power-up threshold (nominal plus its own spread)."""
@@ -204,6 +221,7 @@ def _robot_stream(
     truth: RobotTruth = sc.robot_truth(robot.id)
     route = sc.truth_route(robot.id)  # truth jumps at kidnaps; odometry does not
     rng = world.rng("unit", unit.name)
+    phase_rng = world.rng("phase", unit.name)
     readers = [site.reader(r) for r in unit.readers]
     hf_readers = [r for r in readers if r is not None and r.band == "hf"]
     uhf_readers = [r for r in readers if r is not None and r.band == "uhf"]
@@ -211,6 +229,7 @@ def _robot_stream(
     floor = world.floors[robot.floor_map] if robot.floor_map and hf_readers else None
     layouts = {r.id: world.hf_layout(r) for r in hf_readers}
     hardware = {r.id: world.uhf_hardware(r) for r in uhf_readers}
+    phase_offsets = {r.id: world.phase_offsets(r) for r in uhf_readers}
     tags = sc.world.uhf_tags
     tag_xy = np.array([(t.x, t.y) for t in tags], dtype=float).reshape(-1, 2)
     tag_z = np.array([t.z for t in tags], dtype=float)
@@ -293,6 +312,21 @@ def _robot_stream(
                     else rf.CABLE_LOSS_DB,
                     frequency_hz=(r.frequency_mhz * 1e6) if r.frequency_mhz else rf.FREQUENCY_HZ,
                 )
+                ant_off, chan_off, mhz = phase_offsets[r.id]
+                phases = sim_phase.sweep_phases(
+                    phase_rng,
+                    hardware[r.id],
+                    rel,
+                    tag_z,
+                    ant_idx,
+                    read,
+                    antenna_offsets_rad=ant_off,
+                    channel_offset_rad=chan_off,
+                    ceiling_m=u.ceiling_m,
+                    reflection_loss_db=u.reflection_loss_db,
+                    frequency_hz=mhz * 1e6,
+                    noise_std_rad=u.phase_noise_std_rad,
+                )
                 rounds = []
                 for n in range(tx.size):
                     rounds.append(
@@ -302,7 +336,14 @@ def _robot_stream(
                             t=t,
                             antenna=r.antennas[int(ant_idx[n])].port,
                             tx_power_dbm=float(tx[n]),
-                            reads=[wire.TagRead(epc=tags[j].epc) for j in np.flatnonzero(read[n])],
+                            reads=[
+                                wire.TagRead(
+                                    epc=tags[j].epc,
+                                    phase_rad=float(phases[n, j]),
+                                    channel_mhz=mhz,
+                                )
+                                for j in np.flatnonzero(read[n])
+                            ],
                         )
                     )
                     seqs[r.id] += 1
@@ -319,6 +360,9 @@ def _fixed_stream(
     assert reader is not None
     fixed = sc.world.fixed
     rng = world.rng("unit", unit.name)
+    phase_rng = world.rng("phase", unit.name)
+    ant_off, chan_off, mhz = world.phase_offsets(reader)
+    wavelength = sim_phase.wavelength_m(mhz * 1e6)
     # per antenna: its channel and the objects in front of it
     plan = []
     for ant in reader.antennas:
@@ -339,7 +383,7 @@ def _fixed_stream(
             )
             for o in objs
         ]
-        plan.append((ant, objs, channels))
+        plan.append((reader.antennas.index(ant), ant, objs, channels))
     period = 1.0 / fixed.read_rate_hz
     repeat_every = max(1, round(TRUTH_REPEAT_S / period))
     n_rounds = int(duration / period + 1e-9)
@@ -348,7 +392,7 @@ def _fixed_stream(
     for k in range(n_rounds + 1):
         sim_t = k * period
         t = epoch + sim_t
-        for ant, objs, channels in plan:
+        for ai, ant, objs, channels in plan:
             reads: list[wire.TagRead] = []
             for obj, ch in zip(objs, channels, strict=True):
                 placements = sc.object_truth(obj.id).placements
@@ -360,11 +404,24 @@ def _fixed_stream(
                     yield Publication(sim_t, key, payload, "truth")
                 offsets = tuple((tg.x, tg.y) for tg in obj.tags)
                 xy = world_tags(offsets, np.array([[p.x, p.y, p.theta]]))[0]
-                _, phi = ch.polar(xy)
+                dist, phi = ch.polar(xy)
                 rss = ch.sample(ch.mean_rss(xy), rng)
-                for tg, value, ang in zip(obj.tags, rss, phi, strict=True):
+                phase = sim_phase.reported_phase(
+                    phase_rng,
+                    4.0 * np.pi * dist / wavelength,
+                    ant_off[ai] + chan_off,
+                    fixed.phase_noise_std_rad,
+                )
+                for tg, value, ang, ph in zip(obj.tags, rss, phi, phase, strict=True):
                     if abs(ang) < np.pi / 2 and value >= fixed.sensitivity_dbm:
-                        reads.append(wire.TagRead(epc=tg.epc, rssi_dbm=float(value)))
+                        reads.append(
+                            wire.TagRead(
+                                epc=tg.epc,
+                                rssi_dbm=float(value),
+                                phase_rad=float(ph),
+                                channel_mhz=mhz,
+                            )
+                        )
             rnd = wire.ReadRound(reader_id=reader.id, seq=seq, t=t, antenna=ant.port, reads=reads)
             seq += 1
             yield Publication(

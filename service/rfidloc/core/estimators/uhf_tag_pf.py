@@ -239,6 +239,21 @@ class UhfTagFilterConfig(BaseModel):
     phase_outlier_share: float = Field(
         0.1, gt=0.0, lt=1.0, description="eps of P2: share of looks the model cannot explain"
     )
+    phase_read_weight: float = Field(
+        1.0,
+        gt=0.0,
+        le=1.0,
+        description="with phase on, eq. 2's log-likelihood is multiplied by this (a tempered "
+        "likelihood, Thrun et al. Sec. 6.3.4: eq. 2 treats 9 x 6 attempts as independent, "
+        "but the model's errors (tag sensitivity, pattern, multipath) are shared by all of "
+        "them, so it is overconfident where the phase is not)",
+    )
+    phase_when: Literal["always", "converged"] = Field(
+        "converged",
+        description="converged: phase weighs particles only once the read/no-read cloud has "
+        "converged (a phase difference is periodic in position, so over the 20 m start "
+        "square it favours stripes everywhere); always: from the first sweep",
+    )
     phase_max_travel_m: float = Field(
         2.0,
         gt=0.0,
@@ -501,9 +516,14 @@ class UhfTagFilter:
         if self._fixed or self._status is Status.LOST:
             for mean in self._lik:
                 mean.update(float(log_lik.max()))
-        self._log_w = self._log_w + log_lik
         if self.config.phase == "difference" and phase_rad is not None:
-            self._log_w = self._log_w + self.phase_log_likelihood(ant, phase_rad, channel_mhz)
+            ph = self.phase_log_likelihood(ant, phase_rad, channel_mhz)
+            if self.config.phase_when == "always" or self._fixed:
+                self._log_w = self._log_w + self.config.phase_read_weight * log_lik + ph
+            else:
+                self._log_w = self._log_w + log_lik
+        else:
+            self._log_w = self._log_w + log_lik
         self._n_observations += 1
         if self._n_observations % pf.resample_interval == 0 and self._resampling_due():
             self._resample(inject)
