@@ -535,12 +535,14 @@ class UhfTagFilter:
         phase_rad: ArrayLike,
         channel_mhz: ArrayLike | float | None = None,
         *,
+        xy: ArrayLike | None = None,
         remember: bool = True,
     ) -> FloatArray:
-        """log p(dphi | x) of P2 for every particle, averaged over the antennas and channels
-        with an earlier look; zeros when none has one. With ``remember`` the sweep's looks
-        replace the earlier ones."""
+        """log p(dphi | x) of P2 for every particle (or the positions ``xy``, (N, 2)),
+        averaged over the antennas and channels with an earlier look; zeros when none has
+        one. With ``remember`` the sweep's looks replace the earlier ones."""
         cfg = self.config
+        pts = self._xy if xy is None else np.asarray(xy, dtype=float).reshape(-1, 2)
         ant = np.asarray(antenna, dtype=np.intp).ravel()
         phi = np.asarray(phase_rad, dtype=float).ravel()
         if phi.shape != ant.shape:
@@ -552,7 +554,7 @@ class UhfTagFilter:
             chan = np.broadcast_to(np.asarray(channel_mhz, dtype=float), ant.shape)
             chan = np.where(np.isfinite(chan), chan, default_mhz)
         ok = np.isfinite(phi)
-        total = np.zeros(self._xy.shape[0])
+        total = np.zeros(pts.shape[0])
         count = 0
         looks: dict[tuple[int, float], tuple[float, float, float, float]] = {}
         eps = cfg.phase_outlier_share
@@ -569,10 +571,8 @@ class UhfTagFilter:
                     continue
                 before, px, py, travelled = prev
                 lam = rf.SPEED_OF_LIGHT_M_S / (float(ch) * 1e6)
-                d_now = np.sqrt(
-                    (self._xy[:, 0] - mount.x_m) ** 2 + (self._xy[:, 1] - mount.y_m) ** 2 + dz2
-                )
-                d_prev = np.sqrt((self._xy[:, 0] - px) ** 2 + (self._xy[:, 1] - py) ** 2 + dz2)
+                d_now = np.sqrt((pts[:, 0] - mount.x_m) ** 2 + (pts[:, 1] - mount.y_m) ** 2 + dz2)
+                d_prev = np.sqrt((pts[:, 0] - px) ** 2 + (pts[:, 1] - py) ** 2 + dz2)
                 mu = 4.0 * math.pi * (d_now - d_prev) / lam
                 s_d = cfg.phase_odometry_std_abs_m + cfg.phase_odometry_std_frac * travelled
                 var = (
