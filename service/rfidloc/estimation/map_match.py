@@ -38,10 +38,19 @@ VARIANTS: dict[str, dict[str, Any]] = {
     "refine+temporal": {"refine": True, "temporal": True},
     "posterior": {"point": "posterior"},
     "posterior+temporal": {"point": "posterior", "temporal": True},
+    # the posterior on the search table's grid, weighted by the tags' phase differences (P3)
+    "phase": {"point": "posterior", "posterior_q_levels": 100, "phase": "tags"},
+    "phase+temporal": {
+        "point": "posterior",
+        "posterior_q_levels": 100,
+        "phase": "tags",
+        "temporal": True,
+    },
 }
 """The named improvements: a continuous least-squares polish of the best cell, a temporal
 average of a static object's poses, the likelihood-weighted mean of the valid cells, and
-their combinations (the config fields ``refine``, ``temporal``, ``point``)."""
+their combinations (the config fields ``refine``, ``temporal``, ``point``); "phase" adds the
+tags' phase differences to the posterior (``phase``, P3 of the core module)."""
 
 
 class MapMatchPlugin(EstimatorPlugin[MapMatchConfig]):
@@ -101,6 +110,17 @@ def _power_maps(resources: Resources) -> PowerMapCache:
     return resources.get("map_match:power_maps", lambda: PowerMapCache(MAX_POWER_MAPS))
 
 
+def _phases(rnd: wire.QueuedRound) -> dict[str, float]:
+    """The phase of each EPC read with one in the round (its first read's)."""
+    if rnd.phase_rad is None:
+        return {}
+    out: dict[str, float] = {}
+    for (epc, _), phi in zip(rnd.reads, rnd.phase_rad, strict=True):
+        if phi is not None:
+            out.setdefault(epc, phi)
+    return out
+
+
 def _peak_rssi(rnd: wire.QueuedRound) -> dict[str, float]:
     """The strongest RSSI of each EPC read with one in the round (the map matcher's P_i)."""
     best: dict[str, float] = {}
@@ -132,8 +152,15 @@ class MapMatchFeeder(Feeder[MapMatcher]):
         seed = derive_seed(self.seed, self.key, str(self.resets))
         return MapMatcher(self.config, seed, self._cache)
 
+    def take_phases(self, rnd: wire.QueuedRound) -> None:
+        """Hand the round's tag phases to a matcher that uses them (P3)."""
+        if self.config.phase != "off" and rnd.phase_rad is not None:
+            ph = _phases(rnd)
+            self.matcher.add_phases([ph.get(e) for e in self.epcs])
+
     def on_rounds(self, rounds: list[wire.QueuedRound], *, batch: bool) -> set[str]:
         for rnd in rounds:
+            self.take_phases(rnd)
             best = _peak_rssi(rnd)
             self.matcher.update_observation([best.get(e) for e in self.epcs], t=rnd.t)
             self.matched(rnd)
@@ -230,6 +257,8 @@ class MapMatchGroupFeeder(Feeder[MapMatcher]):
                 self._match(todo)  # an object's second round waits for its first
                 todo, dirty = [], set()
             best = _peak_rssi(rnd)
+            for m in members:
+                m.take_phases(rnd)
             todo += [(m, [best.get(e) for e in m.epcs], rnd) for m in members]
             dirty.update(m.entity_id for m in members)
         self._match(todo)

@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from rfidloc.core import rf
 from rfidloc.core.angles import angle_diff
 from rfidloc.core.estimators.map_match import (
     MapMatchConfig,
@@ -44,6 +45,7 @@ from rfidloc.core.planning import (
 from rfidloc.estimation.map_match import PLUGIN as MAP_MATCH
 from rfidloc.reproduce.common import Paper, PaperResult, Progress, Row, status_rows
 from rfidloc.scoring import StatusScore
+from rfidloc.sim import phase as sim_phase
 from rfidloc.sim.rssi import Channel, world_tags
 
 FloatArray = NDArray[np.float64]
@@ -395,6 +397,17 @@ def sec6_true_poses(
     return np.asarray(poses), names
 
 
+def sec6_phases(channel: Channel, tags_world: FloatArray, key: list[int]) -> FloatArray:
+    """Every round's tag phases (rounds, N, M): the direct path's round trip plus the one
+    antenna's and channel's offsets and reader noise (:mod:`rfidloc.sim.phase`), from a
+    generator of their own (``key + [1]``), so the RSSI draws are as without phase."""
+    rng = np.random.default_rng([*key, 1])
+    offset = float(np.sum(sim_phase.offsets_rad(rng, 2)))  # antenna + channel
+    dist, _ = channel.polar(tags_world)
+    true = 4.0 * np.pi * dist / sim_phase.wavelength_m(rf.FREQUENCY_HZ)
+    return sim_phase.reported_phase(rng, np.broadcast_to(true, (SEC6_ROUNDS, *true.shape)), offset)
+
+
 def _section6(
     quick: bool, seed: int, progress: Progress, cache: PowerMapCache
 ) -> tuple[list[Row], dict[str, Any], dict[str, Any]]:
@@ -428,6 +441,7 @@ def _section6(
             readings = channel.sample(
                 np.broadcast_to(mean, (SEC6_ROUNDS, *mean.shape)).copy(), rng
             )  # (rounds, N, M)
+            phases = sec6_phases(channel, world_tags(base.tags_xy, true), [seed, 6, sep_cm, m_tags])
             est = {v: np.empty_like(true) for v in VARIANTS}
             scores = {v: StatusScore() for v in VARIANTS}
             n_invalid = 0
@@ -435,7 +449,9 @@ def _section6(
                 matchers = {v: MapMatcher(c, seed, cache) for v, c in cfgs.items()}
                 for r in range(SEC6_ROUNDS):
                     for v, mt in matchers.items():
-                        mt.update_observation(readings[r, i], t=float(r))
+                        mt.update_observation(
+                            readings[r, i], t=float(r), phase_rad=phases[r, i].tolist()
+                        )
                         if mt.current_pose() is not None:  # a pose the service publishes
                             e = mt.estimate()
                             scores[v].add(

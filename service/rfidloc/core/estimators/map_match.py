@@ -42,6 +42,23 @@ own options, off by default (Remark 4 is a speed-up the paper offers, not part o
 experiments). Confinement searches, by scan, the cells whose tag-1 power is within C of the
 first valid match's, and falls back to the full search when that subset has no valid match.
 
+**Phase** (``phase="tags"``, the "phase" variant; not in the paper, which uses RSSI only).
+A reader reports each read's round-trip phase ``phi_j = (4 pi d_j / lambda + phi_0) mod 2 pi``
+(Nikitin et al., IEEE RFID 2010, eq. 1) with one unknown offset ``phi_0`` per antenna and
+channel, common to the object's tags (tags of one model share their backscatter phase). The
+difference to tag 1 cancels it; a static object's differences are averaged over the rounds as
+unit phasors, ``psi_j = arg sum_r exp(j (phi_jr - phi_1r))`` over the ``n_j`` rounds that read
+both. The posterior weights of the valid cells gain a von Mises factor per tag::
+
+    w_k *= exp(kappa_j cos(psi_j - 4 pi (d_jk - d_1k) / lambda))                    (P3)
+    1 / kappa_j = 2 sigma_phi^2 / n_j + (4 pi / lambda)^2 (L^2 (dtheta^2 + dphi^2) + dd^2) / 12
+
+(reader phase noise averaged over the rounds, plus the spread of ``d_j - d_1`` inside one
+cell of the posterior's grid, ``L`` the largest distance of a tag from tag 1). Distances do
+not change when the object turns about the antenna, so phase, like RSSI in the flat part of
+the lobe, leaves that rotation open; it sharpens the distances and the side facing the
+antenna. Needs ``point="posterior"``.
+
 **Covariance.** From the set of cells whose ``E <= C`` for the current reading (the poses the
 validity test cannot tell apart), plus the grid's quantisation variance; the temporal variant
 scales it by the averaging's variance factor. Computed lazily in :meth:`MapMatcher.estimate`.
@@ -67,6 +84,7 @@ from scipy.sparse import coo_array
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
+from rfidloc.core import rf
 from rfidloc.core.angles import angle_diff, wrap_angle
 from rfidloc.core.particles import (
     AmbiguousMinSeparation,
@@ -135,6 +153,17 @@ class MapMatchConfig(BaseModel):
     posterior_q_levels: int = Field(
         50, ge=2, le=2000, description="Q of the coarser map the posterior variant averages over"
     )
+    phase: Literal["off", "tags"] = Field(
+        "off",
+        description="off: RSSI only (the paper); tags: also weigh the posterior's cells by the "
+        "tags' phase differences to tag 1, averaged over the rounds (P3)",
+    )
+    phase_frequency_hz: float = Field(
+        rf.FREQUENCY_HZ, gt=0.0, description="carrier frequency of the phase (lambda = c / f)"
+    )
+    phase_noise_std_rad: float = Field(
+        0.1, gt=0.0, description="reader phase noise per read, rad (sigma_phi of P3)"
+    )
     lost_after_invalid: int = Field(10, ge=1)
     cov_max_cells: int = Field(4000, ge=1)
     cov_q_levels: int | None = Field(
@@ -202,6 +231,8 @@ class MapMatchConfig(BaseModel):
 
     @model_validator(mode="after")
     def _check(self) -> MapMatchConfig:
+        if self.phase != "off" and self.point != "posterior":
+            raise ValueError("phase: weighs the posterior's cells; needs point='posterior'")
         if self.refine and self.point == "posterior":
             raise ValueError("refine: polishes the best cell; point='posterior' publishes none")
         if self.d_min_m >= self.d_max_m:
@@ -608,6 +639,9 @@ class MapMatcher:
         self._best_pose = np.full(3, np.nan)  # latest best match, valid or not
         self._filtered = np.full(3, np.nan)
         self._n_filtered = 0
+        # P3: per tag, the sum of exp(j (phi_j - phi_1)) and the rounds it holds
+        self._phasor = np.zeros(m, dtype=complex)
+        self._n_phase = np.zeros(m, dtype=np.int64)
         self._start_cell = -1
         self._t: float | None = None
         self._confined: IntArray | None = None
@@ -699,8 +733,15 @@ class MapMatcher:
         self,
         rssi_dbm: Mapping[int, float | None] | Mapping[str, float | None] | Sequence[float | None],
         t: float | None = None,
+        *,
+        phase_rad: Sequence[float | None] | None = None,
     ) -> None:
-        """One round of RSSI readings (dBm), one per tag; matches and maybe updates the pose."""
+        """One round of RSSI readings (dBm), one per tag; matches and maybe updates the pose.
+
+        ``phase_rad`` (one per tag, config order; None/NaN where unread) is used only with
+        ``phase="tags"`` (P3)."""
+        if phase_rad is not None and self.config.phase != "off":
+            self.add_phases(phase_rad)
         reading = self._take_reading(rssi_dbm, t)
         if reading is not None:
             self._apply_match(reading, *self._search(reading))
@@ -726,6 +767,38 @@ class MapMatcher:
             ks, es = pm.match_batch(np.array([r for _, r in items]))
             for (m, reading), k, e in zip(items, ks.tolist(), es.tolist(), strict=True):
                 m._apply_match(reading, k, e)
+
+    def add_phases(self, phase_rad: Sequence[float | None]) -> None:
+        """Accumulate one round's phase differences to tag 1 (P3); a round without tag 1's
+        phase adds nothing."""
+        phi = np.array([np.nan if v is None else float(v) for v in phase_rad], dtype=float)
+        if phi.size != self.config.n_tags:
+            raise ValueError(f"expected {self.config.n_tags} phases, got {phi.size}")
+        ok = np.isfinite(phi) & np.isfinite(phi[0])
+        ok[0] = False
+        self._phasor[ok] += np.exp(1j * (phi[ok] - phi[0]))
+        self._n_phase[ok] += 1
+
+    def phase_log_weights(self, cells: IntArray, pm: PowerMap) -> FloatArray:
+        """``sum_j kappa_j cos(psi_j - mu_jk)`` of P3 for table cells (zeros without phase)."""
+        cfg = self.config
+        out = np.zeros(cells.size)
+        tags = np.nonzero(self._n_phase > 0)[0]
+        if tags.size == 0:
+            return out
+        g = pm.geometry
+        k4 = 4.0 * math.pi * cfg.phase_frequency_hz / rf.SPEED_OF_LIGHT_M_S
+        dd, dphi, dth = g.steps()
+        reach = max(math.hypot(x, y) for x, y in g.tags_rel)
+        cell_var = k4**2 * (reach**2 * (dth**2 + dphi**2) + dd**2) / 12.0
+        px, py, c, s = pm.cell_frames[:, cells]
+        d1 = np.hypot(px, py)
+        for j in tags.tolist():
+            rx, ry = g.tags_rel[j]
+            dj = np.hypot(px + c * rx - s * ry, py + s * rx + c * ry)
+            kappa = 1.0 / (2.0 * cfg.phase_noise_std_rad**2 / self._n_phase[j] + cell_var)
+            out += kappa * np.cos(float(np.angle(self._phasor[j])) - k4 * (dj - d1))
+        return out
 
     def _take_reading(
         self,
@@ -797,6 +870,8 @@ class MapMatcher:
         self._consecutive_invalid += 1
         if self._consecutive_invalid >= self.config.lost_after_invalid:
             self._n_filtered = 0  # the object may have moved: restart the temporal average
+            self._phasor[:] = 0.0  # and the phase average (P3)
+            self._n_phase[:] = 0
 
     # ------------------------------------------------------------------ outputs
     @property
@@ -907,7 +982,11 @@ class MapMatcher:
             return self._pose
         e2 = squared_match_error(pm.powers[:, cells], reading)
         s = max(self.likelihood_sigma_db(), 1e-6)
-        w = np.exp(-(e2 - e2.min()) / (2.0 * s * s))
+        if self.config.phase == "off":
+            w = np.exp(-(e2 - e2.min()) / (2.0 * s * s))
+        else:
+            log_w = self.phase_log_weights(cells, pm) - e2 / (2.0 * s * s)
+            w = np.exp(log_w - log_w.max())
         ox, oy, c, sn = self._origins_antenna_frame(cells, pm)
         wsum = float(np.sum(w))
         # elementwise sums, not BLAS dot products (threaded BLAS stalls on a busy machine)
@@ -1131,6 +1210,11 @@ class MapMatcher:
             "pose": encode_array(self._pose),
             "best_pose": encode_array(self._best_pose),
             "filtered": encode_array(self._filtered),
+            "phase": [
+                encode_array(self._phasor.real),
+                encode_array(self._phasor.imag),
+                self._n_phase.tolist(),
+            ],
             "t": self._t,
             "cov_memo": None
             if self._cov_memo is None
@@ -1171,6 +1255,10 @@ class MapMatcher:
         obj._pose = decode_array(snap["pose"])
         obj._best_pose = decode_array(snap["best_pose"])
         obj._filtered = decode_array(snap["filtered"])
+        if "phase" in snap:
+            re_, im_, n_ = snap["phase"]
+            obj._phasor = decode_array(re_) + 1j * decode_array(im_)
+            obj._n_phase = np.asarray(n_, dtype=np.int64)
         obj._t = snap["t"]
         memo = snap.get("cov_memo")
         if memo is not None and len(memo) == 5:  # older snapshots: recomputed when next due
