@@ -1,0 +1,199 @@
+"""Phase: the simulated reader's round-trip phase, and the estimators' phase variants."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from rfidloc.core import rf
+from rfidloc.core.antenna import PatchPattern
+from rfidloc.core.estimators.map_match import MapMatchConfig, MapMatcher, PowerMapCache
+from rfidloc.core.estimators.uhf_tag_pf import AntennaMount, UhfTagFilter, UhfTagFilterConfig
+from rfidloc.core.particles import ParticleFilterConfig
+from rfidloc.core.pathloss import PathLossModel, PiecewiseLoss
+from rfidloc.estimation.map_match import PLUGIN as MAP_MATCH
+from rfidloc.estimation.uhf_tag_pf import PLUGIN as UHF_TAG_PF
+from rfidloc.reproduce import deyle, saab
+from rfidloc.sim import phase as sim_phase
+from rfidloc.sim.rssi import Channel, world_tags
+from rfidloc.sim.uhf import TrueAntenna
+
+ISO = PatchPattern(boresight_gain_dbi=0.0, hpbw_h_deg=360, hpbw_v_deg=180, front_back_db=0)
+LAM = sim_phase.wavelength_m(rf.FREQUENCY_HZ)
+
+
+def _wrapped(a: np.ndarray) -> np.ndarray:
+    return np.angle(np.exp(1j * np.asarray(a)))
+
+
+def test_direct_path_round_trip_is_4_pi_d_over_lambda() -> None:
+    dx, dy = np.array([1.0, 2.5, 4.0, 6.3]), np.array([0.0, 1.0, -2.0, 0.5])
+    paths = rf.image_paths(
+        dx, dy, antenna_height_m=1.0, tag_height_m=1.4, ceiling_height_m=3.0, model="los"
+    )
+    d = np.sqrt(dx**2 + dy**2 + 0.4**2)
+    got = sim_phase.round_trip_phase(paths, ISO)
+    assert np.all((got >= 0.0) & (got < 2 * np.pi))
+    assert np.allclose(_wrapped(got - 4 * np.pi * d / LAM), 0.0, atol=1e-9)
+    # multipath: the bounces move the phase away from the direct one, by less than pi
+    mp = rf.image_paths(dx, dy, antenna_height_m=1.0, tag_height_m=1.4, ceiling_height_m=3.0)
+    err = _wrapped(sim_phase.round_trip_phase(mp, ISO, reflection_loss_db=2.0) - got)
+    assert np.all(np.abs(err) > 1e-6) and np.all(np.abs(err) < np.pi)
+
+
+def test_offsets_and_noise_are_seeded_and_wrapped() -> None:
+    a = sim_phase.offsets_rad(np.random.default_rng(3), 6)
+    b = sim_phase.offsets_rad(np.random.default_rng(3), 6)
+    assert np.array_equal(a, b) and np.all((a >= 0) & (a < 2 * np.pi)) and np.ptp(a) > 0.5
+    true = np.full(4000, 1.0)
+    phi = sim_phase.reported_phase(np.random.default_rng(1), true, 6.0, noise_std_rad=0.1)
+    res = _wrapped(phi - 7.0)  # offset adds, the result wraps into [0, 2 pi)
+    assert np.all((phi >= 0) & (phi < 2 * np.pi))
+    assert abs(res.mean()) < 0.01 and 0.09 < res.std() < 0.11
+
+
+def test_sweep_phases_nan_where_unread_and_draws_independent_of_reads() -> None:
+    hw = [TrueAntenna(azimuth_rad=a, pattern=ISO, height_m=1.0) for a in (0.0, math.pi / 2)]
+    kw = dict(antenna_offsets_rad=[0.3, 2.0], channel_offset_rad=1.0, ceiling_m=2.85)
+    ant = np.array([0, 1, 0, 1])
+    all_read = np.ones((4, 2), bool)
+    some = all_read.copy()
+    some[1, 0] = some[2, 1] = False
+    xy, h = np.array([[3.0, 1.0], [-1.0, 4.0]]), np.array([1.0, 1.2])
+    full = sim_phase.sweep_phases(
+        np.random.default_rng(5), hw, xy, h, ant, all_read, reflection_loss_db=2.0, **kw
+    )
+    part = sim_phase.sweep_phases(
+        np.random.default_rng(5), hw, xy, h, ant, some, reflection_loss_db=2.0, **kw
+    )
+    assert np.isnan(part[~some]).all()
+    assert np.array_equal(part[some], full[some])
+    # same antenna, same tag, same sweep: the offsets agree, only the noise differs
+    assert abs(_wrapped(full[0, 0] - full[2, 0])) < 0.6
+
+
+def test_deyle_phases_leave_reads_and_odometry_unchanged() -> None:
+    sc = deyle.Scenario()
+    hw = deyle.true_antennas(np.random.default_rng([1, 0, 0]), sc)
+    poses = deyle.route_poses(sc.routes["west_north"], sc.step_m, 6)
+    runs = []
+    for phase_seed in (10, 11):
+        rng = np.random.default_rng(42)
+        log = deyle.run_trial(
+            sc,
+            poses,
+            sc.tags[0],
+            hw,
+            0.0,
+            rng,
+            filter_seed=3,
+            phase_rng=np.random.default_rng(phase_seed),
+        )
+        runs.append((log, rng.random()))
+    (a, ra), (b, rb) = runs
+    assert ra == rb  # the reads/odometry generator drew the same numbers
+    assert np.array_equal(a.d_est["faithful/multipath"], b.d_est["faithful/multipath"], True)
+    assert "phase/multipath" in a.d_est
+
+
+def _two_looks_filter() -> tuple[UhfTagFilter, np.ndarray]:
+    """One isotropic antenna that moves 0.2 m along +x between two looks at a tag."""
+    cfg = UhfTagFilterConfig(
+        particles=ParticleFilterConfig(min_particles=50, max_particles=50),
+        antennas=(AntennaMount(azimuth_rad=0.0, height_m=1.0, pattern=ISO),),
+        tag_height_m=1.0,
+        **UHF_TAG_PF.variants["phase"],
+    )
+    return UhfTagFilter(cfg, seed=0), np.array([3.0, 2.0])
+
+
+def test_uhf_phase_difference_likelihood_peaks_at_the_tag() -> None:
+    f, tag = _two_looks_filter()
+    assert f.config.phase == "difference"
+    offset = 1.7  # unknown to the filter; cancels in the difference
+    phi0 = (4 * np.pi * np.hypot(*tag) / LAM + offset) % (2 * np.pi)
+    first = f.phase_log_likelihood([0], [phi0], xy=tag[None])
+    assert np.array_equal(first, [0.0])  # no earlier look yet
+    f.update_motion(0.2, 0.0, 0.0)  # the tag is now 0.2 m nearer along x
+    now = tag - [0.2, 0.0]
+    phi1 = (4 * np.pi * np.hypot(*now) / LAM + offset) % (2 * np.pi)
+    # candidates along y: their predicted phase changes differ from the tag's
+    ys = np.linspace(-1.0, 5.0, 601)
+    cand = np.vstack([now, np.column_stack([np.full_like(ys, now[0]), ys])])
+    ll = f.phase_log_likelihood([0], [phi1], xy=cand, remember=False)
+    assert ll[0] >= ll.max() - 1e-12
+    mu = 4 * np.pi * (np.hypot(*cand.T) - np.hypot(cand[:, 0] + 0.2, cand[:, 1])) / LAM
+    anti = np.abs(_wrapped(mu - mu[0]))  # a half-period off: the worst candidates
+    assert ll[0] - ll[np.argmax(anti)] > 2.0
+    assert np.corrcoef(np.cos(mu - mu[0]), ll)[0, 1] > 0.9
+
+
+def test_uhf_phase_variant_runs_and_snapshot_keeps_the_looks() -> None:
+    f, _ = _two_looks_filter()
+    ant, tx, read = [0, 0], [20.0, 30.0], [False, True]
+    f.update_observation(ant, tx, read, t=0.0, phase_rad=[np.nan, 1.0])
+    snap = json.loads(json.dumps(f.snapshot()))
+    assert snap["phase_looks"] and snap["phase_looks"][0][2] == 1.0
+    g = UhfTagFilter.restore(snap)
+    for h in (f, g):
+        h.update_motion(0.2, 0.0, 0.01)
+        h.update_observation(ant, tx, read, t=1.0, phase_rad=[np.nan, 2.0])
+    assert np.array_equal(f.particles()[2], g.particles()[2])
+
+
+MODEL = PathLossModel(p_r_d0_dbm=-40.0, d0_m=1.0, q=2.0, angle_loss=PiecewiseLoss())
+
+
+def _phase_matcher(variant: str, cache: PowerMapCache) -> MapMatcher:
+    cfg = MapMatchConfig.model_validate(
+        {
+            "tags_xy": saab.shape_tags(3, 0.8),
+            "path_loss": MODEL,
+            "q_levels": 30,
+            **MAP_MATCH.variants[variant],
+            "posterior_q_levels": 30,
+        }
+    )
+    return MapMatcher(cfg, 0, cache)
+
+
+def test_map_match_phase_weights_favour_the_true_cell_and_persist() -> None:
+    cache = PowerMapCache(max_entries=2)
+    m = _phase_matcher("phase", cache)
+    assert m.config.phase == "tags" and m.config.point == "posterior"
+    pm = m.power_map
+    k_true = 12_345
+    pose = m.poses_of_cells(np.array([k_true]))[0]
+    d, _ = m.polar_of_tags(pose)
+    rng = np.random.default_rng(0)
+    for _ in range(10):
+        phi = (4 * np.pi * d / LAM + 0.9 + rng.normal(0, 0.1, d.size)) % (2 * np.pi)
+        m.update_observation(m.config.path_loss.mean_rss_dbm(*m.polar_of_tags(pose)), phase_rad=phi)
+    cells = np.arange(pm.n_cells)
+    w = m.phase_log_weights(cells, pm)
+    assert w[k_true] > np.percentile(w, 90)
+    snap = json.loads(json.dumps(m.snapshot()))
+    r = MapMatcher.restore(snap, cache)
+    assert np.array_equal(r.phase_log_weights(cells, pm), w)
+    # the faithful matcher ignores phase
+    f = _phase_matcher("faithful", cache)
+    f.update_observation([-50.0, -51.0, -52.0], phase_rad=[0.1, 0.2, 0.3])
+    assert not f.phase_log_weights(cells[:5], pm).any()
+    with pytest.raises(ValueError, match="posterior"):
+        MapMatchConfig(tags_xy=saab.shape_tags(3, 0.8), phase="tags")
+
+
+def test_saab_section6_phases_are_seeded_and_follow_the_distance() -> None:
+    channel = Channel(model=MODEL, sigma_db=1.0, delta_p_db=1.0, boresight_rad=math.pi / 2)
+    poses, _ = saab.sec6_true_poses(3, 0.8, saab.SEC6_CENTROIDS_POLAR[:2])
+    tags = world_tags(saab.shape_tags(3, 0.8), poses)
+    a = saab.sec6_phases(channel, tags, [1, 6, 80, 3])
+    assert a.shape == (saab.SEC6_ROUNDS, *tags.shape[:2])
+    assert np.array_equal(a, saab.sec6_phases(channel, tags, [1, 6, 80, 3]))
+    d, _ = channel.polar(tags)
+    res = _wrapped(a - 4 * np.pi * d / LAM)
+    # one common offset for every tag and round, plus noise of 0.1 rad
+    assert np.std(_wrapped(res - res[0, 0, 0])) < 0.2
