@@ -52,6 +52,9 @@ VARIANTS: dict[str, dict[str, Any]] = {
     # Phase differences between successive looks on one antenna and channel, with the
     # odometry-predicted antenna displacement (P1-P2 of the core module), on top of eq. 2.
     "phase": {"phase": "difference"},
+    # the same from the first sweep, with eq. 2 tempered (phase_read_weight): the phase then
+    # also shapes the convergence; 0.3 chosen on 5 of the Deyle reproduction's 20 repeats
+    "phase+tempered": {"phase": "difference", "phase_when": "always", "phase_read_weight": 0.3},
 }
 
 

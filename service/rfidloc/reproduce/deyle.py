@@ -236,8 +236,8 @@ def simulate_phases(
 
 
 def variant_configs(tag_height_m: float, sc: Scenario) -> dict[str, UhfTagFilterConfig]:
-    """Filters run on every trial: faithful, kld and phase, each with both propagation
-    models."""
+    """Filters run on every trial: faithful, kld, phase and phase+tempered, each with both
+    propagation models."""
     out: dict[str, UhfTagFilterConfig] = {}
     for model in MODELS:
         base = UhfTagFilterConfig(
@@ -245,7 +245,8 @@ def variant_configs(tag_height_m: float, sc: Scenario) -> dict[str, UhfTagFilter
         )
         out[f"faithful/{model}"] = base
         out[f"kld/{model}"] = UHF_TAG_PF.with_variant(base, "kld")
-        out[f"phase/{model}"] = UHF_TAG_PF.with_variant(base, "phase")
+        for name in ("phase", "phase+tempered"):
+            out[f"{name}/{model}"] = UHF_TAG_PF.with_variant(base, name)
     return out
 
 
@@ -521,7 +522,7 @@ def run(
 
     rows: list[Row] = []
     summaries: dict[str, dict[str, Any]] = {}
-    for variant in ("faithful", "kld", "best_cluster", "phase"):
+    for variant in ("faithful", "kld", "best_cluster", "phase", "phase+tempered"):
         for model in MODELS:
             summ = summarise(logs, sc, f"{variant}/{model}")
             summaries[f"{variant}/{model}"] = summ
@@ -715,6 +716,20 @@ kld/faithful: {ratio("kld", "multipath", "range")} (multipath),
 and {ratio("kld", "los", "bearing")}. "best_cluster": AMCL's heaviest-cluster mean instead of
 the overall mean, from the faithful filters' particles (range error ratio
 {ratio("best_cluster", "multipath", "range")} multipath).""",
+        f"""**Phase variants** (not in the paper). Every read also carries the round-trip
+phase of the true world (direct and bounce paths summed as complex amplitudes, offsets per
+antenna and channel, {sc.phase_noise_std_rad:g} rad reader noise; its own generators, so the
+rows above are the same with or without it). "phase" weighs the particles, once the cloud has
+converged, by the phase difference between successive looks of one antenna and the odometry's
+antenna displacement (von Mises, P1-P2 of the core module); "phase+tempered" does so from the
+first sweep with eq. 2's log-likelihood multiplied by 0.3. Mean range error phase/faithful
+(multipath): {ratio("phase", "multipath", "range")}, bearing {
+            ratio("phase", "multipath", "bearing")
+        }; phase+tempered: {ratio("phase+tempered", "multipath", "range")} and
+{ratio("phase+tempered", "multipath", "bearing")}. Successive looks 0.2 m apart measure the
+range rate, hence bearing, well (median bearing error falls from about 5 to under 3 deg),
+but range only through the slow change of bearing along the drive, which the odometry's
+heading noise blurs; the wrong-position runs stay.""",
         f"""Rerun: `rfidloc reproduce deyle --json out.json --plots plots/` ({FULL_REPEATS}
 repeats; add `--quick` for {QUICK_REPEATS}, `--seed N` for another seed).""",
     ]
