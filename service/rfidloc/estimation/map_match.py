@@ -40,17 +40,19 @@ VARIANTS: dict[str, dict[str, Any]] = {
     "posterior+temporal": {"point": "posterior", "temporal": True},
     # the posterior on the search table's grid, weighted by the tags' phase differences (P3)
     "phase": {"point": "posterior", "posterior_q_levels": 100, "phase": "tags"},
-    "phase+temporal": {
+    # the same with Remark 1's RSS average over the rounds the phase is averaged over
+    "phase+average": {
         "point": "posterior",
         "posterior_q_levels": 100,
         "phase": "tags",
-        "temporal": True,
+        "averaging_window": 10,
     },
 }
 """The named improvements: a continuous least-squares polish of the best cell, a temporal
 average of a static object's poses, the likelihood-weighted mean of the valid cells, and
 their combinations (the config fields ``refine``, ``temporal``, ``point``); "phase" adds the
-tags' phase differences to the posterior (``phase``, P3 of the core module)."""
+tags' phase differences to the posterior (``phase``, P3 of the core module), "phase+average"
+also averages the RSS over 10 rounds (Remark 1's ``averaging_window``)."""
 
 
 class MapMatchPlugin(EstimatorPlugin[MapMatchConfig]):

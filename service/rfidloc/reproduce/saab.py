@@ -664,7 +664,13 @@ all numbers come from this run. Decisions taken once, before looking at results:
   of all cells with E <= C (weights exp(-E^2/2s^2), s^2 = sigma^2 + dP^2/12, on a Q = 50
   copy of the map for speed) instead of the single best cell; `posterior+temporal`: both.
   In Fig. 3, `faithful-subset`, `refine` and `posterior` compare single samples on the
-  first objects (200 per point in the full run).
+  first objects (200 per point in the full run). `phase`: every read of Section VI also
+  carries its round-trip phase (direct path, one antenna-plus-channel offset unknown to the
+  matcher, 0.1 rad noise; a generator of its own, so the other rows are unchanged); the
+  posterior, on the search table's grid, weighs each valid cell by the tags' phase
+  differences to tag 1 averaged over the rounds (P3 of the matcher). `phase+average`: the
+  same with Remark 1's RSS average over the 10 rounds. Phase, like RSSI in the flat part of
+  the lobe, measures distances only, so the rotation about the antenna stays open.
 """
 
 
