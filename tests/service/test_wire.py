@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 from pathlib import Path
@@ -219,7 +220,7 @@ def test_encode_pose_is_the_same_document_as_encode(
 
 
 def test_order_guard_reasons_and_restart() -> None:
-    guard = wire.OrderGuard(max_age_s=10, max_future_s=1, restart_gap_s=5)
+    guard = wire.OrderGuard(max_age_s=10, max_future_s=1, max_seq_jump=100, restart_confirm=3)
     now = 1000.0
     guard.check("r", 5, now, now)
     for seq, t, reason in [
@@ -227,15 +228,40 @@ def test_order_guard_reasons_and_restart() -> None:
         (4, now, DropReason.OUT_OF_ORDER),
         (9, now - 11, DropReason.STALE),
         (9, now + 2, DropReason.FUTURE),
+        (106, now, DropReason.SEQ_JUMP),
+        (7, now - 6, DropReason.OUT_OF_ORDER),  # seq says newer, t says older: time wins
     ]:
         with pytest.raises(WireError) as info:
             guard.check("r", seq, t, now)
         assert info.value.reason == reason
     guard.check("r", 6, now, now)
     guard.check("other", 0, now, now)  # sources are independent
-    guard.check("r", 0, now + 6, now + 6)  # a restarted reader starts its seq over
+    for seq in (0, 1):  # a restarted reader starts its seq over: corroborated, not believed
+        with pytest.raises(WireError):
+            guard.check("r", seq, now + 1, now + 1)
+    guard.check("r", 2, now + 1, now + 1)  # the third in a row confirms the restart
     assert guard.restarts == 1
-    assert not math.isnan(now)
+    guard.check("r", 3, now + 1, now + 1)
+
+
+def test_one_forged_message_costs_a_real_stream_at_most_confirm_minus_one() -> None:
+    confirm = 3
+    # forged seq -> real messages lost: beyond the jump bound or behind, none; inside it
+    # (indistinguishable from the real stream), fewer than confirm
+    for forged_seq, lost in {2**62: 0, 0: 0, 50: 2, 12: 2, 10: 1}.items():
+        guard = wire.OrderGuard(max_age_s=60, max_future_s=5, restart_confirm=confirm)
+        now, dropped = 1000.0, 0
+        for seq in range(1, 40):
+            if seq == 10:
+                with contextlib.suppress(WireError):
+                    guard.check("r", forged_seq, now + 4.9, now)
+            try:
+                guard.check("r", seq, now, now)
+            except WireError:
+                dropped += 1
+            now += 0.1
+        assert dropped == lost <= confirm - 1, forged_seq
+        assert guard.last_seq("r") == 39
 
 
 def test_asyncapi_document_matches_the_models() -> None:
@@ -292,3 +318,23 @@ def test_decode_pose_refuses_non_finite_numbers_in_every_float(field: str, text:
         with pytest.raises(WireError) as info:
             wire.decode_pose(bad.encode())
         assert info.value.reason is DropReason.NON_FINITE, where
+
+
+def test_a_replayed_batch_is_dropped_not_taken_for_a_restart() -> None:
+    """Rounds accepted before, sent again (same seq and t), never form a candidate stream:
+    a replay of three or more of them is not a restart; a real restart still is."""
+    guard = wire.OrderGuard(max_age_s=60, max_future_s=5, restart_confirm=3)
+    now = 1000.0
+    accepted = [(seq, now + 0.1 * seq) for seq in range(1, 6)]
+    for seq, t in accepted:
+        guard.check("r", seq, t, now + 1)
+    for _ in range(2):  # the whole batch again, twice
+        for seq, t in accepted:
+            with pytest.raises(WireError) as info:
+                guard.check("r", seq, t, now + 1)
+            assert info.value.reason in ("out_of_order", "duplicate")
+    assert guard.restarts == 0 and guard.last_seq("r") == 5
+    for seq in (0, 1, 2):  # a restarted source: seq over, its clock moved on
+        with contextlib.suppress(WireError):
+            guard.check("r", seq, now + 2 + 0.1 * seq, now + 3)
+    assert guard.restarts == 1 and guard.last_seq("r") == 2

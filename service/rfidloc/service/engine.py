@@ -46,9 +46,11 @@ from rfidloc.estimation import (
     resolve_site,
 )
 from rfidloc.service import sharding
+from rfidloc.service.fairq import FairQueue
 from rfidloc.service.metrics import Metrics, RateLimitedLog
 from rfidloc.service.publication import PoseDoc, PoseListener, Publication
 from rfidloc.service.storage import Store
+from rfidloc.site_budget import check_budget
 from rfidloc.sites import Site
 
 log = logging.getLogger(__name__)
@@ -69,7 +71,13 @@ class EngineSettings(BaseModel):
 
     model_config = ConfigDict(extra="forbid")
 
-    ingress_max: int = Field(10_000, ge=1, description="payloads waiting to be decoded")
+    ingress_max: int = Field(
+        10_000,
+        ge=1,
+        description="payloads waiting to be decoded, a tenth of them at most from one key "
+        "(keys are served in turn; a robot's odometry and its readers' reads are one lane, "
+        "in arrival order)",
+    )
     slot_queue_max: int = Field(1_000, ge=1, description="jobs waiting per estimator")
     slot_queue_age_s: float = Field(
         2.0, ge=0, description="queued work older than this is shed, counted (0: off)"
@@ -81,11 +89,53 @@ class EngineSettings(BaseModel):
     overloaded robot's backlog grows by its odometry rate for ever): the MCL then relocalises
     from the tags it detects (eq. 4), as after a kidnapping."""
     workers: int = Field(2, ge=1, le=64, description="estimator worker threads")
+    site_max_bytes: int = Field(
+        2 * 1024**3,
+        ge=0,
+        description="estimated memory one site may take (its floor and object tags, its "
+        "estimators' particles; rfidloc.site_budget); a larger site document is refused "
+        "naming its largest field (0: off)",
+    )
+    ingest_key_rate_per_s: float = Field(
+        500.0,
+        ge=0,
+        description="Zenoh payloads a second per reads/odom key, bursts of twice that; the "
+        "excess is dropped before decoding, counted rate_limited (0: off)",
+    )
+    ingest_key_bytes_per_s: int = Field(
+        2 * 1024 * 1024,
+        ge=0,
+        description="Zenoh payload bytes a second per reads/odom key, bursts of twice that (at "
+        "least max_payload_bytes); the excess is dropped before decoding, counted "
+        "rate_limited (0: off)",
+    )
+    ingest_key_messages_per_s: float = Field(
+        5000.0,
+        ge=0,
+        description="rounds or odometry messages a second per reads/odom key (a batch counts "
+        "each), bursts of twice that; the excess is dropped after decoding, each counted "
+        "rate_limited (0: off). Sites with clock: replay are not limited",
+    )
     max_payload_bytes: int = Field(wire.DEFAULT_MAX_PAYLOAD_BYTES, ge=1)
     max_age_s: float = Field(60.0, ge=0, description="older rounds are stale (0: off)")
     max_future_s: float = Field(5.0, ge=0, description="rounds further ahead are future")
-    order_restart_gap_s: float = Field(
-        5.0, gt=0, description="a seq that goes back with t this much newer: the source restarted"
+    order_max_seq_jump: int = Field(
+        wire.DEFAULT_MAX_SEQ_JUMP,
+        ge=1,
+        description="a seq further ahead of a source's last is a jump (seq_jump), accepted only "
+        "once order_restart_confirm messages in a row continue it",
+    )
+    order_restart_confirm: int = Field(
+        wire.DEFAULT_RESTART_CONFIRM,
+        ge=1,
+        description="consecutive messages that must continue a new seq (a jump, or a seq that "
+        "went back) before the source counts as restarted",
+    )
+    order_time_slack_s: float = Field(
+        wire.DEFAULT_TIME_SLACK_S,
+        ge=0,
+        description="a next seq whose t is this much older than the last accepted is out of "
+        "order (time wins over seq)",
     )
     snapshot_interval_s: float = Field(30.0, ge=0, description="0: only at shutdown")
     history_retention_s: float = Field(7 * 24 * 3600.0, gt=0)
@@ -139,6 +189,15 @@ class SiteRuntime:
     slots: dict[tuple[str, str], Slot]
     share: sharding.Share
     antenna_slots: dict[tuple[str, int], list[Slot]] = field(default_factory=dict)
+    ingest_keys: frozenset[str] = frozenset()
+    """The reads keys of its readers and odom keys of its robots (others: not decoded)."""
+    lanes: dict[str, str] = field(default_factory=dict)
+    """Ingest key -> its lane in the ingress queue: a robot's odometry and the reads of the
+    readers it carries share the robot's lane (kept in arrival order); any other key is a
+    lane of its own."""
+    limited_keys: frozenset[str] = frozenset()
+    """Those of :attr:`ingest_keys` under the per-key ingest limits (all, but for a site
+    loaded to replay a log as fast as it can be published: none)."""
     robot_slots: dict[str, list[Slot]] = field(default_factory=dict)
     needs_power: set[tuple[str, int]] = field(default_factory=set)
 
@@ -157,6 +216,19 @@ class SiteRuntime:
             key
             for key in self.antenna_slots
             if any(p.needs_tx_power(self.site, *key) for p in ESTIMATORS.values())
+        }
+        name = self.site.name
+        self.ingest_keys = frozenset(
+            [wire.reads_key(name, r.id) for r in self.site.readers]
+            + [wire.odom_key(name, r.id) for r in self.site.robots]
+        )
+        if self.site.clock == "wall":
+            self.limited_keys = self.ingest_keys
+        self.lanes = {wire.odom_key(name, r.id): f"{name}/robot/{r.id}" for r in self.site.robots}
+        self.lanes |= {
+            wire.reads_key(name, r.id): f"{name}/robot/{r.robot}"
+            for r in self.site.readers
+            if r.robot is not None
         }
 
     def slots_of(self, entity_id: str, kind: str | None = None) -> list[Slot]:
@@ -206,14 +278,16 @@ class Engine:
             self.publication.set_publisher(publish)
         self._sites: dict[str, SiteRuntime] = {}
         self._sites_lock = threading.RLock()
-        self._ingress: queue.Queue[tuple[str, str, bytes, float] | None] = queue.Queue(
-            settings.ingress_max
+        self._ingress: FairQueue[tuple[str, str, bytes, float]] = FairQueue(
+            settings.ingress_max, max(1, settings.ingress_max // 10)
         )
         self._ready: queue.Queue[Slot | None] = queue.Queue()
         self._guard = wire.OrderGuard(
             max_age_s=settings.max_age_s,
             max_future_s=settings.max_future_s,
-            restart_gap_s=settings.order_restart_gap_s,
+            max_seq_jump=settings.order_max_seq_jump,
+            restart_confirm=settings.order_restart_confirm,
+            time_slack_s=settings.order_time_slack_s,
         )
         self._guard_lock = threading.Lock()
         self._threads: list[threading.Thread] = []
@@ -223,6 +297,9 @@ class Engine:
         self._resources = Resources()
         self._count_lock = threading.Lock()
         self._foreign_keys: frozenset[str] = frozenset()
+        self._ingest_keys: frozenset[str] = frozenset()
+        self._lanes: dict[str, str] = {}
+        self._limits = _KeyLimits(settings)
         self.on_site_change: Callable[[str, bool], None] | None = None
         self.storage_error: str | None = None
         metrics.track_queue("ingress", lambda: float(self._ingress.qsize()))
@@ -279,7 +356,7 @@ class Engine:
         if self._threads:
             self.drain(timeout=5.0)
         self._stop.set()
-        self._ingress.put(None)
+        self._ingress.put_stop()
         for _ in range(self.settings.workers):
             self._ready.put(None)
         for th in self._threads:
@@ -311,6 +388,7 @@ class Engine:
         estimator's config does not validate.
         """
         resolved = resolve_site(site)
+        check_budget(site, resolved, self.settings.site_max_bytes)
         share = sharding.share(site, resolved, self.settings.shard_readers)
         feeders = build_feeders(share.specs, seed=self.settings.seed, resources=self._resources)
         slots = {
@@ -393,6 +471,9 @@ class Engine:
 
     def _refresh_foreign_keys(self) -> None:
         self._foreign_keys = frozenset().union(*(r.foreign_keys for r in self._sites.values()))
+        self._ingest_keys = frozenset().union(*(r.ingest_keys for r in self._sites.values()))
+        self._lanes = {k: v for r in self._sites.values() for k, v in r.lanes.items()}
+        self._limits.keep(frozenset().union(*(r.limited_keys for r in self._sites.values())))
 
     def accepts(self, key: str) -> bool:
         """Whether a payload on ``key`` is this instance's to ingest: False only for the
@@ -413,10 +494,20 @@ class Engine:
     # ------------------------------------------------------------ ingress
 
     def submit(self, channel: str, key: str, payload: bytes) -> None:
-        """Hand a raw payload on (called on Zenoh threads; never blocks)."""
+        """Hand a raw payload on (called on Zenoh threads; never blocks). A reads or odom
+        payload on a key of no loaded site's reader or robot is dropped without decoding,
+        and so is one over its key's payload or byte rate (:class:`_KeyLimits`)."""
         self.metrics.child(self.metrics.payloads_in, channel, "zenoh").inc()
+        if channel in wire.INGEST_CHANNELS:
+            if key not in self._ingest_keys:
+                self._drop(channel, _unknown_key_reason(key, self._sites), key)
+                return
+            if not self._limits.take(key, payloads=1, n_bytes=len(payload)):
+                self._drop(channel, wire.DropReason.RATE_LIMITED, f"{key} over its rate")
+                return
         try:
-            self._ingress.put_nowait((channel, key, payload, time.monotonic()))
+            lane = self._lanes.get(key, key)
+            self._ingress.put_nowait(lane, (channel, key, payload, time.monotonic()))
         except queue.Full:
             self._drop(channel, wire.DropReason.QUEUE_FULL, "ingress queue full")
 
@@ -526,6 +617,10 @@ class Engine:
                         wire.DropReason.INVALID_FIELD,
                         f"tx_power_dbm: required for the UHF sweeps of reader {rnd.reader_id}",
                     )
+                if not self._limits.take(wire.reads_key(site.name, rnd.reader_id), messages=1):
+                    raise wire.WireError(
+                        wire.DropReason.RATE_LIMITED, f"reader {rnd.reader_id} over its rate"
+                    )
                 at = _clock(site, rnd, now)
                 self._check_order(
                     site.name, f"{site.name}/reader/{rnd.reader_id}", rnd.seq, rnd.t, at
@@ -562,6 +657,10 @@ class Engine:
                         wire.DropReason.OTHER_INSTANCE,
                         f"robot {msg.robot_id}: another instance runs its estimators",
                     )
+                if not self._limits.take(wire.odom_key(site.name, msg.robot_id), messages=1):
+                    raise wire.WireError(
+                        wire.DropReason.RATE_LIMITED, f"robot {msg.robot_id} over its rate"
+                    )
                 at = _clock(site, msg, now)
                 self._check_order(site.name, f"{site.name}/odom/{msg.robot_id}", msg.seq, msg.t, at)
             except wire.WireError as exc:
@@ -579,7 +678,7 @@ class Engine:
             self._guard.check(source, seq, t, now)
             restarted = self._guard.restarts > before
         if restarted:
-            self.metrics.source_restarts.labels(site=site, detected_by="time_gap").inc()
+            self.metrics.source_restarts.labels(site=site, detected_by="confirmed_seq").inc()
 
     # ------------------------------------------------------------ per-slot work
 
@@ -770,6 +869,68 @@ class Engine:
                     self.store.prune_history(time.time() - s.history_retention_s)
                 except Exception as exc:
                     self._storage_failed("prune", exc)
+
+
+class _KeyLimits:
+    """Token buckets per ingest key: payloads, bytes and messages a second
+    (``ingest_key_*_per_s``), each with a burst of two seconds' worth (the byte burst at
+    least one largest payload). Only the keys :meth:`keep` names are limited. The defaults
+    are about 10x the busiest key of the bundled scenarios at real time (warehouse-demo's
+    swept UHF reader: 10 payloads, 86 KB and 545 rounds a second; its HF readers 20 payloads
+    a second)."""
+
+    def __init__(self, settings: EngineSettings) -> None:
+        self._rates = (
+            settings.ingest_key_rate_per_s,
+            float(settings.ingest_key_bytes_per_s),
+            settings.ingest_key_messages_per_s,
+        )
+        self._bursts = (
+            2 * self._rates[0],
+            max(2 * self._rates[1], float(settings.max_payload_bytes)),
+            2 * self._rates[2],
+        )
+        self._keys: frozenset[str] = frozenset()
+        self._buckets: dict[str, tuple[list[float], float]] = {}
+        """key -> (tokens per dimension, monotonic time of the last refill)"""
+        self._lock = threading.Lock()
+
+    def keep(self, keys: frozenset[str]) -> None:
+        """Limit these keys from now on (a removed site's buckets go)."""
+        with self._lock:
+            self._keys = keys
+            self._buckets = {k: b for k, b in self._buckets.items() if k in keys}
+
+    def take(self, key: str, *, payloads: int = 0, n_bytes: int = 0, messages: int = 0) -> bool:
+        """Whether ``key`` may have this much now (then it is taken from its buckets)."""
+        if key not in self._keys:
+            return True
+        want = (payloads, n_bytes, messages)
+        now = time.monotonic()
+        with self._lock:
+            tokens, last = self._buckets.get(key, (list(self._bursts), now))
+            tokens = [
+                min(burst, tok + (now - last) * rate)
+                for tok, rate, burst in zip(tokens, self._rates, self._bursts, strict=True)
+            ]
+            ok = all(
+                rate <= 0 or tok >= w
+                for tok, rate, w in zip(tokens, self._rates, want, strict=True)
+            )
+            if ok:
+                tokens = [tok - w for tok, w in zip(tokens, want, strict=True)]
+            self._buckets[key] = (tokens, now)
+            return ok
+
+
+def _unknown_key_reason(key: str, sites: dict[str, SiteRuntime]) -> wire.DropReason:
+    """Why a reads/odom key names no loaded reader or robot."""
+    parts = key.split("/")
+    if len(parts) != 5:
+        return wire.DropReason.BAD_KEY
+    if parts[2] not in sites:
+        return wire.DropReason.UNKNOWN_SITE
+    return wire.DropReason.UNKNOWN_READER if parts[3] == "reads" else wire.DropReason.UNKNOWN_ROBOT
 
 
 def _clock(site: Site, msg: wire.ReadRound | wire.Odometry, wall: float) -> float:
