@@ -546,7 +546,7 @@ def add_calibrate_verb(sub: argparse._SubParsersAction[argparse.ArgumentParser])
 
 
 def add_emulation_verbs(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
-    """Verbs of issue 4: scenarios, emulate, demo, eval."""
+    """The simulation verbs: scenarios, emulate, demo, eval."""
     sc = sub.add_parser("scenarios", help="list the bundled scenarios")
     sc.add_argument("--json", action="store_true", help="print JSON")
     sc.set_defaults(func=cmd_scenarios)

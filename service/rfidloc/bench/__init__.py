@@ -1,4 +1,4 @@
-"""Benchmarks (issue 6): estimators against side-by-side baselines, and the service under load.
+"""Benchmarks: estimators against side-by-side baselines, and the service under load.
 
 ``rfidloc bench {estimators,service,all} [--quick] [--json PATH] [--plots DIR]``. Every target
 is a ratio measured in one run (ours and the baseline interleaved) or a figure held over a

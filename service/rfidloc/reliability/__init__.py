@@ -1,1 +1,1 @@
-"""Reliability and security harness (issue 7): real processes, hostile payloads, long runs."""
+"""Reliability and security harness: real processes, hostile payloads, long runs."""

@@ -1,1 +1,1 @@
-"""The localisation service: Zenoh in, estimator state per entity, poses out (issue 3)."""
+"""The localisation service: Zenoh in, estimator state per entity, poses out."""

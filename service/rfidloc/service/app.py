@@ -339,7 +339,7 @@ def create_app(settings: ServiceSettings | None = None) -> FastAPI:
     app.include_router(ws.router, prefix=API_PREFIX)
     app.include_router(health.metrics_router)
 
-    # The live dashboard (issue 5): static files, index.html at "/" (not in the OpenAPI doc).
+    # The live dashboard: static files, index.html at "/" (not in the OpenAPI doc).
     static_dir = Path(__file__).resolve().parent / "static"
     app.mount("/static", StaticFiles(directory=static_dir), name="static")
 
