@@ -668,3 +668,52 @@ def plot_run(
     plt.close(fig)
     paths.append(p)
     return paths
+
+
+def results_markdown(docs: list[dict[str, Any]], json_dir: str) -> str:
+    """docs/results-e2e.md from ``rfidloc eval --json`` documents (one per scenario)."""
+    lines = [
+        "# End-to-end results: emulators -> Zenoh -> service -> poses",
+        "",
+        "Every figure below comes from the `rfidloc eval` runs listed with it (real processes:",
+        "`rfidloc serve` and one emulator process per robot/fixed reader, Zenoh on loopback).",
+        "`offline` is the in-process library run of the same estimators (the estimation",
+        "layer's feeders) on the same simulated messages (same scenario, seed and epoch),",
+        "taken at the same observation times as the published poses; `rel` = e2e / offline - 1.",
+        f"JSON documents: `{json_dir}`. Metrics are over the poses reported converged.",
+        "",
+    ]
+    for doc in docs:
+        f = doc["facts"]
+        lines += [
+            f"## {doc['scenario']}",
+            "",
+            f"Rerun: `rfidloc eval {doc['scenario']} --duration {doc['duration_s']:g} "
+            f"--seed {doc['seed']} --json {json_dir}/{doc['scenario']}.json --plots {json_dir}` "
+            f"({doc['duration_s']:g} s simulated at speed {doc['speed']:g}; live wall time "
+            f"{f.get('wall_s_live', '?')} s, offline {f.get('wall_s_offline', '?')} s; "
+            f"poses received {f.get('poses_received')}).",
+            "",
+            "| entity | metric | unit | e2e | offline | rel |",
+            "|---|---|---|---:|---:|---:|",
+        ]
+        for c in doc.get("comparison", []):
+            if c["metric"] == "converged_share" and not c["entity"].startswith("all "):
+                continue
+            e2e = "-" if c["e2e"] is None else f"{c['e2e']:.4g}"
+            off = "-" if c["offline"] is None else f"{c['offline']:.4g}"
+            rel = "-" if c["rel_diff"] is None else f"{100 * c['rel_diff']:+.1f} %"
+            lines.append(f"| {c['entity']} | {c['metric']} | {c['unit']} | {e2e} | {off} | {rel} |")
+        lat = [
+            r
+            for r in doc["rows"]
+            if r["entity"].startswith("all ") and r["metric"].startswith("read_to_pose")
+        ]
+        if lat:
+            lines += ["", "| kind | read-to-pose latency p50 / p95 / p99 (ms) |", "|---|---|"]
+            for kind in ("robot", "object", "tag"):
+                vals = [r["value"] for r in lat if r["kind"] == kind]
+                if len(vals) == 3:
+                    lines.append(f"| {kind} | " + " / ".join(f"{v:.0f}" for v in vals) + " |")
+        lines.append("")
+    return "\n".join(lines)
