@@ -147,6 +147,9 @@ def _serve(args: argparse.Namespace, stop: StopSignals) -> int:
             return 2
         for line in [d.text() for d in floor_discs(resolved)] + site.deprecations():
             print(f"rfidloc serve: site file {path}: {line}", flush=True)
+    if (taken := _port_taken(settings)) is not None:
+        print(f"rfidloc serve: {taken}", file=sys.stderr)
+        return 2
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s %(message)s")
     lock = DataDirLock(settings.db_path)  # one service per data directory, until it exits
     try:
@@ -160,6 +163,44 @@ def _serve(args: argparse.Namespace, stop: StopSignals) -> int:
         return _run_server(settings, stop)
     finally:
         lock.release()
+
+
+def _port_taken(settings: ServiceSettings) -> str | None:
+    """What to tell a person when another process holds the HTTP port or a Zenoh listen
+    endpoint (checked before anything starts), or None when both are free."""
+    from rfidloc.ports import endpoint_in_use, in_use
+
+    if in_use(settings.host, settings.port):
+        return (
+            f"HTTP port {settings.host}:{settings.port} is in use by another process: "
+            "choose another with --port (or RFIDLOC_PORT)"
+        )
+    if not settings.zenoh_enabled:
+        return None
+    if settings.zenoh_config or settings.zenoh_json5:
+        from rfidloc.zenoh_config import session_config
+
+        try:
+            conf = session_config(config_file=settings.zenoh_config, json5=settings.zenoh_json5)
+            listen = json.loads(conf.get_json("listen/endpoints"))
+        except Exception:  # a bad config: the session reports it as it opens
+            return None
+        if isinstance(listen, dict):  # per mode: {"router": [...], "peer": [...]}
+            listen = listen.get(settings.zenoh_mode, [e for v in listen.values() for e in v])
+        where = (
+            f"listen/endpoints in {settings.zenoh_config}"
+            if settings.zenoh_config
+            else "listen/endpoints in RFIDLOC_ZENOH_JSON5"
+        )
+    else:
+        listen = settings.zenoh_listen
+        where = "RFIDLOC_ZENOH_LISTEN (e.g. '[\"tcp/127.0.0.1:7448\"]') or a --zenoh-config file"
+    for endpoint in listen:
+        if isinstance(endpoint, str) and endpoint_in_use(endpoint):
+            return (
+                f"Zenoh port {endpoint} is in use by another process: choose another with {where}"
+            )
+    return None
 
 
 def _run_server(settings: ServiceSettings, stop: StopSignals) -> int:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import errno
 import random
 import socket
 from pathlib import Path
@@ -45,3 +46,31 @@ def free_port() -> int:
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:  # all taken: any free one
         s.bind(("127.0.0.1", 0))
         return int(s.getsockname()[1])
+
+
+def in_use(host: str, port: int, *, udp: bool = False) -> bool:
+    """Whether another process holds ``host:port`` (TCP, or UDP): a bind with SO_REUSEADDR,
+    as a server makes it, fails with EADDRINUSE. Port 0 (any free one) is never in use."""
+    if port == 0:
+        return False
+    host = host.strip("[]")
+    family = socket.AF_INET6 if ":" in host else socket.AF_INET
+    kind = socket.SOCK_DGRAM if udp else socket.SOCK_STREAM
+    try:
+        with socket.socket(family, kind) as s:
+            s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+            s.bind((host, port))
+    except OSError as exc:
+        return exc.errno == errno.EADDRINUSE
+    return False
+
+
+def endpoint_in_use(endpoint: str) -> bool:
+    """Whether a Zenoh listen endpoint (``tcp/127.0.0.1:7447``, ``udp/...``, ``tls/...``,
+    ``quic/...``) is held by another process; False for one it cannot parse."""
+    proto, _, address = endpoint.partition("/")
+    address = address.split("#", 1)[0].split("?", 1)[0]
+    host, _, port = address.rpartition(":")
+    if proto not in ("tcp", "tls", "ws", "udp", "quic") or not port.isdigit():
+        return False
+    return in_use(host or "0.0.0.0", int(port), udp=proto in ("udp", "quic"))

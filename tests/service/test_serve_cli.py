@@ -95,3 +95,51 @@ def test_serve_stops_cleanly_on_a_signal_with_one_line_and_status_0(
         assert "r1: HF floor disc radius" in log  # what validation derived from the site
     finally:
         srv.stop()
+
+
+@pytest.mark.parametrize("which", ["http", "zenoh", "zenoh-config"])
+def test_serve_with_a_port_taken_says_which_and_what_changes_it(tmp_path: Path, which: str) -> None:
+    """Another process holds the HTTP port or the Zenoh listen port: one line naming the port
+    and the flag or setting that moves it, no traceback, exit status 2, nothing opened."""
+    import json
+    import os
+    import socket
+
+    http, zport = free_port(), free_port()
+    held = http if which == "http" else zport
+    endpoint = f"tcp/127.0.0.1:{zport}"
+    env = {**os.environ, "RFIDLOC_ZENOH_LISTEN": json.dumps([endpoint])}
+    cmd = [sys.executable, "-m", "rfidloc.cli", "serve", "--port", str(http)]
+    cmd += ["--db", str(tmp_path / "db.sqlite3")]
+    if which == "zenoh-config":
+        conf = tmp_path / "zenoh.json5"
+        conf.write_text(
+            json.dumps(
+                {
+                    "mode": "peer",
+                    "listen": {"endpoints": [endpoint]},
+                    "scouting": {"multicast": {"enabled": False}},
+                }
+            )
+        )
+        cmd += ["--zenoh-config", str(conf)]
+        del env["RFIDLOC_ZENOH_LISTEN"]
+    with socket.socket() as holder:
+        holder.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        holder.bind(("127.0.0.1", held))
+        holder.listen()
+        res = subprocess.run(cmd, capture_output=True, text=True, timeout=60, env=env)
+    assert res.returncode == 2, res.stderr
+    assert "Traceback" not in res.stderr + res.stdout
+    lines = res.stderr.strip().splitlines()
+    assert len(lines) == 1, res.stderr
+    hint = {
+        "http": f"HTTP port 127.0.0.1:{http} is in use by another process: choose another "
+        "with --port (or RFIDLOC_PORT)",
+        "zenoh": f"Zenoh port {endpoint} is in use by another process: choose another with "
+        "RFIDLOC_ZENOH_LISTEN",
+        "zenoh-config": f"Zenoh port {endpoint} is in use by another process: choose another "
+        f"with listen/endpoints in {tmp_path / 'zenoh.json5'}",
+    }[which]
+    assert lines[0].startswith(f"rfidloc serve: {hint}"), lines[0]
+    assert not (tmp_path / "db.sqlite3").exists()  # refused before anything opened
