@@ -508,7 +508,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
     except NotReady as exc:  # the service it started did not come up
         print(f"rfidloc eval: {exc}", file=sys.stderr)
         return 1
-    except Stopped as stopped:  # its service and emulators were stopped on the way out
+    except Stopped as stopped:  # before the emulators started, or while it wrote the results
         print(f"rfidloc eval: stopped by {stopped.name}; no results", file=sys.stderr)
         return 128 + stopped.signum
 
@@ -618,9 +618,22 @@ def add_emulation_verbs(sub: argparse._SubParsersAction[argparse.ArgumentParser]
     de.add_argument("--duration", type=float, help=argparse.SUPPRESS)
     de.set_defaults(func=cmd_demo)
 
-    ev = sub.add_parser("eval", help="end-to-end evaluation: emulators + service over Zenoh")
-    ev.add_argument("scenario", help="bundled scenario name or YAML path")
-    ev.add_argument("--duration", type=float, help="simulated seconds (default: the scenario's)")
+    ev = sub.add_parser(
+        "eval",
+        help="end-to-end evaluation: emulators + service over Zenoh",
+        description="Start 'rfidloc serve' with the scenario's site and 'rfidloc emulate' "
+        "SCENARIO connected to it (loopback, free ports, a temporary database), score every "
+        "published pose against the scenario's truth, then run the same estimators in process "
+        "on the same messages and compare. Prints a table of accuracy and read-to-pose latency "
+        "per entity and kind; --json writes the rows. Ctrl-C or SIGTERM stops the service and "
+        "the emulators and prints (and writes) the results so far, marked partial.",
+    )
+    ev.add_argument("scenario", help="bundled scenario name (see 'rfidloc scenarios') or YAML")
+    ev.add_argument(
+        "--duration",
+        type=float,
+        help="simulated seconds (default: the scenario's, at most 120)",
+    )
     ev.add_argument("--speed", type=float, default=1.0, help="time factor (default 1)")
     ev.add_argument("--seed", type=int, default=1, help="random seed (default 1)")
     ev.add_argument("--json", metavar="PATH", help="write rows as JSON")

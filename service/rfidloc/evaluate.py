@@ -34,6 +34,7 @@ import contextlib
 import heapq
 import json
 import math
+import signal
 import subprocess
 import sys
 import tempfile
@@ -352,8 +353,70 @@ def collect_live(
 ) -> tuple[Recorder, float, dict[str, Any]]:
     """Run service + emulators as processes, record poses and truth over Zenoh.
 
-    Returns the recorder, the epoch used, and run facts (drops, message counts).
+    Returns the recorder, the epoch used, and run facts (drops, message counts). A stop
+    signal (Ctrl-C, SIGTERM, SIGHUP) stops the children; once the emulators had started, what
+    was received so far is returned (``facts["stopped_by"]``, ``facts["simulated_s"]``),
+    before that :class:`rfidloc.procs.Stopped` is raised.
     """
+    from rfidloc.procs import Stopped
+
+    raw: list[tuple[str, bytes, float]] = []
+    facts: dict[str, Any] = {}
+    epoch: float | None = None
+
+    def started(at: float) -> None:
+        nonlocal epoch
+        epoch = at
+
+    try:
+        _run_live(
+            scenario_ref,
+            scenario,
+            duration_s,
+            speed,
+            service_seed,
+            seed,
+            workdir,
+            progress,
+            raw,
+            facts,
+            started,
+        )
+    except Stopped as stopped:
+        if epoch is None:
+            raise
+        facts["stopped_by"] = stopped.name
+        facts["simulated_s"] = round(min(max(0.0, (time.time() - epoch) * speed), duration_s), 1)
+    assert epoch is not None
+    rec = Recorder()
+    n_pose = n_truth = 0
+    for key, payload, _arrival in list(raw):
+        if "/truth/" in key:
+            rec.add_truth(wire.decode_truth(payload))
+            n_truth += 1
+        else:
+            rec.add_pose(pose_record(wire.decode_pose(payload)))
+            n_pose += 1
+    rec.finalise()
+    facts.update({"poses_received": n_pose, "truth_received": n_truth})
+    return rec, epoch, facts
+
+
+def _run_live(
+    scenario_ref: str,
+    scenario: Scenario,
+    duration_s: float,
+    speed: float,
+    service_seed: int,
+    seed: int,
+    workdir: Path,
+    progress: Progress,
+    raw: list[tuple[str, bytes, float]],
+    facts: dict[str, Any],
+    started: Callable[[float], None],
+) -> None:
+    """Service and emulators under one supervisor; received samples appended to ``raw``;
+    ``started(epoch)`` once the emulators are started."""
     import httpx
     import zenoh
 
@@ -361,9 +424,6 @@ def collect_live(
     from rfidloc.procs import ChildProcess, Supervisor
     from rfidloc.zenoh_config import client_config
 
-    rec = Recorder()
-    raw: list[tuple[str, bytes, float]] = []
-    facts: dict[str, Any] = {}
     # a stop signal (Ctrl-C, SIGTERM, SIGHUP) raises Stopped here: the children are stopped
     with Supervisor() as children:
         service = scenario_service(
@@ -400,6 +460,7 @@ def collect_live(
             emulators = children.start(
                 ChildProcess(cmd, log=workdir / "emulate.log", grace_s=STOP_GRACE_S)
             )
+            started(epoch)
             limit = EPOCH_DELAY_S + duration_s / speed + 60.0
             try:
                 emulators.wait(timeout=limit)
@@ -436,17 +497,6 @@ def collect_live(
                     s.undeclare()
             with contextlib.suppress(Exception):
                 session.close()
-    n_pose = n_truth = 0
-    for key, payload, _arrival in raw:
-        if "/truth/" in key:
-            rec.add_truth(wire.decode_truth(payload))
-            n_truth += 1
-        else:
-            rec.add_pose(pose_record(wire.decode_pose(payload)))
-            n_pose += 1
-    rec.finalise()
-    facts.update({"poses_received": n_pose, "truth_received": n_truth})
-    return rec, epoch, facts
 
 
 def same_times(offline: Recorder, live: Recorder) -> Recorder:
@@ -509,7 +559,7 @@ def run_eval(
     and its rows are the document's rows.
     """
     scenario = load_scenario(scenario_ref)
-    duration = scenario.duration_s if duration_s is None else duration_s
+    duration = default_duration(scenario) if duration_s is None else duration_s
     service_seed = seed
     if not live:
         return _run_offline_only(scenario, duration, seed, json_path, progress)
@@ -526,6 +576,7 @@ def run_eval(
             progress=progress,
         )
     wall_live = time.monotonic() - t0
+    stopped = facts.get("stopped_by")
     rows = metric_rows(scenario.name, align(rec, epoch=epoch, speed=speed))
     doc: dict[str, Any] = {
         "scenario": scenario.name,
@@ -536,6 +587,15 @@ def run_eval(
         "facts": facts | {"wall_s_live": round(wall_live, 1)},
         "rows": rows,
     }
+    if stopped:  # what was received until the stop: no offline run, no plots
+        doc["partial"] = True
+        print(format_rows(doc))
+        _write_json(doc, json_path, progress)
+        progress(
+            f"rfidloc eval: stopped by {stopped} after {facts['simulated_s']:g} of {duration:g} s "
+            "simulated; partial results above"
+        )
+        return 128 + int(signal.Signals[stopped])
     off_rec = None
     if offline:
         t1 = time.monotonic()
@@ -555,11 +615,25 @@ def run_eval(
     if plots_dir is not None:
         plots_dir.mkdir(parents=True, exist_ok=True)
         doc["plots"] = [str(p) for p in plot_run(scenario.name, rec, off_rec, epoch, plots_dir)]
+    _write_json(doc, json_path, progress)
+    return 0
+
+
+#: ``rfidloc eval``'s simulated seconds when ``--duration`` is not given: the scenario's own,
+#: at most this (the paper scenarios' full length; the demo's hour is for watching).
+DEFAULT_MAX_DURATION_S = 120.0
+
+
+def default_duration(scenario: Scenario) -> float:
+    """Simulated seconds of an evaluation without ``--duration``."""
+    return min(scenario.duration_s, DEFAULT_MAX_DURATION_S)
+
+
+def _write_json(doc: dict[str, Any], json_path: Path | None, progress: Progress) -> None:
     if json_path is not None:
         json_path.parent.mkdir(parents=True, exist_ok=True)
         json_path.write_text(json.dumps(doc, indent=2) + "\n", encoding="utf-8")
         progress(f"wrote {json_path}")
-    return 0
 
 
 #: The epoch of an offline-only evaluation (any fixed value: the run then repeats exactly).
@@ -584,10 +658,7 @@ def _run_offline_only(
         "rows": metric_rows(scenario.name, align(rec, epoch=OFFLINE_EPOCH, speed=1.0)),
     }
     print(format_rows(doc))
-    if json_path is not None:
-        json_path.parent.mkdir(parents=True, exist_ok=True)
-        json_path.write_text(json.dumps(doc, indent=2) + "\n", encoding="utf-8")
-        progress(f"wrote {json_path}")
+    _write_json(doc, json_path, progress)
     return 0
 
 

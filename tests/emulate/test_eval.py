@@ -6,10 +6,12 @@ import json
 import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
 
+from rfidloc.evaluate import EPOCH_DELAY_S
 from rfidloc.procs import ChildProcess, descendants, pid_running, stop_all, wait_for
 
 pytestmark = pytest.mark.slow
@@ -50,10 +52,16 @@ def test_short_end_to_end_evaluation(tmp_path: Path) -> None:
     assert plots == ["e2e_mi-8reader_errors.png", "e2e_mi-8reader_trajectories.png"]
 
 
-def test_eval_stopped_by_sigterm_stops_its_service_and_emulators() -> None:
-    """A supervisor's SIGTERM: one line, status 128 + 15, and no orphan (serve, emulate and
-    its unit were left running before)."""
+@pytest.mark.parametrize("stop_signal", [signal.SIGTERM, signal.SIGINT])
+def test_eval_stopped_by_a_signal_stops_its_children_and_writes_partial_results(
+    tmp_path: Path, stop_signal: signal.Signals
+) -> None:
+    """A supervisor's SIGTERM or Ctrl-C's SIGINT once poses flow: one line, status 128 +
+    signal, no orphan (serve, emulate and its unit), and the rows so far printed and written
+    (marked partial, the simulated seconds reached named)."""
+    out_json = tmp_path / "partial.json"
     cmd = [sys.executable, "-m", "rfidloc.cli", "eval", "mi-8reader", "--duration", "600"]
+    cmd += ["--json", str(out_json)]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
     def started() -> set[int] | None:  # rfidloc serve, rfidloc emulate, its one unit
@@ -62,10 +70,21 @@ def test_eval_stopped_by_sigterm_stops_its_service_and_emulators() -> None:
 
     try:
         below = wait_for(started, 120.0, 0.2, "the service and the emulators")
-        proc.send_signal(signal.SIGTERM)
-        _, err = proc.communicate(timeout=60)
+        time.sleep(EPOCH_DELAY_S + 5.0)  # simulated time starts EPOCH_DELAY_S after the start
+        below |= descendants(proc.pid)
+        proc.send_signal(stop_signal)
+        out, err = proc.communicate(timeout=60)
     finally:
         stop_all([ChildProcess(proc=proc)])
-    assert proc.returncode == 128 + signal.SIGTERM, err
-    assert "rfidloc eval: stopped by SIGTERM" in err and "Traceback" not in err
+    assert proc.returncode == 128 + stop_signal, err
+    assert f"rfidloc eval: stopped by {stop_signal.name} after" in err, err
+    assert "partial results" in err and "Traceback" not in err + out
     assert not any(pid_running(p) for p in below)
+    doc = json.loads(out_json.read_text())
+    assert doc["partial"] is True and doc["duration_s"] == 600
+    assert 0 < doc["facts"]["simulated_s"] < 600
+    assert doc["facts"]["stopped_by"] == stop_signal.name
+    rows = {(r["entity"], r["metric"]): r["value"] for r in doc["rows"]}
+    assert rows[("mi", "n_poses")] > 0
+    assert "offline_rows" not in doc  # no offline run after a stop
+    assert "end-to-end evaluation: mi-8reader" in out
