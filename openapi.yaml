@@ -2557,6 +2557,13 @@ components:
             type: string
           type: array
           title: Sites
+        instance:
+          type: string
+          title: Instance
+          description: 'this service''s instance id (RFIDLOC_INSTANCE): a supervisor
+            that started it with a unique one knows that the service answering is
+            its own'
+          default: rfidloc
       additionalProperties: false
       type: object
       required:

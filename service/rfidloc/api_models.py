@@ -36,6 +36,11 @@ class Ready(_Body):
         "written at start-up (a full disk); the service then runs in memory",
     )
     sites: list[str]
+    instance: str = Field(
+        "rfidloc",
+        description="this service's instance id (RFIDLOC_INSTANCE): a supervisor that started "
+        "it with a unique one knows that the service answering is its own",
+    )
 
 
 class SiteSummary(_Body):

@@ -15,8 +15,16 @@ import tempfile
 import time
 from pathlib import Path
 
-from rfidloc.ports import free_port
-from rfidloc.procs import ChildProcess, NotReady, ServeProcess, Stopped, Supervisor
+from rfidloc.ports import free_port, in_use
+from rfidloc.procs import (
+    ChildProcess,
+    NotOurs,
+    NotReady,
+    ServeProcess,
+    Stopped,
+    Supervisor,
+    unique_instance,
+)
 from rfidloc.scenarios.schema import Scenario, load_scenario, site_yaml
 
 DEMO_SCENARIO = "warehouse-demo"
@@ -33,11 +41,14 @@ def scenario_service(
     seed: int = 0,
     accept_any_time: bool = False,
     log: Path | None = None,
+    instance_prefix: str = "demo",
 ) -> ServeProcess:
     """``rfidloc serve`` (not started) with the scenario's site, its database in ``workdir``,
     its output in ``log`` (None: this process's); ``accept_any_time`` turns the freshness
     checks and the per-key ingest limits off (needed when emulators run faster than real
-    time: they publish ``speed`` times a real reader's rate)."""
+    time: they publish ``speed`` times a real reader's rate). It runs as an instance id of
+    its own (:func:`rfidloc.procs.unique_instance`), so its ``wait_ready`` refuses another
+    service that answers on its port."""
     site_path = workdir / f"{scenario.site.name}.site.yaml"
     site_path.write_text(site_yaml(scenario), encoding="utf-8")
     # the scenario's emulators publish truth: the dashboard draws it as ghosts
@@ -52,7 +63,24 @@ def scenario_service(
         log=log,
         http_port=http_port or free_port(),
         zenoh_port=zenoh_port or free_port(),
+        instance=unique_instance(instance_prefix),
     )
+
+
+def ports_taken(http_port: int, zenoh_port: int) -> str | None:
+    """What to tell a person when another process holds the demo's HTTP or Zenoh port on
+    127.0.0.1 (then nothing is started, and no emulator can feed another service)."""
+    if in_use("127.0.0.1", http_port):
+        return (
+            f"HTTP port {http_port} is in use by another process (another rfidloc demo or "
+            "serve?): stop it or choose another with --port"
+        )
+    if in_use("127.0.0.1", zenoh_port):
+        return (
+            f"Zenoh port {zenoh_port} is in use by another process (another rfidloc demo or "
+            "serve?): stop it or choose another with --zenoh-port"
+        )
+    return None
 
 
 def emulate_command(
@@ -85,6 +113,9 @@ def run_demo(
 ) -> int:
     """Run the demo until Ctrl-C/SIGTERM/SIGHUP, the emulators finish, or a child dies."""
     scenario = load_scenario(scenario_ref)
+    if (taken := ports_taken(http_port, zenoh_port)) is not None:
+        print(f"rfidloc demo: {taken}", file=sys.stderr)
+        return 2
     code = 0
     try:
         with (
@@ -135,6 +166,9 @@ def run_demo(
                 time.sleep(0.2)
     except Stopped:
         code = 0
+    except NotOurs as exc:  # its own service did not start, or not yet: another answered
+        print(f"rfidloc demo: {exc}", file=sys.stderr)
+        code = 2
     except NotReady as exc:
         print(f"rfidloc demo: {exc}", file=sys.stderr)
         code = 1

@@ -432,6 +432,7 @@ def _run_live(
             seed=service_seed,
             accept_any_time=speed != 1.0,
             log=workdir / "serve.log",
+            instance_prefix="eval",
         )
         children.start(service)
         service.wait_ready()

@@ -287,11 +287,21 @@ class NotReady(RuntimeError):
     """A service did not become ready: its process exited, or time ran out."""
 
 
-def wait_ready(url: str, timeout: float = 60.0, child: ChildProcess | None = None) -> float:
+class NotOurs(NotReady):
+    """The service answering is another one (its ``/api/v1/ready`` names another instance)."""
+
+
+def wait_ready(
+    url: str,
+    timeout: float = 60.0,
+    child: ChildProcess | None = None,
+    instance: str | None = None,
+) -> float:
     """Poll ``{url}/api/v1/ready`` until it answers 200; the seconds it took.
 
     :class:`NotReady` when ``child`` exits first or ``timeout`` passes, with the last answer
-    and the tail of the child's log.
+    and the tail of the child's log; :class:`NotOurs` at once when ``instance`` is given and
+    the answer names another instance (another process holds the port).
     """
     import httpx
 
@@ -305,6 +315,14 @@ def wait_ready(url: str, timeout: float = 60.0, child: ChildProcess | None = Non
             )
         try:
             r = httpx.get(f"{url.rstrip('/')}/api/v1/ready", timeout=2.0)
+            if instance is not None and r.status_code in (200, 503):
+                theirs = _instance_of(r)
+                if theirs != instance:
+                    raise NotOurs(
+                        f"another service answers at {url} (instance {theirs or 'unknown'}, "
+                        f"not the {instance} this process started): is another rfidloc demo "
+                        "or serve running? Stop it or choose other ports"
+                    )
             if r.status_code == 200:
                 return time.monotonic() - start
             last = r.text
@@ -315,12 +333,31 @@ def wait_ready(url: str, timeout: float = 60.0, child: ChildProcess | None = Non
     raise NotReady(f"{url} not ready after {timeout:g} s: {last}\n{tail}")
 
 
+def _instance_of(response: Any) -> str | None:
+    """The ``instance`` a ``/api/v1/ready`` answer names (None if none)."""
+    try:
+        doc = response.json()
+    except ValueError:
+        return None
+    value = doc.get("instance") if isinstance(doc, dict) else None
+    return value if isinstance(value, str) else None
+
+
+def unique_instance(prefix: str) -> str:
+    """An instance id (``RFIDLOC_INSTANCE``) no other process has: ``{prefix}-{pid}-{hex}``."""
+    import secrets
+
+    return f"{prefix}-{os.getpid()}-{secrets.token_hex(4)}"
+
+
 @dataclass(kw_only=True)
 class ServeProcess(ChildProcess):
     """``rfidloc serve`` as a child: HTTP and Zenoh on free loopback ports, its own SQLite
     file, the ``sites`` files loaded at start-up. ``env`` holds more ``RFIDLOC_*`` settings;
-    they win over the Zenoh ones derived from the fields. :meth:`start` returns at once;
-    :meth:`wait_ready` waits until it serves."""
+    they win over the Zenoh ones derived from the fields. With ``instance`` it runs as that
+    ``RFIDLOC_INSTANCE`` and :meth:`wait_ready` refuses a service that names another one
+    (:class:`NotOurs`). :meth:`start` returns at once; :meth:`wait_ready` waits until it
+    serves."""
 
     db: Path
     sites: list[Path] = field(default_factory=list)
@@ -328,6 +365,7 @@ class ServeProcess(ChildProcess):
     zenoh_port: int = field(default_factory=free_port)
     zenoh_connect: list[str] = field(default_factory=list)
     zenoh_mode: str = "peer"
+    instance: str | None = None
     grace_s: float = SERVE_GRACE_S
 
     @property
@@ -352,9 +390,10 @@ class ServeProcess(ChildProcess):
             "RFIDLOC_ZENOH_LISTEN": json.dumps([self.zenoh_endpoint]),
             "RFIDLOC_ZENOH_CONNECT": json.dumps(self.zenoh_connect),
             "RFIDLOC_ZENOH_MODE": self.zenoh_mode,
+            **({"RFIDLOC_INSTANCE": self.instance} if self.instance else {}),
             **self.env,
         }
 
     def wait_ready(self, timeout: float = 60.0) -> float:
         """Seconds until ``/api/v1/ready`` answered 200 (raises as :func:`wait_ready`)."""
-        return wait_ready(self.url, timeout, self)
+        return wait_ready(self.url, timeout, self, self.environment().get("RFIDLOC_INSTANCE"))

@@ -13,12 +13,14 @@ import pytest
 
 from rfidloc.procs import (
     ChildProcess,
+    NotOurs,
     NotReady,
     ServeProcess,
     descendants,
     pid_running,
     stop_all,
     wait_for,
+    wait_ready,
 )
 
 # A supervisor as the tools write one: two children (one ignores SIGTERM), their PIDs in a
@@ -123,6 +125,19 @@ def test_wait_for_and_wait_ready_name_what_they_waited_for(tmp_path: Path) -> No
         assert "missing.yaml" in str(info.value)  # the log's tail says why
     finally:
         service.stop()
+
+
+def test_wait_ready_tells_its_own_service_from_another_on_the_same_port(tmp_path: Path) -> None:
+    """A service started with an instance id names it on /api/v1/ready; waiting for another
+    id there (a second demo whose port another service holds) fails at once, naming both."""
+    ours = ServeProcess(db=tmp_path / "db.sqlite3", log=tmp_path / "log", instance="first-1")
+    with ours:
+        ours.wait_ready(timeout=60)  # its own: the id matches
+        with pytest.raises(NotOurs, match=r"instance first-1, not the second-2 this process"):
+            wait_ready(ours.url, 30.0, None, "second-2")  # NotOurs, not a timeout
+        import httpx
+
+        assert httpx.get(f"{ours.url}/api/v1/ready", timeout=5).json()["instance"] == "first-1"
 
 
 def test_procs_imports_nothing_of_the_service_or_the_core() -> None:

@@ -39,6 +39,7 @@ def ready(state: State, response: Response) -> Ready:
         storage_error=(state.store.open_error if state.store else None) or error,
         storage_mode=mode,
         sites=sites,
+        instance=state.settings.instance,
     )
 
 
