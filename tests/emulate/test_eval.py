@@ -6,12 +6,11 @@ import json
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
+import httpx
 import pytest
 
-from rfidloc.evaluate import EPOCH_DELAY_S
 from rfidloc.procs import ChildProcess, descendants, pid_running, stop_all, wait_for
 
 pytestmark = pytest.mark.slow
@@ -52,6 +51,24 @@ def test_short_end_to_end_evaluation(tmp_path: Path) -> None:
     assert plots == ["e2e_mi-8reader_errors.png", "e2e_mi-8reader_trajectories.png"]
 
 
+def _serve_has_poses(pids: set[int]) -> bool:
+    """Whether the ``rfidloc serve`` among ``pids`` (its ``--port`` read from its command
+    line) has published a pose of the scenario's robot."""
+    for pid in pids:
+        try:
+            argv = Path(f"/proc/{pid}/cmdline").read_bytes().decode().split("\0")
+        except OSError:
+            continue
+        if "serve" in argv and "--port" in argv:
+            port = argv[argv.index("--port") + 1]
+            try:
+                r = httpx.get(f"http://127.0.0.1:{port}/api/v1/sites/mi-8reader/poses", timeout=2)
+            except httpx.HTTPError:
+                return False
+            return r.status_code == 200 and bool(r.json())
+    return False
+
+
 @pytest.mark.parametrize("stop_signal", [signal.SIGTERM, signal.SIGINT])
 def test_eval_stopped_by_a_signal_stops_its_children_and_writes_partial_results(
     tmp_path: Path, stop_signal: signal.Signals
@@ -69,8 +86,8 @@ def test_eval_stopped_by_a_signal_stops_its_children_and_writes_partial_results(
         return below if len(below) >= 3 else None
 
     try:
-        below = wait_for(started, 120.0, 0.2, "the service and the emulators")
-        time.sleep(EPOCH_DELAY_S + 5.0)  # simulated time starts EPOCH_DELAY_S after the start
+        below = set(wait_for(started, 120.0, 0.2, "the service and the emulators") or ())
+        wait_for(lambda: _serve_has_poses(below), 120.0, 0.5, "a pose from eval's service")
         below |= descendants(proc.pid)
         proc.send_signal(stop_signal)
         out, err = proc.communicate(timeout=60)
