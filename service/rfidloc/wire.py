@@ -536,6 +536,9 @@ class _SourceState:
 
 
 DEFAULT_MAX_SEQ_JUMP = 10_000
+SEQ_JUMP_PER_S = 1000.0
+"""How far a seq may also advance per second of the source's own time: a millisecond
+timestamp used as ``seq`` (strictly increasing, as the contract asks) always continues."""
 DEFAULT_RESTART_CONFIRM = 3
 REPLAY_MEMORY = 64
 """Accepted (seq, t) pairs remembered per source: one of them again is a replay."""
@@ -547,7 +550,9 @@ class OrderGuard:
     ``stale``, ``future``.
 
     A message *continues* a source's stream when its ``seq`` is above the last accepted one
-    by at most ``max_seq_jump`` and its ``t`` is not more than ``time_slack_s`` older than
+    by at most ``max_seq_jump`` plus ``seq_jump_per_s`` (:data:`SEQ_JUMP_PER_S`) per second
+    its ``t`` advanced,
+    and its ``t`` is not more than ``time_slack_s`` older than
     the last accepted ``t`` (where seq and time disagree, time wins: the message is out of
     order). A continuing message is accepted. Anything else (a seq at or below the last, a
     jump beyond ``max_seq_jump``, a seq step back in time) is dropped (``duplicate``,
@@ -572,9 +577,13 @@ class OrderGuard:
         max_seq_jump: int = DEFAULT_MAX_SEQ_JUMP,
         restart_confirm: int = DEFAULT_RESTART_CONFIRM,
         time_slack_s: float = DEFAULT_TIME_SLACK_S,
+        seq_jump_per_s: float = SEQ_JUMP_PER_S,
     ) -> None:
-        if max_seq_jump < 1 or restart_confirm < 1 or time_slack_s < 0:
-            raise ValueError("max_seq_jump and restart_confirm >= 1, time_slack_s >= 0")
+        if max_seq_jump < 1 or restart_confirm < 1 or time_slack_s < 0 or seq_jump_per_s < 0:
+            raise ValueError(
+                "max_seq_jump and restart_confirm >= 1, time_slack_s and seq_jump_per_s >= 0"
+            )
+        self.seq_jump_per_s = seq_jump_per_s
         self.max_age_s = max_age_s
         self.max_future_s = max_future_s
         self.max_seq_jump = max_seq_jump
@@ -586,7 +595,11 @@ class OrderGuard:
         self.restarts = 0
 
     def _continues(self, state: _SourceState, seq: int, t: float) -> bool:
-        return 0 < seq - state.seq <= self.max_seq_jump and t >= state.t - self.time_slack_s
+        in_order = t >= state.t - self.time_slack_s
+        return in_order and 0 < seq - state.seq <= self._jump_bound(state, t)
+
+    def _jump_bound(self, state: _SourceState, t: float) -> float:
+        return self.max_seq_jump + self.seq_jump_per_s * max(0.0, t - state.t)
 
     def check(self, source: str, seq: int, t: float, now: float) -> None:
         """Accept (and remember) or raise ``WireError`` with the reason."""
@@ -620,11 +633,12 @@ class OrderGuard:
             return
         if seq == last.seq:
             raise WireError(DropReason.DUPLICATE, f"{source}: seq {seq} again")
-        if seq - last.seq > self.max_seq_jump:
+        if seq - last.seq > (bound := self._jump_bound(last, t)):
             raise WireError(
                 DropReason.SEQ_JUMP,
-                f"{source}: seq {seq} jumps {seq - last.seq} past {last.seq} "
-                f"(> {self.max_seq_jump}; accepted once {self.restart_confirm} in a row continue)",
+                f"{source}: seq {seq} jumps {seq - last.seq} past {last.seq} (> {bound:.0f}: "
+                f"{self.max_seq_jump} + {self.seq_jump_per_s:.0f}/s of t; accepted once "
+                f"{self.restart_confirm} in a row continue)",
             )
         if seq > last.seq:
             raise WireError(

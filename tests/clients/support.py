@@ -117,7 +117,7 @@ class ObjectFeeder:
             while not self._stop.wait(self.period_s):
                 now = time.time()
                 for reader_id, pub in publishers.items():
-                    seq += 1
+                    seq = max(seq + 1, int(now * 1000))  # the clock in ms, as the examples do
                     rnd = wire.ReadRound(
                         reader_id=reader_id,
                         seq=seq,

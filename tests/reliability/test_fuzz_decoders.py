@@ -81,7 +81,12 @@ def test_order_guard_accepts_only_a_continuing_seq_or_a_corroborated_restart(
     events: list[tuple[str, int, float]],
 ) -> None:
     guard = wire.OrderGuard(
-        max_age_s=0, max_future_s=0, max_seq_jump=5, restart_confirm=2, time_slack_s=5.0
+        max_age_s=0,
+        max_future_s=0,
+        max_seq_jump=5,
+        restart_confirm=2,
+        time_slack_s=5.0,
+        seq_jump_per_s=0.0,
     )
     last: dict[str, tuple[int, float]] = {}
     previous: dict[str, tuple[int, float]] = {}  # the source's previous message, accepted or not

@@ -338,3 +338,17 @@ def test_a_replayed_batch_is_dropped_not_taken_for_a_restart() -> None:
         with contextlib.suppress(WireError):
             guard.check("r", seq, now + 2 + 0.1 * seq, now + 3)
     assert guard.restarts == 1 and guard.last_seq("r") == 2
+
+
+def test_order_guard_takes_millisecond_timestamps_as_seq_but_not_a_forged_leap() -> None:
+    """A client whose seq is its clock in ms (strictly increasing, as the contract asks)
+    always continues, however long it paused; a leap far beyond its time does not."""
+    guard = wire.OrderGuard(max_age_s=0, max_future_s=0)
+    t = 1_800_000_000.0
+    guard.check("c", int(t * 1000), t, t)
+    for pause in (0.5, 16.4, 300.0):
+        t += pause
+        guard.check("c", int(t * 1000), t, t)  # jumps of 500 to 300,000: its own clock
+    with pytest.raises(WireError) as info:
+        guard.check("c", 2**62, t + 4.9, t)
+    assert info.value.reason == DropReason.SEQ_JUMP and "1000/s of t" in str(info.value)
