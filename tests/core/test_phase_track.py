@@ -103,19 +103,62 @@ def test_kappa_from_r_inverts_the_von_mises_mean_resultant_length() -> None:
         assert kappa_from_r(r) == pytest.approx(kappa, rel=0.05)
 
 
+def _smoothly_mismatched(
+    config: PhaseTrackConfig,
+    tag: tuple[float, float],
+    apertures: int,
+    amplitude_rad: float,
+    harmonic: float,
+    rng: np.random.Generator | None = None,
+) -> PhaseTagLocator:
+    """A locator fed along x = 0.02, 0.04, ... with the round-trip phase plus a mismatch
+    smooth along the path, ``amplitude cos(harmonic * angle of arrival)`` (an antenna's or
+    tag's phase pattern), the same on every channel; read noise of 0.02 rad with ``rng``."""
+    loc = PhaseTagLocator(config)
+    for k in range(apertures):
+        ax = 0.02 * (k + 1)
+        d = math.hypot(tag[0] - ax, tag[1])
+        mismatch = amplitude_rad * math.cos(harmonic * math.atan2(ax - tag[0], tag[1]))
+        for f in CHANNELS_MHZ:
+            phase = 4.0 * math.pi * d * f * 1e6 / C_M_S + mismatch
+            if rng is not None:
+                phase += float(rng.normal(0.0, 0.02))
+            loc.add_reads((ax, 0.0, math.pi / 2), 0, f, [phase % (2.0 * math.pi)])
+    return loc
+
+
+def test_with_the_model_error_floor_converged_poses_of_a_smooth_mismatch_hold_the_truth() -> None:
+    """The default (a 1 cm model-error floor, eq. 5, and the block jackknife) against the
+    unfloored posterior, on tracks with a smooth phase mismatch the fit absorbs: every
+    converged pose of the default holds the truth inside its 95 % ellipse, and it still
+    converges on the whole track; the unfloored posterior claims far too much."""
+    rng = np.random.default_rng(7)
+    inside: dict[str, list[bool]] = {"default": [], "unfloored": []}
+    unfloored = PhaseTrackConfig(max_range_m=2.0, model_error_m=0.0, covariance="posterior")
+    for tag in ((0.43, 0.62), (0.30, 0.45), (0.65, 0.90)):
+        for amplitude, harmonic in ((0.4, 3.0), (0.3, 2.0), (0.2, 4.0)):
+            for apertures in (35, 50):
+                for name, cfg in (
+                    ("default", PhaseTrackConfig(max_range_m=2.0)),
+                    ("unfloored", unfloored),
+                ):
+                    loc = _smoothly_mismatched(cfg, tag, apertures, amplitude, harmonic, rng)
+                    x, y, cov, status, _ = loc.world_estimate()
+                    if status is Status.CONVERGED:
+                        e = np.array([x - tag[0], y - tag[1]])
+                        inside[name].append(float(e @ np.linalg.solve(cov, e)) <= POSITION_CHI2_95)
+    assert len(inside["default"]) >= 6  # converges on the whole track at least
+    assert all(inside["default"])
+    assert np.mean(inside["unfloored"]) < 0.5
+
+
 def test_the_block_jackknife_widens_the_covariance_of_a_smoothly_mismatched_fit() -> None:
     """A phase error smooth along the path (as multipath and phase patterns give) biases
     the fit; the posterior of independent apertures does not see it, the jackknife in part."""
     covs, errs = {}, {}
     for kind in ("posterior", "block_jackknife"):
-        loc = PhaseTagLocator(PhaseTrackConfig(max_range_m=2.0, covariance=kind))
-        for k in range(50):
-            ax = 0.02 * (k + 1)
-            d = math.hypot(TAG[0] - ax, TAG[1])
-            mismatch = 0.4 * math.cos(3.0 * math.atan2(ax - TAG[0], TAG[1]))
-            for f in CHANNELS_MHZ:
-                phase = 4.0 * math.pi * d * f * 1e6 / C_M_S + mismatch
-                loc.add_reads((ax, 0.0, math.pi / 2), 0, f, [phase % (2.0 * math.pi)])
+        cfg = PhaseTrackConfig(max_range_m=2.0, covariance=kind, model_error_m=0.0)
+        loc = _smoothly_mismatched(cfg, TAG, 50, 0.4, 3.0)
         x, y, covs[kind], _, _ = loc.world_estimate()
         errs[kind] = np.array([x - TAG[0], y - TAG[1]])
     extra = covs["block_jackknife"] - covs["posterior"]

@@ -49,8 +49,10 @@ VARIANTS: dict[str, dict[str, Any]] = {
     FAITHFUL: {},
     # every channel's offset profiled out, whatever the site's calibration says
     "profiled": {"use_phase_offsets": False},
-    # the covariance widened by the block jackknife of the fit (smooth model mismatch)
-    "jackknife": {"covariance": "block_jackknife"},
+    # the earlier default: no model-error floor, the posterior's covariance alone
+    "unfloored": {"model_error_m": 0.0, "covariance": "posterior"},
+    # the earlier jackknife variant: no floor, posterior plus block jackknife
+    "jackknife_unfloored": {"model_error_m": 0.0},
 }
 
 IDLE_SOLVE_S = 1.0

@@ -50,6 +50,21 @@ local grid around the peak gives the covariance (its second moment about ``p_hat
 the search grid, the posterior mass farther than 3 standard deviations from the peak (the
 covariance widened by the grid step) says whether a second peak competes.
 
+**Model-error floor.** The fit absorbs a mismatch smooth along the path into its position
+and offsets, so the residuals it leaves (and ``kappa``) understate it, and no amount of
+apertures averages it down. As fixed_tag's ``sigma_sys``, a floor ``sigma_sys = 4 pi
+model_error_m / lambda`` (the path-length tolerance of the model: the phase centres of the
+reader's and tag's antennas) is added to the phase error of the track as a whole: a
+mismatch of rms ``sigma_sys`` shaped like the fit's own gradient (the worst case) shifts the
+peak with the covariance ``M kappa_eff sigma_sys^2`` times the posterior's (Laplace limit,
+where the posterior's precision is ``kappa_eff`` times the gradients' sum of squares), so::
+
+    Cov = (1 + M kappa_eff sigma_sys^2) Cov_posterior  (+ the block jackknife's)        (5)
+
+The block jackknife (``covariance: block_jackknife``, the default) adds the spread of the
+fit over delete-one-block fits (Kunsch 1989): a fit that moves when part of the track is
+left out is told so. The ambiguity test keeps the posterior's own mass.
+
 **Status.** ``initialising`` while the apertures span less than ``min_extent_m`` or fewer
 than ``min_apertures`` exist, or while the covariance's largest standard deviation exceeds
 ``converged_std_m``; ``ambiguous`` when more than ``ambiguous_mass`` of the posterior lies
@@ -119,8 +134,16 @@ class PhaseTrackConfig(BaseModel):
     kappa_max: float = Field(
         default=400.0, gt=0, description="cap of the fitted concentration (0.05 rad)"
     )
+    model_error_m: float = Field(
+        default=0.01,
+        ge=0,
+        description="path-length tolerance of the round-trip model (phase centres of the "
+        "reader's and the tag's antennas, a fraction of their sizes): a phase error "
+        "sigma_sys = 4 pi model_error_m / lambda smooth along the path, which does not "
+        "average down over apertures (eq. 5); 0: the apertures' own residuals alone",
+    )
     covariance: Literal["posterior", "block_jackknife"] = Field(
-        default="posterior",
+        default="block_jackknife",
         description="posterior: the grid posterior's second moment; block_jackknife: plus "
         "the delete-one-block jackknife covariance of the fit (model mismatch)",
     )
@@ -294,12 +317,14 @@ class PhaseTagLocator:
             total += np.abs(h)
         return total
 
-    def _residuals(self, p: FloatArray) -> FloatArray:
-        """Per-aperture residual phase at ``p`` (channels combined, offsets at their fit)."""
+    def _residuals(self, p: FloatArray, keep: NDArray[np.bool_] | None = None) -> ComplexArray:
+        """Per-aperture residual phasors at ``p`` (channels combined, ``w_m``-weighted), with
+        the offsets at their fit over the apertures ``keep`` (all by default): their angle is
+        the residual phase, their real part an aperture's share of the mean resultant."""
         xy, wu, beta, known = self._terms()
         d = np.hypot(p[0] - xy[:, 0], p[1] - xy[:, 1])
         rot = wu * np.exp(-1j * beta[None, :] * d[:, None])
-        h = rot.sum(axis=0)
+        h = rot.sum(axis=0) if keep is None else rot[keep].sum(axis=0)
         common: dict[int, complex] = {}
         for k, off_k in enumerate(known):
             if off_k is not None:
@@ -311,7 +336,7 @@ class PhaseTagLocator:
                 off[k] = np.exp(-1j * np.angle(h[k]))
             else:
                 off[k] = off_k * np.exp(-1j * np.angle(common[self._keys[k][0]]))
-        return np.angle((rot * off[None, :]).sum(axis=1))
+        return np.asarray((rot * off[None, :]).sum(axis=1), dtype=np.complex128)
 
     # ------------------------------------------------------------ solve
 
@@ -366,13 +391,15 @@ class PhaseTagLocator:
         # the concentration from the residuals (Best & Fisher), per independent aperture
         r_bar = peak / m
         kappa = min(kappa_from_r(r_bar), cfg.kappa_max)
-        res = self._residuals(p_hat)
+        res = np.angle(self._residuals(p_hat))
         res = res - np.angle(np.exp(1j * res).mean())
         res = np.angle(np.exp(1j * res))
         rho = 0.0
         if m >= 4 and float(res @ res) > 0:
             rho = float(np.clip((res[:-1] @ res[1:]) / (res @ res), 0.0, 0.95))
         kappa_eff = kappa * (1.0 - rho) / (1.0 + rho)
+        sigma_sys = 4.0 * math.pi * cfg.model_error_m / lam
+        inflate = 1.0 + m * kappa_eff * sigma_sys**2  # eq. 5
         # posterior on the search grid (ambiguity) and on a local grid (covariance)
         post = np.exp(kappa_eff * (ll - peak))
         post /= post.sum()
@@ -392,9 +419,11 @@ class PhaseTagLocator:
         pl /= pl.sum()
         dl = pts - p_hat
         cell = (2.0 * half / (n_loc - 1)) ** 2 / 12.0
-        cov = (dl * pl[:, None]).T @ dl + cell * np.eye(2)
+        cov = inflate * ((dl * pl[:, None]).T @ dl + cell * np.eye(2))
         if cfg.covariance == "block_jackknife" and m >= 2 * cfg.jackknife_blocks:
-            cov = cov + self._jackknife_cov(p_hat, origin, u, v, step)
+            fits = self._jackknife(p_hat, origin, u, v, step)
+            dp = fits - fits.mean(axis=0)
+            cov = cov + (fits.shape[0] - 1.0) / fits.shape[0] * (dp.T @ dp)
         sd = math.sqrt(float(np.linalg.eigvalsh(cov).max()))
         # posterior mass away from the main peak
         inv = np.linalg.inv(cov + step**2 * np.eye(2))  # the search grid's own resolution
@@ -412,6 +441,8 @@ class PhaseTagLocator:
             "apertures": float(m),
             "extent_m": extent,
             "mean_resultant": r_bar,
+            "sigma_sys_rad": sigma_sys,
+            "model_error_inflation": inflate,
             "kappa": kappa,
             "residual_rho": rho,
             "kappa_eff": kappa_eff,
@@ -420,15 +451,15 @@ class PhaseTagLocator:
         }
         return float(p_hat[0]), float(p_hat[1]), cov, status, quality
 
-    def _jackknife_cov(
+    def _jackknife(
         self, p_hat: FloatArray, origin: FloatArray, u: FloatArray, v: FloatArray, step: float
     ) -> FloatArray:
-        """Delete-one-block jackknife covariance of the peak (Kunsch 1989, Ann. Stat. 17,
-        eq. 2.2): the fit without each of ``B`` contiguous aperture blocks in turn, searched
-        within 4 grid steps of ``p_hat`` then refined, ``(B - 1) / B sum (p_b - p_bar)^2``.
-        The residuals of a real aperture are smooth along the path (multipath, phase
-        patterns), so the fit's spread over blocks measures what the posterior of
-        independent apertures cannot."""
+        """The fit without each of ``B`` contiguous aperture blocks in turn (searched within 4
+        grid steps of ``p_hat``, then refined): the ``B`` fits ``p_b`` (B, 2), whose
+        delete-one-block jackknife covariance is ``(B - 1) / B sum (p_b - p_bar)^2`` (Kunsch
+        1989, Ann. Stat. 17, eq. 2.2). The residuals of a real aperture are smooth along the
+        path (multipath, phase patterns), so the fit's spread over blocks measures what the
+        posterior of independent apertures cannot."""
         cfg = self.config
         b = cfg.jackknife_blocks
         m = self.n_apertures
@@ -448,9 +479,7 @@ class PhaseTagLocator:
                 i = int(np.argmax(self._loglik_sum(pts, keep)))
                 s_c, r_c = float(ss[i]), float(rr[i])
             fits.append(origin + s_c * u + r_c * v)
-        p = np.array(fits)
-        dp = p - p.mean(axis=0)
-        return (b - 1.0) / b * (dp.T @ dp)
+        return np.array(fits)
 
     def _prior(
         self, origin: FloatArray, v: FloatArray, extent: float
