@@ -127,28 +127,44 @@ def _smoothly_mismatched(
     return loc
 
 
-def test_with_the_model_error_floor_converged_poses_of_a_smooth_mismatch_hold_the_truth() -> None:
-    """The default (a 1 cm model-error floor, eq. 5, and the block jackknife) against the
-    unfloored posterior, on tracks with a smooth phase mismatch the fit absorbs: every
-    converged pose of the default holds the truth inside its 95 % ellipse, and it still
-    converges on the whole track; the unfloored posterior claims far too much."""
+def _floor_check(
+    tags: tuple[tuple[float, float], ...], apertures: tuple[int, ...]
+) -> dict[str, list[bool]]:
+    """Per configuration, whether each converged pose holds the truth in its 95 % ellipse,
+    over tracks with three smooth phase mismatches."""
     rng = np.random.default_rng(7)
     inside: dict[str, list[bool]] = {"default": [], "unfloored": []}
-    unfloored = PhaseTrackConfig(max_range_m=2.0, model_error_m=0.0, covariance="posterior")
-    for tag in ((0.43, 0.62), (0.30, 0.45), (0.65, 0.90)):
+    configs = {
+        "default": PhaseTrackConfig(max_range_m=2.0),
+        "unfloored": PhaseTrackConfig(max_range_m=2.0, model_error_m=0.0, covariance="posterior"),
+    }
+    for tag in tags:
         for amplitude, harmonic in ((0.4, 3.0), (0.3, 2.0), (0.2, 4.0)):
-            for apertures in (35, 50):
-                for name, cfg in (
-                    ("default", PhaseTrackConfig(max_range_m=2.0)),
-                    ("unfloored", unfloored),
-                ):
-                    loc = _smoothly_mismatched(cfg, tag, apertures, amplitude, harmonic, rng)
+            for n in apertures:
+                for name, cfg in configs.items():
+                    loc = _smoothly_mismatched(cfg, tag, n, amplitude, harmonic, rng)
                     x, y, cov, status, _ = loc.world_estimate()
                     if status is Status.CONVERGED:
                         e = np.array([x - tag[0], y - tag[1]])
                         inside[name].append(float(e @ np.linalg.solve(cov, e)) <= POSITION_CHI2_95)
-    assert len(inside["default"]) >= 6  # converges on the whole track at least
-    assert all(inside["default"])
+    return inside
+
+
+def test_with_the_model_error_floor_converged_poses_of_a_smooth_mismatch_hold_the_truth() -> None:
+    """The default (a 1 cm model-error floor, eq. 5, and the block jackknife) against the
+    unfloored posterior, on a track with a smooth phase mismatch the fit absorbs: every
+    converged pose of the default holds the truth inside its 95 % ellipse, and it converges
+    on the whole track; the unfloored posterior claims far too much."""
+    inside = _floor_check((TAG,), (50,))
+    assert len(inside["default"]) == 3 and all(inside["default"])
+    assert np.mean(inside["unfloored"]) < 0.5
+
+
+@pytest.mark.slow
+def test_the_model_error_floor_holds_over_tag_positions_and_aperture_lengths() -> None:
+    """The same over three tag positions and two aperture lengths."""
+    inside = _floor_check(((0.43, 0.62), (0.30, 0.45), (0.65, 0.90)), (35, 50))
+    assert len(inside["default"]) >= 6 and all(inside["default"])
     assert np.mean(inside["unfloored"]) < 0.5
 
 
