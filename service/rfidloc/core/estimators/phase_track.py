@@ -317,14 +317,12 @@ class PhaseTagLocator:
             total += np.abs(h)
         return total
 
-    def _residuals(self, p: FloatArray, keep: NDArray[np.bool_] | None = None) -> ComplexArray:
-        """Per-aperture residual phasors at ``p`` (channels combined, ``w_m``-weighted), with
-        the offsets at their fit over the apertures ``keep`` (all by default): their angle is
-        the residual phase, their real part an aperture's share of the mean resultant."""
+    def _residuals(self, p: FloatArray) -> FloatArray:
+        """Per-aperture residual phase at ``p`` (channels combined, offsets at their fit)."""
         xy, wu, beta, known = self._terms()
         d = np.hypot(p[0] - xy[:, 0], p[1] - xy[:, 1])
         rot = wu * np.exp(-1j * beta[None, :] * d[:, None])
-        h = rot.sum(axis=0) if keep is None else rot[keep].sum(axis=0)
+        h = rot.sum(axis=0)
         common: dict[int, complex] = {}
         for k, off_k in enumerate(known):
             if off_k is not None:
@@ -336,7 +334,7 @@ class PhaseTagLocator:
                 off[k] = np.exp(-1j * np.angle(h[k]))
             else:
                 off[k] = off_k * np.exp(-1j * np.angle(common[self._keys[k][0]]))
-        return np.asarray((rot * off[None, :]).sum(axis=1), dtype=np.complex128)
+        return np.angle((rot * off[None, :]).sum(axis=1))
 
     # ------------------------------------------------------------ solve
 
@@ -391,7 +389,7 @@ class PhaseTagLocator:
         # the concentration from the residuals (Best & Fisher), per independent aperture
         r_bar = peak / m
         kappa = min(kappa_from_r(r_bar), cfg.kappa_max)
-        res = np.angle(self._residuals(p_hat))
+        res = self._residuals(p_hat)
         res = res - np.angle(np.exp(1j * res).mean())
         res = np.angle(np.exp(1j * res))
         rho = 0.0
@@ -421,9 +419,7 @@ class PhaseTagLocator:
         cell = (2.0 * half / (n_loc - 1)) ** 2 / 12.0
         cov = inflate * ((dl * pl[:, None]).T @ dl + cell * np.eye(2))
         if cfg.covariance == "block_jackknife" and m >= 2 * cfg.jackknife_blocks:
-            fits = self._jackknife(p_hat, origin, u, v, step)
-            dp = fits - fits.mean(axis=0)
-            cov = cov + (fits.shape[0] - 1.0) / fits.shape[0] * (dp.T @ dp)
+            cov = cov + self._jackknife_cov(p_hat, origin, u, v, step)
         sd = math.sqrt(float(np.linalg.eigvalsh(cov).max()))
         # posterior mass away from the main peak
         inv = np.linalg.inv(cov + step**2 * np.eye(2))  # the search grid's own resolution
@@ -451,15 +447,15 @@ class PhaseTagLocator:
         }
         return float(p_hat[0]), float(p_hat[1]), cov, status, quality
 
-    def _jackknife(
+    def _jackknife_cov(
         self, p_hat: FloatArray, origin: FloatArray, u: FloatArray, v: FloatArray, step: float
     ) -> FloatArray:
-        """The fit without each of ``B`` contiguous aperture blocks in turn (searched within 4
-        grid steps of ``p_hat``, then refined): the ``B`` fits ``p_b`` (B, 2), whose
-        delete-one-block jackknife covariance is ``(B - 1) / B sum (p_b - p_bar)^2`` (Kunsch
-        1989, Ann. Stat. 17, eq. 2.2). The residuals of a real aperture are smooth along the
-        path (multipath, phase patterns), so the fit's spread over blocks measures what the
-        posterior of independent apertures cannot."""
+        """Delete-one-block jackknife covariance of the peak (Kunsch 1989, Ann. Stat. 17,
+        eq. 2.2): the fit without each of ``B`` contiguous aperture blocks in turn, searched
+        within 4 grid steps of ``p_hat`` then refined, ``(B - 1) / B sum (p_b - p_bar)^2``.
+        The residuals of a real aperture are smooth along the path (multipath, phase
+        patterns), so the fit's spread over blocks measures what the posterior of
+        independent apertures cannot."""
         cfg = self.config
         b = cfg.jackknife_blocks
         m = self.n_apertures
@@ -479,7 +475,9 @@ class PhaseTagLocator:
                 i = int(np.argmax(self._loglik_sum(pts, keep)))
                 s_c, r_c = float(ss[i]), float(rr[i])
             fits.append(origin + s_c * u + r_c * v)
-        return np.array(fits)
+        p = np.array(fits)
+        dp = p - p.mean(axis=0)
+        return (b - 1.0) / b * (dp.T @ dp)
 
     def _prior(
         self, origin: FloatArray, v: FloatArray, extent: float
