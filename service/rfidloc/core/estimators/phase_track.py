@@ -50,6 +50,21 @@ local grid around the peak gives the covariance (its second moment about ``p_hat
 the search grid, the posterior mass farther than 3 standard deviations from the peak (the
 covariance widened by the grid step) says whether a second peak competes.
 
+**Model-error floor.** The fit absorbs a mismatch smooth along the path into its position
+and offsets, so the residuals it leaves (and ``kappa``) understate it, and no amount of
+apertures averages it down. As fixed_tag's ``sigma_sys``, a floor ``sigma_sys = 4 pi
+model_error_m / lambda`` (the path-length tolerance of the model: the phase centres of the
+reader's and tag's antennas) is added to the phase error of the track as a whole: a
+mismatch of rms ``sigma_sys`` shaped like the fit's own gradient (the worst case) shifts the
+peak with the covariance ``M kappa_eff sigma_sys^2`` times the posterior's (Laplace limit,
+where the posterior's precision is ``kappa_eff`` times the gradients' sum of squares), so::
+
+    Cov = (1 + M kappa_eff sigma_sys^2) Cov_posterior  (+ the block jackknife's)        (5)
+
+The block jackknife (``covariance: block_jackknife``, the default) adds the spread of the
+fit over delete-one-block fits (Kunsch 1989): a fit that moves when part of the track is
+left out is told so. The ambiguity test keeps the posterior's own mass.
+
 **Status.** ``initialising`` while the apertures span less than ``min_extent_m`` or fewer
 than ``min_apertures`` exist, or while the covariance's largest standard deviation exceeds
 ``converged_std_m``; ``ambiguous`` when more than ``ambiguous_mass`` of the posterior lies
@@ -119,8 +134,16 @@ class PhaseTrackConfig(BaseModel):
     kappa_max: float = Field(
         default=400.0, gt=0, description="cap of the fitted concentration (0.05 rad)"
     )
+    model_error_m: float = Field(
+        default=0.01,
+        ge=0,
+        description="path-length tolerance of the round-trip model (phase centres of the "
+        "reader's and the tag's antennas, a fraction of their sizes): a phase error "
+        "sigma_sys = 4 pi model_error_m / lambda smooth along the path, which does not "
+        "average down over apertures (eq. 5); 0: the apertures' own residuals alone",
+    )
     covariance: Literal["posterior", "block_jackknife"] = Field(
-        default="posterior",
+        default="block_jackknife",
         description="posterior: the grid posterior's second moment; block_jackknife: plus "
         "the delete-one-block jackknife covariance of the fit (model mismatch)",
     )
@@ -373,6 +396,8 @@ class PhaseTagLocator:
         if m >= 4 and float(res @ res) > 0:
             rho = float(np.clip((res[:-1] @ res[1:]) / (res @ res), 0.0, 0.95))
         kappa_eff = kappa * (1.0 - rho) / (1.0 + rho)
+        sigma_sys = 4.0 * math.pi * cfg.model_error_m / lam
+        inflate = 1.0 + m * kappa_eff * sigma_sys**2  # eq. 5
         # posterior on the search grid (ambiguity) and on a local grid (covariance)
         post = np.exp(kappa_eff * (ll - peak))
         post /= post.sum()
@@ -392,7 +417,7 @@ class PhaseTagLocator:
         pl /= pl.sum()
         dl = pts - p_hat
         cell = (2.0 * half / (n_loc - 1)) ** 2 / 12.0
-        cov = (dl * pl[:, None]).T @ dl + cell * np.eye(2)
+        cov = inflate * ((dl * pl[:, None]).T @ dl + cell * np.eye(2))
         if cfg.covariance == "block_jackknife" and m >= 2 * cfg.jackknife_blocks:
             cov = cov + self._jackknife_cov(p_hat, origin, u, v, step)
         sd = math.sqrt(float(np.linalg.eigvalsh(cov).max()))
@@ -412,6 +437,8 @@ class PhaseTagLocator:
             "apertures": float(m),
             "extent_m": extent,
             "mean_resultant": r_bar,
+            "sigma_sys_rad": sigma_sys,
+            "model_error_inflation": inflate,
             "kappa": kappa,
             "residual_rho": rho,
             "kappa_eff": kappa_eff,
