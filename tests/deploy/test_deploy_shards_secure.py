@@ -232,7 +232,7 @@ def secure_shards(
         user = _json(template, "transport/auth/usrpwd")["user"]
         return _fill(template, tmp / f"zenoh-{name}.json5", endpoint, tmp, passwords[user])
 
-    token = secrets.token_urlsafe(16)
+    token, read_token = secrets.token_urlsafe(16), secrets.token_urlsafe(16)
     urls, instances = {}, {}
     for name in INSTANCES:
         svc = services[name]
@@ -240,7 +240,7 @@ def secure_shards(
         env = svc["environment"] | {
             "RFIDLOC_ZENOH_CONFIG": str(client_file(name, conf)),
             "RFIDLOC_API_TOKEN": token,  # compose passes the same tokens to every instance
-            "RFIDLOC_READ_TOKEN": secrets.token_urlsafe(16),
+            "RFIDLOC_READ_TOKEN": read_token,  # (the instances' bus key derives from both)
         }
         urls[name], instances[name] = local_service(
             svc | {"environment": env},
@@ -304,7 +304,8 @@ def test_api_instance_serves_both_shards_poses_over_tls(secure_shards: SecureSha
 
 def test_forwarded_particles_and_action_cross_tls(secure_shards: SecureShards) -> None:
     """The API instance asks shard-robots for agv-a's particles and shard-dock to reset
-    pallet-a, over Zenoh through the router, with the caller's token as the attachment."""
+    pallet-a, over Zenoh through the router, signed with the deployment's key (never the
+    caller's token)."""
     topo = secure_shards
     wait_for(lambda: topo.get(API, f"{ENTITIES}/agv-a/pose").status_code == 200, 40.0, 0.5)
     cloud = topo.get(API, f"{ENTITIES}/agv-a/particles", max=30)
