@@ -16,12 +16,13 @@ GHOST_RGB = (0xD9, 0x46, 0xEF)  # app.js GHOST: the truth, drawn in no other col
 
 
 def ghost_pixels(png: bytes) -> int:
-    """Pixels of the ghost colour (anti-aliased edges within a tolerance)."""
+    """Pixels of the ghost colour (within a tolerance tight enough that the edges of the
+    ambiguous status colour, the nearest of the others, blended with white, stay out)."""
     import numpy as np
     from PIL import Image
 
     rgb = np.asarray(Image.open(io.BytesIO(png)).convert("RGB"), dtype=int)
-    return int((np.abs(rgb - np.array(GHOST_RGB)).sum(axis=2) < 90).sum())
+    return int((np.abs(rgb - np.array(GHOST_RGB)).sum(axis=2) < 50).sum())
 
 
 def test_legend_status_colours_labels_and_truth_ghosts(demo_service: str, tmp_path: Path) -> None:
@@ -35,7 +36,9 @@ def test_legend_status_colours_labels_and_truth_ghosts(demo_service: str, tmp_pa
         page.goto(f"{demo}/?site=warehouse")
         page.wait_for_selector('body[data-connection="open"]', timeout=30_000)
         page.wait_for_function("() => window.rfidlocDashboard.lastDraw.ghosts >= 3", timeout=60_000)
-        page.wait_for_selector('tr[data-kind="object"][data-status="converged"]', timeout=60_000)
+        # a converged row (the robots converge within seconds; the demo's objects, matched
+        # from one antenna, mostly stay initialising: their status is honest about it)
+        page.wait_for_selector('tr[data-status="converged"]', timeout=60_000)
         page.wait_for_timeout(1000)
 
         # the legend names every status of the service's vocabulary and every mark drawn
