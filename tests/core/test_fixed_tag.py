@@ -164,3 +164,15 @@ def test_an_unread_antenna_is_censored_below_the_threshold() -> None:
     d3 = [math.hypot(e.x - SIDE, e.y - SIDE) for e in (without, with_threshold)]
     assert d3[1] >= d3[0] - 1e-9
     assert math.hypot(with_threshold.x - true_xy[0], with_threshold.y - true_xy[1]) < 0.1
+
+
+def test_without_a_calibrated_model_no_pose_is_converged() -> None:
+    """The same reads, the reader with no model of its own (the default's 1 dB says nothing
+    of a real reader's error): the estimate is made, the claim is not."""
+    calibrated = corners()
+    config = calibrated.model_copy(update={"models": {}})
+    assert calibrated.calibrated() and not config.calibrated()
+    ant, rssi = draw(calibrated, (1.6, 0.7), np.random.default_rng(7))
+    assert localise(calibrated, observe(calibrated, ant, rssi)).status is Status.CONVERGED
+    est = localise(config, observe(config, ant, rssi))
+    assert est.status is Status.INITIALISING and math.isfinite(est.x)

@@ -159,6 +159,13 @@ class FixedTagConfig(BaseModel):
         """The RSSI model of ``reader``."""
         return self.models.get(reader) or RssiModel()
 
+    def calibrated(self) -> bool:
+        """Whether every antenna's reader has a model of its own. Without one, eq. 2's
+        ``sigma_r`` (the default model's 1 dB) says nothing of the real model error, which is
+        10 dB and more for an uncalibrated reader, so the posterior's spread is no evidence:
+        such a pose is never ``converged``."""
+        return all(a.reader in self.models for a in self.antennas)
+
     def index(self, reader: str, port: int) -> int | None:
         """Index of an antenna in :attr:`antennas`, or None."""
         for i, a in enumerate(self.antennas):
@@ -338,7 +345,7 @@ def localise(config: FixedTagConfig, obs: Observation) -> Estimate:
         status = Status.INITIALISING
     elif ambiguous:
         status = Status.AMBIGUOUS
-    elif spread < config.converged_std_m:
+    elif spread < config.converged_std_m and config.calibrated():
         status = Status.CONVERGED
     else:
         status = Status.INITIALISING
