@@ -403,6 +403,81 @@ paths:
             application/json:
               schema:
                 $ref: '#/components/schemas/Problem'
+  /api/v1/sites/{site}/close:
+    post:
+      tags:
+      - sites
+      summary: Close Site
+      description: 'Close every open sampling period and sweep once the work queued
+        before has run, as
+
+        the estimators'' idle timers would (a replay''s end: a site with ``clock:
+        replay`` has no
+
+        idle timer, docs/replay.md); their poses are published as usual.'
+      operationId: close_site_api_v1_sites__site__close_post
+      security:
+      - bearer: []
+      parameters:
+      - name: site
+        in: path
+        required: true
+        schema:
+          type: string
+          pattern: ^[A-Za-z0-9_.:-]{1,128}$
+          description: site name (a key chunk)
+          title: Site
+        description: site name (a key chunk)
+      responses:
+        '202':
+          description: Successful Response
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/SiteClosed'
+        '400':
+          description: 'Bad request: a body that does not parse, or a Host not answered
+            here'
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '401':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+          description: Unauthorized
+        '403':
+          description: A browser Origin that may not change state here (RFIDLOC_CORS_ORIGINS)
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '404':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+          description: Not Found
+        '413':
+          description: Request body too large
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '422':
+          description: Invalid parameters or body
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '503':
+          description: Not ready, or SQLite unavailable (full or locked); retry later
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
   /api/v1/sites/{site}/entities:
     get:
       tags:
@@ -2769,6 +2844,21 @@ components:
       - name
       title: Site
       description: A whole site. ``name`` is the ``{site}`` key chunk.
+    SiteClosed:
+      properties:
+        name:
+          type: string
+          title: Name
+        estimators:
+          type: integer
+          title: Estimators
+          description: estimators asked to close their open period or sweep
+      additionalProperties: false
+      type: object
+      required:
+      - name
+      - estimators
+      title: SiteClosed
     SiteList:
       properties:
         sites:

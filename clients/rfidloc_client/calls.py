@@ -23,6 +23,7 @@ from rfidloc.api_models import (
     Particles,
     ReadsAccepted,
     Ready,
+    SiteClosed,
     SiteList,
     SitePut,
 )
@@ -95,6 +96,10 @@ def put_site(doc: Site | dict[str, Any] | str | Path) -> Call[SitePut]:
 
 def delete_site(name: str) -> Call[None]:
     return Call("DELETE", f"/sites/{seg(name)}", lambda r: None)
+
+
+def close_site(name: str) -> Call[SiteClosed]:
+    return Call("POST", f"/sites/{seg(name)}/close", _model(SiteClosed))
 
 
 def entities(site_name: str) -> Call[EntityList]:

@@ -24,6 +24,7 @@ from rfidloc.api_models import (
     Particles,
     ReadsAccepted,
     Ready,
+    SiteClosed,
     SiteList,
     SitePut,
 )
@@ -111,6 +112,10 @@ class RfidlocClient:
     def delete_site(self, name: str) -> None:
         """``DELETE /sites/{name}``."""
         self.run(calls.delete_site(name))
+
+    def close_site(self, name: str) -> SiteClosed:
+        """``POST /sites/{name}/close``: close every open period and sweep (a replay's end)."""
+        return self.run(calls.close_site(name))
 
     def entities(self, site: str) -> EntityList:
         """``GET /sites/{site}/entities``."""
@@ -240,6 +245,9 @@ class AsyncRfidlocClient:
 
     async def delete_site(self, name: str) -> None:
         await self.run(calls.delete_site(name))
+
+    async def close_site(self, name: str) -> SiteClosed:
+        return await self.run(calls.close_site(name))
 
     async def entities(self, site: str) -> EntityList:
         return await self.run(calls.entities(site))

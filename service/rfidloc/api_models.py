@@ -90,6 +90,11 @@ class SitePut(_Body):
     )
 
 
+class SiteClosed(_Body):
+    name: str
+    estimators: int = Field(description="estimators asked to close their open period or sweep")
+
+
 class Entity(_Body):
     entity_id: str
     kind: str

@@ -666,6 +666,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
                 reader_id=args.reader_id,
                 target=target,
                 json_path=args.json,
+                compare=args.compare_offline,
                 progress=_progress,
             )
     except (LogError, ValueError, OSError) as exc:
@@ -733,6 +734,11 @@ def add_log_verbs(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> N
     pace.add_argument("--fast", action="store_true", help="as fast as the service takes it")
     rp.add_argument("--offline", action="store_true", help="the estimators in process")
     rp.add_argument("--json", metavar="OUT", help="write the report and rows as JSON")
+    rp.add_argument(
+        "--compare-offline",
+        action="store_true",
+        help="live: also run the log offline and report whether the poses are the same",
+    )
     rp.add_argument("--seed", type=int, default=0, help="offline estimators' seed (default 0)")
     rp.add_argument(
         "--reader-id",

@@ -10,9 +10,11 @@ would publish them (:func:`plan_payloads`), then either
   carries the replay's clock offset, so the service judges staleness against the replay's
   clock whatever the speed (docs/wire-contract.md, "Replay clock"); publishers block rather
   than drop (Zenoh ``CongestionControl.BLOCK``) and the replay paces itself on the service's
-  progress (its ingress and per-entity queue depths, ``/metrics``), keeping less than half a
-  second of work queued so nothing waits long enough to be shed (``slot_queue_age_s``);
-  poses come back over a Zenoh subscription; or
+  progress (payloads received, its ingress and per-entity queue depths, ``/metrics``): a
+  credit window of ``CREDIT_PAYLOADS`` outstanding payloads, well inside the service's
+  queues (a ``clock: replay`` site sheds no queued work for its age, publishes every update
+  and closes its open periods when the replay ends, ``POST /sites/{site}/close``); poses
+  come back over a Zenoh subscription; or
 - with ``--offline``, runs the same estimators in process on the same payloads.
 
 With ``--truth`` the poses are scored as ``rfidloc eval`` aligns them
@@ -60,9 +62,13 @@ Progress = Callable[[str], None]
 MAX_BATCH_ROUNDS = 64
 MAX_BATCH_BYTES = 16_384
 """A batch stays well below the service's payload limit (256 KiB by default)."""
-QUEUED_WORK_S = 0.4
-"""How much of the service's work the replay keeps queued, in seconds at its measured rate:
-well under ``slot_queue_age_s`` (2 s by default), so nothing waits long enough to be shed."""
+CREDIT_PAYLOADS = 256
+"""Payloads a live replay has outstanding at most (published, not yet worked off by the
+service: in flight, in its ingress queue, or jobs in its estimators' queues): well inside
+the service's room per key (``ingress_max / 10``, 1,000 payloads by default) and per
+estimator (``slot_queue_max``, 1,000 jobs), so none is shed for lack of room."""
+POLL_S = 0.01
+"""How often a waiting replay reads the service's progress."""
 DRAIN_TIMEOUT_S = 120.0
 """How long the end of a live replay waits for the service's queues to empty."""
 SITE_LOAD_TIMEOUT_S = 300.0
@@ -254,19 +260,18 @@ def _scrape(http: Any) -> dict[str, float]:
 
 
 class _Flow:
-    """The service's progress, from ``/metrics``: how much of what was sent is still queued."""
+    """The service's progress, from ``/metrics``: how much of what was sent is not yet
+    worked off (a credit window: :meth:`take` waits while ``CREDIT_PAYLOADS`` are out)."""
 
-    def __init__(self, http: Any, site: str) -> None:
+    def __init__(self, http: Any, site: str, credit: int = CREDIT_PAYLOADS) -> None:
         self._http = http
         self._site = site
         self.base = _scrape(http)
+        self.credit = credit
         self.sent = 0
-        self.window = 1.0
-        """Payloads the replay may have outstanding: ``QUEUED_WORK_S`` at the measured rate,
-        at least 1 (then a payload is sent only once the one before it is being worked on, so
-        none waits behind more than one job, however long the service takes per job)."""
-        self._last: tuple[float, float] | None = None  # (time, completed)
         self.waits = 0
+        self.scrapes = 0
+        self._known = 0.0  # the backlog at the last scrape plus what was sent since
 
     def received(self, now: dict[str, float]) -> float:
         keys = [
@@ -276,22 +281,22 @@ class _Flow:
         return sum(now.get(k, 0.0) - self.base.get(k, 0.0) for k in keys)
 
     def backlog(self) -> float:
-        """Payloads not yet received plus work waiting in the service's queues; adapts the
-        window to the rate the service completes work at."""
+        """Payloads not yet received plus work waiting in the service's queues."""
         now = _scrape(self._http)
+        self.scrapes += 1
         queued = sum(
             now.get(f'rfidloc_queue_depth{{queue="{q}"}}', 0.0) for q in ("ingress", "entities")
         )
-        backlog = max(0.0, self.sent - self.received(now)) + queued
-        t = time.monotonic()
-        done = self.sent - backlog
-        if self._last is not None and t - self._last[0] > 0.2:
-            rate = max(0.0, done - self._last[1]) / (t - self._last[0])
-            self.window = min(8192.0, max(1.0, 0.5 * self.window + 0.5 * rate * QUEUED_WORK_S))
-            self._last = (t, done)
-        elif self._last is None:
-            self._last = (t, done)
-        return backlog
+        self._known = max(0.0, self.sent - self.received(now)) + queued
+        return self._known
+
+    def take(self) -> None:
+        """Count one payload about to be sent; first, while the window is full, wait until
+        the service has worked off half of it."""
+        if self._known + 1 > self.credit:
+            self.wait_below(self.credit / 2)
+        self.sent += 1
+        self._known += 1
 
     def wait_below(self, limit: float, timeout_s: float | None = None) -> bool:
         """Block until the backlog is at most ``limit`` (False: ``timeout_s`` passed first)."""
@@ -300,7 +305,7 @@ class _Flow:
             if deadline is not None and time.monotonic() > deadline:
                 return False
             self.waits += 1
-            time.sleep(0.005)
+            time.sleep(POLL_S)
         return True
 
     def delta(self, now: dict[str, float], prefix: str) -> dict[str, float]:
@@ -379,7 +384,6 @@ def replay_live(
         shift = float(round(wall0 - first))  # whole seconds: every time difference stays exact
         facts["time_shift_s"] = shift
         clock = -math.inf
-        since_check = 0
         start = time.monotonic()
         for p in payloads:
             if speed is not None:
@@ -387,17 +391,16 @@ def replay_live(
                 delay = due - time.monotonic()
                 if delay > 0:
                     time.sleep(delay)
+            if p.channel != "truth":
+                flow.take()
             clock = max(clock, p.t + shift)
             publishers[p.key].put(_encode(p, shift, clock - time.time()))
-            if p.channel != "truth":
-                flow.sent += 1
-                since_check += 1
-                if since_check >= max(1.0, flow.window / 4):
-                    since_check = 0
-                    flow.wait_below(flow.window)
         # the queues empty (they are the whole instance's: another site's traffic could keep
-        # them from it, hence the time limit)
-        facts["drained"] = flow.wait_below(0.0, timeout_s=DRAIN_TIMEOUT_S)
+        # them from it, hence the time limit), then the open periods and sweeps close, as
+        # the end of an offline run closes them
+        drained = flow.wait_below(0.0, timeout_s=DRAIN_TIMEOUT_S)
+        api.close_site(site.name)
+        facts["drained"] = drained and flow.wait_below(0.0, timeout_s=DRAIN_TIMEOUT_S)
         wall = time.monotonic() - start
         metrics = _scrape(http)
         published = flow.delta(metrics, "rfidloc_poses_published_total").get(
@@ -409,7 +412,9 @@ def replay_live(
         facts |= {
             "wall_s": round(wall, 3),
             "payloads": flow.sent,
+            "credit_payloads": flow.credit,
             "backpressure_waits": flow.waits,
+            "progress_reads": flow.scrapes,
             "poses_published": published,
             "poses_received": len(raw),
             "service": {
@@ -509,6 +514,42 @@ def aligned_errors(rec: Recorder) -> tuple[dict[str, EntityErrors], dict[str, st
     return align(rec, epoch=0.0, speed=1.0), {p.entity: p.estimator for p in rec.poses}
 
 
+# ---------------------------------------------------------------- live against offline
+
+SAME_POS_M = 1e-9
+SAME_T_S = 1e-6
+"""Live poses carry times shifted by whole seconds and back: equal to within rounding."""
+
+
+def compare_poses(live: Recorder, offline: Recorder) -> dict[str, Any]:
+    """A live run's poses against the offline run's, entity by entity in the order they
+    were published: how many each gave, the largest position and time differences of the
+    pairs, how many pairs differ in status, and whether the runs gave the same poses."""
+
+    def by_entity(rec: Recorder) -> dict[str, list[Any]]:
+        out: dict[str, list[Any]] = {}
+        for p in rec.poses:
+            out.setdefault(p.entity, []).append(p)
+        return out
+
+    a, b = by_entity(live), by_entity(offline)
+    other_counts = [e for e in sorted(set(a) | set(b)) if len(a.get(e, [])) != len(b.get(e, []))]
+    pairs = [(p, q) for e in sorted(set(a) & set(b)) for p, q in zip(a[e], b[e], strict=False)]
+    dpos = max((math.hypot(p.x - q.x, p.y - q.y) for p, q in pairs), default=0.0)
+    dt = max((abs(p.t - q.t) for p, q in pairs), default=0.0)
+    status = sum(p.status != q.status for p, q in pairs)
+    return {
+        "poses_live": len(live.poses),
+        "poses_offline": len(offline.poses),
+        "pairs": len(pairs),
+        "entities_with_other_counts": other_counts,
+        "max_pos_diff_m": dpos,
+        "max_t_diff_s": dt,
+        "status_differs": status,
+        "same": not other_counts and dpos <= SAME_POS_M and dt <= SAME_T_S and status == 0,
+    }
+
+
 # ---------------------------------------------------------------- the command
 
 
@@ -521,9 +562,12 @@ def replay_log(
     seed: int,
     speed: float | None,
     target: LiveTarget,
+    compare: bool = False,
     progress: Progress = lambda _m: None,
 ) -> tuple[Recorder, dict[str, Any]]:
-    """One log through the estimators (live or offline), with its facts for the report."""
+    """One log through the estimators (live or offline), with its facts for the report
+    (``compare``: a live run is also run offline, :func:`compare_poses` under
+    ``run.offline_check``)."""
     payloads = plan_payloads(with_truth(log, truths), site)
     facts: dict[str, Any] = {"log": log.summary(), "site": site_facts(site, payloads)}
     facts["log"]["truth"] = len(truths.items)
@@ -538,6 +582,9 @@ def replay_log(
         }
     else:
         rec, facts["run"] = replay_live(site, payloads, target, speed=speed, progress=progress)
+        if compare:
+            reference, _ = replay_offline(site, payloads, seed=seed)
+            facts["run"]["offline_check"] = compare_poses(rec, reference)
     wall = facts["run"]["wall_s"]
     reads = facts["site"].get("reads", 0)
     facts["run"]["reads_per_s"] = round(reads / wall, 1) if wall > 0 else None
@@ -557,10 +604,11 @@ def run_replay(
     reader_id: str | None = None,
     target: LiveTarget | None = None,
     json_path: str | Path | None = None,
+    compare: bool = False,
     progress: Progress = lambda _m: None,
 ) -> dict[str, Any]:
     """``rfidloc replay``: every LOG in turn (fresh estimators each), rows per log and, for
-    several logs, pooled under scenario ``*``."""
+    several logs, pooled under scenario ``*`` (``compare``: :func:`replay_log`'s)."""
     site = load_site(site_path)
     truth_doc = load_truth(truth_path) if truth_path is not None else None
     target = target or LiveTarget()
@@ -580,6 +628,7 @@ def run_replay(
             seed=seed,
             speed=speed,
             target=target,
+            compare=compare and not offline,
             progress=progress,
         )
         aligned, estimator_of = aligned_errors(rec)
@@ -632,6 +681,13 @@ def format_report(doc: dict[str, Any]) -> str:
                 f"{service['dropped'] or 'none'}; {run['poses_received']} poses"
             )
         lines.append(f"  {run['mode']}: {run['wall_s']} s, {run['reads_per_s']} reads/s")
+        check = run.get("offline_check")
+        if check is not None:
+            lines.append(
+                f"  offline check: {check['poses_live']} poses live, {check['poses_offline']} "
+                f"offline, largest difference {check['max_pos_diff_m']:.3g} m, "
+                f"{check['max_t_diff_s']:.3g} s; {'same' if check['same'] else 'NOT the same'}"
+            )
     if doc["rows"]:
         lines.append(f"{'scenario':<18} {'entity':<40} {'kind':<11} {'metric':<20} {'value':>10}")
         for r in doc["rows"]:

@@ -179,6 +179,11 @@ class Slot:
     """Monotonic time of the last round or odometry job run (the idle tick's reference)."""
     last_update: dict[str, float] = field(default_factory=dict)
     """Feeder entity id -> wall time of its last counted update."""
+    replay: bool = False
+    """Its site has ``clock: replay``: a replay paces itself on the service's progress, so
+    its queued work is not shed for its age, every update is published (none folded) and
+    open periods close when the replay ends (:meth:`Engine.close_site`), not on the wall
+    clock's idle timer; as :class:`rfidloc.estimation.offline.OfflineRun` runs a log."""
 
 
 @dataclass
@@ -299,6 +304,7 @@ class Engine:
         self._foreign_keys: frozenset[str] = frozenset()
         self._ingest_keys: frozenset[str] = frozenset()
         self._lanes: dict[str, str] = {}
+        self._replay_keys: frozenset[str] = frozenset()
         self._limits = _KeyLimits(settings)
         self.on_site_change: Callable[[str, bool], None] | None = None
         self.storage_error: str | None = None
@@ -392,7 +398,9 @@ class Engine:
         share = sharding.share(site, resolved, self.settings.shard_readers)
         feeders = build_feeders(share.specs, seed=self.settings.seed, resources=self._resources)
         slots = {
-            (f.kind, f.entity_id): Slot(site.name, f, scheduled=True)  # held until resumed
+            (f.kind, f.entity_id): Slot(  # held until resumed
+                site.name, f, scheduled=True, replay=site.clock == "replay"
+            )
             for f in feeders
         }
         runtime = SiteRuntime(site, slots, share)
@@ -473,6 +481,9 @@ class Engine:
         self._foreign_keys = frozenset().union(*(r.foreign_keys for r in self._sites.values()))
         self._ingest_keys = frozenset().union(*(r.ingest_keys for r in self._sites.values()))
         self._lanes = {k: v for r in self._sites.values() for k, v in r.lanes.items()}
+        self._replay_keys = frozenset().union(
+            *(r.ingest_keys for r in self._sites.values() if r.site.clock == "replay")
+        )
         self._limits.keep(frozenset().union(*(r.limited_keys for r in self._sites.values())))
 
     def accepts(self, key: str) -> bool:
@@ -525,7 +536,11 @@ class Engine:
                     return
                 channel, key, payload, queued_at = item
                 max_age = self.settings.slot_queue_age_s
-                if max_age > 0 and time.monotonic() - queued_at > max_age:
+                if (
+                    max_age > 0
+                    and time.monotonic() - queued_at > max_age
+                    and key not in self._replay_keys
+                ):
                     self._drop(channel, wire.DropReason.QUEUE_FULL, f"ingress queued > {max_age}s")
                     continue
                 try:
@@ -684,7 +699,7 @@ class Engine:
 
     def _enqueue(self, slot: Slot, job: Job, channel: Channel) -> None:
         now = time.monotonic()
-        max_age = self.settings.slot_queue_age_s
+        max_age = 0.0 if slot.replay else self.settings.slot_queue_age_s
         expired: list[Channel] = []
         with slot.lock:
             pending = slot.pending
@@ -715,7 +730,7 @@ class Engine:
                     if not slot.pending:
                         slot.scheduled = False
                         break
-                    n = min(len(slot.pending), self.settings.max_batch)
+                    n = 1 if slot.replay else min(len(slot.pending), self.settings.max_batch)
                     jobs = [slot.pending.popleft() for _ in range(n)]
                 try:
                     self._run_batch(slot, [(ch, job) for _, ch, job in jobs])
@@ -768,6 +783,17 @@ class Engine:
             self.metrics.child(self.metrics.updates, feeder.kind, update).inc()
         if slot.active and outputs:
             self.publication.emit(slot.site, outputs, now, channel=last)
+
+    def close_site(self, name: str) -> int:
+        """Close every open sampling period and sweep of a site once the work queued before
+        has run (as :meth:`rfidloc.estimation.offline.OfflineRun.finish` ends a log); how
+        many estimators were asked. Raises KeyError for an unknown site."""
+        runtime = self.site(name)
+        if runtime is None:
+            raise KeyError(name)
+        for slot in runtime.slots.values():
+            self._enqueue(slot, lambda f: f.tick(), "tick")
+        return len(runtime.slots)
 
     def run_action(
         self,
@@ -854,7 +880,9 @@ class Engine:
             for name in self.site_names():
                 runtime = self.site(name)
                 for slot in runtime.slots.values() if runtime else ():
-                    if slot.feeder.wants_tick(time.monotonic() - slot.last_input):
+                    if not slot.replay and slot.feeder.wants_tick(
+                        time.monotonic() - slot.last_input
+                    ):
                         self._enqueue(slot, lambda f: f.tick(), "tick")
             now = time.monotonic()
             if s.snapshot_interval_s > 0 and now - last_snapshot >= s.snapshot_interval_s:

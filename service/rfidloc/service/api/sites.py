@@ -8,7 +8,7 @@ from typing import Annotated, Any
 from fastapi import APIRouter, Body, HTTPException, Path, status
 from fastapi.concurrency import run_in_threadpool
 
-from rfidloc.api_models import FloorDisc, Problem, SiteList, SitePut, SiteSummary
+from rfidloc.api_models import FloorDisc, Problem, SiteClosed, SiteList, SitePut, SiteSummary
 from rfidloc.core.estimators.hf_mcl import HfMclConfig
 from rfidloc.estimation import ResolvedSpec, resolve_site
 from rfidloc.service import heap
@@ -110,3 +110,21 @@ async def delete_site(site: SiteName, engine: EngineDep) -> None:
     if not await run_in_threadpool(engine.delete_site, site):
         raise HTTPException(status.HTTP_404_NOT_FOUND, f"unknown site {site!r}")
     await run_in_threadpool(heap.refreeze)
+
+
+@router.post(
+    "/{site}/close",
+    status_code=202,
+    response_model=SiteClosed,
+    responses=NOT_FOUND | {401: {"model": Problem}},
+    dependencies=[Writer],
+)
+async def close_site(site: SiteName, engine: EngineDep) -> SiteClosed:
+    """Close every open sampling period and sweep once the work queued before has run, as
+    the estimators' idle timers would (a replay's end: a site with ``clock: replay`` has no
+    idle timer, docs/replay.md); their poses are published as usual."""
+    try:
+        n = await run_in_threadpool(engine.close_site, site)
+    except KeyError:
+        raise HTTPException(status.HTTP_404_NOT_FOUND, f"unknown site {site!r}") from None
+    return SiteClosed(name=site, estimators=n)
