@@ -93,14 +93,14 @@ class Payload:
         return message_time(self.message)
 
 
-PERIOD_CLOSING = ("uhf_tag_pf", "fixed_tag")
-"""Estimators whose rounds close sweeps or periods one by one (each closed one is a pose)."""
+PERIOD_CLOSING = ("uhf_tag_pf",)
+"""Estimators whose rounds close sweeps one by one (each closed one is a pose; a
+``fixed_tag`` batch gives a pose for each period it closes)."""
 
 
 def _sweeping_readers(site: Site) -> set[str]:
-    """Readers feeding a UHF tag tracker or a fixed-antenna tag localiser: their rounds close
-    sweeps or periods one by one, so their payloads are published as the log has them, never
-    batched (a batch would fold the poses of the periods it closes into one)."""
+    """Readers feeding a UHF tag tracker: their rounds close sweeps one by one, so their
+    payloads are published as the log has them, never batched (a batch is one sweep)."""
     return {
         r.id
         for r in site.readers

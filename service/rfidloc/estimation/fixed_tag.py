@@ -5,7 +5,8 @@ Routing: every antenna of a fixed (not robot-mounted) UHF reader that a site tag
 Reads of the tag's EPC are gathered into periods of ``period_s`` of the log's clock: a round
 at or past the end of the open period closes it (one pose from its reads, one reported RSSI
 per read, whatever its count) and opens the next; an idle period closes on a tick. Each
-period is localised on its own (:mod:`rfidloc.core.estimators.fixed_tag`).
+period is localised on its own (:mod:`rfidloc.core.estimators.fixed_tag`), and each closed
+period is a pose: a batch of rounds that closes several publishes one pose for each.
 
 The config the site determines: the observing antennas (pose, ``gain_offset_db``), each
 reader's ``rssi_model``, the tag's ``tag_offsets_db`` entry and the search bounds.
@@ -135,6 +136,7 @@ class FixedTagFeeder(Feeder[FixedTagLocaliser]):
         self._reads: list[tuple[int, float, float]] = []  # antenna index, rssi, channel
         self._seq: int | None = None  # the last round of the open period
         self._pose_seq: int | None = None  # the last round of the period the pose is of
+        self._closed: list[Output] = []  # poses of the periods closed since outputs()
 
     def _new(self) -> FixedTagLocaliser:
         return FixedTagLocaliser(self.config, derive_seed(self.seed, self.key, str(self.resets)))
@@ -168,6 +170,7 @@ class FixedTagFeeder(Feeder[FixedTagLocaliser]):
         self.localiser.update(a[:, 0].astype(np.int64), a[:, 1], a[:, 2], t=t)
         self._pose_seq = self._seq
         self._counted("period")
+        self._closed.append(self._current())
         return {self.entity_id}
 
     def wants_tick(self, idle_s: float) -> bool:
@@ -176,13 +179,19 @@ class FixedTagFeeder(Feeder[FixedTagLocaliser]):
     def tick(self) -> set[str]:
         return self._close()
 
+    def _current(self) -> Output:
+        out = self._output(self.entity_id, "world", self.localiser.estimate())
+        return dataclasses.replace(out, source_seq=self._pose_seq)
+
     def outputs(self, entities: set[str] | None = None) -> list[Output]:
+        """The poses of the periods closed since the last call, in order (none closed: the
+        latest, if any)."""
         if entities is not None and self.entity_id not in entities:
             return []
-        if self.localiser.current() is None:
-            return []
-        out = self._output(self.entity_id, "world", self.localiser.estimate())
-        return [dataclasses.replace(out, source_seq=self._pose_seq)]
+        closed, self._closed = self._closed, []
+        if closed:
+            return closed
+        return [self._current()] if self.localiser.current() is not None else []
 
     def entities(self) -> list[EntityInfo]:
         return [self._info(self.entity_id, self.localiser.status)]
@@ -213,6 +222,7 @@ class FixedTagFeeder(Feeder[FixedTagLocaliser]):
         """Forget the pose and the open period."""
         self.resets += 1
         self.localiser = self._new()
+        self._closed = []
         self._reads, self._start, self._t = [], None, None
         self._seq = self._pose_seq = None
 
