@@ -18,6 +18,7 @@ from rfidloc.logs.truth import truth_messages, with_truth
 from rfidloc.replay import (
     LiveTarget,
     aligned_errors,
+    compare_poses,
     plan_payloads,
     record,
     replay_live,
@@ -164,29 +165,23 @@ def test_live_fast_replay_applies_every_round_and_gives_the_offline_poses(
         'rfidloc_dropped_total{channel="reads",reason="unknown_reader"}': float(ghost)
     }
     assert facts["poses_received"] == facts["poses_published"] > 0
-    # The service publishes a subset of the offline poses (it folds queued updates into one
-    # estimate), each stamped with the time its state refers to: a tag's pose after odometry
-    # it folded in carries the odometry's time, a state the offline run, publishing after each
-    # sweep, never shows. Every other live pose is the offline one at the same time.
-    assert {p.entity for p in live.poses} == {p.entity for p in offline.poses}
-    odometry_t = {round(i.t, 6) for i in log.items if i.channel == "odom"}
-    offline_at = {(p.entity, round(p.t, 6)): p for p in offline.poses}
-    compared = 0
-    for p in live.poses:
-        o = offline_at.get((p.entity, round(p.t, 6)))
-        if o is None:
-            assert p.estimator == "uhf_tag_pf" and round(p.t, 6) in odometry_t
-            continue
-        compared += 1
-        assert (p.x, p.y, p.theta, p.status) == (o.x, o.y, o.theta, o.status)
-    assert compared > len(live.poses) / 2
+    # a replay site publishes every update (none folded): the offline poses, in order
+    check = compare_poses(live, offline)
+    assert check["same"], check
+    assert check["poses_live"] == check["poses_offline"] == check["pairs"] == len(offline.poses)
+    assert {p.estimator for p in live.poses} == {"map_match", "uhf_tag_pf"}
     last_live = {p.entity: p for p in live.poses}
     last_offline = {p.entity: p for p in offline.poses}
     for entity, p in last_live.items():
         o = last_offline[entity]
-        assert (p.t, p.x, p.y, p.theta, p.status) == (o.t, o.x, o.y, o.theta, o.status)
-        if p.estimator != "map_match":  # a matcher's covariance is a memo refreshed when asked
-            assert p.cov == o.cov  # for (every cov_refresh_valid rounds)
+        assert (p.t, p.x, p.y, p.theta, p.status, p.cov) == (
+            o.t,
+            o.x,
+            o.y,
+            o.theta,
+            o.status,
+            o.cov,
+        )
 
 
 def test_record_of_a_live_replay_gives_the_log_back(
