@@ -80,7 +80,10 @@ class EngineSettings(BaseModel):
     )
     slot_queue_max: int = Field(1_000, ge=1, description="jobs waiting per estimator")
     slot_queue_age_s: float = Field(
-        2.0, ge=0, description="queued work older than this is shed, counted (0: off)"
+        2.0,
+        ge=0,
+        description="queued work older than this is shed, counted (0: off); not on clock: "
+        "replay sites, which a replay paces on the service's progress",
     )
     """Queued work older than this is dropped (``queue_full``, by channel): a payload that
     waited longer in the ingress queue, and an entity's queued jobs when new work arrives, so
