@@ -317,20 +317,23 @@ class _Flow:
         }
 
 
-def _shifted(msg: Any, shift: float, offset: float | None) -> bytes:
-    """``msg`` as published: its time moved by ``shift``, the clock offset attached."""
-    fields = dict(msg.__dict__)
-    fields["t"] = msg.t + shift
-    if offset is not None:
-        fields["clock_offset_s"] = offset
-    text: str = type(msg).model_construct(**fields).model_dump_json(exclude_none=True)
-    return text.encode()
+_ADAPTERS: dict[type, Any] = {}
 
 
 def _encode(p: Payload, shift: float, offset: float | None) -> bytes:
-    if isinstance(p.message, tuple):
-        return b"[" + b",".join(_shifted(r, shift, offset) for r in p.message) + b"]"
-    return _shifted(p.message, shift, None if p.channel == "truth" else offset)
+    """``p`` as published: every time moved by ``shift``, the clock offset attached (not to
+    truth); a batch dumped in one call."""
+    msgs = p.message if isinstance(p.message, tuple) else (p.message,)
+    kind = type(msgs[0])
+    adapter = _ADAPTERS.get(kind)
+    if adapter is None:
+        from pydantic import TypeAdapter
+
+        adapter = _ADAPTERS[kind] = TypeAdapter(list[kind])  # type: ignore[valid-type]
+    attach = {} if offset is None or p.channel == "truth" else {"clock_offset_s": offset}
+    moved = [m.model_copy(update={"t": m.t + shift} | attach) for m in msgs]
+    text: bytes = adapter.dump_json(moved, exclude_none=True)
+    return text if isinstance(p.message, tuple) else text[1:-1]
 
 
 def replay_live(
