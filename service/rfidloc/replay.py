@@ -67,8 +67,10 @@ CREDIT_PAYLOADS = 256
 service: in flight, in its ingress queue, or jobs in its estimators' queues): well inside
 the service's room per key (``ingress_max / 10``, 1,000 payloads by default) and per
 estimator (``slot_queue_max``, 1,000 jobs), so none is shed for lack of room."""
-POLL_S = 0.01
-"""How often a waiting replay reads the service's progress."""
+POLL_S = (0.005, 0.1)
+"""How often a waiting replay reads the service's progress: first after 5 ms, then half as
+often again each time, at most every 0.1 s (a long estimator update is not interrupted by
+scrapes: each takes the service's time)."""
 DRAIN_TIMEOUT_S = 120.0
 """How long the end of a live replay waits for the service's queues to empty."""
 SITE_LOAD_TIMEOUT_S = 300.0
@@ -301,11 +303,13 @@ class _Flow:
     def wait_below(self, limit: float, timeout_s: float | None = None) -> bool:
         """Block until the backlog is at most ``limit`` (False: ``timeout_s`` passed first)."""
         deadline = None if timeout_s is None else time.monotonic() + timeout_s
+        pause = POLL_S[0]
         while self.backlog() > limit:
             if deadline is not None and time.monotonic() > deadline:
                 return False
             self.waits += 1
-            time.sleep(POLL_S)
+            time.sleep(pause)
+            pause = min(POLL_S[1], 1.5 * pause)
         return True
 
     def delta(self, now: dict[str, float], prefix: str) -> dict[str, float]:
