@@ -2835,8 +2835,10 @@ components:
           title: Clock
           description: '''replay'': a round''s or odometry''s freshness (stale, future)
             is judged against the replay clock it declares (wall time plus its clock_offset_s),
-            for a site loaded to replay a log; ''wall'': wall time, whatever a message
-            declares'
+            for a site loaded to replay a log (its queued work is not shed for its
+            age, every update publishes its pose, and open periods close on POST /sites/{site}/close,
+            not on an idle timer: docs/replay.md); ''wall'': wall time, whatever a
+            message declares'
           default: wall
       additionalProperties: false
       type: object
