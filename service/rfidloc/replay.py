@@ -406,7 +406,11 @@ def replay_live(
         # them from it, hence the time limit), then the open periods and sweeps close, as
         # the end of an offline run closes them
         drained = flow.wait_below(0.0, timeout_s=DRAIN_TIMEOUT_S)
-        api.close_site(site.name)
+        try:
+            api.close_site(site.name)
+            facts["periods_closed"] = True
+        except ApiError:  # a service without the call: its idle timers close them, later
+            facts["periods_closed"] = False
         facts["drained"] = drained and flow.wait_below(0.0, timeout_s=DRAIN_TIMEOUT_S)
         wall = time.monotonic() - start
         metrics = _scrape(http)

@@ -117,7 +117,8 @@ def test_a_live_fast_replay_sheds_nothing_and_gives_every_offline_pose(
     service = facts["service"]
     assert service["rounds_accepted"] == len(items)  # every round sent was applied
     assert service["dropped"] == {}  # nothing shed (queue_full), nothing refused
-    assert facts["drained"] and facts["poses_received"] == facts["poses_published"]
+    assert facts["drained"] and facts["periods_closed"]
+    assert facts["poses_received"] == facts["poses_published"]
     # one pose per period, the last closed at the replay's end, as offline
     assert len(offline.poses) == PERIODS
     check = compare_poses(live, offline)
