@@ -138,7 +138,7 @@ class ReadRound(_Message):
 class QueuedRound:
     """A validated :class:`ReadRound` as it waits in an estimator's queue: the fields the
     estimators use, each read an ``(epc, rssi_dbm)`` pair. It holds 6-13x less memory than
-    the models it comes from (docs/reliability.md, "Compact queued rounds").
+    the models it comes from (docs/reliability.md, "Soak result").
 
     ``phase_rad``, ``channel_mhz`` and ``count`` run parallel to ``reads`` (one entry per
     read, in the same order); each is None as a whole when no read of the round carries it
