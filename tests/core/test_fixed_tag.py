@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 import pytest
@@ -176,3 +177,57 @@ def test_without_a_calibrated_model_no_pose_is_converged() -> None:
     assert localise(calibrated, observe(calibrated, ant, rssi)).status is Status.CONVERGED
     est = localise(config, observe(config, ant, rssi))
     assert est.status is Status.INITIALISING and math.isfinite(est.x)
+
+
+def _faded(rng: np.random.Generator, n_cases: int) -> list[tuple[tuple[float, float], Any]]:
+    """Tags at random points, 3 dB of position-specific error per antenna (the model's
+    ``sigma_db``) and one antenna in a 12 dB multipath fade: (truth, reads)."""
+    config = corners(MODEL.model_copy(update={"sigma_db": 3.0}))
+    out = []
+    for _ in range(n_cases):
+        xy = (float(rng.uniform(0.4, SIDE - 0.4)), float(rng.uniform(0.4, SIDE - 0.4)))
+        ant, rssi = draw(config, xy, rng, noise_db=0.5)
+        shadow = rng.normal(0.0, 1.0, len(config.antennas))
+        shadow[rng.integers(len(config.antennas))] -= 12.0
+        out.append((xy, (ant, rssi + shadow[ant])))
+    return out
+
+
+def test_student_t_weighs_an_antenna_in_a_fade_less() -> None:
+    """Eq. 3t: one antenna 12 dB low pulls the Gaussian pose towards far from it; the t
+    likelihood of the same variance lets it go, so its errors are clearly smaller."""
+    gauss = corners(MODEL.model_copy(update={"sigma_db": 3.0}))
+    robust = gauss.model_copy(update={"student_nu": 4.0})
+    errors: dict[str, list[float]] = {"gauss": [], "t": []}
+    for xy, (ant, rssi) in _faded(np.random.default_rng(21), 24):
+        for name, config in (("gauss", gauss), ("t", robust)):
+            est = localise(config, observe(config, ant, rssi))
+            errors[name].append(math.hypot(est.x - xy[0], est.y - xy[1]))
+    assert np.median(errors["t"]) < 0.8 * np.median(errors["gauss"])
+    assert np.mean(errors["t"]) < np.mean(errors["gauss"])
+
+
+def test_student_t_is_as_good_on_gaussian_reads_and_its_ellipse_honest() -> None:
+    """Without a fade the t variant recovers the position about as well as the Gaussian, and the
+    position-specific error stays inside its 95 % ellipse about as often as claimed."""
+    config = corners(MODEL.model_copy(update={"sigma_db": 2.0}), student_nu=4.0)
+    gauss = config.model_copy(update={"student_nu": None})
+    rng = np.random.default_rng(13)
+    inside, err_t, err_g = [], [], []
+    for _ in range(40):
+        xy = (float(rng.uniform(0.4, SIDE - 0.4)), float(rng.uniform(0.4, SIDE - 0.4)))
+        ant, rssi = draw(config, xy, rng, noise_db=0.5)
+        rssi = rssi + rng.normal(0.0, 2.0, len(config.antennas))[ant]
+        est = localise(config, observe(config, ant, rssi))
+        ref = localise(gauss, observe(gauss, ant, rssi))
+        err = (est.x - xy[0], est.y - xy[1])
+        inside.append(position_mahalanobis2(err, est.cov) < 5.991)
+        err_t.append(math.hypot(*err))
+        err_g.append(math.hypot(ref.x - xy[0], ref.y - xy[1]))
+    assert np.mean(inside) >= 0.8
+    assert np.mean(err_t) < 1.25 * np.mean(err_g)  # t's efficiency at the normal: ~0.9
+
+
+def test_student_t_needs_more_than_two_degrees_of_freedom() -> None:
+    with pytest.raises(ValueError, match="student_nu"):
+        corners(student_nu=2.0)

@@ -140,8 +140,10 @@ def test_localise_heldout_beats_the_centre(square: dict[str, Path], tmp_path: Pa
     rows = _rows(out)
     assert rows[(EPC, "fixed_tag", "n_positions")] == len(GRID) ** 2
     assert rows[(EPC, "fixed_tag+profile_offset", "n_positions")] == len(GRID) ** 2
+    assert rows[(EPC, "fixed_tag+student_t", "n_positions")] == len(GRID) ** 2
     centre = rows[(EPC, "centre", "centre_mean_pos_error")]
     assert rows[(EPC, "fixed_tag", "mean_pos_error")] < 0.5 * centre
+    assert rows[(EPC, "fixed_tag+student_t", "mean_pos_error")] < 0.5 * centre
     per_position = [k for k in rows if k[2] == "heldout_pos_error" and k[1] == "fixed_tag"]
     assert len(per_position) == len(GRID) ** 2
 

@@ -35,9 +35,13 @@ from rfidloc.sites import FixedTagSpec, ReaderSpec, Site
 VARIANTS: dict[str, dict[str, Any]] = {
     FAITHFUL: {},
     "profile_offset": {"profile_offset": True},
+    "student_t": {"student_nu": 4.0},
 }
 """``profile_offset``: a common offset of every antenna's RSSI profiled out (eq. 3), for a
-tag whose sensitivity offset (or the transmit power) was not calibrated."""
+tag whose sensitivity offset (or the transmit power) was not calibrated. ``student_t``: the
+read antennas' Gaussian replaced by Student's t of the same variance (eq. 3t), ``nu = 4``
+(the robust default of Lange, Little & Taylor 1989), so that one antenna's multipath fade
+at a position weighs less."""
 
 
 def observing_readers(site: Site, tag: FixedTagSpec) -> list[ReaderSpec]:

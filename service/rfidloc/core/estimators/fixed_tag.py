@@ -31,6 +31,15 @@ with ``c = 0`` (faithful) or, with ``profile_offset``, ``c`` profiled out: the
 an unknown transmit power). The censored term is used only when the config gives a read
 threshold ``T``: antennas that should read the tag but did not.
 
+With ``student_nu`` = ``nu`` the read antennas' term of (3) is Student's t instead (a
+robust likelihood for the position-specific error, whose tails are heavier than Gaussian:
+one antenna in a multipath fade should not pull the pose; Lange, Little & Taylor 1989,
+eq. 1, whose default ``nu = 4`` the variant uses), scaled so its variance is still ``v_a``:
+
+    (3t) -(nu + 1)/2 sum_a log(1 + r_a^2 / (nu s_a^2)),   s_a^2 = v_a (nu - 2) / nu,
+
+``r_a = m_a - mu_a(p) - c`` (with ``profile_offset``, ``c`` stays the weighted mean above).
+
 **Search.** (3) on a grid of ``grid_step_m`` over ``bounds``; then on a grid five times finer
 over the main mode's window (mean +- 4 std). The estimate is the posterior mean; its
 covariance the posterior's (plus the cell's ``step^2 / 12``).
@@ -100,6 +109,9 @@ class FixedTagConfig(BaseModel):
     )
     grid_step_m: float = Field(0.05, gt=0.0)
     profile_offset: bool = Field(False, description="profile out a common offset c (eq. 3)")
+    student_nu: float | None = Field(
+        None, gt=2.0, description="Student's t degrees of freedom of eq. 3t (None: Gaussian)"
+    )
     sigma_min_db: float = Field(
         0.5,
         ge=0.0,
@@ -270,7 +282,11 @@ def log_likelihood(config: FixedTagConfig, obs: Observation, xy: FloatArray) -> 
         if config.profile_offset:
             c = (resid @ w) / np.sum(w)
             resid = resid - c[:, None]
-        out -= 0.5 * (resid**2) @ w
+        nu = config.student_nu
+        if nu is None:
+            out -= 0.5 * (resid**2) @ w
+        else:  # eq. 3t: 1 / (nu s_a^2) = w_a / (nu - 2)
+            out -= 0.5 * (nu + 1.0) * np.log1p(resid**2 * (w / (nu - 2.0))).sum(axis=1)
     if config.read_threshold_dbm is not None and (~read).any():
         sigma = np.array([config.model(a.reader).sigma_db for a in config.antennas])[~read]
         z = (config.read_threshold_dbm - mu[:, ~read]) / np.maximum(sigma, 1e-6)
