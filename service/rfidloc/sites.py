@@ -25,7 +25,14 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Annotated, Any, Literal, Self, cast
 
 import yaml
-from pydantic import AfterValidator, BaseModel, ConfigDict, Field, model_validator
+from pydantic import (
+    AfterValidator,
+    BaseModel,
+    ConfigDict,
+    Field,
+    StringConstraints,
+    model_validator,
+)
 
 from rfidloc.core.antenna import AntennaPattern
 from rfidloc.core.hf import lattice_pitch
@@ -623,6 +630,114 @@ class FloorMap(_Strict):
         return list(self.tags) + (self.lattice.tags() if self.lattice else [])
 
 
+ROS_NAME = r"^[A-Za-z][A-Za-z0-9]*(_[A-Za-z0-9]+)*$"
+"""One token of a ROS 2 name: letters, digits and single ``_`` between them, no token
+starting with a digit (design.ros2.org, topic and service names)."""
+
+RosName = Annotated[str, StringConstraints(pattern=ROS_NAME, max_length=128)]
+RosFrame = Annotated[
+    str,
+    StringConstraints(pattern=r"^[A-Za-z][A-Za-z0-9_]*(/[A-Za-z][A-Za-z0-9_]*)*$", max_length=256),
+]
+RosNamespace = Annotated[
+    str, StringConstraints(pattern=r"^(/[A-Za-z][A-Za-z0-9_]*)*$", max_length=256)
+]
+
+
+def ros_name(ident: str) -> str:
+    """The default ROS name of an entity id: each run of characters ROS does not allow
+    becomes one ``_`` (``agv-a`` -> ``agv_a``), ``_`` at either end goes, and a name that
+    would start with a digit gets the prefix ``id_``."""
+    name = re.sub(r"[^A-Za-z0-9]+", "_", ident).strip("_")
+    return f"id_{name}" if not name or name[0].isdigit() else name
+
+
+class Ros2Entity(_Strict):
+    """One entity published to ROS 2 (opt-in), under its ROS name."""
+
+    id: str = Field(min_length=1, description="a robot, object or tag (EPC) of the site")
+    name: RosName | None = Field(
+        default=None, description="its ROS name (topics /{name}/...); None: the id mapped"
+    )
+    frame: RosFrame = Field(
+        default="base_link", description="robots: the frame its UHF tags' poses are given in"
+    )
+    tags: bool = Field(default=True, description="robots: publish the poses of their UHF tags")
+    odometry: bool = Field(
+        default=False,
+        description="robots: take nav_msgs/msg/Odometry on /{name}/odom as its odometry (in "
+        "place of the project's odom messages: use one or the other)",
+    )
+    initial_pose: bool = Field(
+        default=True,
+        description="robots: take geometry_msgs/msg/PoseWithCovarianceStamped on "
+        "/{name}/initialpose as the initial-pose action",
+    )
+
+    @property
+    def ros_name(self) -> str:
+        """Its ROS name (given, or the id mapped)."""
+        return self.name if self.name is not None else ros_name(self.id)
+
+
+Ros2Wire = Literal["rmw_zenoh", "zenoh_bridge_ros2dds"]
+Ros2Distro = Literal["humble", "iron", "jazzy", "kilted"]
+
+
+class Ros2Spec(_Strict):
+    """ROS 2 output and input over Zenoh: rmw_zenoh's keys, or zenoh-bridge-ros2dds's."""
+
+    wire: Ros2Wire = Field(
+        default="rmw_zenoh",
+        description="'rmw_zenoh': rmw_zenoh's key expressions, attachment and liveliness "
+        "tokens; 'zenoh_bridge_ros2dds': the bridge's keys (the topic), CDR only",
+    )
+    domain_id: int | None = Field(
+        default=None, ge=0, le=232, description="rmw_zenoh: ROS_DOMAIN_ID (None: 0)"
+    )
+    distro: Ros2Distro | None = Field(
+        default=None,
+        description="rmw_zenoh: the ROS 2 distribution (humble: no type hash; None: jazzy)",
+    )
+    namespace: RosNamespace = Field(
+        default="",
+        description="rmw_zenoh: the ROS namespace of every topic (e.g. /warehouse); "
+        "zenoh_bridge_ros2dds: the bridge's key prefix",
+    )
+    node: RosName = Field(default="rfidloc", description="rmw_zenoh: the node's name")
+    map_frame: RosFrame = Field(default="map", description="frame of robots' and objects' poses")
+    entities: list[Ros2Entity] = Field(min_length=1, description="the entities published")
+
+    @model_validator(mode="after")
+    def _check(self) -> Self:
+        if self.wire != "rmw_zenoh":
+            for field in ("domain_id", "distro"):
+                if getattr(self, field) is not None:
+                    raise ValueError(f"{field}: only for wire rmw_zenoh")
+        _unique("entities", [e.id for e in self.entities])
+        names = [e.ros_name for e in self.entities]
+        for i, name in enumerate(names):
+            if name in names[:i]:
+                raise ValueError(f"entities[{i}].name: ROS name {name!r} is used twice")
+        return self
+
+    @property
+    def domain(self) -> int:
+        """The ROS domain id (0 unless given)."""
+        return 0 if self.domain_id is None else self.domain_id
+
+    @property
+    def ros_distro(self) -> Ros2Distro:
+        """The distribution (jazzy unless given)."""
+        return "jazzy" if self.distro is None else self.distro
+
+    def entity(self, entity_id: str) -> Ros2Entity | None:
+        """The published entity ``entity_id``, or None."""
+        return next(
+            (e for e in self.entities if e.id == entity_id or e.id.upper() == entity_id), None
+        )
+
+
 class Site(_Strict):
     """A whole site. ``name`` is the ``{site}`` key chunk."""
 
@@ -647,6 +762,9 @@ class Site(_Strict):
         description="'replay': a round's or odometry's freshness (stale, future) is judged "
         "against the replay clock it declares (wall time plus its clock_offset_s), for a site "
         "loaded to replay a log; 'wall': wall time, whatever a message declares",
+    )
+    ros2: Ros2Spec | None = Field(
+        default=None, description="ROS 2 output (and input) over Zenoh (docs/ros2.md)"
     )
 
     @model_validator(mode="after")
@@ -708,10 +826,24 @@ class Site(_Strict):
                 if observer.robot is not None:
                     raise ValueError(f"tags[{i}].observed_by[{j}]: {rid!r} is robot-mounted")
             _check_variant(f"tags[{i}].estimator.variant", fixed.estimator, variants)
+        if self.ros2 is not None:
+            self._check_ros2(self.ros2, robots)
         from rfidloc.estimation import check_site
 
         check_site(self)  # each plug-in's own checks
         return self
+
+    def _check_ros2(self, ros2: Ros2Spec, robots: dict[str, RobotSpec]) -> None:
+        objects = {o.id for o in self.objects}
+        tags = {t.epc for t in self.tags}
+        for i, ent in enumerate(ros2.entities):
+            where = f"ros2.entities[{i}]"
+            if ent.id not in robots and ent.id not in objects and ent.id.upper() not in tags:
+                raise ValueError(f"{where}.id: {ent.id!r} is no robot, object or tag of the site")
+            if ent.id not in robots:
+                for field in ("odometry", "tags"):
+                    if field in ent.model_fields_set and getattr(ent, field):
+                        raise ValueError(f"{where}.{field}: only for a robot")
 
     def deprecations(self) -> list[str]:
         """One line per deprecated field name the document uses, naming the field."""

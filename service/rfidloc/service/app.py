@@ -129,10 +129,12 @@ def _start(state: ServiceState, loop: asyncio.AbstractEventLoop, app: FastAPI) -
                 bus.declare_token(key)
             else:
                 bus.undeclare_token(key)
+            bus.ros2_site(name, engine.publication.ros2(name) if present else None)
 
         engine.set_publisher(bus.publish)
         engine.on_site_change = on_site
         bus.open()
+        engine.publication.set_ros2_publisher(bus.publish_ros2, bus.session_id)
     engine.start(extra)
     heap.freeze()  # the start-up heap out of full collections (service/heap.py)
 

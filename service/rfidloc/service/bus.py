@@ -18,6 +18,7 @@ from typing import Any
 import zenoh
 
 from rfidloc import wire
+from rfidloc.ros2 import Sample, SiteRos2
 from rfidloc.service.busauth import BusAuth
 
 log = logging.getLogger(__name__)
@@ -79,6 +80,7 @@ class Bus:
         self._subscribers: list[Any] = []
         self._queryable: Any = None
         self._tokens: dict[str, Any] = {}
+        self._ros2: dict[str, tuple[list[Any], list[str]]] = {}  # site -> subscribers, tokens
         self._queries: queue.Queue[Any] = queue.Queue(maxsize=1024)
         self._query_thread: threading.Thread | None = None
         self._lock = threading.Lock()
@@ -281,6 +283,51 @@ class Bus:
                 self._on_drop("forwarded", wire.DropReason.UNAUTHENTICATED.value)
         return None, refused
 
+    @property
+    def session_id(self) -> str:
+        """The Zenoh session id (hex), as rmw_zenoh's liveliness tokens name it."""
+        if self._session is None:
+            raise RuntimeError("bus not open")
+        return str(self._session.zid())
+
+    def publish_ros2(self, sample: Sample) -> bool:
+        """Put a ROS 2 sample (CDR), declaring its publisher's token first if it has one."""
+        session = self._session
+        if session is None:
+            return False
+        if sample.token is not None:
+            self.declare_token(sample.token)
+        try:
+            session.put(
+                sample.key,
+                sample.payload,
+                encoding=zenoh.Encoding.APPLICATION_CDR,
+                attachment=sample.attachment,
+            )
+            return True
+        except zenoh.ZError:
+            if self._on_drop is not None:
+                self._on_drop("ros2", "publish_failed")
+            return False
+
+    def ros2_site(self, site: str, ros2: SiteRos2 | None) -> None:
+        """Declare a site's ROS 2 inputs (samples go to the sink as channel ``ros2``) and
+        its node's tokens, replacing those it had; None: undeclare them."""
+        subs, tokens = self._ros2.pop(site, ([], []))
+        for sub in subs:
+            _quietly(sub.undeclare)
+        for key in tokens:
+            self.undeclare_token(key)
+        session = self._session
+        if ros2 is None or session is None:
+            return
+        callback = self._make_callback("ros2")
+        subs = [session.declare_subscriber(key, callback) for key in ros2.inputs()]
+        tokens = ros2.tokens()
+        for key in tokens:
+            self.declare_token(key)
+        self._ros2[site] = (subs, tokens)
+
     def declare_token(self, key: str) -> None:
         """Declare a liveliness token (idempotent)."""
         with self._lock:
@@ -299,10 +346,15 @@ class Bus:
         for sub in self._subscribers:
             _quietly(sub.undeclare)
         self._subscribers.clear()
+        for subs, _ in self._ros2.values():
+            for sub in subs:
+                _quietly(sub.undeclare)
+            subs.clear()
 
     def close(self) -> None:
         """Undeclare everything, then close the session. Safe to call twice."""
         self.stop_ingress()
+        self._ros2.clear()  # their tokens go with the others below
         for q in (self._queryable, *self._forwarded_queryables):
             if q is not None:
                 _quietly(q.undeclare)

@@ -34,9 +34,10 @@ from typing import Any, Literal, TypeVar
 
 from pydantic import BaseModel, ConfigDict, Field
 
-from rfidloc import wire
+from rfidloc import ros2, wire
 from rfidloc.estimation import (
     ESTIMATORS,
+    ActionNotSupported,
     Feeder,
     Output,
     Resources,
@@ -300,6 +301,8 @@ class Engine:
         self._ingest_keys: frozenset[str] = frozenset()
         self._lanes: dict[str, str] = {}
         self._limits = _KeyLimits(settings)
+        self._ros2_inputs: dict[str, tuple[str, ros2.Input]] = {}  # key -> site, input
+        self._ros2_odom: dict[tuple[str, str], ros2.OdomTrack] = {}
         self.on_site_change: Callable[[str, bool], None] | None = None
         self.storage_error: str | None = None
         metrics.track_queue("ingress", lambda: float(self._ingress.qsize()))
@@ -438,9 +441,22 @@ class Engine:
                 slot.scheduled = bool(slot.pending)
             if slot.scheduled:
                 self._ready.put(slot)
+        self._put_ros2(site)
         if self.on_site_change is not None:
             self.on_site_change(site.name, True)
         return old is None
+
+    def _put_ros2(self, site: Site) -> None:
+        """Publish the site's ``ros2:`` entities and take its ROS inputs (replacing those of
+        the site it replaces)."""
+        side = self.publication.put_site_ros2(site)
+        inputs = {} if side is None else side.inputs()
+        with self._sites_lock:
+            self._ros2_inputs = {
+                k: v for k, v in self._ros2_inputs.items() if v[0] != site.name
+            } | {k: (site.name, inp) for k, inp in inputs.items()}
+            for key in [k for k in self._ros2_odom if k[0] == site.name]:
+                del self._ros2_odom[key]
 
     def _wait_idle(self, slot: Slot, timeout: float = 10.0) -> None:
         """Wait until a slot's queue is empty and no worker runs it (if workers run)."""
@@ -464,6 +480,10 @@ class Engine:
             self._guard.forget(f"{name}/")
         self.publication.forget_site(name)
         self.publication.drop_site_history(name)
+        with self._sites_lock:
+            self._ros2_inputs = {k: v for k, v in self._ros2_inputs.items() if v[0] != name}
+            for key in [k for k in self._ros2_odom if k[0] == name]:
+                del self._ros2_odom[key]
         self.store.delete_site(name)
         if self.on_site_change is not None:
             self.on_site_change(name, False)
@@ -544,6 +564,8 @@ class Engine:
         Returns the per-message drops (already counted), e.g. one out-of-order round in a
         batch whose other rounds were accepted.
         """
+        if channel == "ros2":
+            return self.ingest_ros2(key, payload)
         parsed = wire.parse_key(key)
         runtime = self.site(parsed.site)
         if channel == "reads":
@@ -569,6 +591,42 @@ class Engine:
             self.publication.mirror(runtime.site.name, key, payload, runtime.is_foreign)
             return []
         raise wire.WireError(wire.DropReason.BAD_KEY, f"channel {channel!r} is not ingested")
+
+    def ingest_ros2(self, key: str, payload: bytes) -> list[tuple[int, wire.WireError]]:
+        """A ROS 2 message on a site's input key: a robot's ``nav_msgs/msg/Odometry`` as its
+        odometry (checked as the project's), or a ``PoseWithCovarianceStamped`` on its
+        ``initialpose`` as the initial-pose action of each of its estimators that takes one."""
+        found = self._ros2_inputs.get(key)
+        runtime = self.site(found[0]) if found is not None else None
+        if found is None or runtime is None or runtime.site.ros2 is None:
+            raise wire.WireError(wire.DropReason.BAD_KEY, f"{key}: no site takes it")
+        if len(payload) > self.settings.max_payload_bytes:
+            raise wire.WireError(wire.DropReason.OVERSIZED, f"{key}: {len(payload)} bytes")
+        site, inp = found
+        try:
+            pose = ros2.decode_pose(runtime.site.ros2.ros_distro, payload, inp.msgtype)
+        except ValueError as exc:
+            raise wire.WireError(wire.DropReason.INVALID_FIELD, f"{key}: {exc}") from None
+        if inp.what == "odom":
+            with self._sites_lock:
+                track = self._ros2_odom.setdefault(
+                    (site, inp.robot_id), ros2.OdomTrack(inp.robot_id)
+                )
+            msg = track.step(pose)
+            return [] if msg is None else self.accept_odometry(runtime, [msg])
+        std = [max(pose.cov[i][i], 0.0) ** 0.5 for i in range(3)]
+        given = std if all(s > 0 for s in std) else None
+        for slot in runtime.robot_slots.get(inp.robot_id, ()):
+            try:
+                self.run_action(
+                    site,
+                    slot.feeder.kind,
+                    slot.feeder.entity_id,
+                    lambda f: f.initial_pose(pose.x, pose.y, pose.theta, given),
+                )
+            except (ActionNotSupported, ValueError) as exc:
+                self._drop("ros2", wire.DropReason.INVALID_FIELD, f"{key}: {exc}")
+        return []
 
     def reader_alive(self, parsed: wire.ParsedKey) -> None:
         """A reader's liveliness token appeared: the emulator or bridge (re)started, so its

@@ -3,8 +3,10 @@
 The engine hands each batch of :class:`~rfidloc.estimation.Output` s here; each becomes one
 wire pose, encoded once: kept as the entity's latest pose, published on
 ``rfid/v1/{site}/poses/{entity}``, buffered for SQLite and handed to the listeners (the
-WebSocket hub). An API instance (``mirror_poses``) keeps the poses other instances publish
-the same way. History reads see the stored poses and the buffered ones not written yet.
+WebSocket hub); the entities a site's ``ros2:`` block names are also put as ROS 2 messages
+(:mod:`rfidloc.ros2`, one CDR encode per pose). An API instance (``mirror_poses``) keeps
+the poses other instances publish the same way. History reads see the stored poses and the
+buffered ones not written yet.
 """
 
 from __future__ import annotations
@@ -19,8 +21,10 @@ import zenoh
 
 from rfidloc import wire
 from rfidloc.estimation import Output
+from rfidloc.ros2 import Sample, SiteRos2
 from rfidloc.service.metrics import Metrics
 from rfidloc.service.storage import Store
+from rfidloc.sites import Site
 
 log = logging.getLogger(__name__)
 
@@ -73,11 +77,31 @@ class Publication:
         self._flush_lock = threading.Lock()  # one flush at a time; reads wait for it
         self._listeners: list[PoseListener] = []
         self._publish: Callable[[str, bytes], bool] | None = None
+        self._publish_ros2: Callable[[Sample], bool] | None = None
+        self._ros2_session = ""
+        self._ros2: dict[str, SiteRos2] = {}
         metrics.track_queue("history", lambda: float(len(self._history)))
 
     def set_publisher(self, publish: Callable[[str, bytes], bool]) -> None:
         """Where pose messages go (the bus)."""
         self._publish = publish
+
+    def set_ros2_publisher(self, publish: Callable[[Sample], bool], session_id: str) -> None:
+        """Where ROS 2 samples go (the bus), and the Zenoh session id its tokens name."""
+        self._publish_ros2, self._ros2_session = publish, session_id
+
+    def put_site_ros2(self, site: Site) -> SiteRos2 | None:
+        """A (re)loaded site's ROS 2 side (None: no ``ros2:`` block, or no bus)."""
+        ros2 = SiteRos2.of(site, self._ros2_session) if self._publish_ros2 else None
+        if ros2 is None:
+            self._ros2.pop(site.name, None)
+        else:
+            self._ros2[site.name] = ros2
+        return ros2
+
+    def ros2(self, site: str) -> SiteRos2 | None:
+        """The site's ROS 2 side, or None."""
+        return self._ros2.get(site)
 
     def add_listener(self, listener: PoseListener) -> None:
         """Call ``listener(site, poses)`` with every batch of new poses."""
@@ -100,6 +124,7 @@ class Publication:
     def forget_site(self, site: str) -> None:
         """A deleted site has no poses."""
         self._latest.pop(site, None)
+        self._ros2.pop(site, None)
 
     # ------------------------------------------------------------ out
 
@@ -110,6 +135,7 @@ class Publication:
         if latest is None:  # deleted meanwhile
             return
         docs, payloads = [], []
+        ros2, publish_ros2 = self._ros2.get(site), self._publish_ros2
         for out in outputs:
             pose = out.pose_message(site, now)
             try:
@@ -123,6 +149,9 @@ class Publication:
             latest[pose.entity_id] = doc
             if self._publish is not None:
                 self._publish(pose_key(site, pose.entity_id), payload)
+            if ros2 is not None and publish_ros2 is not None:
+                for sample in ros2.samples(pose):
+                    publish_ros2(sample)
             docs.append(doc)
             payloads.append(payload)
         self.metrics.child(self.metrics.poses_out, site).inc(len(docs))

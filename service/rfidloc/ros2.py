@@ -1,0 +1,401 @@
+"""ROS 2 over Zenoh: the site's ``ros2:`` block as key expressions, CDR messages, rmw_zenoh
+attachments and liveliness tokens.
+
+Messages are serialised with rosbags' typestore of the site's distribution (CDR,
+little-endian, with its 4-byte encapsulation header) and their RIHS01 type hashes are
+rosbags' too. Two wire forms (rmw_zenoh's ``docs/design.md``):
+
+- ``rmw_zenoh``: key ``<domain_id>/<topic>/<pkg>::msg::dds_::<Type>_/<RIHS01 hash>``
+  (``TypeHashNotSupported`` on Humble); every sample carries a 33-byte attachment: the
+  sequence number (int64 LE), the source timestamp (ns since the epoch, int64 LE), the
+  length of the publisher gid (one byte, 16) and the gid; liveliness tokens under
+  ``@ros2_lv`` declare the node and its publishers and subscriptions;
+- ``zenoh_bridge_ros2dds``: key = the topic without its leading ``/`` (after the optional
+  namespace prefix), CDR payload, no attachment.
+
+Topics of an entity with ROS name ``N`` (inside the namespace): ``/N/pose``
+(``geometry_msgs/msg/PoseWithCovarianceStamped``) for a robot, object or tag; a robot's
+UHF tags on ``/N/tags/tag_<EPC>/pose`` in the robot's frame; in: ``/N/odom``
+(``nav_msgs/msg/Odometry``) and ``/N/initialpose``.
+"""
+
+from __future__ import annotations
+
+import functools
+import hashlib
+import math
+import struct
+import threading
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Any, Literal
+
+from rosbags.typesys import Stores, get_typestore
+from rosbags.typesys.store import Typestore
+
+from rfidloc import wire
+from rfidloc.sites import Ros2Distro, Ros2Spec, Site, ros_name
+
+POSE_COV = "geometry_msgs/msg/PoseWithCovarianceStamped"
+ODOMETRY = "nav_msgs/msg/Odometry"
+POSE_ARRAY = "geometry_msgs/msg/PoseArray"
+
+COV_INDEX = (0, 1, 5, 6, 7, 11, 30, 31, 35)
+"""Where the 3x3 (x, y, theta) covariance goes in ROS's 6x6 row-major pose covariance
+(x, y, z, roll, pitch, yaw), row by row."""
+
+NO_HASH = "TypeHashNotSupported"
+"""rmw_zenoh's type-hash chunk on Humble, which has no type hashes."""
+
+LIVELINESS_PREFIX = "@ros2_lv"
+QOS = "::,10:,:,:,,"
+"""rmw_zenoh's compact QoS of our endpoints: default reliability and durability,
+KEEP_LAST 10, no deadline, lifespan or liveliness lease."""
+
+GID_SIZE = 16
+ATTACHMENT = struct.Struct("<qqB16s")
+"""sequence number, source timestamp (ns), gid length (16), gid: 33 bytes."""
+
+_STORES: dict[Ros2Distro, Stores] = {
+    "humble": Stores.ROS2_HUMBLE,
+    "iron": Stores.ROS2_IRON,
+    "jazzy": Stores.ROS2_JAZZY,
+    "kilted": Stores.ROS2_KILTED,
+}
+
+
+@functools.cache
+def typestore(distro: Ros2Distro) -> Typestore:
+    """rosbags' message types of ``distro``."""
+    return get_typestore(_STORES[distro])
+
+
+def dds_type(msgtype: str) -> str:
+    """``geometry_msgs/msg/Pose`` -> ``geometry_msgs::msg::dds_::Pose_``."""
+    pkg, kind, name = msgtype.split("/")
+    return f"{pkg}::{kind}::dds_::{name}_"
+
+
+def type_hash(msgtype: str, distro: Ros2Distro) -> str:
+    """The type-hash chunk of rmw_zenoh's keys: rosbags' RIHS01 hash, or
+    :data:`NO_HASH` on Humble."""
+    if distro == "humble":
+        return NO_HASH
+    return typestore(distro).hash_rihs01(msgtype)
+
+
+def mangle(name: str) -> str:
+    """rmw_zenoh's mangled name: every ``/`` becomes ``%`` (``%`` for an empty one)."""
+    return name.replace("/", "%") or "%"
+
+
+def data_key(spec: Ros2Spec, topic: str, msgtype: str) -> str:
+    """The Zenoh key of ``topic`` (fully qualified, leading ``/``) in the site's wire form."""
+    if spec.wire == "rmw_zenoh":
+        return f"{spec.domain}/{topic.lstrip('/')}/{dds_type(msgtype)}/" + type_hash(
+            msgtype, spec.ros_distro
+        )
+    return topic.lstrip("/")  # the bridge's namespace is already in ``topic``
+
+
+def attachment(seq: int, stamp_ns: int, gid: bytes) -> bytes:
+    """rmw_zenoh's 33-byte publication attachment."""
+    return ATTACHMENT.pack(seq, stamp_ns, GID_SIZE, gid)
+
+
+def parse_attachment(raw: bytes) -> tuple[int, int, bytes]:
+    """(sequence number, source timestamp ns, gid) of an rmw_zenoh attachment."""
+    if len(raw) != ATTACHMENT.size:
+        raise ValueError(f"attachment of {len(raw)} bytes, not {ATTACHMENT.size}")
+    seq, stamp, n, gid = ATTACHMENT.unpack(raw)
+    if n != GID_SIZE:
+        raise ValueError(f"gid length {n}, not {GID_SIZE}")
+    return seq, stamp, gid
+
+
+def node_token(spec: Ros2Spec, session_id: str) -> str:
+    """The liveliness token of the site's node."""
+    ns = mangle(spec.namespace)
+    return f"{LIVELINESS_PREFIX}/{spec.domain}/{session_id}/0/0/NN/%/{ns}/{spec.node}"
+
+
+def endpoint_token(
+    spec: Ros2Spec,
+    session_id: str,
+    entity_id: int,
+    kind: Literal["MP", "MS"],
+    topic: str,
+    msgtype: str,
+) -> str:
+    """The liveliness token of a publisher (``MP``) or subscription (``MS``) of the node."""
+    ns = mangle(spec.namespace)
+    return (
+        f"{LIVELINESS_PREFIX}/{spec.domain}/{session_id}/0/{entity_id}/{kind}/%/{ns}/"
+        f"{spec.node}/{mangle(topic)}/{dds_type(msgtype)}/"
+        f"{type_hash(msgtype, spec.ros_distro)}/{QOS}"
+    )
+
+
+def yaw_quaternion(theta: float) -> tuple[float, float, float, float]:
+    """(x, y, z, w) of a rotation by ``theta`` about z."""
+    return 0.0, 0.0, math.sin(theta / 2.0), math.cos(theta / 2.0)
+
+
+def quaternion_yaw(x: float, y: float, z: float, w: float) -> float:
+    """The yaw of a quaternion (rotation about z; roll and pitch ignored)."""
+    return math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+
+
+def covariance_6x6(cov: Sequence[Sequence[float]]) -> list[float]:
+    """The 3x3 (x, y, theta) covariance in ROS's 6x6 row-major form (the rest 0)."""
+    out = [0.0] * 36
+    for k, index in enumerate(COV_INDEX):
+        out[index] = float(cov[k // 3][k % 3])
+    return out
+
+
+def covariance_3x3(cov36: Sequence[float]) -> list[list[float]]:
+    """The (x, y, yaw) block of a 6x6 row-major covariance."""
+    flat = [float(cov36[i]) for i in COV_INDEX]
+    return [flat[0:3], flat[3:6], flat[6:9]]
+
+
+def _stamp(ts: Typestore, t: float) -> Any:
+    sec = math.floor(t)
+    nanosec = min(round((t - sec) * 1e9), 999_999_999)
+    return ts.types["builtin_interfaces/msg/Time"](sec=int(sec), nanosec=nanosec)
+
+
+def stamp_seconds(stamp: Any) -> float:
+    """A ``builtin_interfaces/msg/Time`` in seconds."""
+    return float(stamp.sec) + float(stamp.nanosec) * 1e-9
+
+
+def pose_with_covariance(
+    distro: Ros2Distro,
+    frame: str,
+    t: float,
+    x: float,
+    y: float,
+    theta: float,
+    cov: Sequence[Sequence[float]],
+) -> bytes:
+    """A serialised ``geometry_msgs/msg/PoseWithCovarianceStamped``."""
+    ts = typestore(distro)
+    types = ts.types
+    qx, qy, qz, qw = yaw_quaternion(theta)
+    msg = types[POSE_COV](
+        header=types["std_msgs/msg/Header"](stamp=_stamp(ts, t), frame_id=frame),
+        pose=types["geometry_msgs/msg/PoseWithCovariance"](
+            pose=types["geometry_msgs/msg/Pose"](
+                position=types["geometry_msgs/msg/Point"](x=float(x), y=float(y), z=0.0),
+                orientation=types["geometry_msgs/msg/Quaternion"](x=qx, y=qy, z=qz, w=qw),
+            ),
+            covariance=_f64(covariance_6x6(cov)),
+        ),
+    )
+    return bytes(ts.serialize_cdr(msg, POSE_COV, little_endian=True))
+
+
+def _f64(values: list[float]) -> Any:
+    import numpy as np
+
+    return np.asarray(values, dtype=np.float64)
+
+
+@dataclass(frozen=True)
+class RosPose:
+    """A decoded planar pose: stamp (s), frame, x, y, yaw and the 3x3 covariance."""
+
+    t: float
+    frame: str
+    x: float
+    y: float
+    theta: float
+    cov: list[list[float]]
+
+
+def decode_pose(distro: Ros2Distro, payload: bytes, msgtype: str = POSE_COV) -> RosPose:
+    """The planar pose of a serialised ``PoseWithCovarianceStamped`` or ``Odometry``
+    (raises ValueError on a payload that is not one)."""
+    try:
+        msg: Any = typestore(distro).deserialize_cdr(payload, msgtype)
+    except Exception as exc:  # rosbags' SerdeError, struct errors
+        raise ValueError(f"not a {msgtype}: {exc}") from None
+    pose = msg.pose.pose
+    q = pose.orientation
+    values = (pose.position.x, pose.position.y, q.x, q.y, q.z, q.w)
+    if not all(math.isfinite(v) for v in values):
+        raise ValueError(f"{msgtype}: a non-finite pose")
+    return RosPose(
+        stamp_seconds(msg.header.stamp),
+        str(msg.header.frame_id),
+        float(pose.position.x),
+        float(pose.position.y),
+        quaternion_yaw(q.x, q.y, q.z, q.w),
+        covariance_3x3(msg.pose.covariance),
+    )
+
+
+# ---------------------------------------------------------------- a site's publishers
+
+
+@dataclass
+class _Publisher:
+    topic: str
+    msgtype: str
+    key: str
+    gid: bytes
+    entity_id: int
+    seq: int = 0
+
+
+@dataclass(frozen=True)
+class Sample:
+    """One Zenoh put of a ROS message: key, CDR payload, attachment (rmw_zenoh) and the
+    liveliness token of its publisher (rmw_zenoh; None: none, or declared already)."""
+
+    key: str
+    payload: bytes
+    attachment: bytes | None
+    token: str | None
+
+
+@dataclass(frozen=True)
+class Input:
+    """A ROS topic the service takes: whose (robot id) and what (``odom`` or
+    ``initialpose``)."""
+
+    robot_id: str
+    what: Literal["odom", "initialpose"]
+    topic: str
+    msgtype: str
+
+
+@dataclass
+class SiteRos2:
+    """One site's ROS 2 side: its publishers (made as poses come), inputs and tokens.
+    Thread-safe (poses of one site may come from several workers)."""
+
+    site: Site
+    spec: Ros2Spec
+    session_id: str
+    _publishers: dict[str, _Publisher] = field(default_factory=dict)
+    _lock: threading.Lock = field(default_factory=threading.Lock)
+
+    @classmethod
+    def of(cls, site: Site, session_id: str) -> SiteRos2 | None:
+        """The site's ROS 2 side, or None when it has no ``ros2:`` block."""
+        return None if site.ros2 is None else cls(site, site.ros2, session_id)
+
+    @property
+    def rmw_zenoh(self) -> bool:
+        return self.spec.wire == "rmw_zenoh"
+
+    def topic(self, *parts: str) -> str:
+        """A fully qualified topic in the site's namespace."""
+        return "/".join((self.spec.namespace, *parts))
+
+    def inputs(self) -> dict[str, Input]:
+        """Zenoh key -> the input it carries."""
+        out: dict[str, Input] = {}
+        for ent in self.spec.entities:
+            if self.site.robot(ent.id) is None:
+                continue
+            wanted = [("odom", ODOMETRY)] if ent.odometry else []
+            wanted += [("initialpose", POSE_COV)] if ent.initial_pose else []
+            for what, msgtype in wanted:
+                topic = self.topic(ent.ros_name, what)
+                key = data_key(self.spec, topic, msgtype)
+                out[key] = Input(ent.id, what, topic, msgtype)  # type: ignore[arg-type]
+        return out
+
+    def tokens(self) -> list[str]:
+        """The node's and its subscriptions' liveliness tokens (rmw_zenoh; else none);
+        publishers' come with their first sample."""
+        if not self.rmw_zenoh:
+            return []
+        subs = [
+            endpoint_token(self.spec, self.session_id, 1 + i, "MS", inp.topic, inp.msgtype)
+            for i, inp in enumerate(self.inputs().values())
+        ]
+        return [node_token(self.spec, self.session_id), *subs]
+
+    def _publisher(self, topic: str, msgtype: str) -> tuple[_Publisher, bool]:
+        pub = self._publishers.get(topic)
+        if pub is not None:
+            return pub, False
+        gid = hashlib.blake2b(
+            f"{self.session_id}/{self.site.name}/{topic}".encode(), digest_size=GID_SIZE
+        ).digest()
+        pub = _Publisher(
+            topic, msgtype, data_key(self.spec, topic, msgtype), gid, 1000 + len(self._publishers)
+        )
+        self._publishers[topic] = pub
+        return pub, True
+
+    def samples(self, pose: wire.PoseMessage) -> list[Sample]:
+        """What to put for one pose: nothing if its entity is not published."""
+        target = self._target(pose)
+        if target is None:
+            return []
+        topic, frame = target
+        t = pose.t if pose.t is not None else pose.t_update
+        payload = pose_with_covariance(
+            self.spec.ros_distro, frame, t, pose.x, pose.y, pose.theta or 0.0, pose.cov
+        )
+        with self._lock:
+            pub, new = self._publisher(topic, POSE_COV)
+            pub.seq += 1
+            seq = pub.seq
+        if not self.rmw_zenoh:
+            return [Sample(pub.key, payload, None, None)]
+        token = (
+            endpoint_token(self.spec, self.session_id, pub.entity_id, "MP", topic, POSE_COV)
+            if new
+            else None
+        )
+        return [Sample(pub.key, payload, attachment(seq, int(t * 1e9), pub.gid), token)]
+
+    def _target(self, pose: wire.PoseMessage) -> tuple[str, str] | None:
+        """(topic, frame) of a pose, or None when its entity is not published."""
+        if pose.kind == "tag" and "/tags/" in pose.entity_id:
+            robot_id, epc = pose.entity_id.split("/tags/", 1)
+            ent = self.spec.entity(robot_id)
+            if ent is None or not ent.tags:
+                return None
+            return self.topic(ent.ros_name, "tags", ros_name(f"tag_{epc}"), "pose"), ent.frame
+        ent = self.spec.entity(pose.entity_id)
+        if ent is None:
+            return None
+        return self.topic(ent.ros_name, "pose"), self.spec.map_frame
+
+
+class OdomTrack:
+    """Turns a robot's ``nav_msgs/msg/Odometry`` (a pose in its odom frame) into the
+    project's odometry: the motion since the previous message, in the robot frame at the
+    previous pose, numbered from 0. The first message only sets the reference."""
+
+    def __init__(self, robot_id: str) -> None:
+        self.robot_id = robot_id
+        self._last: RosPose | None = None
+        self._seq = 0
+
+    def step(self, pose: RosPose) -> wire.Odometry | None:
+        """The motion since the previous pose (None for the first)."""
+        last, self._last = self._last, pose
+        if last is None:
+            return None
+        dxw, dyw = pose.x - last.x, pose.y - last.y
+        c, s = math.cos(last.theta), math.sin(last.theta)
+        dtheta = math.atan2(math.sin(pose.theta - last.theta), math.cos(pose.theta - last.theta))
+        msg = wire.Odometry(
+            robot_id=self.robot_id,
+            seq=self._seq,
+            t=pose.t,
+            dx=c * dxw + s * dyw,
+            dy=-s * dxw + c * dyw,
+            dtheta=dtheta,
+        )
+        self._seq += 1
+        return msg
