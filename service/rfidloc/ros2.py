@@ -126,13 +126,14 @@ def endpoint_token(
     kind: Literal["MP", "MS"],
     topic: str,
     msgtype: str,
+    qos: str = QOS,
 ) -> str:
     """The liveliness token of a publisher (``MP``) or subscription (``MS``) of the node."""
     ns = mangle(spec.namespace)
     return (
         f"{LIVELINESS_PREFIX}/{spec.domain}/{session_id}/0/{entity_id}/{kind}/%/{ns}/"
         f"{spec.node}/{mangle(topic)}/{dds_type(msgtype)}/"
-        f"{type_hash(msgtype, spec.ros_distro)}/{QOS}"
+        f"{type_hash(msgtype, spec.ros_distro)}/{qos}"
     )
 
 

@@ -624,7 +624,9 @@ class Engine:
                     slot.feeder.entity_id,
                     lambda f: f.initial_pose(pose.x, pose.y, pose.theta, given),
                 )
-            except (ActionNotSupported, ValueError) as exc:
+            except ActionNotSupported:
+                continue  # e.g. the robot's tag filter: the pose is its MCL's
+            except ValueError as exc:  # e.g. off the floor map
                 self._drop("ros2", wire.DropReason.INVALID_FIELD, f"{key}: {exc}")
         return []
 

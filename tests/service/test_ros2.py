@@ -1,0 +1,329 @@
+"""ROS 2 over Zenoh at the byte level (no ROS is installable here): the keys, hashes and
+tokens of rmw_zenoh's design document, the 33-byte attachment, and a real service whose
+poses decode with rosbags' deserialiser and whose robot takes rosbags-serialised Odometry
+and initial poses from its ROS keys."""
+
+from __future__ import annotations
+
+import math
+import struct
+import threading
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import httpx
+import numpy as np
+import pytest
+import yaml
+import zenoh
+from service_support import LAB, READ, SEQ, Server, box_round, hf_round, uhf_sweep
+
+from rfidloc import ros2, wire
+from rfidloc.ports import free_port
+from rfidloc.procs import wait_for
+from rfidloc.sites import Ros2Spec, Site, load_site, ros_name
+from rfidloc.yamldoc import DocumentError, validate_document
+
+STRING = "std_msgs/msg/String"
+STRING_HASH = "RIHS01_df668c740482bbd48fb39d76a70dfd4bd59db1288021743503259e948f6b1a18"
+"""std_msgs/msg/String's hash in rmw_zenoh's docs/design.md examples."""
+
+
+def spec(**fields: Any) -> Ros2Spec:
+    return Ros2Spec.model_validate({"entities": [{"id": "r1"}]} | fields)
+
+
+# ---------------------------------------------------------------- the documented examples
+
+
+def test_data_keys_equal_the_design_documents_examples() -> None:
+    assert ros2.type_hash(STRING, "jazzy") == STRING_HASH  # rosbags' RIHS01 = rmw_zenoh's
+    assert ros2.data_key(spec(), "/chatter", STRING) == (
+        f"0/chatter/std_msgs::msg::dds_::String_/{STRING_HASH}"
+    )
+    assert ros2.data_key(spec(), "/robot1/chatter", STRING) == (
+        f"0/robot1/chatter/std_msgs::msg::dds_::String_/{STRING_HASH}"
+    )
+    assert ros2.data_key(spec(distro="humble", domain_id=3), "/chatter", STRING) == (
+        "3/chatter/std_msgs::msg::dds_::String_/TypeHashNotSupported"
+    )
+    bridge = spec(wire="zenoh_bridge_ros2dds")
+    assert ros2.data_key(bridge, "/fleet/r1/pose", ros2.POSE_COV) == "fleet/r1/pose"
+
+
+def test_liveliness_tokens_equal_the_design_documents_examples() -> None:
+    listener = spec(domain_id=2, node="listener")
+    assert ros2.node_token(listener, "aac3178e146ba6f1fc6e6a4085e77f21") == (
+        "@ros2_lv/2/aac3178e146ba6f1fc6e6a4085e77f21/0/0/NN/%/%/listener"
+    )
+    talker = spec(domain_id=2, node="talker")
+    token = ros2.endpoint_token(
+        talker, "8b20917502ee955ac4476e0266340d5c", 10, "MP", "/chatter", STRING, qos="::,7:,:,:,,"
+    )
+    assert token == (
+        "@ros2_lv/2/8b20917502ee955ac4476e0266340d5c/0/10/MP/%/%/talker/%chatter/"
+        f"std_msgs::msg::dds_::String_/{STRING_HASH}/::,7:,:,:,,"
+    )
+
+
+def test_attachment_layout() -> None:
+    gid = bytes(range(16))
+    raw = ros2.attachment(7, 1_700_000_000_123_456_789, gid)
+    assert len(raw) == 33
+    assert struct.unpack_from("<q", raw, 0)[0] == 7
+    assert struct.unpack_from("<q", raw, 8)[0] == 1_700_000_000_123_456_789
+    assert raw[16] == 16 and raw[17:] == gid
+    assert ros2.parse_attachment(raw) == (7, 1_700_000_000_123_456_789, gid)
+
+
+def test_pose_round_trips_through_rosbags() -> None:
+    cov = [[0.04, 0.01, 0.002], [0.01, 0.09, -0.003], [0.002, -0.003, 0.25]]
+    raw = ros2.pose_with_covariance("jazzy", "map", 1234.5, 1.5, -2.0, 2.5, cov)
+    assert raw[:4] == b"\x00\x01\x00\x00"  # CDR little-endian encapsulation header
+    msg: Any = ros2.typestore("jazzy").deserialize_cdr(raw, ros2.POSE_COV)
+    assert msg.header.frame_id == "map"
+    assert (msg.header.stamp.sec, msg.header.stamp.nanosec) == (1234, 500_000_000)
+    c = np.asarray(msg.pose.covariance).reshape(6, 6)
+    assert c[np.ix_([0, 1, 5], [0, 1, 5])].tolist() == cov
+    assert np.count_nonzero(c) == 9
+    q = msg.pose.pose.orientation
+    assert ros2.quaternion_yaw(q.x, q.y, q.z, q.w) == pytest.approx(2.5)
+    assert math.hypot(q.z, q.w) == pytest.approx(1.0)
+
+
+# ---------------------------------------------------------------- the site document
+
+
+def _lab(ros2_block: dict[str, Any]) -> dict[str, Any]:
+    return yaml.safe_load(LAB.read_text()) | {"ros2": ros2_block}
+
+
+@pytest.mark.parametrize(
+    ("block", "field"),
+    [
+        ({"entities": [{"id": "r1", "name": "r-1"}]}, "ros2.entities.0.name"),
+        ({"entities": [{"id": "r1", "name": "1r"}]}, "ros2.entities.0.name"),
+        ({"entities": [{"id": "nobody"}]}, "ros2.entities[0].id"),
+        ({"entities": [{"id": "r1"}, {"id": "box", "name": "r1"}]}, "entities[1].name"),
+        ({"wire": "zenoh_bridge_ros2dds", "domain_id": 1, "entities": [{"id": "r1"}]}, "domain_id"),
+        ({"distro": "noetic", "entities": [{"id": "r1"}]}, "ros2.distro"),
+        ({"entities": [{"id": "box", "odometry": True}]}, "ros2.entities[0].odometry"),
+    ],
+)
+def test_ros2_block_errors_name_the_field(block: dict[str, Any], field: str) -> None:
+    with pytest.raises(DocumentError) as err:
+        validate_document(Site, _lab(block), "lab.yaml", "a site")
+    assert field in str(err.value) and "\n" not in str(err.value)
+
+
+def test_default_ros_names() -> None:
+    assert ros_name("agv-a") == "agv_a"
+    assert ros_name("7up") == "id_7up"
+    assert ros_name("a..b-") == "a_b"
+    site = validate_document(Site, _lab({"entities": [{"id": "r1"}]}), "lab.yaml", "a site")
+    assert site.ros2 is not None and site.ros2.entities[0].ros_name == "r1"
+
+
+def test_warehouse_ros2_example_is_the_warehouse_site_with_ros2() -> None:
+    examples = Path(__file__).parents[2] / "examples" / "sites"
+    with_ros2 = load_site(examples / "warehouse-ros2.yaml")
+    plain = load_site(examples / "warehouse.yaml")
+    assert with_ros2.model_copy(update={"ros2": None}) == plain
+    assert with_ros2.ros2 is not None and with_ros2.ros2.wire == "rmw_zenoh"
+    assert with_ros2.ros2.domain == 0
+    published = {e.id for e in with_ros2.ros2.entities}
+    assert published == {r.id for r in plain.robots} | {o.id for o in plain.objects}
+
+
+def test_bridge_samples_have_no_attachment() -> None:
+    doc = _lab({"wire": "zenoh_bridge_ros2dds", "namespace": "/fleet", "entities": [{"id": "box"}]})
+    site = validate_document(Site, doc, "lab.yaml", "a site")
+    side = ros2.SiteRos2.of(site, "0" * 32)
+    assert side is not None and side.tokens() == []
+    pose = wire.PoseMessage(
+        site="lab", entity_id="box", kind="object", frame="world", t=10.0, t_update=10.5,
+        x=1.0, y=2.0, theta=0.5, cov=[[0.1, 0, 0], [0, 0.1, 0], [0, 0, 0.2]],
+        estimator="map_match", variant="faithful", status="converged",
+    )  # fmt: skip
+    (sample,) = side.samples(pose)
+    assert sample.key == "fleet/box/pose" and sample.attachment is None
+    assert ros2.decode_pose("jazzy", sample.payload).x == 1.0
+
+
+# ---------------------------------------------------------------- a real service
+
+
+@pytest.fixture(scope="module")
+def ros_server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Server]:
+    """The lab site publishing r1 (with its tags, taking ROS odometry) and box to ROS 2."""
+    tmp = tmp_path_factory.mktemp("ros2")
+    site = tmp / "lab-ros2.yaml"
+    block = {"entities": [{"id": "r1", "odometry": True}, {"id": "box"}]}
+    site.write_text(yaml.safe_dump(_lab(block)))
+    srv = Server(db=tmp / "db.sqlite3", log=tmp / "server.log", sites=[site])
+    try:
+        srv.start()
+        yield srv
+    finally:
+        srv.stop()
+
+
+@pytest.fixture(scope="module")
+def peer(ros_server: Server) -> Iterator[zenoh.Session]:
+    conf = ros2_conf(ros_server)
+    session = zenoh.open(conf)
+    try:
+        wait_for(lambda: list(session.info.peers_zid()), timeout=10, what="the service's peer")
+        yield session
+    finally:
+        session.close()
+
+
+def ros2_conf(server: Server) -> zenoh.Config:
+    from rfidloc.zenoh_config import session_config
+
+    return session_config(listen=[f"tcp/127.0.0.1:{free_port()}"], connect=[server.zenoh_endpoint])
+
+
+def _key(topic: str, msgtype: str = ros2.POSE_COV) -> str:
+    return ros2.data_key(spec(), topic, msgtype)
+
+
+def test_published_poses_decode_with_rosbags(ros_server: Server, peer: zenoh.Session) -> None:
+    ros: dict[str, list[tuple[bytes, bytes]]] = {}
+    json_poses: dict[tuple[str, float], wire.PoseMessage] = {}
+    lock = threading.Lock()
+
+    def on_ros(sample: zenoh.Sample) -> None:
+        extra = sample.attachment
+        with lock:
+            ros.setdefault(str(sample.key_expr), []).append(
+                (sample.payload.to_bytes(), b"" if extra is None else extra.to_bytes())
+            )
+
+    def on_json(sample: zenoh.Sample) -> None:
+        pose = wire.decode_pose(sample.payload.to_bytes())
+        if pose.t is not None:
+            with lock:
+                json_poses[(pose.entity_id, pose.t)] = pose
+
+    subs = [peer.declare_subscriber("0/**", on_ros), peer.declare_subscriber(
+        "rfid/v1/lab/poses/**", on_json)]  # fmt: skip
+    robot_key = _key("/r1/pose")
+    tag_key = _key(f"/r1/tags/tag_{uhf_sweep(0)[0].reads[0].epc}/pose")
+    box_key = _key("/box/pose")
+    try:
+        for _ in range(4):
+            t = time.time()
+            peer.put(wire.reads_key("lab", "uhf0"), wire.encode(uhf_sweep(t)))
+            peer.put(wire.reads_key("lab", "hf0"), wire.encode(hf_round(t)))
+            peer.put(wire.reads_key("lab", "fix0"), wire.encode(box_round(t)))
+            time.sleep(0.1)
+        wait_for(lambda: {robot_key, tag_key, box_key} <= set(ros), timeout=15, what="ROS poses")
+        time.sleep(0.3)
+    finally:
+        for sub in subs:
+            sub.undeclare()
+    store = ros2.typestore("jazzy")
+    for key, entity, frame in ((robot_key, "r1", "map"), (box_key, "box", "map"),
+                               (tag_key, f"r1/tags/{uhf_sweep(0)[0].reads[0].epc}", "base_link")):  # fmt: skip
+        seqs, gids = [], set()
+        for payload, extra in ros[key]:
+            msg: Any = store.deserialize_cdr(payload, ros2.POSE_COV)
+            assert msg.header.frame_id == frame
+            t = ros2.stamp_seconds(msg.header.stamp)
+            match = [p for (e, pt), p in json_poses.items() if e == entity and abs(pt - t) < 1e-6]
+            assert match, f"{key}: no JSON pose stamped {t}"
+            pose = match[0]
+            assert msg.pose.pose.position.x == pytest.approx(pose.x)
+            assert msg.pose.pose.position.y == pytest.approx(pose.y)
+            q = msg.pose.pose.orientation
+            assert ros2.quaternion_yaw(q.x, q.y, q.z, q.w) == pytest.approx(
+                math.atan2(math.sin(pose.theta or 0.0), math.cos(pose.theta or 0.0))
+            )
+            np.testing.assert_allclose(ros2.covariance_3x3(msg.pose.covariance), pose.cov, rtol=1e-9)
+            seq, stamp_ns, gid = ros2.parse_attachment(extra)
+            assert abs(stamp_ns - t * 1e9) < 1e3
+            seqs.append(seq)
+            gids.add(gid)
+        assert seqs == list(range(1, len(seqs) + 1))  # one publisher, numbered from 1
+        assert len(gids) == 1
+    tokens = [str(r.ok.key_expr) for r in peer.liveliness().get("@ros2_lv/0/**", timeout=5)
+              if r.ok is not None]  # fmt: skip
+    publishers = [t for t in tokens if "/MP/" in t]
+    assert any("/%r1%pose/geometry_msgs::msg::dds_::PoseWithCovarianceStamped_/RIHS01_" in t
+               for t in publishers)  # fmt: skip
+    assert any(t.endswith("/NN/%/%/rfidloc") for t in tokens)
+    assert any("/MS/" in t and "%r1%odom/nav_msgs::msg::dds_::Odometry_" in t for t in tokens)
+
+
+def _odometry(t: float, x: float, y: float, yaw: float) -> bytes:
+    store = ros2.typestore("jazzy")
+    ty = store.types
+    qx, qy, qz, qw = ros2.yaw_quaternion(yaw)
+    sec = math.floor(t)
+    msg = ty[ros2.ODOMETRY](
+        header=ty["std_msgs/msg/Header"](
+            stamp=ty["builtin_interfaces/msg/Time"](sec=sec, nanosec=int((t - sec) * 1e9)),
+            frame_id="odom",
+        ),
+        child_frame_id="base_link",
+        pose=ty["geometry_msgs/msg/PoseWithCovariance"](
+            pose=ty["geometry_msgs/msg/Pose"](
+                position=ty["geometry_msgs/msg/Point"](x=x, y=y, z=0.0),
+                orientation=ty["geometry_msgs/msg/Quaternion"](x=qx, y=qy, z=qz, w=qw),
+            ),
+            covariance=np.zeros(36),
+        ),
+        twist=ty["geometry_msgs/msg/TwistWithCovariance"](
+            twist=ty["geometry_msgs/msg/Twist"](
+                linear=ty["geometry_msgs/msg/Vector3"](x=0.0, y=0.0, z=0.0),
+                angular=ty["geometry_msgs/msg/Vector3"](x=0.0, y=0.0, z=0.0),
+            ),
+            covariance=np.zeros(36),
+        ),
+    )
+    return bytes(store.serialize_cdr(msg, ros2.ODOMETRY, little_endian=True))
+
+
+def test_ros_initial_pose_and_odometry_move_the_robot(
+    ros_server: Server, peer: zenoh.Session
+) -> None:
+    with httpx.Client(base_url=ros_server.url, headers=READ, timeout=10) as http:
+
+        def robot() -> dict[str, Any] | None:
+            r = http.get("/api/v1/sites/lab/entities/r1/pose")
+            return r.json() if r.status_code == 200 else None
+
+        before = robot()
+        cov = [[0.0004, 0, 0], [0, 0.0004, 0], [0, 0, 0.0025]]
+        t0 = time.time()
+        peer.put(
+            _key("/r1/initialpose"),
+            ros2.pose_with_covariance("jazzy", "map", t0, 0.3, 0.4, 0.5, cov),
+        )
+        placed = wait_for(
+            lambda: (p := robot()) and (before is None or p["t_update"] > before["t_update"])
+            and abs(p["x"] - 0.3) < 0.05 and abs(p["y"] - 0.4) < 0.05 and p,
+            timeout=15, what="the initial pose",
+        )  # fmt: skip
+        odom_key = _key("/r1/odom", ros2.ODOMETRY)
+        t = time.time()
+        peer.put(odom_key, _odometry(t, 5.0, 7.0, 1.0))  # the reference: no motion yet
+        time.sleep(0.05)
+        # 0.2 m along the robot's heading at the reference (yaw 1.0 in the odom frame),
+        # i.e. 0.2 m forward: in the map the robot (heading 0.5) moves by 0.2 along 0.5
+        peer.put(odom_key, _odometry(t + 0.1, 5.0 + 0.2 * math.cos(1.0),
+                                     7.0 + 0.2 * math.sin(1.0), 1.0))  # fmt: skip
+        time.sleep(0.05)  # the MCL publishes at its next round: one that reads nothing
+        empty = wire.ReadRound(reader_id="hf0", seq=next(SEQ), t=t + 0.15, antenna=1, reads=[])
+        peer.put(wire.reads_key("lab", "hf0"), wire.encode(empty))
+        moved = wait_for(
+            lambda: (p := robot()) and p["t_update"] > placed["t_update"] and p,
+            timeout=15, what="a pose after the odometry",
+        )  # fmt: skip
+    step = (moved["x"] - placed["x"], moved["y"] - placed["y"])
+    assert math.hypot(*step) == pytest.approx(0.2, abs=0.06)
+    assert math.atan2(step[1], step[0]) == pytest.approx(placed["theta"], abs=0.3)
