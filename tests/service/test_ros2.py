@@ -143,10 +143,20 @@ def test_bridge_samples_have_no_attachment() -> None:
     side = ros2.SiteRos2.of(site, "0" * 32)
     assert side is not None and side.tokens() == []
     pose = wire.PoseMessage(
-        site="lab", entity_id="box", kind="object", frame="world", t=10.0, t_update=10.5,
-        x=1.0, y=2.0, theta=0.5, cov=[[0.1, 0, 0], [0, 0.1, 0], [0, 0, 0.2]],
-        estimator="map_match", variant="faithful", status="converged",
-    )  # fmt: skip
+        site="lab",
+        entity_id="box",
+        kind="object",
+        frame="world",
+        t=10.0,
+        t_update=10.5,
+        x=1.0,
+        y=2.0,
+        theta=0.5,
+        cov=[[0.1, 0, 0], [0, 0.1, 0], [0, 0, 0.2]],
+        estimator="map_match",
+        variant="faithful",
+        status="converged",
+    )
     (sample,) = side.samples(pose)
     assert sample.key == "fleet/box/pose" and sample.attachment is None
     assert ros2.decode_pose("jazzy", sample.payload).x == 1.0
@@ -209,8 +219,10 @@ def test_published_poses_decode_with_rosbags(ros_server: Server, peer: zenoh.Ses
             with lock:
                 json_poses[(pose.entity_id, pose.t)] = pose
 
-    subs = [peer.declare_subscriber("0/**", on_ros), peer.declare_subscriber(
-        "rfid/v1/lab/poses/**", on_json)]  # fmt: skip
+    subs = [
+        peer.declare_subscriber("0/**", on_ros),
+        peer.declare_subscriber("rfid/v1/lab/poses/**", on_json),
+    ]
     robot_key = _key("/r1/pose")
     tag_key = _key(f"/r1/tags/tag_{uhf_sweep(0)[0].reads[0].epc}/pose")
     box_key = _key("/box/pose")
@@ -227,8 +239,9 @@ def test_published_poses_decode_with_rosbags(ros_server: Server, peer: zenoh.Ses
         for sub in subs:
             sub.undeclare()
     store = ros2.typestore("jazzy")
-    for key, entity, frame in ((robot_key, "r1", "map"), (box_key, "box", "map"),
-                               (tag_key, f"r1/tags/{uhf_sweep(0)[0].reads[0].epc}", "base_link")):  # fmt: skip
+    epc = uhf_sweep(0)[0].reads[0].epc
+    expected = [(robot_key, "r1", "map"), (box_key, "box", "map")]
+    for key, entity, frame in [*expected, (tag_key, f"r1/tags/{epc}", "base_link")]:
         seqs, gids = [], set()
         for payload, extra in ros[key]:
             msg: Any = store.deserialize_cdr(payload, ros2.POSE_COV)
@@ -243,18 +256,24 @@ def test_published_poses_decode_with_rosbags(ros_server: Server, peer: zenoh.Ses
             assert ros2.quaternion_yaw(q.x, q.y, q.z, q.w) == pytest.approx(
                 math.atan2(math.sin(pose.theta or 0.0), math.cos(pose.theta or 0.0))
             )
-            np.testing.assert_allclose(ros2.covariance_3x3(msg.pose.covariance), pose.cov, rtol=1e-9)
+            cov = ros2.covariance_3x3(msg.pose.covariance)
+            np.testing.assert_allclose(cov, pose.cov, rtol=1e-9)
             seq, stamp_ns, gid = ros2.parse_attachment(extra)
             assert abs(stamp_ns - t * 1e9) < 1e3
             seqs.append(seq)
             gids.add(gid)
         assert seqs == list(range(1, len(seqs) + 1))  # one publisher, numbered from 1
         assert len(gids) == 1
-    tokens = [str(r.ok.key_expr) for r in peer.liveliness().get("@ros2_lv/0/**", timeout=5)
-              if r.ok is not None]  # fmt: skip
+    tokens = [
+        str(r.ok.key_expr)
+        for r in peer.liveliness().get("@ros2_lv/0/**", timeout=5)
+        if r.ok is not None
+    ]
     publishers = [t for t in tokens if "/MP/" in t]
-    assert any("/%r1%pose/geometry_msgs::msg::dds_::PoseWithCovarianceStamped_/RIHS01_" in t
-               for t in publishers)  # fmt: skip
+    assert any(
+        "/%r1%pose/geometry_msgs::msg::dds_::PoseWithCovarianceStamped_/RIHS01_" in t
+        for t in publishers
+    )
     assert any(t.endswith("/NN/%/%/rfidloc") for t in tokens)
     assert any("/MS/" in t and "%r1%odom/nav_msgs::msg::dds_::Odometry_" in t for t in tokens)
 
@@ -305,25 +324,33 @@ def test_ros_initial_pose_and_odometry_move_the_robot(
             ros2.pose_with_covariance("jazzy", "map", t0, 0.3, 0.4, 0.5, cov),
         )
         placed = wait_for(
-            lambda: (p := robot()) and (before is None or p["t_update"] > before["t_update"])
-            and abs(p["x"] - 0.3) < 0.05 and abs(p["y"] - 0.4) < 0.05 and p,
-            timeout=15, what="the initial pose",
-        )  # fmt: skip
+            lambda: (
+                (p := robot())
+                and (before is None or p["t_update"] > before["t_update"])
+                and abs(p["x"] - 0.3) < 0.05
+                and abs(p["y"] - 0.4) < 0.05
+                and p
+            ),
+            timeout=15,
+            what="the initial pose",
+        )
         odom_key = _key("/r1/odom", ros2.ODOMETRY)
         t = time.time()
         peer.put(odom_key, _odometry(t, 5.0, 7.0, 1.0))  # the reference: no motion yet
         time.sleep(0.05)
         # 0.2 m along the robot's heading at the reference (yaw 1.0 in the odom frame),
         # i.e. 0.2 m forward: in the map the robot (heading 0.5) moves by 0.2 along 0.5
-        peer.put(odom_key, _odometry(t + 0.1, 5.0 + 0.2 * math.cos(1.0),
-                                     7.0 + 0.2 * math.sin(1.0), 1.0))  # fmt: skip
+        peer.put(
+            odom_key, _odometry(t + 0.1, 5.0 + 0.2 * math.cos(1.0), 7.0 + 0.2 * math.sin(1.0), 1.0)
+        )
         time.sleep(0.05)  # the MCL publishes at its next round: one that reads nothing
         empty = wire.ReadRound(reader_id="hf0", seq=next(SEQ), t=t + 0.15, antenna=1, reads=[])
         peer.put(wire.reads_key("lab", "hf0"), wire.encode(empty))
         moved = wait_for(
             lambda: (p := robot()) and p["t_update"] > placed["t_update"] and p,
-            timeout=15, what="a pose after the odometry",
-        )  # fmt: skip
+            timeout=15,
+            what="a pose after the odometry",
+        )
     step = (moved["x"] - placed["x"], moved["y"] - placed["y"])
     assert math.hypot(*step) == pytest.approx(0.2, abs=0.06)
     assert math.atan2(step[1], step[0]) == pytest.approx(placed["theta"], abs=0.3)
