@@ -2629,6 +2629,118 @@ components:
       title: RobotSpec
       description: 'A robot: its estimators (HF floor-map MCL and/or UHF tag tracking)
         and motion noise.'
+    Ros2Entity:
+      properties:
+        id:
+          type: string
+          minLength: 1
+          title: Id
+          description: a robot, object or tag (EPC) of the site
+        name:
+          anyOf:
+          - type: string
+            maxLength: 128
+            pattern: ^[A-Za-z][A-Za-z0-9]*(_[A-Za-z0-9]+)*$
+          - type: 'null'
+          title: Name
+          description: 'its ROS name (topics /{name}/...); None: the id mapped'
+        frame:
+          type: string
+          maxLength: 256
+          pattern: ^[A-Za-z][A-Za-z0-9_]*(/[A-Za-z][A-Za-z0-9_]*)*$
+          title: Frame
+          description: 'robots: the frame its UHF tags'' poses are given in'
+          default: base_link
+        tags:
+          type: boolean
+          title: Tags
+          description: 'robots: publish the poses of their UHF tags'
+          default: true
+        odometry:
+          type: boolean
+          title: Odometry
+          description: 'robots: take nav_msgs/msg/Odometry on /{name}/odom as its
+            odometry (in place of the project''s odom messages: use one or the other)'
+          default: false
+        initial_pose:
+          type: boolean
+          title: Initial Pose
+          description: 'robots: take geometry_msgs/msg/PoseWithCovarianceStamped on
+            /{name}/initialpose as the initial-pose action'
+          default: true
+      additionalProperties: false
+      type: object
+      required:
+      - id
+      title: Ros2Entity
+      description: One entity published to ROS 2 (opt-in), under its ROS name.
+    Ros2Spec:
+      properties:
+        wire:
+          type: string
+          enum:
+          - rmw_zenoh
+          - zenoh_bridge_ros2dds
+          title: Wire
+          description: '''rmw_zenoh'': rmw_zenoh''s key expressions, attachment and
+            liveliness tokens; ''zenoh_bridge_ros2dds'': the bridge''s keys (the topic),
+            CDR only'
+          default: rmw_zenoh
+        domain_id:
+          anyOf:
+          - type: integer
+            maximum: 232.0
+            minimum: 0.0
+          - type: 'null'
+          title: Domain Id
+          description: 'rmw_zenoh: ROS_DOMAIN_ID (None: 0)'
+        distro:
+          anyOf:
+          - type: string
+            enum:
+            - humble
+            - iron
+            - jazzy
+            - kilted
+          - type: 'null'
+          title: Distro
+          description: 'rmw_zenoh: the ROS 2 distribution (humble: no type hash; None:
+            jazzy)'
+        namespace:
+          type: string
+          maxLength: 256
+          pattern: ^(/[A-Za-z][A-Za-z0-9_]*)*$
+          title: Namespace
+          description: 'rmw_zenoh: the ROS namespace of every topic (e.g. /warehouse);
+            zenoh_bridge_ros2dds: the bridge''s key prefix'
+          default: ''
+        node:
+          type: string
+          maxLength: 128
+          pattern: ^[A-Za-z][A-Za-z0-9]*(_[A-Za-z0-9]+)*$
+          title: Node
+          description: 'rmw_zenoh: the node''s name'
+          default: rfidloc
+        map_frame:
+          type: string
+          maxLength: 256
+          pattern: ^[A-Za-z][A-Za-z0-9_]*(/[A-Za-z][A-Za-z0-9_]*)*$
+          title: Map Frame
+          description: frame of robots' and objects' poses
+          default: map
+        entities:
+          items:
+            $ref: '#/components/schemas/Ros2Entity'
+          type: array
+          minItems: 1
+          title: Entities
+          description: the entities published
+      additionalProperties: false
+      type: object
+      required:
+      - entities
+      title: Ros2Spec
+      description: 'ROS 2 output and input over Zenoh: rmw_zenoh''s keys, or zenoh-bridge-ros2dds''s.'
     RoundDrop:
       properties:
         index:
@@ -2763,6 +2875,11 @@ components:
             for a site loaded to replay a log; ''wall'': wall time, whatever a message
             declares'
           default: wall
+        ros2:
+          anyOf:
+          - $ref: '#/components/schemas/Ros2Spec'
+          - type: 'null'
+          description: ROS 2 output (and input) over Zenoh (docs/ros2.md)
       additionalProperties: false
       type: object
       required:
