@@ -354,3 +354,52 @@ def test_ros_initial_pose_and_odometry_move_the_robot(
     step = (moved["x"] - placed["x"], moved["y"] - placed["y"])
     assert math.hypot(*step) == pytest.approx(0.2, abs=0.06)
     assert math.atan2(step[1], step[0]) == pytest.approx(placed["theta"], abs=0.3)
+
+
+def test_client_of_a_router_as_beside_rmw_zenohd(tmp_path: Path) -> None:
+    """docs/ros2.md's set-up: rfidloc a Zenoh client of the router (a Python router stands
+    in for rmw_zenohd), the ROS side another client: poses and tokens reach it."""
+    from rfidloc.zenoh_config import router_config, session_config
+
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    router = zenoh.open(router_config([endpoint]))
+    site = tmp_path / "lab-ros2.yaml"
+    site.write_text(yaml.safe_dump(_lab({"entities": [{"id": "box"}]})))
+    env = {
+        "RFIDLOC_ZENOH_MODE": "client",
+        "RFIDLOC_ZENOH_LISTEN": "[]",
+        "RFIDLOC_ZENOH_CONNECT": f'["{endpoint}"]',
+    }
+    srv = Server(db=tmp_path / "db.sqlite3", log=tmp_path / "server.log", sites=[site], env=env)
+    ros_side = None
+    sub = None
+    try:
+        srv.start()
+        ros_side = zenoh.open(session_config(mode="client", connect=[endpoint]))
+        got: list[bytes] = []
+        sub = ros_side.declare_subscriber(
+            _key("/box/pose"), lambda s: got.append(s.payload.to_bytes())
+        )
+
+        def tokens() -> list[str]:
+            assert ros_side is not None
+            replies = ros_side.liveliness().get("@ros2_lv/0/**", timeout=2)
+            return [str(r.ok.key_expr) for r in replies if r.ok is not None]
+
+        wait_for(lambda: any("/NN/" in t for t in tokens()), timeout=15, what="the node token")
+
+        def feed() -> bool:
+            assert ros_side is not None
+            ros_side.put(wire.reads_key("lab", "fix0"), wire.encode(box_round(time.time())))
+            return bool(got)
+
+        wait_for(feed, timeout=15, interval=0.2, what="a ROS pose through the router")
+        assert ros2.decode_pose("jazzy", got[0]).frame == "map"
+        assert any("%box%pose" in t and "/MP/" in t for t in tokens())
+    finally:
+        if sub is not None:
+            sub.undeclare()
+        if ros_side is not None:
+            ros_side.close()
+        srv.stop()
+        router.close()
