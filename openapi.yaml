@@ -2654,8 +2654,17 @@ components:
         tags:
           type: boolean
           title: Tags
-          description: 'robots: publish the poses of their UHF tags'
+          description: 'robots: publish the poses of their UHF tags, and their 2-sigma
+            ellipses as a visualization_msgs/msg/MarkerArray on /{name}/tag_markers'
           default: true
+        particles:
+          type: integer
+          maximum: 100000.0
+          minimum: 0.0
+          title: Particles
+          description: 'publish up to this many particles of its filter with each
+            pose, as a geometry_msgs/msg/PoseArray on /{name}/particle_cloud (0: none)'
+          default: 0
         odometry:
           type: boolean
           title: Odometry

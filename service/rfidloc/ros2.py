@@ -30,6 +30,8 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
+import numpy as np
+from rosbags.interfaces import Nodetype
 from rosbags.typesys import Stores, get_typestore
 from rosbags.typesys.store import Typestore
 
@@ -39,6 +41,10 @@ from rfidloc.sites import Ros2Distro, Ros2Spec, Site, ros_name
 POSE_COV = "geometry_msgs/msg/PoseWithCovarianceStamped"
 ODOMETRY = "nav_msgs/msg/Odometry"
 POSE_ARRAY = "geometry_msgs/msg/PoseArray"
+MARKER_ARRAY = "visualization_msgs/msg/MarkerArray"
+MARKER = "visualization_msgs/msg/Marker"
+MARKER_SIGMAS = 2.0
+"""A tag's marker is its covariance ellipse at this many standard deviations."""
 
 COV_INDEX = (0, 1, 5, 6, 7, 11, 30, 31, 35)
 """Where the 3x3 (x, y, theta) covariance goes in ROS's 6x6 row-major pose covariance
@@ -182,26 +188,137 @@ def pose_with_covariance(
     cov: Sequence[Sequence[float]],
 ) -> bytes:
     """A serialised ``geometry_msgs/msg/PoseWithCovarianceStamped``."""
-    ts = typestore(distro)
-    types = ts.types
-    qx, qy, qz, qw = yaw_quaternion(theta)
-    msg = types[POSE_COV](
-        header=types["std_msgs/msg/Header"](stamp=_stamp(ts, t), frame_id=frame),
-        pose=types["geometry_msgs/msg/PoseWithCovariance"](
-            pose=types["geometry_msgs/msg/Pose"](
-                position=types["geometry_msgs/msg/Point"](x=float(x), y=float(y), z=0.0),
-                orientation=types["geometry_msgs/msg/Quaternion"](x=qx, y=qy, z=qz, w=qw),
-            ),
+    msg = new_message(
+        distro,
+        POSE_COV,
+        header=_header(distro, frame, t),
+        pose=new_message(
+            distro,
+            "geometry_msgs/msg/PoseWithCovariance",
+            pose=_pose(distro, x, y, theta),
             covariance=_f64(covariance_6x6(cov)),
         ),
     )
-    return bytes(ts.serialize_cdr(msg, POSE_COV, little_endian=True))
+    return _serialise(distro, msg, POSE_COV)
 
 
 def _f64(values: list[float]) -> Any:
-    import numpy as np
-
     return np.asarray(values, dtype=np.float64)
+
+
+_NUMPY = {
+    "bool": np.bool_, "byte": np.uint8, "char": np.uint8, "octet": np.uint8,
+    "int8": np.int8, "uint8": np.uint8, "int16": np.int16, "uint16": np.uint16,
+    "int32": np.int32, "uint32": np.uint32, "int64": np.int64, "uint64": np.uint64,
+    "float32": np.float32, "float64": np.float64,
+}  # fmt: skip
+
+
+def new_message(distro: Ros2Distro, msgtype: str, **given: Any) -> Any:
+    """A message of ``msgtype`` with ``given`` fields and every other field at its zero
+    (empty string, False, 0, empty sequence, nested messages likewise), from the fields
+    rosbags' typestore declares for ``distro`` (so fields a distribution adds are filled)."""
+    ts = typestore(distro)
+    _, fields = ts.fielddefs[msgtype]
+    values: dict[str, Any] = {}
+    for name, (node, field_desc) in fields:
+        desc: Any = field_desc  # rosbags' union of descriptor shapes, told apart by node
+        if name in given:
+            values[name] = given[name]
+        elif node == Nodetype.NAME:
+            values[name] = new_message(distro, desc)
+        elif node == Nodetype.BASE:
+            base = desc[0]
+            values[name] = "" if base in ("string", "wstring") else _NUMPY[base](0).item()
+        else:  # an ARRAY (fixed length) or a SEQUENCE
+            (inner, inner_desc), length = desc
+            if inner == Nodetype.BASE and inner_desc[0] not in ("string", "wstring"):
+                n = length if node == Nodetype.ARRAY else 0
+                values[name] = np.zeros(n, dtype=_NUMPY[inner_desc[0]])
+            elif node == Nodetype.ARRAY:
+                blank = "" if inner == Nodetype.BASE else None
+                values[name] = [
+                    blank if inner == Nodetype.BASE else new_message(distro, inner_desc)
+                    for _ in range(length)
+                ]
+            else:
+                values[name] = []
+    return ts.types[msgtype](**values)
+
+
+def _header(distro: Ros2Distro, frame: str, t: float) -> Any:
+    return new_message(
+        distro, "std_msgs/msg/Header", stamp=_stamp(typestore(distro), t), frame_id=frame
+    )
+
+
+def _pose(distro: Ros2Distro, x: float, y: float, theta: float) -> Any:
+    qx, qy, qz, qw = yaw_quaternion(theta)
+    return new_message(
+        distro,
+        "geometry_msgs/msg/Pose",
+        position=new_message(distro, "geometry_msgs/msg/Point", x=float(x), y=float(y), z=0.0),
+        orientation=new_message(distro, "geometry_msgs/msg/Quaternion", x=qx, y=qy, z=qz, w=qw),
+    )
+
+
+def _serialise(distro: Ros2Distro, msg: Any, msgtype: str) -> bytes:
+    return bytes(typestore(distro).serialize_cdr(msg, msgtype, little_endian=True))
+
+
+def pose_array(distro: Ros2Distro, frame: str, t: float, xy: Any, theta: Any | None) -> bytes:
+    """A serialised ``geometry_msgs/msg/PoseArray`` of particles (yaw 0 where the filter
+    has no heading)."""
+    yaws = np.zeros(len(xy)) if theta is None else theta
+    poses = [_pose(distro, p[0], p[1], float(a)) for p, a in zip(xy, yaws, strict=True)]
+    msg = new_message(distro, POSE_ARRAY, header=_header(distro, frame, t), poses=poses)
+    return _serialise(distro, msg, POSE_ARRAY)
+
+
+def ellipse(cov: Sequence[Sequence[float]]) -> tuple[float, float, float]:
+    """Semi-axes (major, minor) and the major axis's direction of the x, y covariance's
+    :data:`MARKER_SIGMAS`-sigma ellipse."""
+    values, vectors = np.linalg.eigh(np.asarray(cov, dtype=float)[:2, :2])
+    values = np.clip(values, 0.0, None)
+    major = vectors[:, 1]
+    return (
+        MARKER_SIGMAS * math.sqrt(values[1]),
+        MARKER_SIGMAS * math.sqrt(values[0]),
+        math.atan2(major[1], major[0]),
+    )
+
+
+def marker_array(
+    distro: Ros2Distro, frame: str, tags: Sequence[tuple[int, str, wire.PoseMessage]]
+) -> bytes:
+    """A serialised ``visualization_msgs/msg/MarkerArray``: per tag (marker id, EPC, pose)
+    a flat cylinder, its covariance ellipse (namespace ``rfidloc_tags``)."""
+    markers = []
+    for marker_id, _, pose in tags:
+        t = pose.t if pose.t is not None else pose.t_update
+        a, b, angle = ellipse(pose.cov)
+        markers.append(
+            new_message(
+                distro,
+                MARKER,
+                header=_header(distro, frame, t),
+                ns="rfidloc_tags",
+                id=marker_id,
+                type=3,  # CYLINDER
+                action=0,  # ADD
+                pose=_pose(distro, pose.x, pose.y, angle),
+                scale=new_message(
+                    distro,
+                    "geometry_msgs/msg/Vector3",
+                    x=max(2 * a, 0.01),
+                    y=max(2 * b, 0.01),
+                    z=0.02,
+                ),
+                color=new_message(distro, "std_msgs/msg/ColorRGBA", r=1.0, g=0.6, b=0.0, a=0.5),
+            )
+        )
+    msg = new_message(distro, MARKER_ARRAY, markers=markers)
+    return _serialise(distro, msg, MARKER_ARRAY)
 
 
 @dataclass(frozen=True)
@@ -282,6 +399,7 @@ class SiteRos2:
     spec: Ros2Spec
     session_id: str
     _publishers: dict[str, _Publisher] = field(default_factory=dict)
+    _marker_ids: dict[str, int] = field(default_factory=dict)
     _lock: threading.Lock = field(default_factory=threading.Lock)
 
     @classmethod
@@ -335,28 +453,67 @@ class SiteRos2:
         self._publishers[topic] = pub
         return pub, True
 
-    def samples(self, pose: wire.PoseMessage) -> list[Sample]:
-        """What to put for one pose: nothing if its entity is not published."""
-        target = self._target(pose)
-        if target is None:
-            return []
-        topic, frame = target
-        t = pose.t if pose.t is not None else pose.t_update
-        payload = pose_with_covariance(
-            self.spec.ros_distro, frame, t, pose.x, pose.y, pose.theta or 0.0, pose.cov
-        )
+    def samples(
+        self,
+        poses: Sequence[wire.PoseMessage],
+        clouds: dict[str, tuple[Any, Any | None]] | None = None,
+    ) -> list[Sample]:
+        """What to put for a batch of poses (one CDR encode each; nothing for an entity
+        not published), a MarkerArray per robot whose tags are among them, and the
+        particle clouds ``clouds`` holds (entity -> (xy, theta or None))."""
+        distro = self.spec.ros_distro
+        out: list[Sample] = []
+        tags: dict[str, list[tuple[int, str, wire.PoseMessage]]] = {}
+        for pose in poses:
+            target = self._target(pose)
+            if target is None:
+                continue
+            topic, frame = target
+            t = pose.t if pose.t is not None else pose.t_update
+            payload = pose_with_covariance(
+                distro, frame, t, pose.x, pose.y, pose.theta or 0.0, pose.cov
+            )
+            out.append(self._sample(topic, POSE_COV, payload, t))
+            if pose.kind == "tag" and "/tags/" in pose.entity_id:
+                robot_id, epc = pose.entity_id.split("/tags/", 1)
+                with self._lock:
+                    marker_id = self._marker_ids.setdefault(pose.entity_id, len(self._marker_ids))
+                tags.setdefault(robot_id, []).append((marker_id, epc, pose))
+        for robot_id, robot_tags in tags.items():
+            ent = self.spec.entity(robot_id)
+            assert ent is not None  # its tags had a target
+            payload = marker_array(distro, ent.frame, robot_tags)
+            t = max(p.t if p.t is not None else p.t_update for _, _, p in robot_tags)
+            out.append(self._sample(self.topic(ent.ros_name, "tag_markers"), MARKER_ARRAY,
+                                    payload, t))  # fmt: skip
+        by_id = {p.entity_id: p for p in poses}
+        for entity_id, (xy, theta) in (clouds or {}).items():
+            ent, held = self.spec.entity(entity_id), by_id.get(entity_id)
+            if ent is None or held is None:
+                continue
+            t = held.t if held.t is not None else held.t_update
+            payload = pose_array(distro, self.spec.map_frame, t, xy, theta)
+            out.append(self._sample(self.topic(ent.ros_name, "particle_cloud"), POSE_ARRAY,
+                                    payload, t))  # fmt: skip
+        return out
+
+    def cloud_sizes(self) -> dict[str, int]:
+        """Entity -> how many particles to publish with its poses (those that asked)."""
+        return {e.id: e.particles for e in self.spec.entities if e.particles}
+
+    def _sample(self, topic: str, msgtype: str, payload: bytes, t: float) -> Sample:
         with self._lock:
-            pub, new = self._publisher(topic, POSE_COV)
+            pub, new = self._publisher(topic, msgtype)
             pub.seq += 1
             seq = pub.seq
         if not self.rmw_zenoh:
-            return [Sample(pub.key, payload, None, None)]
+            return Sample(pub.key, payload, None, None)
         token = (
-            endpoint_token(self.spec, self.session_id, pub.entity_id, "MP", topic, POSE_COV)
+            endpoint_token(self.spec, self.session_id, pub.entity_id, "MP", topic, msgtype)
             if new
             else None
         )
-        return [Sample(pub.key, payload, attachment(seq, int(t * 1e9), pub.gid), token)]
+        return Sample(pub.key, payload, attachment(seq, int(t * 1e9), pub.gid), token)
 
     def _target(self, pose: wire.PoseMessage) -> tuple[str, str] | None:
         """(topic, frame) of a pose, or None when its entity is not published."""

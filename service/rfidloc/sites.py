@@ -662,7 +662,18 @@ class Ros2Entity(_Strict):
     frame: RosFrame = Field(
         default="base_link", description="robots: the frame its UHF tags' poses are given in"
     )
-    tags: bool = Field(default=True, description="robots: publish the poses of their UHF tags")
+    tags: bool = Field(
+        default=True,
+        description="robots: publish the poses of their UHF tags, and their 2-sigma ellipses "
+        "as a visualization_msgs/msg/MarkerArray on /{name}/tag_markers",
+    )
+    particles: int = Field(
+        default=0,
+        ge=0,
+        le=100_000,
+        description="publish up to this many particles of its filter with each pose, as a "
+        "geometry_msgs/msg/PoseArray on /{name}/particle_cloud (0: none)",
+    )
     odometry: bool = Field(
         default=False,
         description="robots: take nav_msgs/msg/Odometry on /{name}/odom as its odometry (in "

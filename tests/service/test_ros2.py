@@ -157,7 +157,7 @@ def test_bridge_samples_have_no_attachment() -> None:
         variant="faithful",
         status="converged",
     )
-    (sample,) = side.samples(pose)
+    (sample,) = side.samples([pose])
     assert sample.key == "fleet/box/pose" and sample.attachment is None
     assert ros2.decode_pose("jazzy", sample.payload).x == 1.0
 
@@ -170,7 +170,7 @@ def ros_server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Server]:
     """The lab site publishing r1 (with its tags, taking ROS odometry) and box to ROS 2."""
     tmp = tmp_path_factory.mktemp("ros2")
     site = tmp / "lab-ros2.yaml"
-    block = {"entities": [{"id": "r1", "odometry": True}, {"id": "box"}]}
+    block = {"entities": [{"id": "r1", "odometry": True, "particles": 50}, {"id": "box"}]}
     site.write_text(yaml.safe_dump(_lab(block)))
     srv = Server(db=tmp / "db.sqlite3", log=tmp / "server.log", sites=[site])
     try:
@@ -226,6 +226,9 @@ def test_published_poses_decode_with_rosbags(ros_server: Server, peer: zenoh.Ses
     robot_key = _key("/r1/pose")
     tag_key = _key(f"/r1/tags/tag_{uhf_sweep(0)[0].reads[0].epc}/pose")
     box_key = _key("/box/pose")
+    markers_key = _key("/r1/tag_markers", ros2.MARKER_ARRAY)
+    cloud_key = _key("/r1/particle_cloud", ros2.POSE_ARRAY)
+    wanted = {robot_key, tag_key, box_key, markers_key, cloud_key}
     try:
         for _ in range(4):
             t = time.time()
@@ -233,7 +236,7 @@ def test_published_poses_decode_with_rosbags(ros_server: Server, peer: zenoh.Ses
             peer.put(wire.reads_key("lab", "hf0"), wire.encode(hf_round(t)))
             peer.put(wire.reads_key("lab", "fix0"), wire.encode(box_round(t)))
             time.sleep(0.1)
-        wait_for(lambda: {robot_key, tag_key, box_key} <= set(ros), timeout=15, what="ROS poses")
+        wait_for(lambda: wanted <= set(ros), timeout=15, what="ROS poses")
         time.sleep(0.3)
     finally:
         for sub in subs:

@@ -822,12 +822,29 @@ class Engine:
                 self.metrics.child(self.metrics.estimate_seconds, feeder.kind).observe(
                     time.perf_counter() - start
                 )
+            clouds = self._clouds(slot, outputs)
         now = time.time()
         for entity, update in feeder.take_update_counts():
             slot.last_update[entity] = now
             self.metrics.child(self.metrics.updates, feeder.kind, update).inc()
         if slot.active and outputs:
-            self.publication.emit(slot.site, outputs, now, channel=last)
+            self.publication.emit(slot.site, outputs, now, channel=last, clouds=clouds)
+
+    def _clouds(self, slot: Slot, outputs: list[Output]) -> dict[str, tuple[Any, Any]]:
+        """The particles of the outputs' entities whose ROS 2 side asked for them (under
+        the slot's run lock)."""
+        side = self.publication.ros2(slot.site)
+        sizes = side.cloud_sizes() if side is not None and outputs else {}
+        clouds: dict[str, tuple[Any, Any]] = {}
+        for out in outputs:
+            n = sizes.get(out.entity_id)
+            if n:
+                try:
+                    xy, theta, _ = slot.feeder.particles(out.entity_id, n)
+                except (ActionNotSupported, KeyError):
+                    continue
+                clouds[out.entity_id] = (xy, theta)
+        return clouds
 
     def run_action(
         self,

@@ -128,14 +128,22 @@ class Publication:
 
     # ------------------------------------------------------------ out
 
-    def emit(self, site: str, outputs: list[Output], now: float, *, channel: str) -> None:
+    def emit(
+        self,
+        site: str,
+        outputs: list[Output],
+        now: float,
+        *,
+        channel: str,
+        clouds: dict[str, tuple[Any, Any]] | None = None,
+    ) -> None:
         """Publish estimates computed here (``t_update = now``) after updates of
-        ``channel`` (a non-finite estimate is counted as dropped under it)."""
+        ``channel`` (a non-finite estimate is counted as dropped under it); ``clouds``:
+        the particles the site's ROS 2 side asked for (entity -> (xy, theta or None))."""
         latest = self._latest.get(site)
         if latest is None:  # deleted meanwhile
             return
-        docs, payloads = [], []
-        ros2, publish_ros2 = self._ros2.get(site), self._publish_ros2
+        docs, payloads, poses = [], [], []
         for out in outputs:
             pose = out.pose_message(site, now)
             try:
@@ -149,11 +157,13 @@ class Publication:
             latest[pose.entity_id] = doc
             if self._publish is not None:
                 self._publish(pose_key(site, pose.entity_id), payload)
-            if ros2 is not None and publish_ros2 is not None:
-                for sample in ros2.samples(pose):
-                    publish_ros2(sample)
             docs.append(doc)
+            poses.append(pose)
             payloads.append(payload)
+        ros2, publish_ros2 = self._ros2.get(site), self._publish_ros2
+        if ros2 is not None and publish_ros2 is not None:
+            for sample in ros2.samples(poses, clouds):
+                publish_ros2(sample)
         self.metrics.child(self.metrics.poses_out, site).inc(len(docs))
         with self._history_lock:
             self._history.extend(zip(docs, payloads, strict=True))
