@@ -119,10 +119,12 @@ def parse_attachment(raw: bytes) -> tuple[int, int, bytes]:
     return seq, stamp, gid
 
 
-def node_token(spec: Ros2Spec, session_id: str) -> str:
-    """The liveliness token of the site's node."""
+def node_token(spec: Ros2Spec, session_id: str, node_id: int = 0) -> str:
+    """The liveliness token of the site's node (``node_id``: its number in the session)."""
     ns = mangle(spec.namespace)
-    return f"{LIVELINESS_PREFIX}/{spec.domain}/{session_id}/0/0/NN/%/{ns}/{spec.node}"
+    return (
+        f"{LIVELINESS_PREFIX}/{spec.domain}/{session_id}/{node_id}/{node_id}/NN/%/{ns}/{spec.node}"
+    )
 
 
 def endpoint_token(
@@ -133,11 +135,12 @@ def endpoint_token(
     topic: str,
     msgtype: str,
     qos: str = QOS,
+    node_id: int = 0,
 ) -> str:
     """The liveliness token of a publisher (``MP``) or subscription (``MS``) of the node."""
     ns = mangle(spec.namespace)
     return (
-        f"{LIVELINESS_PREFIX}/{spec.domain}/{session_id}/0/{entity_id}/{kind}/%/{ns}/"
+        f"{LIVELINESS_PREFIX}/{spec.domain}/{session_id}/{node_id}/{entity_id}/{kind}/%/{ns}/"
         f"{spec.node}/{mangle(topic)}/{dds_type(msgtype)}/"
         f"{type_hash(msgtype, spec.ros_distro)}/{qos}"
     )
@@ -398,14 +401,16 @@ class SiteRos2:
     site: Site
     spec: Ros2Spec
     session_id: str
+    node_id: int = 0
     _publishers: dict[str, _Publisher] = field(default_factory=dict)
     _marker_ids: dict[str, int] = field(default_factory=dict)
     _lock: threading.Lock = field(default_factory=threading.Lock)
 
     @classmethod
-    def of(cls, site: Site, session_id: str) -> SiteRos2 | None:
-        """The site's ROS 2 side, or None when it has no ``ros2:`` block."""
-        return None if site.ros2 is None else cls(site, site.ros2, session_id)
+    def of(cls, site: Site, session_id: str, node_id: int = 0) -> SiteRos2 | None:
+        """The site's ROS 2 side (its node ``node_id`` of the session), or None when it has
+        no ``ros2:`` block."""
+        return None if site.ros2 is None else cls(site, site.ros2, session_id, node_id)
 
     @property
     def rmw_zenoh(self) -> bool:
@@ -435,10 +440,13 @@ class SiteRos2:
         if not self.rmw_zenoh:
             return []
         subs = [
-            endpoint_token(self.spec, self.session_id, 1 + i, "MS", inp.topic, inp.msgtype)
+            endpoint_token(
+                self.spec, self.session_id, 1 + i, "MS", inp.topic, inp.msgtype,
+                node_id=self.node_id,
+            )
             for i, inp in enumerate(self.inputs().values())
-        ]
-        return [node_token(self.spec, self.session_id), *subs]
+        ]  # fmt: skip
+        return [node_token(self.spec, self.session_id, self.node_id), *subs]
 
     def _publisher(self, topic: str, msgtype: str) -> tuple[_Publisher, bool]:
         pub = self._publishers.get(topic)
@@ -509,7 +517,15 @@ class SiteRos2:
         if not self.rmw_zenoh:
             return Sample(pub.key, payload, None, None)
         token = (
-            endpoint_token(self.spec, self.session_id, pub.entity_id, "MP", topic, msgtype)
+            endpoint_token(
+                self.spec,
+                self.session_id,
+                pub.entity_id,
+                "MP",
+                topic,
+                msgtype,
+                node_id=self.node_id,
+            )
             if new
             else None
         )

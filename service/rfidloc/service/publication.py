@@ -80,6 +80,7 @@ class Publication:
         self._publish_ros2: Callable[[Sample], bool] | None = None
         self._ros2_session = ""
         self._ros2: dict[str, SiteRos2] = {}
+        self._ros2_nodes: dict[str, int] = {}  # site -> its node's number in the session
         metrics.track_queue("history", lambda: float(len(self._history)))
 
     def set_publisher(self, publish: Callable[[str, bytes], bool]) -> None:
@@ -92,7 +93,8 @@ class Publication:
 
     def put_site_ros2(self, site: Site) -> SiteRos2 | None:
         """A (re)loaded site's ROS 2 side (None: no ``ros2:`` block, or no bus)."""
-        ros2 = SiteRos2.of(site, self._ros2_session) if self._publish_ros2 else None
+        node = self._ros2_nodes.setdefault(site.name, len(self._ros2_nodes))
+        ros2 = SiteRos2.of(site, self._ros2_session, node) if self._publish_ros2 else None
         if ros2 is None:
             self._ros2.pop(site.name, None)
         else:
