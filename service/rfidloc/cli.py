@@ -685,6 +685,30 @@ def cmd_record(args: argparse.Namespace) -> int:
 
     stop = threading.Event()  # a stop signal ends the recording, which is then complete
     summary: dict[str, object] = {}
+    bag: dict[str, object] = {}
+    bag_errors: list[BaseException] = []
+    bag_thread = None
+    if args.ros2_bag:
+        from rfidloc.ros2bag import record_bag
+
+        def run_bag() -> None:
+            try:
+                bag.update(
+                    record_bag(
+                        args.ros2_bag,
+                        domain_id=args.ros2_domain,
+                        connect=args.connect or (),
+                        zenoh_config=args.zenoh_config,
+                        duration_s=args.duration,
+                        stop=stop,
+                    )
+                )
+            except BaseException as exc:  # reported below, once the recording ends
+                bag_errors.append(exc)
+                stop.set()
+
+        bag_thread = threading.Thread(target=run_bag, name="rfidloc-ros2-bag")
+        bag_thread.start()
     try:
         with StopSignals(on_signal=lambda _sig: stop.set()) as signals, signals.held():
             summary = record(
@@ -700,7 +724,14 @@ def cmd_record(args: argparse.Namespace) -> int:
     except (ValueError, OSError) as exc:
         print(f"rfidloc record: {exc}", file=sys.stderr)
         return 2
-    print(json.dumps(summary))
+    finally:
+        if bag_thread is not None:
+            stop.set()
+            bag_thread.join()
+    if bag_errors:
+        print(f"rfidloc record: --ros2-bag: {bag_errors[0]}", file=sys.stderr)
+        return 2
+    print(json.dumps(summary | ({"ros2_bag": bag} if bag else {})))
     return 0
 
 
@@ -717,6 +748,15 @@ def add_log_verbs(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> N
     rec.add_argument("site", help="site name")
     rec.add_argument("out", help="JSON-lines file to write")
     rec.add_argument("--duration", type=float, help="stop after S seconds (default: Ctrl-C)")
+    rec.add_argument(
+        "--ros2-bag",
+        metavar="DIR",
+        help="also write what rmw_zenoh's keys of --ros2-domain carry to a new ROS 2 bag "
+        "(MCAP) in DIR (docs/ros2.md)",
+    )
+    rec.add_argument(
+        "--ros2-domain", type=int, default=0, metavar="N", help="ROS domain id (default 0)"
+    )
     rec.set_defaults(func=cmd_record)
 
     rp = sub.add_parser("replay", parents=[zen], help="feed recorded logs to the estimators")

@@ -573,3 +573,18 @@ class OdomTrack:
         )
         self._seq += 1
         return msg
+
+
+def parse_data_key(key: str) -> tuple[int, str, str, str] | None:
+    """(domain id, topic, message type, type-hash chunk) of an rmw_zenoh data key, or None
+    for a key that is not one (``0/a/b/geometry_msgs::msg::dds_::Pose_/RIHS01_..`` ->
+    ``(0, "/a/b", "geometry_msgs/msg/Pose", "RIHS01_..")``)."""
+    parts = key.split("/")
+    if len(parts) < 4 or not parts[0].isdigit():
+        return None
+    dds, hash_chunk = parts[-2], parts[-1]
+    names = dds.split("::")
+    if len(names) != 4 or names[2] != "dds_" or not names[3].endswith("_"):
+        return None
+    msgtype = f"{names[0]}/{names[1]}/{names[3][:-1]}"
+    return int(parts[0]), "/" + "/".join(parts[1:-2]), msgtype, hash_chunk
