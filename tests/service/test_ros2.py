@@ -406,3 +406,36 @@ def test_client_of_a_router_as_beside_rmw_zenohd(tmp_path: Path) -> None:
             ros_side.close()
         srv.stop()
         router.close()
+
+
+def test_record_writes_a_ros2_bag(ros_server: Server, peer: zenoh.Session, tmp_path: Path) -> None:
+    """`rfidloc record --ros2-bag` (a real process) writes an MCAP bag rosbags reads back."""
+    import subprocess
+    import sys
+
+    from rosbags.rosbag2 import Reader
+
+    bag = tmp_path / "bag"
+    cmd = [sys.executable, "-m", "rfidloc.cli", "record", "lab", str(tmp_path / "lab.jsonl"),
+           "--ros2-bag", str(bag), "--duration", "6", "--connect", ros_server.zenoh_endpoint]  # fmt: skip
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        while proc.poll() is None:  # rounds until it stops (it starts in its own time)
+            peer.put(wire.reads_key("lab", "fix0"), wire.encode(box_round(time.time())))
+            time.sleep(0.2)
+        out, err = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 0, err
+    with Reader(bag) as reader:
+        topics = {c.topic: c.msgtype for c in reader.connections}
+        assert topics.get("/box/pose") == ros2.POSE_COV, (out, err)
+        poses = [
+            ros2.typestore("jazzy").deserialize_cdr(raw, c.msgtype)
+            for c, _, raw in reader.messages()
+            if c.topic == "/box/pose"
+        ]
+    assert poses and all(p.header.frame_id == "map" for p in poses)  # type: ignore[attr-defined]
+    assert '"ros2_bag"' in out
