@@ -416,8 +416,20 @@ def test_record_writes_a_ros2_bag(ros_server: Server, peer: zenoh.Session, tmp_p
     from rosbags.rosbag2 import Reader
 
     bag = tmp_path / "bag"
-    cmd = [sys.executable, "-m", "rfidloc.cli", "record", "lab", str(tmp_path / "lab.jsonl"),
-           "--ros2-bag", str(bag), "--duration", "6", "--connect", ros_server.zenoh_endpoint]  # fmt: skip
+    cmd = [
+        sys.executable,
+        "-m",
+        "rfidloc.cli",
+        "record",
+        "lab",
+        str(tmp_path / "lab.jsonl"),
+        "--ros2-bag",
+        str(bag),
+        "--duration",
+        "6",
+        "--connect",
+        ros_server.zenoh_endpoint,
+    ]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         while proc.poll() is None:  # rounds until it stops (it starts in its own time)
