@@ -434,6 +434,11 @@ class SiteRos2:
                 out[key] = Input(ent.id, what, topic, msgtype)  # type: ignore[arg-type]
         return out
 
+    @property
+    def token_prefix(self) -> str:
+        """What every liveliness token of the site's node starts with (rmw_zenoh)."""
+        return f"{LIVELINESS_PREFIX}/{self.spec.domain}/{self.session_id}/{self.node_id}/"
+
     def tokens(self) -> list[str]:
         """The node's and its subscriptions' liveliness tokens (rmw_zenoh; else none);
         publishers' come with their first sample."""

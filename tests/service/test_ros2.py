@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 import yaml
 import zenoh
-from service_support import LAB, READ, SEQ, Server, box_round, hf_round, uhf_sweep
+from service_support import LAB, READ, SEQ, WRITE, Server, box_round, hf_round, uhf_sweep
 
 from rfidloc import ros2, wire
 from rfidloc.ports import free_port
@@ -399,6 +399,9 @@ def test_client_of_a_router_as_beside_rmw_zenohd(tmp_path: Path) -> None:
         wait_for(feed, timeout=15, interval=0.2, what="a ROS pose through the router")
         assert ros2.decode_pose("jazzy", got[0]).frame == "map"
         assert any("%box%pose" in t and "/MP/" in t for t in tokens())
+        with httpx.Client(base_url=srv.url, headers=WRITE, timeout=10) as http:
+            assert http.delete("/api/v1/sites/lab").status_code in (200, 204)
+        wait_for(lambda: not tokens(), timeout=10, what="the deleted site's tokens to go")
     finally:
         if sub is not None:
             sub.undeclare()

@@ -80,7 +80,7 @@ class Bus:
         self._subscribers: list[Any] = []
         self._queryable: Any = None
         self._tokens: dict[str, Any] = {}
-        self._ros2: dict[str, tuple[list[Any], list[str]]] = {}  # site -> subscribers, tokens
+        self._ros2: dict[str, tuple[list[Any], str]] = {}  # site -> subscribers, token prefix
         self._queries: queue.Queue[Any] = queue.Queue(maxsize=1024)
         self._query_thread: threading.Thread | None = None
         self._lock = threading.Lock()
@@ -312,21 +312,24 @@ class Bus:
 
     def ros2_site(self, site: str, ros2: SiteRos2 | None) -> None:
         """Declare a site's ROS 2 inputs (samples go to the sink as channel ``ros2``) and
-        its node's tokens, replacing those it had; None: undeclare them."""
-        subs, tokens = self._ros2.pop(site, ([], []))
+        its node's tokens, replacing those it had (its publishers' too: they come back with
+        their next sample); None: undeclare them."""
+        subs, prefix = self._ros2.pop(site, ([], ""))
         for sub in subs:
             _quietly(sub.undeclare)
-        for key in tokens:
-            self.undeclare_token(key)
+        if prefix:
+            with self._lock:
+                held = [k for k in self._tokens if k.startswith(prefix)]
+            for key in held:
+                self.undeclare_token(key)
         session = self._session
         if ros2 is None or session is None:
             return
         callback = self._make_callback("ros2")
         subs = [session.declare_subscriber(key, callback) for key in ros2.inputs()]
-        tokens = ros2.tokens()
-        for key in tokens:
+        for key in ros2.tokens():
             self.declare_token(key)
-        self._ros2[site] = (subs, tokens)
+        self._ros2[site] = (subs, ros2.token_prefix)
 
     def declare_token(self, key: str) -> None:
         """Declare a liveliness token (idempotent)."""

@@ -457,6 +457,7 @@ class Engine:
             } | {k: (site.name, inp) for k, inp in inputs.items()}
             for key in [k for k in self._ros2_odom if k[0] == site.name]:
                 del self._ros2_odom[key]
+            self._refresh_foreign_keys()
 
     def _wait_idle(self, slot: Slot, timeout: float = 10.0) -> None:
         """Wait until a slot's queue is empty and no worker runs it (if workers run)."""
@@ -484,6 +485,7 @@ class Engine:
             self._ros2_inputs = {k: v for k, v in self._ros2_inputs.items() if v[0] != name}
             for key in [k for k in self._ros2_odom if k[0] == name]:
                 del self._ros2_odom[key]
+            self._refresh_foreign_keys()
         self.store.delete_site(name)
         if self.on_site_change is not None:
             self.on_site_change(name, False)
@@ -493,7 +495,12 @@ class Engine:
         self._foreign_keys = frozenset().union(*(r.foreign_keys for r in self._sites.values()))
         self._ingest_keys = frozenset().union(*(r.ingest_keys for r in self._sites.values()))
         self._lanes = {k: v for r in self._sites.values() for k, v in r.lanes.items()}
-        self._limits.keep(frozenset().union(*(r.limited_keys for r in self._sites.values())))
+        # a robot's ROS inputs share its lane (its odometry keeps its place among its reads)
+        self._lanes |= {k: f"{s}/robot/{inp.robot_id}" for k, (s, inp) in self._ros2_inputs.items()}
+        self._limits.keep(
+            frozenset().union(*(r.limited_keys for r in self._sites.values()))
+            | frozenset(self._ros2_inputs)
+        )
 
     def accepts(self, key: str) -> bool:
         """Whether a payload on ``key`` is this instance's to ingest: False only for the
@@ -525,6 +532,9 @@ class Engine:
             if not self._limits.take(key, payloads=1, n_bytes=len(payload)):
                 self._drop(channel, wire.DropReason.RATE_LIMITED, f"{key} over its rate")
                 return
+        elif channel == "ros2" and not self._limits.take(key, payloads=1, n_bytes=len(payload)):
+            self._drop(channel, wire.DropReason.RATE_LIMITED, f"{key} over its rate")
+            return
         try:
             lane = self._lanes.get(key, key)
             self._ingress.put_nowait(lane, (channel, key, payload, time.monotonic()))
