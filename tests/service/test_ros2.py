@@ -454,3 +454,48 @@ def test_record_writes_a_ros2_bag(ros_server: Server, peer: zenoh.Session, tmp_p
         ]
     assert poses and all(p.header.frame_id == "map" for p in poses)  # type: ignore[attr-defined]
     assert '"ros2_bag"' in out
+
+
+def test_engine_takes_initial_poses_in_the_map_frame_only(tmp_path: Path) -> None:
+    """In process (no bus): an ``initialpose`` in another frame, or bytes that are no
+    message, are dropped and counted; one in ``map`` places the robot."""
+    from rfidloc.service.engine import Engine, EngineSettings
+    from rfidloc.service.metrics import Metrics
+    from rfidloc.service.storage import Store
+
+    store, metrics = Store(tmp_path / "db.sqlite3"), Metrics()
+    engine = Engine(EngineSettings(workers=1), store, metrics)  # type: ignore[call-arg]
+    samples: list[ros2.Sample] = []
+    engine.publication.set_ros2_publisher(lambda s: samples.append(s) or True, "ab" * 16)
+    site = validate_document(Site, _lab({"entities": [{"id": "r1"}]}), "lab.yaml", "a site")
+    key = _key("/r1/initialpose")
+    cov = [[0.0004, 0, 0], [0, 0.0004, 0], [0, 0, 0.0025]]
+
+    def dropped() -> float:
+        value = metrics.registry.get_sample_value(
+            "rfidloc_dropped_total", {"channel": "ros2", "reason": "invalid_field"}
+        )
+        return value or 0.0
+
+    try:
+        engine.start([site])
+        for frame in ("odom", None):
+            payload = (
+                ros2.pose_with_covariance("jazzy", frame, time.time(), 0.6, 0.2, 0.0, cov)
+                if frame
+                else b"\x00\x01\x00\x00garbage"
+            )
+            with pytest.raises(wire.WireError) as err:
+                engine.ingest("ros2", key, payload)
+            assert err.value.reason == wire.DropReason.INVALID_FIELD
+        engine.submit("ros2", key, b"\x00\x01\x00\x00garbage")
+        wait_for(lambda: dropped() >= 1, timeout=5, what="the garbage counted")
+        engine.ingest(
+            "ros2", key, ros2.pose_with_covariance("jazzy", "map", time.time(), 0.6, 0.2, 0.0, cov)
+        )
+        pose = engine.latest("lab")["r1"]
+        assert abs(pose["x"] - 0.6) < 0.05 and abs(pose["y"] - 0.2) < 0.05
+        assert any(s.key == _key("/r1/pose") and s.attachment for s in samples)
+    finally:
+        engine.stop()
+        store.close()

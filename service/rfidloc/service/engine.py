@@ -624,6 +624,11 @@ class Engine:
                 )
             msg = track.step(pose)
             return [] if msg is None else self.accept_odometry(runtime, [msg])
+        if pose.frame and pose.frame != runtime.site.ros2.map_frame:
+            raise wire.WireError(
+                wire.DropReason.INVALID_FIELD,
+                f"{key}: frame {pose.frame!r} is not the site's {runtime.site.ros2.map_frame!r}",
+            )
         std = [max(pose.cov[i][i], 0.0) ** 0.5 for i in range(3)]
         given = std if all(s > 0 for s in std) else None
         for slot in runtime.robot_slots.get(inp.robot_id, ()):
