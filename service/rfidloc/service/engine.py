@@ -34,9 +34,10 @@ from typing import Any, Literal, TypeVar
 
 from pydantic import BaseModel, ConfigDict, Field
 
-from rfidloc import wire
+from rfidloc import ros2, wire
 from rfidloc.estimation import (
     ESTIMATORS,
+    ActionNotSupported,
     Feeder,
     Output,
     Resources,
@@ -300,6 +301,8 @@ class Engine:
         self._ingest_keys: frozenset[str] = frozenset()
         self._lanes: dict[str, str] = {}
         self._limits = _KeyLimits(settings)
+        self._ros2_inputs: dict[str, tuple[str, ros2.Input]] = {}  # key -> site, input
+        self._ros2_odom: dict[tuple[str, str], ros2.OdomTrack] = {}
         self.on_site_change: Callable[[str, bool], None] | None = None
         self.storage_error: str | None = None
         metrics.track_queue("ingress", lambda: float(self._ingress.qsize()))
@@ -438,9 +441,23 @@ class Engine:
                 slot.scheduled = bool(slot.pending)
             if slot.scheduled:
                 self._ready.put(slot)
+        self._put_ros2(site)
         if self.on_site_change is not None:
             self.on_site_change(site.name, True)
         return old is None
+
+    def _put_ros2(self, site: Site) -> None:
+        """Publish the site's ``ros2:`` entities and take its ROS inputs (replacing those of
+        the site it replaces)."""
+        side = self.publication.put_site_ros2(site)
+        inputs = {} if side is None else side.inputs()
+        with self._sites_lock:
+            self._ros2_inputs = {
+                k: v for k, v in self._ros2_inputs.items() if v[0] != site.name
+            } | {k: (site.name, inp) for k, inp in inputs.items()}
+            for key in [k for k in self._ros2_odom if k[0] == site.name]:
+                del self._ros2_odom[key]
+            self._refresh_foreign_keys()
 
     def _wait_idle(self, slot: Slot, timeout: float = 10.0) -> None:
         """Wait until a slot's queue is empty and no worker runs it (if workers run)."""
@@ -464,6 +481,11 @@ class Engine:
             self._guard.forget(f"{name}/")
         self.publication.forget_site(name)
         self.publication.drop_site_history(name)
+        with self._sites_lock:
+            self._ros2_inputs = {k: v for k, v in self._ros2_inputs.items() if v[0] != name}
+            for key in [k for k in self._ros2_odom if k[0] == name]:
+                del self._ros2_odom[key]
+            self._refresh_foreign_keys()
         self.store.delete_site(name)
         if self.on_site_change is not None:
             self.on_site_change(name, False)
@@ -473,7 +495,12 @@ class Engine:
         self._foreign_keys = frozenset().union(*(r.foreign_keys for r in self._sites.values()))
         self._ingest_keys = frozenset().union(*(r.ingest_keys for r in self._sites.values()))
         self._lanes = {k: v for r in self._sites.values() for k, v in r.lanes.items()}
-        self._limits.keep(frozenset().union(*(r.limited_keys for r in self._sites.values())))
+        # a robot's ROS inputs share its lane (its odometry keeps its place among its reads)
+        self._lanes |= {k: f"{s}/robot/{inp.robot_id}" for k, (s, inp) in self._ros2_inputs.items()}
+        self._limits.keep(
+            frozenset().union(*(r.limited_keys for r in self._sites.values()))
+            | frozenset(self._ros2_inputs)
+        )
 
     def accepts(self, key: str) -> bool:
         """Whether a payload on ``key`` is this instance's to ingest: False only for the
@@ -505,6 +532,9 @@ class Engine:
             if not self._limits.take(key, payloads=1, n_bytes=len(payload)):
                 self._drop(channel, wire.DropReason.RATE_LIMITED, f"{key} over its rate")
                 return
+        elif channel == "ros2" and not self._limits.take(key, payloads=1, n_bytes=len(payload)):
+            self._drop(channel, wire.DropReason.RATE_LIMITED, f"{key} over its rate")
+            return
         try:
             lane = self._lanes.get(key, key)
             self._ingress.put_nowait(lane, (channel, key, payload, time.monotonic()))
@@ -544,6 +574,8 @@ class Engine:
         Returns the per-message drops (already counted), e.g. one out-of-order round in a
         batch whose other rounds were accepted.
         """
+        if channel == "ros2":
+            return self.ingest_ros2(key, payload)
         parsed = wire.parse_key(key)
         runtime = self.site(parsed.site)
         if channel == "reads":
@@ -569,6 +601,49 @@ class Engine:
             self.publication.mirror(runtime.site.name, key, payload, runtime.is_foreign)
             return []
         raise wire.WireError(wire.DropReason.BAD_KEY, f"channel {channel!r} is not ingested")
+
+    def ingest_ros2(self, key: str, payload: bytes) -> list[tuple[int, wire.WireError]]:
+        """A ROS 2 message on a site's input key: a robot's ``nav_msgs/msg/Odometry`` as its
+        odometry (checked as the project's), or a ``PoseWithCovarianceStamped`` on its
+        ``initialpose`` as the initial-pose action of each of its estimators that takes one."""
+        found = self._ros2_inputs.get(key)
+        runtime = self.site(found[0]) if found is not None else None
+        if found is None or runtime is None or runtime.site.ros2 is None:
+            raise wire.WireError(wire.DropReason.BAD_KEY, f"{key}: no site takes it")
+        if len(payload) > self.settings.max_payload_bytes:
+            raise wire.WireError(wire.DropReason.OVERSIZED, f"{key}: {len(payload)} bytes")
+        site, inp = found
+        try:
+            pose = ros2.decode_pose(runtime.site.ros2.ros_distro, payload, inp.msgtype)
+        except ValueError as exc:
+            raise wire.WireError(wire.DropReason.INVALID_FIELD, f"{key}: {exc}") from None
+        if inp.what == "odom":
+            with self._sites_lock:
+                track = self._ros2_odom.setdefault(
+                    (site, inp.robot_id), ros2.OdomTrack(inp.robot_id)
+                )
+            msg = track.step(pose)
+            return [] if msg is None else self.accept_odometry(runtime, [msg])
+        if pose.frame and pose.frame != runtime.site.ros2.map_frame:
+            raise wire.WireError(
+                wire.DropReason.INVALID_FIELD,
+                f"{key}: frame {pose.frame!r} is not the site's {runtime.site.ros2.map_frame!r}",
+            )
+        std = [max(pose.cov[i][i], 0.0) ** 0.5 for i in range(3)]
+        given = std if all(s > 0 for s in std) else None
+        for slot in runtime.robot_slots.get(inp.robot_id, ()):
+            try:
+                self.run_action(
+                    site,
+                    slot.feeder.kind,
+                    slot.feeder.entity_id,
+                    lambda f: f.initial_pose(pose.x, pose.y, pose.theta, given),
+                )
+            except ActionNotSupported:
+                continue  # e.g. the robot's tag filter: the pose is its MCL's
+            except ValueError as exc:  # e.g. off the floor map
+                self._drop("ros2", wire.DropReason.INVALID_FIELD, f"{key}: {exc}")
+        return []
 
     def reader_alive(self, parsed: wire.ParsedKey) -> None:
         """A reader's liveliness token appeared: the emulator or bridge (re)started, so its
@@ -762,12 +837,29 @@ class Engine:
                 self.metrics.child(self.metrics.estimate_seconds, feeder.kind).observe(
                     time.perf_counter() - start
                 )
+            clouds = self._clouds(slot, outputs)
         now = time.time()
         for entity, update in feeder.take_update_counts():
             slot.last_update[entity] = now
             self.metrics.child(self.metrics.updates, feeder.kind, update).inc()
         if slot.active and outputs:
-            self.publication.emit(slot.site, outputs, now, channel=last)
+            self.publication.emit(slot.site, outputs, now, channel=last, clouds=clouds)
+
+    def _clouds(self, slot: Slot, outputs: list[Output]) -> dict[str, tuple[Any, Any]]:
+        """The particles of the outputs' entities whose ROS 2 side asked for them (under
+        the slot's run lock)."""
+        side = self.publication.ros2(slot.site)
+        sizes = side.cloud_sizes() if side is not None and outputs else {}
+        clouds: dict[str, tuple[Any, Any]] = {}
+        for out in outputs:
+            n = sizes.get(out.entity_id)
+            if n:
+                try:
+                    xy, theta, _ = slot.feeder.particles(out.entity_id, n)
+                except (ActionNotSupported, KeyError):
+                    continue
+                clouds[out.entity_id] = (xy, theta)
+        return clouds
 
     def run_action(
         self,
