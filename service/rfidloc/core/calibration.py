@@ -59,7 +59,7 @@ from typing import Literal
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.optimize import lsq_linear, minimize
+from scipy.optimize import least_squares, lsq_linear, minimize
 from scipy.special import log_ndtr
 
 from rfidloc.core import rf
@@ -68,6 +68,7 @@ from rfidloc.core.pathloss import (
     PathLossModel,
     PiecewiseLoss,
     QuadraticLoss,
+    Reflector,
     RssiModel,
     TabulatedLoss,
 )
@@ -78,6 +79,9 @@ AntennaKey = tuple[str, int]
 """(reader id, antenna port)."""
 
 OffsetGroup = Literal["antenna", "tag", "channel"]
+ReflectorKind = Literal["floor", "wall"]
+"""A reflector the fit places: ``floor``, a horizontal plane below antenna and tags (its
+distance free); ``wall``, a vertical plane (its distance and normal azimuth free)."""
 FoldOrder = Literal["blocks", "interleaved"]
 """How positions (in log order) are dealt into folds: contiguous blocks, or one by one."""
 OFFSET_GROUPS: tuple[OffsetGroup, ...] = ("antenna", "tag", "channel")
@@ -266,10 +270,12 @@ class ModelForm:
     symmetric: bool = True
     groups: frozenset[OffsetGroup] = frozenset(OFFSET_GROUPS)
     ridge: float = 0.0
+    reflectors: tuple[ReflectorKind, ...] = ()
+    """Plane reflectors fitted per reader (multipath, :class:`pathloss.Reflector`)."""
 
     @property
     def label(self) -> str:
-        """A short name, e.g. ``tabulated-10deg,ridge=1``."""
+        """A short name, e.g. ``tabulated-10deg,ridge=1`` or ``quadratic+floor,ridge=1``."""
         if self.angle == "piecewise":
             shape = f"piecewise-{self.flat_half_width_deg:g}deg"
         elif self.angle == "tabulated":
@@ -277,6 +283,7 @@ class ModelForm:
             shape = f"tabulated-{self.step_deg:g}deg{side}"
         else:
             shape = "quadratic"
+        shape += "".join(f"+{r}" for r in self.reflectors)
         return f"{shape},ridge={self.ridge:g}"
 
     def without(self, group: OffsetGroup) -> ModelForm:
@@ -340,14 +347,26 @@ class ModelForm:
 def default_candidates(ridges: Sequence[float] = (0.0, 1.0, 10.0)) -> list[ModelForm]:
     """The forms compared by default: quadratic; piecewise with a flat 15, 30 or 45 deg;
     tabulated symmetric every 10 or 20 deg and asymmetric every 20 deg; each with every
-    ridge (in positions' worth of reads per offset level)."""
+    ridge (in positions' worth of reads per offset level); and the multipath forms
+    (:data:`MULTIPATH_FORMS`)."""
     shapes = [
         ModelForm("quadratic"),
         *(ModelForm("piecewise", flat_half_width_deg=w) for w in (15.0, 30.0, 45.0)),
         *(ModelForm("tabulated", step_deg=s) for s in (10.0, 20.0)),
         ModelForm("tabulated", step_deg=20.0, symmetric=False),
     ]
-    return [replace(f, ridge=r) for f in shapes for r in ridges]
+    linear = [replace(f, ridge=r) for f in shapes for r in ridges]
+    multipath = [
+        replace(f, ridge=1.0 if 1.0 in ridges else ridges[0], reflectors=refl)
+        for f in (shapes[0], shapes[4])
+        for refl in MULTIPATH_FORMS
+    ]
+    return linear + multipath
+
+
+MULTIPATH_FORMS: tuple[tuple[ReflectorKind, ...], ...] = (("floor",), ("wall",))
+"""The reflector sets tried by default, each on the quadratic and the 10 deg tabulated
+angle loss (ridge 1): one plane below, or one wall, per reader."""
 
 
 # ------------------------------------------------------------------ the fitted model
@@ -542,6 +561,16 @@ def _fit_cells(
         for rid in [owner] if owner else list(fitted):
             fitted[rid].append(f"{group}_offsets")
     x = np.column_stack(design.columns)
+    reflectors: dict[str, tuple[Reflector, ...]] = {}
+    carrier = {
+        rid: _carrier_mhz(cells.channel_mhz[use][reader == i]) for i, rid in enumerate(readers)
+    }
+    if form.reflectors:
+        geometry = (d, phi, cells.channel_mhz[use], reader)
+        reflectors = _fit_reflectors(x, w, y - fixed, design, geometry, readers, carrier, form)
+        fixed = fixed + _multipath(reflectors, carrier, geometry, readers)
+        for rid in reflectors:
+            fitted[rid].append("reflectors")
     beta = _solve(x, w, y - fixed, design, stabilise=True)
     sigma_fit: dict[str, float] = {}
     if truncation_floor_dbm:
@@ -562,7 +591,158 @@ def _fit_cells(
         form,
         d0_m,
         sigma_fit,
+        reflectors,
+        carrier,
     )
+
+
+def _carrier_mhz(channel_mhz: FloatArray) -> float:
+    """The mean of the channels seen (the multipath term's carrier for reads without one)."""
+    known = channel_mhz[np.isfinite(channel_mhz)]
+    return float(np.mean(known)) if known.size else RssiModel().frequency_mhz
+
+
+Geometry = tuple[FloatArray, FloatArray, FloatArray, IntArray]
+"""Per cell: distance, angle, channel (MHz, NaN unknown) and reader index."""
+
+_REFLECTION_MAX = 0.95
+_PLANE_DISTANCE_M = (0.05, 10.0)
+_START_DISTANCES_M = tuple(float(v) for v in np.geomspace(0.1, 5.0, 16))
+_START_PHASES_RAD = tuple(float(v) for v in np.linspace(0.0, 2.0 * np.pi, 6, endpoint=False))
+_START_AZIMUTHS_RAD = tuple(float(v) for v in np.linspace(-np.pi, np.pi, 8, endpoint=False))
+_START_REFLECTION = 0.3
+_N_REFINED_STARTS = 3
+
+
+def _reflectors_of(form: ModelForm, theta: FloatArray) -> tuple[Reflector, ...]:
+    """Reflectors from one reader's parameters: floor (D, |G|, arg G), wall (D, az, |G|,
+    arg G)."""
+    out, j = [], 0
+    for kind in form.reflectors:
+        if kind == "floor":
+            dist, az, el, (rho, psi) = theta[j], 0.0, -90.0, theta[j + 1 : j + 3]
+            j += 3
+        else:
+            dist, az, el, (rho, psi) = theta[j], np.degrees(theta[j + 1]), 0.0, theta[j + 2 : j + 4]
+            j += 4
+        out.append(
+            Reflector(
+                distance_m=float(dist),
+                normal_azimuth_deg=float((az + 180.0) % 360.0 - 180.0),
+                normal_elevation_deg=el,
+                reflection_coeff=float(np.clip(rho, 0.0, 1.0)),
+                reflection_phase_rad=float((psi + np.pi) % (2.0 * np.pi) - np.pi),
+            )
+        )
+    return tuple(out)
+
+
+def _multipath(
+    reflectors: Mapping[str, tuple[Reflector, ...]],
+    carrier: Mapping[str, float],
+    geometry: Geometry,
+    readers: tuple[str, ...],
+) -> FloatArray:
+    """Per cell, its reader's multipath term (``PathLossModel.multipath_db``, the one
+    definition)."""
+    d, phi, chan, reader = geometry
+    out = np.zeros(d.shape)
+    for i, rid in enumerate(readers):
+        m = reader == i
+        if rid in reflectors and m.any():
+            model = PathLossModel(reflectors=reflectors[rid], frequency_mhz=carrier[rid])
+            out[m] = model.multipath_db(d[m], phi[m], chan[m])
+    return out
+
+
+def _fit_reflectors(
+    x: FloatArray,
+    w: FloatArray,
+    y: FloatArray,
+    design: _Design,
+    geometry: Geometry,
+    readers: tuple[str, ...],
+    carrier: Mapping[str, float],
+    form: ModelForm,
+) -> dict[str, tuple[Reflector, ...]]:
+    """Nonlinear least squares over the reflectors' geometry and coefficients, with the
+    linear terms projected out (variable projection, Golub & Pereyra 1973): for given
+    reflectors the rest of the model is the weighted, ridge-penalised linear fit. Starts
+    from a fixed grid of plane distances, azimuths and phases (the best few refined by
+    ``scipy.optimize.least_squares``), so the fit is deterministic."""
+    rows = [x * np.sqrt(w)[:, None]]
+    for sl, e, lam in design.penalties:
+        if lam > 0:
+            pen = np.zeros((e.shape[0], x.shape[1]))
+            pen[:, sl] = math.sqrt(lam) * e
+            rows.append(pen)
+    aug = np.vstack(rows)
+    q_basis, _ = np.linalg.qr(aug)
+    sw = np.sqrt(w)
+    n_pen = aug.shape[0] - x.shape[0]
+    present = [rid for i, rid in enumerate(readers) if np.any(geometry[3] == i)]
+    per = sum(3 if k == "floor" else 4 for k in form.reflectors)
+
+    def residual(theta: FloatArray) -> FloatArray:
+        refl = {
+            rid: _reflectors_of(form, theta[j * per : (j + 1) * per])
+            for j, rid in enumerate(present)
+        }
+        t = np.concatenate(
+            [sw * (y - _multipath(refl, carrier, geometry, readers)), np.zeros(n_pen)]
+        )
+        return t - q_basis @ (q_basis.T @ t)
+
+    lo: list[float] = []
+    hi: list[float] = []
+    grids: list[list[tuple[float, ...]]] = []
+    for kind in form.reflectors:
+        if kind == "floor":
+            lo += [_PLANE_DISTANCE_M[0], 0.0, -np.inf]
+            hi += [_PLANE_DISTANCE_M[1], _REFLECTION_MAX, np.inf]
+            grids.append(
+                [(dd, _START_REFLECTION, p) for dd in _START_DISTANCES_M for p in _START_PHASES_RAD]
+            )
+        else:
+            lo += [_PLANE_DISTANCE_M[0], -2 * np.pi, 0.0, -np.inf]
+            hi += [_PLANE_DISTANCE_M[1], 2 * np.pi, _REFLECTION_MAX, np.inf]
+            grids.append(
+                [(dd, az, _START_REFLECTION, p) for dd in _START_DISTANCES_M
+                 for az in _START_AZIMUTHS_RAD for p in _START_PHASES_RAD[::2]]
+            )  # fmt: skip
+    neutral = [
+        v
+        for k in form.reflectors
+        for v in ((1.0, 0.0, 0.0) if k == "floor" else (1.0, 0.0, 0.0, 0.0))
+    ]
+    theta = np.array(neutral * len(present), dtype=float)  # no reflection yet
+    for j in range(len(present)):  # each reader's start from its grid, reflector by reflector
+        sl = slice(j * per, (j + 1) * per)
+        off = 0
+        for grid in grids:
+            width = len(grid[0])
+            scored = []
+            for g in grid:
+                trial = theta.copy()
+                trial[sl.start + off : sl.start + off + width] = g
+                scored.append((float(np.sum(residual(trial) ** 2)), tuple(trial[sl])))
+            scored.sort(key=lambda t: t[0])
+            best = None
+            for _, start in scored[:_N_REFINED_STARTS]:
+                trial = theta.copy()
+                trial[sl] = start
+                res = least_squares(
+                    residual, trial, bounds=(lo * len(present), hi * len(present)),
+                    x_scale="jac", max_nfev=100,
+                )  # fmt: skip
+                if best is None or res.cost < best.cost:
+                    best = res
+            assert best is not None
+            theta = best.x
+            off += width
+    return {
+        rid: _reflectors_of(form, theta[j * per : (j + 1) * per]) for j, rid in enumerate(present)
+    }
 
 
 def _solve(
@@ -608,6 +788,8 @@ def _assemble(
     form: ModelForm,
     d0_m: float,
     sigma: Mapping[str, float],
+    reflectors: Mapping[str, tuple[Reflector, ...]],
+    carrier: Mapping[str, float],
 ) -> RssiCalibration:
     def offsets(name: str) -> FloatArray:
         levels = groups[name][0]
@@ -639,6 +821,8 @@ def _assemble(
             angle_loss=loss,
             sigma_db=float(sigma.get(rid, old_sigma)),
             channel_offsets_db=channels,
+            reflectors=reflectors.get(rid, ()),
+            frequency_mhz=carrier[rid],
         )
         if f"{rid}/antenna" in groups:
             levels = groups[f"{rid}/antenna"][0].astype(int)

@@ -32,6 +32,8 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
+from rfidloc.core import rf
+
 FloatArray = NDArray[np.float64]
 
 _MIN_DISTANCE_M = 1e-6
@@ -103,8 +105,45 @@ class TabulatedLoss(BaseModel):
 AngleLoss = Annotated[QuadraticLoss | PiecewiseLoss | TabulatedLoss, Field(discriminator="kind")]
 
 
+class Reflector(BaseModel):
+    """A plane reflector in the antenna's frame (Deyle et al.'s image method, Fig. 3).
+
+    The plane lies ``distance_m`` from the antenna with its normal at ``normal_azimuth_deg``
+    from boresight (in the floor plane, positive to the left) and ``normal_elevation_deg``
+    above it (-90: a floor or table below the antenna and the tag, 0: a wall). The reflected
+    field is scaled by ``reflection_coeff * exp(j reflection_phase_rad)``
+    (:func:`rfidloc.core.rf.coherent_multipath_db`). A plane fixed to the antenna's frame is
+    exact for fixed antennas, and for a moving antenna for planes its motion keeps at the
+    same place (the floor; a wall parallel to a straight track).
+    """
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    distance_m: float = Field(gt=0.0, allow_inf_nan=False)
+    normal_azimuth_deg: float = Field(0.0, ge=-180.0, le=180.0)
+    normal_elevation_deg: float = Field(0.0, ge=-90.0, le=90.0)
+    reflection_coeff: float = Field(ge=0.0, le=1.0)
+    reflection_phase_rad: float = Field(0.0, allow_inf_nan=False)
+
+    def path_length_m(self, d_m: FloatArray, phi_rad: FloatArray) -> FloatArray:
+        """Length of the reflected path to tags at distance ``d`` and angle ``phi``."""
+        return rf.image_path_length_m(
+            d_m * np.cos(phi_rad),
+            d_m * np.sin(phi_rad),
+            plane_distance_m=self.distance_m,
+            normal_azimuth_rad=float(np.radians(self.normal_azimuth_deg)),
+            normal_elevation_rad=float(np.radians(self.normal_elevation_deg)),
+        )
+
+    @property
+    def gamma(self) -> complex:
+        """The complex reflection coefficient."""
+        return complex(self.reflection_coeff * np.exp(1j * self.reflection_phase_rad))
+
+
 class PathLossModel(BaseModel):
-    """Parameters of eq. 4: ``P_r(d0)`` [dBm], ``d0`` [m], exponent ``q``, ``L_D`` model."""
+    """Parameters of eq. 4: ``P_r(d0)`` [dBm], ``d0`` [m], exponent ``q``, ``L_D`` model, and
+    optional plane reflectors whose paths add to the direct one coherently (multipath)."""
 
     model_config = ConfigDict(extra="forbid", frozen=True)
 
@@ -112,14 +151,41 @@ class PathLossModel(BaseModel):
     d0_m: float = Field(1.0, gt=0.0)
     q: float = Field(2.0, gt=0.0)
     angle_loss: AngleLoss = Field(default_factory=QuadraticLoss)
+    reflectors: tuple[Reflector, ...] = Field(
+        default=(), description="plane reflectors (multipath); empty: eq. 4 alone"
+    )
+    frequency_mhz: float = Field(
+        915.0, gt=0.0, description="carrier for the multipath term when a read has no channel"
+    )
+
+    def multipath_db(
+        self, d_m: ArrayLike, phi_rad: ArrayLike, channel_mhz: ArrayLike | None = None
+    ) -> FloatArray:
+        """The reflectors' coherent gain (0 without reflectors); a missing or NaN channel is
+        ``frequency_mhz``."""
+        d = np.maximum(np.asarray(d_m, dtype=float), _MIN_DISTANCE_M)
+        phi = np.asarray(phi_rad, dtype=float)
+        if not self.reflectors:
+            return np.zeros(np.broadcast_shapes(d.shape, phi.shape))
+        f = np.asarray(self.frequency_mhz if channel_mhz is None else channel_mhz, dtype=float)
+        f = np.where(np.isfinite(f), f, self.frequency_mhz) * 1e6
+        lengths = [r.path_length_m(d, phi) for r in self.reflectors]
+        return rf.coherent_multipath_db(d, lengths, [r.gamma for r in self.reflectors], f)
 
     def mean_rss_dbm(self, d_m: ArrayLike, phi_rad: ArrayLike) -> FloatArray:
-        """Eq. 4 (the mean of eq. 3), with ``L_D`` subtracted as a loss (module docstring)."""
+        """Eq. 4 (the mean of eq. 3), with ``L_D`` subtracted as a loss (module docstring),
+        plus the multipath term at ``frequency_mhz``."""
+        return self._mean(d_m, phi_rad, None)
+
+    def _mean(
+        self, d_m: ArrayLike, phi_rad: ArrayLike, channel_mhz: ArrayLike | None
+    ) -> FloatArray:
         d = np.maximum(np.asarray(d_m, dtype=float), _MIN_DISTANCE_M)
         return (
             self.p_r_d0_dbm
             - 10.0 * self.q * np.log10(d / self.d0_m)
             - self.angle_loss.loss_db(phi_rad)
+            + self.multipath_db(d, phi_rad, channel_mhz)
         )
 
 
@@ -130,13 +196,15 @@ CHANNEL_MATCH_MHZ = 1e-3
 class RssiModel(PathLossModel):
     """A reader's calibrated RSSI model: eq. 3 with the terms a real installation adds.
 
-    The mean RSSI of tag ``t`` read by antenna ``a`` on channel ``f`` is eq. 4 plus three
-    offsets,
+    The mean RSSI of tag ``t`` read by antenna ``a`` on channel ``f`` is eq. 4 plus the
+    multipath term and three offsets,
 
-        E[P_r] = P_r(d0) - 10 q log10(d / d0) - L_D(phi) + g_a + tau_t + c_f,
+        E[P_r] = P_r(d0) - 10 q log10(d / d0) - L_D(phi) + M_f(d, phi) + g_a + tau_t + c_f,
 
-    with ``g_a`` the antenna's gain offset (``AntennaSpec.gain_offset_db``), ``tau_t`` the
-    tag's sensitivity offset (``Site.tag_offsets_db``) and ``c_f`` the channel offset
+    with ``M_f`` the reflectors' coherent multipath gain at the read's channel
+    (:meth:`PathLossModel.multipath_db`, 0 without reflectors), ``g_a`` the antenna's gain
+    offset (``AntennaSpec.gain_offset_db``), ``tau_t`` the tag's sensitivity offset
+    (``Site.tag_offsets_db``) and ``c_f`` the channel offset
     (``channel_offsets_db``, MHz -> dB; a channel not listed is 0 dB, the average channel when
     the offsets were fitted with zero mean). ``sigma_db`` is the std of ``X_sigma`` in eq. 3.
     """
@@ -170,9 +238,10 @@ class RssiModel(PathLossModel):
         tag_offset_db: ArrayLike = 0.0,
         channel_mhz: ArrayLike | None = None,
     ) -> FloatArray:
-        """Eq. 4 plus the antenna, tag and channel offsets (class docstring)."""
+        """Eq. 4 plus the multipath term (at the read's channel) and the antenna, tag and
+        channel offsets (class docstring)."""
         return (
-            super().mean_rss_dbm(d_m, phi_rad)
+            self._mean(d_m, phi_rad, channel_mhz)
             + np.asarray(antenna_offset_db, dtype=float)
             + np.asarray(tag_offset_db, dtype=float)
             + self.channel_offset_db(channel_mhz)
@@ -186,6 +255,8 @@ class RssiModel(PathLossModel):
             d0_m=self.d0_m,
             q=self.q,
             angle_loss=self.angle_loss,
+            reflectors=self.reflectors,
+            frequency_mhz=self.frequency_mhz,
         )
 
 

@@ -18,6 +18,7 @@ then reads iff ``P_rdr + CL + G_tag + channel_gain >= P_th``.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Literal
 
@@ -153,6 +154,61 @@ def channel_gain_db(
         return per_path_db[0]
     m = np.max(per_path_db, axis=0)
     return m + 10.0 * np.log10(np.sum(np.power(10.0, (per_path_db - m) / 10.0), axis=0))
+
+
+def image_path_length_m(
+    forward_m: ArrayLike,
+    left_m: ArrayLike,
+    *,
+    plane_distance_m: float,
+    normal_azimuth_rad: float = 0.0,
+    normal_elevation_rad: float = 0.0,
+) -> FloatArray:
+    """Length of the path antenna -> plane -> tag by the image method (Fig. 3, any plane).
+
+    The antenna is at the origin of its own frame (x along boresight, y to its left, z up)
+    and the tag at ``(forward, left, 0)``; the plane is ``{p : p . n = plane_distance}`` with
+    unit normal ``n`` at the given azimuth (from boresight) and elevation. The reflected path
+    is as long as the straight line from the antenna to the tag's image ``p - 2 (p.n - D) n``.
+    A floor at ``D`` below the antenna and the tag is ``normal_elevation = -pi/2``: length
+    ``sqrt(d^2 + 4 D^2)``.
+    """
+    f = np.asarray(forward_m, dtype=float)
+    left = np.asarray(left_m, dtype=float)
+    ce = np.cos(normal_elevation_rad)
+    n = (
+        ce * np.cos(normal_azimuth_rad),
+        ce * np.sin(normal_azimuth_rad),
+        np.sin(normal_elevation_rad),
+    )
+    s = f * n[0] + left * n[1] - plane_distance_m
+    return np.sqrt((f - 2.0 * s * n[0]) ** 2 + (left - 2.0 * s * n[1]) ** 2 + (2.0 * s * n[2]) ** 2)
+
+
+def coherent_multipath_db(
+    direct_m: ArrayLike,
+    reflected_m: Sequence[ArrayLike],
+    reflection: Sequence[complex],
+    frequency_hz: ArrayLike,
+    *,
+    passes: int = 2,
+) -> FloatArray:
+    """Gain of the image paths over the direct one, summed as fields (coherently), in dB.
+
+    ``20 passes log10 |1 + sum_i Gamma_i (d / d_i) exp(-j 2 pi f (d_i - d) / c)|``: each
+    image path's amplitude falls as ``1 / d_i`` (eq. 5 as a field), it is delayed by its
+    excess length and scaled by its complex reflection coefficient ``Gamma_i``. Eq. 3 sums
+    the paths' powers (no interference); the field sum makes the gain depend on frequency
+    and position (fading). A backscattered read crosses the channel twice (``passes = 2``,
+    the same paths out and back).
+    """
+    d = np.maximum(np.asarray(direct_m, dtype=float), MIN_PATH_LENGTH_M)
+    f = np.asarray(frequency_hz, dtype=float)
+    field = np.ones(np.broadcast_shapes(d.shape, f.shape), dtype=complex)
+    for length, gamma in zip(reflected_m, reflection, strict=True):
+        di = np.maximum(np.asarray(length, dtype=float), MIN_PATH_LENGTH_M)
+        field = field + gamma * (d / di) * np.exp(-2j * np.pi * f * (di - d) / SPEED_OF_LIGHT_M_S)
+    return 20.0 * passes * np.log10(np.maximum(np.abs(field), 1e-6))
 
 
 def incident_power_dbm(
