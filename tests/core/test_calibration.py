@@ -12,7 +12,7 @@ import pytest
 from threadpoolctl import threadpool_limits
 
 from rfidloc.core import calibration as cal
-from rfidloc.core.pathloss import QuadraticLoss, RssiModel
+from rfidloc.core.pathloss import QuadraticLoss, Reflector, RssiModel
 
 ANTENNAS = (("r", 1), ("r", 2), ("r", 3))
 ANTENNA_POSES = ((0.0, 0.0, 0.0), (0.0, 1.6, -0.6), (0.0, -1.6, 0.6))
@@ -336,3 +336,60 @@ def test_two_readers_get_their_own_model_and_share_the_tag_offsets() -> None:
     got_tag = np.array([fit.tag_offsets_db[t] for t in TAGS])
     np.testing.assert_allclose(got_tag, TAG_OFF - TAG_OFF.mean(), atol=0.3)
     assert fit.fitted["s"] == ("q", "angle_loss", "channel_offsets", "tag_offsets")
+
+
+TWO_RAY = TRUE.model_copy(
+    update={
+        "reflectors": (
+            Reflector(
+                distance_m=0.6,
+                normal_elevation_deg=-90.0,
+                reflection_coeff=0.5,
+                reflection_phase_rad=2.5,
+            ),
+        )
+    }
+)
+
+
+def test_multipath_form_recovers_a_floor_reflector_and_beats_log_distance_held_out() -> None:
+    """Reads from a two-ray world (a floor 0.6 m below antenna and tags, |Gamma| 0.5): the
+    floor form finds the plane and the coefficient, and predicts new positions better than
+    the log-distance form, which cannot follow the fading."""
+    s = synthetic(7, model=TWO_RAY, nx=8, ny=4, reads=1, shadow_db=0.3, noise_db=0.3)
+    floor = cal.ModelForm("quadratic", reflectors=("floor",))
+    fit = cal.fit_rssi(s, floor)
+    (refl,) = fit.models["r"].reflectors
+    assert refl.distance_m == pytest.approx(0.6, abs=0.03)
+    assert refl.normal_elevation_deg == -90.0
+    assert refl.reflection_coeff == pytest.approx(0.5, abs=0.07)
+    assert math.cos(refl.reflection_phase_rad - 2.5) > math.cos(0.3)
+    assert "reflectors" in fit.fitted["r"]
+    # the one model definition predicts: the fitted reflectors go through mean_rss_dbm
+    i = 11
+    m = fit.models["r"]
+    expected = m.mean_rss_dbm(
+        s.distance_m[i],
+        s.angle_rad[i],
+        antenna_offset_db=fit.antenna_offsets_db[ANTENNAS[s.antenna[i]]],
+        tag_offset_db=fit.tag_offsets_db[TAGS[s.tag[i]]],
+        channel_mhz=s.channel_mhz[i],
+    )
+    assert fit.predict(s)[i] == pytest.approx(float(expected))
+    res = cal.calibrate(s, candidates=[cal.ModelForm("quadratic"), floor], folds=4)
+    assert res.calibration.form == floor
+    linear = res.candidates[cal.ModelForm("quadratic").label]
+    assert res.candidates[floor.label] < linear - 0.3
+    assert res.nested_rmse_db < 0.6  # the noise about the mean is 0.42 dB
+
+
+def test_multipath_form_on_reads_without_multipath_stays_near_log_distance() -> None:
+    """Without a reflector in the world the fitted reflection is weak and the held-out
+    error no better than the log-distance form's by more than noise."""
+    s = synthetic(8, nx=6, ny=4, reads=1)
+    floor = cal.ModelForm("quadratic", reflectors=("floor",))
+    res = cal.calibrate(s, candidates=[cal.ModelForm("quadratic"), floor], folds=4)
+    linear = res.candidates[cal.ModelForm("quadratic").label]
+    assert abs(res.candidates[floor.label] - linear) < 0.1
+    fit = cal.fit_rssi(s, floor)
+    assert fit.models["r"].reflectors[0].reflection_coeff < 0.15
