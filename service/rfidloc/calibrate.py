@@ -292,7 +292,8 @@ def _row(scenario: str, entity: str, metric: str, unit: str, value: float) -> Ro
 
 
 def model_rows(scenario: str, fitted: cal.RssiCalibration) -> list[Row]:
-    """The fitted parameters: per reader P_r(d0), q, sigma, L_D every 10 deg, offsets."""
+    """The fitted parameters: per reader P_r(d0), q, sigma, L_D every 10 deg, offsets,
+    reflectors."""
     rows: list[Row] = []
     for rid, m in fitted.models.items():
         rows += [
@@ -306,6 +307,21 @@ def model_rows(scenario: str, fitted: cal.RssiCalibration) -> list[Row]:
             rows.append(_row(scenario, f"{rid}/angle={deg}deg", "angle_loss_db", "dB", loss))
         for f, off in sorted(m.channel_offsets_db.items()):
             rows.append(_row(scenario, f"{rid}/{f:g}MHz", "channel_offset_db", "dB", off))
+        for j, refl in enumerate(m.reflectors):
+            ent = f"{rid}/reflector={j}"
+            rows += [
+                _row(scenario, ent, "reflector_distance_m", "m", refl.distance_m),
+                _row(scenario, ent, "reflector_normal_azimuth_deg", "deg", refl.normal_azimuth_deg),
+                _row(
+                    scenario,
+                    ent,
+                    "reflector_normal_elevation_deg",
+                    "deg",
+                    refl.normal_elevation_deg,
+                ),
+                _row(scenario, ent, "reflection_coeff", "1", refl.reflection_coeff),
+                _row(scenario, ent, "reflection_phase_rad", "rad", refl.reflection_phase_rad),
+            ]
     for (rid, port), off in sorted(fitted.antenna_offsets_db.items()):
         rows.append(_row(scenario, f"{rid}/{port}", "antenna_gain_offset_db", "dB", off))
     for epc, off in sorted(fitted.tag_offsets_db.items()):

@@ -119,11 +119,19 @@ class Reflector(BaseModel):
 
     model_config = ConfigDict(extra="forbid", frozen=True)
 
-    distance_m: float = Field(gt=0.0, allow_inf_nan=False)
-    normal_azimuth_deg: float = Field(0.0, ge=-180.0, le=180.0)
-    normal_elevation_deg: float = Field(0.0, ge=-90.0, le=90.0)
-    reflection_coeff: float = Field(ge=0.0, le=1.0)
-    reflection_phase_rad: float = Field(0.0, allow_inf_nan=False)
+    distance_m: float = Field(
+        gt=0.0, allow_inf_nan=False, description="distance of the plane from the antenna, m"
+    )
+    normal_azimuth_deg: float = Field(
+        0.0, ge=-180.0, le=180.0, description="plane normal from boresight, deg (left +)"
+    )
+    normal_elevation_deg: float = Field(
+        0.0, ge=-90.0, le=90.0, description="plane normal above horizontal, deg (-90: floor)"
+    )
+    reflection_coeff: float = Field(ge=0.0, le=1.0, description="|Gamma| of the plane")
+    reflection_phase_rad: float = Field(
+        0.0, allow_inf_nan=False, description="arg Gamma (with the fixed path phases), rad"
+    )
 
     def path_length_m(self, d_m: FloatArray, phi_rad: FloatArray) -> FloatArray:
         """Length of the reflected path to tags at distance ``d`` and angle ``phi``."""
