@@ -14,6 +14,8 @@ from rfidloc.core.pathloss import (
     PathLossModel,
     PiecewiseLoss,
     QuadraticLoss,
+    Reflector,
+    RssiModel,
     TabulatedLoss,
     polar_from_antenna,
     quantise_power,
@@ -113,7 +115,6 @@ def test_polar_from_antenna_uses_boresight() -> None:
 
 
 def test_rssi_model_adds_antenna_tag_and_channel_offsets() -> None:
-    from rfidloc.core.pathloss import RssiModel
 
     m = RssiModel(
         p_r_d0_dbm=-45.0,
@@ -141,9 +142,44 @@ def test_rssi_model_adds_antenna_tag_and_channel_offsets() -> None:
 
 
 def test_rssi_model_rejects_non_finite_offsets() -> None:
-    from rfidloc.core.pathloss import RssiModel
 
     with pytest.raises(ValidationError, match="channel_offsets_db"):
         RssiModel(channel_offsets_db={920.0: float("nan")})
     with pytest.raises(ValidationError, match="sigma_db"):
         RssiModel(sigma_db=-1.0)
+
+
+def test_reflectors_add_the_coherent_two_ray_term_at_the_reads_channel() -> None:
+    """A floor 0.5 m below antenna and tag: image path sqrt(d^2 + 1), field sum squared twice
+    (out and back); a channel changes the term, a read without one uses ``frequency_mhz``;
+    ``path_loss`` keeps the reflectors for estimators that model no channels."""
+    floor = Reflector(
+        distance_m=0.5, normal_elevation_deg=-90.0, reflection_coeff=0.4, reflection_phase_rad=1.0
+    )
+    m = RssiModel(p_r_d0_dbm=-40.0, q=2.0, reflectors=(floor,), frequency_mhz=920.0)
+    plain = RssiModel(p_r_d0_dbm=-40.0, q=2.0)
+    d = np.array([0.6, 1.1, 1.7])
+    phi = np.array([0.0, 0.4, -0.7])
+    d1 = np.sqrt(d**2 + 1.0)
+    for f_mhz in (920.0, 926.0):
+        k = 2 * math.pi * f_mhz * 1e6 / 3.0e8
+        h = 1 + 0.4 * np.exp(1j * 1.0) * (d / d1) * np.exp(-1j * k * (d1 - d))
+        expected = plain.mean_rss_dbm(d, phi) + 40 * np.log10(np.abs(h))
+        got = m.mean_rss_dbm(d, phi, channel_mhz=np.full(3, f_mhz))
+        np.testing.assert_allclose(got, expected, atol=1e-9)
+    at_920 = m.mean_rss_dbm(d, phi, channel_mhz=np.full(3, 920.0))
+    np.testing.assert_allclose(m.mean_rss_dbm(d, phi, channel_mhz=np.full(3, np.nan)), at_920)
+    np.testing.assert_allclose(m.path_loss().mean_rss_dbm(d, phi), at_920)
+    assert not np.allclose(at_920, m.mean_rss_dbm(d, phi, channel_mhz=np.full(3, 926.0)))
+    # the site document round-trips the reflectors
+    assert RssiModel.model_validate(m.model_dump(mode="json")) == m
+
+
+def test_wall_image_path_is_antenna_to_wall_to_tag() -> None:
+    """A wall 2 m ahead (normal along boresight): a tag 1 m ahead sees a 3 m bounce; one 1 m
+    to the side of the boresight, a path to its image at (3, 1)."""
+    wall = Reflector(distance_m=2.0, reflection_coeff=0.5)
+    got = wall.path_length_m(np.array([1.0, math.hypot(1.0, 1.0)]), np.array([0.0, math.pi / 4]))
+    np.testing.assert_allclose(got, [3.0, math.hypot(3.0, 1.0)])
+    with pytest.raises(ValidationError):
+        Reflector(distance_m=1.0, reflection_coeff=1.5)
