@@ -347,26 +347,20 @@ class ModelForm:
 def default_candidates(ridges: Sequence[float] = (0.0, 1.0, 10.0)) -> list[ModelForm]:
     """The forms compared by default: quadratic; piecewise with a flat 15, 30 or 45 deg;
     tabulated symmetric every 10 or 20 deg and asymmetric every 20 deg; each with every
-    ridge (in positions' worth of reads per offset level); and the multipath forms
-    (:data:`MULTIPATH_FORMS`)."""
+    ridge (in positions' worth of reads per offset level). :func:`calibrate` then tries the
+    best of them with each reflector set of :data:`MULTIPATH_FORMS`."""
     shapes = [
         ModelForm("quadratic"),
         *(ModelForm("piecewise", flat_half_width_deg=w) for w in (15.0, 30.0, 45.0)),
         *(ModelForm("tabulated", step_deg=s) for s in (10.0, 20.0)),
         ModelForm("tabulated", step_deg=20.0, symmetric=False),
     ]
-    linear = [replace(f, ridge=r) for f in shapes for r in ridges]
-    multipath = [
-        replace(f, ridge=1.0 if 1.0 in ridges else ridges[0], reflectors=refl)
-        for f in (shapes[0], shapes[4])
-        for refl in MULTIPATH_FORMS
-    ]
-    return linear + multipath
+    return [replace(f, ridge=r) for f in shapes for r in ridges]
 
 
 MULTIPATH_FORMS: tuple[tuple[ReflectorKind, ...], ...] = (("floor",), ("wall",))
-"""The reflector sets tried by default, each on the quadratic and the 10 deg tabulated
-angle loss (ridge 1): one plane below, or one wall, per reader."""
+"""The reflector sets tried by default on top of the best linear form: one plane below
+antenna and tags, or one wall, per reader."""
 
 
 # ------------------------------------------------------------------ the fitted model
@@ -611,7 +605,7 @@ _START_DISTANCES_M = tuple(float(v) for v in np.geomspace(0.1, 5.0, 16))
 _START_PHASES_RAD = tuple(float(v) for v in np.linspace(0.0, 2.0 * np.pi, 6, endpoint=False))
 _START_AZIMUTHS_RAD = tuple(float(v) for v in np.linspace(-np.pi, np.pi, 8, endpoint=False))
 _START_REFLECTION = 0.3
-_N_REFINED_STARTS = 3
+_N_REFINED_STARTS = 2
 
 
 def _reflectors_of(form: ModelForm, theta: FloatArray) -> tuple[Reflector, ...]:
@@ -733,7 +727,7 @@ def _fit_reflectors(
                 trial[sl] = start
                 res = least_squares(
                     residual, trial, bounds=(lo * len(present), hi * len(present)),
-                    x_scale="jac", max_nfev=100,
+                    x_scale="jac", max_nfev=60,
                 )  # fmt: skip
                 if best is None or res.cost < best.cost:
                     best = res
@@ -1037,13 +1031,19 @@ def _choose(
     previous: Mapping[str, RssiModel] | None,
     d0_m: float,
     use: NDArray[np.bool_] | None = None,
+    multipath: Sequence[tuple[ReflectorKind, ...]] = (),
 ) -> tuple[ModelForm, dict[str, float]]:
-    """The candidate with the lowest k-fold RMSE over the cells in ``use``."""
+    """The candidate with the lowest k-fold RMSE over the cells in ``use``; then, for each
+    reflector set in ``multipath``, the best candidate with those reflectors, kept when it
+    scores lower (a nonlinear fit per fold: tried on the best linear form only)."""
     use = np.ones(len(cells.count), bool) if use is None else use
     scores: dict[str, float] = {}
     best: tuple[float, int] | None = None
     idx = np.flatnonzero(use)
-    for j, form in enumerate(candidates):
+    candidates = list(candidates)
+    j = 0
+    while j < len(candidates):
+        form = candidates[j]
         sse = 0.0
         for k in np.unique(cell_fold[use]):
             test = use & (cell_fold == k)
@@ -1056,6 +1056,12 @@ def _choose(
         scores[form.label] = score
         if best is None or score < best[0] - 1e-12:
             best = (score, j)
+        j += 1
+        if j == len(candidates) and multipath:  # the linear forms are scored
+            assert best is not None
+            top = candidates[best[1]]
+            candidates += [replace(top, reflectors=tuple(r)) for r in multipath]
+            multipath = ()
     assert best is not None
     return candidates[best[1]], scores
 
@@ -1070,6 +1076,7 @@ def calibrate(
     truncation_floor_dbm: Mapping[str, float] | None = None,
     angle_bin_deg: float = 10.0,
     fold_order: FoldOrder = "blocks",
+    multipath: Sequence[tuple[ReflectorKind, ...]] | None = None,
 ) -> CalibrationResult:
     """Choose the form and ridge by k-fold error over positions, fit it on every read, and
     measure it (module docstring): held-out RMSE, a nested estimate, the baseline, each
@@ -1080,14 +1087,17 @@ def calibrate(
     """
     if survey.n_reads == 0:
         raise ValueError("no reads to calibrate from")
+    if multipath is None:  # the default forms and the default reflector sets on the best
+        multipath = MULTIPATH_FORMS if candidates is None else ()
     candidates = list(candidates) if candidates is not None else default_candidates()
     if np.max(np.abs(np.degrees(survey.angle_rad))) < _MIN_ANGLE_SPREAD_DEG:
         # no angle loss is fitted: the forms differ by their ridge and offsets only
-        candidates = list({(f.groups, f.ridge): f for f in reversed(candidates)}.values())[::-1]
+        key = {(f.groups, f.ridge, f.reflectors): f for f in reversed(candidates)}
+        candidates = list(key.values())[::-1]
     fold = position_folds(survey.position, folds, fold_order)
     cells = _Cells.of(survey)
     cell_fold = fold[np.unique(cells.index, return_index=True)[1]]
-    best, scores = _choose(survey, cells, cell_fold, candidates, previous, d0_m)
+    best, scores = _choose(survey, cells, cell_fold, candidates, previous, d0_m, None, multipath)
     pred_best = _cv_cells(survey, cells, cell_fold, best, previous, d0_m)[cells.index]
     rmse, by = _rmse(survey, pred_best)
     heldout = HeldOut(pred_best, rmse, by)
@@ -1099,7 +1109,9 @@ def calibrate(
         inner = _inner_folds(survey, cells, ~test, folds, fold_order)
         chosen = best
         if inner is not None:
-            chosen, _ = _choose(survey, cells, inner, candidates, previous, d0_m, use=~test)
+            chosen, _ = _choose(
+                survey, cells, inner, candidates, previous, d0_m, use=~test, multipath=multipath
+            )
         cal = _fit_cells(survey, cells, ~test, chosen, previous, d0_m)
         nested[test] = _predict_cells(cal, survey, cells, test)
     nested_rmse, nested_by = _rmse(survey, nested[cells.index])
