@@ -306,11 +306,11 @@ def test_without_angles_the_candidates_differ_by_ridge_only() -> None:
     s = synthetic(11, nx=4, ny=2, reads=1)
     on_axis = replace(s.subset(s.antenna == 0), angle_rad=np.zeros(int((s.antenna == 0).sum())))
     res = cal.calibrate(on_axis, folds=3)
-    assert sorted(res.candidates) == [
-        "quadratic,ridge=0",
-        "quadratic,ridge=1",
-        "quadratic,ridge=10",
-    ]
+    linear = ["quadratic,ridge=0", "quadratic,ridge=1", "quadratic,ridge=10"]
+    # the reflector sets are tried on the best linear form, with its ridge
+    ridge = min(linear, key=res.candidates.__getitem__).split(",")[1]
+    multipath = {f"quadratic+floor,{ridge}", f"quadratic+wall,{ridge}"}
+    assert set(res.candidates) == set(linear) | multipath
     assert "angle_loss" not in res.calibration.fitted["r"]
     # one antenna: no antenna term, so no row for what it would be worth
     assert "antenna" not in res.without_group_rmse_db
