@@ -602,9 +602,9 @@ Geometry = tuple[FloatArray, FloatArray, FloatArray, IntArray]
 _REFLECTION_MAX = 0.95
 _PLANE_DISTANCE_M = (0.05, 10.0)
 _START_DISTANCES_M = tuple(float(v) for v in np.geomspace(0.1, 5.0, 16))
-_START_PHASES_RAD = tuple(float(v) for v in np.linspace(0.0, 2.0 * np.pi, 6, endpoint=False))
 _START_AZIMUTHS_RAD = tuple(float(v) for v in np.linspace(-np.pi, np.pi, 8, endpoint=False))
-_START_REFLECTION = 0.3
+_FIRST_ORDER_DB = 40.0 / math.log(10.0)
+"""``2 x 20 log10 |1 + z| ~ (40 / ln 10) Re z`` for a weak reflection: the grid's start."""
 _N_REFINED_STARTS = 2
 
 
@@ -662,8 +662,9 @@ def _fit_reflectors(
     """Nonlinear least squares over the reflectors' geometry and coefficients, with the
     linear terms projected out (variable projection, Golub & Pereyra 1973): for given
     reflectors the rest of the model is the weighted, ridge-penalised linear fit. Starts
-    from a fixed grid of plane distances, azimuths and phases (the best few refined by
-    ``scipy.optimize.least_squares``), so the fit is deterministic."""
+    from a fixed grid of plane distances (and azimuths), the coefficient at each from the
+    first-order (weak-reflection) term, which is linear in it; the best few are refined by
+    ``scipy.optimize.least_squares``, so the fit is deterministic."""
     rows = [x * np.sqrt(w)[:, None]]
     for sl, e, lam in design.penalties:
         if lam > 0:
@@ -689,20 +690,18 @@ def _fit_reflectors(
 
     lo: list[float] = []
     hi: list[float] = []
-    grids: list[list[tuple[float, ...]]] = []
+    grids: list[list[tuple[float, float, float]]] = []  # (distance, azimuth, elevation)
     for kind in form.reflectors:
         if kind == "floor":
             lo += [_PLANE_DISTANCE_M[0], 0.0, -np.inf]
             hi += [_PLANE_DISTANCE_M[1], _REFLECTION_MAX, np.inf]
-            grids.append(
-                [(dd, _START_REFLECTION, p) for dd in _START_DISTANCES_M for p in _START_PHASES_RAD]
-            )
+            grids.append([(dd, 0.0, -90.0) for dd in _START_DISTANCES_M])
         else:
             lo += [_PLANE_DISTANCE_M[0], -2 * np.pi, 0.0, -np.inf]
             hi += [_PLANE_DISTANCE_M[1], 2 * np.pi, _REFLECTION_MAX, np.inf]
             grids.append(
-                [(dd, az, _START_REFLECTION, p) for dd in _START_DISTANCES_M
-                 for az in _START_AZIMUTHS_RAD for p in _START_PHASES_RAD[::2]]
+                [(dd, float(np.degrees(az)), 0.0) for dd in _START_DISTANCES_M
+                 for az in _START_AZIMUTHS_RAD]
             )  # fmt: skip
     neutral = [
         v
@@ -710,24 +709,52 @@ def _fit_reflectors(
         for v in ((1.0, 0.0, 0.0) if k == "floor" else (1.0, 0.0, 0.0, 0.0))
     ]
     theta = np.array(neutral * len(present), dtype=float)  # no reflection yet
-    for j in range(len(present)):  # each reader's start from its grid, reflector by reflector
-        sl = slice(j * per, (j + 1) * per)
-        off = 0
-        for grid in grids:
-            width = len(grid[0])
+    d, phi, chan, reader = geometry
+    for j, rid in enumerate(present):  # each reader's start from its grid, reflector by reflector
+        m = reader == readers.index(rid)
+        k_m = (
+            2.0
+            * np.pi
+            * np.where(np.isfinite(chan[m]), chan[m], carrier[rid])
+            * 1e6
+            / rf.SPEED_OF_LIGHT_M_S
+        )
+        off = j * per
+        for kind, grid in zip(form.reflectors, grids, strict=True):
+            width = 3 if kind == "floor" else 4
+            t0 = residual(theta)  # this reflector still off (|Gamma| = 0)
             scored = []
-            for g in grid:
-                trial = theta.copy()
-                trial[sl.start + off : sl.start + off + width] = g
-                scored.append((float(np.sum(residual(trial) ** 2)), tuple(trial[sl])))
+            for dist, az, el in grid:  # the first-order term is linear in Gamma: solve it
+                plane = Reflector(
+                    distance_m=dist,
+                    normal_azimuth_deg=az,
+                    normal_elevation_deg=el,
+                    reflection_coeff=0,
+                )
+                length = plane.path_length_m(d[m], phi[m])
+                amp = _FIRST_ORDER_DB * d[m] / length
+                cols = np.zeros((t0.size, 2))
+                cols[: d.size][m] = (
+                    np.column_stack(
+                        [amp * np.cos(k_m * (length - d[m])), amp * np.sin(k_m * (length - d[m]))]
+                    )
+                    * sw[m][:, None]
+                )
+                cols -= q_basis @ (q_basis.T @ cols)
+                g, *_ = np.linalg.lstsq(cols, t0, rcond=None)
+                rho = min(float(np.hypot(*g)), _REFLECTION_MAX)
+                start = [dist, rho, float(np.arctan2(g[1], g[0]))]
+                if kind == "wall":
+                    start.insert(1, float(np.radians(az)))
+                scored.append((float(np.sum((t0 - cols @ g) ** 2)), start))
             scored.sort(key=lambda t: t[0])
             best = None
             for _, start in scored[:_N_REFINED_STARTS]:
                 trial = theta.copy()
-                trial[sl] = start
+                trial[off : off + width] = start
                 res = least_squares(
                     residual, trial, bounds=(lo * len(present), hi * len(present)),
-                    x_scale="jac", max_nfev=60,
+                    x_scale="jac", max_nfev=40, ftol=1e-6, xtol=1e-6,
                 )  # fmt: skip
                 if best is None or res.cost < best.cost:
                     best = res
