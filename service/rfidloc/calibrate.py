@@ -468,6 +468,7 @@ def run_calibrate(
     fold_order: cal.FoldOrder = "blocks",
     refit: Sequence[str] = (),
     localise_heldout: bool = False,
+    reflectors: Sequence[str] = ("floor", "wall"),
     progress: Progress = lambda _m: None,
 ) -> int:
     """``rfidloc calibrate``: 0 on success; a bad input raises :class:`CalibrationError`
@@ -478,6 +479,12 @@ def run_calibrate(
         raise CalibrationError(f"site file {site_path}: {exc}") from None
     if folds < 2:
         raise CalibrationError(f"--folds: k-fold needs k >= 2, not {folds}")
+    bad = [r for r in reflectors if r not in ("floor", "wall")]
+    if bad:
+        raise CalibrationError(f"--reflectors: {bad[0]!r} is none of floor, wall (or none)")
+    multipath: list[tuple[cal.ReflectorKind, ...]] = [
+        ("floor",) if r == "floor" else ("wall",) for r in reflectors
+    ]
     unknown = sorted(set(refit) - {"tag", "channel"})
     if unknown:
         raise CalibrationError(f"--refit: {unknown[0]!r} is none of tag, channel")
@@ -527,6 +534,7 @@ def run_calibrate(
                 previous=previous_models,
                 truncation_floor_dbm=floors,
                 fold_order=fold_order,
+                multipath=multipath,
             )
             fitted = res.calibration
             rows += calibration_rows(scenario, res)
@@ -561,6 +569,7 @@ def run_calibrate(
                 position_truths(target, items),
                 folds=folds,
                 fold_order=fold_order,
+                multipath=multipath,
                 progress=progress,
             )
     for robot, fit in read_fits.items():

@@ -531,6 +531,7 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
             fold_order=args.fold_order,
             refit=args.refit.split(",") if args.refit else (),
             localise_heldout=args.localise_heldout,
+            reflectors=() if args.reflectors == "none" else tuple(args.reflectors.split(",")),
             progress=_progress,
         )
     except (CalibrationError, LogError, OSError) as exc:
@@ -567,6 +568,13 @@ def add_calibrate_verb(sub: argparse._SubParsersAction[argparse.ArgumentParser])
         choices=["blocks", "interleaved"],
         default="blocks",
         help="positions (in log order) into folds as contiguous blocks (default) or one by one",
+    )
+    ca.add_argument(
+        "--reflectors",
+        default="floor,wall",
+        metavar="KINDS",
+        help="multipath forms tried on the best linear form, one plane each (floor, wall; "
+        "comma-separated; 'none': log-distance forms only)",
     )
     ca.add_argument(
         "--phase-offsets", action="store_true", help="also fit phase offsets per antenna/channel"

@@ -114,6 +114,7 @@ def localise_heldout(
     *,
     folds: int = 5,
     fold_order: cal.FoldOrder = "blocks",
+    multipath: Sequence[tuple[cal.ReflectorKind, ...]] | None = None,
     progress: Any = lambda _m: None,
 ) -> list[Row]:
     """The leave-one-position-out rows (module docstring)."""
@@ -131,7 +132,9 @@ def localise_heldout(
         wanted = [e for e in truth if e in tags and e in survey.tags]
         if not wanted or np.all(here):
             continue
-        fit = cal.calibrate(survey.subset(~here), folds=folds, fold_order=fold_order)
+        fit = cal.calibrate(
+            survey.subset(~here), folds=folds, fold_order=fold_order, multipath=multipath
+        )
         configs = _tag_configs(merged_site(site, fit.calibration))
         progress(f"localise-heldout: {source} ({int(p) + 1}/{ids.size})")
         for epc in wanted:

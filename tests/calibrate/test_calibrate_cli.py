@@ -247,6 +247,8 @@ def test_error_lines_name_what_is_wrong(
     assert code == 2 and "--refit: 'x' is none of tag, channel" in err
     code, err = _run([log, "--truth", truth, "--site", site, "--folds", "1"], capsys)
     assert code == 2 and "--folds" in err
+    code, err = _run([log, "--truth", truth, "--site", site, "--reflectors", "roof"], capsys)
+    assert code == 2 and "--reflectors: 'roof' is none of floor, wall" in err
     code, err = _run([log, "--truth", truth, "--site", site, "--phase-offsets"], capsys)
     assert code == 0  # the synthetic log has phase
     bad_site = tmp_path / "bad.yaml"

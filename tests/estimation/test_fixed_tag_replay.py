@@ -136,6 +136,7 @@ def test_localise_heldout_beats_the_centre(square: dict[str, Path], tmp_path: Pa
     out = tmp_path / "lopo.json"
     args = ["calibrate", str(square["log"]), "--truth", str(square["truth"]), "--folds", "3"]
     args += ["--site", str(_site(tmp_path, calibrated=False)), "--format", "rfid-locate"]
+    args += ["--reflectors", "none"]  # one calibration per position: the linear forms only
     assert main([*args, "--localise-heldout", "--json", str(out)]) == 0
     rows = _rows(out)
     assert rows[(EPC, "fixed_tag", "n_positions")] == len(GRID) ** 2
