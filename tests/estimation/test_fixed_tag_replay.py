@@ -203,3 +203,26 @@ def test_localise_heldout_gives_undeclared_tags_a_default_entry(tmp_path: Path) 
     target, added = with_default_tags(bare, [other])
     assert added == [other] and [t.epc for t in target.tags] == [other]
     assert [s.kind for s in resolve_site(target)] == ["fixed_tag"]
+
+
+def test_a_sites_reflectors_reach_the_fixed_tag_model(tmp_path: Path) -> None:
+    """The calibrated multipath term flows from the site document into the estimator's
+    model (the one RssiModel): its predicted RSSI differs from the model without it by the
+    reflector's coherent gain at the model's carrier."""
+    from rfidloc.core.estimators.fixed_tag import _model_means
+    from rfidloc.core.pathloss import Reflector
+
+    floor = Reflector(distance_m=0.4, normal_elevation_deg=-90.0, reflection_coeff=0.5)
+    path = _site(tmp_path, calibrated=True)
+    doc = yaml.safe_load(path.read_text(encoding="utf-8"))
+    plain = resolve_site(Site.model_validate(doc))[0].config
+    doc["readers"][0]["rssi_model"]["reflectors"] = [floor.model_dump(mode="json")]
+    (spec,) = resolve_site(Site.model_validate(doc))
+    config = spec.config
+    assert config.model("r1").reflectors == (floor,)  # type: ignore[attr-defined]
+    xy = np.array([[0.6, 0.9], [1.7, 1.1]])
+    gain = _model_means(config, xy) - _model_means(plain, xy)  # type: ignore[arg-type]
+    for i, (ax, ay) in enumerate(CORNERS.values()):
+        d = np.hypot(xy[:, 0] - ax, xy[:, 1] - ay)
+        np.testing.assert_allclose(gain[:, i], config.model("r1").multipath_db(d, 0.0 * d))  # type: ignore[attr-defined]
+    assert np.ptp(gain) > 0.5
