@@ -15,6 +15,12 @@ equations; :func:`scipy.optimize.lsq_linear` when a bound, ``q > 0`` or ``c >= 0
 active) on the reads aggregated per (position, antenna, tag, channel, geometry): the same
 minimiser as over single reads, since a cell's reads share their model mean.
 
+**Multipath forms** add plane reflectors (``ModelForm.reflectors``: a floor, a wall) whose
+image paths add coherently to the direct one (``RssiModel.multipath_db``); the model is then
+nonlinear in the planes' geometry and coefficients, fitted by variable projection
+(:func:`_fit_reflectors`). :func:`calibrate` tries them on the best linear form and keeps
+them only when their k-fold error is lower.
+
 **Identifiability.** ``P_r(d0)`` is a level that every offset could absorb, so each offset
 group has zero mean over its levels seen in the fit (sum-to-zero coding): antennas within
 their reader, channels within their reader, tags over all tags. ``P_r(d0)`` is then the
