@@ -15,6 +15,12 @@ equations; :func:`scipy.optimize.lsq_linear` when a bound, ``q > 0`` or ``c >= 0
 active) on the reads aggregated per (position, antenna, tag, channel, geometry): the same
 minimiser as over single reads, since a cell's reads share their model mean.
 
+**Multipath forms** add plane reflectors (``ModelForm.reflectors``: a floor, a wall) whose
+image paths add coherently to the direct one (``RssiModel.multipath_db``); the model is then
+nonlinear in the planes' geometry and coefficients, fitted by variable projection
+(:func:`_fit_reflectors`). :func:`calibrate` tries them on the best linear form and keeps
+them only when their k-fold error is lower.
+
 **Identifiability.** ``P_r(d0)`` is a level that every offset could absorb, so each offset
 group has zero mean over its levels seen in the fit (sum-to-zero coding): antennas within
 their reader, channels within their reader, tags over all tags. ``P_r(d0)`` is then the
@@ -59,7 +65,7 @@ from typing import Literal
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.optimize import lsq_linear, minimize
+from scipy.optimize import least_squares, lsq_linear, minimize
 from scipy.special import log_ndtr
 
 from rfidloc.core import rf
@@ -68,6 +74,7 @@ from rfidloc.core.pathloss import (
     PathLossModel,
     PiecewiseLoss,
     QuadraticLoss,
+    Reflector,
     RssiModel,
     TabulatedLoss,
 )
@@ -78,6 +85,9 @@ AntennaKey = tuple[str, int]
 """(reader id, antenna port)."""
 
 OffsetGroup = Literal["antenna", "tag", "channel"]
+ReflectorKind = Literal["floor", "wall"]
+"""A reflector the fit places: ``floor``, a horizontal plane below antenna and tags (its
+distance free); ``wall``, a vertical plane (its distance and normal azimuth free)."""
 FoldOrder = Literal["blocks", "interleaved"]
 """How positions (in log order) are dealt into folds: contiguous blocks, or one by one."""
 OFFSET_GROUPS: tuple[OffsetGroup, ...] = ("antenna", "tag", "channel")
@@ -266,10 +276,12 @@ class ModelForm:
     symmetric: bool = True
     groups: frozenset[OffsetGroup] = frozenset(OFFSET_GROUPS)
     ridge: float = 0.0
+    reflectors: tuple[ReflectorKind, ...] = ()
+    """Plane reflectors fitted per reader (multipath, :class:`pathloss.Reflector`)."""
 
     @property
     def label(self) -> str:
-        """A short name, e.g. ``tabulated-10deg,ridge=1``."""
+        """A short name, e.g. ``tabulated-10deg,ridge=1`` or ``quadratic+floor,ridge=1``."""
         if self.angle == "piecewise":
             shape = f"piecewise-{self.flat_half_width_deg:g}deg"
         elif self.angle == "tabulated":
@@ -277,6 +289,7 @@ class ModelForm:
             shape = f"tabulated-{self.step_deg:g}deg{side}"
         else:
             shape = "quadratic"
+        shape += "".join(f"+{r}" for r in self.reflectors)
         return f"{shape},ridge={self.ridge:g}"
 
     def without(self, group: OffsetGroup) -> ModelForm:
@@ -340,7 +353,8 @@ class ModelForm:
 def default_candidates(ridges: Sequence[float] = (0.0, 1.0, 10.0)) -> list[ModelForm]:
     """The forms compared by default: quadratic; piecewise with a flat 15, 30 or 45 deg;
     tabulated symmetric every 10 or 20 deg and asymmetric every 20 deg; each with every
-    ridge (in positions' worth of reads per offset level)."""
+    ridge (in positions' worth of reads per offset level). :func:`calibrate` then tries the
+    best of them with each reflector set of :data:`MULTIPATH_FORMS`."""
     shapes = [
         ModelForm("quadratic"),
         *(ModelForm("piecewise", flat_half_width_deg=w) for w in (15.0, 30.0, 45.0)),
@@ -348,6 +362,11 @@ def default_candidates(ridges: Sequence[float] = (0.0, 1.0, 10.0)) -> list[Model
         ModelForm("tabulated", step_deg=20.0, symmetric=False),
     ]
     return [replace(f, ridge=r) for f in shapes for r in ridges]
+
+
+MULTIPATH_FORMS: tuple[tuple[ReflectorKind, ...], ...] = (("floor",), ("wall",))
+"""The reflector sets tried by default on top of the best linear form: one plane below
+antenna and tags, or one wall, per reader."""
 
 
 # ------------------------------------------------------------------ the fitted model
@@ -542,6 +561,16 @@ def _fit_cells(
         for rid in [owner] if owner else list(fitted):
             fitted[rid].append(f"{group}_offsets")
     x = np.column_stack(design.columns)
+    reflectors: dict[str, tuple[Reflector, ...]] = {}
+    carrier = {
+        rid: _carrier_mhz(cells.channel_mhz[use][reader == i]) for i, rid in enumerate(readers)
+    }
+    if form.reflectors:
+        geometry = (d, phi, cells.channel_mhz[use], reader)
+        reflectors = _fit_reflectors(x, w, y - fixed, design, geometry, readers, carrier, form)
+        fixed = fixed + _multipath(reflectors, carrier, geometry, readers)
+        for rid in reflectors:
+            fitted[rid].append("reflectors")
     beta = _solve(x, w, y - fixed, design, stabilise=True)
     sigma_fit: dict[str, float] = {}
     if truncation_floor_dbm:
@@ -562,7 +591,185 @@ def _fit_cells(
         form,
         d0_m,
         sigma_fit,
+        reflectors,
+        carrier,
     )
+
+
+def _carrier_mhz(channel_mhz: FloatArray) -> float:
+    """The mean of the channels seen (the multipath term's carrier for reads without one)."""
+    known = channel_mhz[np.isfinite(channel_mhz)]
+    return float(np.mean(known)) if known.size else RssiModel().frequency_mhz
+
+
+Geometry = tuple[FloatArray, FloatArray, FloatArray, IntArray]
+"""Per cell: distance, angle, channel (MHz, NaN unknown) and reader index."""
+
+_REFLECTION_MAX = 0.95
+_PLANE_DISTANCE_M = (0.05, 10.0)
+_START_DISTANCES_M = tuple(float(v) for v in np.geomspace(0.1, 5.0, 16))
+_START_AZIMUTHS_RAD = tuple(float(v) for v in np.linspace(-np.pi, np.pi, 8, endpoint=False))
+_FIRST_ORDER_DB = 40.0 / math.log(10.0)
+"""``2 x 20 log10 |1 + z| ~ (40 / ln 10) Re z`` for a weak reflection: the grid's start."""
+_N_REFINED_STARTS = 2
+
+
+def _reflectors_of(form: ModelForm, theta: FloatArray) -> tuple[Reflector, ...]:
+    """Reflectors from one reader's parameters: floor (D, |G|, arg G), wall (D, az, |G|,
+    arg G)."""
+    out, j = [], 0
+    for kind in form.reflectors:
+        if kind == "floor":
+            dist, az, el, (rho, psi) = theta[j], 0.0, -90.0, theta[j + 1 : j + 3]
+            j += 3
+        else:
+            dist, az, el, (rho, psi) = theta[j], np.degrees(theta[j + 1]), 0.0, theta[j + 2 : j + 4]
+            j += 4
+        out.append(
+            Reflector(
+                distance_m=float(dist),
+                normal_azimuth_deg=float((az + 180.0) % 360.0 - 180.0),
+                normal_elevation_deg=el,
+                reflection_coeff=float(np.clip(rho, 0.0, 1.0)),
+                reflection_phase_rad=float((psi + np.pi) % (2.0 * np.pi) - np.pi),
+            )
+        )
+    return tuple(out)
+
+
+def _multipath(
+    reflectors: Mapping[str, tuple[Reflector, ...]],
+    carrier: Mapping[str, float],
+    geometry: Geometry,
+    readers: tuple[str, ...],
+) -> FloatArray:
+    """Per cell, its reader's multipath term (``PathLossModel.multipath_db``, the one
+    definition)."""
+    d, phi, chan, reader = geometry
+    out = np.zeros(d.shape)
+    for i, rid in enumerate(readers):
+        m = reader == i
+        if rid in reflectors and m.any():
+            model = PathLossModel(reflectors=reflectors[rid], frequency_mhz=carrier[rid])
+            out[m] = model.multipath_db(d[m], phi[m], chan[m])
+    return out
+
+
+def _fit_reflectors(
+    x: FloatArray,
+    w: FloatArray,
+    y: FloatArray,
+    design: _Design,
+    geometry: Geometry,
+    readers: tuple[str, ...],
+    carrier: Mapping[str, float],
+    form: ModelForm,
+) -> dict[str, tuple[Reflector, ...]]:
+    """Nonlinear least squares over the reflectors' geometry and coefficients, with the
+    linear terms projected out (variable projection, Golub & Pereyra 1973): for given
+    reflectors the rest of the model is the weighted, ridge-penalised linear fit. Starts
+    from a fixed grid of plane distances (and azimuths), the coefficient at each from the
+    first-order (weak-reflection) term, which is linear in it; the best few are refined by
+    ``scipy.optimize.least_squares``, so the fit is deterministic."""
+    rows = [x * np.sqrt(w)[:, None]]
+    for sl, e, lam in design.penalties:
+        if lam > 0:
+            pen = np.zeros((e.shape[0], x.shape[1]))
+            pen[:, sl] = math.sqrt(lam) * e
+            rows.append(pen)
+    aug = np.vstack(rows)
+    q_basis, _ = np.linalg.qr(aug)
+    sw = np.sqrt(w)
+    n_pen = aug.shape[0] - x.shape[0]
+    present = [rid for i, rid in enumerate(readers) if np.any(geometry[3] == i)]
+    per = sum(3 if k == "floor" else 4 for k in form.reflectors)
+
+    def residual(theta: FloatArray) -> FloatArray:
+        refl = {
+            rid: _reflectors_of(form, theta[j * per : (j + 1) * per])
+            for j, rid in enumerate(present)
+        }
+        t = np.concatenate(
+            [sw * (y - _multipath(refl, carrier, geometry, readers)), np.zeros(n_pen)]
+        )
+        return t - q_basis @ (q_basis.T @ t)
+
+    lo: list[float] = []
+    hi: list[float] = []
+    grids: list[list[tuple[float, float, float]]] = []  # (distance, azimuth, elevation)
+    for kind in form.reflectors:
+        if kind == "floor":
+            lo += [_PLANE_DISTANCE_M[0], 0.0, -np.inf]
+            hi += [_PLANE_DISTANCE_M[1], _REFLECTION_MAX, np.inf]
+            grids.append([(dd, 0.0, -90.0) for dd in _START_DISTANCES_M])
+        else:
+            lo += [_PLANE_DISTANCE_M[0], -2 * np.pi, 0.0, -np.inf]
+            hi += [_PLANE_DISTANCE_M[1], 2 * np.pi, _REFLECTION_MAX, np.inf]
+            grids.append(
+                [(dd, float(np.degrees(az)), 0.0) for dd in _START_DISTANCES_M
+                 for az in _START_AZIMUTHS_RAD]
+            )  # fmt: skip
+    neutral = [
+        v
+        for k in form.reflectors
+        for v in ((1.0, 0.0, 0.0) if k == "floor" else (1.0, 0.0, 0.0, 0.0))
+    ]
+    theta = np.array(neutral * len(present), dtype=float)  # no reflection yet
+    d, phi, chan, reader = geometry
+    for j, rid in enumerate(present):  # each reader's start from its grid, reflector by reflector
+        m = reader == readers.index(rid)
+        k_m = (
+            2.0
+            * np.pi
+            * np.where(np.isfinite(chan[m]), chan[m], carrier[rid])
+            * 1e6
+            / rf.SPEED_OF_LIGHT_M_S
+        )
+        off = j * per
+        for kind, grid in zip(form.reflectors, grids, strict=True):
+            width = 3 if kind == "floor" else 4
+            t0 = residual(theta)  # this reflector still off (|Gamma| = 0)
+            scored = []
+            for dist, az, el in grid:  # the first-order term is linear in Gamma: solve it
+                plane = Reflector(
+                    distance_m=dist,
+                    normal_azimuth_deg=az,
+                    normal_elevation_deg=el,
+                    reflection_coeff=0,
+                )
+                length = plane.path_length_m(d[m], phi[m])
+                amp = _FIRST_ORDER_DB * d[m] / length
+                cols = np.zeros((t0.size, 2))
+                cols[: d.size][m] = (
+                    np.column_stack(
+                        [amp * np.cos(k_m * (length - d[m])), amp * np.sin(k_m * (length - d[m]))]
+                    )
+                    * sw[m][:, None]
+                )
+                cols -= q_basis @ (q_basis.T @ cols)
+                g, *_ = np.linalg.lstsq(cols, t0, rcond=None)
+                rho = min(float(np.hypot(*g)), _REFLECTION_MAX)
+                start = [dist, rho, float(np.arctan2(g[1], g[0]))]
+                if kind == "wall":
+                    start.insert(1, float(np.radians(az)))
+                scored.append((float(np.sum((t0 - cols @ g) ** 2)), start))
+            scored.sort(key=lambda t: t[0])
+            best = None
+            for _, start in scored[:_N_REFINED_STARTS]:
+                trial = theta.copy()
+                trial[off : off + width] = start
+                res = least_squares(
+                    residual, trial, bounds=(lo * len(present), hi * len(present)),
+                    x_scale="jac", max_nfev=40, ftol=1e-6, xtol=1e-6,
+                )  # fmt: skip
+                if best is None or res.cost < best.cost:
+                    best = res
+            assert best is not None
+            theta = best.x
+            off += width
+    return {
+        rid: _reflectors_of(form, theta[j * per : (j + 1) * per]) for j, rid in enumerate(present)
+    }
 
 
 def _solve(
@@ -608,6 +815,8 @@ def _assemble(
     form: ModelForm,
     d0_m: float,
     sigma: Mapping[str, float],
+    reflectors: Mapping[str, tuple[Reflector, ...]],
+    carrier: Mapping[str, float],
 ) -> RssiCalibration:
     def offsets(name: str) -> FloatArray:
         levels = groups[name][0]
@@ -639,6 +848,8 @@ def _assemble(
             angle_loss=loss,
             sigma_db=float(sigma.get(rid, old_sigma)),
             channel_offsets_db=channels,
+            reflectors=reflectors.get(rid, ()),
+            frequency_mhz=carrier[rid],
         )
         if f"{rid}/antenna" in groups:
             levels = groups[f"{rid}/antenna"][0].astype(int)
@@ -853,13 +1064,19 @@ def _choose(
     previous: Mapping[str, RssiModel] | None,
     d0_m: float,
     use: NDArray[np.bool_] | None = None,
+    multipath: Sequence[tuple[ReflectorKind, ...]] = (),
 ) -> tuple[ModelForm, dict[str, float]]:
-    """The candidate with the lowest k-fold RMSE over the cells in ``use``."""
+    """The candidate with the lowest k-fold RMSE over the cells in ``use``; then, for each
+    reflector set in ``multipath``, the best candidate with those reflectors, kept when it
+    scores lower (a nonlinear fit per fold: tried on the best linear form only)."""
     use = np.ones(len(cells.count), bool) if use is None else use
     scores: dict[str, float] = {}
     best: tuple[float, int] | None = None
     idx = np.flatnonzero(use)
-    for j, form in enumerate(candidates):
+    candidates = list(candidates)
+    j = 0
+    while j < len(candidates):
+        form = candidates[j]
         sse = 0.0
         for k in np.unique(cell_fold[use]):
             test = use & (cell_fold == k)
@@ -872,6 +1089,12 @@ def _choose(
         scores[form.label] = score
         if best is None or score < best[0] - 1e-12:
             best = (score, j)
+        j += 1
+        if j == len(candidates) and multipath:  # the linear forms are scored
+            assert best is not None
+            top = candidates[best[1]]
+            candidates += [replace(top, reflectors=tuple(r)) for r in multipath]
+            multipath = ()
     assert best is not None
     return candidates[best[1]], scores
 
@@ -886,6 +1109,7 @@ def calibrate(
     truncation_floor_dbm: Mapping[str, float] | None = None,
     angle_bin_deg: float = 10.0,
     fold_order: FoldOrder = "blocks",
+    multipath: Sequence[tuple[ReflectorKind, ...]] | None = None,
 ) -> CalibrationResult:
     """Choose the form and ridge by k-fold error over positions, fit it on every read, and
     measure it (module docstring): held-out RMSE, a nested estimate, the baseline, each
@@ -896,14 +1120,17 @@ def calibrate(
     """
     if survey.n_reads == 0:
         raise ValueError("no reads to calibrate from")
+    if multipath is None:  # the default forms and the default reflector sets on the best
+        multipath = MULTIPATH_FORMS if candidates is None else ()
     candidates = list(candidates) if candidates is not None else default_candidates()
     if np.max(np.abs(np.degrees(survey.angle_rad))) < _MIN_ANGLE_SPREAD_DEG:
         # no angle loss is fitted: the forms differ by their ridge and offsets only
-        candidates = list({(f.groups, f.ridge): f for f in reversed(candidates)}.values())[::-1]
+        key = {(f.groups, f.ridge, f.reflectors): f for f in reversed(candidates)}
+        candidates = list(key.values())[::-1]
     fold = position_folds(survey.position, folds, fold_order)
     cells = _Cells.of(survey)
     cell_fold = fold[np.unique(cells.index, return_index=True)[1]]
-    best, scores = _choose(survey, cells, cell_fold, candidates, previous, d0_m)
+    best, scores = _choose(survey, cells, cell_fold, candidates, previous, d0_m, None, multipath)
     pred_best = _cv_cells(survey, cells, cell_fold, best, previous, d0_m)[cells.index]
     rmse, by = _rmse(survey, pred_best)
     heldout = HeldOut(pred_best, rmse, by)
@@ -915,7 +1142,9 @@ def calibrate(
         inner = _inner_folds(survey, cells, ~test, folds, fold_order)
         chosen = best
         if inner is not None:
-            chosen, _ = _choose(survey, cells, inner, candidates, previous, d0_m, use=~test)
+            chosen, _ = _choose(
+                survey, cells, inner, candidates, previous, d0_m, use=~test, multipath=multipath
+            )
         cal = _fit_cells(survey, cells, ~test, chosen, previous, d0_m)
         nested[test] = _predict_cells(cal, survey, cells, test)
     nested_rmse, nested_by = _rmse(survey, nested[cells.index])
