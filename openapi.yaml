@@ -2239,11 +2239,26 @@ components:
               piecewise: '#/components/schemas/PiecewiseLoss'
               quadratic: '#/components/schemas/QuadraticLoss'
               tabulated: '#/components/schemas/TabulatedLoss'
+        reflectors:
+          items:
+            $ref: '#/components/schemas/Reflector'
+          type: array
+          title: Reflectors
+          description: 'plane reflectors (multipath); empty: eq. 4 alone'
+          default: []
+        frequency_mhz:
+          type: number
+          exclusiveMinimum: 0.0
+          title: Frequency Mhz
+          description: carrier for the multipath term when a read has no channel
+          default: 915.0
       additionalProperties: false
       type: object
       title: PathLossModel
       description: 'Parameters of eq. 4: ``P_r(d0)`` [dBm], ``d0`` [m], exponent ``q``,
-        ``L_D`` model.'
+        ``L_D`` model, and
+
+        optional plane reflectors whose paths add to the direct one coherently (multipath).'
     PiecewiseLoss:
       properties:
         kind:
@@ -2572,6 +2587,64 @@ components:
       - zenoh
       - sites
       title: Ready
+    Reflector:
+      properties:
+        distance_m:
+          type: number
+          exclusiveMinimum: 0.0
+          title: Distance M
+          description: distance of the plane from the antenna, m
+        normal_azimuth_deg:
+          type: number
+          maximum: 180.0
+          minimum: -180.0
+          title: Normal Azimuth Deg
+          description: plane normal from boresight, deg (left +)
+          default: 0.0
+        normal_elevation_deg:
+          type: number
+          maximum: 90.0
+          minimum: -90.0
+          title: Normal Elevation Deg
+          description: 'plane normal above horizontal, deg (-90: floor)'
+          default: 0.0
+        reflection_coeff:
+          type: number
+          maximum: 1.0
+          minimum: 0.0
+          title: Reflection Coeff
+          description: '|Gamma| of the plane'
+        reflection_phase_rad:
+          type: number
+          title: Reflection Phase Rad
+          description: arg Gamma (with the fixed path phases), rad
+          default: 0.0
+      additionalProperties: false
+      type: object
+      required:
+      - distance_m
+      - reflection_coeff
+      title: Reflector
+      description: 'A plane reflector in the antenna''s frame (Deyle et al.''s image
+        method, Fig. 3).
+
+
+        The plane lies ``distance_m`` from the antenna with its normal at ``normal_azimuth_deg``
+
+        from boresight (in the floor plane, positive to the left) and ``normal_elevation_deg``
+
+        above it (-90: a floor or table below the antenna and the tag, 0: a wall).
+        The reflected
+
+        field is scaled by ``reflection_coeff * exp(j reflection_phase_rad)``
+
+        (:func:`rfidloc.core.rf.coherent_multipath_db`). A plane fixed to the antenna''s
+        frame is
+
+        exact for fixed antennas, and for a moving antenna for planes its motion keeps
+        at the
+
+        same place (the floor; a wall parallel to a straight track).'
     RobotSpec:
       properties:
         id:
@@ -2795,6 +2868,19 @@ components:
               piecewise: '#/components/schemas/PiecewiseLoss'
               quadratic: '#/components/schemas/QuadraticLoss'
               tabulated: '#/components/schemas/TabulatedLoss'
+        reflectors:
+          items:
+            $ref: '#/components/schemas/Reflector'
+          type: array
+          title: Reflectors
+          description: 'plane reflectors (multipath); empty: eq. 4 alone'
+          default: []
+        frequency_mhz:
+          type: number
+          exclusiveMinimum: 0.0
+          title: Frequency Mhz
+          description: carrier for the multipath term when a read has no channel
+          default: 915.0
         sigma_db:
           type: number
           minimum: 0.0
@@ -2812,13 +2898,15 @@ components:
       title: RssiModel
       description: "A reader's calibrated RSSI model: eq. 3 with the terms a real\
         \ installation adds.\n\nThe mean RSSI of tag ``t`` read by antenna ``a`` on\
-        \ channel ``f`` is eq. 4 plus three\noffsets,\n\n    E[P_r] = P_r(d0) - 10\
-        \ q log10(d / d0) - L_D(phi) + g_a + tau_t + c_f,\n\nwith ``g_a`` the antenna's\
-        \ gain offset (``AntennaSpec.gain_offset_db``), ``tau_t`` the\ntag's sensitivity\
-        \ offset (``Site.tag_offsets_db``) and ``c_f`` the channel offset\n(``channel_offsets_db``,\
-        \ MHz -> dB; a channel not listed is 0 dB, the average channel when\nthe offsets\
-        \ were fitted with zero mean). ``sigma_db`` is the std of ``X_sigma`` in eq.\
-        \ 3."
+        \ channel ``f`` is eq. 4 plus the\nmultipath term and three offsets,\n\n \
+        \   E[P_r] = P_r(d0) - 10 q log10(d / d0) - L_D(phi) + M_f(d, phi) + g_a +\
+        \ tau_t + c_f,\n\nwith ``M_f`` the reflectors' coherent multipath gain at\
+        \ the read's channel\n(:meth:`PathLossModel.multipath_db`, 0 without reflectors),\
+        \ ``g_a`` the antenna's gain\noffset (``AntennaSpec.gain_offset_db``), ``tau_t``\
+        \ the tag's sensitivity offset\n(``Site.tag_offsets_db``) and ``c_f`` the\
+        \ channel offset\n(``channel_offsets_db``, MHz -> dB; a channel not listed\
+        \ is 0 dB, the average channel when\nthe offsets were fitted with zero mean).\
+        \ ``sigma_db`` is the std of ``X_sigma`` in eq. 3."
     Site:
       properties:
         v:
