@@ -202,10 +202,15 @@ class EntityErrors:
     latency_s: list[float] = field(default_factory=list)
     #: Every pose with a truth and a covariance, by status (:mod:`rfidloc.scoring`).
     score: StatusScore = field(default_factory=StatusScore)
+    #: The position error of the entity's last pose with a truth, whatever its status (one
+    #: per run; several when runs are pooled).
+    final_error: list[float] = field(default_factory=list)
 
 
 def _score(e: EntityErrors, p: PoseRecord, dx: float, dy: float, dtheta: float | None) -> None:
-    """Add one pose to its entity's status score (poses without a covariance are not)."""
+    """Add one pose to its entity's status score (poses without a covariance are not); it is
+    the entity's last pose so far."""
+    e.final_error[:] = [math.hypot(dx, dy)]
     if p.cov is not None:
         e.score.add(p.status, (dx, dy), np.asarray(p.cov).reshape(3, 3), dtheta)
 

@@ -18,7 +18,9 @@ would publish them (:func:`plan_payloads`), then either
 With ``--truth`` the poses are scored as ``rfidloc eval`` aligns them
 (:func:`rfidloc.evaluate.align`): JSON rows ``{scenario, entity, kind, metric, unit, value}``
 per entity, per estimator (entity ``*``, kind the estimator) and pooled (``*``, ``*``):
-``mean_pos_error`` and ``median_pos_error`` (m), ``mean_orient_error`` (deg, where an
+``mean_pos_error`` and ``median_pos_error`` (m, converged poses), ``median_final_pos_error``
+(m: the error of each entity's last pose whatever its status, the median over entities and
+runs), ``mean_orient_error`` (deg, where an
 orientation is estimated), ``converged_share`` and :mod:`rfidloc.scoring`'s rows
 (``converged_in_2sigma``: the share of converged poses whose error lies inside their own
 95 % ellipse).
@@ -470,6 +472,7 @@ def _group_metrics(errs: Sequence[EntityErrors]) -> list[tuple[str, str, float]]
     dx = np.concatenate([np.asarray(e.dx, dtype=float) for e in errs]) if errs else np.zeros(0)
     dy = np.concatenate([np.asarray(e.dy, dtype=float) for e in errs]) if errs else np.zeros(0)
     pos = np.hypot(dx, dy)
+    final = [f for e in errs for f in e.final_error]
     dtheta = [d for e in errs for d in e.dtheta]
     status = StatusScore()
     for e in errs:
@@ -480,6 +483,7 @@ def _group_metrics(errs: Sequence[EntityErrors]) -> list[tuple[str, str, float]]
         ("n_scored", "poses", float(pos.size)),
         ("mean_pos_error", "m", float(pos.mean()) if pos.size else math.nan),
         ("median_pos_error", "m", float(np.median(pos)) if pos.size else math.nan),
+        ("median_final_pos_error", "m", float(np.median(final)) if final else math.nan),
     ]
     if dtheta or any(e.kind in ORIENTED_KINDS for e in errs):  # NaN: no converged heading
         mean = math.degrees(float(np.mean(np.abs(dtheta)))) if dtheta else math.nan
@@ -602,7 +606,8 @@ def run_replay(
 def _merge(errs: list[EntityErrors]) -> EntityErrors:
     out = EntityErrors(errs[0].entity, errs[0].kind)
     for e in errs:
-        for f in ("t", "dx", "dy", "dtheta", "drange", "dbearing", "est_xy", "true_xy"):
+        fields = ("t", "dx", "dy", "dtheta", "drange", "dbearing", "est_xy", "true_xy")
+        for f in (*fields, "final_error"):
             getattr(out, f).extend(getattr(e, f))
         out.score.merge(e.score)
         out.n_poses += e.n_poses
