@@ -185,3 +185,49 @@ def test_the_block_jackknife_widens_the_covariance_of_a_smoothly_mismatched_fit(
     # whole path is a bias no delete-a-block spread captures in full)
     m2 = {k: float(e @ np.linalg.solve(c, e)) for k, c in covs.items()}
     assert m2["block_jackknife"] < 0.8 * m2["posterior"]
+
+
+def _reflected(
+    config: PhaseTrackConfig, tag: tuple[float, float], gamma: float, wall_y: float
+) -> PhaseTagLocator:
+    """A locator fed along x = 0.02 ... 1.00 with the phase of two paths: the direct one and
+    the tag's image in a wall at ``y = wall_y`` (reflection coefficient ``gamma``), the same
+    on every channel up to its wavelength; read noise 0.02 rad."""
+    rng = np.random.default_rng(1)
+    loc = PhaseTagLocator(config)
+    image = (tag[0], 2.0 * wall_y - tag[1])
+    for k in range(50):
+        ax = 0.02 * (k + 1)
+        d, d_img = math.hypot(tag[0] - ax, tag[1]), math.hypot(image[0] - ax, image[1])
+        for f in CHANNELS_MHZ:
+            b = 4.0 * math.pi * f * 1e6 / C_M_S
+            phase = np.angle(np.exp(1j * b * d) + gamma * np.exp(1j * b * d_img))
+            phase += rng.normal(0.0, 0.02)
+            loc.add_reads((ax, 0.0, math.pi / 2), 0, f, [float(phase % (2.0 * math.pi))])
+    return loc
+
+
+def test_the_sandwich_covariance_converges_more_tracks_behind_a_reflector_and_honestly() -> None:
+    """Two-path multipath gives residuals of a few tenths of a radian, autocorrelated along
+    the path; the default's posterior, tempered by their AR(1) discount, spreads over the
+    search region, the sandwich (eq. 6) stays local: it converges on more of these tracks,
+    and every converged pose of either holds the truth inside its 95 % ellipse."""
+    converged = {"default": 0, "sandwich": 0}
+    for tag in ((0.30, 0.45), (0.10, 0.70), (0.90, 0.70)):
+        for gamma, wall in ((0.7, 1.5), (0.6, -0.3)):
+            for name, kw in (("default", {}), ("sandwich", {"covariance": "sandwich"})):
+                loc = _reflected(PhaseTrackConfig(max_range_m=2.0, **kw), tag, gamma, wall)
+                x, y, cov, status, _ = loc.world_estimate()
+                if status is Status.CONVERGED:
+                    e = np.array([x - tag[0], y - tag[1]])
+                    assert float(e @ np.linalg.solve(cov, e)) <= POSITION_CHI2_95, (name, tag)
+                    converged[name] += 1
+    assert converged["sandwich"] >= converged["default"] + 2, converged
+
+
+def test_the_sandwich_covariance_finds_a_clean_track_and_holds_it() -> None:
+    loc, _ = _locator(seed=3, config=PhaseTrackConfig(max_range_m=2.0, covariance="sandwich"))
+    x, y, cov, status, _ = loc.world_estimate()
+    err = np.array([x - TAG[0], y - TAG[1]])
+    assert float(np.hypot(*err)) < 0.02 and status is Status.CONVERGED
+    assert err @ np.linalg.solve(cov, err) <= POSITION_CHI2_95

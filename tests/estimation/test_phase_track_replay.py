@@ -103,6 +103,7 @@ def test_an_adarf_log_replayed_offline_locates_every_tag_within_two_centimetres(
         entity = f"track/tags/{epc}"
         assert rows[(entity, "tag", "n_scored")] >= 3, epc
         assert rows[(entity, "tag", "median_pos_error")] < 0.02, epc
+        assert rows[(entity, "tag", "median_final_pos_error")] < 0.02, epc
     assert rows[("*", "phase_track", "converged_in_2sigma")] >= 0.5
     assert rows[("*", "phase_track", "converged_share")] > 0.3
     facts = doc["logs"][0]
