@@ -53,9 +53,9 @@ VARIANTS: dict[str, dict[str, Any]] = {
     "unfloored": {"model_error_m": 0.0, "covariance": "posterior"},
     # the earlier jackknife variant: no floor, posterior plus block jackknife
     "jackknife_unfloored": {"model_error_m": 0.0},
-    # the sandwich covariance of the fit's own autocorrelated residuals plus the floor (eq. 6
-    # of the core module) in place of the tempered posterior and the jackknife
-    "sandwich": {"covariance": "sandwich"},
+    # the posterior tempered to the sandwich covariance of the fit's own autocorrelated
+    # residuals (eq. 6 of the core module) in place of their AR(1) discount
+    "sandwich": {"concentration": "sandwich"},
 }
 
 IDLE_SOLVE_S = 1.0

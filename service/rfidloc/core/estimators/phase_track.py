@@ -142,11 +142,16 @@ class PhaseTrackConfig(BaseModel):
         "sigma_sys = 4 pi model_error_m / lambda smooth along the path, which does not "
         "average down over apertures (eq. 5); 0: the apertures' own residuals alone",
     )
-    covariance: Literal["posterior", "block_jackknife", "sandwich"] = Field(
+    covariance: Literal["posterior", "block_jackknife"] = Field(
         default="block_jackknife",
         description="posterior: the grid posterior's second moment; block_jackknife: plus "
-        "the delete-one-block jackknife covariance of the fit (model mismatch); sandwich: "
-        "the fit's own residuals, autocorrelated along the path (eq. 6), in place of both",
+        "the delete-one-block jackknife covariance of the fit (model mismatch)",
+    )
+    concentration: Literal["ar1", "sandwich"] = Field(
+        default="ar1",
+        description="the posterior's concentration: ar1, kappa from the residuals' mean "
+        "resultant length discounted by their lag-1 autocorrelation; sandwich, the "
+        "likelihood tempered to the sandwich covariance of the fit's residuals (eq. 6)",
     )
     jackknife_blocks: int = Field(
         default=5, ge=3, description="contiguous aperture blocks of the jackknife"
@@ -398,6 +403,8 @@ class PhaseTagLocator:
             rho = float(np.clip((res[:-1] @ res[1:]) / (res @ res), 0.0, 0.95))
         kappa_eff = kappa * (1.0 - rho) / (1.0 + rho)
         sigma_sys = 4.0 * math.pi * cfg.model_error_m / lam
+        if cfg.concentration == "sandwich":
+            kappa_eff = min(self._sandwich_kappa(p_hat, res, rho) or kappa_eff, cfg.kappa_max)
         inflate = 1.0 + m * kappa_eff * sigma_sys**2  # eq. 5
         # posterior on the search grid (ambiguity) and on a local grid (covariance)
         post = np.exp(kappa_eff * (ll - peak))
@@ -421,17 +428,6 @@ class PhaseTagLocator:
         cov = inflate * ((dl * pl[:, None]).T @ dl + cell * np.eye(2))
         if cfg.covariance == "block_jackknife" and m >= 2 * cfg.jackknife_blocks:
             cov = cov + self._jackknife_cov(p_hat, origin, u, v, step)
-        sandwich = None
-        if cfg.covariance == "sandwich":
-            sandwich = self._sandwich_cov(p_hat, res, rho, sigma_sys)
-        if sandwich is not None:
-            # the posterior tempered to the sandwich's spread (Chandler & Bate 2007,
-            # Biometrika 94, eq. 13, magnitude adjustment) judges the competing peaks
-            sw, floor, a = sandwich
-            cov = sw + floor + (step**2 / 12.0) * np.eye(2)
-            k_adj = 2.0 / float(np.trace(a @ sw))
-            post = np.exp(k_adj * (ll - peak))
-            post /= post.sum()
         sd = math.sqrt(float(np.linalg.eigvalsh(cov).max()))
         # posterior mass away from the main peak
         inv = np.linalg.inv(cov + step**2 * np.eye(2))  # the search grid's own resolution
@@ -459,17 +455,16 @@ class PhaseTagLocator:
         }
         return float(p_hat[0]), float(p_hat[1]), cov, status, quality
 
-    def _sandwich_cov(
-        self, p_hat: FloatArray, res: FloatArray, rho: float, sigma_sys: float
-    ) -> tuple[FloatArray, FloatArray, FloatArray] | None:
-        """Eq. 6: the sandwich covariance of the peak (Huber 1967; Newey & West 1987,
-        Econometrica 55, eq. 2, Bartlett weights; Andrews 1991, Econometrica 59, eq. 6.4,
-        the bandwidth of an AR(1) of lag-1 correlation ``rho``) plus the model-error floor of
-        eq. 5, ``M sigma_sys^2 G^-1``: per aperture the residual ``r_m`` and the gradient
-        ``g_m`` of its round-trip phase (centred: the offsets are profiled out), ``A =
-        sum cos(r_m) g_m g_m^T``, ``B = sum_l k_l sum_m sin(r_m) sin(r_m+l) g_m g_m+l^T``,
-        ``A^-1 B A^-1``; returned with the floor and ``A``. None when ``A`` is not positive
-        definite (the peak is no maximum of the aperture model): the posterior's stands."""
+    def _sandwich_kappa(self, p_hat: FloatArray, res: FloatArray, rho: float) -> float | None:
+        """Eq. 6: the concentration that gives the posterior the spread of the sandwich
+        covariance of the peak (Chandler & Bate 2007, Biometrika 94, magnitude adjustment
+        ``d / tr(A^-1 B)``, d = 2). Per aperture the residual ``r_m`` and the gradient ``g_m``
+        of its round-trip phase (centred: the offsets are profiled out); ``A = sum cos(r_m)
+        g_m g_m^T`` (the curvature of ``l``), ``B = sum_l k_l sum_m sin(r_m) sin(r_m+l) g_m
+        g_m+l^T`` (the scores' long-run covariance: Newey & West 1987, Econometrica 55,
+        Bartlett weights ``k_l``, over Andrews' 1991 AR(1) bandwidth from ``rho``). The
+        residuals set the spread whatever their shape, where the AR(1) discount of the
+        default assumes it. None when ``A`` or ``B`` is not positive definite."""
         xy, wu, beta, _ = self._terms()
         wgt = np.abs(wu)
         w_ap = wgt.sum(axis=1)
@@ -480,9 +475,6 @@ class PhaseTagLocator:
         g = g - (w_ap[:, None] * g).sum(axis=0) / max(float(w_ap.sum()), 1e-12)
         m = g.shape[0]
         a = (g * (w_ap * np.cos(res))[:, None]).T @ g
-        gram = (g * w_ap[:, None]).T @ g
-        if np.linalg.eigvalsh(a).min() <= 0 or np.linalg.eigvalsh(gram).min() <= 0:
-            return None
         psi = g * (w_ap * np.sin(res))[:, None]
         alpha = 4.0 * rho**2 / ((1.0 - rho) ** 2 * (1.0 + rho) ** 2)
         lags = min(m - 1, int(1.1447 * (alpha * m) ** (1.0 / 3.0)))
@@ -490,8 +482,9 @@ class PhaseTagLocator:
         for lag in range(1, lags + 1):
             c = psi[:-lag].T @ psi[lag:]
             b += (1.0 - lag / (lags + 1.0)) * (c + c.T)
-        a_inv = np.linalg.inv(a)
-        return a_inv @ b @ a_inv, m * sigma_sys**2 * np.linalg.inv(gram), a
+        if min(np.linalg.eigvalsh(a).min(), np.linalg.eigvalsh(b).min()) <= 0:
+            return None
+        return 2.0 / float(np.trace(np.linalg.solve(a, b)))
 
     def _jackknife_cov(
         self, p_hat: FloatArray, origin: FloatArray, u: FloatArray, v: FloatArray, step: float
