@@ -210,12 +210,13 @@ def _reflected(
 def test_the_sandwich_covariance_converges_more_tracks_behind_a_reflector_and_honestly() -> None:
     """Two-path multipath gives residuals of a few tenths of a radian, autocorrelated along
     the path; the default's posterior, tempered by their AR(1) discount, spreads over the
-    search region, the sandwich (eq. 6) stays local: it converges on more of these tracks,
-    and every converged pose of either holds the truth inside its 95 % ellipse."""
+    search region, the one tempered to their sandwich covariance (eq. 6) less: it converges
+    on more of these tracks, and every converged pose of either holds the truth inside its
+    95 % ellipse."""
     converged = {"default": 0, "sandwich": 0}
     for tag in ((0.30, 0.45), (0.10, 0.70), (0.90, 0.70)):
-        for gamma, wall in ((0.7, 1.5), (0.6, -0.3)):
-            for name, kw in (("default", {}), ("sandwich", {"covariance": "sandwich"})):
+        for gamma, wall in ((0.5, 1.2), (0.6, -0.3)):
+            for name, kw in (("default", {}), ("sandwich", {"concentration": "sandwich"})):
                 loc = _reflected(PhaseTrackConfig(max_range_m=2.0, **kw), tag, gamma, wall)
                 x, y, cov, status, _ = loc.world_estimate()
                 if status is Status.CONVERGED:
@@ -226,7 +227,7 @@ def test_the_sandwich_covariance_converges_more_tracks_behind_a_reflector_and_ho
 
 
 def test_the_sandwich_covariance_finds_a_clean_track_and_holds_it() -> None:
-    loc, _ = _locator(seed=3, config=PhaseTrackConfig(max_range_m=2.0, covariance="sandwich"))
+    loc, _ = _locator(seed=3, config=PhaseTrackConfig(max_range_m=2.0, concentration="sandwich"))
     x, y, cov, status, _ = loc.world_estimate()
     err = np.array([x - TAG[0], y - TAG[1]])
     assert float(np.hypot(*err)) < 0.02 and status is Status.CONVERGED

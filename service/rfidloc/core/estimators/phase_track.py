@@ -61,6 +61,19 @@ where the posterior's precision is ``kappa_eff`` times the gradients' sum of squ
 
     Cov = (1 + M kappa_eff sigma_sys^2) Cov_posterior  (+ the block jackknife's)        (5)
 
+**Sandwich concentration** (``concentration: sandwich``, a variant). The AR(1) discount
+assumes the residuals' shape; real ones (multipath: a few tenths of a radian, with jumps
+near fades) make ``kappa_eff`` so small that the posterior spreads over the whole search
+region. The variant instead tempers the likelihood to the sandwich covariance of the peak
+(Chandler & Bate 2007, magnitude adjustment), from per-aperture residuals ``r_m`` and
+centred phase gradients ``g_m``::
+
+    kappa_eff = 2 / tr(A^-1 B),  A = sum cos(r_m) g_m g_m^T,
+    B = sum_l k_l sum_m sin(r_m) sin(r_m+l) g_m g_m+l^T                            (6)
+
+(Newey & West 1987, Bartlett weights ``k_l``; Andrews 1991's AR(1) bandwidth), then eq. 5
+and the jackknife as in the default.
+
 The block jackknife (``covariance: block_jackknife``, the default) adds the spread of the
 fit over delete-one-block fits (Kunsch 1989): a fit that moves when part of the track is
 left out is told so. The ambiguity test keeps the posterior's own mass.
