@@ -298,6 +298,7 @@ def test_score_counts_converged_poses_inside_their_two_sigma_ellipse() -> None:
     assert rows["converged_in_2sigma"] == pytest.approx(2 / 3)
     assert rows["converged_share"] == pytest.approx(3 / 4)
     assert rows["median_pos_error"] == pytest.approx(0.5)
+    assert rows["median_final_pos_error"] == pytest.approx(0.0)  # the last pose, not converged
     assert rows["mean_orient_error"] == pytest.approx(math.degrees(0.2))
 
 
