@@ -214,10 +214,14 @@ def test_the_sandwich_covariance_converges_more_tracks_behind_a_reflector_and_ho
     on more of these tracks, and every converged pose of either holds the truth inside its
     95 % ellipse."""
     converged = {"default": 0, "sandwich": 0}
+    configs = {
+        "default": PhaseTrackConfig(max_range_m=2.0),
+        "sandwich": PhaseTrackConfig(max_range_m=2.0, concentration="sandwich"),
+    }
     for tag in ((0.30, 0.45), (0.10, 0.70), (0.90, 0.70)):
         for gamma, wall in ((0.5, 1.2), (0.6, -0.3)):
-            for name, kw in (("default", {}), ("sandwich", {"concentration": "sandwich"})):
-                loc = _reflected(PhaseTrackConfig(max_range_m=2.0, **kw), tag, gamma, wall)
+            for name, cfg in configs.items():
+                loc = _reflected(cfg, tag, gamma, wall)
                 x, y, cov, status, _ = loc.world_estimate()
                 if status is Status.CONVERGED:
                     e = np.array([x - tag[0], y - tag[1]])
