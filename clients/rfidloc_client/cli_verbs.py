@@ -334,8 +334,24 @@ HISTORY_PAGE = 10_000
 """Poses asked for per request (the service's default ``RFIDLOC_HISTORY_LIMIT_MAX``)."""
 
 
+def _zenoh_config_ok(path: str | None, verb: str) -> bool:
+    """A bad ``--zenoh-config`` file is named on one line, once, before anything connects."""
+    if path is None:
+        return True
+    from rfidloc.zenoh_config import client_config
+
+    try:
+        client_config([], config_file=path)
+    except ValueError as exc:
+        print(f"rfidloc bridge {verb}: {exc}", file=sys.stderr)
+        return False
+    return True
+
+
 def cmd_bridge(args: argparse.Namespace) -> int:
-    """``bridge llrp HOST``: an LLRP reader's tag reports as wire-contract read rounds."""
+    """``bridge llrp HOST`` / ``bridge impinj-iot URL...``: a reader's reports as read rounds."""
+    if args.bridge_kind == "impinj-iot":
+        return cmd_bridge_impinj_iot(args)
     from rfidloc_client import llrp_bridge
 
     antennas = args.antennas or [1]  # lists: checked by the parser (rfidloc.cli)
@@ -354,14 +370,8 @@ def cmd_bridge(args: argparse.Namespace) -> int:
         token=args.token,
         duration_s=args.duration,
     )
-    if config.zenoh_config is not None:
-        from rfidloc.zenoh_config import client_config
-
-        try:
-            client_config([], config_file=config.zenoh_config)  # a bad file fails here, once
-        except ValueError as exc:
-            print(f"rfidloc bridge llrp: {exc}", file=sys.stderr)
-            return 2
+    if not _zenoh_config_ok(config.zenoh_config, "llrp"):
+        return 2
     import zenoh
 
     try:
@@ -371,6 +381,42 @@ def cmd_bridge(args: argparse.Namespace) -> int:
         return 1
     except OSError as exc:  # the reader refused or is unreachable
         print(f"rfidloc bridge llrp: reader {args.host}:{args.port}: {exc}", file=sys.stderr)
+        return 1
+
+
+def cmd_bridge_impinj_iot(args: argparse.Namespace) -> int:
+    """``bridge impinj-iot URL...``: IoT Device Interface event streams as read rounds."""
+    import logging
+
+    from rfidloc_client import impinj_bridge
+
+    try:
+        readers = impinj_bridge.readers_from(args.stream_urls, args.reader_id)
+    except ValueError as exc:
+        print(f"rfidloc bridge impinj-iot: {exc}", file=sys.stderr)
+        return 2
+    if not _zenoh_config_ok(args.zenoh_config, "impinj-iot"):
+        return 2
+    logging.basicConfig(level=logging.INFO, format="%(message)s")
+    config = impinj_bridge.IotBridgeConfig(
+        site=args.site,
+        readers=readers,
+        username=args.user,
+        password=args.password,
+        verify_tls=not args.insecure,
+        retry_s=args.retry,
+        zenoh_connect=args.zenoh_connect or [],
+        zenoh_config=args.zenoh_config,
+        url=args.url,
+        token=args.token,
+        duration_s=args.duration,
+    )
+    import zenoh
+
+    try:
+        return impinj_bridge.run_bridge(config)
+    except zenoh.ZError as exc:
+        print(f"rfidloc bridge impinj-iot: zenoh: {exc}", file=sys.stderr)
         return 1
 
 

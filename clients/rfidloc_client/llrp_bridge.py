@@ -319,48 +319,84 @@ def run_bridge(config: BridgeConfig) -> int:
 def make_sender(
     config: BridgeConfig,
 ) -> tuple[Callable[[list[wire.ReadRound]], None], Callable[[], None]]:
+    """:func:`open_sender` for the one reader of ``config``."""
+    return open_sender(
+        config.site,
+        [config.reader_id],
+        zenoh_connect=config.zenoh_connect,
+        zenoh_config=config.zenoh_config,
+        url=config.url,
+        token=config.token,
+    )
+
+
+def open_sender(
+    site: str,
+    reader_ids: Sequence[str],
+    *,
+    zenoh_connect: Sequence[str] = (),
+    zenoh_config: str | None = None,
+    url: str | None = None,
+    token: str | None = None,
+) -> tuple[Callable[[list[wire.ReadRound]], None], Callable[[], None]]:
     """Zenoh put when ``zenoh_config`` or ``zenoh_connect`` is set, else ``POST /reads``.
 
-    The Zenoh session is the emulators' (:func:`rfidloc.zenoh_config.client_config`):
-    ``zenoh_config`` taken as written (``ValueError`` names a missing or malformed file), else
-    a client of ``zenoh_connect`` with multicast scouting off that waits for the router.
+    Every reader of ``reader_ids`` gets its publisher on its own key and its liveliness
+    token; a list of rounds is sent grouped by the reader each round names. The Zenoh
+    session is the emulators' (:func:`rfidloc.zenoh_config.client_config`): ``zenoh_config``
+    taken as written (``ValueError`` names a missing or malformed file), else a client of
+    ``zenoh_connect`` with multicast scouting off that waits for the router.
     """
-    if config.zenoh_config is not None or config.zenoh_connect:
+    for reader_id in reader_ids:
+        wire.check_chunk(reader_id, "reader_id")
+    if zenoh_config is not None or zenoh_connect:
         import zenoh
 
         from rfidloc.zenoh_config import client_config
 
-        conf = client_config(config.zenoh_connect, config_file=config.zenoh_config)
+        conf = client_config(list(zenoh_connect), config_file=zenoh_config)
         session = zenoh.open(conf)
-        key = wire.reads_key(config.site, config.reader_id)
-        token = session.liveliness().declare_token(
-            wire.alive_reader_key(config.site, config.reader_id)
-        )
-        publisher = session.declare_publisher(
-            key,
-            encoding=zenoh.Encoding.APPLICATION_JSON,
-            congestion_control=zenoh.CongestionControl.BLOCK,
-        )
+        tokens = []
+        publishers = {}
+        for reader_id in reader_ids:
+            tokens.append(
+                session.liveliness().declare_token(wire.alive_reader_key(site, reader_id))
+            )
+            publishers[reader_id] = session.declare_publisher(
+                wire.reads_key(site, reader_id),
+                encoding=zenoh.Encoding.APPLICATION_JSON,
+                congestion_control=zenoh.CongestionControl.BLOCK,
+            )
 
         def close_zenoh() -> None:
             try:
-                publisher.undeclare()
-                token.undeclare()
+                for publisher in publishers.values():
+                    publisher.undeclare()
+                for token in tokens:
+                    token.undeclare()
             finally:
                 session.close()
 
         def put(rounds: list[wire.ReadRound]) -> None:
-            publisher.put(wire.encode(rounds))
+            for reader_id, group in _by_reader(rounds).items():
+                publishers[reader_id].put(wire.encode(group))
 
         return put, close_zenoh
     from rfidloc_client import RfidlocClient
 
-    api = RfidlocClient(config.url, config.token)
+    api = RfidlocClient(url, token)
 
     def post(rounds: list[wire.ReadRound]) -> None:
-        api.post_reads(config.site, rounds)
+        api.post_reads(site, rounds)
 
     return post, api.close
+
+
+def _by_reader(rounds: Sequence[wire.ReadRound]) -> dict[str, list[wire.ReadRound]]:
+    out: dict[str, list[wire.ReadRound]] = {}
+    for rnd in rounds:
+        out.setdefault(rnd.reader_id, []).append(rnd)
+    return out
 
 
 __all__ = [
@@ -368,6 +404,7 @@ __all__ = [
     "BridgeConfig",
     "RoundMapper",
     "make_sender",
+    "open_sender",
     "reports_to_rounds",
     "run_bridge",
 ]

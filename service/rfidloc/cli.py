@@ -374,7 +374,8 @@ def _positive_int(text: str) -> int:
 
 
 def add_client_verbs(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
-    """``poses``, ``sites``, ``history`` and ``bridge llrp``; ``--url``/``--token`` on each."""
+    """``poses``, ``sites``, ``history``, ``bridge llrp|impinj-iot``; ``--url``/``--token`` on
+    each."""
     conn = argparse.ArgumentParser(add_help=False)
     conn.add_argument("--url", help="service URL (default $RFIDLOC_URL or http://127.0.0.1:8000)")
     conn.add_argument("--token", help="bearer token (default $RFIDLOC_API_TOKEN)")
@@ -431,6 +432,33 @@ def add_client_verbs(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -
         "--zenoh-config", metavar="FILE", help="Zenoh JSON5 config file (TLS, user/password; wins)"
     )
     ll.add_argument("--duration", type=float, help="stop after S seconds")
+    io = br_sub.add_parser(
+        "impinj-iot", parents=[conn], help="Impinj IoT Device Interface HTTP event stream"
+    )
+    io.add_argument(
+        "stream_urls",
+        nargs="+",
+        metavar="URL",
+        help="reader address or stream URL (https://HOST/api/v1/data/stream); several: one each",
+    )
+    io.add_argument("--site", required=True)
+    io.add_argument(
+        "--reader-id",
+        action="append",
+        required=True,
+        help="reader id in the site document, once per URL in the same order",
+    )
+    io.add_argument("--user", default="root", help="reader login (HTTP basic auth)")
+    io.add_argument("--password", default="impinj", help="reader password")
+    io.add_argument(
+        "--insecure", action="store_true", help="accept the reader's self-signed certificate"
+    )
+    io.add_argument("--retry", type=float, default=1.0, help="reconnect delay after a drop, s")
+    io.add_argument("--zenoh-connect", action="append", help="publish on Zenoh (else REST)")
+    io.add_argument(
+        "--zenoh-config", metavar="FILE", help="Zenoh JSON5 config file (TLS, user/password; wins)"
+    )
+    io.add_argument("--duration", type=float, help="stop after S seconds")
     br.set_defaults(func=cmd_client, client_verb="cmd_bridge")
 
 

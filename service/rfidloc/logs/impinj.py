@@ -191,28 +191,38 @@ class ImpinjIotReader(_JsonReader):
     name = "impinj-iot"
 
     def _parse(self, report: Any) -> RawRound:
-        event = None
-        if isinstance(report, dict):
-            event = report.get("tagInventoryEvent", report.get("TagInventoryEvent"))
-        if not isinstance(event, dict):
-            raise RowDrop(LogDropReason.NOT_A_TAG_REPORT, "no tagInventoryEvent")
-        epc = event.get("epcHex")
-        if epc is None and isinstance(event.get("epc"), str):
-            try:
-                epc = base64.b64decode(event["epc"], validate=True).hex()
-            except (binascii.Error, ValueError):
-                raise RowDrop(LogDropReason.INVALID_FIELD, "epc is not base64") from None
-        if epc is None:
-            raise RowDrop(LogDropReason.MALFORMED_ROW, "no epcHex or epc")
-        phase = _num(event, "phaseAngle", math.pi / 180.0)
-        freq = _num(event, "frequency", 1e-3)
-        t = _time(event.get("lastSeenTime", report.get("timestamp")), "lastSeenTime")
-        read = {
-            "epc": str(epc),
-            "rssi_dbm": _num(event, "peakRssiCdbm", 0.01),
-            "phase_rad": None if phase is None else phase % TWO_PI,
-            "channel_mhz": freq,
-        }
-        power = _num(event, "transmitPowerCdbm", 0.01)
-        reader = report.get("hostname")
-        return _round(t, reader, self.reader_id, event.get("antennaPort"), power, read)
+        return iot_event_round(report, self.reader_id)
+
+
+def iot_event_round(report: Any, default_reader: str) -> RawRound:
+    """One IoT Device Interface event -> a raw round with one read (module docstring).
+
+    The one parser of ``tagInventoryEvent``: log replay (:class:`ImpinjIotReader`) and the
+    live HTTP-stream bridge (``rfidloc bridge impinj-iot``) both call it. An event that is
+    no tag report raises :class:`RowDrop` with its reason.
+    """
+    event = None
+    if isinstance(report, dict):
+        event = report.get("tagInventoryEvent", report.get("TagInventoryEvent"))
+    if not isinstance(event, dict):
+        raise RowDrop(LogDropReason.NOT_A_TAG_REPORT, "no tagInventoryEvent")
+    epc = event.get("epcHex")
+    if epc is None and isinstance(event.get("epc"), str):
+        try:
+            epc = base64.b64decode(event["epc"], validate=True).hex()
+        except (binascii.Error, ValueError):
+            raise RowDrop(LogDropReason.INVALID_FIELD, "epc is not base64") from None
+    if epc is None:
+        raise RowDrop(LogDropReason.MALFORMED_ROW, "no epcHex or epc")
+    phase = _num(event, "phaseAngle", math.pi / 180.0)
+    freq = _num(event, "frequency", 1e-3)
+    t = _time(event.get("lastSeenTime", report.get("timestamp")), "lastSeenTime")
+    read = {
+        "epc": str(epc),
+        "rssi_dbm": _num(event, "peakRssiCdbm", 0.01),
+        "phase_rad": None if phase is None else phase % TWO_PI,
+        "channel_mhz": freq,
+    }
+    power = _num(event, "transmitPowerCdbm", 0.01)
+    reader = report.get("hostname")
+    return _round(t, reader, default_reader, event.get("antennaPort"), power, read)

@@ -1,0 +1,242 @@
+"""Impinj IoT Device Interface HTTP event stream -> wire contract (``rfidloc bridge impinj-iot``).
+
+An R700/R720 on IoT Device Interface firmware streams newline-delimited JSON events on
+``GET /api/v1/data/stream`` (HTTP basic auth, ``root``/``impinj`` by default, HTTPS with the
+reader's self-signed certificate) while an inventory preset runs. Each ``tagInventoryEvent``
+becomes one :class:`wire.ReadRound` with one read, parsed by the same function as log replay
+(:func:`rfidloc.logs.impinj.iot_event_round`): EPC (``epcHex`` or base64 ``epc``), antenna
+(``antennaPort``), RSSI (``peakRssiCdbm``), phase (``phaseAngle``, degrees), channel
+(``frequency``, kHz), transmit power (``transmitPowerCdbm``), time (``lastSeenTime``).
+
+The round names the reader the bridge was told (``--reader-id``, one per URL), not the
+event's ``hostname``: the id must be the site document's. Blank lines are keepalives. An
+event that is no tag report or that the wire contract refuses is counted by reason
+(:class:`StreamMapper`) and logged on one line. A dropped or refused stream is reopened
+after ``retry_s``; ``seq`` keeps increasing across reconnects.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import queue
+import signal
+import threading
+import time
+from collections import Counter
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+
+import httpx
+from pydantic import ValidationError
+
+from rfidloc import wire
+from rfidloc.logs.impinj import iot_event_round
+from rfidloc.logs.model import LogDropReason, RowDrop
+
+log = logging.getLogger(__name__)
+
+#: The reader's event stream path (IoT Device Interface REST API).
+STREAM_PATH = "/api/v1/data/stream"
+
+
+def _no_constant(name: str) -> float:
+    raise ValueError(f"JSON constant {name} is not allowed")
+
+
+class StreamMapper:
+    """One reader's stream lines -> read rounds; every refused event counted by reason."""
+
+    def __init__(self, reader_id: str, *, first_seq: int = 0) -> None:
+        wire.check_chunk(reader_id, "reader_id")
+        self.reader_id = reader_id
+        self.next_seq = first_seq
+        self.drops: Counter[str] = Counter()
+        self.rounds = 0
+
+    def __call__(self, line: str | bytes) -> wire.ReadRound | None:
+        """The round of one stream line; None for a keepalive or a dropped event."""
+        text = line.decode("utf-8", "replace") if isinstance(line, bytes) else line
+        if not text.strip():
+            return None
+        try:
+            value = json.loads(text, parse_constant=_no_constant)
+            doc = iot_event_round(value, self.reader_id).doc
+            rnd = wire.ReadRound.model_validate(
+                {**doc, "reader_id": self.reader_id, "seq": self.next_seq}
+            )
+        except RowDrop as exc:
+            self._drop(exc.reason, exc.detail)
+            return None
+        except ValidationError as exc:  # before ValueError: it is one
+            self._drop(LogDropReason.INVALID_FIELD, _first_error(exc))
+            return None
+        except ValueError as exc:  # json.JSONDecodeError, a NaN
+            self._drop(LogDropReason.MALFORMED_JSON, str(exc))
+            return None
+        self.next_seq += 1
+        self.rounds += 1
+        return rnd
+
+    def _drop(self, reason: str, detail: str) -> None:
+        self.drops[reason] += 1
+        if reason != LogDropReason.NOT_A_TAG_REPORT:  # status events are normal traffic
+            log.warning("impinj-iot %s: event dropped (%s): %s", self.reader_id, reason, detail)
+
+
+def _first_error(exc: ValidationError) -> str:
+    err = exc.errors()[0]
+    return f"{'.'.join(str(p) for p in err['loc'])}: {err['msg']}"
+
+
+@dataclass
+class IotReader:
+    """One reader of the bridge: its stream URL and its id in the site document."""
+
+    url: str
+    reader_id: str
+
+
+@dataclass
+class IotBridgeConfig:
+    """What ``rfidloc bridge impinj-iot`` is told."""
+
+    site: str
+    readers: list[IotReader]
+    username: str | None = None
+    password: str | None = None
+    verify_tls: bool = True
+    retry_s: float = 1.0
+    #: a stream silent this long (no event, no keepalive) is reopened
+    idle_timeout_s: float = 30.0
+    zenoh_connect: list[str] = field(default_factory=list)
+    zenoh_config: str | None = None
+    url: str | None = None
+    token: str | None = None
+    duration_s: float | None = None
+
+
+def stream_url(url: str) -> str:
+    """A bare reader address (``https://r700.local``) gets the stream path."""
+    parsed = httpx.URL(url)
+    return str(parsed.copy_with(path=STREAM_PATH)) if parsed.path in ("", "/") else url
+
+
+def follow_stream(
+    reader: IotReader,
+    mapper: StreamMapper,
+    emit: Callable[[wire.ReadRound], None],
+    stop: threading.Event,
+    config: IotBridgeConfig,
+) -> None:
+    """Read ``reader``'s stream until ``stop``; reopen it after every drop or refusal."""
+    auth = None
+    if config.username is not None:
+        auth = httpx.BasicAuth(config.username, config.password or "")
+    timeout = httpx.Timeout(10.0, read=config.idle_timeout_s)
+    url = stream_url(reader.url)
+    with httpx.Client(auth=auth, verify=config.verify_tls, timeout=timeout) as http:
+        while not stop.is_set():
+            try:
+                with http.stream("GET", url) as response:
+                    response.raise_for_status()
+                    log.info("impinj-iot %s: streaming %s", reader.reader_id, url)
+                    for line in response.iter_lines():
+                        rnd = mapper(line)
+                        if rnd is not None:
+                            emit(rnd)
+                        if stop.is_set():
+                            return
+                reason = "stream ended"
+            except httpx.HTTPStatusError as exc:
+                reason = f"HTTP {exc.response.status_code}"
+            except httpx.HTTPError as exc:
+                reason = f"{type(exc).__name__}: {exc}" if str(exc) else type(exc).__name__
+            log.warning(
+                "impinj-iot %s: %s: %s; reconnecting in %.1f s",
+                reader.reader_id,
+                url,
+                reason,
+                config.retry_s,
+            )
+            stop.wait(config.retry_s)
+
+
+def run_bridge(config: IotBridgeConfig, stop: threading.Event | None = None) -> int:
+    """Forward every reader's events until SIGINT/SIGTERM (or ``stop``, or the duration)."""
+    from rfidloc_client.llrp_bridge import open_sender
+
+    stop = stop or threading.Event()
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGTERM, lambda *_: stop.set())
+        signal.signal(signal.SIGINT, lambda *_: stop.set())
+    send, close = open_sender(
+        config.site,
+        [r.reader_id for r in config.readers],
+        zenoh_connect=config.zenoh_connect,
+        zenoh_config=config.zenoh_config,
+        url=config.url,
+        token=config.token,
+    )
+    outbox: queue.Queue[wire.ReadRound] = queue.Queue(10_000)
+
+    def emit(rnd: wire.ReadRound) -> None:
+        try:
+            outbox.put_nowait(rnd)
+        except queue.Full:
+            log.warning("impinj-iot %s: bridge backlog full; a round was dropped", rnd.reader_id)
+
+    first_seq = int(time.time() * 1000)
+    mappers = [StreamMapper(r.reader_id, first_seq=first_seq) for r in config.readers]
+    threads = [
+        threading.Thread(
+            target=follow_stream,
+            args=(reader, mapper, emit, stop, config),
+            name=f"impinj-iot-{reader.reader_id}",
+            daemon=True,  # a stream blocked in a read must not hold the exit
+        )
+        for reader, mapper in zip(config.readers, mappers, strict=True)
+    ]
+    for thread in threads:
+        thread.start()
+    deadline = None if config.duration_s is None else time.monotonic() + config.duration_s
+    try:
+        while not stop.is_set() and (deadline is None or time.monotonic() < deadline):
+            try:
+                batch = [outbox.get(timeout=0.2)]
+            except queue.Empty:
+                continue
+            while len(batch) < 500:
+                try:
+                    batch.append(outbox.get_nowait())
+                except queue.Empty:
+                    break
+            for rnd in batch:  # one round per message: a list would read as a power sweep
+                send([rnd])
+    finally:
+        stop.set()
+        close()
+        for mapper in mappers:
+            drops = ", ".join(f"{k} {v}" for k, v in sorted(mapper.drops.items())) or "none"
+            log.info(
+                "impinj-iot %s: %d rounds; dropped: %s", mapper.reader_id, mapper.rounds, drops
+            )
+    return 0
+
+
+def readers_from(urls: Sequence[str], reader_ids: Sequence[str]) -> list[IotReader]:
+    """Pair URLs with reader ids; ``ValueError`` when the counts differ."""
+    if len(urls) != len(reader_ids):
+        raise ValueError(f"{len(urls)} URLs but {len(reader_ids)} --reader-id: give one per URL")
+    return [IotReader(u, r) for u, r in zip(urls, reader_ids, strict=True)]
+
+
+__all__ = [
+    "IotBridgeConfig",
+    "IotReader",
+    "StreamMapper",
+    "follow_stream",
+    "readers_from",
+    "run_bridge",
+    "stream_url",
+]

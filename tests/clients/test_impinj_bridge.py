@@ -1,0 +1,171 @@
+"""``rfidloc bridge impinj-iot``: IoT Device Interface events -> rounds in a real service.
+
+The reader is :class:`iot_reader.IotStreamServer` (real HTTP on loopback, synthetic events in
+the reader's format); the bus is a real Zenoh session on the service's own endpoint.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import re
+import subprocess
+import sys
+import threading
+from pathlib import Path
+
+import httpx
+import yaml
+import zenoh
+from iot_reader import IotStreamServer, SyntheticTag, iot_event
+from support import YARD, live_service
+
+from rfidloc import wire
+from rfidloc.logs.impinj import ImpinjIotReader
+from rfidloc.logs.model import Drops
+from rfidloc.logs.sources import SourceFile
+from rfidloc.procs import ChildProcess, wait_for
+from rfidloc_client.impinj_bridge import StreamMapper, stream_url
+from rfidloc_client.zenoh_poses import client_config
+
+TAG = SyntheticTag("E2801160600002054D1B2C3D", 2, -61.5, 123.75, 915250)
+
+
+def test_stream_mapper_maps_units_and_counts_every_refusal() -> None:
+    mapper = StreamMapper("gate", first_seq=5)
+    rnd = mapper(json.dumps(iot_event(TAG, 1_765_000_000.25)))
+    assert rnd is not None and (rnd.reader_id, rnd.seq, rnd.antenna) == ("gate", 5, 2)
+    assert rnd.t == 1_765_000_000.25 and rnd.tx_power_dbm == 30.0
+    (read,) = rnd.reads
+    assert read.epc == TAG.epc and read.rssi_dbm == -61.5 and read.channel_mhz == 915.25
+    assert math.isclose(read.phase_rad or 0.0, math.radians(123.75))
+    b64 = iot_event(TAG, 1_765_000_001.0)
+    b64["tagInventoryEvent"].pop("epcHex")
+    b64["tagInventoryEvent"]["epc"] = "4oARYGAAAgVNGyw9"  # base64 of the same 12 bytes
+    again = mapper(json.dumps(b64))
+    assert again is not None and again.reads[0].epc.upper() == TAG.epc and again.seq == 6
+    bad_epc = iot_event(TAG, 1.0)
+    bad_epc["tagInventoryEvent"]["epcHex"] = "not-hex"
+    no_port = iot_event(TAG, 1.0)
+    del no_port["tagInventoryEvent"]["antennaPort"]
+    refused = [
+        "",
+        "{not json",
+        json.dumps({"eventType": "inventoryStatus", "inventoryStatusEvent": {}}),
+        json.dumps(bad_epc),
+        json.dumps(no_port),
+        '{"tagInventoryEvent": {"epcHex": "AB12", "antennaPort": 1, "peakRssiCdbm": NaN}}',
+    ]
+    assert [mapper(line) for line in refused] == [None] * len(refused)
+    assert dict(mapper.drops) == {
+        "malformed_json": 2,  # NaN is no JSON, as in log replay
+        "not_a_tag_report": 1,
+        "invalid_field": 1,
+        "malformed_row": 1,
+    }
+    assert mapper.next_seq == 7 and mapper.rounds == 2
+
+
+def test_the_bridge_and_log_replay_share_one_parser(tmp_path: Path) -> None:
+    """The same event line read from a log file gives the same read as from the stream."""
+    line = json.dumps(iot_event(TAG, 1_765_000_000.5))
+    events, _ = ImpinjIotReader("gate").read(
+        SourceFile("x.jsonl", (line + "\n").encode()), 0, Drops()
+    )
+    streamed = StreamMapper("gate")(line)
+    assert streamed is not None
+    assert events[0].doc["reads"] == [streamed.reads[0].model_dump(exclude_defaults=True)]
+    assert stream_url("https://r700.local") == "https://r700.local/api/v1/data/stream"
+    assert stream_url("http://h:1/x/stream") == "http://h:1/x/stream"
+
+
+def _two_reader_site(path: Path) -> Path:
+    doc = yaml.safe_load(YARD.read_text())
+    gate2 = {"id": "gate2", "band": "uhf", "antennas": [{"port": 1, "pose": {"x": 3.0}}]}
+    doc["readers"].insert(1, gate2)
+    path.write_text(yaml.safe_dump(doc))
+    return path
+
+
+def _rounds_received(url: str) -> float:
+    text = httpx.get(f"{url}/metrics", timeout=5.0).text
+    m = re.search(r'^rfidloc_rounds_received_total\{site="yard"\} (\S+)$', text, re.M)
+    return float(m.group(1)) if m else 0.0
+
+
+def test_two_streams_reach_the_service_and_a_dropped_stream_resumes(tmp_path: Path) -> None:
+    """Two readers in one bridge process; the first stream breaks after 12 lines and the
+    bridge reopens it; malformed events are counted, one line each, no traceback."""
+    gate_tags = [SyntheticTag(f"C0C000{i}", 1, -50.0 - i, 10.0 * i, 902750) for i in (1, 2, 3)]
+    pallet = [SyntheticTag(f"D0D000{i}", 1, -55.0 - i, 200.0 + i, 927250) for i in (1, 2)]
+    status = json.dumps({"eventType": "inventoryStatus", "inventoryStatusEvent": {}})
+    gate = IotStreamServer(gate_tags, drop_after=12, extra_lines=["{torn", status]).start()
+    gate2 = IotStreamServer(pallet).start()
+    seen: list[wire.ReadRound] = []
+    lock = threading.Lock()
+
+    def on_sample(sample: zenoh.Sample) -> None:
+        with lock:
+            seen.extend(wire.decode_reads(sample.payload.to_bytes()))
+
+    site = _two_reader_site(tmp_path / "yard2.yaml")
+    try:
+        with live_service(tmp_path, site) as svc:
+            session = zenoh.open(client_config([svc.zenoh_endpoint]))
+            sub = session.declare_subscriber("rfid/v1/yard/reads/**", on_sample)
+            bridge = ChildProcess(
+                [sys.executable, "-m", "rfidloc.cli", "bridge", "impinj-iot", gate.url,
+                 gate2.url + "/api/v1/data/stream", "--site", "yard", "--reader-id", "gate",
+                 "--reader-id", "gate2", "--zenoh-connect", svc.zenoh_endpoint,
+                 "--retry", "0.2"],
+                log=tmp_path / "bridge.log",
+            ).start()  # fmt: skip
+            try:
+                wait_for(lambda: gate.connections >= 2, 30.0, what="the stream reopened")
+                with lock:
+                    before = sum(r.reader_id == "gate" for r in seen)
+                wait_for(
+                    lambda: sum(r.reader_id == "gate" for r in seen) >= before + 5,
+                    20.0,
+                    what="gate's reads resumed after the drop",
+                )
+                wait_for(lambda: _rounds_received(svc.url) >= 10, 20.0, what="service rounds")
+            finally:
+                bridge.stop()
+                sub.undeclare()
+                session.close()
+    finally:
+        gate.stop()
+        gate2.stop()
+    log = (tmp_path / "bridge.log").read_text()
+    with lock:
+        rounds = list(seen)
+    by_reader = {r: [x for x in rounds if x.reader_id == r] for r in ("gate", "gate2")}
+    assert by_reader["gate"] and by_reader["gate2"]
+    for reader_id, tags in (("gate", gate_tags), ("gate2", pallet)):
+        seqs = [r.seq for r in by_reader[reader_id]]
+        assert seqs == sorted(set(seqs)), f"{reader_id}: seq not strictly increasing"
+        expected = {t.epc: t for t in tags}
+        for rnd in by_reader[reader_id]:
+            (read,) = rnd.reads
+            tag = expected[read.epc]
+            assert rnd.antenna == tag.antenna and rnd.tx_power_dbm == 30.0
+            assert read.rssi_dbm == tag.rssi_dbm
+            assert read.channel_mhz == tag.frequency_khz / 1000
+            assert math.isclose(read.phase_rad or 0.0, math.radians(tag.phase_deg))
+        assert {r.reads[0].epc for r in by_reader[reader_id]} == set(expected)
+    assert gate.refused == 0 and gate2.connections == 1
+    assert "impinj-iot gate: event dropped (malformed_json):" in log
+    assert "reconnecting in 0.2 s" in log and "Traceback" not in log
+    assert re.search(r"impinj-iot gate: \d+ rounds; dropped: malformed_json 1, not_a_tag_r", log)
+
+
+def test_a_url_count_unlike_the_reader_ids_is_a_usage_error() -> None:
+    out = subprocess.run(
+        [sys.executable, "-m", "rfidloc.cli", "bridge", "impinj-iot", "http://127.0.0.1:9/a",
+         "http://127.0.0.1:9/b", "--site", "yard", "--reader-id", "gate"],
+        capture_output=True, text=True, timeout=60,
+    )  # fmt: skip
+    assert out.returncode == 2, out.stderr
+    assert "rfidloc bridge impinj-iot: 2 URLs but 1 --reader-id" in out.stderr
+    assert "Traceback" not in out.stderr
