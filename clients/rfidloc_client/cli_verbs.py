@@ -355,15 +355,22 @@ def cmd_bridge(args: argparse.Namespace) -> int:
     from rfidloc_client import llrp_bridge
 
     antennas = args.antennas or [1]  # lists: checked by the parser (rfidloc.cli)
-    channels = args.channels_mhz or llrp_bridge.REGION_CHANNELS_MHZ.get(args.region)
+    try:
+        readers = _llrp_readers(args.hosts, args.reader_id, args.port)
+    except ValueError as exc:
+        print(f"rfidloc bridge llrp: {exc}", file=sys.stderr)
+        return 2
+    first, more = readers[0], readers[1:]
     config = llrp_bridge.BridgeConfig(
-        host=args.host,
-        port=args.port,
+        host=first.host,
+        port=first.port,
         site=args.site,
-        reader_id=args.reader_id,
+        reader_id=first.reader_id,
+        more_readers=more,
         antennas=antennas,
         tx_power_dbm=args.tx_power_dbm,
-        channels_mhz=channels,
+        channels_mhz=args.channels_mhz,
+        fallback_channels_mhz=llrp_bridge.REGION_CHANNELS_MHZ.get(args.region),
         zenoh_connect=args.zenoh_connect or [],
         zenoh_config=args.zenoh_config,
         url=args.url,
@@ -379,9 +386,26 @@ def cmd_bridge(args: argparse.Namespace) -> int:
     except zenoh.ZError as exc:  # e.g. the router refused the credentials
         print(f"rfidloc bridge llrp: zenoh: {exc}", file=sys.stderr)
         return 1
-    except OSError as exc:  # the reader refused or is unreachable
-        print(f"rfidloc bridge llrp: reader {args.host}:{args.port}: {exc}", file=sys.stderr)
+    except OSError as exc:  # a reader refused or is unreachable (ReaderUnreachable names it)
+        print(f"rfidloc bridge llrp: {exc}", file=sys.stderr)
         return 1
+
+
+def _llrp_readers(hosts: list[str], reader_ids: list[str], port: int) -> list[Any]:
+    """``HOST`` or ``HOST:PORT`` paired with ``--reader-id``; ``ValueError`` names a mismatch."""
+    from rfidloc_client.llrp_bridge import LlrpReader
+
+    if len(hosts) != len(reader_ids):
+        raise ValueError(f"{len(hosts)} HOSTs but {len(reader_ids)} --reader-id: give one per HOST")
+    out = []
+    for host, reader_id in zip(hosts, reader_ids, strict=True):
+        name, sep, tail = host.rpartition(":")
+        bare_ipv6 = host.count(":") > 1 and not host.startswith("[")
+        if sep and tail.isdigit() and not bare_ipv6:
+            out.append(LlrpReader(name.strip("[]"), int(tail), reader_id))
+        else:
+            out.append(LlrpReader(host, port, reader_id))
+    return out
 
 
 def cmd_bridge_impinj_iot(args: argparse.Namespace) -> int:

@@ -105,6 +105,40 @@ def report_time_s(report: TagReport) -> float | None:
     return None if micros is None else float(micros) / 1e6
 
 
+def capabilities_channels_mhz(
+    capabilities: Mapping[str, Any], hop_table_id: int = 1
+) -> list[float] | None:
+    """The reader's channel table (MHz) from its GET_READER_CAPABILITIES_RESPONSE (sllurp's
+    dictionary): the ``FrequencyHopTable`` with ``hop_table_id`` (sllurp's ROSpec uses 1)
+    in the reader's hopping order, which need not be ascending, or the
+    ``FixedFrequencyTable`` of a non-hopping reader. ChannelIndex is 1-based into it
+    (LLRP 1.0.1, section 16.2.7.2.1). None when the reader reports neither."""
+    try:
+        band = capabilities["RegulatoryCapabilities"]["UHFBandCapabilities"]
+        info = band["FrequencyInformation"]
+    except (KeyError, TypeError):
+        return None
+    if not isinstance(info, Mapping):
+        return None
+    tables = info.get("FrequencyHopTable")
+    if isinstance(tables, Mapping):
+        tables = [tables]
+    chosen: Any = None
+    if isinstance(tables, list) and tables:
+        chosen = next(
+            (t for t in tables if isinstance(t, Mapping) and t.get("HopTableId") == hop_table_id),
+            tables[0],
+        )
+    elif isinstance(info.get("FixedFrequencyTable"), Mapping):
+        chosen = info["FixedFrequencyTable"]
+    frequencies = chosen.get("Frequency") if isinstance(chosen, Mapping) else None
+    if isinstance(frequencies, int):
+        frequencies = [frequencies]
+    if not isinstance(frequencies, list) or not frequencies:
+        return None
+    return [float(khz) / 1000.0 for khz in frequencies]
+
+
 def _power_of(tx_power_dbm: float | Mapping[int, float] | None, antenna: int) -> float | None:
     if tx_power_dbm is None or isinstance(tx_power_dbm, int | float):
         return None if tx_power_dbm is None else float(tx_power_dbm)
@@ -203,9 +237,18 @@ class RoundMapper:
 # ---------------------------------------------------------------- the network part
 
 
+@dataclass(frozen=True)
+class LlrpReader:
+    """One reader of a bridge: where it listens and its id in the site document."""
+
+    host: str
+    port: int
+    reader_id: str
+
+
 @dataclass
 class BridgeConfig:
-    """What ``rfidloc bridge llrp`` is told."""
+    """What ``rfidloc bridge llrp`` is told: the first reader, and ``more_readers``."""
 
     host: str
     site: str
@@ -213,7 +256,11 @@ class BridgeConfig:
     port: int = 5084
     antennas: list[int] = field(default_factory=lambda: [1])
     tx_power_dbm: float | None = None
+    #: given by hand: wins over the reader's own table
     channels_mhz: list[float] | None = None
+    #: used when neither ``channels_mhz`` is given nor the reader reports a table
+    fallback_channels_mhz: list[float] | None = None
+    more_readers: list[LlrpReader] = field(default_factory=list)
     zenoh_connect: list[str] = field(default_factory=list)
     #: Zenoh JSON5 config file (TLS, user/password); wins over ``zenoh_connect``
     zenoh_config: str | None = None
@@ -221,6 +268,14 @@ class BridgeConfig:
     token: str | None = None
     duration_s: float | None = None
     impinj: bool = True
+
+    @property
+    def readers(self) -> list[LlrpReader]:
+        return [LlrpReader(self.host, self.port, self.reader_id), *self.more_readers]
+
+
+class ReaderUnreachable(OSError):
+    """A reader of the bridge refused the connection or cannot be reached (names it)."""
 
 
 def sllurp_config(config: BridgeConfig) -> Any:
@@ -269,38 +324,49 @@ def rospec_tx_power(reader: Any, antennas: Sequence[int]) -> dict[int, float] | 
     return out or None
 
 
-def run_bridge(config: BridgeConfig) -> int:
-    """Connect to the reader and forward every tag report until SIGINT/SIGTERM."""
+def run_bridge(config: BridgeConfig, stop: threading.Event | None = None) -> int:
+    """Connect to every reader and forward their tag reports until SIGINT/SIGTERM.
+
+    One sllurp client per reader (sllurp reconnects a dropped connection and sets its
+    ROSpec up again); each reader's rounds are numbered and published under its own id.
+    """
     from sllurp.llrp import LLRPReaderClient
 
-    mapper = RoundMapper(
-        config.reader_id,
-        antennas=config.antennas,
-        tx_power_dbm=config.tx_power_dbm,
-        channels_mhz=config.channels_mhz,
-        first_seq=int(time.time() * 1000),
-    )
     outbox: queue.Queue[list[wire.ReadRound]] = queue.Queue(10_000)
-    reader = LLRPReaderClient(config.host, config.port, sllurp_config(config))
-
-    def on_report(client: Any, reports: list[dict[str, Any]]) -> None:  # sllurp's thread
-        if config.tx_power_dbm is None:
-            mapper.tx_power_dbm = rospec_tx_power(client, config.antennas)
-        try:
-            outbox.put_nowait(mapper(reports))
-        except queue.Full:
-            log.warning("bridge backlog full; a report was dropped")
-        except ValueError:
-            log.exception("unmappable tag report")
-
-    reader.add_tag_report_callback(on_report)
-    stop = threading.Event()
-    signal.signal(signal.SIGTERM, lambda *_: stop.set())
-    signal.signal(signal.SIGINT, lambda *_: stop.set())
+    first_seq = int(time.time() * 1000)
+    clients = []
+    for spec in config.readers:
+        mapper = RoundMapper(
+            spec.reader_id,
+            antennas=config.antennas,
+            tx_power_dbm=config.tx_power_dbm,
+            channels_mhz=config.channels_mhz,
+            first_seq=first_seq,
+        )
+        client = LLRPReaderClient(spec.host, spec.port, sllurp_config(config))
+        client.add_tag_report_callback(_report_callback(config, mapper, outbox))
+        clients.append((spec, client))
+    stop = stop or threading.Event()
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGTERM, lambda *_: stop.set())
+        signal.signal(signal.SIGINT, lambda *_: stop.set())
     deadline = None if config.duration_s is None else time.monotonic() + config.duration_s
-    send, close = make_sender(config)  # before the reader connects
+    send, close = open_sender(
+        config.site,
+        [spec.reader_id for spec in config.readers],
+        zenoh_connect=config.zenoh_connect,
+        zenoh_config=config.zenoh_config,
+        url=config.url,
+        token=config.token,
+    )  # before the readers connect
+    connected = []
     try:
-        reader.connect()
+        for spec, client in clients:
+            try:
+                client.connect()
+            except OSError as exc:
+                raise ReaderUnreachable(f"reader {spec.host}:{spec.port}: {exc}") from exc
+            connected.append(client)
         while not stop.is_set() and (deadline is None or time.monotonic() < deadline):
             try:
                 rounds = outbox.get(timeout=0.5)
@@ -309,11 +375,32 @@ def run_bridge(config: BridgeConfig) -> int:
             send(rounds)
     finally:
         try:
-            reader.disconnect()
-            reader.join(5.0)
+            for client in connected:
+                client.disconnect()
+            for client in connected:
+                client.join(5.0)
         finally:
             close()
     return 0
+
+
+def _report_callback(
+    config: BridgeConfig, mapper: RoundMapper, outbox: queue.Queue[list[wire.ReadRound]]
+) -> Callable[[Any, list[dict[str, Any]]], None]:
+    def on_report(client: Any, reports: list[dict[str, Any]]) -> None:  # sllurp's thread
+        if config.tx_power_dbm is None:
+            mapper.tx_power_dbm = rospec_tx_power(client, config.antennas)
+        if config.channels_mhz is None:
+            table = capabilities_channels_mhz(getattr(client.llrp, "capabilities", None) or {})
+            mapper.channels_mhz = table or config.fallback_channels_mhz
+        try:
+            outbox.put_nowait(mapper(reports))
+        except queue.Full:
+            log.warning("bridge backlog full; a report of %s was dropped", mapper.reader_id)
+        except ValueError:
+            log.exception("unmappable tag report of %s", mapper.reader_id)
+
+    return on_report
 
 
 def make_sender(
@@ -402,7 +489,10 @@ def _by_reader(rounds: Sequence[wire.ReadRound]) -> dict[str, list[wire.ReadRoun
 __all__ = [
     "REGION_CHANNELS_MHZ",
     "BridgeConfig",
+    "LlrpReader",
+    "ReaderUnreachable",
     "RoundMapper",
+    "capabilities_channels_mhz",
     "make_sender",
     "open_sender",
     "reports_to_rounds",

@@ -410,10 +410,17 @@ def add_client_verbs(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -
     br = sub.add_parser("bridge", help="forward a real reader's reports to the wire contract")
     br_sub = br.add_subparsers(dest="bridge_kind", required=True, metavar="KIND")
     ll = br_sub.add_parser("llrp", parents=[conn], help="LLRP reader via sllurp")
-    ll.add_argument("host")
-    ll.add_argument("--port", type=int, default=5084)
+    ll.add_argument(
+        "hosts", nargs="+", metavar="HOST", help="reader address, HOST or HOST:PORT; several"
+    )
+    ll.add_argument("--port", type=int, default=5084, help="LLRP port of a HOST without one")
     ll.add_argument("--site", required=True)
-    ll.add_argument("--reader-id", required=True, help="reader id in the site document")
+    ll.add_argument(
+        "--reader-id",
+        action="append",
+        required=True,
+        help="reader id in the site document, once per HOST in the same order",
+    )
     ll.add_argument(
         "--antennas",
         type=_positive_list(int, "AntennaIDs"),
@@ -421,11 +428,16 @@ def add_client_verbs(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -
         help="comma-separated AntennaIDs",
     )
     ll.add_argument("--tx-power-dbm", type=float, help="default: the ROSpec's power table")
-    ll.add_argument("--region", choices=["fcc", "etsi"], default="fcc", help="channel plan")
+    ll.add_argument(
+        "--region",
+        choices=["fcc", "etsi"],
+        default="fcc",
+        help="channel plan when the reader reports no frequency table",
+    )
     ll.add_argument(
         "--channels-mhz",
         type=_positive_list(float, "frequencies"),
-        help="comma-separated channel table, MHz (wins over --region)",
+        help="comma-separated channel table, MHz, in ChannelIndex order (wins over the reader's)",
     )
     ll.add_argument("--zenoh-connect", action="append", help="publish on Zenoh (else REST)")
     ll.add_argument(

@@ -195,6 +195,26 @@ def many_objects_site(path: Path, n: int) -> Path:
     return path
 
 
+def two_reader_site(path: Path) -> Path:
+    """The yard site with a second fixed UHF reader, ``gate2``."""
+    import yaml
+
+    doc = yaml.safe_load(YARD.read_text())
+    gate2 = {"id": "gate2", "band": "uhf", "antennas": [{"port": 1, "pose": {"x": 3.0}}]}
+    doc["readers"].insert(1, gate2)
+    path.write_text(yaml.safe_dump(doc))
+    return path
+
+
+def rounds_received(url: str) -> float:
+    """The service's ``rfidloc_rounds_received_total`` of the yard site."""
+    import re
+
+    text = httpx.get(f"{url}/metrics", timeout=5.0).text
+    m = re.search(r'^rfidloc_rounds_received_total\{site="yard"\} (\S+)$', text, re.M)
+    return float(m.group(1)) if m else 0.0
+
+
 CHROMIUM_ARGS = [
     "--headless",
     "--no-sandbox",

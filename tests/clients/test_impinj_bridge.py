@@ -14,11 +14,9 @@ import sys
 import threading
 from pathlib import Path
 
-import httpx
-import yaml
 import zenoh
 from iot_reader import IotStreamServer, SyntheticTag, iot_event
-from support import YARD, live_service
+from support import live_service, rounds_received, two_reader_site
 
 from rfidloc import wire
 from rfidloc.logs.impinj import ImpinjIotReader
@@ -79,20 +77,6 @@ def test_the_bridge_and_log_replay_share_one_parser(tmp_path: Path) -> None:
     assert stream_url("http://h:1/x/stream") == "http://h:1/x/stream"
 
 
-def _two_reader_site(path: Path) -> Path:
-    doc = yaml.safe_load(YARD.read_text())
-    gate2 = {"id": "gate2", "band": "uhf", "antennas": [{"port": 1, "pose": {"x": 3.0}}]}
-    doc["readers"].insert(1, gate2)
-    path.write_text(yaml.safe_dump(doc))
-    return path
-
-
-def _rounds_received(url: str) -> float:
-    text = httpx.get(f"{url}/metrics", timeout=5.0).text
-    m = re.search(r'^rfidloc_rounds_received_total\{site="yard"\} (\S+)$', text, re.M)
-    return float(m.group(1)) if m else 0.0
-
-
 def test_two_streams_reach_the_service_and_a_dropped_stream_resumes(tmp_path: Path) -> None:
     """Two readers in one bridge process; the first stream breaks after 12 lines and the
     bridge reopens it; malformed events are counted, one line each, no traceback."""
@@ -108,7 +92,7 @@ def test_two_streams_reach_the_service_and_a_dropped_stream_resumes(tmp_path: Pa
         with lock:
             seen.extend(wire.decode_reads(sample.payload.to_bytes()))
 
-    site = _two_reader_site(tmp_path / "yard2.yaml")
+    site = two_reader_site(tmp_path / "yard2.yaml")
     try:
         with live_service(tmp_path, site) as svc:
             session = zenoh.open(client_config([svc.zenoh_endpoint]))
@@ -129,7 +113,7 @@ def test_two_streams_reach_the_service_and_a_dropped_stream_resumes(tmp_path: Pa
                     20.0,
                     what="gate's reads resumed after the drop",
                 )
-                wait_for(lambda: _rounds_received(svc.url) >= 10, 20.0, what="service rounds")
+                wait_for(lambda: rounds_received(svc.url) >= 10, 20.0, what="service rounds")
             finally:
                 bridge.stop()
                 sub.undeclare()
