@@ -376,12 +376,23 @@ def run_bridge(config: BridgeConfig, stop: threading.Event | None = None) -> int
     finally:
         try:
             for client in connected:
-                client.disconnect()
+                client.disconnect()  # polite: stops and deletes the ROSpec first
             for client in connected:
                 client.join(5.0)
+                if client.is_alive():  # the reader never answered the polite stop
+                    log.warning(
+                        "reader %s:%s: no answer to the stop; closing", *client_addr(client)
+                    )
+                    client.hard_disconnect()
+                    client.join(5.0)
         finally:
             close()
     return 0
+
+
+def client_addr(client: Any) -> tuple[str, int]:
+    """Host and port of a sllurp ``LLRPReaderClient``."""
+    return str(getattr(client, "_host", "?")), int(getattr(client, "_port", 0))
 
 
 def _report_callback(

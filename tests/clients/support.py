@@ -206,12 +206,12 @@ def two_reader_site(path: Path) -> Path:
     return path
 
 
-def rounds_received(url: str) -> float:
-    """The service's ``rfidloc_rounds_received_total`` of the yard site."""
+def rounds_received(url: str, site: str = "yard") -> float:
+    """The service's ``rfidloc_rounds_received_total`` of ``site``."""
     import re
 
     text = httpx.get(f"{url}/metrics", timeout=5.0).text
-    m = re.search(r'^rfidloc_rounds_received_total\{site="yard"\} (\S+)$', text, re.M)
+    m = re.search(rf'^rfidloc_rounds_received_total\{{site="{site}"\}} (\S+)$', text, re.M)
     return float(m.group(1)) if m else 0.0
 
 
