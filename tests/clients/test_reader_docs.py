@@ -54,7 +54,8 @@ def test_the_documented_bridge_commands_deliver_rounds(tmp_path: Path) -> None:
         [EmulatedTag(epc=bytes.fromhex(f"E2000B00{i:04X}"), rssi_dbm=-50.0) for i in range(3)],
         reads_per_sec=10,
     ).start()
-    iot = IotStreamServer([SyntheticTag(f"E2000B10{i:04X}", 1, -52.0, 45.0, 866300) for i in range(3)])
+    iot_tags = [SyntheticTag(f"E2000B10{i:04X}", 1, -52.0, 45.0, 866300) for i in range(3)]
+    iot = IotStreamServer(iot_tags)
     iot.start()
     try:
         with live_service(tmp_path, WAREHOUSE) as svc:
