@@ -352,6 +352,8 @@ def cmd_bridge(args: argparse.Namespace) -> int:
     """``bridge llrp HOST`` / ``bridge impinj-iot URL...``: a reader's reports as read rounds."""
     if args.bridge_kind == "impinj-iot":
         return cmd_bridge_impinj_iot(args)
+    if args.bridge_kind == "speedway-connect":
+        return cmd_bridge_speedway(args)
     from rfidloc_client import llrp_bridge
 
     antennas = args.antennas or [1]  # lists: checked by the parser (rfidloc.cli)
@@ -441,6 +443,48 @@ def cmd_bridge_impinj_iot(args: argparse.Namespace) -> int:
         return impinj_bridge.run_bridge(config)
     except zenoh.ZError as exc:
         print(f"rfidloc bridge impinj-iot: zenoh: {exc}", file=sys.stderr)
+        return 1
+
+
+def cmd_bridge_speedway(args: argparse.Namespace) -> int:
+    """``bridge speedway-connect``: Speedway Connect's HTTP POST JSON as read rounds."""
+    import logging
+
+    from rfidloc_client import impinj_bridge
+
+    verb = "rfidloc bridge speedway-connect"
+    host, _, port = args.listen.rpartition(":")
+    names = dict(item.partition("=")[::2] for item in args.reader_name)
+    if not host or not port.isdigit():
+        print(f"{verb}: --listen {args.listen!r} is not HOST:PORT", file=sys.stderr)
+        return 2
+    if any(not k or not v for k, v in names.items()) or any("=" not in i for i in args.reader_name):
+        print(f"{verb}: --reader-name takes NAME=ID", file=sys.stderr)
+        return 2
+    if not _zenoh_config_ok(args.zenoh_config, "speedway-connect"):
+        return 2
+    logging.basicConfig(level=logging.INFO, format="%(message)s")
+    config = impinj_bridge.SpeedwayConfig(
+        site=args.site,
+        reader_id=args.reader_id,
+        listen_host=host,
+        listen_port=int(port),
+        names=names,
+        zenoh_connect=args.zenoh_connect or [],
+        zenoh_config=args.zenoh_config,
+        url=args.url,
+        token=args.token,
+        duration_s=args.duration,
+    )
+    import zenoh
+
+    try:
+        return impinj_bridge.run_speedway_receiver(config)
+    except zenoh.ZError as exc:
+        print(f"{verb}: zenoh: {exc}", file=sys.stderr)
+        return 1
+    except OSError as exc:  # the port is taken
+        print(f"{verb}: listen {args.listen}: {exc}", file=sys.stderr)
         return 1
 
 

@@ -26,13 +26,14 @@ import time
 from collections import Counter
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from typing import Any
 
 import httpx
 from pydantic import ValidationError
 
 from rfidloc import wire
-from rfidloc.logs.impinj import iot_event_round
-from rfidloc.logs.model import LogDropReason, RowDrop
+from rfidloc.logs.impinj import iot_event_round, speedway_reports, speedway_round
+from rfidloc.logs.model import LogDropReason, RawRound, RowDrop
 
 log = logging.getLogger(__name__)
 
@@ -45,13 +46,28 @@ def _no_constant(name: str) -> float:
 
 
 class StreamMapper:
-    """One reader's stream lines -> read rounds; every refused event counted by reason."""
+    """One reader's events -> read rounds; every refused event counted by reason.
 
-    def __init__(self, reader_id: str, *, first_seq: int = 0) -> None:
+    ``parse`` is the log reader's parser of one event (:func:`iot_event_round` for the IoT
+    Device Interface, :func:`speedway_round` for Speedway Connect).
+    """
+
+    def __init__(
+        self,
+        reader_id: str,
+        *,
+        first_seq: int = 0,
+        parse: Callable[[Any, str], RawRound] = iot_event_round,
+        kind: str = "impinj-iot",
+    ) -> None:
         wire.check_chunk(reader_id, "reader_id")
         self.reader_id = reader_id
         self.next_seq = first_seq
+        self.parse = parse
+        self.kind = kind
         self.drops: Counter[str] = Counter()
+        #: the reason of the latest dropped event
+        self.last_drop: str | None = None
         self.rounds = 0
 
     def __call__(self, line: str | bytes) -> wire.ReadRound | None:
@@ -61,18 +77,23 @@ class StreamMapper:
             return None
         try:
             value = json.loads(text, parse_constant=_no_constant)
-            doc = iot_event_round(value, self.reader_id).doc
+        except ValueError as exc:  # json.JSONDecodeError, a NaN
+            self._drop(LogDropReason.MALFORMED_JSON, str(exc))
+            return None
+        return self.map_value(value)
+
+    def map_value(self, value: Any) -> wire.ReadRound | None:
+        """The round of one decoded event; None when it is dropped (counted, logged)."""
+        try:
+            doc = self.parse(value, self.reader_id).doc
             rnd = wire.ReadRound.model_validate(
                 {**doc, "reader_id": self.reader_id, "seq": self.next_seq}
             )
         except RowDrop as exc:
             self._drop(exc.reason, exc.detail)
             return None
-        except ValidationError as exc:  # before ValueError: it is one
+        except ValidationError as exc:
             self._drop(LogDropReason.INVALID_FIELD, _first_error(exc))
-            return None
-        except ValueError as exc:  # json.JSONDecodeError, a NaN
-            self._drop(LogDropReason.MALFORMED_JSON, str(exc))
             return None
         self.next_seq += 1
         self.rounds += 1
@@ -80,8 +101,9 @@ class StreamMapper:
 
     def _drop(self, reason: str, detail: str) -> None:
         self.drops[reason] += 1
+        self.last_drop = reason
         if reason != LogDropReason.NOT_A_TAG_REPORT:  # status events are normal traffic
-            log.warning("impinj-iot %s: event dropped (%s): %s", self.reader_id, reason, detail)
+            log.warning("%s %s: event dropped (%s): %s", self.kind, self.reader_id, reason, detail)
 
 
 def _first_error(exc: ValidationError) -> str:
@@ -224,6 +246,112 @@ def run_bridge(config: IotBridgeConfig, stop: threading.Event | None = None) -> 
     return 0
 
 
+@dataclass
+class SpeedwayConfig:
+    """What ``rfidloc bridge speedway-connect`` is told."""
+
+    site: str
+    #: reader id of a POST whose ``reader_name`` is not in ``names`` (or that has none)
+    reader_id: str
+    listen_host: str = "127.0.0.1"
+    listen_port: int = 8081
+    #: Speedway Connect ``reader_name`` -> reader id in the site document
+    names: dict[str, str] = field(default_factory=dict)
+    zenoh_connect: list[str] = field(default_factory=list)
+    zenoh_config: str | None = None
+    url: str | None = None
+    token: str | None = None
+    duration_s: float | None = None
+
+
+def run_speedway_receiver(config: SpeedwayConfig, stop: threading.Event | None = None) -> int:
+    """Receive Speedway Connect's HTTP POST JSON on ``listen_host:listen_port`` (any path) and
+    forward every tag read as a round until SIGINT/SIGTERM (or ``stop``, or the duration).
+
+    A body is ``{"reader_name", "mac_address", "tag_reads": [...]}`` or one read or a list of
+    reads; each read is parsed by :func:`speedway_round` (the log replay's parser). The answer
+    is ``200 {"accepted": N, "dropped": {reason: n}}``; a body that is no JSON gets 400.
+    """
+    from http.server import BaseHTTPRequestHandler, HTTPServer
+
+    from rfidloc_client.llrp_bridge import open_sender
+
+    stop = stop or threading.Event()
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGTERM, lambda *_: stop.set())
+        signal.signal(signal.SIGINT, lambda *_: stop.set())
+    reader_ids = list(dict.fromkeys([config.reader_id, *config.names.values()]))
+    first_seq = int(time.time() * 1000)
+    mappers = {
+        r: StreamMapper(r, first_seq=first_seq, parse=speedway_round, kind="speedway-connect")
+        for r in reader_ids
+    }
+    send, close = open_sender(
+        config.site,
+        reader_ids,
+        zenoh_connect=config.zenoh_connect,
+        zenoh_config=config.zenoh_config,
+        url=config.url,
+        token=config.token,
+    )
+
+    class Handler(BaseHTTPRequestHandler):
+        def log_message(self, *args: object) -> None:
+            pass
+
+        def _answer(self, status: int, body: dict[str, Any]) -> None:
+            data = json.dumps(body).encode()
+            self.send_response(status)
+            self.send_header("Content-Type", "application/json")
+            self.send_header("Content-Length", str(len(data)))
+            self.end_headers()
+            self.wfile.write(data)
+
+        def do_POST(self) -> None:
+            length = int(self.headers.get("Content-Length") or 0)
+            raw = self.rfile.read(length)
+            try:
+                value = json.loads(raw.decode("utf-8"), parse_constant=_no_constant)
+            except (UnicodeDecodeError, ValueError) as exc:
+                mappers[config.reader_id]._drop(LogDropReason.MALFORMED_JSON, str(exc))
+                self._answer(400, {"error": f"{LogDropReason.MALFORMED_JSON}: {exc}"})
+                return
+            values = value if isinstance(value, list) else [value]
+            accepted = 0
+            dropped: Counter[str] = Counter()
+            for item in values:
+                for report in speedway_reports(item):
+                    name = report.get("_reader") if isinstance(report, dict) else None
+                    mapper = mappers[config.names.get(str(name), config.reader_id)]
+                    rnd = mapper.map_value(report)
+                    if rnd is None:
+                        dropped[mapper.last_drop or ""] += 1
+                        continue
+                    send([rnd])
+                    accepted += 1
+            self._answer(200, {"accepted": accepted, "dropped": dict(dropped)})
+
+    server = HTTPServer((config.listen_host, config.listen_port), Handler)
+    server.timeout = 0.2
+    log.info("speedway-connect: listening on http://%s:%d/", *server.server_address[:2])
+    deadline = None if config.duration_s is None else time.monotonic() + config.duration_s
+    try:
+        while not stop.is_set() and (deadline is None or time.monotonic() < deadline):
+            server.handle_request()
+    finally:
+        server.server_close()
+        close()
+        for mapper in mappers.values():
+            drops = ", ".join(f"{k} {v}" for k, v in sorted(mapper.drops.items())) or "none"
+            log.info(
+                "speedway-connect %s: %d rounds; dropped: %s",
+                mapper.reader_id,
+                mapper.rounds,
+                drops,
+            )
+    return 0
+
+
 def readers_from(urls: Sequence[str], reader_ids: Sequence[str]) -> list[IotReader]:
     """Pair URLs with reader ids; ``ValueError`` when the counts differ."""
     if len(urls) != len(reader_ids):
@@ -234,9 +362,11 @@ def readers_from(urls: Sequence[str], reader_ids: Sequence[str]) -> list[IotRead
 __all__ = [
     "IotBridgeConfig",
     "IotReader",
+    "SpeedwayConfig",
     "StreamMapper",
     "follow_stream",
     "readers_from",
     "run_bridge",
+    "run_speedway_receiver",
     "stream_url",
 ]

@@ -12,8 +12,10 @@ import re
 import subprocess
 import sys
 import threading
+import time
 from pathlib import Path
 
+import httpx
 import zenoh
 from iot_reader import IotStreamServer, SyntheticTag, iot_event
 from support import live_service, rounds_received, two_reader_site
@@ -22,6 +24,7 @@ from rfidloc import wire
 from rfidloc.logs.impinj import ImpinjIotReader
 from rfidloc.logs.model import Drops
 from rfidloc.logs.sources import SourceFile
+from rfidloc.ports import free_port
 from rfidloc.procs import ChildProcess, wait_for
 from rfidloc_client.impinj_bridge import StreamMapper, stream_url
 from rfidloc_client.zenoh_poses import client_config
@@ -153,3 +156,69 @@ def test_a_url_count_unlike_the_reader_ids_is_a_usage_error() -> None:
     assert out.returncode == 2, out.stderr
     assert "rfidloc bridge impinj-iot: 2 URLs but 1 --reader-id" in out.stderr
     assert "Traceback" not in out.stderr
+
+
+def test_speedway_connect_posts_reach_the_service_naming_their_reader(tmp_path: Path) -> None:
+    """``rfidloc bridge speedway-connect`` receives Speedway Connect's HTTP POST JSON: each
+    tag read becomes a round of the reader its ``reader_name`` maps to; a heartbeat and a bad
+    EPC are counted in the answer; a body that is no JSON gets 400."""
+    seen: list[wire.ReadRound] = []
+    lock = threading.Lock()
+
+    def on_sample(sample: zenoh.Sample) -> None:
+        with lock:
+            seen.extend(wire.decode_reads(sample.payload.to_bytes()))
+
+    port = free_port()
+    url = f"http://127.0.0.1:{port}/speedway"
+
+    def body(name: str, epcs: list[str]) -> dict:  # type: ignore[type-arg]
+        now_us = int(time.time() * 1e6)  # the service refuses rounds far from its clock
+        reads = [
+            {"antennaPort": 1, "epc": epc, "firstSeenTimestamp": now_us + i,
+             "peakRssi": -60 + i, "isHeartBeat": False}
+            for i, epc in enumerate(epcs)
+        ]  # fmt: skip
+        return {"reader_name": name, "mac_address": "00:16:25:12:34:56", "tag_reads": reads}
+
+    with live_service(tmp_path, two_reader_site(tmp_path / "yard2.yaml")) as svc:
+        session = zenoh.open(client_config([svc.zenoh_endpoint]))
+        sub = session.declare_subscriber("rfid/v1/yard/reads/**", on_sample)
+        bridge = ChildProcess(
+            [sys.executable, "-m", "rfidloc.cli", "bridge", "speedway-connect", "--listen",
+             f"127.0.0.1:{port}", "--site", "yard", "--reader-id", "gate",
+             "--reader-name", "SpeedwayR-12-34-56=gate2", "--zenoh-connect", svc.zenoh_endpoint],
+            log=tmp_path / "bridge.log",
+        ).start()  # fmt: skip
+        try:
+            wait_for(lambda: _posts(url, {"tag_reads": []}) is not None, 30.0, what="listening")
+            first = _posts(url, body("SpeedwayR-12-34-56", ["C0C0001", "C0C0002"]))
+            heartbeat = {"isHeartBeat": True, "firstSeenTimestamp": 1}
+            second = body("other", ["D0D0001", "zz"])
+            second["tag_reads"].append(heartbeat)
+            answer = _posts(url, second)
+            torn = httpx.post(url, content=b'{"tag_reads": [', timeout=5.0)
+            wait_for(lambda: len(seen) >= 3, 15.0, what="three rounds")
+            wait_for(lambda: rounds_received(svc.url) >= 3, 15.0, what="service rounds")
+        finally:
+            bridge.stop()
+            sub.undeclare()
+            session.close()
+    assert first == {"accepted": 2, "dropped": {}}
+    assert answer == {"accepted": 1, "dropped": {"invalid_field": 1, "not_a_tag_report": 1}}
+    assert torn.status_code == 400 and "malformed_json" in torn.json()["error"]
+    with lock:
+        got = {(r.reader_id, r.reads[0].epc, r.antenna, r.reads[0].rssi_dbm) for r in seen}
+    assert got == {("gate2", "C0C0001", 1, -60.0), ("gate2", "C0C0002", 1, -59.0),
+                   ("gate", "D0D0001", 1, -60.0)}  # fmt: skip
+    log = (tmp_path / "bridge.log").read_text()
+    assert "speedway-connect gate: event dropped (invalid_field):" in log
+    assert "Traceback" not in log
+
+
+def _posts(url: str, body: object) -> dict | None:  # type: ignore[type-arg]
+    try:
+        r = httpx.post(url, json=body, timeout=5.0)
+    except httpx.TransportError:
+        return None
+    return r.json() if r.status_code == 200 else None

@@ -168,21 +168,33 @@ class SpeedwayConnectReader(_JsonReader):
     name = "speedway-connect"
 
     def _reports(self, value: Any) -> Iterator[Any]:
-        if isinstance(value, dict) and isinstance(value.get("tag_reads"), list):
-            reader = value.get("reader_name")
-            for read in value["tag_reads"]:
-                yield {"_reader": reader, **read} if isinstance(read, dict) else read
-        else:
-            yield value
+        return speedway_reports(value)
 
     def _parse(self, report: Any) -> RawRound:
-        if not isinstance(report, dict) or report.get("isHeartBeat") is True or "epc" not in report:
-            raise RowDrop(LogDropReason.NOT_A_TAG_REPORT, "a heartbeat or status, no tag read")
-        stamp = report.get("firstSeenTimestamp", report.get("lastSeenTimestamp"))
-        t = _time(stamp, "firstSeenTimestamp")
-        read = {"epc": str(report["epc"]), "rssi_dbm": _num(report, "peakRssi")}
-        reader = report.get("_reader")
-        return _round(t, reader, self.reader_id, report.get("antennaPort"), None, read)
+        return speedway_round(report, self.reader_id)
+
+
+def speedway_reports(value: Any) -> Iterator[Any]:
+    """The tag reads of one Speedway Connect JSON value: an HTTP POST body's ``tag_reads``
+    (each tagged with the body's ``reader_name``), else the value itself."""
+    if isinstance(value, dict) and isinstance(value.get("tag_reads"), list):
+        reader = value.get("reader_name")
+        for read in value["tag_reads"]:
+            yield {"_reader": reader, **read} if isinstance(read, dict) else read
+    else:
+        yield value
+
+
+def speedway_round(report: Any, default_reader: str) -> RawRound:
+    """One Speedway Connect tag read -> a raw round with one read (module docstring); the
+    one parser of log replay and of ``rfidloc bridge speedway-connect``."""
+    if not isinstance(report, dict) or report.get("isHeartBeat") is True or "epc" not in report:
+        raise RowDrop(LogDropReason.NOT_A_TAG_REPORT, "a heartbeat or status, no tag read")
+    stamp = report.get("firstSeenTimestamp", report.get("lastSeenTimestamp"))
+    t = _time(stamp, "firstSeenTimestamp")
+    read = {"epc": str(report["epc"]), "rssi_dbm": _num(report, "peakRssi")}
+    reader = report.get("_reader")
+    return _round(t, reader, default_reader, report.get("antennaPort"), None, read)
 
 
 class ImpinjIotReader(_JsonReader):
