@@ -284,3 +284,26 @@ def test_bridge_refuses_bad_lists_naming_the_option(option: str, value: str, say
     assert out.returncode == 2, out.stderr
     assert f"argument {option}" in out.stderr and says in out.stderr
     assert "Traceback" not in out.stderr
+
+
+def test_several_hosts_pair_with_their_reader_ids() -> None:
+    """``HOST`` takes ``--port``, ``HOST:PORT`` its own; a count unlike the ids is refused."""
+    from rfidloc_client.cli_verbs import _llrp_readers
+    from rfidloc_client.llrp_bridge import LlrpReader
+
+    assert _llrp_readers(
+        ["10.0.0.5", "10.0.0.6:5085", "[fe80::1]:5086"], ["a", "b", "c"], 5084
+    ) == [
+        LlrpReader("10.0.0.5", 5084, "a"),
+        LlrpReader("10.0.0.6", 5085, "b"),
+        LlrpReader("fe80::1", 5086, "c"),
+    ]
+    assert _llrp_readers(["fe80::1"], ["a"], 5084) == [LlrpReader("fe80::1", 5084, "a")]
+    out = subprocess.run(
+        [sys.executable, "-m", "rfidloc.cli", "bridge", "llrp", "127.0.0.1", "127.0.0.2",
+         "--site", "yard", "--reader-id", "gate"],
+        capture_output=True, text=True, timeout=60,
+    )  # fmt: skip
+    assert out.returncode == 2, out.stderr
+    assert "rfidloc bridge llrp: 2 HOSTs but 1 --reader-id" in out.stderr
+    assert "Traceback" not in out.stderr
