@@ -118,13 +118,14 @@ def test_two_streams_reach_the_service_and_a_dropped_stream_resumes(tmp_path: Pa
                 )
                 wait_for(lambda: rounds_received(svc.url) >= 10, 20.0, what="service rounds")
             finally:
-                bridge.stop()
+                exit_code = bridge.stop()
                 sub.undeclare()
                 session.close()
     finally:
         gate.stop()
         gate2.stop()
     log = (tmp_path / "bridge.log").read_text()
+    assert exit_code == 0, log[-2000:]  # SIGTERM: a clean stop
     with lock:
         rounds = list(seen)
     by_reader = {r: [x for x in rounds if x.reader_id == r] for r in ("gate", "gate2")}
@@ -201,7 +202,7 @@ def test_speedway_connect_posts_reach_the_service_naming_their_reader(tmp_path: 
             wait_for(lambda: len(seen) >= 3, 15.0, what="three rounds")
             wait_for(lambda: rounds_received(svc.url) >= 3, 15.0, what="service rounds")
         finally:
-            bridge.stop()
+            exit_code = bridge.stop()
             sub.undeclare()
             session.close()
     assert first == {"accepted": 2, "dropped": {}}
@@ -212,6 +213,7 @@ def test_speedway_connect_posts_reach_the_service_naming_their_reader(tmp_path: 
     assert got == {("gate2", "C0C0001", 1, -60.0), ("gate2", "C0C0002", 1, -59.0),
                    ("gate", "D0D0001", 1, -60.0)}  # fmt: skip
     log = (tmp_path / "bridge.log").read_text()
+    assert exit_code == 0, log[-2000:]  # SIGTERM: a clean stop
     assert "speedway-connect gate: event dropped (invalid_field):" in log
     assert "Traceback" not in log
 

@@ -106,13 +106,14 @@ def test_two_readers_from_connect_to_rounds_and_a_dropped_connection_resumes(
                 wait_for(lambda: reads_of("gate") >= before + 5, 30.0, what="reads resumed")
                 wait_for(lambda: rounds_received(svc.url) >= 10, 20.0, what="service rounds")
             finally:
-                bridge.stop()
+                exit_code = bridge.stop()
                 sub.undeclare()
                 session.close()
     finally:
         gate.stop()
         gate2.stop()
     log = (tmp_path / "bridge.log").read_text()
+    assert exit_code == 0, log[-2000:]  # SIGTERM: a clean stop
     assert "Traceback" not in log, log[-2000:]
     with lock:
         rounds = list(seen)
