@@ -444,6 +444,9 @@ def cmd_bridge_impinj_iot(args: argparse.Namespace) -> int:
     except zenoh.ZError as exc:
         print(f"rfidloc bridge impinj-iot: zenoh: {exc}", file=sys.stderr)
         return 1
+    except impinj_bridge.ReaderRefused as exc:
+        print(f"rfidloc bridge impinj-iot: {exc}", file=sys.stderr)
+        return 1
 
 
 def cmd_bridge_speedway(args: argparse.Namespace) -> int:

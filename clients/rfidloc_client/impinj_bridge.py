@@ -150,8 +150,10 @@ def follow_stream(
     emit: Callable[[wire.ReadRound], None],
     stop: threading.Event,
     config: IotBridgeConfig,
+    failures: list[str],
 ) -> None:
-    """Read ``reader``'s stream until ``stop``; reopen it after every drop or refusal."""
+    """Read ``reader``'s stream until ``stop``; reopen it after every drop or refusal, except
+    a refused login (401, 403): that is appended to ``failures`` and stops every stream."""
     auth = None
     if config.username is not None:
         auth = httpx.BasicAuth(config.username, config.password or "")
@@ -171,7 +173,12 @@ def follow_stream(
                             return
                 reason = "stream ended"
             except httpx.HTTPStatusError as exc:
-                reason = f"HTTP {exc.response.status_code}"
+                code = exc.response.status_code
+                if code in (401, 403):  # retrying cannot help: stop the bridge, name it
+                    failures.append(f"reader {url}: HTTP {code}: check --user and --password")
+                    stop.set()
+                    return
+                reason = f"HTTP {code}"
             except httpx.HTTPError as exc:
                 reason = f"{type(exc).__name__}: {exc}" if str(exc) else type(exc).__name__
             log.warning(
@@ -210,10 +217,11 @@ def run_bridge(config: IotBridgeConfig, stop: threading.Event | None = None) -> 
 
     first_seq = int(time.time() * 1000)
     mappers = [StreamMapper(r.reader_id, first_seq=first_seq) for r in config.readers]
+    failures: list[str] = []
     threads = [
         threading.Thread(
             target=follow_stream,
-            args=(reader, mapper, emit, stop, config),
+            args=(reader, mapper, emit, stop, config, failures),
             name=f"impinj-iot-{reader.reader_id}",
             daemon=True,  # a stream blocked in a read must not hold the exit
         )
@@ -243,7 +251,13 @@ def run_bridge(config: IotBridgeConfig, stop: threading.Event | None = None) -> 
             log.info(
                 "impinj-iot %s: %d rounds; dropped: %s", mapper.reader_id, mapper.rounds, drops
             )
+    if failures:
+        raise ReaderRefused(failures[0])
     return 0
+
+
+class ReaderRefused(Exception):
+    """A reader refused the bridge's login; retrying cannot help."""
 
 
 @dataclass
@@ -362,6 +376,7 @@ def readers_from(urls: Sequence[str], reader_ids: Sequence[str]) -> list[IotRead
 __all__ = [
     "IotBridgeConfig",
     "IotReader",
+    "ReaderRefused",
     "SpeedwayConfig",
     "StreamMapper",
     "follow_stream",

@@ -224,3 +224,25 @@ def _posts(url: str, body: object) -> dict | None:  # type: ignore[type-arg]
     except httpx.TransportError:
         return None
     return r.json() if r.status_code == 200 else None
+
+
+def test_a_refused_login_stops_the_bridge_naming_the_reader() -> None:
+    """Wrong credentials cannot get better by retrying: exit 1, one line, no traceback."""
+    reader = IotStreamServer([TAG], password="secret").start()
+    try:
+        out = subprocess.run(
+            [sys.executable, "-m", "rfidloc.cli", "bridge", "impinj-iot", reader.url,
+             "--site", "yard", "--reader-id", "gate", "--url", f"http://127.0.0.1:{free_port()}",
+             "--duration", "30"],
+            capture_output=True, text=True, timeout=60,
+        )  # fmt: skip
+    finally:
+        reader.stop()
+    assert out.returncode == 1, out.stderr
+    assert reader.refused == 1 and reader.connections == 0
+    last = out.stderr.strip().splitlines()[-1]
+    assert last == (
+        f"rfidloc bridge impinj-iot: reader {reader.url}/api/v1/data/stream: HTTP 401: "
+        "check --user and --password"
+    )
+    assert "Traceback" not in out.stderr
