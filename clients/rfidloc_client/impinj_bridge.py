@@ -9,7 +9,8 @@ becomes one :class:`wire.ReadRound` with one read, parsed by the same function a
 (``frequency``, kHz), transmit power (``transmitPowerCdbm``), time (``lastSeenTime``).
 
 The round names the reader the bridge was told (``--reader-id``, one per URL), not the
-event's ``hostname``: the id must be the site document's. Blank lines are keepalives. An
+event's ``hostname``: the id must be the site document's. Blank lines are the reader's
+keepalives (CR-LF after 30 s without data); a stream silent for ``idle_timeout_s`` is reopened. An
 event that is no tag report or that the wire contract refuses is counted by reason
 (:class:`StreamMapper`) and logged on one line. A dropped or refused stream is reopened
 after ``retry_s``; ``seq`` keeps increasing across reconnects.
@@ -129,8 +130,9 @@ class IotBridgeConfig:
     password: str | None = None
     verify_tls: bool = True
     retry_s: float = 1.0
-    #: a stream silent this long (no event, no keepalive) is reopened
-    idle_timeout_s: float = 30.0
+    #: a stream silent this long is reopened: the reader sends a CR-LF keepalive after 30 s
+    #: without data (the interface's API description of ``/data/stream``), so 3 were missed
+    idle_timeout_s: float = 90.0
     zenoh_connect: list[str] = field(default_factory=list)
     zenoh_config: str | None = None
     url: str | None = None
