@@ -12,13 +12,14 @@ shape sllurp delivers to ``LLRPReaderClient.add_tag_report_callback`` callbacks,
 Older sllurp releases wrapped every scalar in a 1-tuple (``"AntennaID": (1,)``) and called the
 Impinj phase ``ImpinjPhase``; both shapes are accepted. Units: LLRP timestamps are microseconds
 since the epoch, PeakRSSI is dBm, ImpinjPeakRSSI is dBm x 100, the Impinj phase is 0..4095 for
-0..2 pi, ChannelIndex is 1-based into the reader's frequency table (``channels_mhz``).
+0..2 pi, ChannelIndex is 1-based into the reader's frequency table (``channels_mhz``: the
+reader's own from its capabilities, :func:`capabilities_channels_mhz`, unless given by hand).
 
 One report becomes one ``ReadRound`` per antenna (configured antennas that saw nothing get an
 empty round: "nothing seen is news" in the wire contract). The transmit power is the ROSpec's
 (sllurp ``LLRPClient.get_tx_power``), per antenna or one value for all.
 
-:func:`run_bridge` is the thin network part: sllurp client -> mapping -> Zenoh put (client
+:func:`run_bridge` is the thin network part: one sllurp client per reader -> mapping -> Zenoh put (client
 mode, explicit endpoints, multicast off; or a Zenoh JSON5 file with TLS and user/password,
 docs/deployment.md) or ``POST /reads``. sllurp is GPL-3.0 and only imported there
 (``pip install 'rfidloc[llrp]'``).
