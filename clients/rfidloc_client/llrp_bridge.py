@@ -19,8 +19,8 @@ One report becomes one ``ReadRound`` per antenna (configured antennas that saw n
 empty round: "nothing seen is news" in the wire contract). The transmit power is the ROSpec's
 (sllurp ``LLRPClient.get_tx_power``), per antenna or one value for all.
 
-:func:`run_bridge` is the thin network part: one sllurp client per reader -> mapping -> Zenoh put (client
-mode, explicit endpoints, multicast off; or a Zenoh JSON5 file with TLS and user/password,
+:func:`run_bridge` is the thin network part: one sllurp client per reader -> mapping ->
+Zenoh put (client mode, explicit endpoints, multicast off; or a Zenoh JSON5 file with TLS and user/password,
 docs/deployment.md) or ``POST /reads``. sllurp is GPL-3.0 and only imported there
 (``pip install 'rfidloc[llrp]'``).
 """
