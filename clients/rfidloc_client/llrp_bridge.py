@@ -20,8 +20,8 @@ empty round: "nothing seen is news" in the wire contract). The transmit power is
 (sllurp ``LLRPClient.get_tx_power``), per antenna or one value for all.
 
 :func:`run_bridge` is the thin network part: one sllurp client per reader -> mapping ->
-Zenoh put (client mode, explicit endpoints, multicast off; or a Zenoh JSON5 file with TLS and user/password,
-docs/deployment.md) or ``POST /reads``. sllurp is GPL-3.0 and only imported there
+Zenoh put (client mode, explicit endpoints, multicast off; or a Zenoh JSON5 file with TLS
+and user/password, docs/deployment.md) or ``POST /reads``. sllurp is GPL-3.0 and only imported there
 (``pip install 'rfidloc[llrp]'``).
 """
 
