@@ -334,34 +334,53 @@ HISTORY_PAGE = 10_000
 """Poses asked for per request (the service's default ``RFIDLOC_HISTORY_LIMIT_MAX``)."""
 
 
+def _zenoh_config_ok(path: str | None, verb: str) -> bool:
+    """A bad ``--zenoh-config`` file is named on one line, once, before anything connects."""
+    if path is None:
+        return True
+    from rfidloc.zenoh_config import client_config
+
+    try:
+        client_config([], config_file=path)
+    except ValueError as exc:
+        print(f"rfidloc bridge {verb}: {exc}", file=sys.stderr)
+        return False
+    return True
+
+
 def cmd_bridge(args: argparse.Namespace) -> int:
-    """``bridge llrp HOST``: an LLRP reader's tag reports as wire-contract read rounds."""
+    """``bridge llrp HOST`` / ``bridge impinj-iot URL...``: a reader's reports as read rounds."""
+    if args.bridge_kind == "impinj-iot":
+        return cmd_bridge_impinj_iot(args)
+    if args.bridge_kind == "speedway-connect":
+        return cmd_bridge_speedway(args)
     from rfidloc_client import llrp_bridge
 
     antennas = args.antennas or [1]  # lists: checked by the parser (rfidloc.cli)
-    channels = args.channels_mhz or llrp_bridge.REGION_CHANNELS_MHZ.get(args.region)
+    try:
+        readers = _llrp_readers(args.hosts, args.reader_id, args.port)
+    except ValueError as exc:
+        print(f"rfidloc bridge llrp: {exc}", file=sys.stderr)
+        return 2
+    first, more = readers[0], readers[1:]
     config = llrp_bridge.BridgeConfig(
-        host=args.host,
-        port=args.port,
+        host=first.host,
+        port=first.port,
         site=args.site,
-        reader_id=args.reader_id,
+        reader_id=first.reader_id,
+        more_readers=more,
         antennas=antennas,
         tx_power_dbm=args.tx_power_dbm,
-        channels_mhz=channels,
+        channels_mhz=args.channels_mhz,
+        fallback_channels_mhz=llrp_bridge.REGION_CHANNELS_MHZ.get(args.region),
         zenoh_connect=args.zenoh_connect or [],
         zenoh_config=args.zenoh_config,
         url=args.url,
         token=args.token,
         duration_s=args.duration,
     )
-    if config.zenoh_config is not None:
-        from rfidloc.zenoh_config import client_config
-
-        try:
-            client_config([], config_file=config.zenoh_config)  # a bad file fails here, once
-        except ValueError as exc:
-            print(f"rfidloc bridge llrp: {exc}", file=sys.stderr)
-            return 2
+    if not _zenoh_config_ok(config.zenoh_config, "llrp"):
+        return 2
     import zenoh
 
     try:
@@ -369,8 +388,106 @@ def cmd_bridge(args: argparse.Namespace) -> int:
     except zenoh.ZError as exc:  # e.g. the router refused the credentials
         print(f"rfidloc bridge llrp: zenoh: {exc}", file=sys.stderr)
         return 1
-    except OSError as exc:  # the reader refused or is unreachable
-        print(f"rfidloc bridge llrp: reader {args.host}:{args.port}: {exc}", file=sys.stderr)
+    except OSError as exc:  # a reader refused or is unreachable (ReaderUnreachable names it)
+        print(f"rfidloc bridge llrp: {exc}", file=sys.stderr)
+        return 1
+
+
+def _llrp_readers(hosts: list[str], reader_ids: list[str], port: int) -> list[Any]:
+    """``HOST`` or ``HOST:PORT`` paired with ``--reader-id``; ``ValueError`` names a mismatch."""
+    from rfidloc_client.llrp_bridge import LlrpReader
+
+    if len(hosts) != len(reader_ids):
+        raise ValueError(f"{len(hosts)} HOSTs but {len(reader_ids)} --reader-id: give one per HOST")
+    out = []
+    for host, reader_id in zip(hosts, reader_ids, strict=True):
+        name, sep, tail = host.rpartition(":")
+        bare_ipv6 = host.count(":") > 1 and not host.startswith("[")
+        if sep and tail.isdigit() and not bare_ipv6:
+            out.append(LlrpReader(name.strip("[]"), int(tail), reader_id))
+        else:
+            out.append(LlrpReader(host, port, reader_id))
+    return out
+
+
+def cmd_bridge_impinj_iot(args: argparse.Namespace) -> int:
+    """``bridge impinj-iot URL...``: IoT Device Interface event streams as read rounds."""
+    import logging
+
+    from rfidloc_client import impinj_bridge
+
+    try:
+        readers = impinj_bridge.readers_from(args.stream_urls, args.reader_id)
+    except ValueError as exc:
+        print(f"rfidloc bridge impinj-iot: {exc}", file=sys.stderr)
+        return 2
+    if not _zenoh_config_ok(args.zenoh_config, "impinj-iot"):
+        return 2
+    logging.basicConfig(level=logging.INFO, format="%(message)s")
+    config = impinj_bridge.IotBridgeConfig(
+        site=args.site,
+        readers=readers,
+        username=args.user,
+        password=args.password,
+        verify_tls=not args.insecure,
+        retry_s=args.retry,
+        zenoh_connect=args.zenoh_connect or [],
+        zenoh_config=args.zenoh_config,
+        url=args.url,
+        token=args.token,
+        duration_s=args.duration,
+    )
+    import zenoh
+
+    try:
+        return impinj_bridge.run_bridge(config)
+    except zenoh.ZError as exc:
+        print(f"rfidloc bridge impinj-iot: zenoh: {exc}", file=sys.stderr)
+        return 1
+    except impinj_bridge.ReaderRefused as exc:
+        print(f"rfidloc bridge impinj-iot: {exc}", file=sys.stderr)
+        return 1
+
+
+def cmd_bridge_speedway(args: argparse.Namespace) -> int:
+    """``bridge speedway-connect``: Speedway Connect's HTTP POST JSON as read rounds."""
+    import logging
+
+    from rfidloc_client import impinj_bridge
+
+    verb = "rfidloc bridge speedway-connect"
+    host, _, port = args.listen.rpartition(":")
+    names = dict(item.partition("=")[::2] for item in args.reader_name)
+    if not host or not port.isdigit():
+        print(f"{verb}: --listen {args.listen!r} is not HOST:PORT", file=sys.stderr)
+        return 2
+    if any(not k or not v for k, v in names.items()) or any("=" not in i for i in args.reader_name):
+        print(f"{verb}: --reader-name takes NAME=ID", file=sys.stderr)
+        return 2
+    if not _zenoh_config_ok(args.zenoh_config, "speedway-connect"):
+        return 2
+    logging.basicConfig(level=logging.INFO, format="%(message)s")
+    config = impinj_bridge.SpeedwayConfig(
+        site=args.site,
+        reader_id=args.reader_id,
+        listen_host=host,
+        listen_port=int(port),
+        names=names,
+        zenoh_connect=args.zenoh_connect or [],
+        zenoh_config=args.zenoh_config,
+        url=args.url,
+        token=args.token,
+        duration_s=args.duration,
+    )
+    import zenoh
+
+    try:
+        return impinj_bridge.run_speedway_receiver(config)
+    except zenoh.ZError as exc:
+        print(f"{verb}: zenoh: {exc}", file=sys.stderr)
+        return 1
+    except OSError as exc:  # the port is taken
+        print(f"{verb}: listen {args.listen}: {exc}", file=sys.stderr)
         return 1
 
 

@@ -374,7 +374,8 @@ def _positive_int(text: str) -> int:
 
 
 def add_client_verbs(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
-    """``poses``, ``sites``, ``history`` and ``bridge llrp``; ``--url``/``--token`` on each."""
+    """``poses``, ``sites``, ``history``, ``bridge llrp|impinj-iot``; ``--url``/``--token`` on
+    each."""
     conn = argparse.ArgumentParser(add_help=False)
     conn.add_argument("--url", help="service URL (default $RFIDLOC_URL or http://127.0.0.1:8000)")
     conn.add_argument("--token", help="bearer token (default $RFIDLOC_API_TOKEN)")
@@ -409,10 +410,17 @@ def add_client_verbs(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -
     br = sub.add_parser("bridge", help="forward a real reader's reports to the wire contract")
     br_sub = br.add_subparsers(dest="bridge_kind", required=True, metavar="KIND")
     ll = br_sub.add_parser("llrp", parents=[conn], help="LLRP reader via sllurp")
-    ll.add_argument("host")
-    ll.add_argument("--port", type=int, default=5084)
+    ll.add_argument(
+        "hosts", nargs="+", metavar="HOST", help="reader address, HOST or HOST:PORT; several"
+    )
+    ll.add_argument("--port", type=int, default=5084, help="LLRP port of a HOST without one")
     ll.add_argument("--site", required=True)
-    ll.add_argument("--reader-id", required=True, help="reader id in the site document")
+    ll.add_argument(
+        "--reader-id",
+        action="append",
+        required=True,
+        help="reader id in the site document, once per HOST in the same order",
+    )
     ll.add_argument(
         "--antennas",
         type=_positive_list(int, "AntennaIDs"),
@@ -420,17 +428,69 @@ def add_client_verbs(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -
         help="comma-separated AntennaIDs",
     )
     ll.add_argument("--tx-power-dbm", type=float, help="default: the ROSpec's power table")
-    ll.add_argument("--region", choices=["fcc", "etsi"], default="fcc", help="channel plan")
+    ll.add_argument(
+        "--region",
+        choices=["fcc", "etsi"],
+        default="fcc",
+        help="channel plan when the reader reports no frequency table",
+    )
     ll.add_argument(
         "--channels-mhz",
         type=_positive_list(float, "frequencies"),
-        help="comma-separated channel table, MHz (wins over --region)",
+        help="comma-separated channel table, MHz, in ChannelIndex order (wins over the reader's)",
     )
     ll.add_argument("--zenoh-connect", action="append", help="publish on Zenoh (else REST)")
     ll.add_argument(
         "--zenoh-config", metavar="FILE", help="Zenoh JSON5 config file (TLS, user/password; wins)"
     )
     ll.add_argument("--duration", type=float, help="stop after S seconds")
+    io = br_sub.add_parser(
+        "impinj-iot", parents=[conn], help="Impinj IoT Device Interface HTTP event stream"
+    )
+    io.add_argument(
+        "stream_urls",
+        nargs="+",
+        metavar="URL",
+        help="reader address or stream URL (https://HOST/api/v1/data/stream); several: one each",
+    )
+    io.add_argument("--site", required=True)
+    io.add_argument(
+        "--reader-id",
+        action="append",
+        required=True,
+        help="reader id in the site document, once per URL in the same order",
+    )
+    io.add_argument("--user", default="root", help="reader login (HTTP basic auth)")
+    io.add_argument("--password", default="impinj", help="reader password")
+    io.add_argument(
+        "--insecure", action="store_true", help="accept the reader's self-signed certificate"
+    )
+    io.add_argument("--retry", type=float, default=1.0, help="reconnect delay after a drop, s")
+    io.add_argument("--zenoh-connect", action="append", help="publish on Zenoh (else REST)")
+    io.add_argument(
+        "--zenoh-config", metavar="FILE", help="Zenoh JSON5 config file (TLS, user/password; wins)"
+    )
+    io.add_argument("--duration", type=float, help="stop after S seconds")
+    sc = br_sub.add_parser(
+        "speedway-connect", parents=[conn], help="receive Impinj Speedway Connect's HTTP POST JSON"
+    )
+    sc.add_argument(
+        "--listen", default="127.0.0.1:8081", metavar="HOST:PORT", help="where to receive POSTs"
+    )
+    sc.add_argument("--site", required=True)
+    sc.add_argument("--reader-id", required=True, help="reader id of POSTs of no named reader")
+    sc.add_argument(
+        "--reader-name",
+        action="append",
+        default=[],
+        metavar="NAME=ID",
+        help="a Speedway Connect reader_name and its reader id (several readers)",
+    )
+    sc.add_argument("--zenoh-connect", action="append", help="publish on Zenoh (else REST)")
+    sc.add_argument(
+        "--zenoh-config", metavar="FILE", help="Zenoh JSON5 config file (TLS, user/password; wins)"
+    )
+    sc.add_argument("--duration", type=float, help="stop after S seconds")
     br.set_defaults(func=cmd_client, client_verb="cmd_bridge")
 
 

@@ -168,21 +168,33 @@ class SpeedwayConnectReader(_JsonReader):
     name = "speedway-connect"
 
     def _reports(self, value: Any) -> Iterator[Any]:
-        if isinstance(value, dict) and isinstance(value.get("tag_reads"), list):
-            reader = value.get("reader_name")
-            for read in value["tag_reads"]:
-                yield {"_reader": reader, **read} if isinstance(read, dict) else read
-        else:
-            yield value
+        return speedway_reports(value)
 
     def _parse(self, report: Any) -> RawRound:
-        if not isinstance(report, dict) or report.get("isHeartBeat") is True or "epc" not in report:
-            raise RowDrop(LogDropReason.NOT_A_TAG_REPORT, "a heartbeat or status, no tag read")
-        stamp = report.get("firstSeenTimestamp", report.get("lastSeenTimestamp"))
-        t = _time(stamp, "firstSeenTimestamp")
-        read = {"epc": str(report["epc"]), "rssi_dbm": _num(report, "peakRssi")}
-        reader = report.get("_reader")
-        return _round(t, reader, self.reader_id, report.get("antennaPort"), None, read)
+        return speedway_round(report, self.reader_id)
+
+
+def speedway_reports(value: Any) -> Iterator[Any]:
+    """The tag reads of one Speedway Connect JSON value: an HTTP POST body's ``tag_reads``
+    (each tagged with the body's ``reader_name``), else the value itself."""
+    if isinstance(value, dict) and isinstance(value.get("tag_reads"), list):
+        reader = value.get("reader_name")
+        for read in value["tag_reads"]:
+            yield {"_reader": reader, **read} if isinstance(read, dict) else read
+    else:
+        yield value
+
+
+def speedway_round(report: Any, default_reader: str) -> RawRound:
+    """One Speedway Connect tag read -> a raw round with one read (module docstring); the
+    one parser of log replay and of ``rfidloc bridge speedway-connect``."""
+    if not isinstance(report, dict) or report.get("isHeartBeat") is True or "epc" not in report:
+        raise RowDrop(LogDropReason.NOT_A_TAG_REPORT, "a heartbeat or status, no tag read")
+    stamp = report.get("firstSeenTimestamp", report.get("lastSeenTimestamp"))
+    t = _time(stamp, "firstSeenTimestamp")
+    read = {"epc": str(report["epc"]), "rssi_dbm": _num(report, "peakRssi")}
+    reader = report.get("_reader")
+    return _round(t, reader, default_reader, report.get("antennaPort"), None, read)
 
 
 class ImpinjIotReader(_JsonReader):
@@ -191,28 +203,38 @@ class ImpinjIotReader(_JsonReader):
     name = "impinj-iot"
 
     def _parse(self, report: Any) -> RawRound:
-        event = None
-        if isinstance(report, dict):
-            event = report.get("tagInventoryEvent", report.get("TagInventoryEvent"))
-        if not isinstance(event, dict):
-            raise RowDrop(LogDropReason.NOT_A_TAG_REPORT, "no tagInventoryEvent")
-        epc = event.get("epcHex")
-        if epc is None and isinstance(event.get("epc"), str):
-            try:
-                epc = base64.b64decode(event["epc"], validate=True).hex()
-            except (binascii.Error, ValueError):
-                raise RowDrop(LogDropReason.INVALID_FIELD, "epc is not base64") from None
-        if epc is None:
-            raise RowDrop(LogDropReason.MALFORMED_ROW, "no epcHex or epc")
-        phase = _num(event, "phaseAngle", math.pi / 180.0)
-        freq = _num(event, "frequency", 1e-3)
-        t = _time(event.get("lastSeenTime", report.get("timestamp")), "lastSeenTime")
-        read = {
-            "epc": str(epc),
-            "rssi_dbm": _num(event, "peakRssiCdbm", 0.01),
-            "phase_rad": None if phase is None else phase % TWO_PI,
-            "channel_mhz": freq,
-        }
-        power = _num(event, "transmitPowerCdbm", 0.01)
-        reader = report.get("hostname")
-        return _round(t, reader, self.reader_id, event.get("antennaPort"), power, read)
+        return iot_event_round(report, self.reader_id)
+
+
+def iot_event_round(report: Any, default_reader: str) -> RawRound:
+    """One IoT Device Interface event -> a raw round with one read (module docstring).
+
+    The one parser of ``tagInventoryEvent``: log replay (:class:`ImpinjIotReader`) and the
+    live HTTP-stream bridge (``rfidloc bridge impinj-iot``) both call it. An event that is
+    no tag report raises :class:`RowDrop` with its reason.
+    """
+    event = None
+    if isinstance(report, dict):
+        event = report.get("tagInventoryEvent", report.get("TagInventoryEvent"))
+    if not isinstance(event, dict):
+        raise RowDrop(LogDropReason.NOT_A_TAG_REPORT, "no tagInventoryEvent")
+    epc = event.get("epcHex")
+    if epc is None and isinstance(event.get("epc"), str):
+        try:
+            epc = base64.b64decode(event["epc"], validate=True).hex()
+        except (binascii.Error, ValueError):
+            raise RowDrop(LogDropReason.INVALID_FIELD, "epc is not base64") from None
+    if epc is None:
+        raise RowDrop(LogDropReason.MALFORMED_ROW, "no epcHex or epc")
+    phase = _num(event, "phaseAngle", math.pi / 180.0)
+    freq = _num(event, "frequency", 1e-3)
+    t = _time(event.get("lastSeenTime", report.get("timestamp")), "lastSeenTime")
+    read = {
+        "epc": str(epc),
+        "rssi_dbm": _num(event, "peakRssiCdbm", 0.01),
+        "phase_rad": None if phase is None else phase % TWO_PI,
+        "channel_mhz": freq,
+    }
+    power = _num(event, "transmitPowerCdbm", 0.01)
+    reader = report.get("hostname")
+    return _round(t, reader, default_reader, event.get("antennaPort"), power, read)
