@@ -37,6 +37,18 @@ error of the antenna displacement, ``sigma_d = phase_odometry_std_abs_m +
 phase_odometry_std_frac * travelled``). The looks of several antennas in one sweep share that
 odometry error, so their log-likelihoods are averaged, not summed (one look per sweep). The
 phase factor multiplies eq. 2's weights; the status and lost monitors keep eq. 2 alone.
+
+A particle stands for its share of the cloud, a cell of area ``A / N``; over it ``mu``
+varies, with gradient ``g(x) = 4 pi (u_now - u_prev) / lambda`` (``u`` the unit vectors from
+the two antenna positions to ``x``, in the plane). With ``phase_particle_spacing`` that
+variation, uniform over a square cell, widens P2 per particle (the "phase+smoothed"
+variant)::
+
+    1 / kappa(x) = 1 / kappa + |g(x)|^2 h^2 / 12,   h^2 = 12 sqrt(det cov_xy) / N       (P3)
+
+(``12 sqrt(det cov_xy)`` is the area of a uniform square of that covariance). Early on, with
+1000 particles over 20 m x 20 m, a 0.2 m step's stripes are narrower than the particle
+spacing and P3 flattens them; as the cloud contracts the full concentration returns.
 """
 
 from __future__ import annotations
@@ -47,6 +59,7 @@ from typing import Any, Literal, Self
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from pydantic import BaseModel, ConfigDict, Field, model_validator
+from scipy import special
 
 from rfidloc.core import kernels, rf
 from rfidloc.core.antenna import AntennaPattern, PatchPattern, maxrad_mp8906ptnf
@@ -253,6 +266,12 @@ class UhfTagFilterConfig(BaseModel):
         description="converged: phase weighs particles only once the read/no-read cloud has "
         "converged (a phase difference is periodic in position, so over the 20 m start "
         "square it favours stripes everywhere); always: from the first sweep",
+    )
+    phase_particle_spacing: bool = Field(
+        False,
+        description="add to P2's variance how much mu varies across one particle's share of "
+        "the cloud (P3): the phase then weighs a sparse cloud gently and sharpens as it "
+        "contracts, instead of picking stripes between particles",
     )
     phase_max_travel_m: float = Field(
         2.0,
@@ -554,6 +573,7 @@ class UhfTagFilter:
             chan = np.broadcast_to(np.asarray(channel_mhz, dtype=float), ant.shape)
             chan = np.where(np.isfinite(chan), chan, default_mhz)
         ok = np.isfinite(phi)
+        h2 = self._particle_cell_m2() if cfg.phase_particle_spacing else 0.0
         total = np.zeros(pts.shape[0])
         count = 0
         looks: dict[tuple[int, float], tuple[float, float, float, float]] = {}
@@ -571,23 +591,33 @@ class UhfTagFilter:
                     continue
                 before, px, py, travelled = prev
                 lam = rf.SPEED_OF_LIGHT_M_S / (float(ch) * 1e6)
-                d_now = np.sqrt((pts[:, 0] - mount.x_m) ** 2 + (pts[:, 1] - mount.y_m) ** 2 + dz2)
-                d_prev = np.sqrt((pts[:, 0] - px) ** 2 + (pts[:, 1] - py) ** 2 + dz2)
+                nx, ny = pts[:, 0] - mount.x_m, pts[:, 1] - mount.y_m
+                qx, qy = pts[:, 0] - px, pts[:, 1] - py
+                d_now = np.sqrt(nx**2 + ny**2 + dz2)
+                d_prev = np.sqrt(qx**2 + qy**2 + dz2)
                 mu = 4.0 * math.pi * (d_now - d_prev) / lam
                 s_d = cfg.phase_odometry_std_abs_m + cfg.phase_odometry_std_frac * travelled
-                var = (
-                    2.0 * cfg.phase_noise_std_rad**2
-                    + cfg.phase_multipath_std_rad**2
-                    + (4.0 * math.pi * s_d / lam) ** 2
-                )
-                kappa = min(1.0 / var, 500.0)
-                log_norm = kappa - math.log(2.0 * math.pi * float(np.i0(kappa)))
+                var = np.full(pts.shape[0], 2.0 * cfg.phase_noise_std_rad**2)
+                var += cfg.phase_multipath_std_rad**2 + (4.0 * math.pi * s_d / lam) ** 2
+                if h2 > 0.0:  # P3
+                    g2 = (nx / d_now - qx / d_prev) ** 2 + (ny / d_now - qy / d_prev) ** 2
+                    var += (4.0 * math.pi / lam) ** 2 * g2 * h2 / 12.0
+                kappa = np.minimum(1.0 / var, 500.0)
+                log_norm = -np.log(2.0 * math.pi * special.i0e(kappa))  # kappa - log 2 pi I0
                 vm = np.exp(kappa * (np.cos(now - before - mu) - 1.0) + log_norm)
                 total += np.log(eps / (2.0 * math.pi) + (1.0 - eps) * vm)
                 count += 1
         if remember:
             self._looks.update(looks)
         return total / count if count else total
+
+    def _particle_cell_m2(self) -> float:
+        """``h^2`` of P3: the area of a uniform square with the cloud's covariance, per
+        particle."""
+        w = normalise_log_weights(self._log_w)
+        _, cov = weighted_pose_stats(self._xy, None, w)
+        det = float(np.linalg.det(cov[:2, :2]))
+        return 12.0 * math.sqrt(max(det, 0.0)) / self._xy.shape[0]
 
     def _resampling_due(self) -> bool:
         frac = self.config.resample_min_ess_fraction
