@@ -55,6 +55,18 @@ VARIANTS: dict[str, dict[str, Any]] = {
     # the same from the first sweep, with eq. 2 tempered (phase_read_weight): the phase then
     # also shapes the convergence; 0.3 chosen on 5 of the Deyle reproduction's 20 repeats
     "phase+tempered": {"phase": "difference", "phase_when": "always", "phase_read_weight": 0.3},
+    # Phase from the first sweep, widened per particle by mu's variation over its share of
+    # the cloud (P3: no stripes picked between sparse particles), and the tag's power-up
+    # threshold a per-particle nuisance (Sens): eq. 2 keeps its bearing information (which
+    # antennas read, and at which power relative to each other) but no longer fixes the
+    # range through an unknown tag sensitivity; the phase's range then prevails. 2 dB: the
+    # spread of inlay sensitivities and orientations, chosen on principle, not fitted.
+    "phase+sensitivity": {
+        "phase": "difference",
+        "phase_when": "always",
+        "phase_particle_spacing": True,
+        "sensitivity_std_db": 2.0,
+    },
 }
 
 

@@ -47,6 +47,7 @@ TABLE = "Table I"
 MODELS: tuple[rf.PropagationModel, ...] = ("los", "multipath")
 RANGES = ("all", "<=4m", ">4m")
 NEAR_FAR_SPLIT_M = 4.0
+PHASE_VARIANTS = ("phase", "phase+tempered", "phase+sensitivity")
 QUICK_REPEATS = 3
 FULL_REPEATS = 20
 
@@ -236,7 +237,7 @@ def simulate_phases(
 
 
 def variant_configs(tag_height_m: float, sc: Scenario) -> dict[str, UhfTagFilterConfig]:
-    """Filters run on every trial: faithful, kld, phase and phase+tempered, each with both
+    """Filters run on every trial: faithful, kld and the phase variants, each with both
     propagation models."""
     out: dict[str, UhfTagFilterConfig] = {}
     for model in MODELS:
@@ -245,7 +246,7 @@ def variant_configs(tag_height_m: float, sc: Scenario) -> dict[str, UhfTagFilter
         )
         out[f"faithful/{model}"] = base
         out[f"kld/{model}"] = UHF_TAG_PF.with_variant(base, "kld")
-        for name in ("phase", "phase+tempered"):
+        for name in PHASE_VARIANTS:
             out[f"{name}/{model}"] = UHF_TAG_PF.with_variant(base, name)
     return out
 
@@ -376,6 +377,17 @@ def summarise(logs: list[TrialLog], sc: Scenario, variant_key: str) -> dict[str,
             "mean_range_without_gross": _trimmed(d_err[m], b_err[m]),
             "mean_bearing_without_gross": _trimmed(b_err[m], b_err[m]),
         }
+    return out
+
+
+def gross_runs(logs: list[TrialLog], sc: Scenario, variant_key: str) -> int:
+    """Runs whose evaluated sweeps are mostly gross failures (bearing error > 45 deg)."""
+    out = 0
+    for g in logs:
+        m = g.evaluated(sc.converged_after)
+        if m.any():
+            err = np.degrees(np.abs(angle_diff(g.bearing_est[variant_key][m], g.bearing_true[m])))
+            out += int(np.mean(err > 45.0) > 0.5)
     return out
 
 
@@ -522,7 +534,7 @@ def run(
 
     rows: list[Row] = []
     summaries: dict[str, dict[str, Any]] = {}
-    for variant in ("faithful", "kld", "best_cluster", "phase", "phase+tempered"):
+    for variant in ("faithful", "kld", "best_cluster", *PHASE_VARIANTS):
         for model in MODELS:
             summ = summarise(logs, sc, f"{variant}/{model}")
             summaries[f"{variant}/{model}"] = summ
@@ -608,6 +620,24 @@ def run(
         notes_md=_notes(sc, n_repeats, logs, summaries, particle_counts),
         plots=plots,
     )
+
+
+def _variant_table(logs: list[TrialLog], sc: Scenario, summaries: dict[str, dict[str, Any]]) -> str:
+    """Faithful against the phase variants, multipath, all ranges."""
+    lines = [
+        "| variant | d_err m mean / median | theta_err deg mean / median | gross sweeps | "
+        "gross runs |",
+        "|---|---|---|---|---|",
+    ]
+    for variant in ("faithful", *PHASE_VARIANTS):
+        key = f"{variant}/multipath"
+        r = summaries[key]["all"]
+        lines.append(
+            f"| {variant} | {r['range'][0]:.2f} / {r['median_range']:.2f} "
+            f"| {r['bearing'][0]:.1f} / {r['median_bearing']:.1f} "
+            f"| {100 * r['share_bearing_over_45']:.1f} % | {gross_runs(logs, sc, key)} |"
+        )
+    return "\n".join(lines)
 
 
 def _notes(
@@ -730,6 +760,15 @@ first sweep with eq. 2's log-likelihood multiplied by 0.3. Mean range error phas
 range rate, hence bearing, well (median bearing error falls from about 5 to under 3 deg),
 but range only through the slow change of bearing along the drive, which the odometry's
 heading noise blurs; the wrong-position runs stay.""",
+        f"""**"phase+sensitivity"** weighs by the phase from the first sweep, each particle's
+von Mises widened by how much the predicted phase change varies over its share of the cloud
+(P3 of the core module: no stripes are picked between sparse particles), and gives every
+particle its own offset of the tag's power-up threshold (N(0, 2 dB), a slow random walk
+along the drive): eq. 2 keeps the bearing information of which antennas read at which
+relative power, but no longer fixes the range through the tag's unknown sensitivity, so the
+phase's range prevails. Multipath model, all ranges (mean / median; gross: bearing error
+> 45 deg, share of sweeps and runs mostly gross, of {len(logs)}):""",
+        _variant_table(logs, sc, summaries),
         f"""Rerun: `rfidloc reproduce deyle --json out.json --plots plots/` ({FULL_REPEATS}
 repeats; add `--quick` for {QUICK_REPEATS}, `--seed N` for another seed).""",
     ]

@@ -222,6 +222,20 @@ class UhfTagFilterConfig(BaseModel):
         "disagrees with more than this share of its attempts",
     )
     lost_after_sweeps: int = Field(3, ge=1, description="consecutive bad sweeps before lost")
+    sensitivity_std_db: float = Field(
+        0.0,
+        ge=0.0,
+        description="0: every particle assumes the nominal tag threshold (the paper); above "
+        "0: each particle also carries its own offset of the tag's power-up threshold, drawn "
+        "from N(0, this) (dB): tag-to-tag sensitivity and orientation, unknown per tag, "
+        "become a nuisance of the state instead of a range bias of eq. 2 (Sens)",
+    )
+    sensitivity_walk_db: float = Field(
+        0.3,
+        ge=0.0,
+        description="with sensitivity_std_db, the offset's random walk per metre travelled "
+        "(dB / sqrt(m)): the tag's gain toward the robot changes with the aspect",
+    )
     kernel: Literal["numpy", "numba"] = Field(
         "numpy", description="numpy: the reference sweep likelihood; numba: the same compiled"
     )
@@ -294,6 +308,8 @@ class UhfTagFilterConfig(BaseModel):
                     f"({self.ceiling_height_m})"
                 )
         if self.kernel == "numba":
+            if self.sensitivity_std_db > 0.0:
+                raise ValueError('sensitivity_std_db needs kernel="numpy"')
             if not kernels.numba_available():
                 raise ValueError(kernels.NEEDS_NUMBA)
             for i, a in enumerate(self.antennas):
@@ -314,6 +330,7 @@ class UhfTagFilter:
         self._rng = np.random.default_rng(self.seed)
         n = config.particles.max_particles
         self._xy = self._uniform_particles(n)
+        self._off = self._prior_offsets(n)
         self._log_w = np.zeros(n)
         self._n_observations = 0
         self._since_update_d = 0.0
@@ -341,6 +358,11 @@ class UhfTagFilter:
     def _uniform_particles(self, n: int) -> FloatArray:
         half = 0.5 * self.config.init_size_m
         return self._rng.uniform(-half, half, size=(n, 2))
+
+    def _prior_offsets(self, n: int) -> FloatArray:
+        """Threshold offsets (dB) of new particles (Sens): zeros unless sensitivity_std_db."""
+        std = self.config.sensitivity_std_db
+        return self._rng.normal(0.0, std, n) if std > 0.0 else np.zeros(n)
 
     def _antenna_groups(self) -> list[tuple[list[int], AntennaMount]]:
         """Antennas sharing position, height and pattern: their paths are computed at once."""
@@ -419,15 +441,23 @@ class UhfTagFilter:
         return out[:, np.asarray(antennas, dtype=np.intp).ravel()]
 
     def sweep_disagreements(
-        self, xy: ArrayLike, antenna: ArrayLike, tx_power_dbm: ArrayLike, read: ArrayLike
+        self,
+        xy: ArrayLike,
+        antenna: ArrayLike,
+        tx_power_dbm: ArrayLike,
+        read: ArrayLike,
+        threshold_offset_db: ArrayLike | None = None,
     ) -> NDArray[np.int64]:
-        """Per position, how many attempts the model's power-up prediction gets wrong."""
+        """Per position, how many attempts the model's power-up prediction gets wrong;
+        ``threshold_offset_db`` (per position) raises the tag's threshold (Sens)."""
         ant, tx, rd = self._check_sweep(antenna, tx_power_dbm, read)
         if self._kern is not None:
             pts = np.ascontiguousarray(np.asarray(xy, dtype=float).reshape(-1, 2))
             return self._kern.uhf_disagreements(pts, *self._kernel_model, ant, tx, rd)
         used, col = np.unique(ant, return_inverse=True)
         required = self.required_tx_dbm(xy, used)
+        if threshold_offset_db is not None:
+            required = required + np.asarray(threshold_offset_db, dtype=float).reshape(-1, 1)
         powered = required[:, col] <= tx[None, :]
         return np.count_nonzero(powered != rd[None, :], axis=1)
 
@@ -481,6 +511,8 @@ class UhfTagFilter:
         py = self._xy[:, 1] - ndy
         c, s = np.cos(nth), np.sin(nth)
         self._xy = np.column_stack([c * px + s * py, -s * px + c * py])
+        if cfg.sensitivity_std_db > 0.0 and d > 0.0:
+            self._off = self._off + self._rng.normal(0.0, cfg.sensitivity_walk_db * d**0.5, n)
         if self._looks:
             c0, s0 = math.cos(dtheta), math.sin(dtheta)
             moved: dict[tuple[int, float], tuple[float, float, float, float]] = {}
@@ -521,7 +553,8 @@ class UhfTagFilter:
             return
         self._since_update_d = 0.0
         self._since_update_a = 0.0
-        wrong = self.sweep_disagreements(self._xy, ant, tx, rd)
+        off = self._off if self.config.sensitivity_std_db > 0.0 else None
+        wrong = self.sweep_disagreements(self._xy, ant, tx, rd, off)
         log_lik = (ant.size - wrong) * math.log(self.config.p_hit) + wrong * math.log(
             self.config.p_miss
         )
@@ -633,11 +666,13 @@ class UhfTagFilter:
             idx = kld_resample(self._rng, w, self._xy, None, pf)
         else:
             idx = low_variance_resample(self._rng, w, self._xy.shape[0])
-        xy = self._xy[idx]
+        xy, off = self._xy[idx], self._off[idx]
         n_new = round(inject_fraction * xy.shape[0])
         if n_new > 0:
-            xy[self._rng.choice(xy.shape[0], n_new, replace=False)] = self._uniform_particles(n_new)
-        self._xy = xy
+            new = self._rng.choice(xy.shape[0], n_new, replace=False)
+            xy[new] = self._uniform_particles(n_new)
+            off[new] = self._prior_offsets(n_new)
+        self._xy, self._off = xy, off
         self._log_w = np.zeros(xy.shape[0])
 
     # -- outputs -----------------------------------------------------------------------
@@ -761,6 +796,9 @@ class UhfTagFilter:
             "seed": self.seed,
             "xy": encode_array(self._xy),
             "log_w": encode_array(self._log_w),
+            "threshold_offset_db": (
+                encode_array(self._off) if self.config.sensitivity_std_db > 0.0 else None
+            ),
             "rng": rng_state(self._rng),
             "n_observations": self._n_observations,
             "since_update_d": self._since_update_d,
@@ -785,6 +823,8 @@ class UhfTagFilter:
         obj = cls(UhfTagFilterConfig.model_validate(snap["config"]), snap["seed"])
         obj._xy = decode_array(snap["xy"])
         obj._log_w = decode_array(snap["log_w"])
+        off = snap.get("threshold_offset_db")
+        obj._off = decode_array(off) if off is not None else np.zeros(obj._xy.shape[0])
         obj._rng = rng_from_state(snap["rng"])
         obj._n_observations = int(snap["n_observations"])
         obj._since_update_d = float(snap["since_update_d"])
