@@ -14,6 +14,7 @@ from rfidloc.core.estimators.map_match import MapMatchConfig, MapMatcher, PowerM
 from rfidloc.core.estimators.uhf_tag_pf import AntennaMount, UhfTagFilter, UhfTagFilterConfig
 from rfidloc.core.particles import ParticleFilterConfig
 from rfidloc.core.pathloss import PathLossModel, PiecewiseLoss
+from rfidloc.core.types import decode_array
 from rfidloc.estimation.map_match import PLUGIN as MAP_MATCH
 from rfidloc.estimation.uhf_tag_pf import PLUGIN as UHF_TAG_PF
 from rfidloc.reproduce import deyle, saab
@@ -197,3 +198,82 @@ def test_saab_section6_phases_are_seeded_and_follow_the_distance() -> None:
     res = _wrapped(a - 4 * np.pi * d / LAM)
     # one common offset for every tag and round, plus noise of 0.1 rad
     assert np.std(_wrapped(res - res[0, 0, 0])) < 0.2
+
+
+def _deyle_repeat_errors(
+    variants: tuple[str, ...], n_pairs: int | None = None
+) -> dict[str, tuple[float, float]]:
+    """Mean range (m) and bearing (deg) errors after convergence, multipath model, pooled
+    over repeat 0 of the Deyle room (seed 1, the first ``n_pairs`` route and tag pairs, as
+    the reproduction draws them)."""
+    sc = deyle.Scenario()
+    hw_rng = np.random.default_rng([1, 0, 0])
+    hardware = deyle.true_antennas(hw_rng, sc)
+    offsets = hw_rng.normal(0.0, sc.threshold_spread_db, len(sc.tags))
+    phase_hw = deyle.phase_hardware(np.random.default_rng([1, 0, 2]))
+    d_err: dict[str, list[np.ndarray]] = {v: [] for v in variants}
+    b_err: dict[str, list[np.ndarray]] = {v: [] for v in variants}
+    for j, (route, ti) in enumerate(deyle.trial_pairs(sc)[:n_pairs]):
+        tag = sc.tags[ti]
+        base = UhfTagFilterConfig(tag_height_m=tag[2], ceiling_height_m=sc.ceiling_m)
+        rng = np.random.default_rng([1, 0, 1, j])
+        log = deyle.run_trial(
+            sc,
+            deyle.route_poses(sc.routes[route], sc.step_m, sc.n_steps),
+            tag,
+            hardware,
+            float(offsets[ti]),
+            rng,
+            filter_seed=int(rng.integers(2**31)),
+            phase_rng=np.random.default_rng([1, 0, 3, j]),
+            phase_hw=phase_hw,
+            configs={f"{v}/multipath": UHF_TAG_PF.with_variant(base, v) for v in variants},
+        )
+        m = log.evaluated(sc.converged_after)
+        for v in variants:
+            key = f"{v}/multipath"
+            d_err[v].append(np.abs(log.d_est[key][m] - log.d_true[m]))
+            b_err[v].append(np.abs(_wrapped(log.bearing_est[key][m] - log.bearing_true[m])))
+    return {
+        v: (
+            float(np.mean(np.concatenate(d_err[v]))),
+            math.degrees(np.mean(np.concatenate(b_err[v]))),
+        )
+        for v in variants
+    }
+
+
+def test_uhf_phase_sensitivity_beats_the_faithful_filter_on_one_drive() -> None:
+    """Quick form: the five tags of the first route."""
+    errs = _deyle_repeat_errors(("faithful", "phase+sensitivity"), n_pairs=5)
+    (d_f, b_f), (d_p, b_p) = errs["faithful"], errs["phase+sensitivity"]
+    assert d_p < d_f and b_p < b_f, errs
+
+
+@pytest.mark.slow
+def test_uhf_phase_sensitivity_beats_the_faithful_filter_in_the_deyle_room() -> None:
+    errs = _deyle_repeat_errors(("faithful", "phase+sensitivity"))
+    (d_f, b_f), (d_p, b_p) = errs["faithful"], errs["phase+sensitivity"]
+    assert d_p < 0.9 * d_f, errs
+    assert b_p < 0.8 * b_f, errs
+
+
+def test_uhf_sensitivity_offsets_shift_the_power_up_and_persist() -> None:
+    cfg = UhfTagFilterConfig(
+        particles=ParticleFilterConfig(min_particles=200, max_particles=200),
+        **UHF_TAG_PF.variants["phase+sensitivity"],
+    )
+    f = UhfTagFilter(cfg, seed=4)
+    xy = np.array([[3.0, 0.0], [3.0, 0.0]])
+    need = f.required_tx_dbm(xy[:1], [0])[0, 0]
+    ant, tx, read = [0, 0], [need - 1.0, need + 1.0], [False, True]
+    assert np.array_equal(f.sweep_disagreements(xy, ant, tx, read, [0.0, 2.0]), [0, 1])
+    f.update_observation(ant, tx, read, t=0.0, phase_rad=[np.nan, 1.0])
+    f.update_motion(0.2, 0.0, 0.0)
+    snap = json.loads(json.dumps(f.snapshot()))
+    off = decode_array(snap["threshold_offset_db"])
+    assert off.size == 200 and 1.5 < np.std(off) < 2.5  # the N(0, 2 dB) prior, walked 0.2 m
+    g = UhfTagFilter.restore(snap)
+    for h in (f, g):
+        h.update_observation(ant, tx, read, t=1.0, phase_rad=[np.nan, 2.0])
+    assert np.array_equal(f.particles()[0], g.particles()[0])

@@ -263,6 +263,7 @@ def run_trial(
     *,
     phase_rng: np.random.Generator | None = None,
     phase_hw: PhaseHardware | None = None,
+    configs: dict[str, UhfTagFilterConfig] | None = None,
 ) -> TrialLog:
     """Drive the route once, feeding every variant the same odometry and reads.
 
@@ -271,9 +272,11 @@ def run_trial(
 
     The tag's filters are created at the first sweep that reads the tag (a deployed system
     starts a tag's filter on its first detection); until then estimates are NaN.
-    ``snapshot_steps`` count sweeps since that start.
+    ``snapshot_steps`` count sweeps since that start. ``configs``: the filters to run, by
+    "variant/model" name (default :func:`variant_configs`).
     """
-    configs = variant_configs(tag[2], sc)
+    if configs is None:
+        configs = variant_configs(tag[2], sc)
     filters: dict[str, UhfTagFilter] = {}
     names = [*configs, "best_cluster/los", "best_cluster/multipath"]
     n = poses.shape[0]
