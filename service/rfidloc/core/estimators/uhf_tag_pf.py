@@ -49,6 +49,18 @@ variant)::
 (``12 sqrt(det cov_xy)`` is the area of a uniform square of that covariance). Early on, with
 1000 particles over 20 m x 20 m, a 0.2 m step's stripes are narrower than the particle
 spacing and P3 flattens them; as the cloud contracts the full concentration returns.
+
+Aperture (``phase="aperture"``): each antenna and channel keeps a window of its last
+``phase_window_looks`` looks ``phi_k`` at positions ``a_k`` (odometry, as in P1); with
+residuals ``r_k(x) = phi_k - 4 pi |x - a_k| / lambda`` and per-look concentrations ``kappa_k``
+(reader noise, half the multipath variance, the odometry error of look ``k``), the unknown
+offset, uniform, marginalises exactly out of a von Mises product, and the newest look given
+the earlier ones scores::
+
+    log p(phi_n | phi_1..n-1, x) = log I_0(|S_n|) - log I_0(|S_n-1|) - log 2 pi I_0(kappa_n),
+    S_m = sum_{k <= m} kappa_k exp(j r_k(x))                                          (P4)
+
+(robustified like P2): the window's whole baseline, not one step, measures the range.
 """
 
 from __future__ import annotations
@@ -88,10 +100,18 @@ from rfidloc.core.types import (
 )
 
 FloatArray = NDArray[np.float64]
+#: One look of P1/P4: phase, the antenna's position then in today's robot frame (x, y), travel
+Look = tuple[float, float, float, float]
 
 #: Antenna height above the floor used by the default mounting (not given in the paper; the
 #: array of Fig. 1 sits on the robot's mast at about waist height).
 DEFAULT_ANTENNA_HEIGHT_M = 1.0
+
+
+def _log_i0(z: ArrayLike) -> FloatArray:
+    """log I_0(z), without overflow."""
+    a = np.asarray(z, dtype=float)
+    return np.log(special.i0e(a)) + a
 
 
 class AntennaMount(BaseModel):
@@ -239,10 +259,14 @@ class UhfTagFilterConfig(BaseModel):
     kernel: Literal["numpy", "numba"] = Field(
         "numpy", description="numpy: the reference sweep likelihood; numba: the same compiled"
     )
-    phase: Literal["off", "difference"] = Field(
+    phase: Literal["off", "difference", "aperture"] = Field(
         "off",
         description="off: read/no-read only (the paper); difference: also weigh particles by "
-        "the phase difference between successive looks on one antenna and channel (P1-P2)",
+        "the phase difference between successive looks on one antenna and channel (P1-P2); "
+        "aperture: by each look given the window of earlier ones, the offset marginalised (P4)",
+    )
+    phase_window_looks: int = Field(
+        8, ge=2, description="aperture: looks kept per antenna and channel, the newest included"
     )
     phase_noise_std_rad: float = Field(
         0.1, gt=0.0, description="reader phase noise per look, rad (sigma_phi of P2)"
@@ -348,7 +372,8 @@ class UhfTagFilter:
         self._modes = ModeSplit(0.0, 0.0)
         # (antenna, channel MHz) -> (phase, that antenna's position then in today's robot
         # frame, distance travelled since): the previous look of P1
-        self._looks: dict[tuple[int, float], tuple[float, float, float, float]] = {}
+        # (oldest first; "difference" keeps the latest only, "aperture" a window)
+        self._looks: dict[tuple[int, float], list[Look]] = {}
         self._groups = self._antenna_groups()
         self._kern = kernels.compiled() if config.kernel == "numba" else None
         if self._kern is not None:
@@ -515,11 +540,15 @@ class UhfTagFilter:
             self._off = self._off + self._rng.normal(0.0, cfg.sensitivity_walk_db * d**0.5, n)
         if self._looks:
             c0, s0 = math.cos(dtheta), math.sin(dtheta)
-            moved: dict[tuple[int, float], tuple[float, float, float, float]] = {}
-            for key, (phi, ax, ay, travelled) in self._looks.items():
-                if travelled + d <= cfg.phase_max_travel_m:
-                    qx, qy = ax - dx, ay - dy
-                    moved[key] = (phi, c0 * qx + s0 * qy, -s0 * qx + c0 * qy, travelled + d)
+            moved: dict[tuple[int, float], list[Look]] = {}
+            for key, hist in self._looks.items():
+                kept = [
+                    (phi, c0 * (ax - dx) + s0 * (ay - dy), -s0 * (ax - dx) + c0 * (ay - dy), tr + d)
+                    for phi, ax, ay, tr in hist
+                    if tr + d <= cfg.phase_max_travel_m
+                ]
+                if kept:
+                    moved[key] = kept
             self._looks = moved
         self._since_update_d += d
         self._since_update_a += abs(dtheta)
@@ -568,7 +597,7 @@ class UhfTagFilter:
         if self._fixed or self._status is Status.LOST:
             for mean in self._lik:
                 mean.update(float(log_lik.max()))
-        if self.config.phase == "difference" and phase_rad is not None:
+        if self.config.phase != "off" and phase_rad is not None:
             ph = self.phase_log_likelihood(ant, phase_rad, channel_mhz)
             if self.config.phase_when == "always" or self._fixed:
                 self._log_w = self._log_w + self.config.phase_read_weight * log_lik + ph
@@ -606,10 +635,11 @@ class UhfTagFilter:
             chan = np.broadcast_to(np.asarray(channel_mhz, dtype=float), ant.shape)
             chan = np.where(np.isfinite(chan), chan, default_mhz)
         ok = np.isfinite(phi)
+        aperture = cfg.phase == "aperture"
         h2 = self._particle_cell_m2() if cfg.phase_particle_spacing else 0.0
         total = np.zeros(pts.shape[0])
         count = 0
-        looks: dict[tuple[int, float], tuple[float, float, float, float]] = {}
+        looks: dict[tuple[int, float], list[Look]] = {}
         eps = cfg.phase_outlier_share
         for a in np.unique(ant[ok]):
             mount = cfg.antennas[int(a)]
@@ -618,12 +648,18 @@ class UhfTagFilter:
                 sel = ok & (ant == a) & (chan == ch)
                 now = float(np.angle(np.mean(np.exp(1j * phi[sel]))))
                 key = (int(a), float(ch))
-                looks[key] = (now, mount.x_m, mount.y_m, 0.0)
-                prev = self._looks.get(key)
-                if prev is None:
+                hist = self._looks.get(key, [])
+                new = (now, mount.x_m, mount.y_m, 0.0)
+                looks[key] = [*hist, new][-cfg.phase_window_looks :] if aperture else [new]
+                if not hist:
                     continue
-                before, px, py, travelled = prev
                 lam = rf.SPEED_OF_LIGHT_M_S / (float(ch) * 1e6)
+                if aperture:
+                    ll = self._aperture_log_likelihood(pts, [*hist, new], dz2, lam, h2)
+                    total += np.log(eps / (2.0 * math.pi) + (1.0 - eps) * np.exp(ll))
+                    count += 1
+                    continue
+                before, px, py, travelled = hist[-1]
                 nx, ny = pts[:, 0] - mount.x_m, pts[:, 1] - mount.y_m
                 qx, qy = pts[:, 0] - px, pts[:, 1] - py
                 d_now = np.sqrt(nx**2 + ny**2 + dz2)
@@ -643,6 +679,35 @@ class UhfTagFilter:
         if remember:
             self._looks.update(looks)
         return total / count if count else total
+
+    def _aperture_log_likelihood(
+        self, pts: FloatArray, window: list[Look], dz2: float, lam: float, h2: float
+    ) -> FloatArray:
+        """log p(phi_n | phi_1..n-1, x) of P4 for the window's last look, per position."""
+        cfg = self.config
+        k = 4.0 * math.pi / lam
+        _, ax, ay, _ = window[-1]
+        nx, ny = pts[:, 0] - ax, pts[:, 1] - ay
+        d_now = np.sqrt(nx**2 + ny**2 + dz2)
+        base = cfg.phase_noise_std_rad**2 + 0.5 * cfg.phase_multipath_std_rad**2
+        s_prev = np.zeros(pts.shape[0], dtype=complex)
+        for phi, px, py, tr in window[:-1]:
+            qx, qy = pts[:, 0] - px, pts[:, 1] - py
+            d_k = np.sqrt(qx**2 + qy**2 + dz2)
+            s_d = cfg.phase_odometry_std_abs_m + cfg.phase_odometry_std_frac * tr
+            var = np.full(pts.shape[0], base + (k * s_d) ** 2)
+            if h2 > 0.0:  # P3 against the newest look
+                g2 = (nx / d_now - qx / d_k) ** 2 + (ny / d_now - qy / d_k) ** 2
+                var += k**2 * g2 * h2 / 12.0
+            s_prev += np.minimum(1.0 / var, 500.0) * np.exp(1j * (phi - k * d_k))
+        kappa_n = min(1.0 / (base + (k * cfg.phase_odometry_std_abs_m) ** 2), 500.0)
+        s_all = s_prev + kappa_n * np.exp(1j * (window[-1][0] - k * d_now))
+        return (
+            _log_i0(np.abs(s_all))
+            - _log_i0(np.abs(s_prev))
+            - math.log(2.0 * math.pi)
+            - float(_log_i0(np.array(kappa_n)))
+        )
 
     def _particle_cell_m2(self) -> float:
         """``h^2`` of P3: the area of a uniform square with the cloud's covariance, per
@@ -814,7 +879,9 @@ class UhfTagFilter:
             "fixed": self._fixed,
             "likelihood": [[m.n, m.mean] for m in self._lik],
             "modes": [self._modes.second_weight, self._modes.separation, self._modes.spread],
-            "phase_looks": [[a, ch, *look] for (a, ch), look in self._looks.items()],
+            "phase_looks": [
+                [a, ch, *look] for (a, ch), hist in self._looks.items() for look in hist
+            ],
         }
 
     @classmethod
@@ -843,8 +910,8 @@ class UhfTagFilter:
             obj._modes = ModeSplit(*(float(v) for v in snap["modes"]))
         elif obj._n_observations:
             obj._update_status()
-        obj._looks = {
-            (int(a), float(ch)): (float(phi), float(x), float(y), float(tr))
-            for a, ch, phi, x, y, tr in snap.get("phase_looks", [])
-        }
+        obj._looks = {}
+        for a, ch, phi, x, y, tr in snap.get("phase_looks", []):
+            look = (float(phi), float(x), float(y), float(tr))
+            obj._looks.setdefault((int(a), float(ch)), []).append(look)
         return obj
