@@ -132,6 +132,36 @@ def test_uhf_phase_difference_likelihood_peaks_at_the_tag() -> None:
     assert np.corrcoef(np.cos(mu - mu[0]), ll)[0, 1] > 0.9
 
 
+def test_uhf_aperture_likelihood_ranges_along_the_bearing_and_persists() -> None:
+    """P4 over a 1.2 m drive: candidates on the true bearing at other ranges score lower."""
+    cfg = UhfTagFilterConfig(
+        particles=ParticleFilterConfig(min_particles=50, max_particles=50),
+        antennas=(AntennaMount(azimuth_rad=0.0, height_m=1.0, pattern=ISO),),
+        tag_height_m=1.0,
+        **(UHF_TAG_PF.variants["phase+aperture"] | {"phase_particle_spacing": False}),
+    )
+    f = UhfTagFilter(cfg, seed=0)
+    tag = np.array([1.0, 2.0])
+    scale = np.linspace(0.5, 1.5, 101)
+    cand = scale[:, None] * tag[None, :]  # world frame; the robot starts at the origin
+    total = np.zeros(scale.size)
+    for k in range(7):
+        if k:
+            f.update_motion(0.2, 0.0, 0.0)
+        here = np.array([0.2 * k, 0.0])
+        phi = (4 * np.pi * np.hypot(*(tag - here)) / LAM + 2.3) % (2 * np.pi)
+        total += f.phase_log_likelihood([0], [phi], xy=cand - here)
+    assert len(f.snapshot()["phase_looks"]) == cfg.phase_window_looks - 1
+    assert abs(scale[np.argmax(total)] - 1.0) < 0.05
+    assert total.max() - total[-1] > 3.0 and total.max() - total[0] > 3.0
+    g = UhfTagFilter.restore(json.loads(json.dumps(f.snapshot())))
+    phi = (4 * np.pi * np.hypot(*(tag - [1.4, 0.0])) / LAM + 2.3) % (2 * np.pi)
+    for h in (f, g):
+        h.update_motion(0.2, 0.0, 0.0)
+    a, b = (h.phase_log_likelihood([0], [phi], xy=cand - [1.4, 0.0]) for h in (f, g))
+    assert np.array_equal(a, b)
+
+
 def test_uhf_phase_variant_runs_and_snapshot_keeps_the_looks() -> None:
     f, _ = _two_looks_filter()
     ant, tx, read = [0, 0], [20.0, 30.0], [False, True]

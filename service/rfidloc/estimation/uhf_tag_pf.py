@@ -61,6 +61,13 @@ VARIANTS: dict[str, dict[str, Any]] = {
     # antennas read, and at which power relative to each other) but no longer fixes the
     # range through an unknown tag sensitivity; the phase's range then prevails. 2 dB: the
     # spread of inlay sensitivities and orientations, chosen on principle, not fitted.
+    # P4: each look scored given the window of the antenna's earlier looks on that channel
+    # (the offset marginalised), from the first sweep, with P3's per-particle widening
+    "phase+aperture": {
+        "phase": "aperture",
+        "phase_when": "always",
+        "phase_particle_spacing": True,
+    },
     "phase+sensitivity": {
         "phase": "difference",
         "phase_when": "always",
