@@ -47,7 +47,7 @@ TABLE = "Table I"
 MODELS: tuple[rf.PropagationModel, ...] = ("los", "multipath")
 RANGES = ("all", "<=4m", ">4m")
 NEAR_FAR_SPLIT_M = 4.0
-PHASE_VARIANTS = ("phase", "phase+tempered", "phase+sensitivity")
+PHASE_VARIANTS = ("phase", "phase+tempered", "phase+aperture", "phase+sensitivity")
 QUICK_REPEATS = 3
 FULL_REPEATS = 20
 
@@ -763,14 +763,16 @@ first sweep with eq. 2's log-likelihood multiplied by 0.3. Mean range error phas
 range rate, hence bearing, well (median bearing error falls from about 5 to under 3 deg),
 but range only through the slow change of bearing along the drive, which the odometry's
 heading noise blurs; the wrong-position runs stay.""",
-        f"""**"phase+sensitivity"** weighs by the phase from the first sweep, each particle's
-von Mises widened by how much the predicted phase change varies over its share of the cloud
-(P3 of the core module: no stripes are picked between sparse particles), and gives every
-particle its own offset of the tag's power-up threshold (N(0, 2 dB), a slow random walk
-along the drive): eq. 2 keeps the bearing information of which antennas read at which
-relative power, but no longer fixes the range through the tag's unknown sensitivity, so the
-phase's range prevails. Multipath model, all ranges (mean / median; gross: bearing error
-> 45 deg, share of sweeps and runs mostly gross, of {len(logs)}):""",
+        f"""**"phase+aperture"** weighs by the phase from the first sweep, each look scored
+given the window of that antenna's last looks with the unknown offset marginalised (P4 of
+the core module), each particle's von Mises widened by how much the predicted phase varies
+over its share of the cloud (P3: no stripes are picked between sparse particles).
+**"phase+sensitivity"** uses P1-P3 from the first sweep and gives every particle its own
+offset of the tag's power-up threshold (N(0, 2 dB), a slow random walk along the drive):
+eq. 2 keeps the bearing information of which antennas read at which relative power, but no
+longer fixes the range through the tag's unknown sensitivity. Multipath model, all ranges
+(mean / median; gross: bearing error > 45 deg, share of sweeps and runs mostly gross, of
+{len(logs)}):""",
         _variant_table(logs, sc, summaries),
         f"""Rerun: `rfidloc reproduce deyle --json out.json --plots plots/` ({FULL_REPEATS}
 repeats; add `--quick` for {QUICK_REPEATS}, `--seed N` for another seed).""",
