@@ -37,6 +37,30 @@ error of the antenna displacement, ``sigma_d = phase_odometry_std_abs_m +
 phase_odometry_std_frac * travelled``). The looks of several antennas in one sweep share that
 odometry error, so their log-likelihoods are averaged, not summed (one look per sweep). The
 phase factor multiplies eq. 2's weights; the status and lost monitors keep eq. 2 alone.
+
+A particle stands for its share of the cloud, a cell of area ``A / N``; over it ``mu``
+varies, with gradient ``g(x) = 4 pi (u_now - u_prev) / lambda`` (``u`` the unit vectors from
+the two antenna positions to ``x``, in the plane). With ``phase_particle_spacing`` that
+variation, uniform over a square cell, widens P2 per particle (the "phase+smoothed"
+variant)::
+
+    1 / kappa(x) = 1 / kappa + |g(x)|^2 h^2 / 12,   h^2 = 12 sqrt(det cov_xy) / N       (P3)
+
+(``12 sqrt(det cov_xy)`` is the area of a uniform square of that covariance). Early on, with
+1000 particles over 20 m x 20 m, a 0.2 m step's stripes are narrower than the particle
+spacing and P3 flattens them; as the cloud contracts the full concentration returns.
+
+Aperture (``phase="aperture"``): each antenna and channel keeps a window of its last
+``phase_window_looks`` looks ``phi_k`` at positions ``a_k`` (odometry, as in P1); with
+residuals ``r_k(x) = phi_k - 4 pi |x - a_k| / lambda`` and per-look concentrations ``kappa_k``
+(reader noise, half the multipath variance, the odometry error of look ``k``), the unknown
+offset, uniform, marginalises exactly out of a von Mises product, and the newest look given
+the earlier ones scores::
+
+    log p(phi_n | phi_1..n-1, x) = log I_0(|S_n|) - log I_0(|S_n-1|) - log 2 pi I_0(kappa_n),
+    S_m = sum_{k <= m} kappa_k exp(j r_k(x))                                          (P4)
+
+(robustified like P2): the window's whole baseline, not one step, measures the range.
 """
 
 from __future__ import annotations
@@ -47,6 +71,7 @@ from typing import Any, Literal, Self
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from pydantic import BaseModel, ConfigDict, Field, model_validator
+from scipy import special
 
 from rfidloc.core import kernels, rf
 from rfidloc.core.antenna import AntennaPattern, PatchPattern, maxrad_mp8906ptnf
@@ -75,10 +100,18 @@ from rfidloc.core.types import (
 )
 
 FloatArray = NDArray[np.float64]
+#: One look of P1/P4: phase, the antenna's position then in today's robot frame (x, y), travel
+Look = tuple[float, float, float, float]
 
 #: Antenna height above the floor used by the default mounting (not given in the paper; the
 #: array of Fig. 1 sits on the robot's mast at about waist height).
 DEFAULT_ANTENNA_HEIGHT_M = 1.0
+
+
+def _log_i0(z: ArrayLike) -> FloatArray:
+    """log I_0(z), without overflow."""
+    a = np.asarray(z, dtype=float)
+    return np.log(special.i0e(a)) + a
 
 
 class AntennaMount(BaseModel):
@@ -209,13 +242,31 @@ class UhfTagFilterConfig(BaseModel):
         "disagrees with more than this share of its attempts",
     )
     lost_after_sweeps: int = Field(3, ge=1, description="consecutive bad sweeps before lost")
+    sensitivity_std_db: float = Field(
+        0.0,
+        ge=0.0,
+        description="0: every particle assumes the nominal tag threshold (the paper); above "
+        "0: each particle also carries its own offset of the tag's power-up threshold, drawn "
+        "from N(0, this) (dB): tag-to-tag sensitivity and orientation, unknown per tag, "
+        "become a nuisance of the state instead of a range bias of eq. 2 (Sens)",
+    )
+    sensitivity_walk_db: float = Field(
+        0.3,
+        ge=0.0,
+        description="with sensitivity_std_db, the offset's random walk per metre travelled "
+        "(dB / sqrt(m)): the tag's gain toward the robot changes with the aspect",
+    )
     kernel: Literal["numpy", "numba"] = Field(
         "numpy", description="numpy: the reference sweep likelihood; numba: the same compiled"
     )
-    phase: Literal["off", "difference"] = Field(
+    phase: Literal["off", "difference", "aperture"] = Field(
         "off",
         description="off: read/no-read only (the paper); difference: also weigh particles by "
-        "the phase difference between successive looks on one antenna and channel (P1-P2)",
+        "the phase difference between successive looks on one antenna and channel (P1-P2); "
+        "aperture: by each look given the window of earlier ones, the offset marginalised (P4)",
+    )
+    phase_window_looks: int = Field(
+        8, ge=2, description="aperture: looks kept per antenna and channel, the newest included"
     )
     phase_noise_std_rad: float = Field(
         0.1, gt=0.0, description="reader phase noise per look, rad (sigma_phi of P2)"
@@ -254,6 +305,12 @@ class UhfTagFilterConfig(BaseModel):
         "converged (a phase difference is periodic in position, so over the 20 m start "
         "square it favours stripes everywhere); always: from the first sweep",
     )
+    phase_particle_spacing: bool = Field(
+        False,
+        description="add to P2's variance how much mu varies across one particle's share of "
+        "the cloud (P3): the phase then weighs a sparse cloud gently and sharpens as it "
+        "contracts, instead of picking stripes between particles",
+    )
     phase_max_travel_m: float = Field(
         2.0,
         gt=0.0,
@@ -275,6 +332,8 @@ class UhfTagFilterConfig(BaseModel):
                     f"({self.ceiling_height_m})"
                 )
         if self.kernel == "numba":
+            if self.sensitivity_std_db > 0.0:
+                raise ValueError('sensitivity_std_db needs kernel="numpy"')
             if not kernels.numba_available():
                 raise ValueError(kernels.NEEDS_NUMBA)
             for i, a in enumerate(self.antennas):
@@ -295,6 +354,7 @@ class UhfTagFilter:
         self._rng = np.random.default_rng(self.seed)
         n = config.particles.max_particles
         self._xy = self._uniform_particles(n)
+        self._off = self._prior_offsets(n)
         self._log_w = np.zeros(n)
         self._n_observations = 0
         self._since_update_d = 0.0
@@ -312,7 +372,8 @@ class UhfTagFilter:
         self._modes = ModeSplit(0.0, 0.0)
         # (antenna, channel MHz) -> (phase, that antenna's position then in today's robot
         # frame, distance travelled since): the previous look of P1
-        self._looks: dict[tuple[int, float], tuple[float, float, float, float]] = {}
+        # (oldest first; "difference" keeps the latest only, "aperture" a window)
+        self._looks: dict[tuple[int, float], list[Look]] = {}
         self._groups = self._antenna_groups()
         self._kern = kernels.compiled() if config.kernel == "numba" else None
         if self._kern is not None:
@@ -322,6 +383,11 @@ class UhfTagFilter:
     def _uniform_particles(self, n: int) -> FloatArray:
         half = 0.5 * self.config.init_size_m
         return self._rng.uniform(-half, half, size=(n, 2))
+
+    def _prior_offsets(self, n: int) -> FloatArray:
+        """Threshold offsets (dB) of new particles (Sens): zeros unless sensitivity_std_db."""
+        std = self.config.sensitivity_std_db
+        return self._rng.normal(0.0, std, n) if std > 0.0 else np.zeros(n)
 
     def _antenna_groups(self) -> list[tuple[list[int], AntennaMount]]:
         """Antennas sharing position, height and pattern: their paths are computed at once."""
@@ -400,15 +466,23 @@ class UhfTagFilter:
         return out[:, np.asarray(antennas, dtype=np.intp).ravel()]
 
     def sweep_disagreements(
-        self, xy: ArrayLike, antenna: ArrayLike, tx_power_dbm: ArrayLike, read: ArrayLike
+        self,
+        xy: ArrayLike,
+        antenna: ArrayLike,
+        tx_power_dbm: ArrayLike,
+        read: ArrayLike,
+        threshold_offset_db: ArrayLike | None = None,
     ) -> NDArray[np.int64]:
-        """Per position, how many attempts the model's power-up prediction gets wrong."""
+        """Per position, how many attempts the model's power-up prediction gets wrong;
+        ``threshold_offset_db`` (per position) raises the tag's threshold (Sens)."""
         ant, tx, rd = self._check_sweep(antenna, tx_power_dbm, read)
         if self._kern is not None:
             pts = np.ascontiguousarray(np.asarray(xy, dtype=float).reshape(-1, 2))
             return self._kern.uhf_disagreements(pts, *self._kernel_model, ant, tx, rd)
         used, col = np.unique(ant, return_inverse=True)
         required = self.required_tx_dbm(xy, used)
+        if threshold_offset_db is not None:
+            required = required + np.asarray(threshold_offset_db, dtype=float).reshape(-1, 1)
         powered = required[:, col] <= tx[None, :]
         return np.count_nonzero(powered != rd[None, :], axis=1)
 
@@ -462,13 +536,19 @@ class UhfTagFilter:
         py = self._xy[:, 1] - ndy
         c, s = np.cos(nth), np.sin(nth)
         self._xy = np.column_stack([c * px + s * py, -s * px + c * py])
+        if cfg.sensitivity_std_db > 0.0 and d > 0.0:
+            self._off = self._off + self._rng.normal(0.0, cfg.sensitivity_walk_db * d**0.5, n)
         if self._looks:
             c0, s0 = math.cos(dtheta), math.sin(dtheta)
-            moved: dict[tuple[int, float], tuple[float, float, float, float]] = {}
-            for key, (phi, ax, ay, travelled) in self._looks.items():
-                if travelled + d <= cfg.phase_max_travel_m:
-                    qx, qy = ax - dx, ay - dy
-                    moved[key] = (phi, c0 * qx + s0 * qy, -s0 * qx + c0 * qy, travelled + d)
+            moved: dict[tuple[int, float], list[Look]] = {}
+            for key, hist in self._looks.items():
+                kept = [
+                    (phi, c0 * (ax - dx) + s0 * (ay - dy), -s0 * (ax - dx) + c0 * (ay - dy), tr + d)
+                    for phi, ax, ay, tr in hist
+                    if tr + d <= cfg.phase_max_travel_m
+                ]
+                if kept:
+                    moved[key] = kept
             self._looks = moved
         self._since_update_d += d
         self._since_update_a += abs(dtheta)
@@ -502,7 +582,8 @@ class UhfTagFilter:
             return
         self._since_update_d = 0.0
         self._since_update_a = 0.0
-        wrong = self.sweep_disagreements(self._xy, ant, tx, rd)
+        off = self._off if self.config.sensitivity_std_db > 0.0 else None
+        wrong = self.sweep_disagreements(self._xy, ant, tx, rd, off)
         log_lik = (ant.size - wrong) * math.log(self.config.p_hit) + wrong * math.log(
             self.config.p_miss
         )
@@ -516,7 +597,7 @@ class UhfTagFilter:
         if self._fixed or self._status is Status.LOST:
             for mean in self._lik:
                 mean.update(float(log_lik.max()))
-        if self.config.phase == "difference" and phase_rad is not None:
+        if self.config.phase != "off" and phase_rad is not None:
             ph = self.phase_log_likelihood(ant, phase_rad, channel_mhz)
             if self.config.phase_when == "always" or self._fixed:
                 self._log_w = self._log_w + self.config.phase_read_weight * log_lik + ph
@@ -554,9 +635,11 @@ class UhfTagFilter:
             chan = np.broadcast_to(np.asarray(channel_mhz, dtype=float), ant.shape)
             chan = np.where(np.isfinite(chan), chan, default_mhz)
         ok = np.isfinite(phi)
+        aperture = cfg.phase == "aperture"
+        h2 = self._particle_cell_m2() if cfg.phase_particle_spacing else 0.0
         total = np.zeros(pts.shape[0])
         count = 0
-        looks: dict[tuple[int, float], tuple[float, float, float, float]] = {}
+        looks: dict[tuple[int, float], list[Look]] = {}
         eps = cfg.phase_outlier_share
         for a in np.unique(ant[ok]):
             mount = cfg.antennas[int(a)]
@@ -565,29 +648,74 @@ class UhfTagFilter:
                 sel = ok & (ant == a) & (chan == ch)
                 now = float(np.angle(np.mean(np.exp(1j * phi[sel]))))
                 key = (int(a), float(ch))
-                looks[key] = (now, mount.x_m, mount.y_m, 0.0)
-                prev = self._looks.get(key)
-                if prev is None:
+                hist = self._looks.get(key, [])
+                new = (now, mount.x_m, mount.y_m, 0.0)
+                looks[key] = [*hist, new][-cfg.phase_window_looks :] if aperture else [new]
+                if not hist:
                     continue
-                before, px, py, travelled = prev
                 lam = rf.SPEED_OF_LIGHT_M_S / (float(ch) * 1e6)
-                d_now = np.sqrt((pts[:, 0] - mount.x_m) ** 2 + (pts[:, 1] - mount.y_m) ** 2 + dz2)
-                d_prev = np.sqrt((pts[:, 0] - px) ** 2 + (pts[:, 1] - py) ** 2 + dz2)
+                if aperture:
+                    ll = self._aperture_log_likelihood(pts, [*hist, new], dz2, lam, h2)
+                    total += np.log(eps / (2.0 * math.pi) + (1.0 - eps) * np.exp(ll))
+                    count += 1
+                    continue
+                before, px, py, travelled = hist[-1]
+                nx, ny = pts[:, 0] - mount.x_m, pts[:, 1] - mount.y_m
+                qx, qy = pts[:, 0] - px, pts[:, 1] - py
+                d_now = np.sqrt(nx**2 + ny**2 + dz2)
+                d_prev = np.sqrt(qx**2 + qy**2 + dz2)
                 mu = 4.0 * math.pi * (d_now - d_prev) / lam
                 s_d = cfg.phase_odometry_std_abs_m + cfg.phase_odometry_std_frac * travelled
-                var = (
-                    2.0 * cfg.phase_noise_std_rad**2
-                    + cfg.phase_multipath_std_rad**2
-                    + (4.0 * math.pi * s_d / lam) ** 2
-                )
-                kappa = min(1.0 / var, 500.0)
-                log_norm = kappa - math.log(2.0 * math.pi * float(np.i0(kappa)))
+                var = np.full(pts.shape[0], 2.0 * cfg.phase_noise_std_rad**2)
+                var += cfg.phase_multipath_std_rad**2 + (4.0 * math.pi * s_d / lam) ** 2
+                if h2 > 0.0:  # P3
+                    g2 = (nx / d_now - qx / d_prev) ** 2 + (ny / d_now - qy / d_prev) ** 2
+                    var += (4.0 * math.pi / lam) ** 2 * g2 * h2 / 12.0
+                kappa = np.minimum(1.0 / var, 500.0)
+                log_norm = -np.log(2.0 * math.pi * special.i0e(kappa))  # kappa - log 2 pi I0
                 vm = np.exp(kappa * (np.cos(now - before - mu) - 1.0) + log_norm)
                 total += np.log(eps / (2.0 * math.pi) + (1.0 - eps) * vm)
                 count += 1
         if remember:
             self._looks.update(looks)
         return total / count if count else total
+
+    def _aperture_log_likelihood(
+        self, pts: FloatArray, window: list[Look], dz2: float, lam: float, h2: float
+    ) -> FloatArray:
+        """log p(phi_n | phi_1..n-1, x) of P4 for the window's last look, per position."""
+        cfg = self.config
+        k = 4.0 * math.pi / lam
+        _, ax, ay, _ = window[-1]
+        nx, ny = pts[:, 0] - ax, pts[:, 1] - ay
+        d_now = np.sqrt(nx**2 + ny**2 + dz2)
+        base = cfg.phase_noise_std_rad**2 + 0.5 * cfg.phase_multipath_std_rad**2
+        s_prev = np.zeros(pts.shape[0], dtype=complex)
+        for phi, px, py, tr in window[:-1]:
+            qx, qy = pts[:, 0] - px, pts[:, 1] - py
+            d_k = np.sqrt(qx**2 + qy**2 + dz2)
+            s_d = cfg.phase_odometry_std_abs_m + cfg.phase_odometry_std_frac * tr
+            var = np.full(pts.shape[0], base + (k * s_d) ** 2)
+            if h2 > 0.0:  # P3 against the newest look
+                g2 = (nx / d_now - qx / d_k) ** 2 + (ny / d_now - qy / d_k) ** 2
+                var += k**2 * g2 * h2 / 12.0
+            s_prev += np.minimum(1.0 / var, 500.0) * np.exp(1j * (phi - k * d_k))
+        kappa_n = min(1.0 / (base + (k * cfg.phase_odometry_std_abs_m) ** 2), 500.0)
+        s_all = s_prev + kappa_n * np.exp(1j * (window[-1][0] - k * d_now))
+        return (
+            _log_i0(np.abs(s_all))
+            - _log_i0(np.abs(s_prev))
+            - math.log(2.0 * math.pi)
+            - float(_log_i0(np.array(kappa_n)))
+        )
+
+    def _particle_cell_m2(self) -> float:
+        """``h^2`` of P3: the area of a uniform square with the cloud's covariance, per
+        particle."""
+        w = normalise_log_weights(self._log_w)
+        _, cov = weighted_pose_stats(self._xy, None, w)
+        det = float(np.linalg.det(cov[:2, :2]))
+        return 12.0 * math.sqrt(max(det, 0.0)) / self._xy.shape[0]
 
     def _resampling_due(self) -> bool:
         frac = self.config.resample_min_ess_fraction
@@ -603,11 +731,13 @@ class UhfTagFilter:
             idx = kld_resample(self._rng, w, self._xy, None, pf)
         else:
             idx = low_variance_resample(self._rng, w, self._xy.shape[0])
-        xy = self._xy[idx]
+        xy, off = self._xy[idx], self._off[idx]
         n_new = round(inject_fraction * xy.shape[0])
         if n_new > 0:
-            xy[self._rng.choice(xy.shape[0], n_new, replace=False)] = self._uniform_particles(n_new)
-        self._xy = xy
+            new = self._rng.choice(xy.shape[0], n_new, replace=False)
+            xy[new] = self._uniform_particles(n_new)
+            off[new] = self._prior_offsets(n_new)
+        self._xy, self._off = xy, off
         self._log_w = np.zeros(xy.shape[0])
 
     # -- outputs -----------------------------------------------------------------------
@@ -731,6 +861,9 @@ class UhfTagFilter:
             "seed": self.seed,
             "xy": encode_array(self._xy),
             "log_w": encode_array(self._log_w),
+            "threshold_offset_db": (
+                encode_array(self._off) if self.config.sensitivity_std_db > 0.0 else None
+            ),
             "rng": rng_state(self._rng),
             "n_observations": self._n_observations,
             "since_update_d": self._since_update_d,
@@ -746,7 +879,9 @@ class UhfTagFilter:
             "fixed": self._fixed,
             "likelihood": [[m.n, m.mean] for m in self._lik],
             "modes": [self._modes.second_weight, self._modes.separation, self._modes.spread],
-            "phase_looks": [[a, ch, *look] for (a, ch), look in self._looks.items()],
+            "phase_looks": [
+                [a, ch, *look] for (a, ch), hist in self._looks.items() for look in hist
+            ],
         }
 
     @classmethod
@@ -755,6 +890,8 @@ class UhfTagFilter:
         obj = cls(UhfTagFilterConfig.model_validate(snap["config"]), snap["seed"])
         obj._xy = decode_array(snap["xy"])
         obj._log_w = decode_array(snap["log_w"])
+        off = snap.get("threshold_offset_db")
+        obj._off = decode_array(off) if off is not None else np.zeros(obj._xy.shape[0])
         obj._rng = rng_from_state(snap["rng"])
         obj._n_observations = int(snap["n_observations"])
         obj._since_update_d = float(snap["since_update_d"])
@@ -773,8 +910,8 @@ class UhfTagFilter:
             obj._modes = ModeSplit(*(float(v) for v in snap["modes"]))
         elif obj._n_observations:
             obj._update_status()
-        obj._looks = {
-            (int(a), float(ch)): (float(phi), float(x), float(y), float(tr))
-            for a, ch, phi, x, y, tr in snap.get("phase_looks", [])
-        }
+        obj._looks = {}
+        for a, ch, phi, x, y, tr in snap.get("phase_looks", []):
+            look = (float(phi), float(x), float(y), float(tr))
+            obj._looks.setdefault((int(a), float(ch)), []).append(look)
         return obj
