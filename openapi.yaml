@@ -2314,11 +2314,26 @@ components:
               piecewise: '#/components/schemas/PiecewiseLoss'
               quadratic: '#/components/schemas/QuadraticLoss'
               tabulated: '#/components/schemas/TabulatedLoss'
+        reflectors:
+          items:
+            $ref: '#/components/schemas/Reflector'
+          type: array
+          title: Reflectors
+          description: 'plane reflectors (multipath); empty: eq. 4 alone'
+          default: []
+        frequency_mhz:
+          type: number
+          exclusiveMinimum: 0.0
+          title: Frequency Mhz
+          description: carrier for the multipath term when a read has no channel
+          default: 915.0
       additionalProperties: false
       type: object
       title: PathLossModel
       description: 'Parameters of eq. 4: ``P_r(d0)`` [dBm], ``d0`` [m], exponent ``q``,
-        ``L_D`` model.'
+        ``L_D`` model, and
+
+        optional plane reflectors whose paths add to the direct one coherently (multipath).'
     PiecewiseLoss:
       properties:
         kind:
@@ -2647,6 +2662,64 @@ components:
       - zenoh
       - sites
       title: Ready
+    Reflector:
+      properties:
+        distance_m:
+          type: number
+          exclusiveMinimum: 0.0
+          title: Distance M
+          description: distance of the plane from the antenna, m
+        normal_azimuth_deg:
+          type: number
+          maximum: 180.0
+          minimum: -180.0
+          title: Normal Azimuth Deg
+          description: plane normal from boresight, deg (left +)
+          default: 0.0
+        normal_elevation_deg:
+          type: number
+          maximum: 90.0
+          minimum: -90.0
+          title: Normal Elevation Deg
+          description: 'plane normal above horizontal, deg (-90: floor)'
+          default: 0.0
+        reflection_coeff:
+          type: number
+          maximum: 1.0
+          minimum: 0.0
+          title: Reflection Coeff
+          description: '|Gamma| of the plane'
+        reflection_phase_rad:
+          type: number
+          title: Reflection Phase Rad
+          description: arg Gamma (with the fixed path phases), rad
+          default: 0.0
+      additionalProperties: false
+      type: object
+      required:
+      - distance_m
+      - reflection_coeff
+      title: Reflector
+      description: 'A plane reflector in the antenna''s frame (Deyle et al.''s image
+        method, Fig. 3).
+
+
+        The plane lies ``distance_m`` from the antenna with its normal at ``normal_azimuth_deg``
+
+        from boresight (in the floor plane, positive to the left) and ``normal_elevation_deg``
+
+        above it (-90: a floor or table below the antenna and the tag, 0: a wall).
+        The reflected
+
+        field is scaled by ``reflection_coeff * exp(j reflection_phase_rad)``
+
+        (:func:`rfidloc.core.rf.coherent_multipath_db`). A plane fixed to the antenna''s
+        frame is
+
+        exact for fixed antennas, and for a moving antenna for planes its motion keeps
+        at the
+
+        same place (the floor; a wall parallel to a straight track).'
     RobotSpec:
       properties:
         id:
@@ -2704,6 +2777,127 @@ components:
       title: RobotSpec
       description: 'A robot: its estimators (HF floor-map MCL and/or UHF tag tracking)
         and motion noise.'
+    Ros2Entity:
+      properties:
+        id:
+          type: string
+          minLength: 1
+          title: Id
+          description: a robot, object or tag (EPC) of the site
+        name:
+          anyOf:
+          - type: string
+            maxLength: 128
+            pattern: ^[A-Za-z][A-Za-z0-9]*(_[A-Za-z0-9]+)*$
+          - type: 'null'
+          title: Name
+          description: 'its ROS name (topics /{name}/...); None: the id mapped'
+        frame:
+          type: string
+          maxLength: 256
+          pattern: ^[A-Za-z][A-Za-z0-9_]*(/[A-Za-z][A-Za-z0-9_]*)*$
+          title: Frame
+          description: 'robots: the frame its UHF tags'' poses are given in'
+          default: base_link
+        tags:
+          type: boolean
+          title: Tags
+          description: 'robots: publish the poses of their UHF tags, and their 2-sigma
+            ellipses as a visualization_msgs/msg/MarkerArray on /{name}/tag_markers'
+          default: true
+        particles:
+          type: integer
+          maximum: 100000.0
+          minimum: 0.0
+          title: Particles
+          description: 'publish up to this many particles of its filter with each
+            pose, as a geometry_msgs/msg/PoseArray on /{name}/particle_cloud (0: none)'
+          default: 0
+        odometry:
+          type: boolean
+          title: Odometry
+          description: 'robots: take nav_msgs/msg/Odometry on /{name}/odom as its
+            odometry (in place of the project''s odom messages: use one or the other)'
+          default: false
+        initial_pose:
+          type: boolean
+          title: Initial Pose
+          description: 'robots: take geometry_msgs/msg/PoseWithCovarianceStamped on
+            /{name}/initialpose as the initial-pose action'
+          default: true
+      additionalProperties: false
+      type: object
+      required:
+      - id
+      title: Ros2Entity
+      description: One entity published to ROS 2 (opt-in), under its ROS name.
+    Ros2Spec:
+      properties:
+        wire:
+          type: string
+          enum:
+          - rmw_zenoh
+          - zenoh_bridge_ros2dds
+          title: Wire
+          description: '''rmw_zenoh'': rmw_zenoh''s key expressions, attachment and
+            liveliness tokens; ''zenoh_bridge_ros2dds'': the bridge''s keys (the topic),
+            CDR only'
+          default: rmw_zenoh
+        domain_id:
+          anyOf:
+          - type: integer
+            maximum: 232.0
+            minimum: 0.0
+          - type: 'null'
+          title: Domain Id
+          description: 'rmw_zenoh: ROS_DOMAIN_ID (None: 0)'
+        distro:
+          anyOf:
+          - type: string
+            enum:
+            - humble
+            - iron
+            - jazzy
+            - kilted
+          - type: 'null'
+          title: Distro
+          description: 'rmw_zenoh: the ROS 2 distribution (humble: no type hash; None:
+            jazzy)'
+        namespace:
+          type: string
+          maxLength: 256
+          pattern: ^(/[A-Za-z][A-Za-z0-9_]*)*$
+          title: Namespace
+          description: 'rmw_zenoh: the ROS namespace of every topic (e.g. /warehouse);
+            zenoh_bridge_ros2dds: the bridge''s key prefix'
+          default: ''
+        node:
+          type: string
+          maxLength: 128
+          pattern: ^[A-Za-z][A-Za-z0-9]*(_[A-Za-z0-9]+)*$
+          title: Node
+          description: 'rmw_zenoh: the node''s name'
+          default: rfidloc
+        map_frame:
+          type: string
+          maxLength: 256
+          pattern: ^[A-Za-z][A-Za-z0-9_]*(/[A-Za-z][A-Za-z0-9_]*)*$
+          title: Map Frame
+          description: frame of robots' and objects' poses
+          default: map
+        entities:
+          items:
+            $ref: '#/components/schemas/Ros2Entity'
+          type: array
+          minItems: 1
+          title: Entities
+          description: the entities published
+      additionalProperties: false
+      type: object
+      required:
+      - entities
+      title: Ros2Spec
+      description: 'ROS 2 output and input over Zenoh: rmw_zenoh''s keys, or zenoh-bridge-ros2dds''s.'
     RoundDrop:
       properties:
         index:
@@ -2749,6 +2943,19 @@ components:
               piecewise: '#/components/schemas/PiecewiseLoss'
               quadratic: '#/components/schemas/QuadraticLoss'
               tabulated: '#/components/schemas/TabulatedLoss'
+        reflectors:
+          items:
+            $ref: '#/components/schemas/Reflector'
+          type: array
+          title: Reflectors
+          description: 'plane reflectors (multipath); empty: eq. 4 alone'
+          default: []
+        frequency_mhz:
+          type: number
+          exclusiveMinimum: 0.0
+          title: Frequency Mhz
+          description: carrier for the multipath term when a read has no channel
+          default: 915.0
         sigma_db:
           type: number
           minimum: 0.0
@@ -2766,13 +2973,15 @@ components:
       title: RssiModel
       description: "A reader's calibrated RSSI model: eq. 3 with the terms a real\
         \ installation adds.\n\nThe mean RSSI of tag ``t`` read by antenna ``a`` on\
-        \ channel ``f`` is eq. 4 plus three\noffsets,\n\n    E[P_r] = P_r(d0) - 10\
-        \ q log10(d / d0) - L_D(phi) + g_a + tau_t + c_f,\n\nwith ``g_a`` the antenna's\
-        \ gain offset (``AntennaSpec.gain_offset_db``), ``tau_t`` the\ntag's sensitivity\
-        \ offset (``Site.tag_offsets_db``) and ``c_f`` the channel offset\n(``channel_offsets_db``,\
-        \ MHz -> dB; a channel not listed is 0 dB, the average channel when\nthe offsets\
-        \ were fitted with zero mean). ``sigma_db`` is the std of ``X_sigma`` in eq.\
-        \ 3."
+        \ channel ``f`` is eq. 4 plus the\nmultipath term and three offsets,\n\n \
+        \   E[P_r] = P_r(d0) - 10 q log10(d / d0) - L_D(phi) + M_f(d, phi) + g_a +\
+        \ tau_t + c_f,\n\nwith ``M_f`` the reflectors' coherent multipath gain at\
+        \ the read's channel\n(:meth:`PathLossModel.multipath_db`, 0 without reflectors),\
+        \ ``g_a`` the antenna's gain\noffset (``AntennaSpec.gain_offset_db``), ``tau_t``\
+        \ the tag's sensitivity offset\n(``Site.tag_offsets_db``) and ``c_f`` the\
+        \ channel offset\n(``channel_offsets_db``, MHz -> dB; a channel not listed\
+        \ is 0 dB, the average channel when\nthe offsets were fitted with zero mean).\
+        \ ``sigma_db`` is the std of ``X_sigma`` in eq. 3."
     Site:
       properties:
         v:
@@ -2840,6 +3049,11 @@ components:
             not on an idle timer: docs/replay.md); ''wall'': wall time, whatever a
             message declares'
           default: wall
+        ros2:
+          anyOf:
+          - $ref: '#/components/schemas/Ros2Spec'
+          - type: 'null'
+          description: ROS 2 output (and input) over Zenoh (docs/ros2.md)
       additionalProperties: false
       type: object
       required:

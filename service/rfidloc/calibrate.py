@@ -292,7 +292,8 @@ def _row(scenario: str, entity: str, metric: str, unit: str, value: float) -> Ro
 
 
 def model_rows(scenario: str, fitted: cal.RssiCalibration) -> list[Row]:
-    """The fitted parameters: per reader P_r(d0), q, sigma, L_D every 10 deg, offsets."""
+    """The fitted parameters: per reader P_r(d0), q, sigma, L_D every 10 deg, offsets,
+    reflectors."""
     rows: list[Row] = []
     for rid, m in fitted.models.items():
         rows += [
@@ -306,6 +307,21 @@ def model_rows(scenario: str, fitted: cal.RssiCalibration) -> list[Row]:
             rows.append(_row(scenario, f"{rid}/angle={deg}deg", "angle_loss_db", "dB", loss))
         for f, off in sorted(m.channel_offsets_db.items()):
             rows.append(_row(scenario, f"{rid}/{f:g}MHz", "channel_offset_db", "dB", off))
+        for j, refl in enumerate(m.reflectors):
+            ent = f"{rid}/reflector={j}"
+            rows += [
+                _row(scenario, ent, "reflector_distance_m", "m", refl.distance_m),
+                _row(scenario, ent, "reflector_normal_azimuth_deg", "deg", refl.normal_azimuth_deg),
+                _row(
+                    scenario,
+                    ent,
+                    "reflector_normal_elevation_deg",
+                    "deg",
+                    refl.normal_elevation_deg,
+                ),
+                _row(scenario, ent, "reflection_coeff", "1", refl.reflection_coeff),
+                _row(scenario, ent, "reflection_phase_rad", "rad", refl.reflection_phase_rad),
+            ]
     for (rid, port), off in sorted(fitted.antenna_offsets_db.items()):
         rows.append(_row(scenario, f"{rid}/{port}", "antenna_gain_offset_db", "dB", off))
     for epc, off in sorted(fitted.tag_offsets_db.items()):
@@ -452,6 +468,7 @@ def run_calibrate(
     fold_order: cal.FoldOrder = "blocks",
     refit: Sequence[str] = (),
     localise_heldout: bool = False,
+    reflectors: Sequence[str] = ("floor", "wall"),
     progress: Progress = lambda _m: None,
 ) -> int:
     """``rfidloc calibrate``: 0 on success; a bad input raises :class:`CalibrationError`
@@ -462,6 +479,12 @@ def run_calibrate(
         raise CalibrationError(f"site file {site_path}: {exc}") from None
     if folds < 2:
         raise CalibrationError(f"--folds: k-fold needs k >= 2, not {folds}")
+    bad = [r for r in reflectors if r not in ("floor", "wall")]
+    if bad:
+        raise CalibrationError(f"--reflectors: {bad[0]!r} is none of floor, wall (or none)")
+    multipath: list[tuple[cal.ReflectorKind, ...]] = [
+        ("floor",) if r == "floor" else ("wall",) for r in reflectors
+    ]
     unknown = sorted(set(refit) - {"tag", "channel"})
     if unknown:
         raise CalibrationError(f"--refit: {unknown[0]!r} is none of tag, channel")
@@ -511,6 +534,7 @@ def run_calibrate(
                 previous=previous_models,
                 truncation_floor_dbm=floors,
                 fold_order=fold_order,
+                multipath=multipath,
             )
             fitted = res.calibration
             rows += calibration_rows(scenario, res)
@@ -545,6 +569,7 @@ def run_calibrate(
                 position_truths(target, items),
                 folds=folds,
                 fold_order=fold_order,
+                multipath=multipath,
                 progress=progress,
             )
     for robot, fit in read_fits.items():

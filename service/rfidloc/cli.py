@@ -374,7 +374,8 @@ def _positive_int(text: str) -> int:
 
 
 def add_client_verbs(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
-    """``poses``, ``sites``, ``history`` and ``bridge llrp``; ``--url``/``--token`` on each."""
+    """``poses``, ``sites``, ``history``, ``bridge llrp|impinj-iot``; ``--url``/``--token`` on
+    each."""
     conn = argparse.ArgumentParser(add_help=False)
     conn.add_argument("--url", help="service URL (default $RFIDLOC_URL or http://127.0.0.1:8000)")
     conn.add_argument("--token", help="bearer token (default $RFIDLOC_API_TOKEN)")
@@ -409,10 +410,17 @@ def add_client_verbs(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -
     br = sub.add_parser("bridge", help="forward a real reader's reports to the wire contract")
     br_sub = br.add_subparsers(dest="bridge_kind", required=True, metavar="KIND")
     ll = br_sub.add_parser("llrp", parents=[conn], help="LLRP reader via sllurp")
-    ll.add_argument("host")
-    ll.add_argument("--port", type=int, default=5084)
+    ll.add_argument(
+        "hosts", nargs="+", metavar="HOST", help="reader address, HOST or HOST:PORT; several"
+    )
+    ll.add_argument("--port", type=int, default=5084, help="LLRP port of a HOST without one")
     ll.add_argument("--site", required=True)
-    ll.add_argument("--reader-id", required=True, help="reader id in the site document")
+    ll.add_argument(
+        "--reader-id",
+        action="append",
+        required=True,
+        help="reader id in the site document, once per HOST in the same order",
+    )
     ll.add_argument(
         "--antennas",
         type=_positive_list(int, "AntennaIDs"),
@@ -420,17 +428,69 @@ def add_client_verbs(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -
         help="comma-separated AntennaIDs",
     )
     ll.add_argument("--tx-power-dbm", type=float, help="default: the ROSpec's power table")
-    ll.add_argument("--region", choices=["fcc", "etsi"], default="fcc", help="channel plan")
+    ll.add_argument(
+        "--region",
+        choices=["fcc", "etsi"],
+        default="fcc",
+        help="channel plan when the reader reports no frequency table",
+    )
     ll.add_argument(
         "--channels-mhz",
         type=_positive_list(float, "frequencies"),
-        help="comma-separated channel table, MHz (wins over --region)",
+        help="comma-separated channel table, MHz, in ChannelIndex order (wins over the reader's)",
     )
     ll.add_argument("--zenoh-connect", action="append", help="publish on Zenoh (else REST)")
     ll.add_argument(
         "--zenoh-config", metavar="FILE", help="Zenoh JSON5 config file (TLS, user/password; wins)"
     )
     ll.add_argument("--duration", type=float, help="stop after S seconds")
+    io = br_sub.add_parser(
+        "impinj-iot", parents=[conn], help="Impinj IoT Device Interface HTTP event stream"
+    )
+    io.add_argument(
+        "stream_urls",
+        nargs="+",
+        metavar="URL",
+        help="reader address or stream URL (https://HOST/api/v1/data/stream); several: one each",
+    )
+    io.add_argument("--site", required=True)
+    io.add_argument(
+        "--reader-id",
+        action="append",
+        required=True,
+        help="reader id in the site document, once per URL in the same order",
+    )
+    io.add_argument("--user", default="root", help="reader login (HTTP basic auth)")
+    io.add_argument("--password", default="impinj", help="reader password")
+    io.add_argument(
+        "--insecure", action="store_true", help="accept the reader's self-signed certificate"
+    )
+    io.add_argument("--retry", type=float, default=1.0, help="reconnect delay after a drop, s")
+    io.add_argument("--zenoh-connect", action="append", help="publish on Zenoh (else REST)")
+    io.add_argument(
+        "--zenoh-config", metavar="FILE", help="Zenoh JSON5 config file (TLS, user/password; wins)"
+    )
+    io.add_argument("--duration", type=float, help="stop after S seconds")
+    sc = br_sub.add_parser(
+        "speedway-connect", parents=[conn], help="receive Impinj Speedway Connect's HTTP POST JSON"
+    )
+    sc.add_argument(
+        "--listen", default="127.0.0.1:8081", metavar="HOST:PORT", help="where to receive POSTs"
+    )
+    sc.add_argument("--site", required=True)
+    sc.add_argument("--reader-id", required=True, help="reader id of POSTs of no named reader")
+    sc.add_argument(
+        "--reader-name",
+        action="append",
+        default=[],
+        metavar="NAME=ID",
+        help="a Speedway Connect reader_name and its reader id (several readers)",
+    )
+    sc.add_argument("--zenoh-connect", action="append", help="publish on Zenoh (else REST)")
+    sc.add_argument(
+        "--zenoh-config", metavar="FILE", help="Zenoh JSON5 config file (TLS, user/password; wins)"
+    )
+    sc.add_argument("--duration", type=float, help="stop after S seconds")
     br.set_defaults(func=cmd_client, client_verb="cmd_bridge")
 
 
@@ -531,6 +591,7 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
             fold_order=args.fold_order,
             refit=args.refit.split(",") if args.refit else (),
             localise_heldout=args.localise_heldout,
+            reflectors=() if args.reflectors == "none" else tuple(args.reflectors.split(",")),
             progress=_progress,
         )
     except (CalibrationError, LogError, OSError) as exc:
@@ -567,6 +628,13 @@ def add_calibrate_verb(sub: argparse._SubParsersAction[argparse.ArgumentParser])
         choices=["blocks", "interleaved"],
         default="blocks",
         help="positions (in log order) into folds as contiguous blocks (default) or one by one",
+    )
+    ca.add_argument(
+        "--reflectors",
+        default="floor,wall",
+        metavar="KINDS",
+        help="multipath forms tried on the best linear form, one plane each (floor, wall; "
+        "comma-separated; 'none': log-distance forms only)",
     )
     ca.add_argument(
         "--phase-offsets", action="store_true", help="also fit phase offsets per antenna/channel"
@@ -686,6 +754,30 @@ def cmd_record(args: argparse.Namespace) -> int:
 
     stop = threading.Event()  # a stop signal ends the recording, which is then complete
     summary: dict[str, object] = {}
+    bag: dict[str, object] = {}
+    bag_errors: list[BaseException] = []
+    bag_thread = None
+    if args.ros2_bag:
+        from rfidloc.ros2bag import record_bag
+
+        def run_bag() -> None:
+            try:
+                bag.update(
+                    record_bag(
+                        args.ros2_bag,
+                        domain_id=args.ros2_domain,
+                        connect=args.connect or (),
+                        zenoh_config=args.zenoh_config,
+                        duration_s=args.duration,
+                        stop=stop,
+                    )
+                )
+            except BaseException as exc:  # reported below, once the recording ends
+                bag_errors.append(exc)
+                stop.set()
+
+        bag_thread = threading.Thread(target=run_bag, name="rfidloc-ros2-bag")
+        bag_thread.start()
     try:
         with StopSignals(on_signal=lambda _sig: stop.set()) as signals, signals.held():
             summary = record(
@@ -701,7 +793,14 @@ def cmd_record(args: argparse.Namespace) -> int:
     except (ValueError, OSError) as exc:
         print(f"rfidloc record: {exc}", file=sys.stderr)
         return 2
-    print(json.dumps(summary))
+    finally:
+        if bag_thread is not None:
+            stop.set()
+            bag_thread.join()
+    if bag_errors:
+        print(f"rfidloc record: --ros2-bag: {bag_errors[0]}", file=sys.stderr)
+        return 2
+    print(json.dumps(summary | ({"ros2_bag": bag} if bag else {})))
     return 0
 
 
@@ -718,6 +817,15 @@ def add_log_verbs(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> N
     rec.add_argument("site", help="site name")
     rec.add_argument("out", help="JSON-lines file to write")
     rec.add_argument("--duration", type=float, help="stop after S seconds (default: Ctrl-C)")
+    rec.add_argument(
+        "--ros2-bag",
+        metavar="DIR",
+        help="also write what rmw_zenoh's keys of --ros2-domain carry to a new ROS 2 bag "
+        "(MCAP) in DIR (docs/ros2.md)",
+    )
+    rec.add_argument(
+        "--ros2-domain", type=int, default=0, metavar="N", help="ROS domain id (default 0)"
+    )
     rec.set_defaults(func=cmd_record)
 
     rp = sub.add_parser("replay", parents=[zen], help="feed recorded logs to the estimators")

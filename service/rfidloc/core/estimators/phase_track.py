@@ -61,6 +61,19 @@ where the posterior's precision is ``kappa_eff`` times the gradients' sum of squ
 
     Cov = (1 + M kappa_eff sigma_sys^2) Cov_posterior  (+ the block jackknife's)        (5)
 
+**Sandwich concentration** (``concentration: sandwich``, a variant). The AR(1) discount
+assumes the residuals' shape; real ones (multipath: a few tenths of a radian, with jumps
+near fades) make ``kappa_eff`` so small that the posterior spreads over the whole search
+region. The variant instead tempers the likelihood to the sandwich covariance of the peak
+(Chandler & Bate 2007, magnitude adjustment), from per-aperture residuals ``r_m`` and
+centred phase gradients ``g_m``::
+
+    kappa_eff = 2 / tr(A^-1 B),  A = sum cos(r_m) g_m g_m^T,
+    B = sum_l k_l sum_m sin(r_m) sin(r_m+l) g_m g_m+l^T                            (6)
+
+(Newey & West 1987, Bartlett weights ``k_l``; Andrews 1991's AR(1) bandwidth), then eq. 5
+and the jackknife as in the default.
+
 The block jackknife (``covariance: block_jackknife``, the default) adds the spread of the
 fit over delete-one-block fits (Kunsch 1989): a fit that moves when part of the track is
 left out is told so. The ambiguity test keeps the posterior's own mass.
@@ -146,6 +159,12 @@ class PhaseTrackConfig(BaseModel):
         default="block_jackknife",
         description="posterior: the grid posterior's second moment; block_jackknife: plus "
         "the delete-one-block jackknife covariance of the fit (model mismatch)",
+    )
+    concentration: Literal["ar1", "sandwich"] = Field(
+        default="ar1",
+        description="the posterior's concentration: ar1, kappa from the residuals' mean "
+        "resultant length discounted by their lag-1 autocorrelation; sandwich, the "
+        "likelihood tempered to the sandwich covariance of the fit's residuals (eq. 6)",
     )
     jackknife_blocks: int = Field(
         default=5, ge=3, description="contiguous aperture blocks of the jackknife"
@@ -397,6 +416,8 @@ class PhaseTagLocator:
             rho = float(np.clip((res[:-1] @ res[1:]) / (res @ res), 0.0, 0.95))
         kappa_eff = kappa * (1.0 - rho) / (1.0 + rho)
         sigma_sys = 4.0 * math.pi * cfg.model_error_m / lam
+        if cfg.concentration == "sandwich":
+            kappa_eff = min(self._sandwich_kappa(p_hat, res, rho) or kappa_eff, cfg.kappa_max)
         inflate = 1.0 + m * kappa_eff * sigma_sys**2  # eq. 5
         # posterior on the search grid (ambiguity) and on a local grid (covariance)
         post = np.exp(kappa_eff * (ll - peak))
@@ -446,6 +467,37 @@ class PhaseTagLocator:
             "std_m": sd,
         }
         return float(p_hat[0]), float(p_hat[1]), cov, status, quality
+
+    def _sandwich_kappa(self, p_hat: FloatArray, res: FloatArray, rho: float) -> float | None:
+        """Eq. 6: the concentration that gives the posterior the spread of the sandwich
+        covariance of the peak (Chandler & Bate 2007, Biometrika 94, magnitude adjustment
+        ``d / tr(A^-1 B)``, d = 2). Per aperture the residual ``r_m`` and the gradient ``g_m``
+        of its round-trip phase (centred: the offsets are profiled out); ``A = sum cos(r_m)
+        g_m g_m^T`` (the curvature of ``l``), ``B = sum_l k_l sum_m sin(r_m) sin(r_m+l) g_m
+        g_m+l^T`` (the scores' long-run covariance: Newey & West 1987, Econometrica 55,
+        Bartlett weights ``k_l``, over Andrews' 1991 AR(1) bandwidth from ``rho``). The
+        residuals set the spread whatever their shape, where the AR(1) discount of the
+        default assumes it. None when ``A`` or ``B`` is not positive definite."""
+        xy, wu, beta, _ = self._terms()
+        wgt = np.abs(wu)
+        w_ap = wgt.sum(axis=1)
+        b_ap = (wgt * beta[None, :]).sum(axis=1) / np.maximum(w_ap, 1e-12)
+        diff = p_hat[None, :] - xy
+        d = np.maximum(np.hypot(diff[:, 0], diff[:, 1]), 1e-9)
+        g = b_ap[:, None] * diff / d[:, None]
+        g = g - (w_ap[:, None] * g).sum(axis=0) / max(float(w_ap.sum()), 1e-12)
+        m = g.shape[0]
+        a = (g * (w_ap * np.cos(res))[:, None]).T @ g
+        psi = g * (w_ap * np.sin(res))[:, None]
+        alpha = 4.0 * rho**2 / ((1.0 - rho) ** 2 * (1.0 + rho) ** 2)
+        lags = min(m - 1, int(1.1447 * (alpha * m) ** (1.0 / 3.0)))
+        b = psi.T @ psi
+        for lag in range(1, lags + 1):
+            c = psi[:-lag].T @ psi[lag:]
+            b += (1.0 - lag / (lags + 1.0)) * (c + c.T)
+        if min(np.linalg.eigvalsh(a).min(), np.linalg.eigvalsh(b).min()) <= 0:
+            return None
+        return 2.0 / float(np.trace(np.linalg.solve(a, b)))
 
     def _jackknife_cov(
         self, p_hat: FloatArray, origin: FloatArray, u: FloatArray, v: FloatArray, step: float
