@@ -81,7 +81,10 @@ class EngineSettings(BaseModel):
     )
     slot_queue_max: int = Field(1_000, ge=1, description="jobs waiting per estimator")
     slot_queue_age_s: float = Field(
-        2.0, ge=0, description="queued work older than this is shed, counted (0: off)"
+        2.0,
+        ge=0,
+        description="queued work older than this is shed, counted (0: off); not on clock: "
+        "replay sites, which a replay paces on the service's progress",
     )
     """Queued work older than this is dropped (``queue_full``, by channel): a payload that
     waited longer in the ingress queue, and an entity's queued jobs when new work arrives, so
@@ -180,6 +183,11 @@ class Slot:
     """Monotonic time of the last round or odometry job run (the idle tick's reference)."""
     last_update: dict[str, float] = field(default_factory=dict)
     """Feeder entity id -> wall time of its last counted update."""
+    replay: bool = False
+    """Its site has ``clock: replay``: a replay paces itself on the service's progress, so
+    its queued work is not shed for its age, every update is published (none folded) and
+    open periods close when the replay ends (:meth:`Engine.close_site`), not on the wall
+    clock's idle timer; as :class:`rfidloc.estimation.offline.OfflineRun` runs a log."""
 
 
 @dataclass
@@ -300,6 +308,7 @@ class Engine:
         self._foreign_keys: frozenset[str] = frozenset()
         self._ingest_keys: frozenset[str] = frozenset()
         self._lanes: dict[str, str] = {}
+        self._replay_keys: frozenset[str] = frozenset()
         self._limits = _KeyLimits(settings)
         self._ros2_inputs: dict[str, tuple[str, ros2.Input]] = {}  # key -> site, input
         self._ros2_odom: dict[tuple[str, str], ros2.OdomTrack] = {}
@@ -395,7 +404,9 @@ class Engine:
         share = sharding.share(site, resolved, self.settings.shard_readers)
         feeders = build_feeders(share.specs, seed=self.settings.seed, resources=self._resources)
         slots = {
-            (f.kind, f.entity_id): Slot(site.name, f, scheduled=True)  # held until resumed
+            (f.kind, f.entity_id): Slot(  # held until resumed
+                site.name, f, scheduled=True, replay=site.clock == "replay"
+            )
             for f in feeders
         }
         runtime = SiteRuntime(site, slots, share)
@@ -495,6 +506,9 @@ class Engine:
         self._foreign_keys = frozenset().union(*(r.foreign_keys for r in self._sites.values()))
         self._ingest_keys = frozenset().union(*(r.ingest_keys for r in self._sites.values()))
         self._lanes = {k: v for r in self._sites.values() for k, v in r.lanes.items()}
+        self._replay_keys = frozenset().union(
+            *(r.ingest_keys for r in self._sites.values() if r.site.clock == "replay")
+        )
         # a robot's ROS inputs share its lane (its odometry keeps its place among its reads)
         self._lanes |= {k: f"{s}/robot/{inp.robot_id}" for k, (s, inp) in self._ros2_inputs.items()}
         self._limits.keep(
@@ -555,7 +569,11 @@ class Engine:
                     return
                 channel, key, payload, queued_at = item
                 max_age = self.settings.slot_queue_age_s
-                if max_age > 0 and time.monotonic() - queued_at > max_age:
+                if (
+                    max_age > 0
+                    and time.monotonic() - queued_at > max_age
+                    and key not in self._replay_keys
+                ):
                     self._drop(channel, wire.DropReason.QUEUE_FULL, f"ingress queued > {max_age}s")
                     continue
                 try:
@@ -759,7 +777,7 @@ class Engine:
 
     def _enqueue(self, slot: Slot, job: Job, channel: Channel) -> None:
         now = time.monotonic()
-        max_age = self.settings.slot_queue_age_s
+        max_age = 0.0 if slot.replay else self.settings.slot_queue_age_s
         expired: list[Channel] = []
         with slot.lock:
             pending = slot.pending
@@ -790,7 +808,7 @@ class Engine:
                     if not slot.pending:
                         slot.scheduled = False
                         break
-                    n = min(len(slot.pending), self.settings.max_batch)
+                    n = 1 if slot.replay else min(len(slot.pending), self.settings.max_batch)
                     jobs = [slot.pending.popleft() for _ in range(n)]
                 try:
                     self._run_batch(slot, [(ch, job) for _, ch, job in jobs])
@@ -860,6 +878,17 @@ class Engine:
                     continue
                 clouds[out.entity_id] = (xy, theta)
         return clouds
+
+    def close_site(self, name: str) -> int:
+        """Close every open sampling period and sweep of a site once the work queued before
+        has run (as :meth:`rfidloc.estimation.offline.OfflineRun.finish` ends a log); how
+        many estimators were asked. Raises KeyError for an unknown site."""
+        runtime = self.site(name)
+        if runtime is None:
+            raise KeyError(name)
+        for slot in runtime.slots.values():
+            self._enqueue(slot, lambda f: f.tick(), "tick")
+        return len(runtime.slots)
 
     def run_action(
         self,
@@ -946,7 +975,9 @@ class Engine:
             for name in self.site_names():
                 runtime = self.site(name)
                 for slot in runtime.slots.values() if runtime else ():
-                    if slot.feeder.wants_tick(time.monotonic() - slot.last_input):
+                    if not slot.replay and slot.feeder.wants_tick(
+                        time.monotonic() - slot.last_input
+                    ):
                         self._enqueue(slot, lambda f: f.tick(), "tick")
             now = time.monotonic()
             if s.snapshot_interval_s > 0 and now - last_snapshot >= s.snapshot_interval_s:
