@@ -98,6 +98,18 @@ def test_same_seed_same_estimate_and_snapshot_restores_it() -> None:
     assert again.estimate().x == out[1].x and again.estimate().t == 5.0
 
 
+def test_a_localiser_reuses_its_coarse_grid_and_gives_the_uncached_estimate() -> None:
+    config = corners()
+    loc = FixedTagLocaliser(config)
+    for k, xy in enumerate([(0.9, 2.1), (2.4, 0.5), (1.5, 1.5)]):
+        ant, rssi = draw(config, xy, np.random.default_rng(k))
+        est = loc.update(ant, rssi)
+        alone = localise(config, observe(config, ant, rssi))
+        assert (est.x, est.y, est.status) == (alone.x, alone.y, alone.status)
+        assert np.array_equal(est.cov, alone.cov)
+        assert math.hypot(est.x - xy[0], est.y - xy[1]) < 0.05
+
+
 def test_covariance_keeps_the_model_error_however_many_reads() -> None:
     """Eq. 2: more reads shrink only the within part; the model's sigma stays."""
     config = corners(MODEL.model_copy(update={"sigma_db": 3.0}))

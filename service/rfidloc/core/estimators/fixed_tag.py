@@ -270,9 +270,11 @@ def variances(config: FixedTagConfig, obs: Observation) -> FloatArray:
     return np.where(obs.read, sys2 + obs.within_var_db2 / n, np.inf)
 
 
-def log_likelihood(config: FixedTagConfig, obs: Observation, xy: FloatArray) -> FloatArray:
-    """Eq. 3 at each point (up to a constant)."""
-    mu = _model_means(config, xy)
+def log_likelihood(
+    config: FixedTagConfig, obs: Observation, xy: FloatArray, means: FloatArray | None = None
+) -> FloatArray:
+    """Eq. 3 at each point (up to a constant); ``means``: eq. 1 at ``xy`` if known already."""
+    mu = _model_means(config, xy) if means is None else means
     v = variances(config, obs)
     read = obs.read
     out = np.zeros(xy.shape[0])
@@ -305,15 +307,24 @@ def _grid(bounds: Sequence[float], step: float) -> tuple[FloatArray, float]:
     return np.column_stack([xx.ravel(), yy.ravel()]), max(sx, sy)
 
 
+def coarse_means(config: FixedTagConfig) -> FloatArray:
+    """Eq. 1 on the config's coarse grid, (n_cells, n_antennas): the same for every
+    observation, so a localiser computes it once."""
+    xy, _ = _grid(config.bounds, config.grid_step_m)
+    return _model_means(config, xy)
+
+
 def posterior(
     config: FixedTagConfig,
     obs: Observation,
     bounds: Sequence[float] | None = None,
     step: float | None = None,
+    means: FloatArray | None = None,
 ) -> Posterior:
-    """Eq. 3 normalised over a grid (the config's, or ``bounds`` at ``step``)."""
+    """Eq. 3 normalised over a grid (the config's, or ``bounds`` at ``step``); ``means``:
+    eq. 1 on that grid if known already (:func:`coarse_means`)."""
     xy, cell = _grid(bounds or config.bounds, step or config.grid_step_m)
-    ll = log_likelihood(config, obs, xy)
+    ll = log_likelihood(config, obs, xy, means)
     w = np.exp(ll - ll.max())
     return Posterior(xy, w / w.sum(), cell)
 
@@ -335,18 +346,21 @@ def hpd_mask(weight: FloatArray, mass: float = _HPD_MASS) -> NDArray[np.bool_]:
     return mask
 
 
-def localise(config: FixedTagConfig, obs: Observation) -> Estimate:
-    """One observation's estimate: coarse grid, refined window, status (module docstring)."""
+def localise(
+    config: FixedTagConfig, obs: Observation, coarse: FloatArray | None = None
+) -> Estimate:
+    """One observation's estimate: coarse grid, refined window, status (module docstring);
+    ``coarse``: :func:`coarse_means` of ``config`` if known already."""
     n_read = int(np.sum(obs.read))
-    coarse = posterior(config, obs)
-    mean, cov = moments(coarse)
-    hpd = hpd_mask(coarse.weight)
-    split = mode_split(coarse.xy[hpd], coarse.weight[hpd], coarse.step)
+    grid = posterior(config, obs, means=coarse)
+    mean, cov = moments(grid)
+    hpd = hpd_mask(grid.weight)
+    split = mode_split(grid.xy[hpd], grid.weight[hpd], grid.step)
     ambiguous = split.ambiguous(
         config.ambiguous_min_weight, config.ambiguous_min_separation, config.converged_std_m
     )
     if not ambiguous:  # refine the one mode on a finer grid
-        half = np.maximum(_REFINE_HALF_WIDTH_STD * np.sqrt(np.diag(cov)), 2 * coarse.step)
+        half = np.maximum(_REFINE_HALF_WIDTH_STD * np.sqrt(np.diag(cov)), 2 * grid.step)
         x0, y0, x1, y1 = config.bounds
         window = (
             max(x0, mean[0] - half[0]),
@@ -354,7 +368,7 @@ def localise(config: FixedTagConfig, obs: Observation) -> Estimate:
             min(x1, mean[0] + half[0]),
             min(y1, mean[1] + half[1]),
         )
-        fine = posterior(config, obs, window, coarse.step / _REFINE_FACTOR)
+        fine = posterior(config, obs, window, grid.step / _REFINE_FACTOR)
         mean, cov = moments(fine)
     spread = top_std(cov)
     if n_read < config.min_antennas:
@@ -391,6 +405,7 @@ class FixedTagLocaliser:
         self.seed = seed  # the grid search draws nothing: kept for the estimator interface
         self._estimate: Estimate | None = None
         self._t: float | None = None
+        self._coarse: FloatArray | None = None  # coarse_means(config), on first use
 
     def update(
         self,
@@ -401,7 +416,11 @@ class FixedTagLocaliser:
         t: float | None = None,
     ) -> Estimate:
         """Localise from one observation's reads (antenna indices into the config)."""
-        est = localise(self.config, observe(self.config, antenna, rssi_dbm, channel_mhz))
+        if self._coarse is None:
+            self._coarse = coarse_means(self.config)
+        est = localise(
+            self.config, observe(self.config, antenna, rssi_dbm, channel_mhz), self._coarse
+        )
         self._estimate = Estimate(**{**est.__dict__, "t": t})
         self._t = t
         return self._estimate
