@@ -21,7 +21,6 @@ from __future__ import annotations
 import json
 import logging
 import queue
-import signal
 import threading
 import time
 from collections import Counter
@@ -195,12 +194,9 @@ def follow_stream(
 
 def run_bridge(config: IotBridgeConfig, stop: threading.Event | None = None) -> int:
     """Forward every reader's events until SIGINT/SIGTERM (or ``stop``, or the duration)."""
-    from rfidloc_client.llrp_bridge import open_sender
+    from rfidloc_client.llrp_bridge import open_sender, stop_on_signals
 
-    stop = stop or threading.Event()
-    if threading.current_thread() is threading.main_thread():
-        signal.signal(signal.SIGTERM, lambda *_: stop.set())
-        signal.signal(signal.SIGINT, lambda *_: stop.set())
+    stop = stop_on_signals(stop)
     send, close = open_sender(
         config.site,
         [r.reader_id for r in config.readers],
@@ -290,12 +286,9 @@ def run_speedway_receiver(config: SpeedwayConfig, stop: threading.Event | None =
     """
     from http.server import BaseHTTPRequestHandler, HTTPServer
 
-    from rfidloc_client.llrp_bridge import open_sender
+    from rfidloc_client.llrp_bridge import open_sender, stop_on_signals
 
-    stop = stop or threading.Event()
-    if threading.current_thread() is threading.main_thread():
-        signal.signal(signal.SIGTERM, lambda *_: stop.set())
-        signal.signal(signal.SIGINT, lambda *_: stop.set())
+    stop = stop_on_signals(stop)
     reader_ids = list(dict.fromkeys([config.reader_id, *config.names.values()]))
     first_seq = int(time.time() * 1000)
     mappers = {

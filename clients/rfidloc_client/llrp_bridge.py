@@ -347,10 +347,7 @@ def run_bridge(config: BridgeConfig, stop: threading.Event | None = None) -> int
         client = LLRPReaderClient(spec.host, spec.port, sllurp_config(config))
         client.add_tag_report_callback(_report_callback(config, mapper, outbox))
         clients.append((spec, client))
-    stop = stop or threading.Event()
-    if threading.current_thread() is threading.main_thread():
-        signal.signal(signal.SIGTERM, lambda *_: stop.set())
-        signal.signal(signal.SIGINT, lambda *_: stop.set())
+    stop = stop_on_signals(stop)
     deadline = None if config.duration_s is None else time.monotonic() + config.duration_s
     send, close = open_sender(
         config.site,
@@ -427,6 +424,15 @@ def make_sender(
         url=config.url,
         token=config.token,
     )
+
+
+def stop_on_signals(stop: threading.Event | None = None) -> threading.Event:
+    """``stop`` (or a new event), set by SIGTERM and SIGINT when called on the main thread."""
+    event = stop or threading.Event()
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGTERM, lambda *_: event.set())
+        signal.signal(signal.SIGINT, lambda *_: event.set())
+    return event
 
 
 def open_sender(
