@@ -350,7 +350,9 @@ def test_ros_initial_pose_and_odometry_move_the_robot(
         empty = wire.ReadRound(reader_id="hf0", seq=next(SEQ), t=t + 0.15, antenna=1, reads=[])
         peer.put(wire.reads_key("lab", "hf0"), wire.encode(empty))
         moved = wait_for(
-            lambda: (p := robot()) and p["t_update"] > placed["t_update"] and p,
+            # the pose of the empty round, after both odometry messages (an earlier update
+            # may publish between them)
+            lambda: (p := robot()) and p["t"] is not None and p["t"] >= empty.t - 1e-6 and p,
             timeout=15,
             what="a pose after the odometry",
         )
