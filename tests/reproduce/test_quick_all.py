@@ -64,6 +64,8 @@ def test_tables_printed_report_written_plots_saved(quick_reproduction: dict[str,
     assert "ours/paper" in out and "Table I" in out and "Table 4" in out
     md = quick_reproduction["_markdown"]
     assert md.startswith("# Results") and md.count("## ") >= 3
+    summary = md[md.index("## Summary of this run") : md.index("## Deyle")]
+    assert all(f"| {name}" in summary for name in ("Deyle", "Saab", "Mi"))
     pngs = list(quick_reproduction["_plots"].glob("*.png"))
     assert len(pngs) >= 3
     assert all(p.stat().st_size > 1000 for p in pngs)

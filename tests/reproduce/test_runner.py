@@ -2,12 +2,21 @@
 
 from __future__ import annotations
 
+import importlib
+import json
 from pathlib import Path
 
 import pytest
 
-from rfidloc.reproduce.common import PaperResult, Row
-from rfidloc.reproduce.runner import markdown_report, table_text, to_json
+from rfidloc.reproduce.common import Highlight, PaperResult, Row
+from rfidloc.reproduce.runner import (
+    _highlight_md,
+    markdown_report,
+    summary_md,
+    table_text,
+    to_json,
+    within_counts,
+)
 
 
 def _rows() -> list[Row]:
@@ -101,3 +110,34 @@ def test_terminal_output_is_a_summary_then_compact_tables() -> None:
     text = out.getvalue()
     assert text.startswith("Summary\nMi: 2 of 3") and text.index("=== Mi ===") > 0
     assert max(len(ln) for ln in text.splitlines()) <= 100
+
+
+def test_summary_counts_and_highlights_come_from_the_rows(tmp_path: Path) -> None:
+    r = {"density": 16, "likelihood": "combination"}
+    rows = [*_rows(), Row("mi", "Table 5", r, "mean_abs_x", "mm", 1.0, 3.0)]
+    rows.append(Row("mi", "Table 4", r, "mean_abs_y", "mm", 4.9, 2.5, variant="negative"))
+    keep = Highlight("8 readers", "Table 4", r, "negative", ("mean_abs_x", "mean_abs_y"), "Why.")
+    absent = Highlight("other row", "Table 4", {"density": 25}, "negative", ("mean_abs_x",))
+    res = PaperResult("mi", "Mi", rows, {}, summary_reason="odometry", highlights=(keep, absent))
+    # Table 4: 9.3 / 6.2 = 1.5 is within, 5.0 / 4.9 too; Table 5: 3.0 / 1.0 is not
+    assert within_counts(res) == {"Table 4": (2, 2), "Table 5": (0, 1)}
+    md = summary_md([res])
+    assert "| Mi | 2 / 3 | Table 4: 2/2, Table 5: 0/1 | odometry |" in md
+    bullet = next(ln for ln in md.splitlines() if ln.startswith("- "))
+    assert "9.3 -> 4.1 mm (-56 %)" in bullet and "5 -> 2.5 mm (-50 %)" in bullet
+    assert bullet.endswith("Why.") and "other row" not in md
+    report = markdown_report([res], 7, True, "rfidloc reproduce mi", md_path=tmp_path / "r.md")
+    assert report.index("## Summary of this run") < report.index("## Mi")
+
+
+def test_every_paper_highlight_names_rows_of_the_full_run() -> None:
+    """Each paper's highlights match rows of the committed full run (docs/results.json), so
+    a renamed row or variant fails here instead of vanishing from the summary."""
+    doc = json.loads((Path(__file__).parents[2] / "docs" / "results.json").read_text())
+    rows = [Row(**r) for r in doc["rows"]]
+    for paper in ("deyle", "mi", "saab"):
+        mod = importlib.import_module(f"rfidloc.reproduce.{paper}")
+        assert mod.HIGHLIGHTS and mod.SUMMARY_REASON
+        mine = [r for r in rows if r.paper == paper]
+        for h in mod.HIGHLIGHTS:
+            assert _highlight_md(h, mine) is not None, (paper, h.title, h.variant)

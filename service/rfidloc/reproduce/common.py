@@ -43,9 +43,30 @@ class Row:
         return asdict(self)
 
 
+@dataclass(frozen=True)
+class Highlight:
+    """A named variant set beside the faithful one on one row, for the run's summary.
+
+    ``row`` equals the :attr:`Row.row` of the rows compared; ``metrics`` are printed as
+    faithful -> variant with the relative change, ``remark`` (prose without figures: the
+    figures come from the run) follows them.
+    """
+
+    title: str
+    table: str
+    row: dict[str, Any]
+    variant: str
+    metrics: tuple[str, ...]
+    remark: str = ""
+
+
 @dataclass
 class PaperResult:
-    """All rows of one paper, its settings and the prose explaining departures."""
+    """All rows of one paper, its settings and the prose explaining departures.
+
+    ``summary_reason`` says in one line why the faithful rows outside the summary's factor
+    are out; ``highlights`` are the improvements the summary states.
+    """
 
     paper: Paper
     title: str
@@ -53,6 +74,8 @@ class PaperResult:
     settings: dict[str, Any]
     notes_md: str = ""
     plots: list[Path] = field(default_factory=list)
+    summary_reason: str = ""
+    highlights: tuple[Highlight, ...] = ()
 
 
 #: The table of every paper's status rows.

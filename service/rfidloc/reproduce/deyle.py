@@ -34,7 +34,14 @@ from rfidloc.core.estimators.uhf_tag_pf import (
     UhfTagFilterConfig,
 )
 from rfidloc.estimation.uhf_tag_pf import PLUGIN as UHF_TAG_PF
-from rfidloc.reproduce.common import PaperResult, Progress, Row, no_progress, status_rows
+from rfidloc.reproduce.common import (
+    Highlight,
+    PaperResult,
+    Progress,
+    Row,
+    no_progress,
+    status_rows,
+)
 from rfidloc.scoring import StatusScore
 from rfidloc.sim import phase as sim_phase
 from rfidloc.sim import uhf as sim_uhf
@@ -43,6 +50,37 @@ from rfidloc.sim.uhf import TrueAntenna
 
 FloatArray = NDArray[np.float64]
 TITLE = "Deyle, Kemp & Reynolds — UHF tag range and bearing (Table I)"
+SUMMARY_REASON = (
+    "a few percent of runs lock onto a wrong position (weak tags read only at the top power "
+    "levels at 4-7 m); medians and means without gross failures sit at the paper's values; "
+    "our world loses 2 dB per bounce, so the plain-sum multipath model over-predicts range"
+)
+_ALL_MULTIPATH = {"range": "all", "model": "multipath"}
+HIGHLIGHTS = (
+    Highlight(
+        "KLD-adaptive filter, multipath model",
+        "Table I",
+        _ALL_MULTIPATH,
+        "kld",
+        ("mean_particle_count", "mean_range_error", "mean_bearing_error"),
+        "The faithful filter keeps 1000 particles.",
+    ),
+    Highlight(
+        "KLD-adaptive filter, line-of-sight model",
+        "Table I",
+        {"range": "all", "model": "los"},
+        "kld",
+        ("mean_particle_count", "mean_range_error", "mean_bearing_error"),
+    ),
+    Highlight(
+        "Phase, all ranges, multipath model",
+        "Table I",
+        _ALL_MULTIPATH,
+        "phase+sensitivity",
+        ("mean_range_error", "mean_bearing_error"),
+        "Phase differences between looks, plus an unknown tag sensitivity per particle.",
+    ),
+)
 TABLE = "Table I"
 MODELS: tuple[rf.PropagationModel, ...] = ("los", "multipath")
 RANGES = ("all", "<=4m", ">4m")
@@ -622,6 +660,8 @@ def run(
         settings=settings,
         notes_md=_notes(sc, n_repeats, logs, summaries, particle_counts),
         plots=plots,
+        summary_reason=SUMMARY_REASON,
+        highlights=HIGHLIGHTS,
     )
 
 

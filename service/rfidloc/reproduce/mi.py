@@ -34,7 +34,7 @@ from rfidloc.core.hf import (
 from rfidloc.core.types import Status
 from rfidloc.estimation import FAITHFUL
 from rfidloc.estimation.hf_mcl import PLUGIN as HF_MCL
-from rfidloc.reproduce.common import PaperResult, Progress, Row, status_rows
+from rfidloc.reproduce.common import Highlight, PaperResult, Progress, Row, status_rows
 from rfidloc.scoring import StatusScore
 from rfidloc.sim.floor import installed_tags
 from rfidloc.sim.motion import noisy_odometry, relative_motion
@@ -472,7 +472,43 @@ def run(*, quick: bool, seed: int, plots_dir: Path | None, progress: Progress) -
         settings=settings,
         notes_md=_notes(stats_by, quick, n_seeds),
         plots=plots,
+        summary_reason=SUMMARY_REASON,
+        highlights=HIGHLIGHTS,
     )
+
+
+SUMMARY_REASON = (
+    "Table 3: we measure from the filter's own convergence, the paper does not say how it "
+    "started; 8-reader rows: a read only places a tag in a 30 mm disc and odometry noise is "
+    "not given; the Gaussian model is biased at the densest tag pitch"
+)
+_SPARSE_8 = {"density": 16, "readers": 8, "reinit": True}
+HIGHLIGHTS = (
+    Highlight(
+        "8 readers, 16 tags/m², combination likelihood",
+        "Table 4",
+        {**_SPARSE_8, "likelihood": "combination"},
+        "negative",
+        ("mean_pos_error", "mean_abs_theta"),
+        "Negative information: a reader that reads nothing rules out the poses that put it "
+        "over a tag.",
+    ),
+    Highlight(
+        "8 readers, 16 tags/m², Gaussian likelihood",
+        "Table 4",
+        {**_SPARSE_8, "likelihood": "gaussian"},
+        "negative",
+        ("mean_pos_error", "mean_abs_theta"),
+    ),
+    Highlight(
+        "8 readers, 16 tags/m², combination likelihood",
+        "Table 4",
+        {**_SPARSE_8, "likelihood": "combination"},
+        "recovery",
+        ("mean_pos_error", "mean_abs_theta"),
+        "AMCL's random-particle injection: injected particles pull eq. 3's plain weighted mean.",
+    ),
+)
 
 
 def _notes(stats: dict[tuple[str, int, str, str], dict[str, float]], quick: bool, n: int) -> str:

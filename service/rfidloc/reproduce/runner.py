@@ -12,7 +12,7 @@ from collections import defaultdict
 from pathlib import Path
 from typing import Any, TextIO
 
-from rfidloc.reproduce.common import PaperResult, Progress, Row
+from rfidloc.reproduce.common import Highlight, PaperResult, Progress, Row
 
 PAPERS = ("deyle", "saab", "mi")
 
@@ -105,22 +105,93 @@ WITHIN = 1.5
 """The summary counts the published numbers ours is within this factor of (either way)."""
 
 
+def near(ratio: float) -> bool:
+    """Whether ours over the paper's number is within :data:`WITHIN` either way."""
+    return 1 / WITHIN <= ratio <= WITHIN
+
+
+def _faithful(res: PaperResult) -> dict[tuple[str, str, str], Row]:
+    """The faithful rows by (row label, table, metric)."""
+    return {(_label(r.row), r.table, r.metric): r for r in res.rows if r.variant == "faithful"}
+
+
+def within_counts(res: PaperResult) -> dict[str, tuple[int, int]]:
+    """Per table: how many published mean errors the faithful variant is within
+    :data:`WITHIN` of, and how many there are."""
+    counts: dict[str, list[int]] = defaultdict(lambda: [0, 0])
+    for r in _faithful(res).values():
+        if r.paper_value and r.metric.startswith("mean_"):
+            counts[r.table][0] += near(r.ours / r.paper_value)
+            counts[r.table][1] += 1
+    return {table: (n, total) for table, (n, total) in counts.items()}
+
+
+_METRIC_WORDS = {
+    "mean_pos_error": "mean position error",
+    "mean_orient_error": "mean orientation error",
+    "mean_abs_theta": "mean heading error",
+}
+
+
+def _highlight_md(h: Highlight, rows: list[Row]) -> str | None:
+    """One summary bullet: each metric faithful -> variant, or None when the run lacks it."""
+    found = {(r.variant, r.metric): r for r in rows if r.table == h.table and r.row == h.row}
+    parts = []
+    for metric in h.metrics:
+        v = found.get((h.variant, metric))
+        if v is None:
+            return None
+        words = _METRIC_WORDS.get(metric, metric.replace("_", " "))
+        b = found.get(("faithful", metric))
+        if b is None:
+            parts.append(f"{words} {v.ours:.3g} {v.unit}")
+        else:
+            change = f" ({(v.ours / b.ours - 1) * 100:+.0f} %)" if b.ours else ""
+            parts.append(f"{words} {b.ours:.3g} -> {v.ours:.3g} {v.unit}{change}")
+    remark = f" {h.remark}" if h.remark else ""
+    head = f"- **{h.title}** ({h.table}), `{h.variant}` against faithful"
+    return f"{head}: {'; '.join(parts)}.{remark}"
+
+
+def summary_md(results: list[PaperResult]) -> str:
+    """The report's opening section: the within-factor counts per paper and the highlights,
+    every figure computed from this run's rows."""
+    lines = [
+        "## Summary of this run",
+        "",
+        f"Counts are of published *mean* errors whose faithful reproduction lands within a "
+        f"factor of {WITHIN:g}; each paper's section below explains, with the run's own "
+        "evidence, where and why the rest cannot be matched.",
+        "",
+        f"| paper | within {WITHIN:g}x | per table | main reason for the rest |",
+        "|---|---|---|---|",
+    ]
+    for res in results:
+        counts = within_counts(res)
+        n = sum(c[0] for c in counts.values())
+        total = sum(c[1] for c in counts.values())
+        per_table = ", ".join(f"{t}: {a}/{b}" for t, (a, b) in counts.items())
+        lines.append(f"| {res.title} | {n} / {total} | {per_table} | {res.summary_reason} |")
+    found = (_highlight_md(h, res.rows) for res in results for h in res.highlights)
+    bullets = [b for b in found if b is not None]
+    if bullets:
+        lines += ["", "Improvements, measured against the faithful variant on the same runs:", ""]
+        lines += bullets
+    return "\n".join(lines)
+
+
 def summary_text(res: PaperResult) -> str:
     """How close the faithful variant came to the paper, and what each named variant changed.
 
     Every metric is an error, spread or cost (``mean_``/``max_``/``std_``/``var_``), so a
     variant "lower than faithful" on a row did better there.
     """
-    faithful = {(_label(r.row), r.table, r.metric): r for r in res.rows if r.variant == "faithful"}
-    compared = [r for r in faithful.values() if r.paper_value]
-    ratios = [(r.ours / r.paper_value, r) for r in compared if r.paper_value]
-
-    def near(x: float) -> bool:
-        return 1 / WITHIN <= x <= WITHIN
-
-    means = [x for x, r in ratios if r.metric.startswith("mean_")]
+    faithful = _faithful(res)
+    ratios = [(r.ours / r.paper_value, r) for r in faithful.values() if r.paper_value]
+    counts = within_counts(res).values()
     lines = [
-        f"{res.title}: {sum(map(near, means))} of {len(means)} published mean errors within "
+        f"{res.title}: {sum(c[0] for c in counts)} of {sum(c[1] for c in counts)} published "
+        "mean errors within "
         f"x{WITHIN:g} of the paper (all published numbers: "
         f"{sum(near(x) for x, _ in ratios)} of {len(ratios)})"
     ]
@@ -213,6 +284,8 @@ def markdown_report(
         "Every number below comes from that run; rerun the command to regenerate this file. "
         "`ours/paper` is the faithful variant over the published value; further columns are "
         "the named improvements, measured on the same simulated runs.",
+        "",
+        summary_md(results),
     ]
     for res in results:
         parts += ["", f"## {res.title}", ""]

@@ -43,7 +43,7 @@ from rfidloc.core.planning import (
     separation_remark1,
 )
 from rfidloc.estimation.map_match import PLUGIN as MAP_MATCH
-from rfidloc.reproduce.common import Paper, PaperResult, Progress, Row, status_rows
+from rfidloc.reproduce.common import Highlight, Paper, PaperResult, Progress, Row, status_rows
 from rfidloc.scoring import StatusScore
 from rfidloc.sim import phase as sim_phase
 from rfidloc.sim.rssi import Channel, world_tags
@@ -619,6 +619,33 @@ def _plot(plots_dir: Path, ex1: dict[str, Any], sec6: dict[str, Any]) -> list[Pa
     return out
 
 
+SUMMARY_REASON = (
+    "under the paper's own noise model (eq. 6) a tag's range error at d_max has a std of "
+    "metres for sigma = 2 dB, q = 2.5, while Tables 1-2 report centimetres that do not grow "
+    "with sigma; in Section VI, L_D = 0 inside +-30 deg makes bearing unobservable to the "
+    "faithful matcher"
+)
+_SECTION6_M3 = {"separation_cm": 80, "M": 3}
+HIGHLIGHTS = (
+    Highlight(
+        "Section VI, M = 3, 80 cm",
+        "Table 5",
+        _SECTION6_M3,
+        "posterior+temporal",
+        ("mean_pos_error", "mean_orient_error"),
+        "The posterior mean over the table's grid, averaged over the rounds of a static object.",
+    ),
+    Highlight(
+        "Section VI, M = 3, 80 cm",
+        "Table 5",
+        _SECTION6_M3,
+        "phase+average",
+        ("mean_pos_error", "mean_orient_error"),
+        "The tags' phase differences, averaged over the rounds.",
+    ),
+)
+
+
 NOTES = """
 Simulation of Saab & Msheik's power-map matcher (`rfidloc.core.estimators.map_match`);
 all numbers come from this run. Decisions taken once, before looking at results:
@@ -728,4 +755,6 @@ def run(*, quick: bool, seed: int, plots_dir: Path | None, progress: Progress) -
         settings=settings,
         notes_md=NOTES + _outcome_notes(rows5),
         plots=plots,
+        summary_reason=SUMMARY_REASON,
+        highlights=HIGHLIGHTS,
     )
