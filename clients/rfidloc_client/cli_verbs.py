@@ -371,6 +371,8 @@ def cmd_bridge(args: argparse.Namespace) -> int:
         more_readers=more,
         antennas=antennas,
         tx_power_dbm=args.tx_power_dbm,
+        sweep_dbm=args.sweep_dbm,
+        dwell_s=args.dwell,
         channels_mhz=args.channels_mhz,
         fallback_channels_mhz=llrp_bridge.REGION_CHANNELS_MHZ.get(args.region),
         zenoh_connect=args.zenoh_connect or [],

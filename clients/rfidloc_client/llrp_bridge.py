@@ -19,6 +19,11 @@ One report becomes one ``ReadRound`` per antenna (configured antennas that saw n
 empty round: "nothing seen is news" in the wire contract). The transmit power is the ROSpec's
 (sllurp ``LLRPClient.get_tx_power``), per antenna or one value for all.
 
+A power sweep (``BridgeConfig.sweep_dbm``, Deyle et al. Sec. IV: every antenna tried at each
+transmit power level) steps the ROSpec's power through the levels, one dwell each, and
+:class:`PowerSweep` turns each full pass into one batch (a JSON array on the bus: one sweep
+for the UHF tag filter) of one round per antenna and level, stamped with the level's power.
+
 :func:`run_bridge` is the thin network part: one sllurp client per reader -> mapping ->
 Zenoh put (client mode, explicit endpoints, multicast off; or a Zenoh JSON5 file with TLS
 and user/password, docs/deployment.md) or ``POST /reads``. sllurp is GPL-3.0 and only imported there
@@ -235,6 +240,79 @@ class RoundMapper:
         return rounds
 
 
+class PowerSweep:
+    """The reports of one reader's power sweep, level by level.
+
+    The bridge asks for a level (:meth:`request`), sets the ROSpec's power, and sllurp calls
+    :meth:`started` when the new ROSpec runs. Reports arrive in TCP order, so every report
+    before that call was read at the previous level and every one after it at the new one:
+    :meth:`add` files each report under the level running. When the level after the last
+    has started, the whole pass comes out of :meth:`started` as one list of rounds, one per
+    antenna and level (empty rounds included), ``tx_power_dbm`` the level's power. A ROSpec
+    that starts unasked (sllurp reconnected) discards the partial pass, counted in
+    ``discarded``.
+    """
+
+    def __init__(self, mapper: RoundMapper, levels_dbm: Sequence[float]) -> None:
+        if len(levels_dbm) < 2:
+            raise ValueError("a power sweep needs at least two levels")
+        if len(set(levels_dbm)) != len(levels_dbm):
+            raise ValueError(f"power sweep levels repeat: {list(levels_dbm)}")
+        self.mapper = mapper
+        self.levels_dbm = list(levels_dbm)
+        self.discarded = 0
+        self.running = threading.Event()
+        self._lock = threading.Lock()
+        self._pending: int | None = 0  # the first ROSpec is set up at the first level
+        self._last = 0
+        self._current: int | None = None
+        self._reports: dict[int, list[TagReport]] = {}
+        self._power: dict[int, float | Mapping[int, float] | None] = {}
+
+    def request(self, level: int) -> None:
+        """The bridge is about to set the ROSpec to ``level`` (an index of ``levels_dbm``)."""
+        with self._lock:
+            self._pending = self._last = level
+            self.running.clear()
+
+    def started(self, power: Mapping[int, float] | None = None) -> list[wire.ReadRound] | None:
+        """A ROSpec runs (sllurp's thread), at ``power`` per antenna when known (else the
+        level's nominal power): the full pass when this start completed one."""
+        with self._lock:
+            if self._pending is None:  # not asked for: a reconnect
+                self.discarded += bool(self._reports)
+                self._reports.clear()
+                level = self._last
+            else:
+                level = self._pending
+            self._pending = None
+            self._current = level
+            done: list[wire.ReadRound] | None = None
+            if level in self._reports:  # back at a level: the pass is over
+                if len(self._reports) == len(self.levels_dbm):
+                    done = []
+                    for i in sorted(self._reports):
+                        self.mapper.tx_power_dbm = self._power[i]
+                        done += self.mapper(self._reports[i])
+                self._reports = {}
+            self._reports[level] = []
+            self._power[level] = power or self.levels_dbm[level]
+            self.running.set()
+            return done
+
+    def add(self, reports: Sequence[TagReport]) -> None:
+        """Reports of the level running."""
+        with self._lock:
+            if self._current is not None:
+                self._reports[self._current].extend(reports)
+
+    def next_level(self) -> int:
+        """The level after the one running."""
+        with self._lock:
+            current = self._last if self._current is None else self._current
+            return (current + 1) % len(self.levels_dbm)
+
+
 # ---------------------------------------------------------------- the network part
 
 
@@ -257,6 +335,9 @@ class BridgeConfig:
     port: int = 5084
     antennas: list[int] = field(default_factory=lambda: [1])
     tx_power_dbm: float | None = None
+    #: transmit power levels to sweep through (dBm, at least two), one dwell each
+    sweep_dbm: list[float] | None = None
+    dwell_s: float = 0.25
     #: given by hand: wins over the reader's own table
     channels_mhz: list[float] | None = None
     #: used when neither ``channels_mhz`` is given nor the reader reports a table
@@ -299,8 +380,9 @@ def sllurp_config(config: BridgeConfig) -> Any:
         },
         "reconnect": True,
     }
-    if config.tx_power_dbm is not None:
-        settings["tx_power_dbm"] = config.tx_power_dbm
+    power = config.sweep_dbm[0] if config.sweep_dbm else config.tx_power_dbm
+    if power is not None:
+        settings["tx_power_dbm"] = float(power)
     if config.impinj:
         settings["impinj_reports"] = True
         settings["impinj_tag_content_selector"] = {
@@ -331,7 +413,7 @@ def run_bridge(config: BridgeConfig, stop: threading.Event | None = None) -> int
     One sllurp client per reader (sllurp reconnects a dropped connection and sets its
     ROSpec up again); each reader's rounds are numbered and published under its own id.
     """
-    from sllurp.llrp import LLRPReaderClient
+    from sllurp.llrp import LLRPReaderClient, LLRPReaderState
 
     outbox: queue.Queue[list[wire.ReadRound]] = queue.Queue(10_000)
     first_seq = int(time.time() * 1000)
@@ -345,8 +427,13 @@ def run_bridge(config: BridgeConfig, stop: threading.Event | None = None) -> int
             first_seq=first_seq,
         )
         client = LLRPReaderClient(spec.host, spec.port, sllurp_config(config))
-        client.add_tag_report_callback(_report_callback(config, mapper, outbox))
-        clients.append((spec, client))
+        sweep = None if not config.sweep_dbm else PowerSweep(mapper, config.sweep_dbm)
+        client.add_tag_report_callback(_report_callback(config, mapper, outbox, sweep))
+        if sweep is not None:
+            client.add_state_callback(
+                LLRPReaderState.STATE_INVENTORYING, _sweep_started(config, sweep, outbox)
+            )
+        clients.append((spec, client, sweep))
     stop = stop_on_signals(stop)
     deadline = None if config.duration_s is None else time.monotonic() + config.duration_s
     send, close = open_sender(
@@ -359,12 +446,19 @@ def run_bridge(config: BridgeConfig, stop: threading.Event | None = None) -> int
     )  # before the readers connect
     connected = []
     try:
-        for spec, client in clients:
+        for spec, client, sweep in clients:
             try:
                 client.connect()
             except OSError as exc:
                 raise ReaderUnreachable(f"reader {spec.host}:{spec.port}: {exc}") from exc
             connected.append(client)
+            if sweep is not None:
+                threading.Thread(
+                    target=_drive_sweep,
+                    args=(client, sweep, config, stop),
+                    name=f"sweep-{spec.reader_id}",
+                    daemon=True,
+                ).start()
         while not stop.is_set() and (deadline is None or time.monotonic() < deadline):
             try:
                 rounds = outbox.get(timeout=0.5)
@@ -394,22 +488,80 @@ def client_addr(client: Any) -> tuple[str, int]:
 
 
 def _report_callback(
-    config: BridgeConfig, mapper: RoundMapper, outbox: queue.Queue[list[wire.ReadRound]]
+    config: BridgeConfig,
+    mapper: RoundMapper,
+    outbox: queue.Queue[list[wire.ReadRound]],
+    sweep: PowerSweep | None = None,
 ) -> Callable[[Any, list[dict[str, Any]]], None]:
     def on_report(client: Any, reports: list[dict[str, Any]]) -> None:  # sllurp's thread
-        if config.tx_power_dbm is None:
+        if config.tx_power_dbm is None and sweep is None:
             mapper.tx_power_dbm = rospec_tx_power(client, config.antennas)
         if config.channels_mhz is None:
             table = capabilities_channels_mhz(getattr(client.llrp, "capabilities", None) or {})
             mapper.channels_mhz = table or config.fallback_channels_mhz
-        try:
-            outbox.put_nowait(mapper(reports))
-        except queue.Full:
-            log.warning("bridge backlog full; a report of %s was dropped", mapper.reader_id)
-        except ValueError:
-            log.exception("unmappable tag report of %s", mapper.reader_id)
+        if sweep is not None:
+            sweep.add(reports)
+            return
+        _put(outbox, mapper, lambda: mapper(reports))
 
     return on_report
+
+
+def _put(
+    outbox: queue.Queue[list[wire.ReadRound]],
+    mapper: RoundMapper,
+    rounds: Callable[[], list[wire.ReadRound] | None],
+) -> None:
+    """Map and queue; a full backlog or an unmappable report is logged, never raised."""
+    try:
+        batch = rounds()
+        if batch:
+            outbox.put_nowait(batch)
+    except queue.Full:
+        log.warning("bridge backlog full; a report of %s was dropped", mapper.reader_id)
+    except ValueError:
+        log.exception("unmappable tag report of %s", mapper.reader_id)
+
+
+def _sweep_started(
+    config: BridgeConfig, sweep: PowerSweep, outbox: queue.Queue[list[wire.ReadRound]]
+) -> Callable[[Any, Any], None]:
+    def on_inventorying(client: Any, _state: Any) -> None:  # sllurp's thread
+        power = rospec_tx_power(client, config.antennas)
+        _put(outbox, sweep.mapper, lambda: sweep.started(power))
+
+    return on_inventorying
+
+
+def power_index(table: Sequence[float], dbm: float) -> int | None:
+    """The index of the reader's power table entry nearest ``dbm`` (sllurp's table: dBm by
+    LLRP index, entry 0 unused), or None for an empty table. sllurp's own ``find_closest``
+    never returns the table's last entry for an exact match of it, so 30 dBm became 29."""
+    if len(table) < 2:
+        return None
+    return min(range(1, len(table)), key=lambda i: (abs(table[i] - dbm), i))
+
+
+def _drive_sweep(client: Any, sweep: PowerSweep, config: BridgeConfig, stop: Any) -> None:
+    """Step the ROSpec's power through the sweep: one dwell at each level, then the next
+    (sllurp stops the ROSpec politely and starts it again at the new power)."""
+    while not stop.is_set():
+        if not sweep.running.wait(0.5):
+            continue  # connecting, or reconnecting
+        if stop.wait(config.dwell_s):
+            return
+        level = sweep.next_level()
+        dbm = sweep.levels_dbm[level]
+        sweep.request(level)
+        index = power_index(getattr(client.llrp, "tx_power_table", None) or [], dbm)
+        if index is None:  # no power table yet: sllurp picks the level (if it can)
+            client.llrp.setTxPowerDbm({a: dbm for a in config.antennas})
+        else:
+            client.llrp.setTxPower({a: index for a in config.antennas})
+        if not sweep.running.wait(10.0) and not stop.is_set():
+            log.warning(
+                "reader %s:%s has not restarted at %.2f dBm after 10 s", *client_addr(client), dbm
+            )
 
 
 def make_sender(
@@ -508,6 +660,7 @@ __all__ = [
     "REGION_CHANNELS_MHZ",
     "BridgeConfig",
     "LlrpReader",
+    "PowerSweep",
     "ReaderUnreachable",
     "RoundMapper",
     "capabilities_channels_mhz",

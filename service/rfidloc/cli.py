@@ -331,6 +331,17 @@ def _positive_list(
     return parse
 
 
+def _sweep_levels(text: str) -> list[float]:
+    """An argparse ``type``: two or more distinct transmit powers, dBm, comma-separated."""
+    try:
+        levels = [float(v) for v in text.split(",")]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a comma-separated list of dBm") from None
+    if len(levels) < 2 or len(set(levels)) != len(levels):
+        raise argparse.ArgumentTypeError(f"{text!r}: a sweep needs two or more distinct levels")
+    return levels
+
+
 def _kinds_arg(text: str) -> list[str]:
     """An argparse ``type``: comma-separated entity kinds, each one of the wire contract's."""
     from typing import get_args
@@ -361,6 +372,16 @@ def _time_arg(text: str) -> str:
                 f"{text!r} is neither unix seconds nor ISO 8601 (e.g. 2025-06-01T08:00:00Z)"
             ) from None
     return text
+
+
+def _positive_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not value > 0 or value == float("inf"):
+        raise argparse.ArgumentTypeError(f"{text} must be a positive number")
+    return value
 
 
 def _positive_int(text: str) -> int:
@@ -427,7 +448,17 @@ def add_client_verbs(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -
         default=[1],
         help="comma-separated AntennaIDs",
     )
-    ll.add_argument("--tx-power-dbm", type=float, help="default: the ROSpec's power table")
+    power = ll.add_mutually_exclusive_group()
+    power.add_argument("--tx-power-dbm", type=float, help="default: the ROSpec's power table")
+    power.add_argument(
+        "--sweep-dbm",
+        type=_sweep_levels,
+        metavar="DBM,DBM,...",
+        help="sweep the transmit power through these levels; each pass is one batch (a sweep)",
+    )
+    ll.add_argument(
+        "--dwell", type=_positive_float, default=0.25, help="seconds at each sweep level"
+    )
     ll.add_argument(
         "--region",
         choices=["fcc", "etsi"],
