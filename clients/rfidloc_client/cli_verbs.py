@@ -352,7 +352,7 @@ def cmd_bridge(args: argparse.Namespace) -> int:
     """``bridge llrp HOST`` / ``bridge impinj-iot URL...``: a reader's reports as read rounds."""
     if args.bridge_kind == "impinj-iot":
         return cmd_bridge_impinj_iot(args)
-    if args.bridge_kind == "speedway-connect":
+    if args.bridge_kind in ("speedway-connect", "impinj-iot-webhook"):
         return cmd_bridge_speedway(args)
     from rfidloc_client import llrp_bridge
 
@@ -452,12 +452,13 @@ def cmd_bridge_impinj_iot(args: argparse.Namespace) -> int:
 
 
 def cmd_bridge_speedway(args: argparse.Namespace) -> int:
-    """``bridge speedway-connect``: Speedway Connect's HTTP POST JSON as read rounds."""
+    """``bridge speedway-connect`` / ``impinj-iot-webhook``: a reader's HTTP POST JSON as read
+    rounds."""
     import logging
 
     from rfidloc_client import impinj_bridge
 
-    verb = "rfidloc bridge speedway-connect"
+    verb = f"rfidloc bridge {args.bridge_kind}"
     host, _, port = args.listen.rpartition(":")
     names = dict(item.partition("=")[::2] for item in args.reader_name)
     if not host or not port.isdigit():
@@ -466,12 +467,13 @@ def cmd_bridge_speedway(args: argparse.Namespace) -> int:
     if any(not k or not v for k, v in names.items()) or any("=" not in i for i in args.reader_name):
         print(f"{verb}: --reader-name takes NAME=ID", file=sys.stderr)
         return 2
-    if not _zenoh_config_ok(args.zenoh_config, "speedway-connect"):
+    if not _zenoh_config_ok(args.zenoh_config, args.bridge_kind):
         return 2
     logging.basicConfig(level=logging.INFO, format="%(message)s")
-    config = impinj_bridge.SpeedwayConfig(
+    config = impinj_bridge.ReceiverConfig(
         site=args.site,
         reader_id=args.reader_id,
+        kind="impinj-iot" if args.bridge_kind == "impinj-iot-webhook" else "speedway-connect",
         listen_host=host,
         listen_port=int(port),
         names=names,
@@ -484,7 +486,7 @@ def cmd_bridge_speedway(args: argparse.Namespace) -> int:
     import zenoh
 
     try:
-        return impinj_bridge.run_speedway_receiver(config)
+        return impinj_bridge.run_receiver(config)
     except zenoh.ZError as exc:
         print(f"{verb}: zenoh: {exc}", file=sys.stderr)
         return 1

@@ -24,7 +24,7 @@ import queue
 import threading
 import time
 from collections import Counter
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -258,16 +258,39 @@ class ReaderRefused(Exception):
     """A reader refused the bridge's login; retrying cannot help."""
 
 
+#: A receiver's body formats: the parser of one report and the split of a decoded body
+#: into (reader name or None, report) pairs.
+_Reports = Callable[[Any], Iterable[tuple[Any, Any]]]
+
+
+def _speedway_named(value: Any) -> Iterable[tuple[Any, Any]]:
+    for report in speedway_reports(value):
+        yield (report.get("_reader") if isinstance(report, dict) else None), report
+
+
+def _iot_named(value: Any) -> Iterable[tuple[Any, Any]]:
+    yield (value.get("hostname") if isinstance(value, dict) else None), value
+
+
+RECEIVER_FORMATS: dict[str, tuple[Callable[[Any, str], RawRound], _Reports]] = {
+    "speedway-connect": (speedway_round, _speedway_named),
+    "impinj-iot": (iot_event_round, _iot_named),
+}
+
+
 @dataclass
-class SpeedwayConfig:
-    """What ``rfidloc bridge speedway-connect`` is told."""
+class ReceiverConfig:
+    """What ``rfidloc bridge speedway-connect`` / ``impinj-iot-webhook`` is told."""
 
     site: str
-    #: reader id of a POST whose ``reader_name`` is not in ``names`` (or that has none)
+    #: reader id of a report whose reader name is not in ``names`` (or that has none)
     reader_id: str
+    #: ``speedway-connect`` (its HTTP POST JSON) or ``impinj-iot`` (the IoT Device
+    #: Interface's webhook: JSON arrays of events)
+    kind: str = "speedway-connect"
     listen_host: str = "127.0.0.1"
     listen_port: int = 8081
-    #: Speedway Connect ``reader_name`` -> reader id in the site document
+    #: reader name (Speedway Connect ``reader_name``, IoT ``hostname``) -> reader id
     names: dict[str, str] = field(default_factory=dict)
     zenoh_connect: list[str] = field(default_factory=list)
     zenoh_config: str | None = None
@@ -276,24 +299,26 @@ class SpeedwayConfig:
     duration_s: float | None = None
 
 
-def run_speedway_receiver(config: SpeedwayConfig, stop: threading.Event | None = None) -> int:
-    """Receive Speedway Connect's HTTP POST JSON on ``listen_host:listen_port`` (any path) and
+def run_receiver(config: ReceiverConfig, stop: threading.Event | None = None) -> int:
+    """Receive a reader's HTTP POST JSON on ``listen_host:listen_port`` (any path) and
     forward every tag read as a round until SIGINT/SIGTERM (or ``stop``, or the duration).
 
-    A body is ``{"reader_name", "mac_address", "tag_reads": [...]}`` or one read or a list of
-    reads; each read is parsed by :func:`speedway_round` (the log replay's parser). The answer
-    is ``200 {"accepted": N, "dropped": {reason: n}}``; a body that is no JSON gets 400.
+    Speedway Connect posts ``{"reader_name", "mac_address", "tag_reads": [...]}`` or one read
+    or a list of reads, each parsed by :func:`speedway_round`; the IoT Device Interface's
+    webhook posts a JSON array of events, each parsed by :func:`iot_event_round` (the log
+    replay's parsers). The answer is ``200 {"accepted": N, "dropped": {reason: n}}``; a body
+    that is no JSON gets 400.
     """
     from http.server import BaseHTTPRequestHandler, HTTPServer
 
     from rfidloc_client.llrp_bridge import open_sender, stop_on_signals
 
+    parse, named_reports = RECEIVER_FORMATS[config.kind]
     stop = stop_on_signals(stop)
     reader_ids = list(dict.fromkeys([config.reader_id, *config.names.values()]))
     first_seq = int(time.time() * 1000)
     mappers = {
-        r: StreamMapper(r, first_seq=first_seq, parse=speedway_round, kind="speedway-connect")
-        for r in reader_ids
+        r: StreamMapper(r, first_seq=first_seq, parse=parse, kind=config.kind) for r in reader_ids
     }
     send, close = open_sender(
         config.site,
@@ -329,8 +354,7 @@ def run_speedway_receiver(config: SpeedwayConfig, stop: threading.Event | None =
             accepted = 0
             dropped: Counter[str] = Counter()
             for item in values:
-                for report in speedway_reports(item):
-                    name = report.get("_reader") if isinstance(report, dict) else None
+                for name, report in named_reports(item):
                     mapper = mappers[config.names.get(str(name), config.reader_id)]
                     rnd = mapper.map_value(report)
                     if rnd is None:
@@ -342,7 +366,7 @@ def run_speedway_receiver(config: SpeedwayConfig, stop: threading.Event | None =
 
     server = HTTPServer((config.listen_host, config.listen_port), Handler)
     server.timeout = 0.2
-    log.info("speedway-connect: listening on http://%s:%d/", *server.server_address[:2])
+    log.info("%s: listening on http://%s:%d/", config.kind, *server.server_address[:2])
     deadline = None if config.duration_s is None else time.monotonic() + config.duration_s
     try:
         while not stop.is_set() and (deadline is None or time.monotonic() < deadline):
@@ -353,7 +377,8 @@ def run_speedway_receiver(config: SpeedwayConfig, stop: threading.Event | None =
         for mapper in mappers.values():
             drops = ", ".join(f"{k} {v}" for k, v in sorted(mapper.drops.items())) or "none"
             log.info(
-                "speedway-connect %s: %d rounds; dropped: %s",
+                "%s %s: %d rounds; dropped: %s",
+                config.kind,
                 mapper.reader_id,
                 mapper.rounds,
                 drops,
@@ -369,14 +394,15 @@ def readers_from(urls: Sequence[str], reader_ids: Sequence[str]) -> list[IotRead
 
 
 __all__ = [
+    "RECEIVER_FORMATS",
     "IotBridgeConfig",
     "IotReader",
     "ReaderRefused",
-    "SpeedwayConfig",
+    "ReceiverConfig",
     "StreamMapper",
     "follow_stream",
     "readers_from",
     "run_bridge",
-    "run_speedway_receiver",
+    "run_receiver",
     "stream_url",
 ]

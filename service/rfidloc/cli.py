@@ -502,26 +502,31 @@ def add_client_verbs(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -
         "--zenoh-config", metavar="FILE", help="Zenoh JSON5 config file (TLS, user/password; wins)"
     )
     io.add_argument("--duration", type=float, help="stop after S seconds")
-    sc = br_sub.add_parser(
-        "speedway-connect", parents=[conn], help="receive Impinj Speedway Connect's HTTP POST JSON"
+    receivers = (
+        ("speedway-connect", "receive Impinj Speedway Connect's HTTP POST JSON", "reader_name"),
+        ("impinj-iot-webhook", "receive the Impinj IoT Device Interface's webhook", "hostname"),
     )
-    sc.add_argument(
-        "--listen", default="127.0.0.1:8081", metavar="HOST:PORT", help="where to receive POSTs"
-    )
-    sc.add_argument("--site", required=True)
-    sc.add_argument("--reader-id", required=True, help="reader id of POSTs of no named reader")
-    sc.add_argument(
-        "--reader-name",
-        action="append",
-        default=[],
-        metavar="NAME=ID",
-        help="a Speedway Connect reader_name and its reader id (several readers)",
-    )
-    sc.add_argument("--zenoh-connect", action="append", help="publish on Zenoh (else REST)")
-    sc.add_argument(
-        "--zenoh-config", metavar="FILE", help="Zenoh JSON5 config file (TLS, user/password; wins)"
-    )
-    sc.add_argument("--duration", type=float, help="stop after S seconds")
+    for kind, what, name_field in receivers:
+        sc = br_sub.add_parser(kind, parents=[conn], help=what)
+        sc.add_argument(
+            "--listen", default="127.0.0.1:8081", metavar="HOST:PORT", help="where to receive POSTs"
+        )
+        sc.add_argument("--site", required=True)
+        sc.add_argument("--reader-id", required=True, help="id of reports of no named reader")
+        sc.add_argument(
+            "--reader-name",
+            action="append",
+            default=[],
+            metavar="NAME=ID",
+            help=f"a reader's {name_field} and its reader id (several readers)",
+        )
+        sc.add_argument("--zenoh-connect", action="append", help="publish on Zenoh (else REST)")
+        sc.add_argument(
+            "--zenoh-config",
+            metavar="FILE",
+            help="Zenoh JSON5 config file (TLS, user/password; wins)",
+        )
+        sc.add_argument("--duration", type=float, help="stop after S seconds")
     br.set_defaults(func=cmd_client, client_verb="cmd_bridge")
 
 

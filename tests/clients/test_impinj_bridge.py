@@ -218,6 +218,68 @@ def test_speedway_connect_posts_reach_the_service_naming_their_reader(tmp_path: 
     assert "Traceback" not in log
 
 
+def test_iot_webhook_posts_reach_the_service_naming_their_reader(tmp_path: Path) -> None:
+    """``rfidloc bridge impinj-iot-webhook`` receives the IoT Device Interface's webhook
+    (JSON arrays of events): each tagInventoryEvent becomes a round of the reader its
+    ``hostname`` maps to, with RSSI, phase and channel; a status event and an event without
+    an EPC are counted by reason in the answer; a body that is no JSON gets 400."""
+    seen: list[wire.ReadRound] = []
+    lock = threading.Lock()
+
+    def on_sample(sample: zenoh.Sample) -> None:
+        with lock:
+            seen.extend(wire.decode_reads(sample.payload.to_bytes()))
+
+    port = free_port()
+    url = f"http://127.0.0.1:{port}/rfid"
+    tag1 = SyntheticTag("E2801160600002050000A001", 1, -61.5, 90.0, 902_750)
+    tag2 = SyntheticTag("E2801160600002050000A002", 1, -58.0, 180.0, 915_250)
+    with live_service(tmp_path, two_reader_site(tmp_path / "yard2.yaml")) as svc:
+        session = zenoh.open(client_config([svc.zenoh_endpoint]))
+        sub = session.declare_subscriber("rfid/v1/yard/reads/**", on_sample)
+        bridge = ChildProcess(
+            [sys.executable, "-m", "rfidloc.cli", "bridge", "impinj-iot-webhook", "--listen",
+             f"127.0.0.1:{port}", "--site", "yard", "--reader-id", "gate",
+             "--reader-name", "impinj-14-0a-2b=gate2", "--zenoh-connect", svc.zenoh_endpoint],
+            log=tmp_path / "bridge.log",
+        ).start()  # fmt: skip
+        try:
+            wait_for(lambda: _posts(url, []) is not None, 30.0, what="listening")
+            now = time.time()
+            first = _posts(url, [iot_event(tag1, now), iot_event(tag2, now + 0.01)])
+            no_epc = iot_event(tag1, now + 0.02, hostname="other")
+            del no_epc["tagInventoryEvent"]["epcHex"]
+            status = {"timestamp": "x", "hostname": "other", "eventType": "inventoryStatus"}
+            answer = _posts(url, [iot_event(tag2, now + 0.03, hostname="other"), no_epc, status])
+            torn = httpx.post(url, content=b"[{", timeout=5.0)
+            wait_for(lambda: len(seen) >= 3, 15.0, what="three rounds")
+            wait_for(lambda: rounds_received(svc.url) >= 3, 15.0, what="service rounds")
+        finally:
+            exit_code = bridge.stop()
+            sub.undeclare()
+            session.close()
+    assert first == {"accepted": 2, "dropped": {}}
+    assert answer == {"accepted": 1, "dropped": {"malformed_row": 1, "not_a_tag_report": 1}}
+    assert torn.status_code == 400 and "malformed_json" in torn.json()["error"]
+    with lock:
+        got = {
+            (r.reader_id, r.reads[0].epc, r.antenna, r.reads[0].rssi_dbm, r.reads[0].channel_mhz)
+            for r in seen
+        }
+    assert got == {
+        ("gate2", tag1.epc, 1, -61.5, 902.75),
+        ("gate2", tag2.epc, 1, -58.0, 915.25),
+        ("gate", tag2.epc, 1, -58.0, 915.25),
+    }
+    with lock:
+        phases = sorted(round(r.reads[0].phase_rad or -1.0, 6) for r in seen)
+    assert phases == sorted(round(p, 6) for p in (math.pi / 2, math.pi, math.pi))
+    log = (tmp_path / "bridge.log").read_text()
+    assert exit_code == 0, log[-2000:]
+    assert "impinj-iot gate: event dropped (malformed_row):" in log
+    assert "Traceback" not in log
+
+
 def _posts(url: str, body: object) -> dict | None:  # type: ignore[type-arg]
     try:
         r = httpx.post(url, json=body, timeout=5.0)
