@@ -13,6 +13,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import sys
 import time
 from collections.abc import Callable, Iterable
@@ -352,8 +353,8 @@ def cmd_bridge(args: argparse.Namespace) -> int:
     """``bridge llrp HOST`` / ``bridge impinj-iot URL...``: a reader's reports as read rounds."""
     if args.bridge_kind == "impinj-iot":
         return cmd_bridge_impinj_iot(args)
-    if args.bridge_kind in ("speedway-connect", "impinj-iot-webhook"):
-        return cmd_bridge_speedway(args)
+    if args.bridge_kind in ("speedway-connect", "impinj-iot-webhook", "impinj-iot-mqtt"):
+        return cmd_bridge_receiver(args)
     from rfidloc_client import llrp_bridge
 
     antennas = args.antennas or [1]  # lists: checked by the parser (rfidloc.cli)
@@ -451,47 +452,69 @@ def cmd_bridge_impinj_iot(args: argparse.Namespace) -> int:
         return 1
 
 
-def cmd_bridge_speedway(args: argparse.Namespace) -> int:
-    """``bridge speedway-connect`` / ``impinj-iot-webhook``: a reader's HTTP POST JSON as read
-    rounds."""
+def cmd_bridge_receiver(args: argparse.Namespace) -> int:
+    """``bridge speedway-connect`` / ``impinj-iot-webhook`` / ``impinj-iot-mqtt``: a reader's
+    pushed JSON (HTTP POSTs, or MQTT messages) as read rounds."""
     import logging
 
     from rfidloc_client import impinj_bridge
 
     verb = f"rfidloc bridge {args.bridge_kind}"
-    host, _, port = args.listen.rpartition(":")
+    mqtt = args.bridge_kind == "impinj-iot-mqtt"
+    address = args.broker if mqtt else args.listen
+    host, _, port = address.rpartition(":") if ":" in address else (address, "", "1883")
     names = dict(item.partition("=")[::2] for item in args.reader_name)
     if not host or not port.isdigit():
-        print(f"{verb}: --listen {args.listen!r} is not HOST:PORT", file=sys.stderr)
+        what = "BROKER" if mqtt else "--listen"
+        print(f"{verb}: {what} {address!r} is not HOST:PORT", file=sys.stderr)
         return 2
     if any(not k or not v for k, v in names.items()) or any("=" not in i for i in args.reader_name):
         print(f"{verb}: --reader-name takes NAME=ID", file=sys.stderr)
         return 2
+    password = None
+    if mqtt and args.password_env:
+        password = os.environ.get(args.password_env)
+        if password is None:
+            print(f"{verb}: --password-env: ${args.password_env} is not set", file=sys.stderr)
+            return 2
     if not _zenoh_config_ok(args.zenoh_config, args.bridge_kind):
         return 2
     logging.basicConfig(level=logging.INFO, format="%(message)s")
-    config = impinj_bridge.ReceiverConfig(
-        site=args.site,
-        reader_id=args.reader_id,
-        kind="impinj-iot" if args.bridge_kind == "impinj-iot-webhook" else "speedway-connect",
-        listen_host=host,
-        listen_port=int(port),
-        names=names,
-        zenoh_connect=args.zenoh_connect or [],
-        zenoh_config=args.zenoh_config,
-        url=args.url,
-        token=args.token,
-        duration_s=args.duration,
-    )
+    common: dict[str, Any] = {
+        "site": args.site,
+        "reader_id": args.reader_id,
+        "names": names,
+        "zenoh_connect": args.zenoh_connect or [],
+        "zenoh_config": args.zenoh_config,
+        "url": args.url,
+        "token": args.token,
+        "duration_s": args.duration,
+    }
     import zenoh
 
     try:
-        return impinj_bridge.run_receiver(config)
+        if mqtt:
+            return impinj_bridge.run_mqtt_subscriber(
+                impinj_bridge.MqttConfig(
+                    broker_host=host,
+                    broker_port=int(port),
+                    topic=args.topic,
+                    username=args.username,
+                    password=password,
+                    **common,
+                )
+            )
+        kind = "impinj-iot" if args.bridge_kind == "impinj-iot-webhook" else "speedway-connect"
+        return impinj_bridge.run_receiver(
+            impinj_bridge.ReceiverConfig(
+                kind=kind, listen_host=host, listen_port=int(port), **common
+            )
+        )
     except zenoh.ZError as exc:
         print(f"{verb}: zenoh: {exc}", file=sys.stderr)
         return 1
-    except OSError as exc:  # the port is taken
-        print(f"{verb}: listen {args.listen}: {exc}", file=sys.stderr)
+    except OSError as exc:  # the port is taken, or the broker is unreachable
+        print(f"{verb}: {'broker' if mqtt else 'listen'} {address}: {exc}", file=sys.stderr)
         return 1
 
 

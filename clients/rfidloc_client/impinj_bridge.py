@@ -374,14 +374,111 @@ def run_receiver(config: ReceiverConfig, stop: threading.Event | None = None) ->
     finally:
         server.server_close()
         close()
+        _log_counts(config.kind, mappers.values())
+    return 0
+
+
+def _log_counts(kind: str, mappers: Iterable[StreamMapper]) -> None:
+    """Each reader's rounds and drops by reason, when a bridge stops."""
+    for mapper in mappers:
+        drops = ", ".join(f"{k} {v}" for k, v in sorted(mapper.drops.items())) or "none"
+        log.info("%s %s: %d rounds; dropped: %s", kind, mapper.reader_id, mapper.rounds, drops)
+
+
+@dataclass
+class MqttConfig:
+    """What ``rfidloc bridge impinj-iot-mqtt`` is told."""
+
+    site: str
+    #: reader id of events whose ``hostname`` is not in ``names``
+    reader_id: str
+    broker_host: str = "127.0.0.1"
+    broker_port: int = 1883
+    topic: str = "#"
+    username: str | None = None
+    password: str | None = None
+    names: dict[str, str] = field(default_factory=dict)
+    zenoh_connect: list[str] = field(default_factory=list)
+    zenoh_config: str | None = None
+    url: str | None = None
+    token: str | None = None
+    duration_s: float | None = None
+
+
+def run_mqtt_subscriber(config: MqttConfig, stop: threading.Event | None = None) -> int:
+    """Subscribe to the IoT Device Interface's MQTT output (``topic`` on the broker, QoS 1)
+    and forward every ``tagInventoryEvent`` as a round until SIGINT/SIGTERM (or ``stop``, or
+    the duration). A message is one event or a JSON array of events, parsed as the webhook's
+    (:data:`RECEIVER_FORMATS`); a message that is no JSON is counted as ``malformed_json``.
+    paho-mqtt reconnects a lost broker and subscribes again."""
+    import paho.mqtt.client as mqtt
+    from paho.mqtt.enums import CallbackAPIVersion
+
+    from rfidloc_client.llrp_bridge import open_sender, stop_on_signals
+
+    parse, named_reports = RECEIVER_FORMATS["impinj-iot"]
+    stop = stop_on_signals(stop)
+    reader_ids = list(dict.fromkeys([config.reader_id, *config.names.values()]))
+    first_seq = int(time.time() * 1000)
+    mappers = {
+        r: StreamMapper(r, first_seq=first_seq, parse=parse, kind="impinj-iot") for r in reader_ids
+    }
+    send, close = open_sender(
+        config.site,
+        reader_ids,
+        zenoh_connect=config.zenoh_connect,
+        zenoh_config=config.zenoh_config,
+        url=config.url,
+        token=config.token,
+    )
+    inbox: queue.Queue[bytes] = queue.Queue(10_000)
+
+    def on_connect(client: Any, _userdata: Any, _flags: Any, reason: Any, _props: Any) -> None:
+        if reason.is_failure:
+            log.warning("impinj-iot-mqtt: broker refused: %s", reason)
+            return
+        client.subscribe(config.topic, qos=1)
+        log.info("impinj-iot-mqtt: subscribed to %r", config.topic)
+
+    def on_message(_client: Any, _userdata: Any, message: Any) -> None:  # paho's thread
+        try:
+            inbox.put_nowait(bytes(message.payload))
+        except queue.Full:
+            mappers[config.reader_id]._drop("backlog_full", "the bridge cannot keep up")
+
+    client = mqtt.Client(CallbackAPIVersion.VERSION2, client_id=f"rfidloc-{config.site}")
+    if config.username is not None:
+        client.username_pw_set(config.username, config.password)
+    client.on_connect = on_connect
+    client.on_message = on_message
+    client.reconnect_delay_set(min_delay=1, max_delay=10)
+    deadline = None if config.duration_s is None else time.monotonic() + config.duration_s
+    try:
+        client.connect(config.broker_host, config.broker_port)
+        client.loop_start()
+        while not stop.is_set() and (deadline is None or time.monotonic() < deadline):
+            try:
+                payload = inbox.get(timeout=0.2)
+            except queue.Empty:
+                continue
+            try:
+                value = json.loads(payload.decode("utf-8"), parse_constant=_no_constant)
+            except (UnicodeDecodeError, ValueError) as exc:
+                mappers[config.reader_id]._drop(LogDropReason.MALFORMED_JSON, str(exc))
+                continue
+            for item in value if isinstance(value, list) else [value]:
+                for name, report in named_reports(item):
+                    rnd = mappers[config.names.get(str(name), config.reader_id)].map_value(report)
+                    if rnd is not None:
+                        send([rnd])
+    finally:
+        client.loop_stop()
+        client.disconnect()
+        close()
         for mapper in mappers.values():
             drops = ", ".join(f"{k} {v}" for k, v in sorted(mapper.drops.items())) or "none"
             log.info(
-                "%s %s: %d rounds; dropped: %s",
-                config.kind,
-                mapper.reader_id,
-                mapper.rounds,
-                drops,
+                "impinj-iot-mqtt %s: %d rounds; dropped: %s", mapper.reader_id, mapper.rounds, drops
             )
     return 0
 
@@ -397,12 +494,14 @@ __all__ = [
     "RECEIVER_FORMATS",
     "IotBridgeConfig",
     "IotReader",
+    "MqttConfig",
     "ReaderRefused",
     "ReceiverConfig",
     "StreamMapper",
     "follow_stream",
     "readers_from",
     "run_bridge",
+    "run_mqtt_subscriber",
     "run_receiver",
     "stream_url",
 ]

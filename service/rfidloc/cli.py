@@ -505,12 +505,30 @@ def add_client_verbs(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -
     receivers = (
         ("speedway-connect", "receive Impinj Speedway Connect's HTTP POST JSON", "reader_name"),
         ("impinj-iot-webhook", "receive the Impinj IoT Device Interface's webhook", "hostname"),
+        (
+            "impinj-iot-mqtt",
+            "subscribe to the Impinj IoT Device Interface's MQTT output",
+            "hostname",
+        ),
     )
     for kind, what, name_field in receivers:
         sc = br_sub.add_parser(kind, parents=[conn], help=what)
-        sc.add_argument(
-            "--listen", default="127.0.0.1:8081", metavar="HOST:PORT", help="where to receive POSTs"
-        )
+        if kind == "impinj-iot-mqtt":
+            sc.add_argument("broker", metavar="BROKER", help="MQTT broker, HOST or HOST:PORT")
+            sc.add_argument("--topic", required=True, help="the reader's MQTT topic (filter)")
+            sc.add_argument("--username", help="broker user")
+            sc.add_argument(
+                "--password-env",
+                metavar="VAR",
+                help="environment variable holding the broker password (kept off the command line)",
+            )
+        else:
+            sc.add_argument(
+                "--listen",
+                default="127.0.0.1:8081",
+                metavar="HOST:PORT",
+                help="where to receive POSTs",
+            )
         sc.add_argument("--site", required=True)
         sc.add_argument("--reader-id", required=True, help="id of reports of no named reader")
         sc.add_argument(

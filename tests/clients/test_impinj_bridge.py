@@ -16,6 +16,7 @@ import time
 from pathlib import Path
 
 import httpx
+import pytest
 import zenoh
 from iot_reader import IotStreamServer, SyntheticTag, iot_event
 from support import live_service, rounds_received, two_reader_site
@@ -278,6 +279,84 @@ def test_iot_webhook_posts_reach_the_service_naming_their_reader(tmp_path: Path)
     assert exit_code == 0, log[-2000:]
     assert "impinj-iot gate: event dropped (malformed_row):" in log
     assert "Traceback" not in log
+
+
+def test_iot_mqtt_messages_reach_the_service_and_a_restarted_broker_is_rejoined(
+    tmp_path: Path,
+) -> None:
+    """``rfidloc bridge impinj-iot-mqtt`` subscribes to the reader's MQTT output on a real
+    broker (amqtt on loopback): an event and an array of events become rounds of the reader
+    their hostname maps to; a message that is no JSON is counted; after the broker restarts
+    the bridge subscribes again and later events arrive too."""
+    pytest.importorskip("amqtt")
+    import paho.mqtt.client as mqtt
+    from mqtt_broker import MqttBroker
+    from paho.mqtt.enums import CallbackAPIVersion
+
+    seen: list[wire.ReadRound] = []
+    lock = threading.Lock()
+
+    def on_sample(sample: zenoh.Sample) -> None:
+        with lock:
+            seen.extend(wire.decode_reads(sample.payload.to_bytes()))
+
+    def n_seen() -> int:
+        with lock:
+            return len(seen)
+
+    def publish(port: int, payload: bytes) -> None:
+        client = mqtt.Client(CallbackAPIVersion.VERSION2)
+        client.connect("127.0.0.1", port)
+        client.loop_start()
+        client.publish("impinj/r700/events", payload, qos=1).wait_for_publish(10.0)
+        client.loop_stop()
+        client.disconnect()
+
+    tag1 = SyntheticTag("E2801160600002050000B001", 1, -60.0, 45.0, 903_250)
+    tag2 = SyntheticTag("E2801160600002050000B002", 1, -57.0, 90.0, 904_750)
+    broker = MqttBroker(tmp_path).start()
+    try:
+        with live_service(tmp_path, two_reader_site(tmp_path / "yard2.yaml")) as svc:
+            session = zenoh.open(client_config([svc.zenoh_endpoint]))
+            sub = session.declare_subscriber("rfid/v1/yard/reads/**", on_sample)
+            bridge = ChildProcess(
+                [sys.executable, "-m", "rfidloc.cli", "bridge", "impinj-iot-mqtt",
+                 f"127.0.0.1:{broker.port}", "--topic", "impinj/+/events", "--site", "yard",
+                 "--reader-id", "gate", "--reader-name", "impinj-14-0a-2b=gate2",
+                 "--zenoh-connect", svc.zenoh_endpoint],
+                log=tmp_path / "bridge.log",
+            ).start()  # fmt: skip
+            try:
+                log_file = tmp_path / "bridge.log"
+                wait_for(lambda: "subscribed" in log_file.read_text(), 30.0, what="subscribed")
+                now = time.time()
+                publish(broker.port, json.dumps(iot_event(tag1, now)).encode())
+                other = iot_event(tag2, now + 0.01, hostname="other")
+                publish(broker.port, json.dumps([iot_event(tag2, now + 0.02), other]).encode())
+                publish(broker.port, b"{not json")
+                wait_for(lambda: n_seen() >= 3, 15.0, what="three rounds")
+                broker.stop()
+                broker.start()
+                wait_for(lambda: log_file.read_text().count("subscribed") >= 2, 40.0,
+                         what="subscribed again")  # fmt: skip
+                publish(broker.port, json.dumps(iot_event(tag1, time.time())).encode())
+                wait_for(lambda: n_seen() >= 4, 15.0, what="a round after the restart")
+                wait_for(lambda: rounds_received(svc.url) >= 4, 15.0, what="service rounds")
+            finally:
+                exit_code = bridge.stop()
+                sub.undeclare()
+                session.close()
+    finally:
+        broker.stop()
+    with lock:
+        got = sorted((r.reader_id, r.reads[0].epc, r.reads[0].channel_mhz) for r in seen)
+    assert got == sorted([
+        ("gate2", tag1.epc, 903.25), ("gate2", tag2.epc, 904.75), ("gate", tag2.epc, 904.75),
+        ("gate2", tag1.epc, 903.25),
+    ])  # fmt: skip
+    log = (tmp_path / "bridge.log").read_text()
+    assert exit_code == 0, log[-2000:]
+    assert "event dropped (malformed_json)" in log and "Traceback" not in log
 
 
 def _posts(url: str, body: object) -> dict | None:  # type: ignore[type-arg]
