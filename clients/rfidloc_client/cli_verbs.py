@@ -118,6 +118,7 @@ def run(args: argparse.Namespace) -> int:
         "cmd_sites": cmd_sites,
         "cmd_history": cmd_history,
         "cmd_bridge": cmd_bridge,
+        "cmd_forward": cmd_forward,
     }
     url = Endpoint.resolve(getattr(args, "url", None)).base_url
     try:
@@ -347,6 +348,29 @@ def _zenoh_config_ok(path: str | None, verb: str) -> bool:
         print(f"rfidloc bridge {verb}: {exc}", file=sys.stderr)
         return False
     return True
+
+
+def cmd_forward(args: argparse.Namespace) -> int:
+    """``forward CONFIG.yaml``: a site's poses and events to webhooks and MQTT."""
+    import logging
+
+    import zenoh
+
+    from rfidloc_client import forward
+
+    try:
+        config = forward.load_config(args.config)
+        logging.basicConfig(level=logging.INFO, format="%(message)s")
+        return forward.run(config)
+    except ValueError as exc:  # the config, or a secret's variable not set
+        print(f"rfidloc forward: {exc}", file=sys.stderr)
+        return 2
+    except zenoh.ZError as exc:
+        print(f"rfidloc forward: zenoh: {exc}", file=sys.stderr)
+        return 1
+    except OSError as exc:  # the metrics port is taken, the queue file cannot be opened
+        print(f"rfidloc forward: {exc}", file=sys.stderr)
+        return 1
 
 
 def cmd_bridge(args: argparse.Namespace) -> int:

@@ -428,6 +428,12 @@ def add_client_verbs(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -
     hi.add_argument("--format", choices=["csv", "json"], default="csv")
     hi.set_defaults(func=cmd_client, client_verb="cmd_history")
 
+    fw = sub.add_parser(
+        "forward", help="deliver a site's poses and events to webhooks and MQTT (a process)"
+    )
+    fw.add_argument("config", metavar="CONFIG.yaml", help="targets (docs/integrations.md)")
+    fw.set_defaults(func=cmd_client, client_verb="cmd_forward")
+
     br = sub.add_parser("bridge", help="forward a real reader's reports to the wire contract")
     br_sub = br.add_subparsers(dest="bridge_kind", required=True, metavar="KIND")
     ll = br_sub.add_parser("llrp", parents=[conn], help="LLRP reader via sllurp")
