@@ -403,6 +403,139 @@ paths:
             application/json:
               schema:
                 $ref: '#/components/schemas/Problem'
+  /api/v1/sites/{site}/floor-plan:
+    get:
+      tags:
+      - sites
+      summary: Floor Plan
+      description: Where the site's floor plan lies in the site frame, and its image's
+        URL.
+      operationId: floor_plan_api_v1_sites__site__floor_plan_get
+      security:
+      - bearer: []
+      - query_token: []
+      parameters:
+      - name: site
+        in: path
+        required: true
+        schema:
+          type: string
+          title: Site
+      responses:
+        '200':
+          description: Successful Response
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/FloorPlanInfo'
+        '400':
+          description: 'Bad request: a body that does not parse, or a Host not answered
+            here'
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '401':
+          description: Missing or wrong bearer token
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '403':
+          description: A browser Origin that may not change state here (RFIDLOC_CORS_ORIGINS)
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '404':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+          description: Not Found
+        '413':
+          description: Request body too large
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '422':
+          description: Invalid parameters or body
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '503':
+          description: Not ready, or SQLite unavailable (full or locked); retry later
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+  /api/v1/sites/{site}/floor-plan.png:
+    get:
+      tags:
+      - sites
+      summary: Floor Plan Png
+      description: The site's floor plan image (PNG; an occupancy map in RViz's greys).
+      operationId: floor_plan_png_api_v1_sites__site__floor_plan_png_get
+      security:
+      - bearer: []
+      - query_token: []
+      parameters:
+      - name: site
+        in: path
+        required: true
+        schema:
+          type: string
+          title: Site
+      responses:
+        '200':
+          description: Successful Response
+          content:
+            image/png: {}
+        '400':
+          description: 'Bad request: a body that does not parse, or a Host not answered
+            here'
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '401':
+          description: Missing or wrong bearer token
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '403':
+          description: A browser Origin that may not change state here (RFIDLOC_CORS_ORIGINS)
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '404':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+          description: Not Found
+        '413':
+          description: Request body too large
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '422':
+          description: Invalid parameters or body
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '503':
+          description: Not ready, or SQLite unavailable (full or locked); retry later
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
   /api/v1/sites/{site}/close:
     post:
       tags:
@@ -1975,6 +2108,120 @@ components:
         schema''s ``anyOf``);
 
         every EPC once (a rule JSON Schema cannot state).'
+    FloorPlan:
+      oneOf:
+      - required:
+        - image
+      - required:
+        - nav2_map
+      properties:
+        image:
+          anyOf:
+          - type: string
+          - type: 'null'
+          title: Image
+          description: PNG or PGM image, beside the site file
+        nav2_map:
+          anyOf:
+          - type: string
+          - type: 'null'
+          title: Nav2 Map
+          description: a Nav2/ROS map.yaml
+        resolution_m:
+          anyOf:
+          - type: number
+            exclusiveMinimum: 0.0
+          - type: 'null'
+          title: Resolution M
+          description: metres per pixel
+        origin:
+          prefixItems:
+          - type: number
+          - type: number
+          - type: number
+          type: array
+          maxItems: 3
+          minItems: 3
+          title: Origin
+          description: '[x, y, yaw] of the lower-left pixel corner'
+          default:
+          - 0.0
+          - 0.0
+          - 0.0
+        opacity:
+          type: number
+          maximum: 1.0
+          minimum: 0.0
+          title: Opacity
+          description: how opaque it is drawn
+          default: 1.0
+      additionalProperties: false
+      type: object
+      title: FloorPlan
+      description: 'An image drawn under the dashboard''s map, placed in the site
+        frame as ROS places a map
+
+        (map_server''s ``map.yaml``): ``origin`` is the pose of the image''s lower-left
+        pixel
+
+        corner, x and y in metres and yaw in radians, ``resolution_m`` the size of
+        a pixel.
+
+        Either ``image`` with its placement, or ``nav2_map``, a Nav2/ROS ``map.yaml``
+        whose
+
+        occupancy image is shown as RViz shows it (occupied black, free white, unknown
+        grey, by
+
+        its ``negate``, ``occupied_thresh`` and ``free_thresh``). Paths are relative
+        to the site
+
+        file and stay inside its folder; only a site file loaded at start-up (``--site``)
+        can
+
+        name one (a document sent over the API cannot make the service read files).'
+    FloorPlanInfo:
+      properties:
+        url:
+          type: string
+          title: Url
+          description: the PNG
+        width_px:
+          type: integer
+          title: Width Px
+        height_px:
+          type: integer
+          title: Height Px
+        resolution_m:
+          type: number
+          exclusiveMinimum: 0.0
+          title: Resolution M
+          description: metres per pixel
+        origin:
+          prefixItems:
+          - type: number
+          - type: number
+          - type: number
+          type: array
+          maxItems: 3
+          minItems: 3
+          title: Origin
+          description: '[x, y, yaw] of the image''s lower-left pixel corner, site
+            frame'
+        opacity:
+          type: number
+          title: Opacity
+      additionalProperties: false
+      type: object
+      required:
+      - url
+      - width_px
+      - height_px
+      - resolution_m
+      - origin
+      - opacity
+      title: FloorPlanInfo
+      description: Where the site's floor plan image lies in the site frame (docs/maps.md).
     FloorTag:
       properties:
         epc:
@@ -3023,6 +3270,11 @@ components:
             $ref: '#/components/schemas/FloorMap'
           type: array
           title: Floor Maps
+        floor_plan:
+          anyOf:
+          - $ref: '#/components/schemas/FloorPlan'
+          - type: 'null'
+          description: an image under the dashboard's map (docs/maps.md)
         variants:
           items:
             $ref: '#/components/schemas/VariantSpec'

@@ -90,6 +90,19 @@ class SitePut(_Body):
     )
 
 
+class FloorPlanInfo(_Body):
+    """Where the site's floor plan image lies in the site frame (docs/maps.md)."""
+
+    url: str = Field(description="the PNG")
+    width_px: int
+    height_px: int
+    resolution_m: PositiveFloat = Field(description="metres per pixel")
+    origin: tuple[float, float, float] = Field(
+        description="[x, y, yaw] of the image's lower-left pixel corner, site frame"
+    )
+    opacity: float
+
+
 class SiteClosed(_Body):
     name: str
     estimators: int = Field(description="estimators asked to close their open period or sweep")

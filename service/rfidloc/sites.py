@@ -749,6 +749,40 @@ class Ros2Spec(_Strict):
         )
 
 
+class FloorPlan(_Strict):
+    """An image drawn under the dashboard's map, placed in the site frame as ROS places a map
+    (map_server's ``map.yaml``): ``origin`` is the pose of the image's lower-left pixel
+    corner, x and y in metres and yaw in radians, ``resolution_m`` the size of a pixel.
+    Either ``image`` with its placement, or ``nav2_map``, a Nav2/ROS ``map.yaml`` whose
+    occupancy image is shown as RViz shows it (occupied black, free white, unknown grey, by
+    its ``negate``, ``occupied_thresh`` and ``free_thresh``). Paths are relative to the site
+    file and stay inside its folder; only a site file loaded at start-up (``--site``) can
+    name one (a document sent over the API cannot make the service read files)."""
+
+    model_config = ConfigDict(
+        extra="forbid",
+        json_schema_extra={"oneOf": [{"required": ["image"]}, {"required": ["nav2_map"]}]},
+    )
+
+    image: str | None = Field(default=None, description="PNG or PGM image, beside the site file")
+    nav2_map: str | None = Field(default=None, description="a Nav2/ROS map.yaml")
+    resolution_m: float | None = Field(default=None, gt=0, description="metres per pixel")
+    origin: tuple[FiniteFloat, FiniteFloat, FiniteFloat] = Field(
+        default=(0.0, 0.0, 0.0), description="[x, y, yaw] of the lower-left pixel corner"
+    )
+    opacity: float = Field(default=1.0, ge=0, le=1, description="how opaque it is drawn")
+
+    @model_validator(mode="after")
+    def _one_source(self) -> Self:
+        if (self.image is None) == (self.nav2_map is None):
+            raise ValueError("give either image (with resolution_m) or nav2_map")
+        if self.image is not None and self.resolution_m is None:
+            raise ValueError("resolution_m: an image needs its metres per pixel")
+        if self.nav2_map is not None and self.resolution_m is not None:
+            raise ValueError("resolution_m: a nav2_map gives its own resolution and origin")
+        return self
+
+
 class Site(_Strict):
     """A whole site. ``name`` is the ``{site}`` key chunk."""
 
@@ -762,6 +796,9 @@ class Site(_Strict):
         default_factory=list, description="tags localised from fixed antennas' reads"
     )
     floor_maps: list[FloorMap] = Field(default_factory=list)
+    floor_plan: FloorPlan | None = Field(
+        default=None, description="an image under the dashboard's map (docs/maps.md)"
+    )
     variants: list[VariantSpec] = Field(default_factory=list)
     tag_offsets_db: dict[Epc, FiniteFloat] = Field(
         default_factory=dict,

@@ -6,7 +6,7 @@ import asyncio
 import json
 import logging
 import sqlite3
-from collections.abc import AsyncIterator, Callable
+from collections.abc import AsyncIterator, Callable, Sequence
 from contextlib import asynccontextmanager
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, get_args
@@ -35,9 +35,11 @@ from rfidloc.service.metrics import Metrics
 from rfidloc.service.settings import ServiceSettings, open_surfaces
 
 if TYPE_CHECKING:
+    from rfidloc.floorplan import FloorPlanImage
     from rfidloc.service.bus import ForwardedSource
     from rfidloc.service.busauth import BusAuth
     from rfidloc.service.engine import Engine
+    from rfidloc.sites import Site
 
 log = logging.getLogger(__name__)
 
@@ -60,6 +62,22 @@ COMMON_ERRORS: dict[int | str, dict[str, Any]] = {
 }
 
 
+def floor_plans(paths: Sequence[str | Path], sites: Sequence[Site]) -> dict[str, FloorPlanImage]:
+    """Each site file's floor plan image, read beside the file; ``DocumentError`` names the
+    file and the field of one that cannot be read."""
+    from rfidloc.floorplan import FloorPlanError, load_floor_plan
+    from rfidloc.yamldoc import DocumentError
+
+    out = {}
+    for path, site in zip(paths, sites, strict=True):
+        if site.floor_plan is not None:
+            try:
+                out[site.name] = load_floor_plan(site.floor_plan, Path(path).parent)
+            except FloorPlanError as exc:
+                raise DocumentError(f"{path}: {exc}") from None
+    return out
+
+
 def _start(state: ServiceState, loop: asyncio.AbstractEventLoop, app: FastAPI) -> None:
     """Open store, engine and bus (blocking; runs in a thread)."""
     from rfidloc.estimation import resolve_site
@@ -76,6 +94,7 @@ def _start(state: ServiceState, loop: asyncio.AbstractEventLoop, app: FastAPI) -
     extra = [load_site(path) for path in s.site_files]  # bad files fail before anything opens
     for site in extra:
         resolve_site(site)
+    state.floor_plans = floor_plans(s.site_files, extra)
     state.store = Store(s.db_path)
     engine = Engine(s, state.store, state.metrics, instance=s.instance)  # s is EngineSettings
     state.engine = engine

@@ -3,13 +3,14 @@
 from __future__ import annotations
 
 import hmac
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Annotated
 
 from fastapi import Depends, HTTPException, Request, WebSocket, status
 from fastapi.security import APIKeyQuery, HTTPAuthorizationCredentials, HTTPBearer
 from pydantic import SecretStr
 
+from rfidloc.floorplan import FloorPlanImage
 from rfidloc.service.bus import Bus
 from rfidloc.service.engine import Engine, SiteRuntime
 from rfidloc.service.metrics import Metrics
@@ -26,6 +27,8 @@ class ServiceState:
     store: Store | None = None
     engine: Engine | None = None
     bus: Bus | None = None
+    #: floor plan images of the site files loaded at start-up, by site
+    floor_plans: dict[str, FloorPlanImage] = field(default_factory=dict)
 
 
 def get_state(request: Request) -> ServiceState:

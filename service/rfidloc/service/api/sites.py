@@ -5,14 +5,23 @@ from __future__ import annotations
 from collections.abc import Iterable
 from typing import Annotated, Any
 
-from fastapi import APIRouter, Body, HTTPException, Path, status
+from fastapi import APIRouter, Body, HTTPException, Path, Response, status
 from fastapi.concurrency import run_in_threadpool
 
-from rfidloc.api_models import FloorDisc, Problem, SiteClosed, SiteList, SitePut, SiteSummary
+from rfidloc.api_models import (
+    FloorDisc,
+    FloorPlanInfo,
+    Problem,
+    SiteClosed,
+    SiteList,
+    SitePut,
+    SiteSummary,
+)
 from rfidloc.core.estimators.hf_mcl import HfMclConfig
 from rfidloc.estimation import ResolvedSpec, resolve_site
+from rfidloc.floorplan import FloorPlanImage
 from rfidloc.service import heap
-from rfidloc.service.api.deps import EngineDep, Reader, SiteDep, Writer
+from rfidloc.service.api.deps import EngineDep, Reader, SiteDep, State, Writer
 from rfidloc.service.facade import Facade
 from rfidloc.sites import Site
 from rfidloc.wire import ID_PATTERN
@@ -86,6 +95,12 @@ async def put_site(site: SiteName, doc: Annotated[Site, Body()], engine: EngineD
             status.HTTP_422_UNPROCESSABLE_CONTENT,
             f"name: the document names site {doc.name!r} but the path says {site!r}",
         )
+    if doc.floor_plan is not None:
+        raise HTTPException(
+            status.HTTP_422_UNPROCESSABLE_CONTENT,
+            "floor_plan: only a site file loaded at start-up (--site) can name an image; "
+            "a document sent over the API cannot make the service read files",
+        )
     try:
         created = await run_in_threadpool(engine.put_site, doc)
     except ValueError as exc:
@@ -97,6 +112,45 @@ async def put_site(site: SiteName, doc: Annotated[Site, Body()], engine: EngineD
     return SitePut(
         name=site, created=created, entities=n, floor_discs=discs, notes=doc.deprecations()
     )
+
+
+def _plan(runtime: SiteDep, state: State) -> FloorPlanImage:
+    plan = state.floor_plans.get(runtime.site.name)
+    if plan is None:
+        raise HTTPException(
+            status.HTTP_404_NOT_FOUND, f"site {runtime.site.name!r} has no floor plan"
+        )
+    return plan
+
+
+@router.get(
+    "/{site}/floor-plan",
+    response_model=FloorPlanInfo,
+    responses=NOT_FOUND,
+    dependencies=[Reader],
+)
+def floor_plan(runtime: SiteDep, state: State) -> FloorPlanInfo:
+    """Where the site's floor plan lies in the site frame, and its image's URL."""
+    plan = _plan(runtime, state)
+    return FloorPlanInfo(
+        url="floor-plan.png",
+        width_px=plan.width_px,
+        height_px=plan.height_px,
+        resolution_m=plan.resolution_m,
+        origin=plan.origin,
+        opacity=plan.opacity,
+    )
+
+
+@router.get(
+    "/{site}/floor-plan.png",
+    response_class=Response,
+    responses=NOT_FOUND | {200: {"content": {"image/png": {}}}},
+    dependencies=[Reader],
+)
+def floor_plan_png(runtime: SiteDep, state: State) -> Response:
+    """The site's floor plan image (PNG; an occupancy map in RViz's greys)."""
+    return Response(_plan(runtime, state).png, media_type="image/png")
 
 
 @router.delete(

@@ -58,7 +58,8 @@
     draws: 0,
     statuses: Object.keys(STATUS_COLORS).slice(0, 3), // replaced by the service's vocabulary
     truth: new Map(),      // entity id -> latest ground truth (when the service forwards it)
-    lastDraw: { ghosts: 0, labels: 0, labelsHidden: 0, trailSegments: 0 },
+    floorPlan: null,       // {info, image} of the site's floor plan, when it has one
+    lastDraw: { ghosts: 0, labels: 0, labelsHidden: 0, trailSegments: 0, floorPlan: false },
   };
   window.rfidlocDashboard = state; // for debugging from the console
 
@@ -163,8 +164,17 @@
     return (Math.min(deg, 180) * Math.PI) / 180;
   }
 
+  // the floor plan's corners in the site frame: pixel (u, v), v down from the top row, lies
+  // at origin + R(yaw) * (u * res, (height - v) * res) (ROS map_server's placement)
+  function planCorners(info) {
+    const [ox, oy, yaw] = info.origin, r = info.resolution_m;
+    const w = info.width_px * r, h = info.height_px * r;
+    return [[0, 0], [w, 0], [w, h], [0, h]].map(([a, b]) => compose({ x: ox, y: oy, theta: yaw }, a, b));
+  }
+
   function siteBounds() {
     const pts = [];
+    if (state.floorPlan) pts.push(...planCorners(state.floorPlan.info));
     if (state.site) {
       for (const t of floorTags(state.site)) pts.push(t);
       for (const a of fixedAntennas(state.site)) {
@@ -215,6 +225,8 @@
     const g = layer.getContext("2d");
     g.setTransform(dpr, 0, 0, dpr, 0, 0);
     const site = state.site;
+    state.lastDraw.floorPlan = false;
+    if (state.floorPlan) drawFloorPlan(g, state.floorPlan);
     if (site) {
       drawGrid(g);
       g.fillStyle = "#9aa3b5";
@@ -226,6 +238,31 @@
                                                      "rgba(36,99,235,0.45)", "", a.half);
     }
     state.staticLayer = layer;
+  }
+
+  function drawFloorPlan(g, plan) {
+    const { info, image } = plan;
+    const [ox, oy, yaw] = info.origin, r = info.resolution_m, s = state.view.scale;
+    g.save();
+    g.globalAlpha = info.opacity;
+    g.imageSmoothingEnabled = r * s < 2;   // large map pixels stay sharp
+    // the image's top-left corner is at origin + R(yaw) (0, height * res); canvas y points down
+    g.translate(sx(ox), sy(oy));
+    g.rotate(-yaw);
+    g.drawImage(image, 0, -info.height_px * r * s, info.width_px * r * s, info.height_px * r * s);
+    g.restore();
+    state.lastDraw.floorPlan = true;
+  }
+
+  async function loadFloorPlan(name) {
+    state.floorPlan = null;
+    if (!state.site || !state.site.floor_plan) return;   // the site has none
+    const info = await getJSON(`sites/${encodeURIComponent(name)}/floor-plan`);
+    const png = await fetch(new URL(`sites/${encodeURIComponent(name)}/${info.url}`, API),
+                            { headers: headers() });
+    if (!png.ok) throw new Error(`floor plan image: HTTP ${png.status}`);
+    const image = await createImageBitmap(await png.blob());
+    if (state.siteName === name) state.floorPlan = { info, image };
   }
 
   function drawGrid(g) {
@@ -832,6 +869,11 @@
     } catch (err) {
       state.site = null;
       showBanner(`cannot load site ${name}: ${err.message}`);
+    }
+    try {
+      await loadFloorPlan(name);
+    } catch (err) {
+      showBanner(`cannot load the floor plan of ${name}: ${err.message}`);
     }
     fit();
     await refreshEntities();
