@@ -1016,6 +1016,156 @@ paths:
             application/json:
               schema:
                 $ref: '#/components/schemas/Problem'
+  /api/v1/sites/{site}/history:
+    get:
+      tags:
+      - entities
+      summary: Site History
+      description: 'Poses of every entity of the site, oldest first (``t_update``
+        in [from, to]): what the
+
+        dashboard replays on its time slider. ``csv`` adds ``entity_id`` and ``kind``
+        to the
+
+        entity history''s columns; ``geojson`` is a FeatureCollection of Points in
+        site metres
+
+        (not WGS84: the collection''s ``frame`` member says so), one per pose.'
+      operationId: site_history_api_v1_sites__site__history_get
+      security:
+      - bearer: []
+      - query_token: []
+      parameters:
+      - name: site
+        in: path
+        required: true
+        schema:
+          type: string
+          title: Site
+      - name: from
+        in: query
+        required: false
+        schema:
+          anyOf:
+          - type: string
+          - type: 'null'
+          description: unix s or ISO 8601
+          title: From
+        description: unix s or ISO 8601
+      - name: to
+        in: query
+        required: false
+        schema:
+          anyOf:
+          - type: string
+          - type: 'null'
+          description: unix s or ISO 8601
+          title: To
+        description: unix s or ISO 8601
+      - name: limit
+        in: query
+        required: false
+        schema:
+          type: integer
+          minimum: 1
+          description: the newest this many poses of [from, to] (see the entity's)
+          default: 10000
+          title: Limit
+        description: the newest this many poses of [from, to] (see the entity's)
+      - name: kinds
+        in: query
+        required: false
+        schema:
+          anyOf:
+          - type: string
+          - type: 'null'
+          description: comma-separated robot,object,tag
+          title: Kinds
+        description: comma-separated robot,object,tag
+      - name: format
+        in: query
+        required: false
+        schema:
+          enum:
+          - json
+          - csv
+          - geojson
+          type: string
+          default: json
+          title: Format
+      responses:
+        '200':
+          description: Successful Response
+          content:
+            application/json:
+              schema:
+                type: array
+                items:
+                  $ref: '#/components/schemas/PoseMessage'
+                title: Response Site History Api V1 Sites  Site  History Get
+            text/csv: {}
+            application/geo+json: {}
+        '400':
+          description: 'Bad request: a body that does not parse, or a Host not answered
+            here'
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '401':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+          description: Unauthorized
+        '403':
+          description: A browser Origin that may not change state here (RFIDLOC_CORS_ORIGINS)
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '404':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+          description: Not Found
+        '413':
+          description: Request body too large
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '422':
+          description: Invalid parameters or body
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '503':
+          description: Not ready, or SQLite unavailable (full or locked); retry later
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '409':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+          description: Conflict
+        '421':
+          description: Estimated by another instance (sharded service)
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '504':
+          description: The instance estimating it did not answer
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
   /api/v1/sites/{site}/entities/{entity_id}/particles:
     get:
       tags:

@@ -139,6 +139,15 @@ class Facade:
             runtime.site.name, entity_id, t_from=t_from, t_to=t_to, limit=limit
         )
 
+    def site_history_json(
+        self, runtime: SiteRuntime, *, t_from: float | None, t_to: float | None, limit: int
+    ) -> Iterator[list[str]]:
+        """Poses of every entity of the site, oldest first, as :meth:`history_json` gives
+        one entity's."""
+        return self.engine.publication.history(
+            runtime.site.name, None, t_from=t_from, t_to=t_to, limit=limit
+        )
+
     # ------------------------------------------------------------ entities
 
     def entities(self, runtime: SiteRuntime) -> list[Entity]:

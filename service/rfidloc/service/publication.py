@@ -248,13 +248,14 @@ class Publication:
     def history(
         self,
         site: str,
-        entity_id: str,
+        entity_id: str | None,
         *,
         t_from: float | None = None,
         t_to: float | None = None,
         limit: int = 1000,
     ) -> Iterator[list[str]]:
-        """Poses of one entity with ``t_from <= t_update <= t_to``, oldest first, the newest
+        """Poses of one entity (every entity of the site: None) with
+        ``t_from <= t_update <= t_to``, oldest first, the newest
         ``limit``: the stored ones and those still buffered (a read writes nothing), as their
         JSON texts, a chunk at a time (``Store.history_json``: the stored window is fixed at
         the call, so a flush meanwhile neither adds nor repeats a pose)."""
@@ -264,7 +265,7 @@ class Publication:
                     j.decode()
                     for d, j in self._history
                     if d["site"] == site
-                    and d["entity_id"] == entity_id
+                    and (entity_id is None or d["entity_id"] == entity_id)
                     and (t_from is None or d["t_update"] >= t_from)
                     and (t_to is None or d["t_update"] <= t_to)
                 ][-limit:]

@@ -200,19 +200,22 @@ class Store:
     def history_json(
         self,
         site: str,
-        entity_id: str,
+        entity_id: str | None,
         *,
         t_from: float | None = None,
         t_to: float | None = None,
         limit: int = 1000,
         chunk: int = HISTORY_CHUNK,
     ) -> Iterator[list[str]]:
-        """:meth:`history` as the stored JSON texts, ``chunk`` rows at a time, each chunk
+        """:meth:`history` as the stored JSON texts (of every entity of the site when
+        ``entity_id`` is None), ``chunk`` rows at a time, each chunk
         one short query under the lock: a long answer streams without holding the database
         from the writers, and rows appended meanwhile are not in it. The window is read at
         the call (a failing database raises here, not while the answer streams)."""
-        where = "site = ? AND entity_id = ?"
-        args: list[Any] = [site, entity_id]
+        where, args = "site = ?", list[Any]([site])
+        if entity_id is not None:  # None: every entity of the site
+            where += " AND entity_id = ?"
+            args.append(entity_id)
         if t_from is not None:
             where += " AND t_update >= ?"
             args.append(t_from)

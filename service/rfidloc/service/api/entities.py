@@ -107,13 +107,8 @@ def list_entities(runtime: SiteDep, facade: FacadeDep) -> EntityList:
     return EntityList(site=runtime.site.name, entities=entities)
 
 
-@router.get("/poses", response_model=list[wire.PoseMessage], dependencies=[Reader])
-def latest_poses(
-    runtime: SiteDep,
-    facade: FacadeDep,
-    kinds: Annotated[str | None, Query(description="comma-separated robot,object,tag")] = None,
-) -> list[wire.PoseMessage]:
-    """The latest pose of every entity that has one."""
+def entity_kinds(kinds: str | None) -> set[str] | None:
+    """The ``kinds`` query (comma-separated), or 422 naming one that is no entity kind."""
     wanted = set(kinds.split(",")) if kinds else None
     valid = get_args(wire.EntityKind)
     unknown = sorted((wanted or set()) - set(valid))
@@ -122,6 +117,17 @@ def latest_poses(
             status.HTTP_422_UNPROCESSABLE_CONTENT,
             f"kinds: unknown kind {unknown[0]!r}; choose from {', '.join(valid)}",
         )
+    return wanted
+
+
+@router.get("/poses", response_model=list[wire.PoseMessage], dependencies=[Reader])
+def latest_poses(
+    runtime: SiteDep,
+    facade: FacadeDep,
+    kinds: Annotated[str | None, Query(description="comma-separated robot,object,tag")] = None,
+) -> list[wire.PoseMessage]:
+    """The latest pose of every entity that has one."""
+    wanted = entity_kinds(kinds)
     return [wire.PoseMessage.model_validate(p) for p in facade.latest_poses(runtime, wanted)]
 
 
@@ -180,6 +186,73 @@ def history(
     return StreamingResponse(_json_array(chunks), media_type="application/json")
 
 
+HistoryFormat = Literal["json", "csv", "geojson"]
+
+
+@router.get(
+    "/history",
+    response_model=list[wire.PoseMessage],
+    responses=ERRORS | {200: {"content": {"text/csv": {}, "application/geo+json": {}}}},
+    dependencies=[Reader],
+)
+def site_history(
+    runtime: SiteDep,
+    facade: FacadeDep,
+    state: State,
+    from_: Annotated[str | None, Query(alias="from", description="unix s or ISO 8601")] = None,
+    to: Annotated[str | None, Query(description="unix s or ISO 8601")] = None,
+    limit: Annotated[
+        int,
+        Query(ge=1, description="the newest this many poses of [from, to] (see the entity's)"),
+    ] = 10_000,
+    kinds: Annotated[str | None, Query(description="comma-separated robot,object,tag")] = None,
+    format: Annotated[HistoryFormat, Query()] = "json",
+) -> Any:
+    """Poses of every entity of the site, oldest first (``t_update`` in [from, to]): what the
+    dashboard replays on its time slider. ``csv`` adds ``entity_id`` and ``kind`` to the
+    entity history's columns; ``geojson`` is a FeatureCollection of Points in site metres
+    (not WGS84: the collection's ``frame`` member says so), one per pose."""
+    if limit > state.settings.history_limit_max:
+        raise HTTPException(
+            status.HTTP_422_UNPROCESSABLE_CONTENT,
+            f"limit: at most {state.settings.history_limit_max:,} poses per request "
+            "(RFIDLOC_HISTORY_LIMIT_MAX); page with from and to",
+        )
+    wanted = entity_kinds(kinds)
+    t_from, t_to = parse_time(from_, "from"), parse_time(to, "to")
+    chunks = facade.site_history_json(runtime, t_from=t_from, t_to=t_to, limit=limit)
+    if wanted is not None:
+        chunks = _of_kinds(chunks, wanted)
+    if format == "csv":
+        fields = ["entity_id", "kind", *_CSV_FIELDS]
+        return StreamingResponse(_csv_lines(chunks, fields), media_type="text/csv")
+    if format == "geojson":
+        return StreamingResponse(_geojson(chunks), media_type="application/geo+json")
+    return StreamingResponse(_json_array(chunks), media_type="application/json")
+
+
+def _of_kinds(chunks: Iterator[list[str]], kinds: set[str]) -> Iterator[list[str]]:
+    for docs in chunks:
+        yield [d for d in docs if json.loads(d).get("kind") in kinds]
+
+
+def _geojson(chunks: Iterator[list[str]]) -> Iterator[str]:
+    """A FeatureCollection of one Point per pose, coordinates [x, y] in site metres."""
+    yield '{"type":"FeatureCollection","frame":"site metres (x, y), not WGS84","features":['
+    sep = ""
+    for docs in chunks:
+        features = []
+        for doc in docs:
+            pose = json.loads(doc)
+            props = {k: v for k, v in pose.items() if k not in ("x", "y")}
+            point = {"type": "Point", "coordinates": [pose["x"], pose["y"]]}
+            features.append(json.dumps({"type": "Feature", "geometry": point, "properties": props}))
+        if features:
+            yield sep + ",".join(features)
+            sep = ","
+    yield "]}"
+
+
 def _json_array(chunks: Iterator[list[str]]) -> Iterator[str]:
     """``[doc,doc,...]`` from chunks of stored pose JSON, as they come (not parsed again)."""
     yield "["
@@ -190,10 +263,10 @@ def _json_array(chunks: Iterator[list[str]]) -> Iterator[str]:
     yield "]"
 
 
-def _csv_lines(chunks: Iterator[list[str]]) -> Iterator[str]:
+def _csv_lines(chunks: Iterator[list[str]], fields: list[str] = _CSV_FIELDS) -> Iterator[str]:
     """The CSV header, then one chunk of rows at a time."""
     buf = io.StringIO()
-    writer = csv.DictWriter(buf, fieldnames=_CSV_FIELDS, extrasaction="ignore")
+    writer = csv.DictWriter(buf, fieldnames=fields, extrasaction="ignore")
     writer.writeheader()
     for docs in chunks:
         writer.writerows(json.loads(doc) for doc in docs)

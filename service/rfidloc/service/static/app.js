@@ -59,6 +59,7 @@
     statuses: Object.keys(STATUS_COLORS).slice(0, 3), // replaced by the service's vocabulary
     truth: new Map(),      // entity id -> latest ground truth (when the service forwards it)
     floorPlan: null,       // {info, image} of the site's floor plan, when it has one
+    replay: null,          // the history being replayed (the map shows it instead of live)
     lastDraw: { ghosts: 0, labels: 0, labelsHidden: 0, trailSegments: 0, floorPlan: false },
   };
   window.rfidlocDashboard = state; // for debugging from the console
@@ -118,7 +119,7 @@
     if (!p) return null;
     const rid = robotOfFrame(p.frame);
     if (!rid) return { x: p.x, y: p.y, theta: p.theta, cov: p.cov, base: null };
-    const robot = state.entities.get(rid);
+    const robot = (state.replay ? state.replay.entities : state.entities).get(rid);
     if (!robot || !robot.pose || robot.pose.frame !== "world") return null;
     const w = compose(robot.pose, p.x, p.y);
     const th = robot.pose.theta || 0, c = Math.cos(th), s = Math.sin(th);
@@ -539,9 +540,10 @@
     drawParticles();
     const showTrails = $("show-trails").checked;
     const order = { tag: 0, object: 1, robot: 2 };
-    const list = [...state.entities.values()].filter((e) => e.pose)
+    const shown = state.replay ? state.replay.entities : state.entities;
+    const list = [...shown.values()].filter((e) => e.pose)
       .sort((a, b) => (order[a.kind] ?? 0) - (order[b.kind] ?? 0));
-    const now = Date.now() / 1000;
+    const now = state.replay ? state.replay.t : Date.now() / 1000;
     state.lastDraw.trailSegments = 0;
     // robots' trails; an object's or tag's only when selected (their jitter is a scribble)
     if (showTrails) for (const e of list) if (e.kind === "robot" || e.id === state.selected) drawTrail(e, now);
@@ -557,6 +559,8 @@
       ctx.globalAlpha = 1;
     }
     if (state.site) for (const a of fixedAntennas(state.site)) label(`${a.reader}:${a.port}`, a.pose, 0, true);
+    state.lastDraw.replayPoses = state.replay
+      ? Object.fromEntries(list.map((e) => [e.id, [e.pose.x, e.pose.y, e.pose.t_update]])) : null;
     placeLabels();
     state.inset = insetRobot();
     drawInset(state.inset);
@@ -858,6 +862,7 @@
   }
 
   async function loadSite(name) {
+    stopReplay();
     state.siteName = name;
     state.entities.clear();
     state.particles.clear();
@@ -957,11 +962,96 @@
     if (state.siteName) await loadSite(state.siteName);
   }
 
+  // ------------------------------------------------------------------ history replay
+
+  // The site's history of [t0, t1] from REST, replayed on the map: each entity at its latest
+  // pose at the slider's time, with the trail before it; live updates go on underneath.
+  async function loadReplay() {
+    const t1 = Date.now() / 1000, t0 = t1 - Number($("replay-range").value);
+    const query = `from=${t0.toFixed(3)}&to=${t1.toFixed(3)}`;
+    const base = `sites/${encodeURIComponent(state.siteName)}/history?${query}`;
+    const poses = await getJSON(base);
+    const byId = new Map();
+    for (const p of poses) {
+      if (!byId.has(p.entity_id)) byId.set(p.entity_id, []);
+      byId.get(p.entity_id).push(p);
+    }
+    const first = poses.length ? poses[0].t_update : t0;
+    state.replay = { t0: first, t1, t: first, byId, entities: new Map(), playing: false, wall: 0 };
+    $("replay-csv").href = new URL(`${base}&format=csv`, API).href;
+    $("replay-geojson").href = new URL(`${base}&format=geojson`, API).href;
+    $("replay-controls").hidden = false;
+    document.body.dataset.replay = "on";
+    seekReplay(first);
+  }
+
+  function latestIndex(list, t) {        // the last pose with t_update <= t, or -1
+    let lo = 0, hi = list.length - 1, best = -1;
+    while (lo <= hi) {
+      const mid = (lo + hi) >> 1;
+      if (list[mid].t_update <= t) { best = mid; lo = mid + 1; } else hi = mid - 1;
+    }
+    return best;
+  }
+
+  function seekReplay(t) {
+    const r = state.replay;
+    if (!r) return;
+    r.t = Math.min(Math.max(t, r.t0), r.t1);
+    r.entities = new Map();
+    for (const [id, list] of r.byId) {
+      const i = latestIndex(list, r.t);
+      if (i < 0) continue;
+      const p = list[i];
+      const trail = [];
+      for (let j = i; j >= 0 && r.t - list[j].t_update <= TRAIL_WINDOW_S; j--) trail.unshift(list[j]);
+      r.entities.set(id, { id, kind: p.kind, status: p.status, pose: p, trail });
+    }
+    const span = Math.max(r.t1 - r.t0, 1e-6);
+    $("replay-time").value = String(Math.round((1000 * (r.t - r.t0)) / span));
+    $("replay-clock").textContent = new Date(r.t * 1000).toLocaleTimeString();
+    $("replay-play").textContent = r.playing ? "pause" : "play";
+    state.dirty = true;
+  }
+
+  function stepReplay(ts) {               // called each frame: advance a playing replay
+    const r = state.replay;
+    if (!r || !r.playing) return;
+    if (r.wall) seekReplay(r.t + ((ts - r.wall) / 1000) * Number($("replay-speed").value));
+    r.wall = ts;
+    if (r.t >= r.t1) { r.playing = false; r.wall = 0; seekReplay(r.t1); }
+  }
+
+  function stopReplay() {
+    state.replay = null;
+    $("replay-controls").hidden = true;
+    delete document.body.dataset.replay;
+    state.dirty = true;
+  }
+
+  $("history").addEventListener("submit", (ev) => {
+    ev.preventDefault();
+    loadReplay().catch((err) => showBanner(`cannot load the history: ${err.message}`));
+  });
+  $("replay-time").addEventListener("input", () => {
+    const r = state.replay;
+    if (r) seekReplay(r.t0 + (Number($("replay-time").value) / 1000) * (r.t1 - r.t0));
+  });
+  $("replay-play").addEventListener("click", () => {
+    const r = state.replay;
+    if (!r) return;
+    if (r.t >= r.t1) r.t = r.t0;
+    r.playing = !r.playing; r.wall = 0;
+    seekReplay(r.t);
+  });
+  $("replay-live").addEventListener("click", stopReplay);
+
   // ------------------------------------------------------------------ frame loop and input
 
   let lastSecond = 0;
   function frame(ts) {
     const now = Date.now() / 1000;
+    stepReplay(ts);
     if (ts - lastSecond > 1000) {      // ages tick once a second
       lastSecond = ts;
       for (const id of state.entities.keys()) state.rowsDirty.add(id);
