@@ -232,7 +232,7 @@ def previous_calibration(site: Site) -> cal.RssiCalibration:
     antenna = {(r.id, a.port): a.gain_offset_db for r in site.readers for a in r.antennas}
     return cal.RssiCalibration(
         models=models, antenna_offsets_db=antenna, tag_offsets_db=dict(site.tag_offsets_db),
-        form=cal.ModelForm(),
+        form=cal.ModelForm(), tag_angle_loss=dict(site.tag_angle_loss_db),
     )  # fmt: skip
 
 
@@ -264,6 +264,8 @@ def merged_site(
                     }
             rdoc["phase_offsets_rad"] = table or None
     doc["tag_offsets_db"] = dict(doc.get("tag_offsets_db") or {}) | fitted.tag_offsets_db
+    angle = {epc: t.model_dump(mode="json") for epc, t in fitted.tag_angle_loss.items()}
+    doc["tag_angle_loss_db"] = dict(doc.get("tag_angle_loss_db") or {}) | angle
     for robot_id, fit in (read_models or {}).items():
         if not fit.identifiable:
             continue
@@ -326,6 +328,10 @@ def model_rows(scenario: str, fitted: cal.RssiCalibration) -> list[Row]:
         rows.append(_row(scenario, f"{rid}/{port}", "antenna_gain_offset_db", "dB", off))
     for epc, off in sorted(fitted.tag_offsets_db.items()):
         rows.append(_row(scenario, epc, "tag_offset_db", "dB", off))
+    for epc, table in sorted(fitted.tag_angle_loss.items()):
+        for deg in range(0, 91, 10):
+            loss = float(table.loss_db(math.radians(deg)))
+            rows.append(_row(scenario, f"{epc}/angle={deg}deg", "tag_angle_loss_db", "dB", loss))
     return rows
 
 
@@ -348,10 +354,9 @@ def calibration_rows(scenario: str, res: cal.CalibrationResult) -> list[Row]:
     for label, v in sorted(res.candidates.items()):
         rows.append(_row(scenario, f"form={label}", "candidate_heldout_rssi_rmse", "dB", v))
     for group, v in res.without_group_rmse_db.items():
-        rows.append(_row(scenario, "*", f"heldout_rssi_rmse_without_{group}_offsets", "dB", v))
-        rows.append(
-            _row(scenario, f"{group}_offsets", "offset_contribution", "dB", v - res.heldout.rmse_db)
-        )
+        term = "tag_angle_loss" if group == "tag_angle" else f"{group}_offsets"
+        rows.append(_row(scenario, "*", f"heldout_rssi_rmse_without_{term}", "dB", v))
+        rows.append(_row(scenario, term, "offset_contribution", "dB", v - res.heldout.rmse_db))
     for b in res.angle_bins:
         entity = f"{b.reader}/angle=[{b.lo_deg:g},{b.hi_deg:g})deg"
         rows += [

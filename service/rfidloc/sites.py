@@ -36,7 +36,7 @@ from pydantic import (
 
 from rfidloc.core.antenna import AntennaPattern
 from rfidloc.core.hf import lattice_pitch
-from rfidloc.core.pathloss import PathLossModel, RssiModel
+from rfidloc.core.pathloss import PathLossModel, RssiModel, TabulatedLoss
 from rfidloc.wire import Epc, Identifier
 from rfidloc.yamldoc import parse_yaml, validate_document
 
@@ -767,6 +767,11 @@ class Site(_Strict):
         default_factory=dict,
         description="per-tag sensitivity offset tau_t of the readers' rssi_model, dB "
         "(tags not listed: 0)",
+    )
+    tag_angle_loss_db: dict[Epc, TabulatedLoss] = Field(
+        default_factory=dict,
+        description="per-tag angle loss L_t(phi) beyond the readers' L_D, dB (subtracted; "
+        "zero mean over the calibrated tags at each angle; tags not listed: none)",
     )
     clock: Literal["wall", "replay"] = Field(
         default="wall",

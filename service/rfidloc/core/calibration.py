@@ -59,7 +59,7 @@ disagreements as eq. 2 counts them.
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from typing import Literal
 
@@ -278,6 +278,11 @@ class ModelForm:
     ridge: float = 0.0
     reflectors: tuple[ReflectorKind, ...] = ()
     """Plane reflectors fitted per reader (multipath, :class:`pathloss.Reflector`)."""
+    tag_angle_step_deg: float = 0.0
+    """Per-tag angle loss: each tag's deviation from ``L_D``, tabulated every this many
+    degrees (symmetric, zero mean over the tags at every knot); 0: none."""
+    tag_angle_ridge: float = 1.0
+    """Ridge on the per-tag angle deviations (positions' worth of reads per tag and knot)."""
 
     @property
     def label(self) -> str:
@@ -289,12 +294,15 @@ class ModelForm:
             shape = f"tabulated-{self.step_deg:g}deg{side}"
         else:
             shape = "quadratic"
+        if self.tag_angle_step_deg > 0:
+            shape += f"+tag-angle-{self.tag_angle_step_deg:g}deg(ridge={self.tag_angle_ridge:g})"
         shape += "".join(f"+{r}" for r in self.reflectors)
         return f"{shape},ridge={self.ridge:g}"
 
     def without(self, group: OffsetGroup) -> ModelForm:
-        """The same form without one offset group."""
-        return replace(self, groups=self.groups - {group})
+        """The same form without one offset group (without tags: no per-tag angle loss)."""
+        step = 0.0 if group == "tag" else self.tag_angle_step_deg
+        return replace(self, groups=self.groups - {group}, tag_angle_step_deg=step)
 
     def loss_basis(self, phi_rad: FloatArray) -> tuple[FloatArray, Sequence[float]]:
         """Columns of ``L_D`` per unit coefficient (from the loss classes themselves) and,
@@ -364,6 +372,10 @@ def default_candidates(ridges: Sequence[float] = (0.0, 1.0, 10.0)) -> list[Model
     return [replace(f, ridge=r) for f in shapes for r in ridges]
 
 
+TAG_ANGLE_FORMS: tuple[tuple[float, float], ...] = ((20.0, 0.1), (20.0, 1.0), (10.0, 1.0))
+"""The per-tag angle losses tried by default on the best linear form: (knot step in deg,
+ridge in positions' worth of reads per tag and knot)."""
+
 MULTIPATH_FORMS: tuple[tuple[ReflectorKind, ...], ...] = (("floor",), ("wall",))
 """The reflector sets tried by default on top of the best linear form: one plane below
 antenna and tags, or one wall, per reader."""
@@ -382,13 +394,26 @@ class RssiCalibration:
     form: ModelForm
     fitted: dict[str, tuple[str, ...]] = field(default_factory=dict)
     """Per reader, the terms actually fitted (``q``, ``angle_loss``, offset groups)."""
+    tag_angle_loss: dict[str, TabulatedLoss] = field(default_factory=dict)
+    """Per tag, its angle loss beyond the reader's ``L_D`` (tags not listed: none)."""
+
+    def tag_terms_db(self, s: Survey) -> FloatArray:
+        """Per read, ``tau_t - L_t(phi)``: the tag's offset less its own angle loss."""
+        tag = np.array([self.tag_offsets_db.get(t, 0.0) for t in s.tags])
+        out = tag[s.tag] if len(tag) else np.zeros(s.n_reads)
+        for j, epc in enumerate(s.tags):
+            loss = self.tag_angle_loss.get(epc)
+            m = s.tag == j
+            if loss is not None and m.any():
+                out[m] -= loss.loss_db(s.angle_rad[m])
+        return np.asarray(out, dtype=float)
 
     def predict(self, s: Survey) -> FloatArray:
         """Mean RSSI of each read (``RssiModel.mean_rss_dbm``; unseen levels get 0 dB)."""
         out = np.empty(s.n_reads)
         reader = s.reader_index()
         ant = np.array([self.antenna_offsets_db.get(a, 0.0) for a in s.antennas])
-        tag = np.array([self.tag_offsets_db.get(t, 0.0) for t in s.tags])
+        tag = self.tag_terms_db(s)
         for i, rid in enumerate(s.readers):
             m = reader == i
             model = self.models.get(rid)
@@ -399,7 +424,7 @@ class RssiCalibration:
                 s.distance_m[m],
                 s.angle_rad[m],
                 antenna_offset_db=ant[s.antenna[m]] if len(ant) else 0.0,
-                tag_offset_db=tag[s.tag[m]] if len(tag) else 0.0,
+                tag_offset_db=tag[m],
                 channel_mhz=s.channel_mhz[m],
             )
         return out
@@ -560,6 +585,11 @@ def _fit_cells(
         owner, _, group = name.rpartition("/")
         for rid in [owner] if owner else list(fitted):
             fitted[rid].append(f"{group}_offsets")
+    tag_ridge = ridge_weight * form.tag_angle_ridge
+    tag_knots = _add_tag_angle(design, form, cells.tag[use], phi, tag_ridge)
+    if "tag/angle" in design.slots:
+        for rid in fitted:
+            fitted[rid].append("tag_angle_loss")
     x = np.column_stack(design.columns)
     reflectors: dict[str, tuple[Reflector, ...]] = {}
     carrier = {
@@ -593,7 +623,34 @@ def _fit_cells(
         sigma_fit,
         reflectors,
         carrier,
+        tag_knots,
     )
+
+
+def _add_tag_angle(
+    design: _Design, form: ModelForm, tag: IntArray, phi: FloatArray, ridge_weight: float
+) -> tuple[NDArray[np.int64], tuple[float, ...]]:
+    """Columns of the per-tag angle loss (``form.tag_angle_step_deg``): per knot of a
+    symmetric table, the tags' deviations in sum-to-zero coding, shrunk by ``ridge_weight``;
+    none with fewer than 2 tags or no angle off boresight. Returns the tag levels and
+    knots."""
+    levels, inv = _levels(tag)
+    if (
+        form.tag_angle_step_deg <= 0
+        or "tag" not in form.groups
+        or len(levels) < 2
+        or np.max(np.abs(np.degrees(phi)), initial=0.0) < _MIN_ANGLE_SPREAD_DEG
+    ):
+        return levels, ()
+    table = ModelForm("tabulated", step_deg=form.tag_angle_step_deg)
+    basis, knots = table.loss_basis(phi)
+    rows, e = _effects(inv, len(levels))
+    cols = np.concatenate([-basis[:, j : j + 1] * rows for j in range(basis.shape[1])], axis=1)
+    design.add("tag/angle", cols)
+    design.penalties.append(
+        (design.slots["tag/angle"], np.kron(np.eye(basis.shape[1]), e), ridge_weight)
+    )
+    return levels, tuple(knots)
 
 
 def _carrier_mhz(channel_mhz: FloatArray) -> float:
@@ -817,6 +874,7 @@ def _assemble(
     sigma: Mapping[str, float],
     reflectors: Mapping[str, tuple[Reflector, ...]],
     carrier: Mapping[str, float],
+    tag_knots: tuple[NDArray[np.int64], tuple[float, ...]] = (np.zeros(0, np.int64), ()),
 ) -> RssiCalibration:
     def offsets(name: str) -> FloatArray:
         levels = groups[name][0]
@@ -859,12 +917,23 @@ def _assemble(
         levels = groups["tag"][0].astype(int)
         for lvl, off in zip(levels, offsets("tag"), strict=True):
             tag_offsets[survey.tags[lvl]] = float(off)
+    tag_angle: dict[str, TabulatedLoss] = {}
+    if "tag/angle" in design.slots:
+        levels, knots = tag_knots
+        k, n = len(knots) - 1, len(levels)  # knot 0 carries no column
+        coef = beta[design.slots["tag/angle"]].reshape(k, n - 1)
+        per_tag = _effects(np.arange(n), n)[1] @ coef.T  # (tags, knots)
+        for lvl, values in zip(levels, per_tag, strict=True):
+            tag_angle[survey.tags[int(lvl)]] = TabulatedLoss(
+                angles_deg=knots, loss_db_values=(0.0, *map(float, values)), symmetric=True
+            )
     return RssiCalibration(
         models=models,
         antenna_offsets_db=antenna_offsets,
         tag_offsets_db=tag_offsets,
         form=form,
         fitted={r: tuple(v) for r, v in fitted.items()},
+        tag_angle_loss=tag_angle,
     )
 
 
@@ -1046,7 +1115,7 @@ class CalibrationResult:
     nested_rmse_by_reader_db: dict[str, float]
     baseline: HeldOut
     candidates: dict[str, float]  # label -> k-fold RMSE
-    without_group_rmse_db: dict[str, float]  # offset group -> k-fold RMSE of the form without it
+    without_group_rmse_db: dict[str, float]  # offset group (or tag_angle) -> k-fold RMSE without it
     angle_bins: list[AngleBin]
     fit_rmse_db: float  # in-sample
     n_folds: int
@@ -1065,18 +1134,19 @@ def _choose(
     d0_m: float,
     use: NDArray[np.bool_] | None = None,
     multipath: Sequence[tuple[ReflectorKind, ...]] = (),
+    tag_angle: Sequence[tuple[float, float]] = (),
 ) -> tuple[ModelForm, dict[str, float]]:
-    """The candidate with the lowest k-fold RMSE over the cells in ``use``; then, for each
-    reflector set in ``multipath``, the best candidate with those reflectors, kept when it
-    scores lower (a nonlinear fit per fold: tried on the best linear form only)."""
+    """The candidate with the lowest k-fold RMSE over the cells in ``use``; then the best
+    with each per-tag angle loss of ``tag_angle`` (step, ridge), and the best of those with
+    each reflector set in ``multipath``, each kept when it scores lower (stages: the
+    nonlinear multipath fit is tried on the best form only)."""
     use = np.ones(len(cells.count), bool) if use is None else use
     scores: dict[str, float] = {}
-    best: tuple[float, int] | None = None
+    best: tuple[float, ModelForm] | None = None
     idx = np.flatnonzero(use)
-    candidates = list(candidates)
-    j = 0
-    while j < len(candidates):
-        form = candidates[j]
+    n = float(cells.count[idx].sum())
+
+    def score(form: ModelForm) -> float:
         sse = 0.0
         for k in np.unique(cell_fold[use]):
             test = use & (cell_fold == k)
@@ -1084,19 +1154,24 @@ def _choose(
             cal = _fit_cells(survey, cells, train, form, previous, d0_m)
             pred = _predict_cells(cal, survey, cells, test)
             sse += float(np.sum(cells.count[test] * (cells.mean[test] - pred) ** 2))
-        n = float(cells.count[idx].sum())
-        score = math.sqrt((sse + float(cells.within_ss[idx].sum())) / n)  # per read
-        scores[form.label] = score
-        if best is None or score < best[0] - 1e-12:
-            best = (score, j)
-        j += 1
-        if j == len(candidates) and multipath:  # the linear forms are scored
-            assert best is not None
-            top = candidates[best[1]]
-            candidates += [replace(top, reflectors=tuple(r)) for r in multipath]
-            multipath = ()
+        return math.sqrt((sse + float(cells.within_ss[idx].sum())) / n)  # per read
+
+    stages: list[Callable[[ModelForm], list[ModelForm]]] = [
+        lambda _: list(candidates),
+        lambda top: [
+            replace(top, tag_angle_step_deg=step, tag_angle_ridge=ridge)
+            for step, ridge in tag_angle
+            if "tag" in top.groups
+        ],
+        lambda top: [replace(top, reflectors=tuple(r)) for r in multipath],
+    ]
+    for stage in stages:
+        for form in stage(best[1] if best is not None else ModelForm()):
+            scores[form.label] = value = score(form)
+            if best is None or value < best[0] - 1e-12:
+                best = (value, form)
     assert best is not None
-    return candidates[best[1]], scores
+    return best[1], scores
 
 
 def calibrate(
@@ -1110,6 +1185,7 @@ def calibrate(
     angle_bin_deg: float = 10.0,
     fold_order: FoldOrder = "blocks",
     multipath: Sequence[tuple[ReflectorKind, ...]] | None = None,
+    tag_angle: Sequence[tuple[float, float]] | None = None,
 ) -> CalibrationResult:
     """Choose the form and ridge by k-fold error over positions, fit it on every read, and
     measure it (module docstring): held-out RMSE, a nested estimate, the baseline, each
@@ -1122,6 +1198,8 @@ def calibrate(
         raise ValueError("no reads to calibrate from")
     if multipath is None:  # the default forms and the default reflector sets on the best
         multipath = MULTIPATH_FORMS if candidates is None else ()
+    if tag_angle is None:  # likewise the per-tag angle losses
+        tag_angle = TAG_ANGLE_FORMS if candidates is None else ()
     candidates = list(candidates) if candidates is not None else default_candidates()
     if np.max(np.abs(np.degrees(survey.angle_rad))) < _MIN_ANGLE_SPREAD_DEG:
         # no angle loss is fitted: the forms differ by their ridge and offsets only
@@ -1130,7 +1208,9 @@ def calibrate(
     fold = position_folds(survey.position, folds, fold_order)
     cells = _Cells.of(survey)
     cell_fold = fold[np.unique(cells.index, return_index=True)[1]]
-    best, scores = _choose(survey, cells, cell_fold, candidates, previous, d0_m, None, multipath)
+    best, scores = _choose(
+        survey, cells, cell_fold, candidates, previous, d0_m, None, multipath, tag_angle
+    )
     pred_best = _cv_cells(survey, cells, cell_fold, best, previous, d0_m)[cells.index]
     rmse, by = _rmse(survey, pred_best)
     heldout = HeldOut(pred_best, rmse, by)
@@ -1143,7 +1223,7 @@ def calibrate(
         chosen = best
         if inner is not None:
             chosen, _ = _choose(
-                survey, cells, inner, candidates, previous, d0_m, use=~test, multipath=multipath
+                survey, cells, inner, candidates, previous, d0_m, ~test, multipath, tag_angle
             )
         cal = _fit_cells(survey, cells, ~test, chosen, previous, d0_m)
         nested[test] = _predict_cells(cal, survey, cells, test)
@@ -1157,6 +1237,10 @@ def calibrate(
             form = best.without(group)
             pred = _cv_cells(survey, cells, cell_fold, form, previous, d0_m)[cells.index]
             without[group] = _rmse(survey, pred)[0]
+    if "tag_angle_loss" in fitted_terms:
+        form = replace(best, tag_angle_step_deg=0.0)
+        pred = _cv_cells(survey, cells, cell_fold, form, previous, d0_m)[cells.index]
+        without["tag_angle"] = _rmse(survey, pred)[0]
     fit_rmse = _rmse(survey, final.predict(survey))[0]
     truncated = truncated_cal = None
     if truncation_floor_dbm:

@@ -96,6 +96,8 @@ class FixedTagPlugin(EstimatorPlugin[FixedTagConfig]):
             "models": {r.id: r.rssi_model.model_dump() for r in readers if r.rssi_model},
             "tag_offset_db": site.tag_offsets_db.get(tag.epc, 0.0),
         }
+        if tag.epc in site.tag_angle_loss_db:
+            derived["tag_angle_loss"] = site.tag_angle_loss_db[tag.epc].model_dump()
         if tag.bounds is not None:
             derived["bounds"] = tag.bounds
         elif antennas:

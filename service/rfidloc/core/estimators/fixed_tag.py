@@ -69,7 +69,7 @@ from rfidloc.core.particles import (
     mode_split,
     top_std,
 )
-from rfidloc.core.pathloss import RssiModel, polar_from_antenna
+from rfidloc.core.pathloss import RssiModel, TabulatedLoss, polar_from_antenna
 from rfidloc.core.types import Estimate, Status
 
 FloatArray = NDArray[np.float64]
@@ -104,6 +104,9 @@ class FixedTagConfig(BaseModel):
         default_factory=dict, description="reader -> RSSI model (missing: RssiModel())"
     )
     tag_offset_db: float = Field(0.0, allow_inf_nan=False, description="tau_t of eq. 1")
+    tag_angle_loss: TabulatedLoss | None = Field(
+        None, description="the tag's own angle loss beyond L_D (Site.tag_angle_loss_db)"
+    )
     bounds: tuple[float, float, float, float] = Field(
         description="x_min, y_min, x_max, y_max of the search, m"
     )
@@ -256,8 +259,11 @@ def _model_means(config: FixedTagConfig, xy: FloatArray) -> FloatArray:
     out = np.empty((xy.shape[0], len(config.antennas)))
     for i, a in enumerate(config.antennas):
         d, phi = polar_from_antenna(xy, (a.x, a.y), a.boresight_rad)
+        tag = config.tag_offset_db
+        if config.tag_angle_loss is not None:
+            tag = tag - config.tag_angle_loss.loss_db(phi)
         out[:, i] = config.model(a.reader).mean_rss_dbm(
-            d, phi, antenna_offset_db=a.gain_offset_db, tag_offset_db=config.tag_offset_db
+            d, phi, antenna_offset_db=a.gain_offset_db, tag_offset_db=tag
         )
     return out
 
