@@ -585,7 +585,7 @@ def _fit_cells(
         owner, _, group = name.rpartition("/")
         for rid in [owner] if owner else list(fitted):
             fitted[rid].append(f"{group}_offsets")
-    tag_ridge = ridge_weight * form.tag_angle_ridge
+    tag_ridge = form.tag_angle_ridge * float(w.sum()) / n_positions
     tag_knots = _add_tag_angle(design, form, cells.tag[use], phi, tag_ridge)
     if "tag/angle" in design.slots:
         for rid in fitted:
