@@ -393,3 +393,52 @@ def test_multipath_form_on_reads_without_multipath_stays_near_log_distance() -> 
     assert abs(res.candidates[floor.label] - linear) < 0.1
     fit = cal.fit_rssi(s, floor)
     assert fit.models["r"].reflectors[0].reflection_coeff < 0.15
+
+
+TAG_ANGLE_SLOPE_DB = np.array([4.0, -4.0, 2.0, -2.0])  # per tag, dB of own loss at 60 deg
+
+
+def _with_tag_angle_losses(s: cal.Survey) -> cal.Survey:
+    """The same reads with each tag's own angle loss ``a_t |phi| / 60 deg`` subtracted
+    (zero mean over the tags, so the common ``L_D`` is the truth's)."""
+    own = TAG_ANGLE_SLOPE_DB[s.tag] * np.abs(np.degrees(s.angle_rad)) / 60.0
+    return replace(s, rssi_dbm=s.rssi_dbm - own)
+
+
+def test_per_tag_angle_loss_is_recovered_and_chosen_by_held_out_error() -> None:
+    """Tags whose RSSI falls off boresight by different amounts (their own pattern or
+    orientation): the per-tag angle loss recovers each tag's deviation (zero mean over the
+    tags) and predicts held-out positions better; the calibration's choice finds it."""
+    s = _with_tag_angle_losses(synthetic(21, nx=6, ny=4, reads=1))
+    form = cal.ModelForm("quadratic", tag_angle_step_deg=20.0, tag_angle_ridge=0.0)
+    fit = cal.fit_rssi(s, form)
+    assert "tag_angle_loss" in fit.fitted["r"]
+    at = math.radians(40.0)
+    got = np.array([float(fit.tag_angle_loss[t].loss_db(at)) for t in TAGS])
+    np.testing.assert_allclose(got, TAG_ANGLE_SLOPE_DB * 40.0 / 60.0, atol=0.35)
+    assert abs(got.mean()) < 1e-6
+    # the prediction subtracts each tag's own loss
+    i = int(np.argmax(np.abs(s.angle_rad)))
+    plain = replace(fit, tag_angle_loss={})
+    own = float(fit.tag_angle_loss[TAGS[s.tag[i]]].loss_db(s.angle_rad[i]))
+    assert fit.predict(s)[i] == pytest.approx(plain.predict(s)[i] - own)
+    res = cal.calibrate(
+        s, candidates=[cal.ModelForm("quadratic")], folds=4, tag_angle=((20.0, 0.1),)
+    )
+    assert res.calibration.form.tag_angle_step_deg == 20.0
+    assert res.without_group_rmse_db["tag_angle"] > res.heldout.rmse_db + 0.2
+    assert res.nested_rmse_db < 1.0  # the noise about the mean is 0.78 dB
+
+
+def test_per_tag_angle_loss_on_tags_alike_stays_near_zero() -> None:
+    """Without per-tag patterns in the world the fitted deviations stay within noise, and
+    without the tag group (or with one tag) there is no per-tag term."""
+    s = synthetic(22, nx=6, ny=4, reads=1)
+    fit = cal.fit_rssi(s, cal.ModelForm("quadratic", tag_angle_step_deg=20.0))
+    for t in TAGS:
+        assert np.max(np.abs(fit.tag_angle_loss[t].loss_db_values)) < 0.5
+    no_tags = cal.ModelForm("quadratic", tag_angle_step_deg=20.0).without("tag")
+    assert cal.fit_rssi(s, no_tags).tag_angle_loss == {}
+    one = s.subset(s.tag == 0)
+    per_tag = cal.ModelForm("quadratic", tag_angle_step_deg=20.0)
+    assert cal.fit_rssi(one, per_tag).tag_angle_loss == {}
