@@ -1198,8 +1198,9 @@ def calibrate(
         raise ValueError("no reads to calibrate from")
     if multipath is None:  # the default forms and the default reflector sets on the best
         multipath = MULTIPATH_FORMS if candidates is None else ()
-    if tag_angle is None:  # likewise the per-tag angle losses
-        tag_angle = TAG_ANGLE_FORMS if candidates is None else ()
+    if tag_angle is None:  # likewise the per-tag angle losses (none for a single tag)
+        many_tags = np.unique(survey.tag).size > 1
+        tag_angle = TAG_ANGLE_FORMS if candidates is None and many_tags else ()
     candidates = list(candidates) if candidates is not None else default_candidates()
     if np.max(np.abs(np.degrees(survey.angle_rad))) < _MIN_ANGLE_SPREAD_DEG:
         # no angle loss is fitted: the forms differ by their ridge and offsets only
