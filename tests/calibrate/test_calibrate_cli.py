@@ -272,3 +272,43 @@ def test_example_sites_load_and_resolve(name: str) -> None:
     site = load_site(root / "examples" / "sites" / f"{name}.yaml")
     resolve_site(site)
     assert all(r.rssi_model is None for r in site.readers)  # fitted by calibrate, not shipped
+
+
+def test_per_tag_angle_loss_goes_into_the_site_and_back(tmp_path: Path) -> None:
+    """A fitted per-tag angle loss is written to ``tag_angle_loss_db`` (kept for tags the
+    fit did not see), read back as the previous calibration, and applied by ``fixed_tag``."""
+    from rfidloc.calibrate import merged_site, previous_calibration
+    from rfidloc.core import calibration as cal
+    from rfidloc.core.pathloss import TabulatedLoss
+
+    other = "30AA00000000000000000002"
+    own = TabulatedLoss(angles_deg=(0.0, 20.0, 40.0), loss_db_values=(0.0, 0.5, 1.5))
+    doc = load_site(_site(tmp_path)).model_dump(mode="json")
+    doc["tag_angle_loss_db"] = {other: own.model_dump(mode="json")}
+    doc["tags"] = [{"epc": EPC, "estimator": {"kind": "fixed_tag"}}]
+    site = Site.model_validate(doc)
+    fitted = cal.RssiCalibration(
+        models={"r1": TRUE},
+        antenna_offsets_db={},
+        tag_offsets_db={EPC: 0.3},
+        form=cal.ModelForm(),
+        tag_angle_loss={EPC: own.model_copy(update={"loss_db_values": (0.0, -0.5, -1.5)})},
+    )
+    merged = merged_site(site, fitted)
+    assert set(merged.tag_angle_loss_db) == {EPC, other}
+    assert merged.tag_angle_loss_db[EPC].loss_db_values == (0.0, -0.5, -1.5)
+    again = previous_calibration(merged)
+    assert again.tag_angle_loss[EPC] == merged.tag_angle_loss_db[EPC]
+    # fixed_tag's derived config carries the tag's own loss and its model applies it
+    from rfidloc.core.estimators.fixed_tag import FixedTagConfig, _model_means
+
+    base = FixedTagConfig.model_validate(
+        {
+            "antennas": [{"reader": "r1", "port": 1, "x": 0.0, "y": 0.0}],
+            "models": {"r1": TRUE.model_dump()},
+            "bounds": (0.0, -1.0, 2.0, 1.0),
+        }
+    )
+    with_loss = base.model_copy(update={"tag_angle_loss": merged.tag_angle_loss_db[EPC]})
+    xy = np.array([[1.0, 1.0]])  # 45 deg off boresight: -(-1.5) dB of own loss
+    assert _model_means(with_loss, xy)[0, 0] == pytest.approx(_model_means(base, xy)[0, 0] + 1.5)
