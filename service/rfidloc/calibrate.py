@@ -635,6 +635,7 @@ _HEADLINE = (
     "heldout_rssi_rmse_without_antenna_offsets",
     "heldout_rssi_rmse_without_tag_offsets",
     "heldout_rssi_rmse_without_channel_offsets",
+    "heldout_rssi_rmse_without_tag_angle_loss",
     "heldout_rssi_rmse_truncated_fit",
     "p_r_d0_dbm",
     "path_loss_exponent",
