@@ -648,7 +648,7 @@ def _add_tag_angle(
     cols = np.concatenate([-basis[:, j : j + 1] * rows for j in range(basis.shape[1])], axis=1)
     design.add("tag/angle", cols)
     design.penalties.append(
-        (design.slots["tag/angle"], np.kron(np.eye(basis.shape[1]), e), ridge_weight)
+        (design.slots["tag/angle"], np.kron(np.eye(basis.shape[1]), e).astype(float), ridge_weight)
     )
     return levels, tuple(knots)
 

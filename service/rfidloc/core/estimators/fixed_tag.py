@@ -259,9 +259,9 @@ def _model_means(config: FixedTagConfig, xy: FloatArray) -> FloatArray:
     out = np.empty((xy.shape[0], len(config.antennas)))
     for i, a in enumerate(config.antennas):
         d, phi = polar_from_antenna(xy, (a.x, a.y), a.boresight_rad)
-        tag = config.tag_offset_db
+        tag = np.full(phi.shape, config.tag_offset_db)
         if config.tag_angle_loss is not None:
-            tag = tag - config.tag_angle_loss.loss_db(phi)
+            tag -= config.tag_angle_loss.loss_db(phi)
         out[:, i] = config.model(a.reader).mean_rss_dbm(
             d, phi, antenna_offset_db=a.gain_offset_db, tag_offset_db=tag
         )
