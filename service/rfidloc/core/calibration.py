@@ -1206,6 +1206,7 @@ def calibrate(
         # no angle loss is fitted: the forms differ by their ridge and offsets only
         key = {(f.groups, f.ridge, f.reflectors): f for f in reversed(candidates)}
         candidates = list(key.values())[::-1]
+        tag_angle = ()  # nor a per-tag angle loss
     fold = position_folds(survey.position, folds, fold_order)
     cells = _Cells.of(survey)
     cell_fold = fold[np.unique(cells.index, return_index=True)[1]]
