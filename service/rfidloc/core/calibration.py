@@ -4,7 +4,7 @@
 A read of tag ``t`` by antenna ``a`` of reader ``r`` on channel ``f`` at distance ``d`` and
 off-boresight angle ``phi`` is modelled as
 
-    P = P_r(d0) - 10 q log10(d / d0) - L_D(phi) + g_a + tau_t + c_{r,f} + X_sigma.
+    P = P_r(d0) - 10 q log10(d / d0) - L_D(phi) - L_t(phi) + g_a + tau_t + c_{r,f} + X_sigma.
 
 For a fixed form of ``L_D`` every term is linear in its parameters: ``L_D`` is ``c phi^2``
 (quadratic, Example 1), ``0`` then ``c phi^2`` beyond a flat half width (piecewise, Section
@@ -15,11 +15,17 @@ equations; :func:`scipy.optimize.lsq_linear` when a bound, ``q > 0`` or ``c >= 0
 active) on the reads aggregated per (position, antenna, tag, channel, geometry): the same
 minimiser as over single reads, since a cell's reads share their model mean.
 
+**Per-tag angle loss** (``ModelForm.tag_angle_step_deg``): each tag's own deviation
+``L_t(phi)`` from the common ``L_D``, a symmetric table at knots every 10 or 20 deg, zero mean
+over the tags at each knot (the common part stays in ``L_D``) and shrunk towards none by its
+own ridge; still linear. :func:`calibrate` tries it on the best linear form and keeps it only
+when its k-fold error is lower.
+
 **Multipath forms** add plane reflectors (``ModelForm.reflectors``: a floor, a wall) whose
 image paths add coherently to the direct one (``RssiModel.multipath_db``); the model is then
 nonlinear in the planes' geometry and coefficients, fitted by variable projection
 (:func:`_fit_reflectors`). :func:`calibrate` tries them on the best linear form and keeps
-them only when their k-fold error is lower.
+them only when their k-fold error is lower (after the per-tag stage).
 
 **Identifiability.** ``P_r(d0)`` is a level that every offset could absorb, so each offset
 group has zero mean over its levels seen in the fit (sum-to-zero coding): antennas within
