@@ -9,10 +9,17 @@ under each of the plug-in's variants. The baseline is the centre of the tag's se
 A site that declares none of the logs' tags gets a default entry for each
 (:func:`with_default_tags`; a note says so).
 
+Variants with ``random_effects`` get each antenna's random-effect std (eq. 2r of
+:mod:`rfidloc.core.estimators.fixed_tag`) fitted inside the fold, from the k-fold held-out
+residuals of the fold's own calibration (training positions only).
+
 Rows ``{scenario, entity, kind, metric, unit, value}``: per position ``heldout_pos_error``
 (entity ``EPC/file``), per tag and variant (kind ``fixed_tag`` or ``fixed_tag+VARIANT``)
 ``median_pos_error``, ``mean_pos_error``, ``converged_share`` and :mod:`rfidloc.scoring`'s
-rows (``converged_in_2sigma``), and ``centre_median_pos_error``/``centre_mean_pos_error``.
+rows (``converged_in_2sigma``), ``median_pos_error_ci95_low``/``_high`` (the percentile
+bootstrap of the median over positions, 2,000 resamples, seed 0), per antenna (entity
+``EPC/READER:PORT``) the median over folds of the fitted ``sigma_sys_db``, and
+``centre_median_pos_error``/``centre_mean_pos_error``.
 """
 
 from __future__ import annotations
@@ -22,10 +29,16 @@ from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from rfidloc import wire
 from rfidloc.core import calibration as cal
-from rfidloc.core.estimators.fixed_tag import FixedTagConfig, localise, observe
+from rfidloc.core.estimators.fixed_tag import (
+    FixedTagConfig,
+    fit_random_effects,
+    localise,
+    observe,
+)
 from rfidloc.logs import LogItem
 from rfidloc.scoring import StatusScore
 from rfidloc.sites import Site
@@ -107,6 +120,31 @@ def _tag_configs(site: Site) -> dict[str, dict[str, FixedTagConfig]]:
     return out
 
 
+def with_random_effects(
+    config: FixedTagConfig, train: cal.Survey, prediction: np.ndarray
+) -> FixedTagConfig:
+    """``config`` with ``antenna_sigma_sys_db`` fitted on ``train``'s held-out residuals
+    (``prediction``: the k-fold prediction of each read); an antenna without residuals keeps
+    its reader's ``sigma_db``."""
+    sigma, _ = fit_random_effects(
+        train.antenna, train.position, train.rssi_dbm - prediction, len(train.antennas)
+    )
+    out = []
+    for a in config.antennas:
+        k = train.antennas.index((a.reader, a.port)) if (a.reader, a.port) in train.antennas else -1
+        v = sigma[k] if k >= 0 else math.nan
+        out.append(float(v) if math.isfinite(v) else config.model(a.reader).sigma_db)
+    return config.model_copy(update={"antenna_sigma_sys_db": tuple(out)})
+
+
+def bootstrap_median_ci(values: ArrayLike, n: int = 2000, seed: int = 0) -> tuple[float, float]:
+    """The percentile bootstrap 95 % interval of the median of ``values``."""
+    v = np.asarray(values, dtype=float)
+    rng = np.random.default_rng(seed)
+    meds = np.median(v[rng.integers(0, v.size, size=(n, v.size))], axis=1)
+    return float(np.quantile(meds, 0.025)), float(np.quantile(meds, 0.975))
+
+
 def localise_heldout(
     site: Site,
     survey: cal.Survey,
@@ -124,6 +162,7 @@ def localise_heldout(
     errors: dict[tuple[str, str, str], list[float]] = {}
     centre: dict[tuple[str, str], list[float]] = {}
     scores: dict[tuple[str, str, str], StatusScore] = {}
+    sigmas: dict[tuple[str, str, str], list[float]] = {}
     rows: list[Row] = []
     ids = np.unique(survey.position)
     for p in ids:
@@ -132,15 +171,22 @@ def localise_heldout(
         wanted = [e for e in truth if e in tags and e in survey.tags]
         if not wanted or np.all(here):
             continue
-        fit = cal.calibrate(
-            survey.subset(~here), folds=folds, fold_order=fold_order, multipath=multipath
-        )
+        train = survey.subset(~here)
+        fit = cal.calibrate(train, folds=folds, fold_order=fold_order, multipath=multipath)
         configs = _tag_configs(merged_site(site, fit.calibration))
+        for by_variant in configs.values():
+            for variant, config in by_variant.items():
+                if config.random_effects and config.antenna_sigma_sys_db is None:
+                    by_variant[variant] = with_random_effects(config, train, fit.heldout.prediction)
         progress(f"localise-heldout: {source} ({int(p) + 1}/{ids.size})")
         for epc in wanted:
             sel = here & (survey.tag == survey.tags.index(epc))
             tx, ty = truth[epc]
             for variant, config in configs[epc].items():
+                if config.antenna_sigma_sys_db is not None:
+                    for a, v in zip(config.antennas, config.antenna_sigma_sys_db, strict=True):
+                        key = (scenario, f"{epc}/{a.reader}:{a.port}", variant)
+                        sigmas.setdefault(key, []).append(v)
                 index = [config.index(*survey.antennas[a]) for a in range(len(survey.antennas))]
                 keep = np.array([index[a] is not None for a in survey.antenna[sel]], bool)
                 ant = np.array([index[a] for a in survey.antenna[sel][keep]], dtype=np.int64)
@@ -169,11 +215,16 @@ def localise_heldout(
         rows += [
             _row(scenario, epc, label, "n_positions", "positions", float(e.size)),
             _row(scenario, epc, label, "median_pos_error", "m", float(np.median(e))),
+            *(_row(scenario, epc, label, f"median_pos_error_ci95_{side}", "m", v)
+              for side, v in zip(("low", "high"), bootstrap_median_ci(e), strict=True)),
             _row(scenario, epc, label, "mean_pos_error", "m", float(np.mean(e))),
             _row(scenario, epc, label, "converged_share", "1", s.converged_share),
             *(_row(scenario, epc, label, m, "1" if m.startswith("converged_") else "m", v)
               for m, v in s.rows()),
         ]  # fmt: skip
+    for (scenario, entity, variant), vals in sigmas.items():
+        label = KIND if variant == "faithful" else f"{KIND}+{variant}"
+        rows.append(_row(scenario, entity, label, "sigma_sys_db", "dB", float(np.median(vals))))
     for (scenario, epc), errs in centre.items():
         e = np.array(errs)
         rows += [

@@ -37,12 +37,17 @@ VARIANTS: dict[str, dict[str, Any]] = {
     FAITHFUL: {},
     "profile_offset": {"profile_offset": True},
     "student_t": {"student_nu": 4.0},
+    "random_effects": {"random_effects": True},
+    "random_effects+student_t": {"random_effects": True, "student_nu": 4.0},
 }
 """``profile_offset``: a common offset of every antenna's RSSI profiled out (eq. 3), for a
 tag whose sensitivity offset (or the transmit power) was not calibrated. ``student_t``: the
 read antennas' Gaussian replaced by Student's t of the same variance (eq. 3t), ``nu = 4``
 (the robust default of Lange, Little & Taylor 1989), so that one antenna's multipath fade
-at a position weighs less."""
+at a position weighs less. ``random_effects``: eq. 2r, each antenna's position-specific
+error its own random effect, its std ``antenna_sigma_sys_db`` fitted from calibration
+residuals at held-out positions (``rfidloc calibrate --localise-heldout`` fits it inside each
+fold; a site gives it as the tag's ``params``); ``random_effects+student_t`` both."""
 
 
 def observing_readers(site: Site, tag: FixedTagSpec) -> list[ReaderSpec]:

@@ -21,6 +21,20 @@ observation's antennas, :func:`within_variance`):
 so the mean of many reads is never trusted beyond what a new position's model error allows
 (dividing ``sigma_r^2`` by ``n_a`` would make the covariance far too small).
 
+With ``random_effects`` the shared part is a random effect of each antenna, ``b_a ~ N(0,
+sigma_a^2)``, constant over one position's reads and independent between antennas and
+positions (the residual decorrelates within a fraction of a metre), with ``sigma_a`` fitted
+per antenna from calibration residuals at held-out positions (:func:`fit_random_effects`,
+the one-way random-effects ANOVA estimator, Searle, Casella & McCulloch 1992, eq. 3.13):
+
+    (2r) v_a = max(sigma_a^2, sigma_min^2) + s_w^2 / n_a,
+         sigma_a^2 = mean_j (rbar_aj^2 - s_aj^2 / n_aj)   over calibration positions j,
+
+``rbar_aj`` the mean held-out residual of antenna ``a`` at position ``j``, ``s_aj^2 / n_aj``
+its sampling variance. An antenna whose model fits worse (another antenna type, a worse
+polarisation match) then weighs less than one that fits well, instead of every antenna of a
+reader sharing the reader's ``sigma_r``. Without fitted ``sigma_a`` it is eq. 2.
+
 **Likelihood** (Gaussian in dB, uniform prior over the bounds):
 
     (3)  log L(p) = -1/2 sum_a (m_a - mu_a(p) - c)^2 / v_a
@@ -112,6 +126,14 @@ class FixedTagConfig(BaseModel):
     student_nu: float | None = Field(
         None, gt=2.0, description="Student's t degrees of freedom of eq. 3t (None: Gaussian)"
     )
+    random_effects: bool = Field(
+        False, description="eq. 2r: per-antenna random-effect stds antenna_sigma_sys_db"
+    )
+    antenna_sigma_sys_db: tuple[float, ...] | None = Field(
+        None,
+        description="sigma_a of eq. 2r, one per antenna in order (fit_random_effects); used "
+        "with random_effects",
+    )
     sigma_min_db: float = Field(
         0.5,
         ge=0.0,
@@ -142,6 +164,11 @@ class FixedTagConfig(BaseModel):
         keys = [(a.reader, a.port) for a in self.antennas]
         if len(set(keys)) != len(keys):
             raise ValueError("antennas: an antenna is listed twice")
+        sig = self.antenna_sigma_sys_db
+        if sig is not None and (
+            len(sig) != len(self.antennas) or not all(math.isfinite(v) and v >= 0 for v in sig)
+        ):
+            raise ValueError("antenna_sigma_sys_db: one finite std >= 0 per antenna")
         return self
 
     @property
@@ -264,10 +291,44 @@ def _model_means(config: FixedTagConfig, xy: FloatArray) -> FloatArray:
 
 def variances(config: FixedTagConfig, obs: Observation) -> FloatArray:
     """Eq. 2 per antenna (inf where unread)."""
+    if config.random_effects and config.antenna_sigma_sys_db is not None:
+        return random_effect_variances(config, obs)
     sigma = np.array([config.model(a.reader).sigma_db for a in config.antennas])
     sys2 = np.maximum(sigma**2 - obs.within_var_db2, config.sigma_min_db**2)
     n = np.maximum(obs.n, 1)
     return np.where(obs.read, sys2 + obs.within_var_db2 / n, np.inf)
+
+
+def random_effect_variances(config: FixedTagConfig, obs: Observation) -> FloatArray:
+    """Eq. 2r per antenna (inf where unread)."""
+    assert config.antenna_sigma_sys_db is not None
+    sys2 = np.maximum(np.asarray(config.antenna_sigma_sys_db) ** 2, config.sigma_min_db**2)
+    n = np.maximum(obs.n, 1)
+    return np.where(obs.read, sys2 + obs.within_var_db2 / n, np.inf)
+
+
+def fit_random_effects(
+    antenna: ArrayLike, position: ArrayLike, residual_db: ArrayLike, n_antennas: int
+) -> tuple[FloatArray, IntArray]:
+    """``sigma_a`` of eq. 2r and the positions it rests on, per antenna ``0..n_antennas-1``,
+    from held-out residuals (read minus the model's prediction for a position the fit did
+    not see), one per read; positions with fewer than two reads of an antenna are skipped and
+    an antenna without any gets NaN."""
+    ant = np.asarray(antenna, dtype=np.int64).reshape(-1)
+    pos = np.asarray(position, dtype=np.int64).reshape(-1)
+    res = np.asarray(residual_db, dtype=float).reshape(-1)
+    sigma = np.full(n_antennas, np.nan)
+    count = np.zeros(n_antennas, np.int64)
+    for a in range(n_antennas):
+        terms = []
+        for j in np.unique(pos[ant == a]):
+            r = res[(ant == a) & (pos == j)]
+            if r.size >= 2:
+                terms.append(r.mean() ** 2 - r.var(ddof=1) / r.size)
+        if terms:
+            sigma[a] = math.sqrt(max(float(np.mean(terms)), 0.0))
+            count[a] = len(terms)
+    return sigma, count
 
 
 def log_likelihood(
