@@ -12,6 +12,7 @@ from rfidloc.core.estimators.fixed_tag import (
     FixedAntenna,
     FixedTagConfig,
     FixedTagLocaliser,
+    fit_random_effects,
     localise,
     observe,
 )
@@ -243,3 +244,71 @@ def test_student_t_is_as_good_on_gaussian_reads_and_its_ellipse_honest() -> None
 def test_student_t_needs_more_than_two_degrees_of_freedom() -> None:
     with pytest.raises(ValueError, match="student_nu"):
         corners(student_nu=2.0)
+
+
+SIGMA_A = (1.0, 1.0, 1.0, 5.0)  # the last antenna's model fits far worse than the others'
+
+
+def _random_effect_reads(
+    config: FixedTagConfig, xy: tuple[float, float], rng: np.random.Generator
+) -> tuple[np.ndarray, np.ndarray]:
+    """40 reads per antenna: eq. 1, one random effect per antenna (std ``SIGMA_A``) shared by
+    the position's reads, and 0.5 dB within-position noise."""
+    ant, rssi = draw(config, xy, rng, noise_db=0.5)
+    return ant, rssi + (rng.standard_normal(len(SIGMA_A)) * np.array(SIGMA_A))[ant]
+
+
+def test_fit_random_effects_recovers_each_antennas_std() -> None:
+    """Eq. 2r's moment estimator on residuals drawn from the random-effects model: each
+    antenna's std within 25 %, whatever its within-position noise (removed by the estimator)."""
+    rng = np.random.default_rng(5)
+    truth = np.array([0.5, 1.5, 3.0])
+    ant, pos, res = [], [], []
+    for j in range(200):
+        for a, s in enumerate(truth):
+            n = 30
+            ant += [a] * n
+            pos += [j] * n
+            res += list(s * rng.standard_normal() + 2.0 * rng.standard_normal(n))
+    sigma, count = fit_random_effects(ant, pos, res, 4)
+    assert np.all(np.abs(sigma[:3] / truth - 1.0) < 0.25)
+    assert math.isnan(sigma[3]) and list(count) == [200, 200, 200, 0]
+
+
+def test_random_effects_weighs_a_badly_modelled_antenna_less_and_stays_honest() -> None:
+    """Eq. 2r against eq. 2 with the same overall model error (the reader's sigma_r the rms of
+    the antennas' stds): the variant's errors are clearly smaller, and its converged poses'
+    95 % ellipses hold the truth about as often as claimed."""
+    rms = math.sqrt(np.mean(np.square(SIGMA_A)) + 0.25)
+    faithful = corners(MODEL.model_copy(update={"sigma_db": rms}), converged_xy_std_m=0.6)
+    variant = faithful.model_copy(update={"random_effects": True, "antenna_sigma_sys_db": SIGMA_A})
+    rng = np.random.default_rng(17)
+    errors: dict[str, list[float]] = {"faithful": [], "variant": []}
+    inside = []
+    for _ in range(40):
+        xy = (float(rng.uniform(0.4, SIDE - 0.4)), float(rng.uniform(0.4, SIDE - 0.4)))
+        ant, rssi = _random_effect_reads(faithful, xy, rng)
+        for name, config in (("faithful", faithful), ("variant", variant)):
+            est = localise(config, observe(config, ant, rssi))
+            err = (est.x - xy[0], est.y - xy[1])
+            errors[name].append(math.hypot(*err))
+            if name == "variant" and est.status is Status.CONVERGED:
+                inside.append(position_mahalanobis2(err, est.cov) < 5.991)
+    assert np.mean(errors["variant"]) < 0.85 * np.mean(errors["faithful"])
+    assert len(inside) >= 20 and np.mean(inside) >= 0.8
+
+
+def test_random_effects_without_fitted_stds_is_eq_2() -> None:
+    config = corners()
+    variant = config.model_copy(update={"random_effects": True})
+    ant, rssi = draw(config, (1.1, 1.9), np.random.default_rng(3))
+    a = localise(config, observe(config, ant, rssi))
+    b = localise(variant, observe(variant, ant, rssi))
+    assert (a.x, a.y) == (b.x, b.y) and np.array_equal(a.cov, b.cov)
+
+
+def test_random_effect_stds_need_one_per_antenna() -> None:
+    with pytest.raises(ValueError, match="antenna_sigma_sys_db"):
+        corners(antenna_sigma_sys_db=(1.0, 2.0))
+    with pytest.raises(ValueError, match="antenna_sigma_sys_db"):
+        corners(antenna_sigma_sys_db=(1.0, 2.0, -1.0, 1.0))

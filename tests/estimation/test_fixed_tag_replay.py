@@ -147,6 +147,15 @@ def test_localise_heldout_beats_the_centre(square: dict[str, Path], tmp_path: Pa
     assert rows[(EPC, "fixed_tag+student_t", "mean_pos_error")] < 0.5 * centre
     per_position = [k for k in rows if k[2] == "heldout_pos_error" and k[1] == "fixed_tag"]
     assert len(per_position) == len(GRID) ** 2
+    # eq. 2r's per-antenna stds, fitted inside each fold from its held-out residuals
+    assert rows[(EPC, "fixed_tag+random_effects", "n_positions")] == len(GRID) ** 2
+    assert rows[(EPC, "fixed_tag+random_effects", "mean_pos_error")] < 0.5 * centre
+    sigmas = [v for k, v in rows.items() if k[2] == "sigma_sys_db"]
+    assert len(sigmas) == 2 * len(CORNERS)  # both random_effects variants, every antenna
+    assert all(0.0 <= v < 10.0 for v in sigmas)
+    for kind in ("fixed_tag", "fixed_tag+random_effects"):
+        low, high = (rows[(EPC, kind, f"median_pos_error_ci95_{s}")] for s in ("low", "high"))
+        assert low <= rows[(EPC, kind, "median_pos_error")] <= high
 
 
 def _rounds(seed: int, n: int) -> list[wire.QueuedRound]:
