@@ -3438,6 +3438,14 @@ components:
           title: Tag Offsets Db
           description: 'per-tag sensitivity offset tau_t of the readers'' rssi_model,
             dB (tags not listed: 0)'
+        tag_angle_loss_db:
+          patternProperties:
+            ^[0-9A-Fa-f]{4,64}$:
+              $ref: '#/components/schemas/TabulatedLoss'
+          type: object
+          title: Tag Angle Loss Db
+          description: 'per-tag angle loss L_t(phi) beyond the readers'' L_D, dB (subtracted;
+            zero mean over the calibrated tags at each angle; tags not listed: none)'
         clock:
           type: string
           enum:
