@@ -1624,6 +1624,229 @@ paths:
                 items:
                   $ref: '#/components/schemas/ReadRound'
                 minItems: 1
+  /api/v1/sites/{site}/zones:
+    get:
+      tags:
+      - events
+      summary: Zones
+      description: 'The site''s zones as a GeoJSON FeatureCollection (coordinates
+        in site metres, ``crs:
+
+        local``), each with its settings and the entities inside it now.'
+      operationId: zones_api_v1_sites__site__zones_get
+      security:
+      - bearer: []
+      - query_token: []
+      parameters:
+      - name: site
+        in: path
+        required: true
+        schema:
+          type: string
+          title: Site
+      responses:
+        '200':
+          description: Successful Response
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ZoneCollection'
+        '400':
+          description: 'Bad request: a body that does not parse, or a Host not answered
+            here'
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '401':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+          description: Unauthorized
+        '403':
+          description: A browser Origin that may not change state here (RFIDLOC_CORS_ORIGINS)
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '404':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+          description: Not Found
+        '413':
+          description: Request body too large
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '422':
+          description: Invalid parameters or body
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '503':
+          description: Not ready, or SQLite unavailable (full or locked); retry later
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+  /api/v1/sites/{site}/events:
+    get:
+      tags:
+      - events
+      summary: Events
+      description: 'Events of the site with ``t`` in [start, end], oldest first (the
+        newest ``limit``):
+
+        each with ``type``, ``entity``, ``zone``, ``t``, ``probability`` and the pose
+        that caused
+
+        it. ``?format=csv`` or ``Accept: text/csv``: the columns ``t, type, entity,
+        kind, zone,
+
+        zone_kind, probability, x, y, id``.'
+      operationId: events_api_v1_sites__site__events_get
+      security:
+      - bearer: []
+      - query_token: []
+      parameters:
+      - name: site
+        in: path
+        required: true
+        schema:
+          type: string
+          title: Site
+      - name: start
+        in: query
+        required: false
+        schema:
+          anyOf:
+          - type: string
+          - type: 'null'
+          description: unix s or ISO 8601
+          title: Start
+        description: unix s or ISO 8601
+      - name: end
+        in: query
+        required: false
+        schema:
+          anyOf:
+          - type: string
+          - type: 'null'
+          description: unix s or ISO 8601
+          title: End
+        description: unix s or ISO 8601
+      - name: type
+        in: query
+        required: false
+        schema:
+          anyOf:
+          - type: string
+          - type: 'null'
+          description: 'comma-separated event types (default: every type)'
+          title: Type
+        description: 'comma-separated event types (default: every type)'
+      - name: entity
+        in: query
+        required: false
+        schema:
+          anyOf:
+          - type: string
+            minLength: 1
+            maxLength: 300
+          - type: 'null'
+          title: Entity
+      - name: zone
+        in: query
+        required: false
+        schema:
+          anyOf:
+          - type: string
+            minLength: 1
+            maxLength: 128
+          - type: 'null'
+          title: Zone
+      - name: limit
+        in: query
+        required: false
+        schema:
+          type: integer
+          minimum: 1
+          description: the newest this many of [start, end]; at most RFIDLOC_HISTORY_LIMIT_MAX
+          default: 1000
+          title: Limit
+        description: the newest this many of [start, end]; at most RFIDLOC_HISTORY_LIMIT_MAX
+      - name: format
+        in: query
+        required: false
+        schema:
+          anyOf:
+          - enum:
+            - json
+            - csv
+            type: string
+          - type: 'null'
+          description: 'csv: one event a row (also with Accept: text/csv)'
+          title: Format
+        description: 'csv: one event a row (also with Accept: text/csv)'
+      responses:
+        '200':
+          description: Successful Response
+          content:
+            application/json:
+              schema:
+                type: array
+                items:
+                  $ref: '#/components/schemas/EventMessage'
+                title: Response Events Api V1 Sites  Site  Events Get
+            text/csv: {}
+        '400':
+          description: 'Bad request: a body that does not parse, or a Host not answered
+            here'
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '401':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+          description: Unauthorized
+        '403':
+          description: A browser Origin that may not change state here (RFIDLOC_CORS_ORIGINS)
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '404':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+          description: Not Found
+        '413':
+          description: Request body too large
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '422':
+          description: Invalid parameters or body
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
+        '503':
+          description: Not ready, or SQLite unavailable (full or locked); retry later
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Problem'
   /metrics:
     get:
       tags:
@@ -1861,6 +2084,96 @@ components:
       title: EstimatorSpec
       description: Which estimator runs, which variant, and overrides of its config
         fields.
+    EventMessage:
+      properties:
+        v:
+          type: integer
+          const: 1
+          title: V
+          default: 1
+        id:
+          type: string
+          title: Id
+          description: unique id of the event
+        site:
+          type: string
+          pattern: ^[A-Za-z0-9_.:-]{1,128}$
+          title: Site
+        type:
+          type: string
+          enum:
+          - entered
+          - exited
+          - dwell
+          - moved
+          - appeared
+          - lost
+          title: Type
+        t:
+          type: number
+          title: T
+          description: t_update of the pose that caused it (unix seconds)
+        entity:
+          type: string
+          title: Entity
+          description: robot or object id, or a tag's EPC
+        kind:
+          type: string
+          enum:
+          - robot
+          - object
+          - tag
+          title: Kind
+        zone:
+          anyOf:
+          - type: string
+          - type: 'null'
+          title: Zone
+          description: the zone (entered, exited, dwell), else null
+        zone_kind:
+          anyOf:
+          - type: string
+          - type: 'null'
+          title: Zone Kind
+        probability:
+          anyOf:
+          - type: number
+          - type: 'null'
+          title: Probability
+          description: 'entered, exited, dwell: probability that the entity is inside
+            the zone; moved: chi-square(2) probability of the displacement; appeared,
+            lost: null'
+        duration_s:
+          anyOf:
+          - type: number
+          - type: 'null'
+          title: Duration S
+          description: 'dwell, exited: how long the entity had been inside'
+        distance_m:
+          anyOf:
+          - type: number
+          - type: 'null'
+          title: Distance M
+          description: 'moved: how far its mean moved'
+        pose:
+          $ref: '#/components/schemas/PoseMessage'
+          description: the pose that caused the event
+      type: object
+      required:
+      - id
+      - site
+      - type
+      - t
+      - entity
+      - kind
+      - zone
+      - probability
+      - pose
+      title: EventMessage
+      description: 'An event published by the service on ``events/{zone}/{entity}``
+        (``{zone}`` is ``_``
+
+        for events of no zone: appeared, lost, moved); docs/zones.md.'
     FixedTagSpec:
       properties:
         epc:
@@ -2159,6 +2472,64 @@ components:
         4 digits), or
 
         ``epc_pattern`` filled in for each tag.'
+    MovedSpec:
+      properties:
+        chi2:
+          type: number
+          exclusiveMinimum: 0.0
+          title: Chi2
+          description: 'default: chi-square(2) at 0.999'
+          default: 13.82
+        min_m:
+          type: number
+          minimum: 0.0
+          title: Min M
+          description: and moved at least this far
+          default: 0.0
+        confirm:
+          type: integer
+          minimum: 1.0
+          title: Confirm
+          description: poses in a row beyond it
+          default: 3
+      additionalProperties: false
+      type: object
+      title: MovedSpec
+      description: 'When a static entity (object, tag) counts as ``moved``: the squared
+        Mahalanobis
+
+        distance of its mean''s displacement, under the sum of the two poses'' x-y
+        covariances,
+
+        above ``chi2`` on ``confirm`` converged poses in a row, and at least ``min_m``.'
+    MultiPolygonGeometry:
+      properties:
+        type:
+          type: string
+          const: MultiPolygon
+          title: Type
+        coordinates:
+          items:
+            items:
+              items:
+                prefixItems:
+                - type: number
+                - type: number
+                type: array
+                maxItems: 2
+                minItems: 2
+              type: array
+            type: array
+          type: array
+          minItems: 1
+          title: Coordinates
+      additionalProperties: false
+      type: object
+      required:
+      - type
+      - coordinates
+      title: MultiPolygonGeometry
+      description: 'A GeoJSON MultiPolygon (RFC 7946 3.1.7): polygons as in :class:`PolygonGeometry`.'
     ObjectSpec:
       properties:
         id:
@@ -2356,6 +2727,35 @@ components:
       title: PiecewiseLoss
       description: 'Section VI: ``L_D = 0`` for ``|phi| <= flat``, ``c * phi_deg^2``
         dB beyond.'
+    PolygonGeometry:
+      properties:
+        type:
+          type: string
+          const: Polygon
+          title: Type
+        coordinates:
+          items:
+            items:
+              prefixItems:
+              - type: number
+              - type: number
+              type: array
+              maxItems: 2
+              minItems: 2
+            type: array
+          type: array
+          minItems: 1
+          title: Coordinates
+      additionalProperties: false
+      type: object
+      required:
+      - type
+      - coordinates
+      title: PolygonGeometry
+      description: 'A GeoJSON Polygon (RFC 7946 3.1.6): an exterior ring then holes,
+        each closed (its last
+
+        position equals its first) with at least 4 positions.'
     Pose2D:
       properties:
         x:
@@ -3054,6 +3454,15 @@ components:
           - $ref: '#/components/schemas/Ros2Spec'
           - type: 'null'
           description: ROS 2 output (and input) over Zenoh (docs/ros2.md)
+        zones:
+          items:
+            $ref: '#/components/schemas/ZoneSpec'
+          type: array
+          title: Zones
+          description: zones of the site's events (docs/zones.md)
+        moved:
+          $ref: '#/components/schemas/MovedSpec'
+          description: when a static entity counts as moved
       additionalProperties: false
       type: object
       required:
@@ -3262,6 +3671,193 @@ components:
       - kind
       title: VariantSpec
       description: A named set of estimator parameters that entities can refer to.
+    ZoneCollection:
+      properties:
+        type:
+          type: string
+          const: FeatureCollection
+          title: Type
+          default: FeatureCollection
+        crs:
+          type: string
+          const: local
+          title: Crs
+          default: local
+        site:
+          type: string
+          pattern: ^[A-Za-z0-9_.:-]{1,128}$
+          title: Site
+        features:
+          items:
+            $ref: '#/components/schemas/ZoneFeature'
+          type: array
+          title: Features
+      additionalProperties: false
+      type: object
+      required:
+      - site
+      - features
+      title: ZoneCollection
+      description: 'A site''s zones as a GeoJSON FeatureCollection. Coordinates are
+        site metres in the
+
+        site''s world frame (``crs: local``), not RFC 7946''s WGS84.'
+    ZoneFeature:
+      properties:
+        type:
+          type: string
+          const: Feature
+          title: Type
+          default: Feature
+        id:
+          type: string
+          title: Id
+        geometry:
+          additionalProperties: true
+          type: object
+          title: Geometry
+          description: GeoJSON Polygon or MultiPolygon, site m
+        properties:
+          $ref: '#/components/schemas/ZoneProperties'
+      additionalProperties: false
+      type: object
+      required:
+      - id
+      - geometry
+      - properties
+      title: ZoneFeature
+      description: 'One zone as a GeoJSON Feature (``id``: the zone id).'
+    ZoneProperties:
+      properties:
+        name:
+          type: string
+          title: Name
+        kind:
+          type: string
+          enum:
+          - area
+          - dock_door
+          - shelf
+          title: Kind
+        dwell_s:
+          anyOf:
+          - type: number
+          - type: 'null'
+          title: Dwell S
+        exit_delay_s:
+          type: number
+          title: Exit Delay S
+        p_in:
+          type: number
+          title: P In
+        p_out:
+          type: number
+          title: P Out
+        occupants:
+          items:
+            type: string
+          type: array
+          title: Occupants
+          description: entities inside it now (entered, not exited)
+      additionalProperties: false
+      type: object
+      required:
+      - name
+      - kind
+      - dwell_s
+      - exit_delay_s
+      - p_in
+      - p_out
+      - occupants
+      title: ZoneProperties
+      description: A zone's settings (site document ``zones[]``) and who is inside
+        it now.
+    ZoneSpec:
+      properties:
+        id:
+          type: string
+          pattern: ^[A-Za-z0-9_.:-]{1,128}$
+          title: Id
+          description: the {zone} key chunk of its events ('_' is reserved)
+        name:
+          type: string
+          maxLength: 200
+          title: Name
+          description: 'shown name (empty: the id)'
+          default: ''
+        kind:
+          type: string
+          enum:
+          - area
+          - dock_door
+          - shelf
+          title: Kind
+          default: area
+        crs:
+          type: string
+          const: local
+          title: Crs
+          description: coordinates are site metres (x, y), the site's frame
+          default: local
+        geometry:
+          oneOf:
+          - $ref: '#/components/schemas/PolygonGeometry'
+          - $ref: '#/components/schemas/MultiPolygonGeometry'
+          title: Geometry
+          discriminator:
+            propertyName: type
+            mapping:
+              MultiPolygon: '#/components/schemas/MultiPolygonGeometry'
+              Polygon: '#/components/schemas/PolygonGeometry'
+        dwell_s:
+          anyOf:
+          - type: number
+            exclusiveMinimum: 0.0
+          - type: 'null'
+          title: Dwell S
+          description: 'a dwell event after this long inside (unset: none)'
+        exit_delay_s:
+          type: number
+          minimum: 0.0
+          title: Exit Delay S
+          description: exited only once below p_out this long
+          default: 0.0
+        p_in:
+          type: number
+          maximum: 1.0
+          exclusiveMinimum: 0.0
+          title: P In
+          description: entered at this probability
+          default: 0.7
+        p_out:
+          type: number
+          exclusiveMaximum: 1.0
+          minimum: 0.0
+          title: P Out
+          description: exited below this probability
+          default: 0.3
+      additionalProperties: false
+      type: object
+      required:
+      - id
+      - geometry
+      title: ZoneSpec
+      description: 'A zone: a GeoJSON Polygon or MultiPolygon whose coordinates are
+        site metres in the
+
+        site''s world frame (``crs: local``, as omlox zones; not RFC 7946''s WGS84
+        longitude and
+
+        latitude), validated with shapely (closed rings, no self-intersection, an
+        area). Events
+
+        (docs/zones.md): ``entered`` once the probability that an entity is inside
+        reaches
+
+        ``p_in``, ``exited`` once it stayed below ``p_out`` for ``exit_delay_s``,
+        ``dwell`` after
+
+        ``dwell_s`` inside.'
     TagRead:
       description: One tag seen in one inventory round (LLRP TagReportData).
       properties:

@@ -164,9 +164,48 @@ class WsFilterSpec(_Body):
         None, max_length=WS_MAX_FILTER_ITEMS
     )
     kinds: list[EntityKind] | None = Field(None, max_length=3)
+    events: bool | None = Field(
+        None,
+        description='also the zone and entity events (``{"type": "events"}`` messages) '
+        "of the entities and kinds the filter selects",
+    )
+    zones: list[Identifier] | None = Field(
+        None, max_length=WS_MAX_FILTER_ITEMS, description="events of these zones only"
+    )
 
 
 class WsSubscribe(WsFilterSpec):
     """The client's message ``{"type": "subscribe", ...}``: omitted keys keep their value."""
 
     type: Literal["subscribe"]
+
+
+class ZoneProperties(_Body):
+    """A zone's settings (site document ``zones[]``) and who is inside it now."""
+
+    name: str
+    kind: Literal["area", "dock_door", "shelf"]
+    dwell_s: float | None
+    exit_delay_s: float
+    p_in: float
+    p_out: float
+    occupants: list[str] = Field(description="entities inside it now (entered, not exited)")
+
+
+class ZoneFeature(_Body):
+    """One zone as a GeoJSON Feature (``id``: the zone id)."""
+
+    type: Literal["Feature"] = "Feature"
+    id: str
+    geometry: dict[str, object] = Field(description="GeoJSON Polygon or MultiPolygon, site m")
+    properties: ZoneProperties
+
+
+class ZoneCollection(_Body):
+    """A site's zones as a GeoJSON FeatureCollection. Coordinates are site metres in the
+    site's world frame (``crs: local``), not RFC 7946's WGS84."""
+
+    type: Literal["FeatureCollection"] = "FeatureCollection"
+    crs: Literal["local"] = "local"
+    site: Identifier
+    features: list[ZoneFeature]

@@ -37,7 +37,7 @@ from pydantic import (
 from rfidloc.core.antenna import AntennaPattern
 from rfidloc.core.hf import lattice_pitch
 from rfidloc.core.pathloss import PathLossModel, RssiModel
-from rfidloc.wire import Epc, Identifier
+from rfidloc.wire import NO_ZONE, Epc, Identifier
 from rfidloc.yamldoc import parse_yaml, validate_document
 
 if TYPE_CHECKING:
@@ -749,6 +749,71 @@ class Ros2Spec(_Strict):
         )
 
 
+Position = tuple[FiniteFloat, FiniteFloat]
+"""A GeoJSON position in site metres: x, y (no altitude)."""
+
+
+class PolygonGeometry(_Strict):
+    """A GeoJSON Polygon (RFC 7946 3.1.6): an exterior ring then holes, each closed (its last
+    position equals its first) with at least 4 positions."""
+
+    type: Literal["Polygon"]
+    coordinates: list[list[Position]] = Field(min_length=1)
+
+
+class MultiPolygonGeometry(_Strict):
+    """A GeoJSON MultiPolygon (RFC 7946 3.1.7): polygons as in :class:`PolygonGeometry`."""
+
+    type: Literal["MultiPolygon"]
+    coordinates: list[list[list[Position]]] = Field(min_length=1)
+
+
+class ZoneSpec(_Strict):
+    """A zone: a GeoJSON Polygon or MultiPolygon whose coordinates are site metres in the
+    site's world frame (``crs: local``, as omlox zones; not RFC 7946's WGS84 longitude and
+    latitude), validated with shapely (closed rings, no self-intersection, an area). Events
+    (docs/zones.md): ``entered`` once the probability that an entity is inside reaches
+    ``p_in``, ``exited`` once it stayed below ``p_out`` for ``exit_delay_s``, ``dwell`` after
+    ``dwell_s`` inside."""
+
+    id: Identifier = Field(description="the {zone} key chunk of its events ('_' is reserved)")
+    name: str = Field(default="", max_length=200, description="shown name (empty: the id)")
+    kind: Literal["area", "dock_door", "shelf"] = "area"
+    crs: Literal["local"] = Field(
+        default="local", description="coordinates are site metres (x, y), the site's frame"
+    )
+    geometry: PolygonGeometry | MultiPolygonGeometry = Field(discriminator="type")
+    dwell_s: float | None = Field(
+        default=None, gt=0, description="a dwell event after this long inside (unset: none)"
+    )
+    exit_delay_s: float = Field(
+        default=0.0, ge=0, description="exited only once below p_out this long"
+    )
+    p_in: float = Field(default=0.7, gt=0, le=1, description="entered at this probability")
+    p_out: float = Field(default=0.3, ge=0, lt=1, description="exited below this probability")
+
+    @model_validator(mode="after")
+    def _check(self) -> Self:
+        from rfidloc.zones import zone_geometry
+
+        if self.id == NO_ZONE:
+            raise ValueError(f"id: {NO_ZONE!r} is reserved (events of no zone)")
+        if self.p_out >= self.p_in:
+            raise ValueError(f"p_out: {self.p_out} must be below p_in {self.p_in} (hysteresis)")
+        zone_geometry(self.geometry.model_dump())
+        return self
+
+
+class MovedSpec(_Strict):
+    """When a static entity (object, tag) counts as ``moved``: the squared Mahalanobis
+    distance of its mean's displacement, under the sum of the two poses' x-y covariances,
+    above ``chi2`` on ``confirm`` converged poses in a row, and at least ``min_m``."""
+
+    chi2: float = Field(default=13.82, gt=0, description="default: chi-square(2) at 0.999")
+    min_m: float = Field(default=0.0, ge=0, description="and moved at least this far")
+    confirm: int = Field(default=3, ge=1, description="poses in a row beyond it")
+
+
 class Site(_Strict):
     """A whole site. ``name`` is the ``{site}`` key chunk."""
 
@@ -779,6 +844,12 @@ class Site(_Strict):
     ros2: Ros2Spec | None = Field(
         default=None, description="ROS 2 output (and input) over Zenoh (docs/ros2.md)"
     )
+    zones: list[ZoneSpec] = Field(
+        default_factory=list, description="zones of the site's events (docs/zones.md)"
+    )
+    moved: MovedSpec = Field(
+        default_factory=MovedSpec, description="when a static entity counts as moved"
+    )
 
     @model_validator(mode="after")
     def _cross_check(self) -> Self:
@@ -787,6 +858,7 @@ class Site(_Strict):
         _unique("objects", [o.id for o in self.objects])
         _unique("floor_maps", [m.id for m in self.floor_maps])
         _unique("variants", [v.name for v in self.variants])
+        _unique("zones", [z.id for z in self.zones])
         robots = {r.id: r for r in self.robots}
         readers = {r.id: r for r in self.readers}
         maps = {m.id for m in self.floor_maps}

@@ -230,6 +230,33 @@ class PoseMessage(_Message):
     source_seq: int | None = Field(default=None, description="seq of the newest input used")
 
 
+EventType = Literal["entered", "exited", "dwell", "moved", "appeared", "lost"]
+
+
+class EventMessage(_Message):
+    """An event published by the service on ``events/{zone}/{entity}`` (``{zone}`` is ``_``
+    for events of no zone: appeared, lost, moved); docs/zones.md."""
+
+    v: Literal[1] = 1
+    id: str = Field(description="unique id of the event")
+    site: Identifier
+    type: EventType
+    t: float = Field(description="t_update of the pose that caused it (unix seconds)")
+    entity: str = Field(description="robot or object id, or a tag's EPC")
+    kind: EntityKind
+    zone: str | None = Field(description="the zone (entered, exited, dwell), else null")
+    zone_kind: str | None = None
+    probability: float | None = Field(
+        description="entered, exited, dwell: probability that the entity is inside the zone; "
+        "moved: chi-square(2) probability of the displacement; appeared, lost: null"
+    )
+    duration_s: float | None = Field(
+        default=None, description="dwell, exited: how long the entity had been inside"
+    )
+    distance_m: float | None = Field(default=None, description="moved: how far its mean moved")
+    pose: PoseMessage = Field(description="the pose that caused the event")
+
+
 # ---------------------------------------------------------------- key expressions
 
 
@@ -258,6 +285,16 @@ def truth_key(site: str, entity_id: str) -> str:
 def pose_key(site: str, entity_id: str) -> str:
     """``rfid/v1/{site}/poses/{entity_id}`` for robots and objects."""
     return f"{PREFIX}/{check_chunk(site, 'site')}/poses/{check_chunk(entity_id, 'entity_id')}"
+
+
+NO_ZONE = "_"
+"""The ``{zone}`` chunk of an event of no zone."""
+
+
+def event_key(site: str, zone: str | None, entity: str) -> str:
+    """``rfid/v1/{site}/events/{zone}/{entity}`` (``{zone}`` ``_`` for none)."""
+    check_chunk(site, "site")
+    return f"{PREFIX}/{site}/events/{check_chunk(zone or NO_ZONE, 'zone')}/{entity}"
 
 
 #: Queries a sharded instance answers for the estimators it runs, on behalf of the others:

@@ -27,6 +27,7 @@ from rfidloc import __version__, wire
 from rfidloc.api_models import InitialPose, Problem
 from rfidloc.service import heap
 from rfidloc.service.api import entities, health, reads, sites, ws
+from rfidloc.service.api import events as events_api
 from rfidloc.service.api.deps import ServiceState
 from rfidloc.service.api.guards import RequestGuard, WriteGate, routed_methods
 from rfidloc.service.busauth import Unauthenticated
@@ -66,6 +67,7 @@ def _start(state: ServiceState, loop: asyncio.AbstractEventLoop, app: FastAPI) -
     from rfidloc.service.bus import Bus
     from rfidloc.service.busauth import BusAuth
     from rfidloc.service.engine import Engine
+    from rfidloc.service.events import Events
     from rfidloc.service.storage import Store
     from rfidloc.sites import load_site
     from rfidloc.zenoh_config import session_config
@@ -82,6 +84,16 @@ def _start(state: ServiceState, loop: asyncio.AbstractEventLoop, app: FastAPI) -
     hub = ws.Hub(state, loop)
     app.state.hub = hub
     engine.add_listener(hub.publish)
+    events = Events(
+        lambda name: runtime.site if (runtime := engine.site(name)) is not None else None,
+        state.store,
+        state.metrics,
+        retention_s=s.events_retention_s,
+        prune_interval_s=s.history_prune_interval_s,
+    )
+    state.events = events
+    engine.add_listener(events.on_poses)  # a subscriber of the published poses
+    events.add_listener(hub.publish_events)
     if s.zenoh_enabled:
         conf = session_config(
             mode=s.zenoh_mode,
@@ -132,6 +144,7 @@ def _start(state: ServiceState, loop: asyncio.AbstractEventLoop, app: FastAPI) -
             bus.ros2_site(name, engine.publication.ros2(name) if present else None)
 
         engine.set_publisher(bus.publish)
+        events.set_publisher(bus.publish)
         engine.on_site_change = on_site
         bus.open()
         engine.publication.set_ros2_publisher(bus.publish_ros2, bus.session_id)
@@ -338,6 +351,7 @@ def create_app(settings: ServiceSettings | None = None) -> FastAPI:
     app.include_router(sites.router, prefix=API_PREFIX)
     app.include_router(entities.router, prefix=API_PREFIX)
     app.include_router(reads.router, prefix=API_PREFIX)
+    app.include_router(events_api.router, prefix=API_PREFIX)
     app.include_router(ws.router, prefix=API_PREFIX)
     app.include_router(health.metrics_router)
 

@@ -128,6 +128,13 @@ class Metrics:
             "WebSocket clients closed (1011) because serving them failed; logged once a minute",
             registry=r,
         )
+        self.events = Counter(
+            "rfidloc_events",
+            "Zone and entity events published, by site and type (entered, exited, dwell, "
+            "moved, appeared, lost)",
+            ["site", "type"],
+            registry=r,
+        )
         self._children: dict[tuple[int, tuple[str, ...]], Any] = {}
 
     def child(self, metric: M, *labels: str) -> M:

@@ -63,6 +63,9 @@ class ServiceSettings(BaseSettings, EngineSettings):
     history_limit_max: int = Field(
         10_000, ge=1, description="largest limit of one history request (more: page by time)"
     )
+    events_retention_s: float = Field(
+        30 * 24 * 3600.0, gt=0, description="zone events older than this are deleted"
+    )
     forward_timeout_s: float = Field(
         2.0,
         gt=0,

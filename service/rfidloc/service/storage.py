@@ -49,6 +49,16 @@ CREATE TABLE IF NOT EXISTS snapshots (
     updated REAL NOT NULL,
     PRIMARY KEY (site, entity_key)
 );
+CREATE TABLE IF NOT EXISTS events (
+    id TEXT PRIMARY KEY,
+    site TEXT NOT NULL,
+    t REAL NOT NULL,
+    type TEXT NOT NULL,
+    entity TEXT NOT NULL,
+    zone TEXT,
+    doc TEXT NOT NULL
+);
+CREATE INDEX IF NOT EXISTS events_by_time ON events (site, t);
 CREATE TABLE IF NOT EXISTS latest_poses (
     site TEXT NOT NULL,
     entity_id TEXT NOT NULL,
@@ -155,6 +165,7 @@ class Store:
             self._db.execute("DELETE FROM poses WHERE site = ?", (name,))
             self._db.execute("DELETE FROM latest_poses WHERE site = ?", (name,))
             self._db.execute("DELETE FROM snapshots WHERE site = ?", (name,))
+            self._db.execute("DELETE FROM events WHERE site = ?", (name,))
             return cur.rowcount > 0
 
     def sites(self) -> dict[str, dict[str, Any]]:
@@ -274,6 +285,62 @@ class Store:
             cur = self._db.execute("DELETE FROM poses WHERE t_update < ?", (older_than,))
             self._db.execute("DELETE FROM latest_poses WHERE t_update < ?", (older_than,))
             return cur.rowcount
+
+    # ------------------------------------------------------------ events
+
+    def append_events(self, events: Sequence[dict[str, Any]]) -> int:
+        """Append event messages (wire EventMessage dicts); an id already stored is kept."""
+        rows = [
+            (e["id"], e["site"], e["t"], e["type"], e["entity"], e["zone"], json.dumps(e))
+            for e in events
+        ]
+        if rows:
+            with self._lock, self._db:
+                self._db.execute("BEGIN")
+                self._db.executemany(
+                    "INSERT OR IGNORE INTO events (id, site, t, type, entity, zone, doc) "
+                    "VALUES (?, ?, ?, ?, ?, ?, ?)",
+                    rows,
+                )
+        return len(rows)
+
+    def events(
+        self,
+        site: str,
+        *,
+        t_from: float | None = None,
+        t_to: float | None = None,
+        types: Sequence[str] = (),
+        entity: str | None = None,
+        zone: str | None = None,
+        limit: int = 1000,
+    ) -> list[dict[str, Any]]:
+        """Events of a site with ``t_from <= t <= t_to`` (and of the types, entity and zone
+        given), oldest first: the newest ``limit`` of them."""
+        where = "site = ?"
+        args: list[Any] = [site]
+        conditions = (
+            ("t >= ?", t_from),
+            ("t <= ?", t_to),
+            ("entity = ?", entity),
+            ("zone = ?", zone),
+        )
+        for condition, value in conditions:
+            if value is not None:
+                where += f" AND {condition}"
+                args.append(value)
+        if types:
+            where += f" AND type IN ({','.join('?' * len(types))})"
+            args += list(types)
+        sql = f"SELECT doc FROM events WHERE {where} ORDER BY t DESC, rowid DESC LIMIT ?"
+        with self._lock:
+            rows = self._db.execute(sql, [*args, limit]).fetchall()
+        return [json.loads(doc) for (doc,) in reversed(rows)]
+
+    def prune_events(self, older_than: float) -> int:
+        """Delete events with ``t < older_than``; returns how many went."""
+        with self._lock:
+            return self._db.execute("DELETE FROM events WHERE t < ?", (older_than,)).rowcount
 
     # ------------------------------------------------------------ snapshots
 

@@ -12,6 +12,7 @@ from pydantic import SecretStr
 
 from rfidloc.service.bus import Bus
 from rfidloc.service.engine import Engine, SiteRuntime
+from rfidloc.service.events import Events
 from rfidloc.service.metrics import Metrics
 from rfidloc.service.settings import ServiceSettings
 from rfidloc.service.storage import Store
@@ -26,6 +27,7 @@ class ServiceState:
     store: Store | None = None
     engine: Engine | None = None
     bus: Bus | None = None
+    events: Events | None = None
 
 
 def get_state(request: Request) -> ServiceState:

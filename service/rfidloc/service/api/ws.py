@@ -7,8 +7,12 @@ Server messages: ``{"type": "snapshot", "poses": [...]}`` first (and after every
 (``ws_queue_max`` batches) overflowed and ``n`` poses were not sent to it, and, when the
 setting ``ws_truth`` is on and the client asked with ``truth=1``,
 ``{"type": "truth", "truth": [...]}`` with the emulators' ground truth (wire ``Truth``, world
-frame; for the dashboard's ghosts, never used to estimate). Client message:
-``{"type": "subscribe", "site": "...", "entities": [...], "kinds": [...]}`` (omitted keys
+frame; for the dashboard's ghosts, never used to estimate), and, when the client asked with
+``events=1`` (or ``"events": true``), ``{"type": "events", "events": [...]}`` with the zone
+and entity events (wire ``EventMessage``) of the entities and kinds it selects, of the
+``zones`` it lists (empty: every zone). Client message:
+``{"type": "subscribe", "site": "...", "entities": [...], "kinds": [...], "events": true,
+"zones": [...]}`` (omitted keys
 keep their value; empty lists mean everything), validated by ``api_models.WsSubscribe`` (the
 connection's query by ``WsFilterSpec``): an invalid one is answered by an ``error`` naming the
 field and changes nothing.
@@ -69,6 +73,9 @@ class WsFilter:
     kinds: set[str] = field(default_factory=set)
     truth: bool = False
     """Also the ground truth (setting ``ws_truth``), unfiltered by entity and kind."""
+    events: bool = False
+    """Also the events of the selected entities (and ``zones``)."""
+    zones: set[str] = field(default_factory=set)
 
     def update(self, spec: WsFilterSpec) -> None:
         """Take the fields ``spec`` sets (a ``subscribe`` leaves the others as they are)."""
@@ -79,6 +86,22 @@ class WsFilter:
             self.entities = set(spec.entities or ())
         if "kinds" in given:
             self.kinds = set(spec.kinds or ())
+        if "events" in given:
+            self.events = bool(spec.events)
+        if "zones" in given:
+            self.zones = set(spec.zones or ())
+
+    def apply_events(self, site: str, events: list[dict[str, Any]]) -> list[dict[str, Any]]:
+        """The events this filter selects (none unless it asked for events)."""
+        if not self.events or (self.site and site != self.site):
+            return []
+        return [
+            e
+            for e in events
+            if (not self.entities or e["entity"] in self.entities)
+            and (not self.kinds or e["kind"] in self.kinds)
+            and (not self.zones or e["zone"] in self.zones)
+        ]
 
     def apply(self, site: str, poses: list[dict[str, Any]]) -> list[dict[str, Any]]:
         if self.site and site != self.site:
@@ -98,6 +121,8 @@ class Batch:
     _json: str | None = None
     truth: bool = False
     """Ground-truth messages, not poses (sent as ``{"type": "truth"}``)."""
+    events: bool = False
+    """Event messages, not poses (sent as ``{"type": "events"}``)."""
 
     def json_items(self) -> str:
         """The poses as JSON array items (no brackets), compact."""
@@ -195,6 +220,19 @@ class Hub:
                 return
             self._scheduled = True
         self.loop.call_soon_threadsafe(self._flush)
+
+    def publish_events(self, site: str, events: list[dict[str, Any]]) -> None:
+        """Events listener (a worker thread): offered to the clients that asked, in the
+        loop; never blocks."""
+        if self.clients:
+            self.loop.call_soon_threadsafe(self._offer_events, site, events)
+
+    def _offer_events(self, site: str, events: list[dict[str, Any]]) -> None:
+        for client in list(self.clients.values()):
+            chosen = client.filt.apply_events(site, events)
+            if chosen:
+                with contextlib.suppress(asyncio.QueueFull):  # counted in the history
+                    client.queue.put_nowait((site, Batch(chosen, events=True)))
 
     def _flush(self) -> None:
         with self._lock:
@@ -305,6 +343,8 @@ async def _serve(websocket: WebSocket, state: ServiceState, hub: Hub) -> None:
                     "site": params.get("site") or None,
                     "entities": _csv(params.get("entities")),
                     "kinds": _csv(params.get("kinds")),
+                    "events": params.get("events") in ("1", "true"),
+                    "zones": _csv(params.get("zones")),
                 }
             )
         )
@@ -340,6 +380,10 @@ async def _serve(websocket: WebSocket, state: ServiceState, hub: Hub) -> None:
                     truth = [b for b in batches if b.truth]
                     batches = [b for b in batches if not b.truth]
                     await _send(websocket, _poses_message(truth, "truth"), timeout, 0)
+                if any(b.events for b in batches):
+                    events = [b for b in batches if b.events]
+                    batches = [b for b in batches if not b.events]
+                    await _send(websocket, _poses_message(events, "events"), timeout, 0)
                 n = sum(len(b.poses) for b in batches)
                 missed = hub.missed.pop(cid, 0)
                 if missed:  # already counted when they overflowed
@@ -354,7 +398,7 @@ async def _serve(websocket: WebSocket, state: ServiceState, hub: Hub) -> None:
         hub.clients.pop(cid, None)  # offer it nothing more, then count what it never got
         while not queue.empty():
             left = queue.get_nowait()[1]
-            stuck.poses += 0 if left.truth else len(left.poses)
+            stuck.poses += 0 if left.truth or left.events else len(left.poses)
         state.metrics.ws_dropped.inc(stuck.poses)  # (hub.missed were counted on overflow)
         state.metrics.ws_timed_out.inc()
         with contextlib.suppress(Exception):  # only reaches a client that reads again at once
