@@ -13,14 +13,15 @@ poses of one site, in the order they are published, into events:
 - ``dwell``: inside for the zone's ``dwell_s`` (once per stay).
 - ``moved``: a static entity (object or tag) whose mean moved beyond the uncertainty of the
   two poses: squared Mahalanobis distance of the displacement under the sum of their x-y
-  covariances above ``moved_chi2`` (and at least ``moved_min_m``), on ``moved_confirm``
+  covariances above ``MovedRule.chi2`` (and at least ``min_m``), on ``confirm``
   poses in a row (one outlier pose moves nothing).
 - ``appeared``: the first ``converged`` pose of an entity (again after it was lost);
   ``lost``: its status turns ``lost``.
 
-Only world-frame poses take part (a robot's tags, in its frame, do not); zone membership is
-judged on ``converged`` and ``ambiguous`` poses and held while an entity is initialising or
-lost. Time is each pose's ``t_update`` (the service's clock when it computed the pose).
+Only world-frame poses take part (a robot's tags, in its frame, do not). Zone membership
+and ``moved`` are judged on every pose but a ``lost`` one (the covariance says how sure an
+initialising or ambiguous pose is) and held while the entity is lost. Time is each pose's
+``t_update`` (the service's clock when it computed the pose).
 """
 
 from __future__ import annotations
@@ -44,7 +45,6 @@ RINGS, SPOKES = 8, 16
 (radius at each ring's median mass, r^2 being chi-square with 2 degrees of freedom), each
 with evenly spaced spokes (alternate rings offset half a spoke)."""
 
-MEMBERSHIP_STATUSES = frozenset({"converged", "ambiguous"})
 STATIC_KINDS = frozenset({"object", "tag"})
 
 
@@ -235,10 +235,10 @@ class EventTracker:
             ent.tracked = True
             event("appeared")
         ent.status = status
-        if status not in MEMBERSHIP_STATUSES:
+        if status == "lost":
             return events
         x, y, cov = float(pose["x"]), float(pose["y"]), _cov_xy(pose)
-        if kind in STATIC_KINDS and status == "converged":
+        if kind in STATIC_KINDS and ent.tracked:
             self._moved(ent, x, y, cov, event)
         for zone in self.zones:
             p = inside_probability(zone.geom, x, y, cov)
