@@ -12,7 +12,7 @@ import json
 import math
 import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -69,6 +69,8 @@ class ObjectFeeder:
     connect: list[str]
     site: Site
     period_s: float = 0.2
+    pose_of: Callable[[int, float], tuple[float, float, float]] = object_pose
+    """Where object ``index`` is ``t`` s after the start (world x, y, theta)."""
     jammed: bool = False
     rounds_sent: int = 0
     _stop: threading.Event = field(default_factory=threading.Event)
@@ -97,7 +99,7 @@ class ObjectFeeder:
                 levels = [-30.0, -95.0, -30.0]
                 rssi = {tag.epc: levels[k % 3] for k, tag in enumerate(obj.tags)}
             else:
-                rssi = object_rssi(self.site, obj.id, object_pose(i, t))
+                rssi = object_rssi(self.site, obj.id, self.pose_of(i, t))
             reads += [wire.TagRead(epc=epc, rssi_dbm=v) for epc, v in rssi.items()]
         return reads
 

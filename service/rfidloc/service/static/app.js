@@ -4,7 +4,9 @@
 // GET /api/v1/sites/{site}/entities (every estimated entity, polled), WebSocket /api/v1/ws
 // (snapshot then pose batches; with ?truth=1 also the scenario's ground truth when the service
 // forwards it), GET .../entities/{id}/particles (clouds of the selection), and
-// GET dashboard/vocabulary.json (the status values of the estimators, in one place: core Status).
+// GET dashboard/vocabulary.json (the status values of the estimators, in one place: core Status),
+// GET .../zones (GeoJSON, site metres, with who is inside) and GET .../events (the recent feed;
+// the WebSocket's ?events=1 streams the new ones, which also keep the zones' occupancy).
 // Messages only update state and mark it dirty; one requestAnimationFrame loop draws the map
 // and patches the entity rows that changed, so 100 entities at 10 Hz stay smooth.
 "use strict";
@@ -32,6 +34,9 @@
   const GHOST = "#d946ef";        // ground truth ("ghosts"), drawn in no other colour
   const COLORS = { ...STATUS_COLORS };
   const LABEL_FONT = "12px system-ui";
+  const FEED_MAX = 50;            // events kept in the feed
+  const ZONE_EMPTY = { fill: "rgba(100,116,139,0.07)", stroke: "rgba(100,116,139,0.55)" };
+  const ZONE_OCCUPIED = { fill: "rgba(234,88,12,0.20)", stroke: "rgba(234,88,12,0.85)" };
 
   const $ = (id) => document.getElementById(id);
   const canvas = $("map");
@@ -58,7 +63,10 @@
     draws: 0,
     statuses: Object.keys(STATUS_COLORS).slice(0, 3), // replaced by the service's vocabulary
     truth: new Map(),      // entity id -> latest ground truth (when the service forwards it)
-    lastDraw: { ghosts: 0, labels: 0, labelsHidden: 0, trailSegments: 0 },
+    zones: [],             // GeoJSON features of the site's zones
+    occupants: new Map(),  // zone id -> Set of the entities inside it
+    events: [],            // the feed, newest first
+    lastDraw: { ghosts: 0, labels: 0, labelsHidden: 0, trailSegments: 0, zones: 0 },
   };
   window.rfidlocDashboard = state; // for debugging from the console
 
@@ -178,6 +186,7 @@
       const w = worldPose(e);
       if (w) pts.push(w);
     }
+    for (const ring of zoneRings()) for (const [x, y] of ring) pts.push({ x, y });
     if (!pts.length) return { x0: -2, y0: -2, x1: 2, y1: 2 };
     let x0 = Infinity, y0 = Infinity, x1 = -Infinity, y1 = -Infinity;
     for (const p of pts) {
@@ -491,6 +500,114 @@
     }
   }
 
+  // ------------------------------------------------------------------ zones and events
+
+  function polygonsOf(geometry) {    // a GeoJSON Polygon or MultiPolygon -> list of ring lists
+    if (!geometry) return [];
+    return geometry.type === "Polygon" ? [geometry.coordinates] : geometry.coordinates || [];
+  }
+
+  function zoneRings() {
+    return state.zones.flatMap((f) => polygonsOf(f.geometry).flat());
+  }
+
+  function zoneName(id) {
+    const f = state.zones.find((z) => z.id === id);
+    return f ? f.properties.name || id : id;
+  }
+
+  function drawZones() {
+    state.lastDraw.zones = 0;
+    for (const f of state.zones) {
+      const n = (state.occupants.get(f.id) || new Set()).size;
+      const style = n ? ZONE_OCCUPIED : ZONE_EMPTY;
+      ctx.beginPath();
+      for (const rings of polygonsOf(f.geometry)) {
+        for (const ring of rings) {
+          ring.forEach(([x, y], i) => (i ? ctx.lineTo(sx(x), sy(y)) : ctx.moveTo(sx(x), sy(y))));
+          ctx.closePath();
+        }
+      }
+      ctx.fillStyle = style.fill;
+      ctx.fill("evenodd");           // holes stay clear
+      ctx.strokeStyle = style.stroke;
+      ctx.lineWidth = n ? 2 : 1;
+      ctx.setLineDash(f.properties.kind === "dock_door" ? [6, 3] : []);
+      ctx.stroke();
+      ctx.setLineDash([]);
+      const outer = polygonsOf(f.geometry)[0][0];
+      const top = outer.reduce((a, p) => (p[1] > a[1] || (p[1] === a[1] && p[0] < a[0]) ? p : a));
+      ctx.font = LABEL_FONT;
+      ctx.fillStyle = style.stroke;
+      ctx.fillText(`${zoneName(f.id)}${n ? ` (${n})` : ""}`, sx(top[0]) + 4, sy(top[1]) + 14);
+      state.lastDraw.zones++;
+    }
+  }
+
+  function applyEvent(ev) {
+    if (ev.zone) {
+      const inside = state.occupants.get(ev.zone) || new Set();
+      if (ev.type === "entered" || ev.type === "dwell") inside.add(ev.entity);
+      if (ev.type === "exited") inside.delete(ev.entity);
+      state.occupants.set(ev.zone, inside);
+    }
+    if (state.events.some((e) => e.id === ev.id)) return;
+    state.events.unshift(ev);
+    state.events.sort((a, b) => b.t - a.t);
+    state.events.length = Math.min(state.events.length, FEED_MAX);
+    state.feedDirty = true;
+    state.dirty = true;
+  }
+
+  function updateZonesAndFeed() {
+    const zl = $("zone-list");
+    zl.replaceChildren(...state.zones.map((f) => {
+      const inside = [...(state.occupants.get(f.id) || [])].sort();
+      const li = document.createElement("li");
+      li.dataset.zone = f.id;
+      li.dataset.kind = f.properties.kind;
+      li.dataset.occupants = String(inside.length);
+      li.className = inside.length ? "occupied" : "";
+      li.textContent = `${zoneName(f.id)} · ${f.properties.kind.replace("_", " ")} · ` +
+        (inside.length ? inside.join(", ") : "empty");
+      return li;
+    }));
+    $("zones-title").hidden = !state.zones.length;
+    const feed = $("event-feed");
+    feed.replaceChildren(...state.events.map((ev) => {
+      const li = document.createElement("li");
+      li.dataset.type = ev.type;
+      li.dataset.entity = ev.entity;
+      li.dataset.zone = ev.zone || "";
+      li.dataset.id = ev.id;
+      const when = new Date(ev.t * 1000).toLocaleTimeString();
+      const where = ev.zone ? ` ${ev.type === "exited" ? "←" : "→"} ${zoneName(ev.zone)}` : "";
+      const p = ev.probability == null ? "" : ` p ${ev.probability.toFixed(2)}`;
+      li.innerHTML = `<span class="muted">${when}</span> <b class="ev-${ev.type}"></b> `;
+      li.querySelector("b").textContent = ev.type;
+      li.append(`${ev.entity}${where}${p}`);
+      li.addEventListener("click", () => select(ev.entity));
+      return li;
+    }));
+    $("events-empty").hidden = state.events.length > 0;
+    state.feedDirty = false;
+  }
+
+  async function loadZones(name) {
+    const site = encodeURIComponent(name);
+    try {
+      const doc = await getJSON(`sites/${site}/zones`);
+      state.zones = doc.features || [];
+      state.occupants = new Map(state.zones.map((f) => [f.id, new Set(f.properties.occupants)]));
+      const recent = await getJSON(`sites/${site}/events?limit=${FEED_MAX}`);
+      const streamed = state.events.filter((e) => !recent.some((r) => r.id === e.id));
+      state.events = [...recent.reverse(), ...streamed].sort((a, b) => b.t - a.t).slice(0, FEED_MAX);
+    } catch (err) {   // an older service without zones
+      state.zones = []; state.events = [];
+    }
+    state.feedDirty = true;
+  }
+
   function draw() {
     state.draws++;
     const dpr = window.devicePixelRatio || 1;
@@ -499,6 +616,7 @@
     if (!state.staticLayer) drawStatic();
     ctx.drawImage(state.staticLayer, 0, 0);
     ctx.setTransform(dpr, 0, 0, dpr, 0, 0);
+    drawZones();
     drawParticles();
     const showTrails = $("show-trails").checked;
     const order = { tag: 0, object: 1, robot: 2 };
@@ -731,6 +849,8 @@
     } else if (msg.type === "truth") {
       for (const t of msg.truth || []) state.truth.set(t.entity_id, t);
       state.dirty = true;
+    } else if (msg.type === "events") {
+      for (const ev of msg.events || []) applyEvent(ev);
     }
   }
 
@@ -750,6 +870,7 @@
     url.protocol = location.protocol === "https:" ? "wss:" : "ws:";
     url.searchParams.set("site", state.siteName);
     url.searchParams.set("truth", "1");    // ignored unless the service forwards truth
+    url.searchParams.set("events", "1");
     if (token) url.searchParams.set("token", token);
     setConnection("connecting", "connecting…");
     const ws = new WebSocket(url);
@@ -760,6 +881,9 @@
       setConnection("open", "live");
       showBanner("");
       refreshEntities();
+      // the zones' occupancy and the feed as of now (stored before they stream): nothing
+      // that happened while the socket was closed is missed
+      loadZones(state.siteName);
     };
     ws.onmessage = onMessage;
     ws.onclose = (ev) => {
@@ -825,6 +949,7 @@
     state.entities.clear();
     state.particles.clear();
     state.truth.clear();
+    state.zones = []; state.occupants = new Map(); state.events = [];
     $("entity-rows").replaceChildren();
     state.view.fitted = false;
     try {
@@ -833,6 +958,7 @@
       state.site = null;
       showBanner(`cannot load site ${name}: ${err.message}`);
     }
+    await loadZones(name);
     fit();
     await refreshEntities();
     if (state.ws) { const old = state.ws; state.ws = null; old.close(); }
@@ -931,6 +1057,7 @@
       state.rowsDirty.clear();
       updateDetails(now);
     }
+    if (state.feedDirty) updateZonesAndFeed();
     if (state.dirty) { state.dirty = false; draw(); }
     requestAnimationFrame(frame);
   }
