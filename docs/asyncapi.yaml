@@ -51,6 +51,16 @@ channels:
       epc: {description: EPC, upper-case hex}
     messages:
       pose: {$ref: '#/components/messages/pose'}
+  events:
+    address: rfid/v1/{site}/events/{zone}/{entity}
+    description: Zone and entity events (docs/zones.md); {zone} is _ for events of no zone
+      (appeared, lost, moved).
+    parameters:
+      site: {description: site name}
+      zone: {description: "zone id, or _"}
+      entity: {description: robot or object id, or a tag's EPC}
+    messages:
+      event: {$ref: '#/components/messages/event'}
   serviceAlive:
     address: rfid/v1/{site}/alive/service/{instance}
     description: Liveliness token of a service instance serving the site.
@@ -76,6 +86,9 @@ operations:
   sendTagPoses:
     action: send
     channel: {$ref: '#/channels/tagPoses'}
+  sendEvents:
+    action: send
+    channel: {$ref: '#/channels/events'}
 components:
   messages:
     readRound:
@@ -92,6 +105,8 @@ components:
       payload: {$ref: '#/components/schemas/Truth'}
     pose:
       payload: {$ref: '#/components/schemas/Pose'}
+    event:
+      payload: {$ref: '#/components/schemas/Event'}
   schemas:
     Id:
       type: string
@@ -174,3 +189,23 @@ components:
         status: {enum: [initialising, converged, ambiguous, lost]}
         quality: {type: object, additionalProperties: {type: number}}
         source_seq: {type: [integer, 'null']}
+    Event:
+      type: object
+      required: [id, site, type, t, entity, kind, zone, probability, pose]
+      properties:
+        v: {const: 1}
+        id: {type: string, description: unique id of the event}
+        site: {$ref: '#/components/schemas/Id'}
+        type: {enum: [entered, exited, dwell, moved, appeared, lost]}
+        t: {type: number, description: t_update of the pose that caused it}
+        entity: {type: string, description: robot or object id, or a tag's EPC}
+        kind: {enum: [robot, object, tag]}
+        zone: {type: [string, 'null'], description: entered, exited, dwell; else null}
+        zone_kind: {enum: [area, dock_door, shelf, null]}
+        probability:
+          type: [number, 'null']
+          description: "entered, exited, dwell: probability that the entity is inside the zone;
+            moved: chi-square(2) probability of the displacement; appeared, lost: null"
+        duration_s: {type: [number, 'null'], description: "dwell, exited: time inside"}
+        distance_m: {type: [number, 'null'], description: "moved: how far its mean moved"}
+        pose: {$ref: '#/components/schemas/Pose'}

@@ -275,6 +275,7 @@ def test_asyncapi_document_matches_the_models() -> None:
         ("Odometry", wire.Odometry),
         ("Truth", wire.Truth),
         ("Pose", wire.PoseMessage),
+        ("Event", wire.EventMessage),
     ]:
         js = model.model_json_schema()
         assert set(schemas[name]["properties"]) == set(model.model_fields), name
