@@ -35,7 +35,10 @@ def test_a_kidnapped_robot_is_lost_once_and_appears_again(tmp_path: Path) -> Non
     site = tmp_path / "site.yaml"
     site.write_text(yaml.safe_dump(doc))
     path = scenario_file(scenario, tmp_path)
-    server = Server(db=tmp_path / "db.sqlite3", log=tmp_path / "serve.log", sites=[site])
+    # the emulators run at twice real time: no freshness checks or ingest limits (as demo.py)
+    env = {"RFIDLOC_MAX_FUTURE_S": "0", "RFIDLOC_MAX_AGE_S": "0", "RFIDLOC_SEED": "1"}
+    env |= {f"RFIDLOC_INGEST_KEY_{v}_PER_S": "0" for v in ("RATE", "BYTES", "MESSAGES")}
+    server = Server(db=tmp_path / "db.sqlite3", log=tmp_path / "serve.log", sites=[site], env=env)
     cmd = [sys.executable, "-m", "rfidloc.cli", "emulate", str(path), "--speed", "2"]
     emulate = ChildProcess(
         argv=[*cmd, "--connect", server.zenoh_endpoint],
