@@ -91,26 +91,66 @@ def zone_geometry(geojson: Mapping[str, Any]) -> BaseGeometry:
     return geom
 
 
-def inside_probability(
-    geom: BaseGeometry, x: float, y: float, cov_xy: np.ndarray, points: np.ndarray = SIGMA_POINTS
+CovRoot = tuple[np.ndarray, float]
+"""A square root ``L`` of a 2x2 covariance (``L @ L.T`` is it) and its largest standard
+deviation."""
+
+
+def cov_root(cov_xy: np.ndarray | list[list[float]]) -> CovRoot | None:
+    """:data:`CovRoot` of a 2x2 covariance, in closed form (eigenvalues clipped at 0); None
+    when it is not finite."""
+    a, b, c = (
+        float(cov_xy[0][0]),
+        0.5 * (float(cov_xy[0][1]) + float(cov_xy[1][0])),
+        float(cov_xy[1][1]),
+    )
+    if not all(math.isfinite(v) for v in (a, b, c)):
+        return None
+    half, gap = 0.5 * (a + c), math.hypot(0.5 * (a - c), b)
+    big, small = max(half + gap, 0.0), max(half - gap, 0.0)
+    if b == 0.0:  # axis-aligned
+        vx, vy = (1.0, 0.0) if a >= c else (0.0, 1.0)
+    else:
+        vx, vy = big - c, b
+        norm = math.hypot(vx, vy)
+        vx, vy = vx / norm, vy / norm
+    root = np.array([[vx, -vy], [vy, vx]]) * np.array([math.sqrt(big), math.sqrt(small)])
+    return root, math.sqrt(big)
+
+
+def _probability(
+    geom: BaseGeometry,
+    boundary: BaseGeometry,
+    bounds: tuple[float, float, float, float],
+    x: float,
+    y: float,
+    root: CovRoot | None,
+    points: np.ndarray,
 ) -> float:
-    """P(inside ``geom``) of the Gaussian N((x, y), cov_xy), on the fixed sigma points (a
-    point estimate when the covariance is zero); ``geom`` should be prepared."""
-    c = np.asarray(cov_xy, dtype=float)
-    c = 0.5 * (c + c.T)
-    vals, vecs = np.linalg.eigh(c)
-    if not np.all(np.isfinite(vals)):
+    if root is None:
         return 0.0
-    scale = vecs * np.sqrt(np.clip(vals, 0.0, None))
-    sigma = float(math.sqrt(max(vals.max(), 0.0)))
+    scale, sigma = root
+    x0, y0, x1, y1 = bounds
+    if math.hypot(max(x0 - x, 0.0, x - x1), max(y0 - y, 0.0, y - y1)) > 5.0 * sigma:
+        return 0.0  # far outside its bounding box: no point reaches it
     if sigma == 0.0:
         return float(shapely.contains_xy(geom, x, y))
-    # far from the boundary (5 sigma): all points fall on one side
-    dist = float(geom.boundary.distance(shapely.Point(x, y)))
-    if dist > 5.0 * sigma:
-        return float(shapely.contains_xy(geom, x, y))
+    if float(shapely.distance(boundary, shapely.points(x, y))) > 5.0 * sigma:
+        return float(shapely.contains_xy(geom, x, y))  # all points on one side
     pts = points @ scale.T + np.array([x, y])
     return float(np.mean(shapely.contains_xy(geom, pts[:, 0], pts[:, 1])))
+
+
+def inside_probability(
+    geom: BaseGeometry,
+    x: float,
+    y: float,
+    cov_xy: np.ndarray | list[list[float]],
+    points: np.ndarray = SIGMA_POINTS,
+) -> float:
+    """P(inside ``geom``) of the Gaussian N((x, y), cov_xy), on the fixed sigma points (a
+    point test when the covariance is zero, 0 when it is not finite)."""
+    return _probability(geom, geom.boundary, geom.bounds, x, y, cov_root(cov_xy), points)
 
 
 @dataclass(frozen=True)
@@ -125,8 +165,18 @@ class Zone:
     dwell_s: float | None = None
     exit_delay_s: float = 0.0
 
+    boundary: BaseGeometry = field(init=False, repr=False, compare=False)
+    bounds: tuple[float, float, float, float] = field(init=False, repr=False, compare=False)
+
     def __post_init__(self) -> None:
         shapely.prepare(self.geom)
+        object.__setattr__(self, "boundary", self.geom.boundary)
+        object.__setattr__(self, "bounds", tuple(self.geom.bounds))
+        shapely.prepare(self.boundary)
+
+    def probability(self, x: float, y: float, root: CovRoot | None) -> float:
+        """P(inside) of a pose with mean (x, y) and covariance root ``root``."""
+        return _probability(self.geom, self.boundary, self.bounds, x, y, root, SIGMA_POINTS)
 
 
 @dataclass(frozen=True)
@@ -240,8 +290,9 @@ class EventTracker:
         x, y, cov = float(pose["x"]), float(pose["y"]), _cov_xy(pose)
         if kind in STATIC_KINDS and ent.tracked:
             self._moved(ent, x, y, cov, event)
+        root = cov_root(cov) if self.zones else None
         for zone in self.zones:
-            p = inside_probability(zone.geom, x, y, cov)
+            p = zone.probability(x, y, root)
             stay = ent.stays.setdefault(zone.id, _Stay())
             if not stay.inside:
                 if p >= zone.p_in:
@@ -266,13 +317,11 @@ class EventTracker:
             ent.anchor, ent.away = (x, y, cov), 0
             return
         ax, ay, acov = ent.anchor
-        d = np.array([x - ax, y - ay])
-        s = acov + cov + np.eye(2) * 1e-12
-        try:
-            d2 = float(d @ np.linalg.solve(s, d))
-        except np.linalg.LinAlgError:
-            d2 = math.inf
-        dist = float(math.hypot(*d))
+        dx, dy = x - ax, y - ay
+        (a, b), (_, c) = acov + cov  # the sum of two covariances: symmetric
+        det = a * c - b * b
+        d2 = (c * dx * dx - 2.0 * b * dx * dy + a * dy * dy) / det if det > 1e-24 else math.inf
+        dist = math.hypot(dx, dy)
         if d2 > self.moved.chi2 and dist >= self.moved.min_m:
             ent.away += 1
             if ent.away >= self.moved.confirm:

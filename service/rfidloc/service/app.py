@@ -90,6 +90,13 @@ def _start(state: ServiceState, loop: asyncio.AbstractEventLoop, app: FastAPI) -
         state.metrics,
         retention_s=s.events_retention_s,
         prune_interval_s=s.history_prune_interval_s,
+        foreign=(
+            lambda name, entity, estimator: (
+                (rt := engine.site(name)) is not None and rt.is_foreign(entity, estimator)
+            )
+        )
+        if s.mirror_poses
+        else None,
     )
     state.events = events
     engine.add_listener(events.on_poses)  # a subscriber of the published poses

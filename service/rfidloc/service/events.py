@@ -7,6 +7,8 @@ the site's zones change), and each event becomes one wire ``EventMessage``: publ
 ``rfid/v1/{site}/events/{zone}/{entity}``, written to SQLite (table ``events``; a failed
 write is kept and retried, at most :data:`PENDING_MAX` events), counted by type, and handed
 to the listeners (the WebSocket hub; an outbound sink subscribes with :meth:`add_listener`).
+An instance that mirrors other instances' poses (``mirror_poses``) computes no events from
+them: each instance publishes and stores the events of the entities it estimates.
 """
 
 from __future__ import annotations
@@ -84,8 +86,10 @@ class Events:
         *,
         retention_s: float,
         prune_interval_s: float = 60.0,
+        foreign: Callable[[str, str, str], bool] | None = None,
     ) -> None:
         self._site_of = site_of
+        self._foreign = foreign
         self.store = store
         self.metrics = metrics
         self._retention_s = retention_s
@@ -125,7 +129,11 @@ class Events:
         return tracker
 
     def on_poses(self, site: str, poses: list[dict[str, Any]]) -> None:
-        """Publication listener: the events of a batch of newly published poses."""
+        """Publication listener: the events of a batch of newly published poses (not of
+        those another instance estimates and published: that instance's events)."""
+        if self._foreign is not None:
+            foreign = self._foreign
+            poses = [p for p in poses if not foreign(site, p["entity_id"], p["estimator"])]
         with self._lock:  # held while they go out: one site's events leave in order
             tracker = self._tracker(site)
             if tracker is None:
