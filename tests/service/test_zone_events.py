@@ -147,32 +147,48 @@ class EventTap:
         self._sub.undeclare()
 
 
+class WsEvents:
+    """A WebSocket client in a thread: the events it is sent. ``query`` opens it; a
+    ``subscribe`` message (``subscribe``) is sent once the first snapshot arrived."""
+
+    def __init__(self, server: Server, query: str, subscribe: dict | None = None) -> None:  # type: ignore[type-arg]
+        self.events: list[dict] = []  # type: ignore[type-arg]
+        self.snapshots = 0
+        self._stop = threading.Event()
+        self._ready = threading.Event()
+        url = server.url.replace("http", "ws") + f"/api/v1/ws?token={READ_TOKEN}&{query}"
+
+        async def listen() -> None:
+            async with websockets.connect(url) as ws:
+                while not self._stop.is_set():
+                    try:
+                        msg = json.loads(await asyncio.wait_for(ws.recv(), 0.5))
+                    except TimeoutError:
+                        continue
+                    if msg["type"] == "snapshot":
+                        self.snapshots += 1
+                        if subscribe is not None and self.snapshots == 1:
+                            await ws.send(json.dumps({"type": "subscribe", **subscribe}))
+                        else:
+                            self._ready.set()
+                    if msg["type"] == "events":
+                        self.events.extend(msg["events"])
+
+        self._thread = threading.Thread(target=lambda: asyncio.run(listen()), daemon=True)
+        self._thread.start()
+        assert self._ready.wait(10.0), "no snapshot on the WebSocket"
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(5.0)
+
+
 def test_an_entity_driven_across_a_border_with_flicker_enters_and_exits_once(
     server: Server, bus: zenoh.Session, http: httpx.Client
 ) -> None:
     tap = EventTap(bus)
-    ws_events: list[dict] = []  # type: ignore[type-arg]
-    stop = threading.Event()
-    ws_ready = threading.Event()
-
-    async def listen() -> None:
-        url = server.url.replace("http", "ws") + "/api/v1/ws"
-        query = f"?token={READ_TOKEN}&site={SITE.name}&entities=crate-a&events=1"
-        async with websockets.connect(url + query) as ws:
-            while not stop.is_set():
-                try:
-                    msg = json.loads(await asyncio.wait_for(ws.recv(), 0.5))
-                except TimeoutError:
-                    continue
-                if msg["type"] == "snapshot":
-                    ws_ready.set()
-                if msg["type"] == "events":
-                    ws_events.extend(msg["events"])
-
-    listener = threading.Thread(target=lambda: asyncio.run(listen()), daemon=True)
-    listener.start()
+    ws = WsEvents(server, f"site={SITE.name}&entities=crate-a&events=1")
     try:
-        assert ws_ready.wait(10.0)
         y = 0.0
         path = hold(OUT, y) + hold(IN, y) + flicker(y) + hold(IN, y) + flicker(y)
         path += hold(OUT, y) + flicker(y) + hold(OUT, y)
@@ -201,8 +217,8 @@ def test_an_entity_driven_across_a_border_with_flicker_enters_and_exits_once(
         }  # the published order is the stored one
         assert [d["id"] for _, d in tap.of("crate-a")] == [e["id"] for e in events]
         # and on the WebSocket that asked for them
-        wait_for(lambda: len(ws_events) >= 3, 10.0, what="the events on the WebSocket")
-        assert [e["id"] for e in ws_events] == [e["id"] for e in events]
+        wait_for(lambda: len(ws.events) >= 3, 10.0, what="the events on the WebSocket")
+        assert [e["id"] for e in ws.events] == [e["id"] for e in events]
 
         # time range and CSV
         t_enter = entered["t"]
@@ -226,20 +242,28 @@ def test_an_entity_driven_across_a_border_with_flicker_enters_and_exits_once(
         assert float(row["x"]) == pytest.approx(entered["pose"]["x"])
         assert metric(http, "rfidloc_events_total", site=SITE.name, type="entered") >= 1
     finally:
-        stop.set()
-        listener.join(5.0)
+        ws.close()
         tap.close()
 
 
 def test_dwell_once_per_stay_and_a_short_excursion_is_no_exit(
-    bus: zenoh.Session, http: httpx.Client
+    server: Server, bus: zenoh.Session, http: httpx.Client
 ) -> None:
     y = 10.0
+    # a client that asks for events by a subscribe message, of the dock only
+    ws = WsEvents(server, "", {"site": SITE.name, "events": True, "zones": ["dock"]})
     # inside 1.2 s (dwell 1 s), out for 3 rounds (0.15 s < the 0.6 s exit delay), in again
     path = hold(OUT, y) + hold(IN, y, 24) + hold(OUT, y, 3) + hold(IN, y, 24)
     path += hold(OUT, y, 24)  # out 1.2 s: exited
-    drive(bus, "crate-b", path)
-    events = settled(http, "crate-b", "exited")
+    try:
+        drive(bus, "crate-b", path)
+        events = settled(http, "crate-b", "exited")
+        wait_for(lambda: len(ws.events) >= 3, 10.0, what="the dock's events on the WebSocket")
+        time.sleep(0.5)
+    finally:
+        ws.close()
+    docked = [e for e in events if e["zone"] == "dock"]
+    assert [e["id"] for e in ws.events] == [e["id"] for e in docked]
     assert counts(events) == {
         ("appeared", None): 1,
         ("entered", "dock"): 1,
@@ -270,3 +294,15 @@ def test_a_static_crate_moved_then_jammed_is_moved_once_lost_once_and_appears_ag
     drive(bus, "crate-c", hold(1.0, y, 12))  # back where it converged: appeared, not moved
     events = settled(http, "crate-c", "appeared", 2)
     assert [e["type"] for e in events] == ["appeared", "moved", "lost", "appeared"]
+
+
+def test_events_and_zones_refuse_what_they_do_not_know(http: httpx.Client) -> None:
+    r = http.get(f"/api/v1/sites/{SITE.name}/events", params={"type": "entered,teleported"})
+    assert r.status_code == 422 and "teleported" in r.json()["detail"]
+    assert "entered, exited, dwell, moved, appeared, lost" in r.json()["detail"]
+    r = http.get(f"/api/v1/sites/{SITE.name}/events", params={"start": "yesterday"})
+    assert r.status_code == 422 and "start" in r.json()["detail"]
+    assert http.get("/api/v1/sites/nowhere/zones").status_code == 404
+    assert http.get("/api/v1/sites/nowhere/events").status_code == 404
+    empty = http.get(f"/api/v1/sites/{SITE.name}/events", params={"entity": "nobody"})
+    assert empty.status_code == 200 and empty.json() == []
