@@ -104,3 +104,33 @@ def test_history_streams_in_chunks_the_same_rows_as_one_query(tmp_path: Path) ->
         rows = [json.dumps(json.loads(d)) for d in first + [d for c in stream for d in c]]
         assert rows == whole[: len(rows)] and len(rows) == min(limit, len(whole)), (limit, t_from)
     store.close()
+
+
+def _event(i: int, t: float, type_: str = "entered", zone: str | None = "bay") -> dict[str, object]:
+    return {"id": f"e{i}", "site": "lab", "t": t, "type": type_, "entity": f"box{i % 2}",
+            "zone": zone}  # fmt: skip
+
+
+def test_events_range_filters_limit_retention_and_site_deletion(tmp_path: Path) -> None:
+    store = Store(tmp_path / "db.sqlite3")
+    events = [_event(i, float(i), "entered" if i % 3 else "lost", None if i % 3 == 0 else "bay")
+              for i in range(10)]  # fmt: skip
+    assert store.append_events(events) == 10
+    store.append_events(events[:2])  # an id already stored is kept once
+    assert [e["id"] for e in store.events("lab")] == [f"e{i}" for i in range(10)]
+    assert [e["t"] for e in store.events("lab", t_from=2.0, t_to=5.0)] == [2.0, 3.0, 4.0, 5.0]
+    assert [e["id"] for e in store.events("lab", types=["lost"])] == ["e0", "e3", "e6", "e9"]
+    assert [e["id"] for e in store.events("lab", entity="box1", zone="bay")] == [
+        "e1", "e5", "e7"
+    ]  # fmt: skip
+    assert [e["id"] for e in store.events("lab", limit=2)] == ["e8", "e9"]  # the newest
+    assert store.events("other") == []
+    assert store.prune_events(older_than=7.0) == 7
+    assert [e["id"] for e in store.events("lab")] == ["e7", "e8", "e9"]
+    store.put_site("lab", {"name": "lab"})
+    assert store.delete_site("lab")
+    assert store.events("lab") == []
+    store.close()
+    again = Store(tmp_path / "db.sqlite3")  # the table exists in a reopened database
+    assert again.events("lab") == []
+    again.close()
