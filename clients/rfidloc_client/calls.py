@@ -13,7 +13,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any, Generic, TypeVar
 
 import httpx
-from pydantic import BaseModel
+from pydantic import BaseModel, TypeAdapter
 
 from rfidloc import wire
 from rfidloc.api_models import (
@@ -26,6 +26,7 @@ from rfidloc.api_models import (
     SiteClosed,
     SiteList,
     SitePut,
+    ZoneCollection,
 )
 
 if TYPE_CHECKING:
@@ -38,6 +39,7 @@ from rfidloc_client._common import (
     reads_body,
     seg,
     site_document,
+    time_param,
 )
 
 T = TypeVar("T")
@@ -136,6 +138,60 @@ def history_csv(
 ) -> Call[str]:
     path = f"/sites/{seg(site_name)}/entities/{entity_path(entity_id)}/history"
     return Call("GET", path, lambda r: r.text, params=history_params(t_from, t_to, limit, "csv"))
+
+
+EVENT_LIST: TypeAdapter[list[wire.EventMessage]] = TypeAdapter(list[wire.EventMessage])
+
+
+def _events_call(
+    site_name: str,
+    start: float | str | None,
+    end: float | str | None,
+    types: list[str] | None,
+    entity: str | None,
+    zone: str | None,
+    limit: int,
+    fmt: str,
+) -> tuple[str, dict[str, str]]:
+    params = {"limit": str(limit), "format": fmt}
+    for key, value in (("start", time_param(start)), ("end", time_param(end))):
+        if value is not None:
+            params[key] = value
+    for key, given in (("type", ",".join(types or ())), ("entity", entity), ("zone", zone)):
+        if given:
+            params[key] = given
+    return f"/sites/{seg(site_name)}/events", params
+
+
+def events(
+    site_name: str,
+    start: float | str | None = None,
+    end: float | str | None = None,
+    types: list[str] | None = None,
+    entity: str | None = None,
+    zone: str | None = None,
+    limit: int = 1000,
+) -> Call[list[wire.EventMessage]]:
+    path, params = _events_call(site_name, start, end, types, entity, zone, limit, "json")
+    return Call("GET", path, lambda r: EVENT_LIST.validate_json(r.content), params=params)
+
+
+def events_csv(
+    site_name: str,
+    start: float | str | None = None,
+    end: float | str | None = None,
+    types: list[str] | None = None,
+    entity: str | None = None,
+    zone: str | None = None,
+    limit: int = 1000,
+) -> Call[str]:
+    path, params = _events_call(site_name, start, end, types, entity, zone, limit, "csv")
+    return Call("GET", path, lambda r: r.text, params=params)
+
+
+def zones(site_name: str) -> Call[ZoneCollection]:
+    """``GET /sites/{site}/zones``: the zones as GeoJSON, with who is inside."""
+    return Call("GET", f"/sites/{seg(site_name)}/zones", _model(ZoneCollection))
 
 
 def particles(

@@ -1,4 +1,5 @@
-"""The client verbs of the ``rfidloc`` command: ``poses``, ``sites``, ``history``, ``bridge``.
+"""The client verbs of the ``rfidloc`` command: ``poses``, ``sites``, ``history``, ``events``,
+``bridge``.
 
 ``rfidloc.cli`` defines the arguments and calls :func:`run`; the handlers import the client
 only when they run, so ``rfidloc --help`` stays fast.
@@ -116,6 +117,7 @@ def run(args: argparse.Namespace) -> int:
         "cmd_poses": cmd_poses,
         "cmd_sites": cmd_sites,
         "cmd_history": cmd_history,
+        "cmd_events": cmd_events,
         "cmd_bridge": cmd_bridge,
     }
     url = Endpoint.resolve(getattr(args, "url", None)).base_url
@@ -280,6 +282,23 @@ def cmd_sites(args: argparse.Namespace, out: TextIO | None = None) -> int:
 SITE_APPLY_TIMEOUT_S = 120.0
 """``sites apply`` waits this long: the service builds the site's estimators (a map
 matcher's power map, a floor map's index) before it answers."""
+
+
+def cmd_events(args: argparse.Namespace, out: TextIO | None = None) -> int:
+    """A site's zone and entity events between ``--from`` and ``--to`` (on ``t``), oldest
+    first, as CSV or JSON lines (the newest ``--limit``; one request)."""
+    out = out or sys.stdout
+    from rfidloc_client import RfidlocClient
+
+    types = [t for t in (args.type or "").split(",") if t] or None
+    query = (args.t_from, args.t_to, types, args.entity, args.zone, args.limit)
+    with RfidlocClient(args.url, args.token) as api:
+        if args.format == "csv":
+            out.write(api.events_csv(args.site, *query))
+        else:
+            for event in api.events(args.site, *query):
+                out.write(event.model_dump_json() + "\n")
+    return 0
 
 
 def cmd_history(args: argparse.Namespace, out: TextIO | None = None) -> int:

@@ -27,6 +27,7 @@ from rfidloc.api_models import (
     SiteClosed,
     SiteList,
     SitePut,
+    ZoneCollection,
 )
 from rfidloc_client import calls
 from rfidloc_client._common import ApiError, Endpoint, check
@@ -150,6 +151,37 @@ class RfidlocClient:
     ) -> str:
         """The same history as CSV text (the service's columns)."""
         return self.run(calls.history_csv(site, entity_id, t_from, t_to, limit))
+
+    def events(
+        self,
+        site: str,
+        start: float | str | None = None,
+        end: float | str | None = None,
+        types: list[str] | None = None,
+        entity: str | None = None,
+        zone: str | None = None,
+        limit: int = 1000,
+    ) -> list[wire.EventMessage]:
+        """``GET /sites/{site}/events``: zone and entity events with ``t`` in [start, end]
+        (unix seconds or ISO 8601), oldest first, the newest ``limit``."""
+        return self.run(calls.events(site, start, end, types, entity, zone, limit))
+
+    def events_csv(
+        self,
+        site: str,
+        start: float | str | None = None,
+        end: float | str | None = None,
+        types: list[str] | None = None,
+        entity: str | None = None,
+        zone: str | None = None,
+        limit: int = 1000,
+    ) -> str:
+        """The same events as CSV text (the service's columns)."""
+        return self.run(calls.events_csv(site, start, end, types, entity, zone, limit))
+
+    def zones(self, site: str) -> ZoneCollection:
+        """``GET /sites/{site}/zones``: the zones as GeoJSON, with who is inside each."""
+        return self.run(calls.zones(site))
 
     def particles(
         self, site: str, entity_id: str, max_n: int = 500, estimator: str | None = None
@@ -277,6 +309,22 @@ class AsyncRfidlocClient:
         limit: int = 1000,
     ) -> str:
         return await self.run(calls.history_csv(site, entity_id, t_from, t_to, limit))
+
+    async def events(
+        self,
+        site: str,
+        start: float | str | None = None,
+        end: float | str | None = None,
+        types: list[str] | None = None,
+        entity: str | None = None,
+        zone: str | None = None,
+        limit: int = 1000,
+    ) -> list[wire.EventMessage]:
+        return await self.run(calls.events(site, start, end, types, entity, zone, limit))
+
+    async def zones(self, site: str) -> ZoneCollection:
+        """``GET /sites/{site}/zones``."""
+        return await self.run(calls.zones(site))
 
     async def particles(
         self, site: str, entity_id: str, max_n: int = 500, estimator: str | None = None

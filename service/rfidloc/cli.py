@@ -407,6 +407,17 @@ def add_client_verbs(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -
     hi.add_argument("--format", choices=["csv", "json"], default="csv")
     hi.set_defaults(func=cmd_client, client_verb="cmd_history")
 
+    ev = sub.add_parser("events", parents=[conn], help="zone and entity events of a site")
+    ev.add_argument("--site", required=True)
+    ev.add_argument("--from", dest="t_from", type=_time_arg, help="unix seconds or ISO 8601")
+    ev.add_argument("--to", dest="t_to", type=_time_arg, help="unix seconds or ISO 8601")
+    ev.add_argument("--type", help="comma-separated: entered,exited,dwell,moved,appeared,lost")
+    ev.add_argument("--entity", help="one entity's events")
+    ev.add_argument("--zone", help="one zone's events")
+    ev.add_argument("--limit", type=_positive_int, default=1000, help="the newest N events")
+    ev.add_argument("--format", choices=["csv", "json"], default="csv")
+    ev.set_defaults(func=cmd_client, client_verb="cmd_events")
+
     br = sub.add_parser("bridge", help="forward a real reader's reports to the wire contract")
     br_sub = br.add_subparsers(dest="bridge_kind", required=True, metavar="KIND")
     ll = br_sub.add_parser("llrp", parents=[conn], help="LLRP reader via sllurp")

@@ -12,6 +12,7 @@ import csv
 import io
 import itertools
 import json
+import subprocess
 import sys
 import threading
 import time
@@ -30,6 +31,7 @@ from rfidloc.ports import free_port
 from rfidloc.procs import wait_for
 from rfidloc.sites import load_site
 from rfidloc.zenoh_config import session_config
+from rfidloc_client import RfidlocClient
 
 sys.path.insert(0, str(Path(__file__).parents[1] / "clients"))
 from support import object_rssi
@@ -264,6 +266,23 @@ def test_dwell_once_per_stay_and_a_short_excursion_is_no_exit(
         ws.close()
     docked = [e for e in events if e["zone"] == "dock"]
     assert [e["id"] for e in ws.events] == [e["id"] for e in docked]
+    # the Python client and the CLI give the same events
+    with RfidlocClient(server.url, READ_TOKEN) as api:
+        typed = api.events(SITE.name, entity="crate-b", zone="dock", types=["dwell", "exited"])
+        assert [e.id for e in typed] == [e["id"] for e in docked if e["type"] != "entered"]
+        assert [f.id for f in api.zones(SITE.name).features] == ["bay", "dock"]
+    cli = [sys.executable, "-m", "rfidloc.cli", "events", "--site", SITE.name]
+    cli += ["--entity", "crate-b", "--url", server.url, "--token", READ_TOKEN]
+    for fmt in ("json", "csv"):
+        out = subprocess.run([*cli, "--format", fmt], capture_output=True, text=True, timeout=60)
+        assert out.returncode == 0, out.stderr
+        lines = out.stdout.splitlines()
+        ids = (
+            [json.loads(line)["id"] for line in lines]
+            if fmt == "json"
+            else [row["id"] for row in csv.DictReader(lines)]
+        )
+        assert ids == [e["id"] for e in events], fmt
     assert counts(events) == {
         ("appeared", None): 1,
         ("entered", "dock"): 1,
