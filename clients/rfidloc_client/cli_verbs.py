@@ -14,6 +14,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import sys
 import time
 from collections.abc import Callable, Iterable
@@ -119,6 +120,7 @@ def run(args: argparse.Namespace) -> int:
         "cmd_history": cmd_history,
         "cmd_events": cmd_events,
         "cmd_bridge": cmd_bridge,
+        "cmd_forward": cmd_forward,
     }
     url = Endpoint.resolve(getattr(args, "url", None)).base_url
     try:
@@ -367,12 +369,35 @@ def _zenoh_config_ok(path: str | None, verb: str) -> bool:
     return True
 
 
+def cmd_forward(args: argparse.Namespace) -> int:
+    """``forward CONFIG.yaml``: a site's poses and events to webhooks and MQTT."""
+    import logging
+
+    import zenoh
+
+    from rfidloc_client import forward
+
+    try:
+        config = forward.load_config(args.config)
+        logging.basicConfig(level=logging.INFO, format="%(message)s")
+        return forward.run(config)
+    except ValueError as exc:  # the config, or a secret's variable not set
+        print(f"rfidloc forward: {exc}", file=sys.stderr)
+        return 2
+    except zenoh.ZError as exc:
+        print(f"rfidloc forward: zenoh: {exc}", file=sys.stderr)
+        return 1
+    except OSError as exc:  # the metrics port is taken, the queue file cannot be opened
+        print(f"rfidloc forward: {exc}", file=sys.stderr)
+        return 1
+
+
 def cmd_bridge(args: argparse.Namespace) -> int:
     """``bridge llrp HOST`` / ``bridge impinj-iot URL...``: a reader's reports as read rounds."""
     if args.bridge_kind == "impinj-iot":
         return cmd_bridge_impinj_iot(args)
-    if args.bridge_kind == "speedway-connect":
-        return cmd_bridge_speedway(args)
+    if args.bridge_kind in ("speedway-connect", "impinj-iot-webhook", "impinj-iot-mqtt"):
+        return cmd_bridge_receiver(args)
     from rfidloc_client import llrp_bridge
 
     antennas = args.antennas or [1]  # lists: checked by the parser (rfidloc.cli)
@@ -390,6 +415,8 @@ def cmd_bridge(args: argparse.Namespace) -> int:
         more_readers=more,
         antennas=antennas,
         tx_power_dbm=args.tx_power_dbm,
+        sweep_dbm=args.sweep_dbm,
+        dwell_s=args.dwell,
         channels_mhz=args.channels_mhz,
         fallback_channels_mhz=llrp_bridge.REGION_CHANNELS_MHZ.get(args.region),
         zenoh_connect=args.zenoh_connect or [],
@@ -468,45 +495,69 @@ def cmd_bridge_impinj_iot(args: argparse.Namespace) -> int:
         return 1
 
 
-def cmd_bridge_speedway(args: argparse.Namespace) -> int:
-    """``bridge speedway-connect``: Speedway Connect's HTTP POST JSON as read rounds."""
+def cmd_bridge_receiver(args: argparse.Namespace) -> int:
+    """``bridge speedway-connect`` / ``impinj-iot-webhook`` / ``impinj-iot-mqtt``: a reader's
+    pushed JSON (HTTP POSTs, or MQTT messages) as read rounds."""
     import logging
 
     from rfidloc_client import impinj_bridge
 
-    verb = "rfidloc bridge speedway-connect"
-    host, _, port = args.listen.rpartition(":")
+    verb = f"rfidloc bridge {args.bridge_kind}"
+    mqtt = args.bridge_kind == "impinj-iot-mqtt"
+    address = args.broker if mqtt else args.listen
+    host, _, port = address.rpartition(":") if ":" in address else (address, "", "1883")
     names = dict(item.partition("=")[::2] for item in args.reader_name)
     if not host or not port.isdigit():
-        print(f"{verb}: --listen {args.listen!r} is not HOST:PORT", file=sys.stderr)
+        what = "BROKER" if mqtt else "--listen"
+        print(f"{verb}: {what} {address!r} is not HOST:PORT", file=sys.stderr)
         return 2
     if any(not k or not v for k, v in names.items()) or any("=" not in i for i in args.reader_name):
         print(f"{verb}: --reader-name takes NAME=ID", file=sys.stderr)
         return 2
-    if not _zenoh_config_ok(args.zenoh_config, "speedway-connect"):
+    password = None
+    if mqtt and args.password_env:
+        password = os.environ.get(args.password_env)
+        if password is None:
+            print(f"{verb}: --password-env: ${args.password_env} is not set", file=sys.stderr)
+            return 2
+    if not _zenoh_config_ok(args.zenoh_config, args.bridge_kind):
         return 2
     logging.basicConfig(level=logging.INFO, format="%(message)s")
-    config = impinj_bridge.SpeedwayConfig(
-        site=args.site,
-        reader_id=args.reader_id,
-        listen_host=host,
-        listen_port=int(port),
-        names=names,
-        zenoh_connect=args.zenoh_connect or [],
-        zenoh_config=args.zenoh_config,
-        url=args.url,
-        token=args.token,
-        duration_s=args.duration,
-    )
+    common: dict[str, Any] = {
+        "site": args.site,
+        "reader_id": args.reader_id,
+        "names": names,
+        "zenoh_connect": args.zenoh_connect or [],
+        "zenoh_config": args.zenoh_config,
+        "url": args.url,
+        "token": args.token,
+        "duration_s": args.duration,
+    }
     import zenoh
 
     try:
-        return impinj_bridge.run_speedway_receiver(config)
+        if mqtt:
+            return impinj_bridge.run_mqtt_subscriber(
+                impinj_bridge.MqttConfig(
+                    broker_host=host,
+                    broker_port=int(port),
+                    topic=args.topic,
+                    username=args.username,
+                    password=password,
+                    **common,
+                )
+            )
+        kind = "impinj-iot" if args.bridge_kind == "impinj-iot-webhook" else "speedway-connect"
+        return impinj_bridge.run_receiver(
+            impinj_bridge.ReceiverConfig(
+                kind=kind, listen_host=host, listen_port=int(port), **common
+            )
+        )
     except zenoh.ZError as exc:
         print(f"{verb}: zenoh: {exc}", file=sys.stderr)
         return 1
-    except OSError as exc:  # the port is taken
-        print(f"{verb}: listen {args.listen}: {exc}", file=sys.stderr)
+    except OSError as exc:  # the port is taken, or the broker is unreachable
+        print(f"{verb}: {'broker' if mqtt else 'listen'} {address}: {exc}", file=sys.stderr)
         return 1
 
 
