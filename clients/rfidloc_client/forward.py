@@ -360,7 +360,8 @@ class MqttDelivery(Delivery):
                 if message.get("status") == "lost":
                     out.append((f"{prefix}/state/{entity}", "not_home", True))
             return out
-        entity, zone = str(message.get("entity", "")), str(message.get("zone", ""))
+        # an event of no zone (appeared, lost, moved: zone null) is under "_", as on Zenoh
+        entity, zone = str(message.get("entity", "")), str(message.get("zone") or wire.NO_ZONE)
         out = [(f"{prefix}/events/{zone}/{entity}", body, False)]
         if self.target.home_assistant:
             state = {"entered": zone, "dwell": zone, "exited": "home"}.get(str(message.get("type")))

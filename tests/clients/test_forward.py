@@ -264,6 +264,8 @@ def test_mqtt_topics_and_home_assistant_discovery(
         wait_for(lambda: _metric(fwd, "rfidloc_forward_delivered_total", target="mqtt") == 1,
                  20.0, what="the pose published")  # fmt: skip
         session.put(f"{wire.PREFIX}/{SITE}/events/dock/agv-a", _event(1))
+        no_zone = json.loads(_event(2, kind="appeared")) | {"zone": None}
+        session.put(f"{wire.PREFIX}/{SITE}/events/_/agv-a", json.dumps(no_zone).encode())
         session.put(wire.pose_key(SITE, "agv-a"), _pose(2, status="lost"))
 
         def topics() -> list[str]:
@@ -288,6 +290,8 @@ def test_mqtt_topics_and_home_assistant_discovery(
     assert states == ["home", "dock", "not_home"]
     events = [json.loads(p) for t, p, _ in seen if t == "rfidloc/warehouse/events/dock/agv-a"]
     assert [e["id"] for e in events] == ["ev-1"]
+    zoneless = [json.loads(p) for t, p, _ in seen if t == "rfidloc/warehouse/events/_/agv-a"]
+    assert [e["id"] for e in zoneless] == ["ev-2"]
     poses = [json.loads(p) for t, p, _ in seen if t == "rfidloc/warehouse/poses/agv-a"]
     assert [p["source_seq"] for p in poses] == [0, 2]
 
