@@ -2748,7 +2748,10 @@ components:
         distance of its mean''s displacement, under the sum of the two poses'' x-y
         covariances,
 
-        above ``chi2`` on ``confirm`` converged poses in a row, and at least ``min_m``.'
+        above ``chi2`` on ``confirm`` poses in a row (not lost, after it appeared),
+        and at least
+
+        ``min_m``.'
     MultiPolygonGeometry:
       properties:
         type:

@@ -807,7 +807,8 @@ class ZoneSpec(_Strict):
 class MovedSpec(_Strict):
     """When a static entity (object, tag) counts as ``moved``: the squared Mahalanobis
     distance of its mean's displacement, under the sum of the two poses' x-y covariances,
-    above ``chi2`` on ``confirm`` converged poses in a row, and at least ``min_m``."""
+    above ``chi2`` on ``confirm`` poses in a row (not lost, after it appeared), and at least
+    ``min_m``."""
 
     chi2: float = Field(default=13.82, gt=0, description="default: chi-square(2) at 0.999")
     min_m: float = Field(default=0.0, ge=0, description="and moved at least this far")

@@ -36,8 +36,8 @@ import shapely
 from shapely.geometry import shape
 from shapely.geometry.base import BaseGeometry
 
-EventType = Literal["entered", "exited", "dwell", "moved", "appeared", "lost"]
-EVENT_TYPES: tuple[EventType, ...] = ("entered", "exited", "dwell", "moved", "appeared", "lost")
+from rfidloc.wire import EventType
+
 ZoneKind = Literal["area", "dock_door", "shelf"]
 
 RINGS, SPOKES = 8, 16
