@@ -360,7 +360,8 @@ class MqttDelivery(Delivery):
                 if message.get("status") == "lost":
                     out.append((f"{prefix}/state/{entity}", "not_home", True))
             return out
-        entity, zone = str(message.get("entity", "")), str(message.get("zone", ""))
+        # an event of no zone (appeared, lost, moved: zone null) is under "_", as on Zenoh
+        entity, zone = str(message.get("entity", "")), str(message.get("zone") or wire.NO_ZONE)
         out = [(f"{prefix}/events/{zone}/{entity}", body, False)]
         if self.target.home_assistant:
             state = {"entered": zone, "dwell": zone, "exited": "home"}.get(str(message.get("type")))
@@ -411,10 +412,8 @@ class Forwarder:
         """Queue one bus message for every target that takes its channel."""
         try:
             message = json.loads(text)
-            if channel == "poses":
-                message = wire.PoseMessage.model_validate(message).model_dump(mode="json")
-            elif not isinstance(message, dict):
-                raise ValueError("an event is a JSON object")
+            model = wire.PoseMessage if channel == "poses" else wire.EventMessage
+            message = model.model_validate(message).model_dump(mode="json")
         except (ValueError, ValidationError):
             for d in self.deliveries:
                 self.metrics.dropped.labels(d.name, "malformed").inc()

@@ -89,10 +89,15 @@ def _pose(i: int, entity: str = "agv-a", status: wire.PoseStatus = "converged") 
     return pose.model_dump_json().encode()
 
 
-def _event(i: int, kind: str = "entered", zone: str = "dock", entity: str = "agv-a") -> bytes:
-    event = {"id": f"ev-{i}", "type": kind, "t": time.time(), "entity": entity, "zone": zone,
-             "probability": 0.97}  # fmt: skip
-    return json.dumps(event).encode()
+def _event(
+    i: int, kind: wire.EventType = "entered", zone: str = "dock", entity: str = "agv-a"
+) -> bytes:
+    pose = wire.PoseMessage.model_validate_json(_pose(i, entity))
+    event = wire.EventMessage(
+        id=f"ev-{i}", site=SITE, type=kind, t=pose.t_update, entity=entity, kind="robot",
+        zone=zone, probability=0.97, pose=pose,
+    )  # fmt: skip
+    return event.model_dump_json().encode()
 
 
 def _forwarder(tmp: Path, endpoint: str, hook: Hook | None, **extra: Any) -> ChildProcess:
@@ -264,6 +269,8 @@ def test_mqtt_topics_and_home_assistant_discovery(
         wait_for(lambda: _metric(fwd, "rfidloc_forward_delivered_total", target="mqtt") == 1,
                  20.0, what="the pose published")  # fmt: skip
         session.put(f"{wire.PREFIX}/{SITE}/events/dock/agv-a", _event(1))
+        no_zone = json.loads(_event(2, kind="appeared")) | {"zone": None}
+        session.put(f"{wire.PREFIX}/{SITE}/events/_/agv-a", json.dumps(no_zone).encode())
         session.put(wire.pose_key(SITE, "agv-a"), _pose(2, status="lost"))
 
         def topics() -> list[str]:
@@ -288,6 +295,8 @@ def test_mqtt_topics_and_home_assistant_discovery(
     assert states == ["home", "dock", "not_home"]
     events = [json.loads(p) for t, p, _ in seen if t == "rfidloc/warehouse/events/dock/agv-a"]
     assert [e["id"] for e in events] == ["ev-1"]
+    zoneless = [json.loads(p) for t, p, _ in seen if t == "rfidloc/warehouse/events/_/agv-a"]
+    assert [e["id"] for e in zoneless] == ["ev-2"]
     poses = [json.loads(p) for t, p, _ in seen if t == "rfidloc/warehouse/poses/agv-a"]
     assert [p["source_seq"] for p in poses] == [0, 2]
 

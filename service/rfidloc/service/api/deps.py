@@ -13,6 +13,7 @@ from pydantic import SecretStr
 from rfidloc.floorplan import FloorPlanImage
 from rfidloc.service.bus import Bus
 from rfidloc.service.engine import Engine, SiteRuntime
+from rfidloc.service.events import Events
 from rfidloc.service.metrics import Metrics
 from rfidloc.service.settings import ServiceSettings
 from rfidloc.service.storage import Store
@@ -27,6 +28,7 @@ class ServiceState:
     store: Store | None = None
     engine: Engine | None = None
     bus: Bus | None = None
+    events: Events | None = None
     #: floor plan images of the site files loaded at start-up, by site
     floor_plans: dict[str, FloorPlanImage] = field(default_factory=dict)
 
