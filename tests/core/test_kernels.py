@@ -28,6 +28,7 @@ from rfidloc.bench.estimators import (
     sweep_for,
     uhf_config,
 )
+from rfidloc.core import kernels
 from rfidloc.core.antenna import PatchPattern, TabulatedPattern
 from rfidloc.core.estimators.hf_mcl import HfMcl, HfMclConfig
 from rfidloc.core.estimators.uhf_tag_pf import AntennaMount, UhfTagFilter, UhfTagFilterConfig
@@ -43,6 +44,17 @@ RUN = record_mcl_run(seed=5, edges=1)
 
 def _numba(cfg: HfMclConfig) -> HfMclConfig:
     return cfg.model_copy(update={"kernel": "numba"})
+
+
+def _numpy(cfg: HfMclConfig) -> HfMclConfig:
+    return cfg.model_copy(update={"kernel": "numpy"})
+
+
+def test_the_compiled_kernels_are_the_default() -> None:
+    assert HfMclConfig().compiled and UhfTagFilterConfig().compiled
+    assert not HfMclConfig(kernel="numpy").compiled
+    table = TabulatedPattern.from_pattern(PatchPattern())
+    assert not UhfTagFilterConfig(antennas=(AntennaMount(azimuth_rad=0.0, pattern=table),)).compiled
 
 
 def _drive(
@@ -66,7 +78,7 @@ def _drive(
 @pytest.mark.parametrize("variant", ["faithful", *VARIANTS])
 def test_numba_kernel_has_the_numpy_kernels_accuracy(variant: str) -> None:
     cfg = HF_MCL.with_variant(mcl_config(), variant)
-    est_np, st_np, _ = _drive(RUN, cfg, seed=2)
+    est_np, st_np, _ = _drive(RUN, _numpy(cfg), seed=2)
     est_nb, st_nb, _ = _drive(RUN, _numba(cfg), seed=2)
     e_np, e_nb = mean_error_mm(RUN, est_np), mean_error_mm(RUN, est_nb)
     assert e_np < 30.0  # the drive is tracked at all
@@ -141,7 +153,8 @@ def test_unknown_kernel_is_rejected_by_name() -> None:
 
 
 def test_core_imports_without_numba_and_the_error_names_it() -> None:
-    """numba is imported only for kernel="numba"; without it that config says so."""
+    """numba is imported only for a compiled kernel; without it kernel="numba" says so and
+    the default ("auto") falls back to NumPy."""
     code = """
 import sys
 sys.modules["numba"] = None  # as if numba were not installed
@@ -164,7 +177,8 @@ for make in (HfMclConfig, UhfTagFilterConfig):
             sys.executable,
             "-c",
             "import sys; from rfidloc.core.estimators.hf_mcl import HfMcl, HfMclConfig; "
-            "HfMcl(HfMclConfig(), [[0.0, 0.0]], seed=1); print('numba' in sys.modules)",
+            "HfMcl(HfMclConfig(kernel='numpy'), [[0.0, 0.0]], seed=1); "
+            "print('numba' in sys.modules)",
         ],
         capture_output=True,
         text=True,
@@ -195,7 +209,7 @@ MIXED_MOUNTS = (
 )
 def test_uhf_numba_kernel_counts_the_same_disagreements(update: dict[str, object]) -> None:
     cfg = uhf_config(1000, resample=False).model_copy(update=update)
-    ref = UhfTagFilter(cfg, seed=1)
+    ref = UhfTagFilter(cfg.model_copy(update={"kernel": "numpy"}), seed=1)
     flt = UhfTagFilter(cfg.model_copy(update={"kernel": "numba"}), seed=1)
     rng = np.random.default_rng(3)
     xy = rng.uniform(-12.0, 12.0, (4000, 2))
@@ -215,11 +229,48 @@ def test_uhf_numba_kernel_counts_the_same_disagreements(update: dict[str, object
         np.testing.assert_allclose(flt.particles()[2], naive, rtol=1e-9, atol=0)
 
 
+def test_uhf_numba_kernel_counts_with_threshold_offsets() -> None:
+    """Sens's per-particle threshold offsets: the compiled counts equal NumPy's."""
+    cfg = uhf_config(1000, resample=False)
+    ref = UhfTagFilter(cfg.model_copy(update={"kernel": "numpy"}), seed=1)
+    flt = UhfTagFilter(cfg.model_copy(update={"kernel": "numba"}), seed=1)
+    rng = np.random.default_rng(4)
+    xy = rng.uniform(-12.0, 12.0, (3000, 2))
+    off = rng.normal(0.0, 3.0, xy.shape[0])
+    sweep = sweep_for(ref, (2.0, -1.0), rng, flip=0.2)
+    got = flt.sweep_disagreements(xy, *sweep, threshold_offset_db=off)
+    np.testing.assert_array_equal(got, ref.sweep_disagreements(xy, *sweep, off))
+    assert not np.array_equal(got, flt.sweep_disagreements(xy, *sweep))
+
+
+def test_vectorised_exp_and_atan2_match_libm() -> None:
+    """The kernels' straight-line exp and atan2 (plain Python here) agree with libm to a
+    few ulp over their domains, including the octant edges."""
+    rng = np.random.default_rng(0)
+    for x in [
+        0.0,
+        -1e-300,
+        -0.3465,
+        -0.3466,
+        -1.0,
+        -20.0,
+        -699.0,
+        -800.0,
+        *-rng.exponential(5, 200),
+    ]:
+        want = math.exp(max(x, -700.0))
+        assert kernels.exp_neg(x) == pytest.approx(want, rel=4e-16, abs=0.0), x
+    pts = [(0.0, 1.0), (1.0, 0.0), (0.0, -1.0), (-1.0, 0.0), (1.0, 1.0), (-1.0, -1.0), (0.0, 0.0)]
+    pts += [tuple(v) for v in rng.normal(0.0, 3.0, (300, 2))]
+    for y, x in pts:
+        assert kernels.atan2v(y, x) == pytest.approx(math.atan2(y, x), rel=0, abs=5e-16), (y, x)
+
+
 def test_uhf_numba_filter_runs_exactly_as_the_numpy_filter() -> None:
     """Same counts, and everything else is shared code: the same particles bit for bit,
     also across a snapshot/restore of the numba filter."""
     cfg = uhf_config(500)
-    a = UhfTagFilter(cfg, seed=9)
+    a = UhfTagFilter(cfg.model_copy(update={"kernel": "numpy"}), seed=9)
     b = UhfTagFilter(cfg.model_copy(update={"kernel": "numba"}), seed=9)
     rng = np.random.default_rng(9)
     for k in range(12):

@@ -18,10 +18,16 @@ from __future__ import annotations
 import functools
 import importlib.util
 import math
+import struct
+import types
 from types import SimpleNamespace
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
+
+#: Bound to ``numba.prange`` in the compiled kernels; the plain-Python ones loop serially.
+prange = range
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.intp]
@@ -36,17 +42,75 @@ def numba_available() -> bool:
     return importlib.util.find_spec("numba") is not None
 
 
+#: Floating-point liberties the compiled kernels take: fused multiply-add, reciprocal
+#: division, signed zeros ignored. Not reassociation (summation order stays as written) and
+#: not "no NaN/inf" (a bad input stays visible).
+FASTMATH = frozenset({"contract", "arcp", "nsz"})
+
+
 @functools.cache
 def compiled() -> SimpleNamespace:
     """The kernels below compiled by Numba (``cache=True``: compiled once per machine;
-    ``nogil=True``: they release the GIL while they run)."""
+    ``nogil=True``: they release the GIL while they run; the UHF sweep kernel also runs its
+    particle blocks on all cores, ``parallel=True``)."""
     try:
         from numba import njit
+        from numba import prange as nb_prange
     except ImportError as exc:
         raise ImportError(f"{NEEDS_NUMBA}: {exc}") from exc
-    fns = (cos_sin, mcl_motion, mcl_observe, pose_stats, low_variance_gather, uhf_disagreements)
-    # nogil: a kernel runs while other threads (the dispatcher, the other worker) hold the GIL
-    return SimpleNamespace(**{f.__name__: njit(cache=True, nogil=True)(f) for f in fns})
+    bitcasts = _bitcasts()
+    env = {**globals(), **bitcasts}
+    inline = {}
+    for f in (exp_neg, atan2v):
+        inline[f.__name__] = njit(inline="always", fastmath=set(FASTMATH), cache=True)(
+            _rebind(f, env)
+        )
+    # The kernels see the compiled helpers and numba's prange through their own globals.
+    env.update(inline, prange=nb_prange)
+
+    def jit(f: Any, **opts: Any) -> Any:
+        # nogil: a kernel runs while other threads (the dispatcher, the other worker) hold
+        # the GIL; error_model="numpy": a division by zero gives inf, not a raise (a branch
+        # that would stop the loops from vectorising)
+        return njit(cache=True, nogil=True, fastmath=set(FASTMATH), error_model="numpy", **opts)(
+            _rebind(f, env)
+        )
+
+    fns = (cos_sin, mcl_motion, mcl_observe, pose_stats, low_variance_gather)
+    out = {f.__name__: jit(f) for f in fns}
+    out["uhf_disagreements"] = jit(uhf_disagreements, parallel=True)
+    out["uhf_disagreements_serial"] = jit(uhf_disagreements)
+    return SimpleNamespace(**out, **inline)
+
+
+def _rebind(f: Any, env: dict[str, Any]) -> Any:
+    """``f`` with the globals ``env`` (the compiled helpers in place of the Python ones)."""
+    g = types.FunctionType(f.__code__, env, f.__name__, f.__defaults__, f.__closure__)
+    g.__qualname__, g.__doc__ = f.__qualname__, f.__doc__
+    return g
+
+
+def _bitcasts() -> dict[str, Any]:
+    """:func:`f64_bits` and :func:`bits_f64` as LLVM bitcasts (they vectorise)."""
+    from llvmlite import ir
+    from numba import types as nt
+    from numba.extending import intrinsic
+
+    @intrinsic
+    def to_bits(typingctx: Any, x: Any) -> Any:
+        def codegen(context: Any, builder: Any, sig: Any, args: Any) -> Any:
+            return builder.bitcast(args[0], ir.IntType(64))
+
+        return nt.int64(nt.float64), codegen
+
+    @intrinsic
+    def from_bits(typingctx: Any, b: Any) -> Any:
+        def codegen(context: Any, builder: Any, sig: Any, args: Any) -> Any:
+            return builder.bitcast(args[0], ir.DoubleType())
+
+        return nt.float64(nt.int64), codegen
+
+    return {"f64_bits": to_bits, "bits_f64": from_bits}
 
 
 def cos_sin(theta: FloatArray) -> tuple[FloatArray, FloatArray]:
@@ -250,12 +314,92 @@ def low_variance_gather(
     return xy2, th2, c2, s2, lp2
 
 
+# ---------------------------------------------------------------- vectorisable math
+# exp and atan2 written as straight-line arithmetic (polynomials and selects, no calls), so
+# the compiler vectorises the loops that use them (4 doubles per AVX2 instruction); libm's
+# scalar calls would not vectorise. Both are accurate to a few ulp (tested against libm).
+
+_LOG2E = 1.4426950408889634
+_LN2_HI = 6.93145751953125e-1
+_LN2_LO = 1.42860682030941723212e-6
+_PI = math.pi
+_PIO2 = 0.5 * math.pi
+_PIO4 = 0.25 * math.pi
+_MOREBITS = 6.123233995736765886130e-17
+# Cephes atan rational approximation on [0, 0.66] (P degree 4, Q monic degree 5)
+_ATP = (
+    -8.750608600031904122785e-1, -1.615753718733365076637e1, -7.500855792314704667340e1,
+    -1.228866684490136173410e2, -6.485021904942025371773e1,
+)  # fmt: skip
+_ATQ = (
+    2.485846490142306297962e1, 1.650270098316988542046e2, 4.328810604912902668951e2,
+    4.853903996359136964868e2, 1.945506571482613964425e2,
+)  # fmt: skip
+
+
+_MAGIC = 6755399441055744.0  # 1.5 * 2^52: adding it rounds a small float to an integer
+_MAGIC_BITS = 0x4338000000000000  # ... whose bits are then these plus that integer
+
+
+def f64_bits(x: float) -> int:
+    """The IEEE-754 bits of ``x`` as an int64 (a bitcast in the compiled kernels)."""
+    return int(struct.unpack("<q", struct.pack("<d", x))[0])
+
+
+def bits_f64(b: int) -> float:
+    """The float64 with IEEE-754 bits ``b`` (a bitcast in the compiled kernels)."""
+    return float(struct.unpack("<d", struct.pack("<q", b))[0])
+
+
+def exp_neg(x: float) -> float:
+    """exp(x) for x <= 0 (clamped at -700): ``2^n exp(r)``, ``|r| <= ln 2 / 2`` by a degree-12
+    Taylor polynomial, ``2^n`` built from its exponent bits."""
+    x = max(x, -700.0)
+    n = math.floor(x * _LOG2E + 0.5)
+    r = (x - n * _LN2_HI) - n * _LN2_LO
+    p = 1.0 / 479001600.0
+    p = p * r + 1.0 / 39916800.0
+    p = p * r + 1.0 / 3628800.0
+    p = p * r + 1.0 / 362880.0
+    p = p * r + 1.0 / 40320.0
+    p = p * r + 1.0 / 5040.0
+    p = p * r + 1.0 / 720.0
+    p = p * r + 1.0 / 120.0
+    p = p * r + 1.0 / 24.0
+    p = p * r + 1.0 / 6.0
+    p = p * r + 0.5
+    p = p * r + 1.0
+    p = p * r + 1.0
+    return p * bits_f64((f64_bits(n + _MAGIC) - _MAGIC_BITS + 1023) << 52)
+
+
+def atan2v(y: float, x: float) -> float:
+    """atan2(y, x): Cephes' atan of min/max(|x|, |y|) in [0, 1], then the octant."""
+    ax = abs(x)
+    ay = abs(y)
+    hi = max(ax, ay)
+    t = min(ax, ay) / (hi if hi > 0.0 else 1.0)
+    big = t > 0.66
+    u = (t - 1.0) / (t + 1.0) if big else t
+    z = u * u
+    num = (((_ATP[0] * z + _ATP[1]) * z + _ATP[2]) * z + _ATP[3]) * z + _ATP[4]
+    den = ((((z + _ATQ[0]) * z + _ATQ[1]) * z + _ATQ[2]) * z + _ATQ[3]) * z + _ATQ[4]
+    r = u * (z * num / den) + u
+    r = _PIO4 + (r + 0.5 * _MOREBITS) if big else r
+    r = (_PIO2 + _MOREBITS) - r if ay > ax else r
+    r = (_PI + 2.0 * _MOREBITS) - r if x < 0.0 else r
+    return -r if y < 0.0 else r
+
+
 def uhf_disagreements(
     xy: FloatArray,
     antenna_group: IntArray,
     mount: FloatArray,
     bore: FloatArray,
     patch: FloatArray,
+    elev_class: IntArray,
+    class_group: IntArray,
+    class_vbw: FloatArray,
     image_z: FloatArray,
     bounces: FloatArray,
     reflection_loss_db: float,
@@ -266,73 +410,130 @@ def uhf_disagreements(
     antenna: IntArray,
     tx_power_dbm: FloatArray,
     read: NDArray[np.bool_],
+    threshold_offset_db: FloatArray,
 ) -> NDArray[np.int64]:
     """Per particle, how many attempts of a sweep the power-up model gets wrong (Deyle et al.
     eqs. 2-5), as ``UhfTagFilter.sweep_disagreements`` computes it in NumPy.
 
-    Antenna ``a`` sits at ``mount[antenna_group[a]] = (x, y, height)``; co-located antennas
-    share every image path's length and elevation (computed once per group). ``bore`` is
-    each antenna's boresight azimuth and ``patch`` its
-    :class:`~rfidloc.core.antenna.PatchPattern` (G0 dBi, HPBW_h deg, HPBW_v deg, front-back
-    dB). Per path (image heights ``image_z``, ``bounces`` reflections): pattern gain + Friis
-    loss (eq. 5, dB) - reflection loss, summed as linear power over the paths (eq. 3); the
-    required reader power is ``base_dbm - gain`` (eq. 4 solved for P_rdr), and an attempt
-    (``antenna``, ``tx_power_dbm``) powers the tag up when that is at most its power.
+    Antenna ``a`` sits at ``mount[antenna_group[a]] = (x, y, height)`` with boresight
+    ``bore[a]`` and :class:`~rfidloc.core.antenna.PatchPattern` ``patch[a]`` (G0 dBi, HPBW_h
+    deg, HPBW_v deg, front-back dB); ``elev_class[a]`` indexes the (group, HPBW_v) pairs
+    ``class_group``/``class_vbw`` whose elevation factors are shared. Paths: image heights
+    ``image_z``, ``bounces`` reflections. Eq. 3's sum is kept linear: with the pattern loss
+    ``L = 12 ((az / HPBW_h)^2 + (el / HPBW_v)^2)`` (dB, floored at front-back ``fb``),
+    Friis ``(c / 4 pi f d)^2`` (eq. 5) and the reflection loss, an attempt at ``P_tx``
+    powers the tag up (eq. 4, ``base_dbm - 10 log10 sum >= ...`` solved for the sum) when::
+
+        sum_p max(10^(-L_az/10) 10^(-L_el,p/10), 10^(-fb/10)) Gamma^b_p / d_p^2
+            >= 10^((base_dbm + offset - P_tx - G0) / 10) (4 pi f / c)^2
+
+    which needs no logarithm; ``threshold_offset_db`` (per particle, or empty) is Sens's
+    offset. Particles are processed in blocks (``prange``, both cores), each loop over a
+    block's particles free of calls so that it vectorises.
     """
     n = xy.shape[0]
     n_groups = mount.shape[0]
     n_paths = image_z.size
     n_ant = bore.size
-    deg = 180.0 / math.pi
+    n_class = class_vbw.size
+    n_att = antenna.size
+    deg2 = (180.0 / math.pi) ** 2
+    k_db = -1.2 * math.log(10.0)  # 10^(-12 x / 10) = exp(k_db x)
     used_ant = np.zeros(n_ant, dtype=np.bool_)
-    used_group = np.zeros(n_groups, dtype=np.bool_)
-    for k in range(antenna.size):
+    for k in range(n_att):
         used_ant[antenna[k]] = True
-        used_group[antenna_group[antenna[k]]] = True
-    friis = np.empty((n_groups, n_paths))
-    elev = np.empty((n_groups, n_paths))
-    az0 = np.empty(n_groups)
-    per_path = np.empty(n_paths)
-    required = np.empty(n_ant)
+    used_group = np.zeros(n_groups, dtype=np.bool_)
+    used_class = np.zeros(n_class, dtype=np.bool_)
+    for a in range(n_ant):
+        if used_ant[a]:
+            used_group[antenna_group[a]] = True
+            used_class[elev_class[a]] = True
+    # per attempt: the threshold on the linear sum; per antenna: az coefficient, floor
+    lam2 = (4.0 * math.pi * frequency_hz / speed_of_light) ** 2
+    thr = np.empty(n_att)
+    for k in range(n_att):
+        g0 = patch[antenna[k], 0]
+        thr[k] = math.exp((base_dbm - tx_power_dbm[k] - g0) * _LN10_10) * lam2
+    c_az = np.empty(n_ant)
+    floor = np.empty(n_ant)
+    for a in range(n_ant):
+        c_az[a] = k_db * deg2 / (patch[a, 1] * patch[a, 1])
+        floor[a] = math.exp(-patch[a, 3] * _LN10_10)
+    c_el = np.empty(n_class)
+    for c in range(n_class):
+        c_el[c] = k_db * deg2 / (class_vbw[c] * class_vbw[c])
+    refl = np.empty(n_paths)
+    for p in range(n_paths):
+        refl[p] = math.exp(-reflection_loss_db * bounces[p] * _LN10_10)
+    min2 = min_path_m * min_path_m
+    has_off = threshold_offset_db.size > 0
+    block = 256
+    n_blocks = (n + block - 1) // block
     wrong = np.zeros(n, dtype=np.int64)
-    for i in range(n):
+    for b in prange(n_blocks):
+        lo = b * block
+        m = min(block, n - lo)
+        px = np.empty(m)
+        py = np.empty(m)
+        for i in range(m):  # contiguous copies: the loops below then vectorise
+            px[i] = xy[lo + i, 0]
+            py[i] = xy[lo + i, 1]
+        horiz = np.empty(m)
+        az0 = np.empty(m)
+        inv_d2 = np.empty((n_paths, m))
+        e_el = np.empty((n_class, n_paths, m))
+        e_az = np.empty(m)
+        s = np.zeros((n_ant, m))
         for g in range(n_groups):
             if not used_group[g]:
                 continue
-            dx = xy[i, 0] - mount[g, 0]
-            dy = xy[i, 1] - mount[g, 1]
-            horiz = math.hypot(dx, dy)
-            az0[g] = math.atan2(dy, dx)
+            gx = mount[g, 0]
+            gy = mount[g, 1]
+            gz = mount[g, 2]
+            for i in range(m):
+                dx = px[i] - gx
+                dy = py[i] - gy
+                horiz[i] = math.sqrt(dx * dx + dy * dy)
+                az0[i] = atan2v(dy, dx)
             for p in range(n_paths):
-                dz = image_z[p] - mount[g, 2]
-                d = max(math.hypot(horiz, dz), min_path_m)
-                friis[g, p] = 20.0 * math.log10(speed_of_light / (4.0 * math.pi * d * frequency_hz))
-                elev[g, p] = math.atan2(dz, horiz) * deg
-        for a in range(n_ant):
-            if not used_ant[a]:
-                continue
-            g = antenna_group[a]
-            az = (az0[g] - bore[a] + math.pi) % _TWO_PI - math.pi
-            az_deg = ((az + math.pi) % _TWO_PI - math.pi) * deg
-            g0, h_bw, v_bw, fb = patch[a, 0], patch[a, 1], patch[a, 2], patch[a, 3]
-            top = -np.inf
-            for p in range(n_paths):
-                loss = 12.0 * ((az_deg / h_bw) ** 2 + (elev[g, p] / v_bw) ** 2)
-                v = (g0 - min(loss, fb)) + friis[g, p] - reflection_loss_db * bounces[p]
-                per_path[p] = v
-                top = max(top, v)
-            if n_paths == 1:
-                gain = per_path[0]
-            else:
-                acc = 0.0
+                dz = image_z[p] - gz
+                rp = refl[p]
+                for i in range(m):
+                    h = horiz[i]
+                    inv_d2[p, i] = rp / max(h * h + dz * dz, min2)
+                for c in range(n_class):
+                    if class_group[c] != g or not used_class[c]:
+                        continue
+                    ce = c_el[c]
+                    for i in range(m):
+                        el = atan2v(dz, horiz[i])
+                        e_el[c, p, i] = exp_neg(ce * el * el)
+            for a in range(n_ant):
+                if antenna_group[a] != g or not used_ant[a]:
+                    continue
+                bo = bore[a]
+                ca = c_az[a]
+                fl = floor[a]
+                c = elev_class[a]
+                for i in range(m):
+                    t = az0[i] - bo
+                    t -= _TWO_PI * math.floor((t + math.pi) / _TWO_PI)
+                    e_az[i] = exp_neg(ca * t * t)
                 for p in range(n_paths):
-                    x = per_path[p] - top
-                    acc += 1.0 if x == 0.0 else math.exp(x * _LN10_10)  # 10^(x / 10)
-                gain = top + 10.0 * math.log10(acc)
-            required[a] = base_dbm - gain
-        c = 0
-        for k in range(antenna.size):
-            if (required[antenna[k]] <= tx_power_dbm[k]) != read[k]:
-                c += 1
-        wrong[i] = c
+                    for i in range(m):
+                        s[a, i] += max(e_az[i] * e_el[c, p, i], fl) * inv_d2[p, i]
+        if has_off:
+            for i in range(m):
+                sc = math.exp(-threshold_offset_db[lo + i] * _LN10_10)
+                for a in range(n_ant):
+                    s[a, i] *= sc
+        cnt = np.zeros(m, dtype=np.int64)
+        for k in range(n_att):
+            a = antenna[k]
+            tk = thr[k]
+            rk = read[k]
+            for i in range(m):
+                cnt[i] += 1 if (s[a, i] >= tk) != rk else 0
+        for i in range(m):
+            wrong[lo + i] = cnt[i]
     return wrong

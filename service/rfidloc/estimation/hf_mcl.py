@@ -134,7 +134,7 @@ class HfMclFeeder(Feeder[HfMcl]):
         self._odom_t: float | None = None
         self._period_seq: int | None = None
         self.filter = self._new_filter(self.config)
-        if self.config.kernel == "numba":
+        if self.config.compiled:
             resources.get("hf_mcl:warm", lambda: _warm_kernels(self.config, self._tag_xy))
 
     def _fingerprint_extra(self) -> object:

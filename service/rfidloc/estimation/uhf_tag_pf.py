@@ -151,7 +151,7 @@ class UhfTagsFeeder(Feeder[UhfTagFilter]):
         self._sweep_started = 0.0
         for epc in robot.tracked_tags:
             self._track(epc)
-        if self.config.kernel == "numba":
+        if self.config.compiled:
             resources.get("uhf_tag_pf:warm", lambda: _warm_kernels(self.config))
 
     def owns(self, entity_id: str) -> bool:

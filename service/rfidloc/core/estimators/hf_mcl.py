@@ -18,11 +18,12 @@ augmented-MCL recovery (``filter.recovery_alpha_slow/fast``), KLD-adaptive parti
 (``filter.min_particles < filter.max_particles``) and the AMCL best-cluster estimate
 (``estimate_type="best_cluster"``).
 
-``kernel="numba"`` runs the motion (eq. 1), likelihood (eqs. 2, 5/6), weight normalisation,
-eq. 3 weighted mean and covariance and the low-variance resampling as compiled loops
-(:mod:`rfidloc.core.kernels`), with the same random draws in the same order; the variants'
-own parts (negative information, recovery injection, KLD resampling, best cluster) and eq. 4
-reinitialisation stay NumPy code shared with the default ``kernel="numpy"``.
+By default (``kernel="auto"``, numba installed) the step runs compiled: the motion (eq. 1),
+likelihood (eqs. 2, 5/6), weight normalisation, eq. 3 weighted mean and covariance and the
+low-variance resampling as compiled loops (:mod:`rfidloc.core.kernels`), with the same random
+draws in the same order; the variants' own parts (negative information, recovery injection,
+KLD resampling, best cluster) and eq. 4 reinitialisation stay NumPy code shared with the
+reference ``kernel="numpy"``.
 """
 
 from __future__ import annotations
@@ -139,10 +140,10 @@ class HfMclConfig(BaseModel):
         "flat top of eq. 6 never spreads them), and for heading 2 (r_h / 2)^2 / b^2 with b "
         "the largest distance between two readers",
     )
-    kernel: Literal["numpy", "numba"] = Field(
-        "numpy",
+    kernel: Literal["auto", "numpy", "numba"] = Field(
+        "auto",
         description="numpy: the reference step; numba: the same step compiled (equal "
-        "accuracy, not bit-identical to numpy)",
+        "accuracy, not bit-identical to numpy); auto: numba when installed",
     )
 
     @field_validator("motion_sigma", "initial_std")
@@ -169,6 +170,11 @@ class HfMclConfig(BaseModel):
         if self.kernel == "numba" and not kernels.numba_available():
             raise ValueError(kernels.NEEDS_NUMBA)
         return self
+
+    @property
+    def compiled(self) -> bool:
+        """Whether the step runs compiled (``kernel``, "auto" resolved)."""
+        return self.kernel == "numba" or (self.kernel == "auto" and kernels.numba_available())
 
     @property
     def horizontal_radius_m(self) -> float:
@@ -259,7 +265,7 @@ class HfMcl:
         self._log_alpha = math.log(cfg.reinit_alpha)
         self._lo = self._tags.min(axis=0)
         self._hi = self._tags.max(axis=0)
-        self._kern = kernels.compiled() if cfg.kernel == "numba" else None
+        self._kern = kernels.compiled() if cfg.compiled else None
         self._sigma_dt = np.asarray(cfg.motion_sigma, dtype=float) * cfg.update_period_s
         self._no_extra = np.zeros(0)
         self._disc_cov = _detection_disc_cov(self._readers, self._r_h)

@@ -11,9 +11,9 @@ Faithful defaults: 1000 particles, uniform over a 20 m x 20 m square centred on 
 weighted-mean point estimate. Named options: ``point_estimate="best_cluster"`` (AMCL's
 mean of the heaviest cluster) and a KLD-adaptive particle count (``particles.min_particles <
 particles.max_particles``; the "kld" variant of :mod:`rfidloc.estimation.uhf_tag_pf`).
-``kernel="numba"`` computes the sweep likelihood (eqs. 2-5) in one compiled loop over the
-particles (:func:`rfidloc.core.kernels.uhf_disagreements`; patch antenna patterns only), with
-the same disagreement counts as the NumPy code.
+The sweep likelihood (eqs. 2-5) runs compiled by default (``kernel="auto"``: numba for patch
+antenna patterns, :func:`rfidloc.core.kernels.uhf_disagreements`), with the same
+disagreement counts as the NumPy code (``kernel="numpy"``, the reference).
 
 Phase (``phase="difference"``, the "phase" variant; not in the paper, which uses read/no-read
 only). A reader reports each read's round-trip phase ``phi = (4 pi d / lambda + phi_0) mod
@@ -256,8 +256,11 @@ class UhfTagFilterConfig(BaseModel):
         description="with sensitivity_std_db, the offset's random walk per metre travelled "
         "(dB / sqrt(m)): the tag's gain toward the robot changes with the aspect",
     )
-    kernel: Literal["numpy", "numba"] = Field(
-        "numpy", description="numpy: the reference sweep likelihood; numba: the same compiled"
+    kernel: Literal["auto", "numpy", "numba"] = Field(
+        "auto",
+        description="numpy: the reference sweep likelihood; numba: the same compiled (the "
+        "same disagreement counts; patch patterns only); auto: numba unless an antenna has "
+        "a tabulated pattern",
     )
     phase: Literal["off", "difference", "aperture"] = Field(
         "off",
@@ -332,8 +335,6 @@ class UhfTagFilterConfig(BaseModel):
                     f"({self.ceiling_height_m})"
                 )
         if self.kernel == "numba":
-            if self.sensitivity_std_db > 0.0:
-                raise ValueError('sensitivity_std_db needs kernel="numpy"')
             if not kernels.numba_available():
                 raise ValueError(kernels.NEEDS_NUMBA)
             for i, a in enumerate(self.antennas):
@@ -343,6 +344,14 @@ class UhfTagFilterConfig(BaseModel):
                         f'only, not {a.pattern.kind!r}; use kernel="numpy"'
                     )
         return self
+
+    @property
+    def compiled(self) -> bool:
+        """Whether the sweep likelihood runs compiled (``kernel``, "auto" resolved)."""
+        if self.kernel != "auto":
+            return self.kernel == "numba"
+        patch = all(isinstance(a.pattern, PatchPattern) for a in self.antennas)
+        return patch and kernels.numba_available()
 
 
 class UhfTagFilter:
@@ -375,9 +384,10 @@ class UhfTagFilter:
         # (oldest first; "difference" keeps the latest only, "aperture" a window)
         self._looks: dict[tuple[int, float], list[Look]] = {}
         self._groups = self._antenna_groups()
-        self._kern = kernels.compiled() if config.kernel == "numba" else None
+        self._kern = kernels.compiled() if config.compiled else None
         if self._kern is not None:
             self._kernel_model = self._kernel_arrays()
+            self._no_offset = np.zeros(0)
 
     # -- model -------------------------------------------------------------------------
     def _uniform_particles(self, n: int) -> FloatArray:
@@ -420,12 +430,21 @@ class UhfTagFilter:
             ],
             dtype=float,
         ).reshape(-1, 4)
+        # antennas of one group with the same vertical beamwidth share elevation factors
+        classes = sorted({(int(group[a]), float(patch[a, 2])) for a in range(group.size)})
+        elev_class = np.array(
+            [classes.index((int(group[a]), float(patch[a, 2]))) for a in range(group.size)],
+            dtype=np.intp,
+        )
+        class_group = np.array([g for g, _ in classes], dtype=np.intp)
+        class_vbw = np.array([v for _, v in classes], dtype=float)
         h = cfg.tag_height_m
         image_z = [h] if cfg.propagation == "los" else [h, -h, 2.0 * cfg.ceiling_height_m - h]
         bounces = [0.0, 1.0, 1.0][: len(image_z)]
         base = cfg.tag_threshold_dbm - cfg.cable_loss_db - cfg.tag_gain_dbi
         return (
-            group, mount, bore, patch, np.array(image_z), np.array(bounces),
+            group, mount, bore, patch, elev_class, class_group, class_vbw,
+            np.array(image_z), np.array(bounces),
             cfg.reflection_loss_db, cfg.frequency_hz, rf.SPEED_OF_LIGHT_M_S,
             rf.MIN_PATH_LENGTH_M, base,
         )  # fmt: skip
@@ -478,7 +497,12 @@ class UhfTagFilter:
         ant, tx, rd = self._check_sweep(antenna, tx_power_dbm, read)
         if self._kern is not None:
             pts = np.ascontiguousarray(np.asarray(xy, dtype=float).reshape(-1, 2))
-            return self._kern.uhf_disagreements(pts, *self._kernel_model, ant, tx, rd)
+            off = (
+                self._no_offset
+                if threshold_offset_db is None
+                else np.ascontiguousarray(np.asarray(threshold_offset_db, dtype=float).ravel())
+            )
+            return self._kern.uhf_disagreements(pts, *self._kernel_model, ant, tx, rd, off)
         used, col = np.unique(ant, return_inverse=True)
         required = self.required_tx_dbm(xy, used)
         if threshold_offset_db is not None:
