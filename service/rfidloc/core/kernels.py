@@ -470,27 +470,29 @@ def uhf_disagreements(
     block = 256
     n_blocks = (n + block - 1) // block
     wrong = np.zeros(n, dtype=np.int64)
+    # scratch for every particle, allocated once; block b uses columns lo..lo+m
+    px = np.empty(n)
+    py = np.empty(n)
+    horiz = np.empty(n)
+    az0 = np.empty(n)
+    inv_d2 = np.empty((n_paths, n))
+    e_el = np.empty((n_class, n_paths, n))
+    e_az = np.empty(n)
+    s = np.zeros((n_ant, n))
     for b in prange(n_blocks):
-        lo = b * block
-        m = min(block, n - lo)
-        px = np.empty(m)
-        py = np.empty(m)
-        for i in range(m):  # contiguous copies: the loops below then vectorise
-            px[i] = xy[lo + i, 0]
-            py[i] = xy[lo + i, 1]
-        horiz = np.empty(m)
-        az0 = np.empty(m)
-        inv_d2 = np.empty((n_paths, m))
-        e_el = np.empty((n_class, n_paths, m))
-        e_az = np.empty(m)
-        s = np.zeros((n_ant, m))
+        # unsigned bounds: indexing needs no negative-index check, so the loops vectorise
+        lo = np.uint64(b * block)
+        hi = np.uint64(min(b * block + block, n))
+        for i in range(lo, hi):  # contiguous copies: the loops below then vectorise
+            px[i] = xy[i, 0]
+            py[i] = xy[i, 1]
         for g in range(n_groups):
             if not used_group[g]:
                 continue
             gx = mount[g, 0]
             gy = mount[g, 1]
             gz = mount[g, 2]
-            for i in range(m):
+            for i in range(lo, hi):
                 dx = px[i] - gx
                 dy = py[i] - gy
                 horiz[i] = math.sqrt(dx * dx + dy * dy)
@@ -498,14 +500,14 @@ def uhf_disagreements(
             for p in range(n_paths):
                 dz = image_z[p] - gz
                 rp = refl[p]
-                for i in range(m):
+                for i in range(lo, hi):
                     h = horiz[i]
                     inv_d2[p, i] = rp / max(h * h + dz * dz, min2)
                 for c in range(n_class):
                     if class_group[c] != g or not used_class[c]:
                         continue
                     ce = c_el[c]
-                    for i in range(m):
+                    for i in range(lo, hi):
                         el = atan2v(dz, horiz[i])
                         e_el[c, p, i] = exp_neg(ce * el * el)
             for a in range(n_ant):
@@ -515,25 +517,22 @@ def uhf_disagreements(
                 ca = c_az[a]
                 fl = floor[a]
                 c = elev_class[a]
-                for i in range(m):
+                for i in range(lo, hi):
                     t = az0[i] - bo
                     t -= _TWO_PI * math.floor((t + math.pi) / _TWO_PI)
                     e_az[i] = exp_neg(ca * t * t)
                 for p in range(n_paths):
-                    for i in range(m):
+                    for i in range(lo, hi):
                         s[a, i] += max(e_az[i] * e_el[c, p, i], fl) * inv_d2[p, i]
         if has_off:
-            for i in range(m):
-                sc = math.exp(-threshold_offset_db[lo + i] * _LN10_10)
+            for i in range(lo, hi):
+                sc = math.exp(-threshold_offset_db[i] * _LN10_10)
                 for a in range(n_ant):
                     s[a, i] *= sc
-        cnt = np.zeros(m, dtype=np.int64)
         for k in range(n_att):
             a = antenna[k]
             tk = thr[k]
             rk = read[k]
-            for i in range(m):
-                cnt[i] += 1 if (s[a, i] >= tk) != rk else 0
-        for i in range(m):
-            wrong[lo + i] = cnt[i]
+            for i in range(lo, hi):
+                wrong[i] += 1 if (s[a, i] >= tk) != rk else 0
     return wrong

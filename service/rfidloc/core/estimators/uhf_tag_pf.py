@@ -502,7 +502,7 @@ class UhfTagFilter:
                 if threshold_offset_db is None
                 else np.ascontiguousarray(np.asarray(threshold_offset_db, dtype=float).ravel())
             )
-            return self._kern.uhf_disagreements(pts, *self._kernel_model, ant, tx, rd, off)
+            return self._kern.uhf_disagreements_serial(pts, *self._kernel_model, ant, tx, rd, off)
         used, col = np.unique(ant, return_inverse=True)
         required = self.required_tx_dbm(xy, used)
         if threshold_offset_db is not None:
