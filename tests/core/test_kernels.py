@@ -293,3 +293,31 @@ def test_uhf_numba_kernel_refuses_tabulated_patterns_by_field() -> None:
     UhfTagFilterConfig(antennas=mounts)  # fine with NumPy
     with pytest.raises(ValidationError, match=r"antennas\[1\]\.pattern.*patch pattern only"):
         UhfTagFilterConfig(antennas=mounts, kernel="numba")
+
+
+@pytest.mark.parametrize("cell", [0.02, 0.5])
+def test_compiled_mode_split_equals_the_numpy_one(cell: float) -> None:
+    """Clusters, masses and Ashman's D of the compiled split equal NumPy's to rounding, on
+    clouds with one, two and many modes, also with tied masses."""
+    from rfidloc.core.particles import mode_split
+
+    kern = kernels.compiled()
+    rng = np.random.default_rng(11)
+    clouds = [
+        rng.normal(0.0, 5 * cell, (500, 2)),
+        np.vstack([rng.normal(0.0, 2 * cell, (300, 2)), rng.normal(40 * cell, 3 * cell, (200, 2))]),
+        rng.uniform(-100 * cell, 100 * cell, (1000, 2)),
+        np.array([[0.0, 0.0], [100 * cell, 0.0]]),  # two clusters of equal mass
+    ]
+    for xy in clouds:
+        for w in (rng.random(xy.shape[0]), np.ones(xy.shape[0])):
+            want = mode_split(xy, w, cell)
+            got = mode_split(xy, w, cell, kern)
+            np.testing.assert_allclose(
+                (got.second_weight, got.separation, got.spread),
+                (want.second_weight, want.separation, want.spread),
+                rtol=1e-12,
+                atol=1e-15,
+            )
+    two = mode_split(clouds[1], np.ones(500), cell, kern)
+    assert 0.3 < two.second_weight <= 0.4 and two.separation > 2.0

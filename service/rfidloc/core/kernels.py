@@ -76,7 +76,7 @@ def compiled() -> SimpleNamespace:
             _rebind(f, env)
         )
 
-    fns = (cos_sin, mcl_motion, mcl_observe, pose_stats, low_variance_gather)
+    fns = (cos_sin, mcl_motion, mcl_observe, pose_stats, low_variance_gather, mode_split_stats)
     out = {f.__name__: jit(f) for f in fns}
     out["uhf_disagreements"] = jit(uhf_disagreements, parallel=True)
     out["uhf_disagreements_serial"] = jit(uhf_disagreements)
@@ -536,3 +536,104 @@ def uhf_disagreements(
             for i in range(lo, hi):
                 wrong[i] += 1 if (s[a, i] >= tk) != rk else 0
     return wrong
+
+
+def mode_split_stats(xy: FloatArray, w: FloatArray, cell: float) -> tuple[float, float, float]:
+    """:func:`rfidloc.core.particles.mode_split` of normalised weights ``w``: AMCL's clusters
+    (8-connected occupied cells of a ``cell`` grid, labelled in raster order like
+    ``scipy.ndimage.label``), the heaviest two (ties to the higher label) and Ashman's D
+    between them; returns (second weight, D, spread), zeros without a second cluster."""
+    n = xy.shape[0]
+    ix = np.empty(n, dtype=np.int64)
+    iy = np.empty(n, dtype=np.int64)
+    for i in range(n):
+        ix[i] = np.int64(math.floor(xy[i, 0] / cell))
+        iy[i] = np.int64(math.floor(xy[i, 1] / cell))
+    x0, y0 = ix.min(), iy.min()
+    nx = ix.max() - x0 + 1
+    ny = iy.max() - y0 + 1
+    if nx * ny > 4_000_000:  # absurdly spread: one cluster (as cluster_labels)
+        return 0.0, 0.0, 0.0
+    grid = np.zeros((nx, ny), dtype=np.int64)  # 0 free, -1 occupied, k > 0 label
+    for i in range(n):
+        grid[ix[i] - x0, iy[i] - y0] = -1
+    stack = np.empty(n, dtype=np.int64)
+    n_lab = 0
+    for a in range(nx):
+        for b in range(ny):
+            if grid[a, b] != -1:
+                continue
+            n_lab += 1
+            grid[a, b] = n_lab
+            top = 0
+            stack[0] = a * ny + b
+            top = 1
+            while top > 0:
+                top -= 1
+                ca = stack[top] // ny
+                cb = stack[top] % ny
+                for da in range(-1, 2):
+                    for db in range(-1, 2):
+                        qa = ca + da
+                        qb = cb + db
+                        if 0 <= qa < nx and 0 <= qb < ny and grid[qa, qb] == -1:
+                            grid[qa, qb] = n_lab
+                            stack[top] = qa * ny + qb
+                            top += 1
+    if n_lab <= 1:
+        return 0.0, 0.0, 0.0
+    lab = np.empty(n, dtype=np.int64)
+    mass = np.zeros(n_lab + 1)
+    for i in range(n):
+        k = grid[ix[i] - x0, iy[i] - y0]
+        lab[i] = k
+        mass[k] += w[i]
+    first = 0
+    for k in range(n_lab + 1):
+        if mass[k] >= mass[first]:
+            first = k
+    second = 0 if first != 0 else 1
+    for k in range(n_lab + 1):
+        if k != first and mass[k] >= mass[second]:
+            second = k
+    if mass[second] <= 0.0:
+        return 0.0, 0.0, 0.0
+    floor = cell * cell / 12.0
+    mus = np.zeros((2, 2))
+    covs = np.zeros((2, 3))  # xx, xy, yy
+    for j in range(2):
+        k = first if j == 0 else second
+        mx = my = 0.0
+        for i in range(n):
+            if lab[i] == k:
+                wk = w[i] / mass[k]
+                mx += wk * xy[i, 0]
+                my += wk * xy[i, 1]
+        sxx = sxy = syy = 0.0
+        for i in range(n):
+            if lab[i] == k:
+                wk = w[i] / mass[k]
+                ex = xy[i, 0] - mx
+                ey = xy[i, 1] - my
+                sxx += wk * ex * ex
+                sxy += wk * ex * ey
+                syy += wk * ey * ey
+        mus[j, 0], mus[j, 1] = mx, my
+        covs[j, 0], covs[j, 1], covs[j, 2] = sxx + floor, sxy, syy + floor
+    spread = 0.0
+    for j in range(2):
+        a_, b_, d_ = covs[j, 0], covs[j, 1], covs[j, 2]
+        t = 0.5 * (a_ + d_) + math.sqrt(0.25 * (a_ - d_) ** 2 + b_ * b_)
+        spread = max(spread, math.sqrt(max(t, 0.0)))
+    gx = mus[1, 0] - mus[0, 0]
+    gy = mus[1, 1] - mus[0, 1]
+    dist = math.hypot(gx, gy)
+    if dist == 0.0:
+        return mass[second], 0.0, spread
+    ux, uy = gx / dist, gy / dist
+    s2 = 0.0
+    for j in range(2):  # u' cov_j u, without the floor, then 2 floor
+        s2 += (covs[j, 0] - floor) * ux * ux + 2.0 * covs[j, 1] * ux * uy
+        s2 += (covs[j, 2] - floor) * uy * uy
+    s2 += 2.0 * floor
+    return mass[second], math.sqrt(2.0) * dist / math.sqrt(s2), spread

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Annotated
+from typing import Annotated, Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -296,7 +296,7 @@ def top_std(cov: FloatArray) -> float:
     return math.sqrt(max(top, 0.0))
 
 
-def mode_split(xy: FloatArray, w: FloatArray, cell: float) -> ModeSplit:
+def mode_split(xy: FloatArray, w: FloatArray, cell: float, kern: Any = None) -> ModeSplit:
     """The main mode (heaviest cluster of :func:`cluster_labels`) against the next heaviest.
 
     Separation is Ashman's D along the line joining the two clusters' weighted means,
@@ -304,13 +304,18 @@ def mode_split(xy: FloatArray, w: FloatArray, cell: float) -> ModeSplit:
     weighted variance along that line plus the grid's ``cell^2 / 12`` (a cluster of
     duplicates has no spread of its own). Two Gaussians of equal weight look bimodal only
     for D > 2 (Ashman, Bird & Zepf 1994), the usual test of a clean separation.
+
+    ``kern``: the compiled kernels (:func:`rfidloc.core.kernels.compiled`), to compute the
+    same split in one call (equal to rounding).
     """
+    if kern is not None:
+        return ModeSplit(*kern.mode_split_stats(xy, w / np.sum(w), float(cell)))
     lab, n = cluster_labels(xy, cell)
     if n <= 1:
         return ModeSplit(0.0, 0.0)
     w = w / np.sum(w)
     mass = np.bincount(lab, weights=w, minlength=n + 1)
-    order = np.argsort(mass)
+    order = np.argsort(mass, kind="stable")  # ties: the higher label
     first, second = int(order[-1]), int(order[-2])
     if mass[second] <= 0.0:
         return ModeSplit(0.0, 0.0)

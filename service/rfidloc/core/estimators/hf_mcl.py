@@ -426,7 +426,7 @@ class HfMcl:
         self._uniform = False
         # Eq. 3 with the weights before resampling; the modes of the same weighted set.
         self._cached = self._pose_stats(self._w)
-        self._modes = mode_split(self._xy, self._w, cfg.cluster_cell_m)
+        self._modes = mode_split(self._xy, self._w, cfg.cluster_cell_m, self._kern)
         # The recovery monitor tracks how well the reads are explained (eq. 6 part only).
         inject = (
             self._recovery.update(float(np.mean(np.exp(log_pos))))

@@ -790,7 +790,7 @@ class UhfTagFilter:
         cfg = self.config
         w = normalise_log_weights(self._log_w)
         _, cov = weighted_pose_stats(self._xy, None, w)
-        self._modes = mode_split(self._xy, w, cfg.cluster_cell_m)
+        self._modes = mode_split(self._xy, w, cfg.cluster_cell_m, self._kern)
         slow, fast = self._lik
         lik_lost = fast.spans and fast.mean - slow.mean < math.log(cfg.lost_likelihood_ratio)
         if self._bad_sweeps >= cfg.lost_after_sweeps or lik_lost:
