@@ -76,7 +76,10 @@ def compiled() -> SimpleNamespace:
             _rebind(f, env)
         )
 
-    fns = (cos_sin, mcl_motion, mcl_observe, pose_stats, low_variance_gather, mode_split_stats)
+    fns = (
+        cos_sin, mcl_motion, mcl_observe, place_over_tags, pose_stats, low_variance_gather,
+        mode_split_stats,
+    )  # fmt: skip
     out = {f.__name__: jit(f) for f in fns}
     out["uhf_disagreements"] = jit(uhf_disagreements, parallel=True)
     out["uhf_disagreements_serial"] = jit(uhf_disagreements)
@@ -226,6 +229,38 @@ def mcl_observe(
         for i in range(n):
             w_new[i] /= total
     return log_pos, w_new, max_pos, max_lik
+
+
+def place_over_tags(
+    which: IntArray,
+    pick: IntArray,
+    theta_new: FloatArray,
+    readers: FloatArray,
+    tags: FloatArray,
+    det_reader: IntArray,
+    det_tag: IntArray,
+    xy: FloatArray,
+    theta: FloatArray,
+    cos_t: FloatArray,
+    sin_t: FloatArray,
+) -> None:
+    """Eq. 4 in place: particle ``which[j]`` gets heading ``theta_new[j]`` and the position
+    that puts reader ``det_reader[pick[j]]`` over tag ``det_tag[pick[j]]``; its cos/sin
+    (libm, as :func:`cos_sin`) are stored too."""
+    for j in range(which.size):
+        i = which[j]
+        th = theta_new[j]
+        c = math.cos(th)
+        s = math.sin(th)
+        r = det_reader[pick[j]]
+        t = det_tag[pick[j]]
+        rx = readers[r, 0]
+        ry = readers[r, 1]
+        xy[i, 0] = tags[t, 0] - (c * rx - s * ry)
+        xy[i, 1] = tags[t, 1] - (s * rx + c * ry)
+        theta[i] = th
+        cos_t[i] = c
+        sin_t[i] = s
 
 
 def pose_stats(

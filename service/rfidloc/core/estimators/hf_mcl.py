@@ -356,15 +356,19 @@ class HfMcl:
             return
         pick = self._rng.integers(0, readers.size, size=k)
         theta = self._rng.uniform(-np.pi, np.pi, size=k)
+        if self._kern is not None:  # in place, with the kernels' own cos/sin
+            self._kern.place_over_tags(
+                which, pick, theta, self._readers, self._tags, readers, tags,
+                self._xy, self._theta, *self._cos_sin(),
+            )  # fmt: skip
+            return
         c, s = np.cos(theta), np.sin(theta)
         rx, ry = self._readers[readers[pick], 0], self._readers[readers[pick], 1]
         tag = self._tags[tags[pick]]
         self._xy[which, 0] = tag[:, 0] - (c * rx - s * ry)
         self._xy[which, 1] = tag[:, 1] - (s * rx + c * ry)
         self._theta[which] = theta
-        if self._kern is not None:
-            self._trig = None  # recomputed by the kernel's own cos/sin
-        elif self._trig is not None:
+        if self._trig is not None:
             self._trig[0][which] = c
             self._trig[1][which] = s
 
@@ -386,9 +390,8 @@ class HfMcl:
         cfg = self.config
         det = np.asarray(list(detections), dtype=np.intp).reshape(-1, 2)
         if det.size and (
-            det[:, 0].min() < 0
+            det.min() < 0
             or det[:, 0].max() >= self._readers.shape[0]
-            or det[:, 1].min() < 0
             or det[:, 1].max() >= self._tags.shape[0]
         ):
             raise ValueError("detection reader or tag index out of range")
