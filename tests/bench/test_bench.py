@@ -20,7 +20,13 @@ import numpy as np
 import pytest
 
 from rfidloc.bench.common import row
-from rfidloc.bench.estimators import bench_mcl_step, naive_sweep_weights, sweep_for, uhf_config
+from rfidloc.bench.estimators import (
+    bench_mcl_step,
+    naive_sweep_weights,
+    onepass_sweep_weights,
+    sweep_for,
+    uhf_config,
+)
 from rfidloc.bench.service_load import make_plan, site_document, summarise_collapsed
 from rfidloc.core.estimators.uhf_tag_pf import UhfTagFilter
 from rfidloc.sites import Site
@@ -155,18 +161,23 @@ def test_service_rows_are_measured(bench_doc: dict[str, Any]) -> None:
             assert math.isfinite(r["ratio"]) and r["ratio"] > 0
 
 
+@pytest.mark.parametrize("kernel", ["numpy", "numba"])
 @pytest.mark.parametrize("propagation", ["multipath", "los"])
-def test_naive_baseline_gives_the_filters_weights(propagation: str) -> None:
-    cfg = uhf_config(300, resample=False).model_copy(update={"propagation": propagation})
+def test_both_baselines_give_the_filters_weights(propagation: str, kernel: str) -> None:
+    cfg = uhf_config(300, resample=False).model_copy(
+        update={"propagation": propagation, "kernel": kernel}
+    )
     flt = UhfTagFilter(cfg, seed=5)
     rng = np.random.default_rng(5)
     xy, _, w = flt.particles()
     for _ in range(4):
         sweep = sweep_for(flt, (2.0, -1.0), rng, flip=0.2)
         ref = naive_sweep_weights(cfg, xy, w, *sweep)
+        onepass = onepass_sweep_weights(cfg, xy, w, *sweep)
         flt.update_observation(*sweep)
         _, _, w = flt.particles()
         np.testing.assert_allclose(w, ref, rtol=1e-9, atol=0)
+        np.testing.assert_allclose(w, onepass, rtol=1e-9, atol=0)
 
 
 def test_baseline_disagrees_when_the_model_differs() -> None:
@@ -178,9 +189,11 @@ def test_baseline_disagrees_when_the_model_differs() -> None:
     sweep = sweep_for(flt, (3.0, 0.5), rng)
     other = cfg.model_copy(update={"ceiling_height_m": 2.0})
     ref = naive_sweep_weights(other, xy, w, *sweep)
+    onepass = onepass_sweep_weights(other, xy, w, *sweep)
     flt.update_observation(*sweep)
     _, _, w = flt.particles()
     assert np.max(np.abs(w - ref) / ref) > 1e-3
+    assert np.max(np.abs(w - onepass) / onepass) > 1e-3
 
 
 def test_bench_site_validates_and_counts() -> None:

@@ -4,15 +4,18 @@
   search (:meth:`PowerMap.match_batch`) against the paper's full-table scan (eq. 14 over every
   cell), with the identical cell required on every random noisy query.
 * ``uhf_update``: Deyle et al.'s tag filter (N=1000, 6 antennas x 9 power levels, ground and
-  ceiling bounce): :meth:`UhfTagFilter.update_observation` against :func:`naive_sweep_weights`,
-  a straightforward NumPy evaluation of eqs. 2-5 with one array pass per attempt (antenna and
-  power level) over the three paths; the weights must agree to 1e-9 relative. Main rows for
-  ``kernel="numpy"``, ``..._numba_kernel`` rows for ``kernel="numba"``.
+  ceiling bounce): :meth:`UhfTagFilter.update_observation` and its sweep likelihood alone
+  against :func:`onepass_sweep_weights`, a straightforward vectorised NumPy evaluation of
+  eqs. 2-5 (all attempts in one pass, the smallest powering level once per particle and
+  antenna); the weights must agree to 1e-9 relative. Main rows for the default (compiled)
+  filter, ``..._numpy_kernel`` rows for ``kernel="numpy"``, and one row against
+  :func:`naive_sweep_weights` (one array pass per attempt).
 * ``mcl_step``: Mi & Takahashi's MCL (500 particles, 8 readers, combination likelihood,
   Algorithm 1) against the same model written on the ``pfilter`` library, on the same
   simulated odometry and detections, at equal accuracy; the main rows are the fastest of
   the ``kernel="numpy"`` and ``kernel="numba"`` steps, ``..._numpy_kernel`` (or
-  ``..._numba_kernel``) rows the other one.
+  ``..._numba_kernel``) rows the other one, and ``steps_per_s_vs_numpy`` the fastest
+  against the same model in plain NumPy (``kernel="numpy"``).
 * Scaling of the cost per update with the particle count and with the number of entities,
   plotted, plus memory per particle and per cached matching table.
 """
@@ -20,6 +23,8 @@
 from __future__ import annotations
 
 import math
+import os
+import statistics
 import time
 import tracemalloc
 from collections.abc import Callable
@@ -33,6 +38,7 @@ from numpy.typing import NDArray
 
 from rfidloc.bench.common import BenchRow, Progress, interleaved_seconds, row
 from rfidloc.core import rf
+from rfidloc.core.antenna import PatchPattern
 from rfidloc.core.estimators.hf_mcl import HfMcl, HfMclConfig, log_likelihood
 from rfidloc.core.estimators.map_match import MapMatchConfig, MapMatcher, PowerMap, PowerMapCache
 from rfidloc.core.estimators.uhf_tag_pf import UhfTagFilter, UhfTagFilterConfig
@@ -201,39 +207,80 @@ def naive_sweep_weights(
     return w / w.sum()
 
 
-UHF_KERNELS = ("numpy", "numba")
+def onepass_sweep_weights(
+    cfg: UhfTagFilterConfig,
+    xy: FloatArray,
+    prior_w: FloatArray,
+    antenna: NDArray[np.intp],
+    tx_power_dbm: FloatArray,
+    read: NDArray[np.bool_],
+) -> FloatArray:
+    """The baseline: eqs. 2-5 as a straightforward vectorised NumPy evaluation in one pass.
+
+    The smallest powering transmit level (eq. 4 solved for P_rdr) once per particle and
+    antenna, over all antennas and the image paths at once (arrays paths x antennas x
+    particles: pattern gain, Friis loss (eq. 5), reflection loss, summed as linear power,
+    eq. 3); then every attempt of the sweep compared at once and eq. 2's factors applied.
+    Returns the normalised posterior weights.
+    """
+    mounts = cfg.antennas
+    pats = [m.pattern for m in mounts]
+    if not all(isinstance(p, PatchPattern) for p in pats):
+        raise ValueError("the one-pass baseline evaluates patch patterns")
+    # geometry once per antenna position (co-located antennas share it), pattern per antenna
+    spots = sorted({(m.x_m, m.y_m, m.height_m) for m in mounts})
+    spot = np.array([spots.index((m.x_m, m.y_m, m.height_m)) for m in mounts])
+    sx, sy, sz = (np.array(v)[:, None] for v in zip(*spots, strict=True))
+    bore = np.array([m.azimuth_rad for m in mounts])[:, None]
+    g0, hbw, vbw, fb = (
+        np.array([getattr(p, f) for p in pats])[None, :, None]
+        for f in ("boresight_gain_dbi", "hpbw_h_deg", "hpbw_v_deg", "front_back_db")
+    )
+    h = cfg.tag_height_m
+    z = [h] if cfg.propagation == "los" else [h, -h, 2.0 * cfg.ceiling_height_m - h]
+    bounces = np.array([0.0, 1.0, 1.0][: len(z)])[:, None, None]
+    dx = xy[:, 0][None, :] - sx  # (S, N)
+    dy = xy[:, 1][None, :] - sy
+    horiz = np.hypot(dx, dy)[None]  # (1, S, N)
+    az = np.degrees((np.arctan2(dy, dx)[spot] - bore + np.pi) % (2.0 * np.pi) - np.pi)[None]
+    dz = np.asarray(z)[:, None, None] - sz[None]  # (P, S, 1)
+    dist = np.maximum(np.hypot(horiz, dz), rf.MIN_PATH_LENGTH_M)  # (P, S, N)
+    el = np.degrees(np.arctan2(dz, horiz))[:, spot]  # (P, A, N)
+    friis = 20.0 * np.log10(rf.SPEED_OF_LIGHT_M_S / (4.0 * np.pi * dist * cfg.frequency_hz))
+    loss = np.minimum(12.0 * ((az / hbw) ** 2 + (el / vbw) ** 2), fb)
+    per_path = g0 - loss + friis[:, spot] - cfg.reflection_loss_db * bounces
+    gain = 10.0 * np.log10(np.sum(10.0 ** (per_path / 10.0), axis=0))  # (A, N)
+    base = cfg.tag_threshold_dbm - cfg.cable_loss_db - cfg.tag_gain_dbi
+    required = (base - gain).T  # (N, A): the smallest powering level
+    wrong = np.count_nonzero((required[:, antenna] <= tx_power_dbm) != read, axis=1)
+    log_w = np.log(prior_w) + (antenna.size - wrong) * math.log(cfg.p_hit)
+    log_w += wrong * math.log(cfg.p_miss)
+    w = np.exp(log_w - log_w.max())
+    return w / w.sum()
 
 
-def _uhf_update_seconds(
-    kernel: str, seed: int, rng: np.random.Generator, tag: tuple[float, float], reps: int
-) -> tuple[float, float, int]:
-    """Median seconds of one update_observation (cycling 8 sweeps) and of the naive
-    evaluation of one sweep, called alternately; and the attempts per sweep."""
-    flt = UhfTagFilter(uhf_config().model_copy(update={"kernel": kernel}), seed=seed)
-    sweeps = [sweep_for(flt, tag, rng) for _ in range(8)]
-    xy0, _, w0 = flt.particles()
-    it = iter(range(10**9))
-
-    def ours() -> None:
-        flt.update_observation(*sweeps[next(it) % len(sweeps)])
-
-    def base() -> None:
-        naive_sweep_weights(flt.config, xy0, w0, *sweeps[0])
-
-    ours()  # the numba kernel compiles (or loads its cache) on first use
-    t_ours, t_base = interleaved_seconds(ours, base, reps)
-    return t_ours, t_base, int(sweeps[0][0].size)
+UHF_KERNELS = ("numba", "numpy")
 
 
-def bench_uhf_update(quick: bool, seed: int, progress: Progress) -> list[BenchRow]:
-    """update_observation (each kernel) vs the naive evaluation; identical weights to 1e-9
-    relative. The NumPy kernel keeps the main rows; ``..._numba_kernel`` rows are the
-    compiled sweep likelihood against the same baseline, timed alternately with it."""
-    rng = np.random.default_rng([seed, 2])
+def _medians_side_by_side(fns: dict[str, Callable[[], Any]], repeats: int) -> dict[str, float]:
+    """Median seconds per call of each function, called in turn (rotated) ``repeats`` times,
+    so every one sees the same machine load."""
+    names = list(fns)
+    times: dict[str, list[float]] = {k: [] for k in names}
+    for r in range(repeats):
+        j = r % len(names)
+        for k in names[j:] + names[:j]:
+            t0 = time.perf_counter()
+            fns[k]()
+            times[k].append(time.perf_counter() - t0)
+    return {k: statistics.median(v) for k, v in times.items()}
+
+
+def _uhf_check(seed: int, rng: np.random.Generator, n_checks: int) -> dict[str, float]:
+    """Largest relative weight difference of each kernel's filter against both baselines,
+    over fresh filters without resampling, three sweeps each."""
     tag = (3.0, 1.5)
-    # Equality: fresh filters without resampling, several sweeps each, both kernels.
-    max_rel = dict.fromkeys(UHF_KERNELS, 0.0)
-    n_checks = 3 if quick else 10
+    out = {f"{k}_vs_{b}": 0.0 for k in UHF_KERNELS for b in ("onepass", "per_attempt")}
     for kernel in UHF_KERNELS:
         cfg = uhf_config(resample=False).model_copy(update={"kernel": kernel})
         for i in range(n_checks):
@@ -241,50 +288,87 @@ def bench_uhf_update(quick: bool, seed: int, progress: Progress) -> list[BenchRo
             xy, _, w = flt.particles()
             for _ in range(3):
                 ant, tx, rd = sweep_for(flt, tag, rng)
-                ref = naive_sweep_weights(flt.config, xy, w, ant, tx, rd)
+                refs = {
+                    "onepass": onepass_sweep_weights(flt.config, xy, w, ant, tx, rd),
+                    "per_attempt": naive_sweep_weights(flt.config, xy, w, ant, tx, rd),
+                }
                 flt.update_observation(ant, tx, rd)
                 _, _, w = flt.particles()
-                max_rel[kernel] = max(max_rel[kernel], float(np.max(np.abs(w - ref) / ref)))
+                for b, ref in refs.items():
+                    key = f"{kernel}_vs_{b}"
+                    out[key] = max(out[key], float(np.max(np.abs(w - ref) / ref)))
+    return out
+
+
+def bench_uhf_update(quick: bool, seed: int, progress: Progress) -> list[BenchRow]:
+    """The tag filter's update and its sweep likelihood alone against the one-pass NumPy
+    baseline (and the per-attempt form), all timed in turn in one loop; identical weights to
+    1e-9 relative. Main rows: the default (compiled) filter; ``..._numpy_kernel`` rows: the
+    NumPy reference."""
+    rng = np.random.default_rng([seed, 2])
+    tag = (3.0, 1.5)
+    diffs = _uhf_check(seed, rng, 3 if quick else 10)
     progress(
         "uhf_update: weights agree to "
-        + ", ".join(f"{v:.2e} ({k})" for k, v in max_rel.items())
-        + f" relative over {n_checks * 3} sweeps"
+        + ", ".join(f"{v:.2e} ({k})" for k, v in diffs.items())
+        + " relative"
     )
-    for kernel, v in max_rel.items():
+    for k, v in diffs.items():
         if not v <= 1e-9:
-            raise AssertionError(
-                f"UHF weights ({kernel}) differ from the naive evaluation: {v:.3e}"
-            )
-    rows: list[BenchRow] = []
-    for kernel in UHF_KERNELS:
-        reps = 10 if quick else 40
-        t_ours, t_base, attempts = _uhf_update_seconds(kernel, seed, rng, tag, reps)
-        suffix = "" if kernel == "numpy" else f"_{kernel}_kernel"
-        rows += [
-            row(
-                "uhf_update",
-                f"updates_per_s{suffix}",
-                "updates/s",
-                1.0 / t_ours,
-                1.0 / t_base,
-                kernel=kernel,
-                particles=1000,
-                attempts_per_sweep=attempts,
-                max_rel_weight_difference=max_rel[kernel],
-                note="ours includes low-variance resampling and the recovery monitor; the "
-                "baseline only computes the weights",
-            ),
-            row(
-                "uhf_update",
-                f"time_per_update{suffix}",
-                "us",
-                t_ours * 1e6,
-                t_base * 1e6,
-                lower_is_better=True,
-                kernel=kernel,
-            ),
-            row("uhf_update", f"max_rel_weight_difference{suffix}", "ratio", max_rel[kernel], None),
-        ]
+            raise AssertionError(f"UHF weights ({k}) differ: {v:.3e}")
+    filters = {k: UhfTagFilter(uhf_config().model_copy(update={"kernel": k}), seed=seed)
+               for k in UHF_KERNELS}  # fmt: skip
+    sweeps = [sweep_for(filters["numba"], tag, rng) for _ in range(8)]
+    xy0, _, w0 = filters["numba"].particles()
+    likelihood = UhfTagFilter(uhf_config(resample=False), seed=seed)
+    counter = iter(range(10**12))
+
+    def update(f: UhfTagFilter) -> Callable[[], None]:
+        return lambda: f.update_observation(*sweeps[next(counter) % len(sweeps)])
+
+    def weights() -> None:  # the kernel alone: counts, eq. 2, normalised weights
+        ll = likelihood.sweep_log_likelihood(xy0, *sweeps[0])
+        e = np.exp(np.log(w0) + ll - ll.max())
+        e /= e.sum()
+
+    fns: dict[str, Callable[[], Any]] = {f"update_{k}": update(f) for k, f in filters.items()}
+    fns["weights"] = weights
+    fns["onepass"] = lambda: onepass_sweep_weights(likelihood.config, xy0, w0, *sweeps[0])
+    for fn in fns.values():  # warm-up (the compiled kernel loads its cache)
+        fn()
+    reps = 30 if quick else 200
+    t = _medians_side_by_side(fns, reps)
+    t["per_attempt"] = _medians_side_by_side(
+        {"a": lambda: naive_sweep_weights(likelihood.config, xy0, w0, *sweeps[0])},
+        3 if quick else 10,
+    )["a"]
+    load = os.getloadavg()[0] if hasattr(os, "getloadavg") else math.nan
+    common = {"particles": 1000, "attempts_per_sweep": int(sweeps[0][0].size),
+              "repeats": reps, "loadavg_1min": load}  # fmt: skip
+    rows = [
+        row("uhf_update", "updates_per_s", "updates/s", 1 / t["update_numba"], 1 / t["onepass"],
+            kernel="numba", baseline_form="one-pass NumPy", **common,
+            note="ours: update_observation (sweep likelihood, weights, recovery monitor, "
+            "low-variance resampling, status); the baseline only computes the weights"),
+        row("uhf_update", "time_per_update", "us", t["update_numba"] * 1e6, t["onepass"] * 1e6,
+            lower_is_better=True, kernel="numba"),
+        row("uhf_update", "weights_per_s", "weights/s", 1 / t["weights"], 1 / t["onepass"],
+            kernel="numba", baseline_form="one-pass NumPy", **common,
+            note="like for like: the compiled sweep likelihood and normalised weights"),
+        row("uhf_update", "time_per_weights", "us", t["weights"] * 1e6, t["onepass"] * 1e6,
+            lower_is_better=True, kernel="numba"),
+        row("uhf_update", "updates_per_s_numpy_kernel", "updates/s", 1 / t["update_numpy"],
+            1 / t["onepass"], kernel="numpy", baseline_form="one-pass NumPy", **common),
+        row("uhf_update", "time_per_update_numpy_kernel", "us", t["update_numpy"] * 1e6,
+            t["onepass"] * 1e6, lower_is_better=True, kernel="numpy"),
+        row("uhf_update", "updates_per_s_vs_per_attempt", "updates/s", 1 / t["update_numba"],
+            1 / t["per_attempt"], kernel="numba", baseline_form="one array pass per attempt",
+            note="the per-attempt form, timed after the others"),
+        row("uhf_update", "max_rel_weight_difference", "ratio",
+            max(v for k, v in diffs.items() if k.startswith("numba")), None, **diffs),
+        row("uhf_update", "max_rel_weight_difference_numpy_kernel", "ratio",
+            max(v for k, v in diffs.items() if k.startswith("numpy")), None),
+    ]  # fmt: skip
     return rows
 
 
@@ -511,7 +595,17 @@ def bench_mcl_step(quick: bool, seed: int, progress: Progress) -> list[BenchRow]
         + ", ".join(f"{k} {err[k]:.2f} mm" for k in names)
         + f" over {n_runs} runs; fastest kernel {best}"
     )
-    rows = []
+    rows = [
+        row(
+            "mcl_step",
+            "steps_per_s_vs_numpy",
+            "steps/s",
+            rate[best],
+            rate["numpy"],
+            kernel=best,
+            baseline_form="the same model in plain NumPy (kernel='numpy')",
+        )
+    ]
     for kernel in (best, *(k for k in MCL_KERNELS if k != best)):
         suffix = "" if kernel == best else f"_{kernel}_kernel"
         rows += [
