@@ -78,7 +78,7 @@ def compiled() -> SimpleNamespace:
 
     fns = (
         cos_sin, mcl_motion, mcl_observe, place_over_tags, pose_stats, low_variance_gather,
-        mode_split_stats,
+        mode_split_stats, low_variance_index, xy_cov,
     )  # fmt: skip
     out = {f.__name__: jit(f) for f in fns}
     out["uhf_disagreements"] = jit(uhf_disagreements, parallel=True)
@@ -347,6 +347,54 @@ def low_variance_gather(
         s2[j] = sin_t[k]
         lp2[j] = log_pos[k]
     return xy2, th2, c2, s2, lp2
+
+
+def low_variance_index(w: FloatArray, u0: float, m: int) -> NDArray[np.int64]:
+    """The indices of :func:`rfidloc.core.particles.low_variance_resample` (Thrun et al.
+    Table 4.4) for the offset ``u0``: the same cumulative sum and selection, bit for bit."""
+    n = w.size
+    cum = np.empty(n)
+    acc = 0.0
+    for i in range(n):
+        acc += w[i]
+        cum[i] = acc
+    cum[n - 1] = 1.0
+    idx = np.empty(m, dtype=np.int64)
+    k = 0
+    for j in range(m):
+        u = (u0 + j) / m
+        while cum[k] < u:
+            k += 1
+        idx[j] = k
+    return idx
+
+
+def xy_cov(xy: FloatArray, w: FloatArray) -> FloatArray:
+    """The weighted 3x3 covariance of positions without heading (theta row and column 0), as
+    :func:`rfidloc.core.particles.weighted_pose_stats` with ``theta=None`` (to rounding)."""
+    n = xy.shape[0]
+    sw = 0.0
+    mx = 0.0
+    my = 0.0
+    for i in range(n):
+        sw += w[i]
+        mx += w[i] * xy[i, 0]
+        my += w[i] * xy[i, 1]
+    mx /= sw
+    my /= sw
+    cxx = cxy = cyy = 0.0
+    for i in range(n):
+        wi = w[i] / sw
+        ex = xy[i, 0] - mx
+        ey = xy[i, 1] - my
+        cxx += wi * ex * ex
+        cxy += wi * ex * ey
+        cyy += wi * ey * ey
+    cov = np.zeros((3, 3))
+    cov[0, 0] = cxx
+    cov[0, 1] = cov[1, 0] = cxy
+    cov[1, 1] = cyy
+    return cov
 
 
 # ---------------------------------------------------------------- vectorisable math

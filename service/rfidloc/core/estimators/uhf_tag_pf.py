@@ -88,6 +88,7 @@ from rfidloc.core.particles import (
     low_variance_resample,
     mode_split,
     normalise_log_weights,
+    top_std,
     weighted_pose_stats,
 )
 from rfidloc.core.types import (
@@ -494,7 +495,18 @@ class UhfTagFilter:
     ) -> NDArray[np.int64]:
         """Per position, how many attempts the model's power-up prediction gets wrong;
         ``threshold_offset_db`` (per position) raises the tag's threshold (Sens)."""
-        ant, tx, rd = self._check_sweep(antenna, tx_power_dbm, read)
+        return self._disagreements(xy, *self._check_sweep(antenna, tx_power_dbm, read),
+                                   threshold_offset_db)  # fmt: skip
+
+    def _disagreements(
+        self,
+        xy: ArrayLike,
+        ant: NDArray[np.intp],
+        tx: FloatArray,
+        rd: NDArray[np.bool_],
+        threshold_offset_db: ArrayLike | None = None,
+    ) -> NDArray[np.int64]:
+        """:meth:`sweep_disagreements` of a checked sweep."""
         if self._kern is not None:
             pts = np.ascontiguousarray(np.asarray(xy, dtype=float).reshape(-1, 2))
             off = (
@@ -607,7 +619,7 @@ class UhfTagFilter:
         self._since_update_d = 0.0
         self._since_update_a = 0.0
         off = self._off if self.config.sensitivity_std_db > 0.0 else None
-        wrong = self.sweep_disagreements(self._xy, ant, tx, rd, off)
+        wrong = self._disagreements(self._xy, ant, tx, rd, off)
         log_lik = (ant.size - wrong) * math.log(self.config.p_hit) + wrong * math.log(
             self.config.p_miss
         )
@@ -616,8 +628,11 @@ class UhfTagFilter:
             self._bad_sweeps += 1
         else:
             self._bad_sweeps = 0
-        prior_w = normalise_log_weights(self._log_w)
-        inject = self._monitor.update(float(prior_w @ np.exp(log_lik)))
+        inject = (
+            self._monitor.update(float(normalise_log_weights(self._log_w) @ np.exp(log_lik)))
+            if pf.recovery
+            else 0.0
+        )
         if self._fixed or self._status is Status.LOST:
             for mean in self._lik:
                 mean.update(float(log_lik.max()))
@@ -754,7 +769,11 @@ class UhfTagFilter:
         if pf.adaptive:
             idx = kld_resample(self._rng, w, self._xy, None, pf)
         else:
-            idx = low_variance_resample(self._rng, w, self._xy.shape[0])
+            idx = (
+                low_variance_resample(self._rng, w, self._xy.shape[0])
+                if self._kern is None
+                else self._kern.low_variance_index(w, self._rng.random(), self._xy.shape[0])
+            )
         xy, off = self._xy[idx], self._off[idx]
         n_new = round(inject_fraction * xy.shape[0])
         if n_new > 0:
@@ -771,7 +790,7 @@ class UhfTagFilter:
         return int(self._xy.shape[0])
 
     def _spread_std_m(self, cov: FloatArray) -> float:
-        return float(math.sqrt(max(float(np.linalg.eigvalsh(cov[:2, :2])[-1]), 0.0)))
+        return top_std(cov)
 
     def _update_status(self) -> None:
         """The status after an applied sweep, from the particles and the recent sweeps.
@@ -789,7 +808,10 @@ class UhfTagFilter:
         """
         cfg = self.config
         w = normalise_log_weights(self._log_w)
-        _, cov = weighted_pose_stats(self._xy, None, w)
+        if self._kern is not None:
+            cov = self._kern.xy_cov(self._xy, w)
+        else:
+            _, cov = weighted_pose_stats(self._xy, None, w)
         self._modes = mode_split(self._xy, w, cfg.cluster_cell_m, self._kern)
         slow, fast = self._lik
         lik_lost = fast.spans and fast.mean - slow.mean < math.log(cfg.lost_likelihood_ratio)
