@@ -652,21 +652,51 @@ def bench_mcl_step(quick: bool, seed: int, progress: Progress) -> list[BenchRow]
 # --------------------------------------------------------------------------- scaling
 
 
-def _time_per_call(fn: Callable[[], Any], min_s: float, blocks: int = 3) -> float:
-    """Seconds per call: the best of ``blocks`` timed blocks (the least disturbed by other
-    load on a shared machine), after a warm-up call."""
+def _time_per_call(fn: Callable[[], Any], min_s: float) -> float:
+    """Seconds per call: the median of single calls repeated for ``min_s`` (at least 5),
+    after a warm-up call. A median of single calls leaves out the time the process waits for
+    a core on a loaded host (a mean over a block does not)."""
     fn()
-    best = math.inf
-    for _ in range(blocks):
-        n, t0 = 0, time.perf_counter()
-        while True:
-            fn()
-            n += 1
-            el = time.perf_counter() - t0
-            if el >= min_s / blocks and n >= 2:
-                break
-        best = min(best, el / n)
-    return best
+    times: list[float] = []
+    t_end = time.perf_counter() + min_s
+    while len(times) < 5 or time.perf_counter() < t_end:
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return statistics.median(times)
+
+
+def _mcl_kernel_floor_us(
+    cfg: HfMclConfig, rec: McLRun, busy: int, n: int, seed: int, min_s: float
+) -> float:
+    """The compiled kernels of one MCL step alone (motion, likelihood, estimate, modes,
+    resampling; the random numbers drawn beforehand), us: the step's floor."""
+    from rfidloc.core import kernels
+
+    k = kernels.compiled()
+    pf = ParticleFilterConfig(min_particles=n, max_particles=n)
+    mcl = HfMcl(cfg.model_copy(update={"filter": pf, "kernel": "numba"}), rec.tag_map, seed)
+    o = rec.odometry[busy]
+    det = np.asarray(rec.detections[busy], dtype=np.intp).T.copy()
+    xy0, th0, w = mcl._xy.copy(), mcl._theta.copy(), mcl._w.copy()
+    c0, s0 = k.cos_sin(th0)
+    xy, th, c, s = xy0.copy(), th0.copy(), c0.copy(), s0.copy()
+    noise = np.random.default_rng(seed).standard_normal((3, n))
+    sig = np.asarray(cfg.motion_sigma) * cfg.update_period_s
+    readers, tags = np.asarray(cfg.reader_positions_m, dtype=float), rec.tag_map
+    extra = np.zeros(0)
+
+    def step() -> None:  # from the same state every time (the cloud must not drift apart)
+        for dst, src in ((xy, xy0), (th, th0), (c, c0), (s, s0)):
+            np.copyto(dst, src)
+        k.mcl_motion(xy, th, c, s, float(o[0]), float(o[1]), float(o[2]), noise, sig)
+        lp, w2, _, _ = k.mcl_observe(xy, th, c, s, w, True, readers, tags, det[0], det[1],
+                                     True, cfg.sigma_m, 0.0, extra)  # fmt: skip
+        k.pose_stats(xy, th, c, s, w2)
+        k.mode_split_stats(xy, w2, cfg.cluster_cell_m)
+        k.low_variance_gather(w2, 0.5, xy, th, c, s, lp)
+
+    return _time_per_call(step, min_s) * 1e6
 
 
 def bench_scaling(
@@ -681,10 +711,22 @@ def bench_scaling(
     hf_cfg = mcl_config()
     rec = record_mcl_run(seed, 1)
     busy = next(k for k, d in enumerate(rec.detections) if len(d) >= 2)
+    uhf_kernel_us: list[float] = []
+    uhf_onepass_us: list[float] = []
+    hf_floor_us: list[float] = []
     for n in counts:
         flt = UhfTagFilter(uhf_config(n), seed=seed)
         sweep = sweep_for(flt, (3.0, 1.5), rng)
         uhf_us.append(_time_per_call(partial(flt.update_observation, *sweep), min_s) * 1e6)
+        # the floor: the compiled sweep likelihood alone, on the same particles
+        xy, _, w = flt.particles()
+        uhf_kernel_us.append(
+            _time_per_call(partial(flt.sweep_disagreements, xy, *sweep), min_s) * 1e6
+        )
+        uhf_onepass_us.append(
+            _time_per_call(partial(onepass_sweep_weights, flt.config, xy, w, *sweep), min_s) * 1e6
+        )
+        hf_floor_us.append(_mcl_kernel_floor_us(hf_cfg, rec, busy, n, seed, min_s))
         for kernel in MCL_KERNELS:
             pf = ParticleFilterConfig(min_particles=n, max_particles=n)
             cfg = hf_cfg.model_copy(update={"filter": pf, "kernel": kernel})
@@ -739,6 +781,9 @@ def bench_scaling(
     data = {
         "particles": counts,
         "uhf_update_us": uhf_us,
+        "uhf_kernel_us": uhf_kernel_us,
+        "uhf_onepass_numpy_us": uhf_onepass_us,
+        "hf_mcl_kernels_us": hf_floor_us,
         "hf_mcl_step_us": hf_us["numpy"],
         "hf_mcl_numba_step_us": hf_us["numba"],
         "entities": ent_counts,
@@ -751,6 +796,15 @@ def bench_scaling(
     rows = [
         row("scaling", f"uhf_update_us_at_{n}", "us", v, None, lower_is_better=True)
         for n, v in zip(counts, uhf_us, strict=True)
+    ]
+    rows += [
+        row("scaling", f"uhf_kernel_us_at_{n}", "us", v, b, lower_is_better=True,
+            baseline_form="one-pass NumPy weights")
+        for n, v, b in zip(counts, uhf_kernel_us, uhf_onepass_us, strict=True)
+    ]  # fmt: skip
+    rows += [
+        row("scaling", f"hf_mcl_kernels_us_at_{n}", "us", v, None, lower_is_better=True)
+        for n, v in zip(counts, hf_floor_us, strict=True)
     ]
     rows += [
         row("scaling", f"hf_mcl_step_us_at_{n}", "us", v, None, lower_is_better=True)
@@ -841,6 +895,11 @@ def _plot_scaling(plots_dir: Path, data: dict[str, Any]) -> list[Path]:
     out = []
     fig, ax = plt.subplots(figsize=(6, 4))
     ax.loglog(data["particles"], data["uhf_update_us"], "o-", label="UHF tag filter update")
+    ax.loglog(data["particles"], data["uhf_kernel_us"], "o--", label="UHF sweep kernel alone")
+    ax.loglog(
+        data["particles"], data["uhf_onepass_numpy_us"], "x:", label="UHF one-pass NumPy weights"
+    )
+    ax.loglog(data["particles"], data["hf_mcl_kernels_us"], "d--", label="HF MCL kernels alone")
     ax.loglog(data["particles"], data["hf_mcl_step_us"], "s-", label="HF MCL step (NumPy)")
     ax.loglog(data["particles"], data["hf_mcl_numba_step_us"], "d-", label="HF MCL step (Numba)")
     ax.set_xlabel("particles")

@@ -238,6 +238,7 @@ class Case:
             "detection_radius_m": lay.radius_m,
             "likelihood": self.likelihood,
             "reinit": self.reinit,
+            "kernel": "numpy",  # the reference step: the published figures bit for bit
         }
         return HF_MCL.config(base, self.variant)
 
