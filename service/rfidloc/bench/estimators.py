@@ -343,7 +343,7 @@ def bench_uhf_update(quick: bool, seed: int, progress: Progress) -> list[BenchRo
         3 if quick else 10,
     )["a"]
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else math.nan
-    common = {"particles": 1000, "attempts_per_sweep": int(sweeps[0][0].size),
+    common: dict[str, Any] = {"particles": 1000, "attempts_per_sweep": int(sweeps[0][0].size),
               "repeats": reps, "loadavg_1min": load}  # fmt: skip
     rows = [
         row("uhf_update", "updates_per_s", "updates/s", 1 / t["update_numba"], 1 / t["onepass"],
@@ -365,7 +365,7 @@ def bench_uhf_update(quick: bool, seed: int, progress: Progress) -> list[BenchRo
             1 / t["per_attempt"], kernel="numba", baseline_form="one array pass per attempt",
             note="the per-attempt form, timed after the others"),
         row("uhf_update", "max_rel_weight_difference", "ratio",
-            max(v for k, v in diffs.items() if k.startswith("numba")), None, **diffs),
+            max(v for k, v in diffs.items() if k.startswith("numba")), None, differences=diffs),
         row("uhf_update", "max_rel_weight_difference_numpy_kernel", "ratio",
             max(v for k, v in diffs.items() if k.startswith("numpy")), None),
     ]  # fmt: skip
