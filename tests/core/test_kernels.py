@@ -321,3 +321,16 @@ def test_compiled_mode_split_equals_the_numpy_one(cell: float) -> None:
             )
     two = mode_split(clouds[1], np.ones(500), cell, kern)
     assert 0.3 < two.second_weight <= 0.4 and two.separation > 2.0
+
+
+@pytest.mark.slow
+def test_parallel_uhf_kernel_counts_as_the_serial_one() -> None:
+    """The prange form (particle blocks on all cores; compiled on first use) gives the
+    serial kernel's counts, also for a particle count that is not a multiple of a block."""
+    flt = UhfTagFilter(uhf_config(1000, resample=False).model_copy(update={"kernel": "numba"}), 1)
+    rng = np.random.default_rng(8)
+    xy = np.ascontiguousarray(rng.uniform(-12.0, 12.0, (1777, 2)))
+    ant, tx, rd = flt._check_sweep(*sweep_for(flt, (2.0, -1.0), rng, flip=0.2))
+    args = (xy, *flt._kernel_model, ant, tx, rd, np.zeros(0))
+    k = kernels.compiled()
+    np.testing.assert_array_equal(k.uhf_disagreements(*args), k.uhf_disagreements_serial(*args))
