@@ -11,9 +11,9 @@ Faithful defaults: 1000 particles, uniform over a 20 m x 20 m square centred on 
 weighted-mean point estimate. Named options: ``point_estimate="best_cluster"`` (AMCL's
 mean of the heaviest cluster) and a KLD-adaptive particle count (``particles.min_particles <
 particles.max_particles``; the "kld" variant of :mod:`rfidloc.estimation.uhf_tag_pf`).
-``kernel="numba"`` computes the sweep likelihood (eqs. 2-5) in one compiled loop over the
-particles (:func:`rfidloc.core.kernels.uhf_disagreements`; patch antenna patterns only), with
-the same disagreement counts as the NumPy code.
+The sweep likelihood (eqs. 2-5) runs compiled by default (``kernel="auto"``: numba for patch
+antenna patterns, :func:`rfidloc.core.kernels.uhf_disagreements`), with the same
+disagreement counts as the NumPy code (``kernel="numpy"``, the reference).
 
 Phase (``phase="difference"``, the "phase" variant; not in the paper, which uses read/no-read
 only). A reader reports each read's round-trip phase ``phi = (4 pi d / lambda + phi_0) mod
@@ -88,6 +88,7 @@ from rfidloc.core.particles import (
     low_variance_resample,
     mode_split,
     normalise_log_weights,
+    top_std,
     weighted_pose_stats,
 )
 from rfidloc.core.types import (
@@ -256,8 +257,11 @@ class UhfTagFilterConfig(BaseModel):
         description="with sensitivity_std_db, the offset's random walk per metre travelled "
         "(dB / sqrt(m)): the tag's gain toward the robot changes with the aspect",
     )
-    kernel: Literal["numpy", "numba"] = Field(
-        "numpy", description="numpy: the reference sweep likelihood; numba: the same compiled"
+    kernel: Literal["auto", "numpy", "numba"] = Field(
+        "auto",
+        description="numpy: the reference sweep likelihood; numba: the same compiled (the "
+        "same disagreement counts; patch patterns only); auto: numba unless an antenna has "
+        "a tabulated pattern",
     )
     phase: Literal["off", "difference", "aperture"] = Field(
         "off",
@@ -332,8 +336,6 @@ class UhfTagFilterConfig(BaseModel):
                     f"({self.ceiling_height_m})"
                 )
         if self.kernel == "numba":
-            if self.sensitivity_std_db > 0.0:
-                raise ValueError('sensitivity_std_db needs kernel="numpy"')
             if not kernels.numba_available():
                 raise ValueError(kernels.NEEDS_NUMBA)
             for i, a in enumerate(self.antennas):
@@ -343,6 +345,14 @@ class UhfTagFilterConfig(BaseModel):
                         f'only, not {a.pattern.kind!r}; use kernel="numpy"'
                     )
         return self
+
+    @property
+    def compiled(self) -> bool:
+        """Whether the sweep likelihood runs compiled (``kernel``, "auto" resolved)."""
+        if self.kernel != "auto":
+            return self.kernel == "numba"
+        patch = all(isinstance(a.pattern, PatchPattern) for a in self.antennas)
+        return patch and kernels.numba_available()
 
 
 class UhfTagFilter:
@@ -375,9 +385,10 @@ class UhfTagFilter:
         # (oldest first; "difference" keeps the latest only, "aperture" a window)
         self._looks: dict[tuple[int, float], list[Look]] = {}
         self._groups = self._antenna_groups()
-        self._kern = kernels.compiled() if config.kernel == "numba" else None
+        self._kern = kernels.compiled() if config.compiled else None
         if self._kern is not None:
             self._kernel_model = self._kernel_arrays()
+            self._no_offset = np.zeros(0)
 
     # -- model -------------------------------------------------------------------------
     def _uniform_particles(self, n: int) -> FloatArray:
@@ -420,12 +431,21 @@ class UhfTagFilter:
             ],
             dtype=float,
         ).reshape(-1, 4)
+        # antennas of one group with the same vertical beamwidth share elevation factors
+        classes = sorted({(int(group[a]), float(patch[a, 2])) for a in range(group.size)})
+        elev_class = np.array(
+            [classes.index((int(group[a]), float(patch[a, 2]))) for a in range(group.size)],
+            dtype=np.intp,
+        )
+        class_group = np.array([g for g, _ in classes], dtype=np.intp)
+        class_vbw = np.array([v for _, v in classes], dtype=float)
         h = cfg.tag_height_m
         image_z = [h] if cfg.propagation == "los" else [h, -h, 2.0 * cfg.ceiling_height_m - h]
         bounces = [0.0, 1.0, 1.0][: len(image_z)]
         base = cfg.tag_threshold_dbm - cfg.cable_loss_db - cfg.tag_gain_dbi
         return (
-            group, mount, bore, patch, np.array(image_z), np.array(bounces),
+            group, mount, bore, patch, elev_class, class_group, class_vbw,
+            np.array(image_z), np.array(bounces),
             cfg.reflection_loss_db, cfg.frequency_hz, rf.SPEED_OF_LIGHT_M_S,
             rf.MIN_PATH_LENGTH_M, base,
         )  # fmt: skip
@@ -475,10 +495,26 @@ class UhfTagFilter:
     ) -> NDArray[np.int64]:
         """Per position, how many attempts the model's power-up prediction gets wrong;
         ``threshold_offset_db`` (per position) raises the tag's threshold (Sens)."""
-        ant, tx, rd = self._check_sweep(antenna, tx_power_dbm, read)
+        return self._disagreements(xy, *self._check_sweep(antenna, tx_power_dbm, read),
+                                   threshold_offset_db)  # fmt: skip
+
+    def _disagreements(
+        self,
+        xy: ArrayLike,
+        ant: NDArray[np.intp],
+        tx: FloatArray,
+        rd: NDArray[np.bool_],
+        threshold_offset_db: ArrayLike | None = None,
+    ) -> NDArray[np.int64]:
+        """:meth:`sweep_disagreements` of a checked sweep."""
         if self._kern is not None:
             pts = np.ascontiguousarray(np.asarray(xy, dtype=float).reshape(-1, 2))
-            return self._kern.uhf_disagreements(pts, *self._kernel_model, ant, tx, rd)
+            off = (
+                self._no_offset
+                if threshold_offset_db is None
+                else np.ascontiguousarray(np.asarray(threshold_offset_db, dtype=float).ravel())
+            )
+            return self._kern.uhf_disagreements_serial(pts, *self._kernel_model, ant, tx, rd, off)
         used, col = np.unique(ant, return_inverse=True)
         required = self.required_tx_dbm(xy, used)
         if threshold_offset_db is not None:
@@ -583,7 +619,7 @@ class UhfTagFilter:
         self._since_update_d = 0.0
         self._since_update_a = 0.0
         off = self._off if self.config.sensitivity_std_db > 0.0 else None
-        wrong = self.sweep_disagreements(self._xy, ant, tx, rd, off)
+        wrong = self._disagreements(self._xy, ant, tx, rd, off)
         log_lik = (ant.size - wrong) * math.log(self.config.p_hit) + wrong * math.log(
             self.config.p_miss
         )
@@ -592,8 +628,11 @@ class UhfTagFilter:
             self._bad_sweeps += 1
         else:
             self._bad_sweeps = 0
-        prior_w = normalise_log_weights(self._log_w)
-        inject = self._monitor.update(float(prior_w @ np.exp(log_lik)))
+        inject = (
+            self._monitor.update(float(normalise_log_weights(self._log_w) @ np.exp(log_lik)))
+            if pf.recovery
+            else 0.0
+        )
         if self._fixed or self._status is Status.LOST:
             for mean in self._lik:
                 mean.update(float(log_lik.max()))
@@ -730,7 +769,11 @@ class UhfTagFilter:
         if pf.adaptive:
             idx = kld_resample(self._rng, w, self._xy, None, pf)
         else:
-            idx = low_variance_resample(self._rng, w, self._xy.shape[0])
+            idx = (
+                low_variance_resample(self._rng, w, self._xy.shape[0])
+                if self._kern is None
+                else self._kern.low_variance_index(w, self._rng.random(), self._xy.shape[0])
+            )
         xy, off = self._xy[idx], self._off[idx]
         n_new = round(inject_fraction * xy.shape[0])
         if n_new > 0:
@@ -747,7 +790,7 @@ class UhfTagFilter:
         return int(self._xy.shape[0])
 
     def _spread_std_m(self, cov: FloatArray) -> float:
-        return float(math.sqrt(max(float(np.linalg.eigvalsh(cov[:2, :2])[-1]), 0.0)))
+        return top_std(cov)
 
     def _update_status(self) -> None:
         """The status after an applied sweep, from the particles and the recent sweeps.
@@ -765,8 +808,11 @@ class UhfTagFilter:
         """
         cfg = self.config
         w = normalise_log_weights(self._log_w)
-        _, cov = weighted_pose_stats(self._xy, None, w)
-        self._modes = mode_split(self._xy, w, cfg.cluster_cell_m)
+        if self._kern is not None:
+            cov = self._kern.xy_cov(self._xy, w)
+        else:
+            _, cov = weighted_pose_stats(self._xy, None, w)
+        self._modes = mode_split(self._xy, w, cfg.cluster_cell_m, self._kern)
         slow, fast = self._lik
         lik_lost = fast.spans and fast.mean - slow.mean < math.log(cfg.lost_likelihood_ratio)
         if self._bad_sweeps >= cfg.lost_after_sweeps or lik_lost:
