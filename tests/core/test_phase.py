@@ -288,6 +288,21 @@ def test_uhf_phase_sensitivity_beats_the_faithful_filter_in_the_deyle_room() -> 
     assert b_p < 0.8 * b_f, errs
 
 
+def test_uhf_phase_sensitivity_4k_is_phase_sensitivity_with_4000_particles() -> None:
+    cfg = UHF_TAG_PF.with_variant(UhfTagFilterConfig(), "phase+sensitivity+4k")
+    ref = UHF_TAG_PF.with_variant(UhfTagFilterConfig(), "phase+sensitivity")
+    assert cfg.particles.max_particles == cfg.particles.min_particles == 4000
+    assert cfg.model_copy(update={"particles": ref.particles}) == ref
+    assert UhfTagFilter(cfg, seed=0).n_particles == 4000
+
+
+def test_uhf_phase_sensitivity_4k_beats_the_faithful_filter_on_two_drives() -> None:
+    """Quick form of the Deyle room: the first two tags of the first route."""
+    errs = _deyle_repeat_errors(("faithful", "phase+sensitivity+4k"), n_pairs=2)
+    (d_f, b_f), (d_p, b_p) = errs["faithful"], errs["phase+sensitivity+4k"]
+    assert d_p < d_f and b_p < b_f, errs
+
+
 def test_uhf_sensitivity_offsets_shift_the_power_up_and_persist() -> None:
     cfg = UhfTagFilterConfig(
         particles=ParticleFilterConfig(min_particles=200, max_particles=200),

@@ -74,6 +74,17 @@ VARIANTS: dict[str, dict[str, Any]] = {
         "phase_particle_spacing": True,
         "sensitivity_std_db": 2.0,
     },
+    # phase+sensitivity with 4000 particles instead of 1000 (4x the cost per sweep): the
+    # state is now 3-D (position and threshold offset) and P3 lets the phase act as soon as
+    # the cloud is dense enough, so a denser cloud keeps the right range among its particles.
+    # 4000 chosen on repeats 0-4 of the Deyle reproduction (1000 / 2000 / 4000 compared).
+    "phase+sensitivity+4k": {
+        "phase": "difference",
+        "phase_when": "always",
+        "phase_particle_spacing": True,
+        "sensitivity_std_db": 2.0,
+        "particles": {"min_particles": 4000, "max_particles": 4000},
+    },
 }
 
 

@@ -47,7 +47,13 @@ TABLE = "Table I"
 MODELS: tuple[rf.PropagationModel, ...] = ("los", "multipath")
 RANGES = ("all", "<=4m", ">4m")
 NEAR_FAR_SPLIT_M = 4.0
-PHASE_VARIANTS = ("phase", "phase+tempered", "phase+aperture", "phase+sensitivity")
+PHASE_VARIANTS = (
+    "phase",
+    "phase+tempered",
+    "phase+aperture",
+    "phase+sensitivity",
+    "phase+sensitivity+4k",
+)
 QUICK_REPEATS = 3
 FULL_REPEATS = 20
 
@@ -770,7 +776,8 @@ over its share of the cloud (P3: no stripes are picked between sparse particles)
 **"phase+sensitivity"** uses P1-P3 from the first sweep and gives every particle its own
 offset of the tag's power-up threshold (N(0, 2 dB), a slow random walk along the drive):
 eq. 2 keeps the bearing information of which antennas read at which relative power, but no
-longer fixes the range through the tag's unknown sensitivity. Multipath model, all ranges
+longer fixes the range through the tag's unknown sensitivity. **"phase+sensitivity+4k"** is
+the same with 4000 particles (4x the cost per sweep). Multipath model, all ranges
 (mean / median; gross: bearing error > 45 deg, share of sweeps and runs mostly gross, of
 {len(logs)}):""",
         _variant_table(logs, sc, summaries),
