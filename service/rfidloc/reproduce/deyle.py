@@ -54,6 +54,9 @@ PHASE_VARIANTS = (
     "phase+sensitivity",
     "phase+sensitivity+4k",
 )
+#: Variants run with the multipath model only (Table I's headline column): their cost per
+#: sweep is a multiple of the others'.
+MULTIPATH_ONLY = ("phase+sensitivity+4k",)
 QUICK_REPEATS = 3
 FULL_REPEATS = 20
 
@@ -253,7 +256,8 @@ def variant_configs(tag_height_m: float, sc: Scenario) -> dict[str, UhfTagFilter
         out[f"faithful/{model}"] = base
         out[f"kld/{model}"] = UHF_TAG_PF.with_variant(base, "kld")
         for name in PHASE_VARIANTS:
-            out[f"{name}/{model}"] = UHF_TAG_PF.with_variant(base, name)
+            if model == "multipath" or name not in MULTIPATH_ONLY:
+                out[f"{name}/{model}"] = UHF_TAG_PF.with_variant(base, name)
     return out
 
 
@@ -545,6 +549,8 @@ def run(
     summaries: dict[str, dict[str, Any]] = {}
     for variant in ("faithful", "kld", "best_cluster", *PHASE_VARIANTS):
         for model in MODELS:
+            if f"{variant}/{model}" not in logs[0].d_est:
+                continue
             summ = summarise(logs, sc, f"{variant}/{model}")
             summaries[f"{variant}/{model}"] = summ
             for cat in RANGES:
@@ -777,7 +783,8 @@ over its share of the cloud (P3: no stripes are picked between sparse particles)
 offset of the tag's power-up threshold (N(0, 2 dB), a slow random walk along the drive):
 eq. 2 keeps the bearing information of which antennas read at which relative power, but no
 longer fixes the range through the tag's unknown sensitivity. **"phase+sensitivity+4k"** is
-the same with 4000 particles (4x the cost per sweep). Multipath model, all ranges
+the same with 4000 particles (4x the cost per sweep; run with the multipath model only).
+Multipath model, all ranges
 (mean / median; gross: bearing error > 45 deg, share of sweeps and runs mostly gross, of
 {len(logs)}):""",
         _variant_table(logs, sc, summaries),
