@@ -152,6 +152,14 @@ def _with_variant(site: Site, kind: str, variant: str) -> Site:
     return Site.model_validate(doc)
 
 
+def _site_params(site: Site, kind: str) -> dict[str, Any]:
+    """The ``params`` the site gives its first estimator of ``kind``."""
+    doc = site.model_dump(mode="json")
+    ests = [e for r in doc["robots"] for e in r["estimators"]]
+    ests += [o["estimator"] for o in doc["objects"] + doc["tags"]]
+    return next((dict(e.get("params") or {}) for e in ests if e["kind"] == kind), {})
+
+
 def test_every_built_in_variant_is_an_overlay_of_the_faithful_config() -> None:
     lab = load_site(LAB)
     fixed = load_site(RFID_LOCATE)  # the lab has no fixed-antenna tag
@@ -168,7 +176,11 @@ def test_every_built_in_variant_is_an_overlay_of_the_faithful_config() -> None:
             )
             dump, base = config.model_dump(), faithful[kind].model_dump()
             changed = {k for k in dump if dump[k] != base[k]}
-            assert changed == set(overlay), (kind, name, changed)  # what it names, nothing else
+            # what it names, nothing else; the site's own params lie over the preset, so a
+            # field the site sets may stay as it was
+            params = _site_params(site, kind)
+            shadowed = {k for k in overlay if k in params and dump[k] == base[k]}
+            assert changed == set(overlay) - shadowed, (kind, name, changed)
     with pytest.raises(ValueError, match=r"robots\[0\]\.estimators\[0\]\.variant: unknown variant"):
         resolve_site(_with_variant(lab, "hf_mcl", "no-such-variant"))
 
