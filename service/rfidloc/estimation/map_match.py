@@ -15,6 +15,11 @@ from typing import Any
 
 from rfidloc import wire
 from rfidloc.core.estimators.map_match import MapMatchConfig, MapMatcher, PowerMapCache
+from rfidloc.core.estimators.map_match_missing import (
+    MissingTagsMatcher,
+    make_matcher,
+    restore_matcher,
+)
 from rfidloc.estimation.base import (
     FAITHFUL,
     EntityInfo,
@@ -47,12 +52,15 @@ VARIANTS: dict[str, dict[str, Any]] = {
         "phase": "tags",
         "averaging_window": 10,
     },
+    # match on the tags read, without the unread tags' terms (map_match_missing, M1)
+    "missing_tags": {"missing_tags": "marginal"},
 }
 """The named improvements: a continuous least-squares polish of the best cell, a temporal
 average of a static object's poses, the likelihood-weighted mean of the valid cells, and
 their combinations (the config fields ``refine``, ``temporal``, ``point``); "phase" adds the
 tags' phase differences to the posterior (``phase``, P3 of the core module), "phase+average"
-also averages the RSS over 10 rounds (Remark 1's ``averaging_window``)."""
+also averages the RSS over 10 rounds (Remark 1's ``averaging_window``); "missing_tags"
+poses the object from the tags read when some are not (``missing_tags``)."""
 
 
 class MapMatchPlugin(EstimatorPlugin[MapMatchConfig]):
@@ -132,7 +140,10 @@ def _peak_rssi(rnd: wire.QueuedRound) -> dict[str, float]:
     return best
 
 
-class MapMatchFeeder(Feeder[MapMatcher]):
+AnyMatcher = MapMatcher | MissingTagsMatcher
+
+
+class MapMatchFeeder(Feeder[AnyMatcher]):
     """An object's power-map matcher: one observation per round of its observing antenna."""
 
     entity_kind = "object"
@@ -150,9 +161,9 @@ class MapMatchFeeder(Feeder[MapMatcher]):
         # first rounds (once per cached table; ~2 s of CPU on a 1M-cell map).
         _ = self.matcher.power_map.tree, self.matcher.power_map.cell_frames
 
-    def _new_matcher(self) -> MapMatcher:
+    def _new_matcher(self) -> AnyMatcher:
         seed = derive_seed(self.seed, self.key, str(self.resets))
-        return MapMatcher(self.config, seed, self._cache)
+        return make_matcher(self.config, seed, self._cache)
 
     def take_phases(self, rnd: wire.QueuedRound) -> None:
         """Hand the round's tag phases to a matcher that uses them (P3)."""
@@ -192,7 +203,7 @@ class MapMatchFeeder(Feeder[MapMatcher]):
         }
 
     def restore(self, snap: dict[str, Any]) -> None:
-        self.matcher = MapMatcher.restore(snap["matcher"], self._cache)
+        self.matcher = restore_matcher(snap["matcher"], self._cache)
         self.resets, self.updates = int(snap["resets"]), int(snap["updates"])
         self.last_seq = snap["last_seq"]
 
@@ -207,7 +218,7 @@ def group_id(reader: str) -> str:
     return f"reader/{reader}"
 
 
-class MapMatchGroupFeeder(Feeder[MapMatcher]):
+class MapMatchGroupFeeder(Feeder[AnyMatcher]):
     """The map matchers of every object one fixed reader observes, in one feeder.
 
     The rounds of a payload (one per antenna) update all of them with one batched k-d search
@@ -270,8 +281,14 @@ class MapMatchGroupFeeder(Feeder[MapMatcher]):
     def _match(todo: list[tuple[MapMatchFeeder, list[float | None], wire.QueuedRound]]) -> None:
         if not todo:
             return
-        matchers = [m.matcher for m, _, _ in todo]
-        matchers[0].update_many(matchers, [r for _, r, _ in todo], [rnd.t for _, _, rnd in todo])
+        faithful = [
+            (m.matcher, r, rnd.t) for m, r, rnd in todo if isinstance(m.matcher, MapMatcher)
+        ]
+        if faithful:
+            MapMatcher.update_many(*(list(c) for c in zip(*faithful, strict=True)))
+        for m, r, rnd in todo:
+            if not isinstance(m.matcher, MapMatcher):
+                m.matcher.update_observation(r, t=rnd.t)
         for m, _, rnd in todo:
             m.matched(rnd)
 

@@ -164,6 +164,11 @@ class MapMatchConfig(BaseModel):
     phase_noise_std_rad: float = Field(
         0.1, gt=0.0, description="reader phase noise per read, rad (sigma_phi of P3)"
     )
+    missing_tags: Literal["off", "marginal"] = Field(
+        "off",
+        description="off: a reading needs every tag (the paper); marginal: match on the tags "
+        "read, without the others' terms (map_match_missing, M1)",
+    )
     lost_after_invalid: int = Field(10, ge=1)
     cov_max_cells: int = Field(4000, ge=1)
     cov_q_levels: int | None = Field(
@@ -1232,9 +1237,16 @@ class MapMatcher:
         }
 
     @classmethod
-    def restore(cls, snap: dict[str, Any], cache: PowerMapCache | None = None) -> Self:
-        """Rebuild a matcher from :meth:`snapshot` (table from ``cache``, else rebuilt)."""
-        obj = cls(MapMatchConfig.model_validate(snap["config"]), snap["seed"], cache)
+    def restore(
+        cls,
+        snap: dict[str, Any],
+        cache: PowerMapCache | None = None,
+        config: MapMatchConfig | None = None,
+    ) -> Self:
+        """Rebuild a matcher from :meth:`snapshot` (table from ``cache``, else rebuilt;
+        ``config``: the snapshot's own, already built, e.g. a sub-object's)."""
+        cfg = config if config is not None else MapMatchConfig.model_validate(snap["config"])
+        obj = cls(cfg, snap["seed"], cache)
         obj._window = decode_array(snap["window"])
         obj._ptr = int(snap["ptr"])
         (
