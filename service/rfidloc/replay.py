@@ -20,7 +20,8 @@ would publish them (:func:`plan_payloads`), then either
 With ``--truth`` the poses are scored as ``rfidloc eval`` aligns them
 (:func:`rfidloc.evaluate.align`): JSON rows ``{scenario, entity, kind, metric, unit, value}``
 per entity, per estimator (entity ``*``, kind the estimator) and pooled (``*``, ``*``):
-``mean_pos_error`` and ``median_pos_error`` (m, converged poses), ``median_final_pos_error``
+``mean_pos_error`` and ``median_pos_error`` (m, converged poses), ``mean_pos_error_all`` and
+``median_pos_error_all`` (m, every pose whatever its status), ``median_final_pos_error``
 (m: the error of each entity's last pose whatever its status, the median over entities and
 runs), ``mean_orient_error`` (deg, where an
 orientation is estimated), ``converged_share`` and :mod:`rfidloc.scoring`'s rows
@@ -500,6 +501,11 @@ def _group_metrics(errs: Sequence[EntityErrors]) -> list[tuple[str, str, float]]
         ("mean_pos_error", "m", float(pos.mean()) if pos.size else math.nan),
         ("median_pos_error", "m", float(np.median(pos)) if pos.size else math.nan),
         ("median_final_pos_error", "m", float(np.median(final)) if final else math.nan),
+    ]
+    every = np.asarray(status.error_converged + status.error_not_converged, dtype=float)
+    rows += [
+        ("mean_pos_error_all", "m", float(every.mean()) if every.size else math.nan),
+        ("median_pos_error_all", "m", float(np.median(every)) if every.size else math.nan),
     ]
     if dtheta or any(e.kind in ORIENTED_KINDS for e in errs):  # NaN: no converged heading
         mean = math.degrees(float(np.mean(np.abs(dtheta)))) if dtheta else math.nan

@@ -167,7 +167,8 @@ class MapMatchConfig(BaseModel):
     missing_tags: Literal["off", "marginal"] = Field(
         "off",
         description="off: a reading needs every tag (the paper); marginal: match on the tags "
-        "read, without the others' terms (map_match_missing, M1)",
+        "read, without the unread tags' terms of eq. 14 (a pose from 2 read tags, converged "
+        "from 3)",
     )
     lost_after_invalid: int = Field(10, ge=1)
     cov_max_cells: int = Field(4000, ge=1)
