@@ -3,16 +3,23 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
 
+from rfidloc import wire
 from rfidloc.core.estimators.map_match import MapMatchConfig, MapMatcher, PowerMapCache
 from rfidloc.core.estimators.map_match_missing import MissingTagsMatcher, make_matcher
 from rfidloc.core.pathloss import PathLossModel, QuadraticLoss, simulate_rss
 from rfidloc.core.types import Status
+from rfidloc.estimation import Feeder, Resources, resolve_site
 from rfidloc.estimation.map_match import PLUGIN as MAP_MATCH
 from rfidloc.scoring import StatusScore
+from rfidloc.sites import Site, load_site
+
+EXAMPLES = Path(__file__).parents[2] / "examples" / "sites"
 
 # a square with a fifth tag at its centre; tag 4 (index 4) is never read
 PENTA = ((0.0, 0.0), (0.8, 0.0), (0.8, 0.8), (0.0, 0.8), (0.4, 0.4))
@@ -134,3 +141,59 @@ def test_snapshot_restore_continues_exactly(cache: PowerMapCache) -> None:
     run(a, rs[:5])
     b = MissingTagsMatcher.restore(json.loads(json.dumps(a.snapshot())), cache)
     assert run(b, rs[5:]) == ref[5:]
+
+
+def _dock(variant: str) -> Site:
+    """The map-match example site (a 3-tag pallet), coarse table, the given variant."""
+    doc = load_site(EXAMPLES / "map-match.yaml").model_dump(mode="json")
+    doc["objects"][0]["estimator"] = {
+        "kind": "map_match",
+        "variant": variant,
+        "params": {"q_levels": 30},
+    }
+    return Site.model_validate(doc)
+
+
+def test_the_site_variant_poses_a_pallet_with_a_tag_never_read_through_the_feeders() -> None:
+    """Rounds of the fixed reader with tag A0A00003 never read: the faithful plug-in gives
+    no pose, the site's `missing_tags` variant one per round (never converged on 2 tags),
+    and its group feeder resumes from a snapshot."""
+    rounds = [
+        wire.QueuedRound.of(
+            wire.ReadRound.model_validate(
+                {
+                    "reader_id": "dock0",
+                    "seq": k,
+                    "t": float(k),
+                    "antenna": 1,
+                    "reads": [
+                        {"epc": "A0A00001", "rssi_dbm": -44.0 + 0.1 * (k % 3)},
+                        {"epc": "A0A00002", "rssi_dbm": -46.0},
+                    ],
+                }
+            )
+        )
+        for k in range(8)
+    ]
+
+    def run(feeder: Feeder[Any], part: list[wire.QueuedRound]) -> list[tuple]:
+        out = []
+        for rnd in part:
+            out += [
+                (o.estimate.x, o.estimate.y, o.estimate.status)
+                for o in feeder.outputs(feeder.on_rounds([rnd], batch=False))
+            ]
+        return out
+
+    outs = {}
+    for variant in ("faithful", "missing_tags"):
+        specs = resolve_site(_dock(variant))
+        (feeder,) = MAP_MATCH.feeders(specs, seed=1, resources=Resources())
+        first = run(feeder, rounds[:5])
+        again = MAP_MATCH.feeders(specs, seed=1, resources=Resources())[0]
+        again.restore(json.loads(json.dumps(feeder.snapshot())))
+        outs[variant] = (first, run(feeder, rounds[5:]), run(again, rounds[5:]))
+    assert outs["faithful"] == ([], [], [])
+    first, rest, rest_again = outs["missing_tags"]
+    assert len(first) == 5 and rest == rest_again and len(rest) == 3
+    assert all(s != Status.CONVERGED for _, _, s in first + rest)
