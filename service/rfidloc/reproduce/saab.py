@@ -50,7 +50,8 @@ from rfidloc.sim.rssi import Channel, world_tags
 
 FloatArray = NDArray[np.float64]
 PAPER: Paper = "saab"
-VARIANTS = tuple(MAP_MATCH.variants)
+# missing_tags changes nothing here: every simulated reading holds every tag
+VARIANTS = tuple(v for v in MAP_MATCH.variants if v != "missing_tags")
 """The faithful matcher and its named improvements, in that order."""
 P_R_D0_DBM = -40.0  # any value: the map and the simulation share it
 
