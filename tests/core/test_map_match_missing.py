@@ -70,10 +70,11 @@ def test_an_object_with_a_tag_never_read_is_posed_by_the_variant_only(
     assert variant.last_valid
 
 
-def test_all_tags_read_gives_the_faithful_pose(cache: PowerMapCache) -> None:
+@pytest.mark.parametrize("point", ["cell", "posterior"])
+def test_all_tags_read_gives_the_faithful_pose(point: str, cache: PowerMapCache) -> None:
     rng = np.random.default_rng(3)
-    faithful = MapMatcher(config("faithful"), 0, cache)
-    variant = MissingTagsMatcher(config("missing_tags"), 0, cache)
+    faithful = MapMatcher(config("faithful", point=point, averaging_window=3), 0, cache)
+    variant = MissingTagsMatcher(config("missing_tags", point=point, averaging_window=3), 0, cache)
     pose = faithful.poses_of_cells(np.array([12_345]))[0]
     for _ in range(5):
         r = reading(faithful, pose, rng, set())

@@ -31,6 +31,7 @@ as unknowns; the faithful tests still apply): with 2 read tags the status stays 
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from typing import Any, Self
 
@@ -68,6 +69,17 @@ def sub_config(config: MapMatchConfig, read: Sequence[bool]) -> MapMatchConfig:
     )
 
 
+class _SubMatcher(MapMatcher):
+    """The faithful matcher of a sub-object, fed readings averaged over ``averaged_over``
+    rounds by its :class:`MissingTagsMatcher` (which the posterior's sigma accounts for)."""
+
+    averaged_over = 1
+
+    def likelihood_sigma_db(self) -> float:
+        cfg = self.config
+        return math.sqrt(cfg.sigma_db**2 / self.averaged_over + cfg.delta_p_db**2 / 12.0)
+
+
 class MissingTagsMatcher:
     """:class:`MapMatcher`'s interface over the tags read in each reading (M1)."""
 
@@ -79,8 +91,8 @@ class MissingTagsMatcher:
         self.config = config
         self.seed = seed
         self._cache = cache if cache is not None else PowerMapCache(max_entries=4)
-        self.full = MapMatcher(sub_config(config, [True] * config.n_tags), seed, self._cache)
-        self._subs: dict[tuple[bool, ...], MapMatcher] = {(True,) * config.n_tags: self.full}
+        self._subs: dict[tuple[bool, ...], _SubMatcher] = {}
+        self.full = self._sub((True,) * config.n_tags)
         self._window = np.full((config.averaging_window, config.n_tags), np.nan)
         self._ptr = 0
         self._active: tuple[bool, ...] = (True,) * config.n_tags  # the last matched subset
@@ -93,10 +105,16 @@ class MissingTagsMatcher:
         """The whole object's table (built at site load like the faithful's)."""
         return self.full.power_map
 
-    def _sub(self, read: tuple[bool, ...]) -> MapMatcher:
+    def _sub(self, read: tuple[bool, ...], snap: dict[str, Any] | None = None) -> _SubMatcher:
         m = self._subs.get(read)
-        if m is None:
-            m = MapMatcher(sub_config(self.config, read), self.seed, self._cache)
+        if m is None or snap is not None:
+            cfg = sub_config(self.config, read)
+            m = (
+                _SubMatcher(cfg, self.seed, self._cache)
+                if snap is None
+                else _SubMatcher.restore(snap, self._cache, config=cfg)
+            )
+            m.averaged_over = self.config.averaging_window
             self._subs[read] = m
         return m
 
@@ -208,9 +226,7 @@ class MissingTagsMatcher:
         obj._consecutive_invalid, obj._n_few = (int(v) for v in snap["counters"])
         obj._t = snap["t"]
         for key, sub in snap["subs"].items():
-            read = tuple(c == "1" for c in key)
-            cfg = sub_config(obj.config, read)
-            obj._subs[read] = MapMatcher.restore(sub, obj._cache, config=cfg)
+            obj._sub(tuple(c == "1" for c in key), sub)
         obj.full = obj._subs[(True,) * obj.config.n_tags]
         return obj
 
