@@ -294,6 +294,9 @@ def test_score_counts_converged_poses_inside_their_two_sigma_ellipse() -> None:
     assert rows["converged_share"] == pytest.approx(3 / 4)
     assert rows["median_pos_error"] == pytest.approx(0.5)
     assert rows["median_final_pos_error"] == pytest.approx(0.0)  # the last pose, not converged
+    # every pose whatever its status: errors 0.1, 0.5, 0.5, 0.0
+    assert rows["mean_pos_error_all"] == pytest.approx(0.275)
+    assert rows["median_pos_error_all"] == pytest.approx(0.3)
     assert rows["mean_orient_error"] == pytest.approx(math.degrees(0.2))
 
 
