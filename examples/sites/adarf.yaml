@@ -13,6 +13,10 @@
 # profiled out, channels combined; tags in front of the antenna, the +y side). The RSSI
 # particle filter uhf_tag_pf runs on the same robot in adarf-uhf-tag-pf.yaml (both publish
 # track/tags/EPC, so a robot runs one of them).
+#
+# rigid_bodies states the layout the dataset describes: the five tags on one strip parallel
+# to the track, 0.20 m apart in EPC order (offsets from the middle tag, along the track).
+# The default ignores it; the `rigid` variant (variant: rigid) locates the five jointly.
 v: 1
 name: adarf
 description: >-
@@ -36,3 +40,10 @@ robots:
       - "100000000000000000000004"
     estimators:
       - kind: phase_track
+        params:
+          rigid_bodies:
+            - "100000000000000000000000": [-0.4, 0.0]
+              "100000000000000000000001": [-0.2, 0.0]
+              "100000000000000000000002": [0.0, 0.0]
+              "100000000000000000000003": [0.2, 0.0]
+              "100000000000000000000004": [0.4, 0.0]

@@ -26,13 +26,18 @@ import math
 from collections import defaultdict
 from typing import Any
 
+import numpy as np
+
 from rfidloc import wire
 from rfidloc.core.estimators.phase_track import (
     PhaseTagLocator,
     PhaseTrackConfig,
     antenna_pose,
     compose,
+    robot_frame_estimate,
 )
+from rfidloc.core.estimators.phase_track_rigid import RigidFit, rigid_fit
+from rfidloc.core.types import Estimate
 from rfidloc.estimation.base import (
     FAITHFUL,
     EntityInfo,
@@ -56,6 +61,8 @@ VARIANTS: dict[str, dict[str, Any]] = {
     # the posterior tempered to the sandwich covariance of the fit's own autocorrelated
     # residuals (eq. 6 of the core module) in place of their AR(1) discount
     "sandwich": {"concentration": "sandwich"},
+    # the tags of each of the site's rigid_bodies located jointly (phase_track_rigid, eq. R1)
+    "rigid": {"rigid": True},
 }
 
 IDLE_SOLVE_S = 1.0
@@ -124,6 +131,7 @@ class PhaseTrackFeeder(Feeder[Any]):
         self._pending: set[str] = set()
         self._tag_seq: dict[str, int | None] = {}
         self._no_phase: dict[str, int] = {}
+        self._rigid_fits: dict[int, RigidFit | None] = {}
         for epc in self._robot.tracked_tags:
             self._track(epc)
 
@@ -202,6 +210,8 @@ class PhaseTrackFeeder(Feeder[Any]):
             self.locators[epc].world_estimate()
             self._solved_at[epc] = (self.pose[0], self.pose[1])
             self._pending.discard(epc)
+            for b in self._bodies_of(epc):
+                self._rigid_fits.pop(b, None)
         return {wire.tag_entity_id(self.entity_id, e) for e in epcs}
 
     def wants_tick(self, idle_s: float) -> bool:
@@ -210,8 +220,35 @@ class PhaseTrackFeeder(Feeder[Any]):
     def tick(self) -> set[str]:
         return self._solve(set(self._pending))
 
+    def _bodies_of(self, epc: str) -> list[int]:
+        """The rigid bodies ``epc`` belongs to (the ``rigid`` variant; none otherwise)."""
+        if not self.config.rigid:
+            return []
+        return [b for b, body in enumerate(self.config.rigid_bodies) if epc in body]
+
+    def _rigid_estimate(self, epc: str) -> Estimate | None:
+        """``epc`` from the joint fit of its rigid body (eq. R1), or None (not on a body, or
+        fewer than two members with apertures)."""
+        for b in self._bodies_of(epc):
+            if b not in self._rigid_fits:
+                body = self.config.rigid_bodies[b]
+                members = [
+                    (self.locators[e], np.asarray(o[:2], dtype=float))
+                    for e, o in body.items()
+                    if e in self.locators
+                ]
+                self._rigid_fits[b] = rigid_fit(members, self.config)
+            fit = self._rigid_fits[b]
+            if fit is not None:
+                p = fit.t + np.asarray(self.config.rigid_bodies[b][epc][:2], dtype=float)
+                own = self.locators[epc].world_estimate()[4]
+                quality = {k: v for k, v in own.items() if k in ("apertures", "extent_m")}
+                world = (float(p[0]), float(p[1]), fit.cov, fit.status, quality | fit.quality)
+                return robot_frame_estimate(world, self.pose, None)
+        return None
+
     def _tag_output(self, epc: str) -> Output:
-        est = self.locators[epc].estimate(self.pose)
+        est = self._rigid_estimate(epc) or self.locators[epc].estimate(self.pose)
         quality = est.quality | {"reads_without_phase": float(self._no_phase.get(epc, 0))}
         est = dataclasses.replace(est, t=self._t, quality=quality)
         return Output(
@@ -260,6 +297,7 @@ class PhaseTrackFeeder(Feeder[Any]):
         self._pending = set(snap["pending"])
         self._tag_seq = dict(snap["tag_seq"])
         self._no_phase = {e: int(n) for e, n in snap["no_phase"].items()}
+        self._rigid_fits = {}
         self.resets, self.updates = int(snap["resets"]), int(snap["updates"])
         self.last_seq = snap["last_seq"]
 

@@ -175,6 +175,16 @@ class PhaseTrackConfig(BaseModel):
         description="the feeder re-solves a tag after the antenna moved this far (AMCL's "
         "update_min_d)",
     )
+    rigid_bodies: list[dict[str, list[float]]] = Field(
+        default_factory=list,
+        description="tags fixed to one rigid body of known layout and orientation: per "
+        "body, EPC -> [x, y] offset in the frame the apertures are dead-reckoned in (the "
+        "rigid variant locates them jointly, eq. R1 of phase_track_rigid)",
+    )
+    rigid: bool = Field(
+        default=False,
+        description="locate the tags of each of rigid_bodies jointly (the rigid variant)",
+    )
 
 
 def compose(
@@ -558,25 +568,7 @@ class PhaseTagLocator:
     def estimate(self, robot: tuple[float, float, float] = (0.0, 0.0, 0.0)) -> Estimate:
         """The tag in the frame of the robot at pose ``robot`` (x, y, theta in the apertures'
         frame): position, covariance rotated into that frame, range and bearing."""
-        x, y, cov2, status, quality = self.world_estimate()
-        c, s = math.cos(robot[2]), math.sin(robot[2])
-        dx, dy = x - robot[0], y - robot[1]
-        rx, ry = c * dx + s * dy, -s * dx + c * dy
-        rot = np.array([[c, s], [-s, c]])
-        cov = np.zeros((3, 3))
-        cov[:2, :2] = rot @ cov2 @ rot.T
-        cov[2, 2] = math.inf
-        return Estimate(
-            x=rx,
-            y=ry,
-            theta=None,
-            cov=cov,
-            status=status,
-            range_m=math.hypot(rx, ry),
-            bearing_rad=math.atan2(ry, rx),
-            t=self._t,
-            quality=dict(quality),
-        )
+        return robot_frame_estimate(self.world_estimate(), robot, self._t)
 
     # ------------------------------------------------------------ snapshot
 
@@ -607,6 +599,34 @@ class PhaseTagLocator:
         out._t = snap["t"]
         out._reads = int(snap["reads"])
         return out
+
+
+def robot_frame_estimate(
+    world: tuple[float, float, FloatArray, Status, dict[str, float]],
+    robot: tuple[float, float, float],
+    t: float | None,
+) -> Estimate:
+    """A world fit (x, y, 2x2 covariance, status, quality) in the frame of the robot at pose
+    ``robot``: position, covariance rotated into that frame, range and bearing."""
+    x, y, cov2, status, quality = world
+    c, s = math.cos(robot[2]), math.sin(robot[2])
+    dx, dy = x - robot[0], y - robot[1]
+    rx, ry = c * dx + s * dy, -s * dx + c * dy
+    rot = np.array([[c, s], [-s, c]])
+    cov = np.zeros((3, 3))
+    cov[:2, :2] = rot @ cov2 @ rot.T
+    cov[2, 2] = math.inf
+    return Estimate(
+        x=rx,
+        y=ry,
+        theta=None,
+        cov=cov,
+        status=status,
+        range_m=math.hypot(rx, ry),
+        bearing_rad=math.atan2(ry, rx),
+        t=t,
+        quality=dict(quality),
+    )
 
 
 def _lookup(table: dict[str, float], mhz: float) -> float | None:
