@@ -9,6 +9,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import pytest
 
 from rfidloc.core.estimators.phase_track import C_M_S, PhaseTagLocator, PhaseTrackConfig
 from rfidloc.core.estimators.phase_track_rigid import rigid_fit
@@ -48,10 +49,12 @@ def _errors(points: np.ndarray) -> np.ndarray:
     return np.hypot(*(points - truth).T)
 
 
-def test_the_joint_fit_places_the_strip_closer_than_each_tag_alone_and_honestly() -> None:
-    cfg = PhaseTrackConfig(max_range_m=2.0, rigid=True)
+def _joint_against_alone(seeds: range) -> int:
+    """Per seed: the joint fit within 0.05 m median and honest; how many seeds it beats the
+    tags' own fits on."""
+    cfg = PhaseTrackConfig(max_range_m=1.5, rigid=True)
     better = 0
-    for seed in range(3):
+    for seed in seeds:
         locs = _strip(seed, 0.5, cfg)
         alone = _errors(np.array([loc.world_estimate()[:2] for loc in locs]))
         fit = rigid_fit([(loc, np.array(o)) for loc, o in zip(locs, OFFSETS, strict=True)], cfg)
@@ -63,11 +66,21 @@ def test_the_joint_fit_places_the_strip_closer_than_each_tag_alone_and_honestly(
             err = fit.t - np.array(CENTRE)
             assert err @ np.linalg.solve(fit.cov, err) <= POSITION_CHI2_95
         assert fit.quality["rigid_members"] == 5.0
-    assert better >= 2  # the ripple goes into each tag's range; the tags' ripples differ
+    return better
+
+
+def test_the_joint_fit_places_the_strip_closer_than_each_tag_alone_and_honestly() -> None:
+    assert _joint_against_alone(range(1)) == 1
+
+
+@pytest.mark.slow
+def test_the_joint_fit_beats_the_tags_alone_over_seeds() -> None:
+    # the ripple goes into each tag's range; the tags' ripples differ and partly cancel
+    assert _joint_against_alone(range(1, 5)) >= 3
 
 
 def test_without_the_ripple_the_strip_converges_within_two_centimetres() -> None:
-    cfg = PhaseTrackConfig(max_range_m=2.0, rigid=True)
+    cfg = PhaseTrackConfig(max_range_m=1.5, rigid=True)
     locs = _strip(5, 0.0, cfg)
     fit = rigid_fit([(loc, np.array(o)) for loc, o in zip(locs, OFFSETS, strict=True)], cfg)
     assert fit is not None and fit.status is Status.CONVERGED
@@ -75,7 +88,7 @@ def test_without_the_ripple_the_strip_converges_within_two_centimetres() -> None
 
 
 def test_one_member_with_apertures_is_not_a_body() -> None:
-    cfg = PhaseTrackConfig(max_range_m=2.0, rigid=True)
+    cfg = PhaseTrackConfig(max_range_m=1.5, rigid=True)
     locs = _strip(1, 0.0, cfg)
     empty = PhaseTagLocator(cfg)
     assert rigid_fit([(locs[0], np.zeros(2)), (empty, np.array([0.2, 0.0]))], cfg) is None
