@@ -59,7 +59,13 @@ def _experiment(root: Path, name: str, seed: int) -> Path:
     return archive
 
 
-def _site(path: Path) -> Path:
+def _site(path: Path, variant: str | None = None, **params: object) -> Path:
+    estimator: dict[str, object] = {
+        "kind": "phase_track",
+        "params": {"max_range_m": 1.5, "update_min_d_m": 0.12} | params,
+    }
+    if variant is not None:
+        estimator["variant"] = variant
     site = {
         "v": 1,
         "name": "track-lab",
@@ -77,9 +83,7 @@ def _site(path: Path) -> Path:
                 "id": "track",
                 "tracked_tags": EPCS,
                 # a search region of the lab's size and fewer re-solves keep the test fast
-                "estimators": [
-                    {"kind": "phase_track", "params": {"max_range_m": 1.5, "update_min_d_m": 0.12}}
-                ],
+                "estimators": [estimator],
             }
         ],
     }
@@ -108,3 +112,20 @@ def test_an_adarf_log_replayed_offline_locates_every_tag_within_two_centimetres(
     assert rows[("*", "phase_track", "converged_share")] > 0.3
     facts = doc["logs"][0]
     assert facts["log"]["odometry"] == APERTURES and facts["site"]["reads_unknown_epc"] == 0
+
+
+def test_the_rigid_variant_locates_tags_of_a_known_layout_together(tmp_path: Path) -> None:
+    archive = _experiment(tmp_path, "exp-r", seed=12)
+    x0, y0 = TAGS[EPCS[0]]
+    body = {e: [x - x0, y - y0] for e, (x, y) in TAGS.items()}  # the layout, not its place
+    doc = run_replay(
+        [archive],
+        _site(tmp_path / "site.yaml", "rigid", rigid_bodies=[body]),
+        truth_path=tmp_path / "truth.json",
+        offline=True,
+    )
+    rows = {(r["entity"], r["kind"], r["metric"]): r["value"] for r in doc["rows"]}
+    finals = [rows[(f"track/tags/{e}", "tag", "median_final_pos_error")] for e in EPCS]
+    assert max(finals) < 0.02, finals
+    assert rows[("*", "phase_track", "converged_share")] > 0.3
+    assert rows[("*", "phase_track", "converged_in_2sigma")] >= 0.5

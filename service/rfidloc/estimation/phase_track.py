@@ -14,7 +14,9 @@ Poses: each tag in the frame of the robot's current dead-reckoned pose (``robot/
 ``uhf_tag_pf`` publishes them, so a tag's pose is scored like that filter's: against the
 truth of the tag in the frame of the robot's true pose. Offsets: a reader's calibrated
 ``phase_offsets_rad`` are used (eq. 4 of the core module); the ``profiled`` variant ignores
-them and profiles every channel's offset out (eq. 3).
+them and profiles every channel's offset out (eq. 3). The ``rigid`` variant places the tags
+of each of ``rigid_bodies`` (a stated layout: EPC -> offset) jointly, one translation for the
+body (:mod:`rfidloc.core.estimators.phase_track_rigid`); tags on no body are solved alone.
 
 A robot runs either this or ``uhf_tag_pf``: both publish ``{robot}/tags/{EPC}``.
 """
