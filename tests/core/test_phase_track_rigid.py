@@ -46,7 +46,8 @@ def _strip(seed: int, ripple_rad: float, config: PhaseTrackConfig) -> list[Phase
 
 def _errors(points: np.ndarray) -> np.ndarray:
     truth = np.array(OFFSETS) + np.array(CENTRE)
-    return np.hypot(*(points - truth).T)
+    diff = np.asarray(points - truth, dtype=float)
+    return np.asarray(np.hypot(diff[:, 0], diff[:, 1]), dtype=float)
 
 
 def _joint_against_alone(seeds: range) -> int:
