@@ -21,6 +21,7 @@ from dataclasses import dataclass
 from enum import StrEnum
 from typing import Annotated, Any, Literal, TypeVar
 
+import msgspec
 from pydantic import (
     BaseModel,
     ConfigDict,
@@ -134,8 +135,7 @@ class ReadRound(_Message):
     clock_offset_s: ClockOffset = None
 
 
-@dataclass(frozen=True, slots=True)
-class QueuedRound:
+class QueuedRound(msgspec.Struct, frozen=True, gc=False):
     """A validated :class:`ReadRound` as it waits in an estimator's queue: the fields the
     estimators use, each read an ``(epc, rssi_dbm)`` pair. It holds 6-13x less memory than
     the models it comes from (docs/reliability.md, "Soak result").
@@ -151,9 +151,12 @@ class QueuedRound:
     antenna: int
     tx_power_dbm: float | None
     reads: tuple[tuple[str, float | None], ...]
+    """``(EPC, rssi_dbm)`` of each read."""
     phase_rad: tuple[float | None, ...] | None = None
     channel_mhz: tuple[float | None, ...] | None = None
     count: tuple[int, ...] | None = None
+    clock_offset_s: float | None = None
+    """The round's declared replay clock offset (what ``ReadRound.clock_offset_s`` is)."""
 
     @classmethod
     def of(cls, rnd: ReadRound) -> QueuedRound:
@@ -173,6 +176,7 @@ class QueuedRound:
             tuple(phases) if any(p is not None for p in phases) else None,
             tuple(channels) if any(c is not None for c in channels) else None,
             tuple(counts) if any(c != 1 for c in counts) else None,
+            rnd.clock_offset_s,
         )
 
 
@@ -463,6 +467,104 @@ def decode_reads(
     return _decode_batch(ReadRound, payload, "reader_id", reader_id, max_bytes)
 
 
+# The compiled decoder (msgspec): one pass from JSON bytes to validated structs, with the
+# bounds of the models above; the id and EPC patterns are checked after it, all the EPCs of
+# a round in one regular-expression match (msgspec's per-string pattern check took 80 % of
+# the time of a 96-read payload). What it refuses goes to the pydantic decoders, which
+# accept the lax forms it refuses (a numeric string, ``5.0`` for an int) and name the drop
+# reason of the rest.
+_MS_CLOCK = Annotated[float, msgspec.Meta(ge=-1e10, le=1e10)] | None
+_ID_FULL = re.compile(ID_PATTERN.removeprefix("^").removesuffix("$"))
+_EPC_CHARS = EPC_PATTERN.removeprefix("^").removesuffix("$")
+_EPCS_FULL = re.compile(f"{_EPC_CHARS}(?:,{_EPC_CHARS})*")
+"""EPCs joined by commas (a comma inside one is caught by counting the commas)."""
+
+
+class _MsTagRead(msgspec.Struct, gc=False):
+    epc: str
+    rssi_dbm: Annotated[float, msgspec.Meta(ge=-200.0, le=100.0)] | None = None
+    phase_rad: Annotated[float, msgspec.Meta(ge=-100.0, le=100.0)] | None = None
+    channel_mhz: Annotated[float, msgspec.Meta(gt=0.0, le=100_000.0)] | None = None
+    count: Annotated[int, msgspec.Meta(ge=1)] = 1
+
+
+class _MsReadRound(msgspec.Struct, kw_only=True, gc=False):
+    v: Literal[1] = 1
+    reader_id: str
+    seq: Annotated[int, msgspec.Meta(ge=0)]
+    t: float
+    antenna: Annotated[int, msgspec.Meta(ge=1)]
+    tx_power_dbm: Annotated[float, msgspec.Meta(ge=-100.0, le=100.0)] | None = None
+    reads: list[_MsTagRead] = []
+    clock_offset_s: _MS_CLOCK = None
+
+
+def _ms_valid(r: _MsReadRound) -> bool:
+    """The checks the compiled pass leaves: ``t`` finite, the id's and EPCs' patterns."""
+    if not (math.isfinite(r.t) and _ID_FULL.fullmatch(r.reader_id)):
+        return False
+    if not r.reads:
+        return True
+    joined = ",".join([x.epc for x in r.reads])
+    return joined.count(",") == len(r.reads) - 1 and _EPCS_FULL.fullmatch(joined) is not None
+
+
+_MS_ROUND = msgspec.json.Decoder(_MsReadRound)
+_MS_ROUNDS = msgspec.json.Decoder(list[_MsReadRound])
+
+
+def _queued(r: _MsReadRound) -> QueuedRound:
+    """The queued form of a compiled decoder's round (as :meth:`QueuedRound.of`)."""
+    reads = r.reads
+    phases = channels = counts = None
+    for tr in reads:  # the optional columns only when some read carries them
+        if tr.phase_rad is not None:
+            phases = tuple([x.phase_rad for x in reads])
+        if tr.channel_mhz is not None:
+            channels = tuple([x.channel_mhz for x in reads])
+        if tr.count != 1:
+            counts = tuple([x.count for x in reads])
+        if phases is not None and channels is not None and counts is not None:
+            break
+    return QueuedRound(
+        r.reader_id,
+        r.seq,
+        r.t,
+        r.antenna,
+        r.tx_power_dbm,
+        tuple([(x.epc.upper(), x.rssi_dbm) for x in reads]),
+        phases,
+        channels,
+        counts,
+        r.clock_offset_s,
+    )
+
+
+def decode_queued_reads(
+    payload: bytes,
+    *,
+    reader_id: str | None = None,
+    max_bytes: int = DEFAULT_MAX_PAYLOAD_BYTES,
+) -> list[QueuedRound]:
+    """:func:`decode_reads` straight to the queued form: one compiled pass (msgspec) from
+    the bytes to :class:`QueuedRound` s, no model in between; anything it refuses takes
+    :func:`decode_reads`, so every accepted round and every drop reason is the same."""
+    if not (max_bytes > 0 and len(payload) > max_bytes):
+        try:  # msgspec skips unknown fields without checking their UTF-8: decode first
+            text = payload.decode("utf-8")
+            msgs = _MS_ROUNDS.decode(text) if is_batch(text) else [_MS_ROUND.decode(text)]
+        except (msgspec.DecodeError, ValueError, RecursionError):
+            msgs = None
+        if (
+            msgs
+            and all(map(_ms_valid, msgs))
+            and (reader_id is None or all(m.reader_id == reader_id for m in msgs))
+        ):
+            return [_queued(m) for m in msgs]
+    rounds = decode_reads(payload, reader_id=reader_id, max_bytes=max_bytes)
+    return [QueuedRound.of(r) for r in rounds]
+
+
 def is_batch(payload: bytes | str) -> bool:
     """Whether a (decodable) reads payload is a JSON array, i.e. a batch (one UHF sweep)."""
     head = payload.lstrip()[:1]
@@ -516,6 +618,20 @@ def encode_pose(pose: PoseMessage) -> bytes:
     if not all(map(math.isfinite, values)):
         raise ValueError(f"pose of {pose.entity_id}: a number is NaN or infinite")
     return pose.model_dump_json().encode("utf-8")
+
+
+_MS_ENCODER = msgspec.json.Encoder()
+
+
+def encode_pose_doc(doc: dict[str, Any]) -> bytes:
+    """UTF-8 JSON of a pose document (``PoseMessage.model_dump(mode="json")``), by msgspec's
+    compiled encoder; ``ValueError`` on NaN or infinities, as :func:`encode_pose`."""
+    optional = (doc["t"], doc["theta"], doc["range_m"], doc["bearing_rad"])
+    values = [doc["x"], doc["y"], doc["t_update"], *(v for v in optional if v is not None)]
+    values += [c for row in doc["cov"] for c in row] + list(doc["quality"].values())
+    if not all(map(math.isfinite, values)):
+        raise ValueError(f"pose of {doc['entity_id']}: a number is NaN or infinite")
+    return _MS_ENCODER.encode(doc)
 
 
 def encode_json(body: Any) -> bytes:

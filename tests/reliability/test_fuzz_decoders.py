@@ -127,3 +127,48 @@ def test_deeply_nested_and_non_finite_payloads_have_their_reasons() -> None:
     bad = b'{"v":1,"reader_id":"a","seq":1,"t":1,"antenna":1,"reads":[{"epc":"../x"}]}'
     out = _decode_any(wire.decode_reads, bad)
     assert out.reason == wire.DropReason.INVALID_FIELD and "epc" in out.detail
+
+
+def _outcome(decode: Any, payload: bytes, **kw: Any) -> Any:
+    try:
+        return decode(payload, max_bytes=MAX, **kw)
+    except wire.WireError as exc:
+        return exc.reason
+
+
+@FUZZ
+@given(fuzzed_payloads(MAX))
+def test_the_compiled_decoders_give_the_models_rounds_and_every_reason(f: Any) -> None:
+    """What the compiled (msgspec) pass gives, the pydantic decoders give too: the same
+    queued rounds, or the same drop reason (odometry payloads too, read as rounds)."""
+    parsed = wire.parse_key(f.key)
+    fast = _outcome(wire.decode_queued_reads, f.payload, reader_id=parsed.entity)
+    ref = _outcome(wire.decode_reads, f.payload, reader_id=parsed.entity)
+    if isinstance(ref, list):
+        ref = [wire.QueuedRound.of(r) for r in ref]
+    assert fast == ref
+
+
+def test_the_compiled_decoders_refuse_what_the_models_refuse_at_their_edges() -> None:
+    """Python's ``$`` matches before a final newline; numbers past float range; the lax
+    forms pydantic takes (a numeric string, 5.0 for an int) are taken alike."""
+    base = {"v": 1, "reader_id": "hf0", "seq": 1, "t": 1.0, "antenna": 1}
+    cases = [
+        {**base, "reader_id": "hf0\n"},
+        {**base, "reads": [{"epc": "ABCD\n"}]},
+        {**base, "reads": [{"epc": "ABCD,1234"}, {"epc": "abcd"}]},
+        {**base, "reads": [{"epc": "abcd"}, {"epc": "E200"}]},
+        {**base, "t": "1e400"},
+        {**base, "seq": 5.0},
+        {**base, "t": "2.5"},
+        {**base, "reads": [{"epc": "abcd", "rssi_dbm": -50, "phase_rad": 1}]},
+    ]
+    for doc in cases:
+        payload = json.dumps(doc).encode()
+        fast = _outcome(wire.decode_queued_reads, payload)
+        ref = _outcome(wire.decode_reads, payload)
+        if isinstance(ref, list):
+            ref = [wire.QueuedRound.of(r) for r in ref]
+        assert fast == ref, doc
+    big = json.dumps(base).replace('"t": 1.0', '"t": 1e400').encode()
+    assert _outcome(wire.decode_queued_reads, big) == wire.DropReason.NON_FINITE

@@ -68,30 +68,37 @@ class Output:
     source_seq: int | None
 
     def pose_message(self, site: str, now: float) -> wire.PoseMessage:
-        """The wire message (``t_update = now``); non-finite covariance entries become 1e9,
-        other non-finite optional fields None, non-finite quality entries are left out."""
+        """The wire message (``t_update = now``) of :meth:`pose_doc`, validated."""
+        return wire.PoseMessage.model_validate(self.pose_doc(site, now))
+
+    def pose_doc(self, site: str, now: float) -> dict[str, Any]:
+        """The wire message as its JSON document (``PoseMessage.model_dump(mode="json")``,
+        built without a model): ``t_update = now``; non-finite covariance entries become
+        1e9, other non-finite optional fields None, non-finite quality entries are left out
+        (``x``, ``y``: :func:`wire.encode_pose_doc` refuses them non-finite)."""
         e = self.estimate
         cov = np.asarray(e.cov, dtype=float).reshape(3, 3)
         cov = np.where(np.isfinite(cov), cov, 1e9)
-        return wire.PoseMessage(
-            site=site,
-            entity_id=self.entity_id,
-            kind=self.kind,
-            frame=self.frame,
-            t=_finite_or_none(e.t),
-            t_update=now,
-            x=float(e.x),
-            y=float(e.y),
-            theta=_finite_or_none(e.theta),
-            cov=cov.tolist(),
-            range_m=_finite_or_none(e.range_m),
-            bearing_rad=_finite_or_none(e.bearing_rad),
-            estimator=self.estimator,
-            variant=self.variant,
-            status=e.status.value,
-            quality={k: float(v) for k, v in e.quality.items() if math.isfinite(float(v))},
-            source_seq=self.source_seq,
-        )
+        return {
+            "v": wire.WIRE_VERSION,
+            "site": site,
+            "entity_id": self.entity_id,
+            "kind": self.kind,
+            "frame": self.frame,
+            "t": _finite_or_none(e.t),
+            "t_update": float(now),
+            "x": float(e.x),
+            "y": float(e.y),
+            "theta": _finite_or_none(e.theta),
+            "cov": cov.tolist(),
+            "range_m": _finite_or_none(e.range_m),
+            "bearing_rad": _finite_or_none(e.bearing_rad),
+            "estimator": self.estimator,
+            "variant": self.variant,
+            "status": e.status.value,
+            "quality": {k: float(v) for k, v in e.quality.items() if math.isfinite(float(v))},
+            "source_seq": self.source_seq,
+        }
 
 
 def _finite_or_none(v: float | None) -> float | None:

@@ -28,7 +28,7 @@ import sqlite3
 import threading
 import time
 from collections import deque
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Literal, TypeVar
 
@@ -61,6 +61,9 @@ R = TypeVar("R")
 Channel = Literal["reads", "odom", "tick"]
 """What a queued job applies: read rounds, odometry, or the housekeeping tick that closes
 an idle sampling period or sweep (its failures are counted under its own channel)."""
+
+DISPATCH_BATCH = 64
+"""Payloads the dispatcher takes off the ingress queue at a time (one lock for them)."""
 
 Job = Callable[[Feeder[Any]], set[str]]
 """One queued update of a feeder; returns the entity ids whose estimate changed."""
@@ -562,29 +565,29 @@ class Engine:
         )
 
     def _dispatch(self) -> None:
+        max_age = self.settings.slot_queue_age_s
         while True:
-            item = self._ingress.get()
+            items = self._ingress.get_many(DISPATCH_BATCH)  # one lock for a batch
+            if items is None:
+                self._ingress.task_done()  # the stop
+                return
+            now = time.monotonic()
             try:
-                if item is None:
-                    return
-                channel, key, payload, queued_at = item
-                max_age = self.settings.slot_queue_age_s
-                if (
-                    max_age > 0
-                    and time.monotonic() - queued_at > max_age
-                    and key not in self._replay_keys
-                ):
-                    self._drop(channel, wire.DropReason.QUEUE_FULL, f"ingress queued > {max_age}s")
-                    continue
-                try:
-                    self.ingest(channel, key, payload)
-                except wire.WireError as exc:
-                    self._drop(channel, exc.reason, exc.detail)
-                except Exception as exc:  # never let one payload stop ingestion
-                    log.exception("unexpected error on %s", key)
-                    self._drop(channel, wire.DropReason.INVALID_FIELD, repr(exc))
+                for channel, key, payload, queued_at in items:
+                    try:
+                        stale = max_age > 0 and now - queued_at > max_age
+                        if stale and key not in self._replay_keys:
+                            reason, detail = wire.DropReason.QUEUE_FULL, f"queued > {max_age}s"
+                            self._drop(channel, reason, f"ingress {detail}")
+                            continue
+                        self.ingest(channel, key, payload)
+                    except wire.WireError as exc:
+                        self._drop(channel, exc.reason, exc.detail)
+                    except Exception as exc:  # never let one payload stop ingestion
+                        log.exception("unexpected error on %s", key)
+                        self._drop(channel, wire.DropReason.INVALID_FIELD, repr(exc))
             finally:
-                self._ingress.task_done()
+                self._ingress.task_done(len(items))
 
     def ingest(self, channel: str, key: str, payload: bytes) -> list[tuple[int, wire.WireError]]:
         """Decode, check and route one payload; whole-payload problems raise ``WireError``.
@@ -597,7 +600,7 @@ class Engine:
         parsed = wire.parse_key(key)
         runtime = self.site(parsed.site)
         if channel == "reads":
-            rounds = wire.decode_reads(
+            rounds = wire.decode_queued_reads(
                 payload, reader_id=parsed.entity, max_bytes=self.settings.max_payload_bytes
             )
             if runtime is None:
@@ -681,15 +684,21 @@ class Engine:
             self.metrics.source_restarts.labels(site=parsed.site, detected_by="liveliness").inc()
 
     def accept_rounds(
-        self, runtime: SiteRuntime, rounds: list[wire.ReadRound], *, batch: bool
+        self,
+        runtime: SiteRuntime,
+        rounds: Sequence[wire.ReadRound | wire.QueuedRound],
+        *,
+        batch: bool,
     ) -> list[tuple[int, wire.WireError]]:
-        """Check order and freshness per round, then route the accepted rounds."""
+        """Check order and freshness per round, then route the accepted rounds (decoded
+        models, or their queued form as :func:`wire.decode_queued_reads` gives it)."""
         site = runtime.site
         drops: list[tuple[int, wire.WireError]] = []
         by_slot: dict[int, tuple[Slot, list[wire.QueuedRound]]] = {}
         n_rounds = n_reads = 0
         now = time.time()
-        for i, rnd in enumerate(rounds):
+        for i, given in enumerate(rounds):
+            rnd = given if isinstance(given, wire.QueuedRound) else wire.QueuedRound.of(given)
             try:
                 targets = runtime.antenna_slots.get((rnd.reader_id, rnd.antenna))
                 if targets is None:
@@ -698,9 +707,8 @@ class Engine:
                     raise wire.WireError(
                         wire.DropReason.UNKNOWN_ANTENNA, f"{rnd.reader_id} port {rnd.antenna}"
                     )
-                if runtime.foreign_keys and wire.reads_key(site.name, rnd.reader_id) in (
-                    runtime.foreign_keys
-                ):
+                key = f"{wire.PREFIX}/{site.name}/reads/{rnd.reader_id}"  # a known reader's
+                if runtime.foreign_keys and key in runtime.foreign_keys:
                     raise wire.WireError(
                         wire.DropReason.OTHER_INSTANCE,
                         f"reader {rnd.reader_id} feeds another instance's estimators",
@@ -710,7 +718,7 @@ class Engine:
                         wire.DropReason.INVALID_FIELD,
                         f"tx_power_dbm: required for the UHF sweeps of reader {rnd.reader_id}",
                     )
-                if not self._limits.take(wire.reads_key(site.name, rnd.reader_id), messages=1):
+                if not self._limits.take(key, messages=1):
                     raise wire.WireError(
                         wire.DropReason.RATE_LIMITED, f"reader {rnd.reader_id} over its rate"
                     )
@@ -724,9 +732,8 @@ class Engine:
                 continue
             n_rounds += 1
             n_reads += len(rnd.reads)
-            queued = wire.QueuedRound.of(rnd)
             for slot in targets:
-                by_slot.setdefault(id(slot), (slot, []))[1].append(queued)
+                by_slot.setdefault(id(slot), (slot, []))[1].append(rnd)
         if n_rounds:  # one counter update per payload, not per round
             self.metrics.child(self.metrics.rounds_in, site.name).inc(n_rounds)
             self.metrics.child(self.metrics.reads_in, site.name).inc(n_reads)
@@ -1028,21 +1035,24 @@ class _KeyLimits:
         """Whether ``key`` may have this much now (then it is taken from its buckets)."""
         if key not in self._keys:
             return True
-        want = (payloads, n_bytes, messages)
+        (r0, r1, r2), (b0, b1, b2) = self._rates, self._bursts
         now = time.monotonic()
-        with self._lock:
-            tokens, last = self._buckets.get(key, (list(self._bursts), now))
-            tokens = [
-                min(burst, tok + (now - last) * rate)
-                for tok, rate, burst in zip(tokens, self._rates, self._bursts, strict=True)
-            ]
-            ok = all(
-                rate <= 0 or tok >= w
-                for tok, rate, w in zip(tokens, self._rates, want, strict=True)
+        with self._lock:  # scalar arithmetic: this runs per payload and per message
+            held = self._buckets.get(key)
+            if held is None:
+                t0, t1, t2 = b0, b1, b2
+            else:
+                (t0, t1, t2), last = held
+                dt = now - last
+                t0, t1, t2 = min(b0, t0 + dt * r0), min(b1, t1 + dt * r1), min(b2, t2 + dt * r2)
+            ok = (
+                (r0 <= 0 or t0 >= payloads)
+                and (r1 <= 0 or t1 >= n_bytes)
+                and (r2 <= 0 or t2 >= messages)
             )
             if ok:
-                tokens = [tok - w for tok, w in zip(tokens, want, strict=True)]
-            self._buckets[key] = (tokens, now)
+                t0, t1, t2 = t0 - payloads, t1 - n_bytes, t2 - messages
+            self._buckets[key] = ([t0, t1, t2], now)
             return ok
 
 
@@ -1056,7 +1066,9 @@ def _unknown_key_reason(key: str, sites: dict[str, SiteRuntime]) -> wire.DropRea
     return wire.DropReason.UNKNOWN_READER if parts[3] == "reads" else wire.DropReason.UNKNOWN_ROBOT
 
 
-def _clock(site: Site, msg: wire.ReadRound | wire.Odometry, wall: float) -> float:
+def _clock(
+    site: Site, msg: wire.ReadRound | wire.QueuedRound | wire.Odometry, wall: float
+) -> float:
     """The time a message's freshness is judged against: wall time, or, on a site loaded to
     replay a log (``clock: replay``), the replay's clock the message declares (wall time plus
     its ``clock_offset_s``), so a replay at any speed is neither stale nor from the future. A

@@ -68,6 +68,27 @@ class FairQueue(Generic[_T]):
             self._size -= 1
             return item
 
-    def task_done(self) -> None:
+    def get_many(self, n: int) -> list[_T] | None:
+        """Up to ``n`` items in the order ``n`` calls of :meth:`get` would give them, under one
+        lock (waits for the first); None as :meth:`get`."""
         with self._cond:
-            self.unfinished_tasks -= 1
+            while not self._turns and not self._stopped:
+                self._cond.wait()
+            if not self._turns:
+                return None
+            out: list[_T] = []
+            turns, items = self._turns, self._items
+            while turns and len(out) < n:
+                key = turns.popleft()
+                q = items[key]
+                out.append(q.popleft())
+                if q:
+                    turns.append(key)
+                else:
+                    del items[key]
+            self._size -= len(out)
+            return out
+
+    def task_done(self, n: int = 1) -> None:
+        with self._cond:
+            self.unfinished_tasks -= n

@@ -31,6 +31,25 @@ log = logging.getLogger(__name__)
 PoseDoc = dict[str, Any]
 """A pose as its JSON document (``wire.PoseMessage.model_dump(mode="json")``)."""
 
+
+class EncodedPose(dict[str, Any]):
+    """A :data:`PoseDoc` that carries its published JSON (``json``): the one encoding of a
+    pose, shared by Zenoh, the history and the WebSocket hub."""
+
+    __slots__ = ("json",)
+
+    def __init__(self, doc: PoseDoc, json: bytes) -> None:
+        super().__init__(doc)
+        self.json = json
+
+
+def pose_json(doc: PoseDoc) -> bytes:
+    """The JSON of a pose document: the published one when it carries it."""
+    if isinstance(doc, EncodedPose):
+        return doc.json
+    return wire.encode_json(doc)
+
+
 PoseListener = Callable[[str, list[PoseDoc]], None]
 """``listener(site, poses)``, called on a worker thread; must not block."""
 
@@ -145,30 +164,30 @@ class Publication:
         latest = self._latest.get(site)
         if latest is None:  # deleted meanwhile
             return
-        docs, payloads, poses = [], [], []
+        docs: list[PoseDoc] = []
+        stored: list[tuple[PoseDoc, bytes]] = []
+        publish = self._publish
         for out in outputs:
-            pose = out.pose_message(site, now)
+            raw = out.pose_doc(site, now)  # built once, no model
             try:
-                payload = wire.encode_pose(pose)  # refuses NaN and infinities
+                payload = wire.encode_pose_doc(raw)  # refuses NaN and infinities
             except ValueError:
-                self._drop(
-                    channel, wire.DropReason.ESTIMATOR_ERROR, f"{pose.entity_id}: non-finite"
-                )
+                self._drop(channel, wire.DropReason.ESTIMATOR_ERROR, f"{out.entity_id}: non-finite")
                 continue
-            doc = pose.model_dump(mode="json")  # dumped once: kept, listened to and stored
-            latest[pose.entity_id] = doc
-            if self._publish is not None:
-                self._publish(pose_key(site, pose.entity_id), payload)
+            doc = EncodedPose(raw, payload)  # encoded once: published, kept, listened, stored
+            latest[out.entity_id] = doc
+            if publish is not None:
+                publish(pose_key(site, out.entity_id), payload)
             docs.append(doc)
-            poses.append(pose)
-            payloads.append(payload)
+            stored.append((doc, payload))
         ros2, publish_ros2 = self._ros2.get(site), self._publish_ros2
         if ros2 is not None and publish_ros2 is not None:
+            poses = [wire.PoseMessage.model_construct(**d) for d in docs]  # checked above
             for sample in ros2.samples(poses, clouds):
                 publish_ros2(sample)
         self.metrics.child(self.metrics.poses_out, site).inc(len(docs))
         with self._history_lock:
-            self._history.extend(zip(docs, payloads, strict=True))
+            self._history.extend(stored)
         self._tell(site, docs)
 
     def mirror(
@@ -193,7 +212,7 @@ class Publication:
                 wire.DropReason.OUT_OF_ORDER,
                 f"{key}: t_update {pose.t_update:.3f} not after the held {held['t_update']:.3f}",
             )
-        doc = pose.model_dump(mode="json")
+        doc = EncodedPose(pose.model_dump(mode="json"), payload)
         latest[pose.entity_id] = doc
         self.metrics.child(self.metrics.poses_mirrored, site).inc()
         with self._history_lock:
@@ -219,7 +238,7 @@ class Publication:
             for doc in list(self._latest.get(site, {}).values()):
                 key = pose_key(site, doc["entity_id"])
                 if sel.intersects(zenoh.KeyExpr(key)):
-                    out.append((key, wire.encode(wire.PoseMessage.model_validate(doc))))
+                    out.append((key, pose_json(doc)))
         self.metrics.queries.inc()
         return out
 

@@ -40,7 +40,7 @@ CREATE TABLE IF NOT EXISTS poses (
     doc TEXT NOT NULL
 );
 CREATE INDEX IF NOT EXISTS poses_by_entity ON poses (site, entity_id, t_update);
-CREATE INDEX IF NOT EXISTS poses_by_time ON poses (t_update);
+DROP INDEX IF EXISTS poses_by_time;
 CREATE TABLE IF NOT EXISTS snapshots (
     site TEXT NOT NULL,
     entity_key TEXT NOT NULL,
@@ -268,12 +268,25 @@ class Store:
         return [json.loads(doc) for (doc,) in rows]
 
     def prune_history(self, older_than: float) -> int:
-        """Delete poses with ``t_update < older_than``; returns how many went."""
+        """Delete poses with ``t_update < older_than``; returns how many went.
+
+        One range of ``poses_by_entity`` per entity of ``latest_poses`` (an entity with
+        history keeps its row there: it goes only with the entity's last pose). A time index
+        for this alone cost 6-8 % of the insert CPU and made this 2.5x slower (200,000 rows
+        of 1,000 entities, half of them deleted: docs/performance.md)."""
         with self._lock, self._db:
             self._db.execute("BEGIN")
-            cur = self._db.execute("DELETE FROM poses WHERE t_update < ?", (older_than,))
-            self._db.execute("DELETE FROM latest_poses WHERE t_update < ?", (older_than,))
-            return cur.rowcount
+            entities = self._db.execute("SELECT site, entity_id FROM latest_poses").fetchall()
+            cur = self._db.executemany(
+                "DELETE FROM poses WHERE site = ? AND entity_id = ? AND t_update < ?",
+                [(site, entity, older_than) for site, entity in entities],
+            )
+            self._db.execute(
+                "DELETE FROM latest_poses WHERE t_update < ? AND NOT EXISTS (SELECT 1 FROM poses p "
+                "WHERE p.site = latest_poses.site AND p.entity_id = latest_poses.entity_id)",
+                (older_than,),
+            )
+            return max(cur.rowcount, 0)
 
     # ------------------------------------------------------------ snapshots
 

@@ -51,7 +51,7 @@ from rfidloc.api_models import WsFilterSpec, WsSubscribe
 from rfidloc.service.api.deps import ServiceState, ws_read_allowed
 from rfidloc.service.facade import Facade
 from rfidloc.service.metrics import RateLimitedLog
-from rfidloc.service.publication import poses_filtered
+from rfidloc.service.publication import EncodedPose, poses_filtered
 
 router = APIRouter(tags=["ws"])
 log = logging.getLogger(__name__)
@@ -100,9 +100,13 @@ class Batch:
     """Ground-truth messages, not poses (sent as ``{"type": "truth"}``)."""
 
     def json_items(self) -> str:
-        """The poses as JSON array items (no brackets), compact."""
+        """The poses as JSON array items (no brackets), compact: a published pose's own JSON
+        (:class:`EncodedPose`), not encoded again."""
         if self._json is None:
-            self._json = json.dumps(self.poses, separators=(",", ":"), ensure_ascii=False)[1:-1]
+            if all(isinstance(p, EncodedPose) for p in self.poses):
+                self._json = b",".join([p.json for p in self.poses]).decode()  # type: ignore[attr-defined]
+            else:
+                self._json = json.dumps(self.poses, separators=(",", ":"), ensure_ascii=False)[1:-1]
         return self._json
 
 
