@@ -120,6 +120,7 @@ def _start(state: ServiceState, loop: asyncio.AbstractEventLoop, app: FastAPI) -
             else None,
             truth=on_truth if s.ws_truth else None,
             auth=auth,
+            sink_many=engine.submit_many,
         )
         state.bus = bus
 

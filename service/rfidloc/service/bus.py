@@ -28,6 +28,15 @@ __all__ = ["Bus", "ForwardedSource", "PoseSource", "SampleSink"]
 SampleSink = Callable[[str, str, bytes], None]
 """``sink(channel, key, payload)``; must not block (it runs on a Zenoh thread)."""
 
+BatchSink = Callable[[list[tuple[str, str, bytes]]], None]
+"""``sink_many([(channel, key, payload), ...])``: the ingested samples one drain of the
+ingest channel took, in arrival order; must not block."""
+
+INGEST_CHANNEL_MAX = 16_384
+"""Samples Zenoh may hold for the ingest thread (beyond: Zenoh waits, as for a slow peer)."""
+INGEST_BATCH = 256
+"""Samples the ingest thread hands on at a time."""
+
 PoseSource = Callable[[str], list[tuple[str, bytes]]]
 """``source(selector_key)`` -> [(key, payload)] of the latest poses the selector matches."""
 
@@ -59,13 +68,18 @@ class Bus:
         forwarded: ForwardedSource | None = None,
         truth: Callable[[str, bytes], None] | None = None,
         auth: BusAuth | None = None,
+        sink_many: BatchSink | None = None,
     ) -> None:
         """``accepts(key)``: False for another instance's keys (sharded service), which are
         left unread; ``mirror_poses``: also hand other sessions' poses to ``sink``;
         ``forwarded``: answer the particles and actions queries (sharded service);
         ``truth(key, payload)``: the emulators' ground truth (setting ``ws_truth``; it never
         reaches an estimator); ``auth``: signs the poses published here, and checks those
-        mirrored (an unsigned or forged one is dropped, counted ``unauthenticated``)."""
+        mirrored (an unsigned or forged one is dropped, counted ``unauthenticated``);
+        ``sink_many``: where the reads and odometry go, a batch per drain of the ingest
+        channel (default: ``sink`` for each)."""
+        self._sink_many = sink_many
+        self._ingest_thread: threading.Thread | None = None
         self._auth = auth
         self._truth = truth
         self._forwarded = forwarded
@@ -100,10 +114,17 @@ class Bus:
         """Open the session and declare subscribers and the queryable."""
         self._session = zenoh.open(self._config)
         try:
-            # one subscriber for reads and odometry keeps each source's order across them
-            self._subscribers.append(
-                self._session.declare_subscriber(wire.INGEST_KEY, self._on_ingest_sample)
+            # one subscriber for reads and odometry keeps each source's order across them;
+            # Zenoh's threads only queue its samples (no GIL), one thread of ours drains them
+            ingest = self._session.declare_subscriber(
+                wire.INGEST_KEY, zenoh.handlers.FifoChannel(INGEST_CHANNEL_MAX)
             )
+            self._subscribers.append(ingest)
+            self._ingest_thread = threading.Thread(
+                target=self._drain_ingest, args=(ingest.handler,), name="rfidloc-ingest"
+            )
+            self._ingest_thread.daemon = True
+            self._ingest_thread.start()
             if self._mirror_poses:  # the other instances' poses; ours are not echoed back
                 self._subscribers.append(
                     self._session.declare_subscriber(
@@ -146,14 +167,40 @@ class Bus:
             self.close()
             raise
 
-    def _on_ingest_sample(self, sample: zenoh.Sample) -> None:
-        if sample.kind != zenoh.SampleKind.PUT:
-            return
-        key = str(sample.key_expr)
-        channel = wire.ingest_channel(key)
-        # truth and poses also match the wildcard; another instance's keys are left unread
-        if channel is not None and (self._accepts is None or self._accepts(key)):
-            self._sink(channel, key, sample.payload.to_bytes())
+    def _drain_ingest(self, handler: Any) -> None:
+        """The ingest subscriber's samples, a batch at a time (what has arrived), until the
+        subscriber is undeclared (its channel then closes)."""
+        put = zenoh.SampleKind.PUT
+        accepts = self._accepts
+        while True:
+            try:
+                samples = [handler.recv()]  # waits without the GIL
+                while len(samples) < INGEST_BATCH:
+                    more = handler.try_recv()
+                    if more is None:
+                        break
+                    samples.append(more)
+            except zenoh.ZError:  # closed: the subscriber was undeclared
+                return
+            batch: list[tuple[str, str, bytes]] = []
+            for sample in samples:
+                if sample.kind != put:
+                    continue
+                key = str(sample.key_expr)
+                channel = wire.ingest_channel(key)
+                # truth and poses also match the wildcard; other instances' keys are unread
+                if channel is not None and (accepts is None or accepts(key)):
+                    batch.append((channel, key, sample.payload.to_bytes()))
+            if not batch:
+                continue
+            try:
+                if self._sink_many is not None:
+                    self._sink_many(batch)
+                else:
+                    for item in batch:
+                        self._sink(*item)
+            except Exception:  # the thread outlives any one batch
+                log.exception("handing %d ingested samples on failed", len(batch))
 
     def _on_pose_sample(self, sample: zenoh.Sample) -> None:
         if sample.kind != zenoh.SampleKind.PUT:
@@ -345,10 +392,14 @@ class Bus:
             token.undeclare()
 
     def stop_ingress(self) -> None:
-        """Undeclare the subscribers (no new samples); publishing still works."""
+        """Undeclare the subscribers (no new samples; those already received are handed
+        on first); publishing still works."""
         for sub in self._subscribers:
             _quietly(sub.undeclare)
         self._subscribers.clear()
+        if self._ingest_thread is not None:
+            self._ingest_thread.join(timeout=5.0)
+            self._ingest_thread = None
         for subs, _ in self._ros2.values():
             for sub in subs:
                 _quietly(sub.undeclare)

@@ -542,21 +542,42 @@ class Engine:
         payload on a key of no loaded site's reader or robot is dropped without decoding,
         and so is one over its key's payload or byte rate (:class:`_KeyLimits`)."""
         self.metrics.child(self.metrics.payloads_in, channel, "zenoh").inc()
+        if self._admits(channel, key, payload):
+            try:
+                lane = self._lanes.get(key, key)
+                self._ingress.put_nowait(lane, (channel, key, payload, time.monotonic()))
+            except queue.Full:
+                self._drop(channel, wire.DropReason.QUEUE_FULL, "ingress queue full")
+
+    def submit_many(self, items: list[tuple[str, str, bytes]]) -> None:
+        """:meth:`submit` of each ``(channel, key, payload)``, in order, the queueing under one
+        lock (the bus's ingest thread hands on what one drain of its channel took)."""
+        counts: dict[str, int] = {}
+        lanes = self._lanes
+        now = time.monotonic()
+        admitted = []
+        for channel, key, payload in items:
+            counts[channel] = counts.get(channel, 0) + 1
+            if self._admits(channel, key, payload):
+                admitted.append((lanes.get(key, key), (channel, key, payload, now)))
+        for channel, n in counts.items():
+            self.metrics.child(self.metrics.payloads_in, channel, "zenoh").inc(n)
+        for channel, _, _, _ in self._ingress.put_many(admitted):
+            self._drop(channel, wire.DropReason.QUEUE_FULL, "ingress queue full")
+
+    def _admits(self, channel: str, key: str, payload: bytes) -> bool:
+        """Whether a raw payload may wait for decoding (else it is counted as dropped)."""
         if channel in wire.INGEST_CHANNELS:
             if key not in self._ingest_keys:
                 self._drop(channel, _unknown_key_reason(key, self._sites), key)
-                return
+                return False
             if not self._limits.take(key, payloads=1, n_bytes=len(payload)):
                 self._drop(channel, wire.DropReason.RATE_LIMITED, f"{key} over its rate")
-                return
+                return False
         elif channel == "ros2" and not self._limits.take(key, payloads=1, n_bytes=len(payload)):
             self._drop(channel, wire.DropReason.RATE_LIMITED, f"{key} over its rate")
-            return
-        try:
-            lane = self._lanes.get(key, key)
-            self._ingress.put_nowait(lane, (channel, key, payload, time.monotonic()))
-        except queue.Full:
-            self._drop(channel, wire.DropReason.QUEUE_FULL, "ingress queue full")
+            return False
+        return True
 
     def _drop(self, channel: str, reason: wire.DropReason, detail: str) -> None:
         self.metrics.child(self.metrics.dropped, channel, reason.value).inc()

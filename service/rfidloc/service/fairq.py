@@ -45,6 +45,28 @@ class FairQueue(Generic[_T]):
             self.unfinished_tasks += 1
             self._cond.notify()
 
+    def put_many(self, items: list[tuple[str, _T]]) -> list[_T]:
+        """:meth:`put_nowait` of each ``(key, item)`` in order, under one lock; the items
+        refused (what would raise :class:`queue.Full`), in order."""
+        refused: list[_T] = []
+        with self._cond:
+            taken = 0
+            for key, item in items:
+                q = self._items.get(key)
+                if self._size >= self._maxsize or (q is not None and len(q) >= self._per_key_max):
+                    refused.append(item)
+                    continue
+                if q is None:
+                    q = self._items[key] = deque()
+                    self._turns.append(key)
+                q.append(item)
+                self._size += 1
+                taken += 1
+            self.unfinished_tasks += taken
+            if taken:
+                self._cond.notify()
+        return refused
+
     def put_stop(self) -> None:
         """Make ``get`` return None once it has served everything queued."""
         with self._cond:
