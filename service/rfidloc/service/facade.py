@@ -15,7 +15,7 @@ from rfidloc import wire
 from rfidloc.api_models import Entity, InitialPose, Particles
 from rfidloc.estimation import ActionNotSupported, Feeder
 from rfidloc.service.engine import Engine, SiteRuntime, Slot
-from rfidloc.service.publication import PoseDoc
+from rfidloc.service.publication import EncodedPose, PoseDoc
 
 ACTIONS = ("initial_pose", "relocalise", "reset")
 
@@ -81,6 +81,12 @@ class Facade:
             for p in self.engine.latest(runtime.site.name).values()
             if kinds is None or p["kind"] in kinds
         ]
+
+    def pose_json(self, runtime: SiteRuntime, entity_id: str) -> bytes | None:
+        """The JSON the latest pose of ``entity_id`` was published with (None: no such pose
+        held, or one held without it: :meth:`pose` answers)."""
+        doc = self.engine.publication.latest_pose(runtime.site.name, entity_id)
+        return doc.json if isinstance(doc, EncodedPose) else None
 
     def pose(self, runtime: SiteRuntime, entity_id: str) -> wire.PoseMessage:
         """The latest published pose, else the estimator's current estimate (not yet

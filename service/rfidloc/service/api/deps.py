@@ -28,14 +28,16 @@ class ServiceState:
     bus: Bus | None = None
 
 
-def get_state(request: Request) -> ServiceState:
+# The dependencies are coroutines: they never block, and FastAPI runs a plain function
+# dependency in its thread pool (a thread hop each, per request).
+async def get_state(request: Request) -> ServiceState:
     return request.app.state.service  # type: ignore[no-any-return]
 
 
 State = Annotated[ServiceState, Depends(get_state)]
 
 
-def get_engine(state: State) -> Engine:
+async def get_engine(state: State) -> Engine:
     if state.engine is None:
         raise HTTPException(status.HTTP_503_SERVICE_UNAVAILABLE, "engine not running")
     return state.engine
@@ -102,7 +104,7 @@ Credentials = Annotated[HTTPAuthorizationCredentials | None, Depends(BEARER)]
 QueryToken = Annotated[str | None, Depends(QUERY_TOKEN)]
 
 
-def require_write(state: State, creds: Credentials) -> None:
+async def require_write(state: State, creds: Credentials) -> None:
     check_write(creds.credentials.strip() if creds else None, state.settings)
 
 
@@ -120,7 +122,7 @@ def check_read(token: str | None, settings: ServiceSettings) -> None:
         raise _unauthorised("this read")
 
 
-def require_read(state: State, creds: Credentials, query_token: QueryToken) -> None:
+async def require_read(state: State, creds: Credentials, query_token: QueryToken) -> None:
     check_read((creds.credentials.strip() if creds else None) or query_token, state.settings)
 
 
@@ -133,7 +135,7 @@ Writer = Depends(require_write)
 Reader = Depends(require_read)
 
 
-def get_site(site: str, engine: EngineDep) -> SiteRuntime:
+async def get_site(site: str, engine: EngineDep) -> SiteRuntime:
     runtime = engine.site(site)
     if runtime is None:
         raise HTTPException(status.HTTP_404_NOT_FOUND, f"unknown site {site!r}")

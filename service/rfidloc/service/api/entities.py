@@ -14,7 +14,7 @@ from typing import Annotated, Any, Literal, TypeVar, get_args
 
 from fastapi import APIRouter, Depends, HTTPException, Query, Request, status
 from fastapi.concurrency import run_in_threadpool
-from fastapi.responses import StreamingResponse
+from fastapi.responses import Response, StreamingResponse
 from pydantic import AfterValidator, BaseModel, ConfigDict, Field, TypeAdapter, ValidationError
 
 from rfidloc import wire
@@ -63,7 +63,7 @@ Estimator = Annotated[
 ]
 
 
-def get_facade(engine: EngineDep) -> Facade:
+async def get_facade(engine: EngineDep) -> Facade:
     return Facade(engine)
 
 
@@ -131,9 +131,12 @@ def latest_poses(
     responses=ERRORS,
     dependencies=[Reader],
 )
-def entity_pose(runtime: SiteDep, facade: FacadeDep, entity_id: str) -> wire.PoseMessage:
+async def entity_pose(runtime: SiteDep, facade: FacadeDep, entity_id: str) -> Any:
     """The latest pose of one robot, object or tag (``{robot}/tags/{EPC}``)."""
-    return _answer(lambda: facade.pose(runtime, entity_id))
+    published = facade.pose_json(runtime, entity_id)
+    if published is not None:  # the JSON it was published with, not encoded again
+        return Response(published, media_type="application/json")
+    return await run_in_threadpool(_answer, lambda: facade.pose(runtime, entity_id))
 
 
 _CSV_FIELDS = ["t_update", "t", "x", "y", "theta", "status", "range_m", "bearing_rad", "source_seq"]
