@@ -724,10 +724,16 @@ class OrderGuard:
         if self.max_future_s > 0 and t > now + self.max_future_s:
             raise WireError(DropReason.FUTURE, f"{source}: t={t:.3f} ahead of now={now:.3f}")
         last = self._last.get(source)
-        seen = self._seen.setdefault(source, deque(maxlen=REPLAY_MEMORY))
+        seen = self._seen.get(source)
+        if seen is None:
+            seen = self._seen[source] = deque(maxlen=REPLAY_MEMORY)
         if last is None or self._continues(last, seq, t):
-            self._last[source] = _SourceState(seq, t)
-            self._candidate.pop(source, None)
+            if last is None:
+                self._last[source] = _SourceState(seq, t)
+            else:  # in place: this runs per round
+                last.seq, last.t = seq, t
+            if self._candidate:
+                self._candidate.pop(source, None)
             seen.append((seq, t))
             return
         if (seq, t) in seen:  # accepted before, again: never a restart, and it breaks a run

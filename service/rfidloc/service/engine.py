@@ -311,6 +311,8 @@ class Engine:
         self._foreign_keys: frozenset[str] = frozenset()
         self._ingest_keys: frozenset[str] = frozenset()
         self._lanes: dict[str, str] = {}
+        self._parsed: dict[str, wire.ParsedKey] = {}
+        """Parsed ingest keys of the loaded sites (:meth:`ingest`)."""
         self._replay_keys: frozenset[str] = frozenset()
         self._limits = _KeyLimits(settings)
         self._ros2_inputs: dict[str, tuple[str, ros2.Input]] = {}  # key -> site, input
@@ -508,6 +510,7 @@ class Engine:
     def _refresh_foreign_keys(self) -> None:
         self._foreign_keys = frozenset().union(*(r.foreign_keys for r in self._sites.values()))
         self._ingest_keys = frozenset().union(*(r.ingest_keys for r in self._sites.values()))
+        self._parsed = {}  # parsed again on their next payload
         self._lanes = {k: v for r in self._sites.values() for k, v in r.lanes.items()}
         self._replay_keys = frozenset().union(
             *(r.ingest_keys for r in self._sites.values() if r.site.clock == "replay")
@@ -618,7 +621,11 @@ class Engine:
         """
         if channel == "ros2":
             return self.ingest_ros2(key, payload)
-        parsed = wire.parse_key(key)
+        parsed = self._parsed.get(key)
+        if parsed is None:
+            parsed = wire.parse_key(key)
+            if key in self._ingest_keys:  # a loaded site's key: parsed once
+                self._parsed[key] = parsed
         runtime = self.site(parsed.site)
         if channel == "reads":
             rounds = wire.decode_queued_reads(
