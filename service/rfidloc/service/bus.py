@@ -32,8 +32,11 @@ BatchSink = Callable[[list[tuple[str, str, bytes]]], None]
 """``sink_many([(channel, key, payload), ...])``: the ingested samples one drain of the
 ingest channel took, in arrival order; must not block."""
 
-INGEST_CHANNEL_MAX = 16_384
-"""Samples Zenoh may hold for the ingest thread (beyond: Zenoh waits, as for a slow peer)."""
+INGEST_CHANNEL_MAX = 1024
+"""Samples Zenoh may hold for the ingest thread (beyond: Zenoh waits, as for a slow peer).
+Small: a held sample can keep the whole receive batch it arrived in alive (16,384 of them
+took the service's RSS up by 250 MiB at the full load); the bounded, counted buffer is the
+engine's ingress queue."""
 INGEST_BATCH = 256
 """Samples the ingest thread hands on at a time."""
 
