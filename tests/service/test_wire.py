@@ -352,3 +352,25 @@ def test_order_guard_takes_millisecond_timestamps_as_seq_but_not_a_forged_leap()
     with pytest.raises(WireError) as info:
         guard.check("c", 2**62, t + 4.9, t)
     assert info.value.reason == DropReason.SEQ_JUMP and "1000/s of t" in str(info.value)
+
+
+def test_a_pose_document_is_the_models_dump_and_encodes_once_to_the_same_json() -> None:
+    """``Output.pose_doc`` is ``PoseMessage.model_dump(mode="json")`` without the model, and
+    ``encode_pose_doc`` gives the document ``encode_pose`` gives, refusing NaN as it does."""
+    import numpy as np
+
+    from rfidloc.core.types import Estimate, Status
+    from rfidloc.estimation.base import Output
+
+    cov = np.eye(3) * 0.01
+    cov[2, 2] = math.inf  # published as 1e9, as the model's path does
+    est = Estimate(1.25, -2.5, 0.3, cov, Status.CONVERGED, t=10.5, quality={"n": 3.0})
+    out = Output("obj1", "object", "world", est, "map_match", "faithful", 7)
+    doc = out.pose_doc("lab", 11.0)
+    pose = out.pose_message("lab", 11.0)
+    assert doc == pose.model_dump(mode="json") and doc["cov"][2][2] == 1e9
+    assert json.loads(wire.encode_pose_doc(doc)) == json.loads(wire.encode_pose(pose))
+    assert wire.decode_pose(wire.encode_pose_doc(doc)) == pose
+    for field, bad in [("x", math.nan), ("t_update", math.inf)]:
+        with pytest.raises(ValueError, match="NaN or infinite"):
+            wire.encode_pose_doc({**doc, field: bad})
