@@ -39,6 +39,9 @@ took the service's RSS up by 250 MiB at the full load); the bounded, counted buf
 engine's ingress queue."""
 INGEST_BATCH = 256
 """Samples the ingest thread hands on at a time."""
+POSE_PUBLISHERS_MAX = 20_000
+"""Pose keys with a declared publisher (a put through one is 1.3-1.6x cheaper than
+``session.put``); poses on further keys are put through the session."""
 
 PoseSource = Callable[[str], list[tuple[str, bytes]]]
 """``source(selector_key)`` -> [(key, payload)] of the latest poses the selector matches."""
@@ -97,6 +100,7 @@ class Bus:
         self._subscribers: list[Any] = []
         self._queryable: Any = None
         self._tokens: dict[str, Any] = {}
+        self._publishers: dict[str, Any] = {}  # pose key -> its declared publisher
         self._ros2: dict[str, tuple[list[Any], str]] = {}  # site -> subscribers, token prefix
         self._queries: queue.Queue[Any] = queue.Queue(maxsize=1024)
         self._query_thread: threading.Thread | None = None
@@ -280,7 +284,20 @@ class Bus:
             return False
         stamp = None if self._auth is None else self._auth.sign_pose(key, payload)
         try:
-            session.put(key, payload, encoding=zenoh.Encoding.APPLICATION_JSON, attachment=stamp)
+            publisher = self._publishers.get(key)
+            if publisher is None and len(self._publishers) < POSE_PUBLISHERS_MAX:
+                with self._lock:
+                    if self._session is session and key not in self._publishers:
+                        self._publishers[key] = session.declare_publisher(
+                            key, encoding=zenoh.Encoding.APPLICATION_JSON
+                        )
+                    publisher = self._publishers.get(key)
+            if publisher is not None:
+                publisher.put(payload, attachment=stamp)
+            else:
+                session.put(
+                    key, payload, encoding=zenoh.Encoding.APPLICATION_JSON, attachment=stamp
+                )
             return True
         except zenoh.ZError:
             if self._on_drop is not None:
@@ -428,8 +445,12 @@ class Bus:
         with self._lock:
             tokens = list(self._tokens.values())
             self._tokens.clear()
+            publishers = list(self._publishers.values())
+            self._publishers.clear()
         for token in tokens:
             _quietly(token.undeclare)
+        for publisher in publishers:
+            _quietly(publisher.undeclare)
         if self._session is not None:
             session, self._session = self._session, None
             _quietly(session.close)
