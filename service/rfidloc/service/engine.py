@@ -838,13 +838,30 @@ class Engine:
             slot = self._ready.get()
             if slot is None:
                 return
+            max_age = self.settings.slot_queue_age_s
             while True:
+                expired: list[Channel] = []
                 with slot.lock:
-                    if not slot.pending:
+                    pending = slot.pending
+                    if max_age > 0 and not slot.replay:  # taken late: shed, as on enqueue
+                        now = time.monotonic()
+                        while pending and now - pending[0][0] > max_age:
+                            expired.append(pending.popleft()[1])
+                    done = not pending
+                    if done:
                         slot.scheduled = False
-                        break
-                    n = 1 if slot.replay else min(len(slot.pending), self.settings.max_batch)
-                    jobs = [slot.pending.popleft() for _ in range(n)]
+                    else:
+                        n = 1 if slot.replay else min(len(pending), self.settings.max_batch)
+                        jobs = [pending.popleft() for _ in range(n)]
+                if expired:
+                    with self._count_lock:
+                        self._pending_total -= len(expired)
+                    for ch in expired:
+                        self._drop(
+                            ch, wire.DropReason.QUEUE_FULL, f"{slot.feeder.key} queued > {max_age}s"
+                        )
+                if done:
+                    break
                 try:
                     self._run_batch(slot, [(ch, job) for _, ch, job in jobs])
                 except Exception as exc:  # a worker never dies, whatever one batch does
