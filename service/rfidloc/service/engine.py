@@ -92,9 +92,9 @@ class EngineSettings(BaseModel):
     """Queued work older than this is dropped (``queue_full``, by channel): a payload that
     waited longer in the ingress queue, and an entity's queued jobs when new work arrives or a
     worker takes them, so an overloaded service's backlog (and read-to-pose latency) is
-    bounded in time, not only by ``ingress_max`` payloads and ``slot_queue_max`` jobs. Odometry is shed too (else an
-    overloaded robot's backlog grows by its odometry rate for ever): the MCL then relocalises
-    from the tags it detects (eq. 4), as after a kidnapping."""
+    bounded in time, not only by ``ingress_max`` payloads and ``slot_queue_max`` jobs.
+    Odometry is shed too (else an overloaded robot's backlog grows by its odometry rate for
+    ever): the MCL then relocalises from the tags it detects (eq. 4), as after a kidnapping."""
     workers: int = Field(2, ge=1, le=64, description="estimator worker threads")
     site_max_bytes: int = Field(
         2 * 1024**3,
