@@ -45,6 +45,28 @@ class FairQueue(Generic[_T]):
             self.unfinished_tasks += 1
             self._cond.notify()
 
+    def put_many(self, items: list[tuple[str, _T]]) -> list[_T]:
+        """:meth:`put_nowait` of each ``(key, item)`` in order, under one lock; the items
+        refused (what would raise :class:`queue.Full`), in order."""
+        refused: list[_T] = []
+        with self._cond:
+            taken = 0
+            for key, item in items:
+                q = self._items.get(key)
+                if self._size >= self._maxsize or (q is not None and len(q) >= self._per_key_max):
+                    refused.append(item)
+                    continue
+                if q is None:
+                    q = self._items[key] = deque()
+                    self._turns.append(key)
+                q.append(item)
+                self._size += 1
+                taken += 1
+            self.unfinished_tasks += taken
+            if taken:
+                self._cond.notify()
+        return refused
+
     def put_stop(self) -> None:
         """Make ``get`` return None once it has served everything queued."""
         with self._cond:
@@ -68,6 +90,27 @@ class FairQueue(Generic[_T]):
             self._size -= 1
             return item
 
-    def task_done(self) -> None:
+    def get_many(self, n: int) -> list[_T] | None:
+        """Up to ``n`` items in the order ``n`` calls of :meth:`get` would give them, under one
+        lock (waits for the first); None as :meth:`get`."""
         with self._cond:
-            self.unfinished_tasks -= 1
+            while not self._turns and not self._stopped:
+                self._cond.wait()
+            if not self._turns:
+                return None
+            out: list[_T] = []
+            turns, items = self._turns, self._items
+            while turns and len(out) < n:
+                key = turns.popleft()
+                q = items[key]
+                out.append(q.popleft())
+                if q:
+                    turns.append(key)
+                else:
+                    del items[key]
+            self._size -= len(out)
+            return out
+
+    def task_done(self, n: int = 1) -> None:
+        with self._cond:
+            self.unfinished_tasks -= n
