@@ -236,3 +236,32 @@ def test_the_sandwich_covariance_finds_a_clean_track_and_holds_it() -> None:
     err = np.array([x - TAG[0], y - TAG[1]])
     assert float(np.hypot(*err)) < 0.02 and status is Status.CONVERGED
     assert err @ np.linalg.solve(cov, err) <= POSITION_CHI2_95
+
+
+@pytest.mark.parametrize("calibrated", [False, True])
+@pytest.mark.parametrize("concentration", ["ar1", "sandwich"])
+def test_the_compiled_kernel_gives_the_reference_estimates(
+    calibrated: bool, concentration: str
+) -> None:
+    """kernel numba (the default) against numpy (the reference sums): the same peak cell,
+    status and quality, the covariance equal to rounding; a channel at an irregular step
+    and, calibrated, half the channels with a known offset (eq. 4 beside eq. 3)."""
+    table = {str(f): 0.4 * i for i, f in enumerate(CHANNELS_MHZ[:4])} if calibrated else {}
+    est = {}
+    for kernel in ("numpy", "numba"):
+        cfg = PhaseTrackConfig(
+            max_range_m=1.5,
+            kernel=kernel,
+            concentration=concentration,
+            phase_offsets_rad={"0": table} if table else {},
+        )
+        loc, _ = _locator(seed=5, apertures=24, step_m=0.03, noise_rad=0.4, config=cfg)
+        loc.add_reads((0.75, 0.0, math.pi / 2), 0, 927.3, [0.1, 2.0], t=30.0)  # off-raster
+        est[kernel] = loc.world_estimate()
+    ref, fast = est["numpy"], est["numba"]
+    assert (fast[0], fast[1]) == pytest.approx((ref[0], ref[1]), abs=1e-12)
+    assert fast[3] is ref[3]
+    np.testing.assert_allclose(fast[2], ref[2], rtol=1e-9, atol=1e-15)
+    assert fast[4].keys() == ref[4].keys()
+    for name, value in ref[4].items():
+        assert fast[4][name] == pytest.approx(value, rel=1e-9, abs=1e-12), name

@@ -1,9 +1,11 @@
-"""Compiled (Numba) estimator kernels: the HF MCL step of Mi & Takahashi (Sensors 2016) and
-the sweep likelihood of Deyle et al.'s UHF tag filter.
+"""Compiled (Numba) estimator kernels: the HF MCL step of Mi & Takahashi (Sensors 2016), the
+sweep likelihood of Deyle et al.'s UHF tag filter and the holographic sum of the phase tag
+locator (Miesen et al. 2011, eq. 6).
 
-The same arithmetic as the NumPy code in :mod:`rfidloc.core.estimators.hf_mcl` and
-:mod:`rfidloc.core.estimators.uhf_tag_pf`, fused into loops over the particles so an update
-costs a few calls instead of tens of array operations.
+The same arithmetic as the NumPy code in :mod:`rfidloc.core.estimators.hf_mcl`,
+:mod:`rfidloc.core.estimators.uhf_tag_pf` and :mod:`rfidloc.core.estimators.phase_track`,
+fused into loops over the particles (grid points) so an update costs a few calls instead of
+tens of array operations.
 Every random number is drawn by the caller from the filter's own ``numpy.random.Generator``
 (in the NumPy kernel's order) and passed in, so the kernels are pure functions of their
 arguments: deterministic by seed, and a snapshot/restore continues bit-exactly. Results
@@ -44,7 +46,15 @@ def compiled() -> SimpleNamespace:
         from numba import njit
     except ImportError as exc:
         raise ImportError(f"{NEEDS_NUMBA}: {exc}") from exc
-    fns = (cos_sin, mcl_motion, mcl_observe, pose_stats, low_variance_gather, uhf_disagreements)
+    fns = (
+        cos_sin,
+        mcl_motion,
+        mcl_observe,
+        pose_stats,
+        low_variance_gather,
+        uhf_disagreements,
+        holo_sum,
+    )
     # nogil: a kernel runs while other threads (the dispatcher, the other worker) hold the GIL
     return SimpleNamespace(**{f.__name__: njit(cache=True, nogil=True)(f) for f in fns})
 
@@ -336,3 +346,79 @@ def uhf_disagreements(
                 c += 1
         wrong[i] = c
     return wrong
+
+
+def holo_sum(
+    pts: FloatArray,
+    xy: FloatArray,
+    wu_re: FloatArray,
+    wu_im: FloatArray,
+    beta0: float,
+    step_of: IntArray,
+    dbeta: FloatArray,
+    order: IntArray,
+    group: IntArray,
+    off_re: FloatArray,
+    off_im: FloatArray,
+    n_groups: int,
+) -> FloatArray:
+    """``sum_ch |H_ch(p)|`` of :mod:`rfidloc.core.estimators.phase_track` (eqs. 3-4) at each
+    point of ``pts`` (G, 2), apertures ``xy`` (M, 2), weighted unit phasors ``wu`` (M, K; 0:
+    key not read there).
+
+    Keys are visited in ``order`` (increasing wavenumber ``beta``): the first's phasor
+    ``exp(-j beta0 d)`` is computed, each next one's as the previous one's times ``exp(-j
+    dbeta[step_of[i]] d)`` (the channel raster has few distinct spacings, so a point and
+    aperture costs ``1 + len(dbeta)`` sines and cosines instead of one per key).
+    ``group[k]`` is -1 for a key whose offset is profiled out (``|H_k|`` added), else the
+    index of its antenna's coherent sum, to which ``exp(-j o_k) H_k`` (``off``) is added."""
+    n_pts = pts.shape[0]
+    n_ap = xy.shape[0]
+    n_keys = order.size
+    n_steps = dbeta.size
+    out = np.zeros(n_pts)
+    ar = np.zeros(n_keys)
+    ai = np.zeros(n_keys)
+    sr = np.zeros(n_steps)
+    si = np.zeros(n_steps)
+    cr = np.zeros(max(n_groups, 1))
+    ci = np.zeros(max(n_groups, 1))
+    for g in range(n_pts):
+        px = pts[g, 0]
+        py = pts[g, 1]
+        for k in range(n_keys):
+            ar[k] = 0.0
+            ai[k] = 0.0
+        for m in range(n_ap):
+            d = math.hypot(px - xy[m, 0], py - xy[m, 1])
+            for j in range(n_steps):
+                sr[j] = math.cos(dbeta[j] * d)
+                si[j] = -math.sin(dbeta[j] * d)
+            er = math.cos(beta0 * d)
+            ei = -math.sin(beta0 * d)
+            for i in range(n_keys):
+                if i > 0:
+                    j = step_of[i]
+                    er, ei = er * sr[j] - ei * si[j], er * si[j] + ei * sr[j]
+                k = order[i]
+                a = wu_re[m, k]
+                b = wu_im[m, k]
+                if a != 0.0 or b != 0.0:
+                    ar[k] += a * er - b * ei
+                    ai[k] += a * ei + b * er
+        total = 0.0
+        for k in range(n_keys):
+            if group[k] < 0:
+                total += math.hypot(ar[k], ai[k])
+        for j in range(n_groups):
+            cr[j] = 0.0
+            ci[j] = 0.0
+        for k in range(n_keys):
+            j = group[k]
+            if j >= 0:
+                cr[j] += off_re[k] * ar[k] - off_im[k] * ai[k]
+                ci[j] += off_re[k] * ai[k] + off_im[k] * ar[k]
+        for j in range(n_groups):
+            total += math.hypot(cr[j], ci[j])
+        out[g] = total
+    return out

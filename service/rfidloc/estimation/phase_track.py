@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from collections import defaultdict
 from typing import Any
 
 from rfidloc import wire
@@ -97,6 +96,10 @@ class PhaseTrackPlugin(EstimatorPlugin[PhaseTrackConfig]):
                 )
 
     def feeder(self, spec: ResolvedSpec, *, seed: int, resources: Resources) -> PhaseTrackFeeder:
+        config = spec.config
+        assert isinstance(config, PhaseTrackConfig)
+        if config.kernel == "numba":
+            resources.get("phase_track:warm", lambda: _warm_kernels(config))
         return PhaseTrackFeeder(spec, seed)
 
 
@@ -118,6 +121,7 @@ class PhaseTrackFeeder(Feeder[Any]):
 
     def _start(self) -> None:
         self.pose: tuple[float, float, float] = (0.0, 0.0, 0.0)
+        self._where: dict[int, tuple[float, float, float]] = {}
         self._t: float | None = None
         self.locators: dict[str, PhaseTagLocator] = {}
         self._solved_at: dict[str, tuple[float, float]] = {}
@@ -145,16 +149,24 @@ class PhaseTrackFeeder(Feeder[Any]):
     def _advance(self, t: float) -> None:
         self._t = t if self._t is None else max(self._t, t)
 
+    def _antenna_at(self, ant: int) -> tuple[float, float, float]:
+        """Antenna ``ant``'s world pose at the current dead-reckoned pose (cached until the
+        odometry moves it)."""
+        where = self._where.get(ant)
+        if where is None:
+            mount = self.config.antennas[ant] if ant < len(self.config.antennas) else {}
+            where = self._where[ant] = antenna_pose(self.pose, mount)
+        return where
+
     def on_rounds(self, rounds: list[wire.QueuedRound], *, batch: bool) -> set[str]:
         new: set[str] = set()
+        default_mhz = self.config.frequency_hz / 1e6
         for rnd in rounds:
             ant = self._antenna_index.get((rnd.reader_id, rnd.antenna))
             if ant is None:
                 continue
-            mount = self.config.antennas[ant] if ant < len(self.config.antennas) else {}
-            where = antenna_pose(self.pose, mount)
-            groups: dict[tuple[str, float], list[float]] = defaultdict(list)
-            counts: dict[tuple[str, float], list[int]] = defaultdict(list)
+            where = self._antenna_at(ant)
+            groups: dict[tuple[str, float], tuple[list[float], list[int]]] = {}
             for i, (epc, _) in enumerate(rnd.reads):
                 known = epc in self.locators
                 loc = self._track(epc)
@@ -167,11 +179,14 @@ class PhaseTrackFeeder(Feeder[Any]):
                     self._no_phase[epc] += 1
                     continue
                 ch = rnd.channel_mhz[i] if rnd.channel_mhz is not None else None
-                mhz = float(ch) if ch is not None else self.config.frequency_hz / 1e6
-                groups[(epc, mhz)].append(float(phase))
-                counts[(epc, mhz)].append(rnd.count[i] if rnd.count is not None else 1)
-            for (epc, mhz), phases in groups.items():
-                self.locators[epc].add_reads(where, ant, mhz, phases, counts[(epc, mhz)], rnd.t)
+                mhz = float(ch) if ch is not None else default_mhz
+                group = groups.get((epc, mhz))
+                if group is None:
+                    group = groups[(epc, mhz)] = ([], [])
+                group[0].append(float(phase))
+                group[1].append(rnd.count[i] if rnd.count is not None else 1)
+            for (epc, mhz), (phases, counts) in groups.items():
+                self.locators[epc].add_reads(where, ant, mhz, phases, counts, rnd.t)
                 self._pending.add(epc)
                 self._tag_seq[epc] = rnd.seq
             self._advance(rnd.t)
@@ -183,6 +198,7 @@ class PhaseTrackFeeder(Feeder[Any]):
     def on_odometry(self, msg: wire.Odometry) -> set[str]:
         """Move the dead-reckoned pose; re-solve the tags it moved far enough from."""
         self.pose = compose(self.pose, msg.dx, msg.dy, msg.dtheta)
+        self._where.clear()
         self._advance(msg.t)
         self._counted("motion")
         due = set()
@@ -255,6 +271,7 @@ class PhaseTrackFeeder(Feeder[Any]):
         self.locators = {e: PhaseTagLocator.restore(s) for e, s in snap["locators"].items()}
         x, y, th = snap["pose"]
         self.pose = (float(x), float(y), float(th))
+        self._where = {}
         self._t = snap["t"]
         self._solved_at = {e: (float(p[0]), float(p[1])) for e, p in snap["solved_at"].items()}
         self._pending = set(snap["pending"])
@@ -267,6 +284,16 @@ class PhaseTrackFeeder(Feeder[Any]):
         """Forget every tag and the dead-reckoned pose."""
         self.resets += 1
         self._start()
+
+
+def _warm_kernels(config: PhaseTrackConfig) -> bool:
+    """Solve a throwaway tag once, so the compiled kernel is loaded (numba's cache) at site
+    load, not at the first solve."""
+    loc = PhaseTagLocator(config)
+    for i in range(3):
+        loc.add_reads((0.1 * i, 0.0, math.pi / 2), 0, config.frequency_hz / 1e6, [0.5 * i])
+    loc.world_estimate()
+    return True
 
 
 PLUGIN = PhaseTrackPlugin()

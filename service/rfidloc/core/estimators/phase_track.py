@@ -91,8 +91,9 @@ from typing import Any, Literal, Self
 
 import numpy as np
 from numpy.typing import NDArray
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
+from rfidloc.core import kernels
 from rfidloc.core.types import Estimate, FloatArray, Status, decode_array, encode_array
 
 C_M_S = 299_792_458.0
@@ -175,6 +176,18 @@ class PhaseTrackConfig(BaseModel):
         description="the feeder re-solves a tag after the antenna moved this far (AMCL's "
         "update_min_d)",
     )
+    kernel: Literal["numpy", "numba"] = Field(
+        default="numba",
+        description="how eqs. 3-4 are summed: numpy, the reference array operations; numba, "
+        "the same sums compiled into one loop over the points, the phasors of successive "
+        "channels by recurrence (rfidloc.core.kernels.holo_sum; equal to the last bits)",
+    )
+
+    @model_validator(mode="after")
+    def _check_kernel(self) -> Self:
+        if self.kernel == "numba" and not kernels.numba_available():
+            raise ValueError(kernels.NEEDS_NUMBA)
+        return self
 
 
 def compose(
@@ -222,10 +235,13 @@ class PhaseTagLocator:
         self._z = np.zeros((0, 0), dtype=np.complex128)  # (apertures, keys) phasor sums
         self._n = np.zeros((0, 0))  # read counts
         self._keys: list[tuple[int, float]] = []
+        self._key_index: dict[tuple[int, float], int] = {}
         self._t: float | None = None
         self._reads = 0
         self._result: tuple[float, float, FloatArray, Status, dict[str, float]] | None = None
         self._dirty = True
+        self._cache: dict[str, Any] = {}  # _terms and the kernel's arrays, until new reads
+        self._kern = kernels.compiled() if config.kernel == "numba" else None
 
     # ------------------------------------------------------------ data
 
@@ -251,25 +267,31 @@ class PhaseTagLocator:
         """Reads of one channel at the antenna pose ``antenna`` (x, y, heading, world)."""
         if not phases_rad:
             return
-        w = np.ones(len(phases_rad)) if counts is None else np.asarray(counts, dtype=float)
-        z = complex(np.sum(w * np.exp(1j * np.asarray(phases_rad, dtype=float))))
+        zr = zi = n = 0.0  # the phasor sum in scalars: a round carries a read or a few
+        for i, phi in enumerate(phases_rad):
+            w = 1.0 if counts is None else float(counts[i])
+            zr += w * math.cos(phi)
+            zi += w * math.sin(phi)
+            n += w
         m = self._aperture(antenna, antenna_index)
         k = self._key(antenna_index, channel_mhz)
-        self._z[m, k] += z
-        self._n[m, k] += float(w.sum())
+        self._z[m, k] += complex(zr, zi)
+        self._n[m, k] += n
         self._reads += len(phases_rad)
         if t is not None:
             self._t = t if self._t is None else max(self._t, t)
         self._dirty = True
+        self._cache.clear()
 
     def _aperture(self, pose: tuple[float, float, float], index: int) -> int:
-        if self.n_apertures:
-            last = self._ap[-1]
+        m = self._ap.shape[0]
+        if m:
+            x, y, _, last = self._ap[-1].tolist()
             if (
-                int(last[3]) == index
-                and math.hypot(pose[0] - last[0], pose[1] - last[1]) <= self.config.aperture_merge_m
+                int(last) == index
+                and math.hypot(pose[0] - x, pose[1] - y) <= self.config.aperture_merge_m
             ):
-                return self.n_apertures - 1
+                return m - 1
         row = np.array([[pose[0], pose[1], pose[2], float(index)]])
         self._ap = np.vstack([self._ap, row])
         self._z = np.vstack([self._z, np.zeros((1, len(self._keys)), dtype=np.complex128)])
@@ -279,13 +301,16 @@ class PhaseTagLocator:
             used = self._n.sum(axis=0) > 0
             if not used.all():
                 self._keys = [k for k, u in zip(self._keys, used, strict=True) if u]
+                self._key_index = {k: i for i, k in enumerate(self._keys)}
                 self._z, self._n = self._z[:, used], self._n[:, used]
         return self.n_apertures - 1
 
     def _key(self, antenna_index: int, channel_mhz: float) -> int:
         key = (antenna_index, round(float(channel_mhz), 6))
-        if key in self._keys:
-            return self._keys.index(key)
+        k = self._key_index.get(key)
+        if k is not None:
+            return k
+        self._key_index[key] = len(self._keys)
         self._keys.append(key)
         self._z = np.hstack([self._z, np.zeros((self.n_apertures, 1), dtype=np.complex128)])
         self._n = np.hstack([self._n, np.zeros((self.n_apertures, 1))])
@@ -296,6 +321,13 @@ class PhaseTagLocator:
     def _terms(self) -> tuple[FloatArray, ComplexArray, FloatArray, list[complex | None]]:
         """(apertures xy (M, 2), weighted unit phasors w_m u_ch,m (M, K), wavenumbers
         4 pi f / c per key (K,), known offset phasor exp(-j c) per key or None)."""
+        if "terms" not in self._cache:
+            self._cache["terms"] = self._make_terms()
+        terms: tuple[FloatArray, ComplexArray, FloatArray, list[complex | None]]
+        terms = self._cache["terms"]
+        return terms
+
+    def _make_terms(self) -> tuple[FloatArray, ComplexArray, FloatArray, list[complex | None]]:
         n = self._n
         read = n > 0
         per_ap = read.sum(axis=1, keepdims=True)
@@ -314,6 +346,8 @@ class PhaseTagLocator:
     def _loglik_sum(self, pts: FloatArray, keep: NDArray[np.bool_] | None = None) -> FloatArray:
         """``sum_ch |H_ch(p)|`` (eq. 3; eq. 4 for keys with a known offset) at points (G, 2),
         over the apertures ``keep`` (all by default)."""
+        if self._kern is not None:
+            return self._loglik_sum_compiled(pts, keep)
         xy, wu, beta, known = self._terms()
         if keep is not None:
             xy, wu = xy[keep], wu[keep]
@@ -335,6 +369,67 @@ class PhaseTagLocator:
         for h in common.values():
             total += np.abs(h)
         return total
+
+    def _kernel_arrays(self) -> dict[str, Any]:
+        """The arguments of :func:`rfidloc.core.kernels.holo_sum` but the points: keys in
+        order of frequency (whole Hz, as keys are rounded), the distinct steps between
+        neighbours, each known offset's antenna group in order of first appearance."""
+        if "kernel" in self._cache:
+            out: dict[str, Any] = self._cache["kernel"]
+            return out
+        xy, wu, beta, known = self._terms()
+        hz = np.array([round(f * 1e6) for _, f in self._keys], dtype=np.int64)
+        order = np.argsort(hz, kind="stable")
+        gaps = np.diff(hz[order])
+        steps, step_of = np.unique(gaps, return_inverse=True)
+        groups: dict[int, int] = {}
+        group = np.full(len(self._keys), -1, dtype=np.int64)
+        off = np.zeros(len(self._keys), dtype=np.complex128)
+        for k, off_k in enumerate(known):
+            if off_k is not None:
+                group[k] = groups.setdefault(self._keys[k][0], len(groups))
+                off[k] = off_k
+        out = {
+            "xy": np.ascontiguousarray(xy),
+            "wu_re": np.ascontiguousarray(wu.real),
+            "wu_im": np.ascontiguousarray(wu.imag),
+            "beta0": float(beta[order[0]]),
+            "step_of": np.concatenate([[0], step_of]).astype(np.int64),
+            "dbeta": 4.0 * math.pi * steps.astype(float) / C_M_S,
+            "order": order.astype(np.int64),
+            "group": group,
+            "off_re": off.real.copy(),
+            "off_im": off.imag.copy(),
+            "n_groups": len(groups),
+        }
+        self._cache["kernel"] = out
+        return out
+
+    def _loglik_sum_compiled(
+        self, pts: FloatArray, keep: NDArray[np.bool_] | None = None
+    ) -> FloatArray:
+        """:meth:`_loglik_sum` by the compiled kernel (``kernel: numba``)."""
+        assert self._kern is not None
+        a = dict(self._kernel_arrays())
+        if keep is not None:
+            for name in ("xy", "wu_re", "wu_im"):
+                a[name] = np.ascontiguousarray(a[name][keep])
+        pts = np.ascontiguousarray(pts, dtype=float)
+        out: FloatArray = self._kern.holo_sum(
+            pts,
+            a["xy"],
+            a["wu_re"],
+            a["wu_im"],
+            a["beta0"],
+            a["step_of"],
+            a["dbeta"],
+            a["order"],
+            a["group"],
+            a["off_re"],
+            a["off_im"],
+            a["n_groups"],
+        )
+        return out
 
     def _residuals(self, p: FloatArray) -> FloatArray:
         """Per-aperture residual phase at ``p`` (channels combined, offsets at their fit)."""
@@ -604,6 +699,7 @@ class PhaseTagLocator:
         )
         out._n = decode_array(snap["n"])
         out._keys = [(int(a), float(f)) for a, f in snap["keys"]]
+        out._key_index = {k: i for i, k in enumerate(out._keys)}
         out._t = snap["t"]
         out._reads = int(snap["reads"])
         return out
