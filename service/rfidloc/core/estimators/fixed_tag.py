@@ -78,6 +78,8 @@ IntArray = NDArray[np.int64]
 _HPD_MASS = 0.99
 """Share of the posterior whose cells are tested for separate modes."""
 _REFINE_FACTOR = 5
+_DEFAULT_MODEL = RssiModel()
+"""The model of a reader without one (frozen: one instance serves every call)."""
 _REFINE_HALF_WIDTH_STD = 4.0
 
 
@@ -169,7 +171,7 @@ class FixedTagConfig(BaseModel):
 
     def model(self, reader: str) -> RssiModel:
         """The RSSI model of ``reader``."""
-        return self.models.get(reader) or RssiModel()
+        return self.models.get(reader) or _DEFAULT_MODEL
 
     def calibrated(self) -> bool:
         """Whether every antenna's reader has a model of its own. Without one, eq. 2's
@@ -307,11 +309,25 @@ def _grid(bounds: Sequence[float], step: float) -> tuple[FloatArray, float]:
     return np.column_stack([xx.ravel(), yy.ravel()]), max(sx, sy)
 
 
+@dataclass(frozen=True)
+class CoarseGrid:
+    """The config's coarse grid: cells (n, 2), cell size, eq. 1 there (n, n_antennas)."""
+
+    xy: FloatArray
+    cell: float
+    means: FloatArray
+
+
+def coarse_grid(config: FixedTagConfig) -> CoarseGrid:
+    """The coarse grid and eq. 1 on it: the same for every observation, so a localiser
+    makes it once."""
+    xy, cell = _grid(config.bounds, config.grid_step_m)
+    return CoarseGrid(xy, cell, _model_means(config, xy))
+
+
 def coarse_means(config: FixedTagConfig) -> FloatArray:
-    """Eq. 1 on the config's coarse grid, (n_cells, n_antennas): the same for every
-    observation, so a localiser computes it once."""
-    xy, _ = _grid(config.bounds, config.grid_step_m)
-    return _model_means(config, xy)
+    """Eq. 1 on the config's coarse grid, (n_cells, n_antennas)."""
+    return coarse_grid(config).means
 
 
 def posterior(
@@ -320,10 +336,15 @@ def posterior(
     bounds: Sequence[float] | None = None,
     step: float | None = None,
     means: FloatArray | None = None,
+    coarse: CoarseGrid | None = None,
 ) -> Posterior:
     """Eq. 3 normalised over a grid (the config's, or ``bounds`` at ``step``); ``means``:
-    eq. 1 on that grid if known already (:func:`coarse_means`)."""
-    xy, cell = _grid(bounds or config.bounds, step or config.grid_step_m)
+    eq. 1 on that grid if known already (:func:`coarse_means`); ``coarse``: the config's
+    grid with its eq. 1 (:func:`coarse_grid`), used when no ``bounds`` are given."""
+    if coarse is not None and bounds is None and step is None:
+        xy, cell, means = coarse.xy, coarse.cell, coarse.means
+    else:
+        xy, cell = _grid(bounds or config.bounds, step or config.grid_step_m)
     ll = log_likelihood(config, obs, xy, means)
     w = np.exp(ll - ll.max())
     return Posterior(xy, w / w.sum(), cell)
@@ -347,12 +368,16 @@ def hpd_mask(weight: FloatArray, mass: float = _HPD_MASS) -> NDArray[np.bool_]:
 
 
 def localise(
-    config: FixedTagConfig, obs: Observation, coarse: FloatArray | None = None
+    config: FixedTagConfig, obs: Observation, coarse: FloatArray | CoarseGrid | None = None
 ) -> Estimate:
     """One observation's estimate: coarse grid, refined window, status (module docstring);
-    ``coarse``: :func:`coarse_means` of ``config`` if known already."""
+    ``coarse``: :func:`coarse_grid` (or :func:`coarse_means`) of ``config`` if known
+    already."""
     n_read = int(np.sum(obs.read))
-    grid = posterior(config, obs, means=coarse)
+    if isinstance(coarse, CoarseGrid):
+        grid = posterior(config, obs, coarse=coarse)
+    else:
+        grid = posterior(config, obs, means=coarse)
     mean, cov = moments(grid)
     hpd = hpd_mask(grid.weight)
     split = mode_split(grid.xy[hpd], grid.weight[hpd], grid.step)
@@ -405,7 +430,7 @@ class FixedTagLocaliser:
         self.seed = seed  # the grid search draws nothing: kept for the estimator interface
         self._estimate: Estimate | None = None
         self._t: float | None = None
-        self._coarse: FloatArray | None = None  # coarse_means(config), on first use
+        self._coarse: CoarseGrid | None = None  # coarse_grid(config), on first use
 
     def update(
         self,
@@ -417,7 +442,7 @@ class FixedTagLocaliser:
     ) -> Estimate:
         """Localise from one observation's reads (antenna indices into the config)."""
         if self._coarse is None:
-            self._coarse = coarse_means(self.config)
+            self._coarse = coarse_grid(self.config)
         est = localise(
             self.config, observe(self.config, antenna, rssi_dbm, channel_mhz), self._coarse
         )
