@@ -331,6 +331,17 @@ def _positive_list(
     return parse
 
 
+def _sweep_levels(text: str) -> list[float]:
+    """An argparse ``type``: two or more distinct transmit powers, dBm, comma-separated."""
+    try:
+        levels = [float(v) for v in text.split(",")]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a comma-separated list of dBm") from None
+    if len(levels) < 2 or len(set(levels)) != len(levels):
+        raise argparse.ArgumentTypeError(f"{text!r}: a sweep needs two or more distinct levels")
+    return levels
+
+
 def _kinds_arg(text: str) -> list[str]:
     """An argparse ``type``: comma-separated entity kinds, each one of the wire contract's."""
     from typing import get_args
@@ -361,6 +372,16 @@ def _time_arg(text: str) -> str:
                 f"{text!r} is neither unix seconds nor ISO 8601 (e.g. 2025-06-01T08:00:00Z)"
             ) from None
     return text
+
+
+def _positive_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not value > 0 or value == float("inf"):
+        raise argparse.ArgumentTypeError(f"{text} must be a positive number")
+    return value
 
 
 def _positive_int(text: str) -> int:
@@ -407,6 +428,22 @@ def add_client_verbs(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -
     hi.add_argument("--format", choices=["csv", "json"], default="csv")
     hi.set_defaults(func=cmd_client, client_verb="cmd_history")
 
+    ev = sub.add_parser("events", parents=[conn], help="zone and entity events of a site")
+    ev.add_argument("--site", required=True)
+    ev.add_argument("--from", dest="t_from", type=_time_arg, help="unix seconds or ISO 8601")
+    ev.add_argument("--to", dest="t_to", type=_time_arg, help="unix seconds or ISO 8601")
+    ev.add_argument("--type", help="comma-separated: entered,exited,dwell,moved,appeared,lost")
+    ev.add_argument("--entity", help="one entity's events")
+    ev.add_argument("--zone", help="one zone's events")
+    ev.add_argument("--limit", type=_positive_int, default=1000, help="the newest N events")
+    ev.add_argument("--format", choices=["csv", "json"], default="csv")
+    ev.set_defaults(func=cmd_client, client_verb="cmd_events")
+    fw = sub.add_parser(
+        "forward", help="deliver a site's poses and events to webhooks and MQTT (a process)"
+    )
+    fw.add_argument("config", metavar="CONFIG.yaml", help="targets (docs/integrations.md)")
+    fw.set_defaults(func=cmd_client, client_verb="cmd_forward")
+
     br = sub.add_parser("bridge", help="forward a real reader's reports to the wire contract")
     br_sub = br.add_subparsers(dest="bridge_kind", required=True, metavar="KIND")
     ll = br_sub.add_parser("llrp", parents=[conn], help="LLRP reader via sllurp")
@@ -427,7 +464,17 @@ def add_client_verbs(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -
         default=[1],
         help="comma-separated AntennaIDs",
     )
-    ll.add_argument("--tx-power-dbm", type=float, help="default: the ROSpec's power table")
+    power = ll.add_mutually_exclusive_group()
+    power.add_argument("--tx-power-dbm", type=float, help="default: the ROSpec's power table")
+    power.add_argument(
+        "--sweep-dbm",
+        type=_sweep_levels,
+        metavar="DBM,DBM,...",
+        help="sweep the transmit power through these levels; each pass is one batch (a sweep)",
+    )
+    ll.add_argument(
+        "--dwell", type=_positive_float, default=0.25, help="seconds at each sweep level"
+    )
     ll.add_argument(
         "--region",
         choices=["fcc", "etsi"],
@@ -471,26 +518,49 @@ def add_client_verbs(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -
         "--zenoh-config", metavar="FILE", help="Zenoh JSON5 config file (TLS, user/password; wins)"
     )
     io.add_argument("--duration", type=float, help="stop after S seconds")
-    sc = br_sub.add_parser(
-        "speedway-connect", parents=[conn], help="receive Impinj Speedway Connect's HTTP POST JSON"
+    receivers = (
+        ("speedway-connect", "receive Impinj Speedway Connect's HTTP POST JSON", "reader_name"),
+        ("impinj-iot-webhook", "receive the Impinj IoT Device Interface's webhook", "hostname"),
+        (
+            "impinj-iot-mqtt",
+            "subscribe to the Impinj IoT Device Interface's MQTT output",
+            "hostname",
+        ),
     )
-    sc.add_argument(
-        "--listen", default="127.0.0.1:8081", metavar="HOST:PORT", help="where to receive POSTs"
-    )
-    sc.add_argument("--site", required=True)
-    sc.add_argument("--reader-id", required=True, help="reader id of POSTs of no named reader")
-    sc.add_argument(
-        "--reader-name",
-        action="append",
-        default=[],
-        metavar="NAME=ID",
-        help="a Speedway Connect reader_name and its reader id (several readers)",
-    )
-    sc.add_argument("--zenoh-connect", action="append", help="publish on Zenoh (else REST)")
-    sc.add_argument(
-        "--zenoh-config", metavar="FILE", help="Zenoh JSON5 config file (TLS, user/password; wins)"
-    )
-    sc.add_argument("--duration", type=float, help="stop after S seconds")
+    for kind, what, name_field in receivers:
+        sc = br_sub.add_parser(kind, parents=[conn], help=what)
+        if kind == "impinj-iot-mqtt":
+            sc.add_argument("broker", metavar="BROKER", help="MQTT broker, HOST or HOST:PORT")
+            sc.add_argument("--topic", required=True, help="the reader's MQTT topic (filter)")
+            sc.add_argument("--username", help="broker user")
+            sc.add_argument(
+                "--password-env",
+                metavar="VAR",
+                help="environment variable holding the broker password (kept off the command line)",
+            )
+        else:
+            sc.add_argument(
+                "--listen",
+                default="127.0.0.1:8081",
+                metavar="HOST:PORT",
+                help="where to receive POSTs",
+            )
+        sc.add_argument("--site", required=True)
+        sc.add_argument("--reader-id", required=True, help="id of reports of no named reader")
+        sc.add_argument(
+            "--reader-name",
+            action="append",
+            default=[],
+            metavar="NAME=ID",
+            help=f"a reader's {name_field} and its reader id (several readers)",
+        )
+        sc.add_argument("--zenoh-connect", action="append", help="publish on Zenoh (else REST)")
+        sc.add_argument(
+            "--zenoh-config",
+            metavar="FILE",
+            help="Zenoh JSON5 config file (TLS, user/password; wins)",
+        )
+        sc.add_argument("--duration", type=float, help="stop after S seconds")
     br.set_defaults(func=cmd_client, client_verb="cmd_bridge")
 
 

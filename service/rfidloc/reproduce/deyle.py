@@ -34,7 +34,14 @@ from rfidloc.core.estimators.uhf_tag_pf import (
     UhfTagFilterConfig,
 )
 from rfidloc.estimation.uhf_tag_pf import PLUGIN as UHF_TAG_PF
-from rfidloc.reproduce.common import PaperResult, Progress, Row, no_progress, status_rows
+from rfidloc.reproduce.common import (
+    Highlight,
+    PaperResult,
+    Progress,
+    Row,
+    no_progress,
+    status_rows,
+)
 from rfidloc.scoring import StatusScore
 from rfidloc.sim import phase as sim_phase
 from rfidloc.sim import uhf as sim_uhf
@@ -43,11 +50,51 @@ from rfidloc.sim.uhf import TrueAntenna
 
 FloatArray = NDArray[np.float64]
 TITLE = "Deyle, Kemp & Reynolds — UHF tag range and bearing (Table I)"
+SUMMARY_REASON = (
+    "a few percent of runs lock onto a wrong position (weak tags read only at the top power "
+    "levels at 4-7 m); medians and means without gross failures sit at the paper's values; "
+    "our world loses 2 dB per bounce, so the plain-sum multipath model over-predicts range"
+)
+_ALL_MULTIPATH = {"range": "all", "model": "multipath"}
+HIGHLIGHTS = (
+    Highlight(
+        "KLD-adaptive filter, multipath model",
+        "Table I",
+        _ALL_MULTIPATH,
+        "kld",
+        ("mean_particle_count", "mean_range_error", "mean_bearing_error"),
+        "The faithful filter keeps 1000 particles.",
+    ),
+    Highlight(
+        "KLD-adaptive filter, line-of-sight model",
+        "Table I",
+        {"range": "all", "model": "los"},
+        "kld",
+        ("mean_particle_count", "mean_range_error", "mean_bearing_error"),
+    ),
+    Highlight(
+        "Phase, all ranges, multipath model",
+        "Table I",
+        _ALL_MULTIPATH,
+        "phase+sensitivity",
+        ("mean_range_error", "mean_bearing_error"),
+        "Phase differences between looks, plus an unknown tag sensitivity per particle.",
+    ),
+)
 TABLE = "Table I"
 MODELS: tuple[rf.PropagationModel, ...] = ("los", "multipath")
 RANGES = ("all", "<=4m", ">4m")
 NEAR_FAR_SPLIT_M = 4.0
-PHASE_VARIANTS = ("phase", "phase+tempered", "phase+aperture", "phase+sensitivity")
+PHASE_VARIANTS = (
+    "phase",
+    "phase+tempered",
+    "phase+aperture",
+    "phase+sensitivity",
+    "phase+sensitivity+4k",
+)
+#: Variants run with the multipath model only (Table I's headline column): their cost per
+#: sweep is a multiple of the others'.
+MULTIPATH_ONLY = ("phase+sensitivity+4k",)
 QUICK_REPEATS = 3
 FULL_REPEATS = 20
 
@@ -247,7 +294,8 @@ def variant_configs(tag_height_m: float, sc: Scenario) -> dict[str, UhfTagFilter
         out[f"faithful/{model}"] = base
         out[f"kld/{model}"] = UHF_TAG_PF.with_variant(base, "kld")
         for name in PHASE_VARIANTS:
-            out[f"{name}/{model}"] = UHF_TAG_PF.with_variant(base, name)
+            if model == "multipath" or name not in MULTIPATH_ONLY:
+                out[f"{name}/{model}"] = UHF_TAG_PF.with_variant(base, name)
     return out
 
 
@@ -539,6 +587,8 @@ def run(
     summaries: dict[str, dict[str, Any]] = {}
     for variant in ("faithful", "kld", "best_cluster", *PHASE_VARIANTS):
         for model in MODELS:
+            if f"{variant}/{model}" not in logs[0].d_est:
+                continue
             summ = summarise(logs, sc, f"{variant}/{model}")
             summaries[f"{variant}/{model}"] = summ
             for cat in RANGES:
@@ -622,6 +672,8 @@ def run(
         settings=settings,
         notes_md=_notes(sc, n_repeats, logs, summaries, particle_counts),
         plots=plots,
+        summary_reason=SUMMARY_REASON,
+        highlights=HIGHLIGHTS,
     )
 
 
@@ -770,7 +822,9 @@ over its share of the cloud (P3: no stripes are picked between sparse particles)
 **"phase+sensitivity"** uses P1-P3 from the first sweep and gives every particle its own
 offset of the tag's power-up threshold (N(0, 2 dB), a slow random walk along the drive):
 eq. 2 keeps the bearing information of which antennas read at which relative power, but no
-longer fixes the range through the tag's unknown sensitivity. Multipath model, all ranges
+longer fixes the range through the tag's unknown sensitivity. **"phase+sensitivity+4k"** is
+the same with 4000 particles (4x the cost per sweep; run with the multipath model only).
+Multipath model, all ranges
 (mean / median; gross: bearing error > 45 deg, share of sweeps and runs mostly gross, of
 {len(logs)}):""",
         _variant_table(logs, sc, summaries),

@@ -6,7 +6,7 @@ import asyncio
 import json
 import logging
 import sqlite3
-from collections.abc import AsyncIterator, Callable
+from collections.abc import AsyncIterator, Callable, Sequence
 from contextlib import asynccontextmanager
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, get_args
@@ -27,6 +27,7 @@ from rfidloc import __version__, wire
 from rfidloc.api_models import InitialPose, Problem
 from rfidloc.service import heap
 from rfidloc.service.api import entities, health, reads, sites, ws
+from rfidloc.service.api import events as events_api
 from rfidloc.service.api.deps import ServiceState
 from rfidloc.service.api.guards import RequestGuard, WriteGate, routed_methods
 from rfidloc.service.busauth import Unauthenticated
@@ -35,9 +36,11 @@ from rfidloc.service.metrics import Metrics
 from rfidloc.service.settings import ServiceSettings, open_surfaces
 
 if TYPE_CHECKING:
+    from rfidloc.floorplan import FloorPlanImage
     from rfidloc.service.bus import ForwardedSource
     from rfidloc.service.busauth import BusAuth
     from rfidloc.service.engine import Engine
+    from rfidloc.sites import Site
 
 log = logging.getLogger(__name__)
 
@@ -60,12 +63,29 @@ COMMON_ERRORS: dict[int | str, dict[str, Any]] = {
 }
 
 
+def floor_plans(paths: Sequence[str | Path], sites: Sequence[Site]) -> dict[str, FloorPlanImage]:
+    """Each site file's floor plan image, read beside the file; ``DocumentError`` names the
+    file and the field of one that cannot be read."""
+    from rfidloc.floorplan import FloorPlanError, load_floor_plan
+    from rfidloc.yamldoc import DocumentError
+
+    out = {}
+    for path, site in zip(paths, sites, strict=True):
+        if site.floor_plan is not None:
+            try:
+                out[site.name] = load_floor_plan(site.floor_plan, Path(path).parent)
+            except FloorPlanError as exc:
+                raise DocumentError(f"{path}: {exc}") from None
+    return out
+
+
 def _start(state: ServiceState, loop: asyncio.AbstractEventLoop, app: FastAPI) -> None:
     """Open store, engine and bus (blocking; runs in a thread)."""
     from rfidloc.estimation import resolve_site
     from rfidloc.service.bus import Bus
     from rfidloc.service.busauth import BusAuth
     from rfidloc.service.engine import Engine
+    from rfidloc.service.events import Events
     from rfidloc.service.storage import Store
     from rfidloc.sites import load_site
     from rfidloc.zenoh_config import session_config
@@ -76,12 +96,30 @@ def _start(state: ServiceState, loop: asyncio.AbstractEventLoop, app: FastAPI) -
     extra = [load_site(path) for path in s.site_files]  # bad files fail before anything opens
     for site in extra:
         resolve_site(site)
+    state.floor_plans = floor_plans(s.site_files, extra)
     state.store = Store(s.db_path)
     engine = Engine(s, state.store, state.metrics, instance=s.instance)  # s is EngineSettings
     state.engine = engine
     hub = ws.Hub(state, loop)
     app.state.hub = hub
     engine.add_listener(hub.publish)
+    events = Events(
+        lambda name: runtime.site if (runtime := engine.site(name)) is not None else None,
+        state.store,
+        state.metrics,
+        retention_s=s.events_retention_s,
+        prune_interval_s=s.history_prune_interval_s,
+        foreign=(
+            lambda name, entity, estimator: (
+                (rt := engine.site(name)) is not None and rt.is_foreign(entity, estimator)
+            )
+        )
+        if s.mirror_poses
+        else None,
+    )
+    state.events = events
+    engine.add_listener(events.on_poses)  # a subscriber of the published poses
+    events.add_listener(hub.publish_events)
     if s.zenoh_enabled:
         conf = session_config(
             mode=s.zenoh_mode,
@@ -132,6 +170,7 @@ def _start(state: ServiceState, loop: asyncio.AbstractEventLoop, app: FastAPI) -
             bus.ros2_site(name, engine.publication.ros2(name) if present else None)
 
         engine.set_publisher(bus.publish)
+        events.set_publisher(bus.publish)
         engine.on_site_change = on_site
         bus.open()
         engine.publication.set_ros2_publisher(bus.publish_ros2, bus.session_id)
@@ -338,6 +377,7 @@ def create_app(settings: ServiceSettings | None = None) -> FastAPI:
     app.include_router(sites.router, prefix=API_PREFIX)
     app.include_router(entities.router, prefix=API_PREFIX)
     app.include_router(reads.router, prefix=API_PREFIX)
+    app.include_router(events_api.router, prefix=API_PREFIX)
     app.include_router(ws.router, prefix=API_PREFIX)
     app.include_router(health.metrics_router)
 

@@ -4,7 +4,9 @@
 // GET /api/v1/sites/{site}/entities (every estimated entity, polled), WebSocket /api/v1/ws
 // (snapshot then pose batches; with ?truth=1 also the scenario's ground truth when the service
 // forwards it), GET .../entities/{id}/particles (clouds of the selection), and
-// GET dashboard/vocabulary.json (the status values of the estimators, in one place: core Status).
+// GET dashboard/vocabulary.json (the status values of the estimators, in one place: core Status),
+// GET .../zones (GeoJSON, site metres, with who is inside) and GET .../events (the recent feed;
+// the WebSocket's ?events=1 streams the new ones, which also keep the zones' occupancy).
 // Messages only update state and mark it dirty; one requestAnimationFrame loop draws the map
 // and patches the entity rows that changed, so 100 entities at 10 Hz stay smooth.
 "use strict";
@@ -32,6 +34,9 @@
   const GHOST = "#d946ef";        // ground truth ("ghosts"), drawn in no other colour
   const COLORS = { ...STATUS_COLORS };
   const LABEL_FONT = "12px system-ui";
+  const FEED_MAX = 50;            // events kept in the feed
+  const ZONE_EMPTY = { fill: "rgba(100,116,139,0.07)", stroke: "rgba(100,116,139,0.55)" };
+  const ZONE_OCCUPIED = { fill: "rgba(234,88,12,0.20)", stroke: "rgba(234,88,12,0.85)" };
 
   const $ = (id) => document.getElementById(id);
   const canvas = $("map");
@@ -58,7 +63,12 @@
     draws: 0,
     statuses: Object.keys(STATUS_COLORS).slice(0, 3), // replaced by the service's vocabulary
     truth: new Map(),      // entity id -> latest ground truth (when the service forwards it)
-    lastDraw: { ghosts: 0, labels: 0, labelsHidden: 0, trailSegments: 0 },
+    zones: [],             // GeoJSON features of the site's zones
+    occupants: new Map(),  // zone id -> Set of the entities inside it
+    events: [],            // the feed, newest first
+    floorPlan: null,       // {info, image} of the site's floor plan, when it has one
+    replay: null,          // the history being replayed (the map shows it instead of live)
+    lastDraw: { ghosts: 0, labels: 0, labelsHidden: 0, trailSegments: 0, zones: 0, floorPlan: false },
   };
   window.rfidlocDashboard = state; // for debugging from the console
 
@@ -117,7 +127,7 @@
     if (!p) return null;
     const rid = robotOfFrame(p.frame);
     if (!rid) return { x: p.x, y: p.y, theta: p.theta, cov: p.cov, base: null };
-    const robot = state.entities.get(rid);
+    const robot = (state.replay ? state.replay.entities : state.entities).get(rid);
     if (!robot || !robot.pose || robot.pose.frame !== "world") return null;
     const w = compose(robot.pose, p.x, p.y);
     const th = robot.pose.theta || 0, c = Math.cos(th), s = Math.sin(th);
@@ -163,8 +173,17 @@
     return (Math.min(deg, 180) * Math.PI) / 180;
   }
 
+  // the floor plan's corners in the site frame: pixel (u, v), v down from the top row, lies
+  // at origin + R(yaw) * (u * res, (height - v) * res) (ROS map_server's placement)
+  function planCorners(info) {
+    const [ox, oy, yaw] = info.origin, r = info.resolution_m;
+    const w = info.width_px * r, h = info.height_px * r;
+    return [[0, 0], [w, 0], [w, h], [0, h]].map(([a, b]) => compose({ x: ox, y: oy, theta: yaw }, a, b));
+  }
+
   function siteBounds() {
     const pts = [];
+    if (state.floorPlan) pts.push(...planCorners(state.floorPlan.info));
     if (state.site) {
       for (const t of floorTags(state.site)) pts.push(t);
       for (const a of fixedAntennas(state.site)) {
@@ -178,6 +197,7 @@
       const w = worldPose(e);
       if (w) pts.push(w);
     }
+    for (const ring of zoneRings()) for (const [x, y] of ring) pts.push({ x, y });
     if (!pts.length) return { x0: -2, y0: -2, x1: 2, y1: 2 };
     let x0 = Infinity, y0 = Infinity, x1 = -Infinity, y1 = -Infinity;
     for (const p of pts) {
@@ -215,6 +235,8 @@
     const g = layer.getContext("2d");
     g.setTransform(dpr, 0, 0, dpr, 0, 0);
     const site = state.site;
+    state.lastDraw.floorPlan = false;
+    if (state.floorPlan) drawFloorPlan(g, state.floorPlan);
     if (site) {
       drawGrid(g);
       g.fillStyle = "#9aa3b5";
@@ -226,6 +248,31 @@
                                                      "rgba(36,99,235,0.45)", "", a.half);
     }
     state.staticLayer = layer;
+  }
+
+  function drawFloorPlan(g, plan) {
+    const { info, image } = plan;
+    const [ox, oy, yaw] = info.origin, r = info.resolution_m, s = state.view.scale;
+    g.save();
+    g.globalAlpha = info.opacity;
+    g.imageSmoothingEnabled = r * s < 2;   // large map pixels stay sharp
+    // the image's top-left corner is at origin + R(yaw) (0, height * res); canvas y points down
+    g.translate(sx(ox), sy(oy));
+    g.rotate(-yaw);
+    g.drawImage(image, 0, -info.height_px * r * s, info.width_px * r * s, info.height_px * r * s);
+    g.restore();
+    state.lastDraw.floorPlan = true;
+  }
+
+  async function loadFloorPlan(name) {
+    state.floorPlan = null;
+    if (!state.site || !state.site.floor_plan) return;   // the site has none
+    const info = await getJSON(`sites/${encodeURIComponent(name)}/floor-plan`);
+    const png = await fetch(new URL(`sites/${encodeURIComponent(name)}/${info.url}`, API),
+                            { headers: headers() });
+    if (!png.ok) throw new Error(`floor plan image: HTTP ${png.status}`);
+    const image = await createImageBitmap(await png.blob());
+    if (state.siteName === name) state.floorPlan = { info, image };
   }
 
   function drawGrid(g) {
@@ -491,6 +538,114 @@
     }
   }
 
+  // ------------------------------------------------------------------ zones and events
+
+  function polygonsOf(geometry) {    // a GeoJSON Polygon or MultiPolygon -> list of ring lists
+    if (!geometry) return [];
+    return geometry.type === "Polygon" ? [geometry.coordinates] : geometry.coordinates || [];
+  }
+
+  function zoneRings() {
+    return state.zones.flatMap((f) => polygonsOf(f.geometry).flat());
+  }
+
+  function zoneName(id) {
+    const f = state.zones.find((z) => z.id === id);
+    return f ? f.properties.name || id : id;
+  }
+
+  function drawZones() {
+    state.lastDraw.zones = 0;
+    for (const f of state.zones) {
+      const n = (state.occupants.get(f.id) || new Set()).size;
+      const style = n ? ZONE_OCCUPIED : ZONE_EMPTY;
+      ctx.beginPath();
+      for (const rings of polygonsOf(f.geometry)) {
+        for (const ring of rings) {
+          ring.forEach(([x, y], i) => (i ? ctx.lineTo(sx(x), sy(y)) : ctx.moveTo(sx(x), sy(y))));
+          ctx.closePath();
+        }
+      }
+      ctx.fillStyle = style.fill;
+      ctx.fill("evenodd");           // holes stay clear
+      ctx.strokeStyle = style.stroke;
+      ctx.lineWidth = n ? 2 : 1;
+      ctx.setLineDash(f.properties.kind === "dock_door" ? [6, 3] : []);
+      ctx.stroke();
+      ctx.setLineDash([]);
+      const outer = polygonsOf(f.geometry)[0][0];
+      const top = outer.reduce((a, p) => (p[1] > a[1] || (p[1] === a[1] && p[0] < a[0]) ? p : a));
+      ctx.font = LABEL_FONT;
+      ctx.fillStyle = style.stroke;
+      ctx.fillText(`${zoneName(f.id)}${n ? ` (${n})` : ""}`, sx(top[0]) + 4, sy(top[1]) + 14);
+      state.lastDraw.zones++;
+    }
+  }
+
+  function applyEvent(ev) {
+    if (ev.zone) {
+      const inside = state.occupants.get(ev.zone) || new Set();
+      if (ev.type === "entered" || ev.type === "dwell") inside.add(ev.entity);
+      if (ev.type === "exited") inside.delete(ev.entity);
+      state.occupants.set(ev.zone, inside);
+    }
+    if (state.events.some((e) => e.id === ev.id)) return;
+    state.events.unshift(ev);
+    state.events.sort((a, b) => b.t - a.t);
+    state.events.length = Math.min(state.events.length, FEED_MAX);
+    state.feedDirty = true;
+    state.dirty = true;
+  }
+
+  function updateZonesAndFeed() {
+    const zl = $("zone-list");
+    zl.replaceChildren(...state.zones.map((f) => {
+      const inside = [...(state.occupants.get(f.id) || [])].sort();
+      const li = document.createElement("li");
+      li.dataset.zone = f.id;
+      li.dataset.kind = f.properties.kind;
+      li.dataset.occupants = String(inside.length);
+      li.className = inside.length ? "occupied" : "";
+      li.textContent = `${zoneName(f.id)} · ${f.properties.kind.replace("_", " ")} · ` +
+        (inside.length ? inside.join(", ") : "empty");
+      return li;
+    }));
+    $("zones-title").hidden = !state.zones.length;
+    const feed = $("event-feed");
+    feed.replaceChildren(...state.events.map((ev) => {
+      const li = document.createElement("li");
+      li.dataset.type = ev.type;
+      li.dataset.entity = ev.entity;
+      li.dataset.zone = ev.zone || "";
+      li.dataset.id = ev.id;
+      const when = new Date(ev.t * 1000).toLocaleTimeString();
+      const where = ev.zone ? ` ${ev.type === "exited" ? "←" : "→"} ${zoneName(ev.zone)}` : "";
+      const p = ev.probability == null ? "" : ` p ${ev.probability.toFixed(2)}`;
+      li.innerHTML = `<span class="muted">${when}</span> <b class="ev-${ev.type}"></b> `;
+      li.querySelector("b").textContent = ev.type;
+      li.append(`${ev.entity}${where}${p}`);
+      li.addEventListener("click", () => select(ev.entity));
+      return li;
+    }));
+    $("events-empty").hidden = state.events.length > 0;
+    state.feedDirty = false;
+  }
+
+  async function loadZones(name) {
+    const site = encodeURIComponent(name);
+    try {
+      const doc = await getJSON(`sites/${site}/zones`);
+      state.zones = doc.features || [];
+      state.occupants = new Map(state.zones.map((f) => [f.id, new Set(f.properties.occupants)]));
+      const recent = await getJSON(`sites/${site}/events?limit=${FEED_MAX}`);
+      const streamed = state.events.filter((e) => !recent.some((r) => r.id === e.id));
+      state.events = [...recent.reverse(), ...streamed].sort((a, b) => b.t - a.t).slice(0, FEED_MAX);
+    } catch (err) {   // an older service without zones
+      state.zones = []; state.events = [];
+    }
+    state.feedDirty = true;
+  }
+
   function draw() {
     state.draws++;
     const dpr = window.devicePixelRatio || 1;
@@ -499,12 +654,14 @@
     if (!state.staticLayer) drawStatic();
     ctx.drawImage(state.staticLayer, 0, 0);
     ctx.setTransform(dpr, 0, 0, dpr, 0, 0);
+    drawZones();
     drawParticles();
     const showTrails = $("show-trails").checked;
     const order = { tag: 0, object: 1, robot: 2 };
-    const list = [...state.entities.values()].filter((e) => e.pose)
+    const shown = state.replay ? state.replay.entities : state.entities;
+    const list = [...shown.values()].filter((e) => e.pose)
       .sort((a, b) => (order[a.kind] ?? 0) - (order[b.kind] ?? 0));
-    const now = Date.now() / 1000;
+    const now = state.replay ? state.replay.t : Date.now() / 1000;
     state.lastDraw.trailSegments = 0;
     // robots' trails; an object's or tag's only when selected (their jitter is a scribble)
     if (showTrails) for (const e of list) if (e.kind === "robot" || e.id === state.selected) drawTrail(e, now);
@@ -520,6 +677,8 @@
       ctx.globalAlpha = 1;
     }
     if (state.site) for (const a of fixedAntennas(state.site)) label(`${a.reader}:${a.port}`, a.pose, 0, true);
+    state.lastDraw.replayPoses = state.replay
+      ? Object.fromEntries(list.map((e) => [e.id, [e.pose.x, e.pose.y, e.pose.t_update]])) : null;
     placeLabels();
     state.inset = insetRobot();
     drawInset(state.inset);
@@ -731,6 +890,8 @@
     } else if (msg.type === "truth") {
       for (const t of msg.truth || []) state.truth.set(t.entity_id, t);
       state.dirty = true;
+    } else if (msg.type === "events") {
+      for (const ev of msg.events || []) applyEvent(ev);
     }
   }
 
@@ -750,6 +911,7 @@
     url.protocol = location.protocol === "https:" ? "wss:" : "ws:";
     url.searchParams.set("site", state.siteName);
     url.searchParams.set("truth", "1");    // ignored unless the service forwards truth
+    url.searchParams.set("events", "1");
     if (token) url.searchParams.set("token", token);
     setConnection("connecting", "connecting…");
     const ws = new WebSocket(url);
@@ -760,6 +922,9 @@
       setConnection("open", "live");
       showBanner("");
       refreshEntities();
+      // the zones' occupancy and the feed as of now (stored before they stream): nothing
+      // that happened while the socket was closed is missed
+      loadZones(state.siteName);
     };
     ws.onmessage = onMessage;
     ws.onclose = (ev) => {
@@ -821,10 +986,12 @@
   }
 
   async function loadSite(name) {
+    stopReplay();
     state.siteName = name;
     state.entities.clear();
     state.particles.clear();
     state.truth.clear();
+    state.zones = []; state.occupants = new Map(); state.events = [];
     $("entity-rows").replaceChildren();
     state.view.fitted = false;
     try {
@@ -832,6 +999,12 @@
     } catch (err) {
       state.site = null;
       showBanner(`cannot load site ${name}: ${err.message}`);
+    }
+    await loadZones(name);
+    try {
+      await loadFloorPlan(name);
+    } catch (err) {
+      showBanner(`cannot load the floor plan of ${name}: ${err.message}`);
     }
     fit();
     await refreshEntities();
@@ -915,11 +1088,96 @@
     if (state.siteName) await loadSite(state.siteName);
   }
 
+  // ------------------------------------------------------------------ history replay
+
+  // The site's history of [t0, t1] from REST, replayed on the map: each entity at its latest
+  // pose at the slider's time, with the trail before it; live updates go on underneath.
+  async function loadReplay() {
+    const t1 = Date.now() / 1000, t0 = t1 - Number($("replay-range").value);
+    const query = `from=${t0.toFixed(3)}&to=${t1.toFixed(3)}`;
+    const base = `sites/${encodeURIComponent(state.siteName)}/history?${query}`;
+    const poses = await getJSON(base);
+    const byId = new Map();
+    for (const p of poses) {
+      if (!byId.has(p.entity_id)) byId.set(p.entity_id, []);
+      byId.get(p.entity_id).push(p);
+    }
+    const first = poses.length ? poses[0].t_update : t0;
+    state.replay = { t0: first, t1, t: first, byId, entities: new Map(), playing: false, wall: 0 };
+    $("replay-csv").href = new URL(`${base}&format=csv`, API).href;
+    $("replay-geojson").href = new URL(`${base}&format=geojson`, API).href;
+    $("replay-controls").hidden = false;
+    document.body.dataset.replay = "on";
+    seekReplay(first);
+  }
+
+  function latestIndex(list, t) {        // the last pose with t_update <= t, or -1
+    let lo = 0, hi = list.length - 1, best = -1;
+    while (lo <= hi) {
+      const mid = (lo + hi) >> 1;
+      if (list[mid].t_update <= t) { best = mid; lo = mid + 1; } else hi = mid - 1;
+    }
+    return best;
+  }
+
+  function seekReplay(t) {
+    const r = state.replay;
+    if (!r) return;
+    r.t = Math.min(Math.max(t, r.t0), r.t1);
+    r.entities = new Map();
+    for (const [id, list] of r.byId) {
+      const i = latestIndex(list, r.t);
+      if (i < 0) continue;
+      const p = list[i];
+      const trail = [];
+      for (let j = i; j >= 0 && r.t - list[j].t_update <= TRAIL_WINDOW_S; j--) trail.unshift(list[j]);
+      r.entities.set(id, { id, kind: p.kind, status: p.status, pose: p, trail });
+    }
+    const span = Math.max(r.t1 - r.t0, 1e-6);
+    $("replay-time").value = String(Math.round((1000 * (r.t - r.t0)) / span));
+    $("replay-clock").textContent = new Date(r.t * 1000).toLocaleTimeString();
+    $("replay-play").textContent = r.playing ? "pause" : "play";
+    state.dirty = true;
+  }
+
+  function stepReplay(ts) {               // called each frame: advance a playing replay
+    const r = state.replay;
+    if (!r || !r.playing) return;
+    if (r.wall) seekReplay(r.t + ((ts - r.wall) / 1000) * Number($("replay-speed").value));
+    r.wall = ts;
+    if (r.t >= r.t1) { r.playing = false; r.wall = 0; seekReplay(r.t1); }
+  }
+
+  function stopReplay() {
+    state.replay = null;
+    $("replay-controls").hidden = true;
+    delete document.body.dataset.replay;
+    state.dirty = true;
+  }
+
+  $("history").addEventListener("submit", (ev) => {
+    ev.preventDefault();
+    loadReplay().catch((err) => showBanner(`cannot load the history: ${err.message}`));
+  });
+  $("replay-time").addEventListener("input", () => {
+    const r = state.replay;
+    if (r) seekReplay(r.t0 + (Number($("replay-time").value) / 1000) * (r.t1 - r.t0));
+  });
+  $("replay-play").addEventListener("click", () => {
+    const r = state.replay;
+    if (!r) return;
+    if (r.t >= r.t1) r.t = r.t0;
+    r.playing = !r.playing; r.wall = 0;
+    seekReplay(r.t);
+  });
+  $("replay-live").addEventListener("click", stopReplay);
+
   // ------------------------------------------------------------------ frame loop and input
 
   let lastSecond = 0;
   function frame(ts) {
     const now = Date.now() / 1000;
+    stepReplay(ts);
     if (ts - lastSecond > 1000) {      // ages tick once a second
       lastSecond = ts;
       for (const id of state.entities.keys()) state.rowsDirty.add(id);
@@ -931,6 +1189,7 @@
       state.rowsDirty.clear();
       updateDetails(now);
     }
+    if (state.feedDirty) updateZonesAndFeed();
     if (state.dirty) { state.dirty = false; draw(); }
     requestAnimationFrame(frame);
   }
