@@ -73,6 +73,10 @@ POLL_S = (0.005, 0.1)
 """How often a waiting replay reads the service's progress: first after 5 ms, then half as
 often again each time, at most every 0.1 s (a long estimator update is not interrupted by
 scrapes: each takes the service's time)."""
+DRAIN_POLL_MAX_S = 0.02
+"""At the end of a replay (the queues emptying, then the periods closing) the replay reads
+the progress at least this often: the remaining work is at most a credit window, and a
+0.1 s overshoot there is a tenth of a short log's wall time."""
 DRAIN_TIMEOUT_S = 120.0
 """How long the end of a live replay waits for the service's queues to empty."""
 SITE_LOAD_TIMEOUT_S = 300.0
@@ -302,8 +306,11 @@ class _Flow:
         self.sent += 1
         self._known += 1
 
-    def wait_below(self, limit: float, timeout_s: float | None = None) -> bool:
-        """Block until the backlog is at most ``limit`` (False: ``timeout_s`` passed first)."""
+    def wait_below(
+        self, limit: float, timeout_s: float | None = None, max_pause_s: float = POLL_S[1]
+    ) -> bool:
+        """Block until the backlog is at most ``limit`` (False: ``timeout_s`` passed first),
+        reading the progress at least every ``max_pause_s``."""
         deadline = None if timeout_s is None else time.monotonic() + timeout_s
         pause = POLL_S[0]
         while self.backlog() > limit:
@@ -311,7 +318,7 @@ class _Flow:
                 return False
             self.waits += 1
             time.sleep(pause)
-            pause = min(POLL_S[1], 1.5 * pause)
+            pause = min(max_pause_s, 1.5 * pause)
         return True
 
     def delta(self, now: dict[str, float], prefix: str) -> dict[str, float]:
@@ -407,13 +414,13 @@ def replay_live(
         # the queues empty (they are the whole instance's: another site's traffic could keep
         # them from it, hence the time limit), then the open periods and sweeps close, as
         # the end of an offline run closes them
-        drained = flow.wait_below(0.0, timeout_s=DRAIN_TIMEOUT_S)
+        drained = flow.wait_below(0.0, DRAIN_TIMEOUT_S, DRAIN_POLL_MAX_S)
         try:
             api.close_site(site.name)
             facts["periods_closed"] = True
         except ApiError:  # a service without the call: its idle timers close them, later
             facts["periods_closed"] = False
-        facts["drained"] = drained and flow.wait_below(0.0, timeout_s=DRAIN_TIMEOUT_S)
+        facts["drained"] = drained and flow.wait_below(0.0, DRAIN_TIMEOUT_S, DRAIN_POLL_MAX_S)
         wall = time.monotonic() - start
         metrics = _scrape(http)
         published = flow.delta(metrics, "rfidloc_poses_published_total").get(
