@@ -360,6 +360,36 @@ class ReaderUnreachable(OSError):
     """A reader of the bridge refused the connection or cannot be reached (names it)."""
 
 
+class ReaderRefusedConfig(OSError):
+    """A reader refused the bridge's configuration (sllurp's ReaderConfigurationError, e.g.
+    antennas it does not have); retrying cannot help. Names the reader and the reason."""
+
+
+class _ConfigErrors(logging.Handler):
+    """sllurp's configuration errors, kept (one line each) instead of printed as
+    tracebacks; other sllurp records above WARNING are passed on as one line."""
+
+    def __init__(self) -> None:
+        super().__init__(logging.WARNING)
+        self.errors: list[str] = []
+
+    def emit(self, record: logging.LogRecord) -> None:
+        exc = record.exc_info[1] if record.exc_info else None
+        if exc is not None and type(exc).__name__ == "ReaderConfigurationError":
+            self.errors.append(str(exc).strip())
+        elif record.levelno >= logging.WARNING and exc is None:
+            log.warning("sllurp: %s", record.getMessage().strip())
+
+
+def _quiet_sllurp() -> _ConfigErrors:
+    """Route sllurp's log records through :class:`_ConfigErrors`."""
+    handler = _ConfigErrors()
+    logger = logging.getLogger("sllurp")
+    logger.handlers = [handler]
+    logger.propagate = False
+    return handler
+
+
 def sllurp_config(config: BridgeConfig) -> Any:
     """The sllurp ``LLRPReaderConfig``: every field the mapping uses switched on."""
     from sllurp.llrp import LLRPReaderConfig
@@ -435,6 +465,7 @@ def run_bridge(config: BridgeConfig, stop: threading.Event | None = None) -> int
             )
         clients.append((spec, client, sweep))
     stop = stop_on_signals(stop)
+    sllurp_errors = _quiet_sllurp()
     deadline = None if config.duration_s is None else time.monotonic() + config.duration_s
     send, close = open_sender(
         config.site,
@@ -460,6 +491,10 @@ def run_bridge(config: BridgeConfig, stop: threading.Event | None = None) -> int
                     daemon=True,
                 ).start()
         while not stop.is_set() and (deadline is None or time.monotonic() < deadline):
+            if sllurp_errors.errors:  # sllurp gave up on that reader: say so and stop
+                gone = next((c for c in connected if not c.is_alive()), connected[0])
+                host, port = client_addr(gone)
+                raise ReaderRefusedConfig(f"reader {host}:{port}: {sllurp_errors.errors[0]}")
             try:
                 rounds = outbox.get(timeout=0.5)
             except queue.Empty:
@@ -661,6 +696,7 @@ __all__ = [
     "BridgeConfig",
     "LlrpReader",
     "PowerSweep",
+    "ReaderRefusedConfig",
     "ReaderUnreachable",
     "RoundMapper",
     "capabilities_channels_mhz",

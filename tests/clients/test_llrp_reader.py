@@ -256,3 +256,26 @@ robots:
     reads = [(r.tx_power_dbm, read.epc) for rounds in passes for r in rounds for read in r.reads]
     assert {p for p, epc in reads if epc == weak} <= {25.0, 30.0}
     assert any(epc == weak for _, epc in reads) and any(epc == strong for _, epc in reads)
+
+
+def test_antennas_the_reader_lacks_stop_the_bridge_with_one_line() -> None:
+    """sllurp refuses the configuration (the reader has 4 antennas, the bridge asks for 6):
+    the bridge exits 1 with one line naming the reader and the reason, not a traceback, and
+    does not go on running with nothing to read."""
+    import subprocess
+
+    reader = ThreadedReader(_tags("E28011606000020500DD"), reads_per_sec=5).start()
+    try:
+        out = subprocess.run(
+            [sys.executable, "-m", "rfidloc.cli", "bridge", "llrp", f"127.0.0.1:{reader.port}",
+             "--site", "yard", "--reader-id", "gate", "--antennas", "1,6",
+             "--url", "http://127.0.0.1:9", "--duration", "60"],
+            capture_output=True, text=True, timeout=90,
+        )  # fmt: skip
+    finally:
+        reader.stop()
+    assert out.returncode == 1, out.stderr[-2000:]
+    assert "Traceback" not in out.stderr, out.stderr[-2000:]
+    lines = [ln for ln in out.stderr.splitlines() if ln.startswith("rfidloc bridge llrp:")]
+    assert len(lines) == 1 and f"127.0.0.1:{reader.port}" in lines[0], out.stderr[-2000:]
+    assert "antenna" in lines[0].lower(), lines[0]
