@@ -279,17 +279,12 @@ RECEIVER_FORMATS: dict[str, tuple[Callable[[Any, str], RawRound], _Reports]] = {
 
 
 @dataclass
-class ReceiverConfig:
-    """What ``rfidloc bridge speedway-connect`` / ``impinj-iot-webhook`` is told."""
+class PushedConfig:
+    """What a bridge that readers push to is told (its readers, where rounds go)."""
 
     site: str
     #: reader id of a report whose reader name is not in ``names`` (or that has none)
     reader_id: str
-    #: ``speedway-connect`` (its HTTP POST JSON) or ``impinj-iot`` (the IoT Device
-    #: Interface's webhook: JSON arrays of events)
-    kind: str = "speedway-connect"
-    listen_host: str = "127.0.0.1"
-    listen_port: int = 8081
     #: reader name (Speedway Connect ``reader_name``, IoT ``hostname``) -> reader id
     names: dict[str, str] = field(default_factory=dict)
     zenoh_connect: list[str] = field(default_factory=list)
@@ -297,6 +292,72 @@ class ReceiverConfig:
     url: str | None = None
     token: str | None = None
     duration_s: float | None = None
+
+
+@dataclass
+class ReceiverConfig(PushedConfig):
+    """What ``rfidloc bridge speedway-connect`` / ``impinj-iot-webhook`` is told."""
+
+    #: ``speedway-connect`` (its HTTP POST JSON) or ``impinj-iot`` (the IoT Device
+    #: Interface's webhook: JSON arrays of events)
+    kind: str = "speedway-connect"
+    listen_host: str = "127.0.0.1"
+    listen_port: int = 8081
+
+
+class _Pushed:
+    """A pushed-to bridge's readers: one :class:`StreamMapper` per reader id, the sender,
+    and what becomes of one body (an HTTP POST, an MQTT message)."""
+
+    def __init__(self, config: PushedConfig, kind: str) -> None:
+        from rfidloc_client.llrp_bridge import open_sender
+
+        parse, self.named_reports = RECEIVER_FORMATS[kind]
+        self.config, self.kind = config, kind
+        reader_ids = list(dict.fromkeys([config.reader_id, *config.names.values()]))
+        first_seq = int(time.time() * 1000)
+        self.mappers = {
+            r: StreamMapper(r, first_seq=first_seq, parse=parse, kind=kind) for r in reader_ids
+        }
+        self.send, self._close = open_sender(
+            config.site,
+            reader_ids,
+            zenoh_connect=config.zenoh_connect,
+            zenoh_config=config.zenoh_config,
+            url=config.url,
+            token=config.token,
+        )
+
+    def drop(self, reason: str, detail: str) -> None:
+        """Count a body refused whole under the default reader."""
+        self.mappers[self.config.reader_id]._drop(reason, detail)
+
+    def decode(self, raw: bytes) -> tuple[Any, str | None]:
+        """The body's JSON, or (None, why) with the drop counted (``malformed_json``)."""
+        try:
+            return json.loads(raw.decode("utf-8"), parse_constant=_no_constant), None
+        except (UnicodeDecodeError, ValueError) as exc:
+            self.drop(LogDropReason.MALFORMED_JSON, str(exc))
+            return None, str(exc)
+
+    def forward(self, value: Any) -> tuple[int, Counter[str]]:
+        """Every report of a decoded body (a value or a list) sent as a round of the reader
+        its name maps to; how many went and the others' reasons."""
+        accepted, dropped = 0, Counter[str]()
+        for item in value if isinstance(value, list) else [value]:
+            for name, report in self.named_reports(item):
+                mapper = self.mappers[self.config.names.get(str(name), self.config.reader_id)]
+                rnd = mapper.map_value(report)
+                if rnd is None:
+                    dropped[mapper.last_drop or ""] += 1
+                    continue
+                self.send([rnd])
+                accepted += 1
+        return accepted, dropped
+
+    def close(self) -> None:
+        self._close()
+        _log_counts(self.kind, self.mappers.values())
 
 
 def run_receiver(config: ReceiverConfig, stop: threading.Event | None = None) -> int:
@@ -311,23 +372,10 @@ def run_receiver(config: ReceiverConfig, stop: threading.Event | None = None) ->
     """
     from http.server import BaseHTTPRequestHandler, HTTPServer
 
-    from rfidloc_client.llrp_bridge import open_sender, stop_on_signals
+    from rfidloc_client.llrp_bridge import stop_on_signals
 
-    parse, named_reports = RECEIVER_FORMATS[config.kind]
     stop = stop_on_signals(stop)
-    reader_ids = list(dict.fromkeys([config.reader_id, *config.names.values()]))
-    first_seq = int(time.time() * 1000)
-    mappers = {
-        r: StreamMapper(r, first_seq=first_seq, parse=parse, kind=config.kind) for r in reader_ids
-    }
-    send, close = open_sender(
-        config.site,
-        reader_ids,
-        zenoh_connect=config.zenoh_connect,
-        zenoh_config=config.zenoh_config,
-        url=config.url,
-        token=config.token,
-    )
+    pushed = _Pushed(config, config.kind)
 
     class Handler(BaseHTTPRequestHandler):
         def log_message(self, *args: object) -> None:
@@ -343,25 +391,11 @@ def run_receiver(config: ReceiverConfig, stop: threading.Event | None = None) ->
 
         def do_POST(self) -> None:
             length = int(self.headers.get("Content-Length") or 0)
-            raw = self.rfile.read(length)
-            try:
-                value = json.loads(raw.decode("utf-8"), parse_constant=_no_constant)
-            except (UnicodeDecodeError, ValueError) as exc:
-                mappers[config.reader_id]._drop(LogDropReason.MALFORMED_JSON, str(exc))
-                self._answer(400, {"error": f"{LogDropReason.MALFORMED_JSON}: {exc}"})
+            value, error = pushed.decode(self.rfile.read(length))
+            if error is not None:
+                self._answer(400, {"error": f"{LogDropReason.MALFORMED_JSON}: {error}"})
                 return
-            values = value if isinstance(value, list) else [value]
-            accepted = 0
-            dropped: Counter[str] = Counter()
-            for item in values:
-                for name, report in named_reports(item):
-                    mapper = mappers[config.names.get(str(name), config.reader_id)]
-                    rnd = mapper.map_value(report)
-                    if rnd is None:
-                        dropped[mapper.last_drop or ""] += 1
-                        continue
-                    send([rnd])
-                    accepted += 1
+            accepted, dropped = pushed.forward(value)
             self._answer(200, {"accepted": accepted, "dropped": dict(dropped)})
 
     server = HTTPServer((config.listen_host, config.listen_port), Handler)
@@ -373,8 +407,7 @@ def run_receiver(config: ReceiverConfig, stop: threading.Event | None = None) ->
             server.handle_request()
     finally:
         server.server_close()
-        close()
-        _log_counts(config.kind, mappers.values())
+        pushed.close()
     return 0
 
 
@@ -386,23 +419,14 @@ def _log_counts(kind: str, mappers: Iterable[StreamMapper]) -> None:
 
 
 @dataclass
-class MqttConfig:
+class MqttConfig(PushedConfig):
     """What ``rfidloc bridge impinj-iot-mqtt`` is told."""
 
-    site: str
-    #: reader id of events whose ``hostname`` is not in ``names``
-    reader_id: str
     broker_host: str = "127.0.0.1"
     broker_port: int = 1883
     topic: str = "#"
     username: str | None = None
     password: str | None = None
-    names: dict[str, str] = field(default_factory=dict)
-    zenoh_connect: list[str] = field(default_factory=list)
-    zenoh_config: str | None = None
-    url: str | None = None
-    token: str | None = None
-    duration_s: float | None = None
 
 
 def run_mqtt_subscriber(config: MqttConfig, stop: threading.Event | None = None) -> int:
@@ -414,23 +438,10 @@ def run_mqtt_subscriber(config: MqttConfig, stop: threading.Event | None = None)
     import paho.mqtt.client as mqtt
     from paho.mqtt.enums import CallbackAPIVersion
 
-    from rfidloc_client.llrp_bridge import open_sender, stop_on_signals
+    from rfidloc_client.llrp_bridge import stop_on_signals
 
-    parse, named_reports = RECEIVER_FORMATS["impinj-iot"]
     stop = stop_on_signals(stop)
-    reader_ids = list(dict.fromkeys([config.reader_id, *config.names.values()]))
-    first_seq = int(time.time() * 1000)
-    mappers = {
-        r: StreamMapper(r, first_seq=first_seq, parse=parse, kind="impinj-iot") for r in reader_ids
-    }
-    send, close = open_sender(
-        config.site,
-        reader_ids,
-        zenoh_connect=config.zenoh_connect,
-        zenoh_config=config.zenoh_config,
-        url=config.url,
-        token=config.token,
-    )
+    pushed = _Pushed(config, "impinj-iot")
     inbox: queue.Queue[bytes] = queue.Queue(10_000)
 
     def on_connect(client: Any, _userdata: Any, _flags: Any, reason: Any, _props: Any) -> None:
@@ -444,7 +455,7 @@ def run_mqtt_subscriber(config: MqttConfig, stop: threading.Event | None = None)
         try:
             inbox.put_nowait(bytes(message.payload))
         except queue.Full:
-            mappers[config.reader_id]._drop("backlog_full", "the bridge cannot keep up")
+            pushed.drop("backlog_full", "the bridge cannot keep up")
 
     client = mqtt.Client(CallbackAPIVersion.VERSION2, client_id=f"rfidloc-{config.site}")
     if config.username is not None:
@@ -461,25 +472,13 @@ def run_mqtt_subscriber(config: MqttConfig, stop: threading.Event | None = None)
                 payload = inbox.get(timeout=0.2)
             except queue.Empty:
                 continue
-            try:
-                value = json.loads(payload.decode("utf-8"), parse_constant=_no_constant)
-            except (UnicodeDecodeError, ValueError) as exc:
-                mappers[config.reader_id]._drop(LogDropReason.MALFORMED_JSON, str(exc))
-                continue
-            for item in value if isinstance(value, list) else [value]:
-                for name, report in named_reports(item):
-                    rnd = mappers[config.names.get(str(name), config.reader_id)].map_value(report)
-                    if rnd is not None:
-                        send([rnd])
+            value, error = pushed.decode(payload)
+            if error is None:
+                pushed.forward(value)
     finally:
         client.loop_stop()
         client.disconnect()
-        close()
-        for mapper in mappers.values():
-            drops = ", ".join(f"{k} {v}" for k, v in sorted(mapper.drops.items())) or "none"
-            log.info(
-                "impinj-iot-mqtt %s: %d rounds; dropped: %s", mapper.reader_id, mapper.rounds, drops
-            )
+        pushed.close()
     return 0
 
 
