@@ -58,6 +58,7 @@ def test_particles_are_budgeted_per_estimator() -> None:
 
 def test_a_lattice_s_tags_go_with_its_site() -> None:
     site = load_site(LAB)
+    gc.collect()  # memos of other tests' sites that are garbage but not yet collected go now
     before = len(sites._LATTICE_TAGS)
     (fm,) = [f for f in site.floor_maps if f.lattice]
     assert fm.all_tags() == fm.all_tags()
