@@ -212,7 +212,7 @@ def test_a_full_queue_drops_new_messages_and_counts_them(
         fwd.stop()
 
 
-@pytest.mark.slow
+@pytest.mark.long  # 40 s; the quick form is the down-and-restart test above
 def test_a_webhook_down_for_30_s_receives_every_event_afterwards_in_order(
     tmp_path: Path, bus: tuple[zenoh.Session, str]
 ) -> None:
