@@ -501,3 +501,79 @@ def test_engine_takes_initial_poses_in_the_map_frame_only(tmp_path: Path) -> Non
     finally:
         engine.stop()
         store.close()
+
+
+def _documented_rmw_zenoh_setup() -> tuple[dict[str, str], list[str]]:
+    """docs/ros2.md's "Beside rmw_zenoh" block: the environment and the ``rfidloc serve``
+    command it gives (the ``ros2`` lines need ROS 2, which the test stands in for)."""
+    import re
+    import shlex
+
+    text = (Path(__file__).parents[2] / "docs" / "ros2.md").read_text(encoding="utf-8")
+    block = re.search(r"## Beside rmw_zenoh.*?```sh\n(.*?)```", text, re.S)
+    assert block is not None
+    for line in block.group(1).replace("\\\n", " ").splitlines():
+        words = shlex.split(line, comments=True)
+        env = {}
+        while words and "=" in words[0]:
+            key, _, value = words.pop(0).partition("=")
+            env[key] = value
+        if words[:2] == ["rfidloc", "serve"]:
+            return env, [w for w in words if w != "&"]
+    raise AssertionError("docs/ros2.md's rmw_zenoh block has no rfidloc serve line")
+
+
+@pytest.mark.slow  # about 25 s: the documented service and the demo's emulators
+def test_the_documented_rmw_zenoh_setup_publishes_the_demo_poses(tmp_path: Path) -> None:
+    """docs/ros2.md's commands beside rmw_zenohd, run as written with a Zenoh router on a
+    free port in the router's place: the documented ``rfidloc serve`` and the demo's
+    emulators as clients of it; what ``ros2 topic list`` and ``ros2 topic echo /agv_a/pose``
+    would show is there (the publisher's liveliness token, a pose rosbags decodes)."""
+    import sys
+
+    from rfidloc.procs import ChildProcess
+    from rfidloc.zenoh_config import router_config, session_config
+
+    env, argv = _documented_rmw_zenoh_setup()
+    assert env["RFIDLOC_ZENOH_MODE"] == "client" and "7447" in env["RFIDLOC_ZENOH_CONNECT"]
+    port = free_port()
+    endpoint = f"tcp/127.0.0.1:{port}"
+    env = {k: v.replace("7447", str(port)) for k, v in env.items()}
+    env |= {"RFIDLOC_PORT": str(free_port()), "RFIDLOC_DB_PATH": str(tmp_path / "db.sqlite3")}
+    root = Path(__file__).parents[2]
+    router = zenoh.open(router_config([endpoint]))
+    serve = ChildProcess(
+        [sys.executable, "-m", "rfidloc.cli", *argv[1:]], log=tmp_path / "serve.log", env=env, cwd=root
+    )
+    emulate = ChildProcess(
+        [sys.executable, "-m", "rfidloc.cli", "emulate", "warehouse-demo", "--connect", endpoint],
+        log=tmp_path / "emulate.log",
+    )
+    ros_side = None
+    ros_spec = None
+    got: list[bytes] = []
+    try:
+        serve.start()
+        emulate.start()
+        ros_side = zenoh.open(session_config(mode="client", connect=[endpoint]))
+        ros_spec = load_site(root / "examples" / "sites" / "warehouse-ros2.yaml").ros2
+        assert ros_spec is not None
+        key = ros2.data_key(ros_spec, "/agv_a/pose", ros2.POSE_COV)
+        sub = ros_side.declare_subscriber(key, lambda s: got.append(s.payload.to_bytes()))
+
+        def publishers() -> list[str]:
+            assert ros_side is not None
+            replies = ros_side.liveliness().get("@ros2_lv/0/**", timeout=2)
+            keys = [str(r.ok.key_expr) for r in replies if r.ok is not None]
+            return [k for k in keys if "/MP/" in k and "%agv_a%pose" in k]
+
+        wait_for(lambda: got and publishers(), 60.0, interval=0.5, what="/agv_a/pose over ROS")
+        sub.undeclare()
+    finally:
+        if ros_side is not None:
+            ros_side.close()
+        emulate.stop()
+        code = serve.stop()
+        router.close()
+    assert ros_spec is not None and ros2.decode_pose(ros_spec.distro, got[-1]).frame == "map"
+    assert code == 0, (tmp_path / "serve.log").read_text()[-2000:]
