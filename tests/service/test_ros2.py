@@ -543,7 +543,10 @@ def test_the_documented_rmw_zenoh_setup_publishes_the_demo_poses(tmp_path: Path)
     root = Path(__file__).parents[2]
     router = zenoh.open(router_config([endpoint]))
     serve = ChildProcess(
-        [sys.executable, "-m", "rfidloc.cli", *argv[1:]], log=tmp_path / "serve.log", env=env, cwd=root
+        [sys.executable, "-m", "rfidloc.cli", *argv[1:]],
+        log=tmp_path / "serve.log",
+        env=env,
+        cwd=root,
     )
     emulate = ChildProcess(
         [sys.executable, "-m", "rfidloc.cli", "emulate", "warehouse-demo", "--connect", endpoint],
