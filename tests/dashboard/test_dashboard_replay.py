@@ -11,6 +11,7 @@ from pathlib import Path
 from typing import Any
 
 import httpx
+import pytest
 from support import ObjectFeeder, chromium_page, live_service
 from test_dashboard import require_browser
 
@@ -77,6 +78,17 @@ def test_the_slider_shows_each_entity_where_the_history_says(tmp_path: Path) -> 
             )
             page.click("#replay-live")
             page.wait_for_function("() => window.rfidlocDashboard.replay === null")
+            # any time range: from/to in the browser's local time
+            page.select_option("#replay-range", "range")
+            local = "%Y-%m-%dT%H:%M:%S"
+            page.fill("#replay-from", time.strftime(local, time.localtime(t0 - 2)))
+            page.fill("#replay-to", time.strftime(local, time.localtime(t1 + 1)))
+            page.click("#replay-load")
+            page.wait_for_function("() => window.rfidlocDashboard.replay !== null")
+            window = page.evaluate(
+                "() => { const r = window.rfidlocDashboard.replay;"
+                " return [r.t0, r.t1, [...r.byId.values()].reduce((n, l) => n + l.length, 0)]; }"
+            )
         everything = _history(svc.url, **{"from": t0 - 60}).json()  # with any pose since
     assert shown, "nothing drawn at the replay time"
     for entity, (x, y, t_update) in shown.items():
@@ -84,3 +96,6 @@ def test_the_slider_shows_each_entity_where_the_history_says(tmp_path: Path) -> 
         assert (x, y, t_update) == (expected["x"], expected["y"], expected["t_update"]), entity
     assert len(shown) >= 2
     assert csv_href is not None and "format=csv" in csv_href
+    in_window = [p for p in everything if int(t0 - 2) <= p["t_update"] <= int(t1 + 1)]
+    assert window[0] >= int(t0 - 2) and window[1] == pytest.approx(int(t1 + 1), abs=1.0)
+    assert window[2] == len(in_window) > 0

@@ -1092,8 +1092,21 @@
 
   // The site's history of [t0, t1] from REST, replayed on the map: each entity at its latest
   // pose at the slider's time, with the trail before it; live updates go on underneath.
+  // The range asked for: the last N seconds, or the from/to inputs (local time).
+  function replayWindow() {
+    const now = Date.now() / 1000, choice = $("replay-range").value;
+    if (choice !== "range") return [now - Number(choice), now];
+    const from = $("replay-from").valueAsNumber, to = $("replay-to").valueAsNumber;
+    if (!Number.isFinite(from)) throw new Error("from: pick a start time");
+    // datetime-local values are local wall times; valueAsNumber reads them as UTC
+    const shift = new Date().getTimezoneOffset() * 60;
+    const t0 = from / 1000 + shift, t1 = Number.isFinite(to) ? to / 1000 + shift : now;
+    if (!(t1 > t0)) throw new Error("to: must be after from");
+    return [t0, t1];
+  }
+
   async function loadReplay() {
-    const t1 = Date.now() / 1000, t0 = t1 - Number($("replay-range").value);
+    const [t0, t1] = replayWindow();
     const query = `from=${t0.toFixed(3)}&to=${t1.toFixed(3)}`;
     const base = `sites/${encodeURIComponent(state.siteName)}/history?${query}`;
     const poses = await getJSON(base);
@@ -1155,6 +1168,9 @@
     state.dirty = true;
   }
 
+  $("replay-range").addEventListener("change", () => {
+    $("replay-window").hidden = $("replay-range").value !== "range";
+  });
   $("history").addEventListener("submit", (ev) => {
     ev.preventDefault();
     loadReplay().catch((err) => showBanner(`cannot load the history: ${err.message}`));
