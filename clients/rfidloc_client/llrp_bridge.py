@@ -568,6 +568,37 @@ def _sweep_started(
     return on_inventorying
 
 
+def restart_at_power(llrp: Any, tx_power: Mapping[int, int]) -> None:
+    """Run the inventory at ``tx_power`` (LLRP power-table index per antenna): stop the
+    running ROSpec politely and start it again, as sllurp's ``setTxPower`` does, but with
+    the state and the completion callback set *before* DELETE_ACCESSSPEC goes out. sllurp
+    sends first and sets them after, so called from another thread than its own, a reader
+    that answers at once (one on loopback) has its answer dropped as "unexpected while
+    inventorying" and the ROSpec never starts again. The later steps run in sllurp's thread.
+    Not inventorying (connecting, reconnecting): only the configuration changes, and the
+    next start uses it."""
+    from sllurp.llrp import LLRPReaderState
+
+    llrp.config.tx_power.update(tx_power)
+    if llrp.state != LLRPReaderState.STATE_INVENTORYING:
+        return
+
+    def restart(_state: Any, ok: bool, *_: Any) -> None:
+        if ok:
+            llrp.setState(LLRPReaderState.STATE_CONNECTED)
+            llrp.startInventory(force_regen_rospec=True)
+
+    def access_specs_deleted(_state: Any, ok: bool, *_: Any) -> None:
+        if ok:
+            llrp.stopAllROSpecs(onCompletion=restart)
+        else:
+            llrp.panic(None, "DELETE_ACCESSSPEC failed")
+
+    llrp.setState(LLRPReaderState.STATE_SENT_DELETE_ACCESSSPEC)
+    llrp._deferreds["DELETE_ACCESSSPEC_RESPONSE"].append(access_specs_deleted)
+    llrp.sendMessage({"DELETE_ACCESSSPEC": {"AccessSpecID": 0}})
+
+
 def power_index(table: Sequence[float], dbm: float) -> int | None:
     """The index of the reader's power table entry nearest ``dbm`` (sllurp's table: dBm by
     LLRP index, entry 0 unused), or None for an empty table. sllurp's own ``find_closest``
@@ -592,7 +623,7 @@ def _drive_sweep(client: Any, sweep: PowerSweep, config: BridgeConfig, stop: Any
         if index is None:  # no power table yet: sllurp picks the level (if it can)
             client.llrp.setTxPowerDbm({a: dbm for a in config.antennas})
         else:
-            client.llrp.setTxPower({a: index for a in config.antennas})
+            restart_at_power(client.llrp, {a: index for a in config.antennas})
         if not sweep.running.wait(10.0) and not stop.is_set():
             log.warning(
                 "reader %s:%s has not restarted at %.2f dBm after 10 s", *client_addr(client), dbm
