@@ -82,6 +82,21 @@ class Endpoint:
         return f"{root}?{params}" if params else root
 
 
+#: MQTT's registered port, for a broker given without one
+MQTT_PORT = 1883
+
+
+def host_port(text: str, default_port: int | None = None) -> tuple[str, int] | None:
+    """``HOST:PORT`` (``[v6]:PORT``), or a bare ``HOST`` with ``default_port``; None when it
+    is neither (no host, a port that is no number, no port and no default)."""
+    name, sep, tail = text.rpartition(":")
+    if sep and not (text.count(":") > 1 and not text.startswith("[")):  # not a bare IPv6
+        return (name.strip("[]"), int(tail)) if name and tail.isdigit() else None
+    if not text or default_port is None:
+        return None
+    return text.strip("[]"), default_port
+
+
 def seg(value: str) -> str:
     """One URL path segment (slashes escaped)."""
     return quote(value, safe="")

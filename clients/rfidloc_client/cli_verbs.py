@@ -21,6 +21,7 @@ from collections.abc import Callable, Iterable
 from typing import Any, TextIO
 
 from rfidloc import wire
+from rfidloc_client._common import MQTT_PORT, host_port
 
 CLEAR = "\x1b[H\x1b[2J"
 
@@ -505,12 +506,13 @@ def cmd_bridge_receiver(args: argparse.Namespace) -> int:
     verb = f"rfidloc bridge {args.bridge_kind}"
     mqtt = args.bridge_kind == "impinj-iot-mqtt"
     address = args.broker if mqtt else args.listen
-    host, _, port = address.rpartition(":") if ":" in address else (address, "", "1883")
+    where = host_port(address, MQTT_PORT if mqtt else None)
     names = dict(item.partition("=")[::2] for item in args.reader_name)
-    if not host or not port.isdigit():
+    if where is None:
         what = "BROKER" if mqtt else "--listen"
         print(f"{verb}: {what} {address!r} is not HOST:PORT", file=sys.stderr)
         return 2
+    host, port = where
     if any(not k or not v for k, v in names.items()) or any("=" not in i for i in args.reader_name):
         print(f"{verb}: --reader-name takes NAME=ID", file=sys.stderr)
         return 2
@@ -540,7 +542,7 @@ def cmd_bridge_receiver(args: argparse.Namespace) -> int:
             return impinj_bridge.run_mqtt_subscriber(
                 impinj_bridge.MqttConfig(
                     broker_host=host,
-                    broker_port=int(port),
+                    broker_port=port,
                     topic=args.topic,
                     username=args.username,
                     password=password,
@@ -549,9 +551,7 @@ def cmd_bridge_receiver(args: argparse.Namespace) -> int:
             )
         kind = "impinj-iot" if args.bridge_kind == "impinj-iot-webhook" else "speedway-connect"
         return impinj_bridge.run_receiver(
-            impinj_bridge.ReceiverConfig(
-                kind=kind, listen_host=host, listen_port=int(port), **common
-            )
+            impinj_bridge.ReceiverConfig(kind=kind, listen_host=host, listen_port=port, **common)
         )
     except zenoh.ZError as exc:
         print(f"{verb}: zenoh: {exc}", file=sys.stderr)

@@ -44,6 +44,7 @@ import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from rfidloc import wire
+from rfidloc_client._common import MQTT_PORT, host_port
 
 log = logging.getLogger(__name__)
 
@@ -67,6 +68,13 @@ class WebhookTarget(_Strict):
     retry_max_s: float = Field(default=60.0, gt=0)
 
 
+def _address(text: str, default_port: int | None, what: str) -> tuple[str, int]:
+    where = host_port(text, default_port)
+    if where is None:
+        raise ValueError(f"{text!r} is not {what}")
+    return where
+
+
 class MqttTarget(_Strict):
     broker: str = Field(description="HOST or HOST:PORT (default port 1883)")
     username: str | None = None
@@ -75,6 +83,15 @@ class MqttTarget(_Strict):
     channels: list[Channel] = Field(default_factory=lambda: list(CHANNELS), min_length=1)
     home_assistant: bool = False
     discovery_prefix: str = "homeassistant"
+
+    @property
+    def address(self) -> tuple[str, int]:
+        return _address(self.broker, MQTT_PORT, "HOST or HOST:PORT")
+
+    @model_validator(mode="after")
+    def _broker(self) -> MqttTarget:
+        _ = self.address  # refused here, naming the field
+        return self
 
 
 class ForwardConfig(_Strict):
@@ -97,7 +114,15 @@ class ForwardConfig(_Strict):
             raise ValueError(f"webhooks: name {(dup or ['mqtt'])[0]!r} is used twice")
         if not self.zenoh_connect and self.zenoh_config is None:
             raise ValueError("zenoh_connect: give an endpoint (or zenoh_config)")
+        if self.metrics_listen is not None:
+            _ = self.metrics_address
         return self
+
+    @property
+    def metrics_address(self) -> tuple[str, int]:
+        """``metrics_listen`` as (host, port); ``:PORT`` listens on 127.0.0.1."""
+        text = str(self.metrics_listen)
+        return _address("127.0.0.1" + text if text.startswith(":") else text, None, "HOST:PORT")
 
 
 def load_config(path: str | Path) -> ForwardConfig:
@@ -304,17 +329,7 @@ class MqttDelivery(Delivery):
         self.target = target
         self.site = site
         self.announced: set[str] = set()
-        host, _, port = (
-            target.broker.rpartition(":")
-            if ":" in target.broker
-            else (
-                target.broker,
-                "",
-                "1883",
-            )
-        )
-        if not host or not port.isdigit():
-            raise ValueError(f"mqtt.broker: {target.broker!r} is not HOST or HOST:PORT")
+        host, port = target.address
         self.client = mqtt.Client(CallbackAPIVersion.VERSION2, client_id=f"rfidloc-fwd-{site}")
         if target.username is not None:
             password = (
@@ -324,7 +339,7 @@ class MqttDelivery(Delivery):
             )
             self.client.username_pw_set(target.username, password)
         self.client.reconnect_delay_set(min_delay=1, max_delay=10)
-        self.client.connect_async(host, int(port))
+        self.client.connect_async(host, port)
         self.client.loop_start()
 
     def _publish(self, topic: str, payload: str, retain: bool = False) -> bool:
@@ -487,8 +502,8 @@ def run(config: ForwardConfig, stop: threading.Event | None = None) -> int:
     if config.metrics_listen:
         from prometheus_client import start_http_server
 
-        host, _, port = config.metrics_listen.rpartition(":")
-        start_http_server(int(port), addr=host or "127.0.0.1", registry=fwd.metrics.registry)
+        host, port = config.metrics_address
+        start_http_server(port, addr=host, registry=fwd.metrics.registry)
     threads = [threading.Thread(target=fwd.run_ingest, name="forward-ingest", daemon=True)]
     threads += [
         threading.Thread(target=fwd.run_delivery, args=(d,), name=f"forward-{d.name}", daemon=True)

@@ -223,7 +223,8 @@ class Store:
         one short query under the lock: a long answer streams without holding the database
         from the writers, and rows appended meanwhile are not in it. The window is read at
         the call (a failing database raises here, not while the answer streams)."""
-        where, args = "site = ?", list[Any]([site])
+        where = "site = ?"
+        args: list[Any] = [site]
         if entity_id is not None:  # None: every entity of the site
             where += " AND entity_id = ?"
             args.append(entity_id)

@@ -220,6 +220,19 @@ def antenna_pose(
     return (x + c * mx - s * my, y + s * mx + c * my, th + float(mount.get("azimuth_rad", 0.0)))
 
 
+def pose_status(cfg: PhaseTrackConfig, *, ready: bool, away: float, sd: float) -> Status:
+    """The status of a fit: ``initialising`` until the aperture is ``ready`` (enough looks
+    over enough track), ``ambiguous`` with more than ``ambiguous_mass`` of the posterior away
+    from the peak, ``converged`` once its largest std is under ``converged_std_m``."""
+    if not ready:
+        return Status.INITIALISING
+    if away > cfg.ambiguous_mass:
+        return Status.AMBIGUOUS
+    if sd > cfg.converged_std_m:
+        return Status.INITIALISING
+    return Status.CONVERGED
+
+
 def kappa_from_r(r: float) -> float:
     """``A1^-1(R)``: the von Mises concentration of mean resultant length ``R`` (Best &
     Fisher's approximation; Mardia & Jupp 2000, eq. 5.3.7)."""
@@ -551,14 +564,8 @@ class PhaseTagLocator:
         inv = np.linalg.inv(cov + step**2 * np.eye(2))  # the search grid's own resolution
         maha = np.einsum("gi,ij,gj->g", dg, inv, dg)
         away = float(post[maha > 9.0].sum())
-        if m < cfg.min_apertures or extent < cfg.min_extent_m:
-            status = Status.INITIALISING
-        elif away > cfg.ambiguous_mass:
-            status = Status.AMBIGUOUS
-        elif sd > cfg.converged_std_m:
-            status = Status.INITIALISING
-        else:
-            status = Status.CONVERGED
+        ready = m >= cfg.min_apertures and extent >= cfg.min_extent_m
+        status = pose_status(cfg, ready=ready, away=away, sd=sd)
         quality = {
             "apertures": float(m),
             "extent_m": extent,

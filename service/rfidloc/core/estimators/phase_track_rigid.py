@@ -37,7 +37,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from rfidloc.core.estimators.phase_track import PhaseTagLocator, PhaseTrackConfig
+from rfidloc.core.estimators.phase_track import PhaseTagLocator, PhaseTrackConfig, pose_status
 from rfidloc.core.types import FloatArray, Status
 
 
@@ -131,14 +131,7 @@ def rigid_fit(
         for loc in locs
         if loc.n_apertures >= cfg.min_apertures and _extent(loc) >= cfg.min_extent_m
     )
-    if ready < 2:
-        status = Status.INITIALISING
-    elif away > cfg.ambiguous_mass:
-        status = Status.AMBIGUOUS
-    elif sd > cfg.converged_std_m:
-        status = Status.INITIALISING
-    else:
-        status = Status.CONVERGED
+    status = pose_status(cfg, ready=ready >= 2, away=away, sd=sd)
     quality = {
         "rigid_members": float(len(locs)),
         "rigid_ready": float(ready),

@@ -107,6 +107,18 @@ def list_entities(runtime: SiteDep, facade: FacadeDep) -> EntityList:
     return EntityList(site=runtime.site.name, entities=entities)
 
 
+def check_history_limit(
+    limit: int, state: ServiceState, what: str = "poses", window: str = "from and to"
+) -> None:
+    """422 naming ``limit`` when it passes ``RFIDLOC_HISTORY_LIMIT_MAX``."""
+    if limit > state.settings.history_limit_max:
+        raise HTTPException(
+            status.HTTP_422_UNPROCESSABLE_CONTENT,
+            f"limit: at most {state.settings.history_limit_max:,} {what} per request "
+            f"(RFIDLOC_HISTORY_LIMIT_MAX); page with {window}",
+        )
+
+
 def entity_kinds(kinds: str | None) -> set[str] | None:
     """The ``kinds`` query (comma-separated), or 422 naming one that is no entity kind."""
     wanted = set(kinds.split(",")) if kinds else None
@@ -174,12 +186,7 @@ def history(
     """Poses of one entity, oldest first (``t_update`` in [from, to]), the newest ``limit``
     of those stored in SQLite and those computed but not written yet (a read writes
     nothing), streamed as they are read."""
-    if limit > state.settings.history_limit_max:
-        raise HTTPException(
-            status.HTTP_422_UNPROCESSABLE_CONTENT,
-            f"limit: at most {state.settings.history_limit_max:,} poses per request "
-            "(RFIDLOC_HISTORY_LIMIT_MAX); page with from and to",
-        )
+    check_history_limit(limit, state)
     t_from, t_to = parse_time(from_, "from"), parse_time(to, "to")
     chunks = _answer(
         lambda: facade.history_json(runtime, entity_id, t_from=t_from, t_to=t_to, limit=limit)
@@ -215,12 +222,7 @@ def site_history(
     dashboard replays on its time slider. ``csv`` adds ``entity_id`` and ``kind`` to the
     entity history's columns; ``geojson`` is a FeatureCollection of Points in site metres
     (not WGS84: the collection's ``frame`` member says so), one per pose."""
-    if limit > state.settings.history_limit_max:
-        raise HTTPException(
-            status.HTTP_422_UNPROCESSABLE_CONTENT,
-            f"limit: at most {state.settings.history_limit_max:,} poses per request "
-            "(RFIDLOC_HISTORY_LIMIT_MAX); page with from and to",
-        )
+    check_history_limit(limit, state)
     wanted = entity_kinds(kinds)
     t_from, t_to = parse_time(from_, "from"), parse_time(to, "to")
     chunks = facade.site_history_json(runtime, t_from=t_from, t_to=t_to, limit=limit)

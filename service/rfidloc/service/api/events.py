@@ -12,7 +12,7 @@ from fastapi.responses import JSONResponse, Response
 from rfidloc import wire
 from rfidloc.api_models import Problem, ZoneCollection
 from rfidloc.service.api.deps import Reader, ServiceState, SiteDep, State
-from rfidloc.service.api.entities import parse_time
+from rfidloc.service.api.entities import check_history_limit, parse_time
 from rfidloc.service.events import Events
 
 router = APIRouter(prefix="/sites/{site}", tags=["events"])
@@ -68,12 +68,7 @@ def events(
     each with ``type``, ``entity``, ``zone``, ``t``, ``probability`` and the pose that caused
     it. ``?format=csv`` or ``Accept: text/csv``: the columns ``t, type, entity, kind, zone,
     zone_kind, probability, x, y, id``."""
-    if limit > state.settings.history_limit_max:
-        raise HTTPException(
-            status.HTTP_422_UNPROCESSABLE_CONTENT,
-            f"limit: at most {state.settings.history_limit_max:,} events per request "
-            "(RFIDLOC_HISTORY_LIMIT_MAX); page with start and end",
-        )
+    check_history_limit(limit, state, "events", "start and end")
     types = [v for v in (type or "").split(",") if v]
     valid = get_args(wire.EventType)
     unknown = sorted(set(types) - set(valid))
