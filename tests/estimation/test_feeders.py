@@ -194,6 +194,21 @@ def test_entity_params_beat_the_variant_overlay() -> None:
     assert spec.config.filter.min_particles == 100  # type: ignore[attr-defined]  # the overlay's
 
 
+def test_an_initial_pose_applies_the_open_period_to_the_belief_before_it() -> None:
+    """Reads of the period open when an initial pose arrives belong to the belief before the
+    pose: they must not pull the new particles towards where the robot was."""
+    hf = _adapters()["hf_mcl"]
+    assert isinstance(hf, HfMclFeeder)
+    before = [_queued(reader_id="hf0", seq=0, t=0.0, antenna=1, reads=[{"epc": "F1000012"}])]
+    assert hf.on_rounds(before, batch=False) == set()  # F1000012 lies at (0.1, 0.1)
+    hf.initial_pose(0.8, 0.8, 0.0, [0.01, 0.01, 0.01])
+    hf.on_odometry(wire.Odometry(robot_id="r1", seq=0, t=0.1, dx=0.0, dy=0.0, dtheta=0.0))
+    hf.on_odometry(wire.Odometry(robot_id="r1", seq=1, t=0.2, dx=0.1, dy=0.0, dtheta=0.0))
+    (out,) = hf.outputs()
+    assert out.estimate.x == pytest.approx(0.9, abs=0.02)
+    assert out.estimate.y == pytest.approx(0.8, abs=0.02)
+
+
 def test_a_pose_after_odometry_is_stamped_with_the_odometry_time() -> None:
     """Odometry closes the open period (or sweep) and then moves the filter: the pose it
     publishes is the state after the motion, so its ``t`` is the odometry's."""

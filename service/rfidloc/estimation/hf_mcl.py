@@ -239,7 +239,9 @@ class HfMclFeeder(Feeder[HfMcl]):
         self.filter = self._new_filter(self.config)
 
     def relocalise(self) -> None:
-        """Global relocalisation: particles uniform over the map, heading uniform."""
+        """Global relocalisation: particles uniform over the map, heading uniform. The open
+        sampling period is applied first, to the belief its reads belong to."""
+        self._close_period()
         self.resets += 1
         self.filter = self._new_filter(self.config.model_copy(update={"initial_pose": None}))
 
@@ -256,6 +258,7 @@ class HfMclFeeder(Feeder[HfMcl]):
         update: dict[str, Any] = {"initial_pose": (x, y, theta)}
         if std is not None:
             update["initial_std"] = tuple(std)
+        self._close_period()  # reads from before the pose update the belief they belong to
         self.resets += 1
         cfg = validated(HfMclConfig, self.config.model_dump() | update, "initial_pose")
         self.filter = self._new_filter(cfg)
