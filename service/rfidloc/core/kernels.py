@@ -1,9 +1,10 @@
 """Compiled (Numba) estimator kernels: the HF MCL step of Mi & Takahashi (Sensors 2016), the
-sweep likelihood of Deyle et al.'s UHF tag filter and the holographic sum of the phase tag
-locator (Miesen et al. 2011, eq. 6).
+sweep likelihood of Deyle et al.'s UHF tag filter, the holographic sum of the phase tag
+locator (Miesen et al. 2011, eq. 6) and the fixed-antenna RSSI posterior's moments.
 
 The same arithmetic as the NumPy code in :mod:`rfidloc.core.estimators.hf_mcl`,
-:mod:`rfidloc.core.estimators.uhf_tag_pf` and :mod:`rfidloc.core.estimators.phase_track`,
+:mod:`rfidloc.core.estimators.uhf_tag_pf`, :mod:`rfidloc.core.estimators.phase_track` and
+:mod:`rfidloc.core.estimators.fixed_tag`,
 fused into loops over the particles (grid points) so an update costs a few calls instead of
 tens of array operations.
 Every random number is drawn by the caller from the filter's own ``numpy.random.Generator``
@@ -80,7 +81,7 @@ def compiled() -> SimpleNamespace:
 
     fns = (
         cos_sin, mcl_motion, mcl_observe, place_over_tags, pose_stats, low_variance_gather,
-        mode_split_stats, low_variance_index, xy_cov, holo_sum,
+        mode_split_stats, low_variance_index, xy_cov, holo_sum, rssi_grid_moments,
     )  # fmt: skip
     out = {f.__name__: jit(f) for f in fns}
     out["uhf_disagreements"] = jit(uhf_disagreements, parallel=True)
@@ -798,3 +799,98 @@ def holo_sum(
             total += math.hypot(cr[j], ci[j])
         out[g] = total
     return out
+
+
+def rssi_grid_moments(
+    means: FloatArray,
+    read: IntArray,
+    m: FloatArray,
+    w: FloatArray,
+    nu: float,
+    profile: bool,
+    block: IntArray,
+    origin: FloatArray,
+) -> FloatArray:
+    """Mean and covariance of the posterior of :mod:`rfidloc.core.estimators.fixed_tag`
+    (eq. 3, or 3t for ``nu > 0``, without the censored term) over the cells ``i0 <= i < i1``,
+    ``j0 <= j < j1`` (``block`` = i0, i1, j0, j1, di, dj) of a regular grid: ``means`` (K,
+    ni, nj) eq. 1 at the cells, cell ``(i, j)`` at ``x0 + (i + di + 0.5) sx``, ``y0 + (j +
+    dj + 0.5) sy`` (``origin`` = x0, y0, sx, sy); ``read`` the read antennas, ``m`` their mean
+    RSSI, ``w`` their ``1 / v_a``; ``profile``: the common offset ``c`` profiled out.
+    Returns (mean x, mean y, cxx, cxy, cyy), no cell term.
+
+    Every loop runs along a row of cells (``j``) into per-column sums (no reduction over
+    ``j`` until the end), so it vectorises; the moments are sums of powers of the offsets
+    from the block's centre (the central moments follow)."""
+    i0, i1, j0, j1, di, dj = block[0], block[1], block[2], block[3], block[4], block[5]
+    ni = i1 - i0
+    nj = j1 - j0
+    k = read.size
+    x0, y0, sx, sy = origin[0], origin[1], origin[2], origin[3]
+    xc = x0 + (0.5 * (i0 + i1 - 1) + di + 0.5) * sx
+    yc = y0 + (0.5 * (j0 + j1 - 1) + dj + 0.5) * sy
+    sum_w = 0.0
+    for a in range(k):
+        sum_w += w[a]
+    ll = np.zeros((ni, nj))
+    c = np.zeros(nj)
+    top = np.full(nj, -np.inf)
+    h = 0.5 * (nu + 1.0)
+    for i in range(ni):
+        if profile:
+            for j in range(nj):
+                c[j] = 0.0
+            for a in range(k):
+                ma = m[a]
+                wa = w[a]
+                ra = read[a]
+                for j in range(nj):
+                    c[j] += (ma - means[ra, i0 + i, j0 + j]) * wa
+            for j in range(nj):
+                c[j] /= sum_w
+        for a in range(k):
+            ma = m[a]
+            wa = w[a]
+            ra = read[a]
+            if nu > 0.0:
+                t = wa / (nu - 2.0)
+                for j in range(nj):
+                    r = ma - means[ra, i0 + i, j0 + j] - c[j]
+                    ll[i, j] -= h * math.log1p(r * r * t)
+            else:
+                for j in range(nj):
+                    r = ma - means[ra, i0 + i, j0 + j] - c[j]
+                    ll[i, j] -= 0.5 * (r * r) * wa
+        for j in range(nj):
+            top[j] = max(top[j], ll[i, j])
+    best = -np.inf
+    for j in range(nj):
+        best = max(best, top[j])
+    s0 = np.zeros(nj)  # per column: sum e, sum e dx, sum e dx^2
+    s1 = np.zeros(nj)
+    s2 = np.zeros(nj)
+    for i in range(ni):
+        dx = x0 + (i0 + i + di + 0.5) * sx - xc
+        for j in range(nj):
+            e = exp_neg(ll[i, j] - best)
+            s0[j] += e
+            s1[j] += e * dx
+            s2[j] += e * (dx * dx)
+    sw = ex = ey = exx = exy = eyy = 0.0
+    for j in range(nj):
+        dy = y0 + (j0 + j + dj + 0.5) * sy - yc
+        sw += s0[j]
+        ex += s1[j]
+        ey += s0[j] * dy
+        exx += s2[j]
+        exy += s1[j] * dy
+        eyy += s0[j] * (dy * dy)
+    ex /= sw
+    ey /= sw
+    res = np.empty(5)
+    res[0] = xc + ex
+    res[1] = yc + ey
+    res[2] = exx / sw - ex * ex
+    res[3] = exy / sw - ex * ey
+    res[4] = eyy / sw - ey * ey
+    return res

@@ -54,9 +54,11 @@ eq. 1, whose default ``nu = 4`` the variant uses), scaled so its variance is sti
 
 ``r_a = m_a - mu_a(p) - c`` (with ``profile_offset``, ``c`` stays the weighted mean above).
 
-**Search.** (3) on a grid of ``grid_step_m`` over ``bounds``; then on a grid five times finer
-over the main mode's window (mean +- 4 std). The estimate is the posterior mean; its
-covariance the posterior's (plus the cell's ``step^2 / 12``).
+**Search.** (3) on a grid of ``grid_step_m`` over ``bounds``; then over the main mode's window
+(mean +- 4 std) on the coarse cells divided five times finer each way (the cells whose
+centres lie in the window; eq. 1 there is kept per localiser, :class:`FineGrid`). The
+estimate is the posterior mean; its covariance the posterior's (plus the cell's
+``step^2 / 12``).
 
 **Status.** ``initialising`` with reads from fewer than ``min_antennas`` antennas;
 ``ambiguous`` when the 99 % highest-density cells split into modes of which a second holds
@@ -70,13 +72,14 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any, Self
+from typing import Any, Literal, Self
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 from scipy.special import log_ndtr
 
+from rfidloc.core import kernels
 from rfidloc.core.particles import (
     AmbiguousMinSeparation,
     AmbiguousMinWeight,
@@ -95,6 +98,8 @@ _REFINE_FACTOR = 5
 _DEFAULT_MODEL = RssiModel()
 """The model of a reader without one (frozen: one instance serves every call)."""
 _REFINE_HALF_WIDTH_STD = 4.0
+_FINE_CACHE_BYTES = 256 * 2**20
+"""Largest :class:`FineGrid` kept (larger: eq. 1 recomputed for each window)."""
 
 
 class FixedAntenna(BaseModel):
@@ -158,6 +163,12 @@ class FixedTagConfig(BaseModel):
     ambiguous_min_weight: AmbiguousMinWeight = 0.05
     ambiguous_min_separation: AmbiguousMinSeparation = 2.0
     max_cells: int = Field(4_000_000, ge=1, description="refuse larger grids")
+    kernel: Literal["numpy", "numba"] = Field(
+        "numba",
+        description="how the refinement's eq. 3 and moments are summed: numpy, the reference "
+        "array operations; numba, one compiled loop over the cells "
+        "(rfidloc.core.kernels.rssi_grid_moments; equal to the last bits)",
+    )
 
     @model_validator(mode="after")
     def _check(self) -> Self:
@@ -174,6 +185,12 @@ class FixedTagConfig(BaseModel):
             len(sig) != len(self.antennas) or not all(math.isfinite(v) and v >= 0 for v in sig)
         ):
             raise ValueError("antenna_sigma_sys_db: one finite std >= 0 per antenna")
+        return self
+
+    @model_validator(mode="after")
+    def _check_kernel(self) -> Self:
+        if self.kernel == "numba" and not kernels.numba_available():
+            raise ValueError(kernels.NEEDS_NUMBA)
         return self
 
     @property
@@ -259,10 +276,11 @@ def observe(
     if channel_mhz is not None:
         f = np.asarray(channel_mhz, dtype=float).reshape(-1)
         corr = np.zeros_like(r)
-        for i, a in enumerate(config.antennas):
-            m = ant == i
+        for reader in dict.fromkeys(a.reader for a in config.antennas):  # one call per reader
+            own = [i for i, a in enumerate(config.antennas) if a.reader == reader]
+            m = np.isin(ant, own)
             if m.any():
-                corr[m] = config.model(a.reader).channel_offset_db(f[m])
+                corr[m] = config.model(reader).channel_offset_db(f[m])
         r = r - corr
     k = len(config.antennas)
     n = np.bincount(ant, minlength=k)[:k].astype(np.int64)
@@ -397,6 +415,109 @@ def coarse_means(config: FixedTagConfig) -> FloatArray:
     return coarse_grid(config).means
 
 
+class FineGrid:
+    """The refinement's cells: each coarse cell divided ``_REFINE_FACTOR`` times each way,
+    with eq. 1 at their centres, computed a coarse cell at a time when a window first
+    reaches it and kept (the same for every observation of a localiser)."""
+
+    def __init__(self, config: FixedTagConfig) -> None:
+        x0, y0, x1, y1 = config.bounds
+        nx, ny = config.shape
+        f = _REFINE_FACTOR
+        self.origin = (x0, y0)
+        self.step_xy = ((x1 - x0) / (nx * f), (y1 - y0) / (ny * f))
+        self.step = max(self.step_xy)
+        self.shape = (nx * f, ny * f)
+        k = len(config.antennas)
+        keep = nx * ny * f * f * k * 8 <= _FINE_CACHE_BYTES
+        self._means = np.empty((k, nx * f, ny * f)) if keep else None  # antenna-major
+        self._done = np.zeros((nx, ny), bool)
+
+    def window(self, bounds: Sequence[float]) -> tuple[int, int, int, int]:
+        """Index ranges ``i0, i1, j0, j1`` of the cells whose centres lie in ``bounds`` (at
+        least the cell nearest its centre)."""
+        out = []
+        for lo, hi, o, s, n in zip(
+            bounds[:2], bounds[2:], self.origin, self.step_xy, self.shape, strict=True
+        ):
+            a = max(0, math.ceil((lo - o) / s - 0.5))
+            b = min(n, math.floor((hi - o) / s - 0.5) + 1)
+            if b <= a:
+                a = min(max(math.floor((0.5 * (lo + hi) - o) / s), 0), n - 1)
+                b = a + 1
+            out += [a, b]
+        return out[0], out[1], out[2], out[3]
+
+    def centres(self, i0: int, i1: int, j0: int, j1: int) -> FloatArray:
+        """Cell centres of a block, (n, 2), x-major (as :func:`_grid`)."""
+        (x0, y0), (sx, sy) = self.origin, self.step_xy
+        gx = x0 + (np.arange(i0, i1) + 0.5) * sx
+        gy = y0 + (np.arange(j0, j1) + 0.5) * sy
+        xx, yy = np.meshgrid(gx, gy, indexing="ij")
+        return np.column_stack([xx.ravel(), yy.ravel()])
+
+    def means(
+        self, config: FixedTagConfig, i0: int, i1: int, j0: int, j1: int
+    ) -> tuple[FloatArray, tuple[int, int]]:
+        """Eq. 1 on a block of cells: an array (n_antennas, ., .) holding it and the block's
+        first cell there (all of this grid's cells when kept, else the block alone)."""
+        if self._means is None:
+            mu = _model_means(config, self.centres(i0, i1, j0, j1))
+            return np.ascontiguousarray(mu.T).reshape(-1, i1 - i0, j1 - j0), (0, 0)
+        f = _REFINE_FACTOR
+        ci, cj = np.nonzero(~self._done[i0 // f : (i1 - 1) // f + 1, j0 // f : (j1 - 1) // f + 1])
+        if ci.size:
+            ci, cj = ci + i0 // f, cj + j0 // f
+            sub = np.arange(f)
+            ii, jj = np.broadcast_arrays(
+                f * ci[:, None, None] + sub[None, :, None], f * cj[:, None, None] + sub
+            )
+            (x0, y0), (sx, sy) = self.origin, self.step_xy
+            xy = np.column_stack([x0 + (ii.ravel() + 0.5) * sx, y0 + (jj.ravel() + 0.5) * sy])
+            self._means[:, ii.ravel(), jj.ravel()] = _model_means(config, xy).T
+            self._done[ci, cj] = True
+        return self._means, (i0, j0)
+
+
+def refine(
+    config: FixedTagConfig,
+    obs: Observation,
+    window: Sequence[float],
+    fine: FineGrid | None = None,
+    kern: Any = None,
+) -> tuple[FloatArray, FloatArray]:
+    """Posterior mean and covariance (the cell's ``step^2 / 12`` added) over the cells of
+    ``fine`` (made here if not given) in ``window``; ``kern``: the compiled kernels (eq. 3's
+    censored term is summed by the array code)."""
+    fine = fine or FineGrid(config)
+    i0, i1, j0, j1 = fine.window(window)
+    mu, (a, b) = fine.means(config, i0, i1, j0, j1)
+    ni, nj = i1 - i0, j1 - j0
+    censored = config.read_threshold_dbm is not None and not obs.read.all()
+    if kern is None or censored or not obs.read.any():
+        xy = fine.centres(i0, i1, j0, j1)
+        block = mu[:, a : a + ni, b : b + nj].reshape(mu.shape[0], -1).T
+        ll = log_likelihood(config, obs, xy, block)
+        w = np.exp(ll - ll.max())
+        return moments(Posterior(xy, w / w.sum(), fine.step))
+    read = np.flatnonzero(obs.read)
+    cells = np.array([a, a + ni, b, b + nj, i0 - a, j0 - b], dtype=np.int64)
+    nu = config.student_nu or 0.0
+    w = 1.0 / variances(config, obs)[read]
+    mx, my, cxx, cxy, cyy = kern.rssi_grid_moments(
+        mu,
+        read,
+        obs.mean_dbm[read],
+        w,
+        nu,
+        config.profile_offset,
+        cells,
+        np.array([*fine.origin, *fine.step_xy]),
+    )
+    cell = fine.step**2 / 12.0
+    return np.array([mx, my]), np.array([[cxx + cell, cxy], [cxy, cyy + cell]])
+
+
 def posterior(
     config: FixedTagConfig,
     obs: Observation,
@@ -435,11 +556,14 @@ def hpd_mask(weight: FloatArray, mass: float = _HPD_MASS) -> NDArray[np.bool_]:
 
 
 def localise(
-    config: FixedTagConfig, obs: Observation, coarse: FloatArray | CoarseGrid | None = None
+    config: FixedTagConfig,
+    obs: Observation,
+    coarse: FloatArray | CoarseGrid | None = None,
+    fine: FineGrid | None = None,
 ) -> Estimate:
     """One observation's estimate: coarse grid, refined window, status (module docstring);
     ``coarse``: :func:`coarse_grid` (or :func:`coarse_means`) of ``config`` if known
-    already."""
+    already; ``fine``: the config's :class:`FineGrid` if kept."""
     n_read = int(np.sum(obs.read))
     if isinstance(coarse, CoarseGrid):
         grid = posterior(config, obs, coarse=coarse)
@@ -447,7 +571,8 @@ def localise(
         grid = posterior(config, obs, means=coarse)
     mean, cov = moments(grid)
     hpd = hpd_mask(grid.weight)
-    split = mode_split(grid.xy[hpd], grid.weight[hpd], grid.step)
+    kern = kernels.compiled() if config.kernel == "numba" else None
+    split = mode_split(grid.xy[hpd], grid.weight[hpd], grid.step, kern)
     ambiguous = split.ambiguous(
         config.ambiguous_min_weight, config.ambiguous_min_separation, config.converged_std_m
     )
@@ -460,8 +585,7 @@ def localise(
             min(x1, mean[0] + half[0]),
             min(y1, mean[1] + half[1]),
         )
-        fine = posterior(config, obs, window, grid.step / _REFINE_FACTOR)
-        mean, cov = moments(fine)
+        mean, cov = refine(config, obs, window, fine, kern)
     spread = top_std(cov)
     if n_read < config.min_antennas:
         status = Status.INITIALISING
@@ -498,6 +622,7 @@ class FixedTagLocaliser:
         self._estimate: Estimate | None = None
         self._t: float | None = None
         self._coarse: CoarseGrid | None = None  # coarse_grid(config), on first use
+        self._fine: FineGrid | None = None  # FineGrid(config), on first use
 
     def update(
         self,
@@ -509,10 +634,9 @@ class FixedTagLocaliser:
     ) -> Estimate:
         """Localise from one observation's reads (antenna indices into the config)."""
         if self._coarse is None:
-            self._coarse = coarse_grid(self.config)
-        est = localise(
-            self.config, observe(self.config, antenna, rssi_dbm, channel_mhz), self._coarse
-        )
+            self._coarse, self._fine = coarse_grid(self.config), FineGrid(self.config)
+        obs = observe(self.config, antenna, rssi_dbm, channel_mhz)
+        est = localise(self.config, obs, self._coarse, self._fine)
         self._estimate = Estimate(**{**est.__dict__, "t": t})
         self._t = t
         return self._estimate
