@@ -237,3 +237,77 @@ def test_a_sites_reflectors_reach_the_fixed_tag_model(tmp_path: Path) -> None:
         d = np.hypot(xy[:, 0] - ax, xy[:, 1] - ay)
         np.testing.assert_allclose(gain[:, i], config.model("r1").multipath_db(d, 0.0 * d))  # type: ignore[attr-defined]
     assert np.ptp(gain) > 0.5
+
+
+def _offline_poses(log: Path, site_path: Path) -> list[Any]:
+    from rfidloc.logs import read_log, site_reader_id
+    from rfidloc.replay import plan_payloads, replay_offline
+
+    site = load_site(site_path)
+    items = read_log(log, "rfid-locate", reader_id=site_reader_id(site)).items
+    rec, _ = replay_offline(site, plan_payloads(items, site), seed=0)
+    return rec.poses
+
+
+@pytest.mark.parametrize(
+    ("variant", "params"),
+    [
+        ("faithful", {}),
+        ("profile_offset", {}),
+        ("student_t", {}),
+        ("random_effects", {"antenna_sigma_sys_db": [1.0, 2.0, 0.5, 1.5]}),
+        ("faithful", {"read_threshold_dbm": -75.0}),  # the censored term: array code
+    ],
+)
+def test_the_compiled_refinement_gives_the_reference_poses(
+    square: dict[str, Path], tmp_path: Path, variant: str, params: dict[str, Any]
+) -> None:
+    """The kept fine grid and the compiled sums of eq. 3 (``kernel: numba``, the default)
+    give the poses of the array code on the same cells (``kernel: numpy``), pose by pose."""
+    doc = yaml.safe_load(_site(tmp_path, calibrated=True).read_text(encoding="utf-8"))
+    poses = []
+    for kernel in ("numpy", "numba"):
+        est = {"kind": "fixed_tag", "variant": variant, "params": {**params, "kernel": kernel}}
+        doc["tags"] = [{"epc": EPC, "estimator": est}]
+        path = tmp_path / f"{kernel}.yaml"
+        path.write_text(yaml.safe_dump(doc), encoding="utf-8")
+        poses.append(_offline_poses(square["log"], path))
+    ref, fast = poses
+    assert len(ref) == len(fast) >= 2 * len(GRID) ** 2
+    for a, b in zip(ref, fast, strict=True):
+        assert a.status == b.status and a.t == b.t
+        assert math.hypot(a.x - b.x, a.y - b.y) < 1e-9
+        np.testing.assert_allclose(b.cov, a.cov, rtol=1e-8, atol=1e-12)
+    assert len({(p.x, p.y) for p in fast}) > len(GRID) ** 2  # the poses do move
+    assert {p.status for p in fast} >= {"converged"}
+
+
+def test_the_fine_grid_keeps_eq1_of_its_cells(tmp_path: Path, monkeypatch: Any) -> None:
+    """Eq. 1 kept by :class:`FineGrid`, filled window by window, is eq. 1 at the cells'
+    centres, and the cells are the coarse cells divided five times each way; without room
+    to keep it, the same values come from each window afresh."""
+    from rfidloc.core.estimators import fixed_tag as ft
+
+    (spec,) = resolve_site(load_site(_site(tmp_path, calibrated=True)))
+    config = spec.config
+    assert isinstance(config, ft.FixedTagConfig)
+    fine = ft.FineGrid(config)
+    coarse = ft.coarse_grid(config)
+    nx, ny = config.shape
+    assert fine.shape == (5 * nx, 5 * ny)
+    first = fine.centres(0, 5, 0, 5)  # the first coarse cell's 25
+    np.testing.assert_allclose(first.mean(axis=0), coarse.xy[0], atol=1e-12)
+    for window in [(0.3, 0.2, 0.9, 1.1), (0.7, 0.5, 2.4, 1.6), (1.0, 1.0, 1.004, 1.004)]:
+        i0, i1, j0, j1 = fine.window(window)
+        assert i1 > i0 and j1 > j0
+        xy = fine.centres(i0, i1, j0, j1)
+        inside = (xy[:, 0] >= window[0]) & (xy[:, 0] <= window[2])
+        assert inside.all() or (i1 - i0, j1 - j0) == (1, 1)
+        kept, (a, b) = fine.means(config, i0, i1, j0, j1)
+        got = kept[:, a : a + i1 - i0, b : b + j1 - j0].reshape(kept.shape[0], -1).T
+        np.testing.assert_allclose(got, ft._model_means(config, xy), rtol=0, atol=1e-9)
+        monkeypatch.setattr(ft, "_FINE_CACHE_BYTES", 0)
+        alone, (a, b) = ft.FineGrid(config).means(config, i0, i1, j0, j1)
+        assert alone.shape == (len(config.antennas), i1 - i0, j1 - j0) and (a, b) == (0, 0)
+        np.testing.assert_allclose(alone.reshape(alone.shape[0], -1).T, got, atol=1e-9)
+        monkeypatch.undo()

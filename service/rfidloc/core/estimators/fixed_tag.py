@@ -277,8 +277,8 @@ def observe(
         f = np.asarray(channel_mhz, dtype=float).reshape(-1)
         corr = np.zeros_like(r)
         for reader in dict.fromkeys(a.reader for a in config.antennas):  # one call per reader
-            own = [i for i, a in enumerate(config.antennas) if a.reader == reader]
-            m = np.isin(ant, own)
+            own = np.array([a.reader == reader for a in config.antennas])
+            m = own[ant]
             if m.any():
                 corr[m] = config.model(reader).channel_offset_db(f[m])
         r = r - corr
@@ -613,6 +613,15 @@ def localise(
     )
 
 
+def _warm(kern: Any) -> None:
+    """Call the compiled kernels :func:`localise` uses once, with its argument types."""
+    one = np.zeros((1, 1, 1))
+    ints = np.zeros(1, np.int64)
+    block = np.array([0, 1, 0, 1, 0, 0], np.int64)
+    kern.rssi_grid_moments(one, ints, np.zeros(1), np.ones(1), 0.0, False, block, np.ones(4))
+    kern.mode_split_stats(np.zeros((1, 2)), np.ones(1), 1.0)
+
+
 class FixedTagLocaliser:
     """The latest observation's estimate of one tag (stateless between observations)."""
 
@@ -623,6 +632,8 @@ class FixedTagLocaliser:
         self._t: float | None = None
         self._coarse: CoarseGrid | None = None  # coarse_grid(config), on first use
         self._fine: FineGrid | None = None  # FineGrid(config), on first use
+        if config.kernel == "numba":  # compiled (or loaded) now, not in the first update
+            _warm(kernels.compiled())
 
     def update(
         self,
