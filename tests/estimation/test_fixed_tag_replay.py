@@ -17,6 +17,7 @@ from rfidloc import wire
 from rfidloc.cli import main
 from rfidloc.core.pathloss import QuadraticLoss, RssiModel
 from rfidloc.estimation import build_feeders, resolve_site, routes
+from rfidloc.estimation.fixed_tag import VARIANTS
 from rfidloc.sites import Site, load_site
 
 EPC = "30BB00000000000000000007"
@@ -251,20 +252,17 @@ def _offline_poses(log: Path, site_path: Path) -> list[Any]:
 
 @pytest.mark.parametrize(
     ("variant", "params"),
-    [
-        ("faithful", {}),
-        ("profile_offset", {}),
-        ("student_t", {}),
-        ("random_effects", {"antenna_sigma_sys_db": [1.0, 2.0, 0.5, 1.5]}),
-        ("faithful", {"read_threshold_dbm": -75.0}),  # the censored term: array code
-    ],
+    [(v, {}) for v in sorted(VARIANTS)]
+    + [("faithful", {"read_threshold_dbm": -75.0})],  # the censored term: array code
 )
 def test_the_compiled_refinement_gives_the_reference_poses(
     square: dict[str, Path], tmp_path: Path, variant: str, params: dict[str, Any]
 ) -> None:
     """The kept fine grid and the compiled sums of eq. 3 (``kernel: numba``, the default)
-    give the poses of the array code on the same cells (``kernel: numpy``), pose by pose."""
+    give the poses of the array code on the same cells (``kernel: numpy``), pose by pose,
+    for every variant."""
     doc = yaml.safe_load(_site(tmp_path, calibrated=True).read_text(encoding="utf-8"))
+    params = {**params, "antenna_sigma_sys_db": [1.0, 2.0, 0.5, 1.5]}  # eq. 2r's, if used
     poses = []
     for kernel in ("numpy", "numba"):
         est = {"kind": "fixed_tag", "variant": variant, "params": {**params, "kernel": kernel}}
