@@ -474,6 +474,7 @@ def run_calibrate(
     refit: Sequence[str] = (),
     localise_heldout: bool = False,
     reflectors: Sequence[str] = ("floor", "wall"),
+    reflector_stage: cal.ReflectorStage = "last",
     progress: Progress = lambda _m: None,
 ) -> int:
     """``rfidloc calibrate``: 0 on success; a bad input raises :class:`CalibrationError`
@@ -540,6 +541,7 @@ def run_calibrate(
                 truncation_floor_dbm=floors,
                 fold_order=fold_order,
                 multipath=multipath,
+                reflector_stage=reflector_stage,
             )
             fitted = res.calibration
             rows += calibration_rows(scenario, res)
@@ -575,6 +577,7 @@ def run_calibrate(
                 folds=folds,
                 fold_order=fold_order,
                 multipath=multipath,
+                reflector_stage=reflector_stage,
                 progress=progress,
             )
     for robot, fit in read_fits.items():

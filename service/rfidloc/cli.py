@@ -662,6 +662,7 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
             refit=args.refit.split(",") if args.refit else (),
             localise_heldout=args.localise_heldout,
             reflectors=() if args.reflectors == "none" else tuple(args.reflectors.split(",")),
+            reflector_stage=args.reflector_stage,
             progress=_progress,
         )
     except (CalibrationError, LogError, OSError) as exc:
@@ -705,6 +706,13 @@ def add_calibrate_verb(sub: argparse._SubParsersAction[argparse.ArgumentParser])
         metavar="KINDS",
         help="multipath forms tried on the best linear form, one plane each (floor, wall; "
         "comma-separated; 'none': log-distance forms only)",
+    )
+    ca.add_argument(
+        "--reflector-stage",
+        choices=["last", "first"],
+        default="last",
+        help="try the reflectors on the best form without them (last, default), or put the "
+        "first in every form and try the others (and none) in its place (first)",
     )
     ca.add_argument(
         "--phase-offsets", action="store_true", help="also fit phase offsets per antenna/channel"

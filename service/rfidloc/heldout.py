@@ -153,6 +153,7 @@ def localise_heldout(
     folds: int = 5,
     fold_order: cal.FoldOrder = "blocks",
     multipath: Sequence[tuple[cal.ReflectorKind, ...]] | None = None,
+    reflector_stage: cal.ReflectorStage = "last",
     progress: Any = lambda _m: None,
 ) -> list[Row]:
     """The leave-one-position-out rows (module docstring)."""
@@ -172,7 +173,13 @@ def localise_heldout(
         if not wanted or np.all(here):
             continue
         train = survey.subset(~here)
-        fit = cal.calibrate(train, folds=folds, fold_order=fold_order, multipath=multipath)
+        fit = cal.calibrate(
+            train,
+            folds=folds,
+            fold_order=fold_order,
+            multipath=multipath,
+            reflector_stage=reflector_stage,
+        )
         configs = _tag_configs(merged_site(site, fit.calibration))
         for by_variant in configs.values():
             for variant, config in by_variant.items():

@@ -442,3 +442,33 @@ def test_per_tag_angle_loss_on_tags_alike_stays_near_zero() -> None:
     one = s.subset(s.tag == 0)
     per_tag = cal.ModelForm("quadratic", tag_angle_step_deg=20.0)
     assert cal.fit_rssi(one, per_tag).tag_angle_loss == {}
+
+
+def test_reflector_stage_first_chooses_the_forms_with_the_plane_in_the_model() -> None:
+    """``first``: every candidate carries the first reflector set, the others and none are
+    tried in its place last; on two-ray reads the floor stays, and the nested figure (the
+    choice remade inside each outer fold) is scored with it."""
+    s = synthetic(7, model=TWO_RAY, nx=6, ny=3, reads=1, shadow_db=0.3, noise_db=0.3)
+    forms = [cal.ModelForm("quadratic"), cal.ModelForm("piecewise", flat_half_width_deg=30.0)]
+    res = cal.calibrate(
+        s, candidates=forms, folds=3, multipath=[("floor",), ("wall",)], reflector_stage="first"
+    )
+    with_floor = {replace(f, reflectors=("floor",)).label for f in forms}
+    assert with_floor <= set(res.candidates)
+    # a form without the plane is scored only as the best one's alternative
+    assert forms[1].label not in res.candidates or res.calibration.form.angle == "piecewise"
+    best = res.calibration.form
+    # the last stage: the best form with the wall instead, and with no plane
+    assert replace(best, reflectors=("wall",)).label in res.candidates
+    assert replace(best, reflectors=()).label in res.candidates
+    assert best.reflectors == ("floor",)
+    assert res.candidates[best.label] < res.candidates[replace(best, reflectors=()).label] - 0.3
+    assert res.nested_rmse_db < 0.7
+    # without a plane in the world, dropping it stays within noise of keeping it
+    plain = synthetic(8, nx=5, ny=3, reads=1)
+    res0 = cal.calibrate(
+        plain, candidates=forms[:1], folds=3, multipath=[("floor",)], reflector_stage="first"
+    )
+    top = res0.calibration.form
+    assert abs(res0.candidates[replace(top, reflectors=()).label] - res0.candidates[
+        replace(top, reflectors=("floor",)).label]) < 0.1  # fmt: skip

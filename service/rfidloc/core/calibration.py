@@ -94,6 +94,9 @@ OffsetGroup = Literal["antenna", "tag", "channel"]
 ReflectorKind = Literal["floor", "wall"]
 """A reflector the fit places: ``floor``, a horizontal plane below antenna and tags (its
 distance free); ``wall``, a vertical plane (its distance and normal azimuth free)."""
+ReflectorStage = Literal["last", "first"]
+"""Where :func:`calibrate` brings in the reflectors: tried on the best form without them
+(``last``), or the first set in every form, the others (and none) tried in its place."""
 FoldOrder = Literal["blocks", "interleaved"]
 """How positions (in log order) are dealt into folds: contiguous blocks, or one by one."""
 OFFSET_GROUPS: tuple[OffsetGroup, ...] = ("antenna", "tag", "channel")
@@ -1192,10 +1195,16 @@ def calibrate(
     fold_order: FoldOrder = "blocks",
     multipath: Sequence[tuple[ReflectorKind, ...]] | None = None,
     tag_angle: Sequence[tuple[float, float]] | None = None,
+    reflector_stage: ReflectorStage = "last",
 ) -> CalibrationResult:
     """Choose the form and ridge by k-fold error over positions, fit it on every read, and
     measure it (module docstring): held-out RMSE, a nested estimate, the baseline, each
     candidate's error, what each offset group is worth, and the error per angle bin.
+
+    ``reflector_stage``: ``last`` tries each reflector set of ``multipath`` on the best form
+    without reflectors; ``first`` puts the first set in every candidate (the angle-loss
+    form, ridge and per-tag loss are then chosen with the plane in the model) and tries the
+    other sets, and none, in its place last.
 
     ``sigma_db`` of each reader's model is its held-out RMSE (the spread of a new read
     about the model's mean, the quantity eq. 3's ``X_sigma`` stands for).
@@ -1213,6 +1222,9 @@ def calibrate(
         key = {(f.groups, f.ridge, f.reflectors): f for f in reversed(candidates)}
         candidates = list(key.values())[::-1]
         tag_angle = ()  # nor a per-tag angle loss
+    if reflector_stage == "first" and multipath:
+        candidates = [replace(f, reflectors=tuple(multipath[0])) for f in candidates]
+        multipath = [*multipath[1:], ()]
     fold = position_folds(survey.position, folds, fold_order)
     cells = _Cells.of(survey)
     cell_fold = fold[np.unique(cells.index, return_index=True)[1]]
