@@ -335,8 +335,14 @@ def model_rows(scenario: str, fitted: cal.RssiCalibration) -> list[Row]:
     return rows
 
 
-def calibration_rows(scenario: str, res: cal.CalibrationResult) -> list[Row]:
-    """Held-out error, baseline, candidates, contributions, angle bins, parameters."""
+def calibration_rows(
+    scenario: str,
+    res: cal.CalibrationResult,
+    survey: cal.Survey,
+    fold_order: cal.FoldOrder = "blocks",
+) -> list[Row]:
+    """Held-out error (overall, and per tag, fold and channel), the read floor, baseline,
+    candidates, contributions, angle bins, parameters."""
     rows = [
         _row(scenario, "*", "heldout_rssi_rmse", "dB", res.nested_rmse_db),
         _row(scenario, "*", "heldout_rssi_rmse_chosen_form", "dB", res.heldout.rmse_db),
@@ -351,6 +357,12 @@ def calibration_rows(scenario: str, res: cal.CalibrationResult) -> list[Row]:
         rows.append(
             _row(scenario, rid, "baseline_rssi_rmse", "dB", res.baseline.rmse_by_reader_db[rid])
         )
+    rows.append(_row(scenario, "*", "floor_rssi_rmse", "dB", res.floor_rmse_db))
+    if res.nested_prediction is not None:
+        folds = cal.position_folds(survey.position, res.n_folds, fold_order)
+        for part, values in cal.error_by(survey, res.nested_prediction, folds).items():
+            for entity, v in values.items():
+                rows.append(_row(scenario, entity, f"heldout_rssi_rmse_by_{part}", "dB", v))
     for label, v in sorted(res.candidates.items()):
         rows.append(_row(scenario, f"form={label}", "candidate_heldout_rssi_rmse", "dB", v))
     for group, v in res.without_group_rmse_db.items():
@@ -544,7 +556,7 @@ def run_calibrate(
                 reflector_stage=reflector_stage,
             )
             fitted = res.calibration
-            rows += calibration_rows(scenario, res)
+            rows += calibration_rows(scenario, res, survey, fold_order)
             chosen.append(f"model form: {res.calibration.form.label} (lowest k-fold error)")
             if floors:
                 rows += [

@@ -118,6 +118,14 @@ def test_calibrate_writes_rows_and_a_site_that_serve_takes(
     assert held < 0.5 * base
     assert rows[("*", "positions")] == 16 and rows[("*", "folds")] == 4
     assert rows[("antenna_offsets", "offset_contribution")] > 0.3
+    # where the held-out error comes from: per fold, tag and channel, over the same reads
+    floor = rows[("*", "floor_rssi_rmse")]
+    assert 0.0 < floor < held
+    by_fold = [v for (e, m), v in rows.items() if m == "heldout_rssi_rmse_by_fold"]
+    assert len(by_fold) == 4 and min(by_fold) <= held <= max(by_fold)
+    by_chan = {e for (e, m) in rows if m == "heldout_rssi_rmse_by_channel"}
+    assert by_chan == {f"r1/{902.75 + 0.5 * (c - 1):g}" for c in CHANNEL_INDEX}
+    assert [m for (e, m) in rows if m == "heldout_rssi_rmse_by_tag"]
     site = load_site(out)  # what `rfidloc serve --site` loads, then resolves
     resolve_site(site)
     reader = site.readers[0]

@@ -1132,6 +1132,10 @@ class CalibrationResult:
     n_reads: int
     truncated: HeldOut | None = None  # the chosen form refined for truncation, if asked
     truncated_calibration: RssiCalibration | None = None
+    nested_prediction: FloatArray | None = None  # per read, the nested held-out prediction
+    floor_rmse_db: float = float("nan")
+    """Spread of the reads about their (position, antenna, tag, channel) mean: no model of
+    those terms predicts single reads better."""
 
 
 def _choose(
@@ -1291,7 +1295,30 @@ def calibrate(
         n_reads=survey.n_reads,
         truncated=truncated,
         truncated_calibration=truncated_cal,
+        nested_prediction=nested[cells.index],
+        floor_rmse_db=math.sqrt(float(cells.within_ss.sum()) / survey.n_reads),
     )
+
+
+def error_by(
+    survey: Survey, prediction: FloatArray, folds: IntArray
+) -> dict[str, dict[str, float]]:
+    """RMSE of ``prediction`` per tag (EPC), per outer fold (``fold=K``) and per reader and
+    channel (``READER/MHz``): where a held-out error comes from."""
+    err = survey.rssi_dbm - prediction
+
+    def by(keys: Sequence[str]) -> dict[str, float]:
+        arr = np.asarray(keys)
+        return {k: float(np.sqrt(np.nanmean(err[arr == k] ** 2))) for k in dict.fromkeys(keys)}
+
+    readers = survey.readers
+    mhz = np.round(survey.channel_mhz, 3).tolist()
+    chan = [f"{readers[r]}/{f:g}" for r, f in zip(survey.reader_index().tolist(), mhz, strict=True)]
+    return {
+        "tag": by([survey.tags[t] for t in survey.tag.tolist()]),
+        "fold": by([f"fold={k}" for k in folds.tolist()]),
+        "channel": by(chan),
+    }
 
 
 def _inner_folds(
