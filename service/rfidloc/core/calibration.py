@@ -25,7 +25,9 @@ when its k-fold error is lower.
 image paths add coherently to the direct one (``RssiModel.multipath_db``); the model is then
 nonlinear in the planes' geometry and coefficients, fitted by variable projection
 (:func:`_fit_reflectors`). :func:`calibrate` tries them on the best linear form and keeps
-them only when their k-fold error is lower (after the per-tag stage).
+them only when their k-fold error is lower (after the per-tag stage), or with
+``reflector_stage="first"`` puts the first plane in every candidate and tries the others,
+and none, last.
 
 **Identifiability.** ``P_r(d0)`` is a level that every offset could absorb, so each offset
 group has zero mean over its levels seen in the fit (sum-to-zero coding): antennas within
@@ -1134,8 +1136,8 @@ class CalibrationResult:
     truncated_calibration: RssiCalibration | None = None
     nested_prediction: FloatArray | None = None  # per read, the nested held-out prediction
     floor_rmse_db: float = float("nan")
-    """Spread of the reads about their (position, antenna, tag, channel) mean: no model of
-    those terms predicts single reads better."""
+    """Spread of the reads about their (position, antenna, tag, channel, geometry) mean: no
+    model of those terms predicts single reads better."""
 
 
 def _choose(
