@@ -25,7 +25,9 @@ when its k-fold error is lower.
 image paths add coherently to the direct one (``RssiModel.multipath_db``); the model is then
 nonlinear in the planes' geometry and coefficients, fitted by variable projection
 (:func:`_fit_reflectors`). :func:`calibrate` tries them on the best linear form and keeps
-them only when their k-fold error is lower (after the per-tag stage).
+them only when their k-fold error is lower (after the per-tag stage), or with
+``reflector_stage="first"`` puts the first plane in every candidate and tries the others,
+and none, last.
 
 **Identifiability.** ``P_r(d0)`` is a level that every offset could absorb, so each offset
 group has zero mean over its levels seen in the fit (sum-to-zero coding): antennas within
@@ -94,6 +96,9 @@ OffsetGroup = Literal["antenna", "tag", "channel"]
 ReflectorKind = Literal["floor", "wall"]
 """A reflector the fit places: ``floor``, a horizontal plane below antenna and tags (its
 distance free); ``wall``, a vertical plane (its distance and normal azimuth free)."""
+ReflectorStage = Literal["last", "first"]
+"""Where :func:`calibrate` brings in the reflectors: tried on the best form without them
+(``last``), or the first set in every form, the others (and none) tried in its place."""
 FoldOrder = Literal["blocks", "interleaved"]
 """How positions (in log order) are dealt into folds: contiguous blocks, or one by one."""
 OFFSET_GROUPS: tuple[OffsetGroup, ...] = ("antenna", "tag", "channel")
@@ -1129,6 +1134,10 @@ class CalibrationResult:
     n_reads: int
     truncated: HeldOut | None = None  # the chosen form refined for truncation, if asked
     truncated_calibration: RssiCalibration | None = None
+    nested_prediction: FloatArray | None = None  # per read, the nested held-out prediction
+    floor_rmse_db: float = float("nan")
+    """Spread of the reads about their (position, antenna, tag, channel, geometry) mean: no
+    model of those terms predicts single reads better."""
 
 
 def _choose(
@@ -1192,10 +1201,16 @@ def calibrate(
     fold_order: FoldOrder = "blocks",
     multipath: Sequence[tuple[ReflectorKind, ...]] | None = None,
     tag_angle: Sequence[tuple[float, float]] | None = None,
+    reflector_stage: ReflectorStage = "last",
 ) -> CalibrationResult:
     """Choose the form and ridge by k-fold error over positions, fit it on every read, and
     measure it (module docstring): held-out RMSE, a nested estimate, the baseline, each
     candidate's error, what each offset group is worth, and the error per angle bin.
+
+    ``reflector_stage``: ``last`` tries each reflector set of ``multipath`` on the best form
+    without reflectors; ``first`` puts the first set in every candidate (the angle-loss
+    form, ridge and per-tag loss are then chosen with the plane in the model) and tries the
+    other sets, and none, in its place last.
 
     ``sigma_db`` of each reader's model is its held-out RMSE (the spread of a new read
     about the model's mean, the quantity eq. 3's ``X_sigma`` stands for).
@@ -1213,6 +1228,9 @@ def calibrate(
         key = {(f.groups, f.ridge, f.reflectors): f for f in reversed(candidates)}
         candidates = list(key.values())[::-1]
         tag_angle = ()  # nor a per-tag angle loss
+    if reflector_stage == "first" and multipath:
+        candidates = [replace(f, reflectors=tuple(multipath[0])) for f in candidates]
+        multipath = [*multipath[1:], ()]
     fold = position_folds(survey.position, folds, fold_order)
     cells = _Cells.of(survey)
     cell_fold = fold[np.unique(cells.index, return_index=True)[1]]
@@ -1279,7 +1297,30 @@ def calibrate(
         n_reads=survey.n_reads,
         truncated=truncated,
         truncated_calibration=truncated_cal,
+        nested_prediction=nested[cells.index],
+        floor_rmse_db=math.sqrt(float(cells.within_ss.sum()) / survey.n_reads),
     )
+
+
+def error_by(
+    survey: Survey, prediction: FloatArray, folds: IntArray
+) -> dict[str, dict[str, float]]:
+    """RMSE of ``prediction`` per tag (EPC), per outer fold (``fold=K``) and per reader and
+    channel (``READER/MHz``): where a held-out error comes from."""
+    err = survey.rssi_dbm - prediction
+
+    def by(keys: Sequence[str]) -> dict[str, float]:
+        arr = np.asarray(keys)
+        return {k: float(np.sqrt(np.nanmean(err[arr == k] ** 2))) for k in dict.fromkeys(keys)}
+
+    readers = survey.readers
+    mhz = np.round(survey.channel_mhz, 3).tolist()
+    chan = [f"{readers[r]}/{f:g}" for r, f in zip(survey.reader_index().tolist(), mhz, strict=True)]
+    return {
+        "tag": by([survey.tags[t] for t in survey.tag.tolist()]),
+        "fold": by([f"fold={k}" for k in folds.tolist()]),
+        "channel": by(chan),
+    }
 
 
 def _inner_folds(
