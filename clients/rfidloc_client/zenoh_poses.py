@@ -4,6 +4,13 @@ Follows the project's Zenoh rules: multicast scouting off,
 explicit endpoints (never a bare ``zenoh.Config()``), callbacks only hand the sample to a
 queue, and everything declared is undeclared before the session closes (in ``finally``).
 
+:meth:`ZenohPoses.latest` takes a reply only from a service session it trusts (Zenoh's
+``replier_id`` of the reply): one the caller names (``trusted``: e.g. ``zenoh_id`` from the
+service's ``/api/v1/ready``), else one holding the liveliness token
+``rfid/v1/{site}/alive/service/{instance}/{zid}`` of the pose's site. On the open bus any
+process may declare such a token too, so the REST anchor is the stronger one; the secure
+router's access control keeps other processes from answering at all (docs/deployment.md).
+
 >>> with ZenohPoses(connect=["tcp/127.0.0.1:7447"]) as bus:     # doctest: +SKIP
 ...     latest = bus.latest("warehouse")                        # the service's queryable
 ...     for pose in bus.subscribe("warehouse", timeout_s=5):   # live
@@ -14,7 +21,7 @@ from __future__ import annotations
 
 import logging
 import queue
-from collections.abc import Iterator
+from collections.abc import Iterable, Iterator
 from types import TracebackType
 from typing import Any, Literal, Self
 
@@ -61,6 +68,12 @@ class ZenohPoses:
         self._subscribers: list[Any] = []
         self.dropped = 0
         self.invalid = 0
+        self.refused = 0
+        """Pose query replies refused: not from a trusted session (:meth:`latest`)."""
+        self.conflicts: set[tuple[str, str]] = set()
+        """(site, instance) whose service token more than one session held (not trusted)."""
+        self._source: zenoh.SourceInfo | None = None
+        self._sn = 0
 
     def open(self) -> Self:
         """Open the session (idempotent)."""
@@ -85,6 +98,7 @@ class ZenohPoses:
             except Exception:
                 log.debug("undeclare failed", exc_info=True)
         session, self._session = self._session, None
+        self._source = None
         if session is not None:
             session.close()
 
@@ -101,20 +115,93 @@ class ZenohPoses:
             self.invalid += 1
             return None
 
+    def service_sessions(
+        self, site: str = "*", instances: Iterable[str] | None = None, *, timeout_s: float = 2.0
+    ) -> dict[str, set[str]]:
+        """``{site: Zenoh ids}`` of the service sessions that hold a site's token
+        ``rfid/v1/{site}/alive/service/{instance}/{zid}`` (of ``instances`` if given). An
+        instance whose token several sessions hold is left out and put in :attr:`conflicts`:
+        a process impersonating it, or a restarted instance whose old session is not yet
+        gone (a clean exit or a kill takes milliseconds, a partition the lease, about 10 s)."""
+        names = None if instances is None else set(instances)
+        held: dict[tuple[str, str], set[str]] = {}
+        replies = (
+            self._require()
+            .liveliness()
+            .get(f"{wire.PREFIX}/{site}/alive/service/*/*", timeout=timeout_s)
+        )
+        for reply in replies:
+            if reply.ok is None:
+                continue
+            parsed = wire.parse_alive_service_id(str(reply.ok.key_expr))
+            if parsed is None or (names is not None and parsed[1] not in names):
+                continue
+            held.setdefault(parsed[:2], set()).add(parsed[2])
+        out: dict[str, set[str]] = {}
+        for (s, instance), zids in held.items():
+            if len(zids) > 1:
+                if (s, instance) not in self.conflicts:
+                    log.warning("service %s of site %s is held by %d sessions: not trusted",
+                                instance, s, len(zids))  # fmt: skip
+                self.conflicts.add((s, instance))
+                continue
+            out.setdefault(s, set()).update(zids)
+        return out
+
     def latest(
-        self, site: str = "*", entity: str = "**", *, timeout_s: float = 2.0
+        self,
+        site: str = "*",
+        entity: str = "**",
+        *,
+        timeout_s: float = 2.0,
+        trusted: Iterable[str] | None = None,
+        instances: Iterable[str] | None = None,
     ) -> list[wire.PoseMessage]:
-        """Query the service's poses queryable: the latest pose of every matching entity."""
-        replies = self._require().get(poses_selector(site, entity), timeout=timeout_s)
-        out = []
+        """Query the service's poses queryable: the latest pose of every matching entity.
+
+        A reply counts only if the session that sent it (``replier_id``) is in ``trusted``
+        (Zenoh ids), or, without ``trusted``, holds the service token of the pose's site
+        (:meth:`service_sessions`, of ``instances`` if given); the others are counted in
+        :attr:`refused`. Of several trusted replies for one key the newest pose is kept."""
+        session = self._require()
+        anyone = None if trusted is None else {str(z) for z in trusted}
+        owners = (
+            self.service_sessions(site, instances, timeout_s=timeout_s) if anyone is None else {}
+        )
+        if self._source is None:
+            self._source = zenoh_config.source_info(session, 0)
+        self._sn += 1
+        replies = session.get(
+            poses_selector(site, entity),
+            target=zenoh.QueryTarget.ALL,
+            consolidation=zenoh.ConsolidationMode.NONE,  # a rogue's reply must not hide ours
+            timeout=timeout_s,
+            source_info=zenoh.SourceInfo(self._source.source_id, self._sn),
+        )
+        newest: dict[str, wire.PoseMessage] = {}
         for reply in replies:
             ok = reply.ok
             if ok is None:
                 continue
+            replier = reply.replier_id
+            zid = None if replier is None else str(replier.zid)
+            key = str(ok.key_expr)
+            parts = key.split("/")
+            site_of_key = parts[2] if len(parts) > 4 else ""
+            allowed = anyone if anyone is not None else owners.get(site_of_key, set())
+            if zid is None or zid not in allowed:
+                self.refused += 1
+                continue
             pose = self._decode(ok.payload.to_bytes())
-            if pose is not None:
-                out.append(pose)
-        return out
+            if pose is None:
+                continue
+            if pose.site != site_of_key:
+                self.refused += 1
+                continue
+            held = newest.get(key)
+            if held is None or held.t_update < pose.t_update:
+                newest[key] = pose
+        return list(newest.values())
 
     def subscribe(
         self, site: str = "*", entity: str = "**", *, timeout_s: float | None = None

@@ -41,6 +41,12 @@ class Ready(_Body):
         description="this service's instance id (RFIDLOC_INSTANCE): a supervisor that started "
         "it with a unique one knows that the service answering is its own",
     )
+    zenoh_id: str | None = Field(
+        None,
+        description="the Zenoh session id of this instance (None: Zenoh disabled or closed): a "
+        "Zenoh client can take pose query replies from this session only "
+        "(rfidloc_client ZenohPoses.latest(trusted=...))",
+    )
 
 
 class SiteSummary(_Body):

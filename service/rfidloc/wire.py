@@ -333,6 +333,21 @@ def alive_service_key(site: str, instance: str) -> str:
     return f"{PREFIX}/{check_chunk(site, 'site')}/alive/service/{check_chunk(instance, 'instance')}"
 
 
+def alive_service_id_key(site: str, instance: str, zid: str) -> str:
+    """Liveliness token naming the Zenoh session of a service instance:
+    ``rfid/v1/{site}/alive/service/{instance}/{zid}``. A pose query's replies are taken only
+    from the sessions that hold one for the pose's site (``rfidloc_client.zenoh_poses``)."""
+    return f"{alive_service_key(site, instance)}/{check_chunk(zid, 'zid')}"
+
+
+def parse_alive_service_id(key: str) -> tuple[str, str, str] | None:
+    """(site, instance, zid) of an :func:`alive_service_id_key`, else None."""
+    parts = key.split("/")
+    if len(parts) != 7 or "/".join(parts[:2]) != PREFIX or parts[3:5] != ["alive", "service"]:
+        return None
+    return parts[2], parts[5], parts[6]
+
+
 def alive_reader_key(site: str, reader_id: str) -> str:
     """Liveliness token an emulator or bridge declares per reader."""
     return f"{PREFIX}/{check_chunk(site, 'site')}/alive/reader/{check_chunk(reader_id, 'reader')}"

@@ -88,3 +88,15 @@ def router_config(listen: Sequence[str], config_file: str | Path | None = None) 
     """
     conf = zenoh.Config.from_file(str(config_file)) if config_file else zenoh.Config()
     return explicit_endpoints(conf, mode="router", listen=listen, connect=[])
+
+
+def source_info(session: zenoh.Session, sn: int) -> zenoh.SourceInfo:
+    """What a query of ``session`` names as its source (``source_info``): the session's id and
+    ``sn``. The service's queryable serves queries in turn by the source they name and limits
+    each source's rate (``rfidloc.service.bus``); a query without one shares one lane with
+    every other such query."""
+    querier = session.declare_querier("rfid/v1/*/poses/**")  # only for its EntityGlobalId
+    try:
+        return zenoh.SourceInfo(querier.id, sn)
+    finally:
+        querier.undeclare()

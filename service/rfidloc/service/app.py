@@ -159,15 +159,19 @@ def _start(state: ServiceState, loop: asyncio.AbstractEventLoop, app: FastAPI) -
             truth=on_truth if s.ws_truth else None,
             auth=auth,
             sink_many=engine.submit_many,
+            query_rate_per_s=s.zenoh_query_rate_per_s,
         )
         state.bus = bus
 
         def on_site(name: str, present: bool) -> None:
-            key = wire.alive_service_key(name, s.instance)
-            if present:
-                bus.declare_token(key)
-            else:
-                bus.undeclare_token(key)
+            keys = [wire.alive_service_key(name, s.instance)]
+            if bus.is_open:  # the session that answers the site's pose queries
+                keys.append(wire.alive_service_id_key(name, s.instance, bus.session_id))
+            for key in keys:
+                if present:
+                    bus.declare_token(key)
+                else:
+                    bus.undeclare_token(key)
             bus.ros2_site(name, engine.publication.ros2(name) if present else None)
 
         engine.set_publisher(bus.publish)

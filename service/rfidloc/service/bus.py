@@ -12,14 +12,16 @@ from __future__ import annotations
 import logging
 import queue
 import threading
+import time
 from collections.abc import Callable
 from typing import Any
 
 import zenoh
 
-from rfidloc import wire
+from rfidloc import wire, zenoh_config
 from rfidloc.ros2 import Sample, SiteRos2
 from rfidloc.service.busauth import BusAuth
+from rfidloc.service.fairq import FairQueue
 
 log = logging.getLogger(__name__)
 
@@ -59,6 +61,61 @@ ReplyCheck = Callable[[bool, bytes, bytes | None], str | None]
 
 _QUERY_PARAMETERS = ("max", "estimator", "action")
 
+QUERIES_MAX = 1024
+"""Queries waiting for the answering thread, all sources together (beyond: queue_full)."""
+QUERY_LANE_MAX = 32
+"""Queries one source may have waiting (beyond: queue_full); sources are served in turn."""
+QUERY_SOURCES_MAX = 4096
+"""Sources with a rate bucket of their own; a query from a further one shares the lane of
+queries that name no source."""
+ANONYMOUS = "-"
+"""The lane of the queries that carry no source (Zenoh ``source_info``)."""
+
+
+def query_source(query: zenoh.Query) -> str:
+    """The Zenoh session a query says it comes from (its ``source_info``, which
+    :class:`rfidloc_client.zenoh_poses.ZenohPoses` and :meth:`Bus.query` set), else
+    :data:`ANONYMOUS`. Claimed by the querier, not proven: it keys fairness, not trust."""
+    info = query.source_info
+    return ANONYMOUS if info is None else str(info.source_id.zid)
+
+
+class QueryRate:
+    """A token bucket per query source: ``rate_per_s`` pose queries a second, bursts of twice
+    that (``rate_per_s`` 0: unlimited). At most :data:`QUERY_SOURCES_MAX` sources are tracked
+    (idle ones, whose bucket is full again, are forgotten first); beyond, a source is
+    counted as :data:`ANONYMOUS`."""
+
+    def __init__(self, rate_per_s: float) -> None:
+        self.rate, self.burst = rate_per_s, 2.0 * rate_per_s
+        self._buckets: dict[str, tuple[float, float]] = {}  # source -> (tokens, time)
+        self._lock = threading.Lock()
+
+    def take(self, source: str) -> bool:
+        """Whether ``source`` may have one more query answered now."""
+        if self.rate <= 0:
+            return True
+        now = time.monotonic()
+        with self._lock:
+            if source not in self._buckets and len(self._buckets) >= QUERY_SOURCES_MAX:
+                self._forget_idle(now)
+                if len(self._buckets) >= QUERY_SOURCES_MAX:
+                    source = ANONYMOUS
+            tokens, last = self._buckets.get(source, (self.burst, now))
+            tokens = min(self.burst, tokens + (now - last) * self.rate)
+            ok = tokens >= 1.0
+            self._buckets[source] = (tokens - 1.0 if ok else tokens, now)
+            return ok
+
+    def _forget_idle(self, now: float) -> None:
+        full = [
+            k
+            for k, (t, last) in self._buckets.items()
+            if t + (now - last) * self.rate >= self.burst
+        ]
+        for k in full:
+            del self._buckets[k]
+
 
 class Bus:
     """One Zenoh session with the service's declarations."""
@@ -75,6 +132,7 @@ class Bus:
         truth: Callable[[str, bytes], None] | None = None,
         auth: BusAuth | None = None,
         sink_many: BatchSink | None = None,
+        query_rate_per_s: float = 0.0,
     ) -> None:
         """``accepts(key)``: False for another instance's keys (sharded service), which are
         left unread; ``mirror_poses``: also hand other sessions' poses to ``sink``;
@@ -83,7 +141,10 @@ class Bus:
         reaches an estimator); ``auth``: signs the poses published here, and checks those
         mirrored (an unsigned or forged one is dropped, counted ``unauthenticated``);
         ``sink_many``: where the reads and odometry go, a batch per drain of the ingest
-        channel (default: ``sink`` for each)."""
+        channel (default: ``sink`` for each); ``query_rate_per_s``: pose queries a second one
+        source may have answered (:class:`QueryRate`; the excess is dropped unanswered,
+        counted ``rate_limited``). Queries wait in a :class:`FairQueue` by source, so one
+        source's backlog delays another's query by at most one query per busy source."""
         self._sink_many = sink_many
         self._ingest_thread: threading.Thread | None = None
         self._auth = auth
@@ -102,7 +163,10 @@ class Bus:
         self._tokens: dict[str, Any] = {}
         self._publishers: dict[str, Any] = {}  # pose key -> its declared publisher
         self._ros2: dict[str, tuple[list[Any], str]] = {}  # site -> subscribers, token prefix
-        self._queries: queue.Queue[Any] = queue.Queue(maxsize=1024)
+        self._queries: FairQueue[Any] = FairQueue(QUERIES_MAX, QUERY_LANE_MAX)
+        self._query_rate = QueryRate(query_rate_per_s)
+        self._closing = False
+        self._source: zenoh.SourceInfo | None = None  # what our own queries name as source
         self._query_thread: threading.Thread | None = None
         self._lock = threading.Lock()
         self.queries_answered = 0
@@ -120,6 +184,8 @@ class Bus:
     def open(self) -> None:
         """Open the session and declare subscribers and the queryable."""
         self._session = zenoh.open(self._config)
+        self._queries = FairQueue(QUERIES_MAX, QUERY_LANE_MAX)
+        self._closing = False
         try:
             # one subscriber for reads and odometry keeps each source's order across them;
             # Zenoh's threads only queue its samples (no GIL), one thread of ours drains them
@@ -232,18 +298,38 @@ class Bus:
         return on_sample
 
     def _on_query(self, query: zenoh.Query) -> None:
-        try:
-            self._queries.put_nowait(query)
-        except queue.Full:
-            log.warning("queryable backlog full; query dropped")
+        """A Zenoh thread: admit (rate, then room in the source's lane) or drop at once (the
+        querier then gets no reply from here); never blocks."""
+        source = query_source(query)
+        reason = None
+        if not self._is_forwarded(query) and not self._query_rate.take(source):
+            reason = wire.DropReason.RATE_LIMITED.value
+        if reason is None:
+            try:
+                self._queries.put_nowait(source, query)
+            except queue.Full:
+                reason = wire.DropReason.QUEUE_FULL.value
+        if reason is not None:
+            query.drop()
             if self._on_drop is not None:
-                self._on_drop("query", "queue_full")
+                self._on_drop("query", reason)
+
+    def _is_forwarded(self, query: zenoh.Query) -> bool:
+        """A particles or actions query of a sharded service (authenticated, not rate-limited)."""
+        parts = str(query.key_expr).split("/")
+        return (
+            self._forwarded is not None and len(parts) > 3 and parts[3] in wire.FORWARDED_CHANNELS
+        )
 
     def _answer_queries(self) -> None:
         while True:
             query = self._queries.get()
             if query is None:
                 return
+            self._queries.task_done()
+            if self._closing:
+                query.drop()
+                continue
             try:
                 key = str(query.key_expr)
                 channel = key.split("/")[3] if key.count("/") >= 4 else ""
@@ -320,6 +406,9 @@ class Bus:
         if session is None:
             return None, []
         selector = zenoh.Selector(key, zenoh.Parameters(parameters))
+        with self._lock:
+            if self._source is None:
+                self._source = zenoh_config.source_info(session, 0)
         replies = session.get(
             selector,
             target=zenoh.QueryTarget.ALL,
@@ -328,6 +417,7 @@ class Bus:
             allowed_destination=zenoh.Locality.REMOTE,
             payload=payload,
             attachment=attachment,
+            source_info=self._source,
         )
         refused: list[str] = []
         for reply in replies:
@@ -434,12 +524,8 @@ class Bus:
                 _quietly(q.undeclare)
         self._queryable, self._forwarded_queryables = None, []
         if self._query_thread is not None:
-            while True:  # unanswered queries are dropped (their replies end with the session)
-                try:
-                    self._queries.get_nowait()
-                except queue.Empty:
-                    break
-            self._queries.put(None)
+            self._closing = True  # unanswered queries are dropped (replies end with the session)
+            self._queries.put_stop()
             self._query_thread.join(timeout=2.0)
             self._query_thread = None
         with self._lock:

@@ -44,6 +44,13 @@ class ServiceSettings(BaseSettings, EngineSettings):
     zenoh_connect: list[str] = Field(default_factory=list)
     zenoh_config: Path | None = Field(None, description="Zenoh JSON5 config file (wins)")
     zenoh_json5: str | None = Field(None, description="inline Zenoh JSON5 config (wins too)")
+    zenoh_query_rate_per_s: float = Field(
+        20.0,
+        ge=0,
+        description="pose queries a second one querying session (by the source its queries "
+        "name) may have answered, bursts of twice that; the excess is dropped unanswered, "
+        "counted rate_limited (0: off)",
+    )
 
     api_token: SecretStr | None = Field(None, description="bearer token for every write")
     read_token: SecretStr | None = Field(None, description="bearer token for reads and the WS")

@@ -40,6 +40,7 @@ def ready(state: State, response: Response) -> Ready:
         storage_mode=mode,
         sites=sites,
         instance=state.settings.instance,
+        zenoh_id=state.bus.session_id if state.bus is not None and state.bus.is_open else None,
     )
 
 

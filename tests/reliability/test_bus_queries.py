@@ -1,0 +1,255 @@
+"""Pose queries on the open (default) bus: a rogue queryable, a query flood.
+
+Real parts: `rfidloc serve` (the lab site) in a subprocess, the rogue and the flooder in
+processes of their own (Zenoh peers on loopback, multicast off), the client
+`rfidloc_client.zenoh_poses.ZenohPoses` in client mode, as a consumer runs it.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import statistics
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any
+
+import httpx
+import pytest
+import zenoh
+from conftest import peer, site_copy
+
+from rfidloc import wire
+from rfidloc.procs import wait_for
+from rfidloc.reliability.procs import READ, Service, metric_samples
+from rfidloc_client.zenoh_poses import ZenohPoses
+
+pytestmark = pytest.mark.timeout(300)
+
+ROGUE = """
+import signal, sys, time, zenoh
+from rfidloc import wire
+from rfidloc.ports import free_port
+from rfidloc.zenoh_config import session_config
+signal.signal(signal.SIGTERM, signal.default_int_handler)
+s = zenoh.open(session_config(listen=[f"tcp/127.0.0.1:{free_port()}"], connect=[sys.argv[1]]))
+forged = wire.encode(wire.PoseMessage(site="lab", entity_id="box", kind="object", frame="world",
+    t=time.time(), t_update=time.time() + 3600, x=9.0, y=9.0, theta=None,
+    cov=[[0.01, 0, 0], [0, 0.01, 0], [0, 0, 1]], estimator="map_match", variant="faithful",
+    status="converged"))
+q = s.declare_queryable("rfid/v1/*/poses/**", lambda q: q.reply("rfid/v1/lab/poses/box", forged))
+tok = None
+if sys.argv[2] == "impersonate":  # also claim to be the service instance of site lab
+    tok = s.liveliness().declare_token(wire.alive_service_id_key("lab", "rfidloc", str(s.zid())))
+print("ready", flush=True)
+try:
+    while True:
+        time.sleep(1)
+except KeyboardInterrupt:
+    pass
+finally:
+    if tok is not None:
+        tok.undeclare()
+    q.undeclare()
+    s.close()
+"""
+"""A rogue process: a queryable on every site's poses answering a forged box pose at
+(9, 9), newer than any real one; with argv[2] ``impersonate`` it also declares the service
+instance's liveliness token of site lab for its own session."""
+
+FLOODER = """
+import signal, sys, time, zenoh
+from rfidloc.ports import free_port
+from rfidloc.zenoh_config import session_config
+signal.signal(signal.SIGTERM, signal.default_int_handler)
+s = zenoh.open(session_config(listen=[f"tcp/127.0.0.1:{free_port()}"], connect=[sys.argv[1]]))
+replies = [0]
+def on_reply(reply):
+    replies[0] += 1
+n, end = 0, time.monotonic() + float(sys.argv[2])
+time.sleep(0.5)
+print("ready", flush=True)
+try:
+    while time.monotonic() < end:
+        s.get("rfid/v1/lab/poses/**", on_reply, timeout=10.0)
+        n += 1
+except KeyboardInterrupt:
+    pass
+finally:
+    print(n, replies[0], flush=True)
+    s.close()
+"""
+"""A process sending pose queries without pause for argv[2] seconds (replies to a callback,
+so it never waits for them; no source named), then printing queries sent, replies got."""
+
+
+def _box_round(seq: int) -> bytes:
+    reads = [
+        wire.TagRead(epc=e, rssi_dbm=v)
+        for e, v in (("B0B0001", -46.3), ("B0B0002", -49.3), ("B0B0003", -47.6))
+    ]
+    return wire.encode(
+        wire.ReadRound(reader_id="fix0", seq=seq, t=time.time(), antenna=1, reads=reads)
+    )
+
+
+@contextmanager
+def _service(tmp: Path, env: dict[str, str] | None = None) -> Iterator[tuple[Service, str]]:
+    """The lab service with a box pose (rounds of its fixed reader put by a peer of ours);
+    yields it and its Zenoh id from ``/api/v1/ready``."""
+    svc = Service(
+        db=tmp / "db.sqlite3", log=tmp / "service.log", sites=[site_copy(tmp, "lab")], env=env or {}
+    )
+    bus = None
+    try:
+        svc.start(timeout=120)
+        bus = peer(svc.zenoh_endpoint)
+        with httpx.Client(base_url=svc.url, headers=READ, timeout=30) as http:
+            for seq in range(1, 6):
+                bus.put(wire.reads_key("lab", "fix0"), _box_round(seq))
+                time.sleep(0.05)
+            wait_for(lambda: http.get("/api/v1/sites/lab/entities/box/pose").status_code == 200, 20)
+            zid = http.get("/api/v1/ready").json()["zenoh_id"]
+        yield svc, zid
+    finally:
+        if bus is not None:
+            bus.close()
+        svc.stop()
+
+
+@contextmanager
+def _child(script: str, *args: str) -> Iterator[subprocess.Popen[str]]:
+    proc = subprocess.Popen(
+        [sys.executable, "-c", script, *args], stdout=subprocess.PIPE, text=True
+    )
+    try:
+        assert proc.stdout is not None and proc.stdout.readline().strip() == "ready"
+        yield proc
+    finally:
+        if proc.poll() is None:
+            proc.terminate()
+            proc.wait(timeout=20)
+
+
+def _raw_replies(endpoint: str) -> list[tuple[str, bytes]]:
+    """Every reply to one pose query, unchecked: (replier zid, payload)."""
+    with ZenohPoses(connect=[endpoint]) as zp:
+        session = zp.open()._session
+        assert session is not None
+        replies = session.get(
+            "rfid/v1/lab/poses/**", consolidation=zenoh.ConsolidationMode.NONE, timeout=2.0
+        )
+        return [
+            (str(r.replier_id.zid) if r.replier_id else "", r.ok.payload.to_bytes())
+            for r in replies
+            if r.ok is not None
+        ]
+
+
+def test_latest_takes_replies_only_from_the_service(tmp_path: Path) -> None:
+    """A rogue queryable answers every pose query with a forged box pose; latest() serves
+    the service's pose in every query and refuses the rogue's reply each time; a rogue that
+    also declares the service's token makes the instance untrusted (no pose rather than a
+    forged one) unless the client names the service's Zenoh id from /api/v1/ready."""
+    n = 20
+    with _service(tmp_path) as (svc, zid), _child(ROGUE, svc.zenoh_endpoint, "queryable"):
+        raw = wait_for(lambda: [z for z, _ in _raw_replies(svc.zenoh_endpoint) if z != zid])
+        assert raw, "the rogue answers pose queries (control)"
+        with ZenohPoses(connect=[svc.zenoh_endpoint]) as zp:
+            wait_for(lambda: zp.service_sessions("lab") == {"lab": {zid}}, 20)
+            forged = real = 0
+            for _ in range(n):
+                poses = [p for p in zp.latest("lab") if p.entity_id == "box"]
+                forged += sum(1 for p in poses if p.x == 9.0)
+                real += sum(1 for p in poses if p.x != 9.0)
+            refused = zp.refused
+            trusted = [p for p in zp.latest("lab", trusted=[zid]) if p.entity_id == "box"]
+    print(json.dumps({"rogue_queryable": {"queries": n, "real": real, "forged": forged,
+                                          "refused": refused}}))  # fmt: skip
+    assert (forged, real) == (0, n)
+    assert refused >= n  # the rogue's reply came each time and was refused
+    assert [p.x != 9.0 for p in trusted] == [True]
+
+    second = tmp_path / "impersonated"
+    second.mkdir()
+    with (
+        _service(second) as (svc, zid),
+        _child(ROGUE, svc.zenoh_endpoint, "impersonate"),
+        ZenohPoses(connect=[svc.zenoh_endpoint]) as zp,
+    ):
+        wait_for(lambda: zp.service_sessions("lab") == {} and zp.conflicts, 20)
+        assert zp.conflicts == {("lab", "rfidloc")}
+        assert zp.latest("lab") == []  # two sessions claim the instance: neither trusted
+        anchored = zp.latest("lab", trusted=[zid])
+        assert [p.x != 9.0 for p in anchored if p.entity_id == "box"] == [True]
+
+
+def _flood_phase(svc: Service, zid: str, flood_s: float, tries: int) -> dict[str, Any]:
+    """``tries`` latest() calls (with the service's id as the trusted one) while a
+    :data:`FLOODER` process floods pose queries; what came back and what was dropped."""
+    with httpx.Client(base_url=svc.url, headers=READ, timeout=60) as http:
+        before = http.get("/metrics").text
+        with _child(FLOODER, svc.zenoh_endpoint, repr(flood_s)) as proc:
+            time.sleep(1.0)  # the flood is under way
+            got, took, health = [], [], []
+            with ZenohPoses(connect=[svc.zenoh_endpoint]) as zp:
+                for _ in range(tries):
+                    t0 = time.monotonic()
+                    poses = zp.latest("lab", trusted=[zid], timeout_s=2.0)
+                    took.append(time.monotonic() - t0)
+                    got.append(sum(1 for p in poses if p.entity_id == "box"))
+                    t0 = time.monotonic()
+                    http.get("/api/v1/health")
+                    health.append(time.monotonic() - t0)
+            assert proc.stdout is not None
+            out = proc.communicate(timeout=flood_s + 60)[0].split()
+        after = http.get("/metrics").text
+
+    def dropped(reason: str) -> float:
+        return sum(
+            metric_samples(text, "rfidloc_dropped_total", channel="query", reason=reason) * sign
+            for text, sign in ((after, 1), (before, -1))
+        )
+
+    return {
+        "queries_sent": int(out[0]),
+        "flood_replies": int(out[1]),
+        "latest_box_poses": got,
+        "latest_s_median": round(statistics.median(took), 3),
+        "health_s_max": round(max(health), 3),
+        "rate_limited": dropped("rate_limited"),
+        "queue_full": dropped("queue_full"),
+    }
+
+
+FLOOD_S = float(os.environ.get("RFIDLOC_QUERY_FLOOD_S", "6"))
+
+
+def test_a_query_flood_is_rate_limited_and_latest_still_answers(tmp_path: Path) -> None:
+    """A process floods pose queries: the service answers it at its source's rate (the rest
+    dropped unanswered, counted rate_limited) and latest() from another client gets the box
+    pose in every try."""
+    with _service(tmp_path) as (svc, zid):
+        out = _flood_phase(svc, zid, FLOOD_S, tries=5)
+    print(json.dumps({"query_flood": out}))
+    assert out["latest_box_poses"] == [1] * 5
+    assert out["rate_limited"] > 0.5 * out["queries_sent"]
+    # the flood got at most its burst plus its rate's worth of answers (one pose each)
+    assert out["flood_replies"] <= 40 + 20 * (FLOOD_S + 5)
+
+
+@pytest.mark.slow
+def test_a_query_flood_side_by_side_with_the_limit_off(tmp_path: Path) -> None:
+    """The same flood (15 s, 10 tries) with the per-source limit and with it off
+    (RFIDLOC_ZENOH_QUERY_RATE_PER_S=0); figures printed for docs/reliability.md."""
+    results = {}
+    for name, env in (("limited", {}), ("off", {"RFIDLOC_ZENOH_QUERY_RATE_PER_S": "0"})):
+        (tmp_path / name).mkdir()
+        with _service(tmp_path / name, env) as (svc, zid):
+            results[name] = _flood_phase(svc, zid, 15.0, tries=10)
+    print(json.dumps({"query_flood_side_by_side": results}))
+    assert results["limited"]["latest_box_poses"] == [1] * 10
