@@ -3454,6 +3454,14 @@ components:
             that started it with a unique one knows that the service answering is
             its own'
           default: rfidloc
+        zenoh_id:
+          anyOf:
+          - type: string
+          - type: 'null'
+          title: Zenoh Id
+          description: 'the Zenoh session id of this instance (None: Zenoh disabled
+            or closed): a Zenoh client can take pose query replies from this session
+            only (rfidloc_client ZenohPoses.latest(trusted=...))'
       additionalProperties: false
       type: object
       required:

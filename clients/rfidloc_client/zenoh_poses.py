@@ -70,8 +70,6 @@ class ZenohPoses:
         self.invalid = 0
         self.refused = 0
         """Pose query replies refused: not from a trusted session (:meth:`latest`)."""
-        self.conflicts: set[tuple[str, str]] = set()
-        """(site, instance) whose service token more than one session held (not trusted)."""
         self._source: zenoh.SourceInfo | None = None
         self._sn = 0
 
@@ -118,13 +116,11 @@ class ZenohPoses:
     def service_sessions(
         self, site: str = "*", instances: Iterable[str] | None = None, *, timeout_s: float = 2.0
     ) -> dict[str, set[str]]:
-        """``{site: Zenoh ids}`` of the service sessions that hold a site's token
-        ``rfid/v1/{site}/alive/service/{instance}/{zid}`` (of ``instances`` if given). An
-        instance whose token several sessions hold is left out and put in :attr:`conflicts`:
-        a process impersonating it, or a restarted instance whose old session is not yet
-        gone (a clean exit or a kill takes milliseconds, a partition the lease, about 10 s)."""
+        """``{site: Zenoh ids}`` of the sessions that hold a site's service token
+        ``rfid/v1/{site}/alive/service/{instance}/{zid}`` (of ``instances`` if given; the
+        instances of a sharded deployment each hold their own)."""
         names = None if instances is None else set(instances)
-        held: dict[tuple[str, str], set[str]] = {}
+        out: dict[str, set[str]] = {}
         replies = (
             self._require()
             .liveliness()
@@ -134,18 +130,8 @@ class ZenohPoses:
             if reply.ok is None:
                 continue
             parsed = wire.parse_alive_service_id(str(reply.ok.key_expr))
-            if parsed is None or (names is not None and parsed[1] not in names):
-                continue
-            held.setdefault(parsed[:2], set()).add(parsed[2])
-        out: dict[str, set[str]] = {}
-        for (s, instance), zids in held.items():
-            if len(zids) > 1:
-                if (s, instance) not in self.conflicts:
-                    log.warning("service %s of site %s is held by %d sessions: not trusted",
-                                instance, s, len(zids))  # fmt: skip
-                self.conflicts.add((s, instance))
-                continue
-            out.setdefault(s, set()).update(zids)
+            if parsed is not None and (names is None or parsed[1] in names):
+                out.setdefault(parsed[0], set()).add(parsed[2])
         return out
 
     def latest(

@@ -153,8 +153,8 @@ def _raw_replies(endpoint: str) -> list[tuple[str, bytes]]:
 def test_latest_takes_replies_only_from_the_service(tmp_path: Path) -> None:
     """A rogue queryable answers every pose query with a forged box pose; latest() serves
     the service's pose in every query and refuses the rogue's reply each time; a rogue that
-    also declares the service's token makes the instance untrusted (no pose rather than a
-    forged one) unless the client names the service's Zenoh id from /api/v1/ready."""
+    also declares the service's token is trusted by that token (the open bus cannot tell),
+    but not by a client that names the service's Zenoh id from /api/v1/ready."""
     n = 20
     with _service(tmp_path) as (svc, zid), _child(ROGUE, svc.zenoh_endpoint, "queryable"):
         raw = wait_for(lambda: [z for z, _ in _raw_replies(svc.zenoh_endpoint) if z != zid])
@@ -181,11 +181,12 @@ def test_latest_takes_replies_only_from_the_service(tmp_path: Path) -> None:
         _child(ROGUE, svc.zenoh_endpoint, "impersonate"),
         ZenohPoses(connect=[svc.zenoh_endpoint]) as zp,
     ):
-        wait_for(lambda: zp.service_sessions("lab") == {} and zp.conflicts, 20)
-        assert zp.conflicts == {("lab", "rfidloc")}
-        assert zp.latest("lab") == []  # two sessions claim the instance: neither trusted
-        anchored = zp.latest("lab", trusted=[zid])
-        assert [p.x != 9.0 for p in anchored if p.entity_id == "box"] == [True]
+        # on the open bus a token is anyone's to declare: the impersonator is trusted by
+        # discovery (docs/reliability.md says so); the service's id from REST is not fooled
+        sessions = wait_for(lambda: zp.service_sessions("lab").get("lab", set()) - {zid}, 20)
+        assert len(sessions) == 1  # the rogue's session, beside the service's
+        anchored = [p for p in zp.latest("lab", trusted=[zid]) if p.entity_id == "box"]
+        assert [p.x != 9.0 for p in anchored] == [True]
 
 
 def _flood_phase(svc: Service, zid: str, flood_s: float, tries: int) -> dict[str, Any]:
