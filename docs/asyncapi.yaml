@@ -67,6 +67,14 @@ channels:
     parameters:
       site: {description: site name}
       instance: {description: service instance id}
+  serviceSessionAlive:
+    address: rfid/v1/{site}/alive/service/{instance}/{zid}
+    description: Liveliness token naming the Zenoh session (zid) of a service instance serving
+      the site; a pose query's replies are taken only from such sessions.
+    parameters:
+      site: {description: site name}
+      instance: {description: service instance id}
+      zid: {description: the instance's Zenoh session id (hex)}
   readerAlive:
     address: rfid/v1/{site}/alive/reader/{reader_id}
     description: Liveliness token declared by emulators and reader bridges.

@@ -84,39 +84,67 @@ def _flood(endpoint: str, pid: int, flood_s: float) -> tuple[int, int, int]:
     return sent, sent_bytes, peak
 
 
+def _rss_parts(pid: int) -> dict[str, float]:
+    """RssAnon (heap), RssFile (mapped files) and RssShmem (e.g. SQLite's -shm), MiB."""
+    out = {}
+    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+        name, _, value = line.partition(":")
+        if name in ("RssAnon", "RssFile", "RssShmem"):
+            out[name] = round(int(value.split()[0]) / 1024, 1)
+    return out
+
+
+def _signal_trace(pid: int, trace: Path) -> dict[str, Any]:
+    """One ``SIGUSR1`` to the service's memory diagnostic; the line it appended."""
+    seen = len(trace.read_text().splitlines()) if trace.exists() else 0
+    os.kill(pid, signal.SIGUSR1)
+    wait_for(lambda: trace.exists() and len(trace.read_text().splitlines()) > seen, timeout=60)
+    line: dict[str, Any] = json.loads(trace.read_text().splitlines()[seen])
+    return line
+
+
 def _flood_memory(
-    tmp: Path, flood_s: float, settle_s: float, env: dict[str, str], floods: int = 1
+    tmp: Path,
+    flood_s: float,
+    settle_s: float,
+    env: dict[str, str],
+    floods: int = 1,
+    traced: bool = False,
 ) -> dict[str, Any]:
     """``floods`` floods of ``flood_s`` s, each followed by ``settle_s`` s of quiet, against one
-    service; RSS (MiB) at start, peak and after each settle, then after ``malloc_trim(0)``."""
+    service; RSS (MiB) at start, peak and after each settle, then after ``malloc_trim(0)``.
+    ``traced``: tracemalloc runs from the first settle on, and the result has what grew most
+    (by traceback) over the later floods."""
     trace = tmp / "mem.jsonl"
     svc = Service(
         db=tmp / "db.sqlite3",
         log=tmp / "service.log",
         sites=[site_copy(tmp, "lab")],
-        env={"RFIDLOC_TRACEMALLOC_PATH": str(trace)} | env,
+        env={"RFIDLOC_TRACEMALLOC_PATH": str(trace), "RFIDLOC_TRACEMALLOC_FRAMES": "6"} | env,
     )
     mib = 1024.0
     sent = sent_bytes = 0
-    peaks, settled = [], []
+    peaks, settled, parts = [], [], []
+    head: dict[str, Any] = {}
+    grown: list[Any] = []
     try:
         svc.start(timeout=120)  # a loaded 2-core host
         with httpx.Client(base_url=svc.url, headers=READ, timeout=60) as http:
             time.sleep(2.0)  # the start-up settles (first snapshot)
             rss0 = rss_kib(svc.pid)
-            for _ in range(floods):
+            for i in range(floods):
                 n, nb, peak = _flood(svc.zenoh_endpoint, svc.pid, flood_s)
                 sent, sent_bytes = sent + n, sent_bytes + nb
                 time.sleep(settle_s)
                 peaks.append(round(peak / mib, 1))
                 settled.append(round(rss_kib(svc.pid) / mib, 1))
-            seen = len(trace.read_text().splitlines()) if trace.exists() else 0
-            os.kill(svc.pid, signal.SIGUSR1)  # the first one: RSS before and after malloc_trim
-            wait_for(
-                lambda: trace.exists() and len(trace.read_text().splitlines()) > seen,
-                timeout=20,
-            )
-            head: dict[str, Any] = json.loads(trace.read_text().splitlines()[seen])
+                parts.append(_rss_parts(svc.pid))
+                if traced and i == 0:  # the first one: RSS before and after malloc_trim
+                    head = _signal_trace(svc.pid, trace)
+            if traced:
+                grown = _signal_trace(svc.pid, trace)["top"][:8]
+            else:
+                head = _signal_trace(svc.pid, trace)
             text = http.get("/metrics").text
             ready = http.get("/api/v1/ready").status_code
     finally:
@@ -139,33 +167,43 @@ def _flood_memory(
         "rss_before_mib": round(rss0 / mib, 1),
         "rss_peak_mib": peaks,
         "rss_after_settle_mib": settled,
-        "rss_before_trim_mib": round(head["rss_kib"] / mib, 1),
+        "rss_before_trim_mib": round(head["rss_kib"] / mib, 1),  # after the first, if traced
         "rss_after_malloc_trim_mib": round(head["rss_after_malloc_trim_kib"] / mib, 1),
+        "rss_parts_after_settle_mib": parts,
         "ready_after": ready,
         "env": env,
+        **({"top_growth": grown} if traced else {}),
     }
 
 
 def test_a_flood_of_valid_batches_is_limited_and_its_memory_bounded(tmp_path: Path) -> None:
-    """The flood is mostly refused before decoding (counted rate_limited), the service stays
-    ready, and what RSS keeps after the flood is bounded (figures printed, quoted in
-    docs/reliability.md)."""
-    out = _flood_memory(tmp_path, FLOOD_S, SETTLE_S, {})
+    """Two flooding sessions one after the other: the flood is partly refused (counted
+    rate_limited), the service stays ready, no peer's shared memory stays mapped in it
+    (RssShmem), and what RSS keeps after the floods is bounded (figures printed)."""
+    out = _flood_memory(tmp_path, FLOOD_S, SETTLE_S, {}, floods=2)
     print(json.dumps({"ingest_flood_memory": out}))
     assert out["ready_after"] == 200
     assert out["payloads_received"] >= 0.5 * out["payloads_sent"]
     assert out["rate_limited"] > 0
+    assert all(p["RssShmem"] < 1.0 for p in out["rss_parts_after_settle_mib"]), out
     kept = out["rss_after_malloc_trim_mib"] - out["rss_before_mib"]
     assert kept < 100, out
 
 
 @pytest.mark.slow
 def test_repeated_floods_do_not_add_up(tmp_path: Path) -> None:
-    """Three 20 s floods, 10 s apart: what RSS keeps is a high-water mark reached by the
-    first, not a leak that each flood adds to (figures printed)."""
-    out = _flood_memory(tmp_path, 20.0, 10.0, {}, floods=3)
-    print(json.dumps({"ingest_flood_memory_repeated": out}))
-    assert out["ready_after"] == 200
-    first, last = out["rss_after_settle_mib"][0], out["rss_after_settle_mib"][-1]
-    grown = first - out["rss_before_mib"]
-    assert last - first < max(0.5 * grown, 20.0), out
+    """Four 20 s floods, each from a new session, 10 s apart, with Zenoh shared memory off
+    (the default) and on: off, what RSS keeps is a high-water mark reached by the first
+    floods, not growth that each adds to; on, every flooding session leaves its 16 MiB
+    pool mapped (figures printed)."""
+    results = {}
+    for name, env in (("shm_off", {}), ("shm_on", {"RFIDLOC_ZENOH_SHARED_MEMORY": "true"})):
+        (tmp_path / name).mkdir()
+        results[name] = _flood_memory(tmp_path / name, 20.0, 10.0, env, floods=4)
+    print(json.dumps({"ingest_flood_memory_repeated": results}))
+    off, on = results["shm_off"], results["shm_on"]
+    assert off["ready_after"] == 200
+    second, last = off["rss_after_settle_mib"][1], off["rss_after_settle_mib"][-1]
+    assert last - second < 20.0, off
+    shm = [p["RssShmem"] for p in on["rss_parts_after_settle_mib"]]
+    assert shm[-1] > shm[0] + 15.0, on  # the control: the pools of later sessions add up

@@ -128,6 +128,8 @@ def _start(state: ServiceState, loop: asyncio.AbstractEventLoop, app: FastAPI) -
             config_file=s.zenoh_config,
             json5=s.zenoh_json5,
         )
+        if s.zenoh_config is None and s.zenoh_json5 is None and not s.zenoh_shared_memory:
+            conf.insert_json5("transport/shared_memory/enabled", "false")
 
         def count_drop(channel: str, reason: str) -> None:
             state.metrics.dropped.labels(channel=channel, reason=reason).inc()

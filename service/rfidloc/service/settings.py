@@ -44,6 +44,12 @@ class ServiceSettings(BaseSettings, EngineSettings):
     zenoh_connect: list[str] = Field(default_factory=list)
     zenoh_config: Path | None = Field(None, description="Zenoh JSON5 config file (wins)")
     zenoh_json5: str | None = Field(None, description="inline Zenoh JSON5 config (wins too)")
+    zenoh_shared_memory: bool = Field(
+        False,
+        description="let peers on this host hand payloads over in Zenoh shared memory (their "
+        "16 MiB pool stays mapped here after they leave: +16 MiB RSS per peer session seen); "
+        "only for the configuration built from the other zenoh_* settings",
+    )
     zenoh_query_rate_per_s: float = Field(
         20.0,
         ge=0,
