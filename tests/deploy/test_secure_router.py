@@ -148,3 +148,46 @@ def test_the_service_sees_a_readers_liveliness_token(secure_router: tuple[str, P
         sub.undeclare()
         reader.close()
         service.close()
+
+
+def test_a_consumers_latest_sees_the_service_token_and_cannot_declare_one(
+    secure_router: tuple[str, Path],
+) -> None:
+    """ZenohPoses.latest() through the secure router: the consumer may query the service's
+    token (rfid/v1/{site}/alive/service/{instance}/{zid}) and takes the service's reply; a
+    token the consumer declares itself does not reach anyone."""
+    from rfidloc_client.zenoh_poses import ZenohPoses
+
+    endpoint, certs = secure_router
+    service = zenoh.open(client_config(endpoint, certs, "service"))
+    other = zenoh.open(client_config(endpoint, certs, "consumer"))
+    pose = wire.encode(
+        wire.PoseMessage(site="lab", entity_id="r1", kind="robot", frame="world", t=1.0,
+                         t_update=1.0, x=1.0, y=2.0, theta=0.0,
+                         cov=[[0.01, 0, 0], [0, 0.01, 0], [0, 0, 0.01]],
+                         estimator="hf_mcl", variant="faithful", status="converged")
+    )  # fmt: skip
+    zid = str(service.zid())
+    declared = [
+        service.liveliness().declare_token(wire.alive_service_id_key("lab", "rfidloc", zid)),
+        service.declare_queryable("rfid/v1/*/poses/**", lambda q: q.reply(
+            "rfid/v1/lab/poses/r1", pose)),
+        other.liveliness().declare_token(  # denied: consumers may not claim to serve a site
+            wire.alive_service_id_key("lab", "rfidloc", str(other.zid()))
+        ),
+    ]  # fmt: skip
+    try:
+        with ZenohPoses(config=client_config(endpoint, certs, "consumer")) as zp:
+            deadline = time.monotonic() + 10.0
+            sessions: dict[str, set[str]] = {}
+            while time.monotonic() < deadline and not sessions:
+                sessions = zp.service_sessions("lab")
+                time.sleep(0.1)
+            time.sleep(0.5)  # a denied token would have arrived by now
+            assert zp.service_sessions("lab") == {"lab": {zid}}
+            assert [(p.entity_id, p.x) for p in zp.latest("lab")] == [("r1", 1.0)]
+    finally:
+        for d in declared:
+            d.undeclare()
+        service.close()
+        other.close()
