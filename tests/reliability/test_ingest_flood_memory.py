@@ -191,6 +191,7 @@ def test_a_flood_of_valid_batches_is_limited_and_its_memory_bounded(tmp_path: Pa
 
 
 @pytest.mark.slow
+@pytest.mark.timeout(900)
 def test_repeated_floods_do_not_add_up(tmp_path: Path) -> None:
     """Four 20 s floods, each from a new session, 10 s apart, with Zenoh shared memory off
     (the default) and on: off, what RSS keeps is a high-water mark reached by the first
