@@ -20,6 +20,7 @@ from typing import Any
 
 import httpx
 import pytest
+import yaml
 import zenoh
 from conftest import peer, site_copy
 
@@ -87,32 +88,55 @@ finally:
 so it never waits for them; no source named), then printing queries sent, replies got."""
 
 
-def _box_round(seq: int) -> bytes:
+def _box_round(seq: int, crates: int = 0) -> bytes:
+    """A round of the fixed reader reading the box's tags and those of ``crates`` crates."""
     reads = [
         wire.TagRead(epc=e, rssi_dbm=v)
         for e, v in (("B0B0001", -46.3), ("B0B0002", -49.3), ("B0B0003", -47.6))
     ]
+    reads += [wire.TagRead(epc=e, rssi_dbm=-50.0) for i in range(crates) for e in _crate_epcs(i)]
     return wire.encode(
         wire.ReadRound(reader_id="fix0", seq=seq, t=time.time(), antenna=1, reads=reads)
     )
 
 
+def _crate_epcs(i: int) -> list[str]:
+    return [f"C{i:04X}{j}" for j in range(3)]
+
+
+def _with_crates(site: Path, n: int) -> Path:
+    """The lab site with ``n`` more objects (crates of three tags) on the fixed reader."""
+    doc = yaml.safe_load(site.read_text())
+    box = doc["objects"][0]
+    for i in range(n):
+        tags = [{"epc": e, "x": 0.1 * (i % 20), "y": 0.1 * (i // 20) + 0.05 * j}
+                for j, e in enumerate(_crate_epcs(i))]  # fmt: skip
+        doc["objects"].append(box | {"id": f"crate{i}", "tags": tags})
+    site.write_text(yaml.safe_dump(doc))
+    return site
+
+
 @contextmanager
-def _service(tmp: Path, env: dict[str, str] | None = None) -> Iterator[tuple[Service, str]]:
-    """The lab service with a box pose (rounds of its fixed reader put by a peer of ours);
-    yields it and its Zenoh id from ``/api/v1/ready``."""
-    svc = Service(
-        db=tmp / "db.sqlite3", log=tmp / "service.log", sites=[site_copy(tmp, "lab")], env=env or {}
-    )
+def _service(
+    tmp: Path, env: dict[str, str] | None = None, crates: int = 0
+) -> Iterator[tuple[Service, str]]:
+    """The lab service (with ``crates`` more objects) with a pose for every object (rounds of
+    its fixed reader put by a peer of ours); yields it and its Zenoh id from /api/v1/ready."""
+    site = _with_crates(site_copy(tmp, "lab"), crates)
+    env = {"RFIDLOC_MAX_PAYLOAD_BYTES": "1000000"} | (env or {})
+    svc = Service(db=tmp / "db.sqlite3", log=tmp / "service.log", sites=[site], env=env)
     bus = None
     try:
         svc.start(timeout=120)
         bus = peer(svc.zenoh_endpoint)
         with httpx.Client(base_url=svc.url, headers=READ, timeout=30) as http:
             for seq in range(1, 6):
-                bus.put(wire.reads_key("lab", "fix0"), _box_round(seq))
+                bus.put(wire.reads_key("lab", "fix0"), _box_round(seq, crates))
                 time.sleep(0.05)
             wait_for(lambda: http.get("/api/v1/sites/lab/entities/box/pose").status_code == 200, 20)
+            if crates:
+                last = f"/api/v1/sites/lab/entities/crate{crates - 1}/pose"
+                wait_for(lambda: http.get(last).status_code == 200, 30)
             zid = http.get("/api/v1/ready").json()["zenoh_id"]
         yield svc, zid
     finally:
@@ -244,13 +268,15 @@ def test_a_query_flood_is_rate_limited_and_latest_still_answers(tmp_path: Path) 
 
 
 @pytest.mark.slow
-def test_a_query_flood_side_by_side_with_the_limit_off(tmp_path: Path) -> None:
+@pytest.mark.parametrize("crates", [0, 300])
+def test_a_query_flood_side_by_side_with_the_limit_off(tmp_path: Path, crates: int) -> None:
     """The same flood (15 s, 10 tries) with the per-source limit and with it off
-    (RFIDLOC_ZENOH_QUERY_RATE_PER_S=0); figures printed for docs/reliability.md."""
+    (RFIDLOC_ZENOH_QUERY_RATE_PER_S=0), on the lab site and on the lab site with 300 more
+    objects (each query then answers 301 poses); figures printed for docs/reliability.md."""
     results = {}
     for name, env in (("limited", {}), ("off", {"RFIDLOC_ZENOH_QUERY_RATE_PER_S": "0"})):
         (tmp_path / name).mkdir()
-        with _service(tmp_path / name, env) as (svc, zid):
+        with _service(tmp_path / name, env, crates) as (svc, zid):
             results[name] = _flood_phase(svc, zid, 15.0, tries=10)
-    print(json.dumps({"query_flood_side_by_side": results}))
+    print(json.dumps({"query_flood_side_by_side": {"crates": crates} | results}))
     assert results["limited"]["latest_box_poses"] == [1] * 10
