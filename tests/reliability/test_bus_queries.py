@@ -174,6 +174,7 @@ def _raw_replies(endpoint: str) -> list[tuple[str, bytes]]:
         ]
 
 
+@pytest.mark.slow
 def test_latest_takes_replies_only_from_the_service(tmp_path: Path) -> None:
     """A rogue queryable answers every pose query with a forged box pose; latest() serves
     the service's pose in every query and refuses the rogue's reply each time; a rogue that
@@ -254,6 +255,7 @@ def _flood_phase(svc: Service, zid: str, flood_s: float, tries: int) -> dict[str
 FLOOD_S = float(os.environ.get("RFIDLOC_QUERY_FLOOD_S", "6"))
 
 
+@pytest.mark.slow
 def test_a_query_flood_is_rate_limited_and_latest_still_answers(tmp_path: Path) -> None:
     """A process floods pose queries: the service answers it at its source's rate (the rest
     dropped unanswered, counted rate_limited) and latest() from another client gets the box
@@ -267,7 +269,7 @@ def test_a_query_flood_is_rate_limited_and_latest_still_answers(tmp_path: Path) 
     assert out["flood_replies"] <= 40 + 20 * (FLOOD_S + 5)
 
 
-@pytest.mark.slow
+@pytest.mark.long
 @pytest.mark.parametrize("crates", [0, 300])
 def test_a_query_flood_side_by_side_with_the_limit_off(tmp_path: Path, crates: int) -> None:
     """The same flood (15 s, 10 tries) with the per-source limit and with it off

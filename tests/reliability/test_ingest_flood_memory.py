@@ -176,6 +176,7 @@ def _flood_memory(
     }
 
 
+@pytest.mark.slow
 def test_a_flood_of_valid_batches_is_limited_and_its_memory_bounded(tmp_path: Path) -> None:
     """Two flooding sessions one after the other: the flood is partly refused (counted
     rate_limited), the service stays ready, no peer's shared memory stays mapped in it
@@ -190,7 +191,7 @@ def test_a_flood_of_valid_batches_is_limited_and_its_memory_bounded(tmp_path: Pa
     assert kept < 100, out
 
 
-@pytest.mark.slow
+@pytest.mark.long
 @pytest.mark.timeout(900)
 def test_repeated_floods_do_not_add_up(tmp_path: Path) -> None:
     """Four 20 s floods, each from a new session, 10 s apart, with Zenoh shared memory off
