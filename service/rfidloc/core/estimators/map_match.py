@@ -70,6 +70,7 @@ or incomplete); a valid match converges it again.
 
 from __future__ import annotations
 
+import functools
 import math
 from collections import OrderedDict
 from collections.abc import Callable, Mapping, Sequence
@@ -84,7 +85,7 @@ from scipy.sparse import coo_array
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
-from rfidloc.core import rf
+from rfidloc.core import kernels, kernels_map_match, rf
 from rfidloc.core.angles import angle_diff, wrap_angle
 from rfidloc.core.particles import (
     AmbiguousMinSeparation,
@@ -235,6 +236,14 @@ class MapMatchConfig(BaseModel):
         "is open between the pose and its mirror (pi apart when the line faces the antenna)",
     )
 
+    kernel: Literal["auto", "numpy", "numba"] = Field(
+        "auto",
+        description="numpy: the reference validity-set evidence (k-d search, labelling, "
+        "moments); numba: the same in one compiled pass over the covariance table (the same "
+        "cells, parts and counts, the moments equal to summation order); auto: numba when "
+        "installed",
+    )
+
     @model_validator(mode="after")
     def _check(self) -> MapMatchConfig:
         if self.phase != "off" and self.point != "posterior":
@@ -255,11 +264,18 @@ class MapMatchConfig(BaseModel):
         nd, nphi, nth = self.grid_shape
         if nd * nphi * nth > self.max_cells:
             raise ValueError(f"q_levels/q_d/q_phi/q_theta give {nd * nphi * nth} cells > max_cells")
+        if self.kernel == "numba" and not kernels.numba_available():
+            raise ValueError(kernels.NEEDS_NUMBA)
         for name in ("posterior_q_levels", "cov_q_levels"):
             q = getattr(self, name)
             if q is not None and (q + 1) ** 2 * q > self.max_cells:
                 raise ValueError(f"{name}: {q} gives {(q + 1) ** 2 * q:,} cells > max_cells")
         return self
+
+    @property
+    def compiled(self) -> bool:
+        """Whether the validity-set evidence runs compiled (``kernel``, "auto" resolved)."""
+        return self.kernel == "numba" or (self.kernel == "auto" and kernels.numba_available())
 
     @property
     def n_tags(self) -> int:
@@ -523,6 +539,32 @@ class PowerMap:
         return cells[e2 <= threshold * threshold]
 
 
+def _grid_var(g: MapGeometry) -> FloatArray:
+    """A table's quantisation variance (steps^2 / 12; x and y from d and the arc of phi at
+    ``d_max``)."""
+    dd, dphi, dth = g.steps()
+    return np.diag([(dd**2 + (g.d_max_m * dphi) ** 2) / 12.0] * 2 + [dth**2 / 12.0])
+
+
+def _mode_split(
+    m1: FloatArray, s1: FloatArray, m2: FloatArray, s2: FloatArray, share: float, g: MapGeometry
+) -> ModeSplit:
+    """The set's two largest parts (means, covariances) as a :class:`ModeSplit` on table
+    ``g``: Ashman's D ``D^2 = 2 delta^T (S_1 + S_2 + 2 G)^-1 delta``, ``G`` its grid variance."""
+    delta = m2 - m1
+    delta[2] = float(angle_diff(m2[2], m1[2]))
+    grid = _grid_var(g)
+    d2 = 2.0 * float(delta @ np.linalg.solve(s1 + s2 + 2.0 * grid, delta))
+    spread = max(top_std(s1 + grid), top_std(s2 + grid))
+    return ModeSplit(share, math.sqrt(max(d2, 0.0)), spread)
+
+
+@functools.cache
+def _compiled_evidence() -> Any:
+    """The compiled validity-set kernel (compiled once per process, cached on disk)."""
+    return kernels_map_match.compiled()
+
+
 class PowerMapCache:
     """A bounded LRU of power maps keyed on :class:`MapGeometry`, owned by the caller."""
 
@@ -629,6 +671,15 @@ class MapMatcher:
         self._ptr = 0
         self._epc_index = {e: i for i, e in enumerate(config.tag_epcs or ())}
         self._c = config.threshold_db
+        # per-object constants (config properties recomputed per call otherwise)
+        self._collinear = config.collinear
+        self._converged_xy_std = config.converged_xy_std
+        b = config.antenna_boresight_rad  # antenna to world frame: x, y rotate by b
+        self._rot = np.array(
+            [[math.cos(b), -math.sin(b), 0.0], [math.sin(b), math.cos(b), 0.0], [0, 0, 1.0]]
+        )
+        self._grid_var = _grid_var(self._map.geometry)
+        self._kern = _compiled_evidence() if config.compiled else None
         # match state
         self._n_rounds = 0
         self._n_valid = 0
@@ -902,10 +953,10 @@ class MapMatcher:
             return Status.LOST
         cov, _, modes = self._set_evidence()
         if modes.ambiguous(
-            cfg.ambiguous_min_weight, cfg.ambiguous_min_separation, cfg.converged_xy_std
+            cfg.ambiguous_min_weight, cfg.ambiguous_min_separation, self._converged_xy_std
         ):
             return Status.AMBIGUOUS
-        tight = top_std(cov) < cfg.converged_xy_std
+        tight = top_std(cov) < self._converged_xy_std
         if not tight or math.sqrt(cov[2, 2]) >= cfg.converged_theta_std_rad:
             return Status.INITIALISING
         if self._mirror_separation(cov) >= cfg.ambiguous_min_separation:
@@ -917,7 +968,7 @@ class MapMatcher:
         ``pose``'s about the ray from the antenna through their centroid (every tag keeps
         its distance to the antenna, and nearly its angle off boresight), fitted as a rigid
         pose of the layout; None for a layout that determines its heading."""
-        if not self.config.collinear:
+        if not self._collinear:
             return None
         tags = self.tag_positions(pose)
         a = np.asarray(self.config.antenna_xy, dtype=float)
@@ -1030,31 +1081,69 @@ class MapMatcher:
             and self._cell_within_c(self._last_valid_cell, memo[4])
         ):
             return memo[1], memo[2], memo[3]
-        pm = self._cov_map
-        cells = pm.cells_within(self._valid_reading, self._c, exact=False)
-        if pm is not self._map and cells.size < _COV_MIN_CELLS:
-            pm = self._map
-            cells = pm.cells_within(self._valid_reading, self._c, exact=False)
-        n = round(cells.size * self._map.n_cells / pm.n_cells)
-        modes = self._set_modes(cells, pm)
-        g = self._map.geometry
-        dd, dphi, dth = g.steps()
-        grid_var = np.diag([(dd**2 + (g.d_max_m * dphi) ** 2) / 12.0] * 2 + [dth**2 / 12.0])
-        if cells.size > self.config.cov_max_cells:
-            cells = cells[:: math.ceil(cells.size / self.config.cov_max_cells)]
-        if cells.size >= 2:
-            b = self.config.antenna_boresight_rad  # antenna to world frame: x, y rotate by b
-            rot = np.array(
-                [[math.cos(b), -math.sin(b), 0.0], [math.sin(b), math.cos(b), 0.0], [0, 0, 1.0]]
-            )
-            cov = rot @ self._set_cov_antenna_frame(cells, pm) @ rot.T + grid_var
+        if memo is not None and np.array_equal(memo[4], self._valid_reading):
+            cov, n, modes = memo[1], memo[2], memo[3]  # the same reading: the same set
         else:
-            cov = grid_var
+            found = self._evidence_compiled() if self._kern is not None else None
+            cov, n, modes = found if found is not None else self._evidence_reference()
         done_at = self._n_valid
         if memo is None and self.config.cov_refresh_stagger:  # the first: next one sooner
             done_at -= self.seed % self.config.cov_refresh_valid
         self._cov_memo = (done_at, cov, n, modes, self._valid_reading.copy())
         return cov, n, modes
+
+    def _evidence_reference(self) -> tuple[FloatArray, int, ModeSplit]:
+        """The validity set's covariance, size and modes by k-d search, labelling and NumPy
+        moments (see :meth:`_set_evidence`)."""
+        pm = self._cov_map
+        cells = pm.cells_within(self._valid_reading, self._c, exact=False)
+        if pm is not self._map and cells.size < _COV_MIN_CELLS:
+            pm = self._map
+            cells = pm.cells_within(self._valid_reading, self._c, exact=False)
+        cells.sort()  # the moments' sums in cell order, not the k-d tree's
+        n = round(cells.size * self._map.n_cells / pm.n_cells)
+        modes = self._set_modes(cells, pm)
+        grid_var = self._grid_var
+        if cells.size > self.config.cov_max_cells:
+            cells = cells[:: math.ceil(cells.size / self.config.cov_max_cells)]
+        if cells.size >= 2:
+            rot = self._rot
+            cov = rot @ self._set_cov_antenna_frame(cells, pm) @ rot.T + grid_var
+        else:
+            cov = grid_var
+        return cov, n, modes
+
+    def _evidence_compiled(self) -> tuple[FloatArray, int, ModeSplit] | None:
+        """:meth:`_evidence_reference` in one compiled pass over the covariance table
+        (:mod:`rfidloc.core.kernels_map_match`); None where the reference must run: no
+        coarser table, a set below ``_COV_MIN_CELLS`` (the search table's fallback) or one
+        above ``cov_max_cells`` (thinned in the k-d tree's order)."""
+        pm = self._cov_map
+        if pm is self._map or pm.n_cells > _ORIGIN_CACHE_MAX_CELLS:
+            return None
+        g = pm.geometry
+        km = kernels_map_match
+        assert self._kern is not None
+        out = self._kern.set_evidence(
+            pm.powers,
+            self._valid_reading,
+            self._c * self._c,
+            pm.origin_frames(self.config.tags_xy[0]),
+            g.n_d,
+            g.n_phi,
+            g.n_theta,
+        )
+        size = int(out[km.N_CELLS])
+        if size < _COV_MIN_CELLS or size > self.config.cov_max_cells:
+            return None
+        n = round(size * self._map.n_cells / pm.n_cells)
+        set_cov = out[km.COV : km.COV + 9].reshape(3, 3)
+        cov = self._rot @ set_cov @ self._rot.T + self._grid_var
+        if out[km.N_PARTS] < 2:
+            return cov, n, ModeSplit(0.0, 0.0)
+        m1, s1 = out[km.MEAN_1 : km.MEAN_1 + 3], out[km.COV_1 : km.COV_1 + 9].reshape(3, 3)
+        m2, s2 = out[km.MEAN_2 : km.MEAN_2 + 3], out[km.COV_2 : km.COV_2 + 9].reshape(3, 3)
+        return cov, n, _mode_split(m1, s1, m2, s2, float(out[km.SIZE_2]) / size, g)
 
     def _cell_within_c(self, k: int, reading: FloatArray) -> bool:
         """Whether search-table cell ``k`` passes eq. 19 (E <= C) for ``reading`` (True for
@@ -1125,13 +1214,7 @@ class MapMatcher:
                 sel = sel[:: math.ceil(sel.size / self.config.cov_max_cells)]
             moments.append(self._set_moments(sel, pm))
         (m1, s1), (m2, s2) = moments
-        delta = m2 - m1
-        delta[2] = float(angle_diff(m2[2], m1[2]))
-        dd, dphi, dth = g.steps()
-        grid = np.diag([(dd**2 + (g.d_max_m * dphi) ** 2) / 12.0] * 2 + [dth**2 / 12.0])
-        d2 = 2.0 * float(delta @ np.linalg.solve(s1 + s2 + 2.0 * grid, delta))
-        spread = max(top_std(s1 + grid), top_std(s2 + grid))
-        return ModeSplit(float(size[second]) / cells.size, math.sqrt(max(d2, 0.0)), spread)
+        return _mode_split(m1, s1, m2, s2, float(size[second]) / cells.size, g)
 
     def estimate(self) -> Estimate:
         """Current pose, covariance and match quality."""
@@ -1171,7 +1254,7 @@ class MapMatcher:
             "n_incomplete": float(self._n_incomplete),
             "consecutive_invalid": float(self._consecutive_invalid),
             "n_cells_within_c": float(n_cells),
-            "heading_ambiguous": float(cfg.collinear),
+            "heading_ambiguous": float(self._collinear),
         }
         if self._n_valid > 0:
             quality["second_mode_share"] = modes.second_weight

@@ -1,0 +1,278 @@
+"""Compiled (Numba) kernel of the map matcher's validity-set evidence (Saab & Msheik).
+
+:func:`set_evidence` is the NumPy path of
+:meth:`rfidloc.core.estimators.map_match.MapMatcher._set_evidence` on one table in one pass:
+eq. 14 against every cell, the cells with ``E <= C`` (eq. 19), the unweighted moments of
+their origin poses, and the set's connected parts (26-neighbours in ``(d, phi, theta)``
+index space, theta wrapping round) with the moments of the two largest. The same cells,
+counts and parts as the NumPy path (``E^2`` is summed in the same order with no fused
+multiply-add, so the comparison with ``C^2`` is the same), the moments equal up to summation
+order of the covariance's sums (the means bit for bit, on cells sorted as the NumPy path
+sorts them).
+
+The function is plain Python; :func:`compiled` imports ``numba`` and compiles it
+(``njit(cache=True, nogil=True)``) on first use, so the core imports without numba.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+import types
+from types import SimpleNamespace
+
+import numpy as np
+from numpy.typing import NDArray
+
+from rfidloc.core.kernels import NEEDS_NUMBA
+
+FloatArray = NDArray[np.float64]
+
+#: Layout of :func:`set_evidence`'s result (float64 vector).
+N_CELLS, N_PARTS, SIZE_1, SIZE_2 = 0, 1, 2, 3
+MEAN, COV = 4, 7  # the whole set: mean (3), covariance (3 x 3, row-major)
+MEAN_1, COV_1 = 16, 19  # the largest part
+MEAN_2, COV_2 = 28, 31  # the second largest
+OUT_SIZE = 40
+
+
+def _block(a: FloatArray, lo: int, n: int) -> float:
+    """NumPy's pairwise sum of ``a[lo:lo + n]`` for ``n <= 128``: 8 lanes, then the rest."""
+    if n < 8:
+        res = 0.0
+        for i in range(lo, lo + n):
+            res += a[i]
+        return res
+    r0, r1, r2, r3 = a[lo], a[lo + 1], a[lo + 2], a[lo + 3]
+    r4, r5, r6, r7 = a[lo + 4], a[lo + 5], a[lo + 6], a[lo + 7]
+    i = 8
+    while i < n - (n % 8):
+        r0 += a[lo + i]
+        r1 += a[lo + i + 1]
+        r2 += a[lo + i + 2]
+        r3 += a[lo + i + 3]
+        r4 += a[lo + i + 4]
+        r5 += a[lo + i + 5]
+        r6 += a[lo + i + 6]
+        r7 += a[lo + i + 7]
+        i += 8
+    res = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
+    while i < n:
+        res += a[lo + i]
+        i += 1
+    return res
+
+
+def _pairwise(a: FloatArray, n: int) -> float:
+    """``numpy.sum(a[:n])`` bit for bit: NumPy's pairwise summation (blocks of up to 128,
+    halves split at a multiple of 8), its recursion walked with an explicit stack."""
+    if n <= 128:
+        return _block(a, 0, n)
+    st_lo = np.empty(64, np.int64)
+    st_n = np.empty(64, np.int64)
+    st_stage = np.zeros(64, np.int64)
+    st_left = np.zeros(64)
+    top = 0
+    st_lo[0], st_n[0] = 0, n
+    ret = 0.0
+    while top >= 0:
+        lo, m = st_lo[top], st_n[top]
+        if m <= 128:
+            ret = _block(a, lo, m)
+            top -= 1
+            continue
+        n2 = m // 2
+        n2 -= n2 % 8
+        if st_stage[top] == 0:  # the left half first
+            st_stage[top] = 1
+            top += 1
+            st_lo[top], st_n[top], st_stage[top] = lo, n2, 0
+        elif st_stage[top] == 1:  # then the right half
+            st_left[top] = ret
+            st_stage[top] = 2
+            top += 1
+            st_lo[top], st_n[top], st_stage[top] = lo + n2, m - n2, 0
+        else:
+            ret = st_left[top] + ret
+            top -= 1
+    return ret
+
+
+def _moments(
+    frames: FloatArray, cells: NDArray[np.int64], sel: NDArray[np.int64], part: int, out: FloatArray
+) -> None:
+    """Unweighted mean and covariance (written to ``out[0:3]``, ``out[3:12]``) of the
+    origin poses of the ``cells`` whose ``sel`` equals ``part`` (every cell for -1), as
+    ``MapMatcher._set_moments`` on the same cells in the same order: the means bit for bit
+    (NumPy's summation, :func:`_pairwise`), so the wrapped heading deviations are too;
+    the covariance's sums in order (``dev @ dev.T`` is BLAS's)."""
+    v = np.empty((4, cells.size))
+    n = 0
+    for i in range(cells.size):
+        if part >= 0 and sel[i] != part:
+            continue
+        k = cells[i]
+        v[0, n] = frames[0, k]
+        v[1, n] = frames[1, k]
+        v[2, n] = frames[3, k]
+        v[3, n] = frames[4, k]
+        n += 1
+    mx = _pairwise(v[0], n) / n
+    my = _pairwise(v[1], n) / n
+    mh = math.atan2(_pairwise(v[3], n), _pairwise(v[2], n))
+    out[0] = mx
+    out[1] = my
+    out[2] = mh
+    two_pi = 2.0 * math.pi
+    c00 = 0.0
+    c01 = 0.0
+    c02 = 0.0
+    c11 = 0.0
+    c12 = 0.0
+    c22 = 0.0
+    for i in range(cells.size):
+        if part >= 0 and sel[i] != part:
+            continue
+        k = cells[i]
+        dx = frames[0, k] - mx
+        dy = frames[1, k] - my
+        dh = (frames[2, k] - mh + math.pi) % two_pi - math.pi
+        c00 += dx * dx
+        c01 += dx * dy
+        c02 += dx * dh
+        c11 += dy * dy
+        c12 += dy * dh
+        c22 += dh * dh
+    out[3] = c00 / n
+    out[4] = c01 / n
+    out[5] = c02 / n
+    out[6] = c01 / n
+    out[7] = c11 / n
+    out[8] = c12 / n
+    out[9] = c02 / n
+    out[10] = c12 / n
+    out[11] = c22 / n
+
+
+def _find(parent: NDArray[np.int64], i: int) -> int:
+    """Root of ``i`` in the union-find forest (path halving)."""
+    while parent[i] != i:
+        parent[i] = parent[parent[i]]
+        i = parent[i]
+    return i
+
+
+def set_evidence(
+    powers: FloatArray,
+    reading: FloatArray,
+    c2: float,
+    frames: FloatArray,
+    n_d: int,
+    n_phi: int,
+    n_theta: int,
+) -> FloatArray:
+    """The validity set of ``reading`` on one table: its size, moments and largest parts.
+
+    ``powers`` (M, K) the table, ``c2`` = C^2, ``frames`` (5, K) the cells' origin poses
+    (x, y, heading, cos, sin; :meth:`PowerMap.origin_frames`). The result's layout is the
+    module's constants; the moments are set for 2 or more cells, the parts' for 2 or more
+    parts (the largest by size, ties to the part whose lowest cell comes later, as the
+    NumPy path's stable sort of the parts numbered by their lowest cell).
+    """
+    m, k_all = powers.shape
+    out = np.zeros(OUT_SIZE)
+    pos = np.full(k_all, -1, np.int64)
+    cells = np.empty(k_all, np.int64)
+    n = 0
+    for k in range(k_all):
+        d = powers[0, k] - reading[0]
+        e2 = d * d
+        for j in range(1, m):
+            d = powers[j, k] - reading[j]
+            e2 += d * d
+        if e2 <= c2:
+            pos[k] = n
+            cells[n] = k
+            n += 1
+    out[N_CELLS] = n
+    if n < 2:
+        return out
+    cells = cells[:n]
+    _moments(frames, cells, cells, -1, out[MEAN : MEAN + 12])
+    # connected parts: union-find over the set, 26-neighbours, theta cyclic
+    parent = np.arange(n)
+    for i in range(n):
+        k = cells[i]
+        t = k % n_theta
+        b = (k // n_theta) % n_phi
+        a = k // (n_theta * n_phi)
+        for da in range(-1, 2):
+            aa = a + da
+            if aa < 0 or aa >= n_d:
+                continue
+            for db in range(-1, 2):
+                bb = b + db
+                if bb < 0 or bb >= n_phi:
+                    continue
+                for dt in range(-1, 2):
+                    if da == 0 and db == 0 and dt == 0:
+                        continue
+                    tt = (t + dt) % n_theta
+                    q = pos[(aa * n_phi + bb) * n_theta + tt]
+                    if q >= 0:
+                        ri = _find(parent, i)
+                        rq = _find(parent, q)
+                        if ri != rq:
+                            if ri < rq:
+                                parent[rq] = ri
+                            else:
+                                parent[ri] = rq
+    # parts numbered by their lowest cell (roots are the lowest member: unions keep the min)
+    label = np.full(n, -1, np.int64)
+    part = np.empty(n, np.int64)
+    sizes = np.zeros(n, np.int64)
+    n_parts = 0
+    for i in range(n):
+        r = _find(parent, i)
+        if label[r] < 0:
+            label[r] = n_parts
+            n_parts += 1
+        part[i] = label[r]
+        sizes[part[i]] += 1
+    out[N_PARTS] = n_parts
+    if n_parts < 2:
+        return out
+    first = -1
+    second = -1
+    for p in range(n_parts):  # ascending order of (size, number): the last two
+        if first < 0 or sizes[p] >= sizes[first]:
+            second = first
+            first = p
+        elif second < 0 or sizes[p] >= sizes[second]:
+            second = p
+    out[SIZE_1] = sizes[first]
+    out[SIZE_2] = sizes[second]
+    _moments(frames, cells, part, first, out[MEAN_1 : MEAN_1 + 12])
+    _moments(frames, cells, part, second, out[MEAN_2 : MEAN_2 + 12])
+    return out
+
+
+@functools.cache
+def compiled() -> SimpleNamespace:
+    """:func:`set_evidence` compiled by Numba (no fastmath: eq. 14's sum is rounded as in
+    the NumPy path, so the cells within C are the same)."""
+    try:
+        from numba import njit
+    except ImportError as exc:
+        raise ImportError(f"{NEEDS_NUMBA}: {exc}") from exc
+    env = dict(globals())
+    for f in (
+        _block,
+        _pairwise,
+        _find,
+        _moments,
+        set_evidence,
+    ):  # each sees the ones compiled before
+        g = types.FunctionType(f.__code__, env, f.__name__, f.__defaults__, f.__closure__)
+        env[f.__name__] = njit(cache=True, nogil=True, error_model="numpy")(g)
+    return SimpleNamespace(**{k: env[k] for k in ("_pairwise", "_moments", "set_evidence")})
