@@ -98,6 +98,20 @@ def _pairwise(a: FloatArray, n: int) -> float:
     return ret
 
 
+def _wrap_shifted(x: float, two_pi: float) -> float:
+    """``x % two_pi`` (Python's and NumPy's float remainder) bit for bit, without a
+    division for ``-two_pi < x < 2 * two_pi`` (a heading difference plus pi): ``fmod`` is
+    ``x`` there, or ``x - two_pi`` (exact, Sterbenz), and a negative remainder gains
+    ``two_pi``."""
+    if 0.0 < x < two_pi:
+        return x
+    if two_pi <= x < 2.0 * two_pi:
+        return x - two_pi
+    if -two_pi < x < 0.0:
+        return x + two_pi
+    return x % two_pi
+
+
 def _moments(
     frames: FloatArray, cells: NDArray[np.int64], sel: NDArray[np.int64], part: int, out: FloatArray
 ) -> None:
@@ -136,7 +150,7 @@ def _moments(
         k = cells[i]
         dx = frames[0, k] - mx
         dy = frames[1, k] - my
-        dh = (frames[2, k] - mh + math.pi) % two_pi - math.pi
+        dh = _wrap_shifted(frames[2, k] - mh + math.pi, two_pi) - math.pi
         c00 += dx * dx
         c01 += dx * dy
         c02 += dx * dh
@@ -201,23 +215,29 @@ def set_evidence(
     _moments(frames, cells, cells, -1, out[MEAN : MEAN + 12])
     # connected parts: union-find over the set, 26-neighbours, theta cyclic
     parent = np.arange(n)
-    for i in range(n):
+    for i in range(n):  # each pair once: the neighbours at d - 1, and at d the phi - 1 ones
         k = cells[i]
         t = k % n_theta
         b = (k // n_theta) % n_phi
         a = k // (n_theta * n_phi)
-        for da in range(-1, 2):
+        for da in range(-1, 1):
             aa = a + da
-            if aa < 0 or aa >= n_d:
+            if aa < 0:
                 continue
             for db in range(-1, 2):
+                if da == 0 and db == 1:
+                    break
                 bb = b + db
                 if bb < 0 or bb >= n_phi:
                     continue
                 for dt in range(-1, 2):
-                    if da == 0 and db == 0 and dt == 0:
+                    if da == 0 and db == 0 and dt >= 0:
                         continue
-                    tt = (t + dt) % n_theta
+                    tt = t + dt
+                    if tt < 0:
+                        tt += n_theta
+                    elif tt >= n_theta:
+                        tt -= n_theta
                     q = pos[(aa * n_phi + bb) * n_theta + tt]
                     if q >= 0:
                         ri = _find(parent, i)
@@ -266,13 +286,8 @@ def compiled() -> SimpleNamespace:
     except ImportError as exc:
         raise ImportError(f"{NEEDS_NUMBA}: {exc}") from exc
     env = dict(globals())
-    for f in (
-        _block,
-        _pairwise,
-        _find,
-        _moments,
-        set_evidence,
-    ):  # each sees the ones compiled before
+    fns = (_block, _pairwise, _find, _wrap_shifted, _moments, set_evidence)
+    for f in fns:  # each sees the ones compiled before it
         g = types.FunctionType(f.__code__, env, f.__name__, f.__defaults__, f.__closure__)
         env[f.__name__] = njit(cache=True, nogil=True, error_model="numpy")(g)
     return SimpleNamespace(**{k: env[k] for k in ("_pairwise", "_moments", "set_evidence")})

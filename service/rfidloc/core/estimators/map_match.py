@@ -704,6 +704,8 @@ class MapMatcher:
         self._confined: IntArray | None = None
         # (valid rounds at computation, set covariance, cells within C, its modes, reading)
         self._cov_memo: tuple[int, FloatArray, int, ModeSplit, FloatArray] | None = None
+        self._memo_checked: object = None  # the memo found current in round _checked_at
+        self._checked_at = -1
 
     @property
     def power_map(self) -> PowerMap:
@@ -1075,11 +1077,14 @@ class MapMatcher:
         the modes are the set's connected parts on that table (:meth:`_set_modes`).
         """
         memo = self._cov_memo
+        if memo is not None and memo is self._memo_checked and self._checked_at == self._n_rounds:
+            return memo[1], memo[2], memo[3]  # checked this round already (status, estimate)
         if (
             memo is not None
             and self._n_valid - memo[0] < self.config.cov_refresh_valid
             and self._cell_within_c(self._last_valid_cell, memo[4])
         ):
+            self._memo_checked, self._checked_at = memo, self._n_rounds
             return memo[1], memo[2], memo[3]
         if memo is not None and np.array_equal(memo[4], self._valid_reading):
             cov, n, modes = memo[1], memo[2], memo[3]  # the same reading: the same set
@@ -1090,6 +1095,7 @@ class MapMatcher:
         if memo is None and self.config.cov_refresh_stagger:  # the first: next one sooner
             done_at -= self.seed % self.config.cov_refresh_valid
         self._cov_memo = (done_at, cov, n, modes, self._valid_reading.copy())
+        self._memo_checked, self._checked_at = self._cov_memo, self._n_rounds
         return cov, n, modes
 
     def _evidence_reference(self) -> tuple[FloatArray, int, ModeSplit]:
