@@ -26,6 +26,11 @@ CASES = {
         "cov_q_levels": 16,
     },
     "line, coarse 12": {"tags_xy": ((0.0, 0.0), (0.4, 0.0), (0.8, 0.0)), "cov_q_levels": 12},
+    "search table of 223,260 cells (its origin poses not cached)": {
+        "tags_xy": TRIANGLE,
+        "q_levels": 60,
+        "cov_q_levels": 12,
+    },
 }
 
 
@@ -55,15 +60,16 @@ def test_compiled_set_evidence_equals_the_reference(case: str) -> None:
     search and labelling, and the same covariance and mode split to 1e-9."""
     cache = PowerMapCache(8)
     m = MapMatcher(_config("numba", **CASES[case]), 0, cache)
-    compiled = parts = 0
+    compiled = parts = small = 0
     for reading in _readings(m, 150, 7):
         m._valid_reading = np.asarray(reading, dtype=float)
         ref_cov, ref_n, ref_modes = m._evidence_reference()
         found = m._evidence_compiled()
-        if found is None:  # the reference's own fallbacks: too few or too many cells
+        if found is None:  # the reference's own: a set thinned in the k-d tree's order
             cells = m._cov_map.cells_within(m._valid_reading, m._c)
-            assert not 32 <= cells.size <= m.config.cov_max_cells
+            assert cells.size > m.config.cov_max_cells
             continue
+        small += m._cov_map.cells_within(m._valid_reading, m._c, exact=False).size < 32
         cov, n, modes = found
         compiled += 1
         parts += modes.second_weight > 0.0
@@ -76,8 +82,9 @@ def test_compiled_set_evidence_equals_the_reference(case: str) -> None:
             rtol=1e-9,
             atol=1e-15,
         )
-    assert compiled >= 20
+    assert compiled >= 100
     assert parts >= 3
+    assert small >= 10  # sets on the search table (too few coarse cells)
 
 
 def test_the_kernel_sums_as_numpy_does() -> None:

@@ -209,10 +209,46 @@ def set_evidence(
             cells[n] = k
             n += 1
     out[N_CELLS] = n
-    if n < 2:
-        return out
-    cells = cells[:n]
-    _moments(frames, cells, cells, -1, out[MEAN : MEAN + 12])
+    if n >= 2:
+        _evidence(cells[:n], cells[:n], pos, frames, n_d, n_phi, n_theta, out)
+    return out
+
+
+def set_evidence_cells(
+    cells: NDArray[np.int64],
+    frames: FloatArray,
+    n_cells: int,
+    n_d: int,
+    n_phi: int,
+    n_theta: int,
+) -> FloatArray:
+    """:func:`set_evidence` for a set found otherwise (sorted ``cells`` of a table of
+    ``n_cells``, e.g. by its k-d tree), ``frames`` (5, n) their origin poses in that order."""
+    n = cells.size
+    out = np.zeros(OUT_SIZE)
+    out[N_CELLS] = n
+    if n >= 2:
+        pos = np.full(n_cells, -1, np.int64)
+        for i in range(n):
+            pos[cells[i]] = i
+        _evidence(cells, np.arange(n), pos, frames, n_d, n_phi, n_theta, out)
+    return out
+
+
+def _evidence(
+    cells: NDArray[np.int64],
+    cols: NDArray[np.int64],
+    pos: NDArray[np.int64],
+    frames: FloatArray,
+    n_d: int,
+    n_phi: int,
+    n_theta: int,
+    out: FloatArray,
+) -> None:
+    """Moments and parts of a set of 2 or more sorted ``cells`` (``pos``: each table cell's
+    place in ``cells`` or -1; ``cols``: each one's column of ``frames``) into ``out``."""
+    n = cells.size
+    _moments(frames, cols, cells, -1, out[MEAN : MEAN + 12])
     # connected parts: union-find over the set, 26-neighbours, theta cyclic
     parent = np.arange(n)
     for i in range(n):  # each pair once: the neighbours at d - 1, and at d the phi - 1 ones
@@ -261,7 +297,7 @@ def set_evidence(
         sizes[part[i]] += 1
     out[N_PARTS] = n_parts
     if n_parts < 2:
-        return out
+        return
     first = -1
     second = -1
     for p in range(n_parts):  # ascending order of (size, number): the last two
@@ -272,9 +308,8 @@ def set_evidence(
             second = p
     out[SIZE_1] = sizes[first]
     out[SIZE_2] = sizes[second]
-    _moments(frames, cells, part, first, out[MEAN_1 : MEAN_1 + 12])
-    _moments(frames, cells, part, second, out[MEAN_2 : MEAN_2 + 12])
-    return out
+    _moments(frames, cols, part, first, out[MEAN_1 : MEAN_1 + 12])
+    _moments(frames, cols, part, second, out[MEAN_2 : MEAN_2 + 12])
 
 
 @functools.cache
@@ -286,8 +321,10 @@ def compiled() -> SimpleNamespace:
     except ImportError as exc:
         raise ImportError(f"{NEEDS_NUMBA}: {exc}") from exc
     env = dict(globals())
-    fns = (_block, _pairwise, _find, _wrap_shifted, _moments, set_evidence)
+    fns = (_block, _pairwise, _find, _wrap_shifted, _moments, _evidence, set_evidence)
+    fns += (set_evidence_cells,)
     for f in fns:  # each sees the ones compiled before it
         g = types.FunctionType(f.__code__, env, f.__name__, f.__defaults__, f.__closure__)
         env[f.__name__] = njit(cache=True, nogil=True, error_model="numpy")(g)
-    return SimpleNamespace(**{k: env[k] for k in ("_pairwise", "_moments", "set_evidence")})
+    names = ("_pairwise", "_moments", "set_evidence", "set_evidence_cells")
+    return SimpleNamespace(**{k: env[k] for k in names})

@@ -1120,16 +1120,15 @@ class MapMatcher:
         return cov, n, modes
 
     def _evidence_compiled(self) -> tuple[FloatArray, int, ModeSplit] | None:
-        """:meth:`_evidence_reference` in one compiled pass over the covariance table
-        (:mod:`rfidloc.core.kernels_map_match`); None where the reference must run: no
-        coarser table, a set below ``_COV_MIN_CELLS`` (the search table's fallback) or one
-        above ``cov_max_cells`` (thinned in the k-d tree's order)."""
+        """:meth:`_evidence_reference` compiled (:mod:`rfidloc.core.kernels_map_match`): one
+        pass over the covariance table, or the kernel on the search table's set (k-d search)
+        when fewer than ``_COV_MIN_CELLS`` coarse cells qualify; None where the reference
+        must run: no coarser table, or a set above ``cov_max_cells`` (thinned in order)."""
         pm = self._cov_map
         if pm is self._map or pm.n_cells > _ORIGIN_CACHE_MAX_CELLS:
             return None
-        g = pm.geometry
-        km = kernels_map_match
         assert self._kern is not None
+        g = pm.geometry
         out = self._kern.set_evidence(
             pm.powers,
             self._valid_reading,
@@ -1139,17 +1138,40 @@ class MapMatcher:
             g.n_phi,
             g.n_theta,
         )
-        size = int(out[km.N_CELLS])
-        if size < _COV_MIN_CELLS or size > self.config.cov_max_cells:
+        size = int(out[kernels_map_match.N_CELLS])
+        if size < _COV_MIN_CELLS:  # the search table's set, as the reference falls back to
+            pm = self._map
+            g = pm.geometry
+            cells = pm.cells_within(self._valid_reading, self._c, exact=False)
+            cells.sort()
+            size = cells.size
+            if size <= self.config.cov_max_cells:
+                if pm.n_cells > _ORIGIN_CACHE_MAX_CELLS:
+                    sel = _with_heading(self._origins_antenna_frame(cells, pm))
+                else:
+                    sel = pm.origin_frames(self.config.tags_xy[0])[:, cells]
+                out = self._kern.set_evidence_cells(
+                    cells, np.ascontiguousarray(sel), pm.n_cells, g.n_d, g.n_phi, g.n_theta
+                )
+        if size > self.config.cov_max_cells:
             return None
+        return self._evidence_of(out, pm)
+
+    def _evidence_of(self, out: FloatArray, pm: PowerMap) -> tuple[FloatArray, int, ModeSplit]:
+        """Covariance (world frame, plus the search table's grid variance), size on the
+        search table and modes from a kernel's result on table ``pm``."""
+        km = kernels_map_match
+        size = int(out[km.N_CELLS])
         n = round(size * self._map.n_cells / pm.n_cells)
+        if size < 2:
+            return self._grid_var.copy(), n, ModeSplit(0.0, 0.0)
         set_cov = out[km.COV : km.COV + 9].reshape(3, 3)
         cov = self._rot @ set_cov @ self._rot.T + self._grid_var
         if out[km.N_PARTS] < 2:
             return cov, n, ModeSplit(0.0, 0.0)
         m1, s1 = out[km.MEAN_1 : km.MEAN_1 + 3], out[km.COV_1 : km.COV_1 + 9].reshape(3, 3)
         m2, s2 = out[km.MEAN_2 : km.MEAN_2 + 3], out[km.COV_2 : km.COV_2 + 9].reshape(3, 3)
-        return cov, n, _mode_split(m1, s1, m2, s2, float(out[km.SIZE_2]) / size, g)
+        return cov, n, _mode_split(m1, s1, m2, s2, float(out[km.SIZE_2]) / size, pm.geometry)
 
     def _cell_within_c(self, k: int, reading: FloatArray) -> bool:
         """Whether search-table cell ``k`` passes eq. 19 (E <= C) for ``reading`` (True for
