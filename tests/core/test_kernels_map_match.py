@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 import pytest
 
@@ -14,7 +16,7 @@ pytestmark = pytest.mark.skipif(not kernels.numba_available(), reason="needs num
 
 TRIANGLE = ((0.0, 0.0), (0.8, 0.0), (0.0, 0.8))
 MODEL = PathLossModel(p_r_d0_dbm=-40.0, q=2.0, angle_loss=QuadraticLoss(coeff_db_per_deg2=5e-3))
-CASES = {
+CASES: dict[str, dict[str, Any]] = {
     "triangle": {"tags_xy": TRIANGLE},
     "offset pivot, turned antenna": {
         "tags_xy": ((0.3, -0.2), (0.8, 0.0), (0.0, 0.8)),
@@ -89,7 +91,7 @@ def test_compiled_set_evidence_equals_the_reference(case: str) -> None:
 
 def test_the_kernel_sums_as_numpy_does() -> None:
     """The means' sums equal ``numpy.sum`` bit for bit, for sizes around every block edge."""
-    kern = MapMatcher(_config("numba", tags_xy=TRIANGLE), 0, PowerMapCache(2))._kern
+    kern: Any = MapMatcher(_config("numba", tags_xy=TRIANGLE), 0, PowerMapCache(2))._kern
     rng = np.random.default_rng(2)
     for n in [*range(1, 300), 1000, 4000, 5001]:
         a = rng.normal(size=n) * 10.0 ** rng.uniform(-5, 5, size=n)
@@ -105,6 +107,7 @@ def test_the_kernel_finds_the_references_parts_on_tiny_tables(q: int) -> None:
 
     m = MapMatcher(_config("numba", tags_xy=TRIANGLE, cov_q_levels=q), 0, PowerMapCache(8))
     pm, kern, rng = m._cov_map, m._kern, np.random.default_rng(5)
+    assert kern is not None
     g, frames = pm.geometry, pm.origin_frames(TRIANGLE[0])
     split = 0
     for reading in _readings(m, 60, 3):
@@ -174,7 +177,7 @@ def test_the_same_reading_reuses_the_set_after_the_refresh_count() -> None:
     calls = []
     real = m._evidence_compiled
 
-    def counted() -> object:
+    def counted() -> Any:
         calls.append(1)
         return real()
 

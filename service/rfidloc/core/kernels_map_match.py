@@ -20,6 +20,7 @@ import functools
 import math
 import types
 from types import SimpleNamespace
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -321,8 +322,8 @@ def compiled() -> SimpleNamespace:
     except ImportError as exc:
         raise ImportError(f"{NEEDS_NUMBA}: {exc}") from exc
     env = dict(globals())
-    fns = (_block, _pairwise, _find, _wrap_shifted, _moments, _evidence, set_evidence)
-    fns += (set_evidence_cells,)
+    fns: tuple[Any, ...] = (_block, _pairwise, _find, _wrap_shifted, _moments, _evidence)
+    fns += (set_evidence, set_evidence_cells)
     for f in fns:  # each sees the ones compiled before it
         g = types.FunctionType(f.__code__, env, f.__name__, f.__defaults__, f.__closure__)
         env[f.__name__] = njit(cache=True, nogil=True, error_model="numpy")(g)
