@@ -184,6 +184,49 @@ def measure(
     }
 
 
+def measure_map_match(seconds: float, seed: int, warmup_s: float = 1.0) -> dict[str, Any]:
+    """CPU per object update of the objects' map matching, a pose each round.
+
+    ``seconds`` of the fixed readers' payloads (decoded first) go through the ``map_match``
+    feeders of the bench site, one thread, one payload at a time: ``on_rounds``, then
+    ``outputs`` of the objects it updated, as a worker does when it keeps up with real time.
+    The first ``warmup_s`` of the load is not counted (every object's first covariance).
+    """
+    from rfidloc import wire
+    from rfidloc.estimation import build_feeders, resolve_site
+    from rfidloc.estimation.base import Resources
+    from rfidloc.estimation.map_match import MapMatchGroupFeeder, group_id
+    from rfidloc.sites import Site
+
+    site = Site.model_validate(sl.site_document(sl.make_plan(seed)))
+    specs = [s for s in resolve_site(site) if s.kind == "map_match"]
+    feeders = {f.key: f for f in build_feeders(specs, seed=seed, resources=Resources())}
+    items = record_load(seconds, seed, ("objects",))
+    jobs: list[tuple[float, MapMatchGroupFeeder, list[wire.QueuedRound]]] = []
+    for due, _, payload in items:
+        rounds = wire.decode_queued_reads(payload)
+        feeder = feeders[f"map_match:{group_id(rounds[0].reader_id)}"]
+        assert isinstance(feeder, MapMatchGroupFeeder)
+        jobs.append((due, feeder, rounds))
+    upd = est = 0.0
+    n = 0
+    for due, feeder, rounds in jobs:
+        t0 = time.process_time()
+        dirty = feeder.on_rounds(rounds, batch=True)
+        t1 = time.process_time()
+        feeder.outputs(dirty)
+        t2 = time.process_time()
+        if due >= warmup_s:
+            upd, est = upd + t1 - t0, est + t2 - t1
+            n += sum(len(feeder.members_on(r.antenna)) for r in rounds)
+    return {
+        "object_updates": n,
+        "update_us": 1e6 * upd / max(n, 1),
+        "estimate_us": 1e6 * est / max(n, 1),
+        "total_us": 1e6 * (upd + est) / max(n, 1),
+    }
+
+
 def run(
     *, quick: bool, seed: int, progress: Progress, hf_readout: str = "reader"
 ) -> tuple[list[BenchRow], dict[str, Any]]:

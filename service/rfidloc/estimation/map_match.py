@@ -261,11 +261,15 @@ class MapMatchGroupFeeder(Feeder[AnyMatcher]):
     def take_update_counts(self) -> list[tuple[str, str]]:
         return [u for m in self.members.values() for u in m.take_update_counts()]
 
+    def members_on(self, antenna: int) -> list[MapMatchFeeder]:
+        """The members observed by one antenna of the reader."""
+        return self._by_antenna.get(antenna, [])
+
     def on_rounds(self, rounds: list[wire.QueuedRound], *, batch: bool) -> set[str]:
         todo: list[tuple[MapMatchFeeder, list[float | None], wire.QueuedRound]] = []
         dirty: set[str] = set()
         for rnd in rounds:
-            members = self._by_antenna.get(rnd.antenna, [])
+            members = self.members_on(rnd.antenna)
             if any(m.entity_id in dirty for m in members):
                 self._match(todo)  # an object's second round waits for its first
                 todo, dirty = [], set()
