@@ -362,3 +362,14 @@ def test_api_alone_bench_replays_the_shards_pose_streams_to_the_api_instance() -
     assert by["api_poses_mirrored"].value > 0.5  # most poses taken at a twentieth of the load
     assert by["rest_pose_latency_p99"].detail["requests"] > 0
     assert by["ws_delay_p99"].detail["poses_min_per_client"] > 0  # mirrored robot poses
+
+
+@pytest.mark.slow
+def test_map_match_bench_counts_every_object_update_after_the_warmup() -> None:
+    """``service_cpu.measure_map_match``: each of the 900 objects is updated once per
+    payload of its reader (10 Hz); the updates after the warm-up are all counted."""
+    from rfidloc.bench.service_cpu import measure_map_match
+
+    m = measure_map_match(0.5, 1, warmup_s=0.2)
+    assert m["object_updates"] == 900 * 3  # payloads due at 0.2, 0.3, 0.4 s
+    assert m["total_us"] > 0.0 and m["total_us"] == pytest.approx(m["update_us"] + m["estimate_us"])
