@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -10,6 +11,7 @@ import pytest
 
 from rfidloc import wire
 from rfidloc.estimation import ESTIMATORS, FAITHFUL, Feeder, Resources, resolve_site
+from rfidloc.estimation.base import ResolvedSpec
 from rfidloc.estimation.hf_mcl import HfMclFeeder
 from rfidloc.estimation.map_match import MapMatchFeeder
 from rfidloc.estimation.uhf_tag_pf import UhfTagsFeeder
@@ -138,6 +140,23 @@ def test_snapshot_restore_continues_bit_exactly() -> None:
         assert a.fingerprint == original[k].fingerprint
         a.restore(snaps[k])
     assert _drive(restored, 4) == _drive(original, 4)
+
+
+def test_the_kernel_choice_does_not_change_a_fingerprint() -> None:
+    """Compiled and reference kernels compute the same step: a snapshot taken with one
+    restores into the other (an upgrade that adds or changes ``kernel`` keeps the state);
+    a field that changes the step still changes the fingerprint."""
+
+    def printed(spec: ResolvedSpec, **update: object) -> str:
+        changed = replace(spec, config=spec.config.model_copy(update=update))
+        return ESTIMATORS[spec.kind].feeder(changed, seed=3, resources=Resources()).fingerprint
+
+    specs = [s for s in resolve_site(load_site(LAB)) if "kernel" in type(s.config).model_fields]
+    assert {s.kind for s in specs} >= {"hf_mcl", "uhf_tag_pf", "map_match"}
+    for spec in specs:
+        assert printed(spec, kernel="numpy") == printed(spec, kernel="numba"), spec.kind
+    (hf,) = [s for s in specs if s.kind == "hf_mcl"]
+    assert printed(hf, detection_radius_m=0.05) != printed(hf, kernel="numpy")
 
 
 def _with_variant(site: Site, kind: str, variant: str) -> Site:

@@ -178,9 +178,16 @@ def derive_seed(base: int, *parts: str) -> int:
     return (base * 1_000_003 + zlib.crc32("/".join(parts).encode())) % (2**63)
 
 
+IMPLEMENTATION_FIELDS = frozenset({"kernel"})
+"""Config fields that choose how a step is computed, not what it computes (the compiled and
+reference kernels are tested equal): a snapshot restores across them."""
+
+
 def fingerprint(config: BaseModel, extra: object = None) -> str:
-    """Hash of a config (and whatever else a snapshot depends on)."""
-    doc = json.dumps([config.model_dump(mode="json"), extra], sort_keys=True, default=str)
+    """Hash of a config (and whatever else a snapshot depends on), its
+    :data:`IMPLEMENTATION_FIELDS` left out."""
+    fields = config.model_dump(mode="json", exclude=set(IMPLEMENTATION_FIELDS))
+    doc = json.dumps([fields, extra], sort_keys=True, default=str)
     return hashlib.sha256(doc.encode()).hexdigest()[:16]
 
 
