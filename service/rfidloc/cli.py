@@ -12,7 +12,7 @@ import math
 import sys
 from collections.abc import Callable
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 from rfidloc.procs import NotReady, Stopped, StopSignals
 
@@ -28,6 +28,23 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     from rfidloc.reproduce import runner
 
     papers = list(runner.PAPERS) if args.paper == "all" else [args.paper]
+    old_doc: dict[str, Any] | None = None
+    if args.update:
+        try:
+            old_doc = json.loads(Path(args.update).read_text())
+            runner.check_update(old_doc, args.seed, args.quick)
+        except (OSError, ValueError) as e:
+            print(f"rfidloc reproduce: --update {args.update}: {e}", file=sys.stderr)
+            return 2
+    md_old = ""
+    if old_doc is not None and args.markdown:
+        md_path = Path(args.markdown)
+        md_old = md_path.read_text() if md_path.exists() else ""
+        try:  # before the run: a report that cannot be spliced fails now, not after it
+            runner.stored_results(old_doc, md_old, set(papers))
+        except ValueError as e:
+            print(f"rfidloc reproduce: --markdown {args.markdown}: {e}", file=sys.stderr)
+            return 2
     plots = Path(args.plots) if args.plots else None
     if plots:
         plots.mkdir(parents=True, exist_ok=True)
@@ -35,17 +52,30 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
         papers, quick=args.quick, seed=args.seed, plots_dir=plots, progress=_progress
     )
     runner.print_results(results)
+    docs: list[tuple[Path, dict[str, Any]]] = []
     if args.json:
-        path = Path(args.json)
+        docs.append((Path(args.json), runner.to_json(results, seed=args.seed, quick=args.quick)))
+    if old_doc is not None:
+        merged = runner.update_json(old_doc, results, seed=args.seed, quick=args.quick)
+        docs.append((Path(args.update), merged))
+    for path, doc in docs:
         path.parent.mkdir(parents=True, exist_ok=True)
-        doc = runner.to_json(results, seed=args.seed, quick=args.quick)
         path.write_text(json.dumps(doc, indent=2, default=str) + "\n")
         _progress(f"wrote {path}")
     if args.markdown:
         path = Path(args.markdown)
         path.parent.mkdir(parents=True, exist_ok=True)
         cmd = "rfidloc " + " ".join(sys.argv[1:]) if sys.argv[1:] else "rfidloc reproduce"
-        path.write_text(runner.markdown_report(results, args.seed, args.quick, cmd, md_path=path))
+        earlier = None
+        if old_doc is not None:
+            kept = runner.stored_results(old_doc, md_old, set(papers))
+            order = {p: i for i, p in enumerate(runner.PAPERS)}
+            results = sorted([*results, *kept], key=lambda r: order[r.paper])
+            earlier = runner.report_command(md_old)
+        text = runner.markdown_report(
+            results, args.seed, args.quick, cmd, md_path=path, earlier_command=earlier
+        )
+        path.write_text(text)
         _progress(f"wrote {path}")
     return 0
 
@@ -943,6 +973,13 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--json", metavar="PATH", help="write rows as JSON")
     r.add_argument("--plots", metavar="DIR", help="write PNG plots into DIR")
     r.add_argument("--markdown", metavar="PATH", help="write the Markdown report")
+    r.add_argument(
+        "--update",
+        metavar="PATH",
+        help="replace only these papers' rows in the JSON document at PATH (an earlier full "
+        "run with the same --seed and --quick), keeping the others'; with --markdown, the "
+        "report there keeps the other papers' sections and its summary is recomputed",
+    )
     r.set_defaults(func=cmd_reproduce)
 
     pl = sub.add_parser(

@@ -141,3 +141,53 @@ def test_every_paper_highlight_names_rows_of_the_full_run() -> None:
         mine = [r for r in rows if r.paper == paper]
         for h in mod.HIGHLIGHTS:
             assert _highlight_md(h, mine) is not None, (paper, h.title, h.variant)
+
+
+def test_update_replaces_one_papers_rows_and_section(tmp_path: Path) -> None:
+    """``rfidloc reproduce PAPER --update``: that paper's rows and report section are the new
+    run's, every other paper keeps its rows and its section verbatim, and the summary is
+    recomputed over both."""
+    from rfidloc.reproduce import mi, saab
+    from rfidloc.reproduce.runner import (
+        check_update,
+        report_command,
+        stored_results,
+        update_json,
+    )
+
+    r = {"density": 16, "likelihood": "combination"}
+    old_mi = PaperResult("mi", mi.TITLE, _rows(), {"n": 1}, "Old mi notes.")
+    saab_rows = [Row("saab", "Table 5", {"m": 3}, "mean_pos_error", "cm", 29.3, 110.0)]
+    old_saab = PaperResult("saab", saab.TITLE, saab_rows, {"n": 2}, "Saab notes.")
+    cmd = "rfidloc reproduce all --json r.json --markdown r.md"
+    md_path = tmp_path / "r.md"
+    old_md = markdown_report([old_mi, old_saab], 1, False, cmd, md_path=md_path)
+    old_doc = to_json([old_mi, old_saab], seed=1, quick=False)
+    new_rows = [Row("mi", "Table 4", r, "mean_abs_x", "mm", 6.2, 7.7)]
+    new_mi = PaperResult("mi", mi.TITLE, new_rows, {"n": 3}, "New mi notes.")
+
+    doc = update_json(old_doc, [new_mi], seed=1, quick=False)
+    assert [row["paper"] for row in doc["rows"]] == ["saab", "mi"]  # PAPERS order
+    assert doc["rows"][0] == saab_rows[0].to_json() and doc["rows"][1]["ours"] == 7.7
+    assert doc["settings"] == {"quick": False, "saab": {"n": 2}, "mi": {"n": 3}}
+    with pytest.raises(ValueError, match="seed 1"):
+        check_update(old_doc, 2, False)
+    with pytest.raises(ValueError, match="full run"):
+        update_json(old_doc, [new_mi], seed=1, quick=True)
+
+    kept = stored_results(doc, old_md, {"mi"})
+    assert [k.paper for k in kept] == ["saab"] and kept[0].rows == saab_rows
+    assert kept[0].highlights == saab.HIGHLIGHTS and kept[0].section_md is not None
+    old_saab_section = old_md[old_md.index(f"## {saab.TITLE}") :].strip()
+    assert kept[0].section_md == old_saab_section
+    assert report_command(old_md) == cmd
+    md = markdown_report(
+        [kept[0], new_mi], 1, False, "rfidloc reproduce mi --update r.json", md_path, cmd
+    )
+    assert old_saab_section in md and "New mi notes." in md and "Old mi notes." not in md
+    assert f"`{cmd}`" in md and "`rfidloc reproduce mi --update r.json`" in md
+    summary = md[: md.index(f"## {saab.TITLE}")]
+    assert f"| {mi.TITLE} | 1 / 1 |" in summary  # 7.7 / 6.2 is within 1.5x, from the new row
+    assert f"| {saab.TITLE} | 0 / 1 |" in summary  # 110 / 29.3 is not, from the kept row
+    with pytest.raises(ValueError, match="no section"):
+        stored_results(doc, "# an unrelated report\n", {"mi"})

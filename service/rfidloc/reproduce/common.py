@@ -65,7 +65,8 @@ class PaperResult:
     """All rows of one paper, its settings and the prose explaining departures.
 
     ``summary_reason`` says in one line why the faithful rows outside the summary's factor
-    are out; ``highlights`` are the improvements the summary states.
+    are out; ``highlights`` are the improvements the summary states. ``section_md``: a paper
+    not rerun (``rfidloc reproduce --update``) keeps its report section verbatim.
     """
 
     paper: Paper
@@ -76,6 +77,7 @@ class PaperResult:
     plots: list[Path] = field(default_factory=list)
     summary_reason: str = ""
     highlights: tuple[Highlight, ...] = ()
+    section_md: str | None = None
 
 
 #: The table of every paper's status rows.

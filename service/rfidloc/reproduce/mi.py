@@ -468,7 +468,7 @@ def run(*, quick: bool, seed: int, plots_dir: Path | None, progress: Progress) -
     )
     return PaperResult(
         paper="mi",
-        title="Mi & Takahashi — HF multi-reader MCL",
+        title=TITLE,
         rows=rows,
         settings=settings,
         notes_md=_notes(stats_by, quick, n_seeds),
@@ -478,6 +478,7 @@ def run(*, quick: bool, seed: int, plots_dir: Path | None, progress: Progress) -
     )
 
 
+TITLE = "Mi & Takahashi — HF multi-reader MCL"
 SUMMARY_REASON = (
     "Table 3: we measure from the filter's own convergence, the paper does not say how it "
     "started; 8-reader rows: a read only places a tag in a 30 mm disc and odometry noise is "

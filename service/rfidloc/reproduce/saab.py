@@ -620,6 +620,7 @@ def _plot(plots_dir: Path, ex1: dict[str, Any], sec6: dict[str, Any]) -> list[Pa
     return out
 
 
+TITLE = "Saab & Msheik — single-antenna object pose"
 SUMMARY_REASON = (
     "under the paper's own noise model (eq. 6) a tag's range error at d_max has a std of "
     "metres for sigma = 2 dB, q = 2.5, while Tables 1-2 report centimetres that do not grow "
@@ -751,7 +752,7 @@ def run(*, quick: bool, seed: int, plots_dir: Path | None, progress: Progress) -
     }
     return PaperResult(
         paper=PAPER,
-        title="Saab & Msheik — single-antenna object pose",
+        title=TITLE,
         rows=rows1 + rows2 + rows5,
         settings=settings,
         notes_md=NOTES + _outcome_notes(rows5),

@@ -158,7 +158,15 @@ class UhfTagFilterConfig(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
     particles: ParticleFilterConfig = Field(default_factory=_faithful_particles)
-    init_size_m: float = Field(20.0, gt=0.0, description="side of the initial square, m")
+    init_size_m: float = Field(
+        20.0, gt=0.0, description="side of the initial square (diameter of the disc), m"
+    )
+    init_shape: Literal["square", "disc"] = Field(
+        "square",
+        description="square: particles start uniform over a square centred on the robot (the "
+        "paper); disc: over a disc, the region within one read range of every antenna of an "
+        "array that looks all round (no corners beyond the read range, as the square has)",
+    )
     motion_trans_std_frac: float = Field(0.1, ge=0.0)
     motion_trans_std_abs_m: float = Field(0.02, ge=0.0)
     motion_rot_std_frac: float = Field(0.1, ge=0.0)
@@ -393,7 +401,11 @@ class UhfTagFilter:
     # -- model -------------------------------------------------------------------------
     def _uniform_particles(self, n: int) -> FloatArray:
         half = 0.5 * self.config.init_size_m
-        return self._rng.uniform(-half, half, size=(n, 2))
+        if self.config.init_shape == "square":
+            return self._rng.uniform(-half, half, size=(n, 2))
+        u = self._rng.random((n, 2))
+        r, a = half * np.sqrt(u[:, 0]), 2.0 * math.pi * u[:, 1]
+        return np.column_stack([r * np.cos(a), r * np.sin(a)])
 
     def _prior_offsets(self, n: int) -> FloatArray:
         """Threshold offsets (dB) of new particles (Sens): zeros unless sensitivity_std_db."""
