@@ -322,3 +322,22 @@ def test_uhf_sensitivity_offsets_shift_the_power_up_and_persist() -> None:
     for h in (f, g):
         h.update_observation(ant, tx, read, t=1.0, phase_rad=[np.nan, 2.0])
     assert np.array_equal(f.particles()[0], g.particles()[0])
+
+
+def test_uhf_phase_sensitivity_disc_starts_where_the_square_leaves_out() -> None:
+    """phase+sensitivity+4k but over a 12 m disc: particles start 10-12 m ahead, where a
+    tag first read from 10.9 m lies and the 20 m square has none."""
+    cfg = UHF_TAG_PF.with_variant(UhfTagFilterConfig(), "phase+sensitivity+disc")
+    ref = UHF_TAG_PF.with_variant(UhfTagFilterConfig(), "phase+sensitivity+4k")
+    assert cfg.model_copy(update={"init_shape": "square", "init_size_m": 20.0}) == ref
+    xy_disc = UhfTagFilter(cfg, seed=0).particles()[0]
+    xy_square = UhfTagFilter(ref, seed=0).particles()[0]
+    assert np.hypot(xy_disc[:, 0], xy_disc[:, 1]).max() <= 12.0
+    assert np.count_nonzero(xy_disc[:, 0] > 10.5) > 10 and not np.any(xy_square[:, 0] > 10.5)
+
+
+def test_uhf_phase_sensitivity_disc_beats_the_faithful_filter_on_two_drives() -> None:
+    """Quick form of the Deyle room: the first two tags of the first route."""
+    errs = _deyle_repeat_errors(("faithful", "phase+sensitivity+disc"), n_pairs=2)
+    (d_f, b_f), (d_p, b_p) = errs["faithful"], errs["phase+sensitivity+disc"]
+    assert d_p < d_f and b_p < b_f, errs

@@ -333,3 +333,25 @@ def test_converged_poses_lie_in_their_2sigma_ellipse_on_a_seeded_sim_run() -> No
                 score.add(str(e.status), np.array([e.x, e.y]) - rel, e.cov)
     assert score.n_converged > 50
     assert score.converged_in_2sigma >= 0.9
+
+
+@pytest.mark.parametrize("shape", ["square", "disc", "polar"])
+def test_initial_particles_cover_the_prior_region(shape: str) -> None:
+    """square: uniform over the side; disc: uniform in area (median range R / sqrt 2);
+    polar: uniform in range (median R / 2), bearings uniform all round."""
+    f = UhfTagFilter(
+        small_config(init_shape=shape, init_size_m=20.0).model_copy(
+            update={"particles": ParticleFilterConfig(min_particles=4000, max_particles=4000)}
+        ),
+        seed=3,
+    )
+    xy, _, w = f.particles()
+    r = np.hypot(xy[:, 0], xy[:, 1])
+    if shape == "square":
+        assert np.abs(xy).max() <= 10.0 and r.max() > 10.5  # corners beyond the half side
+    else:
+        assert r.max() <= 10.0
+        expect = 10.0 / math.sqrt(2.0) if shape == "disc" else 5.0
+        assert abs(np.median(r) - expect) < 0.3
+    quadrants = np.histogram(np.arctan2(xy[:, 1], xy[:, 0]), bins=4, range=(-np.pi, np.pi))[0]
+    assert quadrants.min() > 900 and np.allclose(w, 1.0 / 4000)

@@ -85,6 +85,22 @@ VARIANTS: dict[str, dict[str, Any]] = {
         "sensitivity_std_db": 2.0,
         "particles": {"min_particles": 4000, "max_particles": 4000},
     },
+    # phase+sensitivity+4k whose particles start over a disc of 12 m radius instead of the
+    # 20 m square: the square's half side (10 m) leaves out the tags first read 10-11 m away
+    # (no particle starts there, and the alias behind the robot wins), while its corners
+    # (14 m) and a larger disc add far range the weak reads cannot rule out (the sensitivity
+    # nuisance lets a far particle explain them, and the estimate errs outwards). 12 m
+    # chosen on repeats 0-4 of the Deyle reproduction (against 13 m and a prior uniform in
+    # range to 13.3 m, the model's read range at 30 dBm).
+    "phase+sensitivity+disc": {
+        "phase": "difference",
+        "phase_when": "always",
+        "phase_particle_spacing": True,
+        "sensitivity_std_db": 2.0,
+        "particles": {"min_particles": 4000, "max_particles": 4000},
+        "init_shape": "disc",
+        "init_size_m": 24.0,
+    },
 }
 
 

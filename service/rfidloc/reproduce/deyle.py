@@ -80,6 +80,15 @@ HIGHLIGHTS = (
         ("mean_range_error", "mean_bearing_error"),
         "Phase differences between looks, plus an unknown tag sensitivity per particle.",
     ),
+    Highlight(
+        "Phase, 4000 particles over a 12 m disc, multipath model",
+        "Table I",
+        _ALL_MULTIPATH,
+        "phase+sensitivity+disc",
+        ("mean_range_error", "mean_bearing_error"),
+        "phase+sensitivity with 4000 particles starting over a disc that holds the tags "
+        "first read 10-11 m away.",
+    ),
 )
 TABLE = "Table I"
 MODELS: tuple[rf.PropagationModel, ...] = ("los", "multipath")
@@ -91,10 +100,11 @@ PHASE_VARIANTS = (
     "phase+aperture",
     "phase+sensitivity",
     "phase+sensitivity+4k",
+    "phase+sensitivity+disc",
 )
 #: Variants run with the multipath model only (Table I's headline column): their cost per
 #: sweep is a multiple of the others'.
-MULTIPATH_ONLY = ("phase+sensitivity+4k",)
+MULTIPATH_ONLY = ("phase+sensitivity+4k", "phase+sensitivity+disc")
 QUICK_REPEATS = 3
 FULL_REPEATS = 20
 
@@ -823,7 +833,10 @@ over its share of the cloud (P3: no stripes are picked between sparse particles)
 offset of the tag's power-up threshold (N(0, 2 dB), a slow random walk along the drive):
 eq. 2 keeps the bearing information of which antennas read at which relative power, but no
 longer fixes the range through the tag's unknown sensitivity. **"phase+sensitivity+4k"** is
-the same with 4000 particles (4x the cost per sweep; run with the multipath model only).
+the same with 4000 particles (4x the cost per sweep; run with the multipath model only);
+**"phase+sensitivity+disc"** starts those 4000 particles over a disc of 12 m radius instead
+of the 20 m square, whose 10 m half side leaves out the tags first read 10-11 m ahead (no
+particle starts at the tag, and the phase's alias behind the robot wins).
 Multipath model, all ranges
 (mean / median; gross: bearing error > 45 deg, share of sweeps and runs mostly gross, of
 {len(logs)}):""",

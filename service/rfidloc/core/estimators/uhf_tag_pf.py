@@ -161,11 +161,12 @@ class UhfTagFilterConfig(BaseModel):
     init_size_m: float = Field(
         20.0, gt=0.0, description="side of the initial square (diameter of the disc), m"
     )
-    init_shape: Literal["square", "disc"] = Field(
+    init_shape: Literal["square", "disc", "polar"] = Field(
         "square",
         description="square: particles start uniform over a square centred on the robot (the "
-        "paper); disc: over a disc, the region within one read range of every antenna of an "
-        "array that looks all round (no corners beyond the read range, as the square has)",
+        "paper); disc: uniform over a disc (no corners beyond the read range, as the square "
+        "has); polar: over the same disc uniform in range and bearing, the coordinates an "
+        "all-round array measures (a uniform disc puts most of its mass at the far edge)",
     )
     motion_trans_std_frac: float = Field(0.1, ge=0.0)
     motion_trans_std_abs_m: float = Field(0.02, ge=0.0)
@@ -404,7 +405,8 @@ class UhfTagFilter:
         if self.config.init_shape == "square":
             return self._rng.uniform(-half, half, size=(n, 2))
         u = self._rng.random((n, 2))
-        r, a = half * np.sqrt(u[:, 0]), 2.0 * math.pi * u[:, 1]
+        r = half * (np.sqrt(u[:, 0]) if self.config.init_shape == "disc" else u[:, 0])
+        a = 2.0 * math.pi * u[:, 1]
         return np.column_stack([r * np.cos(a), r * np.sin(a)])
 
     def _prior_offsets(self, n: int) -> FloatArray:
