@@ -28,6 +28,13 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     from rfidloc.reproduce import runner
 
     papers = list(runner.PAPERS) if args.paper == "all" else [args.paper]
+    if args.repeats is not None and (args.paper != "deyle" or args.update):
+        print(
+            "rfidloc reproduce: --repeats is for deyle alone, and not with --update (the "
+            "document holds every repeat)",
+            file=sys.stderr,
+        )
+        return 2
     old_doc: dict[str, Any] | None = None
     if args.update:
         try:
@@ -49,7 +56,12 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     if plots:
         plots.mkdir(parents=True, exist_ok=True)
     results = runner.run_papers(
-        papers, quick=args.quick, seed=args.seed, plots_dir=plots, progress=_progress
+        papers,
+        quick=args.quick,
+        seed=args.seed,
+        plots_dir=plots,
+        progress=_progress,
+        repeats=args.repeats,
     )
     runner.print_results(results)
     docs: list[tuple[Path, dict[str, Any]]] = []
@@ -78,6 +90,17 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
         path.write_text(text)
         _progress(f"wrote {path}")
     return 0
+
+
+def _repeats(text: str) -> tuple[int, int]:
+    """``FIRST-LAST`` repeats of a reproduction (``--repeats``)."""
+    try:
+        first, last = (int(v) for v in text.split("-"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not FIRST-LAST (e.g. 5-19)") from None
+    if not 0 <= first <= last:
+        raise argparse.ArgumentTypeError(f"{text!r}: need 0 <= FIRST <= LAST")
+    return first, last
 
 
 def _xy(text: str) -> tuple[float, float]:
@@ -979,6 +1002,13 @@ def build_parser() -> argparse.ArgumentParser:
         help="replace only these papers' rows in the JSON document at PATH (an earlier full "
         "run with the same --seed and --quick), keeping the others'; with --markdown, the "
         "report there keeps the other papers' sections and its summary is recomputed",
+    )
+    r.add_argument(
+        "--repeats",
+        type=_repeats,
+        metavar="FIRST-LAST",
+        help="deyle only: run only these repeats of the full run (0-19), with the same seeds, "
+        "e.g. 5-19 for the repeats no variant setting was chosen on",
     )
     r.set_defaults(func=cmd_reproduce)
 

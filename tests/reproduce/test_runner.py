@@ -191,3 +191,24 @@ def test_update_replaces_one_papers_rows_and_section(tmp_path: Path) -> None:
     assert f"| {saab.TITLE} | 0 / 1 |" in summary  # 110 / 29.3 is not, from the kept row
     with pytest.raises(ValueError, match="no section"):
         stored_results(doc, "# an unrelated report\n", {"mi"})
+
+
+def test_reproduce_cli_refuses_a_mismatched_update_and_misplaced_repeats(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """Both are refused before any paper runs (exit 2, a message naming the option)."""
+    from rfidloc.cli import build_parser, main
+
+    doc = tmp_path / "r.json"
+    doc.write_text(json.dumps({"seed": 1, "settings": {"quick": False}, "rows": []}))
+    assert main(["reproduce", "mi", "--quick", "--update", str(doc)]) == 2
+    assert "--update" in capsys.readouterr().err
+    assert main(["reproduce", "saab", "--repeats", "5-19"]) == 2
+    assert main(["reproduce", "deyle", "--repeats", "5-19", "--update", str(doc)]) == 2
+    assert "--repeats" in capsys.readouterr().err
+    assert build_parser().parse_args(["reproduce", "deyle", "--repeats", "5-19"]).repeats == (
+        5,
+        19,
+    )
+    with pytest.raises(SystemExit):
+        build_parser().parse_args(["reproduce", "deyle", "--repeats", "19-5"])

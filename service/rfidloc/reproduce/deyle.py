@@ -555,17 +555,28 @@ def _plots(
 
 
 def run(
-    *, quick: bool, seed: int, plots_dir: Path | None, progress: Progress = no_progress
+    *,
+    quick: bool,
+    seed: int,
+    plots_dir: Path | None,
+    progress: Progress = no_progress,
+    repeats: tuple[int, int] | None = None,
 ) -> PaperResult:
-    """Simulate the Table I experiment and return its rows."""
+    """Simulate the Table I experiment and return its rows. ``repeats`` (first, last): only
+    those repeats of the run, with the same seeds (e.g. repeats no setting was chosen on)."""
     sc = Scenario()
-    n_repeats = QUICK_REPEATS if quick else FULL_REPEATS
+    reps = range(QUICK_REPEATS if quick else FULL_REPEATS)
+    if repeats is not None:
+        if not 0 <= repeats[0] <= repeats[1]:
+            raise ValueError(f"repeats {repeats[0]}-{repeats[1]}: need 0 <= first <= last")
+        reps = range(repeats[0], repeats[1] + 1)
+    n_repeats = len(reps)
     pairs = trial_pairs(sc)
     t0 = time.monotonic()
     logs: list[TrialLog] = []
     example: tuple[TrialLog, FloatArray, tuple[float, float, float]] | None = None
     snap_steps = tuple(range(1, 38, 4))
-    for rep in range(n_repeats):
+    for i_rep, rep in enumerate(reps):
         hw_rng = np.random.default_rng([seed, rep, 0])
         hardware = true_antennas(hw_rng, sc)
         offsets = hw_rng.normal(0.0, sc.threshold_spread_db, len(sc.tags))
@@ -590,7 +601,8 @@ def run(
                 example = (log, poses, sc.tags[ti])
             logs.append(log)
         progress(
-            f"[deyle] repeat {rep + 1}/{n_repeats}: {len(logs)} runs, {time.monotonic() - t0:.0f} s"
+            f"[deyle] repeat {i_rep + 1}/{n_repeats}: {len(logs)} runs, "
+            f"{time.monotonic() - t0:.0f} s"
         )
 
     rows: list[Row] = []
@@ -662,6 +674,7 @@ def run(
     settings: dict[str, Any] = {
         "scenario": asdict(sc),
         "n_repeats": n_repeats,
+        **({"repeats": [reps[0], reps[-1]]} if repeats is not None else {}),
         "n_runs": len(logs),
         "pairs": [f"{r}:tag{i}" for r, i in pairs],
         "filter": UhfTagFilterConfig().model_dump(mode="json", exclude={"antennas"}),

@@ -25,14 +25,21 @@ def run_papers(
     seed: int,
     plots_dir: Path | None,
     progress: Progress,
+    repeats: tuple[int, int] | None = None,
 ) -> list[PaperResult]:
-    """Run each named paper's reproduction in turn."""
+    """Run each named paper's reproduction in turn; ``repeats`` only for Deyle's (a slice of
+    its repeats, :func:`rfidloc.reproduce.deyle.run`)."""
+    if repeats is not None and papers != ["deyle"]:
+        raise ValueError("repeats: only the deyle reproduction has repeats to choose")
     results = []
     for name in papers:
         mod = importlib.import_module(f"rfidloc.reproduce.{name}")
         t0 = time.monotonic()
         progress(f"[{name}] starting ({'quick' if quick else 'full'}, seed {seed})")
-        res: PaperResult = mod.run(quick=quick, seed=seed, plots_dir=plots_dir, progress=progress)
+        extra = {"repeats": repeats} if repeats is not None else {}
+        res: PaperResult = mod.run(
+            quick=quick, seed=seed, plots_dir=plots_dir, progress=progress, **extra
+        )
         res.settings.setdefault("elapsed_s", round(time.monotonic() - t0, 1))
         progress(f"[{name}] done in {time.monotonic() - t0:.1f} s, {len(res.rows)} rows")
         results.append(res)
