@@ -80,6 +80,15 @@ HIGHLIGHTS = (
         ("mean_range_error", "mean_bearing_error"),
         "Phase differences between looks, plus an unknown tag sensitivity per particle.",
     ),
+    Highlight(
+        "Phase, 4000 particles over a 12 m disc, multipath model",
+        "Table I",
+        _ALL_MULTIPATH,
+        "phase+sensitivity+disc",
+        ("mean_range_error", "mean_bearing_error"),
+        "phase+sensitivity with 4000 particles starting over a disc that holds the tags "
+        "first read 10-11 m away.",
+    ),
 )
 TABLE = "Table I"
 MODELS: tuple[rf.PropagationModel, ...] = ("los", "multipath")
@@ -91,10 +100,11 @@ PHASE_VARIANTS = (
     "phase+aperture",
     "phase+sensitivity",
     "phase+sensitivity+4k",
+    "phase+sensitivity+disc",
 )
 #: Variants run with the multipath model only (Table I's headline column): their cost per
 #: sweep is a multiple of the others'.
-MULTIPATH_ONLY = ("phase+sensitivity+4k",)
+MULTIPATH_ONLY = ("phase+sensitivity+4k", "phase+sensitivity+disc")
 QUICK_REPEATS = 3
 FULL_REPEATS = 20
 
@@ -545,17 +555,28 @@ def _plots(
 
 
 def run(
-    *, quick: bool, seed: int, plots_dir: Path | None, progress: Progress = no_progress
+    *,
+    quick: bool,
+    seed: int,
+    plots_dir: Path | None,
+    progress: Progress = no_progress,
+    repeats: tuple[int, int] | None = None,
 ) -> PaperResult:
-    """Simulate the Table I experiment and return its rows."""
+    """Simulate the Table I experiment and return its rows. ``repeats`` (first, last): only
+    those repeats of the run, with the same seeds (e.g. repeats no setting was chosen on)."""
     sc = Scenario()
-    n_repeats = QUICK_REPEATS if quick else FULL_REPEATS
+    reps = range(QUICK_REPEATS if quick else FULL_REPEATS)
+    if repeats is not None:
+        if not 0 <= repeats[0] <= repeats[1]:
+            raise ValueError(f"repeats {repeats[0]}-{repeats[1]}: need 0 <= first <= last")
+        reps = range(repeats[0], repeats[1] + 1)
+    n_repeats = len(reps)
     pairs = trial_pairs(sc)
     t0 = time.monotonic()
     logs: list[TrialLog] = []
     example: tuple[TrialLog, FloatArray, tuple[float, float, float]] | None = None
     snap_steps = tuple(range(1, 38, 4))
-    for rep in range(n_repeats):
+    for i_rep, rep in enumerate(reps):
         hw_rng = np.random.default_rng([seed, rep, 0])
         hardware = true_antennas(hw_rng, sc)
         offsets = hw_rng.normal(0.0, sc.threshold_spread_db, len(sc.tags))
@@ -580,7 +601,8 @@ def run(
                 example = (log, poses, sc.tags[ti])
             logs.append(log)
         progress(
-            f"[deyle] repeat {rep + 1}/{n_repeats}: {len(logs)} runs, {time.monotonic() - t0:.0f} s"
+            f"[deyle] repeat {i_rep + 1}/{n_repeats}: {len(logs)} runs, "
+            f"{time.monotonic() - t0:.0f} s"
         )
 
     rows: list[Row] = []
@@ -652,6 +674,7 @@ def run(
     settings: dict[str, Any] = {
         "scenario": asdict(sc),
         "n_repeats": n_repeats,
+        **({"repeats": [reps[0], reps[-1]]} if repeats is not None else {}),
         "n_runs": len(logs),
         "pairs": [f"{r}:tag{i}" for r, i in pairs],
         "filter": UhfTagFilterConfig().model_dump(mode="json", exclude={"antennas"}),
@@ -823,7 +846,10 @@ over its share of the cloud (P3: no stripes are picked between sparse particles)
 offset of the tag's power-up threshold (N(0, 2 dB), a slow random walk along the drive):
 eq. 2 keeps the bearing information of which antennas read at which relative power, but no
 longer fixes the range through the tag's unknown sensitivity. **"phase+sensitivity+4k"** is
-the same with 4000 particles (4x the cost per sweep; run with the multipath model only).
+the same with 4000 particles (4x the cost per sweep; run with the multipath model only);
+**"phase+sensitivity+disc"** starts those 4000 particles over a disc of 12 m radius instead
+of the 20 m square, whose 10 m half side leaves out the tags first read 10-11 m ahead (no
+particle starts at the tag, and the phase's alias behind the robot wins).
 Multipath model, all ranges
 (mean / median; gross: bearing error > 45 deg, share of sweeps and runs mostly gross, of
 {len(logs)}):""",

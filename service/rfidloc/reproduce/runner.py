@@ -6,15 +6,16 @@ import importlib
 import json
 import math
 import os
+import re
 import sys
 import time
 from collections import defaultdict
 from pathlib import Path
 from typing import Any, TextIO
 
-from rfidloc.reproduce.common import Highlight, PaperResult, Progress, Row
+from rfidloc.reproduce.common import Highlight, Paper, PaperResult, Progress, Row
 
-PAPERS = ("deyle", "saab", "mi")
+PAPERS: tuple[Paper, ...] = ("deyle", "saab", "mi")
 
 
 def run_papers(
@@ -24,14 +25,21 @@ def run_papers(
     seed: int,
     plots_dir: Path | None,
     progress: Progress,
+    repeats: tuple[int, int] | None = None,
 ) -> list[PaperResult]:
-    """Run each named paper's reproduction in turn."""
+    """Run each named paper's reproduction in turn; ``repeats`` only for Deyle's (a slice of
+    its repeats, :func:`rfidloc.reproduce.deyle.run`)."""
+    if repeats is not None and papers != ["deyle"]:
+        raise ValueError("repeats: only the deyle reproduction has repeats to choose")
     results = []
     for name in papers:
         mod = importlib.import_module(f"rfidloc.reproduce.{name}")
         t0 = time.monotonic()
         progress(f"[{name}] starting ({'quick' if quick else 'full'}, seed {seed})")
-        res: PaperResult = mod.run(quick=quick, seed=seed, plots_dir=plots_dir, progress=progress)
+        extra = {"repeats": repeats} if repeats is not None else {}
+        res: PaperResult = mod.run(
+            quick=quick, seed=seed, plots_dir=plots_dir, progress=progress, **extra
+        )
         res.settings.setdefault("elapsed_s", round(time.monotonic() - t0, 1))
         progress(f"[{name}] done in {time.monotonic() - t0:.1f} s, {len(res.rows)} rows")
         results.append(res)
@@ -45,6 +53,83 @@ def to_json(results: list[PaperResult], seed: int, quick: bool) -> dict[str, Any
         "settings": {"quick": quick, **{r.paper: r.settings for r in results}},
         "rows": [row.to_json() for r in results for row in r.rows],
     }
+
+
+def check_update(old: dict[str, Any], seed: int, quick: bool) -> None:
+    """Refuse (ValueError) to update a document of another seed or quick/full setting: it
+    would mix runs that are not comparable."""
+    was = old.get("settings", {}).get("quick")
+    if old.get("seed") != seed or was != quick:
+        raise ValueError(
+            f"it holds a {'quick' if was else 'full'} run with seed {old.get('seed')}; rerun "
+            "with the same --seed and --quick setting"
+        )
+
+
+def update_json(
+    old: dict[str, Any], results: list[PaperResult], seed: int, quick: bool
+) -> dict[str, Any]:
+    """``old`` (a ``--json`` document) with the rows and settings of the papers in
+    ``results`` replaced by theirs, every other paper's kept; papers in :data:`PAPERS`
+    order (:func:`check_update` first)."""
+    check_update(old, seed, quick)
+    new = to_json(results, seed, quick)
+    fresh = {r.paper for r in results}
+    kept = {str(r["paper"]) for r in old["rows"]} - fresh
+    papers = [p for p in PAPERS if p in fresh | kept]
+    settings = {"quick": quick}
+    for p in papers:
+        settings[p] = new["settings"][p] if p in fresh else old["settings"].get(p, {})
+    rows = [
+        r for p in papers for r in (new["rows"] if p in fresh else old["rows"]) if r["paper"] == p
+    ]
+    return {"seed": seed, "settings": settings, "rows": rows}
+
+
+def report_sections(md: str) -> dict[str, str]:
+    """The sections of a :func:`markdown_report` by title: each from its ``## title`` line to
+    the next ``## `` heading or to the ``---`` before the embedded end-to-end report."""
+    lines = md.splitlines()
+    starts = [i for i, ln in enumerate(lines) if ln.startswith("## ")]
+    ends = sorted([*starts, *(i for i, ln in enumerate(lines) if ln == "---"), len(lines)])
+    return {
+        lines[i][3:]: "\n".join(lines[i : next(e for e in ends if e > i)]).strip("\n")
+        for i in starts
+    }
+
+
+def stored_results(doc: dict[str, Any], md: str, skip: set[str]) -> list[PaperResult]:
+    """The papers of a ``--json`` document other than ``skip``, as results that keep their
+    section of the earlier report ``md`` verbatim (title, summary reason and highlights from
+    each paper's module, rows and settings from the document)."""
+    out = []
+    sections = report_sections(md)
+    for paper in PAPERS:
+        rows = [Row(**r) for r in doc["rows"] if r["paper"] == paper]
+        if paper in skip or not rows:
+            continue
+        mod = importlib.import_module(f"rfidloc.reproduce.{paper}")
+        section = sections.get(mod.TITLE)
+        if section is None:
+            raise ValueError(f"the report has no section '## {mod.TITLE}' to keep")
+        out.append(
+            PaperResult(
+                paper=paper,
+                title=mod.TITLE,
+                rows=rows,
+                settings=doc["settings"].get(paper, {}),
+                summary_reason=mod.SUMMARY_REASON,
+                highlights=mod.HIGHLIGHTS,
+                section_md=section,
+            )
+        )
+    return out
+
+
+def report_command(md: str) -> str | None:
+    """The command an earlier :func:`markdown_report` names as its generator."""
+    m = re.search(r"^Generated by `([^`]+)`", md, re.MULTILINE)
+    return m.group(1) if m else None
 
 
 def _fmt(v: float | None) -> str:
@@ -274,20 +359,42 @@ def print_results(results: list[PaperResult], out: TextIO = sys.stdout) -> None:
 
 
 def markdown_report(
-    results: list[PaperResult], seed: int, quick: bool, command: str, md_path: Path
+    results: list[PaperResult],
+    seed: int,
+    quick: bool,
+    command: str,
+    md_path: Path,
+    earlier_command: str | None = None,
 ) -> str:
-    """docs/results.md: every table, paper and ours side by side, with settings."""
+    """docs/results.md: every table, paper and ours side by side, with settings. Results
+    with a ``section_md`` (papers not rerun, from ``earlier_command``'s report) keep it."""
+    kept = [r.title for r in results if r.section_md is not None]
+    rerun = [r.title for r in results if r.section_md is None]
+    run = f"seed {seed}, {'quick' if quick else 'full'} run"
+    if kept:
+        origin = (
+            f"Generated by `{earlier_command or 'an earlier rfidloc reproduce run'}` ({run}); "
+            f"the sections of {', '.join(rerun)} then refreshed by `{command}` (same seed, the "
+            "other papers' rows kept). Every number below comes from those runs; rerun the "
+            "first command to regenerate this file from scratch. "
+        )
+    else:
+        origin = (
+            f"Generated by `{command}` ({run}). Every number below comes from that run; rerun "
+            "the command to regenerate this file. "
+        )
     parts = [
         "# Results: the papers' tables reproduced",
         "",
-        f"Generated by `{command}` (seed {seed}, {'quick' if quick else 'full'} run). "
-        "Every number below comes from that run; rerun the command to regenerate this file. "
-        "`ours/paper` is the faithful variant over the published value; further columns are "
-        "the named improvements, measured on the same simulated runs.",
+        origin + "`ours/paper` is the faithful variant over the published value; further "
+        "columns are the named improvements, measured on the same simulated runs.",
         "",
         summary_md(results),
     ]
     for res in results:
+        if res.section_md is not None:
+            parts += ["", res.section_md]
+            continue
         parts += ["", f"## {res.title}", ""]
         if res.notes_md:
             parts += [res.notes_md.strip(), ""]
