@@ -63,7 +63,7 @@ def compiled() -> SimpleNamespace:
     bitcasts = _bitcasts()
     env = {**globals(), **bitcasts}
     inline = {}
-    for f in (exp_neg, atan2v):
+    for f in (exp_neg, atan2v, uhf_count, uhf_scratch):
         inline[f.__name__] = njit(inline="always", fastmath=set(FASTMATH), cache=True)(
             _rebind(f, env)
         )
@@ -80,9 +80,10 @@ def compiled() -> SimpleNamespace:
 
     fns = (
         cos_sin, mcl_motion, mcl_observe, place_over_tags, pose_stats, low_variance_gather,
-        mode_split_stats, low_variance_index, xy_cov, holo_sum,
+        mode_split_stats, low_variance_index, xy_cov, holo_sum, uhf_update,
     )  # fmt: skip
     out = {f.__name__: jit(f) for f in fns}
+    env.update(out)  # the fused kernels call the others (resolved when they compile)
     out["uhf_disagreements"] = jit(uhf_disagreements, parallel=True)
     out["uhf_disagreements_serial"] = jit(uhf_disagreements)
     return SimpleNamespace(**out, **inline)
@@ -476,7 +477,7 @@ def atan2v(y: float, x: float) -> float:
     return -r if y < 0.0 else r
 
 
-def uhf_disagreements(
+def uhf_count(
     xy: FloatArray,
     antenna_group: IntArray,
     mount: FloatArray,
@@ -496,9 +497,12 @@ def uhf_disagreements(
     tx_power_dbm: FloatArray,
     read: NDArray[np.bool_],
     threshold_offset_db: FloatArray,
-) -> NDArray[np.int64]:
-    """Per particle, how many attempts of a sweep the power-up model gets wrong (Deyle et al.
-    eqs. 2-5), as ``UhfTagFilter.sweep_disagreements`` computes it in NumPy.
+    scratch: tuple[FloatArray, ...],
+    wrong: NDArray[np.int64],
+) -> None:
+    """In place into ``wrong``: per particle, how many attempts of a sweep the power-up
+    model gets wrong (Deyle et al. eqs. 2-5), as ``UhfTagFilter.sweep_disagreements``
+    computes it in NumPy.
 
     Antenna ``a`` sits at ``mount[antenna_group[a]] = (x, y, height)`` with boresight
     ``bore[a]`` and :class:`~rfidloc.core.antenna.PatchPattern` ``patch[a]`` (G0 dBi, HPBW_h
@@ -554,16 +558,8 @@ def uhf_disagreements(
     has_off = threshold_offset_db.size > 0
     block = 256
     n_blocks = (n + block - 1) // block
-    wrong = np.zeros(n, dtype=np.int64)
-    # scratch for every particle, allocated once; block b uses columns lo..lo+m
-    px = np.empty(n)
-    py = np.empty(n)
-    horiz = np.empty(n)
-    az0 = np.empty(n)
-    inv_d2 = np.empty((n_paths, n))
-    e_el = np.empty((n_class, n_paths, n))
-    e_az = np.empty(n)
-    s = np.zeros((n_ant, n))
+    # scratch for every particle (:func:`uhf_scratch`); block b uses columns lo..lo+m
+    px, py, horiz, az0, e_az, inv_d2, e_el, s = scratch
     for b in prange(n_blocks):
         # unsigned bounds: indexing needs no negative-index check, so the loops vectorise
         lo = np.uint64(b * block)
@@ -571,6 +567,10 @@ def uhf_disagreements(
         for i in range(lo, hi):  # contiguous copies: the loops below then vectorise
             px[i] = xy[i, 0]
             py[i] = xy[i, 1]
+            wrong[i] = 0
+        for a in range(n_ant):
+            for i in range(lo, hi):
+                s[a, i] = 0.0
         for g in range(n_groups):
             if not used_group[g]:
                 continue
@@ -620,7 +620,156 @@ def uhf_disagreements(
             rk = read[k]
             for i in range(lo, hi):
                 wrong[i] += 1 if (s[a, i] >= tk) != rk else 0
+
+
+def uhf_scratch(n: int, n_paths: int, n_class: int, n_ant: int) -> tuple[FloatArray, ...]:
+    """Scratch of :func:`uhf_count` for ``n`` particles: x, y, horizontal range, azimuth,
+    azimuth factor (n), 1 / d^2 per path (paths, n), elevation factors (classes, paths, n),
+    eq. 3's sums (antennas, n)."""
+    return (
+        np.empty(n), np.empty(n), np.empty(n), np.empty(n), np.empty(n),
+        np.empty((n_paths, n)), np.empty((n_class, n_paths, n)), np.empty((n_ant, n)),
+    )  # fmt: skip
+
+
+def uhf_disagreements(
+    xy: FloatArray,
+    antenna_group: IntArray,
+    mount: FloatArray,
+    bore: FloatArray,
+    patch: FloatArray,
+    elev_class: IntArray,
+    class_group: IntArray,
+    class_vbw: FloatArray,
+    image_z: FloatArray,
+    bounces: FloatArray,
+    reflection_loss_db: float,
+    frequency_hz: float,
+    speed_of_light: float,
+    min_path_m: float,
+    base_dbm: float,
+    antenna: IntArray,
+    tx_power_dbm: FloatArray,
+    read: NDArray[np.bool_],
+    threshold_offset_db: FloatArray,
+) -> NDArray[np.int64]:
+    """:func:`uhf_count` into a new array, with its own scratch."""
+    n = xy.shape[0]
+    wrong = np.empty(n, dtype=np.int64)
+    scratch = uhf_scratch(n, image_z.size, class_vbw.size, bore.size)
+    uhf_count(
+        xy, antenna_group, mount, bore, patch, elev_class, class_group, class_vbw, image_z,
+        bounces, reflection_loss_db, frequency_hz, speed_of_light, min_path_m, base_dbm,
+        antenna, tx_power_dbm, read, threshold_offset_db, scratch, wrong,
+    )  # fmt: skip
     return wrong
+
+
+def uhf_update(
+    xy: FloatArray,
+    off: FloatArray,
+    log_w: FloatArray,
+    xy_out: FloatArray,
+    off_out: FloatArray,
+    w: FloatArray,
+    scratch: tuple[FloatArray, ...],
+    wrong: NDArray[np.int64],
+    antenna_group: IntArray,
+    mount: FloatArray,
+    bore: FloatArray,
+    patch: FloatArray,
+    elev_class: IntArray,
+    class_group: IntArray,
+    class_vbw: FloatArray,
+    image_z: FloatArray,
+    bounces: FloatArray,
+    reflection_loss_db: float,
+    frequency_hz: float,
+    speed_of_light: float,
+    min_path_m: float,
+    base_dbm: float,
+    antenna: IntArray,
+    tx_power_dbm: FloatArray,
+    read: NDArray[np.bool_],
+    threshold_offset_db: FloatArray,
+    log_hit: float,
+    log_miss: float,
+    resample: bool,
+    u0: float,
+    cell: float,
+    out: FloatArray,
+) -> int:
+    """One sweep of ``UhfTagFilter.update_observation`` in one call: the disagreements
+    (:func:`uhf_count`), eq. 2 added to ``log_w`` (in place), the weights normalised into
+    ``w`` (max subtracted, as :func:`rfidloc.core.particles.normalise_log_weights`), with
+    ``resample`` the low-variance selection of :func:`low_variance_index` for the offset
+    ``u0`` gathered into ``xy_out``/``off_out`` (``log_w`` then zero, ``w`` uniform), and the
+    status statistics of the resulting set (:func:`xy_cov`, :func:`mode_split_stats`).
+
+    ``out`` receives (fewest disagreements, largest eq. 2 log-likelihood, sqrt of the top
+    eigenvalue of cov_xy, second mode weight, Ashman's D, mode spread). Returns 0, or before
+    touching anything 1 for an antenna index out of range, 2 for a non-finite power.
+    """
+    n = xy.shape[0]
+    n_att = antenna.size
+    for k in range(n_att):
+        if antenna[k] < 0 or antenna[k] >= bore.size:
+            return 1
+        if not math.isfinite(tx_power_dbm[k]):
+            return 2
+    uhf_count(
+        xy, antenna_group, mount, bore, patch, elev_class, class_group, class_vbw, image_z,
+        bounces, reflection_loss_db, frequency_hz, speed_of_light, min_path_m, base_dbm,
+        antenna, tx_power_dbm, read, threshold_offset_db, scratch, wrong,
+    )  # fmt: skip
+    best = n_att
+    max_ll = -np.inf
+    max_w = -np.inf
+    for i in range(n):
+        wr = wrong[i]
+        best = min(best, wr)
+        ll = (n_att - wr) * log_hit + wr * log_miss
+        max_ll = max(max_ll, ll)
+        lw = log_w[i] + ll
+        log_w[i] = lw
+        max_w = max(max_w, lw)
+    if not np.isfinite(max_w):
+        w[:] = 1.0 / n
+    else:
+        total = 0.0
+        for i in range(n):
+            e = math.exp(log_w[i] - max_w)
+            w[i] = e
+            total += e
+        for i in range(n):
+            w[i] /= total
+    pts = xy
+    if resample:
+        k = 0
+        cum = w[0]
+        for j in range(n):  # Thrun et al. Table 4.4, the cumulative sum as low_variance_index
+            u = (u0 + j) / n
+            while k < n - 1 and cum < u:
+                k += 1
+                cum += w[k]
+            xy_out[j, 0] = xy[k, 0]
+            xy_out[j, 1] = xy[k, 1]
+            off_out[j] = off[k]
+        for i in range(n):
+            log_w[i] = 0.0
+            w[i] = 1.0 / n
+        pts = xy_out
+    cov = xy_cov(pts, w)
+    a_, b_, d_ = cov[0, 0], cov[0, 1], cov[1, 1]
+    top = 0.5 * (a_ + d_) + math.sqrt(0.25 * (a_ - d_) ** 2 + b_ * b_)
+    second, sep, spread = mode_split_stats(pts, w, cell)
+    out[0] = best
+    out[1] = max_ll
+    out[2] = math.sqrt(max(top, 0.0))
+    out[3] = second
+    out[4] = sep
+    out[5] = spread
+    return 0
 
 
 def mode_split_stats(xy: FloatArray, w: FloatArray, cell: float) -> tuple[float, float, float]:

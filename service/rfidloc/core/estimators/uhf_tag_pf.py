@@ -109,6 +109,26 @@ Look = tuple[float, float, float, float]
 DEFAULT_ANTENNA_HEIGHT_M = 1.0
 
 
+_INTP = np.dtype(np.intp)
+_F64 = np.dtype(np.float64)
+_BOOL = np.dtype(np.bool_)
+
+
+def _plain_sweep(
+    antenna: Any, tx_power_dbm: Any, read: Any
+) -> tuple[NDArray[np.intp], FloatArray, NDArray[np.bool_]] | None:
+    """The sweep as it is when it already has the kernel's layout (contiguous 1-D intp,
+    float64 and bool arrays of one length), else None (converted and checked in NumPy)."""
+    arrs = (antenna, tx_power_dbm, read)
+    if not all(type(a) is np.ndarray and a.ndim == 1 and a.flags.c_contiguous for a in arrs):
+        return None
+    if antenna.dtype is not _INTP or tx_power_dbm.dtype is not _F64 or read.dtype is not _BOOL:
+        return None
+    if not antenna.shape == tx_power_dbm.shape == read.shape:
+        return None
+    return antenna, tx_power_dbm, read
+
+
 def _log_i0(z: ArrayLike) -> FloatArray:
     """log I_0(z), without overflow."""
     a = np.asarray(z, dtype=float)
@@ -389,6 +409,16 @@ class UhfTagFilter:
         if self._kern is not None:
             self._kernel_model = self._kernel_arrays()
             self._no_offset = np.zeros(0)
+        # the whole update in one compiled call (uhf_update) where nothing else is needed
+        self._fused = (
+            self._kern is not None
+            and not config.particles.adaptive
+            and not config.particles.recovery
+            and config.resample_min_ess_fraction >= 1.0
+        )
+        self._workspace: tuple[Any, ...] | None = None  # its buffers, made on first use
+        self._log_hit = math.log(config.p_hit)
+        self._log_miss = math.log(config.p_miss)
 
     # -- model -------------------------------------------------------------------------
     def _uniform_particles(self, n: int) -> FloatArray:
@@ -610,6 +640,10 @@ class UhfTagFilter:
         and ``channel_mhz`` (per attempt or one value; default ``frequency_hz``) are used
         only with ``phase="difference"`` (P1-P2).
         """
+        if self._fused and (self.config.phase == "off" or phase_rad is None):
+            arrays = _plain_sweep(antenna, tx_power_dbm, read)
+            if arrays is not None and self._update_fused(*arrays, t):
+                return
         ant, tx, rd = self._check_sweep(antenna, tx_power_dbm, read)
         self._t = t
         pf = self.config.particles
@@ -648,6 +682,60 @@ class UhfTagFilter:
         if self._n_observations % pf.resample_interval == 0 and self._resampling_due():
             self._resample(inject)
         self._update_status()
+
+    def _update_fused(
+        self, ant: NDArray[np.intp], tx: FloatArray, rd: NDArray[np.bool_], t: float | None
+    ) -> bool:
+        """:meth:`update_observation` of an unchecked sweep as one compiled call
+        (:func:`rfidloc.core.kernels.uhf_update`: the same counts, weights, resampling
+        indices and status statistics, to rounding); False when the sweep is not applied
+        (empty, or not moved), so the general path checks and skips it."""
+        cfg = self.config
+        pf = cfg.particles
+        moved = self._since_update_d >= pf.update_min_d or self._since_update_a >= pf.update_min_a
+        if ant.size == 0 or (self._n_observations > 0 and not moved):
+            return False
+        n = self._xy.shape[0]
+        ws = self._workspace
+        if ws is None or ws[0].shape[0] != n:
+            ws = self._workspace = (
+                np.empty((n, 2)), np.empty(n), np.empty(n),
+                kernels.uhf_scratch(n, self._kernel_model[7].size, self._kernel_model[6].size,
+                                    len(cfg.antennas)),
+                np.empty(n, dtype=np.int64), np.empty(6),
+            )  # fmt: skip
+        xy_out, off_out, w, scratch, wrong, out = ws
+        resample = (self._n_observations + 1) % pf.resample_interval == 0
+        u0 = self._rng.random() if resample else 0.0
+        assert self._kern is not None
+        code = self._kern.uhf_update(
+            self._xy, self._off, self._log_w, xy_out, off_out, w, scratch, wrong,
+            *self._kernel_model, ant, tx, rd,
+            self._off if cfg.sensitivity_std_db > 0.0 else self._no_offset,
+            self._log_hit, self._log_miss, resample, u0, cfg.cluster_cell_m, out,
+        )  # fmt: skip
+        if code:
+            if resample:  # the sweep is refused: the draw is taken back (PCG64)
+                bits: Any = self._rng.bit_generator
+                bits.advance(2**128 - 1)
+            self._check_sweep(ant, tx, rd)  # raises the error
+        self._t = t
+        self._since_update_d = 0.0
+        self._since_update_a = 0.0
+        best, max_ll, spread, second, sep, mode_spread = out.tolist()
+        self._best_disagreement = best / ant.size
+        self._bad_sweeps = self._bad_sweeps + 1 if self._best_disagreement > (
+            cfg.lost_disagreement_fraction) else 0  # fmt: skip
+        if self._fixed or self._status is Status.LOST:
+            for mean in self._lik:
+                mean.update(max_ll)
+        self._n_observations += 1
+        if resample:
+            self._workspace = (self._xy, self._off, *ws[2:])
+            self._xy, self._off = xy_out, off_out
+        self._modes = ModeSplit(second, sep, mode_spread)
+        self._set_status(spread)
+        return True
 
     def phase_log_likelihood(
         self,
@@ -806,13 +894,17 @@ class UhfTagFilter:
         ``converged_std_m``; initialising otherwise. The recent mean restarts at each
         convergence that follows a start or a loss.
         """
-        cfg = self.config
         w = normalise_log_weights(self._log_w)
         if self._kern is not None:
             cov = self._kern.xy_cov(self._xy, w)
         else:
             _, cov = weighted_pose_stats(self._xy, None, w)
-        self._modes = mode_split(self._xy, w, cfg.cluster_cell_m, self._kern)
+        self._modes = mode_split(self._xy, w, self.config.cluster_cell_m, self._kern)
+        self._set_status(self._spread_std_m(cov))
+
+    def _set_status(self, spread_std_m: float) -> None:
+        """:meth:`_update_status` from the cloud's spread and :attr:`_modes`."""
+        cfg = self.config
         slow, fast = self._lik
         lik_lost = fast.spans and fast.mean - slow.mean < math.log(cfg.lost_likelihood_ratio)
         if self._bad_sweeps >= cfg.lost_after_sweeps or lik_lost:
@@ -821,7 +913,7 @@ class UhfTagFilter:
             cfg.ambiguous_min_weight, cfg.ambiguous_min_separation, cfg.converged_std_m
         ):
             self._status = Status.AMBIGUOUS
-        elif self._spread_std_m(cov) < cfg.converged_std_m:
+        elif spread_std_m < cfg.converged_std_m:
             if not self._fixed:
                 self._lik = (RecentMean(cfg.lost_alpha_slow), RecentMean(cfg.lost_alpha_fast))
             self._status, self._fixed = Status.CONVERGED, True
