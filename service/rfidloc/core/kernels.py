@@ -63,7 +63,7 @@ def compiled() -> SimpleNamespace:
     bitcasts = _bitcasts()
     env = {**globals(), **bitcasts}
     inline = {}
-    for f in (exp_neg, atan2v, uhf_count, uhf_scratch):
+    for f in (exp_neg, atan2v, uhf_count, uhf_scratch, mcl_weigh, low_variance_gather_into):
         inline[f.__name__] = njit(inline="always", fastmath=set(FASTMATH), cache=True)(
             _rebind(f, env)
         )
@@ -80,7 +80,7 @@ def compiled() -> SimpleNamespace:
 
     fns = (
         cos_sin, mcl_motion, mcl_observe, place_over_tags, pose_stats, low_variance_gather,
-        mode_split_stats, low_variance_index, xy_cov, holo_sum, uhf_update,
+        mode_split_stats, low_variance_index, xy_cov, holo_sum, uhf_update, mcl_update,
     )  # fmt: skip
     out = {f.__name__: jit(f) for f in fns}
     env.update(out)  # the fused kernels call the others (resolved when they compile)
@@ -175,21 +175,49 @@ def mcl_observe(
     log_beta: float,
     extra_log_lik: FloatArray,
 ) -> tuple[FloatArray, FloatArray, float, float]:
-    """Algorithm 1 steps 4-7 for every particle.
+    """:func:`mcl_weigh` into new arrays; returns (log_pos, w, max log_pos, max
+    log-likelihood)."""
+    n = theta.size
+    log_pos = np.empty(n)
+    w_new = np.empty(n)
+    max_pos, max_lik = mcl_weigh(
+        xy, cos_t, sin_t, w, uniform, readers, tags, det_reader, det_tag, combination,
+        sigma, log_beta, extra_log_lik, log_pos, w_new,
+    )  # fmt: skip
+    return log_pos, w_new, max_pos, max_lik
+
+
+def mcl_weigh(
+    xy: FloatArray,
+    cos_t: FloatArray,
+    sin_t: FloatArray,
+    w: FloatArray,
+    uniform: bool,
+    readers: FloatArray,
+    tags: FloatArray,
+    det_reader: IntArray,
+    det_tag: IntArray,
+    combination: bool,
+    sigma: float,
+    log_beta: float,
+    extra_log_lik: FloatArray,
+    log_pos: FloatArray,
+    w_out: FloatArray,
+) -> tuple[float, float]:
+    """Algorithm 1 steps 4-7 for every particle, into ``log_pos`` and ``w_out`` (which may
+    be ``w`` itself).
 
     log p(z | x) = sum over detections of log p(tag_j, r_i) at the reader's world position
     (eq. 2), Gaussian ``-d^2 / 2 sigma^2`` or the combination model (eq. 6: 0 inside sigma,
     log beta - d^2 / 2 sigma^2 outside), plus ``extra_log_lik`` (negative information, empty
     when unused); weights normalised from the log-weights with the maximum subtracted.
 
-    Returns (log_pos, w, max log_pos, max log-likelihood).
+    Returns (max log_pos, max log-likelihood).
     """
-    n = theta.size
+    n = cos_t.size
     n_det = det_reader.size
     inv = 0.5 / (sigma * sigma)
     s2 = sigma * sigma
-    log_pos = np.empty(n)
-    log_w = np.empty(n)
     max_pos = -np.inf
     max_lik = -np.inf
     max_w = -np.inf
@@ -218,20 +246,19 @@ def mcl_observe(
         lik = ll + extra_log_lik[i] if has_extra else ll
         max_lik = max(max_lik, lik)
         lw = lik if uniform else math.log(w[i]) + lik
-        log_w[i] = lw
+        w_out[i] = lw
         max_w = max(max_w, lw)
-    w_new = np.empty(n)
     if not np.isfinite(max_w):
-        w_new[:] = 1.0 / n
+        w_out[:] = 1.0 / n
     else:
         total = 0.0
         for i in range(n):
-            e = math.exp(log_w[i] - max_w)
-            w_new[i] = e
+            e = math.exp(w_out[i] - max_w)
+            w_out[i] = e
             total += e
         for i in range(n):
-            w_new[i] /= total
-    return log_pos, w_new, max_pos, max_lik
+            w_out[i] /= total
+    return max_pos, max_lik
 
 
 def place_over_tags(
@@ -322,34 +349,120 @@ def low_variance_gather(
     sin_t: FloatArray,
     log_pos: FloatArray,
 ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray]:
-    """Low-variance (systematic) resampling (Thrun et al., Probabilistic Robotics, Table 4.4)
-    of N particles with the offset ``u0`` in [0, 1), the same selection as
-    :func:`rfidloc.core.particles.low_variance_resample`; returns the resampled xy, theta,
-    cos, sin and each new particle's parent log-likelihood (for eq. 4)."""
+    """:func:`low_variance_gather_into` new arrays: the resampled xy, theta, cos, sin and
+    each new particle's parent log-likelihood (for eq. 4)."""
     n = w.size
-    cum = np.empty(n)
-    acc = 0.0
-    for i in range(n):
-        acc += w[i]
-        cum[i] = acc
-    cum[n - 1] = 1.0
     xy2 = np.empty((n, 2))
     th2 = np.empty(n)
     c2 = np.empty(n)
     s2 = np.empty(n)
     lp2 = np.empty(n)
+    low_variance_gather_into(w, u0, xy, theta, cos_t, sin_t, log_pos, xy2, th2, c2, s2, lp2)
+    return xy2, th2, c2, s2, lp2
+
+
+def low_variance_gather_into(
+    w: FloatArray,
+    u0: float,
+    xy: FloatArray,
+    theta: FloatArray,
+    cos_t: FloatArray,
+    sin_t: FloatArray,
+    log_pos: FloatArray,
+    xy2: FloatArray,
+    th2: FloatArray,
+    c2: FloatArray,
+    s2: FloatArray,
+    lp2: FloatArray,
+) -> None:
+    """Low-variance (systematic) resampling (Thrun et al., Probabilistic Robotics, Table 4.4)
+    of N particles with the offset ``u0`` in [0, 1) into the ``...2`` arrays: the selection
+    of :func:`rfidloc.core.particles.low_variance_resample` (the same running sum, the last
+    cumulative weight taken as 1)."""
+    n = w.size
     k = 0
+    cum = w[0]
     for j in range(n):
         u = (u0 + j) / n
-        while cum[k] < u:
+        while k < n - 1 and cum < u:
             k += 1
+            cum += w[k]
         xy2[j, 0] = xy[k, 0]
         xy2[j, 1] = xy[k, 1]
         th2[j] = theta[k]
         c2[j] = cos_t[k]
         s2[j] = sin_t[k]
         lp2[j] = log_pos[k]
-    return xy2, th2, c2, s2, lp2
+
+
+def mcl_update(
+    xy: FloatArray,
+    theta: FloatArray,
+    cos_t: FloatArray,
+    sin_t: FloatArray,
+    w: FloatArray,
+    uniform: bool,
+    readers: FloatArray,
+    tags: FloatArray,
+    det: IntArray,
+    combination: bool,
+    sigma: float,
+    log_beta: float,
+    extra_log_lik: FloatArray,
+    cell: float,
+    resample: bool,
+    u0: float,
+    log_alpha: float,
+    log_pos: FloatArray,
+    xy2: FloatArray,
+    th2: FloatArray,
+    c2: FloatArray,
+    s2: FloatArray,
+    lp2: FloatArray,
+    low: IntArray,
+    out: FloatArray,
+) -> tuple[int, FloatArray, FloatArray]:
+    """One sampling period of ``HfMcl.update_observation`` (Algorithm 1 steps 4-11) in one
+    call: the weights (:func:`mcl_weigh`, into ``w``), eq. 3's mean and covariance
+    (:func:`pose_stats`) and the modes (:func:`mode_split_stats`) of the weighted set, and
+    with ``resample`` the low-variance resampling into the ``...2`` buffers
+    (:func:`low_variance_gather_into`, ``w`` then uniform) and the resampled particles whose
+    parent likelihood is below alpha listed in ``low`` (steps 11-13, placed by the caller).
+
+    ``det``: (D, 2) reader and tag indices. ``out`` receives (max log_pos, max
+    log-likelihood, mean of exp(log_pos), second mode weight, Ashman's D, mode spread,
+    number of ``low``). Returns (0, mean, cov), or before touching anything (1, ...) for a
+    detection index out of range.
+    """
+    n = theta.size
+    for k in range(det.shape[0]):
+        if not (0 <= det[k, 0] < readers.shape[0] and 0 <= det[k, 1] < tags.shape[0]):
+            return 1, np.zeros(3), np.zeros((3, 3))
+    max_pos, max_lik = mcl_weigh(
+        xy, cos_t, sin_t, w, uniform, readers, tags, det[:, 0], det[:, 1], combination,
+        sigma, log_beta, extra_log_lik, log_pos, w,
+    )  # fmt: skip
+    mean_lik = 0.0
+    for i in range(n):
+        mean_lik += math.exp(log_pos[i])
+    mean, cov = pose_stats(xy, theta, cos_t, sin_t, w)
+    second, sep, spread = mode_split_stats(xy, w, cell)
+    n_low = 0
+    if resample:
+        low_variance_gather_into(w, u0, xy, theta, cos_t, sin_t, log_pos, xy2, th2, c2, s2, lp2)
+        for i in range(n):
+            w[i] = 1.0 / n
+            if lp2[i] < log_alpha:
+                low[n_low] = i
+                n_low += 1
+    out[0] = max_pos
+    out[1] = max_lik
+    out[2] = mean_lik / n
+    out[3] = second
+    out[4] = sep
+    out[5] = spread
+    out[6] = n_low
+    return 0, mean, cov
 
 
 def low_variance_index(w: FloatArray, u0: float, m: int) -> NDArray[np.int64]:

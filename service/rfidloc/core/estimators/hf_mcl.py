@@ -269,6 +269,16 @@ class HfMcl:
         self._sigma_dt = np.asarray(cfg.motion_sigma, dtype=float) * cfg.update_period_s
         self._no_extra = np.zeros(0)
         self._disc_cov = _detection_disc_cov(self._readers, self._r_h)
+        self._noise = np.empty((3, 0))
+        # the whole observation update in one compiled call (mcl_update) where the variant
+        # needs nothing else; its buffers are made on first use
+        self._fused = (
+            self._kern is not None
+            and not cfg.filter.adaptive
+            and cfg.estimate_type == "weighted_mean"
+        )
+        self._workspace: tuple[Any, ...] | None = None
+        self._log_beta = math.log(cfg.likelihood_beta)
 
     # ------------------------------------------------------------------ motion (eq. 1)
     def update_motion(
@@ -286,7 +296,9 @@ class HfMcl:
         sx, sy, sw = self.config.motion_sigma
         th = self._theta
         c, s = self._cos_sin()
-        noise = self._rng.standard_normal((3, th.size))
+        if self._noise.shape[1] != th.size:
+            self._noise = np.empty((3, th.size))
+        noise = self._rng.standard_normal(out=self._noise)  # the same draws, no allocation
         if self._kern is not None:
             sigma_dt = self._sigma_dt if dt is None else np.asarray(self.config.motion_sigma) * dt
             self._kern.mcl_motion(self._xy, th, c, s, dx, dy, dtheta, noise, sigma_dt)
@@ -385,10 +397,12 @@ class HfMcl:
         Readers not listed detected nothing. Without any detection the belief update is
         skipped (Section 3) unless negative information is enabled.
         """
-        if t is not None:
-            self._t = t
         cfg = self.config
         det = np.asarray(list(detections), dtype=np.intp).reshape(-1, 2)
+        if self._fused and det.shape[0] and self._update_fused(det, t):
+            return
+        if t is not None:
+            self._t = t
         if det.size and (
             det.min() < 0
             or det[:, 0].max() >= self._readers.shape[0]
@@ -469,6 +483,19 @@ class HfMcl:
                     self._place_over_tags(which, readers, tags)
                 else:
                     self._place_uniform(which)
+        self._after_update(det, max_pos, max_lik, reinit_frac, inject)
+
+    def _after_update(
+        self,
+        det: NDArray[np.intp],
+        max_pos: float,
+        max_lik: float,
+        reinit_frac: float,
+        inject: float,
+    ) -> None:
+        """The distinct tags since the last reset, the quality fields and the status."""
+        cfg = self.config
+        tags = det[:, 1]
         collapsed = bool(det.shape[0]) and max_pos < self._log_alpha
         frac = cfg.lost_reinit_fraction
         if collapsed or reinit_frac >= frac or inject >= frac:
@@ -487,6 +514,75 @@ class HfMcl:
             "mode_separation": self._modes.separation,
         }
         self._update_status(reinit_frac, inject, collapsed)
+
+    def _update_fused(self, det: NDArray[np.intp], t: float | None) -> bool:
+        """:meth:`update_observation` with detections as one compiled call
+        (:func:`rfidloc.core.kernels.mcl_update`) plus eq. 4's placements; the same draws in
+        the same order as the NumPy step. False when the update is skipped (not moved), so
+        the general path checks and skips it."""
+        cfg = self.config
+        pf = cfg.filter
+        if self._moved_d < pf.update_min_d and self._moved_a < pf.update_min_a and self._updates:
+            return False
+        n = self._theta.size
+        ws = self._workspace
+        if ws is None or ws[0].shape[0] != n:
+            ws = self._workspace = (
+                np.empty((n, 2)), np.empty(n), np.empty(n), np.empty(n), np.empty(n),
+                np.empty(n), np.empty(n, dtype=np.intp), np.empty(7),
+            )  # fmt: skip
+        xy2, th2, c2, s2, lp2, log_pos, low, out = ws
+        log_neg = None
+        if cfg.negative_information:
+            silent = np.setdiff1d(np.arange(self._readers.shape[0]), det[:, 0])
+            log_neg = self._negative_log_lik(silent)
+        resample = (self._updates + 1) % pf.resample_interval == 0
+        u0 = self._rng.random() if resample else 0.0
+        c, s = self._cos_sin()
+        assert self._kern is not None
+        code, mean, cov = self._kern.mcl_update(
+            self._xy, self._theta, c, s, self._w, self._uniform, self._readers, self._tags,
+            det, cfg.likelihood == "combination", self._sigma, self._log_beta,
+            self._no_extra if log_neg is None else log_neg, cfg.cluster_cell_m, resample, u0,
+            self._log_alpha, log_pos, xy2, th2, c2, s2, lp2, low, out,
+        )  # fmt: skip
+        if code:
+            if resample:  # refused: the draw is taken back (PCG64)
+                bits: Any = self._rng.bit_generator
+                bits.advance(2**128 - 1)
+            raise ValueError("detection reader or tag index out of range")
+        if t is not None:
+            self._t = t
+        self._moved_d = self._moved_a = 0.0
+        self._uniform = False
+        max_pos, max_lik, mean_lik, second, sep, spread, n_low = out.tolist()
+        self._cached = (mean, cov)
+        self._modes = ModeSplit(second, sep, spread)
+        inject = self._recovery.update(mean_lik) if pf.recovery else 0.0
+        self._updates += 1
+        readers, tags = det[:, 0], det[:, 1]
+        reinit_frac = 0.0
+        if resample:
+            self._workspace = (self._xy, self._theta, *self._trig_or_new(), *ws[4:])
+            self._xy, self._theta, self._trig = xy2, th2, (c2, s2)
+            self._uniform = True
+            if cfg.reinit:
+                self._place_over_tags(low[: int(n_low)], readers, tags)
+                reinit_frac = n_low / n
+            n_inject = round(inject * n)
+            if n_inject:
+                which = self._rng.choice(n, size=n_inject, replace=False)
+                if cfg.recovery_injection == "tags":
+                    self._place_over_tags(which, readers, tags)
+                else:
+                    self._place_uniform(which)
+        self._after_update(det, max_pos, max_lik, reinit_frac, inject)
+        return True
+
+    def _trig_or_new(self) -> tuple[FloatArray, FloatArray]:
+        """The cos/sin arrays just replaced by resampling, reused as the next buffers."""
+        assert self._trig is not None
+        return self._trig
 
     # ------------------------------------------------------------------ estimate (eq. 3)
     def _pose_stats(self, w: FloatArray) -> tuple[FloatArray, FloatArray]:
