@@ -75,19 +75,38 @@ def _drive(
     return est, status, mcl
 
 
-@pytest.mark.parametrize("variant", ["faithful", *VARIANTS])
-def test_numba_kernel_has_the_numpy_kernels_accuracy(variant: str) -> None:
-    cfg = HF_MCL.with_variant(mcl_config(), variant)
-    est_np, st_np, _ = _drive(RUN, _numpy(cfg), seed=2)
-    est_nb, st_nb, _ = _drive(RUN, _numba(cfg), seed=2)
-    e_np, e_nb = mean_error_mm(RUN, est_np), mean_error_mm(RUN, est_nb)
-    assert e_np < 30.0  # the drive is tracked at all
-    assert abs(e_nb - e_np) <= 0.10 * e_np, (e_nb, e_np)
-    agree = np.mean([a is b for a, b in zip(st_np, st_nb, strict=True)])
-    assert agree >= 0.9, agree
-    assert Status.CONVERGED in st_nb
-    # Same draws in the same order: the early estimates agree to rounding.
-    np.testing.assert_allclose(est_nb[:50], est_np[:50], rtol=0, atol=1e-6)
+def _accuracy_over_seeds(cfg: HfMclConfig, seeds: range) -> None:
+    """The compiled step draws its motion noise from its own stream, so the two kernels are
+    compared in distribution: the mean error over several seeds agrees within 3 standard
+    errors of the difference (and within 10 % for the faithful filter, whose error barely
+    depends on the draws), and both converge about as often."""
+    errs: dict[str, list[float]] = {"numpy": [], "numba": []}
+    conv: dict[str, list[float]] = {"numpy": [], "numba": []}
+    for seed in seeds:
+        for kernel, make in (("numpy", _numpy), ("numba", _numba)):
+            est, status, _ = _drive(RUN, make(cfg), seed=seed)
+            errs[kernel].append(mean_error_mm(RUN, est))
+            conv[kernel].append(float(np.mean([s is Status.CONVERGED for s in status])))
+    e_np, e_nb = np.asarray(errs["numpy"]), np.asarray(errs["numba"])
+    assert e_np.mean() < 30.0 and e_nb.mean() < 30.0  # the drive is tracked at all
+    se = math.sqrt((e_np.var(ddof=1) + e_nb.var(ddof=1)) / len(seeds))
+    assert abs(e_nb.mean() - e_np.mean()) <= 3.0 * se + 0.02 * e_np.mean(), errs
+    assert abs(np.mean(conv["numba"]) - np.mean(conv["numpy"])) <= 0.1, conv
+    assert min(conv["numba"]) > 0.0
+
+
+def test_numba_kernel_has_the_numpy_kernels_accuracy() -> None:
+    cfg = mcl_config()
+    _accuracy_over_seeds(cfg, range(2, 8))
+    e_np = [mean_error_mm(RUN, _drive(RUN, _numpy(cfg), seed=s)[0]) for s in range(2, 5)]
+    e_nb = [mean_error_mm(RUN, _drive(RUN, _numba(cfg), seed=s)[0]) for s in range(2, 5)]
+    assert abs(np.mean(e_nb) - np.mean(e_np)) <= 0.10 * np.mean(e_np), (e_nb, e_np)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("variant", VARIANTS)
+def test_numba_kernel_has_the_numpy_kernels_accuracy_in_every_variant(variant: str) -> None:
+    _accuracy_over_seeds(HF_MCL.with_variant(mcl_config(), variant), range(2, 10))
 
 
 def test_numba_kernel_localises_from_an_unknown_start_with_gaussian_likelihood() -> None:
@@ -136,15 +155,55 @@ def test_numba_snapshot_restore_continues_bit_exactly(cfg: HfMclConfig) -> None:
 
 
 def test_numba_kernel_honours_an_explicit_dt_and_rejects_bad_detections() -> None:
-    runs = {}
+    """Eq. 1's noise is sigma * dt with an explicit dt for both kernels (the compiled one
+    draws its own normals, so the two agree in distribution, not draw by draw); a bad
+    detection is refused before anything changes."""
+    cfg = mcl_config().model_copy(update={"initial_std": (0.0, 0.0, 0.0)})
+    x0, y0, t0 = cfg.initial_pose or (0.0, 0.0, 0.0)
+    want = np.asarray(cfg.motion_sigma) * 0.5
     for kernel in ("numpy", "numba"):
-        mcl = HfMcl(mcl_config().model_copy(update={"kernel": kernel}), RUN.tag_map, seed=1)
+        mcl = HfMcl(cfg.model_copy(update={"kernel": kernel}), RUN.tag_map, seed=1)
         mcl.update_motion(0.01, 0.0, 0.02, dt=0.5)
-        runs[kernel] = mcl.particles()
+        xy, th, _ = mcl.particles()
+        assert th is not None
+        c, s = math.cos(t0), math.sin(t0)
+        np.testing.assert_allclose(xy.mean(axis=0), [x0 + 0.01 * c, y0 + 0.01 * s], atol=3e-3)
+        got = [xy[:, 0].std(), xy[:, 1].std(), th.std()]
+        np.testing.assert_allclose(got, want, rtol=0.15)
+        before = [a.copy() for a in mcl.particles()]
+        snap = json.dumps(mcl.snapshot())
         with pytest.raises(ValueError, match="out of range"):
-            mcl.update_observation([(0, RUN.tag_map.shape[0])])
-    np.testing.assert_allclose(runs["numba"][0], runs["numpy"][0], rtol=0, atol=1e-12)
-    np.testing.assert_allclose(runs["numba"][1], runs["numpy"][1], rtol=0, atol=1e-12)
+            mcl.update_observation([(0, 1), (0, RUN.tag_map.shape[0])])
+        for u, v in zip(before, mcl.particles(), strict=True):
+            np.testing.assert_array_equal(u, v)
+        assert json.dumps(mcl.snapshot()) == snap, kernel
+
+
+def test_kernel_normals_are_standard_normal_and_counter_based() -> None:
+    """The compiled MCL's own normals (SplitMix64 counter, Box-Muller): mean 0, variance 1,
+    a Kolmogorov-Smirnov test against N(0, 1), no lag-1 correlation; the same counter gives
+    the same draws, an odd count the prefix of the even one, and the counter advances by
+    the count."""
+    from scipy import stats
+
+    k = kernels.compiled()
+    state = np.array([2024], dtype=np.uint64)
+    z = np.empty(400_000)
+    k.std_normals(state, z)
+    assert abs(z.mean()) < 5.0 / math.sqrt(z.size)
+    assert abs(z.var() - 1.0) < 5.0 * math.sqrt(2.0 / z.size)
+    assert stats.kstest(z, "norm").pvalue > 1e-3
+    assert abs(np.corrcoef(z[:-1], z[1:])[0, 1]) < 5.0 / math.sqrt(z.size)
+    a, b = np.array([7], dtype=np.uint64), np.array([7], dtype=np.uint64)
+    x, y = np.empty(7), np.empty(8)
+    k.std_normals(a, x)
+    k.std_normals(b, y)
+    np.testing.assert_array_equal(x, y[:7])
+    assert (int(b[0]) - int(a[0])) % 2**64 == 0x9E3779B97F4A7C15
+    c = np.array([7], dtype=np.uint64)
+    k.std_normals(c, y)
+    np.testing.assert_array_equal(x, y[:7])
+    assert not np.array_equal(x, z[:7])
 
 
 def test_unknown_kernel_is_rejected_by_name() -> None:
@@ -266,6 +325,24 @@ def test_vectorised_exp_and_atan2_match_libm() -> None:
         assert kernels.atan2v(y, x) == pytest.approx(math.atan2(y, x), rel=0, abs=5e-16), (y, x)
 
 
+def test_vectorised_sincos_and_mod_match_libm() -> None:
+    """The kernels' straight-line sin/cos and mod 2 pi (plain Python here, compiled in the
+    kernels) agree with libm and Python's ``%`` to about an ulp, quadrant edges included."""
+    rng = np.random.default_rng(1)
+    k = kernels.compiled()
+    edges = [j * math.pi / 4 + e for j in range(-12, 13) for e in (-1e-12, 0.0, 1e-12)]
+    xs = np.array([0.0, -0.0, 1e-300, *edges, *rng.uniform(-10.0, 10.0, 2000)])
+    for x in xs.tolist():
+        s, c = kernels.sincos(x)
+        assert s == pytest.approx(math.sin(x), rel=0, abs=3e-16), x
+        assert c == pytest.approx(math.cos(x), rel=0, abs=3e-16), x
+        m = kernels.mod_two_pi(x)
+        assert 0.0 <= m < 2.0 * math.pi and m == pytest.approx(x % (2.0 * math.pi), abs=2e-15)
+    c_nb, s_nb = k.cos_sin(xs)  # the compiled loop (vectorised) gives the same values
+    np.testing.assert_allclose(s_nb, np.sin(xs), rtol=0, atol=3e-16)
+    np.testing.assert_allclose(c_nb, np.cos(xs), rtol=0, atol=3e-16)
+
+
 def test_uhf_numba_filter_runs_exactly_as_the_numpy_filter() -> None:
     """Same counts, and everything else is shared code: the same particles bit for bit,
     also across a snapshot/restore of the numba filter."""
@@ -285,6 +362,29 @@ def test_uhf_numba_filter_runs_exactly_as_the_numpy_filter() -> None:
     for u, v in zip(a.particles(), b.particles(), strict=True):
         np.testing.assert_array_equal(u, v)
     assert (a.estimate().x, a.status) == (b.estimate().x, b.status)
+
+
+def test_uhf_compiled_update_refuses_a_bad_sweep_before_changing_anything() -> None:
+    """The one-call update checks the sweep in the kernel: an antenna out of range or a
+    non-finite power raises the NumPy path's error and leaves the filter (particles,
+    weights, generator) as it was, so it continues as if the sweep never came."""
+    cfg = uhf_config(300).model_copy(update={"kernel": "numba"})
+    a, b = UhfTagFilter(cfg, seed=4), UhfTagFilter(cfg, seed=4)
+    rng = np.random.default_rng(4)
+    ant, tx, rd = sweep_for(a, (2.0, 1.0), rng)
+    bad_ant = ant.copy()
+    bad_ant[-1] = len(cfg.antennas)
+    bad_tx = tx.copy()
+    bad_tx[3] = np.nan
+    with pytest.raises(ValueError, match="antenna indices"):
+        b.update_observation(bad_ant, tx, rd)
+    with pytest.raises(ValueError, match="finite"):
+        b.update_observation(ant, bad_tx, rd)
+    assert json.dumps(a.snapshot()) == json.dumps(b.snapshot())
+    for f in (a, b):
+        f.update_observation(ant, tx, rd)
+    for u, v in zip(a.particles(), b.particles(), strict=True):
+        np.testing.assert_array_equal(u, v)
 
 
 def test_uhf_numba_kernel_refuses_tabulated_patterns_by_field() -> None:

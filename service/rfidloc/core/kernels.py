@@ -6,10 +6,12 @@ The same arithmetic as the NumPy code in :mod:`rfidloc.core.estimators.hf_mcl`,
 :mod:`rfidloc.core.estimators.uhf_tag_pf` and :mod:`rfidloc.core.estimators.phase_track`,
 fused into loops over the particles (grid points) so an update costs a few calls instead of
 tens of array operations.
-Every random number is drawn by the caller from the filter's own ``numpy.random.Generator``
-(in the NumPy kernel's order) and passed in, so the kernels are pure functions of their
-arguments: deterministic by seed, and a snapshot/restore continues bit-exactly. Results
-differ from the NumPy kernel in the last bits (summation order, libm ``cos``/``sin``).
+Random numbers are drawn by the caller from the filter's own ``numpy.random.Generator`` (in
+the NumPy kernel's order) and passed in, except the MCL's motion noise, drawn in the kernel
+from a counter the filter keeps (:func:`std_normals`): deterministic by seed, and a
+snapshot/restore continues bit-exactly. Results
+differ from the NumPy kernel in the last bits (summation order, the kernels' own ``exp``,
+``atan2``, ``sin``/``cos`` and ``mod``, which vectorise, against NumPy's).
 
 The functions below are plain Python; :func:`compiled` imports ``numba`` and compiles them
 (``njit(cache=True)``) on first use, so the core imports without numba.
@@ -63,7 +65,8 @@ def compiled() -> SimpleNamespace:
     bitcasts = _bitcasts()
     env = {**globals(), **bitcasts}
     inline = {}
-    for f in (exp_neg, atan2v, uhf_count, uhf_scratch, mcl_weigh, low_variance_gather_into):
+    helpers = (exp_neg, atan2v, sincos, mod_two_pi, splitmix64, log_v, normal_pair, uhf_count)
+    for f in (*helpers, uhf_scratch, mcl_weigh, low_variance_gather_into):
         inline[f.__name__] = njit(inline="always", fastmath=set(FASTMATH), cache=True)(
             _rebind(f, env)
         )
@@ -81,6 +84,7 @@ def compiled() -> SimpleNamespace:
     fns = (
         cos_sin, mcl_motion, mcl_observe, place_over_tags, pose_stats, low_variance_gather,
         mode_split_stats, low_variance_index, xy_cov, holo_sum, uhf_update, mcl_update,
+        std_normals, mcl_motion_drawn,
     )  # fmt: skip
     out = {f.__name__: jit(f) for f in fns}
     env.update(out)  # the fused kernels call the others (resolved when they compile)
@@ -120,13 +124,12 @@ def _bitcasts() -> dict[str, Any]:
 
 
 def cos_sin(theta: FloatArray) -> tuple[FloatArray, FloatArray]:
-    """cos and sin of every heading (libm, the same values the motion kernel stores)."""
+    """cos and sin of every heading (:func:`sincos`, the values the motion kernel stores)."""
     n = theta.size
     c = np.empty(n)
     s = np.empty(n)
     for i in range(n):
-        c[i] = math.cos(theta[i])
-        s[i] = math.sin(theta[i])
+        s[i], c[i] = sincos(theta[i])
     return c, s
 
 
@@ -153,10 +156,107 @@ def mcl_motion(
         xy[i, 1] += s * dx + c * dy + sy * noise[1, i]
         th = theta[i] + shift
         th += sw * noise[2, i]
-        th = th % _TWO_PI - math.pi
+        th = mod_two_pi(th) - math.pi
         theta[i] = th
-        cos_t[i] = math.cos(th)
-        sin_t[i] = math.sin(th)
+        sin_t[i], cos_t[i] = sincos(th)
+
+
+# ------------------------------------------------------------- counter-based normals
+# The compiled MCL draws eq. 1's motion noise itself (1,500 normals a step from a numpy
+# Generator cost more than the rest of the motion): SplitMix64 (Steele, Lea & Flood, OOPSLA
+# 2014) on a uint64 counter the filter keeps (and snapshots), whose j-th output depends on
+# the counter and j only, and Box-Muller pairs with straight-line log and sin/cos, so the
+# loop vectorises.
+
+_SM_GAMMA = np.uint64(0x9E3779B97F4A7C15)
+_SM_M1 = np.uint64(0xBF58476D1CE4E5B9)
+_SM_M2 = np.uint64(0x94D049BB133111EB)
+_U30, _U27, _U31 = np.uint64(30), np.uint64(27), np.uint64(31)
+_U12 = np.uint64(12)
+# fdlibm's log: ln 2 in two parts and the polynomial Lg1..Lg7 of e_log.c
+_LN2_HI_D = 6.93147180369123816490e-01
+_LN2_LO_D = 1.90821492927058770002e-10
+_LG = (
+    6.666666666666735130e-01, 3.999999999940941908e-01, 2.857142874366239149e-01,
+    2.222219843214978396e-01, 1.818357216161805012e-01, 1.531383769920937332e-01,
+    1.479819860511658591e-01,
+)  # fmt: skip
+_MANT = 0x000FFFFFFFFFFFFF
+_ONE_BITS = 0x3FF0000000000000
+_SQRT2 = math.sqrt(2.0)
+
+
+def splitmix64(z: np.uint64) -> np.uint64:
+    """SplitMix64's output function of the counter value ``z``."""
+    z = (z ^ (z >> _U30)) * _SM_M1
+    z = (z ^ (z >> _U27)) * _SM_M2
+    return z ^ (z >> _U31)
+
+
+def log_v(x: float) -> float:
+    """log(x) for normal positive ``x`` (fdlibm's e_log.c, straight-line): ``x = 2^e m``,
+    ``m`` in [sqrt(1/2), sqrt(2)), the Lg polynomial in ``s = f / (2 + f)``, ``f = m - 1``."""
+    b = f64_bits(x)
+    e = ((b >> 52) & 0x7FF) - 1023
+    m = bits_f64((b & _MANT) | _ONE_BITS)
+    big = m > _SQRT2
+    m = 0.5 * m if big else m
+    ef = float(e + 1) if big else float(e)
+    f = m - 1.0
+    s = f / (2.0 + f)
+    z = s * s
+    w = z * z
+    t1 = w * (_LG[1] + w * (_LG[3] + w * _LG[5]))
+    t2 = z * (_LG[0] + w * (_LG[2] + w * (_LG[4] + w * _LG[6])))
+    r = t2 + t1
+    hfsq = 0.5 * f * f
+    return ef * _LN2_HI_D - ((hfsq - (s * (hfsq + r) + ef * _LN2_LO_D)) - f)
+
+
+def normal_pair(s0: np.uint64, k: np.uint64) -> tuple[float, float]:
+    """Box-Muller pair from SplitMix64 outputs ``k`` and ``k + 1`` of the counter ``s0``
+    (their top 52 bits as the mantissas of ``u1`` in (0, 1] and ``u2`` in [0, 1)):
+    ``sqrt(-2 log u1) (cos 2 pi u2, sin 2 pi u2)``."""
+    z1 = splitmix64(s0 + k * _SM_GAMMA)
+    z2 = splitmix64(s0 + (k + np.uint64(1)) * _SM_GAMMA)
+    u1 = 2.0 - bits_f64(np.int64(z1 >> _U12) | _ONE_BITS)  # type: ignore[arg-type]
+    u2 = bits_f64(np.int64(z2 >> _U12) | _ONE_BITS) - 1.0  # type: ignore[arg-type]
+    r = math.sqrt(-2.0 * log_v(u1))
+    sn, cs = sincos(_TWO_PI * u2)
+    return r * cs, r * sn
+
+
+def std_normals(state: NDArray[np.uint64], out: FloatArray) -> None:
+    """Fill ``out`` (C order) with standard normals from the counter ``state``, advanced in
+    place by ``out.size`` (entries ``2j, 2j + 1`` are :func:`normal_pair` ``2j + 1``)."""
+    flat = out.reshape(out.size)
+    s0 = state[0]
+    half = flat.size // 2
+    for j in range(half):
+        a, b = normal_pair(s0, np.uint64(2 * j + 1))
+        flat[2 * j] = a
+        flat[2 * j + 1] = b
+    if flat.size % 2:
+        flat[flat.size - 1] = normal_pair(s0, np.uint64(2 * half + 1))[0]
+    state[0] = s0 + np.uint64(flat.size) * _SM_GAMMA
+
+
+def mcl_motion_drawn(
+    xy: FloatArray,
+    theta: FloatArray,
+    cos_t: FloatArray,
+    sin_t: FloatArray,
+    dx: float,
+    dy: float,
+    dtheta: float,
+    state: NDArray[np.uint64],
+    noise: FloatArray,
+    sigma_dt: FloatArray,
+) -> None:
+    """:func:`mcl_motion` with its (3, N) standard normals drawn into ``noise`` from the
+    counter ``state`` (:func:`std_normals`) in the same call."""
+    std_normals(state, noise)
+    mcl_motion(xy, theta, cos_t, sin_t, dx, dy, dtheta, noise, sigma_dt)
 
 
 def mcl_observe(
@@ -223,25 +323,24 @@ def mcl_weigh(
     max_w = -np.inf
     has_extra = extra_log_lik.size > 0
     for i in range(n):
-        c = cos_t[i]
-        s = sin_t[i]
-        x = xy[i, 0]
-        y = xy[i, 1]
-        ll = 0.0
-        for k in range(n_det):
-            r = det_reader[k]
-            t = det_tag[k]
-            rx = readers[r, 0]
-            ry = readers[r, 1]
-            ex = c * rx - s * ry + x - tags[t, 0]
-            ey = s * rx + c * ry + y - tags[t, 1]
+        log_pos[i] = 0.0
+    for k in range(n_det):  # detections outer: the loop over the particles vectorises
+        r = det_reader[k]
+        t = det_tag[k]
+        rx = readers[r, 0]
+        ry = readers[r, 1]
+        tx = tags[t, 0]
+        ty = tags[t, 1]
+        for i in range(n):
+            ex = cos_t[i] * rx - sin_t[i] * ry + xy[i, 0] - tx
+            ey = sin_t[i] * rx + cos_t[i] * ry + xy[i, 1] - ty
             d2 = ex * ex + ey * ey
             if combination:
-                if d2 >= s2:
-                    ll += log_beta - d2 * inv
+                log_pos[i] += log_beta - d2 * inv if d2 >= s2 else 0.0
             else:
-                ll += -d2 * inv
-        log_pos[i] = ll
+                log_pos[i] += -d2 * inv
+    for i in range(n):
+        ll = log_pos[i]
         max_pos = max(max_pos, ll)
         lik = ll + extra_log_lik[i] if has_extra else ll
         max_lik = max(max_lik, lik)
@@ -253,7 +352,7 @@ def mcl_weigh(
     else:
         total = 0.0
         for i in range(n):
-            e = math.exp(w_out[i] - max_w)
+            e = exp_neg(w_out[i] - max_w)
             w_out[i] = e
             total += e
         for i in range(n):
@@ -276,12 +375,11 @@ def place_over_tags(
 ) -> None:
     """Eq. 4 in place: particle ``which[j]`` gets heading ``theta_new[j]`` and the position
     that puts reader ``det_reader[pick[j]]`` over tag ``det_tag[pick[j]]``; its cos/sin
-    (libm, as :func:`cos_sin`) are stored too."""
+    (as :func:`cos_sin`) are stored too."""
     for j in range(which.size):
         i = which[j]
         th = theta_new[j]
-        c = math.cos(th)
-        s = math.sin(th)
+        s, c = sincos(th)
         r = det_reader[pick[j]]
         t = det_tag[pick[j]]
         rx = readers[r, 0]
@@ -324,7 +422,7 @@ def pose_stats(
         wi = w[i] / sw
         ex = xy[i, 0] - mx
         ey = xy[i, 1] - my
-        et = (theta[i] - mt + math.pi) % _TWO_PI - math.pi
+        et = mod_two_pi(theta[i] - mt + math.pi) - math.pi
         cxx += wi * ex * ex
         cxy += wi * ex * ey
         cxt += wi * ex * et
@@ -413,6 +511,7 @@ def mcl_update(
     resample: bool,
     u0: float,
     log_alpha: float,
+    want_mean_lik: bool,
     log_pos: FloatArray,
     xy2: FloatArray,
     th2: FloatArray,
@@ -430,9 +529,9 @@ def mcl_update(
     parent likelihood is below alpha listed in ``low`` (steps 11-13, placed by the caller).
 
     ``det``: (D, 2) reader and tag indices. ``out`` receives (max log_pos, max
-    log-likelihood, mean of exp(log_pos), second mode weight, Ashman's D, mode spread,
-    number of ``low``). Returns (0, mean, cov), or before touching anything (1, ...) for a
-    detection index out of range.
+    log-likelihood, mean of exp(log_pos) (``want_mean_lik``, else 0), second mode weight,
+    Ashman's D, mode spread, number of ``low``). Returns (0, mean, cov), or before touching
+    anything (1, ...) for a detection index out of range.
     """
     n = theta.size
     for k in range(det.shape[0]):
@@ -443,8 +542,9 @@ def mcl_update(
         sigma, log_beta, extra_log_lik, log_pos, w,
     )  # fmt: skip
     mean_lik = 0.0
-    for i in range(n):
-        mean_lik += math.exp(log_pos[i])
+    if want_mean_lik:
+        for i in range(n):
+            mean_lik += math.exp(log_pos[i])
     mean, cov = pose_stats(xy, theta, cos_t, sin_t, w)
     second, sep, spread = mode_split_stats(xy, w, cell)
     n_low = 0
@@ -588,6 +688,47 @@ def atan2v(y: float, x: float) -> float:
     r = (_PIO2 + _MOREBITS) - r if ay > ax else r
     r = (_PI + 2.0 * _MOREBITS) - r if x < 0.0 else r
     return -r if y < 0.0 else r
+
+
+# Cephes sin/cos polynomials on [-pi/4, pi/4] and pi/4 split in three (sin.c)
+_SINP = (
+    1.58962301576546568060e-10, -2.50507477628578072866e-8, 2.75573136213857245213e-6,
+    -1.98412698295895385996e-4, 8.33333333332211858878e-3, -1.66666666666666307295e-1,
+)  # fmt: skip
+_COSP = (
+    -1.13585365213876817300e-11, 2.08757008419747316778e-9, -2.75573141792967388112e-7,
+    2.48015872888517045348e-5, -1.38888888888730564116e-3, 4.16666666666665929218e-2,
+)  # fmt: skip
+_DP1 = 2.0 * 7.85398125648498535156e-1
+_DP2 = 2.0 * 3.77489470793079817668e-8
+_DP3 = 2.0 * 2.69515142907905952645e-15
+_TWO_OVER_PI = 2.0 / math.pi
+
+
+def sincos(x: float) -> tuple[float, float]:
+    """(sin x, cos x) for moderate ``|x|`` (headings): ``x = k pi/2 + r`` (Cody-Waite, three
+    parts), Cephes' polynomials in ``r``, the quadrant ``k mod 4`` from the bits of ``k``;
+    straight-line, so loops over it vectorise. Accurate to about 1 ulp."""
+    kf = math.floor(x * _TWO_OVER_PI + 0.5)
+    r = ((x - kf * _DP1) - kf * _DP2) - kf * _DP3
+    z = r * r
+    ps = ((((_SINP[0] * z + _SINP[1]) * z + _SINP[2]) * z + _SINP[3]) * z + _SINP[4]) * z
+    sn = r + r * z * (ps + _SINP[5])
+    pc = ((((_COSP[0] * z + _COSP[1]) * z + _COSP[2]) * z + _COSP[3]) * z + _COSP[4]) * z
+    cs = 1.0 - 0.5 * z + z * z * (pc + _COSP[5])
+    q = (f64_bits(kf + _MAGIC) - _MAGIC_BITS) & 3
+    s_out = cs if (q & 1) == 1 else sn
+    c_out = sn if (q & 1) == 1 else cs
+    s_out = -s_out if (q & 2) == 2 else s_out
+    c_out = -c_out if ((q + 1) & 2) == 2 else c_out
+    return s_out, c_out
+
+
+def mod_two_pi(x: float) -> float:
+    """``x mod 2 pi`` in [0, 2 pi) (Python's ``%``), by ``floor``: straight-line, so loops
+    over it vectorise (``%`` is a libm ``fmod`` call)."""
+    r = x - _TWO_PI * math.floor(x / _TWO_PI)
+    return r - _TWO_PI if r >= _TWO_PI else r
 
 
 def uhf_count(

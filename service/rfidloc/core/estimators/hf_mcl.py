@@ -228,6 +228,8 @@ class HfMcl:
         self._tags = tags
         self._setup()
         self._rng = np.random.default_rng(seed)
+        # the compiled motion's own counter of normal draws (kernels.std_normals)
+        self._draws = np.random.SeedSequence([seed, 1]).generate_state(1, np.uint64)
         n = config.filter.max_particles
         if config.initial_pose is None:
             lo, hi = tags.min(axis=0), tags.max(axis=0)
@@ -298,11 +300,13 @@ class HfMcl:
         c, s = self._cos_sin()
         if self._noise.shape[1] != th.size:
             self._noise = np.empty((3, th.size))
-        noise = self._rng.standard_normal(out=self._noise)  # the same draws, no allocation
-        if self._kern is not None:
+        if self._kern is not None:  # the noise drawn in the kernel from its own counter
             sigma_dt = self._sigma_dt if dt is None else np.asarray(self.config.motion_sigma) * dt
-            self._kern.mcl_motion(self._xy, th, c, s, dx, dy, dtheta, noise, sigma_dt)
+            self._kern.mcl_motion_drawn(
+                self._xy, th, c, s, dx, dy, dtheta, self._draws, self._noise, sigma_dt
+            )
         else:
+            noise = self._rng.standard_normal(out=self._noise)
             self._xy[:, 0] += c * dx - s * dy + (sx * step) * noise[0]
             self._xy[:, 1] += s * dx + c * dy + (sy * step) * noise[1]
             th += dtheta + np.pi
@@ -318,7 +322,7 @@ class HfMcl:
     def _cos_sin(self) -> tuple[FloatArray, FloatArray]:
         """cos and sin of every particle's heading, computed once per heading change.
 
-        The numba kernel keeps them up to date itself (libm values; recomputed here the same
+        The numba kernel keeps them up to date itself (its own sincos; recomputed here the same
         way after a restore or a NumPy placement, so snapshots continue bit-exactly)."""
         if self._trig is None:
             if self._kern is not None:
@@ -544,7 +548,7 @@ class HfMcl:
             self._xy, self._theta, c, s, self._w, self._uniform, self._readers, self._tags,
             det, cfg.likelihood == "combination", self._sigma, self._log_beta,
             self._no_extra if log_neg is None else log_neg, cfg.cluster_cell_m, resample, u0,
-            self._log_alpha, log_pos, xy2, th2, c2, s2, lp2, low, out,
+            self._log_alpha, pf.recovery, log_pos, xy2, th2, c2, s2, lp2, low, out,
         )  # fmt: skip
         if code:
             if resample:  # refused: the draw is taken back (PCG64)
@@ -692,6 +696,7 @@ class HfMcl:
             "w": encode_array(self._w),
             "uniform": self._uniform,
             "rng": rng_state(self._rng),
+            "motion_draws": str(int(self._draws[0])),
             "status": str(self._status),
             "fix": [self._fixed, self._lost],
             "modes": [self._modes.second_weight, self._modes.separation, self._modes.spread],
@@ -719,6 +724,10 @@ class HfMcl:
         self._w = decode_array(snap["w"])
         self._uniform = bool(snap["uniform"])
         self._rng = rng_from_state(snap["rng"])
+        # snapshots written before the compiled motion drew its own normals: a counter from
+        # the generator's state
+        draws = snap.get("motion_draws", snap["rng"]["state"]["state"])
+        self._draws = np.array([int(draws) % 2**64], dtype=np.uint64)
         self._status = Status(snap["status"])
         # snapshots written before ``fix``/``modes`` existed: the former statuses
         fix = snap.get("fix", [self._status is Status.CONVERGED, self._status is Status.LOST])
