@@ -565,8 +565,11 @@ def bench_mcl_step(quick: bool, seed: int, progress: Progress) -> list[BenchRow]
     edges = 1 if quick else 4
     runs = [record_mcl_run(seed + i, edges) for i in range(n_runs)]
     warm = record_mcl_run(seed, 1)
-    run_ours(McLRun(warm.odometry[:20], warm.detections[:20], warm.truth[:21], warm.tag_map),
-             cfgs["numba"], seed)  # fmt: skip
+    # every compiled kernel a timed step can reach is compiled (or loaded from its cache)
+    # here: steps with and without detections, and eq. 4 placements (an unknown start)
+    part = McLRun(warm.odometry[:60], warm.detections[:60], warm.truth[:61], warm.tag_map)
+    run_ours(part, cfgs["numba"], seed)
+    run_ours(part, cfgs["numba"].model_copy(update={"initial_pose": None}), seed)
 
     def ours(config: HfMclConfig) -> Callable[[McLRun, int], FloatArray]:
         return lambda rec, sd: run_ours(rec, config, sd)
@@ -669,32 +672,35 @@ def _time_per_call(fn: Callable[[], Any], min_s: float) -> float:
 def _mcl_kernel_floor_us(
     cfg: HfMclConfig, rec: McLRun, busy: int, n: int, seed: int, min_s: float
 ) -> float:
-    """The compiled kernels of one MCL step alone (motion, likelihood, estimate, modes,
-    resampling; the random numbers drawn beforehand), us: the step's floor."""
+    """The compiled kernels of one MCL step alone: the motion with its own normal draws
+    (``mcl_motion_drawn``) and the observation update (``mcl_update``: likelihood, weights,
+    estimate, modes, resampling), us: the step's floor."""
     from rfidloc.core import kernels
 
     k = kernels.compiled()
     pf = ParticleFilterConfig(min_particles=n, max_particles=n)
     mcl = HfMcl(cfg.model_copy(update={"filter": pf, "kernel": "numba"}), rec.tag_map, seed)
     o = rec.odometry[busy]
-    det = np.asarray(rec.detections[busy], dtype=np.intp).T.copy()
-    xy0, th0, w = mcl._xy.copy(), mcl._theta.copy(), mcl._w.copy()
+    det = np.asarray(rec.detections[busy], dtype=np.intp).reshape(-1, 2)
+    xy0, th0, w0 = mcl._xy.copy(), mcl._theta.copy(), mcl._w.copy()
     c0, s0 = k.cos_sin(th0)
-    xy, th, c, s = xy0.copy(), th0.copy(), c0.copy(), s0.copy()
-    noise = np.random.default_rng(seed).standard_normal((3, n))
+    xy, th, c, s, w = xy0.copy(), th0.copy(), c0.copy(), s0.copy(), w0.copy()
+    noise = np.empty((3, n))
+    draws = np.array([seed], dtype=np.uint64)
     sig = np.asarray(cfg.motion_sigma) * cfg.update_period_s
     readers, tags = np.asarray(cfg.reader_positions_m, dtype=float), rec.tag_map
     extra = np.zeros(0)
+    bufs = (np.empty(n), np.empty((n, 2)), np.empty(n), np.empty(n), np.empty(n), np.empty(n))
+    low, out = np.empty(n, dtype=np.intp), np.empty(7)
+    log_alpha = math.log(cfg.reinit_alpha)
 
     def step() -> None:  # from the same state every time (the cloud must not drift apart)
-        for dst, src in ((xy, xy0), (th, th0), (c, c0), (s, s0)):
+        for dst, src in ((xy, xy0), (th, th0), (c, c0), (s, s0), (w, w0)):
             np.copyto(dst, src)
-        k.mcl_motion(xy, th, c, s, float(o[0]), float(o[1]), float(o[2]), noise, sig)
-        lp, w2, _, _ = k.mcl_observe(xy, th, c, s, w, True, readers, tags, det[0], det[1],
-                                     True, cfg.sigma_m, 0.0, extra)  # fmt: skip
-        k.pose_stats(xy, th, c, s, w2)
-        k.mode_split_stats(xy, w2, cfg.cluster_cell_m)
-        k.low_variance_gather(w2, 0.5, xy, th, c, s, lp)
+        k.mcl_motion_drawn(xy, th, c, s, float(o[0]), float(o[1]), float(o[2]), draws, noise,
+                           sig)  # fmt: skip
+        k.mcl_update(xy, th, c, s, w, True, readers, tags, det, True, cfg.sigma_m, 0.0, extra,
+                     cfg.cluster_cell_m, True, 0.5, log_alpha, False, *bufs, low, out)  # fmt: skip
 
     return _time_per_call(step, min_s) * 1e6
 
