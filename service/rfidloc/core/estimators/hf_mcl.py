@@ -18,12 +18,16 @@ augmented-MCL recovery (``filter.recovery_alpha_slow/fast``), KLD-adaptive parti
 (``filter.min_particles < filter.max_particles``) and the AMCL best-cluster estimate
 (``estimate_type="best_cluster"``).
 
-By default (``kernel="auto"``, numba installed) the step runs compiled: the motion (eq. 1),
-likelihood (eqs. 2, 5/6), weight normalisation, eq. 3 weighted mean and covariance and the
-low-variance resampling as compiled loops (:mod:`rfidloc.core.kernels`), with the same random
-draws in the same order; the variants' own parts (negative information, recovery injection,
-KLD resampling, best cluster) and eq. 4 reinitialisation stay NumPy code shared with the
-reference ``kernel="numpy"``.
+By default (``kernel="auto"``, numba installed) the step runs compiled
+(:mod:`rfidloc.core.kernels`): the motion (eq. 1) is one call that also draws its Gaussian
+noise, from a counter of its own seeded by the filter's seed (SplitMix64 + Box-Muller, kept
+in snapshots); an observation with detections is one call for the likelihood (eqs. 2, 5/6),
+weight normalisation, eq. 3 weighted mean and covariance, the modes, the low-variance
+resampling and the list of particles eq. 4 reinitialises (placed with the filter's
+generator, as the NumPy step). Runs are deterministic by seed and agree with
+``kernel="numpy"`` in distribution (same accuracy), not draw by draw. KLD resampling and the
+best-cluster estimate run the compiled pieces one by one; negative information and the
+recovery injection are NumPy code shared with the reference.
 """
 
 from __future__ import annotations
@@ -142,8 +146,9 @@ class HfMclConfig(BaseModel):
     )
     kernel: Literal["auto", "numpy", "numba"] = Field(
         "auto",
-        description="numpy: the reference step; numba: the same step compiled (equal "
-        "accuracy, not bit-identical to numpy); auto: numba when installed",
+        description="numpy: the reference step; numba: the same step compiled (its own "
+        "motion-noise draws: equal accuracy, not the same draws as numpy); auto: numba when "
+        "installed",
     )
 
     @field_validator("motion_sigma", "initial_std")
@@ -521,8 +526,8 @@ class HfMcl:
 
     def _update_fused(self, det: NDArray[np.intp], t: float | None) -> bool:
         """:meth:`update_observation` with detections as one compiled call
-        (:func:`rfidloc.core.kernels.mcl_update`) plus eq. 4's placements; the same draws in
-        the same order as the NumPy step. False when the update is skipped (not moved), so
+        (:func:`rfidloc.core.kernels.mcl_update`) plus eq. 4's placements (the generator's
+        draws in the NumPy step's order). False when the update is skipped (not moved), so
         the general path checks and skips it."""
         cfg = self.config
         pf = cfg.filter

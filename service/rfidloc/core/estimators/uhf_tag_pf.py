@@ -13,7 +13,10 @@ mean of the heaviest cluster) and a KLD-adaptive particle count (``particles.min
 particles.max_particles``; the "kld" variant of :mod:`rfidloc.estimation.uhf_tag_pf`).
 The sweep likelihood (eqs. 2-5) runs compiled by default (``kernel="auto"``: numba for patch
 antenna patterns, :func:`rfidloc.core.kernels.uhf_disagreements`), with the same
-disagreement counts as the NumPy code (``kernel="numpy"``, the reference).
+disagreement counts as the NumPy code (``kernel="numpy"``, the reference); without phase,
+KLD, recovery or ESS-triggered resampling the whole sweep update (eq. 2, normalisation,
+resampling with the generator's offset, status statistics) is one compiled call
+(:func:`rfidloc.core.kernels.uhf_update`), the same particles as the NumPy filter's.
 
 Phase (``phase="difference"``, the "phase" variant; not in the paper, which uses read/no-read
 only). A reader reports each read's round-trip phase ``phi = (4 pi d / lambda + phi_0) mod
