@@ -170,7 +170,7 @@ def test_numba_kernel_honours_an_explicit_dt_and_rejects_bad_detections() -> Non
         np.testing.assert_allclose(xy.mean(axis=0), [x0 + 0.01 * c, y0 + 0.01 * s], atol=3e-3)
         got = [xy[:, 0].std(), xy[:, 1].std(), th.std()]
         np.testing.assert_allclose(got, want, rtol=0.15)
-        before = [a.copy() for a in mcl.particles()]
+        before = [np.array(a) for a in mcl.particles()]
         snap = json.dumps(mcl.snapshot())
         with pytest.raises(ValueError, match="out of range"):
             mcl.update_observation([(0, 1), (0, RUN.tag_map.shape[0])])
