@@ -320,7 +320,7 @@ def test_bench_shards_partition_the_readers_as_the_generators_split_them() -> No
         assert readers and all(any(fnmatchcase(r, p) for p in globs[role]) for r in readers)
 
 
-@pytest.mark.slow
+@pytest.mark.long  # the paced shard replay and the API-alone form stay in the default suite
 def test_sharded_service_bench_runs_and_the_api_instance_serves_every_shard() -> None:
     """``rfidloc bench service --shards`` at a twentieth of the load, in-process runner."""
     from rfidloc.bench import service_load
@@ -368,8 +368,10 @@ def test_api_alone_bench_replays_the_shards_pose_streams_to_the_api_instance() -
 def test_map_match_bench_counts_every_object_update_after_the_warmup() -> None:
     """``service_cpu.measure_map_match``: each of the 900 objects is updated once per
     payload of its reader (10 Hz); the updates after the warm-up are all counted."""
+    from rfidloc.bench import service_load
     from rfidloc.bench.service_cpu import measure_map_match
 
+    service_load.set_scale(1.0)  # the full load (an earlier bench test may have scaled it)
     m = measure_map_match(0.5, 1, warmup_s=0.2)
     assert m["object_updates"] == 900 * 3  # payloads due at 0.2, 0.3, 0.4 s
     assert m["total_us"] > 0.0 and m["total_us"] == pytest.approx(m["update_us"] + m["estimate_us"])

@@ -103,7 +103,7 @@ def test_numba_kernel_has_the_numpy_kernels_accuracy() -> None:
     assert abs(np.mean(e_nb) - np.mean(e_np)) <= 0.10 * np.mean(e_np), (e_nb, e_np)
 
 
-@pytest.mark.slow
+@pytest.mark.long  # the faithful filter is checked in the default suite
 @pytest.mark.parametrize("variant", VARIANTS)
 def test_numba_kernel_has_the_numpy_kernels_accuracy_in_every_variant(variant: str) -> None:
     _accuracy_over_seeds(HF_MCL.with_variant(mcl_config(), variant), range(2, 10))

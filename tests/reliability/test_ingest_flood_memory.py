@@ -176,7 +176,7 @@ def _flood_memory(
     }
 
 
-@pytest.mark.slow
+@pytest.mark.long  # 40 s; the query flood and the per-key budgets stay in the default suite
 def test_a_flood_of_valid_batches_is_limited_and_its_memory_bounded(tmp_path: Path) -> None:
     """Two flooding sessions one after the other: the flood is partly refused (counted
     rate_limited), the service stays ready, no peer's shared memory stays mapped in it
