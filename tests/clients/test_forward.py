@@ -268,14 +268,20 @@ def test_mqtt_topics_and_home_assistant_discovery(
         session.put(wire.pose_key(SITE, "agv-a"), _pose(0))
         wait_for(lambda: _metric(fwd, "rfidloc_forward_delivered_total", target="mqtt") == 1,
                  20.0, what="the pose published")  # fmt: skip
-        session.put(f"{wire.PREFIX}/{SITE}/events/dock/agv-a", _event(1))
-        no_zone = json.loads(_event(2, kind="appeared")) | {"zone": None}
-        session.put(f"{wire.PREFIX}/{SITE}/events/_/agv-a", json.dumps(no_zone).encode())
-        session.put(wire.pose_key(SITE, "agv-a"), _pose(2, status="lost"))
 
         def topics() -> list[str]:
             with lock:
                 return [t for t, _, _ in got]
+
+        session.put(f"{wire.PREFIX}/{SITE}/events/dock/agv-a", _event(1))
+        no_zone = json.loads(_event(2, kind="appeared")) | {"zone": None}
+        session.put(f"{wire.PREFIX}/{SITE}/events/_/agv-a", json.dumps(no_zone).encode())
+        # poses and events are separate subscriptions, unordered between them: the lost
+        # pose goes out once both events have been forwarded
+        wait_for(lambda: topics().count("rfidloc/warehouse/events/_/agv-a") == 1
+                 and topics().count("rfidloc/warehouse/state/agv-a") == 2, 20.0,
+                 what="both events")  # fmt: skip
+        session.put(wire.pose_key(SITE, "agv-a"), _pose(2, status="lost"))
 
         wait_for(lambda: topics().count("rfidloc/warehouse/poses/agv-a") == 2, 20.0,
                  what="both poses")  # fmt: skip
