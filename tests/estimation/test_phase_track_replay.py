@@ -18,7 +18,9 @@ EPCS = ["ABC000000000000000000001", "ABC000000000000000000002", "ABC000000000000
 TAGS = {EPCS[0]: (0.25, 0.55), EPCS[1]: (0.5, 0.7), EPCS[2]: (0.8, 0.6)}
 CHANNELS_HZ = [920_625_000 + 500_000 * i for i in range(8)]
 APERTURES = 26  # x = 0.04 ... 1.04 m
-HEAD = "epc,antennaIndex,frequency,time,RSSI,phase,dopplerShift,velocity,x,y,z,angle"
+COLUMNS = ["epc", "antennaIndex", "frequency", "time", "RSSI", "phase"]
+COLUMNS += ["dopplerShift", "velocity", "x", "y", "z", "angle"]
+HEAD = ",".join(COLUMNS)
 
 
 def _experiment(root: Path, name: str, seed: int) -> Path:

@@ -76,9 +76,26 @@ def rfid_locate_distances(folder: Path, *, t0: float = 1_760_000_000.0) -> None:
         write(folder / f"{n}ft.csv", head + "\n".join(rows) + "\n")
 
 
+ADARF_COLUMNS = (
+    "epc",
+    "antennaIndex",
+    "frequency",
+    "time",
+    "RSSI",
+    "phase",
+    "dopplerShift",
+    "velocity",
+    "x",
+    "y",
+    "z",
+    "angle",
+)
+"""The AdaRF CSV header, column by column."""
+
+
 def adarf_experiment(folder: Path, *, apertures: int = 3, rows: int = 6) -> None:
     """An AdaRF-like experiment: k.csv per aperture, BOM, invalid columns, no time."""
-    head = "epc,antennaIndex,frequency,time,RSSI,phase,dopplerShift,velocity,x,y,z,angle"
+    head = ",".join(ADARF_COLUMNS)
     for k in range(apertures):
         x = 0.02 * (k + 1)
         lines = [

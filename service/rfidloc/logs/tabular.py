@@ -36,8 +36,9 @@ Presets:
   channel index on the FCC hop table ``902.75 + 0.5 (i - 1)`` MHz, UTF-8 BOM tolerated,
   ``reader`` and ``doppler_frequency`` ignored; rows of a run are out of time order, so they
   are sorted.
-- ``adarf``: the AdaRF experiments (``epc,antennaIndex,frequency,time,RSSI,phase,
-  dopplerShift,velocity,x,y,z,angle`` with a BOM): frequency in Hz, phase in radians, the
+- ``adarf``: the AdaRF experiments (columns ``epc``, ``antennaIndex``, ``frequency``,
+  ``time``, ``RSSI``, ``phase``, ``dopplerShift``, ``velocity``, ``x``, ``y``, ``z``, ``angle``,
+  with a BOM): frequency in Hz, phase in radians, the
   invalid ``time``, ``dopplerShift``, ``velocity``, ``y``, ``z``, ``angle`` ignored; no time, so
   each aperture file gets a synthesised window of ``dwell_s``; ``x`` is the antenna's position
   on its track: robot ``track`` moves along its own x axis (odometry ``dx`` = the change of
