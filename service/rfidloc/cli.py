@@ -64,12 +64,18 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
         repeats=args.repeats,
     )
     runner.print_results(results)
+    cmd = "rfidloc " + " ".join(sys.argv[1:]) if sys.argv[1:] else "rfidloc reproduce"
+    fresh = runner.to_json(results, seed=args.seed, quick=args.quick, command=cmd)
     docs: list[tuple[Path, dict[str, Any]]] = []
     if args.json:
-        docs.append((Path(args.json), runner.to_json(results, seed=args.seed, quick=args.quick)))
+        docs.append((Path(args.json), fresh))
+    commands = fresh["commands"]
     if old_doc is not None:
-        merged = runner.update_json(old_doc, results, seed=args.seed, quick=args.quick)
+        merged = runner.update_json(
+            old_doc, results, seed=args.seed, quick=args.quick, command=cmd, old_md=md_old
+        )
         docs.append((Path(args.update), merged))
+        commands = merged["commands"]
     for path, doc in docs:
         path.parent.mkdir(parents=True, exist_ok=True)
         path.write_text(json.dumps(doc, indent=2, default=str) + "\n")
@@ -77,16 +83,11 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     if args.markdown:
         path = Path(args.markdown)
         path.parent.mkdir(parents=True, exist_ok=True)
-        cmd = "rfidloc " + " ".join(sys.argv[1:]) if sys.argv[1:] else "rfidloc reproduce"
-        earlier = None
         if old_doc is not None:
             kept = runner.stored_results(old_doc, md_old, set(papers))
             order = {p: i for i, p in enumerate(runner.PAPERS)}
             results = sorted([*results, *kept], key=lambda r: order[r.paper])
-            earlier = runner.report_command(md_old)
-        text = runner.markdown_report(
-            results, args.seed, args.quick, cmd, md_path=path, earlier_command=earlier
-        )
+        text = runner.markdown_report(results, args.seed, args.quick, commands, md_path=path)
         path.write_text(text)
         _progress(f"wrote {path}")
     return 0
