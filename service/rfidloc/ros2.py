@@ -119,12 +119,21 @@ def parse_attachment(raw: bytes) -> tuple[int, int, bytes]:
     return seq, stamp, gid
 
 
-def node_token(spec: Ros2Spec, session_id: str, node_id: int = 0) -> str:
-    """The liveliness token of the site's node (``node_id``: its number in the session)."""
+def node_token(spec: Ros2Spec, session_id: str, node_id: int = 0, node: str = "") -> str:
+    """The liveliness token of the site's node (``node_id``: its number in the session;
+    ``node``: its name, default the spec's)."""
     ns = mangle(spec.namespace)
-    return (
-        f"{LIVELINESS_PREFIX}/{spec.domain}/{session_id}/{node_id}/{node_id}/NN/%/{ns}/{spec.node}"
-    )
+    name = node or spec.node
+    return f"{LIVELINESS_PREFIX}/{spec.domain}/{session_id}/{node_id}/{node_id}/NN/%/{ns}/{name}"
+
+
+def shard_node(node: str, instance: str) -> str:
+    """The node name of one instance of a sharded site: ``node``, ``_`` and the instance
+    id's ROS name (``rfidloc`` + ``shard-a`` -> ``rfidloc_shard_a``), or the instance's ROS
+    name alone when it already starts with ``node`` and ``_`` (``rfidloc-shard-a`` ->
+    ``rfidloc_shard_a``). Distinct instance ids whose ROS names differ give distinct nodes."""
+    name = ros_name(instance)
+    return name if name.startswith(f"{node}_") else f"{node}_{name}"
 
 
 def endpoint_token(
@@ -136,12 +145,14 @@ def endpoint_token(
     msgtype: str,
     qos: str = QOS,
     node_id: int = 0,
+    node: str = "",
 ) -> str:
-    """The liveliness token of a publisher (``MP``) or subscription (``MS``) of the node."""
+    """The liveliness token of a publisher (``MP``) or subscription (``MS``) of the node
+    (``node``: its name, default the spec's)."""
     ns = mangle(spec.namespace)
     return (
         f"{LIVELINESS_PREFIX}/{spec.domain}/{session_id}/{node_id}/{entity_id}/{kind}/%/{ns}/"
-        f"{spec.node}/{mangle(topic)}/{dds_type(msgtype)}/"
+        f"{node or spec.node}/{mangle(topic)}/{dds_type(msgtype)}/"
         f"{type_hash(msgtype, spec.ros_distro)}/{qos}"
     )
 
@@ -396,21 +407,40 @@ class Input:
 @dataclass
 class SiteRos2:
     """One site's ROS 2 side: its publishers (made as poses come), inputs and tokens.
-    Thread-safe (poses of one site may come from several workers)."""
+    Thread-safe (poses of one site may come from several workers).
+
+    ``node``: the node's name (default the spec's; one per instance of a sharded site,
+    :func:`shard_node`); ``owned``: the ``ros2:`` entities this instance estimates (None:
+    all). Inputs are those of the owned robots only, and an instance that owns none
+    declares no node."""
 
     site: Site
     spec: Ros2Spec
     session_id: str
     node_id: int = 0
+    node: str = ""
+    owned: frozenset[str] | None = None
     _publishers: dict[str, _Publisher] = field(default_factory=dict)
     _marker_ids: dict[str, int] = field(default_factory=dict)
     _lock: threading.Lock = field(default_factory=threading.Lock)
 
+    def __post_init__(self) -> None:
+        self.node = self.node or self.spec.node
+
     @classmethod
-    def of(cls, site: Site, session_id: str, node_id: int = 0) -> SiteRos2 | None:
+    def of(
+        cls,
+        site: Site,
+        session_id: str,
+        node_id: int = 0,
+        node: str = "",
+        owned: frozenset[str] | None = None,
+    ) -> SiteRos2 | None:
         """The site's ROS 2 side (its node ``node_id`` of the session), or None when it has
         no ``ros2:`` block."""
-        return None if site.ros2 is None else cls(site, site.ros2, session_id, node_id)
+        if site.ros2 is None:
+            return None
+        return cls(site, site.ros2, session_id, node_id, node, owned)
 
     @property
     def rmw_zenoh(self) -> bool:
@@ -420,11 +450,14 @@ class SiteRos2:
         """A fully qualified topic in the site's namespace."""
         return "/".join((self.spec.namespace, *parts))
 
+    def _owns(self, entity_id: str) -> bool:
+        return self.owned is None or entity_id in self.owned
+
     def inputs(self) -> dict[str, Input]:
         """Zenoh key -> the input it carries."""
         out: dict[str, Input] = {}
         for ent in self.spec.entities:
-            if self.site.robot(ent.id) is None:
+            if self.site.robot(ent.id) is None or not self._owns(ent.id):
                 continue
             wanted = [("odom", ODOMETRY)] if ent.odometry else []
             wanted += [("initialpose", POSE_COV)] if ent.initial_pose else []
@@ -440,18 +473,18 @@ class SiteRos2:
         return f"{LIVELINESS_PREFIX}/{self.spec.domain}/{self.session_id}/{self.node_id}/"
 
     def tokens(self) -> list[str]:
-        """The node's and its subscriptions' liveliness tokens (rmw_zenoh; else none);
-        publishers' come with their first sample."""
-        if not self.rmw_zenoh:
+        """The node's and its subscriptions' liveliness tokens (rmw_zenoh, and some entity
+        estimated here; else none); publishers' come with their first sample."""
+        if not self.rmw_zenoh or not any(self._owns(e.id) for e in self.spec.entities):
             return []
         subs = [
             endpoint_token(
                 self.spec, self.session_id, 1 + i, "MS", inp.topic, inp.msgtype,
-                node_id=self.node_id,
+                node_id=self.node_id, node=self.node,
             )
             for i, inp in enumerate(self.inputs().values())
         ]  # fmt: skip
-        return [node_token(self.spec, self.session_id, self.node_id), *subs]
+        return [node_token(self.spec, self.session_id, self.node_id, self.node), *subs]
 
     def _publisher(self, topic: str, msgtype: str) -> tuple[_Publisher, bool]:
         pub = self._publishers.get(topic)
@@ -530,6 +563,7 @@ class SiteRos2:
                 topic,
                 msgtype,
                 node_id=self.node_id,
+                node=self.node,
             )
             if new
             else None

@@ -457,15 +457,20 @@ class Engine:
                 slot.scheduled = bool(slot.pending)
             if slot.scheduled:
                 self._ready.put(slot)
-        self._put_ros2(site)
+        self._put_ros2(runtime)
         if self.on_site_change is not None:
             self.on_site_change(site.name, True)
         return old is None
 
-    def _put_ros2(self, site: Site) -> None:
+    def _put_ros2(self, runtime: SiteRuntime) -> None:
         """Publish the site's ``ros2:`` entities and take its ROS inputs (replacing those of
-        the site it replaces)."""
-        side = self.publication.put_site_ros2(site)
+        the site it replaces). Sharded, each instance is a node of its own (named after its
+        instance id) owning the entities it estimates: their publishers and inputs."""
+        site, node, owned = runtime.site, "", None
+        if self.settings.sharded and site.ros2 is not None:
+            node = ros2.shard_node(site.ros2.node, self.instance)
+            owned = frozenset(e.id for e in site.ros2.entities if runtime.slots_of(e.id))
+        side = self.publication.put_site_ros2(site, node, owned)
         inputs = {} if side is None else side.inputs()
         with self._sites_lock:
             self._ros2_inputs = {

@@ -110,10 +110,17 @@ class Publication:
         """Where ROS 2 samples go (the bus), and the Zenoh session id its tokens name."""
         self._publish_ros2, self._ros2_session = publish, session_id
 
-    def put_site_ros2(self, site: Site) -> SiteRos2 | None:
-        """A (re)loaded site's ROS 2 side (None: no ``ros2:`` block, or no bus)."""
-        node = self._ros2_nodes.setdefault(site.name, len(self._ros2_nodes))
-        ros2 = SiteRos2.of(site, self._ros2_session, node) if self._publish_ros2 else None
+    def put_site_ros2(
+        self, site: Site, node: str = "", owned: frozenset[str] | None = None
+    ) -> SiteRos2 | None:
+        """A (re)loaded site's ROS 2 side (None: no ``ros2:`` block, or no bus); ``node``
+        and ``owned`` as :class:`SiteRos2` takes them."""
+        node_id = self._ros2_nodes.setdefault(site.name, len(self._ros2_nodes))
+        ros2 = (
+            SiteRos2.of(site, self._ros2_session, node_id, node, owned)
+            if self._publish_ros2
+            else None
+        )
         if ros2 is None:
             self._ros2.pop(site.name, None)
         else:
