@@ -267,6 +267,28 @@ def test_published_poses_decode_with_rosbags(ros_server: Server, peer: zenoh.Ses
             gids.add(gid)
         assert seqs == list(range(1, len(seqs) + 1))  # one publisher, numbered from 1
         assert len(gids) == 1
+    tag_poses = [p for (e, _), p in json_poses.items() if e == f"r1/tags/{epc}"]
+    for payload, extra in ros[markers_key]:  # RViz's markers: the tag's 2-sigma ellipse
+        markers: Any = store.deserialize_cdr(payload, ros2.MARKER_ARRAY)
+        (marker,) = markers.markers  # r1 tracks one tag
+        assert marker.ns == "rfidloc_tags" and marker.header.frame_id == "base_link"
+        assert marker.type == 3 and marker.action == 0
+        t = ros2.stamp_seconds(marker.header.stamp)
+        (pose,) = [p for p in tag_poses if abs((p.t or 0.0) - t) < 1e-6]
+        assert (marker.pose.position.x, marker.pose.position.y) == pytest.approx((pose.x, pose.y))
+        a, b, _ = ros2.ellipse(pose.cov)
+        assert (marker.scale.x, marker.scale.y) == pytest.approx((2 * a, 2 * b))
+        ros2.parse_attachment(extra)
+    for payload, _ in ros[cloud_key]:  # AMCL's particle_cloud: at most the 50 asked for
+        cloud: Any = store.deserialize_cdr(payload, ros2.POSE_ARRAY)
+        assert cloud.header.frame_id == "map" and 0 < len(cloud.poses) <= 50
+        t = ros2.stamp_seconds(cloud.header.stamp)
+        (pose,) = [p for (e, pt), p in json_poses.items() if e == "r1" and abs(pt - t) < 1e-6]
+        xy = np.array([(q.position.x, q.position.y) for q in cloud.poses])
+        # the particles are the filter's (weighted, so their plain mean is near the pose's)
+        spread = np.sqrt(np.diag(np.asarray(pose.cov)[:2, :2]))
+        assert np.all(np.abs(xy.mean(axis=0) - (pose.x, pose.y)) <= 3 * spread + 0.05)
+        assert len({(round(x, 6), round(y, 6)) for x, y in xy}) > 1  # not one point repeated
     tokens = [
         str(r.ok.key_expr)
         for r in peer.liveliness().get("@ros2_lv/0/**", timeout=5)
@@ -503,15 +525,15 @@ def test_engine_takes_initial_poses_in_the_map_frame_only(tmp_path: Path) -> Non
         store.close()
 
 
-def _documented_rmw_zenoh_setup() -> tuple[dict[str, str], list[str]]:
-    """docs/ros2.md's "Beside rmw_zenoh" block: the environment and the ``rfidloc serve``
+def _documented_setup(heading: str) -> tuple[dict[str, str], list[str]]:
+    """A "Beside ..." block of docs/ros2.md: the environment and the ``rfidloc serve``
     command it gives (the ``ros2`` lines need ROS 2, which the test stands in for)."""
     import re
     import shlex
 
     text = (Path(__file__).parents[2] / "docs" / "ros2.md").read_text(encoding="utf-8")
-    block = re.search(r"## Beside rmw_zenoh.*?```sh\n(.*?)```", text, re.S)
-    assert block is not None
+    block = re.search(rf"## {re.escape(heading)}\n.*?```sh\n(.*?)```", text, re.S)
+    assert block is not None, heading
     for line in block.group(1).replace("\\\n", " ").splitlines():
         words = shlex.split(line, comments=True)
         env = {}
@@ -520,7 +542,64 @@ def _documented_rmw_zenoh_setup() -> tuple[dict[str, str], list[str]]:
             env[key] = value
         if words[:2] == ["rfidloc", "serve"]:
             return env, [w for w in words if w != "&"]
-    raise AssertionError("docs/ros2.md's rmw_zenoh block has no rfidloc serve line")
+    raise AssertionError(f"docs/ros2.md's {heading!r} block has no rfidloc serve line")
+
+
+def test_the_documented_bridge_setup_puts_bare_cdr_on_the_topic_keys(tmp_path: Path) -> None:
+    """docs/ros2.md's "Beside zenoh-bridge-ros2dds" commands as written, with a Zenoh router
+    on a free port in the bridge's place and the site file it names holding the lab site in
+    the bridge's form (namespace ``fleet``): a client of the router gets each pose's CDR on
+    ``fleet/box/pose`` with no attachment, and no ROS liveliness token is declared."""
+    import sys
+
+    from rfidloc.procs import ChildProcess
+    from rfidloc.zenoh_config import router_config, session_config
+
+    env, argv = _documented_setup("Beside zenoh-bridge-ros2dds")
+    assert env["RFIDLOC_ZENOH_MODE"] == "client" and "7447" in env["RFIDLOC_ZENOH_CONNECT"]
+    port = free_port()
+    endpoint = f"tcp/127.0.0.1:{port}"
+    env = {k: v.replace("7447", str(port)) for k, v in env.items()}
+    env |= {"RFIDLOC_PORT": str(free_port()), "RFIDLOC_DB_PATH": str(tmp_path / "db.sqlite3")}
+    (site_file,) = [argv[i + 1] for i, w in enumerate(argv) if w == "--site"]
+    block = {"wire": "zenoh_bridge_ros2dds", "namespace": "/fleet", "entities": [{"id": "box"}]}
+    (tmp_path / site_file).write_text(yaml.safe_dump(_lab(block)))
+    router = zenoh.open(router_config([endpoint]))
+    serve = ChildProcess(
+        [sys.executable, "-m", "rfidloc.cli", *argv[1:]],
+        log=tmp_path / "serve.log",
+        env=env,
+        cwd=tmp_path,
+    )
+    ros_side = None
+    got: list[tuple[bytes, object, str]] = []
+    try:
+        serve.start()
+        ros_side = zenoh.open(session_config(mode="client", connect=[endpoint]))
+        sub = ros_side.declare_subscriber(
+            "fleet/**", lambda s: got.append((s.payload.to_bytes(), s.attachment, str(s.key_expr)))
+        )
+
+        def feed() -> bool:
+            assert ros_side is not None
+            ros_side.put(wire.reads_key("lab", "fix0"), wire.encode(box_round(time.time())))
+            return len(got) >= 3
+
+        wait_for(feed, timeout=60, interval=0.3, what="poses on the bridge's keys")
+        sub.undeclare()
+        replies = ros_side.liveliness().get("@ros2_lv/**", timeout=2)
+        tokens = [str(r.ok.key_expr) for r in replies if r.ok is not None]
+    finally:
+        if ros_side is not None:
+            ros_side.close()
+        code = serve.stop()
+        router.close()
+    assert tokens == []
+    assert {key for _, _, key in got} == {"fleet/box/pose"}
+    assert all(extra is None for _, extra, _ in got)
+    for payload, _, _ in got:
+        assert ros2.decode_pose("jazzy", payload).frame == "map"
+    assert code == 0, (tmp_path / "serve.log").read_text()[-2000:]
 
 
 @pytest.mark.slow  # about 25 s: the documented service and the demo's emulators
@@ -534,7 +613,7 @@ def test_the_documented_rmw_zenoh_setup_publishes_the_demo_poses(tmp_path: Path)
     from rfidloc.procs import ChildProcess
     from rfidloc.zenoh_config import router_config, session_config
 
-    env, argv = _documented_rmw_zenoh_setup()
+    env, argv = _documented_setup("Beside rmw_zenoh")
     assert env["RFIDLOC_ZENOH_MODE"] == "client" and "7447" in env["RFIDLOC_ZENOH_CONNECT"]
     port = free_port()
     endpoint = f"tcp/127.0.0.1:{port}"
