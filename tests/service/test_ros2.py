@@ -602,7 +602,7 @@ def test_the_documented_bridge_setup_puts_bare_cdr_on_the_topic_keys(tmp_path: P
     assert code == 0, (tmp_path / "serve.log").read_text()[-2000:]
 
 
-@pytest.mark.slow  # about 25 s: the documented service and the demo's emulators
+@pytest.mark.slow  # about 20-40 s: the documented service and the demo's emulators
 def test_the_documented_rmw_zenoh_setup_publishes_the_demo_poses(tmp_path: Path) -> None:
     """docs/ros2.md's commands beside rmw_zenohd, run as written with a Zenoh router on a
     free port in the router's place: the documented ``rfidloc serve`` and the demo's
@@ -633,23 +633,39 @@ def test_the_documented_rmw_zenoh_setup_publishes_the_demo_poses(tmp_path: Path)
     )
     ros_side = None
     ros_spec = None
-    got: list[bytes] = []
+    got: dict[str, list[bytes]] = {}
     try:
         serve.start()
         emulate.start()
         ros_side = zenoh.open(session_config(mode="client", connect=[endpoint]))
         ros_spec = load_site(root / "examples" / "sites" / "warehouse-ros2.yaml").ros2
         assert ros_spec is not None
-        key = ros2.data_key(ros_spec, "/agv_a/pose", ros2.POSE_COV)
-        sub = ros_side.declare_subscriber(key, lambda s: got.append(s.payload.to_bytes()))
+        # the topics docs/ros2.md says the demo's service carries
+        poses = [f"/{n}/pose" for n in ("agv_a", "agv_b", "pallet_a", "pallet_b", "cart_c")]
+        poses += [f"/scout/tags/tag_AA0{i}/pose" for i in range(1, 5)]
+        wanted = {ros2.data_key(ros_spec, t, ros2.POSE_COV): t for t in poses}
+        wanted[ros2.data_key(ros_spec, "/scout/tag_markers", ros2.MARKER_ARRAY)] = (
+            "/scout/tag_markers"
+        )
+        sub = ros_side.declare_subscriber(
+            "0/**", lambda s: got.setdefault(str(s.key_expr), []).append(s.payload.to_bytes())
+        )
 
-        def publishers() -> list[str]:
+        def publishers() -> set[str]:
             assert ros_side is not None
             replies = ros_side.liveliness().get("@ros2_lv/0/**", timeout=2)
             keys = [str(r.ok.key_expr) for r in replies if r.ok is not None]
-            return [k for k in keys if "/MP/" in k and "%agv_a%pose" in k]
+            return {k.split("/")[9] for k in keys if "/MP/" in k}
 
-        wait_for(lambda: got and publishers(), 60.0, interval=0.5, what="/agv_a/pose over ROS")
+        wait_for(
+            lambda: (
+                set(wanted) <= set(got)
+                and {ros2.mangle(t) for t in wanted.values()} <= publishers()
+            ),
+            90.0,
+            interval=0.5,
+            what="the demo's topics over ROS",
+        )
         sub.undeclare()
     finally:
         if ros_side is not None:
@@ -657,5 +673,9 @@ def test_the_documented_rmw_zenoh_setup_publishes_the_demo_poses(tmp_path: Path)
         emulate.stop()
         code = serve.stop()
         router.close()
-    assert ros_spec is not None and ros2.decode_pose(ros_spec.distro, got[-1]).frame == "map"
+    assert ros_spec is not None
+    for key, topic in wanted.items():
+        if topic.endswith("/pose"):
+            frame = "scout/base_link" if "/tags/" in topic else "map"
+            assert ros2.decode_pose(ros_spec.distro, got[key][-1]).frame == frame, topic
     assert code == 0, (tmp_path / "serve.log").read_text()[-2000:]
