@@ -77,3 +77,19 @@ def test_mirrored_poses_give_no_events_and_a_deleted_site_none(tmp_path: Path) -
     events.on_poses("gone", [_pose(2.0, 3.0)])
     assert store.events("gone") == []
     store.close()
+
+
+def test_events_older_than_the_retention_are_pruned_as_new_ones_come(tmp_path: Path) -> None:
+    import time
+
+    store, metrics = Store(tmp_path / "db.sqlite3"), Metrics()
+    events = Events(lambda name: SITE, store, metrics, retention_s=60.0, prune_interval_s=0.01)
+    now = time.time()
+    events.on_poses(SITE.name, [_pose(now - 120.0, 1.0), _pose(now - 119.0, 3.0)])
+    assert [e["type"] for e in store.events(SITE.name)] == ["appeared", "entered"]
+    time.sleep(0.05)
+    # crate-b appears now: crate-a's two events are older than 60 s and go
+    events.on_poses(SITE.name, [_pose(now, 1.0, entity="crate-b")])
+    kept = store.events(SITE.name)
+    assert [(e["type"], e["entity"]) for e in kept] == [("appeared", "crate-b")]
+    store.close()
