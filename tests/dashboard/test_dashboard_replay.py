@@ -76,6 +76,21 @@ def test_the_slider_shows_each_entity_where_the_history_says(tmp_path: Path) -> 
             page.wait_for_function(
                 f"() => window.rfidlocDashboard.replay.t > {t_replay} + 0.5", timeout=10_000
             )
+            rates = {}  # replay seconds per wall second at 1x and 5x, over 1 s from the
+            for speed in ("1", "5"):  # range's start (the range holds about 10 s)
+                page.select_option("#replay-speed", speed)
+                rates[speed] = page.evaluate(
+                    "async () => { const r = window.rfidlocDashboard.replay;"
+                    " r.t = r.t0; const a = r.t, w = performance.now();"
+                    " await new Promise(ok => setTimeout(ok, 1000));"
+                    " return [(r.t - a) / ((performance.now() - w) / 1000), r.t1 - r.t0,"
+                    " r.playing]; }"
+                )
+            page.click("#replay-play")  # pause
+            assert page.text_content("#replay-play") == "play", rates
+            paused_at = page.evaluate("() => window.rfidlocDashboard.replay.t")
+            page.wait_for_timeout(500)
+            still = page.evaluate("() => window.rfidlocDashboard.replay.t")
             page.click("#replay-live")
             page.wait_for_function("() => window.rfidlocDashboard.replay === null")
             # any time range: from/to in the browser's local time
@@ -91,6 +106,10 @@ def test_the_slider_shows_each_entity_where_the_history_says(tmp_path: Path) -> 
             )
         everything = _history(svc.url, **{"from": t0 - 60}).json()  # with any pose since
     assert shown, "nothing drawn at the replay time"
+    for speed, (rate, span, playing) in rates.items():  # the speed chosen
+        assert playing and span > float(speed), rates
+        assert 0.6 * float(speed) < rate < 1.3 * float(speed), rates
+    assert still == paused_at, "the replay moved while paused"
     for entity, (x, y, t_update) in shown.items():
         expected = _at(everything, entity, t_replay)
         assert (x, y, t_update) == (expected["x"], expected["y"], expected["t_update"]), entity
