@@ -1,6 +1,6 @@
 """A site's floor plan: a Nav2 map beside the site file, served by a real service and drawn
 under the map by headless Chromium where the map says (occupied black, free white, unknown
-grey); refused, with one line naming the field, where it cannot be read."""
+grey), a zone drawn over it; refused, with one line naming the field, where it cannot be read."""
 
 from __future__ import annotations
 
@@ -81,6 +81,9 @@ def _site_with_plan(folder: Path) -> Path:
     write_map(folder)
     doc = yaml.safe_load(YARD.read_text())
     doc["floor_plan"] = {"nav2_map": "map.yaml", "opacity": 1.0}
+    # a zone over the plan's occupied block and the free floor beside it (x 3..5.5 m)
+    ring = [[3.0, 0.5], [5.5, 0.5], [5.5, 2.4], [3.0, 2.4], [3.0, 0.5]]
+    doc["zones"] = [{"id": "bay", "geometry": {"type": "Polygon", "coordinates": [ring]}}]
     path = folder / "yard.yaml"
     path.write_text(yaml.safe_dump(doc))
     return path
@@ -114,7 +117,13 @@ def test_the_dashboard_draws_the_floor_plan_where_the_map_says(tmp_path: Path) -
             occupied = page.evaluate(PIXEL_JS, [3.5, 1.5])
             free = page.evaluate(PIXEL_JS, [-1.5, 2.2])
             unknown = page.evaluate(PIXEL_JS, [6.5, 2.75])
+            page.wait_for_function("() => window.rfidlocDashboard.lastDraw.zones === 1")
+            zoned_free = page.evaluate(PIXEL_JS, [4.7, 0.8])
             page.screenshot(path=str(tmp_path / "floor-plan.png"))
     assert max(occupied[:3]) < 60, occupied
     assert min(free[:3]) > 225, free
     assert all(180 < v < 225 for v in unknown[:3]), unknown
+    # the empty zone's tint (rgba(100,116,139,0.07)) over the plan's free white, and the
+    # plan's occupied black still showing through it at (3.5, 1.5)
+    tint = [0.93 * 254 + 0.07 * c for c in (100, 116, 139)]
+    assert all(abs(v - w) <= 3 for v, w in zip(zoned_free[:3], tint, strict=True)), zoned_free
