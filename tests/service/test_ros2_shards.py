@@ -125,7 +125,7 @@ def _odom_cdr(t: float, x: float) -> bytes:
     return bytes(store.serialize_cdr(msg, ros2.ODOMETRY, little_endian=True))
 
 
-@pytest.mark.slow  # about 60 s: three services; the quick form is the test above
+@pytest.mark.long  # about 60 s: three services; the quick form is the test above (run with -m long)
 def test_each_shard_is_a_node_of_its_own_declaring_what_it_estimates(
     deployment: dict[str, Server],
 ) -> None:

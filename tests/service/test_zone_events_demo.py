@@ -21,7 +21,11 @@ from service_support import READ, Server
 from rfidloc.procs import ChildProcess, wait_for
 from rfidloc.sites import load_site
 
-pytestmark = [pytest.mark.slow, pytest.mark.timeout(240)]
+pytestmark = [
+    pytest.mark.slow,
+    pytest.mark.long,
+    pytest.mark.timeout(240),
+]  # 81 s: run with -m long
 
 SITE = Path(__file__).parents[2] / "examples" / "sites" / "warehouse-zones.yaml"
 ROBOTS = ("agv-a", "agv-b")
