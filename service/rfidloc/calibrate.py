@@ -352,6 +352,15 @@ def calibration_rows(
         _row(scenario, "*", "positions", "positions", res.n_positions),
         _row(scenario, "*", "folds", "folds", res.n_folds),
     ]
+    if res.selection == "stack":
+        rows += [
+            _row(scenario, "*", "heldout_rssi_rmse_selected", "dB", res.nested_best_rmse_db),
+            _row(scenario, "*", "heldout_rssi_rmse_chosen_stack", "dB", res.stack_rmse_db),
+            *(
+                _row(scenario, f"form={label}", "stack_weight", "1", w)
+                for label, w in res.stack_weights.items()
+            ),
+        ]
     for rid, v in res.nested_rmse_by_reader_db.items():
         rows.append(_row(scenario, rid, "heldout_rssi_rmse", "dB", v))
         rows.append(
@@ -487,6 +496,7 @@ def run_calibrate(
     localise_heldout: bool = False,
     reflectors: Sequence[str] = ("floor", "wall"),
     reflector_stage: cal.ReflectorStage = "last",
+    selection: cal.Selection = "best",
     progress: Progress = lambda _m: None,
 ) -> int:
     """``rfidloc calibrate``: 0 on success; a bad input raises :class:`CalibrationError`
@@ -554,6 +564,7 @@ def run_calibrate(
                 fold_order=fold_order,
                 multipath=multipath,
                 reflector_stage=reflector_stage,
+                selection=selection,
             )
             fitted = res.calibration
             rows += calibration_rows(scenario, res, survey, fold_order)

@@ -716,6 +716,7 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
             localise_heldout=args.localise_heldout,
             reflectors=() if args.reflectors == "none" else tuple(args.reflectors.split(",")),
             reflector_stage=args.reflector_stage,
+            selection=args.selection,
             progress=_progress,
         )
     except (CalibrationError, LogError, OSError) as exc:
@@ -766,6 +767,14 @@ def add_calibrate_verb(sub: argparse._SubParsersAction[argparse.ArgumentParser])
         default="last",
         help="try the reflectors on the best form without them (last, default), or put the "
         "first in every form and try the others (and none) in its place (first)",
+    )
+    ca.add_argument(
+        "--selection",
+        choices=["best", "stack"],
+        default="best",
+        help="predict held-out reads with the form of lowest k-fold error (best, default) or "
+        "with every candidate's prediction combined by stacking weights fitted on the "
+        "k-fold (stack); --out writes the best form either way",
     )
     ca.add_argument(
         "--phase-offsets", action="store_true", help="also fit phase offsets per antenna/channel"

@@ -320,3 +320,25 @@ def test_per_tag_angle_loss_goes_into_the_site_and_back(tmp_path: Path) -> None:
     with_loss = base.model_copy(update={"tag_angle_loss": merged.tag_angle_loss_db[EPC]})
     xy = np.array([[1.0, 1.0]])  # 45 deg off boresight: -(-1.5) dB of own loss
     assert _model_means(with_loss, xy)[0, 0] == pytest.approx(_model_means(base, xy)[0, 0] + 1.5)
+
+
+def test_selection_stack_reports_the_stack_and_writes_the_best_form(
+    square: dict[str, Path], tmp_path: Path
+) -> None:
+    """``--selection stack``: the nested figure is the stacked prediction's, the single
+    best form's nested figure and the weights come as rows, and ``--out`` writes the best
+    form (the same model ``--selection best`` writes)."""
+    base = ["calibrate", str(square["log"]), "--truth", str(square["truth"])]
+    base += ["--site", str(square["site"]), "--folds", "4", "--reflectors", "none"]
+    out = {s: tmp_path / f"{s}.yaml" for s in ("best", "stack")}
+    js = {s: tmp_path / f"{s}.json" for s in ("best", "stack")}
+    for s in ("best", "stack"):
+        assert main([*base, "--selection", s, "--out", str(out[s]), "--json", str(js[s])]) == 0
+    best, stack = _rows(js["best"]), _rows(js["stack"])
+    assert stack[("*", "heldout_rssi_rmse_selected")] == best[("*", "heldout_rssi_rmse")]
+    assert ("*", "heldout_rssi_rmse_selected") not in best
+    weights = [v for (e, m), v in stack.items() if m == "stack_weight"]
+    assert weights and sum(weights) == pytest.approx(1.0, abs=1e-4)
+    assert stack[("*", "heldout_rssi_rmse")] < 0.5 * stack[("*", "baseline_rssi_rmse")]
+    assert load_site(out["stack"]) == load_site(out["best"])
+    resolve_site(load_site(out["stack"]))

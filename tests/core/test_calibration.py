@@ -472,3 +472,50 @@ def test_reflector_stage_first_chooses_the_forms_with_the_plane_in_the_model() -
     top = res0.calibration.form
     assert abs(res0.candidates[replace(top, reflectors=()).label] - res0.candidates[
         replace(top, reflectors=("floor",)).label]) < 0.1  # fmt: skip
+
+
+def test_stack_weights_lie_on_the_simplex_and_average_independent_errors() -> None:
+    """Two predictions with independent errors of equal size get about half each, and their
+    combination beats either; a prediction that is only worse gets no weight."""
+    rng = np.random.default_rng(3)
+    y = rng.normal(-60.0, 4.0, 4000)
+    a = y + rng.normal(0.0, 1.0, y.size)
+    b = y + rng.normal(0.0, 1.0, y.size)
+    worse = a + rng.normal(0.0, 2.0, y.size)
+    count = rng.integers(1, 4, y.size).astype(float)
+    w = cal.stack_weights(y, count, np.column_stack([a, b, worse]))
+    assert np.all(w >= 0.0) and w.sum() == pytest.approx(1.0)
+    assert w[0] == pytest.approx(0.5, abs=0.05) and w[1] == pytest.approx(0.5, abs=0.05)
+    assert w[2] < 0.02
+
+    def err(p: np.ndarray) -> float:
+        return float(np.sqrt(np.average((y - p) ** 2, weights=count)))
+
+    assert err(np.column_stack([a, b, worse]) @ w) < 0.8 * min(err(a), err(b))
+    # a row a candidate could not predict (NaN) is left out, not propagated
+    pa = np.column_stack([a, b])
+    pa[0, 1] = np.nan
+    assert np.all(np.isfinite(cal.stack_weights(y, count, pa)))
+
+
+def test_stacking_is_nested_and_writes_the_best_single_form() -> None:
+    """``selection="stack"``: the weights are fitted inside each outer training set; the
+    nested error of the single best form is the same as ``best``'s, the stacked one is
+    within noise of it or better, and the model written is the best form."""
+    s = synthetic(4, nx=6, ny=3, reads=1)
+    forms = [
+        cal.ModelForm("quadratic"),
+        cal.ModelForm("tabulated", step_deg=20.0),
+        cal.ModelForm("quadratic", ridge=10.0),
+    ]
+    best = cal.calibrate(s, candidates=forms, folds=3)
+    stack = cal.calibrate(s, candidates=forms, folds=3, selection="stack")
+    assert stack.nested_best_rmse_db == pytest.approx(best.nested_rmse_db)
+    assert best.nested_best_rmse_db == pytest.approx(best.nested_rmse_db)
+    assert stack.calibration.form == best.calibration.form
+    assert sum(stack.stack_weights.values()) == pytest.approx(1.0)
+    assert set(stack.stack_weights) <= set(stack.candidates)
+    assert stack.nested_rmse_db < best.nested_rmse_db + 0.05
+    assert stack.stack_rmse_db <= min(stack.candidates.values()) + 1e-4
+    assert stack.nested_prediction is not None and np.all(np.isfinite(stack.nested_prediction))
+    assert np.isnan(best.stack_rmse_db) and best.stack_weights == {}

@@ -99,6 +99,9 @@ distance free); ``wall``, a vertical plane (its distance and normal azimuth free
 ReflectorStage = Literal["last", "first"]
 """Where :func:`calibrate` brings in the reflectors: tried on the best form without them
 (``last``), or the first set in every form, the others (and none) tried in its place."""
+Selection = Literal["best", "stack"]
+"""How :func:`calibrate` predicts from its candidates: the one with the lowest k-fold error
+(``best``), or a weighted combination of every candidate scored (``stack``, Breiman 1996)."""
 FoldOrder = Literal["blocks", "interleaved"]
 """How positions (in log order) are dealt into folds: contiguous blocks, or one by one."""
 OFFSET_GROUPS: tuple[OffsetGroup, ...] = ("antenna", "tag", "channel")
@@ -1138,6 +1141,58 @@ class CalibrationResult:
     floor_rmse_db: float = float("nan")
     """Spread of the reads about their (position, antenna, tag, channel, geometry) mean: no
     model of those terms predicts single reads better."""
+    selection: Selection = "best"
+    nested_best_rmse_db: float = float("nan")
+    """Nested, with the single best form chosen inside each outer training set (equal to
+    ``nested_rmse_db`` for ``selection="best"``)."""
+    stack_weights: dict[str, float] = field(default_factory=dict)
+    """``selection="stack"``: label -> weight fitted on every read's k-fold predictions."""
+    stack_rmse_db: float = float("nan")
+    """``selection="stack"``: the k-fold error of those predictions combined with those
+    weights (weights fitted on the same predictions: the stack's "chosen form" figure)."""
+
+
+@dataclass(frozen=True)
+class _Choice:
+    """What :func:`_choose` found: the best form, every candidate's k-fold RMSE, and each
+    candidate's out-of-fold prediction of every cell it scored (NaN elsewhere)."""
+
+    best: ModelForm
+    scores: dict[str, float]
+    forms: list[ModelForm]
+    oof: FloatArray  # cells x forms
+
+    def weights(self, cells: _Cells, use: NDArray[np.bool_]) -> FloatArray:
+        """Stacking weights of :attr:`forms` on the cells in ``use``
+        (:func:`stack_weights`)."""
+        return stack_weights(cells.mean[use], cells.count[use], self.oof[use])
+
+
+def stack_weights(y: FloatArray, count: FloatArray, prediction: FloatArray) -> FloatArray:
+    """Breiman's (1996, "Stacked regressions", Machine Learning 24:49) stacking weights:
+    ``w >= 0``, ``sum w = 1``, minimising ``sum_c count_c (y_c - sum_j w_j P_cj)^2`` over
+    out-of-fold predictions ``P`` (rows with a NaN prediction are left out). Since the
+    weights sum to 1 the objective is ``|| sqrt(count) R w ||^2`` with ``R = y - P``; it is
+    solved by non-negative least squares on a Cholesky factor of ``R' C R`` with the sum
+    held by a heavily weighted extra row."""
+    from scipy.optimize import nnls
+
+    ok = np.all(np.isfinite(prediction), axis=1)
+    n_forms = prediction.shape[1]
+    if not ok.any():
+        return np.full(n_forms, 1.0 / n_forms)
+    r = (y[ok, None] - prediction[ok]) * np.sqrt(count[ok])[:, None]
+    gram = r.T @ r
+    scale = float(np.max(np.diag(gram))) or 1.0
+    chol = np.linalg.cholesky(gram + 1e-10 * scale * np.eye(n_forms))
+    rho = 1e3 * math.sqrt(scale)
+    a = np.vstack([chol.T, np.full((1, n_forms), rho)])
+    b = np.zeros(n_forms + 1)
+    b[-1] = rho
+    w, _ = nnls(a, b, maxiter=50 * n_forms)
+    w[w < 1e-6] = 0.0
+    total = float(w.sum())
+    return w / total if total > 0 else np.full(n_forms, 1.0 / n_forms)
 
 
 def _choose(
@@ -1150,25 +1205,30 @@ def _choose(
     use: NDArray[np.bool_] | None = None,
     multipath: Sequence[tuple[ReflectorKind, ...]] = (),
     tag_angle: Sequence[tuple[float, float]] = (),
-) -> tuple[ModelForm, dict[str, float]]:
+) -> _Choice:
     """The candidate with the lowest k-fold RMSE over the cells in ``use``; then the best
     with each per-tag angle loss of ``tag_angle`` (step, ridge), and the best of those with
     each reflector set in ``multipath``, each kept when it scores lower (stages: the
     nonlinear multipath fit is tried on the best form only)."""
     use = np.ones(len(cells.count), bool) if use is None else use
     scores: dict[str, float] = {}
+    forms: list[ModelForm] = []
+    oof: list[FloatArray] = []
     best: tuple[float, ModelForm] | None = None
     idx = np.flatnonzero(use)
     n = float(cells.count[idx].sum())
 
     def score(form: ModelForm) -> float:
         sse = 0.0
+        out = np.full(len(cells.count), np.nan)
         for k in np.unique(cell_fold[use]):
             test = use & (cell_fold == k)
             train = use & ~test
             cal = _fit_cells(survey, cells, train, form, previous, d0_m)
-            pred = _predict_cells(cal, survey, cells, test)
+            out[test] = pred = _predict_cells(cal, survey, cells, test)
             sse += float(np.sum(cells.count[test] * (cells.mean[test] - pred) ** 2))
+        forms.append(form)
+        oof.append(out)
         return math.sqrt((sse + float(cells.within_ss[idx].sum())) / n)  # per read
 
     stages: list[Callable[[ModelForm], list[ModelForm]]] = [
@@ -1186,7 +1246,27 @@ def _choose(
             if best is None or value < best[0] - 1e-12:
                 best = (value, form)
     assert best is not None
-    return best[1], scores
+    return _Choice(best[1], scores, forms, np.column_stack(oof))
+
+
+def _predict_stack(
+    survey: Survey,
+    cells: _Cells,
+    train: NDArray[np.bool_],
+    test: NDArray[np.bool_],
+    forms: Sequence[ModelForm],
+    weights: FloatArray,
+    previous: Mapping[str, RssiModel] | None,
+    d0_m: float,
+) -> FloatArray:
+    """The stacked prediction of the ``test`` cells: each form with a weight fitted on the
+    ``train`` cells, its predictions combined with ``weights``."""
+    pred = np.zeros(int(test.sum()))
+    for form, w in zip(forms, weights.tolist(), strict=True):
+        if w > 0.0:
+            cal = _fit_cells(survey, cells, train, form, previous, d0_m)
+            pred += w * _predict_cells(cal, survey, cells, test)
+    return pred
 
 
 def calibrate(
@@ -1202,6 +1282,7 @@ def calibrate(
     multipath: Sequence[tuple[ReflectorKind, ...]] | None = None,
     tag_angle: Sequence[tuple[float, float]] | None = None,
     reflector_stage: ReflectorStage = "last",
+    selection: Selection = "best",
 ) -> CalibrationResult:
     """Choose the form and ridge by k-fold error over positions, fit it on every read, and
     measure it (module docstring): held-out RMSE, a nested estimate, the baseline, each
@@ -1214,6 +1295,12 @@ def calibrate(
 
     ``sigma_db`` of each reader's model is its held-out RMSE (the spread of a new read
     about the model's mean, the quantity eq. 3's ``X_sigma`` stands for).
+
+    ``selection``: ``best`` predicts the held-out reads with the form chosen; ``stack``
+    with every scored candidate's prediction combined by :func:`stack_weights`, the weights
+    fitted on the out-of-fold predictions of the (inner) k-fold, so in the nested estimate
+    they are fitted inside each outer training set. The model written is the best single
+    form either way (the estimators take one model).
     """
     if survey.n_reads == 0:
         raise ValueError("no reads to calibrate from")
@@ -1234,27 +1321,45 @@ def calibrate(
     fold = position_folds(survey.position, folds, fold_order)
     cells = _Cells.of(survey)
     cell_fold = fold[np.unique(cells.index, return_index=True)[1]]
-    best, scores = _choose(
+    everything = np.ones(len(cells.count), bool)
+    choice = _choose(
         survey, cells, cell_fold, candidates, previous, d0_m, None, multipath, tag_angle
     )
+    best, scores = choice.best, choice.scores
+    stacking = selection == "stack"
+    weights = choice.weights(cells, everything) if stacking else np.zeros(0)
     pred_best = _cv_cells(survey, cells, cell_fold, best, previous, d0_m)[cells.index]
     rmse, by = _rmse(survey, pred_best)
     heldout = HeldOut(pred_best, rmse, by)
     # nested: the choice made on each outer training set's own k-fold
     nested = np.empty(len(cells.count))
+    nested_stack = np.empty(len(cells.count))
     n_outer = int(cell_fold.max()) + 1
     for k in range(n_outer):
         test = cell_fold == k
         inner = _inner_folds(survey, cells, ~test, folds, fold_order)
-        chosen = best
+        inner_choice = choice
         if inner is not None:
-            chosen, _ = _choose(
+            inner_choice = _choose(
                 survey, cells, inner, candidates, previous, d0_m, ~test, multipath, tag_angle
             )
-        cal = _fit_cells(survey, cells, ~test, chosen, previous, d0_m)
+        cal = _fit_cells(survey, cells, ~test, inner_choice.best, previous, d0_m)
         nested[test] = _predict_cells(cal, survey, cells, test)
+        if stacking:
+            w = inner_choice.weights(cells, ~test) if inner is not None else weights
+            nested_stack[test] = _predict_stack(
+                survey, cells, ~test, test, inner_choice.forms, w, previous, d0_m
+            )
+    nested_best = _rmse(survey, nested[cells.index])[0]
+    if stacking:
+        nested = nested_stack
     nested_rmse, nested_by = _rmse(survey, nested[cells.index])
-    final = _fit_cells(survey, cells, np.ones(len(cells.count), bool), best, previous, d0_m)
+    stack_rmse = (
+        _rmse(survey, (choice.oof[:, weights > 0] @ weights[weights > 0])[cells.index])[0]
+        if stacking
+        else float("nan")
+    )
+    final = _fit_cells(survey, cells, everything, best, previous, d0_m)
     final = final.with_sigma(by)
     fitted_terms = {t for terms in final.fitted.values() for t in terms}
     without: dict[str, float] = {}
@@ -1299,6 +1404,14 @@ def calibrate(
         truncated_calibration=truncated_cal,
         nested_prediction=nested[cells.index],
         floor_rmse_db=math.sqrt(float(cells.within_ss.sum()) / survey.n_reads),
+        selection=selection,
+        nested_best_rmse_db=nested_best,
+        stack_weights={
+            f.label: float(w)
+            for f, w in zip(choice.forms, weights.tolist(), strict=False)  # none: best
+            if w
+        },
+        stack_rmse_db=stack_rmse,
     )
 
 
