@@ -496,7 +496,7 @@ def run_calibrate(
     localise_heldout: bool = False,
     reflectors: Sequence[str] = ("floor", "wall"),
     reflector_stage: cal.ReflectorStage = "last",
-    selection: cal.Selection = "best",
+    selection: cal.Selection = "stack",
     progress: Progress = lambda _m: None,
 ) -> int:
     """``rfidloc calibrate``: 0 on success; a bad input raises :class:`CalibrationError`

@@ -770,11 +770,11 @@ def add_calibrate_verb(sub: argparse._SubParsersAction[argparse.ArgumentParser])
     )
     ca.add_argument(
         "--selection",
-        choices=["best", "stack"],
-        default="best",
-        help="predict held-out reads with the form of lowest k-fold error (best, default) or "
-        "with every candidate's prediction combined by stacking weights fitted on the "
-        "k-fold (stack); --out writes the best form either way",
+        choices=["stack", "best"],
+        default="stack",
+        help="predict held-out reads with every candidate's prediction combined by stacking "
+        "weights fitted on the k-fold (stack, default) or with the form of lowest k-fold "
+        "error alone (best); --out writes the best form either way",
     )
     ca.add_argument(
         "--phase-offsets", action="store_true", help="also fit phase offsets per antenna/channel"
