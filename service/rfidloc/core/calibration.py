@@ -46,7 +46,9 @@ the same multipath, so folds that interleave them measure interpolation between 
 points rather than the error at a new place; ``interleaved`` deals positions one by one.
 The form and ridge are chosen by their k-fold error; :func:`calibrate` also reports a
 nested estimate (the choice made inside each outer training set), which does not reuse the
-test reads for the choice. The baseline predicts each reader's mean RSSI.
+test reads for the choice; with ``selection="stack"`` the nested prediction is every scored
+candidate's combined by stacking weights (Breiman 1996, :func:`stack_weights`) fitted on the
+inner folds' out-of-fold predictions. The baseline predicts each reader's mean RSSI.
 
 **Censoring.** A log that keeps only successful reads is truncated: where links are weak the
 logged RSSI is biased upwards (missed reads would have been low), which flattens the fitted
