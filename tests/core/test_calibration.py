@@ -519,3 +519,17 @@ def test_stacking_is_nested_and_writes_the_best_single_form() -> None:
     assert stack.stack_rmse_db <= min(stack.candidates.values()) + 1e-4
     assert stack.nested_prediction is not None and np.all(np.isfinite(stack.nested_prediction))
     assert np.isnan(best.stack_rmse_db) and best.stack_weights == {}
+
+
+def test_stacked_nested_prediction_of_a_fold_ignores_that_folds_reads() -> None:
+    """Honest nesting: changing the RSSI of one outer fold's reads leaves the stacked
+    nested prediction of those reads unchanged (weights and forms come from the others)."""
+    s = synthetic(5, nx=6, ny=3, reads=1)
+    forms = [cal.ModelForm("quadratic"), cal.ModelForm("tabulated", step_deg=20.0)]
+    out = cal.position_folds(s.position, 3, "blocks") == 0
+    noisy = replace(s, rssi_dbm=s.rssi_dbm + out * np.random.default_rng(0).normal(0, 3, s.n_reads))
+    a = cal.calibrate(s, candidates=forms, folds=3, selection="stack")
+    b = cal.calibrate(noisy, candidates=forms, folds=3, selection="stack")
+    assert a.nested_prediction is not None and b.nested_prediction is not None
+    np.testing.assert_allclose(a.nested_prediction[out], b.nested_prediction[out], atol=1e-9)
+    assert not np.allclose(a.nested_prediction[~out], b.nested_prediction[~out])
