@@ -8,8 +8,16 @@ queue, and everything declared is undeclared before the session closes (in ``fin
 ``replier_id`` of the reply): one the caller names (``trusted``: e.g. ``zenoh_id`` from the
 service's ``/api/v1/ready``), else one holding the liveliness token
 ``rfid/v1/{site}/alive/service/{instance}/{zid}`` of the pose's site. On the open bus any
-process may declare such a token too, so the REST anchor is the stronger one; the secure
-router's access control keeps other processes from answering at all (docs/deployment.md).
+process may declare such a token too, so a token proves nothing there.
+
+Given the deployment's bus key (``bus_key``: the service's ``RFIDLOC_BUS_KEY``), the client
+trusts what verifies instead (:mod:`rfidloc.service.busauth`): :meth:`ZenohPoses.latest`
+stamps its query (the service answers it in a lane of its own, whatever unauthenticated
+queriers do) and takes only replies signed for that query, :meth:`ZenohPoses.subscribe`
+only poses signed at most 30 s ago and newer than the last one on their key; the others are
+counted in ``refused``. Without a key, the open bus trusts every process that reaches it;
+the secure router's access control keeps other processes from answering at all
+(docs/deployment.md).
 
 >>> with ZenohPoses(connect=["tcp/127.0.0.1:7447"]) as bus:     # doctest: +SKIP
 ...     latest = bus.latest("warehouse")                        # the service's queryable
@@ -28,6 +36,8 @@ from typing import Any, Literal, Self
 import zenoh
 
 from rfidloc import wire, zenoh_config
+from rfidloc.service.busauth import BusAuth, Freshness
+from rfidloc.service.busauth import bus_key as _bus_key
 
 log = logging.getLogger(__name__)
 
@@ -61,7 +71,13 @@ class ZenohPoses:
         mode: Mode = "client",
         config: zenoh.Config | None = None,
         queue_max: int = 10_000,
+        bus_key: str | None = None,
+        name: str = "consumer",
     ) -> None:
+        """``bus_key``: the deployment's ``RFIDLOC_BUS_KEY`` (then only what verifies is
+        taken); ``name``: what this client's stamped queries say it is (its lane)."""
+        self._auth = None if not bus_key else BusAuth(_bus_key(bus_key), name)
+        self._fresh = Freshness(30.0)
         self._config = config if config is not None else client_config(connect or [], mode=mode)
         self._queue_max = queue_max
         self._session: zenoh.Session | None = None
@@ -69,7 +85,9 @@ class ZenohPoses:
         self.dropped = 0
         self.invalid = 0
         self.refused = 0
-        """Pose query replies refused: not from a trusted session (:meth:`latest`)."""
+        """Pose query replies refused (not from a trusted session, or not verifying with the
+        bus key: :meth:`latest`) and live poses refused (not verifying, or replayed:
+        :meth:`subscribe`)."""
         self._source: zenoh.SourceInfo | None = None
         self._sn = 0
 
@@ -145,24 +163,32 @@ class ZenohPoses:
     ) -> list[wire.PoseMessage]:
         """Query the service's poses queryable: the latest pose of every matching entity.
 
-        A reply counts only if the session that sent it (``replier_id``) is in ``trusted``
-        (Zenoh ids), or, without ``trusted``, holds the service token of the pose's site
-        (:meth:`service_sessions`, of ``instances`` if given); the others are counted in
+        With the bus key, a reply counts only if it is signed for this query (and, if
+        ``trusted`` is given, comes from one of those sessions). Without it, a reply counts
+        only if the session that sent it (``replier_id``) is in ``trusted`` (Zenoh ids), or,
+        without ``trusted``, holds the service token of the pose's site
+        (:meth:`service_sessions`, of ``instances`` if given). The others are counted in
         :attr:`refused`. Of several trusted replies for one key the newest pose is kept."""
         session = self._require()
+        auth = self._auth
         anyone = None if trusted is None else {str(z) for z in trusted}
         owners = (
-            self.service_sessions(site, instances, timeout_s=timeout_s) if anyone is None else {}
+            self.service_sessions(site, instances, timeout_s=timeout_s)
+            if anyone is None and auth is None
+            else {}
         )
         if self._source is None:
             self._source = zenoh_config.source_info(session, 0)
         self._sn += 1
+        selector = str(zenoh.KeyExpr.autocanonize(poses_selector(site, entity)))
+        nonce, stamp = ("", None) if auth is None else auth.sign_query(selector)
         replies = session.get(
-            poses_selector(site, entity),
+            selector,
             target=zenoh.QueryTarget.ALL,
             consolidation=zenoh.ConsolidationMode.NONE,  # a rogue's reply must not hide ours
             timeout=timeout_s,
             source_info=zenoh.SourceInfo(self._source.source_id, self._sn),
+            attachment=stamp,
         )
         newest: dict[str, wire.PoseMessage] = {}
         for reply in replies:
@@ -174,11 +200,19 @@ class ZenohPoses:
             key = str(ok.key_expr)
             parts = key.split("/")
             site_of_key = parts[2] if len(parts) > 4 else ""
-            allowed = anyone if anyone is not None else owners.get(site_of_key, set())
-            if zid is None or zid not in allowed:
+            payload = ok.payload.to_bytes()
+            if auth is not None:
+                extra = ok.attachment
+                good = auth.verify_pose_reply(
+                    nonce, key, payload, None if extra is None else extra.to_bytes()
+                ) and (anyone is None or zid in anyone)
+            else:
+                allowed = anyone if anyone is not None else owners.get(site_of_key, set())
+                good = zid is not None and zid in allowed
+            if not good:
                 self.refused += 1
                 continue
-            pose = self._decode(ok.payload.to_bytes())
+            pose = self._decode(payload)
             if pose is None:
                 continue
             if pose.site != site_of_key:
@@ -194,12 +228,20 @@ class ZenohPoses:
     ) -> Iterator[wire.PoseMessage]:
         """Live poses; the iterator ends after ``timeout_s`` without one (None: never)."""
         samples: queue.Queue[bytes] = queue.Queue(self._queue_max)
+        auth, fresh = self._auth, self._fresh
 
         def on_sample(sample: zenoh.Sample) -> None:  # a Zenoh thread: hand on, never block
             if sample.kind != zenoh.SampleKind.PUT:
                 return
+            payload = sample.payload.to_bytes()
+            if auth is not None:
+                key, extra = str(sample.key_expr), sample.attachment
+                t = auth.pose_time(key, payload, None if extra is None else extra.to_bytes())
+                if t is None or not fresh.take(key, t):
+                    self.refused += 1
+                    return
             try:
-                samples.put_nowait(sample.payload.to_bytes())
+                samples.put_nowait(payload)
             except queue.Full:
                 self.dropped += 1
 

@@ -12,6 +12,7 @@ import os
 import statistics
 import subprocess
 import sys
+import threading
 import time
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -282,3 +283,127 @@ def test_a_query_flood_side_by_side_with_the_limit_off(tmp_path: Path, crates: i
             results[name] = _flood_phase(svc, zid, 15.0, tries=10)
     print(json.dumps({"query_flood_side_by_side": {"crates": crates} | results}))
     assert results["limited"]["latest_box_poses"] == [1] * 10
+
+
+BUS_KEY = "k" * 8 + "-bus-key-of-the-test"
+"""The deployment's bus key in these tests (``RFIDLOC_BUS_KEY``)."""
+
+KEYED_ROGUE = """
+import json, signal, sys, time, zenoh
+from rfidloc import wire
+from rfidloc.ports import free_port
+from rfidloc.zenoh_config import session_config
+signal.signal(signal.SIGTERM, signal.default_int_handler)
+s = zenoh.open(session_config(listen=[f"tcp/127.0.0.1:{free_port()}"], connect=[sys.argv[1]]))
+time.sleep(0.5)
+# genuine signed replies of the service, captured by asking it (replayed to others below)
+captured = [(str(r.ok.key_expr), r.ok.payload.to_bytes(), r.ok.attachment.to_bytes())
+            for r in s.get("rfid/v1/lab/poses/**", timeout=5.0) if r.ok is not None
+            and r.ok.attachment is not None]
+forged = wire.encode(wire.PoseMessage(site="lab", entity_id="box", kind="object", frame="world",
+    t=time.time(), t_update=time.time() + 3600, x=9.0, y=9.0, theta=None,
+    cov=[[0.01, 0, 0], [0, 0.01, 0], [0, 0, 1]], estimator="map_match", variant="faithful",
+    status="converged"))
+stamp = json.dumps({"instance": "rfidloc", "mac": "00" * 32, "t": time.time()}).encode()
+def answer(q):
+    q.reply("rfid/v1/lab/poses/box", forged, attachment=stamp)     # forged, bogus stamp
+    for key, payload, extra in captured:                           # genuine, replayed
+        q.reply(key, payload, attachment=extra)
+q = s.declare_queryable("rfid/v1/*/poses/**", answer)
+tok = s.liveliness().declare_token(wire.alive_service_id_key("lab", "rfidloc", str(s.zid())))
+pub = [0]
+def replay(sample):  # every live pose put again as it came (payload and stamp), and a forged one
+    if sample.kind == zenoh.SampleKind.PUT:
+        extra = sample.attachment
+        pending.append((str(sample.key_expr), sample.payload.to_bytes(),
+                        None if extra is None else extra.to_bytes()))
+pending = []
+sub = s.declare_subscriber("rfid/v1/lab/poses/**", replay, allowed_origin=zenoh.Locality.REMOTE)
+assert captured, "the service's replies carry a stamp"
+print("ready", flush=True)
+try:
+    while True:
+        while pending:
+            key, payload, extra = pending.pop(0)
+            time.sleep(0.05)
+            s.put(key, payload, attachment=extra)
+            s.put(key, forged, attachment=stamp)
+            pub[0] += 2
+        time.sleep(0.02)
+except KeyboardInterrupt:
+    pass
+finally:
+    print(pub[0], flush=True)
+    sub.undeclare()
+    tok.undeclare()
+    q.undeclare()
+    s.close()
+"""
+"""A rogue process on the open bus that knows everything but the key: it declares the service
+token of site lab for its own session, answers every pose query with a forged box pose under
+a bogus stamp and with the service's genuine signed replies it captured by asking itself,
+and puts every live pose again as it came (payload and stamp) followed by a forged one."""
+
+
+@pytest.mark.slow
+def test_with_the_bus_key_a_consumer_takes_only_what_the_service_signed(tmp_path: Path) -> None:
+    """A service with RFIDLOC_BUS_KEY and the :data:`KEYED_ROGUE`: latest() given the key
+    serves the service's pose in every query and refuses every rogue reply (forged and
+    replayed); subscribe() given the key yields each live pose once and refuses the rogue's
+    replays and forgeries. Beside it, a client without the key that trusts the service token
+    (the open bus) takes the rogue's session as a service."""
+    n = 20
+    env = {"RFIDLOC_BUS_KEY": BUS_KEY}
+    with _service(tmp_path, env) as (svc, zid), _child(KEYED_ROGUE, svc.zenoh_endpoint) as rogue:
+        with ZenohPoses(connect=[svc.zenoh_endpoint]) as open_zp:
+            # control: on the open bus the rogue's token makes it a service session
+            sessions = wait_for(lambda: open_zp.service_sessions("lab").get("lab", set()), 20)
+            wait_for(lambda: len(open_zp.service_sessions("lab").get("lab", set())) == 2, 20)
+            open_forged = sum(1 for _ in range(n) for p in open_zp.latest("lab") if p.x == 9.0)
+        assert zid in sessions
+        with ZenohPoses(connect=[svc.zenoh_endpoint], bus_key=BUS_KEY) as zp:
+            forged = real = 0
+            for _ in range(n):
+                poses = [p for p in zp.latest("lab") if p.entity_id == "box"]
+                forged += sum(1 for p in poses if p.x == 9.0)
+                real += sum(1 for p in poses if p.x != 9.0)
+            refused_latest = zp.refused
+            # live: rounds of the reader make the service publish box poses; the rogue puts
+            # each again with its stamp, and a forged one
+            live: list[wire.PoseMessage] = []
+            listener = threading.Thread(
+                target=lambda: live.extend(zp.subscribe("lab", "box", timeout_s=3.0))
+            )
+            listener.start()
+            bus = peer(svc.zenoh_endpoint)
+            try:
+                time.sleep(0.5)  # the subscriber is declared
+                for seq in range(10, 30):
+                    bus.put(wire.reads_key("lab", "fix0"), _box_round(seq))
+                    time.sleep(0.1)
+            finally:
+                listener.join(timeout=30)
+                bus.close()
+            refused_live = zp.refused - refused_latest
+            # a client with another key gets nothing: the service refuses its stamp
+            with svc.client() as http:
+                before = metric_samples(http.get("/metrics").text, "rfidloc_dropped_total",
+                                        channel="query", reason="unauthenticated")  # fmt: skip
+                with ZenohPoses(connect=[svc.zenoh_endpoint], bus_key="another-key-" * 2) as bad:
+                    wrong = bad.latest("lab", timeout_s=1.0)
+                after = metric_samples(http.get("/metrics").text, "rfidloc_dropped_total",
+                                       channel="query", reason="unauthenticated")  # fmt: skip
+        rogue.terminate()
+        put_by_rogue = int(rogue.communicate(timeout=20)[0].split()[-1])
+    print(json.dumps({"bus_key": {
+        "latest_queries": n, "real": real, "forged": forged, "refused": refused_latest,
+        "open_bus_forged_taken": open_forged, "live_poses": len(live),
+        "live_forged": sum(1 for p in live if p.x == 9.0), "rogue_puts": put_by_rogue,
+        "live_refused": refused_live}}))  # fmt: skip
+    assert open_forged > 0  # the open bus cannot tell (the control)
+    assert (forged, real) == (0, n)
+    assert refused_latest >= 2 * n  # a forged and at least one replayed reply each time
+    assert live and all(p.x != 9.0 for p in live)
+    assert len({p.t_update for p in live}) == len(live)  # no replay came through
+    assert put_by_rogue > 0 and refused_live >= put_by_rogue * 0.9
+    assert [p for p in wrong if p.x != 9.0] == [] and after - before >= 1

@@ -144,9 +144,12 @@ def _start(state: ServiceState, loop: asyncio.AbstractEventLoop, app: FastAPI) -
                 return
             hub.publish_truth(site, msg.model_dump(mode="json"))
 
-        auth = BusAuth.from_tokens(
+        auth = BusAuth.from_settings(
             s.instance,
-            *(t.get_secret_value() if t is not None else None for t in (s.api_token, s.read_token)),
+            *(
+                t.get_secret_value() if t is not None else None
+                for t in (s.bus_key, s.api_token, s.read_token)
+            ),
         )
         bus = Bus(
             conf,

@@ -20,7 +20,7 @@ import zenoh
 
 from rfidloc import wire, zenoh_config
 from rfidloc.ros2 import Sample, SiteRos2
-from rfidloc.service.busauth import BusAuth
+from rfidloc.service.busauth import BusAuth, Freshness, Unauthenticated
 from rfidloc.service.fairq import FairQueue
 
 log = logging.getLogger(__name__)
@@ -62,14 +62,27 @@ ReplyCheck = Callable[[bool, bytes, bytes | None], str | None]
 _QUERY_PARAMETERS = ("max", "estimator", "action")
 
 QUERIES_MAX = 1024
-"""Queries waiting for the answering thread, all sources together (beyond: queue_full)."""
+"""Queries waiting for the answering thread, all sources together (beyond: queue_full), except
+that a source with nothing waiting may always queue one (so a flood that fills the queue
+does not refuse the next query of a source it does not own)."""
 QUERY_LANE_MAX = 32
 """Queries one source may have waiting (beyond: queue_full); sources are served in turn."""
-QUERY_SOURCES_MAX = 4096
-"""Sources with a rate bucket of their own; a query from a further one shares the lane of
-queries that name no source."""
+QUERY_SOURCES_MAX = 256
+"""Claimed (unauthenticated) sources with a rate bucket and a lane of their own; a source
+idle for :data:`QUERY_SOURCE_IDLE_S` is forgotten when room is needed, never a busy one."""
+QUERY_SOURCE_IDLE_S = 300.0
+"""A claimed source unheard of this long may lose its bucket to a new one."""
+QUERY_NEW_SOURCES_PER_S = 2.0
+"""Claimed sources admitted a second, all queriers together (bursts of
+:data:`QUERY_NEW_SOURCES_BURST`): a query naming a source not admitted yet is counted in the
+shared lane :data:`ANONYMOUS` unless an admission is left, so naming a new source for every
+query buys nothing beyond that rate."""
+QUERY_NEW_SOURCES_BURST = 8.0
 ANONYMOUS = "-"
-"""The lane of the queries that carry no source (Zenoh ``source_info``)."""
+"""The shared lane: queries that carry no source (Zenoh ``source_info``), and those whose
+claimed source was not admitted."""
+KEYED = "key:"
+"""Lane prefix of queries stamped with the bus key (:mod:`rfidloc.service.busauth`)."""
 
 
 def query_source(query: zenoh.Query) -> str:
@@ -80,41 +93,80 @@ def query_source(query: zenoh.Query) -> str:
     return ANONYMOUS if info is None else str(info.source_id.zid)
 
 
+class _Bucket:
+    """A token bucket: ``rate`` a second, at most ``burst``."""
+
+    __slots__ = ("last", "tokens")
+
+    def __init__(self, tokens: float, now: float) -> None:
+        self.tokens, self.last = tokens, now
+
+    def take(self, rate: float, burst: float, now: float) -> bool:
+        self.tokens = min(burst, self.tokens + (now - self.last) * rate)
+        self.last = now
+        if self.tokens >= 1.0:
+            self.tokens -= 1.0
+            return True
+        return False
+
+
 class QueryRate:
-    """A token bucket per query source: ``rate_per_s`` pose queries a second, bursts of twice
-    that (``rate_per_s`` 0: unlimited). At most :data:`QUERY_SOURCES_MAX` sources are tracked
-    (idle ones, whose bucket is full again, are forgotten first); beyond, a source is
-    counted as :data:`ANONYMOUS`."""
+    """Admission of pose queries by source: the lane a query waits in, and its rate.
+
+    Each admitted source has a token bucket of ``rate_per_s`` queries a second, bursts of
+    twice that. A claimed source (the querier's ``source_info``, not proven) is admitted only
+    while :data:`QUERY_SOURCES_MAX` are not all held and a global admission bucket
+    (:data:`QUERY_NEW_SOURCES_PER_S`) has a token; otherwise its query is counted in the
+    shared lane :data:`ANONYMOUS`, whose bucket is one source's. So all the claimed sources a
+    querier invents cost together at most :data:`ANONYMOUS`'s rate plus the admissions, and
+    a source admitted before keeps its bucket. Sources authenticated by the bus key
+    (:data:`KEYED`) have buckets apart, outside both bounds. With ``rate_per_s`` 0 nothing is
+    rate-limited but lanes are still admitted so (they bound the queue, :class:`FairQueue`)."""
 
     def __init__(self, rate_per_s: float) -> None:
         self.rate, self.burst = rate_per_s, 2.0 * rate_per_s
-        self._buckets: dict[str, tuple[float, float]] = {}  # source -> (tokens, time)
+        self._claimed: dict[str, _Bucket] = {}  # least recently heard first
+        self._keyed: dict[str, _Bucket] = {}
+        self._admit = _Bucket(QUERY_NEW_SOURCES_BURST, time.monotonic())
         self._lock = threading.Lock()
 
-    def take(self, source: str) -> bool:
-        """Whether ``source`` may have one more query answered now."""
-        if self.rate <= 0:
-            return True
+    def take(self, source: str) -> str | None:
+        """The lane of one more query of ``source`` if it may be answered now, else None."""
         now = time.monotonic()
         with self._lock:
-            if source not in self._buckets and len(self._buckets) >= QUERY_SOURCES_MAX:
-                self._forget_idle(now)
-                if len(self._buckets) >= QUERY_SOURCES_MAX:
+            if source.startswith(KEYED):
+                bucket = self._keyed.get(source)
+                if bucket is None:
+                    bucket = self._keyed[source] = _Bucket(self.burst, now)
+            else:
+                bucket = self._claimed.pop(source, None)
+                if bucket is None and source != ANONYMOUS and not self._admitted(now):
                     source = ANONYMOUS
-            tokens, last = self._buckets.get(source, (self.burst, now))
-            tokens = min(self.burst, tokens + (now - last) * self.rate)
-            ok = tokens >= 1.0
-            self._buckets[source] = (tokens - 1.0 if ok else tokens, now)
-            return ok
+                    bucket = self._claimed.pop(source, None)
+                if bucket is None:
+                    bucket = _Bucket(self.burst, now)
+                self._claimed[source] = bucket  # now the most recently heard
+            if self.rate <= 0:  # unlimited, but lanes are still admitted as above
+                bucket.last = now
+                return source
+            return source if bucket.take(self.rate, self.burst, now) else None
 
-    def _forget_idle(self, now: float) -> None:
-        full = [
-            k
-            for k, (t, last) in self._buckets.items()
-            if t + (now - last) * self.rate >= self.burst
-        ]
-        for k in full:
-            del self._buckets[k]
+    def _admitted(self, now: float) -> bool:
+        """Whether a new claimed source may have a bucket (room, and an admission token)."""
+        if len(self._claimed) >= QUERY_SOURCES_MAX:
+            oldest = next(iter(self._claimed))
+            if now - self._claimed[oldest].last < QUERY_SOURCE_IDLE_S:
+                return False
+            if not self._admit.take(QUERY_NEW_SOURCES_PER_S, QUERY_NEW_SOURCES_BURST, now):
+                return False
+            del self._claimed[oldest]
+            return True
+        return self._admit.take(QUERY_NEW_SOURCES_PER_S, QUERY_NEW_SOURCES_BURST, now)
+
+    @property
+    def sources(self) -> int:
+        """Claimed sources holding a bucket."""
+        return len(self._claimed)
 
 
 class Bus:
@@ -138,16 +190,21 @@ class Bus:
         left unread; ``mirror_poses``: also hand other sessions' poses to ``sink``;
         ``forwarded``: answer the particles and actions queries (sharded service);
         ``truth(key, payload)``: the emulators' ground truth (setting ``ws_truth``; it never
-        reaches an estimator); ``auth``: signs the poses published here, and checks those
-        mirrored (an unsigned or forged one is dropped, counted ``unauthenticated``);
+        reaches an estimator); ``auth``: signs the poses published here and the replies to
+        pose queries, checks those mirrored (an unsigned, forged or stale one is dropped,
+        counted ``unauthenticated``; one put again, ``duplicate``) and the pose queries that
+        carry a stamp (a key holder's: a lane of its own; one that does not verify is dropped,
+        ``unauthenticated``);
         ``sink_many``: where the reads and odometry go, a batch per drain of the ingest
         channel (default: ``sink`` for each); ``query_rate_per_s``: pose queries a second one
         source may have answered (:class:`QueryRate`; the excess is dropped unanswered,
-        counted ``rate_limited``). Queries wait in a :class:`FairQueue` by source, so one
-        source's backlog delays another's query by at most one query per busy source."""
+        counted ``rate_limited``). Queries wait in a :class:`FairQueue` by lane
+        (:class:`QueryRate`), so one lane's backlog delays another's query by at most one
+        query per busy lane, and a lane with nothing waiting always has room for one."""
         self._sink_many = sink_many
         self._ingest_thread: threading.Thread | None = None
         self._auth = auth
+        self._mirrored = Freshness(auth.max_skew_s if auth is not None else 30.0)
         self._truth = truth
         self._forwarded = forwarded
         self._forwarded_queryables: list[Any] = []
@@ -163,7 +220,9 @@ class Bus:
         self._tokens: dict[str, Any] = {}
         self._publishers: dict[str, Any] = {}  # pose key -> its declared publisher
         self._ros2: dict[str, tuple[list[Any], str]] = {}  # site -> subscribers, token prefix
-        self._queries: FairQueue[Any] = FairQueue(QUERIES_MAX, QUERY_LANE_MAX)
+        self._queries: FairQueue[tuple[Any, str]] = FairQueue(
+            QUERIES_MAX, QUERY_LANE_MAX, first_always=True
+        )
         self._query_rate = QueryRate(query_rate_per_s)
         self._closing = False
         self._source: zenoh.SourceInfo | None = None  # what our own queries name as source
@@ -184,7 +243,7 @@ class Bus:
     def open(self) -> None:
         """Open the session and declare subscribers and the queryable."""
         self._session = zenoh.open(self._config)
-        self._queries = FairQueue(QUERIES_MAX, QUERY_LANE_MAX)
+        self._queries = FairQueue(QUERIES_MAX, QUERY_LANE_MAX, first_always=True)
         self._closing = False
         try:
             # one subscriber for reads and odometry keeps each source's order across them;
@@ -280,11 +339,17 @@ class Bus:
             return
         key, payload = str(sample.key_expr), sample.payload.to_bytes()
         extra = sample.attachment
-        if self._auth is not None and not self._auth.verify_pose(
-            key, payload, None if extra is None else extra.to_bytes()
-        ):
+        auth = self._auth
+        reason = None
+        if auth is not None and auth.enabled:
+            t = auth.pose_time(key, payload, None if extra is None else extra.to_bytes())
+            if t is None:
+                reason = wire.DropReason.UNAUTHENTICATED
+            elif not self._mirrored.take(key, t):  # a captured pose put again
+                reason = wire.DropReason.DUPLICATE
+        if reason is not None:
             if self._on_drop is not None:
-                self._on_drop("poses", wire.DropReason.UNAUTHENTICATED.value)
+                self._on_drop("poses", reason.value)
             return
         self._sink("poses", key, payload)
 
@@ -298,15 +363,27 @@ class Bus:
         return on_sample
 
     def _on_query(self, query: zenoh.Query) -> None:
-        """A Zenoh thread: admit (rate, then room in the source's lane) or drop at once (the
-        querier then gets no reply from here); never blocks."""
-        source = query_source(query)
+        """A Zenoh thread: admit (stamp, lane and rate, then room in the lane) or drop at once
+        (the querier then gets no reply from here); never blocks."""
         reason = None
-        if not self._is_forwarded(query) and not self._query_rate.take(source):
-            reason = wire.DropReason.RATE_LIMITED.value
+        lane: str | None = query_source(query)
+        nonce = ""
+        if not self._is_forwarded(query):
+            extra = query.attachment
+            auth = self._auth
+            if extra is not None and auth is not None and auth.enabled:
+                try:  # a key holder's query: its own lane, its replies bound to its nonce
+                    nonce, who = auth.verify_query(str(query.key_expr), extra.to_bytes())
+                    lane = KEYED + who
+                except Unauthenticated:
+                    reason = wire.DropReason.UNAUTHENTICATED.value
+            if reason is None:
+                lane = self._query_rate.take(lane or ANONYMOUS)
+                if lane is None:
+                    reason = wire.DropReason.RATE_LIMITED.value
         if reason is None:
             try:
-                self._queries.put_nowait(source, query)
+                self._queries.put_nowait(lane or ANONYMOUS, (query, nonce))
             except queue.Full:
                 reason = wire.DropReason.QUEUE_FULL.value
         if reason is not None:
@@ -322,10 +399,12 @@ class Bus:
         )
 
     def _answer_queries(self) -> None:
+        auth = self._auth if self._auth is not None and self._auth.enabled else None
         while True:
-            query = self._queries.get()
-            if query is None:
+            item = self._queries.get()
+            if item is None:
                 return
+            query, nonce = item
             self._queries.task_done()
             if self._closing:
                 query.drop()
@@ -356,7 +435,10 @@ class Bus:
                             query.reply_err(payload, encoding=zenoh.Encoding.APPLICATION_JSON)
                 else:
                     for k, payload in self._poses(key):
-                        query.reply(k, payload, encoding=zenoh.Encoding.APPLICATION_JSON)
+                        stamp = None if auth is None else auth.sign_pose_reply(nonce, k, payload)
+                        query.reply(
+                            k, payload, encoding=zenoh.Encoding.APPLICATION_JSON, attachment=stamp
+                        )
                 self.queries_answered += 1
             except Exception:
                 log.exception("answering a poses query failed")

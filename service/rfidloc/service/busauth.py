@@ -9,11 +9,18 @@ request's nonce); the API instance serves only a reply that verifies. Shards sig
 they publish (attachment over the key and payload), and a mirroring API instance keeps only
 poses that verify.
 
-The key is derived (HMAC, one way) from the deployment's tokens (``RFIDLOC_API_TOKEN``,
-``RFIDLOC_READ_TOKEN``), which every instance of one deployment shares: a process on the bus
-that does not know the tokens can neither read them off the bus nor forge a request, a reply
-or a pose. With no token set there is no key: nothing is signed or checked, and the bus is
-as trusted as the host (docs/deployment.md, "Security").
+The service also signs its answers to pose queries (bound to the query's nonce when the
+query carries a stamp, so an answer cannot be replayed to another query) and may take
+stamped pose queries from key holders (:class:`rfidloc_client.zenoh_poses.ZenohPoses` given
+the key): those are served in a lane of their own, whatever the unauthenticated queriers do.
+
+The key is the deployment's bus key (``RFIDLOC_BUS_KEY``, shared with the instances and with
+the consumers that verify poses), else derived (HMAC, one way) from the deployment's tokens
+(``RFIDLOC_API_TOKEN``, ``RFIDLOC_READ_TOKEN``), which only the instances then know: a process
+on the bus without the key can neither read it off the bus nor forge a request, a reply or a
+pose. With neither set there is no key: nothing is signed or checked, and the bus is as
+trusted as the host (docs/deployment.md, "Security"). Every holder of the key can sign:
+HMAC authenticates the deployment, not one instance.
 """
 
 from __future__ import annotations
@@ -47,11 +54,17 @@ class _Stamp(BaseModel):
 
 
 class _ReplyStamp(BaseModel):
-    """The attachment of a reply or a pose."""
+    """The attachment of a reply or a pose (``t``: when a pose or pose reply was signed)."""
 
     model_config = ConfigDict(extra="forbid", frozen=True)
     instance: str = Field(max_length=128)
     mac: str | None = Field(default=None, max_length=128)
+    t: float | None = None
+
+
+def bus_key(secret: str) -> bytes:
+    """The HMAC key of a deployment's ``RFIDLOC_BUS_KEY`` (also what a consumer derives)."""
+    return hmac.new(_CONTEXT, b"bus-key\0" + secret.encode(), "sha256").digest()
 
 
 @dataclass
@@ -70,6 +83,13 @@ class BusAuth:
         secret = "\0".join(t or "" for t in tokens)
         key = None if not any(tokens) else hmac.new(_CONTEXT, secret.encode(), "sha256").digest()
         return cls(key, instance)
+
+    @classmethod
+    def from_settings(cls, instance: str, key: str | None, *tokens: str | None) -> BusAuth:
+        """The bus key ``key`` (``RFIDLOC_BUS_KEY``) if set, else :meth:`from_tokens`."""
+        if key:
+            return cls(bus_key(key), instance)
+        return cls.from_tokens(instance, *tokens)
 
     @property
     def enabled(self) -> bool:
@@ -99,12 +119,30 @@ class BusAuth:
         self, key: str, params: dict[str, str], payload: bytes | None, attachment: bytes | None
     ) -> str:
         """The request's nonce (to sign the reply with); ``Unauthenticated`` if it fails."""
+        return self._check_request(key, params, payload, attachment).nonce
+
+    def sign_query(self, key: str) -> tuple[str, bytes]:
+        """(nonce, attachment) of a key holder's pose query on ``key`` (a key expression)."""
+        return self.sign_request(key, {}, None)
+
+    def verify_query(self, key: str, attachment: bytes | None) -> tuple[str, str]:
+        """(nonce, claimed instance) of a pose query a key holder stamped, at most
+        ``max_skew_s`` old and not seen before; ``Unauthenticated`` otherwise (and always
+        when open: an open bus has no key holders)."""
+        if self.key is None:
+            raise Unauthenticated("no bus key here")
+        stamp = self._check_request(key, {}, None, attachment)
+        return stamp.nonce, stamp.instance
+
+    def _check_request(
+        self, key: str, params: dict[str, str], payload: bytes | None, attachment: bytes | None
+    ) -> _Stamp:
         try:
             stamp = _Stamp.model_validate_json(attachment or b"")
         except ValidationError:
             raise Unauthenticated("no valid instance stamp in the attachment") from None
         if self.key is None:
-            return stamp.nonce
+            return stamp
         want = self._mac("req", key, params, _digest(payload), stamp.t, stamp.nonce, stamp.instance)
         if stamp.mac is None or not hmac.compare_digest(want, stamp.mac):
             raise Unauthenticated("the request's signature does not verify")
@@ -117,7 +155,7 @@ class BusAuth:
             for n in [n for n, until in self._seen.items() if until < now]:
                 del self._seen[n]
             self._seen[stamp.nonce] = now + 2 * self.max_skew_s
-        return stamp.nonce
+        return stamp
 
     # ------------------------------------------------------------ replies
 
@@ -141,22 +179,81 @@ class BusAuth:
     # ------------------------------------------------------------ poses
 
     def sign_pose(self, key: str, payload: bytes) -> bytes | None:
-        """The attachment of a published pose (None when open)."""
-        if self.key is None:
-            return None
-        mac = self._mac("pose", key, _digest(payload))
-        return _ReplyStamp(instance=self.instance, mac=mac).model_dump_json().encode()
+        """The attachment of a published pose (None when open): over the key, the payload,
+        the time of signing and this instance."""
+        return self._sign_pose("pose", "", key, payload)
 
     def verify_pose(self, key: str, payload: bytes, attachment: bytes | None) -> bool:
-        """Whether a pose comes from an instance of this deployment (always, when open)."""
+        """Whether a pose comes from a holder of the key, signed at most ``max_skew_s`` ago
+        (always, when open); :class:`Freshness` refuses a replay within that window."""
+        return self._verify_pose("pose", "", key, payload, attachment) is not None
+
+    def pose_time(self, key: str, payload: bytes, attachment: bytes | None) -> float | None:
+        """:meth:`verify_pose`, giving the time the pose was signed (None: it does not
+        verify; 0.0 when open)."""
+        return self._verify_pose("pose", "", key, payload, attachment)
+
+    def sign_pose_reply(self, nonce: str, key: str, payload: bytes) -> bytes | None:
+        """The attachment of one reply to a pose query whose stamp had ``nonce`` ('' for a
+        query without a stamp: then only the window bounds a replay)."""
+        return self._sign_pose("poseq", nonce, key, payload)
+
+    def verify_pose_reply(
+        self, nonce: str, key: str, payload: bytes, attachment: bytes | None
+    ) -> bool:
+        """Whether a reply to our pose query of ``nonce`` comes from a holder of the key."""
+        return self._verify_pose("poseq", nonce, key, payload, attachment) is not None
+
+    def _sign_pose(self, kind: str, nonce: str, key: str, payload: bytes) -> bytes | None:
         if self.key is None:
-            return True
+            return None
+        t = time.time()
+        mac = self._mac(kind, nonce, key, _digest(payload), t, self.instance)
+        return _ReplyStamp(instance=self.instance, mac=mac, t=t).model_dump_json().encode()
+
+    def _verify_pose(
+        self, kind: str, nonce: str, key: str, payload: bytes, attachment: bytes | None
+    ) -> float | None:
+        if self.key is None:
+            return 0.0
         try:
             stamp = _ReplyStamp.model_validate_json(attachment or b"")
         except ValidationError:
-            return False
-        want = self._mac("pose", key, _digest(payload))
-        return stamp.mac is not None and hmac.compare_digest(want, stamp.mac)
+            return None
+        if stamp.mac is None or stamp.t is None:
+            return None
+        want = self._mac(kind, nonce, key, _digest(payload), stamp.t, stamp.instance)
+        if not hmac.compare_digest(want, stamp.mac):
+            return None
+        if abs(time.time() - stamp.t) > self.max_skew_s:
+            return None
+        return stamp.t
+
+
+class Freshness:
+    """Refuses a signed pose that is not newer than the last one taken on its key (a replay
+    of a captured pose, within the signing window): ``take(key, t)``. Keys are forgotten
+    ``window_s`` after their last pose (an older one fails the window check anyway)."""
+
+    def __init__(self, window_s: float) -> None:
+        self.window_s = window_s
+        self._last: dict[str, float] = {}
+        self._pruned = time.time()
+        self._lock = threading.Lock()
+
+    def take(self, key: str, t: float) -> bool:
+        """Whether a pose signed at ``t`` on ``key`` is newer than the last one taken."""
+        with self._lock:
+            last = self._last.get(key)
+            if last is not None and t <= last:
+                return False
+            self._last[key] = t
+            now = time.time()
+            if now - self._pruned > self.window_s:
+                keep = 2 * self.window_s
+                self._last = {k: v for k, v in self._last.items() if now - v <= keep}
+                self._pruned = now
+            return True
 
 
 def _digest(payload: bytes | None) -> str:

@@ -17,11 +17,13 @@ _T = TypeVar("_T")
 
 class FairQueue(Generic[_T]):
     """FIFO per key, keys served in turn; ``put_nowait`` raises :class:`queue.Full` when
-    the key holds ``per_key_max`` items or all keys ``maxsize``. ``get`` returns None once
-    :meth:`put_stop` was called and the items before it are served."""
+    the key holds ``per_key_max`` items or all keys ``maxsize`` (with ``first_always``, a key
+    holding nothing may always put one: the caller bounds the number of keys). ``get``
+    returns None once :meth:`put_stop` was called and the items before it are served."""
 
-    def __init__(self, maxsize: int, per_key_max: int) -> None:
+    def __init__(self, maxsize: int, per_key_max: int, *, first_always: bool = False) -> None:
         self._maxsize, self._per_key_max = maxsize, per_key_max
+        self._first_always = first_always
         self._items: dict[str, deque[_T]] = {}
         self._turns: deque[str] = deque()  # keys with items, in serving order
         self._size = 0
@@ -32,10 +34,15 @@ class FairQueue(Generic[_T]):
     def qsize(self) -> int:
         return self._size
 
+    def _full(self, q: deque[_T] | None) -> bool:
+        if q is None:
+            return not self._first_always and self._size >= self._maxsize
+        return self._size >= self._maxsize or len(q) >= self._per_key_max
+
     def put_nowait(self, key: str, item: _T) -> None:
         with self._cond:
             q = self._items.get(key)
-            if self._size >= self._maxsize or (q is not None and len(q) >= self._per_key_max):
+            if self._full(q):
                 raise queue.Full
             if q is None:
                 q = self._items[key] = deque()
@@ -53,7 +60,7 @@ class FairQueue(Generic[_T]):
             taken = 0
             for key, item in items:
                 q = self._items.get(key)
-                if self._size >= self._maxsize or (q is not None and len(q) >= self._per_key_max):
+                if self._full(q):
                     refused.append(item)
                     continue
                 if q is None:

@@ -60,6 +60,13 @@ class ServiceSettings(BaseSettings, EngineSettings):
 
     api_token: SecretStr | None = Field(None, description="bearer token for every write")
     read_token: SecretStr | None = Field(None, description="bearer token for reads and the WS")
+    bus_key: SecretStr | None = Field(
+        None,
+        description="pre-shared key (at least 16 characters) with which the service signs "
+        "the poses it publishes and its answers to pose queries, and checks those it mirrors; "
+        "give it to the consumers that verify poses (ZenohPoses(bus_key=...)); unset: derived "
+        "from the two tokens (the instances alone can verify), or none (nothing signed)",
+    )
     cors_origins: list[str] = Field(default_factory=list)
     allowed_hosts: list[str] = Field(
         default_factory=list,
@@ -119,6 +126,15 @@ class ServiceSettings(BaseSettings, EngineSettings):
         if value is not None and not value.get_secret_value().strip():
             name = f"RFIDLOC_{(info.field_name or '').upper()}"
             raise ValueError(f"{name} is set but empty: unset it or give it a token")
+        return value
+
+    @field_validator("bus_key")
+    @classmethod
+    def _bus_key_long_enough(cls, value: SecretStr | None) -> SecretStr | None:
+        if value is not None and len(value.get_secret_value().strip()) < 16:
+            raise ValueError(
+                "RFIDLOC_BUS_KEY must be at least 16 characters (e.g. openssl rand -base64 32)"
+            )
         return value
 
     @model_validator(mode="after")
