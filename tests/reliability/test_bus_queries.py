@@ -407,3 +407,134 @@ def test_with_the_bus_key_a_consumer_takes_only_what_the_service_signed(tmp_path
     assert len({p.t_update for p in live}) == len(live)  # no replay came through
     assert put_by_rogue > 0 and refused_live >= put_by_rogue * 0.9
     assert [p for p in wrong if p.x != 9.0] == [] and after - before >= 1
+
+
+FORGER = """
+import signal, sys, time, zenoh
+from rfidloc.ports import free_port
+from rfidloc.zenoh_config import session_config
+signal.signal(signal.SIGTERM, signal.default_int_handler)
+ids = []  # the ids of throwaway sessions (they open nowhere): sources to name, one per query
+for _ in range(int(sys.argv[3])):
+    t = zenoh.open(session_config(listen=[], connect=[]))
+    q = t.declare_querier("rfid/v1/*/poses/**")
+    ids.append(q.id)
+    q.undeclare()
+    t.close()
+s = zenoh.open(session_config(listen=[f"tcp/127.0.0.1:{free_port()}"], connect=[sys.argv[1]]))
+answered = set()
+n, end = 0, time.monotonic() + float(sys.argv[2])
+time.sleep(0.5)
+print("ready", flush=True)
+try:
+    while time.monotonic() < end:
+        s.get("rfid/v1/lab/poses/**", lambda reply, i=n: answered.add(i), timeout=10.0,
+              source_info=zenoh.SourceInfo(ids[n % len(ids)], n))
+        n += 1
+except KeyboardInterrupt:
+    pass
+finally:
+    time.sleep(1.0)  # the last replies
+    print(n, len(answered), flush=True)
+    s.close()
+"""
+"""A process sending pose queries without pause for argv[2] seconds, each naming another
+source (argv[3] distinct session ids, in turn); prints queries sent and queries answered."""
+
+FORGED_IDS = 1500
+
+
+def _forged_flood_phase(
+    svc: Service, zid: str, flood_s: float, tries: int, keyed: bool
+) -> dict[str, Any]:
+    """``tries`` rounds of latest() while a :data:`FORGER` floods: from a client that asked
+    before the flood (``known``), one given the bus key (``keyed``, if ``keyed``) and a new
+    client each try (``new``); how many got the box pose, and what the service dropped."""
+    got: dict[str, list[int]] = {"known": [], "keyed": [], "new": []}
+    took: dict[str, list[float]] = {k: [] for k in got}
+
+    def ask(name: str, zp: ZenohPoses, **kw: Any) -> None:
+        t0 = time.monotonic()
+        poses = zp.latest("lab", timeout_s=2.0, **kw)
+        took[name].append(time.monotonic() - t0)
+        got[name].append(sum(1 for p in poses if p.entity_id == "box" and p.x != 9.0))
+
+    with (
+        httpx.Client(base_url=svc.url, headers=READ, timeout=60) as http,
+        ZenohPoses(connect=[svc.zenoh_endpoint]) as known,
+        ZenohPoses(connect=[svc.zenoh_endpoint], bus_key=BUS_KEY) as key_holder,
+    ):
+        assert known.latest("lab", trusted=[zid])  # known to the service before the flood
+        if keyed:
+            assert key_holder.latest("lab")
+        before = http.get("/metrics").text
+        with _child(FORGER, svc.zenoh_endpoint, repr(flood_s), str(FORGED_IDS)) as proc:
+            time.sleep(1.0)  # the flood is under way
+            for _ in range(tries):
+                ask("known", known, trusted=[zid])
+                if keyed:
+                    ask("keyed", key_holder)
+                with ZenohPoses(connect=[svc.zenoh_endpoint]) as new:
+                    ask("new", new, trusted=[zid])
+            assert proc.stdout is not None
+            out = proc.communicate(timeout=flood_s + 60)[0].split()
+        after = http.get("/metrics").text
+
+    def dropped(reason: str) -> float:
+        return sum(
+            metric_samples(text, "rfidloc_dropped_total", channel="query", reason=reason) * sign
+            for text, sign in ((after, 1), (before, -1))
+        )
+
+    return {
+        "queries_sent": int(out[0]),
+        "queries_answered": int(out[1]),
+        "got_box": {k: sum(1 for v in got[k] if v) for k in got if got[k]},
+        "latest_s_median": {k: round(statistics.median(v), 3) for k, v in took.items() if v},
+        "rate_limited": dropped("rate_limited"),
+        "queue_full": dropped("queue_full"),
+    }
+
+
+@pytest.mark.slow
+def test_a_forged_source_flood_leaves_known_and_keyed_clients_answered(tmp_path: Path) -> None:
+    """A process floods pose queries naming another source each time (1,500 ids in turn).
+    New claimed sources are admitted at 2 a second, the rest share one lane and its rate,
+    so the flood gets about one source's rate however it labels its queries; a client known
+    before the flood and a client with the bus key get the pose in every try. A client new
+    to the service during the flood competes with it in the shared lane (measured, not
+    asserted)."""
+    tries = 5
+    with _service(tmp_path, {"RFIDLOC_BUS_KEY": BUS_KEY}) as (svc, zid):
+        out = _forged_flood_phase(svc, zid, FLOOD_S, tries, keyed=True)
+    print(json.dumps({"forged_source_flood": out}))
+    assert out["got_box"]["known"] == tries
+    assert out["got_box"]["keyed"] == tries
+    assert out["rate_limited"] > 0.5 * out["queries_sent"]
+    # the shared lane's rate and burst, the admissions (8 + 2 a second) and the queries of
+    # the sources admitted (each forged id comes back every FORGED_IDS queries)
+    admitted = 8 + 2 * (FLOOD_S + 5)
+    reuse = out["queries_sent"] / FORGED_IDS + 1
+    assert out["queries_answered"] <= 40 + 20 * (FLOOD_S + 5) + admitted * reuse
+
+
+@pytest.mark.long
+def test_a_forged_source_flood_side_by_side(tmp_path: Path) -> None:
+    """The forged-source flood (15 s, 10 tries) against this build, with and without the bus
+    key, and, when ``RFIDLOC_BASELINE_SERVICE`` names another build's ``service`` directory
+    (a checkout of it), against that build too (no key: it has none); figures for
+    docs/reliability.md."""
+    runs: dict[str, tuple[dict[str, str], bool]] = {
+        "bus_key": ({"RFIDLOC_BUS_KEY": BUS_KEY}, True),
+        "no_key": ({}, False),
+    }
+    if baseline := os.environ.get("RFIDLOC_BASELINE_SERVICE"):
+        runs["baseline"] = ({"PYTHONPATH": baseline}, False)
+    results = {}
+    for name, (env, keyed) in runs.items():
+        (tmp_path / name).mkdir()
+        with _service(tmp_path / name, env) as (svc, zid):
+            results[name] = _forged_flood_phase(svc, zid, 15.0, tries=10, keyed=keyed)
+        print(json.dumps({"forged_source_flood_side_by_side": {name: results[name]}}), flush=True)
+    assert results["bus_key"]["got_box"]["keyed"] == 10
+    assert results["no_key"]["got_box"]["known"] == 10

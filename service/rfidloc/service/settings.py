@@ -53,9 +53,9 @@ class ServiceSettings(BaseSettings, EngineSettings):
     zenoh_query_rate_per_s: float = Field(
         20.0,
         ge=0,
-        description="pose queries a second one querying session (by the source its queries "
-        "name) may have answered, bursts of twice that; the excess is dropped unanswered, "
-        "counted rate_limited (0: off)",
+        description="pose queries a second one lane may have answered (a bus-key holder, an "
+        "admitted source its queries name, or the shared lane of the others), bursts of twice "
+        "that; the excess is dropped unanswered, counted rate_limited (0: off)",
     )
 
     api_token: SecretStr | None = Field(None, description="bearer token for every write")
