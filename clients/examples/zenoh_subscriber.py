@@ -3,11 +3,13 @@
     python clients/examples/zenoh_subscriber.py --connect tcp/127.0.0.1:7447 --site warehouse
 
 Connect to the router (docker-compose: tcp/<host>:7447) or to a service running in peer mode.
+With the deployment's bus key in ``RFIDLOC_BUS_KEY`` only poses the service signed are shown.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 
 from rfidloc_client.zenoh_poses import ZenohPoses
 
@@ -19,7 +21,7 @@ def main() -> int:
     p.add_argument("--entity", default="**", help="e.g. agv-a or scout/tags/*")
     p.add_argument("--count", type=int, default=20, help="live poses to print")
     args = p.parse_args()
-    with ZenohPoses(connect=args.connect) as bus:
+    with ZenohPoses(connect=args.connect, bus_key=os.environ.get("RFIDLOC_BUS_KEY")) as bus:
         for pose in bus.latest(args.site, args.entity):
             print(
                 f"latest {pose.site}/{pose.entity_id}: {pose.status} ({pose.x:.3f}, {pose.y:.3f})"

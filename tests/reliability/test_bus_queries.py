@@ -519,11 +519,12 @@ def test_a_forged_source_flood_leaves_known_and_keyed_clients_answered(tmp_path:
 
 
 @pytest.mark.long
-def test_a_forged_source_flood_side_by_side(tmp_path: Path) -> None:
+@pytest.mark.parametrize("crates", [0, 300])
+def test_a_forged_source_flood_side_by_side(tmp_path: Path, crates: int) -> None:
     """The forged-source flood (15 s, 10 tries) against this build, with and without the bus
     key, and, when ``RFIDLOC_BASELINE_SERVICE`` names another build's ``service`` directory
-    (a checkout of it), against that build too (no key: it has none); figures for
-    docs/reliability.md."""
+    (a checkout of it), against that build too (no key: it has none); on the lab site and on
+    the lab site with 300 more objects; figures for docs/reliability.md."""
     runs: dict[str, tuple[dict[str, str], bool]] = {
         "bus_key": ({"RFIDLOC_BUS_KEY": BUS_KEY}, True),
         "no_key": ({}, False),
@@ -533,8 +534,9 @@ def test_a_forged_source_flood_side_by_side(tmp_path: Path) -> None:
     results = {}
     for name, (env, keyed) in runs.items():
         (tmp_path / name).mkdir()
-        with _service(tmp_path / name, env) as (svc, zid):
+        with _service(tmp_path / name, env, crates) as (svc, zid):
             results[name] = _forged_flood_phase(svc, zid, 15.0, tries=10, keyed=keyed)
-        print(json.dumps({"forged_source_flood_side_by_side": {name: results[name]}}), flush=True)
+        out = {"crates": crates, name: results[name]}
+        print(json.dumps({"forged_source_flood_side_by_side": out}), flush=True)
     assert results["bus_key"]["got_box"]["keyed"] == 10
     assert results["no_key"]["got_box"]["known"] == 10
