@@ -42,3 +42,37 @@ def test_stop_is_served_after_the_items_and_wakes_a_waiting_get() -> None:
     q.put_stop()
     t.join(5)
     assert got == [7, None]
+
+
+def test_a_key_with_nothing_waiting_may_always_put_one_and_first_keys_go_first() -> None:
+    """The pose queryable's queue: a flood that fills it does not refuse another lane's next
+    query, and the lanes of bus-key holders are served before the others."""
+    q: FairQueue[str] = FairQueue(maxsize=3, per_key_max=3, first_always=True, first="key:")
+    for i in range(3):
+        q.put_nowait("flood", f"f{i}")
+    with pytest.raises(queue.Full):
+        q.put_nowait("flood", "f3")
+    q.put_nowait("known", "k0")  # over the total, but its lane held nothing
+    with pytest.raises(queue.Full):
+        q.put_nowait("known", "k1")
+    q.put_nowait("key:consumer", "c0")
+    assert [q.get() for _ in range(5)] == ["c0", "f0", "k0", "f1", "f2"]
+
+
+def test_invented_sources_share_one_lane_and_admitted_ones_keep_theirs() -> None:
+    """QueryRate: sources are admitted at QUERY_NEW_SOURCES_PER_S (bursts of 8); a query
+    naming a source not admitted is counted in the shared lane, whose rate bounds them all;
+    a source admitted before keeps its own lane and rate; key holders are apart."""
+    from rfidloc.service.bus import ANONYMOUS, QUERY_NEW_SOURCES_BURST, QueryRate
+
+    rate = QueryRate(10.0)
+    assert rate.take("known") == "known"
+    lanes = [rate.take(f"forged{i}") for i in range(1000)]
+    admitted = [lane for lane in lanes if lane not in (None, ANONYMOUS)]
+    # the burst of admissions (one spent on "known"), give or take the refill meanwhile
+    assert QUERY_NEW_SOURCES_BURST - 1 <= len(admitted) <= QUERY_NEW_SOURCES_BURST + 1
+    shared = [lane for lane in lanes if lane == ANONYMOUS]
+    assert 20 <= len(shared) <= 22  # the shared lane's burst (twice the rate)
+    assert rate.take("known") == "known"  # its own bucket, untouched by the flood
+    assert rate.take("key:consumer") == "key:consumer"
+    assert rate.sources <= QUERY_NEW_SOURCES_BURST + 2

@@ -169,6 +169,11 @@ class QueryRate:
         return len(self._claimed)
 
 
+def _query_queue() -> FairQueue[tuple[Any, str]]:
+    """The queue of admitted queries (and their stamp's nonce), by lane (:class:`QueryRate`)."""
+    return FairQueue(QUERIES_MAX, QUERY_LANE_MAX, first_always=True, first=KEYED)
+
+
 class Bus:
     """One Zenoh session with the service's declarations."""
 
@@ -200,7 +205,8 @@ class Bus:
         source may have answered (:class:`QueryRate`; the excess is dropped unanswered,
         counted ``rate_limited``). Queries wait in a :class:`FairQueue` by lane
         (:class:`QueryRate`), so one lane's backlog delays another's query by at most one
-        query per busy lane, and a lane with nothing waiting always has room for one."""
+        query per busy lane, and a lane with nothing waiting always has room for one; the
+        lanes of bus-key holders are served before the others."""
         self._sink_many = sink_many
         self._ingest_thread: threading.Thread | None = None
         self._auth = auth
@@ -220,9 +226,7 @@ class Bus:
         self._tokens: dict[str, Any] = {}
         self._publishers: dict[str, Any] = {}  # pose key -> its declared publisher
         self._ros2: dict[str, tuple[list[Any], str]] = {}  # site -> subscribers, token prefix
-        self._queries: FairQueue[tuple[Any, str]] = FairQueue(
-            QUERIES_MAX, QUERY_LANE_MAX, first_always=True
-        )
+        self._queries = _query_queue()
         self._query_rate = QueryRate(query_rate_per_s)
         self._closing = False
         self._source: zenoh.SourceInfo | None = None  # what our own queries name as source
@@ -243,7 +247,7 @@ class Bus:
     def open(self) -> None:
         """Open the session and declare subscribers and the queryable."""
         self._session = zenoh.open(self._config)
-        self._queries = FairQueue(QUERIES_MAX, QUERY_LANE_MAX, first_always=True)
+        self._queries = _query_queue()
         self._closing = False
         try:
             # one subscriber for reads and odometry keeps each source's order across them;

@@ -18,14 +18,24 @@ _T = TypeVar("_T")
 class FairQueue(Generic[_T]):
     """FIFO per key, keys served in turn; ``put_nowait`` raises :class:`queue.Full` when
     the key holds ``per_key_max`` items or all keys ``maxsize`` (with ``first_always``, a key
-    holding nothing may always put one: the caller bounds the number of keys). ``get``
-    returns None once :meth:`put_stop` was called and the items before it are served."""
+    holding nothing may always put one: the caller bounds the number of keys). Keys that
+    start with ``first`` are served, in turn, before the others. ``get`` returns None once
+    :meth:`put_stop` was called and the items before it are served."""
 
-    def __init__(self, maxsize: int, per_key_max: int, *, first_always: bool = False) -> None:
+    def __init__(
+        self,
+        maxsize: int,
+        per_key_max: int,
+        *,
+        first_always: bool = False,
+        first: str | None = None,
+    ) -> None:
         self._maxsize, self._per_key_max = maxsize, per_key_max
         self._first_always = first_always
+        self._first = first
         self._items: dict[str, deque[_T]] = {}
         self._turns: deque[str] = deque()  # keys with items, in serving order
+        self._first_turns: deque[str] = deque()  # the same, of the keys served first
         self._size = 0
         self._stopped = False
         self._cond = threading.Condition()
@@ -33,6 +43,13 @@ class FairQueue(Generic[_T]):
 
     def qsize(self) -> int:
         return self._size
+
+    def _turns_of(self, key: str) -> deque[str]:
+        first = self._first
+        return self._first_turns if first is not None and key.startswith(first) else self._turns
+
+    def _next_turns(self) -> deque[str]:
+        return self._first_turns or self._turns
 
     def _full(self, q: deque[_T] | None) -> bool:
         if q is None:
@@ -46,7 +63,7 @@ class FairQueue(Generic[_T]):
                 raise queue.Full
             if q is None:
                 q = self._items[key] = deque()
-                self._turns.append(key)
+                self._turns_of(key).append(key)
             q.append(item)
             self._size += 1
             self.unfinished_tasks += 1
@@ -65,7 +82,7 @@ class FairQueue(Generic[_T]):
                     continue
                 if q is None:
                     q = self._items[key] = deque()
-                    self._turns.append(key)
+                    self._turns_of(key).append(key)
                 q.append(item)
                 self._size += 1
                 taken += 1
@@ -83,15 +100,16 @@ class FairQueue(Generic[_T]):
 
     def get(self) -> _T | None:
         with self._cond:
-            while not self._turns and not self._stopped:
+            while not self._turns and not self._first_turns and not self._stopped:
                 self._cond.wait()
-            if not self._turns:
+            turns = self._next_turns()
+            if not turns:
                 return None
-            key = self._turns.popleft()
+            key = turns.popleft()
             q = self._items[key]
             item = q.popleft()
             if q:
-                self._turns.append(key)
+                turns.append(key)
             else:
                 del self._items[key]
             self._size -= 1
@@ -101,13 +119,13 @@ class FairQueue(Generic[_T]):
         """Up to ``n`` items in the order ``n`` calls of :meth:`get` would give them, under one
         lock (waits for the first); None as :meth:`get`."""
         with self._cond:
-            while not self._turns and not self._stopped:
+            while not self._turns and not self._first_turns and not self._stopped:
                 self._cond.wait()
-            if not self._turns:
+            if not self._turns and not self._first_turns:
                 return None
             out: list[_T] = []
-            turns, items = self._turns, self._items
-            while turns and len(out) < n:
+            items = self._items
+            while len(out) < n and (turns := self._next_turns()):
                 key = turns.popleft()
                 q = items[key]
                 out.append(q.popleft())
