@@ -57,6 +57,14 @@ def test_an_empty_token_variable_is_a_configuration_error(
     assert not (tmp_path / "db.sqlite3").exists(), "nothing opens before the settings hold"
 
 
+def test_a_short_bus_key_is_a_configuration_error(tmp_path: Path) -> None:
+    """RFIDLOC_BUS_KEY signs what the service puts on the bus: a guessable one is refused,
+    without echoing it."""
+    line = _refused(tmp_path, RFIDLOC_BUS_KEY="short-key")
+    assert line.startswith("rfidloc serve: ") and "RFIDLOC_BUS_KEY" in line
+    assert "16 characters" in line and "short-key" not in line
+
+
 @pytest.mark.parametrize("host", ["0.0.0.0", "::", "192.0.2.10"])
 def test_no_write_token_beyond_loopback_refuses_to_start(tmp_path: Path, host: str) -> None:
     line = _refused(tmp_path, "--host", host)
