@@ -295,7 +295,9 @@ def test_a_rogue_queryable_gets_no_token_and_its_forged_replies_are_not_served(
 
 def test_forged_poses_are_not_mirrored(shards: dict[str, Server]) -> None:
     """A pose put on an owned key by a process that is not a shard is neither served by the
-    API instance nor stored in its history; each is counted."""
+    API instance nor stored in its history; each is counted (unsigned or forged:
+    unauthenticated; a genuinely signed old one: out_of_order; the same put again:
+    duplicate)."""
     conf = session_config(
         listen=[f"tcp/127.0.0.1:{free_port()}"], connect=[shards["api"].zenoh_endpoint]
     )
@@ -337,6 +339,15 @@ def test_forged_poses_are_not_mirrored(shards: dict[str, Server]) -> None:
                 )
             )
             assert api.get("/api/v1/sites/lab/entities/box/pose").json()["x"] == real["x"]
+            # the same signed pose put again (a capture replayed within the signing window)
+            dup = metric(api, "rfidloc_dropped_total", channel="poses", reason="duplicate")
+            rogue.put(key, old, attachment=signed)
+            wait_for(
+                lambda: (
+                    metric(api, "rfidloc_dropped_total", channel="poses", reason="duplicate")
+                    == dup + 1
+                )
+            )
     finally:
         rogue.close()
 
