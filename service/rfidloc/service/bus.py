@@ -130,8 +130,9 @@ class QueryRate:
         self._admit = _Bucket(QUERY_NEW_SOURCES_BURST, time.monotonic())
         self._lock = threading.Lock()
 
-    def take(self, source: str) -> str | None:
-        """The lane of one more query of ``source`` if it may be answered now, else None."""
+    def take(self, source: str, *, limited: bool = True) -> str | None:
+        """The lane of one more query of ``source`` if it may be answered now, else None
+        (``limited`` False: the lane alone, no rate)."""
         now = time.monotonic()
         with self._lock:
             if source.startswith(KEYED):
@@ -146,7 +147,7 @@ class QueryRate:
                 if bucket is None:
                     bucket = _Bucket(self.burst, now)
                 self._claimed[source] = bucket  # now the most recently heard
-            if self.rate <= 0:  # unlimited, but lanes are still admitted as above
+            if self.rate <= 0 or not limited:  # lanes are still admitted as above
                 bucket.last = now
                 return source
             return source if bucket.take(self.rate, self.burst, now) else None
@@ -167,6 +168,11 @@ class QueryRate:
     def sources(self) -> int:
         """Claimed sources holding a bucket."""
         return len(self._claimed)
+
+
+def _query_parameters(query: zenoh.Query) -> dict[str, str]:
+    """The parameters of a forwarded query that its stamp covers."""
+    return {k: v for k in _QUERY_PARAMETERS if (v := query.parameters.get(k))}
 
 
 def _query_queue() -> FairQueue[tuple[Any, str]]:
@@ -372,7 +378,11 @@ class Bus:
         reason = None
         lane: str | None = query_source(query)
         nonce = ""
-        if not self._is_forwarded(query):
+        if self._is_forwarded(query):  # checked again by the answer (busauth); no rate
+            who = self._forwarding_instance(query)
+            lane = KEYED + who if who is not None else lane
+            lane = self._query_rate.take(lane or ANONYMOUS, limited=False)
+        else:
             extra = query.attachment
             auth = self._auth
             if extra is not None and auth is not None and auth.enabled:
@@ -394,6 +404,20 @@ class Bus:
             query.drop()
             if self._on_drop is not None:
                 self._on_drop("query", reason)
+
+    def _forwarding_instance(self, query: zenoh.Query) -> str | None:
+        """The instance of this deployment that sent a forwarded query, if its stamp
+        verifies (its lane is then a key holder's), else None."""
+        auth, extra = self._auth, query.attachment
+        if auth is None or not auth.enabled or extra is None:
+            return None
+        body = query.payload
+        return auth.request_instance(
+            str(query.key_expr),
+            _query_parameters(query),
+            None if body is None else body.to_bytes(),
+            extra.to_bytes(),
+        )
 
     def _is_forwarded(self, query: zenoh.Query) -> bool:
         """A particles or actions query of a sharded service (authenticated, not rate-limited)."""
@@ -417,7 +441,7 @@ class Bus:
                 key = str(query.key_expr)
                 channel = key.split("/")[3] if key.count("/") >= 4 else ""
                 if self._forwarded is not None and channel in wire.FORWARDED_CHANNELS:
-                    params = {k: v for k in _QUERY_PARAMETERS if (v := query.parameters.get(k))}
+                    params = _query_parameters(query)
                     body, extra = query.payload, query.attachment
                     answer = self._forwarded(
                         channel,

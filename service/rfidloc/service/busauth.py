@@ -121,6 +121,19 @@ class BusAuth:
         """The request's nonce (to sign the reply with); ``Unauthenticated`` if it fails."""
         return self._check_request(key, params, payload, attachment).nonce
 
+    def request_instance(
+        self, key: str, params: dict[str, str], payload: bytes | None, attachment: bytes | None
+    ) -> str | None:
+        """The instance whose stamp a forwarded request carries if it verifies and is recent
+        (its nonce is not consumed: :meth:`verify_request` does that), else None; None when
+        open."""
+        if self.key is None:
+            return None
+        try:
+            return self._check_request(key, params, payload, attachment, once=False).instance
+        except Unauthenticated:
+            return None
+
     def sign_query(self, key: str) -> tuple[str, bytes]:
         """(nonce, attachment) of a key holder's pose query on ``key`` (a key expression)."""
         return self.sign_request(key, {}, None)
@@ -135,8 +148,16 @@ class BusAuth:
         return stamp.nonce, stamp.instance
 
     def _check_request(
-        self, key: str, params: dict[str, str], payload: bytes | None, attachment: bytes | None
+        self,
+        key: str,
+        params: dict[str, str],
+        payload: bytes | None,
+        attachment: bytes | None,
+        *,
+        once: bool = True,
     ) -> _Stamp:
+        """The stamp if it verifies and is recent (``once``: and its nonce is new, then
+        consumed); ``Unauthenticated`` otherwise."""
         try:
             stamp = _Stamp.model_validate_json(attachment or b"")
         except ValidationError:
@@ -149,6 +170,8 @@ class BusAuth:
         now = time.time()
         if abs(now - stamp.t) > self.max_skew_s:
             raise Unauthenticated(f"the request is {now - stamp.t:.1f} s old")
+        if not once:
+            return stamp
         with self._lock:
             if stamp.nonce in self._seen:
                 raise Unauthenticated("the request was replayed")
