@@ -409,38 +409,9 @@ def test_with_the_bus_key_a_consumer_takes_only_what_the_service_signed(tmp_path
     assert [p for p in wrong if p.x != 9.0] == [] and after - before >= 1
 
 
-FORGER = """
-import signal, sys, time, zenoh
-from rfidloc.ports import free_port
-from rfidloc.zenoh_config import session_config
-signal.signal(signal.SIGTERM, signal.default_int_handler)
-ids = []  # the ids of throwaway sessions (they open nowhere): sources to name, one per query
-for _ in range(int(sys.argv[3])):
-    t = zenoh.open(session_config(listen=[], connect=[]))
-    q = t.declare_querier("rfid/v1/*/poses/**")
-    ids.append(q.id)
-    q.undeclare()
-    t.close()
-s = zenoh.open(session_config(listen=[f"tcp/127.0.0.1:{free_port()}"], connect=[sys.argv[1]]))
-answered = set()
-n, end = 0, time.monotonic() + float(sys.argv[2])
-time.sleep(0.5)
-print("ready", flush=True)
-try:
-    while time.monotonic() < end:
-        s.get("rfid/v1/lab/poses/**", lambda reply, i=n: answered.add(i), timeout=10.0,
-              source_info=zenoh.SourceInfo(ids[n % len(ids)], n))
-        n += 1
-except KeyboardInterrupt:
-    pass
-finally:
-    time.sleep(1.0)  # the last replies
-    print(n, len(answered), flush=True)
-    s.close()
-"""
-"""A process sending pose queries without pause for argv[2] seconds, each naming another
-source (argv[3] distinct session ids, in turn); prints queries sent and queries answered."""
-
+FORGER = "from rfidloc.reliability.query_flood import main; main()"
+"""A process sending pose queries without pause, each naming another source
+(:mod:`rfidloc.reliability.query_flood`: argv endpoint, seconds, ids)."""
 FORGED_IDS = 1500
 
 

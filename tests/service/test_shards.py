@@ -5,6 +5,8 @@ the shards publish over Zenoh (REST, WebSocket, history)."""
 from __future__ import annotations
 
 import json
+import subprocess
+import sys
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -179,6 +181,33 @@ def test_particles_of_another_instance_are_asked_for_over_zenoh(
         box = api.get("/api/v1/sites/lab/entities/box/particles")  # a map matcher has none
         assert box.status_code == 409, box.text
         assert api.get("/api/v1/sites/lab/entities/nothing/particles").status_code == 404
+
+
+def test_forwarded_requests_are_answered_during_a_forged_source_flood(
+    shards: dict[str, Server],
+) -> None:
+    """A process floods the robots shard's pose queryable, each query naming another source
+    (rfidloc.reliability.query_flood); the API instance's particle requests, forwarded with
+    its instance stamp (a key holder's lane, served first), are answered in every try, while
+    the flood is held to about one source's rate."""
+    endpoint = shards["robots"].zenoh_endpoint
+    cmd = [sys.executable, "-m", "rfidloc.reliability.query_flood", endpoint, "6", "1000"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True)
+    try:
+        assert proc.stdout is not None and proc.stdout.readline().strip() == "ready"
+        time.sleep(1.0)  # the flood is under way
+        with client(shards["api"]) as api:
+            path = "/api/v1/sites/lab/entities/r1/particles"
+            codes = [api.get(path, params={"max": 50}).status_code for _ in range(10)]
+        sent, answered = (int(v) for v in proc.communicate(timeout=60)[0].split())
+    finally:
+        if proc.poll() is None:
+            proc.terminate()
+            proc.wait(timeout=20)
+    print(json.dumps({"forwarded_during_flood": {"codes": codes, "flood_sent": sent,
+                                                 "flood_answered": answered}}))  # fmt: skip
+    assert codes == [200] * 10
+    assert answered < 0.5 * sent
 
 
 def test_actions_on_the_api_instance_run_on_the_shard_it_asks_for_them(
