@@ -4,7 +4,7 @@
 # Every process except the router runs in Zenoh client mode with an explicit connect
 # endpoint and multicast scouting off. Settings are RFIDLOC_* environment variables
 # (docs/deployment.md lists them all). Tokens are passed through from your shell or .env:
-#   RFIDLOC_API_TOKEN=... RFIDLOC_READ_TOKEN=... docker compose ... up
+#   RFIDLOC_API_TOKEN=... RFIDLOC_READ_TOKEN=... RFIDLOC_BUS_KEY=... docker compose ... up
 # Both ports are published on the host's loopback only. Without RFIDLOC_API_TOKEN writes are
 # open (the service says so loudly at start-up); RFIDLOC_ALLOW_OPEN_NETWORK=true lets it
 # listen on the container's network that way. Set the tokens, drop that line and widen the
@@ -41,6 +41,7 @@ services:
       - RFIDLOC_SNAPSHOT_INTERVAL_S=30
       - RFIDLOC_API_TOKEN
       - RFIDLOC_READ_TOKEN
+      - RFIDLOC_BUS_KEY  # signs the poses on the bus for consumers given it (docs/deployment.md)
       - RFIDLOC_ALLOW_OPEN_NETWORK=true  # the quickstart without tokens (see the header)
     volumes:
       - rfidloc-data:/data
