@@ -77,7 +77,6 @@ class ZenohPoses:
         """``bus_key``: the deployment's ``RFIDLOC_BUS_KEY`` (then only what verifies is
         taken); ``name``: what this client's stamped queries say it is (its lane)."""
         self._auth = None if not bus_key else BusAuth(_bus_key(bus_key), name)
-        self._fresh = Freshness(30.0)
         self._config = config if config is not None else client_config(connect or [], mode=mode)
         self._queue_max = queue_max
         self._session: zenoh.Session | None = None
@@ -228,7 +227,8 @@ class ZenohPoses:
     ) -> Iterator[wire.PoseMessage]:
         """Live poses; the iterator ends after ``timeout_s`` without one (None: never)."""
         samples: queue.Queue[bytes] = queue.Queue(self._queue_max)
-        auth, fresh = self._auth, self._fresh
+        auth = self._auth
+        fresh = Freshness(auth.max_skew_s if auth else 0.0)  # per subscription: each sees all
 
         def on_sample(sample: zenoh.Sample) -> None:  # a Zenoh thread: hand on, never block
             if sample.kind != zenoh.SampleKind.PUT:
