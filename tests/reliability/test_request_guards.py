@@ -43,6 +43,7 @@ def test_open_writes_are_said_loudly_at_start_up(open_svc: Service) -> None:
     lines = [ln for ln in log.splitlines() if "WRITES ARE OPEN" in ln]
     assert len(lines) == 1 and "WARNING" in lines[0] and "RFIDLOC_API_TOKEN" in lines[0], log
     assert "reads are open" in log
+    assert "RFIDLOC_BUS_KEY is unset" in log  # the bus's trust, said too
 
 
 def test_a_cross_site_simple_post_is_refused_and_changes_nothing(open_svc: Service) -> None:

@@ -174,6 +174,12 @@ def open_surfaces(settings: ServiceSettings) -> list[str]:
         )
     if settings.read_token is None:
         out.append(f"reads are open: RFIDLOC_READ_TOKEN is unset ({where} serves every pose)")
+    if settings.zenoh_enabled and settings.bus_key is None:
+        out.append(
+            "the Zenoh bus trusts every process that reaches it: RFIDLOC_BUS_KEY is unset, so a "
+            "consumer cannot tell the poses this service publishes and answers from another "
+            "process's (docs/deployment.md, Bus key)"
+        )
     if settings.zenoh_enabled and settings.zenoh_config is None and settings.zenoh_json5 is None:
         wide = [e for e in settings.zenoh_listen if not is_loopback(_endpoint_host(e))]
         if wide:
