@@ -76,6 +76,7 @@ class BusAuth:
     max_skew_s: float = 30.0
     _seen: dict[str, float] = field(default_factory=dict)
     _lock: threading.Lock = field(default_factory=threading.Lock)
+    _keyed: tuple[bytes, Any] | None = None
 
     @classmethod
     def from_tokens(cls, instance: str, *tokens: str | None) -> BusAuth:
@@ -98,8 +99,11 @@ class BusAuth:
 
     def _mac(self, *parts: Any) -> str:
         assert self.key is not None
-        msg = json.dumps(parts, separators=(",", ":"), sort_keys=True).encode()
-        return hmac.new(self.key, msg, hashlib.sha256).hexdigest()
+        if self._keyed is None or self._keyed[0] != self.key:  # the key's HMAC state, once
+            self._keyed = (self.key, hmac.new(self.key, digestmod=hashlib.sha256))
+        mac = self._keyed[1].copy()
+        mac.update(json.dumps(parts, separators=(",", ":"), sort_keys=True).encode())
+        return mac.hexdigest()
 
     # ------------------------------------------------------------ forwarded requests
 
@@ -232,7 +236,7 @@ class BusAuth:
             return None
         t = time.time()
         mac = self._mac(kind, nonce, key, _digest(payload), t, self.instance)
-        return _ReplyStamp(instance=self.instance, mac=mac, t=t).model_dump_json().encode()
+        return json.dumps({"instance": self.instance, "mac": mac, "t": t}).encode()
 
     def _verify_pose(
         self, kind: str, nonce: str, key: str, payload: bytes, attachment: bytes | None
