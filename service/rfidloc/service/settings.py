@@ -53,13 +53,20 @@ class ServiceSettings(BaseSettings, EngineSettings):
     zenoh_query_rate_per_s: float = Field(
         20.0,
         ge=0,
-        description="pose queries a second one querying session (by the source its queries "
-        "name) may have answered, bursts of twice that; the excess is dropped unanswered, "
-        "counted rate_limited (0: off)",
+        description="pose queries a second one lane may have answered (a bus-key holder, an "
+        "admitted source its queries name, or the shared lane of the others), bursts of twice "
+        "that; the excess is dropped unanswered, counted rate_limited (0: off)",
     )
 
     api_token: SecretStr | None = Field(None, description="bearer token for every write")
     read_token: SecretStr | None = Field(None, description="bearer token for reads and the WS")
+    bus_key: SecretStr | None = Field(
+        None,
+        description="pre-shared key (at least 16 characters) with which the service signs "
+        "the poses it publishes and its answers to pose queries, and checks those it mirrors; "
+        "give it to the consumers that verify poses (ZenohPoses(bus_key=...)); unset: derived "
+        "from the two tokens (the instances alone can verify), or none (nothing signed)",
+    )
     cors_origins: list[str] = Field(default_factory=list)
     allowed_hosts: list[str] = Field(
         default_factory=list,
@@ -121,6 +128,15 @@ class ServiceSettings(BaseSettings, EngineSettings):
             raise ValueError(f"{name} is set but empty: unset it or give it a token")
         return value
 
+    @field_validator("bus_key")
+    @classmethod
+    def _bus_key_long_enough(cls, value: SecretStr | None) -> SecretStr | None:
+        if value is not None and len(value.get_secret_value().strip()) < 16:
+            raise ValueError(
+                "RFIDLOC_BUS_KEY must be at least 16 characters (e.g. openssl rand -base64 32)"
+            )
+        return value
+
     @model_validator(mode="after")
     def _no_open_writes_beyond_loopback(self) -> Self:
         if self.api_token is None and not is_loopback(self.host) and not self.allow_open_network:
@@ -158,6 +174,12 @@ def open_surfaces(settings: ServiceSettings) -> list[str]:
         )
     if settings.read_token is None:
         out.append(f"reads are open: RFIDLOC_READ_TOKEN is unset ({where} serves every pose)")
+    if settings.zenoh_enabled and settings.bus_key is None:
+        out.append(
+            "the Zenoh bus trusts every process that reaches it: RFIDLOC_BUS_KEY is unset, so a "
+            "consumer cannot tell the poses this service publishes and answers from another "
+            "process's (docs/deployment.md, Bus key)"
+        )
     if settings.zenoh_enabled and settings.zenoh_config is None and settings.zenoh_json5 is None:
         wide = [e for e in settings.zenoh_listen if not is_loopback(_endpoint_host(e))]
         if wide:
