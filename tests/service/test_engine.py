@@ -365,3 +365,61 @@ def test_failures_are_counted_under_the_channel_of_the_job(tmp_path: Path) -> No
     finally:
         engine.stop()
         store.close()
+
+
+def test_a_batch_takes_its_rounds_from_the_key_bucket_at_once(tmp_path: Path) -> None:
+    """ingest_key_messages_per_s 5 (burst 10): of a 14-round batch the first 10 pass, the
+    last 4 are dropped rate_limited, and the next batch at once gets none."""
+    engine, store, metrics, _ = _engine(tmp_path, ingest_key_messages_per_s=5.0)
+    try:
+        engine.put_site(load_site(LAB), persist=False)
+        runtime = engine.site("lab")
+        assert runtime is not None
+        now = time.time()
+        reads = [wire.TagRead(epc="F1000012")]
+        batch = [
+            wire.ReadRound(reader_id="hf0", seq=s, t=now + s * 1e-3, antenna=1, reads=reads)
+            for s in range(14)
+        ]
+        drops = engine.accept_rounds(runtime, batch, batch=True)
+        assert [i for i, _ in drops] == [10, 11, 12, 13]
+        assert all(err.reason == wire.DropReason.RATE_LIMITED for _, err in drops)
+        later = [
+            wire.ReadRound(reader_id="hf0", seq=s, t=now + s * 1e-3, antenna=1, reads=reads)
+            for s in range(14, 16)
+        ]
+        assert len(engine.accept_rounds(runtime, later, batch=True)) == 2
+        assert _dropped(metrics, "rate_limited") == 6
+        rounds = metrics.registry.get_sample_value("rfidloc_rounds_received_total", {"site": "lab"})
+        assert rounds == 10
+    finally:
+        store.close()
+
+
+def test_ingress_refusals_of_one_drain_are_counted_each(tmp_path: Path) -> None:
+    """submit_many counts every payload the full ingress refused (one counter update)."""
+    engine, store, metrics, _ = _engine(tmp_path, ingress_max=20)
+    try:  # not started: nothing drains the queue; hf0's share is 2
+        engine.put_site(load_site(LAB), persist=False)
+        key = wire.reads_key("lab", "hf0")
+        engine.submit_many([("reads", key, _hf(seq, time.time())) for seq in range(7)])
+        assert _dropped(metrics, "queue_full") == 5
+    finally:
+        store.close()
+
+
+def test_odometry_of_a_robot_not_on_the_site_is_dropped(tmp_path: Path) -> None:
+    engine, store, metrics, _ = _engine(tmp_path)
+    try:
+        engine.put_site(load_site(LAB), persist=False)
+        runtime = engine.site("lab")
+        assert runtime is not None
+        robot = runtime.site.robots[0].id
+        msgs = [
+            wire.Odometry(robot_id=r, seq=1, t=time.time(), dx=0.0, dy=0.0, dtheta=0.0)
+            for r in (robot, "no-such-robot")
+        ]
+        ((index, err),) = engine.accept_odometry(runtime, msgs)
+        assert index == 1 and err.reason == wire.DropReason.UNKNOWN_ROBOT
+    finally:
+        store.close()

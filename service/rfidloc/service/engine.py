@@ -211,6 +211,8 @@ class SiteRuntime:
     """Those of :attr:`ingest_keys` under the per-key ingest limits (all, but for a site
     loaded to replay a log as fast as it can be published: none)."""
     robot_slots: dict[str, list[Slot]] = field(default_factory=dict)
+    robot_ids: frozenset[str] = frozenset()
+    """The site's robots (a set: odometry is checked against it per message)."""
     needs_power: set[tuple[str, int]] = field(default_factory=set)
 
     def __post_init__(self) -> None:
@@ -229,6 +231,7 @@ class SiteRuntime:
             for key in self.antenna_slots
             if any(p.needs_tx_power(self.site, *key) for p in ESTIMATORS.values())
         }
+        self.robot_ids = frozenset(r.id for r in self.site.robots)
         name = self.site.name
         self.ingest_keys = frozenset(
             [wire.reads_key(name, r.id) for r in self.site.readers]
@@ -565,8 +568,11 @@ class Engine:
                 admitted.append((lanes.get(key, key), (channel, key, payload, now)))
         for channel, n in counts.items():
             self.metrics.child(self.metrics.payloads_in, channel, "zenoh").inc(n)
+        refused: dict[str, int] = {}
         for channel, _, _, _ in self._ingress.put_many(admitted):
-            self._drop(channel, wire.DropReason.QUEUE_FULL, "ingress queue full")
+            refused[channel] = refused.get(channel, 0) + 1
+        for channel, n in refused.items():  # one count and one log line per channel
+            self._drop(channel, wire.DropReason.QUEUE_FULL, "ingress queue full", n)
 
     def _admits(self, channel: str, key: str, payload: bytes) -> bool:
         """Whether a raw payload may wait for decoding (else it is counted as dropped)."""
@@ -582,8 +588,9 @@ class Engine:
             return False
         return True
 
-    def _drop(self, channel: str, reason: wire.DropReason, detail: str) -> None:
-        self.metrics.child(self.metrics.dropped, channel, reason.value).inc()
+    def _drop(self, channel: str, reason: wire.DropReason, detail: str, n: int = 1) -> None:
+        """Count ``n`` dropped items of ``channel`` (one counter update, one rate-limited log)."""
+        self.metrics.child(self.metrics.dropped, channel, reason.value).inc(n)
         self._rate_log.warning(
             f"{channel}:{reason}", "dropped %s (%s): %s", channel, reason, detail
         )
@@ -725,6 +732,7 @@ class Engine:
         by_slot: dict[int, tuple[Slot, list[wire.QueuedRound]]] = {}
         n_rounds = n_reads = 0
         now = time.time()
+        granted: dict[str, int] = {}  # reads key -> rounds its message bucket still lets in
         for i, given in enumerate(rounds):
             rnd = given if isinstance(given, wire.QueuedRound) else wire.QueuedRound.of(given)
             try:
@@ -746,10 +754,15 @@ class Engine:
                         wire.DropReason.INVALID_FIELD,
                         f"tx_power_dbm: required for the UHF sweeps of reader {rnd.reader_id}",
                     )
-                if not self._limits.take(key, messages=1):
+                left = granted.get(key)
+                if left is None:  # the key's rounds of this payload from its bucket at once
+                    wanted = sum(1 for r in rounds[i:] if r.reader_id == rnd.reader_id)
+                    left = self._limits.grant(key, wanted)
+                if left <= 0:
                     raise wire.WireError(
                         wire.DropReason.RATE_LIMITED, f"reader {rnd.reader_id} over its rate"
                     )
+                granted[key] = left - 1
                 at = _clock(site, rnd, now)
                 self._check_order(
                     site.name, f"{site.name}/reader/{rnd.reader_id}", rnd.seq, rnd.t, at
@@ -778,7 +791,7 @@ class Engine:
         now = time.time()
         for i, msg in enumerate(msgs):
             try:
-                if site.robot(msg.robot_id) is None:
+                if msg.robot_id not in runtime.robot_ids:
                     raise wire.WireError(wire.DropReason.UNKNOWN_ROBOT, msg.robot_id)
                 if wire.odom_key(site.name, msg.robot_id) in runtime.foreign_keys:
                     raise wire.WireError(
@@ -1099,6 +1112,28 @@ class _KeyLimits:
                 t0, t1, t2 = t0 - payloads, t1 - n_bytes, t2 - messages
             self._buckets[key] = ([t0, t1, t2], now)
             return ok
+
+    def grant(self, key: str, messages: int) -> int:
+        """How many of ``messages`` messages on ``key`` may pass now (the first ones; their
+        tokens are taken): one bucket update for a whole payload's rounds."""
+        if key not in self._keys or self._rates[2] <= 0:
+            return messages
+        rate, burst = self._rates[2], self._bursts[2]
+        now = time.monotonic()
+        with self._lock:
+            held = self._buckets.get(key)
+            if held is None:
+                tokens, t2 = [self._bursts[0], self._bursts[1], burst], burst
+            else:
+                tokens, last = held
+                t2 = min(burst, tokens[2] + (now - last) * rate)
+                t0 = min(self._bursts[0], tokens[0] + (now - last) * self._rates[0])
+                t1 = min(self._bursts[1], tokens[1] + (now - last) * self._rates[1])
+                tokens = [t0, t1, t2]
+            n = max(0, min(messages, int(t2)))
+            tokens[2] = t2 - n
+            self._buckets[key] = (tokens, now)
+            return n
 
 
 def _unknown_key_reason(key: str, sites: dict[str, SiteRuntime]) -> wire.DropReason:
