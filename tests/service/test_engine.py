@@ -409,7 +409,7 @@ def test_ingress_refusals_of_one_drain_are_counted_each(tmp_path: Path) -> None:
 
 
 def test_odometry_of_a_robot_not_on_the_site_is_dropped(tmp_path: Path) -> None:
-    engine, store, metrics, _ = _engine(tmp_path)
+    engine, store, _, _ = _engine(tmp_path)
     try:
         engine.put_site(load_site(LAB), persist=False)
         runtime = engine.site("lab")
