@@ -423,24 +423,3 @@ def test_odometry_of_a_robot_not_on_the_site_is_dropped(tmp_path: Path) -> None:
         assert index == 1 and err.reason == wire.DropReason.UNKNOWN_ROBOT
     finally:
         store.close()
-
-
-def test_a_drain_onto_a_full_ingress_is_refused_and_unknown_keys_still_named(
-    tmp_path: Path,
-) -> None:
-    engine, store, metrics, _ = _engine(tmp_path, ingress_max=2)
-    try:  # not started: a payload of each of the two lanes fills the queue
-        engine.put_site(load_site(LAB), persist=False)
-        hf, fix = wire.reads_key("lab", "hf0"), wire.reads_key("lab", "fix0")
-        engine.submit_many([("reads", hf, _hf(0, time.time())), ("reads", fix, _hf(0, 0.0))])
-        assert _dropped(metrics, "queue_full") == 0
-        unknown = wire.reads_key("lab", "nope")
-        engine.submit_many([("reads", k, _hf(1, time.time())) for k in (hf, fix, unknown)])
-        assert _dropped(metrics, "queue_full") == 2
-        assert _dropped(metrics, "unknown_reader") == 1
-        received = metrics.registry.get_sample_value(
-            "rfidloc_payloads_received_total", {"channel": "reads", "transport": "zenoh"}
-        )
-        assert received == 5
-    finally:
-        store.close()

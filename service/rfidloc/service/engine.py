@@ -559,26 +559,16 @@ class Engine:
         """:meth:`submit` of each ``(channel, key, payload)``, in order, the queueing under one
         lock (the bus's ingest thread hands on what one drain of its channel took)."""
         counts: dict[str, int] = {}
-        refused: dict[str, int] = {}
         lanes = self._lanes
         now = time.monotonic()
         admitted = []
-        if self._ingress.qsize() >= self.settings.ingress_max:
-            # the whole queue is taken, so put_many would refuse all: a known key's payload
-            # is refused at once, without a rate-token update (unknown keys still say so)
-            for channel, key, _ in items:
-                counts[channel] = counts.get(channel, 0) + 1
-                if channel not in wire.INGEST_CHANNELS or key in self._ingest_keys:
-                    refused[channel] = refused.get(channel, 0) + 1
-                else:
-                    self._drop(channel, _unknown_key_reason(key, self._sites), key)
-        else:
-            for channel, key, payload in items:
-                counts[channel] = counts.get(channel, 0) + 1
-                if self._admits(channel, key, payload):
-                    admitted.append((lanes.get(key, key), (channel, key, payload, now)))
+        for channel, key, payload in items:
+            counts[channel] = counts.get(channel, 0) + 1
+            if self._admits(channel, key, payload):
+                admitted.append((lanes.get(key, key), (channel, key, payload, now)))
         for channel, n in counts.items():
             self.metrics.child(self.metrics.payloads_in, channel, "zenoh").inc(n)
+        refused: dict[str, int] = {}
         for channel, _, _, _ in self._ingress.put_many(admitted):
             refused[channel] = refused.get(channel, 0) + 1
         for channel, n in refused.items():  # one count and one log line per channel
