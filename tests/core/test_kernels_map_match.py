@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import json
+import subprocess
+import sys
 from typing import Any
 
 import numpy as np
@@ -187,3 +190,49 @@ def test_the_same_reading_reuses_the_set_after_the_refresh_count() -> None:
         m.estimate()
     assert len(calls) == 1
     assert m._cov_memo is not None and m._cov_memo[0] >= 4
+
+
+WARM_SCRIPT = """
+import json, sys
+import numpy as np
+from rfidloc.core.estimators.map_match import MapMatchConfig, MapMatcher
+from rfidloc.core.pathloss import simulate_rss
+
+config = MapMatchConfig.model_validate(json.loads(sys.argv[1]))
+m = MapMatcher(config)
+kern, names = m._kern, ("set_evidence", "set_evidence_cells")
+compiled = {n: getattr(kern, n) for n in names}
+made = [len(compiled[n].signatures) for n in names]
+calls = dict.fromkeys(names, 0)
+for n in names:  # count the calls of the estimates below
+    def counted(*a, _f=compiled[n], _n=n):
+        calls[_n] += 1
+        return _f(*a)
+    setattr(kern, n, counted)
+rng = np.random.default_rng(3)
+for i in range(40):
+    pose = m.poses_of_cells(np.array([int(rng.integers(m.power_map.n_cells))]))[0]
+    d, phi = m.polar_of_tags(pose)
+    sigma = (0.0, 3.0)[i % 2]  # small sets (the search table's) and large (the coarse one's)
+    rss = simulate_rss(config.path_loss, d, phi, sigma_db=sigma, delta_p_db=1.0, rng=rng)
+    m.update_observation(rss)
+    m.estimate()
+print(json.dumps([made, [len(compiled[n].signatures) for n in names], calls]))
+"""
+
+
+def test_a_new_matcher_has_its_kernels_compiled_before_its_first_estimate() -> None:
+    """In a fresh process, making a matcher compiles (or loads from numba's cache) and calls
+    both kernels, so its estimates compile nothing: a compile in the first estimate held
+    a service worker for seconds (tens on a loaded host) and the queued rounds were shed."""
+    config = _config("numba", tags_xy=TRIANGLE).model_dump_json()
+    out = subprocess.run(
+        [sys.executable, "-c", WARM_SCRIPT, config],
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    assert out.returncode == 0, out.stderr
+    made, after, calls = json.loads(out.stdout.splitlines()[-1])
+    assert all(calls.values()), calls  # the estimates used both kernels
+    assert made == after and min(made) >= 1, (made, after)

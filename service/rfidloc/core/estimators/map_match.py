@@ -559,10 +559,24 @@ def _mode_split(
     return ModeSplit(share, math.sqrt(max(d2, 0.0)), spread)
 
 
+def _warm(kern: Any) -> None:
+    """Call both validity-set kernels once with :meth:`MapMatcher._evidence_compiled`'s
+    argument types (C-contiguous float64 tables, an int64 cell list, ints), on a 2-cell table."""
+    powers, reading = np.zeros((2, 2)), np.zeros(2)
+    frames = np.array([[0.0, 1.0], [0.0, 0.0], [0.0, 0.0], [1.0, 1.0], [0.0, 0.0]])
+    kern.set_evidence(powers, reading, 1.0, frames, 2, 1, 1)
+    kern.set_evidence_cells(np.arange(2, dtype=np.int64), frames, 2, 2, 1, 1)
+
+
 @functools.cache
 def _compiled_evidence() -> Any:
-    """The compiled validity-set kernel (compiled once per process, cached on disk)."""
-    return kernels_map_match.compiled()
+    """The compiled validity-set kernel, compiled (or loaded from numba's disk cache) and
+    called once per process when the first matcher is made (at site load), not in its first
+    estimate: a compile on a worker takes seconds (tens on a loaded host) while the rounds
+    queued behind it age and are shed."""
+    kern = kernels_map_match.compiled()
+    _warm(kern)
+    return kern
 
 
 class PowerMapCache:
