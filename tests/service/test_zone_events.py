@@ -325,3 +325,35 @@ def test_events_and_zones_refuse_what_they_do_not_know(http: httpx.Client) -> No
     assert http.get("/api/v1/sites/nowhere/events").status_code == 404
     empty = http.get(f"/api/v1/sites/{SITE.name}/events", params={"entity": "nobody"})
     assert empty.status_code == 200 and empty.json() == []
+
+
+@pytest.mark.slow
+def test_a_cold_start_sheds_no_round_and_misses_no_exit(tmp_path: Path) -> None:
+    """On an empty numba cache (a fresh install) the map matcher's kernels compile at site
+    load, before the service is ready, not in the first estimate: no round waits behind the
+    compile until it is shed, so a crate driven into the bay and out has its exact events."""
+    srv = Server(
+        db=tmp_path / "db.sqlite3",
+        log=tmp_path / "server.log",
+        sites=[SITE_FILE],
+        env={"NUMBA_CACHE_DIR": str(tmp_path / "numba")},
+    )
+    try:
+        srv.start()
+        conf = session_config(listen=[f"tcp/127.0.0.1:{free_port()}"], connect=[srv.zenoh_endpoint])
+        session = zenoh.open(conf)
+        try:
+            wait_for(lambda: list(session.info.peers_zid()), 10.0, what="a Zenoh peer")
+            with httpx.Client(base_url=srv.url, headers=READ, timeout=10) as http:
+                drive(session, "crate-a", hold(OUT, 0.0) + hold(IN, 0.0) + hold(OUT, 0.0))
+                events = settled(http, "crate-a", "exited")
+                assert counts(events) == {
+                    ("appeared", None): 1,
+                    ("entered", "bay"): 1,
+                    ("exited", "bay"): 1,
+                }
+                assert metric(http, "rfidloc_dropped_total") == 0
+        finally:
+            session.close()
+    finally:
+        srv.stop()
