@@ -83,12 +83,14 @@ def test_events_older_than_the_retention_are_pruned_as_new_ones_come(tmp_path: P
     import time
 
     store, metrics = Store(tmp_path / "db.sqlite3"), Metrics()
-    events = Events(lambda name: SITE, store, metrics, retention_s=60.0, prune_interval_s=0.01)
+    # no prune due yet (an interval of an hour): the old events are stored
+    events = Events(lambda name: SITE, store, metrics, retention_s=60.0, prune_interval_s=3600.0)
     now = time.time()
     events.on_poses(SITE.name, [_pose(now - 120.0, 1.0), _pose(now - 119.0, 3.0)])
     assert [e["type"] for e in store.events(SITE.name)] == ["appeared", "entered"]
-    time.sleep(0.05)
-    # crate-b appears now: crate-a's two events are older than 60 s and go
+    # a prune due at every batch (interval 0), on the same database: crate-b appears now and
+    # crate-a's two events, older than 60 s, go
+    events = Events(lambda name: SITE, store, metrics, retention_s=60.0, prune_interval_s=0.0)
     events.on_poses(SITE.name, [_pose(now, 1.0, entity="crate-b")])
     kept = store.events(SITE.name)
     assert [(e["type"], e["entity"]) for e in kept] == [("appeared", "crate-b")]
