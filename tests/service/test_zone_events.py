@@ -327,7 +327,7 @@ def test_events_and_zones_refuse_what_they_do_not_know(http: httpx.Client) -> No
     assert empty.status_code == 200 and empty.json() == []
 
 
-@pytest.mark.slow
+@pytest.mark.long  # about 45 s, kernels compiled cold; quick form: test_kernels_map_match
 def test_a_cold_start_sheds_no_round_and_misses_no_exit(tmp_path: Path) -> None:
     """On an empty numba cache (a fresh install) the map matcher's kernels compile at site
     load, before the service is ready, not in the first estimate: no round waits behind the
