@@ -112,7 +112,9 @@ def test_the_kernel_finds_the_references_parts_on_tiny_tables(q: int) -> None:
     split = 0
     for reading in _readings(m, 60, 3):
         c = float(rng.uniform(0.5, 12.0))
-        out = kern.set_evidence(pm.powers, reading, c * c, frames, g.n_d, g.n_phi, g.n_theta)
+        out = kern.set_evidence(
+            pm.powers, reading, c * c, frames, g.n_d, g.n_phi, g.n_theta, pm.block_bounds
+        )
         cells = np.sort(pm.cells_within(reading, c, exact=False))
         assert out[km.N_CELLS] == cells.size
         if cells.size < 2:

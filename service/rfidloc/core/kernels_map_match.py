@@ -132,41 +132,48 @@ def _moments(
         v[2, n] = frames[3, k]
         v[3, n] = frames[4, k]
         n += 1
-    mx = _pairwise(v[0], n) / n
-    my = _pairwise(v[1], n) / n
-    mh = math.atan2(_pairwise(v[3], n), _pairwise(v[2], n))
-    out[0] = mx
-    out[1] = my
-    out[2] = mh
-    two_pi = 2.0 * math.pi
-    c00 = 0.0
-    c01 = 0.0
-    c02 = 0.0
-    c11 = 0.0
-    c12 = 0.0
-    c22 = 0.0
+    _mean_of(v, n, out)
+    acc = np.zeros(6)
     for i in range(cells.size):
         if part >= 0 and sel[i] != part:
             continue
-        k = cells[i]
-        dx = frames[0, k] - mx
-        dy = frames[1, k] - my
-        dh = _wrap_shifted(frames[2, k] - mh + math.pi, two_pi) - math.pi
-        c00 += dx * dx
-        c01 += dx * dy
-        c02 += dx * dh
-        c11 += dy * dy
-        c12 += dy * dh
-        c22 += dh * dh
-    out[3] = c00 / n
-    out[4] = c01 / n
-    out[5] = c02 / n
-    out[6] = c01 / n
-    out[7] = c11 / n
-    out[8] = c12 / n
-    out[9] = c02 / n
-    out[10] = c12 / n
-    out[11] = c22 / n
+        _accumulate(frames, cells[i], out, acc)
+    _cov_of(acc, n, out)
+
+
+def _mean_of(v: FloatArray, n: int, out: FloatArray) -> None:
+    """``out[0:3]``: the mean x, y and circular heading of the ``n`` gathered columns of
+    ``v`` (x, y, cos, sin), summed as NumPy sums (:func:`_pairwise`)."""
+    out[0] = _pairwise(v[0], n) / n
+    out[1] = _pairwise(v[1], n) / n
+    out[2] = math.atan2(_pairwise(v[3], n), _pairwise(v[2], n))
+
+
+def _accumulate(frames: FloatArray, k: int, out: FloatArray, acc: FloatArray) -> None:
+    """Add cell ``k``'s deviation products from the mean ``out[0:3]`` to ``acc`` (6 sums)."""
+    two_pi = 2.0 * math.pi
+    dx = frames[0, k] - out[0]
+    dy = frames[1, k] - out[1]
+    dh = _wrap_shifted(frames[2, k] - out[2] + math.pi, two_pi) - math.pi
+    acc[0] += dx * dx
+    acc[1] += dx * dy
+    acc[2] += dx * dh
+    acc[3] += dy * dy
+    acc[4] += dy * dh
+    acc[5] += dh * dh
+
+
+def _cov_of(acc: FloatArray, n: int, out: FloatArray) -> None:
+    """``out[3:12]``: the covariance (row-major) from the 6 sums of :func:`_accumulate`."""
+    out[3] = acc[0] / n
+    out[4] = acc[1] / n
+    out[5] = acc[2] / n
+    out[6] = acc[1] / n
+    out[7] = acc[3] / n
+    out[8] = acc[4] / n
+    out[9] = acc[2] / n
+    out[10] = acc[4] / n
+    out[11] = acc[5] / n
 
 
 def _find(parent: NDArray[np.int64], i: int) -> int:
@@ -177,6 +184,72 @@ def _find(parent: NDArray[np.int64], i: int) -> int:
     return i
 
 
+def block_bounds(powers: FloatArray, block: int) -> FloatArray:
+    """Per tag and block of ``block`` consecutive cells (a table's theta run of one
+    ``(d, phi)``): the least and largest modelled power, (M, 2, K / block)."""
+    m, k_all = powers.shape
+    n_blocks = k_all // block
+    out = np.empty((m, 2, n_blocks))
+    for j in range(m):
+        for b in range(n_blocks):
+            lo = powers[j, b * block]
+            hi = lo
+            for k in range(b * block + 1, (b + 1) * block):
+                p = powers[j, k]
+                lo = min(lo, p)
+                hi = max(hi, p)
+            out[j, 0, b] = lo
+            out[j, 1, b] = hi
+    return out
+
+
+def _scan(
+    powers: FloatArray,
+    reading: FloatArray,
+    c2: float,
+    bounds: FloatArray,
+    pos: NDArray[np.int64],
+    cells: NDArray[np.int64],
+) -> int:
+    """Eq. 14 against every cell of the blocks ``bounds`` cannot rule out; the cells with
+    ``E^2 <= c2`` into ``cells`` (in order) and their places into ``pos`` (-1 elsewhere).
+
+    A block is ruled out when the squared distance of ``reading`` from its per-tag power
+    ranges exceeds ``c2`` by a relative 1e-6, far above rounding: each of its cells has a
+    larger E, so the cells found are those of the full scan."""
+    m, k_all = powers.shape
+    n_blocks = bounds.shape[2]
+    block = k_all // n_blocks
+    limit = c2 * (1.0 + 1e-6) + 1e-300
+    n = 0
+    for b in range(n_blocks):
+        lb = 0.0
+        for j in range(m):
+            g = bounds[j, 0, b] - reading[j]
+            if g <= 0.0:
+                g = reading[j] - bounds[j, 1, b]
+            if g > 0.0:
+                lb += g * g
+        lo = b * block
+        if lb > limit:
+            for k in range(lo, lo + block):
+                pos[k] = -1
+            continue
+        for k in range(lo, lo + block):
+            d = powers[0, k] - reading[0]
+            e2 = d * d
+            for j in range(1, m):
+                d = powers[j, k] - reading[j]
+                e2 += d * d
+            if e2 <= c2:
+                pos[k] = n
+                cells[n] = k
+                n += 1
+            else:
+                pos[k] = -1
+    return n
+
+
 def set_evidence(
     powers: FloatArray,
     reading: FloatArray,
@@ -185,34 +258,64 @@ def set_evidence(
     n_d: int,
     n_phi: int,
     n_theta: int,
+    bounds: FloatArray,
 ) -> FloatArray:
     """The validity set of ``reading`` on one table: its size, moments and largest parts.
 
     ``powers`` (M, K) the table, ``c2`` = C^2, ``frames`` (5, K) the cells' origin poses
-    (x, y, heading, cos, sin; :meth:`PowerMap.origin_frames`). The result's layout is the
+    (x, y, heading, cos, sin; :meth:`PowerMap.origin_frames`), ``bounds`` the table's
+    :func:`block_bounds` over blocks of ``n_theta`` cells. The result's layout is the
     module's constants; the moments are set for 2 or more cells, the parts' for 2 or more
     parts (the largest by size, ties to the part whose lowest cell comes later, as the
     NumPy path's stable sort of the parts numbered by their lowest cell).
     """
-    m, k_all = powers.shape
     out = np.zeros(OUT_SIZE)
-    pos = np.full(k_all, -1, np.int64)
-    cells = np.empty(k_all, np.int64)
-    n = 0
-    for k in range(k_all):
-        d = powers[0, k] - reading[0]
-        e2 = d * d
-        for j in range(1, m):
-            d = powers[j, k] - reading[j]
-            e2 += d * d
-        if e2 <= c2:
-            pos[k] = n
-            cells[n] = k
-            n += 1
+    pos = np.empty(powers.shape[1], np.int64)
+    cells = np.empty(powers.shape[1], np.int64)
+    _set_evidence_into(powers, reading, c2, frames, n_d, n_phi, n_theta, bounds, pos, cells, out)
+    return out
+
+
+def set_evidence_many(
+    powers: FloatArray,
+    readings: FloatArray,
+    c2: FloatArray,
+    frames: FloatArray,
+    n_d: int,
+    n_phi: int,
+    n_theta: int,
+    bounds: FloatArray,
+) -> FloatArray:
+    """:func:`set_evidence` for each row of ``readings`` (N, M) with its own ``c2[i]``, in
+    one call (N, OUT_SIZE): the sets of one reader round's objects on a shared table."""
+    out = np.zeros((readings.shape[0], OUT_SIZE))
+    pos = np.empty(powers.shape[1], np.int64)
+    cells = np.empty(powers.shape[1], np.int64)
+    for i in range(readings.shape[0]):
+        _set_evidence_into(
+            powers, readings[i], c2[i], frames, n_d, n_phi, n_theta, bounds, pos, cells, out[i]
+        )
+    return out
+
+
+def _set_evidence_into(
+    powers: FloatArray,
+    reading: FloatArray,
+    c2: float,
+    frames: FloatArray,
+    n_d: int,
+    n_phi: int,
+    n_theta: int,
+    bounds: FloatArray,
+    pos: NDArray[np.int64],
+    cells: NDArray[np.int64],
+    out: FloatArray,
+) -> None:
+    """:func:`set_evidence` into ``out`` (zeros) with work buffers ``pos``, ``cells``."""
+    n = _scan(powers, reading, c2, bounds, pos, cells)
     out[N_CELLS] = n
     if n >= 2:
         _evidence(cells[:n], cells[:n], pos, frames, n_d, n_phi, n_theta, out)
-    return out
 
 
 def set_evidence_cells(
@@ -249,7 +352,6 @@ def _evidence(
     """Moments and parts of a set of 2 or more sorted ``cells`` (``pos``: each table cell's
     place in ``cells`` or -1; ``cols``: each one's column of ``frames``) into ``out``."""
     n = cells.size
-    _moments(frames, cols, cells, -1, out[MEAN : MEAN + 12])
     # connected parts: union-find over the set, 26-neighbours, theta cyclic
     parent = np.arange(n)
     for i in range(n):  # each pair once: the neighbours at d - 1, and at d the phi - 1 ones
@@ -257,6 +359,18 @@ def _evidence(
         t = k % n_theta
         b = (k // n_theta) % n_phi
         a = k // (n_theta * n_phi)
+        ri = _find(parent, i)
+        dt0 = -1
+        if t >= 1 and i >= 1 and cells[i - 1] == k - 1:
+            # the cell before in theta is in the set: joined to it, k needs only its
+            # neighbours at t + 1 (those at t - 1 and t are the cell before's too)
+            rq = _find(parent, i - 1)
+            if ri < rq:
+                parent[rq] = ri
+            else:
+                parent[ri] = rq
+                ri = rq
+            dt0 = 1
         for da in range(-1, 1):
             aa = a + da
             if aa < 0:
@@ -267,7 +381,8 @@ def _evidence(
                 bb = b + db
                 if bb < 0 or bb >= n_phi:
                     continue
-                for dt in range(-1, 2):
+                base = (aa * n_phi + bb) * n_theta
+                for dt in range(dt0, 2):
                     if da == 0 and db == 0 and dt >= 0:
                         continue
                     tt = t + dt
@@ -275,15 +390,15 @@ def _evidence(
                         tt += n_theta
                     elif tt >= n_theta:
                         tt -= n_theta
-                    q = pos[(aa * n_phi + bb) * n_theta + tt]
+                    q = pos[base + tt]
                     if q >= 0:
-                        ri = _find(parent, i)
                         rq = _find(parent, q)
-                        if ri != rq:
+                        if ri != rq:  # the lower root stays: a part's root is its lowest
                             if ri < rq:
                                 parent[rq] = ri
                             else:
                                 parent[ri] = rq
+                                ri = rq
     # parts numbered by their lowest cell (roots are the lowest member: unions keep the min)
     label = np.full(n, -1, np.int64)
     part = np.empty(n, np.int64)
@@ -297,20 +412,57 @@ def _evidence(
         part[i] = label[r]
         sizes[part[i]] += 1
     out[N_PARTS] = n_parts
-    if n_parts < 2:
-        return
     first = -1
     second = -1
-    for p in range(n_parts):  # ascending order of (size, number): the last two
-        if first < 0 or sizes[p] >= sizes[first]:
-            second = first
-            first = p
-        elif second < 0 or sizes[p] >= sizes[second]:
-            second = p
-    out[SIZE_1] = sizes[first]
-    out[SIZE_2] = sizes[second]
-    _moments(frames, cols, part, first, out[MEAN_1 : MEAN_1 + 12])
-    _moments(frames, cols, part, second, out[MEAN_2 : MEAN_2 + 12])
+    if n_parts >= 2:
+        for p in range(n_parts):  # ascending order of (size, number): the last two
+            if first < 0 or sizes[p] >= sizes[first]:
+                second = first
+                first = p
+            elif second < 0 or sizes[p] >= sizes[second]:
+                second = p
+        out[SIZE_1] = sizes[first]
+        out[SIZE_2] = sizes[second]
+    # the moments of the set and of its two largest parts, in one gathering pass and one
+    # pass of deviation products (each in cell order, as _moments)
+    n1 = sizes[first] if n_parts >= 2 else 0
+    n2 = sizes[second] if n_parts >= 2 else 0
+    v = np.empty((4, n))
+    v1 = np.empty((4, n1))
+    v2 = np.empty((4, n2))
+    i1 = 0
+    i2 = 0
+    for i in range(n):
+        k = cols[i]
+        x, y, c, s = frames[0, k], frames[1, k], frames[3, k], frames[4, k]
+        v[0, i], v[1, i], v[2, i], v[3, i] = x, y, c, s
+        if part[i] == first:
+            v1[0, i1], v1[1, i1], v1[2, i1], v1[3, i1] = x, y, c, s
+            i1 += 1
+        elif part[i] == second:
+            v2[0, i2], v2[1, i2], v2[2, i2], v2[3, i2] = x, y, c, s
+            i2 += 1
+    o = out[MEAN : MEAN + 12]
+    o1 = out[MEAN_1 : MEAN_1 + 12]
+    o2 = out[MEAN_2 : MEAN_2 + 12]
+    _mean_of(v, n, o)
+    if n_parts >= 2:
+        _mean_of(v1, n1, o1)
+        _mean_of(v2, n2, o2)
+    acc = np.zeros(6)
+    acc1 = np.zeros(6)
+    acc2 = np.zeros(6)
+    for i in range(n):
+        k = cols[i]
+        _accumulate(frames, k, o, acc)
+        if part[i] == first:
+            _accumulate(frames, k, o1, acc1)
+        elif part[i] == second:
+            _accumulate(frames, k, o2, acc2)
+    _cov_of(acc, n, o)
+    if n_parts >= 2:
+        _cov_of(acc1, n1, o1)
+        _cov_of(acc2, n2, o2)
 
 
 @functools.cache
@@ -322,10 +474,12 @@ def compiled() -> SimpleNamespace:
     except ImportError as exc:
         raise ImportError(f"{NEEDS_NUMBA}: {exc}") from exc
     env = dict(globals())
-    fns: tuple[Any, ...] = (_block, _pairwise, _find, _wrap_shifted, _moments, _evidence)
-    fns += (set_evidence, set_evidence_cells)
+    fns: tuple[Any, ...] = (_block, _pairwise, _find, _wrap_shifted, _mean_of, _accumulate)
+    fns += (_cov_of, _moments, _evidence, _scan, _set_evidence_into, block_bounds)
+    fns += (set_evidence, set_evidence_many, set_evidence_cells)
     for f in fns:  # each sees the ones compiled before it
         g = types.FunctionType(f.__code__, env, f.__name__, f.__defaults__, f.__closure__)
         env[f.__name__] = njit(cache=True, nogil=True, error_model="numpy")(g)
-    names = ("_pairwise", "_moments", "set_evidence", "set_evidence_cells")
+    names: tuple[str, ...] = ("_pairwise", "_moments", "block_bounds", "set_evidence")
+    names += ("set_evidence_many", "set_evidence_cells")
     return SimpleNamespace(**{k: env[k] for k in names})

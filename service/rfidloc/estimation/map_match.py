@@ -297,12 +297,13 @@ class MapMatchGroupFeeder(Feeder[AnyMatcher]):
             m.matched(rnd)
 
     def outputs(self, entities: set[str] | None = None) -> list[Output]:
-        return [
-            o
-            for k, m in self.members.items()
-            if entities is None or k in entities
-            for o in m.outputs()
-        ]
+        """The members' poses; the compiled validity-set passes their estimates need run
+        first, all in one call (:meth:`MapMatcher.prepare_evidence`)."""
+        members = [m for k, m in self.members.items() if entities is None or k in entities]
+        MapMatcher.prepare_evidence(
+            [m.matcher for m in members if isinstance(m.matcher, MapMatcher)]
+        )
+        return [o for m in members for o in m.outputs()]
 
     def entities(self) -> list[EntityInfo]:
         return [i for m in self.members.values() for i in m.entities()]

@@ -420,6 +420,26 @@ class PowerMap:
         self._tree: cKDTree | None = None
         self._frames: FloatArray | None = None
         self._origins: dict[tuple[float, float], FloatArray] = {}
+        self._bounds: FloatArray | None = None
+        self._axes_list = tuple(a.tolist() for a in self._axes)
+
+    @property
+    def block_bounds(self) -> FloatArray:
+        """Per tag and ``(d, phi)`` (its run of ``n_theta`` cells): the least and largest
+        modelled power, (M, 2, n_d n_phi); the compiled evidence skips the runs whose
+        ranges lie farther than C from a reading."""
+        if self._bounds is None:
+            p = self.powers.reshape(self.powers.shape[0], -1, self.geometry.n_theta)
+            self._bounds = np.ascontiguousarray(np.stack([p.min(axis=2), p.max(axis=2)], axis=1))
+        return self._bounds
+
+    def cell_param(self, k: int) -> tuple[float, float, float]:
+        """(d, phi, theta) of one cell k (:meth:`cell_params` for one index, as floats)."""
+        g = self.geometry
+        i_d, rest = divmod(k, g.n_phi * g.n_theta)
+        i_p, i_t = divmod(rest, g.n_theta)
+        d, phi, theta = self._axes_list
+        return d[i_d], phi[i_p], theta[i_t]
 
     @property
     def cell_frames(self) -> FloatArray:
@@ -537,6 +557,11 @@ class PowerMap:
             return cells
         e2 = squared_match_error(self.powers[:, cells], reading)
         return cells[e2 <= threshold * threshold]
+
+
+def _wrap(a: float) -> float:
+    """:func:`wrap_angle` of one float (the same remainder, bit for bit)."""
+    return (a + math.pi) % (2.0 * math.pi) - math.pi
 
 
 def _grid_var(g: MapGeometry) -> FloatArray:
@@ -706,6 +731,10 @@ class MapMatcher:
         self._cov_memo: tuple[int, FloatArray, int, ModeSplit, FloatArray] | None = None
         self._memo_checked: object = None  # the memo found current in round _checked_at
         self._checked_at = -1
+        self._stale_at = -1  # the round whose check found the memo due
+        self._pending: tuple[int, FloatArray] | None = None  # (round, kernel result)
+        # what estimate() and status derive from one memo (layouts without a mirror pose)
+        self._derived: tuple[object, FloatArray, Status] | None = None
 
     @property
     def power_map(self) -> PowerMap:
@@ -722,9 +751,7 @@ class MapMatcher:
         px = cfg.antenna_xy[0] + d * math.cos(phi + b)
         py = cfg.antenna_xy[1] + d * math.sin(phi + b)
         c, s = math.cos(heading), math.sin(heading)
-        return np.array(
-            [px - (c * t1x - s * t1y), py - (s * t1x + c * t1y), float(wrap_angle(heading))]
-        )
+        return np.array([px - (c * t1x - s * t1y), py - (s * t1x + c * t1y), _wrap(heading)])
 
     def _origins_antenna_frame(self, cells: IntArray, pm: PowerMap | None = None) -> FloatArray:
         """Object origin x, y and cos/sin of heading (4, N), antenna frame, for cells."""
@@ -772,7 +799,7 @@ class MapMatcher:
         else:
             if len(rssi_dbm) != m:
                 raise ValueError(f"expected {m} RSSI values, got {len(rssi_dbm)}")
-            vec[:] = [np.nan if v is None else float(v) for v in rssi_dbm]
+            vec = np.array([math.nan if v is None else float(v) for v in rssi_dbm], dtype=float)
         return vec
 
     def _search(self, reading: FloatArray) -> tuple[int, float]:
@@ -891,7 +918,7 @@ class MapMatcher:
         """The state after matching ``reading`` to cell ``k`` with error ``e`` (eq. 14)."""
         cfg = self.config
         self._last_cell, self._last_error = k, e
-        d, phi, theta = (float(v) for v in self._map.cell_params(k))
+        d, phi, theta = self._map.cell_param(int(k))
         self._best_pose = self.pose_of(d, phi, theta)
         if e > self._c:
             self._last_valid = False
@@ -911,7 +938,9 @@ class MapMatcher:
             (d, phi, theta), _ = refine_cell(
                 self._map.geometry, reading, (d, phi, theta), cfg.refine_max_iter
             )
-        self._pose = self.pose_of(d, phi, theta)
+            self._pose = self.pose_of(d, phi, theta)
+        else:
+            self._pose = self._best_pose.copy()
         if cfg.point == "posterior":
             self._pose = self._posterior_mean(reading)
         if cfg.temporal:
@@ -954,6 +983,14 @@ class MapMatcher:
         if self._consecutive_invalid >= cfg.lost_after_invalid:
             return Status.LOST
         cov, _, modes = self._set_evidence()
+        derived = self._derived_of_memo()
+        if derived is not None:
+            return derived[2]
+        return self._status_of(cov, modes)
+
+    def _status_of(self, cov: FloatArray, modes: ModeSplit) -> Status:
+        """The status of a valid, not lost matcher from its set's covariance and modes."""
+        cfg = self.config
         if modes.ambiguous(
             cfg.ambiguous_min_weight, cfg.ambiguous_min_separation, self._converged_xy_std
         ):
@@ -1077,14 +1114,8 @@ class MapMatcher:
         the modes are the set's connected parts on that table (:meth:`_set_modes`).
         """
         memo = self._cov_memo
-        if memo is not None and memo is self._memo_checked and self._checked_at == self._n_rounds:
-            return memo[1], memo[2], memo[3]  # checked this round already (status, estimate)
-        if (
-            memo is not None
-            and self._n_valid - memo[0] < self.config.cov_refresh_valid
-            and self._cell_within_c(self._last_valid_cell, memo[4])
-        ):
-            self._memo_checked, self._checked_at = memo, self._n_rounds
+        if self._memo_current():
+            assert memo is not None
             return memo[1], memo[2], memo[3]
         if memo is not None and np.array_equal(memo[4], self._valid_reading):
             cov, n, modes = memo[1], memo[2], memo[3]  # the same reading: the same set
@@ -1097,6 +1128,84 @@ class MapMatcher:
         self._cov_memo = (done_at, cov, n, modes, self._valid_reading.copy())
         self._memo_checked, self._checked_at = self._cov_memo, self._n_rounds
         return cov, n, modes
+
+    def _memo_current(self) -> bool:
+        """Whether the memoised set still stands for this round (see :meth:`_set_evidence`);
+        the answer is kept for the round (status and estimate ask it again)."""
+        memo = self._cov_memo
+        if memo is None or self._stale_at == self._n_rounds:
+            return False
+        if memo is self._memo_checked and self._checked_at == self._n_rounds:
+            return True  # checked this round already (status, estimate)
+        if self._n_valid - memo[0] < self.config.cov_refresh_valid and self._cell_within_c(
+            self._last_valid_cell, memo[4]
+        ):
+            self._memo_checked, self._checked_at = memo, self._n_rounds
+            return True
+        self._stale_at = self._n_rounds
+        return False
+
+    def _kernel_due(self) -> PowerMap | None:
+        """The coarse table whose compiled pass :meth:`_set_evidence` would run for this
+        round (None if it would not: no valid match, a memo that stands or the same reading,
+        no compiled kernel or no coarser table)."""
+        pm = self._cov_map
+        if self._kern is None or self._n_valid == 0 or pm is self._map:
+            return None
+        if pm.n_cells > _ORIGIN_CACHE_MAX_CELLS or self._memo_current():
+            return None
+        memo = self._cov_memo
+        if memo is not None and np.array_equal(memo[4], self._valid_reading):
+            return None
+        return pm
+
+    @staticmethod
+    def prepare_evidence(matchers: Sequence[MapMatcher]) -> None:
+        """Run the compiled coarse-table pass of every matcher whose next estimate needs one,
+        one call per shared table (:func:`kernels_map_match.set_evidence_many`, without the
+        GIL); each result is used by that matcher's :meth:`estimate` in this round (the
+        same result as its own call)."""
+        due: dict[int, tuple[PowerMap, list[MapMatcher]]] = {}
+        for m in matchers:
+            pm = m._kernel_due()
+            if pm is not None:
+                due.setdefault(id(pm), (pm, []))[1].append(m)
+        for pm, ms in due.values():
+            g = pm.geometry
+            kern = ms[0]._kern
+            assert kern is not None
+            readings = np.array([m._valid_reading for m in ms])
+            c2 = np.array([m._c * m._c for m in ms])
+            frames = [pm.origin_frames(m.config.tags_xy[0]) for m in ms]
+            if any(f is not frames[0] for f in frames):  # pivots differ: one call each
+                for m in ms:
+                    m._pending = None
+                continue
+            out = kern.set_evidence_many(
+                pm.powers, readings, c2, frames[0], g.n_d, g.n_phi, g.n_theta, pm.block_bounds
+            )
+            for m, row in zip(ms, out, strict=True):
+                m._pending = (m._n_rounds, row)
+
+    def _derived_of_memo(self) -> tuple[object, FloatArray, Status] | None:
+        """The published covariance and status derived from the current memo, kept while it
+        stands (for a layout without a mirror pose and without the temporal average, they
+        depend on nothing else); None where they are computed each time."""
+        cfg = self.config
+        if self._collinear or cfg.temporal:
+            return None
+        memo = self._cov_memo
+        if self._derived is not None and self._derived[0] is memo:
+            return self._derived
+        assert memo is not None
+        cov = memo[1]
+        if cfg.cov_of == "estimate":
+            if cfg.point != "posterior":
+                cov = 2.0 * cov
+            xy2, th2 = cfg.model_xy_error_m**2, cfg.model_theta_error_rad**2
+            cov = cov + np.diag([xy2, xy2, th2])
+        self._derived = (memo, cov, self._status_of(memo[1], memo[3]))
+        return self._derived
 
     def _evidence_reference(self) -> tuple[FloatArray, int, ModeSplit]:
         """The validity set's covariance, size and modes by k-d search, labelling and NumPy
@@ -1129,15 +1238,20 @@ class MapMatcher:
             return None
         assert self._kern is not None
         g = pm.geometry
-        out = self._kern.set_evidence(
-            pm.powers,
-            self._valid_reading,
-            self._c * self._c,
-            pm.origin_frames(self.config.tags_xy[0]),
-            g.n_d,
-            g.n_phi,
-            g.n_theta,
-        )
+        pending, self._pending = self._pending, None
+        if pending is not None and pending[0] == self._n_rounds:
+            out = pending[1]  # prepare_evidence's, for this round's reading
+        else:
+            out = self._kern.set_evidence(
+                pm.powers,
+                self._valid_reading,
+                self._c * self._c,
+                pm.origin_frames(self.config.tags_xy[0]),
+                g.n_d,
+                g.n_phi,
+                g.n_theta,
+                pm.block_bounds,
+            )
         size = int(out[kernels_map_match.N_CELLS])
         if size < _COV_MIN_CELLS:  # the search table's set, as the reference falls back to
             pm = self._map
@@ -1178,8 +1292,14 @@ class MapMatcher:
         no cell: a matcher restored from a snapshot that did not keep it)."""
         if k < 0:
             return True
-        e2 = squared_match_error(self._map.powers[:, k : k + 1], reading)
-        return bool(e2[0] <= self._c * self._c)
+        col = self._map.powers[:, k].tolist()
+        r = reading.tolist()
+        d = col[0] - r[0]
+        e2 = d * d
+        for j in range(1, len(col)):  # squared_match_error's sum, in its order
+            d = col[j] - r[j]
+            e2 += d * d
+        return e2 <= self._c * self._c
 
     def _set_moments(self, cells: IntArray, pm: PowerMap) -> tuple[FloatArray, FloatArray]:
         """Unweighted mean and covariance of the origin poses of ``cells`` in the antenna
@@ -1249,12 +1369,14 @@ class MapMatcher:
         cfg = self.config
         pose = self.current_pose()
         n_cells = 0
-        modes, mirror, set_cov = ModeSplit(0.0, 0.0), None, np.eye(3)
+        modes, mirror, set_cov = ModeSplit(0.0, 0.0), None, None
         if pose is None:
             pose = np.array([cfg.antenna_xy[0], cfg.antenna_xy[1], 0.0])
             cov = np.diag([cfg.d_max_m**2, cfg.d_max_m**2, np.pi**2 / 3.0])
         elif self._n_valid == 0:
             cov = np.diag([cfg.d_max_m**2, cfg.d_max_m**2, np.pi**2 / 3.0])
+        elif (derived := self._derived_after_evidence()) is not None:
+            cov, n_cells, modes = derived
         else:
             cov, n_cells, modes = self._set_evidence()
             set_cov = cov
@@ -1288,6 +1410,7 @@ class MapMatcher:
             quality["second_mode_share"] = modes.second_weight
             quality["mode_separation"] = modes.separation
             if mirror is not None:
+                assert set_cov is not None
                 quality["mirror_heading_rad"] = float(wrap_angle(pose[2] + mirror[2]))
                 quality["mirror_separation"] = self._mirror_separation(set_cov)
         return Estimate(
@@ -1299,6 +1422,16 @@ class MapMatcher:
             t=self._t,
             quality=quality,
         )
+
+    def _derived_after_evidence(self) -> tuple[FloatArray, int, ModeSplit] | None:
+        """:meth:`estimate`'s covariance, set size and modes from the memo's derived values
+        (:meth:`_derived_of_memo`), or None where estimate derives them itself."""
+        if self._collinear or self.config.temporal:
+            return None
+        _, n, modes = self._set_evidence()
+        derived = self._derived_of_memo()
+        assert derived is not None
+        return derived[1], n, modes
 
     # ------------------------------------------------------------------ persistence
     def snapshot(self) -> dict[str, Any]:
