@@ -189,3 +189,77 @@ def test_the_same_reading_reuses_the_set_after_the_refresh_count() -> None:
         m.estimate()
     assert len(calls) == 1
     assert m._cov_memo is not None and m._cov_memo[0] >= 4
+
+
+def test_evidence_prepared_for_many_matchers_equals_their_own() -> None:
+    """``MapMatcher.prepare_evidence`` (one compiled call for the matchers of a round) and
+    each matcher's own evidence give the same estimates bit for bit, over rounds where
+    some matchers recompute their set and others keep it; the batched kernel equals the
+    single one row by row."""
+    from rfidloc.core import kernels_map_match as km
+
+    cache = PowerMapCache(8)
+    kws = [
+        {"tags_xy": TRIANGLE, "antenna_xy": (1.0, -2.0), "antenna_boresight_rad": 0.7},
+        {"tags_xy": TRIANGLE, "antenna_xy": (0.0, 0.0), "antenna_boresight_rad": -1.2},
+        {"tags_xy": TRIANGLE, "antenna_xy": (3.0, 1.0), "antenna_boresight_rad": 2.0},
+    ]
+    batched = [MapMatcher(_config("numba", **kw), i, cache) for i, kw in enumerate(kws)]
+    single = [MapMatcher(_config("numba", **kw), i, cache) for i, kw in enumerate(kws)]
+    rng = np.random.default_rng(4)
+    poses = [
+        m.poses_of_cells(np.array([int(rng.integers(m.power_map.n_cells))]))[0] for m in single
+    ]
+    prepared = 0
+    for i in range(40):
+        for a, b, pose in zip(batched, single, poses, strict=True):
+            d, phi = a.polar_of_tags(pose)
+            r = list(simulate_rss(MODEL, d, phi, sigma_db=1.0, delta_p_db=1.0, rng=rng))
+            a.update_observation(r, t=float(i))
+            b.update_observation(r, t=float(i))
+        due = [m._kernel_due() is not None for m in batched]
+        MapMatcher.prepare_evidence(batched)
+        prepared += sum(m._pending is not None for m in batched)
+        assert [m._pending is not None for m in batched] == due
+        for a, b in zip(batched, single, strict=True):
+            ea, eb = a.estimate(), b.estimate()
+            assert (ea.x, ea.y, ea.theta, ea.status, ea.quality) == (
+                eb.x,
+                eb.y,
+                eb.theta,
+                eb.status,
+                eb.quality,
+            )
+            assert np.array_equal(ea.cov, eb.cov)
+    assert 5 <= prepared < 3 * 40  # some rounds recompute, others keep the set
+    pm, kern = batched[0]._cov_map, batched[0]._kern
+    assert kern is not None
+    g, frames = pm.geometry, pm.origin_frames(TRIANGLE[0])
+    readings = np.array(_readings(batched[0], 20, 9))
+    c2 = np.full(len(readings), batched[0]._c ** 2)
+    many = kern.set_evidence_many(
+        pm.powers, readings, c2, frames, g.n_d, g.n_phi, g.n_theta, pm.block_bounds
+    )
+    for r, row in zip(readings, many, strict=True):
+        one = kern.set_evidence(
+            pm.powers, r, c2[0], frames, g.n_d, g.n_phi, g.n_theta, pm.block_bounds
+        )
+        assert np.array_equal(row, one)
+    assert any(row[km.N_CELLS] >= 2 for row in many)
+
+
+def test_skipping_runs_outside_c_finds_the_full_scans_cells() -> None:
+    """The (d, phi) runs the block bounds rule out hold no cell within C: with bounds that
+    rule nothing out the kernel's result is the same, bit for bit."""
+    m = MapMatcher(_config("numba", tags_xy=TRIANGLE, cov_q_levels=16), 0, PowerMapCache(8))
+    pm, kern = m._cov_map, m._kern
+    assert kern is not None
+    g, frames = pm.geometry, pm.origin_frames(TRIANGLE[0])
+    open_bounds = np.empty_like(pm.block_bounds)
+    open_bounds[:, 0, :], open_bounds[:, 1, :] = -np.inf, np.inf
+    for reading in _readings(m, 60, 12):
+        c2 = float(np.random.default_rng(len(reading)).uniform(0.5, 6.0)) ** 2
+        args = (pm.powers, reading, c2, frames, g.n_d, g.n_phi, g.n_theta)
+        assert np.array_equal(
+            kern.set_evidence(*args, pm.block_bounds), kern.set_evidence(*args, open_bounds)
+        )

@@ -221,6 +221,8 @@ def _scan(
     n_blocks = bounds.shape[2]
     block = k_all // n_blocks
     limit = c2 * (1.0 + 1e-6) + 1e-300
+    e2 = np.empty(block)
+    pos[:] = -1
     n = 0
     for b in range(n_blocks):
         lb = 0.0
@@ -232,21 +234,21 @@ def _scan(
                 lb += g * g
         lo = b * block
         if lb > limit:
-            for k in range(lo, lo + block):
-                pos[k] = -1
             continue
-        for k in range(lo, lo + block):
-            d = powers[0, k] - reading[0]
-            e2 = d * d
-            for j in range(1, m):
-                d = powers[j, k] - reading[j]
-                e2 += d * d
-            if e2 <= c2:
-                pos[k] = n
-                cells[n] = k
+        r0 = reading[0]
+        for i in range(block):  # E^2 tag by tag, each loop vectorised, the sum in tag order
+            d = powers[0, lo + i] - r0
+            e2[i] = d * d
+        for j in range(1, m):
+            rj = reading[j]
+            for i in range(block):
+                d = powers[j, lo + i] - rj
+                e2[i] += d * d
+        for i in range(block):
+            if e2[i] <= c2:
+                pos[lo + i] = n
+                cells[n] = lo + i
                 n += 1
-            else:
-                pos[k] = -1
     return n
 
 

@@ -517,6 +517,27 @@ class PowerMap:
             for i, r in enumerate(readings):
                 ks[i], es[i] = self.match_scan(r)
             return ks, es
+        if self.n_cells <= 2:
+            return self._match_near(readings)
+        # the two nearest first: without a second cell in the band the nearest is the
+        # cell (as in _match_near); the rows with near-ties take the wider search
+        dist, idx = self.tree.query(readings, k=2)
+        dist = dist.reshape(n, 2)
+        tie = dist[:, 1] <= dist[:, 0] * (1.0 + _KD_BAND_REL) + _KD_BAND_ABS
+        ks = idx.reshape(n, 2)[:, 0].astype(np.int64)
+        cand = self.powers[:, ks]  # (M, n)
+        e2 = np.square(cand[0] - readings[:, 0])
+        for j in range(1, cand.shape[0]):
+            e2 += np.square(cand[j] - readings[:, j])
+        es = np.sqrt(e2)
+        if tie.any():
+            ks[tie], es[tie] = self._match_near(readings[tie])
+        return ks, es
+
+    def _match_near(self, readings: FloatArray) -> tuple[IntArray, FloatArray]:
+        """:meth:`match_batch` by the ``_KD_K`` nearest cells, re-scored, and every cell in
+        the band where those are not enough."""
+        n = readings.shape[0]
         kk = min(_KD_K, self.n_cells)
         dist, idx = self.tree.query(readings, k=kk)
         dist = dist.reshape(n, kk)
@@ -695,6 +716,7 @@ class MapMatcher:
         self._window = np.full((config.averaging_window, m), np.nan)
         self._ptr = 0
         self._epc_index = {e: i for i, e in enumerate(config.tag_epcs or ())}
+        self._n_tags = m
         self._c = config.threshold_db
         # per-object constants (config properties recomputed per call otherwise)
         self._collinear = config.collinear
@@ -788,9 +810,9 @@ class MapMatcher:
     def _reading_vector(
         self, rssi_dbm: Mapping[Any, float | None] | Sequence[float | None]
     ) -> FloatArray:
-        m = self.config.n_tags
-        vec = np.full(m, np.nan)
+        m = self._n_tags
         if isinstance(rssi_dbm, Mapping):
+            vec = np.full(m, np.nan)
             for key, val in rssi_dbm.items():
                 i = self._epc_index[key] if isinstance(key, str) else int(key)
                 if not 0 <= i < m:
@@ -908,7 +930,7 @@ class MapMatcher:
         else:
             reading = vec
         self._last_reading = reading
-        if np.any(np.isnan(reading)):
+        if np.isnan(reading).any():
             self._n_incomplete += 1
             self._register_invalid()
             return None
