@@ -199,7 +199,7 @@ def test_evidence_prepared_for_many_matchers_equals_their_own() -> None:
     from rfidloc.core import kernels_map_match as km
 
     cache = PowerMapCache(8)
-    kws = [
+    kws: list[dict[str, Any]] = [
         {"tags_xy": TRIANGLE, "antenna_xy": (1.0, -2.0), "antenna_boresight_rad": 0.7},
         {"tags_xy": TRIANGLE, "antenna_xy": (0.0, 0.0), "antenna_boresight_rad": -1.2},
         {"tags_xy": TRIANGLE, "antenna_xy": (3.0, 1.0), "antenna_boresight_rad": 2.0},
