@@ -28,6 +28,11 @@ CASES: dict[str, dict[str, Any]] = {
         "cov_q_levels": 16,
     },
     "line, coarse 12": {"tags_xy": ((0.0, 0.0), (0.4, 0.0), (0.8, 0.0)), "cov_q_levels": 12},
+    "80 headings (the search table's parts cell by cell, not by theta runs)": {
+        "tags_xy": TRIANGLE,
+        "q_theta": 80,
+        "cov_q_levels": 10,
+    },
     "search table of 223,260 cells (its origin poses not cached)": {
         "tags_xy": TRIANGLE,
         "q_levels": 60,

@@ -341,20 +341,12 @@ def set_evidence_cells(
     return out
 
 
-def _evidence(
-    cells: NDArray[np.int64],
-    cols: NDArray[np.int64],
-    pos: NDArray[np.int64],
-    frames: FloatArray,
-    n_d: int,
-    n_phi: int,
-    n_theta: int,
-    out: FloatArray,
-) -> None:
-    """Moments and parts of a set of 2 or more sorted ``cells`` (``pos``: each table cell's
-    place in ``cells`` or -1; ``cols``: each one's column of ``frames``) into ``out``."""
+def _cell_parts(
+    cells: NDArray[np.int64], pos: NDArray[np.int64], n_phi: int, n_theta: int
+) -> NDArray[np.int64]:
+    """The union-find forest of the set's connected parts over its cells (26-neighbours,
+    theta cyclic): each pair of neighbours joined once."""
     n = cells.size
-    # connected parts: union-find over the set, 26-neighbours, theta cyclic
     parent = np.arange(n)
     for i in range(n):  # each pair once: the neighbours at d - 1, and at d the phi - 1 ones
         k = cells[i]
@@ -401,13 +393,110 @@ def _evidence(
                             else:
                                 parent[ri] = rq
                                 ri = rq
-    # parts numbered by their lowest cell (roots are the lowest member: unions keep the min)
+    return parent
+
+
+def _run_parts(cells: NDArray[np.int64], n_d: int, n_phi: int, n_theta: int) -> NDArray[np.int64]:
+    """:func:`_cell_parts` by theta runs (``n_theta <= 62``): the runs of consecutive
+    headings of one ``(d, phi)`` are joined among themselves, across the seam, and to
+    the runs of the neighbouring ``(d, phi)`` whose headings they touch (a run's heading
+    mask widened by one each way, cyclic). Returns the forest over the runs, each cell
+    mapped to its run's entry (the same parts as cell by cell)."""
+    n = cells.size
+    run_of = np.empty(n, np.int64)
+    r_blk = np.empty(n, np.int64)
+    r_mask = np.empty(n, np.int64)
+    n_runs = 0
+    for i in range(n):
+        k = cells[i]
+        if i > 0 and cells[i - 1] == k - 1 and k % n_theta != 0:
+            r_mask[n_runs - 1] |= np.int64(1) << (k % n_theta)
+        else:
+            r_blk[n_runs] = k // n_theta
+            r_mask[n_runs] = np.int64(1) << (k % n_theta)
+            n_runs += 1
+        run_of[i] = n_runs - 1
+    n_blocks = n_d * n_phi
+    first = np.full(n_blocks, -1, np.int64)
+    last = np.full(n_blocks, -1, np.int64)
+    for r in range(n_runs):
+        if first[r_blk[r]] < 0:
+            first[r_blk[r]] = r
+        last[r_blk[r]] = r
+    parent = np.arange(n_runs)
+    top = np.int64(1) << (n_theta - 1)
+    full = (top << 1) - 1
+    for r in range(n_runs):
+        blk = r_blk[r]
+        m = r_mask[r]
+        if r == last[blk] and r != first[blk] and m & top and r_mask[first[blk]] & 1:
+            _union(parent, r, first[blk])  # the seam: heading n_theta - 1 touches 0
+        wide = (m | (m << 1) | (m >> 1)) & full
+        if m & 1:
+            wide |= top
+        if m & top:
+            wide |= 1
+        a = blk // n_phi
+        b = blk - a * n_phi
+        for da in range(-1, 1):  # the (d, phi) before this one: d - 1, and at d phi - 1
+            aa = a + da
+            if aa < 0:
+                continue
+            for db in range(-1, 2):
+                if da == 0 and db >= 0:
+                    break
+                bb = b + db
+                if bb < 0 or bb >= n_phi:
+                    continue
+                nb = aa * n_phi + bb
+                if first[nb] < 0:
+                    continue
+                for q in range(first[nb], last[nb] + 1):
+                    if wide & r_mask[q]:
+                        _union(parent, r, q)
+    out = np.empty(n, np.int64)
+    for i in range(n):
+        out[i] = _find(parent, run_of[i])
+    return out
+
+
+def _union(parent: NDArray[np.int64], i: int, j: int) -> None:
+    """Join the trees of ``i`` and ``j`` (the lower root stays)."""
+    ri = _find(parent, i)
+    rj = _find(parent, j)
+    if ri < rj:
+        parent[rj] = ri
+    elif rj < ri:
+        parent[ri] = rj
+
+
+def _evidence(
+    cells: NDArray[np.int64],
+    cols: NDArray[np.int64],
+    pos: NDArray[np.int64],
+    frames: FloatArray,
+    n_d: int,
+    n_phi: int,
+    n_theta: int,
+    out: FloatArray,
+) -> None:
+    """Moments and parts of a set of 2 or more sorted ``cells`` (``pos``: each table cell's
+    place in ``cells`` or -1; ``cols``: each one's column of ``frames``) into ``out``."""
+    n = cells.size
+    if n_theta <= 62:
+        roots = _run_parts(cells, n_d, n_phi, n_theta)
+    else:
+        parent = _cell_parts(cells, pos, n_phi, n_theta)
+        roots = np.empty(n, np.int64)
+        for i in range(n):
+            roots[i] = _find(parent, i)
+    # parts numbered by their lowest cell
     label = np.full(n, -1, np.int64)
     part = np.empty(n, np.int64)
     sizes = np.zeros(n, np.int64)
     n_parts = 0
-    for i in range(n):
-        r = _find(parent, i)
+    for i in range(n):  # first seen in cell order: numbered by their lowest cell
+        r = roots[i]
         if label[r] < 0:
             label[r] = n_parts
             n_parts += 1
@@ -477,7 +566,8 @@ def compiled() -> SimpleNamespace:
         raise ImportError(f"{NEEDS_NUMBA}: {exc}") from exc
     env = dict(globals())
     fns: tuple[Any, ...] = (_block, _pairwise, _find, _wrap_shifted, _mean_of, _accumulate)
-    fns += (_cov_of, _moments, _evidence, _scan, _set_evidence_into, block_bounds)
+    fns += (_cov_of, _moments, _union, _cell_parts, _run_parts, _evidence, _scan)
+    fns += (_set_evidence_into, block_bounds)
     fns += (set_evidence, set_evidence_many, set_evidence_cells)
     for f in fns:  # each sees the ones compiled before it
         g = types.FunctionType(f.__code__, env, f.__name__, f.__defaults__, f.__closure__)
