@@ -227,6 +227,32 @@ def measure_map_match(seconds: float, seed: int, warmup_s: float = 1.0) -> dict[
     }
 
 
+def map_match_estimates(seconds: float, seed: int) -> list[tuple[Any, ...]]:
+    """Every object estimate of ``seconds`` of the fixed readers' payloads through the
+    ``map_match`` feeders (as :func:`measure_map_match`): entity, x, y, theta, covariance
+    (as a list), status, quality and source sequence, to compare two builds with ``==``."""
+    from rfidloc import wire
+    from rfidloc.estimation import build_feeders, resolve_site
+    from rfidloc.estimation.base import Resources
+    from rfidloc.estimation.map_match import group_id
+    from rfidloc.sites import Site
+
+    site = Site.model_validate(sl.site_document(sl.make_plan(seed)))
+    specs = [s for s in resolve_site(site) if s.kind == "map_match"]
+    feeders = {f.key: f for f in build_feeders(specs, seed=seed, resources=Resources())}
+    out: list[tuple[Any, ...]] = []
+    for _, _, payload in record_load(seconds, seed, ("objects",)):
+        rounds = wire.decode_queued_reads(payload)
+        feeder = feeders[f"map_match:{group_id(rounds[0].reader_id)}"]
+        for o in feeder.outputs(feeder.on_rounds(rounds, batch=True)):
+            e = o.estimate
+            cov = [float(v) for v in e.cov.ravel()]
+            out.append(
+                (o.entity_id, e.x, e.y, e.theta, cov, e.status.value, e.quality, o.source_seq)
+            )
+    return out
+
+
 def run(
     *, quick: bool, seed: int, progress: Progress, hf_readout: str = "reader"
 ) -> tuple[list[BenchRow], dict[str, Any]]:
