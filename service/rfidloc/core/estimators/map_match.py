@@ -422,6 +422,8 @@ class PowerMap:
         self._origins: dict[tuple[float, float], FloatArray] = {}
         self._bounds: FloatArray | None = None
         self._axes_list = tuple(a.tolist() for a in self._axes)
+        self.grid_var = _grid_var(geom)
+        """The table's quantisation variance (:func:`_grid_var`)."""
 
     @property
     def block_bounds(self) -> FloatArray:
@@ -593,13 +595,21 @@ def _grid_var(g: MapGeometry) -> FloatArray:
 
 
 def _mode_split(
-    m1: FloatArray, s1: FloatArray, m2: FloatArray, s2: FloatArray, share: float, g: MapGeometry
+    m1: FloatArray,
+    s1: FloatArray,
+    m2: FloatArray,
+    s2: FloatArray,
+    share: float,
+    g: MapGeometry,
+    grid: FloatArray | None = None,
 ) -> ModeSplit:
     """The set's two largest parts (means, covariances) as a :class:`ModeSplit` on table
-    ``g``: Ashman's D ``D^2 = 2 delta^T (S_1 + S_2 + 2 G)^-1 delta``, ``G`` its grid variance."""
+    ``g``: Ashman's D ``D^2 = 2 delta^T (S_1 + S_2 + 2 G)^-1 delta``, ``G`` its grid variance
+    (``grid``, if given)."""
     delta = m2 - m1
-    delta[2] = float(angle_diff(m2[2], m1[2]))
-    grid = _grid_var(g)
+    delta[2] = _wrap(float(m2[2]) - float(m1[2]))
+    if grid is None:
+        grid = _grid_var(g)
     d2 = 2.0 * float(delta @ np.linalg.solve(s1 + s2 + 2.0 * grid, delta))
     spread = max(top_std(s1 + grid), top_std(s2 + grid))
     return ModeSplit(share, math.sqrt(max(d2, 0.0)), spread)
@@ -726,6 +736,8 @@ class MapMatcher:
             [[math.cos(b), -math.sin(b), 0.0], [math.sin(b), math.cos(b), 0.0], [0, 0, 1.0]]
         )
         self._grid_var = _grid_var(self._map.geometry)
+        xy2, th2 = config.model_xy_error_m**2, config.model_theta_error_rad**2
+        self._model_var = np.diag([xy2, xy2, th2])
         self._kern = _compiled_evidence() if config.compiled else None
         # match state
         self._n_rounds = 0
@@ -1177,8 +1189,8 @@ class MapMatcher:
         if pm.n_cells > _ORIGIN_CACHE_MAX_CELLS or self._memo_current():
             return None
         memo = self._cov_memo
-        if memo is not None and np.array_equal(memo[4], self._valid_reading):
-            return None
+        if memo is not None and memo[4].tolist() == self._valid_reading.tolist():
+            return None  # (np.array_equal: a valid reading holds no NaN)
         return pm
 
     @staticmethod
@@ -1224,8 +1236,7 @@ class MapMatcher:
         if cfg.cov_of == "estimate":
             if cfg.point != "posterior":
                 cov = 2.0 * cov
-            xy2, th2 = cfg.model_xy_error_m**2, cfg.model_theta_error_rad**2
-            cov = cov + np.diag([xy2, xy2, th2])
+            cov = cov + self._model_var
         self._derived = (memo, cov, self._status_of(memo[1], memo[3]))
         return self._derived
 
@@ -1307,7 +1318,8 @@ class MapMatcher:
             return cov, n, ModeSplit(0.0, 0.0)
         m1, s1 = out[km.MEAN_1 : km.MEAN_1 + 3], out[km.COV_1 : km.COV_1 + 9].reshape(3, 3)
         m2, s2 = out[km.MEAN_2 : km.MEAN_2 + 3], out[km.COV_2 : km.COV_2 + 9].reshape(3, 3)
-        return cov, n, _mode_split(m1, s1, m2, s2, float(out[km.SIZE_2]) / size, pm.geometry)
+        share = float(out[km.SIZE_2]) / size
+        return cov, n, _mode_split(m1, s1, m2, s2, share, pm.geometry, pm.grid_var)
 
     def _cell_within_c(self, k: int, reading: FloatArray) -> bool:
         """Whether search-table cell ``k`` passes eq. 19 (E <= C) for ``reading`` (True for
