@@ -1151,7 +1151,7 @@ class MapMatcher:
         if self._memo_current():
             assert memo is not None
             return memo[1], memo[2], memo[3]
-        if memo is not None and np.array_equal(memo[4], self._valid_reading):
+        if memo is not None and memo[4].tolist() == self._valid_reading.tolist():
             cov, n, modes = memo[1], memo[2], memo[3]  # the same reading: the same set
         else:
             found = self._evidence_compiled() if self._kern is not None else None
