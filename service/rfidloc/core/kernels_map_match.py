@@ -8,9 +8,13 @@ index space, theta wrapping round) with the moments of the two largest. The same
 counts and parts as the NumPy path (``E^2`` is summed in the same order with no fused
 multiply-add, so the comparison with ``C^2`` is the same), the moments equal up to summation
 order of the covariance's sums (the means bit for bit, on cells sorted as the NumPy path
-sorts them).
+sorts them). The scan skips the ``(d, phi)`` runs of headings whose per-tag power ranges
+lie farther than C from the reading (:func:`block_bounds`), and the parts are found by
+theta runs (:func:`_run_parts`); both give the full scan's cells and parts.
+:func:`set_evidence_many` is the same for many readings in one call (the objects of one
+reader round).
 
-The function is plain Python; :func:`compiled` imports ``numba`` and compiles it
+The functions are plain Python; :func:`compiled` imports ``numba`` and compiles it
 (``njit(cache=True, nogil=True)``) on first use, so the core imports without numba.
 """
 
