@@ -31,6 +31,11 @@ CASES: dict[str, dict[str, Any]] = {
         "cov_q_levels": 16,
     },
     "line, coarse 12": {"tags_xy": ((0.0, 0.0), (0.4, 0.0), (0.8, 0.0)), "cov_q_levels": 12},
+    "80 headings (the search table's parts cell by cell, not by theta runs)": {
+        "tags_xy": TRIANGLE,
+        "q_theta": 80,
+        "cov_q_levels": 10,
+    },
     "search table of 223,260 cells (its origin poses not cached)": {
         "tags_xy": TRIANGLE,
         "q_levels": 60,
@@ -115,7 +120,9 @@ def test_the_kernel_finds_the_references_parts_on_tiny_tables(q: int) -> None:
     split = 0
     for reading in _readings(m, 60, 3):
         c = float(rng.uniform(0.5, 12.0))
-        out = kern.set_evidence(pm.powers, reading, c * c, frames, g.n_d, g.n_phi, g.n_theta)
+        out = kern.set_evidence(
+            pm.powers, reading, c * c, frames, g.n_d, g.n_phi, g.n_theta, pm.block_bounds
+        )
         cells = np.sort(pm.cells_within(reading, c, exact=False))
         assert out[km.N_CELLS] == cells.size
         if cells.size < 2:
@@ -200,7 +207,7 @@ from rfidloc.core.pathloss import simulate_rss
 
 config = MapMatchConfig.model_validate(json.loads(sys.argv[1]))
 m = MapMatcher(config)
-kern, names = m._kern, ("set_evidence", "set_evidence_cells")
+kern, names = m._kern, ("set_evidence", "set_evidence_many", "set_evidence_cells")
 compiled = {n: getattr(kern, n) for n in names}
 made = [len(compiled[n].signatures) for n in names]
 calls = dict.fromkeys(names, 0)
@@ -216,6 +223,8 @@ for i in range(40):
     sigma = (0.0, 3.0)[i % 2]  # small sets (the search table's) and large (the coarse one's)
     rss = simulate_rss(config.path_loss, d, phi, sigma_db=sigma, delta_p_db=1.0, rng=rng)
     m.update_observation(rss)
+    if i >= 20:  # the later rounds as a feeder runs them, batched per reader round
+        MapMatcher.prepare_evidence([m])
     m.estimate()
 print(json.dumps([made, [len(compiled[n].signatures) for n in names], calls]))
 """
@@ -223,7 +232,8 @@ print(json.dumps([made, [len(compiled[n].signatures) for n in names], calls]))
 
 def test_a_new_matcher_has_its_kernels_compiled_before_its_first_estimate() -> None:
     """In a fresh process, making a matcher compiles (or loads from numba's cache) and calls
-    both kernels, so its estimates compile nothing: a compile in the first estimate held
+    its kernels (one set, the batch of a reader round, a set of given cells), so its
+    estimates compile nothing: a compile in the first estimate held
     a service worker for seconds (tens on a loaded host) and the queued rounds were shed."""
     config = _config("numba", tags_xy=TRIANGLE).model_dump_json()
     out = subprocess.run(
@@ -234,5 +244,79 @@ def test_a_new_matcher_has_its_kernels_compiled_before_its_first_estimate() -> N
     )
     assert out.returncode == 0, out.stderr
     made, after, calls = json.loads(out.stdout.splitlines()[-1])
-    assert all(calls.values()), calls  # the estimates used both kernels
+    assert all(calls.values()), calls  # the estimates used every kernel
     assert made == after and min(made) >= 1, (made, after)
+
+
+def test_evidence_prepared_for_many_matchers_equals_their_own() -> None:
+    """``MapMatcher.prepare_evidence`` (one compiled call for the matchers of a round) and
+    each matcher's own evidence give the same estimates bit for bit, over rounds where
+    some matchers recompute their set and others keep it; the batched kernel equals the
+    single one row by row."""
+    from rfidloc.core import kernels_map_match as km
+
+    cache = PowerMapCache(8)
+    kws: list[dict[str, Any]] = [
+        {"tags_xy": TRIANGLE, "antenna_xy": (1.0, -2.0), "antenna_boresight_rad": 0.7},
+        {"tags_xy": TRIANGLE, "antenna_xy": (0.0, 0.0), "antenna_boresight_rad": -1.2},
+        {"tags_xy": TRIANGLE, "antenna_xy": (3.0, 1.0), "antenna_boresight_rad": 2.0},
+    ]
+    batched = [MapMatcher(_config("numba", **kw), i, cache) for i, kw in enumerate(kws)]
+    single = [MapMatcher(_config("numba", **kw), i, cache) for i, kw in enumerate(kws)]
+    rng = np.random.default_rng(4)
+    poses = [
+        m.poses_of_cells(np.array([int(rng.integers(m.power_map.n_cells))]))[0] for m in single
+    ]
+    prepared = 0
+    for i in range(40):
+        for a, b, pose in zip(batched, single, poses, strict=True):
+            d, phi = a.polar_of_tags(pose)
+            r = list(simulate_rss(MODEL, d, phi, sigma_db=1.0, delta_p_db=1.0, rng=rng))
+            a.update_observation(r, t=float(i))
+            b.update_observation(r, t=float(i))
+        due = [m._kernel_due() is not None for m in batched]
+        MapMatcher.prepare_evidence(batched)
+        prepared += sum(m._pending is not None for m in batched)
+        assert [m._pending is not None for m in batched] == due
+        for a, b in zip(batched, single, strict=True):
+            ea, eb = a.estimate(), b.estimate()
+            assert (ea.x, ea.y, ea.theta, ea.status, ea.quality) == (
+                eb.x,
+                eb.y,
+                eb.theta,
+                eb.status,
+                eb.quality,
+            )
+            assert np.array_equal(ea.cov, eb.cov)
+    assert 5 <= prepared < 3 * 40  # some rounds recompute, others keep the set
+    pm, kern = batched[0]._cov_map, batched[0]._kern
+    assert kern is not None
+    g, frames = pm.geometry, pm.origin_frames(TRIANGLE[0])
+    readings = np.array(_readings(batched[0], 20, 9))
+    c2 = np.full(len(readings), batched[0]._c ** 2)
+    many = kern.set_evidence_many(
+        pm.powers, readings, c2, frames, g.n_d, g.n_phi, g.n_theta, pm.block_bounds
+    )
+    for r, row in zip(readings, many, strict=True):
+        one = kern.set_evidence(
+            pm.powers, r, c2[0], frames, g.n_d, g.n_phi, g.n_theta, pm.block_bounds
+        )
+        assert np.array_equal(row, one)
+    assert any(row[km.N_CELLS] >= 2 for row in many)
+
+
+def test_skipping_runs_outside_c_finds_the_full_scans_cells() -> None:
+    """The (d, phi) runs the block bounds rule out hold no cell within C: with bounds that
+    rule nothing out the kernel's result is the same, bit for bit."""
+    m = MapMatcher(_config("numba", tags_xy=TRIANGLE, cov_q_levels=16), 0, PowerMapCache(8))
+    pm, kern = m._cov_map, m._kern
+    assert kern is not None
+    g, frames = pm.geometry, pm.origin_frames(TRIANGLE[0])
+    open_bounds = np.empty_like(pm.block_bounds)
+    open_bounds[:, 0, :], open_bounds[:, 1, :] = -np.inf, np.inf
+    for reading in _readings(m, 60, 12):
+        c2 = float(np.random.default_rng(len(reading)).uniform(0.5, 6.0)) ** 2
+        args = (pm.powers, reading, c2, frames, g.n_d, g.n_phi, g.n_theta)
+        assert np.array_equal(
+            kern.set_evidence(*args, pm.block_bounds), kern.set_evidence(*args, open_bounds)
+        )

@@ -8,9 +8,13 @@ index space, theta wrapping round) with the moments of the two largest. The same
 counts and parts as the NumPy path (``E^2`` is summed in the same order with no fused
 multiply-add, so the comparison with ``C^2`` is the same), the moments equal up to summation
 order of the covariance's sums (the means bit for bit, on cells sorted as the NumPy path
-sorts them).
+sorts them). The scan skips the ``(d, phi)`` runs of headings whose per-tag power ranges
+lie farther than C from the reading (:func:`block_bounds`), and the parts are found by
+theta runs (:func:`_run_parts`); both give the full scan's cells and parts.
+:func:`set_evidence_many` is the same for many readings in one call (the objects of one
+reader round).
 
-The function is plain Python; :func:`compiled` imports ``numba`` and compiles it
+The functions are plain Python; :func:`compiled` imports ``numba`` and compiles it
 (``njit(cache=True, nogil=True)``) on first use, so the core imports without numba.
 """
 
@@ -132,41 +136,48 @@ def _moments(
         v[2, n] = frames[3, k]
         v[3, n] = frames[4, k]
         n += 1
-    mx = _pairwise(v[0], n) / n
-    my = _pairwise(v[1], n) / n
-    mh = math.atan2(_pairwise(v[3], n), _pairwise(v[2], n))
-    out[0] = mx
-    out[1] = my
-    out[2] = mh
-    two_pi = 2.0 * math.pi
-    c00 = 0.0
-    c01 = 0.0
-    c02 = 0.0
-    c11 = 0.0
-    c12 = 0.0
-    c22 = 0.0
+    _mean_of(v, n, out)
+    acc = np.zeros(6)
     for i in range(cells.size):
         if part >= 0 and sel[i] != part:
             continue
-        k = cells[i]
-        dx = frames[0, k] - mx
-        dy = frames[1, k] - my
-        dh = _wrap_shifted(frames[2, k] - mh + math.pi, two_pi) - math.pi
-        c00 += dx * dx
-        c01 += dx * dy
-        c02 += dx * dh
-        c11 += dy * dy
-        c12 += dy * dh
-        c22 += dh * dh
-    out[3] = c00 / n
-    out[4] = c01 / n
-    out[5] = c02 / n
-    out[6] = c01 / n
-    out[7] = c11 / n
-    out[8] = c12 / n
-    out[9] = c02 / n
-    out[10] = c12 / n
-    out[11] = c22 / n
+        _accumulate(frames, cells[i], out, acc)
+    _cov_of(acc, n, out)
+
+
+def _mean_of(v: FloatArray, n: int, out: FloatArray) -> None:
+    """``out[0:3]``: the mean x, y and circular heading of the ``n`` gathered columns of
+    ``v`` (x, y, cos, sin), summed as NumPy sums (:func:`_pairwise`)."""
+    out[0] = _pairwise(v[0], n) / n
+    out[1] = _pairwise(v[1], n) / n
+    out[2] = math.atan2(_pairwise(v[3], n), _pairwise(v[2], n))
+
+
+def _accumulate(frames: FloatArray, k: int, out: FloatArray, acc: FloatArray) -> None:
+    """Add cell ``k``'s deviation products from the mean ``out[0:3]`` to ``acc`` (6 sums)."""
+    two_pi = 2.0 * math.pi
+    dx = frames[0, k] - out[0]
+    dy = frames[1, k] - out[1]
+    dh = _wrap_shifted(frames[2, k] - out[2] + math.pi, two_pi) - math.pi
+    acc[0] += dx * dx
+    acc[1] += dx * dy
+    acc[2] += dx * dh
+    acc[3] += dy * dy
+    acc[4] += dy * dh
+    acc[5] += dh * dh
+
+
+def _cov_of(acc: FloatArray, n: int, out: FloatArray) -> None:
+    """``out[3:12]``: the covariance (row-major) from the 6 sums of :func:`_accumulate`."""
+    out[3] = acc[0] / n
+    out[4] = acc[1] / n
+    out[5] = acc[2] / n
+    out[6] = acc[1] / n
+    out[7] = acc[3] / n
+    out[8] = acc[4] / n
+    out[9] = acc[2] / n
+    out[10] = acc[4] / n
+    out[11] = acc[5] / n
 
 
 def _find(parent: NDArray[np.int64], i: int) -> int:
@@ -177,6 +188,74 @@ def _find(parent: NDArray[np.int64], i: int) -> int:
     return i
 
 
+def block_bounds(powers: FloatArray, block: int) -> FloatArray:
+    """Per tag and block of ``block`` consecutive cells (a table's theta run of one
+    ``(d, phi)``): the least and largest modelled power, (M, 2, K / block)."""
+    m, k_all = powers.shape
+    n_blocks = k_all // block
+    out = np.empty((m, 2, n_blocks))
+    for j in range(m):
+        for b in range(n_blocks):
+            lo = powers[j, b * block]
+            hi = lo
+            for k in range(b * block + 1, (b + 1) * block):
+                p = powers[j, k]
+                lo = min(lo, p)
+                hi = max(hi, p)
+            out[j, 0, b] = lo
+            out[j, 1, b] = hi
+    return out
+
+
+def _scan(
+    powers: FloatArray,
+    reading: FloatArray,
+    c2: float,
+    bounds: FloatArray,
+    pos: NDArray[np.int64],
+    cells: NDArray[np.int64],
+) -> int:
+    """Eq. 14 against every cell of the blocks ``bounds`` cannot rule out; the cells with
+    ``E^2 <= c2`` into ``cells`` (in order) and their places into ``pos`` (-1 elsewhere).
+
+    A block is ruled out when the squared distance of ``reading`` from its per-tag power
+    ranges exceeds ``c2`` by a relative 1e-6, far above rounding: each of its cells has a
+    larger E, so the cells found are those of the full scan."""
+    m, k_all = powers.shape
+    n_blocks = bounds.shape[2]
+    block = k_all // n_blocks
+    limit = c2 * (1.0 + 1e-6) + 1e-300
+    e2 = np.empty(block)
+    pos[:] = -1
+    n = 0
+    for b in range(n_blocks):
+        lb = 0.0
+        for j in range(m):
+            g = bounds[j, 0, b] - reading[j]
+            if g <= 0.0:
+                g = reading[j] - bounds[j, 1, b]
+            if g > 0.0:
+                lb += g * g
+        lo = b * block
+        if lb > limit:
+            continue
+        r0 = reading[0]
+        for i in range(block):  # E^2 tag by tag, each loop vectorised, the sum in tag order
+            d = powers[0, lo + i] - r0
+            e2[i] = d * d
+        for j in range(1, m):
+            rj = reading[j]
+            for i in range(block):
+                d = powers[j, lo + i] - rj
+                e2[i] += d * d
+        for i in range(block):
+            if e2[i] <= c2:
+                pos[lo + i] = n
+                cells[n] = lo + i
+                n += 1
+    return n
+
+
 def set_evidence(
     powers: FloatArray,
     reading: FloatArray,
@@ -185,34 +264,64 @@ def set_evidence(
     n_d: int,
     n_phi: int,
     n_theta: int,
+    bounds: FloatArray,
 ) -> FloatArray:
     """The validity set of ``reading`` on one table: its size, moments and largest parts.
 
     ``powers`` (M, K) the table, ``c2`` = C^2, ``frames`` (5, K) the cells' origin poses
-    (x, y, heading, cos, sin; :meth:`PowerMap.origin_frames`). The result's layout is the
+    (x, y, heading, cos, sin; :meth:`PowerMap.origin_frames`), ``bounds`` the table's
+    :func:`block_bounds` over blocks of ``n_theta`` cells. The result's layout is the
     module's constants; the moments are set for 2 or more cells, the parts' for 2 or more
     parts (the largest by size, ties to the part whose lowest cell comes later, as the
     NumPy path's stable sort of the parts numbered by their lowest cell).
     """
-    m, k_all = powers.shape
     out = np.zeros(OUT_SIZE)
-    pos = np.full(k_all, -1, np.int64)
-    cells = np.empty(k_all, np.int64)
-    n = 0
-    for k in range(k_all):
-        d = powers[0, k] - reading[0]
-        e2 = d * d
-        for j in range(1, m):
-            d = powers[j, k] - reading[j]
-            e2 += d * d
-        if e2 <= c2:
-            pos[k] = n
-            cells[n] = k
-            n += 1
+    pos = np.empty(powers.shape[1], np.int64)
+    cells = np.empty(powers.shape[1], np.int64)
+    _set_evidence_into(powers, reading, c2, frames, n_d, n_phi, n_theta, bounds, pos, cells, out)
+    return out
+
+
+def set_evidence_many(
+    powers: FloatArray,
+    readings: FloatArray,
+    c2: FloatArray,
+    frames: FloatArray,
+    n_d: int,
+    n_phi: int,
+    n_theta: int,
+    bounds: FloatArray,
+) -> FloatArray:
+    """:func:`set_evidence` for each row of ``readings`` (N, M) with its own ``c2[i]``, in
+    one call (N, OUT_SIZE): the sets of one reader round's objects on a shared table."""
+    out = np.zeros((readings.shape[0], OUT_SIZE))
+    pos = np.empty(powers.shape[1], np.int64)
+    cells = np.empty(powers.shape[1], np.int64)
+    for i in range(readings.shape[0]):
+        _set_evidence_into(
+            powers, readings[i], c2[i], frames, n_d, n_phi, n_theta, bounds, pos, cells, out[i]
+        )
+    return out
+
+
+def _set_evidence_into(
+    powers: FloatArray,
+    reading: FloatArray,
+    c2: float,
+    frames: FloatArray,
+    n_d: int,
+    n_phi: int,
+    n_theta: int,
+    bounds: FloatArray,
+    pos: NDArray[np.int64],
+    cells: NDArray[np.int64],
+    out: FloatArray,
+) -> None:
+    """:func:`set_evidence` into ``out`` (zeros) with work buffers ``pos``, ``cells``."""
+    n = _scan(powers, reading, c2, bounds, pos, cells)
     out[N_CELLS] = n
     if n >= 2:
         _evidence(cells[:n], cells[:n], pos, frames, n_d, n_phi, n_theta, out)
-    return out
 
 
 def set_evidence_cells(
@@ -236,6 +345,135 @@ def set_evidence_cells(
     return out
 
 
+def _cell_parts(
+    cells: NDArray[np.int64], pos: NDArray[np.int64], n_phi: int, n_theta: int
+) -> NDArray[np.int64]:
+    """The union-find forest of the set's connected parts over its cells (26-neighbours,
+    theta cyclic): each pair of neighbours joined once."""
+    n = cells.size
+    parent = np.arange(n)
+    for i in range(n):  # each pair once: the neighbours at d - 1, and at d the phi - 1 ones
+        k = cells[i]
+        t = k % n_theta
+        b = (k // n_theta) % n_phi
+        a = k // (n_theta * n_phi)
+        ri = _find(parent, i)
+        dt0 = -1
+        if t >= 1 and i >= 1 and cells[i - 1] == k - 1:
+            # the cell before in theta is in the set: joined to it, k needs only its
+            # neighbours at t + 1 (those at t - 1 and t are the cell before's too)
+            rq = _find(parent, i - 1)
+            if ri < rq:
+                parent[rq] = ri
+            else:
+                parent[ri] = rq
+                ri = rq
+            dt0 = 1
+        for da in range(-1, 1):
+            aa = a + da
+            if aa < 0:
+                continue
+            for db in range(-1, 2):
+                if da == 0 and db == 1:
+                    break
+                bb = b + db
+                if bb < 0 or bb >= n_phi:
+                    continue
+                base = (aa * n_phi + bb) * n_theta
+                for dt in range(dt0, 2):
+                    if da == 0 and db == 0 and dt >= 0:
+                        continue
+                    tt = t + dt
+                    if tt < 0:
+                        tt += n_theta
+                    elif tt >= n_theta:
+                        tt -= n_theta
+                    q = pos[base + tt]
+                    if q >= 0:
+                        rq = _find(parent, q)
+                        if ri != rq:  # the lower root stays: a part's root is its lowest
+                            if ri < rq:
+                                parent[rq] = ri
+                            else:
+                                parent[ri] = rq
+                                ri = rq
+    return parent
+
+
+def _run_parts(cells: NDArray[np.int64], n_d: int, n_phi: int, n_theta: int) -> NDArray[np.int64]:
+    """:func:`_cell_parts` by theta runs (``n_theta <= 62``): the runs of consecutive
+    headings of one ``(d, phi)`` are joined among themselves, across the seam, and to
+    the runs of the neighbouring ``(d, phi)`` whose headings they touch (a run's heading
+    mask widened by one each way, cyclic). Returns the forest over the runs, each cell
+    mapped to its run's entry (the same parts as cell by cell)."""
+    n = cells.size
+    run_of = np.empty(n, np.int64)
+    r_blk = np.empty(n, np.int64)
+    r_mask = np.empty(n, np.int64)
+    n_runs = 0
+    for i in range(n):
+        k = cells[i]
+        if i > 0 and cells[i - 1] == k - 1 and k % n_theta != 0:
+            r_mask[n_runs - 1] |= np.int64(1) << (k % n_theta)
+        else:
+            r_blk[n_runs] = k // n_theta
+            r_mask[n_runs] = np.int64(1) << (k % n_theta)
+            n_runs += 1
+        run_of[i] = n_runs - 1
+    n_blocks = n_d * n_phi
+    first = np.full(n_blocks, -1, np.int64)
+    last = np.full(n_blocks, -1, np.int64)
+    for r in range(n_runs):
+        if first[r_blk[r]] < 0:
+            first[r_blk[r]] = r
+        last[r_blk[r]] = r
+    parent = np.arange(n_runs)
+    top = np.int64(1) << (n_theta - 1)
+    full = (top << 1) - 1
+    for r in range(n_runs):
+        blk = r_blk[r]
+        m = r_mask[r]
+        if r == last[blk] and r != first[blk] and m & top and r_mask[first[blk]] & 1:
+            _union(parent, r, first[blk])  # the seam: heading n_theta - 1 touches 0
+        wide = (m | (m << 1) | (m >> 1)) & full
+        if m & 1:
+            wide |= top
+        if m & top:
+            wide |= 1
+        a = blk // n_phi
+        b = blk - a * n_phi
+        for da in range(-1, 1):  # the (d, phi) before this one: d - 1, and at d phi - 1
+            aa = a + da
+            if aa < 0:
+                continue
+            for db in range(-1, 2):
+                if da == 0 and db >= 0:
+                    break
+                bb = b + db
+                if bb < 0 or bb >= n_phi:
+                    continue
+                nb = aa * n_phi + bb
+                if first[nb] < 0:
+                    continue
+                for q in range(first[nb], last[nb] + 1):
+                    if wide & r_mask[q]:
+                        _union(parent, r, q)
+    out = np.empty(n, np.int64)
+    for i in range(n):
+        out[i] = _find(parent, run_of[i])
+    return out
+
+
+def _union(parent: NDArray[np.int64], i: int, j: int) -> None:
+    """Join the trees of ``i`` and ``j`` (the lower root stays)."""
+    ri = _find(parent, i)
+    rj = _find(parent, j)
+    if ri < rj:
+        parent[rj] = ri
+    elif rj < ri:
+        parent[ri] = rj
+
+
 def _evidence(
     cells: NDArray[np.int64],
     cols: NDArray[np.int64],
@@ -249,68 +487,77 @@ def _evidence(
     """Moments and parts of a set of 2 or more sorted ``cells`` (``pos``: each table cell's
     place in ``cells`` or -1; ``cols``: each one's column of ``frames``) into ``out``."""
     n = cells.size
-    _moments(frames, cols, cells, -1, out[MEAN : MEAN + 12])
-    # connected parts: union-find over the set, 26-neighbours, theta cyclic
-    parent = np.arange(n)
-    for i in range(n):  # each pair once: the neighbours at d - 1, and at d the phi - 1 ones
-        k = cells[i]
-        t = k % n_theta
-        b = (k // n_theta) % n_phi
-        a = k // (n_theta * n_phi)
-        for da in range(-1, 1):
-            aa = a + da
-            if aa < 0:
-                continue
-            for db in range(-1, 2):
-                if da == 0 and db == 1:
-                    break
-                bb = b + db
-                if bb < 0 or bb >= n_phi:
-                    continue
-                for dt in range(-1, 2):
-                    if da == 0 and db == 0 and dt >= 0:
-                        continue
-                    tt = t + dt
-                    if tt < 0:
-                        tt += n_theta
-                    elif tt >= n_theta:
-                        tt -= n_theta
-                    q = pos[(aa * n_phi + bb) * n_theta + tt]
-                    if q >= 0:
-                        ri = _find(parent, i)
-                        rq = _find(parent, q)
-                        if ri != rq:
-                            if ri < rq:
-                                parent[rq] = ri
-                            else:
-                                parent[ri] = rq
-    # parts numbered by their lowest cell (roots are the lowest member: unions keep the min)
+    if n_theta <= 62:
+        roots = _run_parts(cells, n_d, n_phi, n_theta)
+    else:
+        parent = _cell_parts(cells, pos, n_phi, n_theta)
+        roots = np.empty(n, np.int64)
+        for i in range(n):
+            roots[i] = _find(parent, i)
+    # parts numbered by their lowest cell
     label = np.full(n, -1, np.int64)
     part = np.empty(n, np.int64)
     sizes = np.zeros(n, np.int64)
     n_parts = 0
-    for i in range(n):
-        r = _find(parent, i)
+    for i in range(n):  # first seen in cell order: numbered by their lowest cell
+        r = roots[i]
         if label[r] < 0:
             label[r] = n_parts
             n_parts += 1
         part[i] = label[r]
         sizes[part[i]] += 1
     out[N_PARTS] = n_parts
-    if n_parts < 2:
-        return
     first = -1
     second = -1
-    for p in range(n_parts):  # ascending order of (size, number): the last two
-        if first < 0 or sizes[p] >= sizes[first]:
-            second = first
-            first = p
-        elif second < 0 or sizes[p] >= sizes[second]:
-            second = p
-    out[SIZE_1] = sizes[first]
-    out[SIZE_2] = sizes[second]
-    _moments(frames, cols, part, first, out[MEAN_1 : MEAN_1 + 12])
-    _moments(frames, cols, part, second, out[MEAN_2 : MEAN_2 + 12])
+    if n_parts >= 2:
+        for p in range(n_parts):  # ascending order of (size, number): the last two
+            if first < 0 or sizes[p] >= sizes[first]:
+                second = first
+                first = p
+            elif second < 0 or sizes[p] >= sizes[second]:
+                second = p
+        out[SIZE_1] = sizes[first]
+        out[SIZE_2] = sizes[second]
+    # the moments of the set and of its two largest parts, in one gathering pass and one
+    # pass of deviation products (each in cell order, as _moments)
+    n1 = sizes[first] if n_parts >= 2 else 0
+    n2 = sizes[second] if n_parts >= 2 else 0
+    v = np.empty((4, n))
+    v1 = np.empty((4, n1))
+    v2 = np.empty((4, n2))
+    i1 = 0
+    i2 = 0
+    for i in range(n):
+        k = cols[i]
+        x, y, c, s = frames[0, k], frames[1, k], frames[3, k], frames[4, k]
+        v[0, i], v[1, i], v[2, i], v[3, i] = x, y, c, s
+        if part[i] == first:
+            v1[0, i1], v1[1, i1], v1[2, i1], v1[3, i1] = x, y, c, s
+            i1 += 1
+        elif part[i] == second:
+            v2[0, i2], v2[1, i2], v2[2, i2], v2[3, i2] = x, y, c, s
+            i2 += 1
+    o = out[MEAN : MEAN + 12]
+    o1 = out[MEAN_1 : MEAN_1 + 12]
+    o2 = out[MEAN_2 : MEAN_2 + 12]
+    _mean_of(v, n, o)
+    if n_parts >= 2:
+        _mean_of(v1, n1, o1)
+        _mean_of(v2, n2, o2)
+    acc = np.zeros(6)
+    acc1 = np.zeros(6)
+    acc2 = np.zeros(6)
+    for i in range(n):
+        k = cols[i]
+        _accumulate(frames, k, o, acc)
+        if part[i] == first:
+            _accumulate(frames, k, o1, acc1)
+        elif part[i] == second:
+            _accumulate(frames, k, o2, acc2)
+    _cov_of(acc, n, o)
+    if n_parts >= 2:
+        _cov_of(acc1, n1, o1)
+        _cov_of(acc2, n2, o2)
 
 
 @functools.cache
@@ -322,10 +569,13 @@ def compiled() -> SimpleNamespace:
     except ImportError as exc:
         raise ImportError(f"{NEEDS_NUMBA}: {exc}") from exc
     env = dict(globals())
-    fns: tuple[Any, ...] = (_block, _pairwise, _find, _wrap_shifted, _moments, _evidence)
-    fns += (set_evidence, set_evidence_cells)
+    fns: tuple[Any, ...] = (_block, _pairwise, _find, _wrap_shifted, _mean_of, _accumulate)
+    fns += (_cov_of, _moments, _union, _cell_parts, _run_parts, _evidence, _scan)
+    fns += (_set_evidence_into, block_bounds)
+    fns += (set_evidence, set_evidence_many, set_evidence_cells)
     for f in fns:  # each sees the ones compiled before it
         g = types.FunctionType(f.__code__, env, f.__name__, f.__defaults__, f.__closure__)
         env[f.__name__] = njit(cache=True, nogil=True, error_model="numpy")(g)
-    names = ("_pairwise", "_moments", "set_evidence", "set_evidence_cells")
+    names: tuple[str, ...] = ("_pairwise", "_moments", "block_bounds", "set_evidence")
+    names += ("set_evidence_many", "set_evidence_cells")
     return SimpleNamespace(**{k: env[k] for k in names})

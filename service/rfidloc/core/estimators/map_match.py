@@ -420,6 +420,28 @@ class PowerMap:
         self._tree: cKDTree | None = None
         self._frames: FloatArray | None = None
         self._origins: dict[tuple[float, float], FloatArray] = {}
+        self._bounds: FloatArray | None = None
+        self._axes_list = tuple(a.tolist() for a in self._axes)
+        self.grid_var = _grid_var(geom)
+        """The table's quantisation variance (:func:`_grid_var`)."""
+
+    @property
+    def block_bounds(self) -> FloatArray:
+        """Per tag and ``(d, phi)`` (its run of ``n_theta`` cells): the least and largest
+        modelled power, (M, 2, n_d n_phi); the compiled evidence skips the runs whose
+        ranges lie farther than C from a reading."""
+        if self._bounds is None:
+            p = self.powers.reshape(self.powers.shape[0], -1, self.geometry.n_theta)
+            self._bounds = np.ascontiguousarray(np.stack([p.min(axis=2), p.max(axis=2)], axis=1))
+        return self._bounds
+
+    def cell_param(self, k: int) -> tuple[float, float, float]:
+        """(d, phi, theta) of one cell k (:meth:`cell_params` for one index, as floats)."""
+        g = self.geometry
+        i_d, rest = divmod(k, g.n_phi * g.n_theta)
+        i_p, i_t = divmod(rest, g.n_theta)
+        d, phi, theta = self._axes_list
+        return d[i_d], phi[i_p], theta[i_t]
 
     @property
     def cell_frames(self) -> FloatArray:
@@ -497,6 +519,27 @@ class PowerMap:
             for i, r in enumerate(readings):
                 ks[i], es[i] = self.match_scan(r)
             return ks, es
+        if self.n_cells <= 2:
+            return self._match_near(readings)
+        # the two nearest first: without a second cell in the band the nearest is the
+        # cell (as in _match_near); the rows with near-ties take the wider search
+        dist, idx = self.tree.query(readings, k=2)
+        dist = dist.reshape(n, 2)
+        tie = dist[:, 1] <= dist[:, 0] * (1.0 + _KD_BAND_REL) + _KD_BAND_ABS
+        ks = idx.reshape(n, 2)[:, 0].astype(np.int64)
+        cand = self.powers[:, ks]  # (M, n)
+        e2 = np.square(cand[0] - readings[:, 0])
+        for j in range(1, cand.shape[0]):
+            e2 += np.square(cand[j] - readings[:, j])
+        es = np.sqrt(e2)
+        if tie.any():
+            ks[tie], es[tie] = self._match_near(readings[tie])
+        return ks, es
+
+    def _match_near(self, readings: FloatArray) -> tuple[IntArray, FloatArray]:
+        """:meth:`match_batch` by the ``_KD_K`` nearest cells, re-scored, and every cell in
+        the band where those are not enough."""
+        n = readings.shape[0]
         kk = min(_KD_K, self.n_cells)
         dist, idx = self.tree.query(readings, k=kk)
         dist = dist.reshape(n, kk)
@@ -539,6 +582,11 @@ class PowerMap:
         return cells[e2 <= threshold * threshold]
 
 
+def _wrap(a: float) -> float:
+    """:func:`wrap_angle` of one float (the same remainder, bit for bit)."""
+    return (a + math.pi) % (2.0 * math.pi) - math.pi
+
+
 def _grid_var(g: MapGeometry) -> FloatArray:
     """A table's quantisation variance (steps^2 / 12; x and y from d and the arc of phi at
     ``d_max``)."""
@@ -547,24 +595,34 @@ def _grid_var(g: MapGeometry) -> FloatArray:
 
 
 def _mode_split(
-    m1: FloatArray, s1: FloatArray, m2: FloatArray, s2: FloatArray, share: float, g: MapGeometry
+    m1: FloatArray,
+    s1: FloatArray,
+    m2: FloatArray,
+    s2: FloatArray,
+    share: float,
+    g: MapGeometry,
+    grid: FloatArray | None = None,
 ) -> ModeSplit:
     """The set's two largest parts (means, covariances) as a :class:`ModeSplit` on table
-    ``g``: Ashman's D ``D^2 = 2 delta^T (S_1 + S_2 + 2 G)^-1 delta``, ``G`` its grid variance."""
+    ``g``: Ashman's D ``D^2 = 2 delta^T (S_1 + S_2 + 2 G)^-1 delta``, ``G`` its grid variance
+    (``grid``, if given)."""
     delta = m2 - m1
-    delta[2] = float(angle_diff(m2[2], m1[2]))
-    grid = _grid_var(g)
+    delta[2] = _wrap(float(m2[2]) - float(m1[2]))
+    if grid is None:
+        grid = _grid_var(g)
     d2 = 2.0 * float(delta @ np.linalg.solve(s1 + s2 + 2.0 * grid, delta))
     spread = max(top_std(s1 + grid), top_std(s2 + grid))
     return ModeSplit(share, math.sqrt(max(d2, 0.0)), spread)
 
 
 def _warm(kern: Any) -> None:
-    """Call both validity-set kernels once with :meth:`MapMatcher._evidence_compiled`'s
-    argument types (C-contiguous float64 tables, an int64 cell list, ints), on a 2-cell table."""
-    powers, reading = np.zeros((2, 2)), np.zeros(2)
+    """Call the validity-set kernels once with :meth:`MapMatcher._evidence_compiled`'s and
+    :meth:`MapMatcher.prepare_evidence`'s argument types (C-contiguous float64 tables and
+    block bounds, an int64 cell list, ints), on a 2-cell table of 2 tags."""
+    powers, reading, bounds = np.zeros((2, 2)), np.zeros(2), np.zeros((2, 2, 2))
     frames = np.array([[0.0, 1.0], [0.0, 0.0], [0.0, 0.0], [1.0, 1.0], [0.0, 0.0]])
-    kern.set_evidence(powers, reading, 1.0, frames, 2, 1, 1)
+    kern.set_evidence(powers, reading, 1.0, frames, 2, 1, 1, bounds)
+    kern.set_evidence_many(powers, np.zeros((1, 2)), np.ones(1), frames, 2, 1, 1, bounds)
     kern.set_evidence_cells(np.arange(2, dtype=np.int64), frames, 2, 2, 1, 1)
 
 
@@ -684,6 +742,7 @@ class MapMatcher:
         self._window = np.full((config.averaging_window, m), np.nan)
         self._ptr = 0
         self._epc_index = {e: i for i, e in enumerate(config.tag_epcs or ())}
+        self._n_tags = m
         self._c = config.threshold_db
         # per-object constants (config properties recomputed per call otherwise)
         self._collinear = config.collinear
@@ -693,6 +752,8 @@ class MapMatcher:
             [[math.cos(b), -math.sin(b), 0.0], [math.sin(b), math.cos(b), 0.0], [0, 0, 1.0]]
         )
         self._grid_var = _grid_var(self._map.geometry)
+        xy2, th2 = config.model_xy_error_m**2, config.model_theta_error_rad**2
+        self._model_var = np.diag([xy2, xy2, th2])
         self._kern = _compiled_evidence() if config.compiled else None
         # match state
         self._n_rounds = 0
@@ -720,6 +781,10 @@ class MapMatcher:
         self._cov_memo: tuple[int, FloatArray, int, ModeSplit, FloatArray] | None = None
         self._memo_checked: object = None  # the memo found current in round _checked_at
         self._checked_at = -1
+        self._stale_at = -1  # the round whose check found the memo due
+        self._pending: tuple[int, FloatArray] | None = None  # (round, kernel result)
+        # what estimate() and status derive from one memo (layouts without a mirror pose)
+        self._derived: tuple[object, FloatArray, Status] | None = None
 
     @property
     def power_map(self) -> PowerMap:
@@ -736,9 +801,7 @@ class MapMatcher:
         px = cfg.antenna_xy[0] + d * math.cos(phi + b)
         py = cfg.antenna_xy[1] + d * math.sin(phi + b)
         c, s = math.cos(heading), math.sin(heading)
-        return np.array(
-            [px - (c * t1x - s * t1y), py - (s * t1x + c * t1y), float(wrap_angle(heading))]
-        )
+        return np.array([px - (c * t1x - s * t1y), py - (s * t1x + c * t1y), _wrap(heading)])
 
     def _origins_antenna_frame(self, cells: IntArray, pm: PowerMap | None = None) -> FloatArray:
         """Object origin x, y and cos/sin of heading (4, N), antenna frame, for cells."""
@@ -775,9 +838,9 @@ class MapMatcher:
     def _reading_vector(
         self, rssi_dbm: Mapping[Any, float | None] | Sequence[float | None]
     ) -> FloatArray:
-        m = self.config.n_tags
-        vec = np.full(m, np.nan)
+        m = self._n_tags
         if isinstance(rssi_dbm, Mapping):
+            vec = np.full(m, np.nan)
             for key, val in rssi_dbm.items():
                 i = self._epc_index[key] if isinstance(key, str) else int(key)
                 if not 0 <= i < m:
@@ -786,7 +849,7 @@ class MapMatcher:
         else:
             if len(rssi_dbm) != m:
                 raise ValueError(f"expected {m} RSSI values, got {len(rssi_dbm)}")
-            vec[:] = [np.nan if v is None else float(v) for v in rssi_dbm]
+            vec = np.array([math.nan if v is None else float(v) for v in rssi_dbm], dtype=float)
         return vec
 
     def _search(self, reading: FloatArray) -> tuple[int, float]:
@@ -895,7 +958,7 @@ class MapMatcher:
         else:
             reading = vec
         self._last_reading = reading
-        if np.any(np.isnan(reading)):
+        if np.isnan(reading).any():
             self._n_incomplete += 1
             self._register_invalid()
             return None
@@ -905,7 +968,7 @@ class MapMatcher:
         """The state after matching ``reading`` to cell ``k`` with error ``e`` (eq. 14)."""
         cfg = self.config
         self._last_cell, self._last_error = k, e
-        d, phi, theta = (float(v) for v in self._map.cell_params(k))
+        d, phi, theta = self._map.cell_param(int(k))
         self._best_pose = self.pose_of(d, phi, theta)
         if e > self._c:
             self._last_valid = False
@@ -925,7 +988,9 @@ class MapMatcher:
             (d, phi, theta), _ = refine_cell(
                 self._map.geometry, reading, (d, phi, theta), cfg.refine_max_iter
             )
-        self._pose = self.pose_of(d, phi, theta)
+            self._pose = self.pose_of(d, phi, theta)
+        else:
+            self._pose = self._best_pose.copy()
         if cfg.point == "posterior":
             self._pose = self._posterior_mean(reading)
         if cfg.temporal:
@@ -968,6 +1033,14 @@ class MapMatcher:
         if self._consecutive_invalid >= cfg.lost_after_invalid:
             return Status.LOST
         cov, _, modes = self._set_evidence()
+        derived = self._derived_of_memo()
+        if derived is not None:
+            return derived[2]
+        return self._status_of(cov, modes)
+
+    def _status_of(self, cov: FloatArray, modes: ModeSplit) -> Status:
+        """The status of a valid, not lost matcher from its set's covariance and modes."""
+        cfg = self.config
         if modes.ambiguous(
             cfg.ambiguous_min_weight, cfg.ambiguous_min_separation, self._converged_xy_std
         ):
@@ -1091,16 +1164,10 @@ class MapMatcher:
         the modes are the set's connected parts on that table (:meth:`_set_modes`).
         """
         memo = self._cov_memo
-        if memo is not None and memo is self._memo_checked and self._checked_at == self._n_rounds:
-            return memo[1], memo[2], memo[3]  # checked this round already (status, estimate)
-        if (
-            memo is not None
-            and self._n_valid - memo[0] < self.config.cov_refresh_valid
-            and self._cell_within_c(self._last_valid_cell, memo[4])
-        ):
-            self._memo_checked, self._checked_at = memo, self._n_rounds
+        if self._memo_current():
+            assert memo is not None
             return memo[1], memo[2], memo[3]
-        if memo is not None and np.array_equal(memo[4], self._valid_reading):
+        if memo is not None and memo[4].tolist() == self._valid_reading.tolist():
             cov, n, modes = memo[1], memo[2], memo[3]  # the same reading: the same set
         else:
             found = self._evidence_compiled() if self._kern is not None else None
@@ -1111,6 +1178,83 @@ class MapMatcher:
         self._cov_memo = (done_at, cov, n, modes, self._valid_reading.copy())
         self._memo_checked, self._checked_at = self._cov_memo, self._n_rounds
         return cov, n, modes
+
+    def _memo_current(self) -> bool:
+        """Whether the memoised set still stands for this round (see :meth:`_set_evidence`);
+        the answer is kept for the round (status and estimate ask it again)."""
+        memo = self._cov_memo
+        if memo is None or self._stale_at == self._n_rounds:
+            return False
+        if memo is self._memo_checked and self._checked_at == self._n_rounds:
+            return True  # checked this round already (status, estimate)
+        if self._n_valid - memo[0] < self.config.cov_refresh_valid and self._cell_within_c(
+            self._last_valid_cell, memo[4]
+        ):
+            self._memo_checked, self._checked_at = memo, self._n_rounds
+            return True
+        self._stale_at = self._n_rounds
+        return False
+
+    def _kernel_due(self) -> PowerMap | None:
+        """The coarse table whose compiled pass :meth:`_set_evidence` would run for this
+        round (None if it would not: no valid match, a memo that stands or the same reading,
+        no compiled kernel or no coarser table)."""
+        pm = self._cov_map
+        if self._kern is None or self._n_valid == 0 or pm is self._map:
+            return None
+        if pm.n_cells > _ORIGIN_CACHE_MAX_CELLS or self._memo_current():
+            return None
+        memo = self._cov_memo
+        if memo is not None and memo[4].tolist() == self._valid_reading.tolist():
+            return None  # (np.array_equal: a valid reading holds no NaN)
+        return pm
+
+    @staticmethod
+    def prepare_evidence(matchers: Sequence[MapMatcher]) -> None:
+        """Run the compiled coarse-table pass of every matcher whose next estimate needs one,
+        one call per shared table (:func:`kernels_map_match.set_evidence_many`, without the
+        GIL); each result is used by that matcher's :meth:`estimate` in this round (the
+        same result as its own call)."""
+        due: dict[int, tuple[PowerMap, list[MapMatcher]]] = {}
+        for m in matchers:
+            pm = m._kernel_due()
+            if pm is not None:
+                due.setdefault(id(pm), (pm, []))[1].append(m)
+        for pm, ms in due.values():
+            g = pm.geometry
+            kern = ms[0]._kern
+            assert kern is not None
+            readings = np.array([m._valid_reading for m in ms])
+            c2 = np.array([m._c * m._c for m in ms])
+            frames = [pm.origin_frames(m.config.tags_xy[0]) for m in ms]
+            if any(f is not frames[0] for f in frames):  # pivots differ: one call each
+                for m in ms:
+                    m._pending = None
+                continue
+            out = kern.set_evidence_many(
+                pm.powers, readings, c2, frames[0], g.n_d, g.n_phi, g.n_theta, pm.block_bounds
+            )
+            for m, row in zip(ms, out, strict=True):
+                m._pending = (m._n_rounds, row)
+
+    def _derived_of_memo(self) -> tuple[object, FloatArray, Status] | None:
+        """The published covariance and status derived from the current memo, kept while it
+        stands (for a layout without a mirror pose and without the temporal average, they
+        depend on nothing else); None where they are computed each time."""
+        cfg = self.config
+        if self._collinear or cfg.temporal:
+            return None
+        memo = self._cov_memo
+        if self._derived is not None and self._derived[0] is memo:
+            return self._derived
+        assert memo is not None
+        cov = memo[1]
+        if cfg.cov_of == "estimate":
+            if cfg.point != "posterior":
+                cov = 2.0 * cov
+            cov = cov + self._model_var
+        self._derived = (memo, cov, self._status_of(memo[1], memo[3]))
+        return self._derived
 
     def _evidence_reference(self) -> tuple[FloatArray, int, ModeSplit]:
         """The validity set's covariance, size and modes by k-d search, labelling and NumPy
@@ -1143,15 +1287,20 @@ class MapMatcher:
             return None
         assert self._kern is not None
         g = pm.geometry
-        out = self._kern.set_evidence(
-            pm.powers,
-            self._valid_reading,
-            self._c * self._c,
-            pm.origin_frames(self.config.tags_xy[0]),
-            g.n_d,
-            g.n_phi,
-            g.n_theta,
-        )
+        pending, self._pending = self._pending, None
+        if pending is not None and pending[0] == self._n_rounds:
+            out = pending[1]  # prepare_evidence's, for this round's reading
+        else:
+            out = self._kern.set_evidence(
+                pm.powers,
+                self._valid_reading,
+                self._c * self._c,
+                pm.origin_frames(self.config.tags_xy[0]),
+                g.n_d,
+                g.n_phi,
+                g.n_theta,
+                pm.block_bounds,
+            )
         size = int(out[kernels_map_match.N_CELLS])
         if size < _COV_MIN_CELLS:  # the search table's set, as the reference falls back to
             pm = self._map
@@ -1185,15 +1334,22 @@ class MapMatcher:
             return cov, n, ModeSplit(0.0, 0.0)
         m1, s1 = out[km.MEAN_1 : km.MEAN_1 + 3], out[km.COV_1 : km.COV_1 + 9].reshape(3, 3)
         m2, s2 = out[km.MEAN_2 : km.MEAN_2 + 3], out[km.COV_2 : km.COV_2 + 9].reshape(3, 3)
-        return cov, n, _mode_split(m1, s1, m2, s2, float(out[km.SIZE_2]) / size, pm.geometry)
+        share = float(out[km.SIZE_2]) / size
+        return cov, n, _mode_split(m1, s1, m2, s2, share, pm.geometry, pm.grid_var)
 
     def _cell_within_c(self, k: int, reading: FloatArray) -> bool:
         """Whether search-table cell ``k`` passes eq. 19 (E <= C) for ``reading`` (True for
         no cell: a matcher restored from a snapshot that did not keep it)."""
         if k < 0:
             return True
-        e2 = squared_match_error(self._map.powers[:, k : k + 1], reading)
-        return bool(e2[0] <= self._c * self._c)
+        col = self._map.powers[:, k].tolist()
+        r = reading.tolist()
+        d = col[0] - r[0]
+        e2 = d * d
+        for j in range(1, len(col)):  # squared_match_error's sum, in its order
+            d = col[j] - r[j]
+            e2 += d * d
+        return e2 <= self._c * self._c
 
     def _set_moments(self, cells: IntArray, pm: PowerMap) -> tuple[FloatArray, FloatArray]:
         """Unweighted mean and covariance of the origin poses of ``cells`` in the antenna
@@ -1263,12 +1419,14 @@ class MapMatcher:
         cfg = self.config
         pose = self.current_pose()
         n_cells = 0
-        modes, mirror, set_cov = ModeSplit(0.0, 0.0), None, np.eye(3)
+        modes, mirror, set_cov = ModeSplit(0.0, 0.0), None, None
         if pose is None:
             pose = np.array([cfg.antenna_xy[0], cfg.antenna_xy[1], 0.0])
             cov = np.diag([cfg.d_max_m**2, cfg.d_max_m**2, np.pi**2 / 3.0])
         elif self._n_valid == 0:
             cov = np.diag([cfg.d_max_m**2, cfg.d_max_m**2, np.pi**2 / 3.0])
+        elif (derived := self._derived_after_evidence()) is not None:
+            cov, n_cells, modes = derived
         else:
             cov, n_cells, modes = self._set_evidence()
             set_cov = cov
@@ -1302,6 +1460,7 @@ class MapMatcher:
             quality["second_mode_share"] = modes.second_weight
             quality["mode_separation"] = modes.separation
             if mirror is not None:
+                assert set_cov is not None
                 quality["mirror_heading_rad"] = float(wrap_angle(pose[2] + mirror[2]))
                 quality["mirror_separation"] = self._mirror_separation(set_cov)
         return Estimate(
@@ -1313,6 +1472,16 @@ class MapMatcher:
             t=self._t,
             quality=quality,
         )
+
+    def _derived_after_evidence(self) -> tuple[FloatArray, int, ModeSplit] | None:
+        """:meth:`estimate`'s covariance, set size and modes from the memo's derived values
+        (:meth:`_derived_of_memo`), or None where estimate derives them itself."""
+        if self._collinear or self.config.temporal:
+            return None
+        _, n, modes = self._set_evidence()
+        derived = self._derived_of_memo()
+        assert derived is not None
+        return derived[1], n, modes
 
     # ------------------------------------------------------------------ persistence
     def snapshot(self) -> dict[str, Any]:
