@@ -9,7 +9,7 @@ counts and parts as the NumPy path (``E^2`` is summed in the same order with no 
 multiply-add, so the comparison with ``C^2`` is the same), the moments equal up to summation
 order of the covariance's sums (the means bit for bit, on cells sorted as the NumPy path
 sorts them). The scan skips the ``(d, phi)`` runs of headings whose per-tag power ranges
-lie farther than C from the reading (:func:`block_bounds`), and the parts are found by
+lie farther than C from the reading (:attr:`PowerMap.block_bounds`), and the parts are found by
 theta runs (:func:`_run_parts`); both give the full scan's cells and parts.
 :func:`set_evidence_many` is the same for many readings in one call (the objects of one
 reader round).
@@ -188,25 +188,6 @@ def _find(parent: NDArray[np.int64], i: int) -> int:
     return i
 
 
-def block_bounds(powers: FloatArray, block: int) -> FloatArray:
-    """Per tag and block of ``block`` consecutive cells (a table's theta run of one
-    ``(d, phi)``): the least and largest modelled power, (M, 2, K / block)."""
-    m, k_all = powers.shape
-    n_blocks = k_all // block
-    out = np.empty((m, 2, n_blocks))
-    for j in range(m):
-        for b in range(n_blocks):
-            lo = powers[j, b * block]
-            hi = lo
-            for k in range(b * block + 1, (b + 1) * block):
-                p = powers[j, k]
-                lo = min(lo, p)
-                hi = max(hi, p)
-            out[j, 0, b] = lo
-            out[j, 1, b] = hi
-    return out
-
-
 def _scan(
     powers: FloatArray,
     reading: FloatArray,
@@ -270,7 +251,7 @@ def set_evidence(
 
     ``powers`` (M, K) the table, ``c2`` = C^2, ``frames`` (5, K) the cells' origin poses
     (x, y, heading, cos, sin; :meth:`PowerMap.origin_frames`), ``bounds`` the table's
-    :func:`block_bounds` over blocks of ``n_theta`` cells. The result's layout is the
+    :attr:`PowerMap.block_bounds` (over blocks of ``n_theta`` cells). The result's layout is the
     module's constants; the moments are set for 2 or more cells, the parts' for 2 or more
     parts (the largest by size, ties to the part whose lowest cell comes later, as the
     NumPy path's stable sort of the parts numbered by their lowest cell).
@@ -571,11 +552,11 @@ def compiled() -> SimpleNamespace:
     env = dict(globals())
     fns: tuple[Any, ...] = (_block, _pairwise, _find, _wrap_shifted, _mean_of, _accumulate)
     fns += (_cov_of, _moments, _union, _cell_parts, _run_parts, _evidence, _scan)
-    fns += (_set_evidence_into, block_bounds)
+    fns += (_set_evidence_into,)
     fns += (set_evidence, set_evidence_many, set_evidence_cells)
     for f in fns:  # each sees the ones compiled before it
         g = types.FunctionType(f.__code__, env, f.__name__, f.__defaults__, f.__closure__)
         env[f.__name__] = njit(cache=True, nogil=True, error_model="numpy")(g)
-    names: tuple[str, ...] = ("_pairwise", "_moments", "block_bounds", "set_evidence")
+    names: tuple[str, ...] = ("_pairwise", "_moments", "set_evidence")
     names += ("set_evidence_many", "set_evidence_cells")
     return SimpleNamespace(**{k: env[k] for k in names})
