@@ -618,6 +618,9 @@ def xy_cov(xy: FloatArray, w: FloatArray) -> FloatArray:
 # exp and atan2 written as straight-line arithmetic (polynomials and selects, no calls), so
 # the compiler vectorises the loops that use them (4 doubles per AVX2 instruction); libm's
 # scalar calls would not vectorise. Both are accurate to a few ulp (tested against libm).
+# Rounding is ``np.floor`` (a float), not ``math.floor`` (an int64 in Numba): AVX2 has no
+# packed conversion between doubles and int64, so an integer there kept the loops scalar
+# (``exp_neg`` twice as slow); the values are the same.
 
 _LOG2E = 1.4426950408889634
 _LN2_HI = 6.93145751953125e-1
@@ -655,7 +658,7 @@ def exp_neg(x: float) -> float:
     """exp(x) for x <= 0 (clamped at -700): ``2^n exp(r)``, ``|r| <= ln 2 / 2`` by a degree-12
     Taylor polynomial, ``2^n`` built from its exponent bits."""
     x = max(x, -700.0)
-    n = math.floor(x * _LOG2E + 0.5)
+    n = np.floor(x * _LOG2E + 0.5)  # a float: AVX2 converts no doubles to int64
     r = (x - n * _LN2_HI) - n * _LN2_LO
     p = 1.0 / 479001600.0
     p = p * r + 1.0 / 39916800.0
@@ -710,7 +713,7 @@ def sincos(x: float) -> tuple[float, float]:
     """(sin x, cos x) for moderate ``|x|`` (headings): ``x = k pi/2 + r`` (Cody-Waite, three
     parts), Cephes' polynomials in ``r``, the quadrant ``k mod 4`` from the bits of ``k``;
     straight-line, so loops over it vectorise. Accurate to about 1 ulp."""
-    kf = math.floor(x * _TWO_OVER_PI + 0.5)
+    kf = np.floor(x * _TWO_OVER_PI + 0.5)
     r = ((x - kf * _DP1) - kf * _DP2) - kf * _DP3
     z = r * r
     ps = ((((_SINP[0] * z + _SINP[1]) * z + _SINP[2]) * z + _SINP[3]) * z + _SINP[4]) * z
@@ -728,7 +731,7 @@ def sincos(x: float) -> tuple[float, float]:
 def mod_two_pi(x: float) -> float:
     """``x mod 2 pi`` in [0, 2 pi) (Python's ``%``), by ``floor``: straight-line, so loops
     over it vectorise (``%`` is a libm ``fmod`` call)."""
-    r = x - _TWO_PI * math.floor(x / _TWO_PI)
+    r = x - _TWO_PI * np.floor(x / _TWO_PI)
     return r - _TWO_PI if r >= _TWO_PI else r
 
 
@@ -859,7 +862,7 @@ def uhf_count(
                 c = elev_class[a]
                 for i in range(lo, hi):
                     t = az0[i] - bo
-                    t -= _TWO_PI * math.floor((t + math.pi) / _TWO_PI)
+                    t -= _TWO_PI * np.floor((t + math.pi) / _TWO_PI)
                     e_az[i] = exp_neg(ca * t * t)
                 for p in range(n_paths):
                     for i in range(lo, hi):

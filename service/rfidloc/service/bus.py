@@ -364,7 +364,10 @@ class Bus:
                 query.drop()
 
     def publish(self, key: str, payload: bytes) -> bool:
-        """Put a JSON payload; False when the session is closed."""
+        """Put a JSON payload for the other sessions (``Locality.REMOTE``: nothing of this
+        session reads what it publishes, and the ingest subscriber's key matches a pose's,
+        so a local delivery would wake the ingest thread, and its turn at the GIL, for each
+        pose); False when the session is closed."""
         session = self._session
         if session is None:
             return False
@@ -375,14 +378,20 @@ class Bus:
                 with self._lock:
                     if self._session is session and key not in self._publishers:
                         self._publishers[key] = session.declare_publisher(
-                            key, encoding=zenoh.Encoding.APPLICATION_JSON
+                            key,
+                            encoding=zenoh.Encoding.APPLICATION_JSON,
+                            allowed_destination=zenoh.Locality.REMOTE,
                         )
                     publisher = self._publishers.get(key)
             if publisher is not None:
                 publisher.put(payload, attachment=stamp)
             else:
                 session.put(
-                    key, payload, encoding=zenoh.Encoding.APPLICATION_JSON, attachment=stamp
+                    key,
+                    payload,
+                    encoding=zenoh.Encoding.APPLICATION_JSON,
+                    attachment=stamp,
+                    allowed_destination=zenoh.Locality.REMOTE,
                 )
             return True
         except zenoh.ZError:
