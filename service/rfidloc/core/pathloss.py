@@ -229,6 +229,10 @@ class RssiModel(PathLossModel):
         f = np.asarray(channel_mhz, dtype=float)
         if not self.channel_offsets_db:
             return np.zeros(f.shape)
+        if f.ndim == 1:  # every channel a listed one (the usual case): looked up directly
+            exact = [self.channel_offsets_db.get(x) for x in f.tolist()]
+            if None not in exact:
+                return np.array(exact, dtype=float)
         keys = np.array(sorted(self.channel_offsets_db))
         values = np.array([self.channel_offsets_db[k] for k in keys])
         above = np.clip(np.searchsorted(keys, f), 0, len(keys) - 1)
