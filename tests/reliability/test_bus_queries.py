@@ -215,6 +215,14 @@ def test_latest_takes_replies_only_from_the_service(tmp_path: Path) -> None:
         assert [p.x != 9.0 for p in anchored] == [True]
 
 
+def _query_drops(before: str, after: str, reason: str) -> float:
+    """Queries dropped for ``reason`` between two /metrics texts."""
+    return sum(
+        metric_samples(text, "rfidloc_dropped_total", channel="query", reason=reason) * sign
+        for text, sign in ((after, 1), (before, -1))
+    )
+
+
 def _flood_phase(svc: Service, zid: str, flood_s: float, tries: int) -> dict[str, Any]:
     """``tries`` latest() calls (with the service's id as the trusted one) while a
     :data:`FLOODER` process floods pose queries; what came back and what was dropped."""
@@ -236,20 +244,14 @@ def _flood_phase(svc: Service, zid: str, flood_s: float, tries: int) -> dict[str
             out = proc.communicate(timeout=flood_s + 60)[0].split()
         after = http.get("/metrics").text
 
-    def dropped(reason: str) -> float:
-        return sum(
-            metric_samples(text, "rfidloc_dropped_total", channel="query", reason=reason) * sign
-            for text, sign in ((after, 1), (before, -1))
-        )
-
     return {
         "queries_sent": int(out[0]),
         "flood_replies": int(out[1]),
         "latest_box_poses": got,
         "latest_s_median": round(statistics.median(took), 3),
         "health_s_max": round(max(health), 3),
-        "rate_limited": dropped("rate_limited"),
-        "queue_full": dropped("queue_full"),
+        "rate_limited": _query_drops(before, after, "rate_limited"),
+        "queue_full": _query_drops(before, after, "queue_full"),
     }
 
 
@@ -451,19 +453,13 @@ def _forged_flood_phase(
             out = proc.communicate(timeout=flood_s + 60)[0].split()
         after = http.get("/metrics").text
 
-    def dropped(reason: str) -> float:
-        return sum(
-            metric_samples(text, "rfidloc_dropped_total", channel="query", reason=reason) * sign
-            for text, sign in ((after, 1), (before, -1))
-        )
-
     return {
         "queries_sent": int(out[0]),
         "queries_answered": int(out[1]),
         "got_box": {k: sum(1 for v in got[k] if v) for k in got if got[k]},
         "latest_s_median": {k: round(statistics.median(v), 3) for k, v in took.items() if v},
-        "rate_limited": dropped("rate_limited"),
-        "queue_full": dropped("queue_full"),
+        "rate_limited": _query_drops(before, after, "rate_limited"),
+        "queue_full": _query_drops(before, after, "queue_full"),
     }
 
 
