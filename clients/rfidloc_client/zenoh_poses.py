@@ -11,7 +11,7 @@ service's ``/api/v1/ready``), else one holding the liveliness token
 process may declare such a token too, so a token proves nothing there.
 
 Given the deployment's bus key (``bus_key``: the service's ``RFIDLOC_BUS_KEY``), the client
-trusts what verifies instead (:mod:`rfidloc.service.busauth`): :meth:`ZenohPoses.latest`
+trusts what verifies instead (:mod:`rfidloc.busauth`): :meth:`ZenohPoses.latest`
 stamps its query (the service answers it in a lane of its own, whatever unauthenticated
 queriers do) and takes only replies signed for that query, :meth:`ZenohPoses.subscribe`
 only poses signed at most 30 s ago and newer than the last one on their key; the others are
@@ -36,8 +36,8 @@ from typing import Any, Literal, Self
 import zenoh
 
 from rfidloc import wire, zenoh_config
-from rfidloc.service.busauth import BusAuth, Freshness
-from rfidloc.service.busauth import bus_key as _bus_key
+from rfidloc.busauth import BusAuth, Freshness
+from rfidloc.busauth import bus_key as _bus_key
 
 log = logging.getLogger(__name__)
 

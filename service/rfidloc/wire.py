@@ -305,7 +305,7 @@ def event_key(site: str, zone: str | None, entity: str) -> str:
 #: ``GET .../particles`` (selector parameters ``max``, ``estimator``) and the actions
 #: (``action``, ``estimator``; ``initial_pose`` carries its body as the query payload). The
 #: attachment is the asking instance's signed stamp, never a client's token; an error reply
-#: is ``{"body": "{\"status\", \"detail\"}", "stamp": ...}`` (:mod:`rfidloc.service.busauth`).
+#: is ``{"body": "{\"status\", \"detail\"}", "stamp": ...}`` (:mod:`rfidloc.busauth`).
 FORWARDED_CHANNELS = ("particles", "actions")
 
 

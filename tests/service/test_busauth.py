@@ -1,4 +1,4 @@
-"""The bus key's stamps (rfidloc.service.busauth), without a bus: the quick form of
+"""The bus key's stamps (rfidloc.busauth), without a bus: the quick form of
 tests/reliability/test_bus_queries.py's bus-key tests."""
 
 from __future__ import annotations
@@ -7,7 +7,7 @@ import json
 
 import pytest
 
-from rfidloc.service.busauth import BusAuth, Freshness, Unauthenticated, bus_key
+from rfidloc.busauth import BusAuth, Freshness, Unauthenticated, bus_key
 
 KEY = "a-bus-key-of-the-test"
 POSE_KEY = "rfid/v1/lab/poses/box"

@@ -28,9 +28,9 @@ from service_support import (
 from websockets.sync.client import connect
 
 from rfidloc import wire
+from rfidloc.busauth import BusAuth
 from rfidloc.ports import free_port
 from rfidloc.procs import wait_for
-from rfidloc.service.busauth import BusAuth
 from rfidloc.zenoh_config import session_config
 from rfidloc_client.zenoh_poses import ZenohPoses
 

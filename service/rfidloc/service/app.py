@@ -25,20 +25,20 @@ from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from rfidloc import __version__, wire
 from rfidloc.api_models import InitialPose, Problem
+from rfidloc.busauth import Unauthenticated
 from rfidloc.service import heap
 from rfidloc.service.api import entities, health, reads, sites, ws
 from rfidloc.service.api import events as events_api
 from rfidloc.service.api.deps import ServiceState
 from rfidloc.service.api.guards import RequestGuard, WriteGate, routed_methods
-from rfidloc.service.busauth import Unauthenticated
 from rfidloc.service.facade import Facade, FacadeError
 from rfidloc.service.metrics import Metrics
 from rfidloc.service.settings import ServiceSettings, open_surfaces
 
 if TYPE_CHECKING:
+    from rfidloc.busauth import BusAuth
     from rfidloc.floorplan import FloorPlanImage
     from rfidloc.service.bus import ForwardedSource
-    from rfidloc.service.busauth import BusAuth
     from rfidloc.service.engine import Engine
     from rfidloc.sites import Site
 
@@ -81,9 +81,9 @@ def floor_plans(paths: Sequence[str | Path], sites: Sequence[Site]) -> dict[str,
 
 def _start(state: ServiceState, loop: asyncio.AbstractEventLoop, app: FastAPI) -> None:
     """Open store, engine and bus (blocking; runs in a thread)."""
+    from rfidloc.busauth import BusAuth
     from rfidloc.estimation import resolve_site
     from rfidloc.service.bus import Bus
-    from rfidloc.service.busauth import BusAuth
     from rfidloc.service.engine import Engine
     from rfidloc.service.events import Events
     from rfidloc.service.storage import Store
@@ -195,7 +195,7 @@ def _forwarded_answer(
     estimators only (else no reply): what its REST would answer to a caller the asking
     instance authenticated. The request must carry a stamp that verifies (an instance of
     this deployment asked; no client token is on the bus), and the reply is signed
-    (:mod:`rfidloc.service.busauth`); a request that does not verify gets a 401, counted."""
+    (:mod:`rfidloc.busauth`); a request that does not verify gets a 401, counted."""
 
     facade = Facade(engine)
 

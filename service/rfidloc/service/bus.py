@@ -19,8 +19,8 @@ from typing import Any
 import zenoh
 
 from rfidloc import wire, zenoh_config
+from rfidloc.busauth import BusAuth, Freshness, Unauthenticated
 from rfidloc.ros2 import Sample, SiteRos2
-from rfidloc.service.busauth import BusAuth, Freshness, Unauthenticated
 from rfidloc.service.fairq import FairQueue
 
 log = logging.getLogger(__name__)
@@ -54,7 +54,7 @@ ForwardedSource = Callable[
 ]
 """``source(channel, key, parameters, payload, attachment)`` for the queries of
 :data:`wire.FORWARDED_CHANNELS`: (ok, JSON, reply attachment) for an entity estimated here,
-else None (:mod:`rfidloc.service.busauth` signs and checks both)."""
+else None (:mod:`rfidloc.busauth` signs and checks both)."""
 
 ReplyCheck = Callable[[bool, bytes, bytes | None], str | None]
 """``check(ok, payload, attachment)`` of a query's reply: None to take it, else why not."""
@@ -82,7 +82,7 @@ ANONYMOUS = "-"
 """The shared lane: queries that carry no source (Zenoh ``source_info``), and those whose
 claimed source was not admitted."""
 KEYED = "key:"
-"""Lane prefix of queries stamped with the bus key (:mod:`rfidloc.service.busauth`)."""
+"""Lane prefix of queries stamped with the bus key (:mod:`rfidloc.busauth`)."""
 
 
 def query_source(query: zenoh.Query) -> str:

@@ -19,6 +19,7 @@ from pydantic import AfterValidator, BaseModel, ConfigDict, Field, TypeAdapter, 
 
 from rfidloc import wire
 from rfidloc.api_models import Entity, EntityList, InitialPose, Particles, Problem
+from rfidloc.busauth import BusAuth, Unauthenticated
 from rfidloc.estimation import ESTIMATORS, plugin
 from rfidloc.service.api.deps import (
     EngineDep,
@@ -28,7 +29,6 @@ from rfidloc.service.api.deps import (
     State,
     Writer,
 )
-from rfidloc.service.busauth import BusAuth, Unauthenticated
 from rfidloc.service.engine import Engine, SiteRuntime
 from rfidloc.service.facade import Facade, FacadeError
 from rfidloc.sites import registered_kinds_schema
