@@ -1094,20 +1094,25 @@ class _KeyLimits:
             self._keys = keys
             self._buckets = {k: b for k, b in self._buckets.items() if k in keys}
 
+    def _refilled(self, key: str, now: float) -> tuple[float, float, float]:
+        """``key``'s tokens per dimension, refilled up to ``now`` (under the lock; scalar
+        arithmetic: this runs per payload and per message)."""
+        b0, b1, b2 = self._bursts
+        held = self._buckets.get(key)
+        if held is None:
+            return b0, b1, b2
+        (r0, r1, r2), ((t0, t1, t2), last) = self._rates, held
+        dt = now - last
+        return min(b0, t0 + dt * r0), min(b1, t1 + dt * r1), min(b2, t2 + dt * r2)
+
     def take(self, key: str, *, payloads: int = 0, n_bytes: int = 0, messages: int = 0) -> bool:
         """Whether ``key`` may have this much now (then it is taken from its buckets)."""
         if key not in self._keys:
             return True
-        (r0, r1, r2), (b0, b1, b2) = self._rates, self._bursts
+        r0, r1, r2 = self._rates
         now = time.monotonic()
-        with self._lock:  # scalar arithmetic: this runs per payload and per message
-            held = self._buckets.get(key)
-            if held is None:
-                t0, t1, t2 = b0, b1, b2
-            else:
-                (t0, t1, t2), last = held
-                dt = now - last
-                t0, t1, t2 = min(b0, t0 + dt * r0), min(b1, t1 + dt * r1), min(b2, t2 + dt * r2)
+        with self._lock:
+            t0, t1, t2 = self._refilled(key, now)
             ok = (
                 (r0 <= 0 or t0 >= payloads)
                 and (r1 <= 0 or t1 >= n_bytes)
@@ -1123,21 +1128,11 @@ class _KeyLimits:
         tokens are taken): one bucket update for a whole payload's rounds."""
         if key not in self._keys or self._rates[2] <= 0:
             return messages
-        rate, burst = self._rates[2], self._bursts[2]
         now = time.monotonic()
         with self._lock:
-            held = self._buckets.get(key)
-            if held is None:
-                tokens, t2 = [self._bursts[0], self._bursts[1], burst], burst
-            else:
-                tokens, last = held
-                t2 = min(burst, tokens[2] + (now - last) * rate)
-                t0 = min(self._bursts[0], tokens[0] + (now - last) * self._rates[0])
-                t1 = min(self._bursts[1], tokens[1] + (now - last) * self._rates[1])
-                tokens = [t0, t1, t2]
+            t0, t1, t2 = self._refilled(key, now)
             n = max(0, min(messages, int(t2)))
-            tokens[2] = t2 - n
-            self._buckets[key] = (tokens, now)
+            self._buckets[key] = ([t0, t1, t2 - n], now)
             return n
 
 
