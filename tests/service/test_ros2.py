@@ -545,6 +545,18 @@ def _documented_setup(heading: str) -> tuple[dict[str, str], list[str]]:
     raise AssertionError(f"docs/ros2.md's {heading!r} block has no rfidloc serve line")
 
 
+def _documented_on_loopback(heading: str, tmp_path: Path) -> tuple[dict[str, str], list[str], str]:
+    """:func:`_documented_setup`, its client mode checked and its port 7447 (rmw_zenohd's,
+    or the bridge's) moved to a free one on loopback, with a free HTTP port and a database
+    in ``tmp_path``: the environment, the command and the Zenoh endpoint to listen on."""
+    env, argv = _documented_setup(heading)
+    assert env["RFIDLOC_ZENOH_MODE"] == "client" and "7447" in env["RFIDLOC_ZENOH_CONNECT"]
+    port = free_port()
+    env = {k: v.replace("7447", str(port)) for k, v in env.items()}
+    env |= {"RFIDLOC_PORT": str(free_port()), "RFIDLOC_DB_PATH": str(tmp_path / "db.sqlite3")}
+    return env, argv, f"tcp/127.0.0.1:{port}"
+
+
 def test_the_documented_bridge_setup_puts_bare_cdr_on_the_topic_keys(tmp_path: Path) -> None:
     """docs/ros2.md's "Beside zenoh-bridge-ros2dds" commands as written, with a Zenoh router
     on a free port in the bridge's place and the site file it names holding the lab site in
@@ -555,12 +567,7 @@ def test_the_documented_bridge_setup_puts_bare_cdr_on_the_topic_keys(tmp_path: P
     from rfidloc.procs import ChildProcess
     from rfidloc.zenoh_config import router_config, session_config
 
-    env, argv = _documented_setup("Beside zenoh-bridge-ros2dds")
-    assert env["RFIDLOC_ZENOH_MODE"] == "client" and "7447" in env["RFIDLOC_ZENOH_CONNECT"]
-    port = free_port()
-    endpoint = f"tcp/127.0.0.1:{port}"
-    env = {k: v.replace("7447", str(port)) for k, v in env.items()}
-    env |= {"RFIDLOC_PORT": str(free_port()), "RFIDLOC_DB_PATH": str(tmp_path / "db.sqlite3")}
+    env, argv, endpoint = _documented_on_loopback("Beside zenoh-bridge-ros2dds", tmp_path)
     (site_file,) = [argv[i + 1] for i, w in enumerate(argv) if w == "--site"]
     block = {"wire": "zenoh_bridge_ros2dds", "namespace": "/fleet", "entities": [{"id": "box"}]}
     (tmp_path / site_file).write_text(yaml.safe_dump(_lab(block)))
@@ -613,12 +620,7 @@ def test_the_documented_rmw_zenoh_setup_publishes_the_demo_poses(tmp_path: Path)
     from rfidloc.procs import ChildProcess
     from rfidloc.zenoh_config import router_config, session_config
 
-    env, argv = _documented_setup("Beside rmw_zenoh")
-    assert env["RFIDLOC_ZENOH_MODE"] == "client" and "7447" in env["RFIDLOC_ZENOH_CONNECT"]
-    port = free_port()
-    endpoint = f"tcp/127.0.0.1:{port}"
-    env = {k: v.replace("7447", str(port)) for k, v in env.items()}
-    env |= {"RFIDLOC_PORT": str(free_port()), "RFIDLOC_DB_PATH": str(tmp_path / "db.sqlite3")}
+    env, argv, endpoint = _documented_on_loopback("Beside rmw_zenoh", tmp_path)
     root = Path(__file__).parents[2]
     router = zenoh.open(router_config([endpoint]))
     serve = ChildProcess(
