@@ -19,7 +19,9 @@ the consumers that verify poses), else derived (HMAC, one way) from the deployme
 (``RFIDLOC_API_TOKEN``, ``RFIDLOC_READ_TOKEN``), which only the instances then know: a process
 on the bus without the key can neither read it off the bus nor forge a request, a reply or a
 pose. With neither set there is no key: nothing is signed or checked, and the bus is as
-trusted as the host (docs/deployment.md, "Security"). Every holder of the key can sign:
+trusted as the host (docs/deployment.md, "Security"). Readers, bridges and emulators given
+``RFIDLOC_BUS_KEY`` sign their reads and odometry too (:meth:`BusAuth.sign_input`); the
+service requires it with ``RFIDLOC_REQUIRE_SIGNED_INPUTS``. Every holder of the key can sign:
 HMAC authenticates the deployment, not one instance.
 """
 
@@ -28,6 +30,7 @@ from __future__ import annotations
 import hashlib
 import hmac
 import json
+import os
 import secrets
 import threading
 import time
@@ -96,6 +99,15 @@ class BusAuth:
     def enabled(self) -> bool:
         """Whether messages are signed and checked."""
         return self.key is not None
+
+    @classmethod
+    def from_env(cls, instance: str) -> BusAuth:
+        """The signer of a reader, bridge or emulator: the key of ``RFIDLOC_BUS_KEY`` if set
+        (``ValueError`` if shorter than 16 characters), else open (nothing signed)."""
+        secret = os.environ.get("RFIDLOC_BUS_KEY", "").strip()
+        if secret and len(secret) < 16:
+            raise ValueError("RFIDLOC_BUS_KEY must be at least 16 characters")
+        return cls(bus_key(secret) if secret else None, instance)
 
     def _mac(self, *parts: Any) -> str:
         assert self.key is not None
@@ -230,6 +242,20 @@ class BusAuth:
     ) -> bool:
         """Whether a reply to our pose query of ``nonce`` comes from a holder of the key."""
         return self._verify_pose("poseq", nonce, key, payload, attachment) is not None
+
+    # ------------------------------------------------------------ reads and odometry
+
+    def sign_input(self, key: str, payload: bytes) -> bytes | None:
+        """The attachment of a read or odometry message a reader, bridge or emulator puts on
+        ``key`` (None when open): as :meth:`sign_pose`, in a domain of its own (a signed pose
+        does not verify as an input, nor the reverse)."""
+        return self._sign_pose("input", "", key, payload)
+
+    def verify_input(self, key: str, payload: bytes, attachment: bytes | None) -> bool:
+        """Whether a read or odometry message comes from a holder of the key, signed at most
+        ``max_skew_s`` ago (always, when open). A signed message put again within that window
+        verifies: the service's order guard drops it by its ``seq``."""
+        return self._verify_pose("input", "", key, payload, attachment) is not None
 
     def _sign_pose(self, kind: str, nonce: str, key: str, payload: bytes) -> bytes | None:
         if self.key is None:

@@ -422,7 +422,11 @@ def _forged_flood_phase(
 ) -> dict[str, Any]:
     """``tries`` rounds of latest() while a :data:`FORGER` floods: from a client that asked
     before the flood (``known``), one given the bus key (``keyed``, if ``keyed``) and a new
-    client each try (``new``); how many got the box pose, and what the service dropped."""
+    client each try (``new``); how many got the box pose, and what the service dropped.
+    The rounds start once the flood has named each of its sources once (the service refused
+    at least :data:`FORGED_IDS` of its queries: before that every forged source is as new as
+    a new client's) and are spread over the rest of the flood; ``first_pass_s``: how long
+    that took."""
     got: dict[str, list[int]] = {"known": [], "keyed": [], "new": []}
     took: dict[str, list[float]] = {k: [] for k in got}
 
@@ -442,8 +446,15 @@ def _forged_flood_phase(
             assert key_holder.latest("lab")
         before = http.get("/metrics").text
         with _child(FORGER, svc.zenoh_endpoint, repr(flood_s), str(FORGED_IDS)) as proc:
-            time.sleep(1.0)  # the flood is under way
+            t0 = time.monotonic()
+            while time.monotonic() - t0 < flood_s / 2 and (
+                _query_drops(before, http.get("/metrics").text, "rate_limited") < FORGED_IDS
+            ):
+                time.sleep(0.05)
+            first_pass_s = time.monotonic() - t0
+            gap = max(0.0, flood_s - first_pass_s - 2.0) / tries
             for _ in range(tries):
+                time.sleep(gap)
                 ask("known", known, trusted=[zid])
                 if keyed:
                     ask("keyed", key_holder)
@@ -456,6 +467,7 @@ def _forged_flood_phase(
     return {
         "queries_sent": int(out[0]),
         "queries_answered": int(out[1]),
+        "first_pass_s": round(first_pass_s, 2),
         "got_box": {k: sum(1 for v in got[k] if v) for k in got if got[k]},
         "latest_s_median": {k: round(statistics.median(v), 3) for k, v in took.items() if v},
         "rate_limited": _query_drops(before, after, "rate_limited"),
@@ -468,15 +480,17 @@ def test_a_forged_source_flood_leaves_known_and_keyed_clients_answered(tmp_path:
     """A process floods pose queries naming another source each time (1,500 ids in turn).
     New claimed sources are admitted at 2 a second, the rest share one lane and its rate,
     so the flood gets about one source's rate however it labels its queries; a client known
-    before the flood and a client with the bus key get the pose in every try. A client new
-    to the service during the flood competes with it in the shared lane (measured, not
-    asserted)."""
+    before the flood and a client with the bus key get the pose in every try. Once the
+    flood has named each of its sources (refused, so heard), the admissions it may take
+    leave QUERY_NEW_SOURCES_RESERVE to first contacts: a client new to the service during
+    the flood is admitted to a lane of its own at least once (how often: measured)."""
     tries = 5
     with _service(tmp_path, {"RFIDLOC_BUS_KEY": BUS_KEY}) as (svc, zid):
         out = _forged_flood_phase(svc, zid, FLOOD_S, tries, keyed=True)
     print(json.dumps({"forged_source_flood": out}))
     assert out["got_box"]["known"] == tries
     assert out["got_box"]["keyed"] == tries
+    assert out["got_box"]["new"] >= 1  # the admissions kept for first contacts
     assert out["rate_limited"] > 0.5 * out["queries_sent"]
     # the shared lane's rate and burst, the admissions (8 + 2 a second) and the queries of
     # the sources admitted (each forged id comes back every FORGED_IDS queries)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import queue
 import threading
+import time
 
 import pytest
 
@@ -76,3 +77,21 @@ def test_invented_sources_share_one_lane_and_admitted_ones_keep_theirs() -> None
     assert rate.take("known") == "known"  # its own bucket, untouched by the flood
     assert rate.take("key:consumer") == "key:consumer"
     assert rate.sources <= QUERY_NEW_SOURCES_BURST + 2
+
+
+def test_sources_refused_before_leave_the_last_admissions_to_a_first_contact() -> None:
+    """QueryRate: a flood cycling through the sources it invented spends the admissions on
+    its first pass; on the next pass its sources, refused once, may not take the last
+    QUERY_NEW_SOURCES_RESERVE admissions, so a source never heard before is admitted."""
+    from rfidloc.service.bus import ANONYMOUS, QUERY_NEW_SOURCES_RESERVE, QueryRate
+
+    rate = QueryRate(10.0)
+    forged = [f"forged{i}" for i in range(200)]
+    first = [rate.take(s) for s in forged]
+    refused = [s for s, lane in zip(forged, first, strict=True) if lane in (None, ANONYMOUS)]
+    assert len(refused) >= 190
+    time.sleep(0.6)  # about one admission refilled (2 a second), fewer than the reserve
+    assert QUERY_NEW_SOURCES_RESERVE >= 2
+    again = [rate.take(s) for s in refused]
+    assert all(lane in (None, ANONYMOUS) for lane in again)  # the reserve is not theirs
+    assert rate.take("newcomer") == "newcomer"  # a first contact takes one

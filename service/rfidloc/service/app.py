@@ -165,6 +165,7 @@ def _start(state: ServiceState, loop: asyncio.AbstractEventLoop, app: FastAPI) -
             auth=auth,
             sink_many=engine.submit_many,
             query_rate_per_s=s.zenoh_query_rate_per_s,
+            signed_inputs=s.require_signed_inputs,
         )
         state.bus = bus
 

@@ -13,6 +13,7 @@ import logging
 import queue
 import threading
 import time
+from collections import OrderedDict
 from collections.abc import Callable
 from typing import Any
 
@@ -78,6 +79,12 @@ QUERY_NEW_SOURCES_PER_S = 2.0
 shared lane :data:`ANONYMOUS` unless an admission is left, so naming a new source for every
 query buys nothing beyond that rate."""
 QUERY_NEW_SOURCES_BURST = 8.0
+QUERY_NEW_SOURCES_RESERVE = 4.0
+"""Admissions kept for first contacts: a claimed source already refused once (heard, not
+admitted) may take an admission only while more than this many are left, so a querier that
+reuses the sources it invented cannot spend the admissions of a client new to the service."""
+QUERY_HEARD_MAX = 16_384
+"""Claimed sources remembered as heard and refused (least recently heard forgotten first)."""
 ANONYMOUS = "-"
 """The shared lane: queries that carry no source (Zenoh ``source_info``), and those whose
 claimed source was not admitted."""
@@ -101,10 +108,11 @@ class _Bucket:
     def __init__(self, tokens: float, now: float) -> None:
         self.tokens, self.last = tokens, now
 
-    def take(self, rate: float, burst: float, now: float) -> bool:
+    def take(self, rate: float, burst: float, now: float, reserve: float = 0.0) -> bool:
+        """Take a token if more than ``reserve`` are left after it."""
         self.tokens = min(burst, self.tokens + (now - self.last) * rate)
         self.last = now
-        if self.tokens >= 1.0:
+        if self.tokens >= 1.0 + reserve:
             self.tokens -= 1.0
             return True
         return False
@@ -119,15 +127,19 @@ class QueryRate:
     (:data:`QUERY_NEW_SOURCES_PER_S`) has a token; otherwise its query is counted in the
     shared lane :data:`ANONYMOUS`, whose bucket is one source's. So all the claimed sources a
     querier invents cost together at most :data:`ANONYMOUS`'s rate plus the admissions, and
-    a source admitted before keeps its bucket. Sources authenticated by the bus key
-    (:data:`KEYED`) have buckets apart, outside both bounds. With ``rate_per_s`` 0 nothing is
-    rate-limited but lanes are still admitted so (they bound the queue, :class:`FairQueue`)."""
+    a source admitted before keeps its bucket. The last :data:`QUERY_NEW_SOURCES_RESERVE`
+    admissions go only to sources not refused before (first contacts), so a querier cycling
+    through the sources it invented leaves them to a client new to the service. Sources
+    authenticated by the bus key (:data:`KEYED`) have buckets apart, outside both bounds.
+    With ``rate_per_s`` 0 nothing is rate-limited but lanes are still admitted so (they bound
+    the queue, :class:`FairQueue`)."""
 
     def __init__(self, rate_per_s: float) -> None:
         self.rate, self.burst = rate_per_s, 2.0 * rate_per_s
         self._claimed: dict[str, _Bucket] = {}  # least recently heard first
         self._keyed: dict[str, _Bucket] = {}
         self._admit = _Bucket(QUERY_NEW_SOURCES_BURST, time.monotonic())
+        self._heard: OrderedDict[str, None] = OrderedDict()  # refused, least recent first
         self._lock = threading.Lock()
 
     def take(self, source: str, *, limited: bool = True) -> str | None:
@@ -141,7 +153,7 @@ class QueryRate:
                     bucket = self._keyed[source] = _Bucket(self.burst, now)
             else:
                 bucket = self._claimed.pop(source, None)
-                if bucket is None and source != ANONYMOUS and not self._admitted(now):
+                if bucket is None and source != ANONYMOUS and not self._admitted(source, now):
                     source = ANONYMOUS
                     bucket = self._claimed.pop(source, None)
                 if bucket is None:
@@ -152,17 +164,31 @@ class QueryRate:
                 return source
             return source if bucket.take(self.rate, self.burst, now) else None
 
-    def _admitted(self, now: float) -> bool:
-        """Whether a new claimed source may have a bucket (room, and an admission token)."""
-        if len(self._claimed) >= QUERY_SOURCES_MAX:
+    def _admitted(self, source: str, now: float) -> bool:
+        """Whether a new claimed source may have a bucket: room, and an admission token (one
+        of those beyond :data:`QUERY_NEW_SOURCES_RESERVE` for a source refused before). A
+        source refused is remembered as heard (:data:`QUERY_HEARD_MAX` at most)."""
+        heard = self._heard
+        reserve = QUERY_NEW_SOURCES_RESERVE if source in heard else 0.0
+        full = len(self._claimed) >= QUERY_SOURCES_MAX
+        if full:
             oldest = next(iter(self._claimed))
-            if now - self._claimed[oldest].last < QUERY_SOURCE_IDLE_S:
-                return False
-            if not self._admit.take(QUERY_NEW_SOURCES_PER_S, QUERY_NEW_SOURCES_BURST, now):
-                return False
-            del self._claimed[oldest]
-            return True
-        return self._admit.take(QUERY_NEW_SOURCES_PER_S, QUERY_NEW_SOURCES_BURST, now)
+            admit = now - self._claimed[oldest].last >= QUERY_SOURCE_IDLE_S
+        else:
+            admit = True
+        admit = admit and self._admit.take(
+            QUERY_NEW_SOURCES_PER_S, QUERY_NEW_SOURCES_BURST, now, reserve
+        )
+        if not admit:
+            heard[source] = None
+            heard.move_to_end(source)
+            if len(heard) > QUERY_HEARD_MAX:
+                heard.popitem(last=False)
+            return False
+        heard.pop(source, None)
+        if full:
+            del self._claimed[next(iter(self._claimed))]
+        return True
 
     @property
     def sources(self) -> int:
@@ -196,6 +222,7 @@ class Bus:
         auth: BusAuth | None = None,
         sink_many: BatchSink | None = None,
         query_rate_per_s: float = 0.0,
+        signed_inputs: bool = False,
     ) -> None:
         """``accepts(key)``: False for another instance's keys (sharded service), which are
         left unread; ``mirror_poses``: also hand other sessions' poses to ``sink``;
@@ -212,7 +239,13 @@ class Bus:
         counted ``rate_limited``). Queries wait in a :class:`FairQueue` by lane
         (:class:`QueryRate`), so one lane's backlog delays another's query by at most one
         query per busy lane, and a lane with nothing waiting always has room for one; the
-        lanes of bus-key holders are served before the others."""
+        lanes of bus-key holders are served before the others; ``signed_inputs`` (with an
+        ``auth`` that has a key): take only reads and odometry signed with it
+        (:meth:`BusAuth.verify_input`), the others dropped before decoding, counted
+        ``unauthenticated`` on their channel."""
+        if signed_inputs and (auth is None or not auth.enabled):
+            raise ValueError("signed inputs need a bus key")
+        self._signed_inputs = auth if signed_inputs else None
         self._sink_many = sink_many
         self._ingest_thread: threading.Thread | None = None
         self._auth = auth
@@ -314,6 +347,7 @@ class Bus:
         subscriber is undeclared (its channel then closes)."""
         put = zenoh.SampleKind.PUT
         accepts = self._accepts
+        signed = self._signed_inputs
         while True:
             try:
                 samples = [handler.recv()]  # waits without the GIL
@@ -332,7 +366,16 @@ class Bus:
                 channel = wire.ingest_channel(key)
                 # truth and poses also match the wildcard; other instances' keys are unread
                 if channel is not None and (accepts is None or accepts(key)):
-                    batch.append((channel, key, sample.payload.to_bytes()))
+                    payload = sample.payload.to_bytes()
+                    if signed is not None:
+                        extra = sample.attachment
+                        if not signed.verify_input(
+                            key, payload, None if extra is None else extra.to_bytes()
+                        ):
+                            if self._on_drop is not None:
+                                self._on_drop(channel, wire.DropReason.UNAUTHENTICATED.value)
+                            continue
+                    batch.append((channel, key, payload))
             if not batch:
                 continue
             try:

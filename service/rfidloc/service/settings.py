@@ -67,6 +67,12 @@ class ServiceSettings(BaseSettings, EngineSettings):
         "give it to the consumers that verify poses (ZenohPoses(bus_key=...)); unset: derived "
         "from the two tokens (the instances alone can verify), or none (nothing signed)",
     )
+    require_signed_inputs: bool = Field(
+        False,
+        description="take only reads and odometry from the bus that carry a signature with "
+        "RFIDLOC_BUS_KEY (required then; the emulators and the LLRP/IoT bridges sign when "
+        "they have it); the others are dropped, counted unauthenticated on their channel",
+    )
     cors_origins: list[str] = Field(default_factory=list)
     allowed_hosts: list[str] = Field(
         default_factory=list,
@@ -136,6 +142,15 @@ class ServiceSettings(BaseSettings, EngineSettings):
                 "RFIDLOC_BUS_KEY must be at least 16 characters (e.g. openssl rand -base64 32)"
             )
         return value
+
+    @model_validator(mode="after")
+    def _signed_inputs_need_the_bus_key(self) -> Self:
+        if self.require_signed_inputs and self.bus_key is None:
+            raise ValueError(
+                "RFIDLOC_REQUIRE_SIGNED_INPUTS=true needs RFIDLOC_BUS_KEY (the key the readers, "
+                "bridges and emulators sign with)"
+            )
+        return self
 
     @model_validator(mode="after")
     def _no_open_writes_beyond_loopback(self) -> Self:

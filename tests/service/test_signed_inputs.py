@@ -1,0 +1,163 @@
+"""Signed reads and odometry (``RFIDLOC_REQUIRE_SIGNED_INPUTS``): a rogue's round is dropped.
+
+Real parts: `rfidloc serve` (the lab site) in a subprocess with the bus key and the setting
+on, our own Zenoh peer on loopback publishing unsigned, wrongly signed and signed rounds and
+odometry, and the LLRP/IoT bridges' sender (``open_sender``) given the key.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Iterator
+
+import httpx
+import pytest
+import zenoh
+from pydantic import ValidationError
+from service_support import LAB, READ, Server, box_round, metric, odom
+
+from rfidloc import wire
+from rfidloc.busauth import BusAuth, bus_key
+from rfidloc.ports import free_port
+from rfidloc.procs import wait_for
+from rfidloc.service.settings import ServiceSettings
+from rfidloc.zenoh_config import session_config
+from rfidloc_client.llrp_bridge import open_sender
+
+pytestmark = pytest.mark.timeout(120)
+
+KEY = "signed-inputs-key-of-the-test"
+"""``RFIDLOC_BUS_KEY`` of the service and of the honest publishers."""
+
+
+@pytest.fixture(scope="module")
+def signed(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[Server, zenoh.Session]]:
+    """The lab service requiring signed inputs, and a Zenoh peer of ours connected to it."""
+    tmp = tmp_path_factory.mktemp("signed")
+    env = {"RFIDLOC_BUS_KEY": KEY, "RFIDLOC_REQUIRE_SIGNED_INPUTS": "true"}
+    srv = Server(db=tmp / "db.sqlite3", log=tmp / "server.log", sites=[LAB], env=env)
+    srv.start()
+    conf = session_config(listen=[f"tcp/127.0.0.1:{free_port()}"], connect=[srv.zenoh_endpoint])
+    session = zenoh.open(conf)
+    try:
+        wait_for(lambda: bool(list(session.info.peers_zid())), timeout=10)
+        time.sleep(0.3)
+        yield srv, session
+    finally:
+        session.close()
+        srv.stop()
+
+
+def _counts(http: httpx.Client) -> dict[str, float]:
+    return {
+        "rounds": metric(http, "rfidloc_rounds_received_total", site="lab"),
+        "odom": metric(http, "rfidloc_odometry_received_total", site="lab"),
+        "reads_unauth": metric(
+            http, "rfidloc_dropped_total", channel="reads", reason="unauthenticated"
+        ),
+        "odom_unauth": metric(
+            http, "rfidloc_dropped_total", channel="odom", reason="unauthenticated"
+        ),
+    }
+
+
+def test_unsigned_and_wrongly_signed_inputs_are_dropped_and_counted_signed_ones_applied(
+    signed: tuple[Server, zenoh.Session],
+) -> None:
+    """n unsigned and n wrongly signed rounds and odometry messages (another key, and the
+    right key over another payload) are dropped, counted ``unauthenticated`` on their
+    channel, and move nothing; n signed with the bus key are all applied."""
+    srv, bus = signed
+    n = 5
+    honest = BusAuth(bus_key(KEY), "test-reader")
+    rogue = BusAuth(bus_key("another-key-of-a-rogue"), "rogue")
+    reads_key, odom_key = wire.reads_key("lab", "fix0"), wire.odom_key("lab", "r1")
+    with httpx.Client(base_url=srv.url, headers=READ, timeout=10) as http:
+        start = _counts(http)
+        for _ in range(n):
+            for key, payload in (
+                (reads_key, wire.encode(box_round(time.time()))),
+                (odom_key, wire.encode(odom(time.time()))),
+            ):
+                bus.put(key, payload)  # unsigned
+                bus.put(key, payload, attachment=rogue.sign_input(key, payload))
+                other = honest.sign_input(key, payload + b" ")  # a signature of another body
+                bus.put(key, payload, attachment=other)
+            time.sleep(0.02)
+        rogues = 3 * n
+        wait_for(lambda: _counts(http)["reads_unauth"] - start["reads_unauth"] >= rogues, 20)
+        wait_for(lambda: _counts(http)["odom_unauth"] - start["odom_unauth"] >= rogues, 20)
+        time.sleep(0.3)  # anything else in flight has arrived
+        mid = _counts(http)
+        assert http.get("/api/v1/sites/lab/entities/box/pose").status_code == 404
+        for _ in range(n):
+            for key, payload in (
+                (reads_key, wire.encode(box_round(time.time()))),
+                (odom_key, wire.encode(odom(time.time()))),
+            ):
+                bus.put(key, payload, attachment=honest.sign_input(key, payload))
+            time.sleep(0.02)
+        wait_for(lambda: _counts(http)["rounds"] - mid["rounds"] >= n, 20)
+        wait_for(lambda: _counts(http)["odom"] - mid["odom"] >= n, 20)
+        time.sleep(0.3)
+        end = _counts(http)
+        assert wait_for(
+            lambda: http.get("/api/v1/sites/lab/entities/box/pose").status_code == 200, 20
+        )
+    dropped = {k: mid[k] - start[k] for k in start}
+    applied = {k: end[k] - mid[k] for k in start}
+    assert dropped == {"rounds": 0, "odom": 0, "reads_unauth": rogues, "odom_unauth": rogues}
+    assert applied == {"rounds": n, "odom": n, "reads_unauth": 0, "odom_unauth": 0}
+
+
+def test_the_bridges_sender_signs_with_the_key_from_its_environment(
+    signed: tuple[Server, zenoh.Session], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """``open_sender`` (the LLRP and IoT bridges' Zenoh output) given RFIDLOC_BUS_KEY: its
+    rounds are applied by a service that requires signed inputs; without it, dropped."""
+    srv, _ = signed
+    with httpx.Client(base_url=srv.url, headers=READ, timeout=10) as http:
+        start = _counts(http)
+        for key, n in ((None, 3), (KEY, 4)):
+            if key is None:
+                monkeypatch.delenv("RFIDLOC_BUS_KEY", raising=False)
+            else:
+                monkeypatch.setenv("RFIDLOC_BUS_KEY", key)
+            send, close = open_sender("lab", ["fix0"], zenoh_connect=[srv.zenoh_endpoint])
+            try:
+                time.sleep(0.5)  # the client session reaches the service
+                for _ in range(n):
+                    send([box_round(time.time())])
+                    time.sleep(0.02)
+                time.sleep(0.5)
+            finally:
+                close()
+        wait_for(lambda: _counts(http)["rounds"] - start["rounds"] >= 4, 20)
+        wait_for(lambda: _counts(http)["reads_unauth"] - start["reads_unauth"] >= 3, 20)
+        time.sleep(0.3)
+        got = {k: v - start[k] for k, v in _counts(http).items()}
+    assert (got["rounds"], got["reads_unauth"]) == (4, 3)
+
+
+def test_requiring_signed_inputs_without_a_bus_key_is_a_configuration_error() -> None:
+    with pytest.raises(ValidationError, match="RFIDLOC_BUS_KEY"):
+        ServiceSettings(require_signed_inputs=True, bus_key=None)
+    settings = ServiceSettings(require_signed_inputs=True, bus_key=KEY)
+    assert settings.require_signed_inputs
+
+
+def test_an_input_signature_is_not_a_pose_signature() -> None:
+    """The domains are apart: a signed pose does not verify as an input, nor the reverse;
+    open (no key) verifies everything and signs nothing."""
+    auth = BusAuth(bus_key(KEY), "x")
+    key, payload = wire.reads_key("lab", "fix0"), b"{}"
+    assert auth.verify_input(key, payload, auth.sign_input(key, payload))
+    assert not auth.verify_input(key, payload, auth.sign_pose(key, payload))
+    assert not auth.verify_pose(key, payload, auth.sign_input(key, payload))
+    assert not auth.verify_input(
+        wire.reads_key("lab", "hf0"), payload, auth.sign_input(key, payload)
+    )
+    assert not auth.verify_input(key, payload, None)
+    open_auth = BusAuth(None, "x")
+    assert open_auth.sign_input(key, payload) is None
+    assert open_auth.verify_input(key, payload, None)
