@@ -49,12 +49,13 @@ from typing import Any, get_args
 
 from fastapi import APIRouter, WebSocket, WebSocketDisconnect, status
 from pydantic import ValidationError
+from starlette.types import ASGIApp, Receive, Scope, Send
 
 from rfidloc import wire
 from rfidloc.api_models import WsFilterSpec, WsSubscribe
 from rfidloc.service.api.deps import ServiceState, ws_read_allowed
 from rfidloc.service.facade import Facade
-from rfidloc.service.metrics import RateLimitedLog
+from rfidloc.service.metrics import Metrics, RateLimitedLog
 from rfidloc.service.publication import EncodedPose, poses_filtered
 
 router = APIRouter(tags=["ws"])
@@ -312,20 +313,37 @@ async def pose_stream(websocket: WebSocket) -> None:
     if hub is None:
         await websocket.close(code=status.WS_1011_INTERNAL_ERROR, reason="not ready")
         return
-    settings = state.settings
-    if hub.connections >= settings.ws_max_clients:
-        state.metrics.refused.labels(reason="ws_max_clients").inc()
-        await websocket.accept()
-        await websocket.close(
-            code=status.WS_1013_TRY_AGAIN_LATER,
-            reason=f"{settings.ws_max_clients} clients already (RFIDLOC_WS_MAX_CLIENTS)",
-        )
-        return
-    hub.connections += 1
-    try:
-        await _serve(websocket, state, hub)
-    finally:
-        hub.connections -= 1
+    await _serve(websocket, state, hub)  # WsCap (outermost) counted it
+
+
+class WsCap:
+    """ASGI middleware, outermost: the cap on WebSocket connections (``ws_max_clients``) of
+    ``path``, before anything else runs. Over it, the client's handshake is answered and
+    closed with 1013 at once, counted ``ws_max_clients``: in a connect storm a refused
+    client costs its handshake only, not the middleware stack and the routing as well."""
+
+    def __init__(self, app: ASGIApp, path: str, max_clients: int, metrics: Metrics) -> None:
+        self.app, self.path, self.max_clients, self.metrics = app, path, max_clients, metrics
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        hub: Hub | None = None
+        if scope["type"] == "websocket" and scope.get("path") == self.path:
+            hub = getattr(scope["app"].state, "hub", None)  # None: the route says not ready
+        if hub is None:
+            await self.app(scope, receive, send)
+            return
+        if hub.connections >= self.max_clients:
+            self.metrics.refused.labels(reason="ws_max_clients").inc()
+            await receive()  # websocket.connect
+            await send({"type": "websocket.accept"})
+            reason = f"{self.max_clients} clients already (RFIDLOC_WS_MAX_CLIENTS)"
+            await send({"type": "websocket.close", "code": 1013, "reason": reason})
+            return
+        hub.connections += 1
+        try:
+            await self.app(scope, receive, send)
+        finally:
+            hub.connections -= 1
 
 
 async def _serve(websocket: WebSocket, state: ServiceState, hub: Hub) -> None:
