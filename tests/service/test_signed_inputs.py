@@ -7,8 +7,12 @@ odometry, and the LLRP/IoT bridges' sender (``open_sender``) given the key.
 
 from __future__ import annotations
 
+import os
+import subprocess
+import sys
 import time
 from collections.abc import Iterator
+from pathlib import Path
 
 import httpx
 import pytest
@@ -161,3 +165,48 @@ def test_an_input_signature_is_not_a_pose_signature() -> None:
     open_auth = BusAuth(None, "x")
     assert open_auth.sign_input(key, payload) is None
     assert open_auth.verify_input(key, payload, None)
+
+
+@pytest.mark.slow
+def test_the_emulators_sign_with_the_key_from_their_environment(tmp_path: Path) -> None:
+    """A warehouse service requiring signed inputs and one robot's emulator process
+    (``python -m rfidloc.emulate.unit``, its reads and odometry) for 4 s without
+    RFIDLOC_BUS_KEY, then 4 s with it: first everything dropped ``unauthenticated`` and
+    nothing applied, then rounds and odometry applied and nothing more dropped."""
+    from rfidloc.reliability.procs import Service
+    from rfidloc.scenarios import load_scenario
+    from rfidloc.sites import dump_site
+
+    site = tmp_path / "warehouse.yaml"
+    site.write_text(dump_site(load_scenario("warehouse-demo").site), encoding="utf-8")
+    env = {"RFIDLOC_BUS_KEY": KEY, "RFIDLOC_REQUIRE_SIGNED_INPUTS": "true"}
+    svc = Service(db=tmp_path / "db.sqlite3", log=tmp_path / "service.log", sites=[site], env=env)
+    svc.start(timeout=120)
+    try:
+        with svc.client() as http:
+
+            def counts() -> dict[str, float]:
+                return {
+                    "rounds": metric(http, "rfidloc_rounds_received_total", site="warehouse"),
+                    "odom": metric(http, "rfidloc_odometry_received_total", site="warehouse"),
+                    "unauth": metric(http, "rfidloc_dropped_total", reason="unauthenticated"),
+                }
+
+            seen = [counts()]
+            for key in (None, KEY):
+                unit_env = {k: v for k, v in os.environ.items() if k != "RFIDLOC_BUS_KEY"}
+                if key is not None:
+                    unit_env["RFIDLOC_BUS_KEY"] = key
+                cmd = [sys.executable, "-m", "rfidloc.emulate.unit", "--scenario",
+                       "warehouse-demo", "--unit", "robot-agv-a", "--epoch", repr(time.time()),
+                       "--duration", "4", "--connect", svc.zenoh_endpoint]  # fmt: skip
+                subprocess.run(cmd, env=unit_env, check=True, timeout=60, capture_output=True)
+                time.sleep(1.0)  # the last messages are counted
+                seen.append(counts())
+    finally:
+        svc.stop()
+    unsigned = {k: seen[1][k] - seen[0][k] for k in seen[0]}
+    signed_run = {k: seen[2][k] - seen[1][k] for k in seen[0]}
+    print({"unsigned": unsigned, "signed": signed_run})
+    assert unsigned["rounds"] == unsigned["odom"] == 0 and unsigned["unauth"] > 0
+    assert signed_run["rounds"] > 0 and signed_run["odom"] > 0 and signed_run["unauth"] == 0
