@@ -353,13 +353,13 @@ def create_app(settings: ServiceSettings | None = None) -> FastAPI:
     app.add_middleware(
         WriteGate, settings=settings, metrics=state.metrics, prefix=API_PREFIX, router=app.router
     )
-    app.add_middleware(RequestGuard, settings=settings, metrics=state.metrics)
-    app.add_middleware(  # outermost: a refused WebSocket costs its handshake only
+    app.add_middleware(  # a refused WebSocket costs its handshake and the Host/Origin checks
         ws.WsCap,
         path=f"{API_PREFIX}/ws",
         max_clients=settings.ws_max_clients,
         metrics=state.metrics,
     )
+    app.add_middleware(RequestGuard, settings=settings, metrics=state.metrics)  # outermost
 
     @app.exception_handler(sqlite3.Error)
     async def storage_failed(request: Request, exc: sqlite3.Error) -> JSONResponse:

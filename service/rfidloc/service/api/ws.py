@@ -317,10 +317,11 @@ async def pose_stream(websocket: WebSocket) -> None:
 
 
 class WsCap:
-    """ASGI middleware, outermost: the cap on WebSocket connections (``ws_max_clients``) of
-    ``path``, before anything else runs. Over it, the client's handshake is answered and
-    closed with 1013 at once, counted ``ws_max_clients``: in a connect storm a refused
-    client costs its handshake only, not the middleware stack and the routing as well."""
+    """ASGI middleware just inside the Host/Origin guard: the cap on WebSocket connections
+    (``ws_max_clients``) of ``path``, before the other middleware and the routing. Over it,
+    the client's handshake is answered and closed with 1013 at once, counted
+    ``ws_max_clients``: in a connect storm a refused client costs its handshake and the
+    header checks only, not the middleware stack and the routing as well."""
 
     def __init__(self, app: ASGIApp, path: str, max_clients: int, metrics: Metrics) -> None:
         self.app, self.path, self.max_clients, self.metrics = app, path, max_clients, metrics
