@@ -17,7 +17,7 @@ from pathlib import Path
 import httpx
 import pytest
 import zenoh
-from pydantic import ValidationError
+from pydantic import SecretStr, ValidationError
 from service_support import LAB, READ, Server, box_round, metric, odom
 
 from rfidloc import wire
@@ -146,7 +146,7 @@ def test_the_bridges_sender_signs_with_the_key_from_its_environment(
 def test_requiring_signed_inputs_without_a_bus_key_is_a_configuration_error() -> None:
     with pytest.raises(ValidationError, match="RFIDLOC_BUS_KEY"):
         ServiceSettings(require_signed_inputs=True, bus_key=None)
-    settings = ServiceSettings(require_signed_inputs=True, bus_key=KEY)
+    settings = ServiceSettings(require_signed_inputs=True, bus_key=SecretStr(KEY))
     assert settings.require_signed_inputs
 
 
