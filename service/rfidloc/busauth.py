@@ -253,9 +253,14 @@ class BusAuth:
 
     def verify_input(self, key: str, payload: bytes, attachment: bytes | None) -> bool:
         """Whether a read or odometry message comes from a holder of the key, signed at most
-        ``max_skew_s`` ago (always, when open). A signed message put again within that window
-        verifies: the service's order guard drops it by its ``seq``."""
-        return self._verify_pose("input", "", key, payload, attachment) is not None
+        ``max_skew_s`` ago (always, when open); :class:`Freshness` on :meth:`input_time`
+        refuses one put again within that window."""
+        return self.input_time(key, payload, attachment) is not None
+
+    def input_time(self, key: str, payload: bytes, attachment: bytes | None) -> float | None:
+        """:meth:`verify_input`, giving the time the message was signed (None: it does not
+        verify; 0.0 when open)."""
+        return self._verify_pose("input", "", key, payload, attachment)
 
     def _sign_pose(self, kind: str, nonce: str, key: str, payload: bytes) -> bytes | None:
         if self.key is None:

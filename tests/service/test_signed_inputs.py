@@ -114,6 +114,48 @@ def test_unsigned_and_wrongly_signed_inputs_are_dropped_and_counted_signed_ones_
     assert applied == {"rounds": n, "odom": n, "reads_unauth": 0, "odom_unauth": 0}
 
 
+def test_a_captured_signed_round_put_again_is_dropped_even_after_a_forged_restart(
+    signed: tuple[Server, zenoh.Session],
+) -> None:
+    """A rogue without the key captures a signed round of fix0, declares fix0's liveliness
+    token (the service then forgets fix0's last seq, as for a restarted reader) and puts
+    the captured round again, payload and stamp as they were: dropped before decoding,
+    counted ``duplicate``; the reader's next signed round is applied."""
+    srv, bus = signed
+    honest = BusAuth(bus_key(KEY), "test-reader")
+    key = wire.reads_key("lab", "fix0")
+    with httpx.Client(base_url=srv.url, headers=READ, timeout=10) as http:
+
+        def dup() -> float:
+            return metric(http, "rfidloc_dropped_total", channel="reads", reason="duplicate")
+
+        start, dup0 = _counts(http), dup()
+        payload = wire.encode(box_round(time.time()))
+        stamp = honest.sign_input(key, payload)
+        bus.put(key, payload, attachment=stamp)
+        wait_for(lambda: _counts(http)["rounds"] - start["rounds"] >= 1, 20)
+        restarts = metric(http, "rfidloc_source_restarts_total", detected_by="liveliness")
+        token = bus.liveliness().declare_token(wire.alive_reader_key("lab", "fix0"))
+        try:
+            wait_for(
+                lambda: (
+                    metric(http, "rfidloc_source_restarts_total", detected_by="liveliness")
+                    > restarts
+                ),
+                20,
+            )
+            bus.put(key, payload, attachment=stamp)  # the capture, put again
+            wait_for(lambda: dup() - dup0 >= 1, 20)
+            fresh = wire.encode(box_round(time.time()))
+            bus.put(key, fresh, attachment=honest.sign_input(key, fresh))
+            wait_for(lambda: _counts(http)["rounds"] - start["rounds"] >= 2, 20)
+            time.sleep(0.3)
+            got = (_counts(http)["rounds"] - start["rounds"], dup() - dup0)
+        finally:
+            token.undeclare()
+    assert got == (2, 1)
+
+
 def test_the_bridges_sender_signs_with_the_key_from_its_environment(
     signed: tuple[Server, zenoh.Session], monkeypatch: pytest.MonkeyPatch
 ) -> None:

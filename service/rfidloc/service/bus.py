@@ -242,10 +242,12 @@ class Bus:
         lanes of bus-key holders are served before the others; ``signed_inputs`` (with an
         ``auth`` that has a key): take only reads and odometry signed with it
         (:meth:`BusAuth.verify_input`), the others dropped before decoding, counted
-        ``unauthenticated`` on their channel."""
+        ``unauthenticated`` on their channel (one signed before the last taken on its key:
+        ``duplicate``)."""
         if signed_inputs and (auth is None or not auth.enabled):
             raise ValueError("signed inputs need a bus key")
         self._signed_inputs = auth if signed_inputs else None
+        self._inputs_fresh = Freshness(auth.max_skew_s if auth is not None else 30.0)
         self._sink_many = sink_many
         self._ingest_thread: threading.Thread | None = None
         self._auth = auth
@@ -368,12 +370,10 @@ class Bus:
                 if channel is not None and (accepts is None or accepts(key)):
                     payload = sample.payload.to_bytes()
                     if signed is not None:
-                        extra = sample.attachment
-                        if not signed.verify_input(
-                            key, payload, None if extra is None else extra.to_bytes()
-                        ):
+                        reason = self._unsigned(signed, key, payload, sample.attachment)
+                        if reason is not None:
                             if self._on_drop is not None:
-                                self._on_drop(channel, wire.DropReason.UNAUTHENTICATED.value)
+                                self._on_drop(channel, reason.value)
                             continue
                     batch.append((channel, key, payload))
             if not batch:
@@ -386,6 +386,20 @@ class Bus:
                         self._sink(*item)
             except Exception:  # the thread outlives any one batch
                 log.exception("handing %d ingested samples on failed", len(batch))
+
+    def _unsigned(
+        self, auth: BusAuth, key: str, payload: bytes, extra: Any
+    ) -> wire.DropReason | None:
+        """Why a read or odometry message is not taken when inputs must be signed: no valid
+        signature (``unauthenticated``), or one not newer than the last taken on its key
+        (``duplicate``: a captured message put again, which a forged restart of its reader
+        would otherwise let past the order guard); None to take it."""
+        t = auth.input_time(key, payload, None if extra is None else extra.to_bytes())
+        if t is None:
+            return wire.DropReason.UNAUTHENTICATED
+        if not self._inputs_fresh.take(key, t):
+            return wire.DropReason.DUPLICATE
+        return None
 
     def _on_pose_sample(self, sample: zenoh.Sample) -> None:
         if sample.kind != zenoh.SampleKind.PUT:
