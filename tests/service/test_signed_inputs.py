@@ -214,7 +214,8 @@ def test_the_emulators_sign_with_the_key_from_their_environment(tmp_path: Path) 
     """A warehouse service requiring signed inputs and one robot's emulator process
     (``python -m rfidloc.emulate.unit``, its reads and odometry) for 4 s without
     RFIDLOC_BUS_KEY, then 4 s with it: first everything dropped ``unauthenticated`` and
-    nothing applied, then rounds and odometry applied and nothing more dropped."""
+    nothing applied, then rounds and odometry applied and nothing dropped (``duplicate``
+    neither: the emulator's signing times increase on every key)."""
     from rfidloc.reliability.procs import Service
     from rfidloc.scenarios import load_scenario
     from rfidloc.sites import dump_site
@@ -232,6 +233,7 @@ def test_the_emulators_sign_with_the_key_from_their_environment(tmp_path: Path) 
                     "rounds": metric(http, "rfidloc_rounds_received_total", site="warehouse"),
                     "odom": metric(http, "rfidloc_odometry_received_total", site="warehouse"),
                     "unauth": metric(http, "rfidloc_dropped_total", reason="unauthenticated"),
+                    "dup": metric(http, "rfidloc_dropped_total", reason="duplicate"),
                 }
 
             seen = [counts()]
@@ -251,4 +253,5 @@ def test_the_emulators_sign_with_the_key_from_their_environment(tmp_path: Path) 
     signed_run = {k: seen[2][k] - seen[1][k] for k in seen[0]}
     print({"unsigned": unsigned, "signed": signed_run})
     assert unsigned["rounds"] == unsigned["odom"] == 0 and unsigned["unauth"] > 0
-    assert signed_run["rounds"] > 0 and signed_run["odom"] > 0 and signed_run["unauth"] == 0
+    assert signed_run["rounds"] > 0 and signed_run["odom"] > 0
+    assert signed_run["unauth"] == signed_run["dup"] == 0  # every signing time increases
