@@ -64,6 +64,11 @@ VARIANTS: dict[str, dict[str, Any]] = {
     "sandwich": {"concentration": "sandwich"},
     # the tags of each of the site's rigid_bodies located jointly (phase_track_rigid, eq. R1)
     "rigid": {"rigid": True},
+    # each aperture's phase corrected by the multipath phase its RSSI implies (eq. 7 of the
+    # core module: a minimum-phase channel's log-amplitude and phase are a Hilbert pair)
+    "minimum_phase": {"multipath": "minimum_phase"},
+    # the same, and the rigid bodies located jointly from the corrected phases
+    "rigid+minimum_phase": {"rigid": True, "multipath": "minimum_phase"},
 }
 
 IDLE_SOLVE_S = 1.0
@@ -176,8 +181,8 @@ class PhaseTrackFeeder(Feeder[Any]):
             if ant is None:
                 continue
             where = self._antenna_at(ant)
-            groups: dict[tuple[str, float], tuple[list[float], list[int]]] = {}
-            for i, (epc, _) in enumerate(rnd.reads):
+            groups: dict[tuple[str, float], tuple[list[float], list[int], list[float]]] = {}
+            for i, (epc, rssi) in enumerate(rnd.reads):
                 known = epc in self.locators
                 loc = self._track(epc)
                 if loc is None:
@@ -192,11 +197,12 @@ class PhaseTrackFeeder(Feeder[Any]):
                 mhz = float(ch) if ch is not None else default_mhz
                 group = groups.get((epc, mhz))
                 if group is None:
-                    group = groups[(epc, mhz)] = ([], [])
+                    group = groups[(epc, mhz)] = ([], [], [])
                 group[0].append(float(phase))
                 group[1].append(rnd.count[i] if rnd.count is not None else 1)
-            for (epc, mhz), (phases, counts) in groups.items():
-                self.locators[epc].add_reads(where, ant, mhz, phases, counts, rnd.t)
+                group[2].append(float(rssi) if rssi is not None else math.nan)
+            for (epc, mhz), (phases, counts, rssis) in groups.items():
+                self.locators[epc].add_reads(where, ant, mhz, phases, counts, rnd.t, rssis)
                 self._pending.add(epc)
                 self._tag_seq[epc] = rnd.seq
             self._advance(rnd.t)

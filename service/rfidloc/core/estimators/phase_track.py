@@ -74,6 +74,24 @@ centred phase gradients ``g_m``::
 (Newey & West 1987, Bartlett weights ``k_l``; Andrews 1991's AR(1) bandwidth), then eq. 5
 and the jackknife as in the default.
 
+**Minimum-phase multipath correction** (``multipath: minimum_phase``, a variant). With a
+direct path stronger than the rest, the round-trip channel ``h = h_d (1 + sum a_i
+exp(j psi_i))`` has ``ln(1 + ...)`` analytic in the paths' phases, so its log-amplitude and
+its phase error are a Hilbert pair (the minimum-phase relation; Oppenheim & Schafer,
+Discrete-Time Signal Processing, sec. 5.6; for multipath along a track, as in
+Bode's gain-phase relation): the RSSI, which the round-trip model ignores, states the
+multipath phase. Per aperture ``m`` (in their order along the path), with ``A_m = 0.5 ln
+P_m`` the log-amplitude of the mean linear power of its reads and ``T`` a quadratic in the
+along-path coordinate (the direct path's smooth trend)::
+
+    e_m = s Hilbert[A - T]_m,   phi_m -> phi_m - e_m,   s = sign(sum_m r_m Hilbert[A - T]_m)  (7)
+
+with unit gain (the relation's own; nothing is fitted) and the sign ``s`` (whether the
+excess path grows or shrinks along the path, which the amplitude cannot tell) from the
+residuals ``r_m`` of the uncorrected fit: the sign under which the predicted error points
+along them. The corrected phasors are solved again as in the default (grid, floor,
+jackknife).
+
 The block jackknife (``covariance: block_jackknife``, the default) adds the spread of the
 fit over delete-one-block fits (Kunsch 1989): a fit that moves when part of the track is
 left out is told so. The ambiguity test keeps the posterior's own mass.
@@ -91,6 +109,7 @@ from typing import Any, Literal, Self
 
 import numpy as np
 from numpy.typing import NDArray
+from scipy import signal
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from rfidloc.core import kernels
@@ -186,6 +205,12 @@ class PhaseTrackConfig(BaseModel):
         default=False,
         description="locate the tags of each of rigid_bodies jointly (the rigid variant)",
     )
+    multipath: Literal["none", "minimum_phase"] = Field(
+        default="none",
+        description="none: the round-trip model alone; minimum_phase: each aperture's phase "
+        "corrected by the multipath phase its RSSI implies (eq. 7: a dominant direct path "
+        "makes log-amplitude and phase a Hilbert pair), its sign chosen from the fit",
+    )
     kernel: Literal["numpy", "numba"] = Field(
         default="numba",
         description="how eqs. 3-4 are summed: numpy, the reference array operations; numba, "
@@ -257,6 +282,8 @@ class PhaseTagLocator:
         self._ap = np.zeros((0, 4))  # x, y, heading, antenna index
         self._z = np.zeros((0, 0), dtype=np.complex128)  # (apertures, keys) phasor sums
         self._n = np.zeros((0, 0))  # read counts
+        self._pw = np.zeros((0, 2))  # per aperture: sum of linear RSSI power (mW), reads
+        self._mp = np.zeros(0)  # per aperture: the multipath phase subtracted (eq. 7)
         self._keys: list[tuple[int, float]] = []
         self._key_index: dict[tuple[int, float], int] = {}
         self._t: float | None = None
@@ -286,8 +313,10 @@ class PhaseTagLocator:
         phases_rad: list[float],
         counts: list[int] | None = None,
         t: float | None = None,
+        rssi_dbm: list[float] | None = None,
     ) -> None:
-        """Reads of one channel at the antenna pose ``antenna`` (x, y, heading, world)."""
+        """Reads of one channel at the antenna pose ``antenna`` (x, y, heading, world);
+        ``rssi_dbm`` (one per read, optional) feeds the ``minimum_phase`` correction."""
         if not phases_rad:
             return
         zr = zi = n = 0.0  # the phasor sum in scalars: a round carries a read or a few
@@ -300,6 +329,12 @@ class PhaseTagLocator:
         k = self._key(antenna_index, channel_mhz)
         self._z[m, k] += complex(zr, zi)
         self._n[m, k] += n
+        self._mp = np.zeros(0)  # eq. 7 is redone at the next solve
+        if rssi_dbm is not None:
+            for i, r in enumerate(rssi_dbm):
+                if r is not None and math.isfinite(r):
+                    w = 1.0 if counts is None else float(counts[i])
+                    self._pw[m] += (w * 10.0 ** (float(r) / 10.0), w)
         self._reads += len(phases_rad)
         if t is not None:
             self._t = t if self._t is None else max(self._t, t)
@@ -319,8 +354,10 @@ class PhaseTagLocator:
         self._ap = np.vstack([self._ap, row])
         self._z = np.vstack([self._z, np.zeros((1, len(self._keys)), dtype=np.complex128)])
         self._n = np.vstack([self._n, np.zeros((1, len(self._keys)))])
+        self._pw = np.vstack([self._pw, np.zeros((1, 2))])
         if self.n_apertures > self.config.max_apertures:
             self._ap, self._z, self._n = self._ap[1:], self._z[1:], self._n[1:]
+            self._pw = self._pw[1:]
             used = self._n.sum(axis=0) > 0
             if not used.all():
                 self._keys = [k for k, u in zip(self._keys, used, strict=True) if u]
@@ -357,6 +394,8 @@ class PhaseTagLocator:
         w = np.where(read, 1.0 / np.maximum(per_ap, 1), 0.0)
         mag = np.abs(self._z)
         u = np.where(mag > 0, self._z / np.where(mag > 0, mag, 1.0), 0.0)
+        if self._mp.shape[0] == u.shape[0]:
+            u = u * np.exp(-1j * self._mp)[:, None]  # eq. 7
         beta = np.array([4.0 * math.pi * f * 1e6 / C_M_S for _, f in self._keys])
         known: list[complex | None] = []
         tables = self.config.phase_offsets_rad if self.config.use_phase_offsets else {}
@@ -497,6 +536,45 @@ class PhaseTagLocator:
         return C_M_S / (f * 1e6)
 
     def _solve(self) -> tuple[float, float, FloatArray, Status, dict[str, float]]:
+        self._mp = np.zeros(0)
+        self._cache.clear()
+        first = self._solve_once()
+        if self.config.multipath != "minimum_phase":
+            return first
+        c = self._multipath_phase()
+        if c is None:
+            return first[:4] + (first[4] | {"multipath_sign": 0.0},)
+        res = self._residuals(np.array(first[:2]))
+        res = np.angle(np.exp(1j * (res - np.angle(np.exp(1j * res).mean()))))
+        sign = 1.0 if float(res @ c) >= 0 else -1.0
+        self._mp = sign * c
+        self._cache.clear()
+        x, y, cov, status, quality = self._solve_once()
+        quality = quality | {
+            "multipath_sign": sign,
+            "multipath_rms_rad": math.sqrt(float(np.mean(c**2))),
+        }
+        return x, y, cov, status, quality
+
+    def _multipath_phase(self) -> FloatArray | None:
+        """Eq. 7: the multipath phase of every aperture from its RSSI (None with fewer than
+        8 apertures with an RSSI): the log-amplitude ``0.5 ln P`` (P the mean linear power
+        of the aperture's reads), less a quadratic in the along-path coordinate (the direct
+        path's smooth trend: path loss, antenna patterns), Hilbert-transformed over the
+        apertures in their order (taken as evenly spaced along the path)."""
+        pw, cnt = self._pw[:, 0], self._pw[:, 1]
+        ok = (cnt > 0) & (pw > 0)
+        if int(ok.sum()) < 8:
+            return None
+        origin, u, _, _, _ = self._frame()
+        s = (self._ap[ok, :2] - origin) @ u
+        la = 0.5 * np.log(pw[ok] / cnt[ok])
+        trend = np.polyval(np.polyfit(s, la, 2), s) if np.ptp(s) > 0 else la.mean()
+        out = np.zeros(self.n_apertures)
+        out[ok] = np.imag(signal.hilbert(la - trend))
+        return out
+
+    def _solve_once(self) -> tuple[float, float, FloatArray, Status, dict[str, float]]:
         cfg = self.config
         m = self.n_apertures
         origin, u, v, s0, s1 = self._frame() if m else (np.zeros(2),) * 3 + (0.0, 0.0)
@@ -683,6 +761,7 @@ class PhaseTagLocator:
             "z_re": encode_array(self._z.real.copy()),
             "z_im": encode_array(self._z.imag.copy()),
             "n": encode_array(self._n),
+            "pw": encode_array(self._pw),
             "keys": [[a, f] for a, f in self._keys],
             "t": self._t,
             "reads": self._reads,
@@ -697,6 +776,10 @@ class PhaseTagLocator:
             np.complex128
         )
         out._n = decode_array(snap["n"])
+        if "pw" in snap:
+            out._pw = decode_array(snap["pw"]).reshape(-1, 2)
+        else:
+            out._pw = np.zeros((out._ap.shape[0], 2))
         out._keys = [(int(a), float(f)) for a, f in snap["keys"]]
         out._key_index = {k: i for i, k in enumerate(out._keys)}
         out._t = snap["t"]
