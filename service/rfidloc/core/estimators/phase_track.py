@@ -109,8 +109,8 @@ from typing import Any, Literal, Self
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy import signal
 from pydantic import BaseModel, ConfigDict, Field, model_validator
+from scipy import signal
 
 from rfidloc.core import kernels
 from rfidloc.core.types import Estimate, FloatArray, Status, decode_array, encode_array
@@ -543,7 +543,8 @@ class PhaseTagLocator:
             return first
         c = self._multipath_phase()
         if c is None:
-            return first[:4] + (first[4] | {"multipath_sign": 0.0},)
+            x0, y0, cov0, status0, quality0 = first
+            return x0, y0, cov0, status0, quality0 | {"multipath_sign": 0.0}
         res = self._residuals(np.array(first[:2]))
         res = np.angle(np.exp(1j * (res - np.angle(np.exp(1j * res).mean()))))
         sign = 1.0 if float(res @ c) >= 0 else -1.0
