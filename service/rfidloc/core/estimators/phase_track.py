@@ -536,11 +536,11 @@ class PhaseTagLocator:
         return C_M_S / (f * 1e6)
 
     def _solve(self) -> tuple[float, float, FloatArray, Status, dict[str, float]]:
+        if self.config.multipath != "minimum_phase":
+            return self._solve_once()
         self._mp = np.zeros(0)
         self._cache.clear()
         first = self._solve_once()
-        if self.config.multipath != "minimum_phase":
-            return first
         c = self._multipath_phase()
         if c is None:
             x0, y0, cov0, status0, quality0 = first
