@@ -17,6 +17,8 @@ truth of the tag in the frame of the robot's true pose. Offsets: a reader's cali
 them and profiles every channel's offset out (eq. 3). The ``rigid`` variant places the tags
 of each of ``rigid_bodies`` (a stated layout: EPC -> offset) jointly, one translation for the
 body (:mod:`rfidloc.core.estimators.phase_track_rigid`); tags on no body are solved alone.
+The ``minimum_phase`` variant also keeps each aperture's RSSI and subtracts the multipath
+phase it implies (eq. 7 of the core module); ``rigid+minimum_phase`` does both.
 
 A robot runs either this or ``uhf_tag_pf``: both publish ``{robot}/tags/{EPC}``.
 """
