@@ -87,9 +87,10 @@ def test_minimum_phase_recovers_the_position_better_than_the_default() -> None:
     seeds = range(12)
     default = _errors("none", seeds)
     corrected = _errors("minimum_phase", seeds)
-    # the scatterer leaves the default centimetres off; the correction removes part of it
-    # (measured: mean 0.045 -> 0.038 m, the four worst 0.06-0.15 m -> 0.02-0.09 m, while
-    # some good fits get worse); it could fail: a wrong sign or gain adds the error instead
+    # the scatterer leaves the default centimetres off; the correction removes much of it
+    # where it is large (measured: mean 0.045 -> 0.032 m, the four worst 0.06-0.15 m ->
+    # 0.01-0.03 m, while fits already within 0.03 m get worse, by up to 0.05 m); it could
+    # fail: a wrong sign or gain adds the error instead
     assert float(np.mean(default)) > 0.02
     assert float(np.mean(corrected)) < 0.9 * float(np.mean(default))
     worst = np.argsort(default)[-4:]

@@ -82,7 +82,9 @@ Discrete-Time Signal Processing, sec. 5.6; for multipath along a track, as in
 Bode's gain-phase relation): the RSSI, which the round-trip model ignores, states the
 multipath phase. Per aperture ``m`` (in their order along the path), with ``A_m = 0.5 ln
 P_m`` the log-amplitude of the mean linear power of its reads and ``T`` a quadratic in the
-along-path coordinate (the direct path's smooth trend)::
+along-path coordinate (the direct path's smooth trend), the transform taken over the
+record extended by its mirror image (the FFT's transform wraps the record; the mirror
+removes the jump at its ends)::
 
     e_m = s Hilbert[A - T]_m,   phi_m -> phi_m - e_m,   s = sign(sum_m r_m Hilbert[A - T]_m)  (7)
 
@@ -562,7 +564,8 @@ class PhaseTagLocator:
         8 apertures with an RSSI): the log-amplitude ``0.5 ln P`` (P the mean linear power
         of the aperture's reads), less a quadratic in the along-path coordinate (the direct
         path's smooth trend: path loss, antenna patterns), Hilbert-transformed over the
-        apertures in their order (taken as evenly spaced along the path)."""
+        apertures in their order (taken as evenly spaced along the path), the record
+        extended by its mirror image (no jump where the transform wraps it)."""
         pw, cnt = self._pw[:, 0], self._pw[:, 1]
         ok = (cnt > 0) & (pw > 0)
         if int(ok.sum()) < 8:
@@ -571,8 +574,11 @@ class PhaseTagLocator:
         s = (self._ap[ok, :2] - origin) @ u
         la = 0.5 * np.log(pw[ok] / cnt[ok])
         trend = np.polyval(np.polyfit(s, la, 2), s) if np.ptp(s) > 0 else la.mean()
+        y = la - trend
+        # the even extension: the FFT's transform treats the record as periodic, and the
+        # mirror joins its ends smoothly where wrapping would join them with a jump
         out = np.zeros(self.n_apertures)
-        out[ok] = np.imag(signal.hilbert(la - trend))
+        out[ok] = np.imag(signal.hilbert(np.concatenate([y, y[::-1]])))[: y.shape[0]]
         return out
 
     def _solve_once(self) -> tuple[float, float, FloatArray, Status, dict[str, float]]:
