@@ -77,10 +77,10 @@ and the jackknife as in the default.
 **Minimum-phase multipath correction** (``multipath: minimum_phase``, a variant). With a
 direct path stronger than the rest, the round-trip channel ``h = h_d (1 + sum a_i
 exp(j psi_i))`` has ``ln(1 + ...)`` analytic in the paths' phases, so its log-amplitude and
-its phase error are a Hilbert pair (the minimum-phase relation; Oppenheim & Schafer,
-Discrete-Time Signal Processing, sec. 5.6; for multipath along a track, as in
-Bode's gain-phase relation): the RSSI, which the round-trip model ignores, states the
-multipath phase. Per aperture ``m`` (in their order along the path), with ``A_m = 0.5 ln
+its phase error are a Hilbert pair (the minimum-phase relation, Bode's gain-phase
+relation in discrete form; Oppenheim & Schafer, Discrete-Time Signal Processing, the
+chapter on discrete Hilbert transforms): the RSSI, which the round-trip model ignores,
+states the multipath phase. Per aperture ``m`` (in their order along the path), with ``A_m = 0.5 ln
 P_m`` the log-amplitude of the mean linear power of its reads and ``T`` a quadratic in the
 along-path coordinate (the direct path's smooth trend), the transform taken over the
 record extended by its mirror image (the FFT's transform wraps the record; the mirror
