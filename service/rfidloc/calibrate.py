@@ -117,7 +117,7 @@ def survey_from_logs(site: Site, logs: Sequence[tuple[str, list[LogItem]]]) -> S
                     drops[reason] += len(rnd.reads)
                     continue
                 reader, antenna, index = where
-                mount = (antenna.pose.x, antenna.pose.y, antenna.pose.theta)
+                mount = (antenna.pose.x, antenna.pose.y, antenna.boresight_rad)
                 robot_pose: tuple[float, float, float] | None = None
                 if reader.robot is not None:
                     rt = truth.get(reader.robot)
@@ -171,6 +171,7 @@ def survey_from_logs(site: Site, logs: Sequence[tuple[str, list[LogItem]]]) -> S
         antennas=tuple(antennas),
         tags=tuple(tags),
         phase_rad=phase if np.any(np.isfinite(phase)) else None,
+        tag_bearing_rad=np.arctan2(ay - ty, ax - tx),
     )
     names = [f"{k[1]}" for k in positions]
     return SurveyBuild(survey, drops, attempts, names)
@@ -233,6 +234,7 @@ def previous_calibration(site: Site) -> cal.RssiCalibration:
     return cal.RssiCalibration(
         models=models, antenna_offsets_db=antenna, tag_offsets_db=dict(site.tag_offsets_db),
         form=cal.ModelForm(), tag_angle_loss=dict(site.tag_angle_loss_db),
+        tag_patterns=dict(site.tag_patterns),
     )  # fmt: skip
 
 
@@ -255,6 +257,10 @@ def merged_site(
             key = (rid, adoc["port"])
             if key in fitted.antenna_offsets_db:
                 adoc["gain_offset_db"] = fitted.antenna_offsets_db[key]
+            if key in fitted.boresight_offsets_deg:  # fitted from the site's aim: added to it
+                total = float(adoc.get("boresight_offset_deg") or 0.0)
+                total += fitted.boresight_offsets_deg[key]
+                adoc["boresight_offset_deg"] = (total + 180.0) % 360.0 - 180.0
         if phase is not None:
             table = dict(rdoc.get("phase_offsets_rad") or {})
             for (prid, port), offsets in phase.offsets_rad.items():
@@ -266,6 +272,8 @@ def merged_site(
     doc["tag_offsets_db"] = dict(doc.get("tag_offsets_db") or {}) | fitted.tag_offsets_db
     angle = {epc: t.model_dump(mode="json") for epc, t in fitted.tag_angle_loss.items()}
     doc["tag_angle_loss_db"] = dict(doc.get("tag_angle_loss_db") or {}) | angle
+    patterns = {epc: p.model_dump(mode="json") for epc, p in fitted.tag_patterns.items()}
+    doc["tag_patterns"] = dict(doc.get("tag_patterns") or {}) | patterns
     for robot_id, fit in (read_models or {}).items():
         if not fit.identifiable:
             continue
@@ -332,6 +340,11 @@ def model_rows(scenario: str, fitted: cal.RssiCalibration) -> list[Row]:
         for deg in range(0, 91, 10):
             loss = float(table.loss_db(math.radians(deg)))
             rows.append(_row(scenario, f"{epc}/angle={deg}deg", "tag_angle_loss_db", "dB", loss))
+    for (rid, port), off in sorted(fitted.boresight_offsets_deg.items()):
+        rows.append(_row(scenario, f"{rid}/{port}", "boresight_offset_deg", "deg", off))
+    for epc, pattern in sorted(fitted.tag_patterns.items()):
+        rows.append(_row(scenario, epc, "tag_pattern_yaw_deg", "deg", pattern.yaw_deg))
+        rows.append(_row(scenario, epc, "tag_pattern_scale", "1", pattern.scale))
     return rows
 
 
@@ -497,6 +510,7 @@ def run_calibrate(
     reflectors: Sequence[str] = ("floor", "wall"),
     reflector_stage: cal.ReflectorStage = "last",
     selection: cal.Selection = "stack",
+    geometry: Sequence[str] = ("tag-dipole", "antenna-yaw"),
     progress: Progress = lambda _m: None,
 ) -> int:
     """``rfidloc calibrate``: 0 on success; a bad input raises :class:`CalibrationError`
@@ -512,6 +526,15 @@ def run_calibrate(
         raise CalibrationError(f"--reflectors: {bad[0]!r} is none of floor, wall (or none)")
     multipath: list[tuple[cal.ReflectorKind, ...]] = [
         ("floor",) if r == "floor" else ("wall",) for r in reflectors
+    ]
+    bad = [g for g in geometry if g not in GEOMETRY_TERMS]
+    if bad:
+        raise CalibrationError(
+            f"--geometry: {bad[0]!r} is none of tag-dipole, antenna-yaw (or none)"
+        )
+    terms = [GEOMETRY_TERMS[g] for g in geometry]
+    geometry_sets: list[tuple[cal.GeometryTerm, ...]] = [
+        g for g in cal.GEOMETRY_FORMS if set(g) <= set(terms)
     ]
     unknown = sorted(set(refit) - {"tag", "channel"})
     if unknown:
@@ -565,6 +588,7 @@ def run_calibrate(
                 multipath=multipath,
                 reflector_stage=reflector_stage,
                 selection=selection,
+                geometry=geometry_sets,
             )
             fitted = res.calibration
             rows += calibration_rows(scenario, res, survey, fold_order)
@@ -601,6 +625,7 @@ def run_calibrate(
                 fold_order=fold_order,
                 multipath=multipath,
                 reflector_stage=reflector_stage,
+                geometry=geometry_sets,
                 progress=progress,
             )
     for robot, fit in read_fits.items():
@@ -629,6 +654,13 @@ def run_calibrate(
         Path(out).write_text(dump_site(merged), encoding="utf-8")
         progress(f"wrote {out}")
     return 0
+
+
+GEOMETRY_TERMS: dict[str, cal.GeometryTerm] = {
+    "tag-dipole": "tag_pattern",
+    "antenna-yaw": "antenna_yaw",
+}
+"""``--geometry`` names of the geometry terms (``ModelForm.tag_pattern``, ``antenna_yaw``)."""
 
 
 def _read_models(site: Site, build: SurveyBuild) -> dict[str, cal.ReadModelFit]:

@@ -718,6 +718,7 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
             reflectors=() if args.reflectors == "none" else tuple(args.reflectors.split(",")),
             reflector_stage=args.reflector_stage,
             selection=args.selection,
+            geometry=() if args.geometry == "none" else tuple(args.geometry.split(",")),
             progress=_progress,
         )
     except (CalibrationError, LogError, OSError) as exc:
@@ -768,6 +769,14 @@ def add_calibrate_verb(sub: argparse._SubParsersAction[argparse.ArgumentParser])
         default="last",
         help="try the reflectors on the best form without them (last, default), or put the "
         "first in every form and try the others (and none) in its place (first)",
+    )
+    ca.add_argument(
+        "--geometry",
+        default="tag-dipole,antenna-yaw",
+        metavar="TERMS",
+        help="geometry terms tried on the best form after the per-tag stage, each alone and "
+        "together: tag-dipole (the tags' dipole pattern, its axis fitted), antenna-yaw (each "
+        "antenna's aim fitted); comma-separated, 'none': neither",
     )
     ca.add_argument(
         "--selection",

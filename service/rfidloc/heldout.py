@@ -154,6 +154,7 @@ def localise_heldout(
     fold_order: cal.FoldOrder = "blocks",
     multipath: Sequence[tuple[cal.ReflectorKind, ...]] | None = None,
     reflector_stage: cal.ReflectorStage = "last",
+    geometry: Sequence[tuple[cal.GeometryTerm, ...]] | None = None,
     progress: Any = lambda _m: None,
 ) -> list[Row]:
     """The leave-one-position-out rows (module docstring)."""
@@ -179,6 +180,7 @@ def localise_heldout(
             fold_order=fold_order,
             multipath=multipath,
             reflector_stage=reflector_stage,
+            geometry=geometry,
         )
         configs = _tag_configs(merged_site(site, fit.calibration))
         for by_variant in configs.values():

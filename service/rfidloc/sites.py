@@ -16,6 +16,7 @@ site, so a parameter has exactly one definition (the estimator's).
 from __future__ import annotations
 
 import functools
+import math
 import re
 import string
 import weakref
@@ -36,7 +37,7 @@ from pydantic import (
 
 from rfidloc.core.antenna import AntennaPattern
 from rfidloc.core.hf import lattice_pitch
-from rfidloc.core.pathloss import PathLossModel, RssiModel, TabulatedLoss
+from rfidloc.core.pathloss import PathLossModel, RssiModel, TabulatedLoss, TagPattern
 from rfidloc.wire import NO_ZONE, Epc, Identifier
 from rfidloc.yamldoc import parse_yaml, validate_document
 
@@ -125,6 +126,19 @@ class AntennaSpec(_Strict):
     gain_offset_db: FiniteFloat = Field(
         default=0.0, description="UHF: gain offset g_a of the reader's rssi_model, dB"
     )
+    boresight_offset_deg: FiniteFloat = Field(
+        default=0.0,
+        ge=-180.0,
+        le=180.0,
+        description="UHF: the antenna's calibrated aim less pose.theta (yaw, left +), deg; "
+        "every estimator that models RSSI takes the boresight as pose.theta plus this",
+    )
+
+    @property
+    def boresight_rad(self) -> float:
+        """The antenna's main-beam direction in its mount frame: ``pose.theta`` plus the
+        calibrated ``boresight_offset_deg``."""
+        return float(self.pose.theta + math.radians(self.boresight_offset_deg))
 
 
 class ReaderSpec(_Strict):
@@ -875,6 +889,12 @@ class Site(_Strict):
         default_factory=dict,
         description="per-tag angle loss L_t(phi) beyond the readers' L_D, dB (subtracted; "
         "zero mean over the calibrated tags at each angle; tags not listed: none)",
+    )
+    tag_patterns: dict[Epc, TagPattern] = Field(
+        default_factory=dict,
+        description="per-tag gain pattern (a dipole of given axis, counted twice in the "
+        "backscatter link; core.pathloss.TagPattern), subtracted from the readers' "
+        "rssi_model; tags not listed: none",
     )
     clock: Literal["wall", "replay"] = Field(
         default="wall",

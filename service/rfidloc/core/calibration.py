@@ -79,6 +79,7 @@ from scipy.optimize import least_squares, lsq_linear, minimize
 from scipy.special import log_ndtr
 
 from rfidloc.core import rf
+from rfidloc.core.angles import wrap_angle
 from rfidloc.core.pathloss import (
     AngleLoss,
     PathLossModel,
@@ -87,6 +88,7 @@ from rfidloc.core.pathloss import (
     Reflector,
     RssiModel,
     TabulatedLoss,
+    TagPattern,
 )
 
 FloatArray = NDArray[np.float64]
@@ -126,7 +128,9 @@ class Survey:
 
     ``antenna`` and ``tag`` index ``antennas`` and ``tags``; ``position`` labels the unit
     of the k-fold (reads of one file or truth epoch share it); ``channel_mhz`` and
-    ``phase_rad`` are NaN where not reported.
+    ``phase_rad`` are NaN where not reported; ``tag_bearing_rad`` is the world direction from
+    the tag to the antenna (the argument of :class:`pathloss.TagPattern`), None when the
+    survey does not give it.
     """
 
     distance_m: FloatArray
@@ -139,6 +143,7 @@ class Survey:
     antennas: tuple[AntennaKey, ...]
     tags: tuple[str, ...]
     phase_rad: FloatArray | None = None
+    tag_bearing_rad: FloatArray | None = None
 
     def __post_init__(self) -> None:
         n = self.rssi_dbm.shape[0]
@@ -152,6 +157,8 @@ class Survey:
         }
         if self.phase_rad is not None:
             arrays["phase_rad"] = self.phase_rad
+        if self.tag_bearing_rad is not None:
+            arrays["tag_bearing_rad"] = self.tag_bearing_rad
         for name, arr in arrays.items():
             if arr.shape != (n,):
                 raise ValueError(f"{name}: {arr.shape[0]} entries, rssi_dbm has {n}")
@@ -193,6 +200,7 @@ class Survey:
             rssi_dbm=self.rssi_dbm[mask],
             position=self.position[mask],
             phase_rad=None if self.phase_rad is None else self.phase_rad[mask],
+            tag_bearing_rad=None if self.tag_bearing_rad is None else self.tag_bearing_rad[mask],
         )
 
 
@@ -231,13 +239,15 @@ class _Cells:
     reader: IntArray
     channel_mhz: FloatArray
     position: IntArray
+    bearing_rad: FloatArray | None
 
     @classmethod
     def of(cls, s: Survey) -> _Cells:
         reader = s.reader_index()
         chan = np.nan_to_num(s.channel_mhz, nan=-1.0)
+        bearing = np.zeros(s.n_reads) if s.tag_bearing_rad is None else s.tag_bearing_rad
         keys = np.column_stack(
-            [s.position, s.antenna, s.tag, chan, s.distance_m, s.angle_rad]
+            [s.position, s.antenna, s.tag, chan, s.distance_m, s.angle_rad, bearing]
         ).astype(float)
         uniq, first, inverse, count = np.unique(
             keys, axis=0, return_index=True, return_inverse=True, return_counts=True
@@ -261,6 +271,7 @@ class _Cells:
             reader=reader[first],
             channel_mhz=s.channel_mhz[first],
             position=s.position[first],
+            bearing_rad=None if s.tag_bearing_rad is None else s.tag_bearing_rad[first],
         )
 
     def as_survey(self, survey: Survey, which: NDArray[np.bool_] | None = None) -> Survey:
@@ -276,6 +287,7 @@ class _Cells:
             position=self.position[w],
             antennas=survey.antennas,
             tags=survey.tags,
+            tag_bearing_rad=None if self.bearing_rad is None else self.bearing_rad[w],
         )
 
 
@@ -299,6 +311,13 @@ class ModelForm:
     degrees (symmetric, zero mean over the tags at every knot); 0: none."""
     tag_angle_ridge: float = 1.0
     """Ridge on the per-tag angle deviations (positions' worth of reads per tag and knot)."""
+    tag_pattern: bool = False
+    """The tags' own dipole pattern (:class:`pathloss.TagPattern`): one axis (yaw) shared by
+    the survey's tags, found by a grid search, and its scale fitted (linear given the axis);
+    needs the survey's ``tag_bearing_rad``."""
+    antenna_yaw: bool = False
+    """Each antenna's boresight offset from its stated aim, found by a grid search
+    (coordinate-wise over the antennas)."""
 
     @property
     def label(self) -> str:
@@ -312,6 +331,7 @@ class ModelForm:
             shape = "quadratic"
         if self.tag_angle_step_deg > 0:
             shape += f"+tag-angle-{self.tag_angle_step_deg:g}deg(ridge={self.tag_angle_ridge:g})"
+        shape += "+tag-dipole" * self.tag_pattern + "+antenna-yaw" * self.antenna_yaw
         shape += "".join(f"+{r}" for r in self.reflectors)
         return f"{shape},ridge={self.ridge:g}"
 
@@ -392,6 +412,16 @@ TAG_ANGLE_FORMS: tuple[tuple[float, float], ...] = ((20.0, 0.1), (20.0, 1.0), (1
 """The per-tag angle losses tried by default on the best linear form: (knot step in deg,
 ridge in positions' worth of reads per tag and knot)."""
 
+GeometryTerm = Literal["tag_pattern", "antenna_yaw"]
+GEOMETRY_FORMS: tuple[tuple[GeometryTerm, ...], ...] = (
+    ("tag_pattern",),
+    ("antenna_yaw",),
+    ("tag_pattern", "antenna_yaw"),
+)
+"""The geometry terms tried by default on the best form after the per-tag stage: the tags'
+dipole pattern (:attr:`ModelForm.tag_pattern`), the antennas' aim
+(:attr:`ModelForm.antenna_yaw`), and both."""
+
 MULTIPATH_FORMS: tuple[tuple[ReflectorKind, ...], ...] = (("floor",), ("wall",))
 """The reflector sets tried by default on top of the best linear form: one plane below
 antenna and tags, or one wall, per reader."""
@@ -412,16 +442,32 @@ class RssiCalibration:
     """Per reader, the terms actually fitted (``q``, ``angle_loss``, offset groups)."""
     tag_angle_loss: dict[str, TabulatedLoss] = field(default_factory=dict)
     """Per tag, its angle loss beyond the reader's ``L_D`` (tags not listed: none)."""
+    boresight_offsets_deg: dict[AntennaKey, float] = field(default_factory=dict)
+    """Per antenna, its aim less the stated one (``AntennaSpec.boresight_offset_deg``)."""
+    tag_patterns: dict[str, TagPattern] = field(default_factory=dict)
+    """Per tag, its own gain pattern (``Site.tag_patterns``; tags not listed: none)."""
 
-    def tag_terms_db(self, s: Survey) -> FloatArray:
-        """Per read, ``tau_t - L_t(phi)``: the tag's offset less its own angle loss."""
+    def aimed_angle_rad(self, s: Survey) -> FloatArray:
+        """Per read, its angle off the antenna's calibrated boresight."""
+        if not self.boresight_offsets_deg:
+            return s.angle_rad
+        off = np.radians([self.boresight_offsets_deg.get(a, 0.0) for a in s.antennas])
+        return np.asarray(wrap_angle(s.angle_rad - off[s.antenna]), dtype=float)
+
+    def tag_terms_db(self, s: Survey, phi_rad: FloatArray | None = None) -> FloatArray:
+        """Per read, ``tau_t - L_t(phi) - L_tag``: the tag's offset less its own angle loss
+        and its gain pattern (``phi_rad``: the angles off the calibrated boresights)."""
+        phi = self.aimed_angle_rad(s) if phi_rad is None else phi_rad
         tag = np.array([self.tag_offsets_db.get(t, 0.0) for t in s.tags])
         out = tag[s.tag] if len(tag) else np.zeros(s.n_reads)
         for j, epc in enumerate(s.tags):
             loss = self.tag_angle_loss.get(epc)
+            pattern = self.tag_patterns.get(epc)
             m = s.tag == j
             if loss is not None and m.any():
-                out[m] -= loss.loss_db(s.angle_rad[m])
+                out[m] -= loss.loss_db(phi[m])
+            if pattern is not None and m.any() and s.tag_bearing_rad is not None:
+                out[m] -= pattern.loss_db(s.tag_bearing_rad[m])
         return np.asarray(out, dtype=float)
 
     def predict(self, s: Survey) -> FloatArray:
@@ -429,7 +475,8 @@ class RssiCalibration:
         out = np.empty(s.n_reads)
         reader = s.reader_index()
         ant = np.array([self.antenna_offsets_db.get(a, 0.0) for a in s.antennas])
-        tag = self.tag_terms_db(s)
+        phi = self.aimed_angle_rad(s)
+        tag = self.tag_terms_db(s, phi)
         for i, rid in enumerate(s.readers):
             m = reader == i
             model = self.models.get(rid)
@@ -438,7 +485,7 @@ class RssiCalibration:
                 continue
             out[m] = model.mean_rss_dbm(
                 s.distance_m[m],
-                s.angle_rad[m],
+                phi[m],
                 antenna_offset_db=ant[s.antenna[m]] if len(ant) else 0.0,
                 tag_offset_db=tag[m],
                 channel_mhz=s.channel_mhz[m],
@@ -536,13 +583,22 @@ def _fit_cells(
     previous: Mapping[str, RssiModel] | None,
     d0_m: float,
     truncation_floor_dbm: Mapping[str, float] | None = None,
+    geometry: tuple[FloatArray, float | None] | None = None,
 ) -> RssiCalibration:
+    """Fit one form on the cells in ``use``. ``geometry``: the antennas' boresight offsets
+    (rad, per antenna index) and the tags' axis (deg) of a form with geometry terms; None:
+    searched (:func:`_fit_geometry`)."""
+    if geometry is None and (form.tag_pattern or form.antenna_yaw):
+        return _fit_geometry(survey, cells, use, form, previous, d0_m, truncation_floor_dbm)
     previous = previous or {}
     readers = survey.readers
     w = cells.count[use]
     y = cells.mean[use].copy()
     d = cells.distance_m[use]
     phi = cells.angle_rad[use]
+    aim, tag_yaw = geometry if geometry is not None else (None, None)
+    if aim is not None and form.antenna_yaw:
+        phi = np.asarray(wrap_angle(phi - aim[cells.antenna[use]]), dtype=float)
     reader = cells.reader[use]
     n_positions = max(1, np.unique(cells.position[use]).size)
     ridge_weight = form.ridge * float(w.sum()) / n_positions
@@ -606,6 +662,14 @@ def _fit_cells(
     if "tag/angle" in design.slots:
         for rid in fitted:
             fitted[rid].append("tag_angle_loss")
+    if form.tag_pattern and tag_yaw is not None and cells.bearing_rad is not None:
+        unit = TagPattern(yaw_deg=tag_yaw).loss_db(cells.bearing_rad[use])
+        design.add("tag/pattern", -unit, 0.0)  # its coefficient: the scale, >= 0
+        for rid in fitted:
+            fitted[rid].append("tag_pattern")
+    if aim is not None and form.antenna_yaw:
+        for rid in fitted:
+            fitted[rid].append("boresight_offsets")
     x = np.column_stack(design.columns)
     reflectors: dict[str, tuple[Reflector, ...]] = {}
     carrier = {
@@ -623,7 +687,7 @@ def _fit_cells(
         beta, sigma_fit = _refine_truncated(
             survey, cells, use, x, fixed, design, beta, readers, truncation_floor_dbm
         )
-    return _assemble(
+    cal = _assemble(
         survey,
         cells,
         use,
@@ -640,6 +704,88 @@ def _fit_cells(
         reflectors,
         carrier,
         tag_knots,
+    )
+    if aim is not None and form.antenna_yaw:
+        seen = np.unique(cells.antenna[use]).tolist()
+        offsets = {survey.antennas[i]: float(np.degrees(aim[i])) for i in seen}
+        cal = replace(cal, boresight_offsets_deg=offsets)
+    if "tag/pattern" in design.slots and tag_yaw is not None:
+        pattern = TagPattern(yaw_deg=tag_yaw, scale=float(beta[design.slots["tag/pattern"]][0]))
+        tags = np.unique(cells.tag[use]).tolist()
+        cal = replace(cal, tag_patterns={survey.tags[t]: pattern for t in tags})
+    return cal
+
+
+_TAG_YAW_GRID_DEG = tuple(float(v) for v in np.arange(0.0, 180.0, 15.0))
+_AIM_GRID_DEG = (0.0, -10.0, 10.0, -20.0, 20.0, -30.0, 30.0)
+_AIM_LIMIT_DEG = 45.0
+_REFINE_STEPS_DEG = (5.0, 2.5, 1.25)
+
+
+def _line_search(
+    f: Callable[[float], float],
+    grid: Sequence[float],
+    *,
+    period: float | None = None,
+    limit: float = math.inf,
+) -> float:
+    """The argmin of ``f`` over ``grid`` (first wins ties), refined by trying the best
+    point +- each of :data:`_REFINE_STEPS_DEG` in turn; angles wrap by ``period`` or are
+    clipped to ``+-limit``. Deterministic."""
+    scored = [(f(v), v) for v in grid]
+    best_f, best = min(scored, key=lambda t: t[0])
+    for step in _REFINE_STEPS_DEG:
+        for cand in (best - step, best + step):
+            v = cand % period if period is not None else float(np.clip(cand, -limit, limit))
+            value = f(v)
+            if value < best_f - 1e-12:
+                best_f, best = value, v
+    return float(best)
+
+
+def _fit_geometry(
+    survey: Survey,
+    cells: _Cells,
+    use: NDArray[np.bool_],
+    form: ModelForm,
+    previous: Mapping[str, RssiModel] | None,
+    d0_m: float,
+    truncation_floor_dbm: Mapping[str, float] | None,
+) -> RssiCalibration:
+    """A form with geometry terms: the tags' axis (one yaw shared by the tags, modulo
+    180 deg: a dipole is symmetric) by a grid every 15 deg, and each antenna's boresight
+    offset (within +-45 deg of its stated aim, coordinate-wise, two passes when there are
+    several) by a grid every 10 deg, each refined to 1.25 deg; the criterion is the fit's
+    weighted squared error with the linear terms refitted at every point (a profile
+    likelihood) and the reflectors left out (they are then fitted once, at the chosen
+    geometry). Every other term is then fitted as for any form."""
+    linear = replace(form, reflectors=())
+    sub = cells.as_survey(survey, use)
+    y, w = cells.mean[use], cells.count[use]
+
+    def sse(aim: FloatArray, yaw: float | None) -> float:
+        cal = _fit_cells(survey, cells, use, linear, previous, d0_m, geometry=(aim, yaw))
+        return float(np.sum(w * (y - cal.predict(sub)) ** 2))
+
+    aim = np.zeros(len(survey.antennas))
+    yaw: float | None = None
+    if form.tag_pattern:
+        yaw = _line_search(lambda v: sse(aim, v), _TAG_YAW_GRID_DEG, period=180.0)
+    if form.antenna_yaw:
+        present = np.unique(cells.antenna[use]).tolist()
+        for _ in range(1 if len(present) == 1 else 2):
+            for i in present:
+
+                def at(v: float, i: int = i) -> float:
+                    trial = aim.copy()
+                    trial[i] = math.radians(v)
+                    return sse(trial, yaw)
+
+                aim[i] = math.radians(_line_search(at, _AIM_GRID_DEG, limit=_AIM_LIMIT_DEG))
+        if yaw is not None:  # the axis again, with the antennas' aim found
+            yaw = _line_search(lambda v: sse(aim, v), (yaw,), period=180.0)
+    return _fit_cells(
+        survey, cells, use, form, previous, d0_m, truncation_floor_dbm, geometry=(aim, yaw)
     )
 
 
@@ -1207,11 +1353,13 @@ def _choose(
     use: NDArray[np.bool_] | None = None,
     multipath: Sequence[tuple[ReflectorKind, ...]] = (),
     tag_angle: Sequence[tuple[float, float]] = (),
+    geometry: Sequence[tuple[GeometryTerm, ...]] = (),
 ) -> _Choice:
     """The candidate with the lowest k-fold RMSE over the cells in ``use``; then the best
-    with each per-tag angle loss of ``tag_angle`` (step, ridge), and the best of those with
-    each reflector set in ``multipath``, each kept when it scores lower (stages: the
-    nonlinear multipath fit is tried on the best form only)."""
+    with each per-tag angle loss of ``tag_angle`` (step, ridge), the best of those with each
+    set of geometry terms in ``geometry``, and the best of those with each reflector set in
+    ``multipath``, each kept when it scores lower (stages: the nonlinear fits are tried on
+    the best form only)."""
     use = np.ones(len(cells.count), bool) if use is None else use
     scores: dict[str, float] = {}
     forms: list[ModelForm] = []
@@ -1239,6 +1387,10 @@ def _choose(
             replace(top, tag_angle_step_deg=step, tag_angle_ridge=ridge)
             for step, ridge in tag_angle
             if "tag" in top.groups
+        ],
+        lambda top: [
+            replace(top, tag_pattern="tag_pattern" in g, antenna_yaw="antenna_yaw" in g)
+            for g in geometry
         ],
         lambda top: [replace(top, reflectors=tuple(r)) for r in multipath],
     ]
@@ -1285,6 +1437,7 @@ def calibrate(
     tag_angle: Sequence[tuple[float, float]] | None = None,
     reflector_stage: ReflectorStage = "last",
     selection: Selection = "best",
+    geometry: Sequence[tuple[GeometryTerm, ...]] | None = None,
 ) -> CalibrationResult:
     """Choose the form and ridge by k-fold error over positions, fit it on every read, and
     measure it (module docstring): held-out RMSE, a nested estimate, the baseline, each
@@ -1294,6 +1447,11 @@ def calibrate(
     without reflectors; ``first`` puts the first set in every candidate (the angle-loss
     form, ridge and per-tag loss are then chosen with the plane in the model) and tries the
     other sets, and none, in its place last.
+
+    ``geometry``: the sets of geometry terms (:data:`GEOMETRY_FORMS`) tried on the best form
+    after the per-tag stage (default: all of them with the default candidates; the tag
+    pattern only when the survey gives the tags' bearings and they vary, the antennas' aim
+    only when the angles off boresight do).
 
     ``sigma_db`` of each reader's model is its held-out RMSE (the spread of a new read
     about the model's mean, the quantity eq. 3's ``X_sigma`` stands for).
@@ -1311,6 +1469,9 @@ def calibrate(
     if tag_angle is None:  # likewise the per-tag angle losses (none for a single tag)
         many_tags = np.unique(survey.tag).size > 1
         tag_angle = TAG_ANGLE_FORMS if candidates is None and many_tags else ()
+    if geometry is None:
+        geometry = GEOMETRY_FORMS if candidates is None else ()
+    geometry = _identifiable_geometry(survey, geometry)
     candidates = list(candidates) if candidates is not None else default_candidates()
     if np.max(np.abs(np.degrees(survey.angle_rad))) < _MIN_ANGLE_SPREAD_DEG:
         # no angle loss is fitted: the forms differ by their ridge and offsets only
@@ -1325,7 +1486,7 @@ def calibrate(
     cell_fold = fold[np.unique(cells.index, return_index=True)[1]]
     everything = np.ones(len(cells.count), bool)
     choice = _choose(
-        survey, cells, cell_fold, candidates, previous, d0_m, None, multipath, tag_angle
+        survey, cells, cell_fold, candidates, previous, d0_m, None, multipath, tag_angle, geometry
     )
     best, scores = choice.best, choice.scores
     stacking = selection == "stack"
@@ -1343,7 +1504,16 @@ def calibrate(
         inner_choice = choice
         if inner is not None:
             inner_choice = _choose(
-                survey, cells, inner, candidates, previous, d0_m, ~test, multipath, tag_angle
+                survey,
+                cells,
+                inner,
+                candidates,
+                previous,
+                d0_m,
+                ~test,
+                multipath,
+                tag_angle,
+                geometry,
             )
         cal = _fit_cells(survey, cells, ~test, inner_choice.best, previous, d0_m)
         nested[test] = _predict_cells(cal, survey, cells, test)
@@ -1415,6 +1585,24 @@ def calibrate(
         },
         stack_rmse_db=stack_rmse,
     )
+
+
+def _identifiable_geometry(
+    survey: Survey, geometry: Sequence[tuple[GeometryTerm, ...]]
+) -> list[tuple[GeometryTerm, ...]]:
+    """The sets of ``geometry`` whose terms the survey can identify: the tag pattern when the
+    tags' bearings are given and spread by at least 5 deg, the antennas' aim when the angles
+    off boresight do."""
+    ok: set[GeometryTerm] = set()
+    if np.max(np.abs(np.degrees(survey.angle_rad)), initial=0.0) >= _MIN_ANGLE_SPREAD_DEG:
+        ok.add("antenna_yaw")
+    b = survey.tag_bearing_rad
+    if b is not None and b.size:
+        centre = math.atan2(float(np.mean(np.sin(b))), float(np.mean(np.cos(b))))
+        spread = np.degrees(np.abs(np.asarray(wrap_angle(b - centre), dtype=float)))
+        if float(np.max(spread)) >= _MIN_ANGLE_SPREAD_DEG:
+            ok.add("tag_pattern")
+    return [g for g in geometry if set(g) <= ok]
 
 
 def error_by(

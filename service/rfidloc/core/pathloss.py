@@ -21,7 +21,8 @@ error is uniform on ``±Delta P / 2``.
 
 :class:`RssiModel` is a reader's calibrated model (``rfidloc calibrate``): eq. 4 plus the
 shadowing std and per-antenna, per-tag and per-channel offsets; it is the one definition
-every estimator that models RSSI uses.
+every estimator that models RSSI uses. :class:`TagPattern` is a tag's own (dipole) gain
+pattern, a function of the direction at the tag, counted twice in the backscatter link.
 """
 
 from __future__ import annotations
@@ -195,6 +196,63 @@ class PathLossModel(BaseModel):
             - self.angle_loss.loss_db(phi_rad)
             + self.multipath_db(d, phi_rad, channel_mhz)
         )
+
+
+class TagPattern(BaseModel):
+    """A passive tag's own gain pattern, counted twice (forward and backscatter link).
+
+    A UHF tag is a (bent) dipole; its power gain at angle ``a`` from its axis is the
+    half-wave dipole's ``G(a) = [cos(pi/2 cos a) / sin a]^2`` (Balanis, *Antenna Theory*,
+    3rd ed., eq. 4-84), 0 dB broadside (``a = 90 deg``) and a null along the axis. In the
+    backscatter link the tag's gain enters once on the way in (the power it harvests) and
+    once on the way out (the field it re-radiates), so the received power carries
+    ``G_tag^2`` (Griffin & Durgin 2009, "Complete link budgets for backscatter-radio and
+    RFID systems", IEEE Antennas Propag. Mag. 51(2):11, eq. 1; Nikitin & Rao 2006). The
+    loss subtracted from eq. 3 is
+
+        L_tag(a) = - scale x 2 x 10 log10 G(a),   capped at ``max_loss_db``,
+
+    with ``a`` the angle in the floor plane between the tag's axis (``yaw_deg``, world
+    frame, modulo 180 deg) and the direction from the tag to the antenna. ``scale`` is 1 for
+    the ideal dipole; a calibrated ``scale`` < 1 stands for a pattern filled in by bending,
+    the antenna's height above the tag plane and depolarisation, and the cap for the null
+    that a real tag never reaches. Linear in ``scale`` given the axis.
+    """
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    kind: Literal["dipole"] = "dipole"
+    yaw_deg: float = Field(
+        0.0, allow_inf_nan=False, description="the tag's axis in the world frame, deg"
+    )
+    scale: float = Field(1.0, ge=0.0, allow_inf_nan=False, description="1: the ideal dipole")
+    max_loss_db: float = Field(
+        20.0, gt=0.0, allow_inf_nan=False, description="cap of the two-way loss, dB"
+    )
+
+    def loss_db(self, bearing_rad: ArrayLike) -> FloatArray:
+        """``L_tag`` (dB, >= 0) for the world direction ``bearing_rad`` from the tag to the
+        antenna (:func:`tag_bearing_rad`)."""
+        return self.scale * dipole_two_way_loss_db(
+            np.asarray(bearing_rad, dtype=float) - np.radians(self.yaw_deg), self.max_loss_db
+        )
+
+
+def dipole_two_way_loss_db(a_rad: ArrayLike, max_loss_db: float = 20.0) -> FloatArray:
+    """``-2 x 10 log10 G(a)`` of a half-wave dipole at ``a`` from its axis (TagPattern),
+    capped at ``max_loss_db``."""
+    a = np.asarray(a_rad, dtype=float)
+    s = np.abs(np.sin(a))
+    field = np.abs(np.cos(0.5 * np.pi * np.cos(a))) / np.maximum(s, 1e-12)
+    loss = -40.0 * np.log10(np.maximum(field, 1e-12))  # 2 x 10 log10 of field^2
+    return np.minimum(np.maximum(loss, 0.0), max_loss_db)
+
+
+def tag_bearing_rad(tag_xy: ArrayLike, antenna_xy: ArrayLike) -> FloatArray:
+    """World direction from each tag to the antenna (the argument of TagPattern.loss_db)."""
+    t = np.asarray(tag_xy, dtype=float)
+    a = np.asarray(antenna_xy, dtype=float)
+    return np.arctan2(a[..., 1] - t[..., 1], a[..., 0] - t[..., 0])
 
 
 CHANNEL_MATCH_MHZ = 1e-3

@@ -90,7 +90,7 @@ class FixedTagPlugin(EstimatorPlugin[FixedTagConfig]):
                 port=a.port,
                 x=a.pose.x,
                 y=a.pose.y,
-                boresight_rad=a.pose.theta,
+                boresight_rad=a.boresight_rad,
                 gain_offset_db=a.gain_offset_db,
             ).model_dump()
             for r in readers
@@ -103,6 +103,8 @@ class FixedTagPlugin(EstimatorPlugin[FixedTagConfig]):
         }
         if tag.epc in site.tag_angle_loss_db:
             derived["tag_angle_loss"] = site.tag_angle_loss_db[tag.epc].model_dump()
+        if tag.epc in site.tag_patterns:
+            derived["tag_pattern"] = site.tag_patterns[tag.epc].model_dump()
         if tag.bounds is not None:
             derived["bounds"] = tag.bounds
         elif antennas:

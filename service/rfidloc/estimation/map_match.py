@@ -92,7 +92,7 @@ class MapMatchPlugin(EstimatorPlugin[MapMatchConfig]):
             "tags_xy": [(t.x, t.y) for t in obj.tags],
             "tag_epcs": [t.epc for t in obj.tags],
             "antenna_xy": (antenna.pose.x, antenna.pose.y),
-            "antenna_boresight_rad": antenna.pose.theta,
+            "antenna_boresight_rad": antenna.boresight_rad,
         }
         if obj.path_loss is not None:
             derived["path_loss"] = obj.path_loss.model_dump()

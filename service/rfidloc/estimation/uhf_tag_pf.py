@@ -118,7 +118,7 @@ class UhfTagPfPlugin(EstimatorPlugin[UhfTagFilterConfig]):
         assert robot is not None
         mounts = []
         for _, a in robot_antennas(site, entity_id, "uhf"):
-            m: dict[str, Any] = {"azimuth_rad": a.pose.theta, "x_m": a.pose.x, "y_m": a.pose.y}
+            m: dict[str, Any] = {"azimuth_rad": a.boresight_rad, "x_m": a.pose.x, "y_m": a.pose.y}
             if a.pose.z > 0:
                 m["height_m"] = a.pose.z
             if a.pattern is not None:

@@ -8,7 +8,9 @@ tag at ``p = (x, y)`` with the reader's calibrated RSSI model
 
 ``d_a = |p - (x_a, y_a)|`` (the floor-plane distance, as ``rfidloc calibrate`` measures it),
 ``phi_a`` the angle off ``beta_a``; a read on channel ``f`` adds ``c_f``, which is removed
-from each read before averaging (``r - c_f``).
+from each read before averaging (``r - c_f``). A tag with its own angle loss ``L_t(phi_a)``
+or gain pattern ``L_tag`` (``TagPattern``: a dipole, a function of the direction from ``p``
+to the antenna, counted twice in the backscatter link) has them subtracted from (1).
 
 **Observation.** In one observation antenna ``a`` gives ``n_a`` reads of mean ``m_a``. The
 model's ``sigma_r`` is the held-out spread of one read about (1) at a new position; it is
@@ -86,7 +88,13 @@ from rfidloc.core.particles import (
     mode_split,
     top_std,
 )
-from rfidloc.core.pathloss import RssiModel, TabulatedLoss, polar_from_antenna
+from rfidloc.core.pathloss import (
+    RssiModel,
+    TabulatedLoss,
+    TagPattern,
+    polar_from_antenna,
+    tag_bearing_rad,
+)
 from rfidloc.core.types import Estimate, Status
 
 FloatArray = NDArray[np.float64]
@@ -127,6 +135,9 @@ class FixedTagConfig(BaseModel):
     tag_offset_db: float = Field(0.0, allow_inf_nan=False, description="tau_t of eq. 1")
     tag_angle_loss: TabulatedLoss | None = Field(
         None, description="the tag's own angle loss beyond L_D (Site.tag_angle_loss_db)"
+    )
+    tag_pattern: TagPattern | None = Field(
+        None, description="the tag's own gain pattern, counted twice (Site.tag_patterns)"
     )
     bounds: tuple[float, float, float, float] = Field(
         description="x_min, y_min, x_max, y_max of the search, m"
@@ -309,6 +320,8 @@ def _model_means(config: FixedTagConfig, xy: FloatArray) -> FloatArray:
         tag = np.full(phi.shape, config.tag_offset_db)
         if config.tag_angle_loss is not None:
             tag -= config.tag_angle_loss.loss_db(phi)
+        if config.tag_pattern is not None:
+            tag -= config.tag_pattern.loss_db(tag_bearing_rad(xy, (a.x, a.y)))
         out[:, i] = config.model(a.reader).mean_rss_dbm(
             d, phi, antenna_offset_db=a.gain_offset_db, tag_offset_db=tag
         )
