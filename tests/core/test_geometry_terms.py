@@ -38,7 +38,12 @@ def _survey(
     rng = np.random.default_rng(seed)
     grid = np.linspace(0.25, SIDE_M - 0.25, n)
     xy = np.array([(gx, gy) for gx in grid for gy in grid])
-    d_, phi_, b_, mean_, ant_, pos_ = [], [], [], [], [], []
+    d_: list[np.ndarray] = []
+    phi_: list[np.ndarray] = []
+    b_: list[np.ndarray] = []
+    mean_: list[np.ndarray] = []
+    ant_: list[np.ndarray] = []
+    pos_: list[np.ndarray] = []
     for i, (ax, ay) in enumerate(CORNERS):
         d, phi = polar_from_antenna(xy, (ax, ay), STATED[i])
         _, phi_true = polar_from_antenna(xy, (ax, ay), STATED[i] + math.radians(aim_deg[i]))

@@ -676,9 +676,9 @@ def _fit_cells(
         rid: _carrier_mhz(cells.channel_mhz[use][reader == i]) for i, rid in enumerate(readers)
     }
     if form.reflectors:
-        geometry = (d, phi, cells.channel_mhz[use], reader)
-        reflectors = _fit_reflectors(x, w, y - fixed, design, geometry, readers, carrier, form)
-        fixed = fixed + _multipath(reflectors, carrier, geometry, readers)
+        where = (d, phi, cells.channel_mhz[use], reader)
+        reflectors = _fit_reflectors(x, w, y - fixed, design, where, readers, carrier, form)
+        fixed = fixed + _multipath(reflectors, carrier, where, readers)
         for rid in reflectors:
             fitted[rid].append("reflectors")
     beta = _solve(x, w, y - fixed, design, stabilise=True)
