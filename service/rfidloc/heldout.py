@@ -181,6 +181,7 @@ def localise_heldout(
             multipath=multipath,
             reflector_stage=reflector_stage,
             geometry=geometry,
+            measure=False,  # only the fit and its k-fold predictions are used here
         )
         configs = _tag_configs(merged_site(site, fit.calibration))
         for by_variant in configs.values():

@@ -1438,6 +1438,7 @@ def calibrate(
     reflector_stage: ReflectorStage = "last",
     selection: Selection = "best",
     geometry: Sequence[tuple[GeometryTerm, ...]] | None = None,
+    measure: bool = True,
 ) -> CalibrationResult:
     """Choose the form and ridge by k-fold error over positions, fit it on every read, and
     measure it (module docstring): held-out RMSE, a nested estimate, the baseline, each
@@ -1452,6 +1453,10 @@ def calibrate(
     after the per-tag stage (default: all of them with the default candidates; the tag
     pattern only when the survey gives the tags' bearings and they vary, the antennas' aim
     only when the angles off boresight do).
+
+    ``measure=False`` skips the nested estimate and the without-a-term figures (NaN and
+    empty): the choice, the fit and the chosen form's k-fold predictions only, which is all
+    a caller that recalibrates once per held-out position needs.
 
     ``sigma_db`` of each reader's model is its held-out RMSE (the spread of a new read
     about the model's mean, the quantity eq. 3's ``X_sigma`` stands for).
@@ -1498,7 +1503,7 @@ def calibrate(
     nested = np.empty(len(cells.count))
     nested_stack = np.empty(len(cells.count))
     n_outer = int(cell_fold.max()) + 1
-    for k in range(n_outer):
+    for k in range(n_outer if measure else 0):
         test = cell_fold == k
         inner = _inner_folds(survey, cells, ~test, folds, fold_order)
         inner_choice = choice
@@ -1522,10 +1527,12 @@ def calibrate(
             nested_stack[test] = _predict_stack(
                 survey, cells, ~test, test, inner_choice.forms, w, previous, d0_m
             )
-    nested_best = _rmse(survey, nested[cells.index])[0]
+    if not measure:
+        nested[:] = nested_stack[:] = np.nan
+    nested_best = _rmse(survey, nested[cells.index])[0] if measure else math.nan
     if stacking:
         nested = nested_stack
-    nested_rmse, nested_by = _rmse(survey, nested[cells.index])
+    nested_rmse, nested_by = _rmse(survey, nested[cells.index]) if measure else (math.nan, {})
     stack_rmse = (
         _rmse(survey, (choice.oof[:, weights > 0] @ weights[weights > 0])[cells.index])[0]
         if stacking
@@ -1535,12 +1542,12 @@ def calibrate(
     final = final.with_sigma(by)
     fitted_terms = {t for terms in final.fitted.values() for t in terms}
     without: dict[str, float] = {}
-    for group in OFFSET_GROUPS:
+    for group in OFFSET_GROUPS if measure else ():
         if f"{group}_offsets" in fitted_terms:  # a group of one level is no term
             form = best.without(group)
             pred = _cv_cells(survey, cells, cell_fold, form, previous, d0_m)[cells.index]
             without[group] = _rmse(survey, pred)[0]
-    if "tag_angle_loss" in fitted_terms:
+    if measure and "tag_angle_loss" in fitted_terms:
         form = replace(best, tag_angle_step_deg=0.0)
         pred = _cv_cells(survey, cells, cell_fold, form, previous, d0_m)[cells.index]
         without["tag_angle"] = _rmse(survey, pred)[0]
