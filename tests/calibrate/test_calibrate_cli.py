@@ -257,7 +257,10 @@ def test_error_lines_name_what_is_wrong(
     assert code == 2 and "--folds" in err
     code, err = _run([log, "--truth", truth, "--site", site, "--reflectors", "roof"], capsys)
     assert code == 2 and "--reflectors: 'roof' is none of floor, wall" in err
-    code, err = _run([log, "--truth", truth, "--site", site, "--phase-offsets"], capsys)
+    code, err = _run([log, "--truth", truth, "--site", site, "--geometry", "tilt"], capsys)
+    assert code == 2 and "--geometry: 'tilt' is none of tag-dipole, antenna-yaw" in err
+    args = [log, "--truth", truth, "--site", site, "--phase-offsets", "--geometry", "none"]
+    code, err = _run(args, capsys)
     assert code == 0  # the synthetic log has phase
     bad_site = tmp_path / "bad.yaml"
     bad_site.write_text("v: 1\nname: bad\nreaders: [{id: r1, antennas: []}]\n", encoding="utf-8")
@@ -330,6 +333,7 @@ def test_selection_stack_reports_the_stack_and_writes_the_best_form(
     form (the same model ``--selection best`` writes)."""
     base = ["calibrate", str(square["log"]), "--truth", str(square["truth"])]
     base += ["--site", str(square["site"]), "--folds", "4", "--reflectors", "none"]
+    base += ["--geometry", "none"]  # the geometry forms are tested in tests/core
     out = {s: tmp_path / f"{s}.yaml" for s in ("best", "stack")}
     js = {s: tmp_path / f"{s}.json" for s in ("best", "stack")}
     for s in ("best", "stack"):
