@@ -510,7 +510,7 @@ def run_calibrate(
     reflectors: Sequence[str] = ("floor", "wall"),
     reflector_stage: cal.ReflectorStage = "last",
     selection: cal.Selection = "stack",
-    geometry: Sequence[str] = ("tag-dipole", "antenna-yaw"),
+    geometry: Sequence[str] = ("tag-dipole",),
     progress: Progress = lambda _m: None,
 ) -> int:
     """``rfidloc calibrate``: 0 on success; a bad input raises :class:`CalibrationError`

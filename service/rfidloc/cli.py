@@ -772,11 +772,11 @@ def add_calibrate_verb(sub: argparse._SubParsersAction[argparse.ArgumentParser])
     )
     ca.add_argument(
         "--geometry",
-        default="tag-dipole,antenna-yaw",
+        default="tag-dipole",
         metavar="TERMS",
         help="geometry terms tried on the best form after the per-tag stage, each alone and "
-        "together: tag-dipole (the tags' dipole pattern, its axis fitted), antenna-yaw (each "
-        "antenna's aim fitted); comma-separated, 'none': neither",
+        "together: tag-dipole (the tags' dipole pattern, its axis fitted; the default), "
+        "antenna-yaw (each antenna's aim fitted); comma-separated, 'none': neither",
     )
     ca.add_argument(
         "--selection",

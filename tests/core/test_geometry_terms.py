@@ -120,7 +120,7 @@ def test_geometry_forms_need_what_identifies_them() -> None:
     assert cal._identifiable_geometry(s, cal.GEOMETRY_FORMS) == list(cal.GEOMETRY_FORMS)
     no_bearing = cal.Survey(**{**s.__dict__, "tag_bearing_rad": None})
     assert cal._identifiable_geometry(no_bearing, cal.GEOMETRY_FORMS) == [("antenna_yaw",)]
-    # the default candidates without geometry forms: nothing of them in the calibration
+    # candidates given, no geometry forms asked: nothing of them in the calibration
     res = cal.calibrate(s, candidates=[cal.ModelForm("quadratic")], folds=3)
     assert not res.calibration.boresight_offsets_deg and not res.calibration.tag_patterns
 

@@ -418,9 +418,13 @@ GEOMETRY_FORMS: tuple[tuple[GeometryTerm, ...], ...] = (
     ("antenna_yaw",),
     ("tag_pattern", "antenna_yaw"),
 )
-"""The geometry terms tried by default on the best form after the per-tag stage: the tags'
-dipole pattern (:attr:`ModelForm.tag_pattern`), the antennas' aim
-(:attr:`ModelForm.antenna_yaw`), and both."""
+"""The sets of geometry terms: the tags' dipole pattern (:attr:`ModelForm.tag_pattern`),
+the antennas' aim (:attr:`ModelForm.antenna_yaw`), and both."""
+DEFAULT_GEOMETRY_FORMS: tuple[tuple[GeometryTerm, ...], ...] = (("tag_pattern",),)
+"""Those tried by default on the best form after the per-tag stage: the tags' pattern. The
+antennas' aim is a named option: an aim offset trades against a free angle-loss table (the
+table's shape follows the shifted angles), so a fit of both finds offsets that describe the
+training positions, not the antennas."""
 
 MULTIPATH_FORMS: tuple[tuple[ReflectorKind, ...], ...] = (("floor",), ("wall",))
 """The reflector sets tried by default on top of the best linear form: one plane below
@@ -1450,7 +1454,8 @@ def calibrate(
     other sets, and none, in its place last.
 
     ``geometry``: the sets of geometry terms (:data:`GEOMETRY_FORMS`) tried on the best form
-    after the per-tag stage (default: all of them with the default candidates; the tag
+    after the per-tag stage (default: :data:`DEFAULT_GEOMETRY_FORMS` with the default
+    candidates, none with given ones; the tag
     pattern only when the survey gives the tags' bearings and they vary, the antennas' aim
     only when the angles off boresight do).
 
@@ -1475,7 +1480,7 @@ def calibrate(
         many_tags = np.unique(survey.tag).size > 1
         tag_angle = TAG_ANGLE_FORMS if candidates is None and many_tags else ()
     if geometry is None:
-        geometry = GEOMETRY_FORMS if candidates is None else ()
+        geometry = DEFAULT_GEOMETRY_FORMS if candidates is None else ()
     geometry = _identifiable_geometry(survey, geometry)
     candidates = list(candidates) if candidates is not None else default_candidates()
     if np.max(np.abs(np.degrees(survey.angle_rad))) < _MIN_ANGLE_SPREAD_DEG:
