@@ -120,6 +120,9 @@ def test_geometry_forms_need_what_identifies_them() -> None:
     assert cal._identifiable_geometry(s, cal.GEOMETRY_FORMS) == list(cal.GEOMETRY_FORMS)
     no_bearing = cal.Survey(**{**s.__dict__, "tag_bearing_rad": None})
     assert cal._identifiable_geometry(no_bearing, cal.GEOMETRY_FORMS) == [("antenna_yaw",)]
+    # one antenna of fixed heading: the direction at the tag is a function of phi
+    one = s.subset(s.antenna == 0)
+    assert cal._identifiable_geometry(one, cal.GEOMETRY_FORMS) == [("antenna_yaw",)]
     # candidates given, no geometry forms asked: nothing of them in the calibration
     res = cal.calibrate(s, candidates=[cal.ModelForm("quadratic")], folds=3)
     assert not res.calibration.boresight_offsets_deg and not res.calibration.tag_patterns

@@ -1602,18 +1602,24 @@ def calibrate(
 def _identifiable_geometry(
     survey: Survey, geometry: Sequence[tuple[GeometryTerm, ...]]
 ) -> list[tuple[GeometryTerm, ...]]:
-    """The sets of ``geometry`` whose terms the survey can identify: the tag pattern when the
-    tags' bearings are given and spread by at least 5 deg, the antennas' aim when the angles
-    off boresight do."""
+    """The sets of ``geometry`` whose terms the survey can identify: the antennas' aim when
+    the angles off boresight reach 5 deg; the tag pattern when some tag's direction to the
+    antenna, less its angle off the boresight, spreads by 5 deg or more over its reads. Where
+    it does not (one antenna of fixed heading: a track, or a single antenna), the direction
+    at the tag is a fixed function of ``phi`` and the pattern is one more angle loss, which
+    the angle-loss forms already represent."""
     ok: set[GeometryTerm] = set()
     if np.max(np.abs(np.degrees(survey.angle_rad)), initial=0.0) >= _MIN_ANGLE_SPREAD_DEG:
         ok.add("antenna_yaw")
-    b = survey.tag_bearing_rad
-    if b is not None and b.size:
-        centre = math.atan2(float(np.mean(np.sin(b))), float(np.mean(np.cos(b))))
-        spread = np.degrees(np.abs(np.asarray(wrap_angle(b - centre), dtype=float)))
-        if float(np.max(spread)) >= _MIN_ANGLE_SPREAD_DEG:
-            ok.add("tag_pattern")
+    if survey.tag_bearing_rad is not None:
+        rel = np.asarray(wrap_angle(survey.tag_bearing_rad - survey.angle_rad), dtype=float)
+        for t in np.unique(survey.tag).tolist():
+            r = rel[survey.tag == t]
+            centre = math.atan2(float(np.mean(np.sin(r))), float(np.mean(np.cos(r))))
+            spread = np.abs(np.asarray(wrap_angle(r - centre), dtype=float))
+            if float(np.degrees(np.max(spread))) >= _MIN_ANGLE_SPREAD_DEG:
+                ok.add("tag_pattern")
+                break
     return [g for g in geometry if set(g) <= ok]
 
 
