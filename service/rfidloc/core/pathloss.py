@@ -203,13 +203,12 @@ class TagPattern(BaseModel):
 
     A UHF tag is a (bent) dipole; its power gain at angle ``a`` from its axis is the
     half-wave dipole's ``G(a) = [cos(pi/2 cos a) / sin a]^2`` (Balanis, *Antenna Theory*,
-    3rd ed., Sec. 4.6, the half-wavelength dipole), 0 dB broadside (``a = 90 deg``) and a null along the axis. In the
+    3rd ed., Sec. 4.6), 0 dB broadside (``a = 90 deg``) and a null along the axis. In the
     backscatter link the tag's gain enters once on the way in (the power it harvests) and
     once on the way out (the field it re-radiates), so the received power carries
-    ``G_tag^2`` (Griffin & Durgin 2009, "Complete link budgets for backscatter-radio and
-    RFID systems", IEEE Antennas Propag. Mag. 51(2):11, the monostatic link budget; Nikitin & Rao 2006,
-    "Theory and measurement of backscattering from RFID tags", IEEE Antennas Propag. Mag.
-    48(6):212). The
+    ``G_tag^2`` (the monostatic link budget of Griffin & Durgin 2009, "Complete link budgets
+    for backscatter-radio and RFID systems", IEEE Antennas Propag. Mag. 51(2):11; Nikitin &
+    Rao 2006, "Theory and measurement of backscattering from RFID tags", ibid. 48(6):212). The
     loss subtracted from eq. 3 is
 
         L_tag(a) = - scale x 2 x 10 log10 G(a),   capped at ``max_loss_db``,
