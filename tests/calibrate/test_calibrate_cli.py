@@ -15,7 +15,7 @@ import yaml
 
 from rfidloc import wire
 from rfidloc.cli import main
-from rfidloc.core.pathloss import QuadraticLoss, RssiModel
+from rfidloc.core.pathloss import QuadraticLoss, RssiModel, TagPattern
 from rfidloc.estimation import resolve_site
 from rfidloc.logs import LogItem, write_jsonl
 from rfidloc.sites import Site, load_site
@@ -55,10 +55,15 @@ def _site(tmp: Path) -> Path:
 
 
 def _square_log(
-    folder: Path, seed: int, gains: dict[int, float], grid: tuple[float, ...]
+    folder: Path,
+    seed: int,
+    gains: dict[int, float],
+    grid: tuple[float, ...],
+    pattern: TagPattern | None = None,
 ) -> dict[str, Any]:
     """An RFID-Locate-like test: one file per tag position, every antenna reading on four
-    channels; returns its truth entry (layout ``tests``)."""
+    channels (the tag with its own ``pattern`` if given); returns its truth entry (layout
+    ``tests``)."""
     rng = np.random.default_rng(seed)
     folder.mkdir(parents=True)
     files = []
@@ -74,6 +79,8 @@ def _square_log(
                 for ch in CHANNEL_INDEX:
                     mhz = 902.75 + 0.5 * (ch - 1)
                     mean = float(TRUE.mean_rss_dbm(d, phi, antenna_offset_db=gains[port]))
+                    if pattern is not None:
+                        mean -= float(pattern.loss_db(math.atan2(ay - gy, ax - gx)))
                     for _ in range(2):
                         t += 0.05
                         rssi = round(mean + shadow + rng.normal(0.0, 0.5))
@@ -346,3 +353,34 @@ def test_selection_stack_reports_the_stack_and_writes_the_best_form(
     assert stack[("*", "heldout_rssi_rmse")] < 0.5 * stack[("*", "baseline_rssi_rmse")]
     assert load_site(out["stack"]) == load_site(out["best"])
     resolve_site(load_site(out["stack"]))
+
+
+def test_calibrate_out_writes_the_tag_pattern_it_finds(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """A tag whose own dipole pattern shapes its reads at the four antennas: the default
+    calibration chooses ``+tag-dipole``, reports its axis and scale, and ``--out`` writes it
+    to ``tag_patterns``; ``--geometry none`` does not."""
+    pattern = TagPattern(yaw_deg=60.0, scale=0.8)
+    truth = {
+        "tests": {
+            "Square1": _square_log(
+                tmp_path / "Square1", 4, TRUE_GAIN, (0.3, 0.7, 1.0, 1.3, 1.7), pattern
+            )
+        }
+    }
+    truth_path = tmp_path / "truth.json"
+    truth_path.write_text(json.dumps(truth), encoding="utf-8")
+    base = ["calibrate", str(tmp_path / "Square1"), "--truth", str(truth_path)]
+    base += ["--site", str(_site(tmp_path)), "--folds", "4", "--reflectors", "none"]
+    out, js = tmp_path / "cal.yaml", tmp_path / "rows.json"
+    assert main([*base, "--out", str(out), "--json", str(js)]) == 0
+    assert "+tag-dipole" in capsys.readouterr().out
+    rows = _rows(js)
+    assert abs((rows[(EPC, "tag_pattern_yaw_deg")] - 60.0 + 90.0) % 180.0 - 90.0) <= 5.0
+    assert rows[(EPC, "tag_pattern_scale")] == pytest.approx(0.8, abs=0.2)
+    site = load_site(out)
+    assert site.tag_patterns[EPC].yaw_deg == rows[(EPC, "tag_pattern_yaw_deg")]
+    plain_out = tmp_path / "plain.yaml"
+    assert main([*base, "--geometry", "none", "--out", str(plain_out)]) == 0
+    assert load_site(plain_out).tag_patterns == {}
