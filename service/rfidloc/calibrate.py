@@ -272,7 +272,12 @@ def merged_site(
     doc["tag_offsets_db"] = dict(doc.get("tag_offsets_db") or {}) | fitted.tag_offsets_db
     angle = {epc: t.model_dump(mode="json") for epc, t in fitted.tag_angle_loss.items()}
     doc["tag_angle_loss_db"] = dict(doc.get("tag_angle_loss_db") or {}) | angle
-    patterns = {epc: p.model_dump(mode="json") for epc, p in fitted.tag_patterns.items()}
+    on_objects = {t.epc for o in site.objects for t in o.tags}  # their axes: object frame
+    patterns = {
+        epc: p.model_dump(mode="json")
+        for epc, p in fitted.tag_patterns.items()
+        if epc not in on_objects
+    }
     doc["tag_patterns"] = dict(doc.get("tag_patterns") or {}) | patterns
     for robot_id, fit in (read_models or {}).items():
         if not fit.identifiable:

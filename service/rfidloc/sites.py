@@ -894,7 +894,8 @@ class Site(_Strict):
         default_factory=dict,
         description="per-tag gain pattern (a dipole of given axis, counted twice in the "
         "backscatter link; core.pathloss.TagPattern), subtracted from the readers' "
-        "rssi_model; tags not listed: none",
+        "rssi_model; the axis in the world frame for a fixed tag, in the object's frame for "
+        "a tag of an object (map_match); tags not listed: none",
     )
     clock: Literal["wall", "replay"] = Field(
         default="wall",

@@ -190,3 +190,52 @@ def test_the_site_carries_them_and_fixed_tag_applies_them() -> None:
     )
     np.testing.assert_allclose(diff, want)
     assert np.all(want > 0)
+
+
+def test_map_match_power_maps_take_an_object_tags_pattern_in_the_object_frame() -> None:
+    from rfidloc.core.estimators.map_match import MapMatchConfig, tag_powers
+
+    tags = ((0.0, 0.0), (0.3, 0.0), (0.0, 0.3))
+    plain = MapMatchConfig(tags_xy=tags)
+    own = TagPattern(yaw_deg=0.0, scale=1.0)  # tag 2's axis along the object's x axis
+    with_pattern = plain.model_copy(update={"tag_patterns": (None, own, None)})
+    d, phi, theta = np.array([1.5]), np.array([0.2]), np.array([0.0, math.pi / 2])
+    a = tag_powers(plain.geometry(), d, phi, theta)
+    b = tag_powers(with_pattern.geometry(), d, phi, theta)
+    np.testing.assert_array_equal(a[[0, 2]], b[[0, 2]])  # the other tags unchanged
+    loss = a[1] - b[1]
+    # heading 0: the axis points nearly at the antenna (a deep loss); turned 90 deg, broadside
+    assert loss[0] > 10.0 and loss[1] < 3.0
+    px, py = 1.5 * math.cos(0.2), 1.5 * math.sin(0.2)
+    assert loss[0] == pytest.approx(float(own.loss_db(math.atan2(-py, -(px + 0.3)))))
+    turned = math.atan2(-(py + 0.3), -px) - math.pi / 2
+    assert loss[1] == pytest.approx(float(own.loss_db(turned)))
+
+
+def test_an_object_tags_pattern_reaches_map_match_and_calibrate_does_not_write_it() -> None:
+    from pathlib import Path
+
+    from rfidloc.calibrate import merged_site
+    from rfidloc.core.estimators.map_match import MapMatchConfig
+    from rfidloc.estimation import resolve_site
+    from rfidloc.sites import load_site
+
+    root = Path(__file__).resolve().parents[2]
+    site = load_site(root / "examples" / "sites" / "map-match.yaml")
+    obj = site.objects[0]
+    epc = obj.tags[1].epc
+    doc = site.model_dump(mode="json")
+    doc["tag_patterns"] = {epc: PATTERN.model_dump(mode="json")}
+    declared = Site.model_validate(doc)
+    configs = [s.config for s in resolve_site(declared) if s.kind == "map_match"]
+    assert configs
+    for c in configs:
+        assert isinstance(c, MapMatchConfig)
+        assert c.tag_patterns == (None, PATTERN, *[None] * (len(obj.tags) - 2))
+    plain = [s.config for s in resolve_site(site) if s.kind == "map_match"]
+    assert all(isinstance(c, MapMatchConfig) and c.tag_patterns is None for c in plain)
+    fitted = cal.RssiCalibration(
+        models={}, antenna_offsets_db={}, tag_offsets_db={}, form=cal.ModelForm(),
+        tag_patterns={epc: TagPattern(yaw_deg=10.0)},
+    )  # fmt: skip
+    assert merged_site(declared, fitted).tag_patterns == {epc: PATTERN}  # a world yaw: not written

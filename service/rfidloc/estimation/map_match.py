@@ -94,6 +94,11 @@ class MapMatchPlugin(EstimatorPlugin[MapMatchConfig]):
             "antenna_xy": (antenna.pose.x, antenna.pose.y),
             "antenna_boresight_rad": antenna.boresight_rad,
         }
+        if any(t.epc in site.tag_patterns for t in obj.tags):  # axes in the object frame
+            derived["tag_patterns"] = [
+                site.tag_patterns[t.epc].model_dump() if t.epc in site.tag_patterns else None
+                for t in obj.tags
+            ]
         if obj.path_loss is not None:
             derived["path_loss"] = obj.path_loss.model_dump()
         elif reader.rssi_model is not None:  # the reader's calibrated model, this antenna's gain

@@ -93,7 +93,7 @@ from rfidloc.core.particles import (
     ModeSplit,
     top_std,
 )
-from rfidloc.core.pathloss import PathLossModel, PiecewiseLoss, polar_from_antenna
+from rfidloc.core.pathloss import PathLossModel, PiecewiseLoss, TagPattern, polar_from_antenna
 from rfidloc.core.planning import COLLINEAR_RATIO, collinearity, match_threshold
 from rfidloc.core.types import (
     Estimate,
@@ -125,6 +125,11 @@ class MapMatchConfig(BaseModel):
         min_length=3, description="tag positions in the object frame, m; tag 1 is the pivot"
     )
     tag_epcs: tuple[str, ...] | None = Field(None, description="optional EPC per tag")
+    tag_patterns: tuple[TagPattern | None, ...] | None = Field(
+        None,
+        description="per tag (tags_xy order), its own gain pattern with the axis in the "
+        "object frame (Site.tag_patterns; None: none)",
+    )
     antenna_xy: tuple[float, float] = (0.0, 0.0)
     antenna_boresight_rad: float = Field(0.0, description="main-beam direction, world frame")
     path_loss: PathLossModel = Field(
@@ -256,6 +261,8 @@ class MapMatchConfig(BaseModel):
             raise ValueError("phi_min_deg must be below phi_max_deg")
         if len(set(self.tags_xy)) != len(self.tags_xy):
             raise ValueError("tags_xy: tag positions must be distinct")
+        if self.tag_patterns is not None and len(self.tag_patterns) != len(self.tags_xy):
+            raise ValueError("tag_patterns must have one entry per entry of tags_xy")
         if self.tag_epcs is not None:
             if len(self.tag_epcs) != len(self.tags_xy):
                 raise ValueError("tag_epcs must have one EPC per entry of tags_xy")
@@ -327,6 +334,7 @@ class MapMatchConfig(BaseModel):
             n_d=nd,
             n_phi=nphi,
             n_theta=nth,
+            tag_patterns=self.tag_patterns or (),
         )
 
 
@@ -343,6 +351,8 @@ class MapGeometry:
     n_d: int
     n_phi: int
     n_theta: int
+    tag_patterns: tuple[TagPattern | None, ...] = ()
+    """Per tag, its own pattern (axis in the object frame); empty: none."""
 
     def axes(self) -> tuple[FloatArray, FloatArray, FloatArray]:
         """Grid values of d, phi and theta (pseudo-code of Section II-E)."""
@@ -364,7 +374,9 @@ def tag_powers(geom: MapGeometry, d: FloatArray, phi: FloatArray, theta: FloatAr
     """Modelled RSSI (eq. 4) of every tag for pivot polar ``(d, phi)`` and rotation ``theta``.
 
     Inputs broadcast together; the result has shape ``(M, *broadcast_shape)``. Antenna at the
-    origin with its main beam along +x (the table's frame).
+    origin with its main beam along +x (the table's frame). A tag with its own pattern
+    (``TagPattern``, axis in the object frame, so at ``theta`` plus it in the table's frame)
+    has its loss towards the antenna subtracted.
     """
     d, phi, theta = np.broadcast_arrays(
         np.asarray(d, float), np.asarray(phi, float), np.asarray(theta, float)
@@ -373,12 +385,16 @@ def tag_powers(geom: MapGeometry, d: FloatArray, phi: FloatArray, theta: FloatAr
     c, s = np.cos(theta), np.sin(theta)
     out = np.empty((len(geom.tags_rel), *d.shape))
     for j, (rx, ry) in enumerate(geom.tags_rel):
+        pattern = geom.tag_patterns[j] if geom.tag_patterns else None
         if rx == 0.0 and ry == 0.0:
             out[j] = geom.path_loss.mean_rss_dbm(d, phi)
-            continue
-        x = px + c * rx - s * ry
-        y = py + s * rx + c * ry
-        out[j] = geom.path_loss.mean_rss_dbm(np.hypot(x, y), np.arctan2(y, x))
+            x, y = px, py
+        else:
+            x = px + c * rx - s * ry
+            y = py + s * rx + c * ry
+            out[j] = geom.path_loss.mean_rss_dbm(np.hypot(x, y), np.arctan2(y, x))
+        if pattern is not None:  # the direction from the tag to the antenna, less theta
+            out[j] -= pattern.loss_db(np.arctan2(-y, -x) - theta)
     return out
 
 
