@@ -150,16 +150,19 @@ def mcl_motion(
     [-pi, pi) and store its new cos/sin in ``cos_t``/``sin_t`` (which hold the old ones)."""
     sx, sy, sw = sigma_dt[0], sigma_dt[1], sigma_dt[2]
     shift = dtheta + math.pi
+    # three loops of few arrays each (the compiler vectorises them behind its overlap checks;
+    # one loop over all six arrays stayed scalar); the same arithmetic per particle
     for i in range(theta.size):
         c = cos_t[i]
         s = sin_t[i]
         xy[i, 0] += c * dx - s * dy + sx * noise[0, i]
         xy[i, 1] += s * dx + c * dy + sy * noise[1, i]
+    for i in range(theta.size):
         th = theta[i] + shift
         th += sw * noise[2, i]
-        th = mod_two_pi(th) - math.pi
-        theta[i] = th
-        sin_t[i], cos_t[i] = sincos(th)
+        theta[i] = mod_two_pi(th) - math.pi
+    for i in range(theta.size):
+        sin_t[i], cos_t[i] = sincos(theta[i])
 
 
 # ------------------------------------------------------------- counter-based normals
@@ -323,8 +326,12 @@ def mcl_weigh(
     max_lik = -np.inf
     max_w = -np.inf
     has_extra = extra_log_lik.size > 0
+    px = np.empty(n)  # contiguous copies of x and y: the particle loops then vectorise
+    py = np.empty(n)
     for i in range(n):
         log_pos[i] = 0.0
+        px[i] = xy[i, 0]
+        py[i] = xy[i, 1]
     for k in range(n_det):  # detections outer: the loop over the particles vectorises
         r = det_reader[k]
         t = det_tag[k]
@@ -333,8 +340,8 @@ def mcl_weigh(
         tx = tags[t, 0]
         ty = tags[t, 1]
         for i in range(n):
-            ex = cos_t[i] * rx - sin_t[i] * ry + xy[i, 0] - tx
-            ey = sin_t[i] * rx + cos_t[i] * ry + xy[i, 1] - ty
+            ex = cos_t[i] * rx - sin_t[i] * ry + px[i] - tx
+            ey = sin_t[i] * rx + cos_t[i] * ry + py[i] - ty
             d2 = ex * ex + ey * ey
             if combination:
                 log_pos[i] += log_beta - d2 * inv if d2 >= s2 else 0.0
@@ -351,11 +358,11 @@ def mcl_weigh(
     if not np.isfinite(max_w):
         w_out[:] = 1.0 / n
     else:
+        for i in range(n):  # apart from the (ordered, scalar) sum, so that it vectorises
+            w_out[i] = exp_neg(w_out[i] - max_w)
         total = 0.0
         for i in range(n):
-            e = exp_neg(w_out[i] - max_w)
-            w_out[i] = e
-            total += e
+            total += w_out[i]
         for i in range(n):
             w_out[i] /= total
     return max_pos, max_lik
@@ -994,11 +1001,13 @@ def uhf_update(
     if not np.isfinite(max_w):
         w[:] = 1.0 / n
     else:
+        for i in range(n):  # vectorised: exp_neg, apart from the (ordered, scalar) sum
+            w[i] = exp_neg(log_w[i] - max_w)
         total = 0.0
         for i in range(n):
-            e = math.exp(log_w[i] - max_w)
-            w[i] = e
-            total += e
+            if log_w[i] - max_w < -700.0:  # below exp_neg's clamp (about 1e-304): libm
+                w[i] = math.exp(log_w[i] - max_w)
+            total += w[i]
         for i in range(n):
             w[i] /= total
     pts = xy
