@@ -69,6 +69,7 @@ from rfidloc.core.types import (
 FloatArray = NDArray[np.float64]
 
 _EIGHT = cross_layout_8()
+_ONE_MODE = ModeSplit(0.0, 0.0, 0.0)  # the modes when there is no second one
 
 
 class HfMclConfig(BaseModel):
@@ -286,6 +287,7 @@ class HfMcl:
         )
         self._workspace: tuple[Any, ...] | None = None
         self._log_beta = math.log(cfg.likelihood_beta)
+        self._published: tuple[Any, ...] = (None,)  # estimate()'s, for the _cached it is of
 
     # ------------------------------------------------------------------ motion (eq. 1)
     def update_motion(
@@ -509,10 +511,11 @@ class HfMcl:
         frac = cfg.lost_reinit_fraction
         if collapsed or reinit_frac >= frac or inject >= frac:
             self._tags_since_reset.clear()
-        for j in tags.tolist():
-            if len(self._tags_since_reset) >= cfg.converged_min_tags:
-                break
-            self._tags_since_reset.add(int(j))
+        if len(self._tags_since_reset) < cfg.converged_min_tags:
+            for j in tags.tolist():
+                if len(self._tags_since_reset) >= cfg.converged_min_tags:
+                    break
+                self._tags_since_reset.add(int(j))
         self._quality = {
             "n_detections": float(det.shape[0]),
             "reinit_fraction": reinit_frac,
@@ -566,7 +569,7 @@ class HfMcl:
         self._uniform = False
         max_pos, max_lik, mean_lik, second, sep, spread, n_low = out.tolist()
         self._cached = (mean, cov)
-        self._modes = ModeSplit(second, sep, spread)
+        self._modes = ModeSplit(second, sep, spread) if second or sep or spread else _ONE_MODE
         inject = self._recovery.update(mean_lik) if pf.recovery else 0.0
         self._updates += 1
         readers, tags = det[:, 0], det[:, 1]
@@ -576,7 +579,8 @@ class HfMcl:
             self._xy, self._theta, self._trig = xy2, th2, (c2, s2)
             self._uniform = True
             if cfg.reinit:
-                self._place_over_tags(low[: int(n_low)], readers, tags)
+                if n_low:
+                    self._place_over_tags(low[: int(n_low)], readers, tags)
                 reinit_frac = n_low / n
             n_inject = round(inject * n)
             if n_inject:
@@ -661,13 +665,16 @@ class HfMcl:
     def estimate(self) -> Estimate:
         """Weighted mean pose (eq. 3) or the best cluster's mean, with its covariance
         (``cov_of``: the particles', or that plus the detection disc's)."""
-        mean, cov = self._stats()
-        if self.config.cov_of == "estimate":
-            cov = cov + self._disc_cov
+        stats = self._stats()
+        if self._published[0] is not stats:  # once per state: the mean as floats, the cov
+            mean, cov = stats
+            pub = cov + self._disc_cov if self.config.cov_of == "estimate" else cov
+            self._published = (stats, *mean.tolist(), pub)
+        _, x, y, theta, cov = self._published
         return Estimate(
-            x=float(mean[0]),
-            y=float(mean[1]),
-            theta=float(mean[2]),
+            x=x,
+            y=y,
+            theta=theta,
             cov=cov.copy(),
             status=self._status,
             t=self._t,
