@@ -26,6 +26,7 @@ from rfidloc.bench.estimators import (
     onepass_sweep_weights,
     sweep_for,
     uhf_config,
+    uhf_entities_us,
 )
 from rfidloc.bench.service_load import make_plan, site_document, summarise_collapsed
 from rfidloc.core.estimators.uhf_tag_pf import UhfTagFilter
@@ -375,3 +376,11 @@ def test_map_match_bench_counts_every_object_update_after_the_warmup() -> None:
     m = measure_map_match(0.5, 1, warmup_s=0.2)
     assert m["object_updates"] == 900 * 3  # payloads due at 0.2, 0.3, 0.4 s
     assert m["total_us"] > 0.0 and m["total_us"] == pytest.approx(m["update_us"] + m["estimate_us"])
+
+
+def test_uhf_entity_scaling_times_applied_updates() -> None:
+    """The per-entity UHF figure times applied updates (motion, sweep, estimate), not the
+    skip of an unmoved filter: every timed filter took both its sweeps."""
+    us, filters = uhf_entities_us(3, 7, np.random.default_rng(7))
+    assert us > 0 and math.isfinite(us)
+    assert len(filters) == 3 and all(f._n_observations == 2 for f in filters)

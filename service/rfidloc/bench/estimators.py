@@ -750,7 +750,7 @@ def bench_scaling(
     mm_cfg = map_match_config()
     pm = cache.get(mm_cfg.geometry())
     _ = pm.tree
-    mm_each_us, mm_est_us, mm_batch_us, mcl_each_us = [], [], [], []
+    mm_each_us, mm_est_us, mm_batch_us, mcl_each_us, uhf_each_us = [], [], [], [], []
     warm = MapMatcher(mm_cfg, cache=cache)  # first use builds the shared cell frames
     warm.update_observation(noisy_queries(pm, 1, rng)[0].tolist())
     warm.estimate()
@@ -782,6 +782,7 @@ def bench_scaling(
             r.estimate()
         mcl_each_us.append((time.perf_counter() - t0) / n_mcl * 1e6)
         del robots, matchers
+        uhf_each_us.append(uhf_entities_us(min(n, 100 if quick else 1000), seed, rng)[0])
     progress("scaling: entities done")
     mem = memory_figures(seed)
     data = {
@@ -797,6 +798,7 @@ def bench_scaling(
         "map_match_estimate_us_per_entity": mm_est_us,
         "map_match_batch_us_per_entity": mm_batch_us,
         "hf_mcl_step_us_per_entity": mcl_each_us,
+        "uhf_update_us_per_entity": uhf_each_us,
         "memory": mem,
     }
     rows = [
@@ -846,6 +848,10 @@ def bench_scaling(
         for n, v in zip(ent_counts, mcl_each_us, strict=True)
     ]
     rows += [
+        row("scaling", f"uhf_update_us_per_entity_at_{n}", "us", v, None, lower_is_better=True)
+        for n, v in zip(ent_counts, uhf_each_us, strict=True)
+    ]
+    rows += [
         row("memory", "uhf_bytes_per_particle", "B", mem["uhf_bytes_per_particle"], None),
         row("memory", "hf_mcl_bytes_per_particle", "B", mem["hf_mcl_bytes_per_particle"], None),
         row("memory", "power_map_table", "MiB", mem["power_map_table_bytes"] / 2**20, None),
@@ -855,6 +861,24 @@ def bench_scaling(
     ]
     plots = _plot_scaling(plots_dir, data) if plots_dir is not None else []
     return rows, data, plots
+
+
+def uhf_entities_us(
+    n: int, seed: int, rng: np.random.Generator
+) -> tuple[float, list[UhfTagFilter]]:
+    """Microseconds per entity (and the filters) to update ``n`` UHF tag filters (N=1000,
+    the default compiled filter) one after the other: a motion of the robot, its full sweep
+    and the estimate (one warm-up round, then one timed round over all of them)."""
+    filters = [UhfTagFilter(uhf_config(), seed=seed + i) for i in range(n)]
+    sweeps = [sweep_for(f, (3.0, 1.5), rng) for f in filters]
+    for f, sw in zip(filters, sweeps, strict=True):
+        f.update_observation(*sw)
+    t0 = time.perf_counter()
+    for f, sw in zip(filters, sweeps, strict=True):
+        f.update_motion(0.05, 0.0, 0.01)
+        f.update_observation(*sw)
+        f.estimate()
+    return (time.perf_counter() - t0) / n * 1e6, filters
 
 
 def _traced_bytes(build: Callable[[], Any]) -> tuple[int, Any]:
@@ -925,6 +949,7 @@ def _plot_scaling(plots_dir: Path, data: dict[str, Any]) -> list[Path]:
     ax.loglog(ents, data["map_match_batch_us_per_entity"], "^-", label="map match, batched search")
     n_mcl = len(data["hf_mcl_step_us_per_entity"])
     ax.loglog(ents[:n_mcl], data["hf_mcl_step_us_per_entity"], "s-", label="HF MCL (500 p)")
+    ax.loglog(ents, data["uhf_update_us_per_entity"], "d-", label="UHF tag filter (1000 p)")
     ax.set_xlabel("entities updated together")
     ax.set_ylabel("time per entity update (us)")
     ax.set_title("Cost per update against entity count")
