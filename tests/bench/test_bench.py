@@ -22,8 +22,11 @@ import pytest
 from rfidloc.bench.common import row
 from rfidloc.bench.estimators import (
     bench_mcl_step,
+    hf_entities_us,
+    mcl_config,
     naive_sweep_weights,
     onepass_sweep_weights,
+    record_mcl_run,
     sweep_for,
     uhf_config,
     uhf_entities_us,
@@ -381,6 +384,18 @@ def test_map_match_bench_counts_every_object_update_after_the_warmup() -> None:
 def test_uhf_entity_scaling_times_applied_updates() -> None:
     """The per-entity UHF figure times applied updates (motion, sweep, estimate), not the
     skip of an unmoved filter: every timed filter took both its sweeps."""
-    us, filters = uhf_entities_us(3, 7, np.random.default_rng(7))
+    us, filters = uhf_entities_us(3, 7, np.random.default_rng(7), warm=2)
     assert us > 0 and math.isfinite(us)
-    assert len(filters) == 3 and all(f._n_observations == 2 for f in filters)
+    assert len(filters) == 3 and all(f._n_observations == 3 for f in filters)
+
+
+def test_hf_entity_scaling_times_tracking_steps() -> None:
+    """The per-entity HF figure times a tracking step: the robots drove the recording up
+    to it first, and each one's estimate is near the true pose there."""
+    rec = record_mcl_run(4, 1)
+    us, robots = hf_entities_us(3, mcl_config(), rec, 4, warm_steps=10)
+    assert us > 0 and math.isfinite(us)
+    k = next(i for i, d in enumerate(rec.detections) if i >= 10 and len(d) >= 2)
+    for r in robots:
+        e = r.estimate()
+        assert math.hypot(e.x - rec.truth[k + 1, 0], e.y - rec.truth[k + 1, 1]) < 0.05

@@ -769,19 +769,8 @@ def bench_scaling(
         t0 = time.perf_counter()
         pm.match_batch(reads)
         mm_batch_us.append((time.perf_counter() - t0) / n * 1e6)
-        n_mcl = min(n, 100 if quick else 10_000)
-        robots = [HfMcl(hf_cfg, rec.tag_map, seed=seed + i) for i in range(n_mcl)]
-        o, d = rec.odometry[busy], rec.detections[busy]
-        for r in robots[:1]:  # warm-up
-            r.update_motion(float(o[0]), float(o[1]), float(o[2]))
-            r.update_observation(d)
-        t0 = time.perf_counter()
-        for r in robots:
-            r.update_motion(float(o[0]), float(o[1]), float(o[2]))
-            r.update_observation(d)
-            r.estimate()
-        mcl_each_us.append((time.perf_counter() - t0) / n_mcl * 1e6)
-        del robots, matchers
+        mcl_each_us.append(hf_entities_us(min(n, 100 if quick else 10_000), hf_cfg, rec, seed)[0])
+        del matchers
         uhf_each_us.append(uhf_entities_us(min(n, 100 if quick else 1000), seed, rng)[0])
     progress("scaling: entities done")
     mem = memory_figures(seed)
@@ -863,16 +852,40 @@ def bench_scaling(
     return rows, data, plots
 
 
+def hf_entities_us(
+    n: int, cfg: HfMclConfig, rec: McLRun, seed: int, warm_steps: int = 20
+) -> tuple[float, list[HfMcl]]:
+    """Microseconds per entity (and the robots) to step ``n`` HF MCL robots one after the
+    other (motion, observation, estimate): each robot first drives the recording's first
+    steps (at least ``warm_steps``, up to a step with two or more detections), then that
+    step is timed over all of them, so every timed step is a tracking step."""
+    k = next(i for i, d in enumerate(rec.detections) if i >= warm_steps and len(d) >= 2)
+    robots = [HfMcl(cfg, rec.tag_map, seed=seed + i) for i in range(n)]
+    for r in robots:
+        for o, d in zip(rec.odometry[:k], rec.detections[:k], strict=True):
+            r.update_motion(float(o[0]), float(o[1]), float(o[2]))
+            r.update_observation(d)
+    o, d = rec.odometry[k], rec.detections[k]
+    t0 = time.perf_counter()
+    for r in robots:
+        r.update_motion(float(o[0]), float(o[1]), float(o[2]))
+        r.update_observation(d)
+        r.estimate()
+    return (time.perf_counter() - t0) / n * 1e6, robots
+
+
 def uhf_entities_us(
-    n: int, seed: int, rng: np.random.Generator
+    n: int, seed: int, rng: np.random.Generator, warm: int = 10
 ) -> tuple[float, list[UhfTagFilter]]:
     """Microseconds per entity (and the filters) to update ``n`` UHF tag filters (N=1000,
     the default compiled filter) one after the other: a motion of the robot, its full sweep
-    and the estimate (one warm-up round, then one timed round over all of them)."""
+    and the estimate (``warm`` rounds first, so the filters track; then one timed round)."""
     filters = [UhfTagFilter(uhf_config(), seed=seed + i) for i in range(n)]
     sweeps = [sweep_for(f, (3.0, 1.5), rng) for f in filters]
-    for f, sw in zip(filters, sweeps, strict=True):
-        f.update_observation(*sw)
+    for _ in range(warm):
+        for f, sw in zip(filters, sweeps, strict=True):
+            f.update_motion(0.05, 0.0, 0.01)
+            f.update_observation(*sw)
     t0 = time.perf_counter()
     for f, sw in zip(filters, sweeps, strict=True):
         f.update_motion(0.05, 0.0, 0.01)
