@@ -715,6 +715,7 @@ def bench_scaling(
     uhf_us: list[float] = []
     hf_us: dict[str, list[float]] = {k: [] for k in MCL_KERNELS}
     hf_cfg = mcl_config()
+    hf_compiled = hf_cfg.model_copy(update={"kernel": "auto"})  # the service's default
     rec = record_mcl_run(seed, 1)
     busy = next(k for k, d in enumerate(rec.detections) if len(d) >= 2)
     uhf_kernel_us: list[float] = []
@@ -769,7 +770,8 @@ def bench_scaling(
         t0 = time.perf_counter()
         pm.match_batch(reads)
         mm_batch_us.append((time.perf_counter() - t0) / n * 1e6)
-        mcl_each_us.append(hf_entities_us(min(n, 100 if quick else 10_000), hf_cfg, rec, seed)[0])
+        n_mcl = min(n, 100 if quick else 10_000)
+        mcl_each_us.append(hf_entities_us(n_mcl, hf_compiled, rec, seed)[0])
         del matchers
         uhf_each_us.append(uhf_entities_us(min(n, 100 if quick else 1000), seed, rng)[0])
     progress("scaling: entities done")
@@ -961,8 +963,8 @@ def _plot_scaling(plots_dir: Path, data: dict[str, Any]) -> list[Path]:
     ax.loglog(ents, data["map_match_estimate_us_per_entity"], "v-", label="map match estimate")
     ax.loglog(ents, data["map_match_batch_us_per_entity"], "^-", label="map match, batched search")
     n_mcl = len(data["hf_mcl_step_us_per_entity"])
-    ax.loglog(ents[:n_mcl], data["hf_mcl_step_us_per_entity"], "s-", label="HF MCL (500 p)")
-    ax.loglog(ents, data["uhf_update_us_per_entity"], "d-", label="UHF tag filter (1000 p)")
+    ax.loglog(ents[:n_mcl], data["hf_mcl_step_us_per_entity"], "s-", label="HF MCL step, compiled (500 p)")
+    ax.loglog(ents, data["uhf_update_us_per_entity"], "d-", label="UHF motion + sweep + estimate (1000 p)")
     ax.set_xlabel("entities updated together")
     ax.set_ylabel("time per entity update (us)")
     ax.set_title("Cost per update against entity count")
