@@ -963,8 +963,12 @@ def _plot_scaling(plots_dir: Path, data: dict[str, Any]) -> list[Path]:
     ax.loglog(ents, data["map_match_estimate_us_per_entity"], "v-", label="map match estimate")
     ax.loglog(ents, data["map_match_batch_us_per_entity"], "^-", label="map match, batched search")
     n_mcl = len(data["hf_mcl_step_us_per_entity"])
-    ax.loglog(ents[:n_mcl], data["hf_mcl_step_us_per_entity"], "s-", label="HF MCL step, compiled (500 p)")
-    ax.loglog(ents, data["uhf_update_us_per_entity"], "d-", label="UHF motion + sweep + estimate (1000 p)")
+    ax.loglog(
+        ents[:n_mcl], data["hf_mcl_step_us_per_entity"], "s-", label="HF MCL step, compiled (500 p)"
+    )
+    ax.loglog(
+        ents, data["uhf_update_us_per_entity"], "d-", label="UHF motion + sweep + estimate (1000 p)"
+    )
     ax.set_xlabel("entities updated together")
     ax.set_ylabel("time per entity update (us)")
     ax.set_title("Cost per update against entity count")
