@@ -90,6 +90,8 @@ def compiled() -> SimpleNamespace:
     out = {f.__name__: jit(f) for f in fns}
     env.update(out)  # the fused kernels call the others (resolved when they compile)
     out["uhf_disagreements"] = jit(uhf_disagreements, parallel=True)
+    # IEEE arithmetic as NumPy's elementwise passes (no fused multiply-add): the same bits
+    out["uhf_motion"] = njit(cache=True, nogil=True, error_model="numpy")(_rebind(uhf_motion, env))
     out["uhf_disagreements_serial"] = jit(uhf_disagreements)
     return SimpleNamespace(**out, **inline)
 
@@ -885,6 +887,31 @@ def uhf_count(
             rk = read[k]
             for i in range(lo, hi):
                 wrong[i] += 1 if (s[a, i] >= tk) != rk else 0
+
+
+def uhf_motion(
+    xy: FloatArray,
+    noise: FloatArray,
+    dx: float,
+    dy: float,
+    dtheta: float,
+    s_t: float,
+    s_r: float,
+    out: FloatArray,
+) -> None:
+    """``UhfTagFilter.update_motion``'s particle move into ``out``: each tag hypothesis moved
+    by the inverse of its own noisy copy of the step (``noise`` (N, 3) standard normals),
+    with the NumPy code's operations in its order and libm's ``cos``/``sin``."""
+    for i in range(xy.shape[0]):
+        ndx = dx + s_t * noise[i, 0]
+        ndy = dy + s_t * noise[i, 1]
+        nth = dtheta + s_r * noise[i, 2]
+        px = xy[i, 0] - ndx
+        py = xy[i, 1] - ndy
+        c = math.cos(nth)
+        s = math.sin(nth)
+        out[i, 0] = c * px + s * py
+        out[i, 1] = -s * px + c * py
 
 
 def uhf_scratch(n: int, n_paths: int, n_class: int, n_ant: int) -> tuple[FloatArray, ...]:

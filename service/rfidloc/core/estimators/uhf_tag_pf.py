@@ -612,13 +612,20 @@ class UhfTagFilter:
         s_t = cfg.motion_trans_std_abs_m + cfg.motion_trans_std_frac * d
         s_r = cfg.motion_rot_std_abs_rad + cfg.motion_rot_std_frac * abs(dtheta)
         noise = self._rng.standard_normal((n, 3))
-        ndx = dx + s_t * noise[:, 0]
-        ndy = dy + s_t * noise[:, 1]
-        nth = dtheta + s_r * noise[:, 2]
-        px = self._xy[:, 0] - ndx
-        py = self._xy[:, 1] - ndy
-        c, s = np.cos(nth), np.sin(nth)
-        self._xy = np.column_stack([c * px + s * py, -s * px + c * py])
+        if self._kern is not None:  # one compiled pass, the same bits
+            moved_xy = np.empty((n, 2))
+            self._kern.uhf_motion(
+                self._xy, noise, float(dx), float(dy), float(dtheta), s_t, s_r, moved_xy
+            )
+            self._xy = moved_xy
+        else:
+            ndx = dx + s_t * noise[:, 0]
+            ndy = dy + s_t * noise[:, 1]
+            nth = dtheta + s_r * noise[:, 2]
+            px = self._xy[:, 0] - ndx
+            py = self._xy[:, 1] - ndy
+            c, s = np.cos(nth), np.sin(nth)
+            self._xy = np.column_stack([c * px + s * py, -s * px + c * py])
         if cfg.sensitivity_std_db > 0.0 and d > 0.0:
             self._off = self._off + self._rng.normal(0.0, cfg.sensitivity_walk_db * d**0.5, n)
         if self._looks:
