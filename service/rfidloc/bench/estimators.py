@@ -715,6 +715,7 @@ def bench_scaling(
     uhf_us: list[float] = []
     hf_us: dict[str, list[float]] = {k: [] for k in MCL_KERNELS}
     hf_cfg = mcl_config()
+    hf_compiled = hf_cfg.model_copy(update={"kernel": "auto"})  # the service's default
     rec = record_mcl_run(seed, 1)
     busy = next(k for k, d in enumerate(rec.detections) if len(d) >= 2)
     uhf_kernel_us: list[float] = []
@@ -750,7 +751,7 @@ def bench_scaling(
     mm_cfg = map_match_config()
     pm = cache.get(mm_cfg.geometry())
     _ = pm.tree
-    mm_each_us, mm_est_us, mm_batch_us, mcl_each_us = [], [], [], []
+    mm_each_us, mm_est_us, mm_batch_us, mcl_each_us, uhf_each_us = [], [], [], [], []
     warm = MapMatcher(mm_cfg, cache=cache)  # first use builds the shared cell frames
     warm.update_observation(noisy_queries(pm, 1, rng)[0].tolist())
     warm.estimate()
@@ -770,18 +771,9 @@ def bench_scaling(
         pm.match_batch(reads)
         mm_batch_us.append((time.perf_counter() - t0) / n * 1e6)
         n_mcl = min(n, 100 if quick else 10_000)
-        robots = [HfMcl(hf_cfg, rec.tag_map, seed=seed + i) for i in range(n_mcl)]
-        o, d = rec.odometry[busy], rec.detections[busy]
-        for r in robots[:1]:  # warm-up
-            r.update_motion(float(o[0]), float(o[1]), float(o[2]))
-            r.update_observation(d)
-        t0 = time.perf_counter()
-        for r in robots:
-            r.update_motion(float(o[0]), float(o[1]), float(o[2]))
-            r.update_observation(d)
-            r.estimate()
-        mcl_each_us.append((time.perf_counter() - t0) / n_mcl * 1e6)
-        del robots, matchers
+        mcl_each_us.append(hf_entities_us(n_mcl, hf_compiled, rec, seed)[0])
+        del matchers
+        uhf_each_us.append(uhf_entities_us(min(n, 100 if quick else 1000), seed, rng)[0])
     progress("scaling: entities done")
     mem = memory_figures(seed)
     data = {
@@ -797,6 +789,7 @@ def bench_scaling(
         "map_match_estimate_us_per_entity": mm_est_us,
         "map_match_batch_us_per_entity": mm_batch_us,
         "hf_mcl_step_us_per_entity": mcl_each_us,
+        "uhf_update_us_per_entity": uhf_each_us,
         "memory": mem,
     }
     rows = [
@@ -846,6 +839,10 @@ def bench_scaling(
         for n, v in zip(ent_counts, mcl_each_us, strict=True)
     ]
     rows += [
+        row("scaling", f"uhf_update_us_per_entity_at_{n}", "us", v, None, lower_is_better=True)
+        for n, v in zip(ent_counts, uhf_each_us, strict=True)
+    ]
+    rows += [
         row("memory", "uhf_bytes_per_particle", "B", mem["uhf_bytes_per_particle"], None),
         row("memory", "hf_mcl_bytes_per_particle", "B", mem["hf_mcl_bytes_per_particle"], None),
         row("memory", "power_map_table", "MiB", mem["power_map_table_bytes"] / 2**20, None),
@@ -855,6 +852,48 @@ def bench_scaling(
     ]
     plots = _plot_scaling(plots_dir, data) if plots_dir is not None else []
     return rows, data, plots
+
+
+def hf_entities_us(
+    n: int, cfg: HfMclConfig, rec: McLRun, seed: int, warm_steps: int = 20
+) -> tuple[float, list[HfMcl]]:
+    """Microseconds per entity (and the robots) to step ``n`` HF MCL robots one after the
+    other (motion, observation, estimate): each robot first drives the recording's first
+    steps (at least ``warm_steps``, up to a step with two or more detections), then that
+    step is timed over all of them, so every timed step is a tracking step."""
+    k = next(i for i, d in enumerate(rec.detections) if i >= warm_steps and len(d) >= 2)
+    robots = [HfMcl(cfg, rec.tag_map, seed=seed + i) for i in range(n)]
+    for r in robots:
+        for o, d in zip(rec.odometry[:k], rec.detections[:k], strict=True):
+            r.update_motion(float(o[0]), float(o[1]), float(o[2]))
+            r.update_observation(d)
+    o, d = rec.odometry[k], rec.detections[k]
+    t0 = time.perf_counter()
+    for r in robots:
+        r.update_motion(float(o[0]), float(o[1]), float(o[2]))
+        r.update_observation(d)
+        r.estimate()
+    return (time.perf_counter() - t0) / n * 1e6, robots
+
+
+def uhf_entities_us(
+    n: int, seed: int, rng: np.random.Generator, warm: int = 10
+) -> tuple[float, list[UhfTagFilter]]:
+    """Microseconds per entity (and the filters) to update ``n`` UHF tag filters (N=1000,
+    the default compiled filter) one after the other: a motion of the robot, its full sweep
+    and the estimate (``warm`` rounds first, so the filters track; then one timed round)."""
+    filters = [UhfTagFilter(uhf_config(), seed=seed + i) for i in range(n)]
+    sweeps = [sweep_for(f, (3.0, 1.5), rng) for f in filters]
+    for _ in range(warm):
+        for f, sw in zip(filters, sweeps, strict=True):
+            f.update_motion(0.05, 0.0, 0.01)
+            f.update_observation(*sw)
+    t0 = time.perf_counter()
+    for f, sw in zip(filters, sweeps, strict=True):
+        f.update_motion(0.05, 0.0, 0.01)
+        f.update_observation(*sw)
+        f.estimate()
+    return (time.perf_counter() - t0) / n * 1e6, filters
 
 
 def _traced_bytes(build: Callable[[], Any]) -> tuple[int, Any]:
@@ -924,7 +963,12 @@ def _plot_scaling(plots_dir: Path, data: dict[str, Any]) -> list[Path]:
     ax.loglog(ents, data["map_match_estimate_us_per_entity"], "v-", label="map match estimate")
     ax.loglog(ents, data["map_match_batch_us_per_entity"], "^-", label="map match, batched search")
     n_mcl = len(data["hf_mcl_step_us_per_entity"])
-    ax.loglog(ents[:n_mcl], data["hf_mcl_step_us_per_entity"], "s-", label="HF MCL (500 p)")
+    ax.loglog(
+        ents[:n_mcl], data["hf_mcl_step_us_per_entity"], "s-", label="HF MCL step, compiled (500 p)"
+    )
+    ax.loglog(
+        ents, data["uhf_update_us_per_entity"], "d-", label="UHF motion + sweep + estimate (1000 p)"
+    )
     ax.set_xlabel("entities updated together")
     ax.set_ylabel("time per entity update (us)")
     ax.set_title("Cost per update against entity count")
