@@ -15,6 +15,7 @@ from __future__ import annotations
 import json
 import math
 import re
+import sys
 from collections import deque
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -137,32 +138,39 @@ class ReadRound(_Message):
 
 class QueuedRound(msgspec.Struct, frozen=True, gc=False):
     """A validated :class:`ReadRound` as it waits in an estimator's queue: the fields the
-    estimators use, each read an ``(epc, rssi_dbm)`` pair. It holds 6-13x less memory than
-    the models it comes from (docs/reliability.md, "Soak result").
+    estimators use, the reads as columns (one entry per read, in the payload's order; no
+    object per read), 6-13x less memory than the models it comes from
+    (docs/reliability.md, "Soak result").
 
-    ``phase_rad``, ``channel_mhz`` and ``count`` run parallel to ``reads`` (one entry per
-    read, in the same order); each is None as a whole when no read of the round carries it
-    (``count``: when every read has the default count 1), so rounds without phase stay as
-    compact as before."""
+    ``epcs`` (upper case) and ``rssi_dbm`` always have one entry per read; ``phase_rad``,
+    ``channel_mhz`` and ``count`` are each None as a whole when no read of the round carries
+    it (``count``: when every read has the default count 1), so rounds without phase stay
+    compact."""
 
     reader_id: str
     seq: int
     t: float
     antenna: int
     tx_power_dbm: float | None
-    reads: tuple[tuple[str, float | None], ...]
-    """``(EPC, rssi_dbm)`` of each read."""
+    epcs: tuple[str, ...]
+    """Each read's EPC, upper case."""
+    rssi_dbm: tuple[float | None, ...]
+    """Each read's ``rssi_dbm``."""
     phase_rad: tuple[float | None, ...] | None = None
     channel_mhz: tuple[float | None, ...] | None = None
     count: tuple[int, ...] | None = None
     clock_offset_s: float | None = None
     """The round's declared replay clock offset (what ``ReadRound.clock_offset_s`` is)."""
 
+    @property
+    def reads(self) -> tuple[tuple[str, float | None], ...]:
+        """``(EPC, rssi_dbm)`` of each read (built when asked; the queue holds columns)."""
+        return tuple(zip(self.epcs, self.rssi_dbm, strict=True))
+
     @classmethod
     def of(cls, rnd: ReadRound) -> QueuedRound:
         """The queued form of ``rnd``."""
         reads = rnd.reads
-        pairs = tuple([(r.epc, r.rssi_dbm) for r in reads])
         phases = [r.phase_rad for r in reads]
         channels = [r.channel_mhz for r in reads]
         counts = [r.count for r in reads]
@@ -172,7 +180,8 @@ class QueuedRound(msgspec.Struct, frozen=True, gc=False):
             rnd.t,
             rnd.antenna,
             rnd.tx_power_dbm,
-            pairs,
+            tuple([r.epc for r in reads]),
+            tuple([r.rssi_dbm for r in reads]),
             tuple(phases) if any(p is not None for p in phases) else None,
             tuple(channels) if any(c is not None for c in channels) else None,
             tuple(counts) if any(c != 1 for c in counts) else None,
@@ -520,11 +529,14 @@ def decode_reads(
 
 
 # The compiled decoder (msgspec): one pass from JSON bytes to validated structs, with the
-# bounds of the models above; the id and EPC patterns are checked after it, all the EPCs of
-# a round in one regular-expression match (msgspec's per-string pattern check took 80 % of
-# the time of a 96-read payload). What it refuses goes to the pydantic decoders, which
-# accept the lax forms it refuses (a numeric string, ``5.0`` for an int) and name the drop
-# reason of the rest.
+# bounds of the models above (``t`` finite included); what is left is checked once per
+# payload, not per round: the id pattern (each round's id must equal the key's), and all
+# the EPCs of the payload in one regular-expression match, upper-cased in one call and
+# sliced into each round's column (msgspec's per-string pattern check took 80 % of the
+# time of a 96-read payload). What it refuses goes to the pydantic decoders, which accept
+# the lax forms it refuses (a numeric string, ``5.0`` for an int) and name the drop reason
+# of the rest.
+_MS_FINITE = Annotated[float, msgspec.Meta(ge=-sys.float_info.max, le=sys.float_info.max)]
 _MS_CLOCK = Annotated[float, msgspec.Meta(ge=-1e10, le=1e10)] | None
 _ID_FULL = re.compile(ID_PATTERN.removeprefix("^").removesuffix("$"))
 _EPC_CHARS = EPC_PATTERN.removeprefix("^").removesuffix("$")
@@ -544,52 +556,126 @@ class _MsReadRound(msgspec.Struct, kw_only=True, gc=False):
     v: Literal[1] = 1
     reader_id: str
     seq: Annotated[int, msgspec.Meta(ge=0)]
-    t: float
+    t: _MS_FINITE
     antenna: Annotated[int, msgspec.Meta(ge=1)]
     tx_power_dbm: Annotated[float, msgspec.Meta(ge=-100.0, le=100.0)] | None = None
     reads: list[_MsTagRead] = []
     clock_offset_s: _MS_CLOCK = None
 
 
-def _ms_valid(r: _MsReadRound) -> bool:
-    """The checks the compiled pass leaves: ``t`` finite, the id's and EPCs' patterns."""
-    if not (math.isfinite(r.t) and _ID_FULL.fullmatch(r.reader_id)):
-        return False
-    if not r.reads:
-        return True
-    joined = ",".join([x.epc for x in r.reads])
-    return joined.count(",") == len(r.reads) - 1 and _EPCS_FULL.fullmatch(joined) is not None
+class QueuedOdometry(msgspec.Struct, kw_only=True, frozen=True, gc=False):
+    """A validated :class:`Odometry` as the compiled decoder gives it (the same fields and
+    bounds; what the estimators and the engine read of it)."""
 
+    v: Literal[1] = 1
+    robot_id: str
+    seq: Annotated[int, msgspec.Meta(ge=0)]
+    t: _MS_FINITE
+    dx: Annotated[float, msgspec.Meta(ge=-1000.0, le=1000.0)]
+    dy: Annotated[float, msgspec.Meta(ge=-1000.0, le=1000.0)]
+    dtheta: Annotated[float, msgspec.Meta(ge=-1000.0, le=1000.0)]
+    clock_offset_s: _MS_CLOCK = None
+
+    @classmethod
+    def of(cls, msg: Odometry) -> QueuedOdometry:
+        """The compiled decoder's form of ``msg``."""
+        return cls(
+            robot_id=msg.robot_id,
+            seq=msg.seq,
+            t=msg.t,
+            dx=msg.dx,
+            dy=msg.dy,
+            dtheta=msg.dtheta,
+            clock_offset_s=msg.clock_offset_s,
+        )
+
+
+Motion = Odometry | QueuedOdometry
+"""Odometry as the estimators take it: the model, or the compiled decoder's struct."""
 
 _MS_ROUND = msgspec.json.Decoder(_MsReadRound)
 _MS_ROUNDS = msgspec.json.Decoder(list[_MsReadRound])
+_MS_ODOM = msgspec.json.Decoder(QueuedOdometry)
+_MS_ODOMS = msgspec.json.Decoder(list[QueuedOdometry])
+
+_S = TypeVar("_S", bound=msgspec.Struct)
 
 
-def _queued(r: _MsReadRound) -> QueuedRound:
-    """The queued form of a compiled decoder's round (as :meth:`QueuedRound.of`)."""
-    reads = r.reads
+def _ms_decode(
+    payload: bytes,
+    one: msgspec.json.Decoder[_S],
+    many: msgspec.json.Decoder[list[_S]],
+    max_bytes: int,
+) -> list[_S] | None:
+    """The payload's structs (a batch or one), or None when the compiled pass refuses it."""
+    if max_bytes > 0 and len(payload) > max_bytes:
+        return None
+    try:  # msgspec skips unknown fields without checking their UTF-8: decode first
+        text = payload.decode("utf-8")
+        return many.decode(text) if is_batch(text) else [one.decode(text)]
+    except (msgspec.DecodeError, ValueError, RecursionError):
+        return None
+
+
+def _ids_valid(ids: list[str], key_id: str | None) -> bool:
+    """Each id is the key's (when given) and a single key chunk (checked once per id)."""
+    if key_id is not None and any(i != key_id for i in ids):
+        return False
+    return all(_ID_FULL.fullmatch(i) for i in ({key_id} if key_id is not None else set(ids)))
+
+
+def _queued(msgs: list[_MsReadRound]) -> list[QueuedRound] | None:
+    """The queued rounds of a compiled decoder's rounds, or None when an EPC is invalid:
+    the EPCs of all rounds checked, upper-cased and split in one pass each."""
+    reads = [x for r in msgs for x in r.reads]
+    epcs: list[str] = []
     phases = channels = counts = None
-    for tr in reads:  # the optional columns only when some read carries them
-        if tr.phase_rad is not None:
-            phases = tuple([x.phase_rad for x in reads])
-        if tr.channel_mhz is not None:
-            channels = tuple([x.channel_mhz for x in reads])
-        if tr.count != 1:
-            counts = tuple([x.count for x in reads])
-        if phases is not None and channels is not None and counts is not None:
-            break
-    return QueuedRound(
-        r.reader_id,
-        r.seq,
-        r.t,
-        r.antenna,
-        r.tx_power_dbm,
-        tuple([(x.epc.upper(), x.rssi_dbm) for x in reads]),
-        phases,
-        channels,
-        counts,
-        r.clock_offset_s,
-    )
+    if reads:
+        joined = ",".join([x.epc for x in reads])
+        if joined.count(",") != len(reads) - 1 or _EPCS_FULL.fullmatch(joined) is None:
+            return None
+        epcs = joined.upper().split(",")
+        # the optional columns only for the rounds where some read carries them
+        if any(x.phase_rad is not None for x in reads):
+            phases = [x.phase_rad for x in reads]
+        if any(x.channel_mhz is not None for x in reads):
+            channels = [x.channel_mhz for x in reads]
+        if any(x.count != 1 for x in reads):
+            counts = [x.count for x in reads]
+    rssi = [x.rssi_dbm for x in reads]
+    out = []
+    k = 0
+    for r in msgs:
+        n = len(r.reads)
+        end = k + n
+        out.append(
+            QueuedRound(
+                r.reader_id,
+                r.seq,
+                r.t,
+                r.antenna,
+                r.tx_power_dbm,
+                tuple(epcs[k:end]),
+                tuple(rssi[k:end]),
+                _column(phases, k, end, None),
+                _column(channels, k, end, None),
+                _column(counts, k, end, 1),
+                r.clock_offset_s,
+            )
+        )
+        k = end
+    return out
+
+
+def _column(values: list[Any] | None, start: int, end: int, default: Any) -> Any:
+    """One round's slice of an optional column; None when none of it differs from
+    ``default`` (as :meth:`QueuedRound.of`)."""
+    if values is None or start == end:
+        return None
+    part = values[start:end]
+    if all(v == default for v in part) if default is not None else all(v is None for v in part):
+        return None
+    return tuple(part)
 
 
 def decode_queued_reads(
@@ -601,20 +687,32 @@ def decode_queued_reads(
     """:func:`decode_reads` straight to the queued form: one compiled pass (msgspec) from
     the bytes to :class:`QueuedRound` s, no model in between; anything it refuses takes
     :func:`decode_reads`, so every accepted round and every drop reason is the same."""
-    if not (max_bytes > 0 and len(payload) > max_bytes):
-        try:  # msgspec skips unknown fields without checking their UTF-8: decode first
-            text = payload.decode("utf-8")
-            msgs = _MS_ROUNDS.decode(text) if is_batch(text) else [_MS_ROUND.decode(text)]
-        except (msgspec.DecodeError, ValueError, RecursionError):
-            msgs = None
-        if (
-            msgs
-            and all(map(_ms_valid, msgs))
-            and (reader_id is None or all(m.reader_id == reader_id for m in msgs))
-        ):
-            return [_queued(m) for m in msgs]
-    rounds = decode_reads(payload, reader_id=reader_id, max_bytes=max_bytes)
-    return [QueuedRound.of(r) for r in rounds]
+    msgs = _ms_decode(payload, _MS_ROUND, _MS_ROUNDS, max_bytes)
+    if msgs and _ids_valid([m.reader_id for m in msgs], reader_id):
+        rounds = _queued(msgs)
+        if rounds is not None:
+            return rounds
+    return [
+        QueuedRound.of(r) for r in decode_reads(payload, reader_id=reader_id, max_bytes=max_bytes)
+    ]
+
+
+def decode_queued_odometry(
+    payload: bytes,
+    *,
+    robot_id: str | None = None,
+    max_bytes: int = DEFAULT_MAX_PAYLOAD_BYTES,
+) -> list[QueuedOdometry]:
+    """:func:`decode_odometry` in one compiled pass (msgspec) to :class:`QueuedOdometry`;
+    anything it refuses takes :func:`decode_odometry`, so every accepted message and every
+    drop reason is the same."""
+    msgs = _ms_decode(payload, _MS_ODOM, _MS_ODOMS, max_bytes)
+    if msgs and _ids_valid([m.robot_id for m in msgs], robot_id):
+        return msgs
+    return [
+        QueuedOdometry.of(m)
+        for m in decode_odometry(payload, robot_id=robot_id, max_bytes=max_bytes)
+    ]
 
 
 def is_batch(payload: bytes | str) -> bool:

@@ -351,7 +351,7 @@ class Feeder(ABC, Generic[E]):
     def on_rounds(self, rounds: list[wire.QueuedRound], *, batch: bool) -> set[str]:
         """Rounds of the readers routed here (``batch``: one JSON-array payload)."""
 
-    def on_odometry(self, msg: wire.Odometry) -> set[str]:
+    def on_odometry(self, msg: wire.Motion) -> set[str]:
         """The robot moved."""
         raise ActionNotSupported(f"{self.kind} takes no odometry")
 

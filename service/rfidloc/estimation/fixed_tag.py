@@ -162,7 +162,7 @@ class FixedTagFeeder(Feeder[FixedTagLocaliser]):
                 dirty |= self._close()
             if self._start is None:
                 self._start = rnd.t
-            for k, (epc, rssi) in enumerate(rnd.reads):
+            for k, (epc, rssi) in enumerate(zip(rnd.epcs, rnd.rssi_dbm, strict=True)):
                 if epc != self.epc or rssi is None:
                     continue
                 ch = rnd.channel_mhz[k] if rnd.channel_mhz is not None else None

@@ -165,7 +165,7 @@ class HfMclFeeder(Feeder[HfMcl]):
             if self._period_start is None:
                 self._period_start = rnd.t
             self._period_t = max(rnd.t, self._period_t or rnd.t)
-            for epc, _ in rnd.reads:
+            for epc in rnd.epcs:
                 tag = self._tag_index.get(epc)
                 if tag is None:
                     self._unknown_epcs += 1
@@ -174,7 +174,7 @@ class HfMclFeeder(Feeder[HfMcl]):
             self._period_seq = rnd.seq
         return out
 
-    def on_odometry(self, msg: wire.Odometry) -> set[str]:
+    def on_odometry(self, msg: wire.Motion) -> set[str]:
         """Close the open period, then move (eq. 1); the state then refers to ``msg.t``."""
         out = self._close_period()
         dt = None if self._odom_t is None else msg.t - self._odom_t

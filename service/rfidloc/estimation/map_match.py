@@ -125,7 +125,7 @@ def _phases(rnd: wire.QueuedRound) -> dict[str, float]:
     if rnd.phase_rad is None:
         return {}
     out: dict[str, float] = {}
-    for (epc, _), phi in zip(rnd.reads, rnd.phase_rad, strict=True):
+    for epc, phi in zip(rnd.epcs, rnd.phase_rad, strict=True):
         if phi is not None:
             out.setdefault(epc, phi)
     return out
@@ -134,7 +134,7 @@ def _phases(rnd: wire.QueuedRound) -> dict[str, float]:
 def _peak_rssi(rnd: wire.QueuedRound) -> dict[str, float]:
     """The strongest RSSI of each EPC read with one in the round (the map matcher's P_i)."""
     best: dict[str, float] = {}
-    for epc, rssi in rnd.reads:
+    for epc, rssi in zip(rnd.epcs, rnd.rssi_dbm, strict=True):
         if rssi is not None:
             best[epc] = max(rssi, best.get(epc, -math.inf))
     return best

@@ -177,7 +177,7 @@ class PhaseTrackFeeder(Feeder[Any]):
                 continue
             where = self._antenna_at(ant)
             groups: dict[tuple[str, float], tuple[list[float], list[int]]] = {}
-            for i, (epc, _) in enumerate(rnd.reads):
+            for i, epc in enumerate(rnd.epcs):
                 known = epc in self.locators
                 loc = self._track(epc)
                 if loc is None:
@@ -205,7 +205,7 @@ class PhaseTrackFeeder(Feeder[Any]):
             self._counted("observation")
         return new
 
-    def on_odometry(self, msg: wire.Odometry) -> set[str]:
+    def on_odometry(self, msg: wire.Motion) -> set[str]:
         """Move the dead-reckoned pose; re-solve the tags it moved far enough from."""
         self.pose = compose(self.pose, msg.dx, msg.dy, msg.dtheta)
         self._where.clear()

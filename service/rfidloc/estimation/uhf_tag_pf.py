@@ -250,7 +250,7 @@ class UhfTagsFeeder(Feeder[UhfTagFilter]):
                 out |= self._close_sweep()
             if not self._attempts:
                 self._sweep_started = rnd.t
-            self._attempts.append((ant, float(power), frozenset([epc for epc, _ in rnd.reads])))
+            self._attempts.append((ant, float(power), frozenset(rnd.epcs)))
             self._phases.append(_round_phases(rnd) if self.config.phase != "off" else {})
             self._sweep_t = rnd.t
             self.last_seq = rnd.seq
@@ -260,7 +260,7 @@ class UhfTagsFeeder(Feeder[UhfTagFilter]):
             out |= self._close_sweep()
         return out
 
-    def on_odometry(self, msg: wire.Odometry) -> set[str]:
+    def on_odometry(self, msg: wire.Motion) -> set[str]:
         """Close the open sweep, then move every tag; their states refer to ``msg.t``."""
         out = self._close_sweep()
         for f in self.filters.values():
@@ -348,10 +348,10 @@ def _round_phases(rnd: wire.QueuedRound) -> dict[str, tuple[float, float | None]
     """EPC -> (phase, channel) of a round's reads that carry a phase."""
     if rnd.phase_rad is None:
         return {}
-    chans = rnd.channel_mhz if rnd.channel_mhz is not None else (None,) * len(rnd.reads)
+    chans = rnd.channel_mhz if rnd.channel_mhz is not None else (None,) * len(rnd.epcs)
     return {
         epc: (float(phi), ch)
-        for (epc, _), phi, ch in zip(rnd.reads, rnd.phase_rad, chans, strict=True)
+        for epc, phi, ch in zip(rnd.epcs, rnd.phase_rad, chans, strict=True)
         if phi is not None
     }
 

@@ -267,6 +267,38 @@ class SiteRuntime:
         return self.share.foreign_keys
 
 
+class _Tally:
+    """What one take of the dispatcher (or one :meth:`Engine.ingest`) counts and queues,
+    applied once at its end (:meth:`Engine._settle`): drops by (channel, reason), the
+    received counters by site, and each slot's new jobs in their order."""
+
+    __slots__ = ("drops", "jobs", "received")
+
+    def __init__(self) -> None:
+        self.drops: dict[tuple[str, wire.DropReason], list[Any]] = {}
+        """(channel, reason) -> [count, first detail]"""
+        self.received: dict[tuple[str, str], int] = {}
+        """(counter: rounds, reads or odometry, site) -> count"""
+        self.jobs: dict[int, tuple[Slot, list[tuple[Channel, Job]]]] = {}
+
+    def drop(self, channel: str, reason: wire.DropReason, detail: str) -> None:
+        held = self.drops.get((channel, reason))
+        if held is None:
+            self.drops[(channel, reason)] = [1, detail]
+        else:
+            held[0] += 1
+
+    def count(self, counter: str, site: str, n: int) -> None:
+        self.received[(counter, site)] = self.received.get((counter, site), 0) + n
+
+    def queue(self, slot: Slot, channel: Channel, job: Job) -> None:
+        held = self.jobs.get(id(slot))
+        if held is None:
+            self.jobs[id(slot)] = (slot, [(channel, job)])
+        else:
+            held[1].append((channel, job))
+
+
 class Engine:
     """Owns the sites' feeders; thread-safe; see the module docstring for the threads."""
 
@@ -567,12 +599,26 @@ class Engine:
         lanes = self._lanes
         now = time.monotonic()
         admitted = []
+        tally = _Tally()
+        known = self._ingest_keys
+        limited = []
         for channel, key, payload in items:
             counts[channel] = counts.get(channel, 0) + 1
-            if self._admits(channel, key, payload):
+            if channel in wire.INGEST_CHANNELS and key not in known:
+                tally.drop(channel, _unknown_key_reason(key, self._sites), key)
+            elif channel in wire.INGEST_CHANNELS or channel == "ros2":
+                limited.append((channel, key, payload))
+            else:
                 admitted.append((lanes.get(key, key), (channel, key, payload, now)))
+        passed = self._limits.take_payloads([(k, len(p)) for _, k, p in limited])
+        for (channel, key, payload), ok in zip(limited, passed, strict=True):
+            if ok:
+                admitted.append((lanes.get(key, key), (channel, key, payload, now)))
+            else:
+                tally.drop(channel, wire.DropReason.RATE_LIMITED, f"{key} over its rate")
         for channel, n in counts.items():
             self.metrics.child(self.metrics.payloads_in, channel, "zenoh").inc(n)
+        self._settle(tally)
         refused: dict[str, int] = {}
         for channel, _, _, _ in self._ingress.put_many(admitted):
             refused[channel] = refused.get(channel, 0) + 1
@@ -601,29 +647,52 @@ class Engine:
         )
 
     def _dispatch(self) -> None:
-        max_age = self.settings.slot_queue_age_s
         while True:
             items = self._ingress.get_many(DISPATCH_BATCH)  # one lock for a batch
             if items is None:
                 self._ingress.task_done()  # the stop
                 return
-            now = time.monotonic()
             try:
-                for channel, key, payload, queued_at in items:
-                    try:
-                        stale = max_age > 0 and now - queued_at > max_age
-                        if stale and key not in self._replay_keys:
-                            reason, detail = wire.DropReason.QUEUE_FULL, f"queued > {max_age}s"
-                            self._drop(channel, reason, f"ingress {detail}")
-                            continue
-                        self.ingest(channel, key, payload)
-                    except wire.WireError as exc:
-                        self._drop(channel, exc.reason, exc.detail)
-                    except Exception as exc:  # never let one payload stop ingestion
-                        log.exception("unexpected error on %s", key)
-                        self._drop(channel, wire.DropReason.INVALID_FIELD, repr(exc))
+                self.dispatch_batch(items)
             finally:
                 self._ingress.task_done(len(items))
+
+    def dispatch_batch(self, items: list[tuple[str, str, bytes, float]]) -> None:
+        """The dispatcher's work on one take of ``(channel, key, payload, queued_at)``: each
+        payload decoded, checked and routed as :meth:`ingest` does, the counters, drops and
+        each estimator's new jobs applied once for the take (:class:`_Tally`)."""
+        max_age = self.settings.slot_queue_age_s
+        now = time.monotonic()
+        tally = _Tally()
+        try:
+            for channel, key, payload, queued_at in items:
+                try:
+                    stale = max_age > 0 and now - queued_at > max_age
+                    if stale and key not in self._replay_keys:
+                        reason, detail = wire.DropReason.QUEUE_FULL, f"queued > {max_age}s"
+                        tally.drop(channel, reason, f"ingress {detail}")
+                        continue
+                    self._ingest(channel, key, payload, tally)
+                except wire.WireError as exc:
+                    tally.drop(channel, exc.reason, exc.detail)
+                except Exception as exc:  # never let one payload stop ingestion
+                    log.exception("unexpected error on %s", key)
+                    tally.drop(channel, wire.DropReason.INVALID_FIELD, repr(exc))
+        finally:
+            self._settle(tally)
+
+    def _settle(self, tally: _Tally) -> None:
+        """Apply what a take counted and queued (:class:`_Tally`)."""
+        m = self.metrics
+        for (counter, site), n in tally.received.items():
+            metric = m.rounds_in if counter == "rounds" else m.reads_in
+            if counter == "odometry":
+                metric = m.odometry_in
+            m.child(metric, site).inc(n)
+        for slot, jobs in tally.jobs.values():
+            self._enqueue_many(slot, jobs, tally)
+        for (channel, reason), (n, detail) in tally.drops.items():
+            self._drop(channel, reason, detail, n)
 
     def ingest(self, channel: str, key: str, payload: bytes) -> list[tuple[int, wire.WireError]]:
         """Decode, check and route one payload; whole-payload problems raise ``WireError``.
@@ -631,6 +700,16 @@ class Engine:
         Returns the per-message drops (already counted), e.g. one out-of-order round in a
         batch whose other rounds were accepted.
         """
+        tally = _Tally()
+        try:
+            return self._ingest(channel, key, payload, tally)
+        finally:
+            self._settle(tally)
+
+    def _ingest(
+        self, channel: str, key: str, payload: bytes, tally: _Tally
+    ) -> list[tuple[int, wire.WireError]]:
+        """:meth:`ingest`, counting and queueing into ``tally``."""
         if channel == "ros2":
             return self.ingest_ros2(key, payload)
         parsed = self._parsed.get(key)
@@ -645,14 +724,14 @@ class Engine:
             )
             if runtime is None:
                 raise wire.WireError(wire.DropReason.UNKNOWN_SITE, parsed.site)
-            return self.accept_rounds(runtime, rounds, batch=wire.is_batch(payload))
+            return self.accept_rounds(runtime, rounds, batch=wire.is_batch(payload), tally=tally)
         if channel == "odom":
-            msgs = wire.decode_odometry(
+            msgs = wire.decode_queued_odometry(
                 payload, robot_id=parsed.entity, max_bytes=self.settings.max_payload_bytes
             )
             if runtime is None:
                 raise wire.WireError(wire.DropReason.UNKNOWN_SITE, parsed.site)
-            return self.accept_odometry(runtime, msgs)
+            return self.accept_odometry(runtime, msgs, tally=tally)
         if channel == "alive":
             self.reader_alive(parsed)
             return []
@@ -729,93 +808,125 @@ class Engine:
         rounds: Sequence[wire.ReadRound | wire.QueuedRound],
         *,
         batch: bool,
+        tally: _Tally | None = None,
     ) -> list[tuple[int, wire.WireError]]:
         """Check order and freshness per round, then route the accepted rounds (decoded
-        models, or their queued form as :func:`wire.decode_queued_reads` gives it)."""
+        models, or their queued form as :func:`wire.decode_queued_reads` gives it); counted
+        and queued into ``tally`` (default: one of its own, applied before returning)."""
+        own = tally is None
+        tally = _Tally() if tally is None else tally
         site = runtime.site
+        name = site.name
+        replay = site.clock == "replay"
         drops: list[tuple[int, wire.WireError]] = []
         by_slot: dict[int, tuple[Slot, list[wire.QueuedRound]]] = {}
         n_rounds = n_reads = 0
         now = time.time()
         granted: dict[str, int] = {}  # reads key -> rounds its message bucket still lets in
+        readers: dict[str, tuple[str, str]] = {}  # reader -> its reads key, its order source
         for i, given in enumerate(rounds):
             rnd = given if isinstance(given, wire.QueuedRound) else wire.QueuedRound.of(given)
+            reader = rnd.reader_id
             try:
-                targets = runtime.antenna_slots.get((rnd.reader_id, rnd.antenna))
+                targets = runtime.antenna_slots.get((reader, rnd.antenna))
                 if targets is None:
-                    if site.reader(rnd.reader_id) is None:
-                        raise wire.WireError(wire.DropReason.UNKNOWN_READER, rnd.reader_id)
+                    if site.reader(reader) is None:
+                        raise wire.WireError(wire.DropReason.UNKNOWN_READER, reader)
                     raise wire.WireError(
-                        wire.DropReason.UNKNOWN_ANTENNA, f"{rnd.reader_id} port {rnd.antenna}"
+                        wire.DropReason.UNKNOWN_ANTENNA, f"{reader} port {rnd.antenna}"
                     )
-                key = f"{wire.PREFIX}/{site.name}/reads/{rnd.reader_id}"  # a known reader's
+                known = readers.get(reader)
+                if known is None:  # a known reader's
+                    known = readers[reader] = (
+                        f"{wire.PREFIX}/{name}/reads/{reader}",
+                        f"{name}/reader/{reader}",
+                    )
+                key, source = known
                 if runtime.foreign_keys and key in runtime.foreign_keys:
                     raise wire.WireError(
                         wire.DropReason.OTHER_INSTANCE,
-                        f"reader {rnd.reader_id} feeds another instance's estimators",
+                        f"reader {reader} feeds another instance's estimators",
                     )
-                if rnd.tx_power_dbm is None and (rnd.reader_id, rnd.antenna) in runtime.needs_power:
+                if rnd.tx_power_dbm is None and (reader, rnd.antenna) in runtime.needs_power:
                     raise wire.WireError(
                         wire.DropReason.INVALID_FIELD,
-                        f"tx_power_dbm: required for the UHF sweeps of reader {rnd.reader_id}",
+                        f"tx_power_dbm: required for the UHF sweeps of reader {reader}",
                     )
                 left = granted.get(key)
                 if left is None:  # the key's rounds of this payload from its bucket at once
-                    wanted = sum(1 for r in rounds[i:] if r.reader_id == rnd.reader_id)
+                    wanted = sum(1 for r in rounds[i:] if r.reader_id == reader)
                     left = self._limits.grant(key, wanted)
                 if left <= 0:
                     raise wire.WireError(
-                        wire.DropReason.RATE_LIMITED, f"reader {rnd.reader_id} over its rate"
+                        wire.DropReason.RATE_LIMITED, f"reader {reader} over its rate"
                     )
                 granted[key] = left - 1
-                at = _clock(site, rnd, now)
-                self._check_order(
-                    site.name, f"{site.name}/reader/{rnd.reader_id}", rnd.seq, rnd.t, at
-                )
+                offset = rnd.clock_offset_s  # _clock, inline: this runs per round
+                at = now + offset if replay and offset is not None else now
+                self._check_order(name, source, rnd.seq, rnd.t, at)
             except wire.WireError as exc:
-                self._drop("reads", exc.reason, exc.detail)
+                tally.drop("reads", exc.reason, exc.detail)
                 drops.append((i, exc))
                 continue
             n_rounds += 1
-            n_reads += len(rnd.reads)
+            n_reads += len(rnd.epcs)
             for slot in targets:
-                by_slot.setdefault(id(slot), (slot, []))[1].append(rnd)
-        if n_rounds:  # one counter update per payload, not per round
-            self.metrics.child(self.metrics.rounds_in, site.name).inc(n_rounds)
-            self.metrics.child(self.metrics.reads_in, site.name).inc(n_reads)
+                held = by_slot.get(id(slot))
+                if held is None:
+                    by_slot[id(slot)] = (slot, [rnd])
+                else:
+                    held[1].append(rnd)
+        if n_rounds:
+            tally.count("rounds", name, n_rounds)
+            tally.count("reads", name, n_reads)
         for slot, rs in by_slot.values():
-            self._enqueue(slot, _rounds_job(rs, batch), "reads")
+            tally.queue(slot, "reads", _rounds_job(rs, batch))
+        if own:
+            self._settle(tally)
         return drops
 
     def accept_odometry(
-        self, runtime: SiteRuntime, msgs: list[wire.Odometry]
+        self,
+        runtime: SiteRuntime,
+        msgs: Sequence[wire.Motion],
+        *,
+        tally: _Tally | None = None,
     ) -> list[tuple[int, wire.WireError]]:
-        """Check order and freshness, then hand odometry to every estimator of the robot."""
+        """Check order and freshness, then hand odometry to every estimator of the robot;
+        counted and queued into ``tally`` (as :meth:`accept_rounds`)."""
+        own = tally is None
+        tally = _Tally() if tally is None else tally
         site = runtime.site
         drops: list[tuple[int, wire.WireError]] = []
         now = time.time()
+        accepted = 0
         for i, msg in enumerate(msgs):
             try:
                 if msg.robot_id not in runtime.robot_ids:
                     raise wire.WireError(wire.DropReason.UNKNOWN_ROBOT, msg.robot_id)
-                if wire.odom_key(site.name, msg.robot_id) in runtime.foreign_keys:
+                key = wire.odom_key(site.name, msg.robot_id)
+                if key in runtime.foreign_keys:
                     raise wire.WireError(
                         wire.DropReason.OTHER_INSTANCE,
                         f"robot {msg.robot_id}: another instance runs its estimators",
                     )
-                if not self._limits.take(wire.odom_key(site.name, msg.robot_id), messages=1):
+                if not self._limits.take(key, messages=1):
                     raise wire.WireError(
                         wire.DropReason.RATE_LIMITED, f"robot {msg.robot_id} over its rate"
                     )
                 at = _clock(site, msg, now)
                 self._check_order(site.name, f"{site.name}/odom/{msg.robot_id}", msg.seq, msg.t, at)
             except wire.WireError as exc:
-                self._drop("odom", exc.reason, exc.detail)
+                tally.drop("odom", exc.reason, exc.detail)
                 drops.append((i, exc))
                 continue
-            self.metrics.child(self.metrics.odometry_in, site.name).inc()
+            accepted += 1
             for slot in runtime.robot_slots.get(msg.robot_id, ()):
-                self._enqueue(slot, _odometry_job(msg), "odom")
+                tally.queue(slot, "odom", _odometry_job(msg))
+        if accepted:
+            tally.count("odometry", site.name, accepted)
+        if own:
+            self._settle(tally)
         return drops
 
     def _check_order(self, site: str, source: str, seq: int, t: float, now: float) -> None:
@@ -829,25 +940,37 @@ class Engine:
     # ------------------------------------------------------------ per-slot work
 
     def _enqueue(self, slot: Slot, job: Job, channel: Channel) -> None:
+        tally = _Tally()
+        self._enqueue_many(slot, [(channel, job)], tally)
+        for (ch, reason), (n, detail) in tally.drops.items():
+            self._drop(ch, reason, detail, n)
+
+    def _enqueue_many(self, slot: Slot, jobs: list[tuple[Channel, Job]], tally: _Tally) -> None:
+        """Queue ``jobs`` on ``slot`` in order (one lock); shed and refused jobs are counted
+        into ``tally``."""
         now = time.monotonic()
         max_age = 0.0 if slot.replay else self.settings.slot_queue_age_s
+        limit = self.settings.slot_queue_max
         expired: list[Channel] = []
+        refused: list[Channel] = []
         with slot.lock:
             pending = slot.pending
-            while max_age > 0 and pending and now - pending[0][0] > max_age:
-                expired.append(pending.popleft()[1])  # oldest first
-            full = len(pending) >= self.settings.slot_queue_max
-            if not full:
-                pending.append((now, channel, job))
+            for channel, job in jobs:
+                while max_age > 0 and pending and now - pending[0][0] > max_age:
+                    expired.append(pending.popleft()[1])  # oldest first
+                if len(pending) >= limit:
+                    refused.append(channel)
+                else:
+                    pending.append((now, channel, job))
             with self._count_lock:
-                self._pending_total += (0 if full else 1) - len(expired)
-            schedule = not full and not slot.scheduled
+                self._pending_total += len(jobs) - len(refused) - len(expired)
+            schedule = len(refused) < len(jobs) and not slot.scheduled
             if schedule:
                 slot.scheduled = True
         for ch in expired:
-            self._drop(ch, wire.DropReason.QUEUE_FULL, f"{slot.feeder.key} queued > {max_age}s")
-        if full:
-            self._drop(channel, wire.DropReason.QUEUE_FULL, f"{slot.feeder.key} queue full")
+            tally.drop(ch, wire.DropReason.QUEUE_FULL, f"{slot.feeder.key} queued > {max_age}s")
+        for ch in refused:
+            tally.drop(ch, wire.DropReason.QUEUE_FULL, f"{slot.feeder.key} queue full")
         if schedule:
             self._ready.put(slot)
 
@@ -874,9 +997,12 @@ class Engine:
                 if expired:
                     with self._count_lock:
                         self._pending_total -= len(expired)
-                    for ch in expired:
+                    for ch in sorted(set(expired)):  # one count per channel
                         self._drop(
-                            ch, wire.DropReason.QUEUE_FULL, f"{slot.feeder.key} queued > {max_age}s"
+                            ch,
+                            wire.DropReason.QUEUE_FULL,
+                            f"{slot.feeder.key} queued > {max_age}s",
+                            expired.count(ch),
                         )
                 if done:
                     break
@@ -1123,6 +1249,34 @@ class _KeyLimits:
             self._buckets[key] = ([t0, t1, t2], now)
             return ok
 
+    def take_payloads(self, entries: list[tuple[str, int]]) -> list[bool]:
+        """:meth:`take` of one payload of each ``(key, n_bytes)``, in order, under one lock
+        and one clock reading (the bus's ingest thread hands payloads on in batches)."""
+        keys = self._keys
+        r0, r1, r2 = self._rates
+        b0, b1, b2 = self._bursts
+        buckets = self._buckets
+        out = []
+        now = time.monotonic()
+        with self._lock:
+            for key, n_bytes in entries:
+                if key not in keys:
+                    out.append(True)
+                    continue
+                held = buckets.get(key)
+                if held is None:
+                    t0, t1, t2 = b0, b1, b2
+                else:  # _refilled, inline
+                    (t0, t1, t2), last = held
+                    dt = now - last
+                    t0, t1, t2 = min(b0, t0 + dt * r0), min(b1, t1 + dt * r1), min(b2, t2 + dt * r2)
+                ok = (r0 <= 0 or t0 >= 1) and (r1 <= 0 or t1 >= n_bytes)
+                if ok:
+                    t0, t1 = t0 - 1, t1 - n_bytes
+                buckets[key] = ([t0, t1, t2], now)
+                out.append(ok)
+        return out
+
     def grant(self, key: str, messages: int) -> int:
         """How many of ``messages`` messages on ``key`` may pass now (the first ones; their
         tokens are taken): one bucket update for a whole payload's rounds."""
@@ -1146,9 +1300,7 @@ def _unknown_key_reason(key: str, sites: dict[str, SiteRuntime]) -> wire.DropRea
     return wire.DropReason.UNKNOWN_READER if parts[3] == "reads" else wire.DropReason.UNKNOWN_ROBOT
 
 
-def _clock(
-    site: Site, msg: wire.ReadRound | wire.QueuedRound | wire.Odometry, wall: float
-) -> float:
+def _clock(site: Site, msg: wire.ReadRound | wire.QueuedRound | wire.Motion, wall: float) -> float:
     """The time a message's freshness is judged against: wall time, or, on a site loaded to
     replay a log (``clock: replay``), the replay's clock the message declares (wall time plus
     its ``clock_offset_s``), so a replay at any speed is neither stale nor from the future. A
@@ -1161,5 +1313,5 @@ def _rounds_job(rounds: list[wire.QueuedRound], batch: bool) -> Job:
     return lambda feeder: feeder.on_rounds(rounds, batch=batch)
 
 
-def _odometry_job(msg: wire.Odometry) -> Job:
+def _odometry_job(msg: wire.Motion) -> Job:
     return lambda feeder: feeder.on_odometry(msg)
