@@ -149,6 +149,19 @@ def test_the_compiled_decoders_give_the_models_rounds_and_every_reason(f: Any) -
     assert fast == ref
 
 
+@FUZZ
+@given(fuzzed_payloads(MAX))
+def test_the_compiled_odometry_decoder_gives_the_models_messages_and_every_reason(f: Any) -> None:
+    """The compiled odometry pass gives the model's messages (as structs) or the same drop
+    reason (reads payloads too, read as odometry)."""
+    parsed = wire.parse_key(f.key)
+    fast = _outcome(wire.decode_queued_odometry, f.payload, robot_id=parsed.entity)
+    ref = _outcome(wire.decode_odometry, f.payload, robot_id=parsed.entity)
+    if isinstance(ref, list):
+        ref = [wire.QueuedOdometry.of(m) for m in ref]
+    assert fast == ref
+
+
 def test_the_compiled_decoders_refuse_what_the_models_refuse_at_their_edges() -> None:
     """Python's ``$`` matches before a final newline; numbers past float range; the lax
     forms pydantic takes (a numeric string, 5.0 for an int) are taken alike."""
@@ -169,6 +182,21 @@ def test_the_compiled_decoders_refuse_what_the_models_refuse_at_their_edges() ->
         ref = _outcome(wire.decode_reads, payload)
         if isinstance(ref, list):
             ref = [wire.QueuedRound.of(r) for r in ref]
+        assert fast == ref, doc
+    odom = {"v": 1, "robot_id": "r1", "seq": 1, "t": 1.0, "dx": 0.1, "dy": 0.0, "dtheta": 0.0}
+    for doc in (
+        {**odom, "robot_id": "r1\n"},
+        {**odom, "dx": 1000.5},
+        {**odom, "seq": 5.0},
+        {**odom, "dx": "0.5"},
+        {**odom, "t": 1e308 * 10},
+        {**odom, "v": 2},
+    ):
+        payload = json.dumps(doc).encode()
+        fast = _outcome(wire.decode_queued_odometry, payload)
+        ref = _outcome(wire.decode_odometry, payload)
+        if isinstance(ref, list):
+            ref = [wire.QueuedOdometry.of(m) for m in ref]
         assert fast == ref, doc
     big = json.dumps(base).replace('"t": 1.0', '"t": 1e400').encode()
     assert _outcome(wire.decode_queued_reads, big) == wire.DropReason.NON_FINITE

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 from collections import Counter
 from collections.abc import Iterable, Iterator, Sequence
-from typing import Any
+from typing import Any, cast
 
 from rfidloc import wire
 from rfidloc.estimation import (
@@ -25,8 +25,10 @@ from rfidloc.estimation import (
 )
 from rfidloc.sites import Site
 
-Message = wire.ReadRound | Sequence[wire.ReadRound] | wire.Odometry
-"""One payload: a read round, a batch of rounds (a JSON array: one UHF sweep), or odometry."""
+Round = wire.ReadRound | wire.QueuedRound
+Message = Round | Sequence[Round] | wire.Motion
+"""One payload: a read round, a batch of rounds (a JSON array: one UHF sweep), or odometry;
+decoded models, or the compiled decoder's forms (:func:`wire.decode_queued_reads`)."""
 
 
 class OfflineRun:
@@ -41,21 +43,21 @@ class OfflineRun:
 
     def feed(self, message: Message) -> list[Output]:
         """Apply one message; the estimates it changed."""
-        if isinstance(message, wire.Odometry):
+        if isinstance(message, wire.Odometry | wire.QueuedOdometry):
             feeders = self._by_robot.get(message.robot_id)
             if feeders is None:
                 self.drops[wire.DropReason.UNKNOWN_ROBOT.value] += 1
                 return []
             return [o for f in feeders for o in self._apply(f, lambda f: f.on_odometry(message))]
-        rounds = [message] if isinstance(message, wire.ReadRound) else list(message)
-        batch = not isinstance(message, wire.ReadRound)
+        batch = not isinstance(message, wire.ReadRound | wire.QueuedRound)
+        rounds = list(cast(Sequence[Round], message)) if batch else [cast(Round, message)]
         by_feeder: dict[int, tuple[Feeder[Any], list[wire.QueuedRound]]] = {}
         for rnd in rounds:
             targets = self._by_antenna.get((rnd.reader_id, rnd.antenna))
             if targets is None:
                 self.drops[wire.DropReason.UNKNOWN_READER.value] += 1
                 continue
-            queued = wire.QueuedRound.of(rnd)
+            queued = rnd if isinstance(rnd, wire.QueuedRound) else wire.QueuedRound.of(rnd)
             for f in targets:
                 by_feeder.setdefault(id(f), (f, []))[1].append(queued)
         return [
