@@ -619,29 +619,44 @@ def _ms_decode(
 
 def _ids_valid(ids: list[str], key_id: str | None) -> bool:
     """Each id is the key's (when given) and a single key chunk (checked once per id)."""
-    if key_id is not None and any(i != key_id for i in ids):
-        return False
-    return all(_ID_FULL.fullmatch(i) for i in ({key_id} if key_id is not None else set(ids)))
+    if key_id is not None:
+        return ids.count(key_id) == len(ids) and _ID_FULL.fullmatch(key_id) is not None
+    return all(_ID_FULL.fullmatch(i) for i in set(ids))
 
 
 def _queued(msgs: list[_MsReadRound]) -> list[QueuedRound] | None:
     """The queued rounds of a compiled decoder's rounds, or None when an EPC is invalid:
     the EPCs of all rounds checked, upper-cased and split in one pass each."""
     reads = [x for r in msgs for x in r.reads]
-    epcs: list[str] = []
+    if not reads:  # most rounds of HF readers: nothing seen
+        return [
+            QueuedRound(
+                r.reader_id,
+                r.seq,
+                r.t,
+                r.antenna,
+                r.tx_power_dbm,
+                (),
+                (),
+                None,
+                None,
+                None,
+                r.clock_offset_s,
+            )
+            for r in msgs
+        ]
     phases = channels = counts = None
-    if reads:
-        joined = ",".join([x.epc for x in reads])
-        if joined.count(",") != len(reads) - 1 or _EPCS_FULL.fullmatch(joined) is None:
-            return None
-        epcs = joined.upper().split(",")
-        # the optional columns only for the rounds where some read carries them
-        if any(x.phase_rad is not None for x in reads):
-            phases = [x.phase_rad for x in reads]
-        if any(x.channel_mhz is not None for x in reads):
-            channels = [x.channel_mhz for x in reads]
-        if any(x.count != 1 for x in reads):
-            counts = [x.count for x in reads]
+    joined = ",".join([x.epc for x in reads])
+    if joined.count(",") != len(reads) - 1 or _EPCS_FULL.fullmatch(joined) is None:
+        return None
+    epcs = joined.upper().split(",")
+    # the optional columns only for the rounds where some read carries them
+    if any(x.phase_rad is not None for x in reads):
+        phases = [x.phase_rad for x in reads]
+    if any(x.channel_mhz is not None for x in reads):
+        channels = [x.channel_mhz for x in reads]
+    if any(x.count != 1 for x in reads):
+        counts = [x.count for x in reads]
     rssi = [x.rssi_dbm for x in reads]
     out = []
     k = 0

@@ -214,6 +214,10 @@ class SiteRuntime:
     robot_ids: frozenset[str] = frozenset()
     """The site's robots (a set: odometry is checked against it per message)."""
     needs_power: set[tuple[str, int]] = field(default_factory=set)
+    reader_keys: dict[str, tuple[str, str]] = field(default_factory=dict)
+    """Reader -> its reads key and its order guard source."""
+    robot_keys: dict[str, tuple[str, str]] = field(default_factory=dict)
+    """Robot -> its odom key and its order guard source."""
 
     def __post_init__(self) -> None:
         slot_of = {id(s.feeder): s for s in self.slots.values()}
@@ -233,6 +237,12 @@ class SiteRuntime:
         }
         self.robot_ids = frozenset(r.id for r in self.site.robots)
         name = self.site.name
+        self.reader_keys = {
+            r.id: (wire.reads_key(name, r.id), f"{name}/reader/{r.id}") for r in self.site.readers
+        }
+        self.robot_keys = {
+            r.id: (wire.odom_key(name, r.id), f"{name}/odom/{r.id}") for r in self.site.robots
+        }
         self.ingest_keys = frozenset(
             [wire.reads_key(name, r.id) for r in self.site.readers]
             + [wire.odom_key(name, r.id) for r in self.site.robots]
@@ -823,7 +833,7 @@ class Engine:
         n_rounds = n_reads = 0
         now = time.time()
         granted: dict[str, int] = {}  # reads key -> rounds its message bucket still lets in
-        readers: dict[str, tuple[str, str]] = {}  # reader -> its reads key, its order source
+        reader_keys = runtime.reader_keys
         for i, given in enumerate(rounds):
             rnd = given if isinstance(given, wire.QueuedRound) else wire.QueuedRound.of(given)
             reader = rnd.reader_id
@@ -835,13 +845,7 @@ class Engine:
                     raise wire.WireError(
                         wire.DropReason.UNKNOWN_ANTENNA, f"{reader} port {rnd.antenna}"
                     )
-                known = readers.get(reader)
-                if known is None:  # a known reader's
-                    known = readers[reader] = (
-                        f"{wire.PREFIX}/{name}/reads/{reader}",
-                        f"{name}/reader/{reader}",
-                    )
-                key, source = known
+                key, source = reader_keys[reader]  # a known reader: it has an antenna
                 if runtime.foreign_keys and key in runtime.foreign_keys:
                     raise wire.WireError(
                         wire.DropReason.OTHER_INSTANCE,
@@ -854,7 +858,11 @@ class Engine:
                     )
                 left = granted.get(key)
                 if left is None:  # the key's rounds of this payload from its bucket at once
-                    wanted = sum(1 for r in rounds[i:] if r.reader_id == reader)
+                    wanted = (
+                        1
+                        if len(rounds) == 1
+                        else sum(1 for r in rounds[i:] if r.reader_id == reader)
+                    )
                     left = self._limits.grant(key, wanted)
                 if left <= 0:
                     raise wire.WireError(
@@ -902,9 +910,10 @@ class Engine:
         accepted = 0
         for i, msg in enumerate(msgs):
             try:
-                if msg.robot_id not in runtime.robot_ids:
+                known = runtime.robot_keys.get(msg.robot_id)
+                if known is None:
                     raise wire.WireError(wire.DropReason.UNKNOWN_ROBOT, msg.robot_id)
-                key = wire.odom_key(site.name, msg.robot_id)
+                key, source = known
                 if key in runtime.foreign_keys:
                     raise wire.WireError(
                         wire.DropReason.OTHER_INSTANCE,
@@ -915,7 +924,7 @@ class Engine:
                         wire.DropReason.RATE_LIMITED, f"robot {msg.robot_id} over its rate"
                     )
                 at = _clock(site, msg, now)
-                self._check_order(site.name, f"{site.name}/odom/{msg.robot_id}", msg.seq, msg.t, at)
+                self._check_order(site.name, source, msg.seq, msg.t, at)
             except wire.WireError as exc:
                 tally.drop("odom", exc.reason, exc.detail)
                 drops.append((i, exc))
