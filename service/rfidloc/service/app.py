@@ -179,7 +179,7 @@ def _start(state: ServiceState, loop: asyncio.AbstractEventLoop, app: FastAPI) -
                     bus.undeclare_token(key)
             bus.ros2_site(name, engine.publication.ros2(name) if present else None)
 
-        engine.set_publisher(bus.publish)
+        engine.set_publisher(bus.publish, own_thread=True)  # the workers never wait on a put
         events.set_publisher(bus.publish)
         engine.on_site_change = on_site
         bus.open()

@@ -369,9 +369,12 @@ class Engine:
 
     # ------------------------------------------------------------ life cycle
 
-    def set_publisher(self, publish: Callable[[str, bytes], bool]) -> None:
-        """Where pose messages go (the bus)."""
-        self.publication.set_publisher(publish)
+    def set_publisher(
+        self, publish: Callable[[str, bytes], bool], *, own_thread: bool = False
+    ) -> None:
+        """Where pose messages go (the bus); ``own_thread``: put by a publishing thread,
+        not by the estimator worker that computed them (:meth:`Publication.set_publisher`)."""
+        self.publication.set_publisher(publish, own_thread=own_thread)
 
     def add_listener(self, listener: PoseListener) -> None:
         """Call ``listener(site, poses)`` with every batch of new poses."""
@@ -423,6 +426,7 @@ class Engine:
             self._ready.put(None)
         for th in self._threads:
             th.join(timeout=5.0)
+        self.publication.close()  # what waits is put before the bus closes
         self.flush_history()
         try:
             self.snapshot_all()
@@ -433,7 +437,11 @@ class Engine:
         """Wait until every queued item has been processed (True) or ``timeout`` passed."""
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
-            if self._ingress.unfinished_tasks == 0 and self._pending_total == 0:
+            if (
+                self._ingress.unfinished_tasks == 0
+                and self._pending_total == 0
+                and self.publication.publishing_idle
+            ):
                 return True
             time.sleep(0.005)
         return False

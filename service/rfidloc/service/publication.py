@@ -73,6 +73,67 @@ def poses_filtered(
     ]
 
 
+OUTBOX_MAX = 20_000
+"""Poses waiting for the bus's publishing thread; beyond, the oldest are dropped (counted
+``queue_full`` on channel ``poses``): a client wants the newest pose, and the latest-pose
+table, the history and the WebSocket hub have every pose already."""
+
+
+class _Outbox:
+    """The poses an estimator worker computed, put on the bus by a thread of their own
+    (``rfidloc-publish``), so the worker hands a batch on and goes back to its estimators
+    instead of waiting for the GIL after each Zenoh put."""
+
+    def __init__(self, publish: Callable[[str, bytes], bool], metrics: Metrics) -> None:
+        self._publish = publish
+        self._metrics = metrics
+        self._items: list[tuple[str, bytes]] = []
+        self._cond = threading.Condition()
+        self._busy = False
+        self._closed = False
+        self._thread = threading.Thread(target=self._run, name="rfidloc-publish", daemon=True)
+        self._thread.start()
+
+    def put_many(self, items: list[tuple[str, bytes]]) -> None:
+        with self._cond:
+            self._items.extend(items)
+            excess = len(self._items) - OUTBOX_MAX
+            if excess > 0:
+                del self._items[:excess]
+            self._cond.notify()
+        if excess > 0:
+            self._metrics.child(self._metrics.dropped, "poses", "queue_full").inc(excess)
+
+    @property
+    def idle(self) -> bool:
+        """Nothing waits and nothing is being put."""
+        with self._cond:
+            return not self._items and not self._busy
+
+    def _run(self) -> None:
+        while True:
+            with self._cond:
+                self._busy = False
+                while not self._items and not self._closed:
+                    self._cond.wait()
+                if not self._items:
+                    return  # closed and empty
+                items, self._items = self._items, []
+                self._busy = True
+            for key, payload in items:
+                try:
+                    self._publish(key, payload)
+                except Exception:  # the thread outlives any one pose
+                    log.exception("publishing %s failed", key)
+
+    def close(self, timeout: float = 5.0) -> None:
+        """Put what waits, then stop the thread."""
+        with self._cond:
+            self._closed = True
+            self._cond.notify()
+        self._thread.join(timeout)
+
+
 class Publication:
     """The latest-pose tables, the history buffer and where poses go; thread-safe."""
 
@@ -96,15 +157,33 @@ class Publication:
         self._flush_lock = threading.Lock()  # one flush at a time; reads wait for it
         self._listeners: list[PoseListener] = []
         self._publish: Callable[[str, bytes], bool] | None = None
+        self._outbox: _Outbox | None = None
         self._publish_ros2: Callable[[Sample], bool] | None = None
         self._ros2_session = ""
         self._ros2: dict[str, SiteRos2] = {}
         self._ros2_nodes: dict[str, int] = {}  # site -> its node's number in the session
         metrics.track_queue("history", lambda: float(len(self._history)))
 
-    def set_publisher(self, publish: Callable[[str, bytes], bool]) -> None:
-        """Where pose messages go (the bus)."""
+    def set_publisher(
+        self, publish: Callable[[str, bytes], bool], *, own_thread: bool = False
+    ) -> None:
+        """Where pose messages go (the bus); ``own_thread``: put by a thread of their own
+        (:class:`_Outbox`), not by the worker that computed them."""
+        self.close()
         self._publish = publish
+        self._outbox = _Outbox(publish, self.metrics) if own_thread else None
+
+    @property
+    def publishing_idle(self) -> bool:
+        """No pose waits to be put on the bus."""
+        outbox = self._outbox
+        return outbox is None or outbox.idle
+
+    def close(self) -> None:
+        """Put the poses that wait and stop the publishing thread (if any)."""
+        outbox, self._outbox = self._outbox, None
+        if outbox is not None:
+            outbox.close()
 
     def set_ros2_publisher(self, publish: Callable[[Sample], bool], session_id: str) -> None:
         """Where ROS 2 samples go (the bus), and the Zenoh session id its tokens name."""
@@ -173,7 +252,9 @@ class Publication:
             return
         docs: list[PoseDoc] = []
         stored: list[tuple[PoseDoc, bytes]] = []
-        publish = self._publish
+        outbox = self._outbox
+        publish = self._publish if outbox is None else None
+        sends: list[tuple[str, bytes]] = []
         for out in outputs:
             raw = out.pose_doc(site, now)  # built once, no model
             try:
@@ -185,8 +266,12 @@ class Publication:
             latest[out.entity_id] = doc
             if publish is not None:
                 publish(pose_key(site, out.entity_id), payload)
+            elif outbox is not None:
+                sends.append((pose_key(site, out.entity_id), payload))
             docs.append(doc)
             stored.append((doc, payload))
+        if sends and outbox is not None:
+            outbox.put_many(sends)
         ros2, publish_ros2 = self._ros2.get(site), self._publish_ros2
         if ros2 is not None and publish_ros2 is not None:
             poses = [wire.PoseMessage.model_construct(**d) for d in docs]  # checked above
