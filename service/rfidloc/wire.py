@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import json
 import math
+import operator
 import re
 import sys
 from collections import deque
@@ -593,6 +594,9 @@ class QueuedOdometry(msgspec.Struct, kw_only=True, frozen=True, gc=False):
 Motion = Odometry | QueuedOdometry
 """Odometry as the estimators take it: the model, or the compiled decoder's struct."""
 
+_EPC, _RSSI, _PHASE, _CHANNEL, _COUNT = (
+    operator.attrgetter(f) for f in ("epc", "rssi_dbm", "phase_rad", "channel_mhz", "count")
+)
 _MS_ROUND = msgspec.json.Decoder(_MsReadRound)
 _MS_ROUNDS = msgspec.json.Decoder(list[_MsReadRound])
 _MS_ODOM = msgspec.json.Decoder(QueuedOdometry)
@@ -624,11 +628,14 @@ def _ids_valid(ids: list[str], key_id: str | None) -> bool:
     return all(_ID_FULL.fullmatch(i) for i in set(ids))
 
 
-def _queued(msgs: list[_MsReadRound]) -> list[QueuedRound] | None:
+def _queued(msgs: list[_MsReadRound], payload: bytes) -> list[QueuedRound] | None:
     """The queued rounds of a compiled decoder's rounds, or None when an EPC is invalid:
-    the EPCs of all rounds checked, upper-cased and split in one pass each."""
-    reads = [x for r in msgs for x in r.reads]
-    if not reads:  # most rounds of HF readers: nothing seen
+    the EPCs of all rounds checked, upper-cased and split in one pass each. An optional
+    field whose name is nowhere in the payload (and no escape sequence is, which could
+    spell it) is carried by no read."""
+    reads = msgs[0].reads if len(msgs) == 1 else [x for r in msgs for x in r.reads]
+    n = len(reads)
+    if not n:  # most rounds of HF readers: nothing seen
         return [
             QueuedRound(
                 r.reader_id,
@@ -645,24 +652,45 @@ def _queued(msgs: list[_MsReadRound]) -> list[QueuedRound] | None:
             )
             for r in msgs
         ]
-    phases = channels = counts = None
-    joined = ",".join([x.epc for x in reads])
-    if joined.count(",") != len(reads) - 1 or _EPCS_FULL.fullmatch(joined) is None:
+    joined = ",".join(map(_EPC, reads))
+    if joined.count(",") != n - 1 or _EPCS_FULL.fullmatch(joined) is None:
         return None
     epcs = joined.upper().split(",")
-    # the optional columns only for the rounds where some read carries them
-    if any(x.phase_rad is not None for x in reads):
-        phases = [x.phase_rad for x in reads]
-    if any(x.channel_mhz is not None for x in reads):
-        channels = [x.channel_mhz for x in reads]
-    if any(x.count != 1 for x in reads):
-        counts = [x.count for x in reads]
-    rssi = [x.rssi_dbm for x in reads]
+    rssi = list(map(_RSSI, reads))
+    # the optional columns only where some read carries them (map, count: no Python loop)
+    # searching the bytes costs more than a few reads' attributes: only for many reads
+    scan = n <= 8 or b"\\" in payload
+    phases = channels = counts = None
+    if scan or b'"phase_rad"' in payload:
+        col = list(map(_PHASE, reads))
+        phases = None if col.count(None) == n else col
+    if scan or b'"channel_mhz"' in payload:
+        col = list(map(_CHANNEL, reads))
+        channels = None if col.count(None) == n else col
+    if scan or b'"count"' in payload:
+        counted = list(map(_COUNT, reads))
+        counts = None if counted.count(1) == n else counted
+    if len(msgs) == 1:
+        r = msgs[0]
+        return [
+            QueuedRound(
+                r.reader_id,
+                r.seq,
+                r.t,
+                r.antenna,
+                r.tx_power_dbm,
+                tuple(epcs),
+                tuple(rssi),
+                None if phases is None else tuple(phases),
+                None if channels is None else tuple(channels),
+                None if counts is None else tuple(counts),
+                r.clock_offset_s,
+            )
+        ]
     out = []
     k = 0
     for r in msgs:
-        n = len(r.reads)
-        end = k + n
+        end = k + len(r.reads)
         out.append(
             QueuedRound(
                 r.reader_id,
@@ -672,9 +700,9 @@ def _queued(msgs: list[_MsReadRound]) -> list[QueuedRound] | None:
                 r.tx_power_dbm,
                 tuple(epcs[k:end]),
                 tuple(rssi[k:end]),
-                _column(phases, k, end, None),
-                _column(channels, k, end, None),
-                _column(counts, k, end, 1),
+                None if phases is None else _column(phases, k, end, None),
+                None if channels is None else _column(channels, k, end, None),
+                None if counts is None else _column(counts, k, end, 1),
                 r.clock_offset_s,
             )
         )
@@ -682,15 +710,11 @@ def _queued(msgs: list[_MsReadRound]) -> list[QueuedRound] | None:
     return out
 
 
-def _column(values: list[Any] | None, start: int, end: int, default: Any) -> Any:
-    """One round's slice of an optional column; None when none of it differs from
-    ``default`` (as :meth:`QueuedRound.of`)."""
-    if values is None or start == end:
-        return None
+def _column(values: list[Any], start: int, end: int, default: Any) -> tuple[Any, ...] | None:
+    """One round's slice of an optional column; None when all of it is ``default`` (as
+    :meth:`QueuedRound.of`)."""
     part = values[start:end]
-    if all(v == default for v in part) if default is not None else all(v is None for v in part):
-        return None
-    return tuple(part)
+    return None if part.count(default) == len(part) else tuple(part)
 
 
 def decode_queued_reads(
@@ -704,7 +728,7 @@ def decode_queued_reads(
     :func:`decode_reads`, so every accepted round and every drop reason is the same."""
     msgs = _ms_decode(payload, _MS_ROUND, _MS_ROUNDS, max_bytes)
     if msgs and _ids_valid([m.reader_id for m in msgs], reader_id):
-        rounds = _queued(msgs)
+        rounds = _queued(msgs, payload)
         if rounds is not None:
             return rounds
     return [
