@@ -916,7 +916,10 @@ class OrderGuard:
         seen = self._seen.get(source)
         if seen is None:
             seen = self._seen[source] = deque(maxlen=REPLAY_MEMORY)
-        if last is None or self._continues(last, seq, t):
+        if last is None or (  # self._continues(last, seq, t), inline: this runs per round
+            t >= last.t - self.time_slack_s
+            and 0 < seq - last.seq <= self.max_seq_jump + self.seq_jump_per_s * max(0.0, t - last.t)
+        ):
             if last is None:
                 self._last[source] = _SourceState(seq, t)
             else:  # in place: this runs per round

@@ -842,6 +842,7 @@ class Engine:
         now = time.time()
         granted: dict[str, int] = {}  # reads key -> rounds its message bucket still lets in
         reader_keys = runtime.reader_keys
+        checked: list[tuple[int, wire.QueuedRound, list[Slot], str]] = []
         for i, given in enumerate(rounds):
             rnd = given if isinstance(given, wire.QueuedRound) else wire.QueuedRound.of(given)
             reader = rnd.reader_id
@@ -877,21 +878,43 @@ class Engine:
                         wire.DropReason.RATE_LIMITED, f"reader {reader} over its rate"
                     )
                 granted[key] = left - 1
-                offset = rnd.clock_offset_s  # _clock, inline: this runs per round
-                at = now + offset if replay and offset is not None else now
-                self._check_order(name, source, rnd.seq, rnd.t, at)
             except wire.WireError as exc:
                 tally.drop("reads", exc.reason, exc.detail)
                 drops.append((i, exc))
                 continue
-            n_rounds += 1
-            n_reads += len(rnd.epcs)
-            for slot in targets:
-                held = by_slot.get(id(slot))
-                if held is None:
-                    by_slot[id(slot)] = (slot, [rnd])
-                else:
-                    held[1].append(rnd)
+            checked.append((i, rnd, targets, source))
+        guard = self._guard
+        with self._guard_lock:  # order and freshness: the payload's rounds under one lock
+            restarts = guard.restarts
+            for i, rnd, targets, source in checked:
+                offset = rnd.clock_offset_s  # _clock, inline: this runs per round
+                try:
+                    guard.check(
+                        source,
+                        rnd.seq,
+                        rnd.t,
+                        now + offset if replay and offset is not None else now,
+                    )
+                except wire.WireError as exc:
+                    drops.append((i, exc))
+                    continue
+                n_rounds += 1
+                n_reads += len(rnd.epcs)
+                for slot in targets:
+                    held = by_slot.get(id(slot))
+                    if held is None:
+                        by_slot[id(slot)] = (slot, [rnd])
+                    else:
+                        held[1].append(rnd)
+            restarts = guard.restarts - restarts
+        if restarts:
+            self.metrics.source_restarts.labels(site=name, detected_by="confirmed_seq").inc(
+                restarts
+            )
+        if len(drops) > len(rounds) - len(checked):  # some refused by the order guard
+            for _, refused in drops[len(rounds) - len(checked) :]:
+                tally.drop("reads", refused.reason, refused.detail)
+            drops.sort(key=lambda d: d[0])
         if n_rounds:
             tally.count("rounds", name, n_rounds)
             tally.count("reads", name, n_reads)
