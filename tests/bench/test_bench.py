@@ -375,3 +375,27 @@ def test_map_match_bench_counts_every_object_update_after_the_warmup() -> None:
     m = measure_map_match(0.5, 1, warmup_s=0.2)
     assert m["object_updates"] == 900 * 3  # payloads due at 0.2, 0.3, 0.4 s
     assert m["total_us"] > 0.0 and m["total_us"] == pytest.approx(m["update_us"] + m["estimate_us"])
+
+
+def test_ingest_path_bench_counts_every_read_it_routes() -> None:
+    """``rfidloc.bench.ingest_path``: every read of the recorded load is admitted, decoded
+    and routed (none dropped), and its CPU is reported per read and per payload."""
+    from rfidloc import wire
+    from rfidloc.bench import ingest_path, service_load
+    from rfidloc.bench.service_cpu import record_load
+
+    service_load.set_scale(0.05)
+    try:
+        sent = sum(
+            len(r.reads)
+            for _, key, payload in record_load(0.5, 1)
+            if wire.ingest_channel(key) == "reads"
+            for r in wire.decode_reads(payload)
+        )
+        got = ingest_path.measure(0.5, 1, repeats=2)
+    finally:
+        service_load.set_scale(1.0)
+    assert got["reads"] == sent > 0
+    assert got["dropped"] == 0
+    assert got["admit_us_per_read"] > 0 and got["dispatch_us_per_read"] > 0
+    assert got["total_us_per_read"] >= max(got["admit_us_per_read"], got["dispatch_us_per_read"])
