@@ -10,12 +10,14 @@ estimators' queues). The queued work is then thrown away, untimed, so no estimat
 Run as a script, it measures whatever ``rfidloc`` its ``sys.path`` finds, so two builds can
 be compared side by side in one run: ``python -m rfidloc.bench.ingest_path --against DIR``
 alternates this build with the checkout in ``DIR`` (its ``service`` folder first on
-``PYTHONPATH``), each in a process of its own.
+``PYTHONPATH``), each in a process of its own; ``--decoders`` times the two builds' decoders
+alone, interleaved in one process.
 """
 
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import os
 import queue
@@ -120,6 +122,66 @@ def measure(seconds: float = 4.0, seed: int = 1, repeats: int = 5) -> dict[str, 
     }
 
 
+def compare_decoders(against: str, runs: int = 15) -> list[tuple[str, int, int, float, float]]:
+    """Each payload shape of the load decoded by this build's ``rfidloc.wire`` and by the
+    one in the checkout ``against`` (its ``wire.py`` loaded as a module of its own, in this
+    process), timings interleaved: (shape, bytes, reads, best us before, best us now)."""
+    import importlib.util
+    import timeit
+
+    from rfidloc import wire
+    from rfidloc.bench import service_cpu
+
+    spec = importlib.util.spec_from_file_location(
+        "rfidloc_wire_against", Path(against) / "service" / "rfidloc" / "wire.py"
+    )
+    assert spec is not None and spec.loader is not None
+    other = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = other  # its dataclasses look their module up
+    spec.loader.exec_module(other)
+    rec = [(k, p) for _, k, p in service_cpu.record_load(1.0, 1)]
+
+    def reads_of(kind: str, with_reads: bool | None = None) -> tuple[str, bytes]:
+        return next(
+            (k, p)
+            for k, p in rec
+            if f"/reads/{kind}" in k and (with_reads is None or (b'"epc"' in p) == with_reads)
+        )
+
+    shapes = {
+        "HF round, no read": reads_of("hf", False),
+        "HF round, 1 read": reads_of("hf", True),
+        "fixed reader batch": reads_of("fix"),
+        "UHF sweep": reads_of("uhf"),
+        "odometry": next((k, p) for k, p in rec if "/odom/" in k),
+    }
+    out = []
+    for name, (key, payload) in shapes.items():
+        ent = key.rsplit("/", 1)[1]
+        before: Any
+        now: Any
+        if name == "odometry":
+            before = getattr(other, "decode_queued_odometry", other.decode_odometry)
+            now = wire.decode_queued_odometry
+            kw = {"robot_id": ent}
+        else:
+            before, now, kw = (
+                other.decode_queued_reads,
+                wire.decode_queued_reads,
+                {"reader_id": ent},
+            )
+        n = 5000 if len(payload) < 200 else 300
+        tb: list[float] = []
+        tn: list[float] = []
+        for _ in range(runs):
+            for f, times in ((before, tb), (now, tn)):
+                call = functools.partial(f, payload, **kw)
+                times.append(timeit.timeit(call, number=n) / n * 1e6)
+        reads = sum(len(r.epcs) for r in now(payload, **kw)) if name != "odometry" else 0
+        out.append((name, len(payload), reads, min(tb), min(tn)))
+    return out
+
+
 def _total(metrics: Any, name: str) -> float:
     return sum(s.value for f in metrics.registry.collect() for s in f.samples if s.name == name)
 
@@ -143,8 +205,20 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--pairs", type=int, default=3, help="alternated runs of each build")
     ap.add_argument("--seconds", type=float, default=4.0, help="seconds of the load")
     ap.add_argument("--repeats", type=int, default=5, help="passes per run (best taken)")
+    ap.add_argument(
+        "--decoders", action="store_true", help="only the decoders of both builds, in process"
+    )
     ap.add_argument("--one", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
+    if args.decoders:
+        if not args.against:
+            ap.error("--decoders needs --against")
+        for name, size, reads, before, now in compare_decoders(args.against):
+            print(
+                f"{name} ({size} B, {reads} reads): against {before:.1f} us, this build "
+                f"{now:.1f} us ({before / now:.2f}x)"
+            )
+        return 0
     if args.one:
         print(json.dumps(measure(args.seconds, 1, args.repeats)))
         return 0
