@@ -399,3 +399,27 @@ def test_hf_entity_scaling_times_tracking_steps() -> None:
     for r in robots:
         e = r.estimate()
         assert math.hypot(e.x - rec.truth[k + 1, 0], e.y - rec.truth[k + 1, 1]) < 0.05
+
+
+def test_ingest_path_bench_counts_every_read_it_routes() -> None:
+    """``rfidloc.bench.ingest_path``: every read of the recorded load is admitted, decoded
+    and routed (none dropped), and its CPU is reported per read and per payload."""
+    from rfidloc import wire
+    from rfidloc.bench import ingest_path, service_load
+    from rfidloc.bench.service_cpu import record_load
+
+    service_load.set_scale(0.05)
+    try:
+        sent = sum(
+            len(r.reads)
+            for _, key, payload in record_load(0.5, 1)
+            if wire.ingest_channel(key) == "reads"
+            for r in wire.decode_reads(payload)
+        )
+        got = ingest_path.measure(0.5, 1, repeats=2)
+    finally:
+        service_load.set_scale(1.0)
+    assert got["reads"] == sent > 0
+    assert got["dropped"] == 0
+    assert got["admit_us_per_read"] > 0 and got["dispatch_us_per_read"] > 0
+    assert got["total_us_per_read"] >= max(got["admit_us_per_read"], got["dispatch_us_per_read"])

@@ -184,7 +184,7 @@ class PhaseTrackFeeder(Feeder[Any]):
                 continue
             where = self._antenna_at(ant)
             groups: dict[tuple[str, float], tuple[list[float], list[int], list[float]]] = {}
-            for i, (epc, rssi) in enumerate(rnd.reads):
+            for i, epc in enumerate(rnd.epcs):
                 known = epc in self.locators
                 loc = self._track(epc)
                 if loc is None:
@@ -202,6 +202,7 @@ class PhaseTrackFeeder(Feeder[Any]):
                     group = groups[(epc, mhz)] = ([], [], [])
                 group[0].append(float(phase))
                 group[1].append(rnd.count[i] if rnd.count is not None else 1)
+                rssi = rnd.rssi_dbm[i]
                 group[2].append(float(rssi) if rssi is not None else math.nan)
             for (epc, mhz), (phases, counts, rssis) in groups.items():
                 self.locators[epc].add_reads(where, ant, mhz, phases, counts, rnd.t, rssis)
@@ -213,7 +214,7 @@ class PhaseTrackFeeder(Feeder[Any]):
             self._counted("observation")
         return new
 
-    def on_odometry(self, msg: wire.Odometry) -> set[str]:
+    def on_odometry(self, msg: wire.Motion) -> set[str]:
         """Move the dead-reckoned pose; re-solve the tags it moved far enough from."""
         self.pose = compose(self.pose, msg.dx, msg.dy, msg.dtheta)
         self._where.clear()
