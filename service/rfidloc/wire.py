@@ -636,22 +636,7 @@ def _queued(msgs: list[_MsReadRound], payload: bytes) -> list[QueuedRound] | Non
     reads = msgs[0].reads if len(msgs) == 1 else [x for r in msgs for x in r.reads]
     n = len(reads)
     if not n:  # most rounds of HF readers: nothing seen
-        return [
-            QueuedRound(
-                r.reader_id,
-                r.seq,
-                r.t,
-                r.antenna,
-                r.tx_power_dbm,
-                (),
-                (),
-                None,
-                None,
-                None,
-                r.clock_offset_s,
-            )
-            for r in msgs
-        ]
+        return [_round(r, (), (), None, None, None) for r in msgs]
     joined = ",".join(map(_EPC, reads))
     if joined.count(",") != n - 1 or _EPCS_FULL.fullmatch(joined) is None:
         return None
@@ -671,20 +656,14 @@ def _queued(msgs: list[_MsReadRound], payload: bytes) -> list[QueuedRound] | Non
         counted = list(map(_COUNT, reads))
         counts = None if counted.count(1) == n else counted
     if len(msgs) == 1:
-        r = msgs[0]
         return [
-            QueuedRound(
-                r.reader_id,
-                r.seq,
-                r.t,
-                r.antenna,
-                r.tx_power_dbm,
+            _round(
+                msgs[0],
                 tuple(epcs),
                 tuple(rssi),
                 None if phases is None else tuple(phases),
                 None if channels is None else tuple(channels),
                 None if counts is None else tuple(counts),
-                r.clock_offset_s,
             )
         ]
     out = []
@@ -692,22 +671,41 @@ def _queued(msgs: list[_MsReadRound], payload: bytes) -> list[QueuedRound] | Non
     for r in msgs:
         end = k + len(r.reads)
         out.append(
-            QueuedRound(
-                r.reader_id,
-                r.seq,
-                r.t,
-                r.antenna,
-                r.tx_power_dbm,
+            _round(
+                r,
                 tuple(epcs[k:end]),
                 tuple(rssi[k:end]),
                 None if phases is None else _column(phases, k, end, None),
                 None if channels is None else _column(channels, k, end, None),
                 None if counts is None else _column(counts, k, end, 1),
-                r.clock_offset_s,
             )
         )
         k = end
     return out
+
+
+def _round(
+    r: _MsReadRound,
+    epcs: tuple[str, ...],
+    rssi: tuple[float | None, ...],
+    phases: tuple[float | None, ...] | None,
+    channels: tuple[float | None, ...] | None,
+    counts: tuple[int, ...] | None,
+) -> QueuedRound:
+    """The queued round of the compiled decoder's ``r`` with its reads' columns."""
+    return QueuedRound(
+        r.reader_id,
+        r.seq,
+        r.t,
+        r.antenna,
+        r.tx_power_dbm,
+        epcs,
+        rssi,
+        phases,
+        channels,
+        counts,
+        r.clock_offset_s,
+    )
 
 
 def _column(values: list[Any], start: int, end: int, default: Any) -> tuple[Any, ...] | None:
