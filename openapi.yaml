@@ -2250,6 +2250,15 @@ components:
           title: Gain Offset Db
           description: 'UHF: gain offset g_a of the reader''s rssi_model, dB'
           default: 0.0
+        boresight_offset_deg:
+          type: number
+          maximum: 180.0
+          minimum: -180.0
+          title: Boresight Offset Deg
+          description: 'UHF: the antenna''s calibrated aim less pose.theta (yaw, left
+            +), deg; every estimator that models RSSI takes the boresight as pose.theta
+            plus this'
+          default: 0.0
       additionalProperties: false
       type: object
       required:
@@ -3857,6 +3866,17 @@ components:
           title: Tag Angle Loss Db
           description: 'per-tag angle loss L_t(phi) beyond the readers'' L_D, dB (subtracted;
             zero mean over the calibrated tags at each angle; tags not listed: none)'
+        tag_patterns:
+          patternProperties:
+            ^[0-9A-Fa-f]{4,64}$:
+              $ref: '#/components/schemas/TagPattern'
+          type: object
+          title: Tag Patterns
+          description: 'per-tag gain pattern (a dipole of given axis, counted twice
+            in the backscatter link; core.pathloss.TagPattern), subtracted from the
+            readers'' rssi_model; the axis in the world frame for a fixed tag, in
+            the object''s frame for a tag of an object (map_match); tags not listed:
+            none'
         clock:
           type: string
           enum:
@@ -4065,6 +4085,51 @@ components:
         the ends of
 
         the elevation table; without one the gain does not depend on elevation.'
+    TagPattern:
+      properties:
+        kind:
+          type: string
+          const: dipole
+          title: Kind
+          default: dipole
+        yaw_deg:
+          type: number
+          title: Yaw Deg
+          description: the tag's axis in the world frame, deg
+          default: 0.0
+        scale:
+          type: number
+          minimum: 0.0
+          title: Scale
+          description: '1: the ideal dipole'
+          default: 1.0
+        max_loss_db:
+          type: number
+          exclusiveMinimum: 0.0
+          title: Max Loss Db
+          description: cap of the two-way loss, dB
+          default: 20.0
+      additionalProperties: false
+      type: object
+      title: TagPattern
+      description: "A passive tag's own gain pattern, counted twice (forward and backscatter\
+        \ link).\n\nA UHF tag is a (bent) dipole; its power gain at angle ``a`` from\
+        \ its axis is the\nhalf-wave dipole's ``G(a) = [cos(pi/2 cos a) / sin a]^2``\
+        \ (Balanis, *Antenna Theory*,\n3rd ed., Sec. 4.6), 0 dB broadside (``a = 90\
+        \ deg``) and a null along the axis. In the\nbackscatter link the tag's gain\
+        \ enters once on the way in (the power it harvests) and\nonce on the way out\
+        \ (the field it re-radiates), so the received power carries\n``G_tag^2`` (the\
+        \ monostatic link budget of Griffin & Durgin 2009, \"Complete link budgets\n\
+        for backscatter-radio and RFID systems\", IEEE Antennas Propag. Mag. 51(2):11;\
+        \ Nikitin &\nRao 2006, \"Theory and measurement of backscattering from RFID\
+        \ tags\", ibid. 48(6):212). The\nloss subtracted from eq. 3 is\n\n    L_tag(a)\
+        \ = - scale x 2 x 10 log10 G(a),   capped at ``max_loss_db``,\n\nwith ``a``\
+        \ the angle in the floor plane between the tag's axis (``yaw_deg``, world\n\
+        frame, modulo 180 deg) and the direction from the tag to the antenna. ``scale``\
+        \ is 1 for\nthe ideal dipole; a calibrated ``scale`` < 1 stands for a pattern\
+        \ filled in by bending,\nthe antenna's height above the tag plane and depolarisation,\
+        \ and the cap for the null\nthat a real tag never reaches. Linear in ``scale``\
+        \ given the axis."
     VariantSpec:
       properties:
         name:
