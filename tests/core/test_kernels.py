@@ -361,7 +361,56 @@ def test_uhf_numba_filter_runs_exactly_as_the_numpy_filter() -> None:
             assert b.config.kernel == "numba"
     for u, v in zip(a.particles(), b.particles(), strict=True):
         np.testing.assert_array_equal(u, v)
-    assert (a.estimate().x, a.status) == (b.estimate().x, b.status)
+    # the estimate's sums run in order in the compiled kernel, pairwise in NumPy's
+    assert a.status == b.status
+    assert a.estimate().x == pytest.approx(b.estimate().x, rel=1e-12)
+
+
+def _estimates_agree(a: object, b: object, rel: float = 1e-12) -> None:
+    """Two estimates equal to ``rel`` of their own scale: the position to ``rel`` of the
+    range plus the cloud's spread (a mean near 0 is a difference of large sums), the
+    covariance to ``rel`` of its largest entry, ESS and spread to ``rel``."""
+    from rfidloc.core.types import Estimate
+
+    assert isinstance(a, Estimate) and isinstance(b, Estimate)
+    scale = max(abs(a.x), abs(a.y)) + a.quality["spread_std_m"]
+    assert abs(a.x - b.x) <= rel * scale and abs(a.y - b.y) <= rel * scale
+    np.testing.assert_allclose(a.cov, b.cov, rtol=rel, atol=rel * np.max(np.abs(a.cov)))
+    for key in ("ess", "spread_std_m"):
+        assert a.quality[key] == pytest.approx(b.quality[key], rel=rel)
+    assert a.status == b.status and a.t == b.t and a.theta is b.theta is None
+
+
+def test_uhf_compiled_estimate_equals_the_numpy_one_to_rounding() -> None:
+    """The one-call estimate (weights, mean, covariance, ESS) against the NumPy reference on
+    the same particles: clouds spread and tight, far from and around the origin, weights
+    flat, peaked, spanning more than exp's range, and none finite (uniform)."""
+    kern = kernels.compiled()
+    rng = np.random.default_rng(17)
+    cfg = uhf_config(1000)
+    ref = UhfTagFilter(cfg.model_copy(update={"kernel": "numpy"}), seed=1)
+    fast = UhfTagFilter(cfg.model_copy(update={"kernel": "numba"}), seed=1)
+    assert fast._kern is kern and ref._kern is None
+    clouds = [
+        rng.uniform(-10.0, 10.0, (1000, 2)),
+        rng.normal([3.0, 1.5], 0.05, (1000, 2)),
+        rng.normal([1e-3, -1e-3], 1e-4, (1000, 2)),
+    ]
+    logs = [
+        np.zeros(1000),
+        rng.normal(0.0, 3.0, 1000),
+        np.concatenate([[0.0], rng.uniform(-2000.0, -1.0, 999)]),
+        np.where(rng.random(1000) < 0.5, -800.0, 0.0),
+        np.full(1000, -np.inf),
+    ]
+    for xy in clouds:
+        for log_w in logs:
+            for f in (ref, fast):
+                f._xy, f._log_w = xy.copy(), log_w.copy()
+            _estimates_agree(ref.estimate(), fast.estimate())
+    mx, my, cxx, _, cyy, ess = kern.uhf_estimate_stats(clouds[0], logs[4])  # uniform
+    assert ess == pytest.approx(1000.0) and (mx, my) == pytest.approx(np.mean(clouds[0], 0))
+    assert (cxx, cyy) == pytest.approx(np.var(clouds[0], 0), rel=1e-12)
 
 
 def test_uhf_compiled_update_refuses_a_bad_sweep_before_changing_anything() -> None:

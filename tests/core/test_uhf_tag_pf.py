@@ -335,6 +335,55 @@ def test_converged_poses_lie_in_their_2sigma_ellipse_on_a_seeded_sim_run() -> No
     assert score.converged_in_2sigma >= 0.9
 
 
+def test_compiled_estimate_keeps_the_accuracy_on_seeded_drives() -> None:
+    """The compiled filter (one-call estimate) against the NumPy reference on the Deyle
+    reproduction's world, every fourth (route, tag) pair: the same particles (the compiled
+    update's counts are the NumPy ones), so every published estimate agrees to 1e-12 of its
+    scale and the mean error and status sequence are the same."""
+    from rfidloc.reproduce import deyle
+    from rfidloc.sim.motion import noisy_odometry, relative_motion, to_robot_frame
+
+    sc = deyle.Scenario()
+    hw_rng = np.random.default_rng([21, 0, 0])
+    hardware = deyle.true_antennas(hw_rng, sc)
+    offsets = hw_rng.normal(0.0, sc.threshold_spread_db, len(sc.tags))
+    errors: dict[str, list[float]] = {"numba": [], "numpy": []}
+    statuses: dict[str, list[str]] = {"numba": [], "numpy": []}
+    for j, (route, ti) in enumerate(deyle.trial_pairs(sc)[::4]):
+        poses = deyle.route_poses(sc.routes[route], sc.step_m, sc.n_steps)
+        tag = sc.tags[ti]
+        rng = np.random.default_rng([21, 1, j])
+        cfg = UhfTagFilterConfig(tag_height_m=tag[2], ceiling_height_m=sc.ceiling_m)
+        filters: dict[str, UhfTagFilter] = {}
+        for k in range(poses.shape[0]):
+            if k and filters:
+                step = noisy_odometry(rng, relative_motion(poses[k - 1], poses[k]), 1.0)
+                for f in filters.values():
+                    f.update_motion(*step)
+            rel = to_robot_frame(poses[k], np.asarray(tag[:2]))
+            sweep = deyle.simulate_sweep(rng, sc, hardware, rel, tag[2], float(offsets[ti]))
+            if not filters and np.any(sweep[2]):
+                filters = {
+                    kern: UhfTagFilter(cfg.model_copy(update={"kernel": kern}), seed=j)
+                    for kern in ("numba", "numpy")
+                }
+            ests = {}
+            for kern, f in filters.items():
+                f.update_observation(*sweep)
+                ests[kern] = e = f.estimate()
+                errors[kern].append(math.hypot(e.x - rel[0], e.y - rel[1]))
+                statuses[kern].append(str(e.status))
+            if ests:
+                a, b = ests["numpy"], ests["numba"]
+                scale = a.range_m + a.quality["spread_std_m"]
+                assert math.hypot(a.x - b.x, a.y - b.y) <= 1e-12 * scale
+                np.testing.assert_allclose(
+                    b.cov, a.cov, rtol=1e-12, atol=1e-12 * float(np.max(np.abs(a.cov)))
+                )
+    assert len(errors["numba"]) > 100 and statuses["numba"] == statuses["numpy"]
+    assert np.mean(errors["numba"]) == pytest.approx(np.mean(errors["numpy"]), rel=1e-12)
+
+
 @pytest.mark.parametrize("shape", ["square", "disc", "polar"])
 def test_initial_particles_cover_the_prior_region(shape: str) -> None:
     """square: uniform over the side; disc: uniform in area (median range R / sqrt 2);

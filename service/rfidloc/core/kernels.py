@@ -66,7 +66,10 @@ def compiled() -> SimpleNamespace:
     bitcasts = _bitcasts()
     env = {**globals(), **bitcasts}
     inline = {}
-    helpers = (exp_neg, atan2v, sincos, mod_two_pi, splitmix64, log_v, normal_pair, uhf_count)
+    helpers = (
+        exp_neg, atan2v, sincos, mod_two_pi, splitmix64, log_v, normal_pair, uhf_count,
+        normalise_log_into,
+    )  # fmt: skip
     for f in (*helpers, uhf_scratch, mcl_weigh, low_variance_gather_into):
         inline[f.__name__] = njit(inline="always", fastmath=set(FASTMATH), cache=True)(
             _rebind(f, env)
@@ -85,7 +88,7 @@ def compiled() -> SimpleNamespace:
     fns = (
         cos_sin, mcl_motion, mcl_observe, place_over_tags, pose_stats, low_variance_gather,
         mode_split_stats, low_variance_index, xy_cov, holo_sum, rssi_grid_moments, uhf_update,
-        mcl_update, std_normals, mcl_motion_drawn,
+        mcl_update, std_normals, mcl_motion_drawn, uhf_estimate_stats,
     )  # fmt: skip
     out = {f.__name__: jit(f) for f in fns}
     env.update(out)  # the fused kernels call the others (resolved when they compile)
@@ -623,6 +626,60 @@ def xy_cov(xy: FloatArray, w: FloatArray) -> FloatArray:
     return cov
 
 
+def normalise_log_into(log_w: FloatArray, max_w: float, w: FloatArray) -> None:
+    """Normalised weights of ``log_w`` (its largest value ``max_w``) into ``w``, as
+    :func:`rfidloc.core.particles.normalise_log_weights`: max subtracted, uniform when no
+    weight is finite."""
+    n = log_w.size
+    if not np.isfinite(max_w):
+        w[:] = 1.0 / n
+        return
+    for i in range(n):  # vectorised: exp_neg, apart from the (ordered, scalar) sum
+        w[i] = exp_neg(log_w[i] - max_w)
+    total = 0.0
+    for i in range(n):
+        if log_w[i] - max_w < -700.0:  # below exp_neg's clamp (about 1e-304): libm
+            w[i] = math.exp(log_w[i] - max_w)
+        total += w[i]
+    for i in range(n):
+        w[i] /= total
+
+
+def uhf_estimate_stats(xy: FloatArray, log_w: FloatArray) -> tuple[float, ...]:
+    """What ``UhfTagFilter.estimate`` needs of the particles, in one call: the weights
+    normalised (:func:`normalise_log_into`), their mean position and 2x2 covariance (as
+    :func:`rfidloc.core.particles.weighted_pose_stats` without heading) and Kish's effective
+    sample size ``1 / sum(w^2)``. Returns (mean x, mean y, cxx, cxy, cyy, ESS); equal to the
+    NumPy statistics to rounding (sums in order, not NumPy's pairwise ones)."""
+    n = xy.shape[0]
+    max_w = -np.inf
+    for i in range(n):
+        max_w = max(max_w, log_w[i])
+    w = np.empty(n)
+    normalise_log_into(log_w, max_w, w)
+    sw = 0.0
+    s2 = 0.0
+    mx = 0.0
+    my = 0.0
+    for i in range(n):
+        wi = w[i]
+        sw += wi
+        s2 += wi * wi
+        mx += wi * xy[i, 0]
+        my += wi * xy[i, 1]
+    mx /= sw
+    my /= sw
+    cxx = cxy = cyy = 0.0
+    for i in range(n):
+        wi = w[i] / sw
+        ex = xy[i, 0] - mx
+        ey = xy[i, 1] - my
+        cxx += wi * ex * ex
+        cxy += wi * ex * ey
+        cyy += wi * ey * ey
+    return mx, my, cxx, cxy, cyy, 1.0 / s2
+
+
 # ---------------------------------------------------------------- vectorisable math
 # exp and atan2 written as straight-line arithmetic (polynomials and selects, no calls), so
 # the compiler vectorises the loops that use them (4 doubles per AVX2 instruction); libm's
@@ -1025,18 +1082,7 @@ def uhf_update(
         lw = log_w[i] + ll
         log_w[i] = lw
         max_w = max(max_w, lw)
-    if not np.isfinite(max_w):
-        w[:] = 1.0 / n
-    else:
-        for i in range(n):  # vectorised: exp_neg, apart from the (ordered, scalar) sum
-            w[i] = exp_neg(log_w[i] - max_w)
-        total = 0.0
-        for i in range(n):
-            if log_w[i] - max_w < -700.0:  # below exp_neg's clamp (about 1e-304): libm
-                w[i] = math.exp(log_w[i] - max_w)
-            total += w[i]
-        for i in range(n):
-            w[i] /= total
+    normalise_log_into(log_w, max_w, w)
     pts = xy
     if resample:
         k = 0

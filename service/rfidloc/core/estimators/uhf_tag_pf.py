@@ -952,17 +952,19 @@ class UhfTagFilter:
 
     def _model_cov(self, x: float, y: float) -> FloatArray:
         """The model's own error at (x, y) (``cov_of="estimate"``): std
-        ``model_range_error_frac * r`` along the range, ``model_bearing_error_rad * r``
-        across it."""
+        ``model_range_error_frac * r`` along the range (unit vector ``u``),
+        ``model_bearing_error_rad * r`` across it (``v``): ``s_r^2 u u^T + s_b^2 v v^T``."""
         cfg = self.config
         r = math.hypot(x, y)
-        u = np.array([x, y]) / r if r > 0.0 else np.array([1.0, 0.0])
-        v = np.array([-u[1], u[0]])
-        out = np.zeros((3, 3))
-        out[:2, :2] = (cfg.model_range_error_frac * r) ** 2 * np.outer(u, u) + (
-            cfg.model_bearing_error_rad * r
-        ) ** 2 * np.outer(v, v)
-        return out
+        ux, uy = (x / r, y / r) if r > 0.0 else (1.0, 0.0)
+        sr2 = (cfg.model_range_error_frac * r) ** 2
+        sb2 = (cfg.model_bearing_error_rad * r) ** 2
+        c01 = sr2 * (ux * uy) + sb2 * -(uy * ux)
+        return np.array(
+            [[sr2 * (ux * ux) + sb2 * (uy * uy), c01, 0.0],
+             [c01, sr2 * (uy * uy) + sb2 * (ux * ux), 0.0],
+             [0.0, 0.0, 0.0]]
+        )  # fmt: skip
 
     def estimate(self, point_estimate: Literal["mean", "best_cluster"] | None = None) -> Estimate:
         """Tag position in the robot frame with range and bearing; theta is None.
@@ -970,14 +972,26 @@ class UhfTagFilter:
         Faithful: the weighted mean of all particles; ``best_cluster``: the weighted mean of
         AMCL's heaviest cluster (its covariance is reported then). ``point_estimate``
         overrides ``config.point_estimate`` for this call (to compare both on one run).
+        With the compiled kernel the weights, mean, covariance and ESS are one call
+        (:func:`rfidloc.core.kernels.uhf_estimate_stats`, equal to the NumPy reference to
+        rounding); the best cluster's mean stays NumPy.
         """
-        w = normalise_log_weights(self._log_w)
-        mean, cov = weighted_pose_stats(self._xy, None, w)
+        w: FloatArray | None = None
+        if self._kern is not None:
+            mx, my, cxx, cxy, cyy, ess = self._kern.uhf_estimate_stats(self._xy, self._log_w)
+            cov = np.array([[cxx, cxy, 0.0], [cxy, cyy, 0.0], [0.0, 0.0, 0.0]])
+            x, y = mx, my
+        else:
+            w = normalise_log_weights(self._log_w)
+            mean, cov = weighted_pose_stats(self._xy, None, w)
+            ess = effective_sample_size(w)
+            x, y = float(mean[0]), float(mean[1])
         spread = self._spread_std_m(cov)
         if (point_estimate or self.config.point_estimate) == "best_cluster":
+            w = normalise_log_weights(self._log_w) if w is None else w
             mask = best_cluster_mask(self._xy, w, self.config.cluster_cell_m)
             mean, cov = weighted_pose_stats(self._xy[mask], None, w[mask])
-        x, y = float(mean[0]), float(mean[1])
+            x, y = float(mean[0]), float(mean[1])
         if self.config.cov_of == "estimate":
             cov = cov + self._model_cov(x, y)
         return Estimate(
@@ -991,7 +1005,7 @@ class UhfTagFilter:
             t=self._t,
             quality={
                 "n_particles": float(self.n_particles),
-                "ess": effective_sample_size(w),
+                "ess": ess,
                 "spread_std_m": spread,
                 "best_disagreement": self._best_disagreement,
                 "second_mode_weight": self._modes.second_weight,
