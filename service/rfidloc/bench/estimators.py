@@ -896,6 +896,51 @@ def uhf_entities_us(
     return (time.perf_counter() - t0) / n * 1e6, filters
 
 
+def uhf_step_side_by_side(n: int, rounds: int, seed: int) -> dict[str, float]:
+    """Thread CPU (us, mean per step) of one tracked-tag step of ``n`` UHF tag filters
+    (N=1000, the default compiled filter) after 10 tracking rounds: the motion, the sweep
+    update and the estimate, and the same estimate in the NumPy reference form
+    (``kernel="numpy"``) on the same particles (a restored copy), the two estimates timed in
+    turn, alternating which goes first each round; ``max_rel_difference``: the largest
+    difference of their x, y to the estimate's range."""
+    rng = np.random.default_rng([seed, 7])
+    filters = [UhfTagFilter(uhf_config(), seed=seed + i) for i in range(n)]
+    sweeps = [sweep_for(f, (3.0, 1.5), rng) for f in filters]
+    for _ in range(10):
+        for f, sw in zip(filters, sweeps, strict=True):
+            f.update_motion(0.05, 0.0, 0.01)
+            f.update_observation(*sw)
+            f.estimate()
+    clock = time.thread_time_ns
+    sums = dict.fromkeys(("motion", "update", "estimate", "estimate_numpy"), 0)
+    worst = 0.0
+    for r in range(rounds):
+        for f, sw in zip(filters, sweeps, strict=True):
+            t0 = clock()
+            f.update_motion(0.05, 0.0, 0.01)
+            t1 = clock()
+            f.update_observation(*sw)
+            t2 = clock()
+            sums["motion"] += t1 - t0
+            sums["update"] += t2 - t1
+            snap = f.snapshot()
+            snap["config"]["kernel"] = "numpy"
+            ref = UhfTagFilter.restore(snap)
+            got = {}
+            for name, flt in (("estimate", f), ("estimate_numpy", ref))[:: 1 if r % 2 else -1]:
+                t0 = clock()
+                got[name] = flt.estimate()
+                sums[name] += clock() - t0
+            a, b = got["estimate"], got["estimate_numpy"]
+            worst = max(worst, math.hypot(a.x - b.x, a.y - b.y) / b.range_m)
+    out = {k: v / (rounds * n) / 1e3 for k, v in sums.items()}
+    out["step"] = out["motion"] + out["update"] + out["estimate"]
+    out["step_numpy_estimate"] = out["motion"] + out["update"] + out["estimate_numpy"]
+    out["max_rel_difference"] = worst
+    out["loadavg_1min"] = os.getloadavg()[0] if hasattr(os, "getloadavg") else math.nan
+    return out
+
+
 def _traced_bytes(build: Callable[[], Any]) -> tuple[int, Any]:
     tracemalloc.start()
     try:
