@@ -16,7 +16,9 @@ antenna patterns, :func:`rfidloc.core.kernels.uhf_disagreements`), with the same
 disagreement counts as the NumPy code (``kernel="numpy"``, the reference); without phase,
 KLD, recovery or ESS-triggered resampling the whole sweep update (eq. 2, normalisation,
 resampling with the generator's offset, status statistics) is one compiled call
-(:func:`rfidloc.core.kernels.uhf_update`), the same particles as the NumPy filter's.
+(:func:`rfidloc.core.kernels.uhf_update`), the same particles as the NumPy filter's; so is
+the estimate's weighted mean, covariance and ESS (:func:`rfidloc.core.kernels.uhf_estimate_stats`,
+equal to the NumPy reference to rounding: its sums run in order, NumPy's pairwise).
 
 Phase (``phase="difference"``, the "phase" variant; not in the paper, which uses read/no-read
 only). A reader reports each read's round-trip phase ``phi = (4 pi d / lambda + phi_0) mod
@@ -291,9 +293,9 @@ class UhfTagFilterConfig(BaseModel):
     )
     kernel: Literal["auto", "numpy", "numba"] = Field(
         "auto",
-        description="numpy: the reference sweep likelihood; numba: the same compiled (the "
-        "same disagreement counts; patch patterns only); auto: numba unless an antenna has "
-        "a tabulated pattern",
+        description="numpy: the reference sweep likelihood and estimate; numba: the same "
+        "compiled (the same disagreement counts, the estimate's moments to rounding; patch "
+        "patterns only); auto: numba unless an antenna has a tabulated pattern",
     )
     phase: Literal["off", "difference", "aperture"] = Field(
         "off",
