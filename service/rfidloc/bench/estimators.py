@@ -881,13 +881,15 @@ def uhf_entities_us(
 ) -> tuple[float, list[UhfTagFilter]]:
     """Microseconds per entity (and the filters) to update ``n`` UHF tag filters (N=1000,
     the default compiled filter) one after the other: a motion of the robot, its full sweep
-    and the estimate (``warm`` rounds first, so the filters track; then one timed round)."""
+    and the estimate (``warm`` rounds first, so the filters track and the kernels are
+    loaded; then one timed round)."""
     filters = [UhfTagFilter(uhf_config(), seed=seed + i) for i in range(n)]
     sweeps = [sweep_for(f, (3.0, 1.5), rng) for f in filters]
     for _ in range(warm):
         for f, sw in zip(filters, sweeps, strict=True):
             f.update_motion(0.05, 0.0, 0.01)
             f.update_observation(*sw)
+            f.estimate()  # the compiled estimate loads on its first call
     t0 = time.perf_counter()
     for f, sw in zip(filters, sweeps, strict=True):
         f.update_motion(0.05, 0.0, 0.01)
