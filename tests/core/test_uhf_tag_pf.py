@@ -375,7 +375,7 @@ def test_compiled_estimate_keeps_the_accuracy_on_seeded_drives() -> None:
                 statuses[kern].append(str(e.status))
             if ests:
                 a, b = ests["numpy"], ests["numba"]
-                scale = a.range_m + a.quality["spread_std_m"]
+                scale = math.hypot(a.x, a.y) + a.quality["spread_std_m"]
                 assert math.hypot(a.x - b.x, a.y - b.y) <= 1e-12 * scale
                 np.testing.assert_allclose(
                     b.cov, a.cov, rtol=1e-12, atol=1e-12 * float(np.max(np.abs(a.cov)))

@@ -934,7 +934,7 @@ def uhf_step_side_by_side(n: int, rounds: int, seed: int) -> dict[str, float]:
                 got[name] = flt.estimate()
                 sums[name] += clock() - t0
             a, b = got["estimate"], got["estimate_numpy"]
-            worst = max(worst, math.hypot(a.x - b.x, a.y - b.y) / b.range_m)
+            worst = max(worst, math.hypot(a.x - b.x, a.y - b.y) / math.hypot(b.x, b.y))
     out = {k: v / (rounds * n) / 1e3 for k, v in sums.items()}
     out["step"] = out["motion"] + out["update"] + out["estimate"]
     out["step_numpy_estimate"] = out["motion"] + out["update"] + out["estimate_numpy"]
