@@ -702,11 +702,9 @@ class Engine:
     def _settle(self, tally: _Tally) -> None:
         """Apply what a take counted and queued (:class:`_Tally`)."""
         m = self.metrics
+        metrics = {"rounds": m.rounds_in, "reads": m.reads_in, "odometry": m.odometry_in}
         for (counter, site), n in tally.received.items():
-            metric = m.rounds_in if counter == "rounds" else m.reads_in
-            if counter == "odometry":
-                metric = m.odometry_in
-            m.child(metric, site).inc(n)
+            m.child(metrics[counter], site).inc(n)
         for slot, jobs in tally.jobs.values():
             self._enqueue_many(slot, jobs, tally)
         for (channel, reason), (n, detail) in tally.drops.items():
