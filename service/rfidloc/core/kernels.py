@@ -68,7 +68,7 @@ def compiled() -> SimpleNamespace:
     inline = {}
     helpers = (
         exp_neg, atan2v, sincos, mod_two_pi, splitmix64, log_v, normal_pair, uhf_count,
-        normalise_log_into,
+        normalise_log_into, xy_moments,
     )  # fmt: skip
     for f in (*helpers, uhf_scratch, mcl_weigh, low_variance_gather_into):
         inline[f.__name__] = njit(inline="always", fastmath=set(FASTMATH), cache=True)(
@@ -601,6 +601,17 @@ def low_variance_index(w: FloatArray, u0: float, m: int) -> NDArray[np.int64]:
 def xy_cov(xy: FloatArray, w: FloatArray) -> FloatArray:
     """The weighted 3x3 covariance of positions without heading (theta row and column 0), as
     :func:`rfidloc.core.particles.weighted_pose_stats` with ``theta=None`` (to rounding)."""
+    _, _, cxx, cxy, cyy = xy_moments(xy, w)
+    cov = np.zeros((3, 3))
+    cov[0, 0] = cxx
+    cov[0, 1] = cov[1, 0] = cxy
+    cov[1, 1] = cyy
+    return cov
+
+
+def xy_moments(xy: FloatArray, w: FloatArray) -> tuple[float, float, float, float, float]:
+    """The weighted mean and 2x2 covariance of positions (weights normalised by their sum):
+    (mean x, mean y, cxx, cxy, cyy), sums in particle order."""
     n = xy.shape[0]
     sw = 0.0
     mx = 0.0
@@ -619,11 +630,7 @@ def xy_cov(xy: FloatArray, w: FloatArray) -> FloatArray:
         cxx += wi * ex * ex
         cxy += wi * ex * ey
         cyy += wi * ey * ey
-    cov = np.zeros((3, 3))
-    cov[0, 0] = cxx
-    cov[0, 1] = cov[1, 0] = cxy
-    cov[1, 1] = cyy
-    return cov
+    return mx, my, cxx, cxy, cyy
 
 
 def normalise_log_into(log_w: FloatArray, max_w: float, w: FloatArray) -> None:
@@ -657,26 +664,10 @@ def uhf_estimate_stats(xy: FloatArray, log_w: FloatArray) -> tuple[float, ...]:
         max_w = max(max_w, log_w[i])
     w = np.empty(n)
     normalise_log_into(log_w, max_w, w)
-    sw = 0.0
+    mx, my, cxx, cxy, cyy = xy_moments(xy, w)
     s2 = 0.0
-    mx = 0.0
-    my = 0.0
     for i in range(n):
-        wi = w[i]
-        sw += wi
-        s2 += wi * wi
-        mx += wi * xy[i, 0]
-        my += wi * xy[i, 1]
-    mx /= sw
-    my /= sw
-    cxx = cxy = cyy = 0.0
-    for i in range(n):
-        wi = w[i] / sw
-        ex = xy[i, 0] - mx
-        ey = xy[i, 1] - my
-        cxx += wi * ex * ex
-        cxy += wi * ex * ey
-        cyy += wi * ey * ey
+        s2 += w[i] * w[i]
     return mx, my, cxx, cxy, cyy, 1.0 / s2
 
 
