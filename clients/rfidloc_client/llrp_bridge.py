@@ -669,18 +669,19 @@ def open_sender(
     session is the emulators' (:func:`rfidloc.zenoh_config.client_config`): ``zenoh_config``
     taken as written (``ValueError`` names a missing or malformed file), else a client of
     ``zenoh_connect`` with multicast scouting off that waits for the router. With
-    ``RFIDLOC_BUS_KEY`` in the environment every message is signed with it
-    (:meth:`rfidloc.busauth.BusAuth.sign_input`; the service may require it).
+    ``RFIDLOC_BUS_KEY`` or the readers' keys (``RFIDLOC_SOURCE_KEY``) in the environment every
+    message is signed with its reader's key (:class:`rfidloc.busauth.InputSigner`; the
+    service may require it).
     """
     for reader_id in reader_ids:
         wire.check_chunk(reader_id, "reader_id")
     if zenoh_config is not None or zenoh_connect:
         import zenoh
 
-        from rfidloc.busauth import BusAuth
+        from rfidloc.busauth import InputSigner
         from rfidloc.zenoh_config import client_config
 
-        signer = BusAuth.from_env(f"bridge-{site}")  # RFIDLOC_BUS_KEY: signed rounds
+        signer = InputSigner.from_env(f"bridge-{site}")  # the readers' keys: signed rounds
         conf = client_config(list(zenoh_connect), config_file=zenoh_config)
         session = zenoh.open(conf)
         tokens = []
@@ -708,7 +709,7 @@ def open_sender(
             for reader_id, group in _by_reader(rounds).items():
                 payload = wire.encode(group)
                 key = wire.reads_key(site, reader_id)
-                publishers[reader_id].put(payload, attachment=signer.sign_input(key, payload))
+                publishers[reader_id].put(payload, attachment=signer.sign(key, payload))
 
         return put, close_zenoh
     from rfidloc_client import RfidlocClient

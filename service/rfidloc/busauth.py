@@ -20,13 +20,21 @@ the consumers that verify poses), else derived (HMAC, one way) from the deployme
 on the bus without the key can neither read it off the bus nor forge a request, a reply or a
 pose. With neither set there is no key: nothing is signed or checked, and the bus is as
 trusted as the host (docs/deployment.md, "Security"). Readers, bridges and emulators given
-``RFIDLOC_BUS_KEY`` sign their reads and odometry too (:meth:`BusAuth.sign_input`); the
-service requires it with ``RFIDLOC_REQUIRE_SIGNED_INPUTS``. Every holder of the key can sign:
-HMAC authenticates the deployment, not one instance.
+the bus key or their source key sign their reads and odometry too (:class:`InputSigner`); the
+service requires it with ``RFIDLOC_REQUIRE_SIGNED_INPUTS``. Every holder of the key can sign
+poses: HMAC authenticates the deployment, not one instance.
+
+Reads and odometry are signed per source: reader ``R`` of site ``S`` signs with
+:func:`source_key` of ``S/reader/R``, robot ``B`` with that of ``S/robot/B`` (HKDF-SHA256 of
+the bus key, RFC 5869, info = :data:`SOURCE_INFO` + the source id), and the service derives the
+key a message needs from the source its key expression names (a robot's key also signs the
+reads of the readers it carries). So a holder of one source's key (``rfidloc keys derive``,
+:class:`InputSigner`) cannot sign for another, and nothing on the bus reveals the bus key.
 """
 
 from __future__ import annotations
 
+import base64
 import hashlib
 import hmac
 import json
@@ -34,6 +42,7 @@ import os
 import secrets
 import threading
 import time
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -42,8 +51,80 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError
 _CONTEXT = b"rfidloc bus v1"
 
 
+SOURCE_SALT = b"rfidloc source keys v1"
+"""HKDF salt of the per-source input keys."""
+SOURCE_INFO = b"rfidloc input signer v1\0"
+"""HKDF info label of the per-source input keys; the source id follows it."""
+SOURCE_KEY_PREFIX = "rfidloc-sk1"
+"""How an issued source key starts: ``rfidloc-sk1:{source}:{base64url key}``."""
+
+
 class Unauthenticated(ValueError):
     """A bus message that does not verify; the message says why (one line)."""
+
+
+class WrongSigner(Unauthenticated):
+    """A read or odometry message signed by a source that may not sign on its key."""
+
+
+def hkdf_sha256(ikm: bytes, salt: bytes, info: bytes, length: int = 32) -> bytes:
+    """HKDF-SHA256 (RFC 5869): extract with ``salt``, expand with ``info`` to ``length``."""
+    prk = hmac.new(salt, ikm, "sha256").digest()
+    out, block = b"", b""
+    for i in range(1, -(-length // 32) + 1):
+        block = hmac.new(prk, block + info + bytes([i]), "sha256").digest()
+        out += block
+    return out[:length]
+
+
+def source_key(master: bytes, source: str) -> bytes:
+    """The input key of ``source`` (``S/reader/R`` or ``S/robot/B``) under the bus key's
+    HMAC key ``master`` (:func:`bus_key`); one way: it reveals neither ``master`` nor the
+    key of another source."""
+    return hkdf_sha256(master, SOURCE_SALT, SOURCE_INFO + source.encode())
+
+
+def reader_source(site: str, reader_id: str) -> str:
+    return f"{site}/reader/{reader_id}"
+
+
+def robot_source(site: str, robot_id: str) -> str:
+    return f"{site}/robot/{robot_id}"
+
+
+def input_source(key: str) -> str | None:
+    """The source a reads or odometry key expression names (``rfid/v1/S/reads/R``:
+    ``S/reader/R``; ``rfid/v1/S/odom/B``: ``S/robot/B``), else None."""
+    parts = key.split("/")
+    if len(parts) != 5 or parts[0] != "rfid" or parts[1] != "v1":
+        return None
+    kind = {"reads": "reader", "odom": "robot"}.get(parts[3])
+    return None if kind is None else f"{parts[2]}/{kind}/{parts[4]}"
+
+
+def format_source_key(source: str, key: bytes) -> str:
+    """An issued source key as text (what ``rfidloc keys derive`` prints)."""
+    return f"{SOURCE_KEY_PREFIX}:{source}:{base64.urlsafe_b64encode(key).decode().rstrip('=')}"
+
+
+def parse_source_key(text: str) -> tuple[str, bytes]:
+    """(source, key) of an issued source key; ``ValueError`` (not naming the key) if it is
+    not one."""
+    prefix, _, rest = text.strip().partition(":")
+    source, _, encoded = rest.rpartition(":")
+    if prefix != SOURCE_KEY_PREFIX or source.count("/") != 2 or not encoded:
+        raise ValueError(f"not a source key ({SOURCE_KEY_PREFIX}:SITE/reader|robot/ID:KEY)")
+    try:
+        key = base64.urlsafe_b64decode(encoded + "=" * (-len(encoded) % 4))
+    except ValueError:
+        raise ValueError("the source key's key part is not base64url") from None
+    if len(key) != 32:
+        raise ValueError("the source key's key part is not 32 bytes")
+    return source, key
+
+
+def is_source_key(text: str) -> bool:
+    return text.strip().startswith(SOURCE_KEY_PREFIX + ":")
 
 
 class _Stamp(BaseModel):
@@ -80,6 +161,7 @@ class BusAuth:
     _seen: dict[str, float] = field(default_factory=dict)
     _lock: threading.Lock = field(default_factory=threading.Lock)
     _keyed: tuple[bytes, Any] | None = None
+    _sources: dict[str, Any] = field(default_factory=dict)  # source -> its key's HMAC state
 
     @classmethod
     def from_tokens(cls, instance: str, *tokens: str | None) -> BusAuth:
@@ -99,15 +181,6 @@ class BusAuth:
     def enabled(self) -> bool:
         """Whether messages are signed and checked."""
         return self.key is not None
-
-    @classmethod
-    def from_env(cls, instance: str) -> BusAuth:
-        """The signer of a reader, bridge or emulator: the key of ``RFIDLOC_BUS_KEY`` if set
-        (``ValueError`` if shorter than 16 characters), else open (nothing signed)."""
-        secret = os.environ.get("RFIDLOC_BUS_KEY", "").strip()
-        if secret and len(secret) < 16:
-            raise ValueError("RFIDLOC_BUS_KEY must be at least 16 characters")
-        return cls(bus_key(secret) if secret else None, instance)
 
     def _mac(self, *parts: Any) -> str:
         assert self.key is not None
@@ -245,22 +318,39 @@ class BusAuth:
 
     # ------------------------------------------------------------ reads and odometry
 
-    def sign_input(self, key: str, payload: bytes) -> bytes | None:
-        """The attachment of a read or odometry message a reader, bridge or emulator puts on
-        ``key`` (None when open): as :meth:`sign_pose`, in a domain of its own (a signed pose
-        does not verify as an input, nor the reverse)."""
-        return self._sign_pose("input", "", key, payload)
+    def input_time(
+        self, key: str, payload: bytes, attachment: bytes | None, signers: Sequence[str]
+    ) -> float:
+        """The time a read or odometry message on ``key`` was signed, if its stamp names one
+        of ``signers`` (the sources that may sign on ``key``) and verifies with that source's
+        key, at most ``max_skew_s`` ago (0.0 when open). :class:`WrongSigner` if it names
+        another source, :class:`Unauthenticated` if it does not verify; :class:`Freshness`
+        on the time refuses one put again within the window."""
+        if self.key is None:
+            return 0.0
+        try:
+            stamp = _InputStamp.model_validate_json(attachment or b"")
+        except ValidationError:
+            raise Unauthenticated("no valid input stamp") from None
+        if stamp.signer not in signers:
+            raise WrongSigner(f"{stamp.signer!r} may not sign on {key}")
+        mac = self._source_mac(stamp.signer)
+        mac.update(_input_parts(stamp.signer, key, payload, stamp.t, stamp.instance))
+        if not hmac.compare_digest(mac.hexdigest(), stamp.mac):
+            raise Unauthenticated(f"the signature of {stamp.signer!r} does not verify")
+        if abs(time.time() - stamp.t) > self.max_skew_s:
+            raise Unauthenticated(f"signed {time.time() - stamp.t:.1f} s ago")
+        return stamp.t
 
-    def verify_input(self, key: str, payload: bytes, attachment: bytes | None) -> bool:
-        """Whether a read or odometry message comes from a holder of the key, signed at most
-        ``max_skew_s`` ago (always, when open); :class:`Freshness` on :meth:`input_time`
-        refuses one put again within that window."""
-        return self.input_time(key, payload, attachment) is not None
-
-    def input_time(self, key: str, payload: bytes, attachment: bytes | None) -> float | None:
-        """:meth:`verify_input`, giving the time the message was signed (None: it does not
-        verify; 0.0 when open)."""
-        return self._verify_pose("input", "", key, payload, attachment)
+    def _source_mac(self, source: str) -> Any:
+        """A fresh HMAC state of ``source``'s input key (derived once per source)."""
+        assert self.key is not None
+        with self._lock:
+            base = self._sources.get(source)
+            if base is None:
+                base = hmac.new(source_key(self.key, source), digestmod=hashlib.sha256)
+                self._sources[source] = base
+        return base.copy()
 
     def _sign_pose(self, kind: str, nonce: str, key: str, payload: bytes) -> bytes | None:
         if self.key is None:
@@ -286,6 +376,91 @@ class BusAuth:
         if abs(time.time() - stamp.t) > self.max_skew_s:
             return None
         return stamp.t
+
+
+class _InputStamp(BaseModel):
+    """The attachment of a signed read or odometry message."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+    instance: str = Field(max_length=128)
+    signer: str = Field(max_length=256)
+    t: float
+    mac: str = Field(max_length=128)
+
+
+def _input_parts(signer: str, key: str, payload: bytes, t: float, instance: str) -> bytes:
+    return json.dumps(
+        ["input", signer, key, _digest(payload), t, instance], separators=(",", ":")
+    ).encode()
+
+
+@dataclass
+class InputSigner:
+    """How a reader, bridge, emulator or replay signs the reads and odometry it puts
+    (``keys``: source -> its key, :func:`source_key`; ``master``: the bus key's HMAC key, from
+    which it derives the key of each source it signs for). Open (signs nothing) with
+    neither."""
+
+    instance: str
+    keys: dict[str, bytes] = field(default_factory=dict)
+    master: bytes | None = None
+
+    @classmethod
+    def from_env(cls, instance: str) -> InputSigner:
+        """``RFIDLOC_SOURCE_KEY`` (issued source keys, separated by spaces or commas) if
+        set, else ``RFIDLOC_BUS_KEY`` (the bus key, or an issued source key); ``ValueError``
+        for a malformed one or a bus key shorter than 16 characters (the message names the
+        variable, never the key)."""
+        issued = os.environ.get("RFIDLOC_SOURCE_KEY", "").replace(",", " ").split()
+        secret = os.environ.get("RFIDLOC_BUS_KEY", "").strip()
+        if issued:
+            return cls.of_issued(instance, issued, "RFIDLOC_SOURCE_KEY")
+        if is_source_key(secret):
+            return cls.of_issued(instance, [secret], "RFIDLOC_BUS_KEY")
+        if secret and len(secret) < 16:
+            raise ValueError("RFIDLOC_BUS_KEY must be at least 16 characters")
+        return cls(instance, master=bus_key(secret) if secret else None)
+
+    @classmethod
+    def of_issued(cls, instance: str, issued: Iterable[str], name: str = "") -> InputSigner:
+        """The signer holding the issued source keys ``issued``."""
+        keys = {}
+        for text in issued:
+            try:
+                source, key = parse_source_key(text)
+            except ValueError as exc:
+                raise ValueError(f"{name or 'source key'}: {exc}") from None
+            keys[source] = key
+        return cls(instance, keys)
+
+    @property
+    def enabled(self) -> bool:
+        return self.master is not None or bool(self.keys)
+
+    def signer_for(self, key: str, source: str | None = None) -> str | None:
+        """The source this signer signs ``key`` as: ``source`` if given (a ROS 2 input's
+        robot), else the one the key names; held keys first, then a robot key of the same
+        site (a robot's process signs its readers' reads). None: it cannot."""
+        own = source or input_source(key)
+        if self.master is not None or own is None or own in self.keys:
+            return own
+        site = own.split("/", 1)[0]
+        return next((s for s in self.keys if s.startswith(f"{site}/robot/")), None)
+
+    def sign(self, key: str, payload: bytes, source: str | None = None) -> bytes | None:
+        """The attachment of ``payload`` put on ``key`` (None when open, or when this signer
+        holds no key that may sign it: the service then drops it, counted)."""
+        signer = self.signer_for(key, source) if self.enabled else None
+        if signer is None:
+            return None
+        secret = self.keys.get(signer)
+        if secret is None:
+            assert self.master is not None
+            secret = self.keys.setdefault(signer, source_key(self.master, signer))
+        t = time.time()
+        mac = hmac.new(secret, _input_parts(signer, key, payload, t, self.instance), "sha256")
+        stamp = {"instance": self.instance, "signer": signer, "t": t, "mac": mac.hexdigest()}
+        return json.dumps(stamp).encode()
 
 
 class Freshness:

@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import sys
 from collections.abc import Callable
 from pathlib import Path
@@ -331,6 +332,45 @@ def cmd_zenoh_acl(args: argparse.Namespace) -> int:
     listing = sys.stderr if args.output == "-" else sys.stdout  # never mixed with the config
     for user, keys in identities(sites).items():
         print(f"{user}: {' '.join(keys)}", file=listing)
+    return 0
+
+
+def cmd_keys_derive(args: argparse.Namespace) -> int:
+    """Print the input key of each source (``rfidloc.busauth.source_key``), derived from
+    ``RFIDLOC_BUS_KEY``, which is read from the environment only and never printed."""
+    from rfidloc import wire
+    from rfidloc.busauth import bus_key, format_source_key, is_source_key, source_key
+    from rfidloc.sites import load_site
+
+    secret = os.environ.get("RFIDLOC_BUS_KEY", "").strip()
+    if len(secret) < 16 or is_source_key(secret):
+        print(
+            "rfidloc keys derive: set RFIDLOC_BUS_KEY to the service's bus key (at least 16 "
+            "characters) in this command's environment",
+            file=sys.stderr,
+        )
+        return 2
+    sources = list(args.source)
+    try:
+        for path in args.site or []:
+            site = load_site(path)
+            sources += [f"{site.name}/reader/{r.id}" for r in site.readers]
+            sources += [f"{site.name}/robot/{r.id}" for r in site.robots]
+        for source in sources:
+            parts = source.split("/")
+            if len(parts) != 3 or parts[1] not in ("reader", "robot"):
+                raise ValueError(f"{source!r} is not SITE/reader/ID or SITE/robot/ID")
+            wire.check_chunk(parts[0], "site")
+            wire.check_chunk(parts[2], f"{parts[1]} id")
+    except (OSError, ValueError) as exc:
+        print(f"rfidloc keys derive: {exc}", file=sys.stderr)
+        return 2
+    if not sources:
+        print("rfidloc keys derive: name a SOURCE or a --site file", file=sys.stderr)
+        return 2
+    master = bus_key(secret)
+    for source in dict.fromkeys(sources):
+        print(format_source_key(source, source_key(master, source)))
     return 0
 
 
@@ -1087,6 +1127,19 @@ def build_parser() -> argparse.ArgumentParser:
         help="keep the template's users that may publish every input (a demo's emulator)",
     )
     za.set_defaults(func=cmd_zenoh_acl)
+
+    ke = sub.add_parser("keys", help="issue the signing keys of readers and robots")
+    ke_sub = ke.add_subparsers(dest="keys_verb", required=True, metavar="ACTION")
+    kd = ke_sub.add_parser(
+        "derive",
+        help="print each source's key (RFIDLOC_SOURCE_KEY of its reader or robot), derived "
+        "from RFIDLOC_BUS_KEY in the environment",
+    )
+    kd.add_argument("source", nargs="*", help="SITE/reader/ID or SITE/robot/ID")
+    kd.add_argument(
+        "--site", action="append", metavar="FILE", help="every reader and robot of a site YAML"
+    )
+    kd.set_defaults(func=cmd_keys_derive)
 
     be = sub.add_parser("bench", help="benchmarks: estimators vs baselines, service under load")
     be.add_argument("suite", choices=["estimators", "service", "all"])

@@ -51,7 +51,7 @@ from typing import Any, Literal
 import numpy as np
 
 from rfidloc import wire
-from rfidloc.busauth import BusAuth
+from rfidloc.busauth import InputSigner
 from rfidloc.estimation import plugin, routes
 from rfidloc.evaluate import EntityErrors, Recorder, _row, align, pose_record
 from rfidloc.logs import Log, LogItem, read_log, site_reader_id
@@ -383,7 +383,7 @@ def replay_live(
         conf = client_config(
             list(target.connect) or [DEFAULT_ENDPOINT], config_file=target.zenoh_config
         )
-        signer = BusAuth.from_env("replay")  # RFIDLOC_BUS_KEY: signed inputs
+        signer = InputSigner.from_env("replay")  # the sources' keys: signed inputs
         session = zenoh.open(conf)
         subscriber = session.declare_subscriber(
             f"{wire.PREFIX}/{site.name}/poses/**",
@@ -414,7 +414,7 @@ def replay_live(
                 flow.take()
             clock = max(clock, p.t + shift)
             body = _encode(p, shift, clock - time.time())
-            publishers[p.key].put(body, attachment=signer.sign_input(p.key, body))
+            publishers[p.key].put(body, attachment=signer.sign(p.key, body))
         # the queues empty (they are the whole instance's: another site's traffic could keep
         # them from it, hence the time limit), then the open periods and sweeps close, as
         # the end of an offline run closes them

@@ -73,6 +73,7 @@ class DropReason(StrEnum):
     ESTIMATOR_ERROR = "estimator_error"
     OTHER_INSTANCE = "other_instance"
     UNAUTHENTICATED = "unauthenticated"
+    WRONG_SIGNER = "wrong_signer"
     RATE_LIMITED = "rate_limited"
 
 

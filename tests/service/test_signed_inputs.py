@@ -21,7 +21,17 @@ from pydantic import SecretStr, ValidationError
 from service_support import LAB, READ, Server, box_round, metric, odom
 
 from rfidloc import wire
-from rfidloc.busauth import BusAuth, bus_key
+from rfidloc.busauth import (
+    BusAuth,
+    InputSigner,
+    Unauthenticated,
+    WrongSigner,
+    bus_key,
+    format_source_key,
+    hkdf_sha256,
+    parse_source_key,
+    source_key,
+)
 from rfidloc.ports import free_port
 from rfidloc.procs import wait_for
 from rfidloc.service.settings import ServiceSettings
@@ -73,8 +83,8 @@ def test_unsigned_and_wrongly_signed_inputs_are_dropped_and_counted_signed_ones_
     channel, and move nothing; n signed with the bus key are all applied."""
     srv, bus = signed
     n = 5
-    honest = BusAuth(bus_key(KEY), "test-reader")
-    rogue = BusAuth(bus_key("another-key-of-a-rogue"), "rogue")
+    honest = InputSigner("test-reader", master=bus_key(KEY))
+    rogue = InputSigner("rogue", master=bus_key("another-key-of-a-rogue"))
     reads_key, odom_key = wire.reads_key("lab", "fix0"), wire.odom_key("lab", "r1")
     with httpx.Client(base_url=srv.url, headers=READ, timeout=10) as http:
         start = _counts(http)
@@ -84,8 +94,8 @@ def test_unsigned_and_wrongly_signed_inputs_are_dropped_and_counted_signed_ones_
                 (odom_key, wire.encode(odom(time.time()))),
             ):
                 bus.put(key, payload)  # unsigned
-                bus.put(key, payload, attachment=rogue.sign_input(key, payload))
-                other = honest.sign_input(key, payload + b" ")  # a signature of another body
+                bus.put(key, payload, attachment=rogue.sign(key, payload))
+                other = honest.sign(key, payload + b" ")  # a signature of another body
                 bus.put(key, payload, attachment=other)
             time.sleep(0.02)
         rogues = 3 * n
@@ -99,7 +109,7 @@ def test_unsigned_and_wrongly_signed_inputs_are_dropped_and_counted_signed_ones_
                 (reads_key, wire.encode(box_round(time.time()))),
                 (odom_key, wire.encode(odom(time.time()))),
             ):
-                bus.put(key, payload, attachment=honest.sign_input(key, payload))
+                bus.put(key, payload, attachment=honest.sign(key, payload))
             time.sleep(0.02)
         wait_for(lambda: _counts(http)["rounds"] - mid["rounds"] >= n, 20)
         wait_for(lambda: _counts(http)["odom"] - mid["odom"] >= n, 20)
@@ -122,7 +132,7 @@ def test_a_captured_signed_round_put_again_is_dropped_even_after_a_forged_restar
     the captured round again, payload and stamp as they were: dropped before decoding,
     counted ``duplicate``; the reader's next signed round is applied."""
     srv, bus = signed
-    honest = BusAuth(bus_key(KEY), "test-reader")
+    honest = InputSigner("test-reader", master=bus_key(KEY))
     key = wire.reads_key("lab", "fix0")
     with httpx.Client(base_url=srv.url, headers=READ, timeout=10) as http:
 
@@ -131,7 +141,7 @@ def test_a_captured_signed_round_put_again_is_dropped_even_after_a_forged_restar
 
         start, dup0 = _counts(http), dup()
         payload = wire.encode(box_round(time.time()))
-        stamp = honest.sign_input(key, payload)
+        stamp = honest.sign(key, payload)
         bus.put(key, payload, attachment=stamp)
         wait_for(lambda: _counts(http)["rounds"] - start["rounds"] >= 1, 20)
         restarts = metric(http, "rfidloc_source_restarts_total", detected_by="liveliness")
@@ -147,7 +157,7 @@ def test_a_captured_signed_round_put_again_is_dropped_even_after_a_forged_restar
             bus.put(key, payload, attachment=stamp)  # the capture, put again
             wait_for(lambda: dup() - dup0 >= 1, 20)
             fresh = wire.encode(box_round(time.time()))
-            bus.put(key, fresh, attachment=honest.sign_input(key, fresh))
+            bus.put(key, fresh, attachment=honest.sign(key, fresh))
             wait_for(lambda: _counts(http)["rounds"] - start["rounds"] >= 2, 20)
             time.sleep(0.3)
             got = (_counts(http)["rounds"] - start["rounds"], dup() - dup0)
@@ -196,17 +206,55 @@ def test_an_input_signature_is_not_a_pose_signature() -> None:
     """The domains are apart: a signed pose does not verify as an input, nor the reverse;
     open (no key) verifies everything and signs nothing."""
     auth = BusAuth(bus_key(KEY), "x")
-    key, payload = wire.reads_key("lab", "fix0"), b"{}"
-    assert auth.verify_input(key, payload, auth.sign_input(key, payload))
-    assert not auth.verify_input(key, payload, auth.sign_pose(key, payload))
-    assert not auth.verify_pose(key, payload, auth.sign_input(key, payload))
-    assert not auth.verify_input(
-        wire.reads_key("lab", "hf0"), payload, auth.sign_input(key, payload)
-    )
-    assert not auth.verify_input(key, payload, None)
+    signer = InputSigner("x", master=bus_key(KEY))
+    key, payload, own = wire.reads_key("lab", "fix0"), b"{}", ["lab/reader/fix0"]
+    assert auth.input_time(key, payload, signer.sign(key, payload), own) > 0
+    with pytest.raises(Unauthenticated):
+        auth.input_time(key, payload, auth.sign_pose(key, payload), own)
+    assert not auth.verify_pose(key, payload, signer.sign(key, payload))
+    with pytest.raises(Unauthenticated):  # signed for another key of the same source
+        auth.input_time(key, payload, signer.sign(key, payload), ["lab/reader/hf0"])
+    with pytest.raises(Unauthenticated):
+        auth.input_time(key, payload, None, own)
     open_auth = BusAuth(None, "x")
-    assert open_auth.sign_input(key, payload) is None
-    assert open_auth.verify_input(key, payload, None)
+    assert InputSigner("x").sign(key, payload) is None
+    assert open_auth.input_time(key, payload, None, own) == 0.0
+
+
+def test_source_keys_are_hkdf_of_the_bus_key_and_bind_the_signer() -> None:
+    """HKDF-SHA256 gives RFC 5869's test case 1; each source's key differs and does not
+    contain the bus key; an issued key round-trips through its text form; a holder of
+    fix0's key signs fix0's rounds (verified as fix0), cannot sign hf0's (it names fix0:
+    ``WrongSigner``; a stamp claiming hf0 made with fix0's key: ``Unauthenticated``), and a
+    holder of robot r1's key signs the rounds of the readers it carries."""
+    okm = hkdf_sha256(bytes([0x0B] * 22), bytes(range(13)), bytes(range(0xF0, 0xFA)), 42)
+    assert okm.hex() == (
+        "3cb25f25faacd57a90434f64d0362f2a2d2d0a90cf1a5a4c5db02d56ecc4c5bf34007208d5b887185865"
+    )
+    master = bus_key(KEY)
+    fix0, hf0 = source_key(master, "lab/reader/fix0"), source_key(master, "lab/reader/hf0")
+    assert len({fix0, hf0, master}) == 3 and master not in fix0 + hf0
+    text = format_source_key("lab/reader/fix0", fix0)
+    assert parse_source_key(text) == ("lab/reader/fix0", fix0) and KEY not in text
+    with pytest.raises(ValueError, match="not a source key"):
+        parse_source_key(KEY)
+    auth = BusAuth(master, "service")
+    a = InputSigner.of_issued("reader-a", [text])
+    fix_key, hf_key, payload = wire.reads_key("lab", "fix0"), wire.reads_key("lab", "hf0"), b"x"
+    assert auth.input_time(fix_key, payload, a.sign(fix_key, payload), ["lab/reader/fix0"]) > 0
+    assert a.sign(hf_key, payload) is None  # it holds no key that may sign hf0's
+    forged = a.sign(fix_key, payload)
+    assert forged is not None
+    with pytest.raises(WrongSigner):
+        auth.input_time(hf_key, payload, forged, ["lab/reader/hf0", "lab/robot/r1"])
+    claim = forged.replace(b'"lab/reader/fix0"', b'"lab/reader/hf0"')
+    with pytest.raises(Unauthenticated):
+        auth.input_time(hf_key, payload, claim, ["lab/reader/hf0"])
+    robot = InputSigner.of_issued(
+        "r1", [format_source_key("lab/robot/r1", source_key(master, "lab/robot/r1"))]
+    )
+    carried = robot.sign(hf_key, payload)
+    assert auth.input_time(hf_key, payload, carried, ["lab/reader/hf0", "lab/robot/r1"]) > 0
 
 
 @pytest.mark.slow

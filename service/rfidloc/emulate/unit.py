@@ -5,8 +5,9 @@
 A message due at simulated time ``s`` is published at wall time ``epoch + s / speed``
 (stamps stay ``epoch + s``); a late process catches up without dropping anything. Every
 publisher uses ``CongestionControl.BLOCK`` so bursts are not lost. Each reader holds the
-liveliness token ``rfid/v1/{site}/alive/reader/{reader_id}``. With ``RFIDLOC_BUS_KEY`` in
-its environment every message is signed with it (:meth:`rfidloc.busauth.BusAuth.sign_input`).
+liveliness token ``rfid/v1/{site}/alive/reader/{reader_id}``. With ``RFIDLOC_BUS_KEY`` or
+its sources' keys (``RFIDLOC_SOURCE_KEY``) in its environment every read and odometry message
+is signed with its source's key (:class:`rfidloc.busauth.InputSigner`).
 SIGINT/SIGTERM stop the loop; tokens and publishers are undeclared and the session closed
 in ``finally``.
 """
@@ -24,7 +25,7 @@ from typing import Any
 import zenoh
 
 from rfidloc import wire
-from rfidloc.busauth import BusAuth
+from rfidloc.busauth import InputSigner
 from rfidloc.emulate.options import (
     KidnapOption,
     add_kidnap_args,
@@ -69,7 +70,7 @@ def run_unit(
         raise SystemExit(f"unit {unit_name!r} is not in scenario {scenario.name!r}")
     stop = stop or Stop()
     site = scenario.site.name
-    signer = BusAuth.from_env(f"emulator-{unit_name}")  # RFIDLOC_BUS_KEY: signed inputs
+    signer = InputSigner.from_env(f"emulator-{unit_name}")  # its sources' keys: signed inputs
     session = zenoh.open(client_config(connect, mode=mode, config_file=zenoh_config))
     tokens: list[Any] = []
     publishers: dict[str, Any] = {}
@@ -96,7 +97,7 @@ def run_unit(
                     congestion_control=zenoh.CongestionControl.BLOCK,
                 )
                 publishers[pub.key] = publisher
-            publisher.put(pub.payload, attachment=signer.sign_input(pub.key, pub.payload))
+            publisher.put(pub.payload, attachment=signer.sign(pub.key, pub.payload))
             sent += 1
             lag.add(time.time() - due)
     finally:

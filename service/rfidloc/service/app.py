@@ -166,6 +166,7 @@ def _start(state: ServiceState, loop: asyncio.AbstractEventLoop, app: FastAPI) -
             sink_many=engine.submit_many,
             query_rate_per_s=s.zenoh_query_rate_per_s,
             signed_inputs=s.require_signed_inputs,
+            signers=engine.signers,
         )
         state.bus = bus
 

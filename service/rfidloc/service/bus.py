@@ -14,13 +14,20 @@ import queue
 import threading
 import time
 from collections import OrderedDict
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import zenoh
 
 from rfidloc import wire, zenoh_config
-from rfidloc.busauth import BusAuth, Freshness, Unauthenticated
+from rfidloc.busauth import (
+    BusAuth,
+    Freshness,
+    Unauthenticated,
+    WrongSigner,
+    input_source,
+    robot_source,
+)
 from rfidloc.ros2 import Sample, SiteRos2
 from rfidloc.service.fairq import FairQueue
 
@@ -223,6 +230,7 @@ class Bus:
         sink_many: BatchSink | None = None,
         query_rate_per_s: float = 0.0,
         signed_inputs: bool = False,
+        signers: Callable[[str], Sequence[str]] | None = None,
     ) -> None:
         """``accepts(key)``: False for another instance's keys (sharded service), which are
         left unread; ``mirror_poses``: also hand other sessions' poses to ``sink``;
@@ -240,13 +248,15 @@ class Bus:
         (:class:`QueryRate`), so one lane's backlog delays another's query by at most one
         query per busy lane, and a lane with nothing waiting always has room for one; the
         lanes of bus-key holders are served before the others; ``signed_inputs`` (with an
-        ``auth`` that has a key): take only reads and odometry signed with it
-        (:meth:`BusAuth.verify_input`), the others dropped before decoding, counted
-        ``unauthenticated`` on their channel (one signed before the last taken on its key:
-        ``duplicate``)."""
+        ``auth`` that has a key): take only reads, odometry and ROS 2 inputs signed with the
+        key of a source that may sign on their key (``signers(key)``, default the source the
+        key names; :meth:`BusAuth.input_time`), the others dropped before decoding, counted on
+        their channel ``wrong_signer`` (another source's signature) or ``unauthenticated``
+        (one signed before the last taken on its key: ``duplicate``)."""
         if signed_inputs and (auth is None or not auth.enabled):
             raise ValueError("signed inputs need a bus key")
         self._signed_inputs = auth if signed_inputs else None
+        self._signers = signers or (lambda key: [s] if (s := input_source(key)) else [])
         self._inputs_fresh = Freshness(auth.max_skew_s if auth is not None else 30.0)
         self._sink_many = sink_many
         self._ingest_thread: threading.Thread | None = None
@@ -388,18 +398,51 @@ class Bus:
                 log.exception("handing %d ingested samples on failed", len(batch))
 
     def _unsigned(
-        self, auth: BusAuth, key: str, payload: bytes, extra: Any
+        self,
+        auth: BusAuth,
+        key: str,
+        payload: bytes,
+        extra: Any,
+        signers: Sequence[str] | None = None,
     ) -> wire.DropReason | None:
         """Why a read or odometry message is not taken when inputs must be signed: no valid
         signature (``unauthenticated``), or one not newer than the last taken on its key
         (``duplicate``: a captured message put again, which a forged restart of its reader
         would otherwise let past the order guard); None to take it."""
-        t = auth.input_time(key, payload, None if extra is None else extra.to_bytes())
-        if t is None:
+        try:
+            t = auth.input_time(
+                key,
+                payload,
+                None if extra is None else extra.to_bytes(),
+                self._signers(key) if signers is None else signers,
+            )
+        except WrongSigner:
+            return wire.DropReason.WRONG_SIGNER
+        except Unauthenticated:
             return wire.DropReason.UNAUTHENTICATED
         if not self._inputs_fresh.take(key, t):
             return wire.DropReason.DUPLICATE
         return None
+
+    def _ros2_callback(self, signers: dict[str, list[str]]) -> Callable[[zenoh.Sample], None]:
+        """ROS 2 input samples to the sink as channel ``ros2``; when inputs must be signed,
+        only those signed with the key of the input's robot (``signers``: key -> the robot's
+        source), as a signing ROS 2 bridge forwards them (``rfidloc bridge ros2``)."""
+        auth, sink = self._signed_inputs, self._sink
+
+        def on_sample(sample: zenoh.Sample) -> None:
+            if sample.kind != zenoh.SampleKind.PUT:
+                return
+            key, payload = str(sample.key_expr), sample.payload.to_bytes()
+            if auth is not None:
+                reason = self._unsigned(auth, key, payload, sample.attachment, signers.get(key, []))
+                if reason is not None:
+                    if self._on_drop is not None:
+                        self._on_drop("ros2", reason.value)
+                    return
+            sink("ros2", key, payload)
+
+        return on_sample
 
     def _on_pose_sample(self, sample: zenoh.Sample) -> None:
         if sample.kind != zenoh.SampleKind.PUT:
@@ -658,8 +701,11 @@ class Bus:
         session = self._session
         if ros2 is None or session is None:
             return
-        callback = self._make_callback("ros2")
-        subs = [session.declare_subscriber(key, callback) for key in ros2.inputs()]
+        inputs = ros2.inputs()
+        callback = self._ros2_callback(
+            {k: [robot_source(site, i.robot_id)] for k, i in inputs.items()}
+        )
+        subs = [session.declare_subscriber(key, callback) for key in inputs]
         for key in ros2.tokens():
             self.declare_token(key)
         self._ros2[site] = (subs, ros2.token_prefix)

@@ -35,6 +35,7 @@ from typing import Any, Literal, TypeVar
 from pydantic import BaseModel, ConfigDict, Field
 
 from rfidloc import ros2, wire
+from rfidloc.busauth import input_source
 from rfidloc.estimation import (
     ESTIMATORS,
     ActionNotSupported,
@@ -579,6 +580,12 @@ class Engine:
             frozenset().union(*(r.limited_keys for r in self._sites.values()))
             | frozenset(self._ros2_inputs)
         )
+
+    def signers(self, key: str) -> list[str]:
+        """The sources whose key may sign a message on the reads or odometry ``key``: the
+        reader or robot it names, and the robot carrying that reader (one process on a robot
+        usually bridges both; :mod:`rfidloc.busauth`). Called on the ingest thread."""
+        return [s for s in dict.fromkeys((input_source(key), self._lanes.get(key))) if s]
 
     def accepts(self, key: str) -> bool:
         """Whether a payload on ``key`` is this instance's to ingest: False only for the

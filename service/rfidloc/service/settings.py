@@ -23,6 +23,7 @@ from pydantic import (
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
 from rfidloc import wire
+from rfidloc.busauth import is_source_key
 from rfidloc.service.engine import EngineSettings
 
 
@@ -69,9 +70,11 @@ class ServiceSettings(BaseSettings, EngineSettings):
     )
     require_signed_inputs: bool = Field(
         False,
-        description="take only reads and odometry from the bus that carry a signature with "
-        "RFIDLOC_BUS_KEY (required then; the emulators and the LLRP/IoT bridges sign when "
-        "they have it); the others are dropped, counted unauthenticated on their channel",
+        description="take only reads, odometry and ROS 2 inputs from the bus signed with "
+        "their source's key (HKDF of RFIDLOC_BUS_KEY, required then, per reader and robot: "
+        "rfidloc keys derive); the emulators, bridges and replay sign when they have "
+        "RFIDLOC_SOURCE_KEY or RFIDLOC_BUS_KEY; the others are dropped, counted "
+        "unauthenticated, or wrong_signer when signed for another source, on their channel",
     )
     cors_origins: list[str] = Field(default_factory=list)
     allowed_hosts: list[str] = Field(
@@ -140,6 +143,11 @@ class ServiceSettings(BaseSettings, EngineSettings):
         if value is not None and len(value.get_secret_value().strip()) < 16:
             raise ValueError(
                 "RFIDLOC_BUS_KEY must be at least 16 characters (e.g. openssl rand -base64 32)"
+            )
+        if value is not None and is_source_key(value.get_secret_value()):
+            raise ValueError(
+                "RFIDLOC_BUS_KEY is a reader's or robot's source key (rfidloc-sk1:...): the "
+                "service needs the bus key itself"
             )
         return value
 
