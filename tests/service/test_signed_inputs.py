@@ -7,6 +7,9 @@ odometry, and the LLRP/IoT bridges' sender (``open_sender``) given the key.
 
 from __future__ import annotations
 
+import base64
+import itertools
+import json
 import os
 import subprocess
 import sys
@@ -18,7 +21,7 @@ import httpx
 import pytest
 import zenoh
 from pydantic import SecretStr, ValidationError
-from service_support import LAB, READ, Server, box_round, metric, odom
+from service_support import LAB, READ, Server, box_round, hf_round, metric, odom
 
 from rfidloc import wire
 from rfidloc.busauth import (
@@ -124,6 +127,75 @@ def test_unsigned_and_wrongly_signed_inputs_are_dropped_and_counted_signed_ones_
     assert applied == {"rounds": n, "odom": n, "reads_unauth": 0, "odom_unauth": 0}
 
 
+def _issued(source: str) -> InputSigner:
+    """The signer of one source holding only its issued key (``rfidloc keys derive``)."""
+    key = format_source_key(source, source_key(bus_key(KEY), source))
+    return InputSigner.of_issued(source, [key])
+
+
+def test_one_sources_key_cannot_write_another_sources_stream(
+    signed: tuple[Server, zenoh.Session],
+) -> None:
+    """Over real Zenoh, holders of issued keys: reader fix0's key signing (as fix0) hf0's
+    rounds and r1's odometry, and robot r1's key signing fix0's rounds, are dropped, counted
+    ``wrong_signer`` on their channel; fix0's key passed off as hf0's (the stamp names hf0)
+    is ``unauthenticated``; none is applied. Then fix0's own rounds, and r1's odometry and
+    the rounds of hf0, which r1 carries, are all applied."""
+    srv, bus = signed
+    n = 4
+    a, r1 = _issued("lab/reader/fix0"), _issued("lab/robot/r1")
+    posing = InputSigner("a-as-hf0", {"lab/reader/hf0": a.keys["lab/reader/fix0"]})
+    fix_key, hf_key, odom_key = (
+        wire.reads_key("lab", "fix0"),
+        wire.reads_key("lab", "hf0"),
+        wire.odom_key("lab", "r1"),
+    )
+
+    def counts(http: httpx.Client) -> dict[str, float]:
+        got = _counts(http)
+        for channel in ("reads", "odom"):
+            got[f"{channel}_wrong"] = metric(
+                http, "rfidloc_dropped_total", channel=channel, reason="wrong_signer"
+            )
+        return got
+
+    with httpx.Client(base_url=srv.url, headers=READ, timeout=10) as http:
+        start = counts(http)
+        for _ in range(n):
+            t = time.time()
+            hf, od, box = (wire.encode(m) for m in (hf_round(t), odom(t), box_round(t)))
+            bus.put(hf_key, hf, attachment=a.sign(hf_key, hf, source="lab/reader/fix0"))
+            bus.put(odom_key, od, attachment=a.sign(odom_key, od, source="lab/reader/fix0"))
+            bus.put(fix_key, box, attachment=r1.sign(fix_key, box, source="lab/robot/r1"))
+            bus.put(hf_key, hf, attachment=posing.sign(hf_key, hf))
+            time.sleep(0.02)
+        wait_for(lambda: counts(http)["reads_wrong"] - start["reads_wrong"] >= 2 * n, 20)
+        wait_for(lambda: counts(http)["reads_unauth"] - start["reads_unauth"] >= n, 20)
+        wait_for(lambda: counts(http)["odom_wrong"] - start["odom_wrong"] >= n, 20)
+        time.sleep(0.3)
+        mid = counts(http)
+        for _ in range(n):
+            t = time.time()
+            hf, od, box = (wire.encode(m) for m in (hf_round(t), odom(t), box_round(t)))
+            bus.put(fix_key, box, attachment=a.sign(fix_key, box))
+            bus.put(hf_key, hf, attachment=r1.sign(hf_key, hf))
+            bus.put(odom_key, od, attachment=r1.sign(odom_key, od))
+            time.sleep(0.02)
+        wait_for(lambda: counts(http)["rounds"] - mid["rounds"] >= 2 * n, 20)
+        wait_for(lambda: counts(http)["odom"] - mid["odom"] >= n, 20)
+        time.sleep(0.3)
+        end = counts(http)
+    dropped = {k: mid[k] - start[k] for k in start}
+    applied = {k: end[k] - mid[k] for k in start}
+    print({"dropped": dropped, "applied": applied})
+    zero = {"reads_unauth": 0, "odom_unauth": 0, "reads_wrong": 0, "odom_wrong": 0}
+    assert dropped == zero | {"rounds": 0, "odom": 0, "reads_unauth": n} | {
+        "reads_wrong": 2 * n,
+        "odom_wrong": n,
+    }
+    assert applied == zero | {"rounds": 2 * n, "odom": n}
+
+
 def test_a_captured_signed_round_put_again_is_dropped_even_after_a_forged_restart(
     signed: tuple[Server, zenoh.Session],
 ) -> None:
@@ -169,30 +241,69 @@ def test_a_captured_signed_round_put_again_is_dropped_even_after_a_forged_restar
 def test_the_bridges_sender_signs_with_the_key_from_its_environment(
     signed: tuple[Server, zenoh.Session], monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    """``open_sender`` (the LLRP and IoT bridges' Zenoh output) given RFIDLOC_BUS_KEY: its
-    rounds are applied by a service that requires signed inputs; without it, dropped."""
-    srv, _ = signed
-    with httpx.Client(base_url=srv.url, headers=READ, timeout=10) as http:
-        start = _counts(http)
-        for key, n in ((None, 3), (KEY, 4)):
-            if key is None:
-                monkeypatch.delenv("RFIDLOC_BUS_KEY", raising=False)
-            else:
-                monkeypatch.setenv("RFIDLOC_BUS_KEY", key)
-            send, close = open_sender("lab", ["fix0"], zenoh_connect=[srv.zenoh_endpoint])
-            try:
-                time.sleep(0.5)  # the client session reaches the service
-                for _ in range(n):
-                    send([box_round(time.time())])
-                    time.sleep(0.02)
-                time.sleep(0.5)
-            finally:
-                close()
-        wait_for(lambda: _counts(http)["rounds"] - start["rounds"] >= 4, 20)
-        wait_for(lambda: _counts(http)["reads_unauth"] - start["reads_unauth"] >= 3, 20)
-        time.sleep(0.3)
-        got = {k: v - start[k] for k, v in _counts(http).items()}
-    assert (got["rounds"], got["reads_unauth"]) == (4, 3)
+    """``open_sender`` (the LLRP and IoT bridges' Zenoh output) signs with its reader's key:
+    given no key its rounds are dropped; given the bus key (``RFIDLOC_BUS_KEY``, derived
+    for fix0) or fix0's issued key (``RFIDLOC_SOURCE_KEY``) they are applied; given another
+    reader's key it cannot sign them (dropped). Nothing on the bus meanwhile (payloads and
+    attachments, seen by a subscriber to ``**``) nor in the service's log holds the bus key
+    or its HMAC key, and every stamp names fix0."""
+    srv, bus = signed
+    seen: list[tuple[str, bytes, bytes]] = []
+
+    def spy_on(sample: zenoh.Sample) -> None:
+        extra = sample.attachment
+        seen.append(
+            (
+                str(sample.key_expr),
+                sample.payload.to_bytes(),
+                b"" if extra is None else extra.to_bytes(),
+            )
+        )
+
+    fix0, hf0 = (
+        format_source_key(s, source_key(bus_key(KEY), s))
+        for s in ("lab/reader/fix0", "lab/reader/hf0")
+    )
+    runs = (
+        ({}, 3),
+        ({"RFIDLOC_BUS_KEY": KEY}, 4),
+        ({"RFIDLOC_SOURCE_KEY": fix0}, 5),
+        ({"RFIDLOC_SOURCE_KEY": hf0}, 2),
+    )
+    spy = bus.declare_subscriber("**", spy_on)
+    try:
+        with httpx.Client(base_url=srv.url, headers=READ, timeout=10) as http:
+            start = _counts(http)
+            for env, n in runs:
+                for name in ("RFIDLOC_BUS_KEY", "RFIDLOC_SOURCE_KEY"):
+                    monkeypatch.delenv(name, raising=False)
+                for name, value in env.items():
+                    monkeypatch.setenv(name, value)
+                send, close = open_sender("lab", ["fix0"], zenoh_connect=[srv.zenoh_endpoint])
+                try:
+                    time.sleep(0.5)  # the client session reaches the service
+                    for _ in range(n):
+                        send([box_round(time.time())])
+                        time.sleep(0.02)
+                    time.sleep(0.5)
+                finally:
+                    close()
+            wait_for(lambda: _counts(http)["rounds"] - start["rounds"] >= 9, 20)
+            wait_for(lambda: _counts(http)["reads_unauth"] - start["reads_unauth"] >= 5, 20)
+            time.sleep(0.3)
+            got = {k: v - start[k] for k, v in _counts(http).items()}
+    finally:
+        spy.undeclare()
+    assert (got["rounds"], got["reads_unauth"]) == (9, 5)
+    master = bus_key(KEY)
+    secrets_ = [KEY.encode(), master, master.hex().encode(), base64.b64encode(master)]
+    secrets_.append(base64.urlsafe_b64encode(master).rstrip(b"="))
+    rounds = [(k, p, a) for k, p, a in seen if k == wire.reads_key("lab", "fix0")]
+    assert len(rounds) >= 14
+    assert not [k for k, p, a in seen for x in secrets_ if x in p or x in a]
+    signers = {json.loads(a)["signer"] for _, _, a in rounds if a}
+    assert signers == {"lab/reader/fix0"}
+    assert KEY not in srv.log.read_text(encoding="utf-8")
 
 
 def test_requiring_signed_inputs_without_a_bus_key_is_a_configuration_error() -> None:
@@ -282,24 +393,35 @@ def test_the_emulators_sign_with_the_key_from_their_environment(tmp_path: Path) 
                     "odom": metric(http, "rfidloc_odometry_received_total", site="warehouse"),
                     "unauth": metric(http, "rfidloc_dropped_total", reason="unauthenticated"),
                     "dup": metric(http, "rfidloc_dropped_total", reason="duplicate"),
+                    "wrong": metric(http, "rfidloc_dropped_total", reason="wrong_signer"),
                 }
 
+            robot = format_source_key(
+                "warehouse/robot/agv-a", source_key(bus_key(KEY), "warehouse/robot/agv-a")
+            )
             seen = [counts()]
-            for key in (None, KEY):
-                unit_env = {k: v for k, v in os.environ.items() if k != "RFIDLOC_BUS_KEY"}
-                if key is not None:
-                    unit_env["RFIDLOC_BUS_KEY"] = key
+            outputs = []
+            for extra in ({}, {"RFIDLOC_BUS_KEY": KEY}, {"RFIDLOC_SOURCE_KEY": robot}):
+                unit_env = {
+                    k: v
+                    for k, v in os.environ.items()
+                    if k not in ("RFIDLOC_BUS_KEY", "RFIDLOC_SOURCE_KEY")
+                } | extra
                 cmd = [sys.executable, "-m", "rfidloc.emulate.unit", "--scenario",
                        "warehouse-demo", "--unit", "robot-agv-a", "--epoch", repr(time.time()),
                        "--duration", "4", "--connect", svc.zenoh_endpoint]  # fmt: skip
-                subprocess.run(cmd, env=unit_env, check=True, timeout=60, capture_output=True)
+                done = subprocess.run(
+                    cmd, env=unit_env, check=True, timeout=60, capture_output=True, text=True
+                )
+                outputs.append(done.stdout + done.stderr)
                 time.sleep(1.0)  # the last messages are counted
                 seen.append(counts())
     finally:
         svc.stop()
-    unsigned = {k: seen[1][k] - seen[0][k] for k in seen[0]}
-    signed_run = {k: seen[2][k] - seen[1][k] for k in seen[0]}
-    print({"unsigned": unsigned, "signed": signed_run})
+    unsigned, master, issued = ({k: b[k] - a[k] for k in a} for a, b in itertools.pairwise(seen))
+    print({"unsigned": unsigned, "bus key": master, "robot's issued key": issued})
     assert unsigned["rounds"] == unsigned["odom"] == 0 and unsigned["unauth"] > 0
-    assert signed_run["rounds"] > 0 and signed_run["odom"] > 0
-    assert signed_run["unauth"] == signed_run["dup"] == 0  # every signing time increases
+    for run in (master, issued):  # the robot's key also signs its readers' rounds
+        assert run["rounds"] > 0 and run["odom"] > 0
+        assert run["unauth"] == run["dup"] == run["wrong"] == 0  # signing times increase
+    assert KEY not in "".join(outputs) + svc.log.read_text(encoding="utf-8")
