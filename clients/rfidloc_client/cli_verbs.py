@@ -399,6 +399,8 @@ def cmd_bridge(args: argparse.Namespace) -> int:
         return cmd_bridge_impinj_iot(args)
     if args.bridge_kind in ("speedway-connect", "impinj-iot-webhook", "impinj-iot-mqtt"):
         return cmd_bridge_receiver(args)
+    if args.bridge_kind == "ros2":
+        return cmd_bridge_ros2(args)
     from rfidloc_client import llrp_bridge
 
     antennas = args.antennas or [1]  # lists: checked by the parser (rfidloc.cli)
@@ -438,6 +440,59 @@ def cmd_bridge(args: argparse.Namespace) -> int:
     except OSError as exc:  # a reader refused or is unreachable (ReaderUnreachable names it)
         print(f"rfidloc bridge llrp: {exc}", file=sys.stderr)
         return 1
+
+
+def cmd_bridge_ros2(args: argparse.Namespace) -> int:
+    """``bridge ros2 SITE.yaml --robot ID``: a robot's ROS 2 inputs to the bus, signed with
+    its key (:mod:`rfidloc_client.ros2_bridge`) until stopped or ``--duration``."""
+    import time
+
+    import zenoh
+
+    from rfidloc.busauth import InputSigner
+    from rfidloc.procs import Stopped, StopSignals
+    from rfidloc.sites import load_site
+    from rfidloc.zenoh_config import client_config
+    from rfidloc_client.ros2_bridge import Ros2Bridge, robot_inputs
+
+    verb = "rfidloc bridge ros2"
+    try:
+        site = load_site(args.site_file)
+        inputs = robot_inputs(site, args.robot or [])
+        signer = InputSigner.from_env(f"ros2-bridge-{site.name}")
+        ros_conf = client_config(  # default: the ROS graph is on the bus's network
+            args.ros_connect or args.zenoh_connect or [],
+            config_file=args.ros_config or (None if args.ros_connect else args.zenoh_config),
+        )
+        bus_conf = client_config(args.zenoh_connect or [], config_file=args.zenoh_config)
+    except (OSError, ValueError) as exc:
+        print(f"{verb}: {exc}", file=sys.stderr)
+        return 2
+    bridge = Ros2Bridge(inputs, ros_conf, bus_conf, signer)
+    unsigned = bridge.unsigned()
+    if signer.enabled and unsigned:
+        print(f"{verb}: no key for {', '.join(unsigned)} (RFIDLOC_SOURCE_KEY)", file=sys.stderr)
+        return 2
+    if not signer.enabled:
+        print(f"{verb}: RFIDLOC_SOURCE_KEY and RFIDLOC_BUS_KEY unset: forwarding unsigned")
+    try:
+        bridge.open()
+    except zenoh.ZError as exc:
+        bridge.close()
+        print(f"{verb}: zenoh: {exc}", file=sys.stderr)
+        return 1
+    print(f"{verb}: forwarding {len(inputs)} inputs of {site.name}", flush=True)
+    try:
+        with StopSignals():
+            end = None if args.duration is None else time.monotonic() + args.duration
+            while end is None or time.monotonic() < end:
+                time.sleep(0.2)
+    except Stopped:
+        pass
+    finally:
+        bridge.close()
+        print(f"{verb}: {bridge.counts}", flush=True)
+    return 0
 
 
 def _llrp_readers(hosts: list[str], reader_ids: list[str], port: int) -> list[Any]:

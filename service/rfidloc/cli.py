@@ -655,6 +655,16 @@ def add_client_verbs(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -
             help="Zenoh JSON5 config file (TLS, user/password; wins)",
         )
         sc.add_argument("--duration", type=float, help="stop after S seconds")
+    r2 = br_sub.add_parser(
+        "ros2", help="a robot's ROS 2 inputs (odometry, initialpose) to the bus, signed"
+    )
+    r2.add_argument("site_file", metavar="SITE.yaml", help="the site document (its ros2: block)")
+    r2.add_argument("--robot", action="append", help="robot id (default: every robot with inputs)")
+    r2.add_argument("--ros-connect", action="append", help="the ROS side's Zenoh router")
+    r2.add_argument("--ros-config", metavar="FILE", help="Zenoh JSON5 of the ROS side (wins)")
+    r2.add_argument("--zenoh-connect", action="append", help="the service's bus")
+    r2.add_argument("--zenoh-config", metavar="FILE", help="Zenoh JSON5 of the bus side (wins)")
+    r2.add_argument("--duration", type=float, help="stop after S seconds")
     br.set_defaults(func=cmd_client, client_verb="cmd_bridge")
 
 
