@@ -2290,6 +2290,7 @@ components:
       - estimator_error
       - other_instance
       - unauthenticated
+      - wrong_signer
       - rate_limited
       title: DropReason
       description: Why an incoming payload was dropped (the label of the drop counter).
