@@ -425,3 +425,67 @@ def test_the_emulators_sign_with_the_key_from_their_environment(tmp_path: Path) 
         assert run["rounds"] > 0 and run["odom"] > 0
         assert run["unauth"] == run["dup"] == run["wrong"] == 0  # signing times increase
     assert KEY not in "".join(outputs) + svc.log.read_text(encoding="utf-8")
+
+
+def test_publishers_take_the_bus_key_or_issued_keys_from_their_environment(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """``InputSigner.from_env``: ``RFIDLOC_SOURCE_KEY`` (several) wins over ``RFIDLOC_BUS_KEY``,
+    which may hold the bus key (derived per source) or one issued key; a malformed issued
+    key is a ``ValueError`` naming the variable and not the key; the service refuses an
+    issued key as its bus key."""
+    fix0 = format_source_key("lab/reader/fix0", source_key(bus_key(KEY), "lab/reader/fix0"))
+    r1 = format_source_key("lab/robot/r1", source_key(bus_key(KEY), "lab/robot/r1"))
+    for name in ("RFIDLOC_BUS_KEY", "RFIDLOC_SOURCE_KEY"):
+        monkeypatch.delenv(name, raising=False)
+    assert not InputSigner.from_env("x").enabled
+    monkeypatch.setenv("RFIDLOC_BUS_KEY", KEY)
+    master = InputSigner.from_env("x")
+    assert master.master == bus_key(KEY) and not master.keys
+    monkeypatch.setenv("RFIDLOC_SOURCE_KEY", f"{fix0}, {r1}")
+    both = InputSigner.from_env("x")
+    assert both.master is None and set(both.keys) == {"lab/reader/fix0", "lab/robot/r1"}
+    monkeypatch.delenv("RFIDLOC_SOURCE_KEY")
+    monkeypatch.setenv("RFIDLOC_BUS_KEY", fix0)
+    assert set(InputSigner.from_env("x").keys) == {"lab/reader/fix0"}
+    monkeypatch.setenv("RFIDLOC_SOURCE_KEY", fix0[:-8])
+    with pytest.raises(ValueError, match="RFIDLOC_SOURCE_KEY") as exc:
+        InputSigner.from_env("x")
+    assert fix0[-20:-8] not in str(exc.value)
+    with pytest.raises(ValidationError, match="source key"):
+        ServiceSettings(bus_key=SecretStr(fix0))
+
+
+def test_keys_derive_prints_each_sources_key_and_never_the_bus_key(tmp_path: Path) -> None:
+    """``rfidloc keys derive``: one issued key per source (named, and every reader and robot
+    of ``--site``), equal to :func:`source_key`; without the bus key in its environment it
+    exits 2; a malformed source is exit 2 naming it."""
+    env = {k: v for k, v in os.environ.items() if k != "RFIDLOC_BUS_KEY"}
+    cmd = [sys.executable, "-m", "rfidloc.cli", "keys", "derive"]
+    done = subprocess.run(
+        [*cmd, "lab/reader/fix0", "--site", str(LAB)],
+        env=env | {"RFIDLOC_BUS_KEY": KEY},
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert done.returncode == 0, done.stderr
+    lines = done.stdout.split()
+    issued = dict(parse_source_key(line) for line in lines)
+    assert sorted(issued) == sorted(
+        ["lab/reader/fix0", "lab/reader/hf0", "lab/reader/uhf0", "lab/robot/r1"]
+    )
+    assert len(lines) == 4 and KEY not in done.stdout + done.stderr
+    assert all(key == source_key(bus_key(KEY), s) for s, key in issued.items())
+    refused = subprocess.run(
+        [*cmd, "lab/reader/fix0"], env=env, capture_output=True, text=True, timeout=60
+    )
+    assert refused.returncode == 2 and "RFIDLOC_BUS_KEY" in refused.stderr and not refused.stdout
+    bad = subprocess.run(
+        [*cmd, "lab/antenna/1"],
+        env=env | {"RFIDLOC_BUS_KEY": KEY},
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert bad.returncode == 2 and "lab/antenna/1" in bad.stderr
