@@ -264,7 +264,7 @@ def test_the_bridges_sender_signs_with_the_key_from_its_environment(
         format_source_key(s, source_key(bus_key(KEY), s))
         for s in ("lab/reader/fix0", "lab/reader/hf0")
     )
-    runs = (
+    runs: tuple[tuple[dict[str, str], int], ...] = (
         ({}, 3),
         ({"RFIDLOC_BUS_KEY": KEY}, 4),
         ({"RFIDLOC_SOURCE_KEY": fix0}, 5),
@@ -424,6 +424,7 @@ def test_the_emulators_sign_with_the_key_from_their_environment(tmp_path: Path) 
     for run in (master, issued):  # the robot's key also signs its readers' rounds
         assert run["rounds"] > 0 and run["odom"] > 0
         assert run["unauth"] == run["dup"] == run["wrong"] == 0  # signing times increase
+    assert svc.log is not None
     assert KEY not in "".join(outputs) + svc.log.read_text(encoding="utf-8")
 
 
