@@ -79,6 +79,27 @@ def test_invented_sources_share_one_lane_and_admitted_ones_keep_theirs() -> None
     assert rate.sources <= QUERY_NEW_SOURCES_BURST + 2
 
 
+def test_a_connected_session_is_admitted_during_a_first_pass_of_invented_sources() -> None:
+    """QueryRate: while a flood names a never-seen source in every query (each is a first
+    contact, and it takes every admission as it refills), a source that is a session
+    connected to the service is still admitted, to a lane of its own; once its transport
+    closes it needs an admission token like any other."""
+    from rfidloc.service.bus import ANONYMOUS, QueryRate
+
+    rate = QueryRate(10.0)
+    flood = [rate.take(f"forged{i}") for i in range(1000)]
+    assert sum(1 for lane in flood if lane not in (None, ANONYMOUS)) <= 10
+    rate.connected("client-a", True)
+    rate.connected("client-b", True)
+    rate.take("forged-more")
+    assert rate.take("client-a") == "client-a"  # no admission token was left
+    rate.connected("client-b", False)
+    for i in range(20):  # whatever refilled meanwhile goes to the flood
+        rate.take(f"forged-again{i}")
+    assert rate.take("client-b") in (None, ANONYMOUS)
+    assert rate.take("client-a") == "client-a"  # admitted: keeps its lane
+
+
 def test_sources_refused_before_leave_the_last_admissions_to_a_first_contact() -> None:
     """QueryRate: a flood cycling through the sources it invented spends the admissions on
     its first pass; on the next pass its sources, refused once, may not take the last

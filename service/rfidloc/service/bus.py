@@ -138,6 +138,10 @@ class QueryRate:
     admissions go only to sources not refused before (first contacts), so a querier cycling
     through the sources it invented leaves them to a client new to the service. Sources
     authenticated by the bus key (:data:`KEYED`) have buckets apart, outside both bounds.
+    A claimed source that is a session connected to this one (a peer or client with a
+    transport of its own here, :meth:`connected`; not one behind a router) needs no
+    admission token: ids a querier invents have no transport, so they cannot take its
+    admission, and each such session costs a real connection.
     With ``rate_per_s`` 0 nothing is rate-limited but lanes are still admitted so (they bound
     the queue, :class:`FairQueue`)."""
 
@@ -147,7 +151,16 @@ class QueryRate:
         self._keyed: dict[str, _Bucket] = {}
         self._admit = _Bucket(QUERY_NEW_SOURCES_BURST, time.monotonic())
         self._heard: OrderedDict[str, None] = OrderedDict()  # refused, least recent first
+        self._direct: set[str] = set()  # zids of the sessions with a transport to ours
         self._lock = threading.Lock()
+
+    def connected(self, zid: str, present: bool) -> None:
+        """A session with a transport to ours (peer or client, not a router) came or went."""
+        with self._lock:
+            if present:
+                self._direct.add(zid)
+            else:
+                self._direct.discard(zid)
 
     def take(self, source: str, *, limited: bool = True) -> str | None:
         """The lane of one more query of ``source`` if it may be answered now, else None
@@ -183,8 +196,9 @@ class QueryRate:
             admit = now - self._claimed[oldest].last >= QUERY_SOURCE_IDLE_S
         else:
             admit = True
-        admit = admit and self._admit.take(
-            QUERY_NEW_SOURCES_PER_S, QUERY_NEW_SOURCES_BURST, now, reserve
+        admit = admit and (
+            source in self._direct
+            or self._admit.take(QUERY_NEW_SOURCES_PER_S, QUERY_NEW_SOURCES_BURST, now, reserve)
         )
         if not admit:
             heard[source] = None
@@ -279,6 +293,7 @@ class Bus:
         self._ros2: dict[str, tuple[list[Any], str]] = {}  # site -> subscribers, token prefix
         self._queries = _query_queue()
         self._query_rate = QueryRate(query_rate_per_s)
+        self._transports: Any = None
         self._closing = False
         self._source: zenoh.SourceInfo | None = None  # what our own queries name as source
         self._query_thread: threading.Thread | None = None
@@ -301,6 +316,10 @@ class Bus:
         self._queries = _query_queue()
         self._closing = False
         try:
+            # the sessions connected to ours: their claimed source needs no admission token
+            self._transports = self._session.info.declare_transport_events_listener(
+                self._on_transport, history=True
+            )
             # one subscriber for reads and odometry keeps each source's order across them;
             # Zenoh's threads only queue its samples (no GIL), one thread of ours drains them
             ingest = self._session.declare_subscriber(
@@ -353,6 +372,14 @@ class Bus:
         except BaseException:
             self.close()
             raise
+
+    def _on_transport(self, event: Any) -> None:
+        """A Zenoh thread: a transport to another session opened or closed (routers are not
+        the source of the queries they route)."""
+        transport = event.transport
+        if transport.whatami != zenoh.WhatAmI.ROUTER:
+            present = event.kind == zenoh.SampleKind.PUT
+            self._query_rate.connected(str(transport.zid), present)
 
     def _drain_ingest(self, handler: Any) -> None:
         """The ingest subscriber's samples, a batch at a time (what has arrived), until the
@@ -745,6 +772,9 @@ class Bus:
             if q is not None:
                 _quietly(q.undeclare)
         self._queryable, self._forwarded_queryables = None, []
+        if self._transports is not None:
+            _quietly(self._transports.undeclare)
+            self._transports = None
         if self._query_thread is not None:
             self._closing = True  # unanswered queries are dropped (replies end with the session)
             self._queries.put_stop()
