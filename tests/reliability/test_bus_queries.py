@@ -418,7 +418,13 @@ FORGED_IDS = 1500
 
 
 def _forged_flood_phase(
-    svc: Service, zid: str, flood_s: float, tries: int, keyed: bool
+    svc: Service,
+    zid: str,
+    flood_s: float,
+    tries: int,
+    keyed: bool,
+    ids: int = FORGED_IDS,
+    after_first_pass: bool = True,
 ) -> dict[str, Any]:
     """``tries`` rounds of latest() while a :data:`FORGER` floods: from a client that asked
     before the flood (``known``), one given the bus key (``keyed``, if ``keyed``) and a new
@@ -426,7 +432,9 @@ def _forged_flood_phase(
     The rounds start once the flood has named each of its sources once (the service refused
     at least :data:`FORGED_IDS` of its queries: before that every forged source is as new as
     a new client's) and are spread over the rest of the flood; ``first_pass_s``: how long
-    that took."""
+    that took. ``after_first_pass`` False: the rounds start at once, spread over the whole
+    flood (with ``ids`` more than the flood sends, every query names a never-seen source:
+    the whole flood is a first pass)."""
     got: dict[str, list[int]] = {"known": [], "keyed": [], "new": []}
     took: dict[str, list[float]] = {k: [] for k in got}
 
@@ -445,16 +453,21 @@ def _forged_flood_phase(
         if keyed:
             assert key_holder.latest("lab")
         before = http.get("/metrics").text
-        with _child(FORGER, svc.zenoh_endpoint, repr(flood_s), str(FORGED_IDS)) as proc:
+        with _child(FORGER, svc.zenoh_endpoint, repr(flood_s), str(ids)) as proc:
             t0 = time.monotonic()
-            while time.monotonic() - t0 < flood_s / 2 and (
-                _query_drops(before, http.get("/metrics").text, "rate_limited") < FORGED_IDS
+            while (
+                after_first_pass
+                and time.monotonic() - t0 < flood_s / 2
+                and _query_drops(before, http.get("/metrics").text, "rate_limited") < ids
             ):
                 time.sleep(0.05)
             first_pass_s = time.monotonic() - t0
             gap = max(0.0, flood_s - first_pass_s - 2.0) / tries
-            for _ in range(tries):
-                time.sleep(gap)
+            for i in range(tries):
+                if after_first_pass:
+                    time.sleep(gap)
+                else:  # at fixed times over the flood, however long each try took
+                    time.sleep(max(0.0, t0 + 0.5 + i * (flood_s - 2.5) / tries - time.monotonic()))
                 ask("known", known, trusted=[zid])
                 if keyed:
                     ask("keyed", key_holder)
@@ -497,6 +510,27 @@ def test_a_forged_source_flood_leaves_known_and_keyed_clients_answered(tmp_path:
     admitted = 8 + 2 * (FLOOD_S + 5)
     reuse = out["queries_sent"] / FORGED_IDS + 1
     assert out["queries_answered"] <= 40 + 20 * (FLOOD_S + 5) + admitted * reuse
+
+
+@pytest.mark.long
+def test_a_never_seen_source_flood_side_by_side(tmp_path: Path) -> None:
+    """A flood naming a never-seen source in every query (20,000 ids, more than it sends in
+    15 s: its whole run is a first pass), 10 tries of each client spread over it from its
+    start; this build without a key, and, when ``RFIDLOC_BASELINE_SERVICE`` names another
+    build's ``service`` directory, that build; figures for docs/reliability.md."""
+    runs: dict[str, dict[str, str]] = {"this": {}}
+    if baseline := os.environ.get("RFIDLOC_BASELINE_SERVICE"):
+        runs["baseline"] = {"PYTHONPATH": baseline}
+    results = {}
+    for name, env in runs.items():
+        (tmp_path / name).mkdir()
+        with _service(tmp_path / name, env) as (svc, zid):
+            results[name] = _forged_flood_phase(
+                svc, zid, 15.0, tries=10, keyed=False, ids=20000, after_first_pass=False
+            )
+        print(json.dumps({"never_seen_source_flood": {name: results[name]}}), flush=True)
+    assert results["this"]["got_box"]["new"] == 10  # a connected session needs no token
+    assert results["this"]["queries_sent"] < 20000  # no forged id came back
 
 
 @pytest.mark.long
