@@ -147,3 +147,54 @@ def test_the_bridge_cli_refuses_to_start_without_its_robots_key(
     done = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=60)
     assert done.returncode == 2, done.stderr
     assert "lab/robot/r1" in done.stderr and "rfidloc-sk1" not in done.stderr
+
+
+def test_the_bridge_cli_forwards_with_the_key_it_derives(setup: tuple[Server, Path]) -> None:
+    """``rfidloc bridge ros2 SITE --robot r1 --ros-connect ROS --zenoh-connect BUS`` given
+    the bus key derives r1's key and forwards the ROS graph's ``initialpose``: the robot is
+    placed; it prints what it forwarded on stopping, and never the key."""
+    srv, site_file = setup
+    inputs = robot_inputs(load_site(site_file), ["r1"])
+    initialpose = next(k for k in inputs if "initialpose" in k)
+    ros_ep = f"tcp/127.0.0.1:{free_port()}"
+    ros_graph = _peer(ros_ep, [])
+    env = {k: v for k, v in os.environ.items() if k != "RFIDLOC_SOURCE_KEY"}
+    env["RFIDLOC_BUS_KEY"] = KEY
+    cmd = [sys.executable, "-m", "rfidloc.cli", "bridge", "ros2", str(site_file), "--robot",
+           "r1", "--ros-connect", ros_ep, "--zenoh-connect", srv.zenoh_endpoint,
+           "--duration", "20"]  # fmt: skip
+    proc = subprocess.Popen(
+        cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True
+    )
+    try:
+        pub = ros_graph.declare_publisher(initialpose)
+        wait_for(lambda: pub.matching_status.matching, timeout=60, what="the bridge's subscriber")
+        with httpx.Client(base_url=srv.url, headers=READ, timeout=10) as http:
+
+            def placed() -> bool:
+                r = http.get("/api/v1/sites/lab/entities/r1/pose")
+                p = r.json() if r.status_code == 200 else None
+                return bool(p and abs(p["x"] - 0.6) < 0.05 and abs(p["y"] - 0.7) < 0.05)
+
+            def put_and_check() -> bool:
+                pub.put(ros2.pose_with_covariance("jazzy", "map", time.time(), 0.6, 0.7, 0.0, COV))
+                return wait_for(placed, timeout=3, what="placed") if not placed() else True
+
+            ok = False
+            for _ in range(5):  # the bridge's bus session may come up after its ROS side
+                try:
+                    ok = put_and_check()
+                    break
+                except TimeoutError:
+                    continue
+        proc.terminate()
+        out = proc.communicate(timeout=30)[0]
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+        ros_graph.close()
+    print(out)
+    assert ok
+    assert "'forwarded': " in out and "'forwarded': 0" not in out
+    assert KEY not in out
