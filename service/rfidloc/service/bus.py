@@ -432,10 +432,12 @@ class Bus:
         extra: Any,
         signers: Sequence[str] | None = None,
     ) -> wire.DropReason | None:
-        """Why a read or odometry message is not taken when inputs must be signed: no valid
-        signature (``unauthenticated``), or one not newer than the last taken on its key
-        (``duplicate``: a captured message put again, which a forged restart of its reader
-        would otherwise let past the order guard); None to take it."""
+        """Why a read, odometry or ROS 2 input is not taken when inputs must be signed: a
+        signature of a source not in ``signers`` (default :attr:`_signers` of the key;
+        ``wrong_signer``), no valid signature (``unauthenticated``), or one not newer than
+        the last taken on its key (``duplicate``: a captured message put again, which a
+        forged restart of its reader would otherwise let past the order guard); None to take
+        it."""
         try:
             t = auth.input_time(
                 key,
