@@ -14,13 +14,20 @@ import queue
 import threading
 import time
 from collections import OrderedDict
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import zenoh
 
 from rfidloc import wire, zenoh_config
-from rfidloc.busauth import BusAuth, Freshness, Unauthenticated
+from rfidloc.busauth import (
+    BusAuth,
+    Freshness,
+    Unauthenticated,
+    WrongSigner,
+    input_source,
+    robot_source,
+)
 from rfidloc.ros2 import Sample, SiteRos2
 from rfidloc.service.fairq import FairQueue
 
@@ -131,6 +138,10 @@ class QueryRate:
     admissions go only to sources not refused before (first contacts), so a querier cycling
     through the sources it invented leaves them to a client new to the service. Sources
     authenticated by the bus key (:data:`KEYED`) have buckets apart, outside both bounds.
+    A claimed source that is a session connected to this one (a peer or client with a
+    transport of its own here, :meth:`connected`; not one behind a router) needs no
+    admission token: ids a querier invents have no transport, so they cannot take its
+    admission, and each such session costs a real connection.
     With ``rate_per_s`` 0 nothing is rate-limited but lanes are still admitted so (they bound
     the queue, :class:`FairQueue`)."""
 
@@ -140,7 +151,16 @@ class QueryRate:
         self._keyed: dict[str, _Bucket] = {}
         self._admit = _Bucket(QUERY_NEW_SOURCES_BURST, time.monotonic())
         self._heard: OrderedDict[str, None] = OrderedDict()  # refused, least recent first
+        self._direct: set[str] = set()  # zids of the sessions with a transport to ours
         self._lock = threading.Lock()
+
+    def connected(self, zid: str, present: bool) -> None:
+        """A session with a transport to ours (peer or client, not a router) came or went."""
+        with self._lock:
+            if present:
+                self._direct.add(zid)
+            else:
+                self._direct.discard(zid)
 
     def take(self, source: str, *, limited: bool = True) -> str | None:
         """The lane of one more query of ``source`` if it may be answered now, else None
@@ -176,8 +196,9 @@ class QueryRate:
             admit = now - self._claimed[oldest].last >= QUERY_SOURCE_IDLE_S
         else:
             admit = True
-        admit = admit and self._admit.take(
-            QUERY_NEW_SOURCES_PER_S, QUERY_NEW_SOURCES_BURST, now, reserve
+        admit = admit and (
+            source in self._direct
+            or self._admit.take(QUERY_NEW_SOURCES_PER_S, QUERY_NEW_SOURCES_BURST, now, reserve)
         )
         if not admit:
             heard[source] = None
@@ -223,6 +244,7 @@ class Bus:
         sink_many: BatchSink | None = None,
         query_rate_per_s: float = 0.0,
         signed_inputs: bool = False,
+        signers: Callable[[str], Sequence[str]] | None = None,
     ) -> None:
         """``accepts(key)``: False for another instance's keys (sharded service), which are
         left unread; ``mirror_poses``: also hand other sessions' poses to ``sink``;
@@ -240,13 +262,15 @@ class Bus:
         (:class:`QueryRate`), so one lane's backlog delays another's query by at most one
         query per busy lane, and a lane with nothing waiting always has room for one; the
         lanes of bus-key holders are served before the others; ``signed_inputs`` (with an
-        ``auth`` that has a key): take only reads and odometry signed with it
-        (:meth:`BusAuth.verify_input`), the others dropped before decoding, counted
-        ``unauthenticated`` on their channel (one signed before the last taken on its key:
-        ``duplicate``)."""
+        ``auth`` that has a key): take only reads, odometry and ROS 2 inputs signed with the
+        key of a source that may sign on their key (``signers(key)``, default the source the
+        key names; :meth:`BusAuth.input_time`), the others dropped before decoding, counted on
+        their channel ``wrong_signer`` (another source's signature) or ``unauthenticated``
+        (one signed before the last taken on its key: ``duplicate``)."""
         if signed_inputs and (auth is None or not auth.enabled):
             raise ValueError("signed inputs need a bus key")
         self._signed_inputs = auth if signed_inputs else None
+        self._signers = signers or (lambda key: [s] if (s := input_source(key)) else [])
         self._inputs_fresh = Freshness(auth.max_skew_s if auth is not None else 30.0)
         self._sink_many = sink_many
         self._ingest_thread: threading.Thread | None = None
@@ -269,6 +293,7 @@ class Bus:
         self._ros2: dict[str, tuple[list[Any], str]] = {}  # site -> subscribers, token prefix
         self._queries = _query_queue()
         self._query_rate = QueryRate(query_rate_per_s)
+        self._transports: Any = None
         self._closing = False
         self._source: zenoh.SourceInfo | None = None  # what our own queries name as source
         self._query_thread: threading.Thread | None = None
@@ -291,6 +316,10 @@ class Bus:
         self._queries = _query_queue()
         self._closing = False
         try:
+            # the sessions connected to ours: their claimed source needs no admission token
+            self._transports = self._session.info.declare_transport_events_listener(
+                self._on_transport, history=True
+            )
             # one subscriber for reads and odometry keeps each source's order across them;
             # Zenoh's threads only queue its samples (no GIL), one thread of ours drains them
             ingest = self._session.declare_subscriber(
@@ -344,6 +373,14 @@ class Bus:
             self.close()
             raise
 
+    def _on_transport(self, event: Any) -> None:
+        """A Zenoh thread: a transport to another session opened or closed (routers are not
+        the source of the queries they route)."""
+        transport = event.transport
+        if transport.whatami != zenoh.WhatAmI.ROUTER:
+            present = event.kind == zenoh.SampleKind.PUT
+            self._query_rate.connected(str(transport.zid), present)
+
     def _drain_ingest(self, handler: Any) -> None:
         """The ingest subscriber's samples, a batch at a time (what has arrived), until the
         subscriber is undeclared (its channel then closes)."""
@@ -388,18 +425,53 @@ class Bus:
                 log.exception("handing %d ingested samples on failed", len(batch))
 
     def _unsigned(
-        self, auth: BusAuth, key: str, payload: bytes, extra: Any
+        self,
+        auth: BusAuth,
+        key: str,
+        payload: bytes,
+        extra: Any,
+        signers: Sequence[str] | None = None,
     ) -> wire.DropReason | None:
-        """Why a read or odometry message is not taken when inputs must be signed: no valid
-        signature (``unauthenticated``), or one not newer than the last taken on its key
-        (``duplicate``: a captured message put again, which a forged restart of its reader
-        would otherwise let past the order guard); None to take it."""
-        t = auth.input_time(key, payload, None if extra is None else extra.to_bytes())
-        if t is None:
+        """Why a read, odometry or ROS 2 input is not taken when inputs must be signed: a
+        signature of a source not in ``signers`` (default :attr:`_signers` of the key;
+        ``wrong_signer``), no valid signature (``unauthenticated``), or one not newer than
+        the last taken on its key (``duplicate``: a captured message put again, which a
+        forged restart of its reader would otherwise let past the order guard); None to take
+        it."""
+        try:
+            t = auth.input_time(
+                key,
+                payload,
+                None if extra is None else extra.to_bytes(),
+                self._signers(key) if signers is None else signers,
+            )
+        except WrongSigner:
+            return wire.DropReason.WRONG_SIGNER
+        except Unauthenticated:
             return wire.DropReason.UNAUTHENTICATED
         if not self._inputs_fresh.take(key, t):
             return wire.DropReason.DUPLICATE
         return None
+
+    def _ros2_callback(self, signers: dict[str, list[str]]) -> Callable[[zenoh.Sample], None]:
+        """ROS 2 input samples to the sink as channel ``ros2``; when inputs must be signed,
+        only those signed with the key of the input's robot (``signers``: key -> the robot's
+        source), as a signing ROS 2 bridge forwards them (``rfidloc bridge ros2``)."""
+        auth, sink = self._signed_inputs, self._sink
+
+        def on_sample(sample: zenoh.Sample) -> None:
+            if sample.kind != zenoh.SampleKind.PUT:
+                return
+            key, payload = str(sample.key_expr), sample.payload.to_bytes()
+            if auth is not None:
+                reason = self._unsigned(auth, key, payload, sample.attachment, signers.get(key, []))
+                if reason is not None:
+                    if self._on_drop is not None:
+                        self._on_drop("ros2", reason.value)
+                    return
+            sink("ros2", key, payload)
+
+        return on_sample
 
     def _on_pose_sample(self, sample: zenoh.Sample) -> None:
         if sample.kind != zenoh.SampleKind.PUT:
@@ -658,8 +730,11 @@ class Bus:
         session = self._session
         if ros2 is None or session is None:
             return
-        callback = self._make_callback("ros2")
-        subs = [session.declare_subscriber(key, callback) for key in ros2.inputs()]
+        inputs = ros2.inputs()
+        callback = self._ros2_callback(
+            {k: [robot_source(site, i.robot_id)] for k, i in inputs.items()}
+        )
+        subs = [session.declare_subscriber(key, callback) for key in inputs]
         for key in ros2.tokens():
             self.declare_token(key)
         self._ros2[site] = (subs, ros2.token_prefix)
@@ -699,6 +774,9 @@ class Bus:
             if q is not None:
                 _quietly(q.undeclare)
         self._queryable, self._forwarded_queryables = None, []
+        if self._transports is not None:
+            _quietly(self._transports.undeclare)
+            self._transports = None
         if self._query_thread is not None:
             self._closing = True  # unanswered queries are dropped (replies end with the session)
             self._queries.put_stop()
