@@ -2259,6 +2259,14 @@ components:
             +), deg; every estimator that models RSSI takes the boresight as pose.theta
             plus this'
           default: 0.0
+        residual_field:
+          anyOf:
+          - $ref: '#/components/schemas/ResidualField'
+          - type: 'null'
+          description: 'UHF, fixed antennas: a Gaussian process of the calibrated
+            model''s mean residuals at surveyed tag positions (core.residual_field;
+            rfidloc calibrate --residual-field writes it); used by fixed_tag''s residual_field
+            variants only'
       additionalProperties: false
       type: object
       required:
@@ -3537,6 +3545,57 @@ components:
         at the
 
         same place (the floor; a wall parallel to a straight track).'
+    ResidualField:
+      properties:
+        kernel:
+          type: string
+          const: squared_exponential
+          title: Kernel
+          default: squared_exponential
+        length_scale_m:
+          type: number
+          exclusiveMinimum: 0.0
+          title: Length Scale M
+          description: l of eq. 1, m
+        variance_db2:
+          type: number
+          minimum: 0.0
+          title: Variance Db2
+          description: s^2 of eq. 1, dB^2
+        nugget_db2:
+          type: number
+          exclusiveMinimum: 0.0
+          title: Nugget Db2
+          description: n^2 of eq. 1, dB^2
+        mean_db:
+          type: number
+          title: Mean Db
+          description: mu of eq. 1, dB
+          default: 0.0
+        points:
+          items:
+            prefixItems:
+            - type: number
+            - type: number
+            - type: number
+            type: array
+            maxItems: 3
+            minItems: 3
+          type: array
+          minItems: 1
+          title: Points
+          description: 'each surveyed point: x, y (world, m) and its mean residual
+            (dB, reads less the calibrated model)'
+      additionalProperties: false
+      type: object
+      required:
+      - length_scale_m
+      - variance_db2
+      - nugget_db2
+      - points
+      title: ResidualField
+      description: One antenna's residual field (module docstring, eqs. 1-2), world
+        frame.
     RobotSpec:
       properties:
         id:

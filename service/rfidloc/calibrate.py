@@ -19,7 +19,7 @@ from __future__ import annotations
 import json
 import math
 from collections import Counter
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -30,6 +30,7 @@ from threadpoolctl import threadpool_limits
 from rfidloc import wire
 from rfidloc.core import calibration as cal
 from rfidloc.core.angles import wrap_angle
+from rfidloc.core.residual_field import ResidualField
 from rfidloc.logs import LogError, LogItem, read_log, site_reader_id
 from rfidloc.logs.truth import load_truth, truth_messages, with_truth
 from rfidloc.sites import AntennaSpec, ReaderSpec, Site, dump_site, load_site
@@ -172,6 +173,7 @@ def survey_from_logs(site: Site, logs: Sequence[tuple[str, list[LogItem]]]) -> S
         tags=tuple(tags),
         phase_rad=phase if np.any(np.isfinite(phase)) else None,
         tag_bearing_rad=np.arctan2(ay - ty, ax - tx),
+        tag_xy=np.column_stack([tx, ty]),
     )
     names = [f"{k[1]}" for k in positions]
     return SurveyBuild(survey, drops, attempts, names)
@@ -244,8 +246,10 @@ def merged_site(
     *,
     phase: cal.PhaseFit | None = None,
     read_models: dict[str, cal.ReadModelFit] | None = None,
+    fields: Mapping[cal.AntennaKey, ResidualField] | None = None,
 ) -> Site:
-    """The site document with the fitted model merged in (validated as ``serve`` would)."""
+    """The site document with the fitted model merged in (validated as ``serve`` would);
+    ``fields``: residual fields to write on their antennas."""
     from rfidloc.estimation import resolve_site
 
     doc = site.model_dump(mode="json")
@@ -261,6 +265,8 @@ def merged_site(
                 total = float(adoc.get("boresight_offset_deg") or 0.0)
                 total += fitted.boresight_offsets_deg[key]
                 adoc["boresight_offset_deg"] = (total + 180.0) % 360.0 - 180.0
+            if fields and key in fields:
+                adoc["residual_field"] = fields[key].model_dump(mode="json")
         if phase is not None:
             table = dict(rdoc.get("phase_offsets_rad") or {})
             for (prid, port), offsets in phase.offsets_rad.items():
@@ -293,6 +299,33 @@ def merged_site(
 
 
 # ------------------------------------------------------------------ rows
+
+
+def fixed_antennas(site: Site) -> list[cal.AntennaKey]:
+    """The antennas of the site's fixed (not robot-mounted) UHF readers."""
+    return [(r.id, a.port) for r, a in _uhf_antennas(site) if r.robot is None]
+
+
+def field_rows(
+    scenario: str, fields: Mapping[cal.AntennaKey, ResidualField], gain: float
+) -> list[Row]:
+    """``--residual-field``: the shared hyperparameters, each antenna's mean and points,
+    and the log-likelihood gain over the nugget alone."""
+    if not fields:
+        return []
+    f = next(iter(fields.values()))
+    rows = [
+        _row(scenario, "*", "residual_field_length_scale_m", "m", f.length_scale_m),
+        _row(scenario, "*", "residual_field_variance_db2", "dB^2", f.variance_db2),
+        _row(scenario, "*", "residual_field_nugget_db2", "dB^2", f.nugget_db2),
+        _row(scenario, "*", "residual_field_loglik_gain", "1", gain),
+    ]
+    for (rid, port), fld in fields.items():
+        rows += [
+            _row(scenario, f"{rid}/{port}", "residual_field_mean_db", "dB", fld.mean_db),
+            _row(scenario, f"{rid}/{port}", "residual_field_points", "points", len(fld.points)),
+        ]
+    return rows
 
 
 def _row(scenario: str, entity: str, metric: str, unit: str, value: float) -> Row:
@@ -516,6 +549,7 @@ def run_calibrate(
     reflector_stage: cal.ReflectorStage = "last",
     selection: cal.Selection = "stack",
     geometry: Sequence[str] = ("tag-dipole",),
+    residual_field: bool = False,
     progress: Progress = lambda _m: None,
 ) -> int:
     """``rfidloc calibrate``: 0 on success; a bad input raises :class:`CalibrationError`
@@ -561,6 +595,7 @@ def run_calibrate(
     read_fits: dict[str, cal.ReadModelFit] = {}
     phase_fit: cal.PhaseFit | None = None
     chosen: list[str] = []
+    fields: dict[cal.AntennaKey, ResidualField] = {}
     with threadpool_limits(limits=1, user_api="blas"):  # small problems: threads only cost
         if offsets_only:
             previous = previous_calibration(site)
@@ -597,6 +632,9 @@ def run_calibrate(
             )
             fitted = res.calibration
             rows += calibration_rows(scenario, res, survey, fold_order)
+            if residual_field:
+                fields, gain = cal.residual_fields(fitted, survey, fixed_antennas(site))
+                rows += field_rows(scenario, fields, gain)
             chosen.append(f"model form: {res.calibration.form.label} (lowest k-fold error)")
             if floors:
                 rows += [
@@ -654,7 +692,7 @@ def run_calibrate(
         path.write_text(json.dumps(doc, indent=2, default=str) + "\n", encoding="utf-8")
         progress(f"wrote {path}")
     if out:
-        merged = merged_site(site, fitted, phase=phase_fit, read_models=read_fits)
+        merged = merged_site(site, fitted, phase=phase_fit, read_models=read_fits, fields=fields)
         Path(out).parent.mkdir(parents=True, exist_ok=True)
         Path(out).write_text(dump_site(merged), encoding="utf-8")
         progress(f"wrote {out}")

@@ -719,6 +719,7 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
             reflector_stage=args.reflector_stage,
             selection=args.selection,
             geometry=() if args.geometry == "none" else tuple(args.geometry.split(",")),
+            residual_field=args.residual_field,
             progress=_progress,
         )
     except (CalibrationError, LogError, OSError) as exc:
@@ -800,6 +801,13 @@ def add_calibrate_verb(sub: argparse._SubParsersAction[argparse.ArgumentParser])
         action="store_true",
         help="also, per position, calibrate on the other positions and localise the site's "
         "fixed_tag tags from the held-out position's reads (leave-one-position-out errors)",
+    )
+    ca.add_argument(
+        "--residual-field",
+        action="store_true",
+        help="also fit each fixed antenna's residual field (a Gaussian process of the model's "
+        "mean residuals at the surveyed positions) and write it with --out (used by "
+        "fixed_tag's residual_field variants)",
     )
     ca.set_defaults(func=cmd_calibrate)
 

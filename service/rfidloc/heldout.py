@@ -11,14 +11,19 @@ A site that declares none of the logs' tags gets a default entry for each
 
 Variants with ``random_effects`` get each antenna's random-effect std (eq. 2r of
 :mod:`rfidloc.core.estimators.fixed_tag`) fitted inside the fold, from the k-fold held-out
-residuals of the fold's own calibration (training positions only).
+residuals of the fold's own calibration (training positions only). Variants with
+``residual_field`` get each fixed antenna's residual field
+(:func:`rfidloc.core.calibration.residual_fields`) fitted inside the fold the same way: its
+points and hyperparameters from the fold's calibration residuals at training positions only.
 
 Rows ``{scenario, entity, kind, metric, unit, value}``: per position ``heldout_pos_error``
 (entity ``EPC/file``), per tag and variant (kind ``fixed_tag`` or ``fixed_tag+VARIANT``)
 ``median_pos_error``, ``mean_pos_error``, ``converged_share`` and :mod:`rfidloc.scoring`'s
 rows (``converged_in_2sigma``), ``median_pos_error_ci95_low``/``_high`` (the percentile
 bootstrap of the median over positions, 2,000 resamples, seed 0), per antenna (entity
-``EPC/READER:PORT``) the median over folds of the fitted ``sigma_sys_db``, and
+``EPC/READER:PORT``) the median over folds of the fitted ``sigma_sys_db``, the median over
+folds of the residual field's hyperparameters (entity ``*``, kind ``fixed_tag+residual_field``:
+``residual_field_length_scale_m``, ``_variance_db2``, ``_nugget_db2``, ``_loglik_gain``), and
 ``centre_median_pos_error``/``centre_mean_pos_error``.
 """
 
@@ -102,6 +107,12 @@ def _row(scenario: str, entity: str, kind: str, metric: str, unit: str, value: f
     }
 
 
+def _variant_params() -> dict[str, Any]:
+    from rfidloc.estimation import plugin
+
+    return dict(plugin(KIND).variants)
+
+
 def _tag_configs(site: Site) -> dict[str, dict[str, FixedTagConfig]]:
     """EPC -> variant -> config of every fixed_tag of ``site`` (its own variant first)."""
     from rfidloc.estimation import plugin, resolve_site
@@ -158,13 +169,15 @@ def localise_heldout(
     progress: Any = lambda _m: None,
 ) -> list[Row]:
     """The leave-one-position-out rows (module docstring)."""
-    from rfidloc.calibrate import merged_site
+    from rfidloc.calibrate import fixed_antennas, merged_site
 
     tags = {t.epc for t in site.tags if t.estimator.kind == KIND}
     errors: dict[tuple[str, str, str], list[float]] = {}
     centre: dict[tuple[str, str], list[float]] = {}
     scores: dict[tuple[str, str, str], StatusScore] = {}
     sigmas: dict[tuple[str, str, str], list[float]] = {}
+    hyper: dict[tuple[str, str], list[float]] = {}
+    wants_field = any(v.get("residual_field") for v in _variant_params().values())
     rows: list[Row] = []
     ids = np.unique(survey.position)
     for p in ids:
@@ -183,7 +196,19 @@ def localise_heldout(
             geometry=geometry,
             measure=False,  # only the fit and its k-fold predictions are used here
         )
-        configs = _tag_configs(merged_site(site, fit.calibration))
+        fields: dict[cal.AntennaKey, Any] = {}
+        if wants_field and train.tag_xy is not None:
+            fields, gain = cal.residual_fields(fit.calibration, train, fixed_antennas(site))
+            if fields:
+                f = next(iter(fields.values()))
+                for m, v in (
+                    ("length_scale_m", f.length_scale_m),
+                    ("variance_db2", f.variance_db2),
+                    ("nugget_db2", f.nugget_db2),
+                    ("loglik_gain", gain),
+                ):
+                    hyper.setdefault((scenario, m), []).append(v)  # fmt: skip
+        configs = _tag_configs(merged_site(site, fit.calibration, fields=fields))
         for by_variant in configs.values():
             for variant, config in by_variant.items():
                 if config.random_effects and config.antenna_sigma_sys_db is None:
@@ -235,6 +260,12 @@ def localise_heldout(
     for (scenario, entity, variant), vals in sigmas.items():
         label = KIND if variant == "faithful" else f"{KIND}+{variant}"
         rows.append(_row(scenario, entity, label, "sigma_sys_db", "dB", float(np.median(vals))))
+    for (scenario, m), vals in hyper.items():
+        unit = {"length_scale_m": "m", "loglik_gain": "1"}.get(m, "dB^2")
+        rows.append(
+            _row(scenario, "*", f"{KIND}+residual_field", f"residual_field_{m}", unit,
+                 float(np.median(vals)))
+        )  # fmt: skip
     for (scenario, epc), errs in centre.items():
         e = np.array(errs)
         rows += [

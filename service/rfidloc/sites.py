@@ -38,6 +38,7 @@ from pydantic import (
 from rfidloc.core.antenna import AntennaPattern
 from rfidloc.core.hf import lattice_pitch
 from rfidloc.core.pathloss import PathLossModel, RssiModel, TabulatedLoss, TagPattern
+from rfidloc.core.residual_field import ResidualField
 from rfidloc.wire import NO_ZONE, Epc, Identifier
 from rfidloc.yamldoc import parse_yaml, validate_document
 
@@ -132,6 +133,12 @@ class AntennaSpec(_Strict):
         le=180.0,
         description="UHF: the antenna's calibrated aim less pose.theta (yaw, left +), deg; "
         "every estimator that models RSSI takes the boresight as pose.theta plus this",
+    )
+    residual_field: ResidualField | None = Field(
+        default=None,
+        description="UHF, fixed antennas: a Gaussian process of the calibrated model's mean "
+        "residuals at surveyed tag positions (core.residual_field; rfidloc calibrate "
+        "--residual-field writes it); used by fixed_tag's residual_field variants only",
     )
 
     @property

@@ -90,6 +90,7 @@ from rfidloc.core.pathloss import (
     TabulatedLoss,
     TagPattern,
 )
+from rfidloc.core.residual_field import ResidualField, cell_means, fit_fields
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
@@ -130,7 +131,7 @@ class Survey:
     of the k-fold (reads of one file or truth epoch share it); ``channel_mhz`` and
     ``phase_rad`` are NaN where not reported; ``tag_bearing_rad`` is the world direction from
     the tag to the antenna (the argument of :class:`pathloss.TagPattern`), None when the
-    survey does not give it.
+    survey does not give it; ``tag_xy`` the tag's world position (n, 2), or None.
     """
 
     distance_m: FloatArray
@@ -144,6 +145,7 @@ class Survey:
     tags: tuple[str, ...]
     phase_rad: FloatArray | None = None
     tag_bearing_rad: FloatArray | None = None
+    tag_xy: FloatArray | None = None
 
     def __post_init__(self) -> None:
         n = self.rssi_dbm.shape[0]
@@ -162,6 +164,8 @@ class Survey:
         for name, arr in arrays.items():
             if arr.shape != (n,):
                 raise ValueError(f"{name}: {arr.shape[0]} entries, rssi_dbm has {n}")
+        if self.tag_xy is not None and self.tag_xy.shape != (n, 2):
+            raise ValueError(f"tag_xy: shape {self.tag_xy.shape}, need ({n}, 2)")
         for name in ("distance_m", "angle_rad", "rssi_dbm"):
             if not np.all(np.isfinite(getattr(self, name))):
                 raise ValueError(f"{name}: every value must be finite")
@@ -201,6 +205,7 @@ class Survey:
             position=self.position[mask],
             phase_rad=None if self.phase_rad is None else self.phase_rad[mask],
             tag_bearing_rad=None if self.tag_bearing_rad is None else self.tag_bearing_rad[mask],
+            tag_xy=None if self.tag_xy is None else self.tag_xy[mask],
         )
 
 
@@ -2064,3 +2069,25 @@ def fit_read_model(
         reflection_candidates_db=tuple(r[1] for r in winners),
         disagreement_share=best_count / n,
     )
+
+
+def residual_fields(
+    fitted: RssiCalibration, s: Survey, antennas: Sequence[AntennaKey]
+) -> tuple[dict[AntennaKey, ResidualField], float]:
+    """Per antenna of ``antennas`` the survey saw (fixed ones: the field is a function of the
+    tag's world position), the residual field (:mod:`rfidloc.core.residual_field`) of
+    ``fitted``'s mean residual in each (position, tag) cell, the hyperparameters shared by
+    those antennas and fitted by marginal likelihood; and its log-likelihood gain over the
+    nugget alone. Needs ``s.tag_xy``."""
+    if s.tag_xy is None:
+        raise ValueError("residual field: the survey gives no tag positions")
+    keys = [a for a in antennas if a in s.antennas]
+    index = np.array([keys.index(a) if a in keys else -1 for a in s.antennas])[s.antenna]
+    m = index >= 0
+    if not m.any():
+        return {}, 0.0
+    resid = s.rssi_dbm - fitted.predict(s)
+    cell = s.position.astype(np.int64) * len(s.tags) + s.tag
+    groups = cell_means(s.tag_xy[m], index[m], cell[m], resid[m])
+    fields, gain = fit_fields(groups)
+    return {k: f for k, f in zip(keys, fields, strict=False) if f is not None}, gain

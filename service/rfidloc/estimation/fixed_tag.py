@@ -39,6 +39,8 @@ VARIANTS: dict[str, dict[str, Any]] = {
     "student_t": {"student_nu": 4.0},
     "random_effects": {"random_effects": True},
     "random_effects+student_t": {"random_effects": True, "student_nu": 4.0},
+    "residual_field": {"residual_field": True},
+    "residual_field+student_t": {"residual_field": True, "student_nu": 4.0},
 }
 """``profile_offset``: a common offset of every antenna's RSSI profiled out (eq. 3), for a
 tag whose sensitivity offset (or the transmit power) was not calibrated. ``student_t``: the
@@ -47,7 +49,11 @@ read antennas' Gaussian replaced by Student's t of the same variance (eq. 3t), `
 at a position weighs less. ``random_effects``: eq. 2r, each antenna's position-specific
 error its own random effect, its std ``antenna_sigma_sys_db`` fitted from calibration
 residuals at held-out positions (``rfidloc calibrate --localise-heldout`` fits it inside each
-fold; a site gives it as the tag's ``params``); ``random_effects+student_t`` both."""
+fold; a site gives it as the tag's ``params``); ``random_effects+student_t`` both.
+``residual_field``: eqs. 1f and 2f, each antenna's calibrated residual field (the site's
+``antennas[j].residual_field``, written by ``rfidloc calibrate --residual-field --out``)
+added to the model and its remaining variance to eq. 2; ``residual_field+student_t`` with
+eq. 3t."""
 
 
 def observing_readers(site: Site, tag: FixedTagSpec) -> list[ReaderSpec]:
@@ -92,6 +98,7 @@ class FixedTagPlugin(EstimatorPlugin[FixedTagConfig]):
                 y=a.pose.y,
                 boresight_rad=a.boresight_rad,
                 gain_offset_db=a.gain_offset_db,
+                residual_field=a.residual_field,
             ).model_dump()
             for r in readers
             for a in r.antennas

@@ -37,6 +37,20 @@ its sampling variance. An antenna whose model fits worse (another antenna type, 
 polarisation match) then weighs less than one that fits well, instead of every antenna of a
 reader sharing the reader's ``sigma_r``. Without fitted ``sigma_a`` it is eq. 2.
 
+With ``residual_field`` an antenna that has a residual field
+(:class:`rfidloc.core.residual_field.ResidualField`: a Gaussian process of the calibrated
+model's mean residuals at the surveyed points; Ferris, Haehnel & Fox 2006) has its
+prediction at ``p`` added to eq. 1, and the position-specific part of eq. 2 scaled by the
+share of the residual's variance the field leaves there:
+
+    (1f) mu_a(p) + m_a(p),
+    (2f) v_a(p) = max(sigma_sys^2 rho_a(p), sigma_min^2) + s_w^2 / n_a,
+         rho_a(p) = (n_a^2 + v_a^GP(p)) / (n_a^2 + s_a^2),
+
+(``m_a``, ``v_a^GP``, ``s_a^2``, ``n_a^2``: the field's eq. 2 and eq. 1), so far from the
+survey it is eq. 2, and eq. 3 then varies ``v_a`` with ``p`` (its ``-1/2 sum_a log v_a(p)``
+kept).
+
 **Likelihood** (Gaussian in dB, uniform prior over the bounds):
 
     (3)  log L(p) = -1/2 sum_a (m_a - mu_a(p) - c)^2 / v_a
@@ -95,6 +109,7 @@ from rfidloc.core.pathloss import (
     polar_from_antenna,
     tag_bearing_rad,
 )
+from rfidloc.core.residual_field import ResidualField
 from rfidloc.core.types import Estimate, Status
 
 FloatArray = NDArray[np.float64]
@@ -121,6 +136,9 @@ class FixedAntenna(BaseModel):
     y: float
     boresight_rad: float = 0.0
     gain_offset_db: float = Field(0.0, allow_inf_nan=False, description="g_a of eq. 1")
+    residual_field: ResidualField | None = Field(
+        None, description="the calibration's residual field (eq. 1f; used with residual_field)"
+    )
 
 
 class FixedTagConfig(BaseModel):
@@ -154,6 +172,9 @@ class FixedTagConfig(BaseModel):
         None,
         description="sigma_a of eq. 2r, one per antenna in order (fit_random_effects); used "
         "with random_effects",
+    )
+    residual_field: bool = Field(
+        False, description="eqs. 1f and 2f: the antennas' residual fields, where they have one"
     )
     sigma_min_db: float = Field(
         0.5,
@@ -312,10 +333,29 @@ class Posterior:
     step: float
 
 
+def _fields(config: FixedTagConfig) -> list[ResidualField | None]:
+    """Per antenna, the residual field eqs. 1f and 2f use (None: none, or not asked for)."""
+    return [a.residual_field if config.residual_field else None for a in config.antennas]
+
+
+def field_ratio(config: FixedTagConfig, xy: FloatArray) -> FloatArray | None:
+    """Eq. 2f's variance ratio at each point for each antenna, (n_points, n_antennas) (1
+    for an antenna without a field); None when no antenna uses one."""
+    fields = _fields(config)
+    if not any(f is not None for f in fields):
+        return None
+    out = np.ones((xy.shape[0], len(fields)))
+    for i, f in enumerate(fields):
+        if f is not None:
+            out[:, i] = f.variance_ratio(xy)
+    return out
+
+
 def _model_means(config: FixedTagConfig, xy: FloatArray) -> FloatArray:
-    """Eq. 1 at each point for each antenna, (n_points, n_antennas)."""
+    """Eq. 1 (eq. 1f with residual fields) at each point for each antenna, (n_points,
+    n_antennas)."""
     out = np.empty((xy.shape[0], len(config.antennas)))
-    for i, a in enumerate(config.antennas):
+    for i, (a, field) in enumerate(zip(config.antennas, _fields(config), strict=True)):
         d, phi = polar_from_antenna(xy, (a.x, a.y), a.boresight_rad)
         tag = np.full(phi.shape, config.tag_offset_db)
         if config.tag_angle_loss is not None:
@@ -325,24 +365,35 @@ def _model_means(config: FixedTagConfig, xy: FloatArray) -> FloatArray:
         out[:, i] = config.model(a.reader).mean_rss_dbm(
             d, phi, antenna_offset_db=a.gain_offset_db, tag_offset_db=tag
         )
+        if field is not None:
+            out[:, i] += field.predict(xy)[0]
     return out
 
 
-def variances(config: FixedTagConfig, obs: Observation) -> FloatArray:
-    """Eq. 2 per antenna (inf where unread)."""
+def variances(
+    config: FixedTagConfig, obs: Observation, ratio: FloatArray | None = None
+) -> FloatArray:
+    """Eq. 2 per antenna (inf where unread); with eq. 2f's ``ratio`` (:func:`field_ratio`)
+    per point and antenna, (n_points, n_antennas)."""
     if config.random_effects and config.antenna_sigma_sys_db is not None:
-        return random_effect_variances(config, obs)
+        return random_effect_variances(config, obs, ratio)
     sigma = np.array([config.model(a.reader).sigma_db for a in config.antennas])
     sys2 = np.maximum(sigma**2 - obs.within_var_db2, config.sigma_min_db**2)
     n = np.maximum(obs.n, 1)
+    if ratio is not None:
+        sys2 = np.maximum(sys2 * ratio, config.sigma_min_db**2)
     return np.where(obs.read, sys2 + obs.within_var_db2 / n, np.inf)
 
 
-def random_effect_variances(config: FixedTagConfig, obs: Observation) -> FloatArray:
-    """Eq. 2r per antenna (inf where unread)."""
+def random_effect_variances(
+    config: FixedTagConfig, obs: Observation, ratio: FloatArray | None = None
+) -> FloatArray:
+    """Eq. 2r per antenna (inf where unread); ``ratio`` as in :func:`variances`."""
     assert config.antenna_sigma_sys_db is not None
     sys2 = np.maximum(np.asarray(config.antenna_sigma_sys_db) ** 2, config.sigma_min_db**2)
     n = np.maximum(obs.n, 1)
+    if ratio is not None:
+        sys2 = np.maximum(sys2 * ratio, config.sigma_min_db**2)
     return np.where(obs.read, sys2 + obs.within_var_db2 / n, np.inf)
 
 
@@ -375,10 +426,23 @@ def log_likelihood(
 ) -> FloatArray:
     """Eq. 3 at each point (up to a constant); ``means``: eq. 1 at ``xy`` if known already."""
     mu = _model_means(config, xy) if means is None else means
-    v = variances(config, obs)
+    ratio = field_ratio(config, xy)
+    v = variances(config, obs, ratio)
     read = obs.read
     out = np.zeros(xy.shape[0])
-    if read.any():
+    if ratio is not None and read.any():  # eq. 3 with eq. 2f's variance at each point
+        resid = obs.mean_dbm[read][None, :] - mu[:, read]
+        vr = v[:, read]
+        wr = 1.0 / vr
+        if config.profile_offset:
+            resid = resid - ((resid * wr).sum(axis=1) / wr.sum(axis=1))[:, None]
+        nu = config.student_nu
+        if nu is None:
+            out -= 0.5 * (resid**2 * wr).sum(axis=1)
+        else:
+            out -= 0.5 * (nu + 1.0) * np.log1p(resid**2 * (wr / (nu - 2.0))).sum(axis=1)
+        out -= 0.5 * np.log(vr).sum(axis=1)
+    elif read.any():
         resid = obs.mean_dbm[read][None, :] - mu[:, read]
         w = 1.0 / v[read]
         if config.profile_offset:
@@ -507,7 +571,8 @@ def refine(
     mu, (a, b) = fine.means(config, i0, i1, j0, j1)
     ni, nj = i1 - i0, j1 - j0
     censored = config.read_threshold_dbm is not None and not obs.read.all()
-    if kern is None or censored or not obs.read.any():
+    field = any(f is not None for f in _fields(config))  # eq. 2f varies by cell: array code
+    if kern is None or censored or field or not obs.read.any():
         xy = fine.centres(i0, i1, j0, j1)
         block = mu[:, a : a + ni, b : b + nj].reshape(mu.shape[0], -1).T
         ll = log_likelihood(config, obs, xy, block)
