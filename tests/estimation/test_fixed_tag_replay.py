@@ -138,8 +138,19 @@ def test_localise_heldout_beats_the_centre(square: dict[str, Path], tmp_path: Pa
     args = ["calibrate", str(square["log"]), "--truth", str(square["truth"]), "--folds", "3"]
     args += ["--site", str(_site(tmp_path, calibrated=False)), "--format", "rfid-locate"]
     args += ["--reflectors", "none"]  # one calibration per position: the linear forms only
+    written = tmp_path / "with-fields.yaml"
+    args += ["--residual-field", "--out", str(written)]
     assert main([*args, "--localise-heldout", "--json", str(out)]) == 0
     rows = _rows(out)
+    # the residual fields: written on every antenna, fitted inside each fold for the variant
+    site = load_site(written)
+    fields = [a.residual_field for a in site.readers[0].antennas]
+    assert all(f is not None and len(f.points) == len(GRID) ** 2 for f in fields)
+    assert rows[("*", "rssi_model", "residual_field_length_scale_m")] > 0.0
+    for variant in ("residual_field", "residual_field+student_t"):
+        assert rows[(EPC, f"fixed_tag+{variant}", "n_positions")] == len(GRID) ** 2
+        assert rows[(EPC, f"fixed_tag+{variant}", "mean_pos_error")] < 0.5 * centre_of(rows)
+    assert rows[("*", "fixed_tag+residual_field", "residual_field_nugget_db2")] > 0.0
     assert rows[(EPC, "fixed_tag", "n_positions")] == len(GRID) ** 2
     assert rows[(EPC, "fixed_tag+profile_offset", "n_positions")] == len(GRID) ** 2
     assert rows[(EPC, "fixed_tag+student_t", "n_positions")] == len(GRID) ** 2
@@ -157,6 +168,10 @@ def test_localise_heldout_beats_the_centre(square: dict[str, Path], tmp_path: Pa
     for kind in ("fixed_tag", "fixed_tag+random_effects"):
         low, high = (rows[(EPC, kind, f"median_pos_error_ci95_{s}")] for s in ("low", "high"))
         assert low <= rows[(EPC, kind, "median_pos_error")] <= high
+
+
+def centre_of(rows: dict[tuple[str, str, str], float]) -> float:
+    return rows[(EPC, "centre", "centre_mean_pos_error")]
 
 
 def _rounds(seed: int, n: int) -> list[wire.QueuedRound]:
