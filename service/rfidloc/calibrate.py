@@ -309,21 +309,23 @@ def fixed_antennas(site: Site) -> list[cal.AntennaKey]:
 def field_rows(
     scenario: str, fields: Mapping[cal.AntennaKey, ResidualField], gain: float
 ) -> list[Row]:
-    """``--residual-field``: the shared hyperparameters, each antenna's mean and points,
-    and the log-likelihood gain over the nugget alone."""
+    """``--residual-field``: the shared hyperparameters, each antenna's variances, mean and
+    points, and the log-likelihood gain over the nugget alone."""
     if not fields:
         return []
     f = next(iter(fields.values()))
     rows = [
         _row(scenario, "*", "residual_field_length_scale_m", "m", f.length_scale_m),
-        _row(scenario, "*", "residual_field_variance_db2", "dB^2", f.variance_db2),
-        _row(scenario, "*", "residual_field_nugget_db2", "dB^2", f.nugget_db2),
+        _row(scenario, "*", "residual_field_signal_share", "1", f.signal_share),
         _row(scenario, "*", "residual_field_loglik_gain", "1", gain),
     ]
     for (rid, port), fld in fields.items():
+        e = f"{rid}/{port}"
         rows += [
-            _row(scenario, f"{rid}/{port}", "residual_field_mean_db", "dB", fld.mean_db),
-            _row(scenario, f"{rid}/{port}", "residual_field_points", "points", len(fld.points)),
+            _row(scenario, e, "residual_field_variance_db2", "dB^2", fld.variance_db2),
+            _row(scenario, e, "residual_field_nugget_db2", "dB^2", fld.nugget_db2),
+            _row(scenario, e, "residual_field_mean_db", "dB", fld.mean_db),
+            _row(scenario, e, "residual_field_points", "points", len(fld.points)),
         ]
     return rows
 

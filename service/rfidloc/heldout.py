@@ -23,7 +23,7 @@ rows (``converged_in_2sigma``), ``median_pos_error_ci95_low``/``_high`` (the per
 bootstrap of the median over positions, 2,000 resamples, seed 0), per antenna (entity
 ``EPC/READER:PORT``) the median over folds of the fitted ``sigma_sys_db``, the median over
 folds of the residual field's hyperparameters (entity ``*``, kind ``fixed_tag+residual_field``:
-``residual_field_length_scale_m``, ``_variance_db2``, ``_nugget_db2``, ``_loglik_gain``), and
+``residual_field_length_scale_m``, ``_signal_share``, ``_loglik_gain``), and
 ``centre_median_pos_error``/``centre_mean_pos_error``.
 """
 
@@ -203,8 +203,7 @@ def localise_heldout(
                 f = next(iter(fields.values()))
                 for m, v in (
                     ("length_scale_m", f.length_scale_m),
-                    ("variance_db2", f.variance_db2),
-                    ("nugget_db2", f.nugget_db2),
+                    ("signal_share", f.signal_share),
                     ("loglik_gain", gain),
                 ):
                     hyper.setdefault((scenario, m), []).append(v)  # fmt: skip
@@ -261,7 +260,7 @@ def localise_heldout(
         label = KIND if variant == "faithful" else f"{KIND}+{variant}"
         rows.append(_row(scenario, entity, label, "sigma_sys_db", "dB", float(np.median(vals))))
     for (scenario, m), vals in hyper.items():
-        unit = {"length_scale_m": "m", "loglik_gain": "1"}.get(m, "dB^2")
+        unit = "m" if m == "length_scale_m" else "1"
         rows.append(
             _row(scenario, "*", f"{KIND}+residual_field", f"residual_field_{m}", unit,
                  float(np.median(vals)))

@@ -66,18 +66,20 @@ def _means(config: FixedTagConfig, pts: np.ndarray) -> np.ndarray:
     return _model_means(config, pts)
 
 
-def test_marginal_likelihood_recovers_the_length_scale_and_the_nugget() -> None:
+def test_marginal_likelihood_recovers_the_length_scale_and_the_share() -> None:
     pts = _survey_points()
     y = _smooth_field(pts, 8, np.random.default_rng(3))
-    ell, s2, n2, gain = fit_hyperparameters([(pts, v) for v in y])
+    y[0] *= 2.0  # one antenna fits worse: its own variance, the same shape
+    ell, share, taus, gain = fit_hyperparameters([(pts, v) for v in y])
     assert 0.5 * LENGTH < ell < 2.0 * LENGTH
-    assert 0.3 * SIGNAL < s2 < 3.0 * SIGNAL
-    assert n2 < 0.5 * s2  # the smooth part is found, not taken for noise
+    assert 0.6 < share < 1.0  # the truth: 9 / 10
+    assert 0.3 * (SIGNAL + NUGGET) < np.median(taus) < 3.0 * (SIGNAL + NUGGET)
+    assert taus[0] > 2.0 * np.median(taus[1:])
     assert gain > 10.0
-    # white residuals: no length scale beats the nugget by much
+    # white residuals: no smooth part beats the nugget by much
     white = np.random.default_rng(4).standard_normal((8, len(pts)))
-    _, s2w, n2w, gain_w = fit_hyperparameters([(pts, v) for v in white])
-    assert s2w < n2w and gain_w < 5.0
+    _, share_w, _, gain_w = fit_hyperparameters([(pts, v) for v in white])
+    assert share_w < 0.3 and 0.0 <= gain_w < 3.0
 
 
 def test_the_field_predicts_its_points_and_falls_back_to_its_mean_far_away() -> None:

@@ -150,7 +150,7 @@ def test_localise_heldout_beats_the_centre(square: dict[str, Path], tmp_path: Pa
     for variant in ("residual_field", "residual_field+student_t"):
         assert rows[(EPC, f"fixed_tag+{variant}", "n_positions")] == len(GRID) ** 2
         assert rows[(EPC, f"fixed_tag+{variant}", "mean_pos_error")] < 0.5 * centre_of(rows)
-    assert rows[("*", "fixed_tag+residual_field", "residual_field_nugget_db2")] > 0.0
+    assert 0.0 <= rows[("*", "fixed_tag+residual_field", "residual_field_signal_share")] < 1.0
     assert rows[(EPC, "fixed_tag", "n_positions")] == len(GRID) ** 2
     assert rows[(EPC, "fixed_tag+profile_offset", "n_positions")] == len(GRID) ** 2
     assert rows[(EPC, "fixed_tag+student_t", "n_positions")] == len(GRID) ** 2

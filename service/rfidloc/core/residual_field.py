@@ -18,9 +18,10 @@ prediction of the smooth part there (R&W eqs. 2.25-2.26) is
 
     (2)  m(x) = mu + k_*^T K^-1 (y - mu 1),   v(x) = s^2 - k_*^T K^-1 k_*.
 
-``l``, ``s^2``, ``n^2`` maximise the marginal likelihood of the survey (R&W eq. 2.30, ``mu``
-its generalised least-squares value), one set shared by the antennas fitted together
-(:func:`fit_hyperparameters`).
+``l`` and the signal share ``s^2 / (s^2 + n^2)`` are shared by the antennas fitted together
+and each antenna has its own total variance ``s^2 + n^2`` (one that fits worse has larger
+residuals), all maximising the marginal likelihood of the survey (R&W eq. 2.30, ``mu`` its
+generalised least-squares value; :func:`fit_hyperparameters`).
 """
 
 from __future__ import annotations
@@ -39,7 +40,9 @@ FloatArray = NDArray[np.float64]
 
 
 def _sq_dist(a: FloatArray, b: FloatArray) -> FloatArray:
-    return np.asarray(((a[:, None, :] - b[None, :, :]) ** 2).sum(axis=-1), dtype=float)
+    """Squared distances between the rows of ``a`` (n, 2) and ``b`` (m, 2), (n, m)."""
+    out = (a * a).sum(axis=1)[:, None] + (b * b).sum(axis=1)[None, :] - 2.0 * (a @ b.T)
+    return np.maximum(out, 0.0)
 
 
 class ResidualField(BaseModel):
@@ -58,57 +61,78 @@ class ResidualField(BaseModel):
         "less the calibrated model)",
     )
 
-    def predict(self, xy: ArrayLike) -> tuple[FloatArray, FloatArray]:
-        """Eq. 2 at points ``xy`` (n, 2): the predicted residual ``m`` and the variance ``v``
-        of its smooth part (the nugget not included)."""
+    def _solve(self, xy: ArrayLike) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """The Cholesky factor of ``K``, ``k_*`` of each point (n_pts, n) and the data."""
         q = np.asarray(xy, dtype=float).reshape(-1, 2)
         p = np.asarray(self.points, dtype=float)
         inv2l2 = 0.5 / self.length_scale_m**2
         k = self.variance_db2 * np.exp(-_sq_dist(p[:, :2], p[:, :2]) * inv2l2)
         k[np.diag_indices_from(k)] += self.nugget_db2
-        low = np.linalg.cholesky(k)
-        ks = self.variance_db2 * np.exp(-_sq_dist(p[:, :2], q) * inv2l2)  # (n_pts, n)
-        alpha = cho_solve((low, True), p[:, 2] - self.mean_db)
+        ks = self.variance_db2 * np.exp(-_sq_dist(p[:, :2], q) * inv2l2)
+        return np.linalg.cholesky(k), ks, p[:, 2]
+
+    def mean(self, xy: ArrayLike) -> FloatArray:
+        """``m`` of eq. 2 at points ``xy`` (n, 2): the predicted residual, dB."""
+        low, ks, y = self._solve(xy)
+        return np.asarray(self.mean_db + ks.T @ cho_solve((low, True), y - self.mean_db))
+
+    def variance(self, xy: ArrayLike) -> FloatArray:
+        """``v`` of eq. 2 at points ``xy`` (n, 2): the variance of the smooth part there (the
+        nugget not included), dB^2."""
+        low, ks, _ = self._solve(xy)
         w = solve_triangular(low, ks, lower=True)
-        var = np.maximum(self.variance_db2 - np.sum(w * w, axis=0), 0.0)
-        return self.mean_db + ks.T @ alpha, var
+        return np.asarray(np.maximum(self.variance_db2 - np.sum(w * w, axis=0), 0.0))
+
+    def predict(self, xy: ArrayLike) -> tuple[FloatArray, FloatArray]:
+        """Eq. 2 at points ``xy`` (n, 2): :meth:`mean` and :meth:`variance`."""
+        return self.mean(xy), self.variance(xy)
+
+    @property
+    def signal_share(self) -> float:
+        """``s^2 / (s^2 + n^2)``: the share of the residual's variance that varies smoothly."""
+        return self.variance_db2 / (self.variance_db2 + self.nugget_db2)
 
     def variance_ratio(self, xy: ArrayLike) -> FloatArray:
         """``(n^2 + v(x)) / (n^2 + s^2)``: the share of the residual's variance that eq. 2
         leaves at each point (1 far from the survey)."""
-        _, v = self.predict(xy)
+        v = self.variance(xy)
         return np.asarray((self.nugget_db2 + v) / (self.nugget_db2 + self.variance_db2))
 
 
-def _nll(log_theta: FloatArray, groups: Sequence[tuple[FloatArray, FloatArray]]) -> float:
-    """Minus the log marginal likelihood (R&W eq. 2.30) summed over ``groups``, each mean
-    ``mu`` at its generalised least-squares value."""
-    l2, s2, n2 = np.exp(log_theta)
-    total = 0.0
+def _profile_nll(
+    ell: float, share: float, groups: Sequence[tuple[FloatArray, FloatArray]]
+) -> tuple[float, list[float]]:
+    """Minus the log marginal likelihood (R&W eq. 2.30) summed over ``groups`` for the
+    correlation ``share x exp(-d^2 / (2 l^2)) + (1 - share) I``, each group's mean ``mu``
+    and total variance ``tau = s^2 + n^2`` at their maximum-likelihood values given it
+    (profiled out in closed form); and those ``tau``."""
+    total, taus = 0.0, []
     for d2, y in groups:
-        k = s2 * np.exp(-0.5 * d2 / l2)
-        k[np.diag_indices_from(k)] += n2
-        try:
-            c = cho_factor(k, lower=True)
-        except np.linalg.LinAlgError:
-            return math.inf
+        k = share * np.exp(-0.5 * d2 / ell**2)
+        k[np.diag_indices_from(k)] += 1.0 - share
+        c = cho_factor(k, lower=True)
         one = np.ones(y.size)
-        ki1, kiy = cho_solve(c, one), cho_solve(c, y)
-        mu = float(one @ kiy) / float(one @ ki1)
+        mu = float(one @ cho_solve(c, y)) / float(one @ cho_solve(c, one))
         z = y - mu
-        total += 0.5 * float(z @ cho_solve(c, z)) + float(np.log(np.diag(c[0])).sum())
-        total += 0.5 * y.size * math.log(2.0 * math.pi)
-    return total
+        tau = max(float(z @ cho_solve(c, z)) / y.size, 1e-12)
+        taus.append(tau)
+        total += 0.5 * y.size * (1.0 + math.log(2.0 * math.pi * tau))
+        total += float(np.log(np.diag(c[0])).sum())
+    return total, taus
 
 
 def fit_hyperparameters(
     groups: Sequence[tuple[ArrayLike, ArrayLike]],
-) -> tuple[float, float, float, float]:
-    """``l``, ``s^2``, ``n^2`` of eq. 1 shared by ``groups`` (each: points (n, 2) and their
-    residuals (n,)) by maximum marginal likelihood, and the gain in log likelihood over the
-    nugget alone (``s^2 = 0``). Deterministic: L-BFGS-B from a fixed set of starts, ``l``
-    within 0.3-20 times the median nearest-neighbour spacing, ``n^2`` at least 1e-4 of the
-    residuals' variance."""
+) -> tuple[float, float, list[float], float]:
+    """Eq. 1's length scale ``l`` and signal share ``s^2 / (s^2 + n^2)``, shared by
+    ``groups`` (each: points (n, 2) and their residuals (n,); groups of fewer than 3 points
+    are left out), and each group's own total variance ``s^2 + n^2`` (an antenna that fits
+    worse has larger residuals, smooth and not), by maximum marginal likelihood; and the gain
+    in log likelihood over the nugget alone (share 0: white residuals, each group its own
+    variance; a likelihood-ratio statistic of twice the gain, 2 parameters). Deterministic:
+    a grid of ``l`` over 0.5-10 times the median nearest-neighbour spacing and of the share
+    over 0.05-0.95, then L-BFGS-B from its best point (``l`` within 0.3-20 spacings, share at
+    most 0.99)."""
     prepared: list[tuple[FloatArray, FloatArray]] = []
     spacing: list[float] = []
     for xy, y in groups:
@@ -122,43 +146,46 @@ def fit_hyperparameters(
         spacing.append(float(np.median(near)))
     if not prepared:
         raise ValueError("residual field: no antenna has 3 or more surveyed points")
-    var = float(np.mean([np.var(y) for _, y in prepared])) or 1.0
     h = float(np.median(spacing)) or 1.0
-    bounds = [
-        (2 * math.log(0.3 * h), 2 * math.log(20.0 * h)),
-        (math.log(1e-6 * var), math.log(10.0 * var)),
-        (math.log(1e-4 * var), math.log(10.0 * var)),
+    white, _ = _profile_nll(h, 0.0, prepared)
+    grid = [
+        (_profile_nll(h * lf, share, prepared)[0], h * lf, share)
+        for lf in np.geomspace(0.5, 10.0, 10)
+        for share in np.linspace(0.05, 0.95, 7)
     ]
-    best: tuple[float, FloatArray] | None = None
-    for lf in (1.0, 3.0, 10.0):
-        for share in (0.25, 0.75):
-            x0 = np.log([lf * lf * h * h, share * var, (1.0 - share) * var])
-            r = minimize(_nll, x0, args=(prepared,), method="L-BFGS-B", bounds=bounds)
-            if best is None or r.fun < best[0]:
-                best = (float(r.fun), np.asarray(r.x))
-    assert best is not None
-    l2, s2, n2 = np.exp(best[1])
-    nugget_only = sum(
-        0.5 * y.size * (1.0 + math.log(2.0 * math.pi * max(float(np.var(y)), 1e-12)))
-        for _, y in prepared
+    _, ell0, share0 = min(grid)
+    res = minimize(
+        lambda x: _profile_nll(math.exp(x[0]), x[1], prepared)[0],
+        np.array([math.log(ell0), share0]),
+        method="L-BFGS-B",
+        bounds=[(math.log(0.3 * h), math.log(20.0 * h)), (0.0, 0.99)],
     )
-    return math.sqrt(l2), float(s2), float(n2), nugget_only - best[0]
+    ell, share = math.exp(float(res.x[0])), float(res.x[1])
+    best, taus = _profile_nll(ell, share, prepared)
+    if best > white:  # the nugget alone is the better fit
+        ell, share, (best, taus) = h, 0.0, _profile_nll(h, 0.0, prepared)
+    out, it = [], iter(taus)
+    for _, y in groups:
+        out.append(next(it) if np.asarray(y).size >= 3 else math.nan)
+    return ell, share, out, white - best
 
 
 def fit_fields(
     groups: Sequence[tuple[ArrayLike, ArrayLike]],
 ) -> tuple[list[ResidualField | None], float]:
     """One :class:`ResidualField` per group (None for a group of fewer than 3 points), with
-    the shared hyperparameters of :func:`fit_hyperparameters`, each ``mu`` its group's
-    generalised least-squares mean; and the log-likelihood gain over the nugget alone."""
-    ell, s2, n2, gain = fit_hyperparameters(groups)
+    the hyperparameters of :func:`fit_hyperparameters` (``s^2 = share x tau``, ``n^2 = (1 -
+    share) x tau``, at least 1e-6 of ``tau``), each ``mu`` its group's generalised
+    least-squares mean; and the log-likelihood gain over the nugget alone."""
+    ell, share, taus, gain = fit_hyperparameters(groups)
     out: list[ResidualField | None] = []
-    for xy, y in groups:
+    for (xy, y), tau in zip(groups, taus, strict=True):
         p = np.asarray(xy, dtype=float).reshape(-1, 2)
         v = np.asarray(y, dtype=float).reshape(-1)
         if v.size < 3:
             out.append(None)
             continue
+        s2, n2 = share * tau, max((1.0 - share) * tau, 1e-6 * tau)
         k = s2 * np.exp(-0.5 * _sq_dist(p, p) / ell**2)
         k[np.diag_indices_from(k)] += n2
         c = cho_factor(k, lower=True)

@@ -366,7 +366,7 @@ def _model_means(config: FixedTagConfig, xy: FloatArray) -> FloatArray:
             d, phi, antenna_offset_db=a.gain_offset_db, tag_offset_db=tag
         )
         if field is not None:
-            out[:, i] += field.predict(xy)[0]
+            out[:, i] += field.mean(xy)
     return out
 
 
