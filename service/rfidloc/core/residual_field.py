@@ -69,7 +69,7 @@ class ResidualField(BaseModel):
         k = self.variance_db2 * np.exp(-_sq_dist(p[:, :2], p[:, :2]) * inv2l2)
         k[np.diag_indices_from(k)] += self.nugget_db2
         ks = self.variance_db2 * np.exp(-_sq_dist(p[:, :2], q) * inv2l2)
-        return np.linalg.cholesky(k), ks, p[:, 2]
+        return np.asarray(np.linalg.cholesky(k), dtype=float), ks, np.asarray(p[:, 2], dtype=float)
 
     def mean(self, xy: ArrayLike) -> FloatArray:
         """``m`` of eq. 2 at points ``xy`` (n, 2): the predicted residual, dB."""
