@@ -8,7 +8,13 @@ import math
 import numpy as np
 import pytest
 
-from rfidloc.core.estimators.fixed_tag import FixedAntenna, FixedTagConfig, localise, observe
+from rfidloc.core.estimators.fixed_tag import (
+    FixedAntenna,
+    FixedTagConfig,
+    FixedTagLocaliser,
+    localise,
+    observe,
+)
 from rfidloc.core.pathloss import QuadraticLoss, RssiModel
 from rfidloc.core.residual_field import ResidualField, cell_means, fit_fields, fit_hyperparameters
 
@@ -151,3 +157,26 @@ def test_the_variant_without_fields_is_the_faithful_localiser() -> None:
     b = localise(_config(residual_field=True), observe(plain, ant, rssi))
     assert (a.x, a.y, a.status) == (b.x, b.y, b.status)
     assert np.array_equal(a.cov, b.cov)
+
+
+def test_a_localiser_keeps_the_fields_variance_ratio_and_gives_the_uncached_estimate() -> None:
+    rng = np.random.default_rng(8)
+    pts = _survey_points()
+    plain = _config()
+    resid = _smooth_field(pts, len(plain.antennas), rng).T
+    fields, _ = fit_fields([(pts, resid[:, a]) for a in range(resid.shape[1])])
+    antennas = tuple(
+        a.model_copy(update={"residual_field": f})
+        for a, f in zip(plain.antennas, fields, strict=True)
+    )
+    config = _config(antennas=antennas, residual_field=True)
+    loc = FixedTagLocaliser(config)
+    for xy in ([0.7, 1.1], [1.5, 0.4]):
+        mean = _means(config, np.array([xy]))[0]
+        ant = np.repeat(np.arange(4), 20)
+        rssi = np.repeat(mean, 20) + rng.standard_normal(80)
+        cached = loc.update(ant, rssi)
+        alone = localise(config, observe(config, ant, rssi))
+        assert math.hypot(cached.x - alone.x, cached.y - alone.y) < 1e-9
+        np.testing.assert_allclose(cached.cov, alone.cov, rtol=1e-9, atol=1e-12)
+        assert cached.status is alone.status

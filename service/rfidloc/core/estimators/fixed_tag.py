@@ -422,11 +422,16 @@ def fit_random_effects(
 
 
 def log_likelihood(
-    config: FixedTagConfig, obs: Observation, xy: FloatArray, means: FloatArray | None = None
+    config: FixedTagConfig,
+    obs: Observation,
+    xy: FloatArray,
+    means: FloatArray | None = None,
+    ratio: FloatArray | None = None,
 ) -> FloatArray:
-    """Eq. 3 at each point (up to a constant); ``means``: eq. 1 at ``xy`` if known already."""
+    """Eq. 3 at each point (up to a constant); ``means``: eq. 1 at ``xy`` if known already,
+    ``ratio``: eq. 2f's :func:`field_ratio` there if known already."""
     mu = _model_means(config, xy) if means is None else means
-    ratio = field_ratio(config, xy)
+    ratio = field_ratio(config, xy) if ratio is None else ratio
     v = variances(config, obs, ratio)
     read = obs.read
     out = np.zeros(xy.shape[0])
@@ -473,18 +478,20 @@ def _grid(bounds: Sequence[float], step: float) -> tuple[FloatArray, float]:
 
 @dataclass(frozen=True)
 class CoarseGrid:
-    """The config's coarse grid: cells (n, 2), cell size, eq. 1 there (n, n_antennas)."""
+    """The config's coarse grid: cells (n, 2), cell size, eq. 1 there (n, n_antennas) and
+    eq. 2f's :func:`field_ratio` (None: no residual field used)."""
 
     xy: FloatArray
     cell: float
     means: FloatArray
+    ratio: FloatArray | None = None
 
 
 def coarse_grid(config: FixedTagConfig) -> CoarseGrid:
-    """The coarse grid and eq. 1 on it: the same for every observation, so a localiser
-    makes it once."""
+    """The coarse grid, eq. 1 and eq. 2f's ratio on it: the same for every observation, so
+    a localiser makes it once."""
     xy, cell = _grid(config.bounds, config.grid_step_m)
-    return CoarseGrid(xy, cell, _model_means(config, xy))
+    return CoarseGrid(xy, cell, _model_means(config, xy), field_ratio(config, xy))
 
 
 def coarse_means(config: FixedTagConfig) -> FloatArray:
@@ -494,8 +501,9 @@ def coarse_means(config: FixedTagConfig) -> FloatArray:
 
 class FineGrid:
     """The refinement's cells: each coarse cell divided ``_REFINE_FACTOR`` times each way,
-    with eq. 1 at their centres, computed a coarse cell at a time when a window first
-    reaches it and kept (the same for every observation of a localiser)."""
+    with eq. 1 (and eq. 2f's ratio, with residual fields) at their centres, computed a
+    coarse cell at a time when a window first reaches it and kept (the same for every
+    observation of a localiser)."""
 
     def __init__(self, config: FixedTagConfig) -> None:
         x0, y0, x1, y1 = config.bounds
@@ -508,6 +516,8 @@ class FineGrid:
         k = len(config.antennas)
         keep = nx * ny * f * f * k * 8 <= _FINE_CACHE_BYTES
         self._means = np.empty((k, nx * f, ny * f)) if keep else None  # antenna-major
+        fields = any(a is not None for a in _fields(config))
+        self._ratio = np.empty((k, nx * f, ny * f)) if keep and fields else None
         self._done = np.zeros((nx, ny), bool)
 
     def window(self, bounds: Sequence[float]) -> tuple[int, int, int, int]:
@@ -552,8 +562,22 @@ class FineGrid:
             (x0, y0), (sx, sy) = self.origin, self.step_xy
             xy = np.column_stack([x0 + (ii.ravel() + 0.5) * sx, y0 + (jj.ravel() + 0.5) * sy])
             self._means[:, ii.ravel(), jj.ravel()] = _model_means(config, xy).T
+            if self._ratio is not None:
+                ratio = field_ratio(config, xy)
+                assert ratio is not None
+                self._ratio[:, ii.ravel(), jj.ravel()] = ratio.T
             self._done[ci, cj] = True
         return self._means, (i0, j0)
+
+    def ratio(
+        self, config: FixedTagConfig, i0: int, i1: int, j0: int, j1: int
+    ) -> FloatArray | None:
+        """Eq. 2f's :func:`field_ratio` on a block of cells (n, n_antennas), x-major, kept
+        with eq. 1 (:meth:`means` fills it first); None without residual fields."""
+        if self._ratio is None:
+            return field_ratio(config, self.centres(i0, i1, j0, j1))
+        block = self._ratio[:, i0:i1, j0:j1]
+        return np.ascontiguousarray(block.reshape(block.shape[0], -1).T)
 
 
 def refine(
@@ -575,7 +599,8 @@ def refine(
     if kern is None or censored or field or not obs.read.any():
         xy = fine.centres(i0, i1, j0, j1)
         block = mu[:, a : a + ni, b : b + nj].reshape(mu.shape[0], -1).T
-        ll = log_likelihood(config, obs, xy, block)
+        ratio = fine.ratio(config, i0, i1, j0, j1) if field else None
+        ll = log_likelihood(config, obs, xy, block, ratio)
         w = np.exp(ll - ll.max())
         return moments(Posterior(xy, w / w.sum(), fine.step))
     read = np.flatnonzero(obs.read)
@@ -607,11 +632,12 @@ def posterior(
     """Eq. 3 normalised over a grid (the config's, or ``bounds`` at ``step``); ``means``:
     eq. 1 on that grid if known already (:func:`coarse_means`); ``coarse``: the config's
     grid with its eq. 1 (:func:`coarse_grid`), used when no ``bounds`` are given."""
+    ratio = None
     if coarse is not None and bounds is None and step is None:
-        xy, cell, means = coarse.xy, coarse.cell, coarse.means
+        xy, cell, means, ratio = coarse.xy, coarse.cell, coarse.means, coarse.ratio
     else:
         xy, cell = _grid(bounds or config.bounds, step or config.grid_step_m)
-    ll = log_likelihood(config, obs, xy, means)
+    ll = log_likelihood(config, obs, xy, means, ratio)
     w = np.exp(ll - ll.max())
     return Posterior(xy, w / w.sum(), cell)
 
