@@ -180,3 +180,39 @@ def test_a_localiser_keeps_the_fields_variance_ratio_and_gives_the_uncached_esti
         assert math.hypot(cached.x - alone.x, cached.y - alone.y) < 1e-9
         np.testing.assert_allclose(cached.cov, alone.cov, rtol=1e-9, atol=1e-12)
         assert cached.status is alone.status
+
+
+def test_a_calibration_gives_each_fixed_antenna_its_field_and_too_few_points_none() -> None:
+    from rfidloc.core import calibration as cal
+
+    rng = np.random.default_rng(6)
+    pts = _survey_points()
+    plain = _config()
+    truth = _means(plain, pts) + _smooth_field(pts, 4, rng).T  # (n_points, n_antennas)
+    n = 10
+    pos = np.repeat(np.arange(len(pts)), 4 * n)
+    ant = np.tile(np.repeat(np.arange(4), n), len(pts))
+    rssi = truth[pos, ant] + rng.standard_normal(pos.size)
+    txy = pts[pos]
+    axy = np.array([[a.x, a.y] for a in plain.antennas])[ant]
+    bore = np.array([a.boresight_rad for a in plain.antennas])[ant]
+    rel = txy - axy
+    survey = cal.Survey(
+        distance_m=np.hypot(rel[:, 0], rel[:, 1]),
+        angle_rad=np.angle(np.exp(1j * (np.arctan2(rel[:, 1], rel[:, 0]) - bore))),
+        antenna=ant,
+        tag=np.zeros(pos.size, np.int64),
+        channel_mhz=np.full(pos.size, np.nan),
+        rssi_dbm=rssi,
+        position=pos,
+        antennas=tuple(("r", a.port) for a in plain.antennas),
+        tags=("t",),
+        tag_xy=txy,
+    )
+    fit = cal.fit_rssi(survey, cal.default_candidates()[0])
+    fields, gain = cal.residual_fields(fit, survey, [("r", 1), ("r", 2), ("r", 3)])
+    assert sorted(fields) == [("r", 1), ("r", 2), ("r", 3)]  # port 4 not asked for
+    assert all(len(f.points) == len(pts) for f in fields.values())
+    assert gain > 5.0 and 0.3 * LENGTH < fields[("r", 1)].length_scale_m < 3.0 * LENGTH
+    two = survey.subset(survey.position < 2)
+    assert cal.residual_fields(fit, two, survey.antennas) == ({}, 0.0)

@@ -2078,7 +2078,7 @@ def residual_fields(
     tag's world position), the residual field (:mod:`rfidloc.core.residual_field`) of
     ``fitted``'s mean residual in each (position, tag) cell, the hyperparameters shared by
     those antennas and fitted by marginal likelihood; and its log-likelihood gain over the
-    nugget alone. Needs ``s.tag_xy``."""
+    nugget alone (none, and 0, when no antenna has 3 cells). Needs ``s.tag_xy``."""
     if s.tag_xy is None:
         raise ValueError("residual field: the survey gives no tag positions")
     keys = [a for a in antennas if a in s.antennas]
@@ -2089,5 +2089,7 @@ def residual_fields(
     resid = s.rssi_dbm - fitted.predict(s)
     cell = s.position.astype(np.int64) * len(s.tags) + s.tag
     groups = cell_means(s.tag_xy[m], index[m], cell[m], resid[m])
+    if not any(y.size >= 3 for _, y in groups):  # too few points for any field
+        return {}, 0.0
     fields, gain = fit_fields(groups)
     return {k: f for k, f in zip(keys, fields, strict=False) if f is not None}, gain
