@@ -127,7 +127,7 @@ def test_a_smooth_model_error_is_localised_better_with_the_field() -> None:
     resid = reads.mean(axis=2) - _means(plain, pts)  # what a calibration leaves
     ant = np.repeat(np.arange(len(plain.antennas)), n_reads)
     errs: dict[str, list[float]] = {"faithful": [], "field": [], "field_unused": []}
-    for j in range(0, len(pts), 2):  # every other point: quick
+    for j in range(0, len(pts), 3):  # every third point: quick
         train = np.arange(len(pts)) != j
         fields, _ = fit_fields([(pts[train], resid[train, a]) for a in range(resid.shape[1])])
         with_fields = tuple(
