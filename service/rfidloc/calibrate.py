@@ -54,6 +54,8 @@ class ReadAttempts:
     antenna: list[int] = field(default_factory=list)  # index in the filter's antennas
     tx_power_dbm: list[float] = field(default_factory=list)
     read: list[bool] = field(default_factory=list)
+    tag: list[int] = field(default_factory=list)  # index in ``tags``
+    tags: dict[str, int] = field(default_factory=dict)  # EPC -> index
 
 
 @dataclass
@@ -201,6 +203,7 @@ def _add_attempts(
         acc.antenna.append(index)
         acc.tx_power_dbm.append(float(rnd.tx_power_dbm or 0.0))
         acc.read.append(entity in seen)
+        acc.tag.append(acc.tags.setdefault(entity, len(acc.tags)))
 
 
 def read_logs(
@@ -460,6 +463,8 @@ def read_model_rows(scenario: str, robot: str, fit: cal.ReadModelFit) -> list[Ro
         )
     if fit.reflection_loss_db is not None:
         rows.append(_row(scenario, robot, "reflection_loss_db", "dB", fit.reflection_loss_db))
+    if fit.read_noise_db is not None:
+        rows.append(_row(scenario, robot, "read_noise_db", "dB", fit.read_noise_db))
     return rows
 
 
@@ -516,6 +521,7 @@ def run_calibrate(
     reflector_stage: cal.ReflectorStage = "last",
     selection: cal.Selection = "stack",
     geometry: Sequence[str] = ("tag-dipole",),
+    read_model_fit: cal.ReadModelCriterion = "disagreements",
     progress: Progress = lambda _m: None,
 ) -> int:
     """``rfidloc calibrate``: 0 on success; a bad input raises :class:`CalibrationError`
@@ -550,10 +556,17 @@ def run_calibrate(
     build = survey_from_logs(site, items)
     drops.update(build.drops)
     survey = build.survey
-    if survey.n_reads == 0:
+    # reads without RSSI still calibrate the read/no-read model of a UHF tag filter
+    read_only = survey.n_reads == 0 and any(any(a.read) for a in build.attempts.values())
+    if survey.n_reads == 0 and not read_only:
         raise CalibrationError(
             "no read could be placed: "
             + (", ".join(f"{n} {r}" for r, n in drops.items()) or "the logs hold no reads")
+        )
+    if read_only and (offsets_only or phase_offsets or localise_heldout):
+        raise CalibrationError(
+            "the logs' reads carry no RSSI: only the read/no-read model can be calibrated "
+            "(no --offsets-only, --phase-offsets or --localise-heldout)"
         )
     progress(f"calibrate: {survey.n_reads} reads at {len(build.position_names)} positions")
     scenario = site.name
@@ -562,7 +575,10 @@ def run_calibrate(
     phase_fit: cal.PhaseFit | None = None
     chosen: list[str] = []
     with threadpool_limits(limits=1, user_api="blas"):  # small problems: threads only cost
-        if offsets_only:
+        if read_only:
+            fitted = previous_calibration(site)
+            chosen.append("no read carries RSSI: RSSI model kept, read/no-read model fitted")
+        elif offsets_only:
             previous = previous_calibration(site)
             missing = [r for r in survey.readers if r not in previous.models]
             if missing:
@@ -607,7 +623,7 @@ def run_calibrate(
                 raise CalibrationError("--phase-offsets: the logs carry no phase")
             phase_fit = cal.fit_phase_offsets(survey, folds=folds, fold_order=fold_order)
             rows += phase_rows(scenario, phase_fit)
-        read_fits = _read_models(site, build)
+        read_fits = _read_models(site, build, read_model_fit)
         if localise_heldout:
             from rfidloc.heldout import localise_heldout as heldout_rows
             from rfidloc.heldout import position_truths, with_default_tags
@@ -639,7 +655,11 @@ def run_calibrate(
         rows.append(_row(scenario, reason, "dropped_reads", "reads", n))
     notes = (
         chosen
-        + _notes(survey, fitted, drops)
+        + (
+            [f"{n} reads dropped: {r}" for r, n in sorted(drops.items())]
+            if read_only
+            else _notes(survey, fitted, drops)
+        )
         + [
             f"robot {robot}: read/no-read model "
             f"{'fitted' if f.identifiable else 'not identifiable'}: {f.reason}"
@@ -668,7 +688,9 @@ GEOMETRY_TERMS: dict[str, cal.GeometryTerm] = {
 """``--geometry`` names of the geometry terms (``ModelForm.tag_pattern``, ``antenna_yaw``)."""
 
 
-def _read_models(site: Site, build: SurveyBuild) -> dict[str, cal.ReadModelFit]:
+def _read_models(
+    site: Site, build: SurveyBuild, criterion: cal.ReadModelCriterion = "disagreements"
+) -> dict[str, cal.ReadModelFit]:
     """Deyle's read/no-read fit for every robot with a UHF tag filter."""
     from rfidloc.estimation import resolve_site
 
@@ -685,6 +707,8 @@ def _read_models(site: Site, build: SurveyBuild) -> dict[str, cal.ReadModelFit]:
             np.array(acc.antenna, dtype=np.int64),
             np.array(acc.tx_power_dbm, dtype=float),
             np.array(acc.read, dtype=bool),
+            criterion=criterion,
+            tag=np.array(acc.tag, dtype=np.int64),
         )
     return out
 
@@ -710,6 +734,7 @@ _HEADLINE = (
     "read_model_identifiable",
     "tag_threshold_dbm",
     "reflection_loss_db",
+    "read_noise_db",
     "dropped_reads",
     "median_pos_error",
     "mean_pos_error",

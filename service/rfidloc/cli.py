@@ -641,6 +641,14 @@ def cmd_emulate(args: argparse.Namespace) -> int:
     from rfidloc.scenarios.schema import ScenarioError
 
     try:
+        if args.log is not None:
+            from rfidloc.replay import record_scenario
+
+            summary = record_scenario(
+                args.scenario, args.log, seed=args.seed, duration_s=args.duration
+            )
+            print(json.dumps(summary))
+            return 0
         return emulate(
             args.scenario,
             speed=args.speed,
@@ -719,6 +727,7 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
             reflector_stage=args.reflector_stage,
             selection=args.selection,
             geometry=() if args.geometry == "none" else tuple(args.geometry.split(",")),
+            read_model_fit=args.read_model_fit,
             progress=_progress,
         )
     except (CalibrationError, LogError, OSError) as exc:
@@ -790,6 +799,14 @@ def add_calibrate_verb(sub: argparse._SubParsersAction[argparse.ArgumentParser])
         "--phase-offsets", action="store_true", help="also fit phase offsets per antenna/channel"
     )
     ca.add_argument(
+        "--read-model-fit",
+        choices=["disagreements", "likelihood"],
+        default="disagreements",
+        help="UHF tag filter's read/no-read model: fewest disagreements with one threshold "
+        "(default) or the probit likelihood with a threshold per survey tag (the reflection "
+        "loss every 0.5 dB; the threshold written is the tags' mean)",
+    )
+    ca.add_argument(
         "--truncated",
         action="store_true",
         help="also fit a Gaussian truncated at the lowest RSSI logged (logs that keep "
@@ -822,6 +839,12 @@ def add_emulation_verbs(sub: argparse._SubParsersAction[argparse.ArgumentParser]
         "--zenoh-config", metavar="FILE", help="Zenoh JSON5 config file (TLS, user/password; wins)"
     )
     em.add_argument("--epoch", type=float, help=argparse.SUPPRESS)
+    em.add_argument(
+        "--log",
+        metavar="OUT.jsonl",
+        help="no bus: write what the emulators would publish to a JSON-lines log, as "
+        "'rfidloc record' writes it (a fixed epoch, as fast as it is simulated)",
+    )
     from rfidloc.emulate.options import add_kidnap_args
 
     add_kidnap_args(em)

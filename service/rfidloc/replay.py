@@ -794,6 +794,27 @@ def record(
     return {"site": site, "out": str(out), "lines": dict(counts), "dropped": dict(drops)}
 
 
+def record_scenario(
+    scenario_ref: str, out: str | Path, *, seed: int = 1, duration_s: float | None = None
+) -> dict[str, Any]:
+    """``rfidloc emulate SCENARIO --log OUT.jsonl``: what the scenario's emulators would
+    publish (every unit's stream merged in due order, at a fixed epoch), written as
+    ``record`` writes it, without a bus; returns the same counts."""
+    from rfidloc.evaluate import OFFLINE_EPOCH, merged_streams
+    from rfidloc.scenarios.schema import load_scenario
+
+    scenario = load_scenario(scenario_ref)
+    duration = scenario.duration_s if duration_s is None else duration_s
+    counts: Counter[str] = Counter()
+    drops: Counter[str] = Counter()
+    site = scenario.site.name
+    with Path(out).open("wb") as fh:
+        writer = JsonlWriter(fh, site=site, started=OFFLINE_EPOCH)
+        for pub in merged_streams(scenario, seed=seed, epoch=OFFLINE_EPOCH, duration_s=duration):
+            _record_one(writer, pub.key, pub.payload, counts, drops)
+    return {"site": site, "out": str(out), "lines": dict(counts), "dropped": dict(drops)}
+
+
 def _record_one(
     writer: JsonlWriter, key: str, payload: bytes, counts: Counter[str], drops: Counter[str]
 ) -> None:

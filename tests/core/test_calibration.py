@@ -290,6 +290,34 @@ def test_read_model_recovers_threshold_and_reflection_loss() -> None:
     assert not none.identifiable and "no read attempts" in none.reason
 
 
+def test_read_model_likelihood_fits_a_threshold_per_tag_and_the_shared_loss() -> None:
+    """Tags of unlike sensitivity (3 dB apart) and noisy outcomes: the probit likelihood with
+    a threshold per tag recovers each tag's threshold and the reflection loss they share."""
+    from rfidloc.core.estimators.uhf_tag_pf import AntennaMount, UhfTagFilter, UhfTagFilterConfig
+
+    mounts = tuple(AntennaMount(azimuth_rad=a) for a in (0.0, math.pi / 2, math.pi))
+    truth_cfg = UhfTagFilterConfig(antennas=mounts, reflection_loss_db=4.0)
+    rng = np.random.default_rng(4)
+    n = 3000
+    xy = rng.uniform(-7.0, 7.0, size=(n, 2))
+    ant = rng.integers(0, 3, size=n)
+    tag = rng.integers(0, 3, size=n)
+    shift = np.array([-3.0, 0.0, 3.0])  # each tag's threshold offset, dB
+    required = UhfTagFilter(truth_cfg, seed=0).required_tx_dbm(xy)[np.arange(n), ant]
+    power = rng.choice(np.linspace(5.0, 30.0, 9), size=n)
+    read = power - required - shift[tag] + rng.normal(0.0, 1.0, n) >= 0.0
+    start = truth_cfg.model_copy(update={"reflection_loss_db": 0.0})
+    fit = cal.fit_read_model(start, xy, ant, power, read, criterion="likelihood", tag=tag)
+    assert fit.identifiable and fit.criterion == "likelihood"
+    assert fit.reflection_loss_db is not None and abs(fit.reflection_loss_db - 4.0) <= 1.0
+    near = fit.reflection_candidates_db  # a 95 % profile interval: the truth in, 0 dB out
+    assert 4.0 in near and 0.0 not in near and len(near) < len(cal.LIKELIHOOD_REFLECTION_LOSSES_DB)
+    got = np.array(fit.tag_thresholds_dbm) - truth_cfg.tag_threshold_dbm
+    assert np.max(np.abs(got - shift)) < 0.6
+    assert fit.tag_threshold_dbm == pytest.approx(truth_cfg.tag_threshold_dbm, abs=0.4)
+    assert fit.read_noise_db == pytest.approx(1.0, abs=0.3)
+
+
 def test_survey_rejects_inconsistent_arrays() -> None:
     s = synthetic(10, nx=2, ny=2, reads=1)
     with pytest.raises(ValueError, match="distance_m"):

@@ -1977,6 +1977,14 @@ UNIFORM_PHASE_RMS_RAD = math.pi / math.sqrt(3.0)
 # ------------------------------------------------------------------ read / no-read
 
 
+ReadModelCriterion = Literal["disagreements", "likelihood"]
+"""How :func:`fit_read_model` scores a reflection loss: eq. 2's count of disagreements with
+one threshold, or the probit likelihood with a threshold per survey tag."""
+
+#: Reflection losses per bounce tried by the likelihood fit, dB (0 to 10 in 0.5 dB steps).
+LIKELIHOOD_REFLECTION_LOSSES_DB = tuple(0.5 * k for k in range(21))
+
+
 @dataclass(frozen=True)
 class ReadModelFit:
     """Deyle's forward-link threshold and reflection loss fitted to read/no-read attempts."""
@@ -1991,6 +1999,37 @@ class ReadModelFit:
     attempts: int = 0
     reads: int = 0
     power_levels: int = 0
+    criterion: ReadModelCriterion = "disagreements"
+    #: likelihood: the std of the margin's noise (fading, pattern, per-read spread), dB
+    read_noise_db: float | None = None
+    #: likelihood: each survey tag's threshold, dBm (index of ``tag``)
+    tag_thresholds_dbm: tuple[float, ...] = ()
+
+
+def _probit_fit(
+    margin: FloatArray, read: NDArray[np.bool_], tag: IntArray, n_tags: int
+) -> tuple[float, FloatArray, float]:
+    """Maximum likelihood of ``P(read) = Phi((margin - delta_t) / s)``: the log-likelihood,
+    each tag's threshold shift ``delta_t`` and ``s`` (dB). A probit GLM in ``a_t = -delta_t /
+    s`` and ``b = 1 / s``, whose log-likelihood is concave (McCullagh & Nelder, Sec. 4.3)."""
+    sign = np.where(read, 1.0, -1.0)
+    counts = np.bincount(tag, minlength=n_tags).astype(float)
+
+    def nll(p: FloatArray) -> tuple[float, FloatArray]:
+        z = sign * (p[tag] + p[-1] * margin)
+        log_cdf = log_ndtr(z)
+        ratio = np.exp(-0.5 * z * z - 0.5 * math.log(2.0 * math.pi) - log_cdf)  # phi / Phi
+        g = -sign * ratio
+        grad = np.concatenate([np.bincount(tag, weights=g, minlength=n_tags), [g @ margin]])
+        return float(-log_cdf.sum()), grad
+
+    b0 = 1.0 / max(float(np.std(margin)), 1.0)
+    x0 = np.concatenate([np.zeros(n_tags), [b0]])
+    bounds = [(None, None)] * n_tags + [(1e-3, None)]
+    res = minimize(nll, x0, jac=True, method="L-BFGS-B", bounds=bounds)
+    a, b = res.x[:-1], float(res.x[-1])
+    delta = np.where(counts > 0, -a / b, 0.0)
+    return -float(res.fun), delta, 1.0 / b
 
 
 def fit_read_model(
@@ -2000,17 +2039,25 @@ def fit_read_model(
     tx_power_dbm: FloatArray,
     read: NDArray[np.bool_],
     *,
-    reflection_losses_db: Iterable[float] = (0.0, 1.0, 2.0, 3.0, 4.0, 6.0, 8.0, 10.0),
+    reflection_losses_db: Iterable[float] | None = None,
+    criterion: ReadModelCriterion = "disagreements",
+    tag: IntArray | None = None,
 ) -> ReadModelFit:
     """Fit ``P_th`` (the cable loss and tag gain kept) and the reflection loss of a
     :class:`~rfidloc.core.estimators.uhf_tag_pf.UhfTagFilterConfig` to attempts at known tag
     positions (robot frame, one row per attempt).
 
     For each reflection loss the attempt's margin ``P_rdr - P_required`` is computed with the
-    filter's own forward link (``UhfTagFilter.required_tx_dbm``); the threshold shift that
-    disagrees with the fewest outcomes (eq. 2's count) is found exactly by sorting margins.
-    Not identifiable without both reads and misses; the reflection loss only when it changes
-    the count.
+    filter's own forward link (``UhfTagFilter.required_tx_dbm``). ``disagreements`` (losses
+    0-10 dB, coarse): the threshold shift that disagrees with the fewest outcomes (eq. 2's
+    count) is found exactly by sorting margins; the reflection loss only when it changes the
+    count. ``likelihood`` (0-10 dB in 0.5 dB steps): ``P(read) = Phi((margin - delta_t) /
+    s)``, a threshold shift ``delta_t`` per survey tag (``tag``: its index per attempt), so
+    that tags of unlike sensitivity do not bias the shared reflection loss; the loss of the
+    highest profile likelihood is kept, the threshold is the survey tags' mean, and the
+    candidates are the losses within 1.92 of the best log-likelihood (a 95 % profile
+    interval), the reflection loss identified when that excludes some.
+    Not identifiable without both reads and misses.
     """
     from rfidloc.core.estimators.uhf_tag_pf import UhfTagFilter, UhfTagFilterConfig
 
@@ -2020,7 +2067,9 @@ def fit_read_model(
     tx = np.asarray(tx_power_dbm, dtype=float)
     n = read.size
     levels = int(np.unique(tx).size)
-    counts = ReadModelFit(False, "", attempts=n, reads=int(read.sum()), power_levels=levels)
+    counts = ReadModelFit(
+        False, "", attempts=n, reads=int(read.sum()), power_levels=levels, criterion=criterion
+    )
     if n == 0:
         return replace(counts, reason="no read attempts with a transmit power")
     if read.all():
@@ -2029,11 +2078,52 @@ def fit_read_model(
         )
     if not read.any():
         return replace(counts, reason="no attempt read the tag")
-    results: list[tuple[int, float, float, float]] = []
-    for loss in reflection_losses_db:
+    if reflection_losses_db is None:
+        reflection_losses_db = (
+            LIKELIHOOD_REFLECTION_LOSSES_DB
+            if criterion == "likelihood"
+            else (0.0, 1.0, 2.0, 3.0, 4.0, 6.0, 8.0, 10.0)
+        )
+
+    def margin_at(loss: float) -> FloatArray:
         cfg = config.model_copy(update={"reflection_loss_db": float(loss)})
         required = UhfTagFilter(cfg, seed=0).required_tx_dbm(tag_xy)
-        margin = tx - required[np.arange(n), antenna]
+        return np.asarray(tx - required[np.arange(n), antenna], dtype=float)
+
+    p_th = config.tag_threshold_dbm
+    if criterion == "likelihood":
+        tags = np.zeros(n, dtype=np.int64) if tag is None else np.asarray(tag, dtype=np.int64)
+        n_tags = int(tags.max()) + 1
+        fits = [(loss, margin_at(loss)) for loss in reflection_losses_db]
+        scored = [(m, *_probit_fit(m, read, tags, n_tags)) for _, m in fits]
+        best = int(np.argmax([f[1] for f in scored]))
+        margin, loglik, delta, noise = scored[best]
+        loss = float(fits[best][0])
+        near = tuple(
+            float(f[0]) for f, sc in zip(fits, scored, strict=True) if sc[1] >= loglik - 1.92
+        )
+        seen = np.bincount(tags, minlength=n_tags) > 0
+        identified = len(near) < len(fits)
+        wrong = int(np.sum((margin >= delta[tags]) != read))
+        return replace(
+            counts,
+            identifiable=True,
+            reason="threshold per survey tag and reflection loss by probit likelihood"
+            + ("" if identified else "; reflection loss not identified (no effect)"),
+            tag_threshold_dbm=p_th + float(np.mean(delta[seen])),
+            threshold_interval_dbm=(
+                p_th + float(delta[seen].min()),
+                p_th + float(delta[seen].max()),
+            ),
+            reflection_loss_db=loss if identified else None,
+            reflection_candidates_db=near,
+            disagreement_share=wrong / n,
+            read_noise_db=noise,
+            tag_thresholds_dbm=tuple(float(p_th + d) for d in delta),
+        )
+    results: list[tuple[int, float, float, float]] = []
+    for loss in reflection_losses_db:
+        margin = margin_at(loss)
         order = np.argsort(margin)
         m_sorted = margin[order]
         r_sorted = read[order]
@@ -2051,7 +2141,6 @@ def fit_read_model(
     winners = [r for r in results if r[0] == best_count]
     chosen = winners[len(winners) // 2]
     _, loss, lo, hi = chosen
-    p_th = config.tag_threshold_dbm
     reflection_identified = len(winners) < len(results)
     return replace(
         counts,

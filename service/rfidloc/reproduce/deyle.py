@@ -101,10 +101,19 @@ PHASE_VARIANTS = (
     "phase+sensitivity",
     "phase+sensitivity+4k",
     "phase+sensitivity+disc",
+    "faithful+calibrated",
+    "phase+sensitivity+disc+calibrated",
 )
+#: The read/no-read model as ``rfidloc calibrate --read-model-fit likelihood`` fits it from a
+#: simulated survey of the deyle-room world (its own hardware and tags; docs/results-real.md
+#: gives the two commands): the tags' mean power-up threshold and the loss per bounce. The
+#: "+calibrated" variants run with it instead of the paper's -13 dBm and lossless bounces.
+CALIBRATED_READ_MODEL: dict[str, float] = {"tag_threshold_dbm": -13.0, "reflection_loss_db": 0.0}
+#: Reproduction variants: a plug-in variant (or faithful) on the calibrated read model.
+CALIBRATED_VARIANTS = ("faithful+calibrated", "phase+sensitivity+disc+calibrated")
 #: Variants run with the multipath model only (Table I's headline column): their cost per
-#: sweep is a multiple of the others'.
-MULTIPATH_ONLY = ("phase+sensitivity+4k", "phase+sensitivity+disc")
+#: sweep is a multiple of the others', or their model is the multipath one calibrated.
+MULTIPATH_ONLY = ("phase+sensitivity+4k", "phase+sensitivity+disc", *CALIBRATED_VARIANTS)
 QUICK_REPEATS = 3
 FULL_REPEATS = 20
 
@@ -304,7 +313,13 @@ def variant_configs(tag_height_m: float, sc: Scenario) -> dict[str, UhfTagFilter
         out[f"faithful/{model}"] = base
         out[f"kld/{model}"] = UHF_TAG_PF.with_variant(base, "kld")
         for name in PHASE_VARIANTS:
-            if model == "multipath" or name not in MULTIPATH_ONLY:
+            if model != "multipath" and name in MULTIPATH_ONLY:
+                continue
+            if name in CALIBRATED_VARIANTS:
+                plugin_variant = name.removesuffix("+calibrated")
+                calibrated = base.model_copy(update=CALIBRATED_READ_MODEL)
+                out[f"{name}/{model}"] = UHF_TAG_PF.with_variant(calibrated, plugin_variant)
+            else:
                 out[f"{name}/{model}"] = UHF_TAG_PF.with_variant(base, name)
     return out
 
