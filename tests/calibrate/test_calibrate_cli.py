@@ -384,3 +384,28 @@ def test_calibrate_out_writes_the_tag_pattern_it_finds(
     plain_out = tmp_path / "plain.yaml"
     assert main([*base, "--geometry", "none", "--out", str(plain_out)]) == 0
     assert load_site(plain_out).tag_patterns == {}
+
+
+def test_a_simulated_survey_without_rssi_calibrates_the_read_model(tmp_path: Path) -> None:
+    """``emulate --log`` writes the deyle-room world's messages (reads without RSSI); with
+    the tags' truth, ``calibrate --read-model-fit likelihood`` fits the UHF tag filter's
+    threshold and loss per bounce from them and ``--out`` writes both."""
+    from rfidloc.scenarios.schema import load_scenario
+
+    scenario = load_scenario("deyle-room")
+    site = tmp_path / "site.yaml"
+    site.write_text(yaml.safe_dump(scenario.site.model_dump(mode="json")))
+    truth = tmp_path / "truth.json"
+    tags = [{"entity": t.epc, "kind": "tag", "x": t.x, "y": t.y} for t in scenario.world.uhf_tags]
+    truth.write_text(json.dumps({"truth": tags}))
+    log, out, rows = tmp_path / "survey.jsonl", tmp_path / "cal.yaml", tmp_path / "rows.json"
+    assert main(["emulate", "deyle-room", "--duration", "5", "--log", str(log)]) == 0
+    args = ["--truth", str(truth), "--site", str(site), "--read-model-fit", "likelihood"]
+    assert main(["calibrate", str(log), *args, "--out", str(out), "--json", str(rows)]) == 0
+    got = {r["metric"]: r["value"] for r in json.loads(rows.read_text())["rows"]}
+    assert got["read_model_identifiable"] == 1.0 and got["dropped_reads"] > 0  # no_rssi
+    assert got["read_attempts"] == 51 * 54 * len(tags)  # each tag in every sweep (0-5 s)
+    assert -16.0 < got["tag_threshold_dbm"] < -10.0 and 1.0 < got["read_noise_db"] < 4.0
+    params = load_site(out).robots[0].estimators[0].params
+    assert params["tag_threshold_dbm"] == pytest.approx(got["tag_threshold_dbm"])
+    assert params.get("reflection_loss_db") == got.get("reflection_loss_db")
