@@ -28,10 +28,10 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     from rfidloc.reproduce import runner
 
     papers = list(runner.PAPERS) if args.paper == "all" else [args.paper]
-    if args.repeats is not None and (args.paper != "deyle" or args.update):
+    if (args.repeats is not None or args.variants) and (args.paper != "deyle" or args.update):
         print(
-            "rfidloc reproduce: --repeats is for deyle alone, and not with --update (the "
-            "document holds every repeat)",
+            "rfidloc reproduce: --repeats and --variants are for deyle alone, and not with "
+            "--update (the document holds every repeat and variant)",
             file=sys.stderr,
         )
         return 2
@@ -62,6 +62,7 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
         plots_dir=plots,
         progress=_progress,
         repeats=args.repeats,
+        variants=tuple(args.variants.split(",")) if args.variants else None,
     )
     runner.print_results(results)
     cmd = "rfidloc " + " ".join(sys.argv[1:]) if sys.argv[1:] else "rfidloc reproduce"
@@ -1059,6 +1060,12 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="FIRST-LAST",
         help="deyle only: run only these repeats of the full run (0-19), with the same seeds, "
         "e.g. 5-19 for the repeats no variant setting was chosen on",
+    )
+    r.add_argument(
+        "--variants",
+        metavar="NAMES",
+        help="deyle only: run only these variants besides the faithful filters "
+        "(comma-separated, e.g. phase+sensitivity+disc,phase+sensitivity+disc+calibrated)",
     )
     r.set_defaults(func=cmd_reproduce)
 

@@ -515,6 +515,8 @@ def _plots(
     started = [g for g in logs if g.start_step is not None]
     n = logs[0].d_true.size
     for key in ("faithful/los", "faithful/multipath", "kld/multipath", "best_cluster/multipath"):
+        if key not in logs[0].d_est:
+            continue
         de = np.full((len(started), n), np.nan)
         be = np.full((len(started), n), np.nan)
         for i, g in enumerate(started):
@@ -576,10 +578,18 @@ def run(
     plots_dir: Path | None,
     progress: Progress = no_progress,
     repeats: tuple[int, int] | None = None,
+    variants: tuple[str, ...] | None = None,
 ) -> PaperResult:
     """Simulate the Table I experiment and return its rows. ``repeats`` (first, last): only
-    those repeats of the run, with the same seeds (e.g. repeats no setting was chosen on)."""
+    those repeats of the run, with the same seeds (e.g. repeats no setting was chosen on).
+    ``variants``: only these filters besides the faithful ones (the same reads and odometry;
+    the report then holds the faithful table and these variants' rows)."""
     sc = Scenario()
+    known = ("kld", *PHASE_VARIANTS)
+    if variants is not None:
+        unknown = [v for v in variants if v not in known]
+        if unknown:
+            raise ValueError(f"variants: {unknown[0]!r} is none of {', '.join(known)}")
     reps = range(QUICK_REPEATS if quick else FULL_REPEATS)
     if repeats is not None:
         if not 0 <= repeats[0] <= repeats[1]:
@@ -600,6 +610,10 @@ def run(
             poses = route_poses(sc.routes[route], sc.step_m, sc.n_steps)
             rng = np.random.default_rng([seed, rep, 1, j])
             want_snap = example is None
+            configs = variant_configs(sc.tags[ti][2], sc)
+            if variants is not None:
+                keep = ("faithful", *variants)
+                configs = {k: c for k, c in configs.items() if k.split("/")[0] in keep}
             log = run_trial(
                 sc,
                 poses,
@@ -611,6 +625,7 @@ def run(
                 snapshot_steps=snap_steps if want_snap else (),
                 phase_rng=np.random.default_rng([seed, rep, 3, j]),
                 phase_hw=phase_hw,
+                configs=configs,
             )
             if want_snap and log.start_step == 0:
                 example = (log, poses, sc.tags[ti])
@@ -649,7 +664,7 @@ def run(
                             )
                         )
     particle_counts: dict[str, float] = {}
-    for model in MODELS:
+    for model in MODELS if "kld/multipath" in logs[0].d_est else ():
         cnt = float(
             np.mean(
                 np.concatenate(
@@ -708,7 +723,9 @@ def run(
         title=TITLE,
         rows=rows,
         settings=settings,
-        notes_md=_notes(sc, n_repeats, logs, summaries, particle_counts),
+        notes_md=_notes(sc, n_repeats, logs, summaries, particle_counts)
+        if variants is None
+        else _short_notes(sc, n_repeats, logs, summaries),
         plots=plots,
         summary_reason=SUMMARY_REASON,
         highlights=HIGHLIGHTS,
@@ -724,6 +741,8 @@ def _variant_table(logs: list[TrialLog], sc: Scenario, summaries: dict[str, dict
     ]
     for variant in ("faithful", *PHASE_VARIANTS):
         key = f"{variant}/multipath"
+        if key not in summaries:
+            continue
         r = summaries[key]["all"]
         lines.append(
             f"| {variant} | {r['range'][0]:.2f} / {r['median_range']:.2f} "
@@ -873,3 +892,18 @@ Multipath model, all ranges
 repeats; add `--quick` for {QUICK_REPEATS}, `--seed N` for another seed).""",
     ]
     return "\n\n".join(paras) + "\n"
+
+
+def _short_notes(
+    sc: Scenario, n_repeats: int, logs: list[TrialLog], summaries: dict[str, dict[str, Any]]
+) -> str:
+    """The notes of a run restricted to some variants: the faithful and the variants' table."""
+    return (
+        f"""A run of {n_repeats} repeats ({len(logs)} runs) restricted to some variants (the
+same reads and odometry as the full run's). Multipath model, all ranges (mean / median; gross:
+bearing error > 45 deg, share of sweeps and runs mostly gross, of {len(logs)}):
+
+"""
+        + _variant_table(logs, sc, summaries)
+        + "\n"
+    )

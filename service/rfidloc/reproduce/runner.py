@@ -26,17 +26,20 @@ def run_papers(
     plots_dir: Path | None,
     progress: Progress,
     repeats: tuple[int, int] | None = None,
+    variants: tuple[str, ...] | None = None,
 ) -> list[PaperResult]:
-    """Run each named paper's reproduction in turn; ``repeats`` only for Deyle's (a slice of
-    its repeats, :func:`rfidloc.reproduce.deyle.run`)."""
-    if repeats is not None and papers != ["deyle"]:
-        raise ValueError("repeats: only the deyle reproduction has repeats to choose")
+    """Run each named paper's reproduction in turn; ``repeats`` and ``variants`` only for
+    Deyle's (a slice of its repeats, some of its variants: :func:`rfidloc.reproduce.deyle.run`)."""
+    if (repeats is not None or variants is not None) and papers != ["deyle"]:
+        raise ValueError("repeats, variants: only the deyle reproduction has them to choose")
     results = []
     for name in papers:
         mod = importlib.import_module(f"rfidloc.reproduce.{name}")
         t0 = time.monotonic()
         progress(f"[{name}] starting ({'quick' if quick else 'full'}, seed {seed})")
-        extra = {"repeats": repeats} if repeats is not None else {}
+        extra: dict[str, Any] = {"repeats": repeats} if repeats is not None else {}
+        if variants is not None:
+            extra["variants"] = variants
         res: PaperResult = mod.run(
             quick=quick, seed=seed, plots_dir=plots_dir, progress=progress, **extra
         )
