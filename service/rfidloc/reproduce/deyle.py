@@ -105,10 +105,11 @@ PHASE_VARIANTS = (
     "phase+sensitivity+disc+calibrated",
 )
 #: The read/no-read model as ``rfidloc calibrate --read-model-fit likelihood`` fits it from a
-#: simulated survey of the deyle-room world (its own hardware and tags; docs/results-real.md
-#: gives the two commands): the tags' mean power-up threshold and the loss per bounce. The
-#: "+calibrated" variants run with it instead of the paper's -13 dBm and lossless bounces.
-CALIBRATED_READ_MODEL: dict[str, float] = {"tag_threshold_dbm": -13.0, "reflection_loss_db": 0.0}
+#: simulated 600 s survey drive of the deyle-room world (seed 101: its own hardware and six
+#: reference tags; docs/results-real.md gives the two commands): the survey tags' mean
+#: power-up threshold and the loss per bounce. The "+calibrated" variants run with it instead
+#: of the paper's -13 dBm and lossless bounces; nothing here was chosen on the runs.
+CALIBRATED_READ_MODEL: dict[str, float] = {"tag_threshold_dbm": -11.79, "reflection_loss_db": 1.0}
 #: Reproduction variants: a plug-in variant (or faithful) on the calibrated read model.
 CALIBRATED_VARIANTS = ("faithful+calibrated", "phase+sensitivity+disc+calibrated")
 #: Variants run with the multipath model only (Table I's headline column): their cost per
