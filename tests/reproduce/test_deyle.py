@@ -129,3 +129,45 @@ def test_simulated_world_departs_from_the_filter_model() -> None:
     rng = np.random.default_rng(1)
     sweeps = [deyle.simulate_sweep(rng, sc, hw, tag, 1.0, 0.0)[2] for _ in range(20)]
     assert len({s.tobytes() for s in sweeps}) > 1
+
+
+def test_calibrated_variants_are_the_plugin_variants_on_the_calibrated_read_model() -> None:
+    sc = deyle.Scenario()
+    cfgs = deyle.variant_configs(1.0, sc)
+    for name in deyle.CALIBRATED_VARIANTS:
+        assert f"{name}/los" not in cfgs  # the multipath model is what is calibrated
+        got = cfgs[f"{name}/multipath"]
+        plain = cfgs[f"{name.removesuffix('+calibrated')}/multipath"]
+        for key, value in deyle.CALIBRATED_READ_MODEL.items():
+            assert getattr(got, key) == value != getattr(plain, key)
+        assert (
+            got.model_copy(update=plain.model_dump(include=set(deyle.CALIBRATED_READ_MODEL)))
+            == plain
+        )
+
+
+def test_a_loss_per_bounce_in_the_model_shortens_the_outward_range_bias() -> None:
+    """The world loses 2 dB per bounce: the filter that models a loss errs outwards less than
+    the lossless multipath model (the same reads and odometry, a few runs)."""
+    sc = deyle.Scenario()
+    base = UhfTagFilterConfig(tag_height_m=1.0, ceiling_height_m=sc.ceiling_m)
+    configs = {
+        "faithful/multipath": base,
+        "faithful+calibrated/multipath": base.model_copy(update={"reflection_loss_db": 2.0}),
+    }
+    poses = deyle.route_poses(sc.routes["west_north"], sc.step_m, sc.n_steps)
+    bias: dict[str, list[float]] = {k: [] for k in configs}
+    for rep in range(3):
+        hw = deyle.true_antennas(np.random.default_rng([7, rep]), sc)
+        log = deyle.run_trial(
+            sc, poses, (6.5, 5.0, 1.0), hw, 0.0, np.random.default_rng([8, rep]), 9 + rep,
+            configs=configs,
+        )  # fmt: skip
+        m = log.evaluated(sc.converged_after)
+        for k in configs:
+            bias[k].append(float(np.mean(log.d_est[k][m] - log.d_true[m])))
+    lossless, lossy = (
+        np.mean(bias["faithful/multipath"]),
+        np.mean(bias["faithful+calibrated/multipath"]),
+    )
+    assert lossless > 0.5 and lossy < lossless - 0.3, bias
