@@ -35,6 +35,17 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
             file=sys.stderr,
         )
         return 2
+    if args.variants:
+        from rfidloc.reproduce import deyle
+
+        known = ("kld", *deyle.PHASE_VARIANTS)
+        unknown = [v for v in args.variants.split(",") if v not in known]
+        if unknown:
+            print(
+                f"rfidloc reproduce: --variants: {unknown[0]!r} is none of {', '.join(known)}",
+                file=sys.stderr,
+            )
+            return 2
     old_doc: dict[str, Any] | None = None
     if args.update:
         try:

@@ -220,6 +220,9 @@ def test_reproduce_cli_refuses_a_mismatched_update_and_misplaced_repeats(
     assert main(["reproduce", "saab", "--repeats", "5-19"]) == 2
     assert main(["reproduce", "deyle", "--repeats", "5-19", "--update", str(doc)]) == 2
     assert "--repeats" in capsys.readouterr().err
+    assert main(["reproduce", "saab", "--variants", "kld"]) == 2
+    assert main(["reproduce", "deyle", "--variants", "kld,nonesuch"]) == 2
+    assert "'nonesuch' is none of" in capsys.readouterr().err
     assert build_parser().parse_args(["reproduce", "deyle", "--repeats", "5-19"]).repeats == (
         5,
         19,
