@@ -465,6 +465,9 @@ def read_model_rows(scenario: str, robot: str, fit: cal.ReadModelFit) -> list[Ro
         rows.append(_row(scenario, robot, "reflection_loss_db", "dB", fit.reflection_loss_db))
     if fit.read_noise_db is not None:
         rows.append(_row(scenario, robot, "read_noise_db", "dB", fit.read_noise_db))
+        near = fit.reflection_candidates_db  # the likelihood's 95 % profile interval
+        rows.append(_row(scenario, robot, "reflection_loss_low_db", "dB", min(near)))
+        rows.append(_row(scenario, robot, "reflection_loss_high_db", "dB", max(near)))
     return rows
 
 

@@ -406,6 +406,7 @@ def test_a_simulated_survey_without_rssi_calibrates_the_read_model(tmp_path: Pat
     assert got["read_model_identifiable"] == 1.0 and got["dropped_reads"] > 0  # no_rssi
     assert got["read_attempts"] == 51 * 54 * len(tags)  # each tag in every sweep (0-5 s)
     assert -16.0 < got["tag_threshold_dbm"] < -10.0 and 1.0 < got["read_noise_db"] < 4.0
+    assert got["reflection_loss_low_db"] <= got["reflection_loss_high_db"]
     params = load_site(out).robots[0].estimators[0].params
     assert params["tag_threshold_dbm"] == pytest.approx(got["tag_threshold_dbm"])
     assert params.get("reflection_loss_db") == got.get("reflection_loss_db")
