@@ -798,6 +798,7 @@ def _notes(
     odo_rot = math.degrees(sc.odom_rot_std_rad)
     conv_m = sc.converged_after * sc.step_m
     pc_mp, pc_los = particle_counts["multipath"], particle_counts["los"]
+    cal = CALIBRATED_READ_MODEL
     paras = [
         f"""**Setup (simulation of Sec. VI).** Room {sc.room_m[0]:g} m x {sc.room_m[1]:g} m,
 ceiling {sc.ceiling_m} m, floor and ceiling the only reflectors (the paper's "primary sources
@@ -885,6 +886,11 @@ the same with 4000 particles (4x the cost per sweep; run with the multipath mode
 **"phase+sensitivity+disc"** starts those 4000 particles over a disc of 12 m radius instead
 of the 20 m square, whose 10 m half side leaves out the tags first read 10-11 m ahead (no
 particle starts at the tag, and the phase's alias behind the robot wins).
+**"faithful+calibrated"** and **"phase+sensitivity+disc+calibrated"** run those filters on
+the read/no-read model `rfidloc calibrate --read-model-fit likelihood` fits from a simulated
+survey drive of the deyle-room world (its own hardware and reference tags): threshold
+{cal["tag_threshold_dbm"]:g} dBm, {cal["reflection_loss_db"]:g} dB per bounce (the world's
+is {sc.true_reflection_loss_db:g} dB).
 Multipath model, all ranges
 (mean / median; gross: bearing error > 45 deg, share of sweeps and runs mostly gross, of
 {len(logs)}):""",
