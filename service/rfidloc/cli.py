@@ -29,13 +29,24 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     from rfidloc.reproduce import runner
 
     papers = list(runner.PAPERS) if args.paper == "all" else [args.paper]
-    if args.repeats is not None and (args.paper != "deyle" or args.update):
+    if (args.repeats is not None or args.variants) and (args.paper != "deyle" or args.update):
         print(
-            "rfidloc reproduce: --repeats is for deyle alone, and not with --update (the "
-            "document holds every repeat)",
+            "rfidloc reproduce: --repeats and --variants are for deyle alone, and not with "
+            "--update (the document holds every repeat and variant)",
             file=sys.stderr,
         )
         return 2
+    if args.variants:
+        from rfidloc.reproduce import deyle
+
+        known = ("kld", *deyle.PHASE_VARIANTS)
+        unknown = [v for v in args.variants.split(",") if v not in known]
+        if unknown:
+            print(
+                f"rfidloc reproduce: --variants: {unknown[0]!r} is none of {', '.join(known)}",
+                file=sys.stderr,
+            )
+            return 2
     old_doc: dict[str, Any] | None = None
     if args.update:
         try:
@@ -63,6 +74,7 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
         plots_dir=plots,
         progress=_progress,
         repeats=args.repeats,
+        variants=tuple(args.variants.split(",")) if args.variants else None,
     )
     runner.print_results(results)
     cmd = "rfidloc " + " ".join(sys.argv[1:]) if sys.argv[1:] else "rfidloc reproduce"
@@ -691,6 +703,14 @@ def cmd_emulate(args: argparse.Namespace) -> int:
     from rfidloc.scenarios.schema import ScenarioError
 
     try:
+        if args.log is not None:
+            from rfidloc.replay import record_scenario
+
+            summary = record_scenario(
+                args.scenario, args.log, seed=args.seed, duration_s=args.duration
+            )
+            print(json.dumps(summary))
+            return 0
         return emulate(
             args.scenario,
             speed=args.speed,
@@ -770,6 +790,7 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
             selection=args.selection,
             geometry=() if args.geometry == "none" else tuple(args.geometry.split(",")),
             residual_field=args.residual_field,
+            read_model_fit=args.read_model_fit,
             progress=_progress,
         )
     except (CalibrationError, LogError, OSError) as exc:
@@ -841,6 +862,14 @@ def add_calibrate_verb(sub: argparse._SubParsersAction[argparse.ArgumentParser])
         "--phase-offsets", action="store_true", help="also fit phase offsets per antenna/channel"
     )
     ca.add_argument(
+        "--read-model-fit",
+        choices=["disagreements", "likelihood"],
+        default="disagreements",
+        help="UHF tag filter's read/no-read model: fewest disagreements with one threshold "
+        "(default) or the probit likelihood with a threshold per survey tag (the reflection "
+        "loss every 0.5 dB; the threshold written is the tags' mean)",
+    )
+    ca.add_argument(
         "--truncated",
         action="store_true",
         help="also fit a Gaussian truncated at the lowest RSSI logged (logs that keep "
@@ -880,6 +909,12 @@ def add_emulation_verbs(sub: argparse._SubParsersAction[argparse.ArgumentParser]
         "--zenoh-config", metavar="FILE", help="Zenoh JSON5 config file (TLS, user/password; wins)"
     )
     em.add_argument("--epoch", type=float, help=argparse.SUPPRESS)
+    em.add_argument(
+        "--log",
+        metavar="OUT.jsonl",
+        help="no bus: write what the emulators would publish to a JSON-lines log, as "
+        "'rfidloc record' writes it (a fixed epoch, as fast as it is simulated)",
+    )
     from rfidloc.emulate.options import add_kidnap_args
 
     add_kidnap_args(em)
@@ -1094,6 +1129,12 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="FIRST-LAST",
         help="deyle only: run only these repeats of the full run (0-19), with the same seeds, "
         "e.g. 5-19 for the repeats no variant setting was chosen on",
+    )
+    r.add_argument(
+        "--variants",
+        metavar="NAMES",
+        help="deyle only: run only these variants besides the faithful filters "
+        "(comma-separated, e.g. phase+sensitivity+disc,phase+sensitivity+disc+calibrated)",
     )
     r.set_defaults(func=cmd_reproduce)
 

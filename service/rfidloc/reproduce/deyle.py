@@ -101,10 +101,20 @@ PHASE_VARIANTS = (
     "phase+sensitivity",
     "phase+sensitivity+4k",
     "phase+sensitivity+disc",
+    "faithful+calibrated",
+    "phase+sensitivity+disc+calibrated",
 )
+#: The read/no-read model as ``rfidloc calibrate --read-model-fit likelihood`` fits it from a
+#: simulated 600 s survey drive of the deyle-room world (seed 101: its own hardware and six
+#: reference tags; docs/results-real.md gives the two commands): the survey tags' mean
+#: power-up threshold and the loss per bounce. The "+calibrated" variants run with it instead
+#: of the paper's -13 dBm and lossless bounces; nothing here was chosen on the runs.
+CALIBRATED_READ_MODEL: dict[str, float] = {"tag_threshold_dbm": -11.79, "reflection_loss_db": 1.0}
+#: Reproduction variants: a plug-in variant (or faithful) on the calibrated read model.
+CALIBRATED_VARIANTS = ("faithful+calibrated", "phase+sensitivity+disc+calibrated")
 #: Variants run with the multipath model only (Table I's headline column): their cost per
-#: sweep is a multiple of the others'.
-MULTIPATH_ONLY = ("phase+sensitivity+4k", "phase+sensitivity+disc")
+#: sweep is a multiple of the others', or their model is the multipath one calibrated.
+MULTIPATH_ONLY = ("phase+sensitivity+4k", "phase+sensitivity+disc", *CALIBRATED_VARIANTS)
 QUICK_REPEATS = 3
 FULL_REPEATS = 20
 
@@ -304,7 +314,13 @@ def variant_configs(tag_height_m: float, sc: Scenario) -> dict[str, UhfTagFilter
         out[f"faithful/{model}"] = base
         out[f"kld/{model}"] = UHF_TAG_PF.with_variant(base, "kld")
         for name in PHASE_VARIANTS:
-            if model == "multipath" or name not in MULTIPATH_ONLY:
+            if model != "multipath" and name in MULTIPATH_ONLY:
+                continue
+            if name in CALIBRATED_VARIANTS:
+                plugin_variant = name.removesuffix("+calibrated")
+                calibrated = base.model_copy(update=CALIBRATED_READ_MODEL)
+                out[f"{name}/{model}"] = UHF_TAG_PF.with_variant(calibrated, plugin_variant)
+            else:
                 out[f"{name}/{model}"] = UHF_TAG_PF.with_variant(base, name)
     return out
 
@@ -500,6 +516,8 @@ def _plots(
     started = [g for g in logs if g.start_step is not None]
     n = logs[0].d_true.size
     for key in ("faithful/los", "faithful/multipath", "kld/multipath", "best_cluster/multipath"):
+        if key not in logs[0].d_est:
+            continue
         de = np.full((len(started), n), np.nan)
         be = np.full((len(started), n), np.nan)
         for i, g in enumerate(started):
@@ -561,10 +579,18 @@ def run(
     plots_dir: Path | None,
     progress: Progress = no_progress,
     repeats: tuple[int, int] | None = None,
+    variants: tuple[str, ...] | None = None,
 ) -> PaperResult:
     """Simulate the Table I experiment and return its rows. ``repeats`` (first, last): only
-    those repeats of the run, with the same seeds (e.g. repeats no setting was chosen on)."""
+    those repeats of the run, with the same seeds (e.g. repeats no setting was chosen on).
+    ``variants``: only these filters besides the faithful ones (the same reads and odometry;
+    the report then holds the faithful table and these variants' rows)."""
     sc = Scenario()
+    known = ("kld", *PHASE_VARIANTS)
+    if variants is not None:
+        unknown = [v for v in variants if v not in known]
+        if unknown:
+            raise ValueError(f"variants: {unknown[0]!r} is none of {', '.join(known)}")
     reps = range(QUICK_REPEATS if quick else FULL_REPEATS)
     if repeats is not None:
         if not 0 <= repeats[0] <= repeats[1]:
@@ -585,6 +611,10 @@ def run(
             poses = route_poses(sc.routes[route], sc.step_m, sc.n_steps)
             rng = np.random.default_rng([seed, rep, 1, j])
             want_snap = example is None
+            configs = variant_configs(sc.tags[ti][2], sc)
+            if variants is not None:
+                keep = ("faithful", *variants)
+                configs = {k: c for k, c in configs.items() if k.split("/")[0] in keep}
             log = run_trial(
                 sc,
                 poses,
@@ -596,6 +626,7 @@ def run(
                 snapshot_steps=snap_steps if want_snap else (),
                 phase_rng=np.random.default_rng([seed, rep, 3, j]),
                 phase_hw=phase_hw,
+                configs=configs,
             )
             if want_snap and log.start_step == 0:
                 example = (log, poses, sc.tags[ti])
@@ -634,7 +665,7 @@ def run(
                             )
                         )
     particle_counts: dict[str, float] = {}
-    for model in MODELS:
+    for model in MODELS if "kld/multipath" in logs[0].d_est else ():
         cnt = float(
             np.mean(
                 np.concatenate(
@@ -693,7 +724,9 @@ def run(
         title=TITLE,
         rows=rows,
         settings=settings,
-        notes_md=_notes(sc, n_repeats, logs, summaries, particle_counts),
+        notes_md=_notes(sc, n_repeats, logs, summaries, particle_counts)
+        if variants is None
+        else _short_notes(sc, n_repeats, logs, summaries),
         plots=plots,
         summary_reason=SUMMARY_REASON,
         highlights=HIGHLIGHTS,
@@ -709,6 +742,8 @@ def _variant_table(logs: list[TrialLog], sc: Scenario, summaries: dict[str, dict
     ]
     for variant in ("faithful", *PHASE_VARIANTS):
         key = f"{variant}/multipath"
+        if key not in summaries:
+            continue
         r = summaries[key]["all"]
         lines.append(
             f"| {variant} | {r['range'][0]:.2f} / {r['median_range']:.2f} "
@@ -763,6 +798,7 @@ def _notes(
     odo_rot = math.degrees(sc.odom_rot_std_rad)
     conv_m = sc.converged_after * sc.step_m
     pc_mp, pc_los = particle_counts["multipath"], particle_counts["los"]
+    cal = CALIBRATED_READ_MODEL
     paras = [
         f"""**Setup (simulation of Sec. VI).** Room {sc.room_m[0]:g} m x {sc.room_m[1]:g} m,
 ceiling {sc.ceiling_m} m, floor and ceiling the only reflectors (the paper's "primary sources
@@ -850,6 +886,11 @@ the same with 4000 particles (4x the cost per sweep; run with the multipath mode
 **"phase+sensitivity+disc"** starts those 4000 particles over a disc of 12 m radius instead
 of the 20 m square, whose 10 m half side leaves out the tags first read 10-11 m ahead (no
 particle starts at the tag, and the phase's alias behind the robot wins).
+**"faithful+calibrated"** and **"phase+sensitivity+disc+calibrated"** run those filters on
+the read/no-read model `rfidloc calibrate --read-model-fit likelihood` fits from a simulated
+survey drive of the deyle-room world (its own hardware and reference tags): threshold
+{cal["tag_threshold_dbm"]:g} dBm, {cal["reflection_loss_db"]:g} dB per bounce (the world's
+is {sc.true_reflection_loss_db:g} dB).
 Multipath model, all ranges
 (mean / median; gross: bearing error > 45 deg, share of sweeps and runs mostly gross, of
 {len(logs)}):""",
@@ -858,3 +899,18 @@ Multipath model, all ranges
 repeats; add `--quick` for {QUICK_REPEATS}, `--seed N` for another seed).""",
     ]
     return "\n\n".join(paras) + "\n"
+
+
+def _short_notes(
+    sc: Scenario, n_repeats: int, logs: list[TrialLog], summaries: dict[str, dict[str, Any]]
+) -> str:
+    """The notes of a run restricted to some variants: the faithful and the variants' table."""
+    return (
+        f"""A run of {n_repeats} repeats ({len(logs)} runs) restricted to some variants (the
+same reads and odometry as the full run's). Multipath model, all ranges (mean / median; gross:
+bearing error > 45 deg, share of sweeps and runs mostly gross, of {len(logs)}):
+
+"""
+        + _variant_table(logs, sc, summaries)
+        + "\n"
+    )
