@@ -68,9 +68,9 @@ def compiled() -> SimpleNamespace:
     inline = {}
     helpers = (
         exp_neg, atan2v, sincos, mod_two_pi, splitmix64, log_v, normal_pair, uhf_count,
-        normalise_log_into, xy_moments,
+        uhf_count_block, uhf_prepare, uhf_scratch_views, normalise_log_into, xy_moments,
     )  # fmt: skip
-    for f in (*helpers, uhf_scratch, mcl_weigh, low_variance_gather_into):
+    for f in (*helpers, uhf_work_rows, uhf_scratch, mcl_weigh, low_variance_gather_into):
         inline[f.__name__] = njit(inline="always", fastmath=set(FASTMATH), cache=True)(
             _rebind(f, env)
         )
@@ -792,6 +792,201 @@ def mod_two_pi(x: float) -> float:
     return r - _TWO_PI if r >= _TWO_PI else r
 
 
+UHF_BLOCK = 256  # particles per block of uhf_count_block (its scratch: about 36 kB)
+
+
+def uhf_prepare(
+    antenna_group: IntArray,
+    mount: FloatArray,
+    bore: FloatArray,
+    patch: FloatArray,
+    elev_class: IntArray,
+    class_group: IntArray,
+    class_vbw: FloatArray,
+    image_z: FloatArray,
+    bounces: FloatArray,
+    reflection_loss_db: float,
+    frequency_hz: float,
+    speed_of_light: float,
+    base_dbm: float,
+    antenna: IntArray,
+    tx_power_dbm: FloatArray,
+    read: NDArray[np.bool_],
+) -> tuple[Any, ...]:
+    """The per-sweep constants of :func:`uhf_count_block`: which groups, elevation classes
+    and antennas the sweep uses, the azimuth and elevation coefficients, the front-back
+    floors, the reflection factors, and the attempts grouped by antenna in chunks of 9
+    (antenna, eq. 4's thresholds on the linear sum, reads; padded with NaN thresholds, which
+    are never met, and no read: they add nothing)."""
+    n_groups = mount.shape[0]
+    n_paths = image_z.size
+    n_ant = bore.size
+    n_class = class_vbw.size
+    n_att = antenna.size
+    deg2 = (180.0 / math.pi) ** 2
+    k_db = -1.2 * math.log(10.0)  # 10^(-12 x / 10) = exp(k_db x)
+    used_ant = np.zeros(n_ant, dtype=np.bool_)
+    for k in range(n_att):
+        used_ant[antenna[k]] = True
+    used_group = np.zeros(n_groups, dtype=np.bool_)
+    used_class = np.zeros(n_class, dtype=np.bool_)
+    for a in range(n_ant):
+        if used_ant[a]:
+            used_group[antenna_group[a]] = True
+            used_class[elev_class[a]] = True
+    lam2 = (4.0 * math.pi * frequency_hz / speed_of_light) ** 2
+    c_az = np.empty(n_ant)
+    floor = np.empty(n_ant)
+    for a in range(n_ant):
+        c_az[a] = k_db * deg2 / (patch[a, 1] * patch[a, 1])
+        floor[a] = math.exp(-patch[a, 3] * _LN10_10)
+    c_el = np.empty(n_class)
+    for c in range(n_class):
+        c_el[c] = k_db * deg2 / (class_vbw[c] * class_vbw[c])
+    refl = np.empty(n_paths)
+    for p in range(n_paths):
+        refl[p] = math.exp(-reflection_loss_db * bounces[p] * _LN10_10)
+    per_ant = np.zeros(n_ant, dtype=np.intp)
+    for k in range(n_att):
+        per_ant[antenna[k]] += 1
+    n_chunks = 0
+    for a in range(n_ant):
+        n_chunks += (per_ant[a] + 8) // 9
+    chunk_ant = np.empty(n_chunks, dtype=np.intp)
+    ch_thr = np.full((n_chunks, 9), np.nan)
+    ch_read = np.zeros((n_chunks, 9), dtype=np.bool_)
+    first = np.empty(n_ant, dtype=np.intp)  # each antenna's first chunk
+    j = 0
+    for a in range(n_ant):
+        first[a] = j
+        for q in range((per_ant[a] + 8) // 9):
+            chunk_ant[j + q] = a
+        j += (per_ant[a] + 8) // 9
+    seen = np.zeros(n_ant, dtype=np.intp)
+    for k in range(n_att):
+        a = antenna[k]
+        m = seen[a]
+        g0 = patch[a, 0]
+        ch_thr[first[a] + m // 9, m % 9] = (
+            math.exp((base_dbm - tx_power_dbm[k] - g0) * _LN10_10) * lam2
+        )
+        ch_read[first[a] + m // 9, m % 9] = read[k]
+        seen[a] = m + 1
+    return used_group, used_class, used_ant, c_az, floor, c_el, refl, chunk_ant, ch_thr, ch_read
+
+
+def uhf_count_block(
+    lo: np.uint64,
+    m: np.uint64,
+    xy: FloatArray,
+    antenna_group: IntArray,
+    mount: FloatArray,
+    bore: FloatArray,
+    elev_class: IntArray,
+    class_group: IntArray,
+    image_z: FloatArray,
+    min_path_m: float,
+    threshold_offset_db: FloatArray,
+    prep: tuple[Any, ...],
+    scratch: tuple[FloatArray, ...],
+    wrong: NDArray[np.int64],
+) -> None:
+    """Into ``wrong[0:m]``: per particle ``lo .. lo + m - 1`` of ``xy``, how many attempts of
+    a sweep the power-up model gets wrong (Deyle et al. eqs. 2-5), as
+    ``UhfTagFilter.sweep_disagreements`` computes it in NumPy; ``prep`` is
+    :func:`uhf_prepare`'s, ``scratch`` :func:`uhf_scratch` of at least ``m`` columns.
+
+    Antenna ``a`` sits at ``mount[antenna_group[a]] = (x, y, height)`` with boresight
+    ``bore[a]`` and :class:`~rfidloc.core.antenna.PatchPattern` (G0 dBi, HPBW_h deg, HPBW_v
+    deg, front-back dB); ``elev_class[a]`` indexes the (group, HPBW_v) pairs whose elevation
+    factors are shared (group ``class_group``). Paths: image heights ``image_z``. Eq. 3's
+    sum is kept linear: with the pattern loss ``L = 12 ((az / HPBW_h)^2 + (el /
+    HPBW_v)^2)`` (dB, floored at front-back ``fb``), Friis ``(c / 4 pi f d)^2`` (eq. 5) and
+    the reflection loss, an attempt at ``P_tx`` powers the tag up (eq. 4, ``base_dbm - 10
+    log10 sum >= ...`` solved for the sum) when::
+
+        sum_p max(10^(-L_az/10) 10^(-L_el,p/10), 10^(-fb/10)) Gamma^b_p / d_p^2
+            >= 10^((base_dbm + offset - P_tx - G0) / 10) (4 pi f / c)^2
+
+    which needs no logarithm; ``threshold_offset_db`` (per particle, or empty) is Sens's
+    offset. Every loop over the block's particles is free of calls, so that it vectorises.
+    """
+    used_group, used_class, used_ant, c_az, floor, c_el, refl, chunk_ant, ch_thr, ch_read = prep
+    n_groups = mount.shape[0]
+    n_paths = image_z.size
+    n_ant = bore.size
+    min2 = min_path_m * min_path_m
+    px, py, horiz, az0, e_az, inv_d2, e_el, s = scratch
+    # unsigned bounds: indexing needs no negative-index check, so the loops vectorise
+    for i in range(m):  # contiguous copies: the loops below then vectorise
+        px[i] = xy[lo + i, 0]
+        py[i] = xy[lo + i, 1]
+    for a in range(n_ant):
+        for i in range(m):
+            s[a, i] = 0.0
+    for g in range(n_groups):
+        if not used_group[g]:
+            continue
+        gx = mount[g, 0]
+        gy = mount[g, 1]
+        gz = mount[g, 2]
+        for i in range(m):
+            dx = px[i] - gx
+            dy = py[i] - gy
+            horiz[i] = math.sqrt(dx * dx + dy * dy)
+            az0[i] = atan2v(dy, dx)
+        for p in range(n_paths):
+            dz = image_z[p] - gz
+            rp = refl[p]
+            for i in range(m):
+                h = horiz[i]
+                inv_d2[p, i] = rp / max(h * h + dz * dz, min2)
+            for c in range(class_group.size):
+                if class_group[c] != g or not used_class[c]:
+                    continue
+                ce = c_el[c]
+                for i in range(m):
+                    el = atan2v(dz, horiz[i])
+                    e_el[c, p, i] = exp_neg(ce * el * el)
+        for a in range(n_ant):
+            if antenna_group[a] != g or not used_ant[a]:
+                continue
+            bo = bore[a]
+            ca = c_az[a]
+            fl = floor[a]
+            c = elev_class[a]
+            for i in range(m):
+                t = az0[i] - bo
+                t -= _TWO_PI * np.floor((t + math.pi) / _TWO_PI)
+                e_az[i] = exp_neg(ca * t * t)
+            for p in range(n_paths):
+                for i in range(m):
+                    s[a, i] += max(e_az[i] * e_el[c, p, i], fl) * inv_d2[p, i]
+    if threshold_offset_db.size > 0:
+        for i in range(m):
+            sc = math.exp(-threshold_offset_db[lo + i] * _LN10_10)
+            for a in range(n_ant):
+                s[a, i] *= sc
+    for i in range(m):
+        wrong[i] = 0
+    for j in range(chunk_ant.size):  # eq. 4 for up to 9 attempts of one antenna per pass
+        a = chunk_ant[j]
+        t0, t1, t2, t3, t4, t5, t6, t7, t8 = ch_thr[j]
+        r0, r1, r2, r3, r4, r5, r6, r7, r8 = ch_read[j]
+        for i in range(m):
+            v = s[a, i]
+            c = 1 if (v >= t0) != r0 else 0
+            c += 1 if (v >= t1) != r1 else 0
+            c += 1 if (v >= t2) != r2 else 0
+            c += 1 if (v >= t3) != r3 else 0
+            c += 1 if (v >= t4) != r4 else 0
+            c += 1 if (v >= t5) != r5 else 0
+            c += 1 if (v >= t6) != r6 else 0
+            c += 1 if (v >= t7) != r7 else 0
+            c += 1 if (v >= t8) != r8 else 0
+            wrong[i] += c
+
+
 def uhf_count(
     xy: FloatArray,
     antenna_group: IntArray,
@@ -812,129 +1007,28 @@ def uhf_count(
     tx_power_dbm: FloatArray,
     read: NDArray[np.bool_],
     threshold_offset_db: FloatArray,
-    scratch: tuple[FloatArray, ...],
     wrong: NDArray[np.int64],
 ) -> None:
-    """In place into ``wrong``: per particle, how many attempts of a sweep the power-up
-    model gets wrong (Deyle et al. eqs. 2-5), as ``UhfTagFilter.sweep_disagreements``
-    computes it in NumPy.
-
-    Antenna ``a`` sits at ``mount[antenna_group[a]] = (x, y, height)`` with boresight
-    ``bore[a]`` and :class:`~rfidloc.core.antenna.PatchPattern` ``patch[a]`` (G0 dBi, HPBW_h
-    deg, HPBW_v deg, front-back dB); ``elev_class[a]`` indexes the (group, HPBW_v) pairs
-    ``class_group``/``class_vbw`` whose elevation factors are shared. Paths: image heights
-    ``image_z``, ``bounces`` reflections. Eq. 3's sum is kept linear: with the pattern loss
-    ``L = 12 ((az / HPBW_h)^2 + (el / HPBW_v)^2)`` (dB, floored at front-back ``fb``),
-    Friis ``(c / 4 pi f d)^2`` (eq. 5) and the reflection loss, an attempt at ``P_tx``
-    powers the tag up (eq. 4, ``base_dbm - 10 log10 sum >= ...`` solved for the sum) when::
-
-        sum_p max(10^(-L_az/10) 10^(-L_el,p/10), 10^(-fb/10)) Gamma^b_p / d_p^2
-            >= 10^((base_dbm + offset - P_tx - G0) / 10) (4 pi f / c)^2
-
-    which needs no logarithm; ``threshold_offset_db`` (per particle, or empty) is Sens's
-    offset. Particles are processed in blocks (``prange``, both cores), each loop over a
-    block's particles free of calls so that it vectorises.
-    """
+    """In place into ``wrong``: :func:`uhf_count_block` over all the particles, in blocks of
+    :data:`UHF_BLOCK` (``prange``: on all cores where compiled ``parallel``), each block with
+    its own scratch."""
     n = xy.shape[0]
-    n_groups = mount.shape[0]
-    n_paths = image_z.size
-    n_ant = bore.size
-    n_class = class_vbw.size
-    n_att = antenna.size
-    deg2 = (180.0 / math.pi) ** 2
-    k_db = -1.2 * math.log(10.0)  # 10^(-12 x / 10) = exp(k_db x)
-    used_ant = np.zeros(n_ant, dtype=np.bool_)
-    for k in range(n_att):
-        used_ant[antenna[k]] = True
-    used_group = np.zeros(n_groups, dtype=np.bool_)
-    used_class = np.zeros(n_class, dtype=np.bool_)
-    for a in range(n_ant):
-        if used_ant[a]:
-            used_group[antenna_group[a]] = True
-            used_class[elev_class[a]] = True
-    # per attempt: the threshold on the linear sum; per antenna: az coefficient, floor
-    lam2 = (4.0 * math.pi * frequency_hz / speed_of_light) ** 2
-    thr = np.empty(n_att)
-    for k in range(n_att):
-        g0 = patch[antenna[k], 0]
-        thr[k] = math.exp((base_dbm - tx_power_dbm[k] - g0) * _LN10_10) * lam2
-    c_az = np.empty(n_ant)
-    floor = np.empty(n_ant)
-    for a in range(n_ant):
-        c_az[a] = k_db * deg2 / (patch[a, 1] * patch[a, 1])
-        floor[a] = math.exp(-patch[a, 3] * _LN10_10)
-    c_el = np.empty(n_class)
-    for c in range(n_class):
-        c_el[c] = k_db * deg2 / (class_vbw[c] * class_vbw[c])
-    refl = np.empty(n_paths)
-    for p in range(n_paths):
-        refl[p] = math.exp(-reflection_loss_db * bounces[p] * _LN10_10)
-    min2 = min_path_m * min_path_m
-    has_off = threshold_offset_db.size > 0
-    block = 256
-    n_blocks = (n + block - 1) // block
-    # scratch for every particle (:func:`uhf_scratch`); block b uses columns lo..lo+m
-    px, py, horiz, az0, e_az, inv_d2, e_el, s = scratch
+    prep = uhf_prepare(
+        antenna_group, mount, bore, patch, elev_class, class_group, class_vbw, image_z, bounces,
+        reflection_loss_db, frequency_hz, speed_of_light, base_dbm, antenna, tx_power_dbm, read,
+    )  # fmt: skip
+    n_blocks = (n + UHF_BLOCK - 1) // UHF_BLOCK
     for b in prange(n_blocks):
-        # unsigned bounds: indexing needs no negative-index check, so the loops vectorise
-        lo = np.uint64(b * block)
-        hi = np.uint64(min(b * block + block, n))
-        for i in range(lo, hi):  # contiguous copies: the loops below then vectorise
-            px[i] = xy[i, 0]
-            py[i] = xy[i, 1]
-            wrong[i] = 0
-        for a in range(n_ant):
-            for i in range(lo, hi):
-                s[a, i] = 0.0
-        for g in range(n_groups):
-            if not used_group[g]:
-                continue
-            gx = mount[g, 0]
-            gy = mount[g, 1]
-            gz = mount[g, 2]
-            for i in range(lo, hi):
-                dx = px[i] - gx
-                dy = py[i] - gy
-                horiz[i] = math.sqrt(dx * dx + dy * dy)
-                az0[i] = atan2v(dy, dx)
-            for p in range(n_paths):
-                dz = image_z[p] - gz
-                rp = refl[p]
-                for i in range(lo, hi):
-                    h = horiz[i]
-                    inv_d2[p, i] = rp / max(h * h + dz * dz, min2)
-                for c in range(n_class):
-                    if class_group[c] != g or not used_class[c]:
-                        continue
-                    ce = c_el[c]
-                    for i in range(lo, hi):
-                        el = atan2v(dz, horiz[i])
-                        e_el[c, p, i] = exp_neg(ce * el * el)
-            for a in range(n_ant):
-                if antenna_group[a] != g or not used_ant[a]:
-                    continue
-                bo = bore[a]
-                ca = c_az[a]
-                fl = floor[a]
-                c = elev_class[a]
-                for i in range(lo, hi):
-                    t = az0[i] - bo
-                    t -= _TWO_PI * np.floor((t + math.pi) / _TWO_PI)
-                    e_az[i] = exp_neg(ca * t * t)
-                for p in range(n_paths):
-                    for i in range(lo, hi):
-                        s[a, i] += max(e_az[i] * e_el[c, p, i], fl) * inv_d2[p, i]
-        if has_off:
-            for i in range(lo, hi):
-                sc = math.exp(-threshold_offset_db[i] * _LN10_10)
-                for a in range(n_ant):
-                    s[a, i] *= sc
-        for k in range(n_att):
-            a = antenna[k]
-            tk = thr[k]
-            rk = read[k]
-            for i in range(lo, hi):
-                wrong[i] += 1 if (s[a, i] >= tk) != rk else 0
+        lo = np.uint64(b * UHF_BLOCK)
+        m = np.uint64(min(b * UHF_BLOCK + UHF_BLOCK, n) - b * UHF_BLOCK)
+        scratch = uhf_scratch(UHF_BLOCK, image_z.size, class_vbw.size, bore.size)
+        wb = np.empty(UHF_BLOCK, dtype=np.int64)
+        uhf_count_block(
+            lo, m, xy, antenna_group, mount, bore, elev_class, class_group, image_z, min_path_m,
+            threshold_offset_db, prep, scratch, wb,
+        )  # fmt: skip
+        for i in range(m):
+            wrong[lo + i] = wb[i]
 
 
 def uhf_motion(
@@ -963,12 +1057,28 @@ def uhf_motion(
 
 
 def uhf_scratch(n: int, n_paths: int, n_class: int, n_ant: int) -> tuple[FloatArray, ...]:
-    """Scratch of :func:`uhf_count` for ``n`` particles: x, y, horizontal range, azimuth,
-    azimuth factor (n), 1 / d^2 per path (paths, n), elevation factors (classes, paths, n),
-    eq. 3's sums (antennas, n)."""
+    """Scratch of :func:`uhf_count_block` for ``n`` particles (:func:`uhf_scratch_views` of
+    a new :func:`uhf_work` array)."""
+    return uhf_scratch_views(np.empty((uhf_work_rows(n_paths, n_class, n_ant), n)), n_paths,
+                             n_class)  # fmt: skip
+
+
+def uhf_work_rows(n_paths: int, n_class: int, n_ant: int) -> int:
+    """Rows of the scratch array of :func:`uhf_scratch_views`."""
+    return 5 + n_paths + n_class * n_paths + n_ant
+
+
+def uhf_scratch_views(work: FloatArray, n_paths: int, n_class: int) -> tuple[FloatArray, ...]:
+    """The scratch of :func:`uhf_count_block` as views of the rows of ``work`` (C order,
+    :func:`uhf_work_rows` rows, one column per particle of a block): x, y, horizontal
+    range, azimuth, azimuth factor, 1 / d^2 per path (paths, n), elevation factors
+    (classes, paths, n), eq. 3's sums (antennas, n)."""
+    n = work.shape[1]
+    e0 = 5 + n_paths
+    e1 = e0 + n_class * n_paths
     return (
-        np.empty(n), np.empty(n), np.empty(n), np.empty(n), np.empty(n),
-        np.empty((n_paths, n)), np.empty((n_class, n_paths, n)), np.empty((n_ant, n)),
+        work[0], work[1], work[2], work[3], work[4], work[5:e0],
+        work[e0:e1].reshape((n_class, n_paths, n)), work[e1:],
     )  # fmt: skip
 
 
@@ -993,14 +1103,12 @@ def uhf_disagreements(
     read: NDArray[np.bool_],
     threshold_offset_db: FloatArray,
 ) -> NDArray[np.int64]:
-    """:func:`uhf_count` into a new array, with its own scratch."""
-    n = xy.shape[0]
-    wrong = np.empty(n, dtype=np.int64)
-    scratch = uhf_scratch(n, image_z.size, class_vbw.size, bore.size)
+    """:func:`uhf_count` into a new array."""
+    wrong = np.empty(xy.shape[0], dtype=np.int64)
     uhf_count(
         xy, antenna_group, mount, bore, patch, elev_class, class_group, class_vbw, image_z,
         bounces, reflection_loss_db, frequency_hz, speed_of_light, min_path_m, base_dbm,
-        antenna, tx_power_dbm, read, threshold_offset_db, scratch, wrong,
+        antenna, tx_power_dbm, read, threshold_offset_db, wrong,
     )  # fmt: skip
     return wrong
 
@@ -1012,7 +1120,7 @@ def uhf_update(
     xy_out: FloatArray,
     off_out: FloatArray,
     w: FloatArray,
-    scratch: tuple[FloatArray, ...],
+    work: FloatArray,
     wrong: NDArray[np.int64],
     antenna_group: IntArray,
     mount: FloatArray,
@@ -1039,12 +1147,14 @@ def uhf_update(
     cell: float,
     out: FloatArray,
 ) -> int:
-    """One sweep of ``UhfTagFilter.update_observation`` in one call: the disagreements
-    (:func:`uhf_count`), eq. 2 added to ``log_w`` (in place), the weights normalised into
-    ``w`` (max subtracted, as :func:`rfidloc.core.particles.normalise_log_weights`), with
-    ``resample`` the low-variance selection of :func:`low_variance_index` for the offset
-    ``u0`` gathered into ``xy_out``/``off_out`` (``log_w`` then zero, ``w`` uniform), and the
-    status statistics of the resulting set (:func:`xy_cov`, :func:`mode_split_stats`).
+    """One sweep of ``UhfTagFilter.update_observation`` in one call: per block of
+    :data:`UHF_BLOCK` particles the disagreements (:func:`uhf_count_block`, scratch the
+    rows of ``work``, :func:`uhf_scratch_views`; counts into ``wrong``, one block long) and
+    eq. 2 added to ``log_w`` (in place); then the weights normalised into ``w`` (max
+    subtracted, as :func:`rfidloc.core.particles.normalise_log_weights`), with ``resample``
+    the low-variance selection of :func:`low_variance_index` for the offset ``u0`` gathered
+    into ``xy_out``/``off_out`` (``log_w`` then zero, ``w`` uniform), and the status
+    statistics of the resulting set (:func:`xy_cov`, :func:`mode_split_stats`).
 
     ``out`` receives (fewest disagreements, largest eq. 2 log-likelihood, sqrt of the top
     eigenvalue of cov_xy, second mode weight, Ashman's D, mode spread). Returns 0, or before
@@ -1057,22 +1167,30 @@ def uhf_update(
             return 1
         if not math.isfinite(tx_power_dbm[k]):
             return 2
-    uhf_count(
-        xy, antenna_group, mount, bore, patch, elev_class, class_group, class_vbw, image_z,
-        bounces, reflection_loss_db, frequency_hz, speed_of_light, min_path_m, base_dbm,
-        antenna, tx_power_dbm, read, threshold_offset_db, scratch, wrong,
+    prep = uhf_prepare(
+        antenna_group, mount, bore, patch, elev_class, class_group, class_vbw, image_z, bounces,
+        reflection_loss_db, frequency_hz, speed_of_light, base_dbm, antenna, tx_power_dbm, read,
     )  # fmt: skip
+    scratch = uhf_scratch_views(work, image_z.size, class_vbw.size)
     best = n_att
     max_ll = -np.inf
     max_w = -np.inf
-    for i in range(n):
-        wr = wrong[i]
-        best = min(best, wr)
-        ll = (n_att - wr) * log_hit + wr * log_miss
-        max_ll = max(max_ll, ll)
-        lw = log_w[i] + ll
-        log_w[i] = lw
-        max_w = max(max_w, lw)
+    block = work.shape[1]
+    for lo_ in range(0, n, block):
+        lo = np.uint64(lo_)
+        m = np.uint64(min(lo_ + block, n) - lo_)
+        uhf_count_block(
+            lo, m, xy, antenna_group, mount, bore, elev_class, class_group, image_z, min_path_m,
+            threshold_offset_db, prep, scratch, wrong,
+        )  # fmt: skip
+        for i in range(m):
+            wr = wrong[i]
+            best = min(best, wr)
+            ll = (n_att - wr) * log_hit + wr * log_miss
+            max_ll = max(max_ll, ll)
+            lw = log_w[lo + i] + ll
+            log_w[lo + i] = lw
+            max_w = max(max_w, lw)
     normalise_log_into(log_w, max_w, w)
     pts = xy
     if resample:

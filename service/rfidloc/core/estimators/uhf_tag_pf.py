@@ -724,18 +724,18 @@ class UhfTagFilter:
         n = self._xy.shape[0]
         ws = self._workspace
         if ws is None or ws[0].shape[0] != n:
+            rows = kernels.uhf_work_rows(self._kernel_model[7].size, self._kernel_model[6].size,
+                                         len(cfg.antennas))  # fmt: skip
             ws = self._workspace = (
-                np.empty((n, 2)), np.empty(n), np.empty(n),
-                kernels.uhf_scratch(n, self._kernel_model[7].size, self._kernel_model[6].size,
-                                    len(cfg.antennas)),
-                np.empty(n, dtype=np.int64), np.empty(6),
+                np.empty((n, 2)), np.empty(n), np.empty(n), np.empty((rows, kernels.UHF_BLOCK)),
+                np.empty(kernels.UHF_BLOCK, dtype=np.int64), np.empty(6),
             )  # fmt: skip
-        xy_out, off_out, w, scratch, wrong, out = ws
+        xy_out, off_out, w, work, wrong, out = ws
         resample = (self._n_observations + 1) % pf.resample_interval == 0
         u0 = self._rng.random() if resample else 0.0
         assert self._kern is not None
         code = self._kern.uhf_update(
-            self._xy, self._off, self._log_w, xy_out, off_out, w, scratch, wrong,
+            self._xy, self._off, self._log_w, xy_out, off_out, w, work, wrong,
             *self._kernel_model, ant, tx, rd,
             self._off if cfg.sensitivity_std_db > 0.0 else self._no_offset,
             self._log_hit, self._log_miss, resample, u0, cfg.cluster_cell_m, out,
