@@ -1229,12 +1229,19 @@ def mode_split_stats(xy: FloatArray, w: FloatArray, cell: float) -> tuple[float,
     n = xy.shape[0]
     ix = np.empty(n, dtype=np.int64)
     iy = np.empty(n, dtype=np.int64)
+    x0 = y0 = np.iinfo(np.int64).max
+    x1 = y1 = np.iinfo(np.int64).min
     for i in range(n):
-        ix[i] = np.int64(math.floor(xy[i, 0] / cell))
-        iy[i] = np.int64(math.floor(xy[i, 1] / cell))
-    x0, y0 = ix.min(), iy.min()
-    nx = ix.max() - x0 + 1
-    ny = iy.max() - y0 + 1
+        a = np.int64(math.floor(xy[i, 0] / cell))
+        b = np.int64(math.floor(xy[i, 1] / cell))
+        ix[i] = a
+        iy[i] = b
+        x0 = min(x0, a)
+        x1 = max(x1, a)
+        y0 = min(y0, b)
+        y1 = max(y1, b)
+    nx = x1 - x0 + 1
+    ny = y1 - y0 + 1
     if nx * ny > 4_000_000:  # absurdly spread: one cluster (as cluster_labels)
         return 0.0, 0.0, 0.0
     grid = np.zeros((nx, ny), dtype=np.int64)  # 0 free, -1 occupied, k > 0 label
