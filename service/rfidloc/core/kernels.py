@@ -815,9 +815,10 @@ def uhf_prepare(
 ) -> tuple[Any, ...]:
     """The per-sweep constants of :func:`uhf_count_block`: which groups, elevation classes
     and antennas the sweep uses, the azimuth and elevation coefficients, the front-back
-    floors, the reflection factors, and the attempts grouped by antenna in chunks of 9
-    (antenna, eq. 4's thresholds on the linear sum, reads; padded with NaN thresholds, which
-    are never met, and no read: they add nothing)."""
+    floors, the reflection factors, and the attempts grouped by antenna in chunks of 9:
+    antenna, eq. 4's thresholds on the linear sum, per attempt -1 if read and +1 if not (a
+    powered tag is then one disagreement less or more) and the chunk's number of reads
+    (disagreements of an unpowered tag); padded with NaN thresholds, never met."""
     n_groups = mount.shape[0]
     n_paths = image_z.size
     n_ant = bore.size
@@ -854,7 +855,8 @@ def uhf_prepare(
         n_chunks += (per_ant[a] + 8) // 9
     chunk_ant = np.empty(n_chunks, dtype=np.intp)
     ch_thr = np.full((n_chunks, 9), np.nan)
-    ch_read = np.zeros((n_chunks, 9), dtype=np.bool_)
+    ch_sgn = np.zeros((n_chunks, 9), dtype=np.int64)
+    ch_base = np.zeros(n_chunks, dtype=np.int64)
     first = np.empty(n_ant, dtype=np.intp)  # each antenna's first chunk
     j = 0
     for a in range(n_ant):
@@ -870,9 +872,11 @@ def uhf_prepare(
         ch_thr[first[a] + m // 9, m % 9] = (
             math.exp((base_dbm - tx_power_dbm[k] - g0) * _LN10_10) * lam2
         )
-        ch_read[first[a] + m // 9, m % 9] = read[k]
+        ch_sgn[first[a] + m // 9, m % 9] = -1 if read[k] else 1
+        ch_base[first[a] + m // 9] += 1 if read[k] else 0
         seen[a] = m + 1
-    return used_group, used_class, used_ant, c_az, floor, c_el, refl, chunk_ant, ch_thr, ch_read
+    chunks = (chunk_ant, ch_thr, ch_sgn, ch_base)
+    return used_group, used_class, used_ant, c_az, floor, c_el, refl, chunks
 
 
 def uhf_count_block(
@@ -911,7 +915,8 @@ def uhf_count_block(
     which needs no logarithm; ``threshold_offset_db`` (per particle, or empty) is Sens's
     offset. Every loop over the block's particles is free of calls, so that it vectorises.
     """
-    used_group, used_class, used_ant, c_az, floor, c_el, refl, chunk_ant, ch_thr, ch_read = prep
+    used_group, used_class, used_ant, c_az, floor, c_el, refl, chunks = prep
+    chunk_ant, ch_thr, ch_sgn, ch_base = chunks
     n_groups = mount.shape[0]
     n_paths = image_z.size
     n_ant = bore.size
@@ -972,18 +977,20 @@ def uhf_count_block(
     for j in range(chunk_ant.size):  # eq. 4 for up to 9 attempts of one antenna per pass
         a = chunk_ant[j]
         t0, t1, t2, t3, t4, t5, t6, t7, t8 = ch_thr[j]
-        r0, r1, r2, r3, r4, r5, r6, r7, r8 = ch_read[j]
-        for i in range(m):
+        g0, g1, g2, g3, g4, g5, g6, g7, g8 = ch_sgn[j]
+        base = ch_base[j]
+        for i in range(m):  # every read is wrong, less those powered, plus the unread powered
             v = s[a, i]
-            c = 1 if (v >= t0) != r0 else 0
-            c += 1 if (v >= t1) != r1 else 0
-            c += 1 if (v >= t2) != r2 else 0
-            c += 1 if (v >= t3) != r3 else 0
-            c += 1 if (v >= t4) != r4 else 0
-            c += 1 if (v >= t5) != r5 else 0
-            c += 1 if (v >= t6) != r6 else 0
-            c += 1 if (v >= t7) != r7 else 0
-            c += 1 if (v >= t8) != r8 else 0
+            c = base
+            c += g0 if v >= t0 else 0
+            c += g1 if v >= t1 else 0
+            c += g2 if v >= t2 else 0
+            c += g3 if v >= t3 else 0
+            c += g4 if v >= t4 else 0
+            c += g5 if v >= t5 else 0
+            c += g6 if v >= t6 else 0
+            c += g7 if v >= t7 else 0
+            c += g8 if v >= t8 else 0
             wrong[i] += c
 
 
