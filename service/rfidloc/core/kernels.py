@@ -1120,6 +1120,20 @@ def uhf_disagreements(
     return wrong
 
 
+def uhf_pack_model(
+    model: tuple[Any, ...], log_hit: float, log_miss: float, cell: float
+) -> tuple[IntArray, FloatArray, FloatArray, FloatArray]:
+    """The arguments of :func:`uhf_disagreements` that describe the model (``model``: from
+    ``antenna_group`` to ``base_dbm``), eq. 2's factors and the cluster cell packed for
+    :func:`uhf_update` (fewer arguments, a cheaper call): (``model_i``, ``model_f``,
+    ``mount``, ``patch``)."""
+    group, mount, bore, patch, elev_class, class_group, class_vbw, image_z, bounces = model[:9]
+    scalars = (*model[9:], log_hit, log_miss, cell)
+    model_i = np.concatenate([group, elev_class, class_group]).astype(np.intp)
+    model_f = np.concatenate([scalars, bore, class_vbw, image_z, bounces]).astype(float)
+    return model_i, model_f, np.ascontiguousarray(mount), np.ascontiguousarray(patch)
+
+
 def uhf_update(
     xy: FloatArray,
     off: FloatArray,
@@ -1129,29 +1143,16 @@ def uhf_update(
     w: FloatArray,
     work: FloatArray,
     wrong: NDArray[np.int64],
-    antenna_group: IntArray,
+    model_i: IntArray,
+    model_f: FloatArray,
     mount: FloatArray,
-    bore: FloatArray,
     patch: FloatArray,
-    elev_class: IntArray,
-    class_group: IntArray,
-    class_vbw: FloatArray,
-    image_z: FloatArray,
-    bounces: FloatArray,
-    reflection_loss_db: float,
-    frequency_hz: float,
-    speed_of_light: float,
-    min_path_m: float,
-    base_dbm: float,
     antenna: IntArray,
     tx_power_dbm: FloatArray,
     read: NDArray[np.bool_],
     threshold_offset_db: FloatArray,
-    log_hit: float,
-    log_miss: float,
     resample: bool,
     u0: float,
-    cell: float,
     out: FloatArray,
 ) -> int:
     """One sweep of ``UhfTagFilter.update_observation`` in one call: per block of
@@ -1165,8 +1166,21 @@ def uhf_update(
 
     ``out`` receives (fewest disagreements, largest eq. 2 log-likelihood, sqrt of the top
     eigenvalue of cov_xy, second mode weight, Ashman's D, mode spread). Returns 0, or before
-    touching anything 1 for an antenna index out of range, 2 for a non-finite power.
+    touching anything 1 for an antenna index out of range, 2 for a non-finite power. The
+    model comes packed (:func:`uhf_pack_model`).
     """
+    n_ant = patch.shape[0]
+    n_class = model_i.size - 2 * n_ant
+    antenna_group = model_i[:n_ant]
+    elev_class = model_i[n_ant : 2 * n_ant]
+    class_group = model_i[2 * n_ant :]
+    reflection_loss_db, frequency_hz, speed_of_light, min_path_m = model_f[:4]
+    base_dbm, log_hit, log_miss, cell = model_f[4:8]
+    bore = model_f[8 : 8 + n_ant]
+    class_vbw = model_f[8 + n_ant : 8 + n_ant + n_class]
+    n_paths = (model_f.size - 8 - n_ant - n_class) // 2
+    image_z = model_f[8 + n_ant + n_class : 8 + n_ant + n_class + n_paths]
+    bounces = model_f[8 + n_ant + n_class + n_paths :]
     n = xy.shape[0]
     n_att = antenna.size
     for k in range(n_att):

@@ -420,9 +420,14 @@ class UhfTagFilter:
         self._looks: dict[tuple[int, float], list[Look]] = {}
         self._groups = self._antenna_groups()
         self._kern = kernels.compiled() if config.compiled else None
+        self._log_hit = math.log(config.p_hit)
+        self._log_miss = math.log(config.p_miss)
         if self._kern is not None:
             self._kernel_model = self._kernel_arrays()
             self._no_offset = np.zeros(0)
+            self._packed_model = kernels.uhf_pack_model(
+                self._kernel_model, self._log_hit, self._log_miss, config.cluster_cell_m
+            )
         # the whole update in one compiled call (uhf_update) where nothing else is needed
         self._fused = (
             self._kern is not None
@@ -431,8 +436,6 @@ class UhfTagFilter:
             and config.resample_min_ess_fraction >= 1.0
         )
         self._workspace: tuple[Any, ...] | None = None  # its buffers, made on first use
-        self._log_hit = math.log(config.p_hit)
-        self._log_miss = math.log(config.p_miss)
 
     # -- model -------------------------------------------------------------------------
     def _uniform_particles(self, n: int) -> FloatArray:
@@ -736,9 +739,8 @@ class UhfTagFilter:
         assert self._kern is not None
         code = self._kern.uhf_update(
             self._xy, self._off, self._log_w, xy_out, off_out, w, work, wrong,
-            *self._kernel_model, ant, tx, rd,
-            self._off if cfg.sensitivity_std_db > 0.0 else self._no_offset,
-            self._log_hit, self._log_miss, resample, u0, cfg.cluster_cell_m, out,
+            *self._packed_model, ant, tx, rd,
+            self._off if cfg.sensitivity_std_db > 0.0 else self._no_offset, resample, u0, out,
         )  # fmt: skip
         if code:
             if resample:  # the sweep is refused: the draw is taken back (PCG64)
