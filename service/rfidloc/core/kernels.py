@@ -1250,55 +1250,61 @@ def mode_split_stats(xy: FloatArray, w: FloatArray, cell: float) -> tuple[float,
     n = xy.shape[0]
     ix = np.empty(n, dtype=np.int64)
     iy = np.empty(n, dtype=np.int64)
+    for i in range(n):  # floor as integers by the bits of floor + 1.5 * 2^52 (vectorises)
+        ix[i] = f64_bits(np.floor(xy[i, 0] / cell) + _MAGIC) - _MAGIC_BITS
+        iy[i] = f64_bits(np.floor(xy[i, 1] / cell) + _MAGIC) - _MAGIC_BITS
     x0 = y0 = np.iinfo(np.int64).max
     x1 = y1 = np.iinfo(np.int64).min
     for i in range(n):
-        a = np.int64(math.floor(xy[i, 0] / cell))
-        b = np.int64(math.floor(xy[i, 1] / cell))
-        ix[i] = a
-        iy[i] = b
-        x0 = min(x0, a)
-        x1 = max(x1, a)
-        y0 = min(y0, b)
-        y1 = max(y1, b)
+        x0 = min(x0, ix[i])
+        x1 = max(x1, ix[i])
+        y0 = min(y0, iy[i])
+        y1 = max(y1, iy[i])
     nx = x1 - x0 + 1
     ny = y1 - y0 + 1
     if nx * ny > 4_000_000:  # absurdly spread: one cluster (as cluster_labels)
         return 0.0, 0.0, 0.0
-    grid = np.zeros((nx, ny), dtype=np.int64)  # 0 free, -1 occupied, k > 0 label
+    # the grid with a free border, flat: cell (a, b) at (a + 1) * wd + b + 1
+    wd = ny + 2
+    grid = np.zeros((nx + 2) * wd, dtype=np.int64)  # 0 free, -1 occupied, k > 0 label
     for i in range(n):
-        grid[ix[i] - x0, iy[i] - y0] = -1
+        ix[i] = (ix[i] - x0 + 1) * wd + iy[i] - y0 + 1
+        grid[ix[i]] = -1
     stack = np.empty(n, dtype=np.int64)
     n_lab = 0
     for a in range(nx):
         for b in range(ny):
-            if grid[a, b] != -1:
+            c0 = (a + 1) * wd + b + 1
+            if grid[c0] != -1:
                 continue
             n_lab += 1
-            grid[a, b] = n_lab
-            top = 0
-            stack[0] = a * ny + b
+            grid[c0] = n_lab
+            stack[0] = c0
             top = 1
             while top > 0:
                 top -= 1
-                ca = stack[top] // ny
-                cb = stack[top] % ny
-                for da in range(-1, 2):
-                    for db in range(-1, 2):
-                        qa = ca + da
-                        qb = cb + db
-                        if 0 <= qa < nx and 0 <= qb < ny and grid[qa, qb] == -1:
-                            grid[qa, qb] = n_lab
-                            stack[top] = qa * ny + qb
-                            top += 1
+                c = stack[top]
+                for q in (c - wd - 1, c - wd, c - wd + 1, c - 1, c + 1, c + wd - 1, c + wd,
+                          c + wd + 1):  # fmt: skip
+                    if grid[q] == -1:
+                        grid[q] = n_lab
+                        stack[top] = q
+                        top += 1
     if n_lab <= 1:
         return 0.0, 0.0, 0.0
-    lab = np.empty(n, dtype=np.int64)
+    lab = iy  # reused
     mass = np.zeros(n_lab + 1)
+    k = 0
+    acc = 0.0  # mass[k] in a register while the label repeats (the same sums, in order)
     for i in range(n):
-        k = grid[ix[i] - x0, iy[i] - y0]
-        lab[i] = k
-        mass[k] += w[i]
+        kn = grid[ix[i]]
+        lab[i] = kn
+        if kn != k:
+            mass[k] = acc
+            k = kn
+            acc = mass[k]
+        acc += w[i]
+    mass[k] = acc
     first = 0
     for k in range(n_lab + 1):
         if mass[k] >= mass[first]:
