@@ -30,6 +30,7 @@ from rfidloc.bench.estimators import (
     sweep_for,
     uhf_config,
     uhf_entities_us,
+    uhf_update_parts_us,
 )
 from rfidloc.bench.service_load import make_plan, site_document, summarise_collapsed
 from rfidloc.core.estimators.uhf_tag_pf import UhfTagFilter
@@ -387,6 +388,16 @@ def test_uhf_entity_scaling_times_applied_updates() -> None:
     us, filters = uhf_entities_us(3, 7, np.random.default_rng(7), warm=2)
     assert us > 0 and math.isfinite(us)
     assert len(filters) == 3 and all(f._n_observations == 3 for f in filters)
+
+
+def test_uhf_update_parts_are_timed() -> None:
+    """Every part of the UHF update's profile is timed (a finite, positive median)."""
+    parts = uhf_update_parts_us(3)
+    assert set(parts) == {
+        "update_observation", "counts", "clusters_converged", "clusters_prior", "covariance",
+        "update_after_onepass", "loadavg_1min",
+    }  # fmt: skip
+    assert all(v > 0.0 and math.isfinite(v) for k, v in parts.items() if k != "loadavg_1min")
 
 
 def test_hf_entity_scaling_times_tracking_steps() -> None:

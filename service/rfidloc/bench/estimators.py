@@ -898,6 +898,56 @@ def uhf_entities_us(
     return (time.perf_counter() - t0) / n * 1e6, filters
 
 
+def uhf_update_parts_us(repeats: int, seed: int = 1) -> dict[str, float]:
+    """Thread CPU (us, medians of single calls, all called in turn ``repeats`` times) of the
+    compiled UHF update (N=1000, 6x9 sweep, multipath) and of its parts, after 20 sweeps
+    (the cloud converged): ``update_observation``; the counts alone (``sweep_disagreements``:
+    the same loops, its own call); the clusters of the status test (``mode_split_stats``)
+    on that cloud and on the uniform prior; the covariance (``xy_cov``); and the update
+    timed right after a call of the one-pass NumPy baseline (``update_after_onepass``: the
+    caches as the bench's side-by-side loop leaves them)."""
+    from rfidloc.core import kernels
+
+    k = kernels.compiled()
+    rng = np.random.default_rng([seed, 2])
+    flt = UhfTagFilter(uhf_config(), seed=seed)
+    sweeps = [sweep_for(flt, (3.0, 1.5), rng) for _ in range(8)]
+    for i in range(20):
+        flt.update_observation(*sweeps[i % len(sweeps)])
+    xy, _, w = flt.particles()
+    prior, _, _ = UhfTagFilter(uhf_config(), seed=seed + 1).particles()
+    counter = iter(range(10**12))
+    cell = flt.config.cluster_cell_m
+    fns: dict[str, Callable[[], Any]] = {
+        "update_observation": lambda: flt.update_observation(*sweeps[next(counter) % len(sweeps)]),
+        "counts": lambda: flt.sweep_disagreements(xy, *sweeps[0]),
+        "clusters_converged": lambda: k.mode_split_stats(xy, w, cell),
+        "clusters_prior": lambda: k.mode_split_stats(prior, w, cell),
+        "covariance": lambda: k.xy_cov(xy, w),
+    }
+    for fn in fns.values():
+        fn()
+    names = list(fns)
+    times: dict[str, list[int]] = {name: [] for name in names}
+    clock = time.thread_time_ns
+    for r in range(repeats):
+        j = r % len(names)
+        for name in names[j:] + names[:j]:
+            t0 = clock()
+            fns[name]()
+            times[name].append(clock() - t0)
+    cold: list[int] = []
+    for _ in range(repeats):  # the update right after the one-pass baseline (cold caches)
+        onepass_sweep_weights(flt.config, xy, w, *sweeps[0])
+        t0 = clock()
+        fns["update_observation"]()
+        cold.append(clock() - t0)
+    out = {name: statistics.median(v) / 1e3 for name, v in times.items()}
+    out["update_after_onepass"] = statistics.median(cold) / 1e3
+    out["loadavg_1min"] = os.getloadavg()[0] if hasattr(os, "getloadavg") else math.nan
+    return out
+
+
 def uhf_step_side_by_side(n: int, rounds: int, seed: int) -> dict[str, float]:
     """Thread CPU (us, mean per step) of one tracked-tag step of ``n`` UHF tag filters
     (N=1000, the default compiled filter) after 10 tracking rounds: the motion, the sweep
