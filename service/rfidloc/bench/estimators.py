@@ -901,8 +901,9 @@ def uhf_entities_us(
 def uhf_update_parts_us(repeats: int, seed: int = 1) -> dict[str, float]:
     """Thread CPU (us, medians of single calls, all called in turn ``repeats`` times) of the
     compiled UHF update (N=1000, 6x9 sweep, multipath) and of its parts, after 20 sweeps
-    (the cloud converged): ``update_observation``; the counts alone (``sweep_disagreements``:
-    the same loops, its own call); the clusters of the status test (``mode_split_stats``)
+    (the cloud converged): ``update_observation``; the counts alone (the compiled
+    ``uhf_disagreements_serial``: the same loops, its own call; and through
+    ``sweep_disagreements``, with its NumPy checks of the sweep); the clusters of the status test (``mode_split_stats``)
     on that cloud and on the uniform prior; the covariance (``xy_cov``); and the update
     timed right after a call of the one-pass NumPy baseline (``update_after_onepass``: the
     caches as the bench's side-by-side loop leaves them)."""
@@ -920,7 +921,10 @@ def uhf_update_parts_us(repeats: int, seed: int = 1) -> dict[str, float]:
     cell = flt.config.cluster_cell_m
     fns: dict[str, Callable[[], Any]] = {
         "update_observation": lambda: flt.update_observation(*sweeps[next(counter) % len(sweeps)]),
-        "counts": lambda: flt.sweep_disagreements(xy, *sweeps[0]),
+        "sweep_disagreements": lambda: flt.sweep_disagreements(xy, *sweeps[0]),
+        "counts": lambda: k.uhf_disagreements_serial(
+            xy, *flt._kernel_model, *sweeps[0], flt._no_offset
+        ),
         "clusters_converged": lambda: k.mode_split_stats(xy, w, cell),
         "clusters_prior": lambda: k.mode_split_stats(prior, w, cell),
         "covariance": lambda: k.xy_cov(xy, w),
