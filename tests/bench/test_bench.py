@@ -394,8 +394,8 @@ def test_uhf_update_parts_are_timed() -> None:
     """Every part of the UHF update's profile is timed (a finite, positive median)."""
     parts = uhf_update_parts_us(3)
     assert set(parts) == {
-        "update_observation", "sweep_disagreements", "counts", "clusters_converged", "clusters_prior", "covariance",
-        "update_after_onepass", "loadavg_1min",
+        "update_observation", "sweep_disagreements", "counts", "clusters_converged",
+        "clusters_prior", "covariance", "update_after_onepass", "loadavg_1min",
     }  # fmt: skip
     assert all(v > 0.0 and math.isfinite(v) for k, v in parts.items() if k != "loadavg_1min")
 
