@@ -904,9 +904,9 @@ def uhf_update_parts_us(repeats: int, seed: int = 1) -> dict[str, float]:
     (the cloud converged): ``update_observation``; the counts alone (the compiled
     ``uhf_disagreements_serial``: the same loops, its own call; and through
     ``sweep_disagreements``, with its NumPy checks of the sweep); the clusters of the status
-    test (``mode_split_stats``) on that cloud and on the uniform prior; the covariance (``xy_cov``); and the update
-    timed right after a call of the one-pass NumPy baseline (``update_after_onepass``: the
-    caches as the bench's side-by-side loop leaves them)."""
+    test (``mode_split_stats``) on that cloud and on the uniform prior; the covariance
+    (``xy_cov``); and the update timed right after a call of the one-pass NumPy baseline
+    (``update_after_onepass``: the caches as the bench's side-by-side loop leaves them)."""
     from rfidloc.core import kernels
 
     k = kernels.compiled()
