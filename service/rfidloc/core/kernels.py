@@ -88,7 +88,7 @@ def compiled() -> SimpleNamespace:
     fns = (
         cos_sin, mcl_motion, mcl_observe, place_over_tags, pose_stats, low_variance_gather,
         mode_split_stats, low_variance_index, xy_cov, holo_sum, rssi_grid_moments, uhf_update,
-        mcl_update, std_normals, mcl_motion_drawn, uhf_estimate_stats,
+        mcl_update, std_normals, mcl_motion_drawn, uhf_estimate_stats, uhf_sweep_ok,
     )  # fmt: skip
     out = {f.__name__: jit(f) for f in fns}
     env.update(out)  # the fused kernels call the others (resolved when they compile)
@@ -1118,6 +1118,15 @@ def uhf_disagreements(
         antenna, tx_power_dbm, read, threshold_offset_db, wrong,
     )  # fmt: skip
     return wrong
+
+
+def uhf_sweep_ok(antenna: IntArray, tx_power_dbm: FloatArray, n_ant: int) -> bool:
+    """Whether every antenna index is in [0, ``n_ant``) and every power finite (the checks of
+    ``UhfTagFilter._check_sweep`` on a sweep already in the kernel's layout)."""
+    for k in range(antenna.size):
+        if antenna[k] < 0 or antenna[k] >= n_ant or not math.isfinite(tx_power_dbm[k]):
+            return False
+    return True
 
 
 def uhf_pack_model(

@@ -547,7 +547,7 @@ class UhfTagFilter:
     ) -> NDArray[np.int64]:
         """Per position, how many attempts the model's power-up prediction gets wrong;
         ``threshold_offset_db`` (per position) raises the tag's threshold (Sens)."""
-        return self._disagreements(xy, *self._check_sweep(antenna, tx_power_dbm, read),
+        return self._disagreements(xy, *self._checked_sweep(antenna, tx_power_dbm, read),
                                    threshold_offset_db)  # fmt: skip
 
     def _disagreements(
@@ -581,6 +581,20 @@ class UhfTagFilter:
         wrong = self.sweep_disagreements(xy, antenna, tx_power_dbm, read)
         n = np.asarray(antenna).size
         return (n - wrong) * math.log(self.config.p_hit) + wrong * math.log(self.config.p_miss)
+
+    def _checked_sweep(
+        self, antenna: ArrayLike, tx_power_dbm: ArrayLike, read: ArrayLike
+    ) -> tuple[NDArray[np.intp], FloatArray, NDArray[np.bool_]]:
+        """The sweep as :meth:`_check_sweep` returns it: as it is when it already has the
+        kernel's layout and passes the compiled check (no NumPy temporaries), else from
+        :meth:`_check_sweep` (which raises its errors)."""
+        if self._kern is not None:
+            arrays = _plain_sweep(antenna, tx_power_dbm, read)
+            if arrays is not None and self._kern.uhf_sweep_ok(
+                arrays[0], arrays[1], len(self.config.antennas)
+            ):
+                return arrays
+        return self._check_sweep(antenna, tx_power_dbm, read)
 
     def _check_sweep(
         self, antenna: ArrayLike, tx_power_dbm: ArrayLike, read: ArrayLike
@@ -673,7 +687,7 @@ class UhfTagFilter:
             arrays = _plain_sweep(antenna, tx_power_dbm, read)
             if arrays is not None and self._update_fused(*arrays, t):
                 return
-        ant, tx, rd = self._check_sweep(antenna, tx_power_dbm, read)
+        ant, tx, rd = self._checked_sweep(antenna, tx_power_dbm, read)
         self._t = t
         pf = self.config.particles
         moved = self._since_update_d >= pf.update_min_d or self._since_update_a >= pf.update_min_a
