@@ -420,9 +420,14 @@ class UhfTagFilter:
         self._looks: dict[tuple[int, float], list[Look]] = {}
         self._groups = self._antenna_groups()
         self._kern = kernels.compiled() if config.compiled else None
+        self._log_hit = math.log(config.p_hit)
+        self._log_miss = math.log(config.p_miss)
         if self._kern is not None:
             self._kernel_model = self._kernel_arrays()
             self._no_offset = np.zeros(0)
+            self._packed_model = kernels.uhf_pack_model(
+                self._kernel_model, self._log_hit, self._log_miss, config.cluster_cell_m
+            )
         # the whole update in one compiled call (uhf_update) where nothing else is needed
         self._fused = (
             self._kern is not None
@@ -431,8 +436,6 @@ class UhfTagFilter:
             and config.resample_min_ess_fraction >= 1.0
         )
         self._workspace: tuple[Any, ...] | None = None  # its buffers, made on first use
-        self._log_hit = math.log(config.p_hit)
-        self._log_miss = math.log(config.p_miss)
 
     # -- model -------------------------------------------------------------------------
     def _uniform_particles(self, n: int) -> FloatArray:
@@ -544,7 +547,7 @@ class UhfTagFilter:
     ) -> NDArray[np.int64]:
         """Per position, how many attempts the model's power-up prediction gets wrong;
         ``threshold_offset_db`` (per position) raises the tag's threshold (Sens)."""
-        return self._disagreements(xy, *self._check_sweep(antenna, tx_power_dbm, read),
+        return self._disagreements(xy, *self._checked_sweep(antenna, tx_power_dbm, read),
                                    threshold_offset_db)  # fmt: skip
 
     def _disagreements(
@@ -578,6 +581,20 @@ class UhfTagFilter:
         wrong = self.sweep_disagreements(xy, antenna, tx_power_dbm, read)
         n = np.asarray(antenna).size
         return (n - wrong) * math.log(self.config.p_hit) + wrong * math.log(self.config.p_miss)
+
+    def _checked_sweep(
+        self, antenna: ArrayLike, tx_power_dbm: ArrayLike, read: ArrayLike
+    ) -> tuple[NDArray[np.intp], FloatArray, NDArray[np.bool_]]:
+        """The sweep as :meth:`_check_sweep` returns it: as it is when it already has the
+        kernel's layout and passes the compiled check (no NumPy temporaries), else from
+        :meth:`_check_sweep` (which raises its errors)."""
+        if self._kern is not None:
+            arrays = _plain_sweep(antenna, tx_power_dbm, read)
+            if arrays is not None and self._kern.uhf_sweep_ok(
+                arrays[0], arrays[1], len(self.config.antennas)
+            ):
+                return arrays
+        return self._check_sweep(antenna, tx_power_dbm, read)
 
     def _check_sweep(
         self, antenna: ArrayLike, tx_power_dbm: ArrayLike, read: ArrayLike
@@ -670,7 +687,7 @@ class UhfTagFilter:
             arrays = _plain_sweep(antenna, tx_power_dbm, read)
             if arrays is not None and self._update_fused(*arrays, t):
                 return
-        ant, tx, rd = self._check_sweep(antenna, tx_power_dbm, read)
+        ant, tx, rd = self._checked_sweep(antenna, tx_power_dbm, read)
         self._t = t
         pf = self.config.particles
         moved = self._since_update_d >= pf.update_min_d or self._since_update_a >= pf.update_min_a
@@ -724,21 +741,20 @@ class UhfTagFilter:
         n = self._xy.shape[0]
         ws = self._workspace
         if ws is None or ws[0].shape[0] != n:
+            rows = kernels.uhf_work_rows(self._kernel_model[7].size, self._kernel_model[6].size,
+                                         len(cfg.antennas))  # fmt: skip
             ws = self._workspace = (
-                np.empty((n, 2)), np.empty(n), np.empty(n),
-                kernels.uhf_scratch(n, self._kernel_model[7].size, self._kernel_model[6].size,
-                                    len(cfg.antennas)),
-                np.empty(n, dtype=np.int64), np.empty(6),
+                np.empty((n, 2)), np.empty(n), np.empty(n), np.empty((rows, kernels.UHF_BLOCK)),
+                np.empty(kernels.UHF_BLOCK, dtype=np.int64), np.empty(6),
             )  # fmt: skip
-        xy_out, off_out, w, scratch, wrong, out = ws
+        xy_out, off_out, w, work, wrong, out = ws
         resample = (self._n_observations + 1) % pf.resample_interval == 0
         u0 = self._rng.random() if resample else 0.0
         assert self._kern is not None
         code = self._kern.uhf_update(
-            self._xy, self._off, self._log_w, xy_out, off_out, w, scratch, wrong,
-            *self._kernel_model, ant, tx, rd,
-            self._off if cfg.sensitivity_std_db > 0.0 else self._no_offset,
-            self._log_hit, self._log_miss, resample, u0, cfg.cluster_cell_m, out,
+            self._xy, self._off, self._log_w, xy_out, off_out, w, work, wrong,
+            *self._packed_model, ant, tx, rd,
+            self._off if cfg.sensitivity_std_db > 0.0 else self._no_offset, resample, u0, out,
         )  # fmt: skip
         if code:
             if resample:  # the sweep is refused: the draw is taken back (PCG64)
