@@ -12,6 +12,7 @@ from rfidloc.core.estimators.fixed_tag import (
     FixedAntenna,
     FixedTagConfig,
     FixedTagLocaliser,
+    GridTables,
     fit_random_effects,
     localise,
     observe,
@@ -109,6 +110,55 @@ def test_a_localiser_reuses_its_coarse_grid_and_gives_the_uncached_estimate() ->
         assert (est.x, est.y, est.status) == (alone.x, alone.y, alone.status)
         assert np.array_equal(est.cov, alone.cov)
         assert math.hypot(est.x - xy[0], est.y - xy[1]) < 0.05
+
+
+def _bits(est: Any) -> tuple[Any, ...]:
+    return (est.x, est.y, est.status, np.asarray(est.cov).tobytes(), est.quality)
+
+
+def test_localisers_sharing_grid_tables_give_the_estimates_of_their_own_tables() -> None:
+    """Shared tables filled by other observations, in another order and from two threads at
+    once, give every estimate of a localiser with tables of its own, to the bit."""
+    import threading
+
+    config = corners(MODEL.model_copy(update={"sigma_db": 2.0}))  # wide windows: many cells
+    rng = np.random.default_rng(21)
+    spots = [(float(x), float(y)) for x, y in rng.uniform(0.2, SIDE - 0.2, size=(12, 2))]
+    observations = [draw(config, xy, rng, n=6, noise_db=2.0) for xy in spots]
+    own = FixedTagLocaliser(config)
+    expected = [_bits(own.update(a, r)) for a, r in observations]
+    tables = GridTables()
+    results: dict[int, list[tuple[Any, ...]]] = {}
+
+    def run(k: int, order: list[int]) -> None:
+        loc = FixedTagLocaliser(config, tables=tables)
+        results[k] = [_bits(loc.update(*observations[i])) for i in order]
+
+    forward = list(range(len(observations)))
+    threads = [
+        threading.Thread(target=run, args=(0, forward)),
+        threading.Thread(target=run, args=(1, forward[::-1])),
+    ]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert results[0] == expected
+    assert results[1] == expected[::-1]
+    run(2, forward)  # every cell now filled by the others
+    assert results[2] == expected
+    assert len(tables) == 1  # one config, one set of tables
+    assert FixedTagLocaliser(corners(), tables=tables).update(*observations[0])
+    assert len(tables) == 2
+
+
+def test_grid_tables_drop_the_least_recently_used_beyond_their_budget() -> None:
+    tables = GridTables(max_bytes=1)  # every fine table is over it: only the newest stays
+    first = tables.get(corners())
+    assert tables.get(corners()) is first
+    tables.get(corners(grid_step_m=0.1))
+    assert len(tables) == 1
+    assert tables.get(corners()) is not first  # made anew
 
 
 def test_covariance_keeps_the_model_error_however_many_reads() -> None:

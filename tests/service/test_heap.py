@@ -29,3 +29,22 @@ def test_frozen_cycles_survive_full_collections_until_refreeze() -> None:
     finally:
         heap.unfreeze()
     assert gc.get_freeze_count() == 0
+
+
+def test_freeze_collects_what_was_made_since_the_last_freeze() -> None:
+    """What a new site does: the garbage made since the last freeze is collected, the frozen
+    heap is not walked (its cyclic garbage waits for the next refreeze)."""
+    try:
+        frozen = _Node()
+        frozen_ref = weakref.ref(frozen)
+        heap.freeze()
+        young = _Node()
+        young_ref = weakref.ref(young)
+        del frozen, young
+        heap.freeze()
+        assert young_ref() is None
+        assert frozen_ref() is not None
+        heap.refreeze()
+        assert frozen_ref() is None
+    finally:
+        heap.unfreeze()

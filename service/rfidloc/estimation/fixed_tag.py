@@ -6,7 +6,10 @@ Reads of the tag's EPC are gathered into periods of ``period_s`` of the log's cl
 at or past the end of the open period closes it (one pose from its reads, one reported RSSI
 per read, whatever its count) and opens the next; an idle period closes on a tick. Each
 period is localised on its own (:mod:`rfidloc.core.estimators.fixed_tag`), and each closed
-period is a pose: a batch of rounds that closes several publishes one pose for each.
+period is a pose: a batch of rounds that closes several publishes one pose for each. The
+localisers of one engine (or offline run) share the grid tables of equal configs
+(:class:`rfidloc.core.estimators.fixed_tag.GridTables`, the resource ``fixed_tag:grids``): a
+replay's fresh localisers, or several tags of one layout, compute eq. 1 on a cell once.
 
 The config the site determines: the observing antennas (pose, ``gain_offset_db``), each
 reader's ``rssi_model``, the tag's ``tag_offsets_db`` entry and the search bounds.
@@ -20,7 +23,12 @@ from typing import Any
 import numpy as np
 
 from rfidloc import wire
-from rfidloc.core.estimators.fixed_tag import FixedAntenna, FixedTagConfig, FixedTagLocaliser
+from rfidloc.core.estimators.fixed_tag import (
+    FixedAntenna,
+    FixedTagConfig,
+    FixedTagLocaliser,
+    GridTables,
+)
 from rfidloc.estimation.base import (
     FAITHFUL,
     EntityInfo,
@@ -129,7 +137,7 @@ class FixedTagPlugin(EstimatorPlugin[FixedTagConfig]):
                 )
 
     def feeder(self, spec: ResolvedSpec, *, seed: int, resources: Resources) -> FixedTagFeeder:
-        return FixedTagFeeder(spec, seed)
+        return FixedTagFeeder(spec, seed, resources.get("fixed_tag:grids", GridTables))
 
 
 class FixedTagFeeder(Feeder[FixedTagLocaliser]):
@@ -137,10 +145,11 @@ class FixedTagFeeder(Feeder[FixedTagLocaliser]):
 
     entity_kind = "tag"
 
-    def __init__(self, spec: ResolvedSpec, seed: int) -> None:
+    def __init__(self, spec: ResolvedSpec, seed: int, tables: GridTables | None = None) -> None:
         super().__init__(spec, seed)
         assert isinstance(spec.config, FixedTagConfig)
         self.config: FixedTagConfig = spec.config
+        self._tables = tables
         self.epc = spec.entity_id
         self._index = {(a.reader, a.port): i for i, a in enumerate(self.config.antennas)}
         self.localiser = self._new()
@@ -152,7 +161,8 @@ class FixedTagFeeder(Feeder[FixedTagLocaliser]):
         self._closed: list[Output] = []  # poses of the periods closed since outputs()
 
     def _new(self) -> FixedTagLocaliser:
-        return FixedTagLocaliser(self.config, derive_seed(self.seed, self.key, str(self.resets)))
+        seed = derive_seed(self.seed, self.key, str(self.resets))
+        return FixedTagLocaliser(self.config, seed, self._tables)
 
     def on_rounds(self, rounds: list[wire.QueuedRound], *, batch: bool) -> set[str]:
         dirty: set[str] = set()
@@ -222,7 +232,7 @@ class FixedTagFeeder(Feeder[FixedTagLocaliser]):
         }
 
     def restore(self, snap: dict[str, Any]) -> None:
-        self.localiser = FixedTagLocaliser.restore(snap["localiser"])
+        self.localiser = FixedTagLocaliser.restore(snap["localiser"], self._tables)
         self._start, self._t = snap["start"], snap["t"]
         self._seq, self._pose_seq = snap["seq"]
         self._reads = [

@@ -58,7 +58,8 @@ eq. 1, whose default ``nu = 4`` the variant uses), scaled so its variance is sti
 
 **Search.** (3) on a grid of ``grid_step_m`` over ``bounds``; then over the main mode's window
 (mean +- 4 std) on the coarse cells divided five times finer each way (the cells whose
-centres lie in the window; eq. 1 there is kept per localiser, :class:`FineGrid`). The
+centres lie in the window; eq. 1 there is kept, :class:`FineGrid`, and shared by the
+localisers of one config, :class:`GridTables`). The
 estimate is the posterior mean; its covariance the posterior's (plus the cell's
 ``step^2 / 12``).
 
@@ -72,6 +73,8 @@ largest std is below ``converged_xy_std_m``; else ``initialising``.
 from __future__ import annotations
 
 import math
+import threading
+from collections import OrderedDict
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any, Literal, Self
@@ -108,6 +111,9 @@ _DEFAULT_MODEL = RssiModel()
 _REFINE_HALF_WIDTH_STD = 4.0
 _FINE_CACHE_BYTES = 256 * 2**20
 """Largest :class:`FineGrid` kept (larger: eq. 1 recomputed for each window)."""
+_SHARED_TABLE_BYTES = 64 * 2**20
+"""Fine tables a :class:`GridTables` keeps for later localisers (beyond: the least recently
+asked for is dropped; at least one is kept)."""
 
 
 class FixedAntenna(BaseModel):
@@ -431,7 +437,8 @@ def coarse_means(config: FixedTagConfig) -> FloatArray:
 class FineGrid:
     """The refinement's cells: each coarse cell divided ``_REFINE_FACTOR`` times each way,
     with eq. 1 at their centres, computed a coarse cell at a time when a window first
-    reaches it and kept (the same for every observation of a localiser)."""
+    reaches it and kept (the same for every observation of a config; thread-safe, so the
+    localisers of one config can share it)."""
 
     def __init__(self, config: FixedTagConfig) -> None:
         x0, y0, x1, y1 = config.bounds
@@ -445,6 +452,12 @@ class FineGrid:
         keep = nx * ny * f * f * k * 8 <= _FINE_CACHE_BYTES
         self._means = np.empty((k, nx * f, ny * f)) if keep else None  # antenna-major
         self._done = np.zeros((nx, ny), bool)
+        self._fill = threading.Lock()  # one writer at a time; cells done are never rewritten
+
+    @property
+    def nbytes(self) -> int:
+        """Bytes of eq. 1 kept."""
+        return 0 if self._means is None else self._means.nbytes
 
     def window(self, bounds: Sequence[float]) -> tuple[int, int, int, int]:
         """Index ranges ``i0, i1, j0, j1`` of the cells whose centres lie in ``bounds`` (at
@@ -478,9 +491,17 @@ class FineGrid:
             mu = _model_means(config, self.centres(i0, i1, j0, j1))
             return np.ascontiguousarray(mu.T).reshape(-1, i1 - i0, j1 - j0), (0, 0)
         f = _REFINE_FACTOR
-        ci, cj = np.nonzero(~self._done[i0 // f : (i1 - 1) // f + 1, j0 // f : (j1 - 1) // f + 1])
+        with self._fill:
+            self._fill_cells(config, i0 // f, (i1 - 1) // f + 1, j0 // f, (j1 - 1) // f + 1)
+        return self._means, (i0, j0)
+
+    def _fill_cells(self, config: FixedTagConfig, c0: int, c1: int, d0: int, d1: int) -> None:
+        """Eq. 1 on the fine cells of the coarse cells ``[c0, c1) x [d0, d1)`` not done yet."""
+        assert self._means is not None
+        f = _REFINE_FACTOR
+        ci, cj = np.nonzero(~self._done[c0:c1, d0:d1])
         if ci.size:
-            ci, cj = ci + i0 // f, cj + j0 // f
+            ci, cj = ci + c0, cj + d0
             sub = np.arange(f)
             ii, jj = np.broadcast_arrays(
                 f * ci[:, None, None] + sub[None, :, None], f * cj[:, None, None] + sub
@@ -489,7 +510,37 @@ class FineGrid:
             xy = np.column_stack([x0 + (ii.ravel() + 0.5) * sx, y0 + (jj.ravel() + 0.5) * sy])
             self._means[:, ii.ravel(), jj.ravel()] = _model_means(config, xy).T
             self._done[ci, cj] = True
-        return self._means, (i0, j0)
+
+
+class GridTables:
+    """The coarse grid and the :class:`FineGrid` of each config, shared by the localisers of
+    equal configs (eq. 1 depends on the config alone), the least recently asked for dropped
+    when the fine tables exceed ``max_bytes`` (a localiser keeps the tables it was given)."""
+
+    def __init__(self, max_bytes: int = _SHARED_TABLE_BYTES) -> None:
+        self.max_bytes = max_bytes
+        self._tables: OrderedDict[str, tuple[CoarseGrid, FineGrid]] = OrderedDict()
+        self._lock = threading.Lock()
+
+    def get(self, config: FixedTagConfig) -> tuple[CoarseGrid, FineGrid]:
+        """``config``'s coarse grid (with eq. 1) and fine grid, made on first use."""
+        key = config.model_dump_json()
+        with self._lock:
+            found = self._tables.get(key)
+            if found is not None:
+                self._tables.move_to_end(key)
+                return found
+            made = coarse_grid(config), FineGrid(config)
+            self._tables[key] = made
+            while len(self._tables) > 1 and self._bytes() > self.max_bytes:
+                self._tables.popitem(last=False)
+            return made
+
+    def _bytes(self) -> int:
+        return sum(fine.nbytes for _, fine in self._tables.values())
+
+    def __len__(self) -> int:
+        return len(self._tables)
 
 
 def refine(
@@ -636,13 +687,17 @@ def _warm(kern: Any) -> None:
 
 
 class FixedTagLocaliser:
-    """The latest observation's estimate of one tag (stateless between observations)."""
+    """The latest observation's estimate of one tag (stateless between observations);
+    ``tables``: shared grid tables (:class:`GridTables`), else the localiser's own."""
 
-    def __init__(self, config: FixedTagConfig, seed: int = 0) -> None:
+    def __init__(
+        self, config: FixedTagConfig, seed: int = 0, tables: GridTables | None = None
+    ) -> None:
         self.config = config
         self.seed = seed  # the grid search draws nothing: kept for the estimator interface
         self._estimate: Estimate | None = None
         self._t: float | None = None
+        self._tables = tables
         self._coarse: CoarseGrid | None = None  # coarse_grid(config), on first use
         self._fine: FineGrid | None = None  # FineGrid(config), on first use
         if config.kernel == "numba":  # compiled (or loaded) now, not in the first update
@@ -658,7 +713,11 @@ class FixedTagLocaliser:
     ) -> Estimate:
         """Localise from one observation's reads (antenna indices into the config)."""
         if self._coarse is None:
-            self._coarse, self._fine = coarse_grid(self.config), FineGrid(self.config)
+            self._coarse, self._fine = (
+                self._tables.get(self.config)
+                if self._tables is not None
+                else (coarse_grid(self.config), FineGrid(self.config))
+            )
         obs = observe(self.config, antenna, rssi_dbm, channel_mhz)
         est = localise(self.config, obs, self._coarse, self._fine)
         self._estimate = Estimate(**{**est.__dict__, "t": t})
@@ -701,9 +760,9 @@ class FixedTagLocaliser:
         }
 
     @classmethod
-    def restore(cls, snap: Mapping[str, Any]) -> Self:
-        """The localiser a :meth:`snapshot` describes."""
-        out = cls(FixedTagConfig.model_validate(snap["config"]), int(snap["seed"]))
+    def restore(cls, snap: Mapping[str, Any], tables: GridTables | None = None) -> Self:
+        """The localiser a :meth:`snapshot` describes (``tables`` as for the constructor)."""
+        out = cls(FixedTagConfig.model_validate(snap["config"]), int(snap["seed"]), tables)
         e = snap["estimate"]
         if e is not None:
             cov = np.array(e["cov"], dtype=float)

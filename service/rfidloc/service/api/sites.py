@@ -106,7 +106,9 @@ async def put_site(site: SiteName, doc: Annotated[Site, Body()], engine: EngineD
     except ValueError as exc:
         raise HTTPException(status.HTTP_422_UNPROCESSABLE_CONTENT, str(exc)) from None
     discs = await run_in_threadpool(lambda: floor_discs(resolve_site(doc)))
-    await run_in_threadpool(heap.refreeze)  # the replaced estimators are collectable
+    # a replaced site's estimators are frozen garbage now: one full collection frees them; a
+    # new site replaced nothing, so collecting what was made since the last freeze will do
+    await run_in_threadpool(heap.freeze if created else heap.refreeze)
     runtime = engine.site(site)
     n = Facade(engine).n_estimators(runtime) if runtime else 0
     return SitePut(
