@@ -77,8 +77,13 @@ often again each time, at most every 0.1 s (a long estimator update is not inter
 scrapes: each takes the service's time)."""
 DRAIN_POLL_MAX_S = 0.02
 """At the end of a replay (the queues emptying, then the periods closing) the replay reads
-the progress at least this often: the remaining work is at most a credit window, and a
-0.1 s overshoot there is a tenth of a short log's wall time."""
+the progress at least this often while it sees none: the remaining work is at most a credit
+window, and a 0.1 s overshoot there is a tenth of a short log's wall time."""
+DRAIN_PACED_MAX_S = 0.25
+"""Once two reads show the service's pace, the end of a replay waits half the time that pace
+leaves for the rest (at most this long) before the next read: a few reads, each of which
+costs the service about 2 ms of CPU, rather than one every 20 ms, while the overshoot stays
+a fraction of what was left."""
 DRAIN_TIMEOUT_S = 120.0
 """How long the end of a live replay waits for the service's queues to empty."""
 SITE_LOAD_TIMEOUT_S = 300.0
@@ -309,16 +314,31 @@ class _Flow:
         self._known += 1
 
     def wait_below(
-        self, limit: float, timeout_s: float | None = None, max_pause_s: float = POLL_S[1]
+        self,
+        limit: float,
+        timeout_s: float | None = None,
+        max_pause_s: float = POLL_S[1],
+        paced_max_s: float | None = None,
     ) -> bool:
         """Block until the backlog is at most ``limit`` (False: ``timeout_s`` passed first),
-        reading the progress at least every ``max_pause_s``."""
+        reading the progress at least every ``max_pause_s`` while it sees none, else after
+        half the time the last two reads' pace leaves (at most ``paced_max_s``, by default
+        ``max_pause_s``)."""
         deadline = None if timeout_s is None else time.monotonic() + timeout_s
         pause = POLL_S[0]
-        while self.backlog() > limit:
-            if deadline is not None and time.monotonic() > deadline:
+        paced_max = max_pause_s if paced_max_s is None else paced_max_s
+        seen: tuple[float, float] | None = None  # (time, backlog) the pace is measured from
+        while (left := self.backlog()) > limit:
+            now = time.monotonic()
+            if deadline is not None and now > deadline:
                 return False
             self.waits += 1
+            if seen is None or left > seen[1]:
+                seen = (now, left)
+            elif left < seen[1]:  # half the time the pace leaves for the rest
+                rest = (left - limit) * (now - seen[0]) / (seen[1] - left)
+                pause = min(paced_max, max(POLL_S[0], 0.5 * rest))
+                seen = (now, left)
             time.sleep(pause)
             pause = min(max_pause_s, 1.5 * pause)
         return True
@@ -418,13 +438,15 @@ def replay_live(
         # the queues empty (they are the whole instance's: another site's traffic could keep
         # them from it, hence the time limit), then the open periods and sweeps close, as
         # the end of an offline run closes them
-        drained = flow.wait_below(0.0, DRAIN_TIMEOUT_S, DRAIN_POLL_MAX_S)
+        drained = flow.wait_below(0.0, DRAIN_TIMEOUT_S, DRAIN_POLL_MAX_S, DRAIN_PACED_MAX_S)
         try:
             api.close_site(site.name)
             facts["periods_closed"] = True
         except ApiError:  # a service without the call: its idle timers close them, later
             facts["periods_closed"] = False
-        facts["drained"] = drained and flow.wait_below(0.0, DRAIN_TIMEOUT_S, DRAIN_POLL_MAX_S)
+        facts["drained"] = drained and flow.wait_below(
+            0.0, DRAIN_TIMEOUT_S, DRAIN_POLL_MAX_S, DRAIN_PACED_MAX_S
+        )
         wall = time.monotonic() - start
         metrics = _scrape(http)
         published = flow.delta(metrics, "rfidloc_poses_published_total").get(
