@@ -55,6 +55,8 @@ SOURCE_SALT = b"rfidloc source keys v1"
 """HKDF salt of the per-source input keys."""
 SOURCE_INFO = b"rfidloc input signer v1\0"
 """HKDF info label of the per-source input keys; the source id follows it."""
+MAX_KEPT_SOURCES = 4096
+"""Sources whose derived input key a :class:`BusAuth` keeps (the first ones seen)."""
 SOURCE_KEY_PREFIX = "rfidloc-sk1"
 """How an issued source key starts: ``rfidloc-sk1:{source}:{base64url key}``."""
 
@@ -343,13 +345,16 @@ class BusAuth:
         return stamp.t
 
     def _source_mac(self, source: str) -> Any:
-        """A fresh HMAC state of ``source``'s input key (derived once per source)."""
+        """A fresh HMAC state of ``source``'s input key (derived once per source, for at most
+        :data:`MAX_KEPT_SOURCES` sources: a flood of invented sources costs a derivation
+        each, not memory)."""
         assert self.key is not None
         with self._lock:
             base = self._sources.get(source)
             if base is None:
                 base = hmac.new(source_key(self.key, source), digestmod=hashlib.sha256)
-                self._sources[source] = base
+                if len(self._sources) < MAX_KEPT_SOURCES:
+                    self._sources[source] = base
         return base.copy()
 
     def _sign_pose(self, kind: str, nonce: str, key: str, payload: bytes) -> bytes | None:

@@ -58,3 +58,28 @@ def test_the_bus_key_wins_over_the_tokens() -> None:
         BusAuth.from_tokens("i", "write", "read").key
     )
     assert not BusAuth.from_settings("i", None, None, None).enabled
+
+
+def test_invented_sources_cost_a_derivation_each_not_memory() -> None:
+    """Messages naming ever new readers (each with a stamp that names its own key's source)
+    leave at most MAX_KEPT_SOURCES derived keys behind, and a real source's signature still
+    verifies after the flood."""
+    from rfidloc import busauth
+
+    auth = BusAuth(bus_key("a deployment's bus key"), "svc")
+    payload = b'{"rounds": []}'
+    for i in range(busauth.MAX_KEPT_SOURCES + 500):
+        key = f"rfid/v1/lab/reads/forged-{i}"
+        source = busauth.input_source(key)
+        assert source is not None
+        stamp = json.dumps({"instance": "x", "signer": source, "t": 0.0, "mac": "00"})
+        with pytest.raises(Unauthenticated):
+            auth.input_time(key, payload, stamp.encode(), [source])
+    assert len(auth._sources) == busauth.MAX_KEPT_SOURCES
+    master = auth.key
+    assert master is not None
+    signer = busauth.InputSigner("reader", master=master)
+    key = "rfid/v1/lab/reads/real-reader"
+    attachment = signer.sign(key, payload)
+    assert attachment is not None
+    assert auth.input_time(key, payload, attachment, ["lab/reader/real-reader"]) > 0
