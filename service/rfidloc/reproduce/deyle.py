@@ -89,6 +89,15 @@ HIGHLIGHTS = (
         "phase+sensitivity with 4000 particles starting over a disc that holds the tags "
         "first read 10-11 m away.",
     ),
+    Highlight(
+        "Phase, 12 m disc, calibrated read/no-read model, multipath model",
+        "Table I",
+        _ALL_MULTIPATH,
+        "phase+sensitivity+disc+calibrated",
+        ("mean_range_error", "mean_bearing_error"),
+        "phase+sensitivity+disc on the threshold and loss per bounce that rfidloc calibrate "
+        "fits from a simulated survey drive.",
+    ),
 )
 TABLE = "Table I"
 MODELS: tuple[rf.PropagationModel, ...] = ("los", "multipath")
