@@ -30,6 +30,12 @@ the bus key, RFC 5869, info = :data:`SOURCE_INFO` + the source id), and the serv
 key a message needs from the source its key expression names (a robot's key also signs the
 reads of the readers it carries). So a holder of one source's key (``rfidloc keys derive``,
 :class:`InputSigner`) cannot sign for another, and nothing on the bus reveals the bus key.
+
+Each source's key has a generation (default 1; from generation 2 on the HKDF info ends with
+``\\0`` and the number, so generation 1 is the key issued before generations): the service
+takes the generation in force for each source (``RFIDLOC_SOURCE_KEY_GENERATIONS``,
+:func:`parse_generations`; 0 revokes the source entirely), and a message signed with a key of
+an earlier generation that verifies is :class:`RevokedKey` (a stolen reader's key in use).
 """
 
 from __future__ import annotations
@@ -42,9 +48,9 @@ import os
 import secrets
 import threading
 import time
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, NamedTuple
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
@@ -55,8 +61,14 @@ SOURCE_SALT = b"rfidloc source keys v1"
 """HKDF salt of the per-source input keys."""
 SOURCE_INFO = b"rfidloc input signer v1\0"
 """HKDF info label of the per-source input keys; the source id follows it."""
-SOURCE_KEY_PREFIX = "rfidloc-sk1"
-"""How an issued source key starts: ``rfidloc-sk1:{source}:{base64url key}``."""
+SOURCE_KEY_PREFIX = "rfidloc-sk2"
+"""How an issued source key starts: ``rfidloc-sk2:{source}:{generation}:{base64url key}``."""
+SOURCE_KEY_PREFIX_V1 = "rfidloc-sk1"
+"""An issued key of before generations, ``rfidloc-sk1:{source}:{base64url key}``: generation 1."""
+MAX_GENERATION = 1_000_000
+"""The largest generation of a source key."""
+GENERATIONS_ENV = "RFIDLOC_SOURCE_KEY_GENERATIONS"
+"""The setting naming each source whose key generation is not 1 (:func:`parse_generations`)."""
 
 
 class Unauthenticated(ValueError):
@@ -65,6 +77,16 @@ class Unauthenticated(ValueError):
 
 class WrongSigner(Unauthenticated):
     """A read or odometry message signed by a source that may not sign on its key."""
+
+
+class RevokedKey(Unauthenticated):
+    """A read or odometry message that verifies with a revoked key of its signer: a key of
+    a generation before the one in force, or any key of a source revoked entirely."""
+
+    def __init__(self, source: str, generation: int, current: int) -> None:
+        in_force = "revoked entirely" if current == 0 else f"generation {current} in force"
+        super().__init__(f"{source!r} signed with its revoked generation {generation} ({in_force})")
+        self.source, self.generation, self.current = source, generation, current
 
 
 def hkdf_sha256(ikm: bytes, salt: bytes, info: bytes, length: int = 32) -> bytes:
@@ -77,11 +99,79 @@ def hkdf_sha256(ikm: bytes, salt: bytes, info: bytes, length: int = 32) -> bytes
     return out[:length]
 
 
-def source_key(master: bytes, source: str) -> bytes:
-    """The input key of ``source`` (``S/reader/R`` or ``S/robot/B``) under the bus key's
-    HMAC key ``master`` (:func:`bus_key`); one way: it reveals neither ``master`` nor the
-    key of another source."""
-    return hkdf_sha256(master, SOURCE_SALT, SOURCE_INFO + source.encode())
+def source_key(master: bytes, source: str, generation: int = 1) -> bytes:
+    """The input key of ``source`` (``S/reader/R`` or ``S/robot/B``) of ``generation`` under
+    the bus key's HMAC key ``master`` (:func:`bus_key`); one way: it reveals neither
+    ``master`` nor the key of another source or generation. HKDF info: :data:`SOURCE_INFO`,
+    the source, and from generation 2 on ``\\0`` and the generation in decimal."""
+    if not 1 <= generation <= MAX_GENERATION:
+        raise ValueError(f"a key's generation is 1 to {MAX_GENERATION}, not {generation}")
+    info = SOURCE_INFO + source.encode()
+    if generation != 1:
+        info += b"\0" + str(generation).encode()
+    return hkdf_sha256(master, SOURCE_SALT, info)
+
+
+def check_source(source: str) -> str:
+    """``source`` if it is ``SITE/reader/ID`` or ``SITE/robot/ID`` (valid key chunks), else
+    ``ValueError`` naming it."""
+    from rfidloc import wire
+
+    parts = source.split("/")
+    try:
+        if len(parts) != 3 or parts[1] not in ("reader", "robot"):
+            raise ValueError
+        wire.check_chunk(parts[0], "site")
+        wire.check_chunk(parts[2], f"{parts[1]} id")
+    except ValueError:
+        raise ValueError(f"{source!r} is not SITE/reader/ID or SITE/robot/ID") from None
+    return source
+
+
+def parse_generations(
+    value: str | Mapping[str, Any] | None, name: str = GENERATIONS_ENV
+) -> dict[str, int]:
+    """The key generation in force of each source named: ``S/reader/R=2,S/robot/B=0`` (commas
+    or spaces between entries) or a JSON object; 0 revokes the source entirely, an unnamed
+    source has generation 1. ``ValueError`` naming ``name`` and the bad entry."""
+    if value is None:
+        return {}
+    pairs: list[tuple[str, Any]]
+    if isinstance(value, Mapping):
+        pairs = list(value.items())
+    elif value.strip().startswith("{"):
+        try:
+            pairs = json.loads(value, object_pairs_hook=list)
+        except json.JSONDecodeError as exc:
+            raise ValueError(f"{name}: not a JSON object ({exc.msg})") from None
+    else:
+        pairs = []
+        for entry in value.replace(",", " ").split():
+            source, eq, number = entry.rpartition("=")
+            if not eq:
+                raise ValueError(f"{name}: entry {entry!r} is not SOURCE=GENERATION")
+            pairs.append((source, number))
+    out: dict[str, int] = {}
+    for source, raw in pairs:
+        entry = f"{source}={raw}"
+        try:
+            check_source(str(source))
+        except ValueError as exc:
+            raise ValueError(f"{name}: entry {entry!r}: {exc}") from None
+        generation = -1
+        if isinstance(raw, int) and not isinstance(raw, bool):
+            generation = raw
+        elif isinstance(raw, str) and raw.strip().isdigit():
+            generation = int(raw)
+        if not 0 <= generation <= MAX_GENERATION:
+            raise ValueError(
+                f"{name}: entry {entry!r}: the generation is an integer, 0 (revoked) to "
+                f"{MAX_GENERATION}"
+            )
+        if out.get(source, generation) != generation:
+            raise ValueError(f"{name}: {source!r} is given two generations")
+        out[source] = generation
+    return out
 
 
 def reader_source(site: str, reader_id: str) -> str:
@@ -102,29 +192,51 @@ def input_source(key: str) -> str | None:
     return None if kind is None else f"{parts[2]}/{kind}/{parts[4]}"
 
 
-def format_source_key(source: str, key: bytes) -> str:
+class IssuedKey(NamedTuple):
+    """An issued source key: its source, generation and key."""
+
+    source: str
+    generation: int
+    key: bytes
+
+
+def format_source_key(source: str, key: bytes, generation: int = 1) -> str:
     """An issued source key as text (what ``rfidloc keys derive`` prints)."""
-    return f"{SOURCE_KEY_PREFIX}:{source}:{base64.urlsafe_b64encode(key).decode().rstrip('=')}"
+    encoded = base64.urlsafe_b64encode(key).decode().rstrip("=")
+    return f"{SOURCE_KEY_PREFIX}:{source}:{generation}:{encoded}"
 
 
-def parse_source_key(text: str) -> tuple[str, bytes]:
-    """(source, key) of an issued source key; ``ValueError`` (not naming the key) if it is
-    not one."""
+def parse_source_key(text: str) -> IssuedKey:
+    """The issued source key ``text`` (``rfidloc-sk1:...``, of before generations: generation
+    1); ``ValueError`` (not naming the key) if it is not one."""
     prefix, _, rest = text.strip().partition(":")
-    source, _, encoded = rest.rpartition(":")
-    if prefix != SOURCE_KEY_PREFIX or source.count("/") != 2 or not encoded:
-        raise ValueError(f"not a source key ({SOURCE_KEY_PREFIX}:SITE/reader|robot/ID:KEY)")
+    generation = "1"
+    if prefix == SOURCE_KEY_PREFIX:
+        source, _, encoded = rest.rpartition(":")
+        source, _, generation = source.rpartition(":")
+    else:
+        source, _, encoded = rest.rpartition(":")
+    if (
+        prefix not in (SOURCE_KEY_PREFIX, SOURCE_KEY_PREFIX_V1)
+        or source.count("/") != 2
+        or not encoded
+    ):
+        raise ValueError(
+            f"not a source key ({SOURCE_KEY_PREFIX}:SITE/reader|robot/ID:GENERATION:KEY)"
+        )
+    if not generation.isdigit() or not 1 <= int(generation) <= MAX_GENERATION:
+        raise ValueError(f"the source key's generation is not 1 to {MAX_GENERATION}")
     try:
         key = base64.urlsafe_b64decode(encoded + "=" * (-len(encoded) % 4))
     except ValueError:
         raise ValueError("the source key's key part is not base64url") from None
     if len(key) != 32:
         raise ValueError("the source key's key part is not 32 bytes")
-    return source, key
+    return IssuedKey(source, int(generation), key)
 
 
 def is_source_key(text: str) -> bool:
-    return text.strip().startswith(SOURCE_KEY_PREFIX + ":")
+    return text.strip().startswith((SOURCE_KEY_PREFIX + ":", SOURCE_KEY_PREFIX_V1 + ":"))
 
 
 class _Stamp(BaseModel):
@@ -153,15 +265,17 @@ def bus_key(secret: str) -> bytes:
 
 @dataclass
 class BusAuth:
-    """One instance's signer and verifier (see the module docstring); ``key`` None: open."""
+    """One instance's signer and verifier (see the module docstring); ``key`` None: open;
+    ``generations``: the key generation in force of each source that is not at 1."""
 
     key: bytes | None
     instance: str
     max_skew_s: float = 30.0
     _seen: dict[str, float] = field(default_factory=dict)
     _lock: threading.Lock = field(default_factory=threading.Lock)
+    generations: dict[str, int] = field(default_factory=dict)  # source -> in force (else 1)
     _keyed: tuple[bytes, Any] | None = None
-    _sources: dict[str, Any] = field(default_factory=dict)  # source -> its key's HMAC state
+    _sources: dict[tuple[str, int], Any] = field(default_factory=dict)  # its key's HMAC state
 
     @classmethod
     def from_tokens(cls, instance: str, *tokens: str | None) -> BusAuth:
@@ -171,11 +285,18 @@ class BusAuth:
         return cls(key, instance)
 
     @classmethod
-    def from_settings(cls, instance: str, key: str | None, *tokens: str | None) -> BusAuth:
-        """The bus key ``key`` (``RFIDLOC_BUS_KEY``) if set, else :meth:`from_tokens`."""
-        if key:
-            return cls(bus_key(key), instance)
-        return cls.from_tokens(instance, *tokens)
+    def from_settings(
+        cls,
+        instance: str,
+        key: str | None,
+        *tokens: str | None,
+        generations: Mapping[str, int] | None = None,
+    ) -> BusAuth:
+        """The bus key ``key`` (``RFIDLOC_BUS_KEY``) if set, else :meth:`from_tokens`;
+        ``generations``: ``RFIDLOC_SOURCE_KEY_GENERATIONS``."""
+        auth = cls(bus_key(key), instance) if key else cls.from_tokens(instance, *tokens)
+        auth.generations = dict(generations or {})
+        return auth
 
     @property
     def enabled(self) -> bool:
@@ -323,9 +444,11 @@ class BusAuth:
     ) -> float:
         """The time a read or odometry message on ``key`` was signed, if its stamp names one
         of ``signers`` (the sources that may sign on ``key``) and verifies with that source's
-        key, at most ``max_skew_s`` ago (0.0 when open). :class:`WrongSigner` if it names
-        another source, :class:`Unauthenticated` if it does not verify; :class:`Freshness`
-        on the time refuses one put again within the window."""
+        key of the generation in force, at most ``max_skew_s`` ago (0.0 when open).
+        :class:`WrongSigner` if it names another source, :class:`RevokedKey` if it verifies
+        (and is recent) with a revoked generation of its signer's key, :class:`Unauthenticated`
+        if it does not verify (or names a generation not yet in force); :class:`Freshness` on
+        the time refuses one put again within the window."""
         if self.key is None:
             return 0.0
         try:
@@ -334,22 +457,30 @@ class BusAuth:
             raise Unauthenticated("no valid input stamp") from None
         if stamp.signer not in signers:
             raise WrongSigner(f"{stamp.signer!r} may not sign on {key}")
-        mac = self._source_mac(stamp.signer)
+        current = self.generations.get(stamp.signer, 1)
+        if current != 0 and stamp.generation > current:
+            raise Unauthenticated(
+                f"generation {stamp.generation} of {stamp.signer!r} is not in force ({current})"
+            )
+        mac = self._source_mac(stamp.signer, stamp.generation)
         mac.update(_input_parts(stamp.signer, key, payload, stamp.t, stamp.instance))
         if not hmac.compare_digest(mac.hexdigest(), stamp.mac):
             raise Unauthenticated(f"the signature of {stamp.signer!r} does not verify")
         if abs(time.time() - stamp.t) > self.max_skew_s:
             raise Unauthenticated(f"signed {time.time() - stamp.t:.1f} s ago")
+        if stamp.generation != current:  # below it, or any when revoked entirely
+            raise RevokedKey(stamp.signer, stamp.generation, current)
         return stamp.t
 
-    def _source_mac(self, source: str) -> Any:
-        """A fresh HMAC state of ``source``'s input key (derived once per source)."""
+    def _source_mac(self, source: str, generation: int) -> Any:
+        """A fresh HMAC state of ``source``'s input key of ``generation`` (derived once)."""
         assert self.key is not None
         with self._lock:
-            base = self._sources.get(source)
+            base = self._sources.get((source, generation))
             if base is None:
-                base = hmac.new(source_key(self.key, source), digestmod=hashlib.sha256)
-                self._sources[source] = base
+                secret = source_key(self.key, source, generation)
+                base = hmac.new(secret, digestmod=hashlib.sha256)
+                self._sources[source, generation] = base
         return base.copy()
 
     def _sign_pose(self, kind: str, nonce: str, key: str, payload: bytes) -> bytes | None:
@@ -379,13 +510,15 @@ class BusAuth:
 
 
 class _InputStamp(BaseModel):
-    """The attachment of a signed read or odometry message."""
+    """The attachment of a signed read or odometry message (``generation``: of the signer's
+    key; left out at 1, as publishers of before generations sign)."""
 
     model_config = ConfigDict(extra="forbid", frozen=True)
     instance: str = Field(max_length=128)
     signer: str = Field(max_length=256)
     t: float
     mac: str = Field(max_length=128)
+    generation: int = Field(1, ge=1, le=MAX_GENERATION, strict=True)
 
 
 def _input_parts(signer: str, key: str, payload: bytes, t: float, instance: str) -> bytes:
@@ -397,20 +530,23 @@ def _input_parts(signer: str, key: str, payload: bytes, t: float, instance: str)
 @dataclass
 class InputSigner:
     """How a reader, bridge, emulator or replay signs the reads and odometry it puts
-    (``keys``: source -> its key, :func:`source_key`; ``master``: the bus key's HMAC key, from
-    which it derives the key of each source it signs for). Open (signs nothing) with
-    neither."""
+    (``keys``: source -> its key, :func:`source_key`, of generation ``generations[source]``,
+    default 1; ``master``: the bus key's HMAC key, from which it derives the key of each
+    source it signs for, of the generation in ``generations``: 0 signs nothing). Open
+    (signs nothing) with neither."""
 
     instance: str
     keys: dict[str, bytes] = field(default_factory=dict)
     master: bytes | None = None
+    generations: dict[str, int] = field(default_factory=dict)
 
     @classmethod
     def from_env(cls, instance: str) -> InputSigner:
         """``RFIDLOC_SOURCE_KEY`` (issued source keys, separated by spaces or commas) if
-        set, else ``RFIDLOC_BUS_KEY`` (the bus key, or an issued source key); ``ValueError``
-        for a malformed one or a bus key shorter than 16 characters (the message names the
-        variable, never the key)."""
+        set, else ``RFIDLOC_BUS_KEY`` (the bus key, or an issued source key) with the
+        generations of ``RFIDLOC_SOURCE_KEY_GENERATIONS``; ``ValueError`` for a malformed
+        one or a bus key shorter than 16 characters (the message names the variable, never
+        the key)."""
         issued = os.environ.get("RFIDLOC_SOURCE_KEY", "").replace(",", " ").split()
         secret = os.environ.get("RFIDLOC_BUS_KEY", "").strip()
         if issued:
@@ -419,19 +555,21 @@ class InputSigner:
             return cls.of_issued(instance, [secret], "RFIDLOC_BUS_KEY")
         if secret and len(secret) < 16:
             raise ValueError("RFIDLOC_BUS_KEY must be at least 16 characters")
-        return cls(instance, master=bus_key(secret) if secret else None)
+        generations = parse_generations(os.environ.get(GENERATIONS_ENV))
+        return cls(instance, master=bus_key(secret) if secret else None, generations=generations)
 
     @classmethod
     def of_issued(cls, instance: str, issued: Iterable[str], name: str = "") -> InputSigner:
         """The signer holding the issued source keys ``issued``."""
-        keys = {}
+        signer = cls(instance)
         for text in issued:
             try:
-                source, key = parse_source_key(text)
+                source, generation, key = parse_source_key(text)
             except ValueError as exc:
                 raise ValueError(f"{name or 'source key'}: {exc}") from None
-            keys[source] = key
-        return cls(instance, keys)
+            signer.keys[source] = key
+            signer.generations[source] = generation
+        return signer
 
     @property
     def enabled(self) -> bool:
@@ -449,17 +587,28 @@ class InputSigner:
 
     def sign(self, key: str, payload: bytes, source: str | None = None) -> bytes | None:
         """The attachment of ``payload`` put on ``key`` (None when open, or when this signer
-        holds no key that may sign it: the service then drops it, counted)."""
+        holds no key that may sign it, or its source is revoked: the service then drops it,
+        counted)."""
         signer = self.signer_for(key, source) if self.enabled else None
         if signer is None:
             return None
+        generation = self.generations.get(signer, 1)
         secret = self.keys.get(signer)
         if secret is None:
+            if generation == 0:
+                return None
             assert self.master is not None
-            secret = self.keys.setdefault(signer, source_key(self.master, signer))
+            secret = self.keys.setdefault(signer, source_key(self.master, signer, generation))
         t = time.time()
         mac = hmac.new(secret, _input_parts(signer, key, payload, t, self.instance), "sha256")
-        stamp = {"instance": self.instance, "signer": signer, "t": t, "mac": mac.hexdigest()}
+        stamp: dict[str, Any] = {
+            "instance": self.instance,
+            "signer": signer,
+            "t": t,
+            "mac": mac.hexdigest(),
+        }
+        if generation != 1:
+            stamp["generation"] = generation
         return json.dumps(stamp).encode()
 
 

@@ -349,9 +349,18 @@ def cmd_zenoh_acl(args: argparse.Namespace) -> int:
 
 def cmd_keys_derive(args: argparse.Namespace) -> int:
     """Print the input key of each source (``rfidloc.busauth.source_key``), derived from
-    ``RFIDLOC_BUS_KEY``, which is read from the environment only and never printed."""
-    from rfidloc import wire
-    from rfidloc.busauth import bus_key, format_source_key, is_source_key, source_key
+    ``RFIDLOC_BUS_KEY``, which is read from the environment only and never printed, of
+    ``--generation`` or else the source's generation in ``RFIDLOC_SOURCE_KEY_GENERATIONS``
+    (default 1)."""
+    from rfidloc.busauth import (
+        GENERATIONS_ENV,
+        bus_key,
+        check_source,
+        format_source_key,
+        is_source_key,
+        parse_generations,
+        source_key,
+    )
     from rfidloc.sites import load_site
 
     secret = os.environ.get("RFIDLOC_BUS_KEY", "").strip()
@@ -364,16 +373,18 @@ def cmd_keys_derive(args: argparse.Namespace) -> int:
         return 2
     sources = list(args.source)
     try:
+        in_force = parse_generations(os.environ.get(GENERATIONS_ENV))
         for path in args.site or []:
             site = load_site(path)
             sources += [f"{site.name}/reader/{r.id}" for r in site.readers]
             sources += [f"{site.name}/robot/{r.id}" for r in site.robots]
-        for source in sources:
-            parts = source.split("/")
-            if len(parts) != 3 or parts[1] not in ("reader", "robot"):
-                raise ValueError(f"{source!r} is not SITE/reader/ID or SITE/robot/ID")
-            wire.check_chunk(parts[0], "site")
-            wire.check_chunk(parts[2], f"{parts[1]} id")
+        issue = {check_source(s): args.generation or in_force.get(s, 1) for s in sources}
+        revoked = [s for s, generation in issue.items() if generation == 0]
+        if revoked:
+            raise ValueError(
+                f"{', '.join(revoked)} revoked ({GENERATIONS_ENV}: generation 0): no key to "
+                "issue (--generation N issues one of generation N)"
+            )
     except (OSError, ValueError) as exc:
         print(f"rfidloc keys derive: {exc}", file=sys.stderr)
         return 2
@@ -381,8 +392,15 @@ def cmd_keys_derive(args: argparse.Namespace) -> int:
         print("rfidloc keys derive: name a SOURCE or a --site file", file=sys.stderr)
         return 2
     master = bus_key(secret)
-    for source in dict.fromkeys(sources):
-        print(format_source_key(source, source_key(master, source)))
+    for source, generation in issue.items():
+        if os.environ.get(GENERATIONS_ENV) is not None and in_force.get(source, 1) != generation:
+            print(
+                f"rfidloc keys derive: {source} is at generation {in_force.get(source, 1)} in "
+                f"{GENERATIONS_ENV}: the service takes this key of generation {generation} "
+                f"once it says {source}={generation}",
+                file=sys.stderr,
+            )
+        print(format_source_key(source, source_key(master, source, generation), generation))
     return 0
 
 
@@ -497,6 +515,15 @@ def _positive_int(text: str) -> int:
         raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
     if value < 1:
         raise argparse.ArgumentTypeError(f"{value} must be at least 1")
+    return value
+
+
+def _generation(text: str) -> int:
+    from rfidloc.busauth import MAX_GENERATION
+
+    value = _positive_int(text)
+    if value > MAX_GENERATION:
+        raise argparse.ArgumentTypeError(f"{value} is over {MAX_GENERATION}")
     return value
 
 
@@ -1197,6 +1224,13 @@ def build_parser() -> argparse.ArgumentParser:
     kd.add_argument("source", nargs="*", help="SITE/reader/ID or SITE/robot/ID")
     kd.add_argument(
         "--site", action="append", metavar="FILE", help="every reader and robot of a site YAML"
+    )
+    kd.add_argument(
+        "--generation",
+        type=_generation,
+        metavar="N",
+        help="the key's generation (1 to 1000000; default: the source's in "
+        "RFIDLOC_SOURCE_KEY_GENERATIONS, else 1): bump it to revoke the source's earlier keys",
     )
     kd.set_defaults(func=cmd_keys_derive)
 

@@ -74,6 +74,7 @@ class DropReason(StrEnum):
     OTHER_INSTANCE = "other_instance"
     UNAUTHENTICATED = "unauthenticated"
     WRONG_SIGNER = "wrong_signer"
+    REVOKED_KEY = "revoked_key"
     RATE_LIMITED = "rate_limited"
 
 

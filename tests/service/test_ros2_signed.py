@@ -146,7 +146,7 @@ def test_the_bridge_cli_refuses_to_start_without_its_robots_key(
            "r1", "--zenoh-connect", srv.zenoh_endpoint, "--duration", "1"]  # fmt: skip
     done = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=60)
     assert done.returncode == 2, done.stderr
-    assert "lab/robot/r1" in done.stderr and "rfidloc-sk1" not in done.stderr
+    assert "lab/robot/r1" in done.stderr and "rfidloc-sk" not in done.stderr
 
 
 def test_the_bridge_cli_forwards_with_the_key_it_derives(setup: tuple[Server, Path]) -> None:

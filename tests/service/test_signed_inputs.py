@@ -346,7 +346,9 @@ def test_source_keys_are_hkdf_of_the_bus_key_and_bind_the_signer() -> None:
     fix0, hf0 = source_key(master, "lab/reader/fix0"), source_key(master, "lab/reader/hf0")
     assert len({fix0, hf0, master}) == 3 and master not in fix0 + hf0
     text = format_source_key("lab/reader/fix0", fix0)
-    assert parse_source_key(text) == ("lab/reader/fix0", fix0) and KEY not in text
+    assert parse_source_key(text) == ("lab/reader/fix0", 1, fix0) and KEY not in text
+    old_form = "rfidloc-sk1:lab/reader/fix0:" + text.rpartition(":")[2]  # before generations
+    assert parse_source_key(old_form) == ("lab/reader/fix0", 1, fix0)
     with pytest.raises(ValueError, match="not a source key"):
         parse_source_key(KEY)
     auth = BusAuth(master, "service")
@@ -472,7 +474,7 @@ def test_keys_derive_prints_each_sources_key_and_never_the_bus_key(tmp_path: Pat
     )
     assert done.returncode == 0, done.stderr
     lines = done.stdout.split()
-    issued = dict(parse_source_key(line) for line in lines)
+    issued = {k.source: k.key for k in map(parse_source_key, lines) if k.generation == 1}
     assert sorted(issued) == sorted(
         ["lab/reader/fix0", "lab/reader/hf0", "lab/reader/uhf0", "lab/robot/r1"]
     )

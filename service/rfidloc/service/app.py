@@ -5,7 +5,10 @@ from __future__ import annotations
 import asyncio
 import json
 import logging
+import math
 import sqlite3
+import threading
+import time
 from collections.abc import AsyncIterator, Callable, Sequence
 from contextlib import asynccontextmanager
 from pathlib import Path
@@ -25,7 +28,7 @@ from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from rfidloc import __version__, wire
 from rfidloc.api_models import InitialPose, Problem
-from rfidloc.busauth import Unauthenticated
+from rfidloc.busauth import RevokedKey, Unauthenticated
 from rfidloc.service import heap
 from rfidloc.service.api import entities, health, reads, sites, ws
 from rfidloc.service.api import events as events_api
@@ -77,6 +80,34 @@ def floor_plans(paths: Sequence[str | Path], sites: Sequence[Site]) -> dict[str,
             except FloorPlanError as exc:
                 raise DocumentError(f"{path}: {exc}") from None
     return out
+
+
+class RevokedKeyReport:
+    """Counts each message signed with a revoked key (``rfidloc_revoked_key_used_total``, by
+    source and generation) and warns at most once per source every ``every_s``: the key of a
+    stolen reader or robot is in use. Never logs key material."""
+
+    def __init__(self, metrics: Metrics, every_s: float = 60.0) -> None:
+        self._metrics = metrics
+        self._every_s = every_s
+        self._last: dict[str, float] = {}
+        self._lock = threading.Lock()
+
+    def __call__(self, exc: RevokedKey, key: str) -> None:
+        self._metrics.revoked_key_used.labels(
+            source=exc.source, generation=str(exc.generation)
+        ).inc()
+        now = time.monotonic()
+        with self._lock:
+            if now - self._last.get(exc.source, -math.inf) < self._every_s:
+                return
+            self._last[exc.source] = now
+        log.warning(
+            "a revoked key is in use: %s on %s (dropped, counted revoked_key; at most one "
+            "warning a minute per source)",
+            exc,
+            key,
+        )
 
 
 def _start(state: ServiceState, loop: asyncio.AbstractEventLoop, app: FastAPI) -> None:
@@ -150,7 +181,13 @@ def _start(state: ServiceState, loop: asyncio.AbstractEventLoop, app: FastAPI) -
                 t.get_secret_value() if t is not None else None
                 for t in (s.bus_key, s.api_token, s.read_token)
             ),
+            generations=s.source_key_generations,
         )
+        if s.source_key_generations:
+            log.info(
+                "source key generations in force (others at 1): %s",
+                ", ".join(f"{k}={v}" for k, v in sorted(s.source_key_generations.items())),
+            )
         bus = Bus(
             conf,
             engine.submit,
@@ -167,6 +204,7 @@ def _start(state: ServiceState, loop: asyncio.AbstractEventLoop, app: FastAPI) -
             query_rate_per_s=s.zenoh_query_rate_per_s,
             signed_inputs=s.require_signed_inputs,
             signers=engine.signers,
+            on_revoked=RevokedKeyReport(state.metrics),
         )
         state.bus = bus
 

@@ -23,6 +23,7 @@ from rfidloc import wire, zenoh_config
 from rfidloc.busauth import (
     BusAuth,
     Freshness,
+    RevokedKey,
     Unauthenticated,
     WrongSigner,
     input_source,
@@ -245,6 +246,7 @@ class Bus:
         query_rate_per_s: float = 0.0,
         signed_inputs: bool = False,
         signers: Callable[[str], Sequence[str]] | None = None,
+        on_revoked: Callable[[RevokedKey, str], None] | None = None,
     ) -> None:
         """``accepts(key)``: False for another instance's keys (sharded service), which are
         left unread; ``mirror_poses``: also hand other sessions' poses to ``sink``;
@@ -265,12 +267,14 @@ class Bus:
         ``auth`` that has a key): take only reads, odometry and ROS 2 inputs signed with the
         key of a source that may sign on their key (``signers(key)``, default the source the
         key names; :meth:`BusAuth.input_time`), the others dropped before decoding, counted on
-        their channel ``wrong_signer`` (another source's signature) or ``unauthenticated``
-        (one signed before the last taken on its key: ``duplicate``)."""
+        their channel ``wrong_signer`` (another source's signature), ``revoked_key`` (a
+        revoked generation of its signer's key, also told to ``on_revoked(error, key)``) or
+        ``unauthenticated`` (one signed before the last taken on its key: ``duplicate``)."""
         if signed_inputs and (auth is None or not auth.enabled):
             raise ValueError("signed inputs need a bus key")
         self._signed_inputs = auth if signed_inputs else None
         self._signers = signers or (lambda key: [s] if (s := input_source(key)) else [])
+        self._on_revoked = on_revoked
         self._inputs_fresh = Freshness(auth.max_skew_s if auth is not None else 30.0)
         self._sink_many = sink_many
         self._ingest_thread: threading.Thread | None = None
@@ -434,7 +438,8 @@ class Bus:
     ) -> wire.DropReason | None:
         """Why a read, odometry or ROS 2 input is not taken when inputs must be signed: a
         signature of a source not in ``signers`` (default :attr:`_signers` of the key;
-        ``wrong_signer``), no valid signature (``unauthenticated``), or one not newer than
+        ``wrong_signer``), one of a revoked key (``revoked_key``), no valid signature
+        (``unauthenticated``), or one not newer than
         the last taken on its key (``duplicate``: a captured message put again, which a
         forged restart of its reader would otherwise let past the order guard); None to take
         it."""
@@ -447,6 +452,10 @@ class Bus:
             )
         except WrongSigner:
             return wire.DropReason.WRONG_SIGNER
+        except RevokedKey as exc:
+            if self._on_revoked is not None:
+                self._on_revoked(exc, key)
+            return wire.DropReason.REVOKED_KEY
         except Unauthenticated:
             return wire.DropReason.UNAUTHENTICATED
         if not self._inputs_fresh.take(key, t):

@@ -42,6 +42,13 @@ class Metrics:
             ["channel", "reason"],
             registry=r,
         )
+        self.revoked_key_used = Counter(
+            "rfidloc_revoked_key_used",
+            "Reads or odometry messages signed with a revoked key (dropped revoked_key), by "
+            "source and the generation of the key",
+            ["source", "generation"],
+            registry=r,
+        )
         self.updates = Counter(
             "rfidloc_estimator_updates",
             "Estimator updates, by estimator and kind of update",

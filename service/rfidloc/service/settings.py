@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import ipaddress
 from pathlib import Path
-from typing import Self
+from typing import Annotated, Any, Self
 from urllib.parse import urlsplit
 
 from pydantic import (
@@ -20,10 +20,10 @@ from pydantic import (
     field_validator,
     model_validator,
 )
-from pydantic_settings import BaseSettings, SettingsConfigDict
+from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
 
 from rfidloc import wire
-from rfidloc.busauth import is_source_key
+from rfidloc.busauth import is_source_key, parse_generations
 from rfidloc.service.engine import EngineSettings
 
 
@@ -75,6 +75,15 @@ class ServiceSettings(BaseSettings, EngineSettings):
         "rfidloc keys derive); the emulators, bridges and replay sign when they have "
         "RFIDLOC_SOURCE_KEY or RFIDLOC_BUS_KEY; the others are dropped, counted "
         "unauthenticated, or wrong_signer when signed for another source, on their channel",
+    )
+    source_key_generations: Annotated[dict[str, int], NoDecode] = Field(
+        default_factory=dict,
+        description="the key generation in force of each source not at 1, as "
+        "SITE/reader/ID=N or SITE/robot/ID=N separated by commas, or a JSON object: bump a "
+        "stolen or retired reader's or robot's key to N and issue the new one with rfidloc "
+        "keys derive SOURCE --generation N; 0 revokes the source (no key taken); a message "
+        "signed with an earlier generation is dropped, counted revoked_key and in "
+        "rfidloc_revoked_key_used_total{source}; needs RFIDLOC_REQUIRE_SIGNED_INPUTS",
     )
     cors_origins: list[str] = Field(default_factory=list)
     allowed_hosts: list[str] = Field(
@@ -137,6 +146,15 @@ class ServiceSettings(BaseSettings, EngineSettings):
             raise ValueError(f"{name} is set but empty: unset it or give it a token")
         return value
 
+    @field_validator("source_key_generations", mode="before")
+    @classmethod
+    def _generations(cls, value: Any) -> dict[str, int]:
+        if value is not None and not isinstance(value, str | dict):
+            raise ValueError(
+                "RFIDLOC_SOURCE_KEY_GENERATIONS: give SOURCE=N entries or a JSON object"
+            )
+        return parse_generations(value)
+
     @field_validator("bus_key")
     @classmethod
     def _bus_key_long_enough(cls, value: SecretStr | None) -> SecretStr | None:
@@ -157,6 +175,16 @@ class ServiceSettings(BaseSettings, EngineSettings):
             raise ValueError(
                 "RFIDLOC_REQUIRE_SIGNED_INPUTS=true needs RFIDLOC_BUS_KEY (the key the readers, "
                 "bridges and emulators sign with)"
+            )
+        return self
+
+    @model_validator(mode="after")
+    def _generations_need_signed_inputs(self) -> Self:
+        if self.source_key_generations and not self.require_signed_inputs:
+            raise ValueError(
+                "RFIDLOC_SOURCE_KEY_GENERATIONS needs RFIDLOC_REQUIRE_SIGNED_INPUTS=true: "
+                "without it unsigned reads and odometry are taken, so a revoked key keeps "
+                "nobody out"
             )
         return self
 
