@@ -2299,6 +2299,7 @@ components:
       - other_instance
       - unauthenticated
       - wrong_signer
+      - revoked_key
       - rate_limited
       title: DropReason
       description: Why an incoming payload was dropped (the label of the drop counter).
