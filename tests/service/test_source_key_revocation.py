@@ -1,7 +1,8 @@
 """Revoking one source's key (``RFIDLOC_SOURCE_KEY_GENERATIONS``, ``keys derive --generation``).
 
 Real parts: `rfidloc serve` (the lab site) in a subprocess requiring signed inputs with reader
-fix0 bumped to generation 2 and reader hf0 revoked (generation 0), our own Zenoh peer on
+fix0 bumped to generation 2, reader hf0 revoked (generation 0) and a misspelt source
+(warned of), our own Zenoh peer on
 loopback publishing with issued keys of each generation, and `rfidloc keys derive` run as a
 process.
 """
@@ -61,7 +62,7 @@ def revoking(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[Server,
     env = {
         "RFIDLOC_BUS_KEY": KEY,
         "RFIDLOC_REQUIRE_SIGNED_INPUTS": "true",
-        "RFIDLOC_SOURCE_KEY_GENERATIONS": GENERATIONS,
+        "RFIDLOC_SOURCE_KEY_GENERATIONS": f"{GENERATIONS}, lab/reader/fix9=2",  # misspelt
     }
     srv = Server(db=tmp / "db.sqlite3", log=tmp / "server.log", sites=[LAB], env=env)
     srv.start()
@@ -100,8 +101,8 @@ def test_a_revoked_generation_is_dropped_counted_and_the_new_one_applied(
     claiming generation 3, are ``unauthenticated`` (no key of those generations); nothing
     moves. Then fix0's generation-2 key (issued by ``rfidloc keys derive --generation 2``),
     and robot r1's unchanged key on its odometry and on the rounds of hf0 it carries, are all
-    applied. The service warned of the revoked keys in use, once per source, and its log
-    holds no key material."""
+    applied. The service warned of the revoked keys in use, once per source, and of the
+    misspelt source it was given (fix9), and its log holds no key material."""
     srv, bus = revoking
     n = 4
     env = {k: v for k, v in os.environ.items() if k != "RFIDLOC_SOURCE_KEY_GENERATIONS"}
@@ -169,6 +170,8 @@ def test_a_revoked_generation_is_dropped_counted_and_the_new_one_applied(
     assert len(warnings) == 2, warnings  # once per source, not per message
     assert any(FIX0 in w and "generation 1" in w for w in warnings)
     assert "source key generations in force" in log
+    misspelt = [line for line in log.splitlines() if "which no loaded site has" in line]
+    assert len(misspelt) == 1 and "lab/reader/fix9" in misspelt[0], misspelt
     master = bus_key(KEY)
     material = [KEY, master.hex(), base64.b64encode(master).decode()]
     for signer in (fix_old, fix_new, hf_old, r1):

@@ -225,7 +225,24 @@ def _start(state: ServiceState, loop: asyncio.AbstractEventLoop, app: FastAPI) -
         bus.open()
         engine.publication.set_ros2_publisher(bus.publish_ros2, bus.session_id)
     engine.start(extra)
+    for source in unknown_sources(engine, s.source_key_generations):
+        log.warning(
+            "RFIDLOC_SOURCE_KEY_GENERATIONS names %s, which no loaded site has: check the "
+            "spelling (a misspelt source leaves the real one's keys in force)",
+            source,
+        )
     heap.freeze()  # the start-up heap out of full collections (service/heap.py)
+
+
+def unknown_sources(engine: Engine, generations: dict[str, int]) -> list[str]:
+    """The sources of ``generations`` that are no reader or robot of a loaded site."""
+    known = set()
+    for name in engine.site_names():
+        runtime = engine.site(name)
+        if runtime is not None:
+            known |= {f"{name}/reader/{r.id}" for r in runtime.site.readers}
+            known |= {f"{name}/robot/{r.id}" for r in runtime.site.robots}
+    return sorted(set(generations) - known)
 
 
 def _forwarded_answer(
