@@ -281,3 +281,26 @@ def test_keys_derive_issues_the_generation_in_force_and_refuses_a_revoked_source
     assert refused.returncode == 2 and HF0 in refused.stderr and not refused.stdout
     assert run(FIX0, "--generation", "0").returncode == 2
     assert KEY not in done.stdout + done.stderr + refused.stderr
+
+
+def test_a_bus_key_holder_signs_with_the_generations_of_its_environment(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """``InputSigner.from_env`` with ``RFIDLOC_BUS_KEY`` (an emulator, a replay) signs each
+    source with its generation of ``RFIDLOC_SOURCE_KEY_GENERATIONS`` (its stamp says so) and
+    nothing for a revoked one; a malformed value names the variable."""
+    monkeypatch.delenv("RFIDLOC_SOURCE_KEY", raising=False)
+    monkeypatch.setenv("RFIDLOC_BUS_KEY", KEY)
+    monkeypatch.setenv("RFIDLOC_SOURCE_KEY_GENERATIONS", GENERATIONS)
+    signer = InputSigner.from_env("emulator")
+    fix_key, payload = wire.reads_key("lab", "fix0"), b"x"
+    stamp = signer.sign(fix_key, payload)
+    assert stamp is not None and json.loads(stamp)["generation"] == 2
+    auth = BusAuth(bus_key(KEY), "svc", generations=parse_generations(GENERATIONS))
+    assert auth.input_time(fix_key, payload, stamp, [FIX0]) > 0
+    assert signer.sign(wire.reads_key("lab", "hf0"), payload) is None
+    plain = signer.sign(wire.odom_key("lab", "r1"), payload)
+    assert plain is not None and "generation" not in json.loads(plain)  # as before generations
+    monkeypatch.setenv("RFIDLOC_SOURCE_KEY_GENERATIONS", "lab/reader/fix0=")
+    with pytest.raises(ValueError, match="RFIDLOC_SOURCE_KEY_GENERATIONS"):
+        InputSigner.from_env("emulator")
