@@ -473,14 +473,18 @@ class BusAuth:
         return stamp.t
 
     def _source_mac(self, source: str, generation: int) -> Any:
-        """A fresh HMAC state of ``source``'s input key of ``generation`` (derived once)."""
+        """A fresh HMAC state of ``source``'s input key of ``generation`` (derived once for
+        generation 1 and the one in force; any other each time, so stamps naming many
+        generations cannot grow the cache)."""
         assert self.key is not None
+        kept = generation in (1, self.generations.get(source, 1))
         with self._lock:
-            base = self._sources.get((source, generation))
+            base = self._sources.get((source, generation)) if kept else None
             if base is None:
                 secret = source_key(self.key, source, generation)
                 base = hmac.new(secret, digestmod=hashlib.sha256)
-                self._sources[source, generation] = base
+                if kept:
+                    self._sources[source, generation] = base
         return base.copy()
 
     def _sign_pose(self, kind: str, nonce: str, key: str, payload: bytes) -> bytes | None:

@@ -204,7 +204,8 @@ def test_the_verifier_tells_a_revoked_key_from_a_forgery() -> None:
     """In-process: with fix0 at 2 and hf0 at 0, fix0's generation-1 signature is
     ``RevokedKey`` (naming the source and generation), generation 2 verifies, a stamp
     claiming generation 2 over a generation-1 MAC is ``Unauthenticated`` (not revoked), any
-    key of hf0 is revoked, an unlisted source's generation 1 verifies; a bus-key holder told
+    key of hf0 is revoked (50 forged stamps naming other generations keep no derived key),
+    an unlisted source's generation 1 verifies; a bus-key holder told
     the generations signs with the one in force and nothing for a revoked source."""
     master = bus_key(KEY)
     auth = BusAuth(master, "svc", generations=parse_generations(GENERATIONS))
@@ -221,6 +222,12 @@ def test_the_verifier_tells_a_revoked_key_from_a_forgery() -> None:
     for generation in (1, 5):
         with pytest.raises(RevokedKey, match="revoked entirely"):
             auth.input_time(hf_key, payload, _issued(HF0, generation).sign(hf_key, payload), [HF0])
+    for generation in range(2, 52):  # stamps naming many generations grow no key cache
+        with pytest.raises(Unauthenticated):
+            auth.input_time(
+                hf_key, payload, json.dumps(stamp | {"generation": generation}).encode(), [HF0]
+            )
+    assert len(auth._sources) <= 4  # fix0 at 1 and 2, hf0 at 1 (and nothing else)
     uhf_key = wire.reads_key("lab", "uhf0")
     uhf = _issued("lab/reader/uhf0", 1).sign(uhf_key, payload)
     assert auth.input_time(uhf_key, payload, uhf, ["lab/reader/uhf0"]) > 0
