@@ -222,10 +222,11 @@ def test_the_verifier_tells_a_revoked_key_from_a_forgery() -> None:
     for generation in (1, 5):
         with pytest.raises(RevokedKey, match="revoked entirely"):
             auth.input_time(hf_key, payload, _issued(HF0, generation).sign(hf_key, payload), [HF0])
+    hf_stamp = json.loads(_issued(HF0, 1).sign(hf_key, payload) or b"")
     for generation in range(2, 52):  # stamps naming many generations grow no key cache
-        with pytest.raises(Unauthenticated):
+        with pytest.raises(Unauthenticated, match="does not verify"):
             auth.input_time(
-                hf_key, payload, json.dumps(stamp | {"generation": generation}).encode(), [HF0]
+                hf_key, payload, json.dumps(hf_stamp | {"generation": generation}).encode(), [HF0]
             )
     assert len(auth._sources) <= 4  # fix0 at 1 and 2, hf0 at 1 (and nothing else)
     uhf_key = wire.reads_key("lab", "uhf0")
