@@ -27,6 +27,7 @@ from rfidloc.logs.model import (
     LogDropReason,
     LogError,
     LogItem,
+    NotThisFormat,
     RawEvent,
     RawPosition,
     RawRound,
@@ -129,6 +130,21 @@ def guess_format(file: SourceFile) -> str:
     )
 
 
+def _guess(path: Path, files: list[SourceFile]) -> str:
+    """The format of the first data file a rule recognises (a stray file of another layout
+    or an empty one is passed over); the first file's error when none is."""
+    if not files:
+        raise LogError(f"{path}: no data file (.csv, .tsv, .json, .jsonl, .ndjson) in it")
+    first_error: LogError | None = None
+    for file in files:
+        try:
+            return guess_format(file)
+        except LogError as exc:
+            first_error = first_error or exc
+    assert first_error is not None
+    raise first_error
+
+
 def site_reader_id(site: Site) -> str | None:
     """The reader a log's rounds are given when the site has exactly one UHF reader (a log
     rarely names its reader as the site does: an IP address, or no reader column at all);
@@ -147,10 +163,7 @@ def read_log(path: str | Path, fmt: str | None = None, *, reader_id: str | None 
     files = open_log(path)
     data_suffixes = _CSV_SUFFIXES + _JSON_SUFFIXES
     if fmt is None:
-        first = next((f for f in files if f.suffix in data_suffixes), None)
-        if first is None:
-            raise LogError(f"{path}: no data file (.csv, .tsv, .json, .jsonl, .ndjson) in it")
-        fmt = guess_format(first)
+        fmt = _guess(path, [f for f in files if f.suffix in data_suffixes])
     reader = resolve_format(fmt, reader_id=reader_id or "reader")
     data = [f for f in files if f.suffix in reader.suffixes]
     ignored = [f.name for f in files if f.suffix not in reader.suffixes]
@@ -158,10 +171,19 @@ def read_log(path: str | Path, fmt: str | None = None, *, reader_id: str | None 
         raise LogError(f"{path}: no file of format {reader.name} ({', '.join(reader.suffixes)})")
     drops = Drops()
     per_file: list[tuple[SourceFile, list[RawEvent], int]] = []
-    for index, file in enumerate(data):
-        events, rows = reader.read(file, index, drops)
+    skipped: list[NotThisFormat] = []
+    for index, file in enumerate(data):  # a skipped file keeps its index (a time window)
+        try:
+            events, rows = reader.read(file, index, drops)
+        except NotThisFormat as exc:
+            skipped.append(exc)
+            ignored.append(file.name)
+            continue
         per_file.append((file, events, rows))
+    if not per_file:
+        raise skipped[0]
     log = Log(log_name(path), reader.name, [], [], drops, ignored)
+    log.notes += [f"ignored {exc}" for exc in skipped]
     _assemble(log, per_file, reader_id)
     return log
 

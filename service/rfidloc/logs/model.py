@@ -218,6 +218,12 @@ class LogError(ValueError):
     """A log that cannot be read at all; the message names the file (and line)."""
 
 
+class NotThisFormat(LogError):
+    """A file that holds no data of the format: empty, not text, or a header without the
+    format's columns. A folder or archive with other data files lists it as ignored (a
+    stray file of another layout); a log of no other file is refused with this message."""
+
+
 def natural_key(name: str) -> list[int | str]:
     """Sort key that orders ``2.csv`` before ``10.csv`` (digit runs compared as numbers)."""
     return [int(part) if part.isdigit() else part for part in re.split(r"(\d+)", name)]

@@ -61,6 +61,7 @@ from rfidloc.logs.model import (
     Drops,
     LogDropReason,
     LogError,
+    NotThisFormat,
     RawEvent,
     RawPosition,
     RawRound,
@@ -233,7 +234,7 @@ class CsvReader:
         text = _text(file)
         first = next(csv.reader(io.StringIO(text), delimiter=self.fmt.delimiter), None)
         if not first:
-            raise LogError(f"{file.name}: empty, no header row")
+            raise NotThisFormat(f"{file.name}: empty, no header row")
         return [h.strip() for h in first]
 
     def _indices(self, file: SourceFile, header: list[str]) -> dict[str, int]:
@@ -244,7 +245,7 @@ class CsvReader:
             if column in header:
                 where[field] = header.index(column)
             elif field not in self.fmt.optional:
-                raise LogError(
+                raise NotThisFormat(
                     f"{file.name}: format {self.name}: column {column!r} ({field}) is not in "
                     f"the header {header}"
                 )
@@ -255,7 +256,7 @@ class CsvReader:
         fmt = self.fmt
         rows = list(csv.reader(io.StringIO(_text(file)), delimiter=fmt.delimiter))
         if not rows:
-            raise LogError(f"{file.name}: empty, no header row")
+            raise NotThisFormat(f"{file.name}: empty, no header row")
         header = [h.strip() for h in rows[0]]
         col = self._indices(file, header)
         body = [(i + 2, r) for i, r in enumerate(rows[1:]) if any(c.strip() for c in r)]
@@ -337,7 +338,7 @@ def _text(file: SourceFile) -> str:
     try:
         return file.data.decode("utf-8-sig")
     except UnicodeDecodeError as exc:
-        raise LogError(f"{file.name}: not UTF-8 text ({exc})") from None
+        raise NotThisFormat(f"{file.name}: not UTF-8 text ({exc})") from None
 
 
 _FCC_HOP_TABLE = HopTable(first_mhz=902.75, step_mhz=0.5, channels=50)
