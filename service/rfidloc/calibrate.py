@@ -221,6 +221,7 @@ def read_logs(
     for path in paths:
         log = read_log(path, fmt, reader_id=reader_id)
         truths = truth_messages(doc, log, site)
+        log.notes += truths.notes
         if truths.missing:
             drops["no_truth_for_file"] += len(truths.missing)
         out.append((log.name, with_truth(log, truths)))
@@ -708,6 +709,7 @@ def run_calibrate(
             f"{'fitted' if f.identifiable else 'not identifiable'}: {f.reason}"
             for robot, f in read_fits.items()
         ]
+        + [f"{s['log']}: {note}" for s in summaries for note in s["notes"]]  # type: ignore[attr-defined]
     )
     print(format_rows(rows, notes))
     if json_path:

@@ -672,6 +672,7 @@ def run_replay(
     for path in logs:
         log = read_log(path, fmt, reader_id=reader_id)
         truths = truth_messages(truth_doc, log, site) if truth_doc else Truths([], [])
+        log.notes += truths.notes
         progress(f"[replay] {log.name}: {log.rows} rows, {log.rounds} rounds ({log.format})")
         rec, facts = replay_log(
             log,
@@ -727,6 +728,7 @@ def format_report(doc: dict[str, Any]) -> str:
         extra = {k: v for k, v in site.items() if k.startswith(("rounds_", "odometry_", "reads_"))}
         if extra:
             lines.append(f"  not for this site: {extra}")
+        lines += [f"  note: {note}" for note in log["notes"]]
         service = run.get("service")
         if service is not None:
             lines.append(

@@ -60,7 +60,6 @@ from rfidloc import wire
 from rfidloc.logs.model import (
     Drops,
     LogDropReason,
-    LogError,
     NotThisFormat,
     RawEvent,
     RawPosition,

@@ -25,6 +25,7 @@ own truth, its pose fitted to those positions (least squares, Umeyama's 2D rotat
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 from dataclasses import dataclass
@@ -82,11 +83,18 @@ class _TestAntenna(_Loose):
     port: int = 1
 
 
+class _Position(_Loose):
+    x: float
+    y: float
+
+
 class _Test(_Loose):
     archive: str | None = None
     tag: _TestTag
     files: list[_TestFile] = Field(default_factory=list)
     antenna: _TestAntenna = Field(default_factory=_TestAntenna)
+    antennas: dict[int, _Position] = Field(default_factory=dict)
+    """Where the test placed each antenna (by port), as the truth records it."""
 
 
 class TruthEntry(BaseModel):
@@ -119,6 +127,9 @@ class Truths:
 
     items: list[LogItem]
     missing: list[str]
+    notes: list[str] = dataclasses.field(default_factory=list)
+    """Where the truth and the site disagree (antennas placed elsewhere, tags outside their
+    search bounds): the poses are still scored, the notes say why they may be far off."""
 
 
 def load_truth(path: str | Path) -> dict[str, Any]:
@@ -267,18 +278,63 @@ def _experiments(table: dict[str, Any], log: Log, site: Site | None) -> Truths:
     return Truths(items, missing)
 
 
-def _boresight(site: Site | None, port: int) -> tuple[float, float, float]:
+def _boresight(
+    site: Site | None, port: int, default: tuple[float, float, float] = (0.0, 0.0, 0.0)
+) -> tuple[float, float, float]:
     """The world pose of the fixed antenna on ``port`` (the origin facing +x by default)."""
     for reader in site.readers if site else []:
         antenna = reader.antenna(port)
         if reader.robot is None and antenna is not None:
             return antenna.pose.x, antenna.pose.y, antenna.pose.theta
-    return 0.0, 0.0, 0.0
+    return default
+
+
+LAYOUT_TOLERANCE_M = 0.05
+"""A truth antenna this far from the site's pose of its port is noted as another layout."""
+
+
+def _layout_notes(site: Site | None, group: str, test: _Test) -> list[str]:
+    """The antennas the test's truth places away from the site's poses of their ports."""
+    notes: list[str] = []
+    for port, where in sorted(test.antennas.items()) if site is not None else []:
+        x, y, _ = _boresight(site, port, default=(math.nan, math.nan, 0.0))
+        if math.isnan(x):
+            notes.append(f"truth: {group} has antenna {port}; no fixed reader of the site has it")
+        elif math.hypot(where.x - x, where.y - y) > LAYOUT_TOLERANCE_M:
+            notes.append(
+                f"truth: {group} places antenna {port} at ({where.x:.2f}, {where.y:.2f}) m, "
+                f"the site at ({x:.2f}, {y:.2f}) m: the site describes another layout"
+            )
+    return notes
+
+
+def _outside_notes(site: Site | None, epc: str, xy: list[tuple[float, float]]) -> list[str]:
+    """How many true positions of a site tag lie outside its ``fixed_tag`` search bounds."""
+    tag = site.tag(epc) if site is not None else None
+    if site is None or tag is None or tag.estimator.kind != "fixed_tag" or not xy:
+        return []
+    from rfidloc.estimation import plugin
+
+    bounds = plugin("fixed_tag").derive(site, epc).get("bounds")
+    if bounds is None:
+        return []
+    x0, y0, x1, y1 = bounds
+    tol = 1e-6
+    out = sum(1 for x, y in xy if not (x0 - tol <= x <= x1 + tol and y0 - tol <= y <= y1 + tol))
+    if not out:
+        return []
+    return [
+        f"truth: {out} of {len(xy)} positions of tag {epc} lie outside its search bounds "
+        f"x {x0:.2f}..{x1:.2f}, y {y0:.2f}..{y1:.2f} m (no pose can be there)"
+    ]
 
 
 def _tests(table: dict[str, Any], log: Log, site: Site | None) -> Truths:
     items: list[LogItem] = []
     missing: list[str] = []
+    notes: list[str] = []
+    noted: set[str] = set()
+    placed: dict[str, list[tuple[float, float]]] = {}
     for name, t in _epochs(log).items():
         group, file = _group_of(name)
         raw = _pick(table, group)
@@ -286,6 +342,9 @@ def _tests(table: dict[str, Any], log: Log, site: Site | None) -> Truths:
         if raw is not None:
             test = _Test.model_validate(raw)
             entry = next((f for f in test.files if f.file == file), None)
+        if raw is not None and group not in noted:
+            noted.add(group)
+            notes += _layout_notes(site, group, test)
         if raw is None or entry is None:
             missing.append(name)
             continue
@@ -297,10 +356,13 @@ def _tests(table: dict[str, Any], log: Log, site: Site | None) -> Truths:
             y = ay + entry.distance_m * math.sin(heading)
         else:
             raise LogError(f"truth: tests.{group}.files[{entry.file}]: no x, y or distance_m")
+        placed.setdefault(test.tag.epc, []).append((x, y))
         msgs = _tag_truths(_trackers(site, []), test.tag.epc, t, x, y)
         msgs += _object_truths(site, t, {test.tag.epc: (x, y)})
         items += [LogItem(m, name) for m in msgs]
-    return Truths(items, missing)
+    for epc, xy in placed.items():
+        notes += _outside_notes(site, epc, xy)
+    return Truths(items, missing, notes)
 
 
 def _generic(doc: TruthDocument, log: Log) -> Truths:
