@@ -8,6 +8,7 @@ import math
 import tarfile
 from datetime import UTC, datetime
 from pathlib import Path
+from typing import Any
 
 BOM = "\ufeff"
 EPCS = [f"AB{i:022X}" for i in range(3)]
@@ -201,3 +202,116 @@ def impinj_iot(path: Path) -> Path:
         },
     ]
     return write(path, "\n".join(json.dumps(e) for e in events) + "\n")
+
+
+# ---------------------------------------------------------------- other experiments, same layouts
+
+FT = 0.3048
+ADARF_EPCS = [f"1000000000000000000000{i:02d}" for i in range(5)]
+"""The EPCs the example AdaRF site tracks (its five tags)."""
+ADARF_CHANNELS_HZ = [920_625_000 + 500_000 * i for i in range(8)]
+LOCATE_EPC = "303435fc8803d056d15b963f"
+"""The tag the example RFID-Locate site declares."""
+LOCATE_CORNERS = {1: (0.0, 7 * FT), 2: (7 * FT, 7 * FT), 3: (7 * FT, 0.0), 4: (0.0, 0.0)}
+"""The example RFID-Locate site's antennas by port (a 7 ft square)."""
+
+
+def adarf_like(
+    folder: Path,
+    *,
+    apertures: int = 50,
+    y: float = 0.7,
+    x_center: float = 0.5,
+    channels_hz: list[int] | None = None,
+    unread: tuple[str, ...] = (),
+    bom: bool = True,
+    newline: str = "\n",
+    rows: int = 1,
+    seed: int = 0,
+) -> dict[str, Any]:
+    """An AdaRF dataset 1 experiment: ``k.csv`` per aperture 0.02 m apart, the five tags on
+    the line ``y`` centred on ``x_center`` 0.20 m apart, round-trip phase and log-distance
+    RSSI (made up, noisy); tags in ``unread`` are never read. Returns its truth entry."""
+    import numpy as np
+
+    rng = np.random.default_rng(seed)
+    tags = [(e, x_center + 0.2 * (i - 2), y) for i, e in enumerate(ADARF_EPCS)]
+    head = ",".join(ADARF_COLUMNS)
+    ap = []
+    for k in range(apertures):
+        x = 0.02 * (k + 1)
+        lines = []
+        for epc, tx, ty in tags:
+            if epc in unread:
+                continue
+            d = math.hypot(tx - x, ty)
+            for f in channels_hz or ADARF_CHANNELS_HZ:
+                for _ in range(rows):
+                    phase = (4 * math.pi * d * f / 299_792_458.0 + 1.0 + rng.normal(0, 0.05)) % (
+                        2 * math.pi
+                    )
+                    rssi = round(2 * (-45 - 20 * math.log10(d) + rng.normal(0, 1))) / 2
+                    lines.append(f"{epc},1,{f},0,{rssi},{phase:.4f},0,0,{x:.4f},1.63,0,-5400.2")
+        text = (BOM if bom else "") + head + newline + newline.join(lines) + newline
+        (folder / f"{k}.csv").parent.mkdir(parents=True, exist_ok=True)
+        (folder / f"{k}.csv").write_bytes(text.encode("utf-8"))
+        ap.append({"file": f"{k}.csv", "index": k, "x": x, "y": 0.0, "z": 0.0})
+    return {
+        "archive": f"{folder.name}.tar.xz",
+        "tags": [
+            {"epc": e, "index": i, "x": tx, "y": ty, "z": 0.0} for i, (e, tx, ty) in enumerate(tags)
+        ],
+        "antenna": {"port": 1, "apertures": ap},
+    }
+
+
+def locate_like(
+    folder: Path,
+    grid: list[tuple[int, int]],
+    *,
+    ports: tuple[int, ...] = (1, 2, 3, 4),
+    corners: dict[int, tuple[float, float]] | None = None,
+    epc: str = LOCATE_EPC,
+    name: str = "({x},{y}).csv",
+    unix: bool = False,
+    per_antenna: int = 6,
+    seed: int = 1,
+) -> dict[str, Any]:
+    """An RFID-Locate static test: one file per tag position (``grid`` in ft, file named by
+    ``name``), every antenna of ``ports`` read ``per_antenna`` times (log-distance RSSI, made
+    up), the Test6 layout (ISO local time) or, ``unix``, the Test12 one (Unix time, reader
+    column, EPC as ``b'...'``). Returns its truth entry (layout ``tests``)."""
+    import numpy as np
+
+    rng = np.random.default_rng(seed)
+    corners = corners or LOCATE_CORNERS
+    t = 1_750_000_000.0
+    head = "timestamp,antenna,rssi,epc,phase_angle,channel_index,doppler_frequency"
+    if unix:
+        head = "timestamp,reader,antenna,rssi,epc,phase_angle,channel_index,doppler_frequency"
+    files = []
+    for k, (gx, gy) in enumerate(grid):
+        x, y = gx * FT, gy * FT
+        rows = []
+        for _ in range(per_antenna):
+            for port in ports:
+                ax, ay = corners[port]
+                d = max(0.1, math.hypot(x - ax, y - ay))
+                rssi = round(-40 - 20 * math.log10(d) + rng.normal(0, 1))
+                t += 0.05
+                phase, ch = int(rng.integers(0, 4096)), int(rng.integers(1, 51))
+                if unix:
+                    rows.append(f"{t:.6f},10.0.0.9:5084,{port},{rssi},b'{epc}',{phase},{ch},0")
+                else:
+                    rows.append(f"{iso_local(t)},{port},{rssi},{epc},{phase},{ch},0")
+        file = name.format(x=gx, y=gy, k=k + 1)
+        write(folder / file, head + "\n" + "\n".join(rows) + "\n")
+        files.append({"file": file, "x_ft": gx, "y_ft": gy, "x": x, "y": y, "z": 0.0762})
+        t += 30.0
+    write(folder / "readme.md", "# a synthetic test\n")
+    return {
+        "archive": f"{folder.name}.tar.xz",
+        "tag": {"epc": epc.upper()},
+        "files": files,
+        "antennas": {str(p): {"x": corners[p][0], "y": corners[p][1]} for p in ports},
+    }

@@ -175,15 +175,24 @@ def _group_of(name: str) -> tuple[str, str]:
     return group, rest.rsplit("/", 1)[-1]
 
 
-def _pick(table: dict[str, Any], group: str) -> Any | None:
-    """The experiment or test of a group: by key, by its archive's name, else the only one."""
-    if group in table:
-        return table[group]
-    for value in table.values():
-        archive = value.get("archive") if isinstance(value, dict) else None
-        if isinstance(archive, str) and archive.split(".", 1)[0] == group:
-            return value
+def _pick(table: dict[str, Any], name: str) -> Any | None:
+    """The experiment or test of a file ``group/.../file``: the first of its folders (the
+    group, then those inside it: an archive of ``Testing/Test7/...``) that is a key or the
+    name of an entry's archive; else the only entry."""
+    folders = name.split("/")[:-1]
+    for group in folders:
+        if group in table:
+            return table[group]
+        for value in table.values():
+            archive = value.get("archive") if isinstance(value, dict) else None
+            if isinstance(archive, str) and archive.split(".", 1)[0] == group:
+                return value
     return next(iter(table.values())) if len(table) == 1 else None
+
+
+def _same_file(entry: str, file: str) -> bool:
+    """Whether a truth entry's ``file`` names the log's ``file`` (with or without folders)."""
+    return entry.rsplit("/", 1)[-1] == file
 
 
 def _robot(site: Site | None, port: int) -> str:
@@ -250,22 +259,22 @@ def _object_truths(
 def _experiments(table: dict[str, Any], log: Log, site: Site | None) -> Truths:
     items: list[LogItem] = []
     missing: list[str] = []
-    started: set[str] = set()
+    started: set[int] = set()
     for name, t in _epochs(log).items():
-        group, file = _group_of(name)
-        raw = _pick(table, group)
+        file = _group_of(name)[1]
+        raw = _pick(table, name)
         if raw is None:
             missing.append(name)
             continue
         exp = _Experiment.model_validate(raw)
         robot = _robot(site, exp.antenna.port)
         msgs: list[wire.Truth] = []
-        if group not in started:  # static tags: once, at the experiment's first file
-            started.add(group)
+        if id(raw) not in started:  # static tags: once, at the experiment's first file
+            started.add(id(raw))
             for tag in exp.tags:
                 msgs += _tag_truths(_trackers(site, [robot]), tag.epc, t, tag.x, tag.y)
             msgs += _object_truths(site, t, {tag.epc: (tag.x, tag.y) for tag in exp.tags})
-        aperture = next((a for a in exp.antenna.apertures if a.file == file), None)
+        aperture = next((a for a in exp.antenna.apertures if _same_file(a.file, file)), None)
         if aperture is None:
             missing.append(name)
         else:
@@ -333,17 +342,17 @@ def _tests(table: dict[str, Any], log: Log, site: Site | None) -> Truths:
     items: list[LogItem] = []
     missing: list[str] = []
     notes: list[str] = []
-    noted: set[str] = set()
+    noted: set[int] = set()
     placed: dict[str, list[tuple[float, float]]] = {}
     for name, t in _epochs(log).items():
         group, file = _group_of(name)
-        raw = _pick(table, group)
+        raw = _pick(table, name)
         entry = None
         if raw is not None:
             test = _Test.model_validate(raw)
-            entry = next((f for f in test.files if f.file == file), None)
-        if raw is not None and group not in noted:
-            noted.add(group)
+            entry = next((f for f in test.files if _same_file(f.file, file)), None)
+        if raw is not None and id(raw) not in noted:
+            noted.add(id(raw))
             notes += _layout_notes(site, group, test)
         if raw is None or entry is None:
             missing.append(name)
