@@ -33,7 +33,9 @@ def _run(args: list[str], capsys: pytest.CaptureFixture[str]) -> tuple[int, str,
     return code, out, err
 
 
-def _replay(log: Path, site: str, truth: str, tmp: Path, capsys: Any, *extra: str) -> dict[str, Any]:
+def _replay(
+    log: Path, site: str, truth: str, tmp: Path, capsys: Any, *extra: str
+) -> dict[str, Any]:
     out = tmp / f"{log.name}-replay.json"
     args = ["replay", str(log), "--site", site, "--truth", truth, "--offline", "--json", str(out)]
     code, _, err = _run([*args, *extra], capsys)
