@@ -228,18 +228,19 @@ def adarf_like(
     newline: str = "\n",
     rows: int = 1,
     seed: int = 0,
+    xs: list[float] | None = None,
 ) -> dict[str, Any]:
-    """An AdaRF dataset 1 experiment: ``k.csv`` per aperture 0.02 m apart, the five tags on
-    the line ``y`` centred on ``x_center`` 0.20 m apart, round-trip phase and log-distance
-    RSSI (made up, noisy); tags in ``unread`` are never read. Returns its truth entry."""
+    """An AdaRF dataset 1 experiment: ``k.csv`` per aperture 0.02 m apart (or at ``xs``),
+    the five tags on the line ``y`` centred on ``x_center`` 0.20 m apart, round-trip phase
+    and log-distance RSSI (made up, noisy); tags in ``unread`` are never read. Returns its
+    truth entry."""
     import numpy as np
 
     rng = np.random.default_rng(seed)
     tags = [(e, x_center + 0.2 * (i - 2), y) for i, e in enumerate(ADARF_EPCS)]
     head = ",".join(ADARF_COLUMNS)
     ap = []
-    for k in range(apertures):
-        x = 0.02 * (k + 1)
+    for k, x in enumerate(xs or [0.02 * (k + 1) for k in range(apertures)]):
         lines = []
         for epc, tx, ty in tags:
             if epc in unread:

@@ -254,3 +254,22 @@ def test_locate_truth_names_files_by_other_rules(
         ["replay", str(archive), "--site", LOCATE, "--truth", bad, "--offline"], capsys
     )
     assert code == 2 and err.count("\n") == 1 and "no x, y or distance_m" in err
+
+
+@pytest.mark.slow
+def test_adarf_experiment_of_two_passes_along_the_track(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """99 aperture files (some train experiments have 98-99): the carriage's positions go back
+    to the start after the first pass; odometry moves it back, every tag is still scored."""
+    log = tmp_path / "181199-02-50-8"
+    xs = [0.02 * (k + 1) for k in range(50)] + [0.83] + [0.02 * (k + 3) for k in range(48)]
+    entry = syn.adarf_like(log, xs=xs)
+    truth = _truth(tmp_path / "truth.json", "experiments", {log.name: entry})
+    doc = _replay(log, ADARF, truth, tmp_path, capsys)
+    facts = doc["logs"][0]
+    assert facts["log"]["odometry"] == 99 and facts["truth_missing_files"] == []
+    final = {
+        r["entity"]: r["value"] for r in doc["rows"] if r["metric"] == "median_final_pos_error"
+    }
+    assert all(final[f"track/tags/{e}"] < 0.05 for e in syn.ADARF_EPCS)
