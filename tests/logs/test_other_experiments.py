@@ -254,6 +254,12 @@ def test_locate_truth_names_files_by_other_rules(
         ["replay", str(archive), "--site", LOCATE, "--truth", bad, "--offline"], capsys
     )
     assert code == 2 and err.count("\n") == 1 and "no x, y or distance_m" in err
+    entry["files"], entry["antenna"] = [{"file": "(2,2).csv", "distance_m": 0.6}], {"port": 7}
+    bad = _truth(tmp_path / "bad.json", "tests", {"T9": entry})
+    code, _, err = _run(
+        ["replay", str(archive), "--site", LOCATE, "--truth", bad, "--offline"], capsys
+    )
+    assert code == 2 and err.count("\n") == 1 and "antenna.port 7: no fixed antenna" in err
 
 
 @pytest.mark.slow

@@ -360,7 +360,14 @@ def _tests(table: dict[str, Any], log: Log, site: Site | None) -> Truths:
         if entry.x is not None and entry.y is not None:
             x, y = entry.x, entry.y
         elif entry.distance_m is not None:
-            ax, ay, heading = _boresight(site, test.antenna.port)
+            ax, ay, heading = _boresight(site, test.antenna.port, default=(math.nan, 0.0, 0.0))
+            if math.isnan(ax) and site is not None:
+                raise LogError(
+                    f"truth: tests.{group}.antenna.port {test.antenna.port}: no fixed antenna "
+                    f"of site {site.name!r} is on that port, so distance_m places no tag"
+                )
+            if math.isnan(ax):  # no site: the antenna at the origin facing +x
+                ax = 0.0
             x = ax + entry.distance_m * math.cos(heading)
             y = ay + entry.distance_m * math.sin(heading)
         else:
