@@ -183,8 +183,9 @@ def test_locate_with_fewer_antennas_or_another_tag(
     assert facts["truth_missing_files"] == [] and facts["log"]["dropped"]["counts"] == {}
     if epc == syn.LOCATE_EPC:
         assert _pooled(doc)["n_poses"]
-    else:  # a tag the site does not declare: counted, no pose
+    else:  # a tag the site does not declare: counted, no pose, noted
         assert facts["site"]["reads_unknown_epc"] == facts["log"]["reads"]
+        assert any(f"tag {epc.upper()} is no tag of site" in n for n in facts["log"]["notes"])
     out = tmp_path / "cal.json"
     args = ["calibrate", str(log), "--truth", truth, "--site", LOCATE, "--json", str(out)]
     code, _, err = _run(

@@ -338,6 +338,15 @@ def _outside_notes(site: Site | None, epc: str, xy: list[tuple[float, float]]) -
     ]
 
 
+def _known_tag(site: Site, epc: str) -> bool:
+    """Whether an estimator of the site takes the tag: a site tag, tracked, or an object's."""
+    return (
+        site.tag(epc) is not None
+        or any(epc in r.tracked_tags for r in site.robots)
+        or any(t.epc == epc for o in site.objects for t in o.tags)
+    )
+
+
 def _tests(table: dict[str, Any], log: Log, site: Site | None) -> Truths:
     items: list[LogItem] = []
     missing: list[str] = []
@@ -377,6 +386,11 @@ def _tests(table: dict[str, Any], log: Log, site: Site | None) -> Truths:
         msgs += _object_truths(site, t, {test.tag.epc: (x, y)})
         items += [LogItem(m, name) for m in msgs]
     for epc, xy in placed.items():
+        if site is not None and not _known_tag(site, epc):
+            notes.append(
+                f"truth: tag {epc} is no tag of site {site.name!r}: its reads feed no estimate "
+                "(list it under tags: to localise it)"
+            )
         notes += _outside_notes(site, epc, xy)
     return Truths(items, missing, notes)
 
