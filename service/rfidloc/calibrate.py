@@ -608,6 +608,17 @@ def run_calibrate(
             "the logs' reads carry no RSSI: only the read/no-read model can be calibrated "
             "(no --offsets-only, --phase-offsets, --localise-heldout or --residual-field)"
         )
+    positions = len(np.unique(survey.position)) if survey.n_reads else 0
+    if not read_only and positions < 2:
+        raise CalibrationError(
+            f"the held-out error (k-fold over positions) needs reads at 2 positions or more "
+            f"(files with truth); the logs place reads at {positions}"
+        )
+    if localise_heldout and positions < 3:
+        raise CalibrationError(
+            "--localise-heldout: each position left out is calibrated on the others, which "
+            f"needs 3 positions or more; the logs place reads at {positions}"
+        )
     progress(f"calibrate: {survey.n_reads} reads at {len(build.position_names)} positions")
     scenario = site.name
     rows: list[Row] = []

@@ -280,3 +280,20 @@ def test_adarf_experiment_of_two_passes_along_the_track(
         r["entity"]: r["value"] for r in doc["rows"] if r["metric"] == "median_final_pos_error"
     }
     assert all(final[f"track/tags/{e}"] < 0.05 for e in syn.ADARF_EPCS)
+
+
+def test_calibrate_on_too_few_positions_is_one_error_line(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """One aperture file, or two grid points for --localise-heldout: the replay still works,
+    the calibration says what it needs."""
+    log = tmp_path / "one"
+    truth = _truth(tmp_path / "a.json", "experiments", {"one": syn.adarf_like(log, apertures=1)})
+    assert _pooled(_replay(log, ADARF, truth, tmp_path, capsys))["n_poses"] is not None
+    code, _, err = _run(["calibrate", str(log), "--truth", truth, "--site", ADARF], capsys)
+    assert code == 2 and err.count("\n") == 1 and "needs reads at 2 positions" in err
+    grid = tmp_path / "two"
+    truth = _truth(tmp_path / "l.json", "tests", {"two": syn.locate_like(grid, [(2, 2), (4, 4)])})
+    args = ["calibrate", str(grid), "--truth", truth, "--site", LOCATE, "--localise-heldout"]
+    code, _, err = _run(args, capsys)
+    assert code == 2 and err.count("\n") == 1 and "needs 3 positions or more" in err
