@@ -672,7 +672,11 @@ def run_replay(
     for path in logs:
         log = read_log(path, fmt, reader_id=reader_id)
         truths = truth_messages(truth_doc, log, site) if truth_doc else Truths([], [])
-        log.notes += truths.notes
+        log.notes += truths.notes + [
+            f"truth: tag {epc} is no tag of site {site.name!r}: its reads feed no estimate "
+            "(list it under tags: to localise it)"
+            for epc in truths.unknown_tags
+        ]
         progress(f"[replay] {log.name}: {log.rows} rows, {log.rounds} rounds ({log.format})")
         rec, facts = replay_log(
             log,

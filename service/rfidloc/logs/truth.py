@@ -130,6 +130,8 @@ class Truths:
     notes: list[str] = dataclasses.field(default_factory=list)
     """Where the truth and the site disagree (antennas placed elsewhere, tags outside their
     search bounds): the poses are still scored, the notes say why they may be far off."""
+    unknown_tags: list[str] = dataclasses.field(default_factory=list)
+    """Tags the truth places that no estimator of the site takes (a test of another tag)."""
 
 
 def load_truth(path: str | Path) -> dict[str, Any]:
@@ -386,13 +388,9 @@ def _tests(table: dict[str, Any], log: Log, site: Site | None) -> Truths:
         msgs += _object_truths(site, t, {test.tag.epc: (x, y)})
         items += [LogItem(m, name) for m in msgs]
     for epc, xy in placed.items():
-        if site is not None and not _known_tag(site, epc):
-            notes.append(
-                f"truth: tag {epc} is no tag of site {site.name!r}: its reads feed no estimate "
-                "(list it under tags: to localise it)"
-            )
         notes += _outside_notes(site, epc, xy)
-    return Truths(items, missing, notes)
+    unknown = [epc for epc in placed if site is not None and not _known_tag(site, epc)]
+    return Truths(items, missing, notes, unknown)
 
 
 def _generic(doc: TruthDocument, log: Log) -> Truths:
