@@ -310,3 +310,42 @@ def test_a_paced_replay_is_neither_stale_nor_future(server: Server, synthetic_lo
     assert set(service["dropped"]) == {
         'rfidloc_dropped_total{channel="reads",reason="unknown_reader"}'
     }
+
+
+def test_other_experiments_of_the_shared_layouts_replay_live_as_offline(
+    server: Server, tmp_path: Path
+) -> None:
+    """Made-up experiments of the two datasets' layouts (tests/logs/synthetic.py: a 3 x 3
+    grid with one antenna silent, six apertures with a tag never read and a stray file)
+    with the example sites as shipped: live ``--fast`` gives the offline poses."""
+    import sys
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "logs"))
+    import synthetic as syn
+
+    root = Path(__file__).resolve().parents[2] / "examples" / "sites"
+    grid = tmp_path / "TestG"
+    tests = {
+        "TestG": syn.locate_like(
+            grid, [(x, y) for x in (2, 3, 5) for y in (2, 4, 5)], ports=(1, 3, 4), unix=True
+        )
+    }
+    (tmp_path / "g.json").write_text(json.dumps({"tests": tests}))
+    track = tmp_path / "181299-01-50-8"
+    exps = {track.name: syn.adarf_like(track, apertures=6, unread=(syn.ADARF_EPCS[0],))}
+    (track / "7.csv").write_bytes(b"")
+    (tmp_path / "a.json").write_text(json.dumps({"experiments": exps}))
+    for log, site, truth in ((grid, "rfid-locate", "g"), (track, "adarf", "a")):
+        doc = run_replay(
+            [log],
+            root / f"{site}.yaml",
+            truth_path=tmp_path / f"{truth}.json",
+            speed=None,
+            target=_target(server),
+            compare=True,
+        )
+        (facts,) = doc["logs"]
+        check = facts["run"]["offline_check"]
+        assert check["same"] and check["poses_live"] > 0, check
+        assert facts["run"]["service"]["rounds_accepted"] == facts["log"]["rounds"]
+        assert doc["rows"]
