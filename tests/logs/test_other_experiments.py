@@ -145,6 +145,10 @@ def test_locate_grid_of_another_size_calibrates_localises_heldout_and_replays_ca
     entry = syn.locate_like(log, grid, unix=True)
     stray = "timestamp,antenna,rssi,epc,phase_angle,channel_index,doppler_frequency\n"
     syn.write(log / "Test7-Mystery.csv", stray + f"{syn.iso_local(1.76e9)},1,-60,ab01,1,1,0\n")
+    first = log / "(2,2).csv"  # a row of a channel the hop table lacks, a row cut short
+    last = first.read_text().splitlines()[-1].split(",")
+    bad = [",".join([*last[:6], "51", "0"]), ",".join(last[:4])]
+    first.write_text(first.read_text() + "\n".join(bad) + "\n")
     truth = _truth(tmp_path / "truth.json", "tests", {"Test7": entry})
     out, site = tmp_path / "cal.json", tmp_path / "calibrated.yaml"
     args = ["calibrate", str(log), "--truth", truth, "--site", LOCATE, "--json", str(out)]
@@ -158,6 +162,7 @@ def test_locate_grid_of_another_size_calibrates_localises_heldout_and_replays_ca
     assert rows[("fixed_tag", "median_pos_error")] < rows[("centre", "centre_median_pos_error")]
     doc = _replay(log, str(site), truth, tmp_path, capsys)
     facts = doc["logs"][0]
+    assert facts["log"]["dropped"]["counts"] == {"invalid_field": 1, "malformed_row": 1}
     assert facts["truth_missing_files"] == ["Test7/Test7-Mystery.csv"]
     assert facts["site"]["reads_unknown_epc"] == 1
     assert facts["log"]["notes"] == []  # the truth's antennas are the site's
