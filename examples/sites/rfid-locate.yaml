@@ -7,6 +7,11 @@
 # as aimed horizontally at the square's centre. The reader hops over the 50 FCC channels,
 # 902.75 to 927.25 MHz in 0.5 MHz steps; transmit power is not logged.
 #
+# Another test of the same layout (other grid points, fewer antennas reading, another tag
+# height) takes this site as it is; a test whose antennas stand elsewhere (a larger square,
+# the ports at other corners) needs a site of its own, and `rfidloc replay` / `calibrate`
+# note when the truth places an antenna away from its port here.
+#
 # A one-antenna distance test uses port 1 alone: its truth places the tag that far along
 # port 1's boresight, so the same site serves it. No RF model is given here: `rfidloc
 # calibrate` fits one (rssi_model, the antennas' gain_offset_db) from the reads.
