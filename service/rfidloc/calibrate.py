@@ -221,6 +221,7 @@ def read_logs(
     for path in paths:
         log = read_log(path, fmt, reader_id=reader_id)
         truths = truth_messages(doc, log, site)
+        log.notes += truths.notes
         if truths.missing:
             drops["no_truth_for_file"] += len(truths.missing)
         out.append((log.name, with_truth(log, truths)))
@@ -607,6 +608,17 @@ def run_calibrate(
             "the logs' reads carry no RSSI: only the read/no-read model can be calibrated "
             "(no --offsets-only, --phase-offsets, --localise-heldout or --residual-field)"
         )
+    positions = len(np.unique(survey.position)) if survey.n_reads else 0
+    if not read_only and positions < 2:
+        raise CalibrationError(
+            f"the held-out error (k-fold over positions) needs reads at 2 positions or more "
+            f"(files with truth); the logs place reads at {positions}"
+        )
+    if localise_heldout and positions < 3:
+        raise CalibrationError(
+            "--localise-heldout: each position left out is calibrated on the others, which "
+            f"needs 3 positions or more; the logs place reads at {positions}"
+        )
     progress(f"calibrate: {survey.n_reads} reads at {len(build.position_names)} positions")
     scenario = site.name
     rows: list[Row] = []
@@ -708,6 +720,7 @@ def run_calibrate(
             f"{'fitted' if f.identifiable else 'not identifiable'}: {f.reason}"
             for robot, f in read_fits.items()
         ]
+        + [f"{s['log']}: {note}" for s in summaries for note in s["notes"]]  # type: ignore[attr-defined]
     )
     print(format_rows(rows, notes))
     if json_path:

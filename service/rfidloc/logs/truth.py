@@ -25,6 +25,7 @@ own truth, its pose fitted to those positions (least squares, Umeyama's 2D rotat
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 from dataclasses import dataclass
@@ -82,11 +83,18 @@ class _TestAntenna(_Loose):
     port: int = 1
 
 
+class _Position(_Loose):
+    x: float
+    y: float
+
+
 class _Test(_Loose):
     archive: str | None = None
     tag: _TestTag
     files: list[_TestFile] = Field(default_factory=list)
     antenna: _TestAntenna = Field(default_factory=_TestAntenna)
+    antennas: dict[int, _Position] = Field(default_factory=dict)
+    """Where the test placed each antenna (by port), as the truth records it."""
 
 
 class TruthEntry(BaseModel):
@@ -119,6 +127,11 @@ class Truths:
 
     items: list[LogItem]
     missing: list[str]
+    notes: list[str] = dataclasses.field(default_factory=list)
+    """Where the truth and the site disagree (antennas placed elsewhere, tags outside their
+    search bounds): the poses are still scored, the notes say why they may be far off."""
+    unknown_tags: list[str] = dataclasses.field(default_factory=list)
+    """Tags the truth places that no estimator of the site takes (a test of another tag)."""
 
 
 def load_truth(path: str | Path) -> dict[str, Any]:
@@ -164,15 +177,24 @@ def _group_of(name: str) -> tuple[str, str]:
     return group, rest.rsplit("/", 1)[-1]
 
 
-def _pick(table: dict[str, Any], group: str) -> Any | None:
-    """The experiment or test of a group: by key, by its archive's name, else the only one."""
-    if group in table:
-        return table[group]
-    for value in table.values():
-        archive = value.get("archive") if isinstance(value, dict) else None
-        if isinstance(archive, str) and archive.split(".", 1)[0] == group:
-            return value
+def _pick(table: dict[str, Any], name: str) -> Any | None:
+    """The experiment or test of a file ``group/.../file``: the first of its folders (the
+    group, then those inside it: an archive of ``Testing/Test7/...``) that is a key or the
+    name of an entry's archive; else the only entry."""
+    folders = name.split("/")[:-1]
+    for group in folders:
+        if group in table:
+            return table[group]
+        for value in table.values():
+            archive = value.get("archive") if isinstance(value, dict) else None
+            if isinstance(archive, str) and archive.split(".", 1)[0] == group:
+                return value
     return next(iter(table.values())) if len(table) == 1 else None
+
+
+def _same_file(entry: str, file: str) -> bool:
+    """Whether a truth entry's ``file`` names the log's ``file`` (with or without folders)."""
+    return entry.rsplit("/", 1)[-1] == file
 
 
 def _robot(site: Site | None, port: int) -> str:
@@ -239,22 +261,22 @@ def _object_truths(
 def _experiments(table: dict[str, Any], log: Log, site: Site | None) -> Truths:
     items: list[LogItem] = []
     missing: list[str] = []
-    started: set[str] = set()
+    started: set[int] = set()
     for name, t in _epochs(log).items():
-        group, file = _group_of(name)
-        raw = _pick(table, group)
+        file = _group_of(name)[1]
+        raw = _pick(table, name)
         if raw is None:
             missing.append(name)
             continue
         exp = _Experiment.model_validate(raw)
         robot = _robot(site, exp.antenna.port)
         msgs: list[wire.Truth] = []
-        if group not in started:  # static tags: once, at the experiment's first file
-            started.add(group)
+        if id(raw) not in started:  # static tags: once, at the experiment's first file
+            started.add(id(raw))
             for tag in exp.tags:
                 msgs += _tag_truths(_trackers(site, [robot]), tag.epc, t, tag.x, tag.y)
             msgs += _object_truths(site, t, {tag.epc: (tag.x, tag.y) for tag in exp.tags})
-        aperture = next((a for a in exp.antenna.apertures if a.file == file), None)
+        aperture = next((a for a in exp.antenna.apertures if _same_file(a.file, file)), None)
         if aperture is None:
             missing.append(name)
         else:
@@ -267,40 +289,108 @@ def _experiments(table: dict[str, Any], log: Log, site: Site | None) -> Truths:
     return Truths(items, missing)
 
 
-def _boresight(site: Site | None, port: int) -> tuple[float, float, float]:
+def _boresight(
+    site: Site | None, port: int, default: tuple[float, float, float] = (0.0, 0.0, 0.0)
+) -> tuple[float, float, float]:
     """The world pose of the fixed antenna on ``port`` (the origin facing +x by default)."""
     for reader in site.readers if site else []:
         antenna = reader.antenna(port)
         if reader.robot is None and antenna is not None:
             return antenna.pose.x, antenna.pose.y, antenna.pose.theta
-    return 0.0, 0.0, 0.0
+    return default
+
+
+LAYOUT_TOLERANCE_M = 0.05
+"""A truth antenna this far from the site's pose of its port is noted as another layout."""
+
+
+def _layout_notes(site: Site | None, group: str, test: _Test) -> list[str]:
+    """The antennas the test's truth places away from the site's poses of their ports."""
+    notes: list[str] = []
+    for port, where in sorted(test.antennas.items()) if site is not None else []:
+        x, y, _ = _boresight(site, port, default=(math.nan, math.nan, 0.0))
+        if math.isnan(x):
+            notes.append(f"truth: {group} has antenna {port}; no fixed reader of the site has it")
+        elif math.hypot(where.x - x, where.y - y) > LAYOUT_TOLERANCE_M:
+            notes.append(
+                f"truth: {group} places antenna {port} at ({where.x:.2f}, {where.y:.2f}) m, "
+                f"the site at ({x:.2f}, {y:.2f}) m: the site describes another layout"
+            )
+    return notes
+
+
+def _outside_notes(site: Site | None, epc: str, xy: list[tuple[float, float]]) -> list[str]:
+    """How many true positions of a site tag lie outside its ``fixed_tag`` search bounds."""
+    tag = site.tag(epc) if site is not None else None
+    if site is None or tag is None or tag.estimator.kind != "fixed_tag" or not xy:
+        return []
+    from rfidloc.estimation import plugin
+
+    bounds = plugin("fixed_tag").derive(site, epc).get("bounds")
+    if bounds is None:
+        return []
+    x0, y0, x1, y1 = bounds
+    tol = 1e-6
+    out = sum(1 for x, y in xy if not (x0 - tol <= x <= x1 + tol and y0 - tol <= y <= y1 + tol))
+    if not out:
+        return []
+    return [
+        f"truth: {out} of {len(xy)} positions of tag {epc} lie outside its search bounds "
+        f"x {x0:.2f}..{x1:.2f}, y {y0:.2f}..{y1:.2f} m (no pose can be there)"
+    ]
+
+
+def _known_tag(site: Site, epc: str) -> bool:
+    """Whether an estimator of the site takes the tag: a site tag, tracked, or an object's."""
+    return (
+        site.tag(epc) is not None
+        or any(epc in r.tracked_tags for r in site.robots)
+        or any(t.epc == epc for o in site.objects for t in o.tags)
+    )
 
 
 def _tests(table: dict[str, Any], log: Log, site: Site | None) -> Truths:
     items: list[LogItem] = []
     missing: list[str] = []
+    notes: list[str] = []
+    noted: set[int] = set()
+    placed: dict[str, list[tuple[float, float]]] = {}
     for name, t in _epochs(log).items():
         group, file = _group_of(name)
-        raw = _pick(table, group)
+        raw = _pick(table, name)
         entry = None
         if raw is not None:
             test = _Test.model_validate(raw)
-            entry = next((f for f in test.files if f.file == file), None)
+            entry = next((f for f in test.files if _same_file(f.file, file)), None)
+        if raw is not None and id(raw) not in noted:
+            noted.add(id(raw))
+            notes += _layout_notes(site, group, test)
         if raw is None or entry is None:
             missing.append(name)
             continue
         if entry.x is not None and entry.y is not None:
             x, y = entry.x, entry.y
         elif entry.distance_m is not None:
-            ax, ay, heading = _boresight(site, test.antenna.port)
+            ax, ay, heading = _boresight(site, test.antenna.port, default=(math.nan, 0.0, 0.0))
+            if math.isnan(ax) and site is not None:
+                raise LogError(
+                    f"truth: tests.{group}.antenna.port {test.antenna.port}: no fixed antenna "
+                    f"of site {site.name!r} is on that port, so distance_m places no tag"
+                )
+            if math.isnan(ax):  # no site: the antenna at the origin facing +x
+                ax = 0.0
             x = ax + entry.distance_m * math.cos(heading)
             y = ay + entry.distance_m * math.sin(heading)
         else:
             raise LogError(f"truth: tests.{group}.files[{entry.file}]: no x, y or distance_m")
+        placed.setdefault(test.tag.epc, []).append((x, y))
         msgs = _tag_truths(_trackers(site, []), test.tag.epc, t, x, y)
         msgs += _object_truths(site, t, {test.tag.epc: (x, y)})
         items += [LogItem(m, name) for m in msgs]
-    return Truths(items, missing)
+    for epc, xy in placed.items():
+        notes += _outside_notes(site, epc, xy)
+    unknown = [epc for epc in placed if site is not None and not _known_tag(site, epc)]
+    return Truths(items, missing, notes, unknown)
 
 
 def _generic(doc: TruthDocument, log: Log) -> Truths:
