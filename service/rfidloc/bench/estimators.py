@@ -688,19 +688,19 @@ def _mcl_kernel_floor_us(
     noise = np.empty((3, n))
     draws = np.array([seed], dtype=np.uint64)
     sig = np.asarray(cfg.motion_sigma) * cfg.update_period_s
-    readers, tags = np.asarray(cfg.reader_positions_m, dtype=float), rec.tag_map
+    model, tags = mcl._model, rec.tag_map  # packed once per filter
     extra = np.zeros(0)
-    bufs = (np.empty(n), np.empty((n, 2)), np.empty(n), np.empty(n), np.empty(n), np.empty(n))
-    low, out = np.empty(n, dtype=np.intp), np.empty(7)
-    log_alpha = math.log(cfg.reinit_alpha)
+    work = np.empty(2 * n + kernels.MCL_OUT)
+    bufs = (np.empty((n, 2)), np.empty(n), np.empty(n), np.empty(n))
+    low = np.empty(n, dtype=np.intp)
 
     def step() -> None:  # from the same state every time (the cloud must not drift apart)
         for dst, src in ((xy, xy0), (th, th0), (c, c0), (s, s0), (w, w0)):
             np.copyto(dst, src)
         k.mcl_motion_drawn(xy, th, c, s, float(o[0]), float(o[1]), float(o[2]), draws, noise,
                            sig)  # fmt: skip
-        k.mcl_update(xy, th, c, s, w, True, readers, tags, det, True, cfg.sigma_m, 0.0, extra,
-                     cfg.cluster_cell_m, True, 0.5, log_alpha, False, *bufs, low, out)  # fmt: skip
+        k.mcl_update(xy, th, c, s, w, True, model, tags, det, extra, True, 0.5, False, work,
+                     *bufs, low)  # fmt: skip
 
     return _time_per_call(step, min_s) * 1e6
 

@@ -506,6 +506,25 @@ def low_variance_gather_into(
         lp2[j] = log_pos[k]
 
 
+def mcl_pack_model(
+    readers: FloatArray,
+    combination: bool,
+    sigma: float,
+    log_beta: float,
+    log_alpha: float,
+    cell: float,
+) -> FloatArray:
+    """The fixed arguments of :func:`mcl_update` packed once per filter (a cheaper call):
+    ``[combination, sigma, log beta, log alpha, cluster cell, x_0, y_0, x_1, ...]`` with the
+    readers' (x, y) in the robot frame."""
+    head = np.array([1.0 if combination else 0.0, sigma, log_beta, log_alpha, cell])
+    return np.concatenate([head, np.asarray(readers, dtype=float).reshape(-1)])
+
+
+#: Entries of :func:`mcl_update`'s ``out`` (the tail of its ``work``).
+MCL_OUT = 9
+
+
 def mcl_update(
     xy: FloatArray,
     theta: FloatArray,
@@ -513,26 +532,19 @@ def mcl_update(
     sin_t: FloatArray,
     w: FloatArray,
     uniform: bool,
-    readers: FloatArray,
+    model: FloatArray,
     tags: FloatArray,
     det: IntArray,
-    combination: bool,
-    sigma: float,
-    log_beta: float,
     extra_log_lik: FloatArray,
-    cell: float,
     resample: bool,
     u0: float,
-    log_alpha: float,
     want_mean_lik: bool,
-    log_pos: FloatArray,
+    work: FloatArray,
     xy2: FloatArray,
     th2: FloatArray,
     c2: FloatArray,
     s2: FloatArray,
-    lp2: FloatArray,
     low: IntArray,
-    out: FloatArray,
 ) -> tuple[int, FloatArray, FloatArray]:
     """One sampling period of ``HfMcl.update_observation`` (Algorithm 1 steps 4-11) in one
     call: the weights (:func:`mcl_weigh`, into ``w``), eq. 3's mean and covariance
@@ -541,33 +553,43 @@ def mcl_update(
     (:func:`low_variance_gather_into`, ``w`` then uniform) and the resampled particles whose
     parent likelihood is below alpha listed in ``low`` (steps 11-13, placed by the caller).
 
-    ``det``: (D, 2) reader and tag indices. ``out`` receives (max log_pos, max
-    log-likelihood, mean of exp(log_pos) (``want_mean_lik``, else 0), second mode weight,
-    Ashman's D, mode spread, number of ``low``). Returns (0, mean, cov), or before touching
-    anything (1, ...) for a detection index out of range.
+    ``model``: :func:`mcl_pack_model`. ``det``: (D, 2) reader and tag indices. ``work``
+    (2N + :data:`MCL_OUT`): the log-likelihoods, the parents' log-likelihoods, then ``out``
+    (max log_pos, max log-likelihood, mean of exp(log_pos) (``want_mean_lik``, else 0),
+    second mode weight, Ashman's D, mode spread, number of ``low``, the positional std
+    (:func:`rfidloc.core.particles.top_std` of the covariance) and the heading std).
+    Returns (0, mean, cov), or before touching anything (1, ...) for a detection index out
+    of range.
     """
     n = theta.size
+    readers = model[5:].reshape((model.size - 5) // 2, 2)
     for k in range(det.shape[0]):
         if not (0 <= det[k, 0] < readers.shape[0] and 0 <= det[k, 1] < tags.shape[0]):
             return 1, np.zeros(3), np.zeros((3, 3))
+    log_pos = work[:n]
+    lp2 = work[n : 2 * n]
+    out = work[2 * n :]
     max_pos, max_lik = mcl_weigh(
-        xy, cos_t, sin_t, w, uniform, readers, tags, det[:, 0], det[:, 1], combination,
-        sigma, log_beta, extra_log_lik, log_pos, w,
+        xy, cos_t, sin_t, w, uniform, readers, tags, det[:, 0], det[:, 1], model[0] != 0.0,
+        model[1], model[2], extra_log_lik, log_pos, w,
     )  # fmt: skip
     mean_lik = 0.0
     if want_mean_lik:
         for i in range(n):
             mean_lik += math.exp(log_pos[i])
     mean, cov = pose_stats(xy, theta, cos_t, sin_t, w)
-    second, sep, spread = mode_split_stats(xy, w, cell)
+    second, sep, spread = mode_split_stats(xy, w, model[4])
     n_low = 0
     if resample:
+        log_alpha = model[3]
         low_variance_gather_into(w, u0, xy, theta, cos_t, sin_t, log_pos, xy2, th2, c2, s2, lp2)
         for i in range(n):
             w[i] = 1.0 / n
             if lp2[i] < log_alpha:
                 low[n_low] = i
                 n_low += 1
+    a, b, d = cov[0, 0], cov[0, 1], cov[1, 1]
+    top = 0.5 * (a + d) + math.sqrt(0.25 * (a - d) ** 2 + b * b)
     out[0] = max_pos
     out[1] = max_lik
     out[2] = mean_lik / n
@@ -575,6 +597,8 @@ def mcl_update(
     out[4] = sep
     out[5] = spread
     out[6] = n_low
+    out[7] = math.sqrt(max(top, 0.0))
+    out[8] = math.sqrt(max(cov[2, 2], 0.0))
     return 0, mean, cov
 
 

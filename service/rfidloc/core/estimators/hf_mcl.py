@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from itertools import chain
 from typing import Any, Literal, Self
 
 import numpy as np
@@ -70,6 +71,8 @@ FloatArray = NDArray[np.float64]
 
 _EIGHT = cross_layout_8()
 _ONE_MODE = ModeSplit(0.0, 0.0, 0.0)  # the modes when there is no second one
+_NO_DETECTIONS = np.zeros((0, 2), dtype=np.intp)
+_NO_DETECTIONS.flags.writeable = False
 
 
 class HfMclConfig(BaseModel):
@@ -287,6 +290,15 @@ class HfMcl:
         )
         self._workspace: tuple[Any, ...] | None = None
         self._log_beta = math.log(cfg.likelihood_beta)
+        pf = cfg.filter
+        # what the fused step reads of the configuration, once per filter
+        self._resample_every = pf.resample_interval
+        self._min_move = (pf.update_min_d, pf.update_min_a)
+        self._recovering = pf.recovery
+        self._model = kernels.mcl_pack_model(
+            self._readers, cfg.likelihood == "combination", self._sigma, self._log_beta,
+            self._log_alpha, cfg.cluster_cell_m,
+        )  # fmt: skip
         self._published: tuple[Any, ...] = (None,)  # estimate()'s, for the _cached it is of
 
     # ------------------------------------------------------------------ motion (eq. 1)
@@ -409,7 +421,11 @@ class HfMcl:
         skipped (Section 3) unless negative information is enabled.
         """
         cfg = self.config
-        det = np.asarray(list(detections), dtype=np.intp).reshape(-1, 2)
+        det = (
+            np.fromiter(chain.from_iterable(detections), np.intp).reshape(-1, 2)
+            if detections
+            else _NO_DETECTIONS
+        )
         if self._fused and det.shape[0] and self._update_fused(det, t):
             return
         if t is not None:
@@ -503,8 +519,10 @@ class HfMcl:
         max_lik: float,
         reinit_frac: float,
         inject: float,
+        stds: tuple[float, float] | None = None,
     ) -> None:
-        """The distinct tags since the last reset, the quality fields and the status."""
+        """The distinct tags since the last reset, the quality fields and the status
+        (``stds``: the positional and heading std of the covariance, when known)."""
         cfg = self.config
         tags = det[:, 1]
         collapsed = bool(det.shape[0]) and max_pos < self._log_alpha
@@ -525,38 +543,41 @@ class HfMcl:
             "second_mode_weight": self._modes.second_weight,
             "mode_separation": self._modes.separation,
         }
-        self._update_status(reinit_frac, inject, collapsed)
+        self._update_status(reinit_frac, inject, collapsed, stds)
 
     def _update_fused(self, det: NDArray[np.intp], t: float | None) -> bool:
         """:meth:`update_observation` with detections as one compiled call
-        (:func:`rfidloc.core.kernels.mcl_update`) plus eq. 4's placements (the generator's
-        draws in the NumPy step's order). False when the update is skipped (not moved), so
-        the general path checks and skips it."""
-        cfg = self.config
-        pf = cfg.filter
-        if self._moved_d < pf.update_min_d and self._moved_a < pf.update_min_a and self._updates:
+        (:func:`rfidloc.core.kernels.mcl_update`, the model packed once per filter, the work
+        arrays kept) plus eq. 4's placements (the generator's draws in the NumPy step's
+        order). False when the update is skipped (not moved), so the general path checks and
+        skips it."""
+        if (
+            self._updates
+            and self._moved_d < self._min_move[0]
+            and self._moved_a < self._min_move[1]
+        ):
             return False
         n = self._theta.size
         ws = self._workspace
         if ws is None or ws[0].shape[0] != n:
             ws = self._workspace = (
-                np.empty((n, 2)), np.empty(n), np.empty(n), np.empty(n), np.empty(n),
-                np.empty(n), np.empty(n, dtype=np.intp), np.empty(7),
+                np.empty((n, 2)), np.empty(n), np.empty(n), np.empty(n),
+                np.empty(2 * n + kernels.MCL_OUT), np.empty(n, dtype=np.intp),
             )  # fmt: skip
-        xy2, th2, c2, s2, lp2, log_pos, low, out = ws
+        xy2, th2, c2, s2, work, low = ws
+        cfg = self.config
         log_neg = None
         if cfg.negative_information:
             silent = np.setdiff1d(np.arange(self._readers.shape[0]), det[:, 0])
             log_neg = self._negative_log_lik(silent)
-        resample = (self._updates + 1) % pf.resample_interval == 0
+        resample = (self._updates + 1) % self._resample_every == 0
         u0 = self._rng.random() if resample else 0.0
-        c, s = self._cos_sin()
+        c, s = self._trig if self._trig is not None else self._cos_sin()
         assert self._kern is not None
         code, mean, cov = self._kern.mcl_update(
-            self._xy, self._theta, c, s, self._w, self._uniform, self._readers, self._tags,
-            det, cfg.likelihood == "combination", self._sigma, self._log_beta,
-            self._no_extra if log_neg is None else log_neg, cfg.cluster_cell_m, resample, u0,
-            self._log_alpha, pf.recovery, log_pos, xy2, th2, c2, s2, lp2, low, out,
+            self._xy, self._theta, c, s, self._w, self._uniform, self._model, self._tags, det,
+            self._no_extra if log_neg is None else log_neg, resample, u0, self._recovering,
+            work, xy2, th2, c2, s2, low,
         )  # fmt: skip
         if code:
             if resample:  # refused: the draw is taken back (PCG64)
@@ -567,35 +588,31 @@ class HfMcl:
             self._t = t
         self._moved_d = self._moved_a = 0.0
         self._uniform = False
-        max_pos, max_lik, mean_lik, second, sep, spread, n_low = out.tolist()
+        max_pos, max_lik, mean_lik, second, sep, spread, n_low, xy_std, th_std = work[
+            2 * n :
+        ].tolist()
         self._cached = (mean, cov)
         self._modes = ModeSplit(second, sep, spread) if second or sep or spread else _ONE_MODE
-        inject = self._recovery.update(mean_lik) if pf.recovery else 0.0
+        inject = self._recovery.update(mean_lik) if self._recovering else 0.0
         self._updates += 1
-        readers, tags = det[:, 0], det[:, 1]
         reinit_frac = 0.0
         if resample:
-            self._workspace = (self._xy, self._theta, *self._trig_or_new(), *ws[4:])
+            self._workspace = (self._xy, self._theta, c, s, work, low)
             self._xy, self._theta, self._trig = xy2, th2, (c2, s2)
             self._uniform = True
             if cfg.reinit:
                 if n_low:
-                    self._place_over_tags(low[: int(n_low)], readers, tags)
+                    self._place_over_tags(low[: int(n_low)], det[:, 0], det[:, 1])
                 reinit_frac = n_low / n
             n_inject = round(inject * n)
             if n_inject:
                 which = self._rng.choice(n, size=n_inject, replace=False)
                 if cfg.recovery_injection == "tags":
-                    self._place_over_tags(which, readers, tags)
+                    self._place_over_tags(which, det[:, 0], det[:, 1])
                 else:
                     self._place_uniform(which)
-        self._after_update(det, max_pos, max_lik, reinit_frac, inject)
+        self._after_update(det, max_pos, max_lik, reinit_frac, inject, (xy_std, th_std))
         return True
-
-    def _trig_or_new(self) -> tuple[FloatArray, FloatArray]:
-        """The cos/sin arrays just replaced by resampling, reused as the next buffers."""
-        assert self._trig is not None
-        return self._trig
 
     # ------------------------------------------------------------------ estimate (eq. 3)
     def _pose_stats(self, w: FloatArray) -> tuple[FloatArray, FloatArray]:
@@ -614,7 +631,13 @@ class HfMcl:
             self._cached = self._pose_stats(self._w)
         return self._cached
 
-    def _update_status(self, reinit_frac: float, inject: float, collapsed: bool) -> None:
+    def _update_status(
+        self,
+        reinit_frac: float,
+        inject: float,
+        collapsed: bool,
+        stds: tuple[float, float] | None = None,
+    ) -> None:
         """The status from this update's evidence (the particle set before resampling).
 
         Tight: the particles' xy std (largest eigenvalue) and heading std are below the
@@ -631,9 +654,12 @@ class HfMcl:
         initialising (not yet, or no longer, tight).
         """
         cfg = self.config
-        _, cov = self._stats()
-        xy_std = top_std(cov)  # sqrt of the largest eigenvalue of cov_xy
-        th_std = math.sqrt(max(float(cov[2, 2]), 0.0))
+        if stds is None:
+            _, cov = self._stats()
+            xy_std = top_std(cov)  # sqrt of the largest eigenvalue of cov_xy
+            th_std = math.sqrt(max(float(cov[2, 2]), 0.0))
+        else:
+            xy_std, th_std = stds
         tight = (
             xy_std < cfg.converged_xy_std_m
             and th_std < cfg.converged_theta_std_rad
