@@ -295,6 +295,11 @@ class HfMcl:
         self._resample_every = pf.resample_interval
         self._min_move = (pf.update_min_d, pf.update_min_a)
         self._recovering = pf.recovery
+        # the status thresholds (_after_update, _update_status)
+        self._limits = (
+            cfg.lost_reinit_fraction, cfg.converged_min_tags, cfg.converged_xy_std_m,
+            cfg.converged_theta_std_rad, cfg.ambiguous_min_weight, cfg.ambiguous_min_separation,
+        )  # fmt: skip
         self._model = kernels.mcl_pack_model(
             self._readers, cfg.likelihood == "combination", self._sigma, self._log_beta,
             self._log_alpha, cfg.cluster_cell_m,
@@ -523,17 +528,16 @@ class HfMcl:
     ) -> None:
         """The distinct tags since the last reset, the quality fields and the status
         (``stds``: the positional and heading std of the covariance, when known)."""
-        cfg = self.config
-        tags = det[:, 1]
+        frac, min_tags = self._limits[:2]
         collapsed = bool(det.shape[0]) and max_pos < self._log_alpha
-        frac = cfg.lost_reinit_fraction
+        seen = self._tags_since_reset
         if collapsed or reinit_frac >= frac or inject >= frac:
-            self._tags_since_reset.clear()
-        if len(self._tags_since_reset) < cfg.converged_min_tags:
-            for j in tags.tolist():
-                if len(self._tags_since_reset) >= cfg.converged_min_tags:
+            seen.clear()
+        if len(seen) < min_tags:
+            for j in det[:, 1].tolist():
+                if len(seen) >= min_tags:
                     break
-                self._tags_since_reset.add(int(j))
+                seen.add(int(j))
         self._quality = {
             "n_detections": float(det.shape[0]),
             "reinit_fraction": reinit_frac,
@@ -653,19 +657,16 @@ class HfMcl:
         (converged, but to more than one place); else converged while tight and not bad; else
         initialising (not yet, or no longer, tight).
         """
-        cfg = self.config
         if stds is None:
             _, cov = self._stats()
             xy_std = top_std(cov)  # sqrt of the largest eigenvalue of cov_xy
             th_std = math.sqrt(max(float(cov[2, 2]), 0.0))
         else:
             xy_std, th_std = stds
+        frac, min_tags, max_xy_std, max_th_std, amb_weight, amb_sep = self._limits
         tight = (
-            xy_std < cfg.converged_xy_std_m
-            and th_std < cfg.converged_theta_std_rad
-            and len(self._tags_since_reset) >= cfg.converged_min_tags
+            xy_std < max_xy_std and th_std < max_th_std and len(self._tags_since_reset) >= min_tags
         )
-        frac = cfg.lost_reinit_fraction
         bad = collapsed or reinit_frac >= frac or inject >= frac
         if self._fixed and bad:
             self._fixed, self._lost = False, True
@@ -674,14 +675,11 @@ class HfMcl:
             # Restart the recovery averages at the fix: seeded with the tiny likelihoods
             # of the unknown start, w_slow would take ~1/alpha_slow updates to catch up and
             # suppress recovery until then.
-            self._recovery = RecoveryMonitor(
-                cfg.filter.recovery_alpha_slow, cfg.filter.recovery_alpha_fast
-            )
+            pf = self.config.filter
+            self._recovery = RecoveryMonitor(pf.recovery_alpha_slow, pf.recovery_alpha_fast)
         if self._lost:
             self._status = Status.LOST
-        elif self._modes.ambiguous(
-            cfg.ambiguous_min_weight, cfg.ambiguous_min_separation, cfg.converged_xy_std_m
-        ):
+        elif self._modes.ambiguous(amb_weight, amb_sep, max_xy_std):
             self._status = Status.AMBIGUOUS
         elif tight and not bad:
             self._status = Status.CONVERGED
