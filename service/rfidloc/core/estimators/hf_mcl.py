@@ -318,10 +318,8 @@ class HfMcl:
         """
         if t is not None:
             self._t = t
-        step = self.config.update_period_s if dt is None else dt
-        sx, sy, sw = self.config.motion_sigma
         th = self._theta
-        c, s = self._cos_sin()
+        c, s = self._trig if self._trig is not None else self._cos_sin()
         if self._noise.shape[1] != th.size:
             self._noise = np.empty((3, th.size))
         if self._kern is not None:  # the noise drawn in the kernel from its own counter
@@ -330,6 +328,8 @@ class HfMcl:
                 self._xy, th, c, s, dx, dy, dtheta, self._draws, self._noise, sigma_dt
             )
         else:
+            step = self.config.update_period_s if dt is None else dt
+            sx, sy, sw = self.config.motion_sigma
             noise = self._rng.standard_normal(out=self._noise)
             self._xy[:, 0] += c * dx - s * dy + (sx * step) * noise[0]
             self._xy[:, 1] += s * dx + c * dy + (sy * step) * noise[1]
