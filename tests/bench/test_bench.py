@@ -24,6 +24,7 @@ from rfidloc.bench.estimators import (
     bench_mcl_step,
     hf_entities_us,
     mcl_config,
+    mcl_step_cpu_us,
     naive_sweep_weights,
     onepass_sweep_weights,
     record_mcl_run,
@@ -410,6 +411,15 @@ def test_hf_entity_scaling_times_tracking_steps() -> None:
     for r in robots:
         e = r.estimate()
         assert math.hypot(e.x - rec.truth[k + 1, 0], e.y - rec.truth[k + 1, 1]) < 0.05
+
+
+def test_mcl_step_cpu_times_the_bench_drives_and_digests_them() -> None:
+    """The side-by-side MCL figure: positive times, the bench's accuracy (the drives are
+    tracked, not lost) and a digest that repeats for the same seed."""
+    a = mcl_step_cpu_us(seed=2, repeats=1)
+    assert a["wall_us"] > 0.0 and a["thread_cpu_us"] > 0.0
+    assert a["mean_pos_error_mm"] < 30.0
+    assert mcl_step_cpu_us(seed=2, repeats=1)["digest"] == a["digest"]
 
 
 def test_ingest_path_bench_counts_every_read_it_routes() -> None:

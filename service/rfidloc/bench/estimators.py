@@ -652,6 +652,40 @@ def bench_mcl_step(quick: bool, seed: int, progress: Progress) -> list[BenchRow]
     return rows
 
 
+def mcl_step_cpu_us(seed: int = 0, repeats: int = 5) -> dict[str, Any]:
+    """The compiled MCL step (the bench's ``mcl_step`` drives: 6 recordings of 4 edges) in
+    this process alone: wall time and thread CPU per step, each the best of ``repeats`` per
+    recording, summed; the mean position error and a digest of every estimated position (two
+    builds with the same digest gave the same trajectories bit for bit)."""
+    import hashlib
+
+    cfg = mcl_config().model_copy(update={"kernel": "numba"})
+    runs = [record_mcl_run(seed + i, 4) for i in range(6)]
+    warm = record_mcl_run(seed, 1)
+    run_ours(warm, cfg, seed)
+    run_ours(warm, cfg.model_copy(update={"initial_pose": None}), seed)
+    wall = [math.inf] * len(runs)
+    cpu = [math.inf] * len(runs)
+    digest = hashlib.sha256()
+    errs = []
+    for r in range(repeats):
+        for i, rec in enumerate(runs):
+            t0, c0 = time.perf_counter(), time.thread_time()
+            est = run_ours(rec, cfg, seed + i)
+            wall[i] = min(wall[i], time.perf_counter() - t0)
+            cpu[i] = min(cpu[i], time.thread_time() - c0)
+            if r == 0:
+                digest.update(est.tobytes())
+                errs.append(mean_error_mm(rec, est))
+    steps = sum(rec.odometry.shape[0] for rec in runs)
+    return {
+        "wall_us": sum(wall) / steps * 1e6,
+        "thread_cpu_us": sum(cpu) / steps * 1e6,
+        "mean_pos_error_mm": float(np.mean(errs)),
+        "digest": digest.hexdigest()[:16],
+    }
+
+
 # --------------------------------------------------------------------------- scaling
 
 
