@@ -25,6 +25,7 @@ from rfidloc.bench.estimators import (
     hf_entities_us,
     mcl_config,
     mcl_step_cpu_us,
+    mcl_step_parts_us,
     naive_sweep_weights,
     onepass_sweep_weights,
     record_mcl_run,
@@ -420,6 +421,15 @@ def test_mcl_step_cpu_times_the_bench_drives_and_digests_them() -> None:
     assert a["wall_us"] > 0.0 and a["thread_cpu_us"] > 0.0
     assert a["mean_pos_error_mm"] < 30.0
     assert mcl_step_cpu_us(seed=2, repeats=1)["digest"] == a["digest"]
+
+
+def test_mcl_step_parts_are_timed() -> None:
+    """Every part of the MCL step breakdown is measured, and about half the bench drive's
+    periods have detections."""
+    parts = mcl_step_parts_us(seed=3, passes=1)
+    share = parts.pop("share_with_detections")
+    assert 0.2 < share < 0.9
+    assert all(v > 0.0 and math.isfinite(v) for v in parts.values())
 
 
 def test_ingest_path_bench_counts_every_read_it_routes() -> None:

@@ -686,6 +686,76 @@ def mcl_step_cpu_us(seed: int = 0, repeats: int = 5) -> dict[str, Any]:
     }
 
 
+def mcl_step_parts_us(seed: int = 1, passes: int = 3) -> dict[str, float]:
+    """Where a compiled MCL step goes: thread CPU (us, medians over ``passes`` passes of a
+    4-edge bench drive) of ``update_motion``, ``update_observation`` with and without
+    detections and ``estimate()``, and of the two kernels alone on the same state
+    (``mcl_motion_drawn`` on a copy of the particles; ``mcl_update`` as the filter calls it,
+    on the weights' copy)."""
+    from rfidloc.core import kernels
+
+    k = kernels.compiled()
+    cfg = mcl_config().model_copy(update={"kernel": "numba"})
+    rec = record_mcl_run(seed, 4)
+    run_ours(record_mcl_run(seed, 1), cfg, seed)
+    clock = time.thread_time_ns
+    parts: dict[str, list[int]] = {
+        k_: [] for k_ in ("motion", "observe_detections", "observe_none", "estimate")
+    }
+    for p in range(passes):
+        mcl = HfMcl(cfg, rec.tag_map, seed=seed + p)
+        for o, d in zip(rec.odometry, rec.detections, strict=True):
+            t0 = clock()
+            mcl.update_motion(float(o[0]), float(o[1]), float(o[2]))
+            t1 = clock()
+            mcl.update_observation(d)
+            t2 = clock()
+            mcl.estimate()
+            t3 = clock()
+            parts["motion"].append(t1 - t0)
+            parts["observe_detections" if d else "observe_none"].append(t2 - t1)
+            parts["estimate"].append(t3 - t2)
+    out = {k_: statistics.median(v) / 1e3 for k_, v in parts.items()}
+    # the kernels alone, on the last state (a busy period's detections)
+    busy = max(range(len(rec.detections)), key=lambda i: len(rec.detections[i]))
+    o = rec.odometry[busy]
+    det = np.asarray(rec.detections[busy], dtype=np.intp).reshape(-1, 2)
+    c, s = mcl._cos_sin()
+    n = mcl._theta.size
+
+    moved = (mcl._xy.copy(), mcl._theta.copy(), c.copy(), s.copy())  # moved in place
+    draws, w0 = mcl._draws.copy(), mcl._w.copy()
+    w_old, lp_old, out_old = np.empty(n), np.empty(n), np.empty(7)
+
+    def motion() -> None:
+        k.mcl_motion_drawn(*moved, float(o[0]), float(o[1]), float(o[2]), draws, mcl._noise,
+                           mcl._sigma_dt)  # fmt: skip
+
+    bufs = (np.empty(2 * n + getattr(kernels, "MCL_OUT", 9)), np.empty((n, 2)), np.empty(n),
+            np.empty(n), np.empty(n), np.empty(n, dtype=np.intp))  # fmt: skip
+
+    def update() -> None:
+        if hasattr(mcl, "_model"):  # this build's call
+            k.mcl_update(mcl._xy, mcl._theta, c, s, w0, True, mcl._model, mcl._tags,
+                         det, mcl._no_extra, True, 0.5, False, *bufs)  # fmt: skip
+        else:  # the previous build's (26 arguments)
+            k.mcl_update(mcl._xy, mcl._theta, c, s, w0, True, mcl._readers,
+                         mcl._tags, det, True, mcl._sigma, mcl._log_beta, mcl._no_extra,
+                         mcl.config.cluster_cell_m, True, 0.5, mcl._log_alpha, False, w_old,
+                         bufs[1], bufs[2], bufs[3], bufs[4], lp_old, bufs[5], out_old)  # fmt: skip
+
+    for name, fn in (("motion_kernel", motion), ("update_kernel", update)):
+        fn()
+        ts = []
+        for _ in range(2000):
+            t0 = clock()
+            fn()
+            ts.append(clock() - t0)
+        out[name] = statistics.median(ts) / 1e3
+    out["share_with_detections"] = sum(bool(d) for d in rec.detections) / len(rec.detections)
+    return out
+
+
 # --------------------------------------------------------------------------- scaling
 
 
