@@ -71,8 +71,7 @@ FloatArray = NDArray[np.float64]
 
 _EIGHT = cross_layout_8()
 _ONE_MODE = ModeSplit(0.0, 0.0, 0.0)  # the modes when there is no second one
-_NO_DETECTIONS = np.zeros((0, 2), dtype=np.intp)
-_NO_DETECTIONS.flags.writeable = False
+_NO_DETECTIONS = np.zeros((0, 2), dtype=np.intp)  # no reads this period (never written)
 
 
 class HfMclConfig(BaseModel):
@@ -199,6 +198,18 @@ class HfMclConfig(BaseModel):
     def sigma_m(self) -> float:
         """Likelihood sigma: configured, else the horizontal detection radius."""
         return self.likelihood_sigma_m or self.horizontal_radius_m
+
+
+def _detections_array(detections: Sequence[tuple[int, int]]) -> NDArray[np.intp]:
+    """(D, 2) reader and tag indices: the pairs in one pass (``numpy.fromiter``), anything
+    that is not a sequence of pairs as ``numpy.asarray`` reads it."""
+    if not len(detections):
+        return _NO_DETECTIONS
+    try:
+        flat = np.fromiter(chain.from_iterable(detections), np.intp)
+    except TypeError:
+        flat = np.asarray(list(detections), dtype=np.intp)
+    return flat.reshape(-1, 2)
 
 
 def log_likelihood(
@@ -426,11 +437,7 @@ class HfMcl:
         skipped (Section 3) unless negative information is enabled.
         """
         cfg = self.config
-        det = (
-            np.fromiter(chain.from_iterable(detections), np.intp).reshape(-1, 2)
-            if detections
-            else _NO_DETECTIONS
-        )
+        det = _detections_array(detections)
         if self._fused and det.shape[0] and self._update_fused(det, t):
             return
         if t is not None:
