@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from itertools import chain
 from typing import Any, Literal, Self
 
 import numpy as np
@@ -70,6 +71,7 @@ FloatArray = NDArray[np.float64]
 
 _EIGHT = cross_layout_8()
 _ONE_MODE = ModeSplit(0.0, 0.0, 0.0)  # the modes when there is no second one
+_NO_DETECTIONS = np.zeros((0, 2), dtype=np.intp)  # no reads this period (never written)
 
 
 class HfMclConfig(BaseModel):
@@ -198,6 +200,18 @@ class HfMclConfig(BaseModel):
         return self.likelihood_sigma_m or self.horizontal_radius_m
 
 
+def _detections_array(detections: Sequence[tuple[int, int]]) -> NDArray[np.intp]:
+    """(D, 2) reader and tag indices: the pairs in one pass (``numpy.fromiter``), anything
+    that is not a sequence of pairs as ``numpy.asarray`` reads it."""
+    if not len(detections):
+        return _NO_DETECTIONS
+    try:
+        flat = np.fromiter(chain.from_iterable(detections), np.intp)
+    except TypeError:
+        flat = np.asarray(list(detections), dtype=np.intp)
+    return flat.reshape(-1, 2)
+
+
 def log_likelihood(
     d2: FloatArray, model: Literal["gaussian", "combination"], sigma: float, beta: float
 ) -> FloatArray:
@@ -287,6 +301,20 @@ class HfMcl:
         )
         self._workspace: tuple[Any, ...] | None = None
         self._log_beta = math.log(cfg.likelihood_beta)
+        pf = cfg.filter
+        # what the fused step reads of the configuration, once per filter
+        self._resample_every = pf.resample_interval
+        self._min_move = (pf.update_min_d, pf.update_min_a)
+        self._recovering = pf.recovery
+        # the status thresholds (_after_update, _update_status)
+        self._limits = (
+            cfg.lost_reinit_fraction, cfg.converged_min_tags, cfg.converged_xy_std_m,
+            cfg.converged_theta_std_rad, cfg.ambiguous_min_weight, cfg.ambiguous_min_separation,
+        )  # fmt: skip
+        self._model = kernels.mcl_pack_model(
+            self._readers, cfg.likelihood == "combination", self._sigma, self._log_beta,
+            self._log_alpha, cfg.cluster_cell_m,
+        )  # fmt: skip
         self._published: tuple[Any, ...] = (None,)  # estimate()'s, for the _cached it is of
 
     # ------------------------------------------------------------------ motion (eq. 1)
@@ -301,10 +329,8 @@ class HfMcl:
         """
         if t is not None:
             self._t = t
-        step = self.config.update_period_s if dt is None else dt
-        sx, sy, sw = self.config.motion_sigma
         th = self._theta
-        c, s = self._cos_sin()
+        c, s = self._trig if self._trig is not None else self._cos_sin()
         if self._noise.shape[1] != th.size:
             self._noise = np.empty((3, th.size))
         if self._kern is not None:  # the noise drawn in the kernel from its own counter
@@ -313,6 +339,8 @@ class HfMcl:
                 self._xy, th, c, s, dx, dy, dtheta, self._draws, self._noise, sigma_dt
             )
         else:
+            step = self.config.update_period_s if dt is None else dt
+            sx, sy, sw = self.config.motion_sigma
             noise = self._rng.standard_normal(out=self._noise)
             self._xy[:, 0] += c * dx - s * dy + (sx * step) * noise[0]
             self._xy[:, 1] += s * dx + c * dy + (sy * step) * noise[1]
@@ -409,7 +437,7 @@ class HfMcl:
         skipped (Section 3) unless negative information is enabled.
         """
         cfg = self.config
-        det = np.asarray(list(detections), dtype=np.intp).reshape(-1, 2)
+        det = _detections_array(detections)
         if self._fused and det.shape[0] and self._update_fused(det, t):
             return
         if t is not None:
@@ -503,19 +531,20 @@ class HfMcl:
         max_lik: float,
         reinit_frac: float,
         inject: float,
+        stds: tuple[float, float] | None = None,
     ) -> None:
-        """The distinct tags since the last reset, the quality fields and the status."""
-        cfg = self.config
-        tags = det[:, 1]
+        """The distinct tags since the last reset, the quality fields and the status
+        (``stds``: the positional and heading std of the covariance, when known)."""
+        frac, min_tags = self._limits[:2]
         collapsed = bool(det.shape[0]) and max_pos < self._log_alpha
-        frac = cfg.lost_reinit_fraction
+        seen = self._tags_since_reset
         if collapsed or reinit_frac >= frac or inject >= frac:
-            self._tags_since_reset.clear()
-        if len(self._tags_since_reset) < cfg.converged_min_tags:
-            for j in tags.tolist():
-                if len(self._tags_since_reset) >= cfg.converged_min_tags:
+            seen.clear()
+        if len(seen) < min_tags:
+            for j in det[:, 1].tolist():
+                if len(seen) >= min_tags:
                     break
-                self._tags_since_reset.add(int(j))
+                seen.add(int(j))
         self._quality = {
             "n_detections": float(det.shape[0]),
             "reinit_fraction": reinit_frac,
@@ -525,38 +554,41 @@ class HfMcl:
             "second_mode_weight": self._modes.second_weight,
             "mode_separation": self._modes.separation,
         }
-        self._update_status(reinit_frac, inject, collapsed)
+        self._update_status(reinit_frac, inject, collapsed, stds)
 
     def _update_fused(self, det: NDArray[np.intp], t: float | None) -> bool:
         """:meth:`update_observation` with detections as one compiled call
-        (:func:`rfidloc.core.kernels.mcl_update`) plus eq. 4's placements (the generator's
-        draws in the NumPy step's order). False when the update is skipped (not moved), so
-        the general path checks and skips it."""
-        cfg = self.config
-        pf = cfg.filter
-        if self._moved_d < pf.update_min_d and self._moved_a < pf.update_min_a and self._updates:
+        (:func:`rfidloc.core.kernels.mcl_update`, the model packed once per filter, the work
+        arrays kept) plus eq. 4's placements (the generator's draws in the NumPy step's
+        order). False when the update is skipped (not moved), so the general path checks and
+        skips it."""
+        if (
+            self._updates
+            and self._moved_d < self._min_move[0]
+            and self._moved_a < self._min_move[1]
+        ):
             return False
         n = self._theta.size
         ws = self._workspace
         if ws is None or ws[0].shape[0] != n:
             ws = self._workspace = (
-                np.empty((n, 2)), np.empty(n), np.empty(n), np.empty(n), np.empty(n),
-                np.empty(n), np.empty(n, dtype=np.intp), np.empty(7),
+                np.empty((n, 2)), np.empty(n), np.empty(n), np.empty(n),
+                np.empty(2 * n + kernels.MCL_OUT), np.empty(n, dtype=np.intp),
             )  # fmt: skip
-        xy2, th2, c2, s2, lp2, log_pos, low, out = ws
+        xy2, th2, c2, s2, work, low = ws
+        cfg = self.config
         log_neg = None
         if cfg.negative_information:
             silent = np.setdiff1d(np.arange(self._readers.shape[0]), det[:, 0])
             log_neg = self._negative_log_lik(silent)
-        resample = (self._updates + 1) % pf.resample_interval == 0
+        resample = (self._updates + 1) % self._resample_every == 0
         u0 = self._rng.random() if resample else 0.0
-        c, s = self._cos_sin()
+        c, s = self._trig if self._trig is not None else self._cos_sin()
         assert self._kern is not None
         code, mean, cov = self._kern.mcl_update(
-            self._xy, self._theta, c, s, self._w, self._uniform, self._readers, self._tags,
-            det, cfg.likelihood == "combination", self._sigma, self._log_beta,
-            self._no_extra if log_neg is None else log_neg, cfg.cluster_cell_m, resample, u0,
-            self._log_alpha, pf.recovery, log_pos, xy2, th2, c2, s2, lp2, low, out,
+            self._xy, self._theta, c, s, self._w, self._uniform, self._model, self._tags, det,
+            self._no_extra if log_neg is None else log_neg, resample, u0, self._recovering,
+            work, xy2, th2, c2, s2, low,
         )  # fmt: skip
         if code:
             if resample:  # refused: the draw is taken back (PCG64)
@@ -567,35 +599,31 @@ class HfMcl:
             self._t = t
         self._moved_d = self._moved_a = 0.0
         self._uniform = False
-        max_pos, max_lik, mean_lik, second, sep, spread, n_low = out.tolist()
+        max_pos, max_lik, mean_lik, second, sep, spread, n_low, xy_std, th_std = work[
+            2 * n :
+        ].tolist()
         self._cached = (mean, cov)
         self._modes = ModeSplit(second, sep, spread) if second or sep or spread else _ONE_MODE
-        inject = self._recovery.update(mean_lik) if pf.recovery else 0.0
+        inject = self._recovery.update(mean_lik) if self._recovering else 0.0
         self._updates += 1
-        readers, tags = det[:, 0], det[:, 1]
         reinit_frac = 0.0
         if resample:
-            self._workspace = (self._xy, self._theta, *self._trig_or_new(), *ws[4:])
+            self._workspace = (self._xy, self._theta, c, s, work, low)
             self._xy, self._theta, self._trig = xy2, th2, (c2, s2)
             self._uniform = True
             if cfg.reinit:
                 if n_low:
-                    self._place_over_tags(low[: int(n_low)], readers, tags)
+                    self._place_over_tags(low[: int(n_low)], det[:, 0], det[:, 1])
                 reinit_frac = n_low / n
             n_inject = round(inject * n)
             if n_inject:
                 which = self._rng.choice(n, size=n_inject, replace=False)
                 if cfg.recovery_injection == "tags":
-                    self._place_over_tags(which, readers, tags)
+                    self._place_over_tags(which, det[:, 0], det[:, 1])
                 else:
                     self._place_uniform(which)
-        self._after_update(det, max_pos, max_lik, reinit_frac, inject)
+        self._after_update(det, max_pos, max_lik, reinit_frac, inject, (xy_std, th_std))
         return True
-
-    def _trig_or_new(self) -> tuple[FloatArray, FloatArray]:
-        """The cos/sin arrays just replaced by resampling, reused as the next buffers."""
-        assert self._trig is not None
-        return self._trig
 
     # ------------------------------------------------------------------ estimate (eq. 3)
     def _pose_stats(self, w: FloatArray) -> tuple[FloatArray, FloatArray]:
@@ -614,7 +642,13 @@ class HfMcl:
             self._cached = self._pose_stats(self._w)
         return self._cached
 
-    def _update_status(self, reinit_frac: float, inject: float, collapsed: bool) -> None:
+    def _update_status(
+        self,
+        reinit_frac: float,
+        inject: float,
+        collapsed: bool,
+        stds: tuple[float, float] | None = None,
+    ) -> None:
         """The status from this update's evidence (the particle set before resampling).
 
         Tight: the particles' xy std (largest eigenvalue) and heading std are below the
@@ -630,16 +664,16 @@ class HfMcl:
         (converged, but to more than one place); else converged while tight and not bad; else
         initialising (not yet, or no longer, tight).
         """
-        cfg = self.config
-        _, cov = self._stats()
-        xy_std = top_std(cov)  # sqrt of the largest eigenvalue of cov_xy
-        th_std = math.sqrt(max(float(cov[2, 2]), 0.0))
+        if stds is None:
+            _, cov = self._stats()
+            xy_std = top_std(cov)  # sqrt of the largest eigenvalue of cov_xy
+            th_std = math.sqrt(max(float(cov[2, 2]), 0.0))
+        else:
+            xy_std, th_std = stds
+        frac, min_tags, max_xy_std, max_th_std, amb_weight, amb_sep = self._limits
         tight = (
-            xy_std < cfg.converged_xy_std_m
-            and th_std < cfg.converged_theta_std_rad
-            and len(self._tags_since_reset) >= cfg.converged_min_tags
+            xy_std < max_xy_std and th_std < max_th_std and len(self._tags_since_reset) >= min_tags
         )
-        frac = cfg.lost_reinit_fraction
         bad = collapsed or reinit_frac >= frac or inject >= frac
         if self._fixed and bad:
             self._fixed, self._lost = False, True
@@ -648,14 +682,11 @@ class HfMcl:
             # Restart the recovery averages at the fix: seeded with the tiny likelihoods
             # of the unknown start, w_slow would take ~1/alpha_slow updates to catch up and
             # suppress recovery until then.
-            self._recovery = RecoveryMonitor(
-                cfg.filter.recovery_alpha_slow, cfg.filter.recovery_alpha_fast
-            )
+            pf = self.config.filter
+            self._recovery = RecoveryMonitor(pf.recovery_alpha_slow, pf.recovery_alpha_fast)
         if self._lost:
             self._status = Status.LOST
-        elif self._modes.ambiguous(
-            cfg.ambiguous_min_weight, cfg.ambiguous_min_separation, cfg.converged_xy_std_m
-        ):
+        elif self._modes.ambiguous(amb_weight, amb_sep, max_xy_std):
             self._status = Status.AMBIGUOUS
         elif tight and not bad:
             self._status = Status.CONVERGED
