@@ -112,6 +112,26 @@ def test_terminal_output_is_a_summary_then_compact_tables() -> None:
     assert max(len(ln) for ln in text.splitlines()) <= 100
 
 
+def test_a_variant_wider_than_its_column_puts_the_variants_under_their_line() -> None:
+    """A long metric name and a long variant name: each line's variants go under it, every
+    line within the terminal width, none lost."""
+    from rfidloc.reproduce.runner import TERMINAL_WIDTH, compact_table
+
+    row = {"range": "all"}
+    metric = "mean_rel_range_error_of_converged_sweeps"
+    names = ("phase+sensitivity+disc+calibrated+something-longer", "kld", "phase")
+    rows = [
+        Row("deyle", "Table I", row, metric, "%", 16.2, 18.6),
+        *(Row("deyle", "Table I", row, metric, "%", 16.2, 15.0, variant=v) for v in names),
+    ]
+    table = compact_table(rows).splitlines()
+    assert max(len(ln) for ln in table) <= TERMINAL_WIDTH
+    line = next(i for i, ln in enumerate(table) if metric in ln)
+    assert table[line].split() == [metric, "%", "16.20", "18.60", "1.15"]
+    under = " ".join(table[line + 1 :])
+    assert all(f"{v} 15.00" in under for v in names)
+
+
 def test_summary_counts_and_highlights_come_from_the_rows(tmp_path: Path) -> None:
     r = {"density": 16, "likelihood": "combination"}
     rows = [*_rows(), Row("mi", "Table 5", r, "mean_abs_x", "mm", 1.0, 3.0)]

@@ -319,6 +319,8 @@ def summary_text(res: PaperResult) -> str:
 
 TERMINAL_WIDTH = 100
 """The compact tables wrap their variants column to stay within this many characters."""
+_VARIANTS_BELOW_INDENT = 6
+"""Indent of the variants put under their line, where one is wider than the column."""
 
 
 def compact_table(rows: list[Row]) -> str:
@@ -341,7 +343,12 @@ def compact_table(rows: list[Row]) -> str:
     head = ["metric", "unit", "paper", "ours", "ours/paper"]
     widths = [max(len(h), *(len(c[i]) for _, c, _ in cells)) for i, h in enumerate(head)]
     fmt = "    " + "  ".join(f"{{:<{w}}}" for w in widths) + "  "
-    room = max(TERMINAL_WIDTH - len(fmt.format(*head)), 20)
+    indent = len(fmt.format(*head))
+    longest = max((len(item) for _, _, others in cells for item in others), default=0)
+    below = longest + 1 > TERMINAL_WIDTH - indent  # a variant wider than its column
+    if below:  # then every line's variants go on the lines under it
+        indent = _VARIANTS_BELOW_INDENT
+    room = TERMINAL_WIDTH - indent
     out = [fmt.format(*head) + "variants"]
     last = None
     for label, c, others in cells:
@@ -354,8 +361,12 @@ def compact_table(rows: list[Row]) -> str:
                 lines[-1] += ","
                 lines.append("")
             lines[-1] += (", " if lines[-1] else "") + item
-        out.append((fmt.format(*c) + lines[0]).rstrip())
-        out += [" " * len(fmt.format(*head)) + more for more in lines[1:]]
+        if below:
+            out.append(fmt.format(*c).rstrip())
+            out += [" " * indent + more for more in lines if more]
+        else:
+            out.append((fmt.format(*c) + lines[0]).rstrip())
+            out += [" " * indent + more for more in lines[1:]]
     return "\n".join(out)
 
 
