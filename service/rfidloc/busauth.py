@@ -50,6 +50,7 @@ import threading
 import time
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any, NamedTuple
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
@@ -71,6 +72,9 @@ MAX_GENERATION = 1_000_000
 """The largest generation of a source key."""
 GENERATIONS_ENV = "RFIDLOC_SOURCE_KEY_GENERATIONS"
 """The setting naming each source whose key generation is not 1 (:func:`parse_generations`)."""
+GENERATIONS_FILE_ENV = "RFIDLOC_SOURCE_KEY_GENERATIONS_FILE"
+"""The setting naming a file of generations merged over :data:`GENERATIONS_ENV`
+(:func:`read_generations_file`), which the service reads again when it changes."""
 
 
 class Unauthenticated(ValueError):
@@ -174,6 +178,31 @@ def parse_generations(
             raise ValueError(f"{name}: {source!r} is given two generations")
         out[source] = generation
     return out
+
+
+def read_generations_file(path: str | os.PathLike[str]) -> dict[str, int]:
+    """The generations of the file ``path``: :func:`parse_generations` syntax, one or more
+    entries a line, ``#`` starting a comment, or a JSON object. ``ValueError`` naming the
+    file and the bad entry, or why it cannot be read."""
+    try:
+        text = Path(path).read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as exc:
+        reason = exc.strerror if isinstance(exc, OSError) else "not UTF-8 text"
+        raise ValueError(f"{GENERATIONS_FILE_ENV} {path}: cannot be read ({reason})") from None
+    if not text.strip().startswith("{"):
+        text = "\n".join(line.partition("#")[0] for line in text.splitlines())
+    return parse_generations(text, f"{GENERATIONS_FILE_ENV} {path}")
+
+
+def generations_from_env(environ: Mapping[str, str] | None = None) -> dict[str, int]:
+    """The generations in force by the environment: :data:`GENERATIONS_ENV`, with the file
+    :data:`GENERATIONS_FILE_ENV` names merged over it (the file wins); ``ValueError`` naming
+    the variable, or the file, and the bad entry."""
+    env = os.environ if environ is None else environ
+    generations = parse_generations(env.get(GENERATIONS_ENV))
+    if path := env.get(GENERATIONS_FILE_ENV, "").strip():
+        generations |= read_generations_file(path)
+    return generations
 
 
 def reader_source(site: str, reader_id: str) -> str:
@@ -562,7 +591,7 @@ class InputSigner:
             return cls.of_issued(instance, [secret], "RFIDLOC_BUS_KEY")
         if secret and len(secret) < 16:
             raise ValueError("RFIDLOC_BUS_KEY must be at least 16 characters")
-        generations = parse_generations(os.environ.get(GENERATIONS_ENV))
+        generations = generations_from_env()
         return cls(instance, master=bus_key(secret) if secret else None, generations=generations)
 
     @classmethod

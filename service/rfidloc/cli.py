@@ -354,11 +354,12 @@ def cmd_keys_derive(args: argparse.Namespace) -> int:
     (default 1)."""
     from rfidloc.busauth import (
         GENERATIONS_ENV,
+        GENERATIONS_FILE_ENV,
         bus_key,
         check_source,
         format_source_key,
+        generations_from_env,
         is_source_key,
-        parse_generations,
         source_key,
     )
     from rfidloc.sites import load_site
@@ -373,7 +374,7 @@ def cmd_keys_derive(args: argparse.Namespace) -> int:
         return 2
     sources = list(args.source)
     try:
-        in_force = parse_generations(os.environ.get(GENERATIONS_ENV))
+        in_force = generations_from_env()
         for path in args.site or []:
             site = load_site(path)
             sources += [f"{site.name}/reader/{r.id}" for r in site.readers]
@@ -392,12 +393,13 @@ def cmd_keys_derive(args: argparse.Namespace) -> int:
         print("rfidloc keys derive: name a SOURCE or a --site file", file=sys.stderr)
         return 2
     master = bus_key(secret)
+    told = os.environ.get(GENERATIONS_ENV) is not None or bool(os.environ.get(GENERATIONS_FILE_ENV))
     for source, generation in issue.items():
-        if os.environ.get(GENERATIONS_ENV) is not None and in_force.get(source, 1) != generation:
+        if told and in_force.get(source, 1) != generation:
             print(
                 f"rfidloc keys derive: {source} is at generation {in_force.get(source, 1)} in "
-                f"{GENERATIONS_ENV}: the service takes this key of generation {generation} "
-                f"once it says {source}={generation}",
+                f"{GENERATIONS_ENV} (or its file): the service takes this key of generation "
+                f"{generation} once it says {source}={generation}",
                 file=sys.stderr,
             )
         print(format_source_key(source, source_key(master, source, generation), generation))

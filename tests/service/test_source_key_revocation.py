@@ -16,6 +16,7 @@ import subprocess
 import sys
 import time
 from collections.abc import Iterator
+from pathlib import Path
 
 import httpx
 import pytest
@@ -33,6 +34,7 @@ from rfidloc.busauth import (
     Unauthenticated,
     bus_key,
     format_source_key,
+    generations_from_env,
     hkdf_sha256,
     parse_generations,
     parse_source_key,
@@ -312,3 +314,129 @@ def test_a_bus_key_holder_signs_with_the_generations_of_its_environment(
     monkeypatch.setenv("RFIDLOC_SOURCE_KEY_GENERATIONS", "lab/reader/fix0=")
     with pytest.raises(ValueError, match="RFIDLOC_SOURCE_KEY_GENERATIONS"):
         InputSigner.from_env("emulator")
+
+
+def _write(path: Path, text: str) -> None:
+    """Replace ``path`` as an editor does (a new file renamed over it)."""
+    new = path.with_suffix(".new")
+    new.write_text(text, encoding="utf-8")
+    os.replace(new, path)
+
+
+def test_the_generations_file_revokes_a_key_without_a_restart(tmp_path: Path) -> None:
+    """A service started with ``RFIDLOC_SOURCE_KEY_GENERATIONS_FILE`` (fix0 at 2, with a
+    comment) takes fix0's generation 2; the file rewritten to fix0=3 is read while it runs:
+    generation 2 is then dropped ``revoked_key`` (counted as generation 2) and generation 3
+    applied. A rewrite that does not parse is counted ``rejected`` and keeps generation 3 in
+    force; hf0, which neither names, keeps its generation 1 throughout."""
+    generations = tmp_path / "generations.txt"
+    _write(generations, "# reader fix0's first key was stolen\nlab/reader/fix0=2  # bumped\n")
+    env = {
+        "RFIDLOC_BUS_KEY": KEY,
+        "RFIDLOC_REQUIRE_SIGNED_INPUTS": "true",
+        "RFIDLOC_SOURCE_KEY_GENERATIONS_FILE": str(generations),
+        "RFIDLOC_SOURCE_KEY_GENERATIONS_POLL_S": "0.2",
+    }
+    srv = Server(db=tmp_path / "db.sqlite3", log=tmp_path / "server.log", sites=[LAB], env=env)
+    srv.start()
+    conf = session_config(listen=[f"tcp/127.0.0.1:{free_port()}"], connect=[srv.zenoh_endpoint])
+    bus = zenoh.open(conf)
+    fix_key, hf_key = wire.reads_key("lab", "fix0"), wire.reads_key("lab", "hf0")
+    hf = _issued(HF0, 1)
+    try:
+        wait_for(lambda: bool(list(bus.info.peers_zid())), timeout=10)
+        time.sleep(0.3)
+        with httpx.Client(base_url=srv.url, headers=READ, timeout=10) as http:
+
+            def counts() -> dict[str, float]:
+                return {
+                    "rounds": metric(http, "rfidloc_rounds_received_total", site="lab"),
+                    "revoked": metric(
+                        http, "rfidloc_dropped_total", channel="reads", reason="revoked_key"
+                    ),
+                    "gen2": metric(
+                        http, "rfidloc_revoked_key_used_total", source=FIX0, generation="2"
+                    ),
+                    "applied": metric(
+                        http, "rfidloc_source_key_generations_reloads_total", result="applied"
+                    ),
+                    "rejected": metric(
+                        http, "rfidloc_source_key_generations_reloads_total", result="rejected"
+                    ),
+                }
+
+            def send(generation: int, n: int = 3) -> None:
+                fix = _issued(FIX0, generation)
+                for _ in range(n):
+                    t = time.time()
+                    box, hfr = wire.encode(box_round(t)), wire.encode(hf_round(t))
+                    bus.put(fix_key, box, attachment=fix.sign(fix_key, box))
+                    bus.put(hf_key, hfr, attachment=hf.sign(hf_key, hfr))
+                    time.sleep(0.02)
+
+            def settle(start: dict[str, float], **expect: float) -> dict[str, float]:
+                for name, n in expect.items():
+                    wait_for(lambda name=name, n=n: counts()[name] - start[name] >= n, 20)
+                time.sleep(0.3)
+                now = counts()
+                return {k: now[k] - start[k] for k in now}
+
+            c0 = counts()
+            send(2)
+            assert settle(c0, rounds=6) == dict.fromkeys(c0, 0.0) | {"rounds": 6}
+            c1 = counts()
+            _write(generations, "lab/reader/fix0=3\n")
+            assert settle(c1, applied=1) == dict.fromkeys(c1, 0.0) | {"applied": 1}
+            c2 = counts()
+            send(2)
+            send(3)
+            changed = settle(c2, rounds=9, revoked=3)
+            assert changed == dict.fromkeys(c2, 0.0) | {"rounds": 9, "revoked": 3, "gen2": 3}
+            c3 = counts()
+            _write(generations, "lab/reader/fix0=three\n")
+            assert settle(c3, rejected=1) == dict.fromkeys(c3, 0.0) | {"rejected": 1}
+            c4 = counts()
+            send(2)
+            send(3)
+            changed = settle(c4, rounds=9, revoked=3)
+            assert changed == dict.fromkeys(c4, 0.0) | {"rounds": 9, "revoked": 3, "gen2": 3}
+    finally:
+        bus.close()
+        srv.stop()
+    log = srv.log.read_text(encoding="utf-8")
+    assert f"from {generations}: {FIX0}=3" in log
+    unchanged = [line for line in log.splitlines() if "generations unchanged" in line]
+    assert len(unchanged) == 1 and "'lab/reader/fix0=three'" in unchanged[0], unchanged
+
+
+def test_a_generations_file_that_does_not_parse_stops_start_up_naming_it(tmp_path: Path) -> None:
+    """At start-up the file must exist and parse: the error names the variable, the file and
+    the entry; it needs signed inputs, like the variable."""
+    bad = tmp_path / "generations.txt"
+    bad.write_text("lab/reader/fix0=2\nlab/robot/r1=two\n", encoding="utf-8")
+    signed = {"require_signed_inputs": True, "bus_key": SecretStr(KEY)}
+    with pytest.raises(ValidationError, match="RFIDLOC_SOURCE_KEY_GENERATIONS_FILE") as exc:
+        ServiceSettings(**signed, source_key_generations_file=bad)
+    assert str(bad) in str(exc.value) and "'lab/robot/r1=two'" in str(exc.value)
+    with pytest.raises(ValidationError, match="cannot be read"):
+        ServiceSettings(**signed, source_key_generations_file=tmp_path / "missing.txt")
+    bad.write_text("lab/reader/fix0=2\n", encoding="utf-8")
+    with pytest.raises(ValidationError, match="needs RFIDLOC_REQUIRE_SIGNED_INPUTS"):
+        ServiceSettings(source_key_generations_file=bad)
+    settings = ServiceSettings(**signed, source_key_generations_file=bad)
+    assert settings.source_key_generations_file == bad
+
+
+def test_the_file_is_merged_over_the_variable_for_signers_too(tmp_path: Path) -> None:
+    """``generations_from_env`` (what a bus-key holder and ``rfidloc keys derive`` take):
+    the file's entries win over the variable's, the others stay; comments are ignored."""
+    path = tmp_path / "g.txt"
+    path.write_text("lab/reader/fix0=3 # moved on\n\nlab/robot/r1=0\n", encoding="utf-8")
+    env = {
+        "RFIDLOC_SOURCE_KEY_GENERATIONS": "lab/reader/fix0=2, lab/reader/hf0=4",
+        "RFIDLOC_SOURCE_KEY_GENERATIONS_FILE": str(path),
+    }
+    assert generations_from_env(env) == {FIX0: 3, HF0: 4, R1: 0}
+    path.write_text('{"lab/reader/hf0": 5}', encoding="utf-8")
+    assert generations_from_env(env) == {FIX0: 2, HF0: 5}
+    assert generations_from_env({}) == {}

@@ -117,6 +117,7 @@ def _start(state: ServiceState, loop: asyncio.AbstractEventLoop, app: FastAPI) -
     from rfidloc.service.bus import Bus
     from rfidloc.service.engine import Engine
     from rfidloc.service.events import Events
+    from rfidloc.service.keygenerations import GenerationsFile
     from rfidloc.service.storage import Store
     from rfidloc.sites import load_site
     from rfidloc.zenoh_config import session_config
@@ -175,18 +176,28 @@ def _start(state: ServiceState, loop: asyncio.AbstractEventLoop, app: FastAPI) -
                 return
             hub.publish_truth(site, msg.model_dump(mode="json"))
 
+        generations = s.source_key_generations
+        if s.source_key_generations_file is not None:
+            state.key_generations = GenerationsFile(
+                s.source_key_generations_file,
+                s.source_key_generations,
+                lambda generations: _take_generations(auth, engine, generations),
+                state.metrics,
+                poll_s=s.source_key_generations_poll_s,
+            )
+            generations = state.key_generations.load()
         auth = BusAuth.from_settings(
             s.instance,
             *(
                 t.get_secret_value() if t is not None else None
                 for t in (s.bus_key, s.api_token, s.read_token)
             ),
-            generations=s.source_key_generations,
+            generations=generations,
         )
-        if s.source_key_generations:
+        if generations:
             log.info(
                 "source key generations in force (others at 1): %s",
-                ", ".join(f"{k}={v}" for k, v in sorted(s.source_key_generations.items())),
+                ", ".join(f"{k}={v}" for k, v in sorted(generations.items())),
             )
         bus = Bus(
             conf,
@@ -225,13 +236,26 @@ def _start(state: ServiceState, loop: asyncio.AbstractEventLoop, app: FastAPI) -
         bus.open()
         engine.publication.set_ros2_publisher(bus.publish_ros2, bus.session_id)
     engine.start(extra)
-    for source in unknown_sources(engine, s.source_key_generations):
+    if state.bus is not None and state.bus.auth is not None:
+        _warn_unknown_sources(engine, state.bus.auth.generations)
+    if state.key_generations is not None:
+        state.key_generations.start()
+    heap.freeze()  # the start-up heap out of full collections (service/heap.py)
+
+
+def _take_generations(auth: BusAuth, engine: Engine, generations: dict[str, int]) -> None:
+    """Put ``generations`` in force (read again from their file while running)."""
+    auth.generations = generations  # one reference swapped: each check sees old or new
+    _warn_unknown_sources(engine, generations)
+
+
+def _warn_unknown_sources(engine: Engine, generations: dict[str, int]) -> None:
+    for source in unknown_sources(engine, generations):
         log.warning(
             "RFIDLOC_SOURCE_KEY_GENERATIONS names %s, which no loaded site has: check the "
             "spelling (a misspelt source leaves the real one's keys in force)",
             source,
         )
-    heap.freeze()  # the start-up heap out of full collections (service/heap.py)
 
 
 def unknown_sources(engine: Engine, generations: dict[str, int]) -> list[str]:
@@ -299,6 +323,8 @@ def _forwarded_answer(
 def _stop(state: ServiceState) -> None:
     """Stop ingress, drain and stop the engine (final snapshots), close Zenoh, then SQLite."""
     heap.unfreeze()
+    if state.key_generations is not None:
+        state.key_generations.stop()
     try:
         if state.bus is not None:
             state.bus.stop_ingress()

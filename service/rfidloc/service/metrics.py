@@ -49,6 +49,13 @@ class Metrics:
             ["source", "generation"],
             registry=r,
         )
+        self.generations_reloads = Counter(
+            "rfidloc_source_key_generations_reloads",
+            "Changes of RFIDLOC_SOURCE_KEY_GENERATIONS_FILE read while running, by result "
+            "(applied, or rejected: the generations in force kept)",
+            ["result"],
+            registry=r,
+        )
         self.updates = Counter(
             "rfidloc_estimator_updates",
             "Estimator updates, by estimator and kind of update",

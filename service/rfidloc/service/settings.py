@@ -23,7 +23,7 @@ from pydantic import (
 from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
 
 from rfidloc import wire
-from rfidloc.busauth import is_source_key, parse_generations
+from rfidloc.busauth import is_source_key, parse_generations, read_generations_file
 from rfidloc.service.engine import EngineSettings
 
 
@@ -84,6 +84,18 @@ class ServiceSettings(BaseSettings, EngineSettings):
         "keys derive SOURCE --generation N; 0 revokes the source (no key taken); a message "
         "signed with an earlier generation is dropped, counted revoked_key and in "
         "rfidloc_revoked_key_used_total{source}; needs RFIDLOC_REQUIRE_SIGNED_INPUTS",
+    )
+    source_key_generations_file: Path | None = Field(
+        None,
+        description="a file of generations in RFIDLOC_SOURCE_KEY_GENERATIONS's syntax (one or "
+        "more entries a line, # comments, or a JSON object), merged over that setting and "
+        "read again within source_key_generations_poll_s of each change, so a key is revoked "
+        "without a restart; a file that does not parse keeps the generations in force "
+        "(warned, counted in rfidloc_source_key_generations_reloads_total{result=rejected}); "
+        "it must parse at start-up; needs RFIDLOC_REQUIRE_SIGNED_INPUTS",
+    )
+    source_key_generations_poll_s: float = Field(
+        2.0, gt=0, le=3600, description="how often the generations file is checked for a change"
     )
     cors_origins: list[str] = Field(default_factory=list)
     allowed_hosts: list[str] = Field(
@@ -180,12 +192,22 @@ class ServiceSettings(BaseSettings, EngineSettings):
 
     @model_validator(mode="after")
     def _generations_need_signed_inputs(self) -> Self:
-        if self.source_key_generations and not self.require_signed_inputs:
+        told = [
+            name
+            for name, value in (
+                ("RFIDLOC_SOURCE_KEY_GENERATIONS", self.source_key_generations),
+                ("RFIDLOC_SOURCE_KEY_GENERATIONS_FILE", self.source_key_generations_file),
+            )
+            if value
+        ]
+        if told and not self.require_signed_inputs:
             raise ValueError(
-                "RFIDLOC_SOURCE_KEY_GENERATIONS needs RFIDLOC_REQUIRE_SIGNED_INPUTS=true: "
+                f"{told[0]} needs RFIDLOC_REQUIRE_SIGNED_INPUTS=true: "
                 "without it unsigned reads and odometry are taken, so a revoked key keeps "
                 "nobody out"
             )
+        if self.source_key_generations_file is not None:
+            read_generations_file(self.source_key_generations_file)  # fails start-up, naming it
         return self
 
     @model_validator(mode="after")

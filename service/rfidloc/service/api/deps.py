@@ -14,6 +14,7 @@ from rfidloc.floorplan import FloorPlanImage
 from rfidloc.service.bus import Bus
 from rfidloc.service.engine import Engine, SiteRuntime
 from rfidloc.service.events import Events
+from rfidloc.service.keygenerations import GenerationsFile
 from rfidloc.service.metrics import Metrics
 from rfidloc.service.settings import ServiceSettings
 from rfidloc.service.storage import Store
@@ -29,6 +30,8 @@ class ServiceState:
     engine: Engine | None = None
     bus: Bus | None = None
     events: Events | None = None
+    #: the generations file read again while running (RFIDLOC_SOURCE_KEY_GENERATIONS_FILE)
+    key_generations: GenerationsFile | None = None
     #: floor plan images of the site files loaded at start-up, by site
     floor_plans: dict[str, FloorPlanImage] = field(default_factory=dict)
 
