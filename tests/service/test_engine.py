@@ -369,7 +369,8 @@ def test_failures_are_counted_under_the_channel_of_the_job(tmp_path: Path) -> No
 
 def test_a_batch_takes_its_rounds_from_the_key_bucket_at_once(tmp_path: Path) -> None:
     """ingest_key_messages_per_s 5 (burst 10): of a 14-round batch the first 10 pass, the
-    last 4 are dropped rate_limited, and the next batch at once gets none."""
+    last 4 are dropped rate_limited, and the next batch at once gets none (but the tokens
+    the bucket refilled meanwhile, at 5 a second, should the host stall between them)."""
     engine, store, metrics, _ = _engine(tmp_path, ingest_key_messages_per_s=5.0)
     try:
         engine.put_site(load_site(LAB), persist=False)
@@ -382,16 +383,19 @@ def test_a_batch_takes_its_rounds_from_the_key_bucket_at_once(tmp_path: Path) ->
             for s in range(14)
         ]
         drops = engine.accept_rounds(runtime, batch, batch=True)
+        first = time.monotonic()
         assert [i for i, _ in drops] == [10, 11, 12, 13]
         assert all(err.reason == wire.DropReason.RATE_LIMITED for _, err in drops)
         later = [
             wire.ReadRound(reader_id="hf0", seq=s, t=now + s * 1e-3, antenna=1, reads=reads)
             for s in range(14, 16)
         ]
-        assert len(engine.accept_rounds(runtime, later, batch=True)) == 2
-        assert _dropped(metrics, "rate_limited") == 6
+        later_drops = len(engine.accept_rounds(runtime, later, batch=True))
+        refilled = min(2, int((time.monotonic() - first) * 5.0))
+        assert later_drops == 2 - refilled
+        assert _dropped(metrics, "rate_limited") == 6 - refilled
         rounds = metrics.registry.get_sample_value("rfidloc_rounds_received_total", {"site": "lab"})
-        assert rounds == 10
+        assert rounds == 10 + refilled
     finally:
         store.close()
 
