@@ -15,7 +15,7 @@ import os
 import subprocess
 import sys
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import httpx
@@ -381,25 +381,23 @@ def test_the_generations_file_revokes_a_key_without_a_restart(tmp_path: Path) ->
                 now = counts()
                 return {k: now[k] - start[k] for k in now}
 
-            c0 = counts()
-            send(2)
-            assert settle(c0, rounds=6) == dict.fromkeys(c0, 0.0) | {"rounds": 6}
-            c1 = counts()
-            _write(generations, "lab/reader/fix0=3\n")
-            assert settle(c1, applied=1) == dict.fromkeys(c1, 0.0) | {"applied": 1}
-            c2 = counts()
-            send(2)
-            send(3)
-            changed = settle(c2, rounds=9, revoked=3)
-            assert changed == dict.fromkeys(c2, 0.0) | {"rounds": 9, "revoked": 3, "gen2": 3}
-            c3 = counts()
-            _write(generations, "lab/reader/fix0=three\n")
-            assert settle(c3, rejected=1) == dict.fromkeys(c3, 0.0) | {"rejected": 1}
-            c4 = counts()
-            send(2)
-            send(3)
-            changed = settle(c4, rounds=9, revoked=3)
-            assert changed == dict.fromkeys(c4, 0.0) | {"rounds": 9, "revoked": 3, "gen2": 3}
+            def step(action: Callable[[], None], **expect: float) -> None:
+                """``action``, then exactly the ``expect`` changes of the counts."""
+                start = counts()
+                action()
+                zero = dict.fromkeys(start, 0.0)
+                changed = settle(start, **{k: v for k, v in expect.items() if k != "gen2"})
+                assert changed == zero | expect
+
+            def old_and_new() -> None:
+                send(2)
+                send(3)
+
+            step(lambda: send(2), rounds=6)
+            step(lambda: _write(generations, "lab/reader/fix0=3\n"), applied=1)
+            step(old_and_new, rounds=9, revoked=3, gen2=3)
+            step(lambda: _write(generations, "lab/reader/fix0=three\n"), rejected=1)
+            step(old_and_new, rounds=9, revoked=3, gen2=3)
     finally:
         bus.close()
         srv.stop()
