@@ -18,7 +18,9 @@ them and profiles every channel's offset out (eq. 3). The ``rigid`` variant plac
 of each of ``rigid_bodies`` (a stated layout: EPC -> offset) jointly, one translation for the
 body (:mod:`rfidloc.core.estimators.phase_track_rigid`); tags on no body are solved alone.
 The ``minimum_phase`` variant also keeps each aperture's RSSI and subtracts the multipath
-phase it implies (eq. 7 of the core module); ``rigid+minimum_phase`` does both.
+phase it implies (eq. 7 of the core module); ``rigid+minimum_phase`` does both. The
+``steps`` variant fits the phase steps between successive apertures (eq. 8: the mismatch of
+real tracks is close to a random walk); ``rigid+steps`` places the rigid bodies from them.
 
 A robot runs either this or ``uhf_tag_pf``: both publish ``{robot}/tags/{EPC}``.
 """
@@ -71,6 +73,11 @@ VARIANTS: dict[str, dict[str, Any]] = {
     "minimum_phase": {"multipath": "minimum_phase"},
     # the same, and the rigid bodies located jointly from the corrected phases
     "rigid+minimum_phase": {"rigid": True, "multipath": "minimum_phase"},
+    # the phase steps between successive apertures fitted in place of the phase levels
+    # (eq. 8 of the core module: a mismatch close to a random walk along the path)
+    "steps": {"phase_model": "steps"},
+    # the same, and the rigid bodies located jointly from the steps
+    "rigid+steps": {"rigid": True, "phase_model": "steps"},
 }
 
 IDLE_SOLVE_S = 1.0

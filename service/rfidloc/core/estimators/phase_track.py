@@ -94,6 +94,21 @@ residuals ``r_m`` of the uncorrected fit: the sign under which the predicted err
 along them. The corrected phasors are solved again as in the default (grid, floor,
 jackknife).
 
+**Phase steps** (``phase_model: steps``, a variant). The residuals of eq. 1 at the true
+position are smooth along the path (lag-1 autocorrelation 0.77-0.95 on real tracks): close to
+a random walk, whose efficient likelihood is that of its increments, not of its levels. So
+the variant fits the phase *steps* between successive apertures that read a channel (the
+offset ``c_ch`` cancels in each step, so nothing is profiled), ``q_s = u_ch,m conj(u_ch,m')``
+with ``m'`` the previous aperture with a read of that channel::
+
+    l(p) = kappa sum_s w_s Re[q_s exp(-j 4 pi (d_m - d_m') / lambda_ch)]              (8)
+
+(``w_s`` splits weight 1 over the steps that end at one aperture; ``kappa`` from the steps'
+mean resultant length and their own lag-1 autocorrelation, as in the default). A smooth
+mismatch shaped like a position shift is a position shift in either model, so the floor is
+eq. 5's in its Laplace form, added: ``sigma_sys^2 M (sum_m g_m g_m^T)^-1`` with ``g_m`` the
+centred gradients of the round-trip phase at the apertures; the jackknife as in the default.
+
 The block jackknife (``covariance: block_jackknife``, the default) adds the spread of the
 fit over delete-one-block fits (Kunsch 1989): a fit that moves when part of the track is
 left out is told so. The ambiguity test keeps the posterior's own mass.
@@ -213,6 +228,13 @@ class PhaseTrackConfig(BaseModel):
         "corrected by the multipath phase its RSSI implies (eq. 7: a dominant direct path "
         "makes log-amplitude and phase a Hilbert pair), its sign chosen from the fit",
     )
+    phase_model: Literal["levels", "steps"] = Field(
+        default="levels",
+        description="levels: the phase of every aperture against eq. 1, one offset per "
+        "channel profiled out (eq. 3); steps: the phase steps between successive apertures "
+        "(eq. 8: a mismatch that is close to a random walk along the path, its increments "
+        "fitted; the offsets cancel)",
+    )
     kernel: Literal["numpy", "numba"] = Field(
         default="numba",
         description="how eqs. 3-4 are summed: numpy, the reference array operations; numba, "
@@ -224,6 +246,8 @@ class PhaseTrackConfig(BaseModel):
     def _check_kernel(self) -> Self:
         if self.kernel == "numba" and not kernels.numba_available():
             raise ValueError(kernels.NEEDS_NUMBA)
+        if self.phase_model == "steps" and self.concentration == "sandwich":
+            raise ValueError("concentration sandwich is for phase_model levels")
         return self
 
 
@@ -258,6 +282,15 @@ def pose_status(cfg: PhaseTrackConfig, *, ready: bool, away: float, sd: float) -
     if sd > cfg.converged_std_m:
         return Status.INITIALISING
     return Status.CONVERGED
+
+
+def floor_cov(gram: FloatArray, m: int, sigma_sys: float, cfg: PhaseTrackConfig) -> FloatArray:
+    """``sigma_sys^2 m gram^-1`` (eq. 8's floor), the search region's spread when ``gram``
+    is singular (an aperture too short to fix the position)."""
+    if float(np.linalg.eigvalsh(gram).min()) <= 1e-12 * max(float(np.trace(gram)), 1e-300):
+        return cfg.max_range_m**2 * np.eye(2)
+    out: FloatArray = sigma_sys**2 * m * np.linalg.inv(gram)
+    return out
 
 
 def kappa_from_r(r: float) -> float:
@@ -409,7 +442,9 @@ class PhaseTagLocator:
 
     def _loglik_sum(self, pts: FloatArray, keep: NDArray[np.bool_] | None = None) -> FloatArray:
         """``sum_ch |H_ch(p)|`` (eq. 3; eq. 4 for keys with a known offset) at points (G, 2),
-        over the apertures ``keep`` (all by default)."""
+        over the apertures ``keep`` (all by default); eq. 8 with ``phase_model: steps``."""
+        if self.config.phase_model == "steps":
+            return self._loglik_steps(pts, keep)
         if self._kern is not None:
             return self._loglik_sum_compiled(pts, keep)
         xy, wu, beta, known = self._terms()
@@ -468,6 +503,77 @@ class PhaseTagLocator:
         }
         self._cache["kernel"] = out
         return out
+
+    def _steps(self) -> tuple[NDArray[np.intp], NDArray[np.intp], FloatArray, ComplexArray]:
+        """Eq. 8's terms: per step, its aperture ``m``, the previous aperture ``m'`` with a
+        read of the same key, the key's wavenumber and ``w_s q_s`` (cached until new reads)."""
+        if "steps" not in self._cache:
+            mag = np.abs(self._z)
+            u = np.where(mag > 0, self._z / np.where(mag > 0, mag, 1.0), 0.0)
+            if self._mp.shape[0] == u.shape[0]:
+                u = u * np.exp(-1j * self._mp)[:, None]  # eq. 7
+            cur, prev, beta, q = [], [], [], []
+            for k, (_, f) in enumerate(self._keys):
+                idx = np.flatnonzero(self._n[:, k] > 0)
+                if idx.size >= 2:
+                    cur.append(idx[1:])
+                    prev.append(idx[:-1])
+                    beta.append(np.full(idx.size - 1, 4.0 * math.pi * f * 1e6 / C_M_S))
+                    q.append(u[idx[1:], k] * np.conj(u[idx[:-1], k]))
+            if cur:
+                c, pr = np.concatenate(cur), np.concatenate(prev)
+                b, qq = np.concatenate(beta), np.concatenate(q)
+            else:
+                c = pr = np.zeros(0, dtype=np.intp)
+                b, qq = np.zeros(0), np.zeros(0, dtype=np.complex128)
+            per = np.bincount(c, minlength=self.n_apertures)
+            w = 1.0 / np.maximum(per[c], 1)
+            self._cache["steps"] = (c, pr, b, (w * qq).astype(np.complex128))
+        out: tuple[NDArray[np.intp], NDArray[np.intp], FloatArray, ComplexArray]
+        out = self._cache["steps"]
+        return out
+
+    def _loglik_steps(self, pts: FloatArray, keep: NDArray[np.bool_] | None = None) -> FloatArray:
+        """Eq. 8 (without ``kappa``) at points (G, 2), over the steps whose two apertures
+        are both in ``keep`` (all by default)."""
+        cur, prev, beta, wq = self._steps()
+        if keep is not None:
+            used = keep[cur] & keep[prev]
+            cur, prev, beta, wq = cur[used], prev[used], beta[used], wq[used]
+        xy = self._ap[:, :2]
+        total = np.zeros(pts.shape[0])
+        for a in range(0, pts.shape[0], 1024):
+            p = pts[a : a + 1024]
+            d = np.hypot(p[:, None, 0] - xy[None, :, 0], p[:, None, 1] - xy[None, :, 1])
+            ph = beta[None, :] * (d[:, cur] - d[:, prev])
+            total[a : a + 1024] = np.cos(ph) @ wq.real + np.sin(ph) @ wq.imag
+        return total
+
+    def _step_residuals(self, p: FloatArray) -> FloatArray:
+        """Per aperture that ends a step, in order, the residual phase of its steps at ``p``."""
+        cur, prev, beta, wq = self._steps()
+        xy = self._ap[:, :2]
+        d = np.hypot(p[0] - xy[:, 0], p[1] - xy[:, 1])
+        h = np.zeros(self.n_apertures, dtype=np.complex128)
+        np.add.at(h, cur, wq * np.exp(-1j * beta * (d[cur] - d[prev])))
+        return np.angle(h[np.unique(cur)])
+
+    def gradient_gram(self, p: FloatArray) -> FloatArray:
+        """``sum_m g_m g_m^T``: the centred gradients ``g_m`` of the round-trip phase of the
+        apertures at ``p`` (the offsets profiled out), eq. 8's floor."""
+        xy = self._ap[:, :2]
+        beta = 4.0 * math.pi / self._wavelength()
+        diff = p[None, :] - xy
+        g = beta * diff / np.maximum(np.hypot(diff[:, 0], diff[:, 1]), 1e-9)[:, None]
+        g = g - g.mean(axis=0)
+        out: FloatArray = g.T @ g
+        return out
+
+    def _floor_cov(self, p: FloatArray, sigma_sys: float) -> FloatArray:
+        """Eq. 5's floor in its Laplace form, for eq. 8: ``sigma_sys^2 M (sum_m g_m
+        g_m^T)^-1`` (the position shift whose phase change along the path has rms
+        ``sigma_sys``)."""
+        return floor_cov(self.gradient_gram(p), self.n_apertures, sigma_sys, self.config)
 
     def _loglik_sum_compiled(
         self, pts: FloatArray, keep: NDArray[np.bool_] | None = None
@@ -609,9 +715,11 @@ class PhaseTagLocator:
         p_hat = local[int(np.argmax(ll_local))]
         peak = float(ll_local.max())
         # the concentration from the residuals (Best & Fisher), per independent aperture
-        r_bar = peak / m
+        steps = cfg.phase_model == "steps"
+        n_obs = len(np.unique(self._steps()[0])) if steps else m
+        r_bar = peak / max(n_obs, 1)
         kappa = min(kappa_from_r(r_bar), cfg.kappa_max)
-        res = self._residuals(p_hat)
+        res = self._step_residuals(p_hat) if steps else self._residuals(p_hat)
         res = res - np.angle(np.exp(1j * res).mean())
         res = np.angle(np.exp(1j * res))
         rho = 0.0
@@ -621,7 +729,7 @@ class PhaseTagLocator:
         sigma_sys = 4.0 * math.pi * cfg.model_error_m / lam
         if cfg.concentration == "sandwich":
             kappa_eff = min(self._sandwich_kappa(p_hat, res, rho) or kappa_eff, cfg.kappa_max)
-        inflate = 1.0 + m * kappa_eff * sigma_sys**2  # eq. 5
+        inflate = 1.0 if steps else 1.0 + m * kappa_eff * sigma_sys**2  # eq. 5
         # posterior on the search grid (ambiguity) and on a local grid (covariance)
         post = np.exp(kappa_eff * (ll - peak))
         post /= post.sum()
@@ -642,6 +750,8 @@ class PhaseTagLocator:
         dl = pts - p_hat
         cell = (2.0 * half / (n_loc - 1)) ** 2 / 12.0
         cov = inflate * ((dl * pl[:, None]).T @ dl + cell * np.eye(2))
+        if steps:
+            cov = cov + self._floor_cov(p_hat, sigma_sys)  # eq. 8's floor
         if cfg.covariance == "block_jackknife" and m >= 2 * cfg.jackknife_blocks:
             cov = cov + self._jackknife_cov(p_hat, origin, u, v, step)
         sd = math.sqrt(float(np.linalg.eigvalsh(cov).max()))

@@ -28,6 +28,9 @@ how much the tags disagree, the mismatch that the fit's residuals understate. Th
 rules are the single tag's (``initialising`` until at least two members have the aperture
 and extent a single tag needs, ``ambiguous`` when the posterior's mass lies away from the
 peak, ``converged`` when the largest standard deviation is under ``converged_std_m``).
+With ``phase_model: steps`` (the ``rigid+steps`` variant) each member's log-likelihood is
+eq. 8 of the core module, and the floor is eq. 8's, ``sigma_sys^2 M (sum_j sum_m g_jm
+g_jm^T)^-1`` over every member's apertures (as conservative: no averaging over members).
 """
 
 from __future__ import annotations
@@ -37,7 +40,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from rfidloc.core.estimators.phase_track import PhaseTagLocator, PhaseTrackConfig, pose_status
+from rfidloc.core.estimators.phase_track import (
+    PhaseTagLocator,
+    PhaseTrackConfig,
+    floor_cov,
+    pose_status,
+)
 from rfidloc.core.types import FloatArray, Status
 
 
@@ -108,8 +116,16 @@ def rigid_fit(
     m_total = sum(loc.n_apertures for loc in locs)
     lam = locs[ref]._wavelength()
     sigma_sys = 4.0 * math.pi * cfg.model_error_m / lam
-    inflate = 1.0 + m_total * float(weights.mean()) * sigma_sys**2  # eq. 5
-    cov = inflate * ((dl * pl[:, None]).T @ dl + cell * np.eye(2))
+    if cfg.phase_model == "steps":  # eq. 8's floor: every member's gradients
+        inflate = 1.0
+        gram = sum(
+            (loc.gradient_gram(p_hat + rel[j]) for j, loc in enumerate(locs)), np.zeros((2, 2))
+        )
+        floor = floor_cov(gram, m_total, sigma_sys, cfg)
+    else:
+        inflate = 1.0 + m_total * float(weights.mean()) * sigma_sys**2  # eq. 5
+        floor = np.zeros((2, 2))
+    cov = inflate * ((dl * pl[:, None]).T @ dl + cell * np.eye(2)) + floor
     # delete-one-tag jackknife: each member left out, the peak searched near the full fit
     fits = []
     for j in range(len(locs)):
