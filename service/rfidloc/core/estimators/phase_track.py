@@ -289,7 +289,7 @@ def floor_cov(gram: FloatArray, m: int, sigma_sys: float, cfg: PhaseTrackConfig)
     is singular (an aperture too short to fix the position)."""
     if float(np.linalg.eigvalsh(gram).min()) <= 1e-12 * max(float(np.trace(gram)), 1e-300):
         return cfg.max_range_m**2 * np.eye(2)
-    out: FloatArray = sigma_sys**2 * m * np.linalg.inv(gram)
+    out: FloatArray = np.asarray(sigma_sys**2 * m * np.linalg.inv(gram), dtype=np.float64)
     return out
 
 
