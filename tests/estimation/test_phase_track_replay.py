@@ -131,3 +131,18 @@ def test_the_rigid_variant_locates_tags_of_a_known_layout_together(tmp_path: Pat
     assert max(finals) < 0.02, finals
     assert rows[("*", "phase_track", "converged_share")] > 0.3
     assert rows[("*", "phase_track", "converged_in_2sigma")] >= 0.5
+
+
+def test_the_steps_variant_replayed_offline_locates_every_tag(tmp_path: Path) -> None:
+    archive = _experiment(tmp_path, "exp-s", seed=13)
+    doc = run_replay(
+        [archive],
+        _site(tmp_path / "site.yaml", "steps"),
+        truth_path=tmp_path / "truth.json",
+        offline=True,
+    )
+    rows = {(r["entity"], r["kind"], r["metric"]): r["value"] for r in doc["rows"]}
+    finals = [rows[(f"track/tags/{e}", "tag", "median_final_pos_error")] for e in EPCS]
+    assert max(finals) < 0.03, finals
+    assert rows[("*", "phase_track", "converged_share")] > 0.1
+    assert rows[("*", "phase_track", "converged_in_2sigma")] >= 0.5

@@ -20,7 +20,7 @@ body (:mod:`rfidloc.core.estimators.phase_track_rigid`); tags on no body are sol
 The ``minimum_phase`` variant also keeps each aperture's RSSI and subtracts the multipath
 phase it implies (eq. 7 of the core module); ``rigid+minimum_phase`` does both. The
 ``steps`` variant fits the phase steps between successive apertures (eq. 8: the mismatch of
-real tracks is close to a random walk); ``rigid+steps`` places the rigid bodies from them.
+real tracks is close to a random walk).
 
 A robot runs either this or ``uhf_tag_pf``: both publish ``{robot}/tags/{EPC}``.
 """
@@ -76,8 +76,6 @@ VARIANTS: dict[str, dict[str, Any]] = {
     # the phase steps between successive apertures fitted in place of the phase levels
     # (eq. 8 of the core module: a mismatch close to a random walk along the path)
     "steps": {"phase_model": "steps"},
-    # the same, and the rigid bodies located jointly from the steps
-    "rigid+steps": {"rigid": True, "phase_model": "steps"},
 }
 
 IDLE_SOLVE_S = 1.0
