@@ -88,6 +88,7 @@ def compiled() -> SimpleNamespace:
     fns = (
         cos_sin, mcl_motion, mcl_observe, place_over_tags, pose_stats, low_variance_gather,
         mode_split_stats, low_variance_index, xy_cov, holo_sum, rssi_grid_moments, uhf_update,
+        rssi_grid_posterior,
         mcl_update, std_normals, mcl_motion_drawn, uhf_estimate_stats, uhf_sweep_ok,
     )  # fmt: skip
     out = {f.__name__: jit(f) for f in fns}
@@ -1558,3 +1559,74 @@ def rssi_grid_moments(
     res[3] = exy / sw - ex * ey
     res[4] = eyy / sw - ey * ey
     return res
+
+
+def rssi_grid_posterior(
+    means: FloatArray,
+    read: IntArray,
+    m: FloatArray,
+    w: FloatArray,
+    nu: float,
+    profile: bool,
+    xy: FloatArray,
+    mass: float,
+) -> tuple[FloatArray, NDArray[np.bool_], FloatArray]:
+    """The coarse grid's posterior of :mod:`rfidloc.core.estimators.fixed_tag` in one pass:
+    eq. 3 (3t for ``nu > 0``, without the censored term) at the cells ``xy`` (n, 2), ``means``
+    (n, K) eq. 1 there (``read``, ``m``, ``w``, ``profile`` as in :func:`rssi_grid_moments`),
+    normalised; returns the weights, the highest-weight cells holding ``mass`` of them (as
+    ``fixed_tag.hpd_mask``; ties at the cut: the lower index first) and (mean x, mean y, cxx,
+    cxy, cyy), no cell term."""
+    n = means.shape[0]
+    k = read.size
+    sum_w = 0.0
+    for a in range(k):
+        sum_w += w[a]
+    h = 0.5 * (nu + 1.0)
+    ll = np.empty(n)
+    best = -np.inf
+    for i in range(n):
+        c = 0.0
+        if profile:
+            for a in range(k):
+                c += (m[a] - means[i, read[a]]) * w[a]
+            c /= sum_w
+        s = 0.0
+        for a in range(k):
+            r = m[a] - means[i, read[a]] - c
+            if nu > 0.0:
+                s -= h * math.log1p(r * r * (w[a] / (nu - 2.0)))
+            else:
+                s -= 0.5 * (r * r) * w[a]
+        ll[i] = s
+        best = max(best, s)
+    weight = np.empty(n)
+    total = 0.0
+    for i in range(n):
+        weight[i] = exp_neg(ll[i] - best)
+        total += weight[i]
+    mx = my = 0.0
+    for i in range(n):
+        weight[i] /= total
+        mx += weight[i] * xy[i, 0]
+        my += weight[i] * xy[i, 1]
+    cxx = cxy = cyy = 0.0
+    for i in range(n):
+        ex = xy[i, 0] - mx
+        ey = xy[i, 1] - my
+        cxx += weight[i] * (ex * ex)
+        cxy += weight[i] * (ex * ey)
+        cyy += weight[i] * (ey * ey)
+    for i in range(n):
+        ll[i] = -weight[i]  # reused: sorted ascending, the heaviest first
+    order = np.argsort(ll, kind="mergesort")
+    hpd = np.zeros(n, dtype=np.bool_)
+    acc = 0.0
+    for i in range(n):
+        hpd[order[i]] = True
+        acc += weight[order[i]]
+        if acc >= mass:
+            break
+    stats = np.empty(5)
+    stats[0], stats[1], stats[2], stats[3], stats[4] = mx, my, cxx, cxy, cyy
+    return weight, hpd, stats

@@ -124,6 +124,9 @@ _REFINE_FACTOR = 5
 _DEFAULT_MODEL = RssiModel()
 """The model of a reader without one (frozen: one instance serves every call)."""
 _REFINE_HALF_WIDTH_STD = 4.0
+_EDGE_TOL = 1e-6
+"""Cells from a rounding point within which the compiled coarse moments (equal to the array
+code's to the last bits) hand the window to the array code's (:meth:`FineGrid.near_edge`)."""
 _FINE_CACHE_BYTES = 256 * 2**20
 """Largest :class:`FineGrid` kept (larger: eq. 1 recomputed for each window)."""
 _SHARED_TABLE_BYTES = 64 * 2**20
@@ -548,6 +551,16 @@ class FineGrid:
             out += [a, b]
         return out[0], out[1], out[2], out[3]
 
+    def near_edge(self, bounds: Sequence[float], tol: float = _EDGE_TOL) -> bool:
+        """Whether an edge of ``bounds`` lies within ``tol`` cells of where :meth:`window`
+        rounds (a cell centre), so that a rounding of ``bounds`` could change its cells (a
+        coarse posterior on one cell puts the edges on fine cells' centres exactly)."""
+        for lo, hi, o, s in zip(bounds[:2], bounds[2:], self.origin, self.step_xy, strict=True):
+            for v in ((lo - o) / s - 0.5, (hi - o) / s - 0.5, (0.5 * (lo + hi) - o) / s):
+                if abs(v - round(v)) < tol:
+                    return True
+        return False
+
     def centres(self, i0: int, i1: int, j0: int, j1: int) -> FloatArray:
         """Cell centres of a block, (n, 2), x-major (as :func:`_grid`)."""
         (x0, y0), (sx, sy) = self.origin, self.step_xy
@@ -645,9 +658,8 @@ def refine(
     i0, i1, j0, j1 = fine.window(window)
     mu, (a, b) = fine.means(config, i0, i1, j0, j1)
     ni, nj = i1 - i0, j1 - j0
-    censored = config.read_threshold_dbm is not None and not obs.read.all()
-    field = any(f is not None for f in _fields(config))  # eq. 2f varies by cell: array code
-    if kern is None or censored or field or not obs.read.any():
+    field = any(f is not None for f in _fields(config))
+    if kern is None or not _compiled_terms(config, obs):
         xy = fine.centres(i0, i1, j0, j1)
         block = mu[:, a : a + ni, b : b + nj].reshape(mu.shape[0], -1).T
         ratio = fine.ratio(config, i0, i1, j0, j1) if field else None
@@ -670,6 +682,49 @@ def refine(
     )
     cell = fine.step**2 / 12.0
     return np.array([mx, my]), np.array([[cxx + cell, cxy], [cxy, cyy + cell]])
+
+
+def _window(
+    config: FixedTagConfig, mean: FloatArray, cov: FloatArray, step: float
+) -> tuple[float, float, float, float]:
+    """The refinement's window: the coarse mean +- 4 std (at least 2 cells), in the bounds."""
+    half = np.maximum(_REFINE_HALF_WIDTH_STD * np.sqrt(np.diag(cov)), 2 * step)
+    x0, y0, x1, y1 = config.bounds
+    return (
+        max(x0, mean[0] - half[0]),
+        max(y0, mean[1] - half[1]),
+        min(x1, mean[0] + half[0]),
+        min(y1, mean[1] + half[1]),
+    )
+
+
+def _compiled_terms(config: FixedTagConfig, obs: Observation) -> bool:
+    """Whether the compiled kernels sum eq. 3 here: some antenna read, no censored term (summed
+    by the array code) and no residual field (eq. 2f varies by cell)."""
+    censored = config.read_threshold_dbm is not None and not obs.read.all()
+    field = any(f is not None for f in _fields(config))
+    return bool(obs.read.any()) and not censored and not field
+
+
+def _coarse_compiled(
+    config: FixedTagConfig, obs: Observation, coarse: CoarseGrid, kern: Any
+) -> tuple[Posterior, NDArray[np.bool_], FloatArray, FloatArray]:
+    """:func:`posterior`, :func:`moments` and :func:`hpd_mask` on the coarse grid in one
+    compiled pass (:func:`rfidloc.core.kernels.rssi_grid_posterior`; equal to the last bits)."""
+    read = np.flatnonzero(obs.read)
+    weight, hpd, (mx, my, cxx, cxy, cyy) = kern.rssi_grid_posterior(
+        coarse.means,
+        read,
+        obs.mean_dbm[read],
+        1.0 / variances(config, obs)[read],
+        config.student_nu or 0.0,
+        config.profile_offset,
+        coarse.xy,
+        _HPD_MASS,
+    )
+    cell = coarse.cell**2 / 12.0
+    mean, cov = np.array([mx, my]), np.array([[cxx + cell, cxy], [cxy, cyy + cell]])
+    return Posterior(coarse.xy, weight, coarse.cell), hpd, mean, cov
 
 
 def posterior(
@@ -720,26 +775,29 @@ def localise(
     ``coarse``: :func:`coarse_grid` (or :func:`coarse_means`) of ``config`` if known
     already; ``fine``: the config's :class:`FineGrid` if kept."""
     n_read = int(np.sum(obs.read))
-    if isinstance(coarse, CoarseGrid):
-        grid = posterior(config, obs, coarse=coarse)
-    else:
-        grid = posterior(config, obs, means=coarse)
-    mean, cov = moments(grid)
-    hpd = hpd_mask(grid.weight)
     kern = kernels.compiled() if config.kernel == "numba" else None
+    fused = kern is not None and isinstance(coarse, CoarseGrid) and _compiled_terms(config, obs)
+    if fused:
+        assert isinstance(coarse, CoarseGrid)
+        grid, hpd, mean, cov = _coarse_compiled(config, obs, coarse, kern)
+    else:
+        if isinstance(coarse, CoarseGrid):
+            grid = posterior(config, obs, coarse=coarse)
+        else:
+            grid = posterior(config, obs, means=coarse)
+        mean, cov = moments(grid)
+        hpd = hpd_mask(grid.weight)
     split = mode_split(grid.xy[hpd], grid.weight[hpd], grid.step, kern)
     ambiguous = split.ambiguous(
         config.ambiguous_min_weight, config.ambiguous_min_separation, config.converged_std_m
     )
+    if ambiguous and fused:  # the coarse moments are the pose: the array code's, as numpy's
+        mean, cov = moments(posterior(config, obs, coarse=coarse))
     if not ambiguous:  # refine the one mode on a finer grid
-        half = np.maximum(_REFINE_HALF_WIDTH_STD * np.sqrt(np.diag(cov)), 2 * grid.step)
-        x0, y0, x1, y1 = config.bounds
-        window = (
-            max(x0, mean[0] - half[0]),
-            max(y0, mean[1] - half[1]),
-            min(x1, mean[0] + half[0]),
-            min(y1, mean[1] + half[1]),
-        )
+        fine = fine or FineGrid(config)
+        window = _window(config, mean, cov, grid.step)
+        if fused and fine.near_edge(window):  # rounding could move an edge: numpy's moments
+            window = _window(config, *moments(posterior(config, obs, coarse=coarse)), grid.step)
         mean, cov = refine(config, obs, window, fine, kern)
     spread = top_std(cov)
     if n_read < config.min_antennas:
@@ -775,6 +833,8 @@ def _warm(kern: Any) -> None:
     block = np.array([0, 1, 0, 1, 0, 0], np.int64)
     kern.rssi_grid_moments(one, ints, np.zeros(1), np.ones(1), 0.0, False, block, np.ones(4))
     kern.mode_split_stats(np.zeros((1, 2)), np.ones(1), 1.0)
+    xy = np.zeros((1, 2))
+    kern.rssi_grid_posterior(one[0], ints, np.zeros(1), np.ones(1), 0.0, False, xy, 1.0)
 
 
 class FixedTagLocaliser:
