@@ -362,3 +362,76 @@ def test_random_effect_stds_need_one_per_antenna() -> None:
         corners(antenna_sigma_sys_db=(1.0, 2.0))
     with pytest.raises(ValueError, match="antenna_sigma_sys_db"):
         corners(antenna_sigma_sys_db=(1.0, 2.0, -1.0, 1.0))
+
+
+_SHARP = {
+    "grid_step_m": 0.5,
+    "sigma_min_db": 0.01,
+    "model": MODEL.model_copy(update={"sigma_db": 0.05}),
+}
+
+
+@pytest.mark.parametrize("extra", [{}, {"profile_offset": True}, {"student_nu": 4.0}, _SHARP])
+def test_the_compiled_coarse_pass_gives_the_array_codes_posterior_and_poses(
+    extra: dict[str, object],
+) -> None:
+    """The coarse grid's eq. 3, weights, moments and HPD cells in one compiled pass
+    (``kernel: numba``) against the array code (``kernel: numpy``): the same HPD cells, the
+    weights and moments to rounding, and the same poses (a sharp likelihood on cells of 0.5 m
+    puts a one-cell posterior's window edges on fine cells' centres, where the array code's
+    moments decide)."""
+    from rfidloc.core import kernels
+    from rfidloc.core.estimators import fixed_tag as ft
+
+    sharp = extra is _SHARP
+    model = extra.get("model", MODEL)
+    assert isinstance(model, RssiModel)
+    config = corners(model, **{k: v for k, v in extra.items() if k != "model"})
+    ref = config.model_copy(update={"kernel": "numpy"})
+    coarse = ft.coarse_grid(config)
+    rng = np.random.default_rng(5)
+    near = 0
+    for xy in [(0.9, 2.1), (1.6, 0.7), (2.4, 2.5), (0.3, 0.4), (1.5, 1.5)]:
+        ant, rssi = draw(config, xy, rng, n=400, noise_db=0.02 if sharp else 0.2)
+        obs = observe(config, ant, rssi)
+        read = obs.read
+        w = 1.0 / ft.variances(config, obs)[read]
+        grid, hpd, mean, cov = ft._coarse_compiled(config, obs, coarse, kernels.compiled(), w)
+        post = ft.posterior(ref, obs, coarse=coarse)
+        np.testing.assert_allclose(grid.weight, post.weight, rtol=1e-9, atol=1e-15)
+        assert np.array_equal(hpd, ft.hpd_mask(post.weight))
+        m_ref, c_ref = ft.moments(post)
+        np.testing.assert_allclose(mean, m_ref, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(cov, c_ref, rtol=1e-9, atol=1e-15)
+        near += ft.FineGrid(config).near_edge(ft._window(config, mean, cov, grid.step))
+        fast, slow = localise(config, obs, coarse), localise(ref, obs, coarse)
+        assert fast.status == slow.status
+        assert math.hypot(fast.x - slow.x, fast.y - slow.y) < 1e-9
+        np.testing.assert_allclose(fast.cov, slow.cov, rtol=1e-8, atol=1e-15)
+    if sharp:
+        assert near > 0  # the guarded case was exercised
+
+
+def test_an_ambiguous_pose_is_the_array_codes_to_the_bit() -> None:
+    """An ambiguous pose is the coarse moments: the compiled pass hands them to the array
+    code, so both kernels report the same bits."""
+    flat = RssiModel(p_r_d0_dbm=-50.0, q=2.5, angle_loss=QuadraticLoss(coeff_db_per_deg2=0.0))
+    two = FixedTagConfig(
+        antennas=(
+            FixedAntenna(reader="r", port=1, x=0.0, y=0.0),
+            FixedAntenna(reader="r", port=2, x=3.0, y=0.0),
+        ),
+        models={"r": flat.model_copy(update={"sigma_db": 0.3})},
+        bounds=(0.0, -2.0, 3.0, 2.0),
+        min_antennas=2,
+    )
+    ant = np.repeat([0, 1], 30)
+    d = np.array([math.hypot(1.0, 1.2), math.hypot(2.0, 1.2)])
+    rssi = flat.mean_rss_dbm(d[ant], 0.0) + 0.3 * np.random.default_rng(4).standard_normal(60)
+    obs = observe(two, ant, rssi)
+    loc = FixedTagLocaliser(two)
+    fast = loc.update(ant, rssi)
+    slow = localise(two.model_copy(update={"kernel": "numpy"}), obs)
+    assert fast.status is Status.AMBIGUOUS
+    assert (fast.x, fast.y, fast.status) == (slow.x, slow.y, slow.status)
+    assert np.array_equal(fast.cov, slow.cov)

@@ -1617,15 +1617,23 @@ def rssi_grid_posterior(
         cxx += weight[i] * (ex * ex)
         cxy += weight[i] * (ex * ey)
         cyy += weight[i] * (ey * ey)
-    for i in range(n):
-        ll[i] = -weight[i]  # reused: sorted ascending, the heaviest first
-    order = np.argsort(ll, kind="mergesort")
+    # The cells above 1e-3 / n hold over 0.999 of the weight, so the cut falls among them:
+    # only they are sorted (stably, from index order, as a stable sort of all cells orders
+    # them), all cells only if the cut is not reached there.
     hpd = np.zeros(n, dtype=np.bool_)
-    acc = 0.0
-    for i in range(n):
-        hpd[order[i]] = True
-        acc += weight[order[i]]
-        if acc >= mass:
+    for tail in (1e-3 / n, -1.0):
+        cand = np.flatnonzero(weight > tail)
+        order = cand[np.argsort(-weight[cand], kind="mergesort")]
+        acc = 0.0
+        keep = order.size
+        for q in range(order.size):
+            acc += weight[order[q]]
+            if acc >= mass:
+                keep = q + 1
+                break
+        if acc >= mass or tail < 0.0:
+            for q in range(keep):
+                hpd[order[q]] = True
             break
     stats = np.empty(5)
     stats[0], stats[1], stats[2], stats[3], stats[4] = mx, my, cxx, cxy, cyy

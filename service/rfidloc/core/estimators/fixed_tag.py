@@ -650,10 +650,12 @@ def refine(
     window: Sequence[float],
     fine: FineGrid | None = None,
     kern: Any = None,
+    w_read: FloatArray | None = None,
 ) -> tuple[FloatArray, FloatArray]:
     """Posterior mean and covariance (the cell's ``step^2 / 12`` added) over the cells of
     ``fine`` (made here if not given) in ``window``; ``kern``: the compiled kernels (eq. 3's
-    censored term is summed by the array code)."""
+    censored term is summed by the array code); ``w_read``: eq. 2's ``1 / v_a`` of the read
+    antennas if known already."""
     fine = fine or FineGrid(config)
     i0, i1, j0, j1 = fine.window(window)
     mu, (a, b) = fine.means(config, i0, i1, j0, j1)
@@ -669,7 +671,7 @@ def refine(
     read = np.flatnonzero(obs.read)
     cells = np.array([a, a + ni, b, b + nj, i0 - a, j0 - b], dtype=np.int64)
     nu = config.student_nu or 0.0
-    w = 1.0 / variances(config, obs)[read]
+    w = 1.0 / variances(config, obs)[read] if w_read is None else w_read
     mx, my, cxx, cxy, cyy = kern.rssi_grid_moments(
         mu,
         read,
@@ -707,16 +709,17 @@ def _compiled_terms(config: FixedTagConfig, obs: Observation) -> bool:
 
 
 def _coarse_compiled(
-    config: FixedTagConfig, obs: Observation, coarse: CoarseGrid, kern: Any
+    config: FixedTagConfig, obs: Observation, coarse: CoarseGrid, kern: Any, w_read: FloatArray
 ) -> tuple[Posterior, NDArray[np.bool_], FloatArray, FloatArray]:
     """:func:`posterior`, :func:`moments` and :func:`hpd_mask` on the coarse grid in one
-    compiled pass (:func:`rfidloc.core.kernels.rssi_grid_posterior`; equal to the last bits)."""
+    compiled pass (:func:`rfidloc.core.kernels.rssi_grid_posterior`; equal to the last bits);
+    ``w_read``: eq. 2's ``1 / v_a`` of the read antennas."""
     read = np.flatnonzero(obs.read)
     weight, hpd, (mx, my, cxx, cxy, cyy) = kern.rssi_grid_posterior(
         coarse.means,
         read,
         obs.mean_dbm[read],
-        1.0 / variances(config, obs)[read],
+        w_read,
         config.student_nu or 0.0,
         config.profile_offset,
         coarse.xy,
@@ -779,8 +782,10 @@ def localise(
     fused = kern is not None and isinstance(coarse, CoarseGrid) and _compiled_terms(config, obs)
     if fused:
         assert isinstance(coarse, CoarseGrid)
-        grid, hpd, mean, cov = _coarse_compiled(config, obs, coarse, kern)
+        w_read = 1.0 / variances(config, obs)[obs.read]
+        grid, hpd, mean, cov = _coarse_compiled(config, obs, coarse, kern, w_read)
     else:
+        w_read = None
         if isinstance(coarse, CoarseGrid):
             grid = posterior(config, obs, coarse=coarse)
         else:
@@ -798,7 +803,7 @@ def localise(
         window = _window(config, mean, cov, grid.step)
         if fused and fine.near_edge(window):  # rounding could move an edge: numpy's moments
             window = _window(config, *moments(posterior(config, obs, coarse=coarse)), grid.step)
-        mean, cov = refine(config, obs, window, fine, kern)
+        mean, cov = refine(config, obs, window, fine, kern, w_read)
     spread = top_std(cov)
     if n_read < config.min_antennas:
         status = Status.INITIALISING
