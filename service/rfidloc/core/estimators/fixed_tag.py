@@ -779,11 +779,11 @@ def localise(
     already; ``fine``: the config's :class:`FineGrid` if kept."""
     n_read = int(np.sum(obs.read))
     kern = kernels.compiled() if config.kernel == "numba" else None
-    fused = kern is not None and isinstance(coarse, CoarseGrid) and _compiled_terms(config, obs)
-    if fused:
-        assert isinstance(coarse, CoarseGrid)
+    kept = coarse if isinstance(coarse, CoarseGrid) else None
+    fused = kern is not None and kept is not None and _compiled_terms(config, obs)
+    if fused and kept is not None:
         w_read = 1.0 / variances(config, obs)[obs.read]
-        grid, hpd, mean, cov = _coarse_compiled(config, obs, coarse, kern, w_read)
+        grid, hpd, mean, cov = _coarse_compiled(config, obs, kept, kern, w_read)
     else:
         w_read = None
         if isinstance(coarse, CoarseGrid):
@@ -797,12 +797,12 @@ def localise(
         config.ambiguous_min_weight, config.ambiguous_min_separation, config.converged_std_m
     )
     if ambiguous and fused:  # the coarse moments are the pose: the array code's, as numpy's
-        mean, cov = moments(posterior(config, obs, coarse=coarse))
+        mean, cov = moments(posterior(config, obs, coarse=kept))
     if not ambiguous:  # refine the one mode on a finer grid
         fine = fine or FineGrid(config)
         window = _window(config, mean, cov, grid.step)
         if fused and fine.near_edge(window):  # rounding could move an edge: numpy's moments
-            window = _window(config, *moments(posterior(config, obs, coarse=coarse)), grid.step)
+            window = _window(config, *moments(posterior(config, obs, coarse=kept)), grid.step)
         mean, cov = refine(config, obs, window, fine, kern, w_read)
     spread = top_std(cov)
     if n_read < config.min_antennas:
