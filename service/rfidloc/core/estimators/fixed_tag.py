@@ -73,9 +73,9 @@ eq. 1, whose default ``nu = 4`` the variant uses), scaled so its variance is sti
 **Search.** (3) on a grid of ``grid_step_m`` over ``bounds``; then over the main mode's window
 (mean +- 4 std) on the coarse cells divided five times finer each way (the cells whose
 centres lie in the window; eq. 1 there is kept, :class:`FineGrid`, and shared by the
-localisers of one config, :class:`GridTables`). The
-estimate is the posterior mean; its covariance the posterior's (plus the cell's
-``step^2 / 12``).
+localisers of one config, :class:`GridTables`); with ``kernel: numba`` each grid's eq. 3,
+normalisation and moments are one compiled pass. The estimate is the posterior mean; its
+covariance the posterior's (plus the cell's ``step^2 / 12``).
 
 **Status.** ``initialising`` with reads from fewer than ``min_antennas`` antennas;
 ``ambiguous`` when the 99 % highest-density cells split into modes of which a second holds
@@ -206,9 +206,10 @@ class FixedTagConfig(BaseModel):
     max_cells: int = Field(4_000_000, ge=1, description="refuse larger grids")
     kernel: Literal["numpy", "numba"] = Field(
         "numba",
-        description="how the refinement's eq. 3 and moments are summed: numpy, the reference "
-        "array operations; numba, one compiled loop over the cells "
-        "(rfidloc.core.kernels.rssi_grid_moments; equal to the last bits)",
+        description="how eq. 3, its normalisation and moments are summed on the coarse grid "
+        "and the refinement: numpy, the reference array operations; numba, one compiled loop "
+        "over the cells of each (rfidloc.core.kernels.rssi_grid_posterior and "
+        "rssi_grid_moments; equal to the last bits, the same poses)",
     )
 
     @model_validator(mode="after")
