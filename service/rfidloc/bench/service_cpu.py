@@ -30,6 +30,13 @@ DEFAULT_WORKERS: int = EngineSettings.model_fields["workers"].default
 """The engine's default number of estimator worker threads."""
 
 
+DRAIN_EVERY_S = 0.2
+""":func:`measure` waits for the engine to finish the work of each this much of the load
+before feeding more, whatever roles are fed: how many queued updates fold into one estimate
+(``max_batch``) depends on how much waits, so the parts of the load fed alone and the whole
+load fold alike."""
+
+
 class _Recorder:
     """Stands in for the generators' Zenoh publisher: keeps (due time, key, payload)."""
 
@@ -67,10 +74,16 @@ def _metric_total(samples: Samples, name: str, **labels: str) -> float:
 
 @contextlib.contextmanager
 def _bench_engine(
-    seed: int, settings: EngineSettings, publish: Callable[[str, bytes], bool], prefix: str
+    seed: int,
+    settings: EngineSettings,
+    publish: Callable[[str, bytes], bool],
+    prefix: str,
+    freeze: bool = True,
 ) -> Iterator[tuple[Any, Any]]:
     """(engine, metrics) on the bench site, SQLite history in a temporary folder, started
-    and drained of the site load; stopped and closed on exit."""
+    and drained of the site load, the heap then frozen as the service freezes it
+    (``freeze``, :mod:`rfidloc.service.heap`); stopped, closed and unfrozen on exit."""
+    from rfidloc.service import heap
     from rfidloc.service.engine import Engine
     from rfidloc.service.metrics import Metrics
     from rfidloc.service.storage import Store
@@ -84,10 +97,13 @@ def _bench_engine(
         try:
             engine.start([site])
             engine.drain(timeout=120)
+            if freeze:
+                heap.freeze()
             yield engine, metrics
         finally:
             engine.stop()
             store.close()
+            heap.unfreeze()
 
 
 def _feed(engine: Any, key: str, payload: bytes) -> None:
@@ -151,10 +167,12 @@ def measure(
     )
     with _bench_engine(seed, settings, publish, "rfidloc-cpu-") as (engine, metrics):
         c0, w0, d0 = time.process_time(), time.perf_counter(), time.thread_time()
-        for i, (_, key, payload) in enumerate(items):
-            _feed(engine, key, payload)
-            if i % 2000 == 1999:  # keep the per-entity queues below their bound
+        next_drain = DRAIN_EVERY_S
+        for due, key, payload in items:
+            if due >= next_drain:  # the work of each DRAIN_EVERY_S of load done before more
+                next_drain += DRAIN_EVERY_S
                 engine.drain(timeout=120)
+            _feed(engine, key, payload)
         dispatch_cpu = time.thread_time() - d0
         engine.drain(timeout=300)
         cpu, wall = time.process_time() - c0, time.perf_counter() - w0
@@ -182,6 +200,51 @@ def measure(
         "dispatch_cpu_s": dispatch_cpu,
         "estimator_wall_s": update_s,
     }
+
+
+def pose_stream(
+    seconds: float, seed: int, roles: tuple[str, ...] = ROLES, t_base: float = 1000.0
+) -> dict[str, str]:
+    """Entity -> SHA-256 of every pose the engine publishes for it, in order, over
+    ``seconds`` of the load: to compare two builds' pose streams bit for bit.
+
+    The path is made deterministic: each queued update is its own batch (``max_batch=1``,
+    so no timing folds updates into one estimate), no idle tick (it closes a period on the
+    wall clock) and no freshness check (read times from ``t_base``). ``t_update`` (the wall
+    time of the estimate) is left out of each pose; everything else is hashed as encoded.
+    """
+    import hashlib
+    import json
+    import threading
+
+    items = record_load(seconds, seed, roles, t_base=t_base)
+    streams: dict[str, Any] = {}
+    lock = threading.Lock()
+
+    def publish(key: str, payload: bytes) -> bool:
+        doc = json.loads(payload)
+        doc.pop("t_update")
+        with lock:
+            h = streams.get(key)
+            if h is None:
+                h = streams[key] = hashlib.sha256()
+            h.update(json.dumps(doc, sort_keys=True).encode())
+        return True
+
+    settings = EngineSettings(
+        max_age_s=0,
+        max_future_s=0,
+        snapshot_interval_s=0,
+        slot_queue_age_s=0,
+        slot_queue_max=1_000_000,
+        max_batch=1,
+        history_flush_s=1e6,
+    )
+    with _bench_engine(seed, settings, publish, "rfidloc-poses-") as (engine, _):
+        for _, key, payload in items:
+            _feed(engine, key, payload)
+        engine.drain(timeout=300)
+    return {k: h.hexdigest() for k, h in sorted(streams.items())}
 
 
 def measure_map_match(seconds: float, seed: int, warmup_s: float = 1.0) -> dict[str, Any]:
@@ -318,8 +381,6 @@ def measure_paced(
     """
     import gc
 
-    from rfidloc.service import heap
-
     sl.set_hf_readout(hf_readout)
     items = record_load(seconds, seed, roles, t_base=start_at)
     delays: list[float] = []
@@ -339,10 +400,9 @@ def measure_paced(
             gc_pauses.append(time.perf_counter() - gc_started[0])
 
     settings = EngineSettings(snapshot_interval_s=0, workers=workers)
-    with _bench_engine(seed, settings, lambda k, p: True, "rfidloc-paced-") as (engine, metrics):
+    paced = _bench_engine(seed, settings, lambda k, p: True, "rfidloc-paced-", gc_freeze)
+    with paced as (engine, metrics):
         engine.add_listener(listener)
-        if gc_freeze:
-            heap.freeze()  # what the service does after its site load
         ready_late = time.time() - start_at
         while time.time() < start_at:
             time.sleep(min(0.05, max(0.0, start_at - time.time())))

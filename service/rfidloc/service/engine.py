@@ -361,6 +361,11 @@ class Engine:
         """Parsed ingest keys of the loaded sites (:meth:`ingest`)."""
         self._replay_keys: frozenset[str] = frozenset()
         self._limits = _KeyLimits(settings)
+        self._received = {
+            "rounds": metrics.rounds_in,
+            "reads": metrics.reads_in,
+            "odometry": metrics.odometry_in,
+        }
         self._ros2_inputs: dict[str, tuple[str, ros2.Input]] = {}  # key -> site, input
         self._ros2_odom: dict[tuple[str, str], ros2.OdomTrack] = {}
         self.on_site_change: Callable[[str, bool], None] | None = None
@@ -709,9 +714,8 @@ class Engine:
     def _settle(self, tally: _Tally) -> None:
         """Apply what a take counted and queued (:class:`_Tally`)."""
         m = self.metrics
-        metrics = {"rounds": m.rounds_in, "reads": m.reads_in, "odometry": m.odometry_in}
         for (counter, site), n in tally.received.items():
-            m.child(metrics[counter], site).inc(n)
+            m.child(self._received[counter], site).inc(n)
         for slot, jobs in tally.jobs.values():
             self._enqueue_many(slot, jobs, tally)
         for (channel, reason), (n, detail) in tally.drops.items():
@@ -740,7 +744,7 @@ class Engine:
             parsed = wire.parse_key(key)
             if key in self._ingest_keys:  # a loaded site's key: parsed once
                 self._parsed[key] = parsed
-        runtime = self.site(parsed.site)
+        runtime = self._sites.get(parsed.site)  # one read of the table: no lock needed
         if channel == "reads":
             rounds = wire.decode_queued_reads(
                 payload, reader_id=parsed.entity, max_bytes=self.settings.max_payload_bytes
@@ -835,24 +839,22 @@ class Engine:
     ) -> list[tuple[int, wire.WireError]]:
         """Check order and freshness per round, then route the accepted rounds (decoded
         models, or their queued form as :func:`wire.decode_queued_reads` gives it); counted
-        and queued into ``tally`` (default: one of its own, applied before returning)."""
+        and queued into ``tally`` (default: one of its own, applied before returning).
+        This runs once per payload: the lookups are hoisted and the locals kept few."""
         own = tally is None
-        tally = _Tally() if tally is None else tally
+        if tally is None:
+            tally = _Tally()
         site = runtime.site
-        name = site.name
-        replay = site.clock == "replay"
+        antenna_slots, reader_keys = runtime.antenna_slots, runtime.reader_keys
+        foreign, needs_power = runtime.foreign_keys, runtime.needs_power
         drops: list[tuple[int, wire.WireError]] = []
-        by_slot: dict[int, tuple[Slot, list[wire.QueuedRound]]] = {}
-        n_rounds = n_reads = 0
-        now = time.time()
         granted: dict[str, int] = {}  # reads key -> rounds its message bucket still lets in
-        reader_keys = runtime.reader_keys
         checked: list[tuple[int, wire.QueuedRound, list[Slot], str]] = []
         for i, given in enumerate(rounds):
             rnd = given if isinstance(given, wire.QueuedRound) else wire.QueuedRound.of(given)
             reader = rnd.reader_id
+            targets = antenna_slots.get((reader, rnd.antenna))
             try:
-                targets = runtime.antenna_slots.get((reader, rnd.antenna))
                 if targets is None:
                     if site.reader(reader) is None:
                         raise wire.WireError(wire.DropReason.UNKNOWN_READER, reader)
@@ -860,12 +862,12 @@ class Engine:
                         wire.DropReason.UNKNOWN_ANTENNA, f"{reader} port {rnd.antenna}"
                     )
                 key, source = reader_keys[reader]  # a known reader: it has an antenna
-                if runtime.foreign_keys and key in runtime.foreign_keys:
+                if foreign and key in foreign:
                     raise wire.WireError(
                         wire.DropReason.OTHER_INSTANCE,
                         f"reader {reader} feeds another instance's estimators",
                     )
-                if rnd.tx_power_dbm is None and (reader, rnd.antenna) in runtime.needs_power:
+                if rnd.tx_power_dbm is None and (reader, rnd.antenna) in needs_power:
                     raise wire.WireError(
                         wire.DropReason.INVALID_FIELD,
                         f"tx_power_dbm: required for the UHF sweeps of reader {reader}",
@@ -888,20 +890,27 @@ class Engine:
                 drops.append((i, exc))
                 continue
             checked.append((i, rnd, targets, source))
+        if not checked:
+            if own:
+                self._settle(tally)
+            return drops
+        n_rounds = n_reads = 0
+        by_slot: dict[int, tuple[Slot, list[wire.QueuedRound]]] = {}
+        now = time.time()
+        replay = site.clock == "replay"
         guard = self._guard
+        check = guard.check
+        refused = 0
         with self._guard_lock:  # order and freshness: the payload's rounds under one lock
             restarts = guard.restarts
             for i, rnd, targets, source in checked:
                 offset = rnd.clock_offset_s  # _clock, inline: this runs per round
+                at = now + offset if replay and offset is not None else now
                 try:
-                    guard.check(
-                        source,
-                        rnd.seq,
-                        rnd.t,
-                        now + offset if replay and offset is not None else now,
-                    )
+                    check(source, rnd.seq, rnd.t, at)
                 except wire.WireError as exc:
                     drops.append((i, exc))
+                    refused += 1
                     continue
                 n_rounds += 1
                 n_reads += len(rnd.epcs)
@@ -913,18 +922,20 @@ class Engine:
                         held[1].append(rnd)
             restarts = guard.restarts - restarts
         if restarts:
-            self.metrics.source_restarts.labels(site=name, detected_by="confirmed_seq").inc(
+            self.metrics.source_restarts.labels(site=site.name, detected_by="confirmed_seq").inc(
                 restarts
             )
-        if len(drops) > len(rounds) - len(checked):  # some refused by the order guard
-            for _, refused in drops[len(rounds) - len(checked) :]:
-                tally.drop("reads", refused.reason, refused.detail)
+        if refused:  # some refused by the order guard: counted, then all drops in order
+            for _, exc in drops[-refused:]:
+                tally.drop("reads", exc.reason, exc.detail)
             drops.sort(key=lambda d: d[0])
         if n_rounds:
-            tally.count("rounds", name, n_rounds)
-            tally.count("reads", name, n_reads)
-        for slot, rs in by_slot.values():
-            tally.queue(slot, "reads", _rounds_job(rs, batch))
+            received = tally.received
+            name = site.name
+            received[("rounds", name)] = received.get(("rounds", name), 0) + n_rounds
+            received[("reads", name)] = received.get(("reads", name), 0) + n_reads
+            for slot, rs in by_slot.values():
+                tally.queue(slot, "reads", _rounds_job(rs, batch))
         if own:
             self._settle(tally)
         return drops
@@ -955,7 +966,7 @@ class Engine:
                         wire.DropReason.OTHER_INSTANCE,
                         f"robot {msg.robot_id}: another instance runs its estimators",
                     )
-                if not self._limits.take(key, messages=1):
+                if self._limits.grant(key, 1) < 1:
                     raise wire.WireError(
                         wire.DropReason.RATE_LIMITED, f"robot {msg.robot_id} over its rate"
                     )
@@ -1255,8 +1266,9 @@ class _KeyLimits:
             2 * self._rates[2],
         )
         self._keys: frozenset[str] = frozenset()
-        self._buckets: dict[str, tuple[list[float], float]] = {}
-        """key -> (tokens per dimension, monotonic time of the last refill)"""
+        self._buckets: dict[str, list[float]] = {}
+        """key -> [tokens per dimension (3), monotonic time of the last refill], updated in
+        place (this runs per payload and per message)"""
         self._lock = threading.Lock()
 
     def keep(self, keys: frozenset[str]) -> None:
@@ -1265,16 +1277,21 @@ class _KeyLimits:
             self._keys = keys
             self._buckets = {k: b for k, b in self._buckets.items() if k in keys}
 
-    def _refilled(self, key: str, now: float) -> tuple[float, float, float]:
-        """``key``'s tokens per dimension, refilled up to ``now`` (under the lock; scalar
-        arithmetic: this runs per payload and per message)."""
-        b0, b1, b2 = self._bursts
-        held = self._buckets.get(key)
-        if held is None:
-            return b0, b1, b2
-        (r0, r1, r2), ((t0, t1, t2), last) = self._rates, held
-        dt = now - last
-        return min(b0, t0 + dt * r0), min(b1, t1 + dt * r1), min(b2, t2 + dt * r2)
+    def _bucket(self, key: str, now: float) -> list[float]:
+        """``key``'s bucket, refilled up to ``now`` (under the lock; scalar arithmetic)."""
+        b = self._buckets.get(key)
+        if b is None:
+            b = self._buckets[key] = [*self._bursts, now]
+            return b
+        (r0, r1, r2), (b0, b1, b2) = self._rates, self._bursts
+        dt = now - b[3]
+        b[0], b[1], b[2], b[3] = (
+            min(b0, b[0] + dt * r0),
+            min(b1, b[1] + dt * r1),
+            min(b2, b[2] + dt * r2),
+            now,
+        )
+        return b
 
     def take(self, key: str, *, payloads: int = 0, n_bytes: int = 0, messages: int = 0) -> bool:
         """Whether ``key`` may have this much now (then it is taken from its buckets)."""
@@ -1283,24 +1300,24 @@ class _KeyLimits:
         r0, r1, r2 = self._rates
         now = time.monotonic()
         with self._lock:
-            t0, t1, t2 = self._refilled(key, now)
+            b = self._bucket(key, now)
             ok = (
-                (r0 <= 0 or t0 >= payloads)
-                and (r1 <= 0 or t1 >= n_bytes)
-                and (r2 <= 0 or t2 >= messages)
+                (r0 <= 0 or b[0] >= payloads)
+                and (r1 <= 0 or b[1] >= n_bytes)
+                and (r2 <= 0 or b[2] >= messages)
             )
             if ok:
-                t0, t1, t2 = t0 - payloads, t1 - n_bytes, t2 - messages
-            self._buckets[key] = ([t0, t1, t2], now)
+                b[0] -= payloads
+                b[1] -= n_bytes
+                b[2] -= messages
             return ok
 
     def take_payloads(self, entries: list[tuple[str, int]]) -> list[bool]:
         """:meth:`take` of one payload of each ``(key, n_bytes)``, in order, under one lock
         and one clock reading (the bus's ingest thread hands payloads on in batches)."""
         keys = self._keys
-        r0, r1, r2 = self._rates
-        b0, b1, b2 = self._bursts
-        buckets = self._buckets
+        r0, r1, _ = self._rates
+        bucket = self._bucket
         out = []
         now = time.monotonic()
         with self._lock:
@@ -1308,17 +1325,11 @@ class _KeyLimits:
                 if key not in keys:
                     out.append(True)
                     continue
-                held = buckets.get(key)
-                if held is None:
-                    t0, t1, t2 = b0, b1, b2
-                else:  # _refilled, inline
-                    (t0, t1, t2), last = held
-                    dt = now - last
-                    t0, t1, t2 = min(b0, t0 + dt * r0), min(b1, t1 + dt * r1), min(b2, t2 + dt * r2)
-                ok = (r0 <= 0 or t0 >= 1) and (r1 <= 0 or t1 >= n_bytes)
+                b = bucket(key, now)
+                ok = (r0 <= 0 or b[0] >= 1) and (r1 <= 0 or b[1] >= n_bytes)
                 if ok:
-                    t0, t1 = t0 - 1, t1 - n_bytes
-                buckets[key] = ([t0, t1, t2], now)
+                    b[0] -= 1
+                    b[1] -= n_bytes
                 out.append(ok)
         return out
 
@@ -1329,9 +1340,9 @@ class _KeyLimits:
             return messages
         now = time.monotonic()
         with self._lock:
-            t0, t1, t2 = self._refilled(key, now)
-            n = max(0, min(messages, int(t2)))
-            self._buckets[key] = ([t0, t1, t2 - n], now)
+            b = self._bucket(key, now)
+            n = max(0, min(messages, int(b[2])))
+            b[2] -= n
             return n
 
 
