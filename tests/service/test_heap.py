@@ -48,3 +48,14 @@ def test_freeze_collects_what_was_made_since_the_last_freeze() -> None:
         assert frozen_ref() is None
     finally:
         heap.unfreeze()
+
+
+def test_freeze_collects_the_young_generation_less_often_until_unfrozen() -> None:
+    before = gc.get_threshold()
+    try:
+        heap.freeze()
+        assert gc.get_threshold() == (heap.YOUNG_THRESHOLD, *before[1:])
+        assert heap.YOUNG_THRESHOLD > before[0]
+    finally:
+        heap.unfreeze()
+    assert gc.get_threshold() == before
