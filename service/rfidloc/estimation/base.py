@@ -77,8 +77,9 @@ class Output:
         1e9, other non-finite optional fields None, non-finite quality entries are left out
         (``x``, ``y``: :func:`wire.encode_pose_doc` refuses them non-finite)."""
         e = self.estimate
-        cov = np.asarray(e.cov, dtype=float).reshape(3, 3)
-        cov = np.where(np.isfinite(cov), cov, 1e9)
+        cov = np.asarray(e.cov, dtype=float).reshape(3, 3).tolist()
+        if not all(map(math.isfinite, cov[0] + cov[1] + cov[2])):  # rare: no array pass
+            cov = [[c if math.isfinite(c) else 1e9 for c in row] for row in cov]
         return {
             "v": wire.WIRE_VERSION,
             "site": site,
@@ -90,7 +91,7 @@ class Output:
             "x": float(e.x),
             "y": float(e.y),
             "theta": _finite_or_none(e.theta),
-            "cov": cov.tolist(),
+            "cov": cov,
             "range_m": _finite_or_none(e.range_m),
             "bearing_rad": _finite_or_none(e.bearing_rad),
             "estimator": self.estimator,

@@ -192,8 +192,8 @@ class HfMclFeeder(Feeder[HfMcl]):
 
     def _estimate(self) -> Estimate:
         est = self.filter.estimate()
-        quality = dict(est.quality) | {"unknown_epcs": float(self._unknown_epcs)}
-        return Estimate(est.x, est.y, est.theta, est.cov, est.status, t=est.t, quality=quality)
+        est.quality["unknown_epcs"] = float(self._unknown_epcs)  # a copy of the filter's
+        return est
 
     def outputs(self, entities: set[str] | None = None) -> list[Output]:
         if entities is not None and self.entity_id not in entities:
