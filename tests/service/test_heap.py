@@ -55,7 +55,7 @@ def test_freeze_collects_the_young_generation_less_often_until_unfrozen() -> Non
     try:
         heap.freeze()
         assert gc.get_threshold() == (heap.YOUNG_THRESHOLD, *before[1:])
-        assert heap.YOUNG_THRESHOLD > before[0]
+        assert before[0] < heap.YOUNG_THRESHOLD
     finally:
         heap.unfreeze()
     assert gc.get_threshold() == before

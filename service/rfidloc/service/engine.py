@@ -926,8 +926,8 @@ class Engine:
                 restarts
             )
         if refused:  # some refused by the order guard: counted, then all drops in order
-            for _, exc in drops[-refused:]:
-                tally.drop("reads", exc.reason, exc.detail)
+            for _, err in drops[-refused:]:
+                tally.drop("reads", err.reason, err.detail)
             drops.sort(key=lambda d: d[0])
         if n_rounds:
             received = tally.received
