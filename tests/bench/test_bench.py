@@ -454,3 +454,20 @@ def test_ingest_path_bench_counts_every_read_it_routes() -> None:
     assert got["dropped"] == 0
     assert got["admit_us_per_read"] > 0 and got["dispatch_us_per_read"] > 0
     assert got["total_us_per_read"] >= max(got["admit_us_per_read"], got["dispatch_us_per_read"])
+
+
+def test_pose_stream_is_the_same_on_every_run_and_covers_each_kind() -> None:
+    """The digest compares two builds' pose streams, so no timing may leak into it."""
+    from rfidloc.bench import service_load
+    from rfidloc.bench.service_cpu import pose_stream
+
+    service_load.set_scale(0.05)
+    try:
+        first = pose_stream(0.5, 1)
+        second = pose_stream(0.5, 1)
+    finally:
+        service_load.set_scale(1.0)
+    assert first == second
+    kinds = {key.split("/poses/")[1][:2] for key in first}
+    assert {"hf", "ob", "uh"} <= kinds, kinds
+    assert all(len(h) == 64 for h in first.values())
