@@ -192,7 +192,7 @@ class MapMatchFeeder(Feeder[AnyMatcher]):
     def outputs(self, entities: set[str] | None = None) -> list[Output]:
         if entities is not None and self.entity_id not in entities:
             return []
-        if self.matcher.current_pose() is None:
+        if not self.matcher.has_pose():
             return []
         return [self._output(self.entity_id, "world", self.matcher.estimate())]
 

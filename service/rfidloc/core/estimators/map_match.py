@@ -960,6 +960,21 @@ class MapMatcher:
         """Record a round (and the Remark 1 average); the reading to match, or None when a
         tag is missing from it."""
         cfg = self.config
+        if cfg.averaging_window == 1 and not isinstance(rssi_dbm, Mapping):
+            # one round, a list: the NaN test on floats, not on the array
+            if len(rssi_dbm) != self._n_tags:
+                raise ValueError(f"expected {self._n_tags} RSSI values, got {len(rssi_dbm)}")
+            vals = [math.nan if v is None else float(v) for v in rssi_dbm]
+            vec = np.array(vals)
+            self._window[0] = vec
+            self._n_rounds += 1
+            self._t = t
+            self._last_reading = vec
+            if any(v != v for v in vals):
+                self._n_incomplete += 1
+                self._register_invalid()
+                return None
+            return vec
         vec = self._reading_vector(rssi_dbm)
         self._window[self._ptr] = vec
         self._ptr = (self._ptr + 1) % cfg.averaging_window
@@ -1118,11 +1133,20 @@ class MapMatcher:
 
     def current_pose(self) -> FloatArray | None:
         """The pose estimate (x, y, heading) without covariance; None before any match."""
+        pose = self._pose_ref()
+        return None if pose is None else pose.copy()
+
+    def _pose_ref(self) -> FloatArray | None:
+        """:meth:`current_pose` without the copy (the matcher's own array)."""
         if self._n_valid == 0:
-            return None if np.isnan(self._best_pose[0]) else self._best_pose.copy()
+            return None if math.isnan(self._best_pose[0]) else self._best_pose
         if self.config.temporal and self._n_filtered > 0:
-            return self._filtered.copy()
-        return self._pose.copy()
+            return self._filtered
+        return self._pose
+
+    def has_pose(self) -> bool:
+        """Whether :meth:`current_pose` is not None (there was a match)."""
+        return self._n_valid > 0 or not math.isnan(self._best_pose[0])
 
     def likelihood_sigma_db(self) -> float:
         """Per-tag reading std assumed by the posterior: shadowing (averaged) plus PQE."""
@@ -1199,10 +1223,12 @@ class MapMatcher:
         """Whether the memoised set still stands for this round (see :meth:`_set_evidence`);
         the answer is kept for the round (status and estimate ask it again)."""
         memo = self._cov_memo
-        if memo is None or self._stale_at == self._n_rounds:
+        if memo is None:
             return False
         if memo is self._memo_checked and self._checked_at == self._n_rounds:
-            return True  # checked this round already (status, estimate)
+            return True  # checked (or computed) this round already (status, estimate)
+        if self._stale_at == self._n_rounds:
+            return False
         if self._n_valid - memo[0] < self.config.cov_refresh_valid and self._cell_within_c(
             self._last_valid_cell, memo[4]
         ):
@@ -1433,16 +1459,17 @@ class MapMatcher:
     def estimate(self) -> Estimate:
         """Current pose, covariance and match quality."""
         cfg = self.config
-        pose = self.current_pose()
+        pose = self._pose_ref()
         n_cells = 0
         modes, mirror, set_cov = ModeSplit(0.0, 0.0), None, None
+        status: Status | None = None
         if pose is None:
             pose = np.array([cfg.antenna_xy[0], cfg.antenna_xy[1], 0.0])
             cov = np.diag([cfg.d_max_m**2, cfg.d_max_m**2, np.pi**2 / 3.0])
         elif self._n_valid == 0:
             cov = np.diag([cfg.d_max_m**2, cfg.d_max_m**2, np.pi**2 / 3.0])
         elif (derived := self._derived_after_evidence()) is not None:
-            cov, n_cells, modes = derived
+            cov, n_cells, modes, status = derived
         else:
             cov, n_cells, modes = self._set_evidence()
             set_cov = cov
@@ -1479,25 +1506,31 @@ class MapMatcher:
                 assert set_cov is not None
                 quality["mirror_heading_rad"] = float(wrap_angle(pose[2] + mirror[2]))
                 quality["mirror_separation"] = self._mirror_separation(set_cov)
+        if status is None:
+            status = self.status
+        elif self._consecutive_invalid >= cfg.lost_after_invalid:
+            status = Status.LOST
+        x, y, theta = pose.tolist()
         return Estimate(
-            x=float(pose[0]),
-            y=float(pose[1]),
-            theta=float(pose[2]),
+            x=x,
+            y=y,
+            theta=theta,
             cov=np.array(cov, dtype=float),
-            status=self.status,
+            status=status,
             t=self._t,
             quality=quality,
         )
 
-    def _derived_after_evidence(self) -> tuple[FloatArray, int, ModeSplit] | None:
-        """:meth:`estimate`'s covariance, set size and modes from the memo's derived values
-        (:meth:`_derived_of_memo`), or None where estimate derives them itself."""
+    def _derived_after_evidence(self) -> tuple[FloatArray, int, ModeSplit, Status] | None:
+        """:meth:`estimate`'s covariance, set size, modes and status (of a matcher not lost)
+        from the memo's derived values (:meth:`_derived_of_memo`), or None where estimate
+        derives them itself."""
         if self._collinear or self.config.temporal:
             return None
         _, n, modes = self._set_evidence()
         derived = self._derived_of_memo()
         assert derived is not None
-        return derived[1], n, modes
+        return derived[1], n, modes, derived[2]
 
     # ------------------------------------------------------------------ persistence
     def snapshot(self) -> dict[str, Any]:

@@ -171,6 +171,10 @@ class MissingTagsMatcher:
     def current_pose(self) -> FloatArray | None:
         return self._subs[self._active].current_pose()
 
+    def has_pose(self) -> bool:
+        """Whether :meth:`current_pose` is not None."""
+        return self._subs[self._active].has_pose()
+
     @property
     def status(self) -> Status:
         """The subset matcher's status, lost after ``lost_after_invalid`` rounds in a row
