@@ -104,8 +104,10 @@ def test_kdtree_tie_handling_picks_lowest_cell() -> None:
     for lo, hi in ((3, 700), (10, 11), (40, 1500)):
         pm.powers[:, hi] = pm.powers[:, lo]
     pm.powers[:, 900:920] = pm.powers[:, 800:801]  # 21 identical cells: more than k = 8
-    pm._tree = None
-    queries = [pm.powers[:, c] for c in (700, 3, 11, 1500, 915, 800)]
+    pm.powers[:, 1200] = pm.powers[:, 1100] + 1e-13  # distinct, but within the tie band
+    pm._tree = pm._distinct = None
+    queries = [pm.powers[:, c] for c in (700, 3, 11, 1500, 915, 800, 1100, 1200)]
+    queries += [pm.powers[:, 1100] + rng.normal(0, 0.2, 3) for _ in range(50)]
     queries += [pm.powers[:, 800] + rng.normal(0, 0.2, 3) for _ in range(200)]
     queries += [pm.powers[:, 700] + rng.normal(0, 0.2, 3) for _ in range(200)]
     r = np.array(queries)
@@ -114,6 +116,7 @@ def test_kdtree_tie_handling_picks_lowest_cell() -> None:
     np.testing.assert_array_equal(k_kd, k_sc)
     np.testing.assert_array_equal(e_kd, e_sc)
     assert list(k_kd[:6]) == [3, 3, 10, 40, 800, 800]
+    assert len(pm.distinct_tree[1]) < pm.n_cells  # the search went by distinct vectors
 
 
 def test_squared_error_is_eq14_squared() -> None:

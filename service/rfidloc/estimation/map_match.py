@@ -163,8 +163,10 @@ class MapMatchFeeder(Feeder[AnyMatcher]):
         self._cache = cache
         self.matcher = self._new_matcher()
         # Build the shared table's lazy search structures at site load, not during the
-        # first rounds (once per cached table; ~2 s of CPU on a 1M-cell map).
-        _ = self.matcher.power_map.tree, self.matcher.power_map.cell_frames
+        # first rounds (once per cached table; ~2 s of CPU on a 1M-cell map, ~3 s more
+        # for the distinct vectors' tree).
+        pm = self.matcher.power_map
+        _ = pm.tree, pm.distinct_tree, pm.cell_frames
 
     def _new_matcher(self) -> AnyMatcher:
         seed = derive_seed(self.seed, self.key, str(self.resets))

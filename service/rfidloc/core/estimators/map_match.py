@@ -434,6 +434,7 @@ class PowerMap:
         pw = tag_powers(geom, dd.reshape(-1, 1), pp.reshape(-1, 1), theta.reshape(1, -1))
         self.powers: FloatArray = np.ascontiguousarray(pw.reshape(pw.shape[0], -1))
         self._tree: cKDTree | None = None
+        self._distinct: tuple[cKDTree, IntArray] | None = None
         self._frames: FloatArray | None = None
         self._origins: dict[tuple[float, float], FloatArray] = {}
         self._bounds: FloatArray | None = None
@@ -494,6 +495,16 @@ class PowerMap:
             self._tree = cKDTree(self.powers.T, balanced_tree=False, compact_nodes=False)
         return self._tree
 
+    @property
+    def distinct_tree(self) -> tuple[cKDTree, IntArray]:
+        """A k-d tree over the distinct power vectors (cells of equal vectors once) and, per
+        distinct vector, its smallest cell; built on first use (:meth:`match_batch`)."""
+        if self._distinct is None:
+            vectors, first = np.unique(self.powers.T, axis=0, return_index=True)
+            tree = cKDTree(vectors, balanced_tree=False, compact_nodes=False)
+            self._distinct = (tree, first.astype(np.int64))
+        return self._distinct
+
     def cell_params(self, k: IntArray | int) -> tuple[FloatArray, FloatArray, FloatArray]:
         """(d, phi, theta) of cells k."""
         g = self.geometry
@@ -537,12 +548,14 @@ class PowerMap:
             return ks, es
         if self.n_cells <= 2:
             return self._match_near(readings)
-        # the two nearest first: without a second cell in the band the nearest is the
-        # cell (as in _match_near); the rows with near-ties take the wider search
-        dist, idx = self.tree.query(readings, k=2)
+        # the two nearest distinct vectors first: without a second one in the band the
+        # cell is the nearest vector's smallest (as _match_near finds: its cells' E are
+        # equal); the rows with near-ties take the wider search over every cell
+        tree, first = self.distinct_tree
+        dist, idx = tree.query(readings, k=2)
         dist = dist.reshape(n, 2)
         tie = dist[:, 1] <= dist[:, 0] * (1.0 + _KD_BAND_REL) + _KD_BAND_ABS
-        ks = idx.reshape(n, 2)[:, 0].astype(np.int64)
+        ks = first[idx.reshape(n, 2)[:, 0]]
         cand = self.powers[:, ks]  # (M, n)
         e2 = np.square(cand[0] - readings[:, 0])
         for j in range(1, cand.shape[0]):
