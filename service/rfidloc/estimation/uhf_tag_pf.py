@@ -206,8 +206,14 @@ class UhfTagsFeeder(Feeder[UhfTagFilter]):
             for epc in sorted(seen):
                 self._track(epc)
         touched = []
+        n = len(attempts)
+        read_at: dict[str, list[int]] = {}  # per EPC, the attempts that read it
+        for i, (_, _, s) in enumerate(attempts):
+            for epc in s:
+                read_at.setdefault(epc, []).append(i)
         for epc, f in self.filters.items():
-            read = np.array([epc in s for _, _, s in attempts], dtype=bool)
+            read = np.zeros(n, dtype=bool)
+            read[read_at.get(epc, [])] = True
             if use_phase:
                 looks = [p.get(epc) for p in phases]
                 phi = np.array([np.nan if k is None else k[0] for k in looks])
@@ -239,14 +245,15 @@ class UhfTagsFeeder(Feeder[UhfTagFilter]):
                         f"tx_power_dbm: required for UHF reader {rnd.reader_id}",
                     )
                 power = levels[0]
-            repeated = any(a == ant and p == power for a, p, _ in self._attempts)
-            overdue = (
-                self._robot.sweep_period_s > 0
-                and self._attempts
-                and self._sweep_t is not None
-                and rnd.t - self._sweep_started >= self._robot.sweep_period_s
-            )
-            if not batch and (repeated or overdue):
+            if not batch and (
+                any(a == ant and p == power for a, p, _ in self._attempts)  # repeated
+                or (  # overdue
+                    self._robot.sweep_period_s > 0
+                    and self._attempts
+                    and self._sweep_t is not None
+                    and rnd.t - self._sweep_started >= self._robot.sweep_period_s
+                )
+            ):
                 out |= self._close_sweep()
             if not self._attempts:
                 self._sweep_started = rnd.t
