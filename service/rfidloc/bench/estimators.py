@@ -82,7 +82,7 @@ def bench_map_match(quick: bool, seed: int, progress: Progress) -> list[BenchRow
     pm = PowerMap(map_match_config().geometry())
     build_s = time.perf_counter() - t0
     t0 = time.perf_counter()
-    _ = pm.tree
+    _ = pm.tree, pm.distinct_tree
     tree_s = time.perf_counter() - t0
     n_check = 200 if quick else 10_000
     queries = noisy_queries(pm, n_check, rng)
@@ -854,7 +854,7 @@ def bench_scaling(
     cache = PowerMapCache(max_entries=2)
     mm_cfg = map_match_config()
     pm = cache.get(mm_cfg.geometry())
-    _ = pm.tree
+    _ = pm.tree, pm.distinct_tree
     mm_each_us, mm_est_us, mm_batch_us, mcl_each_us, uhf_each_us = [], [], [], [], []
     warm = MapMatcher(mm_cfg, cache=cache)  # first use builds the shared cell frames
     warm.update_observation(noisy_queries(pm, 1, rng)[0].tolist())
@@ -1127,7 +1127,7 @@ def memory_figures(seed: int) -> dict[str, float]:
         del keep_small, keep_big
     geom = map_match_config().geometry()
     b_table, pm = _traced_bytes(lambda: PowerMap(geom))
-    b_tree, _ = _traced_bytes(lambda: pm.tree)
+    b_tree, _ = _traced_bytes(lambda: (pm.tree, pm.distinct_tree))
     out["power_map_table_bytes"] = float(pm.powers.nbytes)
     out["power_map_build_traced_bytes"] = float(b_table)
     out["power_map_total_bytes"] = float(pm.powers.nbytes + b_tree)
