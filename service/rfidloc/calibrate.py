@@ -381,7 +381,7 @@ def model_rows(scenario: str, fitted: cal.RssiCalibration) -> list[Row]:
     for epc, off in sorted(fitted.tag_offsets_db.items()):
         rows.append(_row(scenario, epc, "tag_offset_db", "dB", off))
     for epc, table in sorted(fitted.tag_angle_loss.items()):
-        for deg in range(0, 91, 10):
+        for deg in range(0 if table.symmetric else -90, 91, 10):
             loss = float(table.loss_db(math.radians(deg)))
             rows.append(_row(scenario, f"{epc}/angle={deg}deg", "tag_angle_loss_db", "dB", loss))
     for (rid, port), off in sorted(fitted.boresight_offsets_deg.items()):
@@ -560,6 +560,7 @@ def run_calibrate(
     reflector_stage: cal.ReflectorStage = "last",
     selection: cal.Selection = "stack",
     geometry: Sequence[str] = ("tag-dipole",),
+    tag_angle: Sequence[str] = ("symmetric", "signed"),
     residual_field: bool = False,
     read_model_fit: cal.ReadModelCriterion = "disagreements",
     progress: Progress = lambda _m: None,
@@ -587,6 +588,10 @@ def run_calibrate(
     geometry_sets: list[tuple[cal.GeometryTerm, ...]] = [
         g for g in cal.GEOMETRY_FORMS if set(g) <= set(terms)
     ]
+    bad = [t for t in tag_angle if t not in TAG_ANGLE_SIDES]
+    if bad:
+        raise CalibrationError(f"--tag-angle: {bad[0]!r} is none of symmetric, signed (or none)")
+    tag_angle_forms = [f for t in dict.fromkeys(tag_angle) for f in TAG_ANGLE_SIDES[t]]
     unknown = sorted(set(refit) - {"tag", "channel"})
     if unknown:
         raise CalibrationError(f"--refit: {unknown[0]!r} is none of tag, channel")
@@ -662,6 +667,7 @@ def run_calibrate(
                 reflector_stage=reflector_stage,
                 selection=selection,
                 geometry=geometry_sets,
+                tag_angle=tag_angle_forms if np.unique(survey.tag).size > 1 else (),
             )
             fitted = res.calibration
             rows += calibration_rows(scenario, res, survey, fold_order)
@@ -742,6 +748,11 @@ GEOMETRY_TERMS: dict[str, cal.GeometryTerm] = {
     "antenna-yaw": "antenna_yaw",
 }
 """``--geometry`` names of the geometry terms (``ModelForm.tag_pattern``, ``antenna_yaw``)."""
+TAG_ANGLE_SIDES: dict[str, tuple[cal.TagAngleForm, ...]] = {
+    "symmetric": cal.SYMMETRIC_TAG_ANGLE_FORMS,
+    "signed": cal.SIGNED_TAG_ANGLE_FORMS,
+}
+"""``--tag-angle`` names of the per-tag angle-loss tables (``ModelForm.tag_angle_symmetric``)."""
 
 
 def _read_models(

@@ -816,6 +816,7 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
             reflector_stage=args.reflector_stage,
             selection=args.selection,
             geometry=() if args.geometry == "none" else tuple(args.geometry.split(",")),
+            tag_angle=() if args.tag_angle == "none" else tuple(args.tag_angle.split(",")),
             residual_field=args.residual_field,
             read_model_fit=args.read_model_fit,
             progress=_progress,
@@ -876,6 +877,14 @@ def add_calibrate_verb(sub: argparse._SubParsersAction[argparse.ArgumentParser])
         help="geometry terms tried on the best form after the per-tag stage, each alone and "
         "together: tag-dipole (the tags' dipole pattern, its axis fitted; the default), "
         "antenna-yaw (each antenna's aim fitted); comma-separated, 'none': neither",
+    )
+    ca.add_argument(
+        "--tag-angle",
+        default="symmetric,signed",
+        metavar="SIDES",
+        help="per-tag angle-loss tables tried on the best linear form (several tags only): "
+        "symmetric (in |phi|), signed (in phi, each side its own); comma-separated (default "
+        "both), 'none': no per-tag angle loss",
     )
     ca.add_argument(
         "--selection",

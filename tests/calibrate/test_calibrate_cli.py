@@ -266,6 +266,8 @@ def test_error_lines_name_what_is_wrong(
     assert code == 2 and "--reflectors: 'roof' is none of floor, wall" in err
     code, err = _run([log, "--truth", truth, "--site", site, "--geometry", "tilt"], capsys)
     assert code == 2 and "--geometry: 'tilt' is none of tag-dipole, antenna-yaw" in err
+    code, err = _run([log, "--truth", truth, "--site", site, "--tag-angle", "odd"], capsys)
+    assert code == 2 and "--tag-angle: 'odd' is none of symmetric, signed" in err
     args = [log, "--truth", truth, "--site", site, "--phase-offsets", "--geometry", "none"]
     code, err = _run(args, capsys)
     assert code == 0  # the synthetic log has phase

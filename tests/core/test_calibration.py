@@ -458,6 +458,43 @@ def test_per_tag_angle_loss_is_recovered_and_chosen_by_held_out_error() -> None:
     assert res.nested_rmse_db < 1.0  # the noise about the mean is 0.78 dB
 
 
+def test_signed_per_tag_angle_loss_recovers_one_sided_losses() -> None:
+    """Tags losing power on one side of boresight only (a tag shadowed by its neighbours on
+    that side): the signed table recovers each side's loss, which a table in ``|phi|``
+    splits between the two sides, and the calibration's choice prefers it."""
+    s = synthetic(23, nx=6, ny=4, reads=1)
+    deg = np.degrees(s.angle_rad)
+    own = TAG_ANGLE_SLOPE_DB[s.tag] * np.clip(deg, 0.0, None) / 60.0  # positive phi only
+    s = replace(s, rssi_dbm=s.rssi_dbm - own)
+    signed = cal.ModelForm(
+        "quadratic", tag_angle_step_deg=20.0, tag_angle_ridge=0.0, tag_angle_symmetric=False
+    )
+    fit = cal.fit_rssi(s, signed)
+    assert "signed" in signed.label
+    at = math.radians(40.0)
+    plus = np.array([float(fit.tag_angle_loss[t].loss_db(at)) for t in TAGS])
+    minus = np.array([float(fit.tag_angle_loss[t].loss_db(-at)) for t in TAGS])
+    np.testing.assert_allclose(plus, TAG_ANGLE_SLOPE_DB * 40.0 / 60.0, atol=0.35)
+    np.testing.assert_allclose(minus, 0.0, atol=0.35)
+    assert not fit.tag_angle_loss[TAGS[0]].symmetric
+    even = cal.fit_rssi(s, replace(signed, tag_angle_symmetric=True))
+    assert float(even.tag_angle_loss[TAGS[0]].loss_db(-at)) > 0.5  # it leaks to -phi
+    res = cal.calibrate(
+        s,
+        candidates=[cal.ModelForm("quadratic")],
+        folds=4,
+        tag_angle=cal.TAG_ANGLE_FORMS,
+    )
+    assert not res.calibration.form.tag_angle_symmetric
+    sym = cal.calibrate(
+        s,
+        candidates=[cal.ModelForm("quadratic")],
+        folds=4,
+        tag_angle=cal.SYMMETRIC_TAG_ANGLE_FORMS,
+    )
+    assert res.heldout.rmse_db < sym.heldout.rmse_db - 0.05
+
+
 def test_per_tag_angle_loss_on_tags_alike_stays_near_zero() -> None:
     """Without per-tag patterns in the world the fitted deviations stay within noise, and
     without the tag group (or with one tag) there is no per-tag term."""

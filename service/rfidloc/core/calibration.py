@@ -16,7 +16,8 @@ active) on the reads aggregated per (position, antenna, tag, channel, geometry):
 minimiser as over single reads, since a cell's reads share their model mean.
 
 **Per-tag angle loss** (``ModelForm.tag_angle_step_deg``): each tag's own deviation
-``L_t(phi)`` from the common ``L_D``, a symmetric table at knots every 10 or 20 deg, zero mean
+``L_t(phi)`` from the common ``L_D``, a table in ``|phi|`` or in signed ``phi`` at knots
+every 10 or 20 deg, zero mean
 over the tags at each knot (the common part stays in ``L_D``) and shrunk towards none by its
 own ridge; still linear. :func:`calibrate` tries it on the best linear form and keeps it only
 when its k-fold error is lower.
@@ -316,6 +317,10 @@ class ModelForm:
     degrees (symmetric, zero mean over the tags at every knot); 0: none."""
     tag_angle_ridge: float = 1.0
     """Ridge on the per-tag angle deviations (positions' worth of reads per tag and knot)."""
+    tag_angle_symmetric: bool = True
+    """The per-tag table in ``|phi|`` (True) or in signed ``phi``: a tag on a strip is shadowed
+    by and coupled to neighbours that do not lie alike on its two sides (an edge tag has them
+    on one side only), so its deviation need not be even in ``phi``."""
     tag_pattern: bool = False
     """The tags' own dipole pattern (:class:`pathloss.TagPattern`): one axis (yaw) shared by
     the survey's tags, found by a grid search, and its scale fitted (linear given the axis);
@@ -335,7 +340,9 @@ class ModelForm:
         else:
             shape = "quadratic"
         if self.tag_angle_step_deg > 0:
-            shape += f"+tag-angle-{self.tag_angle_step_deg:g}deg(ridge={self.tag_angle_ridge:g})"
+            side = "" if self.tag_angle_symmetric else "-signed"
+            ridge = f"(ridge={self.tag_angle_ridge:g})"
+            shape += f"+tag-angle-{self.tag_angle_step_deg:g}deg{side}{ridge}"
         shape += "+tag-dipole" * self.tag_pattern + "+antenna-yaw" * self.antenna_yaw
         shape += "".join(f"+{r}" for r in self.reflectors)
         return f"{shape},ridge={self.ridge:g}"
@@ -413,9 +420,17 @@ def default_candidates(ridges: Sequence[float] = (0.0, 1.0, 10.0)) -> list[Model
     return [replace(f, ridge=r) for f in shapes for r in ridges]
 
 
-TAG_ANGLE_FORMS: tuple[tuple[float, float], ...] = ((20.0, 0.1), (20.0, 1.0), (10.0, 1.0))
-"""The per-tag angle losses tried by default on the best linear form: (knot step in deg,
-ridge in positions' worth of reads per tag and knot)."""
+TagAngleForm = tuple[float, float] | tuple[float, float, bool]
+"""A per-tag angle loss: (knot step in deg, ridge in positions' worth of reads per tag and
+knot[, symmetric: in ``|phi|``, the default, or in signed ``phi``])."""
+SYMMETRIC_TAG_ANGLE_FORMS: tuple[TagAngleForm, ...] = ((20.0, 0.1), (20.0, 1.0), (10.0, 1.0))
+"""The per-tag tables in ``|phi|``."""
+SIGNED_TAG_ANGLE_FORMS: tuple[TagAngleForm, ...] = tuple(
+    (step, ridge, False) for step, ridge, *_ in SYMMETRIC_TAG_ANGLE_FORMS
+)
+"""The same tables in signed ``phi`` (:attr:`ModelForm.tag_angle_symmetric`)."""
+TAG_ANGLE_FORMS: tuple[TagAngleForm, ...] = SYMMETRIC_TAG_ANGLE_FORMS + SIGNED_TAG_ANGLE_FORMS
+"""The per-tag angle losses tried by default on the best linear form."""
 
 GeometryTerm = Literal["tag_pattern", "antenna_yaw"]
 GEOMETRY_FORMS: tuple[tuple[GeometryTerm, ...], ...] = (
@@ -802,9 +817,9 @@ def _add_tag_angle(
     design: _Design, form: ModelForm, tag: IntArray, phi: FloatArray, ridge_weight: float
 ) -> tuple[NDArray[np.int64], tuple[float, ...]]:
     """Columns of the per-tag angle loss (``form.tag_angle_step_deg``): per knot of a
-    symmetric table, the tags' deviations in sum-to-zero coding, shrunk by ``ridge_weight``;
-    none with fewer than 2 tags or no angle off boresight. Returns the tag levels and
-    knots."""
+    table in ``|phi|`` or signed ``phi`` (``form.tag_angle_symmetric``), the tags'
+    deviations in sum-to-zero coding, shrunk by ``ridge_weight``; none with fewer than 2 tags
+    or no angle off boresight. Returns the tag levels and knots."""
     levels, inv = _levels(tag)
     if (
         form.tag_angle_step_deg <= 0
@@ -813,7 +828,9 @@ def _add_tag_angle(
         or np.max(np.abs(np.degrees(phi)), initial=0.0) < _MIN_ANGLE_SPREAD_DEG
     ):
         return levels, ()
-    table = ModelForm("tabulated", step_deg=form.tag_angle_step_deg)
+    table = ModelForm(
+        "tabulated", step_deg=form.tag_angle_step_deg, symmetric=form.tag_angle_symmetric
+    )
     basis, knots = table.loss_basis(phi)
     rows, e = _effects(inv, len(levels))
     cols = np.concatenate([-basis[:, j : j + 1] * rows for j in range(basis.shape[1])], axis=1)
@@ -1094,9 +1111,13 @@ def _assemble(
         k, n = len(knots) - 1, len(levels)  # knot 0 carries no column
         coef = beta[design.slots["tag/angle"]].reshape(k, n - 1)
         per_tag = _effects(np.arange(n), n)[1] @ coef.T  # (tags, knots)
+        zero = list(knots).index(0.0)
         for lvl, values in zip(levels, per_tag, strict=True):
+            row = [float(v) for v in values]
             tag_angle[survey.tags[int(lvl)]] = TabulatedLoss(
-                angles_deg=knots, loss_db_values=(0.0, *map(float, values)), symmetric=True
+                angles_deg=knots,
+                loss_db_values=(*row[:zero], 0.0, *row[zero:]),
+                symmetric=form.tag_angle_symmetric,
             )
     return RssiCalibration(
         models=models,
@@ -1361,13 +1382,13 @@ def _choose(
     d0_m: float,
     use: NDArray[np.bool_] | None = None,
     multipath: Sequence[tuple[ReflectorKind, ...]] = (),
-    tag_angle: Sequence[tuple[float, float]] = (),
+    tag_angle: Sequence[TagAngleForm] = (),
     geometry: Sequence[tuple[GeometryTerm, ...]] = (),
 ) -> _Choice:
     """The candidate with the lowest k-fold RMSE over the cells in ``use``; then the best
-    with each per-tag angle loss of ``tag_angle`` (step, ridge), the best of those with each
-    set of geometry terms in ``geometry``, and the best of those with each reflector set in
-    ``multipath``, each kept when it scores lower (stages: the nonlinear fits are tried on
+    with each per-tag angle loss of ``tag_angle`` (:data:`TagAngleForm`), the best of those
+    with each set of geometry terms in ``geometry``, and the best of those with each reflector
+    set in ``multipath``, each kept when it scores lower (stages: the nonlinear fits are tried on
     the best form only)."""
     use = np.ones(len(cells.count), bool) if use is None else use
     scores: dict[str, float] = {}
@@ -1393,8 +1414,13 @@ def _choose(
     stages: list[Callable[[ModelForm], list[ModelForm]]] = [
         lambda _: list(candidates),
         lambda top: [
-            replace(top, tag_angle_step_deg=step, tag_angle_ridge=ridge)
-            for step, ridge in tag_angle
+            replace(
+                top,
+                tag_angle_step_deg=t[0],
+                tag_angle_ridge=t[1],
+                tag_angle_symmetric=bool(t[2]) if len(t) > 2 else True,
+            )
+            for t in tag_angle
             if "tag" in top.groups
         ],
         lambda top: [
@@ -1443,7 +1469,7 @@ def calibrate(
     angle_bin_deg: float = 10.0,
     fold_order: FoldOrder = "blocks",
     multipath: Sequence[tuple[ReflectorKind, ...]] | None = None,
-    tag_angle: Sequence[tuple[float, float]] | None = None,
+    tag_angle: Sequence[TagAngleForm] | None = None,
     reflector_stage: ReflectorStage = "last",
     selection: Selection = "best",
     geometry: Sequence[tuple[GeometryTerm, ...]] | None = None,
