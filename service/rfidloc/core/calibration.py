@@ -314,7 +314,8 @@ class ModelForm:
     """Plane reflectors fitted per reader (multipath, :class:`pathloss.Reflector`)."""
     tag_angle_step_deg: float = 0.0
     """Per-tag angle loss: each tag's deviation from ``L_D``, tabulated every this many
-    degrees (symmetric, zero mean over the tags at every knot); 0: none."""
+    degrees (in ``|phi|`` or signed, :attr:`tag_angle_symmetric`; zero mean over the tags at
+    every knot); 0: none."""
     tag_angle_ridge: float = 1.0
     """Ridge on the per-tag angle deviations (positions' worth of reads per tag and knot)."""
     tag_angle_symmetric: bool = True
