@@ -1390,7 +1390,8 @@ def _choose(
     with each per-tag angle loss of ``tag_angle`` (:data:`TagAngleForm`), the best of those
     with each set of geometry terms in ``geometry``, and the best of those with each reflector
     set in ``multipath``, each kept when it scores lower (stages: the nonlinear fits are tried on
-    the best form only)."""
+    the best form only, and on the best per-tag form of the other side, ``|phi|`` or signed,
+    when the best has a per-tag table)."""
     use = np.ones(len(cells.count), bool) if use is None else use
     scores: dict[str, float] = {}
     forms: list[ModelForm] = []
@@ -1428,13 +1429,31 @@ def _choose(
             replace(top, tag_pattern="tag_pattern" in g, antenna_yaw="antenna_yaw" in g)
             for g in geometry
         ],
-        lambda top: [replace(top, reflectors=tuple(r)) for r in multipath],
+        lambda top: [
+            replace(f, reflectors=tuple(r)) for f in (top, *other_side(top)) for r in multipath
+        ],
     ]
-    for stage in stages:
+    per_tag: dict[bool, tuple[float, ModelForm]] = {}  # the best per-tag form of each side
+
+    def other_side(top: ModelForm) -> list[ModelForm]:
+        """The best per-tag form of the other side (``|phi|`` or signed) than ``top``'s: the
+        reflectors are tried on it too, since a plane and the per-tag tables take up parts of
+        the same fading, so which side ranks first without the plane need not hold with it."""
+        if top.tag_angle_step_deg <= 0:
+            return []
+        rival = per_tag.get(not top.tag_angle_symmetric)
+        return [] if rival is None else [rival[1]]
+
+    for i, stage in enumerate(stages):
         for form in stage(best[1] if best is not None else ModelForm()):
+            if form.label in scores:
+                continue
             scores[form.label] = value = score(form)
             if best is None or value < best[0] - 1e-12:
                 best = (value, form)
+            side = per_tag.get(form.tag_angle_symmetric)
+            if i == 1 and (side is None or value < side[0] - 1e-12):
+                per_tag[form.tag_angle_symmetric] = (value, form)
     assert best is not None
     return _Choice(best[1], scores, forms, np.column_stack(oof))
 
