@@ -495,6 +495,28 @@ def test_signed_per_tag_angle_loss_recovers_one_sided_losses() -> None:
     assert res.heldout.rmse_db < sym.heldout.rmse_db - 0.05
 
 
+def test_reflectors_are_tried_on_the_best_per_tag_form_of_each_side() -> None:
+    """The planes go on the best per-tag form and on the best of the other side (``|phi|``
+    or signed), not on the first alone; with the ``|phi|`` tables only, on one form."""
+    s = synthetic(24, nx=4, ny=3, reads=1)
+    own = TAG_ANGLE_SLOPE_DB[s.tag] * np.clip(np.degrees(s.angle_rad), 0.0, None) / 60.0
+    s = replace(s, rssi_dbm=s.rssi_dbm - own)
+    quadratic = [cal.ModelForm("quadratic")]
+    floor: list[tuple[cal.ReflectorKind, ...]] = [("floor",)]
+    res = cal.calibrate(
+        s, candidates=quadratic, folds=3, multipath=floor, tag_angle=cal.TAG_ANGLE_FORMS,
+        measure=False,
+    )  # fmt: skip
+    with_floor = [k for k in res.candidates if k.endswith("+floor,ridge=0")]
+    assert len(with_floor) == 2
+    assert sum("signed" in k for k in with_floor) == 1
+    sym = cal.calibrate(
+        s, candidates=quadratic, folds=3, multipath=floor,
+        tag_angle=cal.SYMMETRIC_TAG_ANGLE_FORMS, measure=False,
+    )  # fmt: skip
+    assert len([k for k in sym.candidates if "+floor" in k]) == 1
+
+
 def test_per_tag_angle_loss_on_tags_alike_stays_near_zero() -> None:
     """Without per-tag patterns in the world the fitted deviations stay within noise, and
     without the tag group (or with one tag) there is no per-tag term."""
