@@ -458,6 +458,65 @@ def test_per_tag_angle_loss_is_recovered_and_chosen_by_held_out_error() -> None:
     assert res.nested_rmse_db < 1.0  # the noise about the mean is 0.78 dB
 
 
+def test_signed_per_tag_angle_loss_recovers_one_sided_losses() -> None:
+    """Tags losing power on one side of boresight only (a tag shadowed by its neighbours on
+    that side): the signed table recovers each side's loss, which a table in ``|phi|``
+    splits between the two sides, and the calibration's choice prefers it."""
+    s = synthetic(23, nx=6, ny=4, reads=1)
+    deg = np.degrees(s.angle_rad)
+    own = TAG_ANGLE_SLOPE_DB[s.tag] * np.clip(deg, 0.0, None) / 60.0  # positive phi only
+    s = replace(s, rssi_dbm=s.rssi_dbm - own)
+    signed = cal.ModelForm(
+        "quadratic", tag_angle_step_deg=20.0, tag_angle_ridge=0.0, tag_angle_symmetric=False
+    )
+    fit = cal.fit_rssi(s, signed)
+    assert "signed" in signed.label
+    at = math.radians(40.0)
+    plus = np.array([float(fit.tag_angle_loss[t].loss_db(at)) for t in TAGS])
+    minus = np.array([float(fit.tag_angle_loss[t].loss_db(-at)) for t in TAGS])
+    np.testing.assert_allclose(plus, TAG_ANGLE_SLOPE_DB * 40.0 / 60.0, atol=0.35)
+    np.testing.assert_allclose(minus, 0.0, atol=0.35)
+    assert not fit.tag_angle_loss[TAGS[0]].symmetric
+    even = cal.fit_rssi(s, replace(signed, tag_angle_symmetric=True))
+    assert float(even.tag_angle_loss[TAGS[0]].loss_db(-at)) > 0.5  # it leaks to -phi
+    res = cal.calibrate(
+        s,
+        candidates=[cal.ModelForm("quadratic")],
+        folds=4,
+        tag_angle=cal.TAG_ANGLE_FORMS,
+    )
+    assert not res.calibration.form.tag_angle_symmetric
+    sym = cal.calibrate(
+        s,
+        candidates=[cal.ModelForm("quadratic")],
+        folds=4,
+        tag_angle=cal.SYMMETRIC_TAG_ANGLE_FORMS,
+    )
+    assert res.heldout.rmse_db < sym.heldout.rmse_db - 0.05
+
+
+def test_reflectors_are_tried_on_the_best_per_tag_form_of_each_side() -> None:
+    """The planes go on the best per-tag form and on the best of the other side (``|phi|``
+    or signed), not on the first alone; with the ``|phi|`` tables only, on one form."""
+    s = synthetic(24, nx=4, ny=3, reads=1)
+    own = TAG_ANGLE_SLOPE_DB[s.tag] * np.clip(np.degrees(s.angle_rad), 0.0, None) / 60.0
+    s = replace(s, rssi_dbm=s.rssi_dbm - own)
+    quadratic = [cal.ModelForm("quadratic")]
+    floor: list[tuple[cal.ReflectorKind, ...]] = [("floor",)]
+    res = cal.calibrate(
+        s, candidates=quadratic, folds=3, multipath=floor, tag_angle=cal.TAG_ANGLE_FORMS,
+        measure=False,
+    )  # fmt: skip
+    with_floor = [k for k in res.candidates if k.endswith("+floor,ridge=0")]
+    assert len(with_floor) == 2
+    assert sum("signed" in k for k in with_floor) == 1
+    sym = cal.calibrate(
+        s, candidates=quadratic, folds=3, multipath=floor,
+        tag_angle=cal.SYMMETRIC_TAG_ANGLE_FORMS, measure=False,
+    )  # fmt: skip
+    assert len([k for k in sym.candidates if "+floor" in k]) == 1
+
+
 def test_per_tag_angle_loss_on_tags_alike_stays_near_zero() -> None:
     """Without per-tag patterns in the world the fitted deviations stay within noise, and
     without the tag group (or with one tag) there is no per-tag term."""
