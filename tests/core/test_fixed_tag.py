@@ -7,6 +7,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+from numpy.typing import NDArray
 
 from rfidloc.core.estimators.fixed_tag import (
     FixedAntenna,
@@ -194,7 +195,9 @@ def test_channel_offsets_are_removed_from_each_read() -> None:
     assert est.quality["within_std_db"] < 1.0  # the hopping spread is gone
 
 
-def test_mirror_modes_are_ambiguous_and_too_few_antennas_initialising() -> None:
+def _mirror_pair() -> tuple[FixedTagConfig, NDArray[np.int64], NDArray[np.float64]]:
+    """Two antennas on the x axis and the reads of a tag at (1, 1.2), which its mirror image
+    (1, -1.2) explains as well: (config, antenna indices, RSSI)."""
     flat = RssiModel(p_r_d0_dbm=-50.0, q=2.5, angle_loss=QuadraticLoss(coeff_db_per_deg2=0.0))
     two = FixedTagConfig(
         antennas=(
@@ -205,10 +208,14 @@ def test_mirror_modes_are_ambiguous_and_too_few_antennas_initialising() -> None:
         bounds=(0.0, -2.0, 3.0, 2.0),
         min_antennas=2,
     )
-    rng = np.random.default_rng(4)
     ant = np.repeat([0, 1], 30)
     d = np.array([math.hypot(1.0, 1.2), math.hypot(2.0, 1.2)])
-    rssi = flat.mean_rss_dbm(d[ant], 0.0) + 0.3 * rng.standard_normal(ant.size)
+    rssi = flat.mean_rss_dbm(d[ant], 0.0) + 0.3 * np.random.default_rng(4).standard_normal(60)
+    return two, ant, rssi
+
+
+def test_mirror_modes_are_ambiguous_and_too_few_antennas_initialising() -> None:
+    two, ant, rssi = _mirror_pair()
     est = localise(two, observe(two, ant, rssi))
     assert est.status is Status.AMBIGUOUS
     assert est.quality["second_mode_weight"] > 0.3
@@ -415,19 +422,7 @@ def test_the_compiled_coarse_pass_gives_the_array_codes_posterior_and_poses(
 def test_an_ambiguous_pose_is_the_array_codes_to_the_bit() -> None:
     """An ambiguous pose is the coarse moments: the compiled pass hands them to the array
     code, so both kernels report the same bits."""
-    flat = RssiModel(p_r_d0_dbm=-50.0, q=2.5, angle_loss=QuadraticLoss(coeff_db_per_deg2=0.0))
-    two = FixedTagConfig(
-        antennas=(
-            FixedAntenna(reader="r", port=1, x=0.0, y=0.0),
-            FixedAntenna(reader="r", port=2, x=3.0, y=0.0),
-        ),
-        models={"r": flat.model_copy(update={"sigma_db": 0.3})},
-        bounds=(0.0, -2.0, 3.0, 2.0),
-        min_antennas=2,
-    )
-    ant = np.repeat([0, 1], 30)
-    d = np.array([math.hypot(1.0, 1.2), math.hypot(2.0, 1.2)])
-    rssi = flat.mean_rss_dbm(d[ant], 0.0) + 0.3 * np.random.default_rng(4).standard_normal(60)
+    two, ant, rssi = _mirror_pair()
     obs = observe(two, ant, rssi)
     loc = FixedTagLocaliser(two)
     fast = loc.update(ant, rssi)
