@@ -375,3 +375,17 @@ def test_a_pose_document_is_the_models_dump_and_encodes_once_to_the_same_json() 
     for field, bad in [("x", math.nan), ("t_update", math.inf)]:
         with pytest.raises(ValueError, match="NaN or infinite"):
             wire.encode_pose_doc({**doc, field: bad})
+    # pose_payload: the same document and bytes, checking only what pose_doc leaves unchecked
+    nan_q = Estimate(
+        1.25, -2.5, math.nan, cov, Status.CONVERGED, t=math.inf, quality={"q": math.nan}
+    )
+    for e in (est, nan_q):
+        o = Output("obj1", "object", "world", e, "map_match", "faithful", 7)
+        d = o.pose_doc("lab", 11.0)
+        assert o.pose_payload("lab", 11.0) == (d, wire.encode_pose_doc(d))
+    assert d["theta"] is None and d["t"] is None and d["quality"] == {}
+    for bad_est, now in [(Estimate(math.nan, 0.0, 0.0, cov, Status.LOST), 11.0), (est, math.inf)]:
+        with pytest.raises(ValueError, match="NaN or infinite"):
+            Output("o", "object", "world", bad_est, "map_match", "faithful", 7).pose_payload(
+                "lab", now
+            )

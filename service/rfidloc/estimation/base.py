@@ -14,11 +14,11 @@ from __future__ import annotations
 
 import hashlib
 import json
-import math
 import zlib
 from abc import ABC, abstractmethod
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
+from math import isfinite
 from typing import TYPE_CHECKING, Any, Generic, Literal, TypeVar, cast
 
 import numpy as np
@@ -78,32 +78,38 @@ class Output:
         (``x``, ``y``: :func:`wire.encode_pose_doc` refuses them non-finite)."""
         e = self.estimate
         cov = np.asarray(e.cov, dtype=float).reshape(3, 3).tolist()
-        if not all(map(math.isfinite, cov[0] + cov[1] + cov[2])):  # rare: no array pass
-            cov = [[c if math.isfinite(c) else 1e9 for c in row] for row in cov]
+        if not all(map(isfinite, cov[0] + cov[1] + cov[2])):  # rare: no array pass
+            cov = [[c if isfinite(c) else 1e9 for c in row] for row in cov]
+        t, theta, range_m, bearing = e.t, e.theta, e.range_m, e.bearing_rad
         return {
             "v": wire.WIRE_VERSION,
             "site": site,
             "entity_id": self.entity_id,
             "kind": self.kind,
             "frame": self.frame,
-            "t": _finite_or_none(e.t),
+            "t": None if t is None or not isfinite(t := float(t)) else t,
             "t_update": float(now),
             "x": float(e.x),
             "y": float(e.y),
-            "theta": _finite_or_none(e.theta),
+            "theta": None if theta is None or not isfinite(theta := float(theta)) else theta,
             "cov": cov,
-            "range_m": _finite_or_none(e.range_m),
-            "bearing_rad": _finite_or_none(e.bearing_rad),
+            "range_m": None if range_m is None or not isfinite(r := float(range_m)) else r,
+            "bearing_rad": None if bearing is None or not isfinite(b := float(bearing)) else b,
             "estimator": self.estimator,
             "variant": self.variant,
             "status": e.status.value,
-            "quality": {k: float(v) for k, v in e.quality.items() if math.isfinite(float(v))},
+            "quality": {k: q for k, v in e.quality.items() if isfinite(q := float(v))},
             "source_seq": self.source_seq,
         }
 
-
-def _finite_or_none(v: float | None) -> float | None:
-    return None if v is None or not math.isfinite(float(v)) else float(v)
+    def pose_payload(self, site: str, now: float) -> tuple[dict[str, Any], bytes]:
+        """:meth:`pose_doc` and its JSON, as :func:`wire.encode_pose_doc` gives it (the
+        same ``ValueError`` when ``x``, ``y`` or ``now`` is not finite); the other numbers
+        are finite by construction, so only those three are checked."""
+        doc = self.pose_doc(site, now)
+        if not (isfinite(doc["x"]) and isfinite(doc["y"]) and isfinite(doc["t_update"])):
+            raise ValueError(f"pose of {self.entity_id}: a number is NaN or infinite")
+        return doc, wire.encode_pose_doc(doc, checked=True)
 
 
 @dataclass(frozen=True)

@@ -256,9 +256,8 @@ class Publication:
         publish = self._publish if outbox is None else None
         sends: list[tuple[str, bytes]] = []
         for out in outputs:
-            raw = out.pose_doc(site, now)  # built once, no model
-            try:
-                payload = wire.encode_pose_doc(raw)  # refuses NaN and infinities
+            try:  # built and encoded once, no model; refuses NaN and infinities
+                raw, payload = out.pose_payload(site, now)
             except ValueError:
                 self._drop(channel, wire.DropReason.ESTIMATOR_ERROR, f"{out.entity_id}: non-finite")
                 continue

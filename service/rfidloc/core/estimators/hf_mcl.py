@@ -288,6 +288,7 @@ class HfMcl:
         self._lo = self._tags.min(axis=0)
         self._hi = self._tags.max(axis=0)
         self._kern = kernels.compiled() if cfg.compiled else None
+        self._motion_sigma = np.asarray(cfg.motion_sigma)
         self._sigma_dt = np.asarray(cfg.motion_sigma, dtype=float) * cfg.update_period_s
         self._no_extra = np.zeros(0)
         self._disc_cov = _detection_disc_cov(self._readers, self._r_h)
@@ -334,7 +335,7 @@ class HfMcl:
         if self._noise.shape[1] != th.size:
             self._noise = np.empty((3, th.size))
         if self._kern is not None:  # the noise drawn in the kernel from its own counter
-            sigma_dt = self._sigma_dt if dt is None else np.asarray(self.config.motion_sigma) * dt
+            sigma_dt = self._sigma_dt if dt is None else self._motion_sigma * dt
             self._kern.mcl_motion_drawn(
                 self._xy, th, c, s, dx, dy, dtheta, self._draws, self._noise, sigma_dt
             )
