@@ -156,26 +156,21 @@ class HfMclFeeder(Feeder[HfMcl]):
 
     def on_rounds(self, rounds: list[wire.QueuedRound], *, batch: bool) -> set[str]:
         out: set[str] = set()
-        readers, tags = self._reader_index, self._tag_index  # hoisted: per round below
         for rnd in rounds:
-            reader = readers.get((rnd.reader_id, rnd.antenna))
+            reader = self._reader_index.get((rnd.reader_id, rnd.antenna))
             if reader is None:
                 continue
-            t, start = rnd.t, self._period_start
-            if start is not None and t >= start + self._period_s:
+            if self._period_start is not None and rnd.t >= self._period_start + self._period_s:
                 out |= self._close_period()
-                start = None
-            if start is None:
-                self._period_start = t
-            self._period_t = max(t, self._period_t or t)
-            if rnd.epcs:
-                dets = self._detections
-                for epc in rnd.epcs:
-                    tag = tags.get(epc)
-                    if tag is None:
-                        self._unknown_epcs += 1
-                    else:
-                        dets.add((reader, tag))
+            if self._period_start is None:
+                self._period_start = rnd.t
+            self._period_t = max(rnd.t, self._period_t or rnd.t)
+            for epc in rnd.epcs:
+                tag = self._tag_index.get(epc)
+                if tag is None:
+                    self._unknown_epcs += 1
+                else:
+                    self._detections.add((reader, tag))
             self._period_seq = rnd.seq
         return out
 
