@@ -117,6 +117,26 @@ def test_kdtree_tie_handling_picks_lowest_cell() -> None:
     np.testing.assert_array_equal(e_kd, e_sc)
     assert list(k_kd[:6]) == [3, 3, 10, 40, 800, 800]
     assert len(pm.distinct_tree[1]) < pm.n_cells  # the search went by distinct vectors
+    vectors, first = np.unique(pm.powers.T, axis=0, return_index=True)
+    tree, smallest = pm.distinct_tree
+    np.testing.assert_array_equal(smallest, first)  # each distinct vector's smallest cell
+    np.testing.assert_array_equal(tree.data, vectors)
+
+
+def test_a_map_of_distinct_vectors_searches_the_cells_tree() -> None:
+    """With no two cells alike, the distinct vectors' search is the cells' tree itself (no
+    second tree), every cell its own vector, and the batched search still equals the scan."""
+    pm = PowerMap(small_config(q_levels=12).geometry())
+    assert len(np.unique(pm.powers.T, axis=0)) == pm.n_cells
+    tree, smallest = pm.distinct_tree
+    assert tree is pm.tree
+    np.testing.assert_array_equal(smallest, np.arange(pm.n_cells))
+    rng = np.random.default_rng(8)
+    r = pm.powers[:, rng.integers(0, pm.n_cells, 300)].T + rng.normal(0.0, 0.5, (300, 3))
+    k_kd, e_kd = pm.match_batch(r, "kdtree")
+    k_sc, e_sc = pm.match_batch(r, "scan")
+    np.testing.assert_array_equal(k_kd, k_sc)
+    np.testing.assert_array_equal(e_kd, e_sc)
 
 
 def test_squared_error_is_eq14_squared() -> None:

@@ -164,7 +164,8 @@ class MapMatchFeeder(Feeder[AnyMatcher]):
         self.matcher = self._new_matcher()
         # Build the shared table's lazy search structures at site load, not during the
         # first rounds (once per cached table; on a 1M-cell map ~2 s of CPU for the table
-        # and the cells' tree, ~1.1 s for the distinct vectors' tree).
+        # and the cells' tree, ~0.6 s for the distinct vectors' tree, none of it a
+        # second tree when every vector is distinct).
         pm = self.matcher.power_map
         _ = pm.tree, pm.distinct_tree, pm.cell_frames
 

@@ -498,11 +498,21 @@ class PowerMap:
     @property
     def distinct_tree(self) -> tuple[cKDTree, IntArray]:
         """A k-d tree over the distinct power vectors (cells of equal vectors once) and, per
-        distinct vector, its smallest cell; built on first use (:meth:`match_batch`)."""
+        distinct vector, its smallest cell; built on first use (:meth:`match_batch`). A map
+        whose vectors are all distinct takes the cells' tree (:attr:`tree`), not a copy."""
         if self._distinct is None:
-            vectors, first = np.unique(self.powers.T, axis=0, return_index=True)
-            tree = cKDTree(vectors, balanced_tree=False, compact_nodes=False)
-            self._distinct = (tree, first.astype(np.int64))
+            cells = self.powers.T
+            order = np.lexsort(
+                cells.T[::-1]
+            )  # stable: a run of equal rows starts at its smallest cell
+            ranked = cells[order]
+            starts = np.ones(len(ranked), dtype=bool)
+            starts[1:] = np.any(ranked[1:] != ranked[:-1], axis=1)
+            if starts.all():
+                self._distinct = (self.tree, np.arange(len(cells), dtype=np.int64))
+            else:
+                tree = cKDTree(ranked[starts], balanced_tree=False, compact_nodes=False)
+                self._distinct = (tree, order[starts].astype(np.int64))
         return self._distinct
 
     def cell_params(self, k: IntArray | int) -> tuple[FloatArray, FloatArray, FloatArray]:
