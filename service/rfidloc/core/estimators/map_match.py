@@ -654,6 +654,50 @@ def _mode_split(
     return ModeSplit(share, math.sqrt(max(d2, 0.0)), spread)
 
 
+Evidence = tuple[FloatArray, int, ModeSplit]
+"""A validity set's covariance (world frame), size on the search table and modes."""
+
+
+def _evidence_many(
+    matchers: Sequence[MapMatcher], out: FloatArray, pm: PowerMap
+) -> list[Evidence | None]:
+    """:meth:`MapMatcher._evidence_of` of each matcher's row of one compiled call on the
+    covariance table ``pm`` (None for a row that :meth:`MapMatcher._evidence_compiled`
+    would not take as it is), with the 3x3 products and solves of all rows stacked: each
+    matrix by the same BLAS and LAPACK calls as one row alone, so the same numbers bit for
+    bit."""
+    km = kernels_map_match
+    res: list[Evidence | None] = [None] * len(matchers)
+    rows = [i for i, m in enumerate(matchers) if m._evidence_rows_of(out[i])]
+    if not rows:
+        return res
+    sel = out[rows]
+    rot = np.array([matchers[i]._rot for i in rows])
+    grid = np.array([matchers[i]._grid_var for i in rows])
+    covs = rot @ sel[:, km.COV : km.COV + 9].reshape(-1, 3, 3) @ rot.transpose(0, 2, 1) + grid
+    split = [j for j in range(len(rows)) if sel[j, km.N_PARTS] >= 2]
+    modes = dict.fromkeys(range(len(rows)), ModeSplit(0.0, 0.0))
+    if split:
+        two = sel[split]
+        m1, s1 = two[:, km.MEAN_1 : km.MEAN_1 + 3], two[:, km.COV_1 : km.COV_1 + 9]
+        m2, s2 = two[:, km.MEAN_2 : km.MEAN_2 + 3], two[:, km.COV_2 : km.COV_2 + 9]
+        s1, s2 = s1.reshape(-1, 3, 3), s2.reshape(-1, 3, 3)
+        delta = m2 - m1
+        for j, (a, b) in enumerate(zip(m1[:, 2].tolist(), m2[:, 2].tolist(), strict=True)):
+            delta[j, 2] = _wrap(b - a)
+        g = pm.grid_var
+        x = np.linalg.solve(s1 + s2 + 2.0 * g, delta[..., None])[..., 0]
+        shares = (two[:, km.SIZE_2] / two[:, km.N_CELLS]).tolist()
+        for j, i in enumerate(split):
+            d2 = 2.0 * float(delta[j] @ x[j])
+            spread = max(top_std(s1[j] + g), top_std(s2[j] + g))
+            modes[i] = ModeSplit(shares[j], math.sqrt(max(d2, 0.0)), spread)
+    n_all = [m._map.n_cells for m in matchers]
+    for j, (i, size) in enumerate(zip(rows, sel[:, km.N_CELLS].tolist(), strict=True)):
+        res[i] = (covs[j], round(int(size) * n_all[i] / pm.n_cells), modes[j])
+    return res
+
+
 def _warm(kern: Any) -> None:
     """Call the validity-set kernels once with :meth:`MapMatcher._evidence_compiled`'s and
     :meth:`MapMatcher.prepare_evidence`'s argument types (C-contiguous float64 tables and
@@ -821,7 +865,8 @@ class MapMatcher:
         self._memo_checked: object = None  # the memo found current in round _checked_at
         self._checked_at = -1
         self._stale_at = -1  # the round whose check found the memo due
-        self._pending: tuple[int, FloatArray] | None = None  # (round, kernel result)
+        # (round, kernel result, the evidence prepare_evidence derived from it, or None)
+        self._pending: tuple[int, FloatArray, Evidence | None] | None = None
         # what estimate() and status derive from one memo (layouts without a mirror pose)
         self._derived: tuple[object, FloatArray, Status] | None = None
 
@@ -1299,8 +1344,9 @@ class MapMatcher:
             out = kern.set_evidence_many(
                 pm.powers, readings, c2, frames[0], g.n_d, g.n_phi, g.n_theta, pm.block_bounds
             )
-            for m, row in zip(ms, out, strict=True):
-                m._pending = (m._n_rounds, row)
+            evidence = _evidence_many(ms, out, pm)
+            for m, row, ev in zip(ms, out, evidence, strict=True):
+                m._pending = (m._n_rounds, row, ev)
 
     def _derived_of_memo(self) -> tuple[object, FloatArray, Status] | None:
         """The published covariance and status derived from the current memo, kept while it
@@ -1354,7 +1400,9 @@ class MapMatcher:
         g = pm.geometry
         pending, self._pending = self._pending, None
         if pending is not None and pending[0] == self._n_rounds:
-            out = pending[1]  # prepare_evidence's, for this round's reading
+            if pending[2] is not None:  # prepare_evidence's, for this round's reading
+                return pending[2]
+            out = pending[1]
         else:
             out = self._kern.set_evidence(
                 pm.powers,
@@ -1401,6 +1449,12 @@ class MapMatcher:
         m2, s2 = out[km.MEAN_2 : km.MEAN_2 + 3], out[km.COV_2 : km.COV_2 + 9].reshape(3, 3)
         share = float(out[km.SIZE_2]) / size
         return cov, n, _mode_split(m1, s1, m2, s2, share, pm.geometry, pm.grid_var)
+
+    def _evidence_rows_of(self, out: FloatArray) -> bool:
+        """Whether :meth:`_evidence_compiled` takes the covariance table's own result
+        ``out`` as it is (:meth:`_evidence_of` on that table): enough cells within C, and
+        not so many that the reference must run."""
+        return _COV_MIN_CELLS <= out[kernels_map_match.N_CELLS] <= self.config.cov_max_cells
 
     def _cell_within_c(self, k: int, reading: FloatArray) -> bool:
         """Whether search-table cell ``k`` passes eq. 19 (E <= C) for ``reading`` (True for
