@@ -305,6 +305,41 @@ def test_evidence_prepared_for_many_matchers_equals_their_own() -> None:
     assert any(row[km.N_CELLS] >= 2 for row in many)
 
 
+def test_evidence_of_many_rows_equals_each_rows_own() -> None:
+    """The covariances and mode splits of a round's kernel rows, derived with their 3x3
+    products and solves stacked (``_evidence_many``), equal each row's own
+    ``_evidence_of`` bit for bit, for matchers of different antennas, rows of one and two
+    parts, and rows the compiled path does not take as they are (None)."""
+    from rfidloc.core import kernels_map_match as km
+    from rfidloc.core.estimators.map_match import _evidence_many
+
+    cache = PowerMapCache(8)
+    ms = [
+        MapMatcher(_config("numba", tags_xy=TRIANGLE, antenna_boresight_rad=b), 0, cache)
+        for b in (0.7, -1.2, 2.0)
+    ]
+    pm, kern = ms[0]._cov_map, ms[0]._kern
+    assert kern is not None
+    g, frames = pm.geometry, pm.origin_frames(TRIANGLE[0])
+    readings = np.array(_readings(ms[0], 90, 5))
+    c2 = np.full(len(readings), ms[0]._c ** 2)
+    rows = kern.set_evidence_many(
+        pm.powers, readings, c2, frames, g.n_d, g.n_phi, g.n_theta, pm.block_bounds
+    )
+    owners = [ms[i % 3] for i in range(len(rows))]
+    got = _evidence_many(owners, rows, pm)
+    taken = two = 0
+    for m, row, ev in zip(owners, rows, got, strict=True):
+        if not m._evidence_rows_of(row):
+            assert ev is None
+            continue
+        taken += 1
+        two += row[km.N_PARTS] >= 2
+        cov, n, modes = m._evidence_of(row, pm)
+        assert ev is not None and np.array_equal(ev[0], cov) and (ev[1], ev[2]) == (n, modes)
+    assert taken > two > 0 and taken < len(rows)
+
+
 def test_skipping_runs_outside_c_finds_the_full_scans_cells() -> None:
     """The (d, phi) runs the block bounds rule out hold no cell within C: with bounds that
     rule nothing out the kernel's result is the same, bit for bit."""
