@@ -683,15 +683,15 @@ def _evidence_many(
         m2, s2 = two[:, km.MEAN_2 : km.MEAN_2 + 3], two[:, km.COV_2 : km.COV_2 + 9]
         s1, s2 = s1.reshape(-1, 3, 3), s2.reshape(-1, 3, 3)
         delta = m2 - m1
-        for j, (a, b) in enumerate(zip(m1[:, 2].tolist(), m2[:, 2].tolist(), strict=True)):
-            delta[j, 2] = _wrap(b - a)
+        for t, (a, b) in enumerate(zip(m1[:, 2].tolist(), m2[:, 2].tolist(), strict=True)):
+            delta[t, 2] = _wrap(b - a)
         g = pm.grid_var
         x = np.linalg.solve(s1 + s2 + 2.0 * g, delta[..., None])[..., 0]
         shares = (two[:, km.SIZE_2] / two[:, km.N_CELLS]).tolist()
-        for j, i in enumerate(split):
-            d2 = 2.0 * float(delta[j] @ x[j])
-            spread = max(top_std(s1[j] + g), top_std(s2[j] + g))
-            modes[i] = ModeSplit(shares[j], math.sqrt(max(d2, 0.0)), spread)
+        for t, j in enumerate(split):  # t: the row among those of two parts
+            d2 = 2.0 * float(delta[t] @ x[t])
+            spread = max(top_std(s1[t] + g), top_std(s2[t] + g))
+            modes[j] = ModeSplit(shares[t], math.sqrt(max(d2, 0.0)), spread)
     n_all = [m._map.n_cells for m in matchers]
     for j, (i, size) in enumerate(zip(rows, sel[:, km.N_CELLS].tolist(), strict=True)):
         res[i] = (covs[j], round(int(size) * n_all[i] / pm.n_cells), modes[j])
