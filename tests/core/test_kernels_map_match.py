@@ -64,6 +64,20 @@ def _readings(m: MapMatcher, n: int, seed: int) -> list[np.ndarray]:
     return out
 
 
+def _rows_of(m: MapMatcher, n: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """``n`` readings for ``m`` and the compiled call's rows for them on its covariance
+    table (``set_evidence_many``, ``m``'s C for every row)."""
+    pm, kern = m._cov_map, m._kern
+    assert kern is not None
+    g, frames = pm.geometry, pm.origin_frames(m.config.tags_xy[0])
+    readings = np.array(_readings(m, n, seed))
+    c2 = np.full(len(readings), m._c**2)
+    rows = kern.set_evidence_many(
+        pm.powers, readings, c2, frames, g.n_d, g.n_phi, g.n_theta, pm.block_bounds
+    )
+    return readings, rows
+
+
 @pytest.mark.parametrize("case", list(CASES))
 def test_compiled_set_evidence_equals_the_reference(case: str) -> None:
     """On many readings the kernel finds the same cells, parts and counts as the k-d
@@ -292,11 +306,8 @@ def test_evidence_prepared_for_many_matchers_equals_their_own() -> None:
     pm, kern = batched[0]._cov_map, batched[0]._kern
     assert kern is not None
     g, frames = pm.geometry, pm.origin_frames(TRIANGLE[0])
-    readings = np.array(_readings(batched[0], 20, 9))
+    readings, many = _rows_of(batched[0], 20, 9)
     c2 = np.full(len(readings), batched[0]._c ** 2)
-    many = kern.set_evidence_many(
-        pm.powers, readings, c2, frames, g.n_d, g.n_phi, g.n_theta, pm.block_bounds
-    )
     for r, row in zip(readings, many, strict=True):
         one = kern.set_evidence(
             pm.powers, r, c2[0], frames, g.n_d, g.n_phi, g.n_theta, pm.block_bounds
@@ -318,14 +329,8 @@ def test_evidence_of_many_rows_equals_each_rows_own() -> None:
         MapMatcher(_config("numba", tags_xy=TRIANGLE, antenna_boresight_rad=b), 0, cache)
         for b in (0.7, -1.2, 2.0)
     ]
-    pm, kern = ms[0]._cov_map, ms[0]._kern
-    assert kern is not None
-    g, frames = pm.geometry, pm.origin_frames(TRIANGLE[0])
-    readings = np.array(_readings(ms[0], 90, 5))
-    c2 = np.full(len(readings), ms[0]._c ** 2)
-    rows = kern.set_evidence_many(
-        pm.powers, readings, c2, frames, g.n_d, g.n_phi, g.n_theta, pm.block_bounds
-    )
+    pm = ms[0]._cov_map
+    _, rows = _rows_of(ms[0], 90, 5)
     owners = [ms[i % 3] for i in range(len(rows))]
     got = _evidence_many(owners, rows, pm)
     taken = two = 0
