@@ -64,6 +64,20 @@ def _readings(m: MapMatcher, n: int, seed: int) -> list[np.ndarray]:
     return out
 
 
+def _rows_of(m: MapMatcher, n: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """``n`` readings for ``m`` and the compiled call's rows for them on its covariance
+    table (``set_evidence_many``, ``m``'s C for every row)."""
+    pm, kern = m._cov_map, m._kern
+    assert kern is not None
+    g, frames = pm.geometry, pm.origin_frames(m.config.tags_xy[0])
+    readings = np.array(_readings(m, n, seed))
+    c2 = np.full(len(readings), m._c**2)
+    rows = kern.set_evidence_many(
+        pm.powers, readings, c2, frames, g.n_d, g.n_phi, g.n_theta, pm.block_bounds
+    )
+    return readings, rows
+
+
 @pytest.mark.parametrize("case", list(CASES))
 def test_compiled_set_evidence_equals_the_reference(case: str) -> None:
     """On many readings the kernel finds the same cells, parts and counts as the k-d
@@ -292,17 +306,43 @@ def test_evidence_prepared_for_many_matchers_equals_their_own() -> None:
     pm, kern = batched[0]._cov_map, batched[0]._kern
     assert kern is not None
     g, frames = pm.geometry, pm.origin_frames(TRIANGLE[0])
-    readings = np.array(_readings(batched[0], 20, 9))
+    readings, many = _rows_of(batched[0], 20, 9)
     c2 = np.full(len(readings), batched[0]._c ** 2)
-    many = kern.set_evidence_many(
-        pm.powers, readings, c2, frames, g.n_d, g.n_phi, g.n_theta, pm.block_bounds
-    )
     for r, row in zip(readings, many, strict=True):
         one = kern.set_evidence(
             pm.powers, r, c2[0], frames, g.n_d, g.n_phi, g.n_theta, pm.block_bounds
         )
         assert np.array_equal(row, one)
     assert any(row[km.N_CELLS] >= 2 for row in many)
+
+
+def test_evidence_of_many_rows_equals_each_rows_own() -> None:
+    """The covariances and mode splits of a round's kernel rows, derived with their 3x3
+    products and solves stacked (``_evidence_many``), equal each row's own
+    ``_evidence_of`` bit for bit, for matchers of different antennas, rows of one and two
+    parts, and rows the compiled path does not take as they are (None)."""
+    from rfidloc.core import kernels_map_match as km
+    from rfidloc.core.estimators.map_match import _evidence_many
+
+    cache = PowerMapCache(8)
+    ms = [
+        MapMatcher(_config("numba", tags_xy=TRIANGLE, antenna_boresight_rad=b), 0, cache)
+        for b in (0.7, -1.2, 2.0)
+    ]
+    pm = ms[0]._cov_map
+    _, rows = _rows_of(ms[0], 90, 5)
+    owners = [ms[i % 3] for i in range(len(rows))]
+    got = _evidence_many(owners, rows, pm)
+    taken = two = 0
+    for m, row, ev in zip(owners, rows, got, strict=True):
+        if not m._evidence_rows_of(row):
+            assert ev is None
+            continue
+        taken += 1
+        two += row[km.N_PARTS] >= 2
+        cov, n, modes = m._evidence_of(row, pm)
+        assert ev is not None and np.array_equal(ev[0], cov) and (ev[1], ev[2]) == (n, modes)
+    assert taken > two > 0 and taken < len(rows)
 
 
 def test_skipping_runs_outside_c_finds_the_full_scans_cells() -> None:
