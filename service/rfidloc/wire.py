@@ -812,17 +812,11 @@ def encode_pose(pose: PoseMessage) -> bytes:
 _MS_ENCODER = msgspec.json.Encoder()
 
 
-def encode_pose_doc(doc: dict[str, Any], *, checked: bool = False) -> bytes:
-    """UTF-8 JSON of a pose document (``PoseMessage.model_dump(mode="json")``), by msgspec's
-    compiled encoder; ``ValueError`` on NaN or infinities, as :func:`encode_pose`
-    (``checked``: the caller knows every number finite, as ``Output.pose_payload`` does)."""
-    if checked:
-        return _MS_ENCODER.encode(doc)
-    optional = (doc["t"], doc["theta"], doc["range_m"], doc["bearing_rad"])
-    values = [doc["x"], doc["y"], doc["t_update"], *(v for v in optional if v is not None)]
-    values += [c for row in doc["cov"] for c in row] + list(doc["quality"].values())
-    if not all(map(math.isfinite, values)):
-        raise ValueError(f"pose of {doc['entity_id']}: a number is NaN or infinite")
+def encode_pose_doc(doc: dict[str, Any]) -> bytes:
+    """UTF-8 JSON of a pose document (``PoseMessage.model_dump(mode="json")``) whose numbers
+    are all finite, by msgspec's compiled encoder: ``Output.pose_payload``, its one caller,
+    makes them so and refuses NaN and infinities in ``x``, ``y`` and ``t_update``, as
+    :func:`encode_pose` does."""
     return _MS_ENCODER.encode(doc)
 
 

@@ -357,7 +357,8 @@ def test_order_guard_takes_millisecond_timestamps_as_seq_but_not_a_forged_leap()
 
 def test_a_pose_document_is_the_models_dump_and_encodes_once_to_the_same_json() -> None:
     """``Output.pose_doc`` is ``PoseMessage.model_dump(mode="json")`` without the model, and
-    ``encode_pose_doc`` gives the document ``encode_pose`` gives, refusing NaN as it does."""
+    ``Output.pose_payload`` encodes it to the document ``encode_pose`` gives, refusing NaN
+    and infinities in ``x``, ``y`` and ``t_update`` as it does (the others made finite)."""
     import numpy as np
 
     from rfidloc.core.types import Estimate, Status
@@ -366,25 +367,21 @@ def test_a_pose_document_is_the_models_dump_and_encodes_once_to_the_same_json() 
     cov = np.eye(3) * 0.01
     cov[2, 2] = math.inf  # published as 1e9, as the model's path does
     est = Estimate(1.25, -2.5, 0.3, cov, Status.CONVERGED, t=10.5, quality={"n": 3.0})
-    out = Output("obj1", "object", "world", est, "map_match", "faithful", 7)
-    doc = out.pose_doc("lab", 11.0)
-    pose = out.pose_message("lab", 11.0)
-    assert doc == pose.model_dump(mode="json") and doc["cov"][2][2] == 1e9
-    assert json.loads(wire.encode_pose_doc(doc)) == json.loads(wire.encode_pose(pose))
-    assert wire.decode_pose(wire.encode_pose_doc(doc)) == pose
-    for field, bad in [("x", math.nan), ("t_update", math.inf)]:
-        with pytest.raises(ValueError, match="NaN or infinite"):
-            wire.encode_pose_doc({**doc, field: bad})
-    # pose_payload: the same document and bytes, checking only what pose_doc leaves unchecked
     nan_q = Estimate(
         1.25, -2.5, math.nan, cov, Status.CONVERGED, t=math.inf, quality={"q": math.nan}
     )
     for e in (est, nan_q):
-        o = Output("obj1", "object", "world", e, "map_match", "faithful", 7)
-        d = o.pose_doc("lab", 11.0)
-        assert o.pose_payload("lab", 11.0) == (d, wire.encode_pose_doc(d))
-    assert d["theta"] is None and d["t"] is None and d["quality"] == {}
-    for bad_est, now in [(Estimate(math.nan, 0.0, 0.0, cov, Status.LOST), 11.0), (est, math.inf)]:
+        out = Output("obj1", "object", "world", e, "map_match", "faithful", 7)
+        doc, payload = out.pose_payload("lab", 11.0)
+        pose = out.pose_message("lab", 11.0)
+        assert doc == out.pose_doc("lab", 11.0) == pose.model_dump(mode="json")
+        assert doc["cov"][2][2] == 1e9
+        assert json.loads(payload) == json.loads(wire.encode_pose(pose))
+        assert wire.decode_pose(payload) == pose
+    assert doc["theta"] is None and doc["t"] is None and doc["quality"] == {}
+    bad_x = Estimate(math.nan, 0.0, 0.0, cov, Status.LOST)
+    bad_y = Estimate(0.0, -math.inf, 0.0, cov, Status.LOST)
+    for bad_est, now in [(bad_x, 11.0), (bad_y, 11.0), (est, math.inf)]:
         with pytest.raises(ValueError, match="NaN or infinite"):
             Output("o", "object", "world", bad_est, "map_match", "faithful", 7).pose_payload(
                 "lab", now

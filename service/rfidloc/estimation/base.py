@@ -74,27 +74,27 @@ class Output:
     def pose_doc(self, site: str, now: float) -> dict[str, Any]:
         """The wire message as its JSON document (``PoseMessage.model_dump(mode="json")``,
         built without a model): ``t_update = now``; non-finite covariance entries become
-        1e9, other non-finite optional fields None, non-finite quality entries are left out
-        (``x``, ``y``: :func:`wire.encode_pose_doc` refuses them non-finite)."""
+        1e9, other non-finite optional fields None (:func:`_finite_or_none`), non-finite
+        quality entries are left out (``x``, ``y`` as they are: :meth:`pose_payload` refuses
+        them non-finite)."""
         e = self.estimate
         cov = np.asarray(e.cov, dtype=float).reshape(3, 3).tolist()
         if not all(map(isfinite, cov[0] + cov[1] + cov[2])):  # rare: no array pass
             cov = [[c if isfinite(c) else 1e9 for c in row] for row in cov]
-        t, theta, range_m, bearing = e.t, e.theta, e.range_m, e.bearing_rad
         return {
             "v": wire.WIRE_VERSION,
             "site": site,
             "entity_id": self.entity_id,
             "kind": self.kind,
             "frame": self.frame,
-            "t": None if t is None or not isfinite(t := float(t)) else t,
+            "t": _finite_or_none(e.t),
             "t_update": float(now),
             "x": float(e.x),
             "y": float(e.y),
-            "theta": None if theta is None or not isfinite(theta := float(theta)) else theta,
+            "theta": _finite_or_none(e.theta),
             "cov": cov,
-            "range_m": None if range_m is None or not isfinite(r := float(range_m)) else r,
-            "bearing_rad": None if bearing is None or not isfinite(b := float(bearing)) else b,
+            "range_m": _finite_or_none(e.range_m),
+            "bearing_rad": _finite_or_none(e.bearing_rad),
             "estimator": self.estimator,
             "variant": self.variant,
             "status": e.status.value,
@@ -103,13 +103,18 @@ class Output:
         }
 
     def pose_payload(self, site: str, now: float) -> tuple[dict[str, Any], bytes]:
-        """:meth:`pose_doc` and its JSON, as :func:`wire.encode_pose_doc` gives it (the
-        same ``ValueError`` when ``x``, ``y`` or ``now`` is not finite); the other numbers
-        are finite by construction, so only those three are checked."""
+        """:meth:`pose_doc` and its JSON (:func:`wire.encode_pose_doc`): the one way a pose
+        is encoded. ``ValueError`` when ``x``, ``y`` or ``now`` is not finite; the
+        document's other numbers are finite by construction."""
         doc = self.pose_doc(site, now)
         if not (isfinite(doc["x"]) and isfinite(doc["y"]) and isfinite(doc["t_update"])):
             raise ValueError(f"pose of {self.entity_id}: a number is NaN or infinite")
-        return doc, wire.encode_pose_doc(doc, checked=True)
+        return doc, wire.encode_pose_doc(doc)
+
+
+def _finite_or_none(value: float | None) -> float | None:
+    """An optional field of a pose: ``value`` as a float, None when it is None or not finite."""
+    return None if value is None or not isfinite(v := float(value)) else v
 
 
 @dataclass(frozen=True)
