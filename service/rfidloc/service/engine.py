@@ -1078,6 +1078,8 @@ class Engine:
         dirty: set[str] = set()
         outputs: list[Output] = []
         last: Channel = jobs[-1][0]
+        update_s: list[float] = []  # observed once for the batch (Metrics.observe_many)
+        estimate_s: list[float] = []
         with slot.run_lock:
             for channel, job in jobs:
                 start = time.perf_counter()
@@ -1093,9 +1095,7 @@ class Engine:
                 finally:
                     if channel != "tick":
                         slot.last_input = time.monotonic()
-                self.metrics.child(self.metrics.update_seconds, feeder.kind).observe(
-                    time.perf_counter() - start
-                )
+                update_s.append(time.perf_counter() - start)
                 last = channel
             if dirty:
                 start = time.perf_counter()
@@ -1104,14 +1104,16 @@ class Engine:
                 except Exception as exc:
                     log.exception("estimate of %s failed", feeder.key)
                     self._drop(last, wire.DropReason.ESTIMATOR_ERROR, repr(exc))
-                self.metrics.child(self.metrics.estimate_seconds, feeder.kind).observe(
-                    time.perf_counter() - start
-                )
+                estimate_s.append(time.perf_counter() - start)
             clouds = self._clouds(slot, outputs)
         now = time.time()
-        for entity, update in feeder.take_update_counts():
+        counted = feeder.take_update_counts()
+        for entity, _ in counted:
             slot.last_update[entity] = now
-            self.metrics.child(self.metrics.updates, feeder.kind, update).inc()
+        m, labels = self.metrics, (feeder.kind,)
+        m.observe_many(m.update_seconds, labels, update_s)
+        m.observe_many(m.estimate_seconds, labels, estimate_s)
+        m.inc_many(m.updates, ((feeder.kind, update) for _, update in counted))
         if slot.active and outputs:
             self.publication.emit(slot.site, outputs, now, channel=last, clouds=clouds)
 

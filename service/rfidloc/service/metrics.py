@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import logging
 import time
-from collections.abc import Callable
+from bisect import bisect_left
+from collections.abc import Callable, Iterable, Sequence
 from typing import Any, TypeVar, cast
 
 from prometheus_client import CollectorRegistry, Counter, Gauge, Histogram, generate_latest
@@ -158,6 +159,34 @@ class Metrics:
         if found is None:
             found = self._children.setdefault(key, metric.labels(*labels))
         return cast(M, found)
+
+    def observe_many(
+        self, metric: Histogram, labels: tuple[str, ...], amounts: Sequence[float]
+    ) -> None:
+        """``metric.labels(*labels).observe(a)`` for each of ``amounts``, at once: the same
+        bucket counts, count and sum (the amounts summed first: equal to rounding), each
+        bucket touched once instead of two locks and a scan of the bounds per amount (the
+        child's bucket and sum values, which ``observe`` updates; ``amounts`` are not NaN)."""
+        if not amounts:
+            return
+        child = self.child(metric, *labels)
+        bounds = child._upper_bounds
+        buckets = [0] * len(bounds)
+        for a in amounts:
+            buckets[bisect_left(bounds, a)] += 1  # the first bound >= a, as observe takes
+        for value, n in zip(child._buckets, buckets, strict=True):
+            if n:
+                value.inc(n)
+        child._sum.inc(sum(amounts))
+
+    def inc_many(self, metric: Counter, labels: Iterable[tuple[str, ...]]) -> None:
+        """``metric.labels(*l).inc()`` for each of ``labels``, one increment per distinct
+        label set."""
+        counts: dict[tuple[str, ...], int] = {}
+        for key in labels:
+            counts[key] = counts.get(key, 0) + 1
+        for key, n in counts.items():
+            self.child(metric, *key).inc(n)
 
     def track_queue(self, name: str, depth: Callable[[], float]) -> None:
         """Export ``depth()`` as the depth of queue ``name`` at scrape time."""
