@@ -419,14 +419,14 @@ def test_the_compiled_coarse_pass_gives_the_array_codes_posterior_and_poses(
         assert near > 0  # the guarded case was exercised
 
 
-def test_an_ambiguous_pose_is_the_array_codes_to_the_bit() -> None:
-    """An ambiguous pose is the coarse moments: the compiled pass hands them to the array
-    code, so both kernels report the same bits."""
+def test_an_ambiguous_pose_is_the_array_codes_to_rounding() -> None:
+    """An ambiguous pose is the coarse moments, the compiled pass's: the array code's to
+    rounding (positions within 1e-12 m), the same status."""
     two, ant, rssi = _mirror_pair()
     obs = observe(two, ant, rssi)
     loc = FixedTagLocaliser(two)
     fast = loc.update(ant, rssi)
     slow = localise(two.model_copy(update={"kernel": "numpy"}), obs)
-    assert fast.status is Status.AMBIGUOUS
-    assert (fast.x, fast.y, fast.status) == (slow.x, slow.y, slow.status)
-    assert np.array_equal(fast.cov, slow.cov)
+    assert fast.status is slow.status is Status.AMBIGUOUS
+    assert math.hypot(fast.x - slow.x, fast.y - slow.y) < 1e-12
+    np.testing.assert_allclose(fast.cov, slow.cov, rtol=1e-9, atol=1e-15)

@@ -797,8 +797,6 @@ def localise(
     ambiguous = split.ambiguous(
         config.ambiguous_min_weight, config.ambiguous_min_separation, config.converged_std_m
     )
-    if ambiguous and fused:  # the coarse moments are the pose: the array code's, as numpy's
-        mean, cov = moments(posterior(config, obs, coarse=kept))
     if not ambiguous:  # refine the one mode on a finer grid
         fine = fine or FineGrid(config)
         window = _window(config, mean, cov, grid.step)
