@@ -2,12 +2,10 @@
 
 from __future__ import annotations
 
-import collections
 import logging
 import time
 from bisect import bisect_left
 from collections.abc import Callable, Iterable, Sequence
-from functools import partial
 from typing import Any, TypeVar, cast
 
 from prometheus_client import CollectorRegistry, Counter, Gauge, Histogram, generate_latest
@@ -172,15 +170,22 @@ class Metrics:
         if not amounts:
             return
         child = self.child(metric, *labels)
-        bucket_of = partial(bisect_left, child._upper_bounds)  # the first bound >= a: observe's
-        for i, n in collections.Counter(map(bucket_of, amounts)).items():
-            child._buckets[i].inc(n)
+        bounds = child._upper_bounds
+        buckets = [0] * len(bounds)
+        for a in amounts:
+            buckets[bisect_left(bounds, a)] += 1  # the first bound >= a, as observe takes
+        for value, n in zip(child._buckets, buckets, strict=True):
+            if n:
+                value.inc(n)
         child._sum.inc(sum(amounts))
 
     def inc_many(self, metric: Counter, labels: Iterable[tuple[str, ...]]) -> None:
         """``metric.labels(*l).inc()`` for each of ``labels``, one increment per distinct
         label set."""
-        for key, n in collections.Counter(labels).items():
+        counts: dict[tuple[str, ...], int] = {}
+        for key in labels:
+            counts[key] = counts.get(key, 0) + 1
+        for key, n in counts.items():
             self.child(metric, *key).inc(n)
 
     def track_queue(self, name: str, depth: Callable[[], float]) -> None:
