@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import pytest
-
 from rfidloc.service.metrics import Metrics
 
 
@@ -19,7 +17,7 @@ def _samples(metrics: Metrics) -> dict[tuple[str, tuple[tuple[str, str], ...]], 
 def test_batched_observations_are_the_single_calls_counts_and_sums() -> None:
     """``observe_many`` and ``inc_many`` give the buckets, counts, sums and counter values of
     ``observe`` and ``inc`` called once each (amounts on the bounds, between them and past
-    the last), the sums to rounding (added in another order)."""
+    the last)."""
     amounts = [2.0**-14, 1e-4, 2.0**-12, 2.0**-12, 1e-3, 0.5, 3.0, 8.0, 0.0]
     updates = [("hf_mcl", "observation"), ("hf_mcl", "motion"), ("hf_mcl", "observation")]
     one, many = Metrics(), Metrics()
@@ -36,7 +34,7 @@ def test_batched_observations_are_the_single_calls_counts_and_sums() -> None:
     got, want = _samples(many), _samples(one)
     assert got.keys() == want.keys()
     for key, value in want.items():
-        assert got[key] == (pytest.approx(value, rel=1e-15) if key[0].endswith("_sum") else value)
+        assert got[key] == value, key
     count = many.registry.get_sample_value(
         "rfidloc_estimator_update_seconds_count", {"estimator": "hf_mcl"}
     )

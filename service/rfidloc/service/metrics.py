@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import logging
 import time
-from bisect import bisect_left
 from collections.abc import Callable, Iterable, Sequence
 from typing import Any, TypeVar, cast
 
@@ -163,21 +162,13 @@ class Metrics:
     def observe_many(
         self, metric: Histogram, labels: tuple[str, ...], amounts: Sequence[float]
     ) -> None:
-        """``metric.labels(*labels).observe(a)`` for each of ``amounts``, at once: the same
-        bucket counts, count and sum (the amounts summed first: equal to rounding), each
-        bucket touched once instead of two locks and a scan of the bounds per amount (the
-        child's bucket and sum values, which ``observe`` updates; ``amounts`` are not NaN)."""
+        """``metric.labels(*labels).observe(a)`` for each of ``amounts``: the label set looked
+        up once for the batch (the histogram's own ``observe``, its public API)."""
         if not amounts:
             return
-        child = self.child(metric, *labels)
-        bounds = child._upper_bounds
-        buckets = [0] * len(bounds)
+        observe = self.child(metric, *labels).observe
         for a in amounts:
-            buckets[bisect_left(bounds, a)] += 1  # the first bound >= a, as observe takes
-        for value, n in zip(child._buckets, buckets, strict=True):
-            if n:
-                value.inc(n)
-        child._sum.inc(sum(amounts))
+            observe(a)
 
     def inc_many(self, metric: Counter, labels: Iterable[tuple[str, ...]]) -> None:
         """``metric.labels(*l).inc()`` for each of ``labels``, one increment per distinct
