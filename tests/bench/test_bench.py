@@ -1,4 +1,5 @@
-"""The benchmarks keep working: ``rfidloc bench all --quick --json`` through the real CLI.
+"""The benchmarks keep working: ``rfidloc bench all --quick --scale 0.25 --json`` through the
+real CLI (the service's load at a quarter: the same processes, rows and checks, less CPU).
 
 Nothing here asserts a time or a target: ratios are measured on a noisy machine. What is
 asserted is the document's shape, the correctness conditions the benchmarks are built on
@@ -21,7 +22,6 @@ import pytest
 
 from rfidloc.bench.common import row
 from rfidloc.bench.estimators import (
-    bench_mcl_step,
     hf_entities_us,
     mcl_config,
     mcl_step_cpu_us,
@@ -53,6 +53,8 @@ def bench_doc(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
             "bench",
             "all",
             "--quick",
+            "--scale",  # the service rows at a quarter of the load (225 objects, 13 HF robots)
+            "0.25",
             "--json",
             str(out),
             "--plots",
@@ -135,9 +137,11 @@ def _assert_mcl_kernel_rows(mcl: dict[str, dict[str, Any]]) -> None:
         assert t["unit"] == "us" and math.isclose(t["value"] * mcl[f"steps_per_s{s}"]["value"], 1e6)
 
 
-def test_mcl_step_rows_compare_both_kernels_with_the_library() -> None:
-    rows = {r.metric: r.as_json() for r in bench_mcl_step(True, 3, lambda _: None)}
-    assert all(r["name"] == "mcl_step" for r in rows.values())
+@pytest.mark.slow
+def test_mcl_step_rows_compare_both_kernels_with_the_library(bench_doc: dict[str, Any]) -> None:
+    """The ``mcl_step`` rows of the shared quick run (``bench_mcl_step``, quick form): both
+    kernels against the library, at its accuracy."""
+    rows = _rows(bench_doc, "mcl_step")
     _assert_mcl_kernel_rows(rows)
     assert rows["mean_pos_error"]["value"] < 30.0  # tracked, not just equal
 

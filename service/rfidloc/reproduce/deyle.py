@@ -124,7 +124,7 @@ CALIBRATED_VARIANTS = ("faithful+calibrated", "phase+sensitivity+disc+calibrated
 #: Variants run with the multipath model only (Table I's headline column): their cost per
 #: sweep is a multiple of the others', or their model is the multipath one calibrated.
 MULTIPATH_ONLY = ("phase+sensitivity+4k", "phase+sensitivity+disc", *CALIBRATED_VARIANTS)
-QUICK_REPEATS = 3
+QUICK_REPEATS = 2
 FULL_REPEATS = 20
 
 #: Table I: (mean, std) per (range category, model) for d_error (m), d_relative (%) and

@@ -413,7 +413,7 @@ def _section6(
     quick: bool, seed: int, progress: Progress, cache: PowerMapCache
 ) -> tuple[list[Row], dict[str, Any], dict[str, Any]]:
     trials = 1 if quick else 4
-    spots = SEC6_CENTROIDS_POLAR[::2] if quick else SEC6_CENTROIDS_POLAR
+    spots = SEC6_CENTROIDS_POLAR[::3] if quick else SEC6_CENTROIDS_POLAR
     model = PathLossModel(p_r_d0_dbm=P_R_D0_DBM, d0_m=1.0, q=2.0, angle_loss=PiecewiseLoss())
     truth = model.model_copy(update={"angle_loss": SEC6_TRUE_LOSS})
     channel = Channel(model=truth, sigma_db=1.0, delta_p_db=1.0, boresight_rad=math.pi / 2)
