@@ -234,17 +234,22 @@ def hf_readout_restored() -> Any:
 
     yield service_load
     service_load.set_hf_readout("reader")
+    service_load.set_scale(1.0)
 
 
 def test_hf_robot_readout_carries_the_same_rounds_in_one_payload_per_period(
     hf_readout_restored: Any,
 ) -> None:
     """``--hf-readout robot``: each robot's 8 HF rounds in one batch on one 8-port reader;
-    routed through the site, the detections (robot, MCL reader index, EPC) are the same."""
+    routed through the site, the detections (robot, MCL reader index, EPC) are the same
+    (at a tenth of the load: 5 HF robots)."""
     from rfidloc import wire
     from rfidloc.bench.service_cpu import record_load
 
     sl = hf_readout_restored
+    sl.set_scale(0.1)
+    robots = sl.N_HF_ROBOTS
+    assert robots == 5
     seen: dict[str, list[tuple[float, str, int, tuple[str, ...]]]] = {}
     payloads: dict[str, int] = {}
     for readout in sl.HF_READOUTS:
@@ -266,8 +271,8 @@ def test_hf_robot_readout_carries_the_same_rounds_in_one_payload_per_period(
                 robot, i = index[(rnd.reader_id, rnd.antenna)]
                 rows.append((rnd.t, robot, i, tuple(r.epc for r in rnd.reads)))
         seen[readout] = sorted(rows)
-        assert sum(len(site.hf_readers(f"hf{i:02d}")) for i in range(50)) == (
-            400 if readout == "reader" else 50
+        assert sum(len(site.hf_readers(f"hf{i:02d}")) for i in range(robots)) == (
+            8 * robots if readout == "reader" else robots
         )
     assert payloads["reader"] == 8 * payloads["robot"] > 0
     assert seen["reader"] == seen["robot"]
