@@ -1,4 +1,5 @@
-"""The benchmarks keep working: ``rfidloc bench all --quick --json`` through the real CLI.
+"""The benchmarks keep working: ``rfidloc bench all --quick --scale 0.25 --json`` through the
+real CLI (the service's load at a quarter: the same processes, rows and checks, less CPU).
 
 Nothing here asserts a time or a target: ratios are measured on a noisy machine. What is
 asserted is the document's shape, the correctness conditions the benchmarks are built on
@@ -21,7 +22,6 @@ import pytest
 
 from rfidloc.bench.common import row
 from rfidloc.bench.estimators import (
-    bench_mcl_step,
     hf_entities_us,
     mcl_config,
     mcl_step_cpu_us,
@@ -53,6 +53,8 @@ def bench_doc(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
             "bench",
             "all",
             "--quick",
+            "--scale",  # the service rows at a quarter of the load (225 objects, 13 HF robots)
+            "0.25",
             "--json",
             str(out),
             "--plots",
@@ -135,9 +137,11 @@ def _assert_mcl_kernel_rows(mcl: dict[str, dict[str, Any]]) -> None:
         assert t["unit"] == "us" and math.isclose(t["value"] * mcl[f"steps_per_s{s}"]["value"], 1e6)
 
 
-def test_mcl_step_rows_compare_both_kernels_with_the_library() -> None:
-    rows = {r.metric: r.as_json() for r in bench_mcl_step(True, 3, lambda _: None)}
-    assert all(r["name"] == "mcl_step" for r in rows.values())
+@pytest.mark.slow
+def test_mcl_step_rows_compare_both_kernels_with_the_library(bench_doc: dict[str, Any]) -> None:
+    """The ``mcl_step`` rows of the shared quick run (``bench_mcl_step``, quick form): both
+    kernels against the library, at its accuracy."""
+    rows = _rows(bench_doc, "mcl_step")
     _assert_mcl_kernel_rows(rows)
     assert rows["mean_pos_error"]["value"] < 30.0  # tracked, not just equal
 
@@ -230,17 +234,22 @@ def hf_readout_restored() -> Any:
 
     yield service_load
     service_load.set_hf_readout("reader")
+    service_load.set_scale(1.0)
 
 
 def test_hf_robot_readout_carries_the_same_rounds_in_one_payload_per_period(
     hf_readout_restored: Any,
 ) -> None:
     """``--hf-readout robot``: each robot's 8 HF rounds in one batch on one 8-port reader;
-    routed through the site, the detections (robot, MCL reader index, EPC) are the same."""
+    routed through the site, the detections (robot, MCL reader index, EPC) are the same
+    (at a tenth of the load: 5 HF robots)."""
     from rfidloc import wire
     from rfidloc.bench.service_cpu import record_load
 
     sl = hf_readout_restored
+    sl.set_scale(0.1)
+    robots = sl.N_HF_ROBOTS
+    assert robots == 5
     seen: dict[str, list[tuple[float, str, int, tuple[str, ...]]]] = {}
     payloads: dict[str, int] = {}
     for readout in sl.HF_READOUTS:
@@ -262,8 +271,8 @@ def test_hf_robot_readout_carries_the_same_rounds_in_one_payload_per_period(
                 robot, i = index[(rnd.reader_id, rnd.antenna)]
                 rows.append((rnd.t, robot, i, tuple(r.epc for r in rnd.reads)))
         seen[readout] = sorted(rows)
-        assert sum(len(site.hf_readers(f"hf{i:02d}")) for i in range(50)) == (
-            400 if readout == "reader" else 50
+        assert sum(len(site.hf_readers(f"hf{i:02d}")) for i in range(robots)) == (
+            8 * robots if readout == "reader" else robots
         )
     assert payloads["reader"] == 8 * payloads["robot"] > 0
     assert seen["reader"] == seen["robot"]
