@@ -389,6 +389,36 @@ class BodyLimit:
         await answer(scope, receive, send)
 
 
+def blas_threads() -> dict[str, int]:
+    """The threads each BLAS library loaded in this process may use, by library file."""
+    from threadpoolctl import threadpool_info
+
+    return {
+        Path(p["filepath"]).name: p["num_threads"]
+        for p in threadpool_info()
+        if p["user_api"] == "blas"
+    }
+
+
+def limit_blas(threads: int) -> Callable[[], None]:
+    """Limit every BLAS pool of this process to ``threads`` (0: leave them), logged; returns
+    what puts the limits before back."""
+    from threadpoolctl import threadpool_limits
+
+    if not threads:
+        log.info("BLAS threads left as the libraries set them: %s", blas_threads())
+        return lambda: None
+    before = blas_threads()
+    limiter = threadpool_limits(limits=threads, user_api="blas")
+    log.info(
+        "BLAS threads limited to %d (RFIDLOC_BLAS_THREADS): %s, %s before",
+        threads,
+        blas_threads(),
+        before,
+    )
+    return limiter.restore_original_limits
+
+
 def create_app(settings: ServiceSettings | None = None) -> FastAPI:
     """The service app; nothing opens until the lifespan starts."""
     settings = settings or ServiceSettings()
@@ -402,6 +432,7 @@ def create_app(settings: ServiceSettings | None = None) -> FastAPI:
         trace = from_environment()  # memory diagnostic, off unless RFIDLOC_TRACEMALLOC_PATH
         if trace is not None:
             trace.start()
+        restore_blas = limit_blas(settings.blas_threads)  # process-wide, before any estimator
         try:
             await asyncio.to_thread(_start, state, loop, app)
             yield
@@ -409,6 +440,7 @@ def create_app(settings: ServiceSettings | None = None) -> FastAPI:
             try:
                 await asyncio.to_thread(_stop, state)
             finally:
+                restore_blas()
                 if trace is not None:
                     trace.stop()
 

@@ -59,6 +59,15 @@ class ServiceSettings(BaseSettings, EngineSettings):
         "that; the excess is dropped unanswered, counted rate_limited (0: off)",
     )
 
+    blas_threads: int = Field(
+        1,
+        ge=0,
+        description="threads OpenBLAS (NumPy's and SciPy's linear algebra) may use, set with "
+        "threadpoolctl when the service starts: the estimators solve 2x2 and 3x3 systems, for "
+        "which a pool only spins beside the estimator threads (docs/performance.md); "
+        "0: leave the library's own (OPENBLAS_NUM_THREADS, else one thread a core)",
+    )
+
     api_token: SecretStr | None = Field(None, description="bearer token for every write")
     read_token: SecretStr | None = Field(None, description="bearer token for reads and the WS")
     bus_key: SecretStr | None = Field(
