@@ -416,7 +416,11 @@ def limit_blas(threads: int) -> Callable[[], None]:
         blas_threads(),
         before,
     )
-    return limiter.restore_original_limits
+
+    def restore() -> None:
+        limiter.restore_original_limits()
+
+    return restore
 
 
 def create_app(settings: ServiceSettings | None = None) -> FastAPI:

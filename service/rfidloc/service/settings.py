@@ -63,8 +63,9 @@ class ServiceSettings(BaseSettings, EngineSettings):
         1,
         ge=0,
         description="threads OpenBLAS (NumPy's and SciPy's linear algebra) may use, set with "
-        "threadpoolctl when the service starts: the estimators solve 2x2 and 3x3 systems, for "
-        "which a pool only spins beside the estimator threads (docs/performance.md); "
+        "threadpoolctl when the service starts: the estimators' matrices (2x2, 3x3) are too "
+        "small for a pool to share out, so its threads only compete with the estimators' "
+        "(docs/performance.md, BLAS threads); "
         "0: leave the library's own (OPENBLAS_NUM_THREADS, else one thread a core)",
     )
 
