@@ -59,6 +59,16 @@ class ServiceSettings(BaseSettings, EngineSettings):
         "that; the excess is dropped unanswered, counted rate_limited (0: off)",
     )
 
+    blas_threads: int = Field(
+        1,
+        ge=0,
+        description="threads OpenBLAS (NumPy's and SciPy's linear algebra) may use, set with "
+        "threadpoolctl when the service starts: the estimators' matrices (2x2, 3x3) are too "
+        "small for a pool to share out, so its threads only compete with the estimators' "
+        "(docs/performance.md, BLAS threads); "
+        "0: leave the library's own (OPENBLAS_NUM_THREADS, else one thread a core)",
+    )
+
     api_token: SecretStr | None = Field(None, description="bearer token for every write")
     read_token: SecretStr | None = Field(None, description="bearer token for reads and the WS")
     bus_key: SecretStr | None = Field(
