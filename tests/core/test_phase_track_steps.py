@@ -13,6 +13,7 @@ import pytest
 from rfidloc.core.estimators.phase_track import C_M_S, PhaseTagLocator, PhaseTrackConfig
 from rfidloc.core.estimators.phase_track_rigid import rigid_fit
 from rfidloc.core.types import Status
+from rfidloc.estimation.phase_track import COMPOSED, VARIANTS
 from rfidloc.scoring import POSITION_CHI2_95
 
 CHANNELS_MHZ = [920.625 + 0.5 * i for i in range(8)]
@@ -97,6 +98,28 @@ def test_the_rigid_strip_from_the_steps_holds_the_truth() -> None:
         assert err @ np.linalg.solve(fit.cov, err) <= POSITION_CHI2_95
 
 
-def test_the_sandwich_concentration_is_refused_with_the_steps() -> None:
-    with pytest.raises(ValueError, match="sandwich"):
-        PhaseTrackConfig(phase_model="steps", concentration="sandwich")
+def test_the_sandwich_concentration_of_the_steps_is_finite_and_honest() -> None:
+    # eq. 6 over the apertures that end a step: a concentration of the order of the AR(1)
+    # one, and on a random-walk track a fit whose converged ellipse holds the truth
+    # (the steps of a random walk are independent, so the two agree within a factor)
+    for seed in (1,):
+        ar1 = _track(seed, PhaseTrackConfig(max_range_m=2.0, phase_model="steps"), walk=0.08)
+        cfg = PhaseTrackConfig(max_range_m=2.0, phase_model="steps", concentration="sandwich")
+        sw = _track(seed, cfg, walk=0.08)
+        err, honest = _error(sw, (0.5, 0.8))
+        assert honest and err < 0.06, (seed, err)
+        k_ar1, k_sw = (t.world_estimate()[4]["kappa_eff"] for t in (ar1, sw))
+        assert 0.0 < k_sw < cfg.kappa_max and 0.5 < k_sw / k_ar1 < 3.0, (k_ar1, k_sw)
+        # the peak is the same: the concentration changes the spread only
+        assert np.allclose(sw.world_estimate()[:2], ar1.world_estimate()[:2])
+
+
+def test_the_composed_variants_lay_their_parts_over_one_another() -> None:
+    for name in COMPOSED:
+        parts = name.split("+")
+        want: dict[str, object] = {}
+        for part in parts:
+            want |= VARIANTS[part]
+        assert VARIANTS[name] == want, name
+        PhaseTrackConfig(**VARIANTS[name])  # every composition is a valid config
+    assert VARIANTS["rigid+steps"] == {"rigid": True, "phase_model": "steps"}

@@ -18,9 +18,11 @@ them and profiles every channel's offset out (eq. 3). The ``rigid`` variant plac
 of each of ``rigid_bodies`` (a stated layout: EPC -> offset) jointly, one translation for the
 body (:mod:`rfidloc.core.estimators.phase_track_rigid`); tags on no body are solved alone.
 The ``minimum_phase`` variant also keeps each aperture's RSSI and subtracts the multipath
-phase it implies (eq. 7 of the core module); ``rigid+minimum_phase`` does both. The
-``steps`` variant fits the phase steps between successive apertures (eq. 8: the mismatch of
-real tracks is close to a random walk).
+phase it implies (eq. 7 of the core module). The ``steps`` variant fits the phase steps
+between successive apertures (eq. 8: the mismatch of real tracks is close to a random walk).
+Variants compose with ``+`` (``rigid+minimum_phase``, ``rigid+steps``,
+``minimum_phase+steps``, ``rigid+minimum_phase+steps``, ``sandwich+steps``,
+``rigid+sandwich+steps``: the named variants' overlays laid over one another).
 
 A robot runs either this or ``uhf_tag_pf``: both publish ``{robot}/tags/{EPC}``.
 """
@@ -71,11 +73,23 @@ VARIANTS: dict[str, dict[str, Any]] = {
     # each aperture's phase corrected by the multipath phase its RSSI implies (eq. 7 of the
     # core module: a minimum-phase channel's log-amplitude and phase are a Hilbert pair)
     "minimum_phase": {"multipath": "minimum_phase"},
-    # the same, and the rigid bodies located jointly from the corrected phases
-    "rigid+minimum_phase": {"rigid": True, "multipath": "minimum_phase"},
     # the phase steps between successive apertures fitted in place of the phase levels
     # (eq. 8 of the core module: a mismatch close to a random walk along the path)
     "steps": {"phase_model": "steps"},
+}
+COMPOSED = (
+    "rigid+minimum_phase",
+    "rigid+steps",
+    "minimum_phase+steps",
+    "rigid+minimum_phase+steps",
+    "sandwich+steps",
+    "rigid+sandwich+steps",
+)
+"""Variants composed of the named ones above (their overlays laid over one another, in
+order): each model has its one definition there."""
+VARIANTS |= {
+    name: {k: v for part in name.split("+") for k, v in VARIANTS[part].items()}
+    for name in COMPOSED
 }
 
 IDLE_SOLVE_S = 1.0

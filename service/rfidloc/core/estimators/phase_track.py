@@ -72,7 +72,9 @@ centred phase gradients ``g_m``::
     B = sum_l k_l sum_m sin(r_m) sin(r_m+l) g_m g_m+l^T                            (6)
 
 (Newey & West 1987, Bartlett weights ``k_l``; Andrews 1991's AR(1) bandwidth), then eq. 5
-and the jackknife as in the default.
+and the jackknife as in the default. With the phase steps of eq. 8, the same over the
+apertures that end a step, ``r_m`` their steps' residual and ``g_m`` the gradient of their
+step phase.
 
 **Minimum-phase multipath correction** (``multipath: minimum_phase``, a variant). With a
 direct path stronger than the rest, the round-trip channel ``h = h_d (1 + sum a_i
@@ -246,8 +248,6 @@ class PhaseTrackConfig(BaseModel):
     def _check_kernel(self) -> Self:
         if self.kernel == "numba" and not kernels.numba_available():
             raise ValueError(kernels.NEEDS_NUMBA)
-        if self.phase_model == "steps" and self.concentration == "sandwich":
-            raise ValueError("concentration sandwich is for phase_model levels")
         return self
 
 
@@ -784,15 +784,21 @@ class PhaseTagLocator:
         g_m+l^T`` (the scores' long-run covariance: Newey & West 1987, Econometrica 55,
         Bartlett weights ``k_l``, over Andrews' 1991 AR(1) bandwidth from ``rho``). The
         residuals set the spread whatever their shape, where the AR(1) discount of the
-        default assumes it. None when ``A`` or ``B`` is not positive definite."""
-        xy, wu, beta, _ = self._terms()
-        wgt = np.abs(wu)
-        w_ap = wgt.sum(axis=1)
-        b_ap = (wgt * beta[None, :]).sum(axis=1) / np.maximum(w_ap, 1e-12)
-        diff = p_hat[None, :] - xy
-        d = np.maximum(np.hypot(diff[:, 0], diff[:, 1]), 1e-9)
-        g = b_ap[:, None] * diff / d[:, None]
-        g = g - (w_ap[:, None] * g).sum(axis=0) / max(float(w_ap.sum()), 1e-12)
+        default assumes it. With ``phase_model: steps`` the same over the apertures that
+        end a step (eq. 8): ``g_m`` the weighted mean over its steps of the gradient of the
+        step's phase, ``beta (grad d_m - grad d_m')`` (nothing is profiled, so nothing is
+        centred). None when ``A`` or ``B`` is not positive definite."""
+        if self.config.phase_model == "steps":
+            w_ap, g = self._step_gradients(p_hat)
+        else:
+            xy, wu, beta, _ = self._terms()
+            wgt = np.abs(wu)
+            w_ap = wgt.sum(axis=1)
+            b_ap = (wgt * beta[None, :]).sum(axis=1) / np.maximum(w_ap, 1e-12)
+            diff = p_hat[None, :] - xy
+            d = np.maximum(np.hypot(diff[:, 0], diff[:, 1]), 1e-9)
+            g = b_ap[:, None] * diff / d[:, None]
+            g = g - (w_ap[:, None] * g).sum(axis=0) / max(float(w_ap.sum()), 1e-12)
         m = g.shape[0]
         a = (g * (w_ap * np.cos(res))[:, None]).T @ g
         psi = g * (w_ap * np.sin(res))[:, None]
@@ -805,6 +811,22 @@ class PhaseTagLocator:
         if min(np.linalg.eigvalsh(a).min(), np.linalg.eigvalsh(b).min()) <= 0:
             return None
         return 2.0 / float(np.trace(np.linalg.solve(a, b)))
+
+    def _step_gradients(self, p: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """Per aperture that ends a step (the order of :meth:`_step_residuals`), the weight
+        ``sum_s |w_s q_s|`` of its steps and their weighted mean gradient of the step phase
+        ``beta_s (grad d_m - grad d_m')`` at ``p`` (eq. 8's scores, for eq. 6)."""
+        cur, prev, beta, wq = self._steps()
+        diff = p[None, :] - self._ap[:, :2]
+        unit = diff / np.maximum(np.hypot(diff[:, 0], diff[:, 1]), 1e-9)[:, None]
+        wt = np.abs(wq)
+        gs = (wt * beta)[:, None] * (unit[cur] - unit[prev])
+        n = self.n_apertures
+        w_ap = np.bincount(cur, weights=wt, minlength=n)
+        g = np.stack([np.bincount(cur, weights=gs[:, i], minlength=n) for i in (0, 1)], axis=1)
+        ends = np.unique(cur)
+        w_end = w_ap[ends]
+        return w_end, g[ends] / np.maximum(w_end, 1e-12)[:, None]
 
     def _jackknife_cov(
         self, p_hat: FloatArray, origin: FloatArray, u: FloatArray, v: FloatArray, step: float
