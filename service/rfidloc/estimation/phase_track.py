@@ -20,7 +20,7 @@ body (:mod:`rfidloc.core.estimators.phase_track_rigid`); tags on no body are sol
 The ``minimum_phase`` variant also keeps each aperture's RSSI and subtracts the multipath
 phase it implies (eq. 7 of the core module). The ``steps`` variant fits the phase steps
 between successive apertures (eq. 8: the mismatch of real tracks is close to a random walk).
-Variants compose with ``+`` (``rigid+minimum_phase``, ``rigid+steps``,
+Variants compose with ``+`` (``rigid+minimum_phase``, ``rigid+sandwich``, ``rigid+steps``,
 ``minimum_phase+steps``, ``rigid+minimum_phase+steps``, ``sandwich+steps``,
 ``rigid+sandwich+steps``: the named variants' overlays laid over one another).
 
@@ -79,6 +79,7 @@ VARIANTS: dict[str, dict[str, Any]] = {
 }
 COMPOSED = (
     "rigid+minimum_phase",
+    "rigid+sandwich",
     "rigid+steps",
     "minimum_phase+steps",
     "rigid+minimum_phase+steps",
@@ -88,8 +89,7 @@ COMPOSED = (
 """Variants composed of the named ones above (their overlays laid over one another, in
 order): each model has its one definition there."""
 VARIANTS |= {
-    name: {k: v for part in name.split("+") for k, v in VARIANTS[part].items()}
-    for name in COMPOSED
+    name: {k: v for part in name.split("+") for k, v in VARIANTS[part].items()} for name in COMPOSED
 }
 
 IDLE_SOLVE_S = 1.0

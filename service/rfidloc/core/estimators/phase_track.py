@@ -822,11 +822,11 @@ class PhaseTagLocator:
         wt = np.abs(wq)
         gs = (wt * beta)[:, None] * (unit[cur] - unit[prev])
         n = self.n_apertures
-        w_ap = np.bincount(cur, weights=wt, minlength=n)
+        w_ap: FloatArray = np.bincount(cur, weights=wt, minlength=n).astype(float)
         g = np.stack([np.bincount(cur, weights=gs[:, i], minlength=n) for i in (0, 1)], axis=1)
         ends = np.unique(cur)
         w_end = w_ap[ends]
-        return w_end, g[ends] / np.maximum(w_end, 1e-12)[:, None]
+        return w_end, g[ends].astype(float) / np.maximum(w_end, 1e-12)[:, None]
 
     def _jackknife_cov(
         self, p_hat: FloatArray, origin: FloatArray, u: FloatArray, v: FloatArray, step: float
