@@ -123,3 +123,23 @@ def test_the_composed_variants_lay_their_parts_over_one_another() -> None:
         assert VARIANTS[name] == want, name
         PhaseTrackConfig(**VARIANTS[name])  # every composition is a valid config
     assert VARIANTS["rigid+steps"] == {"rigid": True, "phase_model": "steps"}
+
+
+def test_the_strip_from_the_steps_with_sandwich_weights_holds_the_truth() -> None:
+    # rigid+sandwich+steps: one member with a strong random-walk mismatch fits worst, so
+    # its sandwich concentration (its weight in eq. R1) is the smallest; the strip holds
+    cfg = PhaseTrackConfig(max_range_m=1.5, **VARIANTS["rigid+sandwich+steps"])
+    offsets = [(-0.4, 0.0), (-0.2, 0.0), (0.0, 0.0), (0.2, 0.0), (0.4, 0.0)]
+    walks = [0.3, 0.05, 0.05, 0.05, 0.05]
+    locs = [
+        _track(s, cfg, tag=(0.5 + ox, 0.7 + oy), walk=w)
+        for s, ((ox, oy), w) in enumerate(zip(offsets, walks, strict=True))
+    ]
+    kappas = [loc.world_estimate()[4]["kappa_eff"] for loc in locs]
+    assert int(np.argmin(kappas)) == 0, kappas
+    fit = rigid_fit([(loc, np.array(o)) for loc, o in zip(locs, offsets, strict=True)], cfg)
+    assert fit is not None
+    err = fit.t - np.array([0.5, 0.7])
+    assert float(np.hypot(*err)) < 0.03, err
+    if fit.status is Status.CONVERGED:
+        assert err @ np.linalg.solve(fit.cov, err) <= POSITION_CHI2_95
