@@ -143,3 +143,32 @@ def test_the_strip_from_the_steps_with_sandwich_weights_holds_the_truth() -> Non
     assert float(np.hypot(*err)) < 0.03, err
     if fit.status is Status.CONVERGED:
         assert err @ np.linalg.solve(fit.cov, err) <= POSITION_CHI2_95
+
+
+def _strip_errors(variant: str, seeds: range) -> list[float]:
+    """The strip's error at 0.9 m off the track, five members with random-walk mismatches of
+    0.03-0.25 rad per aperture (a different one per member)."""
+    offsets = [(-0.4, 0.0), (-0.2, 0.0), (0.0, 0.0), (0.2, 0.0), (0.4, 0.0)]
+    cfg = PhaseTrackConfig(max_range_m=1.5, **VARIANTS[variant])
+    out = []
+    for seed in seeds:
+        walks = np.random.default_rng(100 + seed).uniform(0.03, 0.25, len(offsets))
+        locs = [
+            _track(100 * seed + j, cfg, tag=(0.5 + o[0], 0.9), walk=float(w))
+            for j, (o, w) in enumerate(zip(offsets, walks, strict=True))
+        ]
+        fit = rigid_fit([(loc, np.array(o)) for loc, o in zip(locs, offsets, strict=True)], cfg)
+        assert fit is not None
+        err = fit.t - np.array([0.5, 0.9])
+        if fit.status is Status.CONVERGED:
+            assert err @ np.linalg.solve(fit.cov, err) <= POSITION_CHI2_95, (variant, seed)
+        out.append(float(np.hypot(*err)))
+    return out
+
+
+@pytest.mark.long
+def test_under_random_walk_mismatches_the_strips_from_the_steps_beat_the_levels_strip() -> None:
+    levels = float(np.mean(_strip_errors("rigid", range(8))))
+    for variant in ("rigid+steps", "rigid+sandwich+steps"):
+        steps = float(np.mean(_strip_errors(variant, range(8))))
+        assert steps < 0.7 * levels, (variant, levels, steps)
