@@ -13,6 +13,7 @@ import pytest
 from rfidloc.core.estimators.phase_track import C_M_S, PhaseTagLocator, PhaseTrackConfig
 from rfidloc.core.estimators.phase_track_rigid import rigid_fit
 from rfidloc.core.types import Status
+from rfidloc.estimation.phase_track import COMPOSED, VARIANTS
 from rfidloc.scoring import POSITION_CHI2_95
 
 CHANNELS_MHZ = [920.625 + 0.5 * i for i in range(8)]
@@ -97,6 +98,77 @@ def test_the_rigid_strip_from_the_steps_holds_the_truth() -> None:
         assert err @ np.linalg.solve(fit.cov, err) <= POSITION_CHI2_95
 
 
-def test_the_sandwich_concentration_is_refused_with_the_steps() -> None:
-    with pytest.raises(ValueError, match="sandwich"):
-        PhaseTrackConfig(phase_model="steps", concentration="sandwich")
+def test_the_sandwich_concentration_of_the_steps_is_finite_and_honest() -> None:
+    # eq. 6 over the apertures that end a step: a concentration of the order of the AR(1)
+    # one, and on a random-walk track a fit whose converged ellipse holds the truth
+    # (the steps of a random walk are independent, so the two agree within a factor)
+    for seed in (1,):
+        ar1 = _track(seed, PhaseTrackConfig(max_range_m=2.0, phase_model="steps"), walk=0.08)
+        cfg = PhaseTrackConfig(max_range_m=2.0, phase_model="steps", concentration="sandwich")
+        sw = _track(seed, cfg, walk=0.08)
+        err, honest = _error(sw, (0.5, 0.8))
+        assert honest and err < 0.06, (seed, err)
+        k_ar1, k_sw = (t.world_estimate()[4]["kappa_eff"] for t in (ar1, sw))
+        assert 0.0 < k_sw < cfg.kappa_max and 0.5 < k_sw / k_ar1 < 3.0, (k_ar1, k_sw)
+        # the peak is the same: the concentration changes the spread only
+        assert np.allclose(sw.world_estimate()[:2], ar1.world_estimate()[:2])
+
+
+def test_the_composed_variants_lay_their_parts_over_one_another() -> None:
+    for name in COMPOSED:
+        parts = name.split("+")
+        want: dict[str, object] = {}
+        for part in parts:
+            want |= VARIANTS[part]
+        assert VARIANTS[name] == want, name
+        PhaseTrackConfig(**VARIANTS[name])  # every composition is a valid config
+    assert VARIANTS["rigid+steps"] == {"rigid": True, "phase_model": "steps"}
+
+
+def test_the_strip_from_the_steps_with_sandwich_weights_holds_the_truth() -> None:
+    # rigid+sandwich+steps: one member with a strong random-walk mismatch fits worst, so
+    # its sandwich concentration (its weight in eq. R1) is the smallest; the strip holds
+    cfg = PhaseTrackConfig(max_range_m=1.5, **VARIANTS["rigid+sandwich+steps"])
+    offsets = [(-0.4, 0.0), (-0.2, 0.0), (0.0, 0.0), (0.2, 0.0), (0.4, 0.0)]
+    walks = [0.3, 0.05, 0.05, 0.05, 0.05]
+    locs = [
+        _track(s, cfg, tag=(0.5 + ox, 0.7 + oy), walk=w)
+        for s, ((ox, oy), w) in enumerate(zip(offsets, walks, strict=True))
+    ]
+    kappas = [loc.world_estimate()[4]["kappa_eff"] for loc in locs]
+    assert int(np.argmin(kappas)) == 0, kappas
+    fit = rigid_fit([(loc, np.array(o)) for loc, o in zip(locs, offsets, strict=True)], cfg)
+    assert fit is not None
+    err = fit.t - np.array([0.5, 0.7])
+    assert float(np.hypot(*err)) < 0.03, err
+    if fit.status is Status.CONVERGED:
+        assert err @ np.linalg.solve(fit.cov, err) <= POSITION_CHI2_95
+
+
+def _strip_errors(variant: str, seeds: range) -> list[float]:
+    """The strip's error at 0.9 m off the track, five members with random-walk mismatches of
+    0.03-0.25 rad per aperture (a different one per member)."""
+    offsets = [(-0.4, 0.0), (-0.2, 0.0), (0.0, 0.0), (0.2, 0.0), (0.4, 0.0)]
+    cfg = PhaseTrackConfig(max_range_m=1.5, **VARIANTS[variant])
+    out = []
+    for seed in seeds:
+        walks = np.random.default_rng(100 + seed).uniform(0.03, 0.25, len(offsets))
+        locs = [
+            _track(100 * seed + j, cfg, tag=(0.5 + o[0], 0.9), walk=float(w))
+            for j, (o, w) in enumerate(zip(offsets, walks, strict=True))
+        ]
+        fit = rigid_fit([(loc, np.array(o)) for loc, o in zip(locs, offsets, strict=True)], cfg)
+        assert fit is not None
+        err = fit.t - np.array([0.5, 0.9])
+        if fit.status is Status.CONVERGED:
+            assert err @ np.linalg.solve(fit.cov, err) <= POSITION_CHI2_95, (variant, seed)
+        out.append(float(np.hypot(*err)))
+    return out
+
+
+@pytest.mark.long
+def test_under_random_walk_mismatches_the_strips_from_the_steps_beat_the_levels_strip() -> None:
+    levels = float(np.mean(_strip_errors("rigid", range(8))))
+    for variant in ("rigid+steps", "rigid+sandwich+steps"):
+        steps = float(np.mean(_strip_errors(variant, range(8))))
+        assert steps < 0.7 * levels, (variant, levels, steps)
