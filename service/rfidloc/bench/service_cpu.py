@@ -316,6 +316,134 @@ def map_match_estimates(seconds: float, seed: int) -> list[tuple[Any, ...]]:
     return out
 
 
+HF_STEP_PARTS = ("rounds", "odometry", "odometry_kernels", "estimate", "estimate_kernel", "pose")
+""":func:`measure_hf_step`'s split of one robot step, in microseconds per step: the 8 reader
+rounds (``on_rounds``), the odometry that closes the period (the observation and the
+motion; ``odometry_kernels``: ``mcl_update`` and ``mcl_motion_drawn`` of it), the estimate
+(``outputs``; ``estimate_kernel``: ``pose_stats`` of it) and the pose document with its
+JSON (``Output.pose_payload``)."""
+
+_HF_KERNELS = {"mcl_update": "odometry_kernels", "mcl_motion_drawn": "odometry_kernels"}
+_HF_KERNELS |= {"pose_stats": "estimate_kernel"}
+
+
+def _hf_feeders(seed: int) -> tuple[dict[str, Any], dict[str, str]]:
+    """The bench site's ``hf_mcl`` feeders by robot, and each HF reader's robot."""
+    from rfidloc.estimation import build_feeders, resolve_site
+    from rfidloc.estimation.base import Resources
+    from rfidloc.sites import Site
+
+    site = Site.model_validate(sl.site_document(sl.make_plan(seed)))
+    specs = [s for s in resolve_site(site) if s.kind == "hf_mcl"]
+    feeders = {f.entity_id: f for f in build_feeders(specs, seed=seed, resources=Resources())}
+    robot_of = {r.id: r.robot for r in site.readers if r.robot in feeders}
+    return feeders, robot_of
+
+
+def _hf_jobs(seconds: float, seed: int, robot_of: dict[str, str]) -> list[tuple[str, Any]]:
+    """The HF robots' payloads of ``seconds`` of the load, decoded: (robot, rounds or a
+    motion), in due order."""
+    from rfidloc import wire
+
+    jobs: list[tuple[str, Any]] = []
+    for _, key, payload in record_load(seconds, seed, ("hf",), t_base=1000.0):
+        if wire.ingest_channel(key) == "odom":
+            for msg in wire.decode_queued_odometry(payload):
+                jobs.append((msg.robot_id, msg))
+        else:
+            rounds = wire.decode_queued_reads(payload)
+            jobs.append((robot_of[rounds[0].reader_id], rounds))
+    return jobs
+
+
+def _timed_kernels(kern: Any, spent: dict[str, float]) -> Any:
+    """``kern`` with the kernels of :data:`_HF_KERNELS` timed (thread CPU) into ``spent``."""
+    from types import SimpleNamespace
+
+    def timed(fn: Callable[..., Any], part: str) -> Callable[..., Any]:
+        def call(*args: Any) -> Any:
+            t0 = time.thread_time()
+            try:
+                return fn(*args)
+            finally:
+                spent[part] += time.thread_time() - t0
+
+        return call
+
+    names = {n: getattr(kern, n) for n in vars(kern)}
+    return SimpleNamespace(
+        **{n: timed(f, _HF_KERNELS[n]) if n in _HF_KERNELS else f for n, f in names.items()}
+    )
+
+
+def measure_hf_step(seconds: float, seed: int, passes: int = 1) -> dict[str, Any]:
+    """Microseconds per HF robot step (one robot's 50 ms), the feeder path alone.
+
+    ``seconds`` of the 50 HF robots' payloads (decoded first) go through the bench site's
+    ``hf_mcl`` feeders on this thread, as a worker runs them when it keeps up with real time:
+    each reader round its own ``on_rounds``; each odometry message ``on_odometry``, then
+    ``outputs`` and the pose's ``pose_payload``. Thread CPU time per part
+    (:data:`HF_STEP_PARTS`), the heap frozen as the service freezes it. Each pass starts
+    from new feeders (the same seeds, so the same work); the kernels are timed in a pass of
+    their own (the timing wrappers left out of the other parts' figures). Returns the
+    smallest figure of each part over ``passes``, the steps, and a digest of every pose.
+    """
+    import hashlib
+
+    from rfidloc.service import heap
+
+    best: dict[str, float] = {}
+    digest = ""
+    steps = 0
+    for k in range(passes + 1):
+        kernels_pass = k == passes
+        feeders, robot_of = _hf_feeders(seed)
+        jobs = _hf_jobs(seconds, seed, robot_of)
+        spent = dict.fromkeys(HF_STEP_PARTS, 0.0)
+        if kernels_pass:
+            for f in feeders.values():
+                f.filter._kern = _timed_kernels(f.filter._kern, spent)
+        h = hashlib.sha256()
+        steps = 0
+        clock = time.thread_time
+        heap.freeze()
+        try:
+            for robot, job in jobs:
+                feeder = feeders[robot]
+                if isinstance(job, list):
+                    t0 = clock()
+                    feeder.on_rounds(job, batch=False)
+                    spent["rounds"] += clock() - t0
+                    continue
+                t0 = clock()
+                dirty = feeder.on_odometry(job)
+                t1 = clock()
+                outs = feeder.outputs(dirty) if dirty else []
+                t2 = clock()
+                payloads = [o.pose_payload("bench", 0.0)[1] for o in outs]
+                t3 = clock()
+                spent["odometry"] += t1 - t0
+                spent["estimate"] += t2 - t1
+                spent["pose"] += t3 - t2
+                steps += 1
+                for p in payloads:
+                    h.update(p)
+        finally:
+            heap.unfreeze()
+        if kernels_pass:
+            for part in ("odometry_kernels", "estimate_kernel"):
+                best[part] = 1e6 * spent[part] / steps
+        else:
+            digest = h.hexdigest()
+            for part in ("rounds", "odometry", "estimate", "pose"):
+                us = 1e6 * spent[part] / steps
+                best[part] = min(best.get(part, us), us)
+        if h.hexdigest() != digest:
+            raise RuntimeError("HF step: the kernels' pass gave other poses")
+    whole = best["rounds"] + best["odometry"] + best["estimate"] + best["pose"]
+    return {"steps": steps, "us": {"step": whole} | best, "digest": digest}
+
+
 def run(
     *, quick: bool, seed: int, progress: Progress, hf_readout: str = "reader"
 ) -> tuple[list[BenchRow], dict[str, Any]]:
@@ -548,25 +676,52 @@ def run_sharding(
     return rows, {"one_process": one, "together": together, "alone": alone}
 
 
+def hf_role(seconds: float, seed: int) -> dict[str, Any]:
+    """The HF robots' payloads alone through one engine (:func:`measure`): cores, and
+    microseconds of CPU per robot step (50 robots x 20 Hz), all threads and the dispatcher's."""
+    m = measure(seconds, seed, lambda _: None, ("hf",))
+    steps = sl.N_HF_ROBOTS * seconds / sl.HF_PERIOD_S
+    return {
+        "cores": m["cpu_s"] / seconds,
+        "dispatch_cores": m["dispatch_cpu_s"] / seconds,
+        "us_per_step": 1e6 * m["cpu_s"] / steps,
+        "dispatch_us_per_step": 1e6 * m["dispatch_cpu_s"] / steps,
+        "poses": m["poses"],
+        "dropped": m["dropped"],
+    }
+
+
 def main(argv: list[str] | None = None) -> int:
-    """``python -m rfidloc.bench.service_cpu paced ...``: one paced engine process."""
+    """``python -m rfidloc.bench.service_cpu paced ...``: one paced engine process;
+    ``... hf-step``: the HF robot step's split (:func:`measure_hf_step`; ``--engine``: and
+    the HF role through one engine, :func:`hf_role`)."""
     import argparse
     import json
 
     ap = argparse.ArgumentParser(description="rfidloc bench: one engine fed in real time")
-    ap.add_argument("what", choices=["paced"])
+    ap.add_argument("what", choices=["paced", "hf-step"])
     ap.add_argument(
         "--roles",
-        required=True,
-        help="comma-separated: hf, objects, uhf (ROLE:PART/PARTS: a share)",
+        help="paced, required: comma-separated: hf, objects, uhf (ROLE:PART/PARTS: a share)",
     )
-    ap.add_argument("--seconds", type=float, required=True)
+    ap.add_argument("--seconds", type=float, default=4.0, help="seconds of load")
     ap.add_argument("--seed", type=int, default=1)
-    ap.add_argument("--start-at", type=float, required=True, help="unix seconds")
+    ap.add_argument("--start-at", type=float, help="paced, required: unix seconds")
     ap.add_argument("--hf-readout", choices=sl.HF_READOUTS, default="reader")
     ap.add_argument("--workers", type=int, default=DEFAULT_WORKERS, help="engine threads")
     ap.add_argument("--gc-freeze", action="store_true", help="gc.freeze() after the site load")
+    ap.add_argument("--passes", type=int, default=3, help="hf-step: passes, best kept")
+    ap.add_argument("--engine", action="store_true", help="hf-step: the HF role's engine too")
     args = ap.parse_args(argv)
+    if args.what == "hf-step":
+        out: dict[str, Any] = {"load": Path("/proc/loadavg").read_text().split()[:3]}
+        out |= measure_hf_step(args.seconds, args.seed, args.passes)
+        if args.engine:
+            out["engine"] = hf_role(args.seconds, args.seed)
+        print(json.dumps(out))
+        return 0
+    if args.roles is None or args.start_at is None:
+        ap.error("paced: --roles and --start-at are required")
     roles = tuple(args.roles.split(","))
     try:
         for role in roles:
