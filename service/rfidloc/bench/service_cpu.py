@@ -677,15 +677,44 @@ def run_sharding(
 
 
 def hf_role(seconds: float, seed: int) -> dict[str, Any]:
-    """The HF robots' payloads alone through one engine (:func:`measure`): cores, and
-    microseconds of CPU per robot step (50 robots x 20 Hz), all threads and the dispatcher's."""
-    m = measure(seconds, seed, lambda _: None, ("hf",))
+    """The HF robots' payloads alone through one engine: cores and microseconds of CPU per
+    robot step (50 robots x 20 Hz).
+
+    ``engine_*``: :func:`measure` (the dispatcher on this thread, the workers beside it;
+    ``dispatch``: this thread's share). ``run_batch_us_per_step``: the same decoded jobs run
+    through the engine's :meth:`Engine._run_batch` on this thread, one job per batch as a
+    worker runs them when it keeps up (the feeder, the update metrics, the publication with
+    its history buffer and listeners; no queue, no thread hand-off, no dispatching)."""
+    from rfidloc import wire
+    from rfidloc.service.engine import _odometry_job, _rounds_job
+
     steps = sl.N_HF_ROBOTS * seconds / sl.HF_PERIOD_S
+    m = measure(seconds, seed, lambda _: None, ("hf",))
+    _, robot_of = _hf_feeders(seed)
+    jobs = _hf_jobs(seconds, seed, robot_of)
+    settings = EngineSettings(max_age_s=0, max_future_s=0, snapshot_interval_s=0)
+    with _bench_engine(seed, settings, lambda k, p: True, "rfidloc-hfrun-") as (engine, _):
+        runtime = engine.site(sl.SITE)
+        assert runtime is not None
+        batches: list[tuple[Any, list[tuple[Any, Any]]]] = []
+        for robot, job in jobs:
+            if isinstance(job, list):
+                rnd: wire.QueuedRound = job[0]
+                for slot in runtime.antenna_slots[(rnd.reader_id, rnd.antenna)]:
+                    batches.append((slot, [("reads", _rounds_job(job, False))]))
+            else:
+                for slot in runtime.robot_slots[robot]:
+                    batches.append((slot, [("odom", _odometry_job(job))]))
+        t0 = time.thread_time()
+        for slot, batch in batches:
+            engine._run_batch(slot, batch)
+        run_batch = time.thread_time() - t0
     return {
-        "cores": m["cpu_s"] / seconds,
-        "dispatch_cores": m["dispatch_cpu_s"] / seconds,
-        "us_per_step": 1e6 * m["cpu_s"] / steps,
+        "engine_cores": m["cpu_s"] / seconds,
+        "engine_us_per_step": 1e6 * m["cpu_s"] / steps,
         "dispatch_us_per_step": 1e6 * m["dispatch_cpu_s"] / steps,
+        "workers_us_per_step": 1e6 * (m["cpu_s"] - m["dispatch_cpu_s"]) / steps,
+        "run_batch_us_per_step": 1e6 * run_batch / steps,
         "poses": m["poses"],
         "dropped": m["dropped"],
     }

@@ -17,6 +17,7 @@ from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
 
 from rfidloc import wire
 from rfidloc.core.estimators.hf_mcl import HfMcl, HfMclConfig
@@ -117,9 +118,12 @@ class HfMclFeeder(Feeder[HfMcl]):
         tags = fmap.all_tags()
         self._tag_index = {t.epc: i for i, t in enumerate(tags)}
         self._tag_xy = np.array([(t.x, t.y) for t in tags], dtype=float)
+        self._n_tags = len(tags)
         self._reader_index = {
             (rid, a.port): i for i, (rid, a) in enumerate(robot_antennas(site, robot.id, "hf"))
         }
+        # a detection (reader, tag) as one int, reader * tags + tag: its order is the pairs'
+        self._reader_base = {k: i * self._n_tags for k, i in self._reader_index.items()}
         self._period_s = robot.hf_period_s
         n_readers = len(self.config.reader_positions_m)
         if n_readers != len(self._reader_index):
@@ -129,7 +133,7 @@ class HfMclFeeder(Feeder[HfMcl]):
             )
         self._period_start: float | None = None
         self._period_t: float | None = None
-        self._detections: set[tuple[int, int]] = set()
+        self._detections: set[int] = set()  # reader * tags + tag (_reader_base)
         self._unknown_epcs = 0
         self._odom_t: float | None = None
         self._period_seq: int | None = None
@@ -146,31 +150,45 @@ class HfMclFeeder(Feeder[HfMcl]):
     def _close_period(self) -> set[str]:
         if self._period_start is None:
             return set()
-        dets = sorted(self._detections)
+        dets = self._detections
         t = self._period_t
         self._period_start, self._period_t, self._detections = None, None, set()
-        self.filter.update_observation(dets, t=t)
+        self.filter.update_observation(self._pairs(dets), t=t)
         self.last_seq = self._period_seq
         self._counted("observation")
         return {self.entity_id}
 
+    def _pairs(self, codes: set[int]) -> NDArray[np.intp]:
+        """(D, 2) reader and tag indices of the detection codes, in (reader, tag) order."""
+        det = np.empty((len(codes), 2), dtype=np.intp)
+        if codes:
+            det[:, 0], det[:, 1] = np.divmod(np.array(sorted(codes), dtype=np.intp), self._n_tags)
+        return det
+
     def on_rounds(self, rounds: list[wire.QueuedRound], *, batch: bool) -> set[str]:
         out: set[str] = set()
+        bases, period = self._reader_base, self._period_s
         for rnd in rounds:
-            reader = self._reader_index.get((rnd.reader_id, rnd.antenna))
-            if reader is None:
+            base = bases.get((rnd.reader_id, rnd.antenna))
+            if base is None:
                 continue
-            if self._period_start is not None and rnd.t >= self._period_start + self._period_s:
+            t = rnd.t
+            start = self._period_start
+            if start is not None and t >= start + period:
                 out |= self._close_period()
-            if self._period_start is None:
-                self._period_start = rnd.t
-            self._period_t = max(rnd.t, self._period_t or rnd.t)
-            for epc in rnd.epcs:
-                tag = self._tag_index.get(epc)
-                if tag is None:
-                    self._unknown_epcs += 1
-                else:
-                    self._detections.add((reader, tag))
+                start = None
+            if start is None:
+                self._period_start = self._period_t = t
+            elif t > self._period_t:  # type: ignore[operator]  # set with the start
+                self._period_t = t
+            if rnd.epcs:
+                index, dets = self._tag_index, self._detections
+                for epc in rnd.epcs:
+                    tag = index.get(epc)
+                    if tag is None:
+                        self._unknown_epcs += 1
+                    else:
+                        dets.add(base + tag)
             self._period_seq = rnd.seq
         return out
 
@@ -220,7 +238,7 @@ class HfMclFeeder(Feeder[HfMcl]):
                 self._period_start,
                 self._period_t,
                 self._period_seq,
-                sorted([r, t] for r, t in self._detections),
+                self._pairs(self._detections).tolist(),
             ],
         }
 
@@ -231,7 +249,7 @@ class HfMclFeeder(Feeder[HfMcl]):
         self._odom_t = snap.get("odom_t")
         start, t, seq, dets = snap.get("period", [None, None, None, []])
         self._period_start, self._period_t, self._period_seq = start, t, seq
-        self._detections = {(int(r), int(k)) for r, k in dets}
+        self._detections = {int(r) * self._n_tags + int(k) for r, k in dets}
 
     def reset(self) -> None:
         self.resets += 1

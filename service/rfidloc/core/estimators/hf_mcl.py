@@ -200,11 +200,22 @@ class HfMclConfig(BaseModel):
         return self.likelihood_sigma_m or self.horizontal_radius_m
 
 
-def _detections_array(detections: Sequence[tuple[int, int]]) -> NDArray[np.intp]:
+def _detections_array(
+    detections: Sequence[tuple[int, int]] | NDArray[np.intp],
+) -> NDArray[np.intp]:
     """(D, 2) reader and tag indices: the pairs in one pass (``numpy.fromiter``), anything
-    that is not a sequence of pairs as ``numpy.asarray`` reads it."""
+    that is not a sequence of pairs as ``numpy.asarray`` reads it; a (D, 2) C-contiguous
+    ``intp`` array as it is."""
     if not len(detections):
         return _NO_DETECTIONS
+    if (
+        isinstance(detections, np.ndarray)
+        and detections.dtype == np.intp
+        and detections.ndim == 2
+        and detections.shape[1] == 2
+        and detections.flags.c_contiguous
+    ):
+        return detections
     try:
         flat = np.fromiter(chain.from_iterable(detections), np.intp)
     except TypeError:
@@ -430,7 +441,7 @@ class HfMcl:
         self._trig = None
 
     def update_observation(
-        self, detections: Sequence[tuple[int, int]], t: float | None = None
+        self, detections: Sequence[tuple[int, int]] | NDArray[np.intp], t: float | None = None
     ) -> None:
         """One sampling period's reads: (reader index, tag index) pairs (Algorithm 1, 4-13).
 
