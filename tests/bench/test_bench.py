@@ -471,3 +471,24 @@ def test_pose_stream_is_the_same_on_every_run_and_covers_each_kind() -> None:
     kinds = {key.split("/poses/")[1][:2] for key in first}
     assert {"hf", "ob", "uh"} <= kinds, kinds
     assert all(len(h) == 64 for h in first.values())
+
+
+def test_hf_step_split_times_every_robot_step_and_its_poses_do_not_depend_on_the_timing() -> None:
+    """``service_cpu.measure_hf_step`` (``python -m rfidloc.bench.service_cpu hf-step``):
+    every robot's 50 ms step timed in parts; the pass that times the kernels gives the
+    same poses as the one that times the rest."""
+    from rfidloc.bench import service_load
+    from rfidloc.bench.service_cpu import HF_STEP_PARTS, measure_hf_step
+
+    service_load.set_scale(0.05)
+    try:
+        m = measure_hf_step(0.5, 1, passes=1)
+        robots = service_load.N_HF_ROBOTS
+    finally:
+        service_load.set_scale(1.0)
+    assert m["steps"] == robots * 10  # 0.5 s at 20 Hz
+    us = m["us"]
+    assert set(us) == {"step", *HF_STEP_PARTS} and all(v > 0 for v in us.values())
+    parts = us["rounds"] + us["odometry"] + us["estimate"] + us["pose"]
+    assert us["step"] == pytest.approx(parts)
+    assert len(m["digest"]) == 64  # the kernels' pass gave the same (checked in the call)

@@ -340,3 +340,25 @@ def test_converged_poses_lie_in_their_2sigma_ellipse_on_a_seeded_sim_run() -> No
     assert score.n_converged > 100
     assert score.converged_in_2sigma >= 0.9
     assert score.converged_heading_in_2sigma >= 0.9
+
+
+def test_detections_as_an_array_update_as_the_pairs_do() -> None:
+    """A period's detections handed as the (D, 2) index array (the feeder's form) move the
+    filter bit for bit as the same pairs in a list."""
+    runs = []
+    for as_array in (False, True):
+        mcl, poses, field = _sequence(HfMclConfig(), seed=5, steps=40)
+        rng = np.random.default_rng(0)
+        for k in range(1, poses.shape[0]):
+            dx, dy, dth = _odometry(poses[k - 1], poses[k])
+            mcl.update_motion(dx, dy, dth)
+            pairs = sorted(field.detect(poses[k], LAYOUT))
+            dets: Any = np.array(pairs, dtype=np.intp).reshape(-1, 2) if as_array else pairs
+            mcl.update_observation(dets, t=0.05 * k)
+            rng.random()
+        e = mcl.estimate()
+        runs.append((mcl.particles(), e.x, e.y, e.theta, e.status, e.cov.tolist(), e.quality))
+    (pa, *ea), (pb, *eb) = runs
+    for u, v in zip(pa, pb, strict=True):
+        np.testing.assert_array_equal(u, v)
+    assert ea == eb

@@ -327,17 +327,23 @@ _HF_KERNELS = {"mcl_update": "odometry_kernels", "mcl_motion_drawn": "odometry_k
 _HF_KERNELS |= {"pose_stats": "estimate_kernel"}
 
 
-def _hf_feeders(seed: int) -> tuple[dict[str, Any], dict[str, str]]:
-    """The bench site's ``hf_mcl`` feeders by robot, and each HF reader's robot."""
-    from rfidloc.estimation import build_feeders, resolve_site
-    from rfidloc.estimation.base import Resources
+def _hf_specs(seed: int) -> tuple[list[Any], dict[str, str]]:
+    """The bench site's ``hf_mcl`` specs, and each HF reader's robot."""
+    from rfidloc.estimation import resolve_site
     from rfidloc.sites import Site
 
     site = Site.model_validate(sl.site_document(sl.make_plan(seed)))
     specs = [s for s in resolve_site(site) if s.kind == "hf_mcl"]
-    feeders = {f.entity_id: f for f in build_feeders(specs, seed=seed, resources=Resources())}
-    robot_of = {r.id: r.robot for r in site.readers if r.robot in feeders}
-    return feeders, robot_of
+    robots = {s.entity_id for s in specs}
+    return specs, {r.id: r.robot for r in site.readers if r.robot in robots}
+
+
+def _hf_feeders(specs: list[Any], seed: int) -> dict[str, Any]:
+    """New ``hf_mcl`` feeders of ``specs``, by robot."""
+    from rfidloc.estimation import build_feeders
+    from rfidloc.estimation.base import Resources
+
+    return {f.entity_id: f for f in build_feeders(specs, seed=seed, resources=Resources())}
 
 
 def _hf_jobs(seconds: float, seed: int, robot_of: dict[str, str]) -> list[tuple[str, Any]]:
@@ -395,10 +401,11 @@ def measure_hf_step(seconds: float, seed: int, passes: int = 1) -> dict[str, Any
     best: dict[str, float] = {}
     digest = ""
     steps = 0
+    specs, robot_of = _hf_specs(seed)
+    jobs = _hf_jobs(seconds, seed, robot_of)  # rounds and motions are only read
     for k in range(passes + 1):
         kernels_pass = k == passes
-        feeders, robot_of = _hf_feeders(seed)
-        jobs = _hf_jobs(seconds, seed, robot_of)
+        feeders = _hf_feeders(specs, seed)
         spent = dict.fromkeys(HF_STEP_PARTS, 0.0)
         if kernels_pass:
             for f in feeders.values():
@@ -420,7 +427,7 @@ def measure_hf_step(seconds: float, seed: int, passes: int = 1) -> dict[str, Any
                 t1 = clock()
                 outs = feeder.outputs(dirty) if dirty else []
                 t2 = clock()
-                payloads = [o.pose_payload("bench", 0.0)[1] for o in outs]
+                payloads = [o.pose_payload(sl.SITE, 0.0)[1] for o in outs]
                 t3 = clock()
                 spent["odometry"] += t1 - t0
                 spent["estimate"] += t2 - t1
@@ -690,8 +697,7 @@ def hf_role(seconds: float, seed: int) -> dict[str, Any]:
 
     steps = sl.N_HF_ROBOTS * seconds / sl.HF_PERIOD_S
     m = measure(seconds, seed, lambda _: None, ("hf",))
-    _, robot_of = _hf_feeders(seed)
-    jobs = _hf_jobs(seconds, seed, robot_of)
+    jobs = _hf_jobs(seconds, seed, _hf_specs(seed)[1])
     settings = EngineSettings(max_age_s=0, max_future_s=0, snapshot_interval_s=0)
     with _bench_engine(seed, settings, lambda k, p: True, "rfidloc-hfrun-") as (engine, _):
         runtime = engine.site(sl.SITE)
