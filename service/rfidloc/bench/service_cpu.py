@@ -749,7 +749,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--engine", action="store_true", help="hf-step: the HF role's engine too")
     args = ap.parse_args(argv)
     if args.what == "hf-step":
+        sl.set_hf_readout(args.hf_readout)
         out: dict[str, Any] = {"load": Path("/proc/loadavg").read_text().split()[:3]}
+        out["hf_readout"] = args.hf_readout
         out |= measure_hf_step(args.seconds, args.seed, args.passes)
         if args.engine:
             out["engine"] = hf_role(args.seconds, args.seed)
