@@ -160,10 +160,10 @@ class HfMclFeeder(Feeder[HfMcl]):
 
     def _pairs(self, codes: set[int]) -> NDArray[np.intp]:
         """(D, 2) reader and tag indices of the detection codes, in (reader, tag) order."""
-        det = np.empty((len(codes), 2), dtype=np.intp)
-        if codes:
-            det[:, 0], det[:, 1] = np.divmod(np.array(sorted(codes), dtype=np.intp), self._n_tags)
-        return det
+        flat: list[int] = []  # a few detections a period: Python's divmod, one array
+        for code in sorted(codes):
+            flat += divmod(code, self._n_tags)
+        return np.array(flat, dtype=np.intp).reshape(-1, 2)
 
     def on_rounds(self, rounds: list[wire.QueuedRound], *, batch: bool) -> set[str]:
         out: set[str] = set()
