@@ -281,6 +281,25 @@ def test_hf_robot_readout_carries_the_same_rounds_in_one_payload_per_period(
         sl.set_hf_readout("bus")
 
 
+def test_hf_readouts_give_the_same_poses_but_for_the_source_seq(
+    hf_readout_restored: Any,
+) -> None:
+    """The same rounds as 8 one-round payloads or one batch per period: through one engine
+    (dispatcher, workers, feeders), every pose of every HF robot is the same but for its
+    ``source_seq`` (the seq of the period's last round, numbered by its source: reader r7's
+    own at ``reader``, the 8-port reader's at ``robot``). A tenth of the load: 5 robots."""
+    from rfidloc.bench.service_cpu import pose_stream
+
+    sl = hf_readout_restored
+    sl.set_scale(0.1)
+    estimates = {}
+    for readout in sl.HF_READOUTS:
+        sl.set_hf_readout(readout)
+        estimates[readout] = pose_stream(0.3, 1, ("hf",), leave_out=("t_update", "source_seq"))
+    assert len(estimates["robot"]) == sl.N_HF_ROBOTS == 5
+    assert estimates["reader"] == estimates["robot"]
+
+
 @pytest.mark.slow
 def test_paced_shard_replay_reports_latency_cores_and_drops() -> None:
     """One paced engine process (the sharding rows' unit) feeds its share in real time."""

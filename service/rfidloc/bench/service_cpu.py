@@ -203,15 +203,21 @@ def measure(
 
 
 def pose_stream(
-    seconds: float, seed: int, roles: tuple[str, ...] = ROLES, t_base: float = 1000.0
+    seconds: float,
+    seed: int,
+    roles: tuple[str, ...] = ROLES,
+    t_base: float = 1000.0,
+    leave_out: tuple[str, ...] = ("t_update",),
 ) -> dict[str, str]:
     """Entity -> SHA-256 of every pose the engine publishes for it, in order, over
     ``seconds`` of the load: to compare two builds' pose streams bit for bit.
 
     The path is made deterministic: each queued update is its own batch (``max_batch=1``,
     so no timing folds updates into one estimate), no idle tick (it closes a period on the
-    wall clock) and no freshness check (read times from ``t_base``). ``t_update`` (the wall
-    time of the estimate) is left out of each pose; everything else is hashed as encoded.
+    wall clock) and no freshness check (read times from ``t_base``). The fields of
+    ``leave_out`` are left out of each pose (by default ``t_update``, the wall time of the
+    estimate; ``source_seq`` too to compare the HF readouts, which number their rounds on
+    other sources); everything else is hashed as encoded.
     """
     import hashlib
     import json
@@ -223,7 +229,8 @@ def pose_stream(
 
     def publish(key: str, payload: bytes) -> bool:
         doc = json.loads(payload)
-        doc.pop("t_update")
+        for name in leave_out:
+            doc.pop(name)
         with lock:
             h = streams.get(key)
             if h is None:
@@ -392,14 +399,18 @@ def measure_hf_step(seconds: float, seed: int, passes: int = 1) -> dict[str, Any
     (:data:`HF_STEP_PARTS`), the heap frozen as the service freezes it. Each pass starts
     from new feeders (the same seeds, so the same work); the kernels are timed in a pass of
     their own (the timing wrappers left out of the other parts' figures). Returns the
-    smallest figure of each part over ``passes``, the steps, and a digest of every pose.
+    smallest figure of each part over ``passes``, the steps, a digest of every pose
+    (``digest``) and one of every pose with its ``source_seq`` left out
+    (``estimates_digest``: the same at both HF readouts, whose rounds carry the seqs of other
+    sources: a reader's own at ``reader``, the robot's 8-port reader's at ``robot``).
     """
     import hashlib
 
+    from rfidloc import wire
     from rfidloc.service import heap
 
     best: dict[str, float] = {}
-    digest = ""
+    digest = estimates_digest = ""
     steps = 0
     specs, robot_of = _hf_specs(seed)
     jobs = _hf_jobs(seconds, seed, robot_of)  # rounds and motions are only read
@@ -410,7 +421,7 @@ def measure_hf_step(seconds: float, seed: int, passes: int = 1) -> dict[str, Any
         if kernels_pass:
             for f in feeders.values():
                 f.filter._kern = _timed_kernels(f.filter._kern, spent)
-        h = hashlib.sha256()
+        h, h_est = hashlib.sha256(), hashlib.sha256()
         steps = 0
         clock = time.thread_time
         heap.freeze()
@@ -427,28 +438,34 @@ def measure_hf_step(seconds: float, seed: int, passes: int = 1) -> dict[str, Any
                 t1 = clock()
                 outs = feeder.outputs(dirty) if dirty else []
                 t2 = clock()
-                payloads = [o.pose_payload(sl.SITE, 0.0)[1] for o in outs]
+                payloads = [o.pose_payload(sl.SITE, 0.0) for o in outs]
                 t3 = clock()
                 spent["odometry"] += t1 - t0
                 spent["estimate"] += t2 - t1
                 spent["pose"] += t3 - t2
                 steps += 1
-                for p in payloads:
+                for doc, p in payloads:
                     h.update(p)
+                    h_est.update(wire.encode_pose_doc(doc | {"source_seq": None}))
         finally:
             heap.unfreeze()
         if kernels_pass:
             for part in ("odometry_kernels", "estimate_kernel"):
                 best[part] = 1e6 * spent[part] / steps
         else:
-            digest = h.hexdigest()
+            digest, estimates_digest = h.hexdigest(), h_est.hexdigest()
             for part in ("rounds", "odometry", "estimate", "pose"):
                 us = 1e6 * spent[part] / steps
                 best[part] = min(best.get(part, us), us)
         if h.hexdigest() != digest:
             raise RuntimeError("HF step: the kernels' pass gave other poses")
     whole = best["rounds"] + best["odometry"] + best["estimate"] + best["pose"]
-    return {"steps": steps, "us": {"step": whole} | best, "digest": digest}
+    return {
+        "steps": steps,
+        "us": {"step": whole} | best,
+        "digest": digest,
+        "estimates_digest": estimates_digest,
+    }
 
 
 def run(
