@@ -53,6 +53,25 @@ def numba_available() -> bool:
 FASTMATH = frozenset({"contract", "arcp", "nsz"})
 
 
+#: The compiled kernels each estimator kind can call (in :func:`compiled`'s namespace; for
+#: ``map_match``, :func:`rfidloc.core.kernels_map_match.compiled`'s). Each kind's site-load
+#: warm-up calls every one of them with the argument types of the live path, so no estimate
+#: compiles or loads a kernel (``tests/core/test_kernel_warmup.py`` holds it to that).
+ESTIMATOR_KERNELS: dict[str, tuple[str, ...]] = {
+    "hf_mcl": (
+        "cos_sin", "mcl_motion_drawn", "mcl_update", "mcl_observe", "low_variance_gather",
+        "place_over_tags", "pose_stats", "mode_split_stats",
+    ),
+    "uhf_tag_pf": (
+        "uhf_sweep_ok", "uhf_update", "uhf_disagreements_serial", "uhf_motion",
+        "low_variance_index", "xy_cov", "uhf_estimate_stats", "mode_split_stats",
+    ),
+    "phase_track": ("holo_sum",),
+    "fixed_tag": ("rssi_grid_moments", "rssi_grid_posterior", "mode_split_stats"),
+    "map_match": ("set_evidence", "set_evidence_many", "set_evidence_cells"),
+}  # fmt: skip
+
+
 @functools.cache
 def compiled() -> SimpleNamespace:
     """The kernels below compiled by Numba (``cache=True``: compiled once per machine;

@@ -20,7 +20,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from rfidloc import wire
-from rfidloc.core.estimators.hf_mcl import HfMcl, HfMclConfig
+from rfidloc.core.estimators.hf_mcl import HfMcl, HfMclConfig, warm_kernels
 from rfidloc.core.types import Estimate, FloatArray
 from rfidloc.estimation.base import (
     FAITHFUL,
@@ -283,12 +283,9 @@ class HfMclFeeder(Feeder[HfMcl]):
 
 
 def _warm_kernels(config: HfMclConfig, tags_xy: FloatArray) -> bool:
-    """Run a throwaway filter step once, so the compiled kernels are loaded (numba's cache,
-    a few seconds) at site load, not during the first rounds."""
-    f = HfMcl(config, tags_xy, 0)
-    f.update_motion(0.01, 0.0, 0.001)
-    f.update_observation([(0, 0)], t=0.0)
-    f.estimate()
+    """Compile (or load from numba's cache, a few seconds) every kernel the filter can call
+    at site load, not during the first rounds (:func:`warm_kernels`)."""
+    warm_kernels(config, tags_xy)
     return True
 
 

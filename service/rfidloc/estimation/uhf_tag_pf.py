@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 
 from rfidloc import wire
-from rfidloc.core.estimators.uhf_tag_pf import UhfTagFilter, UhfTagFilterConfig
+from rfidloc.core.estimators.uhf_tag_pf import UhfTagFilter, UhfTagFilterConfig, warm_kernels
 from rfidloc.core.types import FloatArray
 from rfidloc.estimation.base import (
     FAITHFUL,
@@ -364,11 +364,8 @@ def _round_phases(rnd: wire.QueuedRound) -> dict[str, tuple[float, float | None]
 
 
 def _warm_kernels(config: UhfTagFilterConfig) -> bool:
-    """Run a throwaway sweep once, so the compiled kernel is loaded at site load."""
-    f = UhfTagFilter(config, seed=0)
-    f.update_observation(np.array([0, 0]), np.array([15.0, 30.0]), np.array([False, True]))
-    f.update_motion(0.0, 0.0, 0.01)
-    f.estimate()
+    """Compile (or load) every kernel the filter can call at site load (:func:`warm_kernels`)."""
+    warm_kernels(config)
     return True
 
 

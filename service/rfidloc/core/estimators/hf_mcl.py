@@ -804,3 +804,27 @@ class HfMcl:
         self._quality = {k: float(v) for k, v in snap["quality"].items()}
         self._tags_since_reset = {int(j) for j in snap["tags_since_reset"]}
         return self
+
+
+def warm_kernels(config: HfMclConfig, tags_xy: NDArray[Any]) -> None:
+    """Call every compiled kernel a filter of ``config`` can call
+    (``kernels.ESTIMATOR_KERNELS["hf_mcl"]``) once on throwaway filters, with the live step's
+    argument types, so each is compiled (or loaded from numba's cache) now and not inside a
+    live step: the fused update and the general one (the fused filter's path for an empty
+    period with negative information), resampling, eq. 4's placement over one detection and
+    over several (a one-row ``det[:, 0]`` is contiguous, a longer one strided: two compiled
+    layouts) and the estimate."""
+    if not config.compiled:
+        return
+    det = np.array([[0, 0], [0, min(1, len(tags_xy) - 1)]], dtype=np.intp)
+    pf = config.filter.model_copy(update={"resample_interval": 1})
+    cfg = config.model_copy(update={"filter": pf})  # resampled at the first update
+    for fused in (True, False):
+        f = HfMcl(cfg, tags_xy, 0)
+        f._fused = f._fused and fused
+        f.update_motion(0.01, 0.0, 0.001)
+        f.update_observation(det, t=0.0)
+        for rows in (det, det[:1]):
+            f._place_over_tags(np.arange(rows.shape[0], dtype=np.intp), rows[:, 0], rows[:, 1])
+        f.update_motion(0.01, 0.0, 0.001)
+        f.estimate()

@@ -1109,3 +1109,22 @@ class UhfTagFilter:
             look = (float(phi), float(x), float(y), float(tr))
             obj._looks.setdefault((int(a), float(ch)), []).append(look)
         return obj
+
+
+def warm_kernels(config: UhfTagFilterConfig) -> None:
+    """Call every compiled kernel a filter of ``config`` can call
+    (``kernels.ESTIMATOR_KERNELS["uhf_tag_pf"]``) once on throwaway filters, with the live
+    sweep's argument types, so each is compiled (or loaded from numba's cache) now and not
+    inside a live sweep: the fused update and the general one (the path of a sweep with
+    phases, or of a variant the fused one does not cover) with its resampling."""
+    if not config.compiled:
+        return
+    sweep = (np.array([0, 0], dtype=np.intp), np.array([15.0, 30.0]), np.array([False, True]))
+    for fused in (True, False):
+        f = UhfTagFilter(config, seed=0)
+        f._fused = f._fused and fused
+        f.update_observation(*sweep)
+        if not fused and not config.particles.adaptive:
+            f._resample(0.0)
+        f.update_motion(0.0, 0.0, 0.01)
+        f.estimate()
