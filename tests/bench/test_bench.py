@@ -305,7 +305,7 @@ def test_paced_shard_replay_reports_latency_cores_and_drops() -> None:
     """One paced engine process (the sharding rows' unit) feeds its share in real time."""
     from rfidloc.bench.service_cpu import run_paced_processes
 
-    (res,) = run_paced_processes([("uhf",)], 1.0, 1, "reader", lead_s=15.0)
+    (res,) = run_paced_processes([("uhf",)], 1.0, 1, "reader", lead_s=6.0)
     # ready_late_s < 0 means ready before the start; a loaded host may be later (not asserted)
     assert res["roles"] == ["uhf"] and math.isfinite(res["ready_late_s"])
     assert res["rounds"] == 10 * 9 * 6 * 10  # 1 s of 10 robots' 54-round sweeps at 10 Hz

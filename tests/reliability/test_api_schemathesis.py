@@ -4,8 +4,11 @@ status code documented, every body and header matching its schema, every content
 declared, invalid data refused, an ``Allow`` header on every 405 naming the path's methods,
 auth never ignored.
 
-CI uses ``RFIDLOC_ST_EXAMPLES`` (default 5) examples per operation and phase; the figures
-in docs/reliability.md come from runs with 10 and 15.
+CI runs the write token's pass (every operation reached, ``ignored_auth`` sending each
+request without its credentials too) with ``RFIDLOC_ST_EXAMPLES`` (default 5) examples per
+operation and phase; the passes without a token and with the read token are marked ``long``
+(``pytest -m long``; the refusals they see are also checked in test_security_http.py). The
+figures in docs/reliability.md come from runs with 10 and 15.
 """
 
 from __future__ import annotations
@@ -41,7 +44,15 @@ document can still break a rule that depends on the site (an unknown reader, the
 site name, a lattice over 1,000,000 tags); the operations' descriptions state those rules."""
 
 
-@pytest.mark.parametrize("token", [None, READ_TOKEN, WRITE_TOKEN], ids=["none", "read", "write"])
+@pytest.mark.parametrize(
+    "token",
+    [
+        pytest.param(None, id="none", marks=pytest.mark.long),
+        pytest.param(READ_TOKEN, id="read", marks=pytest.mark.long),
+        WRITE_TOKEN,
+    ],
+    ids=["none", "read", "write"],
+)
 def test_every_operation_conforms_with_and_without_tokens(
     token: str | None, tmp_path: Path, service_factory: list[Service]
 ) -> None:
