@@ -380,7 +380,7 @@ def test_sharded_service_bench_runs_and_the_api_instance_serves_every_shard() ->
     assert by["ws_delay_p99"].detail["poses_min_per_client"] > 0, "via the API instance"
 
 
-@pytest.mark.slow
+@pytest.mark.long  # a second service start-up and 10 s of load; the mirroring is in tests/deploy
 def test_api_alone_bench_replays_the_shards_pose_streams_to_the_api_instance() -> None:
     """``rfidloc bench service --api-alone`` at a twentieth of the load: the API instance
     alone takes the replayed poses (every one mirrored or counted) and serves them."""

@@ -69,7 +69,11 @@ def _serve_has_poses(pids: set[int]) -> bool:
     return False
 
 
-@pytest.mark.parametrize("stop_signal", [signal.SIGTERM, signal.SIGINT])
+@pytest.mark.parametrize(
+    "stop_signal",
+    # SIGTERM (what docker stop and systemd send) in CI; SIGINT, the same handler, with -m long
+    [signal.SIGTERM, pytest.param(signal.SIGINT, marks=pytest.mark.long)],
+)
 def test_eval_stopped_by_a_signal_stops_its_children_and_writes_partial_results(
     tmp_path: Path, stop_signal: signal.Signals
 ) -> None:
